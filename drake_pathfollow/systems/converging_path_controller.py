@@ -1,32 +1,15 @@
 """ConvergingPathController: the paper's control law closed around the measured tool."""
 
-from dataclasses import dataclass
-
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from drake_pathfollow.control.converging_path import CalcConvergingTangent
 from drake_pathfollow.control.direction_laws import MakeDirectionLaw
-from drake_pathfollow.control.speed_profile import SpeedProfile
 from drake_pathfollow.control.tool_roll import DesiredApproachAxis, RollError
-
-# Layout of the `errors` output port.
-ERROR_NAMES = ("e1", "e2", "cross_track", "roll_error", "direction_error")
-
-
-@dataclass(frozen=True)
-class ControllerCommand:
-    """One tick of the controller: the twist it asks for and why."""
-
-    V_WE: np.ndarray  # [ω; v] of E in W, rad/s and m/s.
-    errors: np.ndarray  # see ERROR_NAMES.
-    speed: float  # commanded tool speed, m/s.
-    finished: bool  # the tool has stopped at the path end.
+from drake_pathfollow.systems.path_controller import (  # noqa: F401 (re-exported)
+    ERROR_NAMES, ControllerCommand, PathController)
 
 
-class ConvergingPathController(LeafSystem):
+class ConvergingPathController(PathController):
     """Commands the TCP twist that travels the converging path (DESIGN.md §4).
 
     .. pydrake_system::
@@ -67,7 +50,9 @@ class ConvergingPathController(LeafSystem):
                  approach_axis_E=(0.0, 0.0, 1.0), max_angular_speed: float = 1.5,
                  speed_limit=None, latency: float = 0.0, period: float = 0.004,
                  offset: float = 0.0, start_time: float = 0.0):
-        super().__init__()
+        super().__init__(speed=speed, max_acceleration=max_acceleration,
+                         max_jerk=max_jerk, period=period, offset=offset,
+                         start_time=start_time)
         if not beta_s < 0:
             raise ValueError(f"ConvergingPathController: beta_s must be < 0, got {beta_s}")
         if not k_roll > 0:
@@ -89,98 +74,18 @@ class ConvergingPathController(LeafSystem):
         self._beta_s = beta_s
         self._k_roll = k_roll
         self._law = MakeDirectionLaw(direction_law, k1, k2)
-        self._profile = SpeedProfile(speed, max_acceleration, max_jerk)
-        self._start_time = start_time
 
-        self._path_port = self.DeclareAbstractInputPort(
-            "desired_path", AbstractValue.Make(object()))
-        self._X_WE_port = self.DeclareAbstractInputPort(
-            "X_WE_measured", AbstractValue.Make(RigidTransform()))
-        self._sbar_port = self.DeclareVectorInputPort("sbar_c", 1)
-        self._p_DC_port = self.DeclareVectorInputPort("p_DC_W", 3)
-        # [time since the motion started, 1 once the tool has stopped at the end]. The
-        # elapsed time is state advanced by the periodic update, not the context time, so
-        # the command depends on nothing that changes between ticks and is computed once
-        # per tick (the station and the recorder read the cached value).
-        self._period = period
-        self._state_index = self.DeclareDiscreteState(np.array([-start_time, 0.0]))
-        self._command_cache = self.DeclareCacheEntry(
-            "command",
-            ValueProducer(allocate=AbstractValue.Make(object()).Clone,
-                          calc=self._CalcCommand),
-            {self.all_input_ports_ticket(), self.discrete_state_ticket(self._state_index)},
-        )
-        prerequisites = {self._command_cache.ticket()}
-        self._V_WE_port = self.DeclareVectorOutputPort(
-            "V_WE_desired", 6, lambda c, o: o.SetFromVector(self._Command(c).V_WE),
-            prerequisites_of_calc=prerequisites)
-        self._errors_port = self.DeclareVectorOutputPort(
-            "errors", len(ERROR_NAMES), lambda c, o: o.SetFromVector(self._Command(c).errors),
-            prerequisites_of_calc=prerequisites)
-        self._speed_port = self.DeclareVectorOutputPort(
-            "speed_command", 1, lambda c, o: o.SetAtIndex(0, self._Command(c).speed),
-            prerequisites_of_calc=prerequisites)
-        self._finished_port = self.DeclareVectorOutputPort(
-            "finished", 1, lambda c, o: o.SetAtIndex(0, float(self._Command(c).finished)),
-            prerequisites_of_calc=prerequisites)
-        # At `offset` within the period: see Projector (one computation per measurement).
-        self.DeclarePeriodicDiscreteUpdateEvent(period, offset, self._Update)
-
-    # Port accessors, Drake style.
-    def get_desired_path_input_port(self):
-        return self._path_port
-
-    def get_X_WE_measured_input_port(self):
-        return self._X_WE_port
-
-    def get_sbar_c_input_port(self):
-        return self._sbar_port
-
-    def get_p_DC_W_input_port(self):
-        return self._p_DC_port
-
-    def get_V_WE_desired_output_port(self):
-        return self._V_WE_port
-
-    def get_errors_output_port(self):
-        return self._errors_port
-
-    def get_speed_command_output_port(self):
-        return self._speed_port
-
-    def get_finished_output_port(self):
-        return self._finished_port
-
-    @property
-    def speed_profile(self) -> SpeedProfile:
-        return self._profile
-
-    def SetStartTime(self, context, start_time: float) -> None:
-        """Starts the motion (the speed ramp) at ``start_time``, e.g. after a move to the
-        start pose, and clears a latched finish."""
-        context.SetDiscreteState(self._state_index,
-                                 np.array([context.get_time() - start_time, 0.0]))
-
-    def _Command(self, context) -> ControllerCommand:
-        return self._command_cache.Eval(context)
-
-    def _CalcCommand(self, context, abstract_value):
-        elapsed, finished = context.get_discrete_state(self._state_index).value()
-        X_WE = self._X_WE_port.Eval(context)
+    def CalcCommand(self, context, elapsed: float, reference: float) -> ControllerCommand:
+        X_WE = self.get_X_WE_measured_input_port().Eval(context)
         R_WE = X_WE.rotation().matrix()
-        p_DC = self._p_DC_port.Eval(context)
-        if finished > 0.5:
-            abstract_value.set_value(ControllerCommand(
-                V_WE=np.zeros(6), errors=np.array([0, 0, np.linalg.norm(p_DC), 0, 0.0]),
-                speed=0.0, finished=True))
-            return
-        path = self._path_port.Eval(context)
-        sbar_c = float(self._sbar_port.Eval(context)[0])
+        p_DC = self.get_p_DC_W_input_port().Eval(context)
+        path = self.get_desired_path_input_port().Eval(context)
+        sbar_c = float(self.get_sbar_c_input_port().Eval(context)[0])
         a_W = R_WE @ self._a_E
         b_W = R_WE @ self._b_E
 
         remaining = max(path.duration - sbar_c, 0.0) * path.speed
-        speed = self._profile(elapsed, remaining)
+        speed = self.speed_profile(elapsed, remaining)
         if self._speed_limit is not None:
             speed = min(speed, self._speed_limit(sbar_c))
         dP = path.velocity(sbar_c)
@@ -212,15 +117,9 @@ class ConvergingPathController(LeafSystem):
         errors = np.array([direction.errors[0], direction.errors[1],
                            float(np.linalg.norm(p_DC)), roll_error, direction.angle_error])
         done = remaining <= 1e-9 and speed == 0.0
-        abstract_value.set_value(ControllerCommand(
+        return ControllerCommand(
             V_WE=np.concatenate([w_WE, v_WE]) if not done else np.zeros(6),
-            errors=errors, speed=speed, finished=done))
-
-    def _Update(self, context, discrete_state):
-        finished = self._Command(context).finished
-        elapsed, latched = context.get_discrete_state(self._state_index).value()
-        discrete_state.set_value(self._state_index, np.array(
-            [elapsed + self._period, 1.0 if (finished or latched > 0.5) else 0.0]))
+            errors=errors, speed=speed, finished=done)
 
 
 def _Unit(v, name):

@@ -1,0 +1,175 @@
+"""PathController: what every controller that drives the tool along a desired path shares.
+
+The converging-path controller and the baselines it is compared with
+(:mod:`drake_pathfollow.baselines`) are interchangeable in the diagram: the same input
+ports (the path, the measured tool pose, the projector's foot point), the same output
+ports (the tool twist the differential IK executes, the errors the recorder logs, the
+commanded speed and whether the run has finished) and the same timing (one command per
+control tick, computed once and cached). A subclass writes only its law, in
+:meth:`PathController.CalcCommand`.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import LeafSystem, ValueProducer
+
+from drake_pathfollow.control.speed_profile import SpeedProfile
+
+# Layout of the `errors` output port. e1, e2 are the (θ, ψ) law's angle errors (the
+# sphere law puts its angle in e1); controllers without such angles log NaN there.
+ERROR_NAMES = ("e1", "e2", "cross_track", "roll_error", "direction_error")
+
+
+@dataclass(frozen=True)
+class ControllerCommand:
+    """One tick of a path controller: the twist it asks for and why."""
+
+    V_WE: np.ndarray  # [ω; v] of E in W, rad/s and m/s.
+    errors: np.ndarray  # see ERROR_NAMES.
+    speed: float  # commanded tool speed, m/s.
+    finished: bool  # the tool has stopped at the path end.
+    # Rate of the controller's own path parameter (its reference point), ds̄/dt; for
+    # controllers that keep one (time-parameterised tracking, the vector field).
+    reference_rate: float = 0.0
+
+
+class PathController(LeafSystem):
+    """Base of the path controllers: ports, state, caching and timing.
+
+    .. pydrake_system::
+
+        name: PathController
+        input_ports:
+        - desired_path
+        - X_WE_measured
+        - sbar_c
+        - p_DC_W
+        output_ports:
+        - V_WE_desired
+        - errors
+        - speed_command
+        - finished
+
+    State, advanced by a periodic update every ``period`` at ``offset``: the time since
+    the motion started (not the context time, so the command depends on nothing that
+    changes between ticks and is computed once per tick), a latch set once the command
+    says finished (zero twist from then on), and the controller's own path parameter σ
+    (integrated from ``ControllerCommand.reference_rate``; unused by controllers that
+    take the projector's foot point).
+    """
+
+    def __init__(self, *, speed: float, max_acceleration: float, max_jerk: float,
+                 period: float = 0.004, offset: float = 0.0, start_time: float = 0.0,
+                 initial_reference: float = 0.0):
+        super().__init__()
+        if not period > 0:
+            raise ValueError(f"{type(self).__name__}: period must be > 0, got {period}")
+        self._profile = SpeedProfile(speed, max_acceleration, max_jerk)
+        self._period = period
+        self._initial_reference = float(initial_reference)
+
+        self._path_port = self.DeclareAbstractInputPort(
+            "desired_path", AbstractValue.Make(object()))
+        self._X_WE_port = self.DeclareAbstractInputPort(
+            "X_WE_measured", AbstractValue.Make(RigidTransform()))
+        self._sbar_port = self.DeclareVectorInputPort("sbar_c", 1)
+        self._p_DC_port = self.DeclareVectorInputPort("p_DC_W", 3)
+        # [elapsed time, finished latch, reference parameter σ].
+        self._state_index = self.DeclareDiscreteState(
+            np.array([-start_time, 0.0, self._initial_reference]))
+        self._command_cache = self.DeclareCacheEntry(
+            "command",
+            ValueProducer(allocate=AbstractValue.Make(object()).Clone,
+                          calc=self._CalcCachedCommand),
+            {self.all_input_ports_ticket(), self.discrete_state_ticket(self._state_index)},
+        )
+        prerequisites = {self._command_cache.ticket()}
+        self._V_WE_port = self.DeclareVectorOutputPort(
+            "V_WE_desired", 6, lambda c, o: o.SetFromVector(self._Command(c).V_WE),
+            prerequisites_of_calc=prerequisites)
+        self._errors_port = self.DeclareVectorOutputPort(
+            "errors", len(ERROR_NAMES), lambda c, o: o.SetFromVector(self._Command(c).errors),
+            prerequisites_of_calc=prerequisites)
+        self._speed_port = self.DeclareVectorOutputPort(
+            "speed_command", 1, lambda c, o: o.SetAtIndex(0, self._Command(c).speed),
+            prerequisites_of_calc=prerequisites)
+        self._finished_port = self.DeclareVectorOutputPort(
+            "finished", 1, lambda c, o: o.SetAtIndex(0, float(self._Command(c).finished)),
+            prerequisites_of_calc=prerequisites)
+        # At `offset` within the period: the builder puts it after the control chain has
+        # run on the measurement (see Projector), so the command is computed once.
+        self.DeclarePeriodicDiscreteUpdateEvent(period, offset, self._Update)
+
+    # Port accessors, Drake style.
+    def get_desired_path_input_port(self):
+        return self._path_port
+
+    def get_X_WE_measured_input_port(self):
+        return self._X_WE_port
+
+    def get_sbar_c_input_port(self):
+        return self._sbar_port
+
+    def get_p_DC_W_input_port(self):
+        return self._p_DC_port
+
+    def get_V_WE_desired_output_port(self):
+        return self._V_WE_port
+
+    def get_errors_output_port(self):
+        return self._errors_port
+
+    def get_speed_command_output_port(self):
+        return self._speed_port
+
+    def get_finished_output_port(self):
+        return self._finished_port
+
+    @property
+    def speed_profile(self) -> SpeedProfile:
+        return self._profile
+
+    @property
+    def period(self) -> float:
+        return self._period
+
+    def SetStartTime(self, context, start_time: float) -> None:
+        """Starts the motion (the speed ramp) at ``start_time``, e.g. after a move to the
+        start pose; clears a latched finish and puts the reference back at its start."""
+        context.SetDiscreteState(self._state_index, np.array(
+            [context.get_time() - start_time, 0.0, self._initial_reference]))
+
+    def CalcCommand(self, context, elapsed: float, reference: float) -> ControllerCommand:
+        """The law: the command for the inputs in ``context``, ``elapsed`` seconds after
+        the motion started, with the controller's own path parameter at ``reference``.
+        Subclasses read the inputs through the port accessors."""
+        raise NotImplementedError
+
+    def _Command(self, context) -> ControllerCommand:
+        return self._command_cache.Eval(context)
+
+    def _CalcCachedCommand(self, context, abstract_value):
+        elapsed, finished, reference = context.get_discrete_state(self._state_index).value()
+        if finished > 0.5:
+            p_DC = self._p_DC_port.Eval(context)
+            abstract_value.set_value(ControllerCommand(
+                V_WE=np.zeros(6),
+                errors=np.array([0.0, 0.0, float(np.linalg.norm(p_DC)), 0.0, 0.0]),
+                speed=0.0, finished=True))
+            return
+        command = self.CalcCommand(context, float(elapsed), float(reference))
+        if command.finished:
+            command = ControllerCommand(V_WE=np.zeros(6), errors=command.errors, speed=0.0,
+                                        finished=True)
+        abstract_value.set_value(command)
+
+    def _Update(self, context, discrete_state):
+        command = self._Command(context)
+        elapsed, latched, reference = context.get_discrete_state(self._state_index).value()
+        discrete_state.set_value(self._state_index, np.array([
+            elapsed + self._period,
+            1.0 if (command.finished or latched > 0.5) else 0.0,
+            reference + self._period * command.reference_rate]))
