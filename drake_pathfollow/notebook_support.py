@@ -1,0 +1,52 @@
+"""What the notebooks in ``notebooks/`` share: whether they run for a user or under test,
+and where the repository's models and a run's outputs are.
+
+``tests/test_notebooks.py`` sets ``DRAKE_PATHFOLLOW_NOTEBOOK_TEST=1``; the notebooks then
+shorten their runs (``passes = 3 if running_as_notebook else 1``) but execute every cell,
+as RussTedrake/manipulation's notebooks do with their flag of the same name.
+"""
+
+import os
+import socket
+from pathlib import Path
+
+# The environment variable the notebook test sets to "1".
+NOTEBOOK_TEST_VARIABLE = "DRAKE_PATHFOLLOW_NOTEBOOK_TEST"
+
+# True for a user in Jupyter, False under the notebook test.
+running_as_notebook = os.environ.get(NOTEBOOK_TEST_VARIABLE) != "1"
+
+# The checkout this package is in: drake_pathfollow/ sits at its top.
+REPOSITORY_ROOT = Path(__file__).resolve().parent.parent
+SCENARIOS_DIR = REPOSITORY_ROOT / "models" / "scenarios"
+
+
+def ScenarioFile(name: str) -> Path:
+    """The shipped scenario ``models/scenarios/<name>.yaml``.
+
+    Raises:
+        ValueError: no such scenario (the message lists the shipped ones).
+    """
+    filename = SCENARIOS_DIR / f"{name}.yaml"
+    if not filename.is_file():
+        shipped = sorted(p.stem for p in SCENARIOS_DIR.glob("*.yaml"))
+        raise ValueError(f"no scenario '{name}' in {SCENARIOS_DIR} (shipped: {shipped})")
+    return filename
+
+
+def OutputDirectory(name: str) -> Path:
+    """``out/notebooks/<name>/`` in the checkout, created: ``out/`` is git-ignored, the
+    only place in the repository a notebook may write to."""
+    if not name or Path(name).name != name:
+        raise ValueError(f"output directory name must be one plain folder name, got {name!r}")
+    directory = REPOSITORY_ROOT / "out" / "notebooks" / name
+    directory.mkdir(parents=True, exist_ok=True)
+    return directory
+
+
+def FreeUdpPort(host: str = "127.0.0.1") -> int:
+    """A UDP port on ``host`` that nothing listens on now (the OS picks it), for an EGM
+    station and its fake controller to meet on."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind((host, 0))
+        return probe.getsockname()[1]
