@@ -50,3 +50,61 @@ def FreeUdpPort(host: str = "127.0.0.1") -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind((host, 0))
         return probe.getsockname()[1]
+
+
+def EveryNthLine(n: int, say=print):
+    """A ``progress`` callable for SimulateScenario / RunScenario that passes on only the
+    first of every ``n`` lines (they come every 0.25 s of simulated time: a notebook
+    wants one every few seconds)."""
+    if int(n) != n or n < 1:
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    count = 0
+
+    def Say(line: str) -> None:
+        nonlocal count
+        if count % n == 0:
+            say(line)
+        count += 1
+
+    return Say
+
+
+# The metrics a notebook tables, with the scale and unit each is shown in.
+METRIC_ROWS = (
+    ("path_completed", 1, ""),
+    ("converged_at_s", 1, "s"),
+    ("overshoot_m", 1e3, "mm"),
+    ("cross_track_rms_m", 1e3, "mm"),
+    ("cross_track_max_m", 1e3, "mm"),
+    ("tracking_cross_track_rms_m", 1e3, "mm"),
+    ("tracking_cross_track_max_m", 1e3, "mm"),
+    ("speed_target_mps", 1e3, "mm/s"),
+    ("speed_mean_mps", 1e3, "mm/s"),
+    ("speed_std_mps", 1e3, "mm/s"),
+    ("speed_max_mps", 1e3, "mm/s"),
+    ("orientation_error_max_rad", 1e3, "mrad"),
+    ("roll_error_max_rad", 1e3, "mrad"),
+    ("ik_alpha_min", 1, ""),
+    ("final_position_error_m", 1e3, "mm"),
+    ("tick_compute_p99_s", 1e3, "ms"),
+    ("realtime_factor", 1, ""),
+)
+
+
+def MetricsMarkdown(metrics: dict, rows=METRIC_ROWS) -> str:
+    """A Markdown table of ``metrics`` (ComputeMetrics' dict): one row per (key, scale,
+    unit) of ``rows``; a value that is None shows the reason the metrics give for it."""
+    lines = ["| metric | value | unit |", "|---|---:|---|"]
+    reasons = metrics.get("reasons", {})
+    for key, scale, unit in rows:
+        if key not in metrics:
+            raise ValueError(f"MetricsMarkdown: no metric '{key}' in the metrics given")
+        value = metrics[key]
+        if value is None:
+            text = f"— ({reasons.get(key, 'not computed')})"
+        elif isinstance(value, bool):
+            text = "yes" if value else "no"
+        else:
+            text = f"{value * scale:.4g}"
+        lines.append(f"| `{key}` | {text} | {unit} |")
+    return "\n".join(lines)
