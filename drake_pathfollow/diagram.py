@@ -1,5 +1,6 @@
-"""The builder: path source, projector, converging-path controller, differential IK and
-the station, wired into one named Diagram from a scenario (DESIGN.md §1).
+"""The builder: path source, projector, converging-path controller (or the baseline the
+scenario names), differential IK and the station, wired into one named Diagram from a
+scenario (DESIGN.md §1); with the scenario's disturbances, the systems that inject them.
 
 Timing follows the EGM cycle T (4 ms). At t_k the station samples the arm (the robot
 sends its feedback); half a cycle later the control chain runs once on that measurement
@@ -24,9 +25,11 @@ from drake_pathfollow.start_pose import CheckPathReachable, SolveStartPositions
 from drake_pathfollow.station.make_station import MakeStation
 from drake_pathfollow.station.sim_egm_robot import (
     SetInitialPositions as SetStationInitialPositions)
-from drake_pathfollow.systems.converging_path_controller import ConvergingPathController
 from drake_pathfollow.systems.differential_ik import DifferentialIK
+from drake_pathfollow.systems.disturbances import ArmStall, PoseNoise
 from drake_pathfollow.systems.joint_move import CommandSelector, JointMoveSource
+from drake_pathfollow.systems.make_path_controller import MakePathController
+from drake_pathfollow.systems.path_controller import PathController
 from drake_pathfollow.systems.path_source import PathSource
 from drake_pathfollow.systems.projector import Projector
 from drake_pathfollow.systems.run_recorder import RunRecorder
@@ -42,7 +45,8 @@ class PathFollowingDiagram:
     station: Diagram
     path_source: PathSource
     projector: Projector
-    controller: ConvergingPathController
+    # The converging-path controller or the baseline the scenario names.
+    controller: PathController
     diff_ik: DifferentialIK
     recorder: RunRecorder
     # Joint angles the run starts from (tool at path start + start offset).
@@ -54,6 +58,9 @@ class PathFollowingDiagram:
     selector: CommandSelector | None = None
     # Joint limits of the controller's model.
     limits: object = None
+    # With scenario.disturbances: the systems that inject them (else None).
+    pose_noise: PoseNoise | None = None
+    arm_stall: ArmStall | None = None
 
     def SetInitialConditions(self, diagram_context) -> None:
         """Puts the arm at q_start at rest, with the commands agreeing with it."""
@@ -62,6 +69,9 @@ class PathFollowingDiagram:
             self.q_start)
         self.diff_ik.SetInitialPositions(
             self.diff_ik.GetMyMutableContextFromRoot(diagram_context), self.q_start)
+        if self.arm_stall is not None:
+            self.arm_stall.SetInitialPositions(
+                self.arm_stall.GetMyMutableContextFromRoot(diagram_context), self.q_start)
 
 
 def ControlPeriod(scenario: Scenario) -> float:
@@ -128,13 +138,9 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
     # the chain has run on the measurement (1/2) and before the next one arrives.
     projector = builder.AddNamedSystem("projector",
                                        Projector(period=period, offset=0.75 * period))
-    controller = builder.AddNamedSystem("controller", ConvergingPathController(
-        beta_s=control.beta_s, k1=control.k1, k2=control.k2, k_roll=control.k_roll,
-        speed=path.speed, max_acceleration=control.max_acceleration,
-        max_jerk=control.max_jerk, direction_law=control.direction_law,
-        travel_axis_E=control.travel_axis_E, approach_axis_E=control.approach_axis_E,
-        max_angular_speed=control.max_angular_speed, speed_limit=speed_limit,
-        latency=latency, period=period, offset=0.75 * period))
+    controller = builder.AddNamedSystem("controller", MakePathController(
+        control, speed=path.speed, speed_limit=speed_limit, latency=latency,
+        period=period, offset=0.75 * period))
     diff_ik = builder.AddNamedSystem("diff_ik", DifferentialIK(
         controller_plant, frame_E, limits, period=period, nominal_positions=q_start,
         offset=0.5 * period,
@@ -147,11 +153,24 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
         csv_filename=csv_filename))
 
     X_WE = station.GetOutputPort("X_WE_measured")
+    # What the projector and the controller see: the measurement, or with measurement
+    # noise a noisy copy (the recorder logs the true pose, which the metrics judge).
+    disturbances = scenario.disturbances
+    pose_noise = None
+    X_WE_seen = X_WE
+    if (disturbances.measurement_noise_position > 0
+            or disturbances.measurement_noise_rotation > 0):
+        pose_noise = builder.AddNamedSystem("pose_noise", PoseNoise(
+            position_std=disturbances.measurement_noise_position,
+            rotation_std=disturbances.measurement_noise_rotation, period=period,
+            seed=disturbances.noise_seed))
+        builder.Connect(X_WE, pose_noise.get_X_WE_input_port())
+        X_WE_seen = pose_noise.get_X_WE_noisy_output_port()
     desired_path = path_source.get_desired_path_output_port()
     builder.Connect(desired_path, projector.get_desired_path_input_port())
     builder.Connect(desired_path, controller.get_desired_path_input_port())
-    builder.Connect(X_WE, projector.get_X_WE_measured_input_port())
-    builder.Connect(X_WE, controller.get_X_WE_measured_input_port())
+    builder.Connect(X_WE_seen, projector.get_X_WE_measured_input_port())
+    builder.Connect(X_WE_seen, controller.get_X_WE_measured_input_port())
     builder.Connect(projector.get_sbar_c_output_port(), controller.get_sbar_c_input_port())
     builder.Connect(projector.get_p_DC_W_output_port(), controller.get_p_DC_W_input_port())
     builder.Connect(controller.get_V_WE_desired_output_port(),
@@ -180,6 +199,16 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
     else:
         position_reference = diff_ik.get_position_command_output_port()
         velocity_reference = diff_ik.get_velocity_command_output_port()
+    arm_stall = None
+    if disturbances.stall_at >= 0:
+        arm_stall = builder.AddNamedSystem("arm_stall", ArmStall(
+            len(q_start), start=disturbances.stall_at,
+            duration=disturbances.stall_duration, period=period, offset=0.75 * period))
+        builder.Connect(position_reference, arm_stall.GetInputPort("position_command"))
+        builder.Connect(velocity_reference, arm_stall.GetInputPort("velocity_command"))
+        builder.Connect(arm_stall.GetOutputPort("hold"), diff_ik.get_hold_input_port())
+        position_reference = arm_stall.GetOutputPort("position_reference")
+        velocity_reference = arm_stall.GetOutputPort("velocity_reference")
     builder.Connect(velocity_reference, station.GetInputPort("velocity_reference"))
     builder.Connect(position_reference, station.GetInputPort("position_reference"))
 
@@ -207,5 +236,6 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
         diagram=diagram, scenario=scenario, path=path, station=station,
         path_source=path_source, projector=projector, controller=controller,
         diff_ik=diff_ik, recorder=recorder, q_start=q_start, q_along_path=q_along_path,
-        joint_move=move, selector=selector, limits=limits)
+        joint_move=move, selector=selector, limits=limits, pose_noise=pose_noise,
+        arm_stall=arm_stall)
 

@@ -65,10 +65,23 @@ class PathConfig:
     use_normals: bool = True
 
 
+# The path controllers a scenario can run (controller.scheme): the paper's, and the
+# baselines of drake_pathfollow.baselines it is compared with.
+CONTROLLER_SCHEMES = ("converging_path", "time_tracking", "closest_point", "vector_field")
+
+
 @dataclass
 class ControllerConfig:
     """Gains and options of the converging-path controller (DESIGN.md §4)."""
 
+    # Which controller drives the tool: "converging_path" (the paper's scheme), or a
+    # baseline to compare it with: "time_tracking" (reference P̄(t) on the clock,
+    # feed-forward + proportional feedback), "closest_point" (foot point tangent plus a
+    # correction along the normal, Micaelli–Samson style), "vector_field" (singularity-
+    # free guiding vector field, Yao et al.). The baselines close in on the path at the
+    # rate |beta_s| and track the path's orientation with gain k1; every other option
+    # below (speed profile, angular caps, latency compensation) applies to them too.
+    scheme: str = "converging_path"
     # Convergence rate of the converging path, 1/s; must be negative.
     beta_s: float = -2.0
     # Orientation gains of the direction law, 1/s.
@@ -144,6 +157,24 @@ class EgmStation:
 
 
 @dataclass
+class DisturbanceConfig:
+    """Disturbances injected into a simulated run (the comparison's test cases); all off
+    by default. Only for a !SimEgmStation: a real cell brings its own."""
+
+    # Gaussian noise on the tool pose the projector and the controller see (not on the
+    # logged, true pose): standard deviation per axis of the position, m, and of the
+    # rotation vector, rad; drawn afresh at every control tick from noise_seed.
+    measurement_noise_position: float = 0.0
+    measurement_noise_rotation: float = 0.0
+    noise_seed: int = 0
+    # The arm stalls (holds where it is, the commands ignored; the diff IK told, as by the
+    # EGM watchdog) from stall_at to stall_at + stall_duration, s of simulated time;
+    # negative stall_at: no stall.
+    stall_at: float = -1.0
+    stall_duration: float = 0.5
+
+
+@dataclass
 class Scenario:
     """One run: robot, tool, workpiece, path, controller and station."""
 
@@ -167,6 +198,7 @@ class Scenario:
     initial_joints: list[float] = field(default_factory=list)
     # Simulated time allowed beyond the path's duration before the run is called off, s.
     time_margin: float = 10.0
+    disturbances: DisturbanceConfig = field(default_factory=DisturbanceConfig)
 
 
 class ScenarioError(ValueError):
@@ -301,6 +333,10 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
         if not getattr(c, name) > 0:
             raise ScenarioError(
                 f"{where}: controller.{name} must be > 0, got {getattr(c, name)}")
+    if c.scheme not in CONTROLLER_SCHEMES:
+        raise ScenarioError(
+            f"{where}: controller.scheme '{c.scheme}' is not one of "
+            f"{', '.join(CONTROLLER_SCHEMES)}")
     if c.direction_law not in ("theta_psi", "sphere"):
         raise ScenarioError(
             f"{where}: controller.direction_law '{c.direction_law}' is not one of "
@@ -340,6 +376,22 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
             f"{len(scenario.initial_joints)}")
     if not scenario.time_margin > 0:
         raise ScenarioError(f"{where}: time_margin must be > 0, got {scenario.time_margin}")
+    d = scenario.disturbances
+    for name in ("measurement_noise_position", "measurement_noise_rotation"):
+        value = getattr(d, name)
+        if not (math.isfinite(value) and value >= 0):
+            raise ScenarioError(f"{where}: disturbances.{name} must be >= 0, got {value}")
+    if not (math.isfinite(d.stall_duration) and d.stall_duration > 0):
+        raise ScenarioError(
+            f"{where}: disturbances.stall_duration must be > 0, got {d.stall_duration}")
+    if not math.isfinite(d.stall_at):
+        raise ScenarioError(f"{where}: disturbances.stall_at must be finite, got {d.stall_at}")
+    disturbed = (d.measurement_noise_position > 0 or d.measurement_noise_rotation > 0
+                 or d.stall_at >= 0)
+    if disturbed and not isinstance(s, SimEgmStation):
+        raise ScenarioError(
+            f"{where}: disturbances are only injected into a !SimEgmStation run; remove "
+            "them for the real cell")
 
 
 def ScenarioReplace(scenario: Scenario, **changes) -> Scenario:

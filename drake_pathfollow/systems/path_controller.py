@@ -142,6 +142,13 @@ class PathController(LeafSystem):
         context.SetDiscreteState(self._state_index, np.array(
             [context.get_time() - start_time, 0.0, self._initial_reference]))
 
+    def SetReference(self, context, sbar: float) -> None:
+        """Puts the controller's own path parameter σ at ``sbar`` (e.g. a time-tracking
+        reference that starts part-way along the path)."""
+        state = context.get_discrete_state(self._state_index).value().copy()
+        state[2] = float(sbar)
+        context.SetDiscreteState(self._state_index, state)
+
     def CalcCommand(self, context, elapsed: float, reference: float) -> ControllerCommand:
         """The law: the command for the inputs in ``context``, ``elapsed`` seconds after
         the motion started, with the controller's own path parameter at ``reference``.

@@ -1,0 +1,49 @@
+"""Closest-point path following that converges along the normal (Micaelli–Samson style):
+the tangential speed of the path at the foot point, plus a correction towards it."""
+
+import numpy as np
+
+from drake_pathfollow.baselines.baseline_controller import BaselineController
+from drake_pathfollow.systems.path_controller import ControllerCommand
+
+
+class ClosestPointController(BaselineController):
+    """Follows the path from the projector's foot point s̄_c: the tool travels along the
+    path's tangent at the profiled speed and a proportional correction pulls it onto the
+    foot point, perpendicular to the path (p_DC ⊥ P̄'):
+    v_WE = v(t)·T(s̄_c + latency·ṡ̄) − gain·p_DC, with T the unit tangent. Orientation:
+    R_WE_d(s̄_c).
+
+    .. pydrake_system::
+
+        name: ClosestPointController
+        input_ports:
+        - desired_path
+        - X_WE_measured
+        - sbar_c
+        - p_DC_W
+        output_ports:
+        - V_WE_desired
+        - errors
+        - speed_command
+        - finished
+
+    This is the path-following law of Micaelli & Samson (1993) for a tool that can move
+    in any direction: the distance decays as exp(−gain·t) and progress along the path
+    does not depend on time. Unlike the converging path, the correction is added to the
+    speed along the path instead of turning it: off the path the tool moves faster than
+    v (|v_WE|² = v² + gain²|p_DC|²) and arrives with a normal speed gain·|p_DC|, and the
+    correction does not ramp from rest.
+    """
+
+    def CalcCommand(self, context, elapsed: float, reference: float) -> ControllerCommand:
+        path = self.get_desired_path_input_port().Eval(context)
+        sbar_c = float(self.get_sbar_c_input_port().Eval(context)[0])
+        p_DC = np.asarray(self.get_p_DC_W_input_port().Eval(context), dtype=float)
+        speed = self.ProfiledSpeed(path, elapsed, sbar_c)
+        sbar_dot = speed / path.speed
+        v_WE = speed * self.UnitTangentAhead(path, sbar_c, sbar_dot) - self.gain * p_DC
+        remaining = max(path.duration - sbar_c, 0.0) * path.speed
+        return self.Command(context, v_WE=v_WE, sbar=sbar_c, sbar_dot=sbar_dot,
+                            speed=speed, tracking_error=float(np.linalg.norm(p_DC)),
+                            finished=remaining <= 1e-9 and speed == 0.0)

@@ -1,0 +1,133 @@
+"""Disturbances injected into a simulated loop: measurement noise and an arm stall
+(DisturbanceConfig; the comparison of benchmarks/compare.py runs every controller
+through them)."""
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.common.eigen_geometry import AngleAxis
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import LeafSystem
+
+
+class PoseNoise(LeafSystem):
+    """Adds Gaussian noise to a measured pose: X_WE_noisy = (R(δθ) R_WE, p_WE + δp).
+
+    .. pydrake_system::
+
+        name: PoseNoise
+        input_ports:
+        - X_WE
+        output_ports:
+        - X_WE_noisy
+
+    δp ~ N(0, position_std² I) and the rotation vector δθ ~ N(0, rotation_std² I) are
+    drawn afresh for each control tick k = ⌊t / period⌋ from a
+    generator seeded with (seed, k): the same tick gives the same noise however often
+    the output is evaluated, and a run is reproducible.
+    """
+
+    def __init__(self, *, position_std: float, rotation_std: float, period: float,
+                 seed: int = 0):
+        super().__init__()
+        for name, value in (("position_std", position_std), ("rotation_std", rotation_std)):
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"PoseNoise: {name} must be >= 0, got {value}")
+        if not period > 0:
+            raise ValueError(f"PoseNoise: period must be > 0, got {period}")
+        self._position_std = float(position_std)
+        self._rotation_std = float(rotation_std)
+        self._period = float(period)
+        self._seed = int(seed)
+        self._X_WE_port = self.DeclareAbstractInputPort(
+            "X_WE", AbstractValue.Make(RigidTransform()))
+        self._noisy_port = self.DeclareAbstractOutputPort(
+            "X_WE_noisy", lambda: AbstractValue.Make(RigidTransform()), self._CalcNoisy,
+            prerequisites_of_calc={self.time_ticket(), self._X_WE_port.ticket()})
+
+    def get_X_WE_input_port(self):
+        return self._X_WE_port
+
+    def get_X_WE_noisy_output_port(self):
+        return self._noisy_port
+
+    def Noise(self, time: float) -> tuple[np.ndarray, np.ndarray]:
+        """(δp, δθ) of the tick that ``time`` falls in."""
+        tick = int(np.floor(time / self._period + 1e-9))
+        rng = np.random.default_rng([self._seed, tick])
+        return (rng.normal(0.0, self._position_std, 3) if self._position_std else np.zeros(3),
+                rng.normal(0.0, self._rotation_std, 3) if self._rotation_std else np.zeros(3))
+
+    def _CalcNoisy(self, context, output):
+        X_WE = self._X_WE_port.Eval(context)
+        dp, dtheta = self.Noise(context.get_time())
+        angle = float(np.linalg.norm(dtheta))
+        R = X_WE.rotation()
+        if angle > 0:
+            R = RotationMatrix(AngleAxis(angle, dtheta / angle)) @ R
+        output.set_value(RigidTransform(R, X_WE.translation() + dp))
+
+
+class ArmStall(LeafSystem):
+    """Between the diff IK and the station: from ``start`` for ``duration`` the arm is
+    held where its last reference put it (the commands ignored), and ``hold`` tells the
+    diff IK so, as the EGM watchdog does (its commands then follow the measurement, so
+    the motion resumes from where the arm is, without a jump).
+
+    .. pydrake_system::
+
+        name: ArmStall
+        input_ports:
+        - position_command
+        - velocity_command
+        output_ports:
+        - position_reference
+        - velocity_reference
+        - hold
+
+    The reference to hold is latched by a periodic update every ``period`` at
+    ``offset`` (after the diff IK's update), the last one before the stall.
+    """
+
+    def __init__(self, num_joints: int, *, start: float, duration: float, period: float,
+                 offset: float = 0.0):
+        super().__init__()
+        if not (np.isfinite(duration) and duration > 0):
+            raise ValueError(f"ArmStall: duration must be > 0, got {duration}")
+        self._start = float(start)
+        self._end = float(start) + float(duration)
+        self._position_port = self.DeclareVectorInputPort("position_command", num_joints)
+        self._velocity_port = self.DeclareVectorInputPort("velocity_command", num_joints)
+        self._latched_index = self.DeclareDiscreteState(num_joints)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, offset, self._Latch)
+        self.DeclareVectorOutputPort(
+            "position_reference", num_joints, self._CalcPosition,
+            prerequisites_of_calc={self.time_ticket(), self._position_port.ticket(),
+                                   self.discrete_state_ticket(self._latched_index)})
+        self.DeclareVectorOutputPort(
+            "velocity_reference", num_joints, self._CalcVelocity,
+            prerequisites_of_calc={self.time_ticket(), self._velocity_port.ticket()})
+        self.DeclareVectorOutputPort(
+            "hold", 1, lambda c, o: o.SetAtIndex(0, float(self.Stalled(c.get_time()))),
+            prerequisites_of_calc={self.time_ticket()})
+
+    def Stalled(self, time: float) -> bool:
+        return self._start <= time < self._end
+
+    def SetInitialPositions(self, context, q) -> None:
+        context.SetDiscreteState(self._latched_index, np.asarray(q, dtype=float))
+
+    def _Latch(self, context, discrete_state):
+        if context.get_time() < self._start:
+            discrete_state.set_value(self._latched_index, self._position_port.Eval(context))
+
+    def _CalcPosition(self, context, output):
+        if self.Stalled(context.get_time()):
+            output.SetFromVector(context.get_discrete_state(self._latched_index).value())
+        else:
+            output.SetFromVector(self._position_port.Eval(context))
+
+    def _CalcVelocity(self, context, output):
+        if self.Stalled(context.get_time()):
+            output.SetFromVector(np.zeros(output.size()))
+        else:
+            output.SetFromVector(self._velocity_port.Eval(context))

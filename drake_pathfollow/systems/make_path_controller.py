@@ -1,0 +1,34 @@
+"""The path controller a scenario names (controller.scheme), built from its gains."""
+
+from drake_pathfollow.baselines import (ClosestPointController,
+                                        GuidingVectorFieldController,
+                                        TimeTrackingController)
+from drake_pathfollow.scenario import CONTROLLER_SCHEMES, ControllerConfig
+from drake_pathfollow.systems.converging_path_controller import ConvergingPathController
+from drake_pathfollow.systems.path_controller import PathController
+
+_BASELINES = {"time_tracking": TimeTrackingController,
+              "closest_point": ClosestPointController,
+              "vector_field": GuidingVectorFieldController}
+
+
+def MakePathController(control: ControllerConfig, *, speed: float, speed_limit=None,
+                       latency: float = 0.0, period: float = 0.004,
+                       offset: float = 0.0) -> PathController:
+    """The converging-path controller, or the baseline ``control.scheme`` names, with the
+    same speed profile, angular-speed cap, speed limit and latency lead. The baselines
+    converge at the rate |beta_s| and track the orientation with gain k1."""
+    common = dict(speed=speed, max_acceleration=control.max_acceleration,
+                  max_jerk=control.max_jerk, travel_axis_E=control.travel_axis_E,
+                  approach_axis_E=control.approach_axis_E,
+                  max_angular_speed=control.max_angular_speed, speed_limit=speed_limit,
+                  latency=latency, period=period, offset=offset)
+    if control.scheme == "converging_path":
+        return ConvergingPathController(
+            beta_s=control.beta_s, k1=control.k1, k2=control.k2, k_roll=control.k_roll,
+            direction_law=control.direction_law, **common)
+    if control.scheme in _BASELINES:
+        return _BASELINES[control.scheme](gain=abs(control.beta_s),
+                                          orientation_gain=control.k1, **common)
+    raise ValueError(f"controller.scheme '{control.scheme}' is not one of "
+                     f"{', '.join(CONTROLLER_SCHEMES)}")
