@@ -6,7 +6,7 @@ import sys
 from pathlib import Path
 
 from drake_pathfollow.scenario import (
-    CheckScenario, LoadScenario, Scenario, ScenarioError)
+    CONTROLLER_SCHEMES, CheckScenario, LoadScenario, Scenario, ScenarioError)
 
 
 def _AddRunOptions(parser: argparse.ArgumentParser) -> None:
@@ -21,6 +21,9 @@ def _AddRunOptions(parser: argparse.ArgumentParser) -> None:
                         help="start the tool this far from the path start, metres in W")
     parser.add_argument("--direction-law", choices=("theta_psi", "sphere"),
                         help="direction law of the controller")
+    parser.add_argument("--scheme", choices=CONTROLLER_SCHEMES,
+                        help="path controller: the converging path, or a baseline to "
+                             "compare it with (controller.scheme)")
     parser.add_argument("--out", type=Path, default=Path("out/run"),
                         help="output folder (default: out/run)")
 
@@ -50,6 +53,8 @@ def ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
     if args.direction_law is not None:
         scenario.controller = dataclasses.replace(
             scenario.controller, direction_law=args.direction_law)
+    if args.scheme is not None:
+        scenario.controller = dataclasses.replace(scenario.controller, scheme=args.scheme)
     CheckScenario(scenario, where=str(args.scenario or "<command line>"))
     return scenario, base_dir
 

@@ -40,6 +40,20 @@ def test_simulate_writes_every_output(kinematic_gear_flank, tmp_path, capsys):
     assert "<html" in (tmp_path / "meshcat.html").read_text()[:2000].lower()
 
 
+def test_simulate_a_baseline(kinematic_gear_flank, tmp_path, capsys):
+    # The same scenario with the controller swapped: every output, figures included (the
+    # baselines log NaN for the (θ, ψ) angles they do not have).
+    assert main(["simulate", str(kinematic_gear_flank), "--scheme", "vector_field",
+                 "--out", str(tmp_path)]) == 0
+    capsys.readouterr()
+    for name in EXPECTED_FILES:
+        assert (tmp_path / name).stat().st_size > 0, name
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert metrics["path_completed"] is True
+    # The vector field keeps the tool at v (its field is normalised), 1 % for the lag.
+    assert metrics["speed_max_overall_mps"] <= 1.01 * metrics["speed_target_mps"]
+
+
 def test_simulate_points_file(tmp_path, capsys):
     # A gently curved 40 mm stroke on a plane 0.12 m up, in reach, with its normals.
     x = np.linspace(0.34, 0.38, 21)
