@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench results soak clean
+.PHONY: demo test bench results compare soak clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -27,6 +27,11 @@ bench: $(STAMP)
 # The closed-loop results table alone (benchmarks/results/closed_loop.md).
 results: $(STAMP)
 	$(BIN)/python -m benchmarks.closed_loop --out benchmarks/results
+
+# Every controller (the converging path and three baselines) on four paths through four
+# disturbances: benchmarks/results/compare.md, compare.json, compare_*.png (~10 min).
+compare: $(STAMP)
+	$(BIN)/python -m benchmarks.compare --out benchmarks/results
 
 # The loop against fake-controller over loopback UDP for 10 minutes.
 soak: $(STAMP)

@@ -1,6 +1,8 @@
 """What the three baselines share: their gains, the speed they may travel at a point of
 the path, the orientation they track there, and the latency lead of their feed-forward."""
 
+import math
+
 import numpy as np
 
 from drake_pathfollow.baselines.tool_orientation import OrientationTracker
@@ -27,10 +29,12 @@ class BaselineController(PathController):
                  max_acceleration: float, max_jerk: float, travel_axis_E=(0.0, 1.0, 0.0),
                  approach_axis_E=(0.0, 0.0, 1.0), max_angular_speed: float = 1.5,
                  speed_limit=None, latency: float = 0.0, period: float = 0.004,
-                 offset: float = 0.0, start_time: float = 0.0):
+                 offset: float = 0.0, start_time: float = 0.0,
+                 max_angular_acceleration: float = math.inf):
         super().__init__(speed=speed, max_acceleration=max_acceleration,
                          max_jerk=max_jerk, period=period, offset=offset,
-                         start_time=start_time)
+                         start_time=start_time,
+                         max_angular_acceleration=max_angular_acceleration)
         name = type(self).__name__
         if not (np.isfinite(gain) and gain > 0):
             raise ValueError(f"{name}: gain must be > 0, got {gain}")

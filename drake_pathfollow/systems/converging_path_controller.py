@@ -1,5 +1,7 @@
 """ConvergingPathController: the paper's control law closed around the measured tool."""
 
+import math
+
 import numpy as np
 
 from drake_pathfollow.control.converging_path import CalcConvergingTangent
@@ -49,10 +51,12 @@ class ConvergingPathController(PathController):
                  direction_law: str = "sphere", travel_axis_E=(0.0, 1.0, 0.0),
                  approach_axis_E=(0.0, 0.0, 1.0), max_angular_speed: float = 1.5,
                  speed_limit=None, latency: float = 0.0, period: float = 0.004,
-                 offset: float = 0.0, start_time: float = 0.0):
+                 offset: float = 0.0, start_time: float = 0.0,
+                 max_angular_acceleration: float = math.inf):
         super().__init__(speed=speed, max_acceleration=max_acceleration,
                          max_jerk=max_jerk, period=period, offset=offset,
-                         start_time=start_time)
+                         start_time=start_time,
+                         max_angular_acceleration=max_angular_acceleration)
         if not beta_s < 0:
             raise ValueError(f"ConvergingPathController: beta_s must be < 0, got {beta_s}")
         if not k_roll > 0:

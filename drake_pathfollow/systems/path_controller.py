@@ -9,6 +9,8 @@ control tick, computed once and cached). A subclass writes only its law, in
 :meth:`PathController.CalcCommand`.
 """
 
+import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,20 +58,31 @@ class PathController(LeafSystem):
     State, advanced by a periodic update every ``period`` at ``offset``: the time since
     the motion started (not the context time, so the command depends on nothing that
     changes between ticks and is computed once per tick), a latch set once the command
-    says finished (zero twist from then on), and the controller's own path parameter σ
+    says finished (zero twist from then on), the controller's own path parameter σ
     (integrated from ``ControllerCommand.reference_rate``; unused by controllers that
-    take the projector's foot point).
+    take the projector's foot point), and the last commanded angular velocity.
+
+    The angular velocity a law asks for changes by at most
+    ``max_angular_acceleration``·period per tick (the change is scaled, its direction
+    kept). A feedback law that amplifies measurement noise into the tool's turn rate
+    (the converging tangent turns by |β_s|·δp/v for a position error δp) would otherwise
+    ask the wrist for accelerations no joint has, and the differential IK could then only
+    approximate the whole twist, translation included.
     """
 
     def __init__(self, *, speed: float, max_acceleration: float, max_jerk: float,
                  period: float = 0.004, offset: float = 0.0, start_time: float = 0.0,
-                 initial_reference: float = 0.0):
+                 initial_reference: float = 0.0, max_angular_acceleration: float = math.inf):
         super().__init__()
         if not period > 0:
             raise ValueError(f"{type(self).__name__}: period must be > 0, got {period}")
+        if not max_angular_acceleration > 0:
+            raise ValueError(f"{type(self).__name__}: max_angular_acceleration must be > 0, "
+                             f"got {max_angular_acceleration}")
         self._profile = SpeedProfile(speed, max_acceleration, max_jerk)
         self._period = period
         self._initial_reference = float(initial_reference)
+        self._max_angular_step = float(max_angular_acceleration) * period
 
         self._path_port = self.DeclareAbstractInputPort(
             "desired_path", AbstractValue.Make(object()))
@@ -77,9 +90,9 @@ class PathController(LeafSystem):
             "X_WE_measured", AbstractValue.Make(RigidTransform()))
         self._sbar_port = self.DeclareVectorInputPort("sbar_c", 1)
         self._p_DC_port = self.DeclareVectorInputPort("p_DC_W", 3)
-        # [elapsed time, finished latch, reference parameter σ].
+        # [elapsed time, finished latch, reference parameter σ, last ω_WE (3)].
         self._state_index = self.DeclareDiscreteState(
-            np.array([-start_time, 0.0, self._initial_reference]))
+            np.array([-start_time, 0.0, self._initial_reference, 0.0, 0.0, 0.0]))
         self._command_cache = self.DeclareCacheEntry(
             "command",
             ValueProducer(allocate=AbstractValue.Make(object()).Clone,
@@ -140,7 +153,7 @@ class PathController(LeafSystem):
         """Starts the motion (the speed ramp) at ``start_time``, e.g. after a move to the
         start pose; clears a latched finish and puts the reference back at its start."""
         context.SetDiscreteState(self._state_index, np.array(
-            [context.get_time() - start_time, 0.0, self._initial_reference]))
+            [context.get_time() - start_time, 0.0, self._initial_reference, 0.0, 0.0, 0.0]))
 
     def SetReference(self, context, sbar: float) -> None:
         """Puts the controller's own path parameter σ at ``sbar`` (e.g. a time-tracking
@@ -159,7 +172,8 @@ class PathController(LeafSystem):
         return self._command_cache.Eval(context)
 
     def _CalcCachedCommand(self, context, abstract_value):
-        elapsed, finished, reference = context.get_discrete_state(self._state_index).value()
+        state = context.get_discrete_state(self._state_index).value()
+        elapsed, finished, reference = state[:3]
         if finished > 0.5:
             p_DC = self._p_DC_port.Eval(context)
             abstract_value.set_value(ControllerCommand(
@@ -171,12 +185,20 @@ class PathController(LeafSystem):
         if command.finished:
             command = ControllerCommand(V_WE=np.zeros(6), errors=command.errors, speed=0.0,
                                         finished=True)
+        elif math.isfinite(self._max_angular_step):
+            w_previous = state[3:6]
+            step = command.V_WE[:3] - w_previous
+            norm = float(np.linalg.norm(step))
+            if norm > self._max_angular_step:
+                V_WE = command.V_WE.copy()
+                V_WE[:3] = w_previous + step * (self._max_angular_step / norm)
+                command = dataclasses.replace(command, V_WE=V_WE)
         abstract_value.set_value(command)
 
     def _Update(self, context, discrete_state):
         command = self._Command(context)
-        elapsed, latched, reference = context.get_discrete_state(self._state_index).value()
-        discrete_state.set_value(self._state_index, np.array([
+        elapsed, latched, reference = context.get_discrete_state(self._state_index).value()[:3]
+        discrete_state.set_value(self._state_index, np.concatenate([[
             elapsed + self._period,
             1.0 if (command.finished or latched > 0.5) else 0.0,
-            reference + self._period * command.reference_rate]))
+            reference + self._period * command.reference_rate], command.V_WE[:3]]))
