@@ -188,3 +188,20 @@ def test_scheme_is_checked_and_swaps_the_controller():
                        "time_tracking": "TimeTrackingController",
                        "closest_point": "ClosestPointController",
                        "vector_field": "GuidingVectorFieldController"}
+
+
+def test_angular_velocity_changes_by_at_most_the_angular_acceleration_per_tick(line_path):
+    # The orientation feedback asks ω = (0, 0, −0.4) rad/s at once; at 10 rad/s² the
+    # command moves there by 10 · 0.004 = 0.04 rad/s per tick, along the same axis.
+    controller = _make(ClosestPointController, max_angular_acceleration=10.0)
+    context = controller.CreateDefaultContext()
+    R_WE = RollPitchYaw(0.0, 0.0, 0.1).ToRotationMatrix() @ R_WE_ALONG_X
+    _fix(controller, context, line_path, [0.03, 0.0, 0.0], R_WE=R_WE)
+    for tick in range(1, 4):
+        w, v = _twist(controller, context)
+        np.testing.assert_allclose(w, [0.0, 0.0, -0.04 * tick], atol=1e-12)
+        # The translation is not limited.
+        np.testing.assert_allclose(v, [SPEED, 0.0, 0.0], atol=1e-12)
+        context.SetDiscreteState(controller.EvalUniquePeriodicDiscreteUpdate(context))
+    with pytest.raises(ValueError, match="max_angular_acceleration must be > 0"):
+        _make(ClosestPointController, max_angular_acceleration=0.0)

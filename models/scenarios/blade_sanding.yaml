@@ -15,6 +15,9 @@ path:
   speed: 0.008
   tolerance: 1.0e-6
 controller:
+  # converging_path: the paper's scheme. Or a baseline to compare it with (see
+  # benchmarks/results/compare.md): time_tracking, closest_point, vector_field.
+  scheme: converging_path
   # Convergence rate of the converging path, 1/s (< 0): larger magnitude, faster approach.
   beta_s: -2.0
   # Gains of the direction law and of the tool roll, 1/s.
@@ -41,3 +44,12 @@ station: !SimEgmStation
   kinematic: false
 # Start the tool 10 mm beside the path start, on the surface (pushed off the path).
 start_offset: [0.0, -0.010, 0.0]
+# Disturbances injected into a simulated run (all off here; benchmarks/compare.py uses
+# them): noise on the pose the controller sees (m, rad, per axis, every tick) and a stall
+# of the arm (from stall_at, s, for stall_duration, s; negative stall_at: none).
+disturbances:
+  measurement_noise_position: 0.0
+  measurement_noise_rotation: 0.0
+  noise_seed: 0
+  stall_at: -1.0
+  stall_duration: 0.5
