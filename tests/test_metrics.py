@@ -253,6 +253,16 @@ def test_diff_ik_limits_and_timing(line):
     metrics = ComputeMetrics(log, line, stopping_distance=0.0)
     assert metrics["ik_alpha_min"] == 0.7
     assert metrics["ik_failed_ticks"] == 2
+    # Ticks the station held (status 5, α logged as 0) are not the IK's scaling.
+    held_alpha = alpha.copy()
+    held_alpha[60:70] = 0.0
+    held_status = ik_status.copy()
+    held_status[60:70] = 5
+    held = ComputeMetrics(MakeLog(t, t, 0.0, alpha=held_alpha, ik_status=held_status), line,
+                          stopping_distance=0.0)
+    assert held["ik_alpha_min"] == 0.7
+    assert held["station_hold_ticks"] == 10
+    assert held["ik_failed_ticks"] == 2
     assert metrics["limit_events"] == 3
     # Linear-interpolated percentiles of 1..100 ms: 50.5 ms and 1 + 0.99·99 = 99.01 ms.
     assert metrics["tick_compute_p50_s"] == pytest.approx(50.5e-3, rel=1e-12)

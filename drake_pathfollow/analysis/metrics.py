@@ -182,7 +182,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         A JSON-ready dict. DESIGN.md §6 keys: cross_track_rms_m, cross_track_max_m,
         speed_mean_mps, speed_std_mps, speed_max_mps, speed_target_mps, overshoot_m,
         converged_at_s, path_completed, final_position_error_m,
-        orientation_error_max_rad, ik_alpha_min, tick_compute_p50_s, tick_compute_p99_s,
+        orientation_error_max_rad, ik_alpha_min (over the ticks the station did not
+        hold), tick_compute_p50_s, tick_compute_p99_s,
         realtime_factor (overshoot_m is max(0, max −p_DC(t)·u0) before the ramp-out with
         u0 = p_DC(0)/|p_DC(0)|, and 0 for a start within converge_threshold). Extras: duration_s (of the path, L / v), path_length_m,
         run_duration_s, convergence_time_s (converged_at_s − t[0]),
@@ -341,10 +342,15 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
 
     # --- differential IK, limits, timing ------------------------------------------------
     alpha = np.asarray(log.alpha, dtype=float).ravel()
-    Put("ik_alpha_min", _Reduce(np.nanmin, alpha), "alpha is NaN at every sample")
+    status = np.asarray(log.ik_status, dtype=float).ravel()
+    # While the station holds the arm (status 5: the EGM watchdog, a stall) the diff IK
+    # does not solve and logs α = 0; that is counted in station_hold_ticks, not here.
+    solved = status != 5
+    Put("ik_alpha_min", _Reduce(np.nanmin, alpha[solved]),
+        "alpha is NaN at every sample" if np.any(solved)
+        else "the station held the arm at every sample")
     # Ticks whose diff IK solve failed (status other than solved or stuck): the command
     # braked instead of following the twist.
-    status = np.asarray(log.ik_status, dtype=float).ravel()
     metrics["ik_failed_ticks"] = int(np.count_nonzero((status != 0) & (status != 2)
                                                       & (status != 5)))
     metrics["station_hold_ticks"] = int(np.count_nonzero(status == 5))
