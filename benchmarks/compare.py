@@ -175,6 +175,53 @@ def AddRatios(results: list) -> None:
         result["ratios"] = ratios
 
 
+# The claims the summary tabulates: (disturbance, metrics key) pairs.
+SUMMARY = [
+    ("start_off", "speed_max_overall_mps"),
+    ("start_off", "arrival_normal_speed_mps"),
+    ("start_off", "convergence_time_s"),
+    ("start_off", "cross_track_rms_m"),
+    ("workpiece_shift", "speed_max_overall_mps"),
+    ("workpiece_shift", "arrival_normal_speed_mps"),
+    ("workpiece_shift", "overshoot_m"),
+    ("workpiece_shift", "ik_alpha_min"),
+    ("stall", "speed_max_mps"),
+    ("stall", "tracking_cross_track_max_m"),
+    ("noise", "cross_track_rms_m"),
+    ("noise", "speed_max_mps"),
+    ("start_off", "tick_compute_p50_s"),
+]
+
+
+def SummaryLines(results: list) -> list[str]:
+    """A table of the median (and range) over the paths of each baseline's ratio to the
+    converging path, for the metrics the paper's claims are about."""
+    headers = {key: header for key, header, *_ in COLUMNS}
+    baselines = [c for c in CONTROLLER_SCHEMES if c != REFERENCE]
+    lines = ["| disturbance | metric | converging path (values) | "
+             + " | ".join(f"{CONTROLLER_LABELS[c]} ÷ converging path" for c in baselines)
+             + " |", "|" + "---|" * (3 + len(baselines))]
+    scales = {key: (scale, fmt) for key, _, scale, fmt in COLUMNS}
+    for disturbance, key in SUMMARY:
+        scale, fmt = scales[key]
+        reference = [r["metrics"].get(key) for r in results
+                     if r["case"]["disturbance"] == disturbance
+                     and r["case"]["controller"] == REFERENCE]
+        values = ", ".join("—" if v is None else fmt.format(v * scale) for v in reference)
+        cells = [disturbance, headers[key], values]
+        for controller in baselines:
+            ratios = [r["ratios"].get(key) for r in results
+                      if r["case"]["disturbance"] == disturbance
+                      and r["case"]["controller"] == controller]
+            ratios = [x for x in ratios if x is not None]
+            if not ratios:
+                cells.append("—")
+                continue
+            cells.append(f"{np.median(ratios):.2g}× ({min(ratios):.2g}–{max(ratios):.2g})")
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
 def _Cell(result, key, scale, fmt) -> str:
     value = result["metrics"].get(key)
     if value is None:
@@ -214,6 +261,15 @@ def WriteMarkdown(filename: Path, results: list, environment: dict) -> None:
         "Yao et al.; no projection).",
         "",
     ]
+    paths = list(dict.fromkeys(r["case"]["path"] for r in results))
+    lines += ["## Summary", "",
+              "Each baseline's value divided by the converging path's on the same path and "
+              "disturbance: the median over the paths, (min–max) in brackets; the "
+              "converging path's own values in the order "
+              + ", ".join(PATHS[p] for p in paths) + ". Above 1 is more than the "
+              "converging path (for α min: less limiting); '—' where a ratio is not "
+              "defined (a value that is missing, zero or of the other sign).", ""]
+    lines += SummaryLines(results) + [""]
     if environment.get("figures"):
         lines += ["Figures (cross-track error and measured speed against time, every path): "
                   + ", ".join(f"[{d}]({Path(f).name})" for d, f in
