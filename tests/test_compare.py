@@ -5,7 +5,8 @@ import json
 
 import pytest
 
-from benchmarks.compare import (AddRatios, Case, MakeCaseScenario, WriteMarkdown)
+from benchmarks.compare import WriteMarkdown
+from drake_pathfollow.comparison import AddRatios, Case, MakeCaseScenario
 from drake_pathfollow.simulate import SimulateScenario
 
 SPEED = 0.002  # the flank's path speed, m/s
