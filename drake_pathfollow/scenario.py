@@ -96,6 +96,13 @@ class ControllerConfig:
     # Travel axis and approach axis, unit vectors in the tool frame E.
     travel_axis_E: list[float] = field(default_factory=lambda: [0.0, 1.0, 0.0])
     approach_axis_E: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])
+    # Largest lean of the converging tangent out of the surface, rad (0.785 = 45°; 1.5708
+    # = π/2: none, the paper's model). From above the surface the paper's tangent points
+    # nearly along the normal, which the tool can only follow by pitching into the
+    # surface (86° from 5 mm above a 2 mm/s path at beta_s = -6, beyond the wrist's
+    # range); capped, the tool descends at this angle and bends onto the path within
+    # v tan(max_tilt_angle) / |beta_s| of it. The approach within the surface is the paper's.
+    max_tilt_angle: float = 0.785
     # Largest tool angular speed the controller commands, rad/s. The direction law's
     # feedback asks k·(error) rad/s, several rad/s for a large initial error, which the
     # joints' acceleration limits cannot deliver at once.
@@ -333,6 +340,10 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
         if not getattr(c, name) > 0:
             raise ScenarioError(
                 f"{where}: controller.{name} must be > 0, got {getattr(c, name)}")
+    if not 0 < c.max_tilt_angle <= math.pi / 2 + 1e-9:
+        raise ScenarioError(
+            f"{where}: controller.max_tilt_angle must be in (0, π/2] rad, got "
+            f"{c.max_tilt_angle}")
     if c.scheme not in CONTROLLER_SCHEMES:
         raise ScenarioError(
             f"{where}: controller.scheme '{c.scheme}' is not one of "

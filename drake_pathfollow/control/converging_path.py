@@ -57,3 +57,57 @@ def CalcConvergingTangent(p_DC, dP, ddP, p_dot, beta_s) -> ConvergingTangent:
     # ṗ_DC = ṗ − P̄' ṡ̄_c (the foot point slides along the path).
     t_dot = ddP * sbar_c_dot + beta_s * (p_dot - dP * sbar_c_dot)
     return ConvergingTangent(t=t, t_dot=t_dot, sbar_c_dot=sbar_c_dot)
+
+
+def LimitTilt(tangent: ConvergingTangent, p_DC, dP, ddP, p_dot, beta_s, normal,
+              normal_rate, max_tilt: float) -> ConvergingTangent:
+    """The converging tangent with its lean out of the surface capped at ``max_tilt``.
+
+    Beyond the paper. Far above (or below) the surface, t = P̄' + β_s p_DC points almost
+    along the surface normal (|β_s| d_n ≫ v), and the paper's kinematic model, whose
+    travel axis is fixed in the tool, can only follow it by pitching the whole tool
+    towards the surface (by 86° from 5 mm above a 2 mm/s path at β_s = −6, into the
+    wrist's limit). Here the normal part p_n n̂ of p_DC (n̂ the surface normal made
+    perpendicular to P̄') enters t only up to v·tan(max_tilt):
+
+        t = P̄' + β_s (p_DC − p_n n̂) − sign(p_n) v tan(max_tilt) n̂   where |β_s p_n| > v tan(max_tilt),
+
+    so the tool descends onto the path at max_tilt and bends onto it exponentially once
+    |β_s p_n| ≤ v tan(max_tilt), as before. The part within the surface (the paper's
+    experiments: a start beside the path) is untouched.
+
+    Args:
+        tangent: CalcConvergingTangent's result for the same p_DC, dP, ddP, p_dot, beta_s.
+        normal: the surface normal at the foot point (3,), any length.
+        normal_rate: its rate d(normal)/dt as the foot point moves (3,).
+        max_tilt: the largest lean of t out of the surface, rad, in (0, π/2).
+    """
+    p_DC = np.asarray(p_DC, dtype=float)
+    dP = np.asarray(dP, dtype=float)
+    speed = float(np.linalg.norm(dP))
+    unit_tangent = dP / speed
+    normal = np.asarray(normal, dtype=float)
+    in_plane = normal - unit_tangent * float(unit_tangent @ normal)
+    norm = float(np.linalg.norm(in_plane))
+    limit = speed * np.tan(max_tilt)
+    if norm < 1e-9 * max(float(np.linalg.norm(normal)), 1e-300):
+        return tangent  # the normal along the path: no "out of the surface" to cap
+    n_hat = in_plane / norm
+    p_n = float(p_DC @ n_hat)
+    if abs(beta_s * p_n) <= limit:
+        return tangent
+    # n̂ = m/|m| with m = n − T (T·n): ṁ = ṅ − Ṫ (T·n) − T (Ṫ·n + T·ṅ), where
+    # Ṫ = (P̄'' − T (T·P̄'')) ṡ̄_c / |P̄'| turns with the path (the blade's camber).
+    ddP = np.asarray(ddP, dtype=float)
+    normal_rate = np.asarray(normal_rate, dtype=float)
+    T_dot = (ddP - unit_tangent * float(unit_tangent @ ddP)) * tangent.sbar_c_dot / speed
+    m_dot = (normal_rate - T_dot * float(unit_tangent @ normal)
+             - unit_tangent * float(T_dot @ normal + unit_tangent @ normal_rate))
+    n_hat_dot = (m_dot - n_hat * float(n_hat @ m_dot)) / norm
+    sign = 1.0 if p_n > 0 else -1.0
+    t = tangent.t - beta_s * p_n * n_hat - sign * limit * n_hat
+    p_DC_dot = np.asarray(p_dot, dtype=float) - dP * tangent.sbar_c_dot
+    p_n_dot = float(p_DC_dot @ n_hat + p_DC @ n_hat_dot)
+    t_dot = (tangent.t_dot - beta_s * (p_n_dot * n_hat + p_n * n_hat_dot)
+             - sign * limit * n_hat_dot)
+    return ConvergingTangent(t=t, t_dot=t_dot, sbar_c_dot=tangent.sbar_c_dot)

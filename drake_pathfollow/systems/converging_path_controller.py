@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 
-from drake_pathfollow.control.converging_path import CalcConvergingTangent
+from drake_pathfollow.control.converging_path import CalcConvergingTangent, LimitTilt
 from drake_pathfollow.control.direction_laws import MakeDirectionLaw
 from drake_pathfollow.control.tool_roll import DesiredApproachAxis, RollError
 from drake_pathfollow.systems.path_controller import (  # noqa: F401 (re-exported)
@@ -37,6 +37,9 @@ class ConvergingPathController(PathController):
     feed-forward from the normal's rate along the path. The angular velocity is capped at
     ``max_angular_speed`` (scaled, so its axis is kept), and the speed at
     ``speed_limit(s̄_c)`` when one is given (a turn too tight for the wrist at v).
+    With ``max_tilt`` < π/2 the lean of the converging tangent out of the surface (towards
+    the normal, as from a start above the surface) is capped there (LimitTilt, beyond the
+    paper); the approach within the surface is the paper's.
     With a ``latency`` (the time from measurement to execution: the station's lag plus
     the transport cycle), the translation follows the travel axis as it will be when the
     command is executed, a(t) + latency·ω × a, not as it was measured (beyond the paper,
@@ -52,7 +55,8 @@ class ConvergingPathController(PathController):
                  approach_axis_E=(0.0, 0.0, 1.0), max_angular_speed: float = 1.5,
                  speed_limit=None, latency: float = 0.0, period: float = 0.004,
                  offset: float = 0.0, start_time: float = 0.0,
-                 max_angular_acceleration: float = math.inf):
+                 max_angular_acceleration: float = math.inf,
+                 max_tilt: float = math.pi / 2):
         super().__init__(speed=speed, max_acceleration=max_acceleration,
                          max_jerk=max_jerk, period=period, offset=offset,
                          start_time=start_time,
@@ -75,6 +79,11 @@ class ConvergingPathController(PathController):
         if abs(self._a_E @ self._b_E) > 1e-6:
             raise ValueError("ConvergingPathController: travel_axis_E and approach_axis_E "
                              "must be orthogonal")
+        if not 0 < max_tilt <= math.pi / 2:
+            raise ValueError(
+                f"ConvergingPathController: max_tilt must be in (0, π/2], got {max_tilt}")
+        # π/2: no cap (the paper's converging path).
+        self._max_tilt = max_tilt if max_tilt < math.pi / 2 else None
         self._beta_s = beta_s
         self._k_roll = k_roll
         self._law = MakeDirectionLaw(direction_law, k1, k2)
@@ -96,6 +105,14 @@ class ConvergingPathController(PathController):
         ddP = path.acceleration(sbar_c)
         # The tool moves along its travel axis (eq. 12): that is ṗ for the feed-forward.
         tangent = CalcConvergingTangent(p_DC, dP, ddP, speed * a_W, self._beta_s)
+        if self._max_tilt is not None:
+            normal = path.normal(sbar_c)
+            # The normal's rate as the foot point moves, by a difference over a short
+            # stretch of s̄ (backwards at the very end).
+            step = 0.01 if sbar_c + 0.01 <= path.duration else -0.01
+            normal_rate = (path.normal(sbar_c + step) - normal) / step * tangent.sbar_c_dot
+            tangent = LimitTilt(tangent, p_DC, dP, ddP, speed * a_W, self._beta_s, normal,
+                                normal_rate, self._max_tilt)
         direction = self._law(a_W, tangent.t, tangent.t_dot)
 
         b_desired = DesiredApproachAxis(a_W, path.normal(sbar_c))

@@ -1,5 +1,7 @@
 """The path controller a scenario names (controller.scheme), built from its gains."""
 
+import math
+
 from drake_pathfollow.baselines import (ClosestPointController,
                                         GuidingVectorFieldController,
                                         TimeTrackingController)
@@ -28,7 +30,8 @@ def MakePathController(control: ControllerConfig, *, speed: float, speed_limit=N
     if control.scheme == "converging_path":
         return ConvergingPathController(
             beta_s=control.beta_s, k1=control.k1, k2=control.k2, k_roll=control.k_roll,
-            direction_law=control.direction_law, **common)
+            direction_law=control.direction_law,
+            max_tilt=min(control.max_tilt_angle, math.pi / 2), **common)
     if control.scheme in _BASELINES:
         return _BASELINES[control.scheme](gain=abs(control.beta_s),
                                           orientation_gain=control.k1, **common)

@@ -1,0 +1,87 @@
+"""LimitTilt: the converging tangent's lean out of the surface capped (beyond the paper),
+by hand and against finite differences of t along a motion."""
+
+import math
+
+import numpy as np
+import pytest
+
+from drake_pathfollow.control.converging_path import CalcConvergingTangent, LimitTilt
+from drake_pathfollow.path import DesiredPath
+
+SPEED = 0.002
+BETA_S = -6.0
+MAX_TILT = math.pi / 4
+
+
+def _limited(p_DC, dP=(SPEED, 0.0, 0.0), ddP=(0.0, 0.0, 0.0), p_dot=(SPEED, 0.0, 0.0),
+             normal=(0.0, 0.0, 1.0), normal_rate=(0.0, 0.0, 0.0)):
+    tangent = CalcConvergingTangent(p_DC, dP, ddP, p_dot, BETA_S)
+    return tangent, LimitTilt(tangent, p_DC, dP, ddP, p_dot, BETA_S, normal, normal_rate,
+                              MAX_TILT)
+
+
+def test_from_above_the_tool_descends_at_the_cap():
+    # 5 mm above a path along +X_W at 2 mm/s: the paper's t = (2, 0, −30) mm/s leans 86°;
+    # capped, its normal part is v tan 45° = 2 mm/s: t = (2, 0, −2) mm/s.
+    paper, limited = _limited([0.0, 0.0, 0.005])
+    np.testing.assert_allclose(paper.t, [0.002, 0.0, -0.03], atol=1e-15)
+    np.testing.assert_allclose(limited.t, [0.002, 0.0, -0.002], atol=1e-15)
+    # Beside and above: the part within the surface is the paper's, β_s p_l.
+    _, limited = _limited([0.0, 0.001, 0.005])
+    np.testing.assert_allclose(limited.t, [0.002, -0.006, -0.002], atol=1e-15)
+    # Below the surface (p_n < 0) it rises at the cap.
+    _, limited = _limited([0.0, 0.0, -0.005])
+    np.testing.assert_allclose(limited.t, [0.002, 0.0, 0.002], atol=1e-15)
+
+
+def test_within_the_cap_or_beside_the_path_nothing_changes():
+    # |β_s p_n| = 6 · 0.3 mm = 1.8 mm/s < v tan 45° = 2 mm/s: the paper's tangent.
+    paper, limited = _limited([0.0, 0.002, 0.0003])
+    np.testing.assert_array_equal(limited.t, paper.t)
+    np.testing.assert_array_equal(limited.t_dot, paper.t_dot)
+    # Far beside the path on the surface: untouched.
+    paper, limited = _limited([0.0, 0.01, 0.0])
+    np.testing.assert_array_equal(limited.t, paper.t)
+
+
+def test_rate_matches_finite_differences():
+    # An arc of radius 40 mm in the XY plane whose normals lean outwards,
+    # n = (0.3 cos φ, 0.3 sin φ, 1): ⊥ to the tangent, but the path curves towards −n's
+    # radial part, so the tangent's turn (Ṫ·n ≠ 0) and the normal's turn both enter ṫ.
+    angle = np.linspace(0.0, 1.5, 200)
+    points = np.column_stack([0.04 * np.cos(angle), 0.04 * np.sin(angle), 0 * angle])
+    normals = np.column_stack([0.3 * np.cos(angle), 0.3 * np.sin(angle), 1 + 0 * angle])
+    path = DesiredPath.from_points(points, 0.01, normals=normals, tolerance=1e-9)
+    p0 = path.position(3.0) + np.array([0.001, 0.0005, 0.004])
+    p_dot = np.array([-0.004, 0.008, -0.003])
+
+    def Tangent(p, hint=3.0):
+        foot = path.project(p, sbar_hint=hint)
+        sbar = foot.sbar
+        h = 1e-6
+        normal = path.normal(sbar)
+        tangent = CalcConvergingTangent(foot.offset, path.velocity(sbar),
+                                        path.acceleration(sbar), p_dot, BETA_S)
+        normal_rate = ((path.normal(sbar + h) - path.normal(sbar - h)) / (2 * h)
+                       * tangent.sbar_c_dot)
+        return LimitTilt(tangent, foot.offset, path.velocity(sbar), path.acceleration(sbar),
+                         p_dot, BETA_S, normal, normal_rate, MAX_TILT)
+
+    limited = Tangent(p0)
+    # Saturated here: |β_s p_n| ≈ 6 · 4 mm ≫ v tan 45° = 10 mm/s.
+    paper = CalcConvergingTangent(*(lambda f: (f.offset, path.velocity(f.sbar),
+                                               path.acceleration(f.sbar)))(path.project(p0)),
+                                  p_dot, BETA_S)
+    assert np.linalg.norm(limited.t - paper.t) > 1e-3
+    h = 1e-4  # s of motion: central differences err by h²|t'''|/6 ≈ 1e-8 · O(1e-1) m/s⁴
+    numeric = (Tangent(p0 + h * p_dot).t - Tangent(p0 - h * p_dot).t) / (2 * h)
+    # The normal's spline rate by differences of 1e-6 s of s̄ adds ~1e-9 relative.
+    np.testing.assert_allclose(limited.t_dot, numeric, rtol=0, atol=1e-6 * np.linalg.norm(numeric))
+
+
+def test_controller_refuses_a_bad_cap():
+    from drake_pathfollow.systems.converging_path_controller import ConvergingPathController
+    with pytest.raises(ValueError, match="max_tilt must be in"):
+        ConvergingPathController(beta_s=-2.0, k1=8.0, k2=8.0, k_roll=8.0, speed=0.01,
+                                 max_acceleration=0.05, max_jerk=1.0, max_tilt=0.0)
