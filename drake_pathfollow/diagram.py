@@ -69,6 +69,11 @@ class PathFollowingDiagram:
             self.q_start)
         self.diff_ik.SetInitialPositions(
             self.diff_ik.GetMyMutableContextFromRoot(diagram_context), self.q_start)
+        if self.pose_noise is not None:
+            X_WE = self.station.GetOutputPort("X_WE_measured").Eval(
+                self.station.GetMyContextFromRoot(diagram_context))
+            self.pose_noise.SetInitialPose(
+                self.pose_noise.GetMyMutableContextFromRoot(diagram_context), X_WE)
         if self.arm_stall is not None:
             self.arm_stall.SetInitialPositions(
                 self.arm_stall.GetMyMutableContextFromRoot(diagram_context), self.q_start)
@@ -163,7 +168,9 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
         pose_noise = builder.AddNamedSystem("pose_noise", PoseNoise(
             position_std=disturbances.measurement_noise_position,
             rotation_std=disturbances.measurement_noise_rotation, period=period,
-            seed=disturbances.noise_seed))
+            seed=disturbances.noise_seed,
+            # After the station's measurement (t_k), before the chain (T/2).
+            offset=0.25 * period))
         builder.Connect(X_WE, pose_noise.get_X_WE_input_port())
         X_WE_seen = pose_noise.get_X_WE_noisy_output_port()
     desired_path = path_source.get_desired_path_output_port()

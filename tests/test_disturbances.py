@@ -4,6 +4,7 @@ and the scenario checks that keep them off the real cell."""
 import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.systems.analysis import Simulator
 
 from drake_pathfollow.scenario import LoadScenario, ScenarioError
 from drake_pathfollow.systems.disturbances import ArmStall, PoseNoise
@@ -11,22 +12,14 @@ from drake_pathfollow.systems.disturbances import ArmStall, PoseNoise
 PERIOD = 0.004
 
 
-def _noisy(noise, context, time):
-    context.SetTime(time)
-    return noise.get_X_WE_noisy_output_port().Eval(context)
-
-
 def test_pose_noise_statistics_and_reproducibility():
     noise = PoseNoise(position_std=1e-4, rotation_std=1e-3, period=PERIOD, seed=7)
-    context = noise.CreateDefaultContext()
     X = RigidTransform(RollPitchYaw(0.1, -0.2, 0.3), [0.4, 0.0, 0.2])
-    noise.get_X_WE_input_port().FixValue(context, X)
     count = 4000
     dp = np.empty((count, 3))
     dtheta = np.empty((count, 3))
     for k in range(count):
-        # Mid-tick, where the chain runs (T/2).
-        X_noisy = _noisy(noise, context, (k + 0.5) * PERIOD)
+        X_noisy = noise.Noisy(X, (k + 0.25) * PERIOD)
         dp[k] = X_noisy.translation() - X.translation()
         dR = X_noisy.rotation().multiply(X.rotation().inverse()).ToAngleAxis()
         dtheta[k] = dR.angle() * dR.axis()
@@ -36,27 +29,38 @@ def test_pose_noise_statistics_and_reproducibility():
         np.testing.assert_array_less(np.abs(samples.mean(axis=0)), 4 * sigma / np.sqrt(count))
         np.testing.assert_array_less(np.abs(samples.std(axis=0) - sigma),
                                      4 * sigma / np.sqrt(2 * count))
-    # Within a tick the noise is the same however often it is evaluated; the same seed
-    # gives the same run, another seed another.
-    a = _noisy(noise, context, 10.25 * PERIOD).translation()
-    b = _noisy(noise, context, 10.75 * PERIOD).translation()
-    np.testing.assert_array_equal(a, b)
-    other = PoseNoise(position_std=1e-4, rotation_std=1e-3, period=PERIOD, seed=7)
-    other_context = other.CreateDefaultContext()
-    other.get_X_WE_input_port().FixValue(other_context, X)
-    np.testing.assert_array_equal(_noisy(other, other_context, 10.5 * PERIOD).translation(), a)
-    third = PoseNoise(position_std=1e-4, rotation_std=1e-3, period=PERIOD, seed=8)
-    third_context = third.CreateDefaultContext()
-    third.get_X_WE_input_port().FixValue(third_context, X)
-    assert not np.array_equal(_noisy(third, third_context, 10.5 * PERIOD).translation(), a)
+    # One draw per tick; the same seed gives the same run, another seed another.
+    a = noise.Noisy(X, 10.25 * PERIOD).translation()
+    np.testing.assert_array_equal(noise.Noisy(X, 10.75 * PERIOD).translation(), a)
+    same = PoseNoise(position_std=1e-4, rotation_std=1e-3, period=PERIOD, seed=7)
+    np.testing.assert_array_equal(same.Noisy(X, 10.5 * PERIOD).translation(), a)
+    other = PoseNoise(position_std=1e-4, rotation_std=1e-3, period=PERIOD, seed=8)
+    assert not np.array_equal(other.Noisy(X, 10.5 * PERIOD).translation(), a)
+
+
+def test_pose_noise_is_sampled_and_held():
+    noise = PoseNoise(position_std=1e-4, rotation_std=0.0, period=PERIOD, seed=1,
+                      offset=0.25 * PERIOD)
+    simulator = Simulator(noise)
+    context = simulator.get_mutable_context()
+    X = RigidTransform(RollPitchYaw(0.1, -0.2, 0.3), [0.4, 0.0, 0.2])
+    noise.get_X_WE_input_port().FixValue(context, X)
+    noise.SetInitialPose(context, X)
+    output = noise.get_X_WE_noisy_output_port()
+    # Before the first sample: the initial pose.
+    simulator.AdvanceTo(0.1 * PERIOD)
+    assert output.Eval(context).IsExactlyEqualTo(X)
+    # Between samples at 3.25 T and 4.25 T the output holds the 3.25 T draw.
+    for time in (3.3 * PERIOD, 4.2 * PERIOD):
+        simulator.AdvanceTo(time)
+        np.testing.assert_array_equal(output.Eval(context).translation(),
+                                      noise.Noisy(X, 3.25 * PERIOD).translation())
 
 
 def test_pose_noise_zero_is_the_identity_and_bad_values_are_refused():
     noise = PoseNoise(position_std=0.0, rotation_std=0.0, period=PERIOD)
-    context = noise.CreateDefaultContext()
     X = RigidTransform(RollPitchYaw(0.1, -0.2, 0.3), [0.4, 0.0, 0.2])
-    noise.get_X_WE_input_port().FixValue(context, X)
-    assert _noisy(noise, context, 0.01).IsExactlyEqualTo(X)
+    assert noise.Noisy(X, 0.01).IsExactlyEqualTo(X)
     with pytest.raises(ValueError, match="position_std must be >= 0"):
         PoseNoise(position_std=-1.0, rotation_std=0.0, period=PERIOD)
 

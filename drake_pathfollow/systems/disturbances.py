@@ -21,13 +21,16 @@ class PoseNoise(LeafSystem):
         - X_WE_noisy
 
     δp ~ N(0, position_std² I) and the rotation vector δθ ~ N(0, rotation_std² I) are
-    drawn afresh for each control tick k = ⌊t / period⌋ from a
-    generator seeded with (seed, k): the same tick gives the same noise however often
-    the output is evaluated, and a run is reproducible.
+    drawn afresh for each control tick k = ⌊t / period⌋ from a generator seeded with
+    (seed, k), so a run is reproducible. The noisy pose is sampled and held: a periodic
+    update at ``offset`` within the period (after the station's measurement, before the
+    control chain) stores it, and the output is that state. An output computed from the
+    time instead would change at every plant step and make the projection and the
+    controller compute again at each of their later evaluations within the tick.
     """
 
     def __init__(self, *, position_std: float, rotation_std: float, period: float,
-                 seed: int = 0):
+                 seed: int = 0, offset: float = 0.0):
         super().__init__()
         for name, value in (("position_std", position_std), ("rotation_std", rotation_std)):
             if not (np.isfinite(value) and value >= 0):
@@ -40,9 +43,9 @@ class PoseNoise(LeafSystem):
         self._seed = int(seed)
         self._X_WE_port = self.DeclareAbstractInputPort(
             "X_WE", AbstractValue.Make(RigidTransform()))
-        self._noisy_port = self.DeclareAbstractOutputPort(
-            "X_WE_noisy", lambda: AbstractValue.Make(RigidTransform()), self._CalcNoisy,
-            prerequisites_of_calc={self.time_ticket(), self._X_WE_port.ticket()})
+        self._sample_index = self.DeclareAbstractState(AbstractValue.Make(RigidTransform()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, offset, self._Sample)
+        self._noisy_port = self.DeclareStateOutputPort("X_WE_noisy", self._sample_index)
 
     def get_X_WE_input_port(self):
         return self._X_WE_port
@@ -57,14 +60,22 @@ class PoseNoise(LeafSystem):
         return (rng.normal(0.0, self._position_std, 3) if self._position_std else np.zeros(3),
                 rng.normal(0.0, self._rotation_std, 3) if self._rotation_std else np.zeros(3))
 
-    def _CalcNoisy(self, context, output):
-        X_WE = self._X_WE_port.Eval(context)
-        dp, dtheta = self.Noise(context.get_time())
+    def Noisy(self, X_WE: RigidTransform, time: float) -> RigidTransform:
+        """X_WE with the noise of the tick that ``time`` falls in."""
+        dp, dtheta = self.Noise(time)
         angle = float(np.linalg.norm(dtheta))
         R = X_WE.rotation()
         if angle > 0:
             R = RotationMatrix(AngleAxis(angle, dtheta / angle)) @ R
-        output.set_value(RigidTransform(R, X_WE.translation() + dp))
+        return RigidTransform(R, X_WE.translation() + dp)
+
+    def SetInitialPose(self, context, X_WE: RigidTransform) -> None:
+        """The pose held until the first sample (e.g. the start pose)."""
+        context.get_mutable_abstract_state(self._sample_index).set_value(X_WE)
+
+    def _Sample(self, context, state):
+        state.get_mutable_abstract_state(self._sample_index).set_value(
+            self.Noisy(self._X_WE_port.Eval(context), context.get_time()))
 
 
 class ArmStall(LeafSystem):
