@@ -29,9 +29,12 @@ PATHS = [("blade_sanding", "blade raster, 8 mm/s"),
          ("helix", "helix, 10 mm/s"),
          ("vertical_stretch", "vertical stretch, 8 mm/s")]
 LAWS = ["theta_psi", "sphere"]
-# Finishing speeds: the speed profile and the angular-speed cap are raised with the
-# speed (a 15 mm U-turn at 100 mm/s turns the tool at 6.7 rad/s); gains unchanged.
-FAST = {"max_acceleration": 1.0, "max_jerk": 20.0, "max_angular_speed": 7.0}
+# Finishing speeds: the speed profile and the angular caps are raised with the speed (a
+# 15 mm U-turn at 100 mm/s turns the tool at 6.7 rad/s; the command's angular
+# acceleration cap of 20 rad/s², meant for noisy measurements at slow speeds, would lag
+# the direction loop there); gains unchanged.
+FAST = {"max_acceleration": 1.0, "max_jerk": 20.0, "max_angular_speed": 7.0,
+        "command_angular_acceleration": 100.0}
 FAST_PATHS = ["blade_sanding", "gear_chamfer", "helix", "vertical_stretch"]
 FAST_SPEEDS = [0.05, 0.10]
 

@@ -109,6 +109,14 @@ class ControllerConfig:
     max_angular_speed: float = 1.5
     # Tool angular acceleration the path's turns may ask for, rad/s².
     max_angular_acceleration: float = 20.0
+    # Largest rate of change of the commanded tool angular velocity, rad/s², for every
+    # controller: the converging tangent turns by |beta_s|·δp/v for a position error δp,
+    # so measurement noise would otherwise ask the wrist for accelerations no joint has
+    # (see README, "Angular acceleration of the command"). A trade-off, measured: with
+    # 0.1 mm noise on the 2 mm/s flank, 20 keeps the cross-track rms at 0.04 mm where 60
+    # lets it reach 0.29 mm; at 50-100 mm/s the direction loop needs more (the fast runs
+    # of benchmarks/closed_loop.py use 100: the vertical stretch overshoots 6.9 mm at 20).
+    command_angular_acceleration: float = 20.0
     # Slow down where a turn of the path would ask more than 80 % of max_angular_speed or
     # max_angular_acceleration at the path speed (tight turns at finishing speeds); at the
     # paper's 2-8 mm/s it does not bind on the shipped paths. False: constant v always.
@@ -336,6 +344,7 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
     if not (c.beta_s < 0):
         raise ScenarioError(f"{where}: controller.beta_s must be < 0, got {c.beta_s}")
     for name in ("k1", "k2", "k_roll", "max_angular_speed", "max_angular_acceleration",
+                 "command_angular_acceleration",
                  "max_acceleration", "max_jerk"):
         if not getattr(c, name) > 0:
             raise ScenarioError(

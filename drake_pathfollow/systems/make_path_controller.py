@@ -24,7 +24,7 @@ def MakePathController(control: ControllerConfig, *, speed: float, speed_limit=N
                   max_jerk=control.max_jerk, travel_axis_E=control.travel_axis_E,
                   approach_axis_E=control.approach_axis_E,
                   max_angular_speed=control.max_angular_speed,
-                  max_angular_acceleration=control.max_angular_acceleration,
+                  max_angular_acceleration=control.command_angular_acceleration,
                   speed_limit=speed_limit,
                   latency=latency, period=period, offset=offset)
     if control.scheme == "converging_path":
