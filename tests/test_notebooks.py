@@ -25,7 +25,7 @@ def _Ids(paths):
 def test_the_notebooks_are_there():
     # An empty glob would make the parametrised tests below pass by running nothing.
     expected = {"desired_path", "converging_path", "blade_sanding", "gear_chamfering",
-                "egm_station"}
+                "egm_station", "comparing_controllers"}
     assert expected <= {path.stem for path in NOTEBOOKS}
 
 
