@@ -15,6 +15,7 @@ import numpy as np
 from pydrake.math import RotationMatrix
 
 from drake_pathfollow.control.tool_roll import DesiredApproachAxis, RollError
+from drake_pathfollow.control.unit_vector import UnitVector
 
 # Stretch of s̄ over which the rate of R_WE_d along the path is taken, s.
 _RATE_STEP = 0.01
@@ -57,8 +58,8 @@ class OrientationTracker:
                 f"OrientationTracker: max_angular_speed must be > 0, got {max_angular_speed}")
         self._gain = gain
         self._max_angular_speed = max_angular_speed
-        self._a_E = UnitVector(travel_axis_E, "travel_axis_E")
-        self._b_E = UnitVector(approach_axis_E, "approach_axis_E")
+        self._a_E = UnitVector(travel_axis_E, "travel_axis_E", "OrientationTracker")
+        self._b_E = UnitVector(approach_axis_E, "approach_axis_E", "OrientationTracker")
         if abs(self._a_E @ self._b_E) > 1e-6:
             raise ValueError("OrientationTracker: travel_axis_E and approach_axis_E must be "
                              "orthogonal")
@@ -83,9 +84,3 @@ class OrientationTracker:
         return OrientationCommand(w_WE=w_WE, direction_error=direction_error,
                                   roll_error=roll_error)
 
-
-def UnitVector(v, name: str) -> np.ndarray:
-    v = np.asarray(v, dtype=float)
-    if v.shape != (3,) or not np.all(np.isfinite(v)) or abs(np.linalg.norm(v) - 1) > 1e-6:
-        raise ValueError(f"{name} must be a unit 3-vector, got {v}")
-    return v

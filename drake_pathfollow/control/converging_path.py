@@ -70,7 +70,8 @@ def LimitTilt(tangent: ConvergingTangent, p_DC, dP, ddP, p_dot, beta_s, normal,
     wrist's limit). Here the normal part p_n n̂ of p_DC (n̂ the surface normal made
     perpendicular to P̄') enters t only up to v·tan(max_tilt):
 
-        t = P̄' + β_s (p_DC − p_n n̂) − sign(p_n) v tan(max_tilt) n̂   where |β_s p_n| > v tan(max_tilt),
+        t = P̄' + β_s (p_DC − p_n n̂) − sign(p_n) v tan(max_tilt) n̂
+            where |β_s p_n| > v tan(max_tilt),
 
     so the tool descends onto the path at max_tilt and bends onto it exponentially once
     |β_s p_n| ≤ v tan(max_tilt), as before. The part within the surface (the paper's

@@ -7,6 +7,7 @@ import numpy as np
 from drake_pathfollow.control.converging_path import CalcConvergingTangent, LimitTilt
 from drake_pathfollow.control.direction_laws import MakeDirectionLaw
 from drake_pathfollow.control.tool_roll import DesiredApproachAxis, RollError
+from drake_pathfollow.control.unit_vector import UnitVector
 from drake_pathfollow.systems.path_controller import (  # noqa: F401 (re-exported)
     ERROR_NAMES, ControllerCommand, PathController)
 
@@ -74,8 +75,8 @@ class ConvergingPathController(PathController):
         if not (np.isfinite(latency) and latency >= 0):
             raise ValueError(f"ConvergingPathController: latency must be >= 0, got {latency}")
         self._latency = latency
-        self._a_E = _Unit(travel_axis_E, "travel_axis_E")
-        self._b_E = _Unit(approach_axis_E, "approach_axis_E")
+        self._a_E = UnitVector(travel_axis_E, "travel_axis_E", "ConvergingPathController")
+        self._b_E = UnitVector(approach_axis_E, "approach_axis_E", "ConvergingPathController")
         if abs(self._a_E @ self._b_E) > 1e-6:
             raise ValueError("ConvergingPathController: travel_axis_E and approach_axis_E "
                              "must be orthogonal")
@@ -142,9 +143,3 @@ class ConvergingPathController(PathController):
             V_WE=np.concatenate([w_WE, v_WE]) if not done else np.zeros(6),
             errors=errors, speed=speed, finished=done)
 
-
-def _Unit(v, name):
-    v = np.asarray(v, dtype=float)
-    if v.shape != (3,) or not np.all(np.isfinite(v)) or abs(np.linalg.norm(v) - 1) > 1e-6:
-        raise ValueError(f"ConvergingPathController: {name} must be a unit 3-vector, got {v}")
-    return v

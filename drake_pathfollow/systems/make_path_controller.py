@@ -18,8 +18,9 @@ def MakePathController(control: ControllerConfig, *, speed: float, speed_limit=N
                        latency: float = 0.0, period: float = 0.004,
                        offset: float = 0.0) -> PathController:
     """The converging-path controller, or the baseline ``control.scheme`` names, with the
-    same speed profile, angular speed and acceleration caps, speed limit and latency lead. The baselines
-    converge at the rate |beta_s| and track the orientation with gain k1."""
+    same speed profile, angular speed and acceleration caps, speed limit and latency
+    lead. The baselines converge at the rate |beta_s| and track the orientation with
+    gain k1."""
     common = dict(speed=speed, max_acceleration=control.max_acceleration,
                   max_jerk=control.max_jerk, travel_axis_E=control.travel_axis_E,
                   approach_axis_E=control.approach_axis_E,
