@@ -23,6 +23,7 @@ Disturbances:
 """
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -45,7 +46,12 @@ DISTURBANCES = {
 CONTROLLER_LABELS = {"converging_path": "converging path",
                      "time_tracking": "time tracking",
                      "closest_point": "closest point",
-                     "vector_field": "vector field"}
+                     "vector_field": "vector field",
+                     "converging_path_paper": "converging path, paper (no tilt cap)"}
+# The paper's converging path without this package's cap on the tangent's lean out of the
+# surface (max_tilt_angle = π/2), run where the cap matters: a start above the surface.
+PAPER_VARIANT = "converging_path_paper"
+PAPER_VARIANT_DISTURBANCES = ("workpiece_shift",)
 REFERENCE = "converging_path"
 WORKPIECE_SHIFT = 0.005  # m
 STALL_DURATION = 0.5  # s
@@ -76,8 +82,13 @@ class Case:
 
 def Cases(quick: bool) -> list[Case]:
     paths = ["gear_flank"] if quick else list(PATHS)
-    return [Case(path, disturbance, controller) for path in paths
-            for disturbance in DISTURBANCES for controller in CONTROLLER_SCHEMES]
+    cases = []
+    for path in paths:
+        for disturbance in DISTURBANCES:
+            cases += [Case(path, disturbance, controller) for controller in CONTROLLER_SCHEMES]
+            if disturbance in PAPER_VARIANT_DISTURBANCES:
+                cases.append(Case(path, disturbance, PAPER_VARIANT))
+    return cases
 
 
 def _NominalStart(scenario: Scenario) -> list[float]:
@@ -94,7 +105,11 @@ def MakeCaseScenario(case: Case) -> Scenario:
     """The scenario of one case: the path's shipped scenario, the controller, the
     disturbance."""
     scenario = LoadScenario(filename=SCENARIOS / f"{case.path}.yaml")
-    scenario.controller.scheme = case.controller
+    if case.controller == PAPER_VARIANT:
+        scenario.controller.scheme = "converging_path"
+        scenario.controller.max_tilt_angle = math.pi / 2
+    else:
+        scenario.controller.scheme = case.controller
     if case.disturbance == "start_off":
         return scenario
     scenario.start_offset = [0.0, 0.0, 0.0]
@@ -160,7 +175,7 @@ def SummaryLines(results: list) -> list[str]:
     """A table of the median (and range) over the paths of each baseline's ratio to the
     converging path, for the metrics the paper's claims are about."""
     headers = {key: header for key, header, *_ in COLUMNS}
-    baselines = [c for c in CONTROLLER_SCHEMES if c != REFERENCE]
+    baselines = [c for c in CONTROLLER_SCHEMES if c != REFERENCE] + [PAPER_VARIANT]
     lines = ["| disturbance | metric | converging path (values) | "
              + " | ".join(f"{CONTROLLER_LABELS[c]} ÷ converging path" for c in baselines)
              + " |", "|" + "---|" * (3 + len(baselines))]
