@@ -100,8 +100,9 @@ class ControllerConfig:
     # = π/2: none, the paper's model). From above the surface the paper's tangent points
     # nearly along the normal, which the tool can only follow by pitching into the
     # surface (86° from 5 mm above a 2 mm/s path at beta_s = -6, beyond the wrist's
-    # range); capped, the tool descends at this angle and bends onto the path within
-    # v tan(max_tilt_angle) / |beta_s| of it. The approach within the surface is the paper's.
+    # range); capped (a smooth saturation, LimitTilt), the tool descends at up to this
+    # angle and bends onto the path as the paper's once |beta_s| d_n << v tan(max_tilt_angle).
+    # The approach within the surface is the paper's.
     max_tilt_angle: float = 0.785
     # Largest tool angular speed the controller commands, rad/s. The direction law's
     # feedback asks k·(error) rad/s, several rad/s for a large initial error, which the

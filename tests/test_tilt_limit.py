@@ -23,7 +23,8 @@ def _limited(p_DC, dP=(SPEED, 0.0, 0.0), ddP=(0.0, 0.0, 0.0), p_dot=(SPEED, 0.0,
 
 def test_from_above_the_tool_descends_at_the_cap():
     # 5 mm above a path along +X_W at 2 mm/s: the paper's t = (2, 0, −30) mm/s leans 86°;
-    # capped, its normal part is v tan 45° = 2 mm/s: t = (2, 0, −2) mm/s.
+    # capped, its normal part is c tanh(|β_s| p_n / c) with c = v tan 45° = 2 mm/s and
+    # tanh(15) = 1 − 1.9e-13: t = (2, 0, −2) mm/s, 45°.
     paper, limited = _limited([0.0, 0.0, 0.005])
     np.testing.assert_allclose(paper.t, [0.002, 0.0, -0.03], atol=1e-15)
     np.testing.assert_allclose(limited.t, [0.002, 0.0, -0.002], atol=1e-15)
@@ -33,19 +34,27 @@ def test_from_above_the_tool_descends_at_the_cap():
     # Below the surface (p_n < 0) it rises at the cap.
     _, limited = _limited([0.0, 0.0, -0.005])
     np.testing.assert_allclose(limited.t, [0.002, 0.0, 0.002], atol=1e-15)
+    # Halfway: |β_s p_n| = c at p_n = 1/3 mm, where the normal part is c tanh(1).
+    _, limited = _limited([0.0, 0.0, 0.002 / 6.0])
+    assert limited.t[2] == pytest.approx(-0.002 * np.tanh(1.0), rel=1e-12)
 
 
-def test_within_the_cap_or_beside_the_path_nothing_changes():
-    # |β_s p_n| = 6 · 0.3 mm = 1.8 mm/s < v tan 45° = 2 mm/s: the paper's tangent.
-    paper, limited = _limited([0.0, 0.002, 0.0003])
-    np.testing.assert_array_equal(limited.t, paper.t)
-    np.testing.assert_array_equal(limited.t_dot, paper.t_dot)
-    # Far beside the path on the surface: untouched.
+def test_near_the_path_and_beside_it_the_paper_s_tangent():
+    # |β_s p_n| = 6 · 10 µm = 0.06 mm/s ≪ c = 2 mm/s: c tanh(x/c) = x (1 − (x/c)²/3 + …),
+    # 3e-4 relative below the paper's normal part.
+    paper, limited = _limited([0.0, 0.002, 1e-5])
+    x_over_c = 6.0 * 1e-5 / 0.002
+    assert limited.t[2] == pytest.approx(paper.t[2] * (1 - x_over_c ** 2 / 3), rel=1e-6)
+    np.testing.assert_array_equal(limited.t[:2], paper.t[:2])
+    # Beside the path on the surface (p_n = 0): untouched.
     paper, limited = _limited([0.0, 0.01, 0.0])
     np.testing.assert_array_equal(limited.t, paper.t)
+    np.testing.assert_array_equal(limited.t_dot, paper.t_dot)
 
 
-def test_rate_matches_finite_differences():
+@pytest.mark.parametrize("offset", [[0.001, 0.0005, 0.004], [0.0005, 0.0, 0.0015]],
+                         ids=["near_saturation", "in_the_knee"])
+def test_rate_matches_finite_differences(offset):
     # An arc of radius 40 mm in the XY plane whose normals lean outwards,
     # n = (0.3 cos φ, 0.3 sin φ, 1): ⊥ to the tangent, but the path curves towards −n's
     # radial part, so the tangent's turn (Ṫ·n ≠ 0) and the normal's turn both enter ṫ.
@@ -53,7 +62,7 @@ def test_rate_matches_finite_differences():
     points = np.column_stack([0.04 * np.cos(angle), 0.04 * np.sin(angle), 0 * angle])
     normals = np.column_stack([0.3 * np.cos(angle), 0.3 * np.sin(angle), 1 + 0 * angle])
     path = DesiredPath.from_points(points, 0.01, normals=normals, tolerance=1e-9)
-    p0 = path.position(3.0) + np.array([0.001, 0.0005, 0.004])
+    p0 = path.position(3.0) + np.array(offset)
     p_dot = np.array([-0.004, 0.008, -0.003])
 
     def Tangent(p, hint=3.0):
@@ -69,7 +78,8 @@ def test_rate_matches_finite_differences():
                          p_dot, BETA_S, normal, normal_rate, MAX_TILT)
 
     limited = Tangent(p0)
-    # Saturated here: |β_s p_n| ≈ 6 · 4 mm ≫ v tan 45° = 10 mm/s.
+    # |β_s p_n| ≈ 6 · 4 mm = 24 mm/s against c = v tan 45° = 10 mm/s (tanh' ≈ 0.03), or
+    # 6 · 1.5 mm = 9 mm/s, in the knee of the saturation (tanh' ≈ 0.5).
     paper = CalcConvergingTangent(*(lambda f: (f.offset, path.velocity(f.sbar),
                                                path.acceleration(f.sbar)))(path.project(p0)),
                                   p_dot, BETA_S)

@@ -68,13 +68,14 @@ def LimitTilt(tangent: ConvergingTangent, p_DC, dP, ddP, p_dot, beta_s, normal,
     travel axis is fixed in the tool, can only follow it by pitching the whole tool
     towards the surface (by 86° from 5 mm above a 2 mm/s path at β_s = −6, into the
     wrist's limit). Here the normal part p_n n̂ of p_DC (n̂ the surface normal made
-    perpendicular to P̄') enters t only up to v·tan(max_tilt):
+    perpendicular to P̄') enters t through a smooth saturation at c = v·tan(max_tilt):
 
-        t = P̄' + β_s (p_DC − p_n n̂) − sign(p_n) v tan(max_tilt) n̂
-            where |β_s p_n| > v tan(max_tilt),
+        t = P̄' + β_s (p_DC − p_n n̂) − c tanh(|β_s| p_n / c) n̂,
 
-    so the tool descends onto the path at max_tilt and bends onto it exponentially once
-    |β_s p_n| ≤ v tan(max_tilt), as before. The part within the surface (the paper's
+    so the tool descends onto the path at up to max_tilt and bends onto it as the
+    paper's does once |β_s p_n| ≪ c (the relative change is (|β_s p_n|/c)²/3: 0.5 %
+    at 0.5 mm from the blade). Smooth, so that ṫ (the direction law's feed-forward)
+    does not jump where the cap lets go. The part within the surface (the paper's
     experiments: a start beside the path) is untouched.
 
     Args:
@@ -95,7 +96,7 @@ def LimitTilt(tangent: ConvergingTangent, p_DC, dP, ddP, p_dot, beta_s, normal,
         return tangent  # the normal along the path: no "out of the surface" to cap
     n_hat = in_plane / norm
     p_n = float(p_DC @ n_hat)
-    if abs(beta_s * p_n) <= limit:
+    if p_n == 0.0:
         return tangent
     # n̂ = m/|m| with m = n − T (T·n): ṁ = ṅ − Ṫ (T·n) − T (Ṫ·n + T·ṅ), where
     # Ṫ = (P̄'' − T (T·P̄'')) ṡ̄_c / |P̄'| turns with the path (the blade's camber).
@@ -105,10 +106,12 @@ def LimitTilt(tangent: ConvergingTangent, p_DC, dP, ddP, p_dot, beta_s, normal,
     m_dot = (normal_rate - T_dot * float(unit_tangent @ normal)
              - unit_tangent * float(T_dot @ normal + unit_tangent @ normal_rate))
     n_hat_dot = (m_dot - n_hat * float(n_hat @ m_dot)) / norm
-    sign = 1.0 if p_n > 0 else -1.0
-    t = tangent.t - beta_s * p_n * n_hat - sign * limit * n_hat
+    gain = abs(beta_s)
+    saturated = np.tanh(gain * p_n / limit)
+    t = tangent.t - beta_s * p_n * n_hat - limit * saturated * n_hat
     p_DC_dot = np.asarray(p_dot, dtype=float) - dP * tangent.sbar_c_dot
     p_n_dot = float(p_DC_dot @ n_hat + p_DC @ n_hat_dot)
     t_dot = (tangent.t_dot - beta_s * (p_n_dot * n_hat + p_n * n_hat_dot)
-             - sign * limit * n_hat_dot)
+             - limit * saturated * n_hat_dot
+             - gain * (1.0 - saturated * saturated) * p_n_dot * n_hat)
     return ConvergingTangent(t=t, t_dot=t_dot, sbar_c_dot=tangent.sbar_c_dot)
