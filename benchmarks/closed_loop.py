@@ -34,7 +34,7 @@ LAWS = ["theta_psi", "sphere"]
 # acceleration cap of 20 rad/s², meant for noisy measurements at slow speeds, would lag
 # the direction loop there); gains unchanged.
 FAST = {"max_acceleration": 1.0, "max_jerk": 20.0, "max_angular_speed": 7.0,
-        "command_angular_acceleration": 100.0}
+        "command_angular_acceleration": 300.0}
 FAST_PATHS = ["blade_sanding", "gear_chamfer", "helix", "vertical_stretch"]
 FAST_SPEEDS = [0.05, 0.10]
 

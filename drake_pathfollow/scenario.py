@@ -116,7 +116,8 @@ class ControllerConfig:
     # (see README, "Angular acceleration of the command"). A trade-off, measured: with
     # 0.1 mm noise on the 2 mm/s flank, 20 keeps the cross-track rms at 0.04 mm where 60
     # lets it reach 0.29 mm; at 50-100 mm/s the direction loop needs more (the fast runs
-    # of benchmarks/closed_loop.py use 100: the vertical stretch overshoots 6.9 mm at 20).
+    # of benchmarks/closed_loop.py use 300: the vertical stretch overshoots 6.9 mm at 20,
+    # 1.6 at 300, and the gear tooth at 50 mm/s stops 6.5 mm short of its end at 100).
     command_angular_acceleration: float = 20.0
     # Slow down where a turn of the path would ask more than 80 % of max_angular_speed or
     # max_angular_acceleration at the path speed (tight turns at finishing speeds); at the
