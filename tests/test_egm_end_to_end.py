@@ -19,15 +19,15 @@ def FreeUdpPort() -> int:
         return probe.getsockname()[1]
 
 
-def ShortBladeScenario(port: int, **station):
+def ShortBladeScenario(port: int, passes: int = 1, **station):
     # One pass over the blade (60 mm) at 10 mm/s, starting 5 mm beside the path.
     # The fake controller's lag is 8 ms + 6 ms, plus one EGM cycle: the latency the
     # controller compensates (the EGM station cannot know it, as on a real cell).
     scenario = LoadScenario(data="""
-path: {source: blade_raster, generator_args: {passes: 1}, speed: 0.01}
+path: {source: blade_raster, generator_args: {passes: PASSES}, speed: 0.01}
 controller: {latency_compensation: 0.018}
 start_offset: [0.0, -0.005, 0.0]
-""")
+""".replace("PASSES", str(passes)))
     scenario.station = EgmStation(listen_host="127.0.0.1", listen_port=port,
                                   controller_host="127.0.0.1", **station)
     return scenario
@@ -86,13 +86,11 @@ def test_loss_and_jitter(port, tmp_path):
 
 
 def test_silence_holds_then_resumes(port, tmp_path):
-    # 200 ms without messages 6.5 s after the fake controller started: the PC has built
-    # its diagram (1-2 s), moved the arm to the start (about 2 s) and is on the 6 s path.
-    # The watchdog holds
+    # 200 ms without messages while the tool is on the path (SILENCE). The watchdog holds
     # (zero speed, position at the arm) from 12 ms into the silence, and resumes.
-    fake = FakeControllerProcess(port, "--silence-at", "6.5", "--silence-ms", "200")
+    fake = FakeControllerProcess(port, *SILENCE)
     try:
-        result = RunScenario(ShortBladeScenario(port, resume_after_silence=True),
+        result = RunScenario(ShortBladeScenario(port, passes=2, resume_after_silence=True),
                              out_dir=tmp_path, realtime=True, save_figures=False)
     finally:
         fake.Stop()
@@ -106,15 +104,25 @@ def test_silence_holds_then_resumes(port, tmp_path):
     assert abs(result.log.v_command[held]).max() == 0.0
 
 
+# The silence is timed from the fake controller's start; the PC builds its diagram
+# (0.5-2 s), moves the arm to the start (about 2 s) and follows two passes (about 13 s):
+# at 8 s the silence falls on the path with 4 s or more to spare either way, also when
+# the fake controller or the diagram is slow to start on a loaded machine. (One pass at
+# 6.5 s left about 2 s each way; one run in about ten failed then, its output not kept.)
+SILENCE = ("--silence-at", "8.0", "--silence-ms", "200")
+
+
 def test_silence_ends_the_run_when_not_resuming(port, tmp_path):
-    fake = FakeControllerProcess(port, "--silence-at", "6.5", "--silence-ms", "200")
+    fake = FakeControllerProcess(port, *SILENCE)
     try:
         with pytest.raises(SimulationError, match="watchdog") as failure:
-            RunScenario(ShortBladeScenario(port, resume_after_silence=False),
+            RunScenario(ShortBladeScenario(port, passes=2, resume_after_silence=False),
                         out_dir=tmp_path, realtime=True, save_figures=False)
     finally:
         fake.Stop()
-    assert not failure.value.metrics["path_completed"]
+    metrics = failure.value.metrics
+    assert metrics is not None, "the silence came before the path started"
+    assert not metrics["path_completed"]
     assert (tmp_path / "log.npz").is_file()
 
 
