@@ -107,8 +107,10 @@ def _RunInThread(controller):
     return thread, stop, result
 
 
-def test_sends_valid_egm_robot_at_250_hz(pc):
-    controller = _Controller(pc, duration=1.6, comm_timeout=5.0)
+def _RealTimeSession(controller, pc, answer=None):
+    """Runs ``controller`` in real time in a thread and receives until 2 s of quiet;
+    ``answer(message, sender)`` may reply to each datagram. Returns the arrivals
+    [(monotonic time, EgmRobot, sender)], the session's summary and its thread."""
     thread, stop, result = _RunInThread(controller)
     arrivals = []
     try:
@@ -118,11 +120,20 @@ def test_sends_valid_egm_robot_at_250_hz(pc):
                 data, sender = pc.recvfrom(65536)
             except socket.timeout:
                 break
-            arrivals.append((time.monotonic(), _Parse(data), sender))
+            message = _Parse(data)
+            arrivals.append((time.monotonic(), message, sender))
+            if answer is not None:
+                answer(message, sender)
     finally:
         stop.set()
         thread.join(timeout=5.0)
         controller.close()
+    return arrivals, result["summary"], thread
+
+
+def test_sends_valid_egm_robot_at_250_hz(pc):
+    controller = _Controller(pc, duration=1.6, comm_timeout=5.0)
+    arrivals, summary, thread = _RealTimeSession(controller, pc)
     assert not thread.is_alive()
     times = np.array([t for t, _, _ in arrivals])
     # One second well inside the run (away from start-up and the end): 250 ± 10 %.
@@ -130,8 +141,8 @@ def test_sends_valid_egm_robot_at_250_hz(pc):
     assert 225 <= in_window <= 275, in_window
     seqnos = [message.header.seqno for _, message, _ in arrivals]
     assert seqnos == list(range(len(seqnos)))
-    assert result["summary"].sent == len(arrivals)
-    assert result["summary"].last_seqno == seqnos[-1]
+    assert summary.sent == len(arrivals)
+    assert summary.last_seqno == seqnos[-1]
     assert arrivals[0][2] == controller.address
     p_expected, quaternion_expected = _Tcp(Q0)
     for _, message, _ in arrivals:
@@ -224,29 +235,19 @@ def test_real_time_session_follows_the_lag_model_of_the_references_it_sampled(
     log = tmp_path / "session.csv"
     controller = _Controller(pc, duration=0.4, log_csv=str(log))
     ramp_speed = np.array([0.5, -0.4, 0.3, -0.2, 0.1, 0.6])  # rad/s, < v_max
-    thread, stop, result = _RunInThread(controller)
-    received = []
-    try:
-        pc.settimeout(2.0)
-        while True:
-            try:
-                data, sender = pc.recvfrom(65536)
-            except socket.timeout:
-                break
-            message = _Parse(data)
-            received.append(ParseEgmRobot(message).position)
-            seqno = message.header.seqno
-            # A ramp from Q0 with its speed as the speed reference.
-            pc.sendto(MakeEgmSensor(seqno=seqno, tm_ms=0,
-                                    position=Q0 + ramp_speed * PERIOD * (seqno + 1),
-                                    velocity=ramp_speed).SerializeToString(), sender)
-    finally:
-        stop.set()
-        thread.join(timeout=5.0)
-        controller.close()
+
+    def AnswerWithRamp(message, sender):
+        seqno = message.header.seqno
+        # A ramp from Q0 with its speed as the speed reference.
+        pc.sendto(MakeEgmSensor(seqno=seqno, tm_ms=0,
+                                position=Q0 + ramp_speed * PERIOD * (seqno + 1),
+                                velocity=ramp_speed).SerializeToString(), sender)
+
+    arrivals, summary, _ = _RealTimeSession(controller, pc, AnswerWithRamp)
+    received = [ParseEgmRobot(message).position for _, message, _ in arrivals]
     rows = np.loadtxt(log, delimiter=",", skiprows=1)
     q_logged, q_ref_logged = rows[:, 1:7], rows[:, 7:13]
-    assert result["summary"].applied > 50
+    assert summary.applied > 50
     np.testing.assert_allclose(np.array(received), q_logged, rtol=0, atol=WIRE_ATOL)
     model = EgmLagModel(6, PERIOD, 0.008, 0.006)
     model.reset(Q0)
@@ -340,20 +341,8 @@ def test_silence_leaves_a_gap_in_receive_times(pc):
     silence_at, silence = 0.3, 0.2
     controller = _Controller(pc, duration=0.8, comm_timeout=5.0, silence_at=silence_at,
                              silence_duration=silence)
-    thread, stop, result = _RunInThread(controller)
-    arrivals = []
-    try:
-        pc.settimeout(2.0)
-        while True:
-            try:
-                data, _ = pc.recvfrom(65536)
-            except socket.timeout:
-                break
-            arrivals.append((time.monotonic(), _Parse(data).header))
-    finally:
-        stop.set()
-        thread.join(timeout=5.0)
-        controller.close()
+    arrivals, summary, _ = _RealTimeSession(controller, pc)
+    arrivals = [(t, message.header) for t, message, _ in arrivals]
     times = np.array([t for t, _ in arrivals])
     gaps = np.diff(times)
     largest = int(np.argmax(gaps))
@@ -365,8 +354,8 @@ def test_silence_leaves_a_gap_in_receive_times(pc):
     assert before.tm < 1000 * silence_at <= after.tm - 1000 * silence + 1
     # The other gaps are cycles.
     assert np.sort(gaps)[-2] < 0.05
-    assert result["summary"].silenced == after.seqno - before.seqno - 1
-    assert 45 <= result["summary"].silenced <= 55  # N / T = 50 cycles
+    assert summary.silenced == after.seqno - before.seqno - 1
+    assert 45 <= summary.silenced <= 55  # N / T = 50 cycles
 
 
 def test_utilization_is_the_asked_speed_over_the_limit(pc):
