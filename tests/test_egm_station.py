@@ -483,14 +483,20 @@ def test_closed_exchange_with_a_scripted_robot_under_a_realtime_simulator():
         CloseEgmStation(station)
 
 
-def test_the_first_answer_holds_where_the_robot_stands():
-    # Station default (home) and reference (home) are not where the robot is: the first
-    # answer must be the robot's own position at zero speed, never the default.
+def _StationAndRobotSocket():
+    """A fake clock, an EGM station on a loopback port ticking on it, its transport, and
+    an unbound socket to play the robot."""
     clock = FakeClock()
     scenario = _EgmScenario()
     transport = EgmUdpTransport.FromConfig(scenario.station, listen_port=0, clock=clock)
     station = MakeEgmStation(scenario, transport=transport, clock=clock)
-    robot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    return clock, transport, station, socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+
+def test_the_first_answer_holds_where_the_robot_stands():
+    # Station default (home) and reference (home) are not where the robot is: the first
+    # answer must be the robot's own position at zero speed, never the default.
+    _, transport, station, robot = _StationAndRobotSocket()
     try:
         robot.bind(("127.0.0.1", 0))
         robot.settimeout(1.0)
@@ -515,11 +521,7 @@ def test_the_first_answer_holds_where_the_robot_stands():
 
 
 def test_abort_monitor_ends_advance_to_with_the_reason():
-    clock = FakeClock()
-    scenario = _EgmScenario()
-    transport = EgmUdpTransport.FromConfig(scenario.station, listen_port=0, clock=clock)
-    station = MakeEgmStation(scenario, transport=transport, clock=clock)
-    robot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    clock, transport, station, robot = _StationAndRobotSocket()
     try:
         robot.bind(("127.0.0.1", 0))
         context = station.CreateDefaultContext()
