@@ -106,8 +106,8 @@ class ConvergingPathController(PathController):
         ddP = path.acceleration(sbar_c)
         # The tool moves along its travel axis (eq. 12): that is ṗ for the feed-forward.
         tangent = CalcConvergingTangent(p_DC, dP, ddP, speed * a_W, self._beta_s)
+        normal = path.normal(sbar_c)
         if self._max_tilt is not None:
-            normal = path.normal(sbar_c)
             # The normal's rate as the foot point moves, by a difference over a short
             # stretch of s̄ (backwards at the very end).
             step = 0.01 if sbar_c + 0.01 <= path.duration else -0.01
@@ -116,7 +116,7 @@ class ConvergingPathController(PathController):
                                 normal_rate, self._max_tilt)
         direction = self._law(a_W, tangent.t, tangent.t_dot)
 
-        b_desired = DesiredApproachAxis(a_W, path.normal(sbar_c))
+        b_desired = DesiredApproachAxis(a_W, normal)
         roll_error = RollError(a_W, b_W, b_desired)
         # Feed-forward of the roll: how fast the desired approach axis turns about a_W
         # as the foot point advances, by a difference over a short stretch of s̄.
