@@ -27,6 +27,7 @@ import math
 
 import numpy as np
 
+from drake_pathfollow.control.speed_profile import SpeedProfile
 from drake_pathfollow.models import HomePositions, MakeRobotPlant, ModelsDirectory, TcpFrame
 from drake_pathfollow.scenario import CONTROLLER_SCHEMES, LoadScenario, Scenario
 from drake_pathfollow.scenario_path import MakeDesiredPath
@@ -91,10 +92,9 @@ def Cases(quick: bool) -> list[Case]:
     return cases
 
 
-def _NominalStart(scenario: Scenario) -> list[float]:
-    """The joint angles with the tool at the start of the model's path (no offset)."""
+def _NominalStart(scenario: Scenario, path) -> list[float]:
+    """The joint angles with the tool at the start of the model's ``path`` (no offset)."""
     plant = MakeRobotPlant(scenario.robot, scenario.tool)
-    path = MakeDesiredPath(scenario)
     q = SolveStartPositions(plant, TcpFrame(plant), path, [0.0, 0.0, 0.0],
                             HomePositions(scenario.robot), scenario.controller.travel_axis_E,
                             scenario.controller.approach_axis_E)
@@ -114,16 +114,19 @@ def MakeCaseScenario(case: Case) -> Scenario:
         return scenario
     scenario.start_offset = [0.0, 0.0, 0.0]
     if case.disturbance == "workpiece_shift":
-        scenario.initial_joints = _NominalStart(scenario)
+        model_path = MakeDesiredPath(scenario)
+        scenario.initial_joints = _NominalStart(scenario, model_path)
         # The surface is further from the tool than modelled: the true path lies 5 mm
         # along −n (the direction the tool presses in) from the model's.
-        normal = MakeDesiredPath(scenario).normal(0.0)
+        normal = model_path.normal(0.0)
         shift = -WORKPIECE_SHIFT * normal / np.linalg.norm(normal)
         scenario.X_WP.translation = [float(x) for x in
                                      np.asarray(scenario.X_WP.translation) + shift]
     elif case.disturbance == "stall":
         path = MakeDesiredPath(scenario)
-        ramp = 1.5 * scenario.path.speed / scenario.controller.max_acceleration
+        control = scenario.controller
+        ramp = SpeedProfile(scenario.path.speed, control.max_acceleration,
+                            control.max_jerk).ramp_time
         scenario.disturbances.stall_at = ramp + 0.5 * path.duration
         scenario.disturbances.stall_duration = STALL_DURATION
     elif case.disturbance == "noise":
