@@ -15,7 +15,7 @@ import numpy as np
 from pydrake.math import RotationMatrix
 
 from drake_pathfollow.control.tool_roll import DesiredApproachAxis, RollError
-from drake_pathfollow.control.unit_vector import UnitVector
+from drake_pathfollow.control.unit_vector import ToolAxes
 
 # Stretch of s̄ over which the rate of R_WE_d along the path is taken, s.
 _RATE_STEP = 0.01
@@ -58,11 +58,7 @@ class OrientationTracker:
                 f"OrientationTracker: max_angular_speed must be > 0, got {max_angular_speed}")
         self._gain = gain
         self._max_angular_speed = max_angular_speed
-        self._a_E = UnitVector(travel_axis_E, "travel_axis_E", "OrientationTracker")
-        self._b_E = UnitVector(approach_axis_E, "approach_axis_E", "OrientationTracker")
-        if abs(self._a_E @ self._b_E) > 1e-6:
-            raise ValueError("OrientationTracker: travel_axis_E and approach_axis_E must be "
-                             "orthogonal")
+        self._a_E, self._b_E = ToolAxes(travel_axis_E, approach_axis_E, "OrientationTracker")
 
     def __call__(self, path, R_WE, sbar: float, sbar_dot: float) -> OrientationCommand:
         R_WE = np.asarray(R_WE, dtype=float)

@@ -7,7 +7,7 @@ import numpy as np
 from drake_pathfollow.control.converging_path import CalcConvergingTangent, LimitTilt
 from drake_pathfollow.control.direction_laws import MakeDirectionLaw
 from drake_pathfollow.control.tool_roll import DesiredApproachAxis, RollError
-from drake_pathfollow.control.unit_vector import UnitVector
+from drake_pathfollow.control.unit_vector import ToolAxes
 from drake_pathfollow.systems.path_controller import (  # noqa: F401 (re-exported)
     ERROR_NAMES, ControllerCommand, PathController)
 
@@ -75,11 +75,8 @@ class ConvergingPathController(PathController):
         if not (np.isfinite(latency) and latency >= 0):
             raise ValueError(f"ConvergingPathController: latency must be >= 0, got {latency}")
         self._latency = latency
-        self._a_E = UnitVector(travel_axis_E, "travel_axis_E", "ConvergingPathController")
-        self._b_E = UnitVector(approach_axis_E, "approach_axis_E", "ConvergingPathController")
-        if abs(self._a_E @ self._b_E) > 1e-6:
-            raise ValueError("ConvergingPathController: travel_axis_E and approach_axis_E "
-                             "must be orthogonal")
+        self._a_E, self._b_E = ToolAxes(travel_axis_E, approach_axis_E,
+                                        "ConvergingPathController")
         if not 0 < max_tilt <= math.pi / 2:
             raise ValueError(
                 f"ConvergingPathController: max_tilt must be in (0, π/2], got {max_tilt}")
