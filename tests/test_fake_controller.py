@@ -358,6 +358,26 @@ def test_silence_leaves_a_gap_in_receive_times(pc):
     assert 45 <= summary.silenced <= 55  # N / T = 50 cycles
 
 
+def test_silence_can_count_from_the_first_correction(pc):
+    # The PC first answers before cycle 5 (t = 20 ms): the 12 ms silence from 8 ms after
+    # that loses cycles 7, 8 and 9 (t = 28, 32, 36 ms); counted from the start it would
+    # have lost cycles 2, 3 and 4 instead.
+    controller = _Controller(pc, silence_at=0.008, silence_duration=0.012,
+                             silence_from="first_correction")
+    received = []
+    for k in range(12):
+        if k == 5:
+            pc.sendto(MakeEgmSensor(seqno=0, tm_ms=0, position=Q0,
+                                    velocity=np.zeros(6)).SerializeToString(),
+                      controller.address)
+            _WaitReadable(controller)
+        controller.step(k * PERIOD)
+        received += [_Parse(data).header.seqno for data, _ in _Drain(pc, timeout=1.0)]
+    controller.close()
+    assert received == [0, 1, 2, 3, 4, 5, 6, 10, 11]
+    assert controller.summary.silenced == 3
+
+
 def test_utilization_is_the_asked_speed_over_the_limit(pc):
     plant = MakeRobotPlant("irb120")
     limits = GetRobotLimits(plant, plant.GetJointByName("joint_1").model_instance())
@@ -514,6 +534,7 @@ def test_log_csv_has_time_q_and_q_ref(pc, tmp_path):
     ("robot", "irb9999", "robot 'irb9999'"),
     ("initial_positions", [0.0] * 5, "initial_positions must have 6"),
     ("jitter", -1.0, "jitter must be >= 0"),
+    ("silence_from", "boot", "silence_from must be one of"),
 ])
 def test_bad_configuration_names_the_field(field, value, message):
     with pytest.raises(ValueError, match=re.escape(message)):
@@ -540,7 +561,7 @@ def test_options_are_converted_to_si_units():
         "--initial-joints", "0", "90", "-45", "0", "30", "180", "--period-ms", "8",
         "--delay-ms", "16", "--time-constant-ms", "5", "--comm-timeout-ms", "250",
         "--network-delay-ms", "3", "--jitter-ms", "2", "--silence-ms", "100",
-        "--silence-at", "1.5"]))
+        "--silence-at", "1.5", "--silence-from", "first-correction"]))
     assert (config.target_host, config.target_port) == ("10.0.0.2", 6511)
     assert (config.bind_host, config.bind_port) == ("0.0.0.0", 6600)
     assert config.robot == "irb1200"
@@ -552,6 +573,7 @@ def test_options_are_converted_to_si_units():
     assert (config.network_delay, config.jitter, config.silence_duration) == (
         pytest.approx(0.003), pytest.approx(0.002), pytest.approx(0.1))
     assert config.silence_at == 1.5
+    assert config.silence_from == "first_correction"
     with pytest.raises(SystemExit):
         parser.parse_args(["--target", "6510"])
 

@@ -57,6 +57,8 @@ NUM_JOINTS = 6
 REJECT_REASONS = ("oversized", "undecodable", "wrong_type", "invalid", "out_of_order")
 # A flood must not keep one cycle draining for ever; the rest waits for the next cycle.
 MAX_DATAGRAMS_PER_CYCLE = 1000
+# What FakeControllerConfig.silence_at can count from.
+SILENCE_ORIGINS = ("start", "first_correction")
 
 
 def _CheckFraction(name: str, value: float) -> None:
@@ -100,10 +102,14 @@ class FakeControllerConfig:
     reorder: float = 0.0
     network_delay: float = 0.0
     jitter: float = 0.0
-    # Nothing is sent for silence_duration from silence_at on (s since the start); the
+    # Nothing is sent for silence_duration from silence_at on (s since silence_from); the
     # controller keeps cycling and receiving. None: no silence.
     silence_at: float | None = None
     silence_duration: float = 0.0
+    # What silence_at counts from: "start" (the session's first cycle) or
+    # "first_correction" (the first EgmSensor accepted: the PC's loop is running, so a
+    # test can place the silence in its run whatever the PC took to start).
+    silence_from: str = "start"
     # Seed of the network faults' random numbers.
     seed: int = 0
     # Report motorState MOTORS_OFF instead of MOTORS_ON.
@@ -130,6 +136,9 @@ class FakeControllerConfig:
             _CheckNonNegative(name, getattr(self, name))
         if self.silence_at is not None:
             _CheckNonNegative("silence_at", self.silence_at)
+        if self.silence_from not in SILENCE_ORIGINS:
+            raise ValueError(f"silence_from must be one of {SILENCE_ORIGINS}, "
+                             f"got '{self.silence_from}'")
         if self.duration is not None and not (math.isfinite(self.duration)
                                               and self.duration > 0):
             raise ValueError(f"duration must be > 0 s, got {self.duration}")
@@ -231,6 +240,7 @@ class FakeController:
         self.reference = None
         self._last_sensor_seqno = None
         self._last_correction_time = None
+        self._first_correction_time = None
         self._start_time = None
         self._next_seqno = 0
         self.active = True
@@ -303,7 +313,7 @@ class FakeController:
         self.position, self.velocity = self.lag.step(clamped.position, clamped.velocity)
         if self._csv is not None:
             self._csv.writerow([f"{elapsed:.6f}", *self.position, *q_ref])
-        self._Emit(self._BuildEgmRobot(elapsed, utilization), now, elapsed)
+        self._Emit(self._BuildEgmRobot(elapsed, utilization), now)
         self.Flush(now)
         return True
 
@@ -337,6 +347,8 @@ class FakeController:
         if newest is not None:
             self.reference = (newest.position, newest.velocity)
             self._last_correction_time = now
+            if self._first_correction_time is None:
+                self._first_correction_time = now
             self.summary.applied += 1
 
     def _Decode(self, data: bytes):
@@ -380,13 +392,17 @@ class FakeController:
 
     # --- the simulated network ----------------------------------------------------
 
-    def _InSilence(self, elapsed: float) -> bool:
+    def _InSilence(self, now: float) -> bool:
         start = self.config.silence_at
-        return start is not None and start <= elapsed < start + self.config.silence_duration
+        origin = (self._start_time if self.config.silence_from == "start"
+                  else self._first_correction_time)
+        if start is None or origin is None:
+            return False
+        return start <= now - origin < start + self.config.silence_duration
 
-    def _Emit(self, datagram: bytes, now: float, elapsed: float) -> None:
+    def _Emit(self, datagram: bytes, now: float) -> None:
         config, summary = self.config, self.summary
-        if self._InSilence(elapsed):
+        if self._InSilence(now):
             summary.silenced += 1
             return
         if self._random.random() < config.loss:
@@ -515,6 +531,10 @@ def AddFakeControllerArguments(parser: argparse.ArgumentParser) -> None:
                         help="stop sending S seconds in (still receiving)")
     parser.add_argument("--silence-ms", type=float, default=0.0,
                         help="length of that silence, ms")
+    parser.add_argument("--silence-from", choices=("start", "first-correction"),
+                        default="start",
+                        help="what --silence-at counts from: the session's start (default) "
+                             "or the first correction accepted from the PC")
     parser.add_argument("--seed", type=int, default=0, help="seed of the network faults")
     parser.add_argument("--motors-off", action="store_true",
                         help="report motorState MOTORS_OFF")
@@ -537,6 +557,7 @@ def ConfigFromArguments(args) -> FakeControllerConfig:
         duplicate=args.duplicate, reorder=args.reorder,
         network_delay=args.network_delay_ms / 1000.0, jitter=args.jitter_ms / 1000.0,
         silence_at=args.silence_at, silence_duration=args.silence_ms / 1000.0,
+        silence_from=args.silence_from.replace("-", "_"),
         seed=args.seed, motors_off=args.motors_off, duration=args.duration,
         log_csv=args.log_csv)
 
