@@ -190,11 +190,17 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
                         diff_ik.get_hold_input_port())
     move = selector = None
     if joint_move:
-        move = builder.AddNamedSystem("joint_move", JointMoveSource(len(q_start)))
+        # It looks at the hold with the chain, half a cycle after the watchdog's tick.
+        move = builder.AddNamedSystem("joint_move", JointMoveSource(
+            len(q_start), period=period, offset=0.5 * period,
+            velocity_limit=limits.velocity, acceleration_limit=limits.acceleration))
         selector = builder.AddNamedSystem("command_selector",
                                           CommandSelector(len(q_start), CommandSelector.MOVE))
         builder.Connect(station.GetOutputPort("position_measured"),
                         move.GetInputPort("position_measured"))
+        if station.HasOutputPort("watchdog_state"):
+            builder.Connect(station.GetOutputPort("watchdog_state"),
+                            move.get_hold_input_port())
         builder.Connect(move.GetOutputPort("position"), selector.GetInputPort("move_position"))
         builder.Connect(move.GetOutputPort("velocity"), selector.GetInputPort("move_velocity"))
         builder.Connect(diff_ik.get_position_command_output_port(),

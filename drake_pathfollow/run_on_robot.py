@@ -14,12 +14,18 @@ from drake_pathfollow.simulate import (
     CollectRun, DescribePath, FollowPath, SimulationResult, TimeLimit)
 from drake_pathfollow.station.sim_egm_robot import (
     SetInitialPositions as SetSimulatedStationPositions)
-from drake_pathfollow.systems.joint_move import CommandSelector, MoveDuration
+from drake_pathfollow.systems.joint_move import MOVE_FRACTION, CommandSelector, MoveDuration
 
-# Fraction of the joints' speed and acceleration limits the move to the start pose uses.
-MOVE_FRACTION = 0.25
 # Time after the move for the arm to settle before the path starts, s.
 SETTLE_TIME = 0.3
+# A move to the start that takes longer than this many times its planned duration plus
+# this margin (s) ends the run: the station keeps holding the arm.
+MOVE_TIME_FACTOR = 3.0
+MOVE_TIME_MARGIN = 5.0
+# How far (rad, any joint) the arm may be from the start pose when the path starts: a
+# settled EGM position loop is within a few encoder counts; this catches an arm that
+# stopped short (e.g. held), not the last micro-radians.
+START_TOLERANCE = 0.01
 # How long the arm is held at rest after the path end before the run ends, s.
 HOLD_TIME = 0.5
 
@@ -48,6 +54,57 @@ def WaitForRobot(built, simulator, *, timeout: float, say) -> None:
     raise RobotNotReady(
         f"the robot was not ready to move within {timeout:g} s{reason} (no EGM messages, "
         "motors off, or the RAPID program / EGM not running)")
+
+
+def MoveToStart(built, simulator, *, planned: float, say) -> None:
+    """Advances until the joint move has ended and the arm settled. A hold of the
+    station (the EGM watchdog) pauses the move, which then goes on from where the arm
+    stands: the end moves on, each hold is said, and a move that takes longer than
+    ``MOVE_TIME_FACTOR`` times its ``planned`` duration plus ``MOVE_TIME_MARGIN`` (a
+    loop that holds again and again) raises RuntimeError."""
+    context = simulator.get_mutable_context()
+    move = built.joint_move
+    move_context = move.GetMyContextFromRoot(context)
+    t_move = context.get_time()
+    deadline = t_move + MOVE_TIME_FACTOR * planned + MOVE_TIME_MARGIN
+    holds = 0
+    while True:
+        now = context.get_time()
+        end = move.EndTime(move_context) + SETTLE_TIME
+        if not move.IsHeld(move_context) and now >= end:
+            return
+        if now >= deadline:
+            raise RuntimeError(
+                f"the move to the start pose did not end within {deadline - t_move:.1f} s "
+                f"(planned {planned:.2f} s; the station held the arm {holds} times)")
+        # In short steps, so that a hold is seen (and said) when it comes.
+        simulator.AdvanceTo(min(deadline, now + 0.02, max(end, now + 1e-3)))
+        if move.HoldCount(move_context) > holds:
+            holds = move.HoldCount(move_context)
+            say(f"held during the move at t = {context.get_time():.3f} s "
+                f"({DescribeHold(built.station, context)}); the move goes on from where "
+                "the arm stands")
+
+
+def CheckAtStart(q_measured, q_start, tolerance: float = START_TOLERANCE) -> None:
+    """Raises RuntimeError naming the joint when the arm is not at the start pose after
+    the move: the path chain would start from wherever the arm is, and the tool's foot
+    point could be anywhere on the path (even at its end)."""
+    error = np.abs(np.asarray(q_measured, float) - np.asarray(q_start, float))
+    worst = int(np.argmax(error))
+    if error[worst] > tolerance:
+        raise RuntimeError(
+            f"the arm did not reach the start pose: joint {worst + 1} is "
+            f"{np.rad2deg(error[worst]):.2f} deg from it after the move (tolerance "
+            f"{np.rad2deg(tolerance):.2f} deg)")
+
+
+def DescribeHold(station, root_context) -> str:
+    """What the station's watchdog says, or "held" for a station without one."""
+    if not station.HasOutputPort("watchdog_state"):
+        return "held"
+    watchdog = station.GetSubsystemByName("egm_watchdog")
+    return watchdog.Describe(watchdog.GetMyContextFromRoot(root_context))
 
 
 def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
@@ -113,11 +170,12 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
                                CommandSelector.MOVE)
         say(f"moving to the start pose in {duration:.2f} s "
             f"(largest joint step {np.rad2deg(np.abs(built.q_start - q_now).max()):.1f} deg)")
-        simulator.AdvanceTo(t_move + duration + SETTLE_TIME)
+        MoveToStart(built, simulator, planned=duration, say=say)
 
         # 3. Hand over to the path chain, starting from where the arm now is.
         t_start = context.get_time()
         q_measured = built.station.GetOutputPort("position_measured").Eval(station_context)
+        CheckAtStart(q_measured, built.q_start)
         built.diff_ik.SetInitialPositions(built.diff_ik.GetMyContextFromRoot(context),
                                           q_measured)
         built.controller.SetStartTime(built.controller.GetMyContextFromRoot(context), t_start)

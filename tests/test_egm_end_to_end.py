@@ -104,12 +104,13 @@ def test_silence_holds_then_resumes(port, tmp_path):
     assert abs(result.log.v_command[held]).max() == 0.0
 
 
-# The silence is timed from the fake controller's start; the PC builds its diagram
-# (0.5-2 s), moves the arm to the start (about 2 s) and follows two passes (about 13 s):
-# at 8 s the silence falls on the path with 4 s or more to spare either way, also when
-# the fake controller or the diagram is slow to start on a loaded machine. (One pass at
-# 6.5 s left about 2 s each way; one run in about ten failed then, its output not kept.)
-SILENCE = ("--silence-at", "8.0", "--silence-ms", "200")
+# The silence is timed from the PC's first correction (its loop is running): the arm
+# moves to the start (about 1.6 s with the settling) and follows two passes (about
+# 13 s), so at 6 s the silence falls on the path with 4 s or more to spare either way.
+# (Timed from the fake controller's start, it also depended on how long the PC took to
+# build its diagram: one pass at 6.5 s left about 2 s each way, and one run in about
+# ten failed.)
+SILENCE = ("--silence-at", "6.0", "--silence-ms", "200", "--silence-from", "first-correction")
 
 
 def test_silence_ends_the_run_when_not_resuming(port, tmp_path):
@@ -124,6 +125,29 @@ def test_silence_ends_the_run_when_not_resuming(port, tmp_path):
     assert metrics is not None, "the silence came before the path started"
     assert not metrics["path_completed"]
     assert (tmp_path / "log.npz").is_file()
+
+
+def test_a_hold_during_the_move_to_the_start_resumes_from_where_the_arm_stands(
+        port, tmp_path):
+    # 40 ms of silence (longer than the 12 ms watchdog timeout, shorter than an outage)
+    # 0.8 s after the PC's first correction: the arm is in its move from home to the
+    # start (about 2 s). The watchdog holds it; the move must go on from where the arm
+    # stands, not from where its clock says the move would be (0.02 rad or more ahead,
+    # which the watchdog refuses to pass, so the run would abort after abort_timeout).
+    fake = FakeControllerProcess(port, "--silence-at", "0.8", "--silence-ms", "40",
+                                 "--silence-from", "first-correction")
+    said = []
+    try:
+        result = RunScenario(ShortBladeScenario(port, resume_after_silence=False),
+                             out_dir=tmp_path, realtime=True, save_figures=False,
+                             progress=said.append)
+    finally:
+        summary = fake.Stop()
+    assert "silenced=0 " not in summary
+    assert any("held" in line and "move" in line for line in said), said
+    m = result.metrics
+    assert m["path_completed"], m["reasons"]
+    assert m["cross_track_max_overall_m"] <= 0.5e-3
 
 
 def test_run_refuses_to_start_with_motors_off(port, tmp_path):

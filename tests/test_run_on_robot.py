@@ -48,3 +48,57 @@ def test_run_moves_from_home_to_the_start_then_follows_the_path(tmp_path):
     assert m["initial_offset_m"] == pytest.approx(0.010, abs=0.5e-3)
     assert m["tracking_cross_track_max_m"] <= 0.3e-3
     assert (tmp_path / "metrics.json").is_file() and (tmp_path / "log.npz").is_file()
+
+
+def test_a_run_refuses_to_start_the_path_away_from_the_start_pose():
+    from drake_pathfollow.run_on_robot import CheckAtStart
+
+    q_start = np.deg2rad([10.0, -20.0, 30.0, -40.0, 50.0, -60.0])
+    CheckAtStart(q_start + np.deg2rad(0.5), q_start)
+    q = q_start.copy()
+    q[3] += np.deg2rad(73.6)
+    with pytest.raises(RuntimeError, match=r"joint 4 is 73\.60 deg from it after the move"):
+        CheckAtStart(q, q_start)
+
+
+def test_joint_move_pauses_while_held_and_replans_from_where_the_arm_stands():
+    # A 1 rad move of joint 1, limits 2 rad/s and 10 rad/s² at fraction 0.5: planned in
+    # 1.875 s. The source looks at the hold every T = 4 ms at T/2 (as in the diagram).
+    # Held from 0.5 s to 0.7 s with the arm stopped at q_h: while held it echoes the arm
+    # at rest; the first look after the hold (0.702 s) re-plans from q_h to the goal,
+    # as MoveDuration times it.
+    period, velocity, acceleration = 0.004, np.full(6, 2.0), np.full(6, 10.0)
+    source = JointMoveSource(6, period=period, offset=period / 2, velocity_limit=velocity,
+                             acceleration_limit=acceleration, fraction=0.5)
+    simulator_context = source.CreateDefaultContext()
+    q0, q1 = np.zeros(6), np.array([1.0, 0, 0, 0, 0, 0])
+    T = MoveDuration(q0, q1, velocity, acceleration, fraction=0.5)
+    source.SetMove(simulator_context, q0, q1, t0=0.0, duration=T)
+    measured = source.GetInputPort("position_measured")
+    hold = source.get_hold_input_port()
+    measured.FixValue(simulator_context, q0)
+    hold.FixValue(simulator_context, [0.0])
+    from pydrake.systems.analysis import Simulator
+
+    simulator = Simulator(source, simulator_context)
+    simulator.AdvanceTo(0.5)
+    context = simulator.get_mutable_context()
+    q_h = source.GetOutputPort("position").Eval(context).copy()
+    assert 0.0 < q_h[0] < 1.0
+    measured.FixValue(context, q_h)
+    hold.FixValue(context, [1.0])
+    simulator.AdvanceTo(0.7)
+    assert source.IsHeld(context) and source.HoldCount(context) == 1
+    np.testing.assert_array_equal(source.GetOutputPort("position").Eval(context), q_h)
+    np.testing.assert_array_equal(source.GetOutputPort("velocity").Eval(context), np.zeros(6))
+    hold.FixValue(context, [0.0])
+    simulator.AdvanceTo(0.7 + period)
+    assert not source.IsHeld(context)
+    T_rest = MoveDuration(q_h, q1, velocity, acceleration, fraction=0.5)
+    assert source.EndTime(context) == pytest.approx(0.7 + period / 2 + T_rest, abs=1e-9)
+    # It goes on from q_h at rest, and ends at the goal.
+    np.testing.assert_allclose(source.GetOutputPort("position").Eval(context), q_h,
+                               atol=1e-6)
+    simulator.AdvanceTo(source.EndTime(context) + 0.1)
+    np.testing.assert_allclose(source.GetOutputPort("position").Eval(context), q1, atol=1e-12)
+    assert source.HoldCount(context) == 1

@@ -23,14 +23,20 @@ def MoveDuration(q_start, q_goal, velocity_limit, acceleration_limit, *,
     return float(max(minimum, by_speed.max(), by_acceleration.max()))
 
 
+# Fraction of the joints' speed and acceleration limits a move uses by default.
+MOVE_FRACTION = 0.25
+
+
 class JointMoveSource(LeafSystem):
-    """A synchronised quintic joint move from q_start to q_goal, starting at t0.
+    """A synchronised quintic joint move from q_start to q_goal, starting at t0, that
+    pauses while the station holds the arm and goes on from where the arm stands.
 
     .. pydrake_system::
 
         name: JointMoveSource
         input_ports:
         - position_measured
+        - hold (optional)
         output_ports:
         - position
         - velocity
@@ -38,37 +44,107 @@ class JointMoveSource(LeafSystem):
     Until a move is set it echoes ``position_measured`` at zero speed (the arm is held
     where it is, whatever it is, while the run waits for the robot). With a move set by
     :meth:`SetMove`: q_start at rest before t0, the quintic, q_goal at rest after t0 + T.
+
+    With ``period`` it has a ``hold`` input (> 0.5 while the station holds the arm: the
+    EGM watchdog's state) and looks at it every ``period`` (at ``offset``). While held
+    it echoes ``position_measured`` at zero speed, as before a move. The move's clock
+    does not stop for the hold, so picking the quintic up where it was would put the
+    reference ahead of the held arm (the watchdog refuses to pass that, and would end
+    the run); instead, the first look after the hold re-plans the rest of the move from
+    the measurement at rest to q_goal, as :func:`MoveDuration` times it with the given
+    limits and ``fraction``. :meth:`EndTime` then moves on, and :meth:`HoldCount`
+    counts the holds.
     """
 
-    def __init__(self, num_joints: int = 6):
+    def __init__(self, num_joints: int = 6, *, period: float | None = None,
+                 offset: float = 0.0, velocity_limit=None, acceleration_limit=None,
+                 fraction: float = MOVE_FRACTION):
         super().__init__()
         self._n = num_joints
         self._measured = self.DeclareVectorInputPort("position_measured", num_joints)
-        # [q_start (n), q_goal (n), t0, T, 1 once a move is set].
+        # [q_start (n), q_goal (n), t0, T, 1 once a move is set, 1 while held, holds].
         self._move = self.DeclareDiscreteState(np.concatenate(
-            [np.zeros(2 * num_joints), [0.0, 1.0, 0.0]]))
+            [np.zeros(2 * num_joints), [0.0, 1.0, 0.0, 0.0, 0.0]]))
+        self._hold = None
+        if period is not None:
+            if not period > 0:
+                raise ValueError(f"JointMoveSource: period must be > 0 s, got {period}")
+            limits = [np.asarray(limit, float).reshape(-1)
+                      for limit in (velocity_limit, acceleration_limit)
+                      if limit is not None]
+            if len(limits) != 2 or any(limit.shape != (num_joints,) or
+                                       not np.all(limit > 0) for limit in limits):
+                raise ValueError(
+                    "JointMoveSource: with a period (to re-plan after a hold) it needs "
+                    f"velocity_limit and acceleration_limit, {num_joints} values > 0 each")
+            if not 0 < fraction <= 1:
+                raise ValueError(f"JointMoveSource: fraction must be in (0, 1], got "
+                                 f"{fraction}")
+            self._velocity_limit, self._acceleration_limit = limits
+            self._fraction = float(fraction)
+            self._hold = self.DeclareVectorInputPort("hold", 1)
+            self.DeclarePeriodicDiscreteUpdateEvent(period_sec=period, offset_sec=offset,
+                                                    update=self._LookAtHold)
         self._position = self.DeclareVectorOutputPort("position", num_joints,
                                                       self._CalcPosition)
         self._velocity = self.DeclareVectorOutputPort("velocity", num_joints,
                                                       self._CalcVelocity)
 
+    def get_hold_input_port(self):
+        if self._hold is None:
+            raise RuntimeError("JointMoveSource: built without a period, it has no hold "
+                               "input")
+        return self._hold
+
     def SetMove(self, context, q_start, q_goal, t0: float, duration: float) -> None:
         if not duration > 0:
             raise ValueError(f"JointMoveSource: duration must be > 0, got {duration}")
         context.SetDiscreteState(self._move, np.concatenate(
-            [np.asarray(q_start, float), np.asarray(q_goal, float), [t0, duration, 1.0]]))
+            [np.asarray(q_start, float), np.asarray(q_goal, float),
+             [t0, duration, 1.0, 0.0, 0.0]]))
 
     def EndTime(self, context) -> float:
-        move = context.get_discrete_state(self._move).value()
-        return float(move[-3] + move[-2])
+        """When the move (as now planned) ends, s; it moves on after a hold."""
+        move = self._State(context)
+        return float(move[-5] + move[-4])
+
+    def IsHeld(self, context) -> bool:
+        return bool(self._State(context)[-2] > 0.5)
+
+    def HoldCount(self, context) -> int:
+        """How many holds the move has been through."""
+        return int(self._State(context)[-1])
+
+    def _State(self, context) -> np.ndarray:
+        return context.get_discrete_state(self._move).value()
+
+    def _LookAtHold(self, context, discrete_state):
+        move = self._State(context).copy()
+        if move[-3] < 0.5:
+            return
+        held = self._hold.HasValue(context) and self._hold.Eval(context)[0] > 0.5
+        if held and move[-2] < 0.5:
+            move[-2] = 1.0
+            move[-1] += 1.0
+        elif not held and move[-2] > 0.5:
+            q_now = self._measured.Eval(context)
+            q_goal = move[self._n:2 * self._n]
+            move[:self._n] = q_now
+            move[-5] = context.get_time()
+            move[-4] = MoveDuration(q_now, q_goal, self._velocity_limit,
+                                    self._acceleration_limit, fraction=self._fraction)
+            move[-2] = 0.0
+        else:
+            return
+        discrete_state.get_mutable_vector(self._move).SetFromVector(move)
 
     def _Scaling(self, context):
-        move = context.get_discrete_state(self._move).value()
-        if move[-1] < 0.5:
+        move = self._State(context)
+        if move[-3] < 0.5 or move[-2] > 0.5:
             q = self._measured.Eval(context)
             return q, q, 0.0, 0.0
         q0, q1 = move[:self._n], move[self._n:2 * self._n]
-        t0, T = move[-3], move[-2]
+        t0, T = move[-5], move[-4]
         x = min(max((context.get_time() - t0) / T, 0.0), 1.0)
         s = x ** 3 * (10 - 15 * x + 6 * x * x)
         ds = 30 * x * x * (1 - x) ** 2 / T
