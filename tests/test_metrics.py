@@ -214,6 +214,22 @@ def test_completed_run_and_run_that_stops_short(line):
     assert "still moved at 0.05 m/s" in moving["reasons"]["path_completed"]
 
 
+def test_a_foot_point_at_the_end_is_not_enough_when_the_tool_is_beside_it(line):
+    # The foot point at the end, stopped, flag raised: completed only if the tool is
+    # within end_position_tolerance of the end point. 1.5 mm above it passes, 2.5 mm
+    # (and 0.12 m: an arm held short of its start pose) does not.
+    t = np.arange(0, 101) * TICK
+    sbar = np.full(len(t), LENGTH / SPEED)
+    for offset, completed in ((1.5e-3, True), (2.5e-3, False), (0.12, False)):
+        metrics = ComputeMetrics(MakeLog(t, sbar, offset, finished=np.ones(len(t))), line,
+                                 stopping_distance=0.02)
+        assert metrics["final_remaining_m"] == pytest.approx(0.0, abs=1e-9)
+        assert metrics["path_completed"] is completed, offset
+        if not completed:
+            assert (f"the tool stopped {offset:.6g} m from the path's end point "
+                    "(tolerance 0.002 m)") in metrics["reasons"]["path_completed"]
+
+
 def test_never_converges(line):
     t = np.arange(0, 1001) * TICK
     metrics = ComputeMetrics(MakeLog(t, t, 1e-3), line, stopping_distance=0.0)
@@ -317,6 +333,8 @@ def test_bad_parameters_are_refused(line):
     log = MakeLog(np.arange(4) * TICK, np.arange(4) * TICK, 0.0)
     with pytest.raises(ValueError, match="stopping_distance must be"):
         ComputeMetrics(log, line, stopping_distance=-1.0)
+    with pytest.raises(ValueError, match="end_position_tolerance must be a finite number > 0"):
+        ComputeMetrics(log, line, stopping_distance=0.0, end_position_tolerance=0.0)
     with pytest.raises(ValueError, match="converge_threshold must be a finite number > 0"):
         ComputeMetrics(log, line, stopping_distance=0.0, converge_threshold=0.0)
     with pytest.raises(ValueError, match="need at least 3 samples"):

@@ -43,6 +43,13 @@ DEFAULT_CONVERGE_THRESHOLD = 0.5e-3  # m, DESIGN.md §6.
 # the end: the same half millimetre the tool must track the path within.
 DEFAULT_END_TOLERANCE = 0.5e-3
 
+# ... and when the tool itself ended this close to the path's end point, m. The foot
+# point alone can reach the end with the tool anywhere: a tool that never came to the
+# path (an arm held short of its start pose, 0.12 m away) projects onto the nearest end.
+# Four times the convergence threshold: a fast run may end a millimetre off the end
+# point (it cut the last bend), not beside the path.
+DEFAULT_END_POSITION_TOLERANCE = 2e-3
+
 # The robot counts as stopped when its measured TCP speed at the last sample is below
 # this, m/s: 2 % of a slow 50 mm/s process speed, yet far above the quantisation noise of
 # joint encoders through the forward kinematics (µm per tick).
@@ -159,6 +166,7 @@ def FindWindows(signals: TrackingSignals, t, *, stopping_distance: float,
 def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
                    converge_threshold: float = DEFAULT_CONVERGE_THRESHOLD,
                    end_tolerance: float = DEFAULT_END_TOLERANCE,
+                   end_position_tolerance: float = DEFAULT_END_POSITION_TOLERANCE,
                    stopped_speed: float = DEFAULT_STOPPED_SPEED,
                    settle_time: float = 0.0) -> dict:
     """The metrics of one run (DESIGN.md §6 and the extras listed below), SI units.
@@ -170,6 +178,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
             (SpeedProfile.stopping_distance); 0 when the run had none.
         converge_threshold: cross-track error that counts as on the path, m.
         end_tolerance: arc length from the end within which the path counts as reached, m.
+        end_position_tolerance: distance from the path's end point within which the
+            tool must have stopped for the path to count as completed, m.
         stopped_speed: measured TCP speed below which the robot counts as stopped, m/s.
         settle_time: how long after converged_at_s the approach counts as over, s; the
             ``tracking_*`` metrics cover the steady window minus that (e.g. three time
@@ -205,6 +215,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
     """
     for name, value, smallest in (("stopping_distance", stopping_distance, ">= 0"),
                                   ("end_tolerance", end_tolerance, ">= 0"),
+                                  ("end_position_tolerance", end_position_tolerance,
+                                   "> 0"),
                                   ("converge_threshold", converge_threshold, "> 0"),
                                   ("stopped_speed", stopped_speed, "> 0")):
         if not (np.isfinite(value) and (value > 0 or (value == 0 and smallest == ">= 0"))):
@@ -331,6 +343,9 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
     if final_remaining > end_tolerance:
         missing.append(f"the foot point stopped {final_remaining:.6g} m before the path "
                        f"end (tolerance {end_tolerance:g} m)")
+    if metrics["final_position_error_m"] > end_position_tolerance:
+        missing.append(f"the tool stopped {metrics['final_position_error_m']:.6g} m from "
+                       f"the path's end point (tolerance {end_position_tolerance:g} m)")
     if final_speed >= stopped_speed:
         missing.append(f"the TCP still moved at {final_speed:.6g} m/s at the last sample "
                        f"(stopped below {stopped_speed:g} m/s)")
