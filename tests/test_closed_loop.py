@@ -52,6 +52,21 @@ def test_contract_metrics(contract_run):
     assert m["limit_events"] == 0, name
 
 
+def test_gear_tooth_at_5_mm_s_stops_at_its_end_without_a_surge():
+    # 2.5 times the paper's speed. The tool still turns in the last fillet as it arrives;
+    # zeroing ω there at once asked the joints to stop within one tick, and the diff IK's
+    # fallback swept the tool 1.2 mm back along the path at 37 mm/s (7.4 v). The finish
+    # now brings ω to rest at the angular acceleration cap. The measured TCP speed never
+    # exceeds the commanded v by more than the lag's overshoot of a speed step (< 5 %).
+    scenario = LoadScenario(filename=SCENARIOS / "gear_chamfer.yaml")
+    scenario.path.speed = 0.005
+    m = SimulateScenario(scenario).metrics
+    assert m["path_completed"], m["reasons"]
+    assert m["speed_max_overall_mps"] <= 1.05 * 0.005
+    assert m["ik_failed_ticks"] == 0
+    assert m["final_position_error_m"] <= 0.5e-3
+
+
 def test_vertical_stretch_with_the_sphere_law():
     result = Run("vertical_stretch")
     m = result.metrics

@@ -169,6 +169,24 @@ def test_controller_ramps_in_and_stops_at_the_end(line_path):
     assert state.get_vector(0).value()[1] == 1.0
 
 
+def test_controller_brings_its_turn_rate_to_rest_at_the_cap_when_it_finishes(line_path):
+    # Finishing while the tool still turns at ω = (0, 0.2, 0) rad/s: no translation from
+    # the first finished tick on, and ω back to rest at 10 rad/s², 0.04 rad/s per 4 ms
+    # tick along the same axis (0.16, 0.12, 0.08, 0.04, 0), latched or not. A jump to
+    # zero asked the joints to stop within one tick.
+    controller = _controller(max_angular_acceleration=10.0, period=0.004)
+    context = controller.CreateDefaultContext()
+    _fix_controller_inputs(controller, context, line_path, [0.1, 0.0, 0.0])
+    state = context.get_discrete_state(0).get_mutable_value()
+    state[3:6] = [0.0, 0.2, 0.0]
+    for expected in (0.16, 0.12, 0.08, 0.04, 0.0, 0.0):
+        assert controller.get_finished_output_port().Eval(context)[0] == 1.0
+        V = controller.get_V_WE_desired_output_port().Eval(context)
+        np.testing.assert_allclose(V, [0.0, expected, 0.0, 0.0, 0.0, 0.0], atol=1e-12)
+        context.SetDiscreteState(controller.EvalUniquePeriodicDiscreteUpdate(context))
+        assert context.get_discrete_state(0).value()[1] == 1.0  # latched
+
+
 def test_controller_rejects_bad_parameters():
     with pytest.raises(ValueError, match="beta_s must be < 0"):
         _controller(beta_s=0.5)

@@ -177,14 +177,14 @@ class PathController(LeafSystem):
         if finished > 0.5:
             p_DC = self._p_DC_port.Eval(context)
             abstract_value.set_value(ControllerCommand(
-                V_WE=np.zeros(6),
+                V_WE=self._StoppingTwist(state[3:6]),
                 errors=np.array([0.0, 0.0, float(np.linalg.norm(p_DC)), 0.0, 0.0]),
                 speed=0.0, finished=True))
             return
         command = self.CalcCommand(context, float(elapsed), float(reference))
         if command.finished:
-            command = ControllerCommand(V_WE=np.zeros(6), errors=command.errors, speed=0.0,
-                                        finished=True)
+            command = ControllerCommand(V_WE=self._StoppingTwist(state[3:6]),
+                                        errors=command.errors, speed=0.0, finished=True)
         elif math.isfinite(self._max_angular_step):
             w_previous = state[3:6]
             step = command.V_WE[:3] - w_previous
@@ -194,6 +194,20 @@ class PathController(LeafSystem):
                 V_WE[:3] = w_previous + step * (self._max_angular_step / norm)
                 command = dataclasses.replace(command, V_WE=V_WE)
         abstract_value.set_value(command)
+
+    def _StoppingTwist(self, w_previous) -> np.ndarray:
+        """The twist once finished: no translation, and the last ω brought to rest at
+        the angular acceleration cap. Zeroing ω at once (the tool still turning as it
+        arrives in a bend) asked the joints to stop within one tick; the diff IK then
+        had no solution within the acceleration limits, and the twist closest to zero
+        that it fell back to swept the tool back along the path at 30 mm/s (the gear
+        tooth at 5 mm/s)."""
+        V_WE = np.zeros(6)
+        w_previous = np.asarray(w_previous, dtype=float)
+        norm = float(np.linalg.norm(w_previous))
+        if math.isfinite(self._max_angular_step) and norm > self._max_angular_step:
+            V_WE[:3] = w_previous * (1.0 - self._max_angular_step / norm)
+        return V_WE
 
     def _Update(self, context, discrete_state):
         command = self._Command(context)
