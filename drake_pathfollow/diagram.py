@@ -184,10 +184,15 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
                     diff_ik.get_V_WE_desired_input_port())
     builder.Connect(station.GetOutputPort("position_measured"),
                     diff_ik.get_position_measured_input_port())
+    # Who learns that the station holds the arm: the diff IK (its commands follow the
+    # arm) and a controller that ramps its speed in again afterwards.
+    held_by = [diff_ik.get_hold_input_port()]
+    if controller.has_hold_input_port():
+        held_by.append(controller.get_hold_input_port())
     if station.HasOutputPort("watchdog_state"):
         # 1 holding, 2 aborted: either way the commands follow the arm.
-        builder.Connect(station.GetOutputPort("watchdog_state"),
-                        diff_ik.get_hold_input_port())
+        for port in held_by:
+            builder.Connect(station.GetOutputPort("watchdog_state"), port)
     move = selector = None
     if joint_move:
         # It looks at the hold with the chain, half a cycle after the watchdog's tick.
@@ -219,7 +224,8 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
             duration=disturbances.stall_duration, period=period, offset=0.75 * period))
         builder.Connect(position_reference, arm_stall.GetInputPort("position_command"))
         builder.Connect(velocity_reference, arm_stall.GetInputPort("velocity_command"))
-        builder.Connect(arm_stall.GetOutputPort("hold"), diff_ik.get_hold_input_port())
+        for port in held_by:
+            builder.Connect(arm_stall.GetOutputPort("hold"), port)
         position_reference = arm_stall.GetOutputPort("position_reference")
         velocity_reference = arm_stall.GetOutputPort("velocity_reference")
     builder.Connect(velocity_reference, station.GetInputPort("velocity_reference"))

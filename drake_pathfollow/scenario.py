@@ -129,6 +129,10 @@ class ControllerConfig:
     # EgmStation: only egm_period, as the real controller's lag is not known here: set
     # the value measured on the cell, see docs/real_cell.md). 0: off (the paper's model).
     latency_compensation: float = -1.0
+    # After the station held the arm (an EGM watchdog hold, a stall), bring the speed
+    # back along the ramp from rest instead of commanding v at once (converging_path
+    # only: the baselines are compared as published). False: the paper's step back to v.
+    ramp_after_hold: bool = True
     # Speed profile: limits of the ramp from rest to v and of the stop at the path end.
     max_acceleration: float = 0.05
     max_jerk: float = 1.0

@@ -3,6 +3,8 @@
 
 import json
 
+import numpy as np
+
 import pytest
 
 from benchmarks.compare import WriteMarkdown
@@ -14,10 +16,15 @@ GAIN = 6.0  # |β_s| of gear_flank.yaml: the baselines' convergence rate, 1/s
 
 
 @pytest.fixture(scope="module")
-def stall_runs():
+def stall_results():
     return {controller: SimulateScenario(MakeCaseScenario(
-        Case("gear_flank", "stall", controller)), save_figures=False).metrics
+        Case("gear_flank", "stall", controller)), save_figures=False)
         for controller in ("converging_path", "time_tracking")}
+
+
+@pytest.fixture(scope="module")
+def stall_runs(stall_results):
+    return {controller: result.metrics for controller, result in stall_results.items()}
 
 
 def test_after_a_stall_time_tracking_surges_and_the_converging_path_does_not(stall_runs):
@@ -30,6 +37,26 @@ def test_after_a_stall_time_tracking_surges_and_the_converging_path_does_not(sta
     # v + K·1 mm = 8 mm/s as it is released. The lag and the joints' acceleration limits
     # take the edge off; half the feedback term is the bound.
     assert tracking["speed_max_mps"] >= SPEED + 0.5 * GAIN * SPEED * 0.5
+
+
+def test_after_a_stall_the_converging_path_ramps_its_speed_in_again(stall_results):
+    # The stall holds the arm at rest; once released the commanded speed comes back along
+    # the speed profile's ramp from rest (ramp_after_hold), never above it, rising to v
+    # within the ramp time, instead of a step to v. The recorder logs the command a
+    # quarter period before the controller's tick, hence one tick of slack.
+    result = stall_results["converging_path"]
+    log = result.log
+    T = result.built.controller.period
+    profile = result.built.controller.speed_profile
+    held = np.flatnonzero(np.asarray(log.ik_status).ravel() == 5)
+    assert len(held) >= 0.5 / T - 2  # the 0.5 s stall
+    after = held[-1] + 1
+    ticks = int(np.ceil(profile.ramp_time / T)) + 2
+    command = np.asarray(log.speed_command).ravel()[after:after + ticks]
+    bound = np.array([profile.ramp_in((k + 1) * T) for k in range(ticks)])
+    assert np.all(command <= bound + 1e-12)
+    assert np.all(np.diff(command) >= -1e-12)
+    assert command[0] < 0.1 * SPEED and command[-1] == pytest.approx(SPEED)
 
 
 def test_closest_point_arrives_along_the_normal_faster():

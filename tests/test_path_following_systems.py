@@ -187,6 +187,39 @@ def test_controller_brings_its_turn_rate_to_rest_at_the_cap_when_it_finishes(lin
         assert context.get_discrete_state(0).value()[1] == 1.0  # latched
 
 
+def test_controller_ramps_its_speed_in_again_after_a_hold(line_path):
+    # Mid-path at full speed; the station holds the arm for three ticks. Every held tick
+    # puts the ramp back at its start, so the first command after the hold is at rest and
+    # the k-th one after it is the ramp-in's value k ticks in, not
+    # a step back to v. Without ramp_after_hold the hold changes nothing.
+    T = 0.004
+    for ramp_after_hold in (True, False):
+        controller = _controller(period=T, ramp_after_hold=ramp_after_hold)
+        context = controller.CreateDefaultContext()
+        _fix_controller_inputs(controller, context, line_path, [0.05, 0.0, 0.0])
+        controller.SetStartTime(context, -100.0)
+        speed = controller.get_speed_command_output_port()
+        assert speed.Eval(context)[0] == pytest.approx(SPEED)
+        if not ramp_after_hold:
+            assert not controller.has_hold_input_port()
+            continue
+        hold = controller.get_hold_input_port()
+        hold.FixValue(context, [1.0])
+        for _ in range(3):
+            context.SetDiscreteState(controller.EvalUniquePeriodicDiscreteUpdate(context))
+            assert speed.Eval(context)[0] == 0.0
+        hold.FixValue(context, [0.0])
+        profile = controller.speed_profile
+        remaining = 0.05
+        for k in range(1, 40):
+            context.SetDiscreteState(controller.EvalUniquePeriodicDiscreteUpdate(context))
+            assert speed.Eval(context)[0] == pytest.approx(profile(k * T, remaining),
+                                                           abs=1e-15)
+        assert 0.0 < speed.Eval(context)[0] < SPEED
+    with pytest.raises(RuntimeError, match="no hold input"):
+        _controller().get_hold_input_port()
+
+
 def test_controller_rejects_bad_parameters():
     with pytest.raises(ValueError, match="beta_s must be < 0"):
         _controller(beta_s=0.5)

@@ -23,6 +23,7 @@ class ConvergingPathController(PathController):
         - X_WE_measured
         - sbar_c
         - p_DC_W
+        - hold (optional)
         output_ports:
         - V_WE_desired
         - errors
@@ -47,7 +48,9 @@ class ConvergingPathController(PathController):
     whose kinematic model has no lag).
 
     Once the foot point reaches the path end and the speed profile has come to rest, the
-    controller latches ``finished`` and commands zero from then on.
+    controller latches ``finished`` and commands zero from then on (its ω brought to rest
+    at ``max_angular_acceleration``). With ``ramp_after_hold`` (see PathController) a
+    hold of the arm puts the speed ramp back at its start (beyond the paper).
     """
 
     def __init__(self, *, beta_s: float, k1: float, k2: float, k_roll: float,
@@ -57,11 +60,12 @@ class ConvergingPathController(PathController):
                  speed_limit=None, latency: float = 0.0, period: float = 0.004,
                  offset: float = 0.0, start_time: float = 0.0,
                  max_angular_acceleration: float = math.inf,
-                 max_tilt: float = math.pi / 2):
+                 max_tilt: float = math.pi / 2, ramp_after_hold: bool = False):
         super().__init__(speed=speed, max_acceleration=max_acceleration,
                          max_jerk=max_jerk, period=period, offset=offset,
                          start_time=start_time,
-                         max_angular_acceleration=max_angular_acceleration)
+                         max_angular_acceleration=max_angular_acceleration,
+                         ramp_after_hold=ramp_after_hold)
         if not beta_s < 0:
             raise ValueError(f"ConvergingPathController: beta_s must be < 0, got {beta_s}")
         if not k_roll > 0:

@@ -32,7 +32,8 @@ def MakePathController(control: ControllerConfig, *, speed: float, speed_limit=N
         return ConvergingPathController(
             beta_s=control.beta_s, k1=control.k1, k2=control.k2, k_roll=control.k_roll,
             direction_law=control.direction_law,
-            max_tilt=min(control.max_tilt_angle, math.pi / 2), **common)
+            max_tilt=min(control.max_tilt_angle, math.pi / 2),
+            ramp_after_hold=control.ramp_after_hold, **common)
     if control.scheme in _BASELINES:
         return _BASELINES[control.scheme](gain=abs(control.beta_s),
                                           orientation_gain=control.k1, **common)

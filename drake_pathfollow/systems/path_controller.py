@@ -49,6 +49,7 @@ class PathController(LeafSystem):
         - X_WE_measured
         - sbar_c
         - p_DC_W
+        - hold (optional)
         output_ports:
         - V_WE_desired
         - errors
@@ -68,11 +69,19 @@ class PathController(LeafSystem):
     (the converging tangent turns by |β_s|·δp/v for a position error δp) would otherwise
     ask the wrist for accelerations no joint has, and the differential IK could then only
     approximate the whole twist, translation included.
+
+    With ``ramp_after_hold`` it has a ``hold`` input (> 0.5 while the station holds the
+    arm: the EGM watchdog, a stall), and every tick that finds it held puts the speed
+    ramp back at its start and the last ω at zero: the arm is at rest, and once the hold
+    ends the speed comes back along the same jerk-limited ramp as from the start, not
+    as a step to v. (Not for a controller whose speed is its clock, like time tracking:
+    its reference must run on through a stall, which is what it is compared for.)
     """
 
     def __init__(self, *, speed: float, max_acceleration: float, max_jerk: float,
                  period: float = 0.004, offset: float = 0.0, start_time: float = 0.0,
-                 initial_reference: float = 0.0, max_angular_acceleration: float = math.inf):
+                 initial_reference: float = 0.0, max_angular_acceleration: float = math.inf,
+                 ramp_after_hold: bool = False):
         super().__init__()
         if not period > 0:
             raise ValueError(f"{type(self).__name__}: period must be > 0, got {period}")
@@ -90,6 +99,8 @@ class PathController(LeafSystem):
             "X_WE_measured", AbstractValue.Make(RigidTransform()))
         self._sbar_port = self.DeclareVectorInputPort("sbar_c", 1)
         self._p_DC_port = self.DeclareVectorInputPort("p_DC_W", 3)
+        self._hold_port = (self.DeclareVectorInputPort("hold", 1) if ramp_after_hold
+                           else None)
         # [elapsed time, finished latch, reference parameter σ, last ω_WE (3)].
         self._state_index = self.DeclareDiscreteState(
             np.array([-start_time, 0.0, self._initial_reference, 0.0, 0.0, 0.0]))
@@ -128,6 +139,15 @@ class PathController(LeafSystem):
 
     def get_p_DC_W_input_port(self):
         return self._p_DC_port
+
+    def get_hold_input_port(self):
+        if self._hold_port is None:
+            raise RuntimeError(f"{type(self).__name__}: built without ramp_after_hold, it "
+                               "has no hold input")
+        return self._hold_port
+
+    def has_hold_input_port(self) -> bool:
+        return self._hold_port is not None
 
     def get_V_WE_desired_output_port(self):
         return self._V_WE_port
@@ -212,7 +232,13 @@ class PathController(LeafSystem):
     def _Update(self, context, discrete_state):
         command = self._Command(context)
         elapsed, latched, reference = context.get_discrete_state(self._state_index).value()[:3]
+        finished = 1.0 if (command.finished or latched > 0.5) else 0.0
+        if (self._hold_port is not None and self._hold_port.HasValue(context)
+                and self._hold_port.Eval(context)[0] > 0.5):
+            # Held at rest: the next motion starts from rest, at the ramp's start.
+            discrete_state.set_value(self._state_index, np.array(
+                [0.0, finished, reference, 0.0, 0.0, 0.0]))
+            return
         discrete_state.set_value(self._state_index, np.concatenate([[
-            elapsed + self._period,
-            1.0 if (command.finished or latched > 0.5) else 0.0,
+            elapsed + self._period, finished,
             reference + self._period * command.reference_rate], command.V_WE[:3]]))
