@@ -17,6 +17,7 @@ import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from drake_pathfollow.control.curvature_speed_limit import CurvatureSpeedLimit
+from drake_pathfollow.control.joint_speed_limit import JointPathDerivatives, JointSpeedBound
 from drake_pathfollow.models import GetRobotLimits, HomePositions, MakeRobotPlant, TcpFrame
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.scenario import Scenario, SimEgmStation
@@ -33,6 +34,10 @@ from drake_pathfollow.systems.path_controller import PathController
 from drake_pathfollow.systems.path_source import PathSource
 from drake_pathfollow.systems.projector import Projector
 from drake_pathfollow.systems.run_recorder import RunRecorder
+
+
+# Spacing of the joint angles solved along the path for the joints' speed limit, m.
+JOINT_LIMIT_SPACING = 1e-3
 
 
 @dataclass
@@ -120,15 +125,30 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
     else:
         q_start = SolveStartPositions(controller_plant, frame_E, path, scenario.start_offset,
                                       home, control.travel_axis_E, control.approach_axis_E)
+    joint_limited = control.curvature_speed_limit and control.joint_speed_limit
+    # The joints' speed limit needs q(s) densely (its second derivative); the reach check
+    # alone, 24 points.
+    samples = (max(24, int(np.ceil(path.length / JOINT_LIMIT_SPACING)) + 1)
+               if joint_limited else 24)
     q_along_path = (CheckPathReachable(controller_plant, frame_E, path, q_start,
-                                       control.travel_axis_E, control.approach_axis_E)
-                    if check_reachable else np.zeros((0, len(q_start))))
+                                       control.travel_axis_E, control.approach_axis_E,
+                                       num_samples=samples)
+                    if check_reachable or joint_limited else np.zeros((0, len(q_start))))
 
-    speed_limit = (CurvatureSpeedLimit(
-        path, max_angular_speed=control.max_angular_speed,
-        max_angular_acceleration=control.max_angular_acceleration,
-        max_acceleration=control.max_acceleration)
-        if control.curvature_speed_limit else None)
+    speed_limit = None
+    if control.curvature_speed_limit:
+        caps = []
+        if joint_limited:
+            sbar = np.linspace(0.0, path.duration, samples)
+            dq_ds, d2q_ds2 = JointPathDerivatives(
+                controller_plant, frame_E, path, sbar, q_along_path,
+                control.travel_axis_E, control.approach_axis_E)
+            caps.append((sbar, JointSpeedBound(dq_ds, d2q_ds2, limits.velocity,
+                                               limits.acceleration)))
+        speed_limit = CurvatureSpeedLimit(
+            path, max_angular_speed=control.max_angular_speed,
+            max_angular_acceleration=control.max_angular_acceleration,
+            max_acceleration=control.max_acceleration, caps=caps)
 
     latency = control.latency_compensation
     if latency < 0:

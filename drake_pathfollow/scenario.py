@@ -123,6 +123,11 @@ class ControllerConfig:
     # max_angular_acceleration at the path speed (tight turns at finishing speeds); at the
     # paper's 2-8 mm/s it does not bind on the shipped paths. False: constant v always.
     curvature_speed_limit: bool = True
+    # With it, also slow down where the joints would need more than 80 % of their speed
+    # or acceleration limits to keep the tool on the path at v (JointSpeedBound on the
+    # joint angles solved every millimetre along the path): in the blade's U-turns at
+    # 100 mm/s joint 6 needs 1.5 times its acceleration limit at the tool's own cap.
+    joint_speed_limit: bool = True
     # Time from a measurement to the execution of the command computed from it, s: the
     # translation then follows the travel axis as it will be, not as it was measured.
     # Negative: the station's own (SimEgmStation: delay + time_constant + egm_period;

@@ -26,11 +26,14 @@ class CurvatureSpeedLimit:
         max_acceleration: tangential acceleration to brake and speed up with, m/s².
         margin: fraction of the angular limits to plan for (the rest is for feedback).
         spacing: grid spacing along the path, m.
+        caps: further speed limits to respect, each (s̄ samples, v_max there) (e.g. the
+            joints' JointSpeedBound), interpolated onto the grid before the speed is
+            made reachable.
     """
 
     def __init__(self, path: DesiredPath, *, max_angular_speed: float,
                  max_angular_acceleration: float, max_acceleration: float,
-                 margin: float = 0.8, spacing: float = 0.5e-3):
+                 margin: float = 0.8, spacing: float = 0.5e-3, caps=()):
         for name, value in (("max_angular_speed", max_angular_speed),
                             ("max_angular_acceleration", max_angular_acceleration),
                             ("max_acceleration", max_acceleration), ("spacing", spacing)):
@@ -52,6 +55,8 @@ class CurvatureSpeedLimit:
         with np.errstate(divide="ignore"):
             v = np.minimum(v, margin * max_angular_speed / w)
             v = np.minimum(v, np.sqrt(margin * max_angular_acceleration / dw_ds))
+        for sbar_cap, v_cap in caps:
+            v = np.minimum(v, np.interp(self._sbar, sbar_cap, v_cap))
         # Reachable with the tangential acceleration: brake into, speed up out of turns.
         for i in range(count - 2, -1, -1):
             v[i] = min(v[i], np.sqrt(v[i + 1] ** 2 + 2.0 * max_acceleration * ds))
