@@ -102,7 +102,8 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
         csv_filename: where the recorder streams its rows as the run goes.
         base_dir: folder relative file names in the scenario are taken from.
         check_reachable: solve the tool pose along the path first and fail early (with
-            UnreachableError naming the point) if the arm cannot follow it.
+            UnreachableError naming the point) if the arm cannot follow it. The joints'
+            speed limit (controller.joint_speed_limit) solves it anyway, every 1 mm.
         joint_move: put a JointMoveSource and a CommandSelector in front of the station,
             to bring a real arm from wherever it is to the start pose first.
     """
