@@ -206,14 +206,11 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
     builder.Connect(station.GetOutputPort("position_measured"),
                     diff_ik.get_position_measured_input_port())
     # Who learns that the station holds the arm: the diff IK (its commands follow the
-    # arm) and a controller that ramps its speed in again afterwards.
+    # arm), a controller that ramps its speed in again afterwards, and the joint move
+    # (it re-plans from where the arm stands). Connected below to what holds it.
     held_by = [diff_ik.get_hold_input_port()]
     if controller.has_hold_input_port():
         held_by.append(controller.get_hold_input_port())
-    if station.HasOutputPort("watchdog_state"):
-        # 1 holding, 2 aborted: either way the commands follow the arm.
-        for port in held_by:
-            builder.Connect(station.GetOutputPort("watchdog_state"), port)
     move = selector = None
     if joint_move:
         # It looks at the hold with the chain, half a cycle after the watchdog's tick.
@@ -224,9 +221,7 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
                                           CommandSelector(len(q_start), CommandSelector.MOVE))
         builder.Connect(station.GetOutputPort("position_measured"),
                         move.GetInputPort("position_measured"))
-        if station.HasOutputPort("watchdog_state"):
-            builder.Connect(station.GetOutputPort("watchdog_state"),
-                            move.get_hold_input_port())
+        held_by.append(move.get_hold_input_port())
         builder.Connect(move.GetOutputPort("position"), selector.GetInputPort("move_position"))
         builder.Connect(move.GetOutputPort("velocity"), selector.GetInputPort("move_velocity"))
         builder.Connect(diff_ik.get_position_command_output_port(),
@@ -238,6 +233,9 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
     else:
         position_reference = diff_ik.get_position_command_output_port()
         velocity_reference = diff_ik.get_velocity_command_output_port()
+    # 1 holding, 2 aborted: either way the commands follow the arm.
+    hold = (station.GetOutputPort("watchdog_state")
+            if station.HasOutputPort("watchdog_state") else None)
     arm_stall = None
     if disturbances.stall_at >= 0:
         arm_stall = builder.AddNamedSystem("arm_stall", ArmStall(
@@ -245,10 +243,12 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
             duration=disturbances.stall_duration, period=period, offset=0.75 * period))
         builder.Connect(position_reference, arm_stall.GetInputPort("position_command"))
         builder.Connect(velocity_reference, arm_stall.GetInputPort("velocity_command"))
-        for port in held_by:
-            builder.Connect(arm_stall.GetOutputPort("hold"), port)
+        hold = arm_stall.GetOutputPort("hold")
         position_reference = arm_stall.GetOutputPort("position_reference")
         velocity_reference = arm_stall.GetOutputPort("velocity_reference")
+    if hold is not None:
+        for port in held_by:
+            builder.Connect(hold, port)
     builder.Connect(velocity_reference, station.GetInputPort("velocity_reference"))
     builder.Connect(position_reference, station.GetInputPort("position_reference"))
 

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from pydrake.systems.analysis import Simulator
 
 from drake_pathfollow.models import ModelsDirectory
 from drake_pathfollow.run_on_robot import RunScenario
@@ -78,8 +79,6 @@ def test_joint_move_pauses_while_held_and_replans_from_where_the_arm_stands():
     hold = source.get_hold_input_port()
     measured.FixValue(simulator_context, q0)
     hold.FixValue(simulator_context, [0.0])
-    from pydrake.systems.analysis import Simulator
-
     simulator = Simulator(source, simulator_context)
     simulator.AdvanceTo(0.5)
     context = simulator.get_mutable_context()

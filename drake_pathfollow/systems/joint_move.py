@@ -26,6 +26,9 @@ def MoveDuration(q_start, q_goal, velocity_limit, acceleration_limit, *,
 # Fraction of the joints' speed and acceleration limits a move uses by default.
 MOVE_FRACTION = 0.25
 
+# JointMoveSource's state after q_start and q_goal: where each field is.
+_T0, _DURATION, _SET, _HELD, _HOLDS = range(5)
+
 
 class JointMoveSource(LeafSystem):
     """A synchronised quintic joint move from q_start to q_goal, starting at t0, that
@@ -62,18 +65,18 @@ class JointMoveSource(LeafSystem):
         super().__init__()
         self._n = num_joints
         self._measured = self.DeclareVectorInputPort("position_measured", num_joints)
-        # [q_start (n), q_goal (n), t0, T, 1 once a move is set, 1 while held, holds].
+        # [q_start (n), q_goal (n), then at 2n + _T0 ... _HOLDS: t0, T, 1 once a move is
+        # set, 1 while held, holds so far].
         self._move = self.DeclareDiscreteState(np.concatenate(
             [np.zeros(2 * num_joints), [0.0, 1.0, 0.0, 0.0, 0.0]]))
         self._hold = None
         if period is not None:
             if not period > 0:
                 raise ValueError(f"JointMoveSource: period must be > 0 s, got {period}")
-            limits = [np.asarray(limit, float).reshape(-1)
-                      for limit in (velocity_limit, acceleration_limit)
-                      if limit is not None]
-            if len(limits) != 2 or any(limit.shape != (num_joints,) or
-                                       not np.all(limit > 0) for limit in limits):
+            limits = [None if limit is None else np.asarray(limit, float).reshape(-1)
+                      for limit in (velocity_limit, acceleration_limit)]
+            if any(limit is None or limit.shape != (num_joints,) or not np.all(limit > 0)
+                   for limit in limits):
                 raise ValueError(
                     "JointMoveSource: with a period (to re-plan after a hold) it needs "
                     f"velocity_limit and acceleration_limit, {num_joints} values > 0 each")
@@ -105,46 +108,52 @@ class JointMoveSource(LeafSystem):
 
     def EndTime(self, context) -> float:
         """When the move (as now planned) ends, s; it moves on after a hold."""
-        move = self._State(context)
-        return float(move[-5] + move[-4])
+        t0, T = self._Field(context, _T0), self._Field(context, _DURATION)
+        return float(t0 + T)
 
     def IsHeld(self, context) -> bool:
-        return bool(self._State(context)[-2] > 0.5)
+        return bool(self._Field(context, _HELD) > 0.5)
 
     def HoldCount(self, context) -> int:
         """How many holds the move has been through."""
-        return int(self._State(context)[-1])
+        return int(self._Field(context, _HOLDS))
 
     def _State(self, context) -> np.ndarray:
         return context.get_discrete_state(self._move).value()
 
+    def _Field(self, context, field: int) -> float:
+        return self._State(context)[2 * self._n + field]
+
     def _LookAtHold(self, context, discrete_state):
-        move = self._State(context).copy()
-        if move[-3] < 0.5:
+        n = self._n
+        state = self._State(context)
+        move, fields = state.copy(), state[2 * n:]
+        if fields[_SET] < 0.5:
             return
         held = self._hold.HasValue(context) and self._hold.Eval(context)[0] > 0.5
-        if held and move[-2] < 0.5:
-            move[-2] = 1.0
-            move[-1] += 1.0
-        elif not held and move[-2] > 0.5:
+        if held and fields[_HELD] < 0.5:
+            move[2 * n + _HELD] = 1.0
+            move[2 * n + _HOLDS] += 1.0
+        elif not held and fields[_HELD] > 0.5:
             q_now = self._measured.Eval(context)
-            q_goal = move[self._n:2 * self._n]
-            move[:self._n] = q_now
-            move[-5] = context.get_time()
-            move[-4] = MoveDuration(q_now, q_goal, self._velocity_limit,
-                                    self._acceleration_limit, fraction=self._fraction)
-            move[-2] = 0.0
+            move[:n] = q_now
+            move[2 * n + _T0] = context.get_time()
+            move[2 * n + _DURATION] = MoveDuration(
+                q_now, move[n:2 * n], self._velocity_limit, self._acceleration_limit,
+                fraction=self._fraction)
+            move[2 * n + _HELD] = 0.0
         else:
             return
         discrete_state.get_mutable_vector(self._move).SetFromVector(move)
 
     def _Scaling(self, context):
         move = self._State(context)
-        if move[-3] < 0.5 or move[-2] > 0.5:
+        fields = move[2 * self._n:]
+        if fields[_SET] < 0.5 or fields[_HELD] > 0.5:
             q = self._measured.Eval(context)
             return q, q, 0.0, 0.0
         q0, q1 = move[:self._n], move[self._n:2 * self._n]
-        t0, T = move[-5], move[-4]
+        t0, T = fields[_T0], fields[_DURATION]
         x = min(max((context.get_time() - t0) / T, 0.0), 1.0)
         s = x ** 3 * (10 - 15 * x + 6 * x * x)
         ds = 30 * x * x * (1 - x) ** 2 / T
