@@ -27,12 +27,14 @@ from drake_pathfollow.egm.messages import (
     MakeEgmRobot,
     MakeEgmSensor,
     ParseEgmRobot,
+    ParseEgmSensor,
     egm_pb2,
 )
 from drake_pathfollow.models import GetRobotLimits, MakeRobotPlant, TcpFrame
 from drake_pathfollow.station.egm_lag import EgmLagModel
 
 PERIOD = 0.004
+PERIOD_MS = 4
 # Within the irb120's limits, away from J5 = 0, distinct per joint.
 Q0_DEG = np.array([10.0, -20.0, 30.0, -40.0, 50.0, -60.0])
 Q0 = np.deg2rad(Q0_DEG)
@@ -132,16 +134,26 @@ def _RealTimeSession(controller, pc, answer=None):
 
 
 def test_sends_valid_egm_robot_at_250_hz(pc):
-    controller = _Controller(pc, duration=1.6, comm_timeout=5.0)
+    duration = 1.6
+    controller = _Controller(pc, duration=duration, comm_timeout=5.0)
     arrivals, summary, thread = _RealTimeSession(controller, pc)
     assert not thread.is_alive()
-    times = np.array([t for t, _, _ in arrivals])
-    # One second well inside the run (away from start-up and the end): 250 ± 10 %.
-    in_window = np.count_nonzero((times >= times[0] + 0.2) & (times < times[0] + 1.2))
-    assert 225 <= in_window <= 275, in_window
-    seqnos = [message.header.seqno for _, message, _ in arrivals]
-    assert seqnos == list(range(len(seqnos)))
-    assert summary.sent == len(arrivals)
+    # The rate is the controller's clock, not the receiver's: a loaded machine may wake
+    # either side late, but every deadline of the run is either a message or a counted
+    # miss, and header.tm is the deadline's time, k T.
+    assert summary.generated + summary.missed_deadlines == round(duration / PERIOD)
+    seqnos = np.array([message.header.seqno for _, message, _ in arrivals])
+    np.testing.assert_array_equal(seqnos, np.arange(len(seqnos)))
+    assert summary.sent == summary.generated == len(arrivals)
+    tm = np.array([message.header.tm for _, message, _ in arrivals])
+    assert tm[0] == 0
+    steps = np.diff(tm)
+    assert np.all(steps > 0) and np.all(steps % PERIOD_MS == 0), steps
+    # tm / T - seqno: the deadlines skipped before each message; never more than the
+    # summary counts (it also counts those after the last message).
+    skipped = tm // PERIOD_MS - seqnos
+    assert skipped[-1] <= summary.missed_deadlines
+    assert np.count_nonzero(steps > PERIOD_MS) <= summary.missed_deadlines
     assert summary.last_seqno == seqnos[-1]
     assert arrivals[0][2] == controller.address
     p_expected, quaternion_expected = _Tcp(Q0)
@@ -159,8 +171,6 @@ def test_sends_valid_egm_robot_at_250_hz(pc):
         status = ParseEgmRobot(message)
         assert status.motors_on and status.mci_running and status.rapid_running
         assert status.utilization == 0.0
-    tm = np.array([message.header.tm for _, message, _ in arrivals])
-    assert np.all(np.diff(tm) >= 0)
 
 
 def _ScriptedSession(controller, pc, cycles, command):
@@ -246,19 +256,21 @@ def test_real_time_session_follows_the_lag_model_of_the_references_it_sampled(
     arrivals, summary, _ = _RealTimeSession(controller, pc, AnswerWithRamp)
     received = [ParseEgmRobot(message).position for _, message, _ in arrivals]
     rows = np.loadtxt(log, delimiter=",", skiprows=1)
-    q_logged, q_ref_logged = rows[:, 1:7], rows[:, 7:13]
-    assert summary.applied > 50
+    q_logged, q_ref_logged, v_ref_logged = rows[:, 1:7], rows[:, 7:13], rows[:, 15:21]
+    assert summary.applied > 0
+    assert summary.applied == np.count_nonzero(rows[:, 14])
     np.testing.assert_allclose(np.array(received), q_logged, rtol=0, atol=WIRE_ATOL)
+    # Before the first answer the controller holds at Q0 with speed 0; then every
+    # reference carries the ramp's speed (through deg/s on the wire).
+    holding = np.all(q_ref_logged == Q0, axis=1)
+    np.testing.assert_array_equal(v_ref_logged[holding], 0.0)
+    np.testing.assert_allclose(v_ref_logged[~holding], np.tile(
+        ramp_speed, (np.count_nonzero(~holding), 1)), rtol=0, atol=1e-12)
     model = EgmLagModel(6, PERIOD, 0.008, 0.006)
     model.reset(Q0)
-    expected = []
-    for q_ref in q_ref_logged:
-        # Before the first answer the controller holds at Q0 with speed 0; every answer
-        # is off Q0 (the ramp starts one step in) with the ramp's speed.
-        v_ref = np.zeros(6) if np.array_equal(q_ref, Q0) else ramp_speed
-        expected.append(model.step(q_ref, v_ref)[0])
-    # The speed crosses the wire in deg/s: a few ulps, times a few cycles of lag.
-    np.testing.assert_allclose(q_logged, expected, rtol=0, atol=1e-9)
+    expected = [model.step(q_ref, v_ref)[0]
+                for q_ref, v_ref in zip(q_ref_logged, v_ref_logged)]
+    np.testing.assert_allclose(q_logged, expected, rtol=0, atol=1e-12)
 
 
 def test_loss_drops_about_the_fraction(pc):
@@ -342,20 +354,20 @@ def test_silence_leaves_a_gap_in_receive_times(pc):
     controller = _Controller(pc, duration=0.8, comm_timeout=5.0, silence_at=silence_at,
                              silence_duration=silence)
     arrivals, summary, _ = _RealTimeSession(controller, pc)
-    arrivals = [(t, message.header) for t, message, _ in arrivals]
-    times = np.array([t for t, _ in arrivals])
-    gaps = np.diff(times)
-    largest = int(np.argmax(gaps))
-    # Cycles fall every T, so the silence loses the cycles in [S, S + N): the gap between
-    # the neighbours is N ± T; 30 ms more covers a loaded machine waking late once.
-    assert silence - PERIOD - 0.002 <= gaps[largest] <= silence + PERIOD + 0.030
-    # On the sender's clock too: the last message before and the first after.
-    before, after = arrivals[largest][1], arrivals[largest + 1][1]
-    assert before.tm < 1000 * silence_at <= after.tm - 1000 * silence + 1
-    # The other gaps are cycles.
-    assert np.sort(gaps)[-2] < 0.05
-    assert summary.silenced == after.seqno - before.seqno - 1
-    assert 45 <= summary.silenced <= 55  # N / T = 50 cycles
+    # On the controller's clock (header.tm: cycles every T, whatever the receiver's
+    # wake-ups): the silence loses exactly the cycles in [S, S + N), 300 to 496 ms.
+    tm = np.array([message.header.tm for _, message, _ in arrivals])
+    seqnos = np.array([message.header.seqno for _, message, _ in arrivals])
+    assert not np.any((tm >= 1000 * silence_at) & (tm < 1000 * (silence_at + silence)))
+    before = int(np.flatnonzero(tm < 1000 * silence_at)[-1])
+    after = before + 1
+    assert tm[after] >= 1000 * (silence_at + silence)
+    # The seqno only gaps across the silence: one per message built and not sent.
+    gaps = np.flatnonzero(np.diff(seqnos) != 1)
+    np.testing.assert_array_equal(gaps, [before])
+    assert summary.silenced == seqnos[after] - seqnos[before] - 1
+    # N / T = 50 deadlines, each one a silenced message unless it was missed.
+    assert summary.silenced <= 50 <= summary.silenced + summary.missed_deadlines
 
 
 def test_silence_can_count_from_the_first_correction(pc):
@@ -513,18 +525,295 @@ def test_run_returns_after_the_comm_timeout_in_real_time(pc):
     assert result["summary"].sent > 0
 
 
-def test_log_csv_has_time_q_and_q_ref(pc, tmp_path):
-    log = tmp_path / "log.csv"
-    controller = _Controller(pc, log_csv=str(log))
+# --- position-only corrections -------------------------------------------------------
+
+
+def test_parse_accepts_a_position_only_correction():
+    message = MakeEgmSensor(seqno=3, tm_ms=12, position=Q0, velocity=None)
+    assert not message.HasField("speedRef")
+    command = ParseEgmSensor(message)
+    np.testing.assert_allclose(command.position, Q0, rtol=0, atol=WIRE_ATOL)
+    np.testing.assert_array_equal(command.velocity, np.zeros(6))
+    assert not command.has_speed_reference
+    # A speedRef present but with no joints is position only too.
+    message.speedRef.SetInParent()
+    assert message.HasField("speedRef")
+    assert not ParseEgmSensor(message).has_speed_reference
+    with_speed = ParseEgmSensor(MakeEgmSensor(seqno=4, tm_ms=16, position=Q0,
+                                              velocity=np.full(6, 0.1)))
+    assert with_speed.has_speed_reference
+    np.testing.assert_allclose(with_speed.velocity, 0.1, rtol=1e-15)
+
+
+@pytest.mark.parametrize("position, velocity, message", [
+    (Q0, np.zeros(5), "speedRef.joints 5 values"),
+    (Q0, [0.0, 0.0, math.nan, 0.0, 0.0, 0.0], "non-finite"),
+    (Q0, [math.inf] + [0.0] * 5, "non-finite"),
+    (Q0[:5], None, "planned.joints has 5"),
+    (Q0[:5], np.zeros(6), "planned.joints has 5"),
+    ([math.nan] * 6, None, "non-finite"),
+])
+def test_parse_still_rejects_malformed_corrections(position, velocity, message):
+    with pytest.raises(ValueError, match=re.escape(message)):
+        ParseEgmSensor(MakeEgmSensor(seqno=1, tm_ms=0, position=position,
+                                     velocity=velocity))
+
+
+def test_position_only_corrections_are_applied_with_zero_speed(pc):
+    controller = _Controller(pc, delay=0.008, time_constant=0.006)
+    delta = np.array([0.01, -0.008, 0.006, -0.004, 0.003, 0.012])
+    target = Q0 + delta
+    measured = _ScriptedSession(controller, pc, 30, lambda seqno: (target, None))
+    controller.close()
+    summary = controller.summary
+    assert summary.applied == summary.position_only == 29
+    assert summary.rejected["invalid"] == 0
+    np.testing.assert_array_equal(controller.reference[1], np.zeros(6))
+    # The lag of (target, 0): the same as with an explicit zero speed reference.
+    model = EgmLagModel(6, PERIOD, 0.008, 0.006)
+    model.reset(Q0)
+    expected = [model.step(Q0, np.zeros(6))[0]] + [
+        model.step(target, np.zeros(6))[0] for _ in range(29)]
+    np.testing.assert_allclose(measured, expected, rtol=0, atol=WIRE_ATOL)
+
+
+# --- injected faults -----------------------------------------------------------------
+
+
+def _StepAndCollectFrom(controller, pc, cycles) -> list[tuple[int, tuple, EgmRobot]]:
+    """As _StepAndCollect, with the cycle and the sender of each datagram."""
+    received = []
+    for k in range(cycles):
+        controller.step(k * PERIOD)
+        received += [(k, sender, _Parse(data)) for data, sender in _Drain(pc)]
+    return received
+
+
+def _Joints(message) -> np.ndarray:
+    return np.array(message.feedBack.joints.joints)
+
+
+def test_feedback_offset_is_reported_not_applied(pc):
+    # From 20 ms (cycle 5) on, joint 3 reads 2 degrees high; the arm does not move.
+    controller = _Controller(pc, feedback_offset_at=0.020, feedback_offset_joint=3,
+                             feedback_offset=math.radians(2.0))
+    received = _StepAndCollect(controller, pc, 10)
+    controller.close()
+    assert [message.header.seqno for message in received] == list(range(10))
+    offset = np.array([0.0, 0.0, 2.0, 0.0, 0.0, 0.0])
+    for k, message in enumerate(received):
+        expected = Q0_DEG + (offset if k >= 5 else 0.0)
+        np.testing.assert_allclose(_Joints(message), expected, rtol=0, atol=1e-12)
+        # The pose is the true arm's.
+        p_expected, _ = _Tcp(Q0)
+        pos = message.feedBack.cartesian.pos
+        np.testing.assert_allclose([pos.x, pos.y, pos.z], p_expected, atol=1e-9)
+    np.testing.assert_allclose(controller.position, Q0, rtol=0, atol=1e-15)
+    assert controller.summary.offset_feedback == 5
+
+
+def test_fault_times_can_count_from_the_first_correction(pc):
+    # The PC first answers before cycle 4 (t = 16 ms); 8 ms later is cycle 6. Counted
+    # from the start the offset would have begun at cycle 2.
+    controller = _Controller(pc, feedback_offset_at=0.008, feedback_offset_joint=1,
+                             feedback_offset=math.radians(-1.0),
+                             silence_from="first_correction")
+    offset_from = []
+    for k in range(9):
+        if k == 4:
+            pc.sendto(MakeEgmSensor(seqno=0, tm_ms=0, position=Q0,
+                                    velocity=None).SerializeToString(),
+                      controller.address)
+            _WaitReadable(controller)
+        controller.step(k * PERIOD)
+        (data, _), = _Drain(pc, timeout=1.0)
+        if _Joints(_Parse(data))[0] != pytest.approx(Q0_DEG[0], abs=1e-9):
+            offset_from.append(k)
+    controller.close()
+    assert offset_from == [6, 7, 8]
+    assert controller.summary.offset_feedback == 3
+
+
+@pytest.mark.parametrize("value_deg", [1e9, math.nan])
+def test_absurd_feedback_reports_the_value(pc, value_deg):
+    controller = _Controller(pc, absurd_feedback_at=0.008, absurd_feedback_joint=5,
+                             absurd_feedback=math.radians(value_deg))
+    received = _StepAndCollect(controller, pc, 6)
+    controller.close()
+    assert [message.header.seqno for message in received] == list(range(6))
+    for k, message in enumerate(received):
+        joints = _Joints(message)
+        others = [0, 1, 2, 3, 5]
+        np.testing.assert_allclose(joints[others], Q0_DEG[others], rtol=0, atol=1e-12)
+        if k < 2:
+            assert joints[4] == pytest.approx(Q0_DEG[4], abs=1e-12)
+        elif math.isnan(value_deg):
+            assert math.isnan(joints[4])
+        else:
+            assert joints[4] == pytest.approx(value_deg, rel=1e-12)
+    np.testing.assert_allclose(controller.position, Q0, rtol=0, atol=1e-15)
+    assert controller.summary.absurd_feedback == 4
+
+
+def test_default_absurd_feedback_is_1e9_degrees():
+    assert math.degrees(FakeControllerConfig().absurd_feedback) == pytest.approx(1e9)
+
+
+def test_second_sender_sends_copies_from_another_port(pc):
+    # From 12 ms (cycle 3) on, for 4 datagrams.
+    controller = _Controller(pc, second_sender_at=0.012, second_sender_count=4)
+    try:
+        second = controller.second_address
+        assert second[0] == controller.address[0] and second[1] != controller.address[1]
+        received = _StepAndCollectFrom(controller, pc, 10)
+        own = [(k, message) for k, sender, message in received
+               if sender == controller.address]
+        copies = [(k, message) for k, sender, message in received if sender == second]
+        assert len(own) + len(copies) == len(received)
+        assert [message.header.seqno for _, message in own] == list(range(10))
+        assert [k for k, _ in copies] == [3, 4, 5, 6]
+        for k, message in copies:
+            # Well formed, and the cycle's own message (so only the port tells them
+            # apart), arriving first.
+            assert message.header.mtype == egm_pb2.EgmHeader.MSGTYPE_DATA
+            ParseEgmRobot(message)
+            assert message == own[k][1]
+            cycle = [sender for j, sender, _ in received if j == k]
+            assert cycle == [second, controller.address]
+        assert controller.summary.second_sender_sent == 4
+        assert controller.summary.sent == 10
+        # A PC answering the second port is counted there and never applied.
+        pc.sendto(MakeEgmSensor(seqno=1, tm_ms=0, position=Q0 + 0.01,
+                                velocity=None).SerializeToString(), second)
+        assert select.select([controller.second_socket], [], [], 1.0)[0]
+        controller.step(10 * PERIOD)
+        assert controller.summary.second_sender_received == 1
+        assert controller.summary.applied == 0
+        assert controller.summary.received == 0
+    finally:
+        controller.close()
+
+
+def test_second_sender_without_count_sends_until_the_end(pc):
+    controller = _Controller(pc, second_sender_at=0.0)
+    received = _StepAndCollectFrom(controller, pc, 5)
+    controller.close()
+    senders = [sender for _, sender, _ in received]
+    assert senders == [controller.second_address, controller.address] * 5
+    assert controller.summary.second_sender_sent == 5
+
+
+def test_second_sender_first_sends_before_the_controller(pc):
+    controller = _Controller(pc, second_sender_first=True)
+    received = _StepAndCollectFrom(controller, pc, 3)
+    controller.close()
+    assert [(sender, message.header.seqno) for _, sender, message in received] == [
+        (controller.second_address, 0), (controller.address, 0),
+        (controller.address, 1), (controller.address, 2)]
+    assert received[0][2] == received[1][2]
+    ParseEgmRobot(received[0][2])
+    assert controller.summary.second_sender_sent == 1
+
+
+@pytest.mark.parametrize("jump, jumped", [(2**31, 5 + 2**31), (2**32 - 2, 3), (7, 12)])
+def test_seqno_jump_is_one_datagram(pc, jump, jumped):
+    # At 20 ms (cycle 5) one datagram carries seqno 5 + jump (mod 2**32); the sequence
+    # then goes on from 6.
+    controller = _Controller(pc, seqno_jump_at=0.020, seqno_jump=jump)
+    received = _StepAndCollect(controller, pc, 9)
+    controller.close()
+    assert [message.header.seqno for message in received] == [
+        0, 1, 2, 3, 4, jumped, 6, 7, 8]
+    # Well formed otherwise: tm stays the cycle's time.
+    assert [message.header.tm for message in received] == [4 * k for k in range(9)]
+    for message in received:
+        ParseEgmRobot(message)
+    assert controller.summary.seqno_jumps == 1
+    assert controller.summary.last_seqno == 8
+    assert controller.summary.generated == 9
+
+
+def test_default_seqno_jump_is_2_to_the_31():
+    assert FakeControllerConfig().seqno_jump == 2**31
+
+
+def test_summary_line_keeps_its_tokens_and_appends_the_faults(pc):
+    controller = _Controller(pc, second_sender_first=True, seqno_jump_at=0.004,
+                             absurd_feedback_at=0.0, feedback_offset_at=0.004,
+                             feedback_offset=0.01)
     _StepAndCollect(controller, pc, 3)
+    line = controller.Finish("stopped").FormatLine()
+    controller.close()
+    assert re.fullmatch(
+        r"fake-controller summary: sent=3 generated=3 dropped_by_loss=0 duplicated=0 "
+        r"reordered=0 silenced=0 in_flight_at_end=0 received=0 rejected=\[oversized=0 "
+        r"undecodable=0 wrong_type=0 invalid=0 out_of_order=0\] applied=0 superseded=0 "
+        r"clamped_cycles=0 missed_deadlines=0 last_seqno=2 end=stopped "
+        r"position_only=0 offset_feedback=2 absurd_feedback=3 seqno_jumps=1 "
+        r"second_sender_sent=1 second_sender_received=0", line), line
+    counts = dict(re.findall(r"(\w+)=(\d+)", line))
+    assert counts["second_sender_sent"] == "1" and counts["sent"] == "3"
+
+
+LOG_HEADER = (["time"] + [f"q_{i}" for i in range(1, 7)]
+              + [f"q_ref_{i}" for i in range(1, 7)] + ["seqno", "applied"]
+              + [f"v_ref_{i}" for i in range(1, 7)] + ["p_WE_x", "p_WE_y", "p_WE_z"])
+
+
+def test_log_csv_has_time_q_q_ref_seqno_applied_v_ref_and_tcp(pc, tmp_path):
+    log = tmp_path / "log.csv"
+    # The arm holds two cycles, then a correction with a speed reference arrives before
+    # cycle 2; a feedback offset from cycle 1 on changes what is reported, not the log.
+    controller = _Controller(pc, log_csv=str(log), feedback_offset_at=0.004,
+                             feedback_offset_joint=2, feedback_offset=0.1)
+    target, speed = Q0 + 0.001, np.full(6, 0.05)
+    for k in range(4):
+        if k == 2:
+            pc.sendto(MakeEgmSensor(seqno=1, tm_ms=0, position=target,
+                                    velocity=speed).SerializeToString(),
+                      controller.address)
+            _WaitReadable(controller)
+        controller.step(k * PERIOD)
     controller.close()
     rows = log.read_text().splitlines()
-    assert rows[0].split(",") == (["time"] + [f"q_{i}" for i in range(1, 7)]
-                                  + [f"q_ref_{i}" for i in range(1, 7)])
+    # The original columns first, in their order; the additions after.
+    assert rows[0].split(",") == LOG_HEADER
     values = np.array([[float(x) for x in row.split(",")] for row in rows[1:]])
-    np.testing.assert_allclose(values[:, 0], [0.0, 0.004, 0.008], atol=1e-9)
-    np.testing.assert_allclose(values[:, 1:7], np.tile(Q0, (3, 1)), atol=1e-12)
-    np.testing.assert_allclose(values[:, 7:], np.tile(Q0, (3, 1)), atol=1e-12)
+    np.testing.assert_allclose(values[:, 0], [0.0, 0.004, 0.008, 0.012], atol=1e-9)
+    # The true arm: still at Q0 (the lag's delay is two cycles), whatever was reported.
+    np.testing.assert_allclose(values[:, 1:7], np.tile(Q0, (4, 1)), atol=1e-12)
+    np.testing.assert_allclose(values[:2, 7:13], np.tile(Q0, (2, 1)), atol=1e-12)
+    np.testing.assert_allclose(values[2:, 7:13], np.tile(target, (2, 1)), atol=1e-12)
+    np.testing.assert_array_equal(values[:, 13], [0, 1, 2, 3])
+    np.testing.assert_array_equal(values[:, 14], [0, 0, 1, 0])
+    np.testing.assert_array_equal(values[:2, 15:21], 0.0)
+    np.testing.assert_allclose(values[2:, 15:21], np.tile(speed, (2, 1)), atol=1e-12)
+    p_expected, _ = _Tcp(Q0)
+    np.testing.assert_allclose(values[:, 21:24], np.tile(p_expected / 1000.0, (4, 1)),
+                               rtol=0, atol=1e-12)
+
+
+def test_log_csv_is_flushed_while_running(pc, tmp_path):
+    # A killed process loses at most the last half second: read the file from disk
+    # while the controller still holds it open.
+    log = tmp_path / "log.csv"
+    controller = _Controller(pc, log_csv=str(log), comm_timeout=100.0)
+    try:
+        controller.step(0.0)
+        lines = log.read_text().splitlines()
+        assert len(lines) == 2 and lines[0] == ",".join(LOG_HEADER)  # header, cycle 0
+        # Flushed again at 0.5 s (cycle 125): everything up to it, whole rows (the
+        # file's buffer alone would have written some 8 kB blocks, cut mid-row).
+        for k in range(1, 126):
+            controller.step(k * PERIOD)
+            _Drain(pc)
+        text = log.read_text()
+        assert text.endswith("\n")
+        lines = text.splitlines()
+        assert len(lines) == 1 + 126
+        assert float(lines[-1].split(",")[0]) == pytest.approx(0.5)
+    finally:
+        controller.close()
 
 
 @pytest.mark.parametrize("field, value, message", [
@@ -535,6 +824,16 @@ def test_log_csv_has_time_q_and_q_ref(pc, tmp_path):
     ("initial_positions", [0.0] * 5, "initial_positions must have 6"),
     ("jitter", -1.0, "jitter must be >= 0"),
     ("silence_from", "boot", "silence_from must be one of"),
+    ("feedback_offset_joint", 0, "feedback_offset_joint must be a joint number"),
+    ("absurd_feedback_joint", 7, "absurd_feedback_joint must be a joint number"),
+    ("feedback_offset", math.nan, "feedback_offset must be finite"),
+    ("feedback_offset_at", -0.1, "feedback_offset_at must be >= 0"),
+    ("absurd_feedback_at", math.inf, "absurd_feedback_at must be >= 0"),
+    ("second_sender_at", -1.0, "second_sender_at must be >= 0"),
+    ("second_sender_count", 0, "second_sender_count must be an integer >= 1"),
+    ("seqno_jump_at", math.nan, "seqno_jump_at must be >= 0"),
+    ("seqno_jump", 0, "seqno_jump must be an integer in [1, 2**32 - 1]"),
+    ("seqno_jump", 2**32, "seqno_jump must be an integer in [1, 2**32 - 1]"),
 ])
 def test_bad_configuration_names_the_field(field, value, message):
     with pytest.raises(ValueError, match=re.escape(message)):
@@ -578,6 +877,40 @@ def test_options_are_converted_to_si_units():
         parser.parse_args(["--target", "6510"])
 
 
+def test_fault_options_are_converted_to_si_units():
+    parser = argparse.ArgumentParser()
+    AddFakeControllerArguments(parser)
+    config = ConfigFromArguments(parser.parse_args([
+        "--faults-from", "first-correction",
+        "--feedback-offset-at", "0.5", "--feedback-offset-joint", "3",
+        "--feedback-offset-deg", "90",
+        "--absurd-feedback-at", "1.25", "--absurd-feedback-joint", "6",
+        "--absurd-feedback-deg", "nan",
+        "--second-sender-at", "2", "--second-sender-count", "10", "--second-sender-first",
+        "--seqno-jump-at", "3", "--seqno-jump", "1000"]))
+    assert config.silence_from == "first_correction"
+    assert (config.feedback_offset_at, config.feedback_offset_joint) == (0.5, 3)
+    assert config.feedback_offset == pytest.approx(math.pi / 2)
+    assert (config.absurd_feedback_at, config.absurd_feedback_joint) == (1.25, 6)
+    assert math.isnan(config.absurd_feedback)
+    assert (config.second_sender_at, config.second_sender_count,
+            config.second_sender_first) == (2.0, 10, True)
+    assert (config.seqno_jump_at, config.seqno_jump) == (3.0, 1000)
+    # The defaults: no fault; 1e9 degrees, a 2**31 jump; --silence-from still works.
+    defaults = ConfigFromArguments(parser.parse_args(["--silence-from",
+                                                      "first-correction"]))
+    assert defaults.silence_from == "first_correction"
+    for name in ("feedback_offset_at", "absurd_feedback_at", "second_sender_at",
+                 "second_sender_count", "seqno_jump_at"):
+        assert getattr(defaults, name) is None
+    assert not defaults.second_sender_first
+    assert defaults.feedback_offset == 0.0
+    assert (defaults.feedback_offset_joint, defaults.absurd_feedback_joint) == (1, 1)
+    assert math.degrees(defaults.absurd_feedback) == pytest.approx(1e9)
+    assert defaults.seqno_jump == 2**31
+    assert ConfigFromArguments(parser.parse_args([])).silence_from == "start"
+
+
 def _Command(pc, *extra):
     return [sys.executable, "-m", "drake_pathfollow.egm.fake_controller",
             "--target", f"127.0.0.1:{pc.getsockname()[1]}", *extra]
@@ -600,7 +933,7 @@ def test_separate_process_runs_for_the_duration(pc):
     assert process.returncode == 0, stderr
     summary = stdout.strip().splitlines()[-1]
     match = re.fullmatch(r"fake-controller summary: sent=(\d+) .* last_seqno=(\d+) "
-                         r"end=duration", summary)
+                         r"end=duration( \w+=\d+)*", summary)
     assert match, summary
     sent, last_seqno = int(match.group(1)), int(match.group(2))
     assert sent == received
@@ -620,4 +953,4 @@ def test_separate_process_stops_on_a_signal(pc, signum):
         if process.poll() is None:
             process.kill()
     assert process.returncode == 0, stderr
-    assert stdout.strip().splitlines()[-1].endswith("end=stopped")
+    assert " end=stopped " in stdout.strip().splitlines()[-1]

@@ -8,7 +8,9 @@ Every EGM cycle (``period``, 4 ms) the controller
 2. samples the joint references: the newest correction, kept (speed reference too)
    until a newer one arrives, as a controller keeps the last speed until its comm
    timeout; before the first one, its own position at zero speed (the robot holds).
-   Corrections are accepted from any sender (the PC answers from its EGM port);
+   Corrections are accepted from any sender (the PC answers from its EGM port). A
+   correction with planned joints and no speed reference is accepted as position only
+   (zero speed feed-forward), as ABB's controller does and abb-robot-client sends;
 3. clamps them with :class:`~drake_pathfollow.station.egm_lag.JointLimitEnforcer` and
    delays and lags them with :class:`~drake_pathfollow.station.egm_lag.EgmLagModel`,
    exactly as the simulated station does (the same code, called the same way). The arm
@@ -17,13 +19,24 @@ Every EGM cycle (``period``, 4 ms) the controller
    model) through a simulated network that can lose, duplicate, reorder, delay and
    silence datagrams.
 
+Faults a PC must survive can be injected, each from a time counted from
+``silence_from``'s origin (the session's start, or the first accepted correction): a
+silence, a feedback offset on one joint (a resolver glitch), an absurd or NaN feedback
+value, a second sender (another port of the controller's host) sending copies of the
+EgmRobot, and one datagram whose seqno jumps. Feedback faults change only what is
+reported; the arm itself, and the log, stay true.
+
 When no correction has been accepted for ``comm_timeout`` (counted from the start
 before the first one), the controller ends the session as ABB's ``\\CommTimeout`` does:
 it stops sending and :meth:`FakeController.step` returns False.
 
 Cycles run on absolute deadlines t_k = t_0 + k T of ``time.monotonic()``, so the rate
 does not drift; a cycle that is late by more than a period skips the missed deadlines
-(a controller does not send a burst to catch up) and counts them.
+(a controller does not send a burst to catch up) and counts them. Each cycle runs at its
+deadline's time, as a controller's cycle counter is its clock: ``header.tm`` is
+round(1000 k T) ms, so it advances by T per cycle, by a multiple of T across skipped
+deadlines, and the seqno by one per message. A session ended by ``duration`` has
+``generated + missed_deadlines`` equal to its number of deadlines.
 """
 
 import argparse
@@ -53,12 +66,28 @@ from drake_pathfollow.models import (
 from drake_pathfollow.station.egm_lag import EgmLagModel, JointLimitEnforcer
 
 NUM_JOINTS = 6
+# The per-cycle log's columns: time (s), the measured joints q (rad), the references in
+# force this cycle before the joint-limit clamp (q_ref rad, v_ref rad/s), the seqno of
+# the cycle's EgmRobot, whether a new correction was applied this cycle (1/0), and the
+# TCP position p_WE (m) of the arm (the true one, whatever feedback faults report).
+LOG_COLUMNS = (["time"] + [f"q_{i + 1}" for i in range(NUM_JOINTS)]
+               + [f"q_ref_{i + 1}" for i in range(NUM_JOINTS)] + ["seqno", "applied"]
+               + [f"v_ref_{i + 1}" for i in range(NUM_JOINTS)]
+               + ["p_WE_x", "p_WE_y", "p_WE_z"])
 # Reasons a received datagram is rejected, in the order the checks run.
 REJECT_REASONS = ("oversized", "undecodable", "wrong_type", "invalid", "out_of_order")
 # A flood must not keep one cycle draining for ever; the rest waits for the next cycle.
 MAX_DATAGRAMS_PER_CYCLE = 1000
-# What FakeControllerConfig.silence_at can count from.
+# What FakeControllerConfig.silence_at, and every other timed fault, can count from.
 SILENCE_ORIGINS = ("start", "first_correction")
+# header.seqno is a uint32 on the wire.
+SEQNO_MODULUS = 2**32
+# The per-cycle log is flushed at least this often (s of the controller's clock), so a
+# killed process leaves what it logged.
+CSV_FLUSH_INTERVAL = 0.5
+# Cycle times are k T in floating point (75 x 0.004 s is a hair under 0.3 s): times are
+# compared with this tolerance, so a fault at S starts at the cycle due at S.
+TIME_TOLERANCE = 1e-9
 
 
 def _CheckFraction(name: str, value: float) -> None:
@@ -69,6 +98,11 @@ def _CheckFraction(name: str, value: float) -> None:
 def _CheckNonNegative(name: str, value: float) -> None:
     if not (math.isfinite(value) and value >= 0.0):
         raise ValueError(f"{name} must be >= 0, got {value}")
+
+
+def _CheckJoint(name: str, value) -> None:
+    if not (isinstance(value, int) and 1 <= value <= NUM_JOINTS):
+        raise ValueError(f"{name} must be a joint number in [1, {NUM_JOINTS}], got {value}")
 
 
 @dataclass
@@ -106,17 +140,44 @@ class FakeControllerConfig:
     # controller keeps cycling and receiving. None: no silence.
     silence_at: float | None = None
     silence_duration: float = 0.0
-    # What silence_at counts from: "start" (the session's first cycle) or
-    # "first_correction" (the first EgmSensor accepted: the PC's loop is running, so a
-    # test can place the silence in its run whatever the PC took to start).
+    # What silence_at and every other *_at fault time below count from: "start" (the
+    # session's first cycle) or "first_correction" (the first EgmSensor accepted: the
+    # PC's loop is running, so a test can place a fault in its run whatever the PC took
+    # to start).
     silence_from: str = "start"
+    # A resolver glitch: from feedback_offset_at on (s), joint feedback_offset_joint
+    # (1-based, as ABB numbers axes) is reported feedback_offset (rad) away from where
+    # the arm is. None: no offset.
+    feedback_offset_at: float | None = None
+    feedback_offset_joint: int = 1
+    feedback_offset: float = 0.0
+    # From absurd_feedback_at on (s), joint absurd_feedback_joint (1-based) is reported
+    # as absurd_feedback (rad; any value, NaN too). None: never.
+    absurd_feedback_at: float | None = None
+    absurd_feedback_joint: int = 1
+    absurd_feedback: float = math.radians(1e9)
+    # A second sender: from second_sender_at on (s), for second_sender_count datagrams
+    # (None: until the end), a copy of each cycle's EgmRobot also goes to the PC from a
+    # second socket on bind_host (another port), just before the controller's own. With
+    # second_sender_first, that socket also sends a copy of the first EgmRobot before
+    # the controller sends it (a PC that locks on the first sender locks on the wrong
+    # port). The copies bypass the simulated network: it is another sender, not the
+    # controller's link.
+    second_sender_at: float | None = None
+    second_sender_count: int | None = None
+    second_sender_first: bool = False
+    # At seqno_jump_at (s) one EgmRobot carries seqno + seqno_jump (mod 2**32) instead
+    # of its seqno; the next ones go on from seqno + 1. None: no jump.
+    seqno_jump_at: float | None = None
+    seqno_jump: int = 2**31
     # Seed of the network faults' random numbers.
     seed: int = 0
     # Report motorState MOTORS_OFF instead of MOTORS_ON.
     motors_off: bool = False
     # Run for this long, s; None: until stopped.
     duration: float | None = None
-    # CSV file of (time, q, q_ref) per cycle; None: no log.
+    # CSV file, one row per cycle: time, q, q_ref, seqno, applied, v_ref, p_WE (see
+    # LOG_COLUMNS); None: no log.
     log_csv: str | None = None
 
     def __post_init__(self):
@@ -134,8 +195,22 @@ class FakeControllerConfig:
                 raise ValueError(f"{name} must be > 0 s, got {value}")
         for name in ("delay", "network_delay", "jitter", "silence_duration"):
             _CheckNonNegative(name, getattr(self, name))
-        if self.silence_at is not None:
-            _CheckNonNegative("silence_at", self.silence_at)
+        for name in ("silence_at", "feedback_offset_at", "absurd_feedback_at",
+                     "second_sender_at", "seqno_jump_at"):
+            if getattr(self, name) is not None:
+                _CheckNonNegative(name, getattr(self, name))
+        _CheckJoint("feedback_offset_joint", self.feedback_offset_joint)
+        _CheckJoint("absurd_feedback_joint", self.absurd_feedback_joint)
+        if not math.isfinite(self.feedback_offset):
+            raise ValueError(f"feedback_offset must be finite, got {self.feedback_offset}")
+        count = self.second_sender_count
+        if count is not None and not (isinstance(count, int) and count >= 1):
+            raise ValueError(f"second_sender_count must be an integer >= 1, got "
+                             f"{self.second_sender_count}")
+        if not (isinstance(self.seqno_jump, int)
+                and 1 <= self.seqno_jump < SEQNO_MODULUS):
+            raise ValueError(f"seqno_jump must be an integer in [1, 2**32 - 1], got "
+                             f"{self.seqno_jump}")
         if self.silence_from not in SILENCE_ORIGINS:
             raise ValueError(f"silence_from must be one of {SILENCE_ORIGINS}, "
                              f"got '{self.silence_from}'")
@@ -161,7 +236,8 @@ class FakeControllerConfig:
 class FakeControllerSummary:
     """Counters of one session."""
 
-    # EgmRobot messages built (one per cycle while the session runs; seqno 0..n-1).
+    # EgmRobot messages built (one per cycle while the session runs; seqno 0..n-1 but
+    # for the one a seqno jump replaces).
     generated: int = 0
     # Datagrams put on the wire (duplicates included).
     sent: int = 0
@@ -179,6 +255,8 @@ class FakeControllerSummary:
     # ones that a newer one in the same drain replaced.
     applied: int = 0
     superseded: int = 0
+    # Applied corrections without a speed reference (position only, zero feed-forward).
+    position_only: int = 0
     # Cycles in which the enforcer clamped some joint's reference.
     clamped_cycles: int = 0
     # Deadlines skipped because a cycle ran more than a period late.
@@ -186,6 +264,15 @@ class FakeControllerSummary:
     last_seqno: int | None = None
     # Why the session ended: "duration", "stopped" or "comm_timeout" (None: running).
     end_reason: str | None = None
+    # Injected faults. EgmRobot messages built with the feedback offset, with the absurd
+    # feedback value, and with a jumped seqno (each is then subject to the simulated
+    # network like any other); copies the second sender put on the wire, and datagrams
+    # that came back to it (a PC answering the wrong port).
+    offset_feedback: int = 0
+    absurd_feedback: int = 0
+    seqno_jumps: int = 0
+    second_sender_sent: int = 0
+    second_sender_received: int = 0
 
     def FormatLine(self) -> str:
         """The one summary line printed at the end."""
@@ -198,7 +285,13 @@ class FakeControllerSummary:
                 f"rejected=[{rejected}] applied={self.applied} "
                 f"superseded={self.superseded} clamped_cycles={self.clamped_cycles} "
                 f"missed_deadlines={self.missed_deadlines} last_seqno={last} "
-                f"end={self.end_reason}")
+                f"end={self.end_reason} "
+                # Later additions go after the original tokens, which parsers rely on.
+                f"position_only={self.position_only} "
+                f"offset_feedback={self.offset_feedback} "
+                f"absurd_feedback={self.absurd_feedback} seqno_jumps={self.seqno_jumps} "
+                f"second_sender_sent={self.second_sender_sent} "
+                f"second_sender_received={self.second_sender_received}")
 
 
 class FakeController:
@@ -243,6 +336,8 @@ class FakeController:
         self._first_correction_time = None
         self._start_time = None
         self._next_seqno = 0
+        self._seqno_jumped = False
+        self._second_stream_sent = 0
         self.active = True
         self.summary = FakeControllerSummary()
         self._random = random.Random(config.seed)
@@ -255,23 +350,38 @@ class FakeController:
         self.udp_socket.bind((config.bind_host, config.bind_port))
         self.udp_socket.setblocking(False)
         self._address = self.udp_socket.getsockname()
+        # The second sender's socket: same host, a port of its own.
+        self.second_socket = None
+        self._second_address = None
+        if config.second_sender_at is not None or config.second_sender_first:
+            self.second_socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.second_socket.bind((config.bind_host, 0))
+            self.second_socket.setblocking(False)
+            self._second_address = self.second_socket.getsockname()
         # Resolved once: a name lookup per datagram would cost more than the cycle.
         self._target = (socket.gethostbyname(config.target_host), config.target_port)
         self._csv_file = None
         self._csv = None
+        self._csv_flushed_at = None
         if config.log_csv is not None:
             self._csv_file = open(config.log_csv, "w", newline="")
             self._csv = csv.writer(self._csv_file)
-            self._csv.writerow(["time"] + [f"q_{i + 1}" for i in range(NUM_JOINTS)]
-                               + [f"q_ref_{i + 1}" for i in range(NUM_JOINTS)])
+            self._csv.writerow(LOG_COLUMNS)
 
     @property
     def address(self) -> tuple[str, int]:
         """(host, port) the controller sends from and receives on."""
         return self._address
 
+    @property
+    def second_address(self) -> tuple[str, int] | None:
+        """(host, port) the second sender sends from (None: no second sender)."""
+        return self._second_address
+
     def close(self) -> None:
         self.udp_socket.close()
+        if self.second_socket is not None:
+            self.second_socket.close()
         if self._csv_file is not None:
             self._csv_file.close()
             self._csv_file = None
@@ -292,7 +402,8 @@ class FakeController:
         if self._start_time is None:
             self._start_time = now
         elapsed = now - self._start_time
-        self._Drain(now)
+        applied = self._Drain(now)
+        self._DrainSecondSocket()
         last_heard = (self._start_time if self._last_correction_time is None
                       else self._last_correction_time)
         if now - last_heard >= self.config.comm_timeout:
@@ -311,11 +422,72 @@ class FakeController:
         utilization = self._Utilization(q_ref, v_ref)
         self._previous_reference = clamped.position
         self.position, self.velocity = self.lag.step(clamped.position, clamped.velocity)
+        first_message = self.summary.generated == 0
+        message, p_WE = self._BuildEgmRobot(elapsed, utilization, now)
         if self._csv is not None:
-            self._csv.writerow([f"{elapsed:.6f}", *self.position, *q_ref])
-        self._Emit(self._BuildEgmRobot(elapsed, utilization), now)
+            self._csv.writerow([f"{elapsed:.6f}", *self.position, *q_ref,
+                                message.header.seqno, int(applied), *v_ref, *p_WE])
+            if (self._csv_flushed_at is None
+                    or now - self._csv_flushed_at >= CSV_FLUSH_INTERVAL - TIME_TOLERANCE):
+                self._csv_file.flush()
+                self._csv_flushed_at = now
+        datagram = message.SerializeToString()
+        # The impostor's copy goes first: a PC that trusts seqnos alone then takes it and
+        # drops the controller's own as a duplicate; only the source port tells them apart.
+        if self.config.second_sender_first and first_message:
+            self._SendFromSecond(datagram)
+        if self._SecondSenderDue(now):
+            self._second_stream_sent += 1
+            self._SendFromSecond(datagram)
+        self._Emit(datagram, now)
         self.Flush(now)
         return True
+
+    # --- injected faults ----------------------------------------------------------
+
+    def _FaultActive(self, at: float | None, now: float) -> bool:
+        """Whether a fault that starts ``at`` (s from silence_from's origin) is on."""
+        origin = (self._start_time if self.config.silence_from == "start"
+                  else self._first_correction_time)
+        return (at is not None and origin is not None
+                and now - origin >= at - TIME_TOLERANCE)
+
+    def _ReportedPositions(self, now: float) -> np.ndarray:
+        # Feedback faults are in the measurement, not the arm: the lag model and the log
+        # keep the true joints.
+        config = self.config
+        reported = self.position.copy()
+        if self._FaultActive(config.feedback_offset_at, now):
+            reported[config.feedback_offset_joint - 1] += config.feedback_offset
+            self.summary.offset_feedback += 1
+        if self._FaultActive(config.absurd_feedback_at, now):
+            reported[config.absurd_feedback_joint - 1] = config.absurd_feedback
+            self.summary.absurd_feedback += 1
+        return reported
+
+    def _NextSeqno(self, now: float) -> int:
+        seqno = self._next_seqno % SEQNO_MODULUS
+        self._next_seqno += 1
+        if not self._seqno_jumped and self._FaultActive(self.config.seqno_jump_at, now):
+            # One datagram only; the sequence goes on from where it was.
+            self._seqno_jumped = True
+            self.summary.seqno_jumps += 1
+            seqno = (seqno + self.config.seqno_jump) % SEQNO_MODULUS
+        return seqno
+
+    def _SecondSenderDue(self, now: float) -> bool:
+        config = self.config
+        if not self._FaultActive(config.second_sender_at, now):
+            return False
+        return (config.second_sender_count is None
+                or self._second_stream_sent < config.second_sender_count)
+
+    def _SendFromSecond(self, datagram: bytes) -> None:
+        try:
+            self.second_socket.sendto(datagram, self._target)
+            self.summary.second_sender_sent += 1
+        except OSError:
+            pass  # as in Flush: nobody listening, or a full buffer
 
     def _Utilization(self, q_ref, v_ref) -> float:
         # What the PC asks for, before clamping, as a share of the joint speed limit: the
@@ -325,7 +497,8 @@ class FakeController:
         asked = np.maximum(np.abs(v_ref), step_speed)
         return float(100.0 * np.max(asked / self.limits.velocity))
 
-    def _Drain(self, now: float) -> None:
+    def _Drain(self, now: float) -> bool:
+        """Reads every waiting datagram; True when a new correction was applied."""
         newest = None
         for _ in range(MAX_DATAGRAMS_PER_CYCLE):
             try:
@@ -344,12 +517,31 @@ class FakeController:
                 self.summary.superseded += 1
             newest = command
             self._last_sensor_seqno = command.seqno
-        if newest is not None:
-            self.reference = (newest.position, newest.velocity)
-            self._last_correction_time = now
-            if self._first_correction_time is None:
-                self._first_correction_time = now
-            self.summary.applied += 1
+        if newest is None:
+            return False
+        # A position-only correction parses with zero velocity: no feed-forward.
+        self.reference = (newest.position, newest.velocity)
+        self._last_correction_time = now
+        if self._first_correction_time is None:
+            self._first_correction_time = now
+        self.summary.applied += 1
+        if not newest.has_speed_reference:
+            self.summary.position_only += 1
+        return True
+
+    def _DrainSecondSocket(self) -> None:
+        # Whatever reaches the second sender's port is a PC answering the wrong sender:
+        # counted, never applied.
+        if self.second_socket is None:
+            return
+        for _ in range(MAX_DATAGRAMS_PER_CYCLE):
+            try:
+                self.second_socket.recvfrom(self.config.max_datagram_bytes + 1)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:
+                continue
+            self.summary.second_sender_received += 1
 
     def _Decode(self, data: bytes):
         reject = self.summary.rejected
@@ -375,30 +567,30 @@ class FakeController:
             return None
         return command
 
-    def _BuildEgmRobot(self, elapsed: float, utilization: float) -> bytes:
+    def _BuildEgmRobot(self, elapsed: float, utilization: float, now: float):
+        """The cycle's EgmRobot and the arm's TCP position p_WE (m)."""
+        # The pose is the true arm's: feedback faults are on one joint's value, and FK
+        # of a NaN or 1e9 deg joint would be no pose at all.
         self.plant.SetPositions(self._plant_context, self.position)
         X_WE = self._frame_E.CalcPoseInWorld(self._plant_context)
         quaternion = X_WE.rotation().ToQuaternion()
+        seqno = self._NextSeqno(now)
         message = MakeEgmRobot(
-            seqno=self._next_seqno, tm_ms=int(round(1000.0 * elapsed)),
-            position=self.position, p_WE=X_WE.translation(),
+            seqno=seqno, tm_ms=int(round(1000.0 * elapsed)),
+            position=self._ReportedPositions(now), p_WE=X_WE.translation(),
             quaternion_WE=[quaternion.w(), quaternion.x(), quaternion.y(), quaternion.z()],
             motors_on=not self.config.motors_off, mci_running=True, rapid_running=True,
             utilization=utilization)
-        self.summary.last_seqno = self._next_seqno
-        self._next_seqno += 1
+        self.summary.last_seqno = seqno
         self.summary.generated += 1
-        return message.SerializeToString()
+        return message, X_WE.translation()
 
     # --- the simulated network ----------------------------------------------------
 
     def _InSilence(self, now: float) -> bool:
         start = self.config.silence_at
-        origin = (self._start_time if self.config.silence_from == "start"
-                  else self._first_correction_time)
-        if start is None or origin is None:
-            return False
-        return start <= now - origin < start + self.config.silence_duration
+        return (self._FaultActive(start, now)
+                and not self._FaultActive(start + self.config.silence_duration, now))
 
     def _Emit(self, datagram: bytes, now: float) -> None:
         config, summary = self.config, self.summary
@@ -459,10 +651,14 @@ class FakeController:
         start = time.monotonic()
         cycle = 0
         reason = "stopped"
+
+        def AfterDuration(cycle: int) -> bool:
+            return self.config.duration is not None and (
+                cycle * period >= self.config.duration - TIME_TOLERANCE)
+
         while True:
             deadline = start + cycle * period
-            if self.config.duration is not None and (
-                    deadline - start >= self.config.duration - 1e-9):
+            if AfterDuration(cycle):
                 reason = "duration"
                 break
             # Sleep (is_set never takes a lock, so a signal handler may set the event)
@@ -479,13 +675,18 @@ class FakeController:
                 time.sleep(max(0.0, wake - now))
             if stop_event is not None and stop_event.is_set():
                 break
-            if not self.step(now):
+            # The cycle runs at its deadline's time however late it woke: the cycle
+            # counter is the controller's clock (header.tm = k T exactly).
+            if not self.step(deadline):
                 break
             cycle += 1
             late = int((time.monotonic() - start) / period) + 1 - cycle
-            if late > 0:
-                self.summary.missed_deadlines += late
-                cycle += late
+            # Only deadlines inside the duration were missed; the ones after it were
+            # never due, so generated + missed_deadlines counts the duration's deadlines.
+            while late > 0 and not AfterDuration(cycle):
+                self.summary.missed_deadlines += 1
+                cycle += 1
+                late -= 1
         return self.Finish(reason)
 
 
@@ -531,17 +732,44 @@ def AddFakeControllerArguments(parser: argparse.ArgumentParser) -> None:
                         help="stop sending S seconds in (still receiving)")
     parser.add_argument("--silence-ms", type=float, default=0.0,
                         help="length of that silence, ms")
-    parser.add_argument("--silence-from", choices=("start", "first-correction"),
-                        default="start",
-                        help="what --silence-at counts from: the session's start (default) "
-                             "or the first correction accepted from the PC")
+    parser.add_argument("--faults-from", "--silence-from", dest="silence_from",
+                        choices=("start", "first-correction"), default="start",
+                        help="what --silence-at and every other --*-at fault time counts "
+                             "from: the session's start (default) or the first correction "
+                             "accepted from the PC (--silence-from: the older name)")
+    parser.add_argument("--feedback-offset-at", type=float, default=None, metavar="S",
+                        help="from S seconds on, report one joint offset (a resolver "
+                             "glitch; the arm itself is not moved)")
+    parser.add_argument("--feedback-offset-joint", type=int, default=1, metavar="J",
+                        help="the joint offset, 1-6 (default 1)")
+    parser.add_argument("--feedback-offset-deg", type=float, default=0.0, metavar="D",
+                        help="the offset, degrees")
+    parser.add_argument("--absurd-feedback-at", type=float, default=None, metavar="S",
+                        help="from S seconds on, report one joint as an absurd value")
+    parser.add_argument("--absurd-feedback-joint", type=int, default=1, metavar="J",
+                        help="the joint reported absurd, 1-6 (default 1)")
+    parser.add_argument("--absurd-feedback-deg", type=float, default=1e9, metavar="V",
+                        help="the value reported, degrees (default 1e9; nan accepted)")
+    parser.add_argument("--second-sender-at", type=float, default=None, metavar="S",
+                        help="from S seconds on, also send a copy of each EgmRobot from a "
+                             "second port of the same host")
+    parser.add_argument("--second-sender-count", type=int, default=None, metavar="N",
+                        help="stop the second sender after N datagrams (default: never)")
+    parser.add_argument("--second-sender-first", action="store_true",
+                        help="the second port sends a copy of the first EgmRobot before "
+                             "the controller sends it")
+    parser.add_argument("--seqno-jump-at", type=float, default=None, metavar="S",
+                        help="at S seconds, one EgmRobot's seqno jumps by --seqno-jump")
+    parser.add_argument("--seqno-jump", type=int, default=2**31, metavar="N",
+                        help="that jump (mod 2**32; default 2**31)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the network faults")
     parser.add_argument("--motors-off", action="store_true",
                         help="report motorState MOTORS_OFF")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="run this many seconds (default: until SIGINT/SIGTERM)")
     parser.add_argument("--log-csv", default=None, metavar="FILE",
-                        help="write time, q, q_ref (s, rad) per cycle to FILE")
+                        help="write time, q, q_ref, seqno, applied, v_ref, p_WE (s, rad, "
+                             "rad/s, m) per cycle to FILE")
 
 
 def ConfigFromArguments(args) -> FakeControllerConfig:
@@ -558,6 +786,16 @@ def ConfigFromArguments(args) -> FakeControllerConfig:
         network_delay=args.network_delay_ms / 1000.0, jitter=args.jitter_ms / 1000.0,
         silence_at=args.silence_at, silence_duration=args.silence_ms / 1000.0,
         silence_from=args.silence_from.replace("-", "_"),
+        feedback_offset_at=args.feedback_offset_at,
+        feedback_offset_joint=args.feedback_offset_joint,
+        feedback_offset=math.radians(args.feedback_offset_deg),
+        absurd_feedback_at=args.absurd_feedback_at,
+        absurd_feedback_joint=args.absurd_feedback_joint,
+        absurd_feedback=math.radians(args.absurd_feedback_deg),
+        second_sender_at=args.second_sender_at,
+        second_sender_count=args.second_sender_count,
+        second_sender_first=args.second_sender_first,
+        seqno_jump_at=args.seqno_jump_at, seqno_jump=args.seqno_jump,
         seed=args.seed, motors_off=args.motors_off, duration=args.duration,
         log_csv=args.log_csv)
 
@@ -584,6 +822,10 @@ def RunFromArguments(args) -> int:
         print(f"fake-controller: {config.robot} sending EGM from {host}:{port} to "
               f"{config.target_host}:{config.target_port} every "
               f"{1000 * config.period:g} ms", flush=True)
+        if controller.second_address is not None:
+            print(f"fake-controller: second sender on "
+                  f"{controller.second_address[0]}:{controller.second_address[1]}",
+                  flush=True)
         summary = controller.run(stop)
     finally:
         for signum, handler in previous.items():

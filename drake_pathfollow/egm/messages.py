@@ -40,7 +40,11 @@ class SensorCommand:
     seqno: int
     tm_ms: int
     position: np.ndarray  # planned joints, rad
-    velocity: np.ndarray  # speedRef joints, rad/s
+    velocity: np.ndarray  # speedRef joints, rad/s (zeros when none was sent)
+    # Whether the message carried speedRef.joints. ABB accepts planned.joints alone (no
+    # speed feed-forward, as abb-robot-client's EGM.send_to_robot sends it); then
+    # ``velocity`` is zero and this is False.
+    has_speed_reference: bool = True
 
 
 def MakeEgmRobot(*, seqno: int, tm_ms: int, position, p_WE=None, quaternion_WE=None,
@@ -71,14 +75,17 @@ def MakeEgmRobot(*, seqno: int, tm_ms: int, position, p_WE=None, quaternion_WE=N
     return message
 
 
-def ParseEgmRobot(message: EgmRobot, num_joints: int = 6) -> RobotStatus:
-    """The SI content of an EgmRobot; ValueError naming what is missing or malformed."""
+def ParseEgmRobot(message: EgmRobot, num_joints: int = 6, *,
+                  check_finite: bool = True) -> RobotStatus:
+    """The SI content of an EgmRobot; ValueError naming what is missing or malformed
+    (with ``check_finite`` false, non-finite joints are passed on for a supervisor to
+    judge and name)."""
     joints = list(message.feedBack.joints.joints)
     if len(joints) != num_joints:
         raise ValueError(f"EgmRobot seqno {message.header.seqno}: feedBack.joints has "
                          f"{len(joints)} values, expected {num_joints}")
     position = np.deg2rad(np.array(joints, dtype=float))
-    if not np.all(np.isfinite(position)):
+    if check_finite and not np.all(np.isfinite(position)):
         raise ValueError(f"EgmRobot seqno {message.header.seqno}: non-finite joint value")
     cartesian = message.feedBack.cartesian
     has_pose = message.feedBack.HasField("cartesian")
@@ -98,27 +105,42 @@ def ParseEgmRobot(message: EgmRobot, num_joints: int = 6) -> RobotStatus:
 
 
 def MakeEgmSensor(*, seqno: int, tm_ms: int, position, velocity) -> EgmSensor:
-    """An EgmSensor correction: planned joints (deg) and joint speed references (deg/s)."""
+    """An EgmSensor correction: planned joints (deg) and joint speed references (deg/s).
+
+    ``velocity`` None sends the position alone (no speedRef), as the controller also
+    accepts; it has no default so that leaving out the feed-forward is a choice."""
     message = EgmSensor()
     message.header.seqno = int(seqno)
     message.header.tm = int(tm_ms)
     message.header.mtype = egm_pb2.EgmHeader.MSGTYPE_CORRECTION
     message.planned.joints.joints.extend(np.rad2deg(np.asarray(position, float)).tolist())
-    message.speedRef.joints.joints.extend(np.rad2deg(np.asarray(velocity, float)).tolist())
+    if velocity is not None:
+        message.speedRef.joints.joints.extend(
+            np.rad2deg(np.asarray(velocity, float)).tolist())
     return message
 
 
 def ParseEgmSensor(message: EgmSensor, num_joints: int = 6) -> SensorCommand:
-    """The SI content of an EgmSensor; ValueError naming what is missing or malformed."""
+    """The SI content of an EgmSensor; ValueError naming what is missing or malformed.
+
+    A missing or empty ``speedRef.joints`` is a position-only correction (zero speed
+    feed-forward, ``has_speed_reference`` False); a speed reference with another count
+    than the planned joints is malformed, not position-only."""
+    seqno = message.header.seqno
     position = list(message.planned.joints.joints)
     velocity = list(message.speedRef.joints.joints)
-    if len(position) != num_joints or len(velocity) != num_joints:
+    has_speed_reference = len(velocity) > 0
+    if len(position) != num_joints or (has_speed_reference
+                                       and len(velocity) != num_joints):
         raise ValueError(
-            f"EgmSensor seqno {message.header.seqno}: planned.joints has {len(position)} "
-            f"and speedRef.joints {len(velocity)} values, expected {num_joints} each")
+            f"EgmSensor seqno {seqno}: planned.joints has {len(position)} "
+            f"and speedRef.joints {len(velocity)} values, expected {num_joints} each "
+            f"(or no speedRef)")
     position = np.deg2rad(np.array(position, dtype=float))
-    velocity = np.deg2rad(np.array(velocity, dtype=float))
+    velocity = (np.deg2rad(np.array(velocity, dtype=float)) if has_speed_reference
+                else np.zeros(num_joints))
     if not (np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))):
-        raise ValueError(f"EgmSensor seqno {message.header.seqno}: non-finite reference")
-    return SensorCommand(seqno=int(message.header.seqno), tm_ms=int(message.header.tm),
-                         position=position, velocity=velocity)
+        raise ValueError(f"EgmSensor seqno {seqno}: non-finite reference")
+    return SensorCommand(seqno=int(seqno), tm_ms=int(message.header.tm),
+                         position=position, velocity=velocity,
+                         has_speed_reference=has_speed_reference)
