@@ -2,6 +2,7 @@
 
 import argparse
 import dataclasses
+import signal
 import sys
 from pathlib import Path
 
@@ -74,9 +75,17 @@ def _Simulate(args) -> int:
         progress=lambda line: print(line, flush=True)))
 
 
+def _InterruptedExitCode(error) -> int:
+    """128 + the signal's number (130 SIGINT, 143 SIGTERM), as a shell reports it."""
+    signal_number = getattr(error, "signal_number", None) or signal.SIGINT
+    return 128 + int(signal_number)
+
+
 def _RunAndReport(run) -> int:
     """Runs ``run()`` and prints its summary: exit 0 when the path was completed, 1 when
-    not or the run stopped, 2 when it could not start."""
+    not or the run stopped, 2 when it could not start, 128 + the signal's number when a
+    signal stopped it."""
+    from drake_pathfollow.egm.driven_loop import RunInterrupted
     from drake_pathfollow.run_on_robot import RobotNotReady
     from drake_pathfollow.simulate import SimulationError
     from drake_pathfollow.start_pose import UnreachableError
@@ -86,7 +95,13 @@ def _RunAndReport(run) -> int:
     except (UnreachableError, RobotNotReady) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except RunInterrupted as e:
+        print(f"interrupted: {e}", file=sys.stderr)
+        return _InterruptedExitCode(e)
     except SimulationError as e:
+        if isinstance(e.__cause__, RunInterrupted):
+            print(f"interrupted: {e}", file=sys.stderr)
+            return _InterruptedExitCode(e.__cause__)
         print(f"error: {e}", file=sys.stderr)
         return 1
     PrintSummary(result.metrics, result.files)
@@ -111,16 +126,53 @@ def PrintSummary(metrics: dict, files) -> None:
               f"(target {metrics['speed_target_mps'] * 1e3:.3f})")
     print(f"  ik alpha min {metrics.get('ik_alpha_min')}, realtime factor "
           f"{metrics.get('realtime_factor', 0):.2f}")
+    if "egm_ticks" in metrics:
+        response = metrics.get("egm_response_p99_s")
+        print(f"  EGM: {metrics['egm_ticks']} ticks, late cycles "
+              f"{metrics['egm_late_cycles']}, lost {metrics['egm_lost_cycles']}, holds "
+              f"{metrics['egm_holds']}, clamped {metrics['egm_clamped_cycles']}, answer "
+              f"p99 {'n/a' if response is None else f'{response * 1e3:.2f} ms'}")
     print("outputs:")
     for f in files:
         print(f"  {f}")
 
 
-def _HostPort(text: str) -> tuple[str, int]:
-    host, _, port = text.rpartition(":")
-    if not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise argparse.ArgumentTypeError(f"'{text}' is not HOST:PORT")
-    return host, int(port)
+def _HostPort(port_required: bool):
+    def Parse(text: str) -> tuple[str, int]:
+        from drake_pathfollow.egm.addresses import ParseHostPort
+
+        try:
+            return ParseHostPort(text, port_required=port_required)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+
+    return Parse
+
+
+class StopFlag:
+    """SIGINT and SIGTERM handlers that only record the signal: the run loop looks at
+    it every cycle and brings the arm to rest itself (a KeyboardInterrupt raised in the
+    middle of a cycle could leave the robot's last correction moving)."""
+
+    def __init__(self):
+        self.signal_number = None
+        self._previous = {}
+
+    def __call__(self):
+        return self.signal_number
+
+    def _Handle(self, signal_number, frame):
+        if self.signal_number is None:
+            self.signal_number = signal_number
+
+    def __enter__(self):
+        for signal_number in (signal.SIGINT, signal.SIGTERM):
+            self._previous[signal_number] = signal.signal(signal_number, self._Handle)
+        return self
+
+    def __exit__(self, *exc_info):
+        for signal_number, handler in self._previous.items():
+            signal.signal(signal_number, handler)
 
 
 def _Run(args) -> int:
@@ -133,14 +185,21 @@ def _Run(args) -> int:
         station = dataclasses.replace(station, listen_host=args.listen[0],
                                       listen_port=args.listen[1])
     if args.controller is not None:
-        station = dataclasses.replace(station, controller_host=args.controller)
+        station = dataclasses.replace(station, controller_host=args.controller[0],
+                                      controller_port=args.controller[1])
+    if args.realtime_priority:
+        station = dataclasses.replace(station, realtime_priority=True)
     scenario.station = station
     CheckScenario(scenario, where=str(args.scenario or "<command line>"))
+    controller = (f"{station.controller_host}:{station.controller_port}"
+                  if station.controller_port else f"{station.controller_host} (any port)")
     print(f"listening for EGM on {station.listen_host}:{station.listen_port}, trusting "
-          f"{station.controller_host}", flush=True)
-    return _RunAndReport(lambda: RunScenario(
-        scenario, out_dir=args.out, base_dir=base_dir, connect_timeout=args.connect_timeout,
-        progress=lambda line: print(line, flush=True)))
+          f"{controller}", flush=True)
+    with StopFlag() as stop:
+        return _RunAndReport(lambda: RunScenario(
+            scenario, out_dir=args.out, base_dir=base_dir,
+            connect_timeout=args.connect_timeout, stop_requested=stop,
+            progress=lambda line: print(line, flush=True)))
 
 
 def main(argv=None) -> int:
@@ -157,11 +216,15 @@ def main(argv=None) -> int:
         "run", help="run the path on an ABB controller over EGM (joint move to the start, "
                     "path, hold), writing the same outputs as simulate")
     _AddRunOptions(run)
-    run.add_argument("--listen", type=_HostPort, metavar="HOST:PORT",
+    run.add_argument("--listen", type=_HostPort(port_required=True), metavar="HOST:PORT",
                      help="where the robot's EGM datagrams arrive (default the scenario's "
                           "EgmStation, else 127.0.0.1:6510)")
-    run.add_argument("--controller", metavar="HOST",
-                     help="the only sender trusted (the robot controller's address)")
+    run.add_argument("--controller", type=_HostPort(port_required=False),
+                     metavar="HOST[:PORT]",
+                     help="the only sender trusted (the robot controller's address; with "
+                          "its port, no other port of it can take the session)")
+    run.add_argument("--realtime-priority", action="store_true",
+                     help="run the loop at SCHED_FIFO priority (needs CAP_SYS_NICE)")
     run.add_argument("--connect-timeout", type=float, default=5.0,
                      help="how long to wait for the robot to be ready, s")
     from drake_pathfollow.egm.fake_controller import (

@@ -10,6 +10,7 @@ next cycle). The loop thus has the one-cycle transport delay of the real cell, p
 controller lag the station models.
 """
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -20,7 +21,8 @@ from drake_pathfollow.control.curvature_speed_limit import CurvatureSpeedLimit
 from drake_pathfollow.control.joint_speed_limit import JointPathDerivatives, JointSpeedBound
 from drake_pathfollow.models import GetRobotLimits, HomePositions, MakeRobotPlant, TcpFrame
 from drake_pathfollow.path import DesiredPath
-from drake_pathfollow.scenario import Scenario, SimEgmStation
+from drake_pathfollow.egm.egm_station import EgmStationLimits
+from drake_pathfollow.scenario import EgmStation, Scenario, SimEgmStation
 from drake_pathfollow.scenario_path import MakeDesiredPath
 from drake_pathfollow.start_pose import CheckPathReachable, SolveStartPositions
 from drake_pathfollow.station.make_station import MakeStation
@@ -28,7 +30,8 @@ from drake_pathfollow.station.sim_egm_robot import (
     SetInitialPositions as SetStationInitialPositions)
 from drake_pathfollow.systems.differential_ik import DifferentialIK
 from drake_pathfollow.systems.disturbances import ArmStall, PoseNoise
-from drake_pathfollow.systems.joint_move import CommandSelector, JointMoveSource
+from drake_pathfollow.systems.joint_move import (
+    MOVE_FRACTION, CommandSelector, JointMoveSource)
 from drake_pathfollow.systems.make_path_controller import MakePathController
 from drake_pathfollow.systems.path_controller import PathController
 from drake_pathfollow.systems.path_source import PathSource
@@ -61,8 +64,10 @@ class PathFollowingDiagram:
     # With joint_move: the move to the start pose and the switch to path following.
     joint_move: JointMoveSource | None = None
     selector: CommandSelector | None = None
-    # Joint limits of the controller's model.
+    # Joint limits the chain plans with (the model's; on the EGM station with the speeds
+    # capped at station.max_joint_speed), and those of the move to the start.
     limits: object = None
+    move_limits: object = None
     # With scenario.disturbances: the systems that inject them (else None).
     pose_noise: PoseNoise | None = None
     arm_stall: ArmStall | None = None
@@ -82,6 +87,19 @@ class PathFollowingDiagram:
         if self.arm_stall is not None:
             self.arm_stall.SetInitialPositions(
                 self.arm_stall.GetMyMutableContextFromRoot(diagram_context), self.q_start)
+
+
+def MoveLimits(limits, scenario: Scenario):
+    """Joint speeds and accelerations of the move to the start pose: MOVE_FRACTION of
+    the model's, and never above the station's speed cap (EgmStation.max_joint_speed,
+    which RAPID's \\MaxSpeedDeviation must exceed)."""
+    velocity = MOVE_FRACTION * np.asarray(limits.velocity, dtype=float)
+    station = scenario.station
+    if isinstance(station, EgmStation):
+        velocity = np.minimum(velocity, station.max_joint_speed)
+    return dataclasses.replace(
+        limits, velocity=velocity,
+        acceleration=MOVE_FRACTION * np.asarray(limits.acceleration, dtype=float))
 
 
 def ControlPeriod(scenario: Scenario) -> float:
@@ -117,7 +135,11 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
     frame_E = TcpFrame(controller_plant)
     # The robot is the model instance that owns the joints (the tool has none).
     robot_instance = controller_plant.GetJointByName("joint_1").model_instance()
-    limits = GetRobotLimits(controller_plant, robot_instance)
+    model_limits = GetRobotLimits(controller_plant, robot_instance)
+    egm = isinstance(scenario.station, EgmStation)
+    # On the real cell the joint speed cap (under RAPID's \MaxSpeedDeviation) is what
+    # the chain plans with and the supervisor enforces.
+    limits = EgmStationLimits(scenario) if egm else model_limits
     home = HomePositions(scenario.robot)
 
     # Where the run starts, and whether the path can be followed at all, before building.
@@ -160,19 +182,28 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat=meshcat))
     path_source = builder.AddNamedSystem("path_source", PathSource(path))
-    # The projector's hint and the controller's clock advance at 3/4 of the cycle: after
-    # the chain has run on the measurement (1/2) and before the next one arrives.
+    # The projector's hint and the controller's clock advance after the chain has run on
+    # the measurement (1/2) and before the next one arrives: at 3/4 of the cycle; on
+    # the EGM station before its supervisor makes the command (COMMAND_OFFSET), whose
+    # update would otherwise invalidate the measurement and make the chain compute the
+    # projection and the command a second time in the same cycle.
+    bookkeeping = (0.55 if egm else 0.75) * period
     projector = builder.AddNamedSystem("projector",
-                                       Projector(period=period, offset=0.75 * period))
+                                       Projector(period=period, offset=bookkeeping))
     controller = builder.AddNamedSystem("controller", MakePathController(
         control, speed=path.speed, speed_limit=speed_limit, latency=latency,
-        period=period, offset=0.75 * period))
+        period=period, offset=bookkeeping))
     diff_ik = builder.AddNamedSystem("diff_ik", DifferentialIK(
         controller_plant, frame_E, limits, period=period, nominal_positions=q_start,
         offset=0.5 * period,
         # From rest the acceleration limits allow only a small α at first; it grows
         # tick by tick. Calling that "stuck" (and commanding zero) would never start.
-        maximum_scaling_to_report_stuck=0.0))
+        maximum_scaling_to_report_stuck=0.0,
+        # The EGM supervisor brakes what it sent when it holds; the chain brakes the
+        # same command by the same law. (A simulated stall stops the arm itself.)
+        hold="brake" if egm else "follow_measurement",
+        # The robot's clock: a tick that comes after skipped cycles integrates them.
+        max_step_periods=(scenario.station.max_missed_cycles + 1) if egm else 1))
     limit_status_size = station.GetOutputPort("limit_status").size()
     recorder = builder.AddNamedSystem("recorder", RunRecorder(
         period=period, offset=0.5 * period, limit_status_size=limit_status_size,
@@ -211,12 +242,15 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
     held_by = [diff_ik.get_hold_input_port()]
     if controller.has_hold_input_port():
         held_by.append(controller.get_hold_input_port())
-    move = selector = None
+    move = selector = move_limits = None
     if joint_move:
-        # It looks at the hold with the chain, half a cycle after the watchdog's tick.
+        # It looks at the hold with the chain, half a cycle after the supervisor.
+        move_limits = MoveLimits(model_limits, scenario)
         move = builder.AddNamedSystem("joint_move", JointMoveSource(
             len(q_start), period=period, offset=0.5 * period,
-            velocity_limit=limits.velocity, acceleration_limit=limits.acceleration))
+            velocity_limit=move_limits.velocity,
+            acceleration_limit=move_limits.acceleration, fraction=1.0,
+            brake_acceleration=limits.acceleration))
         selector = builder.AddNamedSystem("command_selector",
                                           CommandSelector(len(q_start), CommandSelector.MOVE))
         builder.Connect(station.GetOutputPort("position_measured"),
@@ -234,8 +268,8 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
         position_reference = diff_ik.get_position_command_output_port()
         velocity_reference = diff_ik.get_velocity_command_output_port()
     # 1 holding, 2 aborted: either way the commands follow the arm.
-    hold = (station.GetOutputPort("watchdog_state")
-            if station.HasOutputPort("watchdog_state") else None)
+    hold = (station.GetOutputPort("supervisor_state")
+            if station.HasOutputPort("supervisor_state") else None)
     arm_stall = None
     if disturbances.stall_at >= 0:
         arm_stall = builder.AddNamedSystem("arm_stall", ArmStall(
@@ -276,6 +310,7 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
         diagram=diagram, scenario=scenario, path=path, station=station,
         path_source=path_source, projector=projector, controller=controller,
         diff_ik=diff_ik, recorder=recorder, q_start=q_start, q_along_path=q_along_path,
-        joint_move=move, selector=selector, limits=limits, pose_noise=pose_noise,
+        joint_move=move, selector=selector, limits=limits,
+        move_limits=move_limits, pose_noise=pose_noise,
         arm_stall=arm_stall)
 

@@ -2,6 +2,7 @@
 pose, then the path, then hold (the ``run`` command; also usable with the simulated
 station, which is how it is tested without an arm)."""
 
+import contextlib
 import time
 from pathlib import Path
 
@@ -9,12 +10,16 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from drake_pathfollow.diagram import BuildPathFollowingDiagram
-from drake_pathfollow.scenario import Scenario, SimEgmStation
+from drake_pathfollow.egm.driven_loop import (
+    EgmDrivenLoop, GarbageCollectorPaused, RunAborted, RunInterrupted, SetRealtimePriority)
+from drake_pathfollow.egm.egm_station import SetEgmStationInitialPositions
+from drake_pathfollow.egm.udp_transport import EgmUdpTransport
+from drake_pathfollow.scenario import EgmStation, Scenario
 from drake_pathfollow.simulate import (
     CollectRun, DescribePath, FollowPath, SimulationResult, TimeLimit)
 from drake_pathfollow.station.sim_egm_robot import (
     SetInitialPositions as SetSimulatedStationPositions)
-from drake_pathfollow.systems.joint_move import MOVE_FRACTION, CommandSelector, MoveDuration
+from drake_pathfollow.systems.joint_move import CommandSelector, MoveDuration
 
 # Time after the move for the arm to settle before the path starts, s.
 SETTLE_TIME = 0.3
@@ -100,34 +105,104 @@ def CheckAtStart(q_measured, q_start, tolerance: float = START_TOLERANCE) -> Non
 
 
 def DescribeHold(station, root_context) -> str:
-    """What the station's watchdog says, or "held" for a station without one."""
-    if not station.HasOutputPort("watchdog_state"):
+    """What the station's supervisor says, or "held" for a station without one."""
+    if not station.HasOutputPort("supervisor_state"):
         return "held"
-    watchdog = station.GetSubsystemByName("egm_watchdog")
-    return watchdog.Describe(watchdog.GetMyContextFromRoot(root_context))
+    supervisor = station.GetSubsystemByName("egm_supervisor")
+    return supervisor.Describe(supervisor.GetMyContextFromRoot(root_context))
+
+
+def _BringToRest(loop, say) -> None:
+    """After a failure that is not the supervisor's own stop: ask the loop to stop, so
+    the arm decelerates to rest and the robot's last correction is at zero speed."""
+    loop.RequestStop()
+    for _ in range(2000):  # 8 s of cycles at most; a stop takes a few dozen
+        try:
+            loop.Step()
+        except (RunInterrupted, RunAborted):
+            return
+        except Exception as e:  # noqa: BLE001 — the loop itself failed: nothing to send
+            say(f"could not bring the arm to rest: {e}")
+            return
+
+
+def _WarmUp(built) -> None:
+    """Runs the chain once on a scratch context before the robot is there: the first
+    evaluation of everything (projection, law, QP) takes tens of milliseconds, which on
+    the first robot cycles would be missed cycles."""
+    context = built.diagram.CreateDefaultContext()
+    diff_ik_context = built.diff_ik.GetMyContextFromRoot(context)
+    V_WE = built.diff_ik.get_V_WE_desired_input_port().Eval(diff_ik_context)
+    q = built.q_start
+    built.diff_ik.Solve(q, q, np.zeros(len(q)), V_WE)
+    built.recorder.get_X_WE_measured_input_port().Eval(
+        built.recorder.GetMyContextFromRoot(context))
+
+
+def _StartOnTheRobot(built, simulator, transport, scenario, *, connect_timeout,
+                     stop_requested, say):
+    """The EGM loop, after the robot's first message; the station starts where the arm
+    stands (when its reading is plausible: otherwise the supervisor refuses it on the
+    first tick, naming the joint)."""
+    loop = EgmDrivenLoop(simulator, built.station, transport, scenario.station,
+                         stop_requested=stop_requested)
+    _WarmUp(built)
+    host, port = transport.local_address()
+    say(f"waiting for the robot's EGM messages on {host}:{port}")
+    try:
+        status = loop.WaitForFirstMessage(connect_timeout)
+    except TimeoutError as e:
+        raise RobotNotReady(str(e)) from None
+    limits = built.limits
+    q = status.position
+    margin = scenario.station.feedback_limit_margin
+    if np.all(np.isfinite(q)) and np.all(q >= limits.position_lower - margin) and np.all(
+            q <= limits.position_upper + margin):
+        context = simulator.get_mutable_context()
+        SetEgmStationInitialPositions(built.station, context, q)
+        # The chain starts where the arm is (inside the limits: the IK cannot start
+        # outside them).
+        built.diff_ik.SetInitialPositions(
+            built.diff_ik.GetMyMutableContextFromRoot(context),
+            np.clip(q, limits.position_lower, limits.position_upper))
+    return loop
 
 
 def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
                 base_dir: str | Path | None = None, progress=None,
                 realtime: bool = True, connect_timeout: float = 5.0,
                 initial_joints=None, save_figures: bool = True,
-                hold_time: float = HOLD_TIME) -> SimulationResult:
+                hold_time: float = HOLD_TIME, stop_requested=None,
+                transport: EgmUdpTransport | None = None) -> SimulationResult:
     """Moves the arm in joint space from where it is to the start pose (path start plus
     the start offset), follows the path, stops at its end and holds; writes the same
     outputs as ``simulate``.
 
+    On the EGM station the robot's messages drive the loop (EgmDrivenLoop): its time,
+    logs and metrics are the robot's. Any failure on the way brings the arm to rest
+    before the run ends; the metrics then hold the error, and the loop's counts
+    (late, lost and skipped cycles, holds, clamps, response times).
+
     Args:
-        realtime: run the diagram at wall-clock rate (required with the EGM station).
-        connect_timeout: how long to wait for the robot to be ready, s.
+        realtime: run the simulated station at wall-clock rate (the EGM station always
+            runs at the robot's).
+        connect_timeout: how long to wait for the robot's first message, s.
         initial_joints: for the simulated station, where its arm starts (rad; default
             its home pose), to exercise the move.
         hold_time: how long to hold at the path end before the run ends, s (a soak test
             keeps the loop running this way).
+        stop_requested: a callable returning a signal number once a stop is requested
+            (SIGINT/SIGTERM handlers set it); the arm is then brought to rest, the
+            outputs written, and SimulationError raised from RunInterrupted.
+        transport: an open EgmUdpTransport to use (default: one opened from the
+            scenario's station), e.g. on port 0 in tests.
     """
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     say = progress or (lambda line: None)
+    stop_requested = stop_requested or (lambda: None)
+    egm = isinstance(scenario.station, EgmStation)
 
     # 1. Build the loop with the joint move in front of the station; the start pose and
     #    the path are checked for reach before anything moves.
@@ -136,76 +211,106 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
         csv_filename=(out / "log.csv") if out is not None else None)
     say(DescribePath(built.path))
     simulator = Simulator(built.diagram)
-    if realtime:
-        simulator.set_target_realtime_rate(1.0)
     context = simulator.get_mutable_context()
     station_context = built.station.GetMyContextFromRoot(context)
-    if isinstance(scenario.station, SimEgmStation):
+    built.recorder.SetRecording(False)
+    loop = None
+    if egm:
+        if transport is None:
+            transport = EgmUdpTransport.FromConfig(scenario.station)
+        if scenario.station.realtime_priority:
+            say(SetRealtimePriority())
+    else:
         from drake_pathfollow.models import HomePositions
 
         q_initial = (HomePositions(scenario.robot) if initial_joints is None
                      else np.asarray(initial_joints, dtype=float))
         SetSimulatedStationPositions(built.station, station_context, q_initial)
-    built.recorder.SetRecording(False)
-    egm = built.station.HasOutputPort("watchdog_state")
-    if egm:
-        from drake_pathfollow.egm.egm_station import MakeEgmAbortMonitor
-
-        # AdvanceTo stops (raises) as soon as the station's watchdog aborts.
-        simulator.set_monitor(MakeEgmAbortMonitor(built.station))
-    simulator.Initialize()
+        if realtime:
+            simulator.set_target_realtime_rate(1.0)
 
     wall_start = time.perf_counter()
     error = None
     try:
         # 2. Wait for the robot, then move from where it is to the start pose.
-        WaitForRobot(built, simulator, timeout=connect_timeout, say=say)
-        q_now = built.station.GetOutputPort("position_measured").Eval(station_context).copy()
-        move_context = built.joint_move.GetMyContextFromRoot(context)
-        duration = MoveDuration(q_now, built.q_start, built.limits.velocity,
-                                built.limits.acceleration, fraction=MOVE_FRACTION)
-        t_move = context.get_time()
-        built.joint_move.SetMove(move_context, q_now, built.q_start, t_move, duration)
-        built.selector.SetMode(built.selector.GetMyContextFromRoot(context),
-                               CommandSelector.MOVE)
-        say(f"moving to the start pose in {duration:.2f} s "
-            f"(largest joint step {np.rad2deg(np.abs(built.q_start - q_now).max()):.1f} deg)")
-        MoveToStart(built, simulator, planned=duration, say=say)
+        # (On the robot, initialised first, so that the first message is answered at
+        # once; the station and the chain are then put where that message says.)
+        simulator.Initialize()
+        with GarbageCollectorPaused() if egm else contextlib.nullcontext():
+            if egm:
+                loop = _StartOnTheRobot(built, simulator, transport, scenario,
+                                        connect_timeout=connect_timeout,
+                                        stop_requested=stop_requested, say=say)
+            stepper = loop if egm else simulator
+            WaitForRobot(built, stepper, timeout=connect_timeout, say=say)
+            q_now = built.station.GetOutputPort("position_measured").Eval(
+                station_context).copy()
+            move_context = built.joint_move.GetMyContextFromRoot(context)
+            move_limits = built.move_limits
+            duration = MoveDuration(q_now, built.q_start, move_limits.velocity,
+                                    move_limits.acceleration, fraction=1.0)
+            t_move = context.get_time()
+            built.joint_move.SetMove(move_context, q_now, built.q_start, t_move, duration)
+            built.selector.SetMode(built.selector.GetMyContextFromRoot(context),
+                                   CommandSelector.MOVE)
+            say(f"moving to the start pose in {duration:.2f} s (largest joint step "
+                f"{np.rad2deg(np.abs(built.q_start - q_now).max()):.1f} deg, joint speeds "
+                f"up to {np.rad2deg(move_limits.velocity.max()):.0f} deg/s)")
+            MoveToStart(built, stepper, planned=duration, say=say)
 
-        # 3. Hand over to the path chain, starting from where the arm now is.
-        t_start = context.get_time()
-        q_measured = built.station.GetOutputPort("position_measured").Eval(station_context)
-        CheckAtStart(q_measured, built.q_start)
-        built.diff_ik.SetInitialPositions(built.diff_ik.GetMyContextFromRoot(context),
-                                          q_measured)
-        built.controller.SetStartTime(built.controller.GetMyContextFromRoot(context), t_start)
-        built.projector.ResetHint(built.projector.GetMyContextFromRoot(context))
-        built.selector.SetMode(built.selector.GetMyContextFromRoot(context),
-                               CommandSelector.PATH)
-        built.recorder.SetRecording(True)
-        wall_start = time.perf_counter()  # the realtime factor is the path's
-        say("following the path")
-        error = FollowPath(built, simulator, start_time=t_start,
-                           time_limit=TimeLimit(built, scenario, t_start), say=say)
-        if error is None:
-            # 4. Hold at the end (the controller commands zero from here on).
-            hold_end = context.get_time() + hold_time
-            while context.get_time() < hold_end:
-                simulator.AdvanceTo(min(hold_end, context.get_time() + 1.0))
+            # 3. Hand over to the path chain, starting from where the command stands
+            #    (on the robot; the simulated station's arm is there at rest).
+            t_start = context.get_time()
+            q_measured = built.station.GetOutputPort("position_measured").Eval(
+                station_context)
+            CheckAtStart(q_measured, built.q_start)
+            q_from = (built.joint_move.GetOutputPort("position").Eval(move_context).copy()
+                      if egm else q_measured)
+            built.diff_ik.SetInitialPositions(
+                built.diff_ik.GetMyContextFromRoot(context), q_from)
+            built.controller.SetStartTime(built.controller.GetMyContextFromRoot(context),
+                                          t_start)
+            built.projector.ResetHint(built.projector.GetMyContextFromRoot(context))
+            built.selector.SetMode(built.selector.GetMyContextFromRoot(context),
+                                   CommandSelector.PATH)
+            built.recorder.SetRecording(True)
+            wall_start = time.perf_counter()  # the realtime factor is the path's
+            say("following the path")
+            error = FollowPath(built, stepper, start_time=t_start,
+                               time_limit=TimeLimit(built, scenario, t_start), say=say)
+            if error is None:
+                # 4. Hold at the end (the controller commands zero from here on).
+                hold_end = context.get_time() + hold_time
+                while context.get_time() < hold_end:
+                    stepper.AdvanceTo(min(hold_end, context.get_time() + 1.0))
+    except RobotNotReady:
+        if transport is not None:
+            transport.Close()
+        raise  # nothing moved and nothing was logged
     except Exception as e:  # noqa: BLE001 — kept with the log, then raised
         error = e
     wall_s = time.perf_counter() - wall_start
-    if egm:
-        from drake_pathfollow.egm.egm_station import CloseEgmStation, RaiseIfStationAborted
-
-        if error is not None:
-            try:
-                RaiseIfStationAborted(built.station, context)
-            except Exception as aborted:  # noqa: BLE001 — the clearer message wins
-                error = aborted
+    station_metrics = None
+    if loop is not None:
+        if error is not None and not isinstance(error, (RunAborted, RunInterrupted)):
+            _BringToRest(loop, say)
+        station_metrics = LoopMetrics(loop)
         # Stop answering only now: the last answers held the arm at zero speed.
-        CloseEgmStation(built.station)
-    if isinstance(error, RobotNotReady):
-        raise error  # nothing moved and nothing was logged
+        transport.Close()
+        other_ports = transport.DescribeOtherPorts()
+        if other_ports:
+            say(other_ports)
+    elif transport is not None:
+        transport.Close()
     return CollectRun(built, scenario, context, out=out, meshcat=None, wall_s=wall_s,
-                      error=error, save_figures=save_figures)
+                      error=error, save_figures=save_figures,
+                      station_metrics=station_metrics)
+
+
+def LoopMetrics(loop) -> dict:
+    """The EGM loop's counts as metrics keys (``egm_*``; SI units)."""
+    stats = loop.Stats()
+    metrics = {f"egm_{key}": value for key, value in stats.items()
+               if key not in ("transport",)}
+    metrics["egm_counters"] = stats["transport"]
+    return metrics

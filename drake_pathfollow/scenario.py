@@ -164,22 +164,47 @@ class SimEgmStation:
 
 @dataclass
 class EgmStation:
-    """The real ABB controller over EGM (UDP)."""
+    """The real ABB controller over EGM (UDP). The robot's messages are the loop's clock:
+    every EgmRobot starts one control tick on its measurement (docs/real_cell.md)."""
 
-    # Where EGM datagrams from the robot arrive. Never all interfaces by default.
+    # Where EGM datagrams from the robot arrive: the PC's address on the robot network.
+    # Every spelling of "all interfaces" (0.0.0.0, ::, 0, ...) is refused. Port 0: a
+    # free port, printed when the run starts (for tests; a controller needs a fixed one).
     listen_host: str = "127.0.0.1"
     listen_port: int = 6510
     # The only sender trusted; datagrams from anyone else are dropped and counted.
     controller_host: str = "127.0.0.1"
+    # The controller's UDP port; 0: any port of controller_host, pinned at the first
+    # well-formed EgmRobot (datagrams from its other ports are then dropped and
+    # reported). Give it when known: then nobody else can take the session.
+    controller_port: int = 0
     egm_period: float = 0.004
     # Largest datagram accepted, bytes.
     max_datagram_bytes: int = 4096
-    # Silence after which the watchdog commands zero speed and holds, s.
+    # Silence of the robot after which the PC holds (decelerates to rest within the
+    # joints' acceleration limits from the last command), s.
     watchdog_timeout: float = 0.012
     # Silence after which the run ends, s.
     abort_timeout: float = 1.0
     # After a silence: True resumes when messages come back, False ends the run.
     resume_after_silence: bool = False
+    # Robot cycles in a row that the PC may leave unanswered (it was late, or the
+    # robot's datagrams were lost) before it holds. A late or lost cycle below this is
+    # counted, not held: the controller keeps the last correction for it.
+    max_missed_cycles: int = 5
+    # Feedback supervision; a violation ends the run (zero speed at the last commanded
+    # position). A joint reported this far beyond its limits, rad:
+    feedback_limit_margin: float = 0.05
+    # ... or farther from the last commanded position than this, rad (5 deg: the
+    # approach move at its speed cap lags by about 2 deg through EGM's 10-20 ms).
+    max_following_error: float = 0.0873
+    # Largest joint speed ever commanded, rad/s (70 deg/s; every joint's model limit
+    # applies too). RAPID's \MaxSpeedDeviation must exceed it (docs/real_cell.md sets
+    # 100 deg/s).
+    max_joint_speed: float = 1.2217
+    # Run the loop with real-time priority (SCHED_FIFO; needs CAP_SYS_NICE or root):
+    # docs/real_cell.md, section 2.5.
+    realtime_priority: bool = False
 
 
 @dataclass
@@ -391,16 +416,35 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
                 f"{where}: station.plant_time_step ({s.plant_time_step}) must not exceed "
                 f"egm_period ({s.egm_period})")
     else:
-        if not (0 < s.listen_port < 65536):
+        if not (0 <= s.listen_port < 65536):
             raise ScenarioError(
-                f"{where}: station.listen_port must be in 1..65535, got {s.listen_port}")
-        if s.listen_host in ("", "0.0.0.0", "::"):
+                f"{where}: station.listen_port must be in 0..65535 (0: a free one, "
+                f"printed when the run starts), got {s.listen_port}")
+        if not (0 <= s.controller_port < 65536):
             raise ScenarioError(
-                f"{where}: station.listen_host '{s.listen_host}' would listen on every "
-                "interface; give the PC's address on the robot network")
+                f"{where}: station.controller_port must be in 0..65535 (0: any), got "
+                f"{s.controller_port}")
+        from drake_pathfollow.egm.addresses import CheckListenHost
+
+        try:
+            CheckListenHost(s.listen_host)
+        except ValueError as e:
+            raise ScenarioError(f"{where}: station.listen_host: {e}") from e
         if not (0 < s.watchdog_timeout < s.abort_timeout):
             raise ScenarioError(
                 f"{where}: station.watchdog_timeout must be > 0 and < abort_timeout")
+        if not (isinstance(s.max_missed_cycles, int) and s.max_missed_cycles >= 1):
+            raise ScenarioError(
+                f"{where}: station.max_missed_cycles must be an integer >= 1, got "
+                f"{s.max_missed_cycles}")
+        for name in ("egm_period", "feedback_limit_margin", "max_following_error",
+                     "max_joint_speed"):
+            value = getattr(s, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ScenarioError(f"{where}: station.{name} must be > 0, got {value}")
+        if not s.max_datagram_bytes > 0:
+            raise ScenarioError(f"{where}: station.max_datagram_bytes must be > 0, got "
+                                f"{s.max_datagram_bytes}")
     if scenario.initial_joints and len(scenario.initial_joints) != 6:
         raise ScenarioError(
             f"{where}: initial_joints must be empty or 6 values (rad), got "

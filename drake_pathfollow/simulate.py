@@ -15,6 +15,7 @@ from drake_pathfollow.diagram import BuildPathFollowingDiagram, PathFollowingDia
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.run_log import RunLog
 from drake_pathfollow.scenario import Scenario, ScenarioError, SimEgmStation
+from drake_pathfollow.systems.differential_ik import DifferentialIKStatus
 
 # Simulated time between progress reports and between checks for the end of the run, s.
 _CHUNK = 0.25
@@ -87,7 +88,12 @@ def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
             if finished and at_rest:
                 return None
             alpha = built.diff_ik.get_alpha_output_port().Eval(diff_ik_context)[0]
-            if alpha < _STALLED_ALPHA and t - start_time > ramp_time and not finished:
+            # A station that holds the arm (α = 0 by design) is not a stall of the IK:
+            # its supervisor names and ends what is wrong itself.
+            held = (built.diff_ik.get_status_output_port().Eval(diff_ik_context)[0]
+                    == DifferentialIKStatus.kHeldByStation)
+            if (alpha < _STALLED_ALPHA and t - start_time > ramp_time and not finished
+                    and not held):
                 stalled_since = t if stalled_since is None else stalled_since
                 if t - stalled_since >= _STALL_TIME:
                     q = built.station.GetOutputPort("position_measured").Eval(station_context)
@@ -112,10 +118,12 @@ def TimeLimit(built: PathFollowingDiagram, scenario: Scenario, start_time: float
 
 def CollectRun(built: PathFollowingDiagram, scenario: Scenario, context, *, out: Path | None,
                meshcat, wall_s: float, error: Exception | None,
-               save_figures: bool = True) -> SimulationResult:
+               save_figures: bool = True,
+               station_metrics: dict | None = None) -> SimulationResult:
     """Keeps what the run logged and writes its outputs into ``out`` (log.npz, the
     streamed log.csv, meshcat.html, metrics.json, figures), also for a run that stopped
-    early; raises SimulationError for one that did."""
+    early; raises SimulationError for one that did. ``station_metrics`` (e.g. what the
+    EGM loop counted) are added to the metrics as they are."""
     path = built.path
     profile = built.controller.speed_profile
     built.recorder.Close()
@@ -136,26 +144,27 @@ def CollectRun(built: PathFollowingDiagram, scenario: Scenario, context, *, out:
             files.append(out / "meshcat.html")
     # Metrics and figures, also of a run that stopped early (they show where and how).
     metrics = None
-    if len(log.t) >= 3:
+    tracked = len(log.t) >= 3
+    if tracked:
         # Three time constants of the converging path: the approach is then 95 % done.
         metrics = ComputeMetrics(log, path, stopping_distance=profile.stopping_distance,
                                  settle_time=3.0 / abs(scenario.controller.beta_s))
+    elif error is not None or station_metrics:
+        # Stopped before the path (e.g. a fault during the move to the start): no
+        # tracking to judge, but what stopped it and what the station counted.
+        metrics = {"path_completed": False, "samples": int(len(log.t)),
+                   "reasons": ["the run stopped before the path"]}
+    if metrics is not None:
         if error is not None:
             metrics["error"] = f"stopped at t = {context.get_time():.3f} s: {error}"
-        if built.station.HasOutputPort("egm_counters"):
-            from drake_pathfollow.egm.udp_transport import COUNTER_NAMES
-
-            counters = built.station.GetOutputPort("egm_counters").Eval(
-                built.station.GetMyContextFromRoot(context))
-            metrics["egm_counters"] = {name: int(value)
-                                       for name, value in zip(COUNTER_NAMES, counters)}
-            receiver = built.station.GetSubsystemByName("egm_status_receiver")
-            metrics["egm_last_seqno"] = int(receiver.GetOutputPort("seqno").Eval(
-                receiver.GetMyContextFromRoot(context))[0])
+        if station_metrics:
+            metrics.update(station_metrics)
+        # A run stopped on request (RunInterrupted: a signal) says so.
+        metrics["interrupted"] = bool(getattr(error, "interrupted", False))
         if out is not None:
             WriteMetrics(metrics, out / "metrics.json")
             files.append(out / "metrics.json")
-            if save_figures:
+            if save_figures and tracked:
                 files += SaveFigures(log, path, out, metrics=metrics)
     if error is not None:
         raise SimulationError(

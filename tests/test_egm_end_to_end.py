@@ -1,166 +1,327 @@
 """End to end over loopback UDP: fake-controller in its own process playing the ABB
-controller, the path-following diagram with the EGM station in this one, in real time."""
+controller, the path-following diagram driven by its messages in this one.
 
+Real time, so the tests judge what the protocol and the code guarantee, not what one
+machine measured: every path completes, the robot-side log (the fake controller's CSV)
+shows what the arm was told and did, faults end the run naming their cause, and the
+PC's socket is bound once (port 0) and handed to the run (no probe-then-bind race)."""
+
+import csv
+import math
 import signal
-import socket
 import subprocess
 import sys
+import time
 
-import pytest
+import numpy as np
 
-from drake_pathfollow.run_on_robot import RunScenario
+from drake_pathfollow.egm.udp_transport import EgmUdpTransport
+from drake_pathfollow.models import GetRobotLimits, MakeRobotPlant
+from drake_pathfollow.run_on_robot import RobotNotReady, RunScenario
 from drake_pathfollow.scenario import EgmStation, LoadScenario
 from drake_pathfollow.simulate import SimulationError
 
-
-def FreeUdpPort() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
+SPEED = 0.01
+PLANT = MakeRobotPlant("irb120")
+LIMITS = GetRobotLimits(PLANT, PLANT.GetJointByName("joint_1").model_instance())
 
 
-def ShortBladeScenario(port: int, passes: int = 1, **station):
+def ShortBladeScenario(passes: int = 1, **station):
     # One pass over the blade (60 mm) at 10 mm/s, starting 5 mm beside the path.
     # The fake controller's lag is 8 ms + 6 ms, plus one EGM cycle: the latency the
     # controller compensates (the EGM station cannot know it, as on a real cell).
     scenario = LoadScenario(data="""
-path: {source: blade_raster, generator_args: {passes: PASSES}, speed: 0.01}
+path: {source: blade_raster, generator_args: {passes: PASSES}, speed: SPEED}
 controller: {latency_compensation: 0.018}
 start_offset: [0.0, -0.005, 0.0]
-""".replace("PASSES", str(passes)))
-    scenario.station = EgmStation(listen_host="127.0.0.1", listen_port=port,
+""".replace("PASSES", str(passes)).replace("SPEED", str(SPEED)))
+    scenario.station = EgmStation(listen_host="127.0.0.1", listen_port=0,
                                   controller_host="127.0.0.1", **station)
     return scenario
 
 
 class FakeControllerProcess:
-    """`drake-pathfollow fake-controller` in a subprocess, stopped with SIGINT."""
+    """`python -m drake_pathfollow.egm.fake_controller` in a subprocess, logging every
+    cycle to a CSV, stopped with SIGINT."""
 
-    def __init__(self, port: int, *options: str):
+    def __init__(self, port: int, log_csv, *options: str):
+        self.log_csv = log_csv
         self.process = subprocess.Popen(
             [sys.executable, "-m", "drake_pathfollow.egm.fake_controller", "--target",
-             f"127.0.0.1:{port}", "--duration", "60", *options],
+             f"127.0.0.1:{port}", "--duration", "60", "--log-csv", str(log_csv),
+             *options],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
     def Stop(self) -> str:
         if self.process.poll() is None:
             self.process.send_signal(signal.SIGINT)
-        out, err = self.process.communicate(timeout=10)
+        out, err = self.process.communicate(timeout=20)
         assert self.process.returncode == 0, err
         return out
 
+    def Log(self) -> dict:
+        with open(self.log_csv, newline="") as f:
+            rows = list(csv.DictReader(f))
+        return {key: np.array([float(row[key]) for row in rows]) for key in rows[0]}
 
-@pytest.fixture
-def port():
-    return FreeUdpPort()
 
-
-def test_short_blade_path_over_loopback(port, tmp_path):
-    fake = FakeControllerProcess(port)
+def Run(tmp_path, scenario, *options, **run_options):
+    """Runs ``scenario`` against a fake controller with ``options``; returns (result or
+    the exception, fake controller's summary line, its log)."""
+    transport = EgmUdpTransport.FromConfig(scenario.station)
+    fake = FakeControllerProcess(transport.local_address()[1], tmp_path / "robot.csv",
+                                 *options)
+    outcome = None
     try:
-        result = RunScenario(ShortBladeScenario(port), out_dir=tmp_path, realtime=True,
-                             save_figures=False)
+        outcome = RunScenario(scenario, out_dir=tmp_path / "run", transport=transport,
+                              save_figures=False, **run_options)
+    except (SimulationError, RobotNotReady) as e:
+        outcome = e
     finally:
         summary = fake.Stop()
+    return outcome, summary, fake
+
+
+def RobotTcpSpeed(log):
+    """The robot's own TCP speed per cycle (m/s), from its true TCP positions."""
+    p = np.column_stack([log["p_WE_x"], log["p_WE_y"], log["p_WE_z"]])
+    return np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(log["time"])
+
+
+def RobotWindow(log, result, fraction=(0.2, 0.8)):
+    """Robot log rows within the middle of the path (by the PC's log, on the robot's
+    time: the PC's t = 0 is the message with header.tm = egm_first_tm_ms)."""
+    t_pc = result.log.t
+    t0 = result.metrics["egm_first_tm_ms"] * 1e-3
+    start, end = t_pc[0] + fraction[0] * np.ptp(t_pc), t_pc[0] + fraction[1] * np.ptp(t_pc)
+    t_robot = log["time"][1:] - t0
+    return (t_robot >= start) & (t_robot <= end)
+
+
+def test_short_blade_path_over_loopback(tmp_path):
+    result, summary, fake = Run(tmp_path, ShortBladeScenario())
+    assert not isinstance(result, Exception), result
     m = result.metrics
     assert m["path_completed"], m["reasons"]
     assert m["cross_track_rms_m"] <= 0.2e-3
-    assert "applied=" in summary and "applied=0 " not in summary
-    assert (tmp_path / "metrics.json").is_file()
+    assert m["egm_holds"] == 0 and m["egm_clamped_cycles"] == 0
+    # What the arm did, by its own log: the TCP at the path speed (the metrics are on
+    # the robot's time and feedback, so they say the same).
+    log = fake.Log()
+    speed = RobotTcpSpeed(log)[RobotWindow(log, result)]
+    assert abs(speed.mean() - SPEED) <= 0.02 * SPEED
+    assert abs(m["speed_mean_mps"] - SPEED) <= 0.02 * SPEED
+    assert "applied=0 " not in summary
+    assert (tmp_path / "run" / "metrics.json").is_file()
 
 
-def test_loss_and_jitter(port, tmp_path):
-    # 5 % loss: three datagrams lost in a row (12 ms, the watchdog timeout) happen about
-    # once in 8000 cycles, and jitter shortens the margin: on a lossy network the brief
-    # holds must resume, so this cell is configured to.
-    fake = FakeControllerProcess(port, "--loss", "0.05", "--jitter-ms", "2", "--seed", "3")
-    try:
-        result = RunScenario(ShortBladeScenario(port, resume_after_silence=True),
-                             out_dir=tmp_path, realtime=True, save_figures=False)
-    finally:
-        summary = fake.Stop()
+def test_loss_and_jitter(tmp_path):
+    # 5 % loss: lost datagrams are late cycles, counted, not held (three in a row, the
+    # 12 ms watchdog timeout, happen about once in 8000 cycles).
+    result, summary, _ = Run(tmp_path, ShortBladeScenario(resume_after_silence=True),
+                             "--loss", "0.05", "--jitter-ms", "2", "--seed", "3")
+    assert not isinstance(result, Exception), result
     m = result.metrics
     assert m["path_completed"], m["reasons"]
     assert m["cross_track_max_overall_m"] <= 0.5e-3
+    assert m["egm_lost_cycles"] > 0
     assert "dropped_by_loss=0 " not in summary
 
 
-def test_silence_holds_then_resumes(port, tmp_path):
-    # 200 ms without messages while the tool is on the path (SILENCE). The watchdog holds
-    # (zero speed, position at the arm) from 12 ms into the silence, and resumes.
-    fake = FakeControllerProcess(port, *SILENCE)
-    try:
-        result = RunScenario(ShortBladeScenario(port, passes=2, resume_after_silence=True),
-                             out_dir=tmp_path, realtime=True, save_figures=False)
-    finally:
-        fake.Stop()
+# The faults are timed from the PC's first correction (its loop is running): the arm
+# moves to the start (about 2 s with the settling) and follows the path (6 s a pass).
+SILENCE = ("--silence-at", "5.0", "--silence-ms", "200", "--faults-from",
+           "first-correction")
+
+
+def test_silence_holds_decelerating_then_resumes(tmp_path):
+    result, _, fake = Run(tmp_path, ShortBladeScenario(passes=2, resume_after_silence=True),
+                          *SILENCE)
+    assert not isinstance(result, Exception), result
     m = result.metrics
     assert m["path_completed"], m["reasons"]
-    # Held at least for the silence minus the 12 ms timeout, (200 − 12) / 4 ≈ 47 cycles
-    # (less a few for the realtime scheduling of a shared machine), and released within
-    # 100 ms of the messages' return (measured: 47 to 67 cycles).
-    assert 40 <= m["station_hold_ticks"] <= (200 + 100) / 4
-    held = result.log.ik_status == 5
-    assert abs(result.log.v_command[held]).max() == 0.0
+    assert m["egm_holds"] >= 1 and m["egm_silent_ticks"] > 0
+    # While the robot was silent the PC went on answering its last address, each
+    # correction slowing down by at most what the joints' acceleration allows in a
+    # cycle, to rest: a hold decelerates, it never steps.
+    log = fake.Log()
+    v = np.column_stack([log[f"v_ref_{i}"] for i in range(1, 7)])
+    applied = log["applied"] > 0.5
+    t_first = log["time"][np.argmax(applied)]
+    silent = (applied & (log["time"] >= t_first + 5.0 + 0.012)
+              & (log["time"] < t_first + 5.2))
+    rows = np.flatnonzero(silent)
+    assert rows.size > 10, "the PC did not answer during the silence"
+    speeds = np.abs(v[rows])
+    assert np.all(np.diff(speeds, axis=0) <= 1e-12)  # never faster
+    assert not np.any(v[rows[-1]])  # at rest
+    # Two corrections may fall into one robot cycle (the PC paces itself while the
+    # robot is silent): a cycle more of deceleration between two applied rows.
+    dt = np.diff(log["time"][rows])[:, None] + 0.004
+    assert np.all(np.abs(np.diff(v[rows], axis=0)) <= LIMITS.acceleration * dt * 1.001)
 
 
-# The silence is timed from the PC's first correction (its loop is running): the arm
-# moves to the start (about 1.6 s with the settling) and follows two passes (about
-# 13 s), so at 6 s the silence falls on the path with 4 s or more to spare either way.
-# (Timed from the fake controller's start, it also depended on how long the PC took to
-# build its diagram: one pass at 6.5 s left about 2 s each way, and one run in about
-# ten failed.)
-SILENCE = ("--silence-at", "6.0", "--silence-ms", "200", "--silence-from", "first-correction")
+def test_silence_ends_the_run_when_not_resuming(tmp_path):
+    result, _, _ = Run(tmp_path, ShortBladeScenario(passes=2, resume_after_silence=False),
+                       *SILENCE)
+    assert isinstance(result, SimulationError)
+    assert "resume_after_silence is false" in str(result)
+    assert result.metrics is not None, "the silence came before the path started"
+    assert not result.metrics["path_completed"]
+    assert (tmp_path / "run" / "log.npz").is_file()
 
 
-def test_silence_ends_the_run_when_not_resuming(port, tmp_path):
-    fake = FakeControllerProcess(port, *SILENCE)
-    try:
-        with pytest.raises(SimulationError, match="watchdog") as failure:
-            RunScenario(ShortBladeScenario(port, passes=2, resume_after_silence=False),
-                        out_dir=tmp_path, realtime=True, save_figures=False)
-    finally:
-        fake.Stop()
-    metrics = failure.value.metrics
-    assert metrics is not None, "the silence came before the path started"
-    assert not metrics["path_completed"]
-    assert (tmp_path / "log.npz").is_file()
-
-
-def test_a_hold_during_the_move_to_the_start_resumes_from_where_the_arm_stands(
-        port, tmp_path):
+def test_a_hold_during_the_move_to_the_start_resumes_from_where_the_command_stopped(
+        tmp_path):
     # 40 ms of silence (longer than the 12 ms watchdog timeout, shorter than an outage)
-    # 0.8 s after the PC's first correction: the arm is in its move from home to the
-    # start (about 2 s). The watchdog holds it; the move must go on from where the arm
-    # stands, not from where its clock says the move would be (0.02 rad or more ahead,
-    # which the watchdog refuses to pass, so the run would abort after abort_timeout).
-    fake = FakeControllerProcess(port, "--silence-at", "0.8", "--silence-ms", "40",
-                                 "--silence-from", "first-correction")
+    # 0.8 s after the PC's first correction: the arm is in its move to the start.
     said = []
-    try:
-        result = RunScenario(ShortBladeScenario(port, resume_after_silence=False),
-                             out_dir=tmp_path, realtime=True, save_figures=False,
-                             progress=said.append)
-    finally:
-        summary = fake.Stop()
+    result, summary, _ = Run(tmp_path, ShortBladeScenario(resume_after_silence=False),
+                             "--silence-at", "0.8", "--silence-ms", "40",
+                             "--faults-from", "first-correction", progress=said.append)
     assert "silenced=0 " not in summary
+    assert not isinstance(result, Exception), result
     assert any("held" in line and "move" in line for line in said), said
     m = result.metrics
     assert m["path_completed"], m["reasons"]
     assert m["cross_track_max_overall_m"] <= 0.5e-3
 
 
-def test_run_refuses_to_start_with_motors_off(port, tmp_path):
-    from drake_pathfollow.run_on_robot import RobotNotReady
-
-    fake = FakeControllerProcess(port, "--motors-off")
-    try:
-        with pytest.raises(RobotNotReady, match="motors are off"):
-            RunScenario(ShortBladeScenario(port), out_dir=tmp_path, realtime=True,
-                        connect_timeout=3.0, save_figures=False)
-    finally:
-        summary = fake.Stop()
-    # It never started: the PC only answered with the arm's own position (the controller
-    # needs answers), and there is no run to log.
+def test_run_refuses_to_start_with_motors_off(tmp_path):
+    result, summary, _ = Run(tmp_path, ShortBladeScenario(), "--motors-off",
+                             connect_timeout=3.0)
+    assert isinstance(result, RobotNotReady) and "motors are off" in str(result)
+    # The PC only answered with the arm's own position; nothing was logged.
     assert "applied=" in summary
-    assert not (tmp_path / "log.npz").exists()
+    assert not (tmp_path / "run" / "log.npz").exists()
+
+
+def _CheckRefusedAtTheLastCommand(result, fake, match):
+    assert isinstance(result, SimulationError), result
+    assert match in str(result)
+    metrics = result.metrics
+    assert metrics is not None and not metrics["path_completed"]
+    assert match in metrics["error"]
+    # The robot's last corrections: zero speed at one position, the last commanded.
+    log = fake.Log()
+    applied = np.flatnonzero(log["applied"] > 0.5)[-3:]
+    q_ref = np.column_stack([log[f"q_ref_{i}"] for i in range(1, 7)])[applied]
+    v_ref = np.column_stack([log[f"v_ref_{i}"] for i in range(1, 7)])[applied]
+    assert not np.any(v_ref)
+    assert np.all(q_ref == q_ref[0])
+
+
+def test_a_feedback_jump_is_refused_not_chased(tmp_path):
+    # A resolver glitch: joint 6 reads 30 deg more from 3 s into the PC's run on.
+    result, summary, fake = Run(
+        tmp_path, ShortBladeScenario(), "--feedback-offset-at", "3.0",
+        "--feedback-offset-joint", "6", "--feedback-offset-deg", "30",
+        "--faults-from", "first-correction")
+    _CheckRefusedAtTheLastCommand(result, fake, "joint 6 reading jumped by 30")
+    assert "offset_feedback=0 " not in summary
+
+
+def test_absurd_feedback_is_refused(tmp_path):
+    result, _, fake = Run(
+        tmp_path, ShortBladeScenario(), "--absurd-feedback-at", "3.0",
+        "--absurd-feedback-joint", "6", "--faults-from", "first-correction")
+    _CheckRefusedAtTheLastCommand(result, fake, "joint 6 at")
+    assert "beyond its limit" in str(result)
+
+
+def test_a_robot_that_reports_nonsense_from_the_start_is_never_answered(tmp_path):
+    result, summary, fake = Run(
+        tmp_path, ShortBladeScenario(), "--absurd-feedback-at", "0",
+        "--absurd-feedback-joint", "2")
+    assert isinstance(result, SimulationError), result
+    assert "joint 2 at" in str(result) and "beyond its limit" in str(result)
+    assert "joint 2 at" in result.metrics["error"]
+    assert (tmp_path / "run" / "metrics.json").is_file()
+    # Nothing was commanded: no position to hold is known.
+    assert "applied=0 " in summary
+
+
+def test_a_second_sender_port_cannot_take_the_session(tmp_path):
+    # A well-formed EgmRobot from another port of the controller's host before the
+    # controller's first, and copies of every datagram from it during the path.
+    result, summary, _ = Run(tmp_path, ShortBladeScenario(), "--second-sender-first",
+                             "--second-sender-at", "3.0", "--faults-from",
+                             "first-correction")
+    assert not isinstance(result, Exception), result
+    assert result.metrics["path_completed"]
+    assert result.metrics["egm_counters"]["dropped_other_port"] > 0
+    assert "second_sender_received=0" in summary  # never answered
+
+
+def test_a_far_ahead_seqno_does_not_end_the_session(tmp_path):
+    result, summary, _ = Run(tmp_path, ShortBladeScenario(), "--seqno-jump-at", "3.0",
+                             "--faults-from", "first-correction")
+    assert not isinstance(result, Exception), result
+    assert result.metrics["path_completed"]
+    assert result.metrics["egm_counters"]["dropped_seqno_jump"] == 1
+    assert "seqno_jumps=1" in summary
+
+
+FLOOD = """
+import socket, sys, time
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.bind(("127.0.0.2", 0))
+end = time.monotonic() + float(sys.argv[2])
+junk = bytes(200)
+while time.monotonic() < end:
+    for _ in range(20):
+        s.sendto(junk, ("127.0.0.1", int(sys.argv[1])))
+    time.sleep(0.001)
+"""
+
+
+def test_a_flood_from_another_host_does_not_stall_the_loop(tmp_path):
+    # Up to 20 000 datagrams a second from another address, the whole run long: each is
+    # read and dropped, within a bounded drain, and the path completes as usual.
+    scenario = ShortBladeScenario()
+    transport = EgmUdpTransport.FromConfig(scenario.station)
+    port = transport.local_address()[1]
+    flood = subprocess.Popen([sys.executable, "-c", FLOOD, str(port), "30"])
+    fake = FakeControllerProcess(port, tmp_path / "robot.csv")
+    try:
+        result = RunScenario(scenario, out_dir=tmp_path / "run", transport=transport,
+                             save_figures=False)
+    finally:
+        fake.Stop()
+        flood.kill()
+        flood.wait()
+    m = result.metrics
+    assert m["path_completed"], m["reasons"]
+    assert m["egm_counters"]["dropped_sender"] > 10000
+
+
+def test_the_path_keeps_its_speed_with_a_core_kept_busy(tmp_path):
+    # Another process keeps one of the cores busy (bounded: it ends itself after 60 s,
+    # and is killed when the test ends). The loop computes on the newest message when
+    # it falls behind, so the path completes at its speed.
+    busy = subprocess.Popen([sys.executable, "-c", (
+        "import time\nend = time.monotonic() + 60\n"
+        "while time.monotonic() < end:\n    pass\n")])
+    try:
+        time.sleep(0.2)
+        result, _, fake = Run(tmp_path, ShortBladeScenario())
+    finally:
+        busy.kill()
+        busy.wait()
+    assert not isinstance(result, Exception), result
+    m = result.metrics
+    assert m["path_completed"], m["reasons"]
+    assert abs(m["speed_mean_mps"] - SPEED) <= 0.02 * SPEED
+    log = fake.Log()
+    speed = RobotTcpSpeed(log)[RobotWindow(log, result)]
+    assert abs(speed.mean() - SPEED) <= 0.02 * SPEED
+    assert math.isfinite(m["egm_response_p99_s"])
+    # Each reference sent is the previous one plus speedRef times the robot time between
+    # them, late ticks included (the PC never ran ticks back to back). A log row at t
+    # holds what the tick before it computed (Drake publishes a time's row before its
+    # updates), so a step pairs with the interval before it.
+    pc = result.log
+    dq = np.diff(pc.q_command, axis=0)[1:]
+    expected = pc.v_command[2:] * np.diff(pc.t)[:-1, None]
+    moving = np.abs(expected) > 1e-7
+    assert np.all(np.abs(dq - expected)[moving] <= 0.01 * np.abs(expected)[moving])

@@ -1,287 +1,283 @@
-"""EgmWatchdog, CheckRobotReady and MakeEgmStation (with a scripted robot socket)."""
+"""EgmSupervisor (ticked one robot cycle at a time, hand-computed answers), the station's
+status, readiness, and the EGM station driven by EgmDrivenLoop against a scripted robot
+socket (each datagram answered once, on the robot's time)."""
 
 import dataclasses
 import math
-import select
 import socket
-import threading
-import time
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import Simulator
+from pydrake.systems.analysis import InitializeParams, Simulator
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
+from drake_pathfollow.egm.driven_loop import EgmDrivenLoop, RunAborted, RunInterrupted
 from drake_pathfollow.egm.egm_station import (
-    CheckEgmStationReady,
-    EgmStationStatus,
-    CloseEgmStation,
-    LIMIT_STATUS_MOTORS_OFF,
-    LIMIT_STATUS_SIZE,
-    LIMIT_STATUS_UTILIZATION,
-    LIMIT_STATUS_WATCHDOG,
-    MakeEgmAbortMonitor,
-    MakeEgmStation,
-    RaiseIfStationAborted,
-    SetEgmStationInitialPositions,
-    WaitForRobot,
-)
-from drake_pathfollow.egm.messages import (
-    EgmSensor,
-    MakeEgmRobot,
-    ParseEgmRobot,
-    ParseEgmSensor,
-)
-from drake_pathfollow.egm.udp_transport import (
-    COUNTER_ACCEPTED,
-    COUNTER_SENT,
-    EgmUdpTransport,
-)
-from drake_pathfollow.egm.watchdog import (
-    CheckRobotReady,
-    EgmWatchdog,
-    RaiseIfAborted,
-    RunAborted,
-    WatchdogReason,
-    WatchdogState,
-)
-from drake_pathfollow.models import HomePositions
+    COMMAND_OFFSET, EgmStationStatus, LIMIT_STATUS_UTILIZATION, MakeEgmStation,
+    SetEgmStationInitialPositions)
+from drake_pathfollow.egm.messages import MakeEgmRobot, ParseEgmRobot, ParseEgmSensor
+from drake_pathfollow.egm.readiness import CheckRobotReady
+from drake_pathfollow.egm.supervisor import (
+    EgmSupervisor, SupervisorReason, SupervisorState)
+from drake_pathfollow.egm.tick_source import EgmTick
+from drake_pathfollow.egm.udp_transport import EgmUdpTransport
+from drake_pathfollow.models import GetRobotLimits, MakeRobotPlant
 from drake_pathfollow.scenario import EgmStation, LoadScenario, ScenarioReplace
-from drake_pathfollow.station.make_station import (
-    MakeStation,
-    STATION_INPUT_PORTS,
-    STATION_OUTPUT_PORTS,
-)
 
-PERIOD = 0.004
-Q_INITIAL = np.array([0.1, 0.2, 0.3, 0.4, 0.5, 0.6])
+T = 0.004
+Q0 = np.array([0.1, 0.2, 0.3, 0.4, 0.5, 0.6])
+PLANT = MakeRobotPlant("irb120")
+LIMITS = GetRobotLimits(PLANT, PLANT.GetJointByName("joint_1").model_instance())
 
 
-class FakeClock:
-    def __init__(self):
-        self.now = 50.0
+class Ticked:
+    """An EgmSupervisor advanced one robot cycle per Tick, every input fixed by the
+    test."""
 
-    def __call__(self):
-        return self.now
+    def __init__(self, **config):
+        self.config = dataclasses.replace(EgmStation(), **config)
+        self.supervisor = EgmSupervisor(self.config, LIMITS, Q0,
+                                        command_offset=COMMAND_OFFSET * T)
+        self.context = self.supervisor.CreateDefaultContext()
+        self.simulator = Simulator(self.supervisor, self.context)
+        self.simulator.Initialize()
+        self.cycle = -1
+        self.Fix(reference=Q0, velocity=np.zeros(6), reported=Q0)
 
-
-class WatchdogHarness:
-    """A watchdog ticked one EGM cycle at a time, the clock advancing a cycle per tick."""
-
-    def __init__(self, **config_changes):
-        self.config = dataclasses.replace(EgmStation(), **config_changes)
-        self.clock = FakeClock()
-        self.watchdog = EgmWatchdog(self.config, Q_INITIAL, clock=self.clock)
-        self.context = self.watchdog.CreateDefaultContext()
-        self.simulator = Simulator(self.watchdog, self.context)
-        self.ticks = 0
-        self.Set(q_reference=Q_INITIAL, v_reference=np.full(6, 0.5),
-                 q_measured=Q_INITIAL, silence=math.inf)
-
-    def Set(self, *, q_reference=None, v_reference=None, q_measured=None, silence=None):
-        for name, value in (("position_reference", q_reference),
-                            ("velocity_reference", v_reference),
-                            ("position_measured", q_measured),
-                            ("time_since_message", None if silence is None else [silence])):
+    def Fix(self, *, reference=None, velocity=None, reported=None):
+        for name, value in (("position_reference", reference),
+                            ("velocity_reference", velocity),
+                            ("position_reported", reported)):
             if value is not None:
-                self.watchdog.GetInputPort(name).FixValue(self.context, value)
+                self.supervisor.GetInputPort(name).FixValue(self.context, value)
 
-    def Tick(self, wall_time=PERIOD):
-        self.clock.now += wall_time
-        # Mid-period targets: each AdvanceTo runs exactly the tick at ticks·PERIOD.
-        self.simulator.AdvanceTo((self.ticks + 0.5) * PERIOD)
-        self.ticks += 1
+    def Tick(self, *, fresh=True, cycles=1, missed=0, silence=0.0, stop=False, **fixed):
+        self.Fix(**fixed)
+        if cycles > 1:
+            # As EgmDrivenLoop skips the cycles it was late for: no events in between.
+            self.simulator.AdvanceTo((self.cycle + 0.8) * T)
+            self.context.SetTime((self.cycle + cycles - 0.1) * T)
+            self.simulator.Initialize(InitializeParams(
+                suppress_initialization_events=True))
+        self.cycle += cycles
+        self.supervisor.GetInputPort("tick").FixValue(self.context, EgmTick(
+            fresh=fresh, cycles=cycles, missed=missed, silence=silence,
+            stop=stop).Vector())
+        self.simulator.AdvanceTo((self.cycle + COMMAND_OFFSET + 0.05) * T)
 
     def Out(self, name):
-        return self.watchdog.GetOutputPort(name).Eval(self.context)
+        return self.supervisor.GetOutputPort(name).Eval(self.context).copy()
 
     def State(self):
-        return WatchdogState(int(self.Out("state")[0])), WatchdogReason(
-            int(self.Out("reason")[0]))
+        return self.supervisor.State(self.context), self.supervisor.Reason(self.context)
 
 
-def test_watchdog_holds_until_the_first_message_and_a_reference_from_there():
-    h = WatchdogHarness()
+def _Running(**config):
+    """Past the first message, passing references."""
+    h = Ticked(**config)
     h.Tick()
-    assert h.State() == (WatchdogState.kHolding, WatchdogReason.kNoMessageYet)
-    np.testing.assert_array_equal(h.Out("velocity_reference"), np.zeros(6))
-    np.testing.assert_array_equal(h.Out("position_reference"), Q_INITIAL)
-    # Never aborts while waiting, however long.
-    h.Set(silence=math.inf)
-    for _ in range(3):
-        h.Tick(wall_time=0.001)
-    assert h.State()[0] == WatchdogState.kHolding
-    # The first message: the arm is elsewhere than the reference (0.04 rad > 0.02), so
-    # the hold moves to where the arm stands and stays.
-    q_robot = Q_INITIAL + 0.05
-    h.Set(silence=0.001, q_measured=q_robot, q_reference=Q_INITIAL + 0.01)
-    h.Tick()
-    assert h.State() == (WatchdogState.kHolding, WatchdogReason.kReferenceMismatch)
-    np.testing.assert_array_equal(h.Out("position_reference"), q_robot)
-    np.testing.assert_array_equal(h.Out("velocity_reference"), np.zeros(6))
-    # A reference starting from the arm (within 0.02 rad): passed through unchanged.
-    h.Set(q_reference=q_robot + 0.019)
-    h.Tick()
-    assert h.State() == (WatchdogState.kOk, WatchdogReason.kNone)
-    np.testing.assert_array_equal(h.Out("position_reference"), q_robot + 0.019)
-    np.testing.assert_array_equal(h.Out("velocity_reference"), np.full(6, 0.5))
-
-
-def _Running(**config_changes):
-    h = WatchdogHarness(**config_changes)
-    h.Set(silence=0.0)
-    h.Tick()
-    assert h.State()[0] == WatchdogState.kOk
+    assert h.State() == (SupervisorState.kOk, SupervisorReason.kNone)
     return h
 
 
-def test_silence_holds_within_one_cycle_of_the_deadline():
-    h = _Running()  # watchdog_timeout 0.012
-    h.Set(silence=0.012)  # at the deadline, not beyond: still ok
-    h.Tick()
-    assert h.State()[0] == WatchdogState.kOk
-    q_last = Q_INITIAL - 0.02
-    h.Set(silence=0.012 + PERIOD, q_measured=q_last, q_reference=Q_INITIAL + 0.3)
-    h.Tick()  # the first tick past the deadline
-    assert h.State() == (WatchdogState.kHolding, WatchdogReason.kSilence)
-    np.testing.assert_array_equal(h.Out("velocity_reference"), np.zeros(6))
-    np.testing.assert_array_equal(h.Out("position_reference"), q_last)
-    # The hold does not follow the reference or later (stale) measurements.
-    h.Set(q_reference=Q_INITIAL + 0.5, q_measured=Q_INITIAL)
-    h.Tick()
-    np.testing.assert_array_equal(h.Out("position_reference"), q_last)
+def test_holds_at_the_arm_until_the_first_message_then_starts_from_it():
+    h = Ticked()
+    assert h.State() == (SupervisorState.kHolding, SupervisorReason.kNoMessageYet)
+    q_robot = Q0 + 0.05
+    # The chain's reference starts from the robot (it was initialised from it).
+    h.Tick(reported=q_robot, reference=q_robot, velocity=np.zeros(6))
+    assert h.State()[0] == SupervisorState.kOk
+    np.testing.assert_array_equal(h.Out("position_command"), q_robot)
+    np.testing.assert_array_equal(h.Out("position_measured"), q_robot)
 
 
-def test_a_tick_overrun_holds_then_resumes_even_without_resume_after_silence():
-    h = _Running(resume_after_silence=False)
-    h.Tick(wall_time=0.0119)  # late, but not beyond watchdog_timeout
-    assert h.State()[0] == WatchdogState.kOk
-    h.Tick(wall_time=0.0121)
-    assert h.State() == (WatchdogState.kHolding, WatchdogReason.kTickOverrun)
-    np.testing.assert_array_equal(h.Out("velocity_reference"), np.zeros(6))
-    np.testing.assert_array_equal(h.Out("position_reference"), Q_INITIAL)
-    # On time again, the reference still at the arm: ok (an overrun is not a silence).
-    h.Tick()
-    assert h.State() == (WatchdogState.kOk, WatchdogReason.kNone)
+def test_references_pass_and_every_unsafe_one_is_clamped_and_counted():
+    h = _Running()
+    v = np.full(6, 0.01)
+    h.Tick(reference=Q0 + v * T, velocity=v, reported=Q0)
+    np.testing.assert_array_equal(h.Out("position_command"), Q0 + v * T)
+    np.testing.assert_array_equal(h.Out("velocity_command"), v)
+    assert h.supervisor.Counts(h.context)["clamped_cycles"] == 0
+    # A step of 1 rad in joint 1 and 10 rad/s: clamped to the speed cap times one cycle.
+    q = h.Out("position_command")
+    cap = h.supervisor.speed_limit()
+    assert cap[0] == pytest.approx(min(LIMITS.velocity[0], EgmStation().max_joint_speed))
+    wild = q.copy()
+    wild[0] += 1.0
+    h.Tick(reference=wild, velocity=np.full(6, 10.0), reported=Q0)
+    np.testing.assert_allclose(h.Out("position_command")[0], q[0] + cap[0] * T, rtol=1e-12)
+    np.testing.assert_array_equal(h.Out("velocity_command"), cap)
+    # Beyond the lower joint limit: the command stops at the limit.
+    low = h.Out("position_command")
+    beyond = low.copy()
+    beyond[2] = LIMITS.position_lower[2] - 0.5
+    h2 = _Running()
+    for _ in range(1000):
+        # The arm follows (no following error); the command walks at the cap.
+        h2.Tick(reference=beyond, velocity=np.zeros(6),
+                reported=h2.Out("position_command"))
+    assert h2.Out("position_command")[2] == LIMITS.position_lower[2]
+    assert h.supervisor.Counts(h.context)["clamped_cycles"] == 1
+
+
+def test_late_cycles_are_counted_not_held_and_the_step_covers_them():
+    h = _Running()
+    v = np.full(6, 0.1)
+    # Two cycles skipped (the PC was late): the reference advanced over three cycles.
+    h.Tick(cycles=3, missed=2, reference=Q0 + 3 * T * v, velocity=v)
+    assert h.State()[0] == SupervisorState.kOk
+    np.testing.assert_allclose(h.Out("position_command"), Q0 + 3 * T * v, rtol=1e-12)
+
+
+def test_missed_cycles_in_a_row_hold_and_the_hold_brakes_from_the_last_command():
+    h = _Running(max_missed_cycles=5)
+    v = np.array([0.5, -0.3, 0.0, 0.2, 0.05, -1.0])
+    q1 = Q0 + v * T
+    h.Tick(reference=q1, velocity=v)
+    h.Tick(cycles=6, missed=5, reference=q1 + 6 * T * v, velocity=v)
+    assert h.State() == (SupervisorState.kHolding, SupervisorReason.kMissedCycles)
+    # One step of the stop law, by hand: each speed moves towards 0 by a·h (h = 6T).
+    a = LIMITS.acceleration
+    h_step = 6 * T
+    v_expected = v - np.clip(v, -a * h_step, a * h_step)
+    np.testing.assert_allclose(h.Out("velocity_command"), v_expected, rtol=1e-12)
+    np.testing.assert_allclose(h.Out("position_command"), q1 + h_step * v_expected,
+                               rtol=1e-12)
+    # Never towards the measurement (the arm reported far behind).
+    for _ in range(50):
+        previous = h.Out("velocity_command")
+        h.Tick(reported=Q0, reference=h.Out("position_command"), velocity=np.zeros(6))
+        assert np.all(np.abs(h.Out("velocity_command")) <= np.abs(previous))
+        assert np.all(np.abs(h.Out("velocity_command") - previous) <= a * T * (1 + 1e-12))
+    assert not np.any(h.Out("velocity_command"))
+
+
+def test_silence_holds_then_resumes_from_the_held_command():
+    h = _Running(watchdog_timeout=0.012)
+    v = np.full(6, 0.2)
+    h.Tick(reference=Q0 + v * T, velocity=v)
+    q_last = h.Out("position_command")
+    # 12 ms is not yet silence; 13 ms is.
+    h.Tick(fresh=False, silence=0.012, reference=q_last + v * T, velocity=v)
+    assert h.State()[0] == SupervisorState.kOk
+    h.Tick(fresh=False, silence=0.013)
+    assert h.State() == (SupervisorState.kHolding, SupervisorReason.kSilence)
+    assert h.supervisor.Counts(h.context)["holds"] == 1
+    for _ in range(10):
+        h.Tick(fresh=False, silence=0.02)
+    assert not np.any(h.Out("velocity_command"))
+    held = h.Out("position_command")
+    # Messages back after 20 ms (short of an outage): resume once the upstream
+    # reference starts from the held command.
+    h.Tick(reference=held + 0.01, velocity=np.zeros(6), reported=held)
+    assert h.State() == (SupervisorState.kHolding, SupervisorReason.kWaitingForReference)
+    h.Tick(reference=held, velocity=np.zeros(6), reported=held)
+    assert h.State()[0] == SupervisorState.kOk
+
+
+def test_an_outage_ends_the_run_without_resume_after_silence():
+    h = _Running(watchdog_timeout=0.012, resume_after_silence=False)
+    h.Tick(fresh=False, silence=0.07)  # 5 × 12 ms = 60 ms: an outage
+    h.Tick(reference=Q0, reported=Q0)
+    assert h.State() == (SupervisorState.kStopped, SupervisorReason.kNoResume)
+    assert "resume_after_silence is false" in h.supervisor.Describe(h.context)
 
 
 def test_abort_after_abort_timeout_of_silence():
-    h = _Running(resume_after_silence=True)
-    h.Set(silence=0.5)
-    h.Tick()
-    assert h.State()[0] == WatchdogState.kHolding
-    RaiseIfAborted(h.watchdog, h.context)  # holding is not aborted
-    h.Set(silence=0.9999)
-    h.Tick()
-    assert h.State()[0] == WatchdogState.kHolding
-    h.Set(silence=1.0)
-    h.Tick()
-    assert h.State() == (WatchdogState.kAborted, WatchdogReason.kAbortTimeout)
-    with pytest.raises(RunAborted, match="silent for 1.000 s"):
-        RaiseIfAborted(h.watchdog, h.context)
-    # Final, even when messages come back.
-    h.Set(silence=0.0)
-    h.Tick()
-    assert h.State()[0] == WatchdogState.kAborted
-    np.testing.assert_array_equal(h.Out("velocity_reference"), np.zeros(6))
+    h = _Running(abort_timeout=1.0)
+    h.Tick(fresh=False, silence=0.5)
+    assert h.State()[0] == SupervisorState.kHolding
+    h.Tick(fresh=False, silence=1.0)
+    assert h.State() == (SupervisorState.kStopped, SupervisorReason.kSilenceAbort)
+    assert "silent for 1.000 s" in h.supervisor.Describe(h.context)
 
 
-def test_resume_when_configured_waits_for_a_reference_from_the_arm():
-    h = _Running(resume_after_silence=True)
-    q_robot = Q_INITIAL + 0.004
-    h.Set(silence=0.1, q_measured=q_robot)
-    h.Tick()
-    assert h.State()[0] == WatchdogState.kHolding
-    # Messages are back, but the upstream reference ran on meanwhile: still holding.
-    h.Set(silence=0.002, q_reference=Q_INITIAL + 0.2)
-    h.Tick()
-    assert h.State() == (WatchdogState.kHolding, WatchdogReason.kReferenceMismatch)
-    np.testing.assert_array_equal(h.Out("position_reference"), q_robot)
-    # The upstream re-anchored at the measurement: ok again, no jump.
-    h.Set(q_reference=q_robot)
-    h.Tick()
-    assert h.State() == (WatchdogState.kOk, WatchdogReason.kNone)
-    np.testing.assert_array_equal(h.Out("position_reference"), q_robot)
-    np.testing.assert_array_equal(h.Out("velocity_reference"), np.full(6, 0.5))
-
-
-def test_a_wait_for_a_reference_from_the_arm_aborts_after_abort_timeout():
-    h = _Running(resume_after_silence=True)  # abort_timeout 1 s
-    h.Set(q_reference=Q_INITIAL + 0.1)  # healthy messages, reference 0.1 rad away
-    h.Set(silence=0.1)
-    h.Tick()
-    h.Set(silence=0.0)
-    h.Tick(wall_time=0.004)  # the wait begins here
-    assert h.State() == (WatchdogState.kHolding, WatchdogReason.kReferenceMismatch)
-    # Ticks 10 ms apart (on time: below watchdog_timeout): 1 s of waiting is 100 ticks,
-    # give or take one for the rounding of the summed clock.
-    ticks = 0
-    while h.State()[0] == WatchdogState.kHolding and ticks < 200:
-        h.Tick(wall_time=0.01)
-        ticks += 1
-    assert 99 <= ticks <= 101
-    assert h.State() == (WatchdogState.kAborted, WatchdogReason.kReferenceMismatch)
-
-
-def test_no_resume_ends_the_run_when_messages_come_back():
-    h = _Running(resume_after_silence=False)
-    h.Set(silence=0.1)
-    h.Tick()
-    h.Set(silence=0.0)
-    h.Tick()
-    assert h.State() == (WatchdogState.kAborted, WatchdogReason.kNoResume)
-    with pytest.raises(RunAborted, match="resume_after_silence is false"):
-        RaiseIfAborted(h.watchdog, h.context)
-
-
-def test_a_short_gap_resumes_even_without_resume_after_silence():
-    # 20 ms without messages (a few lost datagrams) is below the outage threshold of
-    # OUTAGE_FACTOR · watchdog_timeout = 60 ms: the hold ends when they come back.
-    h = _Running(resume_after_silence=False)
-    h.Set(silence=0.020)
-    h.Tick()
-    assert h.State() == (WatchdogState.kHolding, WatchdogReason.kSilence)
-    h.Set(silence=0.0)
-    h.Tick()
-    assert h.State() == (WatchdogState.kOk, WatchdogReason.kNone)
-
-
-def test_non_finite_reference_holds():
+@pytest.mark.parametrize("reading, reason, text", [
+    (math.nan, SupervisorReason.kFeedbackNotFinite, "joint 6 as nan"),
+    (math.radians(1e9), SupervisorReason.kFeedbackOutOfRange, "joint 6 at"),
+    (0.6 + math.radians(30.0), SupervisorReason.kFeedbackJump, "joint 6 reading jumped by 29.9"),
+])
+def test_bad_feedback_stops_at_the_last_command_with_zero_speed(reading, reason, text):
     h = _Running()
-    h.Set(v_reference=[0.0, np.nan, 0.0, 0.0, 0.0, 0.0])
-    h.Tick()
-    assert h.State() == (WatchdogState.kHolding, WatchdogReason.kInvalidReference)
-    np.testing.assert_array_equal(h.Out("velocity_reference"), np.zeros(6))
+    v = np.full(6, 0.1)
+    h.Tick(reference=Q0 + v * T, velocity=v, reported=Q0 + v * T)
+    q_commanded = h.Out("position_command")
+    q_good = h.Out("position_measured")
+    bad = q_good.copy()
+    bad[5] = reading
+    h.Tick(reported=bad, reference=q_commanded + v * T, velocity=v)
+    assert h.State() == (SupervisorState.kStopped, reason)
+    assert text in h.supervisor.Describe(h.context)
+    np.testing.assert_array_equal(h.Out("position_command"), q_commanded)
+    np.testing.assert_array_equal(h.Out("velocity_command"), np.zeros(6))
+    # The chain never sees the bad reading.
+    np.testing.assert_array_equal(h.Out("position_measured"), q_good)
+    # Final: good feedback afterwards changes nothing.
+    h.Tick(reported=q_good)
+    assert h.State()[0] == SupervisorState.kStopped
 
 
-def test_watchdog_refuses_timeouts_out_of_order():
+def test_a_reading_that_wanders_from_the_command_is_a_following_error():
+    h = _Running(max_following_error=0.05)
+    # Creeping 0.01 rad per cycle (not a jump) until 0.05 rad from the command.
+    for k in range(1, 5):
+        h.Tick(reported=Q0 + np.array([0, 0, 0.01 * k, 0, 0, 0]))
+        assert h.State()[0] == SupervisorState.kOk
+    h.Tick(reported=Q0 + np.array([0, 0, 0.051, 0, 0, 0]))
+    assert h.State() == (SupervisorState.kStopped, SupervisorReason.kFollowingError)
+    assert "joint 3" in h.supervisor.Describe(h.context)
+
+
+def test_a_non_finite_reference_stops():
+    h = _Running()
+    bad = Q0.copy()
+    bad[1] = math.nan
+    h.Tick(reference=bad)
+    assert h.State() == (SupervisorState.kStopped, SupervisorReason.kInvalidReference)
+    np.testing.assert_array_equal(h.Out("position_command"), Q0)
+    assert np.all(np.isfinite(h.Out("position_command")))
+
+
+def test_a_stop_request_brakes_to_rest():
+    h = _Running()
+    v = np.full(6, 0.3)
+    h.Tick(reference=Q0 + v * T, velocity=v)
+    h.Tick(stop=True, reference=Q0 + 2 * v * T, velocity=v)
+    assert h.State() == (SupervisorState.kStopped, SupervisorReason.kStopRequested)
+    speeds = [h.Out("velocity_command")]
+    for _ in range(20):
+        h.Tick(reference=Q0, velocity=v)  # whatever the chain says now
+        speeds.append(h.Out("velocity_command"))
+    assert not np.any(speeds[-1])
+    assert np.all(np.diff(np.abs(np.array(speeds)), axis=0) <= 1e-15)
+
+
+def test_supervisor_refuses_timeouts_out_of_order():
     with pytest.raises(ValueError, match="watchdog_timeout"):
-        EgmWatchdog(EgmStation(watchdog_timeout=2.0, abort_timeout=1.0), Q_INITIAL)
-
-
-def _Status(**flags):
-    return ParseEgmRobot(MakeEgmRobot(seqno=3, tm_ms=0, position=np.zeros(6), **flags))
+        Ticked(watchdog_timeout=2.0, abort_timeout=1.0)
 
 
 def test_check_robot_ready_names_the_state():
-    CheckRobotReady(_Status())
+    def Status(**flags):
+        return ParseEgmRobot(MakeEgmRobot(seqno=3, tm_ms=12, position=Q0, **flags))
+
+    CheckRobotReady(Status())
     with pytest.raises(RuntimeError, match="no EgmRobot message"):
         CheckRobotReady(None)
     with pytest.raises(RuntimeError, match="motors are off"):
-        CheckRobotReady(_Status(motors_on=False))
+        CheckRobotReady(Status(motors_on=False))
     with pytest.raises(RuntimeError, match="RAPID program is not running"):
-        CheckRobotReady(_Status(rapid_running=False))
-    with pytest.raises(RuntimeError, match="EGM motion is not running"):
-        CheckRobotReady(_Status(mci_running=False))
+        CheckRobotReady(Status(rapid_running=False))
     with pytest.raises(RuntimeError, match="motors are off.*EGM motion"):
-        CheckRobotReady(_Status(motors_on=False, mci_running=False))
+        CheckRobotReady(Status(motors_on=False, mci_running=False))
 
 
 def test_station_status_layout_and_text():
     status = EgmStationStatus()
     context = status.CreateDefaultContext()
-    for name, value in (("watchdog_state", 1.0), ("utilization", 120.0),
+    for name, value in (("supervisor_state", 1.0), ("utilization", 120.0),
                         ("motors_on", 0.0), ("mci_running", 1.0), ("rapid_running", 0.0),
-                        ("time_since_message", 0.001)):
+                        ("has_message", 1.0)):
         status.GetInputPort(name).FixValue(context, [value])
     np.testing.assert_array_equal(status.GetOutputPort("limit_status").Eval(context),
                                   [1.0, 1.0, 1.0, 0.0, 1.0])
@@ -289,259 +285,185 @@ def test_station_status_layout_and_text():
     text = status.GetOutputPort("robot_status_text").Eval(context)
     assert "motors are off" in text and "RAPID program is not running" in text
     assert "EGM motion" not in text
-    # Exactly 100 % is still within what the robot can do.
     status.GetInputPort("utilization").FixValue(context, [100.0])
     assert status.GetOutputPort("limit_status").Eval(context)[LIMIT_STATUS_UTILIZATION] == 0
 
 
-# --- MakeEgmStation ---------------------------------------------------------------
+# --- the station driven by the robot's messages --------------------------------------
 
-def _EgmScenario(**changes):
-    return ScenarioReplace(LoadScenario(data="{}"),
-                           station=dataclasses.replace(EgmStation(), **changes))
+class RampReference(LeafSystem):
+    """A chain stand-in: at half a cycle, q = q0 + v·(t − t0) and q̇ = v, counting its
+    updates (one per tick computed)."""
 
+    def __init__(self, q0, v):
+        super().__init__()
+        self.q0, self.v = np.asarray(q0, float), np.asarray(v, float)
+        self.updates = 0
+        self._q = self.DeclareDiscreteState(self.q0)
+        self.DeclarePeriodicDiscreteUpdateEvent(T, T / 2, self._Update)
+        self.DeclareStateOutputPort("position", self._q)
+        self.DeclareVectorOutputPort("velocity", 6,
+                                     lambda context, output: output.SetFromVector(self.v))
 
-def _EphemeralTransport(config):
-    # Port 0: the scenario check requires 1..65535, so tests pass the transport.
-    return EgmUdpTransport.FromConfig(config, listen_port=0)
-
-
-def test_make_station_builds_the_egm_station_with_its_ports():
-    scenario = _EgmScenario()
-    station = MakeEgmStation(scenario, transport=_EphemeralTransport(scenario.station))
-    try:
-        inputs = {station.get_input_port(i).get_name()
-                  for i in range(station.num_input_ports())}
-        outputs = [station.get_output_port(i).get_name()
-                   for i in range(station.num_output_ports())]
-        assert inputs == set(STATION_INPUT_PORTS)
-        assert outputs == [*STATION_OUTPUT_PORTS, "egm_counters", "watchdog_state",
-                           "robot_ready", "robot_status_text"]
-        assert station.get_name() == "station"
-        context = station.CreateDefaultContext()
-        # Before any message: the safe default (home), holding, not ready.
-        np.testing.assert_array_equal(
-            station.GetOutputPort("position_measured").Eval(context),
-            HomePositions("irb120"))
-        assert station.GetOutputPort("limit_status").size() == LIMIT_STATUS_SIZE
-        assert station.GetOutputPort("robot_ready").Eval(context)[0] == 0.0
-        assert "no EgmRobot message" in station.GetOutputPort("robot_status_text").Eval(
-            context)
-        with pytest.raises(RuntimeError, match="no EgmRobot message"):
-            CheckEgmStationReady(station, context)
-    finally:
-        CloseEgmStation(station)
+    def _Update(self, context, discrete_state):
+        self.updates += 1
+        discrete_state.set_value(self._q, self.q0 + self.v * context.get_time())
 
 
-def test_the_run_can_start_where_the_robot_stands():
-    scenario = _EgmScenario()
-    station = MakeEgmStation(scenario, transport=_EphemeralTransport(scenario.station))
-    robot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        robot.bind(("127.0.0.1", 0))
-        q_robot = np.array([0.3, -0.2, 0.1, 0.4, 0.9, -0.5])
-        robot.sendto(MakeEgmRobot(seqno=1, tm_ms=0, position=q_robot).SerializeToString(),
-                     station.GetSubsystemByName("egm_udp_transport").local_address())
-        status = WaitForRobot(station, timeout=1.0)
-        CheckRobotReady(status)
-        context = station.CreateDefaultContext()
-        SetEgmStationInitialPositions(station, context, status.position)
-        # Before the first drain the measurement is already the robot's (deg round trip).
-        np.testing.assert_allclose(
-            station.GetOutputPort("position_measured").Eval(context), q_robot, atol=1e-15)
-        # The watchdog holds there (whatever the references say) until the first drain.
-        station.GetInputPort("position_reference").FixValue(context, np.zeros(6))
-        station.GetInputPort("velocity_reference").FixValue(context, np.ones(6))
-        watchdog = station.GetSubsystemByName("egm_watchdog")
-        watchdog_context = watchdog.GetMyContextFromRoot(context)
-        np.testing.assert_allclose(
-            watchdog.GetOutputPort("position_reference").Eval(watchdog_context), q_robot,
-            atol=1e-15)
-    finally:
-        robot.close()
-        CloseEgmStation(station)
+class ScriptedRobot:
+    """The test plays the controller: one EgmRobot per call, then reads the answer."""
 
-
-def test_make_station_dispatches_to_the_egm_station():
-    # MakeStation binds the scenario's own port; pick one that is free right now.
-    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    probe.bind(("127.0.0.1", 0))
-    port = probe.getsockname()[1]
-    probe.close()
-    station = MakeStation(_EgmScenario(listen_port=port))
-    try:
-        assert station.HasSubsystemNamed("egm_udp_transport")
-        transport = station.GetSubsystemByName("egm_udp_transport")
-        assert transport.local_address() == ("127.0.0.1", port)
-    finally:
-        CloseEgmStation(station)
-
-
-class ScriptedRobot(threading.Thread):
-    """Plays the controller: an EgmRobot every 4 ms (its clock: tm), joints stepping at
-    a constant 0.5 rad/s on joint 1, and records every EgmSensor answer."""
-
-    def __init__(self, pc_address, q0, duration):
-        super().__init__(daemon=True)
+    def __init__(self):
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.socket.bind(("127.0.0.1", 0))
-        self.socket.settimeout(0.002)
-        self.pc_address = pc_address
-        self.q0 = np.asarray(q0, dtype=float)
-        self.duration = duration
-        self.answers = []
-        self.sent = 0
+        self.socket.settimeout(2.0)
+        self.address = None  # the PC's, once it listens
 
-    def Position(self, seqno):
-        q = self.q0.copy()
-        q[0] += 0.5 * PERIOD * seqno  # 0.5 rad/s on the robot's 4 ms clock
-        return q
+    def Send(self, seqno, q):
+        self.socket.sendto(MakeEgmRobot(seqno=seqno, tm_ms=4 * seqno,
+                                        position=q).SerializeToString(), self.address)
 
-    def run(self):
-        start = time.monotonic()
-        seqno = 0
-        while time.monotonic() - start < self.duration:
-            message = MakeEgmRobot(seqno=seqno, tm_ms=4 * seqno,
-                                   position=self.Position(seqno), utilization=50.0)
-            self.socket.sendto(message.SerializeToString(), self.pc_address)
-            self.sent += 1
-            seqno += 1
-            deadline = start + seqno * PERIOD
-            while True:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    break
-                self.socket.settimeout(remaining)
+    def Answer(self):
+        from drake_pathfollow.egm.messages import EgmSensor
+
+        message = EgmSensor()
+        message.ParseFromString(self.socket.recvfrom(4096)[0])
+        return ParseEgmSensor(message)
+
+    def Quiet(self, wait=0.05) -> bool:
+        self.socket.settimeout(wait)
+        try:
+            self.socket.recvfrom(4096)
+            return False
+        except socket.timeout:
+            return True
+        finally:
+            self.socket.settimeout(2.0)
+
+
+class DrivenStation:
+    def __init__(self, v, **config):
+        scenario = ScenarioReplace(LoadScenario(data="{}"), station=dataclasses.replace(
+            EgmStation(), **config))
+        builder = DiagramBuilder()
+        self.station = builder.AddNamedSystem("station", MakeEgmStation(scenario))
+        self.chain = builder.AddSystem(RampReference(Q0, v))
+        builder.Connect(self.chain.GetOutputPort("position"),
+                        self.station.GetInputPort("position_reference"))
+        builder.Connect(self.chain.GetOutputPort("velocity"),
+                        self.station.GetInputPort("velocity_reference"))
+        self.diagram = builder.Build()
+        self.simulator = Simulator(self.diagram)
+        self.robot = ScriptedRobot()
+        self.transport = EgmUdpTransport(
+            listen_host="127.0.0.1", listen_port=0, controller_host="127.0.0.1",
+            controller_port=self.robot.socket.getsockname()[1])
+        self.robot.address = self.transport.local_address()
+        self.stop = None
+        self.loop = EgmDrivenLoop(self.simulator, self.station, self.transport,
+                                  scenario.station, stop_requested=lambda: self.stop)
+
+    def Start(self, q):
+        self.robot.Send(0, q)
+        status = self.loop.WaitForFirstMessage(2.0)
+        SetEgmStationInitialPositions(self.station, self.simulator.get_mutable_context(),
+                                      status.position)
+        self.simulator.Initialize()
+        self.loop.Step()
+        return self.robot.Answer()
+
+    def Close(self):
+        self.robot.socket.close()
+        self.transport.Close()
+
+
+def test_every_message_is_one_tick_on_the_robots_time():
+    v = np.array([0.01, -0.02, 0.03, 0.0, 0.05, 0.1])
+    d = DrivenStation(v)
+    try:
+        first = d.Start(Q0)
+        assert first.tm_ms == 0
+        answers = [first]
+        seqnos = [1, 2, 3, 6, 7, 8, 12]  # two gaps: lost datagrams or a late PC
+        for seqno in seqnos:
+            d.robot.Send(seqno, Q0 + v * 4e-3 * seqno)
+            d.loop.Step()
+            answers.append(d.robot.Answer())
+        # One answer per message and nothing else: no ticks back to back.
+        assert d.robot.Quiet()
+        assert d.chain.updates == 1 + len(seqnos)
+        # The answer carries the robot's time ...
+        assert [a.tm_ms for a in answers[1:]] == [4 * s for s in seqnos]
+        # ... and its position step is speedRef × the robot time between the answers.
+        for previous, answer in zip(answers[1:], answers[2:]):
+            dt = 1e-3 * (answer.tm_ms - previous.tm_ms)
+            np.testing.assert_allclose(answer.position - previous.position,
+                                       answer.velocity * dt, rtol=1e-9, atol=1e-12)
+        counts = d.loop.counts
+        assert counts["skipped_ticks"] == 2 + 3 and counts["lost_cycles"] == 5
+        assert counts["late_cycles"] == 0
+    finally:
+        d.Close()
+
+
+def test_a_backlog_is_answered_once_on_the_newest_message():
+    v = np.full(6, 0.01)
+    d = DrivenStation(v)
+    try:
+        d.Start(Q0)
+        for seqno in (1, 2, 3):
+            d.robot.Send(seqno, Q0)
+        import select
+
+        select.select([d.transport.fileno()], [], [], 1.0)
+        d.loop.Step()
+        answer = d.robot.Answer()
+        assert answer.tm_ms == 12
+        assert d.robot.Quiet()
+        assert d.loop.counts["late_cycles"] == 2
+    finally:
+        d.Close()
+
+
+def test_bad_feedback_ends_the_loop_after_holding_the_last_command():
+    v = np.full(6, 0.01)
+    d = DrivenStation(v)
+    try:
+        d.Start(Q0)
+        d.robot.Send(1, Q0)
+        d.loop.Step()
+        commanded = d.robot.Answer().position
+        bad = Q0.copy()
+        bad[5] += math.radians(30.0)
+        with pytest.raises(RunAborted, match="joint 6 reading jumped by 30.000 deg"):
+            for seqno in range(2, 20):
+                d.robot.Send(seqno, bad)
+                d.loop.Step()
+                answer = d.robot.Answer()
+                np.testing.assert_array_equal(answer.position, commanded)
+                np.testing.assert_array_equal(answer.velocity, np.zeros(6))
+    finally:
+        d.Close()
+
+
+def test_a_stop_request_brings_the_command_to_rest_then_ends():
+    v = np.full(6, 0.2)
+    d = DrivenStation(v)
+    try:
+        d.Start(Q0)
+        answers = []
+        with pytest.raises(RunInterrupted):
+            for seqno in range(1, 200):
+                if seqno == 5:
+                    d.stop = 15  # SIGTERM
+                d.robot.Send(seqno, Q0)
                 try:
-                    data, _ = self.socket.recvfrom(4096)
-                except (TimeoutError, socket.timeout):
-                    break
-                answer = EgmSensor()
-                answer.ParseFromString(data)
-                self.answers.append(answer)
-        self.socket.close()
-
-
-def test_closed_exchange_with_a_scripted_robot_under_a_realtime_simulator():
-    scenario = _EgmScenario(resume_after_silence=True, abort_timeout=5.0,
-                            watchdog_timeout=0.1)
-    station = MakeEgmStation(scenario, transport=_EphemeralTransport(scenario.station))
-    q0 = HomePositions("irb120")
-    robot = ScriptedRobot(station.GetSubsystemByName("egm_udp_transport").local_address(),
-                          q0, duration=0.6)
-    try:
-        context = station.CreateDefaultContext()
-        station.GetInputPort("position_reference").FixValue(context, q0 + 0.01)
-        station.GetInputPort("velocity_reference").FixValue(context, np.full(6, 0.02))
-        simulator = Simulator(station, context)
-        simulator.set_target_realtime_rate(1.0)
-        simulator.set_monitor(MakeEgmAbortMonitor(station))
-        simulator.Initialize()
-        robot.start()
-        simulator.AdvanceTo(0.5)
-        robot.join(timeout=5.0)
-        assert not robot.is_alive()
-        counters = station.GetOutputPort("egm_counters").Eval(context)
-        # Some messages came and were answered (how many depends on the machine's load).
-        assert counters[COUNTER_ACCEPTED] > 0
-        assert counters[COUNTER_SENT] > 0
-        # The robot stops listening at its end; answers sent after that are lost.
-        assert 0 < len(robot.answers) <= counters[COUNTER_SENT]
-        assert station.GetOutputPort("robot_ready").Eval(context)[0] == 1.0
-        assert station.GetOutputPort("robot_status_text").Eval(context) == ""
-        CheckEgmStationReady(station, context)
-        RaiseIfStationAborted(station, context)
-        # The measurement is the robot's newest message, in SI units.
-        newest = station.GetSubsystemByName("egm_udp_transport").get_egm_robot_output_port(
-        ).Eval(station.GetSubsystemContext(
-            station.GetSubsystemByName("egm_udp_transport"), context))
-        seqno = newest.header.seqno
-        np.testing.assert_allclose(
-            station.GetOutputPort("position_measured").Eval(context),
-            robot.Position(seqno), atol=1e-12)  # deg round trip of ~1 rad values
-        # Speed from tm differences of the robot's own clock: exactly 0.5 rad/s on J1
-        # (to the rounding of a 2 mrad difference over 4 ms: ~1e-13 rad/s).
-        expected_velocity = np.zeros(6)
-        expected_velocity[0] = 0.5
-        np.testing.assert_allclose(
-            station.GetOutputPort("velocity_measured").Eval(context), expected_velocity,
-            atol=1e-9)
-        # The reference is within resume_tolerance of the arm: the very first answer
-        # already passes it (the answer goes out after the watchdog saw the message).
-        commands = [ParseEgmSensor(answer) for answer in robot.answers]
-        np.testing.assert_allclose(commands[0].position, q0 + 0.01, atol=1e-15)
-        np.testing.assert_allclose(commands[0].velocity, np.full(6, 0.02), atol=1e-15)
-        np.testing.assert_allclose(commands[-1].velocity, np.full(6, 0.02), atol=1e-15)
-        assert [c.seqno for c in commands] == sorted({c.seqno for c in commands})
-        limit_status = station.GetOutputPort("limit_status").Eval(context)
-        if limit_status[LIMIT_STATUS_WATCHDOG] == 0:
-            np.testing.assert_array_equal(limit_status, np.zeros(LIMIT_STATUS_SIZE))
-        assert limit_status[LIMIT_STATUS_UTILIZATION] == 0.0
-        assert limit_status[LIMIT_STATUS_MOTORS_OFF] == 0.0
+                    d.loop.Step()
+                finally:
+                    answers.append(d.robot.Answer())
+        assert not np.any(answers[-1].velocity)
+        # At least a few cycles at rest went out before the end.
+        at_rest = [not np.any(a.velocity) for a in answers]
+        assert all(at_rest[-5:])
     finally:
-        robot.join(timeout=5.0)
-        CloseEgmStation(station)
-
-
-def _StationAndRobotSocket():
-    """A fake clock, an EGM station on a loopback port ticking on it, its transport, and
-    an unbound socket to play the robot."""
-    clock = FakeClock()
-    scenario = _EgmScenario()
-    transport = EgmUdpTransport.FromConfig(scenario.station, listen_port=0, clock=clock)
-    station = MakeEgmStation(scenario, transport=transport, clock=clock)
-    return clock, transport, station, socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-
-
-def test_the_first_answer_holds_where_the_robot_stands():
-    # Station default (home) and reference (home) are not where the robot is: the first
-    # answer must be the robot's own position at zero speed, never the default.
-    _, transport, station, robot = _StationAndRobotSocket()
-    try:
-        robot.bind(("127.0.0.1", 0))
-        robot.settimeout(1.0)
-        q_robot = HomePositions("irb120") + np.array([0.3, -0.2, 0.1, 0.0, 0.2, 0.4])
-        context = station.CreateDefaultContext()
-        station.GetInputPort("position_reference").FixValue(context,
-                                                            HomePositions("irb120"))
-        station.GetInputPort("velocity_reference").FixValue(context, np.full(6, 0.1))
-        robot.sendto(MakeEgmRobot(seqno=1, tm_ms=0, position=q_robot).SerializeToString(),
-                     transport.local_address())
-        select.select([transport._socket], [], [], 1.0)
-        Simulator(station, context).AdvanceTo(0.5 * PERIOD)
-        answer = EgmSensor()
-        answer.ParseFromString(robot.recvfrom(4096)[0])
-        command = ParseEgmSensor(answer)
-        np.testing.assert_allclose(command.position, q_robot, atol=1e-15)
-        np.testing.assert_array_equal(command.velocity, np.zeros(6))
-        assert station.GetOutputPort("watchdog_state").Eval(context)[0] == 1
-    finally:
-        robot.close()
-        CloseEgmStation(station)
-
-
-def test_abort_monitor_ends_advance_to_with_the_reason():
-    clock, transport, station, robot = _StationAndRobotSocket()
-    try:
-        robot.bind(("127.0.0.1", 0))
-        context = station.CreateDefaultContext()
-        station.GetInputPort("position_reference").FixValue(context,
-                                                            HomePositions("irb120"))
-        station.GetInputPort("velocity_reference").FixValue(context, np.zeros(6))
-        simulator = Simulator(station, context)
-        simulator.set_monitor(MakeEgmAbortMonitor(station))
-        robot.sendto(MakeEgmRobot(seqno=1, tm_ms=0, position=HomePositions("irb120")
-                                  ).SerializeToString(), transport.local_address())
-        simulator.AdvanceTo(0.5 * PERIOD)
-        assert station.GetOutputPort("watchdog_state").Eval(context)[0] == 0
-        # The robot falls silent; the fake clock jumps 0.5 s per tick: the first tick
-        # sees 0.5 s of silence (hold), the second 1.0 s = abort_timeout (abort).
-        with pytest.raises(RuntimeError, match="EGM watchdog aborted"):
-            for k in range(1, 10):
-                clock.now += 0.5
-                simulator.AdvanceTo((k + 0.5) * PERIOD)
-        with pytest.raises(RunAborted, match="silent for"):
-            RaiseIfStationAborted(station, context)
-    finally:
-        robot.close()
-        CloseEgmStation(station)
+        d.Close()

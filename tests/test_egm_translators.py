@@ -126,11 +126,12 @@ def test_sender_fields_units_and_seqno():
     command = ParseEgmSensor(message)
     np.testing.assert_allclose(command.position, q, atol=1e-15)
     np.testing.assert_allclose(command.velocity, v, atol=1e-15)
-    # Ticks at 0, 4, 8 ms: three increments; tm is the context time in ms.
+    # Ticks at 0, 4, 8 ms: three increments; tm is the start of the cycle the time is
+    # in (the robot cycle the answer belongs to): 8 ms at 10 ms.
     simulator = Simulator(sender, context)
     simulator.AdvanceTo(0.010)
     message = sender.get_egm_sensor_output_port().Eval(context)
-    assert (message.header.seqno, message.header.tm) == (3, 10)
+    assert (message.header.seqno, message.header.tm) == (3, 8)
 
 
 def test_sender_refuses_non_finite_references():

@@ -5,59 +5,33 @@ import socket
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import Simulator
 
-from drake_pathfollow.egm.messages import EgmSensor, MakeEgmRobot, MakeEgmSensor
-from drake_pathfollow.egm.udp_transport import (
-    COUNTER_ACCEPTED,
-    COUNTER_DROPPED_DUPLICATE,
-    COUNTER_DROPPED_OUT_OF_ORDER,
-    COUNTER_DROPPED_OVERSIZED,
-    COUNTER_DROPPED_SENDER,
-    COUNTER_DROPPED_UNDECODABLE,
-    COUNTER_RECEIVED,
-    COUNTER_SENT,
-    COUNTER_SUPERSEDED,
-    NUM_COUNTERS,
-    EgmUdpTransport,
-)
+from drake_pathfollow.egm.addresses import CheckListenHost, ParseHostPort
+from drake_pathfollow.egm.messages import EgmRobot, MakeEgmRobot, MakeEgmSensor, egm_pb2
+from drake_pathfollow.egm.udp_transport import EgmUdpTransport, SeqnoDifference
 
-PERIOD = 0.004
 MAX_BYTES = 1024
 
 
-class FakeClock:
-    """Wall time set by the test, so time_since_message has exact values."""
-
-    def __init__(self):
-        self.now = 100.0
-
-    def __call__(self):
-        return self.now
-
-
 class Harness:
-    """A transport on 127.0.0.1 (ephemeral port), a simulator ticking it, and a robot
-    socket."""
+    """A robot socket and a transport on 127.0.0.1 (port 0, bound once) that trusts
+    exactly it (controller_port given) unless ``pin=False``."""
 
-    def __init__(self):
-        self.clock = FakeClock()
-        self.transport = EgmUdpTransport(
-            listen_host="127.0.0.1", listen_port=0, controller_host="127.0.0.1",
-            egm_period=PERIOD, max_datagram_bytes=MAX_BYTES, clock=self.clock)
-        self.address = self.transport.local_address()
-        self.context = self.transport.CreateDefaultContext()
-        self.sensor = MakeEgmSensor(seqno=42, tm_ms=7, position=np.zeros(6),
-                                    velocity=np.full(6, 0.01))
-        self.transport.get_egm_sensor_input_port().FixValue(self.context, self.sensor)
-        self.simulator = Simulator(self.transport, self.context)
-        self.ticks = 0
+    def __init__(self, pin=True, **options):
+        self.sockets = []
         self.robot = self.Socket()
+        arguments = dict(listen_host="127.0.0.1", listen_port=0,
+                         controller_host="127.0.0.1", max_datagram_bytes=MAX_BYTES,
+                         controller_port=self.robot.getsockname()[1] if pin else 0)
+        arguments.update(options)
+        self.transport = EgmUdpTransport(**arguments)
+        self.address = self.transport.local_address()
 
     def Socket(self, host="127.0.0.1"):
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.bind((host, 0))
         s.settimeout(1.0)
+        self.sockets.append(s)
         return s
 
     def Send(self, data, from_socket=None):
@@ -65,24 +39,14 @@ class Harness:
             data = data.SerializeToString()
         (from_socket or self.robot).sendto(data, self.address)
         # Loopback delivers on sendto; the wait only guards against a slow kernel.
-        select.select([self.transport._socket], [], [], 1.0)
-
-    def Tick(self):
-        # Mid-period targets: each AdvanceTo runs exactly the tick at ticks·PERIOD.
-        self.simulator.AdvanceTo((self.ticks + 0.5) * PERIOD)
-        self.ticks += 1
+        select.select([self.transport.fileno()], [], [], 1.0)
 
     def Counters(self):
-        return self.transport.get_counters_output_port().Eval(self.context)
-
-    def Newest(self):
-        return self.transport.get_egm_robot_output_port().Eval(self.context)
-
-    def TimeSinceMessage(self):
-        return self.transport.get_time_since_message_output_port().Eval(self.context)[0]
+        return self.transport.counters()
 
     def Close(self):
-        self.robot.close()
+        for s in self.sockets:
+            s.close()
         self.transport.Close()
 
 
@@ -94,170 +58,232 @@ def harness():
 
 
 def _Robot(seqno, value=0.0):
-    return MakeEgmRobot(seqno=seqno, tm_ms=(4 * seqno) % 2 ** 32,
+    return MakeEgmRobot(seqno=seqno % 2 ** 32, tm_ms=(4 * seqno) % 2 ** 32,
                         position=np.full(6, value))
 
 
-def _Expected(**counts):
-    expected = np.zeros(NUM_COUNTERS)
-    for name, value in counts.items():
-        expected[globals()[f"COUNTER_{name.upper()}"]] = value
-    return expected
+def _Only(counters, **expected):
+    """Every counter zero but those named."""
+    assert {k: v for k, v in counters.items() if v} == expected
 
 
-def test_answers_the_sender_once_per_new_message(harness):
-    assert harness.Newest() is None
-    assert harness.TimeSinceMessage() == np.inf
-    harness.Tick()  # nothing arrived: nothing sent
-    np.testing.assert_array_equal(harness.Counters(), np.zeros(NUM_COUNTERS))
-    harness.Send(_Robot(1, 0.5))
-    harness.clock.now += 0.003
-    harness.Tick()
-    assert harness.Newest().header.seqno == 1
-    answer, sender = harness.robot.recvfrom(4096)
+def test_returns_the_newest_and_answers_its_sender(harness):
+    harness.Send(_Robot(7, 0.5))
+    received = harness.transport.Receive(1.0)
+    assert received.seqno == 7 and received.seqno_advance == 1
+    assert received.superseded == 0
+    assert received.sender == harness.robot.getsockname()
+    sensor = MakeEgmSensor(seqno=1, tm_ms=4, position=np.zeros(6),
+                           velocity=np.zeros(6))
+    assert harness.transport.Send(sensor)
+    data, sender = harness.robot.recvfrom(4096)
+    assert data == sensor.SerializeToString()
     assert sender == harness.address
-    received = EgmSensor()
-    received.ParseFromString(answer)
-    assert received == harness.sensor
-    np.testing.assert_array_equal(harness.Counters(),
-                                  _Expected(received=1, accepted=1, sent=1))
-    # Read at arrival, measured at the tick: the clock moved 0.002 s after the drain.
-    harness.clock.now += 0.002
-    harness.Tick()  # no new message: no answer, the silence grows
-    assert harness.TimeSinceMessage() == pytest.approx(0.002, abs=1e-12)
-    assert harness.Counters()[COUNTER_SENT] == 1
-    harness.robot.settimeout(0.0)
-    with pytest.raises(BlockingIOError):
-        harness.robot.recvfrom(4096)
+    _Only(harness.Counters(), received=1, accepted=1, sent=1)
 
 
-def test_other_senders_are_dropped_and_counted(harness):
+def test_nothing_to_answer_before_a_session():
+    h = Harness()
+    try:
+        assert not h.transport.Send(MakeEgmSensor(seqno=0, tm_ms=0, position=np.zeros(6),
+                                                  velocity=np.zeros(6)))
+        assert h.transport.Receive(0.01) is None
+    finally:
+        h.Close()
+
+
+def test_a_backlog_is_drained_and_only_the_newest_used(harness):
     harness.Send(_Robot(1))
-    harness.Tick()
-    harness.robot.recvfrom(4096)
-    # Same host, another port: not the controller's session.
-    other_port = harness.Socket()
-    # Another address on the loopback network (Linux accepts all of 127/8).
-    other_host = harness.Socket("127.0.0.2")
+    assert harness.transport.Receive(1.0).seqno == 1
+    for seqno in (2, 3, 4):
+        harness.Send(_Robot(seqno, 0.1 * seqno))
+    received = harness.transport.Receive(1.0)
+    assert received.seqno == 4
+    # Three robot cycles since the last one acted on; two of them were read and not
+    # acted on (the PC was late).
+    assert received.seqno_advance == 3 and received.superseded == 2
+    assert harness.Counters()["superseded"] == 2
+
+
+def test_a_gap_in_seqnos_counts_the_lost_cycles(harness):
+    harness.Send(_Robot(10))
+    harness.transport.Receive(1.0)
+    harness.Send(_Robot(14))
+    received = harness.transport.Receive(1.0)
+    assert received.seqno_advance == 4 and received.superseded == 0
+
+
+def test_other_hosts_are_dropped_before_any_session():
+    h = Harness(controller_host="127.0.0.2")
     try:
-        harness.Send(_Robot(5, 1.0), other_port)
-        harness.Send(_Robot(6, 1.0), other_host)
-        harness.Tick()
-        assert harness.Newest().header.seqno == 1
-        np.testing.assert_array_equal(
-            harness.Counters(), _Expected(received=3, accepted=1, dropped_sender=2, sent=1))
-        other_port.settimeout(0.0)
-        with pytest.raises(BlockingIOError):
-            other_port.recvfrom(4096)
+        h.Send(_Robot(1))
+        assert h.transport.Receive(0.05) is None
+        _Only(h.Counters(), received=1, dropped_sender=1)
     finally:
-        other_port.close()
-        other_host.close()
+        h.Close()
 
 
-def test_a_host_other_than_the_controller_is_dropped_before_any_session():
-    transport = EgmUdpTransport(listen_host="127.0.0.1", listen_port=0,
-                                controller_host="127.0.0.3")
-    robot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+def test_another_port_of_the_controller_is_dropped_and_reported(harness):
+    harness.Send(_Robot(1))
+    harness.transport.Receive(1.0)
+    intruder = harness.Socket()
+    harness.Send(_Robot(2), from_socket=intruder)
+    assert harness.transport.Receive(0.05) is None
+    harness.Send(_Robot(2))
+    assert harness.transport.Receive(1.0).seqno == 2
+    counters = harness.Counters()
+    assert counters["dropped_other_port"] == 1 and counters["accepted"] == 2
+    assert str(intruder.getsockname()[1]) in harness.transport.DescribeOtherPorts()
+
+
+def test_a_given_controller_port_cannot_be_taken_by_another_port_first():
+    h = Harness()
     try:
-        robot.bind(("127.0.0.1", 0))
-        context = transport.CreateDefaultContext()
-        transport.get_egm_sensor_input_port().FixValue(context, EgmSensor())
-        robot.sendto(_Robot(1).SerializeToString(), transport.local_address())
-        select.select([transport._socket], [], [], 1.0)
-        Simulator(transport, context).AdvanceTo(0.5 * PERIOD)
-        assert transport.get_egm_robot_output_port().Eval(context) is None
-        np.testing.assert_array_equal(transport.get_counters_output_port().Eval(context),
-                                      _Expected(received=1, dropped_sender=1))
+        intruder = h.Socket()
+        for seqno in (1000, 1001, 1002):  # first, well-formed, in sequence
+            h.Send(_Robot(seqno), from_socket=intruder)
+        h.Send(_Robot(1))
+        received = h.transport.Receive(1.0)
+        assert received.seqno == 1 and received.sender == h.robot.getsockname()
+        assert h.Counters()["dropped_other_port"] == 3
     finally:
-        robot.close()
-        transport.Close()
+        h.Close()
 
 
-def test_garbage_oversized_duplicate_and_older_are_dropped_and_change_nothing(harness):
-    harness.Send(_Robot(10, 0.25))
-    harness.clock.now += 0.001
-    harness.Tick()
-    harness.robot.recvfrom(4096)
-    newest = harness.Newest()
-    oversized = _Robot(20).SerializeToString()
-    # One byte over the limit; dropped by its size before any decoding.
-    oversized += b"\x00" * (MAX_BYTES + 1 - len(oversized))
-    harness.Send(b"\xff\xfe not a protobuf \x00\x01")
-    harness.Send(oversized)
-    # A valid protobuf of the wrong shape: 3 joints (ParseEgmRobot refuses it).
-    short = MakeEgmRobot(seqno=30, tm_ms=0, position=[0.0, 0.0, 0.0])
-    harness.Send(short)
-    harness.Send(_Robot(10, 0.75))  # duplicate seqno, other content
-    harness.Send(_Robot(9, 0.75))  # older
-    harness.clock.now += 0.004
-    harness.Tick()
-    assert harness.Newest() == newest
-    # Nothing valid arrived: no answer, and the silence counts from message 10.
-    assert harness.TimeSinceMessage() == pytest.approx(0.004, abs=1e-12)
-    np.testing.assert_array_equal(harness.Counters(), _Expected(
-        received=6, accepted=1, dropped_undecodable=2, dropped_oversized=1,
-        dropped_duplicate=1, dropped_out_of_order=1, sent=1))
+def test_without_a_port_a_stray_datagram_cannot_take_the_session():
+    # The controller's host, another port, a well-formed EgmRobot first: it does not
+    # start the session; the controller's run of messages in sequence does, and the
+    # stray port is dropped from then on.
+    h = Harness(pin=False)
+    try:
+        intruder = h.Socket()
+        h.Send(_Robot(5000), from_socket=intruder)
+        assert h.transport.Receive(0.02) is None
+        for seqno in range(3):
+            h.Send(_Robot(seqno))
+        received = h.transport.Receive(1.0)
+        assert received.seqno == 2 and received.sender == h.robot.getsockname()
+        for seqno in (5001, 5002, 5003):
+            h.Send(_Robot(seqno), from_socket=intruder)
+        assert h.transport.Receive(0.02) is None
+        h.Send(_Robot(3))
+        assert h.transport.Receive(1.0).seqno == 3
+        counters = h.Counters()
+        assert counters["session_pending"] == 3  # the stray one and the first two
+        assert counters["dropped_other_port"] == 3
+        assert "--controller HOST:PORT" in h.transport.DescribeOtherPorts()
+    finally:
+        h.Close()
 
 
-def test_a_backlog_is_drained_and_only_the_newest_is_used(harness):
-    for seqno in range(1, 11):
-        harness.Send(_Robot(seqno, 0.01 * seqno))
-    harness.Tick()
-    assert harness.Newest().header.seqno == 10
-    np.testing.assert_allclose(list(harness.Newest().feedBack.joints.joints),
-                               np.rad2deg(np.full(6, 0.1)))
-    np.testing.assert_array_equal(harness.Counters(), _Expected(
-        received=10, accepted=10, superseded=9, sent=1))
-    harness.robot.recvfrom(4096)  # one answer for the whole backlog
-    harness.robot.settimeout(0.0)
-    with pytest.raises(BlockingIOError):
-        harness.robot.recvfrom(4096)
+def test_garbage_oversized_wrong_type_duplicate_and_older_are_dropped(harness):
+    harness.Send(_Robot(5))
+    assert harness.transport.Receive(1.0).seqno == 5
+    wrong_type = _Robot(9)
+    wrong_type.header.mtype = egm_pb2.EgmHeader.MSGTYPE_CORRECTION
+    five_joints = EgmRobot()
+    five_joints.header.seqno = 9
+    five_joints.header.mtype = egm_pb2.EgmHeader.MSGTYPE_DATA
+    five_joints.feedBack.joints.joints.extend([0.0] * 5)
+    oversized = _Robot(9)
+    oversized.feedBack.externalJoints.joints.extend([1.0] * 200)
+    assert len(oversized.SerializeToString()) > MAX_BYTES
+    for data in (b"\xff\xfe garbage", wrong_type, five_joints, oversized, _Robot(5),
+                 _Robot(4)):
+        harness.Send(data)
+    assert harness.transport.Receive(0.05) is None
+    _Only(harness.Counters(), received=7, accepted=1, dropped_undecodable=3,
+          dropped_oversized=1, dropped_duplicate=1, dropped_out_of_order=1)
+
+
+def test_non_finite_feedback_is_passed_on_for_the_supervisor_to_name(harness):
+    harness.Send(_Robot(1, value=float("nan")))
+    assert harness.transport.Receive(1.0).seqno == 1
 
 
 def test_seqno_wraps_around_uint32(harness):
     harness.Send(_Robot(2 ** 32 - 1))
-    harness.Tick()
-    harness.Send(MakeEgmRobot(seqno=0, tm_ms=0, position=np.zeros(6)))
-    harness.Tick()
-    assert harness.Newest().header.seqno == 0
-    assert harness.Counters()[COUNTER_ACCEPTED] == 2
+    harness.transport.Receive(1.0)
+    harness.Send(_Robot(2 ** 32))  # 0 on the wire
+    received = harness.transport.Receive(1.0)
+    assert received.seqno == 0 and received.seqno_advance == 1
+    assert SeqnoDifference(0, 2 ** 32 - 1) == 1
 
 
-def test_refuses_all_interfaces_unless_allowed():
+def test_a_single_far_ahead_seqno_cannot_end_the_session(harness):
+    harness.Send(_Robot(100))
+    harness.transport.Receive(1.0)
+    harness.Send(_Robot(100 + 2 ** 31))
+    assert harness.transport.Receive(0.05) is None
+    # The genuine sequence goes on as if nothing happened.
+    for seqno in (101, 102):
+        harness.Send(_Robot(seqno))
+        received = harness.transport.Receive(1.0)
+        assert received.seqno == seqno and received.seqno_advance == 1
+    counters = harness.Counters()
+    assert counters["dropped_seqno_jump"] == 1 and counters["dropped_out_of_order"] == 0
+
+
+def test_a_sequence_that_continues_from_far_away_is_taken_up(harness):
+    # A controller that restarted its counter: the first far datagram is held back, the
+    # one that continues it resynchronises the session (one cycle on).
+    harness.Send(_Robot(50000))
+    harness.transport.Receive(1.0)
+    harness.Send(_Robot(0))
+    assert harness.transport.Receive(0.05) is None
+    harness.Send(_Robot(1))
+    received = harness.transport.Receive(1.0)
+    assert received.seqno == 1 and received.seqno_advance == 1
+    assert harness.Counters()["resynchronised"] == 1
+
+
+def test_a_flood_is_drained_in_bounded_slices(harness, monkeypatch):
+    # A small bound, so that the flood stays inside the socket's receive buffer (the
+    # kernel drops what overflows it, genuine datagrams too: no PC can help that).
+    import drake_pathfollow.egm.udp_transport as udp_transport
+
+    monkeypatch.setattr(udp_transport, "MAX_DATAGRAMS_PER_DRAIN", 16)
+    flooder = harness.Socket("127.0.0.2")
+    n = 100
+    for _ in range(n):
+        flooder.sendto(b"x" * 64, harness.address)
+    harness.Send(_Robot(1))
+    received = harness.transport.Receive(2.0)
+    assert received is not None and received.seqno == 1
+    counters = harness.Counters()
+    # Every flood datagram read and dropped, in slices of at most the bound.
+    assert counters["dropped_sender"] == n
+    assert counters["drain_budget_exhausted"] >= n // 16
+
+
+@pytest.mark.parametrize("host", ["", "0.0.0.0", "0", "0.0", "0x0", "::", "::0",
+                                  "0:0:0:0:0:0:0:0", "::ffff:0.0.0.0"])
+def test_every_spelling_of_all_interfaces_is_refused(host):
     with pytest.raises(ValueError, match="every interface"):
-        EgmUdpTransport(listen_host="0.0.0.0", listen_port=0)
-    with EgmUdpTransport(listen_host="0.0.0.0", listen_port=0,
-                         allow_all_interfaces=True) as transport:
-        assert transport.local_address()[0] == "0.0.0.0"
+        CheckListenHost(host)
+    with pytest.raises(ValueError, match="every interface"):
+        EgmUdpTransport(listen_host=host, listen_port=0)
+
+
+def test_a_name_that_does_not_resolve_is_refused():
+    with pytest.raises(ValueError, match="does not resolve"):
+        EgmUdpTransport(listen_host="no-such-host.invalid", listen_port=0)
+
+
+def test_host_port_parsing():
+    assert ParseHostPort("10.0.0.5:6511", port_required=True) == ("10.0.0.5", 6511)
+    assert ParseHostPort("[fe80::1]:6510", port_required=True) == ("fe80::1", 6510)
+    assert ParseHostPort("10.0.0.5", port_required=False) == ("10.0.0.5", 0)
+    assert ParseHostPort("fe80::1", port_required=False) == ("fe80::1", 0)
+    assert ParseHostPort("127.0.0.1:0", port_required=True) == ("127.0.0.1", 0)
+    for text in ("10.0.0.5", ":6510", "host:99999", "host:x", "[::1"):
+        with pytest.raises(ValueError):
+            ParseHostPort(text, port_required=True)
 
 
 def test_close_releases_the_port():
-    with EgmUdpTransport(listen_host="127.0.0.1", listen_port=0) as transport:
-        port = transport.local_address()[1]
-    # The same port can be bound again at once.
-    with EgmUdpTransport(listen_host="127.0.0.1", listen_port=port) as again:
-        assert again.local_address() == ("127.0.0.1", port)
-
-
-def test_wait_for_robot_peeks_the_first_valid_message(harness):
-    stranger = harness.Socket("127.0.0.2")
-    try:
-        harness.Send(b"garbage")
-        harness.Send(_Robot(3), stranger)
-        harness.Send(_Robot(4, 0.2))
-        status = harness.transport.WaitForRobot(timeout=1.0)
-        assert status.seqno == 4
-        np.testing.assert_allclose(status.position, np.full(6, 0.2), atol=1e-15)
-        assert harness.transport.discarded_while_waiting == 2
-        # Not taken off the socket: the first drain reads and answers it.
-        harness.Tick()
-        assert harness.Newest().header.seqno == 4
-        np.testing.assert_array_equal(harness.Counters(),
-                                      _Expected(received=1, accepted=1, sent=1))
-    finally:
-        stranger.close()
-
-
-def test_wait_for_robot_times_out_naming_the_address(harness):
-    with pytest.raises(TimeoutError, match=f"127.0.0.1:{harness.address[1]}"):
-        harness.transport.WaitForRobot(timeout=0.05)
+    transport = EgmUdpTransport(listen_host="127.0.0.1", listen_port=0)
+    port = transport.local_address()[1]
+    transport.Close()
+    again = EgmUdpTransport(listen_host="127.0.0.1", listen_port=port)
+    again.Close()

@@ -1,14 +1,12 @@
 """MakeStation: ports, scenarios that must build and run, workpiece placement."""
 
 import dataclasses
-import socket
 
 import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
 
-from drake_pathfollow.egm.egm_station import CloseEgmStation
 from drake_pathfollow.models import HomePositions
 from drake_pathfollow.scenario import EgmStation, LoadScenario, ScenarioReplace
 from drake_pathfollow.station.make_station import (
@@ -97,27 +95,18 @@ def test_initial_joints_and_set_initial_positions():
 
 
 def test_egm_station_has_the_station_ports_and_more():
-    # MakeStation binds the scenario's port: one that is free right now.
-    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    probe.bind(("127.0.0.1", 0))
-    port = probe.getsockname()[1]
-    probe.close()
-    scenario = ScenarioReplace(LoadScenario(data="{}"),
-                               station=EgmStation(listen_port=port))
-    station = MakeStation(scenario)
-    try:
-        assert station.get_name() == "station"
-        inputs, outputs = _PortNames(station)
-        assert inputs == set(STATION_INPUT_PORTS)
-        assert outputs == {*STATION_OUTPUT_PORTS, "egm_counters", "watchdog_state",
-                           "robot_ready", "robot_status_text"}
-        # No robot yet: the safe default, the configured start (home here).
-        context = station.CreateDefaultContext()
-        np.testing.assert_array_equal(
-            station.GetOutputPort("position_measured").Eval(context),
-            HomePositions("irb120"))
-    finally:
-        CloseEgmStation(station)
+    # The station does no I/O (the driving loop owns the socket): no port is bound.
+    station = MakeStation(ScenarioReplace(LoadScenario(data="{}"), station=EgmStation()))
+    assert station.get_name() == "station"
+    inputs, outputs = _PortNames(station)
+    assert inputs == set(STATION_INPUT_PORTS)
+    assert outputs == {*STATION_OUTPUT_PORTS, "egm_sensor", "supervisor_state",
+                       "robot_ready", "robot_status_text"}
+    # No robot yet: the safe default, the configured start (home here).
+    context = station.CreateDefaultContext()
+    np.testing.assert_array_equal(
+        station.GetOutputPort("position_measured").Eval(context),
+        HomePositions("irb120"))
 
 
 def test_station_with_meshcat_draws_arm_tool_and_workpiece():

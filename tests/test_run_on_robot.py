@@ -17,21 +17,29 @@ def test_move_duration_respects_the_limits():
     T = MoveDuration(q0, q1, velocity, acceleration, fraction=0.5)
     # Quintic: peak speed 15/8·Δ/T ≤ 1 rad/s and peak acceleration 10/√3·Δ/T² ≤ 5 rad/s².
     assert T == pytest.approx(max(15 / 8 / 1.0, np.sqrt(10 / np.sqrt(3) / 5.0)))
-    source = JointMoveSource(6)
-    context = source.CreateDefaultContext()
-    # No move yet: it echoes the measurement at rest.
+    # The source, ticked every 4 ms: before a move it echoes the measurement at rest;
+    # with one, its reference at each tick is the quintic at that tick's time.
+    period = 0.004
+    source = JointMoveSource(6, period=period, velocity_limit=velocity,
+                             acceleration_limit=acceleration, fraction=0.5)
+    simulator = Simulator(source)
+    context = simulator.get_mutable_context()
     source.GetInputPort("position_measured").FixValue(context, np.full(6, 0.3))
+    source.get_hold_input_port().FixValue(context, [0.0])
+    simulator.Initialize()
     np.testing.assert_array_equal(source.GetOutputPort("position").Eval(context),
                                   np.full(6, 0.3))
     np.testing.assert_array_equal(source.GetOutputPort("velocity").Eval(context), np.zeros(6))
-    source.SetMove(context, q0, q1, t0=1.0, duration=T)
-    times = np.linspace(0.0, 1.0 + T + 0.5, 2001)
-    q, v = [], []
-    for t in times:
-        context.SetTime(t)
+    source.SetMove(context, q0, q1, t0=0.1, duration=T)
+    times, q, v = [], [], []
+    for k in range(int((0.1 + T + 0.2) / period)):
+        simulator.AdvanceTo((k + 0.5) * period)  # runs the tick at k·period
+        times.append(k * period)
         q.append(source.GetOutputPort("position").Eval(context)[0])
         v.append(source.GetOutputPort("velocity").Eval(context)[0])
-    q, v = np.array(q), np.array(v)
+        q_quintic, v_quintic = source.Quintic(context, times[-1])
+        assert q[-1] == pytest.approx(q_quintic[0], abs=1e-12)
+    times, q, v = np.array(times), np.array(q), np.array(v)
     assert q[0] == 0.0 and q[-1] == pytest.approx(1.0)
     assert np.abs(v).max() <= 1.0 + 1e-9
     np.testing.assert_allclose(np.gradient(q, times), v, atol=2e-3)  # v is q's derivative
@@ -62,42 +70,52 @@ def test_a_run_refuses_to_start_the_path_away_from_the_start_pose():
         CheckAtStart(q, q_start)
 
 
-def test_joint_move_pauses_while_held_and_replans_from_where_the_arm_stands():
+def test_joint_move_brakes_while_held_and_replans_from_where_its_command_stopped():
     # A 1 rad move of joint 1, limits 2 rad/s and 10 rad/s² at fraction 0.5: planned in
-    # 1.875 s. The source looks at the hold every T = 4 ms at T/2 (as in the diagram).
-    # Held from 0.5 s to 0.7 s with the arm stopped at q_h: while held it echoes the arm
-    # at rest; the first look after the hold (0.702 s) re-plans from q_h to the goal,
-    # as MoveDuration times it.
+    # 1.875 s. Ticks every T = 4 ms at T/2 (as in the diagram). Held from 0.5 s: the
+    # reference decelerates from its last value at the acceleration limit (the
+    # supervisor's law, BrakeStep), whatever the measurement says; once the hold is
+    # over and the reference at rest, the rest of the move is planned from there.
+    from drake_pathfollow.control.braking import BrakeStep
+
     period, velocity, acceleration = 0.004, np.full(6, 2.0), np.full(6, 10.0)
     source = JointMoveSource(6, period=period, offset=period / 2, velocity_limit=velocity,
                              acceleration_limit=acceleration, fraction=0.5)
-    simulator_context = source.CreateDefaultContext()
+    simulator = Simulator(source)
+    context = simulator.get_mutable_context()
     q0, q1 = np.zeros(6), np.array([1.0, 0, 0, 0, 0, 0])
     T = MoveDuration(q0, q1, velocity, acceleration, fraction=0.5)
-    source.SetMove(simulator_context, q0, q1, t0=0.0, duration=T)
     measured = source.GetInputPort("position_measured")
     hold = source.get_hold_input_port()
-    measured.FixValue(simulator_context, q0)
-    hold.FixValue(simulator_context, [0.0])
-    simulator = Simulator(source, simulator_context)
-    simulator.AdvanceTo(0.5)
-    context = simulator.get_mutable_context()
-    q_h = source.GetOutputPort("position").Eval(context).copy()
-    assert 0.0 < q_h[0] < 1.0
-    measured.FixValue(context, q_h)
-    hold.FixValue(context, [1.0])
-    simulator.AdvanceTo(0.7)
-    assert source.IsHeld(context) and source.HoldCount(context) == 1
-    np.testing.assert_array_equal(source.GetOutputPort("position").Eval(context), q_h)
-    np.testing.assert_array_equal(source.GetOutputPort("velocity").Eval(context), np.zeros(6))
+    measured.FixValue(context, q0)
     hold.FixValue(context, [0.0])
-    simulator.AdvanceTo(0.7 + period)
+    simulator.Initialize()
+    source.SetMove(context, q0, q1, t0=0.0, duration=T)
+    simulator.AdvanceTo(0.5)
+    q_h = source.GetOutputPort("position").Eval(context).copy()
+    v_h = source.GetOutputPort("velocity").Eval(context).copy()
+    assert 0.0 < q_h[0] < 1.0 and v_h[0] > 0.5
+    measured.FixValue(context, np.full(6, -3.0))  # nonsense: never a target
+    hold.FixValue(context, [1.0])
+    q, v = q_h, v_h
+    for _ in range(10):
+        simulator.AdvanceTo(context.get_time() + period)
+        q, v = BrakeStep(q, v, acceleration, period)
+        np.testing.assert_allclose(source.GetOutputPort("position").Eval(context), q,
+                                   rtol=0, atol=1e-15)
+        np.testing.assert_allclose(source.GetOutputPort("velocity").Eval(context), v,
+                                   rtol=0, atol=1e-15)
+    assert source.IsHeld(context) and source.HoldCount(context) == 1
+    simulator.AdvanceTo(0.8)  # braked to rest by now (v_h / a < 0.2 s)
+    q_rest = source.GetOutputPort("position").Eval(context).copy()
+    assert not np.any(source.GetOutputPort("velocity").Eval(context))
+    hold.FixValue(context, [0.0])
+    simulator.AdvanceTo(0.8 + period)  # the tick at 0.802 re-plans
     assert not source.IsHeld(context)
-    T_rest = MoveDuration(q_h, q1, velocity, acceleration, fraction=0.5)
-    assert source.EndTime(context) == pytest.approx(0.7 + period / 2 + T_rest, abs=1e-9)
-    # It goes on from q_h at rest, and ends at the goal.
-    np.testing.assert_allclose(source.GetOutputPort("position").Eval(context), q_h,
-                               atol=1e-6)
+    T_rest = MoveDuration(q_rest, q1, velocity, acceleration, fraction=0.5)
+    assert source.EndTime(context) == pytest.approx(0.802 + T_rest, abs=1e-9)
+    np.testing.assert_allclose(source.GetOutputPort("position").Eval(context), q_rest,
+                               atol=1e-12)
     simulator.AdvanceTo(source.EndTime(context) + 0.1)
     np.testing.assert_allclose(source.GetOutputPort("position").Eval(context), q1, atol=1e-12)
     assert source.HoldCount(context) == 1

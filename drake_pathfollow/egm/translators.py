@@ -6,11 +6,13 @@ no I/O, so they are tested without a network. The UDP side is
 :class:`drake_pathfollow.egm.udp_transport.EgmUdpTransport`.
 """
 
+import math
+
 import numpy as np
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
 from drake_pathfollow.egm.messages import (
     EgmSensor,
@@ -54,6 +56,7 @@ class EgmStatusReceiver(LeafSystem):
         - utilization
         - seqno
         - robot_time
+        - has_message
 
     ``egm_robot`` (abstract) is the newest decoded EgmRobot, or None before the first.
     ``position_measured`` (6, rad) is its feedback joints; ``X_WE_reported``
@@ -61,7 +64,9 @@ class EgmStatusReceiver(LeafSystem):
     message has none); ``motors_on``, ``mci_running`` (EGM motion running),
     ``rapid_running`` are 1.0 or 0.0; ``utilization`` is utilizationRate in percent (ABB's
     unit: above 100 the references ask more than the robot can do); ``seqno`` the header
-    seqno; ``robot_time`` the header tm in s (the controller's clock).
+    seqno; ``robot_time`` the header tm in s (the controller's clock); ``has_message``
+    1.0 once a message has come. ``position_measured`` is passed on unchecked (NaN
+    included): the EGM station's supervisor judges it.
 
     ``velocity_measured`` (6, rad/s): EGM feedback carries no joint speeds, so this is
     the difference of the two newest distinct messages' positions over the difference of
@@ -94,21 +99,33 @@ class EgmStatusReceiver(LeafSystem):
         self._previous = self.DeclareDiscreteState(_Record(q0, 0, 0, False))
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=period, offset_sec=0.0,
                                                 update=self._RecordNewMessage)
+        # The message parsed once per message (every output reads it), not per output.
+        self._status_cache = self.DeclareCacheEntry(
+            "status", ValueProducer(allocate=AbstractValue.Make(None).Clone,
+                                    calc=self._CalcStatus),
+            {self._egm_robot.ticket()})
         n = NUM_JOINTS
+        inputs = {self._status_cache.ticket(), self.all_parameters_ticket()}
         self._position = self.DeclareVectorOutputPort(
-            "position_measured", n, self._CalcPosition)
+            "position_measured", n, self._CalcPosition, prerequisites_of_calc=inputs)
         self._velocity = self.DeclareVectorOutputPort(
-            "velocity_measured", n, self._CalcVelocity)
+            "velocity_measured", n, self._CalcVelocity,
+            prerequisites_of_calc=inputs | {self.all_state_ticket()})
         self._X_WE_reported = self.DeclareAbstractOutputPort(
             "X_WE_reported", lambda: AbstractValue.Make(RigidTransform()),
-            self._CalcX_WE_reported)
+            self._CalcX_WE_reported, prerequisites_of_calc=inputs)
         for name, field in (("motors_on", "motors_on"), ("mci_running", "mci_running"),
                             ("rapid_running", "rapid_running"),
                             ("utilization", "utilization"), ("seqno", "seqno"),
                             ("robot_time", "tm_ms")):
             self.DeclareVectorOutputPort(
                 name, 1, lambda context, output, field=field:
-                output.SetAtIndex(0, self._Scalar(context, field)))
+                output.SetAtIndex(0, self._Scalar(context, field)),
+                prerequisites_of_calc=inputs)
+        self.DeclareVectorOutputPort(
+            "has_message", 1, lambda context, output: output.SetAtIndex(
+                0, 0.0 if self._Status(context) is None else 1.0),
+            prerequisites_of_calc=inputs)
 
     def get_egm_robot_input_port(self):
         return self._egm_robot
@@ -131,10 +148,16 @@ class EgmStatusReceiver(LeafSystem):
         context.get_mutable_numeric_parameter(self._initial_positions).SetFromVector(q)
 
     def _Status(self, context):
+        return self._status_cache.Eval(context)
+
+    def _CalcStatus(self, context, abstract_value):
         # Unconnected counts as "no message yet", so a default context has the defaults.
         message = (self._egm_robot.Eval(context) if self._egm_robot.HasValue(context)
                    else None)
-        return None if message is None else ParseEgmRobot(message, NUM_JOINTS)
+        # Unchecked: the supervisor judges the values (and names what is wrong).
+        abstract_value.set_value(
+            None if message is None
+            else ParseEgmRobot(message, NUM_JOINTS, check_finite=False))
 
     def _RecordNewMessage(self, context, discrete_state):
         status = self._Status(context)
@@ -205,8 +228,8 @@ class EgmCommandSender(LeafSystem):
     ``position_reference`` (6, rad) goes to ``planned.joints``, ``velocity_reference``
     (6, rad/s) to ``speedRef.joints`` (EGM.md: send both). The header's ``seqno`` is
     discrete state, incremented every ``period`` (one EGM cycle) and wrapping as the
-    wire's uint32; ``tm`` is the context time in ms (under the realtime simulator the
-    EGM station runs in, the time since the run started). Non-finite references raise
+    wire's uint32; ``tm`` is the start of the cycle the context time is in, ms (the
+    robot's time under EgmDrivenLoop). Non-finite references raise
     ValueError naming the joint: nothing that is not a number may reach the robot.
     """
 
@@ -216,6 +239,7 @@ class EgmCommandSender(LeafSystem):
             raise ValueError(f"period must be > 0 s, got {period}")
         self._position = self.DeclareVectorInputPort("position_reference", NUM_JOINTS)
         self._velocity = self.DeclareVectorInputPort("velocity_reference", NUM_JOINTS)
+        self._period = float(period)
         self._seqno = self.DeclareDiscreteState([float(int(initial_seqno) % _UINT32)])
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=period, offset_sec=0.0,
                                                 update=self._IncrementSeqno)
@@ -245,6 +269,9 @@ class EgmCommandSender(LeafSystem):
             if bad.size:
                 raise ValueError(f"{name}[{bad[0]}] is not finite ({values[bad[0]]})")
         seqno = int(context.get_discrete_state(self._seqno).GetAtIndex(0))
-        tm_ms = int(round(1e3 * context.get_time())) % _UINT32
+        # The time of the robot cycle this answers (the loop evaluates it a fraction of
+        # a cycle later).
+        cycle = math.floor(context.get_time() / self._period + 1e-9)
+        tm_ms = int(round(1e3 * cycle * self._period)) % _UINT32
         output.set_value(MakeEgmSensor(seqno=seqno, tm_ms=tm_ms, position=position,
                                        velocity=velocity))

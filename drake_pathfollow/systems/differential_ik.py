@@ -29,6 +29,8 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 from pydrake.systems.framework import LeafSystem
 
+from drake_pathfollow.control.braking import BrakeStep
+
 
 class DifferentialIKStatus(enum.IntEnum):
     """Codes on the ``status`` output port.
@@ -186,7 +188,8 @@ class DifferentialIK(LeafSystem):
                  joint_centering_gain=1.0, solver="auto",
                  maximum_scaling_to_report_stuck=0.01,
                  brake_before_position_limits=True, jacobian_at="command",
-                 fallback="closest"):
+                 fallback="closest", hold="follow_measurement",
+                 max_step_periods: int = 1):
         super().__init__()
         if not plant.is_finalized():
             raise ValueError("plant must be finalized")
@@ -202,6 +205,13 @@ class DifferentialIK(LeafSystem):
         if fallback not in ("closest", "brake"):
             raise ValueError(f"fallback '{fallback}' is not one of closest, brake")
         self._fallback = fallback
+        if hold not in ("follow_measurement", "brake"):
+            raise ValueError(f"hold '{hold}' is not one of follow_measurement, brake")
+        self._hold_mode = hold
+        if not (isinstance(max_step_periods, int) and max_step_periods >= 1):
+            raise ValueError(f"max_step_periods must be an integer >= 1, got "
+                             f"{max_step_periods}")
+        self._max_step_periods = max_step_periods
         if jacobian_at not in ("command", "measured"):
             raise ValueError(
                 f"jacobian_at '{jacobian_at}' is not one of command, measured")
@@ -249,6 +259,9 @@ class DifferentialIK(LeafSystem):
         self._frame_E = frame_E
         self._num_joints = n
         self._period = float(period)
+        # The time step of the solve in progress (a multiple of period, see
+        # max_step_periods).
+        self._h = self._period
         self._flags = flags
         self._solver_name = solver
         self._stuck_threshold = float(maximum_scaling_to_report_stuck)
@@ -285,6 +298,8 @@ class DifferentialIK(LeafSystem):
         self._alpha_index = self.DeclareDiscreteState(np.ones(1))
         self._status_index = self.DeclareDiscreteState(
             np.array([float(DifferentialIKStatus.kSolutionFound)]))
+        # Context time of the last update (NaN before the first).
+        self._last_update_index = self.DeclareDiscreteState(np.array([math.nan]))
 
         # Outputs depend on the state alone: no direct feedthrough, no algebraic loop
         # through a station whose measurement depends on the command.
@@ -384,12 +399,35 @@ class DifferentialIK(LeafSystem):
     def get_hold_input_port(self):
         return self._hold_port
 
+    def _StepTime(self, context) -> float:
+        """period, or the whole periods since the last update up to max_step_periods: a
+        loop driven by the robot's messages skips the cycles it was too late for, and
+        the commands must still advance at the rate they say (q̇·elapsed)."""
+        last = context.get_discrete_state(self._last_update_index).GetAtIndex(0)
+        if not math.isfinite(last):
+            return self._period
+        periods = int(round((context.get_time() - last) / self._period))
+        return self._period * min(max(periods, 1), self._max_step_periods)
+
     def _UpdateCommands(self, context, discrete_state):
+        h = self._StepTime(context)
+        discrete_state.set_value(self._last_update_index, np.array([context.get_time()]))
         if self._hold_port.HasValue(context) and self._hold_port.Eval(context)[0] > 0.5:
-            q_measured = self._position_measured_port.Eval(context)
-            discrete_state.set_value(self._position_index,
-                                     np.clip(q_measured, self._lower, self._upper))
-            discrete_state.set_value(self._velocity_index, np.zeros(self._num_joints))
+            if self._hold_mode == "brake":
+                # Decelerate from the last command at the acceleration limit, as the
+                # station's supervisor does with what it sent: the command stays where
+                # the robot was told to go, and resuming continues from there.
+                position, velocity = BrakeStep(
+                    context.get_discrete_state(self._position_index).get_value(),
+                    context.get_discrete_state(self._velocity_index).get_value(),
+                    self._acceleration_limit, h, self._lower, self._upper)
+            else:
+                # The arm stopped where it is (a stall): follow it at rest.
+                position = np.clip(self._position_measured_port.Eval(context),
+                                   self._lower, self._upper)
+                velocity = np.zeros(self._num_joints)
+            discrete_state.set_value(self._position_index, position)
+            discrete_state.set_value(self._velocity_index, velocity)
             discrete_state.set_value(self._alpha_index, np.zeros(1))
             discrete_state.set_value(self._status_index, np.array(
                 [float(DifferentialIKStatus.kHeldByStation)]))
@@ -400,9 +438,9 @@ class DifferentialIK(LeafSystem):
         V_WE_desired = self._V_WE_desired_port.Eval(context)
         q_measured = self._position_measured_port.Eval(context)
         q_jacobian = q_command if self._jacobian_at == "command" else q_measured
-        solution = self.Solve(q_jacobian, q_command, v_previous, V_WE_desired)
+        solution = self.Solve(q_jacobian, q_command, v_previous, V_WE_desired, step=h)
         self._tick_compute_times.append(time.perf_counter() - start)
-        q_next = q_command + self._period * solution.velocity
+        q_next = q_command + h * solution.velocity
         # The constraints already keep q_next inside; the clip only removes the solver's
         # round-off (~1e-15 rad) so that a limit is never crossed even by that.
         q_next = np.clip(q_next, self._lower, self._upper)
@@ -411,16 +449,21 @@ class DifferentialIK(LeafSystem):
         discrete_state.set_value(self._alpha_index, np.array([solution.alpha]))
         discrete_state.set_value(self._status_index, np.array([float(solution.status)]))
 
-    def Solve(self, q_measured, q_command, v_previous, V_WE_desired):
+    def Solve(self, q_measured, q_command, v_previous, V_WE_desired, step=None):
         """One differential IK solve, outside the systems framework (tests, benchmarks).
 
         q_measured sets the Jacobian (the system passes the position command there
         unless ``jacobian_at="measured"``); q_command and v_previous set the position,
-        braking and acceleration limits. Returns a :class:`DifferentialIKSolution`;
-        never NaN: on failure the velocity brakes towards zero and α is 0."""
+        braking and acceleration limits; ``step`` is the time step (default: period).
+        Returns a :class:`DifferentialIKSolution`; never NaN: on failure the velocity
+        brakes towards zero and α is 0."""
+        h = self._period if step is None else float(step)
+        if h != self._h:
+            self._h = h
+            self._parameters.set_time_step(h)
         n = self._num_joints
         v_previous = np.asarray(v_previous, dtype=float)
-        step = self._acceleration_limit * self._period
+        step = self._acceleration_limit * h
         stop = (v_previous - np.clip(v_previous, -step, step)
                 if np.all(np.isfinite(v_previous)) else np.zeros(n))
         V_WE_desired = np.asarray(V_WE_desired, dtype=float)
@@ -447,7 +490,7 @@ class DifferentialIK(LeafSystem):
         if self._brake:
             brake_lower, brake_upper = BrakingVelocityBounds(
                 q_command - self._lower, self._upper - q_command,
-                self._acceleration_limit, self._period)
+                self._acceleration_limit, h)
             v_lower = np.maximum(v_lower, brake_lower)
             v_upper = np.minimum(v_upper, brake_upper)
 
@@ -561,7 +604,7 @@ class DifferentialIK(LeafSystem):
     def _StepBounds(self, q_command, v_previous, v_lower, v_upper):
         """Joint velocity bounds for one period: position limits, velocity (and braking)
         bounds, acceleration from the previous command; None when they are empty."""
-        h = self._period
+        h = self._h
         lower = np.maximum.reduce([
             (self._lower - q_command) / h, v_lower,
             v_previous - self._acceleration_limit * h])

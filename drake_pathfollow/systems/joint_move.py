@@ -4,6 +4,8 @@ pose in joint space, then hand the station over to the path-following chain."""
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
+from drake_pathfollow.control.braking import BrakeStep
+
 # Quintic time scaling s(x) = 10x³ − 15x⁴ + 6x⁵: zero speed and acceleration at both
 # ends; peak ds/dx = 15/8, peak |d²s/dx²| = 10/√3.
 _PEAK_SPEED = 15.0 / 8.0
@@ -26,13 +28,13 @@ def MoveDuration(q_start, q_goal, velocity_limit, acceleration_limit, *,
 # Fraction of the joints' speed and acceleration limits a move uses by default.
 MOVE_FRACTION = 0.25
 
-# JointMoveSource's state after q_start and q_goal: where each field is.
+# JointMoveSource's state: q_start, q_goal, the output q and v (n each), then these.
 _T0, _DURATION, _SET, _HELD, _HOLDS = range(5)
 
 
 class JointMoveSource(LeafSystem):
     """A synchronised quintic joint move from q_start to q_goal, starting at t0, that
-    pauses while the station holds the arm and goes on from where the arm stands.
+    brakes while the station holds the arm and goes on from where its command stopped.
 
     .. pydrake_system::
 
@@ -44,128 +46,144 @@ class JointMoveSource(LeafSystem):
         - position
         - velocity
 
-    Until a move is set it echoes ``position_measured`` at zero speed (the arm is held
-    where it is, whatever it is, while the run waits for the robot). With a move set by
-    :meth:`SetMove`: q_start at rest before t0, the quintic, q_goal at rest after t0 + T.
+    Every ``period`` (at ``offset``) it computes its reference for that time and keeps
+    it as state; the outputs are that state, so what the station is sent is exactly
+    what the source said. Until a move is set by :meth:`SetMove` it echoes
+    ``position_measured`` at zero speed (the arm is held where it is while the run waits
+    for the robot). With a move: q_start at rest before t0, the quintic, q_goal at rest
+    after t0 + T.
 
-    With ``period`` it has a ``hold`` input (> 0.5 while the station holds the arm: the
-    EGM watchdog's state) and looks at it every ``period`` (at ``offset``). While held
-    it echoes ``position_measured`` at zero speed, as before a move. The move's clock
-    does not stop for the hold, so picking the quintic up where it was would put the
-    reference ahead of the held arm (the watchdog refuses to pass that, and would end
-    the run); instead, the first look after the hold re-plans the rest of the move from
-    the measurement at rest to q_goal, as :func:`MoveDuration` times it with the given
-    limits and ``fraction``. :meth:`EndTime` then moves on, and :meth:`HoldCount`
+    While ``hold`` is > 0.5 (the station holds the arm: the EGM supervisor's state) it
+    decelerates its last reference at ``brake_acceleration`` (default:
+    ``acceleration_limit``; the builder passes the joints' own limits) by
+    :func:`~drake_pathfollow.control.braking.BrakeStep`, the law the supervisor and the
+    diff IK brake by, so all three hold the same command; it never steps to the
+    measurement. Once the hold has ended and its reference is at rest, it re-plans the
+    rest of the move from there to q_goal, as :func:`MoveDuration` times it with the
+    given limits and ``fraction``. :meth:`EndTime` then moves on, and :meth:`HoldCount`
     counts the holds.
     """
 
-    def __init__(self, num_joints: int = 6, *, period: float | None = None,
+    def __init__(self, num_joints: int = 6, *, period: float = 0.004,
                  offset: float = 0.0, velocity_limit=None, acceleration_limit=None,
-                 fraction: float = MOVE_FRACTION):
+                 fraction: float = MOVE_FRACTION, brake_acceleration=None):
         super().__init__()
-        self._n = num_joints
-        self._measured = self.DeclareVectorInputPort("position_measured", num_joints)
-        # [q_start (n), q_goal (n), then at 2n + _T0 ... _HOLDS: t0, T, 1 once a move is
-        # set, 1 while held, holds so far].
+        n = self._n = num_joints
+        if not period > 0:
+            raise ValueError(f"JointMoveSource: period must be > 0 s, got {period}")
+        limits = [np.full(n, np.inf) if limit is None
+                  else np.asarray(limit, float).reshape(-1)
+                  for limit in (velocity_limit, acceleration_limit)]
+        if any(limit.shape != (n,) or not np.all(limit > 0) for limit in limits):
+            raise ValueError(
+                f"JointMoveSource: velocity_limit and acceleration_limit must be "
+                f"{n} values > 0 each")
+        if not 0 < fraction <= 1:
+            raise ValueError(f"JointMoveSource: fraction must be in (0, 1], got "
+                             f"{fraction}")
+        self._velocity_limit, self._acceleration_limit = limits
+        # A hold brakes at the joints' own limits, as the station's supervisor does
+        # (not at the move's gentler fraction): both then hold the same command.
+        self._brake_acceleration = (self._acceleration_limit if brake_acceleration is None
+                                    else np.asarray(brake_acceleration, float).reshape(-1))
+        self._fraction = float(fraction)
+        self._period = float(period)
+        self._measured = self.DeclareVectorInputPort("position_measured", n)
+        self._hold = self.DeclareVectorInputPort("hold", 1)
         self._move = self.DeclareDiscreteState(np.concatenate(
-            [np.zeros(2 * num_joints), [0.0, 1.0, 0.0, 0.0, 0.0]]))
-        self._hold = None
-        if period is not None:
-            if not period > 0:
-                raise ValueError(f"JointMoveSource: period must be > 0 s, got {period}")
-            limits = [None if limit is None else np.asarray(limit, float).reshape(-1)
-                      for limit in (velocity_limit, acceleration_limit)]
-            if any(limit is None or limit.shape != (num_joints,) or not np.all(limit > 0)
-                   for limit in limits):
-                raise ValueError(
-                    "JointMoveSource: with a period (to re-plan after a hold) it needs "
-                    f"velocity_limit and acceleration_limit, {num_joints} values > 0 each")
-            if not 0 < fraction <= 1:
-                raise ValueError(f"JointMoveSource: fraction must be in (0, 1], got "
-                                 f"{fraction}")
-            self._velocity_limit, self._acceleration_limit = limits
-            self._fraction = float(fraction)
-            self._hold = self.DeclareVectorInputPort("hold", 1)
-            self.DeclarePeriodicDiscreteUpdateEvent(period_sec=period, offset_sec=offset,
-                                                    update=self._LookAtHold)
-        self._position = self.DeclareVectorOutputPort("position", num_joints,
-                                                      self._CalcPosition)
-        self._velocity = self.DeclareVectorOutputPort("velocity", num_joints,
-                                                      self._CalcVelocity)
+            [np.zeros(4 * n), [0.0, 1.0, 0.0, 0.0, 0.0]]))
+        self._last_tick = self.DeclareDiscreteState([np.nan])
+        self.DeclarePeriodicDiscreteUpdateEvent(period_sec=period, offset_sec=offset,
+                                                update=self._Update)
+        self.DeclareInitializationDiscreteUpdateEvent(self._Update)
+        self._position = self.DeclareVectorOutputPort(
+            "position", n, lambda context, output: output.SetFromVector(
+                self._State(context)[2 * n:3 * n]),
+            prerequisites_of_calc={self.discrete_state_ticket(self._move)})
+        self._velocity = self.DeclareVectorOutputPort(
+            "velocity", n, lambda context, output: output.SetFromVector(
+                self._State(context)[3 * n:4 * n]),
+            prerequisites_of_calc={self.discrete_state_ticket(self._move)})
 
     def get_hold_input_port(self):
-        if self._hold is None:
-            raise RuntimeError("JointMoveSource: built without a period, it has no hold "
-                               "input")
         return self._hold
 
     def SetMove(self, context, q_start, q_goal, t0: float, duration: float) -> None:
+        """Plans the move; the reference follows it from the next tick (now: q_start
+        at rest)."""
         if not duration > 0:
             raise ValueError(f"JointMoveSource: duration must be > 0, got {duration}")
+        q_start = np.asarray(q_start, float)
         context.SetDiscreteState(self._move, np.concatenate(
-            [np.asarray(q_start, float), np.asarray(q_goal, float),
+            [q_start, np.asarray(q_goal, float), q_start, np.zeros(self._n),
              [t0, duration, 1.0, 0.0, 0.0]]))
 
     def EndTime(self, context) -> float:
         """When the move (as now planned) ends, s; it moves on after a hold."""
-        t0, T = self._Field(context, _T0), self._Field(context, _DURATION)
-        return float(t0 + T)
+        return float(self._Field(context, _T0) + self._Field(context, _DURATION))
 
     def IsHeld(self, context) -> bool:
+        """True while held, and after a hold until the move has been re-planned."""
         return bool(self._Field(context, _HELD) > 0.5)
 
     def HoldCount(self, context) -> int:
         """How many holds the move has been through."""
         return int(self._Field(context, _HOLDS))
 
+    def Quintic(self, context, t: float):
+        """(q, v) of the planned move at time ``t`` (no hold)."""
+        return self._QuinticAt(self._State(context), t)
+
+    def _QuinticAt(self, move, t: float):
+        n = self._n
+        q0, q1 = move[:n], move[n:2 * n]
+        t0, T = move[4 * n + _T0], move[4 * n + _DURATION]
+        x = min(max((t - t0) / T, 0.0), 1.0)
+        s = x ** 3 * (10 - 15 * x + 6 * x * x)
+        ds = 30 * x * x * (1 - x) ** 2 / T
+        return q0 + s * (q1 - q0), ds * (q1 - q0)
+
     def _State(self, context) -> np.ndarray:
         return context.get_discrete_state(self._move).value()
 
     def _Field(self, context, field: int) -> float:
-        return self._State(context)[2 * self._n + field]
+        return self._State(context)[4 * self._n + field]
 
-    def _LookAtHold(self, context, discrete_state):
+    def _Update(self, context, discrete_state):
         n = self._n
-        state = self._State(context)
-        move, fields = state.copy(), state[2 * n:]
-        if fields[_SET] < 0.5:
-            return
+        move = self._State(context).copy()
+        fields = move[4 * n:]
+        now = context.get_time()
+        last = context.get_discrete_state(self._last_tick).GetAtIndex(0)
+        step = self._period if not np.isfinite(last) else self._period * max(
+            1, int(round((now - last) / self._period)))
+        discrete_state.get_mutable_vector(self._last_tick).SetAtIndex(0, now)
         held = self._hold.HasValue(context) and self._hold.Eval(context)[0] > 0.5
-        if held and fields[_HELD] < 0.5:
-            move[2 * n + _HELD] = 1.0
-            move[2 * n + _HOLDS] += 1.0
-        elif not held and fields[_HELD] > 0.5:
-            q_now = self._measured.Eval(context)
-            move[:n] = q_now
-            move[2 * n + _T0] = context.get_time()
-            move[2 * n + _DURATION] = MoveDuration(
-                q_now, move[n:2 * n], self._velocity_limit, self._acceleration_limit,
-                fraction=self._fraction)
-            move[2 * n + _HELD] = 0.0
+        q, v = move[2 * n:3 * n], move[3 * n:4 * n]
+        if fields[_SET] < 0.5:
+            q_next = (self._measured.Eval(context) if self._measured.HasValue(context)
+                      else q)
+            v_next = np.zeros(n)
+        elif held or (fields[_HELD] > 0.5 and np.any(v)):
+            if fields[_HELD] < 0.5:
+                fields[_HELD] = 1.0
+                fields[_HOLDS] += 1.0
+            q_next, v_next = BrakeStep(q, v, self._brake_acceleration, step)
         else:
-            return
+            if fields[_HELD] > 0.5:
+                # The hold is over and the reference at rest: the rest of the move
+                # from here.
+                move[:n] = q
+                fields[_T0] = now
+                fields[_DURATION] = MoveDuration(
+                    q, move[n:2 * n], self._velocity_limit, self._acceleration_limit,
+                    fraction=self._fraction)
+                fields[_HELD] = 0.0
+                move[4 * n:] = fields
+            q_next, v_next = self._QuinticAt(move, now)
+        move[2 * n:3 * n], move[3 * n:4 * n] = q_next, v_next
+        move[4 * n:] = fields
         discrete_state.get_mutable_vector(self._move).SetFromVector(move)
-
-    def _Scaling(self, context):
-        move = self._State(context)
-        fields = move[2 * self._n:]
-        if fields[_SET] < 0.5 or fields[_HELD] > 0.5:
-            q = self._measured.Eval(context)
-            return q, q, 0.0, 0.0
-        q0, q1 = move[:self._n], move[self._n:2 * self._n]
-        t0, T = fields[_T0], fields[_DURATION]
-        x = min(max((context.get_time() - t0) / T, 0.0), 1.0)
-        s = x ** 3 * (10 - 15 * x + 6 * x * x)
-        ds = 30 * x * x * (1 - x) ** 2 / T
-        return q0, q1, s, ds
-
-    def _CalcPosition(self, context, output):
-        q0, q1, s, _ = self._Scaling(context)
-        output.SetFromVector(q0 + s * (q1 - q0))
-
-    def _CalcVelocity(self, context, output):
-        q0, q1, _, ds = self._Scaling(context)
-        output.SetFromVector(ds * (q1 - q0))
 
 
 class CommandSelector(LeafSystem):

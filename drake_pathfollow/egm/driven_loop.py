@@ -1,0 +1,324 @@
+"""``EgmDrivenLoop``: the robot's messages are the clock of the diagram.
+
+After Drake's ``LcmDrivenLoop``: the loop waits for the robot's next EgmRobot, puts it in
+the EGM station's tick source, advances the diagram to that message's time and sends the
+station's answer at once. One message, one control tick, one answer, computed on that
+measurement:
+
+- **Time.** The diagram's time is the robot's cycle count times ``egm_period``: every
+  accepted message advances it by the robot cycles since the previous one, from the
+  robot's ``header.tm`` (its seqnos when tm does not advance plausibly), the cycles
+  whose datagrams were lost or that the PC was too late for included. Logs and metrics are
+  therefore on the robot's time. The PC's wall clock decides only what the robot cannot
+  tell: how long it has been silent.
+- **Late.** A PC that falls behind finds several datagrams queued; it acts on the
+  newest, skips the stale ones without computing them (the diagram's time jumps to the
+  newest, and the chain integrates over the whole step), and counts them. It never runs
+  ticks back to back, so the position references advance at the rate the speed
+  references say, whatever the PC's load.
+- **Silent.** When no message comes for ``watchdog_timeout``, the loop makes a tick
+  without one every ``egm_period`` of wall time (the supervisor holds: it decelerates
+  the command) and sends it to the session's sender, in case only the robot's datagrams
+  are lost. When messages return, the diagram's time rejoins the robot's count (never
+  going back).
+- **Stop.** When the supervisor stops (a fault, an abort, a stop request), the loop goes
+  on answering until the command has been at rest for ``STOP_HOLD_CYCLES`` cycles, so
+  the robot's last correction commands zero speed, then raises :class:`RunAborted` (or
+  :class:`RunInterrupted` for a stop request) naming the cause.
+
+The loop quacks like a ``Simulator`` where :mod:`drake_pathfollow.run_on_robot` needs
+one (``AdvanceTo``, ``get_context``, ``get_mutable_context``).
+"""
+
+import gc
+import math
+import os
+import time
+
+import numpy as np
+from pydrake.systems.analysis import InitializeParams
+
+from drake_pathfollow.egm.egm_station import COMMAND_OFFSET
+from drake_pathfollow.egm.messages import ParseEgmRobot
+from drake_pathfollow.egm.supervisor import (
+    RunAborted, SupervisorReason, SupervisorState)
+from drake_pathfollow.egm.tick_source import EgmTick
+from drake_pathfollow.egm.udp_transport import EgmUdpTransport, Received
+from drake_pathfollow.scenario import EgmStation
+
+__all__ = ["EgmDrivenLoop", "RunInterrupted", "RunAborted", "STOP_HOLD_CYCLES",
+           "SetRealtimePriority"]
+
+# Cycles the command stays at rest (and is sent) after a stop before the loop ends it.
+STOP_HOLD_CYCLES = 5
+# Where within a cycle the loop lets the diagram stop: after the supervisor's command
+# (COMMAND_OFFSET), before the bookkeeping at 3/4 of the cycle (which the next advance
+# runs first).
+_SEND_POINT = COMMAND_OFFSET + 0.05
+# Where the bookkeeping of a cycle is surely done, before skipping ahead.
+_CYCLE_DONE = 0.8
+
+
+class RunInterrupted(RuntimeError):
+    """A stop was requested (SIGINT, SIGTERM); the arm was brought to rest first."""
+
+    interrupted = True
+
+    def __init__(self, message: str, signal_number: int | None = None):
+        super().__init__(message)
+        self.signal_number = signal_number
+
+
+def SetRealtimePriority(priority: int = 50) -> str:
+    """Asks for SCHED_FIFO at ``priority`` for this process; returns what happened (one
+    line: granted, or why not)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"real-time priority: SCHED_FIFO {priority}"
+    except (AttributeError, PermissionError, OSError) as e:
+        return (f"real-time priority not granted ({e}); run with CAP_SYS_NICE "
+                "(docs/real_cell.md, section 2.5)")
+
+
+class EgmDrivenLoop:
+    """Drives ``simulator`` (a diagram holding the EGM station ``station``) by the
+    robot's messages on ``transport``.
+
+    ``stop_requested`` is a callable returning a signal number (or True) once a stop has
+    been requested, else None/False; ``clock`` gives wall time (s).
+    """
+
+    def __init__(self, simulator, station, transport: EgmUdpTransport,
+                 config: EgmStation, *, stop_requested=lambda: None,
+                 clock=time.monotonic):
+        self._simulator = simulator
+        self._station = station
+        self._transport = transport
+        self._config = config
+        self._period = float(config.egm_period)
+        self._stop_requested = stop_requested
+        self._clock = clock
+        context = simulator.get_mutable_context()
+        self._source = station.GetSubsystemByName("egm_tick_source")
+        self._source_context = self._source.GetMyMutableContextFromRoot(context)
+        self._supervisor = station.GetSubsystemByName("egm_supervisor")
+        self._sensor_port = station.GetOutputPort("egm_sensor")
+        self._station_context = station.GetMyContextFromRoot(context)
+        self._pending: Received | None = None
+        self._last_tm = None
+        self._message = None
+        self._last_arrival = None
+        self._cycle = None  # the diagram's cycle index
+        self._pending_cycle = None  # the cycle the tick being made is for
+        self._cycle_at_message = None
+        self._silent_ticks = 0
+        self._next_silent_tick = None
+        self._stop_signal = None
+        self._at_rest_after_stop = 0
+        self.response_times: list[float] = []
+        self.arrival_times: list[float] = []
+        self.counts = {"ticks": 0, "silent_ticks": 0, "late_cycles": 0,
+                       "lost_cycles": 0, "missed_in_a_row_max": 0,
+                       "skipped_ticks": 0,
+                       # header.tm of the message the diagram's time 0 is: the robot's
+                       # logs and the PC's line up by it.
+                       "first_tm_ms": None}
+
+    # --- what run_on_robot needs of a simulator --------------------------------------
+
+    def get_context(self):
+        return self._simulator.get_context()
+
+    def get_mutable_context(self):
+        return self._simulator.get_mutable_context()
+
+    def AdvanceTo(self, time_target: float) -> None:
+        """Runs ticks until the diagram's (the robot's) time reaches ``time_target``."""
+        while self._cycle is None or self._cycle * self._period < time_target:
+            self.Step()
+
+    def RequestStop(self) -> None:
+        """Stops as a signal would (the arm brought to rest, then RunInterrupted)."""
+        if self._stop_signal is None:
+            self._stop_signal = True
+
+    # --- the session -----------------------------------------------------------------
+
+    def WaitForFirstMessage(self, timeout: float):
+        """Blocks until the robot's first valid EgmRobot (RobotStatus of it, SI units);
+        TimeoutError naming the address after ``timeout`` s; RunInterrupted when a stop
+        is requested meanwhile (nothing has moved)."""
+        deadline = self._clock() + timeout
+        while True:
+            signal_number = self._stop_requested()
+            if signal_number:
+                raise RunInterrupted("stopped while waiting for the robot: nothing moved",
+                                     signal_number if signal_number is not True else None)
+            remaining = deadline - self._clock()
+            if remaining <= 0:
+                host, port = self._transport.local_address()
+                counters = self._transport.counters()
+                dropped = counters["received"] - counters["accepted"]
+                raise TimeoutError(
+                    f"no valid EgmRobot on {host}:{port} from {self._config.controller_host}"
+                    f" within {timeout:g} s ({counters['received']} datagrams received, "
+                    f"{dropped} dropped): is the RAPID program running EGMRunJoint "
+                    "towards this address?")
+            received = self._transport.Receive(min(0.1, remaining))
+            if received is not None:
+                self._pending = received
+                return ParseEgmRobot(received.message, check_finite=False)
+
+    def Step(self) -> None:
+        """One tick: on the next message, or on a silence; then the answer."""
+        if self._stop_signal is None:
+            requested = self._stop_requested()
+            if requested:
+                self._stop_signal = requested
+        if self._pending is not None:
+            received, self._pending = self._pending, None
+        else:
+            if self._last_arrival is None:
+                raise RuntimeError("EgmDrivenLoop: WaitForFirstMessage first")
+            now = self._clock()
+            wake = (self._last_arrival + self._config.watchdog_timeout
+                    if self._next_silent_tick is None else self._next_silent_tick)
+            received = self._transport.Receive(max(0.0, wake - now))
+            if received is None and self._clock() < wake:
+                return  # interrupted (a signal): look at the stop request first
+        if received is not None:
+            tick = self._FreshTick(received)
+        else:
+            tick = self._SilentTick()
+        self._Tick(tick, received)
+
+    def _RobotCycles(self, received: Received) -> int:
+        """Robot cycles since the previous message: from header.tm when it advances by
+        a plausible amount (the robot's own clock: right even when the robot itself
+        skipped a cycle), else from the seqnos."""
+        tm = int(received.message.header.tm)
+        previous, self._last_tm = self._last_tm, tm
+        by_seqno = max(1, received.seqno_advance)
+        if previous is None:
+            self.counts["first_tm_ms"] = tm
+            return by_seqno
+        cycles = int(round(((tm - previous) % 2 ** 32) * 1e-3 / self._period))
+        limit = max(by_seqno, int(round(self._config.abort_timeout / self._period)))
+        return cycles if 1 <= cycles <= limit else by_seqno
+
+    def _FreshTick(self, received: Received) -> EgmTick:
+        counts = self.counts
+        advance = self._RobotCycles(received)
+        if self._cycle is None:
+            cycle, missed = 0, 0
+        elif self._silent_ticks:
+            # The silent ticks covered the gap (and were answered): rejoin the robot's
+            # count, never going back.
+            cycle = max(self._cycle + 1, self._cycle_at_message + advance)
+            missed = 0
+        else:
+            cycle = self._cycle + advance
+            missed = advance - 1
+            counts["late_cycles"] += received.superseded
+            counts["lost_cycles"] += max(0, missed - received.superseded)
+            counts["missed_in_a_row_max"] = max(counts["missed_in_a_row_max"], missed)
+        cycles = 1 if self._cycle is None else cycle - self._cycle
+        self._message = received.message
+        self._last_arrival = received.arrival
+        self._cycle_at_message = cycle
+        self._silent_ticks = 0
+        self._next_silent_tick = None
+        self._pending_cycle = cycle
+        return EgmTick(message=received.message, fresh=True, cycles=cycles,
+                       missed=missed, silence=0.0, stop=bool(self._stop_signal))
+
+    def _SilentTick(self) -> EgmTick:
+        now = self._clock()
+        self._silent_ticks += 1
+        self.counts["silent_ticks"] += 1
+        self._next_silent_tick = now + self._period
+        self._pending_cycle = self._cycle + 1
+        return EgmTick(message=self._message, fresh=False, cycles=1, missed=0,
+                       silence=now - self._last_arrival, stop=bool(self._stop_signal))
+
+    def _Tick(self, tick: EgmTick, received: Received | None) -> None:
+        cycle = self._pending_cycle
+        simulator = self._simulator
+        context = simulator.get_mutable_context()
+        if self._cycle is not None and cycle > self._cycle + 1:
+            # Skip the stale cycles without computing them: finish the last one's
+            # bookkeeping, then jump.
+            simulator.AdvanceTo((self._cycle + _CYCLE_DONE) * self._period)
+            context.SetTime((cycle - 0.1) * self._period)
+            simulator.Initialize(InitializeParams(suppress_initialization_events=True))
+            self.counts["skipped_ticks"] += cycle - self._cycle - 1
+        self._source.Push(self._source_context, tick)
+        simulator.AdvanceTo((cycle + _SEND_POINT) * self._period)
+        self._cycle = cycle
+        supervisor_context = self._supervisor.GetMyContextFromRoot(context)
+        if self._supervisor.HasCommand(supervisor_context):
+            self._transport.Send(self._sensor_port.Eval(self._station_context))
+        # else: the first message was refused, nothing is known of where the arm is:
+        # no answer at all (the controller's CommTimeout ends the session, holding).
+        self.counts["ticks"] += 1
+        if received is not None:
+            self.response_times.append(self._clock() - received.arrival)
+            self.arrival_times.append(received.arrival)
+        self._CheckStopped()
+
+    def _CheckStopped(self) -> None:
+        supervisor_context = self._supervisor.GetMyContextFromRoot(
+            self._simulator.get_context())
+        if self._supervisor.State(supervisor_context) != SupervisorState.kStopped:
+            return
+        velocity = self._supervisor.GetOutputPort("velocity_command").Eval(
+            supervisor_context)
+        if np.any(velocity):
+            return
+        self._at_rest_after_stop += 1
+        if self._at_rest_after_stop < STOP_HOLD_CYCLES:
+            return
+        text = self._supervisor.Describe(supervisor_context)
+        if self._supervisor.Reason(supervisor_context) == SupervisorReason.kStopRequested:
+            signal_number = self._stop_signal if self._stop_signal is not True else None
+            raise RunInterrupted(f"{text}; the arm was brought to rest and held",
+                                 signal_number)
+        raise RunAborted(text)
+
+    def Stats(self) -> dict:
+        """What the loop counted, for the metrics (SI units)."""
+        stats = dict(self.counts)
+        if self.response_times:
+            response = np.asarray(self.response_times)
+            for name, q in (("p50", 50), ("p99", 99), ("p999", 99.9)):
+                stats[f"response_{name}_s"] = float(np.percentile(response, q))
+            stats["response_max_s"] = float(response.max())
+        if len(self.arrival_times) > 1:
+            interval = np.diff(self.arrival_times)
+            for name, q in (("p50", 50), ("p99", 99), ("p999", 99.9)):
+                stats[f"cycle_{name}_s"] = float(np.percentile(interval, q))
+            stats["cycle_max_s"] = float(interval.max())
+        stats["transport"] = self._transport.counters()
+        context = self._supervisor.GetMyContextFromRoot(self._simulator.get_context())
+        stats.update(self._supervisor.Counts(context))
+        stats["supervisor"] = self._supervisor.Describe(context)
+        return {key: (value if not isinstance(value, float) or math.isfinite(value)
+                      else None) for key, value in stats.items()}
+
+
+class GarbageCollectorPaused:
+    """A ``with`` block in which Python's cyclic garbage collector does not run: its
+    pauses (milliseconds with a Drake diagram in memory) are late cycles otherwise.
+    Reference counting still frees everything that is not in a cycle."""
+
+    def __enter__(self):
+        self._was_enabled = gc.isenabled()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        return self
+
+    def __exit__(self, *exc_info):
+        gc.unfreeze()
+        if self._was_enabled:
+            gc.enable()

@@ -1,0 +1,139 @@
+"""`drake-pathfollow run` and `drake-pathfollow fake-controller` through the command line,
+each in its own process, as the README shows them: a run, the stops by SIGINT and
+SIGTERM (mid-path and while waiting for the robot), and the addresses refused."""
+
+import csv
+import json
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+SCENARIO = """
+path: {source: blade_raster, generator_args: {passes: 1}, speed: 0.01}
+controller: {latency_compensation: 0.018}
+start_offset: [0.0, -0.005, 0.0]
+"""
+CLI = [sys.executable, "-m", "drake_pathfollow.cli"]
+
+
+class Process:
+    """A command whose stdout is read line by line as it comes."""
+
+    def __init__(self, *command):
+        self.process = subprocess.Popen(list(command), stdout=subprocess.PIPE,
+                                        stderr=subprocess.PIPE, text=True)
+        self.lines = []
+
+    def WaitFor(self, pattern: str, timeout: float = 60.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            line = self.process.stdout.readline()
+            if not line:
+                break
+            self.lines.append(line)
+            match = re.search(pattern, line)
+            if match:
+                return match
+        raise AssertionError(f"no line matching {pattern!r}: {''.join(self.lines)}")
+
+    def Finish(self, timeout: float = 60.0):
+        out, err = self.process.communicate(timeout=timeout)
+        self.lines.append(out)
+        return self.process.returncode, "".join(self.lines), err
+
+
+def StartRun(tmp_path, *options):
+    scenario = tmp_path / "scenario.yaml"
+    scenario.write_text(SCENARIO)
+    run = Process(*CLI, "run", str(scenario), "--listen", "127.0.0.1:0", "--controller",
+                  "127.0.0.1", "--out", str(tmp_path / "out"), *options)
+    port = int(run.WaitFor(r"EGM messages on 127\.0\.0\.1:(\d+)").group(1))
+    return run, port
+
+
+def StartFakeController(port, log_csv):
+    fake = Process(*CLI, "fake-controller", "--target", f"127.0.0.1:{port}",
+                   "--duration", "60", "--log-csv", str(log_csv))
+    fake.WaitFor("fake-controller: irb120 sending EGM")
+    return fake
+
+
+def StopFakeController(fake):
+    if fake.process.poll() is None:
+        fake.process.send_signal(signal.SIGINT)
+    code, out, err = fake.Finish()
+    assert code == 0, err
+    return out
+
+
+def LastCorrections(log_csv, n=3):
+    with open(log_csv, newline="") as f:
+        rows = [row for row in csv.DictReader(f) if row["applied"] == "1"]
+    return np.array([[float(row[f"v_ref_{i}"]) for i in range(1, 7)] for row in rows[-n:]])
+
+
+def test_run_and_fake_controller_through_the_cli(tmp_path):
+    run, port = StartRun(tmp_path)
+    fake = StartFakeController(port, tmp_path / "robot.csv")
+    try:
+        code, out, err = run.Finish(timeout=120)
+    finally:
+        summary = StopFakeController(fake)
+    assert code == 0, err
+    assert "done: path completed" in out and "EGM:" in out
+    assert "fake-controller summary:" in summary
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert metrics["path_completed"] and not metrics["interrupted"]
+    assert metrics["egm_ticks"] > 1000
+
+
+@pytest.mark.parametrize("signal_number, exit_code", [(signal.SIGINT, 130),
+                                                      (signal.SIGTERM, 143)])
+def test_a_signal_mid_path_brings_the_arm_to_rest_and_writes_everything(
+        tmp_path, signal_number, exit_code):
+    run, port = StartRun(tmp_path)
+    fake = StartFakeController(port, tmp_path / "robot.csv")
+    try:
+        run.WaitFor("following the path")
+        time.sleep(1.0)
+        run.process.send_signal(signal_number)
+        code, out, err = run.Finish()
+    finally:
+        StopFakeController(fake)
+    assert code == exit_code, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert err.startswith("interrupted:")
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert metrics["interrupted"] is True and not metrics["path_completed"]
+    assert (tmp_path / "out" / "log.npz").is_file()
+    # The robot's last corrections command zero speed.
+    assert not np.any(LastCorrections(tmp_path / "robot.csv"))
+
+
+def test_a_signal_while_waiting_for_the_robot_ends_without_motion(tmp_path):
+    run, _ = StartRun(tmp_path, "--connect-timeout", "30")
+    time.sleep(0.3)
+    run.process.send_signal(signal.SIGINT)
+    code, _, err = run.Finish()
+    assert code == 130, err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "nothing moved" in err
+    # Written all the same, saying so.
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert metrics["interrupted"] is True and metrics["samples"] == 0
+
+
+@pytest.mark.parametrize("listen", ["0:6510", "0.0:6510", "0x0:6510", "0.0.0.0:6510",
+                                    "[::]:6510", "[::0]:6510", "[::ffff:0.0.0.0]:6510"])
+def test_every_spelling_of_all_interfaces_is_refused(tmp_path, listen):
+    scenario = tmp_path / "scenario.yaml"
+    scenario.write_text(SCENARIO)
+    result = subprocess.run([*CLI, "run", str(scenario), "--listen", listen],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    assert "every interface" in result.stderr and "Traceback" not in result.stderr
