@@ -196,6 +196,20 @@ def test_garbage_oversized_wrong_type_duplicate_and_older_are_dropped(harness):
           dropped_oversized=1, dropped_duplicate=1, dropped_out_of_order=1)
 
 
+def test_a_robot_message_that_leaves_its_type_and_states_unset_is_taken(harness):
+    # Only what ABB's controllers always send matters: header, seqno, six joints.
+    message = EgmRobot()
+    message.header.seqno = 1
+    message.feedBack.joints.joints.extend([10.0] * 6)
+    harness.Send(message)
+    received = harness.transport.Receive(1.0)
+    assert received is not None
+    from drake_pathfollow.egm.messages import ParseEgmRobot
+    from drake_pathfollow.egm.readiness import CheckRobotReady
+
+    CheckRobotReady(ParseEgmRobot(received.message))  # unreported states do not block
+
+
 def test_non_finite_feedback_is_passed_on_for_the_supervisor_to_name(harness):
     harness.Send(_Robot(1, value=float("nan")))
     assert harness.transport.Receive(1.0).seqno == 1

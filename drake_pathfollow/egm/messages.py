@@ -96,9 +96,15 @@ def ParseEgmRobot(message: EgmRobot, num_joints: int = 6, *,
     return RobotStatus(
         seqno=int(message.header.seqno), tm_ms=int(message.header.tm), position=position,
         p_WE=p_WE, quaternion_WE=quaternion,
-        motors_on=message.motorState.state == egm_pb2.EgmMotorState.MOTORS_ON,
-        mci_running=message.mciState.state == egm_pb2.EgmMCIState.MCI_RUNNING,
-        rapid_running=(message.rapidExecState.state
+        # A state the message does not report is not held against the robot (a
+        # controller or simulation that leaves the field out): the supervisor's
+        # following-error check still stops an arm that does not move.
+        motors_on=(not message.HasField("motorState")
+                   or message.motorState.state == egm_pb2.EgmMotorState.MOTORS_ON),
+        mci_running=(not message.HasField("mciState")
+                     or message.mciState.state == egm_pb2.EgmMCIState.MCI_RUNNING),
+        rapid_running=(not message.HasField("rapidExecState")
+                       or message.rapidExecState.state
                        == egm_pb2.EgmRapidCtrlExecState.RAPID_RUNNING),
         convergence_met=bool(message.mciConvergenceMet),
         utilization=float(message.utilizationRate))

@@ -47,7 +47,8 @@ COUNTER_NAMES = (
     "dropped_other_port",
     # Larger than max_datagram_bytes.
     "dropped_oversized",
-    # Not an EgmRobot protobuf, not MSGTYPE_DATA, or not six feedback joints.
+    # Not an EgmRobot protobuf, of another message type (a correction, a command), or
+    # not six feedback joints.
     "dropped_undecodable",
     # header.seqno equal to the newest accepted one.
     "dropped_duplicate",
@@ -86,11 +87,16 @@ def SeqnoDifference(newer: int, older: int) -> int:
     return (int(newer) - int(older) + _UINT32 // 2) % _UINT32 - _UINT32 // 2
 
 
+# Message types a robot's datagram may carry: DATA (ABB's controllers), or none set (a
+# sender that leaves the field at its default); never a correction or a command.
+_ROBOT_MESSAGE_TYPES = (egm_pb2.EgmHeader.MSGTYPE_DATA, egm_pb2.EgmHeader.MSGTYPE_UNDEFINED)
+
+
 def IsWellFormedEgmRobot(message: EgmRobot) -> bool:
     """A robot's data message with six feedback joints (their values are the
     supervisor's to judge: a NaN there is a fault to name, not a datagram to drop)."""
     return (message.HasField("header")
-            and message.header.mtype == egm_pb2.EgmHeader.MSGTYPE_DATA
+            and message.header.mtype in _ROBOT_MESSAGE_TYPES
             and message.HasField("feedBack")
             and len(message.feedBack.joints.joints) == NUM_JOINTS)
 
