@@ -214,7 +214,7 @@ def main(argv=None) -> int:
                           help="print the URL of the live Meshcat view on localhost")
     run = commands.add_parser(
         "run", help="run the path on an ABB controller over EGM (joint move to the start, "
-                    "path, hold), writing the same outputs as simulate")
+                    "path, hold), writing the same outputs as simulate but meshcat.html")
     _AddRunOptions(run)
     run.add_argument("--listen", type=_HostPort(port_required=True), metavar="HOST:PORT",
                      help="where the robot's EGM datagrams arrive (default the scenario's "

@@ -176,7 +176,7 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
                 transport: EgmUdpTransport | None = None) -> SimulationResult:
     """Moves the arm in joint space from where it is to the start pose (path start plus
     the start offset), follows the path, stops at its end and holds; writes the same
-    outputs as ``simulate``.
+    outputs as ``simulate`` but ``meshcat.html`` (no Meshcat scene is recorded).
 
     On the EGM station the robot's messages drive the loop (EgmDrivenLoop): its time,
     logs and metrics are the robot's. Any failure on the way brings the arm to rest

@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from drake_pathfollow.cli import main
-from drake_pathfollow.models import ModelsDirectory
 from drake_pathfollow.path import SavePoints
 
 EXPECTED_FILES = ["metrics.json", "log.npz", "log.csv", "meshcat.html", "path_3d.png",
@@ -14,14 +13,7 @@ EXPECTED_FILES = ["metrics.json", "log.npz", "log.csv", "meshcat.html", "path_3d
                   "ik_alpha.png"]
 
 
-@pytest.fixture(scope="module")
-def kinematic_gear_flank(tmp_path_factory):
-    # The 7 mm gear flank at 2 mm/s on the kinematic station: a whole run in seconds.
-    text = (ModelsDirectory() / "scenarios" / "gear_flank.yaml").read_text()
-    text = text.replace("station: !SimEgmStation", "station: !SimEgmStation\n  kinematic: true")
-    filename = tmp_path_factory.mktemp("scenario") / "gear_flank_kinematic.yaml"
-    filename.write_text(text)
-    return filename
+# kinematic_gear_flank (the 7 mm gear flank on the kinematic station): tests/conftest.py.
 
 
 def test_simulate_writes_every_output(kinematic_gear_flank, tmp_path, capsys):
