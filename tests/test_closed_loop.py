@@ -8,13 +8,18 @@ the issue's contract. The thresholds are the contract's, not this code's results
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from drake_pathfollow.models import ModelsDirectory
 from drake_pathfollow.scenario import LoadScenario
 from drake_pathfollow.simulate import SimulateScenario, SimulationError
+from drake_pathfollow.systems.differential_ik import DifferentialIKStatus
+from drake_pathfollow.systems.path_controller import ERROR_NAMES
 
 SCENARIOS = ModelsDirectory() / "scenarios"
+ROLL = ERROR_NAMES.index("roll_error")
+DIRECTION = ERROR_NAMES.index("direction_error")
 
 
 def Run(name: str, **changes):
@@ -37,19 +42,96 @@ def test_contract_metrics(contract_run):
     assert m["path_completed"], m["reasons"]
     assert m["initial_offset_m"] == pytest.approx(0.010, abs=0.5e-3), name
     assert m["cross_track_rms_m"] <= 0.1e-3, name
-    # The steady window starts at the 0.5 mm crossing, so its max is that threshold; once
-    # the approach has settled (3/|β_s| later) the tool must stay within 0.3 mm.
-    assert m["cross_track_max_m"] <= 0.5e-3, name
+    # Once the approach has settled (3/|β_s| after the 0.5 mm crossing) the tool must
+    # stay within 0.3 mm.
     assert m["tracking_cross_track_max_m"] <= 0.3e-3, name
     assert abs(m["speed_mean_mps"] - v) <= 0.01 * v, name
     assert m["speed_std_mps"] <= 0.02 * v, name
     assert m["overshoot_m"] <= 0.2e-3, name
-    # Reported, not bounded by the contract: from rest the acceleration limits scale the
-    # first ticks down, and a tick whose direction could not be kept reports 0.
-    assert 0.0 <= m["ik_alpha_min"] <= 1.0, name
-    assert 0 <= m["ik_failed_ticks"] <= m["samples"], name
     assert m["final_position_error_m"] <= 0.5e-3, name
     assert m["limit_events"] == 0, name
+
+
+def test_contract_cross_track_max_from_the_log(contract_run):
+    # The steady window opens at the first sample after which the error stays under
+    # 0.5 mm; from one sample to the next the error changes by at most the tool's
+    # displacement, so the window's max lies within the largest step of the threshold
+    # (a window opened late, or an error taken from anything but the measured TCP,
+    # fails).
+    name, result = contract_run
+    m, log = result.metrics, result.log
+    t = np.asarray(log.t)
+    p_WE = np.asarray(log.p_WE)
+    largest_step = np.max(np.linalg.norm(np.diff(p_WE, axis=0), axis=1))
+    start, end = m["steady_window_s"]
+    steady = (t >= start) & (t < end)
+    feet = result.built.path.project(p_WE[steady],
+                                     sbar_hint=np.asarray(log.sbar_c).ravel()[steady])
+    # Both are the exact (Newton-refined, ~1e-9 m) foot points of the same positions.
+    assert np.max(feet.distance) == pytest.approx(m["cross_track_max_m"], abs=1e-9), name
+    threshold = m["converge_threshold_m"]
+    assert threshold - largest_step <= m["cross_track_max_m"], name
+    assert m["cross_track_max_m"] <= threshold, name
+
+
+def test_contract_runs_never_scale_or_fail_the_diff_ik(contract_run):
+    # Each contract path is planned within 80 % of every joint's speed and acceleration
+    # limit (joint_speed_limit) and of the tool's angular caps (curvature_speed_limit),
+    # and the command's angular acceleration is capped (command_angular_acceleration):
+    # no limit binds, so the diff IK solves every tick (none failed, braked or took the
+    # closest twist) and keeps the whole twist, α = 1 to the LP's round-off.
+    name, result = contract_run
+    m, log = result.metrics, result.log
+    status = np.asarray(log.ik_status).ravel()
+    assert m["ik_failed_ticks"] == 0, name
+    assert np.all(status == DifferentialIKStatus.kSolutionFound), name
+    # The metric is the log's α column over the ticks the station did not hold (none).
+    assert m["station_hold_ticks"] == 0, name
+    assert m["ik_alpha_min"] == float(np.min(log.alpha)), name
+    assert m["ik_alpha_min"] >= 1.0 - 1e-9, name
+
+
+def _RollRate(path):
+    """The rate at which the path's desired tool frame turns about its tangent T at
+    ṡ̄ = 1, rad/s: ω·T = (dn/ds̄)·(T × n) for the frame (T, −n, T × −n)."""
+    sbar = np.linspace(0.0, path.duration, 20001)
+    tangent = path.velocity(sbar)
+    tangent /= np.linalg.norm(tangent, axis=1)[:, None]
+    normal = path.normal(sbar)
+    return np.einsum("ij,ij->i", np.gradient(normal, sbar, axis=0),
+                     np.cross(tangent, normal))
+
+
+def test_contract_orientation_and_roll_errors(contract_run):
+    name, result = contract_run
+    m, log, scenario = result.metrics, result.log, result.built.scenario
+    t = np.asarray(log.t)
+    start, end = m["steady_window_s"]
+    steady = (t >= start) & (t < end)
+    errors = np.asarray(log.errors)[steady]
+    # The metrics are the log's errors columns over the steady window.
+    assert m["orientation_error_max_rad"] == np.max(np.abs(errors[:, DIRECTION])), name
+    assert m["roll_error_max_rad"] == np.max(np.abs(errors[:, ROLL])), name
+    # In the steady window |p_DC| ≤ 0.5 mm, so the converging tangent the travel axis
+    # steers onto leans at most atan(|β_s|·0.5 mm / v) off the path (0.12 rad on the
+    # blade, 0.98 on the flank). The direction loop must hold the travel axis closer to
+    # the tangent than the tangent is to the path, or the tool would be heading across
+    # the path rather than along the converging path onto it.
+    v = m["speed_target_mps"]
+    lean = np.arctan(abs(scenario.controller.beta_s) * m["converge_threshold_m"] / v)
+    assert m["orientation_error_max_rad"] <= lean, name
+    # Where the surface normal turns about the path (the blade's camber, the helix's
+    # tilted tangent), the tool must roll at ω_roll. A proportional roll loop alone lags
+    # by ω_roll / k_roll in steady state; the feed-forward leaves only the latency's
+    # share, L·|ω̇_roll| / k_roll with L = 18 ms and ω_roll changing over ≥ 0.7 s on these
+    # paths (≤ 3 % of it). A tenth allows for the coupling with the direction loop.
+    roll_rate = np.max(np.abs(_RollRate(result.built.path)))
+    if roll_rate > 1e-3:
+        assert name in ("blade_sanding", "helix")
+        assert m["roll_error_max_rad"] <= 0.1 * roll_rate / scenario.controller.k_roll, name
+    else:
+        # The gear's top face is flat: the path asks no roll at all.
+        assert name in ("gear_chamfer", "gear_flank")
 
 
 def test_gear_tooth_at_5_mm_s_stops_at_its_end_without_a_surge():

@@ -185,58 +185,91 @@ def test_acceleration_limit_scales_twist_from_rest(robot):
     assert np.all(np.abs(velocity) <= robot.limits.acceleration * PERIOD * (1 + 1e-12))
 
 
-def test_braking_bound_is_invariant():
+@pytest.mark.parametrize("side", ["upper", "lower"])
+def test_braking_bound_is_invariant(side):
     a, h, d = 15.0, PERIOD, 0.02
-    _, upper = BrakingVelocityBounds(np.array([1.0]), np.array([d]), a, h)
-    v1 = upper[0]
+
+    def Bound(distance):
+        """The speed allowed towards the limit on `side` (the other one 1 rad away)."""
+        if side == "upper":
+            return BrakingVelocityBounds(np.array([1.0]), np.array([distance]), a, h)[1][0]
+        return -BrakingVelocityBounds(np.array([distance]), np.array([1.0]), a, h)[0][0]
+
+    v1 = Bound(d)
     # (v1 + a·h/2)² = 2·a·d by construction; after braking one step the bound holds with
     # equality again at the new distance d − h·v1.
     assert (v1 + a * h / 2) ** 2 == pytest.approx(2 * a * d, rel=1e-12)
-    _, upper_next = BrakingVelocityBounds(np.array([1.0]), np.array([d - h * v1]), a, h)
-    assert upper_next[0] == pytest.approx(v1 - a * h, rel=1e-12)
+    assert Bound(d - h * v1) == pytest.approx(v1 - a * h, rel=1e-12)
     # Closer than a·h²/8 the joint may only stop (never pushed away from the limit).
-    lower, upper = BrakingVelocityBounds(np.array([0.0]), np.array([a * h * h / 10]), a, h)
-    assert lower[0] == 0.0 and upper[0] == 0.0
+    assert Bound(a * h * h / 10) == 0.0
+    # As far from both limits, the two bounds are the same speed either way.
+    lower, upper = BrakingVelocityBounds(np.array([d]), np.array([d]), a, h)
+    assert lower[0] == -upper[0] == -v1
 
 
+def _NearLimit(robot, side, distance):
+    """Q_GENERIC with joint 3 `distance` inside its limit on `side`, and the sign of a
+    motion towards that limit."""
+    q = Q_GENERIC.copy()
+    if side == "upper":
+        q[2] = robot.limits.position_upper[2] - distance
+        return q, 1.0
+    q[2] = robot.limits.position_lower[2] + distance
+    return q, -1.0
+
+
+def _BeyondLimit(robot, side, q):
+    """How far joint 3 of q is past its limit on `side` (≤ 0: not past it)."""
+    if side == "upper":
+        return q[2] - robot.limits.position_upper[2]
+    return robot.limits.position_lower[2] - q[2]
+
+
+@pytest.mark.parametrize("solver", ["drake", "mathematical_program"])
+@pytest.mark.parametrize("side", ["upper", "lower"])
 @pytest.mark.parametrize("brake", [True, False])
-def test_position_limit_not_crossed_within_the_step(robot, brake):
-    dik = MakeSystem(robot, brake_before_position_limits=brake)
+def test_position_limit_not_crossed_within_the_step(robot, brake, side, solver):
+    # Both backends: Drake's takes the position limits from its parameters, the
+    # MathematicalProgram's from this system's own step bounds.
+    dik = MakeSystem(robot, brake_before_position_limits=brake, solver=solver)
+    # CLP's vertex is exact to round-off; Clarabel's interior point stops at ~1e-8.
+    tolerance = 1e-9 if solver == "drake" else 1e-7
     context = dik.CreateDefaultContext()
-    upper_3 = robot.limits.position_upper[2]
-    q_start = Q_GENERIC.copy()
-    q_start[2] = upper_3 - 2e-4
+    distance = 2e-4
+    q_start, sign = _NearLimit(robot, side, distance)
     omega = 1.0
-    V_WE_desired = robot.J_WE_W(q_start)[:, 2] * omega
+    V_WE_desired = robot.J_WE_W(q_start)[:, 2] * sign * omega
     FixInputs(dik, context, V_WE_desired, q_start)
     dik.SetInitialPositions(context, q_start)
     Step(dik, context)
     velocity, position, alpha, status = Outputs(dik, context)
     a_3 = robot.limits.acceleration[2]
-    distance = upper_3 - q_start[2]
-    # Bounds on joint 3: position d/h = 0.05, acceleration from rest a·h = 0.06 and
-    # braking sqrt(2·a·d) − a·h/2 = 0.0475 rad/s.
+    # Bounds on joint 3's speed towards the limit: position d/h = 0.05, acceleration
+    # from rest a·h = 0.06 and braking sqrt(2·a·d) − a·h/2 = 0.0475 rad/s.
     bounds = [distance / PERIOD, a_3 * PERIOD]
     if brake:
         bounds.append(np.sqrt(2 * a_3 * distance) - a_3 * PERIOD / 2)
     assert status == DifferentialIKStatus.kSolutionFound
-    assert alpha == pytest.approx(min(bounds) / omega, rel=1e-9)
-    assert position[2] <= upper_3
+    assert alpha == pytest.approx(min(bounds) / omega, abs=tolerance)
+    # q̇ = α J⁻¹V: joint 3 alone, towards the limit.
+    np.testing.assert_allclose(velocity, sign * min(bounds) * np.eye(6)[2], atol=tolerance)
+    assert _BeyondLimit(robot, side, position) <= 0.0
     if not brake:
-        # The position bound is active: the step ends on the limit (to round-off).
-        assert position[2] == pytest.approx(upper_3, abs=1e-15)
+        # The position bound is active: the step ends on the limit (to the solver's
+        # tolerance over one period).
+        assert _BeyondLimit(robot, side, position) == pytest.approx(
+            0.0, abs=max(1e-15, tolerance * PERIOD))
 
 
+@pytest.mark.parametrize("side", ["upper", "lower"])
 @pytest.mark.parametrize("brake", [True, False])
-def test_driving_into_a_position_limit(robot, brake):
+def test_driving_into_a_position_limit(robot, brake, side):
     """A joint driven at its limit stops there: never beyond it, and with the braking
     bound within the acceleration limit all the way (without it the QP runs out of
     solutions: the joint arrives too fast to stop in one period)."""
     dik = MakeSystem(robot, brake_before_position_limits=brake)
     context = dik.CreateDefaultContext()
-    upper_3 = robot.limits.position_upper[2]
-    q = Q_GENERIC.copy()
-    q[2] = upper_3 - 0.05
+    q, sign = _NearLimit(robot, side, 0.05)
     dik.SetInitialPositions(context, q)
     a_h = robot.limits.acceleration[2] * PERIOD
     omega = 1.0
@@ -244,11 +277,11 @@ def test_driving_into_a_position_limit(robot, brake):
     velocity_previous = np.zeros(6)
     for _ in range(150):
         # Kinematic station: the measurement is the command; the twist is joint 3's.
-        FixInputs(dik, context, robot.J_WE_W(q)[:, 2] * omega, q)
+        FixInputs(dik, context, robot.J_WE_W(q)[:, 2] * sign * omega, q)
         Step(dik, context)
         velocity, q, alpha, status = Outputs(dik, context)
         statuses.append(status)
-        assert q[2] <= upper_3
+        assert _BeyondLimit(robot, side, q) <= 0.0
         assert np.all(np.isfinite(velocity)) and np.isfinite(alpha)
         if brake:
             # 1e-12: round-off of the LP bounds.
@@ -259,7 +292,7 @@ def test_driving_into_a_position_limit(robot, brake):
         assert statuses[-1] == DifferentialIKStatus.kStuck
         # Stuck once the braking bound is below 0.01·ω: within (0.01 + a·h/2)²/(2a)
         # = 5.3e-5 rad of the limit.
-        assert upper_3 - q[2] < 1e-4
+        assert -_BeyondLimit(robot, side, q) < 1e-4
     else:
         assert DifferentialIKStatus.kNoSolutionFound in statuses
 
@@ -363,6 +396,150 @@ def test_closest_twist_within_limits_when_the_direction_cannot_be_kept(robot):
     np.testing.assert_allclose(velocity, expected, atol=1e-6)
     assert np.all(np.abs(velocity - v_previous) <= step + 1e-12)
     assert alpha == 0.0  # the closest twist still points away from the desired one
+
+
+def test_closest_twist_weights_translation_against_rotation(robot):
+    from scipy.optimize import lsq_linear
+
+    dik = MakeSystem(robot)
+    context = dik.CreateDefaultContext()
+    J = robot.J_WE_W(Q_GENERIC)
+    # Every joint runs at 0.5 rad/s; the twist asks joints 1–3 to keep to about that
+    # and joints 4–6 to reverse. No α ≥ 0 keeps the direction (joints 4–6 can only slow
+    # by a·h = 0.08 rad/s in one period), so the closest twist is taken: joints 4–6 end
+    # on their bounds and the others trade the twist's rotation rows against its
+    # translation rows, where the weights decide.
+    v_previous = np.full(6, 0.5)
+    V_WE_desired = J @ np.array([0.52, 0.49, 0.51, -0.5, -0.5, -0.5])
+    FixInputs(dik, context, V_WE_desired, Q_GENERIC)
+    dik.SetInitialPositions(context, Q_GENERIC, velocity_command=v_previous)
+    Step(dik, context)
+    velocity, _, alpha, status = Outputs(dik, context)
+    assert status == DifferentialIKStatus.kClosestWithinLimits
+    step = robot.limits.acceleration * PERIOD
+    box = (v_previous - step, v_previous + step)
+
+    def Closest(weights):
+        # min |W (J q̇ − V)|² + 1e-6 |q̇ − q̇_prev|² in the box, by scipy. (The rows are
+        # weighted in E by the system; W is uniform within the rotation and within the
+        # translation rows, so the norm is the same in W.)
+        A = np.vstack([weights[:, None] * J, 1e-3 * np.eye(6)])
+        b = np.concatenate([weights * V_WE_desired, 1e-3 * v_previous])
+        return lsq_linear(A, b, bounds=box, tol=1e-12).x
+
+    # 1 mm/s counts as 0.01 rad/s: translation rows weighted 10 (1 / 0.1 m).
+    expected = Closest(np.array([1, 1, 1, 10, 10, 10.0]))
+    # Both solvers meet their optimality tolerances (~1e-8) on a well-conditioned box QP.
+    np.testing.assert_allclose(velocity, expected, atol=1e-6)
+    # Not a corner of the box: some joint is inside it, so the weights shape the answer;
+    # equal weights would give a different velocity.
+    inside = np.minimum(velocity - box[0], box[1] - velocity)
+    assert inside.max() > 1e-2
+    assert np.abs(Closest(np.ones(6)) - expected).max() > 1e-2
+    # α is the closest twist's projection on the desired one.
+    projection = float(V_WE_desired @ (J @ velocity)) / float(V_WE_desired @ V_WE_desired)
+    assert alpha == pytest.approx(projection, abs=1e-9)
+    assert 0.0 < alpha < 1.0
+
+
+def test_hold_follows_the_measurement_at_rest(robot):
+    # hold="follow_measurement" (the default): while held, the commands are the
+    # measurement (clipped into the limits) at zero speed, α = 0; after the hold the
+    # first solve starts from there, not from the command before the hold.
+    dik = MakeSystem(robot)
+    context = dik.CreateDefaultContext()
+    V_WE_desired = np.array([0.011, -0.023, 0.017, 0.013, -0.007, 0.019]) * 0.4
+    q_command = Q_GENERIC + 0.01
+    dik.SetInitialPositions(context, q_command, velocity_command=np.full(6, 0.3))
+    hold = dik.get_hold_input_port()
+    hold.FixValue(context, [1.0])
+    # The station stopped the arm elsewhere, joint 3 past its upper limit by 1 mrad.
+    q_stalled = Q_GENERIC - 0.02
+    q_stalled[2] = robot.limits.position_upper[2] + 1e-3
+    FixInputs(dik, context, V_WE_desired, q_stalled)
+    Step(dik, context)
+    velocity, position, alpha, status = Outputs(dik, context)
+    assert status == DifferentialIKStatus.kHeldByStation
+    expected = q_stalled.copy()
+    expected[2] = robot.limits.position_upper[2]
+    np.testing.assert_array_equal(position, expected)
+    np.testing.assert_array_equal(velocity, np.zeros(6))
+    assert alpha == 0.0
+    # Held on: it follows the arm wherever the measurement goes.
+    q_measured = Q_GENERIC + np.array([1.0, -2.0, 3.0, -4.0, 5.0, -6.0]) * 1e-3
+    FixInputs(dik, context, V_WE_desired, q_measured)
+    Step(dik, context)
+    velocity, position, alpha, status = Outputs(dik, context)
+    np.testing.assert_array_equal(position, q_measured)
+    np.testing.assert_array_equal(velocity, np.zeros(6))
+    # Released: from rest at the measurement, q̇ = J(q_measured)⁻¹ V (within a·h, as in
+    # test_tracks_twist_away_from_limits) and q = q_measured + h q̇.
+    hold.FixValue(context, [0.0])
+    Step(dik, context)
+    velocity, position, alpha, status = Outputs(dik, context)
+    assert status == DifferentialIKStatus.kSolutionFound
+    q_dot = np.linalg.solve(robot.J_WE_W(q_measured), V_WE_desired)
+    np.testing.assert_allclose(velocity, q_dot, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(position, q_measured + PERIOD * q_dot, rtol=0, atol=1e-12)
+    assert alpha == pytest.approx(1.0, abs=1e-12)
+
+
+def test_hold_brakes_the_command_to_rest(robot):
+    # hold="brake": while held, each joint's velocity command moves towards zero by
+    # a·h per period (a·h = 0.06, 0.06, 0.06, 0.08, 0.08, 0.1 rad/s for the IRB 120 at
+    # 4 ms) and the position command integrates it; the measurement is ignored.
+    dik = MakeSystem(robot, hold="brake")
+    context = dik.CreateDefaultContext()
+    np.testing.assert_allclose(robot.limits.acceleration * PERIOD,
+                               [0.06, 0.06, 0.06, 0.08, 0.08, 0.1], rtol=1e-12)
+    v_previous = np.array([0.2, -0.03, 0.1, -0.3, 0.05, 0.25])
+    dik.SetInitialPositions(context, Q_GENERIC, velocity_command=v_previous)
+    dik.get_hold_input_port().FixValue(context, [1.0])
+    FixInputs(dik, context, np.array([0.01, 0.0, 0.0, 0.0, 0.01, 0.0]), Q_GENERIC - 0.05)
+    by_hand = [[0.14, 0.0, 0.04, -0.22, 0.0, 0.15],
+               [0.08, 0.0, 0.0, -0.14, 0.0, 0.05],
+               [0.02, 0.0, 0.0, -0.06, 0.0, 0.0],
+               [0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+               [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]]
+    q_expected = Q_GENERIC.copy()
+    for expected_velocity in by_hand:
+        Step(dik, context)
+        velocity, position, alpha, status = Outputs(dik, context)
+        q_expected = q_expected + PERIOD * np.array(expected_velocity)
+        assert status == DifferentialIKStatus.kHeldByStation
+        assert alpha == 0.0
+        np.testing.assert_allclose(velocity, expected_velocity, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(position, q_expected, rtol=0, atol=1e-15)
+    # At rest, 4 ms × (0.24, 0, 0.04, −0.42, 0, 0.2) rad/s·ticks from where it was.
+    np.testing.assert_allclose(position - Q_GENERIC,
+                               PERIOD * np.array([0.24, 0.0, 0.04, -0.42, 0.0, 0.2]),
+                               rtol=0, atol=1e-15)
+    # Released with nothing asked: it stays where it braked to (not the measurement).
+    dik.get_hold_input_port().FixValue(context, [0.0])
+    FixInputs(dik, context, np.zeros(6), Q_GENERIC - 0.05)
+    Step(dik, context)
+    velocity, position_after, _, status = Outputs(dik, context)
+    assert status == DifferentialIKStatus.kSolutionFound
+    np.testing.assert_allclose(velocity, np.zeros(6), atol=1e-12)
+    np.testing.assert_allclose(position_after, position, rtol=0, atol=1e-14)
+
+
+def test_hold_brake_stops_at_a_position_limit(robot):
+    # Braking from 0.1 rad/s 0.1 mrad inside joint 3's upper limit: the first step
+    # (0.04 rad/s · 4 ms = 0.16 mrad) would cross it, and the position command is
+    # clipped onto the limit; it then stays there.
+    dik = MakeSystem(robot, hold="brake")
+    context = dik.CreateDefaultContext()
+    q = Q_GENERIC.copy()
+    q[2] = robot.limits.position_upper[2] - 1e-4
+    dik.SetInitialPositions(context, q, velocity_command=0.1 * np.eye(6)[2])
+    dik.get_hold_input_port().FixValue(context, [1.0])
+    FixInputs(dik, context, np.zeros(6), q)
+    for expected_speed in (0.04, 0.0):
+        Step(dik, context)
+        velocity, position, _, _ = Outputs(dik, context)
+        assert velocity[2] == pytest.approx(expected_speed, abs=1e-15)
+        assert position[2] == robot.limits.position_upper[2]
 
 
 def test_non_finite_input_commands_zero_and_holds(robot):

@@ -1,8 +1,10 @@
 """The joints' speed limit along the path: the bound by hand, and q'(s) on a path the
-arm follows with joint 1 alone."""
+arm follows with joint 1 alone; the curvature speed limit's turn-rate and angular
+acceleration caps by hand on a circle and a clothoid."""
 
 import numpy as np
 import pytest
+from scipy import special
 
 from drake_pathfollow.control.curvature_speed_limit import CurvatureSpeedLimit
 from drake_pathfollow.control.joint_speed_limit import JointPathDerivatives, JointSpeedBound
@@ -90,3 +92,55 @@ def test_caps_lower_the_curvature_limit_and_stay_reachable(circle_about_joint_1)
     ds = np.diff(s) * path.speed
     assert np.all(np.abs(np.diff(v ** 2)) <= 2 * 0.05 * ds * (1 + 1e-6) + 1e-12)
     assert capped(0.0) == pytest.approx(path.speed)
+
+
+def test_curvature_limit_caps_the_turn_rate_on_a_circle():
+    # A quarter circle of radius R = 50 mm in a level plane, the normal up: the tool
+    # frame (tangent, −normal) turns about Z_W at w_s = 1/R = 20 rad/m, so at speed v it
+    # turns at v/R. With 0.5 rad/s allowed and the 0.8 margin the cap is
+    # v = 0.8 · 0.5 · R = 20 mm/s, below the path's 50 mm/s. The curvature is constant:
+    # dw_s/ds = 0, the angular acceleration cap (huge anyway) does not bind.
+    R = 0.05
+    angle = np.linspace(0.0, np.pi / 2, 91)
+    path = DesiredPath.from_points(
+        np.column_stack([R * np.cos(angle), R * np.sin(angle), 0 * angle]), 0.05)
+    limit = CurvatureSpeedLimit(path, max_angular_speed=0.5, max_angular_acceleration=1e4,
+                                max_acceleration=0.05)
+    sbar = np.linspace(0.0, path.duration, 401)
+    v = np.array([limit(s) for s in sbar])
+    # The spline through points 1° apart is a circle to ~1e-6 of its curvature inside,
+    # ~1e-4 in its not-a-knot end intervals.
+    inside = slice(20, -20)
+    np.testing.assert_allclose(limit.rotation_per_metre(sbar)[inside], 1 / R, rtol=1e-5)
+    np.testing.assert_allclose(v[inside], 0.8 * 0.5 * R, rtol=1e-5)
+    np.testing.assert_allclose(v, 0.8 * 0.5 * R, rtol=1e-3)
+    assert limit.minimum == pytest.approx(0.8 * 0.5 * R, rel=1e-3)
+
+
+def test_curvature_limit_caps_the_angular_acceleration_on_a_clothoid():
+    # A clothoid κ(s) = c s, c = 100 /m², over 0.1 m (κ from 0 to 10 /m): the tool frame
+    # turns at v κ and its angular acceleration at constant v is v² dκ/ds = v² c. With
+    # 0.5 rad/s² allowed and the 0.8 margin, v ≤ sqrt(0.8 · 0.5 / c) = 63.2 mm/s,
+    # everywhere the same, below the path's 100 mm/s. The turn-rate cap (100 rad/s:
+    # 0.8 · 100 / 10 = 8 m/s at the tightest point) does not bind.
+    c, length = 100.0, 0.1
+    scale = np.sqrt(np.pi / c)  # x + i y = scale (C + i S)(s / scale), Fresnel integrals
+    fresnel_s, fresnel_c = special.fresnel(np.linspace(0.0, length, 201) / scale)
+    points = np.column_stack([scale * fresnel_c, scale * fresnel_s, 0 * fresnel_c])
+    path = DesiredPath.from_points(points, 0.1)
+    limit = CurvatureSpeedLimit(path, max_angular_speed=100.0, max_angular_acceleration=0.5,
+                                max_acceleration=0.05)
+    sbar = np.linspace(0.0, path.duration, 401)
+    v = np.array([limit(s) for s in sbar])
+    arc = sbar * path.speed
+    # Away from the two end millimetres (where the one-sided difference of w_s halves
+    # dw_s/ds and the tangential acceleration limit takes over the cap): w_s = c s to the
+    # spline's ~1e-6 /m, and the cap by hand.
+    inside = (arc > 1e-3) & (arc < length - 1e-3)
+    np.testing.assert_allclose(limit.rotation_per_metre(sbar)[inside], c * arc[inside],
+                               rtol=0, atol=1e-4)
+    cap = np.sqrt(0.8 * 0.5 / c)
+    np.testing.assert_allclose(v[inside], cap, rtol=1e-4)
+    # In the end millimetres the limit only has to be reachable from the cap: v² grows
+    # by at most 2 · 0.05 m/s² · 1 mm.
+    assert np.all(v ** 2 <= (cap * (1 + 1e-4)) ** 2 + 2 * 0.05 * 1e-3)

@@ -53,11 +53,34 @@ def test_exact_consecutive_duplicates_are_dropped_with_a_warning():
 
 
 def test_duplicate_normals_follow_their_points():
+    # A distinct normal per point (leaning outwards by a different amount each), and
+    # point 3 repeated with a normal of its own pointing the other way: the first of the
+    # run is kept with its normal, so the path is the one built without the repeat.
     points = Arc()
-    normals = np.tile([0.0, 0.0, 1.0], (len(points), 1))
-    with pytest.warns(UserWarning):
-        DesiredPath.from_points(np.vstack([points, points[-1]]), SPEED,
-                                normals=np.vstack([normals, normals[-1]]))
+    angle = np.linspace(0.0, 1.0, len(points))
+    normals = np.column_stack([0.1 * (1 + angle) * np.cos(angle),
+                               0.1 * (1 + angle) * np.sin(angle), np.ones(len(points))])
+    repeated = np.insert(points, 4, points[3], axis=0)
+    repeated_normals = np.insert(normals, 4, [0.3, -0.2, -1.0], axis=0)
+    with pytest.warns(UserWarning, match="at index 4 "):
+        path = DesiredPath.from_points(repeated, SPEED, normals=repeated_normals)
+    reference = DesiredPath.from_points(points, SPEED, normals=normals)
+    np.testing.assert_array_equal(path.control_sbar, reference.control_sbar)
+    sbar = np.linspace(0.0, path.duration, 101)
+    np.testing.assert_array_equal(path.normal(sbar), reference.normal(sbar))
+    # At the control points the normal is the given one (the normal spline interpolates
+    # the unit normals there) made perpendicular to P̄' and normalised: n = m/|m|,
+    # m = u − (u·T)T. Round-off of the spline's evaluation at its own knots: 1e-14.
+    unit = normals / np.linalg.norm(normals, axis=1)[:, None]
+    tangent = path.velocity(path.control_sbar)
+    tangent /= np.linalg.norm(tangent, axis=1)[:, None]
+    across = unit - tangent * np.sum(unit * tangent, axis=1)[:, None]
+    np.testing.assert_allclose(path.normal(path.control_sbar),
+                               across / np.linalg.norm(across, axis=1)[:, None],
+                               rtol=0, atol=1e-14)
+    # Every given normal leans at most 0.2 off +Z (and the path 0.1 off level): all point
+    # up along the path; the dropped one pointed down.
+    assert np.all(path.normal(sbar)[:, 2] > 0.9)
 
 
 def test_close_but_distinct_points_are_kept():

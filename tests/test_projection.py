@@ -5,6 +5,7 @@ import pytest
 from scipy.optimize import minimize_scalar
 
 from drake_pathfollow.path import DesiredPath, Projection, ProjectionBatch
+from drake_pathfollow.path.projection import DEFAULT_REACQUIRE_DISTANCE, DEFAULT_WINDOW
 
 SPEED = 0.008  # m/s
 PASS_SPACING = 0.002  # m between raster passes
@@ -137,7 +138,8 @@ def test_hint_keeps_the_tool_on_its_own_pass(raster):
     margin = 0.5  # s of s̄ kept from the turns (4 mm at 8 mm/s)
     hint = start + margin
     snapped_globally = 0
-    for sbar_true in np.arange(start + margin, end - margin, 0.004):
+    samples = np.arange(start + margin, end - margin, 0.004)
+    for sbar_true in samples:
         p = path.position(sbar_true) + offset
         p[2] = Surface(p[0], p[1])  # the tool rides the surface
         foot = path.project(p, sbar_hint=hint)
@@ -146,8 +148,10 @@ def test_hint_keeps_the_tool_on_its_own_pass(raster):
         if not start <= path.project(p).sbar <= end:
             snapped_globally += 1
         hint = foot.sbar
-    # The test has teeth: without the hint the nearest point is on the neighbour pass.
-    assert snapped_globally > 0
+    # The test has teeth: without the hint the nearest point is on the neighbour pass,
+    # 0.8 mm away against 1.2 mm, at every sample (4 mm from the turns, the neighbour
+    # pass is straight and parallel there).
+    assert snapped_globally == len(samples)
 
 
 def test_far_tool_reacquires_the_global_nearest_point(raster):
@@ -182,3 +186,42 @@ def test_projection_input_errors(raster):
         path.project(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, np.inf]]))
     with pytest.raises(ValueError, match="sbar_hint: non-finite value at index 1"):
         path.project(np.zeros((2, 3)), sbar_hint=np.array([0.0, np.inf]))
+
+
+def Hairpin(gap):
+    """Two straight legs along x (y = 0 out, y = gap back), 0.1 m long, 1 mm apart in
+    points, joined by a semicircle of radius gap / 2 beyond x = 0.1 m."""
+    x = np.linspace(0.0, 0.1, 101)
+    angle = np.linspace(-np.pi / 2, np.pi / 2, 17)[1:-1]
+    turn = np.column_stack([0.1 + 0.5 * gap * np.cos(angle),
+                            0.5 * gap + 0.5 * gap * np.sin(angle)])
+    xy = np.vstack([np.column_stack([x, 0 * x]), turn,
+                    np.column_stack([x[::-1], gap + 0 * x])])
+    return np.column_stack([xy, np.zeros(len(xy))])
+
+
+@pytest.mark.parametrize("ratio", [0.99, 1.01], ids=["just_below", "just_beyond"])
+def test_reacquire_threshold_is_the_reacquire_distance(ratio):
+    # The tool between the legs of a hairpin 15 mm wide, beside the middle of the outward
+    # leg at ratio · DEFAULT_REACQUIRE_DISTANCE (10 mm) from it, the hint on that leg.
+    # The return leg is then 15 − 10 = 5 mm away: nearer, but the window around the hint
+    # (0.25 s = 2 mm of path) holds only the outward leg. Just below the distance the
+    # windowed foot point must be kept (the tool stays on its own pass); just beyond it
+    # the global search runs and its nearer foot point on the return leg is taken.
+    gap = 0.015
+    path = DesiredPath.from_points(Hairpin(gap), SPEED)
+    d = ratio * DEFAULT_REACQUIRE_DISTANCE
+    p = np.array([0.05, d, 0.0])
+    hint = 0.05 / SPEED  # s̄ of x = 50 mm on the outward leg
+    foot = path.project(p, sbar_hint=hint)
+    # The legs are straight to round-off 50 knots away from the turn (a not-a-knot
+    # spline's disturbance decays by 2 − √3 per knot), so the foot points are exact.
+    if ratio < 1:
+        np.testing.assert_allclose(foot.point, [0.05, 0.0, 0.0], rtol=0, atol=1e-9)
+        assert foot.distance == pytest.approx(d, abs=1e-9)
+        assert abs(foot.sbar - hint) <= DEFAULT_WINDOW
+    else:
+        np.testing.assert_allclose(foot.point, [0.05, gap, 0.0], rtol=0, atol=1e-9)
+        assert foot.distance == pytest.approx(gap - d, abs=1e-9)
+        # On the return leg: past the outward leg and the turn.
+        assert foot.sbar > (0.1 + np.pi * gap / 2) / SPEED

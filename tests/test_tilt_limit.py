@@ -95,3 +95,53 @@ def test_controller_refuses_a_bad_cap():
     with pytest.raises(ValueError, match="max_tilt must be in"):
         ConvergingPathController(beta_s=-2.0, k1=8.0, k2=8.0, k_roll=8.0, speed=0.01,
                                  max_acceleration=0.05, max_jerk=1.0, max_tilt=0.0)
+
+
+def test_controller_turns_the_capped_tangent_with_the_normal():
+    # A straight path along +X_W at v = 10 mm/s whose surface twists about it: the normal
+    # n(s̄) = (0, −sin Ω(s̄ − 3), cos Ω(s̄ − 3)), Ω = 0.2 rad/s, is +Z_W at s̄ = 3 s (x = 30
+    # mm). The tool 20 mm above that point, travelling along the path (+X_W), approach
+    # axis −Z_W: p_DC = d n̂ with d = 20 mm, ṡ̄_c = 1, ṗ_DC = 0, P̄'' = 0.
+    # Capped (c = v tan 45°, S = tanh(|β_s| d / c)): t = (v, 0, −c S). The normal turns at
+    # ṅ = Ω (0, −1, 0), so n̂ does and ṗ_n = p_DC·ṅ = 0: ṫ = (|β_s| d − c S) ṅ. The sphere
+    # law's feed-forward d̂ × d̂' = t × ṫ / |t|² then has the z component −v K / |t|²,
+    # K = (|β_s| d − c S) Ω, and its feedback k a × d̂ the y component k c S / |t|; the
+    # roll feed-forward is the normal's own turn about a = +X_W, Ω.
+    from pydrake.math import RigidTransform, RotationMatrix
+
+    from drake_pathfollow.systems.converging_path_controller import (
+        ConvergingPathController,
+    )
+
+    speed, beta_s, k, twist, d = 0.01, -2.0, 4.0, 0.2, 0.02
+    x = np.linspace(0.0, 0.1, 101)
+    phase = twist * (x / speed - 3.0)
+    path = DesiredPath.from_points(
+        np.column_stack([x, 0 * x, 0 * x]), speed,
+        normals=np.column_stack([0 * x, -np.sin(phase), np.cos(phase)]))
+    controller = ConvergingPathController(
+        beta_s=beta_s, k1=k, k2=k, k_roll=5.0, speed=speed, max_acceleration=0.05,
+        max_jerk=1.0, max_angular_speed=10.0, direction_law="sphere", max_tilt=MAX_TILT)
+    context = controller.CreateDefaultContext()
+    p_WE = np.array([0.03, 0.0, d])
+    foot = path.project(p_WE)
+    R_WE = RotationMatrix(np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]))
+    controller.get_desired_path_input_port().FixValue(context, path)
+    controller.get_X_WE_measured_input_port().FixValue(context, RigidTransform(R_WE, p_WE))
+    controller.get_sbar_c_input_port().FixValue(context, [foot.sbar])
+    controller.get_p_DC_W_input_port().FixValue(context, foot.offset)
+    controller.SetStartTime(context, -100.0)  # long after the ramp-in
+    assert foot.sbar == pytest.approx(3.0, abs=1e-12)
+
+    c = speed * np.tan(MAX_TILT)
+    S = np.tanh(abs(beta_s) * d / c)
+    t_norm = np.hypot(speed, c * S)
+    K = (abs(beta_s) * d - c * S) * twist
+    expected = [twist, k * c * S / t_norm, -speed * K / t_norm ** 2, speed, 0.0, 0.0]
+    V = controller.get_V_WE_desired_output_port().Eval(context)
+    # The spline through the normals (1 mm apart, Ω Δs̄ = 0.02 rad) errs by ~1e-9 between
+    # its knots, the controller's 0.01 s differences of it by δ²/6 = 7e-7 relative
+    # (δ = 0.01 s · Ω): 1e-5 of ω leaves margin. Without the normal's rate ω_z would be 0.
+    np.testing.assert_allclose(V, expected, rtol=0,
+                               atol=1e-5 * np.linalg.norm(expected[:3]))
+    assert abs(V[2]) > 0.25
