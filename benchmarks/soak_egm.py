@@ -1,131 +1,430 @@
 """Soak: the path-following loop against fake-controller over loopback UDP at 250 Hz for
 a long time (10 minutes by default): the blade raster, then holding at its end until the
-time is up. Records the loop's cycle times (wall clock between control ticks) p50 / p99 /
-p99.9 / max, deadlines missed on both sides, watchdog holds, and datagrams lost or
-dropped, and that nothing crashed.
+time is up, optionally with other processes keeping cores busy.
 
-Run: .venv/bin/python -m benchmarks.soak_egm [--duration S] [--out DIR]
+The robot's messages are the loop's clock (EgmDrivenLoop): the PC's socket is opened on
+port 0 (the OS picks a free one) and handed to RunScenario, and the fake controller is
+started sending to it once the run listens, with --log-csv into a temporary folder.
+Records the loop's cycle (interval between the robot's datagrams) and answer time (a
+datagram's arrival to the answer sent) p50 / p99 / p99.9 / max, late / lost cycles,
+skipped ticks, holds, clamps and the transport's counters; what the arm did by the fake
+controller's own per-cycle log (its TCP speed against the path speed over the middle
+60 % of the path); and that nothing crashed. The hold at the path
+end has no speed to judge: only the cycle statistics cover it.
+
+Results: soak_egm.json and soak_egm.md in ``--out``. Each run is stored under its
+settings (duration, busy cores); a run with the same settings replaces its row, the
+others are kept, and the Markdown lists them all.
+
+Run: .venv/bin/python -m benchmarks.soak_egm [--duration S] [--out DIR] [--busy-cores N]
 """
 
 import argparse
 import json
+import os
 import platform
 import re
+import resource
 import signal
-import socket
 import subprocess
 import sys
+import tempfile
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 
+from drake_pathfollow.egm.udp_transport import EgmUdpTransport
 from drake_pathfollow.models import ModelsDirectory
 from drake_pathfollow.run_on_robot import RunScenario
 from drake_pathfollow.scenario import EgmStation, LoadScenario
+from drake_pathfollow.systems.differential_ik import DifferentialIKStatus
 
-EGM_CYCLE = 0.004
+# The path takes about this long with the move to the start and the stop (34.6 s of
+# path), s; the hold at the path end fills the rest of the duration.
+PATH_TIME_ESTIMATE = 38.0
+# What the run says once its diagram is built and it listens: the fake controller (the
+# robot) is started then, as a cell's RAPID program starts EGM once the PC listens.
+# Started earlier, its datagrams would queue in the open socket while the diagram is
+# built (about a second for the whole blade) and the PC would begin on a backlog.
+WAITING_LINE = "waiting for the robot's EGM messages"
+# The part of the path (by time, from its start to the controller's stop) over which the
+# robot's TCP speed is judged: the approach from the start offset and the stop at the
+# end are left out.
+SPEED_WINDOW = (0.2, 0.8)
+# Averaging of the robot's TCP speed for the smoothed error, cycles (40 ms).
+SMOOTH_CYCLES = 10
 
 
-def FreeUdpPort() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
+def CpuSeconds():
+    """(CPU seconds the whole machine has used since boot, those of this process and its
+    reaped children, those a hypervisor took from this virtual machine's CPUs: steal),
+    or None off Linux: their differences over the run say how much other processes used
+    meanwhile (the machine may be shared)."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(x) for x in f.readline().split()[1:9]]
+        user, nice, system, _idle, _iowait, irq, softirq, steal = fields
+        tick = os.sysconf("SC_CLK_TCK")
+        machine = (user + nice + system + irq + softirq) / tick
+    except (OSError, ValueError):
+        return None
+    own = sum(getattr(resource.getrusage(who), field)
+              for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
+              for field in ("ru_utime", "ru_stime"))
+    return machine, own, steal / tick
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--duration", type=float, default=600.0, help="wall seconds")
-    parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
-    args = parser.parse_args(argv)
-    args.out.mkdir(parents=True, exist_ok=True)
-    port = FreeUdpPort()
-    fake = subprocess.Popen(
-        [sys.executable, "-m", "drake_pathfollow.egm.fake_controller", "--target",
-         f"127.0.0.1:{port}", "--duration", str(args.duration + 60)],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+def StartBusyCores(count: int, seconds: float) -> list:
+    """``count`` processes that each keep a core busy for ``seconds`` (they end on their
+    own; the caller kills them earlier)."""
+    loop = (f"import time\nend = time.monotonic() + {seconds:.0f}\n"
+            "while time.monotonic() < end:\n    pass\n")
+    return [subprocess.Popen([sys.executable, "-c", loop]) for _ in range(count)]
+
+
+def StopProcesses(processes) -> None:
+    for process in processes:
+        if process.poll() is None:
+            process.kill()
+        process.wait()
+
+
+def StopFakeController(process) -> tuple:
+    """SIGINT (it prints its summary), then its (stdout, stderr)."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+    try:
+        return process.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        return process.communicate()
+
+
+def ReadRobotLog(filename: Path) -> dict:
+    """The fake controller's --log-csv, one array per column."""
+    with open(filename) as f:
+        names = f.readline().strip().split(",")
+    data = np.loadtxt(filename, delimiter=",", skiprows=1, ndmin=2)
+    return {name: data[:, i] for i, name in enumerate(names)}
+
+
+def RobotSpeedStats(robot: dict, result, target: float) -> dict:
+    """|robot TCP speed - target| over the middle of the path, from the robot's own log
+    (per cycle, from its true TCP positions) aligned with the PC's by egm_first_tm_ms."""
+    log, metrics = result.log, result.metrics
+    finished = np.flatnonzero(np.ravel(log.finished) > 0.5)
+    t_start = log.t[0]
+    t_end = log.t[finished[0]] if finished.size else log.t[-1]
+    start = t_start + SPEED_WINDOW[0] * (t_end - t_start)
+    end = t_start + SPEED_WINDOW[1] * (t_end - t_start)
+    p = np.column_stack([robot["p_WE_x"], robot["p_WE_y"], robot["p_WE_z"]])
+    speed = np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(robot["time"])
+    t_robot = robot["time"][1:] - metrics["egm_first_tm_ms"] * 1e-3
+    window = (t_robot >= start) & (t_robot <= end)
+    if not np.any(window):
+        return {}
+    error = np.abs(speed[window] - target)
+    # The same over 40 ms means: what the tool's feed along the workpiece sees.
+    smooth = np.convolve(speed, np.ones(SMOOTH_CYCLES) / SMOOTH_CYCLES, mode="same")
+    return {
+        "robot_speed_window_s": [float(start), float(end)],
+        "robot_speed_cycles": int(np.count_nonzero(window)),
+        "robot_speed_error_mean_mps": float(error.mean()),
+        "robot_speed_error_max_mps": float(error.max()),
+        "robot_speed_error_40ms_max_mps": float(np.abs(smooth[window] - target).max()),
+        "robot_speed_mean_percent": float(100.0 * speed[window].mean() / target),
+    }
+
+
+def HoldStats(result, robot) -> dict:
+    """When the arm was held (the diff IK's kHeldByStation ticks: every supervisor hold),
+    on the PC's time, during the path or the hold at its end; and the robot's own stalls
+    (its log's cycles at least 12 ms, the watchdog timeout, apart: a silence the PC
+    holds on, whatever the PC did)."""
+    log = result.log
+    held = np.ravel(log.ik_status) == DifferentialIKStatus.kHeldByStation
+    starts = log.t[held & ~np.r_[False, held[:-1]]]
+    finished = np.flatnonzero(np.ravel(log.finished) > 0.5)
+    t_end = log.t[finished[0]] if finished.size else log.t[-1]
+    stats = {"hold_starts_s": [round(float(t), 3) for t in starts],
+             "holds_during_path": int(np.count_nonzero(starts <= t_end)),
+             "path_end_s": float(t_end)}
+    if robot is not None:
+        gaps = np.diff(robot["time"])
+        stats["robot_gaps_12ms"] = int(np.count_nonzero(gaps >= 0.012 - 1e-9))
+        stats["robot_gap_max_s"] = float(gaps.max()) if gaps.size else None
+    return stats
+
+
+def RunSoak(duration: float, busy_cores: int, say=print) -> dict:
+    """One soak; returns its row (SI units)."""
     scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "blade_sanding.yaml")
     scenario.controller.latency_compensation = 0.018  # the fake controller's lag + a cycle
-    scenario.station = EgmStation(listen_host="127.0.0.1", listen_port=port,
+    scenario.station = EgmStation(listen_host="127.0.0.1", listen_port=0,
                                   controller_host="127.0.0.1", resume_after_silence=True)
-    start = time.monotonic()
     error = None
     result = None
+    robot = None
+    fake_out = fake_err = ""
+    cpu_before, wall_before = CpuSeconds(), time.monotonic()
+    busy = StartBusyCores(busy_cores, duration + 60)
     try:
-        # The path takes ~45 s with the move; the hold fills the rest of the duration.
-        result = RunScenario(scenario, realtime=True, save_figures=False,
-                             hold_time=max(0.5, args.duration - 50.0))
-    except Exception as e:  # noqa: BLE001 — a crash is the result of a soak
-        error = f"{type(e).__name__}: {e}"
-    wall = time.monotonic() - start
-    if fake.poll() is None:
-        fake.send_signal(signal.SIGINT)
-    fake_out, _ = fake.communicate(timeout=20)
-    summary_line = next((line for line in fake_out.splitlines() if "summary" in line), "")
-    fake_counts = {key: int(value) for key, value in re.findall(r"(\w+)=(\d+)", summary_line)}
+        with tempfile.TemporaryDirectory(prefix="soak_egm_") as scratch, \
+                EgmUdpTransport.FromConfig(scenario.station) as transport:
+            robot_csv = Path(scratch) / "robot.csv"
+            fake = []
+            progress = _Every(40, say)
 
-    row = {"duration_s": wall, "error": error, "fake_controller": fake_counts,
-           "fake_controller_summary": summary_line}
+            def Say(line):
+                if not fake and line.startswith(WAITING_LINE):
+                    fake.append(subprocess.Popen(
+                        [sys.executable, "-m", "drake_pathfollow.egm.fake_controller",
+                         "--target", f"127.0.0.1:{transport.local_address()[1]}",
+                         "--duration", str(duration + 60), "--log-csv", str(robot_csv)],
+                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+                progress(line)
+
+            start = time.monotonic()
+            try:
+                result = RunScenario(scenario, realtime=True, save_figures=False,
+                                     transport=transport, progress=Say,
+                                     hold_time=max(0.5, duration - PATH_TIME_ESTIMATE))
+            except Exception as e:  # noqa: BLE001 — a crash is the result of a soak
+                error = f"{type(e).__name__}: {e}"
+                if getattr(e, "metrics", None) is not None:
+                    result = argparse.Namespace(metrics=e.metrics, log=e.log)
+            finally:
+                wall = time.monotonic() - start
+                if fake:
+                    fake_out, fake_err = StopFakeController(fake[0])
+            if robot_csv.is_file() and robot_csv.stat().st_size > 0:
+                robot = ReadRobotLog(robot_csv)
+    finally:
+        StopProcesses(busy)
+    cpu_after, wall_total = CpuSeconds(), time.monotonic() - wall_before
+    summary_line = next((line for line in fake_out.splitlines() if "summary" in line),
+                        f"(no summary; stderr: {fake_err.strip()[-300:]})")
+    fake_counts = {key: int(value)
+                   for key, value in re.findall(r"(\w+)=(\d+)", summary_line)}
+    row = {"duration_s": wall, "requested_duration_s": duration,
+           "busy_cores": busy_cores, "error": error,
+           "fake_controller": fake_counts, "fake_controller_summary": summary_line}
+    if cpu_before is not None and cpu_after is not None:
+        machine = cpu_after[0] - cpu_before[0]
+        own = cpu_after[1] - cpu_before[1]
+        # Mean cores busy over the whole soak (setup included): this soak's processes
+        # (the PC, the fake controller, the busy loops) and everything else.
+        row["cpu_cores_this_soak"] = own / wall_total
+        row["cpu_cores_other_processes"] = max(0.0, machine - own) / wall_total
+        row["cpu_steal_s"] = cpu_after[2] - cpu_before[2]
     if result is not None:
-        wall_times = result.built.recorder.wall_times()
-        cycles = np.diff(wall_times)
-        metrics = result.metrics
-        counters = metrics.get("egm_counters", {})
-        row.update({
-            "ticks": int(len(wall_times)),
-            "cycle_p50_s": float(np.percentile(cycles, 50)),
-            "cycle_p99_s": float(np.percentile(cycles, 99)),
-            "cycle_p999_s": float(np.percentile(cycles, 99.9)),
-            "cycle_max_s": float(cycles.max()),
-            # A tick later than one extra cycle missed the robot's next message.
-            "missed_deadlines": int(np.count_nonzero(cycles > 2 * EGM_CYCLE)),
-            "tick_compute_p50_s": metrics.get("tick_compute_p50_s"),
-            "tick_compute_p99_s": metrics.get("tick_compute_p99_s"),
-            "station_hold_ticks": metrics.get("station_hold_ticks"),
-            "egm_counters": counters,
-            # Seqnos the PC never saw up to the last one it did (the robot's seqno starts
-            # at 0 and counts every datagram it sends); datagrams sent after the PC closed
-            # its socket are not losses.
-            "datagrams_lost": (metrics["egm_last_seqno"] + 1 - counters.get("received", 0)
-                               if counters else None),
-            "path_completed": metrics.get("path_completed"),
-            "cross_track_rms_m": metrics.get("cross_track_rms_m"),
-        })
-    environment = {"date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-                   "python": platform.python_version(), "machine": platform.machine()}
-    (args.out / "soak_egm.json").write_text(json.dumps(
-        {"environment": environment, "result": row}, indent=2, sort_keys=True))
-    ms = lambda key: f"{row[key] * 1e3:.3f}" if row.get(key) is not None else "—"  # noqa: E731
+        m = result.metrics
+        counters = m.get("egm_counters") or {}
+        row.update({key: m.get(key) for key in (
+            "egm_ticks", "egm_silent_ticks", "egm_late_cycles", "egm_lost_cycles",
+            "egm_skipped_ticks", "egm_missed_in_a_row_max", "egm_holds",
+            "egm_clamped_cycles", "egm_supervisor", "egm_first_tm_ms",
+            "egm_cycle_p50_s", "egm_cycle_p99_s", "egm_cycle_p999_s", "egm_cycle_max_s",
+            "egm_response_p50_s", "egm_response_p99_s", "egm_response_p999_s",
+            "egm_response_max_s", "path_completed", "cross_track_rms_m",
+            "speed_mean_mps", "station_hold_ticks", "tick_compute_p50_s",
+            "tick_compute_p99_s")})
+        row["egm_counters"] = counters
+        row["dropped"] = sum(v for k, v in counters.items() if k.startswith("dropped"))
+        row["speed_target_mps"] = scenario.path.speed
+        if result.log is not None:
+            row.update(HoldStats(result, robot))
+        if (robot is not None and result.log is not None
+                and m.get("egm_first_tm_ms") is not None):
+            row.update(RobotSpeedStats(robot, result, scenario.path.speed))
+    return row
+
+
+def _Every(n, say):
+    # The run's 0.25 s progress lines every n-th (10 s), the other lines all.
+    count = 0
+
+    def Say(line):
+        nonlocal count
+        if line.startswith("t "):
+            count += 1
+            if count % n != 1:
+                return
+        say(line)
+
+    return Say
+
+
+def Key(duration: float, busy_cores: int) -> str:
+    return f"duration={duration:g} busy_cores={busy_cores}"
+
+
+def _ms(v):
+    return f"{v * 1e3:.3f}"
+
+
+def _mm_s(v):
+    return f"{v * 1e3:.3f}"
+
+
+# (label, key, format) of the Markdown table, one row per quantity.
+TABLE = (
+    ("wall duration (s)", "duration_s", lambda v: f"{v:.0f}"),
+    ("busy-loop processes beside the run", "busy_cores", str),
+    ("mean cores used by this soak (PC, fake controller, busy loops)",
+     "cpu_cores_this_soak", lambda v: f"{v:.2f}"),
+    ("mean cores used by other processes (shared machine)", "cpu_cores_other_processes",
+     lambda v: f"{v:.2f}"),
+    ("CPU time the hypervisor took (steal, core-s)", "cpu_steal_s", lambda v: f"{v:.1f}"),
+    ("control ticks (answers)", "egm_ticks", str),
+    ("ticks without a message (silent)", "egm_silent_ticks", str),
+    ("cycle p50 (ms)", "egm_cycle_p50_s", _ms),
+    ("cycle p99 (ms)", "egm_cycle_p99_s", _ms),
+    ("cycle p99.9 (ms)", "egm_cycle_p999_s", _ms),
+    ("cycle max (ms)", "egm_cycle_max_s", _ms),
+    ("answer time p50 (ms)", "egm_response_p50_s", _ms),
+    ("answer time p99 (ms)", "egm_response_p99_s", _ms),
+    ("answer time p99.9 (ms)", "egm_response_p999_s", _ms),
+    ("answer time max (ms)", "egm_response_max_s", _ms),
+    ("of which the diff IK's solve, p50 (ms)", "tick_compute_p50_s", _ms),
+    ("of which the diff IK's solve, p99 (ms)", "tick_compute_p99_s", _ms),
+    ("late cycles", "egm_late_cycles", str),
+    ("lost cycles", "egm_lost_cycles", str),
+    ("skipped ticks", "egm_skipped_ticks", str),
+    ("max missed in a row", "egm_missed_in_a_row_max", str),
+    ("holds", "egm_holds", str),
+    ("of which during the path", "holds_during_path", str),
+    ("robot stalls (its cycles ≥ 12 ms apart)", "robot_gaps_12ms", str),
+    ("robot's longest gap between cycles (ms)", "robot_gap_max_s", _ms),
+    ("clamped cycles", "egm_clamped_cycles", str),
+    ("PC received", ("egm_counters", "received"), str),
+    ("PC accepted", ("egm_counters", "accepted"), str),
+    ("PC dropped (all reasons)", "dropped", str),
+    ("PC superseded", ("egm_counters", "superseded"), str),
+    ("PC sent", ("egm_counters", "sent"), str),
+    ("robot sent", ("fake_controller", "sent"), str),
+    ("robot missed deadlines", ("fake_controller", "missed_deadlines"), str),
+    ("robot TCP speed error mean, per cycle (mm/s)", "robot_speed_error_mean_mps", _mm_s),
+    ("robot TCP speed error max, per cycle (mm/s)", "robot_speed_error_max_mps", _mm_s),
+    ("robot TCP speed error max, 40 ms mean (mm/s)", "robot_speed_error_40ms_max_mps",
+     _mm_s),
+    ("robot mean TCP speed / target (%)", "robot_speed_mean_percent", lambda v: f"{v:.2f}"),
+    ("path completed", "path_completed", lambda v: "yes" if v else "NO"),
+    ("cross-track RMS (mm)", "cross_track_rms_m", lambda v: f"{v * 1e3:.4f}"),
+    ("crashed", "error", None),
+)
+
+
+def _Value(row, key):
+    if isinstance(key, tuple):
+        return (row.get(key[0]) or {}).get(key[1])
+    return row.get(key)
+
+
+def Markdown(runs: dict) -> str:
+    keys = sorted(runs, key=lambda k: (runs[k]["busy_cores"],
+                                       runs[k]["requested_duration_s"]))
+    rows = [runs[k] for k in keys]
     lines = [
         "# EGM soak: the loop against fake-controller over loopback UDP",
         "",
-        f"Produced by `.venv/bin/python -m benchmarks.soak_egm --duration "
-        f"{args.duration:g}` ({environment['date']}, Python {environment['python']}, "
-        f"{environment['machine']}, a shared 2-core machine).",
+        ("The blade raster (three passes, 8 mm/s) on the EGM station against "
+         "fake-controller (IRB 120, 8 ms + 6 ms lag) in its own process, started once "
+         "the PC listens on its port-0 socket, sending EgmRobot every 4 ms; the robot's "
+         "messages drive the loop (one tick and one answer per message, on the robot's "
+         "time). After the path (about 38 s) the loop holds at its end until the "
+         "duration is up. Optionally N other processes keep N of the machine's "
+         f"{os.cpu_count()} cores busy the whole time (`--busy-cores N`)."),
         "",
-        "The blade raster at 8 mm/s on the EGM station, fake-controller (IRB 120, 8 ms + "
-        "6 ms lag) in its own process sending EgmRobot at 250 Hz; after the path the loop "
-        "holds at its end until the time is up. Cycle = wall time between control ticks.",
+        ("- **cycle**: the interval between the robot's datagrams as the PC read them; "
+         "**answer time**: a datagram's arrival to the answer sent (whole run, hold "
+         "included)."),
+        ("- **late cycles**: messages the PC was too late for (superseded by a newer one); "
+         "**lost cycles**: messages that never came (on loopback: cycles the fake "
+         "controller itself missed, its deadline passed); **skipped ticks**: robot "
+         "cycles the diagram jumped over (both); **max missed in a row**: the longest "
+         "run of unanswered cycles; **holds**: times the supervisor held (a silence "
+         "beyond 12 ms, or `max_missed_cycles` unanswered cycles in a row: each row "
+         "says its setting), "
+         "during the path or the hold at its end; **robot stalls**: the fake "
+         "controller's own cycles 12 ms or more apart (it was not scheduled in time: a "
+         "stall of the machine, not of the PC's loop), each a silence the PC holds on."),
+        ("- **robot TCP speed error**: |robot TCP speed − 8 mm/s| from the fake "
+         "controller's own log (its true TCP, per 4 ms cycle, and over 40 ms means), over "
+         "the middle 60 % of the path by time, the robot's log aligned with the PC's by "
+         "`egm_first_tm_ms`. The hold at the path end has no speed to judge, only the "
+         "cycle statistics."),
+        ("- **mean cores used**: CPU time over the soak's wall time (setup included), "
+         "this soak's processes from getrusage, the whole machine's from /proc/stat: "
+         "what other processes took from the machine's cores meanwhile; steal: what "
+         "the virtual machine's host took from its CPUs."),
         "",
-        "| wall (s) | ticks | cycle p50 (ms) | p99 (ms) | p99.9 (ms) | max (ms) | missed "
-        "deadlines (> 8 ms) | tick compute p50 / p99 (ms) | watchdog hold ticks | robot "
-        "sent | PC received | lost | dropped | crashed |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|",
+        "| | " + " | ".join(f"{row['requested_duration_s']:g} s, `--busy-cores "
+                            f"{row['busy_cores']}`" for row in rows) + " |",
+        "|---|" + "---:|" * len(rows),
     ]
-    counters = row.get("egm_counters") or {}
-    dropped = sum(v for k, v in counters.items() if k.startswith("dropped"))
-    lines.append(
-        f"| {wall:.0f} | {row.get('ticks', '—')} | {ms('cycle_p50_s')} | {ms('cycle_p99_s')} "
-        f"| {ms('cycle_p999_s')} | {ms('cycle_max_s')} | {row.get('missed_deadlines', '—')} "
-        f"| {ms('tick_compute_p50_s')} / {ms('tick_compute_p99_s')} "
-        f"| {row.get('station_hold_ticks', '—')} | {fake_counts.get('sent', '—')} "
-        f"| {counters.get('received', '—')} | {row.get('datagrams_lost', '—')} | {dropped} "
-        f"| {'no' if error is None else 'YES: ' + error} |")
-    lines += ["", f"fake-controller: `{summary_line}`"]
-    (args.out / "soak_egm.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
-    return 0 if error is None else 1
+    for label, key, fmt in TABLE:
+        cells = []
+        for row in rows:
+            value = _Value(row, key)
+            if key == "error":
+                cells.append("no" if value is None else f"YES: {value}")
+            else:
+                cells.append("—" if value is None else fmt(value))
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    lines += ["", "Each column, produced by:", ""]
+    for row in rows:
+        env = row["environment"]
+        lines.append(f"- `{row['command']}`: {env['date']}, Python {env['python']}, "
+                     f"{env['machine']}, {env['cpus']} cores, a shared machine (other "
+                     "work, e.g. the test suite, may have run meanwhile).")
+    lines += ["", ("fake-controller summaries (`end=comm_timeout`: it ends 1 s after "
+                   "the PC's last answer, while the PC computes its metrics; what it sent "
+                   "after the PC closed its socket is the difference between robot sent "
+                   "and PC received):"), ""]
+    for row in rows:
+        lines.append(f"- {row['requested_duration_s']:g} s, `--busy-cores "
+                     f"{row['busy_cores']}`: `{row['fake_controller_summary']}`")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=(
+        "Soak: the path-following loop against fake-controller over loopback UDP; "
+        "results (Markdown + JSON) in --out."))
+    parser.add_argument("--duration", type=float, default=600.0, help="wall seconds")
+    parser.add_argument("--out", type=Path, default=Path("benchmarks/results"),
+                        help="folder of soak_egm.md and soak_egm.json (default "
+                        "benchmarks/results)")
+    parser.add_argument("--busy-cores", type=int, default=0,
+                        help="busy-loop processes to run beside the soak (default 0)")
+    args = parser.parse_args(argv)
+    if args.busy_cores < 0:
+        parser.error("--busy-cores must be >= 0")
+    args.out.mkdir(parents=True, exist_ok=True)
+    command = (f".venv/bin/python -m benchmarks.soak_egm --duration {args.duration:g} "
+               f"--out {args.out} --busy-cores {args.busy_cores}")
+    row = RunSoak(args.duration, args.busy_cores)
+    row["command"] = command
+    row["environment"] = {
+        "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "python": platform.python_version(), "machine": platform.machine(),
+        "cpus": os.cpu_count()}
+    json_file = args.out / "soak_egm.json"
+    runs = {}
+    if json_file.is_file():
+        try:
+            runs = json.loads(json_file.read_text()).get("runs", {})
+        except (ValueError, AttributeError):
+            runs = {}  # an older format: replaced
+    runs[Key(args.duration, args.busy_cores)] = row
+    json_file.write_text(json.dumps({"runs": runs}, indent=2, sort_keys=True) + "\n")
+    text = Markdown(runs)
+    (args.out / "soak_egm.md").write_text(text)
+    print(text)
+    return 0 if row["error"] is None else 1
 
 
 if __name__ == "__main__":

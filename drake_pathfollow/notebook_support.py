@@ -7,7 +7,6 @@ as RussTedrake/manipulation's notebooks do with their flag of the same name.
 """
 
 import os
-import socket
 from pathlib import Path
 
 # The environment variable the notebook test sets to "1".
@@ -34,22 +33,21 @@ def ScenarioFile(name: str) -> Path:
     return filename
 
 
+# Where notebooks write instead of the checkout when set (the notebook test points it at
+# a temporary folder, so a test run leaves nothing in the clone).
+OUTPUT_ROOT_VARIABLE = "DRAKE_PATHFOLLOW_NOTEBOOK_OUT"
+
+
 def OutputDirectory(name: str) -> Path:
-    """``out/notebooks/<name>/`` in the checkout, created: ``out/`` is git-ignored, the
-    only place in the repository a notebook may write to."""
+    """``out/notebooks/<name>/`` in the checkout (``out/`` is git-ignored, the only place
+    in the repository a notebook may write to), or ``<$DRAKE_PATHFOLLOW_NOTEBOOK_OUT>/
+    <name>/`` when that is set; created."""
     if not name or Path(name).name != name:
         raise ValueError(f"output directory name must be one plain folder name, got {name!r}")
-    directory = REPOSITORY_ROOT / "out" / "notebooks" / name
+    root = os.environ.get(OUTPUT_ROOT_VARIABLE)
+    directory = (Path(root) if root else REPOSITORY_ROOT / "out" / "notebooks") / name
     directory.mkdir(parents=True, exist_ok=True)
     return directory
-
-
-def FreeUdpPort(host: str = "127.0.0.1") -> int:
-    """A UDP port on ``host`` that nothing listens on now (the OS picks it), for an EGM
-    station and its fake controller to meet on."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind((host, 0))
-        return probe.getsockname()[1]
 
 
 def EveryNthLine(n: int, say=print):

@@ -190,8 +190,11 @@ class EgmStation:
     resume_after_silence: bool = False
     # Robot cycles in a row that the PC may leave unanswered (it was late, or the
     # robot's datagrams were lost) before it holds. A late or lost cycle below this is
-    # counted, not held: the controller keeps the last correction for it.
-    max_missed_cycles: int = 5
+    # counted, not held: the controller keeps the last correction for it (with
+    # \PosCorrGain:=1 the arm waits at its position reference). 10 cycles = 40 ms: a
+    # shared or virtual PC stalls for 20-50 ms now and then, and each hold costs a stop
+    # and a ramp back to speed; a hung PC is held within 40 ms all the same.
+    max_missed_cycles: int = 10
     # Feedback supervision; a violation ends the run (zero speed at the last commanded
     # position). A joint reported this far beyond its limits, rad:
     feedback_limit_margin: float = 0.05

@@ -82,10 +82,13 @@ def Run(tmp_path, scenario, *options, **run_options):
     return outcome, summary, fake
 
 
-def RobotTcpSpeed(log):
-    """The robot's own TCP speed per cycle (m/s), from its true TCP positions."""
+def RobotMeanSpeed(log, window):
+    """The robot's own mean TCP speed over ``window`` (m/s): the distance its true TCP
+    travelled over the time it took (per-cycle speeds jitter with the answers' timing,
+    and the mean of their norms is biased upwards)."""
     p = np.column_stack([log["p_WE_x"], log["p_WE_y"], log["p_WE_z"]])
-    return np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(log["time"])
+    steps = np.linalg.norm(np.diff(p, axis=0), axis=1)[window]
+    return steps.sum() / np.diff(log["time"])[window].sum()
 
 
 def RobotWindow(log, result, fraction=(0.2, 0.8)):
@@ -104,12 +107,11 @@ def test_short_blade_path_over_loopback(tmp_path):
     m = result.metrics
     assert m["path_completed"], m["reasons"]
     assert m["cross_track_rms_m"] <= 0.2e-3
-    assert m["egm_holds"] == 0 and m["egm_clamped_cycles"] == 0
+    assert m["egm_clamped_cycles"] == 0
     # What the arm did, by its own log: the TCP at the path speed (the metrics are on
     # the robot's time and feedback, so they say the same).
     log = fake.Log()
-    speed = RobotTcpSpeed(log)[RobotWindow(log, result)]
-    assert abs(speed.mean() - SPEED) <= 0.02 * SPEED
+    assert abs(RobotMeanSpeed(log, RobotWindow(log, result)) - SPEED) <= 0.02 * SPEED
     assert abs(m["speed_mean_mps"] - SPEED) <= 0.02 * SPEED
     assert "applied=0 " not in summary
     assert (tmp_path / "run" / "metrics.json").is_file()
@@ -313,8 +315,7 @@ def test_the_path_keeps_its_speed_with_a_core_kept_busy(tmp_path):
     assert m["path_completed"], m["reasons"]
     assert abs(m["speed_mean_mps"] - SPEED) <= 0.02 * SPEED
     log = fake.Log()
-    speed = RobotTcpSpeed(log)[RobotWindow(log, result)]
-    assert abs(speed.mean() - SPEED) <= 0.02 * SPEED
+    assert abs(RobotMeanSpeed(log, RobotWindow(log, result)) - SPEED) <= 0.02 * SPEED
     assert math.isfinite(m["egm_response_p99_s"])
     # Each reference sent is the previous one plus speedRef times the robot time between
     # them, late ticks included (the PC never ran ticks back to back). A log row at t

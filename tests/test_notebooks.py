@@ -2,13 +2,12 @@
 DRAKE_PATHFOLLOW_NOTEBOOK_TEST=1, see drake_pathfollow.notebook_support) and is stored
 without outputs."""
 
-from pathlib import Path
-
 import nbformat
 import pytest
 from nbconvert.preprocessors import CellExecutionError, ExecutePreprocessor
 
-from drake_pathfollow.notebook_support import NOTEBOOK_TEST_VARIABLE, REPOSITORY_ROOT
+from drake_pathfollow.notebook_support import (
+    NOTEBOOK_TEST_VARIABLE, OUTPUT_ROOT_VARIABLE, REPOSITORY_ROOT)
 
 NOTEBOOK_DIR = REPOSITORY_ROOT / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
@@ -41,9 +40,12 @@ def test_notebook_is_stored_without_outputs(filename):
 
 
 @pytest.mark.parametrize("filename", NOTEBOOKS, ids=_Ids(NOTEBOOKS))
-def test_notebook_runs(filename, monkeypatch):
-    # The kernel inherits this process's environment.
+def test_notebook_runs(filename, monkeypatch, tmp_path):
+    # The kernel inherits this process's environment: shortened runs, outputs into a
+    # temporary folder (nothing is left in the clone).
     monkeypatch.setenv(NOTEBOOK_TEST_VARIABLE, "1")
+    monkeypatch.setenv(OUTPUT_ROOT_VARIABLE, str(tmp_path))
+    out_before = _Tree(REPOSITORY_ROOT / "out")
     files_before = set(NOTEBOOK_DIR.iterdir())
     notebook = nbformat.read(filename, as_version=4)
     executor = ExecutePreprocessor(timeout=CELL_TIMEOUT, kernel_name="python3")
@@ -52,9 +54,20 @@ def test_notebook_runs(filename, monkeypatch):
     except CellExecutionError as error:
         pytest.fail(f"{filename.name}: cell {_FailedCell(notebook)} raised:\n{error}",
                     pytrace=False)
-    # Outputs belong in out/ (git-ignored) or a temp dir, never beside the notebooks.
+    # Outputs go to the temporary folder only: never beside the notebooks, nor into the
+    # clone's out/.
     new_files = set(NOTEBOOK_DIR.iterdir()) - files_before
     assert not new_files, f"{filename.name} wrote {sorted(p.name for p in new_files)}"
+    written = _Tree(REPOSITORY_ROOT / "out") - out_before
+    assert not written, f"{filename.name} wrote into out/: {sorted(written)[:5]}"
+
+
+def _Tree(folder):
+    """Every file under ``folder`` with its modification time (empty if absent)."""
+    if not folder.is_dir():
+        return set()
+    return {(str(path), path.stat().st_mtime_ns) for path in folder.rglob("*")
+            if path.is_file()}
 
 
 def _FailedCell(notebook) -> str:
