@@ -8,6 +8,7 @@ PC's socket is bound once (port 0) and handed to the run (no probe-then-bind rac
 
 import csv
 import math
+import re
 import signal
 import subprocess
 import sys
@@ -26,17 +27,21 @@ PLANT = MakeRobotPlant("irb120")
 LIMITS = GetRobotLimits(PLANT, PLANT.GetJointByName("joint_1").model_instance())
 
 
-def ShortBladeScenario(passes: int = 1, **station):
+def ShortBladeScenario(passes: int = 1, resume_after_silence: bool = True, **station):
     # One pass over the blade (60 mm) at 10 mm/s, starting 5 mm beside the path.
     # The fake controller's lag is 8 ms + 6 ms, plus one EGM cycle: the latency the
     # controller compensates (the EGM station cannot know it, as on a real cell).
+    # Resuming after a silence unless a test is about not resuming: on a loaded machine
+    # the fake controller's own process stalls now and then for 60 ms or more (an
+    # outage by the supervisor's measure, which would end a run that does not resume).
     scenario = LoadScenario(data="""
 path: {source: blade_raster, generator_args: {passes: PASSES}, speed: SPEED}
 controller: {latency_compensation: 0.018}
 start_offset: [0.0, -0.005, 0.0]
 """.replace("PASSES", str(passes)).replace("SPEED", str(SPEED)))
     scenario.station = EgmStation(listen_host="127.0.0.1", listen_port=0,
-                                  controller_host="127.0.0.1", **station)
+                                  controller_host="127.0.0.1",
+                                  resume_after_silence=resume_after_silence, **station)
     return scenario
 
 
@@ -178,7 +183,7 @@ def test_a_hold_during_the_move_to_the_start_resumes_from_where_the_command_stop
     # 40 ms of silence (longer than the 12 ms watchdog timeout, shorter than an outage)
     # 0.8 s after the PC's first correction: the arm is in its move to the start.
     said = []
-    result, summary, _ = Run(tmp_path, ShortBladeScenario(resume_after_silence=False),
+    result, summary, _ = Run(tmp_path, ShortBladeScenario(),
                              "--silence-at", "0.8", "--silence-ms", "40",
                              "--faults-from", "first-correction", progress=said.append)
     assert "silenced=0 " not in summary
@@ -200,10 +205,10 @@ def test_run_refuses_to_start_with_motors_off(tmp_path):
 
 def _CheckRefusedAtTheLastCommand(result, fake, match):
     assert isinstance(result, SimulationError), result
-    assert match in str(result)
+    assert re.search(match, str(result)), str(result)
     metrics = result.metrics
     assert metrics is not None and not metrics["path_completed"]
-    assert match in metrics["error"]
+    assert re.search(match, metrics["error"])
     # The robot's last corrections: zero speed at one position, the last commanded.
     log = fake.Log()
     applied = np.flatnonzero(log["applied"] > 0.5)[-3:]
@@ -219,7 +224,9 @@ def test_a_feedback_jump_is_refused_not_chased(tmp_path):
         tmp_path, ShortBladeScenario(), "--feedback-offset-at", "3.0",
         "--feedback-offset-joint", "6", "--feedback-offset-deg", "30",
         "--faults-from", "first-correction")
-    _CheckRefusedAtTheLastCommand(result, fake, "joint 6 reading jumped by 30")
+    # 30 deg against the last reading accepted, which may be a few cycles old (the
+    # joint moving meanwhile at up to 0.7 rad/s: a few tenths of a degree).
+    _CheckRefusedAtTheLastCommand(result, fake, r"joint 6 reading jumped by (29|30)\.\d+ deg")
     assert "offset_feedback=0 " not in summary
 
 
