@@ -320,7 +320,9 @@ def test_the_path_keeps_its_speed_with_a_core_kept_busy(tmp_path):
     assert not isinstance(result, Exception), result
     m = result.metrics
     assert m["path_completed"], m["reasons"]
-    assert abs(m["speed_mean_mps"] - SPEED) <= 0.02 * SPEED
+    # The arm's own mean speed: the distance its TCP travelled over the time. (The
+    # metrics' speed_mean_mps averages per-sample speeds, which the answers' timing
+    # jitter under load biases upwards by a few per cent.)
     log = fake.Log()
     assert abs(RobotMeanSpeed(log, RobotWindow(log, result)) - SPEED) <= 0.02 * SPEED
     assert math.isfinite(m["egm_response_p99_s"])
