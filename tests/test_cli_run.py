@@ -13,10 +13,14 @@ import time
 import numpy as np
 import pytest
 
+# --listen and --controller set the station's addresses; the scenario resumes after a
+# silence (on a loaded machine the fake controller's process itself stalls 60 ms and
+# more now and then, an outage that ends a run that does not resume).
 SCENARIO = """
 path: {source: blade_raster, generator_args: {passes: 1}, speed: 0.01}
 controller: {latency_compensation: 0.018}
 start_offset: [0.0, -0.005, 0.0]
+station: !EgmStation {resume_after_silence: true}
 """
 CLI = [sys.executable, "-m", "drake_pathfollow.cli"]
 
