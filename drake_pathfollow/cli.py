@@ -154,8 +154,11 @@ class StopFlag:
     it every cycle and brings the arm to rest itself (a KeyboardInterrupt raised in the
     middle of a cycle could leave the robot's last correction moving)."""
 
-    def __init__(self):
+    def __init__(self, restore: bool = True):
+        # restore=False for a program that ends after the run: a signal as it ends is
+        # then recorded and ignored instead of raising between the restore and the exit.
         self.signal_number = None
+        self._restore = restore
         self._previous = {}
 
     def __call__(self):
@@ -171,11 +174,13 @@ class StopFlag:
         return self
 
     def __exit__(self, *exc_info):
+        if not self._restore:
+            return
         for signal_number, handler in self._previous.items():
             signal.signal(signal_number, handler)
 
 
-def _Run(args) -> int:
+def _Run(args, program: bool) -> int:
     from drake_pathfollow.run_on_robot import RunScenario
     from drake_pathfollow.scenario import EgmStation
 
@@ -195,7 +200,7 @@ def _Run(args) -> int:
                   if station.controller_port else f"{station.controller_host} (any port)")
     print(f"listening for EGM on {station.listen_host}:{station.listen_port}, trusting "
           f"{controller}", flush=True)
-    with StopFlag() as stop:
+    with StopFlag(restore=not program) as stop:
         return _RunAndReport(lambda: RunScenario(
             scenario, out_dir=args.out, base_dir=base_dir,
             connect_timeout=args.connect_timeout, stop_requested=stop,
@@ -235,13 +240,16 @@ def main(argv=None) -> int:
                                 "the simulated station's lag model and injectable faults")
     AddFakeControllerArguments(fake)
     args = parser.parse_args(argv)
+    # argv None: this process is the program (argparse reads sys.argv), and a signal
+    # as a command ends must not raise between restoring the handlers and the exit.
+    program = argv is None
     if args.command == "fake-controller":
-        return RunFromArguments(args)
+        return RunFromArguments(args, restore_signal_handlers=not program)
     try:
         if args.command == "simulate":
             return _Simulate(args)
         if args.command == "run":
-            return _Run(args)
+            return _Run(args, program)
     except (ScenarioError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

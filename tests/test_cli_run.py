@@ -67,11 +67,18 @@ def StartFakeController(port, log_csv):
     return fake
 
 
-def StopFakeController(fake):
-    if fake.process.poll() is None:
-        fake.process.send_signal(signal.SIGINT)
-    code, out, err = fake.Finish()
-    assert code == 0, err
+def FakeControllerEnded(fake):
+    """The fake controller's output once its session has ended by itself: the run has
+    stopped answering, so its comm timeout (1 s) ends it. Signalling it instead would race
+    its own exit: a SIGINT that lands while the interpreter shuts down kills it."""
+    try:
+        code, out, err = fake.Finish(timeout=30)
+    except subprocess.TimeoutExpired:
+        fake.process.kill()
+        code, out, err = fake.Finish()
+        raise AssertionError(f"the fake controller did not end its session: {out}{err}")
+    assert code == 0, (out, err)
+    assert "(comm timeout): session ended" in out and " end=comm_timeout" in out, out
     return out
 
 
@@ -87,7 +94,7 @@ def test_run_and_fake_controller_through_the_cli(tmp_path):
     try:
         code, out, err = run.Finish(timeout=120)
     finally:
-        summary = StopFakeController(fake)
+        summary = FakeControllerEnded(fake)
     assert code == 0, err
     assert "done: path completed" in out and "EGM:" in out
     assert "fake-controller summary:" in summary
@@ -108,7 +115,7 @@ def test_a_signal_mid_path_brings_the_arm_to_rest_and_writes_everything(
         run.process.send_signal(signal_number)
         code, out, err = run.Finish()
     finally:
-        StopFakeController(fake)
+        FakeControllerEnded(fake)
     assert code == exit_code, err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert err.startswith("interrupted:")

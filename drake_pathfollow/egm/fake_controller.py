@@ -800,9 +800,13 @@ def ConfigFromArguments(args) -> FakeControllerConfig:
         log_csv=args.log_csv)
 
 
-def RunFromArguments(args) -> int:
+def RunFromArguments(args, restore_signal_handlers: bool = True) -> int:
     """Runs a session from parsed options until SIGINT/SIGTERM, ``--duration`` or the
-    comm timeout; prints the summary line. 2 for a bad configuration, else 0."""
+    comm timeout; prints the summary line. 2 for a bad configuration, else 0.
+
+    A program that ends after this passes ``restore_signal_handlers=False``: a SIGINT
+    that arrives as the session ends by itself then stops nothing rather than raising
+    KeyboardInterrupt between the restore and the exit."""
     try:
         config = ConfigFromArguments(args)
         controller = FakeController(config)
@@ -828,8 +832,9 @@ def RunFromArguments(args) -> int:
                   flush=True)
         summary = controller.run(stop)
     finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
+        if restore_signal_handlers:
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
         controller.close()
     if summary.end_reason == "comm_timeout":
         print(f"fake-controller: no correction for {1000 * config.comm_timeout:g} ms "
@@ -844,7 +849,8 @@ def main(argv=None) -> int:
         description="Plays the ABB controller over EGM: sends EgmRobot, applies "
                     "EgmSensor corrections with the simulated station's lag model.")
     AddFakeControllerArguments(parser)
-    return RunFromArguments(parser.parse_args(argv))
+    # argv None: this process is the program (argparse reads sys.argv).
+    return RunFromArguments(parser.parse_args(argv), restore_signal_handlers=argv is not None)
 
 
 if __name__ == "__main__":
