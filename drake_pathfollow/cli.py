@@ -155,8 +155,10 @@ class StopFlag:
     middle of a cycle could leave the robot's last correction moving)."""
 
     def __init__(self, restore: bool = True):
-        # restore=False for a program that ends after the run: a signal as it ends is
-        # then recorded and ignored instead of raising between the restore and the exit.
+        # restore=False for a program that ends after the run: the signals are then
+        # ignored from the end of the run, so one that arrives as it ends cannot kill the
+        # process while it exits (the interpreter resets a Python handler, not an ignored
+        # signal, to the default as it shuts down).
         self.signal_number = None
         self._restore = restore
         self._previous = {}
@@ -174,10 +176,8 @@ class StopFlag:
         return self
 
     def __exit__(self, *exc_info):
-        if not self._restore:
-            return
         for signal_number, handler in self._previous.items():
-            signal.signal(signal_number, handler)
+            signal.signal(signal_number, handler if self._restore else signal.SIG_IGN)
 
 
 def _Run(args, program: bool) -> int:
@@ -241,7 +241,7 @@ def main(argv=None) -> int:
     AddFakeControllerArguments(fake)
     args = parser.parse_args(argv)
     # argv None: this process is the program (argparse reads sys.argv), and a signal
-    # as a command ends must not raise between restoring the handlers and the exit.
+    # as a command ends must not kill it while it exits.
     program = argv is None
     if args.command == "fake-controller":
         return RunFromArguments(args, restore_signal_handlers=not program)

@@ -148,3 +148,30 @@ def test_every_spelling_of_all_interfaces_is_refused(tmp_path, listen):
                             capture_output=True, text=True, timeout=60)
     assert result.returncode == 2, result.stderr
     assert "every interface" in result.stderr and "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize("command", ["fake-controller", "run"])
+def test_a_signal_as_a_command_ends_cannot_kill_it_while_it_exits(tmp_path, command):
+    # The program (argv from sys.argv) ignores SIGINT and SIGTERM once its session or run
+    # is over: the interpreter resets a Python handler (not an ignored signal) to the
+    # default as it shuts down, so a signal landing then would kill it. Each signal is
+    # sent to itself after the command has returned; the process must print and exit 0.
+    args = {"fake-controller": ["fake-controller", "--target", "127.0.0.1:9",
+                                "--duration", "0.02"],
+            "run": ["run", "--listen", "127.0.0.1:0", "--controller", "127.0.0.1",
+                    "--connect-timeout", "0.05", "--out", str(tmp_path / "out")]}[command]
+    script = f"""
+import os, signal, sys, time
+from drake_pathfollow import cli
+sys.argv = ["drake-pathfollow"] + {args!r}
+code = cli.main()
+for signal_number in (signal.SIGINT, signal.SIGTERM):
+    assert signal.getsignal(signal_number) == signal.SIG_IGN, signal_number
+    os.kill(os.getpid(), signal_number)
+time.sleep(0.2)
+print("exit code", code, flush=True)
+"""
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert "exit code" in result.stdout and "Traceback" not in result.stderr

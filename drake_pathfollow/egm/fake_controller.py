@@ -804,9 +804,10 @@ def RunFromArguments(args, restore_signal_handlers: bool = True) -> int:
     """Runs a session from parsed options until SIGINT/SIGTERM, ``--duration`` or the
     comm timeout; prints the summary line. 2 for a bad configuration, else 0.
 
-    A program that ends after this passes ``restore_signal_handlers=False``: a SIGINT
-    that arrives as the session ends by itself then stops nothing rather than raising
-    KeyboardInterrupt between the restore and the exit."""
+    A program that ends after this passes ``restore_signal_handlers=False``: SIGINT and
+    SIGTERM are then ignored once the session is over, so one that arrives as the session
+    ends by itself cannot kill the process while it exits (the interpreter resets a Python
+    handler, not an ignored signal, to the default as it shuts down)."""
     try:
         config = ConfigFromArguments(args)
         controller = FakeController(config)
@@ -832,9 +833,8 @@ def RunFromArguments(args, restore_signal_handlers: bool = True) -> int:
                   flush=True)
         summary = controller.run(stop)
     finally:
-        if restore_signal_handlers:
-            for signum, handler in previous.items():
-                signal.signal(signum, handler)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler if restore_signal_handlers else signal.SIG_IGN)
         controller.close()
     if summary.end_reason == "comm_timeout":
         print(f"fake-controller: no correction for {1000 * config.comm_timeout:g} ms "
