@@ -57,7 +57,7 @@ def _RunOnce(kinematic: bool, duration: float) -> dict:
     station_config = dataclasses.replace(scenario.station, kinematic=kinematic)
     scenario = ScenarioReplace(scenario, station=station_config)
     builder = DiagramBuilder()
-    station = builder.AddSystem(MakeStation(scenario))
+    station = builder.AddSystem(MakeStation(scenario).diagram)
     q0 = HomePositions(scenario.robot)
     reference = builder.AddSystem(SineReference(q0))
     builder.Connect(reference.GetOutputPort("position"),

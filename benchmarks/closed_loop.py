@@ -16,9 +16,10 @@ from concurrent.futures import ProcessPoolExecutor
 from datetime import datetime, timezone
 from pathlib import Path
 
+from drake_pathfollow.analysis.display_units import DisplayUnit, Header
 from drake_pathfollow.models import ModelsDirectory
 from drake_pathfollow.scenario import LoadScenario
-from drake_pathfollow.simulate import SimulateScenario, SimulationError
+from drake_pathfollow.runs.simulate import SimulateScenario, SimulationError
 
 SCENARIOS = ModelsDirectory() / "scenarios"
 # (scenario file, label) of the contract runs: the paper's two experiments, a helix and
@@ -38,24 +39,26 @@ FAST = {"max_acceleration": 1.0, "max_jerk": 20.0, "max_angular_speed": 7.0,
 FAST_PATHS = ["blade_sanding", "gear_chamfer", "helix", "vertical_stretch"]
 FAST_SPEEDS = [0.05, 0.10]
 
-COLUMNS = [  # (metrics key, header, scale, format)
-    ("path_completed", "done", None, "{}"),
-    ("cross_track_rms_m", "rms (mm)", 1e3, "{:.4f}"),
-    ("cross_track_max_m", "max (mm)", 1e3, "{:.3f}"),
-    ("tracking_cross_track_rms_m", "tracking rms (mm)", 1e3, "{:.4f}"),
-    ("tracking_cross_track_max_m", "tracking max (mm)", 1e3, "{:.4f}"),
-    ("speed_mean_mps", "speed mean (mm/s)", 1e3, "{:.3f}"),
-    ("speed_std_mps", "speed std (mm/s)", 1e3, "{:.4f}"),
-    ("speed_max_mps", "speed max (mm/s)", 1e3, "{:.3f}"),
-    ("overshoot_m", "overshoot (mm)", 1e3, "{:.4f}"),
-    ("converged_at_s", "converged (s)", 1, "{:.2f}"),
-    ("orientation_error_max_rad", "dir. error max (mrad)", 1e3, "{:.1f}"),
-    ("ik_alpha_min", "ik α min", 1, "{:.3f}"),
-    ("ik_failed_ticks", "ik ticks off direction", 1, "{}"),
-    ("limit_events", "limit ticks", 1, "{}"),
-    ("tick_compute_p50_s", "tick p50 (ms)", 1e3, "{:.3f}"),
-    ("tick_compute_p99_s", "tick p99 (ms)", 1e3, "{:.3f}"),
-    ("realtime_factor", "RTF", 1, "{:.2f}"),
+# The table's columns, (metrics key, name, format); the scale and unit come from the key
+# (drake_pathfollow.analysis.display_units).
+COLUMNS = [
+    ("path_completed", "done", "{}"),
+    ("cross_track_rms_m", "rms", "{:.4f}"),
+    ("cross_track_max_m", "max", "{:.3f}"),
+    ("tracking_cross_track_rms_m", "tracking rms", "{:.4f}"),
+    ("tracking_cross_track_max_m", "tracking max", "{:.4f}"),
+    ("speed_mean_mps", "speed mean", "{:.3f}"),
+    ("speed_std_mps", "speed std", "{:.4f}"),
+    ("speed_max_mps", "speed max", "{:.3f}"),
+    ("overshoot_m", "overshoot", "{:.4f}"),
+    ("converged_at_s", "converged", "{:.2f}"),
+    ("orientation_error_max_rad", "dir. error max", "{:.1f}"),
+    ("ik_alpha_min", "ik α min", "{:.3f}"),
+    ("ik_failed_ticks", "ik ticks off direction", "{}"),
+    ("limit_events", "limit ticks", "{}"),
+    ("tick_compute_p50_s", "tick p50", "{:.3f}"),
+    ("tick_compute_p99_s", "tick p99", "{:.3f}"),
+    ("realtime_factor", "RTF", "{:.2f}"),
 ]
 
 
@@ -98,13 +101,13 @@ def RunCase(case: Case) -> dict:
             "wall_s": time.perf_counter() - start}
 
 
-def _Cell(metrics, key, scale, fmt):
+def _Cell(metrics, key, fmt):
     value = metrics.get(key)
     if value is None:
         return "—"
-    if isinstance(value, bool) or scale is None:
-        return "yes" if value is True else ("**no**" if value is False else str(value))
-    return fmt.format(value * scale)
+    if isinstance(value, bool):
+        return "yes" if value else "**no**"
+    return fmt.format(value * DisplayUnit(key).scale)
 
 
 def WriteMarkdown(filename: Path, results: list, environment: dict) -> None:
@@ -128,7 +131,7 @@ def WriteMarkdown(filename: Path, results: list, environment: dict) -> None:
     for group, title in (("contract", "Contract runs, both direction laws"),
                          ("fast", "Finishing speeds (50 and 100 mm/s)")):
         lines += [f"## {title}", ""]
-        header = ["run", "law"] + [c[1] for c in COLUMNS]
+        header = ["run", "law"] + [Header(key, name) for key, name, _ in COLUMNS]
         lines.append("| " + " | ".join(header) + " |")
         lines.append("|" + "---|" * len(header))
         for result in results:
@@ -136,7 +139,7 @@ def WriteMarkdown(filename: Path, results: list, environment: dict) -> None:
             if case["group"] != group:
                 continue
             cells = [case["label"], case["law"]] + [
-                _Cell(result["metrics"], *column[0:1], *column[2:]) for column in COLUMNS]
+                _Cell(result["metrics"], key, fmt) for key, _, fmt in COLUMNS]
             lines.append("| " + " | ".join(cells) + " |")
         errors = [r for r in results if r["case"]["group"] == group and r["error"]]
         if errors:

@@ -1,4 +1,4 @@
-"""Runs the comparison of drake_pathfollow.comparison (every controller on four paths
+"""Runs the comparison of drake_pathfollow.runs.comparison (every controller on four paths
 through four disturbances) and writes benchmarks/results/compare.md, compare.json and
 compare_<disturbance>.png.
 
@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from drake_pathfollow.analysis.metrics import TrackingSignals
-from drake_pathfollow.comparison import (COLUMNS, CONTROLLER_LABELS, DISTURBANCES, PATHS,
+from drake_pathfollow.runs.comparison import (COLUMNS, CONTROLLER_LABELS, DISTURBANCES, PATHS,
                                          REFERENCE, SCENARIOS, AddRatios, Case, Cases,
                                          MakeCaseScenario, SummaryLines)
 from drake_pathfollow.scenario import LoadScenario
-from drake_pathfollow.scenario_path import MakeDesiredPath
-from drake_pathfollow.simulate import SimulateScenario, SimulationError
+from drake_pathfollow.planning.scenario_path import MakeDesiredPath
+from drake_pathfollow.runs.simulate import SimulateScenario, SimulationError
 
 # Every this many samples (4 ms ticks) of a run go into the figures.
 FIGURE_DECIMATION = 5

@@ -35,10 +35,11 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_pathfollow.egm.udp_transport import EgmUdpTransport
+from drake_pathfollow.analysis.display_units import DisplayUnit, Header
 from drake_pathfollow.models import ModelsDirectory
-from drake_pathfollow.run_on_robot import RunScenario
+from drake_pathfollow.runs.run_on_robot import RunScenario
 from drake_pathfollow.scenario import EgmStation, LoadScenario
+from drake_pathfollow.station.egm_settings import OpenEgmTransport
 from drake_pathfollow.systems.differential_ik import DifferentialIKStatus
 
 # The path takes about this long with the move to the start and the stop (34.6 s of
@@ -172,7 +173,7 @@ def RunSoak(duration: float, busy_cores: int, say=print) -> dict:
     busy = StartBusyCores(busy_cores, duration + 60)
     try:
         with tempfile.TemporaryDirectory(prefix="soak_egm_") as scratch, \
-                EgmUdpTransport.FromConfig(scenario.station) as transport:
+                OpenEgmTransport(scenario.station) as transport:
             robot_csv = Path(scratch) / "robot.csv"
             fake = []
             progress = _Every(40, say)
@@ -261,35 +262,29 @@ def Key(duration: float, busy_cores: int) -> str:
     return f"duration={duration:g} busy_cores={busy_cores}"
 
 
-def _ms(v):
-    return f"{v * 1e3:.3f}"
-
-
-def _mm_s(v):
-    return f"{v * 1e3:.3f}"
-
-
-# (label, key, format) of the Markdown table, one row per quantity.
+# The Markdown table, one row per quantity: (name, key, format). A format string is of
+# the value in the key's display unit (drake_pathfollow.analysis.display_units), the row
+# labelled "name (unit)"; a callable formats the value as stored, the row labelled name.
 TABLE = (
-    ("wall duration (s)", "duration_s", lambda v: f"{v:.0f}"),
+    ("wall duration", "duration_s", "{:.0f}"),
     ("busy-loop processes beside the run", "busy_cores", str),
     ("mean cores used by this soak (PC, fake controller, busy loops)",
-     "cpu_cores_this_soak", lambda v: f"{v:.2f}"),
+     "cpu_cores_this_soak", "{:.2f}"),
     ("mean cores used by other processes (shared machine)", "cpu_cores_other_processes",
-     lambda v: f"{v:.2f}"),
+     "{:.2f}"),
     ("CPU time the hypervisor took (steal, core-s)", "cpu_steal_s", lambda v: f"{v:.1f}"),
     ("control ticks (answers)", "egm_ticks", str),
     ("ticks without a message (silent)", "egm_silent_ticks", str),
-    ("cycle p50 (ms)", "egm_cycle_p50_s", _ms),
-    ("cycle p99 (ms)", "egm_cycle_p99_s", _ms),
-    ("cycle p99.9 (ms)", "egm_cycle_p999_s", _ms),
-    ("cycle max (ms)", "egm_cycle_max_s", _ms),
-    ("answer time p50 (ms)", "egm_response_p50_s", _ms),
-    ("answer time p99 (ms)", "egm_response_p99_s", _ms),
-    ("answer time p99.9 (ms)", "egm_response_p999_s", _ms),
-    ("answer time max (ms)", "egm_response_max_s", _ms),
-    ("of which the diff IK's solve, p50 (ms)", "tick_compute_p50_s", _ms),
-    ("of which the diff IK's solve, p99 (ms)", "tick_compute_p99_s", _ms),
+    ("cycle p50", "egm_cycle_p50_s", "{:.3f}"),
+    ("cycle p99", "egm_cycle_p99_s", "{:.3f}"),
+    ("cycle p99.9", "egm_cycle_p999_s", "{:.3f}"),
+    ("cycle max", "egm_cycle_max_s", "{:.3f}"),
+    ("answer time p50", "egm_response_p50_s", "{:.3f}"),
+    ("answer time p99", "egm_response_p99_s", "{:.3f}"),
+    ("answer time p99.9", "egm_response_p999_s", "{:.3f}"),
+    ("answer time max", "egm_response_max_s", "{:.3f}"),
+    ("of which the diff IK's solve, p50", "tick_compute_p50_s", "{:.3f}"),
+    ("of which the diff IK's solve, p99", "tick_compute_p99_s", "{:.3f}"),
     ("late cycles", "egm_late_cycles", str),
     ("lost cycles", "egm_lost_cycles", str),
     ("skipped ticks", "egm_skipped_ticks", str),
@@ -297,7 +292,7 @@ TABLE = (
     ("holds", "egm_holds", str),
     ("of which during the path", "holds_during_path", str),
     ("robot stalls (its cycles ≥ 12 ms apart)", "robot_gaps_12ms", str),
-    ("robot's longest gap between cycles (ms)", "robot_gap_max_s", _ms),
+    ("robot's longest gap between cycles", "robot_gap_max_s", "{:.3f}"),
     ("clamped cycles", "egm_clamped_cycles", str),
     ("PC received", ("egm_counters", "received"), str),
     ("PC accepted", ("egm_counters", "accepted"), str),
@@ -306,15 +301,24 @@ TABLE = (
     ("PC sent", ("egm_counters", "sent"), str),
     ("robot sent", ("fake_controller", "sent"), str),
     ("robot missed deadlines", ("fake_controller", "missed_deadlines"), str),
-    ("robot TCP speed error mean, per cycle (mm/s)", "robot_speed_error_mean_mps", _mm_s),
-    ("robot TCP speed error max, per cycle (mm/s)", "robot_speed_error_max_mps", _mm_s),
-    ("robot TCP speed error max, 40 ms mean (mm/s)", "robot_speed_error_40ms_max_mps",
-     _mm_s),
-    ("robot mean TCP speed / target (%)", "robot_speed_mean_percent", lambda v: f"{v:.2f}"),
+    ("robot TCP speed error mean, per cycle", "robot_speed_error_mean_mps", "{:.3f}"),
+    ("robot TCP speed error max, per cycle", "robot_speed_error_max_mps", "{:.3f}"),
+    ("robot TCP speed error max, 40 ms mean", "robot_speed_error_40ms_max_mps", "{:.3f}"),
+    ("robot mean TCP speed / target", "robot_speed_mean_percent", "{:.2f}"),
     ("path completed", "path_completed", lambda v: "yes" if v else "NO"),
-    ("cross-track RMS (mm)", "cross_track_rms_m", lambda v: f"{v * 1e3:.4f}"),
+    ("cross-track RMS", "cross_track_rms_m", "{:.4f}"),
     ("crashed", "error", None),
 )
+
+
+def _Label(name, key, fmt):
+    return Header(key, name) if isinstance(fmt, str) else name
+
+
+def _Format(value, key, fmt):
+    if isinstance(fmt, str):
+        return fmt.format(value * DisplayUnit(key).scale)
+    return fmt(value)
 
 
 def _Value(row, key):
@@ -365,15 +369,15 @@ def Markdown(runs: dict) -> str:
                             f"{row['busy_cores']}`" for row in rows) + " |",
         "|---|" + "---:|" * len(rows),
     ]
-    for label, key, fmt in TABLE:
+    for name, key, fmt in TABLE:
         cells = []
         for row in rows:
             value = _Value(row, key)
             if key == "error":
                 cells.append("no" if value is None else f"YES: {value}")
             else:
-                cells.append("—" if value is None else fmt(value))
-        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+                cells.append("—" if value is None else _Format(value, key, fmt))
+        lines.append(f"| {_Label(name, key, fmt)} | " + " | ".join(cells) + " |")
     lines += ["", "Each column, produced by:", ""]
     for row in rows:
         env = row["environment"]

@@ -6,6 +6,7 @@ import signal
 import sys
 from pathlib import Path
 
+from drake_pathfollow.models import ROBOT_NAMES
 from drake_pathfollow.scenario import (
     CONTROLLER_SCHEMES, CheckScenario, LoadScenario, Scenario, ScenarioError)
 
@@ -17,7 +18,7 @@ def _AddRunOptions(parser: argparse.ArgumentParser) -> None:
                         help="control points, CSV (x, y, z[, nx, ny, nz]) or .npy, metres, "
                              "world frame; replaces the scenario's path")
     parser.add_argument("--speed", type=float, help="tool speed along the path, m/s")
-    parser.add_argument("--robot", choices=("irb120", "irb1200"), help="robot model")
+    parser.add_argument("--robot", choices=ROBOT_NAMES, help="robot model")
     parser.add_argument("--start-offset", type=float, nargs=3, metavar=("DX", "DY", "DZ"),
                         help="start the tool this far from the path start, metres in W")
     parser.add_argument("--direction-law", choices=("theta_psi", "sphere"),
@@ -63,7 +64,7 @@ def ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
 def _Simulate(args) -> int:
     from pydrake.geometry import StartMeshcat
 
-    from drake_pathfollow.simulate import SimulateScenario
+    from drake_pathfollow.runs.simulate import SimulateScenario
 
     scenario, base_dir = ScenarioFromArguments(args)
     # Meshcat serves on localhost; it also records the run for meshcat.html.
@@ -86,9 +87,9 @@ def _RunAndReport(run) -> int:
     not or the run stopped, 2 when it could not start, 128 + the signal's number when a
     signal stopped it."""
     from drake_pathfollow.egm.driven_loop import RunInterrupted
-    from drake_pathfollow.run_on_robot import RobotNotReady
-    from drake_pathfollow.simulate import SimulationError
-    from drake_pathfollow.start_pose import UnreachableError
+    from drake_pathfollow.station.station_handle import RobotNotReady
+    from drake_pathfollow.runs.simulate import SimulationError
+    from drake_pathfollow.planning.start_pose import UnreachableError
 
     try:
         result = run()
@@ -181,11 +182,11 @@ class StopFlag:
 
 
 def _Run(args, program: bool) -> int:
-    from drake_pathfollow.run_on_robot import RunScenario
-    from drake_pathfollow.scenario import EgmStation
+    from drake_pathfollow.runs.run_on_robot import RunScenario
+    from drake_pathfollow.scenario import RobotStationOf
 
     scenario, base_dir = ScenarioFromArguments(args)
-    station = scenario.station if isinstance(scenario.station, EgmStation) else EgmStation()
+    station = RobotStationOf(scenario)
     if args.listen is not None:
         station = dataclasses.replace(station, listen_host=args.listen[0],
                                       listen_port=args.listen[1])
@@ -232,7 +233,7 @@ def main(argv=None) -> int:
                      help="run the loop at SCHED_FIFO priority (needs CAP_SYS_NICE)")
     run.add_argument("--connect-timeout", type=float, default=5.0,
                      help="how long to wait for the robot to be ready, s")
-    from drake_pathfollow.egm.fake_controller import (
+    from drake_pathfollow.egm.fake_controller.cli import (
         AddFakeControllerArguments, RunFromArguments)
 
     fake = commands.add_parser(

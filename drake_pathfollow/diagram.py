@@ -10,37 +10,43 @@ next cycle). The loop thus has the one-cycle transport delay of the real cell, p
 controller lag the station models.
 """
 
-import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
-import numpy as np
-from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
 
-from drake_pathfollow.control.curvature_speed_limit import CurvatureSpeedLimit
-from drake_pathfollow.control.joint_speed_limit import JointPathDerivatives, JointSpeedBound
-from drake_pathfollow.models import GetRobotLimits, HomePositions, MakeRobotPlant, TcpFrame
+from drake_pathfollow.controllers.make_path_controller import MakePathController
+from drake_pathfollow.controllers.path_controller import PathController
 from drake_pathfollow.path import DesiredPath
-from drake_pathfollow.egm.egm_station import EgmStationLimits
-from drake_pathfollow.scenario import EgmStation, Scenario, SimEgmStation
-from drake_pathfollow.scenario_path import MakeDesiredPath
-from drake_pathfollow.start_pose import CheckPathReachable, SolveStartPositions
+from drake_pathfollow.planning.plan_run import PlanRun, RunPlan
+from drake_pathfollow.scenario import Scenario
 from drake_pathfollow.station.make_station import MakeStation
-from drake_pathfollow.station.sim_egm_robot import (
-    SetInitialPositions as SetStationInitialPositions)
+from drake_pathfollow.station.station_handle import StationHandle
 from drake_pathfollow.systems.differential_ik import DifferentialIK
 from drake_pathfollow.systems.disturbances import ArmStall, PoseNoise
-from drake_pathfollow.systems.joint_move import (
-    MOVE_FRACTION, CommandSelector, JointMoveSource)
-from drake_pathfollow.systems.make_path_controller import MakePathController
-from drake_pathfollow.systems.path_controller import PathController
+from drake_pathfollow.systems.joint_move import CommandSelector, JointMoveSource
 from drake_pathfollow.systems.path_source import PathSource
 from drake_pathfollow.systems.projector import Projector
 from drake_pathfollow.systems.run_recorder import RunRecorder
 
 
-# Spacing of the joint angles solved along the path for the joints' speed limit, m.
-JOINT_LIMIT_SPACING = 1e-3
+@dataclass
+class ControlChain:
+    """Path source → projector → controller → diff IK."""
+
+    path_source: PathSource
+    projector: Projector
+    # The converging-path controller or the baseline the scenario names.
+    controller: PathController
+    diff_ik: DifferentialIK
+
+
+class References(NamedTuple):
+    """The joint references (rad, rad/s) on their way to the station."""
+
+    position: OutputPort
+    velocity: OutputPort
 
 
 @dataclass
@@ -48,35 +54,33 @@ class PathFollowingDiagram:
     """The built diagram and handles on its parts."""
 
     diagram: Diagram
-    scenario: Scenario
-    path: DesiredPath
+    plan: RunPlan
+    # The station's diagram, and its handle on what differs between kinds.
     station: Diagram
+    station_handle: StationHandle
     path_source: PathSource
     projector: Projector
-    # The converging-path controller or the baseline the scenario names.
     controller: PathController
     diff_ik: DifferentialIK
     recorder: RunRecorder
-    # Joint angles the run starts from (tool at path start + start offset).
-    q_start: np.ndarray
-    # Joint angles along the path from the reachability check, (n, 6).
-    q_along_path: np.ndarray
     # With joint_move: the move to the start pose and the switch to path following.
     joint_move: JointMoveSource | None = None
     selector: CommandSelector | None = None
-    # Joint limits the chain plans with (the model's; on the EGM station with the speeds
-    # capped at station.max_joint_speed), and those of the move to the start.
-    limits: object = None
-    move_limits: object = None
     # With scenario.disturbances: the systems that inject them (else None).
     pose_noise: PoseNoise | None = None
     arm_stall: ArmStall | None = None
 
+    # What the plan decided, by the names the runs use.
+    scenario = property(lambda self: self.plan.scenario)
+    path = property(lambda self: self.plan.path)
+    q_start = property(lambda self: self.plan.q_start)
+    q_along_path = property(lambda self: self.plan.q_along_path)
+    limits = property(lambda self: self.plan.limits)
+    move_limits = property(lambda self: self.plan.move_limits)
+
     def SetInitialConditions(self, diagram_context) -> None:
         """Puts the arm at q_start at rest, with the commands agreeing with it."""
-        SetStationInitialPositions(
-            self.station, self.station.GetMyMutableContextFromRoot(diagram_context),
-            self.q_start)
+        self.station_handle.SetInitialPositions(diagram_context, self.q_start)
         self.diff_ik.SetInitialPositions(
             self.diff_ik.GetMyMutableContextFromRoot(diagram_context), self.q_start)
         if self.pose_noise is not None:
@@ -89,30 +93,13 @@ class PathFollowingDiagram:
                 self.arm_stall.GetMyMutableContextFromRoot(diagram_context), self.q_start)
 
 
-def MoveLimits(limits, scenario: Scenario):
-    """Joint speeds and accelerations of the move to the start pose: MOVE_FRACTION of
-    the model's, and never above the station's speed cap (EgmStation.max_joint_speed,
-    which RAPID's \\MaxSpeedDeviation must exceed)."""
-    velocity = MOVE_FRACTION * np.asarray(limits.velocity, dtype=float)
-    station = scenario.station
-    if isinstance(station, EgmStation):
-        velocity = np.minimum(velocity, station.max_joint_speed)
-    return dataclasses.replace(
-        limits, velocity=velocity,
-        acceleration=MOVE_FRACTION * np.asarray(limits.acceleration, dtype=float))
-
-
-def ControlPeriod(scenario: Scenario) -> float:
-    """The EGM cycle the whole loop runs at."""
-    return float(scenario.station.egm_period)
-
-
 def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
                               path: DesiredPath | None = None,
                               csv_filename: str | Path | None = None,
                               base_dir: str | Path | None = None,
                               check_reachable: bool = True,
-                              joint_move: bool = False) -> PathFollowingDiagram:
+                              joint_move: bool = False,
+                              plan: RunPlan | None = None) -> PathFollowingDiagram:
     """Builds the closed loop for ``scenario``.
 
     Args:
@@ -120,112 +107,115 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
         csv_filename: where the recorder streams its rows as the run goes.
         base_dir: folder relative file names in the scenario are taken from.
         check_reachable: solve the tool pose along the path first and fail early (with
-            UnreachableError naming the point) if the arm cannot follow it. The joints'
-            speed limit (controller.joint_speed_limit) solves it anyway, every 1 mm.
+            UnreachableError naming the point) if the arm cannot follow it.
         joint_move: put a JointMoveSource and a CommandSelector in front of the station,
             to bring a real arm from wherever it is to the start pose first.
+        plan: the run's plan (default: PlanRun of the above).
     """
-    if path is None:
-        path = MakeDesiredPath(scenario, base_dir=base_dir)
-    period = ControlPeriod(scenario)
-    control = scenario.controller
-
-    # The controller's own model of the arm (no workpiece): diff IK and start-pose IK.
-    controller_plant = MakeRobotPlant(scenario.robot, scenario.tool)
-    frame_E = TcpFrame(controller_plant)
-    # The robot is the model instance that owns the joints (the tool has none).
-    robot_instance = controller_plant.GetJointByName("joint_1").model_instance()
-    model_limits = GetRobotLimits(controller_plant, robot_instance)
-    egm = isinstance(scenario.station, EgmStation)
-    # On the real cell the joint speed cap (under RAPID's \MaxSpeedDeviation) is what
-    # the chain plans with and the supervisor enforces.
-    limits = EgmStationLimits(scenario) if egm else model_limits
-    home = HomePositions(scenario.robot)
-
-    # Where the run starts, and whether the path can be followed at all, before building.
-    if scenario.initial_joints:
-        q_start = np.asarray(scenario.initial_joints, dtype=float)
-    else:
-        q_start = SolveStartPositions(controller_plant, frame_E, path, scenario.start_offset,
-                                      home, control.travel_axis_E, control.approach_axis_E)
-    joint_limited = control.curvature_speed_limit and control.joint_speed_limit
-    # The joints' speed limit needs q(s) densely (its second derivative); the reach check
-    # alone, 24 points.
-    samples = (max(24, int(np.ceil(path.length / JOINT_LIMIT_SPACING)) + 1)
-               if joint_limited else 24)
-    q_along_path = (CheckPathReachable(controller_plant, frame_E, path, q_start,
-                                       control.travel_axis_E, control.approach_axis_E,
-                                       num_samples=samples)
-                    if check_reachable or joint_limited else np.zeros((0, len(q_start))))
-
-    speed_limit = None
-    if control.curvature_speed_limit:
-        caps = []
-        if joint_limited:
-            sbar = np.linspace(0.0, path.duration, samples)
-            dq_ds, d2q_ds2 = JointPathDerivatives(
-                controller_plant, frame_E, path, sbar, q_along_path,
-                control.travel_axis_E, control.approach_axis_E)
-            caps.append((sbar, JointSpeedBound(dq_ds, d2q_ds2, limits.velocity,
-                                               limits.acceleration)))
-        speed_limit = CurvatureSpeedLimit(
-            path, max_angular_speed=control.max_angular_speed,
-            max_angular_acceleration=control.max_angular_acceleration,
-            max_acceleration=control.max_acceleration, caps=caps)
-
-    latency = control.latency_compensation
-    if latency < 0:
-        station_config = scenario.station
-        latency = (station_config.delay + station_config.time_constant + period
-                   if isinstance(station_config, SimEgmStation) else period)
-
+    # 1. Decide where the run starts, that the arm can follow the path, the limits, the
+    #    speed limit and the latency, before anything is built.
+    if plan is None:
+        plan = PlanRun(scenario, path, base_dir=base_dir, check_reachable=check_reachable)
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", MakeStation(scenario, meshcat=meshcat))
-    path_source = builder.AddNamedSystem("path_source", PathSource(path))
-    # The projector's hint and the controller's clock advance after the chain has run on
-    # the measurement (1/2) and before the next one arrives: at 3/4 of the cycle; on
-    # the EGM station before its supervisor makes the command (COMMAND_OFFSET), whose
-    # update would otherwise invalidate the measurement and make the chain compute the
-    # projection and the command a second time in the same cycle.
-    bookkeeping = (0.55 if egm else 0.75) * period
+
+    # 2. The station, simulated or the robot over EGM: the same ports either way.
+    station_handle = MakeStation(scenario, meshcat)
+    station = builder.AddNamedSystem("station", station_handle.diagram)
+
+    # 3. The control chain, and the recorder that logs it.
+    chain = AddControlChain(builder, plan)
+    recorder = builder.AddNamedSystem("recorder", RunRecorder(
+        period=plan.period, offset=0.5 * plan.period,
+        limit_status_size=station.GetOutputPort("limit_status").size(),
+        csv_filename=csv_filename))
+
+    # 4. What the chain sees: the measured pose, or with measurement noise a noisy copy.
+    pose_noise = AddPoseNoise(builder, plan)
+    ConnectControlChain(builder, chain, station, pose_noise)
+
+    # 5. The references to the station: the chain's, behind the move to the start pose
+    #    (joint_move) and a simulated stall of the arm.
+    references = References(chain.diff_ik.get_position_command_output_port(),
+                            chain.diff_ik.get_velocity_command_output_port())
+    move = selector = None
+    if joint_move:
+        move, selector = AddJointMove(builder, plan)
+        references = ConnectJointMove(builder, station, move, selector, references)
+    hold = station.GetOutputPort("supervisor_state")
+    arm_stall = AddArmStall(builder, plan)
+    if arm_stall is not None:
+        references, hold = ConnectArmStall(builder, arm_stall, references)
+    builder.Connect(references.position, station.GetInputPort("position_reference"))
+    builder.Connect(references.velocity, station.GetInputPort("velocity_reference"))
+
+    # 6. Who learns that the arm is held: the diff IK (its commands brake or follow the
+    #    arm), a controller that ramps its speed in again afterwards, the joint move (it
+    #    goes on from where its command stopped).
+    ConnectHold(builder, hold, chain, move)
+
+    # 7. The recorder: the true pose, which the metrics judge, and the chain's signals.
+    ConnectRecorder(builder, recorder, station, chain)
+
+    diagram = builder.Build()
+    diagram.set_name("path_following")
+    return PathFollowingDiagram(
+        diagram=diagram, plan=plan, station=station, station_handle=station_handle,
+        path_source=chain.path_source, projector=chain.projector,
+        controller=chain.controller, diff_ik=chain.diff_ik, recorder=recorder,
+        joint_move=move, selector=selector, pose_noise=pose_noise, arm_stall=arm_stall)
+
+
+# --- the steps ------------------------------------------------------------------------
+
+
+def AddControlChain(builder: DiagramBuilder, plan: RunPlan) -> ControlChain:
+    """Adds the path source, the projector, the controller and the diff IK of ``plan``.
+
+    Timing: the station samples the arm at t_k; the chain runs on it at t_k + T/2 (in
+    the diff IK's update); the projector's hint and the controller's clock advance at
+    the station's bookkeeping offset, after the chain and before the next measurement.
+    """
+    period, station, control = plan.period, plan.station, plan.scenario.controller
+    bookkeeping = station.bookkeeping_fraction * period
+    path_source = builder.AddNamedSystem("path_source", PathSource(plan.path))
     projector = builder.AddNamedSystem("projector",
                                        Projector(period=period, offset=bookkeeping))
     controller = builder.AddNamedSystem("controller", MakePathController(
-        control, speed=path.speed, speed_limit=speed_limit, latency=latency,
-        period=period, offset=bookkeeping))
+        control, speed=plan.path.speed, speed_limit=plan.speed_limit,
+        latency=plan.latency, period=period, offset=bookkeeping))
     diff_ik = builder.AddNamedSystem("diff_ik", DifferentialIK(
-        controller_plant, frame_E, limits, period=period, nominal_positions=q_start,
-        offset=0.5 * period,
+        plan.plant, plan.frame_E, plan.limits, period=period,
+        nominal_positions=plan.q_start, offset=0.5 * period,
         # From rest the acceleration limits allow only a small α at first; it grows
         # tick by tick. Calling that "stuck" (and commanding zero) would never start.
         maximum_scaling_to_report_stuck=0.0,
-        # The EGM supervisor brakes what it sent when it holds; the chain brakes the
-        # same command by the same law. (A simulated stall stops the arm itself.)
-        hold="brake" if egm else "follow_measurement",
-        # The robot's clock: a tick that comes after skipped cycles integrates them.
-        max_step_periods=(scenario.station.max_missed_cycles + 1) if egm else 1))
-    limit_status_size = station.GetOutputPort("limit_status").size()
-    recorder = builder.AddNamedSystem("recorder", RunRecorder(
-        period=period, offset=0.5 * period, limit_status_size=limit_status_size,
-        csv_filename=csv_filename))
+        hold=station.hold, max_step_periods=station.max_step_periods))
+    return ControlChain(path_source, projector, controller, diff_ik)
 
-    X_WE = station.GetOutputPort("X_WE_measured")
-    # What the projector and the controller see: the measurement, or with measurement
-    # noise a noisy copy (the recorder logs the true pose, which the metrics judge).
-    disturbances = scenario.disturbances
-    pose_noise = None
-    X_WE_seen = X_WE
-    if (disturbances.measurement_noise_position > 0
-            or disturbances.measurement_noise_rotation > 0):
-        pose_noise = builder.AddNamedSystem("pose_noise", PoseNoise(
-            position_std=disturbances.measurement_noise_position,
-            rotation_std=disturbances.measurement_noise_rotation, period=period,
-            seed=disturbances.noise_seed,
-            # After the station's measurement (t_k), before the chain (T/2).
-            offset=0.25 * period))
-        builder.Connect(X_WE, pose_noise.get_X_WE_input_port())
+
+def AddPoseNoise(builder: DiagramBuilder, plan: RunPlan) -> PoseNoise | None:
+    """With the scenario's measurement noise, the system that adds it (else None)."""
+    disturbances = plan.scenario.disturbances
+    if (disturbances.measurement_noise_position <= 0
+            and disturbances.measurement_noise_rotation <= 0):
+        return None
+    return builder.AddNamedSystem("pose_noise", PoseNoise(
+        position_std=disturbances.measurement_noise_position,
+        rotation_std=disturbances.measurement_noise_rotation, period=plan.period,
+        seed=disturbances.noise_seed,
+        # After the station's measurement (t_k), before the chain (T/2).
+        offset=0.25 * plan.period))
+
+
+def ConnectControlChain(builder: DiagramBuilder, chain: ControlChain, station: Diagram,
+                        pose_noise: PoseNoise | None) -> None:
+    """The chain on the station's measurement (the pose through ``pose_noise``)."""
+    X_WE_seen = station.GetOutputPort("X_WE_measured")
+    if pose_noise is not None:
+        builder.Connect(X_WE_seen, pose_noise.get_X_WE_input_port())
         X_WE_seen = pose_noise.get_X_WE_noisy_output_port()
-    desired_path = path_source.get_desired_path_output_port()
+    projector, controller, diff_ik = chain.projector, chain.controller, chain.diff_ik
+    desired_path = chain.path_source.get_desired_path_output_port()
     builder.Connect(desired_path, projector.get_desired_path_input_port())
     builder.Connect(desired_path, controller.get_desired_path_input_port())
     builder.Connect(X_WE_seen, projector.get_X_WE_measured_input_port())
@@ -236,58 +226,73 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
                     diff_ik.get_V_WE_desired_input_port())
     builder.Connect(station.GetOutputPort("position_measured"),
                     diff_ik.get_position_measured_input_port())
-    # Who learns that the station holds the arm: the diff IK (its commands follow the
-    # arm), a controller that ramps its speed in again afterwards, and the joint move
-    # (it re-plans from where the arm stands). Connected below to what holds it.
-    held_by = [diff_ik.get_hold_input_port()]
-    if controller.has_hold_input_port():
-        held_by.append(controller.get_hold_input_port())
-    move = selector = move_limits = None
-    if joint_move:
-        # It looks at the hold with the chain, half a cycle after the supervisor.
-        move_limits = MoveLimits(model_limits, scenario)
-        move = builder.AddNamedSystem("joint_move", JointMoveSource(
-            len(q_start), period=period, offset=0.5 * period,
-            velocity_limit=move_limits.velocity,
-            acceleration_limit=move_limits.acceleration, fraction=1.0,
-            brake_acceleration=limits.acceleration))
-        selector = builder.AddNamedSystem("command_selector",
-                                          CommandSelector(len(q_start), CommandSelector.MOVE))
-        builder.Connect(station.GetOutputPort("position_measured"),
-                        move.GetInputPort("position_measured"))
-        held_by.append(move.get_hold_input_port())
-        builder.Connect(move.GetOutputPort("position"), selector.GetInputPort("move_position"))
-        builder.Connect(move.GetOutputPort("velocity"), selector.GetInputPort("move_velocity"))
-        builder.Connect(diff_ik.get_position_command_output_port(),
-                        selector.GetInputPort("path_position"))
-        builder.Connect(diff_ik.get_velocity_command_output_port(),
-                        selector.GetInputPort("path_velocity"))
-        position_reference = selector.GetOutputPort("position_reference")
-        velocity_reference = selector.GetOutputPort("velocity_reference")
-    else:
-        position_reference = diff_ik.get_position_command_output_port()
-        velocity_reference = diff_ik.get_velocity_command_output_port()
-    # 1 holding, 2 aborted: either way the commands follow the arm.
-    hold = (station.GetOutputPort("supervisor_state")
-            if station.HasOutputPort("supervisor_state") else None)
-    arm_stall = None
-    if disturbances.stall_at >= 0:
-        arm_stall = builder.AddNamedSystem("arm_stall", ArmStall(
-            len(q_start), start=disturbances.stall_at,
-            duration=disturbances.stall_duration, period=period, offset=0.75 * period))
-        builder.Connect(position_reference, arm_stall.GetInputPort("position_command"))
-        builder.Connect(velocity_reference, arm_stall.GetInputPort("velocity_command"))
-        hold = arm_stall.GetOutputPort("hold")
-        position_reference = arm_stall.GetOutputPort("position_reference")
-        velocity_reference = arm_stall.GetOutputPort("velocity_reference")
-    if hold is not None:
-        for port in held_by:
-            builder.Connect(hold, port)
-    builder.Connect(velocity_reference, station.GetInputPort("velocity_reference"))
-    builder.Connect(position_reference, station.GetInputPort("position_reference"))
 
-    signal = recorder.get_signal_input_port
-    builder.Connect(X_WE, recorder.get_X_WE_measured_input_port())
+
+def AddJointMove(builder: DiagramBuilder, plan: RunPlan):
+    """The move to the start pose and the switch that hands over to the path (it looks
+    at the hold with the chain, half a cycle after the station)."""
+    num_joints = len(plan.q_start)
+    move = builder.AddNamedSystem("joint_move", JointMoveSource(
+        num_joints, period=plan.period, offset=0.5 * plan.period,
+        velocity_limit=plan.move_limits.velocity,
+        acceleration_limit=plan.move_limits.acceleration, fraction=1.0,
+        brake_acceleration=plan.limits.acceleration))
+    selector = builder.AddNamedSystem("command_selector",
+                                      CommandSelector(num_joints, CommandSelector.MOVE))
+    return move, selector
+
+
+def ConnectJointMove(builder: DiagramBuilder, station: Diagram, move: JointMoveSource,
+                     selector: CommandSelector, path_references: References) -> References:
+    """The move from where the arm stands, and the selector between it and the path's
+    ``path_references``; returns the selected references."""
+    builder.Connect(station.GetOutputPort("position_measured"),
+                    move.GetInputPort("position_measured"))
+    builder.Connect(move.GetOutputPort("position"), selector.GetInputPort("move_position"))
+    builder.Connect(move.GetOutputPort("velocity"), selector.GetInputPort("move_velocity"))
+    builder.Connect(path_references.position, selector.GetInputPort("path_position"))
+    builder.Connect(path_references.velocity, selector.GetInputPort("path_velocity"))
+    return References(selector.GetOutputPort("position_reference"),
+                      selector.GetOutputPort("velocity_reference"))
+
+
+def AddArmStall(builder: DiagramBuilder, plan: RunPlan) -> ArmStall | None:
+    """With the scenario's stall, the system that holds the arm for a while (else None)."""
+    disturbances = plan.scenario.disturbances
+    if disturbances.stall_at < 0:
+        return None
+    return builder.AddNamedSystem("arm_stall", ArmStall(
+        len(plan.q_start), start=disturbances.stall_at,
+        duration=disturbances.stall_duration, period=plan.period,
+        offset=0.75 * plan.period))
+
+
+def ConnectArmStall(builder: DiagramBuilder, arm_stall: ArmStall,
+                    references: References) -> tuple[References, OutputPort]:
+    """``references`` through the stall; returns them and the stall's hold."""
+    builder.Connect(references.position, arm_stall.GetInputPort("position_command"))
+    builder.Connect(references.velocity, arm_stall.GetInputPort("velocity_command"))
+    return (References(arm_stall.GetOutputPort("position_reference"),
+                       arm_stall.GetOutputPort("velocity_reference")),
+            arm_stall.GetOutputPort("hold"))
+
+
+def ConnectHold(builder: DiagramBuilder, hold: OutputPort, chain: ControlChain,
+                move: JointMoveSource | None) -> None:
+    """``hold`` (> 0.5: the arm is held) to everything whose commands must know."""
+    builder.Connect(hold, chain.diff_ik.get_hold_input_port())
+    if chain.controller.has_hold_input_port():
+        builder.Connect(hold, chain.controller.get_hold_input_port())
+    if move is not None:
+        builder.Connect(hold, move.get_hold_input_port())
+
+
+def ConnectRecorder(builder: DiagramBuilder, recorder: RunRecorder, station: Diagram,
+                    chain: ControlChain) -> None:
+    """The station's true measurement and every signal of the chain, to the recorder."""
+    projector, controller, diff_ik = chain.projector, chain.controller, chain.diff_ik
+    builder.Connect(station.GetOutputPort("X_WE_measured"),
+                    recorder.get_X_WE_measured_input_port())
     for name, port in (
             ("q", station.GetOutputPort("position_measured")),
             ("v", station.GetOutputPort("velocity_measured")),
@@ -302,15 +307,4 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
             ("ik_status", diff_ik.get_status_output_port()),
             ("q_command", diff_ik.get_position_command_output_port()),
             ("v_command", diff_ik.get_velocity_command_output_port())):
-        builder.Connect(port, signal(name))
-
-    diagram = builder.Build()
-    diagram.set_name("path_following")
-    return PathFollowingDiagram(
-        diagram=diagram, scenario=scenario, path=path, station=station,
-        path_source=path_source, projector=projector, controller=controller,
-        diff_ik=diff_ik, recorder=recorder, q_start=q_start, q_along_path=q_along_path,
-        joint_move=move, selector=selector, limits=limits,
-        move_limits=move_limits, pose_noise=pose_noise,
-        arm_stall=arm_stall)
-
+        builder.Connect(port, recorder.get_signal_input_port(name))

@@ -24,6 +24,9 @@ ROBOT_MODELS = {
     "irb1200": "package://drake_pathfollow/abb_irb1200/irb1200.urdf",
 }
 
+# The robots a scenario may name.
+ROBOT_NAMES = tuple(ROBOT_MODELS)
+
 TOOL_MODELS = {
     "sanding_tool": "package://drake_pathfollow/tools/sanding_tool.sdf",
 }
@@ -165,6 +168,22 @@ def GetRobotLimits(plant: MultibodyPlant, robot_instance: ModelInstanceIndex) ->
     for field in dataclasses.fields(limits):
         getattr(limits, field.name).setflags(write=False)
     return limits
+
+
+def ArmLimits(plant: MultibodyPlant) -> RobotLimits:
+    """The joint limits of the arm in a finalized plant (the model instance that owns the
+    joints; a tool has none)."""
+    return GetRobotLimits(plant, plant.GetJointByName(ROBOT_JOINT_NAMES[0]).model_instance())
+
+
+def CapJointSpeeds(limits: RobotLimits, cap: float) -> RobotLimits:
+    """``limits`` with every joint speed at most ``cap`` (rad/s); the same object when
+    no speed is above it."""
+    if np.all(limits.velocity <= cap):
+        return limits
+    velocity = np.minimum(limits.velocity, cap)
+    velocity.setflags(write=False)
+    return dataclasses.replace(limits, velocity=velocity)
 
 
 def HomePositions(robot: str) -> np.ndarray:

@@ -66,7 +66,7 @@ class PathConfig:
 
 
 # The path controllers a scenario can run (controller.scheme): the paper's, and the
-# baselines of drake_pathfollow.baselines it is compared with.
+# baselines it is compared with (drake_pathfollow.controllers).
 CONTROLLER_SCHEMES = ("converging_path", "time_tracking", "closest_point", "vector_field")
 
 
@@ -354,7 +354,8 @@ def _check_unit(name: str, v: list[float], where: str) -> None:
 
 def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
     """Raises :class:`ScenarioError` for values no run can use."""
-    robots = ("irb120", "irb1200")
+    from drake_pathfollow.models import ROBOT_NAMES as robots
+
     if scenario.robot not in robots:
         raise ScenarioError(f"{where}: robot '{scenario.robot}' is not one of {robots}")
     if scenario.workpiece not in ("blade", "gear", "none"):
@@ -477,3 +478,9 @@ def ScenarioReplace(scenario: Scenario, **changes) -> Scenario:
     result = dataclasses.replace(scenario, **changes)
     CheckScenario(result)
     return result
+
+
+def RobotStationOf(scenario: Scenario) -> EgmStation:
+    """The scenario's EGM station, or the default one when the scenario was written for
+    simulation (``run`` then takes the addresses from its command line)."""
+    return scenario.station if isinstance(scenario.station, EgmStation) else EgmStation()

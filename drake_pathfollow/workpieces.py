@@ -1,7 +1,8 @@
 """Workpiece models written from the same surface functions the path generators use.
 
-The blade and gear meshes are built from :func:`blade_surface` and :func:`gear_outline`
-of :mod:`drake_pathfollow.path.generators`, in the workpiece frame P, so the paths of the
+The blade and gear meshes are built from :func:`blade_surface` of
+:mod:`drake_pathfollow.path.blade` and :func:`gear_outline` of
+:mod:`drake_pathfollow.path.gear`, in the workpiece frame P, so the paths of the
 default generator arguments lie on the mesh (to the meshing error of the blade's curved
 surface; exactly on the gear's top outline). Meshes are closed, consistently oriented
 (counterclockwise seen from outside) triangle meshes in Wavefront OBJ; each SDFormat file
@@ -16,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from drake_pathfollow.path.generators import (
-    blade_surface, gear_outline, gear_radii, naca_digits)
+from drake_pathfollow.path.blade import blade_surface, naca_digits
+from drake_pathfollow.path.gear import gear_outline, gear_radii
 
 MODELS_DIRECTORY = Path(__file__).resolve().parent.parent / "models" / "workpieces"
 

@@ -9,8 +9,9 @@ import threading
 import numpy as np
 import pytest
 
-from drake_pathfollow.egm.fake_controller import FakeController, FakeControllerConfig
-from drake_pathfollow.station.egm_lag import EgmLagModel
+from drake_pathfollow.egm.fake_controller.config import FakeControllerConfig
+from drake_pathfollow.egm.fake_controller.controller import FakeController
+from drake_pathfollow.egm.egm_lag import EgmLagModel
 
 egm_module = pytest.importorskip("abb_robot_client.egm")
 

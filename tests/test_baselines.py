@@ -1,4 +1,4 @@
-"""The baselines (drake_pathfollow.baselines): the vector field against its closed form,
+"""The baselines (drake_pathfollow.controllers): the vector field against its closed form,
 each controller against hand-computed twists on a straight path, and the scheme swap in
 the diagram."""
 
@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
-from drake_pathfollow.baselines import (ClosestPointController, GuidingVectorField,
-                                        GuidingVectorFieldController,
-                                        TimeTrackingController)
-from drake_pathfollow.baselines.tool_orientation import DesiredToolRotation, RotationVector
+from drake_pathfollow.controllers import (ClosestPointController, GuidingVectorField,
+                                          GuidingVectorFieldController,
+                                          TimeTrackingController)
+from drake_pathfollow.controllers.make_path_controller import MakePathController
+from drake_pathfollow.controllers.tool_orientation import DesiredToolRotation, RotationVector
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.scenario import (CONTROLLER_SCHEMES, LoadScenario, ScenarioError)
-from drake_pathfollow.systems.make_path_controller import MakePathController
 
 SPEED = 0.01
 GAIN = 2.0

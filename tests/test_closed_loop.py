@@ -11,11 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from drake_pathfollow.controllers.path_controller import ERROR_NAMES
 from drake_pathfollow.models import ModelsDirectory
 from drake_pathfollow.scenario import LoadScenario
-from drake_pathfollow.simulate import SimulateScenario, SimulationError
+from drake_pathfollow.runs.simulate import SimulateScenario, SimulationError
 from drake_pathfollow.systems.differential_ik import DifferentialIKStatus
-from drake_pathfollow.systems.path_controller import ERROR_NAMES
 
 SCENARIOS = ModelsDirectory() / "scenarios"
 ROLL = ERROR_NAMES.index("roll_error")

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from benchmarks.compare import WriteMarkdown
-from drake_pathfollow.comparison import AddRatios, Case, MakeCaseScenario
-from drake_pathfollow.simulate import SimulateScenario
+from drake_pathfollow.runs.comparison import AddRatios, Case, MakeCaseScenario
+from drake_pathfollow.runs.simulate import SimulateScenario
 
 SPEED = 0.002  # the flank's path speed, m/s
 GAIN = 6.0  # |β_s| of gear_flank.yaml: the baselines' convergence rate, 1/s

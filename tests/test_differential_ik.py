@@ -10,13 +10,20 @@ import dataclasses
 
 import numpy as np
 import pytest
-
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource
 
-from drake_pathfollow.models import GetRobotLimits, HomePositions, MakeRobotPlant, TcpFrame
+from drake_pathfollow.control.differential_ik_bounds import JointVelocityBounds
+from drake_pathfollow.control.differential_ik_parameters import DifferentialIKParameters
+from drake_pathfollow.control.differential_ik_solvers import MakeDifferentialIKSolver
+from drake_pathfollow.models import (
+    GetRobotLimits,
+    HomePositions,
+    MakeRobotPlant,
+    TcpFrame,
+)
 from drake_pathfollow.systems.differential_ik import (
     BrakingVelocityBounds,
     DifferentialIK,
@@ -311,7 +318,7 @@ def test_position_command_integrates_velocity_and_starts_at_measured(robot):
     simulator = Simulator(diagram)
     simulator.Initialize()
     dik_context = dik.GetMyContextFromRoot(simulator.get_context())
-    velocity, position, alpha, status = Outputs(dik, dik_context)
+    velocity, position, _, _ = Outputs(dik, dik_context)
     np.testing.assert_array_equal(position, q_measured)
     np.testing.assert_array_equal(velocity, np.zeros(6))
     velocities = []
@@ -578,18 +585,43 @@ def test_free_rotation_about_approach_axis(robot):
     assert abs(V_WE_E[2] - V_desired_E[2]) > 1e-4
 
 
+def MakeParameters(robot, **kwargs):
+    """The parameters MakeSystem's DifferentialIK is made with."""
+    return DifferentialIKParameters(6, robot.limits, period=PERIOD,
+                                    nominal_positions=HomePositions("irb120"), **kwargs)
+
+
 def test_backends_agree_on_alpha(robot):
     J = robot.J_WE_W(Q_GENERIC)
     V_WE_desired = np.array([0.3, -0.2, 0.25, 0.1, 0.15, -0.12])
     alphas = {}
     for solver in ("drake", "mathematical_program"):
-        dik = MakeSystem(robot, solver=solver)
-        solution = dik.Solve(Q_GENERIC, Q_GENERIC, np.zeros(6), V_WE_desired)
+        parameters = MakeParameters(robot, solver=solver)
+        # The solver object alone, on the problem DifferentialIK poses at rest at
+        # Q_GENERIC. With all six components enforced J q̇ = αV reads the same in W as
+        # in E (both sides rotated by R_EW), so J and V are taken in W.
+        v_lower, v_upper = JointVelocityBounds(parameters, Q_GENERIC, PERIOD)
+        solution = MakeDifferentialIKSolver(parameters).Solve(
+            Q_GENERIC, np.zeros(6), V_WE_desired, J, v_lower, v_upper, PERIOD)
         assert solution.status == DifferentialIKStatus.kSolutionFound
         assert Cosine(J @ solution.velocity, V_WE_desired) == pytest.approx(1, abs=1e-9)
         alphas[solver] = solution.alpha
     # Clarabel's tolerance (~1e-8) bounds the difference.
     assert alphas["drake"] == pytest.approx(alphas["mathematical_program"], abs=1e-6)
+
+
+def test_parameters_pick_the_solver_without_a_plant(robot):
+    # The checks and the choice of back-end need no plant: the parameters alone.
+    assert MakeDifferentialIKSolver(MakeParameters(robot)).name == "drake"
+    free_roll = MakeParameters(robot, end_effector_velocity_flag=FREE_ROLL)
+    assert free_roll.backend == "mathematical_program"
+    assert MakeDifferentialIKSolver(free_roll).name == "mathematical_program"
+    assert MakeSystem(robot).get_parameters().backend == MakeSystem(robot).solver()
+    with pytest.raises(ValueError, match="solver 'osqp'"):
+        MakeParameters(robot, solver="osqp")
+    # Frozen, arrays included: a solver holds on to them.
+    with pytest.raises(ValueError, match="read-only"):
+        MakeParameters(robot).velocity_limit[0] = 1.0
 
 
 def test_bad_configuration_raises(robot):

@@ -16,11 +16,11 @@ import time
 
 import numpy as np
 
-from drake_pathfollow.egm.udp_transport import EgmUdpTransport
 from drake_pathfollow.models import GetRobotLimits, MakeRobotPlant
-from drake_pathfollow.run_on_robot import RobotNotReady, RunScenario
+from drake_pathfollow.runs.run_on_robot import RobotNotReady, RunScenario
 from drake_pathfollow.scenario import EgmStation, LoadScenario
-from drake_pathfollow.simulate import SimulationError
+from drake_pathfollow.runs.simulate import SimulationError
+from drake_pathfollow.station.egm_settings import OpenEgmTransport
 
 SPEED = 0.01
 PLANT = MakeRobotPlant("irb120")
@@ -73,7 +73,7 @@ class FakeControllerProcess:
 def Run(tmp_path, scenario, *options, **run_options):
     """Runs ``scenario`` against a fake controller with ``options``; returns (result or
     the exception, fake controller's summary line, its log)."""
-    transport = EgmUdpTransport.FromConfig(scenario.station)
+    transport = OpenEgmTransport(scenario.station)
     fake = FakeControllerProcess(transport.local_address()[1], tmp_path / "robot.csv",
                                  *options)
     outcome = None
@@ -96,14 +96,38 @@ def RobotMeanSpeed(log, window):
     return steps.sum() / np.diff(log["time"])[window].sum()
 
 
+# How long the controller's speed command must have been at the path speed before a
+# robot row counts as steady: more than the command's way to the arm (one cycle of
+# transport, the controller's 8 ms delay and 3 of its 6 ms time constants).
+STEADY_AFTER = 0.05
+
+
 def RobotWindow(log, result, fraction=(0.2, 0.8)):
     """Robot log rows within the middle of the path (by the PC's log, on the robot's
-    time: the PC's t = 0 is the message with header.tm = egm_first_tm_ms)."""
+    time: the PC's t = 0 is the message with header.tm = egm_first_tm_ms) during which
+    the PC commanded the path speed: a hold (after a stall of the PC or of the fake
+    controller's process, each counted) and the ramp back to speed are left out."""
     t_pc = result.log.t
     t0 = result.metrics["egm_first_tm_ms"] * 1e-3
     start, end = t_pc[0] + fraction[0] * np.ptp(t_pc), t_pc[0] + fraction[1] * np.ptp(t_pc)
     t_robot = log["time"][1:] - t0
-    return (t_robot >= start) & (t_robot <= end)
+    middle = (t_robot >= start) & (t_robot <= end)
+    at_speed = (result.log.speed_command >= (1 - 1e-9) * SPEED).astype(float)
+    # Steady: the command at speed at every PC tick of the STEADY_AFTER before the row.
+    steady = np.ones_like(middle)
+    for delay in np.arange(0.0, STEADY_AFTER + 1e-9, 0.004):
+        steady &= np.interp(t_robot - delay, t_pc, at_speed) >= 1.0
+    window = middle & steady
+    # Holds are rare: the window still covers most of the middle of the path.
+    assert window.sum() >= 0.5 * middle.sum(), (window.sum(), middle.sum())
+    return window
+
+
+def CheckHoldsAreStalls(m, max_missed_cycles=EgmStation().max_missed_cycles):
+    """A hold only after max_missed_cycles unanswered in a row or a silence of the robot
+    (the supervisor's rules): a run that held measured such a stall."""
+    assert (m["egm_holds"] == 0 or m["egm_missed_in_a_row_max"] >= max_missed_cycles
+            or m["egm_silent_ticks"] > 0), m
 
 
 def test_short_blade_path_over_loopback(tmp_path):
@@ -116,8 +140,11 @@ def test_short_blade_path_over_loopback(tmp_path):
     # What the arm did, by its own log: the TCP at the path speed (the metrics are on
     # the robot's time and feedback, so they say the same).
     log = fake.Log()
+    CheckHoldsAreStalls(m)
     assert abs(RobotMeanSpeed(log, RobotWindow(log, result)) - SPEED) <= 0.02 * SPEED
-    assert abs(m["speed_mean_mps"] - SPEED) <= 0.02 * SPEED
+    if m["egm_holds"] == 0:
+        # (With a hold the steady window holds a stop and a ramp.)
+        assert abs(m["speed_mean_mps"] - SPEED) <= 0.02 * SPEED
     assert "applied=0 " not in summary
     assert (tmp_path / "run" / "metrics.json").is_file()
 
@@ -288,7 +315,7 @@ def test_a_flood_from_another_host_does_not_stall_the_loop(tmp_path):
     # Up to 20 000 datagrams a second from another address, the whole run long: each is
     # read and dropped, within a bounded drain, and the path completes as usual.
     scenario = ShortBladeScenario()
-    transport = EgmUdpTransport.FromConfig(scenario.station)
+    transport = OpenEgmTransport(scenario.station)
     port = transport.local_address()[1]
     flood = subprocess.Popen([sys.executable, "-c", FLOOD, str(port), "30"])
     fake = FakeControllerProcess(port, tmp_path / "robot.csv")
@@ -324,6 +351,7 @@ def test_the_path_keeps_its_speed_with_a_core_kept_busy(tmp_path):
     # metrics' speed_mean_mps averages per-sample speeds, which the answers' timing
     # jitter under load biases upwards by a few per cent.)
     log = fake.Log()
+    CheckHoldsAreStalls(m)
     assert abs(RobotMeanSpeed(log, RobotWindow(log, result)) - SPEED) <= 0.02 * SPEED
     assert math.isfinite(m["egm_response_p99_s"])
     # Each reference sent is the previous one plus speedRef times the robot time between

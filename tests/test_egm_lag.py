@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from drake_pathfollow.station.egm_lag import (
+from drake_pathfollow.egm.egm_lag import (
     DelayCycles,
     EgmLagModel,
     JointLimitEnforcer,
@@ -242,6 +242,6 @@ def test_module_needs_no_drake():
     import subprocess
     import sys
 
-    code = ("import sys, drake_pathfollow.station.egm_lag; "
+    code = ("import sys, drake_pathfollow.egm.egm_lag; "
             "sys.exit('pydrake' in sys.modules)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0

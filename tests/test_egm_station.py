@@ -12,17 +12,19 @@ from pydrake.systems.analysis import InitializeParams, Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
 from drake_pathfollow.egm.driven_loop import EgmDrivenLoop, RunAborted, RunInterrupted
-from drake_pathfollow.egm.egm_station import (
-    COMMAND_OFFSET, EgmStationStatus, LIMIT_STATUS_UTILIZATION, MakeEgmStation,
+from drake_pathfollow.station.egm_station import (
+    EgmStationStatus, LIMIT_STATUS_UTILIZATION, MakeEgmStation,
     SetEgmStationInitialPositions)
 from drake_pathfollow.egm.messages import MakeEgmRobot, ParseEgmRobot, ParseEgmSensor
 from drake_pathfollow.egm.readiness import CheckRobotReady
 from drake_pathfollow.egm.supervisor import (
-    EgmSupervisor, SupervisorReason, SupervisorState)
+    COMMAND_OFFSET, EgmSupervisor, SupervisorReason, SupervisorState)
 from drake_pathfollow.egm.tick_source import EgmTick
 from drake_pathfollow.egm.udp_transport import EgmUdpTransport
 from drake_pathfollow.models import GetRobotLimits, MakeRobotPlant
 from drake_pathfollow.scenario import EgmStation, LoadScenario, ScenarioReplace
+from drake_pathfollow.station.egm_settings import (
+    DrivenLoopSettingsFromScenario, SupervisorSettingsFromScenario)
 
 T = 0.004
 Q0 = np.array([0.1, 0.2, 0.3, 0.4, 0.5, 0.6])
@@ -36,8 +38,8 @@ class Ticked:
 
     def __init__(self, **config):
         self.config = dataclasses.replace(EgmStation(), **config)
-        self.supervisor = EgmSupervisor(self.config, LIMITS, Q0,
-                                        command_offset=COMMAND_OFFSET * T)
+        self.supervisor = EgmSupervisor(SupervisorSettingsFromScenario(self.config),
+                                        LIMITS, Q0, command_offset=COMMAND_OFFSET * T)
         self.context = self.supervisor.CreateDefaultContext()
         self.simulator = Simulator(self.supervisor, self.context)
         self.simulator.Initialize()
@@ -361,7 +363,8 @@ class DrivenStation:
         self.robot.address = self.transport.local_address()
         self.stop = None
         self.loop = EgmDrivenLoop(self.simulator, self.station, self.transport,
-                                  scenario.station, stop_requested=lambda: self.stop)
+                                  DrivenLoopSettingsFromScenario(scenario.station),
+                                  stop_requested=lambda: self.stop)
 
     def Start(self, q):
         self.robot.Send(0, q)

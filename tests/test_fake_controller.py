@@ -15,13 +15,13 @@ import time
 import numpy as np
 import pytest
 
-from drake_pathfollow.egm.fake_controller import (
+from drake_pathfollow.egm.fake_controller.cli import (
     AddFakeControllerArguments,
     ConfigFromArguments,
-    FakeController,
-    FakeControllerConfig,
     main,
 )
+from drake_pathfollow.egm.fake_controller.config import FakeControllerConfig
+from drake_pathfollow.egm.fake_controller.controller import FakeController
 from drake_pathfollow.egm.messages import (
     EgmRobot,
     MakeEgmRobot,
@@ -31,7 +31,7 @@ from drake_pathfollow.egm.messages import (
     egm_pb2,
 )
 from drake_pathfollow.models import GetRobotLimits, MakeRobotPlant, TcpFrame
-from drake_pathfollow.station.egm_lag import EgmLagModel
+from drake_pathfollow.egm.egm_lag import EgmLagModel
 
 PERIOD = 0.004
 PERIOD_MS = 4

@@ -12,7 +12,7 @@ from drake_pathfollow.analysis import figures
 from drake_pathfollow.analysis.figures import FIGURE_NAMES, SaveFigures
 from drake_pathfollow.analysis.metrics import ComputeMetrics
 from drake_pathfollow.path import DesiredPath
-from drake_pathfollow.run_log import RunLog
+from drake_pathfollow.analysis.run_log import RunLog
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

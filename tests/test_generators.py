@@ -7,10 +7,12 @@ import pytest
 from scipy.interpolate import CubicSpline
 from scipy.spatial import cKDTree
 
-from drake_pathfollow.path.generators import (
-    GENERATORS, base_radius, blade_raster, blade_surface, gear_flank, gear_outline,
-    gear_radii, gear_tooth, helix, helix_length, involute_roll_angle_range, involute_xy,
-    naca_digits, raster, vertical_stretch)
+from drake_pathfollow.path.blade import blade_raster, blade_surface, naca_digits
+from drake_pathfollow.path.gear import (
+    base_radius, gear_flank, gear_outline, gear_radii, gear_tooth, involute_roll_angle_range,
+    involute_xy)
+from drake_pathfollow.path.generators import GENERATORS
+from drake_pathfollow.path.simple_paths import helix, helix_length, raster, vertical_stretch
 
 # The scenario's default workpiece pose (translation only) and the tool length.
 p_WP_default = np.array([0.35, -0.06, 0.10])

@@ -7,10 +7,10 @@ import pytest
 from scipy import special
 
 from drake_pathfollow.control.curvature_speed_limit import CurvatureSpeedLimit
-from drake_pathfollow.control.joint_speed_limit import JointPathDerivatives, JointSpeedBound
+from drake_pathfollow.planning.joint_speed_limit import JointPathDerivatives, JointSpeedBound
 from drake_pathfollow.models import GetRobotLimits, HomePositions, MakeRobotPlant, TcpFrame
 from drake_pathfollow.path import DesiredPath
-from drake_pathfollow.start_pose import CheckPathReachable, SolveStartPositions
+from drake_pathfollow.planning.start_pose import CheckPathReachable, SolveStartPositions
 
 TRAVEL_E, APPROACH_E = [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]
 

@@ -12,7 +12,6 @@ from drake_pathfollow.scenario import EgmStation, LoadScenario, ScenarioReplace
 from drake_pathfollow.station.make_station import (
     MakeRobotPlantForScenario,
     MakeStation,
-    SetInitialPositions,
     STATION_INPUT_PORTS,
     STATION_OUTPUT_PORTS,
 )
@@ -44,7 +43,7 @@ def _RunAtRest(station, q, duration=0.2):
 ])
 def test_station_builds_and_simulates(text, robot):
     scenario = LoadScenario(data=text)
-    station = MakeStation(scenario)
+    station = MakeStation(scenario).diagram
     assert station.get_name() == "station"
     assert _PortNames(station) == (set(STATION_INPUT_PORTS), set(STATION_OUTPUT_PORTS))
     q = HomePositions(robot)
@@ -54,6 +53,10 @@ def test_station_builds_and_simulates(text, robot):
     np.testing.assert_allclose(station.GetOutputPort("position_measured").Eval(context), q,
                                atol=1e-12)
     np.testing.assert_array_equal(station.GetOutputPort("limit_status").Eval(context), 0)
+    # The simulated controller never holds the arm and is always ready.
+    assert station.GetOutputPort("supervisor_state").Eval(context)[0] == 0.0
+    assert station.GetOutputPort("robot_ready").Eval(context)[0] == 1.0
+    assert station.GetOutputPort("robot_status_text").Eval(context) == ""
     X_WE = station.GetOutputPort("X_WE_measured").Eval(context)
     plant = MakeRobotPlantForScenario(scenario)
     plant_context = plant.CreateDefaultContext()
@@ -65,7 +68,7 @@ def test_station_builds_and_simulates(text, robot):
 def test_workpiece_sits_at_X_WP():
     scenario = LoadScenario(data="{workpiece: blade, X_WP: "
                             "{translation: [0.4, -0.1, 0.05], rpy: [0.1, -0.2, 0.3]}}")
-    station = MakeStation(scenario)
+    station = MakeStation(scenario).diagram
     sim_robot = station.GetSubsystemByName("sim_egm_robot")
     context = station.CreateDefaultContext()
     plant = sim_robot.plant
@@ -78,12 +81,13 @@ def test_workpiece_sits_at_X_WP():
 
 def test_initial_joints_and_set_initial_positions():
     q1 = [0.2, 0.1, -0.1, 0.3, 0.6, -0.2]
-    station = MakeStation(LoadScenario(data=f"{{initial_joints: {q1}}}"))
+    handle = MakeStation(LoadScenario(data=f"{{initial_joints: {q1}}}"))
+    station = handle.diagram
     context = station.CreateDefaultContext()
     np.testing.assert_array_equal(
         station.GetOutputPort("position_measured").Eval(context), q1)
     q2 = np.array([-0.2, 0.3, 0.1, -0.3, 0.7, 0.2])
-    SetInitialPositions(station, context, q2)
+    handle.SetInitialPositions(context, q2)
     np.testing.assert_array_equal(
         station.GetOutputPort("position_measured").Eval(context), q2)
     simulator = Simulator(station, context)
@@ -96,12 +100,12 @@ def test_initial_joints_and_set_initial_positions():
 
 def test_egm_station_has_the_station_ports_and_more():
     # The station does no I/O (the driving loop owns the socket): no port is bound.
-    station = MakeStation(ScenarioReplace(LoadScenario(data="{}"), station=EgmStation()))
+    station = MakeStation(
+        ScenarioReplace(LoadScenario(data="{}"), station=EgmStation())).diagram
     assert station.get_name() == "station"
     inputs, outputs = _PortNames(station)
     assert inputs == set(STATION_INPUT_PORTS)
-    assert outputs == {*STATION_OUTPUT_PORTS, "egm_sensor", "supervisor_state",
-                       "robot_ready", "robot_status_text"}
+    assert outputs == {*STATION_OUTPUT_PORTS, "egm_sensor"}
     # No robot yet: the safe default, the configured start (home here).
     context = station.CreateDefaultContext()
     np.testing.assert_array_equal(
@@ -113,14 +117,14 @@ def test_station_with_meshcat_draws_arm_tool_and_workpiece():
     from pydrake.geometry import Meshcat
 
     meshcat = Meshcat()  # serves on localhost only
-    station = MakeStation(LoadScenario(data="{}"), meshcat=meshcat)
+    station = MakeStation(LoadScenario(data="{}"), meshcat=meshcat).diagram
     _RunAtRest(station, HomePositions("irb120"), duration=0.05)
     for model in ("abb_irb120", "sanding_tool", "blade"):
         assert meshcat.HasPath(f"/drake/station/{model}"), model
     kinematic = dataclasses.replace(LoadScenario(data="{}").station, kinematic=True)
     scenario = ScenarioReplace(LoadScenario(data="{}"), station=kinematic)
     meshcat.Delete()
-    station = MakeStation(scenario, meshcat=meshcat)
+    station = MakeStation(scenario, meshcat=meshcat).diagram
     _RunAtRest(station, HomePositions("irb120"), duration=0.05)
     for model in ("abb_irb120", "sanding_tool", "blade"):
         assert meshcat.HasPath(f"/drake/station/{model}"), model

@@ -16,7 +16,7 @@ from drake_pathfollow.analysis.metrics import (
     ValidateLog, WriteLogCsv, WriteMetrics)
 from drake_pathfollow.control.speed_profile import SpeedProfile
 from drake_pathfollow.path import DesiredPath
-from drake_pathfollow.run_log import RunLog
+from drake_pathfollow.analysis.run_log import RunLog
 
 SPEED = 0.05  # m/s
 LENGTH = 0.3  # m, so the path lasts 6 s.

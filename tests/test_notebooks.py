@@ -1,12 +1,12 @@
 """Every notebook in notebooks/ runs top to bottom (shortened: the test sets
-DRAKE_PATHFOLLOW_NOTEBOOK_TEST=1, see drake_pathfollow.notebook_support) and is stored
+DRAKE_PATHFOLLOW_NOTEBOOK_TEST=1, see drake_pathfollow.runs.notebook_support) and is stored
 without outputs."""
 
 import nbformat
 import pytest
 from nbconvert.preprocessors import CellExecutionError, ExecutePreprocessor
 
-from drake_pathfollow.notebook_support import (
+from drake_pathfollow.runs.notebook_support import (
     NOTEBOOK_TEST_VARIABLE, OUTPUT_ROOT_VARIABLE, REPOSITORY_ROOT)
 
 NOTEBOOK_DIR = REPOSITORY_ROOT / "notebooks"

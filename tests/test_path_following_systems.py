@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RotationMatrix
 
-from drake_pathfollow.path import DesiredPath
-from drake_pathfollow.systems.converging_path_controller import (
+from drake_pathfollow.controllers.converging_path_controller import (
     ERROR_NAMES, ConvergingPathController)
+from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.systems.path_source import PathSource
 from drake_pathfollow.systems.projector import Projector
 
@@ -230,7 +230,7 @@ def test_controller_rejects_bad_parameters():
 
 
 def test_run_recorder_records_and_streams_a_row(tmp_path):
-    from drake_pathfollow.run_log import SIGNALS
+    from drake_pathfollow.analysis.run_log import SIGNALS
     from drake_pathfollow.systems.run_recorder import RunRecorder
 
     recorder = RunRecorder(period=0.004, offset=0.002, limit_status_size=24,

@@ -18,10 +18,10 @@ import pytest
 from drake_pathfollow.cli import main
 from drake_pathfollow.models import GetRobotLimits, MakeRobotPlant, TcpFrame
 from drake_pathfollow.path import SavePoints
-from drake_pathfollow.run_log import RunLog
-from drake_pathfollow.run_on_robot import START_TOLERANCE, CheckAtStart, RunScenario
+from drake_pathfollow.analysis.run_log import RunLog
+from drake_pathfollow.runs.run_on_robot import START_TOLERANCE, CheckAtStart, RunScenario
 from drake_pathfollow.scenario import LoadScenario
-from drake_pathfollow.start_pose import UnreachableError
+from drake_pathfollow.planning.start_pose import UnreachableError
 
 CLI = [sys.executable, "-m", "drake_pathfollow.cli"]
 # The contract's bound on the cross-track error once the tool is on the path (the

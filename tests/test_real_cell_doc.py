@@ -8,9 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from drake_pathfollow.diagram import MoveLimits
-from drake_pathfollow.models import GetRobotLimits, MakeRobotPlant
+from drake_pathfollow.models import ArmLimits, MakeRobotPlant
+from drake_pathfollow.planning.plan_run import MoveLimits
 from drake_pathfollow.scenario import EgmStation, Scenario
+from drake_pathfollow.station.profile import StationProfileOf
 from drake_pathfollow.systems.joint_move import JointMoveSource, MoveDuration
 
 DOC = (Path(__file__).resolve().parents[1] / "docs" / "real_cell.md").read_text()
@@ -31,13 +32,13 @@ def test_the_approach_move_and_every_command_stay_below_max_speed_deviation(robo
     station = EgmStation()
     scenario = Scenario(robot=robot, station=station)
     plant = MakeRobotPlant(robot)
-    limits = GetRobotLimits(plant, plant.GetJointByName("joint_1").model_instance())
+    limits = ArmLimits(plant)
     # The supervisor never sends more than max_joint_speed; it is below RAPID's limit
     # with a margin (the controller's own speed ripple).
     assert station.max_joint_speed <= 0.8 * max_speed_deviation
     # The approach move: from one end of every joint's range to the other, its quintic
     # peaks at the move limits, which are capped at max_joint_speed.
-    move = MoveLimits(limits, scenario)
+    move = MoveLimits(limits, StationProfileOf(scenario))
     assert np.all(move.velocity <= station.max_joint_speed)
     q0, q1 = limits.position_lower * 0.9, limits.position_upper * 0.9
     source = JointMoveSource(6, velocity_limit=move.velocity,

@@ -5,7 +5,7 @@ import pytest
 from pydrake.systems.analysis import Simulator
 
 from drake_pathfollow.models import ModelsDirectory
-from drake_pathfollow.run_on_robot import RunScenario
+from drake_pathfollow.runs.run_on_robot import RunScenario
 from drake_pathfollow.scenario import LoadScenario
 from drake_pathfollow.systems.joint_move import JointMoveSource, MoveDuration
 
@@ -60,7 +60,7 @@ def test_run_moves_from_home_to_the_start_then_follows_the_path(tmp_path):
 
 
 def test_a_run_refuses_to_start_the_path_away_from_the_start_pose():
-    from drake_pathfollow.run_on_robot import CheckAtStart
+    from drake_pathfollow.runs.run_on_robot import CheckAtStart
 
     q_start = np.deg2rad([10.0, -20.0, 30.0, -40.0, 50.0, -60.0])
     CheckAtStart(q_start + np.deg2rad(0.5), q_start)

@@ -16,7 +16,7 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
 from drake_pathfollow.models import HomePositions, MakeRobotPlant, TcpFrame
 from drake_pathfollow.scenario import SimEgmStation
-from drake_pathfollow.station.egm_lag import EgmLagModel
+from drake_pathfollow.egm.egm_lag import EgmLagModel
 from drake_pathfollow.station.sim_egm_robot import (
     LIMIT_STATUS_EFFORT,
     LIMIT_STATUS_POSITION,
@@ -321,7 +321,7 @@ def test_bad_inputs_are_refused():
     q[2] = 3.0
     with pytest.raises(ValueError, match=r"q\[2\] = 3.0 rad is outside the joint limits"):
         robot.SetInitialPositions(context, q)
-    with pytest.raises(ValueError, match="6 joint positions"):
+    with pytest.raises(ValueError, match="must have 6 entries"):
         robot.SetInitialPositions(context, q[:5])
     with pytest.raises(ValueError, match="whole number of EGM cycles"):
         SimEgmRobot(SimEgmStation(delay=0.010, kinematic=True))

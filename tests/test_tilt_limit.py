@@ -91,7 +91,7 @@ def test_rate_matches_finite_differences(offset):
 
 
 def test_controller_refuses_a_bad_cap():
-    from drake_pathfollow.systems.converging_path_controller import ConvergingPathController
+    from drake_pathfollow.controllers.converging_path_controller import ConvergingPathController
     with pytest.raises(ValueError, match="max_tilt must be in"):
         ConvergingPathController(beta_s=-2.0, k1=8.0, k2=8.0, k_roll=8.0, speed=0.01,
                                  max_acceleration=0.05, max_jerk=1.0, max_tilt=0.0)
@@ -109,7 +109,7 @@ def test_controller_turns_the_capped_tangent_with_the_normal():
     # roll feed-forward is the normal's own turn about a = +X_W, Ω.
     from pydrake.math import RigidTransform, RotationMatrix
 
-    from drake_pathfollow.systems.converging_path_controller import (
+    from drake_pathfollow.controllers.converging_path_controller import (
         ConvergingPathController,
     )
 

@@ -10,8 +10,8 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import MultibodyPlant
 from scipy.spatial import cKDTree
 
-from drake_pathfollow.path.generators import (
-    blade_raster, blade_surface, gear_flank, gear_outline)
+from drake_pathfollow.path.blade import blade_raster, blade_surface
+from drake_pathfollow.path.gear import gear_flank, gear_outline
 from drake_pathfollow.workpieces import (
     ALUMINIUM_DENSITY, MODELS_DIRECTORY, STEEL_DENSITY, BladeMesh, GearMesh, ReadObj,
     WriteAllWorkpieces)

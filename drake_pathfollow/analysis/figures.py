@@ -16,7 +16,7 @@ from matplotlib.ticker import MaxNLocator
 from drake_pathfollow.analysis.metrics import (
     CROSS_TRACK_COLUMN, DEFAULT_CONVERGE_THRESHOLD, DIRECTION_ERROR_COLUMN, ROLL_ERROR_COLUMN,
     TrackingSignals)
-from drake_pathfollow.run_log import RunLog
+from drake_pathfollow.analysis.run_log import RunLog
 
 FIGURE_NAMES = ("path_3d.png", "path_top.png", "cross_track.png", "speed.png",
                 "orientation_error.png", "ik_alpha.png")

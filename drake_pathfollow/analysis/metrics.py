@@ -30,8 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_pathfollow.control.differential_ik_solution import DifferentialIKStatus
 from drake_pathfollow.path.projection import DEFAULT_WINDOW
-from drake_pathfollow.run_log import SIGNALS, RunLog
+from drake_pathfollow.analysis.run_log import SIGNALS, RunLog
 
 # Columns of RunLog.errors (the controller's ERROR_NAMES, restated here so that the
 # analysis does not import pydrake).
@@ -358,17 +359,19 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
     # --- differential IK, limits, timing ------------------------------------------------
     alpha = np.asarray(log.alpha, dtype=float).ravel()
     status = np.asarray(log.ik_status, dtype=float).ravel()
-    # While the station holds the arm (status 5: the EGM watchdog, a stall) the diff IK
-    # does not solve and logs α = 0; that is counted in station_hold_ticks, not here.
-    solved = status != 5
+    # While the station holds the arm (the EGM supervisor, a stall) the diff IK does not
+    # solve and logs α = 0; that is counted in station_hold_ticks, not here.
+    held = status == DifferentialIKStatus.kHeldByStation
+    solved = ~held
     Put("ik_alpha_min", _Reduce(np.nanmin, alpha[solved]),
         "alpha is NaN at every sample" if np.any(solved)
         else "the station held the arm at every sample")
     # Ticks whose diff IK solve failed (status other than solved or stuck): the command
     # braked instead of following the twist.
-    metrics["ik_failed_ticks"] = int(np.count_nonzero((status != 0) & (status != 2)
-                                                      & (status != 5)))
-    metrics["station_hold_ticks"] = int(np.count_nonzero(status == 5))
+    followed = np.isin(status, (DifferentialIKStatus.kSolutionFound,
+                                DifferentialIKStatus.kStuck))
+    metrics["ik_failed_ticks"] = int(np.count_nonzero(~followed & ~held))
+    metrics["station_hold_ticks"] = int(np.count_nonzero(held))
     limit_status = np.asarray(log.limit_status).reshape(count, -1)
     metrics["limit_events"] = int(np.count_nonzero(np.any(limit_status != 0, axis=1)))
     tick = np.asarray(log.tick_compute_s, dtype=float).ravel()

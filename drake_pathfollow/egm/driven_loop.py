@@ -26,10 +26,14 @@ measurement:
   the robot's last correction commands zero speed, then raises :class:`RunAborted` (or
   :class:`RunInterrupted` for a stop request) naming the cause.
 
-The loop quacks like a ``Simulator`` where :mod:`drake_pathfollow.run_on_robot` needs
-one (``AdvanceTo``, ``get_context``, ``get_mutable_context``).
+The loop quacks like a ``Simulator`` where :mod:`drake_pathfollow.runs.run_on_robot` needs
+one (``AdvanceTo``, ``get_context``, ``get_mutable_context``). It takes plain values
+(:class:`DrivenLoopSettings`), not the scenario: the station layer's
+``DrivenLoopSettingsFromScenario`` (``station/egm_settings.py``) reads them from an
+``EgmStation``.
 """
 
+import dataclasses
 import gc
 import math
 import os
@@ -38,16 +42,14 @@ import time
 import numpy as np
 from pydrake.systems.analysis import InitializeParams
 
-from drake_pathfollow.egm.egm_station import COMMAND_OFFSET
 from drake_pathfollow.egm.messages import ParseEgmRobot
 from drake_pathfollow.egm.supervisor import (
-    RunAborted, SupervisorReason, SupervisorState)
+    COMMAND_OFFSET, RunAborted, SupervisorReason, SupervisorState)
 from drake_pathfollow.egm.tick_source import EgmTick
 from drake_pathfollow.egm.udp_transport import EgmUdpTransport, Received
-from drake_pathfollow.scenario import EgmStation
 
-__all__ = ["EgmDrivenLoop", "RunInterrupted", "RunAborted", "STOP_HOLD_CYCLES",
-           "SetRealtimePriority"]
+__all__ = ["EgmDrivenLoop", "DrivenLoopSettings", "RunInterrupted", "RunAborted",
+           "STOP_HOLD_CYCLES", "SetRealtimePriority"]
 
 # Cycles the command stays at rest (and is sent) after a stop before the loop ends it.
 STOP_HOLD_CYCLES = 5
@@ -57,6 +59,19 @@ STOP_HOLD_CYCLES = 5
 _SEND_POINT = COMMAND_OFFSET + 0.05
 # Where the bookkeeping of a cycle is surely done, before skipping ahead.
 _CYCLE_DONE = 0.8
+
+
+@dataclasses.dataclass(frozen=True)
+class DrivenLoopSettings:
+    """What the loop needs to know of the session (s; the scenario's ``EgmStation``
+    fields of the same names, ``period`` its ``egm_period``)."""
+
+    # The robot's cycle.
+    period: float
+    # Silence after which the loop makes ticks without a message, one per period.
+    watchdog_timeout: float
+    # The largest step of the robot's clock (header.tm) taken as cycles passed.
+    abort_timeout: float
 
 
 class RunInterrupted(RuntimeError):
@@ -82,20 +97,20 @@ def SetRealtimePriority(priority: int = 50) -> str:
 
 class EgmDrivenLoop:
     """Drives ``simulator`` (a diagram holding the EGM station ``station``) by the
-    robot's messages on ``transport``.
+    robot's messages on ``transport``, with ``settings`` (:class:`DrivenLoopSettings`).
 
     ``stop_requested`` is a callable returning a signal number (or True) once a stop has
     been requested, else None/False; ``clock`` gives wall time (s).
     """
 
     def __init__(self, simulator, station, transport: EgmUdpTransport,
-                 config: EgmStation, *, stop_requested=lambda: None,
+                 settings: DrivenLoopSettings, *, stop_requested=lambda: None,
                  clock=time.monotonic):
         self._simulator = simulator
         self._station = station
         self._transport = transport
-        self._config = config
-        self._period = float(config.egm_period)
+        self._settings = settings
+        self._period = float(settings.period)
         self._stop_requested = stop_requested
         self._clock = clock
         context = simulator.get_mutable_context()
@@ -109,7 +124,6 @@ class EgmDrivenLoop:
         self._message = None
         self._last_arrival = None
         self._cycle = None  # the diagram's cycle index
-        self._pending_cycle = None  # the cycle the tick being made is for
         self._cycle_at_message = None
         self._silent_ticks = 0
         self._next_silent_tick = None
@@ -160,7 +174,8 @@ class EgmDrivenLoop:
                 counters = self._transport.counters()
                 dropped = counters["received"] - counters["accepted"]
                 raise TimeoutError(
-                    f"no valid EgmRobot on {host}:{port} from {self._config.controller_host}"
+                    f"no valid EgmRobot on {host}:{port} from "
+                    f"{self._transport.controller_host()}"
                     f" within {timeout:g} s ({counters['received']} datagrams received, "
                     f"{dropped} dropped): is the RAPID program running EGMRunJoint "
                     "towards this address?")
@@ -181,16 +196,16 @@ class EgmDrivenLoop:
             if self._last_arrival is None:
                 raise RuntimeError("EgmDrivenLoop: WaitForFirstMessage first")
             now = self._clock()
-            wake = (self._last_arrival + self._config.watchdog_timeout
+            wake = (self._last_arrival + self._settings.watchdog_timeout
                     if self._next_silent_tick is None else self._next_silent_tick)
             received = self._transport.Receive(max(0.0, wake - now))
             if received is None and self._clock() < wake:
                 return  # interrupted (a signal): look at the stop request first
         if received is not None:
-            tick = self._FreshTick(received)
+            cycle, tick = self._FreshTick(received)
         else:
-            tick = self._SilentTick()
-        self._Tick(tick, received)
+            cycle, tick = self._SilentTick()
+        self._Tick(cycle, tick, received)
 
     def _RobotCycles(self, received: Received) -> int:
         """Robot cycles since the previous message: from header.tm when it advances by
@@ -203,10 +218,11 @@ class EgmDrivenLoop:
             self.counts["first_tm_ms"] = tm
             return by_seqno
         cycles = int(round(((tm - previous) % 2 ** 32) * 1e-3 / self._period))
-        limit = max(by_seqno, int(round(self._config.abort_timeout / self._period)))
+        limit = max(by_seqno, int(round(self._settings.abort_timeout / self._period)))
         return cycles if 1 <= cycles <= limit else by_seqno
 
-    def _FreshTick(self, received: Received) -> EgmTick:
+    def _FreshTick(self, received: Received) -> tuple[int, EgmTick]:
+        """The diagram's cycle a message is for, and its tick."""
         counts = self.counts
         advance = self._RobotCycles(received)
         if self._cycle is None:
@@ -228,21 +244,20 @@ class EgmDrivenLoop:
         self._cycle_at_message = cycle
         self._silent_ticks = 0
         self._next_silent_tick = None
-        self._pending_cycle = cycle
-        return EgmTick(message=received.message, fresh=True, cycles=cycles,
-                       missed=missed, silence=0.0, stop=bool(self._stop_signal))
+        return cycle, EgmTick(message=received.message, fresh=True, cycles=cycles,
+                              missed=missed, silence=0.0, stop=bool(self._stop_signal))
 
-    def _SilentTick(self) -> EgmTick:
+    def _SilentTick(self) -> tuple[int, EgmTick]:
+        """The next cycle and its tick during a silence of the robot."""
         now = self._clock()
         self._silent_ticks += 1
         self.counts["silent_ticks"] += 1
         self._next_silent_tick = now + self._period
-        self._pending_cycle = self._cycle + 1
-        return EgmTick(message=self._message, fresh=False, cycles=1, missed=0,
-                       silence=now - self._last_arrival, stop=bool(self._stop_signal))
+        return self._cycle + 1, EgmTick(
+            message=self._message, fresh=False, cycles=1, missed=0,
+            silence=now - self._last_arrival, stop=bool(self._stop_signal))
 
-    def _Tick(self, tick: EgmTick, received: Received | None) -> None:
-        cycle = self._pending_cycle
+    def _Tick(self, cycle: int, tick: EgmTick, received: Received | None) -> None:
         simulator = self._simulator
         context = simulator.get_mutable_context()
         if self._cycle is not None and cycle > self._cycle + 1:

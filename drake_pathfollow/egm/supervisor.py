@@ -29,23 +29,33 @@ Two events per robot cycle: at the cycle's start (offset 0, after the tick sourc
 the message) it judges the feedback and the timing and decides the mode, so the chain
 computing at half a cycle already knows it; at ``command_offset`` (after the chain) it
 makes the command the loop sends.
+
+It takes plain values (:class:`SupervisorSettings`), not the scenario: the station
+layer's ``SupervisorSettingsFromScenario`` (``station/egm_settings.py``) reads them from
+an ``EgmStation``.
 """
 
+import dataclasses
 import enum
 import math
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
+from drake_pathfollow.control.joint_vectors import (
+    NUM_JOINTS, CheckJointVector, ElapsedPeriods)
 from drake_pathfollow.control.braking import BrakeStep
 from drake_pathfollow.egm.tick_source import (
     TICK_FRESH, TICK_MISSED, TICK_SILENCE, TICK_SIZE, TICK_STOP)
-from drake_pathfollow.scenario import EgmStation
 
-__all__ = ["EgmSupervisor", "SupervisorState", "SupervisorReason", "RunAborted",
-           "DescribeSupervisor", "OUTAGE_FACTOR", "FAULT_REASONS"]
+__all__ = ["EgmSupervisor", "SupervisorSettings", "SupervisorState", "SupervisorReason",
+           "RunAborted", "DescribeSupervisor", "OUTAGE_FACTOR", "FAULT_REASONS",
+           "COMMAND_OFFSET"]
 
-NUM_JOINTS = 6
+
+# Where in the cycle the supervisor makes the command, as a fraction of T: after the
+# control chain (T/2), before the projector's and controller's bookkeeping (3T/4).
+COMMAND_OFFSET = 0.6
 
 # A silence counts as an outage of the robot's messages, which ends the run unless
 # resume_after_silence, when it lasted this many watchdog timeouts (60 ms at the default
@@ -101,18 +111,89 @@ class RunAborted(RuntimeError):
     """The EGM supervisor ended the run; the message says why."""
 
 
-# The mode vector's fields.
-(_STATE, _REASON, _PEAK_SILENCE, _WAIT_START, _JOINT, _VALUE, _BOUND, _HOLDS,
- _LAST_ACCEPTED_TIME, _LAST_COMMAND_TIME, _CLAMPED, _MISSED_MAX, _ANCHORED) = range(13)
-_MODE_SIZE = 13
+@dataclasses.dataclass(frozen=True)
+class SupervisorSettings:
+    """What the supervisor needs to know of the session (SI units; the scenario's
+    ``EgmStation`` fields of the same names, ``period`` its ``egm_period``)."""
+
+    # The robot's cycle, s.
+    period: float
+    # Silence after which the arm is held, s; after which the run ends, s.
+    watchdog_timeout: float
+    abort_timeout: float
+    # Unanswered robot cycles in a row after which the arm is held.
+    max_missed_cycles: int
+    # After an outage: True resumes when messages come back, False ends the run.
+    resume_after_silence: bool
+    # How far beyond its limits a joint may be reported, rad; how far from the last
+    # command, rad.
+    feedback_limit_margin: float
+    max_following_error: float
+    # Largest joint speed ever commanded, rad/s (the model's limits apply too).
+    max_joint_speed: float
+
+
+class _Slot:
+    """One named float of a state vector (a descriptor of a view holding ``vector``)."""
+
+    def __init__(self, index: int):
+        self.index = index
+
+    def __get__(self, view, owner=None):
+        if view is None:
+            return self
+        return float(view.vector[self.index])
+
+    def __set__(self, view, value):
+        view.vector[self.index] = value
+
+
+class _ModeView:
+    """The supervisor's mode, one discrete-state vector, read and written by name."""
+
+    state = _Slot(0)  # SupervisorState
+    reason = _Slot(1)  # SupervisorReason
+    peak_silence = _Slot(2)  # longest silence of this hold, s
+    wait_start = _Slot(3)  # when waiting for the reference began, s (NaN: not waiting)
+    # What a fault or an invalid reference was about: joint index, value, bound.
+    joint = _Slot(4)
+    value = _Slot(5)
+    bound = _Slot(6)
+    holds = _Slot(7)  # holds entered
+    last_accepted_time = _Slot(8)  # of the last accepted reading, s
+    last_command_time = _Slot(9)  # of the last command, s
+    clamped = _Slot(10)  # cycles whose command was clamped
+    missed_max = _Slot(11)  # most unanswered cycles in a row that held
+    anchored = _Slot(12)  # 1.0 once the command starts at a first accepted reading
+    SIZE = 13
+
+    def __init__(self, vector):
+        self.vector = vector
+
+    @classmethod
+    def Initial(cls) -> "_ModeView":
+        mode = cls(np.zeros(cls.SIZE))
+        mode.state = SupervisorState.kHolding
+        mode.reason = SupervisorReason.kNoMessageYet
+        for name in ("wait_start", "joint", "value", "bound", "last_accepted_time",
+                     "last_command_time"):
+            setattr(mode, name, math.nan)
+        return mode
+
+    def State(self) -> SupervisorState:
+        return SupervisorState(int(self.state))
+
+    def Reason(self) -> SupervisorReason:
+        return SupervisorReason(int(self.reason))
 
 
 def DescribeSupervisor(mode) -> str:
     """One line for the supervisor's mode vector (see EgmSupervisor.Describe)."""
-    state = SupervisorState(int(mode[_STATE]))
-    reason = SupervisorReason(int(mode[_REASON]))
-    joint = int(mode[_JOINT]) + 1 if math.isfinite(mode[_JOINT]) else 0
-    value, bound = mode[_VALUE], mode[_BOUND]
+    mode = _ModeView(mode)
+    state = mode.State()
+    reason = mode.Reason()
+    joint = int(mode.joint) + 1 if math.isfinite(mode.joint) else 0
+    value, bound = mode.value, mode.bound
 
     def deg(x):
         return f"{math.degrees(x):.3f} deg" if math.isfinite(x) else str(x)
@@ -121,15 +202,15 @@ def DescribeSupervisor(mode) -> str:
         SupervisorReason.kNone: "ok",
         SupervisorReason.kNoMessageYet: "no EgmRobot message received yet",
         SupervisorReason.kSilence: f"the robot has been silent for "
-                                   f"{mode[_PEAK_SILENCE]:.3f} s",
-        SupervisorReason.kMissedCycles: f"the PC left {int(mode[_MISSED_MAX])} robot "
+                                   f"{mode.peak_silence:.3f} s",
+        SupervisorReason.kMissedCycles: f"the PC left {int(mode.missed_max)} robot "
                                         "cycles in a row unanswered (it fell behind)",
         SupervisorReason.kInvalidReference: f"the control chain's reference for joint "
                                             f"{joint} was not finite ({value})",
         SupervisorReason.kSilenceAbort: f"the robot has been silent for "
-                                        f"{mode[_PEAK_SILENCE]:.3f} s (abort_timeout)",
+                                        f"{mode.peak_silence:.3f} s (abort_timeout)",
         SupervisorReason.kNoResume: "the robot's messages came back after an outage of "
-                                    f"{mode[_PEAK_SILENCE]:.3f} s, but "
+                                    f"{mode.peak_silence:.3f} s, but "
                                     "resume_after_silence is false",
         SupervisorReason.kWaitingForReference: "waiting for the upstream reference to "
                                                "start from the held command",
@@ -174,41 +255,37 @@ class EgmSupervisor(LeafSystem):
     the last accepted reading (state). ``state`` (:class:`SupervisorState`), ``reason``
     (:class:`SupervisorReason`).
 
-    ``limits``: the robot's RobotLimits (position, velocity, acceleration).
+    ``settings``: :class:`SupervisorSettings`; ``limits``: the robot's RobotLimits
+    (position, velocity, acceleration).
     """
 
-    def __init__(self, config: EgmStation, limits, initial_positions, *,
+    def __init__(self, settings: SupervisorSettings, limits, initial_positions, *,
                  command_offset: float):
         super().__init__()
-        if not (0 < config.watchdog_timeout < config.abort_timeout):
+        if not (0 < settings.watchdog_timeout < settings.abort_timeout):
             raise ValueError(
-                f"watchdog_timeout ({config.watchdog_timeout} s) must be > 0 and < "
-                f"abort_timeout ({config.abort_timeout} s)")
-        period = float(config.egm_period)
+                f"watchdog_timeout ({settings.watchdog_timeout} s) must be > 0 and < "
+                f"abort_timeout ({settings.abort_timeout} s)")
+        period = float(settings.period)
         if not period > 0:
             raise ValueError(f"egm_period must be > 0 s, got {period}")
         if not 0 < command_offset < period:
             raise ValueError(f"command_offset must be in (0, egm_period), got "
                              f"{command_offset}")
-        q0 = self._CheckJoints("initial_positions", initial_positions)
-        self._config = config
+        q0 = CheckJointVector("initial_positions", initial_positions)
+        self._settings = settings
         self._period = period
         self._lower = np.asarray(limits.position_lower, dtype=float)
         self._upper = np.asarray(limits.position_upper, dtype=float)
         self._model_speed = np.asarray(limits.velocity, dtype=float)
-        self._speed_limit = np.minimum(self._model_speed, config.max_joint_speed)
+        self._speed_limit = np.minimum(self._model_speed, settings.max_joint_speed)
         self._acceleration = np.asarray(limits.acceleration, dtype=float)
         n = NUM_JOINTS
         self._reference = self.DeclareVectorInputPort("position_reference", n)
         self._velocity_reference = self.DeclareVectorInputPort("velocity_reference", n)
         self._reported = self.DeclareVectorInputPort("position_reported", n)
         self._tick = self.DeclareVectorInputPort("tick", TICK_SIZE)
-        mode = np.zeros(_MODE_SIZE)
-        mode[_STATE] = SupervisorState.kHolding
-        mode[_REASON] = SupervisorReason.kNoMessageYet
-        mode[[_WAIT_START, _JOINT, _VALUE, _BOUND, _LAST_ACCEPTED_TIME,
-              _LAST_COMMAND_TIME]] = math.nan
-        self._mode = self.DeclareDiscreteState(mode)
+        self._mode = self.DeclareDiscreteState(_ModeView.Initial().vector)
         self._q_command = self.DeclareDiscreteState(q0)
         self._v_command = self.DeclareDiscreteState(n)
         self._q_accepted = self.DeclareDiscreteState(q0)
@@ -221,17 +298,10 @@ class EgmSupervisor(LeafSystem):
         mode_only = {self.discrete_state_ticket(self._mode)}
         self._state = self.DeclareVectorOutputPort(
             "state", 1, lambda context, output: output.SetAtIndex(
-                0, self._Mode(context)[_STATE]), prerequisites_of_calc=mode_only)
+                0, self._Mode(context).state), prerequisites_of_calc=mode_only)
         self.DeclareVectorOutputPort(
             "reason", 1, lambda context, output: output.SetAtIndex(
-                0, self._Mode(context)[_REASON]), prerequisites_of_calc=mode_only)
-
-    @staticmethod
-    def _CheckJoints(name, q) -> np.ndarray:
-        q = np.asarray(q, dtype=float).reshape(-1)
-        if q.shape != (NUM_JOINTS,) or not np.all(np.isfinite(q)):
-            raise ValueError(f"{name} must be {NUM_JOINTS} finite values (rad), got {q}")
-        return q
+                0, self._Mode(context).reason), prerequisites_of_calc=mode_only)
 
     def get_state_output_port(self):
         return self._state
@@ -240,32 +310,34 @@ class EgmSupervisor(LeafSystem):
         """The joint speeds commands are clamped to, rad/s."""
         return self._speed_limit.copy()
 
-    def _Mode(self, context) -> np.ndarray:
-        return context.get_discrete_state(self._mode).get_value()
+    def _Mode(self, context, *, copy: bool = False) -> "_ModeView":
+        """The mode in ``context``, read-only; ``copy``: a copy to change and store."""
+        vector = context.get_discrete_state(self._mode).get_value()
+        return _ModeView(vector.copy() if copy else vector)
 
     def Describe(self, context) -> str:
-        return DescribeSupervisor(self._Mode(context))
+        return DescribeSupervisor(self._Mode(context).vector)
 
     def State(self, context) -> SupervisorState:
-        return SupervisorState(int(self._Mode(context)[_STATE]))
+        return self._Mode(context).State()
 
     def Reason(self, context) -> SupervisorReason:
-        return SupervisorReason(int(self._Mode(context)[_REASON]))
+        return self._Mode(context).Reason()
 
     def Counts(self, context) -> dict:
         """Holds entered and cycles whose command was clamped, so far."""
         mode = self._Mode(context)
-        return {"holds": int(mode[_HOLDS]), "clamped_cycles": int(mode[_CLAMPED])}
+        return {"holds": int(mode.holds), "clamped_cycles": int(mode.clamped)}
 
     def HasCommand(self, context) -> bool:
         """False until a first message was accepted: before it the command is only a
         default, which must never be sent (the arm could be anywhere)."""
-        return bool(self._Mode(context)[_ANCHORED] > 0.5)
+        return bool(self._Mode(context).anchored > 0.5)
 
     def SetInitialPositions(self, context, q) -> None:
         """Where the command and the accepted reading start (rad): the robot's position
         from its first message, before the simulator is initialised."""
-        q = self._CheckJoints("q", q)
+        q = CheckJointVector("q", q)
         context.get_mutable_discrete_state(self._q_command).SetFromVector(q)
         context.get_mutable_discrete_state(self._q_accepted).SetFromVector(q)
 
@@ -277,7 +349,7 @@ class EgmSupervisor(LeafSystem):
         bad = np.flatnonzero(~np.isfinite(q))
         if bad.size:
             return SupervisorReason.kFeedbackNotFinite, bad[0], q[bad[0]], math.nan
-        margin = self._config.feedback_limit_margin
+        margin = self._settings.feedback_limit_margin
         for i in range(NUM_JOINTS):
             if q[i] < self._lower[i] - margin:
                 return SupervisorReason.kFeedbackOutOfRange, i, q[i], self._lower[i]
@@ -293,22 +365,22 @@ class EgmSupervisor(LeafSystem):
                 return SupervisorReason.kFeedbackJump, worst, jump[worst], reach[worst]
         error = np.abs(q - q_command)
         worst = int(np.argmax(error))
-        if error[worst] > self._config.max_following_error:
+        if error[worst] > self._settings.max_following_error:
             return (SupervisorReason.kFollowingError, worst, error[worst],
-                    self._config.max_following_error)
+                    self._settings.max_following_error)
         return None
 
     # --- the events ------------------------------------------------------------------
 
     def _Decide(self, context, discrete_state):
-        config = self._config
-        mode = self._Mode(context).copy()
+        settings = self._settings
+        mode = self._Mode(context, copy=True)
         tick = self._tick.Eval(context)
         now = context.get_time()
-        state = SupervisorState(int(mode[_STATE]))
+        state = mode.State()
         if state == SupervisorState.kStopped:
             return
-        reason = SupervisorReason(int(mode[_REASON]))
+        reason = mode.Reason()
         q_command = context.get_discrete_state(self._q_command).get_value()
         v_command = context.get_discrete_state(self._v_command).get_value()
         first = reason == SupervisorReason.kNoMessageYet
@@ -318,18 +390,18 @@ class EgmSupervisor(LeafSystem):
         if fresh:
             q = np.asarray(self._reported.Eval(context), dtype=float)
             q_accepted = context.get_discrete_state(self._q_accepted).get_value()
-            fault = self._FeedbackFault(q, q_accepted, now - mode[_LAST_ACCEPTED_TIME],
+            fault = self._FeedbackFault(q, q_accepted, now - mode.last_accepted_time,
                                         q_command, first)
             if fault is not None:
-                mode[[_STATE, _REASON, _JOINT, _VALUE, _BOUND]] = [
-                    SupervisorState.kStopped, fault[0], fault[1], fault[2], fault[3]]
-                discrete_state.set_value(self._mode, mode)
+                mode.state = SupervisorState.kStopped
+                mode.reason, mode.joint, mode.value, mode.bound = fault
+                discrete_state.set_value(self._mode, mode.vector)
                 return
             discrete_state.set_value(self._q_accepted, q)
-            mode[_LAST_ACCEPTED_TIME] = now
+            mode.last_accepted_time = now
             if first:
                 # The first message: the command starts where the arm stands.
-                mode[_ANCHORED] = 1.0
+                mode.anchored = 1.0
                 discrete_state.set_value(self._q_command, q)
                 discrete_state.set_value(self._v_command, np.zeros(NUM_JOINTS))
                 q_command, v_command = q, np.zeros(NUM_JOINTS)
@@ -340,24 +412,24 @@ class EgmSupervisor(LeafSystem):
         v_reference = self._velocity_reference.Eval(context)
         if tick[TICK_STOP] > 0.5:
             new = (SupervisorState.kStopped, SupervisorReason.kStopRequested)
-        elif silence >= config.abort_timeout:
-            mode[_PEAK_SILENCE] = max(mode[_PEAK_SILENCE], silence)
+        elif silence >= settings.abort_timeout:
+            mode.peak_silence = max(mode.peak_silence, silence)
             new = (SupervisorState.kStopped, SupervisorReason.kSilenceAbort)
-        elif silence > config.watchdog_timeout:
-            mode[_PEAK_SILENCE] = max(mode[_PEAK_SILENCE], silence)
+        elif silence > settings.watchdog_timeout:
+            mode.peak_silence = max(mode.peak_silence, silence)
             new = (SupervisorState.kHolding, SupervisorReason.kSilence)
-        elif fresh and missed >= config.max_missed_cycles:
-            mode[_MISSED_MAX] = max(mode[_MISSED_MAX], missed)
+        elif fresh and missed >= settings.max_missed_cycles:
+            mode.missed_max = max(mode.missed_max, missed)
             new = (SupervisorState.kHolding, SupervisorReason.kMissedCycles)
         elif not (np.all(np.isfinite(q_reference)) and np.all(np.isfinite(v_reference))):
             bad = int(np.flatnonzero(~(np.isfinite(q_reference)
                                        & np.isfinite(v_reference)))[0])
-            mode[[_JOINT, _VALUE]] = [bad, q_reference[bad]]
+            mode.joint, mode.value = bad, q_reference[bad]
             new = (SupervisorState.kStopped, SupervisorReason.kInvalidReference)
         elif state == SupervisorState.kOk:
             new = (SupervisorState.kOk, SupervisorReason.kNone)
-        elif (reason == SupervisorReason.kSilence and not config.resume_after_silence
-              and mode[_PEAK_SILENCE] >= OUTAGE_FACTOR * config.watchdog_timeout):
+        elif (reason == SupervisorReason.kSilence and not settings.resume_after_silence
+              and mode.peak_silence >= OUTAGE_FACTOR * settings.watchdog_timeout):
             new = (SupervisorState.kStopped, SupervisorReason.kNoResume)
         else:
             # Healthy again: resume once the command is at rest and the upstream
@@ -366,33 +438,30 @@ class EgmSupervisor(LeafSystem):
             agrees = bool(np.all(np.abs(q_reference - q_command) <= RESUME_TOLERANCE))
             if at_rest and agrees:
                 new = (SupervisorState.kOk, SupervisorReason.kNone)
-                mode[_WAIT_START] = math.nan
+                mode.wait_start = math.nan
             else:
                 if reason != SupervisorReason.kWaitingForReference or math.isnan(
-                        mode[_WAIT_START]):
-                    mode[_WAIT_START] = now
+                        mode.wait_start):
+                    mode.wait_start = now
                 new = (SupervisorState.kHolding, SupervisorReason.kWaitingForReference)
-                if now - mode[_WAIT_START] >= config.abort_timeout:
+                if now - mode.wait_start >= settings.abort_timeout:
                     new = (SupervisorState.kStopped, SupervisorReason.kWaitingForReference)
         if new[0] == SupervisorState.kHolding and state == SupervisorState.kOk:
-            mode[_HOLDS] += 1
+            mode.holds += 1
         if new[0] == SupervisorState.kOk:
-            mode[_PEAK_SILENCE] = 0.0
-        mode[_STATE], mode[_REASON] = new
-        discrete_state.set_value(self._mode, mode)
+            mode.peak_silence = 0.0
+        mode.state, mode.reason = new
+        discrete_state.set_value(self._mode, mode.vector)
 
     def _Command(self, context, discrete_state):
-        mode = self._Mode(context).copy()
+        mode = self._Mode(context, copy=True)
         now = context.get_time()
-        last = mode[_LAST_COMMAND_TIME]
-        cycles = 1 if not math.isfinite(last) else max(
-            1, int(round((now - last) / self._period)))
-        h = cycles * self._period
-        mode[_LAST_COMMAND_TIME] = now
+        h = ElapsedPeriods(mode.last_command_time, now, self._period) * self._period
+        mode.last_command_time = now
         q = context.get_discrete_state(self._q_command).get_value()
         v = context.get_discrete_state(self._v_command).get_value()
-        state = SupervisorState(int(mode[_STATE]))
-        reason = SupervisorReason(int(mode[_REASON]))
+        state = mode.State()
+        reason = mode.Reason()
         if state == SupervisorState.kOk:
             q_reference = self._reference.Eval(context)
             v_reference = self._velocity_reference.Eval(context)
@@ -401,7 +470,7 @@ class EgmSupervisor(LeafSystem):
                              q - step, q + step)
             v_next = np.clip(v_reference, -self._speed_limit, self._speed_limit)
             if np.any(q_next != q_reference) or np.any(v_next != v_reference):
-                mode[_CLAMPED] += 1
+                mode.clamped += 1
         elif state == SupervisorState.kStopped and reason in FAULT_REASONS:
             q_next, v_next = q, np.zeros(NUM_JOINTS)
         elif reason == SupervisorReason.kNoMessageYet:
@@ -411,4 +480,4 @@ class EgmSupervisor(LeafSystem):
                                        self._upper)
         discrete_state.set_value(self._q_command, q_next)
         discrete_state.set_value(self._v_command, v_next)
-        discrete_state.set_value(self._mode, mode)
+        discrete_state.set_value(self._mode, mode.vector)

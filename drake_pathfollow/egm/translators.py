@@ -14,23 +14,56 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import BasicVector, LeafSystem, ValueProducer
 
+from drake_pathfollow.control.joint_vectors import NUM_JOINTS, CheckJointVector
 from drake_pathfollow.egm.messages import (
     EgmSensor,
     MakeEgmSensor,
     ParseEgmRobot,
 )
 
-NUM_JOINTS = 6
 # header.seqno and header.tm are uint32 on the wire and wrap.
 _UINT32 = 2 ** 32
 
-# Layout of the receiver's discrete state: the two newest distinct messages seen at a
-# tick ("last" and the one before it, "previous"), each as [q (6), tm_ms, seqno, valid].
-_RECORD = NUM_JOINTS + 3
 
+class _MessageRecord:
+    """One message as the receiver's discrete state keeps it, read by name.
 
-def _Record(q, tm_ms, seqno, valid):
-    return np.concatenate([np.asarray(q, float), [tm_ms, seqno, 1.0 if valid else 0.0]])
+    The state holds the two newest distinct messages seen at a tick ("last" and the one
+    before it, "previous"), each a vector [q (6), tm_ms, seqno, valid].
+    """
+
+    _TM_MS = NUM_JOINTS
+    _SEQNO = NUM_JOINTS + 1
+    _VALID = NUM_JOINTS + 2
+    SIZE = NUM_JOINTS + 3
+
+    def __init__(self, vector):
+        self.vector = vector
+
+    @classmethod
+    def Make(cls, q, tm_ms, seqno, valid) -> "_MessageRecord":
+        return cls(np.concatenate([np.asarray(q, float),
+                                   [tm_ms, seqno, 1.0 if valid else 0.0]]))
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.vector[:NUM_JOINTS]
+
+    @property
+    def tm_ms(self) -> float:
+        return self.vector[self._TM_MS]
+
+    @property
+    def seqno(self) -> int:
+        return int(self.vector[self._SEQNO])
+
+    @property
+    def valid(self) -> bool:
+        return bool(self.vector[self._VALID])
+
+    def Holds(self, seqno) -> bool:
+        """Whether this is a recorded message with header seqno ``seqno``."""
+        return self.valid and seqno == self.seqno
 
 
 def _Uint32Difference(newer, older) -> int:
@@ -84,10 +117,7 @@ class EgmStatusReceiver(LeafSystem):
     def __init__(self, initial_positions, *, period: float = 0.004,
                  initial_X_WE: RigidTransform = RigidTransform()):
         super().__init__()
-        q0 = np.asarray(initial_positions, dtype=float).reshape(-1)
-        if q0.shape != (NUM_JOINTS,) or not np.all(np.isfinite(q0)):
-            raise ValueError(f"initial_positions must be {NUM_JOINTS} finite values (rad), "
-                             f"got {initial_positions}")
+        q0 = CheckJointVector("initial_positions", initial_positions)
         if not period > 0:
             raise ValueError(f"period must be > 0 s, got {period}")
         # A parameter, so SetInitialPositions can put the default where the robot is.
@@ -95,8 +125,10 @@ class EgmStatusReceiver(LeafSystem):
         self._initial_X_WE = RigidTransform(initial_X_WE)
         self._egm_robot = self.DeclareAbstractInputPort(
             "egm_robot", AbstractValue.Make(None))
-        self._last = self.DeclareDiscreteState(_Record(q0, 0, 0, False))
-        self._previous = self.DeclareDiscreteState(_Record(q0, 0, 0, False))
+        self._last = self.DeclareDiscreteState(
+            _MessageRecord.Make(q0, 0, 0, False).vector)
+        self._previous = self.DeclareDiscreteState(
+            _MessageRecord.Make(q0, 0, 0, False).vector)
         self.DeclarePeriodicDiscreteUpdateEvent(period_sec=period, offset_sec=0.0,
                                                 update=self._RecordNewMessage)
         # The message parsed once per message (every output reads it), not per output.
@@ -142,9 +174,7 @@ class EgmStatusReceiver(LeafSystem):
     def SetInitialPositions(self, context, q) -> None:
         """The default ``position_measured`` (rad) until the first message, e.g. the
         position of a message read before the run (WaitForRobot)."""
-        q = np.asarray(q, dtype=float).reshape(-1)
-        if q.shape != (NUM_JOINTS,) or not np.all(np.isfinite(q)):
-            raise ValueError(f"q must be {NUM_JOINTS} finite values (rad), got {q}")
+        q = CheckJointVector("q", q)
         context.get_mutable_numeric_parameter(self._initial_positions).SetFromVector(q)
 
     def _Status(self, context):
@@ -159,14 +189,17 @@ class EgmStatusReceiver(LeafSystem):
             None if message is None
             else ParseEgmRobot(message, NUM_JOINTS, check_finite=False))
 
+    def _Recorded(self, context, index) -> _MessageRecord:
+        return _MessageRecord(context.get_discrete_state(index).get_value())
+
     def _RecordNewMessage(self, context, discrete_state):
         status = self._Status(context)
-        last = context.get_discrete_state(self._last).get_value()
-        if status is None or (last[-1] and status.seqno == int(last[-2])):
+        last = self._Recorded(context, self._last)
+        if status is None or last.Holds(status.seqno):
             return
-        discrete_state.get_mutable_vector(self._previous).SetFromVector(last)
+        discrete_state.get_mutable_vector(self._previous).SetFromVector(last.vector)
         discrete_state.get_mutable_vector(self._last).SetFromVector(
-            _Record(status.position, status.tm_ms, status.seqno, True))
+            _MessageRecord.Make(status.position, status.tm_ms, status.seqno, True).vector)
 
     def _CalcPosition(self, context, output):
         status = self._Status(context)
@@ -176,19 +209,19 @@ class EgmStatusReceiver(LeafSystem):
 
     def _CalcVelocity(self, context, output):
         status = self._Status(context)
-        last = context.get_discrete_state(self._last).get_value()
-        previous = context.get_discrete_state(self._previous).get_value()
-        if status is not None and not (last[-1] and status.seqno == int(last[-2])):
+        last = self._Recorded(context, self._last)
+        previous = self._Recorded(context, self._previous)
+        if status is not None and not last.Holds(status.seqno):
             # The input is newer than anything recorded: pair it with the newest record.
-            newer = _Record(status.position, status.tm_ms, status.seqno, True)
+            newer = _MessageRecord.Make(status.position, status.tm_ms, status.seqno, True)
             older = last
         else:
             newer, older = last, previous
         velocity = np.zeros(NUM_JOINTS)
-        if newer[-1] and older[-1]:
-            dt_ms = _Uint32Difference(newer[NUM_JOINTS], older[NUM_JOINTS])
+        if newer.valid and older.valid:
+            dt_ms = _Uint32Difference(newer.tm_ms, older.tm_ms)
             if dt_ms > 0:
-                velocity = (newer[:NUM_JOINTS] - older[:NUM_JOINTS]) / (1e-3 * dt_ms)
+                velocity = (newer.q - older.q) / (1e-3 * dt_ms)
         output.SetFromVector(velocity)
 
     def _CalcX_WE_reported(self, context, output):

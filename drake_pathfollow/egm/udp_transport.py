@@ -1,10 +1,12 @@
 """The PC end of the EGM UDP session: ``EgmUdpTransport``.
 
-One UDP socket bound to the scenario's ``listen_host:listen_port`` (never every
-interface). :meth:`EgmUdpTransport.Receive` waits for the robot's next datagram, drains
-what is queued (bounded in time, so a flood cannot stall a cycle) and returns the newest
-valid EgmRobot only (EGM.md: acting on buffered datagrams made other clients' robots lag
-and overshoot); :meth:`EgmUdpTransport.Send` answers it. Everything dropped is counted
+One UDP socket bound to ``listen_host:listen_port`` (never every interface; a
+scenario's ``EgmStation`` opens it with the station layer's ``OpenEgmTransport``, in
+``station/egm_settings.py``).
+:meth:`EgmUdpTransport.Receive` waits for the robot's next datagram, drains what is
+queued (bounded in time, so a flood cannot stall a cycle) and returns the newest valid
+EgmRobot only (EGM.md: acting on buffered datagrams made other clients' robots lag and
+overshoot); :meth:`EgmUdpTransport.Send` answers it. Everything dropped is counted
 by reason. It is not a Drake system: the loop that drives the diagram
 (:mod:`drake_pathfollow.egm.driven_loop`) owns it, since the robot's messages are the
 diagram's clock.
@@ -28,9 +30,9 @@ import time
 import numpy as np
 from google.protobuf.message import DecodeError
 
+from drake_pathfollow.control.joint_vectors import NUM_JOINTS
 from drake_pathfollow.egm.addresses import ResolveHost, ResolveListenAddress
 from drake_pathfollow.egm.messages import EgmRobot, EgmSensor, egm_pb2
-from drake_pathfollow.scenario import EgmStation
 
 __all__ = ["EgmUdpTransport", "Received", "COUNTER_NAMES", "NUM_COUNTERS",
            "SeqnoDifference", "IsWellFormedEgmRobot", "MAX_DATAGRAMS_PER_DRAIN"]
@@ -71,7 +73,6 @@ COUNTER_NAMES = (
 NUM_COUNTERS = len(COUNTER_NAMES)
 _INDEX = {name: i for i, name in enumerate(COUNTER_NAMES)}
 
-NUM_JOINTS = 6
 _UINT32 = 2 ** 32
 # Well-formed EgmRobot in sequence from one port that start a session (12 ms at 4 ms).
 SESSION_START_RUN = 3
@@ -164,21 +165,13 @@ class EgmUdpTransport:
         # (sender, count) of datagrams from the controller's other ports, for a report.
         self.other_ports: dict[tuple, int] = {}
 
-    @classmethod
-    def FromConfig(cls, config: EgmStation, **kwargs) -> "EgmUdpTransport":
-        """The transport of a scenario's EgmStation (keyword arguments override)."""
-        arguments = dict(listen_host=config.listen_host, listen_port=config.listen_port,
-                         controller_host=config.controller_host,
-                         controller_port=config.controller_port,
-                         max_datagram_bytes=config.max_datagram_bytes,
-                         max_seqno_gap=max(1, int(round(config.abort_timeout
-                                                        / config.egm_period))))
-        arguments.update(kwargs)
-        return cls(**arguments)
-
     def local_address(self) -> tuple[str, int]:
         """(ip, port) the socket is bound to (the port chosen when listen_port was 0)."""
         return self._local_address
+
+    def controller_host(self) -> str:
+        """The only sender trusted, as given (``controller_host``)."""
+        return self._controller_host
 
     def counters(self) -> dict[str, int]:
         return {name: int(self._counters[i]) for i, name in enumerate(COUNTER_NAMES)}

@@ -1,29 +1,43 @@
 """``MakeStation``: the station a scenario names, with the same ports whatever its kind.
 
-Every station exports exactly these ports, so the control diagram is wired once:
+Every station's diagram exports exactly these ports, so the control diagram is wired
+once:
 
 - inputs ``position_reference`` (6, rad) and ``velocity_reference`` (6, rad/s);
 - outputs ``position_measured`` (6, rad), ``velocity_measured`` (6, rad/s),
-  ``X_WE_measured`` (RigidTransform of the TCP frame E in W) and ``limit_status``
+  ``X_WE_measured`` (RigidTransform of the TCP frame E in W), ``limit_status``
   (per-joint flags, for the last EGM cycle, of clamped references and saturated joint
-  torques; layout ``LIMIT_STATUS_*`` of :mod:`drake_pathfollow.station.sim_egm_robot`).
+  torques; layout ``LIMIT_STATUS_*`` of :mod:`drake_pathfollow.station.sim_egm_robot`),
+  ``supervisor_state`` (SupervisorState: 0 running, 1 holding the arm, 2 stopped),
+  ``robot_ready`` (1.0 when the arm can move, else 0.0) and ``robot_status_text`` (what
+  is not ready, "" when ready). The simulated controller never holds and is always
+  ready: its last three are constant.
+
+The EGM station exports ``egm_sensor`` besides, the answer its loop sends.
 """
 
 from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource, ConstantVectorSource
 
-from drake_pathfollow.egm.egm_station import MakeEgmStation
-from drake_pathfollow.models import HomePositions, MakeRobotPlant
+from drake_pathfollow.station.egm_station import MakeEgmStation
+from drake_pathfollow.models import ArmLimits, HomePositions, MakeRobotPlant
 from drake_pathfollow.scenario import EgmStation, PoseFromConfig, Scenario, SimEgmStation
-from drake_pathfollow.station.sim_egm_robot import SetInitialPositions, SimEgmRobot
+from drake_pathfollow.station.egm_station_handle import EgmStationHandle
+from drake_pathfollow.station.sim_egm_robot import SimEgmRobot
+from drake_pathfollow.station.station_handle import StationHandle
 
 STATION_INPUT_PORTS = ("position_reference", "velocity_reference")
-STATION_OUTPUT_PORTS = ("position_measured", "velocity_measured", "X_WE_measured",
-                        "limit_status")
+# What the arm measured, and the station's state.
+MEASUREMENT_PORTS = ("position_measured", "velocity_measured", "X_WE_measured",
+                     "limit_status")
+STATUS_PORTS = ("supervisor_state", "robot_ready", "robot_status_text")
+STATION_OUTPUT_PORTS = MEASUREMENT_PORTS + STATUS_PORTS
 
-__all__ = ["MakeStation", "MakeRobotPlantForScenario",
-           "SetInitialPositions", "STATION_INPUT_PORTS", "STATION_OUTPUT_PORTS"]
+__all__ = ["MakeStation", "MakeRobotPlantForScenario", "STATION_INPUT_PORTS",
+           "STATION_OUTPUT_PORTS"]
 
 
 def MakeRobotPlantForScenario(scenario: Scenario) -> MultibodyPlant:
@@ -31,25 +45,26 @@ def MakeRobotPlantForScenario(scenario: Scenario) -> MultibodyPlant:
     return MakeRobotPlant(scenario.robot, scenario.tool)
 
 
-def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram:
-    """Builds the station of ``scenario.station``, named ``station``.
+def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> StationHandle:
+    """Builds the station of ``scenario.station`` (its diagram, named ``station``, is the
+    handle's ``diagram``).
 
     SimEgmStation: the simulated controller and arm (:class:`SimEgmRobot`, subsystem
     ``sim_egm_robot``) with the workpiece welded at ``scenario.X_WP``, at rest at
     ``scenario.initial_joints`` (the robot's home when empty; an IK solution is set later
-    with :func:`SetInitialPositions`). With ``meshcat``, arm, tool and workpiece are
-    drawn (illustration geometry).
+    with the handle's ``SetInitialPositions``). With ``meshcat``, arm, tool and workpiece
+    are drawn (illustration geometry).
 
-    EgmStation: the real ABB controller over EGM (:func:`MakeEgmStation`, which opens
-    the UDP socket); ``limit_status`` then has the layout ``LIMIT_STATUS_*`` of
-    :mod:`drake_pathfollow.egm.egm_station`.
+    EgmStation: the real ABB controller over EGM (:func:`MakeEgmStation`); its handle
+    opens the UDP socket when a run is prepared. ``limit_status`` then has the layout
+    ``LIMIT_STATUS_*`` of :mod:`drake_pathfollow.station.egm_station`. Nothing to draw: the
+    arm is real.
     """
     station_config = scenario.station
     if isinstance(station_config, EgmStation):
-        # The real controller over EGM/UDP: same ports plus egm_counters, watchdog_state
-        # and robot_ready; it opens its socket now and runs against the wall clock
-        # (simulate with target_realtime_rate 1). Nothing to draw: the arm is real.
-        return MakeEgmStation(scenario)
+        return EgmStationHandle(
+            MakeEgmStation(scenario), station_config,
+            ArmLimits(MakeRobotPlant(scenario.robot, scenario.tool)))
     if not isinstance(station_config, SimEgmStation):
         raise ValueError(f"station: unknown kind {type(station_config).__name__}")
     builder = DiagramBuilder()
@@ -61,12 +76,18 @@ def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> Diagram:
         initial_positions=initial_positions))
     for name in STATION_INPUT_PORTS:
         builder.ExportInput(sim_robot.GetInputPort(name), name)
-    for name in STATION_OUTPUT_PORTS:
+    for name in MEASUREMENT_PORTS:
         builder.ExportOutput(sim_robot.GetOutputPort(name), name)
+    # The simulated controller never holds the arm and is always ready to move.
+    for name, source in (
+            ("supervisor_state", ConstantVectorSource([0.0])),
+            ("robot_ready", ConstantVectorSource([1.0])),
+            ("robot_status_text", ConstantValueSource(AbstractValue.Make("")))):
+        builder.ExportOutput(builder.AddNamedSystem(name, source).get_output_port(), name)
     if meshcat is not None:
         MeshcatVisualizer.AddToBuilder(
             builder, sim_robot.GetOutputPort("query_object"), meshcat,
             MeshcatVisualizerParams(role=Role.kIllustration, prefix="station"))
     diagram = builder.Build()
     diagram.set_name("station")
-    return diagram
+    return StationHandle(diagram)

@@ -3,7 +3,7 @@
 Every EGM cycle (``egm_period``, 4 ms) the controller samples the joint position and
 speed references, clamps them to the joint limits (and flags that on
 ``limit_status``), delays and lags them with
-:class:`~drake_pathfollow.station.egm_lag.EgmLagModel`, and reports the joints it
+:class:`~drake_pathfollow.egm.egm_lag.EgmLagModel`, and reports the joints it
 measured at that cycle. Between cycles the command is the lag's exact solution for the
 held, speed-interpolated reference, so the servo follows a continuous command.
 
@@ -33,6 +33,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer, Multiplexer
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
+from drake_pathfollow.control.joint_vectors import NUM_JOINTS, CheckJointVector
 from drake_pathfollow.models import (
     AddDrakePathfollowPackage,
     AddRobotAndTool,
@@ -44,13 +45,12 @@ from drake_pathfollow.models import (
     WORKPIECE_MODELS,
 )
 from drake_pathfollow.scenario import SimEgmStation
-from drake_pathfollow.station.egm_lag import (
+from drake_pathfollow.egm.egm_lag import (
     EgmLagModel,
     JointLimitEnforcer,
     ServoReferenceFromState,
 )
 
-NUM_JOINTS = 6
 # Layout of ``limit_status``, flags (1.0 or 0.0) per joint for the last EGM cycle, so a
 # reader at every cycle sees every event once: the cycle clamped the joint's position
 # reference into the limits, its speed reference to the max speed, its position step to
@@ -68,12 +68,8 @@ WORKPIECE_BODY_NAME = "workpiece"
 
 
 def _CheckPositions(q, lower, upper, name="q") -> np.ndarray:
-    q = np.asarray(q, dtype=float).reshape(-1)
-    if q.shape != (len(lower),):
-        raise ValueError(f"{name} must have {len(lower)} joint positions, got {q.size}")
+    q = CheckJointVector(name, q, len(lower))
     for i, value in enumerate(q):
-        if not np.isfinite(value):
-            raise ValueError(f"{name}[{i}] is not finite ({value})")
         if not lower[i] <= value <= upper[i]:
             raise ValueError(
                 f"{name}[{i}] = {value} rad is outside the joint limits "

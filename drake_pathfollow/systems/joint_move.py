@@ -4,6 +4,7 @@ pose in joint space, then hand the station over to the path-following chain."""
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
+from drake_pathfollow.control.joint_vectors import ElapsedPeriods
 from drake_pathfollow.control.braking import BrakeStep
 
 # Quintic time scaling s(x) = 10x³ − 15x⁴ + 6x⁵: zero speed and acceleration at both
@@ -155,8 +156,7 @@ class JointMoveSource(LeafSystem):
         fields = move[4 * n:]
         now = context.get_time()
         last = context.get_discrete_state(self._last_tick).GetAtIndex(0)
-        step = self._period if not np.isfinite(last) else self._period * max(
-            1, int(round((now - last) / self._period)))
+        step = self._period * ElapsedPeriods(last, now, self._period)
         discrete_state.get_mutable_vector(self._last_tick).SetAtIndex(0, now)
         held = self._hold.HasValue(context) and self._hold.Eval(context)[0] > 0.5
         q, v = move[2 * n:3 * n], move[3 * n:4 * n]

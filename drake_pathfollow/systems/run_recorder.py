@@ -9,7 +9,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem
 
-from drake_pathfollow.run_log import SIGNALS, RunLog
+from drake_pathfollow.analysis.run_log import SIGNALS, RunLog
 
 # Signals that arrive on vector input ports of the same name (p_WE and R_WE come from
 # the abstract X_WE_measured port, t from the context).

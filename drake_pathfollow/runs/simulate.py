@@ -13,8 +13,9 @@ from drake_pathfollow.analysis.figures import SaveFigures
 from drake_pathfollow.analysis.metrics import ComputeMetrics, WriteMetrics
 from drake_pathfollow.diagram import BuildPathFollowingDiagram, PathFollowingDiagram
 from drake_pathfollow.path import DesiredPath
-from drake_pathfollow.run_log import RunLog
-from drake_pathfollow.scenario import Scenario, ScenarioError, SimEgmStation
+from drake_pathfollow.analysis.run_log import RunLog
+from drake_pathfollow.scenario import Scenario, ScenarioError
+from drake_pathfollow.station.profile import StationProfileOf
 from drake_pathfollow.systems.differential_ik import DifferentialIKStatus
 
 # Simulated time between progress reports and between checks for the end of the run, s.
@@ -191,7 +192,7 @@ def SimulateScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
 
     ``progress`` is a callable taking one line of text (e.g. ``print``), or None.
     """
-    if not isinstance(scenario.station, SimEgmStation):
+    if StationProfileOf(scenario).robot_driven:
         raise ScenarioError(
             f"simulate needs a !SimEgmStation station, the scenario has "
             f"!{type(scenario.station).__name__}: use `drake-pathfollow run` for the robot")

@@ -8,7 +8,7 @@ from drake_pathfollow.control.converging_path import CalcConvergingTangent, Limi
 from drake_pathfollow.control.direction_laws import MakeDirectionLaw
 from drake_pathfollow.control.tool_roll import DesiredApproachAxis, RollError
 from drake_pathfollow.control.unit_vector import ToolAxes
-from drake_pathfollow.systems.path_controller import (  # noqa: F401 (re-exported)
+from drake_pathfollow.controllers.path_controller import (  # noqa: F401 (re-exported)
     ERROR_NAMES, ControllerCommand, PathController)
 
 

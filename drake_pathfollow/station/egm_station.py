@@ -25,19 +25,16 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
 from drake_pathfollow.egm.readiness import NO_MESSAGE_YET, RobotNotReadyReasons
-from drake_pathfollow.egm.supervisor import EgmSupervisor
+from drake_pathfollow.egm.supervisor import COMMAND_OFFSET, EgmSupervisor
 from drake_pathfollow.egm.tick_source import EgmTickSource
 from drake_pathfollow.egm.translators import EgmCommandSender, EgmStatusReceiver
-from drake_pathfollow.models import GetRobotLimits, HomePositions, MakeRobotPlant
+from drake_pathfollow.models import ArmLimits, HomePositions, MakeRobotPlant
 from drake_pathfollow.scenario import EgmStation, Scenario
+from drake_pathfollow.station.egm_settings import SupervisorSettingsFromScenario
 from drake_pathfollow.station.sim_egm_robot import TcpPoseFromPositions
 
-__all__ = ["MakeEgmStation", "EgmStationStatus", "LIMIT_STATUS_SIZE", "COMMAND_OFFSET",
-           "SetEgmStationInitialPositions", "EgmStationLimits"]
-
-# Where in the cycle the supervisor makes the command, as a fraction of T: after the
-# control chain (T/2), before the projector's and controller's bookkeeping (3T/4).
-COMMAND_OFFSET = 0.6
+__all__ = ["MakeEgmStation", "EgmStationStatus", "LIMIT_STATUS_SIZE",
+           "SetEgmStationInitialPositions"]
 
 # Layout of the EGM station's ``limit_status`` (all 0 while everything is fine, so the
 # metrics' limit_events counts the cycles where something was not):
@@ -117,21 +114,6 @@ class EgmStationStatus(LeafSystem):
         output.set_value("; ".join(self._NotReadyReasons(context)))
 
 
-def EgmStationLimits(scenario: Scenario):
-    """The joint limits the EGM station enforces and the chain plans with: the model's,
-    with the speeds capped at ``station.max_joint_speed``."""
-    import dataclasses
-
-    plant = MakeRobotPlant(scenario.robot, scenario.tool)
-    limits = GetRobotLimits(plant, plant.GetJointByName("joint_1").model_instance())
-    config = scenario.station
-    if isinstance(config, EgmStation):
-        velocity = np.minimum(limits.velocity, config.max_joint_speed)
-        velocity.setflags(write=False)
-        limits = dataclasses.replace(limits, velocity=velocity)
-    return limits
-
-
 def MakeEgmStation(scenario: Scenario) -> Diagram:
     """The station of an ``EgmStation`` scenario, named ``station``.
 
@@ -161,7 +143,8 @@ def MakeEgmStation(scenario: Scenario) -> Diagram:
         initial_positions, period=period))
     plant = MakeRobotPlant(scenario.robot, scenario.tool)
     supervisor = builder.AddNamedSystem("egm_supervisor", EgmSupervisor(
-        config, GetRobotLimits(plant, plant.GetJointByName("joint_1").model_instance()),
+        SupervisorSettingsFromScenario(config),
+        ArmLimits(plant),
         initial_positions, command_offset=COMMAND_OFFSET * period))
     sender = builder.AddNamedSystem("egm_command_sender",
                                     EgmCommandSender(period=period))

@@ -3,8 +3,8 @@ the tangential speed of the path at the foot point, plus a correction towards it
 
 import numpy as np
 
-from drake_pathfollow.baselines.baseline_controller import BaselineController
-from drake_pathfollow.systems.path_controller import ControllerCommand
+from drake_pathfollow.controllers.baseline_controller import BaselineController
+from drake_pathfollow.controllers.path_controller import ControllerCommand
 
 
 class ClosestPointController(BaselineController):

@@ -9,14 +9,16 @@ as RussTedrake/manipulation's notebooks do with their flag of the same name.
 import os
 from pathlib import Path
 
+from drake_pathfollow.analysis.display_units import DisplayUnit
+
 # The environment variable the notebook test sets to "1".
 NOTEBOOK_TEST_VARIABLE = "DRAKE_PATHFOLLOW_NOTEBOOK_TEST"
 
 # True for a user in Jupyter, False under the notebook test.
 running_as_notebook = os.environ.get(NOTEBOOK_TEST_VARIABLE) != "1"
 
-# The checkout this package is in: drake_pathfollow/ sits at its top.
-REPOSITORY_ROOT = Path(__file__).resolve().parent.parent
+# The checkout this package is in (this file is drake_pathfollow/runs/notebook_support.py).
+REPOSITORY_ROOT = Path(__file__).resolve().parents[2]
 SCENARIOS_DIR = REPOSITORY_ROOT / "models" / "scenarios"
 
 
@@ -67,36 +69,38 @@ def EveryNthLine(n: int, say=print):
     return Say
 
 
-# The metrics a notebook tables, with the scale and unit each is shown in.
-METRIC_ROWS = (
-    ("path_completed", 1, ""),
-    ("converged_at_s", 1, "s"),
-    ("overshoot_m", 1e3, "mm"),
-    ("cross_track_rms_m", 1e3, "mm"),
-    ("cross_track_max_m", 1e3, "mm"),
-    ("tracking_cross_track_rms_m", 1e3, "mm"),
-    ("tracking_cross_track_max_m", 1e3, "mm"),
-    ("speed_target_mps", 1e3, "mm/s"),
-    ("speed_mean_mps", 1e3, "mm/s"),
-    ("speed_std_mps", 1e3, "mm/s"),
-    ("speed_max_mps", 1e3, "mm/s"),
-    ("orientation_error_max_rad", 1e3, "mrad"),
-    ("roll_error_max_rad", 1e3, "mrad"),
-    ("ik_alpha_min", 1, ""),
-    ("final_position_error_m", 1e3, "mm"),
-    ("tick_compute_p99_s", 1e3, "ms"),
-    ("realtime_factor", 1, ""),
+# The metrics a notebook tables (each shown in analysis.display_units' unit of its key).
+METRIC_KEYS = (
+    "path_completed",
+    "converged_at_s",
+    "overshoot_m",
+    "cross_track_rms_m",
+    "cross_track_max_m",
+    "tracking_cross_track_rms_m",
+    "tracking_cross_track_max_m",
+    "speed_target_mps",
+    "speed_mean_mps",
+    "speed_std_mps",
+    "speed_max_mps",
+    "orientation_error_max_rad",
+    "roll_error_max_rad",
+    "ik_alpha_min",
+    "final_position_error_m",
+    "tick_compute_p99_s",
+    "realtime_factor",
 )
 
 
-def MetricsMarkdown(metrics: dict, rows=METRIC_ROWS) -> str:
-    """A Markdown table of ``metrics`` (ComputeMetrics' dict): one row per (key, scale,
-    unit) of ``rows``; a value that is None shows the reason the metrics give for it."""
+def MetricsMarkdown(metrics: dict, keys=METRIC_KEYS) -> str:
+    """A Markdown table of ``metrics`` (ComputeMetrics' dict): one row per key of
+    ``keys``, in the key's display unit; a value that is None shows the reason the
+    metrics give for it."""
     lines = ["| metric | value | unit |", "|---|---:|---|"]
     reasons = metrics.get("reasons", {})
-    for key, scale, unit in rows:
+    for key in keys:
         if key not in metrics:
             raise ValueError(f"MetricsMarkdown: no metric '{key}' in the metrics given")
+        scale, unit = DisplayUnit(key)
         value = metrics[key]
         if value is None:
             text = f"— ({reasons.get(key, 'not computed')})"

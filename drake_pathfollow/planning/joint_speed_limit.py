@@ -18,8 +18,8 @@ rotation and the unit tangent per metre of path), and q'' from differences of q'
 import numpy as np
 from pydrake.multibody.tree import JacobianWrtVariable
 
+from drake_pathfollow.control.path_orientation import ToolOrientationOnPath
 from drake_pathfollow.path import DesiredPath
-from drake_pathfollow.start_pose import ToolOrientationOnPath
 
 
 def JointSpeedBound(dq_ds, d2q_ds2, velocity_limit, acceleration_limit, *,

@@ -3,8 +3,8 @@ clock, and the tool chases it."""
 
 import numpy as np
 
-from drake_pathfollow.baselines.baseline_controller import BaselineController
-from drake_pathfollow.systems.path_controller import ControllerCommand
+from drake_pathfollow.controllers.baseline_controller import BaselineController
+from drake_pathfollow.controllers.path_controller import ControllerCommand
 
 # Once the reference has stopped at the end, the run is finished when the tool is this
 # close to it, m (a tenth of a millimetre: well inside the 0.5 mm the path is tracked to).

@@ -27,11 +27,12 @@ import math
 
 import numpy as np
 
+from drake_pathfollow.analysis.display_units import DisplayUnit, Header
 from drake_pathfollow.control.speed_profile import SpeedProfile
 from drake_pathfollow.models import HomePositions, MakeRobotPlant, ModelsDirectory, TcpFrame
 from drake_pathfollow.scenario import CONTROLLER_SCHEMES, LoadScenario, Scenario
-from drake_pathfollow.scenario_path import MakeDesiredPath
-from drake_pathfollow.start_pose import SolveStartPositions
+from drake_pathfollow.planning.scenario_path import MakeDesiredPath
+from drake_pathfollow.planning.start_pose import SolveStartPositions
 
 SCENARIOS = ModelsDirectory() / "scenarios"
 PATHS = {"blade_sanding": "blade raster, 8 mm/s",
@@ -59,19 +60,24 @@ STALL_DURATION = 0.5  # s
 NOISE_POSITION = 1e-4  # m
 NOISE_ROTATION = 1e-3  # rad
 
-COLUMNS = [  # (metrics key, header, scale, format)
-    ("cross_track_rms_m", "rms (mm)", 1e3, "{:.4f}"),
-    ("tracking_cross_track_max_m", "max on path (mm)", 1e3, "{:.4f}"),
-    ("speed_mean_mps", "speed mean (mm/s)", 1e3, "{:.2f}"),
-    ("speed_std_mps", "speed std (mm/s)", 1e3, "{:.3f}"),
-    ("speed_max_mps", "speed max (mm/s)", 1e3, "{:.2f}"),
-    ("speed_max_overall_mps", "speed max, whole run (mm/s)", 1e3, "{:.1f}"),
-    ("overshoot_m", "overshoot (mm)", 1e3, "{:.3f}"),
-    ("convergence_time_s", "converged after (s)", 1, "{:.2f}"),
-    ("arrival_normal_speed_mps", "normal speed on arrival (mm/s)", 1e3, "{:.2f}"),
-    ("ik_alpha_min", "ik α min", 1, "{:.3f}"),
-    ("tick_compute_p50_s", "tick p50 (ms)", 1e3, "{:.3f}"),
+# The table's columns, (metrics key, name, format); the scale and unit come from the key
+# (analysis.display_units).
+_COLUMNS = [
+    ("cross_track_rms_m", "rms", "{:.4f}"),
+    ("tracking_cross_track_max_m", "max on path", "{:.4f}"),
+    ("speed_mean_mps", "speed mean", "{:.2f}"),
+    ("speed_std_mps", "speed std", "{:.3f}"),
+    ("speed_max_mps", "speed max", "{:.2f}"),
+    ("speed_max_overall_mps", "speed max, whole run", "{:.1f}"),
+    ("overshoot_m", "overshoot", "{:.3f}"),
+    ("convergence_time_s", "converged after", "{:.2f}"),
+    ("arrival_normal_speed_mps", "normal speed on arrival", "{:.2f}"),
+    ("ik_alpha_min", "ik α min", "{:.3f}"),
+    ("tick_compute_p50_s", "tick p50", "{:.3f}"),
 ]
+# (metrics key, header, scale, format)
+COLUMNS = [(key, Header(key, name), DisplayUnit(key).scale, fmt)
+           for key, name, fmt in _COLUMNS]
 
 
 @dataclasses.dataclass

@@ -4,8 +4,8 @@ parameter is one more coordinate of the field."""
 
 import numpy as np
 
-from drake_pathfollow.baselines.baseline_controller import BaselineController
-from drake_pathfollow.systems.path_controller import ControllerCommand
+from drake_pathfollow.controllers.baseline_controller import BaselineController
+from drake_pathfollow.controllers.path_controller import ControllerCommand
 
 # Below this |χ_p| the position part of the field is too short to give a direction; the
 # tool then slows in proportion while the parameter catches up (the field itself never

@@ -42,6 +42,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from drake_pathfollow.control.joint_vectors import CheckJointVector
+
 # How far from a whole number of cycles a delay may be, as a fraction of the period;
 # covers floating-point noise in D / T (0.012 / 0.004 = 3.0000000000000004).
 DELAY_CYCLE_TOLERANCE = 1e-6
@@ -59,16 +61,6 @@ def DelayCycles(delay: float, period: float) -> int:
             f"delay {delay} s is not a whole number of EGM cycles of {period} s "
             f"(nearest: {cycles} cycles = {cycles * period} s)")
     return cycles
-
-
-def _as_vector(name: str, value, num_joints: int) -> np.ndarray:
-    vector = np.asarray(value, dtype=float).reshape(-1)
-    if vector.shape != (num_joints,):
-        raise ValueError(f"{name} must have {num_joints} entries, got {vector.shape[0]}")
-    bad = np.flatnonzero(~np.isfinite(vector))
-    if bad.size:
-        raise ValueError(f"{name}[{bad[0]}] is not finite ({vector[bad[0]]})")
-    return vector
 
 
 class EgmLagModel:
@@ -96,8 +88,8 @@ class EgmLagModel:
     def reset(self, q, v=None) -> None:
         """Puts the command at ``q``, at rest, or, with ``v``, moving at speed ``v`` as
         if it had followed the ramp of slope ``v`` for ever (references D + τ ahead)."""
-        q = _as_vector("q", q, self.num_joints)
-        v = np.zeros(self.num_joints) if v is None else _as_vector(
+        q = CheckJointVector("q", q, self.num_joints)
+        v = np.zeros(self.num_joints) if v is None else CheckJointVector(
             "v", v, self.num_joints)
         self._command = np.concatenate([q, v])
         lead = q + v * self.time_constant
@@ -108,8 +100,8 @@ class EgmLagModel:
     def step(self, q_ref, v_ref) -> tuple[np.ndarray, np.ndarray]:
         """Advances one EGM cycle with the references sampled now; returns the command
         (q_cmd, v_cmd) = (y(t_k), dy/dt(t_k⁻)) reached at this cycle."""
-        reference = np.concatenate([_as_vector("q_ref", q_ref, self.num_joints),
-                                    _as_vector("v_ref", v_ref, self.num_joints)])
+        reference = np.concatenate([CheckJointVector("q_ref", q_ref, self.num_joints),
+                                    CheckJointVector("v_ref", v_ref, self.num_joints)])
         self._command = LagBetweenCycles(self._command, self._held, self.period,
                                          self.time_constant)
         self._line.append(reference)
@@ -284,8 +276,8 @@ class JointLimitEnforcer:
         position jump is spread over cycles at the max joint speed, not passed on.
         """
         n = self.num_joints
-        q_ref = _as_vector("q_ref", q_ref, n)
-        v_ref = _as_vector("v_ref", v_ref, n)
+        q_ref = CheckJointVector("q_ref", q_ref, n)
+        v_ref = CheckJointVector("v_ref", v_ref, n)
         if period is not None and not period > 0:
             raise ValueError(f"period must be > 0 s, got {period}")
         if q_previous is not None and period is None:
@@ -296,7 +288,7 @@ class JointLimitEnforcer:
         velocity_clamped = velocity != v_ref
         step_clamped = np.zeros(n, dtype=bool)
         if q_previous is not None:
-            q_previous = _as_vector("q_previous", q_previous, n)
+            q_previous = CheckJointVector("q_previous", q_previous, n)
             max_step = self.velocity_max * period
             # q_previous and position both lie in the limits, so does anything between.
             stepped = np.clip(position, q_previous - max_step, q_previous + max_step)

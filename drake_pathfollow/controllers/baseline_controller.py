@@ -5,8 +5,11 @@ import math
 
 import numpy as np
 
-from drake_pathfollow.baselines.tool_orientation import OrientationTracker
-from drake_pathfollow.systems.path_controller import ControllerCommand, PathController
+from drake_pathfollow.controllers.path_controller import (
+    ControllerCommand,
+    PathController,
+)
+from drake_pathfollow.controllers.tool_orientation import OrientationTracker
 
 
 class BaselineController(PathController):

@@ -2,12 +2,14 @@
 
 import math
 
-from drake_pathfollow.baselines import (ClosestPointController,
-                                        GuidingVectorFieldController,
-                                        TimeTrackingController)
+from drake_pathfollow.controllers.closest_point import ClosestPointController
+from drake_pathfollow.controllers.converging_path_controller import (
+    ConvergingPathController,
+)
+from drake_pathfollow.controllers.path_controller import PathController
+from drake_pathfollow.controllers.time_tracking import TimeTrackingController
+from drake_pathfollow.controllers.vector_field import GuidingVectorFieldController
 from drake_pathfollow.scenario import CONTROLLER_SCHEMES, ControllerConfig
-from drake_pathfollow.systems.converging_path_controller import ConvergingPathController
-from drake_pathfollow.systems.path_controller import PathController
 
 _BASELINES = {"time_tracking": TimeTrackingController,
               "closest_point": ClosestPointController,

@@ -2,7 +2,6 @@
 pose, then the path, then hold (the ``run`` command; also usable with the simulated
 station, which is how it is tested without an arm)."""
 
-import contextlib
 import time
 from pathlib import Path
 
@@ -10,15 +9,12 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from drake_pathfollow.diagram import BuildPathFollowingDiagram
-from drake_pathfollow.egm.driven_loop import (
-    EgmDrivenLoop, GarbageCollectorPaused, RunAborted, RunInterrupted, SetRealtimePriority)
-from drake_pathfollow.egm.egm_station import SetEgmStationInitialPositions
 from drake_pathfollow.egm.udp_transport import EgmUdpTransport
-from drake_pathfollow.scenario import EgmStation, Scenario
-from drake_pathfollow.simulate import (
+from drake_pathfollow.models import HomePositions
+from drake_pathfollow.scenario import Scenario
+from drake_pathfollow.runs.simulate import (
     CollectRun, DescribePath, FollowPath, SimulationResult, TimeLimit)
-from drake_pathfollow.station.sim_egm_robot import (
-    SetInitialPositions as SetSimulatedStationPositions)
+from drake_pathfollow.station.station_handle import RobotNotReady
 from drake_pathfollow.systems.joint_move import CommandSelector, MoveDuration
 
 # Time after the move for the arm to settle before the path starts, s.
@@ -35,30 +31,24 @@ START_TOLERANCE = 0.01
 HOLD_TIME = 0.5
 
 
-class RobotNotReady(RuntimeError):
-    """The robot never answered, or it is not in a state to move."""
-
-
 def WaitForRobot(built, simulator, *, timeout: float, say) -> None:
-    """Advances the (real-time) loop until the station reports the robot ready to move;
-    the simulated station always is."""
+    """Advances the loop until the station reports the robot ready to move (the
+    simulated one always is); RobotNotReady naming what is not after ``timeout`` s."""
     station = built.station
-    if not station.HasOutputPort("robot_ready"):
-        return
     context = simulator.get_mutable_context()
     station_context = station.GetMyContextFromRoot(context)
     deadline = context.get_time() + timeout
-    while context.get_time() < deadline:
-        simulator.AdvanceTo(context.get_time() + 0.02)
+    while True:
         if station.GetOutputPort("robot_ready").Eval(station_context)[0] > 0.5:
             say("robot ready: motors on, EGM and RAPID running")
             return
-    reason = ""
-    if station.HasOutputPort("robot_status_text"):
-        reason = ": " + station.GetOutputPort("robot_status_text").Eval(station_context)
+        if context.get_time() >= deadline:
+            break
+        simulator.AdvanceTo(context.get_time() + 0.02)
+    reason = station.GetOutputPort("robot_status_text").Eval(station_context)
     raise RobotNotReady(
-        f"the robot was not ready to move within {timeout:g} s{reason} (no EGM messages, "
-        "motors off, or the RAPID program / EGM not running)")
+        f"the robot was not ready to move within {timeout:g} s: {reason} (no EGM "
+        "messages, motors off, or the RAPID program / EGM not running)")
 
 
 def MoveToStart(built, simulator, *, planned: float, say) -> None:
@@ -87,7 +77,7 @@ def MoveToStart(built, simulator, *, planned: float, say) -> None:
         if move.HoldCount(move_context) > holds:
             holds = move.HoldCount(move_context)
             say(f"held during the move at t = {context.get_time():.3f} s "
-                f"({DescribeHold(built.station, context)}); the move goes on from where "
+                f"({built.station_handle.DescribeHold(context)}); the move goes on from where "
                 "the arm stands")
 
 
@@ -104,28 +94,6 @@ def CheckAtStart(q_measured, q_start, tolerance: float = START_TOLERANCE) -> Non
             f"{np.rad2deg(tolerance):.2f} deg)")
 
 
-def DescribeHold(station, root_context) -> str:
-    """What the station's supervisor says, or "held" for a station without one."""
-    if not station.HasOutputPort("supervisor_state"):
-        return "held"
-    supervisor = station.GetSubsystemByName("egm_supervisor")
-    return supervisor.Describe(supervisor.GetMyContextFromRoot(root_context))
-
-
-def _BringToRest(loop, say) -> None:
-    """After a failure that is not the supervisor's own stop: ask the loop to stop, so
-    the arm decelerates to rest and the robot's last correction is at zero speed."""
-    loop.RequestStop()
-    for _ in range(2000):  # 8 s of cycles at most; a stop takes a few dozen
-        try:
-            loop.Step()
-        except (RunInterrupted, RunAborted):
-            return
-        except Exception as e:  # noqa: BLE001 — the loop itself failed: nothing to send
-            say(f"could not bring the arm to rest: {e}")
-            return
-
-
 def _WarmUp(built) -> None:
     """Runs the chain once on a scratch context before the robot is there: the first
     evaluation of everything (projection, law, QP) takes tens of milliseconds, which on
@@ -137,35 +105,6 @@ def _WarmUp(built) -> None:
     built.diff_ik.Solve(q, q, np.zeros(len(q)), V_WE)
     built.recorder.get_X_WE_measured_input_port().Eval(
         built.recorder.GetMyContextFromRoot(context))
-
-
-def _StartOnTheRobot(built, simulator, transport, scenario, *, connect_timeout,
-                     stop_requested, say):
-    """The EGM loop, after the robot's first message; the station starts where the arm
-    stands (when its reading is plausible: otherwise the supervisor refuses it on the
-    first tick, naming the joint)."""
-    loop = EgmDrivenLoop(simulator, built.station, transport, scenario.station,
-                         stop_requested=stop_requested)
-    _WarmUp(built)
-    host, port = transport.local_address()
-    say(f"waiting for the robot's EGM messages on {host}:{port}")
-    try:
-        status = loop.WaitForFirstMessage(connect_timeout)
-    except TimeoutError as e:
-        raise RobotNotReady(str(e)) from None
-    limits = built.limits
-    q = status.position
-    margin = scenario.station.feedback_limit_margin
-    if np.all(np.isfinite(q)) and np.all(q >= limits.position_lower - margin) and np.all(
-            q <= limits.position_upper + margin):
-        context = simulator.get_mutable_context()
-        SetEgmStationInitialPositions(built.station, context, q)
-        # The chain starts where the arm is (inside the limits: the IK cannot start
-        # outside them).
-        built.diff_ik.SetInitialPositions(
-            built.diff_ik.GetMyMutableContextFromRoot(context),
-            np.clip(q, limits.position_lower, limits.position_upper))
-    return loop
 
 
 def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
@@ -202,7 +141,6 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
         out.mkdir(parents=True, exist_ok=True)
     say = progress or (lambda line: None)
     stop_requested = stop_requested or (lambda: None)
-    egm = isinstance(scenario.station, EgmStation)
 
     # 1. Build the loop with the joint move in front of the station; the start pose and
     #    the path are checked for reach before anything moves.
@@ -210,38 +148,34 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
         scenario, base_dir=base_dir, joint_move=True,
         csv_filename=(out / "log.csv") if out is not None else None)
     say(DescribePath(built.path))
+    station = built.station_handle
     simulator = Simulator(built.diagram)
     context = simulator.get_mutable_context()
     station_context = built.station.GetMyContextFromRoot(context)
     built.recorder.SetRecording(False)
-    loop = None
-    if egm:
-        if transport is None:
-            transport = EgmUdpTransport.FromConfig(scenario.station)
-        if scenario.station.realtime_priority:
-            say(SetRealtimePriority())
-    else:
-        from drake_pathfollow.models import HomePositions
-
-        q_initial = (HomePositions(scenario.robot) if initial_joints is None
-                     else np.asarray(initial_joints, dtype=float))
-        SetSimulatedStationPositions(built.station, station_context, q_initial)
-        if realtime:
-            simulator.set_target_realtime_rate(1.0)
+    station.Prepare(simulator, initial_positions=(
+        HomePositions(scenario.robot) if initial_joints is None
+        else np.asarray(initial_joints, dtype=float)), realtime=realtime,
+        transport=transport, say=say)
+    _WarmUp(built)
 
     wall_start = time.perf_counter()
     error = None
     try:
         # 2. Wait for the robot, then move from where it is to the start pose.
-        # (On the robot, initialised first, so that the first message is answered at
-        # once; the station and the chain are then put where that message says.)
+        # (Initialised first, so that the robot's first message is answered at once;
+        # the station and the chain are then put where that message says.)
         simulator.Initialize()
-        with GarbageCollectorPaused() if egm else contextlib.nullcontext():
-            if egm:
-                loop = _StartOnTheRobot(built, simulator, transport, scenario,
-                                        connect_timeout=connect_timeout,
-                                        stop_requested=stop_requested, say=say)
-            stepper = loop if egm else simulator
+        with station.Running():
+            stepper, q_arm = station.Connect(simulator, connect_timeout=connect_timeout,
+                                             stop_requested=stop_requested, say=say)
+            if q_arm is not None:
+                # The chain starts where the arm is (inside the limits: the IK cannot
+                # start outside them).
+                limits = built.limits
+                built.diff_ik.SetInitialPositions(
+                    built.diff_ik.GetMyMutableContextFromRoot(context),
+                    np.clip(q_arm, limits.position_lower, limits.position_upper))
             WaitForRobot(built, stepper, timeout=connect_timeout, say=say)
             q_now = built.station.GetOutputPort("position_measured").Eval(
                 station_context).copy()
@@ -258,14 +192,13 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
                 f"up to {np.rad2deg(move_limits.velocity.max()):.0f} deg/s)")
             MoveToStart(built, stepper, planned=duration, say=say)
 
-            # 3. Hand over to the path chain, starting from where the command stands
-            #    (on the robot; the simulated station's arm is there at rest).
+            # 3. Hand over to the path chain, starting from where the move's command
+            #    stands (the arm is there within START_TOLERANCE: no jump of the command).
             t_start = context.get_time()
             q_measured = built.station.GetOutputPort("position_measured").Eval(
                 station_context)
             CheckAtStart(q_measured, built.q_start)
-            q_from = (built.joint_move.GetOutputPort("position").Eval(move_context).copy()
-                      if egm else q_measured)
+            q_from = built.joint_move.GetOutputPort("position").Eval(move_context).copy()
             built.diff_ik.SetInitialPositions(
                 built.diff_ik.GetMyContextFromRoot(context), q_from)
             built.controller.SetStartTime(built.controller.GetMyContextFromRoot(context),
@@ -284,33 +217,13 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
                 while context.get_time() < hold_end:
                     stepper.AdvanceTo(min(hold_end, context.get_time() + 1.0))
     except RobotNotReady:
-        if transport is not None:
-            transport.Close()
+        station.Close()
         raise  # nothing moved and nothing was logged
     except Exception as e:  # noqa: BLE001 — kept with the log, then raised
         error = e
     wall_s = time.perf_counter() - wall_start
-    station_metrics = None
-    if loop is not None:
-        if error is not None and not isinstance(error, (RunAborted, RunInterrupted)):
-            _BringToRest(loop, say)
-        station_metrics = LoopMetrics(loop)
-        # Stop answering only now: the last answers held the arm at zero speed.
-        transport.Close()
-        other_ports = transport.DescribeOtherPorts()
-        if other_ports:
-            say(other_ports)
-    elif transport is not None:
-        transport.Close()
+    # 5. A failed run brings the arm to rest before the station lets it go.
+    station_metrics = station.Finish(error, say)
     return CollectRun(built, scenario, context, out=out, meshcat=None, wall_s=wall_s,
                       error=error, save_figures=save_figures,
                       station_metrics=station_metrics)
-
-
-def LoopMetrics(loop) -> dict:
-    """The EGM loop's counts as metrics keys (``egm_*``; SI units)."""
-    stats = loop.Stats()
-    metrics = {f"egm_{key}": value for key, value in stats.items()
-               if key not in ("transport",)}
-    metrics["egm_counters"] = stats["transport"]
-    return metrics

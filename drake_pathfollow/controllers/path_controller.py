@@ -1,7 +1,7 @@
 """PathController: what every controller that drives the tool along a desired path shares.
 
 The converging-path controller and the baselines it is compared with
-(:mod:`drake_pathfollow.baselines`) are interchangeable in the diagram: the same input
+(:mod:`drake_pathfollow.controllers`) are interchangeable in the diagram: the same input
 ports (the path, the measured tool pose, the projector's foot point), the same output
 ports (the tool twist the differential IK executes, the errors the recorder logs, the
 commanded speed and whether the run has finished) and the same timing (one command per

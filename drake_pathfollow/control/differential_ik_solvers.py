@@ -1,0 +1,244 @@
+"""The solver back-ends of the differential IK, behind one interface (DESIGN.md §5).
+
+Each back-end answers one question for one step: given the Jacobian J of the enforced
+twist components (rows in E, see ``DifferentialIK``), the twist V asked for, the position
+command, the previous velocity command and the joint velocity bounds, which joint
+velocity q̇ to command. Three exist:
+
+- :class:`DrakeDifferentialIKSolver`: Drake's ``DoDifferentialInverseKinematics`` (the
+  QP max α s.t. J q̇ = α V, 0 ≤ α ≤ 1, limits; α reconstructed from J q̇);
+- :class:`MathematicalProgramDifferentialIKSolver`: the same QP built here and solved by
+  Clarabel, α a decision variable;
+- :class:`ClosestTwistSolver`: the fallback when no velocity keeps V's direction, the
+  velocity within the limits whose twist is closest to V.
+
+:func:`MakeDifferentialIKSolver` builds what a ``DifferentialIK`` uses: the back-end
+named by its parameters inside :class:`DifferentialIKSolverWithFallback`, which reports
+a small α as stuck, tries the closest twist and otherwise brakes. The maths is here,
+apart from the Drake system, so that tests and benchmarks can call it directly.
+"""
+
+import math
+from typing import Protocol
+
+import numpy as np
+from pydrake.multibody.inverse_kinematics import (
+    DifferentialInverseKinematicsParameters,
+    DifferentialInverseKinematicsStatus,
+    DoDifferentialInverseKinematics,
+)
+from pydrake.solvers import ClarabelSolver, MathematicalProgram
+
+from drake_pathfollow.control.differential_ik_bounds import BrakingVelocity, StepBounds
+from drake_pathfollow.control.differential_ik_solution import (
+    DifferentialIKSolution,
+    DifferentialIKStatus,
+)
+
+
+class DifferentialIKSolver(Protocol):
+    """One back-end. ``Solve`` takes the position command ``q_command``, the previous
+    velocity command ``v_previous``, the twist ``V`` and Jacobian ``J`` of the enforced
+    components, the velocity bounds (:func:`JointVelocityBounds`) and the step (s), and
+    returns the solution, or None when it finds no velocity within the limits."""
+
+    name: str
+
+    def Solve(self, q_command, v_previous, V, J, v_lower, v_upper,
+              time_step) -> DifferentialIKSolution | None: ...
+
+
+def ReconstructAlpha(V, JV):
+    """α from J q̇ = α V, or None if J q̇ is not along V.
+
+    Drake returns q̇ only. The least-squares α = V·(J q̇) / |V|² is exact when the
+    equality constraint holds; the residual check catches a solver that returned a
+    q̇ leaving the direction (OSQP's tolerances on the rank-deficient branch)."""
+    V_norm_squared = float(V @ V)
+    if V_norm_squared == 0.0:
+        # Nothing asked: no scaling applied.
+        return 1.0
+    alpha = float(V @ JV) / V_norm_squared
+    # 1e-6 of |V| is 1e-8 m/s at path speeds: far above CLP's round-off (the
+    # full-rank branch, ~1e-15), below what would bend the path. OSQP (Drake's
+    # branch when J has a null space) misses it on ~2 % of solves: those stop.
+    if np.linalg.norm(JV - alpha * V) > 1e-6 * math.sqrt(V_norm_squared):
+        return None
+    return min(max(alpha, 0.0), 1.0)
+
+
+def ProjectedAlpha(V, JV):
+    """The projection of the twist J q̇ on V over |V|², clipped to [0, 1] (1 if V = 0)."""
+    norm2 = float(V @ V)
+    return 1.0 if norm2 == 0 else min(max(float(V @ JV) / norm2, 0.0), 1.0)
+
+
+class DrakeDifferentialIKSolver:
+    """``DoDifferentialInverseKinematics`` (CLP's LP when J is square, else OSQP)."""
+
+    name = "drake"
+
+    def __init__(self, parameters):
+        n = parameters.num_joints
+        self._time_step = parameters.period
+        self._drake_parameters = p = DifferentialInverseKinematicsParameters(n, n)
+        p.set_time_step(parameters.period)
+        p.set_nominal_joint_position(parameters.nominal)
+        p.set_joint_centering_gain(parameters.centering_gain * np.eye(n))
+        p.set_joint_position_limits((parameters.position_lower, parameters.position_upper))
+        p.set_joint_velocity_limits(
+            (-parameters.velocity_limit, parameters.velocity_limit))
+        p.set_joint_acceleration_limits(
+            (-parameters.acceleration_limit, parameters.acceleration_limit))
+        p.set_maximum_scaling_to_report_stuck(parameters.maximum_scaling_to_report_stuck)
+
+    def Solve(self, q_command, v_previous, V, J, v_lower, v_upper, time_step):
+        # Drake takes the step from its parameters; set only on a change (skipped
+        # cycles), the common case is one period every tick.
+        if time_step != self._time_step:
+            self._time_step = time_step
+            self._drake_parameters.set_time_step(time_step)
+        # The braking bound moves with the position command: new limits every step.
+        self._drake_parameters.set_joint_velocity_limits((v_lower, v_upper))
+        result = DoDifferentialInverseKinematics(
+            q_command, v_previous, V, J, self._drake_parameters)
+        if result.status == DifferentialInverseKinematicsStatus.kNoSolutionFound:
+            return None
+        velocity = np.asarray(result.joint_velocities, dtype=float)
+        alpha = ReconstructAlpha(V, J @ velocity)
+        if alpha is None:
+            return None
+        return DifferentialIKSolution(velocity, alpha, DifferentialIKStatus.kSolutionFound)
+
+
+class MathematicalProgramDifferentialIKSolver:
+    """Drake's QP built as a MathematicalProgram and solved by Clarabel, with α a
+    decision variable: accurate where Drake's OSQP branch leaves the direction."""
+
+    name = "mathematical_program"
+
+    def __init__(self, parameters):
+        self._parameters = parameters
+        n = parameters.num_joints
+        self._K = parameters.centering_gain * np.eye(n)
+        self._clarabel = ClarabelSolver()
+
+    def Solve(self, q_command, v_previous, V, J, v_lower, v_upper, time_step):
+        parameters = self._parameters
+        n = parameters.num_joints
+        prog = MathematicalProgram()
+        v = prog.NewContinuousVariables(n, "v")
+        alpha = prog.NewContinuousVariables(1, "alpha")
+        # Same weights as Drake's formulation, so that both backends solve one problem.
+        prog.AddLinearCost(np.array([-100.0]), 0.0, alpha)
+        rank = np.linalg.matrix_rank(J)
+        if rank < n:
+            # Null-space basis from the SVD: rows of P span ker(J).
+            _, _, Vt = np.linalg.svd(J)
+            P = Vt[rank:]
+            prog.Add2NormSquaredCost(P, P @ self._K @ (parameters.nominal - q_command), v)
+        prog.AddLinearEqualityConstraint(
+            np.hstack((J, -V.reshape(-1, 1))), np.zeros(J.shape[0]),
+            np.concatenate((v, alpha)))
+        prog.AddBoundingBoxConstraint(0.0, 1.0, alpha)
+        bounds = StepBounds(parameters, q_command, v_previous, v_lower, v_upper, time_step)
+        if bounds is None:
+            return None
+        lower, upper = bounds
+        prog.AddBoundingBoxConstraint(lower, upper, v)
+        result = self._clarabel.Solve(prog)
+        if not result.is_success():
+            return None
+        alpha_value = min(max(float(result.GetSolution(alpha)[0]), 0.0), 1.0)
+        return DifferentialIKSolution(result.GetSolution(v), alpha_value,
+                                      DifferentialIKStatus.kSolutionFound)
+
+
+class ClosestTwistSolver:
+    """The velocity within every limit whose twist is closest to V (status
+    kClosestWithinLimits, α its projection on V).
+
+    min |W (J q̇ − V)|² + ε |q̇ − q̇_prev|², W weighting the translation rows by
+    1 / (0.1 m) so that 1 mm/s counts as much as 0.01 rad/s; ε = 1e-6 only makes the
+    answer unique where J is rank deficient."""
+
+    name = "closest"
+
+    def __init__(self, parameters):
+        self._parameters = parameters
+        self._clarabel = ClarabelSolver()
+
+    def Solve(self, q_command, v_previous, V, J, v_lower, v_upper, time_step):
+        parameters = self._parameters
+        n = parameters.num_joints
+        bounds = StepBounds(parameters, q_command, v_previous, v_lower, v_upper, time_step)
+        if bounds is None:
+            return None
+        lower, upper = bounds
+        weights = np.ones(len(V))
+        components = np.flatnonzero(parameters.flags)
+        weights[components >= 3] = 10.0
+        prog = MathematicalProgram()
+        v = prog.NewContinuousVariables(n, "v")
+        prog.Add2NormSquaredCost(weights[:, None] * J, weights * V, v)
+        prog.Add2NormSquaredCost(1e-3 * np.eye(n), 1e-3 * v_previous, v)
+        prog.AddBoundingBoxConstraint(lower, upper, v)
+        result = self._clarabel.Solve(prog)
+        if not result.is_success():
+            return None
+        velocity = np.clip(result.GetSolution(v), lower, upper)
+        return DifferentialIKSolution(velocity, ProjectedAlpha(V, J @ velocity),
+                                      DifferentialIKStatus.kClosestWithinLimits)
+
+
+class DifferentialIKSolverWithFallback:
+    """A back-end with the policy around it; ``Solve`` never returns None (nor NaN).
+
+    A velocity that is not finite counts as no solution; α below
+    ``maximum_scaling_to_report_stuck`` is kStuck. With no solution the fallback (if
+    any) is tried; when it fails too, or the status is kStuck, the command brakes
+    (:func:`BrakingVelocity`) and α is 0."""
+
+    def __init__(self, backend, fallback, maximum_scaling_to_report_stuck,
+                 acceleration_limit):
+        self.backend = backend
+        self.fallback = fallback
+        self.name = backend.name
+        self._stuck_threshold = maximum_scaling_to_report_stuck
+        self._acceleration_limit = acceleration_limit
+
+    def Solve(self, q_command, v_previous, V, J, v_lower, v_upper, time_step):
+        solution = self.backend.Solve(q_command, v_previous, V, J, v_lower, v_upper,
+                                      time_step)
+        status = DifferentialIKStatus.kNoSolutionFound
+        if solution is not None and np.all(np.isfinite(solution.velocity)):
+            status = (DifferentialIKStatus.kStuck
+                      if solution.alpha < self._stuck_threshold else solution.status)
+        if status == DifferentialIKStatus.kNoSolutionFound and self.fallback is not None:
+            closest = self.fallback.Solve(q_command, v_previous, V, J, v_lower, v_upper,
+                                          time_step)
+            if closest is not None:
+                return closest
+        if status != DifferentialIKStatus.kSolutionFound:
+            return DifferentialIKSolution(
+                BrakingVelocity(v_previous, self._acceleration_limit, time_step), 0.0,
+                status)
+        return DifferentialIKSolution(np.asarray(solution.velocity, dtype=float),
+                                      solution.alpha, status)
+
+
+# The back-ends by the name DifferentialIKParameters.backend holds.
+BACKENDS = {
+    DrakeDifferentialIKSolver.name: DrakeDifferentialIKSolver,
+    MathematicalProgramDifferentialIKSolver.name: MathematicalProgramDifferentialIKSolver,
+}
+
+
+def MakeDifferentialIKSolver(parameters) -> DifferentialIKSolverWithFallback:
+    """The solver a DifferentialIK with these DifferentialIKParameters uses: the back-end
+    ``parameters.backend`` ("auto" resolved), with the closest twist as its fallback
+    when ``parameters.fallback == "closest"``."""
+    fallback = ClosestTwistSolver(parameters) if parameters.fallback == "closest" else None
+    return DifferentialIKSolverWithFallback(
+        BACKENDS[parameters.backend](parameters), fallback,
+        parameters.maximum_scaling_to_report_stuck, parameters.acceleration_limit)

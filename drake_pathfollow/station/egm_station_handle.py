@@ -1,0 +1,111 @@
+"""``EgmStationHandle``: a run on the real ABB controller over EGM. The robot's messages
+drive the loop (EgmDrivenLoop); the station starts where the arm stands, a failed run
+brings the arm to rest before the connection closes, and the loop's counts become the
+run's ``egm_*`` metrics."""
+
+import numpy as np
+
+from drake_pathfollow.egm.driven_loop import (
+    EgmDrivenLoop, GarbageCollectorPaused, RunAborted, RunInterrupted, SetRealtimePriority)
+from drake_pathfollow.station.egm_station import SetEgmStationInitialPositions
+from drake_pathfollow.models import RobotLimits
+from drake_pathfollow.scenario import EgmStation
+from drake_pathfollow.station.egm_settings import (
+    DrivenLoopSettingsFromScenario, OpenEgmTransport)
+from drake_pathfollow.station.station_handle import RobotNotReady, StationHandle
+
+# Robot cycles a failed run may take to bring the arm to rest (8 s; a stop takes a few
+# dozen).
+MAX_STOP_CYCLES = 2000
+
+
+class EgmStationHandle(StationHandle):
+    """The EGM station ``diagram`` of ``config``; ``limits`` are the arm's (a first
+    reading outside them by more than the feedback margin is left to the supervisor,
+    which refuses it on the first tick, naming the joint)."""
+
+    def __init__(self, diagram, config: EgmStation, limits: RobotLimits):
+        super().__init__(diagram)
+        self._config = config
+        self._limits = limits
+        self._transport = None
+        self._loop = None
+
+    def SetInitialPositions(self, root_context, q) -> None:
+        SetEgmStationInitialPositions(self.diagram, root_context, q)
+
+    def Prepare(self, simulator, *, initial_positions, realtime, transport, say):
+        # The socket is open before anything else, so the robot's first message finds it;
+        # ``transport``: one opened already (e.g. on port 0 by a test).
+        self._transport = (transport if transport is not None
+                           else OpenEgmTransport(self._config))
+        if self._config.realtime_priority:
+            say(SetRealtimePriority())
+
+    def Connect(self, simulator, *, connect_timeout, stop_requested, say):
+        self._loop = EgmDrivenLoop(simulator, self.diagram, self._transport,
+                                   DrivenLoopSettingsFromScenario(self._config),
+                                   stop_requested=stop_requested)
+        host, port = self._transport.local_address()
+        say(f"waiting for the robot's EGM messages on {host}:{port}")
+        try:
+            status = self._loop.WaitForFirstMessage(connect_timeout)
+        except TimeoutError as e:
+            raise RobotNotReady(str(e)) from None
+        q = status.position
+        margin = self._config.feedback_limit_margin
+        plausible = (np.all(np.isfinite(q))
+                     and np.all(q >= self._limits.position_lower - margin)
+                     and np.all(q <= self._limits.position_upper + margin))
+        if not plausible:
+            return self._loop, None
+        self.SetInitialPositions(simulator.get_mutable_context(), q)
+        return self._loop, q
+
+    def Running(self):
+        return GarbageCollectorPaused()
+
+    def DescribeHold(self, root_context) -> str:
+        supervisor = self.diagram.GetSubsystemByName("egm_supervisor")
+        return supervisor.Describe(supervisor.GetMyContextFromRoot(root_context))
+
+    def Finish(self, error, say) -> dict | None:
+        if self._loop is None:
+            self.Close()
+            return None
+        if error is not None and not isinstance(error, (RunAborted, RunInterrupted)):
+            self._BringToRest(say)
+        metrics = LoopMetrics(self._loop)
+        # Stop answering only now: the last answers held the arm at zero speed.
+        self.Close()
+        other_ports = self._transport.DescribeOtherPorts()
+        if other_ports:
+            say(other_ports)
+        return metrics
+
+    def Close(self) -> None:
+        if self._transport is not None:
+            self._transport.Close()
+
+    def _BringToRest(self, say) -> None:
+        """After a failure that is not the supervisor's own stop: ask the loop to stop,
+        so the arm decelerates to rest and the robot's last correction is at zero
+        speed."""
+        self._loop.RequestStop()
+        for _ in range(MAX_STOP_CYCLES):
+            try:
+                self._loop.Step()
+            except (RunInterrupted, RunAborted):
+                return
+            except Exception as e:  # noqa: BLE001 — the loop itself failed: nothing to send
+                say(f"could not bring the arm to rest: {e}")
+                return
+
+
+def LoopMetrics(loop) -> dict:
+    """The EGM loop's counts as metrics keys (``egm_*``; SI units)."""
+    stats = loop.Stats()
+    metrics = {f"egm_{key}": value for key, value in stats.items()
+               if key not in ("transport",)}
+    metrics["egm_counters"] = stats["transport"]
+    return metrics

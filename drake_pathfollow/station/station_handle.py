@@ -1,0 +1,65 @@
+"""``StationHandle``: a built station and the little that differs between kinds.
+
+Every station's diagram exports the same ports (:mod:`~drake_pathfollow.station.
+make_station`), so the control diagram is wired once. What is left differs in kind, not
+in wiring: how the arm's initial position is set, how a run on the station starts (a
+Simulator against the simulated arm; the robot's messages driving the loop on the real
+one), what it says about a hold, how it ends and what it counted. Runs call these
+methods and never ask which station they have.
+"""
+
+import contextlib
+
+import numpy as np
+from pydrake.systems.framework import Diagram
+
+from drake_pathfollow.station.sim_egm_robot import SetInitialPositions as SetArmAtRest
+
+
+class RobotNotReady(RuntimeError):
+    """The robot never answered, or it is not in a state to move."""
+
+
+class StationHandle:
+    """The simulated station's behaviour; :class:`~drake_pathfollow.station.
+    egm_station_handle.EgmStationHandle` overrides it for the robot."""
+
+    def __init__(self, diagram: Diagram):
+        self.diagram = diagram
+
+    def SetInitialPositions(self, root_context, q) -> None:
+        """Puts the arm (or, before the robot's first message, what the station assumes
+        of it) at rest at ``q`` (rad)."""
+        SetArmAtRest(self.diagram, self.diagram.GetMyMutableContextFromRoot(root_context),
+                     np.asarray(q, dtype=float))
+
+    def Prepare(self, simulator, *, initial_positions, realtime: bool, transport, say):
+        """Before ``simulator.Initialize()``: the simulated arm at rest at
+        ``initial_positions``, at wall-clock rate with ``realtime``. (``transport`` and
+        ``say`` serve the robot's station.)"""
+        self.SetInitialPositions(simulator.get_mutable_context(), initial_positions)
+        if realtime:
+            simulator.set_target_realtime_rate(1.0)
+
+    def Connect(self, simulator, *, connect_timeout: float, stop_requested, say):
+        """After ``simulator.Initialize()``: what advances the run (a Simulator, or what
+        quacks like one) and where the arm stands if the station learnt it (rad, else
+        None: it is where ``Prepare`` put it)."""
+        return simulator, None
+
+    def Running(self):
+        """The ``with`` block the run's loop executes in."""
+        return contextlib.nullcontext()
+
+    def DescribeHold(self, root_context) -> str:
+        """What holds the arm, in words."""
+        return "held"
+
+    def Finish(self, error: Exception | None, say) -> dict | None:
+        """At the end of a run (``error``: what ended it, or None): brings the arm to rest
+        if the run failed, closes the connection; returns what the station counted (as
+        metrics keys) or None."""
+        return None
+
+    def Close(self) -> None:
+        """Releases what the station holds open (idempotent)."""

@@ -1,0 +1,134 @@
+"""PlanRun without a diagram: the start pose, the reach along the path, the limits the
+chain plans with, the move's limits, the speed limit and the latency, for both station
+kinds; and the station profile the plan takes them from."""
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform
+
+from drake_pathfollow.models import ArmLimits, MakeRobotPlant
+from drake_pathfollow.planning.plan_run import (
+    JOINT_LIMIT_SPACING, REACH_CHECK_SAMPLES, PlanRun)
+from drake_pathfollow.planning.start_pose import ToolOrientationOnPath, UnreachableError
+from drake_pathfollow.scenario import EgmStation, LoadScenario, ScenarioReplace
+from drake_pathfollow.station.profile import StationProfileOf
+from drake_pathfollow.systems.joint_move import MOVE_FRACTION
+
+# One blade pass; the joints' speed limit off unless a test is about it (it solves the
+# IK every millimetre).
+SHORT = """
+path: {source: blade_raster, generator_args: {passes: 1}, speed: 0.01}
+controller: {joint_speed_limit: JOINTS}
+start_offset: [0.0, -0.005, 0.002]
+"""
+
+
+def Short(joints=False, **changes):
+    scenario = LoadScenario(data=SHORT.replace("JOINTS", str(joints).lower()))
+    return ScenarioReplace(scenario, **changes) if changes else scenario
+
+
+def ToolPose(plan, q) -> RigidTransform:
+    context = plan.plant.CreateDefaultContext()
+    plan.plant.SetPositions(context, q)
+    return plan.frame_E.CalcPoseInWorld(context)
+
+
+def test_the_start_pose_puts_the_tool_at_the_path_start_plus_the_offset():
+    scenario = Short()
+    plan = PlanRun(scenario)
+    X_WE = ToolPose(plan, plan.q_start)
+    p_expected = plan.path.position(0.0) + np.array(scenario.start_offset)
+    # SolveToolPose accepts 10 times its tolerances (1e-6 m, 1e-5 rad by default).
+    assert np.linalg.norm(X_WE.translation() - p_expected) <= 1e-5
+    R_expected = ToolOrientationOnPath(plan.path, 0.0, scenario.controller.travel_axis_E,
+                                       scenario.controller.approach_axis_E)
+    angle = X_WE.rotation().InvertAndCompose(R_expected).ToAngleAxis().angle()
+    assert angle <= 1e-4
+
+
+def test_the_reach_check_solves_the_path_at_its_samples():
+    plan = PlanRun(Short())
+    assert plan.q_along_path.shape == (REACH_CHECK_SAMPLES, 6)
+    for q, sbar in zip(plan.q_along_path,
+                       np.linspace(0.0, plan.path.duration, REACH_CHECK_SAMPLES)):
+        # CheckPathReachable solves to 1e-5 m and accepts 10 times that.
+        assert np.linalg.norm(ToolPose(plan, q).translation()
+                              - plan.path.position(sbar)) <= 1e-4
+    unchecked = PlanRun(Short(), check_reachable=False)
+    assert unchecked.q_along_path.shape == (0, 6)
+    np.testing.assert_array_equal(unchecked.q_start, plan.q_start)
+
+
+def test_the_joints_speed_limit_samples_the_path_every_millimetre():
+    plan = PlanRun(Short(joints=True))
+    expected = max(REACH_CHECK_SAMPLES,
+                   math.ceil(plan.path.length / JOINT_LIMIT_SPACING) + 1)
+    assert plan.q_along_path.shape == (expected, 6)
+    assert plan.speed_limit is not None
+
+
+def test_an_unreachable_start_fails_in_planning_naming_the_point():
+    with pytest.raises(UnreachableError, match="start pose is out of reach: tool at"):
+        PlanRun(Short(start_offset=[2.0, 0.0, 0.0]))
+
+
+def test_the_simulated_station_plans_with_the_model_limits():
+    scenario = Short()
+    plan = PlanRun(scenario)
+    model = ArmLimits(MakeRobotPlant(scenario.robot, scenario.tool))
+    for name in ("position_lower", "position_upper", "velocity", "acceleration"):
+        np.testing.assert_array_equal(getattr(plan.limits, name), getattr(model, name))
+        np.testing.assert_array_equal(getattr(plan.model_limits, name),
+                                      getattr(model, name))
+    np.testing.assert_array_equal(plan.move_limits.velocity, MOVE_FRACTION * model.velocity)
+    np.testing.assert_array_equal(plan.move_limits.acceleration,
+                                  MOVE_FRACTION * model.acceleration)
+    # The latency: the one-cycle transport delay plus the controller's delay and lag.
+    station = scenario.station
+    assert plan.latency == pytest.approx(station.delay + station.time_constant
+                                         + station.egm_period, abs=1e-15)
+    assert plan.period == station.egm_period
+
+
+def test_the_egm_station_caps_the_joint_speeds_it_plans_with():
+    cap = 0.5
+    scenario = Short(station=EgmStation(max_joint_speed=cap))
+    plan = PlanRun(scenario)
+    model = ArmLimits(MakeRobotPlant(scenario.robot, scenario.tool))
+    np.testing.assert_array_equal(plan.limits.velocity, np.minimum(model.velocity, cap))
+    assert np.any(model.velocity > cap)  # the cap binds on some joint
+    np.testing.assert_array_equal(plan.limits.acceleration, model.acceleration)
+    np.testing.assert_array_equal(plan.move_limits.velocity,
+                                  np.minimum(MOVE_FRACTION * model.velocity, cap))
+    # On the robot the chain compensates one cycle: the rest is the robot's own.
+    assert plan.latency == scenario.station.egm_period
+
+
+def test_a_given_latency_is_kept():
+    scenario = Short()
+    scenario.controller.latency_compensation = 0.018
+    assert PlanRun(scenario).latency == 0.018
+
+
+def test_without_the_curvature_limit_the_speed_is_constant():
+    scenario = Short()
+    scenario.controller.curvature_speed_limit = False
+    assert PlanRun(scenario).speed_limit is None
+
+
+@pytest.mark.parametrize("station, expected", [
+    ("!SimEgmStation {}", dict(joint_speed_cap=math.inf, hold="follow_measurement",
+                               max_step_periods=1, bookkeeping_fraction=0.75,
+                               robot_driven=False)),
+    ("!EgmStation {max_missed_cycles: 7, max_joint_speed: 1.0}",
+     dict(joint_speed_cap=1.0, hold="brake", max_step_periods=8,
+          bookkeeping_fraction=0.55, robot_driven=True)),
+])
+def test_station_profiles(station, expected):
+    profile = StationProfileOf(LoadScenario(data=f"station: {station}"))
+    for name, value in expected.items():
+        assert getattr(profile, name) == value, name
+    assert profile.period == 0.004
