@@ -110,29 +110,33 @@ def _RunAndReport(run) -> int:
 
 
 def PrintSummary(metrics: dict, files) -> None:
-    def mm(key):
+    from drake_pathfollow.analysis.display_units import DisplayUnit
+
+    def Shown(key, digits):
+        # A metric in the unit the tables show it in; "n/a" when it has no value.
         value = metrics.get(key)
-        return "n/a" if value is None else f"{value * 1e3:.4f} mm"
+        if value is None:
+            return "n/a"
+        scale, unit = DisplayUnit(key)
+        return f"{value * scale:.{digits}f} {unit}".rstrip()
 
     print("done:", "path completed" if metrics.get("path_completed") else
           "path NOT completed")
-    print(f"  cross-track rms {mm('cross_track_rms_m')}, max {mm('cross_track_max_m')}, "
-          f"overshoot {mm('overshoot_m')}")
-    print(f"  once on the path: cross-track rms {mm('tracking_cross_track_rms_m')}, "
-          f"max {mm('tracking_cross_track_max_m')}")
-    speed_mean = metrics.get("speed_mean_mps")
-    speed_std = metrics.get("speed_std_mps")
-    if speed_mean is not None:
-        print(f"  speed mean {speed_mean * 1e3:.3f} mm/s, std {speed_std * 1e3:.4f} mm/s "
-              f"(target {metrics['speed_target_mps'] * 1e3:.3f})")
+    print(f"  cross-track rms {Shown('cross_track_rms_m', 4)}, max "
+          f"{Shown('cross_track_max_m', 4)}, overshoot {Shown('overshoot_m', 4)}")
+    print(f"  once on the path: cross-track rms {Shown('tracking_cross_track_rms_m', 4)}, "
+          f"max {Shown('tracking_cross_track_max_m', 4)}")
+    if metrics.get("speed_mean_mps") is not None:
+        target = Shown("speed_target_mps", 3).rsplit(" ", 1)[0]
+        print(f"  speed mean {Shown('speed_mean_mps', 3)}, std {Shown('speed_std_mps', 4)} "
+              f"(target {target})")
     print(f"  ik alpha min {metrics.get('ik_alpha_min')}, realtime factor "
           f"{metrics.get('realtime_factor', 0):.2f}")
     if "egm_ticks" in metrics:
-        response = metrics.get("egm_response_p99_s")
         print(f"  EGM: {metrics['egm_ticks']} ticks, late cycles "
               f"{metrics['egm_late_cycles']}, lost {metrics['egm_lost_cycles']}, holds "
               f"{metrics['egm_holds']}, clamped {metrics['egm_clamped_cycles']}, answer "
-              f"p99 {'n/a' if response is None else f'{response * 1e3:.2f} ms'}")
+              f"p99 {Shown('egm_response_p99_s', 2)}")
     print("outputs:")
     for f in files:
         print(f"  {f}")

@@ -1,9 +1,5 @@
-"""What a run leaves behind: metrics.json, figures and a CSV of its log (DESIGN.md §6)."""
+"""What a run leaves behind: its log (run_log), metrics.json (metrics, DESIGN.md §6),
+the figures and the units the tables show the metrics in (display_units).
 
-from drake_pathfollow.analysis.figures import FIGURE_NAMES, SaveFigures
-from drake_pathfollow.analysis.metrics import (
-    ComputeMetrics, FindWindows, LogColumns, TrackingSignals, ValidateLog, Windows,
-    WriteLogCsv, WriteMetrics)
-
-__all__ = ["ComputeMetrics", "FIGURE_NAMES", "FindWindows", "LogColumns", "SaveFigures",
-           "TrackingSignals", "ValidateLog", "Windows", "WriteLogCsv", "WriteMetrics"]
+Import the modules themselves: this file imports nothing, so the light ones (run_log,
+display_units) do not load matplotlib with the figures."""

@@ -5,9 +5,7 @@ constants the other parts share with it."""
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
-from drake_pathfollow.control.joint_vectors import NUM_JOINTS
+from drake_pathfollow.control.joint_vectors import NUM_JOINTS, CheckJointVector
 from drake_pathfollow.models import ROBOT_NAMES
 
 # What FakeControllerConfig.silence_at, and every other timed fault, can count from.
@@ -152,10 +150,4 @@ class FakeControllerConfig:
             raise ValueError(
                 f"max_datagram_bytes must be >= 1, got {self.max_datagram_bytes}")
         if self.initial_positions is not None:
-            q = np.asarray(self.initial_positions, dtype=float).reshape(-1)
-            if q.size != NUM_JOINTS:
-                raise ValueError(f"initial_positions must have {NUM_JOINTS} joint "
-                                 f"positions, got {q.size}")
-            bad = np.flatnonzero(~np.isfinite(q))
-            if bad.size:
-                raise ValueError(f"initial_positions[{bad[0]}] is not finite")
+            CheckJointVector("initial_positions", self.initial_positions)
