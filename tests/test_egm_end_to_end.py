@@ -70,21 +70,34 @@ class FakeControllerProcess:
         return {key: np.array([float(row[key]) for row in rows]) for key in rows[0]}
 
 
-def Run(tmp_path, scenario, *options, **run_options):
+def Run(tmp_path, scenario, *options, progress=None, **run_options):
     """Runs ``scenario`` against a fake controller with ``options``; returns (result or
-    the exception, fake controller's summary line, its log)."""
+    the exception, fake controller's summary line, the fake controller).
+
+    The fake controller starts when the run says it waits for the robot, as RAPID starts
+    EGM once the PC listens: started earlier, its datagrams queue while the diagram is
+    built and, on a loaded machine, it ends its session (no correction within its 1 s
+    comm timeout) before the PC has answered once."""
     transport = OpenEgmTransport(scenario.station)
-    fake = FakeControllerProcess(transport.local_address()[1], tmp_path / "robot.csv",
-                                 *options)
+    port = transport.local_address()[1]
+    fake = []
+
+    def Progress(line):
+        if not fake and line.startswith("waiting for the robot's EGM messages"):
+            fake.append(FakeControllerProcess(port, tmp_path / "robot.csv", *options))
+        if progress is not None:
+            progress(line)
+
     outcome = None
     try:
         outcome = RunScenario(scenario, out_dir=tmp_path / "run", transport=transport,
-                              save_figures=False, **run_options)
+                              save_figures=False, progress=Progress, **run_options)
     except (SimulationError, RobotNotReady) as e:
         outcome = e
     finally:
-        summary = fake.Stop()
-    return outcome, summary, fake
+        summary = fake[0].Stop() if fake else ""
+    assert fake, f"the run never waited for the robot: {outcome}"
+    return outcome, summary, fake[0]
 
 
 def RobotMeanSpeed(log, window):
@@ -142,9 +155,8 @@ def test_short_blade_path_over_loopback(tmp_path):
     log = fake.Log()
     CheckHoldsAreStalls(m)
     assert abs(RobotMeanSpeed(log, RobotWindow(log, result)) - SPEED) <= 0.02 * SPEED
-    if m["egm_holds"] == 0:
-        # (With a hold the steady window holds a stop and a ramp.)
-        assert abs(m["speed_mean_mps"] - SPEED) <= 0.02 * SPEED
+    # (Not the metrics' speed_mean_mps: a mean of per-sample speeds, which the feedback's
+    # timing jitter under load biases upwards, 5 % with two busy cores beside the run.)
     assert "applied=0 " not in summary
     assert (tmp_path / "run" / "metrics.json").is_file()
 
@@ -222,8 +234,9 @@ def test_a_hold_during_the_move_to_the_start_resumes_from_where_the_command_stop
 
 
 def test_run_refuses_to_start_with_motors_off(tmp_path):
+    # (connect_timeout: the fake controller's own start, under load, comes within it.)
     result, summary, _ = Run(tmp_path, ShortBladeScenario(), "--motors-off",
-                             connect_timeout=3.0)
+                             connect_timeout=6.0)
     assert isinstance(result, RobotNotReady) and "motors are off" in str(result)
     # The PC only answered with the arm's own position; nothing was logged.
     assert "applied=" in summary
