@@ -674,3 +674,37 @@ def test_free_roll_without_nominal_posture_is_minimum_norm(robot):
     # Clarabel's ~1e-8 relative tolerance on a q̇ of ~0.05 rad/s.
     np.testing.assert_allclose(velocity, np.linalg.pinv(J_E) @ V_E, rtol=0, atol=1e-8)
     assert alpha == pytest.approx(1.0, abs=1e-7)
+
+
+def test_a_hold_after_a_long_gap_brakes_over_the_whole_gap_as_the_supervisor(robot):
+    # The EGM station's profile: the diff IK integrates every cycle of a gap up to the
+    # abort. After 13 missed cycles (a 56 ms stall) the supervisor holds and brakes its
+    # command over the 14 periods since its last one (BrakeStep with h = 14 T); the diff
+    # IK must brake by the same step, or the two stop apart and the hold never resumes
+    # (it did, when the diff IK capped the step at 11 periods: joint 6 at 1.2 rad/s
+    # stopped ~5 mrad from the supervisor's command, beyond the 1 mrad to resume).
+    from drake_pathfollow.control.braking import BrakeStep
+    from drake_pathfollow.scenario import EgmStation, LoadScenario, ScenarioReplace
+    from drake_pathfollow.station.profile import StationProfileOf
+
+    profile = StationProfileOf(ScenarioReplace(LoadScenario(data="{}"),
+                                               station=EgmStation()))
+    dik = MakeSystem(robot, hold=profile.hold, max_step_periods=profile.max_step_periods)
+    context = dik.CreateDefaultContext()
+    v_previous = np.array([0.2, -0.03, 0.1, -0.3, 0.05, 1.2])
+    dik.SetInitialPositions(context, Q_GENERIC, velocity_command=v_previous)
+    FixInputs(dik, context, np.zeros(6), Q_GENERIC)
+    dik.get_hold_input_port().FixValue(context, [0.0])
+    Step(dik, context)  # an update at t = 0: the last before the gap
+    _, q_before, _, _ = Outputs(dik, context)
+    v_before = dik.get_velocity_command_output_port().Eval(context).copy()
+    gap = 14
+    context.SetTime(gap * PERIOD)
+    dik.get_hold_input_port().FixValue(context, [1.0])
+    Step(dik, context)
+    velocity, position, _, status = Outputs(dik, context)
+    q_expected, v_expected = BrakeStep(q_before, v_before, robot.limits.acceleration,
+                                       gap * PERIOD)
+    assert status == DifferentialIKStatus.kHeldByStation
+    np.testing.assert_allclose(velocity, v_expected, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(position, q_expected, rtol=0, atol=1e-15)

@@ -28,7 +28,8 @@ class StationProfile:
     # stops the arm itself).
     hold: str
     # Robot cycles one tick may integrate: on the robot's clock, a tick after skipped
-    # cycles covers them.
+    # cycles covers them (on the EGM station all of them up to the abort: the supervisor
+    # brakes over the whole gap too, and a hold resumes only where both stopped).
     max_step_periods: int
     # When in the cycle (fraction of the period) the projector's hint and the
     # controller's clock advance: after the chain (1/2), before the next measurement;
@@ -45,7 +46,8 @@ def StationProfileOf(scenario: Scenario) -> StationProfile:
     if isinstance(station, EgmStation):
         return StationProfile(
             period=period, joint_speed_cap=float(station.max_joint_speed), latency=period,
-            hold="brake", max_step_periods=int(station.max_missed_cycles) + 1,
+            hold="brake",
+            max_step_periods=int(math.ceil(station.abort_timeout / period)) + 1,
             bookkeeping_fraction=0.55, robot_driven=True)
     if isinstance(station, SimEgmStation):
         return StationProfile(
