@@ -47,6 +47,7 @@ from drake_pathfollow.control.joint_vectors import (
 from drake_pathfollow.control.braking import BrakeStep
 from drake_pathfollow.egm.tick_source import (
     TICK_FRESH, TICK_MISSED, TICK_SILENCE, TICK_SIZE, TICK_STOP)
+from drake_pathfollow.models import CapJointSpeeds
 
 __all__ = ["EgmSupervisor", "SupervisorSettings", "SupervisorState", "SupervisorReason",
            "RunAborted", "DescribeSupervisor", "OUTAGE_FACTOR", "FAULT_REASONS",
@@ -278,7 +279,8 @@ class EgmSupervisor(LeafSystem):
         self._lower = np.asarray(limits.position_lower, dtype=float)
         self._upper = np.asarray(limits.position_upper, dtype=float)
         self._model_speed = np.asarray(limits.velocity, dtype=float)
-        self._speed_limit = np.minimum(self._model_speed, settings.max_joint_speed)
+        self._speed_limit = np.asarray(
+            CapJointSpeeds(limits, settings.max_joint_speed).velocity, dtype=float)
         self._acceleration = np.asarray(limits.acceleration, dtype=float)
         n = NUM_JOINTS
         self._reference = self.DeclareVectorInputPort("position_reference", n)

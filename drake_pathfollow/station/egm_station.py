@@ -22,6 +22,7 @@ delay the simulated station models.
 
 import numpy as np
 from pydrake.common.value import AbstractValue
+from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 
 from drake_pathfollow.egm.readiness import NO_MESSAGE_YET, RobotNotReadyReasons
@@ -114,8 +115,9 @@ class EgmStationStatus(LeafSystem):
         output.set_value("; ".join(self._NotReadyReasons(context)))
 
 
-def MakeEgmStation(scenario: Scenario) -> Diagram:
-    """The station of an ``EgmStation`` scenario, named ``station``.
+def MakeEgmStation(scenario: Scenario, plant: MultibodyPlant | None = None) -> Diagram:
+    """The station of an ``EgmStation`` scenario, named ``station``; ``plant`` is the
+    robot-and-tool plant (MakeRobotPlant) when the caller has built it already.
 
     Ports: inputs ``position_reference`` (6, rad), ``velocity_reference`` (6, rad/s);
     outputs ``position_measured`` (6, rad: the last reading the supervisor accepted),
@@ -141,7 +143,8 @@ def MakeEgmStation(scenario: Scenario) -> Diagram:
     source = builder.AddNamedSystem("egm_tick_source", EgmTickSource())
     receiver = builder.AddNamedSystem("egm_status_receiver", EgmStatusReceiver(
         initial_positions, period=period))
-    plant = MakeRobotPlant(scenario.robot, scenario.tool)
+    if plant is None:
+        plant = MakeRobotPlant(scenario.robot, scenario.tool)
     supervisor = builder.AddNamedSystem("egm_supervisor", EgmSupervisor(
         SupervisorSettingsFromScenario(config),
         ArmLimits(plant),

@@ -62,9 +62,9 @@ def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> StationHa
     """
     station_config = scenario.station
     if isinstance(station_config, EgmStation):
-        return EgmStationHandle(
-            MakeEgmStation(scenario), station_config,
-            ArmLimits(MakeRobotPlant(scenario.robot, scenario.tool)))
+        plant = MakeRobotPlant(scenario.robot, scenario.tool)
+        return EgmStationHandle(MakeEgmStation(scenario, plant), station_config,
+                                ArmLimits(plant))
     if not isinstance(station_config, SimEgmStation):
         raise ValueError(f"station: unknown kind {type(station_config).__name__}")
     builder = DiagramBuilder()

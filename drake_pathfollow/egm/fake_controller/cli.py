@@ -14,7 +14,7 @@ import numpy as np
 from drake_pathfollow.control.joint_vectors import NUM_JOINTS
 from drake_pathfollow.egm.fake_controller.config import FakeControllerConfig
 from drake_pathfollow.egm.fake_controller.controller import FakeController
-from drake_pathfollow.models import ROBOT_MODELS
+from drake_pathfollow.models import ROBOT_NAMES
 
 
 def _HostPort(text: str) -> tuple[str, int]:
@@ -32,7 +32,7 @@ def AddFakeControllerArguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--bind", type=_HostPort, default=("127.0.0.1", 0),
                         metavar="HOST:PORT",
                         help="the controller's own address (default 127.0.0.1:0)")
-    parser.add_argument("--robot", choices=tuple(ROBOT_MODELS), default="irb120")
+    parser.add_argument("--robot", choices=ROBOT_NAMES, default="irb120")
     parser.add_argument("--initial-joints", type=float, nargs=NUM_JOINTS,
                         metavar="DEG", help="start joints, degrees (default: home)")
     parser.add_argument("--period-ms", type=float, default=4.0, help="EGM cycle, ms")
