@@ -264,10 +264,21 @@ def test_a_feedback_jump_is_refused_not_chased(tmp_path):
         tmp_path, ShortBladeScenario(), "--feedback-offset-at", "3.0",
         "--feedback-offset-joint", "6", "--feedback-offset-deg", "30",
         "--faults-from", "first-correction")
-    # 30 deg against the last reading accepted, which may be a few cycles old (the
-    # joint moving meanwhile at up to 0.7 rad/s: a few tenths of a degree).
-    _CheckRefusedAtTheLastCommand(result, fake, r"joint 6 reading jumped by (29|30)\.\d+ deg")
+    _CheckRefusedAtTheLastCommand(
+        result, fake, r"joint 6 (reading jumped by|is [\d.]+ deg from the commanded)")
     assert "offset_feedback=0 " not in summary
+    # The jump is measured against the last reading accepted. On a loaded machine that
+    # may be several cycles old: the joint moved meanwhile, by no more than the bound the
+    # message states (what it can move in that time). After a stall long enough for 30 deg
+    # to be a possible move, the reading is accepted and the following error refuses it
+    # at the next check instead: 30 deg off the command, within the following-error bound.
+    error = str(result)
+    jump = re.search(r"jumped by ([\d.]+) deg in one message, more than the ([\d.]+) deg",
+                     error)
+    following = re.search(r"is ([\d.]+) deg from the commanded position \(bound ([\d.]+) deg",
+                          error)
+    offset, bound = map(float, (jump or following).groups())
+    assert abs(offset - 30.0) <= bound, error
 
 
 def test_absurd_feedback_is_refused(tmp_path):
