@@ -122,8 +122,10 @@ def test_a_signal_mid_path_brings_the_arm_to_rest_and_writes_everything(
     metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert metrics["interrupted"] is True and not metrics["path_completed"]
     assert (tmp_path / "out" / "log.npz").is_file()
-    # The robot's last corrections command zero speed.
-    assert not np.any(LastCorrections(tmp_path / "robot.csv"))
+    # The robot's last correction commands zero speed. (Only the last: braking at the
+    # acceleration limits is integrated over the cycles the PC missed, so on a loaded
+    # machine rest can come with the session's final correction, without zeros after it.)
+    assert not np.any(LastCorrections(tmp_path / "robot.csv", n=1))
 
 
 def test_a_signal_while_waiting_for_the_robot_ends_without_motion(tmp_path):
