@@ -15,6 +15,16 @@ the requested tolerance. s̄ has units of time: on the path ds̄/dt = 1.
 Evaluation outside [0, duration] is clamped: position(-1) is the start point and every
 derivative is the one-sided derivative at the end. Callers that integrate s̄ past the end
 therefore see the path stop there instead of a cubic extrapolated into the workpiece.
+
+Closed paths (the last point equals the first, validation.IsClosed) are built with
+periodic splines (σ, P̄ and the normals' spline), so the tangent and curvature are
+continuous through the seam; s̄ still runs from 0 to duration once round the loop, and
+the projection resolves the seam to the start (projection module docstring).
+
+Points where the path reverses (a hairpin or cusp) are refused before any arc length is
+computed (validation.CheckNoReversal, CheckSplineSpeed), and the quadrature and the
+resampling have a work budget, so no input keeps from_points busy for more than seconds:
+an exhausted budget raises a ValueError naming the control points where the work went.
 """
 
 import math
@@ -38,6 +48,12 @@ _QUADRATURE_CHECK_NODES = 10
 # rule far more.
 _QUADRATURE_RELATIVE_TOLERANCE = 1e-14
 _QUADRATURE_MAXIMUM_DEPTH = 30
+# Gauss–Legendre intervals one from_points may integrate in all (every Newton step of
+# the arc-length inversion integrates again; 16 + 10 nodes each): ~10 s of work on one
+# idle core. The shipped generators need at most 2.9e4 at the default tolerance and
+# 1.7e5 at 1e-9, a 149° corner at one control point 1.3e6 at 1e-9; without a bound a
+# near-cusp made the bisection recurse for minutes.
+_MAXIMUM_QUADRATURE_INTERVALS = 1 << 21
 
 # Rows per vectorised chunk: bounds the temporary (rows × nodes × 3) arrays to ~10 MB.
 _CHUNK = 1 << 15
@@ -49,11 +65,23 @@ _SPEED_CHECK_FRACTIONS = np.array([1 / 8, 1 / 4, 3 / 8, 1 / 2, 5 / 8, 3 / 4, 7 /
 _DENSE_CHECK_POINTS = 64
 _DENSE_FRACTIONS = (np.arange(_DENSE_CHECK_POINTS) + 0.5) / _DENSE_CHECK_POINTS
 
-# The largest P̄ the adaptive loop will build before declaring the tolerance unreachable.
-_MAXIMUM_SEGMENTS = 1 << 23
+# The largest P̄ the adaptive loop will build before declaring the tolerance unreachable
+# (the shipped generators need at most 1.1e5 segments at tolerance 1e-9; inverting the
+# arc length at 2**20 knots alone would exceed the quadrature budget above).
+_MAXIMUM_SEGMENTS = 1 << 20
 
 # |+Z_W − (Z·t)t| below this means the tangent t is vertical: use +X_W instead.
 _DEFAULT_NORMAL_FALLBACK = 1e-6
+
+# The default normal +Z_W − (Z·t)t turns at |dt/ds| / sin θ, θ the tangent's angle to
+# the vertical, and flips by 180° where the tangent passes through vertical. Where
+# sin θ < this (θ < 10°) it is replaced by a rotation-minimising frame (its normal turns
+# at most at |dt/ds|), blended back to ±(Z − (Z·t)t) by the end of the stretch. Outside
+# those stretches the default normal turns at most 5.8 times as fast as the tangent.
+_DEFAULT_NORMAL_VERTICAL_SINE = math.sin(math.radians(10.0))
+# Tangent samples per P̄ segment to find those stretches, and the rotation-minimising
+# frame's steps per P̄ segment inside them (double reflection, error O(step⁴)).
+_DEFAULT_NORMAL_SAMPLES = 4
 
 
 class DesiredPath:
@@ -65,7 +93,7 @@ class DesiredPath:
     """
 
     def __init__(self, *, control_points, control_sbar, speed, tolerance, spline,
-                 speed_error_max, normal_spline):
+                 speed_error_max, normal_spline, closed=False, control_indices=None):
         # Use DesiredPath.from_points; this only stores what it computed.
         self._control_points = control_points
         self._control_sbar = control_sbar
@@ -74,7 +102,12 @@ class DesiredPath:
         self._spline = spline
         self._speed_error_max = speed_error_max
         self._normal_spline = normal_spline
-        self._projector = PathProjector(spline, speed)
+        self._closed = bool(closed)
+        self._control_indices = (np.arange(len(control_points)) if control_indices is None
+                                 else np.asarray(control_indices))
+        self._projector = PathProjector(spline, speed, closed=self._closed)
+        self._default_normal = (None if normal_spline is not None
+                                else _DefaultNormal(spline))
 
     @classmethod
     def from_points(cls, points, speed, normals=None, tolerance=1e-6):
@@ -83,24 +116,38 @@ class DesiredPath:
         Args:
             points: (N, 3) control points in W, metres, N ≥ 4. Exact consecutive
                 duplicates are dropped with a warning (validation module docstring).
+                A last point equal to the first (validation.IsClosed) makes a closed
+                path, built periodic (the last point and normal become the first's).
+                A turn of more than 150° at a control point (validation.CheckNoReversal)
+                or a cusp of the spline (CheckSplineSpeed) is refused.
             speed: tool speed v > 0, m/s.
             normals: None or (N, 3) surface normals at the points (any non-zero length,
                 not parallel to the path).
             tolerance: bound on max | |dP̄/ds̄| − v | / v, in [1e-10, 0.5].
 
         Raises:
-            ValueError: bad input (message names the problem and index), or a tolerance
-                that 2**23 segments cannot reach or where the error stops falling.
+            ValueError: bad input (message names the problem and index), a path that
+                reverses at a control point (hairpin, cusp), an arc length or a
+                tolerance the work budget cannot reach (the control points named), or a
+                tolerance where the speed error stops falling.
         """
         speed = validation.ValidateSpeed(speed)
         tolerance = validation.ValidateTolerance(tolerance)
         points, normals, kept_indices = validation.ValidatePoints(points, normals)
+        closed = validation.IsClosed(points)
+        if closed:
+            # The periodic splines need the seam's values bit-identical.
+            points[-1] = points[0]
+        validation.CheckNoReversal(points, kept_indices, closed)
 
+        boundary = "periodic" if closed else "not-a-knot"
         phi = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0),
                                                               axis=1))])
-        sigma = CubicSpline(phi, points, bc_type="not-a-knot", axis=0)
+        sigma = CubicSpline(phi, points, bc_type=boundary, axis=0)
+        validation.CheckSplineSpeed(sigma, kept_indices, closed)
+        work = _QuadratureWork(kept_indices)
         segment_lengths = _SegmentArcLengths(sigma, np.arange(len(phi) - 1), phi[:-1],
-                                             phi[1:])
+                                             phi[1:], work)
         arc_length_at_knots = np.concatenate([[0.0], np.cumsum(segment_lengths)])
         control_sbar = arc_length_at_knots / speed
 
@@ -109,16 +156,22 @@ class DesiredPath:
             tangents /= np.linalg.norm(tangents, axis=1)[:, None]
             validation.ValidateNormals(normals, tangents, kept_indices)
             unit_normals = normals / np.linalg.norm(normals, axis=1)[:, None]
-            normal_spline = CubicSpline(control_sbar, unit_normals, bc_type="not-a-knot",
+            if closed:
+                # One point, one normal: the first's (a scan repeating its first sample
+                # repeats its normal too).
+                unit_normals[-1] = unit_normals[0]
+            normal_spline = CubicSpline(control_sbar, unit_normals, bc_type=boundary,
                                         axis=0)
         else:
             normal_spline = None
 
         spline, speed_error_max = _ResampleAtConstantSpeed(
-            sigma, phi, arc_length_at_knots, speed, tolerance, len(phi) - 1)
+            sigma, phi, arc_length_at_knots, speed, tolerance, len(phi) - 1, closed, work,
+            control_sbar)
         return cls(control_points=points, control_sbar=control_sbar, speed=speed,
                    tolerance=tolerance, spline=spline, speed_error_max=speed_error_max,
-                   normal_spline=normal_spline)
+                   normal_spline=normal_spline, closed=closed,
+                   control_indices=kept_indices)
 
     # --- properties -------------------------------------------------------------------
     @property
@@ -135,6 +188,12 @@ class DesiredPath:
     def speed(self):
         """The speed v, m/s."""
         return self._speed
+
+    @property
+    def closed(self):
+        """True for a loop (last control point = first, validation.IsClosed): P̄ is
+        periodic, P̄(duration) = P̄(0) with the same tangent and curvature."""
+        return self._closed
 
     @property
     def tolerance(self):
@@ -165,6 +224,11 @@ class DesiredPath:
     def control_points(self):
         """The control points after validation (exact duplicates dropped), m."""
         return self._control_points.copy()
+
+    @property
+    def control_indices(self):
+        """Index in the user's input of each kept control point (a copy)."""
+        return self._control_indices.copy()
 
     @property
     def spline(self):
@@ -199,26 +263,22 @@ class DesiredPath:
 
         With normals given: the unit normals interpolated along s̄ (cubic spline through
         the control points' s̄), minus their tangent component, normalised. Without
-        normals: +Z_W minus its tangent component, normalised; where the tangent is
-        vertical (|Z − (Z·t)t| < 1e-6) +X_W is used the same way, so the default normal
-        jumps there.
+        normals: ±(+Z_W minus its tangent component), normalised, + from the start;
+        where the tangent comes within 10° of vertical a rotation-minimising frame
+        carries the normal on (continuously, no flip where the tangent passes through
+        vertical) and is blended back to the nearer of ±(Z − (Z·t)t) by the end of that
+        stretch (_DefaultNormal). A path that starts vertical starts from
+        +X_W − (X·t)t.
         """
         sbar_clamped = self._Clamp(sbar)
         sbar_array = np.atleast_1d(sbar_clamped)
         tangent = EvaluateSpline(self._spline, sbar_array, 1)
         tangent /= np.linalg.norm(tangent, axis=1)[:, None]
         if self._normal_spline is not None:
-            wanted = self._normal_spline(sbar_array)
+            normal = _OrthogonalPart(self._normal_spline(sbar_array), tangent)
+            normal /= np.linalg.norm(normal, axis=1)[:, None]
         else:
-            wanted = np.tile([0.0, 0.0, 1.0], (len(sbar_array), 1))
-        normal = _OrthogonalPart(wanted, tangent)
-        length = np.linalg.norm(normal, axis=1)
-        fallback = length < _DEFAULT_NORMAL_FALLBACK
-        if np.any(fallback):
-            normal[fallback] = _OrthogonalPart(
-                np.tile([1.0, 0.0, 0.0], (int(fallback.sum()), 1)), tangent[fallback])
-            length[fallback] = np.linalg.norm(normal[fallback], axis=1)
-        normal /= length[:, None]
+            normal = self._default_normal.Evaluate(sbar_array, tangent)
         return normal[0] if np.ndim(sbar_clamped) == 0 else normal
 
     def project(self, p, sbar_hint=None, window=None, reacquire_distance=None):
@@ -226,7 +286,9 @@ class DesiredPath:
 
         Args:
             p: (3,) point in W, or (K, 3) points.
-            sbar_hint: None (global search) or the previous s̄_c (scalar or (K,)).
+            sbar_hint: None (global search; on a closed path the start is searched
+                first, see the projection module's step 5) or the previous s̄_c
+                (scalar or (K,)).
             window: half-width in s̄ (seconds) around the hint where candidates are taken;
                 default DEFAULT_WINDOW = 0.25 s.
             reacquire_distance: a windowed foot point farther than this from p (m) triggers
@@ -260,6 +322,116 @@ def _OrthogonalPart(vectors, unit_tangents):
     return vectors - np.sum(vectors * unit_tangents, axis=1)[:, None] * unit_tangents
 
 
+def _UpNormal(unit_tangents):
+    """Z − (Z·t)t normalised, X − (X·t)t where the tangent is vertical (the default
+    normal away from vertical tangents)."""
+    normal = _OrthogonalPart(np.tile([0.0, 0.0, 1.0], (len(unit_tangents), 1)),
+                             unit_tangents)
+    length = np.linalg.norm(normal, axis=1)
+    fallback = length < _DEFAULT_NORMAL_FALLBACK
+    if np.any(fallback):
+        normal[fallback] = _OrthogonalPart(
+            np.tile([1.0, 0.0, 0.0], (int(fallback.sum()), 1)), unit_tangents[fallback])
+        length[fallback] = np.linalg.norm(normal[fallback], axis=1)
+    return normal / length[:, None]
+
+
+class _DefaultNormal:
+    """The normal of a path without data normals, continuous along it.
+
+    Away from vertical tangents it is σ_k (Z − (Z·t)t)/|…| with a sign σ_k = ±1 per
+    stretch between near-vertical stretches (+1 before the first), so it equals the
+    plain formula up to a sign that changes only where the tangent passed through
+    vertical. On each stretch [a, b] where the tangent is within 10° of vertical the
+    normal is the rotation-minimising frame started from the normal at a (double
+    reflection, Wang et al. 2008), turned about the tangent by a linearly growing angle
+    so that it arrives at b on the nearer of ±(Z − (Z·t)t), which fixes the sign after
+    b. For a path in a vertical plane the frame stays in that plane and no turn is
+    needed: the normal turns exactly with the tangent.
+    """
+
+    def __init__(self, spline):
+        duration = float(spline.x[-1])
+        number = _DEFAULT_NORMAL_SAMPLES * (len(spline.x) - 1)
+        sbar = duration * np.arange(number + 1) / number
+        tangent = EvaluateSpline(spline, sbar, 1)
+        tangent /= np.linalg.norm(tangent, axis=1)[:, None]
+        vertical = np.hypot(tangent[:, 0], tangent[:, 1]) < _DEFAULT_NORMAL_VERTICAL_SINE
+        # Stretches [first, last] of samples: the near-vertical samples and one well-
+        # conditioned sample on each side (where the plain formula is trusted).
+        change = np.flatnonzero(np.diff(vertical.astype(int)))
+        starts = list(change[vertical[change + 1]] + 1)
+        ends = list(change[vertical[change]])
+        if vertical[0]:
+            starts.insert(0, 0)
+        if vertical[-1]:
+            ends.append(number)
+        self._zones = []  # (s̄_a, s̄_b, CubicSpline of the normal over [a, b])
+        self._signs = [1.0]
+        sign = 1.0
+        for start, end in zip(starts, ends):
+            first, last = max(start - 1, 0), min(end + 1, number)
+            # The frame's steps: the samples, refined to a quarter of a sample spacing.
+            fine = np.linspace(sbar[first], sbar[last], 4 * (last - first) + 1)
+            position = EvaluateSpline(spline, fine, 0)
+            fine_tangent = EvaluateSpline(spline, fine, 1)
+            fine_tangent /= np.linalg.norm(fine_tangent, axis=1)[:, None]
+            up = _UpNormal(fine_tangent[[0, -1]])
+            normal = np.empty_like(position)
+            normal[0] = sign * up[0]
+            for i in range(len(fine) - 1):
+                normal[i + 1] = _DoubleReflection(
+                    position[i], position[i + 1], fine_tangent[i], fine_tangent[i + 1],
+                    normal[i])
+            if last < number:
+                target_sign = 1.0 if normal[-1] @ up[1] >= 0 else -1.0
+                target = target_sign * up[1]
+                mismatch = math.atan2(np.cross(normal[-1], target) @ fine_tangent[-1],
+                                      normal[-1] @ target)
+                angle = mismatch * (fine - fine[0]) / (fine[-1] - fine[0])
+                normal = (normal * np.cos(angle)[:, None]
+                          + np.cross(fine_tangent, normal) * np.sin(angle)[:, None])
+                normal[-1] = target
+                sign = target_sign
+            self._zones.append((float(fine[0]), float(fine[-1]),
+                                CubicSpline(fine, normal, bc_type="not-a-knot", axis=0)))
+            self._signs.append(sign)
+        self._zone_start = np.array([zone[0] for zone in self._zones])
+        self._zone_end = np.array([zone[1] for zone in self._zones])
+
+    def Evaluate(self, sbar, unit_tangents):
+        """The unit normal at s̄ (K,) given the unit tangents there (K, 3)."""
+        normal = _UpNormal(unit_tangents)
+        if not self._zones:
+            return normal
+        # Zones before (or holding) each s̄: the sign after the last one ended.
+        before = np.searchsorted(self._zone_start, sbar, side="right")
+        inside = (before > 0) & (sbar <= self._zone_end[np.maximum(before - 1, 0)])
+        signs = np.asarray(self._signs)[before]
+        normal *= signs[:, None]
+        for zone in np.unique(before[inside] - 1):
+            rows = np.flatnonzero(inside & (before - 1 == zone))
+            carried = _OrthogonalPart(self._zones[zone][2](sbar[rows]),
+                                      unit_tangents[rows])
+            normal[rows] = carried / np.linalg.norm(carried, axis=1)[:, None]
+        return normal
+
+
+def _DoubleReflection(x0, x1, t0, t1, r0):
+    """The rotation-minimising frame's normal at x1 from r0 at x0 (Wang et al. 2008)."""
+    v1 = x1 - x0
+    c1 = v1 @ v1
+    if c1 == 0.0:
+        return r0
+    r_left = r0 - (2.0 / c1) * (v1 @ r0) * v1
+    t_left = t0 - (2.0 / c1) * (v1 @ t0) * v1
+    v2 = t1 - t_left
+    c2 = v2 @ v2
+    r1 = r_left if c2 == 0.0 else r_left - (2.0 / c2) * (v2 @ r_left) * v2
+    r1 = r1 - (r1 @ t1) * t1
+    return r1 / np.linalg.norm(r1)
+
+
 # --- arc length of σ -------------------------------------------------------------------
 _NODES, _WEIGHTS = np.polynomial.legendre.leggauss(_QUADRATURE_NODES)
 _CHECK_NODES, _CHECK_WEIGHTS = np.polynomial.legendre.leggauss(_QUADRATURE_CHECK_NODES)
@@ -278,8 +450,31 @@ def _Integrate(sigma, segment, start, end, nodes, weights):
     return result
 
 
-def _SegmentArcLengths(sigma, segment, start, end, depth=0):
+class _QuadratureWork:
+    """Counts the Gauss–Legendre intervals of one from_points against
+    _MAXIMUM_QUADRATURE_INTERVALS, and per σ segment to name where the work went."""
+
+    def __init__(self, kept_indices):
+        self.kept_indices = kept_indices
+        self.intervals = 0
+        self.per_segment = np.zeros(max(len(kept_indices) - 1, 1), dtype=np.int64)
+
+    def Add(self, segment):
+        self.intervals += len(segment)
+        np.add.at(self.per_segment, segment, 1)
+        if self.intervals > _MAXIMUM_QUADRATURE_INTERVALS:
+            k = int(np.argmax(self.per_segment))
+            raise ValueError(
+                f"points: the arc length between control points {self.kept_indices[k]} "
+                f"and {self.kept_indices[k + 1]} needs more than "
+                f"{_MAXIMUM_QUADRATURE_INTERVALS} quadrature intervals in all (a "
+                f"near-cusp of the spline through the points, or a tolerance too tight "
+                f"for it); smooth or split the path there, or loosen the tolerance")
+
+
+def _SegmentArcLengths(sigma, segment, start, end, work, depth=0):
     """Arc length of σ over each [start, end] (inside one segment), adaptively split."""
+    work.Add(segment)
     fine = _Integrate(sigma, segment, start, end, _NODES, _WEIGHTS)
     coarse = _Integrate(sigma, segment, start, end, _CHECK_NODES, _CHECK_WEIGHTS)
     unsure = np.flatnonzero(np.abs(fine - coarse) >
@@ -287,12 +482,14 @@ def _SegmentArcLengths(sigma, segment, start, end, depth=0):
     if len(unsure) and depth < _QUADRATURE_MAXIMUM_DEPTH:
         middle = 0.5 * (start[unsure] + end[unsure])
         fine[unsure] = (
-            _SegmentArcLengths(sigma, segment[unsure], start[unsure], middle, depth + 1)
-            + _SegmentArcLengths(sigma, segment[unsure], middle, end[unsure], depth + 1))
+            _SegmentArcLengths(sigma, segment[unsure], start[unsure], middle, work,
+                               depth + 1)
+            + _SegmentArcLengths(sigma, segment[unsure], middle, end[unsure], work,
+                                 depth + 1))
     return fine
 
 
-def _InvertArcLength(sigma, phi, arc_length_at_knots, targets):
+def _InvertArcLength(sigma, phi, arc_length_at_knots, targets, work):
     """φ with s(φ) = target for each target, by Newton safeguarded with bisection.
 
     s(φ) is increasing, f(φ) = s(φ) − target has f' = |σ'(φ)| ≥ 0, and the root is
@@ -316,7 +513,7 @@ def _InvertArcLength(sigma, phi, arc_length_at_knots, targets):
         value = result[active]
         # Adaptive like the segment lengths: a bend where |σ'| nearly vanishes needs it.
         residual = (arc_length_at_knots[seg]
-                    + _SegmentArcLengths(sigma, seg, phi[seg], value)
+                    + _SegmentArcLengths(sigma, seg, phi[seg], value, work)
                     - targets[active])
         high[active] = np.where(residual > 0, value, high[active])
         low[active] = np.where(residual < 0, value, low[active])
@@ -334,47 +531,64 @@ def _InvertArcLength(sigma, phi, arc_length_at_knots, targets):
 
 
 def _ResampleAtConstantSpeed(sigma, phi, arc_length_at_knots, speed, tolerance,
-                             initial_segments):
+                             initial_segments, closed, work, control_sbar):
     """P̄ through σ at uniform arc length, with m grown until the speed error ≤ tolerance.
 
     Interpolation theory predicts the speed error of P̄ falls like m^(−rate) with rate
     between 2 (σ''' jumps at its knots) and 3; the rate is re-estimated from the last two
-    builds to predict the next m.
+    builds to predict the next m. A closed path gets a periodic P̄. Errors name the
+    control point nearest the worst speed error.
     """
+    def Where(sbar_worst):
+        k = int(np.argmin(np.abs(control_sbar - sbar_worst)))
+        return f" (worst near control point {work.kept_indices[k]})"
+
     length = arc_length_at_knots[-1]
     duration = length / speed
     segments = max(16, initial_segments)
     rate = 3.0
     previous = None
+    stalled = 0
     while True:
         targets = length * np.arange(segments + 1) / segments
-        phi_resampled = _InvertArcLength(sigma, phi, arc_length_at_knots, targets)
+        phi_resampled = _InvertArcLength(sigma, phi, arc_length_at_knots, targets, work)
         phi_resampled[0], phi_resampled[-1] = phi[0], phi[-1]
         sbar = duration * np.arange(segments + 1) / segments
-        spline = CubicSpline(sbar, sigma(phi_resampled), bc_type="not-a-knot", axis=0)
-        error = _SpeedError(spline, speed, tolerance)
+        values = sigma(phi_resampled)
+        if closed:
+            values[-1] = values[0]
+        spline = CubicSpline(sbar, values, bc_type="periodic" if closed else "not-a-knot",
+                             axis=0)
+        error, sbar_worst = _SpeedError(spline, speed, tolerance)
         if error <= tolerance:
             return spline, error
-        if previous is not None and error >= previous[1]:
+        # P̄'s knots falling on or between σ's knots (where σ's third derivative jumps)
+        # make the error wobble by tens of per cent from one m to the next: only a fall
+        # that fails twice in a row is the floor of rounding or a near-cusp.
+        stalled = stalled + 1 if previous is not None and error >= previous[1] else 0
+        if stalled >= 2:
             raise ValueError(
                 f"tolerance {tolerance:g} is not reachable for these points: the speed "
                 f"error stopped falling ({previous[1]:.3g} with {previous[0]} segments, "
-                f"{error:.3g} with {segments}); rounding or a near-cusp of the spline "
-                f"through the points limits it")
+                f"{error:.3g} with {segments}{Where(sbar_worst)}); rounding or a "
+                f"near-cusp of the spline through the points limits it")
         if previous is not None:
             rate = float(np.clip(math.log(previous[1] / error)
                                  / math.log(segments / previous[0]), 1.0, 4.0))
-        previous = (segments, error)
+        if not stalled:
+            previous = (segments, error)
         growth = np.clip(1.1 * (error / tolerance) ** (1.0 / rate), 1.25, 16.0)
-        segments = int(math.ceil(segments * growth))
+        built, segments = segments, int(math.ceil(segments * growth))
         if segments > _MAXIMUM_SEGMENTS:
             raise ValueError(
                 f"tolerance {tolerance:g}: speed error still {error:.3g} with "
-                f"{previous[0]} segments; the limit is {_MAXIMUM_SEGMENTS} segments")
+                f"{built} segments{Where(sbar_worst)}; the limit is "
+                f"{_MAXIMUM_SEGMENTS} segments")
 
 
 def _SpeedError(spline, speed, tolerance):
-    """max | |P̄'| − v | / v over P̄, sampled densely where it matters.
+    """(max | |P̄'| − v | / v over P̄, an s̄ where it is reached), sampled densely where
+    it matters.
 
     Every interval is checked at its knots and at _SPEED_CHECK_FRACTIONS; intervals whose
     sampled error exceeds half the tolerance are re-checked at _DENSE_CHECK_POINTS points,
@@ -384,17 +598,21 @@ def _SpeedError(spline, speed, tolerance):
     peak to O((1/64)²) of its curvature.)
     """
     breaks = spline.x
-    worst = np.max(np.abs(np.linalg.norm(spline(breaks, 1), axis=1) - speed)) / speed
+    at_knots = np.abs(np.linalg.norm(spline(breaks, 1), axis=1) - speed) / speed
+    worst, where = float(np.max(at_knots)), float(breaks[np.argmax(at_knots)])
     number = len(breaks) - 1
     for first in range(0, number, _CHUNK):
         segment = np.arange(first, min(first + _CHUNK, number))
         error = _IntervalSpeedError(spline, speed, segment, _SPEED_CHECK_FRACTIONS)
         suspect = segment[error > 0.5 * tolerance]
-        worst = max(worst, float(np.max(error)))
+        if float(np.max(error)) > worst:
+            worst, where = float(np.max(error)), float(breaks[segment[np.argmax(error)]])
         for start in range(0, len(suspect), _CHUNK // 8):
-            worst = max(worst, float(np.max(_IntervalSpeedError(
-                spline, speed, suspect[start:start + _CHUNK // 8], _DENSE_FRACTIONS))))
-    return float(worst)
+            rows = suspect[start:start + _CHUNK // 8]
+            dense = _IntervalSpeedError(spline, speed, rows, _DENSE_FRACTIONS)
+            if float(np.max(dense)) > worst:
+                worst, where = float(np.max(dense)), float(breaks[rows[np.argmax(dense)]])
+    return worst, where
 
 
 def _IntervalSpeedError(spline, speed, segment, fractions):

@@ -21,6 +21,13 @@ sample spacing. Here:
    a local minimum of the distance (or a bracket end). The closest refined candidate wins.
    Only candidates that are discrete minima (no farther than their two neighbouring
    samples) are refined, plus the nearest one.
+5. Closed paths (P̄(duration) = P̄(0)): s̄ never wraps, so the seam is where a loop starts
+   and ends. Without a hint the search is the windowed one around s̄ = 0 (the run
+   starts there), with the re-acquire of step 3: a tool near the start of the loop
+   projects onto its start, not onto its end at the same place. With a hint, a
+   re-acquired foot point is not taken if the short way from the hint to it crosses the
+   seam (|s̄ − hint| > duration / 2): neither the start of a loop jumps to its end nor
+   the end back to its start.
 
 Batches: p of shape (K, 3) (with a scalar or (K,) hint) gives a ProjectionBatch whose
 fields are arrays; every step above is vectorised over the batch.
@@ -138,8 +145,9 @@ def _PositionAndDerivatives(breaks, coefficients, sbar):
 class PathProjector:
     """Nearest-point queries on one P̄ (a scipy CubicSpline of s̄ with uniform knots)."""
 
-    def __init__(self, spline, speed):
+    def __init__(self, spline, speed, closed=False):
         self._spline = spline
+        self._closed = bool(closed)
         # scipy rebuilds x and c as arrays on every attribute access; keep them.
         self._breaks = np.asarray(spline.x)
         self._coefficients = np.asarray(spline.c)
@@ -182,10 +190,15 @@ class PathProjector:
             raise ValueError(
                 f"reacquire_distance must be a finite number > 0 m, got {reacquire_distance!r}")
 
-        if sbar_hint is None:
+        if sbar_hint is None and not self._closed:
             sbar, distance = self._Global(points)
         else:
-            hints = np.broadcast_to(np.asarray(sbar_hint, dtype=float), (len(points),))
+            if sbar_hint is None:
+                # A closed path: its start and end are the same place; the start wins.
+                hints = np.zeros(len(points))
+            else:
+                hints = np.broadcast_to(np.asarray(sbar_hint, dtype=float),
+                                        (len(points),))
             if not np.all(np.isfinite(hints)):
                 raise ValueError(
                     f"sbar_hint: non-finite value at index "
@@ -196,6 +209,8 @@ class PathProjector:
             if len(far):
                 global_sbar, global_distance = self._Global(points[far])
                 closer = global_distance < distance[far]
+                if self._closed and sbar_hint is not None:
+                    closer &= (np.abs(global_sbar - hints[far]) <= 0.5 * self._duration)
                 sbar[far[closer]] = global_sbar[closer]
 
         foot = self._Position(sbar)

@@ -34,6 +34,31 @@ NORMAL_PARALLEL_TOLERANCE = 1e-6
 # A normal shorter than this (in whatever units the user gave) is refused as zero length.
 NORMAL_MINIMUM_LENGTH = 1e-12
 
+# A path whose last point lies within this fraction of its chord length of its first is
+# closed (a loop). Points computed from closed forms (cos 2π) miss by ~1e-16 |p|, and a
+# file written with 17 significant digits repeats the point exactly; a gap of a billionth
+# of the path's length (a nanometre on a metre) is no gap a user can mean.
+CLOSED_PATH_RELATIVE_GAP = 1e-9
+
+# The largest turn between consecutive chords (at one control point) that a path may
+# take. A cubic spline through a corner that turns by θ at one point slows to
+# |σ'| ≈ cos(θ/2) of the chord-length speed there (the mean of the two chord directions)
+# and rounds it with a radius that shrinks like cos²(θ/2) of the point spacing: at 150°
+# a radius of ~1/50 of the spacing, at 180° a cusp (|σ'| = 0). Beyond 150° the path
+# reverses on itself rather than turning a corner.
+MAXIMUM_TURN_DEGREES = 150.0
+
+# The least |dσ/dφ| (a fraction of the chord-length speed 1) the spline σ through the
+# points may fall to: where it tends to 0 the spline has a cusp even if no chord turns
+# sharply (uneven spacing, 3D). A tenth is what a single-point corner of 169° gives
+# (cos(84.3°)), well past MAXIMUM_TURN_DEGREES, so sharp but legitimate corners pass.
+MINIMUM_SPLINE_SPEED = 0.1
+
+# Samples of |σ'| per spline segment for MINIMUM_SPLINE_SPEED: they resolve a dip of
+# |σ'| to |σ''| h / 128 (h the segment's length), far below the bound at any turn the
+# chord check lets through.
+_SPLINE_SPEED_SAMPLES = 64
+
 
 def ValidatePoints(points, normals=None):
     """Checks control points (and optional normals) and drops exact consecutive repeats.
@@ -86,6 +111,100 @@ def ValidatePoints(points, normals=None):
             f"points: need at least {MINIMUM_NUMBER_OF_POINTS} distinct points, got "
             f"{len(points)} after dropping duplicates at index {_ListIndices(repeated)}")
     return points, normals, kept_indices
+
+
+def IsClosed(points):
+    """True if the last point equals the first within CLOSED_PATH_RELATIVE_GAP of the
+    chord length of the (N, 3) points."""
+    chord_length = float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+    gap = float(np.linalg.norm(points[-1] - points[0]))
+    return gap <= CLOSED_PATH_RELATIVE_GAP * chord_length
+
+
+def CheckNoReversal(points, indices=None, closed=False):
+    """Refuses a path that reverses on itself at a control point (hairpin or cusp).
+
+    Args:
+        points: (N, 3) float array without consecutive duplicates.
+        indices: the index of each row in the user's input (to report), default 0..N-1.
+        closed: the path is a loop (points[-1] == points[0]): the seam is checked too.
+
+    Raises:
+        ValueError: the chords before and after a control point turn by more than
+            MAXIMUM_TURN_DEGREES (the first such point is named).
+    """
+    if indices is None:
+        indices = np.arange(len(points))
+    chords = np.diff(points, axis=0)
+    chords /= np.linalg.norm(chords, axis=1)[:, None]
+    after = chords[1:]
+    before = chords[:-1]
+    corner = np.arange(1, len(points) - 1)
+    if closed:
+        before = np.vstack([chords[-1:], before])
+        after = np.vstack([chords[:1], after])
+        corner = np.concatenate([[0], corner])
+    turn = np.degrees(np.arccos(np.clip(np.sum(before * after, axis=1), -1.0, 1.0)))
+    reversed_ = np.flatnonzero(turn > MAXIMUM_TURN_DEGREES)
+    if len(reversed_):
+        k = reversed_[0]
+        raise ValueError(_ReversalMessage(indices[corner[k]], turn[k]))
+
+
+def CheckSplineSpeed(sigma, indices=None, closed=False):
+    """Refuses a cusp of the chord-length spline σ: |σ'(φ)| < MINIMUM_SPLINE_SPEED.
+
+    Args:
+        sigma: scipy CubicSpline σ(φ) through the points, φ the cumulative chord length.
+        indices: the index of each control point in the user's input (to report).
+        closed: the path is a loop (for the turn reported at the seam).
+
+    Raises:
+        ValueError: naming the control point nearest the slowest point of σ.
+    """
+    breaks = np.asarray(sigma.x)
+    coefficients = np.asarray(sigma.c)
+    if indices is None:
+        indices = np.arange(len(breaks))
+    width = np.diff(breaks)
+    fractions = (np.arange(_SPLINE_SPEED_SAMPLES) + 0.5) / _SPLINE_SPEED_SAMPLES
+    # Chunks of segments bound the (rows × samples × 3) temporaries to a few MB.
+    chunk = 4096
+    for first in range(0, len(width), chunk):
+        segment = np.arange(first, min(first + chunk, len(width)))
+        t = width[segment, None] * fractions[None, :]
+        c = coefficients[:, segment]
+        derivative = ((3 * c[0][:, None, :] * t[..., None] + 2 * c[1][:, None, :])
+                      * t[..., None] + c[2][:, None, :])
+        speed = np.linalg.norm(derivative, axis=2)
+        slow = np.flatnonzero(np.min(speed, axis=1) < MINIMUM_SPLINE_SPEED)
+        if len(slow):
+            row = slow[0]
+            column = int(np.argmin(speed[row]))
+            k = int(segment[row]) + (1 if fractions[column] > 0.5 else 0)
+            points = sigma(breaks)
+            raise ValueError(_ReversalMessage(
+                indices[k], _ChordTurn(points, k, closed),
+                f", the spline through the points slows to |dσ/dφ| = "
+                f"{speed[row, column]:.2g} of its chord-length speed there"))
+
+
+def _ChordTurn(points, k, closed):
+    """Turn in degrees between the chords before and after control point k (0 at an end
+    of an open path)."""
+    last = len(points) - 1
+    if k in (0, last) and not closed:
+        return 0.0
+    before = points[k] - points[k - 1 if k > 0 else last - 1]
+    after = points[k + 1 if k < last else 1] - points[k]
+    cosine = before @ after / (np.linalg.norm(before) * np.linalg.norm(after))
+    return math.degrees(math.acos(min(1.0, max(-1.0, cosine))))
+
+
+def _ReversalMessage(index, turn, detail=""):
+    return (f"points: the path reverses at control point {int(index)} (turn of "
+            f"{turn:.0f}°{detail}): a hairpin or cusp cannot be followed at constant "
+            f"speed; split the path there")
 
 
 def ValidateNormals(normals, tangents, indices=None):

@@ -10,6 +10,7 @@ from pydrake.solvers import Solve
 
 from drake_pathfollow.control.path_orientation import ToolOrientationOnPath
 from drake_pathfollow.path import DesiredPath
+from drake_pathfollow.path.self_crossing import FindSelfCrossings
 
 
 class UnreachableError(ValueError):
@@ -24,10 +25,11 @@ class IkSolution:
 
 
 def SolveToolPose(plant, frame_E, X_WE_target: RigidTransform, q_seed, *,
-                  position_tolerance=1e-6, orientation_tolerance=1e-5) -> IkSolution | None:
-    """Joint angles within limits putting frame E at ``X_WE_target`` (None if the solver
-    finds none within the tolerances)."""
-    ik = InverseKinematics(plant, with_joint_limits=True)
+                  position_tolerance=1e-6, orientation_tolerance=1e-5,
+                  with_joint_limits=True) -> IkSolution | None:
+    """Joint angles within limits (unless ``with_joint_limits`` is False) putting frame
+    E at ``X_WE_target`` (None if the solver finds none within the tolerances)."""
+    ik = InverseKinematics(plant, with_joint_limits=with_joint_limits)
     q = ik.q()
     ik.AddPositionConstraint(frame_E, np.zeros(3), plant.world_frame(),
                              X_WE_target.translation() - position_tolerance,
@@ -86,7 +88,44 @@ def CheckPathReachable(plant, frame_E, path: DesiredPath, q_start, travel_axis_E
             raise UnreachableError(
                 f"the path is out of reach at s̄ = {sbar:.3f} s ({sbar * path.speed:.4f} m "
                 f"along it), point {np.round(p_WE, 4).tolist()} m in W, with the tool "
-                "along the path and against the surface")
+                "along the path and against the surface"
+                + _WhyUnreachable(plant, frame_E, path, sbar, RigidTransform(R_WE, p_WE),
+                                  q))
         q = solution.q
         solutions.append(q)
     return np.array(solutions)
+
+
+def _WhyUnreachable(plant, frame_E, path: DesiredPath, sbar, X_WE_target, q_seed) -> str:
+    """What the reach failure at s̄ comes from, as a tail for its message: a joint that
+    would have to leave its limits (the pose is reachable without them) and where the
+    path crosses itself (path.self_crossing; preferably a loop begun before s̄): the tool
+    turns with the tangent, so each loop winds the wrist by a turn."""
+    tail = ""
+    winding_joint = 6
+    free = SolveToolPose(plant, frame_E, X_WE_target, q_seed, position_tolerance=1e-5,
+                         orientation_tolerance=1e-4, with_joint_limits=False)
+    if free is not None:
+        lower = plant.GetPositionLowerLimits()
+        upper = plant.GetPositionUpperLimits()
+        outside = np.flatnonzero((free.q < lower) | (free.q > upper))
+        if len(outside):
+            j = int(outside[0])
+            winding_joint = j + 1
+            tail += (f"; joint {j + 1} would have to reach {np.degrees(free.q[j]):.0f}° "
+                     f"(limits [{np.degrees(lower[j]):.0f}°, "
+                     f"{np.degrees(upper[j]):.0f}°])")
+    # Preferably a loop that began before s̄ (it may close just after it).
+    crossings = FindSelfCrossings(path)
+    crossings = [c for c in crossings if c.sbar_first <= sbar] or crossings
+    if crossings:
+        c = crossings[0]
+        more = f" and {len(crossings) - 1} more place(s)" if len(crossings) > 1 else ""
+        tail += (f"; the path crosses itself at {np.round(c.point, 4).tolist()} m "
+                 f"(control points {c.control_point_first} and {c.control_point_second}, "
+                 f"s̄ = {c.sbar_first:.3f} s and {c.sbar_second:.3f} s){more}: with the "
+                 "travel axis along the path the tool turns with the tangent, so joint "
+                 f"{winding_joint} winds by 360° per loop; split the path at the "
+                 f"crossing or start it with joint {winding_joint} turned the other way "
+                 "(initial_joints)")
+    return tail

@@ -26,8 +26,11 @@ class Projector(LeafSystem):
     s̄_c is kept as discrete state, updated every ``period``, and used as the hint of the
     next projection so that the search window follows the tool: a raster whose passes lie
     millimetres apart never makes the foot point jump to the neighbouring pass. The very
-    first projection (no hint yet) is global. The outputs are computed from the current
-    input (with the stored hint), not from the state, so the projection adds no delay.
+    first projection (no hint yet) is global; on a closed path (``path.closed``) it looks
+    near the start first, so a tool at the start of a loop is not put at its end, the
+    same place (projection module docstring, step 5). The outputs are computed from the
+    current input (with the stored hint), not from the state, so the projection adds no
+    delay.
     The hint update runs at ``offset`` within the period; the builder puts it after the
     control chain's update and before the next measurement, so that the projection is
     computed once per measurement (a hint that changed before the chain ran would make
