@@ -4,12 +4,14 @@ import math
 
 import numpy as np
 
-from drake_pathfollow.control.converging_path import CalcConvergingTangent, LimitTilt
+from drake_pathfollow.control.converging_path import (
+    CalcConvergingTangent, ConvergingTangent, LimitTilt)
 from drake_pathfollow.control.direction_laws import MakeDirectionLaw
 from drake_pathfollow.control.tool_roll import DesiredApproachAxis, RollError
 from drake_pathfollow.control.unit_vector import ToolAxes
 from drake_pathfollow.controllers.path_controller import (  # noqa: F401 (re-exported)
-    ERROR_NAMES, ControllerCommand, PathController)
+    ERROR_NAMES, ClampedFootPointRate, ControllerCommand, PathController,
+    ReturnToEndVelocity, ToolAtPathEnd)
 
 
 class ConvergingPathController(PathController):
@@ -47,10 +49,21 @@ class ConvergingPathController(PathController):
     command is executed, a(t) + latency·ω × a, not as it was measured (beyond the paper,
     whose kinematic model has no lag).
 
-    Once the foot point reaches the path end and the speed profile has come to rest, the
+    While the projection is held at a path end (the tool before the start, as from a
+    start beside or behind it, or past the end) the foot point does not move: ṡ̄_c = 0
+    in everything fed forward (ṫ = β_s ṗ, the normal's rate, the roll's look-ahead;
+    ClampedFootPointRate), not the interior formula's rate.
+
+    Once the foot point reaches the path end and the speed profile has come to rest, a
+    tool that stopped beside the end point or past it is brought there along the
+    converging path with the path at rest at its end (ReturnToEndVelocity at |β_s|:
+    straight at the end point, without turning the tool, ω brought to rest). With the
+    tool within END_POSITION_TOLERANCE of the end point (the metrics' own), the
     controller latches ``finished`` and commands zero from then on (its ω brought to rest
-    at ``max_angular_acceleration``). With ``ramp_after_hold`` (see PathController) a
-    hold of the arm puts the speed ramp back at its start (beyond the paper).
+    at ``max_angular_acceleration``). On a closed path the end point is the start point:
+    only the foot point's arrival at s̄ = duration, after the whole loop, finishes it.
+    With ``ramp_after_hold`` (see PathController) a hold of the arm puts the speed ramp
+    back at its start (beyond the paper).
     """
 
     def __init__(self, *, beta_s: float, k1: float, k2: float, k_roll: float,
@@ -90,6 +103,37 @@ class ConvergingPathController(PathController):
         self._k_roll = k_roll
         self._law = MakeDirectionLaw(direction_law, k1, k2)
 
+    def CalcTangent(self, path, sbar_c: float, p_DC, p_dot):
+        """The tangent the travel axis is steered onto and its rate, for the tool at p_DC
+        from its foot point s̄_c and moving at ṗ: the converging tangent (tilt-capped
+        with ``max_tilt``), with ṫ and ṡ̄_c taken with the foot point held while the
+        projection is clamped at a path end (ClampedFootPointRate).
+
+        Returns:
+            (ConvergingTangent, the surface normal at s̄_c (3,)).
+        """
+        p_DC = np.asarray(p_DC, dtype=float)
+        p_dot = np.asarray(p_dot, dtype=float)
+        dP = path.velocity(sbar_c)
+        ddP = path.acceleration(sbar_c)
+        tangent = CalcConvergingTangent(p_DC, dP, ddP, p_dot, self._beta_s)
+        sbar_c_dot = ClampedFootPointRate(path, sbar_c, p_DC, tangent.sbar_c_dot)
+        if sbar_c_dot != tangent.sbar_c_dot:
+            # ṫ = P̄'' ṡ̄_c + β_s (ṗ − P̄' ṡ̄_c) at the held rate.
+            tangent = ConvergingTangent(
+                t=tangent.t,
+                t_dot=ddP * sbar_c_dot + self._beta_s * (p_dot - dP * sbar_c_dot),
+                sbar_c_dot=sbar_c_dot)
+        normal = path.normal(sbar_c)
+        if self._max_tilt is not None:
+            # The normal's rate as the foot point moves, by a difference over a short
+            # stretch of s̄ (backwards at the very end).
+            step = 0.01 if sbar_c + 0.01 <= path.duration else -0.01
+            normal_rate = (path.normal(sbar_c + step) - normal) / step * tangent.sbar_c_dot
+            tangent = LimitTilt(tangent, p_DC, dP, ddP, p_dot, self._beta_s, normal,
+                                normal_rate, self._max_tilt)
+        return tangent, normal
+
     def CalcCommand(self, context, elapsed: float, reference: float) -> ControllerCommand:
         X_WE = self.get_X_WE_measured_input_port().Eval(context)
         R_WE = X_WE.rotation().matrix()
@@ -103,18 +147,8 @@ class ConvergingPathController(PathController):
         speed = self.speed_profile(elapsed, remaining)
         if self._speed_limit is not None:
             speed = min(speed, self._speed_limit(sbar_c))
-        dP = path.velocity(sbar_c)
-        ddP = path.acceleration(sbar_c)
         # The tool moves along its travel axis (eq. 12): that is ṗ for the feed-forward.
-        tangent = CalcConvergingTangent(p_DC, dP, ddP, speed * a_W, self._beta_s)
-        normal = path.normal(sbar_c)
-        if self._max_tilt is not None:
-            # The normal's rate as the foot point moves, by a difference over a short
-            # stretch of s̄ (backwards at the very end).
-            step = 0.01 if sbar_c + 0.01 <= path.duration else -0.01
-            normal_rate = (path.normal(sbar_c + step) - normal) / step * tangent.sbar_c_dot
-            tangent = LimitTilt(tangent, p_DC, dP, ddP, speed * a_W, self._beta_s, normal,
-                                normal_rate, self._max_tilt)
+        tangent, normal = self.CalcTangent(path, sbar_c, p_DC, speed * a_W)
         direction = self._law(a_W, tangent.t, tangent.t_dot)
 
         b_desired = DesiredApproachAxis(a_W, normal)
@@ -139,8 +173,15 @@ class ConvergingPathController(PathController):
         v_WE = speed * a_ahead / np.linalg.norm(a_ahead)
         errors = np.array([direction.errors[0], direction.errors[1],
                            float(np.linalg.norm(p_DC)), roll_error, direction.angle_error])
-        done = remaining <= 1e-9 and speed == 0.0
-        return ControllerCommand(
-            V_WE=np.concatenate([w_WE, v_WE]) if not done else np.zeros(6),
-            errors=errors, speed=speed, finished=done)
-
+        if remaining <= 1e-9 and speed == 0.0:
+            # The reference has stopped at the end. A tool still away from the end point
+            # goes there straight: steering the travel axis onto β_s p_DC would turn the
+            # tool round for one past the end.
+            p_WE = X_WE.translation()
+            done = ToolAtPathEnd(path, p_WE)
+            V_WE = np.zeros(6)
+            if not done:
+                V_WE[3:] = ReturnToEndVelocity(path, p_WE, abs(self._beta_s))
+            return ControllerCommand(V_WE=V_WE, errors=errors, speed=0.0, finished=done)
+        return ControllerCommand(V_WE=np.concatenate([w_WE, v_WE]), errors=errors,
+                                 speed=speed, finished=False)

@@ -18,11 +18,66 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
+from drake_pathfollow.analysis.metrics import DEFAULT_END_POSITION_TOLERANCE
 from drake_pathfollow.control.speed_profile import SpeedProfile
 
 # Layout of the `errors` output port. e1, e2 are the (θ, ψ) law's angle errors (the
 # sphere law puts its angle in e1); controllers without such angles log NaN there.
 ERROR_NAMES = ("e1", "e2", "cross_track", "roll_error", "direction_error")
+
+# A run finishes only with the tool this close to the path's end point, m: the distance
+# the contract's path_completed allows (DESIGN.md §6, analysis.metrics), so that a run
+# the controller calls finished is one the metrics call completed.
+END_POSITION_TOLERANCE = DEFAULT_END_POSITION_TOLERANCE
+
+
+def ClampedFootPointRate(path, sbar_c: float, p_DC, sbar_c_dot: float) -> float:
+    """The rate of the foot point s̄_c of a projection clamped to [0, duration].
+
+    ``sbar_c_dot`` is the interior rate (FootPointRate, from the foot-point condition
+    (p − P̄)·P̄' = 0). At an end that condition does not hold: while the tool is beyond
+    the end (before the start's normal plane, p_DC·P̄'(0) < 0, or past the end's,
+    p_DC·P̄'(duration) > 0) the projection stays at the end whatever the tool does, and
+    on the end's normal plane it stays there when the tool moves outwards. There the
+    rate is 0: the path point the controller works from does not move, so nothing it
+    feeds forward (the turn of the tangent, of the normal) moves either.
+
+    The same on a closed path: its projection starts at s̄ = 0 and ends at the
+    duration, clamped as an open one's.
+    """
+    sbar_c_dot = float(sbar_c_dot)
+    if sbar_c <= 0.0:
+        outside = float(np.asarray(p_DC, dtype=float) @ path.velocity(0.0)) < 0.0
+        return 0.0 if outside else max(sbar_c_dot, 0.0)
+    if sbar_c >= path.duration:
+        outside = float(np.asarray(p_DC, dtype=float) @ path.velocity(path.duration)) > 0.0
+        return 0.0 if outside else min(sbar_c_dot, 0.0)
+    return sbar_c_dot
+
+
+def ToolAtPathEnd(path, p_WE) -> bool:
+    """The tool is within END_POSITION_TOLERANCE of the path's end point P̄(duration)
+    (on a closed path, its start point too: only with the foot point at the end does
+    this mean the loop is done)."""
+    p_WE = np.asarray(p_WE, dtype=float)
+    distance = float(np.linalg.norm(p_WE - path.position(path.duration)))
+    return distance <= END_POSITION_TOLERANCE
+
+
+def ReturnToEndVelocity(path, p_WE, gain: float) -> np.ndarray:
+    """The tool's velocity towards the path's end point once the reference has stopped
+    there: v = −gain·(p_WE − P̄(duration)), at most the path's speed v.
+
+    This is the converging path with the path at rest at its end: Q = P̄(duration) +
+    p_DC exp(β_s (s̄ − s̄_c)) has no P̄' term left, and its tangent β_s p_DC (gain = |β_s|)
+    closes the distance at the rate the tool converges onto the path, slowing as it
+    arrives. For a tool that overshot the end or stopped beside it.
+    """
+    v_WE = -float(gain) * (np.asarray(p_WE, dtype=float) - path.position(path.duration))
+    norm = float(np.linalg.norm(v_WE))
+    if norm > path.speed:
+        v_WE *= path.speed / norm
+    return v_WE
 
 
 @dataclass(frozen=True)
@@ -32,7 +87,7 @@ class ControllerCommand:
     V_WE: np.ndarray  # [ω; v] of E in W, rad/s and m/s.
     errors: np.ndarray  # see ERROR_NAMES.
     speed: float  # commanded tool speed, m/s.
-    finished: bool  # the tool has stopped at the path end.
+    finished: bool  # the foot point is at the path end and the tool at its end point.
     # Rate of the controller's own path parameter (its reference point), ds̄/dt; for
     # controllers that keep one (time-parameterised tracking, the vector field).
     reference_rate: float = 0.0

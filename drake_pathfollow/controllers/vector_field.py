@@ -5,7 +5,8 @@ parameter is one more coordinate of the field."""
 import numpy as np
 
 from drake_pathfollow.controllers.baseline_controller import BaselineController
-from drake_pathfollow.controllers.path_controller import ControllerCommand
+from drake_pathfollow.controllers.path_controller import (
+    ControllerCommand, ReturnToEndVelocity, ToolAtPathEnd)
 
 # Below this |χ_p| the position part of the field is too short to give a direction; the
 # tool then slows in proportion while the parameter catches up (the field itself never
@@ -59,6 +60,9 @@ class GuidingVectorFieldController(BaselineController):
     the other controllers'. The tangent term is taken ``latency`` ahead. Orientation:
     R_WE_d(w). The projector's inputs are not used (the recorder still logs the foot
     point for the metrics); the `cross_track` error it logs is |φ| = |p − P̄(w)|.
+    Once w is at the end and the speed has come to rest, the tool goes straight to the
+    end point at rate gain (at most v); the run is finished with the tool within
+    END_POSITION_TOLERANCE of it.
     """
 
     def CalcCommand(self, context, elapsed: float, reference: float) -> ControllerCommand:
@@ -75,7 +79,14 @@ class GuidingVectorFieldController(BaselineController):
         if w >= path.duration:
             w_dot = min(w_dot, 0.0)
         remaining = max(path.duration - w, 0.0) * path.speed
-        return self.Command(context, v_WE=scale * chi_p, sbar=w, sbar_dot=w_dot,
+        v_WE = scale * chi_p
+        finished = False
+        if remaining <= 1e-9 and speed == 0.0:
+            # The parameter has stopped at the end, and with it the field's speed: the
+            # tool goes straight to the end point (at most at v), and only there is the
+            # run finished.
+            finished = ToolAtPathEnd(path, p_WE)
+            v_WE = ReturnToEndVelocity(path, p_WE, self.gain)
+        return self.Command(context, v_WE=v_WE, sbar=w, sbar_dot=w_dot,
                             speed=speed, tracking_error=float(np.linalg.norm(phi)),
-                            finished=remaining <= 1e-9 and speed == 0.0,
-                            reference_rate=w_dot)
+                            finished=finished, reference_rate=w_dot)
