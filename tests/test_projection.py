@@ -107,6 +107,54 @@ def test_project_matches_brute_force(name, raster):
     assert batch.sbar[-2] == 0.0 and batch.sbar[-1] == path.duration
 
 
+@pytest.mark.parametrize("name", ["helix", "involute", "raster"])
+def test_one_point_with_a_hint_matches_brute_force_and_the_batch(name, raster):
+    # The control loop's call (one point, the previous foot point as hint) takes the
+    # scalar route; a batch takes the vectorised one. Both must find the true foot point.
+    if name == "raster":
+        path, _ = raster
+        scale = 0.4 * PASS_SPACING
+    else:
+        path = DesiredPath.from_points(Helix() if name == "helix" else Involute(), SPEED)
+        scale = 0.003
+    rng = np.random.default_rng(11)
+    count = 40
+    sbar = rng.uniform(0.0, path.duration, count)
+    # Two near the ends, with hints beyond them (clamped there).
+    sbar[:2] = (0.02, path.duration - 0.02)
+    direction = rng.normal(size=(count, 3))
+    direction /= np.linalg.norm(direction, axis=1)[:, None]
+    points = path.position(sbar) + scale * rng.uniform(0, 1, (count, 1)) * direction
+    hints = sbar + rng.normal(scale=0.02, size=count)
+    hints[:2] = (-0.1, path.duration + 0.1)
+    batch = path.project(points, sbar_hint=hints)
+    checked_outside = 0
+    for k, p in enumerate(points):
+        one = path.project(p, sbar_hint=hints[k])
+        assert isinstance(one, Projection)
+        _, expected_distance = BruteForceFoot(path, p)
+        hint = min(max(hints[k], 0.0), path.duration)
+        assert abs(one.sbar - hint) <= DEFAULT_WINDOW
+        # The global projection (checked against brute force above) is the true foot
+        # point; where it lies in the window, the hinted one must find it to 1e-9 m.
+        # (Against the brute force's own point the distance is compared instead: near a
+        # flat minimum its bounded Brent stops up to 2e-9 m along the path from it.)
+        true = path.project(p)
+        if abs(true.sbar - hint) < DEFAULT_WINDOW:
+            np.testing.assert_allclose(one.point, true.point, rtol=0, atol=1e-9)
+            assert one.distance <= expected_distance + 1e-15
+        else:
+            checked_outside += 1
+        # Never farther than the vectorised route (its candidates are a subset).
+        assert one.distance <= batch.distance[k] + 1e-12
+        np.testing.assert_allclose(one.offset, p - one.point, atol=0)
+        assert one.distance == pytest.approx(np.linalg.norm(one.offset), rel=1e-15)
+        assert one.segment == path.segment(one.sbar)
+        assert one.distance >= expected_distance - 1e-12
+    # Most true foot points are in their window (the 1e-9 m check ran on them).
+    assert checked_outside <= count // 4
+
+
 def test_foot_point_is_orthogonal_and_consistent(raster):
     path, _ = raster
     rng = np.random.default_rng(3)

@@ -31,9 +31,17 @@ sample spacing. Here:
 
 Batches: p of shape (K, 3) (with a scalar or (K,) hint) gives a ProjectionBatch whose
 fields are arrays; every step above is vectorised over the batch.
+
+One point with a hint (the control loop's call, once per tick) takes a scalar route with
+the same steps: the window's samples are few (0.25 s of path holds a handful of them), so
+its discrete minima are found on that slice directly instead of through the KD-tree, and
+Newton runs on plain floats. numpy's per-call overhead on 3-vectors dominated the
+vectorised route there (benchmarks/results/path.md). The candidates are a superset of the
+vectorised route's, so the foot point is the same or nearer.
 """
 
 import dataclasses
+import math
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -157,6 +165,15 @@ class PathProjector:
         self._sample_sbar = self._duration * np.arange(number + 1) / number
         self._samples = EvaluateSpline(spline, self._sample_sbar, 0)
         self._tree = cKDTree(self._samples)
+        # For the scalar route: breaks as floats, and the segment count; P̄'s knots are
+        # uniform in s̄ (DesiredPath resamples at s_i = i·L/m), so a segment index is a
+        # division, checked against the breaks for rounding.
+        self._break_list = self._breaks.tolist()
+        self._num_segments = len(self._break_list) - 1
+        self._knot_spacing = self._duration / self._num_segments
+        # The last segment's coefficients as floats: Newton's steps stay on one segment.
+        self._cached_segment = -1
+        self._cached_coefficients = None
         # Newton stops once a step moves the foot point less than 1e-13 m (far below
         # the 1e-9 m promised) or reaches the rounding of s̄ itself.
         self._step_tolerance = max(1e-13 / speed, 8 * np.finfo(float).eps * self._duration)
@@ -174,6 +191,10 @@ class PathProjector:
 
     def Project(self, p, sbar_hint, window, reacquire_distance):
         """Projection of p (3,) or ProjectionBatch of p (K, 3); see the module docstring."""
+        if sbar_hint is not None and np.ndim(sbar_hint) == 0 and np.shape(p) == (3,):
+            one = self._ProjectOne(p, sbar_hint, window, reacquire_distance)
+            if one is not None:
+                return one
         points = np.asarray(p, dtype=float)
         single = points.ndim == 1
         if points.shape[-1:] != (3,) or points.ndim > 2:
@@ -330,3 +351,129 @@ class PathProjector:
                     | (high[active] - low[active] <= self._step_tolerance))
             active = active[~done]
         return result
+
+    # --- the scalar route: one point, a hint ----------------------------------------
+    def _ProjectOne(self, p, sbar_hint, window, reacquire_distance):
+        """Projection of one point near its hint, or None where the vectorised route must
+        answer (bad input, for its messages; a windowed foot point farther than
+        reacquire_distance, for the global search)."""
+        x, y, z = (float(v) for v in p)
+        hint = float(sbar_hint)
+        window = float(window)
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
+                and math.isfinite(hint) and math.isfinite(window) and window > 0
+                and math.isfinite(reacquire_distance) and reacquire_distance > 0):
+            return None
+        duration = self._duration
+        hint = min(max(hint, 0.0), duration)
+        lowest = max(hint - window, 0.0)
+        highest = min(hint + window, duration)
+        spacing = self._sample_spacing
+        last_sample = len(self._sample_sbar) - 1
+        first = max(0, math.ceil((hint - window) / spacing))
+        last = min(last_sample, math.floor((hint + window) / spacing))
+        if last < first:
+            first = last = min(max(round(hint / spacing), 0), last_sample)
+        # The window's samples and one neighbour each side (for the discrete minima).
+        lo = max(first - 1, 0)
+        hi = min(last + 1, last_sample)
+        d = self._samples[lo:hi + 1] - (x, y, z)
+        squared = (d * d).sum(axis=1).tolist()
+        candidates = [hint]
+        nearest, nearest_squared = first, math.inf
+        for i in range(first, last + 1):
+            value = squared[i - lo]
+            if value < nearest_squared:
+                nearest, nearest_squared = i, value
+            if (value <= squared[max(i - 1, 0) - lo]
+                    and value <= squared[min(i + 1, last_sample) - lo]):
+                candidates.append(self._sample_sbar[i])
+        if self._sample_sbar[nearest] not in candidates:
+            candidates.append(self._sample_sbar[nearest])
+
+        reach = _BRACKET_SAMPLES * spacing
+        best_sbar, best_squared, best_point = hint, math.inf, None
+        for start in candidates:
+            start = min(max(float(start), lowest), highest)
+            sbar = self._NewtonOne(x, y, z, start, max(start - reach, lowest),
+                                   min(start + reach, highest))
+            point = self._PointOne(sbar)
+            value = (point[0] - x) ** 2 + (point[1] - y) ** 2 + (point[2] - z) ** 2
+            if value < best_squared:
+                best_sbar, best_squared, best_point = sbar, value, point
+        distance = math.sqrt(best_squared)
+        if distance > reacquire_distance:
+            return None
+        px, py, pz = best_point
+        return Projection(best_sbar, np.array(best_point), self._SegmentOne(best_sbar),
+                          distance, np.array([x - px, y - py, z - pz]))
+
+    def _SegmentOne(self, sbar):
+        breaks = self._break_list
+        j = min(max(int(sbar / self._knot_spacing), 0), self._num_segments - 1)
+        while j > 0 and sbar < breaks[j]:
+            j -= 1
+        while j < self._num_segments - 1 and sbar >= breaks[j + 1]:
+            j += 1
+        return j
+
+    def _Cubic(self, sbar):
+        """(t, the segment's 4 × 3 coefficients as floats) at s̄."""
+        j = self._SegmentOne(sbar)
+        # (Not reentrant; a Drake system evaluates one context at a time.)
+        if j != self._cached_segment:
+            self._cached_coefficients = self._coefficients[:, j, :].tolist()
+            self._cached_segment = j
+        return sbar - self._break_list[j], self._cached_coefficients
+
+    def _PointOne(self, sbar):
+        t, ((a0, a1, a2), (b0, b1, b2), (c0, c1, c2), (d0, d1, d2)) = self._Cubic(sbar)
+        return (((a0 * t + b0) * t + c0) * t + d0, ((a1 * t + b1) * t + c1) * t + d1,
+                ((a2 * t + b2) * t + c2) * t + d2)
+
+    def _GradientOne(self, x, y, z, sbar):
+        """g = (P̄ − p)·P̄' and g' = |P̄'|² + (P̄ − p)·P̄'' at s̄."""
+        t, ((a0, a1, a2), (b0, b1, b2), (c0, c1, c2), (d0, d1, d2)) = self._Cubic(sbar)
+        r0 = ((a0 * t + b0) * t + c0) * t + d0 - x
+        r1 = ((a1 * t + b1) * t + c1) * t + d1 - y
+        r2 = ((a2 * t + b2) * t + c2) * t + d2 - z
+        f0 = (3 * a0 * t + 2 * b0) * t + c0
+        f1 = (3 * a1 * t + 2 * b1) * t + c1
+        f2 = (3 * a2 * t + 2 * b2) * t + c2
+        s0 = 6 * a0 * t + 2 * b0
+        s1 = 6 * a1 * t + 2 * b1
+        s2 = 6 * a2 * t + 2 * b2
+        return (r0 * f0 + r1 * f1 + r2 * f2,
+                f0 * f0 + f1 * f1 + f2 * f2 + r0 * s0 + r1 * s1 + r2 * s2)
+
+    def _NewtonOne(self, x, y, z, start, low, high):
+        """_Newton for one point, on floats (the same bracket and steps)."""
+        gradient_low, _ = self._GradientOne(x, y, z, low)
+        gradient_high, _ = self._GradientOne(x, y, z, high)
+        at_low = gradient_low >= 0
+        at_high = gradient_high <= 0
+        if at_low and at_high:
+            pl, ph = self._PointOne(low), self._PointOne(high)
+            distance_low = math.dist(pl, (x, y, z))
+            distance_high = math.dist(ph, (x, y, z))
+            return low if distance_low <= distance_high else high
+        if at_low:
+            return low
+        if at_high:
+            return high
+        value = min(max(start, low), high)
+        tolerance = self._step_tolerance
+        for _ in range(_MAXIMUM_NEWTON_ITERATIONS):
+            gradient, curvature = self._GradientOne(x, y, z, value)
+            if gradient > 0:
+                high = value
+            else:
+                low = value
+            newton = value - gradient / curvature if curvature != 0 else math.nan
+            update = (newton if curvature > 0 and low <= newton <= high
+                      else 0.5 * (low + high))
+            step = abs(update - value)
+            value = update
+            if step <= tolerance or high - low <= tolerance:
+                break
+        return value
