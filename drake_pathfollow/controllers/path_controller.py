@@ -159,11 +159,17 @@ class PathController(LeafSystem):
         # [elapsed time, finished latch, reference parameter σ, last ω_WE (3)].
         self._state_index = self.DeclareDiscreteState(
             np.array([-start_time, 0.0, self._initial_reference, 0.0, 0.0, 0.0]))
+        # The command reads every input but ``hold`` (only the update reads it). A
+        # station's hold signal may be declared on all sources (the simulated one is a
+        # constant source that is), and with it in the prerequisites every integration
+        # step invalidated the command: it was computed twice per tick.
+        command_inputs = [self._path_port, self._X_WE_port, self._sbar_port, self._p_DC_port]
         self._command_cache = self.DeclareCacheEntry(
             "command",
             ValueProducer(allocate=AbstractValue.Make(object()).Clone,
                           calc=self._CalcCachedCommand),
-            {self.all_input_ports_ticket(), self.discrete_state_ticket(self._state_index)},
+            {self.input_port_ticket(port.get_index()) for port in command_inputs}
+            | {self.discrete_state_ticket(self._state_index)},
         )
         prerequisites = {self._command_cache.ticket()}
         self._V_WE_port = self.DeclareVectorOutputPort(
