@@ -31,18 +31,23 @@ def _AddRunOptions(parser: argparse.ArgumentParser) -> None:
 
 
 def ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
-    """The scenario the options describe, and the folder its relative files are in."""
+    """The scenario the options describe, and the folder its relative files are in.
+
+    Raises ScenarioError (or ValueError) naming the file, key or option for anything
+    that cannot run, the points file included (checked here, before any work)."""
+    from drake_pathfollow.path.points_io import CheckPointsFile
+
     base_dir = None
     if args.scenario is not None:
-        if not args.scenario.is_file():
-            raise ScenarioError(f"{args.scenario}: no such scenario file")
+        # LoadScenario refuses what is not a regular file, by name.
         scenario = LoadScenario(filename=args.scenario)
         base_dir = args.scenario.resolve().parent
     else:
         scenario = Scenario()
     if args.points is not None:
+        # absolute(), not resolve(): a symlink keeps its own name (and format) in messages.
         scenario.path = dataclasses.replace(
-            scenario.path, source="file", file=str(args.points.resolve()),
+            scenario.path, source="file", file=str(args.points.absolute()),
             in_workpiece_frame=False)
         if args.scenario is None:
             scenario.workpiece = "none"
@@ -57,23 +62,47 @@ def ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
             scenario.controller, direction_law=args.direction_law)
     if args.scheme is not None:
         scenario.controller = dataclasses.replace(scenario.controller, scheme=args.scheme)
-    CheckScenario(scenario, where=str(args.scenario or "<command line>"))
+    # The file's own values were checked as it loaded: what fails now, the options did.
+    CheckScenario(scenario, where=(f"{args.scenario} with the command line's options"
+                                   if args.scenario is not None else "<command line>"))
+    if scenario.path.source == "file":
+        # As ScenarioPoints takes it: relative to the scenario file's folder.
+        points = Path(scenario.path.file)
+        if not points.is_absolute() and base_dir is not None:
+            points = base_dir / points
+        where = "--points" if args.points is not None else f"{args.scenario}: path.file"
+        try:
+            CheckPointsFile(points)
+        except ValueError as e:
+            raise ScenarioError(f"{where}: {e}") from None
     return scenario, base_dir
 
 
-def _Simulate(args) -> int:
-    from pydrake.geometry import StartMeshcat
+def _PrepareOut(out: Path) -> None:
+    """Checks --out before any work and clears the outputs an earlier run left there."""
+    from drake_pathfollow.runs.simulate import PrepareOutputFolder
 
-    from drake_pathfollow.runs.simulate import SimulateScenario
+    removed = PrepareOutputFolder(out, name="--out")
+    if removed:
+        print(f"--out {out}: removed the earlier run's {', '.join(removed)}", flush=True)
 
+
+def _Simulate(args, program: bool) -> int:
     scenario, base_dir = ScenarioFromArguments(args)
-    # Meshcat serves on localhost; it also records the run for meshcat.html.
-    meshcat = StartMeshcat()
-    if args.meshcat:
-        print(f"live view: {meshcat.web_url()}", flush=True)
-    return _RunAndReport(lambda: SimulateScenario(
-        scenario, out_dir=args.out, meshcat=meshcat, base_dir=base_dir,
-        progress=lambda line: print(line, flush=True)))
+    _PrepareOut(args.out)
+    # From here a signal only asks the run to stop: it then writes what it has.
+    with StopFlag(restore=not program) as stop:
+        from pydrake.geometry import StartMeshcat
+
+        from drake_pathfollow.runs.simulate import SimulateScenario
+
+        # Meshcat serves on localhost; it also records the run for meshcat.html.
+        meshcat = StartMeshcat()
+        if args.meshcat:
+            print(f"live view: {meshcat.web_url()}", flush=True)
+        return _RunAndReport(lambda: SimulateScenario(
+            scenario, out_dir=args.out, meshcat=meshcat, base_dir=base_dir,
+            progress=lambda line: print(line, flush=True), stop_requested=stop))
 
 
 def _InterruptedExitCode(error) -> int:
@@ -130,6 +159,13 @@ def PrintSummary(metrics: dict, files) -> None:
         target = Shown("speed_target_mps", 3).rsplit(" ", 1)[0]
         print(f"  speed mean {Shown('speed_mean_mps', 3)}, std {Shown('speed_std_mps', 4)} "
               f"(target {target})")
+    if metrics.get("speed_cap") and metrics.get("speed_target_mps") is not None:
+        from drake_pathfollow.runs.simulate import FormatSpeed
+
+        ran = metrics.get("speed_max_overall_mps")
+        ran = "n/a" if ran is None else FormatSpeed(ran)
+        print(f"  speed: {FormatSpeed(metrics['speed_target_mps'])} asked, the tool ran at "
+              f"up to {ran}: capped by {metrics['speed_cap']}")
     print(f"  ik alpha min {metrics.get('ik_alpha_min')}, realtime factor "
           f"{metrics.get('realtime_factor', 0):.2f}")
     if "egm_ticks" in metrics:
@@ -201,6 +237,7 @@ def _Run(args, program: bool) -> int:
         station = dataclasses.replace(station, realtime_priority=True)
     scenario.station = station
     CheckScenario(scenario, where=str(args.scenario or "<command line>"))
+    _PrepareOut(args.out)
     controller = (f"{station.controller_host}:{station.controller_port}"
                   if station.controller_port else f"{station.controller_host} (any port)")
     print(f"listening for EGM on {station.listen_host}:{station.listen_port}, trusting "
@@ -252,12 +289,16 @@ def main(argv=None) -> int:
         return RunFromArguments(args, restore_signal_handlers=not program)
     try:
         if args.command == "simulate":
-            return _Simulate(args)
+            return _Simulate(args, program)
         if args.command == "run":
             return _Run(args, program)
     except (ScenarioError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        # SIGINT before the run's own handlers are in place (while loading): nothing ran.
+        print("interrupted: before the run started, nothing was written", file=sys.stderr)
+        return _InterruptedExitCode(None)
     return 2
 
 

@@ -12,6 +12,7 @@ SI units throughout (m, rad, s); the EGM boundary alone speaks mm and degrees.
 
 import dataclasses
 import math
+import re
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -259,28 +260,51 @@ class ScenarioError(ValueError):
     """A scenario that cannot be run; the message names the field and the file."""
 
 
+# Largest scenario file read, bytes: the shipped ones are 1-3 kB.
+MAX_SCENARIO_FILE_BYTES = 1_000_000
+
+
 def LoadScenario(*, filename: str | Path | None = None, data: str | None = None) -> Scenario:
     """Loads and checks a scenario from a YAML file or string.
 
     Unknown keys, wrong types and values out of range raise :class:`ScenarioError`
-    naming the key (and the file).
+    naming the key (and the file). The file must be a regular file (after symlinks) of
+    at most MAX_SCENARIO_FILE_BYTES; YAML aliases (``*name``) are refused, before
+    anything is expanded: a few hundred bytes of nested aliases expand to gigabytes
+    (the "billion laughs"), and a scenario is short enough to write its values out.
+    Numbers may be written with an exponent and no point (``1e-2``), as YAML 1.2 reads
+    them.
     """
+    from drake_pathfollow.path.points_io import ReadRegularFile
+
     where = str(filename) if filename is not None else "<scenario text>"
-    text = Path(filename).read_text() if filename is not None else data
+    if filename is not None:
+        try:
+            raw = ReadRegularFile(filename, what="scenario file",
+                                  max_bytes=MAX_SCENARIO_FILE_BYTES)
+        except ValueError as e:
+            raise ScenarioError(str(e)) from None
+        try:
+            text = raw.decode("utf-8")
+        except UnicodeDecodeError as e:
+            raise ScenarioError(
+                f"{where}: not UTF-8 text (byte {e.start}): a scenario is a YAML file"
+            ) from None
+    else:
+        text = data
+        if len(text) > MAX_SCENARIO_FILE_BYTES:
+            raise ScenarioError(
+                f"{where}: {len(text)} characters, more than the "
+                f"{MAX_SCENARIO_FILE_BYTES} a scenario may have")
     # Drake's loader names an unknown key but not the section it is in; this walk of the
     # raw document against the dataclasses names the full key (path.sped).
     _CheckKeys(_LoadRaw(text, where), Scenario, "", where)
     try:
-        if filename is not None:
-            scenario = yaml_load_typed(
-                schema=Scenario, filename=str(filename), allow_yaml_with_no_schema=False
-            )
-        else:
-            scenario = yaml_load_typed(
-                schema=Scenario, data=data, allow_yaml_with_no_schema=False
-            )
+        # The text already read and checked, not the file again (it may have changed).
+        scenario = yaml_load_typed(schema=Scenario, data=text,
+                                   allow_yaml_with_no_schema=False)
     except Exception as e:  # yaml_load_typed raises RuntimeError/KeyError/TypeError
-        raise ScenarioError(f"{where}: {e}") from e
+        raise ScenarioError(f"{where}: {_Clipped(str(e), 300)}") from e
     CheckScenario(scenario, where=where)
     return scenario
 
@@ -291,8 +315,15 @@ class _TaggedMapping(dict):
     tag = ""
 
 
+# YAML 1.2 floats with an exponent and no point (1e-2, -3E+4), which YAML 1.1 (PyYAML)
+# reads as strings; Drake's loader turns such a string into the float it spells.
+_EXPONENT_FLOAT = re.compile(r"^[-+]?[0-9]+[eE][-+]?[0-9]+$")
+
+
 def _LoadRaw(text: str, where: str):
     loader = type("_ScenarioLoader", (yaml.SafeLoader,), {})
+    loader.add_implicit_resolver("tag:yaml.org,2002:float", _EXPONENT_FLOAT,
+                                 list("-+0123456789"))
 
     def Tagged(loader_, suffix, node):
         mapping = _TaggedMapping(loader_.construct_mapping(node, deep=True)
@@ -300,11 +331,25 @@ def _LoadRaw(text: str, where: str):
         mapping.tag = suffix
         return mapping
 
+    def ComposeNode(loader_, parent, index):
+        # Refused as the parser meets it, before the composer shares (and anything
+        # later expands) the node it names.
+        if loader_.check_event(yaml.AliasEvent):
+            event = loader_.peek_event()
+            raise ScenarioError(
+                f"{where} line {event.start_mark.line + 1}: YAML aliases (*{event.anchor})"
+                " are not accepted in a scenario (nested aliases can expand without "
+                "bound): write the values out")
+        return yaml.SafeLoader.compose_node(loader_, parent, index)
+
     loader.add_multi_constructor("!", Tagged)
+    loader.compose_node = ComposeNode
     try:
         return yaml.load(text, Loader=loader) or {}
     except yaml.YAMLError as e:
-        raise ScenarioError(f"{where}: not valid YAML: {e}") from e
+        raise ScenarioError(f"{where}: not valid YAML: {_Clipped(str(e), 300)}") from e
+    except RecursionError:
+        raise ScenarioError(f"{where}: not valid YAML: nested too deeply") from None
 
 
 def _CheckKeys(document, schema, prefix: str, where: str) -> None:
@@ -329,12 +374,51 @@ def _CheckKeys(document, schema, prefix: str, where: str) -> None:
             _CheckKeys(value, matching[0], f"{name}.", where)
         elif isinstance(value, dict) and len(classes) == 1:
             _CheckKeys(value, classes[0], f"{name}.", where)
-        elif hint in _SCALARS and not _ScalarFits(hint, value):
+        elif classes and not isinstance(value, dict):
+            spelled = " or ".join(
+                f"!{c.__name__} {{...}}" if len(classes) > 1 else "a mapping {...} of "
+                f"{', '.join(f.name for f in dataclasses.fields(c))}" for c in classes)
             raise ScenarioError(
-                f"{where}: '{name}' must be {_SCALARS[hint]}, got {value!r}")
+                f"{where}: '{name}' must be {spelled}, got {_Clipped(repr(value))}")
+        elif hint in _SCALARS:
+            _CheckScalar(hint, value, name, where)
+        elif typing.get_origin(hint) is list:
+            (item,) = typing.get_args(hint)
+            if not isinstance(value, list):
+                raise ScenarioError(f"{where}: '{name}' must be a list of "
+                                    f"{_PLURALS[item]}, got {_Clipped(repr(value))}")
+            for index, element in enumerate(value):
+                # Finite or not: CheckScenario says so of the whole vector.
+                _CheckScalar(item, element, f"{name}[{index}]", where, finite=False)
+        elif typing.get_origin(hint) is dict:
+            _, item = typing.get_args(hint)
+            if not isinstance(value, dict):
+                raise ScenarioError(f"{where}: '{name}' must be a mapping of names to "
+                                    f"{_PLURALS[item]}, got {_Clipped(repr(value))}")
+            for key_, element in value.items():
+                _CheckScalar(item, element, f"{name}.{key_}", where)
 
 
 _SCALARS = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}
+_PLURALS = {float: "numbers", int: "integers", bool: "true or false", str: "strings"}
+
+
+def _CheckScalar(hint, value, name: str, where: str, *, finite: bool = True) -> None:
+    if not _ScalarFits(hint, value):
+        raise ScenarioError(
+            f"{where}: '{name}' must be {_SCALARS[hint]}, got {_Clipped(repr(value))}")
+    # No field of a scenario means anything by .inf or .nan: refused here with the key,
+    # not deep inside the run.
+    if finite and hint is float and not _IsFinite(value):
+        raise ScenarioError(
+            f"{where}: '{name}' must be a finite number, got {_Clipped(str(value))}")
+
+
+def _IsFinite(value) -> bool:
+    try:
+        return math.isfinite(value)
+    except OverflowError:  # an integer too large for a float
+        return False
 
 
 def _ScalarFits(hint, value) -> bool:
@@ -345,6 +429,11 @@ def _ScalarFits(hint, value) -> bool:
     return isinstance(value, hint)
 
 
+def _Clipped(text: str, size: int = 80) -> str:
+    # A message stays one readable line, whatever the document holds.
+    return text if len(text) <= size else text[:size] + "..."
+
+
 def _check_unit(name: str, v: list[float], where: str) -> None:
     if len(v) != 3 or not all(math.isfinite(x) for x in v):
         raise ScenarioError(f"{where}: {name} must be 3 finite numbers, got {v}")
@@ -352,8 +441,44 @@ def _check_unit(name: str, v: list[float], where: str) -> None:
         raise ScenarioError(f"{where}: {name} must be a unit vector, got {v}")
 
 
+def _CheckNumber(where: str, name: str, value, *, above=None, at_least=None, below=None,
+                 at_most=None, unit: str = "") -> None:
+    """Raises ScenarioError naming ``name`` unless ``value`` is a finite number within
+    the bounds given (``above``/``below`` exclusive, ``at_least``/``at_most`` not)."""
+    ok = (isinstance(value, (int, float)) and not isinstance(value, bool)
+          and _IsFinite(value)
+          and (above is None or value > above) and (at_least is None or value >= at_least)
+          and (below is None or value < below) and (at_most is None or value <= at_most))
+    if ok:
+        return
+    low = (f"({above:g}" if above is not None else
+           f"[{at_least:g}" if at_least is not None else None)
+    high = (f"{below:g})" if below is not None else
+            f"{at_most:g}]" if at_most is not None else None)
+    if low and high:
+        bounds = f"in {low}, {high}"
+    elif low:
+        bounds = f"> {above:g}" if above is not None else f">= {at_least:g}"
+    elif high:
+        bounds = f"< {below:g}" if below is not None else f"<= {at_most:g}"
+    else:
+        bounds = "finite"
+    # "> 0 m/s", but "> 0 (1/s)": a unit that starts with a digit reads as a number.
+    unit = (f" ({unit})" if unit[:1].isdigit() else f" {unit}") if unit else ""
+    raise ScenarioError(
+        f"{where}: {name} must be {bounds}{unit}, got {_Clipped(str(value))}")
+
+
+def _CheckVector(where: str, name: str, v, size: int) -> None:
+    if (len(v) != size
+            or not all(isinstance(x, (int, float)) and _IsFinite(x) for x in v)):
+        raise ScenarioError(
+            f"{where}: {name} must be {size} finite numbers, got {_Clipped(repr(v))}")
+
+
 def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
-    """Raises :class:`ScenarioError` for values no run can use."""
+    """Raises :class:`ScenarioError` for values no run can use, naming the key: every
+    gain, limit, period and time is finite and within its range."""
     from drake_pathfollow.models import ROBOT_NAMES as robots
 
     if scenario.robot not in robots:
@@ -365,8 +490,7 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
     for name, v in (("X_WP.translation", scenario.X_WP.translation),
                     ("X_WP.rpy", scenario.X_WP.rpy),
                     ("start_offset", scenario.start_offset)):
-        if len(v) != 3 or not all(math.isfinite(x) for x in v):
-            raise ScenarioError(f"{where}: {name} must be 3 finite numbers, got {v}")
+        _CheckVector(where, name, v, 3)
     path = scenario.path
     sources = ("blade_raster", "gear_flank", "gear_tooth", "helix", "vertical_stretch",
                "raster", "file")
@@ -374,25 +498,28 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
         raise ScenarioError(f"{where}: path.source '{path.source}' is not one of {sources}")
     if path.source == "file" and not path.file:
         raise ScenarioError(f"{where}: path.source is 'file' but path.file is empty")
-    if not (path.speed > 0 and math.isfinite(path.speed)):
-        raise ScenarioError(f"{where}: path.speed must be > 0 m/s, got {path.speed}")
+    _CheckNumber(where, "path.speed", path.speed, above=0, unit="m/s")
     # The range DesiredPath accepts: below 1e-10 round-off dominates the speed error.
     if not (1e-10 <= path.tolerance <= 0.5):
         raise ScenarioError(
             f"{where}: path.tolerance must be in [1e-10, 0.5], got {path.tolerance}")
+    for key, value in path.generator_args.items():
+        _CheckNumber(where, f"path.generator_args.{key}", value)
     c = scenario.controller
-    if not (c.beta_s < 0):
-        raise ScenarioError(f"{where}: controller.beta_s must be < 0, got {c.beta_s}")
-    for name in ("k1", "k2", "k_roll", "max_angular_speed", "max_angular_acceleration",
-                 "command_angular_acceleration",
-                 "max_acceleration", "max_jerk"):
-        if not getattr(c, name) > 0:
-            raise ScenarioError(
-                f"{where}: controller.{name} must be > 0, got {getattr(c, name)}")
+    _CheckNumber(where, "controller.beta_s", c.beta_s, below=0, unit="1/s")
+    for name, unit in (("k1", "1/s"), ("k2", "1/s"), ("k_roll", "1/s"),
+                       ("max_angular_speed", "rad/s"),
+                       ("max_angular_acceleration", "rad/s²"),
+                       ("command_angular_acceleration", "rad/s²"),
+                       ("max_acceleration", "m/s²"), ("max_jerk", "m/s³")):
+        _CheckNumber(where, f"controller.{name}", getattr(c, name), above=0, unit=unit)
     if not 0 < c.max_tilt_angle <= math.pi / 2 + 1e-9:
         raise ScenarioError(
             f"{where}: controller.max_tilt_angle must be in (0, π/2] rad, got "
             f"{c.max_tilt_angle}")
+    # Negative: the station's own; a lag of a second is no EGM cell's (10-20 ms).
+    _CheckNumber(where, "controller.latency_compensation", c.latency_compensation,
+                 at_most=1.0, unit="s (negative: the station's own)")
     if c.scheme not in CONTROLLER_SCHEMES:
         raise ScenarioError(
             f"{where}: controller.scheme '{c.scheme}' is not one of "
@@ -401,6 +528,8 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
         raise ScenarioError(
             f"{where}: controller.direction_law '{c.direction_law}' is not one of "
             "theta_psi, sphere")
+    _CheckVector(where, "controller.travel_axis_E", c.travel_axis_E, 3)
+    _CheckVector(where, "controller.approach_axis_E", c.approach_axis_E, 3)
     _check_unit("controller.travel_axis_E", c.travel_axis_E, where)
     _check_unit("controller.approach_axis_E", c.approach_axis_E, where)
     dot = sum(a * b for a, b in zip(c.travel_axis_E, c.approach_axis_E))
@@ -410,21 +539,25 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
     s = scenario.station
     if isinstance(s, SimEgmStation):
         for name in ("egm_period", "plant_time_step", "time_constant"):
-            if not getattr(s, name) > 0:
-                raise ScenarioError(
-                    f"{where}: station.{name} must be > 0, got {getattr(s, name)}")
-        if s.delay < 0:
-            raise ScenarioError(f"{where}: station.delay must be >= 0, got {s.delay}")
+            _CheckNumber(where, f"station.{name}", getattr(s, name), above=0, unit="s")
+        _CheckNumber(where, "station.delay", s.delay, at_least=0, unit="s")
         if s.plant_time_step > s.egm_period:
             raise ScenarioError(
                 f"{where}: station.plant_time_step ({s.plant_time_step}) must not exceed "
                 f"egm_period ({s.egm_period})")
+        steps = s.egm_period / s.plant_time_step
+        if not s.kinematic and abs(steps - round(steps)) > 1e-6:
+            # The servo reference is exact only at plant steps on cycle times.
+            raise ScenarioError(
+                f"{where}: station.egm_period ({s.egm_period} s) must be a whole number "
+                f"of plant_time_step ({s.plant_time_step} s)")
+        _CheckServoGains(s, where)
     else:
-        if not (0 <= s.listen_port < 65536):
+        if not (isinstance(s.listen_port, int) and 0 <= s.listen_port < 65536):
             raise ScenarioError(
                 f"{where}: station.listen_port must be in 0..65535 (0: a free one, "
                 f"printed when the run starts), got {s.listen_port}")
-        if not (0 <= s.controller_port < 65536):
+        if not (isinstance(s.controller_port, int) and 0 <= s.controller_port < 65536):
             raise ScenarioError(
                 f"{where}: station.controller_port must be in 0..65535 (0: any), got "
                 f"{s.controller_port}")
@@ -434,36 +567,37 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
             CheckListenHost(s.listen_host)
         except ValueError as e:
             raise ScenarioError(f"{where}: station.listen_host: {e}") from e
-        if not (0 < s.watchdog_timeout < s.abort_timeout):
+        _CheckNumber(where, "station.abort_timeout", s.abort_timeout, above=0, unit="s")
+        if not (_IsFinite(s.watchdog_timeout) and 0 < s.watchdog_timeout < s.abort_timeout):
             raise ScenarioError(
-                f"{where}: station.watchdog_timeout must be > 0 and < abort_timeout")
+                f"{where}: station.watchdog_timeout must be > 0 and < abort_timeout "
+                f"({s.abort_timeout} s), got {s.watchdog_timeout}")
         if not (isinstance(s.max_missed_cycles, int) and s.max_missed_cycles >= 1):
             raise ScenarioError(
                 f"{where}: station.max_missed_cycles must be an integer >= 1, got "
                 f"{s.max_missed_cycles}")
-        for name in ("egm_period", "feedback_limit_margin", "max_following_error",
-                     "max_joint_speed"):
-            value = getattr(s, name)
-            if not (math.isfinite(value) and value > 0):
-                raise ScenarioError(f"{where}: station.{name} must be > 0, got {value}")
-        if not s.max_datagram_bytes > 0:
-            raise ScenarioError(f"{where}: station.max_datagram_bytes must be > 0, got "
-                                f"{s.max_datagram_bytes}")
-    if scenario.initial_joints and len(scenario.initial_joints) != 6:
-        raise ScenarioError(
-            f"{where}: initial_joints must be empty or 6 values (rad), got "
-            f"{len(scenario.initial_joints)}")
-    if not scenario.time_margin > 0:
-        raise ScenarioError(f"{where}: time_margin must be > 0, got {scenario.time_margin}")
+        for name, unit in (("egm_period", "s"), ("feedback_limit_margin", "rad"),
+                           ("max_following_error", "rad"), ("max_joint_speed", "rad/s")):
+            _CheckNumber(where, f"station.{name}", getattr(s, name), above=0, unit=unit)
+        # A UDP datagram carries at most 65507 bytes of payload (IPv4).
+        if not (isinstance(s.max_datagram_bytes, int) and 0 < s.max_datagram_bytes <= 65507):
+            raise ScenarioError(f"{where}: station.max_datagram_bytes must be in 1..65507 "
+                                f"(a UDP datagram), got {s.max_datagram_bytes}")
+    q = scenario.initial_joints
+    if q and (len(q) != 6 or not all(_IsFinite(x) for x in q)):
+        raise ScenarioError(f"{where}: initial_joints must be empty or 6 values (rad, finite), "
+                            f"got {len(q)}: {_Clipped(repr(q))}")
+    _CheckNumber(where, "time_margin", scenario.time_margin, above=0, unit="s")
     d = scenario.disturbances
     for name in ("measurement_noise_position", "measurement_noise_rotation"):
-        value = getattr(d, name)
-        if not (math.isfinite(value) and value >= 0):
-            raise ScenarioError(f"{where}: disturbances.{name} must be >= 0, got {value}")
-    if not (math.isfinite(d.stall_duration) and d.stall_duration > 0):
+        _CheckNumber(where, f"disturbances.{name}", getattr(d, name), at_least=0)
+    # numpy's generators take seeds in [0, 2^32) for a legacy RandomState, any >= 0 else.
+    if not (isinstance(d.noise_seed, int) and 0 <= d.noise_seed < 2 ** 32):
         raise ScenarioError(
-            f"{where}: disturbances.stall_duration must be > 0, got {d.stall_duration}")
-    if not math.isfinite(d.stall_at):
+            f"{where}: disturbances.noise_seed must be an integer in [0, 2^32), got "
+            f"{d.noise_seed}")
+    _CheckNumber(where, "disturbances.stall_duration", d.stall_duration, above=0, unit="s")
+    if not _IsFinite(d.stall_at):
         raise ScenarioError(f"{where}: disturbances.stall_at must be finite, got {d.stall_at}")
     disturbed = (d.measurement_noise_position > 0 or d.measurement_noise_rotation > 0
                  or d.stall_at >= 0)
@@ -471,6 +605,30 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
         raise ScenarioError(
             f"{where}: disturbances are only injected into a !SimEgmStation run; remove "
             "them for the real cell")
+
+
+def _CheckServoGains(s: SimEgmStation, where: str) -> None:
+    """The inner servo's gains: each joint under inverse dynamics is a double integrator
+    q̈ = −kp e − kd ė − ki ∫e. Continuous time, it is stable iff kp, kd > 0 and
+    0 <= ki < kp kd (Routh-Hurwitz on s³ + kd s² + kp s + ki). The plant steps it with
+    h = plant_time_step, its velocity first (v+ = v + h q̈, q+ = q + h v+); without ki
+    the step's eigenvalues stay inside the unit circle iff kd h < 2 and
+    kp h² + 2 kd h < 4 (Jury: det = 1 − kd h, trace = 2 − kp h² − kd h)."""
+    _CheckNumber(where, "station.servo_kp", s.servo_kp, above=0, unit="1/s²")
+    _CheckNumber(where, "station.servo_kd", s.servo_kd, above=0, unit="1/s")
+    _CheckNumber(where, "station.servo_ki", s.servo_ki, at_least=0, unit="1/s³")
+    if not s.servo_ki < s.servo_kp * s.servo_kd:
+        raise ScenarioError(
+            f"{where}: station.servo_ki ({s.servo_ki}) must be < servo_kp * servo_kd "
+            f"({s.servo_kp * s.servo_kd:g}): a larger integral gain makes the servo "
+            "unstable")
+    h = s.plant_time_step
+    if not s.kinematic and not (s.servo_kd * h < 2 and
+                                s.servo_kp * h * h + 2 * s.servo_kd * h < 4):
+        raise ScenarioError(
+            f"{where}: station.servo_kp ({s.servo_kp}) and servo_kd ({s.servo_kd}) are too "
+            f"large for plant_time_step {h} s: the servo diverges unless "
+            f"servo_kp h² + 2 servo_kd h < 4 (here {s.servo_kp * h * h + 2 * s.servo_kd * h:g})")
 
 
 def ScenarioReplace(scenario: Scenario, **changes) -> Scenario:

@@ -8,28 +8,106 @@ Formats, chosen by the file name's ending:
   skipped. Every line must have the same number of columns.
 - ``.npy``: a float array of shape (N, 3) or (N, 6) (points, then normals).
 
+Only a regular file (after symlinks) of at most ``MAX_POINTS_FILE_BYTES`` is read: a
+directory, a FIFO (which would block the run) or a device such as /dev/zero (which never
+ends) is refused by name before anything is read.
+
 Errors raise ValueError naming the file and, for CSV, the line number (1-based) and
 what is wrong.
 """
 
+import io
+import os
+import stat
 from pathlib import Path
 
 import numpy as np
 
 _POINT_COLUMNS = ("x", "y", "z")
 _NORMAL_COLUMNS = ("nx", "ny", "nz")
+_FORMATS = (".csv", ".npy")
+# Largest points file read, bytes: about 500 000 points with normals as SavePoints writes
+# them (17 significant digits), far beyond a scanned stroke, and read in seconds.
+MAX_POINTS_FILE_BYTES = 64_000_000
+
+
+def CheckRegularFile(filename, *, what: str, max_bytes: int) -> os.stat_result:
+    """Raises ValueError naming ``filename`` unless, after resolving symlinks, it is a
+    regular file of at most ``max_bytes`` bytes; ``what`` names it in the message
+    ("points file"). Returns its os.stat."""
+    path = Path(filename)
+    shown = str(path)
+    if path.is_symlink():
+        shown += f" (a link to {os.path.realpath(path)})"
+    try:
+        info = os.stat(path)  # follows symlinks: the target is what would be read
+    except FileNotFoundError:
+        raise ValueError(f"{shown}: no such {what}") from None
+    except OSError as error:
+        raise ValueError(f"{shown}: cannot read the {what} ({error.strerror})") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise ValueError(f"{shown}: the {what} must be a regular file, this is "
+                         f"{_FileKind(info.st_mode)}")
+    if info.st_size > max_bytes:
+        raise ValueError(f"{shown}: the {what} has {info.st_size} bytes, more than the "
+                         f"{max_bytes} bytes ({max_bytes / 1e6:g} MB) a {what} may have")
+    return info
+
+
+def ReadRegularFile(filename, *, what: str, max_bytes: int) -> bytes:
+    """The bytes of ``filename``, checked as in :func:`CheckRegularFile`; never more than
+    ``max_bytes`` are read, even from a file that grows or is swapped after the check."""
+    CheckRegularFile(filename, what=what, max_bytes=max_bytes)
+    try:
+        # O_NONBLOCK: a FIFO swapped in after the check must not block the open.
+        descriptor = os.open(filename, os.O_RDONLY | os.O_NONBLOCK)
+    except OSError as error:
+        raise ValueError(f"{filename}: cannot read the {what} ({error.strerror})") from None
+    with os.fdopen(descriptor, "rb") as stream:
+        mode = os.fstat(stream.fileno()).st_mode
+        if not stat.S_ISREG(mode):
+            raise ValueError(f"{filename}: the {what} must be a regular file, this is "
+                             f"{_FileKind(mode)}")
+        data = stream.read(max_bytes + 1)
+    if len(data) > max_bytes:
+        raise ValueError(f"{filename}: the {what} has more than the {max_bytes} bytes "
+                         f"({max_bytes / 1e6:g} MB) a {what} may have")
+    return data
+
+
+def _FileKind(mode: int) -> str:
+    for test, kind in ((stat.S_ISDIR, "a folder"), (stat.S_ISFIFO, "a FIFO (named pipe)"),
+                       (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return kind
+    return "not a regular file"
+
+
+def CheckPointsFile(filename) -> None:
+    """Raises ValueError naming ``filename`` when LoadPoints would refuse it before
+    reading: an unknown format, no such file, not a regular file, or too large."""
+    path = Path(filename)
+    suffix = path.suffix.lower()
+    if suffix not in _FORMATS:
+        raise ValueError(f"{path}: unknown points format '{suffix}' (use .csv or .npy)")
+    CheckRegularFile(path, what="points file", max_bytes=MAX_POINTS_FILE_BYTES)
 
 
 def LoadPoints(filename):
     """Reads control points (N, 3) and normals (N, 3) or None from .csv or .npy."""
     path = Path(filename)
-    suffix = path.suffix.lower()
-    if suffix == ".csv":
-        table = _ReadCsv(path)
-    elif suffix == ".npy":
-        table = _ReadNpy(path)
+    CheckPointsFile(path)
+    data = ReadRegularFile(path, what="points file", max_bytes=MAX_POINTS_FILE_BYTES)
+    if path.suffix.lower() == ".csv":
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as error:
+            raise ValueError(f"{path}: not UTF-8 text (byte {error.start}): a points "
+                             "CSV holds numbers, commas and # comments") from None
+        table = _ReadCsv(path, text)
     else:
-        raise ValueError(f"{path}: unknown points format '{suffix}' (use .csv or .npy)")
+        table = _ReadNpy(path, data)
     if table.shape[1] == 6:
         return table[:, :3].copy(), table[:, 3:].copy()
     return table, None
@@ -64,9 +142,9 @@ def SavePoints(filename, points, normals=None):
         raise ValueError(f"{path}: unknown points format '{suffix}' (use .csv or .npy)")
 
 
-def _ReadNpy(path):
+def _ReadNpy(path, data: bytes):
     try:
-        table = np.load(path, allow_pickle=False)
+        table = np.load(io.BytesIO(data), allow_pickle=False)
     except (OSError, ValueError) as error:
         raise ValueError(f"{path}: cannot read as .npy ({error})") from None
     if table.ndim != 2 or table.shape[1] not in (3, 6):
@@ -77,48 +155,48 @@ def _ReadNpy(path):
     return table.astype(float)
 
 
-def _ReadCsv(path):
+def _ReadCsv(path, content: str):
     rows = []
     width = None
     names = None
     seen_data_or_header = False
-    with open(path, encoding="utf-8") as stream:
-        for line_number, line in enumerate(stream, start=1):
-            text = line.split("#", 1)[0].strip()
-            if not text:
+    # newline=None: \r\n and \r end lines too, as reading the file in text mode does.
+    for line_number, line in enumerate(io.StringIO(content, newline=None), start=1):
+        text = line.split("#", 1)[0].strip()
+        if not text:
+            continue
+        fields = [field.strip() for field in text.split(",")]
+        if not seen_data_or_header:
+            seen_data_or_header = True
+            if not all(_IsNumber(field) for field in fields):
+                names = _HeaderColumns(path, line_number, fields)
+                width = len(names)
                 continue
-            fields = [field.strip() for field in text.split(",")]
-            if not seen_data_or_header:
-                seen_data_or_header = True
-                if not all(_IsNumber(field) for field in fields):
-                    names = _HeaderColumns(path, line_number, fields)
-                    width = len(names)
-                    continue
-            if width is None:
-                if len(fields) not in (3, 6):
-                    raise ValueError(
-                        f"{path} line {line_number}: expected 3 columns (x,y,z) or 6 "
-                        f"(x,y,z,nx,ny,nz), got {len(fields)}")
-                width = len(fields)
-                names = (_POINT_COLUMNS + _NORMAL_COLUMNS)[:width]
-            if len(fields) != width:
+        if width is None:
+            if len(fields) not in (3, 6):
                 raise ValueError(
-                    f"{path} line {line_number}: expected {width} columns "
-                    f"({','.join(names)}), got {len(fields)}")
-            values = []
-            for column, field in enumerate(fields):
-                try:
-                    value = float(field)
-                except ValueError:
-                    raise ValueError(
-                        f"{path} line {line_number}, column {column + 1} "
-                        f"({names[column]}): '{field}' is not a number") from None
-                if not np.isfinite(value):
-                    raise ValueError(
-                        f"{path} line {line_number}, column {column + 1} "
-                        f"({names[column]}): '{field}' is not finite")
-                values.append(value)
-            rows.append(values)
+                    f"{path} line {line_number}: expected 3 columns (x,y,z) or 6 "
+                    f"(x,y,z,nx,ny,nz), got {len(fields)}")
+            width = len(fields)
+            names = (_POINT_COLUMNS + _NORMAL_COLUMNS)[:width]
+        if len(fields) != width:
+            raise ValueError(
+                f"{path} line {line_number}: expected {width} columns "
+                f"({','.join(names)}), got {len(fields)}")
+        values = []
+        for column, field in enumerate(fields):
+            try:
+                value = float(field)
+            except ValueError:
+                raise ValueError(
+                    f"{path} line {line_number}, column {column + 1} "
+                    f"({names[column]}): '{_Clipped(field)}' is not a number") from None
+            if not np.isfinite(value):
+                raise ValueError(
+                    f"{path} line {line_number}, column {column + 1} "
+                    f"({names[column]}): '{field}' is not finite")
+            values.append(value)
+        rows.append(values)
     if not rows:
         raise ValueError(f"{path}: no points (the file holds no data lines)")
     return np.array(rows)
@@ -129,8 +207,13 @@ def _HeaderColumns(path, line_number, fields):
     if names not in (_POINT_COLUMNS, _POINT_COLUMNS + _NORMAL_COLUMNS):
         raise ValueError(
             f"{path} line {line_number}: header must be 'x,y,z' or 'x,y,z,nx,ny,nz', "
-            f"got '{','.join(fields)}' (or a value there is not a number)")
+            f"got '{_Clipped(','.join(fields))}' (or a value there is not a number)")
     return names
+
+
+def _Clipped(text: str, size: int = 60) -> str:
+    # A message stays one readable line, whatever a line of the file holds.
+    return text if len(text) <= size else text[:size] + "..."
 
 
 def _IsNumber(field):

@@ -1,6 +1,8 @@
 """Runs a scenario in simulation and writes what it did: metrics, logs, figures and a
 Meshcat recording (the ``simulate`` command)."""
 
+import signal
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -9,9 +11,11 @@ import numpy as np
 from pydrake.geometry import Rgba
 from pydrake.systems.analysis import Simulator
 
-from drake_pathfollow.analysis.figures import SaveFigures
+from drake_pathfollow.analysis.figures import FIGURE_NAMES, SaveFigures
 from drake_pathfollow.analysis.metrics import ComputeMetrics, WriteMetrics
+from drake_pathfollow.control.curvature_speed_limit import CurvatureSpeedLimit
 from drake_pathfollow.diagram import BuildPathFollowingDiagram, PathFollowingDiagram
+from drake_pathfollow.egm.driven_loop import RunInterrupted
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.analysis.run_log import RunLog
 from drake_pathfollow.scenario import Scenario, ScenarioError
@@ -23,6 +27,14 @@ _CHUNK = 0.25
 # A run whose motion the diff IK has scaled below this α for this long is stopped.
 _STALLED_ALPHA = 1e-3
 _STALL_TIME = 1.0
+
+
+# Every file a run writes into its output folder (simulate and run): what
+# PrepareOutputFolder clears before a new run, so that none of an earlier run's is left
+# beside the new one's. Nothing else in the folder is touched.
+OUTPUT_FILES = ("metrics.json", "log.npz", "log.csv", "meshcat.html", *FIGURE_NAMES)
+# Steps of the speed preview (PlannedSpeed) at most.
+_PREVIEW_STEPS = 5000
 
 
 class SimulationError(RuntimeError):
@@ -40,6 +52,118 @@ class SimulationResult:
     metrics: dict
     built: PathFollowingDiagram
     files: list[Path] = field(default_factory=list)
+
+
+def PrepareOutputFolder(out: str | Path, *, name: str = "output folder") -> list[str]:
+    """Makes ``out`` ready for a run's outputs before any work is done: creates it, checks
+    that files can be written there, and removes the OUTPUT_FILES an earlier run left
+    (and nothing else). Returns the names removed; raises ValueError naming ``name``
+    (e.g. "--out") and the folder when it cannot be used."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"{name} {out}: exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"{name} {out}: cannot create the folder ({e.strerror})") from None
+    try:
+        # A write, not os.access: root passes os.access on a read-only mount.
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".drake-pathfollow-probe-"):
+            pass
+    except OSError as e:
+        raise ValueError(f"{name} {out}: cannot write there ({e.strerror})") from None
+    removed = []
+    for filename in OUTPUT_FILES:
+        target = out / filename
+        if not (target.is_symlink() or target.exists()):
+            continue
+        if target.is_dir() and not target.is_symlink():
+            raise ValueError(f"{name} {out}: {filename} there is a folder, not an output "
+                             "of this tool; move it away or choose another --out")
+        try:
+            target.unlink()
+        except OSError as e:
+            raise ValueError(f"{name} {out}: cannot remove the earlier run's {filename} "
+                             f"({e.strerror})") from None
+        removed.append(filename)
+    return removed
+
+
+def FormatSpeed(speed: float) -> str:
+    """A tool speed as a person reads it: m/s from 1 m/s up, else mm/s."""
+    if speed >= 1.0:
+        return f"{speed:.3g} m/s"
+    return f"{speed * 1e3:.3g} mm/s"
+
+
+def _FormatLength(length: float) -> str:
+    return f"{length:.4g} m" if length >= 1.0 else f"{length * 1e3:.1f} mm"
+
+
+@dataclass
+class PlannedSpeed:
+    """The fastest the controller will command along the path, and what bounds it."""
+
+    # The speed asked (path.speed) and the largest the run commands, m/s.
+    asked: float
+    peak: float
+    # What holds the peak below ``asked`` (None when it is reached): the speed profile's
+    # ramp and stop, the path's turns, or the joints' limits; in words.
+    cap: str | None
+
+
+def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
+    """Replays the controller's speed command along the path before the run, as if the
+    tool were on the path: min(v, ramp-in, stop before the end, speed limit at the foot
+    point), integrated in time. The peak is what the run commands at most (on the
+    kinematic station the measured peak matches it; the dynamic one within its lag)."""
+    path = built.path
+    profile = built.controller.speed_profile
+    limit = built.plan.speed_limit
+    control = scenario.controller
+    v, length = path.speed, path.length
+
+    def Replay(dt: float, span: float):
+        x = t = peak = 0.0
+        bound, at = None, 0.0
+        while x < length and t < span:
+            candidates = [("asked", v), ("ramp", profile.ramp_in(t)),
+                          ("ramp", profile.stopping_speed(length - x))]
+            if limit is not None:
+                candidates.append(("limit", limit(x / v)))
+            which, speed = min(candidates, key=lambda c: c[1])
+            if speed > peak:
+                peak, bound, at = speed, which, x
+            x += speed * dt
+            t += dt
+        return peak, bound, at, t
+
+    # Coarse over the whole time the run is allowed, for how long the path takes; then
+    # again at the control period (longer steps only for a path that takes very long).
+    span = TimeLimit(built, scenario, 0.0)
+    *_, duration = Replay(max(built.plan.period, span / _PREVIEW_STEPS), span)
+    peak, bound, at, _ = Replay(max(built.plan.period, duration / _PREVIEW_STEPS),
+                                span)
+    if bound in (None, "asked") or peak >= (1 - 1e-3) * v:
+        return PlannedSpeed(asked=v, peak=min(max(peak, 0.0), v), cap=None)
+    if bound == "ramp":
+        cap = (f"the speed profile (controller.max_acceleration {control.max_acceleration:g}"
+               f" m/s², max_jerk {control.max_jerk:g} m/s³): reaching {FormatSpeed(v)} and "
+               f"stopping again takes {_FormatLength(v * profile.ramp_time)} of path, the "
+               f"path is {_FormatLength(length)}")
+    else:
+        turns = CurvatureSpeedLimit(
+            path, max_angular_speed=control.max_angular_speed,
+            max_angular_acceleration=control.max_angular_acceleration,
+            max_acceleration=control.max_acceleration)
+        if turns(at / v) <= (1 + 1e-6) * limit(at / v):
+            cap = (f"the path's turns (controller.curvature_speed_limit: the tool within "
+                   f"80 % of max_angular_speed {control.max_angular_speed:g} rad/s and "
+                   f"max_angular_acceleration {control.max_angular_acceleration:g} rad/s²)")
+        else:
+            cap = ("the joints' speed and acceleration limits along the path "
+                   "(controller.joint_speed_limit: every joint within 80 % of its limits)")
+    return PlannedSpeed(asked=v, peak=peak, cap=cap)
 
 
 def DrawPath(meshcat, path: DesiredPath, name: str = "desired_path") -> None:
@@ -60,12 +184,15 @@ def DescribePath(path: DesiredPath) -> str:
 
 
 def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
-               time_limit: float, say) -> Exception | None:
+               time_limit: float, say, stop_requested=None) -> Exception | None:
     """Advances the loop until the controller has stopped at the path end and the arm is
     at rest, the time runs out, or something fails; returns the failure (None if none).
 
     A run whose motion the diff IK holds at α ≈ 0 for a second is stopped as stalled.
+    ``stop_requested`` (a callable returning a signal number, or True, once a stop is
+    asked for) is looked at between chunks; a stop is returned as RunInterrupted.
     """
+    stop_requested = stop_requested or (lambda: None)
     context = simulator.get_mutable_context()
     path = built.path
     controller_context = built.controller.GetMyContextFromRoot(context)
@@ -78,6 +205,7 @@ def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
     stalled_since = None
     try:
         while context.get_time() < time_limit:
+            StopIfRequested(stop_requested, built, context)
             simulator.AdvanceTo(context.get_time() + _CHUNK)
             t = context.get_time()
             finished = finished_port.Eval(controller_context)[0] > 0.5
@@ -109,6 +237,19 @@ def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
     except Exception as e:  # noqa: BLE001 — the caller keeps the log, then raises it
         return e
     return None
+
+
+def StopIfRequested(stop_requested, built: PathFollowingDiagram, context) -> None:
+    """Raises RunInterrupted (with the signal's number) once ``stop_requested()`` says so."""
+    requested = stop_requested()
+    if not requested:
+        return
+    number = None if requested is True else int(requested)
+    what = signal.Signals(number).name if number else "a stop request"
+    sbar = built.projector.get_sbar_c_output_port().Eval(
+        built.projector.GetMyContextFromRoot(context))[0]
+    raise RunInterrupted(
+        f"{what} at {100 * sbar / built.path.duration:.1f} % of the path", number)
 
 
 def TimeLimit(built: PathFollowingDiagram, scenario: Scenario, start_time: float) -> float:
@@ -160,6 +301,10 @@ def CollectRun(built: PathFollowingDiagram, scenario: Scenario, context, *, out:
             metrics["error"] = f"stopped at t = {context.get_time():.3f} s: {error}"
         if station_metrics:
             metrics.update(station_metrics)
+        # Why the tool ran slower than asked, if it did (the speed profile or a limit).
+        planned = PlanSpeed(built, scenario)
+        metrics["speed_planned_max_mps"] = planned.peak
+        metrics["speed_cap"] = planned.cap
         # A run stopped on request (RunInterrupted: a signal) says so.
         metrics["interrupted"] = bool(getattr(error, "interrupted", False))
         if out is not None:
@@ -184,13 +329,18 @@ def _RecordingStart(built: PathFollowingDiagram) -> float:
 def SimulateScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
                      meshcat=None, base_dir: str | Path | None = None,
                      path: DesiredPath | None = None, progress=None,
-                     save_figures: bool = True) -> SimulationResult:
+                     save_figures: bool = True, stop_requested=None) -> SimulationResult:
     """Simulates ``scenario`` until the tool has stopped at the path end (or the time
     allowed runs out), then writes into ``out_dir`` (when given): ``metrics.json``,
     ``log.npz``, ``log.csv`` (streamed during the run), the figures and, with a Meshcat,
-    ``meshcat.html``.
+    ``meshcat.html``. The outputs of an earlier run in ``out_dir`` are removed first
+    (PrepareOutputFolder), so none is left beside this run's.
 
     ``progress`` is a callable taking one line of text (e.g. ``print``), or None.
+    ``stop_requested`` is a callable returning a signal number once a stop is requested
+    (SIGINT/SIGTERM handlers set it, see cli.StopFlag): the run then stops, writes what
+    it has (metrics with ``"interrupted": true``) and raises SimulationError from
+    RunInterrupted.
     """
     if StationProfileOf(scenario).robot_driven:
         raise ScenarioError(
@@ -198,7 +348,7 @@ def SimulateScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
             f"!{type(scenario.station).__name__}: use `drake-pathfollow run` for the robot")
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
+        PrepareOutputFolder(out)
     say = progress or (lambda line: None)
 
     # 1. Build the loop; this checks the start pose and the whole path are reachable.
@@ -206,6 +356,10 @@ def SimulateScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
         scenario, meshcat=meshcat, path=path, base_dir=base_dir,
         csv_filename=(out / "log.csv") if out is not None else None)
     say(DescribePath(built.path))
+    planned = PlanSpeed(built, scenario)
+    if planned.cap is not None:
+        say(f"speed: {FormatSpeed(planned.asked)} asked, capped to "
+            f"{FormatSpeed(planned.peak)} by {planned.cap}")
 
     # 2. Start at rest at the start pose.
     simulator = Simulator(built.diagram)
@@ -216,10 +370,12 @@ def SimulateScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
         meshcat.StartRecording(set_visualizations_while_recording=False)
     simulator.Initialize()
 
-    # 3. Run until the controller has stopped at the end and the arm has settled.
+    # 3. Run until the controller has stopped at the end and the arm has settled (or a
+    #    stop is requested).
     wall_start = time.perf_counter()
     error = FollowPath(built, simulator, start_time=0.0,
-                       time_limit=TimeLimit(built, scenario, 0.0), say=say)
+                       time_limit=TimeLimit(built, scenario, 0.0), say=say,
+                       stop_requested=stop_requested)
     wall_s = time.perf_counter() - wall_start
 
     # 4. Whatever happened, keep what was logged and write the outputs.

@@ -1,0 +1,134 @@
+"""What `drake-pathfollow simulate` leaves in --out and says on the terminal, each run in
+its own process as a user starts it: no output of an earlier run left beside a new run's;
+a SIGINT or SIGTERM stops the run, which writes what it has and exits 128 + the signal;
+a speed the path cannot reach is said, with what capped it (issue #12)."""
+
+import json
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from drake_pathfollow.models import ModelsDirectory
+from drake_pathfollow.path import SavePoints
+
+CLI = [sys.executable, "-m", "drake_pathfollow.cli"]
+# What a completed run writes (tests/test_cli.py's EXPECTED_FILES).
+OUTPUTS = ["metrics.json", "log.npz", "log.csv", "meshcat.html", "path_3d.png",
+           "path_top.png", "cross_track.png", "speed.png", "orientation_error.png",
+           "ik_alpha.png"]
+
+
+def Simulate(*arguments, timeout=300):
+    return subprocess.run([*CLI, "simulate", *map(str, arguments)], capture_output=True,
+                          text=True, timeout=timeout, check=False)
+
+
+def test_a_failed_run_leaves_no_output_of_an_earlier_run(kinematic_gear_flank, tmp_path):
+    out = tmp_path / "out"
+    first = Simulate(kinematic_gear_flank, "--out", out)
+    assert first.returncode == 0, first.stderr
+    assert all((out / name).is_file() for name in OUTPUTS)
+    # The user's own files in the folder are not the tool's to remove.
+    (out / "notes.txt").write_text("mine\n")
+    (out / "photo.png").write_text("mine\n")
+    x = np.linspace(1.2, 1.3, 11)  # twice the IRB 120's reach: fails before the run
+    SavePoints(tmp_path / "far.csv", np.column_stack([x, 0 * x, 0 * x + 0.1]))
+    second = Simulate("--points", tmp_path / "far.csv", "--out", out)
+    assert second.returncode == 2 and "out of reach" in second.stderr, second.stderr
+    # Today the first run's metrics.json ("path_completed": true) and figures stay.
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "photo.png"]
+    assert "removed the earlier run's metrics.json" in second.stdout
+
+
+@pytest.mark.parametrize("signal_number, exit_code", [(signal.SIGINT, 130),
+                                                      (signal.SIGTERM, 143)])
+def test_a_signal_stops_the_run_which_writes_what_it_has(tmp_path, signal_number,
+                                                         exit_code):
+    # The blade raster (35 s at 8 mm/s) on the dynamic station: far from done when the
+    # signal comes after the first progress line.
+    out = tmp_path / "out"
+    run = subprocess.Popen([*CLI, "simulate", "--out", str(out)], stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    try:
+        lines = []
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            line = run.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            if re.match(r"t +\d+\.\d+ s +path", line):
+                break
+        else:
+            raise AssertionError("no progress line: " + "".join(lines))
+        run.send_signal(signal_number)
+        _, err = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.communicate()
+    assert run.returncode == exit_code, err
+    assert "Traceback" not in err, err
+    # One line says it (beside Drake's INFO line of the Meshcat server).
+    said = [line for line in err.splitlines() if not line.startswith("INFO:drake:")]
+    assert len(said) == 1 and said[0].startswith("interrupted:"), err
+    assert signal.Signals(signal_number).name in said[0]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["interrupted"] is True and metrics["path_completed"] is False
+    # The log holds every sample the metrics counted, a header line above them.
+    rows = (out / "log.csv").read_text().splitlines()
+    assert rows[0].startswith("t,q_0,") and len(rows) - 1 == metrics["samples"] > 0
+    assert (out / "log.npz").is_file() and (out / "speed.png").is_file()
+
+
+def _PeakOfShortPath(length, v, ramp_time):
+    """The speed profile's peak on a path shorter than its ramp-in plus stop (v T): the
+    ramp-in and the stop (the ramp played backwards in distance) meet half way, where
+    each has covered length / 2 = v T (x³ − x⁴/2); the speed there is v (3x² − 2x³)
+    (control/speed_profile.py)."""
+    from scipy.optimize import brentq
+
+    x = brentq(lambda x: x ** 3 - x ** 4 / 2 - length / (2 * v * ramp_time), 0.0, 1.0)
+    return v * x * x * (3 - 2 * x)
+
+
+def test_a_speed_the_path_cannot_reach_is_said_with_its_cap(tmp_path):
+    # The 7 mm gear flank on the kinematic station, started on the path, at 10 m/s: the
+    # ramp to 10 m/s at max_acceleration 0.05 m/s² takes 1.5 v / a = 300 s. Today the
+    # run ends "path completed" at a few mm/s, the reason only inside metrics.json.
+    from drake_pathfollow.planning.scenario_path import MakeDesiredPath
+    from drake_pathfollow.scenario import LoadScenario
+
+    text = (ModelsDirectory() / "scenarios" / "gear_flank.yaml").read_text()
+    text = text.replace("station: !SimEgmStation", "station: !SimEgmStation\n  kinematic: true")
+    scenario = tmp_path / "flank.yaml"
+    scenario.write_text(text)
+    result = Simulate(scenario, "--speed", "10", "--start-offset", "0", "0", "0",
+                      "--out", tmp_path / "out")
+    assert result.returncode == 0, result.stderr
+    length = MakeDesiredPath(LoadScenario(filename=scenario)).length
+    peak = _PeakOfShortPath(length, 10.0, 300.0)
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    # The preview integrates the command in 4 ms steps over a ~4 s run: first order,
+    # 4 ms / 4 s = 1e-3.
+    assert metrics["speed_planned_max_mps"] == pytest.approx(peak, rel=1e-3)
+    # Said before the run starts, in 3 significant digits (half a unit of the third:
+    # at most 0.17 % of 3.x), with the cap that holds it.
+    before = result.stdout.split("\nt ")[0]
+    said = re.search(r"speed: 10 m/s asked, capped to ([\d.]+) mm/s by the speed profile "
+                     r"\(controller\.max_acceleration 0\.05 m/s², max_jerk 1 m/s³\)", before)
+    assert said, before
+    assert float(said.group(1)) * 1e-3 == pytest.approx(peak, rel=2e-3)
+    # And in the summary, the arm's own peak (speed_max_overall_mps): on the kinematic
+    # station the command delayed and lagged, flat at the peak, plus the loop's
+    # corrections and the differences of the sampled pose: within 1 % of the command (as
+    # tests/test_cli.py bounds the speed).
+    ran = metrics["speed_max_overall_mps"]
+    assert ran == pytest.approx(peak, rel=0.01)
+    assert (f"speed: 10 m/s asked, the tool ran at up to {ran * 1e3:.3g} mm/s: capped by "
+            "the speed profile") in result.stdout, result.stdout
