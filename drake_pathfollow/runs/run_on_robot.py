@@ -13,7 +13,8 @@ from drake_pathfollow.egm.udp_transport import EgmUdpTransport
 from drake_pathfollow.models import HomePositions
 from drake_pathfollow.scenario import Scenario
 from drake_pathfollow.runs.simulate import (
-    CollectRun, DescribePath, FollowPath, SimulationResult, TimeLimit)
+    CollectRun, DescribePath, FollowPath, PrepareOutputFolder, SaySpeedCap,
+    SimulationResult, TimeLimit)
 from drake_pathfollow.station.station_handle import RobotNotReady
 from drake_pathfollow.systems.joint_move import CommandSelector, MoveDuration
 
@@ -138,7 +139,7 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
     """
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
+        PrepareOutputFolder(out)
     say = progress or (lambda line: None)
     stop_requested = stop_requested or (lambda: None)
 
@@ -148,6 +149,7 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
         scenario, base_dir=base_dir, joint_move=True,
         csv_filename=(out / "log.csv") if out is not None else None)
     say(DescribePath(built.path))
+    SaySpeedCap(built, scenario, say)
     station = built.station_handle
     simulator = Simulator(built.diagram)
     context = simulator.get_mutable_context()

@@ -166,6 +166,15 @@ def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
     return PlannedSpeed(asked=v, peak=peak, cap=cap)
 
 
+def SaySpeedCap(built: PathFollowingDiagram, scenario: Scenario, say) -> None:
+    """Before a run: when the tool cannot reach the asked speed, one line saying what
+    caps it (PlanSpeed)."""
+    planned = PlanSpeed(built, scenario)
+    if planned.cap is not None:
+        say(f"speed: {FormatSpeed(planned.asked)} asked, capped to "
+            f"{FormatSpeed(planned.peak)} by {planned.cap}")
+
+
 def DrawPath(meshcat, path: DesiredPath, name: str = "desired_path") -> None:
     """The desired path as a line in Meshcat (W frame), and the camera on it: looking at
     the path's middle from the front right, far enough to see the arm at work."""
@@ -356,10 +365,7 @@ def SimulateScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
         scenario, meshcat=meshcat, path=path, base_dir=base_dir,
         csv_filename=(out / "log.csv") if out is not None else None)
     say(DescribePath(built.path))
-    planned = PlanSpeed(built, scenario)
-    if planned.cap is not None:
-        say(f"speed: {FormatSpeed(planned.asked)} asked, capped to "
-            f"{FormatSpeed(planned.peak)} by {planned.cap}")
+    SaySpeedCap(built, scenario, say)
 
     # 2. Start at rest at the start pose.
     simulator = Simulator(built.diagram)
