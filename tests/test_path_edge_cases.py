@@ -262,3 +262,32 @@ def test_the_default_normal_turns_with_the_tangent_through_vertical():
     # in-plane rotation-minimising frame carries the same vector.)
     np.testing.assert_allclose(normal[before], up[before], rtol=0, atol=1e-15)
     np.testing.assert_allclose(normal[after], -up[after], rtol=0, atol=1e-15)
+
+
+def test_a_closed_path_is_followed_once_all_the_way_round(tmp_path):
+    # A 30 mm circle through the CLI, on the kinematic station: the run must go round the
+    # whole loop (it reported "path completed" at t = 0.25 s without moving before).
+    from drake_pathfollow.cli import main
+
+    SavePoints(tmp_path / "circle.csv", Circle(radius=0.015, count=41))
+    (tmp_path / "scenario.yaml").write_text(
+        "path: {source: file, file: circle.csv, speed: 0.01, in_workpiece_frame: false}\n"
+        "workpiece: none\n"
+        # 3 mm behind the start, against the loop's direction: nearer its end.
+        "start_offset: [0.0, -0.003, 0.0]\n"
+        "station: !SimEgmStation {kinematic: true}\n")
+    out = tmp_path / "out"
+    assert main(["simulate", str(tmp_path / "scenario.yaml"), "--out", str(out)]) == 0
+    log = np.load(out / "log.npz")
+    loop = DesiredPath.from_points(Circle(radius=0.015, count=41), SPEED)
+    # The foot point ran from the start to the end of the loop without a jump: at most
+    # one tick of travel (plus the approach's convergence) between rows.
+    sbar = log["sbar_c"].ravel()
+    assert sbar[0] < 0.05 * loop.duration and sbar[-1] == pytest.approx(loop.duration)
+    assert np.max(np.abs(np.diff(sbar))) < 0.05 * loop.duration
+    # The tool went round: it passed the point opposite the start (2r away from it).
+    start = loop.position(0.0)
+    assert np.max(np.linalg.norm(log["p_WE"] - start, axis=1)) > 2 * 0.015 - 1e-3
+    # The run took at least the loop's duration at speed v.
+    moving = log["t"][log["speed_command"].ravel() > 0]
+    assert moving[-1] - moving[0] >= loop.duration
