@@ -1,7 +1,8 @@
 """Where the robot, tool and workpiece models live and how to add them to a plant.
 
 Every model resolves as ``package://drake_pathfollow/<folder>/<file>`` once
-``AddDrakePathfollowPackage(parser)`` has registered ``models/package.xml``.
+``AddDrakePathfollowPackage(parser)`` has registered ``models/package.xml``
+(``ModelsDirectory()`` says where that folder is, in a checkout or installed).
 
 Frames: the robot's ``base_link`` is welded to the world W, the tool's ``sanding_tool``
 frame to the robot's ``tool0`` (flange, z out of the flange), and the tool's ``tcp``
@@ -52,8 +53,26 @@ _HOME_POSITIONS_DEG = {
 
 
 def ModelsDirectory() -> pathlib.Path:
-    """The folder holding ``package.xml`` and every model file."""
-    return pathlib.Path(__file__).resolve().parent.parent / "models"
+    """The folder holding ``package.xml`` and every model file (scenarios included).
+
+    In a checkout, and an editable install (which runs from one), it is the repository's
+    top-level ``models/``; a wheel carries the same files inside the package as
+    ``drake_pathfollow/_models`` (pyproject.toml maps one onto the other).
+
+    Raises:
+        FileNotFoundError: the folder, or its ``package.xml``, is missing.
+    """
+    package_dir = pathlib.Path(__file__).resolve().parent
+    # The checkout is told by its pyproject.toml beside the package, not by a models/
+    # there: site-packages may hold another distribution's top-level "models".
+    if (package_dir.parent / "pyproject.toml").is_file():
+        directory = package_dir.parent / "models"
+    else:
+        directory = package_dir / "_models"
+    if not (directory / "package.xml").is_file():
+        raise FileNotFoundError(
+            f"drake_pathfollow: models folder not found at {directory}; reinstall")
+    return directory
 
 
 def AddDrakePathfollowPackage(parser: Parser) -> None:

@@ -9,7 +9,7 @@ surface; exactly on the gear's top outline). Meshes are closed, consistently ori
 holds one model whose single link ``workpiece`` is the frame P.
 
 ``python -m drake_pathfollow.workpieces`` rewrites the committed files in
-``models/workpieces/``.
+``models/workpieces/`` (of :func:`drake_pathfollow.models.ModelsDirectory`).
 """
 
 import math
@@ -17,10 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
+from drake_pathfollow.models import ModelsDirectory
 from drake_pathfollow.path.blade import blade_surface, naca_digits
 from drake_pathfollow.path.gear import gear_outline, gear_radii
 
-MODELS_DIRECTORY = Path(__file__).resolve().parent.parent / "models" / "workpieces"
+MODELS_DIRECTORY = ModelsDirectory() / "workpieces"
 
 # Densities, kg/m³: an aluminium blade, a steel gear.
 ALUMINIUM_DENSITY = 2700.0

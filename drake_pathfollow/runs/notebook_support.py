@@ -17,21 +17,29 @@ NOTEBOOK_TEST_VARIABLE = "DRAKE_PATHFOLLOW_NOTEBOOK_TEST"
 # True for a user in Jupyter, False under the notebook test.
 running_as_notebook = os.environ.get(NOTEBOOK_TEST_VARIABLE) != "1"
 
-# The checkout this package is in (this file is drake_pathfollow/runs/notebook_support.py).
+# The checkout this package is in (this file is drake_pathfollow/runs/notebook_support.py):
+# the notebooks and out/ are there. The models are not looked for here but through
+# ModelsDirectory(), which also finds the copy an installed wheel carries.
 REPOSITORY_ROOT = Path(__file__).resolve().parents[2]
-SCENARIOS_DIR = REPOSITORY_ROOT / "models" / "scenarios"
 
 
 def ScenarioFile(name: str) -> Path:
-    """The shipped scenario ``models/scenarios/<name>.yaml``.
+    """The shipped scenario ``models/scenarios/<name>.yaml`` (in the folder of
+    :func:`drake_pathfollow.models.ModelsDirectory`).
 
     Raises:
         ValueError: no such scenario (the message lists the shipped ones).
+        FileNotFoundError: the models folder is missing.
     """
-    filename = SCENARIOS_DIR / f"{name}.yaml"
+    # Here, not at the top: models imports pydrake, which a notebook that only wants
+    # running_as_notebook need not wait for.
+    from drake_pathfollow.models import ModelsDirectory
+
+    scenarios = ModelsDirectory() / "scenarios"
+    filename = scenarios / f"{name}.yaml"
     if not filename.is_file():
-        shipped = sorted(p.stem for p in SCENARIOS_DIR.glob("*.yaml"))
-        raise ValueError(f"no scenario '{name}' in {SCENARIOS_DIR} (shipped: {shipped})")
+        shipped = sorted(p.stem for p in scenarios.glob("*.yaml"))
+        raise ValueError(f"no scenario '{name}' in {scenarios} (shipped: {shipped})")
     return filename
 
 
