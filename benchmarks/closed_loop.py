@@ -4,6 +4,13 @@ industrial finishing speeds, on the simulated IRB 120 with the ABB-like lag.
 Writes benchmarks/results/closed_loop.md and .json (the results file the README links).
 
 Run: .venv/bin/python -m benchmarks.closed_loop [--out DIR] [--jobs N] [--quick]
+[--scheduler tcp://HOST:8786] [--cache DIR]
+
+The cases run as a study on Dask (drake_pathfollow.studies): a local cluster of --jobs
+worker processes, or the cluster at --scheduler. Every case runs afresh unless --cache DIR
+is given: each result is then kept in DIR/cases as it finishes, and a run again loads
+those of the same case and the same code (the package, its models and this file:
+studies.engine.CodeFingerprint), so an interrupted benchmark goes on where it stopped.
 """
 
 import argparse
@@ -12,7 +19,6 @@ import json
 import platform
 import time
 import traceback
-from concurrent.futures import ProcessPoolExecutor
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -20,6 +26,7 @@ from drake_pathfollow.analysis.display_units import DisplayUnit, Header
 from drake_pathfollow.models import ModelsDirectory
 from drake_pathfollow.scenario import LoadScenario
 from drake_pathfollow.runs.simulate import SimulateScenario, SimulationError
+from drake_pathfollow.studies.options import AddStudyArguments, RunStudyFromArguments
 
 SCENARIOS = ModelsDirectory() / "scenarios"
 # (scenario file, label) of the contract runs: the paper's two experiments, a helix and
@@ -151,23 +158,32 @@ def WriteMarkdown(filename: Path, results: list, environment: dict) -> None:
     filename.write_text("\n".join(lines) + "\n")
 
 
+def _Result(record: dict) -> dict:
+    # run_case keeps what it can of a failed run; a case it could not even return from
+    # (a lost worker) is an error without metrics.
+    return record["result"] or {"case": record["case"], "metrics": {},
+                                "error": record["error"], "wall_s": record["wall_s"]}
+
+
+def _Describe(result: dict) -> str:
+    m = result["metrics"]
+    wall = "?" if result["wall_s"] is None else f"{result['wall_s']:.0f}"
+    return (f"{result['case']['label']:32s} {result['case']['law']:10s} "
+            f"done={m.get('path_completed')} rms={m.get('cross_track_rms_m')} "
+            f"tracking max={m.get('tracking_cross_track_max_m')} ({wall} s wall)"
+            + (f" ERROR {result['error'].splitlines()[0]}" if result["error"] else ""))
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
-    parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--quick", action="store_true", help="two short paths only")
+    AddStudyArguments(parser, jobs=2)
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    cases = Cases(args.quick)
-    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        results = []
-        for result in pool.map(RunCase, cases):
-            m = result["metrics"]
-            print(f"{result['case']['label']:32s} {result['case']['law']:10s} "
-                  f"done={m.get('path_completed')} rms={m.get('cross_track_rms_m')} "
-                  f"tracking max={m.get('tracking_cross_track_max_m')} "
-                  f"({result['wall_s']:.0f} s wall)", flush=True)
-            results.append(result)
+    records = RunStudyFromArguments(Cases(args.quick), RunCase, args,
+                                    lambda record: _Describe(_Result(record)))
+    results = [_Result(record) for record in records]
     environment = {"date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
                    "python": platform.python_version(), "machine": platform.machine()}
     (args.out / "closed_loop.json").write_text(

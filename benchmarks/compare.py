@@ -3,7 +3,13 @@ through four disturbances) and writes benchmarks/results/compare.md, compare.jso
 compare_<disturbance>.png.
 
 Run: make compare, or .venv/bin/python -m benchmarks.compare [--out DIR] [--jobs N]
-[--quick] [--render]
+[--quick] [--render] [--scheduler tcp://HOST:8786] [--cache DIR]
+
+The cases run as a study on Dask (drake_pathfollow.studies): a local cluster of --jobs
+worker processes, or the cluster at --scheduler. Every case runs afresh unless --cache DIR
+is given: each result is then kept in DIR/cases as it finishes, and a run again loads
+those of the same case and the same code (the package, its models and this file:
+studies.engine.CodeFingerprint), so an interrupted comparison goes on where it stopped.
 """
 
 import argparse
@@ -12,7 +18,6 @@ import json
 import platform
 import time
 import traceback
-from concurrent.futures import ProcessPoolExecutor
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -25,6 +30,7 @@ from drake_pathfollow.runs.comparison import (COLUMNS, CONTROLLER_LABELS, DISTUR
 from drake_pathfollow.scenario import LoadScenario
 from drake_pathfollow.planning.scenario_path import MakeDesiredPath
 from drake_pathfollow.runs.simulate import SimulateScenario, SimulationError
+from drake_pathfollow.studies.options import AddStudyArguments, RunStudyFromArguments
 
 # Every this many samples (4 ms ticks) of a run go into the figures.
 FIGURE_DECIMATION = 5
@@ -64,13 +70,36 @@ def _Cell(result, key, scale, fmt) -> str:
     return text
 
 
+def _Processes(jobs) -> str:
+    # --jobs local workers, or the address of the Dask cluster that ran the cases.
+    return f"{jobs} processes" if isinstance(jobs, int) else f"the Dask cluster at {jobs}"
+
+
+def _Result(record: dict) -> dict:
+    # RunCase keeps what it can of a failed run; a case it could not even return from
+    # (a lost worker) is an error without metrics.
+    return record["result"] or {"case": record["case"], "metrics": {},
+                                "error": record["error"], "wall_s": record["wall_s"],
+                                "series": None}
+
+
+def _Describe(result: dict) -> str:
+    m, case = result["metrics"], result["case"]
+    rms = m.get("cross_track_rms_m")
+    wall = "?" if result["wall_s"] is None else f"{result['wall_s']:.0f}"
+    return (f"{case['path']:17s} {case['disturbance']:16s} {case['controller']:16s} "
+            f"done={m.get('path_completed')} "
+            f"rms={'—' if rms is None else f'{rms * 1e3:.3f} mm'} ({wall} s wall)"
+            + (f" ERROR {result['error'].splitlines()[0]}" if result["error"] else ""))
+
+
 def WriteMarkdown(filename: Path, results: list, environment: dict) -> None:
     lines = [
         "# Converging path against the baselines",
         "",
         f"Produced by `make compare` (`.venv/bin/python -m benchmarks.compare`, "
         f"{environment['date']}, Python {environment['python']}, {environment['machine']}, "
-        f"{environment['jobs']} processes, {environment['wall_s']:.0f} s in all; compute "
+        f"{_Processes(environment['jobs'])}, {environment['wall_s']:.0f} s in all; compute "
         "times are indicative on a shared 2-core machine).",
         "",
         "Every controller runs in the same diagram (projector, controller, diff IK, the "
@@ -179,10 +208,10 @@ def SaveFigures(results: list, out: Path) -> dict:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
-    parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--quick", action="store_true", help="the gear flank only")
     parser.add_argument("--render", action="store_true",
                         help="only rewrite compare.md from compare.json (no runs)")
+    AddStudyArguments(parser, jobs=2)
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     if args.render:
@@ -193,26 +222,20 @@ def main(argv=None) -> int:
         return 0
     cases = Cases(args.quick)
     wall_start = time.perf_counter()
-    results = []
-    # The long paths first, so that the two processes finish together.
+    # The long paths first (a scheduler starts tasks in the order given), so that the
+    # workers finish together.
     order = sorted(range(len(cases)), key=lambda i: cases[i].path == "gear_flank")
-    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        for result in pool.map(RunCase, [cases[i] for i in order]):
-            m, case = result["metrics"], result["case"]
-            rms = m.get("cross_track_rms_m")
-            print(f"{case['path']:17s} {case['disturbance']:16s} {case['controller']:16s} "
-                  f"done={m.get('path_completed')} "
-                  f"rms={'—' if rms is None else f'{rms * 1e3:.3f} mm'} "
-                  f"({result['wall_s']:.0f} s wall)"
-                  + (f" ERROR {result['error'].splitlines()[0]}" if result["error"] else ""),
-                  flush=True)
-            results.append(result)
+    records = RunStudyFromArguments([cases[i] for i in order], RunCase, args,
+                                    lambda record: _Describe(_Result(record)))
+    results = [_Result(record) for record in records]
     rank = {(c.path, c.disturbance, c.controller): i for i, c in enumerate(cases)}
-    results.sort(key=lambda r: rank[tuple(r["case"].values())])
+    results.sort(key=lambda r: rank[r["case"]["path"], r["case"]["disturbance"],
+                                    r["case"]["controller"]])
     AddRatios(results)
     environment = {"date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
                    "python": platform.python_version(), "machine": platform.machine(),
-                   "jobs": args.jobs, "wall_s": time.perf_counter() - wall_start}
+                   "jobs": args.scheduler or args.jobs,
+                   "wall_s": time.perf_counter() - wall_start}
     environment["figures"] = SaveFigures(results, args.out)
     for result in results:
         result.pop("series", None)

@@ -281,12 +281,22 @@ def main(argv=None) -> int:
         "fake-controller", help="play the ABB controller over EGM (UDP, 250 Hz), with "
                                 "the simulated station's lag model and injectable faults")
     AddFakeControllerArguments(fake)
+    from drake_pathfollow.runs.sweep import AddSweepArguments
+
+    sweep = commands.add_parser(
+        "sweep", help="run a study: a scenario with fields swept over a grid and/or "
+                      "random samples, on Dask (a local cluster or --scheduler ADDRESS)")
+    AddSweepArguments(sweep)
     args = parser.parse_args(argv)
     # argv None: this process is the program (argparse reads sys.argv), and a signal
     # as a command ends must not kill it while it exits.
     program = argv is None
     if args.command == "fake-controller":
         return RunFromArguments(args, restore_signal_handlers=not program)
+    if args.command == "sweep":
+        from drake_pathfollow.runs.sweep import RunSweepCommand
+
+        return RunSweepCommand(args)
     try:
         if args.command == "simulate":
             return _Simulate(args, program)

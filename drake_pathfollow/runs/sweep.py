@@ -1,0 +1,125 @@
+"""A study: one base scenario simulated with some fields swept, on Dask (the ``sweep``
+command).
+
+``drake-pathfollow sweep SPEC.yaml [--out DIR] [--scheduler ADDR] [--workers N] [--fresh]``
+(or ``python -m drake_pathfollow.runs.sweep ...``) reads the spec
+(:mod:`drake_pathfollow.studies.spec`), simulates every case on a local cluster or on the
+cluster at ``--scheduler`` (:mod:`drake_pathfollow.studies.engine`), and writes into the
+study folder ``cases/<case_id>.json`` (as each case finishes; a study run again loads
+them), ``study.csv``, ``study.md``, ``study.json`` and ``study_<field>.png``
+(:mod:`drake_pathfollow.studies.table`).
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+from drake_pathfollow.studies.spec import LoadStudySpec, ScenarioCase, SpecError, StudySpec
+
+_PROGRAM = "drake-pathfollow sweep"
+
+
+def RunScenarioCase(case: ScenarioCase) -> dict:
+    """The run of one case in a worker: ``{"metrics": ..., "error": None}``, or for a run
+    that stopped early its metrics so far and the error text. Anything else raised is
+    the engine's to record."""
+    # Here, not at the top: the CLI builds its parser from this module, and the
+    # simulation stack (pydrake's systems, matplotlib) is for the workers.
+    from drake_pathfollow.runs.simulate import SimulateScenario, SimulationError
+
+    scenario = case.LoadScenario()
+    try:
+        result = SimulateScenario(scenario, base_dir=case.base_dir, save_figures=False)
+        return {"metrics": result.metrics, "error": None}
+    except SimulationError as e:
+        return {"metrics": e.metrics or {}, "error": str(e)}
+
+
+def DefaultOutDir(spec_file: Path) -> Path:
+    return Path("out") / "sweep" / Path(spec_file).stem
+
+
+def RunSweep(study: StudySpec, out_dir: str | Path, *, scheduler=None,
+             workers: int | None = None, fresh: bool = False, progress=True,
+             fingerprint: str | None = None):
+    """Runs a loaded study and writes its table and figures; returns the StudyResult
+    and the files written. ``fingerprint``: see engine.RunStudy (default: the code's)."""
+    from drake_pathfollow.studies.engine import RunStudy
+    from drake_pathfollow.studies.table import SaveStudyFigures, WriteStudyTable
+
+    out_dir = Path(out_dir)
+    result = RunStudy(study.cases, RunScenarioCase, out_dir, scheduler=scheduler,
+                      workers=workers, progress=progress, fresh=fresh,
+                      fingerprint=fingerprint)
+    header = [f"Study `{study.filename}`: {len(study.cases)} cases over "
+              + (", ".join(f"`{name}`" for name in study.swept_fields) or "nothing")
+              + ". Lengths in mm, speeds in mm/s, angles in mrad (swept fields as given); "
+              "study.csv and study.json hold the SI values of metrics.json."]
+    files = WriteStudyTable(out_dir, result.records, study.swept_fields, name=study.name,
+                            header_lines=header)
+    files += SaveStudyFigures(out_dir, result.records, study.swept_fields)
+    return result, files
+
+
+def AddSweepArguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``sweep``."""
+    parser.add_argument("spec", type=Path, help="study spec (YAML): base scenario, grid, "
+                        "samples (see drake_pathfollow/studies/spec.py)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="study folder (default: out/sweep/<spec name>); results of "
+                             "cases already in its cases/ are loaded, not run again")
+    parser.add_argument("--scheduler", default=None,
+                        help="address of a running Dask scheduler (tcp://host:8786); "
+                             "default: a local cluster on this machine")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="worker processes of the local cluster (default: one per core)")
+    parser.add_argument("--fresh", action="store_true",
+                        help="run every case again, ignoring the results in OUT/cases")
+
+
+def RunSweepCommand(args: argparse.Namespace) -> int:
+    """Runs ``sweep``: 0 when every case ran (a run that stopped early is a result), 1 when
+    some case raised or lost its worker or no scheduler answers, 2 for a bad spec or
+    option, 130 interrupted (the finished cases are kept)."""
+    if args.workers is not None and args.workers < 1:
+        print(f"{_PROGRAM}: --workers must be >= 1, got {args.workers}", file=sys.stderr)
+        return 2
+    if args.workers is not None and args.scheduler is not None:
+        print(f"{_PROGRAM}: --workers sets the size of the local cluster; with --scheduler "
+              "the cluster's own workers run the cases", file=sys.stderr)
+        return 2
+    try:
+        study = LoadStudySpec(args.spec)
+    except SpecError as e:
+        print(f"{_PROGRAM}: {e}", file=sys.stderr)
+        return 2
+    out_dir = args.out if args.out is not None else DefaultOutDir(args.spec)
+    print(f"{study.name}: {len(study.cases)} cases -> {out_dir}", flush=True)
+    try:
+        result, files = RunSweep(study, out_dir, scheduler=args.scheduler,
+                                 workers=args.workers, fresh=args.fresh)
+    except ConnectionError as e:
+        print(f"{_PROGRAM}: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"\n{_PROGRAM}: interrupted; the cases that finished are kept in "
+              f"{out_dir / 'cases'} (run again to go on)", file=sys.stderr)
+        return 130
+    stale = f", {result.stale} earlier results from other code run again" if result.stale else ""
+    print(f"{len(result.records)} cases: {result.ran} run, {result.skipped} loaded{stale}, "
+          f"{result.failed} failed, {result.wall_s:.0f} s; wrote "
+          + ", ".join(str(f) for f in files))
+    broken = [r for r in result.records if r.get("error")]
+    for record in broken:
+        print(f"  {record['label']}: {record['error'].splitlines()[0]}", file=sys.stderr)
+    return 1 if broken else 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog=_PROGRAM, description=__doc__.splitlines()[0])
+    AddSweepArguments(parser)
+    return RunSweepCommand(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,403 @@
+"""The study spec: a base scenario, the fields to change and their values, as YAML.
+
+A spec (every key optional but one of ``grid`` and ``samples``)::
+
+    name: speeds and laws            # the study's title (default: the file's name)
+    scenario: blade_sanding.yaml     # base scenario: a file relative to the spec, or the
+                                     # name of a shipped one; default: Scenario()
+    set:                             # fixed overrides, applied to every case
+      path.generator_args.passes: 1
+    grid:                            # full cross product
+      path.speed: [0.008, 0.05]
+      controller.direction_law: [sphere, theta_psi]
+    samples:                         # random draws, combined with every grid point
+      count: 8
+      seed: 1
+      fields:
+        controller.k1: {low: 0.5, high: 2.0}            # uniform (integers for an int field)
+        controller.k2: {low: 0.5, high: 20.0, log: true}  # log-uniform
+        disturbances.noise_seed: {choices: [0, 1, 2]}
+
+Fields are dotted paths into the :class:`~drake_pathfollow.scenario.Scenario` dataclass
+(``controller.k1``, ``station.delay``, ``disturbances.stall_at``, ``start_offset``), or
+one key of a mapping field (``path.generator_args.passes``). With both a grid and
+samples, the same ``count`` draws are run at every grid point (paired comparisons); with
+one of them alone, its cases.
+
+Every case is the base scenario with its overrides applied to the plain YAML document and
+loaded back with :func:`~drake_pathfollow.scenario.LoadScenario`, so it gets every check a
+user's scenario gets, and its path is generated (or its file read) once per distinct path
+section: a bad spec fails here, before anything runs, with one line naming the spec file
+and the field.
+"""
+
+import dataclasses
+import itertools
+import json
+import math
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Union
+
+import numpy as np
+import yaml
+from pydrake.common.yaml import yaml_dump_typed
+
+from drake_pathfollow.scenario import LoadScenario, Scenario, ScenarioError
+
+_SPEC_KEYS = ("name", "scenario", "set", "grid", "samples")
+_SAMPLES_KEYS = ("count", "seed", "fields")
+_SCENARIO_TEXT = "<scenario text>: "
+
+
+class SpecError(ValueError):
+    """A study spec that cannot be run; the one-line message names the file and field."""
+
+
+@dataclass(frozen=True)
+class ScenarioCase:
+    """One case of a study: picklable, self-contained (a Dask worker elsewhere needs only
+    the package installed, and any path file at the same absolute path).
+
+    Attributes:
+        label: readable name ("speed=0.02, direction_law=sphere").
+        overrides: dotted field -> value, the fields the study changes in this case.
+        scenario_yaml: the whole scenario, as LoadScenario reads it.
+        base_dir: folder relative file names of the overrides are taken from (the spec's).
+    """
+
+    label: str
+    overrides: dict
+    scenario_yaml: str
+    base_dir: str | None = None
+
+    def LoadScenario(self) -> Scenario:
+        return LoadScenario(data=self.scenario_yaml)
+
+
+@dataclass
+class StudySpec:
+    """A loaded spec: its cases and the swept fields, in spec order."""
+
+    filename: Path
+    name: str
+    base_dir: Path
+    swept_fields: list[str]
+    cases: list[ScenarioCase] = field(default_factory=list)
+
+
+class _Tagged(dict):
+    """A YAML mapping with a type tag (``station: !EgmStation {...}``), kept as a dict."""
+
+    tag = ""
+
+
+def _Load(text: str):
+    loader = type("_TaggedLoader", (yaml.SafeLoader,), {})
+
+    def Tagged(loader_, suffix, node):
+        mapping = _Tagged(loader_.construct_mapping(node, deep=True)
+                          if isinstance(node, yaml.MappingNode) else {})
+        mapping.tag = suffix
+        return mapping
+
+    loader.add_multi_constructor("!", Tagged)
+    return yaml.load(text, Loader=loader)
+
+
+def _Dump(document) -> str:
+    dumper = type("_TaggedDumper", (yaml.SafeDumper,), {})
+    dumper.add_representer(
+        _Tagged, lambda d, data: d.represent_mapping(f"!{data.tag}", dict(data)))
+    # Floats are written with repr: the case's values are the spec's to the last bit.
+    return yaml.dump(document, Dumper=dumper, sort_keys=False, default_flow_style=False)
+
+
+def ScenarioToPlain(scenario: Scenario) -> dict:
+    """The scenario as a plain YAML document (nested dicts, a tagged station kept)."""
+    return _Load(yaml_dump_typed(scenario))
+
+
+def _ResolveField(name: str, document: dict, where: str):
+    """The type hint of the dotted field ``name`` of a Scenario; SpecError if none."""
+    if not isinstance(name, str) or not name:
+        raise SpecError(f"{where}: a field name must be a dotted string, got {name!r}")
+    schema, node, parts = Scenario, document, name.split(".")
+    for i, part in enumerate(parts):
+        so_far = ".".join(parts[:i + 1])
+        hints = typing.get_type_hints(schema)
+        if part not in hints:
+            known = ", ".join(f.name for f in dataclasses.fields(schema))
+            section = ".".join(parts[:i]) or "the scenario"
+            raise SpecError(f"{where}: unknown field '{name}' ('{part}' is not a field of "
+                            f"{section}; known there: {known})")
+        hint = hints[part]
+        options = typing.get_args(hint) if typing.get_origin(hint) is Union else (hint,)
+        classes = [option for option in options if dataclasses.is_dataclass(option)]
+        node = node.get(part) if isinstance(node, dict) else None
+        last = i == len(parts) - 1
+        if classes:
+            if last:
+                example = dataclasses.fields(classes[0])[0].name
+                raise SpecError(f"{where}: '{name}' is a section, not a field: name one "
+                                f"of its fields (e.g. {name}.{example})")
+            # A union (the station) is the kind the base scenario has.
+            tag = getattr(node, "tag", "")
+            matching = [c for c in classes if c.__name__ == tag] or classes[:1]
+            schema = matching[0]
+            continue
+        if last:
+            return hint
+        if typing.get_origin(hint) is dict and i == len(parts) - 2:
+            return typing.get_args(hint)[1]
+        raise SpecError(f"{where}: unknown field '{name}' ('{so_far}' is a value, it has "
+                        f"no field '{parts[i + 1]}')")
+    raise AssertionError("unreachable")
+
+
+def _Set(document: dict, name: str, value) -> None:
+    *sections, key = name.split(".")
+    node = document
+    for section in sections:
+        if not isinstance(node.get(section), dict):
+            node[section] = {}
+        node = node[section]
+    node[key] = value
+
+
+def _Mapping(value, where: str, what: str) -> dict:
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise SpecError(f"{where}: '{what}' must be a mapping of field: value, got "
+                        f"{value!r}")
+    return value
+
+
+def _Number(value, where: str, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(
+            value):
+        raise SpecError(f"{where}: {what} must be a finite number, got {value!r}")
+    return value
+
+
+def _DrawSamples(samples: dict, document: dict, where: str) -> tuple[list[str], list[dict]]:
+    unknown = [key for key in samples if key not in _SAMPLES_KEYS]
+    if unknown:
+        raise SpecError(f"{where}: unknown key 'samples.{unknown[0]}' (known: "
+                        f"{', '.join(_SAMPLES_KEYS)})")
+    count = samples.get("count")
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise SpecError(f"{where}: samples.count must be an integer >= 1, got {count!r}")
+    seed = samples.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise SpecError(f"{where}: samples.seed must be an integer >= 0, got {seed!r}")
+    fields = _Mapping(samples.get("fields"), where, "samples.fields")
+    if not fields:
+        raise SpecError(f"{where}: samples.fields is empty: name the fields to draw")
+    draws = []  # (name, function of the generator)
+    for name, law in fields.items():
+        hint = _ResolveField(name, document, f"{where}: samples.fields")
+        what = f"samples.fields.{name}"
+        if not isinstance(law, dict):
+            raise SpecError(f"{where}: {what} must be {{low: a, high: b}} or "
+                            f"{{choices: [...]}}, got {law!r}")
+        if "choices" in law:
+            choices = law["choices"]
+            if set(law) != {"choices"} or not isinstance(choices, list) or not choices:
+                raise SpecError(f"{where}: {what} must be {{choices: [a non-empty list]}}, "
+                                f"got {law!r}")
+            draws.append((name, lambda rng, c=choices: c[int(rng.integers(len(c)))]))
+            continue
+        if not {"low", "high"} <= set(law) <= {"low", "high", "log"}:
+            raise SpecError(f"{where}: {what} must be {{low: a, high: b[, log: true]}} or "
+                            f"{{choices: [...]}}, got {law!r}")
+        low = _Number(law["low"], where, f"{what}.low")
+        high = _Number(law["high"], where, f"{what}.high")
+        log = law.get("log", False)
+        if not low < high:
+            raise SpecError(f"{where}: {what}: low ({low}) must be below high ({high})")
+        if not isinstance(log, bool) or (log and low <= 0):
+            raise SpecError(f"{where}: {what}.log must be true or false, and low > 0 with "
+                            f"it, got log {log!r}, low {low}")
+        if hint is int:
+            if not (float(low).is_integer() and float(high).is_integer()) or log:
+                raise SpecError(f"{where}: {what}: '{name}' is an integer field: give "
+                                "integer low and high (both drawn), without log")
+            draws.append((name, lambda rng, a=int(low), b=int(high):
+                          int(rng.integers(a, b + 1))))
+        elif hint is float:
+            if log:
+                draws.append((name, lambda rng, a=math.log(low), b=math.log(high):
+                              float(math.exp(rng.uniform(a, b)))))
+            else:
+                draws.append((name, lambda rng, a=low, b=high: float(rng.uniform(a, b))))
+        else:
+            raise SpecError(f"{where}: {what}: '{name}' is not a number field: draw it "
+                            "from {choices: [...]}")
+    rng = np.random.default_rng(seed)
+    return [name for name, _ in draws], [
+        {name: draw(rng) for name, draw in draws} for _ in range(count)]
+
+
+def _Format(value) -> str:
+    if isinstance(value, float):
+        text = f"{value:.4g}"
+        # A float reads as one: 1.0, not 1 (an integer field's value).
+        return text if any(c in text for c in ".en") else f"{text}.0"
+    return json.dumps(value) if isinstance(value, (list, dict)) else str(value)
+
+
+def _Labels(names: list[str]) -> dict[str, str]:
+    """Short names for labels: the last part of each field, unless two share it."""
+    short = {name: name.rsplit(".", 1)[-1] for name in names}
+    counts = {s: list(short.values()).count(s) for s in short.values()}
+    return {name: short[name] if counts[short[name]] == 1 else name for name in names}
+
+
+def _FindScenario(value, spec_dir: Path, where: str) -> Path:
+    from drake_pathfollow.models import ModelsDirectory
+
+    if not isinstance(value, str) or not value:
+        raise SpecError(f"{where}: 'scenario' must be a scenario file name, got {value!r}")
+    candidates = [spec_dir / value]
+    if "/" not in value:
+        shipped = ModelsDirectory() / "scenarios"
+        candidates += [shipped / value, shipped / f"{value}.yaml"]
+    for candidate in candidates:
+        if candidate.is_file():
+            return candidate.resolve()
+    raise SpecError(f"{where}: scenario '{value}' not found (neither {spec_dir / value} nor "
+                    "a shipped scenario of that name)")
+
+
+def LoadStudySpec(filename: str | Path) -> StudySpec:
+    """Reads a study spec and makes its cases, each checked as a scenario file is.
+
+    Raises:
+        SpecError: the file, a key, a field or a value is wrong (one line naming it).
+    """
+    filename = Path(filename)
+    where = str(filename)
+    try:
+        text = filename.read_text()
+    except OSError as e:
+        raise SpecError(f"{where}: cannot read the spec: {e.strerror}") from e
+    try:
+        spec = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise SpecError(f"{where}: not valid YAML: {' '.join(str(e).split())}") from e
+    return MakeStudy(spec, where=where, spec_dir=filename.resolve().parent,
+                     default_name=filename.stem)
+
+
+def MakeStudy(spec: Any, *, where: str = "<spec>", spec_dir: str | Path = ".",
+              default_name: str = "study") -> StudySpec:
+    """The study of a spec already read (a dict as the YAML file holds); see
+    :func:`LoadStudySpec`."""
+    spec_dir = Path(spec_dir)
+    if not isinstance(spec, dict):
+        raise SpecError(f"{where}: a study spec is a mapping (scenario, set, grid, "
+                        f"samples), got {type(spec).__name__}")
+    unknown = [key for key in spec if key not in _SPEC_KEYS]
+    if unknown:
+        raise SpecError(f"{where}: unknown key '{unknown[0]}' (known: "
+                        f"{', '.join(_SPEC_KEYS)})")
+    name = spec.get("name", default_name)
+    if not isinstance(name, str):
+        raise SpecError(f"{where}: 'name' must be a string, got {name!r}")
+
+    # The base scenario, as a plain document; its own relative path file is made absolute
+    # (it is relative to the scenario's folder, the overrides' to the spec's).
+    if "scenario" in spec:
+        scenario_file = _FindScenario(spec["scenario"], spec_dir, where)
+        try:
+            base = LoadScenario(filename=scenario_file)
+        except ScenarioError as e:
+            raise SpecError(f"{where}: scenario: {e}") from e
+        document = ScenarioToPlain(base)
+        path_file = document["path"].get("file")
+        if path_file and not Path(path_file).is_absolute():
+            document["path"]["file"] = str(scenario_file.parent / path_file)
+    else:
+        document = ScenarioToPlain(Scenario())
+
+    fixed = _Mapping(spec.get("set"), where, "set")
+    for key in fixed:
+        _ResolveField(key, document, f"{where}: set")
+    grid = _Mapping(spec.get("grid"), where, "grid")
+    for key, values in grid.items():
+        _ResolveField(key, document, f"{where}: grid")
+        if not isinstance(values, list) or not values:
+            raise SpecError(f"{where}: grid.{key} must be a non-empty list of values, got "
+                            f"{values!r}")
+        seen = [json.dumps(v, sort_keys=True) for v in values]
+        if len(set(seen)) != len(seen):
+            raise SpecError(f"{where}: grid.{key} lists a value twice: {values!r}")
+    if "samples" in spec:
+        samples = spec["samples"]
+        if not isinstance(samples, dict):
+            raise SpecError(f"{where}: 'samples' must be a mapping (count, seed, fields), "
+                            f"got {samples!r}")
+        sampled, draws = _DrawSamples(samples, document, where)
+    else:
+        sampled, draws = [], []
+    if not grid and not draws:
+        raise SpecError(f"{where}: nothing to sweep: give a 'grid' or 'samples'")
+    for key in sampled:
+        if key in grid or key in fixed:
+            raise SpecError(f"{where}: '{key}' is both drawn in samples and given in "
+                            f"{'grid' if key in grid else 'set'}")
+    for key in grid:
+        if key in fixed:
+            raise SpecError(f"{where}: '{key}' is both swept in grid and fixed in set")
+
+    swept = list(grid) + sampled
+    short = _Labels(swept)
+    points = [dict(zip(grid, combination))
+              for combination in itertools.product(*grid.values())] if grid else [{}]
+    cases, path_checked = [], {}
+    for point in points:
+        for index, draw in enumerate(draws or [None]):
+            overrides = {**point, **(draw or {})}
+            label = ", ".join(f"{short[k]}={_Format(v)}" for k, v in overrides.items())
+            if draw is not None:
+                label = f"sample {index}" + (f", {label}" if label else "")
+            case_document = _Load(_Dump(document))  # a deep copy, tags kept
+            for key, value in {**fixed, **overrides}.items():
+                _Set(case_document, key, value)
+            case = ScenarioCase(label=label, overrides=overrides,
+                                scenario_yaml=_Dump(case_document), base_dir=str(spec_dir))
+            _CheckCase(case, where, path_checked)
+            cases.append(case)
+    return StudySpec(filename=Path(where), name=name, base_dir=spec_dir,
+                     swept_fields=swept, cases=cases)
+
+
+def _CheckCase(case: ScenarioCase, where: str, path_checked: dict) -> None:
+    """What a run would refuse at its start: the scenario's checks, a robot station, the
+    path's generator arguments or file (once per distinct path section)."""
+    from drake_pathfollow.planning.scenario_path import ScenarioPoints
+    from drake_pathfollow.station.profile import StationProfileOf
+
+    context = f"{where}: case '{case.label}'" if case.label else where
+    try:
+        scenario = case.LoadScenario()
+    except ScenarioError as e:
+        message = str(e)
+        message = message[len(_SCENARIO_TEXT):] if message.startswith(_SCENARIO_TEXT) else message
+        raise SpecError(f"{context}: {message}") from e
+    if StationProfileOf(scenario).robot_driven:
+        raise SpecError(f"{context}: a study simulates: the scenario's station is "
+                        f"!{type(scenario.station).__name__}, it needs !SimEgmStation")
+    key = json.dumps(dataclasses.asdict(scenario.path), sort_keys=True)
+    if key not in path_checked:
+        try:
+            points, _ = ScenarioPoints(scenario, base_dir=case.base_dir)
+            path_checked[key] = None if len(points) >= 4 else (
+                f"path: {len(points)} points, at least 4 needed")
+        except Exception as e:  # noqa: BLE001 — whatever the path refuses, said once
+            path_checked[key] = f"path: {' '.join(str(e).split())}"
+    if path_checked[key]:
+        raise SpecError(f"{context}: {path_checked[key]}")
