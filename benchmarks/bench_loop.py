@@ -61,6 +61,9 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
+    # The results this run replaces, to show beside the new ones.
+    previous = (json.loads((args.out / "loop.json").read_text())
+                if (args.out / "loop.json").is_file() else None)
     rows = []
     for kinematic in (False, True):
         runs = [MeasureClosedLoop(kinematic, args.duration) for _ in range(args.repeats)]
@@ -102,6 +105,22 @@ def main(argv=None) -> int:
             f"{r['ticks_over_cycle']} | {r['realtime_factor_median']:.2f} | "
             f"{r['station_alone_realtime_factor_median']:.2f} | "
             f"{r['loop_over_station_rtf_ratio']:.2f} |")
+    if previous:
+        before = {r["mode"]: r for r in previous.get("rows", [])}
+        lines += ["", f"Against the previous results ({previous['environment']['date']}): "
+                  "before → now.", "",
+                  "| station | tick p50 (ms) | tick p99 (ms) | loop RTF | "
+                  "loop / station-alone RTF |", "|---|---:|---:|---:|---:|"]
+        for r in rows:
+            old = before.get(r["mode"])
+            if old is None:
+                continue
+            lines.append(
+                f"| {r['mode']} | {old['tick_p50_s'] * 1e3:.3f} → {r['tick_p50_s'] * 1e3:.3f}"
+                f" | {old['tick_p99_s'] * 1e3:.3f} → {r['tick_p99_s'] * 1e3:.3f} | "
+                f"{old['realtime_factor_median']:.2f} → {r['realtime_factor_median']:.2f} | "
+                f"{old['loop_over_station_rtf_ratio']:.2f} → "
+                f"{r['loop_over_station_rtf_ratio']:.2f} |")
     (args.out / "loop.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {args.out / 'loop.md'}")
     return 0

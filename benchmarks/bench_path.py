@@ -131,7 +131,29 @@ def MeasureSize(count, rng):
     return result
 
 
-def WriteMarkdown(results, filename, environment):
+def _PreviousSection(results, previous) -> list[str]:
+    """The projection's figures beside those of the results this run replaces."""
+    if not previous:
+        return []
+    before = {r["control_points"]: r for r in previous.get("results", [])}
+    lines = ["", f"## Against the previous results ({previous['environment']['date']})", "",
+             "Same sizes, same machine kind; speed-up = previous time / this time.", "",
+             "| control points | project, hint (µs) before → now | speed-up | "
+             "ratio to brute force (hint) before → now |",
+             "|---:|---:|---:|---:|"]
+    for r in results:
+        old = before.get(r["control_points"])
+        if old is None:
+            continue
+        lines.append(
+            f"| {r['control_points']:,} | {old['project_hint_seconds'] * 1e6:.1f} → "
+            f"{r['project_hint_seconds'] * 1e6:.1f} | "
+            f"{old['project_hint_seconds'] / r['project_hint_seconds']:.2f} | "
+            f"{old['brute_force_over_hint']:.3g} → {r['brute_force_over_hint']:.3g} |")
+    return lines
+
+
+def WriteMarkdown(results, filename, environment, previous=None):
     lines = [
         "# Desired path: build and projection cost",
         "",
@@ -187,6 +209,7 @@ def WriteMarkdown(results, filename, environment):
             f"| {r['control_points']:,} | {r['brute_force_foot_error_max_m']:.2e} | "
             f"{r['brute_force_sbar_error_max_s']:.2e} | "
             f"{r['projection_orthogonality_residual_max_m']:.2e} |")
+    lines += _PreviousSection(results, previous)
     lines.append("")
     filename.write_text("\n".join(lines), encoding="utf-8")
 
@@ -200,6 +223,9 @@ def main(argv=None):
     arguments = parser.parse_args(argv)
     out = Path(arguments.out)
     out.mkdir(parents=True, exist_ok=True)
+    # The results this run replaces, to show beside the new ones.
+    previous = (json.loads((out / "path.json").read_text(encoding="utf-8"))
+                if (out / "path.json").is_file() else None)
     rng = np.random.default_rng(arguments.seed)
     results = []
     for count in arguments.sizes:
@@ -212,7 +238,7 @@ def main(argv=None):
     (out / "path.json").write_text(
         json.dumps({"environment": environment, "results": results}, indent=2),
         encoding="utf-8")
-    WriteMarkdown(results, out / "path.md", environment)
+    WriteMarkdown(results, out / "path.md", environment, previous)
     return results
 
 
