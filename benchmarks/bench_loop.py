@@ -89,9 +89,12 @@ def main(argv=None) -> int:
         "machine, so times are indicative; ratios and medians are what to compare).",
         "",
         f"Blade scenario from 10 mm beside the path, {args.duration:g} s simulated per run, "
-        f"{args.repeats} runs; the tick columns are of the median run. A tick is the "
-        "projection + converging-path controller + differential IK on one measurement; "
-        "the EGM cycle is 4 ms.",
+        f"{args.repeats} runs; the tick columns are of the median run. A tick is timed "
+        "in the differential IK's update; the EGM cycle is 4 ms. The projection and the "
+        "controller's command are computed just before it, in the recorder's publish at "
+        "the same time (Drake runs the publish events of a time before its discrete "
+        "updates), so the tick columns leave them out: the loop RTF against the station "
+        "alone's is the measure of the whole chain.",
         "",
         "| station | ticks | tick p50 (ms) | p99 (ms) | p99.9 (ms) | max (ms) | p99 / cycle "
         "| ticks over 4 ms | loop RTF (median) | station-alone RTF (median) | ratio |",
