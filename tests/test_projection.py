@@ -77,15 +77,18 @@ def raster():
     return DesiredPath.from_points(points, SPEED), ranges
 
 
-@pytest.mark.parametrize("name", ["helix", "involute", "raster"])
-def test_project_matches_brute_force(name, raster):
+def PathAndOffsetScale(name, raster):
+    """One of the test paths and how far off it the test points may lie."""
     if name == "raster":
         path, _ = raster
         # Within half the pass spacing the nearest pass is unambiguous.
-        scale = 0.4 * PASS_SPACING
-    else:
-        path = DesiredPath.from_points(Helix() if name == "helix" else Involute(), SPEED)
-        scale = 0.003
+        return path, 0.4 * PASS_SPACING
+    return DesiredPath.from_points(Helix() if name == "helix" else Involute(), SPEED), 0.003
+
+
+@pytest.mark.parametrize("name", ["helix", "involute", "raster"])
+def test_project_matches_brute_force(name, raster):
+    path, scale = PathAndOffsetScale(name, raster)
     rng = np.random.default_rng(7)
     sbar = rng.uniform(0.0, path.duration, 25)
     direction = rng.normal(size=(25, 3))
@@ -111,12 +114,7 @@ def test_project_matches_brute_force(name, raster):
 def test_one_point_with_a_hint_matches_brute_force_and_the_batch(name, raster):
     # The control loop's call (one point, the previous foot point as hint) takes the
     # scalar route; a batch takes the vectorised one. Both must find the true foot point.
-    if name == "raster":
-        path, _ = raster
-        scale = 0.4 * PASS_SPACING
-    else:
-        path = DesiredPath.from_points(Helix() if name == "helix" else Involute(), SPEED)
-        scale = 0.003
+    path, scale = PathAndOffsetScale(name, raster)
     rng = np.random.default_rng(11)
     count = 40
     sbar = rng.uniform(0.0, path.duration, count)
