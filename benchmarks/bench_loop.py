@@ -6,6 +6,8 @@ Per tick: the wall time of the diff IK's update, which evaluates the whole contr
 Realtime factor: simulated seconds per wall second, of the closed loop on the blade
 scenario and of the same station alone following sine references (bench_station).
 
+Where the time goes, stage by stage: benchmarks/loop_stages.py (one more run).
+
 Run: .venv/bin/python -m benchmarks.bench_loop [--out DIR] [--duration S] [--repeats N]
 """
 
@@ -20,6 +22,8 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from benchmarks.bench_station import Measure as MeasureStationAlone
+from benchmarks.loop_stages import MarkdownLines as StageLines
+from benchmarks.loop_stages import MeasureStages
 from drake_pathfollow.diagram import BuildPathFollowingDiagram
 from drake_pathfollow.models import ModelsDirectory
 from drake_pathfollow.scenario import LoadScenario
@@ -77,10 +81,13 @@ def main(argv=None) -> int:
         row["tick_p99_over_cycle"] = row["tick_p99_s"] / EGM_CYCLE
         rows.append(row)
         print(json.dumps(row), flush=True)
+    # One more run of the dynamic loop, timed stage by stage.
+    stages = MeasureStages(min(args.duration, 5.0))
     environment = {"date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
                    "python": platform.python_version(), "machine": platform.machine()}
     (args.out / "loop.json").write_text(
-        json.dumps({"environment": environment, "rows": rows}, indent=2, sort_keys=True))
+        json.dumps({"environment": environment, "rows": rows, "stages": stages}, indent=2,
+                   sort_keys=True))
     lines = [
         "# Closed loop: compute per tick and realtime factor",
         "",
@@ -108,6 +115,10 @@ def main(argv=None) -> int:
             f"{r['ticks_over_cycle']} | {r['realtime_factor_median']:.2f} | "
             f"{r['station_alone_realtime_factor_median']:.2f} | "
             f"{r['loop_over_station_rtf_ratio']:.2f} |")
+    lines += ["", *StageLines(stages), "",
+              "The station alone costs its Python and its share of Drake's work; the loop "
+              "is at 0.75 × the station alone's RTF only when the chain's stages together "
+              "take a third of the station's time per tick."]
     if previous:
         before = {r["mode"]: r for r in previous.get("rows", [])}
         lines += ["", f"Against the previous results ({previous['environment']['date']}): "
