@@ -55,14 +55,13 @@ class CurvatureSpeedLimit:
         with np.errstate(divide="ignore"):
             v = np.minimum(v, margin * max_angular_speed / w)
             v = np.minimum(v, np.sqrt(margin * max_angular_acceleration / dw_ds))
+        # The turns' own bound, kept to tell afterwards which bound holds the speed.
+        self._v_turns_raw = v.copy()
+        self._v_turns = None
+        self._ds, self._max_acceleration = ds, max_acceleration
         for sbar_cap, v_cap in caps:
             v = np.minimum(v, np.interp(self._sbar, sbar_cap, v_cap))
-        # Reachable with the tangential acceleration: brake into, speed up out of turns.
-        for i in range(count - 2, -1, -1):
-            v[i] = min(v[i], np.sqrt(v[i + 1] ** 2 + 2.0 * max_acceleration * ds))
-        for i in range(1, count):
-            v[i] = min(v[i], np.sqrt(v[i - 1] ** 2 + 2.0 * max_acceleration * ds))
-        self._v = v
+        self._v = _Reachable(v, ds, max_acceleration)
         self._w = w
 
     @property
@@ -76,6 +75,24 @@ class CurvatureSpeedLimit:
 
     def __call__(self, sbar) -> float:
         return float(np.interp(sbar, self._sbar, self._v))
+
+    def turn_limit(self, sbar) -> float:
+        """The limit at s̄ from the tool's turns alone, without the caps (m/s): where it
+        equals the limit, the turns hold the speed, elsewhere a cap does."""
+        if self._v_turns is None:
+            self._v_turns = _Reachable(self._v_turns_raw, self._ds, self._max_acceleration)
+        return float(np.interp(sbar, self._sbar, self._v_turns))
+
+
+def _Reachable(v, ds, max_acceleration) -> np.ndarray:
+    """``v`` lowered to a speed reachable with the tangential acceleration: braking into
+    and speeding up out of every low point, on a grid ds apart."""
+    v = np.array(v, dtype=float)
+    for i in range(len(v) - 2, -1, -1):
+        v[i] = min(v[i], np.sqrt(v[i + 1] ** 2 + 2.0 * max_acceleration * ds))
+    for i in range(1, len(v)):
+        v[i] = min(v[i], np.sqrt(v[i - 1] ** 2 + 2.0 * max_acceleration * ds))
+    return v
 
 
 def _ToolFrames(path: DesiredPath, sbar: np.ndarray) -> np.ndarray:

@@ -149,7 +149,7 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
         scenario, base_dir=base_dir, joint_move=True,
         csv_filename=(out / "log.csv") if out is not None else None)
     say(DescribePath(built.path))
-    SaySpeedCap(built, scenario, say)
+    planned = SaySpeedCap(built, scenario, say)
     station = built.station_handle
     simulator = Simulator(built.diagram)
     context = simulator.get_mutable_context()
@@ -228,4 +228,4 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
     station_metrics = station.Finish(error, say)
     return CollectRun(built, scenario, context, out=out, meshcat=None, wall_s=wall_s,
                       error=error, save_figures=save_figures,
-                      station_metrics=station_metrics)
+                      station_metrics=station_metrics, planned=planned)

@@ -13,7 +13,6 @@ from pydrake.systems.analysis import Simulator
 
 from drake_pathfollow.analysis.figures import FIGURE_NAMES, SaveFigures
 from drake_pathfollow.analysis.metrics import ComputeMetrics, WriteMetrics
-from drake_pathfollow.control.curvature_speed_limit import CurvatureSpeedLimit
 from drake_pathfollow.diagram import BuildPathFollowingDiagram, PathFollowingDiagram
 from drake_pathfollow.egm.driven_loop import RunInterrupted
 from drake_pathfollow.path import DesiredPath
@@ -152,11 +151,7 @@ def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
                f"stopping again takes {_FormatLength(v * profile.ramp_time)} of path, the "
                f"path is {_FormatLength(length)}")
     else:
-        turns = CurvatureSpeedLimit(
-            path, max_angular_speed=control.max_angular_speed,
-            max_angular_acceleration=control.max_angular_acceleration,
-            max_acceleration=control.max_acceleration)
-        if turns(at / v) <= (1 + 1e-6) * limit(at / v):
+        if limit.turn_limit(at / v) <= (1 + 1e-6) * limit(at / v):
             cap = (f"the path's turns (controller.curvature_speed_limit: the tool within "
                    f"80 % of max_angular_speed {control.max_angular_speed:g} rad/s and "
                    f"max_angular_acceleration {control.max_angular_acceleration:g} rad/s²)")
@@ -166,13 +161,14 @@ def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
     return PlannedSpeed(asked=v, peak=peak, cap=cap)
 
 
-def SaySpeedCap(built: PathFollowingDiagram, scenario: Scenario, say) -> None:
-    """Before a run: when the tool cannot reach the asked speed, one line saying what
-    caps it (PlanSpeed)."""
+def SaySpeedCap(built: PathFollowingDiagram, scenario: Scenario, say) -> PlannedSpeed:
+    """Before a run: PlanSpeed, and when the tool cannot reach the asked speed one line
+    saying what caps it. Returns the plan (for CollectRun's metrics)."""
     planned = PlanSpeed(built, scenario)
     if planned.cap is not None:
         say(f"speed: {FormatSpeed(planned.asked)} asked, capped to "
             f"{FormatSpeed(planned.peak)} by {planned.cap}")
+    return planned
 
 
 def DrawPath(meshcat, path: DesiredPath, name: str = "desired_path") -> None:
@@ -270,11 +266,13 @@ def TimeLimit(built: PathFollowingDiagram, scenario: Scenario, start_time: float
 def CollectRun(built: PathFollowingDiagram, scenario: Scenario, context, *, out: Path | None,
                meshcat, wall_s: float, error: Exception | None,
                save_figures: bool = True,
-               station_metrics: dict | None = None) -> SimulationResult:
+               station_metrics: dict | None = None,
+               planned: PlannedSpeed | None = None) -> SimulationResult:
     """Keeps what the run logged and writes its outputs into ``out`` (log.npz, the
     streamed log.csv, meshcat.html, metrics.json, figures), also for a run that stopped
     early; raises SimulationError for one that did. ``station_metrics`` (e.g. what the
-    EGM loop counted) are added to the metrics as they are."""
+    EGM loop counted) are added to the metrics as they are; ``planned`` is the run's
+    PlanSpeed when it was made before the run (else it is made here)."""
     path = built.path
     profile = built.controller.speed_profile
     built.recorder.Close()
@@ -311,7 +309,7 @@ def CollectRun(built: PathFollowingDiagram, scenario: Scenario, context, *, out:
         if station_metrics:
             metrics.update(station_metrics)
         # Why the tool ran slower than asked, if it did (the speed profile or a limit).
-        planned = PlanSpeed(built, scenario)
+        planned = planned or PlanSpeed(built, scenario)
         metrics["speed_planned_max_mps"] = planned.peak
         metrics["speed_cap"] = planned.cap
         # A run stopped on request (RunInterrupted: a signal) says so.
@@ -365,7 +363,7 @@ def SimulateScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
         scenario, meshcat=meshcat, path=path, base_dir=base_dir,
         csv_filename=(out / "log.csv") if out is not None else None)
     say(DescribePath(built.path))
-    SaySpeedCap(built, scenario, say)
+    planned = SaySpeedCap(built, scenario, say)
 
     # 2. Start at rest at the start pose.
     simulator = Simulator(built.diagram)
@@ -386,4 +384,4 @@ def SimulateScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
 
     # 4. Whatever happened, keep what was logged and write the outputs.
     return CollectRun(built, scenario, context, out=out, meshcat=meshcat, wall_s=wall_s,
-                      error=error, save_figures=save_figures)
+                      error=error, save_figures=save_figures, planned=planned)
