@@ -182,7 +182,8 @@ def AddControlChain(builder: DiagramBuilder, plan: RunPlan) -> ControlChain:
                                        Projector(period=period, offset=bookkeeping))
     controller = builder.AddNamedSystem("controller", MakePathController(
         control, speed=plan.path.speed, speed_limit=plan.speed_limit,
-        latency=plan.latency, period=period, offset=bookkeeping))
+        latency=plan.latency, period=period, offset=bookkeeping,
+        heading_table=plan.heading_table))
     diff_ik = builder.AddNamedSystem("diff_ik", DifferentialIK(
         plan.plant, plan.frame_E, plan.limits, period=period,
         nominal_positions=plan.q_start, offset=0.5 * period,

@@ -23,6 +23,8 @@ import yaml
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 
+from drake_pathfollow.control.travel import HEADING_POLICIES, TRAVEL_MODES, TravelSettings
+
 
 @dataclass
 class PoseConfig:
@@ -94,6 +96,32 @@ class ControllerConfig:
     # paper's law on every benchmark path and the only one that completes a vertical
     # stretch, see benchmarks/results/closed_loop.md) or "theta_psi" (the paper's law).
     direction_law: str = "sphere"
+    # How the tool travels (README, "Travel modes"; drake_pathfollow.control.travel):
+    # "tool_plane" (the default): it translates along the converging path's tangent
+    # within its X_E-Y_E plane, its approach axis on the surface normal, its heading
+    # about that axis set by `heading`; "tool_axis": the paper's eq. 12 literally, the
+    # tool translates along travel_axis_E and the direction law turns the whole tool
+    # onto the tangent (the wrist turns with every bend of the path).
+    travel: str = "tool_plane"
+    # tool_plane: "hold" (the heading is not steered: it turns only as the normal
+    # turns), "follow" (the travel axis follows the tangent through a rate- and
+    # acceleration-limited filter), "reverse" (onto the path's line, +Y_E or -Y_E
+    # pass by pass, as the paper's Fig. 5: the tool never turns 180°).
+    heading: str = "hold"
+    # CAM lead and tilt of the tool against the path frame (x along the path, z the
+    # surface normal), rad: the tool's axis tipped about y towards the travel direction,
+    # and about x. lead_angle needs tool_plane.
+    lead_angle: float = 0.0
+    tilt_angle: float = 0.0
+    # follow / reverse: heading gain (1/s), its largest rate (rad/s) and acceleration
+    # (rad/s²); reverse: the extra angle beyond 90° before the sign switches (rad) and
+    # the stretch of path either side over which the path's line is averaged (m; it
+    # must exceed π R / 2 for a U-turn of radius R to pass without a turn).
+    heading_gain: float = 2.0
+    max_heading_rate: float = 0.5
+    max_heading_acceleration: float = 2.0
+    reverse_hysteresis: float = 0.35
+    reverse_window: float = 0.03
     # Travel axis and approach axis, unit vectors in the tool frame E.
     travel_axis_E: list[float] = field(default_factory=lambda: [0.0, 1.0, 0.0])
     approach_axis_E: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])
@@ -528,6 +556,7 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
         raise ScenarioError(
             f"{where}: controller.direction_law '{c.direction_law}' is not one of "
             "theta_psi, sphere")
+    _CheckTravel(c, where)
     _CheckVector(where, "controller.travel_axis_E", c.travel_axis_E, 3)
     _CheckVector(where, "controller.approach_axis_E", c.approach_axis_E, 3)
     _check_unit("controller.travel_axis_E", c.travel_axis_E, where)
@@ -605,6 +634,37 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
         raise ScenarioError(
             f"{where}: disturbances are only injected into a !SimEgmStation run; remove "
             "them for the real cell")
+
+
+def TravelSettingsOf(c: "ControllerConfig") -> TravelSettings:
+    """The controller's travel mode and heading policy as the controller takes them."""
+    return TravelSettings(
+        mode=c.travel, heading=c.heading, lead_angle=c.lead_angle, tilt_angle=c.tilt_angle,
+        heading_gain=c.heading_gain, max_heading_rate=c.max_heading_rate,
+        max_heading_acceleration=c.max_heading_acceleration,
+        reverse_hysteresis=c.reverse_hysteresis, reverse_window=c.reverse_window)
+
+
+def _CheckTravel(c: "ControllerConfig", where: str) -> None:
+    if c.travel not in TRAVEL_MODES:
+        raise ScenarioError(f"{where}: controller.travel '{c.travel}' is not one of "
+                            f"{', '.join(TRAVEL_MODES)}")
+    if c.heading not in HEADING_POLICIES:
+        raise ScenarioError(f"{where}: controller.heading '{c.heading}' is not one of "
+                            f"{', '.join(HEADING_POLICIES)}")
+    for name in ("lead_angle", "tilt_angle"):
+        _CheckNumber(where, f"controller.{name}", getattr(c, name), above=-1.0472,
+                     below=1.0472, unit="rad (within ±60°)")
+    if c.travel == "tool_axis" and c.lead_angle != 0.0:
+        raise ScenarioError(
+            f"{where}: controller.lead_angle needs controller.travel tool_plane: with "
+            "tool_axis the travel axis lies along the path, so the approach axis cannot "
+            "lean along it")
+    for name, unit in (("heading_gain", "1/s"), ("max_heading_rate", "rad/s"),
+                       ("max_heading_acceleration", "rad/s²"), ("reverse_window", "m")):
+        _CheckNumber(where, f"controller.{name}", getattr(c, name), above=0, unit=unit)
+    _CheckNumber(where, "controller.reverse_hysteresis", c.reverse_hysteresis, at_least=0,
+                 below=math.pi / 2, unit="rad")
 
 
 def _CheckServoGains(s: SimEgmStation, where: str) -> None:

@@ -29,11 +29,14 @@ class CurvatureSpeedLimit:
         caps: further speed limits to respect, each (s̄ samples, v_max there) (e.g. the
             joints' JointSpeedBound), interpolated onto the grid before the speed is
             made reachable.
+        frames: the tool's rotation matrices R_WE at an array of s̄, (K, 3, 3), as the
+            travel mode orients it (default: the travel axis along the tangent, the
+            approach axis against the normal: tool_axis).
     """
 
     def __init__(self, path: DesiredPath, *, max_angular_speed: float,
                  max_angular_acceleration: float, max_acceleration: float,
-                 margin: float = 0.8, spacing: float = 0.5e-3, caps=()):
+                 margin: float = 0.8, spacing: float = 0.5e-3, caps=(), frames=None):
         for name, value in (("max_angular_speed", max_angular_speed),
                             ("max_angular_acceleration", max_angular_acceleration),
                             ("max_acceleration", max_acceleration), ("spacing", spacing)):
@@ -44,7 +47,8 @@ class CurvatureSpeedLimit:
         count = max(8, int(np.ceil(path.length / spacing)) + 1)
         self._sbar = np.linspace(0.0, path.duration, count)
         ds = path.length / (count - 1)
-        frames = _ToolFrames(path, self._sbar)
+        frames = (_ToolFrames(path, self._sbar) if frames is None
+                  else np.asarray(frames(self._sbar), dtype=float))
         # Rotation between neighbouring frames, per metre: w_s (rad/m) at midpoints.
         relative = np.einsum("kji,kjl->kil", frames[:-1], frames[1:])
         cosine = np.clip((np.trace(relative, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)

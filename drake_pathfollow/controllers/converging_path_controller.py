@@ -8,6 +8,9 @@ from drake_pathfollow.control.converging_path import (
     CalcConvergingTangent, ConvergingTangent, LimitTilt)
 from drake_pathfollow.control.direction_laws import MakeDirectionLaw
 from drake_pathfollow.control.tool_roll import DesiredApproachAxis, RollError
+from drake_pathfollow.control.travel import (
+    AlignmentRate, BaseAzimuthRate, DesiredApproachAxisInPlane, DirectionTable, HeadingRate, HeadingTarget, PathLine,
+    ReverseSign, RotateAbout, SignedAngleAbout, TravelSettings)
 from drake_pathfollow.control.unit_vector import ToolAxes
 from drake_pathfollow.controllers.path_controller import (  # noqa: F401 (re-exported)
     ERROR_NAMES, ClampedFootPointRate, ControllerCommand, PathController,
@@ -32,7 +35,28 @@ class ConvergingPathController(PathController):
         - speed_command
         - finished
 
-    The tool travels along a fixed axis of its own frame, ``travel_axis_E``, at the
+    How the tool travels is ``travel`` (a TravelSettings; None: tool_axis, the paper's
+    model; see drake_pathfollow.control.travel).
+
+    **tool_plane**: the translation is speed · the converging tangent's direction, as it
+    will be when the command executes (t turned on by its own rate over the
+    ``latency``): its part within the tool's X_E–Y_E plane is the paper's "linear
+    combination of X_e and Y_e", its part along the approach axis (the lean of t out of
+    the surface, capped at ``max_tilt``) closes a height error, which the paper's model
+    does by pitching the tool. The approach axis is turned onto the lead/tilt target
+    b_d(s̄_c) (DesiredApproachAxisInPlane) by the smallest rotation, k_roll·angle, plus
+    the feed-forward b_d × ḃ_d as the foot point moves; about it the heading policy
+    turns the tool: not at all (hold), or onto the tangent's direction within the plane
+    (follow) or the path's line, either sign (reverse; PathLine), at k_heading·error plus
+    the target's own turn rate, rate- and acceleration-limited (HeadingRate). With hold
+    and a ``heading_table`` (the planner's: the heading the arm gives the tool along the
+    path with joint 6 still, RunPlan.heading_table) the heading is steered onto it the
+    same way, so the wrist does not spin; without one it is kept in the arm's frame
+    (turned with the tool's way round Z_W). errors: e1, e2 NaN (no angles),
+    cross-track, roll_error = the approach axis's angle from b_d, direction_error = the
+    heading's signed angle from its target (NaN with hold without a table).
+
+    **tool_axis**: the tool travels along a fixed axis of its own frame, ``travel_axis_E``, at the
     profiled speed (a ramp from rest, v on the path, a jerk-limited stop at the end): the
     translation is speed · a_W with a_W the *measured* travel axis (the paper's kinematic
     model, eq. 12). The direction law turns a_W onto the converging-path tangent
@@ -73,7 +97,8 @@ class ConvergingPathController(PathController):
                  speed_limit=None, latency: float = 0.0, period: float = 0.004,
                  offset: float = 0.0, start_time: float = 0.0,
                  max_angular_acceleration: float = math.inf,
-                 max_tilt: float = math.pi / 2, ramp_after_hold: bool = False):
+                 max_tilt: float = math.pi / 2, ramp_after_hold: bool = False,
+                 travel: TravelSettings | None = None, heading_table=None):
         super().__init__(speed=speed, max_acceleration=max_acceleration,
                          max_jerk=max_jerk, period=period, offset=offset,
                          start_time=start_time,
@@ -102,6 +127,12 @@ class ConvergingPathController(PathController):
         self._beta_s = beta_s
         self._k_roll = k_roll
         self._law = MakeDirectionLaw(direction_law, k1, k2)
+        self._travel = travel if travel is not None else TravelSettings(mode="tool_axis")
+        # reverse: the path's line, tabulated once per path seen (the path is an input).
+        self._path_lines = {}
+        # hold: the heading the arm gives the tool with joint 6 still (RunPlan).
+        self._heading_table = (None if heading_table is None
+                               else DirectionTable(*heading_table))
 
     def CalcTangent(self, path, sbar_c: float, p_DC, p_dot):
         """The tangent the travel axis is steered onto and its rate, for the tool at p_DC
@@ -147,17 +178,36 @@ class ConvergingPathController(PathController):
         speed = self.speed_profile(elapsed, remaining)
         if self._speed_limit is not None:
             speed = min(speed, self._speed_limit(sbar_c))
+        if self._travel.mode == "tool_plane":
+            command = self._ToolPlaneCommand(context, path, sbar_c, p_DC, a_W, b_W, speed)
+        else:
+            command = self._ToolAxisCommand(path, sbar_c, p_DC, a_W, b_W, speed)
+        if remaining <= 1e-9 and speed == 0.0:
+            # The reference has stopped at the end. A tool still away from the end point
+            # goes there straight: steering the travel axis onto β_s p_DC would turn the
+            # tool round for one past the end.
+            p_WE = X_WE.translation()
+            done = ToolAtPathEnd(path, p_WE)
+            V_WE = np.zeros(6)
+            if not done:
+                V_WE[3:] = ReturnToEndVelocity(path, p_WE, abs(self._beta_s))
+            return ControllerCommand(V_WE=V_WE, errors=command.errors, speed=0.0,
+                                     finished=done, travel_sign=command.travel_sign)
+        return command
+
+    def _ToolAxisCommand(self, path, sbar_c, p_DC, a_W, b_W, speed) -> ControllerCommand:
+        """eq. 12: translation along the travel axis, the direction law turning it."""
         # The tool moves along its travel axis (eq. 12): that is ṗ for the feed-forward.
         tangent, normal = self.CalcTangent(path, sbar_c, p_DC, speed * a_W)
         direction = self._law(a_W, tangent.t, tangent.t_dot)
 
-        b_desired = DesiredApproachAxis(a_W, normal)
+        b_desired = self._TiltedApproachAxis(a_W, normal)
         roll_error = RollError(a_W, b_W, b_desired)
         # Feed-forward of the roll: how fast the desired approach axis turns about a_W
         # as the foot point advances, by a difference over a short stretch of s̄.
         h = 0.01
         sbar_ahead = min(sbar_c + h * tangent.sbar_c_dot, path.duration)
-        b_ahead = DesiredApproachAxis(a_W, path.normal(sbar_ahead))
+        b_ahead = self._TiltedApproachAxis(a_W, path.normal(sbar_ahead))
         roll_rate = RollError(a_W, b_desired, b_ahead) / h + self._k_roll * roll_error
 
         w_WE = direction.w_WE + roll_rate * a_W
@@ -173,15 +223,92 @@ class ConvergingPathController(PathController):
         v_WE = speed * a_ahead / np.linalg.norm(a_ahead)
         errors = np.array([direction.errors[0], direction.errors[1],
                            float(np.linalg.norm(p_DC)), roll_error, direction.angle_error])
-        if remaining <= 1e-9 and speed == 0.0:
-            # The reference has stopped at the end. A tool still away from the end point
-            # goes there straight: steering the travel axis onto β_s p_DC would turn the
-            # tool round for one past the end.
-            p_WE = X_WE.translation()
-            done = ToolAtPathEnd(path, p_WE)
-            V_WE = np.zeros(6)
-            if not done:
-                V_WE[3:] = ReturnToEndVelocity(path, p_WE, abs(self._beta_s))
-            return ControllerCommand(V_WE=V_WE, errors=errors, speed=0.0, finished=done)
         return ControllerCommand(V_WE=np.concatenate([w_WE, v_WE]), errors=errors,
                                  speed=speed, finished=False)
+
+    def _ToolPlaneCommand(self, context, path, sbar_c, p_DC, a_W, b_W,
+                          speed) -> ControllerCommand:
+        """Translation along the converging tangent, the approach axis on the surface
+        normal, the heading by its policy (class docstring)."""
+        travel = self._travel
+        dP = path.velocity(sbar_c)
+        # ṗ for the feed-forward: the tool moves along the (uncapped) converging tangent.
+        t0 = dP + self._beta_s * np.asarray(p_DC, dtype=float)
+        tangent, normal = self.CalcTangent(path, sbar_c, p_DC,
+                                           speed / float(np.linalg.norm(t0)) * t0)
+        t, t_dot = tangent.t, tangent.t_dot
+        t_norm2 = float(t @ t)
+        direction = t / math.sqrt(t_norm2)
+        # The tangent's own turn rate, ω_t = t × ṫ / |t|²: the command is executed
+        # `latency` after the measurement, by when the tangent has turned on by ω_t·latency
+        # (a tool translating along the measured tangent would be pushed to the outside
+        # of every bend by the lag).
+        w_t = np.cross(t, t_dot) / t_norm2
+        w_t_norm = float(np.linalg.norm(w_t))
+        if self._latency > 0 and w_t_norm > 0:
+            direction = RotateAbout(w_t / w_t_norm, direction, w_t_norm * self._latency)
+        v_WE = speed * direction
+
+        # The approach axis onto its target, with the target's rate fed forward.
+        b_desired = DesiredApproachAxisInPlane(dP, normal, travel.lead_angle,
+                                               travel.tilt_angle)
+        h = 0.01
+        sbar_ahead = min(sbar_c + h * tangent.sbar_c_dot, path.duration)
+        b_ahead = DesiredApproachAxisInPlane(path.velocity(sbar_ahead),
+                                             path.normal(sbar_ahead), travel.lead_angle,
+                                             travel.tilt_angle)
+        w_WE = np.cross(b_desired, (b_ahead - b_desired) / h)
+        w_WE += AlignmentRate(b_W, b_desired, self._k_roll)
+        approach_error = math.atan2(float(np.linalg.norm(np.cross(b_W, b_desired))),
+                                    float(b_W @ b_desired))
+
+        sign = self.TravelSign(context)
+        heading_error = math.nan
+        if travel.heading == "hold" and self._heading_table is None:
+            # No plan of the wrist: the heading is kept in the arm's frame: as the tool
+            # goes round the base axis (Z_W) at φ̇, the tool turns with it by φ̇ (Z_W·b)
+            # about b, so the wrist does not undo the base joint's turn.
+            p_WE = self.get_X_WE_measured_input_port().Eval(context).translation()
+            w_WE += (BaseAzimuthRate(p_WE, v_WE) * float(b_W[2])
+                     - float(w_WE @ b_W)) * b_W
+        else:
+            if travel.heading == "hold":
+                target_now = HeadingTarget(self._heading_table(sbar_c), b_W)
+                target_ahead = HeadingTarget(self._heading_table(sbar_ahead), b_W)
+            elif travel.heading == "reverse":
+                line = self._path_lines.get(id(path))
+                if line is None or line[0] is not path:
+                    line = (path, PathLine(path, travel.reverse_window))
+                    self._path_lines = {id(path): line}
+                target_now = HeadingTarget(line[1](sbar_c), b_W)
+                target_ahead = HeadingTarget(line[1](sbar_ahead), b_W)
+            else:
+                target_now = HeadingTarget(direction, b_W)
+                target_ahead = (None if target_now is None else
+                                HeadingTarget(RotateAbout(w_t / w_t_norm, direction,
+                                                          w_t_norm * h)
+                                              if w_t_norm > 0 else direction, b_W))
+            if target_now is not None:
+                if travel.heading == "reverse":
+                    sign = ReverseSign(a_W, target_now, sign, travel.reverse_hysteresis)
+                heading_error = SignedAngleAbout(b_W, a_W, sign * target_now)
+                feedforward = (SignedAngleAbout(b_W, target_now, target_ahead) / h
+                               if target_ahead is not None else 0.0)
+                previous = float(self.LastAngularVelocity(context) @ b_W)
+                rate = HeadingRate(heading_error, feedforward, previous, travel,
+                                   self.period)
+                w_WE += (rate - float(w_WE @ b_W)) * b_W
+        w_norm = float(np.linalg.norm(w_WE))
+        if w_norm > self._max_angular_speed:
+            w_WE *= self._max_angular_speed / w_norm
+        errors = np.array([math.nan, math.nan, float(np.linalg.norm(p_DC)), approach_error,
+                           heading_error])
+        return ControllerCommand(V_WE=np.concatenate([w_WE, v_WE]), errors=errors,
+                                 speed=speed, finished=False, travel_sign=sign)
+
+    def _TiltedApproachAxis(self, a_W, normal) -> np.ndarray:
+        """tool_axis: −n made perpendicular to the travel axis, turned about it by the
+        tilt angle."""
+        b = DesiredApproachAxis(a_W, normal)
+        tilt = self._travel.tilt_angle
+        return b if tilt == 0.0 else RotateAbout(a_W, b, tilt)

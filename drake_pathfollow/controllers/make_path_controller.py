@@ -9,7 +9,7 @@ from drake_pathfollow.controllers.converging_path_controller import (
 from drake_pathfollow.controllers.path_controller import PathController
 from drake_pathfollow.controllers.time_tracking import TimeTrackingController
 from drake_pathfollow.controllers.vector_field import GuidingVectorFieldController
-from drake_pathfollow.scenario import CONTROLLER_SCHEMES, ControllerConfig
+from drake_pathfollow.scenario import CONTROLLER_SCHEMES, ControllerConfig, TravelSettingsOf
 
 _BASELINES = {"time_tracking": TimeTrackingController,
               "closest_point": ClosestPointController,
@@ -18,11 +18,12 @@ _BASELINES = {"time_tracking": TimeTrackingController,
 
 def MakePathController(control: ControllerConfig, *, speed: float, speed_limit=None,
                        latency: float = 0.0, period: float = 0.004,
-                       offset: float = 0.0) -> PathController:
+                       offset: float = 0.0, heading_table=None) -> PathController:
     """The converging-path controller, or the baseline ``control.scheme`` names, with the
     same speed profile, angular speed and acceleration caps, speed limit and latency
     lead. The baselines converge at the rate |beta_s| and track the orientation with
-    gain k1."""
+    gain k1. ``heading_table`` (RunPlan.heading_table) is the heading the held wrist
+    gives the tool along the path (tool_plane, hold)."""
     common = dict(speed=speed, max_acceleration=control.max_acceleration,
                   max_jerk=control.max_jerk, travel_axis_E=control.travel_axis_E,
                   approach_axis_E=control.approach_axis_E,
@@ -35,7 +36,9 @@ def MakePathController(control: ControllerConfig, *, speed: float, speed_limit=N
             beta_s=control.beta_s, k1=control.k1, k2=control.k2, k_roll=control.k_roll,
             direction_law=control.direction_law,
             max_tilt=min(control.max_tilt_angle, math.pi / 2),
-            ramp_after_hold=control.ramp_after_hold, **common)
+            ramp_after_hold=control.ramp_after_hold, travel=TravelSettingsOf(control),
+            heading_table=heading_table,
+            **common)
     if control.scheme in _BASELINES:
         return _BASELINES[control.scheme](gain=abs(control.beta_s),
                                           orientation_gain=control.k1, **common)

@@ -91,6 +91,9 @@ class ControllerCommand:
     # Rate of the controller's own path parameter (its reference point), ds̄/dt; for
     # controllers that keep one (time-parameterised tracking, the vector field).
     reference_rate: float = 0.0
+    # The sign of the travel axis the heading is steered along (the reverse heading
+    # policy's choice of +Y_E or −Y_E), kept from tick to tick.
+    travel_sign: float = 1.0
 
 
 class PathController(LeafSystem):
@@ -116,7 +119,8 @@ class PathController(LeafSystem):
     changes between ticks and is computed once per tick), a latch set once the command
     says finished (zero twist from then on), the controller's own path parameter σ
     (integrated from ``ControllerCommand.reference_rate``; unused by controllers that
-    take the projector's foot point), and the last commanded angular velocity.
+    take the projector's foot point), the last commanded angular velocity, and the
+    travel sign (ControllerCommand.travel_sign).
 
     The angular velocity a law asks for changes by at most
     ``max_angular_acceleration``·period per tick (the change is scaled, its direction
@@ -156,9 +160,9 @@ class PathController(LeafSystem):
         self._p_DC_port = self.DeclareVectorInputPort("p_DC_W", 3)
         self._hold_port = (self.DeclareVectorInputPort("hold", 1) if ramp_after_hold
                            else None)
-        # [elapsed time, finished latch, reference parameter σ, last ω_WE (3)].
+        # [elapsed time, finished latch, reference parameter σ, last ω_WE (3), travel sign].
         self._state_index = self.DeclareDiscreteState(
-            np.array([-start_time, 0.0, self._initial_reference, 0.0, 0.0, 0.0]))
+            np.array([-start_time, 0.0, self._initial_reference, 0.0, 0.0, 0.0, 1.0]))
         # The command reads every input but ``hold`` (only the update reads it). A
         # station's hold signal may be declared on all sources (the simulated one is a
         # constant source that is), and with it in the prerequisites every integration
@@ -234,7 +238,8 @@ class PathController(LeafSystem):
         """Starts the motion (the speed ramp) at ``start_time``, e.g. after a move to the
         start pose; clears a latched finish and puts the reference back at its start."""
         context.SetDiscreteState(self._state_index, np.array(
-            [context.get_time() - start_time, 0.0, self._initial_reference, 0.0, 0.0, 0.0]))
+            [context.get_time() - start_time, 0.0, self._initial_reference, 0.0, 0.0, 0.0,
+             1.0]))
 
     def SetReference(self, context, sbar: float) -> None:
         """Puts the controller's own path parameter σ at ``sbar`` (e.g. a time-tracking
@@ -242,6 +247,14 @@ class PathController(LeafSystem):
         state = context.get_discrete_state(self._state_index).value().copy()
         state[2] = float(sbar)
         context.SetDiscreteState(self._state_index, state)
+
+    def LastAngularVelocity(self, context) -> np.ndarray:
+        """ω_WE commanded at the previous tick (zero at the start and after a hold)."""
+        return context.get_discrete_state(self._state_index).value()[3:6]
+
+    def TravelSign(self, context) -> float:
+        """The travel sign the previous tick chose (ControllerCommand.travel_sign)."""
+        return float(context.get_discrete_state(self._state_index).value()[6])
 
     def CalcCommand(self, context, elapsed: float, reference: float) -> ControllerCommand:
         """The law: the command for the inputs in ``context``, ``elapsed`` seconds after
@@ -260,12 +273,13 @@ class PathController(LeafSystem):
             abstract_value.set_value(ControllerCommand(
                 V_WE=self._StoppingTwist(state[3:6]),
                 errors=np.array([0.0, 0.0, float(np.linalg.norm(p_DC)), 0.0, 0.0]),
-                speed=0.0, finished=True))
+                speed=0.0, finished=True, travel_sign=float(state[6])))
             return
         command = self.CalcCommand(context, float(elapsed), float(reference))
         if command.finished:
             command = ControllerCommand(V_WE=self._StoppingTwist(state[3:6]),
-                                        errors=command.errors, speed=0.0, finished=True)
+                                        errors=command.errors, speed=0.0, finished=True,
+                                        travel_sign=command.travel_sign)
         elif math.isfinite(self._max_angular_step):
             w_previous = state[3:6]
             step = command.V_WE[:3] - w_previous
@@ -298,8 +312,9 @@ class PathController(LeafSystem):
                 and self._hold_port.Eval(context)[0] > 0.5):
             # Held at rest: the next motion starts from rest, at the ramp's start.
             discrete_state.set_value(self._state_index, np.array(
-                [0.0, finished, reference, 0.0, 0.0, 0.0]))
+                [0.0, finished, reference, 0.0, 0.0, 0.0, command.travel_sign]))
             return
         discrete_state.set_value(self._state_index, np.concatenate([[
             elapsed + self._period, finished,
-            reference + self._period * command.reference_rate], command.V_WE[:3]]))
+            reference + self._period * command.reference_rate], command.V_WE[:3],
+            [command.travel_sign]]))

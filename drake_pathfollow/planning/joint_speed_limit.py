@@ -18,7 +18,7 @@ rotation and the unit tangent per metre of path), and q'' from differences of q'
 import numpy as np
 from pydrake.multibody.tree import JacobianWrtVariable
 
-from drake_pathfollow.control.path_orientation import ToolOrientationOnPath
+from drake_pathfollow.control.path_orientation import ToolOrientationsAlongPath
 from drake_pathfollow.path import DesiredPath
 
 
@@ -38,10 +38,12 @@ def JointSpeedBound(dq_ds, d2q_ds2, velocity_limit, acceleration_limit, *,
 
 
 def JointPathDerivatives(plant, frame_E, path: DesiredPath, sbar, q_along_path,
-                         travel_axis_E, approach_axis_E) -> tuple[np.ndarray, np.ndarray]:
+                         travel_axis_E, approach_axis_E,
+                         travel=None, rotations=None) -> tuple[np.ndarray, np.ndarray]:
     """q'(s) and q''(s) (rad/m, rad/m²) at the samples s̄ where the arm has the joint
-    angles ``q_along_path`` (e.g. from CheckPathReachable), with the tool along the path
-    and against the surface."""
+    angles ``q_along_path`` (e.g. from CheckPathReachable), with the tool oriented as
+    the travel mode ``travel`` puts it (ToolOrientationsAlongPath; None: tool_axis), or
+    as ``rotations`` (RotationMatrix per s̄) says."""
     sbar = np.asarray(sbar, dtype=float)
     q_along_path = np.asarray(q_along_path, dtype=float)
     if len(sbar) < 3 or q_along_path.shape[0] != len(sbar):
@@ -49,8 +51,9 @@ def JointPathDerivatives(plant, frame_E, path: DesiredPath, sbar, q_along_path,
                          f"joint angles per s̄, got {len(sbar)} s̄ and "
                          f"{q_along_path.shape[0]} rows")
     ds = np.diff(sbar) * path.speed
-    rotations = [ToolOrientationOnPath(path, s, travel_axis_E, approach_axis_E)
-                 for s in sbar]
+    if rotations is None:
+        rotations = ToolOrientationsAlongPath(path, sbar, travel_axis_E, approach_axis_E,
+                                              travel)
     context = plant.CreateDefaultContext()
     world = plant.world_frame()
     dq_ds = np.empty_like(q_along_path)

@@ -10,13 +10,15 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import Frame
 
 from drake_pathfollow.control.curvature_speed_limit import CurvatureSpeedLimit
+from drake_pathfollow.control.path_orientation import ToolOrientationsAlongPath
 from drake_pathfollow.planning.joint_speed_limit import JointPathDerivatives, JointSpeedBound
 from drake_pathfollow.models import (
     ArmLimits, CapJointSpeeds, HomePositions, MakeRobotPlant, RobotLimits, TcpFrame)
 from drake_pathfollow.path import DesiredPath
-from drake_pathfollow.scenario import Scenario
+from drake_pathfollow.scenario import Scenario, TravelSettingsOf
 from drake_pathfollow.planning.scenario_path import MakeDesiredPath
-from drake_pathfollow.planning.start_pose import CheckPathReachable, SolveStartPositions
+from drake_pathfollow.planning.start_pose import (
+    CheckPathReachable, HoldsWrist, SolveStartPositions)
 from drake_pathfollow.station.profile import StationProfile, StationProfileOf
 from drake_pathfollow.systems.joint_move import MOVE_FRACTION
 
@@ -51,6 +53,9 @@ class RunPlan:
     speed_limit: CurvatureSpeedLimit | None
     # The latency the controller compensates, s.
     latency: float
+    # tool_plane with the hold policy: the heading the arm takes along the path with
+    # joint 6 still, (s̄ samples (n,), unit travel axis in W (n, 3)); None otherwise.
+    heading_table: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def period(self) -> float:
@@ -89,37 +94,77 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
     # the chain plans with and the supervisor enforces.
     limits = CapJointSpeeds(model_limits, station.joint_speed_cap)
     axes = (control.travel_axis_E, control.approach_axis_E)
+    # How the tool will be oriented along the path: the converging-path controller's
+    # travel mode; the baselines track the tool_axis orientation.
+    travel = TravelSettingsOf(control) if control.scheme == "converging_path" else None
 
     if scenario.initial_joints:
         q_start = np.asarray(scenario.initial_joints, dtype=float)
     else:
         q_start = SolveStartPositions(plant, frame_E, path, scenario.start_offset,
-                                      HomePositions(scenario.robot), *axes)
+                                      HomePositions(scenario.robot), *axes,
+                                      travel=travel)
     joint_limited = control.curvature_speed_limit and control.joint_speed_limit
-    # The joints' speed limit needs q(s) densely (its second derivative).
+    wrist_held = HoldsWrist(travel)
+    # The joints' speed limit needs q(s) densely (its second derivative), and so does
+    # the heading the held wrist gives the tool.
+    dense = joint_limited or wrist_held
     samples = (max(REACH_CHECK_SAMPLES, int(np.ceil(path.length / JOINT_LIMIT_SPACING)) + 1)
-               if joint_limited else REACH_CHECK_SAMPLES)
+               if dense else REACH_CHECK_SAMPLES)
     q_along_path = (CheckPathReachable(plant, frame_E, path, q_start, *axes,
-                                       num_samples=samples)
-                    if check_reachable or joint_limited else np.zeros((0, len(q_start))))
+                                       num_samples=samples, travel=travel)
+                    if check_reachable or dense else np.zeros((0, len(q_start))))
+    sbar_samples = np.linspace(0.0, path.duration, samples)
+    heading_table = rotations = None
+    if wrist_held:
+        rotations = ToolRotations(plant, frame_E, q_along_path)
+        a_E = np.asarray(control.travel_axis_E, dtype=float)
+        heading_table = (sbar_samples, np.array([R.matrix() @ a_E for R in rotations]))
 
     speed_limit = None
     if control.curvature_speed_limit:
         caps = []
         if joint_limited:
-            sbar = np.linspace(0.0, path.duration, samples)
-            dq_ds, d2q_ds2 = JointPathDerivatives(plant, frame_E, path, sbar,
-                                                  q_along_path, *axes)
-            caps.append((sbar, JointSpeedBound(dq_ds, d2q_ds2, limits.velocity,
+            dq_ds, d2q_ds2 = JointPathDerivatives(plant, frame_E, path, sbar_samples,
+                                                  q_along_path, *axes, travel=travel,
+                                                  rotations=rotations)
+            caps.append((sbar_samples, JointSpeedBound(dq_ds, d2q_ds2, limits.velocity,
                                                limits.acceleration)))
         speed_limit = CurvatureSpeedLimit(
             path, max_angular_speed=control.max_angular_speed,
             max_angular_acceleration=control.max_angular_acceleration,
-            max_acceleration=control.max_acceleration, caps=caps)
+            max_acceleration=control.max_acceleration, caps=caps,
+            frames=_PlannedFrames(path, axes, travel, sbar_samples, rotations))
 
     latency = (control.latency_compensation if control.latency_compensation >= 0
                else station.latency)
     return RunPlan(scenario=scenario, path=path, station=station, plant=plant,
                    frame_E=frame_E, model_limits=model_limits, limits=limits,
                    move_limits=MoveLimits(model_limits, station), q_start=q_start,
-                   q_along_path=q_along_path, speed_limit=speed_limit, latency=latency)
+                   q_along_path=q_along_path, speed_limit=speed_limit, latency=latency,
+                   heading_table=heading_table)
+
+
+def ToolRotations(plant, frame_E, q_along_path) -> list:
+    """R_WE (RotationMatrix) of the tool at each row of joint angles."""
+    context = plant.CreateDefaultContext()
+    rotations = []
+    for q in q_along_path:
+        plant.SetPositions(context, q)
+        rotations.append(plant.CalcRelativeTransform(
+            context, plant.world_frame(), frame_E).rotation())
+    return rotations
+
+
+def _PlannedFrames(path, axes, travel, sbar_samples, rotations):
+    """The tool's R_WE at an array of s̄ for CurvatureSpeedLimit: None (its own,
+    tool_axis), the travel mode's (ToolOrientationsAlongPath), or those solved along
+    the path with the wrist held (interpolated to the nearest sample)."""
+    if travel is None or travel.mode == "tool_axis":
+        return None
+    if rotations is None:
+        return lambda s: np.stack([R.matrix() for R in ToolOrientationsAlongPath(
+            path, s, *axes, travel)])
+    matrices = np.stack([R.matrix() for R in rotations])
+    return lambda s: matrices[np.clip(np.searchsorted(sbar_samples, s), 0,
+                                      len(sbar_samples) - 1)]

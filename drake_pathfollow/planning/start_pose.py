@@ -8,7 +8,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.solvers import Solve
 
-from drake_pathfollow.control.path_orientation import ToolOrientationOnPath
+from drake_pathfollow.control.path_orientation import ToolOrientationsAlongPath
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.path.self_crossing import FindSelfCrossings
 
@@ -55,12 +55,47 @@ def SolveToolPose(plant, frame_E, X_WE_target: RigidTransform, q_seed, *,
     return IkSolution(q_solution, position_error, orientation_error)
 
 
+def SolveToolAxisPose(plant, frame_E, p_WE, b_E, b_W, q_seed, *, fixed_joint: int,
+                      position_tolerance=1e-5, angle_tolerance=1e-4) -> IkSolution | None:
+    """Joint angles within limits putting frame E's origin at ``p_WE`` and its axis
+    ``b_E`` along ``b_W``, with joint ``fixed_joint`` (index) kept at its seed's angle:
+    the rotation about b is left to the arm (None if the solver finds no such pose)."""
+    ik = InverseKinematics(plant, with_joint_limits=True)
+    q = ik.q()
+    p_WE = np.asarray(p_WE, dtype=float)
+    ik.AddPositionConstraint(frame_E, np.zeros(3), plant.world_frame(),
+                             p_WE - position_tolerance, p_WE + position_tolerance)
+    ik.AddAngleBetweenVectorsConstraint(frame_E, np.asarray(b_E, dtype=float),
+                                        plant.world_frame(), np.asarray(b_W, dtype=float),
+                                        0.0, angle_tolerance)
+    prog = ik.get_mutable_prog()
+    q_seed = np.asarray(q_seed, dtype=float)
+    prog.AddBoundingBoxConstraint(q_seed[fixed_joint], q_seed[fixed_joint], q[fixed_joint])
+    prog.AddQuadraticErrorCost(np.eye(len(q)), q_seed, q)
+    prog.SetInitialGuess(q, q_seed)
+    result = Solve(prog)
+    if not result.is_success():
+        return None
+    q_solution = result.GetSolution(q)
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, q_solution)
+    X_WE = plant.CalcRelativeTransform(context, plant.world_frame(), frame_E)
+    position_error = float(np.linalg.norm(X_WE.translation() - p_WE))
+    axis = X_WE.rotation().matrix() @ np.asarray(b_E, dtype=float)
+    angle_error = float(np.arccos(np.clip(axis @ b_W / np.linalg.norm(b_W), -1.0, 1.0)))
+    if position_error > 10 * position_tolerance or angle_error > 10 * angle_tolerance:
+        return None
+    return IkSolution(q_solution, position_error, angle_error)
+
+
 def SolveStartPositions(plant, frame_E, path: DesiredPath, start_offset, q_seed,
-                        travel_axis_E, approach_axis_E) -> np.ndarray:
+                        travel_axis_E, approach_axis_E, travel=None) -> np.ndarray:
     """Joint angles with the tool at the path start plus ``start_offset`` (W, m), the
-    travel axis along the path and the approach axis against the surface."""
+    travel axis along the path and the approach axis against the surface (with the
+    lead/tilt of ``travel``, a TravelSettings; None: tool_axis)."""
     p_WE = path.position(0.0) + np.asarray(start_offset, dtype=float)
-    R_WE = ToolOrientationOnPath(path, 0.0, travel_axis_E, approach_axis_E)
+    R_WE = ToolOrientationsAlongPath(path, [0.0], travel_axis_E, approach_axis_E,
+                                     travel)[0]
     solution = SolveToolPose(plant, frame_E, RigidTransform(R_WE, p_WE), q_seed)
     if solution is None:
         raise UnreachableError(
@@ -72,18 +107,30 @@ def SolveStartPositions(plant, frame_E, path: DesiredPath, start_offset, q_seed,
 
 
 def CheckPathReachable(plant, frame_E, path: DesiredPath, q_start, travel_axis_E,
-                       approach_axis_E, *, num_samples: int = 24) -> np.ndarray:
+                       approach_axis_E, *, num_samples: int = 24,
+                       travel=None) -> np.ndarray:
     """Solves the tool pose on the path at ``num_samples`` points, each seeded with the
-    previous solution (the arm follows the path continuously), and raises
+    previous solution (the arm follows the path continuously), the tool oriented as
+    the travel mode ``travel`` will put it (ToolOrientationsAlongPath), and raises
     :class:`UnreachableError` naming the first point out of reach. Returns the joint
     angles along the path, (num_samples, nq)."""
     q = np.asarray(q_start, dtype=float)
     solutions = []
-    for sbar in np.linspace(0.0, path.duration, num_samples):
-        R_WE = ToolOrientationOnPath(path, sbar, travel_axis_E, approach_axis_E)
+    samples = np.linspace(0.0, path.duration, num_samples)
+    rotations = ToolOrientationsAlongPath(path, samples, travel_axis_E, approach_axis_E,
+                                          travel)
+    wrist_held = HoldsWrist(travel)
+    for sbar, R_WE in zip(samples, rotations):
         p_WE = path.position(sbar)
-        solution = SolveToolPose(plant, frame_E, RigidTransform(R_WE, p_WE), q,
-                                 position_tolerance=1e-5, orientation_tolerance=1e-4)
+        if wrist_held:
+            # The heading is the arm's with the last joint still (HoldsWrist).
+            solution = SolveToolAxisPose(
+                plant, frame_E, p_WE, approach_axis_E,
+                R_WE.matrix() @ np.asarray(approach_axis_E, dtype=float), q,
+                fixed_joint=len(q) - 1)
+        else:
+            solution = SolveToolPose(plant, frame_E, RigidTransform(R_WE, p_WE), q,
+                                     position_tolerance=1e-5, orientation_tolerance=1e-4)
         if solution is None:
             raise UnreachableError(
                 f"the path is out of reach at s̄ = {sbar:.3f} s ({sbar * path.speed:.4f} m "
@@ -94,6 +141,14 @@ def CheckPathReachable(plant, frame_E, path: DesiredPath, q_start, travel_axis_E
         q = solution.q
         solutions.append(q)
     return np.array(solutions)
+
+
+def HoldsWrist(travel) -> bool:
+    """Whether the travel mode leaves the heading to the arm with its last joint (the
+    wrist's spin, joint 6) still: tool_plane with the hold policy. The approach axis
+    alone is the task there, and of the headings about it the arm can take, the one
+    with joint 6 at its start angle turns the wrist least."""
+    return travel is not None and travel.mode == "tool_plane" and travel.heading == "hold"
 
 
 def _WhyUnreachable(plant, frame_E, path: DesiredPath, sbar, X_WE_target, q_seed) -> str:
