@@ -39,8 +39,8 @@ class ConvergingPathController(PathController):
     model; see drake_pathfollow.control.travel).
 
     **tool_plane**: the translation is speed · the converging tangent's direction, as it
-    will be when the command executes (t turned on by its own rate over the
-    ``latency``): its part within the tool's X_E–Y_E plane is the paper's "linear
+    will be when the command executes (the path's tangent taken where the foot point
+    will be ``latency`` later, s̄_c + latency·ṡ̄_c): its part within the tool's X_E–Y_E plane is the paper's "linear
     combination of X_e and Y_e", its part along the approach axis (the lean of t out of
     the surface, capped at ``max_tilt``) closes a height error, which the paper's model
     does by pitching the tool. The approach axis is turned onto the lead/tilt target
@@ -237,16 +237,21 @@ class ConvergingPathController(PathController):
         tangent, normal = self.CalcTangent(path, sbar_c, p_DC,
                                            speed / float(np.linalg.norm(t0)) * t0)
         t, t_dot = tangent.t, tangent.t_dot
+        # The command is executed `latency` after the measurement, when the foot point
+        # has moved on to s̄_c + latency·ṡ̄_c: the path's own tangent there, not the
+        # measured one (a tool translating along the measured tangent is pushed to the
+        # outside of every bend by the lag, and a constant-rate extrapolation misses
+        # where the bend begins and ends).
+        if self._latency > 0:
+            sbar_then = min(max(sbar_c + self._latency * tangent.sbar_c_dot, 0.0),
+                            path.duration)
+            t = t + (path.velocity(sbar_then) - dP)
         t_norm2 = float(t @ t)
         direction = t / math.sqrt(t_norm2)
-        # The tangent's own turn rate, ω_t = t × ṫ / |t|²: the command is executed
-        # `latency` after the measurement, by when the tangent has turned on by ω_t·latency
-        # (a tool translating along the measured tangent would be pushed to the outside
-        # of every bend by the lag).
+        # The tangent's own turn rate, ω_t = t × ṫ / |t|² (the follow policy's
+        # feed-forward).
         w_t = np.cross(t, t_dot) / t_norm2
         w_t_norm = float(np.linalg.norm(w_t))
-        if self._latency > 0 and w_t_norm > 0:
-            direction = RotateAbout(w_t / w_t_norm, direction, w_t_norm * self._latency)
         v_WE = speed * direction
 
         # The approach axis onto its target, with the target's rate fed forward.
