@@ -24,6 +24,7 @@ from pydrake.common.yaml import yaml_load_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_pathfollow.control.travel import HEADING_POLICIES, TRAVEL_MODES, TravelSettings
+from drake_pathfollow.path.generators import GENERATORS
 
 
 @dataclass
@@ -520,8 +521,7 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
                     ("start_offset", scenario.start_offset)):
         _CheckVector(where, name, v, 3)
     path = scenario.path
-    sources = ("blade_raster", "gear_flank", "gear_tooth", "helix", "vertical_stretch",
-               "raster", "file")
+    sources = (*GENERATORS, "file")
     if path.source not in sources:
         raise ScenarioError(f"{where}: path.source '{path.source}' is not one of {sources}")
     if path.source == "file" and not path.file:

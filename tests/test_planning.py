@@ -11,7 +11,8 @@ from pydrake.math import RigidTransform
 from drake_pathfollow.models import ArmLimits, MakeRobotPlant
 from drake_pathfollow.planning.plan_run import (
     JOINT_LIMIT_SPACING, REACH_CHECK_SAMPLES, PlanRun)
-from drake_pathfollow.planning.start_pose import ToolOrientationOnPath, UnreachableError
+from drake_pathfollow.control.path_orientation import ToolOrientationOnPath
+from drake_pathfollow.planning.start_pose import UnreachableError
 from drake_pathfollow.scenario import EgmStation, LoadScenario, ScenarioReplace
 from drake_pathfollow.station.profile import StationProfileOf
 from drake_pathfollow.systems.joint_move import MOVE_FRACTION
@@ -20,13 +21,16 @@ from drake_pathfollow.systems.joint_move import MOVE_FRACTION
 # IK every millimetre).
 SHORT = """
 path: {source: blade_raster, generator_args: {passes: 1}, speed: 0.01}
-controller: {joint_speed_limit: JOINTS}
+controller: {joint_speed_limit: JOINTS, heading: HEADING}
 start_offset: [0.0, -0.005, 0.002]
 """
 
 
-def Short(joints=False, **changes):
-    scenario = LoadScenario(data=SHORT.replace("JOINTS", str(joints).lower()))
+def Short(joints=False, heading="follow", **changes):
+    # follow: the reach check alone samples the path sparsely (hold needs it densely,
+    # see test_the_held_wrist_plans_the_heading_with_joint_6_still).
+    scenario = LoadScenario(data=SHORT.replace("JOINTS", str(joints).lower()).replace(
+        "HEADING", heading))
     return ScenarioReplace(scenario, **changes) if changes else scenario
 
 
@@ -60,6 +64,26 @@ def test_the_reach_check_solves_the_path_at_its_samples():
     unchecked = PlanRun(Short(), check_reachable=False)
     assert unchecked.q_along_path.shape == (0, 6)
     np.testing.assert_array_equal(unchecked.q_start, plan.q_start)
+
+
+def test_the_held_wrist_plans_the_heading_with_joint_6_still():
+    # tool_plane with hold: the approach axis alone is the task; the planner solves the
+    # heading along the path with joint 6 at its start angle, every millimetre.
+    plan = PlanRun(Short(heading="hold"))
+    expected = max(REACH_CHECK_SAMPLES,
+                   math.ceil(plan.path.length / JOINT_LIMIT_SPACING) + 1)
+    assert plan.q_along_path.shape == (expected, 6)
+    np.testing.assert_array_equal(plan.q_along_path[:, 5], plan.q_start[5])
+    sbar, heading = plan.heading_table
+    assert heading.shape == (expected, 3)
+    for k in range(0, expected, 25):
+        X_WE = ToolPose(plan, plan.q_along_path[k])
+        R = X_WE.rotation().matrix()
+        # The table is the solved pose's travel axis, the approach axis on −n (the IK
+        # accepts 10 times its 1e-4 rad), the tool on the path (10 × 1e-5 m).
+        np.testing.assert_allclose(heading[k], R[:, 1], atol=1e-12)
+        assert R[:, 2] @ -plan.path.normal(sbar[k]) >= math.cos(1e-3)
+        assert np.linalg.norm(X_WE.translation() - plan.path.position(sbar[k])) <= 1e-4
 
 
 def test_the_joints_speed_limit_samples_the_path_every_millimetre():

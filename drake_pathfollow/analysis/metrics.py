@@ -14,8 +14,10 @@ Windows (times in the log's clock, s):
   at most the stopping distance of the speed profile (none if the run never got there);
 - converged_at_s t_c: the first sample after which the cross-track error stays at most
   the threshold (0.5 mm) up to the ramp-out;
-- steady window: the samples with t_c ≤ t < t_r (to the end of the log when there is no
-  ramp-out). Steady metrics are taken over it; when it is empty they are None and
+- ramp-in end t_i: the first sample whose foot point has come the stopping distance
+  from where it started (the speed profile's ramp from rest is as long as its stop);
+- steady window: the samples with max(t_c, t_i) ≤ t < t_r (to the end of the log when
+  there is no ramp-out): neither the ramp from rest nor the stop is steady. Steady metrics are taken over it; when it is empty they are None and
   ``metrics["reasons"][key]`` says why.
 
 Every value is a plain float / int / bool / None / list (and ``reasons`` a dict of str),
@@ -67,6 +69,7 @@ class TrackingSignals:
     p_WE − foot, m (K, 3). cross_track: |offset|, m (K,). velocity: dp_WE/dt by central
     differences (one-sided at the two ends), m/s (K, 3). speed: |velocity|, m/s (K,).
     remaining: arc length left to the path end, (duration − s̄)·v, m (K,).
+    travelled: arc length the foot point has come from its first sample, m (K,).
     """
 
     def __init__(self, log: RunLog, path):
@@ -79,6 +82,7 @@ class TrackingSignals:
                                     np.asarray(log.t, dtype=float), axis=0)
         self.speed = np.linalg.norm(self.velocity, axis=1)
         self.remaining = (path.duration - self.sbar) * path.speed
+        self.travelled = (self.sbar - self.sbar[0]) * path.speed
 
 
 def ValidateLog(log: RunLog) -> int:
@@ -126,19 +130,22 @@ class Windows:
     """Sample indices of a run's phases (module docstring).
 
     ramp_out_index: first sample of the ramp-out, K when the run never got there.
-    converged_index: first sample of the steady window, None when it is empty.
-    reason: why it is empty (None when it is not).
+    converged_index: first sample after which the error stays under the threshold up
+    to the ramp-out, None when there is none.
+    reason: why the steady window is empty (None when it is not).
+    ramp_in_index: first sample past the ramp from rest.
     """
     ramp_out_index: int
     converged_index: int | None
     reason: str | None
+    ramp_in_index: int = 0
 
     @property
     def steady(self) -> slice:
         """The steady window's samples (empty when there is none)."""
         if self.converged_index is None:
             return slice(0, 0)
-        return slice(self.converged_index, self.ramp_out_index)
+        return slice(max(self.converged_index, self.ramp_in_index), self.ramp_out_index)
 
 
 def FindWindows(signals: TrackingSignals, t, *, stopping_distance: float,
@@ -154,8 +161,15 @@ def FindWindows(signals: TrackingSignals, t, *, stopping_distance: float,
             "no steady window"))
     above = np.flatnonzero(signals.cross_track[:ramp_out_index] > converge_threshold)
     converged_index = int(above[-1]) + 1 if len(above) else 0
+    travelled = signals.travelled
+    ramped = np.flatnonzero(travelled >= stopping_distance)
+    ramp_in_index = int(ramped[0]) if len(ramped) else count
+    if max(converged_index, ramp_in_index) < ramp_out_index:
+        return Windows(ramp_out_index, converged_index, None, ramp_in_index)
     if converged_index < ramp_out_index:
-        return Windows(ramp_out_index, converged_index, None)
+        return Windows(ramp_out_index, None, (
+            "the ramp from rest ran into the ramp-out: the path is shorter than the "
+            "speed profile's ramp and stop"), ramp_in_index)
     where = ("the last sample before the ramp-out" if ramp_out_index < count
              else "the last sample (the run never reached the ramp-out)")
     return Windows(ramp_out_index, None, (

@@ -21,7 +21,7 @@ from collections.abc import Callable
 
 from drake_pathfollow.path.blade import blade_raster
 from drake_pathfollow.path.gear import gear_flank, gear_tooth
-from drake_pathfollow.path.simple_paths import helix, raster, vertical_stretch
+from drake_pathfollow.path.simple_paths import helix, raster, saddle_bends, vertical_stretch
 
 GENERATORS: dict[str, Callable] = {
     "blade_raster": blade_raster,
@@ -30,5 +30,6 @@ GENERATORS: dict[str, Callable] = {
     "helix": helix,
     "vertical_stretch": vertical_stretch,
     "raster": raster,
+    "saddle_bends": saddle_bends,
 }
 """Generator name (``PathConfig.source``) -> function taking keyword arguments only."""

@@ -10,6 +10,7 @@ import numpy as np
 from drake_pathfollow.path.argument_checks import finite, integer, positive
 from drake_pathfollow.path.path_pieces import (
     arc_piece,
+    join_with_fillets,
     line_piece,
     pieces_at,
     resample_by_length,
@@ -176,3 +177,62 @@ def raster(*, passes: int = 5, pass_spacing: float = 0.002, pass_length: float =
     s = resample_by_length(lambda s: on_surface(s)[0], total, point_spacing,
                            dense_step=point_spacing / 50)
     return on_surface(s)
+
+
+def saddle_bends(*, leg_length: float = 0.03, bend_radius: float = 0.0045,
+                 bend_angle: float = 1.5708, saddle_radius: float = 0.15,
+                 point_spacing: float = 0.0005):
+    """A path over a saddle with two tight bends: three straight legs in the XY plane of
+    P (along +X_P, then turned left by ``bend_angle``, then back to +X_P), joined by
+    circular-blend fillets of radius ``bend_radius``, lifted onto the saddle
+    z = (x² − y²) / (2 R) (R = ``saddle_radius``), normals from its gradient.
+
+    The shape a new user tries first with ``simulate --points``: a turn of a few
+    millimetres, where a tool that must yaw with the path slows down (its wrist turns at
+    v / r) and a tool that translates within its plane need not.
+
+    Args:
+        leg_length: length of each of the three legs before filleting, m.
+        bend_radius: fillet radius of the two bends, m.
+        bend_angle: turn at each bend, rad, in (0, π/2·1.5].
+        saddle_radius: R of the saddle surface, m (> the path's reach).
+        point_spacing: largest distance between control points, m.
+    """
+    leg_length = positive("leg_length", leg_length)
+    bend_radius = positive("bend_radius", bend_radius)
+    bend_angle = positive("bend_angle", bend_angle)
+    saddle_radius = positive("saddle_radius", saddle_radius)
+    point_spacing = positive("point_spacing", point_spacing)
+    if bend_angle > 0.75 * math.pi:
+        raise ValueError(f"bend_angle {bend_angle} rad must be at most 3π/4")
+    if point_spacing > bend_radius / 4:
+        raise ValueError(f"point_spacing {point_spacing} m must be at most a quarter of "
+                         f"bend_radius ({bend_radius} m) to resolve the bends")
+    c, s = math.cos(bend_angle), math.sin(bend_angle)
+    corners = np.array([[0.0, 0.0], [leg_length, 0.0],
+                        [leg_length * (1 + c), leg_length * s],
+                        [leg_length * (2 + c), leg_length * s]])
+    corners -= corners.mean(axis=0)
+    reach = float(np.max(np.linalg.norm(corners, axis=1)))
+    if reach >= 0.5 * saddle_radius:
+        raise ValueError(f"saddle_radius {saddle_radius} m must exceed twice the path's "
+                         f"reach ({reach:.4f} m)")
+    pieces = join_with_fillets([line_piece(corners[i], corners[i + 1]) for i in range(3)],
+                               [True, True, False], bend_radius)
+    xy = sample_pieces(pieces, point_spacing / 2)
+
+    def on_surface(xy):
+        x, y = xy[:, 0], xy[:, 1]
+        z = (x * x - y * y) / (2 * saddle_radius)
+        normals = unit_vectors(np.column_stack([-x / saddle_radius, y / saddle_radius,
+                                                np.ones_like(x)]))
+        return np.column_stack([x, y, z]), normals
+
+    points, _ = on_surface(xy)
+    length = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0),
+                                                             axis=1))])
+    count = max(4, math.ceil(length[-1] / point_spacing) + 1)
+    uniform = np.linspace(0.0, length[-1], count)
+    xy = np.column_stack([np.interp(uniform, length, xy[:, 0]),
+                          np.interp(uniform, length, xy[:, 1])])
+    return on_surface(xy)
