@@ -62,11 +62,12 @@ def test_sinusoidal_cross_track_and_windows(line):
     errors[:, ROLL_ERROR_COLUMN] = -0.02
     errors[t >= 5.0, DIRECTION_ERROR_COLUMN] = 0.5  # in the ramp-out: excluded
     log = MakeLog(t, t, offset, errors=errors)
-    # The ramp-out starts where (6 − s̄)·v ≤ 0.05 m, at s̄ = 5 s: the steady window is
-    # [0, 5) s, exactly 10 periods, so the sampled mean of sin² is exactly 1/2.
+    # The ramp-out starts where (6 − s̄)·v ≤ 0.05 m, at s̄ = 5 s, and the ramp from
+    # rest ends where s̄·v ≥ 0.05 m, at s̄ = 1 s: the steady window is [1, 5) s, exactly
+    # 8 periods, so the sampled mean of sin² is exactly 1/2.
     metrics = ComputeMetrics(log, line, stopping_distance=0.05)
     assert metrics["converged_at_s"] == 0.0
-    assert metrics["steady_window_s"] == pytest.approx([0.0, 5.0], abs=1e-12)
+    assert metrics["steady_window_s"] == pytest.approx([1.0, 5.0], abs=1e-12)
     assert metrics["ramp_out_start_s"] == pytest.approx(5.0, abs=1e-12)
     # The projection is exact to ~1e-9 m (DESIGN.md §3).
     assert metrics["cross_track_rms_m"] == pytest.approx(amplitude / math.sqrt(2), abs=1e-9)
@@ -202,9 +203,10 @@ def test_completed_run_and_run_that_stops_short(line):
     assert "finished flag" in short["reasons"]["path_completed"]
     assert short["final_position_error_m"] == pytest.approx(0.02, abs=1e-9)
     assert short["final_remaining_m"] == pytest.approx(0.02, abs=1e-9)
-    # It never entered the ramp-out, so the steady window runs to the last sample.
+    # It never entered the ramp-out, so the steady window runs to the last sample; it
+    # opens after the ramp from rest, 0.01 m at 0.05 m/s.
     assert short["ramp_out_start_s"] is None
-    assert short["steady_window_s"] == pytest.approx([0.0, t[-1]])
+    assert short["steady_window_s"] == pytest.approx([0.2, t[-1]])
 
     # Reached the end but still moving at the last sample.
     t = np.arange(0, 1501) * TICK

@@ -12,7 +12,7 @@ import drake_pathfollow.path.desired_path as desired_path
 from drake_pathfollow.path import DesiredPath, SavePoints
 from drake_pathfollow.path.blade import blade_raster
 from drake_pathfollow.path.generators import GENERATORS
-from drake_pathfollow.path.projection import DEFAULT_REACQUIRE_DISTANCE, DEFAULT_WINDOW
+from drake_pathfollow.path.projection import DEFAULT_REACQUIRE_DISTANCE, WINDOW_MAXIMUM
 from drake_pathfollow.path.self_crossing import CROSSING_DISTANCE, FindSelfCrossings
 from drake_pathfollow.path.validation import MAXIMUM_TURN_DEGREES
 from drake_pathfollow.planning.plan_run import PlanRun
@@ -77,10 +77,12 @@ def test_a_hinted_projection_never_jumps_across_the_seam():
     past_the_end = loop.position(1.5)
     assert (np.linalg.norm(behind_the_start - loop.position(0.0))
             > DEFAULT_REACQUIRE_DISTANCE)
+    # The window is at most WINDOW_MAXIMUM of path (arc length) either side of the hint.
+    window = WINDOW_MAXIMUM / SPEED
     from_start = loop.project(behind_the_start, sbar_hint=0.05)
-    assert 0.0 <= from_start.sbar <= 0.05 + DEFAULT_WINDOW
+    assert 0.0 <= from_start.sbar <= 0.05 + window
     from_end = loop.project(past_the_end, sbar_hint=end - 0.05)
-    assert end - 0.05 - DEFAULT_WINDOW <= from_end.sbar <= end
+    assert end - 0.05 - window <= from_end.sbar <= end
     # Past the seam the foot point stays at the end: the run ends after the whole loop.
     assert loop.project(loop.position(0.1), sbar_hint=end - 0.01).sbar == end
     # A re-acquire that does not cross the seam is still taken.
@@ -198,9 +200,10 @@ def test_a_figure_eight_crosses_itself_and_the_shipped_paths_do_not():
 
 def test_a_path_with_a_loop_out_of_reach_says_where_it_crosses_itself(tmp_path):
     # A prolate cycloid x = 4 mm t − 12 mm sin t, y = −12 mm cos t, t ∈ [−π, π]: one
-    # loop, crossing itself at t = ±t* (4 t* = 12 sin t*). The tool turns with the
-    # tangent, a full turn round the loop, which joint 6 of the IRB 120 (±400°) cannot
-    # add to its start angle here: the tool is in reach, the wrist is not.
+    # loop, crossing itself at t = ±t* (4 t* = 12 sin t*). With tool_axis the tool
+    # turns with the tangent, a full turn round the loop, which joint 6 of the IRB 120
+    # (±400°) cannot add to its start angle here: the tool is in reach, the wrist is
+    # not. With tool_plane's hold (the default) the wrist does not turn: it plans.
     t = np.linspace(-np.pi, np.pi, 81)
     xy = np.column_stack([0.004 * t - 0.012 * np.sin(t), -0.012 * np.cos(t)])
     points = CENTRE + np.column_stack([xy - xy.mean(axis=0), np.zeros(len(t))])
@@ -214,6 +217,9 @@ workpiece: none
 path: {{source: file, file: {tmp_path / 'loop.csv'}, speed: 0.01}}
 start_offset: [0.0, 0.0, 0.002]
 """)
+    held = PlanRun(scenario)
+    assert np.ptp(held.q_along_path[:, 5]) == 0.0
+    scenario.controller.travel = "tool_axis"
     with pytest.raises(UnreachableError) as error:
         PlanRun(scenario)
     message = str(error.value)

@@ -5,7 +5,12 @@ import pytest
 from scipy.optimize import minimize_scalar
 
 from drake_pathfollow.path import DesiredPath, Projection, ProjectionBatch
-from drake_pathfollow.path.projection import DEFAULT_REACQUIRE_DISTANCE, DEFAULT_WINDOW
+from drake_pathfollow.path.projection import (
+    DEFAULT_PERIOD,
+    DEFAULT_REACQUIRE_DISTANCE,
+    WINDOW_MAXIMUM,
+    WindowHalfWidth,
+)
 
 SPEED = 0.008  # m/s
 PASS_SPACING = 0.002  # m between raster passes
@@ -132,13 +137,16 @@ def test_one_point_with_a_hint_matches_brute_force_and_the_batch(name, raster):
         assert isinstance(one, Projection)
         _, expected_distance = BruteForceFoot(path, p)
         hint = min(max(hints[k], 0.0), path.duration)
-        assert abs(one.sbar - hint) <= DEFAULT_WINDOW
+        # The default window: its half-width is in arc length, from |p − P̄(hint)|.
+        window = WindowHalfWidth(SPEED, DEFAULT_PERIOD,
+                                 np.linalg.norm(p - path.position(hint))) / SPEED
+        assert abs(one.sbar - hint) <= window
         # The global projection (checked against brute force above) is the true foot
         # point; where it lies in the window, the hinted one must find it to 1e-9 m.
         # (Against the brute force's own point the distance is compared instead: near a
         # flat minimum its bounded Brent stops up to 2e-9 m along the path from it.)
         true = path.project(p)
-        if abs(true.sbar - hint) < DEFAULT_WINDOW:
+        if abs(true.sbar - hint) < window:
             np.testing.assert_allclose(one.point, true.point, rtol=0, atol=1e-9)
             assert one.distance <= expected_distance + 1e-15
         else:
@@ -214,9 +222,10 @@ def test_far_tool_reacquires_the_global_nearest_point(raster):
     # Sanity: ~0.2 m less the turn radius; the 10-point spline of the semicircle is off
     # the circle by O(10 µm).
     assert foot.distance == pytest.approx(0.2 - 0.5 * PASS_SPACING, abs=1e-4)
-    # With re-acquire disabled the result stays in the window around the hint.
-    stuck = path.project(p, sbar_hint=hint, window=0.25, reacquire_distance=1.0)
-    assert abs(stuck.sbar - hint) <= 0.25 + 1e-9
+    # With re-acquire disabled the result stays in the window around the hint (2 mm of
+    # path given, in metres of arc length).
+    stuck = path.project(p, sbar_hint=hint, window=0.002, reacquire_distance=1.0)
+    assert abs(stuck.sbar - hint) <= 0.002 / SPEED + 1e-9
     assert stuck.distance > foot.distance + 0.01
 
 
@@ -251,7 +260,7 @@ def test_reacquire_threshold_is_the_reacquire_distance(ratio):
     # The tool between the legs of a hairpin 15 mm wide, beside the middle of the outward
     # leg at ratio · DEFAULT_REACQUIRE_DISTANCE (10 mm) from it, the hint on that leg.
     # The return leg is then 15 − 10 = 5 mm away: nearer, but the window around the hint
-    # (0.25 s = 2 mm of path) holds only the outward leg. Just below the distance the
+    # (at most WINDOW_MAXIMUM = 4 mm of path) holds only the outward leg. Just below the distance the
     # windowed foot point must be kept (the tool stays on its own pass); just beyond it
     # the global search runs and its nearer foot point on the return leg is taken.
     gap = 0.015
@@ -265,7 +274,7 @@ def test_reacquire_threshold_is_the_reacquire_distance(ratio):
     if ratio < 1:
         np.testing.assert_allclose(foot.point, [0.05, 0.0, 0.0], rtol=0, atol=1e-9)
         assert foot.distance == pytest.approx(d, abs=1e-9)
-        assert abs(foot.sbar - hint) <= DEFAULT_WINDOW
+        assert abs(foot.sbar - hint) <= WINDOW_MAXIMUM / SPEED
     else:
         np.testing.assert_allclose(foot.point, [0.05, gap, 0.0], rtol=0, atol=1e-9)
         assert foot.distance == pytest.approx(gap - d, abs=1e-9)

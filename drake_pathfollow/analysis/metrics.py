@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_pathfollow.control.differential_ik_solution import DifferentialIKStatus
-from drake_pathfollow.path.projection import DEFAULT_WINDOW
+from drake_pathfollow.path.projection import WINDOW_MAXIMUM
 from drake_pathfollow.analysis.run_log import SIGNALS, RunLog
 
 # Columns of RunLog.errors (the controller's ERROR_NAMES, restated here so that the
@@ -60,6 +60,8 @@ DEFAULT_STOPPED_SPEED = 1e-3
 
 # Samples re-projected per call of DesiredPath.project (see _Reproject).
 _PROJECTION_CHUNK = 32
+# Most path (m) one chunk of the reprojection may span at the path speed.
+_CHUNK_PATH = 2e-3
 
 
 class TrackingSignals:
@@ -162,7 +164,8 @@ def FindWindows(signals: TrackingSignals, t, *, stopping_distance: float,
     above = np.flatnonzero(signals.cross_track[:ramp_out_index] > converge_threshold)
     converged_index = int(above[-1]) + 1 if len(above) else 0
     travelled = signals.travelled
-    ramped = np.flatnonzero(travelled >= stopping_distance)
+    # (to round-off: a foot point at exactly the stopping distance has ramped)
+    ramped = np.flatnonzero(travelled >= stopping_distance * (1 - 1e-9))
     ramp_in_index = int(ramped[0]) if len(ramped) else count
     if max(converged_index, ramp_in_index) < ramp_out_index:
         return Windows(ramp_out_index, converged_index, None, ramp_in_index)
@@ -278,7 +281,7 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         Put("converged_at_s", float(t[converged_index]))
         Put("convergence_time_s", float(t[converged_index] - t[0]))
         end_time = t[ramp_out_index] if ramp_out_index < count else t[-1]
-        Put("steady_window_s", [float(t[converged_index]), float(end_time)])
+        Put("steady_window_s", [float(t[windows.steady.start]), float(end_time)])
     steady = windows.steady
 
     # --- steady-window metrics ----------------------------------------------------------
@@ -458,11 +461,13 @@ def _Reproject(log, path):
     """Exact foot points of the measured p_WE, each hinted by the previous foot point.
 
     Hinting sample k by the foot point of k − 1 keeps s̄ on the pass the tool is on
-    (DESIGN.md §3) but costs one Python call per sample. Instead each chunk of
-    _PROJECTION_CHUNK samples is hinted by the last foot point of the chunk before, with
-    the window widened by the time the chunk spans: ds̄/dt ≈ 1 near the path, so every
-    sample's own predecessor-hinted window lies inside the widened one. The first chunk
-    takes the logged s̄_c(0) as hint (a global search if it is not finite).
+    (DESIGN.md §3) but costs one Python call per sample. Instead each chunk of samples is
+    hinted by the last foot point of the chunk before, with the window (arc length, m)
+    widened by the path the chunk spans at v: ds̄/dt ≈ 1 near the path, so every
+    sample's own predecessor-hinted window lies inside the widened one. A chunk spans
+    at most _PROJECTION_CHUNK samples and _CHUNK_PATH of path at v, so that the widened
+    window stays short of a neighbouring pass at any speed. The first chunk takes the
+    logged s̄_c(0) as hint (a global search if it is not finite).
     """
     t = np.asarray(log.t, dtype=float)
     p_WE = np.asarray(log.p_WE, dtype=float)
@@ -470,9 +475,12 @@ def _Reproject(log, path):
     first = float(np.ravel(log.sbar_c)[0])
     hint = first if math.isfinite(first) else None
     hint_time = t[0]
-    for start in range(0, len(t), _PROJECTION_CHUNK):
-        rows = slice(start, min(start + _PROJECTION_CHUNK, len(t)))
-        window = DEFAULT_WINDOW + (t[rows.stop - 1] - hint_time)
+    step = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    chunk = _PROJECTION_CHUNK if step <= 0 else max(
+        1, min(_PROJECTION_CHUNK, int(_CHUNK_PATH / (path.speed * step))))
+    for start in range(0, len(t), chunk):
+        rows = slice(start, min(start + chunk, len(t)))
+        window = WINDOW_MAXIMUM + path.speed * (t[rows.stop - 1] - hint_time)
         sbar[rows] = path.project(p_WE[rows], sbar_hint=hint, window=window).sbar
         hint, hint_time = float(sbar[rows.stop - 1]), t[rows.stop - 1]
     foot = path.position(sbar)

@@ -34,8 +34,8 @@ from scipy.interpolate import CubicSpline
 
 from drake_pathfollow.path import validation
 from drake_pathfollow.path.projection import (
-    DEFAULT_REACQUIRE_DISTANCE, DEFAULT_WINDOW, EvaluateSpeed, EvaluateSpline,
-    PathProjector, SegmentIndex)
+    DEFAULT_REACQUIRE_DISTANCE, EvaluateSpeed, EvaluateSpline, PathProjector,
+    SegmentIndex)
 
 # Gauss–Legendre nodes per integration interval. The integrand |σ'(φ)| is the square root
 # of a quartic that stays near 1 under chord-length parametrisation, so its error decays
@@ -289,8 +289,11 @@ class DesiredPath:
             sbar_hint: None (global search; on a closed path the start is searched
                 first, see the projection module's step 5) or the previous s̄_c
                 (scalar or (K,)).
-            window: half-width in s̄ (seconds) around the hint where candidates are taken;
-                default DEFAULT_WINDOW = 0.25 s.
+            window: half-width of the search window around the hint, in metres of path
+                (arc length, not s̄; scalar, or (K,) for a batch). Default None:
+                projection.WindowHalfWidth(v, DEFAULT_PERIOD = 4 ms, |p − P̄(hint)|),
+                between WINDOW_MINIMUM = 1 mm and WINDOW_MAXIMUM = 4 mm (the projection
+                module says why). The Projector system passes its own rule's width.
             reacquire_distance: a windowed foot point farther than this from p (m) triggers
                 a global search, taken if closer; default DEFAULT_REACQUIRE_DISTANCE.
 
@@ -298,8 +301,7 @@ class DesiredPath:
             Projection for p of shape (3,), ProjectionBatch for (K, 3).
         """
         return self._projector.Project(
-            p, sbar_hint,
-            DEFAULT_WINDOW if window is None else window,
+            p, sbar_hint, window,
             DEFAULT_REACQUIRE_DISTANCE if reacquire_distance is None
             else reacquire_distance)
 

@@ -5,12 +5,19 @@ sample spacing. Here:
 
 1. Candidates: the nearest samples of P̄ (knots and midpoints of its segments, uniform
    in s̄) from a scipy cKDTree.
-2. With a hint (the previous s̄_c) only candidates with |s̄ − hint| ≤ window count, plus
-   the hint itself, and the refined s̄_c stays inside the window; if none of the
-   KD-tree's nearest samples lies in the window, the window's samples are searched
-   directly (numpy, no Python loop over samples). Paths that pass close to themselves
-   (rasters, gear flanks) therefore never make s̄_c jump to another pass as long as the
-   tool stays nearer its own pass than reacquire_distance.
+2. With a hint (the previous s̄_c) only candidates within the window count: |s̄ − hint|·v
+   ≤ window, a half-width in arc length (m), plus the hint itself, and the refined s̄_c
+   stays inside the window; if none of the KD-tree's nearest samples lies in the window,
+   the window's samples are searched directly (numpy, no Python loop over samples).
+   The window is the caller's (m) or, by default, WindowHalfWidth's rule from what the
+   foot point can do in one control tick and the tool's error (see the constants below):
+   it is never more than WINDOW_MAXIMUM = 4 mm of path, so on a raster whose passes lie
+   2 mm apart the window never reaches a neighbouring pass except through the U-turn
+   joining them, whatever the path speed (a window fixed in s̄ held 0.25 s = 25 mm of
+   path at 100 mm/s, and s̄_c jumped passes). Among the refined minima in the window the
+   nearest wins, but one within CONTINUITY_TOLERANCE of its distance and nearer the hint
+   along the path is preferred: the foot point stays continuous where two stretches of
+   the path are as near as each other.
 3. Re-acquire: when the windowed foot point is farther from p than reacquire_distance,
    the global search (no window) is run too and its foot point is taken if it is closer.
    So a tool pushed far off (or started anywhere) finds the path again.
@@ -33,7 +40,7 @@ Batches: p of shape (K, 3) (with a scalar or (K,) hint) gives a ProjectionBatch 
 fields are arrays; every step above is vectorised over the batch.
 
 One point with a hint (the control loop's call, once per tick) takes a scalar route with
-the same steps: the window's samples are few (0.25 s of path holds a handful of them), so
+the same steps: the window's samples are few (4 mm of path at most), so
 its discrete minima are found on that slice directly instead of through the KD-tree, and
 Newton runs on plain floats. numpy's per-call overhead on 3-vectors dominated the
 vectorised route there (benchmarks/results/path.md). The candidates are a superset of the
@@ -46,10 +53,58 @@ import math
 import numpy as np
 from scipy.spatial import cKDTree
 
-# Default half-width of the search window around the hint, in s̄ (seconds). On the path
-# ds̄/dt = 1, so 0.25 s covers ~60 control ticks of 4 ms of lag or lead, while a raster's
-# neighbouring pass is, away from its turn, a whole pass length / v away in s̄.
-DEFAULT_WINDOW = 0.25
+# --- the search window around the hint, in arc length -----------------------------------
+# Half-width w = clamp(WINDOW_TICK_FACTOR·v·period + WINDOW_ERROR_FACTOR·d, WINDOW_MINIMUM,
+# WINDOW_MAXIMUM), m, with d the tool's distance from the path (WindowHalfWidth).
+#
+# Tick term. In one period the tool moves ≈ v·period; its foot point moves that times
+# R/(R − d) at a bend of radius R with the tool at d on the inside (R/(R + d) outside).
+# The tightest bends the window is for are a 2 mm raster's U-turns (R = 1 mm) with the
+# cross-track error at most R/2 = 0.5 mm: a factor 2. Another 1.5 covers the tool
+# moving faster than v while it catches up a lag: 3 in all.
+WINDOW_TICK_FACTOR = 3.0
+# Error term. A tool at d from the path inside a bend sharper than its radius (d > R)
+# has two feet, one on each leg; at a right-angle corner they lie d before and d after
+# the corner, so the foot point moves 2d when the tool crosses the bisector. The window
+# holds both feet for corners of 90° and wider. (DesiredPath.project, without a last
+# distance, takes d = |p − P̄(hint)|: then the true foot point, within that distance of p,
+# lies within 2d of P̄(hint) wherever the path does not turn back within the window.)
+WINDOW_ERROR_FACTOR = 2.0
+# At least 1 mm: at the paper's 8 mm/s the tick term is 0.1 mm, while 1 mm holds the foot
+# point's travel over 30 ticks there (a late or held measurement), the tool's jitter, and
+# at least one sample of P̄ each side of the hint (the samples follow the knots, 0.8 mm
+# apart on benchmarks/bench_path.py's 10⁴-point helix), so the window has minima of its
+# own to start Newton from.
+WINDOW_MINIMUM = 1e-3
+# At most 4 mm: a 2 mm raster's passes are joined by U-turns of π·1 mm = 3.1 mm of path,
+# and the point of the next pass beside the tool lies 2e + 3.1 mm along the path when the
+# tool is e from the pass end, the previous pass's a whole pass length farther still
+# (13 mm on 10 mm passes). A window of 4 mm reaches no neighbouring pass but through the
+# U-turn the tool is taking, and it still holds the tick term up to v = 0.33 m/s (above
+# that the foot point may trail the tool by a tick in the tightest bends; the fastest
+# runs of the package are at 0.1 m/s, tests/test_projection_window.py goes to 0.2).
+WINDOW_MAXIMUM = 4e-3
+# Control period the default window assumes (the Projector's default), s.
+DEFAULT_PERIOD = 0.004
+# Two local minima of the distance closer than this (m) are the same to the measurement:
+# the IRB 120's position repeatability is 0.01 mm. The one nearer the hint is taken.
+CONTINUITY_TOLERANCE = 1e-5
+
+
+def WindowHalfWidth(speed, period, distance):
+    """Half-width of the search window around the hint, m (see the constants above).
+
+    Args:
+        speed: the path speed v, m/s.
+        period: time since the hint was taken (the control period), s.
+        distance: the tool's distance from the path, m: the last foot point's |p_DC|, or
+            an upper bound of it. A scalar or an array (then the result is an array).
+    """
+    width = WINDOW_TICK_FACTOR * speed * period + WINDOW_ERROR_FACTOR * distance
+    if np.ndim(width) == 0:
+        return min(max(float(width), WINDOW_MINIMUM), WINDOW_MAXIMUM)
+    return np.clip(width, WINDOW_MINIMUM, WINDOW_MAXIMUM)
+
 
 # Default distance beyond which the windowed foot point is distrusted and a global search
 # runs, m. Larger than any tracking error the controller tolerates yet far below the size
@@ -177,6 +232,8 @@ class PathProjector:
         # Newton stops once a step moves the foot point less than 1e-13 m (far below
         # the 1e-9 m promised) or reaches the rounding of s̄ itself.
         self._step_tolerance = max(1e-13 / speed, 8 * np.finfo(float).eps * self._duration)
+        self._speed = float(speed)
+        self._default_tick_width = WINDOW_TICK_FACTOR * self._speed * DEFAULT_PERIOD
 
     def _Position(self, sbar):
         return _EvaluatePiecewise(self._breaks, self._coefficients, sbar, 0)
@@ -190,7 +247,16 @@ class PathProjector:
         return self._samples
 
     def Project(self, p, sbar_hint, window, reacquire_distance):
-        """Projection of p (3,) or ProjectionBatch of p (K, 3); see the module docstring."""
+        """Projection of p (3,) or ProjectionBatch of p (K, 3); see the module docstring.
+
+        Args:
+            p: (3,) or (K, 3), m.
+            sbar_hint: None, or the previous s̄_c (scalar or (K,)), s.
+            window: half-width of the search window around the hint in arc length, m
+                (scalar, or (K,) for a batch), or None for WindowHalfWidth(v,
+                DEFAULT_PERIOD, |p − P̄(hint)|) per point.
+            reacquire_distance: m.
+        """
         if sbar_hint is not None and np.ndim(sbar_hint) == 0 and np.shape(p) == (3,):
             one = self._ProjectOne(p, sbar_hint, window, reacquire_distance)
             if one is not None:
@@ -205,8 +271,18 @@ class PathProjector:
             where = tuple(int(i) for i in bad[0][1:] if single) if single else tuple(
                 int(i) for i in bad[0])
             raise ValueError(f"p: non-finite value at index {where}")
-        if not (np.isfinite(window) and window > 0):
-            raise ValueError(f"window must be a finite number > 0 s, got {window!r}")
+        if window is not None:
+            width = np.asarray(window, dtype=float)
+            if width.ndim > 1 or (width.ndim == 1 and (single or len(width) != len(points))):
+                raise ValueError(f"window must be a scalar or of shape ({len(points)},) (m of "
+                                 f"path per point), got shape {width.shape}")
+            bad = np.flatnonzero(~(np.isfinite(np.atleast_1d(width))
+                                   & (np.atleast_1d(width) > 0)))
+            if len(bad):
+                where = f" at index {int(bad[0])}" if width.ndim else ""
+                raise ValueError(f"window must be a finite half-width > 0 m of path (arc "
+                                 f"length, not s̄), got {float(np.atleast_1d(width)[bad[0]])}"
+                                 f"{where}")
         if not (np.isfinite(reacquire_distance) and reacquire_distance > 0):
             raise ValueError(
                 f"reacquire_distance must be a finite number > 0 m, got {reacquire_distance!r}")
@@ -225,7 +301,12 @@ class PathProjector:
                     f"sbar_hint: non-finite value at index "
                     f"{int(np.flatnonzero(~np.isfinite(hints))[0])}")
             hints = np.clip(hints, 0.0, self._duration)
-            sbar, distance = self._Windowed(points, hints, float(window))
+            if window is None:
+                width = WindowHalfWidth(
+                    self._speed, DEFAULT_PERIOD,
+                    np.linalg.norm(points - self._Position(hints), axis=1))
+            width = np.broadcast_to(width, (len(points),))
+            sbar, distance = self._Windowed(points, hints, width / self._speed)
             far = np.flatnonzero(distance > reacquire_distance)
             if len(far):
                 global_sbar, global_distance = self._Global(points[far])
@@ -252,15 +333,16 @@ class PathProjector:
                                 np.zeros(len(points)), np.full(len(points), self._duration))
 
     def _Windowed(self, points, hints, window):
+        """Foot points within |s̄ − hint| ≤ window (s̄, (K,)) of each row's hint."""
         count = min(_WINDOW_CANDIDATES, len(self._samples))
         _, index = self._tree.query(points, k=count)
         index = np.reshape(index, (len(points), count))
-        valid = np.abs(self._sample_sbar[index] - hints[:, None]) <= window
+        valid = np.abs(self._sample_sbar[index] - hints[:, None]) <= window[:, None]
         for row in np.flatnonzero(~np.any(valid, axis=1)):
             # None of the globally nearest samples is in the window: search the window.
-            first = max(0, int(np.ceil((hints[row] - window) / self._sample_spacing)))
+            first = max(0, int(np.ceil((hints[row] - window[row]) / self._sample_spacing)))
             last = min(len(self._samples) - 1,
-                       int(np.floor((hints[row] + window) / self._sample_spacing)))
+                       int(np.floor((hints[row] + window[row]) / self._sample_spacing)))
             if last < first:
                 first = last = int(round(hints[row] / self._sample_spacing))
             squared = np.sum((self._samples[first:last + 1] - points[row]) ** 2, axis=1)
@@ -273,7 +355,7 @@ class PathProjector:
         valid = np.hstack([np.ones((len(points), 1), dtype=bool), valid])
         return self._RefineBest(points, candidates, valid,
                                 np.maximum(hints - window, 0.0),
-                                np.minimum(hints + window, self._duration))
+                                np.minimum(hints + window, self._duration), hints)
 
     def _DiscreteMinima(self, points, index, valid):
         """Keeps the valid samples no farther from p than their two neighbours, and the
@@ -289,14 +371,16 @@ class PathProjector:
         local[np.arange(len(points)), nearest] = True
         return valid & local
 
-    def _RefineBest(self, points, candidates, valid, lowest, highest):
-        """Refines every valid candidate within [lowest, highest] of its row; the closest wins."""
+    def _RefineBest(self, points, candidates, valid, lowest, highest, hints=None):
+        """Refines every valid candidate within [lowest, highest] of its row; the closest
+        wins, or with hints the one nearest the hint among those within
+        CONTINUITY_TOLERANCE of the closest."""
         rows, columns = np.nonzero(valid)
         start = np.clip(candidates[rows, columns], lowest[rows], highest[rows])
         reach = _BRACKET_SAMPLES * self._sample_spacing
-        refined = self._Newton(points[rows], start,
-                               np.maximum(start - reach, lowest[rows]),
-                               np.minimum(start + reach, highest[rows]))
+        low = np.maximum(start - reach, lowest[rows])
+        high = np.minimum(start + reach, highest[rows])
+        refined = self._Newton(points[rows], start, low, high)
         distance = np.full(candidates.shape, np.inf)
         distance[rows, columns] = np.linalg.norm(
             self._Position(refined) - points[rows], axis=1)
@@ -304,6 +388,17 @@ class PathProjector:
         sbar[rows, columns] = refined
         best = np.argmin(distance, axis=1)
         picked = np.arange(len(points))
+        if hints is not None:
+            # Continuity: of the true local minima (strictly inside their bracket) as near
+            # as the nearest, the one nearest the hint.
+            interior = np.zeros(candidates.shape, dtype=bool)
+            interior[rows, columns] = (refined > low) & (refined < high)
+            close = interior & (distance <= distance[picked, best][:, None]
+                                + CONTINUITY_TOLERANCE)
+            along = np.where(close, np.abs(sbar - hints[:, None]), np.inf)
+            nearest = np.argmin(along, axis=1)
+            switch = along[picked, nearest] < np.abs(sbar[picked, best] - hints)
+            best = np.where(switch, nearest, best)
         return sbar[picked, best], distance[picked, best]
 
     def _Newton(self, points, start, low, high):
@@ -359,13 +454,25 @@ class PathProjector:
         reacquire_distance, for the global search)."""
         x, y, z = (float(v) for v in p)
         hint = float(sbar_hint)
-        window = float(window)
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
-                and math.isfinite(hint) and math.isfinite(window) and window > 0
+                and math.isfinite(hint)
                 and math.isfinite(reacquire_distance) and reacquire_distance > 0):
             return None
         duration = self._duration
         hint = min(max(hint, 0.0), duration)
+        if window is None:
+            # WindowHalfWidth(v, DEFAULT_PERIOD, |p − P̄(hint)|), on floats.
+            hx, hy, hz = self._PointOne(hint)
+            width = min(max(self._default_tick_width + WINDOW_ERROR_FACTOR * math.sqrt(
+                (hx - x) ** 2 + (hy - y) ** 2 + (hz - z) ** 2), WINDOW_MINIMUM),
+                WINDOW_MAXIMUM)
+        elif isinstance(window, float) or np.ndim(window) == 0:
+            width = float(window)
+            if not (math.isfinite(width) and width > 0):
+                return None
+        else:
+            return None
+        window = width / self._speed
         lowest = max(hint - window, 0.0)
         highest = min(hint + window, duration)
         spacing = self._sample_spacing
@@ -392,15 +499,27 @@ class PathProjector:
             candidates.append(self._sample_sbar[nearest])
 
         reach = _BRACKET_SAMPLES * spacing
+        refined = []
         best_sbar, best_squared, best_point = hint, math.inf, None
         for start in candidates:
             start = min(max(float(start), lowest), highest)
-            sbar = self._NewtonOne(x, y, z, start, max(start - reach, lowest),
-                                   min(start + reach, highest))
+            low, high = max(start - reach, lowest), min(start + reach, highest)
+            sbar = self._NewtonOne(x, y, z, start, low, high)
             point = self._PointOne(sbar)
             value = (point[0] - x) ** 2 + (point[1] - y) ** 2 + (point[2] - z) ** 2
+            if low < sbar < high:
+                # Strictly inside its bracket: a true local minimum (g = 0, g' > 0).
+                refined.append((sbar, value, point))
             if value < best_squared:
                 best_sbar, best_squared, best_point = sbar, value, point
+        if refined:
+            # Continuity: of the minima as near as the nearest, the one nearest the hint.
+            close = (math.sqrt(best_squared) + CONTINUITY_TOLERANCE) ** 2
+            along = abs(best_sbar - hint)
+            for sbar, value, point in refined:
+                if value <= close and abs(sbar - hint) < along:
+                    best_sbar, best_squared, best_point = sbar, value, point
+                    along = abs(sbar - hint)
         distance = math.sqrt(best_squared)
         if distance > reacquire_distance:
             return None

@@ -5,6 +5,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
+from drake_pathfollow.path.projection import WindowHalfWidth
 
 
 class Projector(LeafSystem):
@@ -25,7 +26,11 @@ class Projector(LeafSystem):
 
     s̄_c is kept as discrete state, updated every ``period``, and used as the hint of the
     next projection so that the search window follows the tool: a raster whose passes lie
-    millimetres apart never makes the foot point jump to the neighbouring pass. The very
+    millimetres apart never makes the foot point jump to the neighbouring pass. The
+    window's half-width is in arc length: WindowHalfWidth(v, period, d) with d the last
+    projection's distance |p_DC| (3·v·period + 2·d, between 1 mm and 4 mm; the
+    projection module says why), or the ``window`` given (m), so it holds what the foot
+    point can do in one tick at any path speed and no more. The very
     first projection (no hint yet) is global; on a closed path (``path.closed``) it looks
     near the start first, so a tool at the start of a loop is not put at its end, the
     same place (projection module docstring, step 5). The outputs are computed from the
@@ -39,21 +44,35 @@ class Projector(LeafSystem):
 
     def __init__(self, period: float = 0.004, window: float | None = None,
                  offset: float = 0.0):
+        """
+        Args:
+            period: update period of the hint, s.
+            window: None (the rule above), or a fixed half-width of the search window
+                around the hint, m of path (arc length, not s̄).
+            offset: time of the hint update within the period, s.
+        """
         super().__init__()
         if not period > 0:
             raise ValueError(f"Projector: period must be > 0, got {period}")
-        self._window = window
+        if window is not None and not (np.isfinite(window) and window > 0):
+            raise ValueError(f"Projector: window must be a finite half-width > 0 m of path "
+                             f"(arc length, not s̄), got {window!r}")
+        self._period = float(period)
+        self._window = None if window is None else float(window)
         self._path_port = self.DeclareAbstractInputPort(
             "desired_path", AbstractValue.Make(object()))
         self._X_WE_port = self.DeclareAbstractInputPort(
             "X_WE_measured", AbstractValue.Make(RigidTransform()))
-        # [s̄ of the last projection, 1 once there is one].
+        # [s̄ of the last projection, 1 once there is one], and [its distance |p_DC|] (a
+        # group of its own: the hint's layout is the one callers read).
         self._hint_index = self.DeclareDiscreteState(2)
+        self._distance_index = self.DeclareDiscreteState(1)
         self._projection_cache = self.DeclareCacheEntry(
             "projection",
             ValueProducer(allocate=AbstractValue.Make(object()).Clone,
                           calc=self._CalcProjection),
-            {self.all_input_ports_ticket(), self.discrete_state_ticket(self._hint_index)},
+            {self.all_input_ports_ticket(), self.discrete_state_ticket(self._hint_index),
+             self.discrete_state_ticket(self._distance_index)},
         )
         prerequisites = {self._projection_cache.ticket()}
         self._sbar_port = self.DeclareVectorOutputPort(
@@ -97,6 +116,20 @@ class Projector(LeafSystem):
     def ResetHint(self, context) -> None:
         """Forgets the last foot point: the next projection is global."""
         context.SetDiscreteState(self._hint_index, np.zeros(2))
+        context.SetDiscreteState(self._distance_index, np.zeros(1))
+
+    def Window(self, context) -> float | None:
+        """Half-width (m) of the window the projection from this context's hint searches;
+        None before the first projection (that one is global, or on a closed path the
+        default window around the start)."""
+        _, has_hint = context.get_discrete_state(self._hint_index).value()
+        if has_hint <= 0.5:
+            return None
+        if self._window is not None:
+            return self._window
+        distance = context.get_discrete_state(self._distance_index).GetAtIndex(0)
+        return WindowHalfWidth(self._path_port.Eval(context).speed, self._period,
+                               float(distance))
 
     def _Projection(self, context):
         return self._projection_cache.Eval(context)
@@ -106,8 +139,10 @@ class Projector(LeafSystem):
         p_WE = self._X_WE_port.Eval(context).translation()
         sbar_hint, has_hint = context.get_discrete_state(self._hint_index).value()
         hint = float(sbar_hint) if has_hint > 0.5 else None
-        abstract_value.set_value(path.project(p_WE, sbar_hint=hint, window=self._window))
+        abstract_value.set_value(path.project(p_WE, sbar_hint=hint,
+                                              window=self.Window(context)))
 
     def _UpdateHint(self, context, discrete_state):
         projection = self._Projection(context)
         discrete_state.set_value(self._hint_index, np.array([projection.sbar, 1.0]))
+        discrete_state.set_value(self._distance_index, np.array([projection.distance]))
