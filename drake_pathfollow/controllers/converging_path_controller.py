@@ -40,7 +40,7 @@ class ConvergingPathController(PathController):
 
     **tool_plane**: the translation is speed · the converging tangent's direction, as it
     will be when the command executes (the path's tangent taken where the foot point
-    will be ``latency`` later, s̄_c + latency·ṡ̄_c): its part within the tool's X_E–Y_E plane is the paper's "linear
+    will be then, s̄_c + (latency − period/2)·ṡ̄_c: the twist is held over its tick): its part within the tool's X_E–Y_E plane is the paper's "linear
     combination of X_e and Y_e", its part along the approach axis (the lean of t out of
     the surface, capped at ``max_tilt``) closes a height error, which the paper's model
     does by pitching the tool. The approach axis is turned onto the lead/tilt target
@@ -242,9 +242,13 @@ class ConvergingPathController(PathController):
         # measured one (a tool translating along the measured tangent is pushed to the
         # outside of every bend by the lag, and a constant-rate extrapolation misses
         # where the bend begins and ends).
-        if self._latency > 0:
-            sbar_then = min(max(sbar_c + self._latency * tangent.sbar_c_dot, 0.0),
-                            path.duration)
+        # The twist is held over the tick it is sent in, so on average it acts half a
+        # tick before the latency's end (which counts the whole cycle): on a 20 mm
+        # circle at 50 mm/s the lead of latency − period/2 leaves 0.003 mm, the whole
+        # latency 0.060 mm (test_travel_modes).
+        lead = self._latency - 0.5 * self.period
+        if lead > 0:
+            sbar_then = min(max(sbar_c + lead * tangent.sbar_c_dot, 0.0), path.duration)
             t = t + (path.velocity(sbar_then) - dP)
         t_norm2 = float(t @ t)
         direction = t / math.sqrt(t_norm2)
