@@ -1,8 +1,10 @@
 """Benchmark of the closed loop: compute per control tick against the 4 ms EGM cycle, and
 the closed-loop realtime factor next to the station-only one, in one run.
 
-Per tick: the wall time of the diff IK's update, which evaluates the whole control chain
-(projection → converging-path controller → differential IK) on the new measurement.
+Per tick: the compute time of the whole control chain on one measurement (projection →
+path controller → differential IK), DifferentialIK.tick_compute_times: the diff IK's
+publish at the tick, where the chain is first evaluated (before the recorder's publish
+and the discrete updates of that time), plus the diff IK's update.
 Realtime factor: simulated seconds per wall second, of the closed loop on the blade
 scenario and of the same station alone following sine references (bench_station).
 
@@ -96,12 +98,13 @@ def main(argv=None) -> int:
         "machine, so times are indicative; ratios and medians are what to compare).",
         "",
         f"Blade scenario from 10 mm beside the path, {args.duration:g} s simulated per run, "
-        f"{args.repeats} runs; the tick columns are of the median run. A tick is timed "
-        "in the differential IK's update; the EGM cycle is 4 ms. The projection and the "
-        "controller's command are computed just before it, in the recorder's publish at "
-        "the same time (Drake runs the publish events of a time before its discrete "
-        "updates), so the tick columns leave them out: the loop RTF against the station "
-        "alone's is the measure of the whole chain.",
+        f"{args.repeats} runs; the tick columns are of the median run. A tick is the "
+        "whole chain on one measurement: the projection and the controller's command, "
+        "timed where they are first evaluated (the differential IK's publish at the "
+        "tick, which Drake runs before the recorder's publish and the discrete updates "
+        "of that time), plus the differential IK's update "
+        "(DifferentialIK.tick_compute_times); the station's plant step at the same "
+        "time and the recorder's row are not in it. The EGM cycle is 4 ms.",
         "",
         "| station | ticks | tick p50 (ms) | p99 (ms) | p99.9 (ms) | max (ms) | p99 / cycle "
         "| ticks over 4 ms | loop RTF (median) | station-alone RTF (median) | ratio |",

@@ -29,7 +29,8 @@ from drake_pathfollow.systems.run_recorder import RunRecorder
 STAGES = {
     "projection": [(Projector, "_CalcProjection"), (Projector, "_UpdateHint")],
     "controller": [(PathController, "_CalcCachedCommand"), (PathController, "_Update")],
-    "differential IK": [(DifferentialIK, "_UpdateCommands")],
+    "differential IK": [(DifferentialIK, "_StartTick"),
+                        (DifferentialIK, "_UpdateCommands")],
     "recorder": [(RunRecorder, "_Record")],
     "station (Python)": [
         (sim_egm_robot.EgmReferenceFilter, "_UpdateCycle"),

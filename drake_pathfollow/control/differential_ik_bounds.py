@@ -4,9 +4,9 @@ Every back-end of the differential IK works inside the same bounds, built here i
 layers: :func:`JointVelocityBounds`, the velocity limits tightened by the braking bound
 (they depend on the position command and the step only, and are what Drake's
 ``DoDifferentialInverseKinematics`` is given as its velocity limits), and
-:func:`StepBounds`, which adds the position and acceleration limits over one step for
-the back-ends that build their own program. :func:`BrakingVelocity` is the command when
-no velocity is found.
+:func:`StepBounds` (:func:`StepLimits`), which adds the position and acceleration
+limits over one step for the back-ends that build their own program.
+:func:`BrakingVelocity` is the command when no velocity is found.
 """
 
 import numpy as np
@@ -54,16 +54,24 @@ def JointVelocityBounds(parameters, q_command, time_step):
     return v_lower, v_upper
 
 
-def StepBounds(parameters, q_command, v_previous, v_lower, v_upper, time_step):
-    """Joint velocity bounds for one step: position limits, velocity (and braking)
-    bounds, acceleration from the previous command; None when they are empty."""
+def StepLimits(parameters, q_command, v_previous, v_lower, v_upper, time_step):
+    """(lower, upper): the joint velocity bounds for one step, position limits,
+    velocity (and braking) bounds and acceleration from the previous command, even
+    where lower > upper (see StepBounds)."""
     h = time_step
-    lower = np.maximum.reduce([
-        (parameters.position_lower - q_command) / h, v_lower,
-        v_previous - parameters.acceleration_limit * h])
-    upper = np.minimum.reduce([
-        (parameters.position_upper - q_command) / h, v_upper,
-        v_previous + parameters.acceleration_limit * h])
+    lower = np.maximum(np.maximum(
+        (parameters.position_lower - q_command) / h, v_lower),
+        v_previous - parameters.acceleration_limit * h)
+    upper = np.minimum(np.minimum(
+        (parameters.position_upper - q_command) / h, v_upper),
+        v_previous + parameters.acceleration_limit * h)
+    return lower, upper
+
+
+def StepBounds(parameters, q_command, v_previous, v_lower, v_upper, time_step):
+    """Joint velocity bounds for one step (StepLimits); None when they are empty."""
+    lower, upper = StepLimits(parameters, q_command, v_previous, v_lower, v_upper,
+                              time_step)
     return None if np.any(lower > upper) else (lower, upper)
 
 

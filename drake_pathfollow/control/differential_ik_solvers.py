@@ -6,7 +6,8 @@ command, the previous velocity command and the joint velocity bounds, which join
 velocity q̇ to command. Three exist:
 
 - :class:`DrakeDifferentialIKSolver`: Drake's ``DoDifferentialInverseKinematics`` (the
-  QP max α s.t. J q̇ = α V, 0 ≤ α ≤ 1, limits; α reconstructed from J q̇);
+  QP max α s.t. J q̇ = α V, 0 ≤ α ≤ 1, limits; α reconstructed from J q̇), whose LP for
+  a square, well-conditioned J is solved in closed form (:func:`MaximumScalingStep`);
 - :class:`MathematicalProgramDifferentialIKSolver`: the same QP built here and solved by
   Clarabel, α a decision variable;
 - :class:`ClosestTwistSolver`: the fallback when no velocity keeps V's direction, the
@@ -29,7 +30,11 @@ from pydrake.multibody.inverse_kinematics import (
 )
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
 
-from drake_pathfollow.control.differential_ik_bounds import BrakingVelocity, StepBounds
+from drake_pathfollow.control.differential_ik_bounds import (
+    BrakingVelocity,
+    StepBounds,
+    StepLimits,
+)
 from drake_pathfollow.control.differential_ik_solution import (
     DifferentialIKSolution,
     DifferentialIKStatus,
@@ -62,7 +67,9 @@ def ReconstructAlpha(V, JV):
     # 1e-6 of |V| is 1e-8 m/s at path speeds: far above CLP's round-off (the
     # full-rank branch, ~1e-15), below what would bend the path. OSQP (Drake's
     # branch when J has a null space) misses it on ~2 % of solves: those stop.
-    if np.linalg.norm(JV - alpha * V) > 1e-6 * math.sqrt(V_norm_squared):
+    residual = JV - alpha * V
+    # sqrt(r·r): np.linalg.norm's own sum, without its dispatch.
+    if math.sqrt(float(residual @ residual)) > 1e-6 * math.sqrt(V_norm_squared):
         return None
     return min(max(alpha, 0.0), 1.0)
 
@@ -73,12 +80,68 @@ def ProjectedAlpha(V, JV):
     return 1.0 if norm2 == 0 else min(max(float(V @ JV) / norm2, 0.0), 1.0)
 
 
+# J is solved in closed form (MaximumScalingStep) only when σ_min(J) > this × σ_max(J):
+# far above the rank threshold of Drake's FullPivLU (~1e-15 relative), so that Drake
+# too would see a full-rank J there and solve the same LP; nearer a singularity the
+# choice between its LP and its null-space QP is left to Drake.
+CLOSED_FORM_MIN_INVERSE_CONDITION = 1e-10
+
+
+# How far a joint velocity bound may be crossed, rad/s, where round-off leaves a step
+# no solution that exact arithmetic has (the braking bound at its invariant meets the
+# acceleration bound exactly, and their computed values cross by ~1e-14): 100 × the
+# round-off of bounds made of speeds of ~10 rad/s, and far inside the feasibility
+# tolerance (1e-7) of the CLP solve Drake made of the same problem.
+BOUND_ROUND_OFF = 1e-12
+
+
+def _LargestScaling(w, lower, upper, tolerance):
+    # The largest α in [0, 1] with lower − tolerance ≤ α w ≤ upper + tolerance, or None.
+    alpha_min, alpha_max = 0.0, 1.0
+    for w_i, lower_i, upper_i in zip(w, lower, upper):
+        lower_i, upper_i = lower_i - tolerance, upper_i + tolerance
+        if w_i > 0.0:
+            alpha_min = max(alpha_min, lower_i / w_i)
+            alpha_max = min(alpha_max, upper_i / w_i)
+        elif w_i < 0.0:
+            alpha_min = max(alpha_min, upper_i / w_i)
+            alpha_max = min(alpha_max, lower_i / w_i)
+        elif not lower_i <= 0.0 <= upper_i:
+            return None
+    return alpha_max if alpha_min <= alpha_max else None
+
+
+def MaximumScalingStep(J, V, lower, upper):
+    """The optimum of the LP max α s.t. J q̇ = α V, 0 ≤ α ≤ 1, lower ≤ q̇ ≤ upper, for an
+    invertible J: q̇ = α* w with w = J⁻¹ V and α* the largest α in [0, 1] that keeps
+    every joint within its bounds. Returns (q̇, α*), or None when no α in [0, 1] does,
+    even with the bounds widened by BOUND_ROUND_OFF (tried only when the exact ones
+    leave none; ``lower`` may then exceed ``upper`` by round-off).
+
+    It is the problem Drake's DoDifferentialInverseKinematics gives CLP when J is square
+    and of full rank (no null space, so no centering cost); here it costs a linear solve
+    and a pass over the joints instead of building and solving a program."""
+    w = np.linalg.solve(J, V)
+    w_list, lower, upper = w.tolist(), lower.tolist(), upper.tolist()
+    alpha = _LargestScaling(w_list, lower, upper, 0.0)
+    if alpha is None:
+        alpha = _LargestScaling(w_list, lower, upper, BOUND_ROUND_OFF)
+    return None if alpha is None else (alpha * w, alpha)
+
+
 class DrakeDifferentialIKSolver:
-    """``DoDifferentialInverseKinematics`` (CLP's LP when J is square, else OSQP)."""
+    """``DoDifferentialInverseKinematics`` (CLP's LP when J is square, else OSQP).
+
+    With ``closed_form`` (the default), a square J away from singularities
+    (CLOSED_FORM_MIN_INVERSE_CONDITION) is not sent to Drake: its LP has the closed-form
+    optimum :func:`MaximumScalingStep`, the same answer to round-off at a fifth of the
+    cost (tests/test_loop_timing.py compares them)."""
 
     name = "drake"
 
-    def __init__(self, parameters):
+    def __init__(self, parameters, closed_form: bool = True):
+        self._parameters = parameters
+        self._closed_form = closed_form
         n = parameters.num_joints
         self._time_step = parameters.period
         self._drake_parameters = p = DifferentialInverseKinematicsParameters(n, n)
@@ -93,6 +156,16 @@ class DrakeDifferentialIKSolver:
         p.set_maximum_scaling_to_report_stuck(parameters.maximum_scaling_to_report_stuck)
 
     def Solve(self, q_command, v_previous, V, J, v_lower, v_upper, time_step):
+        if self._closed_form and J.shape[0] == J.shape[1]:
+            singular_values = np.linalg.svd(J, compute_uv=False)
+            smallest, largest = singular_values[-1], singular_values[0]
+            if smallest > CLOSED_FORM_MIN_INVERSE_CONDITION * largest:
+                step = MaximumScalingStep(J, V, *StepLimits(
+                    self._parameters, q_command, v_previous, v_lower, v_upper, time_step))
+                if step is None:
+                    return None
+                return DifferentialIKSolution(step[0], step[1],
+                                              DifferentialIKStatus.kSolutionFound)
         # Drake takes the step from its parameters; set only on a change (skipped
         # cycles), the common case is one period every tick.
         if time_step != self._time_step:
@@ -211,7 +284,7 @@ class DifferentialIKSolverWithFallback:
         solution = self.backend.Solve(q_command, v_previous, V, J, v_lower, v_upper,
                                       time_step)
         status = DifferentialIKStatus.kNoSolutionFound
-        if solution is not None and np.all(np.isfinite(solution.velocity)):
+        if solution is not None and np.isfinite(solution.velocity).all():
             status = (DifferentialIKStatus.kStuck
                       if solution.alpha < self._stuck_threshold else solution.status)
         if status == DifferentialIKStatus.kNoSolutionFound and self.fallback is not None:

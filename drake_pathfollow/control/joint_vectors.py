@@ -16,9 +16,10 @@ def CheckJointVector(name: str, value, size: int = NUM_JOINTS) -> np.ndarray:
     vector = np.asarray(value, dtype=float).reshape(-1)
     if vector.shape != (size,):
         raise ValueError(f"{name} must have {size} entries, got {vector.shape[0]}")
-    bad = np.flatnonzero(~np.isfinite(vector))
-    if bad.size:
-        raise ValueError(f"{name}[{bad[0]}] is not finite ({vector[bad[0]]})")
+    finite = np.isfinite(vector)
+    if not finite.all():
+        bad = int(np.flatnonzero(~finite)[0])
+        raise ValueError(f"{name}[{bad}] is not finite ({vector[bad]})")
     return vector
 
 

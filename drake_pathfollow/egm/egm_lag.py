@@ -282,8 +282,10 @@ class JointLimitEnforcer:
             raise ValueError(f"period must be > 0 s, got {period}")
         if q_previous is not None and period is None:
             raise ValueError("q_previous needs the period to limit the step")
-        position = np.clip(q_ref, self.lower, self.upper)
-        velocity = np.clip(v_ref, -self.velocity_max, self.velocity_max)
+        # np.minimum(np.maximum(·)) is np.clip's result at a fraction of its cost (this
+        # runs every EGM cycle).
+        position = np.minimum(np.maximum(q_ref, self.lower), self.upper)
+        velocity = np.minimum(np.maximum(v_ref, -self.velocity_max), self.velocity_max)
         position_clamped = position != q_ref
         velocity_clamped = velocity != v_ref
         step_clamped = np.zeros(n, dtype=bool)
@@ -291,13 +293,14 @@ class JointLimitEnforcer:
             q_previous = CheckJointVector("q_previous", q_previous, n)
             max_step = self.velocity_max * period
             # q_previous and position both lie in the limits, so does anything between.
-            stepped = np.clip(position, q_previous - max_step, q_previous + max_step)
+            stepped = np.minimum(np.maximum(position, q_previous - max_step),
+                                 q_previous + max_step)
             step_clamped = stepped != position
             position = stepped
         if period is not None:
             # position is inside the limits, so the bounds bracket 0.
-            inward = np.clip(velocity, (self.lower - position) / period,
-                             (self.upper - position) / period)
+            inward = np.minimum(np.maximum(velocity, (self.lower - position) / period),
+                                (self.upper - position) / period)
             position_clamped = position_clamped | (inward != velocity)
             velocity = inward
         return JointLimitResult(position, velocity, position_clamped, velocity_clamped,

@@ -8,9 +8,10 @@ measured at that cycle. Between cycles the command is the lag's exact solution f
 held, speed-interpolated reference, so the servo follows a continuous command.
 
 Dynamic mode: a MultibodyPlant (time step ``plant_time_step``, 1 ms) of robot, tool and
-welded workpiece, driven through its actuators by Drake's InverseDynamicsController
-(inverse dynamics with gravity compensation on a robot+tool model, PD gains
-``servo_kp``/``servo_kd``/``servo_ki``). The servo's desired speed and acceleration are
+welded workpiece, driven through its actuators by inverse dynamics with gravity
+compensation on a robot+tool model (PD gains ``servo_kp``/``servo_kd``, and
+``servo_ki`` through Drake's InverseDynamicsController when it is not 0; see
+:func:`_AddServo`). The servo's desired speed and acceleration are
 the command's differences over one plant step (:meth:`EgmLagModel.servo_reference`), so
 below the joints' effort limits the arm lands on the command at every plant step and the
 servo adds no lag beyond rounding. Above them the plant clamps the torque, the arm falls
@@ -28,9 +29,14 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
-from pydrake.systems.controllers import InverseDynamicsController
-from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
-from pydrake.systems.primitives import ConstantVectorSource, Demultiplexer, Multiplexer
+from pydrake.systems.controllers import InverseDynamics, InverseDynamicsController
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem, OutputPort
+from pydrake.systems.primitives import (
+    ConstantVectorSource,
+    Demultiplexer,
+    MatrixGain,
+    Multiplexer,
+)
 from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 
 from drake_pathfollow.control.joint_vectors import NUM_JOINTS, CheckJointVector
@@ -127,20 +133,22 @@ class EgmReferenceFilter(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(
             period_sec=config.egm_period, offset_sec=config.egm_period,
             update=self._UpdateCycle)
-        state_and_time = {self.xd_ticket(), self.time_ticket()}
-        state_only = {self.xd_ticket()}
+        # Each output lists what it reads (and time only where it reads time).
+        lag_state = {self.discrete_state_ticket(self._lag_state)}
         # One port for the servo's three vectors: one evaluation per plant step.
         self._servo_command = self.DeclareVectorOutputPort(
             "servo_command", 3 * n, self._CalcServoCommand,
-            prerequisites_of_calc=state_and_time)
+            prerequisites_of_calc=lag_state | {
+                self.discrete_state_ticket(self._cycle_time), self.time_ticket()})
         self._position_commanded = self.DeclareVectorOutputPort(
             "position_commanded", n, self._CalcPositionCommanded,
-            prerequisites_of_calc=state_only)
+            prerequisites_of_calc=lag_state)
         self._velocity_commanded = self.DeclareVectorOutputPort(
             "velocity_commanded", n, self._CalcVelocityCommanded,
-            prerequisites_of_calc=state_only)
+            prerequisites_of_calc=lag_state)
         self._limit_status = self.DeclareVectorOutputPort(
-            "limit_status", 3 * n, self._CalcLimitStatus, prerequisites_of_calc=state_only)
+            "limit_status", 3 * n, self._CalcLimitStatus,
+            prerequisites_of_calc={self.discrete_state_ticket(self._limit_flags)})
 
     @property
     def num_joints(self) -> int:
@@ -320,6 +328,52 @@ class TcpPoseFromPositions(LeafSystem):
         output.set_value(self._frame_E.CalcPoseInWorld(self._plant_context))
 
 
+def _AddServo(builder: DiagramBuilder, robot_plant: MultibodyPlant,
+              config: SimEgmStation, servo_command, state) -> OutputPort:
+    """The servo of the dynamic mode: inverse dynamics of ``robot_plant`` at the desired
+    acceleration a + kp (q_d − q) + kd (v_d − v) (+ ki ∫(q_d − q)), from
+    ``servo_command`` [q_d; v_d; a] and the arm's ``state`` [q; v]. Returns its
+    generalized force output.
+
+    With ``servo_ki`` = 0 (the default) the PD law is a constant matrix on
+    [servo_command; state] and the servo has no state: Drake's
+    InverseDynamicsController would carry its PID's integral as continuous state even
+    at ki = 0, and the simulator then integrates it with error control between plant
+    steps, evaluating the servo command (Python) about three times per step and
+    costing as much again inside Drake, for a term multiplied by zero. With ki > 0
+    the InverseDynamicsController is used as it is.
+    """
+    n = NUM_JOINTS
+    kp, kd = config.servo_kp, config.servo_kd
+    if config.servo_ki > 0:
+        gains = np.ones(n)
+        controller = builder.AddNamedSystem("servo", InverseDynamicsController(
+            robot_plant, kp=kp * gains, ki=config.servo_ki * gains, kd=kd * gains,
+            has_reference_acceleration=True))
+        builder.Connect(state, controller.get_input_port_estimated_state())
+        split = builder.AddNamedSystem("servo_command_split",
+                                       Demultiplexer([2 * n, n]))
+        builder.Connect(servo_command, split.get_input_port())
+        builder.Connect(split.get_output_port(0),
+                        controller.get_input_port_desired_state())
+        builder.Connect(split.get_output_port(1),
+                        controller.get_input_port_desired_acceleration())
+        return controller.get_output_port_control()
+    I = np.eye(n)
+    # a_desired = D [q_d; v_d; a; q; v].
+    D = np.hstack((kp * I, kd * I, I, -kp * I, -kd * I))
+    stack = builder.AddNamedSystem("servo_inputs", Multiplexer([3 * n, 2 * n]))
+    builder.Connect(servo_command, stack.get_input_port(0))
+    builder.Connect(state, stack.get_input_port(1))
+    pd = builder.AddNamedSystem("servo_pd", MatrixGain(D))
+    builder.Connect(stack.get_output_port(), pd.get_input_port())
+    inverse_dynamics = builder.AddNamedSystem("servo", InverseDynamics(robot_plant))
+    builder.Connect(state, inverse_dynamics.get_input_port_estimated_state())
+    builder.Connect(pd.get_output_port(),
+                    inverse_dynamics.get_input_port_desired_acceleration())
+    return inverse_dynamics.get_output_port_generalized_force()
+
+
 def _AddWorkpiece(plant: MultibodyPlant, workpiece: str, X_WP: RigidTransform):
     """Welds the workpiece body to the world at X_WP; returns its model instance (None
     for "none")."""
@@ -453,23 +507,12 @@ class SimEgmRobot(Diagram):
             self.plant.Finalize()
             _ExcludeWorkpieceContact(self.plant, self.scene_graph, workpiece_instance)
             self.plant.SetDefaultPositions(self.robot_instance, q0)
-            gains = np.ones(NUM_JOINTS)
-            self.controller = builder.AddNamedSystem(
-                "servo", InverseDynamicsController(
-                    self.robot_plant, kp=config.servo_kp * gains,
-                    ki=config.servo_ki * gains, kd=config.servo_kd * gains,
-                    has_reference_acceleration=True))
             state_output = self.plant.get_state_output_port(self.robot_instance)
-            builder.Connect(state_output, self.controller.get_input_port_estimated_state())
-            servo_command = builder.AddNamedSystem(
-                "servo_command_split", Demultiplexer([2 * NUM_JOINTS, NUM_JOINTS]))
-            builder.Connect(self.reference_filter.GetOutputPort("servo_command"),
-                            servo_command.get_input_port())
-            builder.Connect(servo_command.get_output_port(0),
-                            self.controller.get_input_port_desired_state())
-            builder.Connect(servo_command.get_output_port(1),
-                            self.controller.get_input_port_desired_acceleration())
-            builder.Connect(self.controller.get_output_port_control(),
+            servo_force = _AddServo(builder, self.robot_plant, config,
+                                    self.reference_filter.GetOutputPort("servo_command"),
+                                    state_output)
+            self.controller = servo_force.get_system()
+            builder.Connect(servo_force,
                             self.plant.get_actuation_input_port(self.robot_instance))
             effort_limits = [self.plant.get_joint_actuator(index).effort_limit()
                              for index in self.plant.GetJointActuatorIndices(
@@ -478,7 +521,7 @@ class SimEgmRobot(Diagram):
                 "effort_saturation_monitor",
                 EffortSaturationMonitor(effort_limits, config.plant_time_step,
                                         config.egm_period))
-            builder.Connect(self.controller.get_output_port_control(),
+            builder.Connect(servo_force,
                             self.effort_monitor.GetInputPort("generalized_force"))
             effort_flags = self.effort_monitor.GetOutputPort("saturation_flags")
             self.sampler = builder.AddNamedSystem(

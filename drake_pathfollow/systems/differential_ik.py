@@ -41,6 +41,10 @@ from drake_pathfollow.control.differential_ik_solution import (
 from drake_pathfollow.control.differential_ik_solvers import MakeDifferentialIKSolver
 from drake_pathfollow.control.joint_vectors import CheckJointVector, ElapsedPeriods
 
+# The TCP's origin in E, where the Jacobian is taken.
+_ORIGIN = np.zeros(3)
+_ORIGIN.flags.writeable = False
+
 # Re-exported: callers import the status codes and the braking bound from here.
 __all__ = ["BrakingVelocityBounds", "DifferentialIK", "DifferentialIKParameters",
            "DifferentialIKSolution", "DifferentialIKStatus"]
@@ -170,7 +174,12 @@ class DifferentialIK(LeafSystem):
         # Scratch space only: every update overwrites the positions before any query.
         # (Hence one DifferentialIK per thread; the station's plant is never touched.)
         self._plant_context = plant.CreateDefaultContext()
+        self._world = plant.world_frame()
+        self._all_flags = bool(parameters.flags.all())
         self._tick_compute_times: list[float] = []
+        # (context time, wall seconds) of the chain's evaluation in this tick's publish,
+        # added to the update's own time (see tick_compute_times).
+        self._chain_seconds = (math.nan, 0.0)
 
         self._V_WE_desired_port = self.DeclareVectorInputPort("V_WE_desired", 6)
         self._position_measured_port = self.DeclareVectorInputPort(
@@ -205,6 +214,11 @@ class DifferentialIK(LeafSystem):
             {self.discrete_state_ticket(self._status_index)})
 
         self.DeclareInitializationDiscreteUpdateEvent(self._Initialize)
+        # At the update's own time: Drake handles a time's publish events before its
+        # discrete updates, and a diagram's publish events in the order its systems
+        # were added, so this runs before the recorder's publish (added after the
+        # chain) evaluates the chain, and times it (tick_compute_times).
+        self.DeclarePeriodicPublishEvent(self._period, parameters.offset, self._StartTick)
         self.DeclarePeriodicDiscreteUpdateEvent(
             self._period, parameters.offset, self._UpdateCommands)
 
@@ -284,10 +298,35 @@ class DifferentialIK(LeafSystem):
             self._status_index, np.array([float(DifferentialIKStatus.kSolutionFound)]))
 
     def tick_compute_times(self) -> list[float]:
-        """Wall time of each update so far, s. Evaluating ``V_WE_desired`` inside the
-        update runs the whole control chain upstream (projection, path controller), so
-        this is the compute time of one control tick."""
+        """Compute time of each control tick so far (not the ticks the station held), s:
+        the whole chain on one measurement, projection + path controller + this
+        system's update. What ``tick_compute_p50_s`` / ``_p99_s`` report.
+
+        Where the chain is computed: Drake handles the publish events of a time before
+        its discrete updates, so at the tick the recorder's publish, which reads the
+        controller's outputs, computes the projection and the command before this
+        system's update, and a timer in the update alone saw only the solve. Hence
+        this system's publish event at the tick, which evaluates ``V_WE_desired`` (the
+        projection and the command, cached for everyone after it) and times that; a
+        diagram dispatches a time's publish events in the order its systems were added,
+        and BuildPathFollowingDiagram adds the chain before the recorder. A tick's time
+        is that plus this system's update (the solve, the commands). Not counted: the
+        station's plant step at the same time, the recorder's row, and Drake's
+        dispatch between the publish and the update, which are not the chain's. An
+        update forced without the publish (a unit test) evaluates the chain itself,
+        inside its own timed span."""
         return list(self._tick_compute_times)
+
+    def _Held(self, context) -> bool:
+        return self._hold_port.HasValue(context) and self._hold_port.Eval(context)[0] > 0.5
+
+    def _StartTick(self, context):
+        # HasValue evaluates the port (and so the chain): inside the timed span.
+        start = time.perf_counter()
+        if self._Held(context) or not self._V_WE_desired_port.HasValue(context):
+            return
+        self._V_WE_desired_port.Eval(context)
+        self._chain_seconds = (context.get_time(), time.perf_counter() - start)
 
     def get_hold_input_port(self):
         return self._hold_port
@@ -301,9 +340,11 @@ class DifferentialIK(LeafSystem):
                                              self._parameters.max_step_periods)
 
     def _UpdateCommands(self, context, discrete_state):
+        start = time.perf_counter()
+        now = context.get_time()
         h = self._StepTime(context)
-        discrete_state.set_value(self._last_update_index, np.array([context.get_time()]))
-        if self._hold_port.HasValue(context) and self._hold_port.Eval(context)[0] > 0.5:
+        discrete_state.set_value(self._last_update_index, np.array([now]))
+        if self._Held(context):
             if self._parameters.hold == "brake":
                 # Decelerate from the last command at the acceleration limit, as the
                 # station's supervisor does with what it sent: the command stays where
@@ -323,7 +364,6 @@ class DifferentialIK(LeafSystem):
             discrete_state.set_value(self._status_index, np.array(
                 [float(DifferentialIKStatus.kHeldByStation)]))
             return
-        start = time.perf_counter()
         q_command = context.get_discrete_state(self._position_index).get_value()
         v_previous = context.get_discrete_state(self._velocity_index).get_value()
         V_WE_desired = self._V_WE_desired_port.Eval(context)
@@ -331,15 +371,18 @@ class DifferentialIK(LeafSystem):
         q_jacobian = (q_command if self._parameters.jacobian_at == "command"
                       else q_measured)
         solution = self.Solve(q_jacobian, q_command, v_previous, V_WE_desired, step=h)
-        self._tick_compute_times.append(time.perf_counter() - start)
         q_next = q_command + h * solution.velocity
         # The constraints already keep q_next inside; the clip only removes the solver's
         # round-off (~1e-15 rad) so that a limit is never crossed even by that.
-        q_next = np.clip(q_next, self._lower, self._upper)
+        q_next = np.minimum(np.maximum(q_next, self._lower), self._upper)
         discrete_state.set_value(self._position_index, q_next)
         discrete_state.set_value(self._velocity_index, solution.velocity)
         discrete_state.set_value(self._alpha_index, np.array([solution.alpha]))
         discrete_state.set_value(self._status_index, np.array([float(solution.status)]))
+        chain_time, chain_seconds = self._chain_seconds
+        seconds = time.perf_counter() - start
+        self._tick_compute_times.append(
+            seconds + chain_seconds if chain_time == now else seconds)
 
     def Solve(self, q_measured, q_command, v_previous, V_WE_desired, step=None):
         """One differential IK solve, outside the systems framework (e.g. a warm-up).
@@ -353,7 +396,7 @@ class DifferentialIK(LeafSystem):
         v_previous = np.asarray(v_previous, dtype=float)
         V_WE_desired = np.asarray(V_WE_desired, dtype=float)
         q_measured = np.asarray(q_measured, dtype=float)
-        if not (np.all(np.isfinite(V_WE_desired)) and np.all(np.isfinite(q_measured))):
+        if not (np.isfinite(V_WE_desired).all() and np.isfinite(q_measured).all()):
             return DifferentialIKSolution(
                 BrakingVelocity(v_previous, self._acceleration_limit, h), 0.0,
                 DifferentialIKStatus.kInvalidInput)
@@ -364,16 +407,18 @@ class DifferentialIK(LeafSystem):
     def _EnforcedJacobianAndTwist(self, q, V_WE_desired):
         """J and V of the enforced twist components at q, rows expressed in E."""
         self._plant.SetPositions(self._plant_context, q)
-        world = self._plant.world_frame()
-        R_EW = self._plant.CalcRelativeTransform(
-            self._plant_context, world, self._frame_E).rotation().inverse().matrix()
+        world = self._world
+        # R_EW = R_WEᵀ (what RotationMatrix.inverse() returns, without the object).
+        R_EW = self._frame_E.CalcRotationMatrixInWorld(self._plant_context).matrix().T
         J_WE_W = self._plant.CalcJacobianSpatialVelocity(
-            self._plant_context, JacobianWrtVariable.kV, self._frame_E, np.zeros(3),
+            self._plant_context, JacobianWrtVariable.kV, self._frame_E, _ORIGIN,
             world, world)
         # Flags select components expressed in E (as Drake's own wrapper does), so that
         # "free rotation about the approach axis" is one flag whatever the tool pose.
         J_WE_E = np.vstack((R_EW @ J_WE_W[:3], R_EW @ J_WE_W[3:]))
         V_WE_E = np.concatenate((R_EW @ V_WE_desired[:3], R_EW @ V_WE_desired[3:]))
+        if self._all_flags:
+            return J_WE_E, V_WE_E
         flags = self._parameters.flags
         return J_WE_E[flags], V_WE_E[flags]
 

@@ -46,10 +46,12 @@ class RunRecorder(LeafSystem):
         - limit_status
         - finished
 
-    A periodic publish at the control period (at ``offset``, right after the control
-    chain's update) records one row: the measurement the station sampled at the start
-    of the cycle and what the controller made of it. The values are the ones the control
-    chain computed in its update (cached), so recording costs no second computation.
+    A periodic publish at the control period (at ``offset``, the control chain's tick)
+    records one row: the measurement the station sampled at the start of the cycle and
+    the projection and command computed on it (cached: recording costs no second
+    computation). Drake runs a time's publish events before its discrete updates, so
+    the diff IK's signals (alpha, ik_status, q_command, v_command) are those of its
+    previous update, the commands the station is following at that time.
 
     With a ``csv_filename``, rows are appended to that file as the run goes and flushed
     every ``flush_period`` wall seconds, so an interrupted run keeps what it logged.
@@ -64,6 +66,12 @@ class RunRecorder(LeafSystem):
             "X_WE_measured", AbstractValue.Make(RigidTransform()))
         self._ports = {name: self.DeclareVectorInputPort(name, self._widths[name])
                        for name in _VECTOR_INPUTS}
+        # What each block of a row comes from, in the row's order: a port, or the name
+        # of a signal read off the context or the pose.
+        self._sources = [self._ports.get(name, name) for name in self._widths]
+        # One row of the CSV, formatted at once (%.9g: 9 significant digits, as the
+        # columns have always been written).
+        self._csv_row_format = ",".join(["%.9g"] * sum(self._widths.values())) + "\n"
         self._rows: list[np.ndarray] = []
         # Wall clock (time.monotonic) of each row: in a real-time run, the cycle times.
         self._wall_times: list[float] = []
@@ -104,16 +112,14 @@ class RunRecorder(LeafSystem):
         if not self._recording:
             return
         X_WE = self._X_WE_port.Eval(context)
-        values = {"t": [context.get_time()], "p_WE": X_WE.translation(),
-                  "R_WE": X_WE.rotation().matrix().ravel()}
-        for name in _VECTOR_INPUTS:
-            values[name] = self._ports[name].Eval(context)
-        row = np.concatenate([np.asarray(values[name], dtype=float).ravel()
-                              for name in self._widths])
+        read = {"t": (context.get_time(),), "p_WE": X_WE.translation(),
+                "R_WE": X_WE.rotation().matrix().ravel()}
+        row = np.concatenate([read[source] if isinstance(source, str)
+                              else source.Eval(context) for source in self._sources])
         self._rows.append(row)
         self._wall_times.append(time.monotonic())
         if self._csv is not None:
-            self._csv.write(",".join(f"{x:.9g}" for x in row) + "\n")
+            self._csv.write(self._csv_row_format % tuple(row.tolist()))
             now = time.monotonic()
             if now - self._last_flush > self._flush_period:
                 self._csv.flush()
