@@ -6,6 +6,7 @@ import signal
 import sys
 from pathlib import Path
 
+from drake_pathfollow.control.travel import HEADING_POLICIES, TRAVEL_MODES
 from drake_pathfollow.models import ROBOT_NAMES
 from drake_pathfollow.scenario import (
     CONTROLLER_SCHEMES, CheckScenario, LoadScenario, Scenario, ScenarioError)
@@ -21,8 +22,15 @@ def _AddRunOptions(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot", choices=ROBOT_NAMES, help="robot model")
     parser.add_argument("--start-offset", type=float, nargs=3, metavar=("DX", "DY", "DZ"),
                         help="start the tool this far from the path start, metres in W")
+    parser.add_argument("--travel", choices=TRAVEL_MODES,
+                        help="how the tool travels (controller.travel): tool_plane "
+                             "translates along the path within the tool's plane, "
+                             "tool_axis along the tool's own travel axis (eq. 12)")
+    parser.add_argument("--heading", choices=HEADING_POLICIES,
+                        help="tool_plane's heading about the approach axis "
+                             "(controller.heading)")
     parser.add_argument("--direction-law", choices=("theta_psi", "sphere"),
-                        help="direction law of the controller")
+                        help="direction law of the controller (tool_axis)")
     parser.add_argument("--scheme", choices=CONTROLLER_SCHEMES,
                         help="path controller: the converging path, or a baseline to "
                              "compare it with (controller.scheme)")
@@ -57,6 +65,10 @@ def ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
         scenario.robot = args.robot
     if args.start_offset is not None:
         scenario.start_offset = list(args.start_offset)
+    for option in ("travel", "heading"):
+        if getattr(args, option) is not None:
+            scenario.controller = dataclasses.replace(
+                scenario.controller, **{option: getattr(args, option)})
     if args.direction_law is not None:
         scenario.controller = dataclasses.replace(
             scenario.controller, direction_law=args.direction_law)

@@ -71,6 +71,7 @@ class PathConfig:
 
 # The path controllers a scenario can run (controller.scheme): the paper's, and the
 # baselines it is compared with (drake_pathfollow.controllers).
+SPEED_PLANNERS = ("toppra", "caps")
 CONTROLLER_SCHEMES = ("converging_path", "time_tracking", "closest_point", "vector_field")
 
 
@@ -93,6 +94,8 @@ class ControllerConfig:
     k2: float = 8.0
     # Gain of the roll loop that keeps the approach axis against the surface normal, 1/s.
     k_roll: float = 8.0
+    # travel tool_axis: how the travel axis is turned onto the tangent (tool_plane
+    # translates along the tangent itself and uses neither).
     # "sphere" (singularity-free, on the unit sphere; the default: within 0.3 % of the
     # paper's law on every benchmark path and the only one that completes a vertical
     # stretch, see benchmarks/results/closed_loop.md) or "theta_psi" (the paper's law).
@@ -149,11 +152,19 @@ class ControllerConfig:
     # of benchmarks/closed_loop.py use 300: the vertical stretch overshoots 6.9 mm at 20,
     # 1.6 at 300, and the gear tooth at 50 mm/s stops 6.5 mm short of its end at 100).
     command_angular_acceleration: float = 20.0
-    # Slow down where a turn of the path would ask more than 80 % of max_angular_speed or
-    # max_angular_acceleration at the path speed (tight turns at finishing speeds); at the
-    # paper's 2-8 mm/s it does not bind on the shipped paths. False: constant v always.
+    # How the speed along the path is limited where the arm cannot keep v:
+    # "toppra" (the default): Drake's Toppra on the joint path q(s) solved every
+    # millimetre along the path, every joint within 80 % of its speed and acceleration
+    # limits, the TCP at most v and the tool's turn under max_angular_speed; made
+    # jerk-limited (max_acceleration, max_jerk) and every drop reported. "caps": the
+    # hand-written caps before it (curvature_speed_limit, joint_speed_limit below), kept
+    # to reproduce the results made with them.
+    speed_planner: str = "toppra"
+    # False: constant v always, no speed limit of either planner. With speed_planner
+    # caps: slow down where a turn of the path would ask more than 80 % of
+    # max_angular_speed or max_angular_acceleration at the path speed.
     curvature_speed_limit: bool = True
-    # With it, also slow down where the joints would need more than 80 % of their speed
+    # speed_planner caps: also slow down where the joints would need more than 80 % of their speed
     # or acceleration limits to keep the tool on the path at v (JointSpeedBound on the
     # joint angles solved every millimetre along the path): in the blade's U-turns at
     # 100 mm/s joint 6 needs 1.5 times its acceleration limit at the tool's own cap.
@@ -557,6 +568,9 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
             f"{where}: controller.direction_law '{c.direction_law}' is not one of "
             "theta_psi, sphere")
     _CheckTravel(c, where)
+    if c.speed_planner not in SPEED_PLANNERS:
+        raise ScenarioError(f"{where}: controller.speed_planner '{c.speed_planner}' is not "
+                            f"one of {', '.join(SPEED_PLANNERS)}")
     _CheckVector(where, "controller.travel_axis_E", c.travel_axis_E, 3)
     _CheckVector(where, "controller.approach_axis_E", c.approach_axis_E, 3)
     _check_unit("controller.travel_axis_E", c.travel_axis_E, where)

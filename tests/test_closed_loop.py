@@ -159,6 +159,9 @@ def test_vertical_stretch_with_the_sphere_law():
 
 def test_paper_law_stops_cleanly_at_the_vertical_stretch(tmp_path: Path):
     scenario = LoadScenario(filename=SCENARIOS / "vertical_stretch.yaml")
+    # The direction laws turn the tool's travel axis: tool_axis (tool_plane translates
+    # along the tangent itself and has no such singularity).
+    scenario.controller.travel = "tool_axis"
     scenario.controller.direction_law = "theta_psi"
     with pytest.raises(SimulationError, match="singular.*vertical.*sphere") as failure:
         SimulateScenario(scenario, out_dir=tmp_path, save_figures=False)

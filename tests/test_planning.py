@@ -10,18 +10,19 @@ from pydrake.math import RigidTransform
 
 from drake_pathfollow.models import ArmLimits, MakeRobotPlant
 from drake_pathfollow.planning.plan_run import (
-    JOINT_LIMIT_SPACING, REACH_CHECK_SAMPLES, PlanRun)
+    JOINT_LIMIT_SPACING, REACH_CHECK_SAMPLES, PathSpeedLimit, PlanRun)
 from drake_pathfollow.control.path_orientation import ToolOrientationOnPath
 from drake_pathfollow.planning.start_pose import UnreachableError
 from drake_pathfollow.scenario import EgmStation, LoadScenario, ScenarioReplace
 from drake_pathfollow.station.profile import StationProfileOf
 from drake_pathfollow.systems.joint_move import MOVE_FRACTION
 
-# One blade pass; the joints' speed limit off unless a test is about it (it solves the
-# IK every millimetre).
+# One blade pass; the hand-written speed caps (speed_planner caps) with the joints'
+# speed limit off unless a test is about it: Toppra and the joints' bound solve the IK
+# every millimetre.
 SHORT = """
 path: {source: blade_raster, generator_args: {passes: 1}, speed: 0.01}
-controller: {joint_speed_limit: JOINTS, heading: HEADING}
+controller: {speed_planner: caps, joint_speed_limit: JOINTS, heading: HEADING}
 start_offset: [0.0, -0.005, 0.002]
 """
 
@@ -84,6 +85,23 @@ def test_the_held_wrist_plans_the_heading_with_joint_6_still():
         np.testing.assert_allclose(heading[k], R[:, 1], atol=1e-12)
         assert R[:, 2] @ -plan.path.normal(sbar[k]) >= math.cos(1e-3)
         assert np.linalg.norm(X_WE.translation() - plan.path.position(sbar[k])) <= 1e-4
+
+
+def test_toppra_plans_the_speed_on_the_joint_path_every_millimetre():
+    scenario = Short()
+    scenario.controller.speed_planner = "toppra"
+    plan = PlanRun(scenario)
+    expected = max(REACH_CHECK_SAMPLES,
+                   math.ceil(plan.path.length / JOINT_LIMIT_SPACING) + 1)
+    assert plan.q_along_path.shape == (expected, 6)
+    assert isinstance(plan.speed_limit, PathSpeedLimit)
+    # One blade pass at 10 mm/s is well within the arm: no drop, and the limit is the
+    # asked speed (as a function of s̄, the controllers' argument), to the tolerance of
+    # Toppra's LP solves.
+    assert plan.speed_limit.drops == []
+    for sbar in np.linspace(0.0, plan.path.duration, 9):
+        assert plan.speed_limit(sbar) == pytest.approx(plan.path.speed, rel=1e-7)
+    assert plan.speed_limit.fastest_constant_speed > plan.path.speed
 
 
 def test_the_joints_speed_limit_samples_the_path_every_millimetre():

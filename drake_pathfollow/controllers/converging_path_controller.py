@@ -303,9 +303,17 @@ class ConvergingPathController(PathController):
                 heading_error = SignedAngleAbout(b_W, a_W, sign * target_now)
                 feedforward = (SignedAngleAbout(b_W, target_now, target_ahead) / h
                                if target_ahead is not None else 0.0)
-                previous = float(self.LastAngularVelocity(context) @ b_W)
-                rate = HeadingRate(heading_error, feedforward, previous, travel,
-                                   self.period)
+                if travel.heading == "hold":
+                    # The plan's heading is the arm's own with joint 6 still: fed
+                    # forward whole (the turn of the arm's other joints carries it);
+                    # only the correction is rate-limited.
+                    limit = travel.max_heading_rate
+                    rate = feedforward + min(max(travel.heading_gain * heading_error,
+                                                 -limit), limit)
+                else:
+                    previous = float(self.LastAngularVelocity(context) @ b_W)
+                    rate = HeadingRate(heading_error, feedforward, previous, travel,
+                                       self.period)
                 w_WE += (rate - float(w_WE @ b_W)) * b_W
         w_norm = float(np.linalg.norm(w_WE))
         if w_norm > self._max_angular_speed:

@@ -27,6 +27,7 @@ resampling have a work budget, so no input keeps from_points busy for more than 
 an exhausted budget raises a ValueError naming the control points where the work went.
 """
 
+import bisect
 import math
 
 import numpy as np
@@ -102,6 +103,8 @@ class DesiredPath:
         self._spline = spline
         self._speed_error_max = speed_error_max
         self._normal_spline = normal_spline
+        # PointFrame's plain copies of the knots, made on first use.
+        self._fast = None
         self._closed = bool(closed)
         self._control_indices = (np.arange(len(control_points)) if control_indices is None
                                  else np.asarray(control_indices))
@@ -257,6 +260,37 @@ class DesiredPath:
         sbar_clamped = self._Clamp(sbar)
         index = SegmentIndex(self._spline.x, np.atleast_1d(sbar_clamped))
         return int(index[0]) if np.ndim(sbar_clamped) == 0 else index
+
+    def PointFrame(self, sbar: float):
+        """P̄(s̄), P̄'(s̄), P̄''(s̄) and normal(s̄) at one s̄, each (3,): the control loop's
+        call (several times a tick), the same numbers as position(), velocity(),
+        acceleration() and normal() by one segment search and Horner's rule on the
+        segment's coefficients, without the array machinery those take for batches."""
+        sbar = float(sbar)
+        if not math.isfinite(sbar):
+            raise ValueError(f"sbar: non-finite value {sbar}")
+        if self._fast is None:
+            self._fast = (self._spline.x.tolist(), self._spline.c,
+                          None if self._normal_spline is None
+                          else (self._normal_spline.x.tolist(), self._normal_spline.c))
+        breaks, c, normal_spline = self._fast
+        sbar = min(max(sbar, 0.0), breaks[-1])
+        j = min(max(bisect.bisect_right(breaks, sbar) - 1, 0), len(breaks) - 2)
+        t = sbar - breaks[j]
+        c0, c1, c2, c3 = c[0, j], c[1, j], c[2, j], c[3, j]
+        position = ((c0 * t + c1) * t + c2) * t + c3
+        velocity = (3 * c0 * t + 2 * c1) * t + c2
+        acceleration = 6 * c0 * t + 2 * c1
+        if normal_spline is None:
+            return position, velocity, acceleration, self.normal(sbar)
+        normal_breaks, n = normal_spline
+        k = min(max(bisect.bisect_right(normal_breaks, sbar) - 1, 0),
+                len(normal_breaks) - 2)
+        u = sbar - normal_breaks[k]
+        normal = ((n[0, k] * u + n[1, k]) * u + n[2, k]) * u + n[3, k]
+        tangent = velocity / math.sqrt(float(velocity @ velocity))
+        normal = normal - float(normal @ tangent) * tangent
+        return position, velocity, acceleration, normal / math.sqrt(float(normal @ normal))
 
     def normal(self, sbar):
         """Unit vector orthogonal to the tangent at s̄.

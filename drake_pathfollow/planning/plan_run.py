@@ -12,8 +12,10 @@ from pydrake.multibody.tree import Frame
 from drake_pathfollow.control.curvature_speed_limit import CurvatureSpeedLimit
 from drake_pathfollow.control.path_orientation import ToolOrientationsAlongPath
 from drake_pathfollow.planning.joint_speed_limit import JointPathDerivatives, JointSpeedBound
+from drake_pathfollow.planning.toppra_speed import ToppraSpeedLimit
 from drake_pathfollow.models import (
-    ArmLimits, CapJointSpeeds, HomePositions, MakeRobotPlant, RobotLimits, TcpFrame)
+    ROBOT_JOINT_NAMES, ArmLimits, CapJointSpeeds, HomePositions, MakeRobotPlant, RobotLimits,
+    TcpFrame)
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.scenario import Scenario, TravelSettingsOf
 from drake_pathfollow.planning.scenario_path import MakeDesiredPath
@@ -49,8 +51,10 @@ class RunPlan:
     q_start: np.ndarray
     # Joint angles along the path from the reach check, (n, 6) (empty without it).
     q_along_path: np.ndarray
-    # The path speed's limit from curvature and the joints (None: the constant speed).
-    speed_limit: CurvatureSpeedLimit | None
+    # The path speed's limit (controller.speed_planner): Toppra's under the joints'
+    # limits, the hand-written caps from the tool's turns and the joints, or None (the
+    # constant speed).
+    speed_limit: "PathSpeedLimit | CurvatureSpeedLimit | None"
     # The latency the controller compensates, s.
     latency: float
     # tool_plane with the hold policy: the heading the arm takes along the path with
@@ -104,7 +108,8 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
         q_start = SolveStartPositions(plant, frame_E, path, scenario.start_offset,
                                       HomePositions(scenario.robot), *axes,
                                       travel=travel)
-    joint_limited = control.curvature_speed_limit and control.joint_speed_limit
+    planner = control.speed_planner if control.curvature_speed_limit else "none"
+    joint_limited = planner == "toppra" or (planner == "caps" and control.joint_speed_limit)
     wrist_held = HoldsWrist(travel)
     # The joints' speed limit needs q(s) densely (its second derivative), and so does
     # the heading the held wrist gives the tool.
@@ -122,14 +127,23 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
         heading_table = (sbar_samples, np.array([R.matrix() @ a_E for R in rotations]))
 
     speed_limit = None
-    if control.curvature_speed_limit:
+    if planner == "toppra":
+        dq_ds, _ = JointPathDerivatives(plant, frame_E, path, sbar_samples, q_along_path,
+                                        *axes, travel=travel, rotations=rotations)
+        speed_limit = PathSpeedLimit(ToppraSpeedLimit(
+            plant, frame_E, sbar_samples * path.speed, q_along_path, dq_ds,
+            velocity_limit=limits.velocity, acceleration_limit=limits.acceleration,
+            speed=path.speed, max_acceleration=control.max_acceleration,
+            max_jerk=control.max_jerk, max_angular_speed=control.max_angular_speed,
+            joint_names=ROBOT_JOINT_NAMES), path.speed)
+    elif planner == "caps":
         caps = []
         if joint_limited:
             dq_ds, d2q_ds2 = JointPathDerivatives(plant, frame_E, path, sbar_samples,
                                                   q_along_path, *axes, travel=travel,
                                                   rotations=rotations)
             caps.append((sbar_samples, JointSpeedBound(dq_ds, d2q_ds2, limits.velocity,
-                                               limits.acceleration)))
+                                                       limits.acceleration)))
         speed_limit = CurvatureSpeedLimit(
             path, max_angular_speed=control.max_angular_speed,
             max_angular_acceleration=control.max_angular_acceleration,
@@ -143,6 +157,38 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
                    move_limits=MoveLimits(model_limits, station), q_start=q_start,
                    q_along_path=q_along_path, speed_limit=speed_limit, latency=latency,
                    heading_table=heading_table)
+
+
+class PathSpeedLimit:
+    """A ToppraSpeedLimit (a function of arc length) as the controllers call a speed
+    limit: v_max(s̄) with s = s̄·v; its drops, the fastest constant speed."""
+
+    def __init__(self, toppra: ToppraSpeedLimit, speed: float):
+        self.toppra = toppra
+        self._speed = float(speed)
+
+    def __call__(self, sbar) -> float:
+        return self.toppra(sbar * self._speed)
+
+    @property
+    def minimum(self) -> float:
+        return self.toppra.minimum
+
+    @property
+    def drops(self):
+        return self.toppra.drops
+
+    @property
+    def fastest_constant_speed(self) -> float:
+        return self.toppra.fastest_constant_speed
+
+    def DropAt(self, sbar):
+        """The drop holding s̄ (None if the limit is the asked speed there)."""
+        s = sbar * self._speed
+        for drop in self.drops:
+            if drop.s_start <= s <= drop.s_end:
+                return drop
+        return None
 
 
 def ToolRotations(plant, frame_E, q_along_path) -> list:

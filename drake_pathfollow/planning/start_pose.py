@@ -6,6 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.multibody.inverse_kinematics import InverseKinematics
+from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.solvers import Solve
 
 from drake_pathfollow.control.path_orientation import ToolOrientationsAlongPath
@@ -120,6 +121,7 @@ def CheckPathReachable(plant, frame_E, path: DesiredPath, q_start, travel_axis_E
     rotations = ToolOrientationsAlongPath(path, samples, travel_axis_E, approach_axis_E,
                                           travel)
     wrist_held = HoldsWrist(travel)
+    context = plant.CreateDefaultContext()
     for sbar, R_WE in zip(samples, rotations):
         p_WE = path.position(sbar)
         if wrist_held:
@@ -131,6 +133,9 @@ def CheckPathReachable(plant, frame_E, path: DesiredPath, q_start, travel_axis_E
         else:
             solution = SolveToolPose(plant, frame_E, RigidTransform(R_WE, p_WE), q,
                                      position_tolerance=1e-5, orientation_tolerance=1e-4)
+        if solution is not None:
+            solution.q = _Polished(plant, context, frame_E, solution.q, p_WE, R_WE,
+                                   approach_axis_E if wrist_held else None)
         if solution is None:
             raise UnreachableError(
                 f"the path is out of reach at s̄ = {sbar:.3f} s ({sbar * path.speed:.4f} m "
@@ -141,6 +146,37 @@ def CheckPathReachable(plant, frame_E, path: DesiredPath, q_start, travel_axis_E
         q = solution.q
         solutions.append(q)
     return np.array(solutions)
+
+
+def _Polished(plant, context, frame_E, q, p_WE, R_WE, approach_axis_E=None,
+              iterations: int = 2) -> np.ndarray:
+    """q after Gauss–Newton steps on the tool's pose error: the IK accepts 10⁻⁴ m and
+    rad, which over the planner's 1 mm samples makes q(s) (and the speed a joint path
+    through them gives the tool) off by percent; two steps bring the error to ~10⁻¹² m.
+    With ``approach_axis_E`` only the position and that axis's direction are the task
+    and the last joint stays (the held wrist)."""
+    q = np.array(q, dtype=float)
+    world = plant.world_frame()
+    target = R_WE.matrix()
+    for _ in range(iterations):
+        plant.SetPositions(context, q)
+        X = plant.CalcRelativeTransform(context, world, frame_E)
+        J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, frame_E,
+                                              np.zeros(3), world, world)
+        error_p = np.asarray(p_WE, dtype=float) - X.translation()
+        if approach_axis_E is None:
+            error_w = RotationMatrix(target @ X.rotation().matrix().T).ToAngleAxis()
+            error = np.concatenate([error_w.axis() * error_w.angle(), error_p])
+            q += np.linalg.lstsq(J, error, rcond=None)[0]
+        else:
+            b_E = np.asarray(approach_axis_E, dtype=float)
+            b, b_target = X.rotation().matrix() @ b_E, target @ b_E
+            # Only the turn of b counts: the angular rows projected off b.
+            P = np.eye(3) - np.outer(b, b)
+            rows = np.vstack([P @ J[:3, :-1], J[3:, :-1]])
+            error = np.concatenate([np.cross(b, b_target), error_p])
+            q[:-1] += np.linalg.lstsq(rows, error, rcond=None)[0]
+    return q
 
 
 def HoldsWrist(travel) -> bool:

@@ -16,6 +16,7 @@ from drake_pathfollow.analysis.metrics import ComputeMetrics, WriteMetrics
 from drake_pathfollow.diagram import BuildPathFollowingDiagram, PathFollowingDiagram
 from drake_pathfollow.egm.driven_loop import RunInterrupted
 from drake_pathfollow.path import DesiredPath
+from drake_pathfollow.planning.plan_run import PathSpeedLimit
 from drake_pathfollow.analysis.run_log import RunLog
 from drake_pathfollow.scenario import Scenario, ScenarioError
 from drake_pathfollow.station.profile import StationProfileOf
@@ -32,6 +33,8 @@ _STALL_TIME = 1.0
 # PrepareOutputFolder clears before a new run, so that none of an earlier run's is left
 # beside the new one's. Nothing else in the folder is touched.
 OUTPUT_FILES = ("metrics.json", "log.npz", "log.csv", "meshcat.html", *FIGURE_NAMES)
+# Speed drops said before a run (all of them are in metrics.json).
+_DROPS_SAID = 5
 # Steps of the speed preview (PlannedSpeed) at most.
 _PREVIEW_STEPS = 5000
 
@@ -109,6 +112,11 @@ class PlannedSpeed:
     # What holds the peak below ``asked`` (None when it is reached): the speed profile's
     # ramp and stop, the path's turns, or the joints' limits; in words.
     cap: str | None
+    # With the Toppra speed planner: the fastest constant speed the arm can run the
+    # whole path at (m/s), and each stretch where the limit drops below the asked speed
+    # (SpeedDrop.Describe: where, how low, which joint).
+    fastest_constant: float | None = None
+    drops: tuple[str, ...] = ()
 
 
 def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
@@ -143,13 +151,21 @@ def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
     *_, duration = Replay(max(built.plan.period, span / _PREVIEW_STEPS), span)
     peak, bound, at, _ = Replay(max(built.plan.period, duration / _PREVIEW_STEPS),
                                 span)
+    toppra = dict(fastest_constant=limit.fastest_constant_speed,
+                  drops=tuple(drop.Describe() for drop in limit.drops)) if isinstance(
+                      limit, PathSpeedLimit) else {}
     if bound in (None, "asked") or peak >= (1 - 1e-3) * v:
-        return PlannedSpeed(asked=v, peak=min(max(peak, 0.0), v), cap=None)
+        return PlannedSpeed(asked=v, peak=min(max(peak, 0.0), v), cap=None, **toppra)
     if bound == "ramp":
         cap = (f"the speed profile (controller.max_acceleration {control.max_acceleration:g}"
                f" m/s², max_jerk {control.max_jerk:g} m/s³): reaching {FormatSpeed(v)} and "
                f"stopping again takes {_FormatLength(v * profile.ramp_time)} of path, the "
                f"path is {_FormatLength(length)}")
+    elif isinstance(limit, PathSpeedLimit):
+        drop = limit.DropAt(at / v)
+        cap = ("the joints' limits along the path (controller.speed_planner toppra: every "
+               "joint within 80 % of its speed and acceleration limits)"
+               + (f": {drop.Describe()}" if drop is not None else ""))
     else:
         if limit.turn_limit(at / v) <= (1 + 1e-6) * limit(at / v):
             cap = (f"the path's turns (controller.curvature_speed_limit: the tool within "
@@ -158,13 +174,23 @@ def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
         else:
             cap = ("the joints' speed and acceleration limits along the path "
                    "(controller.joint_speed_limit: every joint within 80 % of its limits)")
-    return PlannedSpeed(asked=v, peak=peak, cap=cap)
+    return PlannedSpeed(asked=v, peak=peak, cap=cap, **toppra)
 
 
 def SaySpeedCap(built: PathFollowingDiagram, scenario: Scenario, say) -> PlannedSpeed:
     """Before a run: PlanSpeed, and when the tool cannot reach the asked speed one line
     saying what caps it. Returns the plan (for CollectRun's metrics)."""
     planned = PlanSpeed(built, scenario)
+    if planned.fastest_constant is not None:
+        drops = (f"; {len(planned.drops)} drop(s) below {FormatSpeed(planned.asked)}"
+                 if planned.drops else f"; no drop below {FormatSpeed(planned.asked)}")
+        say(f"speed plan: the arm can run this path at up to "
+            f"{FormatSpeed(planned.fastest_constant)} constant{drops}")
+        for line in planned.drops[:_DROPS_SAID]:
+            say(f"  {line}")
+        if len(planned.drops) > _DROPS_SAID:
+            say(f"  ... and {len(planned.drops) - _DROPS_SAID} more (metrics.json: "
+                "speed_drops)")
     if planned.cap is not None:
         say(f"speed: {FormatSpeed(planned.asked)} asked, capped to "
             f"{FormatSpeed(planned.peak)} by {planned.cap}")
@@ -312,6 +338,8 @@ def CollectRun(built: PathFollowingDiagram, scenario: Scenario, context, *, out:
         planned = planned or PlanSpeed(built, scenario)
         metrics["speed_planned_max_mps"] = planned.peak
         metrics["speed_cap"] = planned.cap
+        metrics["speed_fastest_constant_mps"] = planned.fastest_constant
+        metrics["speed_drops"] = list(planned.drops)
         # A run stopped on request (RunInterrupted: a signal) says so.
         metrics["interrupted"] = bool(getattr(error, "interrupted", False))
         if out is not None:

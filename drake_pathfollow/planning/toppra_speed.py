@@ -1,0 +1,445 @@
+"""The path speed's limit from the joints' velocity and acceleration limits, by Drake's
+Toppra (time-optimal path parameterization by reachability analysis) on the joint path
+q(s), s the arc length in metres.
+
+Toppra's ṡ(s) is the fastest the tool may travel at every s with each joint within
+``margin`` of its limits, the tangential acceleration included (q̈ = q'' ṡ² + q' s̈),
+where JointSpeedBound assumes s̈ = 0. The run's own speed profile does the ramp from rest
+and the stop, so the limit is solved with the ends free: each end at the largest speed
+Toppra can start from / end at (its speed bound there, lowered only if Toppra finds it
+not controllable), never Toppra's rest-to-rest ramps. The controller commands
+min(profile, limit(s)), so the limit is then made one the tool can follow: its
+tangential acceleration in time at most max_acceleration and its jerk at most max_jerk
+(SmoothSpeedLimit), never above Toppra's profile.
+"""
+
+import bisect
+import logging
+import math
+import re
+from dataclasses import dataclass
+
+import numpy as np
+from pydrake.multibody.optimization import Toppra
+from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.trajectories import PiecewisePolynomial
+from scipy.ndimage import minimum_filter1d, uniform_filter1d
+
+# Largest spacing of Toppra's grid along the path, m. At the IK samples' 1 mm the blade
+# raster's U-turns (joint 6's q'' flips sign from one sample to the next) trap Toppra's
+# greedy forward pass: at the top of a knot's controllable set the only admissible path
+# acceleration lands the next knot at ṡ = 0. Half a millimetre resolves them.
+GRID_SPACING = 0.5e-3
+# A knot below this fraction of both neighbours is such a trap: the grid is refined.
+_TRAP_RATIO = 0.5
+# How many times the grid is refined (spacing halved) before giving up.
+_MAX_REFINEMENTS = 3
+# Stretches below this fraction of the asked speed are reported as drops.
+DROP_FRACTION = 0.99
+
+
+class _DrakeLog(logging.Handler):
+    """Collects what Toppra logs while it solves (an uncontrollable start says there how
+    fast it may be), instead of printing it."""
+
+    def __init__(self):
+        super().__init__()
+        self.messages = []
+
+    def emit(self, record):
+        self.messages.append(record.getMessage())
+
+
+@dataclass(frozen=True)
+class SpeedDrop:
+    """One stretch of path where the limit is below the asked speed."""
+
+    s_start: float  # m
+    s_end: float  # m
+    s_at_minimum: float  # m
+    v_minimum: float  # m/s
+    cause: str  # what binds at the minimum, e.g. "joint_6 acceleration"
+    asked: float  # the asked speed, m/s
+
+    def Describe(self) -> str:
+        return (f"speed {self.v_minimum * 1e3:.1f} mm/s (asked {self.asked * 1e3:.0f}) from "
+                f"{self.s_start * 1e3:.1f} to {self.s_end * 1e3:.1f} mm of path, lowest at "
+                f"{self.s_at_minimum * 1e3:.1f} mm: {self.cause}")
+
+
+class ToppraSpeedLimit:
+    """v_max(s) along a joint path from Drake's Toppra, followable by the tool.
+
+    Args:
+        plant: a finalized plant whose positions are the joints of ``q`` (q̇ = v).
+        frame_E: the tool frame whose translational speed is capped at ``speed``.
+        s: arc length of the samples, m, (n,) strictly increasing.
+        q: joint angles at the samples, rad, (n, nq).
+        dq_ds: q'(s) at the samples, rad/m, (n, nq) (e.g. JointPathDerivatives: exact
+            from the Jacobian, where differences of IK samples are not); the joint path
+            is then a cubic Hermite spline, else a cubic with continuous q''.
+        velocity_limit, acceleration_limit: |q̇_j| and |q̈_j| allowed, (nq,), rad/s, rad/s².
+        speed: the asked tool speed, m/s (the limit never exceeds it).
+        max_acceleration, max_jerk: the tool's tangential acceleration (m/s²) and jerk
+            (m/s³) the limit itself may ask for.
+        margin: fraction of the joint limits to plan for (the rest is for feedback).
+        max_angular_speed: cap on the tool's angular speed, rad/s (inf: none). Toppra
+            takes it as a box on ω_WE in W, ±max_angular_speed/√3 per axis (its norm
+            then under the cap; up to √3 stricter than the cap along a diagonal).
+        joint_names: names for ``cause``, default joint_1..joint_nq.
+
+    Raises:
+        ValueError: an argument has the wrong shape, is not finite or is out of range.
+        RuntimeError: Toppra finds no parameterization even from rest.
+    """
+
+    def __init__(self, plant, frame_E, s, q, dq_ds=None, *, velocity_limit,
+                 acceleration_limit, speed, max_acceleration, max_jerk, margin=0.8,
+                 max_angular_speed=math.inf, joint_names=None):
+        nq = plant.num_positions()
+        s = _Array("s", s, 1)
+        q = _Array("q", q, 2)
+        if len(s) < 3:
+            raise ValueError(f"ToppraSpeedLimit: s needs 3 or more samples, got {len(s)}")
+        if np.any(np.diff(s) <= 0):
+            index = int(np.flatnonzero(np.diff(s) <= 0)[0]) + 1
+            raise ValueError(f"ToppraSpeedLimit: s must be strictly increasing, s[{index}] = "
+                             f"{s[index]} after {s[index - 1]}")
+        if q.shape != (len(s), nq):
+            raise ValueError(f"ToppraSpeedLimit: q must be ({len(s)}, {nq}) (one row of the "
+                             f"plant's {nq} positions per s), got {q.shape}")
+        if dq_ds is not None:
+            dq_ds = _Array("dq_ds", dq_ds, 2)
+            if dq_ds.shape != q.shape:
+                raise ValueError(f"ToppraSpeedLimit: dq_ds must have q's shape {q.shape}, "
+                                 f"got {dq_ds.shape}")
+        velocity_limit = _Array("velocity_limit", velocity_limit, 1)
+        acceleration_limit = _Array("acceleration_limit", acceleration_limit, 1)
+        for name, value in (("velocity_limit", velocity_limit),
+                            ("acceleration_limit", acceleration_limit)):
+            if value.shape != (nq,):
+                raise ValueError(f"ToppraSpeedLimit: {name} must have {nq} entries, got "
+                                 f"{value.shape}")
+            if np.any(value <= 0):
+                index = int(np.flatnonzero(value <= 0)[0])
+                raise ValueError(f"ToppraSpeedLimit: {name}[{index}] must be > 0, got "
+                                 f"{value[index]}")
+        for name, value in (("speed", speed), ("max_acceleration", max_acceleration),
+                            ("max_jerk", max_jerk)):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"ToppraSpeedLimit: {name} must be finite and > 0, got "
+                                 f"{value}")
+        if not (np.isfinite(margin) and 0 < margin <= 1):
+            raise ValueError(f"ToppraSpeedLimit: margin must be in (0, 1], got {margin}")
+        if not (max_angular_speed > 0):  # inf allowed: no cap
+            raise ValueError(f"ToppraSpeedLimit: max_angular_speed must be > 0, got "
+                             f"{max_angular_speed}")
+        if joint_names is None:
+            joint_names = [f"joint_{j + 1}" for j in range(nq)]
+        joint_names = list(joint_names)
+        if len(joint_names) != nq:
+            raise ValueError(f"ToppraSpeedLimit: joint_names must name {nq} joints, got "
+                             f"{len(joint_names)}")
+
+        self._speed = float(speed)
+        self._joint_names = joint_names
+        if dq_ds is not None:
+            path = PiecewisePolynomial.CubicHermite(s, q.T, dq_ds.T)
+        else:
+            path = PiecewisePolynomial.CubicWithContinuousSecondDerivatives(s, q.T, False)
+        velocity = margin * velocity_limit
+        acceleration = margin * acceleration_limit
+        box = max_angular_speed / math.sqrt(3.0)
+
+        grid = _Grid(s, GRID_SPACING)
+        kept = None  # the last solution with traps, used if no finer grid is free of them
+        for refinement in range(_MAX_REFINEMENTS + 1):
+            knots = _Knots(plant, frame_E, path, grid)
+            static = _StaticBound(knots, velocity, acceleration, speed, box)
+            # The ends free: as fast as every constraint allows there at s̈ = 0.
+            solved = ToppraProfile(path, plant, frame_E, grid, velocity=velocity,
+                                   acceleration=acceleration, speed=speed, angular_box=box,
+                                   start=min(static[0], static[1]),
+                                   end=min(static[-1], static[-2]))
+            if solved is not None:
+                kept = (grid, knots, solved)
+                if not _Traps(solved[0]).size:
+                    break
+            grid = _Grid(grid, 0.5 * np.diff(grid).max())
+        if kept is None:
+            raise RuntimeError(
+                f"ToppraSpeedLimit: Toppra finds no parameterization of the joint path "
+                f"down to a {np.diff(grid).max() * 1e3:.3g} mm grid, even from rest")
+        # Traps left on every grid are kept: the limit is then low there (drops).
+        grid, knots, solved = kept
+        v_raw, u_raw = solved
+        self._grid, self._knots = grid, knots
+        self._v_raw = np.minimum(v_raw, speed)
+        self._u_raw = u_raw
+        self._v = np.minimum(SmoothSpeedLimit(grid, self._v_raw, max_acceleration,
+                                              max_jerk), speed)
+        self._grid_list, self._v_list = grid.tolist(), self._v.tolist()
+
+        # At constant speed (s̈ = 0) every joint within margin and the tool's angular
+        # speed under the cap (its norm, not Toppra's box).
+        with np.errstate(divide="ignore", over="ignore"):
+            by_joints = np.minimum(velocity / np.abs(knots.dq), np.sqrt(
+                acceleration / np.abs(knots.d2q))).min(axis=1)
+            by_tool = max_angular_speed / np.linalg.norm(knots.w, axis=1)
+        self._fastest_constant_speed = float(np.minimum(by_joints, by_tool).min())
+        self._velocity, self._acceleration, self._box = velocity, acceleration, box
+        self._drops = None
+
+    def __call__(self, s) -> float:
+        grid, v = self._grid_list, self._v_list
+        if s <= grid[0]:
+            return v[0]
+        if s >= grid[-1]:
+            return v[-1]
+        i = bisect.bisect_right(grid, s) - 1
+        fraction = (s - grid[i]) / (grid[i + 1] - grid[i])
+        return v[i] + fraction * (v[i + 1] - v[i])
+
+    @property
+    def minimum(self) -> float:
+        """The lowest limit along the path, m/s."""
+        return float(self._v.min())
+
+    @property
+    def fastest_constant_speed(self) -> float:
+        """The largest constant speed at which every joint stays within margin of its
+        velocity and acceleration limits along the whole path (q̇ = q' v, q̈ = q'' v²),
+        and the tool's angular speed under max_angular_speed, m/s."""
+        return self._fastest_constant_speed
+
+    @property
+    def drops(self) -> list[SpeedDrop]:
+        """The stretches where the limit is below DROP_FRACTION of the asked speed."""
+        if self._drops is None:
+            self._drops = self._FindDrops()
+        return self._drops
+
+    def table(self) -> tuple[np.ndarray, np.ndarray]:
+        """(s grid, v_max there): the limit the controller follows, m and m/s."""
+        return self._grid.copy(), self._v.copy()
+
+    def raw_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """(s grid, Toppra's ṡ there, capped at the asked speed): before smoothing."""
+        return self._grid.copy(), self._v_raw.copy()
+
+    def Cause(self, index: int) -> str:
+        """What binds Toppra's profile at grid point ``index``: the joint and its
+        velocity or acceleration, "tool speed" or "tool angular speed"."""
+        k = self._knots
+        v, x = self._v_raw[index], self._v_raw[index] ** 2
+        u = [self._u_raw[i] for i in (index - 1, index) if 0 <= i < len(self._u_raw)]
+        candidates = [(abs(k.dq[index, j]) * v / self._velocity[j],
+                       f"{name} velocity") for j, name in enumerate(self._joint_names)]
+        candidates += [(max(abs(k.d2q[index, j] * x + k.dq[index, j] * ui) for ui in u)
+                        / self._acceleration[j], f"{name} acceleration")
+                       for j, name in enumerate(self._joint_names)]
+        candidates.append((np.linalg.norm(k.p[index]) * v / self._speed, "tool speed"))
+        if np.isfinite(self._box):
+            candidates.append((np.abs(k.w[index]).max() * v / self._box,
+                               "tool angular speed"))
+        return max(candidates)[1]
+
+    def _FindDrops(self) -> list[SpeedDrop]:
+        threshold = DROP_FRACTION * self._speed
+        below = self._v < threshold
+        drops = []
+        index = 0
+        n = len(below)
+        while index < n:
+            if not below[index]:
+                index += 1
+                continue
+            first = index
+            while index < n and below[index]:
+                index += 1
+            last = index - 1
+            lowest = first + int(np.argmin(self._v[first:last + 1]))
+            drops.append(SpeedDrop(
+                s_start=self._Crossing(first - 1, first, threshold) if first > 0
+                else float(self._grid[0]),
+                s_end=self._Crossing(last, last + 1, threshold) if last + 1 < n
+                else float(self._grid[-1]),
+                s_at_minimum=float(self._grid[lowest]), v_minimum=float(self._v[lowest]),
+                cause=self.Cause(lowest), asked=self._speed))
+        return drops
+
+    def _Crossing(self, i, j, level) -> float:
+        """Where the limit crosses ``level`` between grid points i and j."""
+        vi, vj = self._v[i], self._v[j]
+        fraction = (level - vi) / (vj - vi) if vj != vi else 0.5
+        return float(self._grid[i] + fraction * (self._grid[j] - self._grid[i]))
+
+
+def SmoothSpeedLimit(s, v, max_acceleration, max_jerk, *, iterations: int = 4) -> np.ndarray:
+    """``v`` (m/s on the grid ``s``, m) lowered to a speed the tool can follow: its
+    tangential acceleration in time (dv/dt = v dv/ds) within ``max_acceleration`` and its
+    jerk within ``max_jerk``, never above ``v``.
+
+    First braking into and speeding up out of every low point (|Δ(v²)| ≤ 2 a Δs), which
+    makes v(t) a-Lipschitz. Then, in time along the result, an erosion (running minimum)
+    and a running mean, both T = 2a/j wide: the erosion keeps the mean under v (each
+    window of the mean lies in the erosion's window of its centre) and a-Lipschitz, the
+    mean's second derivative (v'(t + T/2) − v'(t − T/2))/T is at most 2a/T = j. The
+    minimum of a V-shaped drop is kept; elsewhere at most 3aT/4 = 1.5 a²/j is removed
+    (a/j for the erosion's half window, a quarter window for the mean). The time along
+    the result depends on it, so the two passes are repeated on its own time axis.
+    """
+    s = np.asarray(s, dtype=float)
+    v1 = _Reachable(np.asarray(v, dtype=float), np.diff(s), max_acceleration)
+    window = 2.0 * max_acceleration / max_jerk
+    current = v1
+    for _ in range(iterations):
+        t = _TimeAlong(s, current)
+        if not np.isfinite(t[-1]) or t[-1] <= 0:
+            break
+        step = min(window / 40.0, t[-1] / 8.0)
+        count = int(min(np.ceil(t[-1] / step), 4_000_000)) + 1
+        tau = np.linspace(0.0, t[-1], count)
+        samples = np.interp(tau, t, v1)
+        width = max(1, int(round(window / (tau[1] - tau[0]))))
+        width += 1 - width % 2  # odd: centred windows
+        smoothed = uniform_filter1d(minimum_filter1d(samples, width, mode="nearest"),
+                                    width, mode="nearest")
+        updated = np.minimum(np.interp(t, tau, smoothed), v1)
+        done = np.max(np.abs(updated - current)) <= 1e-9 * max(float(v1.max()), 1e-12)
+        current = updated
+        if done:
+            break
+    return current
+
+
+def _Reachable(v, ds, max_acceleration) -> np.ndarray:
+    """``v`` lowered to a speed reachable with the tangential acceleration on a grid of
+    steps ``ds`` (braking into and speeding up out of every low point)."""
+    v = np.array(v, dtype=float)
+    for i in range(len(v) - 2, -1, -1):
+        v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + 2.0 * max_acceleration * ds[i]))
+    for i in range(1, len(v)):
+        v[i] = min(v[i], math.sqrt(v[i - 1] ** 2 + 2.0 * max_acceleration * ds[i - 1]))
+    return v
+
+
+def _TimeAlong(s, v) -> np.ndarray:
+    """Time at each grid point travelling at v (linear in time between them)."""
+    with np.errstate(divide="ignore", over="ignore"):
+        dt = 2.0 * np.diff(s) / (v[:-1] + v[1:])
+    return np.concatenate([[0.0], np.cumsum(dt)])
+
+
+@dataclass
+class _KnotData:
+    dq: np.ndarray  # q'(s), (N+1, nq)
+    d2q: np.ndarray  # q''(s)
+    w: np.ndarray  # ω_WE per metre, in W, (N+1, 3)
+    p: np.ndarray  # v_WE per metre, in W
+
+
+def _Knots(plant, frame_E, path, grid) -> _KnotData:
+    dq = np.array([path.EvalDerivative(x, 1)[:, 0] for x in grid])
+    d2q = np.array([path.EvalDerivative(x, 2)[:, 0] for x in grid])
+    context = plant.CreateDefaultContext()
+    world = plant.world_frame()
+    w, p = np.empty((len(grid), 3)), np.empty((len(grid), 3))
+    for i, x in enumerate(grid):
+        plant.SetPositions(context, path.value(x)[:, 0])
+        J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, frame_E,
+                                              np.zeros(3), world, world)
+        V = J @ dq[i]
+        w[i], p[i] = V[:3], V[3:]
+    return _KnotData(dq=dq, d2q=d2q, w=w, p=p)
+
+
+def _StaticBound(knots, velocity, acceleration, speed, box) -> np.ndarray:
+    """ṡ at each knot with s̈ = 0 allowed by every constraint Toppra is given: a speed
+    it can start or end at there."""
+    with np.errstate(divide="ignore", over="ignore"):
+        bound = np.minimum(velocity / np.abs(knots.dq), np.sqrt(
+            acceleration / np.abs(knots.d2q))).min(axis=1)
+        bound = np.minimum(bound, speed / np.linalg.norm(knots.p, axis=1))
+        bound = np.minimum(bound, box / np.abs(knots.w).max(axis=1))
+    return np.minimum(bound, speed)
+
+
+def ToppraProfile(path, plant, frame_E, grid, *, velocity, acceleration, speed,
+                  angular_box=math.inf, start, end):
+    """Drake's Toppra on the joint path ``path`` (a Trajectory q(s)) at the knots
+    ``grid``: |q̇| ≤ velocity, |q̈| ≤ acceleration, |v_WE| ≤ speed and |ω_WE,i| ≤
+    angular_box per axis of W. Starts at ṡ = ``start`` and ends at ``end``; a start
+    Toppra finds not controllable is lowered to the most it allows, an end from which
+    its backward pass fails is halved (down to rest). Returns (ṡ at the knots, s̈ on
+    each interval), or None if it fails even from rest."""
+    box = angular_box
+    start, end = float(start), float(end)
+    toppra = Toppra(path, plant, grid)
+    toppra.AddJointVelocityLimit(-velocity, velocity)
+    toppra.AddJointAccelerationLimit(-acceleration, acceleration)
+    toppra.AddFrameTranslationalSpeedLimit(frame_E, speed)
+    if np.isfinite(box):
+        bound = np.concatenate([np.full(3, box), np.full(3, np.inf)])
+        toppra.AddFrameVelocityLimit(frame_E, -bound, bound)
+    drake_log = logging.getLogger("drake")
+    handler = _DrakeLog()
+    drake_log.addHandler(handler)
+    propagate, drake_log.propagate = drake_log.propagate, False
+    try:
+        solution = None
+        for _ in range(40):
+            handler.messages.clear()
+            solution = toppra.SolvePathParameterization(start, end)
+            if solution is not None or (start == 0.0 and end == 0.0):
+                break
+            # "Initial velocity not controllable. x not in (lo, hi)": start at √hi.
+            found = [re.search(r"not controllable\. \S+ not in \(\S+, ([^)]+)\)", m)
+                     for m in handler.messages]
+            found = [f for f in found if f]
+            if found and start > 0:
+                start = math.sqrt(max(float(found[0].group(1)), 0.0)) * (1.0 - 1e-9)
+            elif end > 0:
+                # The backward pass fails from the end speed: a slower end.
+                end = 0.5 * end if end > 1e-3 * speed else 0.0
+            else:
+                start = 0.0
+    finally:
+        drake_log.removeHandler(handler)
+        drake_log.propagate = propagate
+    if solution is None:
+        return None
+    times = solution.get_segment_times()
+    sdot = solution.derivative(1)
+    v = np.array([sdot.value(t)[0, 0] for t in times])
+    v = np.maximum(v, 0.0)
+    u = np.diff(v ** 2) / (2.0 * np.diff(grid))
+    return v, u
+
+
+def _Traps(v) -> np.ndarray:
+    """Interior knots far below both neighbours (Toppra's greedy forward pass forced to
+    ṡ ≈ 0 by a corner of the discretized problem)."""
+    inner = v[1:-1]
+    return np.flatnonzero(inner < _TRAP_RATIO * np.minimum(v[:-2], v[2:])) + 1
+
+
+def _Grid(s, spacing) -> np.ndarray:
+    """The points ``s`` with each interval split evenly into pieces at most ``spacing``."""
+    pieces = np.maximum(1, np.ceil(np.diff(s) / spacing * (1 + 1e-12)).astype(int))
+    parts = [np.linspace(s[i], s[i + 1], pieces[i] + 1)[:-1] for i in range(len(s) - 1)]
+    return np.concatenate(parts + [s[-1:]])
+
+
+def _Array(name, value, ndim) -> np.ndarray:
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"ToppraSpeedLimit: {name} must be numbers") from None
+    if array.ndim != ndim:
+        raise ValueError(f"ToppraSpeedLimit: {name} must be {ndim}-D, got shape "
+                         f"{array.shape}")
+    if not np.all(np.isfinite(array)):
+        index = tuple(int(i) for i in np.argwhere(~np.isfinite(array))[0])
+        raise ValueError(f"ToppraSpeedLimit: {name}{list(index)} is not finite")
+    return array
