@@ -9,7 +9,7 @@ from drake_pathfollow.control.converging_path import (
 from drake_pathfollow.control.direction_laws import MakeDirectionLaw
 from drake_pathfollow.control.tool_roll import DesiredApproachAxis, RollError
 from drake_pathfollow.control.travel import (
-    AlignmentRate, BaseAzimuthRate, DesiredApproachAxisInPlane, DirectionTable, HeadingRate, HeadingTarget, PathLine,
+    AlignmentRate, BaseAzimuthRate, Cross, DesiredApproachAxisInPlane, DirectionTable, HeadingRate, HeadingTarget, PathLine,
     ReverseSign, RotateAbout, SignedAngleAbout, TravelSettings)
 from drake_pathfollow.control.unit_vector import ToolAxes
 from drake_pathfollow.controllers.path_controller import (  # noqa: F401 (re-exported)
@@ -134,19 +134,19 @@ class ConvergingPathController(PathController):
         self._heading_table = (None if heading_table is None
                                else DirectionTable(*heading_table))
 
-    def CalcTangent(self, path, sbar_c: float, p_DC, p_dot):
+    def CalcTangent(self, path, sbar_c: float, p_DC, p_dot, frame=None):
         """The tangent the travel axis is steered onto and its rate, for the tool at p_DC
         from its foot point s̄_c and moving at ṗ: the converging tangent (tilt-capped
         with ``max_tilt``), with ṫ and ṡ̄_c taken with the foot point held while the
-        projection is clamped at a path end (ClampedFootPointRate).
+        projection is clamped at a path end (ClampedFootPointRate). ``frame`` is
+        path.PointFrame(s̄_c) when the caller has it.
 
         Returns:
             (ConvergingTangent, the surface normal at s̄_c (3,)).
         """
         p_DC = np.asarray(p_DC, dtype=float)
         p_dot = np.asarray(p_dot, dtype=float)
-        dP = path.velocity(sbar_c)
-        ddP = path.acceleration(sbar_c)
+        _, dP, ddP, normal = path.PointFrame(sbar_c) if frame is None else frame
         tangent = CalcConvergingTangent(p_DC, dP, ddP, p_dot, self._beta_s)
         sbar_c_dot = ClampedFootPointRate(path, sbar_c, p_DC, tangent.sbar_c_dot)
         if sbar_c_dot != tangent.sbar_c_dot:
@@ -155,12 +155,12 @@ class ConvergingPathController(PathController):
                 t=tangent.t,
                 t_dot=ddP * sbar_c_dot + self._beta_s * (p_dot - dP * sbar_c_dot),
                 sbar_c_dot=sbar_c_dot)
-        normal = path.normal(sbar_c)
         if self._max_tilt is not None:
             # The normal's rate as the foot point moves, by a difference over a short
             # stretch of s̄ (backwards at the very end).
             step = 0.01 if sbar_c + 0.01 <= path.duration else -0.01
-            normal_rate = (path.normal(sbar_c + step) - normal) / step * tangent.sbar_c_dot
+            normal_rate = ((path.PointFrame(sbar_c + step)[3] - normal) / step
+                           * tangent.sbar_c_dot)
             tangent = LimitTilt(tangent, p_DC, dP, ddP, p_dot, self._beta_s, normal,
                                 normal_rate, self._max_tilt)
         return tangent, normal
@@ -231,11 +231,12 @@ class ConvergingPathController(PathController):
         """Translation along the converging tangent, the approach axis on the surface
         normal, the heading by its policy (class docstring)."""
         travel = self._travel
-        dP = path.velocity(sbar_c)
+        frame = path.PointFrame(sbar_c)
+        dP = frame[1]
         # ṗ for the feed-forward: the tool moves along the (uncapped) converging tangent.
         t0 = dP + self._beta_s * np.asarray(p_DC, dtype=float)
         tangent, normal = self.CalcTangent(path, sbar_c, p_DC,
-                                           speed / float(np.linalg.norm(t0)) * t0)
+                                           speed / math.sqrt(float(t0 @ t0)) * t0, frame)
         t, t_dot = tangent.t, tangent.t_dot
         # The command is executed `latency` after the measurement, when the foot point
         # has moved on to s̄_c + latency·ṡ̄_c: the path's own tangent there, not the
@@ -249,13 +250,13 @@ class ConvergingPathController(PathController):
         lead = self._latency - 0.5 * self.period
         if lead > 0:
             sbar_then = min(max(sbar_c + lead * tangent.sbar_c_dot, 0.0), path.duration)
-            t = t + (path.velocity(sbar_then) - dP)
+            t = t + (path.PointFrame(sbar_then)[1] - dP)
         t_norm2 = float(t @ t)
         direction = t / math.sqrt(t_norm2)
         # The tangent's own turn rate, ω_t = t × ṫ / |t|² (the follow policy's
         # feed-forward).
-        w_t = np.cross(t, t_dot) / t_norm2
-        w_t_norm = float(np.linalg.norm(w_t))
+        w_t = Cross(t, t_dot) / t_norm2
+        w_t_norm = math.sqrt(float(w_t @ w_t))
         v_WE = speed * direction
 
         # The approach axis onto its target, with the target's rate fed forward.
@@ -263,13 +264,13 @@ class ConvergingPathController(PathController):
                                                travel.tilt_angle)
         h = 0.01
         sbar_ahead = min(sbar_c + h * tangent.sbar_c_dot, path.duration)
-        b_ahead = DesiredApproachAxisInPlane(path.velocity(sbar_ahead),
-                                             path.normal(sbar_ahead), travel.lead_angle,
+        _, dP_ahead, _, normal_ahead = path.PointFrame(sbar_ahead)
+        b_ahead = DesiredApproachAxisInPlane(dP_ahead, normal_ahead, travel.lead_angle,
                                              travel.tilt_angle)
-        w_WE = np.cross(b_desired, (b_ahead - b_desired) / h)
+        w_WE = Cross(b_desired, (b_ahead - b_desired) / h)
         w_WE += AlignmentRate(b_W, b_desired, self._k_roll)
-        approach_error = math.atan2(float(np.linalg.norm(np.cross(b_W, b_desired))),
-                                    float(b_W @ b_desired))
+        c = Cross(b_W, b_desired)
+        approach_error = math.atan2(math.sqrt(float(c @ c)), float(b_W @ b_desired))
 
         sign = self.TravelSign(context)
         heading_error = math.nan
@@ -315,10 +316,10 @@ class ConvergingPathController(PathController):
                     rate = HeadingRate(heading_error, feedforward, previous, travel,
                                        self.period)
                 w_WE += (rate - float(w_WE @ b_W)) * b_W
-        w_norm = float(np.linalg.norm(w_WE))
+        w_norm = math.sqrt(float(w_WE @ w_WE))
         if w_norm > self._max_angular_speed:
             w_WE *= self._max_angular_speed / w_norm
-        errors = np.array([math.nan, math.nan, float(np.linalg.norm(p_DC)), approach_error,
+        errors = np.array([math.nan, math.nan, math.sqrt(float(p_DC @ p_DC)), approach_error,
                            heading_error])
         return ControllerCommand(V_WE=np.concatenate([w_WE, v_WE]), errors=errors,
                                  speed=speed, finished=False, travel_sign=sign)
