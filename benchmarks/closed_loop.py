@@ -16,6 +16,7 @@ studies.engine.CodeFingerprint), so an interrupted benchmark goes on where it st
 import argparse
 import dataclasses
 import json
+import math
 import platform
 import time
 import traceback
@@ -30,21 +31,34 @@ from drake_pathfollow.studies.options import AddStudyArguments, RunStudyFromArgu
 
 SCENARIOS = ModelsDirectory() / "scenarios"
 # (scenario file, label) of the contract runs: the paper's two experiments, a helix and
-# the single 7 mm flank, each from 10 mm beside the path; and the vertical stretch.
+# the single 7 mm flank, each from 10 mm beside the path; the vertical stretch; and the
+# two paths of tight turns (started on the path).
 PATHS = [("blade_sanding", "blade raster, 8 mm/s"),
          ("gear_chamfer", "gear tooth, 2 mm/s"),
          ("gear_flank", "gear flank (7 mm), 2 mm/s"),
          ("helix", "helix, 10 mm/s"),
-         ("vertical_stretch", "vertical stretch, 8 mm/s")]
+         ("vertical_stretch", "vertical stretch, 8 mm/s"),
+         ("saddle_bends", "saddle, two 4.5 mm bends, 10 mm/s"),
+         ("raster_4mm", "3-pass raster, 4 mm U-turns, 10 mm/s")]
+# The paper's model (travel tool_axis) with the speed caps it was published with
+# (speed_planner caps): these rows reproduce the previous results.
+TOOL_AXIS_PATHS = PATHS[:5]
 LAWS = ["theta_psi", "sphere"]
-# Finishing speeds: the speed profile and the angular caps are raised with the speed (a
-# 15 mm U-turn at 100 mm/s turns the tool at 6.7 rad/s; the command's angular
-# acceleration cap of 20 rad/s², meant for noisy measurements at slow speeds, would lag
-# the direction loop there); gains unchanged.
-FAST = {"max_acceleration": 1.0, "max_jerk": 20.0, "max_angular_speed": 7.0,
-        "command_angular_acceleration": 300.0}
-FAST_PATHS = ["blade_sanding", "gear_chamfer", "helix", "vertical_stretch"]
-FAST_SPEEDS = [0.05, 0.10]
+# Production speeds, every path started on it (the approach from 10 mm is the contract
+# rows' business), in both travel modes. The speed profile's ramp is raised (1 m/s²,
+# 20 m/s³: 100 mm/s within 7.5 mm), and the converging rate with the speed (the
+# converging path's length v/|β_s| kept at 5 mm: β_s = -2 at 10 mm/s, -20 at 100).
+# tool_axis turns the tool at v/R in every bend: its angular caps are raised as before
+# (7 rad/s; 300 rad/s² lets its direction loop keep up). tool_plane turns only with the
+# normal: 7 rad/s and 60 rad/s² (300 asked the joints for steps of ω at the vertical
+# stretch's edges that the diff IK could only approximate).
+FAST = {"max_acceleration": 1.0, "max_jerk": 20.0, "max_angular_speed": 7.0}
+FAST_COMMAND_ANGULAR_ACCELERATION = {"tool_axis": 300.0, "tool_plane": 60.0}
+FAST_CONVERGING_LENGTH = 0.005
+FAST_PATHS = ["blade_sanding", "helix", "gear_flank", "vertical_stretch", "raster_4mm",
+              "saddle_bends"]
+FAST_SPEEDS = [0.05, 0.10, 0.20]
+TRAVELS = ["tool_plane", "tool_axis"]
 
 # The table's columns, (metrics key, name, format); the scale and unit come from the key
 # (drake_pathfollow.analysis.display_units).
@@ -57,14 +71,15 @@ COLUMNS = [
     ("speed_mean_mps", "speed mean", "{:.3f}"),
     ("speed_std_mps", "speed std", "{:.4f}"),
     ("speed_max_mps", "speed max", "{:.3f}"),
+    ("speed_fastest_constant_mps", "fastest constant", "{:.1f}"),
+    ("speed_drop_count", "drops", "{}"),
     ("overshoot_m", "overshoot", "{:.4f}"),
     ("converged_at_s", "converged", "{:.2f}"),
-    ("orientation_error_max_rad", "dir. error max", "{:.1f}"),
+    ("joint_6_range_deg", "joint 6 range", "{:.1f}"),
+    ("ik_alpha_095_fraction", "α ≥ 0.95", "{:.4f}"),
     ("ik_alpha_min", "ik α min", "{:.3f}"),
-    ("ik_failed_ticks", "ik ticks off direction", "{}"),
     ("limit_events", "limit ticks", "{}"),
     ("tick_compute_p50_s", "tick p50", "{:.3f}"),
-    ("tick_compute_p99_s", "tick p99", "{:.3f}"),
     ("realtime_factor", "RTF", "{:.2f}"),
 ]
 
@@ -76,14 +91,20 @@ class Case:
     scenario: str
     law: str
     speed: float | None = None
+    travel: str = "tool_plane"
+    heading: str = "hold"
+    speed_planner: str = "toppra"
 
 
 def Cases(quick: bool) -> list[Case]:
-    cases = [Case("contract", label, name, law) for name, label in PATHS for law in LAWS]
+    cases = [Case("contract", label, name, "sphere") for name, label in PATHS]
+    cases += [Case("tool_axis", label, name, law, travel="tool_axis", speed_planner="caps")
+              for name, label in TOOL_AXIS_PATHS for law in LAWS]
     for speed in FAST_SPEEDS:
         for name in FAST_PATHS:
-            cases.append(Case("fast", f"{name}, {speed * 1e3:.0f} mm/s", name, "sphere",
-                              speed))
+            for travel in TRAVELS:
+                cases.append(Case("fast", f"{name}, {speed * 1e3:.0f} mm/s", name,
+                                  "sphere", speed, travel=travel))
     if quick:
         cases = [c for c in cases if c.scenario in ("gear_flank", "vertical_stretch")]
     return cases
@@ -91,11 +112,18 @@ def Cases(quick: bool) -> list[Case]:
 
 def RunCase(case: Case) -> dict:
     scenario = LoadScenario(filename=SCENARIOS / f"{case.scenario}.yaml")
-    scenario.controller.direction_law = case.law
+    control = scenario.controller
+    control.direction_law = case.law
+    control.travel, control.heading = case.travel, case.heading
+    control.speed_planner = case.speed_planner
     if case.speed is not None:
         scenario.path.speed = case.speed
+        scenario.start_offset = [0.0, 0.0, 0.0]
         for key, value in FAST.items():
-            setattr(scenario.controller, key, value)
+            setattr(control, key, value)
+        control.command_angular_acceleration = FAST_COMMAND_ANGULAR_ACCELERATION[
+            case.travel]
+        control.beta_s = -case.speed / FAST_CONVERGING_LENGTH
     start = time.perf_counter()
     try:
         metrics = SimulateScenario(scenario).metrics
@@ -104,6 +132,12 @@ def RunCase(case: Case) -> dict:
         metrics, error = e.metrics or {}, str(e)
     except Exception as e:  # noqa: BLE001 — a case that breaks is a result too
         metrics, error = {}, f"{type(e).__name__}: {e}\n{traceback.format_exc()}"
+    # Derived columns: joint 6's travel in degrees, how many stretches the speed plan
+    # drops below v.
+    if metrics.get("joint_range_rad"):
+        metrics["joint_6_range_deg"] = math.degrees(metrics["joint_range_rad"][5])
+    if "speed_drops" in metrics:
+        metrics["speed_drop_count"] = len(metrics["speed_drops"] or [])
     return {"case": dataclasses.asdict(case), "metrics": metrics, "error": error,
             "wall_s": time.perf_counter() - start}
 
@@ -126,26 +160,36 @@ def WriteMarkdown(filename: Path, results: list, environment: dict) -> None:
         "machine: compute times are indicative).",
         "",
         "Simulated ABB IRB 120 in the dynamic station (1 ms plant step, 4 ms EGM cycle, "
-        "8 ms delay + 6 ms first-order lag, one cycle of transport delay), each run from a "
-        "start 10 mm beside the path. Columns are the metrics of DESIGN.md §6: *rms/max* "
+        "8 ms delay + 6 ms first-order lag, one cycle of transport delay); the contract "
+        "runs start as their scenarios say (10 mm beside the path, the saddle and the "
+        "4 mm raster on it), the production-speed runs on the path. Columns are the metrics of DESIGN.md §6: *rms/max* "
         "over the steady window (from the first time the cross-track error stays under "
         "0.5 mm to the ramp-out: its max is therefore ~0.5 mm for every start off the "
         "path); *tracking rms/max* over the same window minus the first 3/|β_s| s (three "
         "time constants of the converging path), i.e. how well the tool stays on the path "
-        "once there; speeds are the measured TCP speed over the steady window.",
+        "once there (started on the path: the whole steady window); speeds are the "
+        "measured TCP speed over the steady window (after the ramp from rest, before the "
+        "stop); *fastest constant*: the speed plan's fastest constant speed for the whole "
+        "path, *drops*: its stretches below v; *α ≥ 0.95*: the share of the steady "
+        "window's ticks the diff IK ran at 95 % of the asked twist or more.",
         "",
     ]
-    for group, title in (("contract", "Contract runs, both direction laws"),
-                         ("fast", "Finishing speeds (50 and 100 mm/s)")):
+    for group, title in (
+            ("contract", "Contract runs (travel tool_plane, heading hold, Toppra's speed "
+                         "plan: the defaults)"),
+            ("tool_axis", "The paper's model (travel tool_axis, the speed caps it was "
+                          "published with), both direction laws"),
+            ("fast", "Production speeds (50, 100 and 200 mm/s), both travel modes, "
+                     "started on the path")):
         lines += [f"## {title}", ""]
-        header = ["run", "law"] + [Header(key, name) for key, name, _ in COLUMNS]
+        header = ["run", "law", "travel"] + [Header(key, name) for key, name, _ in COLUMNS]
         lines.append("| " + " | ".join(header) + " |")
         lines.append("|" + "---|" * len(header))
         for result in results:
             case = result["case"]
             if case["group"] != group:
                 continue
-            cells = [case["label"], case["law"]] + [
+            cells = [case["label"], case["law"], case.get("travel", "tool_axis")] + [
                 _Cell(result["metrics"], key, fmt) for key, _, fmt in COLUMNS]
             lines.append("| " + " | ".join(cells) + " |")
         errors = [r for r in results if r["case"]["group"] == group and r["error"]]

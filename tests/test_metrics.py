@@ -148,6 +148,19 @@ def test_tracking_window_starts_after_the_settle_time(line):
     assert "shorter than the settle time" in metrics["reasons"]["tracking_cross_track_max_m"]
 
 
+def test_a_run_that_never_left_the_path_tracks_from_the_start(line):
+    # On the path from the first sample (0.2 mm sinusoid, never above 0.5 mm): there is no
+    # approach to settle from, so the tracking window is the steady window whatever the
+    # settle time.
+    t = np.arange(0, 1501) * TICK
+    offset = 0.2e-3 * np.sin(2 * np.pi * t)
+    metrics = ComputeMetrics(MakeLog(t, t, offset), line, stopping_distance=0.0,
+                             settle_time=100.0)
+    assert metrics["converged_at_s"] == 0.0
+    assert metrics["tracking_cross_track_max_m"] == metrics["cross_track_max_m"]
+    assert metrics["tracking_cross_track_rms_m"] == metrics["cross_track_rms_m"]
+
+
 def test_start_within_the_threshold_has_no_overshoot(line):
     # 0.3 mm above the path, then 0.2 mm below it: tracking noise, not an approach.
     t = np.arange(0, 501) * TICK

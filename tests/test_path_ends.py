@@ -293,8 +293,11 @@ def test_a_loop_finishes_after_the_whole_loop_at_its_end_point(loop, make):
 @pytest.fixture(scope="module")
 def gear_flank_run():
     # The shipped single flank: the tool starts 10 mm beside the start, before it, so
-    # the foot point is held at s̄ = 0 for its first 0.34 s.
+    # the foot point is held at s̄ = 0 for its first 0.34 s. travel tool_axis: the
+    # direction law turns the tool onto t with ṫ fed forward, which is what is checked
+    # (tool_plane translates along t at once and leaves the held start sooner).
     scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "gear_flank.yaml")
+    scenario.controller.travel = "tool_axis"
     return SimulateScenario(scenario)
 
 

@@ -1,7 +1,8 @@
 """The unit a metric is shown in, decided once from its key.
 
 metrics.json keeps SI values, the unit in the key's suffix: ``_m`` metres, ``_mps``
-metres per second, ``_rad`` radians, ``_s`` seconds, ``_percent`` percent. A table shows
+metres per second, ``_rad`` radians, ``_s`` seconds, ``_percent`` percent (and ``_deg``,
+derived in a table for joint travel, degrees). A table shows
 lengths in mm, speeds in mm/s, angles in mrad, and durations in s, except the
 per-tick timings (a key with the word ``tick``, ``cycle``, ``response`` or ``gap``:
 ``tick_compute_p99_s``, ``egm_cycle_max_s``, ``egm_response_p50_s``, ``robot_gap_max_s``),
@@ -30,6 +31,7 @@ _BY_SUFFIX = {
     "rad": Unit(1e3, "mrad"),
     "s": Unit(1, "s"),
     "percent": Unit(1, "%"),
+    "deg": Unit(1, "°"),
 }
 # The words of a ``_s`` key that make it a per-tick timing, shown in ms.
 _TIMING_WORDS = frozenset({"tick", "cycle", "response", "gap"})

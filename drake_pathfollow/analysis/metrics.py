@@ -201,7 +201,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         stopped_speed: measured TCP speed below which the robot counts as stopped, m/s.
         settle_time: how long after converged_at_s the approach counts as over, s; the
             ``tracking_*`` metrics cover the steady window minus that (e.g. three time
-            constants 3/|β_s| of the converging path). The steady window starts where
+            constants 3/|β_s| of the converging path); a run that never left the
+            threshold (started on the path) has no approach: the whole steady window. The steady window starts where
             the error first stays under the threshold, so its max is the threshold
             itself whenever the run starts off the path; the tracking window shows how
             well the tool stays on the path once there.
@@ -210,7 +211,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         A JSON-ready dict. DESIGN.md §6 keys: cross_track_rms_m, cross_track_max_m,
         speed_mean_mps, speed_std_mps, speed_max_mps, speed_target_mps, overshoot_m,
         converged_at_s, path_completed, final_position_error_m,
-        orientation_error_max_rad, ik_alpha_min (over the ticks the station did not
+        orientation_error_max_rad, ik_alpha_095_fraction (steady ticks with α ≥ 0.95),
+        joint_range_rad (max − min of each joint over the run), ik_alpha_min (over the ticks the station did not
         hold), tick_compute_p50_s, tick_compute_p99_s,
         realtime_factor (overshoot_m is max(0, max −p_DC(t)·u0) before the ramp-out with
         u0 = p_DC(0)/|p_DC(0)|, and 0 for a start within converge_threshold). Extras: duration_s (of the path, L / v), path_length_m,
@@ -304,7 +306,11 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         raise ValueError(f"ComputeMetrics: settle_time must be >= 0, got {settle_time!r}")
     metrics["settle_time_s"] = float(settle_time)
     if converged_index is not None:
-        tracking_start = t[converged_index] + settle_time
+        # A run that started on the path and stayed on it has no approach to settle
+        # from: it tracks from the start of the steady window.
+        on_path_throughout = converged_index == 0
+        tracking_start = (t[steady.start] if on_path_throughout
+                          else t[converged_index] + settle_time)
         tracking = np.flatnonzero((t >= tracking_start) & (np.arange(count) < steady.stop))
     else:
         tracking = np.zeros(0, dtype=int)
@@ -388,6 +394,17 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
     followed = np.isin(status, (DifferentialIKStatus.kSolutionFound,
                                 DifferentialIKStatus.kStuck))
     metrics["ik_failed_ticks"] = int(np.count_nonzero(~followed & ~held))
+    # How much of the motion the diff IK ran at (nearly) the asked twist: the share of
+    # the solved ticks of the steady window with α ≥ 0.95 (DESIGN.md §6's production
+    # bound: on ≥ 99 % of them).
+    steady_alpha = alpha[steady][solved[steady]]
+    Put("ik_alpha_095_fraction",
+        _Reduce(lambda x: float(np.mean(x >= 0.95)), steady_alpha[np.isfinite(steady_alpha)]),
+        steady_reason or "no solved tick in the steady window")
+    # Each joint's travel over the run, max − min (the wrist's turn at U-turns: 193° of
+    # joint 6 on the blade raster with travel tool_axis).
+    q = np.asarray(log.q, dtype=float).reshape(count, -1)
+    metrics["joint_range_rad"] = [float(x) for x in (q.max(axis=0) - q.min(axis=0))]
     metrics["station_hold_ticks"] = int(np.count_nonzero(held))
     limit_status = np.asarray(log.limit_status).reshape(count, -1)
     metrics["limit_events"] = int(np.count_nonzero(np.any(limit_status != 0, axis=1)))

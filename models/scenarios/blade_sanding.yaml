@@ -24,9 +24,17 @@ controller:
   k1: 8.0
   k2: 8.0
   k_roll: 8.0
-  # sphere: singularity-free, the default (within 0.3 % of the paper's law on every
-  # benchmark path, and the only one that completes a vertical stretch);
-  # theta_psi: the paper's law.
+  # How the tool travels: tool_plane (the default) translates along the converging
+  # path within the tool's X_E-Y_E plane, the approach axis on the surface normal;
+  # heading hold leaves the heading to the arm with joint 6 still, so on the middle pass
+  # the tool travels along -Y_E (the paper's Fig. 5) instead of turning round at each
+  # U-turn. tool_axis: the paper's eq. 12, the tool turned onto the path (joint 6 turns
+  # by 193° over this raster). follow / reverse: see README, "Travel modes".
+  travel: tool_plane
+  heading: hold
+  # tool_axis's direction law: sphere, singularity-free, the default (within 0.3 % of
+  # the paper's law on every benchmark path, and the only one that completes a vertical
+  # stretch); theta_psi: the paper's law.
   direction_law: sphere
   # The tool travels along +Y_E and presses along +Z_E (into the surface).
   travel_axis_E: [0.0, 1.0, 0.0]
