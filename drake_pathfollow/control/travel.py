@@ -35,30 +35,23 @@ HEADING_POLICIES = ("hold", "follow", "reverse")
 
 @dataclass(frozen=True)
 class TravelSettings:
-    """The travel mode and its heading policy, angles in rad, rates in rad/s, rad/s²."""
+    """The travel mode and its heading policy (each field is ControllerConfig's of the
+    same name, documented there), angles in rad, rates in rad/s and rad/s², the window
+    in m. Lead and tilt follow the CAM convention against the path frame (x along the
+    path, z the outward surface normal, y = z × x): the tool's axis (away from the
+    surface) tipped by lead_angle about y towards the travel, by tilt_angle about x."""
 
     mode: str = "tool_plane"
     heading: str = "hold"
-    # CAM convention, relative to the path frame (x along the path, z the outward
-    # surface normal, y = z × x): the tool's axis (away from the surface) is tipped by
-    # ``lead_angle`` about y towards the direction of travel, and by ``tilt_angle``
-    # about x (right-handed).
     lead_angle: float = 0.0
     tilt_angle: float = 0.0
-    # follow / reverse: the heading's proportional gain (1/s), its largest turn rate and
-    # the largest change of that rate.
     heading_gain: float = 2.0
     max_heading_rate: float = 0.5
     max_heading_acceleration: float = 2.0
-    # reverse: the heading switches to the other sign of the tangent only once it is
-    # more than 90° + this from the current one.
     reverse_hysteresis: float = 0.35
-    # reverse: the path's line at s̄ is its tangent's line averaged over this much path
-    # either side, m. It must exceed π R / 2 for the U-turns (radius R) it is to pass
-    # without turning: 24 mm for the blade raster's 15 mm ones.
     reverse_window: float = 0.03
-    # hold: the heading at the start, about the approach axis from the path's tangent
-    # there, rad.
+    # hold without a planned heading (ToolOrientationsAlongPath): the heading at the
+    # start, about the approach axis from the path's tangent there, rad.
     heading_offset: float = 0.0
 
     def __post_init__(self):

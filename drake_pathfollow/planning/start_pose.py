@@ -25,21 +25,12 @@ class IkSolution:
     orientation_error: float
 
 
-def SolveToolPose(plant, frame_E, X_WE_target: RigidTransform, q_seed, *,
-                  position_tolerance=1e-6, orientation_tolerance=1e-5,
-                  with_joint_limits=True) -> IkSolution | None:
-    """Joint angles within limits (unless ``with_joint_limits`` is False) putting frame
-    E at ``X_WE_target`` (None if the solver finds none within the tolerances)."""
-    ik = InverseKinematics(plant, with_joint_limits=with_joint_limits)
+def _SolveNearSeed(plant, frame_E, ik, q_seed):
+    """Solves ``ik`` staying near the seed (which picks the branch the arm is already
+    on); (q, X_WE there) or None."""
     q = ik.q()
-    ik.AddPositionConstraint(frame_E, np.zeros(3), plant.world_frame(),
-                             X_WE_target.translation() - position_tolerance,
-                             X_WE_target.translation() + position_tolerance)
-    ik.AddOrientationConstraint(frame_E, RotationMatrix(), plant.world_frame(),
-                                X_WE_target.rotation(), orientation_tolerance)
     prog = ik.get_mutable_prog()
-    # Stay near the seed: picks the branch the arm is already on.
-    prog.AddQuadraticErrorCost(np.eye(len(q)), np.asarray(q_seed), q)
+    prog.AddQuadraticErrorCost(np.eye(len(q)), np.asarray(q_seed, dtype=float), q)
     prog.SetInitialGuess(q, q_seed)
     result = Solve(prog)
     if not result.is_success():
@@ -47,7 +38,24 @@ def SolveToolPose(plant, frame_E, X_WE_target: RigidTransform, q_seed, *,
     q_solution = result.GetSolution(q)
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, q_solution)
-    X_WE = plant.CalcRelativeTransform(context, plant.world_frame(), frame_E)
+    return q_solution, plant.CalcRelativeTransform(context, plant.world_frame(), frame_E)
+
+
+def SolveToolPose(plant, frame_E, X_WE_target: RigidTransform, q_seed, *,
+                  position_tolerance=1e-6, orientation_tolerance=1e-5,
+                  with_joint_limits=True) -> IkSolution | None:
+    """Joint angles within limits (unless ``with_joint_limits`` is False) putting frame
+    E at ``X_WE_target`` (None if the solver finds none within the tolerances)."""
+    ik = InverseKinematics(plant, with_joint_limits=with_joint_limits)
+    ik.AddPositionConstraint(frame_E, np.zeros(3), plant.world_frame(),
+                             X_WE_target.translation() - position_tolerance,
+                             X_WE_target.translation() + position_tolerance)
+    ik.AddOrientationConstraint(frame_E, RotationMatrix(), plant.world_frame(),
+                                X_WE_target.rotation(), orientation_tolerance)
+    solved = _SolveNearSeed(plant, frame_E, ik, q_seed)
+    if solved is None:
+        return None
+    q_solution, X_WE = solved
     position_error = float(np.linalg.norm(X_WE.translation() - X_WE_target.translation()))
     orientation_error = float(
         (X_WE.rotation().inverse() @ X_WE_target.rotation()).ToAngleAxis().angle())
@@ -69,18 +77,13 @@ def SolveToolAxisPose(plant, frame_E, p_WE, b_E, b_W, q_seed, *, fixed_joint: in
     ik.AddAngleBetweenVectorsConstraint(frame_E, np.asarray(b_E, dtype=float),
                                         plant.world_frame(), np.asarray(b_W, dtype=float),
                                         0.0, angle_tolerance)
-    prog = ik.get_mutable_prog()
     q_seed = np.asarray(q_seed, dtype=float)
-    prog.AddBoundingBoxConstraint(q_seed[fixed_joint], q_seed[fixed_joint], q[fixed_joint])
-    prog.AddQuadraticErrorCost(np.eye(len(q)), q_seed, q)
-    prog.SetInitialGuess(q, q_seed)
-    result = Solve(prog)
-    if not result.is_success():
+    ik.get_mutable_prog().AddBoundingBoxConstraint(q_seed[fixed_joint], q_seed[fixed_joint],
+                                                   q[fixed_joint])
+    solved = _SolveNearSeed(plant, frame_E, ik, q_seed)
+    if solved is None:
         return None
-    q_solution = result.GetSolution(q)
-    context = plant.CreateDefaultContext()
-    plant.SetPositions(context, q_solution)
-    X_WE = plant.CalcRelativeTransform(context, plant.world_frame(), frame_E)
+    q_solution, X_WE = solved
     position_error = float(np.linalg.norm(X_WE.translation() - p_WE))
     axis = X_WE.rotation().matrix() @ np.asarray(b_E, dtype=float)
     angle_error = float(np.arccos(np.clip(axis @ b_W / np.linalg.norm(b_W), -1.0, 1.0)))
