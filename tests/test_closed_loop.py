@@ -52,6 +52,19 @@ def test_contract_metrics(contract_run):
     assert m["limit_events"] == 0, name
 
 
+def test_the_blade_raster_in_the_defaults_keeps_the_wrist_still(contract_run):
+    # Issue #11: with travel tool_plane and heading hold (the defaults) the tool no longer
+    # turns round at the U-turns (tool_axis: joint 6 over 193°), and the contract's
+    # tracking holds to 0.01 mm.
+    name, result = contract_run
+    if name != "blade_sanding":
+        pytest.skip("the blade raster's bound")
+    m = result.metrics
+    assert result.built.scenario.controller.travel == "tool_plane"
+    assert np.degrees(m["joint_range_rad"][5]) <= 20.0
+    assert m["tracking_cross_track_rms_m"] <= 0.01e-3
+
+
 def test_contract_cross_track_max_from_the_log(contract_run):
     # The steady window opens at the first sample after which the error stays under
     # 0.5 mm; from one sample to the next the error changes by at most the tool's

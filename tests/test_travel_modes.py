@@ -3,6 +3,7 @@
 4 mm U-turns reverse the path's direction, with the tool's heading and joint 6 measured
 from the log."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -11,10 +12,12 @@ import pytest
 from drake_pathfollow.control.travel import (
     AlignmentRate, DesiredApproachAxisInPlane, HeadingRate, PathLine, ReverseSign,
     TravelSettings)
+from drake_pathfollow.models import ModelsDirectory
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.path.simple_paths import raster
 from drake_pathfollow.runs.simulate import SimulateScenario
-from drake_pathfollow.scenario import LoadScenario
+from drake_pathfollow.planning.plan_run import PlanRun
+from drake_pathfollow.scenario import LoadScenario, ScenarioReplace
 
 # Three 60 mm passes 4 mm apart (U-turns of 2 mm radius) on a plane, in front of the
 # IRB 120; the tool starts on the path.
@@ -277,3 +280,19 @@ def test_the_latency_lead_keeps_the_tool_on_a_circle_at_50_mm_s():
         errors[latency] = m["tracking_cross_track_rms_m"]
     assert errors[0.0] == pytest.approx(predicted, rel=0.3)
     assert errors[-1.0] <= 0.1 * predicted
+
+
+def test_the_saddle_bends_keep_their_speed_in_the_defaults():
+    # Two 4.5 mm bends over a saddle at 10 mm/s (models/scenarios/saddle_bends.yaml): a
+    # tool that need not yaw with the path keeps v through them (tool_axis: the wrist
+    # yaws at v/r = 2.2 rad/s there and the speed plan drops to 2.7 mm/s).
+    scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "saddle_bends.yaml")
+    m = SimulateScenario(scenario).metrics
+    v = m["speed_target_mps"]
+    assert m["path_completed"], m["reasons"]
+    assert m["speed_drops"] == []
+    assert abs(m["speed_mean_mps"] - v) <= 0.01 * v
+    assert m["speed_std_mps"] <= 0.01 * v
+    axis = ScenarioReplace(scenario, controller=dataclasses.replace(
+        scenario.controller, travel="tool_axis"))
+    assert PlanRun(axis).speed_limit.minimum <= 0.5 * v
