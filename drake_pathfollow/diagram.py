@@ -189,7 +189,7 @@ def AddControlChain(builder: DiagramBuilder, plan: RunPlan) -> ControlChain:
         nominal_positions=plan.q_start, offset=0.5 * period,
         # From rest the acceleration limits allow only a small α at first; it grows
         # tick by tick. Calling that "stuck" (and commanding zero) would never start.
-        maximum_scaling_to_report_stuck=0.0,
+        maximum_scaling_to_report_stuck=0.0, jacobian_at="midpoint",
         hold=station.hold, max_step_periods=station.max_step_periods))
     return ControlChain(path_source, projector, controller, diff_ik)
 

@@ -135,6 +135,36 @@ def test_tracks_twist_away_from_limits(robot):
                                rtol=0, atol=1e-15)
 
 
+def test_the_midpoint_jacobian_keeps_a_turning_tool_on_its_twist(robot):
+    # A pure turn about the TCP (v = 0) at 1 rad/s for 0.2 s: the TCP must stay where it
+    # is. Each Euler step (the Jacobian at the step's start) moves it by about
+    # ½ |ω|² r h² off the twist, r the TCP's distance from the joints that turn it; the
+    # Jacobian at the step's middle leaves only the third order, (ω h)² times less.
+    V_WE_desired = np.array([0.6, -0.5, 0.62, 0.0, 0.0, 0.0])
+    drift = {}
+    for where in ("command", "midpoint"):
+        dik = MakeSystem(robot, jacobian_at=where)
+        context = dik.CreateDefaultContext()
+        FixInputs(dik, context, V_WE_desired, Q_GENERIC)
+        dik.SetInitialPositions(context, Q_GENERIC)
+        # Start at speed: the acceleration limits would otherwise scale the first steps.
+        context.get_mutable_discrete_state().get_mutable_vector(1).SetFromVector(
+            np.linalg.solve(robot.J_WE_W(Q_GENERIC), V_WE_desired))
+        for _ in range(50):
+            Step(dik, context)
+            assert Outputs(dik, context)[3] == DifferentialIKStatus.kSolutionFound
+        plant = robot.plant
+        plant.SetPositions(robot.context, Q_GENERIC)
+        start = robot.frame_E.CalcPoseInWorld(robot.context).translation()
+        plant.SetPositions(robot.context, Outputs(dik, context)[1])
+        drift[where] = np.linalg.norm(
+            robot.frame_E.CalcPoseInWorld(robot.context).translation() - start)
+    omega, h, steps = np.linalg.norm(V_WE_desired[:3]), PERIOD, 50
+    # The TCP is 0.1-0.2 m from the wrist: Euler's drift is of order ½ ω² r h² per step.
+    assert drift["command"] >= 0.5 * omega**2 * 0.05 * h**2 * steps, drift
+    assert drift["midpoint"] <= 10 * (omega * h) * drift["command"], drift
+
+
 def test_jacobian_at_the_measurement_on_request(robot):
     dik = MakeSystem(robot, jacobian_at="measured")
     context = dik.CreateDefaultContext()

@@ -20,7 +20,7 @@ from drake_pathfollow.control.joint_vectors import CheckJointVector
 SOLVER_NAMES = ("auto", "drake", "mathematical_program")
 FALLBACKS = ("closest", "brake")
 HOLD_MODES = ("follow_measurement", "brake")
-JACOBIAN_AT = ("command", "measured")
+JACOBIAN_AT = ("command", "midpoint", "measured")
 
 
 def _ReadOnly(array):
@@ -91,7 +91,8 @@ class DifferentialIKParameters:
                              f"{max_step_periods}")
         if self.jacobian_at not in JACOBIAN_AT:
             raise ValueError(
-                f"jacobian_at '{self.jacobian_at}' is not one of command, measured")
+                f"jacobian_at '{self.jacobian_at}' is not one of command, midpoint, "
+                "measured")
         if self.solver not in SOLVER_NAMES:
             raise ValueError(
                 f"solver '{self.solver}' is not one of auto, drake, mathematical_program")

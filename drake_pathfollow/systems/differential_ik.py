@@ -50,6 +50,10 @@ __all__ = ["BrakingVelocityBounds", "DifferentialIK", "DifferentialIKParameters"
            "DifferentialIKSolution", "DifferentialIKStatus"]
 
 
+# Tool turn rate above which a step is integrated with the midpoint Jacobian, rad/s
+# (below it Euler's drift, ½ ω² r T per second, is under a micrometre per second).
+_MIDPOINT_TURN_RATE = 0.05
+
 class DifferentialIK(LeafSystem):
     """Joint velocity and position commands that realise a desired TCP twist.
 
@@ -82,7 +86,13 @@ class DifferentialIK(LeafSystem):
     than the measurement. Linearising at the measurement instead maps the twist with a
     Jacobian one lag out of date; with the wrist turning at ~1 rad/s and the TCP 0.115 m
     from it, that turned the TCP's velocity up to 45° off its travel axis in a bend
-    (vertical_stretch scenario: 2.6 mm cross-track; 0.03 mm at the command). The
+    (vertical_stretch scenario: 2.6 mm cross-track; 0.03 mm at the command). With
+    ``jacobian_at="midpoint"`` (what the diagram builds) the step is solved again with
+    the Jacobian at the middle of the step, q_command + ½ h q̇, where the tool turns:
+    integrated with the Jacobian at its start (Euler) a tool turning at ω about a wrist
+    r away drifts off its twist by ½ ω² r h per second (0.3 mm/s sideways in the
+    vertical stretch's bends at 8 mm/s, held 0.1 mm off the path by the converging
+    path; 1 µm with the midpoint). The
     position limits (and the braking bound, see :func:`BrakingVelocityBounds`) act on
     the position command too, because that is what the robot is sent. The acceleration limit acts on the change of the velocity command.
 
@@ -368,9 +378,21 @@ class DifferentialIK(LeafSystem):
         v_previous = context.get_discrete_state(self._velocity_index).get_value()
         V_WE_desired = self._V_WE_desired_port.Eval(context)
         q_measured = self._position_measured_port.Eval(context)
-        q_jacobian = (q_command if self._parameters.jacobian_at == "command"
-                      else q_measured)
+        q_jacobian = (q_measured if self._parameters.jacobian_at == "measured"
+                      else q_command)
         solution = self.Solve(q_jacobian, q_command, v_previous, V_WE_desired, step=h)
+        if (self._parameters.jacobian_at == "midpoint"
+                and solution.status == DifferentialIKStatus.kSolutionFound
+                and float(V_WE_desired[:3] @ V_WE_desired[:3]) > _MIDPOINT_TURN_RATE ** 2):
+            # Integrated with the Jacobian at the start of the step (Euler), a tool
+            # turning at ω about a wrist r away drifts off its twist by ½ ω² r T per
+            # second: 0.3 mm/s sideways in the vertical stretch's bends at 8 mm/s, which
+            # the converging path could only hold 0.1 mm off the path. The Jacobian at
+            # the step's middle makes the step second-order.
+            midpoint = self.Solve(q_command + 0.5 * h * solution.velocity, q_command,
+                                  v_previous, V_WE_desired, step=h)
+            if midpoint.status == DifferentialIKStatus.kSolutionFound:
+                solution = midpoint
         q_next = q_command + h * solution.velocity
         # The constraints already keep q_next inside; the clip only removes the solver's
         # round-off (~1e-15 rad) so that a limit is never crossed even by that.
