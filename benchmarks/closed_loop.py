@@ -71,6 +71,7 @@ COLUMNS = [
     ("speed_mean_mps", "speed mean", "{:.3f}"),
     ("speed_std_mps", "speed std", "{:.4f}"),
     ("speed_max_mps", "speed max", "{:.3f}"),
+    ("speed_on_command_fraction", "on command ±1 %", "{:.3f}"),
     ("speed_fastest_constant_mps", "fastest constant", "{:.1f}"),
     ("speed_drop_count", "drops", "{}"),
     ("overshoot_m", "overshoot", "{:.4f}"),
@@ -170,7 +171,9 @@ def WriteMarkdown(filename: Path, results: list, environment: dict) -> None:
         "once there (started on the path: the whole steady window); speeds are the "
         "measured TCP speed over the steady window (after the ramp from rest, before the "
         "stop); *fastest constant*: the speed plan's fastest constant speed for the whole "
-        "path, *drops*: its stretches below v; *α ≥ 0.95*: the share of the steady "
+        "path, *drops*: its stretches below v; *on command ±1 %*: the share of the steady "
+        "window whose measured speed is within 1 % of v of the commanded (the plan's) "
+        "speed; *α ≥ 0.95*: the share of the steady "
         "window's ticks the diff IK ran at 95 % of the asked twist or more.",
         "",
     ]

@@ -148,6 +148,19 @@ def test_tracking_window_starts_after_the_settle_time(line):
     assert "shorter than the settle time" in metrics["reasons"]["tracking_cross_track_max_m"]
 
 
+def test_speed_on_command_compares_with_the_command_a_latency_before(line):
+    # The tool moves at v; the command is v until 2 s, then 0.9 v. Taken a latency of
+    # 0.1 s before, the command says 0.9 v from 2.1 s on, which the tool never does: the
+    # share on command is that of the window before it.
+    t = np.arange(0, 1201) * TICK
+    command = np.where(t < 2.0, SPEED, 0.9 * SPEED)
+    log = MakeLog(t, t, 0.0, speed_command=command)
+    m = ComputeMetrics(log, line, stopping_distance=0.0, command_latency=0.1)
+    start, end = m["steady_window_s"]
+    expected = np.mean(t[(t >= start) & (t < end)] < 2.1)
+    assert m["speed_on_command_fraction"] == pytest.approx(expected, abs=2 / len(t))
+
+
 def test_a_run_that_never_left_the_path_tracks_from_the_start(line):
     # On the path from the first sample (0.2 mm sinusoid, never above 0.5 mm): there is no
     # approach to settle from, so the tracking window is the steady window whatever the

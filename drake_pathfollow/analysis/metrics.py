@@ -186,7 +186,7 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
                    end_tolerance: float = DEFAULT_END_TOLERANCE,
                    end_position_tolerance: float = DEFAULT_END_POSITION_TOLERANCE,
                    stopped_speed: float = DEFAULT_STOPPED_SPEED,
-                   settle_time: float = 0.0) -> dict:
+                   settle_time: float = 0.0, command_latency: float = 0.0) -> dict:
     """The metrics of one run (DESIGN.md §6 and the extras listed below), SI units.
 
     Args:
@@ -199,6 +199,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         end_position_tolerance: distance from the path's end point within which the
             tool must have stopped for the path to count as completed, m.
         stopped_speed: measured TCP speed below which the robot counts as stopped, m/s.
+        command_latency: how long after it is commanded the station executes a speed,
+            s (speed_on_command_fraction compares with the command that long before).
         settle_time: how long after converged_at_s the approach counts as over, s; the
             ``tracking_*`` metrics cover the steady window minus that (e.g. three time
             constants 3/|β_s| of the converging path); a run that never left the
@@ -212,6 +214,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         speed_mean_mps, speed_std_mps, speed_max_mps, speed_target_mps, overshoot_m,
         converged_at_s, path_completed, final_position_error_m,
         orientation_error_max_rad, ik_alpha_095_fraction (steady ticks with α ≥ 0.95),
+        speed_on_command_fraction (steady samples whose measured speed is within 1 % of v
+        of the commanded speed, the speed plan's),
         joint_range_rad (max − min of each joint over the run), ik_alpha_min (over the ticks the station did not
         hold), tick_compute_p50_s, tick_compute_p99_s,
         realtime_factor (overshoot_m is max(0, max −p_DC(t)·u0) before the ramp-out with
@@ -296,6 +300,15 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
     Put("speed_mean_mps", _Reduce(np.mean, speed), steady_reason)
     Put("speed_std_mps", _Reduce(np.std, speed), steady_reason)
     Put("speed_max_mps", _Reduce(np.max, speed), steady_reason)
+    # Where the speed plan lowers the speed the commanded speed is the plan's: the share
+    # of the steady window whose measured speed is within 1 % of v of the command (the
+    # tool is as fast as the plan allows, not slower), the command taken
+    # command_latency earlier (the station executes it that much later).
+    commanded = np.interp(t - command_latency, t,
+                          np.asarray(log.speed_command, dtype=float).ravel())[steady]
+    Put("speed_on_command_fraction",
+        _Reduce(lambda x: float(np.mean(x <= 0.01 * path.speed)), np.abs(speed - commanded)),
+        steady_reason)
     direction_reason = steady_reason or "the logged direction error is NaN over the window"
     Put("orientation_error_max_rad",
         _Reduce(np.nanmax, np.abs(errors[:, DIRECTION_ERROR_COLUMN])), direction_reason)

@@ -323,7 +323,8 @@ def CollectRun(built: PathFollowingDiagram, scenario: Scenario, context, *, out:
     if tracked:
         # Three time constants of the converging path: the approach is then 95 % done.
         metrics = ComputeMetrics(log, path, stopping_distance=profile.stopping_distance,
-                                 settle_time=3.0 / abs(scenario.controller.beta_s))
+                                 settle_time=3.0 / abs(scenario.controller.beta_s),
+                                 command_latency=built.plan.station.latency)
     elif error is not None or station_metrics:
         # Stopped before the path (e.g. a fault during the move to the start): no
         # tracking to judge, but what stopped it and what the station counted.
