@@ -162,12 +162,27 @@ def test_gear_tooth_at_5_mm_s_stops_at_its_end_without_a_surge():
     assert m["final_position_error_m"] <= 0.5e-3
 
 
-def test_vertical_stretch_with_the_sphere_law():
+def test_vertical_stretch_in_the_defaults():
     result = Run("vertical_stretch")
     m = result.metrics
     assert m["path_completed"], m["reasons"]
     assert m["tracking_cross_track_max_m"] <= 0.3e-3
-    assert abs(m["speed_mean_mps"] - m["speed_target_mps"]) <= 0.01 * m["speed_target_mps"]
+    # Over the 90° edges (10 mm radius) the tool turns at v/r and more (the held wrist
+    # turns its heading too): above 80 % of max_angular_speed at 8 mm/s. The speed plan
+    # slows there and says so (where, what binds). Everywhere the tool runs at the plan's
+    # speed: within 1 % of v of the command a station latency before, and its mean
+    # within 1 % of v of the command's mean over the steady window.
+    assert m["speed_drops"]
+    assert all(drop.endswith(("tool angular speed", "acceleration", "velocity"))
+               for drop in m["speed_drops"])
+    assert m["speed_fastest_constant_mps"] < m["speed_target_mps"]
+    assert m["speed_on_command_fraction"] >= 0.99
+    v = m["speed_target_mps"]
+    t = np.asarray(result.log.t)
+    start, end = m["steady_window_s"]
+    commanded = np.asarray(result.log.speed_command).ravel()[(t >= start) & (t < end)]
+    assert abs(m["speed_mean_mps"] - np.mean(commanded)) <= 0.01 * v
+    assert m["speed_max_mps"] <= 1.01 * v
 
 
 def test_paper_law_stops_cleanly_at_the_vertical_stretch(tmp_path: Path):

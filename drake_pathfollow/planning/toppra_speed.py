@@ -83,9 +83,8 @@ class ToppraSpeedLimit:
         max_acceleration, max_jerk: the tool's tangential acceleration (m/s²) and jerk
             (m/s³) the limit itself may ask for.
         margin: fraction of the joint limits to plan for (the rest is for feedback).
-        max_angular_speed: cap on the tool's angular speed, rad/s (inf: none). Toppra
-            takes it as a box on ω_WE in W, ±max_angular_speed/√3 per axis (its norm
-            then under the cap; up to √3 stricter than the cap along a diagonal).
+        max_angular_speed: cap on the tool's angular speed, rad/s (inf: none), with the
+            joints' margin: |ω| = |ω'(s)| ṡ ≤ margin·max_angular_speed at every knot.
         joint_names: names for ``cause``, default joint_1..joint_nq.
 
     Raises:
@@ -149,7 +148,12 @@ class ToppraSpeedLimit:
             path = PiecewisePolynomial.CubicWithContinuousSecondDerivatives(s, q.T, False)
         velocity = margin * velocity_limit
         acceleration = margin * acceleration_limit
-        box = max_angular_speed / math.sqrt(3.0)
+        # The tool's angular speed is capped by its norm (as the controller caps it),
+        # at each knot: ṡ ≤ margin·max_angular_speed / |ω'(s)|, applied to Toppra's
+        # profile before it is made followable. (A box on ω in Toppra itself, the only
+        # frame limit it takes, held a pitch about one axis to 1/√3 of the cap.)
+        angular = margin * max_angular_speed
+        box = math.inf
 
         grid = _Grid(s, GRID_SPACING)
         kept = None  # the last solution with traps, used if no finer grid is free of them
@@ -174,7 +178,9 @@ class ToppraSpeedLimit:
         grid, knots, solved = kept
         v_raw, u_raw = solved
         self._grid, self._knots = grid, knots
-        self._v_raw = np.minimum(v_raw, speed)
+        with np.errstate(divide="ignore"):
+            by_turn = angular / np.linalg.norm(knots.w, axis=1)
+        self._v_raw = np.minimum(np.minimum(v_raw, by_turn), speed)
         self._u_raw = u_raw
         self._v = np.minimum(SmoothSpeedLimit(grid, self._v_raw, max_acceleration,
                                               max_jerk), speed)
@@ -185,9 +191,9 @@ class ToppraSpeedLimit:
         with np.errstate(divide="ignore", over="ignore"):
             by_joints = np.minimum(velocity / np.abs(knots.dq), np.sqrt(
                 acceleration / np.abs(knots.d2q))).min(axis=1)
-            by_tool = max_angular_speed / np.linalg.norm(knots.w, axis=1)
+            by_tool = angular / np.linalg.norm(knots.w, axis=1)
         self._fastest_constant_speed = float(np.minimum(by_joints, by_tool).min())
-        self._velocity, self._acceleration, self._box = velocity, acceleration, box
+        self._velocity, self._acceleration, self._angular = velocity, acceleration, angular
         self._drops = None
 
     def __call__(self, s) -> float:
@@ -239,8 +245,8 @@ class ToppraSpeedLimit:
                         / self._acceleration[j], f"{name} acceleration")
                        for j, name in enumerate(self._joint_names)]
         candidates.append((np.linalg.norm(k.p[index]) * v / self._speed, "tool speed"))
-        if np.isfinite(self._box):
-            candidates.append((np.abs(k.w[index]).max() * v / self._box,
+        if np.isfinite(self._angular):
+            candidates.append((np.linalg.norm(k.w[index]) * v / self._angular,
                                "tool angular speed"))
         return max(candidates)[1]
 
