@@ -285,7 +285,7 @@ def test_the_latency_lead_keeps_the_tool_on_a_circle_at_50_mm_s():
 def test_the_saddle_bends_keep_their_speed_in_the_defaults():
     # Two 4.5 mm bends over a saddle at 10 mm/s (models/scenarios/saddle_bends.yaml): a
     # tool that need not yaw with the path keeps v through them (tool_axis: the wrist
-    # yaws at v/r = 2.2 rad/s there and the speed plan drops to 2.7 mm/s).
+    # yaws at v/r = 2.2 rad/s there and the speed plan drops to 3.8 mm/s).
     scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "saddle_bends.yaml")
     m = SimulateScenario(scenario).metrics
     v = m["speed_target_mps"]
