@@ -50,10 +50,11 @@ LAWS = ["theta_psi", "sphere"]
 # converging path's length v/|β_s| kept at 5 mm: β_s = -2 at 10 mm/s, -20 at 100).
 # tool_axis turns the tool at v/R in every bend: its angular caps are raised as before
 # (7 rad/s; 300 rad/s² lets its direction loop keep up). tool_plane turns only with the
-# normal: 7 rad/s and 60 rad/s² (300 asked the joints for steps of ω at the vertical
-# stretch's edges that the diff IK could only approximate).
+# normal: 7 rad/s and 30 rad/s² (at the vertical stretch's edges, where the normal's
+# turn rate steps, 60 left α < 0.95 on 1.1 % of the ticks at 100 mm/s and 30 on none,
+# tracking rms 0.041 -> 0.028 mm).
 FAST = {"max_acceleration": 1.0, "max_jerk": 20.0, "max_angular_speed": 7.0}
-FAST_COMMAND_ANGULAR_ACCELERATION = {"tool_axis": 300.0, "tool_plane": 60.0}
+FAST_COMMAND_ANGULAR_ACCELERATION = {"tool_axis": 300.0, "tool_plane": 30.0}
 FAST_CONVERGING_LENGTH = 0.005
 FAST_PATHS = ["blade_sanding", "helix", "gear_flank", "vertical_stretch", "raster_4mm",
               "saddle_bends"]
