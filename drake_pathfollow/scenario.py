@@ -72,6 +72,8 @@ class PathConfig:
 # The path controllers a scenario can run (controller.scheme): the paper's, and the
 # baselines it is compared with (drake_pathfollow.controllers).
 SPEED_PLANNERS = ("toppra", "caps")
+# The travel mode's defaults are TravelSettings' (one place for them).
+_TRAVEL_DEFAULTS = TravelSettings()
 CONTROLLER_SCHEMES = ("converging_path", "time_tracking", "closest_point", "vector_field")
 
 
@@ -106,26 +108,26 @@ class ControllerConfig:
     # about that axis set by `heading`; "tool_axis": the paper's eq. 12 literally, the
     # tool translates along travel_axis_E and the direction law turns the whole tool
     # onto the tangent (the wrist turns with every bend of the path).
-    travel: str = "tool_plane"
+    travel: str = _TRAVEL_DEFAULTS.mode
     # tool_plane: "hold" (the heading is not steered: it turns only as the normal
     # turns), "follow" (the travel axis follows the tangent through a rate- and
     # acceleration-limited filter), "reverse" (onto the path's line, +Y_E or -Y_E
     # pass by pass, as the paper's Fig. 5: the tool never turns 180°).
-    heading: str = "hold"
+    heading: str = _TRAVEL_DEFAULTS.heading
     # CAM lead and tilt of the tool against the path frame (x along the path, z the
     # surface normal), rad: the tool's axis tipped about y towards the travel direction,
     # and about x. lead_angle needs tool_plane.
-    lead_angle: float = 0.0
-    tilt_angle: float = 0.0
+    lead_angle: float = _TRAVEL_DEFAULTS.lead_angle
+    tilt_angle: float = _TRAVEL_DEFAULTS.tilt_angle
     # follow / reverse: heading gain (1/s), its largest rate (rad/s) and acceleration
     # (rad/s²); reverse: the extra angle beyond 90° before the sign switches (rad) and
     # the stretch of path either side over which the path's line is averaged (m; it
     # must exceed π R / 2 for a U-turn of radius R to pass without a turn).
-    heading_gain: float = 2.0
-    max_heading_rate: float = 0.5
-    max_heading_acceleration: float = 2.0
-    reverse_hysteresis: float = 0.35
-    reverse_window: float = 0.03
+    heading_gain: float = _TRAVEL_DEFAULTS.heading_gain
+    max_heading_rate: float = _TRAVEL_DEFAULTS.max_heading_rate
+    max_heading_acceleration: float = _TRAVEL_DEFAULTS.max_heading_acceleration
+    reverse_hysteresis: float = _TRAVEL_DEFAULTS.reverse_hysteresis
+    reverse_window: float = _TRAVEL_DEFAULTS.reverse_window
     # Travel axis and approach axis, unit vectors in the tool frame E.
     travel_axis_E: list[float] = field(default_factory=lambda: [0.0, 1.0, 0.0])
     approach_axis_E: list[float] = field(default_factory=lambda: [0.0, 0.0, 1.0])
