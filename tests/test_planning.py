@@ -104,6 +104,41 @@ def test_toppra_plans_the_speed_on_the_joint_path_every_millimetre():
     assert plan.speed_limit.fastest_constant_speed > plan.path.speed
 
 
+def test_a_toppra_failure_falls_back_to_the_caps_and_says_so(monkeypatch):
+    from drake_pathfollow.control.curvature_speed_limit import CurvatureSpeedLimit
+    from drake_pathfollow.planning import plan_run
+
+    def Failing(*args, **kwargs):
+        raise RuntimeError("ToppraSpeedLimit: Toppra finds no parameterization")
+    monkeypatch.setattr(plan_run, "ToppraSpeedLimit", Failing)
+    scenario = Short()
+    scenario.controller.speed_planner = "toppra"
+    with pytest.warns(UserWarning, match="no parameterization; the hand-written speed "
+                                         "caps are used instead"):
+        plan = PlanRun(scenario)
+    assert isinstance(plan.speed_limit, CurvatureSpeedLimit)
+
+
+def test_a_held_wrist_out_of_reach_says_the_wrist_could_turn(monkeypatch):
+    # Where no pose keeps joint 6 at its start angle but one with the wrist turning
+    # exists, the message names the hold and what to change, not the arm's reach.
+    from drake_pathfollow.planning import start_pose
+    solve = start_pose.SolveToolAxisPose
+    calls = {"held": 0}
+
+    def HeldFailsAfterTen(*args, fixed_joint, **kwargs):
+        if fixed_joint is not None:
+            calls["held"] += 1
+            if calls["held"] > 10:
+                return None
+        return solve(*args, fixed_joint=fixed_joint, **kwargs)
+    monkeypatch.setattr(start_pose, "SolveToolAxisPose", HeldFailsAfterTen)
+    with pytest.raises(UnreachableError, match=r"with joint 6 held at its start angle .*"
+                                               r"\(controller.heading hold\); the arm "
+                                               r"reaches it with the wrist turning"):
+        PlanRun(Short(heading="hold"))
+
+
 def test_the_joints_speed_limit_samples_the_path_every_millimetre():
     plan = PlanRun(Short(joints=True))
     expected = max(REACH_CHECK_SAMPLES,

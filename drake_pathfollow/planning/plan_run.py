@@ -2,6 +2,7 @@
 decided from the scenario and the path alone, without building a diagram."""
 
 import dataclasses
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -130,13 +131,20 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
     if planner == "toppra":
         dq_ds, _ = JointPathDerivatives(plant, frame_E, path, sbar_samples, q_along_path,
                                         *axes, travel=travel, rotations=rotations)
-        speed_limit = PathSpeedLimit(ToppraSpeedLimit(
-            plant, frame_E, sbar_samples * path.speed, q_along_path, dq_ds,
-            velocity_limit=limits.velocity, acceleration_limit=limits.acceleration,
-            speed=path.speed, max_acceleration=control.max_acceleration,
-            max_jerk=control.max_jerk, max_angular_speed=control.max_angular_speed,
-            joint_names=ROBOT_JOINT_NAMES), path.speed)
-    elif planner == "caps":
+        try:
+            speed_limit = PathSpeedLimit(ToppraSpeedLimit(
+                plant, frame_E, sbar_samples * path.speed, q_along_path, dq_ds,
+                velocity_limit=limits.velocity, acceleration_limit=limits.acceleration,
+                speed=path.speed, max_acceleration=control.max_acceleration,
+                max_jerk=control.max_jerk, max_angular_speed=control.max_angular_speed,
+                joint_names=ROBOT_JOINT_NAMES), path.speed)
+        except RuntimeError as e:
+            # Toppra can fail on a joint path it cannot discretise (it says so); the
+            # run is not lost for it: the caps bound the same joints, with s̈ = 0.
+            warnings.warn(f"speed plan: {e}; the hand-written speed caps are used "
+                          "instead (controller.speed_planner caps)", stacklevel=2)
+            planner = "caps"
+    if planner == "caps":
         caps = []
         if joint_limited:
             dq_ds, d2q_ds2 = JointPathDerivatives(plant, frame_E, path, sbar_samples,

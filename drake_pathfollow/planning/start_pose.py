@@ -64,11 +64,12 @@ def SolveToolPose(plant, frame_E, X_WE_target: RigidTransform, q_seed, *,
     return IkSolution(q_solution, position_error, orientation_error)
 
 
-def SolveToolAxisPose(plant, frame_E, p_WE, b_E, b_W, q_seed, *, fixed_joint: int,
+def SolveToolAxisPose(plant, frame_E, p_WE, b_E, b_W, q_seed, *, fixed_joint: int | None,
                       position_tolerance=1e-5, angle_tolerance=1e-4) -> IkSolution | None:
     """Joint angles within limits putting frame E's origin at ``p_WE`` and its axis
-    ``b_E`` along ``b_W``, with joint ``fixed_joint`` (index) kept at its seed's angle:
-    the rotation about b is left to the arm (None if the solver finds no such pose)."""
+    ``b_E`` along ``b_W``, with joint ``fixed_joint`` (index; None: none) kept at its
+    seed's angle: the rotation about b is left to the arm (None if the solver finds no
+    such pose)."""
     ik = InverseKinematics(plant, with_joint_limits=True)
     q = ik.q()
     p_WE = np.asarray(p_WE, dtype=float)
@@ -78,8 +79,9 @@ def SolveToolAxisPose(plant, frame_E, p_WE, b_E, b_W, q_seed, *, fixed_joint: in
                                         plant.world_frame(), np.asarray(b_W, dtype=float),
                                         0.0, angle_tolerance)
     q_seed = np.asarray(q_seed, dtype=float)
-    ik.get_mutable_prog().AddBoundingBoxConstraint(q_seed[fixed_joint], q_seed[fixed_joint],
-                                                   q[fixed_joint])
+    if fixed_joint is not None:
+        ik.get_mutable_prog().AddBoundingBoxConstraint(
+            q_seed[fixed_joint], q_seed[fixed_joint], q[fixed_joint])
     solved = _SolveNearSeed(plant, frame_E, ik, q_seed)
     if solved is None:
         return None
@@ -139,6 +141,16 @@ def CheckPathReachable(plant, frame_E, path: DesiredPath, q_start, travel_axis_E
         if solution is not None:
             solution.q = _Polished(plant, context, frame_E, solution.q, p_WE, R_WE,
                                    approach_axis_E if wrist_held else None)
+        if solution is None and wrist_held and SolveToolAxisPose(
+                plant, frame_E, p_WE, approach_axis_E,
+                R_WE.matrix() @ np.asarray(approach_axis_E, dtype=float), q,
+                fixed_joint=None) is not None:
+            raise UnreachableError(
+                f"the path is out of reach at s̄ = {sbar:.3f} s ({sbar * path.speed:.4f} m "
+                f"along it), point {np.round(p_WE, 4).tolist()} m in W, with joint "
+                f"{len(q)} held at its start angle {np.degrees(q[-1]):.0f}° (controller."
+                "heading hold); the arm reaches it with the wrist turning: heading "
+                "follow or reverse, or initial_joints with joint 6 elsewhere")
         if solution is None:
             raise UnreachableError(
                 f"the path is out of reach at s̄ = {sbar:.3f} s ({sbar * path.speed:.4f} m "
