@@ -52,7 +52,6 @@ def ToolOrientationsAlongPath(path: DesiredPath, sbar, travel_axis_E, approach_a
     (follow) or the path's line (reverse, PathLine); a turn faster than
     max_heading_rate is followed late."""
     sbar = np.asarray(sbar, dtype=float).ravel()
-    heading_offset = 0.0 if travel is None else travel.heading_offset
     a_E = np.asarray(travel_axis_E, dtype=float)
     b_E = np.asarray(approach_axis_E, dtype=float)
     if travel is None or travel.mode == "tool_axis":
@@ -82,8 +81,6 @@ def ToolOrientationsAlongPath(path: DesiredPath, sbar, travel_axis_E, approach_a
         if a_W is None:
             a_W = HeadingTarget(dP, b_new)
             g_previous = a_W
-            if heading_offset:
-                a_W = RotateAbout(b_new, a_W, heading_offset)
         else:
             # Carry the heading with the approach axis's smallest rotation.
             turn = AlignmentRate(b_W, b_new, 1.0)

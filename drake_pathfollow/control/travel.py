@@ -50,9 +50,6 @@ class TravelSettings:
     max_heading_acceleration: float = 2.0
     reverse_hysteresis: float = 0.35
     reverse_window: float = 0.03
-    # hold without a planned heading (ToolOrientationsAlongPath): the heading at the
-    # start, about the approach axis from the path's tangent there, rad.
-    heading_offset: float = 0.0
 
     def __post_init__(self):
         if self.mode not in TRAVEL_MODES:

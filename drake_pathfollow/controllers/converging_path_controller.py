@@ -179,7 +179,8 @@ class ConvergingPathController(PathController):
         if self._speed_limit is not None:
             speed = min(speed, self._speed_limit(sbar_c))
         if self._travel.mode == "tool_plane":
-            command = self._ToolPlaneCommand(context, path, sbar_c, p_DC, a_W, b_W, speed)
+            command = self._ToolPlaneCommand(context, path, sbar_c, X_WE.translation(), p_DC,
+                                             a_W, b_W, speed)
         else:
             command = self._ToolAxisCommand(path, sbar_c, p_DC, a_W, b_W, speed)
         if remaining <= 1e-9 and speed == 0.0:
@@ -226,7 +227,7 @@ class ConvergingPathController(PathController):
         return ControllerCommand(V_WE=np.concatenate([w_WE, v_WE]), errors=errors,
                                  speed=speed, finished=False)
 
-    def _ToolPlaneCommand(self, context, path, sbar_c, p_DC, a_W, b_W,
+    def _ToolPlaneCommand(self, context, path, sbar_c, p_WE, p_DC, a_W, b_W,
                           speed) -> ControllerCommand:
         """Translation along the converging tangent, the approach axis on the surface
         normal, the heading by its policy (class docstring)."""
@@ -278,7 +279,6 @@ class ConvergingPathController(PathController):
             # No plan of the wrist: the heading is kept in the arm's frame: as the tool
             # goes round the base axis (Z_W) at φ̇, the tool turns with it by φ̇ (Z_W·b)
             # about b, so the wrist does not undo the base joint's turn.
-            p_WE = self.get_X_WE_measured_input_port().Eval(context).translation()
             w_WE += (BaseAzimuthRate(p_WE, v_WE) * float(b_W[2])
                      - float(w_WE @ b_W)) * b_W
         else:

@@ -213,7 +213,7 @@ def ToolRotations(plant, frame_E, q_along_path) -> list:
 def _PlannedFrames(path, axes, travel, sbar_samples, rotations):
     """The tool's R_WE at an array of s̄ for CurvatureSpeedLimit: None (its own,
     tool_axis), the travel mode's (ToolOrientationsAlongPath), or those solved along
-    the path with the wrist held (interpolated to the nearest sample)."""
+    the path with the wrist held (the sample at or after each s̄)."""
     if travel is None or travel.mode == "tool_axis":
         return None
     if rotations is None:

@@ -380,7 +380,9 @@ class DifferentialIK(LeafSystem):
         q_measured = self._position_measured_port.Eval(context)
         q_jacobian = (q_measured if self._parameters.jacobian_at == "measured"
                       else q_command)
-        solution = self.Solve(q_jacobian, q_command, v_previous, V_WE_desired, step=h)
+        # The bounds depend on the command alone: one set for both solves below.
+        bounds = JointVelocityBounds(self._parameters, q_command, h)
+        solution = self._Solve(q_jacobian, q_command, v_previous, V_WE_desired, h, bounds)
         if (self._parameters.jacobian_at == "midpoint"
                 and solution.status == DifferentialIKStatus.kSolutionFound
                 and float(V_WE_desired[:3] @ V_WE_desired[:3]) > _MIDPOINT_TURN_RATE ** 2):
@@ -389,8 +391,8 @@ class DifferentialIK(LeafSystem):
             # second: 0.3 mm/s sideways in the vertical stretch's bends at 8 mm/s, which
             # the converging path could only hold 0.1 mm off the path. The Jacobian at
             # the step's middle makes the step second-order.
-            midpoint = self.Solve(q_command + 0.5 * h * solution.velocity, q_command,
-                                  v_previous, V_WE_desired, step=h)
+            midpoint = self._Solve(q_command + 0.5 * h * solution.velocity, q_command,
+                                   v_previous, V_WE_desired, h, bounds)
             if midpoint.status == DifferentialIKStatus.kSolutionFound:
                 solution = midpoint
         q_next = q_command + h * solution.velocity
@@ -415,15 +417,21 @@ class DifferentialIK(LeafSystem):
         Returns a :class:`DifferentialIKSolution`; never NaN: on failure the velocity
         brakes towards zero and α is 0."""
         h = self._period if step is None else float(step)
+        return self._Solve(q_measured, q_command, v_previous, V_WE_desired, h,
+                           JointVelocityBounds(self._parameters, q_command, h))
+
+    def _Solve(self, q_jacobian, q_command, v_previous, V_WE_desired, h, bounds):
+        """Solve with the Jacobian at ``q_jacobian`` and the velocity bounds
+        ``bounds`` = (v_lower, v_upper) of ``q_command`` (JointVelocityBounds)."""
         v_previous = np.asarray(v_previous, dtype=float)
         V_WE_desired = np.asarray(V_WE_desired, dtype=float)
-        q_measured = np.asarray(q_measured, dtype=float)
-        if not (np.isfinite(V_WE_desired).all() and np.isfinite(q_measured).all()):
+        q_jacobian = np.asarray(q_jacobian, dtype=float)
+        if not (np.isfinite(V_WE_desired).all() and np.isfinite(q_jacobian).all()):
             return DifferentialIKSolution(
                 BrakingVelocity(v_previous, self._acceleration_limit, h), 0.0,
                 DifferentialIKStatus.kInvalidInput)
-        J, V = self._EnforcedJacobianAndTwist(q_measured, V_WE_desired)
-        v_lower, v_upper = JointVelocityBounds(self._parameters, q_command, h)
+        J, V = self._EnforcedJacobianAndTwist(q_jacobian, V_WE_desired)
+        v_lower, v_upper = bounds
         return self._solver.Solve(q_command, v_previous, V, J, v_lower, v_upper, h)
 
     def _EnforcedJacobianAndTwist(self, q, V_WE_desired):
