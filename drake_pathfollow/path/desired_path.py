@@ -101,9 +101,12 @@ class DesiredPath:
         self._speed = speed
         self._tolerance = tolerance
         self._spline = spline
+        # A float once: scipy's PPoly.x costs ~5 µs a read, and the loop reads it often.
+        self._duration = float(spline.x[-1])
         self._speed_error_max = speed_error_max
         self._normal_spline = normal_spline
-        # PointFrame's plain copies of the knots, made on first use.
+        # PointFrameFloats's _SegmentTable of P̄ and of the normals' spline, made on
+        # first use.
         self._fast = None
         self._closed = bool(closed)
         self._control_indices = (np.arange(len(control_points)) if control_indices is None
@@ -185,7 +188,7 @@ class DesiredPath:
     @property
     def duration(self):
         """Last s̄ knot, L / v, s."""
-        return float(self._spline.x[-1])
+        return self._duration
 
     @property
     def speed(self):
@@ -264,33 +267,44 @@ class DesiredPath:
     def PointFrame(self, sbar: float):
         """P̄(s̄), P̄'(s̄), P̄''(s̄) and normal(s̄) at one s̄, each (3,): the control loop's
         call (several times a tick), the same numbers as position(), velocity(),
-        acceleration() and normal() by one segment search and Horner's rule on the
-        segment's coefficients, without the array machinery those take for batches."""
+        acceleration() and normal(); PointFrameFloats's values as arrays."""
+        position, velocity, acceleration, normal = self.PointFrameFloats(sbar)
+        return (np.array(position), np.array(velocity), np.array(acceleration),
+                np.array(normal))
+
+    def PointFrameFloats(self, sbar: float):
+        """PointFrame's four vectors as float 3-tuples: one segment search and Horner's
+        rule on the segment's coefficients (kept as float tuples), no numpy."""
         sbar = float(sbar)
         if not math.isfinite(sbar):
             raise ValueError(f"sbar: non-finite value {sbar}")
-        if self._fast is None:
-            self._fast = (self._spline.x.tolist(), self._spline.c,
-                          None if self._normal_spline is None
-                          else (self._normal_spline.x.tolist(), self._normal_spline.c))
-        breaks, c, normal_spline = self._fast
-        sbar = min(max(sbar, 0.0), breaks[-1])
-        j = min(max(bisect.bisect_right(breaks, sbar) - 1, 0), len(breaks) - 2)
-        t = sbar - breaks[j]
-        c0, c1, c2, c3 = c[0, j], c[1, j], c[2, j], c[3, j]
-        position = ((c0 * t + c1) * t + c2) * t + c3
-        velocity = (3 * c0 * t + 2 * c1) * t + c2
-        acceleration = 6 * c0 * t + 2 * c1
-        if normal_spline is None:
-            return position, velocity, acceleration, self.normal(sbar)
-        normal_breaks, n = normal_spline
-        k = min(max(bisect.bisect_right(normal_breaks, sbar) - 1, 0),
-                len(normal_breaks) - 2)
-        u = sbar - normal_breaks[k]
-        normal = ((n[0, k] * u + n[1, k]) * u + n[2, k]) * u + n[3, k]
-        tangent = velocity / math.sqrt(float(velocity @ velocity))
-        normal = normal - float(normal @ tangent) * tangent
-        return position, velocity, acceleration, normal / math.sqrt(float(normal @ normal))
+        fast = self._fast
+        if fast is None:
+            fast = self._fast = (_SegmentTable(self._spline), None if self._normal_spline
+                                 is None else _SegmentTable(self._normal_spline))
+        table, normal_table = fast
+        sbar = min(max(sbar, 0.0), table.end)
+        t, (a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2) = table.Cubic(sbar)
+        position = (((a0 * t + b0) * t + c0) * t + d0, ((a1 * t + b1) * t + c1) * t + d1,
+                    ((a2 * t + b2) * t + c2) * t + d2)
+        vx = (3 * a0 * t + 2 * b0) * t + c0
+        vy = (3 * a1 * t + 2 * b1) * t + c1
+        vz = (3 * a2 * t + 2 * b2) * t + c2
+        acceleration = (6 * a0 * t + 2 * b0, 6 * a1 * t + 2 * b1, 6 * a2 * t + 2 * b2)
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+        tx, ty, tz = vx / speed, vy / speed, vz / speed
+        if normal_table is None:
+            normal = self._default_normal.EvaluateOne(sbar, tx, ty, tz)
+        else:
+            u, (a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2) = normal_table.Cubic(sbar)
+            nx = ((a0 * u + b0) * u + c0) * u + d0
+            ny = ((a1 * u + b1) * u + c1) * u + d1
+            nz = ((a2 * u + b2) * u + c2) * u + d2
+            along = nx * tx + ny * ty + nz * tz
+            nx, ny, nz = nx - along * tx, ny - along * ty, nz - along * tz
+            length = math.sqrt(nx * nx + ny * ny + nz * nz)
+            normal = (nx / length, ny / length, nz / length)
+        return position, (vx, vy, vz), acceleration, normal
 
     def normal(self, sbar):
         """Unit vector orthogonal to the tangent at s̄.
@@ -372,6 +386,29 @@ def _UpNormal(unit_tangents):
     return normal / length[:, None]
 
 
+class _SegmentTable:
+    """A 3D scipy CubicSpline's knots as a list and each segment's 12 coefficients as a
+    float tuple (made on first use), for evaluation at one s̄ without numpy."""
+
+    def __init__(self, spline):
+        self.breaks = spline.x.tolist()
+        self.end = self.breaks[-1]
+        self._coefficients = np.asarray(spline.c)
+        self._cubics = [None] * (len(self.breaks) - 1)
+
+    def Cubic(self, sbar):
+        """(s̄ − the segment's first knot, its coefficients a, b, c, d (x y z each)) of
+        the segment holding s̄ (breaks[j] ≤ s̄ < breaks[j+1], the last one closed)."""
+        breaks = self.breaks
+        j = min(max(bisect.bisect_right(breaks, sbar) - 1, 0), len(breaks) - 2)
+        cubic = self._cubics[j]
+        if cubic is None:
+            (a0, a1, a2), (b0, b1, b2), (c0, c1, c2), (d0, d1, d2) = (
+                self._coefficients[:, j, :].tolist())
+            cubic = self._cubics[j] = (a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2)
+        return sbar - breaks[j], cubic
+
+
 class _DefaultNormal:
     """The normal of a path without data normals, continuous along it.
 
@@ -434,6 +471,24 @@ class _DefaultNormal:
             self._signs.append(sign)
         self._zone_start = np.array([zone[0] for zone in self._zones])
         self._zone_end = np.array([zone[1] for zone in self._zones])
+        self._zone_start_list = self._zone_start.tolist()
+        self._zone_end_list = self._zone_end.tolist()
+
+    def EvaluateOne(self, sbar, tx, ty, tz):
+        """Evaluate at one s̄ (in [0, duration]) with unit tangent (tx, ty, tz), on floats
+        outside the near-vertical stretches; a float 3-tuple."""
+        before = bisect.bisect_right(self._zone_start_list, sbar)
+        if before > 0 and sbar <= self._zone_end_list[before - 1]:
+            normal = self.Evaluate(np.array([sbar]), np.array([[tx, ty, tz]]))[0]
+            return tuple(normal.tolist())
+        # _UpNormal: Z − (Z·t)t, or X − (X·t)t where the tangent is vertical.
+        nx, ny, nz = -tz * tx, -tz * ty, 1.0 - tz * tz
+        length = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if length < _DEFAULT_NORMAL_FALLBACK:
+            nx, ny, nz = 1.0 - tx * tx, -tx * ty, -tx * tz
+            length = math.sqrt(nx * nx + ny * ny + nz * nz)
+        scale = self._signs[before] / length
+        return (nx * scale, ny * scale, nz * scale)
 
     def Evaluate(self, sbar, unit_tangents):
         """The unit normal at s̄ (K,) given the unit tangents there (K, 3)."""

@@ -45,6 +45,13 @@ its discrete minima are found on that slice directly instead of through the KD-t
 Newton runs on plain floats. numpy's per-call overhead on 3-vectors dominated the
 vectorised route there (benchmarks/results/path.md). The candidates are a superset of the
 vectorised route's, so the foot point is the same or nearer.
+Most ticks need not look at the samples at all: Newton from the hint comes first, and
+where bounds of |P̄'|, |P̄''| and |P̄'''| over the window's segments prove that
+g' = |P̄'|² + (P̄ − p)·P̄'' > 0 on the whole window, the distance has one minimum there
+and every candidate would end on it (or on a bracket end farther from p): the hint's
+root is the answer (PathProjector._UnimodalOne). Sharp bends within the window (a 2 mm
+raster's U-turns), a tool far off the path and a foot point off a path end are left to
+the candidates.
 """
 
 import dataclasses
@@ -101,7 +108,7 @@ def WindowHalfWidth(speed, period, distance):
             an upper bound of it. A scalar or an array (then the result is an array).
     """
     width = WINDOW_TICK_FACTOR * speed * period + WINDOW_ERROR_FACTOR * distance
-    if np.ndim(width) == 0:
+    if isinstance(width, float) or np.ndim(width) == 0:
         return min(max(float(width), WINDOW_MINIMUM), WINDOW_MAXIMUM)
     return np.clip(width, WINDOW_MINIMUM, WINDOW_MAXIMUM)
 
@@ -135,6 +142,16 @@ class Projection:
     segment: int
     distance: float
     offset: np.ndarray
+
+
+def _MakeProjection(sbar, point, segment, distance, offset):
+    """Projection(sbar, point, segment, distance, offset), built without the frozen
+    dataclass's object.__setattr__ per field (half the cost; the scalar route builds
+    one per control tick)."""
+    projection = object.__new__(Projection)
+    projection.__dict__.update(sbar=sbar, point=point, segment=segment, distance=distance,
+                               offset=offset)
+    return projection
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -226,9 +243,25 @@ class PathProjector:
         self._break_list = self._breaks.tolist()
         self._num_segments = len(self._break_list) - 1
         self._knot_spacing = self._duration / self._num_segments
-        # The last segment's coefficients as floats: Newton's steps stay on one segment.
-        self._cached_segment = -1
-        self._cached_coefficients = None
+        # Each segment's coefficients as a float tuple, made on first use (a tick touches
+        # a few segments): _Cubic.
+        self._cubics = [None] * self._num_segments
+        # Per segment, bounds over its span for the scalar route's unimodality test and
+        # Newton's convergence (_UnimodalOne): |P̄''| ≤ M (the norm of an affine function
+        # of t peaks at an end), |P̄'| within M·h/2 of its value at the midpoint, so
+        # between L and U, and |P̄'''| = J = |6a|. Stored as [−L, U, M, J] rows: one max
+        # over a window's rows gives all four.
+        width = np.diff(self._breaks)[:, None]
+        a, b, c = self._coefficients[0], self._coefficients[1], self._coefficients[2]
+        second = np.maximum(np.linalg.norm(2 * b, axis=1),
+                            np.linalg.norm(6 * a * width + 2 * b, axis=1))
+        half = 0.5 * width
+        middle_speed = np.linalg.norm((3 * a * half + 2 * b) * half + c, axis=1)
+        self._segment_bounds = np.column_stack([
+            second * half[:, 0] - middle_speed, middle_speed + second * half[:, 0], second,
+            np.linalg.norm(6 * a, axis=1)])
+        # The s̄ span of the segments of the last window bounded, and their max −L, U, M, J.
+        self._window_bounds = (math.inf, -math.inf, 0.0, 0.0, 0.0, 0.0)
         # Newton stops once a step moves the foot point less than 1e-13 m (far below
         # the 1e-9 m promised) or reaches the rounding of s̄ itself.
         self._step_tolerance = max(1e-13 / speed, 8 * np.finfo(float).eps * self._duration)
@@ -257,7 +290,9 @@ class PathProjector:
                 DEFAULT_PERIOD, |p − P̄(hint)|) per point.
             reacquire_distance: m.
         """
-        if sbar_hint is not None and np.ndim(sbar_hint) == 0 and np.shape(p) == (3,):
+        if (sbar_hint is not None
+                and (isinstance(sbar_hint, float) or np.ndim(sbar_hint) == 0)
+                and (p.shape if isinstance(p, np.ndarray) else np.shape(p)) == (3,)):
             one = self._ProjectOne(p, sbar_hint, window, reacquire_distance)
             if one is not None:
                 return one
@@ -451,11 +486,20 @@ class PathProjector:
     def _ProjectOne(self, p, sbar_hint, window, reacquire_distance):
         """Projection of one point near its hint, or None where the vectorised route must
         answer (bad input, for its messages; a windowed foot point farther than
-        reacquire_distance, for the global search)."""
-        x, y, z = (float(v) for v in p)
+        reacquire_distance, for the global search).
+
+        The hint's candidate first: Newton from the hint on its bracket. Where that root
+        is bracketed and the distance provably has no other stationary point in the
+        window (_UnimodalOne), every other candidate would end on the same root or on a
+        bracket end farther from p, so the root is the answer without looking at the
+        window's samples (most ticks). Otherwise all candidates are refined (_ScanOne).
+        """
+        x, y, z = p.tolist() if isinstance(p, np.ndarray) else p
+        x, y, z = float(x), float(y), float(z)
         hint = float(sbar_hint)
-        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)
-                and math.isfinite(hint)
+        # One test for all four (a sum of finite numbers that overflows only sends the
+        # point to the vectorised route).
+        if not (math.isfinite(x + y + z + hint)
                 and math.isfinite(reacquire_distance) and reacquire_distance > 0):
             return None
         duration = self._duration
@@ -475,6 +519,39 @@ class PathProjector:
         window = width / self._speed
         lowest = max(hint - window, 0.0)
         highest = min(hint + window, duration)
+        reach = _BRACKET_SAMPLES * self._sample_spacing
+        low, high = max(hint - reach, lowest), min(hint + reach, highest)
+
+        (sbar, point, segment, low_end, gradient_low, high_end, gradient_high,
+         rate) = self._HintRootOne(x, y, z, hint, low, high, lowest, highest)
+        if rate > 0:
+            squared = (point[0] - x) ** 2 + (point[1] - y) ** 2 + (point[2] - z) ** 2
+            # g(low) < 0 < g(high), so _NewtonOne's end tests would have let its
+            # iteration run, the same as this one up to the early stop: known where an
+            # end was evaluated (or an iterate beyond it, g rising), else from the other
+            # end's g and g' ≥ rate on the window.
+            below = (low_end > low and gradient_low is not None) or (
+                gradient_low < 0 if gradient_low is not None
+                else gradient_high - (high_end - low) * rate < 0)
+            above = gradient_high is not None or (
+                gradient_low + (high - low_end) * rate > 0)
+            if below and above:
+                return self._ResultOne(x, y, z, sbar, point, squared, reacquire_distance,
+                                       segment)
+            # The iteration stopped on a window end where g has the sign that makes it
+            # a minimum (a tool beyond a path end): g keeps that sign over the window,
+            # the distance falls towards that end, and the candidate nearest it ends
+            # there too.
+            if ((sbar == highest and low_end == highest and gradient_low is not None)
+                    or (sbar == lowest and high_end == lowest
+                        and gradient_high is not None)):
+                return self._ResultOne(x, y, z, sbar, point, squared, reacquire_distance,
+                                       segment)
+        return self._ScanOne(x, y, z, hint, window, lowest, highest, reacquire_distance)
+
+    def _ScanOne(self, x, y, z, hint, window, lowest, highest, reacquire_distance):
+        """The window's candidates (the hint, the discrete minima of its samples, the
+        nearest sample), each refined; the nearest wins, with the continuity rule."""
         spacing = self._sample_spacing
         last_sample = len(self._sample_sbar) - 1
         first = max(0, math.ceil((hint - window) / spacing))
@@ -520,12 +597,51 @@ class PathProjector:
                 if value <= close and abs(sbar - hint) < along:
                     best_sbar, best_squared, best_point = sbar, value, point
                     along = abs(sbar - hint)
-        distance = math.sqrt(best_squared)
+        return self._ResultOne(x, y, z, best_sbar, best_point, best_squared,
+                               reacquire_distance)
+
+    def _ResultOne(self, x, y, z, sbar, point, squared, reacquire_distance, segment=None):
+        """The Projection of p = (x, y, z) at s̄ (P̄(s̄) = point, |p − point|² =
+        squared), or None beyond reacquire_distance."""
+        distance = math.sqrt(squared)
         if distance > reacquire_distance:
             return None
-        px, py, pz = best_point
-        return Projection(best_sbar, np.array(best_point), self._SegmentOne(best_sbar),
-                          distance, np.array([x - px, y - py, z - pz]))
+        px, py, pz = point
+        return _MakeProjection(sbar, np.array(point),
+                               self._SegmentOne(sbar) if segment is None else segment,
+                               distance, np.array((x - px, y - py, z - pz)))
+
+    def _UnimodalOne(self, sbar, distance, lowest, highest):
+        """(A lower bound > 0 of g' = |P̄'|² + (P̄ − p)·P̄'' on [lowest, highest], an upper
+        bound of |g''| / 2g' there), given |P̄(s̄) − p| = distance at a s̄ of the window;
+        (0, 0) where the segments' bounds give none.
+
+        On the window |P̄ − p| ≤ r = distance + U·|s − s̄|, g' ≥ L² − r·M and
+        |g''| = |3 P̄'·P̄'' + (P̄ − p)·P̄'''| ≤ 3 U·M + r·J (U, L, M, J: the bounds of
+        __init__ over the window's segments). g' > 0 there means g rises through at most
+        one root: the distance has one minimum in the window. Half of L² at least is
+        asked, far above the rounding of the bounds; where the path bends too sharply
+        for that within the window the scan runs instead.
+        """
+        cached = self._window_bounds
+        if not cached[0] <= lowest <= highest <= cached[1]:
+            # The window's segments and one more each side (no rounding check needed:
+            # more segments only loosen the bounds); the next ticks' windows mostly lie
+            # within them too.
+            first = max(int(lowest / self._knot_spacing) - 1, 0)
+            last = min(int(highest / self._knot_spacing) + 2, self._num_segments)
+            cached = self._window_bounds = (
+                self._break_list[first], self._break_list[last],
+                *self._segment_bounds[first:last].max(axis=0).tolist())
+        _, _, slowest, fastest, second, third = cached
+        slowest = -slowest
+        if slowest <= 0:
+            return 0.0, 0.0
+        farthest = distance + fastest * max(sbar - lowest, highest - sbar)
+        rate = slowest * slowest - farthest * second
+        if rate < 0.5 * slowest * slowest:
+            return 0.0, 0.0
+        return rate, (3 * fastest * second + farthest * third) / (2 * rate)
 
     def _SegmentOne(self, sbar):
         breaks = self._break_list
@@ -537,31 +653,45 @@ class PathProjector:
         return j
 
     def _Cubic(self, sbar):
-        """(t, the segment's 4 × 3 coefficients as floats) at s̄."""
-        j = self._SegmentOne(sbar)
-        # (Not reentrant; a Drake system evaluates one context at a time.)
-        if j != self._cached_segment:
-            self._cached_coefficients = self._coefficients[:, j, :].tolist()
-            self._cached_segment = j
-        return sbar - self._break_list[j], self._cached_coefficients
+        """(t, the segment's coefficients as floats, the segment j) at s̄ (_SegmentOne
+        inlined): a, b, c, d of ((a·t + b)·t + c)·t + d (x y z each), then 3a, 2b, 6a."""
+        breaks = self._break_list
+        last = self._num_segments - 1
+        j = min(max(int(sbar / self._knot_spacing), 0), last)
+        while j > 0 and sbar < breaks[j]:
+            j -= 1
+        while j < last and sbar >= breaks[j + 1]:
+            j += 1
+        cubic = self._cubics[j]
+        if cubic is None:
+            (a0, a1, a2), (b0, b1, b2), (c0, c1, c2), (d0, d1, d2) = (
+                self._coefficients[:, j, :].tolist())
+            # With 3a, 2b and 6a for the derivatives ((3·a)·t is what 3·a·t computes).
+            cubic = self._cubics[j] = (a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2,
+                                       3 * a0, 3 * a1, 3 * a2, 2 * b0, 2 * b1, 2 * b2,
+                                       6 * a0, 6 * a1, 6 * a2)
+        return sbar - breaks[j], cubic, j
 
-    def _PointOne(self, sbar):
-        t, ((a0, a1, a2), (b0, b1, b2), (c0, c1, c2), (d0, d1, d2)) = self._Cubic(sbar)
-        return (((a0 * t + b0) * t + c0) * t + d0, ((a1 * t + b1) * t + c1) * t + d1,
-                ((a2 * t + b2) * t + c2) * t + d2)
+    def _PointOne(self, sbar, with_segment=False):
+        """P̄(s̄) as a float 3-tuple (and its segment, with_segment)."""
+        t, (a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2, *_), j = self._Cubic(sbar)
+        point = (((a0 * t + b0) * t + c0) * t + d0, ((a1 * t + b1) * t + c1) * t + d1,
+                 ((a2 * t + b2) * t + c2) * t + d2)
+        return (point, j) if with_segment else point
 
     def _GradientOne(self, x, y, z, sbar):
         """g = (P̄ − p)·P̄' and g' = |P̄'|² + (P̄ − p)·P̄'' at s̄."""
-        t, ((a0, a1, a2), (b0, b1, b2), (c0, c1, c2), (d0, d1, d2)) = self._Cubic(sbar)
+        (t, (a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2, a30, a31, a32, b20, b21, b22,
+             a60, a61, a62), _) = self._Cubic(sbar)
         r0 = ((a0 * t + b0) * t + c0) * t + d0 - x
         r1 = ((a1 * t + b1) * t + c1) * t + d1 - y
         r2 = ((a2 * t + b2) * t + c2) * t + d2 - z
-        f0 = (3 * a0 * t + 2 * b0) * t + c0
-        f1 = (3 * a1 * t + 2 * b1) * t + c1
-        f2 = (3 * a2 * t + 2 * b2) * t + c2
-        s0 = 6 * a0 * t + 2 * b0
-        s1 = 6 * a1 * t + 2 * b1
-        s2 = 6 * a2 * t + 2 * b2
+        f0 = (a30 * t + b20) * t + c0
+        f1 = (a31 * t + b21) * t + c1
+        f2 = (a32 * t + b22) * t + c2
+        s0 = a60 * t + b20
+        s1 = a61 * t + b21
+        s2 = a62 * t + b22
         return (r0 * f0 + r1 * f1 + r2 * f2,
                 f0 * f0 + f1 * f1 + f2 * f2 + r0 * s0 + r1 * s1 + r2 * s2)
 
@@ -580,19 +710,75 @@ class PathProjector:
             return low
         if at_high:
             return high
+        return self._HintRootOne(x, y, z, start, low, high)[0]
+
+    def _HintRootOne(self, x, y, z, start, low, high, lowest=None, highest=None):
+        """_NewtonOne's iteration without its end tests: (s̄, P̄(s̄) (a float 3-tuple),
+        its segment, the final bracket's low end, g there, its high end, g there, rate),
+        g None at an end never evaluated.
+
+        With the window [lowest, highest]: rate is _UnimodalOne's bound of g' there from
+        the distance at the start, 0 (and the iteration not run) where it has none; and
+        Newton stops as soon as its error bound after a step δ, K·δ²·1.3 (K
+        _UnimodalOne's bound of |g''|/2g'), is below 1 % of the step tolerance: one
+        evaluation before the step itself is (1e-15 m from where that stops).
+        Without the window: rate 0, the plain iteration.
+
+        _GradientOne inlined, the segment kept while the iterates stay on it (the
+        control loop's time goes here).
+        """
+        gradient_low = gradient_high = None
         value = min(max(start, low), high)
         tolerance = self._step_tolerance
-        for _ in range(_MAXIMUM_NEWTON_ITERATIONS):
-            gradient, curvature = self._GradientOne(x, y, z, value)
-            if gradient > 0:
-                high = value
+        segment_start = segment_end = math.inf
+        rate = converged = 0.0
+        for iteration in range(_MAXIMUM_NEWTON_ITERATIONS):
+            if not segment_start <= value < segment_end:
+                (t, (a0, a1, a2, b0, b1, b2, c0, c1, c2, d0, d1, d2, a30, a31, a32, b20, b21,
+                     b22, a60, a61, a62), j) = self._Cubic(value)
+                segment_start = self._break_list[j]
+                segment_end = (self._break_list[j + 1] if j < self._num_segments - 1
+                               else math.inf)
             else:
-                low = value
+                t = value - segment_start
+            r0 = ((a0 * t + b0) * t + c0) * t + d0 - x
+            r1 = ((a1 * t + b1) * t + c1) * t + d1 - y
+            r2 = ((a2 * t + b2) * t + c2) * t + d2 - z
+            if not iteration and lowest is not None:
+                rate, bound = self._UnimodalOne(
+                    value, math.sqrt(r0 * r0 + r1 * r1 + r2 * r2), lowest, highest)
+                if rate <= 0:
+                    return value, None, None, low, None, high, None, 0.0
+                # Newton's error e' ≤ K·e², e ≤ δ + e': with K·δ ≤ 0.1 either e' ≤ 1.3·K·δ²
+                # or e' ≥ 0.79 / K, more than the window holds when K·width ≤ 0.5.
+                # (K = 0: g is linear on the window, one Newton step is exact.)
+                if bound <= 0:
+                    converged = math.inf
+                elif bound * (highest - lowest) <= 0.5:
+                    converged = min(math.sqrt(0.01 * tolerance / (1.3 * bound)),
+                                    0.1 / bound)
+            f0 = (a30 * t + b20) * t + c0
+            f1 = (a31 * t + b21) * t + c1
+            f2 = (a32 * t + b22) * t + c2
+            gradient = r0 * f0 + r1 * f1 + r2 * f2
+            curvature = (f0 * f0 + f1 * f1 + f2 * f2 + r0 * (a60 * t + b20)
+                         + r1 * (a61 * t + b21) + r2 * (a62 * t + b22))
+            if gradient > 0:
+                high, gradient_high = value, gradient
+            else:
+                low, gradient_low = value, gradient
             newton = value - gradient / curvature if curvature != 0 else math.nan
-            update = (newton if curvature > 0 and low <= newton <= high
-                      else 0.5 * (low + high))
+            inside = curvature > 0 and low <= newton <= high
+            update = newton if inside else 0.5 * (low + high)
             step = abs(update - value)
             value = update
-            if step <= tolerance or high - low <= tolerance:
+            if (step <= tolerance or high - low <= tolerance
+                    or (inside and step <= converged)):
                 break
-        return value
+        if segment_start <= value < segment_end:
+            t = value - segment_start
+            point = (((a0 * t + b0) * t + c0) * t + d0, ((a1 * t + b1) * t + c1) * t + d1,
+                     ((a2 * t + b2) * t + c2) * t + d2)
+        else:
+            point, j = self._PointOne(value, True)
+        return value, point, j, low, gradient_low, high, gradient_high, rate

@@ -135,14 +135,25 @@ class Projector(LeafSystem):
         return self._projection_cache.Eval(context)
 
     def _CalcProjection(self, context, abstract_value):
+        # Each input and state group read once (Window's rule inlined): Drake's port and
+        # state accessors cost about a microsecond each, the projection itself ~7. The
+        # pose by reference (EvalAbstract): Eval would copy it first.
         path = self._path_port.Eval(context)
-        p_WE = self._X_WE_port.Eval(context).translation()
-        sbar_hint, has_hint = context.get_discrete_state(self._hint_index).value()
-        hint = float(sbar_hint) if has_hint > 0.5 else None
-        abstract_value.set_value(path.project(p_WE, sbar_hint=hint,
-                                              window=self.Window(context)))
+        p_WE = self._X_WE_port.EvalAbstract(context).get_value().translation()
+        state = context.get_discrete_state()
+        sbar_hint, has_hint = state.get_value(self._hint_index).tolist()
+        if has_hint <= 0.5:
+            hint = window = None
+        else:
+            hint, window = sbar_hint, self._window
+            if window is None:
+                window = WindowHalfWidth(path.speed, self._period,
+                                         state.get_value(self._distance_index)[0])
+        abstract_value.set_value(path.project(p_WE, sbar_hint=hint, window=window))
 
     def _UpdateHint(self, context, discrete_state):
-        projection = self._Projection(context)
-        discrete_state.set_value(self._hint_index, np.array([projection.sbar, 1.0]))
-        discrete_state.set_value(self._distance_index, np.array([projection.distance]))
+        projection = self._projection_cache.Eval(context)
+        hint = discrete_state.get_mutable_value(self._hint_index)
+        hint[0] = projection.sbar
+        hint[1] = 1.0
+        discrete_state.get_mutable_value(self._distance_index)[0] = projection.distance
