@@ -6,8 +6,14 @@ layers: :func:`JointVelocityBounds`, the velocity limits tightened by the brakin
 ``DoDifferentialInverseKinematics`` is given as its velocity limits), and
 :func:`StepBounds` (:func:`StepLimits`), which adds the position and acceleration
 limits over one step for the back-ends that build their own program.
-:func:`BrakingVelocity` is the command when no velocity is found.
+:class:`StepLimitsInFloats` is both layers at once, joint by joint on Python floats, for
+the control tick. :func:`BrakingVelocity` is the command when no velocity is found.
 """
+
+# ruff: noqa: FURB136, PLR1730 — the control tick's float code compares instead of
+# calling max() and min(): the same values, a third of the cost.
+
+import math
 
 import numpy as np
 
@@ -66,6 +72,81 @@ def StepLimits(parameters, q_command, v_previous, v_lower, v_upper, time_step):
         (parameters.position_upper - q_command) / h, v_upper),
         v_previous + parameters.acceleration_limit * h)
     return lower, upper
+
+
+class StepLimitsInFloats:
+    """``StepLimits(parameters, q, v, *JointVelocityBounds(parameters, q, h), h)`` on
+    lists of floats, for the closed-form route of the control tick.
+
+    On six joints numpy's per-call overhead is most of the cost of the two functions
+    (~20 ops of ~0.5 µs each); here every joint takes the same IEEE operations in the
+    same order (math.sqrt and numpy's sqrt are both correctly rounded), so the bounds
+    are the same to the bit (tests/test_differential_ik_fast_route.py).
+    """
+
+    def __init__(self, parameters):
+        self._lower = parameters.position_lower.tolist()
+        self._upper = parameters.position_upper.tolist()
+        self._velocity = parameters.velocity_limit.tolist()
+        self._acceleration = parameters.acceleration_limit.tolist()
+        self._brake = parameters.brake_before_position_limits
+        self._step, self._constants = None, None
+
+    def _Constants(self, h):
+        # Per joint (a·h/2, 2a, a·h, far), kept while the step stays the same: the
+        # products StepLimits and BrakingVelocityBounds form, each as they form it, and
+        # the distance from a limit at and beyond which the braking bound, as computed,
+        # is at least the velocity limit (so that it cannot tighten it). Every operation
+        # of the bound (×, sqrt, −) rounds monotonically, so checking the computed bound
+        # at ``far`` itself proves it for every larger distance.
+        if self._step != h:
+            constants = []
+            for a, v_max in zip(self._acceleration, self._velocity):
+                half_ah, two_a = 0.5 * a * h, 2.0 * a
+                far = (v_max + half_ah) ** 2 / two_a * (1.0 + 1e-9)
+                while math.sqrt(two_a * far) - half_ah < v_max:
+                    far = math.nextafter(far, math.inf)
+                constants.append((half_ah, two_a, a * h, far))
+            self._step, self._constants = h, constants
+        return self._constants
+
+    def __call__(self, q_command, v_previous, time_step):
+        """(lower, upper) lists for the step ``time_step`` s from the position command
+        ``q_command`` and the previous velocity command ``v_previous`` (lists); lower
+        may exceed upper (as StepLimits)."""
+        h = time_step
+        lower, upper = [], []
+        sqrt = math.sqrt
+        brake_before_limits = self._brake
+        constants = self._constants if h == self._step else self._Constants(h)
+        for q, v, q_min, q_max, v_max, (half_ah, two_a, ah, far) in zip(
+                q_command, v_previous, self._lower, self._upper, self._velocity,
+                constants):
+            # JointVelocityBounds: the velocity limit, tightened by BrakingVelocityBounds
+            # (only nearer a limit than ``far`` can it tighten it).
+            v_low, v_high = -v_max, v_max
+            if brake_before_limits:
+                d_low, d_high = q - q_min, q_max - q
+                if d_high < far:
+                    brake = sqrt(two_a * (d_high if d_high > 0.0 else 0.0)) - half_ah
+                    brake = brake if brake > 0.0 else 0.0
+                    if brake < v_high:
+                        v_high = brake
+                if d_low < far:
+                    brake = sqrt(two_a * (d_low if d_low > 0.0 else 0.0)) - half_ah
+                    brake = -(brake if brake > 0.0 else 0.0)
+                    if brake > v_low:
+                        v_low = brake
+            # StepLimits: the position limits over the step, then the acceleration limit.
+            bound = (q_min - q) / h
+            low = v_low if v_low > bound else bound
+            bound = (q_max - q) / h
+            high = v_high if v_high < bound else bound
+            bound = v - ah
+            lower.append(bound if bound > low else low)
+            bound = v + ah
+            upper.append(bound if bound < high else high)
+        return lower, upper
 
 
 def StepBounds(parameters, q_command, v_previous, v_lower, v_upper, time_step):

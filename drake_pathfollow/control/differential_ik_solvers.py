@@ -17,7 +17,14 @@ velocity q̇ to command. Three exist:
 named by its parameters inside :class:`DifferentialIKSolverWithFallback`, which reports
 a small α as stuck, tries the closest twist and otherwise brakes. The maths is here,
 apart from the Drake system, so that tests and benchmarks can call it directly.
+
+:class:`WellConditionedStep` is the control tick's short cut through the common case: a
+square J that passes the conditioning test by a margin, decided without its SVD, and
+the closed-form optimum (what ``DrakeDifferentialIKSolver`` returns there).
 """
+
+# ruff: noqa: PLR1730 — the control tick's float code compares instead of
+# calling max() and min(): the same values, a third of the cost.
 
 import math
 from typing import Protocol
@@ -29,6 +36,7 @@ from pydrake.multibody.inverse_kinematics import (
     DoDifferentialInverseKinematics,
 )
 from pydrake.solvers import ClarabelSolver, MathematicalProgram
+from scipy.linalg.lapack import dgesv
 
 from drake_pathfollow.control.differential_ik_bounds import (
     BrakingVelocity,
@@ -97,15 +105,26 @@ BOUND_ROUND_OFF = 1e-12
 
 def _LargestScaling(w, lower, upper, tolerance):
     # The largest α in [0, 1] with lower − tolerance ≤ α w ≤ upper + tolerance, or None.
+    # (Comparisons rather than max()/min(): the same values, ties included, at a third
+    # of the cost; it runs twice per control tick.)
     alpha_min, alpha_max = 0.0, 1.0
     for w_i, lower_i, upper_i in zip(w, lower, upper):
-        lower_i, upper_i = lower_i - tolerance, upper_i + tolerance
+        if tolerance:
+            lower_i, upper_i = lower_i - tolerance, upper_i + tolerance
         if w_i > 0.0:
-            alpha_min = max(alpha_min, lower_i / w_i)
-            alpha_max = min(alpha_max, upper_i / w_i)
+            bound = lower_i / w_i
+            if bound > alpha_min:
+                alpha_min = bound
+            bound = upper_i / w_i
+            if bound < alpha_max:
+                alpha_max = bound
         elif w_i < 0.0:
-            alpha_min = max(alpha_min, upper_i / w_i)
-            alpha_max = min(alpha_max, lower_i / w_i)
+            bound = upper_i / w_i
+            if bound > alpha_min:
+                alpha_min = bound
+            bound = lower_i / w_i
+            if bound < alpha_max:
+                alpha_max = bound
         elif not lower_i <= 0.0 <= upper_i:
             return None
     return alpha_max if alpha_min <= alpha_max else None
@@ -127,6 +146,70 @@ def MaximumScalingStep(J, V, lower, upper):
     if alpha is None:
         alpha = _LargestScaling(w_list, lower, upper, BOUND_ROUND_OFF)
     return None if alpha is None else (alpha * w, alpha)
+
+
+# WellConditionedStep takes J as well conditioned when ‖J‖_F²·‖J⁻¹‖_F² is below this: with
+# σ_max ≤ ‖J‖_F and 1/σ_min ≤ ‖J⁻¹‖_F (up to the inverse's round-off, below), that
+# leaves σ_min/σ_max > 2 × CLOSED_FORM_MIN_INVERSE_CONDITION, twice the SVD's threshold.
+_FROBENIUS_CONDITION_SQUARED = (0.5 / CLOSED_FORM_MIN_INVERSE_CONDITION) ** 2
+
+
+class WellConditionedStep:
+    """``MaximumScalingStep`` for a J that certainly passes DrakeDifferentialIKSolver's
+    conditioning test (σ_min > CLOSED_FORM_MIN_INVERSE_CONDITION · σ_max), with that
+    test decided without the SVD.
+
+    One LAPACK solve gives w = J⁻¹V and J⁻¹ together (the right-hand sides [V | I]), and
+    ‖J‖_F · ‖J⁻¹‖_F ≥ σ_max / σ_min bounds the condition number from above. When the
+    bound is below half the SVD's threshold (‖J‖_F‖X‖_F < 1/2e-10, X the computed
+    J⁻¹), the SVD accepts J too. Round-off cannot undo that: each column of X solves
+    (J + ΔJᵢ) xᵢ = eᵢ with ‖ΔJᵢ‖ ≤ √6·γ₁₈·(1 + 2(n² − n)ρ)·√6‖J‖ ≈ 2.3e-11‖J‖ in the
+    worst case (Higham, LU with partial pivoting, growth ρ ≤ 2ⁿ⁻¹; n = 6 here, and
+    n = 7 still leaves ‖R‖ < 0.45 inside the margin), so
+    J X = I − R with ‖R‖ ≤ 2.3e-11·‖J‖‖X‖_F < 0.12, 1/σ_min ≤ ‖X‖_F/(1 − ‖R‖) and
+    σ_min/σ_max > 1.77e-10; the SVD's own error in σ_min, ~6ε·σ_max, leaves it above
+    1e-10. Anywhere else (near a singularity, an exactly singular J, NaN) the test is
+    inconclusive and the caller takes the general route, which decides with the SVD
+    as before: the decision is the SVD's in every case.
+
+    Calling it returns (q̇, α) as MaximumScalingStep would, or None when the cheap test
+    is inconclusive or no α in [0, 1] fits (the general route then answers, including
+    its fallbacks). ``lower`` and ``upper`` are lists (:class:`StepLimitsInFloats`).
+    """
+
+    def __init__(self, num_joints: int):
+        # [V | I]: column 0 is overwritten with V at each call (LAPACK works on a copy).
+        self._rhs = np.hstack((np.zeros((num_joints, 1)), np.eye(num_joints)))
+
+    def __call__(self, J, V, lower, upper):
+        self._rhs[:, 0] = V
+        return self.WithTheSameTwist(J, lower, upper)
+
+    def WithTheSameTwist(self, J, lower, upper):
+        """The step for another J and box with the V of the last call (a midpoint)."""
+        _, _, solution, info = dgesv(J, self._rhs)
+        if info != 0:
+            # An exactly zero pivot (info > 0): singular, for the SVD route to report.
+            return None
+        # ‖·‖_F² as dot products of flat views in memory order (no copy); LAPACK's
+        # solution is column-major, so its first n entries are w's.
+        J_flat, inverse_flat = J.ravel(order="K"), solution.ravel(order="K")[len(J):]
+        # `not <` also sends NaN (an overflowed inverse) to the general route.
+        if not (np.dot(J_flat, J_flat) * np.dot(inverse_flat, inverse_flat)
+                < _FROBENIUS_CONDITION_SQUARED):
+            return None
+        w = solution[:, 0]
+        w_list = w.tolist()
+        if not math.isfinite(sum(w_list)):
+            # A finite V so large that J⁻¹V overflows: the general route refuses it.
+            return None
+        alpha = _LargestScaling(w_list, lower, upper, 0.0)
+        if alpha is None:
+            alpha = _LargestScaling(w_list, lower, upper, BOUND_ROUND_OFF)
+        if alpha is None:
+            return None
+        # At full speed (most ticks) w itself: 1.0 * w is w to the bit.
+        return (w if alpha == 1.0 else alpha * w), alpha
 
 
 class DrakeDifferentialIKSolver:
@@ -154,6 +237,11 @@ class DrakeDifferentialIKSolver:
         p.set_joint_acceleration_limits(
             (-parameters.acceleration_limit, parameters.acceleration_limit))
         p.set_maximum_scaling_to_report_stuck(parameters.maximum_scaling_to_report_stuck)
+
+    @property
+    def closed_form(self) -> bool:
+        """Whether a square, well-conditioned J is solved in closed form."""
+        return self._closed_form
 
     def Solve(self, q_command, v_previous, V, J, v_lower, v_upper, time_step):
         if self._closed_form and J.shape[0] == J.shape[1]:

@@ -16,10 +16,13 @@ def CheckJointVector(name: str, value, size: int = NUM_JOINTS) -> np.ndarray:
     vector = np.asarray(value, dtype=float).reshape(-1)
     if vector.shape != (size,):
         raise ValueError(f"{name} must have {size} entries, got {vector.shape[0]}")
-    finite = np.isfinite(vector)
-    if not finite.all():
-        bad = int(np.flatnonzero(~finite)[0])
-        raise ValueError(f"{name}[{bad}] is not finite ({vector[bad]})")
+    # A sum is finite only if every entry is (a third of the cost of np.isfinite on six;
+    # the station checks several vectors a tick); a sum that overflows is looked into.
+    if not math.isfinite(sum(vector.tolist())):
+        finite = np.isfinite(vector)
+        if not finite.all():
+            bad = int(np.flatnonzero(~finite)[0])
+            raise ValueError(f"{name}[{bad}] is not finite ({vector[bad]})")
     return vector
 
 

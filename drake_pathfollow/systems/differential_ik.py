@@ -18,6 +18,10 @@ maths it calls lives in ``drake_pathfollow.control``: the checked configuration
 (:mod:`~drake_pathfollow.control.differential_ik_bounds`) and the solver back-ends
 (:mod:`~drake_pathfollow.control.differential_ik_solvers`). The names that used to be
 defined here are still importable from here.
+
+The common tick takes the closed-form route of :class:`DifferentialIK` (its docstring
+says why it gives the general route's answer), with the velocity box in plain floats,
+and the outputs are state output ports: a third of the general route's cost (#13).
 """
 
 import math
@@ -32,18 +36,24 @@ from drake_pathfollow.control.differential_ik_bounds import (
     BrakingVelocity,
     BrakingVelocityBounds,
     JointVelocityBounds,
+    StepLimitsInFloats,
 )
 from drake_pathfollow.control.differential_ik_parameters import DifferentialIKParameters
 from drake_pathfollow.control.differential_ik_solution import (
     DifferentialIKSolution,
     DifferentialIKStatus,
 )
-from drake_pathfollow.control.differential_ik_solvers import MakeDifferentialIKSolver
+from drake_pathfollow.control.differential_ik_solvers import (
+    DrakeDifferentialIKSolver,
+    MakeDifferentialIKSolver,
+    WellConditionedStep,
+)
 from drake_pathfollow.control.joint_vectors import CheckJointVector, ElapsedPeriods
 
-# The TCP's origin in E, where the Jacobian is taken.
+# The TCP's origin in E, where the Jacobian is taken, and the Jacobian's variables.
 _ORIGIN = np.zeros(3)
 _ORIGIN.flags.writeable = False
+_WRT_V = JacobianWrtVariable.kV
 
 # Re-exported: callers import the status codes and the braking bound from here.
 __all__ = ["BrakingVelocityBounds", "DifferentialIK", "DifferentialIKParameters",
@@ -53,6 +63,9 @@ __all__ = ["BrakingVelocityBounds", "DifferentialIK", "DifferentialIKParameters"
 # Tool turn rate above which a step is integrated with the midpoint Jacobian, rad/s
 # (below it Euler's drift, ½ ω² r T per second, is under a micrometre per second).
 _MIDPOINT_TURN_RATE = 0.05
+_TURN_RATE_SQUARED = _MIDPOINT_TURN_RATE ** 2
+# The status port's value for kSolutionFound.
+_SOLUTION_FOUND = float(DifferentialIKStatus.kSolutionFound)
 
 class DifferentialIK(LeafSystem):
     """Joint velocity and position commands that realise a desired TCP twist.
@@ -108,6 +121,17 @@ class DifferentialIK(LeafSystem):
     command met keeps it able to stop before its position limit; stopping dead instead
     would step the velocity by more than a·h (a single failed tick on a tool turning at
     4 rad/s was such a step).
+
+    The common tick takes a short cut with the same answer (to round-off, ~1e-15 rad/s):
+    with all six components enforced and Drake's back-end, a J that is certainly well
+    conditioned (:class:`WellConditionedStep`, no SVD) gets the closed-form optimum
+    directly, on J and V in W, without rotating them into E. That is the same problem:
+    with R̂ = diag(R_EW, R_EW), orthogonal, J_E = R̂ J_W and V_E = R̂ V_W, so
+    J_E q̇ = α V_E ⇔ J_W q̇ = α V_W (the same LP), σ(J_E) = σ(J_W) (the same
+    conditioning), and J_E⁻¹V_E = J_W⁻¹V_W (the same vertex). Any other case (a
+    conditioning the cheap test cannot decide, no α, α below the stuck threshold, input
+    that is not finite) takes the general route, in E, with the SVD, exactly as it is
+    described above.
 
     Every argument after ``frame_E`` goes into a :class:`DifferentialIKParameters`, which
     checks it (ValueError naming it); the solver is built from those parameters
@@ -186,6 +210,17 @@ class DifferentialIK(LeafSystem):
         self._plant_context = plant.CreateDefaultContext()
         self._world = plant.world_frame()
         self._all_flags = bool(parameters.flags.all())
+        # The closed-form route of the common tick (see the class docstring), in W.
+        backend = self._solver.backend
+        self._closed_form_route = (
+            self._all_flags and isinstance(backend, DrakeDifferentialIKSolver)
+            and backend.closed_form)
+        self._well_conditioned_step = WellConditionedStep(n)
+        self._step_limits = StepLimitsInFloats(parameters)
+        self._stuck_threshold = parameters.maximum_scaling_to_report_stuck
+        self._midpoint = parameters.jacobian_at == "midpoint"
+        self._jacobian_at_measured = parameters.jacobian_at == "measured"
+        self._one_period_steps = parameters.max_step_periods == 1
         self._tick_compute_times: list[float] = []
         # (context time, wall seconds) of the chain's evaluation in this tick's publish,
         # added to the update's own time (see tick_compute_times).
@@ -206,22 +241,18 @@ class DifferentialIK(LeafSystem):
         self._alpha_index = self.DeclareDiscreteState(np.ones(1))
         self._status_index = self.DeclareDiscreteState(
             np.array([float(DifferentialIKStatus.kSolutionFound)]))
-        # Context time of the last update (NaN before the first).
+        # Context time of the last update (NaN before the first); kept only with
+        # max_step_periods > 1, the one case that reads it (_StepTime).
         self._last_update_index = self.DeclareDiscreteState(np.array([math.nan]))
 
-        # Outputs depend on the state alone: no direct feedthrough, no algebraic loop
-        # through a station whose measurement depends on the command.
-        self._velocity_command_port = self.DeclareVectorOutputPort(
-            "velocity_command", n, self._CalcVelocityCommand,
-            {self.discrete_state_ticket(self._velocity_index)})
-        self._position_command_port = self.DeclareVectorOutputPort(
-            "position_command", n, self._CalcPositionCommand,
-            {self.discrete_state_ticket(self._position_index)})
-        self._alpha_port = self.DeclareVectorOutputPort(
-            "alpha", 1, self._CalcAlpha, {self.discrete_state_ticket(self._alpha_index)})
-        self._status_port = self.DeclareVectorOutputPort(
-            "status", 1, self._CalcStatus,
-            {self.discrete_state_ticket(self._status_index)})
+        # Outputs are state groups: no direct feedthrough, no algebraic loop through a
+        # station whose measurement depends on the command, and no Python callback.
+        self._velocity_command_port = self.DeclareStateOutputPort(
+            "velocity_command", self._velocity_index)
+        self._position_command_port = self.DeclareStateOutputPort(
+            "position_command", self._position_index)
+        self._alpha_port = self.DeclareStateOutputPort("alpha", self._alpha_index)
+        self._status_port = self.DeclareStateOutputPort("status", self._status_index)
 
         self.DeclareInitializationDiscreteUpdateEvent(self._Initialize)
         # At the update's own time: Drake handles a time's publish events before its
@@ -328,40 +359,46 @@ class DifferentialIK(LeafSystem):
         return list(self._tick_compute_times)
 
     def _Held(self, context) -> bool:
-        return self._hold_port.HasValue(context) and self._hold_port.Eval(context)[0] > 0.5
+        port = self._hold_port
+        return port.HasValue(context) and port.Eval(context)[0] > 0.5
 
     def _StartTick(self, context):
-        # HasValue evaluates the port (and so the chain): inside the timed span.
+        # HasValue evaluates the port, and so the chain, into its cache (for the update
+        # and the recorder after it): inside the timed span. Held or not: the recorder
+        # reads the chain every tick anyway, and the update drops a held tick's time.
         start = time.perf_counter()
-        if self._Held(context) or not self._V_WE_desired_port.HasValue(context):
-            return
-        self._V_WE_desired_port.Eval(context)
-        self._chain_seconds = (context.get_time(), time.perf_counter() - start)
+        if self._V_WE_desired_port.HasValue(context):
+            self._chain_seconds = (context.get_time(), time.perf_counter() - start)
 
     def get_hold_input_port(self):
         return self._hold_port
 
-    def _StepTime(self, context) -> float:
-        """period, or the whole periods since the last update up to max_step_periods: a
-        loop driven by the robot's messages skips the cycles it was too late for, and
-        the commands must still advance at the rate they say (q̇·elapsed)."""
-        last = context.get_discrete_state(self._last_update_index).GetAtIndex(0)
-        return self._period * ElapsedPeriods(last, context.get_time(), self._period,
+    def _StepTime(self, last: float, now: float) -> float:
+        """period, or the whole periods since the last update (at ``last``; now ``now``)
+        up to max_step_periods: a loop driven by the robot's messages skips the cycles
+        it was too late for, and the commands must still advance at the rate they say
+        (q̇·elapsed)."""
+        return self._period * ElapsedPeriods(last, now, self._period,
                                              self._parameters.max_step_periods)
 
     def _UpdateCommands(self, context, discrete_state):
         start = time.perf_counter()
         now = context.get_time()
-        h = self._StepTime(context)
-        discrete_state.set_value(self._last_update_index, np.array([now]))
+        state = context.get_discrete_state()
+        if self._one_period_steps:
+            # ElapsedPeriods is 1 whatever the gap: one period, no time to keep.
+            h = self._period
+        else:
+            h = self._StepTime(float(state.get_value(self._last_update_index)[0]), now)
+            discrete_state.get_mutable_value(self._last_update_index)[0] = now
         if self._Held(context):
             if self._parameters.hold == "brake":
                 # Decelerate from the last command at the acceleration limit, as the
                 # station's supervisor does with what it sent: the command stays where
                 # the robot was told to go, and resuming continues from there.
                 position, velocity = BrakeStep(
-                    context.get_discrete_state(self._position_index).get_value(),
-                    context.get_discrete_state(self._velocity_index).get_value(),
+                    state.get_value(self._position_index),
+                    state.get_value(self._velocity_index),
                     self._acceleration_limit, h, self._lower, self._upper)
             else:
                 # The arm stopped where it is (a stall): follow it at rest.
@@ -374,18 +411,46 @@ class DifferentialIK(LeafSystem):
             discrete_state.set_value(self._status_index, np.array(
                 [float(DifferentialIKStatus.kHeldByStation)]))
             return
-        q_command = context.get_discrete_state(self._position_index).get_value()
-        v_previous = context.get_discrete_state(self._velocity_index).get_value()
+        q_command = state.get_value(self._position_index)
+        v_previous = state.get_value(self._velocity_index)
         V_WE_desired = self._V_WE_desired_port.Eval(context)
-        q_measured = self._position_measured_port.Eval(context)
-        q_jacobian = (q_measured if self._parameters.jacobian_at == "measured"
-                      else q_command)
+        q_jacobian = (self._position_measured_port.Eval(context)
+                      if self._jacobian_at_measured else q_command)
+        step = None
+        if self._closed_form_route:
+            step = self._ClosedFormStep(q_jacobian, q_command, v_previous, V_WE_desired, h)
+        if step is None:
+            solution = self._GeneralStep(q_jacobian, q_command, v_previous, V_WE_desired, h)
+            velocity, alpha, status = (solution.velocity, solution.alpha,
+                                       float(solution.status))
+        else:
+            (velocity, alpha), status = step, _SOLUTION_FOUND
+        q_next = q_command + h * velocity
+        # The constraints already keep q_next inside; the clip only removes the solver's
+        # round-off (~1e-15 rad) so that a limit is never crossed even by that.
+        q_next = np.minimum(np.maximum(q_next, self._lower), self._upper)
+        discrete_state.set_value(self._position_index, q_next)
+        discrete_state.set_value(self._velocity_index, velocity)
+        discrete_state.get_mutable_value(self._alpha_index)[0] = alpha
+        discrete_state.get_mutable_value(self._status_index)[0] = status
+        chain_time, chain_seconds = self._chain_seconds
+        seconds = time.perf_counter() - start
+        self._tick_compute_times.append(
+            seconds + chain_seconds if chain_time == now else seconds)
+
+    def _TurnsFast(self, V_WE_desired) -> bool:
+        """Whether the step is solved again at its midpoint (jacobian_at="midpoint"):
+        the tool turns faster than _MIDPOINT_TURN_RATE."""
+        w_x, w_y, w_z = V_WE_desired[0], V_WE_desired[1], V_WE_desired[2]
+        return self._midpoint and w_x * w_x + w_y * w_y + w_z * w_z > _TURN_RATE_SQUARED
+
+    def _GeneralStep(self, q_jacobian, q_command, v_previous, V_WE_desired, h):
+        """The step by the general route: the back-end with its fallbacks, in E."""
         # The bounds depend on the command alone: one set for both solves below.
         bounds = JointVelocityBounds(self._parameters, q_command, h)
         solution = self._Solve(q_jacobian, q_command, v_previous, V_WE_desired, h, bounds)
-        if (self._parameters.jacobian_at == "midpoint"
-                and solution.status == DifferentialIKStatus.kSolutionFound
-                and float(V_WE_desired[:3] @ V_WE_desired[:3]) > _MIDPOINT_TURN_RATE ** 2):
+        if (solution.status == DifferentialIKStatus.kSolutionFound
+                and self._TurnsFast(V_WE_desired)):
             # Integrated with the Jacobian at the start of the step (Euler), a tool
             # turning at ω about a wrist r away drifts off its twist by ½ ω² r T per
             # second: 0.3 mm/s sideways in the vertical stretch's bends at 8 mm/s, which
@@ -395,18 +460,44 @@ class DifferentialIK(LeafSystem):
                                    v_previous, V_WE_desired, h, bounds)
             if midpoint.status == DifferentialIKStatus.kSolutionFound:
                 solution = midpoint
-        q_next = q_command + h * solution.velocity
-        # The constraints already keep q_next inside; the clip only removes the solver's
-        # round-off (~1e-15 rad) so that a limit is never crossed even by that.
-        q_next = np.minimum(np.maximum(q_next, self._lower), self._upper)
-        discrete_state.set_value(self._position_index, q_next)
-        discrete_state.set_value(self._velocity_index, solution.velocity)
-        discrete_state.set_value(self._alpha_index, np.array([solution.alpha]))
-        discrete_state.set_value(self._status_index, np.array([float(solution.status)]))
-        chain_time, chain_seconds = self._chain_seconds
-        seconds = time.perf_counter() - start
-        self._tick_compute_times.append(
-            seconds + chain_seconds if chain_time == now else seconds)
+        return solution
+
+    def _ClosedFormStep(self, q_jacobian, q_command, v_previous, V_WE_desired, h):
+        """The step (q̇, α) by the closed form in W (the class docstring says why it is
+        the general route's answer), or None when its first solve is not decided there
+        (the general route then takes the whole step). A midpoint solve the closed form
+        cannot decide is the general route's."""
+        V_list, q_list, v_list = (V_WE_desired.tolist(), q_command.tolist(),
+                                  v_previous.tolist())
+        # A sum is finite only if every term is; the general route reports the rest.
+        if not math.isfinite(sum(V_list) + sum(q_list) + sum(v_list) + (
+                sum(q_jacobian.tolist()) if self._jacobian_at_measured else 0.0)):
+            return None
+        lower, upper = self._step_limits(q_list, v_list, h)
+        step = self._well_conditioned_step(self._JacobianInWorld(q_jacobian),
+                                           V_WE_desired, lower, upper)
+        if step is None or step[1] < self._stuck_threshold:
+            return None
+        # _TurnsFast, on the list already made.
+        w_x, w_y, w_z = V_list[0], V_list[1], V_list[2]
+        if self._midpoint and w_x * w_x + w_y * w_y + w_z * w_z > _TURN_RATE_SQUARED:
+            q_midpoint = q_command + 0.5 * h * step[0]
+            midpoint = self._well_conditioned_step.WithTheSameTwist(
+                self._JacobianInWorld(q_midpoint), lower, upper)
+            if midpoint is not None and midpoint[1] >= self._stuck_threshold:
+                return midpoint
+            solution = self._Solve(q_midpoint, q_command, v_previous, V_WE_desired, h,
+                                   JointVelocityBounds(self._parameters, q_command, h))
+            if solution.status == DifferentialIKStatus.kSolutionFound:
+                return solution.velocity, solution.alpha
+        return step
+
+    def _JacobianInWorld(self, q):
+        """J_WE_W at q (F-ordered, as Drake returns it)."""
+        plant, plant_context, world = self._plant, self._plant_context, self._world
+        plant.SetPositions(plant_context, q)
+        return plant.CalcJacobianSpatialVelocity(plant_context, _WRT_V, self._frame_E,
+                                                 _ORIGIN, world, world)
 
     def Solve(self, q_measured, q_command, v_previous, V_WE_desired, step=None):
         """One differential IK solve, outside the systems framework (e.g. a warm-up).
@@ -452,15 +543,3 @@ class DifferentialIK(LeafSystem):
         flags = self._parameters.flags
         return J_WE_E[flags], V_WE_E[flags]
 
-    # Outputs.
-    def _CalcVelocityCommand(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._velocity_index).get_value())
-
-    def _CalcPositionCommand(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._position_index).get_value())
-
-    def _CalcAlpha(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._alpha_index).get_value())
-
-    def _CalcStatus(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._status_index).get_value())
