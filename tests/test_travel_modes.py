@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from drake_pathfollow.control.travel import (
-    AlignmentRate, DesiredApproachAxisInPlane, HeadingRate, PathLine, ReverseSign,
-    TravelSettings)
+    AlignmentRate, DesiredApproachAxisInPlane, DirectionTable, HeadingRate, PathLine,
+    ReverseSign, TravelSettings)
 from drake_pathfollow.models import ModelsDirectory
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.path.simple_paths import raster
@@ -145,6 +145,21 @@ def test_the_path_line_of_a_circle_is_its_tangent():
     for sbar in np.linspace(0.2 * path.duration, 0.8 * path.duration, 7):
         t = path.velocity(sbar) / np.linalg.norm(path.velocity(sbar))
         assert abs(line(sbar) @ t) >= math.cos(1e-3)
+
+
+def test_the_direction_table_interpolates_between_its_rows_and_clamps_at_its_ends():
+    # Rows at uneven s̄ (the table's bisection route) and at even s̄ (its index route):
+    # between rows k and k+1 at fraction f the vector is unit((1 − f) v_k + f v_k+1).
+    vectors = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    for sbar in ([0.0, 0.1, 0.4], [0.0, 0.2, 0.4]):
+        table = DirectionTable(sbar, vectors)
+        for s, expected in ((-1.0, [1, 0, 0]), (0.0, [1, 0, 0]), (sbar[1], [0, 1, 0]),
+                            (0.4, [0, 0, 1]), (5.0, [0, 0, 1])):
+            np.testing.assert_allclose(table(s), expected, atol=1e-15)
+        s = sbar[1] + 0.25 * (sbar[2] - sbar[1])
+        np.testing.assert_allclose(table(s), np.array([0.0, 0.75, 0.25]) / math.hypot(
+            0.75, 0.25), atol=1e-15)
+        np.testing.assert_array_equal(table(s), table.OnFloats(s))
 
 
 # --- closed loop on the raster ----------------------------------------------------------

@@ -6,9 +6,13 @@ t = P̄'(s̄_c) + β_s p_DC, is the direction the tool should travel. Everything
 path's derivatives at s̄_c as arguments, so it is testable by hand.
 """
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from drake_pathfollow.control.vector3 import (
+    Add, AddScaled, Dot, Floats, Norm, Scale)
 
 
 @dataclass(frozen=True)
@@ -31,12 +35,17 @@ def FootPointRate(p_DC, dP, ddP, p_dot):
     centre of curvature of the path (the projection is not unique there); callers get
     ±inf-free output by clamping the denominator to a small fraction of |P̄'|².
     """
-    dP = np.asarray(dP, dtype=float)
-    denominator = float(dP @ dP - np.asarray(p_DC) @ np.asarray(ddP))
-    floor = 1e-6 * float(dP @ dP)
+    return FootPointRateOnFloats(Floats(p_DC), Floats(dP), Floats(ddP), Floats(p_dot))
+
+
+def FootPointRateOnFloats(p_DC, dP, ddP, p_dot) -> float:
+    """FootPointRate on 3-tuples of floats (the control tick's route)."""
+    speed2 = Dot(dP, dP)
+    denominator = speed2 - Dot(p_DC, ddP)
+    floor = 1e-6 * speed2
     if abs(denominator) < floor:
         denominator = floor if denominator >= 0 else -floor
-    return float(np.asarray(p_dot) @ dP) / denominator
+    return Dot(p_dot, dP) / denominator
 
 
 def CalcConvergingTangent(p_DC, dP, ddP, p_dot, beta_s) -> ConvergingTangent:
@@ -48,15 +57,18 @@ def CalcConvergingTangent(p_DC, dP, ddP, p_dot, beta_s) -> ConvergingTangent:
         p_dot: the tool's velocity (3,), m/s.
         beta_s: the converging rate β_s < 0, 1/s.
     """
-    p_DC = np.asarray(p_DC, dtype=float)
-    dP = np.asarray(dP, dtype=float)
-    ddP = np.asarray(ddP, dtype=float)
-    p_dot = np.asarray(p_dot, dtype=float)
-    sbar_c_dot = FootPointRate(p_DC, dP, ddP, p_dot)
-    t = dP + beta_s * p_DC
+    t, t_dot, sbar_c_dot = ConvergingTangentOnFloats(
+        Floats(p_DC), Floats(dP), Floats(ddP), Floats(p_dot), float(beta_s))
+    return ConvergingTangent(t=np.array(t), t_dot=np.array(t_dot), sbar_c_dot=sbar_c_dot)
+
+
+def ConvergingTangentOnFloats(p_DC, dP, ddP, p_dot, beta_s):
+    """CalcConvergingTangent on 3-tuples of floats: (t, ṫ, ṡ̄_c)."""
+    sbar_c_dot = FootPointRateOnFloats(p_DC, dP, ddP, p_dot)
+    t = AddScaled(dP, beta_s, p_DC)
     # ṗ_DC = ṗ − P̄' ṡ̄_c (the foot point slides along the path).
-    t_dot = ddP * sbar_c_dot + beta_s * (p_dot - dP * sbar_c_dot)
-    return ConvergingTangent(t=t, t_dot=t_dot, sbar_c_dot=sbar_c_dot)
+    t_dot = Add(Scale(sbar_c_dot, ddP), Scale(beta_s, AddScaled(p_dot, -sbar_c_dot, dP)))
+    return t, t_dot, sbar_c_dot
 
 
 def LimitTilt(tangent: ConvergingTangent, p_DC, dP, ddP, p_dot, beta_s, normal,
@@ -84,34 +96,46 @@ def LimitTilt(tangent: ConvergingTangent, p_DC, dP, ddP, p_dot, beta_s, normal,
         normal_rate: its rate d(normal)/dt as the foot point moves (3,).
         max_tilt: the largest lean of t out of the surface, rad, in (0, π/2).
     """
-    p_DC = np.asarray(p_DC, dtype=float)
-    dP = np.asarray(dP, dtype=float)
-    speed = float(np.linalg.norm(dP))
-    unit_tangent = dP / speed
-    normal = np.asarray(normal, dtype=float)
-    in_plane = normal - unit_tangent * float(unit_tangent @ normal)
-    norm = float(np.linalg.norm(in_plane))
-    limit = speed * np.tan(max_tilt)
-    if norm < 1e-9 * max(float(np.linalg.norm(normal)), 1e-300):
-        return tangent  # the normal along the path: no "out of the surface" to cap
-    n_hat = in_plane / norm
-    p_n = float(p_DC @ n_hat)
-    if p_n == 0.0:
+    limited = LimitTiltOnFloats(
+        Floats(tangent.t), Floats(tangent.t_dot), float(tangent.sbar_c_dot), Floats(p_DC),
+        Floats(dP), Floats(ddP), Floats(p_dot), float(beta_s), Floats(normal),
+        Floats(normal_rate), float(max_tilt))
+    if limited is None:
         return tangent
+    t, t_dot = limited
+    return ConvergingTangent(t=np.array(t), t_dot=np.array(t_dot),
+                             sbar_c_dot=tangent.sbar_c_dot)
+
+
+def LimitTiltOnFloats(t, t_dot, sbar_c_dot, p_DC, dP, ddP, p_dot, beta_s, normal,
+                      normal_rate, max_tilt):
+    """LimitTilt on 3-tuples of floats: the capped (t, ṫ), or None where nothing is
+    capped (the normal along the path, or the tool on the surface)."""
+    speed = Norm(dP)
+    unit_tangent = (dP[0] / speed, dP[1] / speed, dP[2] / speed)
+    T_n = Dot(unit_tangent, normal)
+    in_plane = AddScaled(normal, -T_n, unit_tangent)
+    norm = Norm(in_plane)
+    limit = speed * math.tan(max_tilt)
+    if norm < 1e-9 * max(Norm(normal), 1e-300):
+        return None  # the normal along the path: no "out of the surface" to cap
+    n_hat = (in_plane[0] / norm, in_plane[1] / norm, in_plane[2] / norm)
+    p_n = Dot(p_DC, n_hat)
+    if p_n == 0.0:
+        return None
     # n̂ = m/|m| with m = n − T (T·n): ṁ = ṅ − Ṫ (T·n) − T (Ṫ·n + T·ṅ), where
     # Ṫ = (P̄'' − T (T·P̄'')) ṡ̄_c / |P̄'| turns with the path (the blade's camber).
-    ddP = np.asarray(ddP, dtype=float)
-    normal_rate = np.asarray(normal_rate, dtype=float)
-    T_dot = (ddP - unit_tangent * float(unit_tangent @ ddP)) * tangent.sbar_c_dot / speed
-    m_dot = (normal_rate - T_dot * float(unit_tangent @ normal)
-             - unit_tangent * float(T_dot @ normal + unit_tangent @ normal_rate))
-    n_hat_dot = (m_dot - n_hat * float(n_hat @ m_dot)) / norm
+    T_dot = Scale(sbar_c_dot / speed, AddScaled(ddP, -Dot(unit_tangent, ddP), unit_tangent))
+    m_dot = AddScaled(AddScaled(normal_rate, -T_n, T_dot),
+                      -(Dot(T_dot, normal) + Dot(unit_tangent, normal_rate)), unit_tangent)
+    n_hat_dot = Scale(1.0 / norm, AddScaled(m_dot, -Dot(n_hat, m_dot), n_hat))
     gain = abs(beta_s)
-    saturated = np.tanh(gain * p_n / limit)
-    t = tangent.t - beta_s * p_n * n_hat - limit * saturated * n_hat
-    p_DC_dot = np.asarray(p_dot, dtype=float) - dP * tangent.sbar_c_dot
-    p_n_dot = float(p_DC_dot @ n_hat + p_DC @ n_hat_dot)
-    t_dot = (tangent.t_dot - beta_s * (p_n_dot * n_hat + p_n * n_hat_dot)
-             - limit * saturated * n_hat_dot
-             - gain * (1.0 - saturated * saturated) * p_n_dot * n_hat)
-    return ConvergingTangent(t=t, t_dot=t_dot, sbar_c_dot=tangent.sbar_c_dot)
+    saturated = math.tanh(gain * p_n / limit)
+    t = AddScaled(AddScaled(t, -beta_s * p_n, n_hat), -limit * saturated, n_hat)
+    p_DC_dot = AddScaled(p_dot, -sbar_c_dot, dP)
+    p_n_dot = Dot(p_DC_dot, n_hat) + Dot(p_DC, n_hat_dot)
+    t_dot = AddScaled(
+        AddScaled(AddScaled(t_dot, -beta_s, AddScaled(Scale(p_n_dot, n_hat), p_n, n_hat_dot)),
+                  -limit * saturated, n_hat_dot),
+        -gain * (1.0 - saturated * saturated) * p_n_dot, n_hat)
+    return t, t_dot

@@ -2,7 +2,8 @@
 the path end, within acceleration and jerk limits (DESIGN.md §4, "what a real cell needs").
 """
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -22,22 +23,20 @@ class SpeedProfile:
     speed: float
     max_acceleration: float
     max_jerk: float
+    # Derived once (the profile is called every control tick), plain floats.
+    ramp_time: float = field(init=False, repr=False, compare=False)
+    stopping_distance: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         for name in ("speed", "max_acceleration", "max_jerk"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"SpeedProfile: {name} must be > 0, got {value}")
-
-    @property
-    def ramp_time(self) -> float:
-        return max(1.5 * self.speed / self.max_acceleration,
-                   np.sqrt(6.0 * self.speed / self.max_jerk))
-
-    @property
-    def stopping_distance(self) -> float:
-        """Distance from full speed to rest, m (v T / 2)."""
-        return 0.5 * self.speed * self.ramp_time
+        ramp_time = max(1.5 * float(self.speed) / float(self.max_acceleration),
+                        math.sqrt(6.0 * float(self.speed) / float(self.max_jerk)))
+        object.__setattr__(self, "ramp_time", ramp_time)
+        # Distance from full speed to rest, m (v T / 2).
+        object.__setattr__(self, "stopping_distance", 0.5 * float(self.speed) * ramp_time)
 
     def ramp_in(self, t: float) -> float:
         x = min(max(t / self.ramp_time, 0.0), 1.0)

@@ -24,10 +24,13 @@ The functions here are the geometry of those modes, on plain 3-vectors, shared b
 controller (each tick) and the planner (the tool's pose along the whole path).
 """
 
+import bisect
 import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from drake_pathfollow.control import vector3
 
 TRAVEL_MODES = ("tool_plane", "tool_axis")
 HEADING_POLICIES = ("hold", "follow", "reverse")
@@ -77,75 +80,83 @@ class TravelSettings:
                              f"{self.reverse_hysteresis}")
 
 
-def _Cross(a, b):
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
 def Cross(a, b) -> np.ndarray:
     """a × b of two 3-vectors (np.cross costs ten times as much on them)."""
-    a0, a1, a2 = float(a[0]), float(a[1]), float(a[2])
-    b0, b1, b2 = float(b[0]), float(b[1]), float(b[2])
-    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+    return np.array(vector3.Cross(vector3.Floats(a), vector3.Floats(b)))
 
 
-def _Dot(a, b) -> float:
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _Unit(a):
-    n = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
-    return (a[0] / n, a[1] / n, a[2] / n)
-
+# The geometry below comes twice: each function on numpy arrays (the planner's and the
+# tests' way), and its core on 3-tuples of floats (…OnFloats, the controller's, once a
+# tick), which the numpy one calls.
 
 def DesiredApproachAxisInPlane(dP, normal, lead_angle: float, tilt_angle: float) -> np.ndarray:
     """b_d, the approach axis (into the surface) the tool_plane mode keeps: −u with
     u = cos τ (cos λ z + sin λ x) − sin τ y in the path frame x = P̄'/|P̄'|, z = the unit
     normal (perpendicular to P̄'), y = z × x (λ the lead, τ the tilt angle)."""
-    x = _Unit(dP)
+    return np.array(DesiredApproachAxisInPlaneOnFloats(
+        vector3.Floats(dP), vector3.Floats(normal), lead_angle, tilt_angle))
+
+
+def DesiredApproachAxisInPlaneOnFloats(dP, normal, lead_angle: float,
+                                       tilt_angle: float) -> tuple:
     z = normal
     if lead_angle == 0.0 and tilt_angle == 0.0:
-        return -np.asarray(z, dtype=float)
-    y = _Cross(z, x)
+        return (-z[0], -z[1], -z[2])
+    x = vector3.Unit(dP)
+    y = vector3.Cross(z, x)
     cl, sl = math.cos(lead_angle), math.sin(lead_angle)
     ct, st = math.cos(tilt_angle), math.sin(tilt_angle)
-    return -np.array([ct * (cl * z[i] + sl * x[i]) - st * y[i] for i in range(3)])
+    return tuple(-(ct * (cl * z[i] + sl * x[i]) - st * y[i]) for i in range(3))
 
 
 def RotateAbout(axis, vector, angle: float) -> np.ndarray:
     """``vector`` turned by ``angle`` about the unit ``axis`` (Rodrigues)."""
+    return np.array(RotateAboutOnFloats(vector3.Floats(axis), vector3.Floats(vector), angle))
+
+
+def RotateAboutOnFloats(k, vector, angle: float) -> tuple:
     c, s = math.cos(angle), math.sin(angle)
-    k = axis
-    kxv = _Cross(k, vector)
-    kv = _Dot(k, vector)
-    return np.array([vector[i] * c + kxv[i] * s + k[i] * kv * (1.0 - c) for i in range(3)])
+    kxv = vector3.Cross(k, vector)
+    kv = vector3.Dot(k, vector)
+    return tuple(vector[i] * c + kxv[i] * s + k[i] * kv * (1.0 - c) for i in range(3))
 
 
 def AlignmentRate(b, b_desired, gain: float) -> np.ndarray:
     """gain · angle · unit(b × b_d): the angular velocity turning the unit vector b onto
     b_d about the shortest axis (none about b itself); zero when they agree."""
-    c = _Cross(b, b_desired)
-    sine = math.sqrt(_Dot(c, c))
+    return np.array(AlignmentRateOnFloats(vector3.Floats(b), vector3.Floats(b_desired),
+                                          gain))
+
+
+def AlignmentRateOnFloats(b, b_desired, gain: float) -> tuple:
+    c = vector3.Cross(b, b_desired)
+    sine = vector3.Norm(c)
     if sine < 1e-15:
-        return np.zeros(3)
-    angle = math.atan2(sine, _Dot(b, b_desired))
-    k = gain * angle / sine
-    return np.array([k * c[0], k * c[1], k * c[2]])
+        return vector3.ZERO
+    angle = math.atan2(sine, vector3.Dot(b, b_desired))
+    return vector3.Scale(gain * angle / sine, c)
 
 
 def SignedAngleAbout(axis, a, b) -> float:
-    """Signed angle about ``axis`` from a to b (both taken perpendicular to it), rad."""
-    return math.atan2(_Dot(axis, _Cross(a, b)), _Dot(a, b) - _Dot(axis, a) * _Dot(axis, b))
+    """Signed angle about ``axis`` from a to b (both taken perpendicular to it), rad
+    (any 3-vectors: arrays or tuples)."""
+    Dot = vector3.Dot
+    return math.atan2(Dot(axis, vector3.Cross(a, b)), Dot(a, b) - Dot(axis, a) * Dot(axis, b))
 
 
 def HeadingTarget(direction, b) -> np.ndarray | None:
     """The travel direction within the tool's plane: ``direction`` made perpendicular to
     the approach axis b (unit), or None where it is along b."""
-    d_b = _Dot(direction, b)
-    g = (direction[0] - d_b * b[0], direction[1] - d_b * b[1], direction[2] - d_b * b[2])
-    norm = math.sqrt(_Dot(g, g))
-    if norm < 1e-9 * max(math.sqrt(_Dot(direction, direction)), 1e-300):
+    target = HeadingTargetOnFloats(vector3.Floats(direction), vector3.Floats(b))
+    return None if target is None else np.array(target)
+
+
+def HeadingTargetOnFloats(direction, b) -> tuple | None:
+    g = vector3.AddScaled(direction, -vector3.Dot(direction, b), b)
+    norm = vector3.Norm(g)
+    if norm < 1e-9 * max(vector3.Norm(direction), 1e-300):
         return None
-    return np.array([g[0] / norm, g[1] / norm, g[2] / norm])
+    return (g[0] / norm, g[1] / norm, g[2] / norm)
 
 
 class DirectionTable:
@@ -162,19 +173,29 @@ class DirectionTable:
                              "3-vector per s̄")
         self._uniform = bool(np.allclose(np.diff(self._sbar), self._sbar[1] - self._sbar[0]))
         self._step = float(self._sbar[1] - self._sbar[0])
+        # The tick's route reads floats (OnFloats).
+        self._sbar_list = self._sbar.tolist()
+        self._vector_list = [tuple(v) for v in self._vectors.tolist()]
 
     def __call__(self, sbar: float) -> np.ndarray:
-        last = len(self._sbar) - 1
+        return np.array(self.OnFloats(float(sbar)))
+
+    def OnFloats(self, sbar: float) -> tuple:
+        """The unit vector at ``sbar`` as a 3-tuple of floats."""
+        grid = self._sbar_list
+        last = len(grid) - 1
         if self._uniform:
-            u = min(max((sbar - self._sbar[0]) / self._step, 0.0), float(last))
+            u = min(max((sbar - grid[0]) / self._step, 0.0), float(last))
             k = min(int(u), last - 1)
             f = u - k
         else:
-            k = min(max(int(np.searchsorted(self._sbar, sbar)) - 1, 0), last - 1)
-            f = min(max((sbar - self._sbar[k]) / (self._sbar[k + 1] - self._sbar[k]), 0.0),
-                    1.0)
-        v = self._vectors[k] * (1.0 - f) + self._vectors[k + 1] * f
-        return v / math.sqrt(float(v @ v))
+            k = min(max(bisect.bisect_left(grid, sbar) - 1, 0), last - 1)
+            f = min(max((sbar - grid[k]) / (grid[k + 1] - grid[k]), 0.0), 1.0)
+        a, b = self._vector_list[k], self._vector_list[k + 1]
+        g = 1.0 - f
+        v = (a[0] * g + b[0] * f, a[1] * g + b[1] * f, a[2] * g + b[2] * f)
+        n = vector3.Norm(v)
+        return (v[0] / n, v[1] / n, v[2] / n)
 
 
 class PathLine(DirectionTable):
@@ -222,7 +243,7 @@ def ReverseSign(a, target, sign: float, hysteresis: float) -> float:
     """The sign (+1 or −1) of the tangent the reverse policy steers the travel axis a
     onto: ``sign`` kept unless the heading is more than 90° + ``hysteresis`` from
     sign·target."""
-    if sign * _Dot(a, target) < -math.sin(hysteresis):
+    if sign * vector3.Dot(a, target) < -math.sin(hysteresis):
         return -sign
     return sign
 

@@ -4,17 +4,25 @@ import math
 
 import numpy as np
 
+from drake_pathfollow.control import vector3
 from drake_pathfollow.control.converging_path import (
-    CalcConvergingTangent, ConvergingTangent, LimitTilt)
+    CalcConvergingTangent, ConvergingTangent, ConvergingTangentOnFloats, LimitTilt,
+    LimitTiltOnFloats)
 from drake_pathfollow.control.direction_laws import MakeDirectionLaw
 from drake_pathfollow.control.tool_roll import DesiredApproachAxis, RollError
 from drake_pathfollow.control.travel import (
-    AlignmentRate, BaseAzimuthRate, Cross, DesiredApproachAxisInPlane, DirectionTable, HeadingRate, HeadingTarget, PathLine,
-    ReverseSign, RotateAbout, SignedAngleAbout, TravelSettings)
+    AlignmentRateOnFloats, BaseAzimuthRate, DesiredApproachAxisInPlaneOnFloats,
+    DirectionTable, HeadingRate, HeadingTargetOnFloats, PathLine, ReverseSign,
+    RotateAbout, RotateAboutOnFloats, SignedAngleAbout, TravelSettings)
 from drake_pathfollow.control.unit_vector import ToolAxes
 from drake_pathfollow.controllers.path_controller import (  # noqa: F401 (re-exported)
     ERROR_NAMES, ClampedFootPointRate, ControllerCommand, PathController,
     ReturnToEndVelocity, ToolAtPathEnd)
+
+
+# The look-ahead of the tool_plane feed-forwards, s of s̄ (at ṡ̄_c = 1, 10 ms of path):
+# the approach axis's target and the normal there, differenced.
+FEED_FORWARD_STEP = 0.01
 
 
 class ConvergingPathController(PathController):
@@ -119,6 +127,8 @@ class ConvergingPathController(PathController):
         self._latency = latency
         self._a_E, self._b_E = ToolAxes(travel_axis_E, approach_axis_E,
                                         "ConvergingPathController")
+        self._a_E_floats = tuple(self._a_E.tolist())
+        self._b_E_floats = tuple(self._b_E.tolist())
         if not 0 < max_tilt <= math.pi / 2:
             raise ValueError(
                 f"ConvergingPathController: max_tilt must be in (0, π/2], got {max_tilt}")
@@ -166,23 +176,27 @@ class ConvergingPathController(PathController):
         return tangent, normal
 
     def CalcCommand(self, context, elapsed: float, reference: float) -> ControllerCommand:
-        X_WE = self.get_X_WE_measured_input_port().Eval(context)
+        # The pose by reference (Eval would copy it).
+        X_WE = self._X_WE_port.EvalAbstract(context).get_value()
         R_WE = X_WE.rotation().matrix()
-        p_DC = self.get_p_DC_W_input_port().Eval(context)
-        path = self.get_desired_path_input_port().Eval(context)
-        sbar_c = float(self.get_sbar_c_input_port().Eval(context)[0])
-        a_W = R_WE @ self._a_E
-        b_W = R_WE @ self._b_E
+        p_DC = self._p_DC_port.Eval(context)
+        path = self._path_port.Eval(context)
+        sbar_c = float(self._sbar_port.Eval(context)[0])
 
         remaining = max(path.duration - sbar_c, 0.0) * path.speed
         speed = self.speed_profile(elapsed, remaining)
         if self._speed_limit is not None:
             speed = min(speed, self._speed_limit(sbar_c))
         if self._travel.mode == "tool_plane":
-            command = self._ToolPlaneCommand(context, path, sbar_c, X_WE.translation(), p_DC,
-                                             a_W, b_W, speed)
+            # On floats: this is the tick's own maths (control.vector3 says why).
+            R = R_WE.tolist()
+            command = self._ToolPlaneCommand(
+                context, path, sbar_c, tuple(X_WE.translation().tolist()),
+                tuple(p_DC.tolist()), vector3.Rotate(R, self._a_E_floats),
+                vector3.Rotate(R, self._b_E_floats), speed)
         else:
-            command = self._ToolAxisCommand(path, sbar_c, p_DC, a_W, b_W, speed)
+            command = self._ToolAxisCommand(path, sbar_c, p_DC, R_WE @ self._a_E,
+                                            R_WE @ self._b_E, speed)
         if remaining <= 1e-9 and speed == 0.0:
             # The reference has stopped at the end. A tool still away from the end point
             # goes there straight: steering the travel axis onto β_s p_DC would turn the
@@ -227,18 +241,46 @@ class ConvergingPathController(PathController):
         return ControllerCommand(V_WE=np.concatenate([w_WE, v_WE]), errors=errors,
                                  speed=speed, finished=False)
 
+    def _TangentOnFloats(self, path, sbar_c: float, p_DC, p_dot, dP, ddP, normal):
+        """CalcTangent on 3-tuples of floats (the tool_plane tick): (t, ṫ, ṡ̄_c, the
+        look-ahead s̄ = s̄_c + h·ṡ̄_c and PointFrameFloats there, h = FEED_FORWARD_STEP).
+
+        The normal's rate for the tilt cap is the difference to the look-ahead point,
+        the same difference the approach axis's feed-forward takes (CalcTangent takes
+        its own over 0.01 s of s̄: the same to first order, one path evaluation more)."""
+        beta_s = self._beta_s
+        t, t_dot, sbar_c_dot = ConvergingTangentOnFloats(p_DC, dP, ddP, p_dot, beta_s)
+        clamped = ClampedFootPointRate(path, sbar_c, p_DC, sbar_c_dot)
+        if clamped != sbar_c_dot:
+            # ṫ = P̄'' ṡ̄_c + β_s (ṗ − P̄' ṡ̄_c) at the held rate.
+            sbar_c_dot = clamped
+            t_dot = vector3.Add(vector3.Scale(sbar_c_dot, ddP), vector3.Scale(
+                beta_s, vector3.AddScaled(p_dot, -sbar_c_dot, dP)))
+        h = FEED_FORWARD_STEP
+        sbar_ahead = min(sbar_c + h * sbar_c_dot, path.duration)
+        frame_ahead = path.PointFrameFloats(sbar_ahead)
+        if self._max_tilt is not None:
+            normal_rate = vector3.Divide(vector3.Sub(frame_ahead[3], normal), h)
+            limited = LimitTiltOnFloats(t, t_dot, sbar_c_dot, p_DC, dP, ddP, p_dot,
+                                        beta_s, normal, normal_rate, self._max_tilt)
+            if limited is not None:
+                t, t_dot = limited
+        return t, t_dot, sbar_c_dot, sbar_ahead, frame_ahead
+
     def _ToolPlaneCommand(self, context, path, sbar_c, p_WE, p_DC, a_W, b_W,
                           speed) -> ControllerCommand:
         """Translation along the converging tangent, the approach axis on the surface
-        normal, the heading by its policy (class docstring)."""
+        normal, the heading by its policy (class docstring). Every 3-vector is a tuple
+        of floats (control.vector3)."""
+        Add, AddScaled, Cross, Dot, Norm = (vector3.Add, vector3.AddScaled, vector3.Cross,
+                                            vector3.Dot, vector3.Norm)
         travel = self._travel
-        frame = path.PointFrame(sbar_c)
-        dP = frame[1]
+        _, dP, ddP, normal = path.PointFrameFloats(sbar_c)
         # ṗ for the feed-forward: the tool moves along the (uncapped) converging tangent.
-        t0 = dP + self._beta_s * np.asarray(p_DC, dtype=float)
-        tangent, normal = self.CalcTangent(path, sbar_c, p_DC,
-                                           speed / math.sqrt(float(t0 @ t0)) * t0, frame)
-        t, t_dot = tangent.t, tangent.t_dot
+        t0 = AddScaled(dP, self._beta_s, p_DC)
+        p_dot = vector3.Scale(speed / Norm(t0), t0)
+        t, t_dot, sbar_c_dot, sbar_ahead, frame_ahead = self._TangentOnFloats(
+            path, sbar_c, p_DC, p_dot, dP, ddP, normal)
         # The command is executed `latency` after the measurement, when the foot point
         # has moved on to s̄_c + latency·ṡ̄_c: the path's own tangent there, not the
         # measured one (a tool translating along the measured tangent is pushed to the
@@ -250,28 +292,27 @@ class ConvergingPathController(PathController):
         # latency 0.060 mm (test_travel_modes).
         lead = self._latency - 0.5 * self.period
         if lead > 0:
-            sbar_then = min(max(sbar_c + lead * tangent.sbar_c_dot, 0.0), path.duration)
-            t = t + (path.PointFrame(sbar_then)[1] - dP)
-        t_norm2 = float(t @ t)
-        direction = t / math.sqrt(t_norm2)
+            sbar_then = min(max(sbar_c + lead * sbar_c_dot, 0.0), path.duration)
+            t = Add(t, vector3.Sub(path.PointFrameFloats(sbar_then)[1], dP))
+        t_norm2 = Dot(t, t)
+        direction = vector3.Divide(t, math.sqrt(t_norm2))
         # The tangent's own turn rate, ω_t = t × ṫ / |t|² (the follow policy's
         # feed-forward).
-        w_t = Cross(t, t_dot) / t_norm2
-        w_t_norm = math.sqrt(float(w_t @ w_t))
-        v_WE = speed * direction
+        w_t = vector3.Divide(Cross(t, t_dot), t_norm2)
+        w_t_norm = Norm(w_t)
+        v_WE = vector3.Scale(speed, direction)
 
         # The approach axis onto its target, with the target's rate fed forward.
-        b_desired = DesiredApproachAxisInPlane(dP, normal, travel.lead_angle,
-                                               travel.tilt_angle)
-        h = 0.01
-        sbar_ahead = min(sbar_c + h * tangent.sbar_c_dot, path.duration)
-        _, dP_ahead, _, normal_ahead = path.PointFrame(sbar_ahead)
-        b_ahead = DesiredApproachAxisInPlane(dP_ahead, normal_ahead, travel.lead_angle,
-                                             travel.tilt_angle)
-        w_WE = Cross(b_desired, (b_ahead - b_desired) / h)
-        w_WE += AlignmentRate(b_W, b_desired, self._k_roll)
+        b_desired = DesiredApproachAxisInPlaneOnFloats(dP, normal, travel.lead_angle,
+                                                       travel.tilt_angle)
+        h = FEED_FORWARD_STEP
+        _, dP_ahead, _, normal_ahead = frame_ahead
+        b_ahead = DesiredApproachAxisInPlaneOnFloats(dP_ahead, normal_ahead,
+                                                     travel.lead_angle, travel.tilt_angle)
+        w_WE = Add(Cross(b_desired, vector3.Divide(vector3.Sub(b_ahead, b_desired), h)),
+                   AlignmentRateOnFloats(b_W, b_desired, self._k_roll))
         c = Cross(b_W, b_desired)
-        approach_error = math.atan2(math.sqrt(float(c @ c)), float(b_W @ b_desired))
+        approach_error = math.atan2(Norm(c), Dot(b_W, b_desired))
 
         sign = self.TravelSign(context)
         heading_error = math.nan
@@ -279,29 +320,31 @@ class ConvergingPathController(PathController):
             # No plan of the wrist: the heading is kept in the arm's frame: as the tool
             # goes round the base axis (Z_W) at φ̇, the tool turns with it by φ̇ (Z_W·b)
             # about b, so the wrist does not undo the base joint's turn.
-            w_WE += (BaseAzimuthRate(p_WE, v_WE) * float(b_W[2])
-                     - float(w_WE @ b_W)) * b_W
+            w_WE = AddScaled(w_WE, BaseAzimuthRate(p_WE, v_WE) * b_W[2] - Dot(w_WE, b_W),
+                             b_W)
         else:
             if travel.heading == "hold":
-                target_now = HeadingTarget(self._heading_table(sbar_c), b_W)
-                target_ahead = HeadingTarget(self._heading_table(sbar_ahead), b_W)
+                target_now = HeadingTargetOnFloats(self._heading_table.OnFloats(sbar_c),
+                                                   b_W)
+                target_ahead = HeadingTargetOnFloats(
+                    self._heading_table.OnFloats(sbar_ahead), b_W)
             elif travel.heading == "reverse":
                 line = self._path_lines.get(id(path))
                 if line is None or line[0] is not path:
                     line = (path, PathLine(path, travel.reverse_window))
                     self._path_lines = {id(path): line}
-                target_now = HeadingTarget(line[1](sbar_c), b_W)
-                target_ahead = HeadingTarget(line[1](sbar_ahead), b_W)
+                target_now = HeadingTargetOnFloats(line[1].OnFloats(sbar_c), b_W)
+                target_ahead = HeadingTargetOnFloats(line[1].OnFloats(sbar_ahead), b_W)
             else:
-                target_now = HeadingTarget(direction, b_W)
-                target_ahead = (None if target_now is None else
-                                HeadingTarget(RotateAbout(w_t / w_t_norm, direction,
-                                                          w_t_norm * h)
-                                              if w_t_norm > 0 else direction, b_W))
+                target_now = HeadingTargetOnFloats(direction, b_W)
+                target_ahead = (None if target_now is None else HeadingTargetOnFloats(
+                    RotateAboutOnFloats(vector3.Divide(w_t, w_t_norm), direction,
+                                        w_t_norm * h) if w_t_norm > 0 else direction,
+                    b_W))
             if target_now is not None:
                 if travel.heading == "reverse":
                     sign = ReverseSign(a_W, target_now, sign, travel.reverse_hysteresis)
-                heading_error = SignedAngleAbout(b_W, a_W, sign * target_now)
+                heading_error = SignedAngleAbout(b_W, a_W, vector3.Scale(sign, target_now))
                 feedforward = (SignedAngleAbout(b_W, target_now, target_ahead) / h
                                if target_ahead is not None else 0.0)
                 if travel.heading == "hold":
@@ -312,16 +355,15 @@ class ConvergingPathController(PathController):
                     rate = feedforward + min(max(travel.heading_gain * heading_error,
                                                  -limit), limit)
                 else:
-                    previous = float(self.LastAngularVelocity(context) @ b_W)
+                    previous = Dot(self.LastAngularVelocity(context).tolist(), b_W)
                     rate = HeadingRate(heading_error, feedforward, previous, travel,
                                        self.period)
-                w_WE += (rate - float(w_WE @ b_W)) * b_W
-        w_norm = math.sqrt(float(w_WE @ w_WE))
+                w_WE = AddScaled(w_WE, rate - Dot(w_WE, b_W), b_W)
+        w_norm = Norm(w_WE)
         if w_norm > self._max_angular_speed:
-            w_WE *= self._max_angular_speed / w_norm
-        errors = np.array([math.nan, math.nan, math.sqrt(float(p_DC @ p_DC)), approach_error,
-                           heading_error])
-        return ControllerCommand(V_WE=np.concatenate([w_WE, v_WE]), errors=errors,
+            w_WE = vector3.Scale(self._max_angular_speed / w_norm, w_WE)
+        errors = np.array([math.nan, math.nan, Norm(p_DC), approach_error, heading_error])
+        return ControllerCommand(V_WE=np.array(w_WE + v_WE), errors=errors,
                                  speed=speed, finished=False, travel_sign=sign)
 
     def _TiltedApproachAxis(self, a_W, normal) -> np.ndarray:

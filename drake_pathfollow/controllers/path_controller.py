@@ -266,27 +266,29 @@ class PathController(LeafSystem):
         return self._command_cache.Eval(context)
 
     def _CalcCachedCommand(self, context, abstract_value):
-        state = context.get_discrete_state(self._state_index).value()
+        state = context.get_discrete_state(self._state_index).value().tolist()
         elapsed, finished, reference = state[:3]
         if finished > 0.5:
             p_DC = self._p_DC_port.Eval(context)
             abstract_value.set_value(ControllerCommand(
                 V_WE=self._StoppingTwist(state[3:6]),
                 errors=np.array([0.0, 0.0, float(np.linalg.norm(p_DC)), 0.0, 0.0]),
-                speed=0.0, finished=True, travel_sign=float(state[6])))
+                speed=0.0, finished=True, travel_sign=state[6]))
             return
-        command = self.CalcCommand(context, float(elapsed), float(reference))
+        command = self.CalcCommand(context, elapsed, reference)
         if command.finished:
             command = ControllerCommand(V_WE=self._StoppingTwist(state[3:6]),
                                         errors=command.errors, speed=0.0, finished=True,
                                         travel_sign=command.travel_sign)
-        elif math.isfinite(self._max_angular_step):
-            w_previous = state[3:6]
-            step = command.V_WE[:3] - w_previous
-            norm = float(np.linalg.norm(step))
+        elif self._max_angular_step < math.inf:
+            w = command.V_WE[:3].tolist()
+            step = (w[0] - state[3], w[1] - state[4], w[2] - state[5])
+            norm = math.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
             if norm > self._max_angular_step:
                 V_WE = command.V_WE.copy()
-                V_WE[:3] = w_previous + step * (self._max_angular_step / norm)
+                k = self._max_angular_step / norm
+                V_WE[:3] = (state[3] + step[0] * k, state[4] + step[1] * k,
+                            state[5] + step[2] * k)
                 command = dataclasses.replace(command, V_WE=V_WE)
         abstract_value.set_value(command)
 
@@ -306,7 +308,8 @@ class PathController(LeafSystem):
 
     def _Update(self, context, discrete_state):
         command = self._Command(context)
-        elapsed, latched, reference = context.get_discrete_state(self._state_index).value()[:3]
+        elapsed, latched, reference = (
+            context.get_discrete_state(self._state_index).value()[:3].tolist())
         finished = 1.0 if (command.finished or latched > 0.5) else 0.0
         if (self._hold_port is not None and self._hold_port.HasValue(context)
                 and self._hold_port.Eval(context)[0] > 0.5):
@@ -314,7 +317,8 @@ class PathController(LeafSystem):
             discrete_state.set_value(self._state_index, np.array(
                 [0.0, finished, reference, 0.0, 0.0, 0.0, command.travel_sign]))
             return
-        discrete_state.set_value(self._state_index, np.concatenate([[
+        w = command.V_WE[:3].tolist()
+        discrete_state.set_value(self._state_index, np.array([
             elapsed + self._period, finished,
-            reference + self._period * command.reference_rate], command.V_WE[:3],
-            [command.travel_sign]]))
+            reference + self._period * command.reference_rate, w[0], w[1], w[2],
+            command.travel_sign]))
