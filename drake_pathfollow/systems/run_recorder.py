@@ -72,7 +72,7 @@ class RunRecorder(LeafSystem):
         # One row of the CSV, formatted at once (%.9g: 9 significant digits, as the
         # columns have always been written).
         self._csv_row_format = ",".join(["%.9g"] * sum(self._widths.values())) + "\n"
-        self._rows: list[np.ndarray] = []
+        self._rows: list[list[float]] = []
         # Wall clock (time.monotonic) of each row: in a real-time run, the cycle times.
         self._wall_times: list[float] = []
         self._csv = None
@@ -111,15 +111,24 @@ class RunRecorder(LeafSystem):
     def _Record(self, context):
         if not self._recording:
             return
-        X_WE = self._X_WE_port.Eval(context)
-        read = {"t": (context.get_time(),), "p_WE": X_WE.translation(),
-                "R_WE": X_WE.rotation().matrix().ravel()}
-        row = np.concatenate([read[source] if isinstance(source, str)
-                              else source.Eval(context) for source in self._sources])
+        # The pose by reference (Eval would copy it).
+        X_WE = self._X_WE_port.EvalAbstract(context).get_value()
+        # One flat list of floats per row (numpy's concatenate of sixteen small arrays
+        # cost more than the reads).
+        row = []
+        for source in self._sources:
+            if not isinstance(source, str):
+                row += source.Eval(context).tolist()
+            elif source == "t":
+                row.append(context.get_time())
+            elif source == "p_WE":
+                row += X_WE.translation().tolist()
+            else:
+                row += X_WE.rotation().matrix().ravel().tolist()
         self._rows.append(row)
         self._wall_times.append(time.monotonic())
         if self._csv is not None:
-            self._csv.write(self._csv_row_format % tuple(row.tolist()))
+            self._csv.write(self._csv_row_format % tuple(row))
             now = time.monotonic()
             if now - self._last_flush > self._flush_period:
                 self._csv.flush()
