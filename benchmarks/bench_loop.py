@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
-from benchmarks.bench_station import Measure as MeasureStationAlone
+from benchmarks.bench_station import RunOnce as StationAloneOnce
 from benchmarks.loop_stages import MarkdownLines as StageLines
 from benchmarks.loop_stages import MeasureStages
 from drake_pathfollow.diagram import BuildPathFollowingDiagram
@@ -63,8 +63,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     parser.add_argument("--duration", type=float, default=10.0,
-                        help="simulated seconds of the closed loop per run")
-    parser.add_argument("--repeats", type=int, default=3)
+                        help="simulated seconds per run (closed loop and station alone; "
+                        "a whole number of 2 s)")
+    parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     # The results this run replaces, to show beside the new ones.
@@ -72,14 +73,23 @@ def main(argv=None) -> int:
                 if (args.out / "loop.json").is_file() else None)
     rows = []
     for kinematic in (False, True):
-        runs = [MeasureClosedLoop(kinematic, args.duration) for _ in range(args.repeats)]
-        station = MeasureStationAlone(kinematic, 2.0, args.repeats)
+        # Alternated, loop then station alone, so that a slow spell of this shared
+        # machine falls on both alike; the same simulated time (a whole number of the
+        # station's 2 s reference period).
+        runs, station_factors = [], []
+        for _ in range(args.repeats):
+            runs.append(MeasureClosedLoop(kinematic, args.duration))
+            station_factors.append(
+                StationAloneOnce(kinematic, args.duration)["realtime_factor"])
         best = sorted(runs, key=lambda r: r["realtime_factor"])[len(runs) // 2]
         row = dict(best)
         row["realtime_factor_median"] = float(np.median([r["realtime_factor"] for r in runs]))
-        row["station_alone_realtime_factor_median"] = station["realtime_factor_median"]
+        row["station_alone_realtime_factor_median"] = float(np.median(station_factors))
         row["loop_over_station_rtf_ratio"] = (
-            row["realtime_factor_median"] / station["realtime_factor_median"])
+            row["realtime_factor_median"] / row["station_alone_realtime_factor_median"])
+        # Per pair of neighbouring runs, too: the median of those ratios.
+        row["pairwise_ratio_median"] = float(np.median(
+            [r["realtime_factor"] / f for r, f in zip(runs, station_factors)]))
         row["tick_p99_over_cycle"] = row["tick_p99_s"] / EGM_CYCLE
         rows.append(row)
         print(json.dumps(row), flush=True)
@@ -98,7 +108,10 @@ def main(argv=None) -> int:
         "machine, so times are indicative; ratios and medians are what to compare).",
         "",
         f"Blade scenario from 10 mm beside the path, {args.duration:g} s simulated per run, "
-        f"{args.repeats} runs; the tick columns are of the median run. A tick is the "
+        f"{args.repeats} runs of the loop alternated with {args.repeats} of the station "
+        "alone (the same simulated time, sine references: bench_station); the ratio is "
+        "of the medians, the pairwise one the median of each neighbouring pair's; the "
+        "tick columns are of the median loop run. A tick is the "
         "whole chain on one measurement: the projection and the controller's command, "
         "timed where they are first evaluated (the differential IK's publish at the "
         "tick, which Drake runs before the recorder's publish and the discrete updates "
@@ -107,8 +120,9 @@ def main(argv=None) -> int:
         "time and the recorder's row are not in it. The EGM cycle is 4 ms.",
         "",
         "| station | ticks | tick p50 (ms) | p99 (ms) | p99.9 (ms) | max (ms) | p99 / cycle "
-        "| ticks over 4 ms | loop RTF (median) | station-alone RTF (median) | ratio |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| ticks over 4 ms | loop RTF (median) | station-alone RTF (median) | ratio "
+        "| pairwise ratio |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         lines.append(
@@ -117,7 +131,7 @@ def main(argv=None) -> int:
             f"{r['tick_max_s'] * 1e3:.3f} | {r['tick_p99_over_cycle']:.2f} | "
             f"{r['ticks_over_cycle']} | {r['realtime_factor_median']:.2f} | "
             f"{r['station_alone_realtime_factor_median']:.2f} | "
-            f"{r['loop_over_station_rtf_ratio']:.2f} |")
+            f"{r['loop_over_station_rtf_ratio']:.2f} | {r['pairwise_ratio_median']:.2f} |")
     lines += ["", *StageLines(stages), "",
               "The station alone costs its Python and its share of Drake's work; the loop "
               "is at 0.75 × the station alone's RTF only when the chain's stages together "

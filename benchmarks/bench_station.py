@@ -52,7 +52,7 @@ class SineReference(LeafSystem):
         output.SetFromVector(AMPLITUDE * w * np.cos(w * context.get_time()))
 
 
-def _RunOnce(kinematic: bool, duration: float) -> dict:
+def RunOnce(kinematic: bool, duration: float) -> dict:
     scenario = LoadScenario(data="{}")
     station_config = dataclasses.replace(scenario.station, kinematic=kinematic)
     scenario = ScenarioReplace(scenario, station=station_config)
@@ -98,7 +98,7 @@ def _RunOnce(kinematic: bool, duration: float) -> dict:
 
 
 def Measure(kinematic: bool, duration: float, repeats: int) -> dict:
-    runs = [_RunOnce(kinematic, duration) for _ in range(repeats)]
+    runs = [RunOnce(kinematic, duration) for _ in range(repeats)]
     factors = [r["realtime_factor"] for r in runs]
     return {
         "mode": "kinematic" if kinematic else "dynamic",
