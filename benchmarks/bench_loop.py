@@ -24,6 +24,8 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from benchmarks.bench_station import RunOnce as StationAloneOnce
+from benchmarks.loop_floor import MarkdownLines as FloorLines
+from benchmarks.loop_floor import MeasureFloor
 from benchmarks.loop_stages import MarkdownLines as StageLines
 from benchmarks.loop_stages import MeasureStages
 from drake_pathfollow.diagram import BuildPathFollowingDiagram
@@ -95,10 +97,13 @@ def main(argv=None) -> int:
         print(json.dumps(row), flush=True)
     # One more run of the dynamic loop, timed stage by stage.
     stages = MeasureStages(min(args.duration, 5.0))
+    # And the loop with its maths taken out: what the staged diagram itself costs.
+    floor = MeasureFloor(8.0, 3)
     environment = {"date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
                    "python": platform.python_version(), "machine": platform.machine()}
     (args.out / "loop.json").write_text(
-        json.dumps({"environment": environment, "rows": rows, "stages": stages}, indent=2,
+        json.dumps({"environment": environment, "rows": rows, "stages": stages,
+                    "floor": floor}, indent=2,
                    sort_keys=True))
     lines = [
         "# Closed loop: compute per tick and realtime factor",
@@ -135,7 +140,7 @@ def main(argv=None) -> int:
     lines += ["", *StageLines(stages), "",
               "The station alone costs its Python and its share of Drake's work; the loop "
               "is at 0.75 × the station alone's RTF only when the chain's stages together "
-              "take a third of the station's time per tick."]
+              "take a third of the station's time per tick.", "", *FloorLines(floor)]
     if previous:
         before = {r["mode"]: r for r in previous.get("rows", [])}
         lines += ["", f"Against the previous results ({previous['environment']['date']}): "
