@@ -65,7 +65,7 @@ class BaselineController(PathController):
 
     def UnitTangentAhead(self, path, sbar: float, sbar_dot: float) -> np.ndarray:
         """The path's unit tangent ``latency`` ahead of σ at the rate σ̇."""
-        tangent = path.velocity(min(sbar + self._latency * sbar_dot, path.duration))
+        tangent = path.PointFrame(min(sbar + self._latency * sbar_dot, path.duration))[1]
         return tangent / np.linalg.norm(tangent)
 
     def Command(self, context, *, v_WE, sbar: float, sbar_dot: float, speed: float,

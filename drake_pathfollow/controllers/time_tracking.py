@@ -48,7 +48,7 @@ class TimeTrackingController(BaselineController):
         sbar = min(max(reference, 0.0), path.duration)
         speed = self.ProfiledSpeed(path, elapsed, sbar)
         sbar_dot = speed / path.speed
-        error = path.position(sbar) - p_WE
+        error = path.PointFrame(sbar)[0] - p_WE
         reference_done = sbar >= path.duration - 1e-9 and speed == 0.0
         v_WE = (speed * self.UnitTangentAhead(path, sbar, sbar_dot)
                 + self.gain * error)

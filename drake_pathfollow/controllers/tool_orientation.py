@@ -21,12 +21,13 @@ from drake_pathfollow.control.unit_vector import ToolAxes
 _RATE_STEP = 0.01
 
 
-def DesiredToolRotation(path, sbar: float, a_E, b_E) -> np.ndarray:
+def DesiredToolRotation(path, sbar: float, a_E, b_E, frame=None) -> np.ndarray:
     """R_WE_d at s̄: the travel axis a_E onto the unit tangent, the approach axis b_E
-    against the normal (made perpendicular to the tangent)."""
-    tangent = path.velocity(sbar)
+    against the normal (made perpendicular to the tangent). ``frame`` is
+    path.PointFrame(s̄) when the caller has it."""
+    _, tangent, _, normal = path.PointFrame(sbar) if frame is None else frame
     a_d = tangent / np.linalg.norm(tangent)
-    b_d = DesiredApproachAxis(a_d, path.normal(sbar))
+    b_d = DesiredApproachAxis(a_d, normal)
     frame_W = np.column_stack([a_d, b_d, np.cross(a_d, b_d)])
     frame_E = np.column_stack([a_E, b_E, np.cross(a_E, b_E)])
     return frame_W @ frame_E.T
@@ -62,7 +63,10 @@ class OrientationTracker:
 
     def __call__(self, path, R_WE, sbar: float, sbar_dot: float) -> OrientationCommand:
         R_WE = np.asarray(R_WE, dtype=float)
-        R_d = DesiredToolRotation(path, sbar, self._a_E, self._b_E)
+        # One evaluation of the path at σ (PointFrame: the tick's route) for R_WE_d and
+        # the roll's normal.
+        frame = path.PointFrame(sbar)
+        R_d = DesiredToolRotation(path, sbar, self._a_E, self._b_E, frame)
         # The rate of R_WE_d along the path by a difference over a short stretch, taken
         # backwards at the very end.
         step = _RATE_STEP if sbar + _RATE_STEP <= path.duration else -_RATE_STEP
@@ -76,7 +80,7 @@ class OrientationTracker:
         a_d = R_d @ self._a_E
         direction_error = float(np.arctan2(np.linalg.norm(np.cross(a_W, a_d)), a_W @ a_d))
         roll_error = RollError(a_W, R_WE @ self._b_E,
-                               DesiredApproachAxis(a_W, path.normal(sbar)))
+                               DesiredApproachAxis(a_W, frame[3]))
         return OrientationCommand(w_WE=w_WE, direction_error=direction_error,
                                   roll_error=roll_error)
 

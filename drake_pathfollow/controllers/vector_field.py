@@ -70,7 +70,7 @@ class GuidingVectorFieldController(BaselineController):
         p_WE = self.get_X_WE_measured_input_port().Eval(context).translation()
         w = min(max(reference, 0.0), path.duration)
         speed = self.ProfiledSpeed(path, elapsed, w)
-        phi = p_WE - path.position(w)
+        phi = p_WE - path.PointFrame(w)[0]
         kappa = self.gain / path.speed
         chi_p, chi_w = GuidingVectorField(
             phi, self.UnitTangentAhead(path, w, speed / path.speed), kappa)
