@@ -222,7 +222,7 @@ class ConvergingPathController(PathController):
         # as the foot point advances, by a difference over a short stretch of s̄.
         h = 0.01
         sbar_ahead = min(sbar_c + h * tangent.sbar_c_dot, path.duration)
-        b_ahead = self._TiltedApproachAxis(a_W, path.normal(sbar_ahead))
+        b_ahead = self._TiltedApproachAxis(a_W, path.PointFrame(sbar_ahead)[3])
         roll_rate = RollError(a_W, b_desired, b_ahead) / h + self._k_roll * roll_error
 
         w_WE = direction.w_WE + roll_rate * a_W
