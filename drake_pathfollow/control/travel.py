@@ -85,9 +85,9 @@ def Cross(a, b) -> np.ndarray:
     return np.array(vector3.Cross(vector3.Floats(a), vector3.Floats(b)))
 
 
-# The geometry below comes twice: each function on numpy arrays (the planner's and the
-# tests' way), and its core on 3-tuples of floats (…OnFloats, the controller's, once a
-# tick), which the numpy one calls.
+# Each function below takes and returns numpy arrays (the planner's and the tests' way)
+# and is a wrapper of its core on 3-tuples of floats, …OnFloats, which the controller
+# calls once a tick (control.vector3 says why): one copy of the maths.
 
 def DesiredApproachAxisInPlane(dP, normal, lead_angle: float, tilt_angle: float) -> np.ndarray:
     """b_d, the approach axis (into the surface) the tool_plane mode keeps: −u with
