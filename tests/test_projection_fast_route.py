@@ -184,3 +184,35 @@ def test_point_frame_refuses_a_non_finite_sbar():
             path.PointFrame(bad)
         with pytest.raises(ValueError, match="sbar"):
             path.PointFrameFloats(bad)
+
+
+def WigglyPath(seed):
+    """A random walk of control points 0.5–3 mm apart turning by up to 100° at each:
+    bends far tighter than the window, where the one-minimum shortcut must refuse."""
+    rng = np.random.default_rng(seed)
+    steps = rng.uniform(0.5e-3, 3e-3, 80)
+    heading, points = np.array([1.0, 0.0, 0.0]), [np.zeros(3)]
+    for step in steps:
+        turn = rng.normal(size=3)
+        turn -= (turn @ heading) * heading
+        turn /= np.linalg.norm(turn)
+        angle = rng.uniform(0.0, np.radians(100))
+        heading = np.cos(angle) * heading + np.sin(angle) * turn
+        points.append(points[-1] + step * heading)
+    return DesiredPath.from_points(np.array(points), 0.01)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_scalar_route_on_random_sharp_bends_is_the_window_minimum(seed):
+    # Whatever the bends, the hinted projection is the nearest point of the window, or
+    # (the continuity rule) a minimum at most CONTINUITY_TOLERANCE farther; never a
+    # farther local minimum that the shortcut took for the only one.
+    path = WigglyPath(seed)
+    rng = np.random.default_rng(100 + seed)
+    points, hints = NearPoints(path, rng, 150, 2e-3)
+    for p, hint in zip(points, hints):
+        for window in (1e-3, 4e-3):
+            one = path.project(p, sbar_hint=float(hint), window=window)
+            _, expected = DenseWindowMinimum(path, p, hint, window)
+            assert expected - 1e-12 <= one.distance
+            assert one.distance <= expected + CONTINUITY_TOLERANCE + FOOT_TOLERANCE
