@@ -77,12 +77,18 @@ def RunOnce(kinematic: bool, duration: float) -> dict:
     wall = time.perf_counter() - start
     context = station.GetMyContextFromRoot(simulator.get_context())
     q = station.GetOutputPort("position_measured").Eval(context)
-    # The outputs show the last cycle before ``duration`` (the one at ``duration`` runs
-    # at the start of the next step). ``duration`` is a whole number of sine periods,
-    # so that cycle is just before an upward zero crossing, where q alone gives the
-    # lag: q - q0 = A_lagged sin(w (t - L)), A_lagged = A / sqrt(1 + (w tau)^2).
+    # The cycle t_k the outputs show: the kinematic station samples at t_k, and the one
+    # at ``duration`` runs at the start of the next step, so the last cycle before it;
+    # the dynamic station samples x(t_k) half a plant step before t_k (SimEgmRobot), so
+    # the cycle at ``duration`` itself. ``duration`` is a whole number of sine periods,
+    # so that cycle is at or just before an upward zero crossing, where q alone gives
+    # the lag: q - q0 = A_lagged sin(w (t - L)), A_lagged = A / sqrt(1 + (w tau)^2).
     period = station_config.egm_period
-    t_k = (np.ceil(duration / period - 1e-9) - 1) * period
+    if kinematic:
+        t_k = (np.ceil(duration / period - 1e-9) - 1) * period
+    else:
+        t_k = np.floor((duration + 0.5 * station_config.plant_time_step) / period
+                       + 1e-9) * period
     w = 2 * np.pi * FREQUENCY
     lagged_amplitude = AMPLITUDE / np.hypot(1.0, w * station_config.time_constant)
     phase = np.arcsin(np.clip((q - q0) / lagged_amplitude, -1, 1))
