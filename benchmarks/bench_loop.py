@@ -21,27 +21,19 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
 
 from benchmarks.bench_station import RunOnce as StationAloneOnce
+from benchmarks.blade_loop import StartBladeLoop
 from benchmarks.loop_floor import MarkdownLines as FloorLines
 from benchmarks.loop_floor import MeasureFloor
 from benchmarks.loop_stages import MarkdownLines as StageLines
 from benchmarks.loop_stages import MeasureStages
-from drake_pathfollow.diagram import BuildPathFollowingDiagram
-from drake_pathfollow.models import ModelsDirectory
-from drake_pathfollow.scenario import LoadScenario
 
 EGM_CYCLE = 0.004
 
 
 def MeasureClosedLoop(kinematic: bool, duration: float) -> dict:
-    scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "blade_sanding.yaml")
-    scenario.station.kinematic = kinematic
-    built = BuildPathFollowingDiagram(scenario, check_reachable=False)
-    simulator = Simulator(built.diagram)
-    built.SetInitialConditions(simulator.get_mutable_context())
-    simulator.Initialize()
+    built, simulator = StartBladeLoop(kinematic)
     start = time.perf_counter()
     simulator.AdvanceTo(duration)
     wall = time.perf_counter() - start

@@ -24,14 +24,13 @@ import contextlib
 import time
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
 
 from benchmarks.bench_station import RunOnce as StationAloneOnce
-from drake_pathfollow.controllers.converging_path_controller import ConvergingPathController
-from drake_pathfollow.diagram import BuildPathFollowingDiagram
-from drake_pathfollow.models import ModelsDirectory
+from benchmarks.blade_loop import StartBladeLoop
+from drake_pathfollow.controllers.converging_path_controller import (
+    ConvergingPathController,
+)
 from drake_pathfollow.path.projection import PathProjector
-from drake_pathfollow.scenario import LoadScenario
 from drake_pathfollow.systems.differential_ik import DifferentialIK
 from drake_pathfollow.systems.run_recorder import RunRecorder
 
@@ -78,12 +77,8 @@ def _Stubbed(variant: str):
 
 def _LoopOnce(variant: str, duration: float) -> float:
     """Realtime factor of one blade run, ``duration`` simulated seconds after 0.2 s."""
-    scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "blade_sanding.yaml")
     with _Stubbed(variant):
-        built = BuildPathFollowingDiagram(scenario, check_reachable=False)
-        simulator = Simulator(built.diagram)
-        built.SetInitialConditions(simulator.get_mutable_context())
-        simulator.Initialize()
+        built, simulator = StartBladeLoop()
         simulator.AdvanceTo(0.2)
         start = time.perf_counter()
         simulator.AdvanceTo(0.2 + duration)

@@ -14,12 +14,8 @@ import argparse
 import contextlib
 import time
 
-from pydrake.systems.analysis import Simulator
-
+from benchmarks.blade_loop import StartBladeLoop
 from drake_pathfollow.controllers.path_controller import PathController
-from drake_pathfollow.diagram import BuildPathFollowingDiagram
-from drake_pathfollow.models import ModelsDirectory
-from drake_pathfollow.scenario import LoadScenario
 from drake_pathfollow.station import sim_egm_robot
 from drake_pathfollow.systems.differential_ik import DifferentialIK
 from drake_pathfollow.systems.projector import Projector
@@ -90,14 +86,9 @@ def MeasureStages(duration: float = 5.0, kinematic: bool = False) -> dict:
     """Per-tick wall time of each stage over ``duration`` simulated seconds of the blade
     scenario (after 0.5 s of warm-up), in ms, with the total and the rest."""
     clock = _StageClock()
-    scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "blade_sanding.yaml")
-    scenario.station.kinematic = kinematic
     # The wrappers must be in place when the systems bind their callbacks.
     with _Timed(clock):
-        built = BuildPathFollowingDiagram(scenario, check_reachable=False)
-        simulator = Simulator(built.diagram)
-        built.SetInitialConditions(simulator.get_mutable_context())
-        simulator.Initialize()
+        built, simulator = StartBladeLoop(kinematic)
         simulator.AdvanceTo(0.5)
         before = dict(clock.seconds)
         start = time.perf_counter()

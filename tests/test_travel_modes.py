@@ -182,6 +182,16 @@ def test_every_mode_follows_the_raster_to_the_contract(raster_runs, mode):
     assert m["limit_events"] == 0, mode
 
 
+def AssertMiddlePassBackwards(result):
+    """The travel axis along the tangent on the outer passes, against it on the middle
+    one (the tool did not turn round at the U-turns). Returns the travel axes a_W."""
+    masks, tangent, a, _ = Passes(result)
+    dots = [np.einsum("ij,ij->i", a[mask], tangent[mask]) for mask in masks]
+    assert np.min(dots[0]) >= 0.99 and np.min(dots[2]) >= 0.99
+    assert np.max(dots[1]) <= -0.99
+    return a
+
+
 def test_tool_axis_turns_the_tool_round_at_every_u_turn(raster_runs):
     # eq. 12 literally: the travel axis is on the tangent, so the tool (and with it
     # joint 6) turns by 180° at each U-turn.
@@ -196,10 +206,7 @@ def test_hold_keeps_the_heading_and_joint_6_still(raster_runs):
     # The planner solved the heading with joint 6 at its start angle; the controller
     # steers onto it, so the tool travels along −Y_E on the middle pass.
     result = raster_runs[("tool_plane", "hold")]
-    masks, tangent, a, _ = Passes(result)
-    dots = [np.einsum("ij,ij->i", a[mask], tangent[mask]) for mask in masks]
-    assert np.min(dots[0]) >= 0.99 and np.min(dots[2]) >= 0.99
-    assert np.max(dots[1]) <= -0.99
+    AssertMiddlePassBackwards(result)
     # Joint 6 moves only by the heading loop's error about its plan (rate-limited at
     # max_heading_rate, the logged direction error stays under 0.01 rad).
     assert np.nanmax(np.abs(np.asarray(result.log.errors)[:, 4])) <= 0.01
@@ -226,10 +233,7 @@ def test_follow_turns_the_heading_onto_the_tangent_within_its_rate(raster_runs):
 def test_reverse_travels_the_middle_pass_backwards_without_turning_round(raster_runs):
     # The paper's Fig. 5: on the middle pass the tool travels along −Y_E.
     result = raster_runs[("tool_plane", "reverse")]
-    masks, tangent, a, _ = Passes(result)
-    dots = [np.einsum("ij,ij->i", a[mask], tangent[mask]) for mask in masks]
-    assert np.min(dots[0]) >= 0.99 and np.min(dots[2]) >= 0.99
-    assert np.max(dots[1]) <= -0.99
+    a = AssertMiddlePassBackwards(result)
     # Through the U-turns the path's line stays within 5° of ±X
     # (test_the_path_line_stays_along_the_passes_through_a_u_turn): so does the heading,
     # and joint 6 moves by no more.

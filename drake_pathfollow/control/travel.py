@@ -164,18 +164,17 @@ class DirectionTable:
     linearly (renormalised); clamped at the ends."""
 
     def __init__(self, sbar, vectors):
-        self._sbar = np.asarray(sbar, dtype=float)
-        self._vectors = np.asarray(vectors, dtype=float)
-        if (self._sbar.ndim != 1 or len(self._sbar) < 2
-                or self._vectors.shape != (len(self._sbar), 3)
-                or not np.all(np.diff(self._sbar) > 0)):
+        sbar = np.asarray(sbar, dtype=float)
+        vectors = np.asarray(vectors, dtype=float)
+        if (sbar.ndim != 1 or len(sbar) < 2 or vectors.shape != (len(sbar), 3)
+                or not np.all(np.diff(sbar) > 0)):
             raise ValueError("DirectionTable: needs 2 or more increasing s̄ and one "
                              "3-vector per s̄")
-        self._uniform = bool(np.allclose(np.diff(self._sbar), self._sbar[1] - self._sbar[0]))
-        self._step = float(self._sbar[1] - self._sbar[0])
-        # The tick's route reads floats (OnFloats).
-        self._sbar_list = self._sbar.tolist()
-        self._vector_list = [tuple(v) for v in self._vectors.tolist()]
+        self._uniform = bool(np.allclose(np.diff(sbar), sbar[1] - sbar[0]))
+        self._step = float(sbar[1] - sbar[0])
+        # Kept as floats only: the tick's route reads them (OnFloats).
+        self._sbar_list = sbar.tolist()
+        self._vector_list = [tuple(v) for v in vectors.tolist()]
 
     def __call__(self, sbar: float) -> np.ndarray:
         return np.array(self.OnFloats(float(sbar)))
