@@ -32,14 +32,15 @@ from benchmarks.loop_stages import MeasureStages
 EGM_CYCLE = 0.004
 
 
-def MeasureClosedLoop(kinematic: bool, duration: float) -> dict:
+def MeasureClosedLoop(kinematic: bool, duration: float) -> tuple:
+    """(the tick compute times, s; the run's summary row) of one blade run."""
     built, simulator = StartBladeLoop(kinematic)
     start = time.perf_counter()
     simulator.AdvanceTo(duration)
     wall = time.perf_counter() - start
     built.recorder.Close()
     ticks = np.array(built.diff_ik.tick_compute_times())
-    return {
+    return ticks, {
         "mode": "kinematic" if kinematic else "dynamic",
         "simulated_s": duration,
         "wall_s": wall,
@@ -51,6 +52,20 @@ def MeasureClosedLoop(kinematic: bool, duration: float) -> dict:
         "tick_max_s": float(ticks.max()),
         "ticks_over_cycle": int(np.count_nonzero(ticks > EGM_CYCLE)),
     }
+
+
+def CodeOwnTickPercentiles(tick_runs: list) -> dict:
+    """p50 and p99 of each tick's fastest time over repeated runs of the same simulation.
+
+    The runs compute the same ticks (the simulation is deterministic), so a tick's
+    fastest time is what its code costs with the least interference from the rest of
+    the machine (other processes, interrupts); a single run's p99 adds that
+    interference on top. Empty when the runs' tick counts differ."""
+    if len({len(ticks) for ticks in tick_runs}) != 1:
+        return {}
+    fastest = np.min(np.vstack(tick_runs), axis=0)
+    return {"tick_fastest_p50_s": float(np.percentile(fastest, 50)),
+            "tick_fastest_p99_s": float(np.percentile(fastest, 99))}
 
 
 def main(argv=None) -> int:
@@ -70,9 +85,11 @@ def main(argv=None) -> int:
         # Alternated, loop then station alone, so that a slow spell of this shared
         # machine falls on both alike; the same simulated time (a whole number of the
         # station's 2 s reference period).
-        runs, station_factors = [], []
+        runs, station_factors, tick_runs = [], [], []
         for _ in range(args.repeats):
-            runs.append(MeasureClosedLoop(kinematic, args.duration))
+            ticks, run = MeasureClosedLoop(kinematic, args.duration)
+            runs.append(run)
+            tick_runs.append(ticks)
             station_factors.append(
                 StationAloneOnce(kinematic, args.duration)["realtime_factor"])
         best = sorted(runs, key=lambda r: r["realtime_factor"])[len(runs) // 2]
@@ -85,6 +102,7 @@ def main(argv=None) -> int:
         row["pairwise_ratio_median"] = float(np.median(
             [r["realtime_factor"] / f for r, f in zip(runs, station_factors)]))
         row["tick_p99_over_cycle"] = row["tick_p99_s"] / EGM_CYCLE
+        row.update(CodeOwnTickPercentiles(tick_runs))
         rows.append(row)
         print(json.dumps(row), flush=True)
     # One more run of the dynamic loop, timed stage by stage.
@@ -132,7 +150,14 @@ def main(argv=None) -> int:
     lines += ["", *StageLines(stages), "",
               "The station alone costs its Python and its share of Drake's work; the loop "
               "is at 0.75 × the station alone's RTF only when the chain's stages together "
-              "take a third of the station's time per tick.", "", *FloorLines(floor)]
+              "take a third of the station's time per tick.", "",
+              "A tick's fastest time over the runs (the same ticks each run: the code's "
+              "own cost, with the least interference from the rest of the machine; a "
+              "single run's p99 adds that interference on top):", "",
+              "| station | fastest p50 (ms) | fastest p99 (ms) |", "|---|---:|---:|",
+              *[f"| {r['mode']} | {r['tick_fastest_p50_s'] * 1e3:.3f} | "
+                f"{r['tick_fastest_p99_s'] * 1e3:.3f} |"
+                for r in rows if "tick_fastest_p99_s" in r], "", *FloorLines(floor)]
     if previous:
         before = {r["mode"]: r for r in previous.get("rows", [])}
         lines += ["", f"Against the previous results ({previous['environment']['date']}): "

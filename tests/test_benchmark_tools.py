@@ -1,10 +1,12 @@
-"""The loop benchmarks patch the product's classes while they measure (loop_stages' timers,
-loop_floor's stubs): they must put every original back, also when the run fails, or a
-benchmark run in the same process as anything else would leave the product changed."""
+"""The loop benchmarks' own tools: the patches they make while they measure (loop_stages'
+timers, loop_floor's stubs) must all be undone, also when the run fails, or a benchmark run
+in the same process as anything else would leave the product changed; and bench_loop's
+fastest-over-runs percentiles."""
 
+import numpy as np
 import pytest
 
-from benchmarks import loop_floor, loop_stages
+from benchmarks import bench_loop, loop_floor, loop_stages
 from drake_pathfollow.controllers.converging_path_controller import ConvergingPathController
 from drake_pathfollow.path.projection import PathProjector
 from drake_pathfollow.systems.differential_ik import DifferentialIK
@@ -39,3 +41,16 @@ def test_the_stage_timers_are_undone_even_after_an_error():
             assert _Originals(pairs) != before
             raise RuntimeError("inside")
     assert _Originals(pairs) == before
+
+
+def test_fastest_over_runs_takes_each_ticks_minimum_before_the_percentile():
+    # Tick k's fastest over the runs: [1, 1, 3, 2, 2] (a run's slow spell is dropped);
+    # numpy's linear percentile of five values: p50 = the middle one, p99 = 3 - 0.04 * 1.
+    runs = [np.array([1.0, 5.0, 3.0, 2.0, 9.0]), np.array([2.0, 1.0, 4.0, 2.0, 2.0])]
+    percentiles = bench_loop.CodeOwnTickPercentiles(runs)
+    assert percentiles["tick_fastest_p50_s"] == pytest.approx(2.0)
+    assert percentiles["tick_fastest_p99_s"] == pytest.approx(3.0 - 0.04 * 1.0)
+
+
+def test_fastest_over_runs_is_not_given_for_runs_of_different_ticks():
+    assert bench_loop.CodeOwnTickPercentiles([np.ones(3), np.ones(4)]) == {}
