@@ -18,7 +18,8 @@ from drake_pathfollow.station.egm_station import (
 from drake_pathfollow.egm.messages import MakeEgmRobot, ParseEgmRobot, ParseEgmSensor
 from drake_pathfollow.egm.readiness import CheckRobotReady
 from drake_pathfollow.egm.supervisor import (
-    COMMAND_OFFSET, EgmSupervisor, SupervisorReason, SupervisorState)
+    COMMAND_OFFSET, FROZEN_FEEDBACK_TIME, FROZEN_FEEDBACK_TRAVEL, EgmSupervisor,
+    SupervisorReason, SupervisorState)
 from drake_pathfollow.egm.tick_source import EgmTick
 from drake_pathfollow.egm.udp_transport import EgmUdpTransport
 from drake_pathfollow.models import GetRobotLimits, MakeRobotPlant
@@ -46,10 +47,11 @@ class Ticked:
         self.cycle = -1
         self.Fix(reference=Q0, velocity=np.zeros(6), reported=Q0)
 
-    def Fix(self, *, reference=None, velocity=None, reported=None):
+    def Fix(self, *, reference=None, velocity=None, reported=None, running=None):
         for name, value in (("position_reference", reference),
                             ("velocity_reference", velocity),
-                            ("position_reported", reported)):
+                            ("position_reported", reported),
+                            ("robot_running", running)):
             if value is not None:
                 self.supervisor.GetInputPort(name).FixValue(self.context, value)
 
@@ -254,6 +256,92 @@ def test_a_stop_request_brakes_to_rest():
     assert np.all(np.diff(np.abs(np.array(speeds)), axis=0) <= 1e-15)
 
 
+# robot_running: motors_on, rapid_running, mci_running.
+RUNNING = np.ones(3)
+
+
+@pytest.mark.parametrize("off, text", [
+    (0, "motors are off"), (1, "the RAPID program is not running"),
+    (2, "EGM motion is not running")])
+def test_a_robot_that_stops_following_mid_run_stops_the_command_where_the_arm_stands(
+        off, text):
+    h = Ticked()
+    h.Tick(running=RUNNING)
+    v = np.full(6, 0.1)
+    # The arm follows a cycle behind.
+    for k in range(1, 4):
+        h.Tick(reference=Q0 + v * T * k, velocity=v, reported=Q0 + v * T * (k - 1))
+    assert h.State()[0] == SupervisorState.kOk
+    flags = RUNNING.copy()
+    flags[off] = 0.0
+    q_arm = Q0 + v * T * 3
+    h.Tick(reference=Q0 + v * T * 5, velocity=v, reported=q_arm, running=flags)
+    assert h.State() == (SupervisorState.kStopped, SupervisorReason.kRobotNotRunning)
+    assert "stopped following mid-run: " + text in h.supervisor.Describe(h.context)
+    # Zero speed where the arm stands, not at the command that ran on ahead of it: when
+    # the controller follows again it has nowhere to go.
+    np.testing.assert_array_equal(h.Out("position_command"), q_arm)
+    np.testing.assert_array_equal(h.Out("velocity_command"), np.zeros(6))
+    h.Tick(reference=Q0 + v * T * 6, velocity=v, reported=q_arm, running=RUNNING)
+    assert h.State()[0] == SupervisorState.kStopped
+    np.testing.assert_array_equal(h.Out("position_command"), q_arm)
+
+
+def test_a_robot_not_yet_running_is_waited_for_not_stopped():
+    # The PC answers at rest while the robot is brought to EGM (run_on_robot waits for
+    # robot_ready): those messages say "not running" and must not end the run.
+    h = Ticked()
+    waiting = np.array([1.0, 1.0, 0.0])
+    for _ in range(5):
+        h.Tick(running=waiting)
+        assert h.State() == (SupervisorState.kOk, SupervisorReason.kNone)
+    h.Tick(running=RUNNING)
+    h.Tick(running=waiting)
+    assert h.State() == (SupervisorState.kStopped, SupervisorReason.kRobotNotRunning)
+
+
+def test_readings_frozen_while_the_command_moves_on_are_a_fault():
+    h = _Running()
+    # The command moves 3e-4 rad a cycle on joint 2; the readings repeat Q0 bit for bit.
+    step = np.array([0.0, 3e-4, 0.0, 0.0, 0.0, 0.0])
+    v = step / T
+    # Tick k judges the command made at tick k − 1, Q0 + (k − 1)·step: past
+    # FROZEN_FEEDBACK_TRAVEL (1e-3 rad) first at k = 5, so the fault comes at the first
+    # tick FROZEN_FEEDBACK_TIME (0.25 s, 62.5 cycles) after that: k = 68.
+    assert (FROZEN_FEEDBACK_TRAVEL, FROZEN_FEEDBACK_TIME) == (1e-3, 0.25)
+    for k in range(1, 68):
+        h.Tick(reference=Q0 + step * k, velocity=v, reported=Q0.copy())
+        assert h.State()[0] == SupervisorState.kOk, k
+    last_command = h.Out("position_command")
+    h.Tick(reference=Q0 + step * 68, velocity=v, reported=Q0.copy())
+    assert h.State() == (SupervisorState.kStopped, SupervisorReason.kFeedbackFrozen)
+    text = h.supervisor.Describe(h.context)
+    # Repeated since the first reading (tick 0): 68 cycles.
+    assert f"have not changed for {68 * T:.3f} s" in text and "on joint 2" in text
+    np.testing.assert_array_equal(h.Out("position_command"), last_command)
+    np.testing.assert_array_equal(h.Out("velocity_command"), np.zeros(6))
+
+
+def test_readings_that_repeat_are_not_frozen_while_the_command_rests_or_the_arm_lags():
+    # An arm at rest a little short of a command at rest: its readings repeat, the
+    # command does not move: fine for as long as it lasts.
+    h = _Running()
+    near = Q0 + 2 * FROZEN_FEEDBACK_TRAVEL
+    h.Tick(reference=near, velocity=np.zeros(6))
+    for _ in range(150):
+        h.Tick(reference=near, velocity=np.zeros(6), reported=Q0.copy())
+    assert h.State() == (SupervisorState.kOk, SupervisorReason.kNone)
+    # An arm that starts to follow a moving command 0.2 s late (a heavy low-pass filter):
+    # its readings repeat until then, and it is not a fault.
+    h = _Running()
+    v = np.full(6, 0.05)
+    lag = 50
+    for k in range(1, 200):
+        reported = Q0 + v * T * max(k - lag, 0)
+        h.Tick(reference=Q0 + v * T * k, velocity=v, reported=reported)
+        assert h.State() == (SupervisorState.kOk, SupervisorReason.kNone), k
+
+
 def test_supervisor_refuses_timeouts_out_of_order():
     with pytest.raises(ValueError, match="watchdog_timeout"):
         Ticked(watchdog_timeout=2.0, abort_timeout=1.0)
@@ -321,9 +409,9 @@ class ScriptedRobot:
         self.socket.settimeout(2.0)
         self.address = None  # the PC's, once it listens
 
-    def Send(self, seqno, q):
-        self.socket.sendto(MakeEgmRobot(seqno=seqno, tm_ms=4 * seqno,
-                                        position=q).SerializeToString(), self.address)
+    def Send(self, seqno, q, **flags):
+        self.socket.sendto(MakeEgmRobot(seqno=seqno, tm_ms=4 * seqno, position=q,
+                                        **flags).SerializeToString(), self.address)
 
     def Answer(self):
         from drake_pathfollow.egm.messages import EgmSensor
@@ -445,6 +533,31 @@ def test_bad_feedback_ends_the_loop_after_holding_the_last_command():
                 answer = d.robot.Answer()
                 np.testing.assert_array_equal(answer.position, commanded)
                 np.testing.assert_array_equal(answer.velocity, np.zeros(6))
+    finally:
+        d.Close()
+
+
+def test_the_station_stops_the_loop_when_the_robot_stops_following():
+    v = np.full(6, 0.01)
+    d = DrivenStation(v)
+    try:
+        d.Start(Q0)
+        for seqno in range(1, 4):
+            d.robot.Send(seqno, Q0 + v * T * (seqno - 1))
+            d.loop.Step()
+            d.robot.Answer()
+        q_arm = Q0 + v * T * 3
+        answers = []
+        with pytest.raises(RunAborted, match="EGM motion is not running"):
+            for seqno in range(4, 20):
+                d.robot.Send(seqno, q_arm, mci_running=False)
+                try:
+                    d.loop.Step()
+                finally:
+                    answers.append(d.robot.Answer())
+        for answer in answers:
+            np.testing.assert_allclose(answer.position, q_arm, atol=1e-12)
+            np.testing.assert_array_equal(answer.velocity, np.zeros(6))
     finally:
         d.Close()
 

@@ -7,7 +7,17 @@ Between the control chain and the robot sits one system that trusts neither:
   speed limit allows, or is more than ``max_following_error`` from the last command
   ends the run: zero speed at the last *commanded* position (never the bad reading),
   with a reason naming the joint and the values. The chain never sees a rejected
-  reading: ``position_measured`` is the last accepted one.
+  reading: ``position_measured`` is the last accepted one. Readings that stay
+  bit-identical while the command moves on at a speed (by ``FROZEN_FEEDBACK_TRAVEL``, then
+  for ``FROZEN_FEEDBACK_TIME``, longer than any robot's lag) are a fault too: the
+  feedback is stale, or the arm is not following.
+- **The robot's own state counts.** Once the robot has said it is running (motors on,
+  RAPID running, EGM motion running), a message saying otherwise ends the run: the
+  controller has stopped following (an operator's stop, a guard stop, EGMRunJoint
+  ended), so the command stops at once at zero speed where the arm stands (the last
+  accepted reading), never running on ahead of an arm that no longer follows. Before
+  the robot first says it is running (the PC waiting for it), such messages only keep
+  the command at rest.
 - **Nothing unsafe is sent.** Every reference is clamped into the joint limits, to at
   most ``max_joint_speed`` (and the model's speed limit) and to a position step of at
   most that speed times the robot time since the last command; clamps are counted. A
@@ -45,6 +55,7 @@ from pydrake.systems.framework import LeafSystem
 from drake_pathfollow.control.joint_vectors import (
     NUM_JOINTS, CheckJointVector, ElapsedPeriods)
 from drake_pathfollow.control.braking import BrakeStep
+from drake_pathfollow.egm.readiness import RobotNotReadyReasons
 from drake_pathfollow.egm.tick_source import (
     TICK_FRESH, TICK_MISSED, TICK_SILENCE, TICK_SIZE, TICK_STOP)
 from drake_pathfollow.models import CapJointSpeeds
@@ -71,6 +82,15 @@ RESUME_TOLERANCE = 1e-3
 # speed can exceed the model's nominal limit slightly, and encoders are quantised.
 JUMP_SPEED_FACTOR = 1.5
 JUMP_SLACK = 2e-3
+# Readings that stay bit-identical while the command has moved on by more than this
+# (rad, on some joint), for this long (s), are frozen: a robot following with any lag
+# ABB's controllers have (10-20 ms, some 100 ms with a low-pass filter) has moved by
+# then, and the encoders of a moving arm never repeat a reading exactly.
+FROZEN_FEEDBACK_TRAVEL = 1e-3
+FROZEN_FEEDBACK_TIME = 0.25
+# The robot-state flags of the ``robot_running`` input, and the bits of a
+# kRobotNotRunning stop's value: which of them the message said were off.
+ROBOT_RUNNING_FLAGS = ("motors_on", "rapid_running", "mci_running")
 
 
 class SupervisorState(enum.IntEnum):
@@ -99,13 +119,15 @@ class SupervisorReason(enum.IntEnum):
     kFeedbackJump = 10
     kFollowingError = 11
     kStopRequested = 12
+    kFeedbackFrozen = 13
+    kRobotNotRunning = 14
 
 
 # Faults stop at once: zero speed at the last command (braking would move on a plan
 # made from bad data). Other stops brake to rest.
 FAULT_REASONS = (SupervisorReason.kInvalidReference, SupervisorReason.kFeedbackNotFinite,
                  SupervisorReason.kFeedbackOutOfRange, SupervisorReason.kFeedbackJump,
-                 SupervisorReason.kFollowingError)
+                 SupervisorReason.kFollowingError, SupervisorReason.kFeedbackFrozen)
 
 
 class RunAborted(RuntimeError):
@@ -166,7 +188,14 @@ class _ModeView:
     clamped = _Slot(10)  # cycles whose command was clamped
     missed_max = _Slot(11)  # most unanswered cycles in a row that held
     anchored = _Slot(12)  # 1.0 once the command starts at a first accepted reading
-    SIZE = 13
+    running_seen = _Slot(13)  # 1.0 once a message said the robot is running
+    # Frozen readings: since when they repeat (NaN: they change), how far the command
+    # was from them then (the largest joint's |q_command − q|, rad), and since when the
+    # command has been more than FROZEN_FEEDBACK_TRAVEL farther (NaN: not yet).
+    frozen_since = _Slot(14)
+    frozen_offset = _Slot(15)
+    frozen_moved_since = _Slot(16)
+    SIZE = 17
 
     def __init__(self, vector):
         self.vector = vector
@@ -177,7 +206,7 @@ class _ModeView:
         mode.state = SupervisorState.kHolding
         mode.reason = SupervisorReason.kNoMessageYet
         for name in ("wait_start", "joint", "value", "bound", "last_accepted_time",
-                     "last_command_time"):
+                     "last_command_time", "frozen_since", "frozen_moved_since"):
             setattr(mode, name, math.nan)
         return mode
 
@@ -227,8 +256,21 @@ def DescribeSupervisor(mode) -> str:
                                           f"from the commanded position (bound "
                                           f"{deg(bound)}: max_following_error)",
         SupervisorReason.kStopRequested: "stop requested (signal)",
+        SupervisorReason.kFeedbackFrozen: f"the robot's joint readings have not changed "
+                                          f"for {value:.3f} s while the command moved "
+                                          f"{deg(bound)} on joint {joint}: its feedback "
+                                          "is frozen, or the arm is not following",
+        SupervisorReason.kRobotNotRunning: "the robot stopped following mid-run: "
+                                           + _NotRunningText(value),
     }[reason]
     return f"EGM supervisor {state.name[1:].lower()}: {text}"
+
+
+def _NotRunningText(bits: float) -> str:
+    """What a kRobotNotRunning stop's value (ROBOT_RUNNING_FLAGS bits) says was off."""
+    bits = int(bits) if math.isfinite(bits) else 0
+    flags = {name: not bits & (1 << i) for i, name in enumerate(ROBOT_RUNNING_FLAGS)}
+    return "; ".join(RobotNotReadyReasons(**flags)) or "a state flag was off"
 
 
 class EgmSupervisor(LeafSystem):
@@ -242,6 +284,7 @@ class EgmSupervisor(LeafSystem):
         - velocity_reference
         - position_reported
         - tick
+        - robot_running
         output_ports:
         - position_command
         - velocity_command
@@ -252,6 +295,8 @@ class EgmSupervisor(LeafSystem):
     ``position_reference``, ``velocity_reference`` (6, rad, rad/s): the control chain's.
     ``position_reported`` (6, rad): what the newest message says, unchecked (the
     receiver's output). ``tick`` (``TICK_SIZE``): the tick source's record of this cycle.
+    ``robot_running`` (3: ``ROBOT_RUNNING_FLAGS``, 1.0 or 0.0, the newest message's;
+    unconnected: taken as running, for a supervisor tested alone).
     ``position_command``, ``velocity_command``: what is sent (state). ``position_measured``:
     the last accepted reading (state). ``state`` (:class:`SupervisorState`), ``reason``
     (:class:`SupervisorReason`).
@@ -287,6 +332,8 @@ class EgmSupervisor(LeafSystem):
         self._velocity_reference = self.DeclareVectorInputPort("velocity_reference", n)
         self._reported = self.DeclareVectorInputPort("position_reported", n)
         self._tick = self.DeclareVectorInputPort("tick", TICK_SIZE)
+        self._robot_running = self.DeclareVectorInputPort(
+            "robot_running", len(ROBOT_RUNNING_FLAGS))
         self._mode = self.DeclareDiscreteState(_ModeView.Initial().vector)
         self._q_command = self.DeclareDiscreteState(q0)
         self._v_command = self.DeclareDiscreteState(n)
@@ -372,6 +419,45 @@ class EgmSupervisor(LeafSystem):
                     self._settings.max_following_error)
         return None
 
+    def _FrozenFault(self, mode, q, q_accepted, q_command, v_command, now: float):
+        """(reason, joint, value, bound) when the readings have repeated bit for bit while
+        the command moved on at a speed (the module docstring), else None; keeps the
+        record of a repeat in ``mode``.
+
+        Moving means a speed reference too: a command that steps with zero speed is one
+        a robot under pure speed control (\\PosCorrGain:=0) rightly does not follow. The
+        command's move is bounded from below without keeping where it was: with the
+        reading q fixed, |q_command − q| on the joint now farthest has grown by at most
+        what that joint's command moved."""
+        if not np.array_equal(q, q_accepted):
+            mode.frozen_since = mode.frozen_moved_since = math.nan
+            return None
+        offset = np.abs(q_command - q)
+        if math.isnan(mode.frozen_since):
+            # The same as the previous reading: repeated since that one came.
+            mode.frozen_since = mode.last_accepted_time
+            mode.frozen_offset = float(offset.max())
+            return None
+        moved = float(offset.max()) - mode.frozen_offset
+        if moved <= FROZEN_FEEDBACK_TRAVEL or not np.any(v_command):
+            mode.frozen_moved_since = math.nan
+            return None
+        if math.isnan(mode.frozen_moved_since):
+            mode.frozen_moved_since = now
+        if now - mode.frozen_moved_since < FROZEN_FEEDBACK_TIME:
+            return None
+        return (SupervisorReason.kFeedbackFrozen, int(np.argmax(offset)),
+                now - mode.frozen_since, moved)
+
+    def _NotRunningBits(self, context) -> int:
+        """The ROBOT_RUNNING_FLAGS the newest message says are off, as bits (0: running;
+        0 too when the input is not connected)."""
+        port = self._robot_running
+        if not port.HasValue(context):
+            return 0
+        flags = port.Eval(context)
+        return sum(1 << i for i in range(len(ROBOT_RUNNING_FLAGS)) if not flags[i] > 0.5)
+
     # --- the events ------------------------------------------------------------------
 
     def _Decide(self, context, discrete_state):
@@ -394,6 +480,9 @@ class EgmSupervisor(LeafSystem):
             q_accepted = context.get_discrete_state(self._q_accepted).get_value()
             fault = self._FeedbackFault(q, q_accepted, now - mode.last_accepted_time,
                                         q_command, first)
+            if fault is None and not first:
+                fault = self._FrozenFault(mode, q, q_accepted, q_command, v_command,
+                                          now)
             if fault is not None:
                 mode.state = SupervisorState.kStopped
                 mode.reason, mode.joint, mode.value, mode.bound = fault
@@ -407,6 +496,16 @@ class EgmSupervisor(LeafSystem):
                 discrete_state.set_value(self._q_command, q)
                 discrete_state.set_value(self._v_command, np.zeros(NUM_JOINTS))
                 q_command, v_command = q, np.zeros(NUM_JOINTS)
+            not_running = self._NotRunningBits(context)
+            if not not_running:
+                mode.running_seen = 1.0
+            elif mode.running_seen > 0.5:
+                # The controller no longer follows: stop where the arm stands (_Command).
+                mode.state = SupervisorState.kStopped
+                mode.reason = SupervisorReason.kRobotNotRunning
+                mode.value = float(not_running)
+                discrete_state.set_value(self._mode, mode.vector)
+                return
 
         silence = float(tick[TICK_SILENCE])
         missed = int(tick[TICK_MISSED])
@@ -475,6 +574,12 @@ class EgmSupervisor(LeafSystem):
                 mode.clamped += 1
         elif state == SupervisorState.kStopped and reason in FAULT_REASONS:
             q_next, v_next = q, np.zeros(NUM_JOINTS)
+        elif reason == SupervisorReason.kRobotNotRunning:
+            # Where the arm stands (the last accepted reading, inside the limits): when
+            # the controller follows again it has nowhere to go.
+            q_next = np.clip(context.get_discrete_state(self._q_accepted).get_value(),
+                             self._lower, self._upper)
+            v_next = np.zeros(NUM_JOINTS)
         elif reason == SupervisorReason.kNoMessageYet:
             q_next, v_next = q, np.zeros(NUM_JOINTS)
         else:

@@ -3,7 +3,8 @@
 Inside (system names in quotes)::
 
     "egm_tick_source" ─ egm_robot ─► "egm_status_receiver" ─ position_reported ─┐
-          │ (set by the driving loop)                                          ▼
+          │ (set by the driving loop)       └─ motors, RAPID, MCI flags ─────────┤
+          │                                    ("robot_running_flags")           ▼
           └───────── tick ──────────────────────────────────────────► "egm_supervisor"
     position_reference, velocity_reference ──────────────────────────────────►  │
                       position_measured (accepted) ◄──────────────────────────── ┤
@@ -24,9 +25,11 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import Multiplexer
 
 from drake_pathfollow.egm.readiness import NO_MESSAGE_YET, RobotNotReadyReasons
-from drake_pathfollow.egm.supervisor import COMMAND_OFFSET, EgmSupervisor
+from drake_pathfollow.egm.supervisor import (
+    COMMAND_OFFSET, ROBOT_RUNNING_FLAGS, EgmSupervisor)
 from drake_pathfollow.egm.tick_source import EgmTickSource
 from drake_pathfollow.egm.translators import EgmCommandSender, EgmStatusReceiver
 from drake_pathfollow.models import ArmLimits, HomePositions, MakeRobotPlant
@@ -159,6 +162,12 @@ def MakeEgmStation(scenario: Scenario, plant: MultibodyPlant | None = None) -> D
     builder.Connect(source.get_tick_output_port(), supervisor.GetInputPort("tick"))
     builder.Connect(receiver.get_position_measured_output_port(),
                     supervisor.GetInputPort("position_reported"))
+    # The supervisor stops the run when a running robot says it no longer is.
+    flags = builder.AddNamedSystem("robot_running_flags",
+                                   Multiplexer([1] * len(ROBOT_RUNNING_FLAGS)))
+    for i, name in enumerate(ROBOT_RUNNING_FLAGS):
+        builder.Connect(receiver.GetOutputPort(name), flags.get_input_port(i))
+    builder.Connect(flags.get_output_port(0), supervisor.GetInputPort("robot_running"))
     for name in ("position_reference", "velocity_reference"):
         builder.ExportInput(supervisor.GetInputPort(name), name)
     builder.Connect(supervisor.GetOutputPort("position_command"),
