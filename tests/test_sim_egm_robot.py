@@ -338,3 +338,40 @@ def test_default_context_rests_at_home():
                                   Q_HOME)
     np.testing.assert_array_equal(robot.GetOutputPort("limit_status").Eval(context),
                                   np.zeros(LIMIT_STATUS_SIZE))
+
+
+# Joint 3 at 60 deg (within both arms' limits), the rest at 0: the IRB 1200's upper-arm box
+# and forearm cylinder overlap there (for any joint 3 above 41.5 deg).
+BENT_ELBOW = np.radians([0.0, 0.0, 60.0, 0.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("robot", ["irb120", "irb1200"])
+def test_the_arm_and_tool_never_touch_themselves(robot):
+    station = SimEgmRobot(SimEgmStation(), robot=robot, initial_positions=BENT_ELBOW)
+    context = station.CreateDefaultContext()
+    plant_context = station.plant.GetMyContextFromRoot(context)
+    np.testing.assert_allclose(
+        station.plant.GetPositions(plant_context, station.robot_instance), BENT_ELBOW)
+    query = station.GetOutputPort("query_object").Eval(context)
+    assert query.ComputePointPairPenetration() == []
+
+
+def test_the_irb1200_holds_a_bent_elbow():
+    # Contact forces between its own links pushed joint 4 14 deg off its command (and the
+    # tool 222 mm off a path); with them filtered the servo holds the command.
+    builder = DiagramBuilder()
+    robot = builder.AddSystem(SimEgmRobot(SimEgmStation(), robot="irb1200",
+                                          initial_positions=BENT_ELBOW))
+    reference = builder.AddSystem(RampReference(BENT_ELBOW, np.zeros(6)))
+    builder.Connect(reference.GetOutputPort("position"),
+                    robot.GetInputPort("position_reference"))
+    builder.Connect(reference.GetOutputPort("velocity"),
+                    robot.GetInputPort("velocity_reference"))
+    simulator = Simulator(builder.Build())
+    simulator.AdvanceTo(0.5)
+    robot_context = robot.GetMyContextFromRoot(simulator.get_context())
+    # At rest from the start with exact gravity compensation nothing moves beyond rounding
+    # (as in test_holds_still_when_references_stop).
+    np.testing.assert_allclose(
+        robot.GetOutputPort("position_measured").Eval(robot_context), BENT_ELBOW,
+        rtol=0, atol=1e-12)

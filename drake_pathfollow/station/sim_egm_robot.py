@@ -16,7 +16,10 @@ the command's differences over one plant step (:meth:`EgmLagModel.servo_referenc
 below the joints' effort limits the arm lands on the command at every plant step and the
 servo adds no lag beyond rounding. Above them the plant clamps the torque, the arm falls
 behind, and ``limit_status`` flags the joints that saturated. Tool and workpiece do not touch
-(their collisions are filtered): the references are positions, not forces.
+(their collisions are filtered): the references are positions, not forces. Nor do the
+arm's own links and the tool touch each other (filtered too): their collision shapes are
+coarse primitives (the IRB 1200's upper arm and forearm boxes overlap for joint 3 above
+41.5 deg, well inside its limits), and the real arm's limits keep its links apart.
 
 Kinematic mode: no dynamics; the measured joints are the lagged command itself, sampled
 at the cycle. The arm is still drawn (MultibodyPositionToGeometryPose).
@@ -410,6 +413,18 @@ def _ExcludeWorkpieceContact(plant: MultibodyPlant, scene_graph: SceneGraph,
             plant.CollectRegisteredGeometries(other_bodies)))
 
 
+def _ExcludeArmSelfContact(plant: MultibodyPlant, scene_graph: SceneGraph,
+                           instances) -> None:
+    # Coarse primitives of neighbouring links overlap in poses the real arm reaches
+    # without touching itself (module docstring); contact forces between them would
+    # push the simulated arm off its command.
+    bodies = [plant.get_body(index) for instance in instances
+              for index in plant.GetBodyIndices(instance)]
+    scene_graph.collision_filter_manager().Apply(
+        CollisionFilterDeclaration().ExcludeWithin(
+            plant.CollectRegisteredGeometries(bodies)))
+
+
 class SimEgmRobot(Diagram):
     """The simulated ABB controller and arm in EGM joint mode.
 
@@ -502,10 +517,12 @@ class SimEgmRobot(Diagram):
             # ports would show them the result of the step taken at t_n (x_{n+1}), and
             # the measurement would run one plant step ahead of the arm.
             self.plant.SetUseSampledOutputPorts(False)
-            self.robot_instance, _ = AddRobotAndTool(self.plant, robot, tool)
+            self.robot_instance, tool_instance = AddRobotAndTool(self.plant, robot, tool)
             workpiece_instance = _AddWorkpiece(self.plant, workpiece, X_WP)
             self.plant.Finalize()
             _ExcludeWorkpieceContact(self.plant, self.scene_graph, workpiece_instance)
+            _ExcludeArmSelfContact(self.plant, self.scene_graph,
+                                   (self.robot_instance, tool_instance))
             self.plant.SetDefaultPositions(self.robot_instance, q0)
             state_output = self.plant.get_state_output_port(self.robot_instance)
             servo_force = _AddServo(builder, self.robot_plant, config,
