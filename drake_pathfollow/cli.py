@@ -14,7 +14,9 @@ from drake_pathfollow.scenario import (
 
 def _AddRunOptions(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", nargs="?", type=Path,
-                        help="scenario YAML file (default: the built-in default scenario)")
+                        help="scenario YAML file, or the name of a shipped scenario "
+                             "(blade_sanding, helix, gear_chamfer, ...; default: the "
+                             "built-in default scenario)")
     parser.add_argument("--points", type=Path,
                         help="control points, CSV (x, y, z[, nx, ny, nz]) or .npy, metres, "
                              "world frame; replaces the scenario's path")
@@ -45,11 +47,21 @@ def ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
     that cannot run, the points file included (checked here, before any work)."""
     from drake_pathfollow.path.points_io import CheckPointsFile
 
+    from drake_pathfollow.models import ShippedScenarioFile, ShippedScenarioNames
+
     base_dir = None
     if args.scenario is not None:
+        scenario_file = args.scenario
+        if not (scenario_file.exists() or scenario_file.is_symlink()):
+            # A shipped scenario by its name (`simulate helix`), as the README lists them.
+            scenario_file = ShippedScenarioFile(str(args.scenario))
+            if scenario_file is None:
+                raise ScenarioError(
+                    f"{args.scenario}: no such scenario file, nor a shipped scenario of "
+                    f"that name ({', '.join(ShippedScenarioNames())})")
         # LoadScenario refuses what is not a regular file, by name.
-        scenario = LoadScenario(filename=args.scenario)
-        base_dir = args.scenario.resolve().parent
+        scenario = LoadScenario(filename=scenario_file)
+        base_dir = scenario_file.resolve().parent
     else:
         scenario = Scenario()
     if args.points is not None:

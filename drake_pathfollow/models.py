@@ -75,6 +75,23 @@ def ModelsDirectory() -> pathlib.Path:
     return directory
 
 
+def ShippedScenarioFile(name: str) -> pathlib.Path | None:
+    """The shipped scenario called ``name`` (``helix`` or ``helix.yaml``), or None: a
+    name with a folder in it is a path, never a shipped scenario's name."""
+    if not name or "/" in name or "\\" in name:
+        return None
+    scenarios = ModelsDirectory() / "scenarios"
+    for candidate in (scenarios / name, scenarios / f"{name}.yaml"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def ShippedScenarioNames() -> list[str]:
+    """The names of the shipped scenarios (models/scenarios/*.yaml), sorted."""
+    return sorted(path.stem for path in (ModelsDirectory() / "scenarios").glob("*.yaml"))
+
+
 def AddDrakePathfollowPackage(parser: Parser) -> None:
     """Registers ``models/package.xml`` with the parser's package map.
 

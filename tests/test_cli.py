@@ -87,3 +87,45 @@ def test_simulate_refuses_the_egm_station(tmp_path, capsys):
     scenario.write_text("station: !EgmStation {listen_port: 6599}\n")
     assert main(["simulate", str(scenario), "--out", str(tmp_path / "out")]) == 2
     assert "use `drake-pathfollow run`" in capsys.readouterr().err
+
+
+def _ScenarioArguments(scenario):
+    import argparse
+    from pathlib import Path
+
+    return argparse.Namespace(
+        scenario=Path(scenario), points=None, speed=None, robot=None, start_offset=None,
+        travel=None, heading=None, direction_law=None, scheme=None)
+
+
+@pytest.mark.parametrize("name", ["helix", "helix.yaml"])
+def test_a_shipped_scenario_is_found_by_its_name(name, tmp_path, monkeypatch):
+    from drake_pathfollow.cli import ScenarioFromArguments
+    from drake_pathfollow.models import ModelsDirectory
+    from drake_pathfollow.scenario import LoadScenario
+
+    monkeypatch.chdir(tmp_path)  # no file of that name here
+    scenario, base_dir = ScenarioFromArguments(_ScenarioArguments(name))
+    shipped = ModelsDirectory() / "scenarios" / "helix.yaml"
+    assert scenario == LoadScenario(filename=shipped)
+    assert base_dir == shipped.resolve().parent
+
+
+def test_a_file_of_that_name_comes_before_the_shipped_scenario(tmp_path, monkeypatch):
+    from drake_pathfollow.cli import ScenarioFromArguments
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "helix").write_text("path:\n  speed: 0.003\n")
+    scenario, base_dir = ScenarioFromArguments(_ScenarioArguments("helix"))
+    assert scenario.path.speed == 0.003 and base_dir == tmp_path.resolve()
+
+
+@pytest.mark.parametrize("name", ["nosuch", "elsewhere/helix"])
+def test_an_unknown_scenario_name_lists_the_shipped_ones(name, tmp_path, monkeypatch):
+    from drake_pathfollow.cli import ScenarioFromArguments
+    from drake_pathfollow.scenario import ScenarioError
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ScenarioError, match=rf"^{name}: no such scenario file, nor a "
+                       r"shipped scenario of that name \(blade_sanding, .*helix"):
+        ScenarioFromArguments(_ScenarioArguments(name))
