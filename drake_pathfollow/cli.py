@@ -4,6 +4,7 @@ import argparse
 import dataclasses
 import signal
 import sys
+import warnings
 from pathlib import Path
 
 from drake_pathfollow.control.travel import HEADING_POLICIES, TRAVEL_MODES
@@ -298,8 +299,7 @@ def main(argv=None) -> int:
                      help="run the loop at SCHED_FIFO priority (needs CAP_SYS_NICE)")
     run.add_argument("--connect-timeout", type=float, default=5.0,
                      help="how long to wait for the robot to be ready, s")
-    from drake_pathfollow.egm.fake_controller.cli import (
-        AddFakeControllerArguments, RunFromArguments)
+    from drake_pathfollow.egm.fake_controller.cli import AddFakeControllerArguments
 
     fake = commands.add_parser(
         "fake-controller", help="play the ABB controller over EGM (UDP, 250 Hz), with "
@@ -312,10 +312,23 @@ def main(argv=None) -> int:
                       "random samples, on Dask (a local cluster or --scheduler ADDRESS)")
     AddSweepArguments(sweep)
     args = parser.parse_args(argv)
+    # A warning is a line for the user ("warning: points: dropped 2 ..."), not Python's
+    # file:line: Category and the source line (put back after: main may run in-process).
+    python_format = warnings.formatwarning
+    warnings.formatwarning = lambda message, *_args, **_kwargs: f"warning: {message}\n"
+    try:
+        return _Command(args, argv)
+    finally:
+        warnings.formatwarning = python_format
+
+
+def _Command(args, argv) -> int:
     # argv None: this process is the program (argparse reads sys.argv), and a signal
     # as a command ends must not kill it while it exits.
     program = argv is None
     if args.command == "fake-controller":
+        from drake_pathfollow.egm.fake_controller.cli import RunFromArguments
+
         return RunFromArguments(args, restore_signal_handlers=not program)
     if args.command == "sweep":
         from drake_pathfollow.runs.sweep import RunSweepCommand

@@ -129,3 +129,20 @@ def test_an_unknown_scenario_name_lists_the_shipped_ones(name, tmp_path, monkeyp
     with pytest.raises(ScenarioError, match=rf"^{name}: no such scenario file, nor a "
                        r"shipped scenario of that name \(blade_sanding, .*helix"):
         ScenarioFromArguments(_ScenarioArguments(name))
+
+
+def test_a_warning_is_one_line_for_the_user(tmp_path):
+    import subprocess
+    import sys
+
+    # A duplicate point (dropped with a warning), then out of reach: refused early.
+    x = np.array([1.2, 1.22, 1.22, 1.24, 1.26, 1.3])
+    SavePoints(tmp_path / "far.csv", np.column_stack([x, 0 * x, 0 * x + 0.1]))
+    run = subprocess.run([sys.executable, "-m", "drake_pathfollow.cli", "simulate",
+                          "--points", str(tmp_path / "far.csv"), "--out",
+                          str(tmp_path / "out")], capture_output=True, text=True,
+                         timeout=300, check=False)
+    assert run.returncode == 2, run.stderr
+    warned = [line for line in run.stderr.splitlines() if "dropped" in line]
+    assert len(warned) == 1 and warned[0].startswith("warning: "), run.stderr
+    assert "UserWarning" not in run.stderr and "return " not in run.stderr, run.stderr

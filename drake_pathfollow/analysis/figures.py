@@ -115,8 +115,18 @@ def _DrawPathTop(figure, path_points, control_points, trace):
     axes.set_ylabel("y_W (mm)")
     axes.set_aspect("equal", adjustable="datalim")
     axes.grid(True, alpha=0.3)
-    axes.legend(fontsize="small")
+    axes.legend(loc=_LegendLocation(axes), fontsize="small")
     return "top view (x–y)"
+
+
+# Beyond this many plotted points matplotlib's "best" legend placement (a search over
+# every point) takes seconds and warns; a fixed corner then.
+_BEST_LEGEND_POINTS = 100_000
+
+
+def _LegendLocation(axes) -> str:
+    points = sum(len(line.get_xdata()) for line in axes.get_lines())
+    return "best" if points <= _BEST_LEGEND_POINTS else "upper right"
 
 
 def _ShadeSteadyWindow(axes, metrics):
@@ -142,7 +152,7 @@ def _DrawCrossTrack(figure, t, signals, log, metrics):
     axes.set_xlabel("time (s)")
     axes.set_ylabel("cross-track error (mm, log scale)")
     axes.grid(True, which="both", alpha=0.3)
-    axes.legend(fontsize="small")
+    axes.legend(loc=_LegendLocation(axes), fontsize="small")
     rms, peak = metrics.get("cross_track_rms_m"), metrics.get("cross_track_max_m")
     if rms is not None and peak is not None:
         return f"cross-track error (steady rms {rms * _MM:.4g} mm, max {peak * _MM:.4g} mm)"
@@ -159,7 +169,7 @@ def _DrawSpeed(figure, t, signals, log, path, metrics):
     axes.set_xlabel("time (s)")
     axes.set_ylabel("speed (mm/s)")
     axes.grid(True, alpha=0.3)
-    axes.legend(fontsize="small")
+    axes.legend(loc=_LegendLocation(axes), fontsize="small")
     mean, std = metrics.get("speed_mean_mps"), metrics.get("speed_std_mps")
     if mean is not None and std is not None:
         return f"tool speed (steady {mean * _MM:.4g} ± {std * _MM:.2g} mm/s)"
@@ -177,7 +187,7 @@ def _DrawOrientation(figure, t, log, metrics):
     axes.set_xlabel("time (s)")
     axes.set_ylabel("angle (deg)")
     axes.grid(True, alpha=0.3)
-    axes.legend(fontsize="small")
+    axes.legend(loc=_LegendLocation(axes), fontsize="small")
     peak = metrics.get("orientation_error_max_rad")
     if peak is not None:
         return f"orientation errors (steady max direction error {np.degrees(peak):.3g}°)"
