@@ -11,20 +11,21 @@ SI units throughout (m, rad, s); the EGM boundary alone speaks mm and degrees.
 
 
 import dataclasses
+import functools
+import inspect
 import math
-import re
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Union
 
 import numpy as np
-import yaml
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_pathfollow.control.travel import HEADING_POLICIES, TRAVEL_MODES, TravelSettings
 from drake_pathfollow.path.generators import GENERATORS
+from drake_pathfollow.yaml_input import ParseYaml, ReadYamlText, TaggedMapping, YamlInputError
 
 
 @dataclass
@@ -304,6 +305,8 @@ class ScenarioError(ValueError):
 
 # Largest scenario file read, bytes: the shipped ones are 1-3 kB.
 MAX_SCENARIO_FILE_BYTES = 1_000_000
+# Slowest path speed a scenario may ask for, m/s (0.1 mm/s).
+MIN_PATH_SPEED = 1e-4
 
 
 def LoadScenario(*, filename: str | Path | None = None, data: str | None = None) -> Scenario:
@@ -311,36 +314,36 @@ def LoadScenario(*, filename: str | Path | None = None, data: str | None = None)
 
     Unknown keys, wrong types and values out of range raise :class:`ScenarioError`
     naming the key (and the file). The file must be a regular file (after symlinks) of
-    at most MAX_SCENARIO_FILE_BYTES; YAML aliases (``*name``) are refused, before
-    anything is expanded: a few hundred bytes of nested aliases expand to gigabytes
-    (the "billion laughs"), and a scenario is short enough to write its values out.
-    Numbers may be written with an exponent and no point (``1e-2``), as YAML 1.2 reads
-    them.
+    at most MAX_SCENARIO_FILE_BYTES, and not empty; YAML aliases (``*name``) and a key
+    given twice are refused, before anything is expanded (see
+    :mod:`drake_pathfollow.yaml_input`: a few hundred bytes of nested aliases expand to
+    gigabytes, the "billion laughs"; a scenario is short enough to write its values
+    out). Numbers may be written with an exponent and no point (``1e-2``), as YAML 1.2
+    reads them.
     """
-    from drake_pathfollow.path.points_io import ReadRegularFile
-
     where = str(filename) if filename is not None else "<scenario text>"
-    if filename is not None:
-        try:
-            raw = ReadRegularFile(filename, what="scenario file",
-                                  max_bytes=MAX_SCENARIO_FILE_BYTES)
-        except ValueError as e:
-            raise ScenarioError(str(e)) from None
-        try:
-            text = raw.decode("utf-8")
-        except UnicodeDecodeError as e:
-            raise ScenarioError(
-                f"{where}: not UTF-8 text (byte {e.start}): a scenario is a YAML file"
-            ) from None
-    else:
-        text = data
-        if len(text) > MAX_SCENARIO_FILE_BYTES:
-            raise ScenarioError(
-                f"{where}: {len(text)} characters, more than the "
-                f"{MAX_SCENARIO_FILE_BYTES} a scenario may have")
+    try:
+        if filename is not None:
+            text = ReadYamlText(filename, what="scenario file",
+                                max_bytes=MAX_SCENARIO_FILE_BYTES)
+        else:
+            text = data
+            if len(text) > MAX_SCENARIO_FILE_BYTES:
+                raise ScenarioError(
+                    f"{where}: {len(text)} characters, more than the "
+                    f"{MAX_SCENARIO_FILE_BYTES} a scenario may have")
+        document = ParseYaml(text, where, what="scenario")
+    except YamlInputError as e:
+        raise ScenarioError(str(e)) from None
+    if document is None:
+        # Drake's loader would say "expected str, bytes or os.PathLike object, not
+        # NoneType"; "{}" is the scenario of every default.
+        raise ScenarioError(
+            f"{where}: the scenario {'file' if filename is not None else 'text'} is empty "
+            "(write {} for the default scenario)")
     # Drake's loader names an unknown key but not the section it is in; this walk of the
     # raw document against the dataclasses names the full key (path.sped).
-    _CheckKeys(_LoadRaw(text, where), Scenario, "", where)
+    _CheckKeys(document, Scenario, "", where)
     try:
         # The text already read and checked, not the file again (it may have changed).
         scenario = yaml_load_typed(schema=Scenario, data=text,
@@ -349,49 +352,6 @@ def LoadScenario(*, filename: str | Path | None = None, data: str | None = None)
         raise ScenarioError(f"{where}: {_Clipped(str(e), 300)}") from e
     CheckScenario(scenario, where=where)
     return scenario
-
-
-class _TaggedMapping(dict):
-    """A YAML mapping with a type tag (``!SimEgmStation {...}``), for the key check."""
-
-    tag = ""
-
-
-# YAML 1.2 floats with an exponent and no point (1e-2, -3E+4), which YAML 1.1 (PyYAML)
-# reads as strings; Drake's loader turns such a string into the float it spells.
-_EXPONENT_FLOAT = re.compile(r"^[-+]?[0-9]+[eE][-+]?[0-9]+$")
-
-
-def _LoadRaw(text: str, where: str):
-    loader = type("_ScenarioLoader", (yaml.SafeLoader,), {})
-    loader.add_implicit_resolver("tag:yaml.org,2002:float", _EXPONENT_FLOAT,
-                                 list("-+0123456789"))
-
-    def Tagged(loader_, suffix, node):
-        mapping = _TaggedMapping(loader_.construct_mapping(node, deep=True)
-                                 if isinstance(node, yaml.MappingNode) else {})
-        mapping.tag = suffix
-        return mapping
-
-    def ComposeNode(loader_, parent, index):
-        # Refused as the parser meets it, before the composer shares (and anything
-        # later expands) the node it names.
-        if loader_.check_event(yaml.AliasEvent):
-            event = loader_.peek_event()
-            raise ScenarioError(
-                f"{where} line {event.start_mark.line + 1}: YAML aliases (*{event.anchor})"
-                " are not accepted in a scenario (nested aliases can expand without "
-                "bound): write the values out")
-        return yaml.SafeLoader.compose_node(loader_, parent, index)
-
-    loader.add_multi_constructor("!", Tagged)
-    loader.compose_node = ComposeNode
-    try:
-        return yaml.load(text, Loader=loader) or {}
-    except yaml.YAMLError as e:
-        raise ScenarioError(f"{where}: not valid YAML: {_Clipped(str(e), 300)}") from e
-    except RecursionError:
-        raise ScenarioError(f"{where}: not valid YAML: nested too deeply") from None
 
 
 def _CheckKeys(document, schema, prefix: str, where: str) -> None:
@@ -406,7 +366,7 @@ def _CheckKeys(document, schema, prefix: str, where: str) -> None:
         hint = hints[key]
         options = typing.get_args(hint) if typing.get_origin(hint) is Union else (hint,)
         classes = [option for option in options if dataclasses.is_dataclass(option)]
-        if isinstance(value, _TaggedMapping):
+        if isinstance(value, TaggedMapping):
             matching = [c for c in classes if c.__name__ == value.tag]
             if not matching:
                 names = ", ".join(f"!{c.__name__}" for c in classes)
@@ -540,12 +500,20 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
     if path.source == "file" and not path.file:
         raise ScenarioError(f"{where}: path.source is 'file' but path.file is empty")
     _CheckNumber(where, "path.speed", path.speed, above=0, unit="m/s")
+    if path.speed < MIN_PATH_SPEED:
+        # No run is meant below 0.1 mm/s: at 1e-5 m/s a blade raster takes 7 hours, at
+        # 1e-6 Toppra fails inside Drake on an assertion.
+        raise ScenarioError(
+            f"{where}: path.speed must be >= {MIN_PATH_SPEED:g} m/s (0.1 mm/s; slower, a "
+            f"run takes hours and the speed planner fails), got {path.speed:g}")
     # The range DesiredPath accepts: below 1e-10 round-off dominates the speed error.
     if not (1e-10 <= path.tolerance <= 0.5):
         raise ScenarioError(
             f"{where}: path.tolerance must be in [1e-10, 0.5], got {path.tolerance}")
     for key, value in path.generator_args.items():
         _CheckNumber(where, f"path.generator_args.{key}", value)
+    if path.source in GENERATORS:
+        _CheckGeneratorArgs(path, where)
     c = scenario.controller
     _CheckNumber(where, "controller.beta_s", c.beta_s, below=0, unit="1/s")
     for name, unit in (("k1", "1/s"), ("k2", "1/s"), ("k_roll", "1/s"),
@@ -632,6 +600,8 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
     if q and (len(q) != 6 or not all(_IsFinite(x) for x in q)):
         raise ScenarioError(f"{where}: initial_joints must be empty or 6 values (rad, finite), "
                             f"got {len(q)}: {_Clipped(repr(q))}")
+    if q:
+        _CheckInitialJoints(scenario.robot, q, where)
     _CheckNumber(where, "time_margin", scenario.time_margin, above=0, unit="s")
     d = scenario.disturbances
     for name in ("measurement_noise_position", "measurement_noise_rotation"):
@@ -650,6 +620,66 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
         raise ScenarioError(
             f"{where}: disturbances are only injected into a !SimEgmStation run; remove "
             "them for the real cell")
+
+
+def _CheckGeneratorArgs(path: PathConfig, where: str) -> None:
+    """The generator's own signature, at load: an argument it does not take, or a
+    fraction for a count, named with its key (the run would say "helix() got an
+    unexpected keyword argument 'pich'", naming neither the file nor the key)."""
+    generator = GENERATORS[path.source]
+    parameters = inspect.signature(generator).parameters
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in parameters.values())
+    # generator_args hold numbers only: a string argument (blade_raster's naca) cannot be
+    # given here, so it is not offered.
+    offered = [name for name, p in parameters.items()
+               if p.kind in (inspect.Parameter.KEYWORD_ONLY,
+                             inspect.Parameter.POSITIONAL_OR_KEYWORD)
+               and _TakesNumber(p.annotation)]
+    for key, value in path.generator_args.items():
+        if key not in parameters and not takes_any:
+            raise ScenarioError(
+                f"{where}: path.generator_args ['{key}'] do not fit generator "
+                f"'{path.source}': path.generator_args.{key} is not one of its arguments "
+                f"({', '.join(offered)})")
+        if key in parameters and _TakesInteger(parameters[key].annotation) and not float(
+                value).is_integer():
+            raise ScenarioError(
+                f"{where}: path.generator_args.{key} must be a whole number (generator "
+                f"'{path.source}' counts {key}), got {value}")
+
+
+def _TakesNumber(annotation) -> bool:
+    if annotation is inspect.Parameter.empty:
+        return False
+    options = typing.get_args(annotation) or (annotation,)
+    return any(option in (int, float) for option in options)
+
+
+def _TakesInteger(annotation) -> bool:
+    options = typing.get_args(annotation) or (annotation,)
+    return int in options and float not in options
+
+
+@functools.lru_cache(maxsize=None)
+def _JointPositionLimits(robot: str) -> tuple[np.ndarray, np.ndarray]:
+    # The robot's model is the one source of its limits: parsed once per robot (40 ms).
+    from drake_pathfollow.models import ArmLimits, MakeRobotPlant
+
+    limits = ArmLimits(MakeRobotPlant(robot))
+    return limits.position_lower, limits.position_upper
+
+
+def _CheckInitialJoints(robot: str, q: list[float], where: str) -> None:
+    """initial_joints within the robot's joint position limits (a start beyond them ends
+    as "the path is out of reach ... joint 1 would have to reach 703 deg")."""
+    lower, upper = _JointPositionLimits(robot)
+    for index, (value, low, high) in enumerate(zip(q, lower, upper)):
+        if not low <= value <= high:
+            raise ScenarioError(
+                f"{where}: initial_joints[{index}] = {value:g} rad "
+                f"({math.degrees(value):.1f} deg) is outside joint {index + 1}'s limits "
+                f"[{math.degrees(low):.0f} deg, {math.degrees(high):.0f} deg] of the "
+                f"{robot}")
 
 
 def TravelSettingsOf(c: "ControllerConfig") -> TravelSettings:

@@ -12,6 +12,7 @@ them), ``study.csv``, ``study.md``, ``study.json`` and ``study_<field>.png``
 
 import argparse
 import sys
+import tempfile
 from pathlib import Path
 
 from drake_pathfollow.studies.spec import LoadStudySpec, ScenarioCase, SpecError, StudySpec
@@ -27,6 +28,8 @@ def RunScenarioCase(case: ScenarioCase) -> dict:
     # simulation stack (pydrake's systems, matplotlib) is for the workers.
     from drake_pathfollow.runs.simulate import SimulateScenario, SimulationError
 
+    # The bytes the case id was made from, not whatever the file holds now.
+    case.CheckInputFiles()
     scenario = case.LoadScenario()
     try:
         result = SimulateScenario(scenario, base_dir=case.base_dir, save_figures=False)
@@ -39,26 +42,79 @@ def DefaultOutDir(spec_file: Path) -> Path:
     return Path("out") / "sweep" / Path(spec_file).stem
 
 
+class SweepInterrupted(KeyboardInterrupt):
+    """A sweep interrupted (Ctrl-C) after the table of the cases finished so far was
+    written: ``records`` (in the order of the study's cases), ``files`` written."""
+
+    def __init__(self, records: list[dict], files: list[Path]):
+        super().__init__()
+        self.records = records
+        self.files = files
+
+
 def RunSweep(study: StudySpec, out_dir: str | Path, *, scheduler=None,
              workers: int | None = None, fresh: bool = False, progress=True,
              fingerprint: str | None = None):
     """Runs a loaded study and writes its table and figures; returns the StudyResult
-    and the files written. ``fingerprint``: see engine.RunStudy (default: the code's)."""
-    from drake_pathfollow.studies.engine import RunStudy
-    from drake_pathfollow.studies.table import SaveStudyFigures, WriteStudyTable
+    and the files written. ``fingerprint``: see engine.RunStudy (default: the code's).
+
+    Raises:
+        SweepInterrupted: on KeyboardInterrupt, once the table of the cases finished
+            so far (run or loaded) is written.
+    """
+    from drake_pathfollow.studies.engine import CaseId, RunStudy
 
     out_dir = Path(out_dir)
-    result = RunStudy(study.cases, RunScenarioCase, out_dir, scheduler=scheduler,
-                      workers=workers, progress=progress, fresh=fresh,
-                      fingerprint=fingerprint)
-    header = [f"Study `{study.filename}`: {len(study.cases)} cases over "
+    finished = {}
+    try:
+        result = RunStudy(study.cases, RunScenarioCase, out_dir, scheduler=scheduler,
+                          workers=workers, progress=progress, fresh=fresh,
+                          fingerprint=fingerprint,
+                          on_record=lambda record: finished.setdefault(record["case_id"],
+                                                                       record))
+    except KeyboardInterrupt:
+        records = [finished[i] for i in map(CaseId, study.cases) if i in finished]
+        files = _WriteTable(study, out_dir, records) if records else []
+        raise SweepInterrupted(records, files) from None
+    return result, _WriteTable(study, out_dir, result.records)
+
+
+def _WriteTable(study: StudySpec, out_dir: Path, records: list[dict]) -> list[Path]:
+    from drake_pathfollow.studies.table import SaveStudyFigures, WriteStudyTable
+
+    done = "" if len(records) == len(study.cases) else (
+        f" (interrupted: {len(records)} of them finished)")
+    header = [f"Study `{study.filename}`: {len(study.cases)} cases{done} over "
               + (", ".join(f"`{name}`" for name in study.swept_fields) or "nothing")
               + ". Lengths in mm, speeds in mm/s, angles in mrad (swept fields as given); "
               "study.csv and study.json hold the SI values of metrics.json."]
-    files = WriteStudyTable(out_dir, result.records, study.swept_fields, name=study.name,
+    files = WriteStudyTable(out_dir, records, study.swept_fields, name=study.name,
                             header_lines=header)
-    files += SaveStudyFigures(out_dir, result.records, study.swept_fields)
-    return result, files
+    files += SaveStudyFigures(out_dir, records, study.swept_fields)
+    return files
+
+
+def CheckStudyFolder(out: Path) -> None:
+    """Makes the study folder ``out`` and its cases/ ready before anything runs; raises
+    ValueError naming ``--out`` when it cannot take the results (as ``simulate --out``
+    says it; nothing there is removed)."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
+    cases = out / "cases"
+    if cases.exists() and not cases.is_dir():
+        raise ValueError(f"--out {out}: cases there is not a folder (the study's results "
+                         "go into it); move it away or choose another --out")
+    try:
+        cases.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ValueError(f"--out {out}: cannot create the folder ({e.strerror})") from None
+    for folder in (out, cases):
+        try:
+            # A write, not os.access: root passes os.access on a read-only mount.
+            with tempfile.NamedTemporaryFile(dir=folder, prefix=".drake-pathfollow-probe-"):
+                pass
+        except OSError as e:
+            raise ValueError(f"--out {folder}: cannot write there ({e.strerror})") from None
 
 
 def AddSweepArguments(parser: argparse.ArgumentParser) -> None:
@@ -94,6 +150,11 @@ def RunSweepCommand(args: argparse.Namespace) -> int:
         print(f"{_PROGRAM}: {e}", file=sys.stderr)
         return 2
     out_dir = args.out if args.out is not None else DefaultOutDir(args.spec)
+    try:
+        CheckStudyFolder(out_dir)
+    except ValueError as e:
+        print(f"{_PROGRAM}: {e}", file=sys.stderr)
+        return 2
     print(f"{study.name}: {len(study.cases)} cases -> {out_dir}", flush=True)
     try:
         result, files = RunSweep(study, out_dir, scheduler=args.scheduler,
@@ -101,9 +162,12 @@ def RunSweepCommand(args: argparse.Namespace) -> int:
     except ConnectionError as e:
         print(f"{_PROGRAM}: {e}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
+        files = e.files if isinstance(e, SweepInterrupted) else []
+        table = (f"; the table of the {len(e.records)} finished: "
+                 + ", ".join(str(f) for f in files)) if files else ""
         print(f"\n{_PROGRAM}: interrupted; the cases that finished are kept in "
-              f"{out_dir / 'cases'} (run again to go on)", file=sys.stderr)
+              f"{out_dir / 'cases'} (run again to go on){table}", file=sys.stderr)
         return 130
     stale = f", {result.stale} earlier results from other code run again" if result.stale else ""
     print(f"{len(result.records)} cases: {result.ran} run, {result.skipped} loaded{stale}, "

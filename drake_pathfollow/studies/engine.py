@@ -24,8 +24,10 @@ import math
 import os
 import platform
 import re
+import signal
 import socket
 import sys
+import threading
 import time
 import traceback
 import uuid
@@ -215,9 +217,53 @@ def _StartClient(scheduler, workers: int):
     # process builds its own diagram. No dashboard (the scheduler's HTTP server, which
     # starts anyway, on a free port: 8787 may be another cluster's), no log lines but
     # errors.
+    # Ctrl-C is the client's to handle: the workers ignore it (_worker_setup).
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=":0", silence_logs=logging.ERROR)
+                           dashboard_address=":0", silence_logs=logging.ERROR,
+                           preload=["drake_pathfollow.studies._worker_setup"])
     return Client(cluster), cluster, True
+
+
+# The loggers Dask fills with tracebacks when Ctrl-C stops a study: the client's wait
+# interrupted (tornado.application: "Exception in callback ... sync.<locals>.cancel"),
+# then the shutdown of a cluster whose connections are cut.
+_DASK_LOGGERS = ("distributed", "tornado.application", "asyncio")
+
+
+class _QuietOnInterrupt:
+    """While a study waits on Dask: Ctrl-C first sets Dask's and tornado's loggers to
+    CRITICAL (each of them: ``distributed.client`` has a level of its own), then raises
+    KeyboardInterrupt as Python's own handler does; :meth:`Restore` puts back the levels
+    and the handler. Only in the main thread, and only over Python's default handler."""
+
+    def __init__(self):
+        self._levels: dict[logging.Logger, int] = {}
+        self._previous = None
+        if (threading.current_thread() is threading.main_thread()
+                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
+            self._previous = signal.signal(signal.SIGINT, self._Interrupted)
+
+    def _Interrupted(self, signum, frame):
+        self.Quiet()
+        raise KeyboardInterrupt
+
+    def Quiet(self) -> None:
+        if self._levels:
+            return
+        names = {*_DASK_LOGGERS, *(
+            name for name in logging.root.manager.loggerDict
+            if any(name.startswith(prefix + ".") for prefix in _DASK_LOGGERS))}
+        for logger in map(logging.getLogger, sorted(names)):
+            self._levels[logger] = logger.level
+            logger.setLevel(logging.CRITICAL)
+
+    def Restore(self) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
+        for logger, level in self._levels.items():
+            logger.setLevel(level)
+        self._levels.clear()
 
 
 def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
@@ -293,10 +339,11 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
 
         client, cluster, owned = _StartClient(
             scheduler, min(workers or os.cpu_count() or 1, len(pending)))
+        futures = {}
+        quiet = _QuietOnInterrupt()
         try:
             run_start = time.perf_counter()
             tag = uuid.uuid4().hex[:8]
-            futures = {}
             for k in pending:
                 future = client.submit(RunOne, run_case, cases[k], pure=False,
                                        key=f"case-{ids[k]}-{tag}")
@@ -325,11 +372,27 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
                     on_record(record)
                 report(StudyProgress(done, len(cases), failed, len(skipped_ids),
                                      eta if math.isfinite(eta) else None, record))
+        except KeyboardInterrupt:
+            # Ctrl-C reaches the workers of a local cluster too (they ignore it, see
+            # _worker_setup): the cases not finished are cancelled, not left queued on a
+            # shared cluster, and the shutdown's complaints are not shown: the
+            # interruption is the one thing to say (the caller says it).
+            quiet.Quiet()
+            unfinished = [f for f in futures if not f.done()]
+            if unfinished:
+                try:
+                    client.cancel(unfinished)
+                except Exception:  # noqa: BLE001 — a client already closing
+                    pass
+            raise
         finally:
-            if owned:
-                client.close()
-            if cluster is not None:
-                cluster.close()
+            try:
+                if owned:
+                    client.close()
+                if cluster is not None:
+                    cluster.close()
+            finally:
+                quiet.Restore()
     return StudyResult(records=records, ran=len(pending), skipped=len(skipped_ids),
                        stale=stale, wall_s=time.perf_counter() - start, out_dir=out_dir,
                        failed=failed, skipped_ids=skipped_ids)

@@ -28,10 +28,16 @@ Every case is the base scenario with its overrides applied to the plain YAML doc
 loaded back with :func:`~drake_pathfollow.scenario.LoadScenario`, so it gets every check a
 user's scenario gets, and its path is generated (or its file read) once per distinct path
 section: a bad spec fails here, before anything runs, with one line naming the spec file
-and the field.
+and the field. A case that reads a points file carries the SHA-256 of its bytes
+(``ScenarioCase.input_files``): a study run again after the file changed runs the case
+again instead of loading the result of the old file.
+
+The spec file is read as a scenario file is (:mod:`drake_pathfollow.yaml_input`): a
+regular file of at most MAX_SCENARIO_FILE_BYTES, UTF-8, no YAML aliases, no key twice.
 """
 
 import dataclasses
+import hashlib
 import itertools
 import json
 import math
@@ -44,7 +50,9 @@ import numpy as np
 import yaml
 from pydrake.common.yaml import yaml_dump_typed
 
-from drake_pathfollow.scenario import LoadScenario, Scenario, ScenarioError
+from drake_pathfollow.scenario import (
+    MAX_SCENARIO_FILE_BYTES, LoadScenario, Scenario, ScenarioError)
+from drake_pathfollow.yaml_input import ParseYaml, ReadYamlText, TaggedMapping, YamlInputError
 
 _SPEC_KEYS = ("name", "scenario", "set", "grid", "samples")
 _SAMPLES_KEYS = ("count", "seed", "fields")
@@ -65,15 +73,48 @@ class ScenarioCase:
         overrides: dotted field -> value, the fields the study changes in this case.
         scenario_yaml: the whole scenario, as LoadScenario reads it.
         base_dir: folder relative file names of the overrides are taken from (the spec's).
+        input_files: every file the case reads (its path's points file), as the run
+            resolves it -> the SHA-256 of its bytes when the study was made: part of
+            the case, hence of its id, so a case whose file changed is run again instead
+            of loaded; the worker checks it before the run.
     """
 
     label: str
     overrides: dict
     scenario_yaml: str
     base_dir: str | None = None
+    input_files: dict = field(default_factory=dict)
 
     def LoadScenario(self) -> Scenario:
         return LoadScenario(data=self.scenario_yaml)
+
+    def CheckInputFiles(self) -> None:
+        """Raises ValueError naming a file the case reads whose bytes are not those the
+        study was made with (changed since, or another file at that path on a worker
+        elsewhere)."""
+        for filename, digest in self.input_files.items():
+            if FileDigest(filename) != digest:
+                raise ValueError(f"{filename}: the file changed since the study was loaded "
+                                 f"(SHA-256 {digest[:12]}... then): load the study again")
+
+
+def FileDigest(filename: str | Path) -> str:
+    """The SHA-256 (hex) of a points file's bytes, read as LoadPoints reads it."""
+    from drake_pathfollow.path.points_io import MAX_POINTS_FILE_BYTES, ReadRegularFile
+
+    return hashlib.sha256(ReadRegularFile(filename, what="points file",
+                                          max_bytes=MAX_POINTS_FILE_BYTES)).hexdigest()
+
+
+def CaseInputFiles(scenario: Scenario, base_dir: str | Path | None) -> list[Path]:
+    """The files a case's run reads, each as the run resolves it (a relative path.file
+    against ``base_dir``, as planning.scenario_path.ScenarioPoints does)."""
+    if scenario.path.source != "file":
+        return []
+    filename = Path(scenario.path.file)
+    if not filename.is_absolute() and base_dir is not None:
+        filename = Path(base_dir) / filename
+    return [filename]
 
 
 @dataclass
@@ -87,29 +128,18 @@ class StudySpec:
     cases: list[ScenarioCase] = field(default_factory=list)
 
 
-class _Tagged(dict):
-    """A YAML mapping with a type tag (``station: !EgmStation {...}``), kept as a dict."""
-
-    tag = ""
-
-
 def _Load(text: str):
-    loader = type("_TaggedLoader", (yaml.SafeLoader,), {})
-
-    def Tagged(loader_, suffix, node):
-        mapping = _Tagged(loader_.construct_mapping(node, deep=True)
-                          if isinstance(node, yaml.MappingNode) else {})
-        mapping.tag = suffix
-        return mapping
-
-    loader.add_multi_constructor("!", Tagged)
-    return yaml.load(text, Loader=loader)
+    # Only the texts this module dumps (and Drake's dump of a scenario): the user's spec
+    # goes through LoadStudySpec's checked reading.
+    return ParseYaml(text, "<case>")
 
 
 def _Dump(document) -> str:
     dumper = type("_TaggedDumper", (yaml.SafeDumper,), {})
     dumper.add_representer(
-        _Tagged, lambda d, data: d.represent_mapping(f"!{data.tag}", dict(data)))
+        TaggedMapping, lambda d, data: d.represent_mapping(f"!{data.tag}", dict(data)))
+    # A value used twice is written out twice: LoadScenario refuses aliases.
+    dumper.ignore_aliases = lambda self, data: True
     # Floats are written with repr: the case's values are the spec's to the last bit.
     return yaml.dump(document, Dumper=dumper, sort_keys=False, default_flow_style=False)
 
@@ -281,13 +311,15 @@ def LoadStudySpec(filename: str | Path) -> StudySpec:
     filename = Path(filename)
     where = str(filename)
     try:
-        text = filename.read_text()
-    except OSError as e:
-        raise SpecError(f"{where}: cannot read the spec: {e.strerror}") from e
-    try:
-        spec = yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise SpecError(f"{where}: not valid YAML: {' '.join(str(e).split())}") from e
+        # As a scenario file is read: a regular file, at most as large, UTF-8, no
+        # aliases (a "billion laughs" in a grid value), no key given twice.
+        text = ReadYamlText(filename, what="study spec", max_bytes=MAX_SCENARIO_FILE_BYTES)
+        spec = ParseYaml(text, where, what="study spec")
+    except YamlInputError as e:
+        raise SpecError(str(e)) from None
+    if spec is None:
+        raise SpecError(f"{where}: the spec file is empty: give a 'grid' or 'samples' "
+                        "(see drake_pathfollow/studies/spec.py)")
     return MakeStudy(spec, where=where, spec_dir=filename.resolve().parent,
                      default_name=filename.stem)
 
@@ -357,7 +389,7 @@ def MakeStudy(spec: Any, *, where: str = "<spec>", spec_dir: str | Path = ".",
     short = _Labels(swept)
     points = [dict(zip(grid, combination))
               for combination in itertools.product(*grid.values())] if grid else [{}]
-    cases, path_checked = [], {}
+    cases, path_checked, digests = [], {}, {}
     for point in points:
         for index, draw in enumerate(draws or [None]):
             overrides = {**point, **(draw or {})}
@@ -369,19 +401,38 @@ def MakeStudy(spec: Any, *, where: str = "<spec>", spec_dir: str | Path = ".",
                 _Set(case_document, key, value)
             case = ScenarioCase(label=label, overrides=overrides,
                                 scenario_yaml=_Dump(case_document), base_dir=str(spec_dir))
-            _CheckCase(case, where, path_checked)
+            scenario = _CheckCase(case, where, path_checked)
+            files = CaseInputFiles(scenario, case.base_dir)
+            for filename in files:
+                if filename not in digests:  # a file read by many cases is hashed once
+                    digests[filename] = _Digest(filename, _Context(case, where))
+            if files:
+                case = dataclasses.replace(
+                    case, input_files={str(f): digests[f] for f in files})
             cases.append(case)
     return StudySpec(filename=Path(where), name=name, base_dir=spec_dir,
                      swept_fields=swept, cases=cases)
 
 
-def _CheckCase(case: ScenarioCase, where: str, path_checked: dict) -> None:
+def _Context(case: ScenarioCase, where: str) -> str:
+    return f"{where}: case '{case.label}'" if case.label else where
+
+
+def _Digest(filename: Path, context: str) -> str:
+    try:
+        return FileDigest(filename)
+    except ValueError as e:  # it was read a moment ago: gone or changed since
+        raise SpecError(f"{context}: path: {e}") from None
+
+
+def _CheckCase(case: ScenarioCase, where: str, path_checked: dict) -> Scenario:
     """What a run would refuse at its start: the scenario's checks, a robot station, the
-    path's generator arguments or file (once per distinct path section)."""
+    path's generator arguments or file (once per distinct path section). Returns the
+    case's scenario."""
     from drake_pathfollow.planning.scenario_path import ScenarioPoints
     from drake_pathfollow.station.profile import StationProfileOf
 
-    context = f"{where}: case '{case.label}'" if case.label else where
+    context = _Context(case, where)
     try:
         scenario = case.LoadScenario()
     except ScenarioError as e:
@@ -401,3 +452,4 @@ def _CheckCase(case: ScenarioCase, where: str, path_checked: dict) -> None:
             path_checked[key] = f"path: {' '.join(str(e).split())}"
     if path_checked[key]:
         raise SpecError(f"{context}: {path_checked[key]}")
+    return scenario
