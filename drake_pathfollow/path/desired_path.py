@@ -23,8 +23,9 @@ the projection resolves the seam to the start (projection module docstring).
 
 Points where the path reverses (a hairpin or cusp) are refused before any arc length is
 computed (validation.CheckNoReversal, CheckSplineSpeed), and the quadrature and the
-resampling have a work budget, so no input keeps from_points busy for more than seconds:
-an exhausted budget raises a ValueError naming the control points where the work went.
+resampling have a work budget, so no input keeps from_points busy for more than seconds
+(or, beyond 65536 points, in proportion to their number): an exhausted budget raises a
+ValueError naming the control points where the work went.
 """
 
 import bisect
@@ -49,12 +50,24 @@ _QUADRATURE_CHECK_NODES = 10
 # rule far more.
 _QUADRATURE_RELATIVE_TOLERANCE = 1e-14
 _QUADRATURE_MAXIMUM_DEPTH = 30
-# Gauss–Legendre intervals one from_points may integrate in all (every Newton step of
-# the arc-length inversion integrates again; 16 + 10 nodes each): ~10 s of work on one
-# idle core. The shipped generators need at most 2.9e4 at the default tolerance and
-# 1.7e5 at 1e-9, a 149° corner at one control point 1.3e6 at 1e-9; without a bound a
-# near-cusp made the bisection recurse for minutes.
+# Gauss–Legendre intervals one from_points may integrate on any one σ segment, and in
+# all for a path of up to _QUADRATURE_BUDGET_SEGMENTS segments (every Newton step of the
+# arc-length inversion integrates again; 16 + 10 nodes each): ~10 s of work on one idle
+# core. The shipped generators need at most 2.9e4 in all at the default tolerance and
+# 1.7e5 at 1e-9, a 149° corner at one control point 1.3e6 at 1e-9 (most of it on the
+# two segments at the corner); without a bound a near-cusp made the bisection recurse
+# for minutes.
 _MAXIMUM_QUADRATURE_INTERVALS = 1 << 21
+# A longer path may integrate in proportion, 2**21 / 2**16 = 32 intervals per σ segment
+# (the time with it: ~10 µs an interval with the rest of the build), while one
+# segment's bound stays the near-cusp bound above. A smooth path needs one interval per
+# segment for the lengths and about two per P̄ knot for each build's inversion: 2.0 per
+# segment for 10**6 points of a helix written with 17 digits (P̄ with as many
+# segments), 11.5 for the same points written with 9 digits, whose rounding (1e-9 m on
+# a 0.4 µm spacing) makes the spline wiggle and P̄ need 3.3 knots per segment to hold
+# the speed (13 and 3.6 for the first 2000 of them). A flat 2**21 was 2 per segment at
+# 10**6 points: the 9-digit CSV was refused, the same points as .npy built.
+_QUADRATURE_BUDGET_SEGMENTS = 1 << 16
 
 # Rows per vectorised chunk: bounds the temporary (rows × nodes × 3) arrays to ~10 MB.
 _CHUNK = 1 << 15
@@ -68,8 +81,12 @@ _DENSE_FRACTIONS = (np.arange(_DENSE_CHECK_POINTS) + 0.5) / _DENSE_CHECK_POINTS
 
 # The largest P̄ the adaptive loop will build before declaring the tolerance unreachable
 # (the shipped generators need at most 1.1e5 segments at tolerance 1e-9; inverting the
-# arc length at 2**20 knots alone would exceed the quadrature budget above).
+# arc length at 2**20 knots alone would exceed the quadrature budget above), or this
+# many P̄ segments per σ segment for longer paths: the 9-digit 10**6 points above need
+# 3.3, and a build at 8 per segment costs about the 32 quadrature intervals per segment
+# the budget allows (0.8 GB of coefficients at 10**6 points).
 _MAXIMUM_SEGMENTS = 1 << 20
+_SEGMENTS_PER_CONTROL_SEGMENT = 8
 
 # |+Z_W − (Z·t)t| below this means the tangent t is vertical: use +X_W instead.
 _DEFAULT_NORMAL_FALLBACK = 1e-6
@@ -542,25 +559,37 @@ def _Integrate(sigma, segment, start, end, nodes, weights):
 
 
 class _QuadratureWork:
-    """Counts the Gauss–Legendre intervals of one from_points against
-    _MAXIMUM_QUADRATURE_INTERVALS, and per σ segment to name where the work went."""
+    """Counts the Gauss–Legendre intervals of one from_points against its budget:
+    _MAXIMUM_QUADRATURE_INTERVALS on any one σ segment (a near-cusp) and in all, or in
+    proportion for more than _QUADRATURE_BUDGET_SEGMENTS segments; counted per segment
+    to name where the work went."""
 
     def __init__(self, kept_indices):
         self.kept_indices = kept_indices
         self.intervals = 0
         self.per_segment = np.zeros(max(len(kept_indices) - 1, 1), dtype=np.int64)
+        self.limit = max(_MAXIMUM_QUADRATURE_INTERVALS,
+                         _MAXIMUM_QUADRATURE_INTERVALS * len(self.per_segment)
+                         // _QUADRATURE_BUDGET_SEGMENTS)
 
     def Add(self, segment):
         self.intervals += len(segment)
         np.add.at(self.per_segment, segment, 1)
-        if self.intervals > _MAXIMUM_QUADRATURE_INTERVALS:
-            k = int(np.argmax(self.per_segment))
-            raise ValueError(
-                f"points: the arc length between control points {self.kept_indices[k]} "
-                f"and {self.kept_indices[k + 1]} needs more than "
-                f"{_MAXIMUM_QUADRATURE_INTERVALS} quadrature intervals in all (a "
-                f"near-cusp of the spline through the points, or a tolerance too tight "
-                f"for it); smooth or split the path there, or loosen the tolerance")
+        if self.intervals > self.limit:
+            self._Refuse(self.limit)
+        most = self.per_segment[segment].max() if len(segment) else 0
+        if most > _MAXIMUM_QUADRATURE_INTERVALS:
+            self._Refuse(_MAXIMUM_QUADRATURE_INTERVALS)
+
+    def _Refuse(self, limit):
+        k = int(np.argmax(self.per_segment))
+        pair = validation.NameRows(self.kept_indices[[k, k + 1]], "control point",
+                                   last=" and ")
+        raise ValueError(
+            f"{validation.MessagePrefix()}points: the arc length between {pair} needs "
+            f"more than {limit} quadrature intervals in all (a near-cusp of the spline "
+            f"through the points, or a tolerance too tight for it); smooth or split the "
+            f"path there, or loosen the tolerance")
 
 
 def _SegmentArcLengths(sigma, segment, start, end, work, depth=0):
@@ -632,10 +661,13 @@ def _ResampleAtConstantSpeed(sigma, phi, arc_length_at_knots, speed, tolerance,
     """
     def Where(sbar_worst):
         k = int(np.argmin(np.abs(control_sbar - sbar_worst)))
-        return f" (worst near control point {work.kept_indices[k]})"
+        return (f" (worst near "
+                f"{validation.NameRows([work.kept_indices[k]], 'control point')})")
 
     length = arc_length_at_knots[-1]
     duration = length / speed
+    maximum_segments = max(_MAXIMUM_SEGMENTS,
+                           _SEGMENTS_PER_CONTROL_SEGMENT * initial_segments)
     segments = max(16, initial_segments)
     rate = 3.0
     previous = None
@@ -670,11 +702,11 @@ def _ResampleAtConstantSpeed(sigma, phi, arc_length_at_knots, speed, tolerance,
             previous = (segments, error)
         growth = np.clip(1.1 * (error / tolerance) ** (1.0 / rate), 1.25, 16.0)
         built, segments = segments, int(math.ceil(segments * growth))
-        if segments > _MAXIMUM_SEGMENTS:
+        if segments > maximum_segments:
             raise ValueError(
                 f"tolerance {tolerance:g}: speed error still {error:.3g} with "
                 f"{built} segments{Where(sbar_worst)}; the limit is "
-                f"{_MAXIMUM_SEGMENTS} segments")
+                f"{maximum_segments} segments")
 
 
 def _SpeedError(spline, speed, tolerance):

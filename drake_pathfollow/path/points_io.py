@@ -6,14 +6,21 @@ Formats, chosen by the file name's ending:
   ``x,y,z,nx,ny,nz``. An optional header line naming exactly these columns may come
   first; ``#`` starts a comment (whole line or after the values); blank lines are
   skipped. Every line must have the same number of columns.
-- ``.npy``: a float array of shape (N, 3) or (N, 6) (points, then normals).
+  A UTF-8 byte order mark (Excel's "CSV UTF-8") is skipped.
+- ``.npy``: an array of shape (N, 3) or (N, 6) (points, then normals) of integers,
+  float32 or float64; other dtypes are refused by name (complex would lose its imaginary
+  part, float16 rounds a coordinate between 0.25 and 0.5 m to 0.24 mm).
+
+Coordinates are metres: a file whose points reach beyond ``MAXIMUM_COORDINATE`` (10 m)
+from the origin in any coordinate is refused with a hint that it looks like millimetres.
 
 Only a regular file (after symlinks) of at most ``MAX_POINTS_FILE_BYTES`` is read: a
 directory, a FIFO (which would block the run) or a device such as /dev/zero (which never
 ends) is refused by name before anything is read.
 
 Errors raise ValueError naming the file and, for CSV, the line number (1-based) and
-what is wrong.
+what is wrong. LoadPointsAndLines also returns each CSV row's line, so that the checks
+made later (validation) can name lines too (scenario_path.MakeDesiredPath).
 """
 
 import io
@@ -29,6 +36,13 @@ _FORMATS = (".csv", ".npy")
 # Largest points file read, bytes: about 500 000 points with normals as SavePoints writes
 # them (17 significant digits), far beyond a scanned stroke, and read in seconds.
 MAX_POINTS_FILE_BYTES = 64_000_000
+# Largest |coordinate| of a point, m. The robots here reach about 1 m from their base and
+# a cell is a few metres across; a scan exported in millimetres (the usual CAD and scanner
+# unit) has its coordinates in the hundreds, which this catches before a
+# "start pose out of reach" at a tool position of [400, -50, 250] m does.
+MAXIMUM_COORDINATE = 10.0
+# .npy dtypes read exactly (integers up to 2**53 are exact doubles too).
+_NPY_FLOAT_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
 
 
 def CheckRegularFile(filename, *, what: str, max_bytes: int) -> os.stat_result:
@@ -96,21 +110,55 @@ def CheckPointsFile(filename) -> None:
 
 def LoadPoints(filename):
     """Reads control points (N, 3) and normals (N, 3) or None from .csv or .npy."""
+    points, normals, _ = LoadPointsAndLines(filename)
+    return points, normals
+
+
+def LoadPointsAndLines(filename):
+    """As LoadPoints, and where each row came from.
+
+    Returns:
+        (points, normals or None, lines): lines is an int array (N,) of each point's
+        1-based line in a CSV file (header, comment and blank lines counted, as an
+        editor numbers them), or None for .npy (its rows are numpy's, from 0).
+
+    Raises:
+        ValueError: naming the file (and the CSV line) for anything it cannot read, and
+            for coordinates beyond MAXIMUM_COORDINATE (millimetres, not metres).
+    """
     path = Path(filename)
     CheckPointsFile(path)
     data = ReadRegularFile(path, what="points file", max_bytes=MAX_POINTS_FILE_BYTES)
     if path.suffix.lower() == ".csv":
         try:
-            text = data.decode("utf-8")
+            # utf-8-sig: Excel's "CSV UTF-8" starts with a byte order mark; it is no
+            # part of the header.
+            text = data.decode("utf-8-sig")
         except UnicodeDecodeError as error:
             raise ValueError(f"{path}: not UTF-8 text (byte {error.start}): a points "
                              "CSV holds numbers, commas and # comments") from None
-        table = _ReadCsv(path, text)
+        table, lines = _ReadCsv(path, text)
     else:
-        table = _ReadNpy(path, data)
+        table, lines = _ReadNpy(path, data), None
+    _CheckMetres(path, table[:, :3], lines)
     if table.shape[1] == 6:
-        return table[:, :3].copy(), table[:, 3:].copy()
-    return table, None
+        return table[:, :3].copy(), table[:, 3:].copy(), lines
+    return table, None, lines
+
+
+def _CheckMetres(path, points, lines):
+    """Refuses points beyond MAXIMUM_COORDINATE, naming the largest and its row."""
+    # NaN and inf (in an .npy, named later by validation) are no size to compare.
+    magnitude = np.where(np.isfinite(points), np.abs(points), 0.0)
+    largest = float(magnitude.max())
+    if not largest > MAXIMUM_COORDINATE:
+        return
+    row = int(np.argmax(magnitude) // points.shape[1])
+    where = f"line {lines[row]}" if lines is not None else f"row {row} (0-based)"
+    raise ValueError(
+        f"{path}: points are in metres; these look like millimetres (largest "
+        f"|coordinate| {largest:g} at {where}, more than {MAXIMUM_COORDINATE:g} m): "
+        f"divide by 1000")
 
 
 def SavePoints(filename, points, normals=None):
@@ -150,13 +198,29 @@ def _ReadNpy(path, data: bytes):
     if table.ndim != 2 or table.shape[1] not in (3, 6):
         raise ValueError(f"{path}: array must have shape (N, 3) or (N, 6), got shape "
                          f"{table.shape}")
-    if not np.issubdtype(table.dtype, np.number):
-        raise ValueError(f"{path}: array must hold numbers, got dtype {table.dtype}")
+    dtype = table.dtype
+    if not (np.issubdtype(dtype, np.integer) or dtype in _NPY_FLOAT_DTYPES):
+        # Complex would drop its imaginary part (numpy only warns), float16 rounds
+        # to 0.24 mm between 0.25 and 0.5 m, longdouble to double silently.
+        raise ValueError(f"{path}: array must hold integers, float32 or float64, got "
+                         f"dtype {dtype} ({_DtypeProblem(dtype)})")
     return table.astype(float)
 
 
+def _DtypeProblem(dtype) -> str:
+    if np.issubdtype(dtype, np.complexfloating):
+        return "complex: the imaginary part would be dropped"
+    if dtype == np.float16:
+        return "float16 holds 11 significant bits: 0.24 mm steps from 0.25 to 0.5 m"
+    if np.issubdtype(dtype, np.floating):
+        return "save it as float64"
+    return "not numbers"
+
+
 def _ReadCsv(path, content: str):
+    """(table (N, 3 or 6), the 1-based line of each row)."""
     rows = []
+    lines = []
     width = None
     names = None
     seen_data_or_header = False
@@ -197,9 +261,10 @@ def _ReadCsv(path, content: str):
                     f"({names[column]}): '{field}' is not finite")
             values.append(value)
         rows.append(values)
+        lines.append(line_number)
     if not rows:
         raise ValueError(f"{path}: no points (the file holds no data lines)")
-    return np.array(rows)
+    return np.array(rows), np.array(lines)
 
 
 def _HeaderColumns(path, line_number, fields):

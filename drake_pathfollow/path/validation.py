@@ -9,8 +9,16 @@ writing the same sample twice) are dropped, keeping the first of each run, with 
 ``warnings.warn`` naming the dropped indices. Points that are merely close are kept: the
 chord-length parameter handles uneven spacing, and dropping them would silently change
 the user's data.
+
+Messages name the user's rows by index (0-based, as the caller's array has them). While
+``NamingRows(RowNames(filename, lines))`` is in force (scenario_path.MakeDesiredPath,
+for a points file) they start with the file's name and name each row by its line in the
+file (CSV, 1-based, as an editor counts them) or its row of the array (.npy, 0-based, as
+numpy counts them) instead.
 """
 
+import contextlib
+import contextvars
 import math
 import warnings
 
@@ -26,10 +34,17 @@ MINIMUM_NUMBER_OF_POINTS = 4
 MINIMUM_TOLERANCE = 1e-10
 MAXIMUM_TOLERANCE = 0.5
 
-# A normal whose component orthogonal to the tangent is shorter than this fraction of its
-# length (angle to the tangent below ~1e-6 rad) does not define a direction across the
-# path and is refused as "parallel to the tangent".
-NORMAL_PARALLEL_TOLERANCE = 1e-6
+# The least angle between a normal and the path's tangent at its point. The tool's
+# approach axis is the normal's part across the path, b = −(n − (n·t)t)/|n − (n·t)t|
+# (DesiredPath.normal, path_orientation.ToolOrientationOnPath), and |n − (n·t)t| =
+# sin θ for a unit n at θ to t: an error δ in the normal's direction (scan noise, the
+# normal spline between control points, the tangent turning between them) turns b by up
+# to δ / sin θ, and as θ → 0 b is any direction round the path (a normal along the
+# tangent once gave a roll error of 180°). At 30° the error is at most doubled, and a
+# normal that leans along the path by more than cos 30° = 87 % of its length is no
+# surface normal of a surface the path lies on (those are perpendicular to it): the
+# columns hold something else (tangents, a wrong order) and the data is refused.
+NORMAL_MINIMUM_ANGLE_DEGREES = 30.0
 
 # A normal shorter than this (in whatever units the user gave) is refused as zero length.
 NORMAL_MINIMUM_LENGTH = 1e-12
@@ -78,38 +93,43 @@ def ValidatePoints(points, normals=None):
     """
     points = _AsFloatArray(points, "points")
     if points.ndim != 2 or points.shape[1] != 3:
-        raise ValueError(f"points must have shape (N, 3), got shape {points.shape}")
+        raise ValueError(f"{MessagePrefix()}points must have shape (N, 3), got "
+                         f"shape {points.shape}")
     _CheckFinite(points, "points", ("x", "y", "z"))
     if normals is not None:
         normals = _AsFloatArray(normals, "normals")
         if normals.shape != points.shape:
             raise ValueError(
-                f"normals must have the same shape as points {points.shape}, "
-                f"got shape {normals.shape}")
+                f"{MessagePrefix()}normals must have the same shape as points "
+                f"{points.shape}, got shape {normals.shape}")
         _CheckFinite(normals, "normals", ("nx", "ny", "nz"))
     if len(points) < MINIMUM_NUMBER_OF_POINTS:
         raise ValueError(
-            f"points: need at least {MINIMUM_NUMBER_OF_POINTS} points, got {len(points)}")
+            f"{MessagePrefix()}points: need at least {MINIMUM_NUMBER_OF_POINTS} points, "
+            f"got {len(points)}")
 
     repeated = np.flatnonzero(np.all(points[1:] == points[:-1], axis=1)) + 1
     if len(repeated) == len(points) - 1:
         raise ValueError(
-            f"points: zero total length (all {len(points)} points equal {points[0]})")
+            f"{MessagePrefix()}points: zero total length (all {len(points)} points "
+            f"equal {points[0]})")
     kept = np.ones(len(points), dtype=bool)
     kept[repeated] = False
     kept_indices = np.flatnonzero(kept)
     if len(repeated):
         warnings.warn(
-            f"points: dropped {len(repeated)} exact consecutive duplicate point(s) at "
-            f"index {_ListIndices(repeated)} (each equals the point before it)",
+            f"{MessagePrefix()}points: dropped {len(repeated)} exact consecutive "
+            f"duplicate point(s) at {NameRows(repeated)} (each equals the point before "
+            f"it)",
             stacklevel=3)
         points = points[kept]
         if normals is not None:
             normals = normals[kept]
     if len(points) < MINIMUM_NUMBER_OF_POINTS:
         raise ValueError(
-            f"points: need at least {MINIMUM_NUMBER_OF_POINTS} distinct points, got "
-            f"{len(points)} after dropping duplicates at index {_ListIndices(repeated)}")
+            f"{MessagePrefix()}points: need at least {MINIMUM_NUMBER_OF_POINTS} distinct "
+            f"points, got {len(points)} after dropping duplicates at "
+            f"{NameRows(repeated)}")
     return points, normals, kept_indices
 
 
@@ -202,13 +222,13 @@ def _ChordTurn(points, k, closed):
 
 
 def _ReversalMessage(index, turn, detail=""):
-    return (f"points: the path reverses at control point {int(index)} (turn of "
-            f"{turn:.0f}°{detail}): a hairpin or cusp cannot be followed at constant "
-            f"speed; split the path there")
+    return (f"{MessagePrefix()}points: the path reverses at "
+            f"{NameRows([index], 'control point')} (turn of {turn:.0f}°{detail}): a "
+            f"hairpin or cusp cannot be followed at constant speed; split the path there")
 
 
 def ValidateNormals(normals, tangents, indices=None):
-    """Checks that each normal has a length and a component across the path.
+    """Checks that each normal has a length and a direction across the path.
 
     Args:
         normals: (N, 3) float array.
@@ -216,7 +236,8 @@ def ValidateNormals(normals, tangents, indices=None):
         indices: the index of each row in the user's input (to report), default 0..N-1.
 
     Raises:
-        ValueError: a normal of zero length or parallel to the path tangent (index).
+        ValueError: a normal of zero length, or within NORMAL_MINIMUM_ANGLE_DEGREES of
+            the path tangent (either way along it), naming the rows.
     """
     if indices is None:
         indices = np.arange(len(normals))
@@ -224,15 +245,19 @@ def ValidateNormals(normals, tangents, indices=None):
     zero = np.flatnonzero(lengths < NORMAL_MINIMUM_LENGTH)
     if len(zero):
         raise ValueError(
-            f"normals: zero length at index {_ListIndices(indices[zero])} "
+            f"{MessagePrefix()}normals: zero length at {NameRows(indices[zero])} "
             f"(|n| < {NORMAL_MINIMUM_LENGTH})")
     unit = normals / lengths[:, None]
-    across = np.linalg.norm(np.cross(unit, tangents), axis=1)
-    parallel = np.flatnonzero(across < NORMAL_PARALLEL_TOLERANCE)
+    # sin θ from the cross product, cos θ from the dot: atan2 is exact at both ends.
+    angle = np.degrees(np.arctan2(np.linalg.norm(np.cross(unit, tangents), axis=1),
+                                  np.abs(np.sum(unit * tangents, axis=1))))
+    parallel = np.flatnonzero(angle < NORMAL_MINIMUM_ANGLE_DEGREES)
     if len(parallel):
         raise ValueError(
-            f"normals: parallel to the path tangent at index "
-            f"{_ListIndices(indices[parallel])} (sin(angle) < {NORMAL_PARALLEL_TOLERANCE})")
+            f"{MessagePrefix()}normals: parallel to the path tangent at "
+            f"{NameRows(indices[parallel])}: {angle[parallel[0]]:.1f}° from it at the "
+            f"first, and a normal needs {NORMAL_MINIMUM_ANGLE_DEGREES:g}° or more (the "
+            f"tool's approach axis is its part across the path); give surface normals")
 
 
 def ValidateSpeed(speed):
@@ -269,10 +294,72 @@ def _CheckFinite(array, name, coordinate_names):
     if len(bad):
         row, column = bad[0]
         raise ValueError(
-            f"{name}: non-finite value {array[row, column]} at index {row}, coordinate "
-            f"{coordinate_names[column]} ({len(bad)} non-finite value(s) in total)")
+            f"{MessagePrefix()}{name}: non-finite value {array[row, column]} at "
+            f"{NameRows([row])}, coordinate {coordinate_names[column]} ({len(bad)} "
+            f"non-finite value(s) in total)")
 
 
-def _ListIndices(indices, limit=10):
-    shown = ", ".join(str(int(i)) for i in indices[:limit])
+def _ListIndices(indices, limit=10, last=", "):
+    indices = [int(i) for i in indices]
+    if len(indices) == 2:
+        return f"{indices[0]}{last}{indices[1]}"
+    shown = ", ".join(str(i) for i in indices[:limit])
     return shown + (f", ... ({len(indices)} in total)" if len(indices) > limit else "")
+
+
+# --- naming the user's rows ------------------------------------------------------------
+class RowNames:
+    """Where the rows of a points file came from, to name them in messages.
+
+    Args:
+        filename: the points file, as the message should name it.
+        lines: each row's 1-based line in a CSV file (points_io.LoadPointsAndLines), or
+            None for an array file (.npy), whose rows are named 0-based.
+    """
+
+    def __init__(self, filename, lines=None):
+        self.filename = str(filename)
+        self.lines = None if lines is None else np.asarray(lines, dtype=np.int64)
+
+    def Name(self, indices, last=", "):
+        """"line 5" / "lines 26 and 27" / "row 3 (0-based)" for 0-based input
+        indices; ``last`` joins a pair."""
+        plural = "s" if len(indices) > 1 else ""
+        if self.lines is not None:
+            return f"line{plural} {_ListIndices(self.lines[indices], last=last)}"
+        return f"row{plural} {_ListIndices(indices, last=last)} (0-based)"
+
+
+_ROW_NAMES = contextvars.ContextVar("row_names", default=None)
+
+
+@contextlib.contextmanager
+def NamingRows(row_names: RowNames):
+    """Within the block, messages of this module (and of DesiredPath.from_points's work
+    budget) name the file and its lines or rows (module docstring); per thread and
+    per asyncio task, as a contextvars.ContextVar is."""
+    token = _ROW_NAMES.set(row_names)
+    try:
+        yield
+    finally:
+        _ROW_NAMES.reset(token)
+
+
+def NameRows(indices, noun="index", last=", "):
+    """The user's rows ``indices`` (0-based input indices) as a message names them:
+    "index 3, 7" / "control point 29" / "control points 24 and 25" (``noun`` and
+    ``last`` the word before a pair's second), or in a NamingRows block "line 5" /
+    "lines 26 and 27" (CSV) or "row 3 (0-based)" (.npy)."""
+    indices = np.atleast_1d(np.asarray(indices, dtype=np.int64))
+    names = _ROW_NAMES.get()
+    if names is not None:
+        return names.Name(indices, last)
+    plural = "s" if len(indices) > 1 and noun != "index" else ""
+    return f"{noun}{plural} {_ListIndices(indices, last=last)}"
+
+
+def MessagePrefix() -> str:
+    """"<file>: " inside a NamingRows block, else "": the start of a message about the
+    user's points."""
+    names = _ROW_NAMES.get()
+    return "" if names is None else f"{names.filename}: "

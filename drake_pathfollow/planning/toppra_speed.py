@@ -89,7 +89,8 @@ class ToppraSpeedLimit:
 
     Raises:
         ValueError: an argument has the wrong shape, is not finite or is out of range.
-        RuntimeError: Toppra finds no parameterization even from rest.
+        RuntimeError: Toppra finds no parameterization even from rest, or fails (at a
+            speed of a few µm/s, naming it).
     """
 
     def __init__(self, plant, frame_E, s, q, dq_ds=None, *, velocity_limit,
@@ -378,7 +379,8 @@ def ToppraProfile(path, plant, frame_E, grid, *, velocity, acceleration, speed,
     angular_box per axis of W. Starts at ṡ = ``start`` and ends at ``end``; a start
     Toppra finds not controllable is lowered to the most it allows, an end from which
     its backward pass fails is halved (down to rest). Returns (ṡ at the knots, s̈ on
-    each interval), or None if it fails even from rest."""
+    each interval), or None if it fails even from rest; raises RuntimeError naming
+    ``speed`` where Drake's solver itself fails (a failed assertion, a few µm/s)."""
     box = angular_box
     start, end = float(start), float(end)
     toppra = Toppra(path, plant, grid)
@@ -396,7 +398,17 @@ def ToppraProfile(path, plant, frame_E, grid, *, velocity, acceleration, speed,
         solution = None
         for _ in range(40):
             handler.messages.clear()
-            solution = toppra.SolvePathParameterization(start, end)
+            try:
+                solution = toppra.SolvePathParameterization(start, end)
+            except SystemExit as error:
+                # pydrake raises a failed DRAKE_DEMAND as SystemExit. At tool speeds
+                # of a few µm/s (ṡ² ~ 1e-12, within the tolerances of Toppra's LP
+                # solves; 3e-6 m/s on a line in joint space, 1e-6 on a scan) the
+                # times of its solution fail PiecewiseTrajectory's check on them:
+                # the caller falls back as for any Toppra failure.
+                raise RuntimeError(
+                    f"ToppraSpeedLimit: Drake's Toppra fails at the speed {speed:g} m/s "
+                    f"({str(error).strip()})") from None
             if solution is not None or (start == 0.0 and end == 0.0):
                 break
             # "Initial velocity not controllable. x not in (lo, hi)": start at √hi.
