@@ -194,10 +194,17 @@ def PrintSummary(metrics: dict, files) -> None:
     print(f"  ik alpha min {metrics.get('ik_alpha_min')}, realtime factor "
           f"{metrics.get('realtime_factor', 0):.2f}")
     if "egm_ticks" in metrics:
+        utilization = metrics.get("egm_utilization_max_percent")
         print(f"  EGM: {metrics['egm_ticks']} ticks, late cycles "
               f"{metrics['egm_late_cycles']}, lost {metrics['egm_lost_cycles']}, holds "
               f"{metrics['egm_holds']}, clamped {metrics['egm_clamped_cycles']}, answer "
-              f"p99 {Shown('egm_response_p99_s', 2)}")
+              f"p99 {Shown('egm_response_p99_s', 2)}, utilization max "
+              f"{'n/a' if utilization is None else f'{utilization:.0f} %'}")
+        over = metrics.get("egm_utilization_over_100_cycles") or 0
+        if over:
+            print(f"  warning: the robot's utilizationRate exceeded 100 % (max "
+                  f"{utilization:.0f} %): the references asked more than the robot can "
+                  f"do for {over} cycles")
     print("outputs:")
     for f in files:
         print(f"  {f}")

@@ -7,10 +7,18 @@ measurement:
 
 - **Time.** The diagram's time is the robot's cycle count times ``egm_period``: every
   accepted message advances it by the robot cycles since the previous one, from the
-  robot's ``header.tm`` (its seqnos when tm does not advance plausibly), the cycles
-  whose datagrams were lost or that the PC was too late for included. Logs and metrics are
-  therefore on the robot's time. The PC's wall clock decides only what the robot cannot
-  tell: how long it has been silent.
+  robot's ``header.tm``, the cycles whose datagrams were lost or that the PC was too
+  late for included. A tm advance is taken only as far as the seqnos or the arrival
+  interval corroborate it (a clock that jumps must not make the diagram, and the
+  position step that the speed limit allows, jump with it); beyond that it is counted
+  (``tm_disagreements``). Logs and metrics are therefore on the robot's time. The PC's
+  wall clock decides only what the robot cannot tell: how long it has been silent, and
+  how far a tm advance can be believed.
+- **Counts.** ``lost_cycles``: datagrams the seqnos show missing; ``late_cycles``:
+  messages superseded in a backlog (the PC was late); ``robot_late_cycles``: cycles the
+  tm shows passed without a message (the robot's own long cycles). Only the first two
+  are cycles the PC left unanswered (the tick's ``missed``, which holds after
+  ``max_missed_cycles``).
 - **Late.** A PC that falls behind finds several datagrams queued; it acts on the
   newest, skips the stale ones without computing them (the diagram's time jumps to the
   newest, and the chain integrates over the whole step), and counts them. It never runs
@@ -49,7 +57,7 @@ from drake_pathfollow.egm.tick_source import EgmTick
 from drake_pathfollow.egm.udp_transport import EgmUdpTransport, Received
 
 __all__ = ["EgmDrivenLoop", "DrivenLoopSettings", "RunInterrupted", "RunAborted",
-           "STOP_HOLD_CYCLES", "SetRealtimePriority"]
+           "STOP_HOLD_CYCLES", "SetRealtimePriority", "DescribeRefusals"]
 
 # Cycles the command stays at rest (and is sent) after a stop before the loop ends it.
 STOP_HOLD_CYCLES = 5
@@ -59,6 +67,39 @@ STOP_HOLD_CYCLES = 5
 _SEND_POINT = COMMAND_OFFSET + 0.05
 # Where the bookkeeping of a cycle is surely done, before skipping ahead.
 _CYCLE_DONE = 0.8
+# The transport's refusal counters, and what each means to the operator (udp_transport's
+# COUNTER_NAMES): refused = received − accepted is their sum.
+_REFUSALS = (
+    ("dropped_sender", "from a host other than controller_host"),
+    ("dropped_other_port", "from another port of the controller's host"),
+    ("dropped_oversized", "larger than max_datagram_bytes"),
+    ("dropped_undecodable", "undecodable: not an EgmRobot with six feedback joints"),
+    ("dropped_duplicate", "duplicates of the newest seqno"),
+    ("dropped_out_of_order", "out of order (an older seqno)"),
+    ("dropped_seqno_jump", "a seqno jump beyond max_seqno_gap, not continued"),
+    ("session_pending", "before the session (a port's run in sequence too short)"),
+)
+# Supervisor reasons that blame the robot's silence: a text for them says when datagrams
+# did come meanwhile and were refused.
+_SILENCE_REASONS = (SupervisorReason.kSilence, SupervisorReason.kSilenceAbort,
+                    SupervisorReason.kNoResume)
+# utilizationRate (percent) above which the references ask more than the robot can do.
+_UTILIZATION_FULL = 100.0
+
+
+def DescribeRefusals(counters: dict, since: dict | None = None) -> tuple[int, str]:
+    """(datagrams refused, "N undecodable: ..., M from ...") between the transport's
+    ``counters`` and an earlier snapshot ``since`` of them (default: since the start);
+    the text names each non-zero reason."""
+    since = since or {}
+    refused = ((counters["received"] - since.get("received", 0))
+               - (counters["accepted"] - since.get("accepted", 0)))
+    parts = []
+    for name, meaning in _REFUSALS:
+        n = counters.get(name, 0) - since.get(name, 0)
+        if n:
+            parts.append(f"{n} {meaning}")
+    return refused, ", ".join(parts)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,11 +170,20 @@ class EgmDrivenLoop:
         self._next_silent_tick = None
         self._stop_signal = None
         self._at_rest_after_stop = 0
+        # The transport's counters at the newest message, and at the last message
+        # before the newest silence began: what was refused since then.
+        self._counters_at_message = None
+        self._counters_at_silence = None
         self.response_times: list[float] = []
         self.arrival_times: list[float] = []
         self.counts = {"ticks": 0, "silent_ticks": 0, "late_cycles": 0,
-                       "lost_cycles": 0, "missed_in_a_row_max": 0,
-                       "skipped_ticks": 0,
+                       "lost_cycles": 0, "robot_late_cycles": 0,
+                       "missed_in_a_row_max": 0, "skipped_ticks": 0,
+                       # tm advances that seqnos and arrival interval did not bear out.
+                       "tm_disagreements": 0,
+                       # Of the messages' utilizationRate (percent; None: never sent).
+                       "utilization_max_percent": None,
+                       "utilization_over_100_cycles": 0,
                        # header.tm of the message the diagram's time 0 is: the robot's
                        # logs and the PC's line up by it.
                        "first_tm_ms": None}
@@ -172,16 +222,18 @@ class EgmDrivenLoop:
             if remaining <= 0:
                 host, port = self._transport.local_address()
                 counters = self._transport.counters()
-                dropped = counters["received"] - counters["accepted"]
+                refused, reasons = DescribeRefusals(counters)
+                heard = (f"{counters['received']} datagrams received, {refused} refused"
+                         + (f": {reasons}" if reasons else ""))
                 raise TimeoutError(
                     f"no valid EgmRobot on {host}:{port} from "
                     f"{self._transport.controller_host()}"
-                    f" within {timeout:g} s ({counters['received']} datagrams received, "
-                    f"{dropped} dropped): is the RAPID program running EGMRunJoint "
-                    "towards this address?")
+                    f" within {timeout:g} s ({heard}): is the RAPID program running "
+                    "EGMRunJoint towards this address?")
             received = self._transport.Receive(min(0.1, remaining))
             if received is not None:
                 self._pending = received
+                self._counters_at_message = self._transport.counters()
                 return ParseEgmRobot(received.message, check_finite=False)
 
     def Step(self) -> None:
@@ -208,9 +260,12 @@ class EgmDrivenLoop:
         self._Tick(cycle, tick, received)
 
     def _RobotCycles(self, received: Received) -> int:
-        """Robot cycles since the previous message: from header.tm when it advances by
-        a plausible amount (the robot's own clock: right even when the robot itself
-        skipped a cycle), else from the seqnos."""
+        """Robot cycles since the previous message: from header.tm (the robot's own
+        clock: right even when the robot itself skipped a cycle) as far as the seqnos
+        (lost datagrams) or the arrival interval (a long cycle of the robot's, plus one
+        for the jitter of arrivals) bear it out. A tm advance beyond that is taken as
+        that bound, one not in [1, abort_timeout] (tm still, back, or far ahead) as the
+        seqno count; both are counted in ``tm_disagreements``."""
         tm = int(received.message.header.tm)
         previous, self._last_tm = self._last_tm, tm
         by_seqno = max(1, received.seqno_advance)
@@ -219,7 +274,16 @@ class EgmDrivenLoop:
             return by_seqno
         cycles = int(round(((tm - previous) % 2 ** 32) * 1e-3 / self._period))
         limit = max(by_seqno, int(round(self._settings.abort_timeout / self._period)))
-        return cycles if 1 <= cycles <= limit else by_seqno
+        if not 1 <= cycles <= limit:
+            self.counts["tm_disagreements"] += 1
+            return by_seqno
+        by_interval = int(round((received.arrival - self._last_arrival)
+                                / self._period)) + 1
+        bound = max(by_seqno, by_interval)
+        if cycles > bound:
+            self.counts["tm_disagreements"] += 1
+            return bound
+        return cycles
 
     def _FreshTick(self, received: Received) -> tuple[int, EgmTick]:
         """The diagram's cycle a message is for, and its tick."""
@@ -234,11 +298,26 @@ class EgmDrivenLoop:
             missed = 0
         else:
             cycle = self._cycle + advance
-            missed = advance - 1
+            # Unanswered: the robot's messages in between, superseded in a backlog or
+            # lost (the seqnos), never more than the cycles that passed (a seqno that
+            # skips ahead while tm and the interval say one cycle lost nothing). Cycles
+            # the robot itself sent nothing for are the robot's, not the PC's.
+            by_seqno = min(max(1, received.seqno_advance), advance)
+            missed = by_seqno - 1
             counts["late_cycles"] += received.superseded
             counts["lost_cycles"] += max(0, missed - received.superseded)
+            counts["robot_late_cycles"] += advance - by_seqno
             counts["missed_in_a_row_max"] = max(counts["missed_in_a_row_max"], missed)
         cycles = 1 if self._cycle is None else cycle - self._cycle
+        if received.message.HasField("utilizationRate"):
+            utilization = received.message.utilizationRate
+            if (counts["utilization_max_percent"] is None
+                    or utilization > counts["utilization_max_percent"]):
+                counts["utilization_max_percent"] = utilization
+            if utilization > _UTILIZATION_FULL:
+                counts["utilization_over_100_cycles"] += 1
+        # A dict of ints, ~4 us: what a silence's text compares with (refusals since).
+        self._counters_at_message = self._transport.counters()
         self._message = received.message
         self._last_arrival = received.arrival
         self._cycle_at_message = cycle
@@ -250,6 +329,8 @@ class EgmDrivenLoop:
     def _SilentTick(self) -> tuple[int, EgmTick]:
         """The next cycle and its tick during a silence of the robot."""
         now = self._clock()
+        if not self._silent_ticks:
+            self._counters_at_silence = self._counters_at_message
         self._silent_ticks += 1
         self.counts["silent_ticks"] += 1
         self._next_silent_tick = now + self._period
@@ -294,11 +375,29 @@ class EgmDrivenLoop:
         if self._at_rest_after_stop < STOP_HOLD_CYCLES:
             return
         text = self._supervisor.Describe(supervisor_context)
-        if self._supervisor.Reason(supervisor_context) == SupervisorReason.kStopRequested:
+        reason = self._supervisor.Reason(supervisor_context)
+        if reason in _SILENCE_REASONS:
+            text += self.DescribeRefusedDuringSilence()
+        if reason == SupervisorReason.kStopRequested:
             signal_number = self._stop_signal if self._stop_signal is not True else None
             raise RunInterrupted(f"{text}; the arm was brought to rest and held",
                                  signal_number)
         raise RunAborted(text)
+
+    def DescribeRefusedDuringSilence(self) -> str:
+        """The clause "; meanwhile N datagrams arrived and were refused: ..." when
+        datagrams came since the newest silence began (the last message before it) and
+        the transport refused them, else "": a robot that is not silent but sends what
+        cannot be accepted (seven joints, another port, ...) must not pass for a silent
+        one."""
+        since = self._counters_at_silence or self._counters_at_message
+        if since is None:
+            return ""
+        refused, reasons = DescribeRefusals(self._transport.counters(), since)
+        if refused <= 0:
+            return ""
+        return (f"; meanwhile {refused} datagrams arrived and were refused"
+                + (f": {reasons}" if reasons else ""))
 
     def Stats(self) -> dict:
         """What the loop counted, for the metrics (SI units)."""

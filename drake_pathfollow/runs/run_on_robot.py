@@ -9,6 +9,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from drake_pathfollow.diagram import BuildPathFollowingDiagram
+from drake_pathfollow.egm.supervisor import SupervisorState
 from drake_pathfollow.egm.udp_transport import EgmUdpTransport
 from drake_pathfollow.models import HomePositions
 from drake_pathfollow.scenario import Scenario
@@ -57,13 +58,16 @@ def MoveToStart(built, simulator, *, planned: float, say) -> None:
     station (the EGM watchdog) pauses the move, which then goes on from where the arm
     stands: the end moves on, each hold is said, and a move that takes longer than
     ``MOVE_TIME_FACTOR`` times its ``planned`` duration plus ``MOVE_TIME_MARGIN`` (a
-    loop that holds again and again) raises RuntimeError."""
+    loop that holds again and again) raises RuntimeError. A stop of the station (a
+    fault, a stop request) is said as the end of the move, with its reason: the loop
+    then brings the arm to rest and ends the run."""
     context = simulator.get_mutable_context()
     move = built.joint_move
     move_context = move.GetMyContextFromRoot(context)
     t_move = context.get_time()
     deadline = t_move + MOVE_TIME_FACTOR * planned + MOVE_TIME_MARGIN
     holds = 0
+    stopped = False
     while True:
         now = context.get_time()
         end = move.EndTime(move_context) + SETTLE_TIME
@@ -75,11 +79,25 @@ def MoveToStart(built, simulator, *, planned: float, say) -> None:
                 f"(planned {planned:.2f} s; the station held the arm {holds} times)")
         # In short steps, so that a hold is seen (and said) when it comes.
         simulator.AdvanceTo(min(deadline, now + 0.02, max(end, now + 1e-3)))
-        if move.HoldCount(move_context) > holds:
-            holds = move.HoldCount(move_context)
+        held_again = move.HoldCount(move_context) > holds
+        holds = move.HoldCount(move_context)
+        if not stopped and _SupervisorState(built, context) == SupervisorState.kStopped:
+            # Final (also when a hold turned into a stop): nothing goes on.
+            stopped = True
+            say(f"the move to the start pose ended at t = {context.get_time():.3f} s "
+                f"({built.station_handle.DescribeHold(context)}): the arm is brought to "
+                "rest and the run ends")
+        elif held_again and not stopped:
             say(f"held during the move at t = {context.get_time():.3f} s "
-                f"({built.station_handle.DescribeHold(context)}); the move goes on from where "
-                "the arm stands")
+                f"({built.station_handle.DescribeHold(context)}); the move goes on from "
+                "where the arm stands")
+
+
+def _SupervisorState(built, root_context) -> SupervisorState:
+    """The station's ``supervisor_state`` (the simulated station's is always kOk)."""
+    station = built.station
+    return SupervisorState(int(round(station.GetOutputPort("supervisor_state").Eval(
+        station.GetMyContextFromRoot(root_context))[0])))
 
 
 def CheckAtStart(q_measured, q_start, tolerance: float = START_TOLERANCE) -> None:
