@@ -178,6 +178,11 @@ def PrintSummary(metrics: dict, files) -> None:
           "path NOT completed")
     print(f"  cross-track rms {Shown('cross_track_rms_m', 4)}, max "
           f"{Shown('cross_track_max_m', 4)}, overshoot {Shown('overshoot_m', 4)}")
+    if metrics.get("cross_track_rms_m") is None:
+        # No steady window to judge the run by (it never converged, or too short): the
+        # n/a above must not read as "no error".
+        reason = metrics.get("reasons", {}).get("cross_track_rms_m", "no steady window")
+        print(f"  warning: the tracking could not be judged: {reason}")
     print(f"  once on the path: cross-track rms {Shown('tracking_cross_track_rms_m', 4)}, "
           f"max {Shown('tracking_cross_track_max_m', 4)}")
     if metrics.get("speed_mean_mps") is not None:

@@ -146,3 +146,17 @@ def test_a_warning_is_one_line_for_the_user(tmp_path):
     warned = [line for line in run.stderr.splitlines() if "dropped" in line]
     assert len(warned) == 1 and warned[0].startswith("warning: "), run.stderr
     assert "UserWarning" not in run.stderr and "return " not in run.stderr, run.stderr
+
+
+def test_the_summary_says_why_a_run_could_not_be_judged(capsys):
+    from drake_pathfollow.cli import PrintSummary
+
+    reason = ("never converged: the cross-track error was still 0.152 m > 0.0005 m at "
+              "t = 4.1 s, the last sample before the ramp-out")
+    PrintSummary({"path_completed": True, "cross_track_rms_m": None,
+                  "reasons": {"cross_track_rms_m": reason}, "realtime_factor": 1.0}, [])
+    out = capsys.readouterr().out
+    assert f"  warning: the tracking could not be judged: {reason}" in out.splitlines()
+    PrintSummary({"path_completed": True, "cross_track_rms_m": 1e-6,
+                  "realtime_factor": 1.0}, [])
+    assert "warning" not in capsys.readouterr().out
