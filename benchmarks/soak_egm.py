@@ -225,6 +225,8 @@ def RunSoak(duration: float, busy_cores: int, say=print) -> dict:
         counters = m.get("egm_counters") or {}
         row.update({key: m.get(key) for key in (
             "egm_ticks", "egm_silent_ticks", "egm_late_cycles", "egm_lost_cycles",
+            "egm_robot_late_cycles", "egm_tm_disagreements",
+            "egm_utilization_max_percent", "egm_utilization_over_100_cycles",
             "egm_skipped_ticks", "egm_missed_in_a_row_max", "egm_holds",
             "egm_clamped_cycles", "egm_supervisor", "egm_first_tm_ms",
             "egm_cycle_p50_s", "egm_cycle_p99_s", "egm_cycle_p999_s", "egm_cycle_max_s",
@@ -287,6 +289,9 @@ TABLE = (
     ("of which the diff IK's solve, p99", "tick_compute_p99_s", "{:.3f}"),
     ("late cycles", "egm_late_cycles", str),
     ("lost cycles", "egm_lost_cycles", str),
+    ("the robot's own late cycles", "egm_robot_late_cycles", str),
+    ("tm disagreeing with seqno and arrival", "egm_tm_disagreements", str),
+    ("utilizationRate max (%)", "egm_utilization_max_percent", str),
     ("skipped ticks", "egm_skipped_ticks", str),
     ("max missed in a row", "egm_missed_in_a_row_max", str),
     ("holds", "egm_holds", str),

@@ -7,6 +7,7 @@ import numpy as np
 
 from drake_pathfollow.egm.driven_loop import (
     EgmDrivenLoop, GarbageCollectorPaused, RunAborted, RunInterrupted, SetRealtimePriority)
+from drake_pathfollow.egm.supervisor import SupervisorReason
 from drake_pathfollow.station.egm_station import SetEgmStationInitialPositions
 from drake_pathfollow.models import RobotLimits
 from drake_pathfollow.scenario import EgmStation
@@ -67,7 +68,13 @@ class EgmStationHandle(StationHandle):
 
     def DescribeHold(self, root_context) -> str:
         supervisor = self.diagram.GetSubsystemByName("egm_supervisor")
-        return supervisor.Describe(supervisor.GetMyContextFromRoot(root_context))
+        context = supervisor.GetMyContextFromRoot(root_context)
+        text = supervisor.Describe(context)
+        if (self._loop is not None
+                and supervisor.Reason(context) == SupervisorReason.kSilence):
+            # A robot that sends what cannot be accepted is not silent: say so.
+            text += self._loop.DescribeRefusedDuringSilence()
+        return text
 
     def Finish(self, error, say) -> dict | None:
         if self._loop is None:
