@@ -264,3 +264,13 @@ def test_a_speed_too_low_for_toppra_is_a_runtime_error_naming_it():
                          velocity_limit=limits.velocity,
                          acceleration_limit=limits.acceleration, speed=1e-6,
                          max_acceleration=1.0, max_jerk=10.0)
+
+
+def test_a_generator_argument_out_of_range_is_named_as_one_of_generator_args():
+    from drake_pathfollow.planning.scenario_path import MakeDesiredPath
+    from drake_pathfollow.scenario import LoadScenario
+
+    scenario = LoadScenario(data="path: {source: helix, generator_args: {radius: -0.04}}")
+    with pytest.raises(ValueError, match=r"^path\.generator_args of generator 'helix': "
+                                         r".*radius"):
+        MakeDesiredPath(scenario)

@@ -66,6 +66,11 @@ def _PointsAndRows(scenario, base_dir):
             raise ValueError(
                 f"path.generator_args {sorted(kwargs)} do not fit generator "
                 f"'{config.source}': {e}") from e
+        except ValueError as e:
+            # The generator names the argument; the user needs to know it is one of
+            # path.generator_args.
+            raise ValueError(f"path.generator_args of generator '{config.source}': {e}"
+                             ) from e
         in_workpiece_frame = True
     points = np.asarray(points, dtype=float)
     if not config.use_normals:

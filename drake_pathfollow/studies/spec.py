@@ -287,19 +287,17 @@ def _Labels(names: list[str]) -> dict[str, str]:
 
 
 def _FindScenario(value, spec_dir: Path, where: str) -> Path:
-    from drake_pathfollow.models import ModelsDirectory
+    from drake_pathfollow.models import ShippedScenarioFile, ShippedScenarioNames
 
     if not isinstance(value, str) or not value:
         raise SpecError(f"{where}: 'scenario' must be a scenario file name, got {value!r}")
-    candidates = [spec_dir / value]
-    if "/" not in value:
-        shipped = ModelsDirectory() / "scenarios"
-        candidates += [shipped / value, shipped / f"{value}.yaml"]
-    for candidate in candidates:
-        if candidate.is_file():
-            return candidate.resolve()
+    if (spec_dir / value).is_file():
+        return (spec_dir / value).resolve()
+    shipped = ShippedScenarioFile(value)
+    if shipped is not None:
+        return shipped.resolve()
     raise SpecError(f"{where}: scenario '{value}' not found (neither {spec_dir / value} nor "
-                    "a shipped scenario of that name)")
+                    f"a shipped scenario of that name: {', '.join(ShippedScenarioNames())})")
 
 
 def LoadStudySpec(filename: str | Path) -> StudySpec:
