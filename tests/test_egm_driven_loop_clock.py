@@ -128,12 +128,12 @@ def test_a_forward_jump_of_tm_is_taken_only_as_far_as_seqno_and_interval_say(jum
         cell.Start()
         t, seqno, tm = _Steady(cell, 5)
         previous = cell.At(t + 0.004, seqno + 1, tm + 4)
-        # tm says jump_ms/4 cycles; the seqno one and the interval (3.9 ms) at most
-        # max(1, round(3.9 / 4) + 1) = 2.
+        # tm says jump_ms/4 cycles; the seqno one and the interval (3.9 ms)
+        # max(1, round(3.9 / 4)) = 1.
         answer = cell.At(t + 0.0079, seqno + 2, tm + 4 + jump_ms)
         tick = cell.Tick()
-        bound = 2
-        assert 1 <= tick.cycles <= bound
+        bound = 1
+        assert tick.cycles == bound
         assert tick.missed == 0
         assert cell.loop.counts["tm_disagreements"] == 1
         # The position step is the ramp over the cycles taken (the supervisor's step
@@ -149,6 +149,29 @@ def test_a_forward_jump_of_tm_is_taken_only_as_far_as_seqno_and_interval_say(jum
         cell.At(t + 0.0119, seqno + 3, tm + 8 + jump_ms)
         assert cell.Tick().cycles == 1
         assert cell.loop.counts["tm_disagreements"] == 1
+    finally:
+        cell.Close()
+
+
+def test_a_robot_clock_that_runs_fast_does_not_speed_the_arm_up():
+    # tm +8 ms on every message 4 ms apart, seqno +1: a clock running at twice the rate.
+    # Each message is one cycle (seqno and arrival), so each answer steps speedRef × T
+    # (an arm twice as fast as its speed references before: a +1 cycle of slack for the
+    # arrivals' jitter let every message count two).
+    v = np.full(6, 0.1)
+    cell = Cell(v)
+    try:
+        cell.Start()
+        t, seqno, tm = _Steady(cell, 3)
+        previous = None
+        for k in range(1, 11):
+            answer = cell.At(t + 0.004 * k, seqno + k, tm + 8 * k)
+            assert cell.Tick().cycles == 1
+            if previous is not None:
+                np.testing.assert_allclose(answer.position - previous.position,
+                                           answer.velocity * T, rtol=1e-9, atol=1e-12)
+            previous = answer
+        assert cell.loop.counts["tm_disagreements"] == 10
     finally:
         cell.Close()
 

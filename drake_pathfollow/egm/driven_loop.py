@@ -262,8 +262,8 @@ class EgmDrivenLoop:
     def _RobotCycles(self, received: Received) -> int:
         """Robot cycles since the previous message: from header.tm (the robot's own
         clock: right even when the robot itself skipped a cycle) as far as the seqnos
-        (lost datagrams) or the arrival interval (a long cycle of the robot's, plus one
-        for the jitter of arrivals) bear it out. A tm advance beyond that is taken as
+        (lost datagrams) or the arrival interval (a long cycle of the robot's) bear it
+        out. A tm advance beyond that is taken as
         that bound, one not in [1, abort_timeout] (tm still, back, or far ahead) as the
         seqno count; both are counted in ``tm_disagreements``."""
         tm = int(received.message.header.tm)
@@ -277,8 +277,11 @@ class EgmDrivenLoop:
         if not 1 <= cycles <= limit:
             self.counts["tm_disagreements"] += 1
             return by_seqno
-        by_interval = int(round((received.arrival - self._last_arrival)
-                                / self._period)) + 1
+        # No slack for the arrivals' jitter: one cycle more on every message would let a
+        # robot clock that runs fast (tm +8 ms a 4 ms message) double every step. A
+        # skipped cycle of the robot's whose message came early is counted one short:
+        # the command then advances less than the robot's time, never more.
+        by_interval = int(round((received.arrival - self._last_arrival) / self._period))
         bound = max(by_seqno, by_interval)
         if cycles > bound:
             self.counts["tm_disagreements"] += 1
