@@ -242,9 +242,13 @@ class EgmStation:
     # Feedback supervision; a violation ends the run (zero speed at the last commanded
     # position). A joint reported this far beyond its limits, rad:
     feedback_limit_margin: float = 0.05
-    # ... or farther from the last commanded position than this, rad (5 deg: the
-    # approach move at its speed cap lags by about 2 deg through EGM's 10-20 ms).
+    # ... or farther from the last commanded position than this, rad (5 deg), plus the
+    # commanded speed times following_lag: an arm lags its command by about its speed
+    # times the controller's lag.
     max_following_error: float = 0.0873
+    # The controller's lag behind the command, s: EGM's 10-20 ms, up to about 150 ms with
+    # a strong \LpFilter. 0.1 s: the approach move at 70 deg/s may then lag 12 deg.
+    following_lag: float = 0.1
     # Largest joint speed ever commanded, rad/s (70 deg/s; every joint's model limit
     # applies too). RAPID's \MaxSpeedDeviation must exceed it (docs/real_cell.md sets
     # 100 deg/s).
@@ -592,6 +596,8 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
         for name, unit in (("egm_period", "s"), ("feedback_limit_margin", "rad"),
                            ("max_following_error", "rad"), ("max_joint_speed", "rad/s")):
             _CheckNumber(where, f"station.{name}", getattr(s, name), above=0, unit=unit)
+        _CheckNumber(where, "station.following_lag", s.following_lag, at_least=0,
+                     below=s.abort_timeout, unit="s")
         # A UDP datagram carries at most 65507 bytes of payload (IPv4).
         if not (isinstance(s.max_datagram_bytes, int) and 0 < s.max_datagram_bytes <= 65507):
             raise ScenarioError(f"{where}: station.max_datagram_bytes must be in 1..65507 "

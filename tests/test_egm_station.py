@@ -227,9 +227,30 @@ def test_a_reading_that_wanders_from_the_command_is_a_following_error():
     for k in range(1, 5):
         h.Tick(reported=Q0 + np.array([0, 0, 0.01 * k, 0, 0, 0]))
         assert h.State()[0] == SupervisorState.kOk
-    h.Tick(reported=Q0 + np.array([0, 0, 0.051, 0, 0, 0]))
+    far = Q0 + np.array([0, 0, 0.051, 0, 0, 0])
+    h.Tick(reported=far)
     assert h.State() == (SupervisorState.kStopped, SupervisorReason.kFollowingError)
     assert "joint 3" in h.supervisor.Describe(h.context)
+    # The reading is sound: the stop holds the arm where it stands, not at the command
+    # 0.051 rad away (an arm that is blocked would be pushed on to it).
+    np.testing.assert_array_equal(h.Out("position_command"), far)
+    np.testing.assert_array_equal(h.Out("velocity_command"), np.zeros(6))
+
+
+def test_the_following_bound_grows_with_the_commanded_speed_times_the_lag():
+    # An arm 0.12 s behind a command moving at 0.5 rad/s is 0.06 rad off: within
+    # max_following_error (0.05) + 0.5 × following_lag (0.1 s) = 0.1 rad; at rest the
+    # same offset is a fault.
+    h = _Running(max_following_error=0.05, following_lag=0.1)
+    v = np.array([0.0, 0.5, 0.0, 0.0, 0.0, 0.0])
+    for k in range(1, 60):
+        behind = Q0 + v * T * max(k - 30, 0)  # 30 cycles late
+        h.Tick(reference=Q0 + v * T * k, velocity=v, reported=behind)
+        assert h.State()[0] == SupervisorState.kOk, k
+    still = Q0 + v * T * 59
+    h.Tick(reference=still, velocity=np.zeros(6), reported=Q0 + v * T * 29)
+    h.Tick(reference=still, velocity=np.zeros(6), reported=Q0 + v * T * 29)
+    assert h.State() == (SupervisorState.kStopped, SupervisorReason.kFollowingError)
 
 
 def test_a_non_finite_reference_stops():
@@ -317,9 +338,25 @@ def test_readings_frozen_while_the_command_moves_on_are_a_fault():
     assert h.State() == (SupervisorState.kStopped, SupervisorReason.kFeedbackFrozen)
     text = h.supervisor.Describe(h.context)
     # Repeated since the first reading (tick 0): 68 cycles.
-    assert f"have not changed for {68 * T:.3f} s" in text and "on joint 2" in text
+    assert f"joint 2 reading has not changed for {68 * T:.3f} s" in text
     np.testing.assert_array_equal(h.Out("position_command"), last_command)
     np.testing.assert_array_equal(h.Out("velocity_command"), np.zeros(6))
+
+
+def test_one_frozen_joint_among_moving_ones_is_a_fault():
+    # Joint 1's reading repeats while its command moves on; the others follow a cycle
+    # behind. Frozen from tick 1; its command 3e-4 rad a cycle past 1e-3 rad at k = 5; the
+    # fault 0.25 s (63 cycles) later, at k = 68.
+    h = _Running()
+    v = np.full(6, 0.075)
+    for k in range(1, 69):
+        reported = Q0 + v * T * (k - 1)
+        reported[0] = Q0[0]
+        h.Tick(reference=Q0 + v * T * k, velocity=v, reported=reported)
+        if k < 68:
+            assert h.State()[0] == SupervisorState.kOk, k
+    assert h.State() == (SupervisorState.kStopped, SupervisorReason.kFeedbackFrozen)
+    assert "joint 1 reading has not changed" in h.supervisor.Describe(h.context)
 
 
 def test_readings_that_repeat_are_not_frozen_while_the_command_rests_or_the_arm_lags():

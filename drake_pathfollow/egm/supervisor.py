@@ -4,13 +4,17 @@ Between the control chain and the robot sits one system that trusts neither:
 
 - **Feedback is data, not truth** (EGM.md). A joint that is not finite, lies beyond its
   limits plus ``feedback_limit_margin``, moved farther between two messages than its
-  speed limit allows, or is more than ``max_following_error`` from the last command
-  ends the run: zero speed at the last *commanded* position (never the bad reading),
-  with a reason naming the joint and the values. The chain never sees a rejected
-  reading: ``position_measured`` is the last accepted one. Readings that stay
-  bit-identical while the command moves on at a speed (by ``FROZEN_FEEDBACK_TRAVEL``, then
-  for ``FROZEN_FEEDBACK_TIME``, longer than any robot's lag) are a fault too: the
-  feedback is stale, or the arm is not following.
+  speed limit allows, or is more than its following bound from the last command
+  (``max_following_error`` plus the command's speed times ``following_lag``: a robot
+  lags its command by about its speed times its lag) ends the run, with a reason naming
+  the joint and the values. A bad reading (not finite, out of range, a jump, frozen)
+  stops at zero speed at the last *commanded* position, never at the reading; a
+  following error's reading is sound, and it stops where the arm stands (an arm that
+  is blocked is not pushed on to the command). The chain never sees a rejected
+  reading: ``position_measured`` is the last accepted one. A joint whose reading stays
+  bit-identical while its command moves on at a speed (by ``FROZEN_FEEDBACK_TRAVEL``,
+  then for ``FROZEN_FEEDBACK_TIME``, longer than any robot's lag) is a fault too: its
+  feedback is stale, or it is not following.
 - **The robot's own state counts.** Once the robot has said it is running (motors on,
   RAPID running, EGM motion running), a message saying otherwise ends the run: the
   controller has stopped following (an operator's stop, a guard stop, EGMRunJoint
@@ -82,10 +86,10 @@ RESUME_TOLERANCE = 1e-3
 # speed can exceed the model's nominal limit slightly, and encoders are quantised.
 JUMP_SPEED_FACTOR = 1.5
 JUMP_SLACK = 2e-3
-# Readings that stay bit-identical while the command has moved on by more than this
-# (rad, on some joint), for this long (s), are frozen: a robot following with any lag
-# ABB's controllers have (10-20 ms, some 100 ms with a low-pass filter) has moved by
-# then, and the encoders of a moving arm never repeat a reading exactly.
+# A joint's reading that stays bit-identical while its command has moved on by more than
+# this (rad), for this long (s), is frozen: a robot following with any lag ABB's
+# controllers have (10-20 ms, some 150 ms with a low-pass filter) has moved by then, and
+# the encoder of a moving joint never repeats a reading exactly.
 FROZEN_FEEDBACK_TRAVEL = 1e-3
 FROZEN_FEEDBACK_TIME = 0.25
 # The robot-state flags of the ``robot_running`` input, and the bits of a
@@ -130,6 +134,17 @@ FAULT_REASONS = (SupervisorReason.kInvalidReference, SupervisorReason.kFeedbackN
                  SupervisorReason.kFollowingError, SupervisorReason.kFeedbackFrozen)
 
 
+# Stops at once (zero speed) where the arm stands, not at the last command: the reading
+# is sound, and the arm does not (or no longer) follows the command.
+_STOP_WHERE_THE_ARM_STANDS = (SupervisorReason.kFollowingError,
+                              SupervisorReason.kRobotNotRunning)
+
+# Rows of the frozen-feedback record (one column per joint): since when its reading
+# repeats (NaN: it changes), its command then, and since when the command has been more
+# than FROZEN_FEEDBACK_TRAVEL away from that at a speed (NaN: not).
+_FROZEN_SINCE, _FROZEN_COMMAND, _FROZEN_MOVED_SINCE = 0, 1, 2
+
+
 class RunAborted(RuntimeError):
     """The EGM supervisor ended the run; the message says why."""
 
@@ -154,6 +169,9 @@ class SupervisorSettings:
     max_following_error: float
     # Largest joint speed ever commanded, rad/s (the model's limits apply too).
     max_joint_speed: float
+    # The robot's lag behind its command, s: the following bound grows by the commanded
+    # speed times it.
+    following_lag: float = 0.1
 
 
 class _Slot:
@@ -189,13 +207,7 @@ class _ModeView:
     missed_max = _Slot(11)  # most unanswered cycles in a row that held
     anchored = _Slot(12)  # 1.0 once the command starts at a first accepted reading
     running_seen = _Slot(13)  # 1.0 once a message said the robot is running
-    # Frozen readings: since when they repeat (NaN: they change), how far the command
-    # was from them then (the largest joint's |q_command − q|, rad), and since when the
-    # command has been more than FROZEN_FEEDBACK_TRAVEL farther (NaN: not yet).
-    frozen_since = _Slot(14)
-    frozen_offset = _Slot(15)
-    frozen_moved_since = _Slot(16)
-    SIZE = 17
+    SIZE = 14
 
     def __init__(self, vector):
         self.vector = vector
@@ -206,7 +218,7 @@ class _ModeView:
         mode.state = SupervisorState.kHolding
         mode.reason = SupervisorReason.kNoMessageYet
         for name in ("wait_start", "joint", "value", "bound", "last_accepted_time",
-                     "last_command_time", "frozen_since", "frozen_moved_since"):
+                     "last_command_time"):
             setattr(mode, name, math.nan)
         return mode
 
@@ -254,12 +266,13 @@ def DescribeSupervisor(mode) -> str:
                                         f"{deg(bound)} it can move",
         SupervisorReason.kFollowingError: f"the robot's joint {joint} is {deg(value)} "
                                           f"from the commanded position (bound "
-                                          f"{deg(bound)}: max_following_error)",
+                                          f"{deg(bound)}: max_following_error plus its "
+                                          "speed times following_lag)",
         SupervisorReason.kStopRequested: "stop requested (signal)",
-        SupervisorReason.kFeedbackFrozen: f"the robot's joint readings have not changed "
-                                          f"for {value:.3f} s while the command moved "
-                                          f"{deg(bound)} on joint {joint}: its feedback "
-                                          "is frozen, or the arm is not following",
+        SupervisorReason.kFeedbackFrozen: f"the robot's joint {joint} reading has not "
+                                          f"changed for {value:.3f} s while its command "
+                                          f"moved {deg(bound)}: its feedback is frozen, "
+                                          "or the joint is not following",
         SupervisorReason.kRobotNotRunning: "the robot stopped following mid-run: "
                                            + _NotRunningText(value),
     }[reason]
@@ -338,6 +351,7 @@ class EgmSupervisor(LeafSystem):
         self._q_command = self.DeclareDiscreteState(q0)
         self._v_command = self.DeclareDiscreteState(n)
         self._q_accepted = self.DeclareDiscreteState(q0)
+        self._frozen = self.DeclareDiscreteState(np.full(3 * n, math.nan))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._Decide)
         self.DeclarePeriodicDiscreteUpdateEvent(period, command_offset, self._Command)
         for name, index in (("position_command", self._q_command),
@@ -392,7 +406,8 @@ class EgmSupervisor(LeafSystem):
 
     # --- the checks ------------------------------------------------------------------
 
-    def _FeedbackFault(self, q, q_accepted, dt_accepted, q_command, first: bool):
+    def _FeedbackFault(self, q, q_accepted, dt_accepted, q_command, v_command,
+                       first: bool):
         """(reason, joint, value, bound) of the first thing wrong with a reading, or
         None."""
         bad = np.flatnonzero(~np.isfinite(q))
@@ -413,41 +428,42 @@ class EgmSupervisor(LeafSystem):
             if jump[worst] > reach[worst]:
                 return SupervisorReason.kFeedbackJump, worst, jump[worst], reach[worst]
         error = np.abs(q - q_command)
-        worst = int(np.argmax(error))
-        if error[worst] > self._settings.max_following_error:
+        # The arm lags its command by about the command's speed times its lag.
+        bound = (self._settings.max_following_error
+                 + np.abs(v_command) * self._settings.following_lag)
+        worst = int(np.argmax(error - bound))
+        if error[worst] > bound[worst]:
             return (SupervisorReason.kFollowingError, worst, error[worst],
-                    self._settings.max_following_error)
+                    float(bound[worst]))
         return None
 
-    def _FrozenFault(self, mode, q, q_accepted, q_command, v_command, now: float):
-        """(reason, joint, value, bound) when the readings have repeated bit for bit while
-        the command moved on at a speed (the module docstring), else None; keeps the
-        record of a repeat in ``mode``.
+    def _FrozenFault(self, frozen, q, q_accepted, q_command, v_command, now: float,
+                     last_accepted_time: float):
+        """(reason, joint, value, bound) when a joint's reading has repeated bit for bit
+        while its command moved on at a speed (the module docstring), else None; keeps
+        each joint's record of a repeat in ``frozen`` (_FROZEN_* rows, changed in place).
 
         Moving means a speed reference too: a command that steps with zero speed is one
-        a robot under pure speed control (\\PosCorrGain:=0) rightly does not follow. The
-        command's move is bounded from below without keeping where it was: with the
-        reading q fixed, |q_command − q| on the joint now farthest has grown by at most
-        what that joint's command moved."""
-        if not np.array_equal(q, q_accepted):
-            mode.frozen_since = mode.frozen_moved_since = math.nan
+        a robot under pure speed control (\\PosCorrGain:=0) rightly does not follow."""
+        since, command_then, moved_since = (frozen[_FROZEN_SINCE], frozen[_FROZEN_COMMAND],
+                                            frozen[_FROZEN_MOVED_SINCE])
+        repeated = q == q_accepted
+        # A joint whose reading changed: no record. One that starts to repeat: since the
+        # previous reading came, with its command then.
+        since[~repeated] = moved_since[~repeated] = math.nan
+        starts = repeated & np.isnan(since)
+        since[starts] = last_accepted_time
+        command_then[starts] = q_command[starts]
+        moved = np.abs(q_command - command_then)
+        moving = repeated & ~starts & (moved > FROZEN_FEEDBACK_TRAVEL) & (v_command != 0)
+        moved_since[~moving] = math.nan
+        moved_since[moving & np.isnan(moved_since)] = now
+        late = np.flatnonzero(moving & (now - moved_since >= FROZEN_FEEDBACK_TIME))
+        if not late.size:
             return None
-        offset = np.abs(q_command - q)
-        if math.isnan(mode.frozen_since):
-            # The same as the previous reading: repeated since that one came.
-            mode.frozen_since = mode.last_accepted_time
-            mode.frozen_offset = float(offset.max())
-            return None
-        moved = float(offset.max()) - mode.frozen_offset
-        if moved <= FROZEN_FEEDBACK_TRAVEL or not np.any(v_command):
-            mode.frozen_moved_since = math.nan
-            return None
-        if math.isnan(mode.frozen_moved_since):
-            mode.frozen_moved_since = now
-        if now - mode.frozen_moved_since < FROZEN_FEEDBACK_TIME:
-            return None
-        return (SupervisorReason.kFeedbackFrozen, int(np.argmax(offset)),
-                now - mode.frozen_since, moved)
+        joint = int(late[0])
+        return (SupervisorReason.kFeedbackFrozen, joint, now - since[joint],
+                float(moved[joint]))
 
     def _NotRunningBits(self, context) -> int:
         """The ROBOT_RUNNING_FLAGS the newest message says are off, as bits (0: running;
@@ -479,13 +495,19 @@ class EgmSupervisor(LeafSystem):
             q = np.asarray(self._reported.Eval(context), dtype=float)
             q_accepted = context.get_discrete_state(self._q_accepted).get_value()
             fault = self._FeedbackFault(q, q_accepted, now - mode.last_accepted_time,
-                                        q_command, first)
+                                        q_command, v_command, first)
             if fault is None and not first:
-                fault = self._FrozenFault(mode, q, q_accepted, q_command, v_command,
-                                          now)
+                frozen = context.get_discrete_state(self._frozen).get_value().reshape(
+                    3, NUM_JOINTS).copy()
+                fault = self._FrozenFault(frozen, q, q_accepted, q_command, v_command,
+                                          now, mode.last_accepted_time)
+                discrete_state.set_value(self._frozen, frozen.ravel())
             if fault is not None:
                 mode.state = SupervisorState.kStopped
                 mode.reason, mode.joint, mode.value, mode.bound = fault
+                if mode.Reason() == SupervisorReason.kFollowingError:
+                    # A sound reading: the stop holds the arm there (_Command).
+                    discrete_state.set_value(self._q_accepted, q)
                 discrete_state.set_value(self._mode, mode.vector)
                 return
             discrete_state.set_value(self._q_accepted, q)
@@ -572,14 +594,15 @@ class EgmSupervisor(LeafSystem):
             v_next = np.clip(v_reference, -self._speed_limit, self._speed_limit)
             if np.any(q_next != q_reference) or np.any(v_next != v_reference):
                 mode.clamped += 1
-        elif state == SupervisorState.kStopped and reason in FAULT_REASONS:
-            q_next, v_next = q, np.zeros(NUM_JOINTS)
-        elif reason == SupervisorReason.kRobotNotRunning:
-            # Where the arm stands (the last accepted reading, inside the limits): when
-            # the controller follows again it has nowhere to go.
+        elif state == SupervisorState.kStopped and reason in _STOP_WHERE_THE_ARM_STANDS:
+            # Where the arm stands (the last accepted reading, inside the limits): an arm
+            # that is blocked is not pushed on, and a controller that follows again has
+            # nowhere to go.
             q_next = np.clip(context.get_discrete_state(self._q_accepted).get_value(),
                              self._lower, self._upper)
             v_next = np.zeros(NUM_JOINTS)
+        elif state == SupervisorState.kStopped and reason in FAULT_REASONS:
+            q_next, v_next = q, np.zeros(NUM_JOINTS)
         elif reason == SupervisorReason.kNoMessageYet:
             q_next, v_next = q, np.zeros(NUM_JOINTS)
         else:

@@ -25,7 +25,8 @@ def SupervisorSettingsFromScenario(config: EgmStation) -> SupervisorSettings:
         resume_after_silence=config.resume_after_silence,
         feedback_limit_margin=config.feedback_limit_margin,
         max_following_error=config.max_following_error,
-        max_joint_speed=config.max_joint_speed)
+        max_joint_speed=config.max_joint_speed,
+        following_lag=config.following_lag)
 
 
 def DrivenLoopSettingsFromScenario(config: EgmStation) -> DrivenLoopSettings:
