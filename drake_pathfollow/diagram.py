@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
+import numpy as np
+
 from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
 
 from drake_pathfollow.controllers.make_path_controller import MakePathController
@@ -78,11 +80,21 @@ class PathFollowingDiagram:
     limits = property(lambda self: self.plan.limits)
     move_limits = property(lambda self: self.plan.move_limits)
 
+    def StartProjectionAtPathStart(self, diagram_context) -> None:
+        """The next projection looks near the path's start: the tool is at the start
+        pose (Projector.StartAtPathStart says why)."""
+        p_WE = self.station.GetOutputPort("X_WE_measured").Eval(
+            self.station.GetMyContextFromRoot(diagram_context)).translation()
+        self.projector.StartAtPathStart(
+            self.projector.GetMyMutableContextFromRoot(diagram_context),
+            float(np.linalg.norm(p_WE - self.path.position(0.0))))
+
     def SetInitialConditions(self, diagram_context) -> None:
         """Puts the arm at q_start at rest, with the commands agreeing with it."""
         self.station_handle.SetInitialPositions(diagram_context, self.q_start)
         self.diff_ik.SetInitialPositions(
             self.diff_ik.GetMyMutableContextFromRoot(diagram_context), self.q_start)
+        self.StartProjectionAtPathStart(diagram_context)
         if self.pose_noise is not None:
             X_WE = self.station.GetOutputPort("X_WE_measured").Eval(
                 self.station.GetMyContextFromRoot(diagram_context))

@@ -297,3 +297,32 @@ def test_a_closed_path_is_followed_once_all_the_way_round(tmp_path):
     # The run took at least the loop's duration at speed v.
     moving = log["t"][log["speed_command"].ravel() > 0]
     assert moving[-1] - moving[0] >= loop.duration
+
+
+@pytest.mark.parametrize("toward_the_next_pass", [0.003, 0.0035])
+def test_a_run_starts_at_the_path_start_beside_a_raster(toward_the_next_pass):
+    # The shipped 4 mm raster; the tool 3 (3.5) mm beside the start, towards the second
+    # pass, whose nearest point is 1 (0.5) mm away: a global first projection put the
+    # foot point there, 166 of 253 mm along, and the run skipped two passes while saying
+    # "path completed". A run follows an open path from its start.
+    from drake_pathfollow.diagram import BuildPathFollowingDiagram
+    from drake_pathfollow.models import ModelsDirectory
+    from pydrake.systems.analysis import Simulator
+
+    scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "raster_4mm.yaml")
+    scenario.start_offset = [0.0, toward_the_next_pass, 0.0]
+    scenario.station.kinematic = True
+    built = BuildPathFollowingDiagram(scenario, check_reachable=False)
+    # The second pass is nearer than the start: what a global search would take.
+    p_start = built.path.position(0.0) + np.array(scenario.start_offset)
+    assert built.path.project(p_start).sbar * built.path.speed > 0.1
+    simulator = Simulator(built.diagram)
+    built.SetInitialConditions(simulator.get_mutable_context())
+    simulator.Initialize()
+    projector_context = built.projector.GetMyContextFromRoot(simulator.get_context())
+    sbar_c = built.projector.get_sbar_c_output_port().Eval(projector_context)[0]
+    # The foot point of a tool beside the start is the start, to the start pose's own
+    # accuracy (start_pose accepts its IK within 10 × 1e-6 m).
+    assert sbar_c * built.path.speed < 1e-5
+    distance = built.projector.get_distance_output_port().Eval(projector_context)[0]
+    assert distance == pytest.approx(toward_the_next_pass, abs=1e-5)

@@ -223,7 +223,7 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
                 built.diff_ik.GetMyContextFromRoot(context), q_from)
             built.controller.SetStartTime(built.controller.GetMyContextFromRoot(context),
                                           t_start)
-            built.projector.ResetHint(built.projector.GetMyContextFromRoot(context))
+            built.StartProjectionAtPathStart(context)
             built.selector.SetMode(built.selector.GetMyContextFromRoot(context),
                                    CommandSelector.PATH)
             built.recorder.SetRecording(True)

@@ -118,6 +118,16 @@ class Projector(LeafSystem):
         context.SetDiscreteState(self._hint_index, np.zeros(2))
         context.SetDiscreteState(self._distance_index, np.zeros(1))
 
+    def StartAtPathStart(self, context, distance: float) -> None:
+        """Makes the next projection look near the path's start (s̄ = 0), as for a tool
+        ``distance`` (m) from it: a run follows an open path from its start. A global
+        first projection would put a tool that starts beside the start, towards the next
+        pass of a raster, on that pass and skip the ones before it; the windowed one
+        still searches globally when the tool is farther than the re-acquire distance
+        and a closer foot point exists."""
+        context.SetDiscreteState(self._hint_index, np.array([0.0, 1.0]))
+        context.SetDiscreteState(self._distance_index, np.array([float(distance)]))
+
     def Window(self, context) -> float | None:
         """Half-width (m) of the window the projection from this context's hint searches;
         None before the first projection (that one is global, or on a closed path the
