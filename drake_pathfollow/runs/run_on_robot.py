@@ -9,7 +9,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from drake_pathfollow.diagram import BuildPathFollowingDiagram
-from drake_pathfollow.egm.supervisor import SupervisorState
+from drake_pathfollow.egm.supervisor import RunAborted, SupervisorState
 from drake_pathfollow.egm.udp_transport import EgmUdpTransport
 from drake_pathfollow.models import HomePositions
 from drake_pathfollow.scenario import Scenario
@@ -113,6 +113,26 @@ def CheckAtStart(q_measured, q_start, tolerance: float = START_TOLERANCE) -> Non
             f"{np.rad2deg(tolerance):.2f} deg)")
 
 
+def EndedAfterPath(built, root_context, error: Exception | None) -> str | None:
+    """The line that says so when ``error`` is the station's stop because the robot
+    stopped following (its RAPID program, motors or EGM motion ended) after the path was
+    done (the controller finished, the chain's command at rest): then nothing was cut
+    short and the run ends as completed. Else None (``error`` stands)."""
+    if not isinstance(error, RunAborted):
+        return None
+    what = built.station_handle.EndedByRobot(root_context)
+    if what is None:
+        return None
+    finished = built.controller.get_finished_output_port().Eval(
+        built.controller.GetMyContextFromRoot(root_context))[0] > 0.5
+    v_command = built.diff_ik.get_velocity_command_output_port().Eval(
+        built.diff_ik.GetMyContextFromRoot(root_context))
+    if not finished or np.any(v_command):
+        return None
+    return (f"the robot ended EGM at t = {root_context.get_time():.3f} s, after the path "
+            f"was done ({what}): the run ends there")
+
+
 def _WarmUp(built) -> None:
     """Runs the chain once on a scratch context before the robot is there: the first
     evaluation of everything (projection, law, QP) takes tens of milliseconds, which on
@@ -139,7 +159,10 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
     On the EGM station the robot's messages drive the loop (EgmDrivenLoop): its time,
     logs and metrics are the robot's. Any failure on the way brings the arm to rest
     before the run ends; the metrics then hold the error, and the loop's counts
-    (late, lost and skipped cycles, holds, clamps, response times).
+    (late, lost and skipped cycles, holds, clamps, response times). A robot that stops
+    following (its RAPID program, motors or EGM motion end) once the path is done ends
+    the run as a completed one, said in one line (EndedAfterPath; metrics
+    ``egm_ended_by_robot``).
 
     Args:
         realtime: run the simulated station at wall-clock rate (the EGM station always
@@ -241,9 +264,15 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
         raise  # nothing moved and nothing was logged
     except Exception as e:  # noqa: BLE001 — kept with the log, then raised
         error = e
+    ended_by_robot = EndedAfterPath(built, context, error)
+    if ended_by_robot is not None:
+        say(ended_by_robot)
+        error = None
     wall_s = time.perf_counter() - wall_start
     # 5. A failed run brings the arm to rest before the station lets it go.
     station_metrics = station.Finish(error, say)
+    if station_metrics is not None:
+        station_metrics["egm_ended_by_robot"] = ended_by_robot
     return CollectRun(built, scenario, context, out=out, meshcat=None, wall_s=wall_s,
                       error=error, save_figures=save_figures,
                       station_metrics=station_metrics, planned=planned)

@@ -218,6 +218,9 @@ def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
                time_limit: float, say, stop_requested=None) -> Exception | None:
     """Advances the loop until the controller has stopped at the path end and the arm is
     at rest, the time runs out, or something fails; returns the failure (None if none).
+    Rest is the station's judgement (StationHandle.AtRest: the simulated arm's measured
+    speed; on the robot, the spread of its readings over a window, which that judgement
+    advances the loop through).
 
     A run whose motion the diff IK holds at α ≈ 0 for a second is stopped as stalled.
     ``stop_requested`` (a callable returning a signal number, or True, once a stop is
@@ -231,7 +234,7 @@ def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
     projector_context = built.projector.GetMyContextFromRoot(context)
     diff_ik_context = built.diff_ik.GetMyContextFromRoot(context)
     finished_port = built.controller.get_finished_output_port()
-    velocity_port = built.station.GetOutputPort("velocity_measured")
+    station = built.station_handle
     ramp_time = built.controller.speed_profile.ramp_time
     stalled_since = None
     try:
@@ -240,12 +243,11 @@ def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
             simulator.AdvanceTo(context.get_time() + _CHUNK)
             t = context.get_time()
             finished = finished_port.Eval(controller_context)[0] > 0.5
-            at_rest = np.abs(velocity_port.Eval(station_context)).max() < 1e-4
             sbar = built.projector.get_sbar_c_output_port().Eval(projector_context)[0]
             distance = built.projector.get_distance_output_port().Eval(projector_context)[0]
             say(f"t {t:7.2f} s  path {100 * sbar / path.duration:5.1f} %  "
                 f"cross-track {distance * 1e3:7.3f} mm")
-            if finished and at_rest:
+            if finished and station.AtRest(context):
                 return None
             alpha = built.diff_ik.get_alpha_output_port().Eval(diff_ik_context)[0]
             # A station that holds the arm (α = 0 by design) is not a stall of the IK:

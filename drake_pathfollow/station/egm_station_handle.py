@@ -7,7 +7,7 @@ import numpy as np
 
 from drake_pathfollow.egm.driven_loop import (
     EgmDrivenLoop, GarbageCollectorPaused, RunAborted, RunInterrupted, SetRealtimePriority)
-from drake_pathfollow.egm.supervisor import SupervisorReason
+from drake_pathfollow.egm.supervisor import SupervisorReason, SupervisorState
 from drake_pathfollow.station.egm_station import SetEgmStationInitialPositions
 from drake_pathfollow.models import RobotLimits
 from drake_pathfollow.scenario import EgmStation
@@ -18,6 +18,15 @@ from drake_pathfollow.station.station_handle import RobotNotReady, StationHandle
 # Robot cycles a failed run may take to bring the arm to rest (8 s; a stop takes a few
 # dozen).
 MAX_STOP_CYCLES = 2000
+# The arm is at rest when no joint's reading spreads more than REST_SPREAD (rad) over
+# REST_WINDOW (s) of the robot's messages. Not its speed: EGM feedback carries none, and
+# the one-cycle difference of readings with 1e-3 deg of encoder noise reads as up to
+# 8.7e-3 rad/s. Such noise spreads at most 2e-3 deg (3.5e-5 rad), a third of
+# REST_SPREAD; an arm ending a path moves far more (a 10 mm/s helix on the IRB 120:
+# 9e-4 rad in the 0.1 s before the controller finished, still 2e-4 rad 50 ms after, the
+# robot's lag). The simulated arm keeps its speed test (StationHandle.AtRest).
+REST_WINDOW = 0.1
+REST_SPREAD = 1e-4
 
 
 class EgmStationHandle(StationHandle):
@@ -65,6 +74,39 @@ class EgmStationHandle(StationHandle):
 
     def Running(self):
         return GarbageCollectorPaused()
+
+    def AtRest(self, root_context) -> bool:
+        """Watches the readings of the robot's next messages for ``REST_WINDOW`` s (the
+        loop advances that long): at rest when no joint's spread over them exceeds
+        ``REST_SPREAD`` and the supervisor neither held nor stopped the arm meanwhile (a
+        silence repeats the last reading)."""
+        context = self.diagram.GetMyContextFromRoot(root_context)
+        position = self.diagram.GetOutputPort("position_measured")
+        state = self.diagram.GetOutputPort("supervisor_state")
+        end = root_context.get_time() + REST_WINDOW
+        low = position.Eval(context).copy()
+        high = low.copy()
+        while True:
+            if state.Eval(context)[0] != SupervisorState.kOk:
+                return False
+            q = position.Eval(context)
+            np.minimum(low, q, out=low)
+            np.maximum(high, q, out=high)
+            if np.any(high - low > REST_SPREAD):
+                return False
+            if root_context.get_time() >= end:
+                return True
+            self._loop.Step()
+
+    def EndedByRobot(self, root_context) -> str | None:
+        supervisor = self.diagram.GetSubsystemByName("egm_supervisor")
+        context = supervisor.GetMyContextFromRoot(root_context)
+        if (supervisor.State(context) != SupervisorState.kStopped
+                or supervisor.Reason(context) != SupervisorReason.kRobotNotRunning):
+            return None
+        return (self.diagram.GetOutputPort("robot_status_text").Eval(
+            self.diagram.GetMyContextFromRoot(root_context))
+            or supervisor.Describe(context))
 
     def DescribeHold(self, root_context) -> str:
         supervisor = self.diagram.GetSubsystemByName("egm_supervisor")

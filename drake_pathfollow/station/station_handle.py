@@ -16,6 +16,11 @@ from pydrake.systems.framework import Diagram
 from drake_pathfollow.station.sim_egm_robot import SetInitialPositions as SetArmAtRest
 
 
+# The simulated arm is at rest when no joint's measured speed exceeds this, rad/s: its
+# velocity_measured is the model's own, free of noise.
+REST_SPEED = 1e-4
+
+
 class RobotNotReady(RuntimeError):
     """The robot never answered, or it is not in a state to move."""
 
@@ -50,6 +55,21 @@ class StationHandle:
     def Running(self):
         """The ``with`` block the run's loop executes in."""
         return contextlib.nullcontext()
+
+    def AtRest(self, root_context) -> bool:
+        """Whether the arm is at rest, judged the station's way. A station that judges
+        rest over a span of its measurements advances the run (the stepper ``Connect``
+        returned) that long first; the simulated one judges its measured velocity now
+        (below ``REST_SPEED``) and advances nothing."""
+        velocity = self.diagram.GetOutputPort("velocity_measured").Eval(
+            self.diagram.GetMyContextFromRoot(root_context))
+        return bool(np.abs(velocity).max() < REST_SPEED)
+
+    def EndedByRobot(self, root_context) -> str | None:
+        """When the station stopped because the robot stopped following (its program,
+        motors or EGM motion ended): what was off, in words; else None. The simulated
+        controller never stops."""
+        return None
 
     def DescribeHold(self, root_context) -> str:
         """What holds the arm, in words."""
