@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from drake_pathfollow.analysis.metrics import (
-    DIRECTION_ERROR_COLUMN, ROLL_ERROR_COLUMN, ComputeMetrics, LogColumns, TrackingSignals,
+    DEFAULT_STOPPED_SPEED, DIRECTION_ERROR_COLUMN, ROLL_ERROR_COLUMN, ComputeMetrics, LogColumns, TrackingSignals,
     ValidateLog, WriteLogCsv, WriteMetrics)
 from drake_pathfollow.control.speed_profile import SpeedProfile
 from drake_pathfollow.path import DesiredPath
@@ -240,6 +240,31 @@ def test_completed_run_and_run_that_stops_short(line):
                             stopping_distance=0.02)
     assert moving["path_completed"] is False
     assert "still moved at 0.05 m/s" in moving["reasons"]["path_completed"]
+
+
+def test_a_resting_tool_with_noisy_feedback_has_stopped(line):
+    # At the end and at rest, its measured position jittering ±10 µm a coordinate (1e-3
+    # deg of a robot's encoder noise at the tool): a one-tick difference reads up to
+    # 8.7 mm/s; its farthest excursion from the final position over the last 0.1 s,
+    # at most 2·√3·10 µm, over 0.1 s is at most 0.35 mm/s, below 1 mm/s.
+    t = np.arange(0, 1551) * TICK
+    sbar = np.minimum(t, LENGTH / SPEED)
+    finished = (t >= 6.1).astype(float)
+    log = MakeLog(t, sbar, 0.0, finished=finished)
+    rng = np.random.default_rng(7)
+    resting = t >= 6.0
+    log.p_WE[resting] += rng.uniform(-1e-5, 1e-5, (int(resting.sum()), 3))
+    done = ComputeMetrics(log, line, stopping_distance=0.02)
+    assert np.linalg.norm(log.p_WE[-1] - log.p_WE[-2]) / TICK > DEFAULT_STOPPED_SPEED
+    assert done["final_speed_mps"] <= 2 * np.sqrt(3) * 1e-5 / 0.1
+    assert done["path_completed"] is True, done["reasons"]
+    # A tool that vibrates ±0.2 mm at 10 Hz at the end has not stopped (its net
+    # displacement over 0.1 s is nil, its excursion is not).
+    log = MakeLog(t, sbar, 0.0, finished=finished)
+    log.p_WE[resting] += 2e-4 * np.sin(2 * np.pi * 10 * t[resting])[:, None] * NORMAL
+    shaking = ComputeMetrics(log, line, stopping_distance=0.02)
+    assert shaking["path_completed"] is False
+    assert "still moved" in shaking["reasons"]["path_completed"]
 
 
 def test_a_foot_point_at_the_end_is_not_enough_when_the_tool_is_beside_it(line):

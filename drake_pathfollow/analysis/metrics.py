@@ -53,10 +53,17 @@ DEFAULT_END_TOLERANCE = 0.5e-3
 # point (it cut the last bend), not beside the path.
 DEFAULT_END_POSITION_TOLERANCE = 2e-3
 
-# The robot counts as stopped when its measured TCP speed at the last sample is below
-# this, m/s: 2 % of a slow 50 mm/s process speed, yet far above the quantisation noise of
+# The robot counts as stopped when its measured TCP speed at the end (FINAL_SPEED_WINDOW
+# says how it is judged) is below this, m/s: 2 % of a slow 50 mm/s process speed, yet far above the quantisation noise of
 # joint encoders through the forward kinematics (µm per tick).
 DEFAULT_STOPPED_SPEED = 1e-3
+# The TCP's speed at the end: its speed at the last sample, or, when lower, the farthest
+# it was from its final position over this last stretch of the log divided by it (s). A
+# one-tick difference of a robot's noisy feedback (1e-3 deg of encoder noise is ~10 µm
+# at the tool: up to 5 mm/s over 4 ms) reads a resting arm as moving; the farthest
+# excursion does not, yet still sees an arm that vibrates or creeps; and the last
+# sample's speed alone sees an arm that has just come to rest after its deceleration.
+FINAL_SPEED_WINDOW = 0.1
 
 # Samples re-projected per call of DesiredPath.project (see _Reproject).
 _PROJECTION_CHUNK = 32
@@ -372,6 +379,12 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         np.linalg.norm(np.asarray(log.p_WE[-1], dtype=float) - path.position(path.duration)))
     final_remaining = float(signals.remaining[-1])
     final_speed = float(signals.speed[-1])
+    # The window's samples (the whole log when shorter).
+    first = max(0, int(np.searchsorted(t, t[-1] - FINAL_SPEED_WINDOW, side="left")))
+    if count > 1 and t[-1] > t[first]:
+        p_WE = np.asarray(log.p_WE, dtype=float)
+        excursion = float(np.max(np.linalg.norm(p_WE[first:] - p_WE[-1], axis=1)))
+        final_speed = min(final_speed, excursion / (t[-1] - t[first]))
     finished = bool(np.ravel(log.finished)[-1] > 0.5)
     metrics["final_remaining_m"] = final_remaining
     metrics["final_speed_mps"] = final_speed
@@ -384,8 +397,10 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         missing.append(f"the tool stopped {metrics['final_position_error_m']:.6g} m from "
                        f"the path's end point (tolerance {end_position_tolerance:g} m)")
     if final_speed >= stopped_speed:
-        missing.append(f"the TCP still moved at {final_speed:.6g} m/s at the last sample "
-                       f"(stopped below {stopped_speed:g} m/s)")
+        missing.append(f"the TCP still moved at {final_speed:.6g} m/s at the end (the "
+                       f"last sample's speed, and its farthest excursion over the last "
+                       f"{FINAL_SPEED_WINDOW:g} s over that time; stopped below "
+                       f"{stopped_speed:g} m/s)")
     if not finished:
         missing.append("the controller never raised its finished flag")
     metrics["path_completed"] = not missing
