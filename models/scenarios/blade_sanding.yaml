@@ -32,7 +32,7 @@ controller:
   # by 193° over this raster). follow / reverse: see README, "Travel modes".
   travel: tool_plane
   heading: hold
-  # tool_axis's direction law: sphere, singularity-free, the default (within 0.3 % of
+  # tool_axis's direction law: sphere, singularity-free, the default (within 0.15 % of
   # the paper's law on every benchmark path, and the only one that completes a vertical
   # stretch); theta_psi: the paper's law.
   direction_law: sphere
