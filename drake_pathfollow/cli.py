@@ -87,6 +87,14 @@ def ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
             scenario.controller, direction_law=args.direction_law)
     if args.scheme is not None:
         scenario.controller = dataclasses.replace(scenario.controller, scheme=args.scheme)
+    # An option the travel mode does not use would change nothing: say so.
+    travel = scenario.controller.travel
+    if args.heading is not None and travel != "tool_plane":
+        warnings.warn(f"--heading {args.heading} is for travel tool_plane; with {travel} "
+                      "the travel axis is the tool's, and the option changes nothing")
+    if args.direction_law is not None and travel != "tool_axis":
+        warnings.warn(f"--direction-law {args.direction_law} is for travel tool_axis; "
+                      f"with {travel} it changes nothing")
     # The file's own values were checked as it loaded: what fails now, the options did.
     CheckScenario(scenario, where=(f"{args.scenario} with the command line's options"
                                    if args.scenario is not None else "<command line>"))

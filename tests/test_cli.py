@@ -160,3 +160,19 @@ def test_the_summary_says_why_a_run_could_not_be_judged(capsys):
     PrintSummary({"path_completed": True, "cross_track_rms_m": 1e-6,
                   "realtime_factor": 1.0}, [])
     assert "warning" not in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("options, said", [
+    (dict(travel="tool_axis", heading="follow"), "--heading follow is for travel tool_plane"),
+    (dict(travel="tool_plane", direction_law="theta_psi"),
+     "--direction-law theta_psi is for travel tool_axis")])
+def test_an_option_the_travel_mode_does_not_use_is_said(options, said, tmp_path,
+                                                        monkeypatch):
+    from drake_pathfollow.cli import ScenarioFromArguments
+
+    monkeypatch.chdir(tmp_path)
+    arguments = _ScenarioArguments("helix")
+    for name, value in options.items():
+        setattr(arguments, name, value)
+    with pytest.warns(UserWarning, match=said):
+        ScenarioFromArguments(arguments)
