@@ -133,9 +133,20 @@ def _Simulate(args, program: bool) -> int:
         meshcat = StartMeshcat()
         if args.meshcat:
             print(f"live view: {meshcat.web_url()}", flush=True)
-        return _RunAndReport(lambda: SimulateScenario(
+        code = _RunAndReport(lambda: SimulateScenario(
             scenario, out_dir=args.out, meshcat=meshcat, base_dir=base_dir,
-            progress=lambda line: print(line, flush=True), stop_requested=stop))
+            progress=lambda line: print(line, flush=True), stop_requested=stop,
+            live=args.meshcat))
+        if args.meshcat and sys.stdin.isatty() and not stop():
+            # The server ends with this process: keep the scene (and the recording's
+            # replay slider) on view until the user is done with it.
+            print(f"live view: {meshcat.web_url()} stays up (the recording replays the "
+                  "run); press Enter to quit", flush=True)
+            try:
+                input()
+            except (EOFError, KeyboardInterrupt):
+                pass
+        return code
 
 
 def _InterruptedExitCode(error) -> int:
@@ -303,7 +314,9 @@ def main(argv=None) -> int:
         "simulate", help="simulate a scenario and write metrics, logs, figures, meshcat.html")
     _AddRunOptions(simulate)
     simulate.add_argument("--meshcat", action="store_true",
-                          help="print the URL of the live Meshcat view on localhost")
+                          help="draw the run live in Meshcat on localhost, at real time "
+                               "(prints the URL; at a terminal the page stays up after "
+                               "the run until Enter)")
     run = commands.add_parser(
         "run", help="run the path on an ABB controller over EGM (joint move to the start, "
                     "path, hold), writing the same outputs as simulate but meshcat.html")

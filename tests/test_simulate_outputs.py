@@ -132,3 +132,31 @@ def test_a_speed_the_path_cannot_reach_is_said_with_its_cap(tmp_path):
     assert ran == pytest.approx(peak, rel=0.01)
     assert (f"speed: 10 m/s asked, the tool ran at up to {ran * 1e3:.3g} mm/s: capped by "
             "the speed profile") in result.stdout, result.stdout
+
+
+@pytest.mark.parametrize("live", [False, True])
+def test_a_live_run_is_drawn_at_real_time(live):
+    # A short helix (0.1 turn, 25 mm at 50 mm/s, ~1.5 s with its ramps) on the kinematic
+    # station, which runs many times faster than real time: live, it is paced to the
+    # clock (its wall time at least its simulated time, less the pacing's slack).
+    from pydrake.geometry import StartMeshcat
+
+    from drake_pathfollow.runs.simulate import SimulateScenario
+    from drake_pathfollow.scenario import LoadScenario
+
+    scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "helix.yaml")
+    scenario.path.generator_args = dict(scenario.path.generator_args, turns=0.1)
+    scenario.path.speed = 0.05
+    scenario.station.kinematic = True
+    scenario.start_offset = [0.0, 0.0, 0.0]
+    meshcat = StartMeshcat()
+    result = SimulateScenario(scenario, meshcat=meshcat, live=live, save_figures=False)
+    assert result.metrics["path_completed"], result.metrics["reasons"]
+    # Simulated seconds per wall second: at most 1 (Drake's pacing lets it lag, never
+    # lead), beyond the slack of the run's own start; the kinematic station alone runs
+    # at 50-70 (bench_station), the loop above 10.
+    realtime_factor = result.metrics["realtime_factor"]
+    if live:
+        assert realtime_factor <= 1.05, realtime_factor
+    else:
+        assert realtime_factor > 2.0, realtime_factor

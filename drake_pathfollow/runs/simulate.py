@@ -367,7 +367,8 @@ def _RecordingStart(built: PathFollowingDiagram) -> float:
 def SimulateScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
                      meshcat=None, base_dir: str | Path | None = None,
                      path: DesiredPath | None = None, progress=None,
-                     save_figures: bool = True, stop_requested=None) -> SimulationResult:
+                     save_figures: bool = True, stop_requested=None,
+                     live: bool = False) -> SimulationResult:
     """Simulates ``scenario`` until the tool has stopped at the path end (or the time
     allowed runs out), then writes into ``out_dir`` (when given): ``metrics.json``,
     ``log.npz``, ``log.csv`` (streamed during the run), the figures and, with a Meshcat,
@@ -379,6 +380,9 @@ def SimulateScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
     (SIGINT/SIGTERM handlers set it, see cli.StopFlag): the run then stops, writes what
     it has (metrics with ``"interrupted": true``) and raises SimulationError from
     RunInterrupted.
+    ``live`` (with a Meshcat): the run is drawn as it goes, at real time, for someone
+    watching the Meshcat page (otherwise it runs as fast as it can and the scene is
+    published as a recording at the end).
     """
     if StationProfileOf(scenario).robot_driven:
         raise ScenarioError(
@@ -402,7 +406,9 @@ def SimulateScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
     built.SetInitialConditions(context)
     if meshcat is not None:
         DrawPath(meshcat, built.path)
-        meshcat.StartRecording(set_visualizations_while_recording=False)
+        meshcat.StartRecording(set_visualizations_while_recording=live)
+    if live and meshcat is not None:
+        simulator.set_target_realtime_rate(1.0)
     simulator.Initialize()
 
     # 3. Run until the controller has stopped at the end and the arm has settled (or a
