@@ -1,7 +1,7 @@
 """The fake controller's command line: its options (times in ms, angles in deg), the
-configuration they describe, and a session run from them until a signal, ``--duration``
-or the comm timeout ends it. ``drake-pathfollow fake-controller`` adds the same options
-to its own parser."""
+configuration they describe, and a session run from them until a signal, ``--duration``,
+the comm timeout or ``--wait-for-pc-s`` without a first correction ends it.
+``drake-pathfollow fake-controller`` adds the same options to its own parser."""
 
 import argparse
 import math
@@ -41,7 +41,11 @@ def AddFakeControllerArguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--time-constant-ms", type=float, default=6.0,
                         help="the controller's lag model: time constant, ms")
     parser.add_argument("--comm-timeout-ms", type=float, default=1000.0,
-                        help="end the session after this long without a correction, ms")
+                        help="end the session after this long without a correction, "
+                             "counted from the last one, ms")
+    parser.add_argument("--wait-for-pc-s", type=float, default=30.0, metavar="S",
+                        help="before the first correction, keep sending this long for "
+                             "the PC to start answering, s (default 30; inf: for ever)")
     parser.add_argument("--loss", type=float, default=0.0,
                         help="fraction of outgoing datagrams lost")
     parser.add_argument("--duplicate", type=float, default=0.0,
@@ -105,7 +109,8 @@ def ConfigFromArguments(args) -> FakeControllerConfig:
                            else np.deg2rad(args.initial_joints).tolist()),
         period=args.period_ms / 1000.0, delay=args.delay_ms / 1000.0,
         time_constant=args.time_constant_ms / 1000.0,
-        comm_timeout=args.comm_timeout_ms / 1000.0, loss=args.loss,
+        comm_timeout=args.comm_timeout_ms / 1000.0, wait_for_pc=args.wait_for_pc_s,
+        loss=args.loss,
         duplicate=args.duplicate, reorder=args.reorder,
         network_delay=args.network_delay_ms / 1000.0, jitter=args.jitter_ms / 1000.0,
         silence_at=args.silence_at, silence_duration=args.silence_ms / 1000.0,
@@ -125,8 +130,9 @@ def ConfigFromArguments(args) -> FakeControllerConfig:
 
 
 def RunFromArguments(args, restore_signal_handlers: bool = True) -> int:
-    """Runs a session from parsed options until SIGINT/SIGTERM, ``--duration`` or the
-    comm timeout; prints the summary line. 2 for a bad configuration, else 0.
+    """Runs a session from parsed options until SIGINT/SIGTERM, ``--duration``, the
+    comm timeout or ``--wait-for-pc-s`` without a first correction; prints the summary
+    line. 2 for a bad configuration, else 0.
 
     A program that ends after this passes ``restore_signal_handlers=False``: SIGINT and
     SIGTERM are then ignored once the session is over, so one that arrives as the session
@@ -148,9 +154,12 @@ def RunFromArguments(args, restore_signal_handlers: bool = True) -> int:
         previous[signum] = signal.signal(signum, Stop)
     try:
         host, port = controller.address
+        wait = ("" if math.isinf(config.wait_for_pc)
+                else f"up to {config.wait_for_pc:g} s ")
         print(f"fake-controller: {config.robot} sending EGM from {host}:{port} to "
               f"{config.target_host}:{config.target_port} every "
-              f"{1000 * config.period:g} ms", flush=True)
+              f"{1000 * config.period:g} ms; waiting {wait}for the PC's first "
+              f"correction", flush=True)
         if controller.second_address is not None:
             print(f"fake-controller: second sender on "
                   f"{controller.second_address[0]}:{controller.second_address[1]}",
@@ -163,6 +172,10 @@ def RunFromArguments(args, restore_signal_handlers: bool = True) -> int:
     if summary.end_reason == "comm_timeout":
         print(f"fake-controller: no correction for {1000 * config.comm_timeout:g} ms "
               f"(comm timeout): session ended", flush=True)
+    elif summary.end_reason == "no_pc":
+        print(f"fake-controller: no correction from the PC within "
+              f"{config.wait_for_pc:g} s: is drake-pathfollow run listening on "
+              f"{config.target_host}:{config.target_port}? session ended", flush=True)
     print(summary.FormatLine(), flush=True)
     return 0
 

@@ -53,7 +53,14 @@ class FakeControllerConfig:
     delay: float = 0.008
     time_constant: float = 0.006
     # No accepted correction for this long ends the session (ABB \CommTimeout), s.
+    # Counted from the last correction; before the first one, see wait_for_pc.
     comm_timeout: float = 1.0
+    # Before the first correction the session ends only after this long without one (s
+    # from the start), as a RAPID program that starts EGM and retries the session keeps
+    # offering it until the PC answers (docs/real_cell.md, 1.3): the PC may start
+    # listening seconds after the controller. math.inf: wait for ever. None: the comm
+    # timeout counts from the start too (one EGM session, no retry).
+    wait_for_pc: float | None = None
     # Largest EgmSensor datagram accepted, bytes (EgmStation.max_datagram_bytes).
     max_datagram_bytes: int = 4096
     # Simulated network on the way out: fraction of datagrams lost, sent twice, swapped
@@ -120,6 +127,9 @@ class FakeControllerConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be > 0 s, got {value}")
+        if self.wait_for_pc is not None and not self.wait_for_pc > 0:
+            raise ValueError(
+                f"wait_for_pc must be > 0 s or None, got {self.wait_for_pc}")
         for name in ("delay", "network_delay", "jitter", "silence_duration"):
             _CheckNonNegative(name, getattr(self, name))
         for name in ("silence_at", "feedback_offset_at", "absurd_feedback_at",

@@ -22,9 +22,12 @@ Every EGM cycle (``period``, 4 ms) the controller
    configured faults
    (:class:`~drake_pathfollow.egm.fake_controller.faults.InjectedFaults`).
 
-When no correction has been accepted for ``comm_timeout`` (counted from the start
-before the first one), the controller ends the session as ABB's ``\\CommTimeout`` does:
-it stops sending and :meth:`FakeController.step` returns False.
+When no correction has been accepted for ``comm_timeout`` since the last one, the
+controller ends the session as ABB's ``\\CommTimeout`` does: it stops sending and
+:meth:`FakeController.step` returns False. Before the first correction it waits for the
+PC for ``wait_for_pc`` instead (counted from the start), as a RAPID program that starts
+EGM and retries the session keeps offering it to a PC that is not listening yet; with
+``wait_for_pc`` None the comm timeout counts from the start.
 
 Cycles run on absolute deadlines t_k = t_0 + k T of ``time.monotonic()``, so the rate
 does not drift; a cycle that is late by more than a period skips the missed deadlines
@@ -155,7 +158,8 @@ class FakeController:
 
     def step(self, now: float) -> bool:
         """One EGM cycle at ``now`` (s): drain, apply, send. Returns False once the
-        session has ended (comm timeout); then it neither moves nor sends."""
+        session has ended (comm timeout, or no correction within ``wait_for_pc``);
+        then it neither moves nor sends."""
         if not self.active:
             return False
         if self._start_time is None:
@@ -164,11 +168,10 @@ class FakeController:
         elapsed = now - self._start_time
         applied = self._Drain(now)
         self.faults.DrainSecondSocket()
-        last_heard = (self._start_time if self._last_correction_time is None
-                      else self._last_correction_time)
-        if now - last_heard >= self.config.comm_timeout:
+        end_reason = self._TimedOut(now)
+        if end_reason is not None:
             self.active = False
-            self.summary.end_reason = "comm_timeout"
+            self.summary.end_reason = end_reason
             return False
         if self.reference is None:
             # Nothing commanded yet: hold where the arm is.
@@ -193,6 +196,22 @@ class FakeController:
             self.network.Send(datagram, now)
         self.network.Flush(now)
         return True
+
+    def _TimedOut(self, now: float) -> str | None:
+        """The end reason if no correction came in time at ``now``, else None."""
+        config = self.config
+        if self._last_correction_time is not None:
+            if now - self._last_correction_time >= config.comm_timeout:
+                return "comm_timeout"
+            return None
+        if config.wait_for_pc is None:
+            return ("comm_timeout" if now - self._start_time >= config.comm_timeout
+                    else None)
+        # With the tolerance of the fault times: the wait ends at the cycle due at
+        # wait_for_pc, though 375 x 0.004 s is a hair under 1.5 s.
+        if now - self._start_time >= config.wait_for_pc - TIME_TOLERANCE:
+            return "no_pc"
+        return None
 
     def _Utilization(self, q_ref, v_ref) -> float:
         # What the PC asks for, before clamping, as a share of the joint speed limit: the
@@ -270,7 +289,7 @@ class FakeController:
         return message, X_WE.translation()
 
     def Finish(self, reason: str) -> FakeControllerSummary:
-        """Ends the session (the reason is kept unless a comm timeout ended it first)."""
+        """Ends the session (the reason is kept unless a timeout ended it first)."""
         self.active = False
         if self.summary.end_reason is None:
             self.summary.end_reason = reason
@@ -283,7 +302,8 @@ class FakeController:
 
     def run(self, stop_event: threading.Event | None = None) -> FakeControllerSummary:
         """Cycles on absolute deadlines until ``stop_event`` is set, ``duration`` has
-        passed or the comm timeout ends the session; returns the summary."""
+        passed, or the comm timeout (or the wait for the first correction) ends the
+        session; returns the summary."""
         period = self.config.period
         start = time.monotonic()
         cycle = 0

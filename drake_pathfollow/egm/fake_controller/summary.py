@@ -37,7 +37,9 @@ class FakeControllerSummary:
     # Deadlines skipped because a cycle ran more than a period late.
     missed_deadlines: int = 0
     last_seqno: int | None = None
-    # Why the session ended: "duration", "stopped" or "comm_timeout" (None: running).
+    # Why the session ended: "duration", "stopped", "comm_timeout" (no correction for
+    # comm_timeout since the last one) or "no_pc" (none within wait_for_pc of the
+    # start). None: running.
     end_reason: str | None = None
     # Injected faults. EgmRobot messages built with the feedback offset, with the absurd
     # feedback value, and with a jumped seqno (each is then subject to the simulated
