@@ -274,3 +274,29 @@ def test_an_interrupted_study_cancels_the_cases_not_started(tmp_path):
         time.sleep(3.5)
         started = sorted(p.name for p in marks.iterdir())
         assert started in (["started_0"], ["started_0", "started_1"]), started
+
+
+def test_the_study_table_shows_list_metrics_in_their_unit_and_reasons_below(tmp_path):
+    from drake_pathfollow.studies.table import WriteStudyTable
+
+    never = "never converged: the cross-track error was still 0.0013 m > 0.0005 m"
+    records = [
+        {"case_id": "a", "label": "speed=0.02", "case": {"overrides": {"path.speed": 0.02}},
+         "result": {"metrics": {"joint_range_rad": [0.0946, 0.5], "cross_track_rms_m": None,
+                                "speed_mean_mps": None,
+                                "reasons": {"cross_track_rms_m": never,
+                                            "speed_mean_mps": never}}}},
+        {"case_id": "b", "label": "speed=0.008", "case": {"overrides": {"path.speed": 0.008}},
+         "result": {"metrics": {"joint_range_rad": [0.1, 0.2], "cross_track_rms_m": 1e-6,
+                                "speed_mean_mps": 0.008}}}]
+    WriteStudyTable(tmp_path, records, ["path.speed"])
+    text = (tmp_path / "study.md").read_text()
+    # joint_range_rad's column is in mrad: its lists too (it showed radians).
+    assert "[94.6, 500]" in text and "[100, 200]" in text
+    # The reason once, below the table, naming both metrics it empties; not in a cell.
+    table = [line for line in text.splitlines() if line.startswith("|")]
+    assert not any(never in line for line in table)
+    assert (f"- speed=0.02: cross_track_rms_m, speed_mean_mps: {never}"
+            in text.splitlines())
+    # The csv keeps every value as it was.
+    assert "reasons" in (tmp_path / "study.csv").read_text().splitlines()[0]

@@ -66,9 +66,27 @@ def _MarkdownCell(key: str, value, swept: bool) -> str:
     if isinstance(value, float):
         scale = 1.0 if swept else DisplayUnit(key).scale
         return f"{value * scale:.4g}"
+    if isinstance(value, list) and all(_Number(x) for x in value):
+        # A list metric (joint_range_rad) in the column's unit, as its header says.
+        scale = 1.0 if swept else DisplayUnit(key).scale
+        return "[" + ", ".join(f"{x * scale:.4g}" for x in value) + "]"
     if isinstance(value, (list, dict)):
         return json.dumps(value, sort_keys=True).replace("|", "\\|")
     return str(value).replace("|", "\\|")
+
+
+def _ReasonLines(rows: list[dict]) -> list[str]:
+    """Why a case's metrics are empty, below the table: one line per case and reason,
+    naming every metric that reason empties (a run that never converged empties a dozen)."""
+    lines = []
+    for row in rows:
+        grouped: dict[str, list[str]] = {}
+        for key, reason in sorted((row.get("reasons") or {}).items()):
+            grouped.setdefault(str(reason), []).append(key)
+        for reason, keys in grouped.items():
+            lines.append(f"- {row['label']}: {', '.join(keys)}: "
+                         + reason.replace("|", "\\|"))
+    return ["", "Why some metrics are empty (—):", "", *lines] if lines else []
 
 
 def WriteStudyTable(out_dir: str | Path, records: list[dict], swept_fields: list[str], *,
@@ -86,7 +104,8 @@ def WriteStudyTable(out_dir: str | Path, records: list[dict], swept_fields: list
     (out_dir / "study.json").write_text(json.dumps(
         {"name": name, "swept_fields": swept_fields, "rows": rows}, indent=2,
         sort_keys=False, default=str))
-    shown = [c for c in columns if c != "case_id"]
+    # The reasons go below the table, once per case and reason (csv and json keep them).
+    shown = [c for c in columns if c not in ("case_id", "reasons")]
     lines = [f"# {name}", "", *header_lines, "" if header_lines else None,
              "| " + " | ".join(c if c in swept_fields else Header(c, c) for c in shown)
              + " |", "|" + "---|" * len(shown)]
@@ -94,6 +113,7 @@ def WriteStudyTable(out_dir: str | Path, records: list[dict], swept_fields: list
     for row in rows:
         lines.append("| " + " | ".join(_MarkdownCell(c, row.get(c), c in swept_fields)
                                        for c in shown) + " |")
+    lines += _ReasonLines(rows)
     (out_dir / "study.md").write_text("\n".join(lines) + "\n")
     return [out_dir / "study.csv", out_dir / "study.md", out_dir / "study.json"]
 
