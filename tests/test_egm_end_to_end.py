@@ -75,9 +75,9 @@ def Run(tmp_path, scenario, *options, progress=None, **run_options):
     the exception, fake controller's summary line, the fake controller).
 
     The fake controller starts when the run says it waits for the robot, as RAPID starts
-    EGM once the PC listens: started earlier, its datagrams queue while the diagram is
-    built and, on a loaded machine, it ends its session (no correction within its 1 s
-    comm timeout) before the PC has answered once."""
+    EGM once the PC listens: started earlier, its datagrams would queue while the
+    diagram is built (it waits for the PC's first answer, --wait-for-pc-s, but the
+    fault times counted from its start would then fall elsewhere)."""
     transport = OpenEgmTransport(scenario.station)
     port = transport.local_address()[1]
     fake = []
