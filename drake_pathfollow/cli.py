@@ -229,6 +229,13 @@ def PrintSummary(metrics: dict, files) -> None:
             print(f"  warning: the robot's utilizationRate exceeded 100 % (max "
                   f"{utilization:.0f} %): the references asked more than the robot can "
                   f"do for {over} cycles")
+        disagreements = metrics.get("egm_tm_disagreements") or 0
+        if disagreements > 0.01 * max(metrics.get("egm_ticks") or 0, 1):
+            # Now and then is a late datagram; this often, the robot's clock is off.
+            print(f"  warning: the robot's header.tm disagreed with its seqnos and "
+                  f"arrival times on {disagreements} of {metrics['egm_ticks']} messages "
+                  "(the loop kept to the seqnos and arrivals): check the controller's "
+                  "clock and egm_period")
     print("outputs:")
     for f in files:
         print(f"  {f}")

@@ -176,3 +176,17 @@ def test_an_option_the_travel_mode_does_not_use_is_said(options, said, tmp_path,
         setattr(arguments, name, value)
     with pytest.warns(UserWarning, match=said):
         ScenarioFromArguments(arguments)
+
+
+def test_the_summary_warns_of_a_robot_clock_that_disagrees_often(capsys):
+    from drake_pathfollow.cli import PrintSummary
+
+    base = {"path_completed": True, "cross_track_rms_m": 1e-6, "realtime_factor": 1.0,
+            "egm_ticks": 2685, "egm_late_cycles": 0, "egm_lost_cycles": 0,
+            "egm_holds": 0, "egm_clamped_cycles": 0}
+    PrintSummary(dict(base, egm_tm_disagreements=2682), [])
+    assert "header.tm disagreed with its seqnos and arrival times on 2682 of 2685" in (
+        capsys.readouterr().out)
+    # A few (late datagrams now and then) are not worth a line: 1 % of the messages.
+    PrintSummary(dict(base, egm_tm_disagreements=26), [])
+    assert "warning" not in capsys.readouterr().out
