@@ -162,3 +162,28 @@ def test_figures_plot_the_run(tmp_path, monkeypatch):
     (alpha_line,) = made["ik_alpha.png"].axes[0].get_lines()
     np.testing.assert_array_equal(alpha_line.get_xdata(), t)
     np.testing.assert_array_equal(alpha_line.get_ydata(), log.alpha)
+
+
+def test_the_3d_view_shows_all_of_a_flat_path_at_round_ticks():
+    # A flat 20 x 8 mm path 120 mm up (z varies by 1 µm of rounding): every axis spans at
+    # least a fifth of the largest span (4 mm for z), all the data inside the limits.
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from drake_pathfollow.analysis.figures import _DrawPath3d
+
+    s = np.linspace(0.0, 1.0, 50)
+    path = np.column_stack([375 + 20 * s, -60 + 8 * s ** 2, 120 + 1e-3 * s])
+    figure = plt.figure()
+    try:
+        _DrawPath3d(figure, path, path[::5], path + 0.1)
+        axes = figure.axes[0]
+        everything = np.vstack([path, path + 0.1])
+        for limits, low, high in zip((axes.get_xlim(), axes.get_ylim(), axes.get_zlim()),
+                                     everything.min(axis=0), everything.max(axis=0)):
+            assert limits[0] < low and high < limits[1]
+            assert limits[1] - limits[0] >= 0.2 * 20.1
+    finally:
+        plt.close(figure)

@@ -94,9 +94,18 @@ def _DrawPath3d(figure, path_points, control_points, trace):
     # path's height (and the tool's approach to it) stays readable.
     everything = np.vstack([path_points, trace])
     span = np.ptp(everything, axis=0)
-    axes.set_box_aspect(np.maximum(span, 0.2 * max(span.max(), 1e-9)))
+    shown = np.maximum(span, 0.2 * max(span.max(), 1e-9))
+    axes.set_box_aspect(shown.copy())  # matplotlib scales the array it is given in place
+    # The stretched axis shows the span it is drawn at, round ticks and all: its data
+    # alone (a flat part's micrometres of rounding) would be ticked in 0.00025 mm steps
+    # under an offset ("+1.2e2") that sits on the axis label.
+    middle = 0.5 * (everything.min(axis=0) + everything.max(axis=0))
+    for set_limits, centre, half in zip((axes.set_xlim, axes.set_ylim, axes.set_zlim),
+                                        middle, 0.525 * shown):  # 5 % margin
+        set_limits(centre - half, centre + half)
     for axis in (axes.xaxis, axes.yaxis, axes.zaxis):
         axis.set_major_locator(MaxNLocator(5))
+        axis.get_major_formatter().set_useOffset(False)
     axes.legend(loc="upper left", fontsize="small")
     return "desired path and tool trace"
 
