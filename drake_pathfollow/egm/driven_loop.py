@@ -54,7 +54,7 @@ from drake_pathfollow.egm.messages import ParseEgmRobot
 from drake_pathfollow.egm.supervisor import (
     COMMAND_OFFSET, RunAborted, SupervisorReason, SupervisorState)
 from drake_pathfollow.egm.tick_source import EgmTick
-from drake_pathfollow.egm.udp_transport import EgmUdpTransport, Received
+from drake_pathfollow.egm.udp_transport import CountersByName, EgmUdpTransport, Received
 
 __all__ = ["EgmDrivenLoop", "DrivenLoopSettings", "RunInterrupted", "RunAborted",
            "STOP_HOLD_CYCLES", "SetRealtimePriority", "DescribeRefusals"]
@@ -233,7 +233,7 @@ class EgmDrivenLoop:
             received = self._transport.Receive(min(0.1, remaining))
             if received is not None:
                 self._pending = received
-                self._counters_at_message = self._transport.counters()
+                self._counters_at_message = self._transport.CounterSnapshot()
                 return ParseEgmRobot(received.message, check_finite=False)
 
     def Step(self) -> None:
@@ -319,8 +319,9 @@ class EgmDrivenLoop:
                 counts["utilization_max_percent"] = utilization
             if utilization > _UTILIZATION_FULL:
                 counts["utilization_over_100_cycles"] += 1
-        # A dict of ints, ~4 us: what a silence's text compares with (refusals since).
-        self._counters_at_message = self._transport.counters()
+        # What a silence's text compares with (refusals since): an array copy, named
+        # only if a silence is described.
+        self._counters_at_message = self._transport.CounterSnapshot()
         self._message = received.message
         self._last_arrival = received.arrival
         self._cycle_at_message = cycle
@@ -393,10 +394,12 @@ class EgmDrivenLoop:
         the transport refused them, else "": a robot that is not silent but sends what
         cannot be accepted (seven joints, another port, ...) must not pass for a silent
         one."""
-        since = self._counters_at_silence or self._counters_at_message
+        since = (self._counters_at_silence if self._counters_at_silence is not None
+                 else self._counters_at_message)
         if since is None:
             return ""
-        refused, reasons = DescribeRefusals(self._transport.counters(), since)
+        refused, reasons = DescribeRefusals(self._transport.counters(),
+                                            CountersByName(since))
         if refused <= 0:
             return ""
         return (f"; meanwhile {refused} datagrams arrived and were refused"

@@ -83,6 +83,11 @@ MAX_DATAGRAMS_PER_DRAIN = 256
 DRAIN_BUDGET = 0.001
 
 
+def CountersByName(counters) -> dict[str, int]:
+    """A counter array (COUNTER_NAMES order) as {name: count}."""
+    return dict(zip(COUNTER_NAMES, (int(n) for n in counters)))
+
+
 def SeqnoDifference(newer: int, older: int) -> int:
     """newer - older on the uint32 circle (seqno wraps), in [-2^31, 2^31)."""
     return (int(newer) - int(older) + _UINT32 // 2) % _UINT32 - _UINT32 // 2
@@ -174,7 +179,12 @@ class EgmUdpTransport:
         return self._controller_host
 
     def counters(self) -> dict[str, int]:
-        return {name: int(self._counters[i]) for i, name in enumerate(COUNTER_NAMES)}
+        return CountersByName(self._counters)
+
+    def CounterSnapshot(self) -> np.ndarray:
+        """The counters now, in COUNTER_NAMES order (a copy; CountersByName names them):
+        cheap enough to take on every message."""
+        return self._counters.copy()
 
     def fileno(self) -> int:
         return self._socket.fileno()
