@@ -4,27 +4,20 @@ only as far as the seqnos and the arrival interval bear it out; the robot's own 
 cycles are not lost cycles nor cycles the PC left unanswered; refused datagrams are
 named, never taken for silence; utilizationRate is tracked and reported."""
 
-import dataclasses
 import select
 import time
 
 import numpy as np
 import pytest
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
 
 from drake_pathfollow.cli import PrintSummary
-from drake_pathfollow.egm.driven_loop import EgmDrivenLoop, RunAborted
+from drake_pathfollow.egm.driven_loop import RunAborted
 from drake_pathfollow.egm.messages import EgmSensor, MakeEgmRobot, ParseEgmSensor
 from drake_pathfollow.egm.supervisor import SupervisorReason, SupervisorState
-from drake_pathfollow.egm.udp_transport import EgmUdpTransport
-from drake_pathfollow.scenario import EgmStation, LoadScenario, ScenarioReplace
-from drake_pathfollow.station.egm_settings import DrivenLoopSettingsFromScenario
-from drake_pathfollow.station.egm_station import (
-    MakeEgmStation, SetEgmStationInitialPositions)
+from drake_pathfollow.station.egm_station import SetEgmStationInitialPositions
 from drake_pathfollow.station.egm_station_handle import LoopMetrics
 
-from test_egm_station import Q0, T, RampReference, ScriptedRobot
+from test_egm_station import Q0, T, DrivenStation
 
 # Where the test's clock starts (s): any value; arrivals are offsets from it.
 T0 = 100.0
@@ -41,32 +34,13 @@ class Clock:
         return self.now
 
 
-class Cell:
-    """The EGM station on a ramp chain (q = Q0 + v·t), driven by EgmDrivenLoop; the
-    test plays the robot, sending each datagram at the time it sets (``clock`` None:
-    the real clock)."""
+class Cell(DrivenStation):
+    """DrivenStation on a clock the test sets: each datagram arrives at the time the test
+    says (``clock`` None: the real clock)."""
 
     def __init__(self, v, *, clock="fake", **config):
-        scenario = ScenarioReplace(LoadScenario(data="{}"), station=dataclasses.replace(
-            EgmStation(), **config))
-        builder = DiagramBuilder()
-        self.station = builder.AddNamedSystem("station", MakeEgmStation(scenario))
-        self.chain = builder.AddSystem(RampReference(Q0, v))
-        builder.Connect(self.chain.GetOutputPort("position"),
-                        self.station.GetInputPort("position_reference"))
-        builder.Connect(self.chain.GetOutputPort("velocity"),
-                        self.station.GetInputPort("velocity_reference"))
-        self.diagram = builder.Build()
-        self.simulator = Simulator(self.diagram)
         self.clock = Clock() if clock == "fake" else time.monotonic
-        self.robot = ScriptedRobot()
-        self.transport = EgmUdpTransport(
-            listen_host="127.0.0.1", listen_port=0, controller_host="127.0.0.1",
-            controller_port=self.robot.socket.getsockname()[1], clock=self.clock)
-        self.robot.address = self.transport.local_address()
-        self.loop = EgmDrivenLoop(self.simulator, self.station, self.transport,
-                                  DrivenLoopSettingsFromScenario(scenario.station),
-                                  clock=self.clock)
+        super().__init__(v, clock=self.clock, **config)
         self.source = self.station.GetSubsystemByName("egm_tick_source")
         self.supervisor = self.station.GetSubsystemByName("egm_supervisor")
 
@@ -106,10 +80,6 @@ class Cell:
     def Supervisor(self):
         context = self.supervisor.GetMyContextFromRoot(self.simulator.get_context())
         return self.supervisor.State(context), self.supervisor.Reason(context)
-
-    def Close(self):
-        self.robot.socket.close()
-        self.transport.Close()
 
 
 def _Steady(cell, n, *, period_ms=4, **message):

@@ -5,6 +5,7 @@ socket (each datagram answered once, on the robot's time)."""
 import dataclasses
 import math
 import socket
+import time
 
 import numpy as np
 import pytest
@@ -469,7 +470,10 @@ class ScriptedRobot:
 
 
 class DrivenStation:
-    def __init__(self, v, **config):
+    """The EGM station on a ramp chain (q = Q0 + v·t), driven by EgmDrivenLoop against a
+    ScriptedRobot; ``clock``: the wall clock of transport and loop."""
+
+    def __init__(self, v, *, clock=time.monotonic, **config):
         scenario = ScenarioReplace(LoadScenario(data="{}"), station=dataclasses.replace(
             EgmStation(), **config))
         builder = DiagramBuilder()
@@ -484,12 +488,12 @@ class DrivenStation:
         self.robot = ScriptedRobot()
         self.transport = EgmUdpTransport(
             listen_host="127.0.0.1", listen_port=0, controller_host="127.0.0.1",
-            controller_port=self.robot.socket.getsockname()[1])
+            controller_port=self.robot.socket.getsockname()[1], clock=clock)
         self.robot.address = self.transport.local_address()
         self.stop = None
         self.loop = EgmDrivenLoop(self.simulator, self.station, self.transport,
                                   DrivenLoopSettingsFromScenario(scenario.station),
-                                  stop_requested=lambda: self.stop)
+                                  stop_requested=lambda: self.stop, clock=clock)
 
     def Start(self, q):
         self.robot.Send(0, q)
