@@ -1,5 +1,7 @@
 """Fixtures shared by the test modules."""
 
+import socket
+
 import pytest
 
 from drake_pathfollow.models import ModelsDirectory
@@ -13,3 +15,13 @@ def kinematic_gear_flank(tmp_path_factory):
     filename = tmp_path_factory.mktemp("scenario") / "gear_flank_kinematic.yaml"
     filename.write_text(text)
     return filename
+
+
+@pytest.fixture
+def pc():
+    """The PC's UDP socket on loopback: the address a fake controller sends to (the fake
+    controller's tests)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    yield sock
+    sock.close()

@@ -45,15 +45,6 @@ WIRE_ATOL = 1e-12
 BINOMIAL_SIGMAS = 6
 
 
-@pytest.fixture
-def pc():
-    """The PC's socket: the address the controller sends to."""
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))
-    yield sock
-    sock.close()
-
-
 def _Controller(pc, **overrides) -> FakeController:
     settings = dict(target_port=pc.getsockname()[1], initial_positions=list(Q0))
     settings.update(overrides)

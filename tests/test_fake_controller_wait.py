@@ -7,7 +7,6 @@ import argparse
 import math
 import re
 import select
-import socket
 import subprocess
 import sys
 import time
@@ -20,27 +19,13 @@ from drake_pathfollow.egm.fake_controller.cli import (
     ConfigFromArguments,
 )
 from drake_pathfollow.egm.fake_controller.config import FakeControllerConfig
-from drake_pathfollow.egm.fake_controller.controller import FakeController
 from drake_pathfollow.egm.messages import EgmRobot, MakeEgmSensor, ParseEgmRobot
 
-PERIOD = 0.004
-Q0 = np.deg2rad([10.0, -20.0, 30.0, -40.0, 50.0, -60.0])
+# A FakeController sending to the pc fixture's socket (conftest), as the fake
+# controller's own tests make it.
+from test_fake_controller import PERIOD, _Controller
+
 CLI = [sys.executable, "-m", "drake_pathfollow.cli"]
-
-
-@pytest.fixture
-def pc():
-    """The PC's socket: the address the controller sends to."""
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", 0))
-    yield sock
-    sock.close()
-
-
-def _Controller(pc, **overrides) -> FakeController:
-    settings = {"target_port": pc.getsockname()[1], "initial_positions": list(Q0)}
-    settings.update(overrides)
-    return FakeController(FakeControllerConfig(**settings))
 
 
 def _Drain(sock, timeout=0.0) -> list[tuple[bytes, tuple]]:
