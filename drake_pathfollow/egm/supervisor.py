@@ -127,8 +127,9 @@ class SupervisorReason(enum.IntEnum):
     kRobotNotRunning = 14
 
 
-# Faults stop at once: zero speed at the last command (braking would move on a plan
-# made from bad data). Other stops brake to rest.
+# Faults stop at once at zero speed (braking would move on a plan made from bad data):
+# at the last command, or where the arm stands for _STOP_WHERE_THE_ARM_STANDS. Other
+# stops brake to rest.
 FAULT_REASONS = (SupervisorReason.kInvalidReference, SupervisorReason.kFeedbackNotFinite,
                  SupervisorReason.kFeedbackOutOfRange, SupervisorReason.kFeedbackJump,
                  SupervisorReason.kFollowingError, SupervisorReason.kFeedbackFrozen)

@@ -113,11 +113,6 @@ class Projector(LeafSystem):
     def get_distance_output_port(self):
         return self._distance_port
 
-    def ResetHint(self, context) -> None:
-        """Forgets the last foot point: the next projection is global."""
-        context.SetDiscreteState(self._hint_index, np.zeros(2))
-        context.SetDiscreteState(self._distance_index, np.zeros(1))
-
     def StartAtPathStart(self, context, distance: float) -> None:
         """Makes the next projection look near the path's start (s̄ = 0), as for a tool
         ``distance`` (m) from it: a run follows an open path from its start. A global
