@@ -210,3 +210,50 @@ def test_station_profiles(station, expected):
     for name, value in expected.items():
         assert getattr(profile, name) == value, name
     assert profile.period == 0.004
+
+
+# A 3-pass raster with 4 mm U-turns, the tool led and tilted, its heading held: joint 4
+# turns the tool through each U-turn, and q'' of the joint path flips sign from knot to
+# knot there (found by a new user's tuning, where the plan said "up to 11 mm/s constant"
+# and then dropped to 9.7 mm/s, blaming the tool speed).
+RASTER_LED = """
+path: {source: raster, generator_args: {passes: 3, pass_spacing: 0.008, pass_length: 0.08},
+       speed: 0.02}
+controller: {travel: tool_plane, heading: hold, lead_angle: 0.1, tilt_angle: 0.05,
+             max_acceleration: 0.2, max_jerk: 5.0}
+X_WP: {translation: [0.35, -0.06, 0.12], rpy: [0.0, 0.0, 0.0]}
+workpiece: none
+start_offset: [0.0, 0.008, 0.0]
+"""
+
+
+def test_the_toppra_limit_never_drops_below_the_fastest_constant_speed_and_names_what_binds():
+    plan = PlanRun(LoadScenario(data=RASTER_LED), check_reachable=False)
+    toppra = plan.speed_limit.toppra
+    constant = toppra.fastest_constant_speed
+    # The path is beyond the arm at 20 mm/s somewhere, so there are drops.
+    assert constant < plan.path.speed and toppra.drops
+    # A constant speed at `constant` meets every constraint at every knot with s̈ = 0:
+    # the limit is never below it (it is a lower bound of the time-optimal profile).
+    grid, v = toppra.table()
+    assert v.min() >= constant * (1 - 1e-12)
+    knots = toppra._knots
+    velocity, acceleration = 0.8 * plan.limits.velocity, 0.8 * plan.limits.acceleration
+    _, v_raw = toppra.raw_table()
+    u = np.diff(v_raw ** 2) / (2 * np.diff(grid))
+    for drop in toppra.drops:
+        # s is the TCP's arc length, so the tool's speed is ṡ: it cannot bind below the
+        # asked speed.
+        assert drop.cause != "tool speed"
+        joint, kind = drop.cause.split(" ", 1)
+        assert kind in ("velocity", "acceleration"), drop.cause
+        j = int(joint.split("_")[1]) - 1
+        # The named joint reaches its (margin's) limit somewhere in the drop's stretch.
+        inside = np.flatnonzero((grid >= drop.s_start) & (grid <= drop.s_end))
+        if kind == "velocity":
+            use = np.abs(knots.dq[inside, j]) * v_raw[inside] / velocity[j]
+        else:
+            use = np.array([max(abs(knots.d2q[i, j] * v_raw[i] ** 2 + knots.dq[i, j] * u[k])
+                                for k in (i - 1, i) if 0 <= k < len(u))
+                            for i in inside]) / acceleration[j]
+        assert use.max() >= 0.98, (drop.Describe(), use.max())

@@ -36,6 +36,9 @@ _TRAP_RATIO = 0.5
 _MAX_REFINEMENTS = 3
 # Stretches below this fraction of the asked speed are reported as drops.
 DROP_FRACTION = 0.99
+# A constraint used to this fraction of its limit binds (Toppra's LP tolerances and the
+# limit's lift to the fastest constant speed leave it a little under 1).
+BINDING_RATIO = 0.98
 
 
 class _DrakeLog(logging.Handler):
@@ -177,23 +180,29 @@ class ToppraSpeedLimit:
                 f"down to a {np.diff(grid).max() * 1e3:.3g} mm grid, even from rest")
         # Traps left on every grid are kept: the limit is then low there (drops).
         grid, knots, solved = kept
-        v_raw, u_raw = solved
+        v_raw, _ = solved
         self._grid, self._knots = grid, knots
-        with np.errstate(divide="ignore"):
+        with np.errstate(divide="ignore", over="ignore"):
             by_turn = angular / np.linalg.norm(knots.w, axis=1)
-        self._v_raw = np.minimum(np.minimum(v_raw, by_turn), speed)
-        self._u_raw = u_raw
+            # At constant speed (s̈ = 0) every joint within margin and the tool's
+            # angular speed under the cap (its norm, not Toppra's box).
+            by_joints = np.minimum(velocity / np.abs(knots.dq), np.sqrt(
+                acceleration / np.abs(knots.d2q))).min(axis=1)
+        self._fastest_constant_speed = float(np.minimum(by_joints, by_turn).min())
+        # That constant speed (capped by the asked one and the tool's |p'|) meets every
+        # constraint at every knot with s̈ = 0, so a profile below it is not the arm's
+        # limit but Toppra's discretisation: an interval's two knots share one s̈, and
+        # where q'' of the joint path flips sign from knot to knot (a U-turn's wrist)
+        # its forward pass must brake below the constant to get through. The limit is
+        # lifted to the constant there (the pointwise maximum of two feasible profiles;
+        # the 20 % margin covers the one interval where they cross).
+        floor = min(self._fastest_constant_speed,
+                    float(_StaticBound(knots, velocity, acceleration, speed, box).min()))
+        self._v_raw = np.maximum(np.minimum(np.minimum(v_raw, by_turn), speed), floor)
+        self._u_raw = np.diff(self._v_raw ** 2) / (2.0 * np.diff(grid))
         self._v = np.minimum(SmoothSpeedLimit(grid, self._v_raw, max_acceleration,
                                               max_jerk), speed)
         self._grid_list, self._v_list = grid.tolist(), self._v.tolist()
-
-        # At constant speed (s̈ = 0) every joint within margin and the tool's angular
-        # speed under the cap (its norm, not Toppra's box).
-        with np.errstate(divide="ignore", over="ignore"):
-            by_joints = np.minimum(velocity / np.abs(knots.dq), np.sqrt(
-                acceleration / np.abs(knots.d2q))).min(axis=1)
-            by_tool = angular / np.linalg.norm(knots.w, axis=1)
-        self._fastest_constant_speed = float(np.minimum(by_joints, by_tool).min())
         self._velocity, self._acceleration, self._angular = velocity, acceleration, angular
         self._drops = None
 
@@ -234,9 +243,28 @@ class ToppraSpeedLimit:
         """(s grid, Toppra's ṡ there, capped at the asked speed): before smoothing."""
         return self._grid.copy(), self._v_raw.copy()
 
-    def Cause(self, index: int) -> str:
-        """What binds Toppra's profile at grid point ``index``: the joint and its
-        velocity or acceleration, "tool speed" or "tool angular speed"."""
+    def Cause(self, first: int, last: int | None = None, lowest: int | None = None) -> str:
+        """What binds Toppra's profile over grid points ``first``..``last`` (default
+        ``first`` alone): the joint and its velocity or acceleration, "tool speed" or
+        "tool angular speed". A drop is made where a constraint binds at some knot of
+        the stretch, not always at its lowest point (an interval's s̈ reaches both its
+        knots, and the smoothing spreads the drop): of the knots where a constraint is
+        within BINDING_RATIO of its limit, the one nearest ``lowest`` (default the
+        middle) names the cause; if none is, the stretch's most nearly binding one,
+        saying how near it is."""
+        last = first if last is None else last
+        lowest = (first + last) // 2 if lowest is None else lowest
+        found = [(self._Ratios(i), i) for i in range(first, last + 1)]
+        binding = [(abs(i - lowest), name) for (ratio, name), i in found
+                   if ratio >= BINDING_RATIO]
+        if binding:
+            return min(binding)[1]
+        (ratio, name), _ = max(found)
+        return f"{name} (within {100 * ratio:.0f} % of its limit)"
+
+    def _Ratios(self, index: int) -> tuple[float, str]:
+        """The largest of every constraint's use (value / limit) at grid point
+        ``index`` on the limit before smoothing, with its name."""
         k = self._knots
         v, x = self._v_raw[index], self._v_raw[index] ** 2
         u = [self._u_raw[i] for i in (index - 1, index) if 0 <= i < len(self._u_raw)]
@@ -249,7 +277,7 @@ class ToppraSpeedLimit:
         if np.isfinite(self._angular):
             candidates.append((np.linalg.norm(k.w[index]) * v / self._angular,
                                "tool angular speed"))
-        return max(candidates)[1]
+        return max(candidates)
 
     def _FindDrops(self) -> list[SpeedDrop]:
         threshold = DROP_FRACTION * self._speed
@@ -272,7 +300,7 @@ class ToppraSpeedLimit:
                 s_end=self._Crossing(last, last + 1, threshold) if last + 1 < n
                 else float(self._grid[-1]),
                 s_at_minimum=float(self._grid[lowest]), v_minimum=float(self._v[lowest]),
-                cause=self.Cause(lowest), asked=self._speed))
+                cause=self.Cause(first, last, lowest), asked=self._speed))
         return drops
 
     def _Crossing(self, i, j, level) -> float:
