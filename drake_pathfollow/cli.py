@@ -202,8 +202,14 @@ def PrintSummary(metrics: dict, files) -> None:
         # n/a above must not read as "no error".
         reason = metrics.get("reasons", {}).get("cross_track_rms_m", "no steady window")
         print(f"  warning: the tracking could not be judged: {reason}")
-    print(f"  once on the path: cross-track rms {Shown('tracking_cross_track_rms_m', 4)}, "
-          f"max {Shown('tracking_cross_track_max_m', 4)}")
+    once = (f"  once on the path: cross-track rms {Shown('tracking_cross_track_rms_m', 4)}, "
+            f"max {Shown('tracking_cross_track_max_m', 4)}")
+    if (metrics.get("tracking_cross_track_rms_m") is None
+            and metrics.get("cross_track_rms_m") is not None):
+        # The same: an n/a here says nothing of the tracking without its reason.
+        once += (" (" + metrics.get("reasons", {}).get(
+            "tracking_cross_track_rms_m", "no window once on the path") + ")")
+    print(once)
     if metrics.get("speed_mean_mps") is not None:
         target = Shown("speed_target_mps", 3).rsplit(" ", 1)[0]
         print(f"  speed mean {Shown('speed_mean_mps', 3)}, std {Shown('speed_std_mps', 4)} "

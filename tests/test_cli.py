@@ -158,8 +158,17 @@ def test_the_summary_says_why_a_run_could_not_be_judged(capsys):
     out = capsys.readouterr().out
     assert f"  warning: the tracking could not be judged: {reason}" in out.splitlines()
     PrintSummary({"path_completed": True, "cross_track_rms_m": 1e-6,
+                  "tracking_cross_track_rms_m": 1e-6, "realtime_factor": 1.0}, [])
+    out = capsys.readouterr().out
+    assert "warning" not in out and "(" not in out
+    # Judged overall but with no window once on the path (a fast, short run): its n/a
+    # comes with the reason.
+    reason = "the steady window is shorter than the settle time"
+    PrintSummary({"path_completed": True, "cross_track_rms_m": 2e-4,
+                  "reasons": {"tracking_cross_track_rms_m": reason},
                   "realtime_factor": 1.0}, [])
-    assert "warning" not in capsys.readouterr().out
+    assert (f"  once on the path: cross-track rms n/a, max n/a ({reason})"
+            in capsys.readouterr().out.splitlines())
 
 
 @pytest.mark.parametrize("options, said", [

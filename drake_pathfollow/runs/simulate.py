@@ -165,7 +165,7 @@ def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
         drop = limit.DropAt(at / v)
         cap = ("the joints' limits along the path (controller.speed_planner toppra: every "
                "joint within 80 % of its speed and acceleration limits)"
-               + (f": {drop.Describe()}" if drop is not None else ""))
+               + (f"; the drop it is in: {drop.Describe()}" if drop is not None else ""))
     else:
         if limit.turn_limit(at / v) <= (1 + 1e-6) * limit(at / v):
             cap = (f"the path's turns (controller.curvature_speed_limit: the tool within "
