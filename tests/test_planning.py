@@ -227,16 +227,17 @@ start_offset: [0.0, 0.008, 0.0]
 """
 
 
-def test_the_toppra_limit_never_drops_below_the_fastest_constant_speed_and_names_what_binds():
+def test_the_fastest_constant_speed_is_never_above_a_drop_and_a_drop_names_what_binds():
     plan = PlanRun(LoadScenario(data=RASTER_LED), check_reachable=False)
     toppra = plan.speed_limit.toppra
     constant = toppra.fastest_constant_speed
     # The path is beyond the arm at 20 mm/s somewhere, so there are drops.
     assert constant < plan.path.speed and toppra.drops
-    # A constant speed at `constant` meets every constraint at every knot with s̈ = 0:
-    # the limit is never below it (it is a lower bound of the time-optimal profile).
+    # The fastest constant speed the plan offers is one its limit allows everywhere
+    # (Toppra's profile can dip below the constant-speed bound: see ToppraSpeedLimit).
     grid, v = toppra.table()
-    assert v.min() >= constant * (1 - 1e-12)
+    assert constant <= v.min()
+    assert constant == pytest.approx(min(drop.v_minimum for drop in toppra.drops))
     knots = toppra._knots
     velocity, acceleration = 0.8 * plan.limits.velocity, 0.8 * plan.limits.acceleration
     _, v_raw = toppra.raw_table()

@@ -188,20 +188,21 @@ class ToppraSpeedLimit:
             # angular speed under the cap (its norm, not Toppra's box).
             by_joints = np.minimum(velocity / np.abs(knots.dq), np.sqrt(
                 acceleration / np.abs(knots.d2q))).min(axis=1)
-        self._fastest_constant_speed = float(np.minimum(by_joints, by_turn).min())
-        # That constant speed (capped by the asked one and the tool's |p'|) meets every
-        # constraint at every knot with s̈ = 0, so a profile below it is not the arm's
-        # limit but Toppra's discretisation: an interval's two knots share one s̈, and
-        # where q'' of the joint path flips sign from knot to knot (a U-turn's wrist)
-        # its forward pass must brake below the constant to get through. The limit is
-        # lifted to the constant there (the pointwise maximum of two feasible profiles;
-        # the 20 % margin covers the one interval where they cross).
-        floor = min(self._fastest_constant_speed,
-                    float(_StaticBound(knots, velocity, acceleration, speed, box).min()))
-        self._v_raw = np.maximum(np.minimum(np.minimum(v_raw, by_turn), speed), floor)
+        self._v_raw = np.minimum(np.minimum(v_raw, by_turn), speed)
         self._u_raw = np.diff(self._v_raw ** 2) / (2.0 * np.diff(grid))
         self._v = np.minimum(SmoothSpeedLimit(grid, self._v_raw, max_acceleration,
                                               max_jerk), speed)
+        # Toppra's profile can dip below the constant-speed bound where q'' of the
+        # joint path flips sign from knot to knot (a U-turn's wrist): an interval's two
+        # knots share one s̈, so its forward pass brakes below the constant to get
+        # through. Lifting the limit to the constant there ran the 4 mm raster's tool_axis
+        # U-turns at 100 mm/s with 80 failed IK ticks and 0.38 mm off the path, so the
+        # dip stands, and the fastest constant speed the run can keep is the lower of the
+        # two (a plan must not offer a speed its own limit refuses).
+        constant, lowest = float(np.minimum(by_joints, by_turn).min()), float(self._v.min())
+        self._fastest_constant_speed = (lowest if lowest < min(constant,
+                                                               DROP_FRACTION * speed)
+                                        else constant)
         self._grid_list, self._v_list = grid.tolist(), self._v.tolist()
         self._velocity, self._acceleration, self._angular = velocity, acceleration, angular
         self._drops = None
@@ -225,7 +226,8 @@ class ToppraSpeedLimit:
     def fastest_constant_speed(self) -> float:
         """The largest constant speed at which every joint stays within margin of its
         velocity and acceleration limits along the whole path (q̇ = q' v, q̈ = q'' v²),
-        and the tool's angular speed under max_angular_speed, m/s."""
+        and the tool's angular speed under max_angular_speed, m/s; lower where the
+        limit itself drops below that (never a speed a drop refuses)."""
         return self._fastest_constant_speed
 
     @property
