@@ -262,3 +262,36 @@ def test_run_recorder_records_and_streams_a_row(tmp_path):
     cells = dict(zip(columns, map(float, row.split(","))))
     assert cells["t"] == 0.006 and cells["p_WE_2"] == 0.2
     assert cells["speed_command"] == pytest.approx(values["speed_command"][0])
+
+
+def test_run_recorder_keeps_a_row_in_8_bytes_a_value():
+    # A real-time run records 250 rows a second for as long as it runs: kept as Python
+    # lists of floats a row took ~2.3 kB (0.6 MB/s, 2 GB an hour).
+    import tracemalloc
+
+    from drake_pathfollow.analysis.run_log import SIGNALS
+    from drake_pathfollow.systems.run_recorder import RunRecorder
+
+    recorder = RunRecorder(period=0.004, offset=0.002, limit_status_size=24)
+    context = recorder.CreateDefaultContext()
+    recorder.get_X_WE_measured_input_port().FixValue(context, RigidTransform())
+    names = [n for n in SIGNALS if n not in ("t", "p_WE", "R_WE")]
+    widths = {n: (24 if n == "limit_status" else SIGNALS[n][0]) for n in names}
+    for name in names:
+        recorder.get_signal_input_port(name).FixValue(context, np.full(widths[name], 0.5))
+    width = sum(widths.values()) + 1 + 3 + 9  # t, p_WE, R_WE
+    rows = 5000
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    for k in range(rows):
+        context.SetTime(0.004 * k)
+        recorder.ForcedPublish(context)
+    grown = tracemalloc.get_traced_memory()[0] - before
+    tracemalloc.stop()
+    # The values and the row's wall time as doubles, with room for the buffers' growth.
+    assert grown <= 1.25 * 8 * (width + 1) * rows, grown / rows
+    log = recorder.MakeRunLog(simulated_s=rows * 0.004, wall_s=1.0, travel_axis_E=[0, 1, 0],
+                              approach_axis_E=[0, 0, 1])
+    assert recorder.num_rows() == rows and recorder.first_time() == 0.0
+    np.testing.assert_array_equal(log.t, 0.004 * np.arange(rows))
+    assert np.all(log.q == 0.5)

@@ -2,6 +2,7 @@
 as the run goes."""
 
 import time
+from array import array
 from pathlib import Path
 
 import numpy as np
@@ -72,9 +73,12 @@ class RunRecorder(LeafSystem):
         # One row of the CSV, formatted at once (%.9g: 9 significant digits, as the
         # columns have always been written).
         self._csv_row_format = ",".join(["%.9g"] * sum(self._widths.values())) + "\n"
-        self._rows: list[list[float]] = []
+        self._row_width = sum(self._widths.values())
+        # The rows end to end as doubles: 8 bytes a value. (A list of rows of Python
+        # floats took ~2.3 kB a row, 0.6 MB/s of a real-time run at 4 ms.)
+        self._data = array("d")
         # Wall clock (time.monotonic) of each row: in a real-time run, the cycle times.
-        self._wall_times: list[float] = []
+        self._wall_times = array("d")
         self._csv = None
         # Off while a real arm is first brought to the start pose (the log is the path's).
         self._recording = True
@@ -98,11 +102,11 @@ class RunRecorder(LeafSystem):
         return np.array(self._wall_times)
 
     def num_rows(self) -> int:
-        return len(self._rows)
+        return len(self._data) // self._row_width
 
     def first_time(self) -> float:
         """Simulated time of the first recorded row, s."""
-        return float(self._rows[0][0])
+        return float(self._data[0])
 
     def SetRecording(self, recording: bool) -> None:
         """Pauses (False) or resumes (True) recording."""
@@ -125,7 +129,7 @@ class RunRecorder(LeafSystem):
                 row += X_WE.translation().tolist()
             else:
                 row += X_WE.rotation().matrix().ravel().tolist()
-        self._rows.append(row)
+        self._data.extend(row)
         self._wall_times.append(time.monotonic())
         if self._csv is not None:
             self._csv.write(self._csv_row_format % tuple(row))
@@ -143,8 +147,7 @@ class RunRecorder(LeafSystem):
     def MakeRunLog(self, *, simulated_s: float, wall_s: float, travel_axis_E,
                    approach_axis_E, tick_compute_s=()) -> RunLog:
         """The rows recorded so far as a :class:`RunLog`."""
-        total = sum(self._widths.values())
-        data = np.array(self._rows) if self._rows else np.zeros((0, total))
+        data = np.array(self._data, dtype=float).reshape(-1, self._row_width)
         columns, offset = {}, 0
         for name, width in self._widths.items():
             block = data[:, offset:offset + width]
