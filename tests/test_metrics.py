@@ -269,18 +269,20 @@ def test_a_resting_tool_with_noisy_feedback_has_stopped(line):
 
 def test_a_foot_point_at_the_end_is_not_enough_when_the_tool_is_beside_it(line):
     # The foot point at the end, stopped, flag raised: completed only if the tool is
-    # within end_position_tolerance of the end point. 1.5 mm above it passes, 2.5 mm
-    # (and 0.12 m: an arm held short of its start pose) does not.
+    # within end_position_tolerance of the end point, the convergence threshold. 0.4 mm
+    # above it passes; 0.6 mm, 1.9 mm (a push just before the end) and 0.12 m (an arm held
+    # short of its start pose) do not.
     t = np.arange(0, 101) * TICK
     sbar = np.full(len(t), LENGTH / SPEED)
-    for offset, completed in ((1.5e-3, True), (2.5e-3, False), (0.12, False)):
+    for offset, completed in ((0.4e-3, True), (0.6e-3, False), (1.9e-3, False),
+                              (0.12, False)):
         metrics = ComputeMetrics(MakeLog(t, sbar, offset, finished=np.ones(len(t))), line,
                                  stopping_distance=0.02)
         assert metrics["final_remaining_m"] == pytest.approx(0.0, abs=1e-9)
         assert metrics["path_completed"] is completed, offset
         if not completed:
             assert (f"the tool stopped {offset:.6g} m from the path's end point "
-                    "(tolerance 0.002 m)") in metrics["reasons"]["path_completed"]
+                    "(tolerance 0.0005 m)") in metrics["reasons"]["path_completed"]
 
 
 def test_never_converges(line):

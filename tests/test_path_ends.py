@@ -285,8 +285,8 @@ def test_a_loop_finishes_after_the_whole_loop_at_its_end_point(loop, make):
     _Fix(controller, context, loop, start + [0.003, 0.0, 0.0], R_WE, sbar_c=loop.duration)
     _Started(controller, context)
     assert _Finished(controller, context) == 0.0
-    # ... and at the end point, it is.
-    _Fix(controller, context, loop, start + [0.001, 0.0, 0.0], R_WE, sbar_c=loop.duration)
+    # ... and at the end point (within the convergence threshold), it is.
+    _Fix(controller, context, loop, start + [0.0003, 0.0, 0.0], R_WE, sbar_c=loop.duration)
     assert _Finished(controller, context) == 1.0
 
 
@@ -353,3 +353,22 @@ def test_the_gear_flank_feed_forward_is_the_rate_of_the_commanded_direction(
         f"{bound[worst]:.3g}")
     # The feed-forward matters here: the direction turns at up to 0.2 rad/s.
     assert np.max(np.linalg.norm(numeric, axis=1)) > 0.15
+
+
+def test_a_start_offset_longer_than_the_path_ends_at_the_end_point(tmp_path):
+    # A 3 mm line and the tool 5 mm above its start: the foot point reaches the end long
+    # before the tool reaches the path. The run is completed only once the tool has come
+    # back to the end point, within the convergence threshold (it was called completed
+    # 1.94 mm above it, when the finish allowed 2 mm).
+    points = np.column_stack([np.full(5, 0.40), np.linspace(0.0, 0.003, 5),
+                              np.full(5, 0.12)])
+    np.savetxt(tmp_path / "short.csv", points, delimiter=",", header="x,y,z", comments="")
+    scenario = LoadScenario(data=f"""
+path: {{source: file, file: {tmp_path / 'short.csv'}, speed: 0.005}}
+workpiece: none
+start_offset: [0.0, 0.0, 0.005]
+""")
+    result = SimulateScenario(scenario, save_figures=False)
+    metrics = result.metrics
+    assert metrics["path_completed"] is True
+    assert metrics["final_position_error_m"] <= 0.5e-3

@@ -49,9 +49,11 @@ DEFAULT_END_TOLERANCE = 0.5e-3
 # ... and when the tool itself ended this close to the path's end point, m. The foot
 # point alone can reach the end with the tool anywhere: a tool that never came to the
 # path (an arm held short of its start pose, 0.12 m away) projects onto the nearest end.
-# Four times the convergence threshold: a fast run may end a millimetre off the end
-# point (it cut the last bend), not beside the path.
-DEFAULT_END_POSITION_TOLERANCE = 2e-3
+# The convergence threshold: a tool that ends farther off has not come back to the path
+# (the controllers return it to the end point until it is this close). At 2 mm a 5 mm
+# start offset onto a 3 mm path, or a push just before the end, stopped 1.9 mm off and
+# was "completed"; every completed run of the results ends within 0.3 mm.
+DEFAULT_END_POSITION_TOLERANCE = DEFAULT_CONVERGE_THRESHOLD
 
 # The robot counts as stopped when its measured TCP speed at the end (FINAL_SPEED_WINDOW
 # says how it is judged) is below this, m/s: 2 % of a slow 50 mm/s process speed, yet far above the quantisation noise of
