@@ -160,3 +160,22 @@ def test_a_live_run_is_drawn_at_real_time(live):
         assert realtime_factor <= 1.05, realtime_factor
     else:
         assert realtime_factor > 2.0, realtime_factor
+
+
+def test_the_speed_cap_names_the_tool_angular_speed_when_that_binds():
+    # The helix with tool_plane travel turns the tool with the normal all along: at a
+    # 0.05 rad/s angular cap the plan's limit, not the joints, holds 50 mm/s down. The
+    # cap line blamed "the joints' limits" whatever the drop it quoted said.
+    from drake_pathfollow.diagram import BuildPathFollowingDiagram
+    from drake_pathfollow.runs.simulate import PlanSpeed
+    from drake_pathfollow.scenario import LoadScenario
+
+    scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "helix.yaml")
+    scenario.path.speed = 0.05
+    scenario.controller.max_angular_speed = 0.05
+    planned = PlanSpeed(BuildPathFollowingDiagram(scenario, check_reachable=False), scenario)
+    assert planned.peak < 0.5 * scenario.path.speed
+    assert planned.cap.startswith(
+        "the speed plan's limit along the path (controller.speed_planner toppra: the "
+        "tool's angular speed within 80 % of controller.max_angular_speed 0.05 rad/s)")
+    assert planned.cap.endswith("tool angular speed") and "joint" not in planned.cap

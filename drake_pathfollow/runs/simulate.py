@@ -163,8 +163,13 @@ def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
                f"path is {_FormatLength(length)}")
     elif isinstance(limit, PathSpeedLimit):
         drop = limit.DropAt(at / v)
-        cap = ("the joints' limits along the path (controller.speed_planner toppra: every "
-               "joint within 80 % of its speed and acceleration limits)"
+        if drop is not None and drop.cause.startswith("tool angular speed"):
+            what = (f"the tool's angular speed within 80 % of controller.max_angular_speed "
+                    f"{control.max_angular_speed:g} rad/s")
+        else:
+            what = "every joint within 80 % of its speed and acceleration limits"
+        cap = (f"the speed plan's limit along the path (controller.speed_planner toppra: "
+               f"{what})"
                + (f"; the drop it is in: {drop.Describe()}" if drop is not None else ""))
     else:
         if limit.turn_limit(at / v) <= (1 + 1e-6) * limit(at / v):
@@ -285,10 +290,15 @@ def StopIfRequested(stop_requested, built: PathFollowingDiagram, context) -> Non
         f"{what} at {100 * sbar / built.path.duration:.1f} % of the path", number)
 
 
-def TimeLimit(built: PathFollowingDiagram, scenario: Scenario, start_time: float) -> float:
-    """When a run that has not finished is called off: path duration, ramps, margin."""
-    return (start_time + built.path.duration + 2 * built.controller.speed_profile.ramp_time
-            + scenario.time_margin)
+def TimeLimit(built: PathFollowingDiagram, scenario: Scenario, start_time: float,
+              held: float = 0.0) -> float:
+    """When a run that has not finished is called off: path duration, ramps, margin,
+    plus ``held``, the time the station has held the arm so far (s: a hold is not
+    progress), that at most as long again as the rest (a run held for longer than it
+    was allowed to take has not recovered from its holds)."""
+    allowed = (built.path.duration + 2 * built.controller.speed_profile.ramp_time
+               + scenario.time_margin)
+    return start_time + allowed + min(max(float(held), 0.0), allowed)
 
 
 def CollectRun(built: PathFollowingDiagram, scenario: Scenario, context, *, out: Path | None,
