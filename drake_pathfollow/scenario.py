@@ -322,7 +322,7 @@ def LoadScenario(*, filename: str | Path | None = None, data: str | None = None)
     given twice are refused, before anything is expanded (see
     :mod:`drake_pathfollow.yaml_input`: a few hundred bytes of nested aliases expand to
     gigabytes, the "billion laughs"; a scenario is short enough to write its values
-    out). Numbers may be written with an exponent and no point (``1e-2``), as YAML 1.2
+    out). Numbers may be written with an exponent (``1e-2``, ``1.0e6``), as YAML 1.2
     reads them.
     """
     where = str(filename) if filename is not None else "<scenario text>"

@@ -12,7 +12,7 @@ line:
   ``robot: irb120`` then ``robot: irb1200`` would run the IRB 1200);
 - and says what a syntax error is in one line, with the file's name.
 
-Numbers with an exponent and no point (``1e-2``) are floats, as YAML 1.2 reads them
+Numbers with an exponent (``1e-2``, ``1.0e6``) are floats, as YAML 1.2 reads them
 (PyYAML, YAML 1.1, reads them as strings). A mapping with a type tag
 (``!SimEgmStation {...}``) is a :class:`TaggedMapping`. Errors raise
 :class:`YamlInputError`, whose one-line message starts with the file's name; the loaders
@@ -36,9 +36,10 @@ class TaggedMapping(dict):
     tag = ""
 
 
-# YAML 1.2 floats with an exponent and no point (1e-2, -3E+4), which YAML 1.1 (PyYAML)
-# reads as strings; Drake's loader turns such a string into the float it spells.
-_EXPONENT_FLOAT = re.compile(r"^[-+]?[0-9]+[eE][-+]?[0-9]+$")
+# YAML 1.2 floats with an exponent that YAML 1.1 (PyYAML) reads as strings: without a
+# point (1e-2, -3E+4), or with one and an unsigned exponent (1.0e6, .5e3; 1.1 wants
+# 1.0e+6). Drake's loader turns such a string into the float it spells.
+_EXPONENT_FLOAT = re.compile(r"^[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$")
 _MERGE_TAG = "tag:yaml.org,2002:merge"
 
 
@@ -132,7 +133,7 @@ def _Tagged(loader, suffix, node):
 
 
 _Loader.add_implicit_resolver("tag:yaml.org,2002:float", _EXPONENT_FLOAT,
-                              list("-+0123456789"))
+                              list("-+.0123456789"))
 _Loader.add_multi_constructor("!", _Tagged)
 
 

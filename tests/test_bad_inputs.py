@@ -238,8 +238,11 @@ def test_bad_values_name_the_key(text, message):
     ("path: {speed: 1e-2}", ("path", "speed"), 0.01),
     ("controller: {k1: 1E+1}", ("controller", "k1"), 10.0),
     ("disturbances: {stall_at: 2E0}", ("disturbances", "stall_at"), 2.0),
+    # ... and one with a point whose exponent has no sign (1.1 wants 1.0e+6).
+    ("controller: {max_jerk: 1.0e6}", ("controller", "max_jerk"), 1e6),
+    ("controller: {max_jerk: .5e1}", ("controller", "max_jerk"), 5.0),
 ])
-def test_exponents_without_a_point_are_numbers(text, key, value):
+def test_exponents_are_numbers(text, key, value):
     scenario = LoadScenario(data=text)
     for name in key:
         scenario = getattr(scenario, name)
