@@ -227,26 +227,23 @@ start_offset: [0.0, 0.008, 0.0]
 """
 
 
-def test_the_fastest_constant_speed_is_never_above_a_drop_and_a_drop_names_what_binds():
+def test_a_drop_names_what_binds_and_the_fastest_constant_speed_runs_without_one():
     plan = PlanRun(LoadScenario(data=RASTER_LED), check_reachable=False)
     toppra = plan.speed_limit.toppra
     constant = toppra.fastest_constant_speed
     # The path is beyond the arm at 20 mm/s somewhere, so there are drops.
     assert constant < plan.path.speed and toppra.drops
-    # The fastest constant speed the plan offers is one its limit allows everywhere
-    # (Toppra's profile can dip below the constant-speed bound: see ToppraSpeedLimit).
     grid, v = toppra.table()
-    assert constant <= v.min()
-    assert constant == pytest.approx(min(drop.v_minimum for drop in toppra.drops))
     knots = toppra._knots
     velocity, acceleration = 0.8 * plan.limits.velocity, 0.8 * plan.limits.acceleration
     _, v_raw = toppra.raw_table()
     u = np.diff(v_raw ** 2) / (2 * np.diff(grid))
     for drop in toppra.drops:
         # s is the TCP's arc length, so the tool's speed is ṡ: it cannot bind below the
-        # asked speed.
-        assert drop.cause != "tool speed"
-        joint, kind = drop.cause.split(" ", 1)
+        # asked speed (it was named where nothing bound).
+        assert not drop.cause.startswith("tool speed")
+        named = drop.cause.split(",")[0]
+        joint, kind = named.split(" ", 1)
         assert kind in ("velocity", "acceleration"), drop.cause
         j = int(joint.split("_")[1]) - 1
         # The named joint reaches its (margin's) limit somewhere in the drop's stretch.
@@ -258,3 +255,33 @@ def test_the_fastest_constant_speed_is_never_above_a_drop_and_a_drop_names_what_
                                 for k in (i - 1, i) if 0 <= k < len(u))
                             for i in inside]) / acceleration[j]
         assert use.max() >= 0.98, (drop.Describe(), use.max())
+        # A drop below the fastest constant speed is braking from the asked speed...
+        assert (drop.v_minimum < 0.99 * constant) == ("braking" in drop.cause), drop.Describe()
+    assert any("braking" in drop.cause for drop in toppra.drops)
+    # ... which a run asked at the fastest constant speed does not do: no drop at all.
+    at_constant = LoadScenario(data=RASTER_LED.replace("speed: 0.02", f"speed: {constant!r}"))
+    toppra = PlanRun(at_constant, check_reachable=False).speed_limit.toppra
+    assert toppra.drops == []
+
+
+def test_each_u_turn_is_its_own_drop_however_fast_the_asked_speed():
+    # A 4-pass 2 mm raster asked at 200 mm/s: the limit is below the asked speed from
+    # the first U-turn to the last, with its three dips in the turns. They were one drop,
+    # where and why said for one of them.
+    raster = LoadScenario(data="""
+path: {source: raster, generator_args: {passes: 4, pass_spacing: 0.002, pass_length: 0.04},
+       speed: 0.2}
+controller: {max_acceleration: 1.0, max_jerk: 20.0, max_angular_speed: 7.0}
+X_WP: {translation: [0.35, -0.06, 0.12], rpy: [0.0, 0.0, 0.0]}
+workpiece: none
+""")
+    plan = PlanRun(raster, check_reachable=False)
+    drops = plan.speed_limit.drops
+    # The U-turns' middles: each pass, then half a 2 mm semicircle (π mm).
+    turn = 0.04 + np.pi * 1e-3 / 2
+    middles = [turn + k * (0.04 + np.pi * 1e-3) for k in range(3)]
+    assert len(drops) == 3, [d.Describe() for d in drops]
+    for drop, middle in zip(drops, middles):
+        assert drop.s_start < middle < drop.s_end
+        assert drop.s_at_minimum == pytest.approx(middle, abs=3e-3)
+    assert all(a.s_end <= b.s_start for a, b in zip(drops, drops[1:]))

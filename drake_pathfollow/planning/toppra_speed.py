@@ -24,6 +24,7 @@ from pydrake.multibody.optimization import Toppra
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.trajectories import PiecewisePolynomial
 from scipy.ndimage import minimum_filter1d, uniform_filter1d
+from scipy.signal import find_peaks
 
 # Largest spacing of Toppra's grid along the path, m. At the IK samples' 1 mm the blade
 # raster's U-turns (joint 6's q'' flips sign from one sample to the next) trap Toppra's
@@ -36,6 +37,9 @@ _TRAP_RATIO = 0.5
 _MAX_REFINEMENTS = 3
 # Stretches below this fraction of the asked speed are reported as drops.
 DROP_FRACTION = 0.99
+# Two dips of the limit within one stretch below the asked speed are reported apart when
+# it rises between them by this fraction of the asked speed above both.
+DIP_RISE = 0.1
 # A constraint used to this fraction of its limit binds (Toppra's LP tolerances and the
 # limit's lift to the fastest constant speed leave it a little under 1).
 BINDING_RATIO = 0.98
@@ -192,17 +196,19 @@ class ToppraSpeedLimit:
         self._u_raw = np.diff(self._v_raw ** 2) / (2.0 * np.diff(grid))
         self._v = np.minimum(SmoothSpeedLimit(grid, self._v_raw, max_acceleration,
                                               max_jerk), speed)
-        # Toppra's profile can dip below the constant-speed bound where q'' of the
-        # joint path flips sign from knot to knot (a U-turn's wrist): an interval's two
-        # knots share one s̈, so its forward pass brakes below the constant to get
-        # through. Lifting the limit to the constant there ran the 4 mm raster's tool_axis
-        # U-turns at 100 mm/s with 80 failed IK ticks and 0.38 mm off the path, so the
-        # dip stands, and the fastest constant speed the run can keep is the lower of the
-        # two (a plan must not offer a speed its own limit refuses).
-        constant, lowest = float(np.minimum(by_joints, by_turn).min()), float(self._v.min())
-        self._fastest_constant_speed = (lowest if lowest < min(constant,
-                                                               DROP_FRACTION * speed)
-                                        else constant)
+        # Toppra's profile at the asked speed can dip below the constant-speed bound:
+        # braking from the asked speed into a bend where q'' flips sign from knot to knot
+        # (a U-turn's wrist; an interval's two knots share one s̈). The dip stands (lifted
+        # to the bound, the 4 mm raster's tool_axis U-turns at 100 mm/s ran with 80
+        # failed IK ticks and 0.38 mm off the path), but a run asked at the bound itself
+        # has no braking to do and no dip: planned at the bound, the new-user QA's paths
+        # ran without a drop. So the fastest constant speed is the bound, and a drop below
+        # it says it is braking (Describe).
+        self._fastest_constant_speed = float(np.minimum(by_joints, by_turn).min())
+        # The same with the tool's speed cap (|p'| ṡ ≤ speed): the least a run asked at
+        # ``speed`` needs no braking for.
+        self._constant_bound = min(float(by_turn.min()), float(
+            _StaticBound(knots, velocity, acceleration, speed, box).min()))
         self._grid_list, self._v_list = grid.tolist(), self._v.tolist()
         self._velocity, self._acceleration, self._angular = velocity, acceleration, angular
         self._drops = None
@@ -226,8 +232,9 @@ class ToppraSpeedLimit:
     def fastest_constant_speed(self) -> float:
         """The largest constant speed at which every joint stays within margin of its
         velocity and acceleration limits along the whole path (q̇ = q' v, q̈ = q'' v²),
-        and the tool's angular speed under max_angular_speed, m/s; lower where the
-        limit itself drops below that (never a speed a drop refuses)."""
+        and the tool's angular speed under max_angular_speed, m/s. (The limit at a
+        higher asked speed can dip below it where it brakes into a bend: a run asked at
+        this speed has no such dip.)"""
         return self._fastest_constant_speed
 
     @property
@@ -295,15 +302,52 @@ class ToppraSpeedLimit:
             while index < n and below[index]:
                 index += 1
             last = index - 1
-            lowest = first + int(np.argmin(self._v[first:last + 1]))
-            drops.append(SpeedDrop(
-                s_start=self._Crossing(first - 1, first, threshold) if first > 0
-                else float(self._grid[0]),
-                s_end=self._Crossing(last, last + 1, threshold) if last + 1 < n
-                else float(self._grid[-1]),
-                s_at_minimum=float(self._grid[lowest]), v_minimum=float(self._v[lowest]),
-                cause=self.Cause(first, last, lowest), asked=self._speed))
+            # One drop per dip: asked far above the arm, the six U-turns of a raster
+            # are one stretch below the asked speed, and where, how low and why were
+            # said for one of them only.
+            parts = self._Dips(first, last)
+            for k, (start, end, lowest) in enumerate(parts):
+                v_minimum = float(self._v[lowest])
+                cause = self.Cause(start, end, lowest)
+                if v_minimum < DROP_FRACTION * self._constant_bound:
+                    cause += (", braking into it from the asked speed (below the fastest "
+                              "constant speed)")
+                drops.append(SpeedDrop(
+                    s_start=(self._Crossing(first - 1, first, threshold) if first > 0
+                             else float(self._grid[0])) if k == 0
+                    else float(self._grid[start]),
+                    s_end=(self._Crossing(last, last + 1, threshold) if last + 1 < n
+                           else float(self._grid[-1])) if k == len(parts) - 1
+                    else float(self._grid[end]),
+                    s_at_minimum=float(self._grid[lowest]), v_minimum=v_minimum,
+                    cause=cause, asked=self._speed))
         return drops
+
+    def _Dips(self, first: int, last: int) -> list[tuple[int, int, int]]:
+        """The stretch of grid points first..last below the asked speed split into its
+        dips: (first, last, lowest) of each, split at the highest point between two
+        minima that the limit rises DIP_RISE of the asked speed above on both sides."""
+        v = self._v[first:last + 1]
+        rise = DIP_RISE * self._speed
+        # Minima with that prominence (the stretch's ends count as the asked speed).
+        padded = np.concatenate([[self._speed], v, [self._speed]])
+        minima, _ = find_peaks(-padded, prominence=rise)
+        kept = []
+        for m in (int(m) - 1 for m in minima):
+            # Two minima of one flat floor (find_peaks takes a plateau's edges) are one.
+            if kept and v[kept[-1]:m + 1].max() < max(v[kept[-1]], v[m]) + rise:
+                if v[m] < v[kept[-1]]:
+                    kept[-1] = m
+                continue
+            kept.append(m)
+        minima = kept
+        if len(minima) < 2:
+            return [(first, last, first + int(np.argmin(v)))]
+        cuts = [a + int(np.argmax(v[a:b + 1])) for a, b in zip(minima, minima[1:])]
+        starts = [0] + [c + 1 for c in cuts]
+        ends = cuts + [len(v) - 1]
+        return [(first + a, first + b, first + a + int(np.argmin(v[a:b + 1])))
+                for a, b in zip(starts, ends)]
 
     def _Crossing(self, i, j, level) -> float:
         """Where the limit crosses ``level`` between grid points i and j."""
