@@ -457,3 +457,25 @@ def test_reprojection_stays_on_its_pass_of_a_hairpin():
     # And the case is a real trap: the unhinted nearest point is on the first pass.
     unhinted = hairpin.project(log.p_WE[back_leg], sbar_hint=None)
     np.testing.assert_allclose(unhinted.distance, 0.8e-3, atol=50e-6)
+
+
+def test_a_foot_point_that_jumps_along_the_path_leaves_it_not_completed(line):
+    # The tool on the path at v, except that at s̄ = 1 s the foot point jumps to s̄ = 4 s
+    # (a re-acquire onto another stretch of the path), then on to the end and stopped
+    # there: everything else says completed, but 0.15 m of path were never followed.
+    t = np.arange(0, 1301) * TICK
+    sbar = np.minimum(t, LENGTH / SPEED)
+    sbar = np.where(t >= 1.0, np.minimum(t + 3.0, LENGTH / SPEED), sbar)
+    finished = (sbar >= LENGTH / SPEED).astype(float)
+    metrics = ComputeMetrics(MakeLog(t, sbar, 0.0, finished=finished), line,
+                             stopping_distance=0.02)
+    # The jump and the tick's own v·T.
+    assert metrics["path_skipped_m"] == pytest.approx(3.0 * SPEED + SPEED * TICK, abs=1e-12)
+    assert metrics["path_completed"] is False
+    assert ("the foot point jumped 1 time(s) along the path, first from 49.8 to 200.0 mm "
+            "at t = 1.000 s") in metrics["reasons"]["path_completed"]
+    # A foot point that moves at most the projection's 4 mm window a sample skips nothing.
+    steady = ComputeMetrics(MakeLog(t, np.minimum(t, LENGTH / SPEED), 0.0,
+                                    finished=(t >= LENGTH / SPEED).astype(float)), line,
+                            stopping_distance=0.02)
+    assert steady["path_skipped_m"] == 0.0

@@ -173,3 +173,32 @@ def test_window_is_in_metres(raster_points):
         path.project(p, sbar_hint=hint, window=-0.001)
     with pytest.raises(ValueError, match=r"Projector: window must be a finite half-width"):
         Projector(window=0.0)
+
+
+def test_a_run_started_over_10_mm_off_begins_at_the_path_start_then_re_acquires():
+    # 7 passes 2 mm apart; the tool starts 10.4 mm across the passes from the start,
+    # over the 6th pass: beyond the re-acquire distance (10 mm) from its foot point.
+    # The global search took the pass under the tool (s = 376 of 439 mm: 86 % skipped,
+    # "path completed"). A run starts at the start: the re-acquire waits until the tool
+    # has once come within those 10 mm.
+    from drake_pathfollow.path.projection import DEFAULT_REACQUIRE_DISTANCE
+
+    points, normals = raster(passes=7, pass_spacing=PASS_SPACING, pass_length=0.06)
+    path = DesiredPath.from_points(points, 0.008, normals=normals)
+    loop = ProjectorLoop(path)
+    start = path.position(0.0)
+    across = np.cross(path.normal(0.0), path.velocity(0.0) / path.speed)
+    # Which way the later passes lie.
+    across *= np.sign((path.position(path.duration) - start) @ across)
+    loop.projector.StartAtPathStart(loop.context, 0.0104)
+    tool = start + 0.0104 * across
+    assert np.linalg.norm(path.position(path.project(tool).sbar) - tool) < 1e-3
+    # The tool closes in on the start: the foot point stays at the first pass.
+    for distance in np.linspace(0.0104, 0.002, 20):
+        sbar = loop.Tick(start + distance * across)
+        assert sbar * path.speed < 2 * PASS_SPACING, (distance, sbar * path.speed)
+    # Once it has been within 10 mm, a push farther off finds the path again: 10.4 mm
+    # over the 6th pass at the start's x re-acquires that pass.
+    assert DEFAULT_REACQUIRE_DISTANCE < 0.0104
+    sbar = loop.Tick(tool)
+    assert np.linalg.norm(path.position(sbar) - tool) < 1e-3

@@ -55,6 +55,11 @@ DEFAULT_END_TOLERANCE = 0.5e-3
 # was "completed"; every completed run of the results ends within 0.3 mm.
 DEFAULT_END_POSITION_TOLERANCE = DEFAULT_CONVERGE_THRESHOLD
 
+# A foot point that moves more than this along the path in one sample has skipped the
+# path between, m: the projection's window (at most 4 mm of path a tick) lets it move no
+# farther; only a re-acquire (a global search, for a tool far off) jumps beyond it.
+PATH_SKIP_STEP = 5e-3
+
 # The robot counts as stopped when its measured TCP speed at the end (FINAL_SPEED_WINDOW
 # says how it is judged) is below this, m/s: 2 % of a slow 50 mm/s process speed, yet far above the quantisation noise of
 # joint encoders through the forward kinematics (µm per tick).
@@ -238,7 +243,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         limit flag set), speed_max_overall_mps, cross_track_max_overall_m (from
         convergence to the end, ramp-out included), steady_window_s [start, end],
         ramp_out_start_s, initial_offset_m, final_remaining_m, final_speed_mps,
-        finished, projection_mismatch_max_m (largest |logged p_DC − exact p_DC|: how far
+        finished, path_skipped_m (arc length the foot point jumped over, forward steps
+        beyond PATH_SKIP_STEP: a path skipped is not completed), projection_mismatch_max_m (largest |logged p_DC − exact p_DC|: how far
         the controller's own projection was off), converge_threshold_m,
         stopping_distance_m, samples. ``reasons`` maps every key whose value is None
         (and path_completed when False) to a sentence saying why.
@@ -405,6 +411,20 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
                        f"{stopped_speed:g} m/s)")
     if not finished:
         missing.append("the controller never raised its finished flag")
+    # A path is completed only if it was followed all along: a foot point that jumped
+    # forward (a start or a push farther than the re-acquire distance onto another pass
+    # of a raster) left the path in between undone however the run ended.
+    arc = signals.sbar * path.speed
+    steps = np.diff(arc)
+    jumps = np.flatnonzero(steps > PATH_SKIP_STEP)
+    metrics["path_skipped_m"] = float(steps[jumps].sum())
+    if len(jumps):
+        first = int(jumps[0])
+        missing.append(
+            f"the foot point jumped {len(jumps)} time(s) along the path, first from "
+            f"{arc[first] * 1e3:.1f} to {arc[first + 1] * 1e3:.1f} mm at t = "
+            f"{t[first + 1]:.3f} s (the tool re-acquired the path elsewhere): "
+            f"{metrics['path_skipped_m'] * 1e3:.1f} mm of path were not followed")
     metrics["path_completed"] = not missing
     if missing:
         reasons["path_completed"] = "; ".join(missing)

@@ -360,7 +360,8 @@ class DesiredPath:
                 between WINDOW_MINIMUM = 1 mm and WINDOW_MAXIMUM = 4 mm (the projection
                 module says why). The Projector system passes its own rule's width.
             reacquire_distance: a windowed foot point farther than this from p (m) triggers
-                a global search, taken if closer; default DEFAULT_REACQUIRE_DISTANCE.
+                a global search, taken if closer; default DEFAULT_REACQUIRE_DISTANCE;
+                math.inf: never (the foot point stays in the window).
 
         Returns:
             Projection for p of shape (3,), ProjectionBatch for (K, 3).

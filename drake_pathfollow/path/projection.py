@@ -318,9 +318,9 @@ class PathProjector:
                 raise ValueError(f"window must be a finite half-width > 0 m of path (arc "
                                  f"length, not s̄), got {float(np.atleast_1d(width)[bad[0]])}"
                                  f"{where}")
-        if not (np.isfinite(reacquire_distance) and reacquire_distance > 0):
+        if not reacquire_distance > 0:  # inf: never a global search
             raise ValueError(
-                f"reacquire_distance must be a finite number > 0 m, got {reacquire_distance!r}")
+                f"reacquire_distance must be a number > 0 m, got {reacquire_distance!r}")
 
         if sbar_hint is None and not self._closed:
             sbar, distance = self._Global(points)
@@ -499,8 +499,7 @@ class PathProjector:
         hint = float(sbar_hint)
         # One test for all four (a sum of finite numbers that overflows only sends the
         # point to the vectorised route).
-        if not (math.isfinite(x + y + z + hint)
-                and math.isfinite(reacquire_distance) and reacquire_distance > 0):
+        if not (math.isfinite(x + y + z + hint) and reacquire_distance > 0):
             return None
         duration = self._duration
         hint = min(max(hint, 0.0), duration)

@@ -1,11 +1,13 @@
 """Projector: the foot point of the measured tool position on the desired path."""
 
+import math
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from drake_pathfollow.path.projection import WindowHalfWidth
+from drake_pathfollow.path.projection import DEFAULT_REACQUIRE_DISTANCE, WindowHalfWidth
 
 
 class Projector(LeafSystem):
@@ -63,10 +65,11 @@ class Projector(LeafSystem):
             "desired_path", AbstractValue.Make(object()))
         self._X_WE_port = self.DeclareAbstractInputPort(
             "X_WE_measured", AbstractValue.Make(RigidTransform()))
-        # [s̄ of the last projection, 1 once there is one], and [its distance |p_DC|] (a
-        # group of its own: the hint's layout is the one callers read).
+        # [s̄ of the last projection, 1 once there is one], and [its distance |p_DC|, 1
+        # once the re-acquire may run] (a group of its own: the hint's layout is the one
+        # callers read).
         self._hint_index = self.DeclareDiscreteState(2)
-        self._distance_index = self.DeclareDiscreteState(1)
+        self._distance_index = self.DeclareDiscreteState(np.array([0.0, 1.0]))
         self._projection_cache = self.DeclareCacheEntry(
             "projection",
             ValueProducer(allocate=AbstractValue.Make(object()).Clone,
@@ -114,14 +117,17 @@ class Projector(LeafSystem):
         return self._distance_port
 
     def StartAtPathStart(self, context, distance: float) -> None:
-        """Makes the next projection look near the path's start (s̄ = 0), as for a tool
+        """Makes the projections start at the path's start (s̄ = 0), as for a tool
         ``distance`` (m) from it: a run follows an open path from its start. A global
         first projection would put a tool that starts beside the start, towards the next
-        pass of a raster, on that pass and skip the ones before it; the windowed one
-        still searches globally when the tool is farther than the re-acquire distance
-        and a closer foot point exists."""
+        pass of a raster, on that pass and skip the ones before it. For the same reason
+        the re-acquire (a global search when the windowed foot point is farther than
+        DEFAULT_REACQUIRE_DISTANCE) waits until the tool has once come that close to its
+        foot point: a start 10.4 mm beside a 2 mm raster re-acquired the pass under the
+        tool and skipped 86 % of the path. After that, a tool pushed farther off finds
+        the path again."""
         context.SetDiscreteState(self._hint_index, np.array([0.0, 1.0]))
-        context.SetDiscreteState(self._distance_index, np.array([float(distance)]))
+        context.SetDiscreteState(self._distance_index, np.array([float(distance), 0.0]))
 
     def Window(self, context) -> float | None:
         """Half-width (m) of the window the projection from this context's hint searches;
@@ -147,18 +153,23 @@ class Projector(LeafSystem):
         p_WE = self._X_WE_port.EvalAbstract(context).get_value().translation()
         state = context.get_discrete_state()
         sbar_hint, has_hint = state.get_value(self._hint_index).tolist()
+        distance, reacquire = state.get_value(self._distance_index).tolist()
         if has_hint <= 0.5:
             hint = window = None
         else:
             hint, window = sbar_hint, self._window
             if window is None:
-                window = WindowHalfWidth(path.speed, self._period,
-                                         state.get_value(self._distance_index)[0])
-        abstract_value.set_value(path.project(p_WE, sbar_hint=hint, window=window))
+                window = WindowHalfWidth(path.speed, self._period, distance)
+        abstract_value.set_value(path.project(
+            p_WE, sbar_hint=hint, window=window,
+            reacquire_distance=DEFAULT_REACQUIRE_DISTANCE if reacquire > 0.5 else math.inf))
 
     def _UpdateHint(self, context, discrete_state):
         projection = self._projection_cache.Eval(context)
         hint = discrete_state.get_mutable_value(self._hint_index)
         hint[0] = projection.sbar
         hint[1] = 1.0
-        discrete_state.get_mutable_value(self._distance_index)[0] = projection.distance
+        distance = discrete_state.get_mutable_value(self._distance_index)
+        distance[0] = projection.distance
+        if projection.distance <= DEFAULT_REACQUIRE_DISTANCE:
+            distance[1] = 1.0
