@@ -192,8 +192,9 @@ def test_garbage_oversized_wrong_type_duplicate_and_older_are_dropped(harness):
                  _Robot(4)):
         harness.Send(data)
     assert harness.transport.Receive(0.05) is None
-    _Only(harness.Counters(), received=7, accepted=1, dropped_undecodable=3,
-          dropped_oversized=1, dropped_duplicate=1, dropped_out_of_order=1)
+    _Only(harness.Counters(), received=7, accepted=1, dropped_undecodable=2,
+          dropped_type_correction=1, dropped_oversized=1, dropped_duplicate=1,
+          dropped_out_of_order=1)
 
 
 def test_a_robot_message_that_leaves_its_type_and_states_unset_is_taken(harness):

@@ -8,8 +8,9 @@ measurement:
 - **Time.** The diagram's time is the robot's cycle count times ``egm_period``: every
   accepted message advances it by the robot cycles since the previous one, from the
   robot's ``header.tm``, the cycles whose datagrams were lost or that the PC was too
-  late for included. A tm advance is taken only as far as the seqnos or the arrival
-  interval corroborate it (a clock that jumps must not make the diagram, and the
+  late for included. The count is round((tm - tm_anchor) / T) over the accumulated tm,
+  not a sum of rounded steps, so a tm with send jitter neither drifts nor runs fast.
+  It is taken only as far as the seqnos or the arrival times corroborate it (a clock that jumps must not make the diagram, and the
   position step that the speed limit allows, jump with it); beyond that it is counted
   (``tm_disagreements``). Logs and metrics are therefore on the robot's time. The PC's
   wall clock decides only what the robot cannot tell: how long it has been silent, and
@@ -50,7 +51,9 @@ import time
 import numpy as np
 from pydrake.systems.analysis import InitializeParams
 
-from drake_pathfollow.egm.messages import ParseEgmRobot
+from drake_pathfollow.egm.messages import ParseEgmRobot, egm_pb2
+from drake_pathfollow.egm.readiness import (
+    NO_MESSAGE_YET, DescribeRobotReady, RobotStatusNotReadyReasons)
 from drake_pathfollow.egm.supervisor import (
     COMMAND_OFFSET, RunAborted, SupervisorReason, SupervisorState)
 from drake_pathfollow.egm.tick_source import EgmTick
@@ -73,6 +76,9 @@ _REFUSALS = (
     ("dropped_sender", "from a host other than controller_host"),
     ("dropped_other_port", "from another port of the controller's host"),
     ("dropped_oversized", "larger than max_datagram_bytes"),
+    ("dropped_type_command", "of message type MSGTYPE_COMMAND, not data"),
+    ("dropped_type_correction", "of message type MSGTYPE_CORRECTION, not data"),
+    ("dropped_type_path_correction", "of message type MSGTYPE_PATH_CORRECTION, not data"),
     ("dropped_undecodable", "undecodable: not an EgmRobot with six feedback joints"),
     ("dropped_duplicate", "duplicates of the newest seqno"),
     ("dropped_out_of_order", "out of order (an older seqno)"),
@@ -83,6 +89,13 @@ _REFUSALS = (
 # did come meanwhile and were refused.
 _SILENCE_REASONS = (SupervisorReason.kSilence, SupervisorReason.kSilenceAbort,
                     SupervisorReason.kNoResume)
+# header.tm is a uint32 of milliseconds: it wraps.
+_UINT32 = 2 ** 32
+# How far (cycles) the robot's cycles counted may run ahead of its tm: a message
+# advances at least one cycle, so a count of round((tm - tm_anchor) / T) runs ahead by
+# the rounded spread of the tm's send jitter (one cycle for a spread up to 1.5 T); more
+# than this is a clock that stands still.
+_TM_LEAD_CYCLES = 2
 # utilizationRate (percent) above which the references ask more than the robot can do.
 _UTILIZATION_FULL = 100.0
 
@@ -162,7 +175,17 @@ class EgmDrivenLoop:
         self._station_context = station.GetMyContextFromRoot(context)
         self._pending: Received | None = None
         self._last_tm = None
+        self._period_ms = 1e3 * self._period
+        # The robot's cycles counted since the first message, and the message (tm ms,
+        # arrival s, cycles then) they are counted from (_RobotCycles).
+        self._robot_cycles = 0
+        self._anchor_tm = None
+        self._anchor_arrival = None
+        self._anchor_cycles = 0
         self._message = None
+        # The first message that said the robot was not running (its states), for the
+        # text of the supervisor's stop on it.
+        self._not_running_message = None
         self._last_arrival = None
         self._cycle = None  # the diagram's cycle index
         self._cycle_at_message = None
@@ -260,33 +283,65 @@ class EgmDrivenLoop:
         self._Tick(cycle, tick, received)
 
     def _RobotCycles(self, received: Received) -> int:
-        """Robot cycles since the previous message: from header.tm (the robot's own
+        """Robot cycles since the previous message, from header.tm (the robot's own
         clock: right even when the robot itself skipped a cycle) as far as the seqnos
-        (lost datagrams) or the arrival interval (a long cycle of the robot's) bear it
-        out. A tm advance beyond that is taken as
-        that bound, one not in [1, abort_timeout] (tm still, back, or far ahead) as the
-        seqno count; both are counted in ``tm_disagreements``."""
+        (lost datagrams) or the arrival times (a long cycle of the robot's) bear it out.
+
+        The count is the robot's since an anchor message, round((tm - tm_anchor) / T),
+        never a sum of rounded steps: a tm with send jitter (a step of 6 ms, then one of
+        2 ms) is then counted as the cycles it spans, the rounding error staying within
+        a cycle instead of adding up (each step rounded, the larger ones counted two and
+        the smaller ones still one, ran the diagram 7-20 % fast). A message advances at
+        least one cycle (a tm that fell behind by the jitter does not take one back). The
+        count may run no further than the seqnos (the cycles counted up to the previous
+        message plus this one's seqno advance) or the arrival times since the anchor
+        (round((arrival - arrival_anchor) / T)) allow: a tm beyond that (a jump) is taken
+        as that bound; a tm step that goes back or is more than abort_timeout (a
+        restarted or jumping clock) as the seqno count. Both count in
+        ``tm_disagreements`` and move the anchor to that message, so that the robot's
+        clock is followed again from there. A count more than ``_TM_LEAD_CYCLES`` ahead
+        of the tm's (a clock that stands still while the seqnos go on) counts there
+        too."""
         tm = int(received.message.header.tm)
         previous, self._last_tm = self._last_tm, tm
         by_seqno = max(1, received.seqno_advance)
         if previous is None:
             self.counts["first_tm_ms"] = tm
+            self._robot_cycles = 0
+            self._Anchor(tm, received.arrival)
             return by_seqno
-        cycles = int(round(((tm - previous) % 2 ** 32) * 1e-3 / self._period))
+        step_ms = (tm - previous) % _UINT32
         limit = max(by_seqno, int(round(self._settings.abort_timeout / self._period)))
-        if not 1 <= cycles <= limit:
+        if step_ms >= _UINT32 // 2 or step_ms > (limit + 0.5) * self._period_ms:
+            # Back, or far ahead: the robot's clock restarted or jumped.
             self.counts["tm_disagreements"] += 1
+            self._robot_cycles += by_seqno
+            self._Anchor(tm, received.arrival)
             return by_seqno
+        taken = self._robot_cycles - self._anchor_cycles
+        by_tm = int(round(((tm - self._anchor_tm) % _UINT32) / self._period_ms))
+        by_arrival = int(round((received.arrival - self._anchor_arrival) / self._period))
         # No slack for the arrivals' jitter: one cycle more on every message would let a
-        # robot clock that runs fast (tm +8 ms a 4 ms message) double every step. A
-        # skipped cycle of the robot's whose message came early is counted one short:
-        # the command then advances less than the robot's time, never more.
-        by_interval = int(round((received.arrival - self._last_arrival) / self._period))
-        bound = max(by_seqno, by_interval)
-        if cycles > bound:
+        # robot clock that runs fast (tm +8 ms a 4 ms message) double every step.
+        bound = max(taken + by_seqno, by_arrival)
+        if by_tm > bound:
             self.counts["tm_disagreements"] += 1
-            return bound
-        return cycles
+            advance = max(1, bound - taken)
+            self._robot_cycles += advance
+            self._Anchor(tm, received.arrival)
+            return advance
+        advance = max(1, by_tm - taken)
+        if taken + advance - by_tm > _TM_LEAD_CYCLES:
+            # The robot's clock stands still (or crawls) while its seqnos go on.
+            self.counts["tm_disagreements"] += 1
+        self._robot_cycles += advance
+        return advance
+
+    def _Anchor(self, tm: int, arrival: float) -> None:
+        """Counts the robot's cycles from this message (tm ms, arrival s) on."""
+        self._anchor_tm = tm
+        self._anchor_arrival = arrival
+        self._anchor_cycles = self._robot_cycles
 
     def _FreshTick(self, received: Received) -> tuple[int, EgmTick]:
         """The diagram's cycle a message is for, and its tick."""
@@ -323,6 +378,8 @@ class EgmDrivenLoop:
         # only if a silence is described.
         self._counters_at_message = self._transport.CounterSnapshot()
         self._message = received.message
+        if self._not_running_message is None and not _StatesRunning(received.message):
+            self._not_running_message = received.message
         self._last_arrival = received.arrival
         self._cycle_at_message = cycle
         self._silent_ticks = 0
@@ -378,8 +435,13 @@ class EgmDrivenLoop:
         self._at_rest_after_stop += 1
         if self._at_rest_after_stop < STOP_HOLD_CYCLES:
             return
-        text = self._supervisor.Describe(supervisor_context)
         reason = self._supervisor.Reason(supervisor_context)
+        not_running = None
+        if (reason == SupervisorReason.kRobotNotRunning
+                and self._not_running_message is not None):
+            not_running = RobotStatusNotReadyReasons(ParseEgmRobot(
+                self._not_running_message, check_finite=False))
+        text = self._supervisor.Describe(supervisor_context, not_running)
         if reason in _SILENCE_REASONS:
             text += self.DescribeRefusedDuringSilence()
         if reason == SupervisorReason.kStopRequested:
@@ -387,6 +449,28 @@ class EgmDrivenLoop:
             raise RunInterrupted(f"{text}; the arm was brought to rest and held",
                                  signal_number)
         raise RunAborted(text)
+
+    def DescribeReady(self) -> str:
+        """The line that says the robot is ready, from its newest message: which states
+        it reported running, and which it did not report (then a stop by them cannot be
+        seen: readiness.DescribeRobotReady)."""
+        message = self._NewestMessage()
+        if message is None:
+            raise RuntimeError("EgmDrivenLoop: WaitForFirstMessage first")
+        return DescribeRobotReady(ParseEgmRobot(message, check_finite=False))
+
+    def DescribeNotReady(self) -> str:
+        """What keeps the robot from moving by its newest message, naming the values
+        received ("motors are not on (motorState MOTORS_UNDEFINED)"); "" when ready."""
+        message = self._NewestMessage()
+        if message is None:
+            return NO_MESSAGE_YET
+        return "; ".join(RobotStatusNotReadyReasons(
+            ParseEgmRobot(message, check_finite=False)))
+
+    def _NewestMessage(self):
+        """The newest EgmRobot: one waiting for its tick, else the last ticked."""
+        return self._pending.message if self._pending is not None else self._message
 
     def DescribeRefusedDuringSilence(self) -> str:
         """The clause "; meanwhile N datagrams arrived and were refused: ..." when
@@ -424,6 +508,22 @@ class EgmDrivenLoop:
         stats["supervisor"] = self._supervisor.Describe(context)
         return {key: (value if not isinstance(value, float) or math.isfinite(value)
                       else None) for key, value in stats.items()}
+
+
+_MOTORS_ON = egm_pb2.EgmMotorState.MOTORS_ON
+_MCI_RUNNING = egm_pb2.EgmMCIState.MCI_RUNNING
+_RAPID_RUNNING = egm_pb2.EgmRapidCtrlExecState.RAPID_RUNNING
+
+
+def _StatesRunning(message) -> bool:
+    """Whether ``message`` reports each state it carries as running (ParseEgmRobot's
+    flags, without parsing the joints: it runs on every message)."""
+    return ((not message.HasField("motorState")
+             or message.motorState.state == _MOTORS_ON)
+            and (not message.HasField("mciState")
+                 or message.mciState.state == _MCI_RUNNING)
+            and (not message.HasField("rapidExecState")
+                 or message.rapidExecState.state == _RAPID_RUNNING))
 
 
 class GarbageCollectorPaused:

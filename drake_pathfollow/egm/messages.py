@@ -31,6 +31,12 @@ class RobotStatus:
     rapid_running: bool  # the RAPID program is running
     convergence_met: bool
     utilization: float  # utilizationRate, percent (> 100: references ask too much)
+    # The states as received (their enum names, "MOTORS_UNDEFINED" included), None when
+    # the message does not report one (older RobotWare): then its flag above is true
+    # and a stop by that state cannot be seen.
+    motor_state: str | None = None
+    mci_state: str | None = None
+    rapid_exec_state: str | None = None
 
 
 @dataclass(frozen=True)
@@ -107,7 +113,19 @@ def ParseEgmRobot(message: EgmRobot, num_joints: int = 6, *,
                        or message.rapidExecState.state
                        == egm_pb2.EgmRapidCtrlExecState.RAPID_RUNNING),
         convergence_met=bool(message.mciConvergenceMet),
-        utilization=float(message.utilizationRate))
+        utilization=float(message.utilizationRate),
+        motor_state=_StateName(message, "motorState", egm_pb2.EgmMotorState.MotorStateType),
+        mci_state=_StateName(message, "mciState", egm_pb2.EgmMCIState.MCIStateType),
+        rapid_exec_state=_StateName(message, "rapidExecState",
+                                    egm_pb2.EgmRapidCtrlExecState.RapidCtrlExecStateType))
+
+
+def _StateName(message: EgmRobot, field: str, enum) -> str | None:
+    """The name of the state ``field`` of ``message`` (e.g. "MOTORS_ON"), None when
+    the message leaves the field out."""
+    if not message.HasField(field):
+        return None
+    return enum.Name(getattr(message, field).state)
 
 
 def MakeEgmSensor(*, seqno: int, tm_ms: int, position, velocity) -> EgmSensor:

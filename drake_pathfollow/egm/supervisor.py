@@ -230,8 +230,10 @@ class _ModeView:
         return SupervisorReason(int(self.reason))
 
 
-def DescribeSupervisor(mode) -> str:
-    """One line for the supervisor's mode vector (see EgmSupervisor.Describe)."""
+def DescribeSupervisor(mode, robot_not_running: list[str] | None = None) -> str:
+    """One line for the supervisor's mode vector (see EgmSupervisor.Describe);
+    ``robot_not_running``: for a kRobotNotRunning stop, what the robot's message said
+    (readiness.RobotStatusNotReadyReasons: the values received), else the flags'."""
     mode = _ModeView(mode)
     state = mode.State()
     reason = mode.Reason()
@@ -275,7 +277,9 @@ def DescribeSupervisor(mode) -> str:
                                           f"moved {deg(bound)}: its feedback is frozen, "
                                           "or the joint is not following",
         SupervisorReason.kRobotNotRunning: "the robot stopped following mid-run: "
-                                           + _NotRunningText(value),
+                                           + ("; ".join(robot_not_running)
+                                              if robot_not_running
+                                              else _NotRunningText(value)),
     }[reason]
     return f"EGM supervisor {state.name[1:].lower()}: {text}"
 
@@ -379,8 +383,10 @@ class EgmSupervisor(LeafSystem):
         vector = context.get_discrete_state(self._mode).get_value()
         return _ModeView(vector.copy() if copy else vector)
 
-    def Describe(self, context) -> str:
-        return DescribeSupervisor(self._Mode(context).vector)
+    def Describe(self, context, robot_not_running: list[str] | None = None) -> str:
+        """One line on the state and its reason (``robot_not_running``: see
+        DescribeSupervisor)."""
+        return DescribeSupervisor(self._Mode(context).vector, robot_not_running)
 
     def State(self, context) -> SupervisorState:
         return self._Mode(context).State()

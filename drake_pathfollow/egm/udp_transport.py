@@ -35,7 +35,8 @@ from drake_pathfollow.egm.addresses import ResolveHost, ResolveListenAddress
 from drake_pathfollow.egm.messages import EgmRobot, EgmSensor, egm_pb2
 
 __all__ = ["EgmUdpTransport", "Received", "COUNTER_NAMES", "NUM_COUNTERS",
-           "SeqnoDifference", "IsWellFormedEgmRobot", "MAX_DATAGRAMS_PER_DRAIN"]
+           "SeqnoDifference", "IsWellFormedEgmRobot", "MAX_DATAGRAMS_PER_DRAIN",
+           "MESSAGE_TYPE_COUNTERS"]
 
 # Counters, totals since the transport was built. Every datagram read is counted once as
 # received, then once as accepted or under one dropped_* reason.
@@ -49,8 +50,13 @@ COUNTER_NAMES = (
     "dropped_other_port",
     # Larger than max_datagram_bytes.
     "dropped_oversized",
-    # Not an EgmRobot protobuf, of another message type (a correction, a command), or
-    # not six feedback joints.
+    # An EgmRobot of another message type than data (or unset), one counter a type
+    # (MESSAGE_TYPE_COUNTERS): a correction or command sent the wrong way, a sender
+    # that is not a controller.
+    "dropped_type_command",
+    "dropped_type_correction",
+    "dropped_type_path_correction",
+    # Not an EgmRobot protobuf, or not six feedback joints.
     "dropped_undecodable",
     # header.seqno equal to the newest accepted one.
     "dropped_duplicate",
@@ -98,6 +104,14 @@ def SeqnoDifference(newer: int, older: int) -> int:
 _ROBOT_MESSAGE_TYPES = (egm_pb2.EgmHeader.MSGTYPE_DATA, egm_pb2.EgmHeader.MSGTYPE_UNDEFINED)
 
 
+# The counter of each message type that is not a robot's.
+MESSAGE_TYPE_COUNTERS = {
+    egm_pb2.EgmHeader.MSGTYPE_COMMAND: "dropped_type_command",
+    egm_pb2.EgmHeader.MSGTYPE_CORRECTION: "dropped_type_correction",
+    egm_pb2.EgmHeader.MSGTYPE_PATH_CORRECTION: "dropped_type_path_correction",
+}
+
+
 def IsWellFormedEgmRobot(message: EgmRobot) -> bool:
     """A robot's data message with six feedback joints (their values are the
     supervisor's to judge: a NaN there is a fault to name, not a datagram to drop)."""
@@ -105,6 +119,14 @@ def IsWellFormedEgmRobot(message: EgmRobot) -> bool:
             and message.header.mtype in _ROBOT_MESSAGE_TYPES
             and message.HasField("feedBack")
             and len(message.feedBack.joints.joints) == NUM_JOINTS)
+
+
+def _Refusal(message: EgmRobot) -> str | None:
+    """The counter that refuses a decoded datagram (its message type, or undecodable:
+    no header, not six feedback joints), None for a well-formed EgmRobot."""
+    if message.HasField("header") and message.header.mtype in MESSAGE_TYPE_COUNTERS:
+        return MESSAGE_TYPE_COUNTERS[message.header.mtype]
+    return None if IsWellFormedEgmRobot(message) else "dropped_undecodable"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -280,8 +302,9 @@ class EgmUdpTransport:
         except DecodeError:
             self._Count("dropped_undecodable")
             return None
-        if not IsWellFormedEgmRobot(message):
-            self._Count("dropped_undecodable")
+        refusal = _Refusal(message)
+        if refusal is not None:
+            self._Count(refusal)
             return None
         seqno = int(message.header.seqno)
         step = 1
