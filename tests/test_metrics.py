@@ -479,3 +479,44 @@ def test_a_foot_point_that_jumps_along_the_path_leaves_it_not_completed(line):
                                     finished=(t >= LENGTH / SPEED).astype(float)), line,
                             stopping_distance=0.02)
     assert steady["path_skipped_m"] == 0.0
+
+
+def test_a_push_mid_path_is_counted_as_an_excursion_with_its_recovery(line):
+    # On the path from the start, then 2 mm off for 0.5 s from t = 2 s (a push, decaying
+    # back under 0.5 mm at t = 2.5 s), then on again: converged_at_s is the last arrival
+    # (DESIGN.md §6), the excursion is said apart.
+    t = np.arange(0, 1501) * TICK
+    sbar = np.minimum(t, LENGTH / SPEED)
+    offset = np.where((t >= 2.0) & (t < 2.5), 2e-3, 0.0)
+    finished = (sbar >= LENGTH / SPEED).astype(float)
+    metrics = ComputeMetrics(MakeLog(t, sbar, offset, finished=finished), line,
+                             stopping_distance=0.02)
+    assert metrics["excursions"] == 1
+    assert metrics["excursion_max_m"] == pytest.approx(2e-3)
+    # From the last sample on the path (t = 2 s - TICK) to the first back (2.5 s).
+    assert metrics["recovery_time_max_s"] == pytest.approx(0.5 + TICK)
+    # Never off again: no excursion; and off at the end: not recovered.
+    on = ComputeMetrics(MakeLog(t, sbar, 0.0, finished=finished), line,
+                        stopping_distance=0.02)
+    assert (on["excursions"], on["excursion_max_m"], on["recovery_time_max_s"]) == (0, 0, 0)
+    late = ComputeMetrics(MakeLog(t, sbar, np.where(t >= 5.0, 1e-3, 0.0), finished=finished),
+                          line, stopping_distance=0.02)
+    assert late["excursions"] == 1 and late["recovery_time_max_s"] is None
+    assert "had not come back" in late["reasons"]["recovery_time_max_s"]
+    json.dumps(metrics, allow_nan=False)
+
+
+def test_the_tracking_window_lies_inside_the_steady_window(line):
+    # 1 mm off until t = 0.1 s (converged there), settle 0.05 s, but the ramp from rest
+    # lasts until the tool has travelled the 0.02 m stopping distance (t = 0.4 s): a
+    # 0.4 mm blip at t = 0.3 s is in neither window.
+    t = np.arange(0, 1501) * TICK
+    sbar = np.minimum(t, LENGTH / SPEED)
+    offset = np.where(t < 0.1, 1e-3, 0.0)
+    offset = np.where(np.abs(t - 0.3) < 0.5 * TICK, 0.4e-3, offset)
+    metrics = ComputeMetrics(MakeLog(t, sbar, offset, finished=(sbar >= LENGTH / SPEED)
+                                     .astype(float)), line, stopping_distance=0.02,
+                             settle_time=0.05)
+    assert metrics["steady_window_s"][0] >= 0.4 - TICK
+    assert metrics["cross_track_max_m"] == pytest.approx(0.0, abs=1e-12)
+    assert metrics["tracking_cross_track_max_m"] == pytest.approx(0.0, abs=1e-12)

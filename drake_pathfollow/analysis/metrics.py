@@ -195,6 +195,38 @@ def FindWindows(signals: TrackingSignals, t, *, stopping_distance: float,
         f"t = {t[ramp_out_index - 1]:.6g} s, {where}"))
 
 
+def _Excursions(metrics, reasons, t, cross_track, threshold) -> None:
+    """The times the tool left the path after it first came onto it (a push, a stall, a
+    fault): converged_at_s is the *last* time the error came under the threshold, so a
+    push mid-path moves it, and the steady window with it, to after the push. Here:
+    excursions (count of stretches above the threshold after the first arrival),
+    excursion_max_m (the largest error in them), recovery_time_max_s (the longest of them
+    from leaving to being back; None while the last has not come back)."""
+    arrived = np.flatnonzero(cross_track <= threshold)
+    if not len(arrived):
+        why = f"the cross-track error never came down to {threshold:g} m"
+        for key in ("excursions", "excursion_max_m", "recovery_time_max_s"):
+            metrics[key] = None
+            reasons[key] = why
+        return
+    above = np.concatenate([[False], cross_track[arrived[0]:] > threshold, [False]])
+    edges = np.flatnonzero(np.diff(above.astype(np.int8)))
+    starts, ends = edges[0::2] + arrived[0], edges[1::2] + arrived[0]  # [start, end)
+    metrics["excursions"] = int(len(starts))
+    metrics["excursion_max_m"] = (float(max(cross_track[a:b].max()
+                                            for a, b in zip(starts, ends)))
+                                  if len(starts) else 0.0)
+    if len(starts) and ends[-1] >= len(t):
+        metrics["recovery_time_max_s"] = None
+        reasons["recovery_time_max_s"] = (
+            f"the tool left the path at t = {t[starts[-1]]:.3f} s and had not come back "
+            f"within {threshold:g} m by the end of the run")
+    else:
+        metrics["recovery_time_max_s"] = (float(max(t[b] - t[a - 1]
+                                                    for a, b in zip(starts, ends)))
+                                          if len(starts) else 0.0)
+
+
 def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
                    converge_threshold: float = DEFAULT_CONVERGE_THRESHOLD,
                    end_tolerance: float = DEFAULT_END_TOLERANCE,
@@ -243,7 +275,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         limit flag set), speed_max_overall_mps, cross_track_max_overall_m (from
         convergence to the end, ramp-out included), steady_window_s [start, end],
         ramp_out_start_s, initial_offset_m, final_remaining_m, final_speed_mps,
-        finished, path_skipped_m (arc length the foot point jumped over, forward steps
+        finished, excursions, excursion_max_m and recovery_time_max_s (the tool leaving
+        the path after its first arrival: _Excursions), path_skipped_m (arc length the foot point jumped over, forward steps
         beyond PATH_SKIP_STEP: a path skipped is not completed), projection_mismatch_max_m (largest |logged p_DC − exact p_DC|: how far
         the controller's own projection was off), converge_threshold_m,
         stopping_distance_m, samples. ``reasons`` maps every key whose value is None
@@ -337,8 +370,10 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         # A run that started on the path and stayed on it has no approach to settle
         # from: it tracks from the start of the steady window.
         on_path_throughout = converged_index == 0
+        # Inside the steady window always: a ramp-in that ends after the settle time
+        # put the ramp's samples in the tracking window.
         tracking_start = (t[steady.start] if on_path_throughout
-                          else t[converged_index] + settle_time)
+                          else max(t[converged_index] + settle_time, t[steady.start]))
         tracking = np.flatnonzero((t >= tracking_start) & (np.arange(count) < steady.stop))
     else:
         tracking = np.zeros(0, dtype=int)
@@ -353,6 +388,7 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
                          else np.zeros(0))
     Put("cross_track_max_overall_m", _Reduce(np.max, after_convergence), steady_reason)
     Put("speed_max_overall_mps", float(np.max(signals.speed)))
+    _Excursions(metrics, reasons, t, signals.cross_track, converge_threshold)
 
     # --- approach: overshoot and arrival ------------------------------------------------
     initial_offset = signals.offset[0]
