@@ -249,7 +249,9 @@ def AddJointMove(builder: DiagramBuilder, plan: RunPlan):
         num_joints, period=plan.period, offset=0.5 * plan.period,
         velocity_limit=plan.move_limits.velocity,
         acceleration_limit=plan.move_limits.acceleration, fraction=1.0,
-        brake_acceleration=plan.limits.acceleration))
+        brake_acceleration=plan.limits.acceleration,
+        tcp_speed=plan.move_tcp_speed,
+        tcp_speed_limit=plan.station.move_tcp_speed_cap))
     selector = builder.AddNamedSystem("command_selector",
                                       CommandSelector(num_joints, CommandSelector.MOVE))
     return move, selector

@@ -204,6 +204,11 @@ class SimEgmStation:
     servo_kp: float = 400.0
     servo_kd: float = 40.0
     servo_ki: float = 0.0
+    # Largest TCP speed of the joint move a `run` makes to the start pose, m/s: its
+    # duration is stretched (beyond the joint limits) until the TCP, by FK along the
+    # move, is no faster. 250 mm/s as on the real cell (EgmStation), so that a
+    # simulated `run` rehearses its approach; `simulate` makes no such move.
+    max_move_tcp_speed: float = 0.25
 
 
 @dataclass
@@ -253,6 +258,12 @@ class EgmStation:
     # applies too). RAPID's \MaxSpeedDeviation must exceed it (docs/real_cell.md sets
     # 100 deg/s).
     max_joint_speed: float = 1.2217
+    # Largest TCP speed of any joint move the PC commands (the approach to the start
+    # pose), m/s: its duration is stretched (beyond the joint limits) until the TCP, by
+    # FK along the move, is no faster. 250 mm/s is the T1 limit (manual reduced speed,
+    # ISO 10218-1) the controller supervises the TCP at: a first run in T1 must not
+    # exceed it. The path's own speed is the scenario's (path.speed).
+    max_move_tcp_speed: float = 0.25
     # Run the loop with real-time priority (SCHED_FIFO; needs CAP_SYS_NICE or root):
     # docs/real_cell.md, section 2.5.
     realtime_priority: bool = False
@@ -554,6 +565,9 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
         raise ScenarioError(
             f"{where}: controller.travel_axis_E and approach_axis_E must be orthogonal")
     s = scenario.station
+    # Both stations: the cap of the approach move's TCP speed (a `run`).
+    _CheckNumber(where, "station.max_move_tcp_speed", s.max_move_tcp_speed, above=0,
+                 unit="m/s")
     if isinstance(s, SimEgmStation):
         for name in ("egm_period", "plant_time_step", "time_constant"):
             _CheckNumber(where, f"station.{name}", getattr(s, name), above=0, unit="s")

@@ -42,7 +42,8 @@ def test_move_duration_respects_the_limits():
     times, q, v = np.array(times), np.array(q), np.array(v)
     assert q[0] == 0.0 and q[-1] == pytest.approx(1.0)
     assert np.abs(v).max() <= 1.0 + 1e-9
-    np.testing.assert_allclose(np.gradient(q, times), v, atol=2e-3)  # v is q's derivative
+    # v is the step just taken over its interval (the EGM contract: q_k = q_{k-1} + h·v_k).
+    np.testing.assert_allclose(np.diff(q) / np.diff(times), v[1:], rtol=0, atol=1e-12)
     assert np.abs(np.gradient(v, times)).max() <= 5.0 * 1.01
 
 

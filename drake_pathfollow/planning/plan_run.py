@@ -23,7 +23,7 @@ from drake_pathfollow.planning.scenario_path import MakeDesiredPath
 from drake_pathfollow.planning.start_pose import (
     CheckPathReachable, HoldsWrist, SolveStartPositions)
 from drake_pathfollow.station.profile import StationProfile, StationProfileOf
-from drake_pathfollow.systems.joint_move import MOVE_FRACTION
+from drake_pathfollow.systems.joint_move import MOVE_FRACTION, MoveTcpSpeed
 
 # Spacing of the joint angles solved along the path for the joints' speed limit, m.
 JOINT_LIMIT_SPACING = 1e-3
@@ -61,6 +61,9 @@ class RunPlan:
     # tool_plane with the hold policy: the heading the arm takes along the path with
     # joint 6 still, (s̄ samples (n,), unit travel axis in W (n, 3)); None otherwise.
     heading_table: tuple[np.ndarray, np.ndarray] | None = None
+    # The TCP's speed along a joint move by FK of ``plant``: with
+    # station.move_tcp_speed_cap, what stretches the move to the start pose.
+    move_tcp_speed: MoveTcpSpeed | None = None
 
     @property
     def period(self) -> float:
@@ -69,7 +72,9 @@ class RunPlan:
 
 def MoveLimits(model_limits: RobotLimits, station: StationProfile) -> RobotLimits:
     """Joint speeds and accelerations of the move to the start pose: MOVE_FRACTION of
-    the model's, and never above the station's speed cap."""
+    the model's, and never above the station's speed cap. (Its TCP speed is capped too,
+    at station.move_tcp_speed_cap, by RunPlan.move_tcp_speed: that depends on where
+    the move starts.)"""
     velocity = np.minimum(MOVE_FRACTION * np.asarray(model_limits.velocity, dtype=float),
                           station.joint_speed_cap)
     return dataclasses.replace(
@@ -164,7 +169,8 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
                    frame_E=frame_E, model_limits=model_limits, limits=limits,
                    move_limits=MoveLimits(model_limits, station), q_start=q_start,
                    q_along_path=q_along_path, speed_limit=speed_limit, latency=latency,
-                   heading_table=heading_table)
+                   heading_table=heading_table,
+                   move_tcp_speed=MoveTcpSpeed(plant, frame_E))
 
 
 class PathSpeedLimit:

@@ -38,6 +38,9 @@ class StationProfile:
     bookkeeping_fraction: float
     # The robot's messages drive the loop (EgmDrivenLoop) rather than a Simulator.
     robot_driven: bool
+    # Largest TCP speed of the joint move to the start pose, m/s (the station's
+    # max_move_tcp_speed; on the real cell the T1 limit, 250 mm/s).
+    move_tcp_speed_cap: float
 
 
 def StationProfileOf(scenario: Scenario) -> StationProfile:
@@ -48,12 +51,13 @@ def StationProfileOf(scenario: Scenario) -> StationProfile:
             period=period, joint_speed_cap=float(station.max_joint_speed), latency=period,
             hold="brake",
             max_step_periods=int(math.ceil(station.abort_timeout / period)) + 1,
-            bookkeeping_fraction=0.55, robot_driven=True)
+            bookkeeping_fraction=0.55, robot_driven=True,
+            move_tcp_speed_cap=float(station.max_move_tcp_speed))
     if isinstance(station, SimEgmStation):
         return StationProfile(
             period=period, joint_speed_cap=math.inf,
             # The one-cycle transport delay plus the controller's own lag.
             latency=station.delay + station.time_constant + period,
             hold="follow_measurement", max_step_periods=1, bookkeeping_fraction=0.75,
-            robot_driven=False)
+            robot_driven=False, move_tcp_speed_cap=float(station.max_move_tcp_speed))
     raise ValueError(f"station: unknown kind {type(station).__name__}")

@@ -1,7 +1,10 @@
 """JointMoveSource and CommandSelector: bring a real arm from wherever it is to the start
 pose in joint space, then hand the station over to the path-following chain."""
 
+import math
+
 import numpy as np
+from pydrake.multibody.tree import JacobianWrtVariable, JointIndex
 from pydrake.systems.framework import LeafSystem
 
 from drake_pathfollow.control.joint_vectors import ElapsedPeriods
@@ -14,16 +17,132 @@ _PEAK_ACCELERATION = 10.0 / np.sqrt(3.0)
 
 
 def MoveDuration(q_start, q_goal, velocity_limit, acceleration_limit, *,
-                 fraction: float = 0.25, minimum: float = 0.5) -> float:
+                 fraction: float = 0.25, minimum: float = 0.5, tcp_speed=None,
+                 tcp_speed_limit: float = math.inf) -> float:
     """The shortest quintic move in which no joint exceeds ``fraction`` of its velocity
-    or acceleration limit, s (at least ``minimum``)."""
+    or acceleration limit, s (at least ``minimum``); with ``tcp_speed`` (a
+    :class:`MoveTcpSpeed`) stretched until the TCP's speed along it is at most
+    ``tcp_speed_limit`` (m/s) too. The quintic's shape is fixed, so the TCP speed at
+    every point of the move scales as 1/T: the stretch is exact, T = bound / limit, with
+    the bound :meth:`MoveTcpSpeed.PeakFactors` gives (never below the speed sampled)."""
     if not 0 < fraction <= 1:
         raise ValueError(f"MoveDuration: fraction must be in (0, 1], got {fraction}")
+    if not tcp_speed_limit > 0:
+        raise ValueError(f"MoveDuration: tcp_speed_limit must be > 0 m/s, got "
+                         f"{tcp_speed_limit}")
     distance = np.abs(np.asarray(q_goal, float) - np.asarray(q_start, float))
     by_speed = _PEAK_SPEED * distance / (fraction * np.asarray(velocity_limit, float))
     by_acceleration = np.sqrt(_PEAK_ACCELERATION * distance
                               / (fraction * np.asarray(acceleration_limit, float)))
-    return float(max(minimum, by_speed.max(), by_acceleration.max()))
+    duration = float(max(minimum, by_speed.max(), by_acceleration.max()))
+    if tcp_speed is not None and math.isfinite(tcp_speed_limit):
+        _, bound = tcp_speed.PeakFactors(q_start, q_goal)
+        duration = max(duration, bound / tcp_speed_limit)
+    return duration
+
+
+class MoveTcpSpeed:
+    """The TCP's speed along a quintic joint move, by forward kinematics of the
+    controller's model of the arm (``plant``, its TCP frame ``frame_E``).
+
+    Along q(x) = q0 + s(x)·Δq (x = t/T) the TCP moves at |J(q)·Δq|·s'(x)/T: a shape
+    factor g(x) = |J(q(x))·Δq|·s'(x) (m) over the duration. :meth:`PeakFactors`
+    samples g at N + 1 evenly spaced x and bounds it between the samples. Every joint
+    between the base and the TCP is revolute, so with R the chain's length (the sum of
+    the distances from each joint's origin to the next, and from the last to the TCP:
+    no joint axis is farther from the TCP) and L = Σ|Δq_j|: |dp/ds| ≤ R·L and
+    |d²p/ds²| ≤ R·L² (each ∂²p/∂q_j∂q_k is an axis crossed with a lever ≤ R), hence
+    |g'(x)| ≤ G = R·L·(L·(15/8)² + 10/√3), and between two samples Δx apart g exceeds
+    the larger of them by at most G·Δx/2. N is chosen so that this slack is at most
+    ``relative_slack`` of the largest sample (at most ``max_samples``: beyond, the
+    bound is looser, the move only slower).
+    """
+
+    def __init__(self, plant, frame_E, *, relative_slack: float = 0.01,
+                 max_samples: int = 1024):
+        if not relative_slack > 0:
+            raise ValueError(f"MoveTcpSpeed: relative_slack must be > 0, got "
+                             f"{relative_slack}")
+        if not (isinstance(max_samples, int) and max_samples >= 16):
+            raise ValueError(f"MoveTcpSpeed: max_samples must be an integer >= 16, got "
+                             f"{max_samples}")
+        self._plant = plant
+        self._frame_E = frame_E
+        self._context = plant.CreateDefaultContext()
+        self._relative_slack = float(relative_slack)
+        self._max_samples = max_samples
+        self._chain = _RevoluteChain(plant, frame_E.body())
+        self._reach = None
+
+    @property
+    def reach(self) -> float:
+        """R: the chain's length from the first joint's origin to the TCP, m."""
+        if self._reach is None:
+            self._reach = self._ChainLength()
+        return self._reach
+
+    def Speed(self, q, dq_dt) -> float:
+        """The TCP's speed at joint angles ``q`` moving at ``dq_dt``, m/s."""
+        return float(np.linalg.norm(self._Jacobian(q) @ np.asarray(dq_dt, float)))
+
+    def PeakFactors(self, q_start, q_goal) -> tuple[float, float]:
+        """(largest sample of g, bound on g over the whole move), m: the move's peak TCP
+        speed over a duration T is the first / T, and at most the second / T."""
+        q0 = np.asarray(q_start, float)
+        dq = np.asarray(q_goal, float) - q0
+        L = float(np.abs(dq).sum())
+        if L == 0.0:
+            return 0.0, 0.0
+        G = self.reach * L * (L * _PEAK_SPEED ** 2 + _PEAK_ACCELERATION)
+        coarse = self._LargestSample(q0, dq, 32)
+        wanted = G / (2.0 * self._relative_slack * max(coarse, 1e-12))
+        samples = int(min(self._max_samples, max(32, math.ceil(wanted))))
+        largest = max(coarse, self._LargestSample(q0, dq, samples))
+        return largest, largest + G / (2.0 * samples)
+
+    def _LargestSample(self, q0, dq, samples: int) -> float:
+        largest = 0.0
+        for x in np.linspace(0.0, 1.0, samples + 1):
+            s = x ** 3 * (10 - 15 * x + 6 * x * x)
+            ds = 30 * x * x * (1 - x) ** 2
+            largest = max(largest, ds * float(np.linalg.norm(
+                self._Jacobian(q0 + s * dq) @ dq)))
+        return largest
+
+    def _Jacobian(self, q) -> np.ndarray:
+        plant, context = self._plant, self._context
+        plant.SetPositions(context, np.asarray(q, float))
+        world = plant.world_frame()
+        return plant.CalcJacobianTranslationalVelocity(
+            context, JacobianWrtVariable.kQDot, self._frame_E, np.zeros(3), world, world)
+
+    def _ChainLength(self) -> float:
+        # Each term joins two points fixed in one body: the same at any joint angles.
+        plant, context = self._plant, self._context
+        plant.SetPositions(context, np.zeros(plant.num_positions()))
+        points = [self._frame_E.CalcPoseInWorld(context).translation()]
+        points += [joint.frame_on_child().CalcPoseInWorld(context).translation()
+                   for joint in self._chain]
+        return float(sum(np.linalg.norm(a - b) for a, b in zip(points, points[1:])))
+
+
+def _RevoluteChain(plant, body) -> list:
+    """The joints from ``body`` in to the world that move (revolute; welds skipped),
+    TCP side first; ValueError for any other kind (the bound holds for revolute ones)."""
+    by_child = {}
+    for index in range(plant.num_joints()):
+        joint = plant.get_joint(JointIndex(index))
+        by_child[joint.child_body().index()] = joint
+    chain = []
+    while body.index() in by_child:
+        joint = by_child[body.index()]
+        if joint.num_positions() > 0:
+            if joint.type_name() != "revolute":
+                raise ValueError(f"MoveTcpSpeed: joint {joint.name()} is "
+                                 f"{joint.type_name()}; only revolute joints are bounded")
+            chain.append(joint)
+        body = joint.parent_body()
+    return chain
 
 
 # Fraction of the joints' speed and acceleration limits a move uses by default.
@@ -35,7 +154,8 @@ _T0, _DURATION, _SET, _HELD, _HOLDS = range(5)
 
 class JointMoveSource(LeafSystem):
     """A synchronised quintic joint move from q_start to q_goal, starting at t0, that
-    brakes while the station holds the arm and goes on from where its command stopped.
+    brakes while the station holds the arm and goes on from where its command stopped
+    (its braked reference, at rest: never from the measurement).
 
     .. pydrake_system::
 
@@ -49,10 +169,23 @@ class JointMoveSource(LeafSystem):
 
     Every ``period`` (at ``offset``) it computes its reference for that time and keeps
     it as state; the outputs are that state, so what the station is sent is exactly
-    what the source said. Until a move is set by :meth:`SetMove` it echoes
-    ``position_measured`` at zero speed (the arm is held where it is while the run waits
-    for the robot). With a move: q_start at rest before t0, the quintic, q_goal at rest
-    after t0 + T.
+    what the source said. Until a move is set by :meth:`SetMove` (or :meth:`PlanMove`)
+    it echoes ``position_measured`` at zero speed (the arm is held where it is while the
+    run waits for the robot). With a move: q_start at rest before t0, the quintic's
+    position at each tick, q_goal exactly and at rest after t0 + T.
+
+    The velocity sent with a position is the step just taken over the tick's interval
+    h (robot cycles since the last tick times ``period``): v_k = (q_k − q_{k−1}) / h, as
+    the path chain's (q_k = q_{k−1} + h·v_k), so that each position reference is the
+    previous one plus speedRef times the time between them. That is the quintic's mean
+    speed over the step: never above its peak, and its changes never above its peak
+    acceleration times h (a divided difference; for equal steps). A hold keeps the same
+    relation (:func:`BrakeStep`).
+
+    With ``tcp_speed`` (a :class:`MoveTcpSpeed`) the move's duration is stretched until
+    the TCP's speed is at most ``tcp_speed_limit`` (m/s; the station's
+    ``max_move_tcp_speed``), at :meth:`PlanMove` and when the move is re-planned after
+    a hold.
 
     While ``hold`` is > 0.5 (the station holds the arm: the EGM supervisor's state) it
     decelerates its last reference at ``brake_acceleration`` (default:
@@ -61,13 +194,15 @@ class JointMoveSource(LeafSystem):
     diff IK brake by, so all three hold the same command; it never steps to the
     measurement. Once the hold has ended and its reference is at rest, it re-plans the
     rest of the move from there to q_goal, as :func:`MoveDuration` times it with the
-    given limits and ``fraction``. :meth:`EndTime` then moves on, and :meth:`HoldCount`
-    counts the holds.
+    given limits, ``fraction`` and TCP speed limit. :meth:`EndTime` then moves on, and
+    :meth:`HoldCount` counts the holds.
     """
 
     def __init__(self, num_joints: int = 6, *, period: float = 0.004,
                  offset: float = 0.0, velocity_limit=None, acceleration_limit=None,
-                 fraction: float = MOVE_FRACTION, brake_acceleration=None):
+                 fraction: float = MOVE_FRACTION, brake_acceleration=None,
+                 tcp_speed: MoveTcpSpeed | None = None,
+                 tcp_speed_limit: float = math.inf):
         super().__init__()
         n = self._n = num_joints
         if not period > 0:
@@ -87,8 +222,13 @@ class JointMoveSource(LeafSystem):
         # (not at the move's gentler fraction): both then hold the same command.
         self._brake_acceleration = (self._acceleration_limit if brake_acceleration is None
                                     else np.asarray(brake_acceleration, float).reshape(-1))
+        if not tcp_speed_limit > 0:
+            raise ValueError(f"JointMoveSource: tcp_speed_limit must be > 0 m/s, got "
+                             f"{tcp_speed_limit}")
         self._fraction = float(fraction)
         self._period = float(period)
+        self._tcp_speed = tcp_speed
+        self._tcp_speed_limit = float(tcp_speed_limit)
         self._measured = self.DeclareVectorInputPort("position_measured", n)
         self._hold = self.DeclareVectorInputPort("hold", 1)
         self._move = self.DeclareDiscreteState(np.concatenate(
@@ -119,6 +259,31 @@ class JointMoveSource(LeafSystem):
             [q_start, np.asarray(q_goal, float), q_start, np.zeros(self._n),
              [t0, duration, 1.0, 0.0, 0.0]]))
 
+    def PlanMove(self, context, q_start, q_goal, t0: float) -> float:
+        """Sets the shortest move from ``q_start`` to ``q_goal`` at ``t0`` within the
+        source's joint limits, fraction and TCP speed limit (:func:`MoveDuration`);
+        returns its duration, s."""
+        duration = self._Duration(q_start, q_goal)
+        self.SetMove(context, q_start, q_goal, t0, duration)
+        return duration
+
+    def PeakJointSpeed(self, context) -> np.ndarray:
+        """Each joint's peak speed in the move as now planned, rad/s (15/8·|Δq|/T)."""
+        n = self._n
+        move = self._State(context)
+        return _PEAK_SPEED * np.abs(move[n:2 * n] - move[:n]) / move[4 * n + _DURATION]
+
+    def PeakTcpSpeed(self, context) -> tuple[float, float] | None:
+        """The move as now planned: (its largest TCP speed sampled by FK, the bound on
+        it), m/s (:meth:`MoveTcpSpeed.PeakFactors`); None without ``tcp_speed``."""
+        if self._tcp_speed is None:
+            return None
+        n = self._n
+        move = self._State(context)
+        sampled, bound = self._tcp_speed.PeakFactors(move[:n], move[n:2 * n])
+        duration = move[4 * n + _DURATION]
+        return sampled / duration, bound / duration
+
     def EndTime(self, context) -> float:
         """When the move (as now planned) ends, s; it moves on after a hold."""
         return float(self._Field(context, _T0) + self._Field(context, _DURATION))
@@ -140,9 +305,17 @@ class JointMoveSource(LeafSystem):
         q0, q1 = move[:n], move[n:2 * n]
         t0, T = move[4 * n + _T0], move[4 * n + _DURATION]
         x = min(max((t - t0) / T, 0.0), 1.0)
+        if x == 1.0:
+            # At the goal exactly (q0 + 1·(q1 − q0) may differ from q1 in the last bit).
+            return q1.copy(), np.zeros(n)
         s = x ** 3 * (10 - 15 * x + 6 * x * x)
         ds = 30 * x * x * (1 - x) ** 2 / T
         return q0 + s * (q1 - q0), ds * (q1 - q0)
+
+    def _Duration(self, q_start, q_goal) -> float:
+        return MoveDuration(q_start, q_goal, self._velocity_limit, self._acceleration_limit,
+                            fraction=self._fraction, tcp_speed=self._tcp_speed,
+                            tcp_speed_limit=self._tcp_speed_limit)
 
     def _State(self, context) -> np.ndarray:
         return context.get_discrete_state(self._move).value()
@@ -175,12 +348,12 @@ class JointMoveSource(LeafSystem):
                 # from here.
                 move[:n] = q
                 fields[_T0] = now
-                fields[_DURATION] = MoveDuration(
-                    q, move[n:2 * n], self._velocity_limit, self._acceleration_limit,
-                    fraction=self._fraction)
+                fields[_DURATION] = self._Duration(q, move[n:2 * n])
                 fields[_HELD] = 0.0
                 move[4 * n:] = fields
-            q_next, v_next = self._QuinticAt(move, now)
+            q_next = self._QuinticAt(move, now)[0]
+            # The step just taken over its interval (the class docstring says why).
+            v_next = (q_next - q) / step
         move[2 * n:3 * n], move[3 * n:4 * n] = q_next, v_next
         move[4 * n:] = fields
         discrete_state.get_mutable_vector(self._move).SetFromVector(move)
