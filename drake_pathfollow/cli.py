@@ -150,7 +150,8 @@ def _Simulate(args, program: bool) -> int:
 
 
 def _InterruptedExitCode(error) -> int:
-    """128 + the signal's number (130 SIGINT, 143 SIGTERM), as a shell reports it."""
+    """128 + the signal's number (130 SIGINT, 143 SIGTERM, 129 SIGHUP, 131 SIGQUIT), as
+    a shell reports it."""
     signal_number = getattr(error, "signal_number", None) or signal.SIGINT
     return 128 + int(signal_number)
 
@@ -259,9 +260,16 @@ def _HostPort(port_required: bool):
     return Parse
 
 
+# The signals that stop a run: Ctrl-C, kill, the terminal or ssh session going away
+# (SIGHUP), Ctrl-\ (SIGQUIT). Each would otherwise end the process mid-cycle, the robot's
+# last correction still moving and nothing written.
+STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP",
+                                                       "SIGQUIT") if hasattr(signal, name))
+
+
 class StopFlag:
-    """SIGINT and SIGTERM handlers that only record the signal: the run loop looks at
-    it every cycle and brings the arm to rest itself (a KeyboardInterrupt raised in the
+    """Handlers of STOP_SIGNALS that only record the signal: the run loop looks at it
+    every cycle and brings the arm to rest itself (a KeyboardInterrupt raised in the
     middle of a cycle could leave the robot's last correction moving)."""
 
     def __init__(self, restore: bool = True):
@@ -281,7 +289,7 @@ class StopFlag:
             self.signal_number = signal_number
 
     def __enter__(self):
-        for signal_number in (signal.SIGINT, signal.SIGTERM):
+        for signal_number in STOP_SIGNALS:
             self._previous[signal_number] = signal.signal(signal_number, self._Handle)
         return self
 

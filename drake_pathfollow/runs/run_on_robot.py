@@ -15,9 +15,13 @@ from drake_pathfollow.models import HomePositions
 from drake_pathfollow.scenario import Scenario
 from drake_pathfollow.runs.simulate import (
     CollectRun, DescribePath, FollowPath, PrepareOutputFolder, SaySpeedCap,
-    SimulationResult, TimeLimit)
+    SimulationError, SimulationResult, TimeLimit)
+from drake_pathfollow.station.egm_settings import OpenEgmTransport
+from drake_pathfollow.station.profile import StationProfileOf
 from drake_pathfollow.station.station_handle import RobotNotReady
+from drake_pathfollow.systems.differential_ik import DifferentialIKStatus
 from drake_pathfollow.systems.joint_move import CommandSelector, MoveDuration
+from drake_pathfollow.systems.run_recorder import PHASE_APPROACH, PHASE_PATH
 
 # Time after the move for the arm to settle before the path starts, s.
 SETTLE_TIME = 0.3
@@ -25,6 +29,9 @@ SETTLE_TIME = 0.3
 # this margin (s) ends the run: the station keeps holding the arm.
 MOVE_TIME_FACTOR = 3.0
 MOVE_TIME_MARGIN = 5.0
+# How far on MoveToStart advances between looks at the move, s: less than what is left
+# of the fastest EGM cycle (4 ms) after the loop's answer (at 0.65 of it).
+MOVE_LOOK_STEP = 1e-3
 # How far (rad, any joint) the arm may be from the start pose when the path starts: a
 # settled EGM position loop is within a few encoder counts; this catches an arm that
 # stopped short (e.g. held), not the last micro-radians.
@@ -55,8 +62,10 @@ def WaitForRobot(built, simulator, *, timeout: float, say) -> None:
 
 def MoveToStart(built, simulator, *, planned: float, say) -> None:
     """Advances until the joint move has ended and the arm settled. A hold of the
-    station (the EGM watchdog) pauses the move, which then goes on from where the arm
-    stands: the end moves on, each hold is said, and a move that takes longer than
+    station (the EGM watchdog) pauses the move, which then goes on from where its
+    command stopped: the end moves on, each hold is said as it began (the loop advances
+    a cycle at a time, so that a hold of one cycle is seen while it lasts), and a move
+    that takes longer than
     ``MOVE_TIME_FACTOR`` times its ``planned`` duration plus ``MOVE_TIME_MARGIN`` (a
     loop that holds again and again) raises RuntimeError. A stop of the station (a
     fault, a stop request) is said as the end of the move, with its reason: the loop
@@ -77,8 +86,10 @@ def MoveToStart(built, simulator, *, planned: float, say) -> None:
             raise RuntimeError(
                 f"the move to the start pose did not end within {deadline - t_move:.1f} s "
                 f"(planned {planned:.2f} s; the station held the arm {holds} times)")
-        # In short steps, so that a hold is seen (and said) when it comes.
-        simulator.AdvanceTo(min(deadline, now + 0.02, max(end, now + 1e-3)))
+        # A cycle at a time, so that a hold is said with what it began on (one that is
+        # over within a few cycles would otherwise be described as "ok"): the robot's
+        # loop stops after a cycle's answer, MOVE_LOOK_STEP on is the next cycle's.
+        simulator.AdvanceTo(min(deadline, now + MOVE_LOOK_STEP, max(end, now + 1e-3)))
         held_again = move.HoldCount(move_context) > holds
         holds = move.HoldCount(move_context)
         if not stopped and _SupervisorState(built, context) == SupervisorState.kStopped:
@@ -133,6 +144,63 @@ def EndedAfterPath(built, root_context, error: Exception | None) -> str | None:
             f"was done ({what}): the run ends there")
 
 
+def HeldTime(built) -> float:
+    """Robot time the station has held the arm since the path started, s: each logged
+    row whose diff IK the station held counts until the next row (skipped cycles
+    included)."""
+    log = built.recorder.MakeRunLog(simulated_s=0.0, wall_s=0.0, travel_axis_E=np.zeros(3),
+                                    approach_axis_E=np.zeros(3))
+    held = np.ravel(log.ik_status)[:-1] == DifferentialIKStatus.kHeldByStation
+    return float(np.sum(np.diff(log.t)[held]))
+
+
+def FollowPathInTime(built, simulator, scenario: Scenario, *, start_time: float,
+                     say) -> Exception | None:
+    """FollowPath until the path is done, the run's time limit extended by the time the
+    station held the arm (TimeLimit: a hold is not progress); returns the failure, or
+    None. A path not done when even that limit has passed is a failure that names
+    ``time_margin``: the caller then brings the arm to rest (StationHandle.Finish), as
+    for any other."""
+    context = simulator.get_mutable_context()
+    controller_context = built.controller.GetMyContextFromRoot(context)
+    finished_port = built.controller.get_finished_output_port()
+    held = 0.0
+    while True:
+        error = FollowPath(built, simulator, start_time=start_time,
+                           time_limit=TimeLimit(built, scenario, start_time, held), say=say)
+        if error is not None or finished_port.Eval(controller_context)[0] > 0.5:
+            # (Finished but not yet at rest: the hold at the end settles it.)
+            return error
+        held = HeldTime(built)
+        limit = TimeLimit(built, scenario, start_time, held)
+        if context.get_time() >= limit:
+            break
+    path = built.path
+    sbar = built.projector.get_sbar_c_output_port().Eval(
+        built.projector.GetMyContextFromRoot(context))[0]
+    allowed = TimeLimit(built, scenario, 0.0)
+    capped = (limit - start_time) < allowed + held
+    return RuntimeError(
+        f"time limit: the path was not done {limit - start_time:.2f} s after its start "
+        f"({100 * sbar / path.duration:.1f} % of it): its {path.duration:.2f} s, twice "
+        f"the speed profile's {built.controller.speed_profile.ramp_time:.2f} s ramp and "
+        f"time_margin {scenario.time_margin:g} s, plus {held:.2f} s the station held the "
+        "arm" + (" (counted up to as long again as the rest)" if capped else "")
+        + "; the run is called off (a larger time_margin gives a slow arm more time)")
+
+
+def _SaveLogWithApproach(built, path_log, out: Path | None) -> None:
+    """Rewrites ``out``/log.npz with the approach's rows before the path's, each row's
+    phase in its ``phase`` key (CollectRun wrote the path's: the metrics and figures
+    are of those), as log.csv has them."""
+    if out is None or path_log is None or built.recorder.num_rows(PHASE_APPROACH) == 0:
+        return
+    built.recorder.MakeRunLog(
+        simulated_s=path_log.simulated_s, wall_s=path_log.wall_s,
+        travel_axis_E=path_log.travel_axis_E, approach_axis_E=path_log.approach_axis_E,
+        tick_compute_s=path_log.tick_compute_s, phase=None).SaveNpz(out / "log.npz")
+
+
 def _WarmUp(built) -> None:
     """Runs the chain once on a scratch context before the robot is there: the first
     evaluation of everything (projection, law, QP) takes tens of milliseconds, which on
@@ -154,7 +222,9 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
                 transport: EgmUdpTransport | None = None) -> SimulationResult:
     """Moves the arm in joint space from where it is to the start pose (path start plus
     the start offset), follows the path, stops at its end and holds; writes the same
-    outputs as ``simulate`` but ``meshcat.html`` (no Meshcat scene is recorded).
+    outputs as ``simulate`` but ``meshcat.html`` (no Meshcat scene is recorded). The
+    log (log.csv as it goes, log.npz) starts with the move, its rows' ``phase`` 0 (the
+    path's 1); the metrics are the path's but ``samples``, which counts every row.
 
     On the EGM station the robot's messages drive the loop (EgmDrivenLoop): its time,
     logs and metrics are the robot's. Any failure on the way brings the arm to rest
@@ -162,7 +232,9 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
     (late, lost and skipped cycles, holds, clamps, response times). A robot that stops
     following (its RAPID program, motors or EGM motion end) once the path is done ends
     the run as a completed one, said in one line (EndedAfterPath; metrics
-    ``egm_ended_by_robot``).
+    ``egm_ended_by_robot``). A path not done within its time limit (extended by the
+    time the station held the arm) is a failure naming ``time_margin``
+    (FollowPathInTime).
 
     Args:
         realtime: run the simulated station at wall-clock rate (the EGM station always
@@ -173,10 +245,11 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
         hold_time: how long to hold at the path end before the run ends, s (a soak test
             keeps the loop running this way).
         stop_requested: a callable returning a signal number once a stop is requested
-            (SIGINT/SIGTERM handlers set it); the arm is then brought to rest, the
-            outputs written, and SimulationError raised from RunInterrupted.
+            (cli.StopFlag: SIGINT, SIGTERM, SIGHUP, SIGQUIT); the arm is then brought
+            to rest, the outputs written, and SimulationError raised from
+            RunInterrupted.
         transport: an open EgmUdpTransport to use (default: one opened from the
-            scenario's station), e.g. on port 0 in tests.
+            scenario's station before anything is planned), e.g. on port 0 in tests.
     """
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
@@ -184,23 +257,34 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
     say = progress or (lambda line: None)
     stop_requested = stop_requested or (lambda: None)
 
-    # 1. Build the loop with the joint move in front of the station; the start pose and
-    #    the path are checked for reach before anything moves.
-    built = BuildPathFollowingDiagram(
-        scenario, base_dir=base_dir, joint_move=True,
-        csv_filename=(out / "log.csv") if out is not None else None)
-    say(DescribePath(built.path))
-    planned = SaySpeedCap(built, scenario, say)
-    station = built.station_handle
-    simulator = Simulator(built.diagram)
-    context = simulator.get_mutable_context()
-    station_context = built.station.GetMyContextFromRoot(context)
-    built.recorder.SetRecording(False)
-    station.Prepare(simulator, initial_positions=(
-        HomePositions(scenario.robot) if initial_joints is None
-        else np.asarray(initial_joints, dtype=float)), realtime=realtime,
-        transport=transport, say=say)
-    _WarmUp(built)
+    # 1. The robot's port is taken first: one that is in use fails at once, not after
+    #    seconds of planning (which would share the CPU with the session using it).
+    own_transport = None
+    if transport is None and StationProfileOf(scenario).robot_driven:
+        transport = own_transport = OpenEgmTransport(scenario.station)
+    try:
+        # Build the loop with the joint move in front of the station; the start pose
+        # and the path are checked for reach before anything moves.
+        built = BuildPathFollowingDiagram(
+            scenario, base_dir=base_dir, joint_move=True,
+            csv_filename=(out / "log.csv") if out is not None else None)
+        say(DescribePath(built.path))
+        planned = SaySpeedCap(built, scenario, say)
+        station = built.station_handle
+        simulator = Simulator(built.diagram)
+        context = simulator.get_mutable_context()
+        station_context = built.station.GetMyContextFromRoot(context)
+        # The log starts with the move to the start pose.
+        built.recorder.SetRecording(False)
+        station.Prepare(simulator, initial_positions=(
+            HomePositions(scenario.robot) if initial_joints is None
+            else np.asarray(initial_joints, dtype=float)), realtime=realtime,
+            transport=transport, say=say)
+        _WarmUp(built)
+    except BaseException:
+        if own_transport is not None:
+            own_transport.Close()
+        raise
 
     wall_start = time.perf_counter()
     error = None
@@ -230,6 +314,8 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
             built.joint_move.SetMove(move_context, q_now, built.q_start, t_move, duration)
             built.selector.SetMode(built.selector.GetMyContextFromRoot(context),
                                    CommandSelector.MOVE)
+            built.recorder.SetPhase(PHASE_APPROACH)
+            built.recorder.SetRecording(True)
             say(f"moving to the start pose in {duration:.2f} s (largest joint step "
                 f"{np.rad2deg(np.abs(built.q_start - q_now).max()):.1f} deg, joint speeds "
                 f"up to {np.rad2deg(move_limits.velocity.max()):.0f} deg/s)")
@@ -249,11 +335,10 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
             built.StartProjectionAtPathStart(context)
             built.selector.SetMode(built.selector.GetMyContextFromRoot(context),
                                    CommandSelector.PATH)
-            built.recorder.SetRecording(True)
+            built.recorder.SetPhase(PHASE_PATH)
             wall_start = time.perf_counter()  # the realtime factor is the path's
             say("following the path")
-            error = FollowPath(built, stepper, start_time=t_start,
-                               time_limit=TimeLimit(built, scenario, t_start), say=say)
+            error = FollowPathInTime(built, stepper, scenario, start_time=t_start, say=say)
             if error is None:
                 # 4. Hold at the end (the controller commands zero from here on).
                 hold_end = context.get_time() + hold_time
@@ -273,6 +358,15 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
     station_metrics = station.Finish(error, say)
     if station_metrics is not None:
         station_metrics["egm_ended_by_robot"] = ended_by_robot
-    return CollectRun(built, scenario, context, out=out, meshcat=None, wall_s=wall_s,
-                      error=error, save_figures=save_figures,
-                      station_metrics=station_metrics, planned=planned)
+    run_metrics = dict(station_metrics or {})
+    # The log's rows, the approach's included (the other metrics are the path's).
+    run_metrics["samples"] = built.recorder.num_rows(phase=None)
+    try:
+        result = CollectRun(built, scenario, context, out=out, meshcat=None,
+                            wall_s=wall_s, error=error, save_figures=save_figures,
+                            station_metrics=run_metrics, planned=planned)
+    except SimulationError as e:
+        _SaveLogWithApproach(built, e.log, out)
+        raise
+    _SaveLogWithApproach(built, result.log, out)
+    return result

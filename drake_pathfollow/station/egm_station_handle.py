@@ -1,7 +1,7 @@
 """``EgmStationHandle``: a run on the real ABB controller over EGM. The robot's messages
-drive the loop (EgmDrivenLoop); the station starts where the arm stands, a failed run
-brings the arm to rest before the connection closes, and the loop's counts become the
-run's ``egm_*`` metrics."""
+drive the loop (EgmDrivenLoop); the station starts where the arm stands, a run that ends
+failed or with its command still moving brings the arm to rest before the connection
+closes, and the loop's counts become the run's ``egm_*`` metrics."""
 
 import numpy as np
 
@@ -119,13 +119,18 @@ class EgmStationHandle(StationHandle):
         return text
 
     def Finish(self, error, say) -> dict | None:
+        """Brings the arm to rest when the run failed (but for the supervisor's own stop,
+        which is at rest already) or when the last command still moves (e.g. a run
+        called off at its time limit), then closes the connection."""
         if self._loop is None:
             self.Close()
             return None
-        if error is not None and not isinstance(error, (RunAborted, RunInterrupted)):
+        failed = error is not None and not isinstance(error, (RunAborted, RunInterrupted))
+        if failed or not self._CommandAtRest():
             self._BringToRest(say)
         metrics = LoopMetrics(self._loop)
-        # Stop answering only now: the last answers held the arm at zero speed.
+        # Stop answering only now, after the answers at zero speed (unless the loop
+        # itself failed and said so: then nothing more could be sent).
         self.Close()
         other_ports = self._transport.DescribeOtherPorts()
         if other_ports:
@@ -136,10 +141,17 @@ class EgmStationHandle(StationHandle):
         if self._transport is not None:
             self._transport.Close()
 
+    def _CommandAtRest(self) -> bool:
+        """Whether the supervisor's last command (what the robot was last sent) is at
+        zero speed."""
+        supervisor = self.diagram.GetSubsystemByName("egm_supervisor")
+        context = supervisor.GetMyContextFromRoot(self._loop.get_context())
+        return not np.any(supervisor.GetOutputPort("velocity_command").Eval(context))
+
     def _BringToRest(self, say) -> None:
-        """After a failure that is not the supervisor's own stop: ask the loop to stop,
-        so the arm decelerates to rest and the robot's last correction is at zero
-        speed."""
+        """Asks the loop to stop, so the arm decelerates to rest within the joints'
+        acceleration limits (the supervisor's braking) and the robot's last
+        corrections are at zero speed."""
         self._loop.RequestStop()
         for _ in range(MAX_STOP_CYCLES):
             try:
@@ -149,6 +161,7 @@ class EgmStationHandle(StationHandle):
             except Exception as e:  # noqa: BLE001 — the loop itself failed: nothing to send
                 say(f"could not bring the arm to rest: {e}")
                 return
+        say(f"could not bring the arm to rest within {MAX_STOP_CYCLES} robot cycles")
 
 
 def LoopMetrics(loop) -> dict:

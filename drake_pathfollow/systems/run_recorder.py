@@ -1,6 +1,7 @@
 """RunRecorder: samples every signal of the loop each control tick and streams it to CSV
 as the run goes."""
 
+import dataclasses
 import time
 from array import array
 from pathlib import Path
@@ -15,6 +16,19 @@ from drake_pathfollow.analysis.run_log import SIGNALS, RunLog
 # Signals that arrive on vector input ports of the same name (p_WE and R_WE come from
 # the abstract X_WE_measured port, t from the context).
 _VECTOR_INPUTS = [name for name in SIGNALS if name not in ("t", "p_WE", "R_WE")]
+
+# What a row was recorded in (the ``phase`` column of log.csv and key of log.npz): the
+# joint move to the start pose (``run``), then the path. The metrics are the path's.
+PHASE_APPROACH = 0
+PHASE_PATH = 1
+
+
+@dataclasses.dataclass
+class RecordedRunLog(RunLog):
+    """A RunLog with each row's phase (PHASE_APPROACH or PHASE_PATH), which SaveNpz
+    saves with it (RunLog.LoadNpz reads such a file and leaves the phase out)."""
+
+    phase: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
 
 
 def CsvHeader(widths: dict[str, int]) -> list[str]:
@@ -56,6 +70,7 @@ class RunRecorder(LeafSystem):
 
     With a ``csv_filename``, rows are appended to that file as the run goes and flushed
     every ``flush_period`` wall seconds, so an interrupted run keeps what it logged.
+    Each row also has its phase (:meth:`SetPhase`), the CSV's last column.
     """
 
     def __init__(self, *, period: float, offset: float, limit_status_size: int,
@@ -72,7 +87,7 @@ class RunRecorder(LeafSystem):
         self._sources = [self._ports.get(name, name) for name in self._widths]
         # One row of the CSV, formatted at once (%.9g: 9 significant digits, as the
         # columns have always been written).
-        self._csv_row_format = ",".join(["%.9g"] * sum(self._widths.values())) + "\n"
+        self._csv_row_format = ",".join(["%.9g"] * sum(self._widths.values())) + ",%d\n"
         self._row_width = sum(self._widths.values())
         # The rows end to end as doubles: 8 bytes a value. (A list of rows of Python
         # floats took ~2.3 kB a row, 0.6 MB/s of a real-time run at 4 ms.)
@@ -82,11 +97,15 @@ class RunRecorder(LeafSystem):
         self._csv = None
         # Off while a real arm is first brought to the start pose (the log is the path's).
         self._recording = True
+        self._phase = PHASE_PATH
+        # Index of the first row of the path phase (None: none yet); rows before it
+        # are the approach's.
+        self._first_path_row = None
         self._flush_period = flush_period
         self._last_flush = time.monotonic()
         if csv_filename is not None:
             self._csv = open(csv_filename, "w", buffering=1 << 16)
-            self._csv.write(",".join(CsvHeader(self._widths)) + "\n")
+            self._csv.write(",".join(CsvHeader(self._widths) + ["phase"]) + "\n")
         self.DeclarePeriodicPublishEvent(period, offset, self._Record)
         # ForcedPublish records a row on demand (e.g. the state a run ended in).
         self.DeclareForcedPublishEvent(self._Record)
@@ -101,16 +120,33 @@ class RunRecorder(LeafSystem):
         """time.monotonic() at each recorded row, s."""
         return np.array(self._wall_times)
 
-    def num_rows(self) -> int:
-        return len(self._data) // self._row_width
+    def num_rows(self, phase: int | None = PHASE_PATH) -> int:
+        """Rows recorded in ``phase`` (None: all)."""
+        start, stop = self._RowRange(phase)
+        return stop - start
 
     def first_time(self) -> float:
-        """Simulated time of the first recorded row, s."""
-        return float(self._data[0])
+        """Simulated time of the first row of the path, s."""
+        return float(self._data[self._RowRange(PHASE_PATH)[0] * self._row_width])
 
     def SetRecording(self, recording: bool) -> None:
         """Pauses (False) or resumes (True) recording."""
         self._recording = bool(recording)
+
+    def SetPhase(self, phase: int) -> None:
+        """What the next rows are: PHASE_APPROACH, then PHASE_PATH (for good)."""
+        if phase not in (PHASE_APPROACH, PHASE_PATH) or (
+                phase == PHASE_APPROACH and self._first_path_row is not None):
+            raise ValueError(f"RunRecorder: phase {phase} cannot follow the path's rows")
+        self._phase = phase
+
+    def _RowRange(self, phase: int | None) -> tuple[int, int]:
+        """[start, stop) of the rows of ``phase`` (None: all)."""
+        rows = len(self._data) // self._row_width
+        first = rows if self._first_path_row is None else self._first_path_row
+        if phase is None:
+            return 0, rows
+        return (first, rows) if phase == PHASE_PATH else (0, first)
 
     def _Record(self, context):
         if not self._recording:
@@ -129,10 +165,12 @@ class RunRecorder(LeafSystem):
                 row += X_WE.translation().tolist()
             else:
                 row += X_WE.rotation().matrix().ravel().tolist()
+        if self._phase == PHASE_PATH and self._first_path_row is None:
+            self._first_path_row = len(self._data) // self._row_width
         self._data.extend(row)
         self._wall_times.append(time.monotonic())
         if self._csv is not None:
-            self._csv.write(self._csv_row_format % tuple(row))
+            self._csv.write(self._csv_row_format % (*row, self._phase))
             now = time.monotonic()
             if now - self._last_flush > self._flush_period:
                 self._csv.flush()
@@ -145,16 +183,23 @@ class RunRecorder(LeafSystem):
             self._csv = None
 
     def MakeRunLog(self, *, simulated_s: float, wall_s: float, travel_axis_E,
-                   approach_axis_E, tick_compute_s=()) -> RunLog:
-        """The rows recorded so far as a :class:`RunLog`."""
-        data = np.array(self._data, dtype=float).reshape(-1, self._row_width)
+                   approach_axis_E, tick_compute_s=(),
+                   phase: int | None = PHASE_PATH) -> RecordedRunLog:
+        """The rows recorded so far in ``phase`` (default the path's, which the metrics
+        are of; None: all) as a :class:`RecordedRunLog`."""
+        start, stop = self._RowRange(phase)
+        w = self._row_width
+        data = np.array(self._data[start * w:stop * w], dtype=float).reshape(-1, w)
         columns, offset = {}, 0
         for name, width in self._widths.items():
             block = data[:, offset:offset + width]
             columns[name] = block[:, 0] if width == 1 and name != "limit_status" else block
             offset += width
         K = data.shape[0]
-        return RunLog(
+        phases = np.full(K, PHASE_PATH if phase is None else phase, dtype=float)
+        if phase is None:
+            phases[:self.num_rows(PHASE_APPROACH)] = PHASE_APPROACH
+        return RecordedRunLog(
             t=columns["t"], q=columns["q"], v=columns["v"], p_WE=columns["p_WE"],
             R_WE=columns["R_WE"].reshape(K, 3, 3), sbar_c=columns["sbar_c"],
             p_DC_W=columns["p_DC_W"], errors=columns["errors"],
@@ -164,4 +209,4 @@ class RunRecorder(LeafSystem):
             limit_status=columns["limit_status"], finished=columns["finished"],
             tick_compute_s=np.asarray(tick_compute_s, dtype=float), simulated_s=simulated_s,
             wall_s=wall_s, travel_axis_E=np.asarray(travel_axis_E, dtype=float),
-            approach_axis_E=np.asarray(approach_axis_E, dtype=float))
+            approach_axis_E=np.asarray(approach_axis_E, dtype=float), phase=phases)
