@@ -88,4 +88,4 @@ def test_the_move_goes_on_after_a_hold_and_ends_with_its_reason_on_a_stop():
     assert len(said) == 1
     assert said[0].startswith("held during the move at t = 0.100 s (EGM supervisor "
                               "holding: the robot has been silent")
-    assert said[0].endswith("the move goes on from where the arm stands")
+    assert said[0].endswith("the move goes on from where its command stopped")

@@ -20,7 +20,7 @@ from drake_pathfollow.station.egm_settings import OpenEgmTransport
 from drake_pathfollow.station.profile import StationProfileOf
 from drake_pathfollow.station.station_handle import RobotNotReady
 from drake_pathfollow.systems.differential_ik import DifferentialIKStatus
-from drake_pathfollow.systems.joint_move import CommandSelector, MoveDuration
+from drake_pathfollow.systems.joint_move import CommandSelector
 from drake_pathfollow.systems.run_recorder import PHASE_APPROACH, PHASE_PATH
 
 # Time after the move for the arm to settle before the path starts, s.
@@ -49,12 +49,12 @@ def WaitForRobot(built, simulator, *, timeout: float, say) -> None:
     deadline = context.get_time() + timeout
     while True:
         if station.GetOutputPort("robot_ready").Eval(station_context)[0] > 0.5:
-            say("robot ready: motors on, EGM and RAPID running")
+            say(built.station_handle.DescribeReady(context))
             return
         if context.get_time() >= deadline:
             break
         simulator.AdvanceTo(context.get_time() + 0.02)
-    reason = station.GetOutputPort("robot_status_text").Eval(station_context)
+    reason = built.station_handle.DescribeNotReady(context)
     raise RobotNotReady(
         f"the robot was not ready to move within {timeout:g} s: {reason} (no EGM "
         "messages, motors off, or the RAPID program / EGM not running)")
@@ -101,7 +101,7 @@ def MoveToStart(built, simulator, *, planned: float, say) -> None:
         elif held_again and not stopped:
             say(f"held during the move at t = {context.get_time():.3f} s "
                 f"({built.station_handle.DescribeHold(context)}); the move goes on from "
-                "where the arm stands")
+                "where its command stopped")
 
 
 def _SupervisorState(built, root_context) -> SupervisorState:
@@ -307,18 +307,19 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
             q_now = built.station.GetOutputPort("position_measured").Eval(
                 station_context).copy()
             move_context = built.joint_move.GetMyContextFromRoot(context)
-            move_limits = built.move_limits
-            duration = MoveDuration(q_now, built.q_start, move_limits.velocity,
-                                    move_limits.acceleration, fraction=1.0)
-            t_move = context.get_time()
-            built.joint_move.SetMove(move_context, q_now, built.q_start, t_move, duration)
+            duration = built.joint_move.PlanMove(move_context, q_now, built.q_start,
+                                                 context.get_time())
             built.selector.SetMode(built.selector.GetMyContextFromRoot(context),
                                    CommandSelector.MOVE)
             built.recorder.SetPhase(PHASE_APPROACH)
             built.recorder.SetRecording(True)
+            tcp_peak, _ = built.joint_move.PeakTcpSpeed(move_context)
+            joint_peak = built.joint_move.PeakJointSpeed(move_context).max()
             say(f"moving to the start pose in {duration:.2f} s (largest joint step "
-                f"{np.rad2deg(np.abs(built.q_start - q_now).max()):.1f} deg, joint speeds "
-                f"up to {np.rad2deg(move_limits.velocity.max()):.0f} deg/s)")
+                f"{np.rad2deg(np.abs(built.q_start - q_now).max()):.1f} deg, peak joint "
+                f"speed {np.rad2deg(joint_peak):.0f} deg/s, peak TCP speed "
+                f"{1e3 * tcp_peak:.0f} mm/s of station.max_move_tcp_speed "
+                f"{1e3 * built.plan.station.move_tcp_speed_cap:.0f})")
             MoveToStart(built, stepper, planned=duration, say=say)
 
             # 3. Hand over to the path chain, starting from where the move's command

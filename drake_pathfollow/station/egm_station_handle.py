@@ -104,9 +104,18 @@ class EgmStationHandle(StationHandle):
         if (supervisor.State(context) != SupervisorState.kStopped
                 or supervisor.Reason(context) != SupervisorReason.kRobotNotRunning):
             return None
-        return (self.diagram.GetOutputPort("robot_status_text").Eval(
-            self.diagram.GetMyContextFromRoot(root_context))
-            or supervisor.Describe(context))
+        return self.DescribeNotReady(root_context) or supervisor.Describe(context)
+
+    def DescribeReady(self, root_context) -> str:
+        # From the newest message: which states it reported running, which it left out.
+        return self._loop.DescribeReady()
+
+    def DescribeNotReady(self, root_context) -> str:
+        # The values received (motorState MOTORS_UNDEFINED), where the station's status
+        # port has only the flags.
+        if self._loop is None:
+            return super().DescribeNotReady(root_context)
+        return self._loop.DescribeNotReady()
 
     def DescribeHold(self, root_context) -> str:
         supervisor = self.diagram.GetSubsystemByName("egm_supervisor")

@@ -75,6 +75,16 @@ class StationHandle:
         """What holds the arm, in words."""
         return "held"
 
+    def DescribeReady(self, root_context) -> str:
+        """The line that says the robot is ready to move (the robot's states, and
+        those it does not report)."""
+        return "robot ready: the simulated controller"
+
+    def DescribeNotReady(self, root_context) -> str:
+        """What keeps the robot from moving, naming the values it sent; "" if ready."""
+        return self.diagram.GetOutputPort("robot_status_text").Eval(
+            self.diagram.GetMyContextFromRoot(root_context))
+
     def Finish(self, error: Exception | None, say) -> dict | None:
         """At the end of a run (``error``: what ended it, or None): brings the arm to rest
         if the run failed, closes the connection; returns what the station counted (as
