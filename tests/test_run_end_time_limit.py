@@ -106,7 +106,8 @@ def test_a_path_not_done_at_its_time_limit_is_an_error_and_the_arm_brought_to_re
     # The limit 0.5 s after the path's start, in the middle of the path (about 1.5 s):
     # the arm is moving when it comes.
     monkeypatch.setattr(run_on_robot, "TimeLimit",
-                        lambda built, scenario, start_time, held=0.0: start_time + 0.5)
+                        lambda built, scenario, start_time, held=0.0, planned=None:
+                        start_time + 0.5)
     robot = LagRobot(HomePositions("irb120"), noise=RUN_NOISE)
     lines = []
     result = _Run(tmp_path, robot, ShortScenario(time_margin=0.3), lines)

@@ -179,3 +179,32 @@ def test_the_speed_cap_names_the_tool_angular_speed_when_that_binds():
         "the speed plan's limit along the path (controller.speed_planner toppra: the "
         "tool's angular speed within 80 % of controller.max_angular_speed 0.05 rad/s)")
     assert planned.cap.endswith("tool angular speed") and "joint" not in planned.cap
+
+
+def test_a_slow_speed_plan_is_given_its_time_and_a_run_out_of_time_says_so(tmp_path,
+                                                                        monkeypatch):
+    # The helix at 50 mm/s under a 0.05 rad/s angular cap: the plan runs far below v,
+    # longer than the path's own duration at v. The time limit takes the plan's
+    # duration (a valid slow plan was cut off halfway, "path NOT completed", no reason).
+    from drake_pathfollow.diagram import BuildPathFollowingDiagram
+    from drake_pathfollow.runs import simulate
+    from drake_pathfollow.scenario import LoadScenario
+
+    scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "helix.yaml")
+    scenario.path.speed = 0.05
+    scenario.controller.max_angular_speed = 0.05
+    built = BuildPathFollowingDiagram(scenario, check_reachable=False)
+    planned = simulate.PlanSpeed(built, scenario)
+    nominal = simulate.TimeLimit(built, scenario, 0.0)
+    # The replay: at most the limit's lowest speed over the whole path, so at least
+    # length / peak long.
+    assert planned.duration >= built.path.length / planned.peak
+    limit = simulate.TimeLimit(built, scenario, 0.0, planned=planned)
+    assert limit == pytest.approx(planned.duration + scenario.time_margin)
+    assert limit > nominal
+    # A run whose time runs out ends with that said, not silently.
+    monkeypatch.setattr(simulate, "TimeLimit",
+                        lambda built, scenario, start_time, held=0.0, planned=None: 0.5)
+    short = LoadScenario(filename=ModelsDirectory() / "scenarios" / "gear_flank.yaml")
+    with pytest.raises(simulate.SimulationError, match="time limit: the path was not done"):
+        simulate.SimulateScenario(short, save_figures=False)

@@ -15,7 +15,7 @@ from drake_pathfollow.models import HomePositions
 from drake_pathfollow.scenario import Scenario
 from drake_pathfollow.runs.simulate import (
     CollectRun, DescribePath, FollowPath, PrepareOutputFolder, SaySpeedCap,
-    SimulationError, SimulationResult, TimeLimit)
+    SimulationError, SimulationResult, TimeLimit, TimeLimitError)
 from drake_pathfollow.station.egm_settings import OpenEgmTransport
 from drake_pathfollow.station.profile import StationProfileOf
 from drake_pathfollow.station.station_handle import RobotNotReady
@@ -155,38 +155,30 @@ def HeldTime(built) -> float:
 
 
 def FollowPathInTime(built, simulator, scenario: Scenario, *, start_time: float,
-                     say) -> Exception | None:
-    """FollowPath until the path is done, the run's time limit extended by the time the
-    station held the arm (TimeLimit: a hold is not progress); returns the failure, or
-    None. A path not done when even that limit has passed is a failure that names
-    ``time_margin``: the caller then brings the arm to rest (StationHandle.Finish), as
-    for any other."""
+                     say, planned=None) -> Exception | None:
+    """FollowPath until the path is done, the run's time limit (TimeLimit, with the
+    speed plan's duration ``planned``) extended by the time the station held the arm (a
+    hold is not progress); returns the failure, or None. A path not done when even that
+    limit has passed is a failure that names ``time_margin`` (TimeLimitError): the
+    caller then brings the arm to rest (StationHandle.Finish), as for any other."""
     context = simulator.get_mutable_context()
     controller_context = built.controller.GetMyContextFromRoot(context)
     finished_port = built.controller.get_finished_output_port()
     held = 0.0
     while True:
         error = FollowPath(built, simulator, start_time=start_time,
-                           time_limit=TimeLimit(built, scenario, start_time, held), say=say)
+                           time_limit=TimeLimit(built, scenario, start_time, held, planned),
+                           say=say)
         if error is not None or finished_port.Eval(controller_context)[0] > 0.5:
             # (Finished but not yet at rest: the hold at the end settles it.)
             return error
         held = HeldTime(built)
-        limit = TimeLimit(built, scenario, start_time, held)
+        limit = TimeLimit(built, scenario, start_time, held, planned)
         if context.get_time() >= limit:
             break
-    path = built.path
-    sbar = built.projector.get_sbar_c_output_port().Eval(
-        built.projector.GetMyContextFromRoot(context))[0]
-    allowed = TimeLimit(built, scenario, 0.0)
-    capped = (limit - start_time) < allowed + held
-    return RuntimeError(
-        f"time limit: the path was not done {limit - start_time:.2f} s after its start "
-        f"({100 * sbar / path.duration:.1f} % of it): its {path.duration:.2f} s, twice "
-        f"the speed profile's {built.controller.speed_profile.ramp_time:.2f} s ramp and "
-        f"time_margin {scenario.time_margin:g} s, plus {held:.2f} s the station held the "
-        "arm" + (" (counted up to as long again as the rest)" if capped else "")
-        + "; the run is called off (a larger time_margin gives a slow arm more time)")
+    allowed = TimeLimit(built, scenario, 0.0, planned=planned)
+    return TimeLimitError(built, scenario, context, start_time=start_time, limit=limit,
+                          held=held, capped=(limit - start_time) < allowed + held)
 
 
 def _SaveLogWithApproach(built, path_log, out: Path | None) -> None:
@@ -339,7 +331,8 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
             built.recorder.SetPhase(PHASE_PATH)
             wall_start = time.perf_counter()  # the realtime factor is the path's
             say("following the path")
-            error = FollowPathInTime(built, stepper, scenario, start_time=t_start, say=say)
+            error = FollowPathInTime(built, stepper, scenario, start_time=t_start, say=say,
+                                     planned=planned)
             if error is None:
                 # 4. Hold at the end (the controller commands zero from here on).
                 hold_end = context.get_time() + hold_time

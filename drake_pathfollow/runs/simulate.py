@@ -117,6 +117,8 @@ class PlannedSpeed:
     # (SpeedDrop.Describe: where, how low, which joint).
     fastest_constant: float | None = None
     drops: tuple[str, ...] = ()
+    # How long the replayed command takes to the path end, ramps and limits included, s.
+    duration: float | None = None
 
 
 def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
@@ -145,15 +147,19 @@ def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
             t += dt
         return peak, bound, at, t
 
-    # Coarse over the whole time the run is allowed, for how long the path takes; then
-    # again at the control period (longer steps only for a path that takes very long).
-    span = TimeLimit(built, scenario, 0.0)
+    # Coarse, for how long the path takes; then again at the control period (longer
+    # steps only for a path that takes very long). A limit far below v takes longer
+    # than the time the path's own duration allows: replayed for as long as its lowest
+    # speed needs (the run is then allowed that long, TimeLimit).
+    lowest = v if limit is None else min(v, float(limit.minimum))
+    span = TimeLimit(built, scenario, 0.0) + length / max(lowest, 1e-3 * v)
     *_, duration = Replay(max(built.plan.period, span / _PREVIEW_STEPS), span)
-    peak, bound, at, _ = Replay(max(built.plan.period, duration / _PREVIEW_STEPS),
-                                span)
+    peak, bound, at, duration = Replay(max(built.plan.period, duration / _PREVIEW_STEPS),
+                                       span)
     toppra = dict(fastest_constant=limit.fastest_constant_speed,
                   drops=tuple(drop.Describe() for drop in limit.drops)) if isinstance(
                       limit, PathSpeedLimit) else {}
+    toppra["duration"] = duration
     if bound in (None, "asked") or peak >= (1 - 1e-3) * v:
         return PlannedSpeed(asked=v, peak=min(max(peak, 0.0), v), cap=None, **toppra)
     if bound == "ramp":
@@ -199,6 +205,11 @@ def SaySpeedCap(built: PathFollowingDiagram, scenario: Scenario, say) -> Planned
     if planned.cap is not None:
         say(f"speed: {FormatSpeed(planned.asked)} asked, capped to "
             f"{FormatSpeed(planned.peak)} by {planned.cap}")
+    nominal = (built.path.duration + 2 * built.controller.speed_profile.ramp_time)
+    if planned.duration is not None and planned.duration > 1.5 * nominal:
+        say(f"the path will take about {planned.duration:.3g} s at the planned speeds "
+            f"({built.path.duration:.3g} s at {FormatSpeed(planned.asked)}); the run is "
+            "allowed that long plus time_margin")
     return planned
 
 
@@ -291,14 +302,36 @@ def StopIfRequested(stop_requested, built: PathFollowingDiagram, context) -> Non
 
 
 def TimeLimit(built: PathFollowingDiagram, scenario: Scenario, start_time: float,
-              held: float = 0.0) -> float:
-    """When a run that has not finished is called off: path duration, ramps, margin,
-    plus ``held``, the time the station has held the arm so far (s: a hold is not
-    progress), that at most as long again as the rest (a run held for longer than it
-    was allowed to take has not recovered from its holds)."""
-    allowed = (built.path.duration + 2 * built.controller.speed_profile.ramp_time
-               + scenario.time_margin)
+              held: float = 0.0, planned: PlannedSpeed | None = None) -> float:
+    """When a run that has not finished is called off: path duration, ramps, margin, or
+    the ``planned`` duration (PlanSpeed: a speed plan far below v, a long ramp) and the
+    margin if that is longer; plus ``held``, the time the station has held the arm so
+    far (s: a hold is not progress), that at most as long again as the rest (a run held
+    for longer than it was allowed to take has not recovered from its holds)."""
+    allowed = built.path.duration + 2 * built.controller.speed_profile.ramp_time
+    if planned is not None and planned.duration is not None:
+        allowed = max(allowed, planned.duration)
+    allowed += scenario.time_margin
     return start_time + allowed + min(max(float(held), 0.0), allowed)
+
+
+def TimeLimitError(built: PathFollowingDiagram, scenario: Scenario, context, *,
+                   start_time: float, limit: float, held: float = 0.0,
+                   capped: bool = False) -> RuntimeError:
+    """The failure of a path not done by its time limit ``limit``, naming what it was
+    made of and time_margin."""
+    path = built.path
+    sbar = built.projector.get_sbar_c_output_port().Eval(
+        built.projector.GetMyContextFromRoot(context))[0]
+    hold = (f", plus {held:.2f} s the station held the arm"
+            + (" (counted up to as long again as the rest)" if capped else ""))
+    return RuntimeError(
+        f"time limit: the path was not done {limit - start_time:.2f} s after its start "
+        f"({100 * sbar / path.duration:.1f} % of it): its {path.duration:.2f} s (or the "
+        f"speed plan's duration if longer), twice the speed profile's "
+        f"{built.controller.speed_profile.ramp_time:.2f} s ramp and time_margin "
+        f"{scenario.time_margin:g} s{hold}; the run is called off (a larger time_margin "
+        "gives a slow arm more time)")
 
 
 def CollectRun(built: PathFollowingDiagram, scenario: Scenario, context, *, out: Path | None,
@@ -424,9 +457,13 @@ def SimulateScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
     # 3. Run until the controller has stopped at the end and the arm has settled (or a
     #    stop is requested).
     wall_start = time.perf_counter()
-    error = FollowPath(built, simulator, start_time=0.0,
-                       time_limit=TimeLimit(built, scenario, 0.0), say=say,
+    limit = TimeLimit(built, scenario, 0.0, planned=planned)
+    error = FollowPath(built, simulator, start_time=0.0, time_limit=limit, say=say,
                        stop_requested=stop_requested)
+    if error is None and not built.controller.get_finished_output_port().Eval(
+            built.controller.GetMyContextFromRoot(context))[0] > 0.5:
+        # The time ran out (it stopped the run without a word).
+        error = TimeLimitError(built, scenario, context, start_time=0.0, limit=limit)
     wall_s = time.perf_counter() - wall_start
 
     # 4. Whatever happened, keep what was logged and write the outputs.
