@@ -12,7 +12,7 @@ controller lag the station models.
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import numpy as np
 
@@ -22,11 +22,11 @@ from drake_pathfollow.controllers.make_path_controller import MakePathController
 from drake_pathfollow.controllers.path_controller import PathController
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.planning.plan_run import PlanRun, RunPlan
-from drake_pathfollow.scenario import Scenario
-from drake_pathfollow.station.make_station import MakeStation
+from drake_pathfollow.scenario import Scenario, ScenarioError
+from drake_pathfollow.station.make_station import PUSH_INPUT_PORT, MakeStation
 from drake_pathfollow.station.station_handle import StationHandle
 from drake_pathfollow.systems.differential_ik import DifferentialIK
-from drake_pathfollow.systems.disturbances import ArmStall, PoseNoise
+from drake_pathfollow.systems.disturbances import ArmStall, PoseNoise, ToolPush
 from drake_pathfollow.systems.joint_move import CommandSelector, JointMoveSource
 from drake_pathfollow.systems.path_source import PathSource
 from drake_pathfollow.systems.projector import Projector
@@ -71,6 +71,7 @@ class PathFollowingDiagram:
     # With scenario.disturbances: the systems that inject them (else None).
     pose_noise: PoseNoise | None = None
     arm_stall: ArmStall | None = None
+    tool_push: ToolPush | None = None
 
     # What the plan decided, by the names the runs use.
     scenario = property(lambda self: self.plan.scenario)
@@ -105,17 +106,31 @@ class PathFollowingDiagram:
                 self.arm_stall.GetMyMutableContextFromRoot(diagram_context), self.q_start)
 
 
+# What makes the run's path controller: (scenario, plan) -> PathController.
+# Makes a run's controller (BuildPathFollowingDiagram's make_controller). The controller
+# subclasses controllers.path_controller.PathController and keeps its contract: its
+# ports (the base class declares them), one command per tick at offset =
+# plan.station.bookkeeping_fraction·plan.period, ``finished`` only with the tool at the
+# path's end, and an ``errors`` output of ERROR_NAMES's layout (cross_track, e1/e2, roll
+# and direction errors; NaN where it has none). The metrics' orientation_error_max_rad
+# reads that output's direction_error: a controller that reports 0 there scores 0.
+MakeController = Callable[[Scenario, RunPlan], PathController]
+
+
 def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
                               path: DesiredPath | None = None,
                               csv_filename: str | Path | None = None,
                               base_dir: str | Path | None = None,
                               check_reachable: bool = True,
                               joint_move: bool = False,
-                              plan: RunPlan | None = None) -> PathFollowingDiagram:
+                              plan: RunPlan | None = None,
+                              make_controller: MakeController | None = None
+                              ) -> PathFollowingDiagram:
     """Builds the closed loop for ``scenario``.
 
     Args:
-        path: the desired path (default: the scenario's, see MakeDesiredPath).
+        path: the desired path (default: the scenario's, see MakeDesiredPath),
+            replacing all of ``scenario.path`` (speed and normals too); in W.
         csv_filename: where the recorder streams its rows as the run goes.
         base_dir: folder relative file names in the scenario are taken from.
         check_reachable: solve the tool pose along the path first and fail early (with
@@ -123,6 +138,8 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
         joint_move: put a JointMoveSource and a CommandSelector in front of the station,
             to bring a real arm from wherever it is to the start pose first.
         plan: the run's plan (default: PlanRun of the above).
+        make_controller: your controller instead of DefaultController's (the
+            contract: MakeController).
     """
     # 1. Decide where the run starts, that the arm can follow the path, the limits, the
     #    speed limit and the latency, before anything is built.
@@ -135,7 +152,7 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
     station = builder.AddNamedSystem("station", station_handle.diagram)
 
     # 3. The control chain, and the recorder that logs it.
-    chain = AddControlChain(builder, plan)
+    chain = AddControlChain(builder, plan, make_controller)
     recorder = builder.AddNamedSystem("recorder", RunRecorder(
         period=plan.period, offset=0.5 * plan.period,
         limit_status_size=station.GetOutputPort("limit_status").size(),
@@ -159,6 +176,8 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
         references, hold = ConnectArmStall(builder, arm_stall, references)
     builder.Connect(references.position, station.GetInputPort("position_reference"))
     builder.Connect(references.velocity, station.GetInputPort("velocity_reference"))
+    # With scenario.disturbances.pushes: the force on the tool.
+    tool_push = AddToolPush(builder, plan, chain, station)
 
     # 6. Who learns that the arm is held: the diff IK (its commands brake or follow the
     #    arm), a controller that ramps its speed in again afterwards, the joint move (it
@@ -174,28 +193,44 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
         diagram=diagram, plan=plan, station=station, station_handle=station_handle,
         path_source=chain.path_source, projector=chain.projector,
         controller=chain.controller, diff_ik=chain.diff_ik, recorder=recorder,
-        joint_move=move, selector=selector, pose_noise=pose_noise, arm_stall=arm_stall)
+        joint_move=move, selector=selector, pose_noise=pose_noise, arm_stall=arm_stall,
+        tool_push=tool_push)
 
 
 # --- the steps ------------------------------------------------------------------------
 
 
-def AddControlChain(builder: DiagramBuilder, plan: RunPlan) -> ControlChain:
-    """Adds the path source, the projector, the controller and the diff IK of ``plan``.
+def DefaultController(scenario: Scenario, plan: RunPlan) -> PathController:
+    """The controller ``scenario.controller.scheme`` names, with the plan's speed, speed
+    limit, latency, period and heading table (MakePathController); the default of
+    BuildPathFollowingDiagram's ``make_controller``."""
+    period = plan.period
+    return MakePathController(
+        scenario.controller, speed=plan.path.speed, speed_limit=plan.speed_limit,
+        latency=plan.latency, period=period,
+        offset=plan.station.bookkeeping_fraction * period,
+        heading_table=plan.heading_table)
+
+
+def AddControlChain(builder: DiagramBuilder, plan: RunPlan,
+                    make_controller: MakeController | None = None) -> ControlChain:
+    """Adds the path source, the projector, the controller (``make_controller``'s, by
+    default DefaultController's) and the diff IK of ``plan``.
 
     Timing: the station samples the arm at t_k; the chain runs on it at t_k + T/2 (in
     the diff IK's update); the projector's hint and the controller's clock advance at
     the station's bookkeeping offset, after the chain and before the next measurement.
     """
-    period, station, control = plan.period, plan.station, plan.scenario.controller
+    period, station = plan.period, plan.station
     bookkeeping = station.bookkeeping_fraction * period
     path_source = builder.AddNamedSystem("path_source", PathSource(plan.path))
     projector = builder.AddNamedSystem("projector",
                                        Projector(period=period, offset=bookkeeping))
-    controller = builder.AddNamedSystem("controller", MakePathController(
-        control, speed=plan.path.speed, speed_limit=plan.speed_limit,
-        latency=plan.latency, period=period, offset=bookkeeping,
-        heading_table=plan.heading_table))
+    controller = (make_controller or DefaultController)(plan.scenario, plan)
+    if not isinstance(controller, PathController):
+        raise TypeError(f"make_controller returned a {type(controller).__name__}, not a "
+                        "PathController (drake_pathfollow.controllers.path_controller)")
+    builder.AddNamedSystem("controller", controller)
     diff_ik = builder.AddNamedSystem("diff_ik", DifferentialIK(
         plan.plant, plan.frame_E, plan.limits, period=period,
         nominal_positions=plan.q_start, offset=0.5 * period,
@@ -218,6 +253,34 @@ def AddPoseNoise(builder: DiagramBuilder, plan: RunPlan) -> PoseNoise | None:
         seed=disturbances.noise_seed,
         # After the station's measurement (t_k), before the chain (T/2).
         offset=0.25 * plan.period))
+
+
+def AddToolPush(builder: DiagramBuilder, plan: RunPlan, chain: ControlChain,
+                station: Diagram) -> ToolPush | None:
+    """With the scenario's pushes, the system whose force pushes the station's tool
+    (else None), the path frame at the projector's foot point. Each push must end within the time
+    the run is allowed (the path's duration, its two ramps and time_margin): one that
+    would start after the run has ended is refused here, where the path is known."""
+    scenario = plan.scenario
+    pushes = scenario.disturbances.pushes
+    if not pushes:
+        return None
+    # As runs.simulate.TimeLimit counts it (without holds).
+    allowed = (plan.path.duration + 2 * chain.controller.speed_profile.ramp_time
+               + scenario.time_margin)
+    for index, push in enumerate(pushes):
+        if push.at + push.duration > allowed:
+            raise ScenarioError(
+                f"disturbances.pushes[{index}]: at + duration ({push.at + push.duration:g} "
+                f"s) must be within the run: the path's duration, its ramps and "
+                f"time_margin allow {allowed:g} s")
+    push = builder.AddNamedSystem("tool_push", ToolPush(
+        [(p.at, p.duration, p.force, p.frame) for p in pushes]))
+    builder.Connect(chain.path_source.get_desired_path_output_port(),
+                    push.GetInputPort("desired_path"))
+    builder.Connect(chain.projector.get_sbar_c_output_port(), push.GetInputPort("sbar_c"))
+    builder.Connect(push.get_F_E_W_output_port(), station.GetInputPort(PUSH_INPUT_PORT))
+    return push
 
 
 def ConnectControlChain(builder: DiagramBuilder, chain: ControlChain, station: Diagram,

@@ -15,6 +15,7 @@ import functools
 import inspect
 import math
 import typing
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Union
@@ -269,6 +270,28 @@ class EgmStation:
     realtime_priority: bool = False
 
 
+# The frames a push's force may be given in (PushConfig.frame).
+PUSH_FRAMES = ("world", "path")
+
+
+@dataclass
+class PushConfig:
+    """A push on the simulated tool: a constant force on the tool body at the TCP (E's
+    origin) from ``at`` for ``duration`` s of simulated time, through the plant's
+    applied spatial force input, so that the arm yields to it as its servo's stiffness
+    allows and the loop sees a real disturbance (measurement, lag and all)."""
+
+    # Start of the push, s of simulated time (from the start of the path).
+    at: float = 0.0
+    # Force on the tool, N: [x, y, z] in ``frame``.
+    force: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    # How long it acts, s.
+    duration: float = 0.1
+    # "world": the force in W. "path": in the path frame at the tool's foot point while
+    # it acts (x along the path's tangent, z its surface normal, y = z × x).
+    frame: str = "world"
+
+
 @dataclass
 class DisturbanceConfig:
     """Disturbances injected into a simulated run (the comparison's test cases); all off
@@ -285,6 +308,9 @@ class DisturbanceConfig:
     # negative stall_at: no stall.
     stall_at: float = -1.0
     stall_duration: float = 0.5
+    # Pushes on the tool (PushConfig), e.g. [{at: 5.0, force: [0, 20, 0], duration: 0.1,
+    # frame: path}]; a dynamic !SimEgmStation only (a kinematic arm has nothing to push).
+    pushes: list[PushConfig] = field(default_factory=list)
 
 
 @dataclass
@@ -405,6 +431,15 @@ def _CheckKeys(document, schema, prefix: str, where: str) -> None:
                 raise ScenarioError(f"{where}: '{name}' must be a list of "
                                     f"{_PLURALS[item]}, got {_Clipped(repr(value))}")
             for index, element in enumerate(value):
+                if dataclasses.is_dataclass(item):
+                    # A list of mappings (disturbances.pushes): each one's keys.
+                    if not isinstance(element, dict):
+                        raise ScenarioError(
+                            f"{where}: '{name}[{index}]' must be a mapping {{...}} of "
+                            f"{', '.join(f.name for f in dataclasses.fields(item))}, got "
+                            f"{_Clipped(repr(element))}")
+                    _CheckKeys(element, item, f"{name}[{index}].", where)
+                    continue
                 # Finite or not: CheckScenario says so of the whole vector.
                 _CheckScalar(item, element, f"{name}[{index}]", where, finite=False)
         elif typing.get_origin(hint) is dict:
@@ -583,6 +618,7 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
                 f"{where}: station.egm_period ({s.egm_period} s) must be a whole number "
                 f"of plant_time_step ({s.plant_time_step} s)")
         _CheckServoGains(s, where)
+        _CheckStationLag(s, where)
     else:
         if not (isinstance(s.listen_port, int) and 0 <= s.listen_port < 65536):
             raise ScenarioError(
@@ -636,10 +672,240 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
         raise ScenarioError(f"{where}: disturbances.stall_at must be finite, got {d.stall_at}")
     disturbed = (d.measurement_noise_position > 0 or d.measurement_noise_rotation > 0
                  or d.stall_at >= 0)
+    if d.pushes and not isinstance(s, SimEgmStation):
+        raise ScenarioError(
+            f"{where}: disturbances.pushes act on the simulated arm only: a real arm is "
+            "pushed by hand (remove them for the !EgmStation)")
     if disturbed and not isinstance(s, SimEgmStation):
         raise ScenarioError(
             f"{where}: disturbances are only injected into a !SimEgmStation run; remove "
             "them for the real cell")
+    _CheckPushes(scenario, where)
+    _WarnMeasurementNoise(d, where)
+    _CheckLoopGains(scenario, where)
+
+
+class ScenarioWarning(UserWarning):
+    """A scenario value that is legal but unwise (CheckScenario says which and why)."""
+
+
+def _Warn(message: str) -> None:
+    warnings.warn(ScenarioWarning(message), stacklevel=3)
+
+
+# The lag of a real ABB controller in EGM, s: 10-20 ms documented, up to about 150 ms
+# with a strong \LpFilter (EgmStation.following_lag). The simulated one may model any of
+# these; a lag beyond MAX_STATION_LAG is no EGM cell's.
+ABB_DOCUMENTED_LAG = (0.010, 0.020)
+MAX_STATION_LAG = 0.2
+# Phase (rad) a first-order correction loop may lose at its gain crossover before it
+# warns (a phase margin below about 33 deg: an overshoot of a quarter and more) and at
+# which it is refused (no margin: it oscillates without bound).
+WARN_LOOP_PHASE = 1.0
+MAX_LOOP_PHASE = math.pi / 2
+
+
+def _CheckStationLag(s: SimEgmStation, where: str) -> None:
+    """The simulated controller's delay against its EGM cycle (EgmLagModel delays by whole
+    cycles) and a plausible real controller's lag."""
+    from drake_pathfollow.egm.egm_lag import DELAY_CYCLE_TOLERANCE
+
+    cycles = s.delay / s.egm_period
+    if abs(cycles - round(cycles)) > DELAY_CYCLE_TOLERANCE:
+        raise ScenarioError(
+            f"{where}: station.delay ({s.delay:g} s) must be a whole number of "
+            f"station.egm_period ({s.egm_period:g} s): the simulated controller delays its "
+            f"references by whole EGM cycles (nearest: {round(cycles)} cycles = "
+            f"{round(cycles) * s.egm_period:g} s)")
+    lag = s.delay + s.time_constant
+    if lag > MAX_STATION_LAG:
+        raise ScenarioError(
+            f"{where}: station.delay + time_constant ({lag:g} s) must be <= "
+            f"{MAX_STATION_LAG:g} s: an ABB controller in EGM lags 10-20 ms (about 150 ms "
+            "with a strong \\LpFilter); beyond that the path's speed profile and stop are "
+            "executed long after the controller decided them")
+    if s.time_constant < 0.5 * s.egm_period:
+        _Warn(f"{where}: station.time_constant ({s.time_constant:g} s) is below half the "
+              f"EGM cycle station.egm_period ({s.egm_period:g} s): no real controller "
+              "follows each cycle's reference step at once (ABB documents a lag of 10-20 "
+              "ms); the simulated arm then jerks at every cycle and its speed overshoots "
+              "the path speed (28 % at delay 0, time_constant 1e-6 on a 10 mm/s raster)")
+
+
+def StationLoopLag(scenario: "Scenario") -> tuple[float, float, str]:
+    """The loop's lag from a measurement to its effect on the next one, as (pure delay,
+    first-order time constant, how it was found), s: on the simulated station its own
+    (the one-cycle transport delay, the controller's delay, half a cycle for the held
+    command, and its time constant); on the robot the controller's
+    latency_compensation when given (measured on the cell), else the EGM cycle and the
+    least lag ABB documents."""
+    s = scenario.station
+    T = s.egm_period
+    if isinstance(s, SimEgmStation):
+        return (1.5 * T + s.delay, s.time_constant,
+                "1.5 station.egm_period + station.delay, and station.time_constant")
+    latency = scenario.controller.latency_compensation
+    if latency >= 0:
+        return (max(latency, T) + 0.5 * T, 0.0,
+                "controller.latency_compensation + half a station.egm_period")
+    return (1.5 * T + ABB_DOCUMENTED_LAG[0], 0.0,
+            "1.5 station.egm_period + the 10 ms ABB documents at least")
+
+
+def LoopPhase(gain: float, delay: float, time_constant: float) -> float:
+    """The phase (rad) a first-order correction ẋ = −gain·x loses at ω = gain to a pure
+    ``delay`` and a first-order lag of ``time_constant``: gain·delay + atan(gain·τ). The
+    loop (an integrator of gain ``gain`` behind that lag) has its gain crossover at or
+    below ω = gain, so this bounds its phase lag there: below π/2 it has a margin, at
+    π/2 and beyond it oscillates without bound (for a pure delay, the classical
+    gain·delay < π/2 of ẋ = −gain·x(t − delay))."""
+    return gain * delay + math.atan(gain * time_constant)
+
+
+def _CheckLoopGains(scenario: "Scenario", where: str) -> None:
+    """Every first-order correction of the controller against the loop's lag
+    (StationLoopLag, LoopPhase): the converging path's rate |beta_s| (the cross-track
+    error decays as exp(beta_s t) through the station's lag), the roll gain k_roll,
+    the direction law's k1, k2 (travel tool_axis, or k1 as a baseline's orientation
+    gain) and the heading gain (heading follow, reverse). Refused at no phase margin,
+    warned below WARN_LOOP_PHASE's. Also the latency compensation against the station's
+    own latency, and a convergence too slow for the time a run is allowed."""
+    c, s = scenario.controller, scenario.station
+    delay, time_constant, how = StationLoopLag(scenario)
+    gains = [("controller.beta_s", abs(c.beta_s), "the converging path's rate |beta_s|")]
+    gains.append(("controller.k_roll", c.k_roll, "the roll loop's gain"))
+    if c.scheme == "converging_path" and c.travel == "tool_axis":
+        gains += [("controller.k1", c.k1, "the direction law's gain"),
+                  ("controller.k2", c.k2, "the direction law's gain")]
+    elif c.scheme != "converging_path":
+        gains.append(("controller.k1", c.k1, "the baseline's orientation gain"))
+    if c.scheme == "converging_path" and c.travel == "tool_plane" and c.heading != "hold":
+        gains.append(("controller.heading_gain", c.heading_gain, "the heading's gain"))
+    for key, gain, what in gains:
+        phase = LoopPhase(gain, delay, time_constant)
+        if phase >= MAX_LOOP_PHASE:
+            limit = _LargestGain(delay, time_constant, MAX_LOOP_PHASE)
+            raise ScenarioError(
+                f"{where}: {key} ({gain:g} 1/s in magnitude) must be below {limit:.3g} "
+                f"1/s for this station's lag ({how}: {delay:g} s and {time_constant:g} s; "
+                f"gain·egm_period = {gain * s.egm_period:.3g}): {what} loses {phase:.2f} rad "
+                f">= π/2 of phase to the lag (gain·delay + atan(gain·time_constant)), so "
+                "its correction oscillates without bound")
+        if phase >= WARN_LOOP_PHASE:
+            _Warn(f"{where}: {key} ({gain:g} 1/s) leaves {what} a phase margin of "
+                  f"{math.degrees(math.pi / 2 - phase):.0f} deg against this station's "
+                  f"lag ({how}); it overshoots by a quarter or more (below "
+                  f"{_LargestGain(delay, time_constant, WARN_LOOP_PHASE):.3g} 1/s it "
+                  "does not)")
+    # A tool that starts off the path comes 95 % of the way in 3 / |beta_s|.
+    settle = 3.0 / abs(c.beta_s)
+    if settle > scenario.time_margin:
+        _Warn(f"{where}: controller.beta_s ({c.beta_s:g} 1/s) converges in 3/|beta_s| = "
+              f"{settle:.3g} s, longer than time_margin ({scenario.time_margin:g} s): a "
+              "tool started or pushed off the path is still off it when the run ends")
+    if c.scheme == "converging_path" and c.travel == "tool_axis":
+        for key, gain in (("controller.k1", c.k1), ("controller.k2", c.k2)):
+            # The benchmarks' fastest tool_axis runs have k = |beta_s| / 5 and run clean.
+            if gain < 0.1 * abs(c.beta_s):
+                _Warn(f"{where}: {key} ({gain:g} 1/s) is below a tenth of "
+                      f"|controller.beta_s| ({abs(c.beta_s):g} 1/s): the direction law is "
+                      "the inner loop of the converging path (the tool translates along "
+                      "its travel axis), and an inner loop that much slower than the outer "
+                      "one lets the tool overshoot the path (37 mm at k1 = k2 = 1e-6 on a "
+                      "46 mm raster)")
+    _CheckLatencyCompensation(scenario, where)
+
+
+def _LargestGain(delay: float, time_constant: float, phase: float) -> float:
+    """The gain at which LoopPhase reaches ``phase`` (bisection: it increases with it)."""
+    low, high = 0.0, 1.0
+    while LoopPhase(high, delay, time_constant) < phase:
+        high *= 2.0
+    for _ in range(60):
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if LoopPhase(middle, delay, time_constant) < phase \
+            else (low, middle)
+    return low
+
+
+def _CheckLatencyCompensation(scenario: "Scenario", where: str) -> None:
+    """The latency the controller leads its command by, against the station's own. The
+    lead cancels the tool's drift to the outside of a bend, v²κ·(L − L_c)/|beta_s| for
+    a loop latency L; a lead L_c beyond 2 L drifts it to the inside by more than no lead
+    at all would to the outside, and (foot point and travel axis extrapolated that far)
+    misses the bends it anticipates."""
+    c, s = scenario.controller, scenario.station
+    L_c = c.latency_compensation
+    if L_c < 0:
+        return  # the station's own
+    if isinstance(s, SimEgmStation):
+        own = s.delay + s.time_constant + s.egm_period
+        what = ("the station's own latency (station.delay + time_constant + egm_period "
+                f"= {own:g} s)")
+    else:
+        # The robot's latency is what the cell measured; at most the lag an EGM cell
+        # shows with a strong \LpFilter, plus the cycle.
+        own = s.egm_period + 0.15
+        what = (f"the largest latency of an EGM cell (egm_period + 150 ms with a strong "
+                f"\\LpFilter = {own:g} s)")
+    if L_c > 2.0 * own:
+        raise ScenarioError(
+            f"{where}: controller.latency_compensation ({L_c:g} s) must be at most twice "
+            f"{what}: a lead beyond it puts the tool farther inside every bend than no "
+            "lead at all would put it outside (0.2 s on a 46 mm raster at 10 mm/s: 1.7 mm "
+            "overshoot; 1 s: the run fails)")
+    if isinstance(s, SimEgmStation) and L_c > 0 and abs(L_c - own) > 0.5 * own:
+        _Warn(f"{where}: controller.latency_compensation ({L_c:g} s) differs from "
+              f"{what} by more than half of it: leave it negative to use the station's own")
+    if isinstance(s, EgmStation) and L_c > s.egm_period + ABB_DOCUMENTED_LAG[1]:
+        _Warn(f"{where}: controller.latency_compensation ({L_c:g} s) exceeds egm_period + "
+              f"the 20 ms ABB documents ({s.egm_period + ABB_DOCUMENTED_LAG[1]:g} s): set "
+              "the latency measured on the cell (docs/real_cell.md)")
+
+
+def _CheckPushes(scenario: "Scenario", where: str) -> None:
+    """Each push finite, with a duration > 0, from a time >= 0, in a known frame, on a
+    dynamic simulated arm. (That it ends within the time the run is allowed is checked
+    when the run's path is known: diagram.AddToolPush.)"""
+    pushes = scenario.disturbances.pushes
+    if not pushes:
+        return
+    s = scenario.station
+    if isinstance(s, SimEgmStation) and s.kinematic:
+        raise ScenarioError(
+            f"{where}: disturbances.pushes need station.kinematic false: a kinematic arm "
+            "is its lagged command and has no dynamics a force could move")
+    for index, push in enumerate(pushes):
+        key = f"disturbances.pushes[{index}]"
+        _CheckNumber(where, f"{key}.at", push.at, at_least=0, unit="s")
+        _CheckNumber(where, f"{key}.duration", push.duration, above=0, unit="s")
+        _CheckVector(where, f"{key}.force", push.force, 3)
+        if push.frame not in PUSH_FRAMES:
+            raise ScenarioError(f"{where}: {key}.frame '{push.frame}' is not one of "
+                                f"{', '.join(PUSH_FRAMES)}")
+
+
+def _WarnMeasurementNoise(d: "DisturbanceConfig", where: str) -> None:
+    """Position noise the loop cannot tell from a real error: beyond the 0.5 mm the
+    contract calls converged (and the finish test's tolerance), and beyond a quarter of
+    the projector's re-acquire distance, where a global search lets the foot point jump
+    along the path."""
+    from drake_pathfollow.analysis.metrics import DEFAULT_CONVERGE_THRESHOLD
+    from drake_pathfollow.path.projection import DEFAULT_REACQUIRE_DISTANCE
+
+    sigma = d.measurement_noise_position
+    if sigma >= 0.25 * DEFAULT_REACQUIRE_DISTANCE:
+        _Warn(f"{where}: disturbances.measurement_noise_position ({sigma:g} m) is at least "
+              f"a quarter of the projector's re-acquire distance "
+              f"({DEFAULT_REACQUIRE_DISTANCE:g} m): a measurement that far off the path "
+              "(one tick in a thousand at 4 sigma) starts a global search, the foot point "
+              "jumps along the path and the run may stop early (0.01 m: at 64 % of a "
+              "raster, the controller latched 'finished')")
+    elif sigma >= DEFAULT_CONVERGE_THRESHOLD:
+        _Warn(f"{where}: disturbances.measurement_noise_position ({sigma:g} m) is at least "
+              f"the {DEFAULT_CONVERGE_THRESHOLD:g} m the metrics call converged and the "
+              "controller's finish test allows: the tool is steered by noise of that size "
+              "and the finish is judged on one noisy measurement")
 
 
 def _CheckGeneratorArgs(path: PathConfig, where: str) -> None:

@@ -411,7 +411,7 @@ def SimulateScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
                      meshcat=None, base_dir: str | Path | None = None,
                      path: DesiredPath | None = None, progress=None,
                      save_figures: bool = True, stop_requested=None,
-                     live: bool = False) -> SimulationResult:
+                     live: bool = False, make_controller=None) -> SimulationResult:
     """Simulates ``scenario`` until the tool has stopped at the path end (or the time
     allowed runs out), then writes into ``out_dir`` (when given): ``metrics.json``,
     ``log.npz``, ``log.csv`` (streamed during the run), the figures and, with a Meshcat,
@@ -426,6 +426,13 @@ def SimulateScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
     ``live`` (with a Meshcat): the run is drawn as it goes, at real time, for someone
     watching the Meshcat page (otherwise it runs as fast as it can and the scene is
     published as a recording at the end).
+    ``path`` (a DesiredPath) replaces everything ``scenario.path`` says: its source and
+    generator arguments, its tolerance, its speed (the path's own speed is the run's:
+    ``path.speed`` of the scenario is ignored) and use_normals (the path's own normals,
+    or none, are used); its points are in W as given.
+    ``make_controller``: a callable (scenario, plan) -> PathController that makes the
+    run's controller instead of the one ``scenario.controller.scheme`` names
+    (BuildPathFollowingDiagram says its contract).
     """
     if StationProfileOf(scenario).robot_driven:
         raise ScenarioError(
@@ -439,7 +446,8 @@ def SimulateScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
     # 1. Build the loop; this checks the start pose and the whole path are reachable.
     built = BuildPathFollowingDiagram(
         scenario, meshcat=meshcat, path=path, base_dir=base_dir,
-        csv_filename=(out / "log.csv") if out is not None else None)
+        csv_filename=(out / "log.csv") if out is not None else None,
+        make_controller=make_controller)
     say(DescribePath(built.path))
     planned = SaySpeedCap(built, scenario, say)
 

@@ -13,7 +13,9 @@ once:
   is not ready, "" when ready). The simulated controller never holds and is always
   ready: its last three are constant.
 
-The EGM station exports ``egm_sensor`` besides, the answer its loop sends.
+The EGM station exports ``egm_sensor`` besides, the answer its loop sends; the simulated
+one, when the scenario pushes the tool (``disturbances.pushes``), takes
+``tcp_applied_force`` besides (PUSH_INPUT_PORT).
 """
 
 from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role
@@ -35,6 +37,9 @@ MEASUREMENT_PORTS = ("position_measured", "velocity_measured", "X_WE_measured",
                      "limit_status")
 STATUS_PORTS = ("supervisor_state", "robot_ready", "robot_status_text")
 STATION_OUTPUT_PORTS = MEASUREMENT_PORTS + STATUS_PORTS
+# The simulated station's extra input when the scenario pushes the tool
+# (disturbances.pushes): the force on the TCP, [τ; f] in W (SimEgmRobot).
+PUSH_INPUT_PORT = "tcp_applied_force"
 
 __all__ = ["MakeStation", "MakeRobotPlantForScenario", "STATION_INPUT_PORTS",
            "STATION_OUTPUT_PORTS"]
@@ -76,6 +81,9 @@ def MakeStation(scenario: Scenario, meshcat: Meshcat | None = None) -> StationHa
         initial_positions=initial_positions))
     for name in STATION_INPUT_PORTS:
         builder.ExportInput(sim_robot.GetInputPort(name), name)
+    if scenario.disturbances.pushes:
+        # Only a run that pushes the tool has this extra input (diagram.AddToolPush).
+        builder.ExportInput(sim_robot.GetInputPort(PUSH_INPUT_PORT), PUSH_INPUT_PORT)
     for name in MEASUREMENT_PORTS:
         builder.ExportOutput(sim_robot.GetOutputPort(name), name)
     # The simulated controller never holds the arm and is always ready to move.

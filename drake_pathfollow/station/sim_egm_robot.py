@@ -30,7 +30,12 @@ from pydrake.common.value import AbstractValue
 from pydrake.geometry import CollisionFilterDeclaration, SceneGraph
 from pydrake.math import RigidTransform
 from pydrake.multibody.parsing import Parser
-from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, MultibodyPlant
+from pydrake.multibody.math import SpatialForce
+from pydrake.multibody.plant import (
+    AddMultibodyPlantSceneGraph,
+    ExternallyAppliedSpatialForce,
+    MultibodyPlant,
+)
 from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.systems.controllers import InverseDynamics, InverseDynamicsController
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem, OutputPort
@@ -331,6 +336,47 @@ class TcpPoseFromPositions(LeafSystem):
         output.set_value(self._frame_E.CalcPoseInWorld(self._plant_context))
 
 
+class TcpAppliedForce(LeafSystem):
+    """A spatial force on the TCP, as the plant's applied spatial force input takes it.
+
+    .. pydrake_system::
+
+        name: TcpAppliedForce
+        input_ports:
+        - F_E_W
+        output_ports:
+        - spatial_forces
+
+    ``F_E_W`` (6): [τ; f] on the tool at E's origin, expressed in W (N·m, N); left
+    unconnected it is zero. ``spatial_forces``: one ExternallyAppliedSpatialForce on the
+    body the TCP frame ``frame_E`` (of the simulated plant) is fixed to, at E's origin.
+    """
+
+    def __init__(self, frame_E):
+        super().__init__()
+        self._body_index = frame_E.body().index()
+        self._p_BoEo_B = frame_E.GetFixedPoseInBodyFrame().translation()
+        self._force_port = self.DeclareVectorInputPort("F_E_W", 6)
+        self.DeclareAbstractOutputPort(
+            "spatial_forces", lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
+            self._CalcSpatialForces,
+            prerequisites_of_calc={self._force_port.ticket()})
+
+    def _CalcSpatialForces(self, context, output) -> None:
+        if not self._force_port.HasValue(context):
+            output.set_value([])
+            return
+        F = self._force_port.Eval(context)
+        if not np.any(F):
+            output.set_value([])
+            return
+        force = ExternallyAppliedSpatialForce()
+        force.body_index = self._body_index
+        force.p_BoBq_B = self._p_BoEo_B
+        force.F_Bq_W = SpatialForce(tau=F[:3], f=F[3:])
+        output.set_value([force])
+
+
 def _AddServo(builder: DiagramBuilder, robot_plant: MultibodyPlant,
               config: SimEgmStation, servo_command, state) -> OutputPort:
     """The servo of the dynamic mode: inverse dynamics of ``robot_plant`` at the desired
@@ -434,6 +480,7 @@ class SimEgmRobot(Diagram):
         input_ports:
         - position_reference
         - velocity_reference
+        - tcp_applied_force (dynamic mode only, optional)
         output_ports:
         - position_measured
         - velocity_measured
@@ -444,7 +491,8 @@ class SimEgmRobot(Diagram):
         - query_object
 
     ``position_reference`` (rad) and ``velocity_reference`` (rad/s) are sampled every
-    ``egm_period``; ``position_measured`` and ``velocity_measured`` are the joints at the
+    ``egm_period``; ``tcp_applied_force`` (6, [τ; f] in N·m, N, on the tool at the TCP,
+    expressed in W; zero when unconnected) pushes the arm (TcpAppliedForce); ``position_measured`` and ``velocity_measured`` are the joints at the
     last cycle; ``X_WE_measured`` (RigidTransform) is the TCP pose of
     ``position_measured``; ``limit_status`` (24) flags, for the last cycle, clamped
     references per joint and, in dynamic mode, saturated joint torques (layout
@@ -541,6 +589,13 @@ class SimEgmRobot(Diagram):
             builder.Connect(servo_force,
                             self.effort_monitor.GetInputPort("generalized_force"))
             effort_flags = self.effort_monitor.GetOutputPort("saturation_flags")
+            # A force on the tool (a push, disturbances.pushes): the arm yields to it as
+            # its servo lets it.
+            tcp_force = builder.AddNamedSystem("tcp_applied_force",
+                                               TcpAppliedForce(TcpFrame(self.plant, tool_instance)))
+            builder.Connect(tcp_force.GetOutputPort("spatial_forces"),
+                            self.plant.get_applied_spatial_force_input_port())
+            builder.ExportInput(tcp_force.GetInputPort("F_E_W"), "tcp_applied_force")
             self.sampler = builder.AddNamedSystem(
                 "measurement_sampler",
                 # Half a plant step before the cycle, where the plant's state is already

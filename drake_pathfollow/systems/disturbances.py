@@ -1,6 +1,6 @@
-"""Disturbances injected into a simulated loop: measurement noise and an arm stall
-(DisturbanceConfig; the comparison of benchmarks/compare.py runs every controller
-through them)."""
+"""Disturbances injected into a simulated loop: measurement noise, an arm stall and pushes
+on the tool (DisturbanceConfig; the comparison of benchmarks/compare.py runs every
+controller through the first two)."""
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -142,3 +142,77 @@ class ArmStall(LeafSystem):
             output.SetFromVector(np.zeros(output.size()))
         else:
             output.SetFromVector(self._velocity_port.Eval(context))
+
+
+class ToolPush(LeafSystem):
+    """Pushes on the tool: the force of each push acting from its start for its duration,
+    on the TCP, expressed in W (the simulated station applies it to the tool body
+    through the plant's applied spatial force input).
+
+    .. pydrake_system::
+
+        name: ToolPush
+        input_ports:
+        - desired_path
+        - sbar_c
+        output_ports:
+        - F_E_W
+
+    ``F_E_W`` (6) is the spatial force [τ; f] on the tool at E's origin, in W: no torque,
+    the sum of the pushes acting at the context time (N). A push given in the path frame
+    is expressed in the frame at the tool's foot point s̄_c (``sbar_c``, the projector's)
+    while it acts: x the unit tangent, z the path's normal (made orthogonal to it),
+    y = z × x. ``desired_path`` and ``sbar_c`` are read only then (world pushes leave
+    them unread; they may stay unconnected).
+    """
+
+    def __init__(self, pushes):
+        """``pushes``: (start s, duration s, force (3,) N, frame "world" or "path")."""
+        super().__init__()
+        self._pushes = []
+        for index, (start, duration, force, frame) in enumerate(pushes):
+            force = np.asarray(force, dtype=float)
+            if not (np.isfinite(start) and np.isfinite(duration) and duration > 0
+                    and force.shape == (3,) and np.all(np.isfinite(force))
+                    and frame in ("world", "path")):
+                raise ValueError(
+                    f"ToolPush: push {index} must have a finite start, a duration > 0, 3 "
+                    f"finite force components and frame world or path, got "
+                    f"{(start, duration, force.tolist(), frame)}")
+            self._pushes.append((float(start), float(start) + float(duration), force,
+                                 frame))
+        # The DesiredPath, as the projector takes it.
+        self._path_port = self.DeclareAbstractInputPort(
+            "desired_path", AbstractValue.Make(object()))
+        self._sbar_port = self.DeclareVectorInputPort("sbar_c", 1)
+        self._force_port = self.DeclareVectorOutputPort(
+            "F_E_W", 6, self._CalcForce,
+            prerequisites_of_calc={self.time_ticket(), self.all_input_ports_ticket()})
+
+    def get_F_E_W_output_port(self):
+        return self._force_port
+
+    def Force(self, time: float, path=None, sbar_c: float | None = None) -> np.ndarray:
+        """The force on the tool at ``time``, N in W (3,)."""
+        total = np.zeros(3)
+        for start, end, force, frame in self._pushes:
+            if not start <= time < end:
+                continue
+            if frame == "world":
+                total += force
+                continue
+            _, velocity, _, normal = path.PointFrame(sbar_c)
+            x = velocity / np.linalg.norm(velocity)
+            z = normal - (normal @ x) * x
+            z /= np.linalg.norm(z)
+            total += force[0] * x + force[1] * np.cross(z, x) + force[2] * z
+        return total
+
+    def _CalcForce(self, context, output):
+        time = context.get_time()
+        path = sbar_c = None
+        if any(frame == "path" and start <= time < end
+               for start, end, _, frame in self._pushes):
+            path = self._path_port.Eval(context)
+            sbar_c = float(self._sbar_port.Eval(context)[0])
+        output.SetFromVector(np.concatenate([np.zeros(3), self.Force(time, path, sbar_c)]))
