@@ -211,6 +211,12 @@ def PrintSummary(metrics: dict, files) -> None:
         once += (" (" + metrics.get("reasons", {}).get(
             "tracking_cross_track_rms_m", "no window once on the path") + ")")
     print(once)
+    if metrics.get("excursions"):
+        # A push or a stall mid-path: the windows above start after it, so say it.
+        back = metrics.get("recovery_time_max_s")
+        print(f"  left the path {metrics['excursions']} time(s) after arriving: up to "
+              f"{Shown('excursion_max_m', 3)} off, "
+              + (f"back within {back:.2f} s" if back is not None else "not back at the end"))
     if metrics.get("speed_mean_mps") is not None:
         target = Shown("speed_target_mps", 3).rsplit(" ", 1)[0]
         print(f"  speed mean {Shown('speed_mean_mps', 3)}, std {Shown('speed_std_mps', 4)} "
@@ -317,6 +323,7 @@ def _Run(args, program: bool) -> int:
     _PrepareOut(args.out)
     controller = (f"{station.controller_host}:{station.controller_port}"
                   if station.controller_port else f"{station.controller_host} (any port)")
+    # RunScenario binds the port before anything else: one in use fails right after this.
     print(f"listening for EGM on {station.listen_host}:{station.listen_port}, trusting "
           f"{controller}", flush=True)
     with StopFlag(restore=not program) as stop:
@@ -370,10 +377,38 @@ def main(argv=None) -> int:
     # file:line: Category and the source line (put back after: main may run in-process).
     python_format = warnings.formatwarning
     warnings.formatwarning = lambda message, *_args, **_kwargs: f"warning: {message}\n"
+    streams = sys.stdout, sys.stderr
+    sys.stdout, sys.stderr = _Tolerant(sys.stdout), _Tolerant(sys.stderr)
     try:
         return _Command(args, argv)
     finally:
         warnings.formatwarning = python_format
+        sys.stdout, sys.stderr = streams
+
+
+class _Tolerant:
+    """A text stream whose writes do not raise once its terminal is gone: after SIGHUP
+    (an ssh session dropped) every print raised EIO, and the run then ended with exit 1
+    instead of bringing the arm to rest, writing its outputs and ending 129. What cannot
+    be printed is dropped; log.csv and metrics.json keep the run."""
+
+    def __init__(self, stream):
+        self._stream = stream
+
+    def write(self, text):
+        try:
+            return self._stream.write(text)
+        except OSError:
+            return len(text)
+
+    def flush(self):
+        try:
+            self._stream.flush()
+        except OSError:
+            pass
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
 
 
 def _Command(args, argv) -> int:

@@ -199,3 +199,38 @@ def test_the_summary_warns_of_a_robot_clock_that_disagrees_often(capsys):
     # A few (late datagrams now and then) are not worth a line: 1 % of the messages.
     PrintSummary(dict(base, egm_tm_disagreements=26), [])
     assert "warning" not in capsys.readouterr().out
+
+
+def test_a_terminal_gone_does_not_end_a_run_with_an_error():
+    # After SIGHUP (an ssh session dropped) every print raises EIO: the run must still
+    # bring the arm to rest and write its outputs, so the writes are dropped instead.
+    from drake_pathfollow.cli import _Tolerant
+
+    class Gone:
+        encoding = "utf-8"
+
+        def write(self, text):
+            raise OSError(5, "Input/output error")
+
+        def flush(self):
+            raise OSError(5, "Input/output error")
+
+    stream = _Tolerant(Gone())
+    assert stream.write("t 1.00 s path 10 %\n") == len("t 1.00 s path 10 %\n")
+    stream.flush()
+    print("done: path completed", file=stream, flush=True)
+    assert stream.encoding == "utf-8"
+
+
+def test_the_summary_says_how_often_the_tool_left_the_path(capsys):
+    from drake_pathfollow.cli import PrintSummary
+
+    PrintSummary({"path_completed": True, "cross_track_rms_m": 1e-6,
+                  "tracking_cross_track_rms_m": 1e-6, "excursions": 2,
+                  "excursion_max_m": 0.0344, "recovery_time_max_s": 0.77,
+                  "realtime_factor": 1.0}, [])
+    assert ("  left the path 2 time(s) after arriving: up to 34.400 mm off, back within "
+            "0.77 s") in capsys.readouterr().out.splitlines()
+    PrintSummary({"path_completed": True, "cross_track_rms_m": 1e-6, "excursions": 0,
+                  "realtime_factor": 1.0}, [])
+    assert "left the path" not in capsys.readouterr().out
