@@ -508,8 +508,9 @@ def test_a_push_mid_path_is_counted_as_an_excursion_with_its_recovery(line):
 
 def test_the_tracking_window_lies_inside_the_steady_window(line):
     # 1 mm off until t = 0.1 s (converged there), settle 0.05 s, but the ramp from rest
-    # lasts until the tool has travelled the 0.02 m stopping distance (t = 0.4 s): a
-    # 0.4 mm blip at t = 0.3 s is in neither window.
+    # lasts until the tool has come the 0.02 m stopping distance along its way (at
+    # 0.05 m/s, less the 1 mm drop onto the path and the blip's: 0.36-0.4 s): a 0.4 mm
+    # blip at t = 0.3 s is in neither window.
     t = np.arange(0, 1501) * TICK
     sbar = np.minimum(t, LENGTH / SPEED)
     offset = np.where(t < 0.1, 1e-3, 0.0)
@@ -517,6 +518,24 @@ def test_the_tracking_window_lies_inside_the_steady_window(line):
     metrics = ComputeMetrics(MakeLog(t, sbar, offset, finished=(sbar >= LENGTH / SPEED)
                                      .astype(float)), line, stopping_distance=0.02,
                              settle_time=0.05)
-    assert metrics["steady_window_s"][0] >= 0.4 - TICK
+    assert 0.3 + TICK < metrics["steady_window_s"][0] <= 0.4
     assert metrics["cross_track_max_m"] == pytest.approx(0.0, abs=1e-12)
     assert metrics["tracking_cross_track_max_m"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_a_foot_point_that_slides_ahead_at_the_start_has_not_ramped(line):
+    # The tool starts on the path 10 mm beyond its start and the run's projection at
+    # s̄ = 0 (logged s̄_c(0) = 0): the foot point slides to the tool in the first samples.
+    # The ramp from rest is the tool's own way (0.02 m here), and the slide is no
+    # cross-track error.
+    t = np.arange(0, 1201) * TICK
+    ahead = 0.01 / SPEED
+    sbar = np.minimum(ahead + 0.5 * np.minimum(t, 1.0) ** 2 * 1.0 + np.maximum(t - 1.0, 0.0)
+                      * 1.0, LENGTH / SPEED)
+    log = MakeLog(t, sbar, 0.0)
+    log.sbar_c[0] = 0.0
+    metrics = ComputeMetrics(log, line, stopping_distance=0.02)
+    assert metrics["converged_at_s"] == pytest.approx(0.0, abs=3 * TICK)
+    # 0.02 m along its way: 0.5 (ds̄/dt)' t² v = 0.02 at t = 0.894 s.
+    assert metrics["steady_window_s"][0] == pytest.approx(math.sqrt(0.02 / (0.5 * SPEED)),
+                                                          abs=TICK)

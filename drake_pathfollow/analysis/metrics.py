@@ -14,8 +14,8 @@ Windows (times in the log's clock, s):
   at most the stopping distance of the speed profile (none if the run never got there);
 - converged_at_s t_c: the first sample after which the cross-track error stays at most
   the threshold (0.5 mm) up to the ramp-out;
-- ramp-in end t_i: the first sample whose foot point has come the stopping distance
-  from where it started (the speed profile's ramp from rest is as long as its stop);
+- ramp-in end t_i: the first sample by which the tool has come the stopping distance
+  along its way (the speed profile's ramp from rest is as long as its stop);
 - steady window: the samples with max(t_c, t_i) ≤ t < t_r (to the end of the log when
   there is no ramp-out): neither the ramp from rest nor the stop is steady. Steady metrics are taken over it; when it is empty they are None and
   ``metrics["reasons"][key]`` says why.
@@ -76,6 +76,8 @@ FINAL_SPEED_WINDOW = 0.1
 _PROJECTION_CHUNK = 32
 # Most path (m) one chunk of the reprojection may span at the path speed.
 _CHUNK_PATH = 2e-3
+# Samples projected one by one at the start of a log (_Reproject), 0.1 s at 4 ms.
+_SAMPLE_BY_SAMPLE = 25
 
 
 class TrackingSignals:
@@ -85,7 +87,7 @@ class TrackingSignals:
     p_WE − foot, m (K, 3). cross_track: |offset|, m (K,). velocity: dp_WE/dt by central
     differences (one-sided at the two ends), m/s (K, 3). speed: |velocity|, m/s (K,).
     remaining: arc length left to the path end, (duration − s̄)·v, m (K,).
-    travelled: arc length the foot point has come from its first sample, m (K,).
+    travelled: length of the tool's way from its first sample, m (K,).
     """
 
     def __init__(self, log: RunLog, path):
@@ -98,7 +100,11 @@ class TrackingSignals:
                                     np.asarray(log.t, dtype=float), axis=0)
         self.speed = np.linalg.norm(self.velocity, axis=1)
         self.remaining = (path.duration - self.sbar) * path.speed
-        self.travelled = (self.sbar - self.sbar[0]) * path.speed
+        # The tool's own way, not its foot point's: the ramp from rest is the tool's
+        # speed along the converging path, and a foot point that slides ahead to a tool
+        # started on the path beyond its start has not ramped.
+        steps = np.linalg.norm(np.diff(np.asarray(log.p_WE, dtype=float), axis=0), axis=1)
+        self.travelled = np.concatenate([[0.0], np.cumsum(steps)])
 
 
 def ValidateLog(log: RunLog) -> int:
@@ -581,7 +587,15 @@ def _Reproject(log, path):
     step = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
     chunk = _PROJECTION_CHUNK if step <= 0 else max(
         1, min(_PROJECTION_CHUNK, int(_CHUNK_PATH / (path.speed * step))))
-    for start in range(0, len(t), chunk):
+    # The first samples one at a time, as the projector hints them: a run's projection
+    # starts at s̄ = 0 (the logged s̄_c(0)) and slides along to a tool that starts on the
+    # path ahead of its start (4 mm of window a tick); a chunk's one widened window would
+    # hold the foot points short of it and count the slide as cross-track error.
+    first_rows = min(len(t), _SAMPLE_BY_SAMPLE)
+    for k in range(first_rows):
+        sbar[k] = path.project(p_WE[k], sbar_hint=hint).sbar
+        hint, hint_time = float(sbar[k]), t[k]
+    for start in range(first_rows, len(t), chunk):
         rows = slice(start, min(start + chunk, len(t)))
         window = WINDOW_MAXIMUM + path.speed * (t[rows.stop - 1] - hint_time)
         sbar[rows] = path.project(p_WE[rows], sbar_hint=hint, window=window).sbar
