@@ -539,3 +539,37 @@ def test_a_foot_point_that_slides_ahead_at_the_start_has_not_ramped(line):
     # 0.02 m along its way: 0.5 (ds̄/dt)' t² v = 0.02 at t = 0.894 s.
     assert metrics["steady_window_s"][0] == pytest.approx(math.sqrt(0.02 / (0.5 * SPEED)),
                                                           abs=TICK)
+
+
+def test_a_run_held_below_v_ramps_out_where_its_stop_bites(line):
+    # Asked 50 mm/s, the speed plan holds the tool at 20: the stop curve (the v profile
+    # played back in distance) comes below 20 mm/s at r(20) = v T (x³ − x⁴/2), S(x) = 0.4,
+    # much nearer the end than the 50 mm/s stopping distance v T / 2.
+    from drake_pathfollow.control.speed_profile import SpeedProfile
+
+    profile = SpeedProfile(speed=SPEED, max_acceleration=0.05, max_jerk=1.0)
+    cruise = 0.02
+    t, s, speeds = [0.0], [0.0], []
+    while s[-1] < LENGTH and len(t) < 100000:
+        speed = min(cruise, profile.stopping_speed(LENGTH - s[-1]))
+        speeds.append(speed)
+        s.append(min(s[-1] + max(speed, 1e-5) * TICK, LENGTH))
+        t.append(t[-1] + TICK)
+    speeds.append(0.0)
+    t, s = np.array(t), np.array(s)
+    log = MakeLog(t, s / SPEED, 0.0, speed_command=np.array(speeds))
+    x = 0.5  # S(x) = 3x² − 2x³ = 0.4: bisection
+    lo, hi = 0.0, 1.0
+    for _ in range(60):
+        x = 0.5 * (lo + hi)
+        lo, hi = (x, hi) if 3 * x * x - 2 * x ** 3 < cruise / SPEED else (lo, x)
+    r_bite = SPEED * profile.ramp_time * (x ** 3 - 0.5 * x ** 4)
+    assert r_bite < 0.5 * profile.stopping_distance
+    held = ComputeMetrics(log, line, stopping_distance=profile.stopping_distance,
+                          stopping_speed=profile.stopping_speed)
+    k = int(np.searchsorted(t, held["ramp_out_start_s"]))
+    assert LENGTH - s[k] == pytest.approx(r_bite, abs=cruise * TICK)
+    # Without the stop curve: where the 50 mm/s stopping distance begins.
+    plain = ComputeMetrics(log, line, stopping_distance=profile.stopping_distance)
+    k = int(np.searchsorted(t, plain["ramp_out_start_s"]))
+    assert LENGTH - s[k] == pytest.approx(profile.stopping_distance, abs=cruise * TICK)

@@ -12,6 +12,8 @@ Windows (times in the log's clock, s):
 
 - ramp-out start t_r: the first sample whose remaining arc length (duration − s̄)·v is
   at most the stopping distance of the speed profile (none if the run never got there);
+  for a run held below v, where the stop comes below the speed it was commanded
+  (FindWindows);
 - converged_at_s t_c: the first sample after which the cross-track error stays at most
   the threshold (0.5 mm) up to the ramp-out;
 - ramp-in end t_i: the first sample by which the tool has come the stopping distance
@@ -171,11 +173,25 @@ class Windows:
 
 
 def FindWindows(signals: TrackingSignals, t, *, stopping_distance: float,
-                converge_threshold: float = DEFAULT_CONVERGE_THRESHOLD) -> Windows:
-    """The ramp-out start and the convergence sample of a run (module docstring)."""
+                converge_threshold: float = DEFAULT_CONVERGE_THRESHOLD,
+                stopping_speed=None, speed_command=None) -> Windows:
+    """The ramp-out start and the convergence sample of a run (module docstring).
+
+    With ``stopping_speed`` (the profile's speed allowed at a distance from the end,
+    SpeedProfile.stopping_speed) and the logged ``speed_command``, a run held below v
+    (a speed plan, a cap) starts its ramp-out only where that stop curve comes below the
+    speed it was commanded as it came within the stopping distance: at 100 mm/s asked and
+    60 planned the stop bites 38 mm from the end, not at the 150 mm v needs, and a short
+    path kept no steady window at all."""
     count = len(t)
     ramping_out = np.flatnonzero(signals.remaining <= stopping_distance)
     ramp_out_index = int(ramping_out[0]) if len(ramping_out) else count
+    if stopping_speed is not None and speed_command is not None and len(ramping_out):
+        cruise = float(np.ravel(speed_command)[ramp_out_index])
+        caps = np.array([stopping_speed(float(r))
+                         for r in signals.remaining[ramp_out_index:]])
+        biting = np.flatnonzero(caps < (1 - 1e-3) * cruise)
+        ramp_out_index += int(biting[0]) if len(biting) else len(caps)
     if ramp_out_index == 0:
         return Windows(ramp_out_index, None, (
             f"the run started inside the ramp-out (remaining arc length "
@@ -238,7 +254,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
                    end_tolerance: float = DEFAULT_END_TOLERANCE,
                    end_position_tolerance: float = DEFAULT_END_POSITION_TOLERANCE,
                    stopped_speed: float = DEFAULT_STOPPED_SPEED,
-                   settle_time: float = 0.0, command_latency: float = 0.0) -> dict:
+                   settle_time: float = 0.0, command_latency: float = 0.0,
+                   stopping_speed=None) -> dict:
     """The metrics of one run (DESIGN.md §6 and the extras listed below), SI units.
 
     Args:
@@ -246,6 +263,9 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         path: the DesiredPath the run followed.
         stopping_distance: arc length of the speed profile's ramp-out, m
             (SpeedProfile.stopping_distance); 0 when the run had none.
+        stopping_speed: the profile's speed allowed at a distance from the end
+            (SpeedProfile.stopping_speed), or None: with it, the ramp-out of a run held
+            below v starts where the stop comes below its commanded speed (FindWindows).
         converge_threshold: cross-track error that counts as on the path, m.
         end_tolerance: arc length from the end within which the path counts as reached, m.
         end_position_tolerance: distance from the path's end point within which the
@@ -325,7 +345,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
 
     # --- windows ------------------------------------------------------------------------
     windows = FindWindows(signals, t, stopping_distance=stopping_distance,
-                          converge_threshold=converge_threshold)
+                          converge_threshold=converge_threshold,
+                          stopping_speed=stopping_speed, speed_command=log.speed_command)
     ramp_out_index, converged_index = windows.ramp_out_index, windows.converged_index
     steady_reason = windows.reason
     if ramp_out_index < count:

@@ -369,7 +369,8 @@ def CollectRun(built: PathFollowingDiagram, scenario: Scenario, context, *, out:
         # Three time constants of the converging path: the approach is then 95 % done.
         metrics = ComputeMetrics(log, path, stopping_distance=profile.stopping_distance,
                                  settle_time=3.0 / abs(scenario.controller.beta_s),
-                                 command_latency=built.plan.station.latency)
+                                 command_latency=built.plan.station.latency,
+                                 stopping_speed=profile.stopping_speed)
     elif error is not None or station_metrics:
         # Stopped before the path (e.g. a fault during the move to the start): no
         # tracking to judge, but what stopped it and what the station counted.
