@@ -14,6 +14,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 from drake_pathfollow.analysis.metrics import DEFAULT_END_POSITION_TOLERANCE
 from drake_pathfollow.controllers import (ClosestPointController, ConvergingPathController,
                                           GuidingVectorFieldController)
+from drake_pathfollow.controllers.path_controller import END_POSITION_TOLERANCE
 from drake_pathfollow.controllers.tool_orientation import DesiredToolRotation
 from drake_pathfollow.models import ModelsDirectory
 from drake_pathfollow.path import DesiredPath
@@ -28,8 +29,10 @@ B_E = np.array([0.0, 0.0, 1.0])
 # Travel axis +Y_E along +X_W, approach axis +Z_E along −Z_W: the path's orientation on a
 # line along +X_W without normals (their default +Z_W, the tool pointing down).
 R_WE_ALONG_X = RotationMatrix(np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]))
-# The contract's distance from the end point within which a run counts as completed.
-TOLERANCE = DEFAULT_END_POSITION_TOLERANCE
+# The distance from the end point within which the controllers finish: half the
+# contract's (within which a run counts as completed), so that finished is completed.
+TOLERANCE = END_POSITION_TOLERANCE
+assert TOLERANCE == 0.5 * DEFAULT_END_POSITION_TOLERANCE
 
 
 @pytest.fixture(scope="module")
@@ -286,7 +289,7 @@ def test_a_loop_finishes_after_the_whole_loop_at_its_end_point(loop, make):
     _Started(controller, context)
     assert _Finished(controller, context) == 0.0
     # ... and at the end point (within the convergence threshold), it is.
-    _Fix(controller, context, loop, start + [0.0003, 0.0, 0.0], R_WE, sbar_c=loop.duration)
+    _Fix(controller, context, loop, start + [0.0002, 0.0, 0.0], R_WE, sbar_c=loop.duration)
     assert _Finished(controller, context) == 1.0
 
 

@@ -25,10 +25,13 @@ from drake_pathfollow.control.speed_profile import SpeedProfile
 # sphere law puts its angle in e1); controllers without such angles log NaN there.
 ERROR_NAMES = ("e1", "e2", "cross_track", "roll_error", "direction_error")
 
-# A run finishes only with the tool this close to the path's end point, m: the distance
-# the contract's path_completed allows (DESIGN.md §6, analysis.metrics), so that a run
-# the controller calls finished is one the metrics call completed.
-END_POSITION_TOLERANCE = DEFAULT_END_POSITION_TOLERANCE
+# A run finishes only with the tool this close to the path's end point, m: half the
+# distance the contract's path_completed allows (DESIGN.md §6, analysis.metrics), so that
+# a run the controller calls finished is one the metrics call completed. The controller
+# judges a measurement the station's latency old, and the arm goes on by the commands in
+# flight: at 50 mm/s on a 20 mm circle it passed the end by 0.52 mm, was brought back
+# to within the whole tolerance and finished there, and stopped 0.519 mm off.
+END_POSITION_TOLERANCE = 0.5 * DEFAULT_END_POSITION_TOLERANCE
 
 
 def ClampedFootPointRate(path, sbar_c: float, p_DC, sbar_c_dot: float) -> float:
