@@ -12,7 +12,8 @@ from pydrake.multibody.tree import Frame
 
 from drake_pathfollow.control.curvature_speed_limit import CurvatureSpeedLimit
 from drake_pathfollow.control.path_orientation import ToolOrientationsAlongPath
-from drake_pathfollow.planning.joint_speed_limit import JointPathDerivatives, JointSpeedBound
+from drake_pathfollow.planning.joint_speed_limit import (
+    JointPath, JointPathDerivatives, JointSpeedBound, RefinedJointPath)
 from drake_pathfollow.planning.toppra_speed import ToppraSpeedLimit
 from drake_pathfollow.models import (
     ROBOT_JOINT_NAMES, ArmLimits, CapJointSpeeds, HomePositions, MakeRobotPlant, RobotLimits,
@@ -64,6 +65,10 @@ class RunPlan:
     # The TCP's speed along a joint move by FK of ``plant``: with
     # station.move_tcp_speed_cap, what stretches the move to the start pose.
     move_tcp_speed: MoveTcpSpeed | None = None
+    # The joint path the speed plan runs on and the held heading is read from: the
+    # reach check's samples refined where the spline through them leaves the path
+    # (RefinedJointPath); None when neither needs q(s) densely.
+    joint_path: JointPath | None = None
 
     @property
     def period(self) -> float:
@@ -126,19 +131,22 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
                                        num_samples=samples, travel=travel)
                     if check_reachable or dense else np.zeros((0, len(q_start))))
     sbar_samples = np.linspace(0.0, path.duration, samples)
+    # Through samples 1 mm apart a 3 mm U-turn with a 10° lead left the path by 0.3 mm
+    # (the TCP's speed per metre 0.4-2.4): the plan was for a path the arm does not run.
+    joint_path = (RefinedJointPath(plant, frame_E, path, sbar_samples, q_along_path, *axes,
+                                   travel=travel) if dense else None)
     heading_table = rotations = None
     if wrist_held:
-        rotations = ToolRotations(plant, frame_E, q_along_path)
+        rotations = ToolRotations(plant, frame_E, joint_path.q)
         a_E = np.asarray(control.travel_axis_E, dtype=float)
-        heading_table = (sbar_samples, np.array([R.matrix() @ a_E for R in rotations]))
+        heading_table = (joint_path.sbar, np.array([R.matrix() @ a_E for R in rotations]))
 
     speed_limit = None
     if planner == "toppra":
-        dq_ds, _ = JointPathDerivatives(plant, frame_E, path, sbar_samples, q_along_path,
-                                        *axes, travel=travel, rotations=rotations)
         try:
             speed_limit = PathSpeedLimit(ToppraSpeedLimit(
-                plant, frame_E, sbar_samples * path.speed, q_along_path, dq_ds,
+                plant, frame_E, joint_path.sbar * path.speed, joint_path.q,
+                joint_path.dq_ds,
                 velocity_limit=limits.velocity, acceleration_limit=limits.acceleration,
                 speed=path.speed, max_acceleration=control.max_acceleration,
                 max_jerk=control.max_jerk, max_angular_speed=control.max_angular_speed,
@@ -152,16 +160,16 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
     if planner == "caps":
         caps = []
         if joint_limited:
-            dq_ds, d2q_ds2 = JointPathDerivatives(plant, frame_E, path, sbar_samples,
-                                                  q_along_path, *axes, travel=travel,
-                                                  rotations=rotations)
-            caps.append((sbar_samples, JointSpeedBound(dq_ds, d2q_ds2, limits.velocity,
-                                                       limits.acceleration)))
+            dq_ds, d2q_ds2 = JointPathDerivatives(plant, frame_E, path, joint_path.sbar,
+                                                  joint_path.q, *axes, travel=travel)
+            caps.append((joint_path.sbar, JointSpeedBound(dq_ds, d2q_ds2, limits.velocity,
+                                                          limits.acceleration)))
         speed_limit = CurvatureSpeedLimit(
             path, max_angular_speed=control.max_angular_speed,
             max_angular_acceleration=control.max_angular_acceleration,
             max_acceleration=control.max_acceleration, caps=caps,
-            frames=_PlannedFrames(path, axes, travel, sbar_samples, rotations))
+            frames=_PlannedFrames(path, axes, travel, None if joint_path is None
+                                  else joint_path.sbar, rotations))
 
     latency = (control.latency_compensation if control.latency_compensation >= 0
                else station.latency)
@@ -169,7 +177,7 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
                    frame_E=frame_E, model_limits=model_limits, limits=limits,
                    move_limits=MoveLimits(model_limits, station), q_start=q_start,
                    q_along_path=q_along_path, speed_limit=speed_limit, latency=latency,
-                   heading_table=heading_table,
+                   heading_table=heading_table, joint_path=joint_path,
                    move_tcp_speed=MoveTcpSpeed(plant, frame_E))
 
 

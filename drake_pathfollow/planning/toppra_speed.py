@@ -14,6 +14,7 @@ tangential acceleration in time at most max_acceleration and its jerk at most ma
 """
 
 import bisect
+import copy
 import logging
 import math
 import re
@@ -31,6 +32,8 @@ from scipy.signal import find_peaks
 # greedy forward pass: at the top of a knot's controllable set the only admissible path
 # acceleration lands the next knot at ṡ = 0. Half a millimetre resolves them.
 GRID_SPACING = 0.5e-3
+# Toppra's path parameter is s in millimetres (ToppraProfile says why).
+_TOPPRA_SCALE = 1e3
 # A knot below this fraction of both neighbours is such a trap: the grid is refined.
 _TRAP_RATIO = 0.5
 # How many times the grid is refined (spacing halved) before giving up.
@@ -457,7 +460,13 @@ def ToppraProfile(path, plant, frame_E, grid, *, velocity, acceleration, speed,
     ``speed`` where Drake's solver itself fails (a failed assertion, a few µm/s)."""
     box = angular_box
     start, end = float(start), float(end)
-    toppra = Toppra(path, plant, grid)
+    # Solved with s in millimetres: in metres x = ṡ² is ~1e-5 at a few mm/s while a
+    # lead U-turn's wrist has q'' up to 5e6 rad/m², and Toppra's LPs fail within their
+    # tolerances even from rest ("failed to find the maximum path acceleration"); in mm
+    # x ~ 10 and q'' ~ 5 rad/mm². Joint and frame rates (q' ṡ) do not change with it.
+    scaled = copy.copy(path)
+    scaled.ScaleTime(_TOPPRA_SCALE)
+    toppra = Toppra(scaled, plant, np.asarray(grid, dtype=float) * _TOPPRA_SCALE)
     toppra.AddJointVelocityLimit(-velocity, velocity)
     toppra.AddJointAccelerationLimit(-acceleration, acceleration)
     toppra.AddFrameTranslationalSpeedLimit(frame_E, speed)
@@ -473,7 +482,8 @@ def ToppraProfile(path, plant, frame_E, grid, *, velocity, acceleration, speed,
         for _ in range(40):
             handler.messages.clear()
             try:
-                solution = toppra.SolvePathParameterization(start, end)
+                solution = toppra.SolvePathParameterization(start * _TOPPRA_SCALE,
+                                                            end * _TOPPRA_SCALE)
             except SystemExit as error:
                 # pydrake raises a failed DRAKE_DEMAND as SystemExit. At tool speeds
                 # of a few µm/s (ṡ² ~ 1e-12, within the tolerances of Toppra's LP
@@ -490,7 +500,8 @@ def ToppraProfile(path, plant, frame_E, grid, *, velocity, acceleration, speed,
                      for m in handler.messages]
             found = [f for f in found if f]
             if found and start > 0:
-                start = math.sqrt(max(float(found[0].group(1)), 0.0)) * (1.0 - 1e-9)
+                start = (math.sqrt(max(float(found[0].group(1)), 0.0)) * (1.0 - 1e-9)
+                         / _TOPPRA_SCALE)
             elif end > 0:
                 # The backward pass fails from the end speed: a slower end.
                 end = 0.5 * end if end > 1e-3 * speed else 0.0
@@ -503,7 +514,7 @@ def ToppraProfile(path, plant, frame_E, grid, *, velocity, acceleration, speed,
         return None
     times = solution.get_segment_times()
     sdot = solution.derivative(1)
-    v = np.array([sdot.value(t)[0, 0] for t in times])
+    v = np.array([sdot.value(t)[0, 0] for t in times]) / _TOPPRA_SCALE
     v = np.maximum(v, 0.0)
     u = np.diff(v ** 2) / (2.0 * np.diff(grid))
     return v, u
