@@ -103,8 +103,9 @@ def test_run_and_fake_controller_through_the_cli(tmp_path):
     assert metrics["egm_ticks"] > 1000
 
 
-@pytest.mark.parametrize("signal_number, exit_code", [(signal.SIGINT, 130),
-                                                      (signal.SIGTERM, 143)])
+# SIGHUP: the terminal or ssh session gone; SIGQUIT: Ctrl-\. Each stops as SIGTERM does.
+@pytest.mark.parametrize("signal_number, exit_code", [
+    (signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGHUP, 129), (signal.SIGQUIT, 131)])
 def test_a_signal_mid_path_brings_the_arm_to_rest_and_writes_everything(
         tmp_path, signal_number, exit_code):
     run, port = StartRun(tmp_path)
@@ -128,12 +129,15 @@ def test_a_signal_mid_path_brings_the_arm_to_rest_and_writes_everything(
     assert not np.any(LastCorrections(tmp_path / "robot.csv", n=1))
 
 
-def test_a_signal_while_waiting_for_the_robot_ends_without_motion(tmp_path):
+@pytest.mark.parametrize("signal_number, exit_code", [(signal.SIGINT, 130),
+                                                      (signal.SIGHUP, 129)])
+def test_a_signal_while_waiting_for_the_robot_ends_without_motion(tmp_path, signal_number,
+                                                                  exit_code):
     run, _ = StartRun(tmp_path, "--connect-timeout", "30")
     time.sleep(0.3)
-    run.process.send_signal(signal.SIGINT)
+    run.process.send_signal(signal_number)
     code, _, err = run.Finish()
-    assert code == 130, err
+    assert code == exit_code, err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert "nothing moved" in err
     # Written all the same, saying so.

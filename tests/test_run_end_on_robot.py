@@ -199,11 +199,11 @@ time_margin: {time_margin}
     return scenario
 
 
-def Run(tmp_path, robot, lines, **options):
-    """RunScenario against ``robot`` (started once the run listens), its progress lines
-    appended to ``lines`` as they come (a robot's stop trigger may read them); the
-    result, or the SimulationError."""
-    scenario = ShortScenario()
+def Run(tmp_path, robot, lines, scenario=None, **options):
+    """RunScenario of ``scenario`` (default ShortScenario()) against ``robot`` (started
+    once the run listens), its progress lines appended to ``lines`` as they come (a
+    robot's stop trigger may read them); the result, or the SimulationError."""
+    scenario = ShortScenario() if scenario is None else scenario
     transport = OpenEgmTransport(scenario.station)
 
     def Progress(line):

@@ -15,14 +15,12 @@ from pydrake.systems.framework import DiagramBuilder
 from drake_pathfollow.egm.driven_loop import STOP_HOLD_CYCLES
 from drake_pathfollow.models import HomePositions
 from drake_pathfollow.runs import run_on_robot
-from drake_pathfollow.runs.run_on_robot import RunScenario
 from drake_pathfollow.runs.simulate import SimulationError
 from drake_pathfollow.scenario import EgmStation, LoadScenario, ScenarioReplace
-from drake_pathfollow.station.egm_settings import OpenEgmTransport
 from drake_pathfollow.station.make_station import MakeStation
 
 from test_egm_station import Q0, RampReference
-from test_run_end_on_robot import RUN_NOISE, LagRobot, ShortScenario
+from test_run_end_on_robot import RUN_NOISE, LagRobot, Run, ShortScenario
 
 # Each silence of the robot: longer than the outage the supervisor holds for (5 × the
 # 12 ms watchdog), shorter than abort_timeout (1 s), which would end the run.
@@ -55,24 +53,6 @@ class _GappySocket:
         return getattr(self._socket, name)
 
 
-def _Run(tmp_path, robot, scenario, lines):
-    transport = OpenEgmTransport(scenario.station)
-
-    def Progress(line):
-        lines.append(line)
-        if line.startswith("waiting for the robot's EGM messages"):
-            robot.Start(transport.local_address())
-
-    try:
-        return RunScenario(scenario, out_dir=tmp_path / "run", transport=transport,
-                           save_figures=False, progress=Progress)
-    except SimulationError as e:
-        return e
-    finally:
-        robot.Close()
-        transport.Close()
-
-
 def _OnThePath(lines):
     return any(line == "following the path" for line in lines)
 
@@ -93,7 +73,7 @@ def test_a_run_that_recovers_from_its_holds_is_not_cut_off(tmp_path):
         return sends["path"] in (75, 225)
 
     robot.socket = _GappySocket(robot.socket, GapBefore)
-    result = _Run(tmp_path, robot, scenario, lines)
+    result = Run(tmp_path, robot, lines, scenario)
     assert not isinstance(result, Exception), result
     m = result.metrics
     # (The premise: held for longer than the margin.)
@@ -110,7 +90,7 @@ def test_a_path_not_done_at_its_time_limit_is_an_error_and_the_arm_brought_to_re
                         start_time + 0.5)
     robot = LagRobot(HomePositions("irb120"), noise=RUN_NOISE)
     lines = []
-    result = _Run(tmp_path, robot, ShortScenario(time_margin=0.3), lines)
+    result = Run(tmp_path, robot, lines, ShortScenario(time_margin=0.3))
     assert isinstance(result, SimulationError), result
     assert "time limit" in str(result) and "time_margin 0.3 s" in str(result)
     assert "held the arm" in str(result)

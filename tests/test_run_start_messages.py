@@ -13,12 +13,10 @@ import pytest
 from drake_pathfollow.egm.messages import EgmRobot
 from drake_pathfollow.egm.supervisor import SupervisorState
 from drake_pathfollow.models import HomePositions
-from drake_pathfollow.runs.run_on_robot import MoveToStart, RunScenario
-from drake_pathfollow.runs.simulate import SimulationError
-from drake_pathfollow.station.egm_settings import OpenEgmTransport
+from drake_pathfollow.runs.run_on_robot import MoveToStart
 
 from test_cli_run import CLI, SCENARIO
-from test_run_end_on_robot import RUN_NOISE, LagRobot, ShortScenario
+from test_run_end_on_robot import RUN_NOISE, LagRobot, Run, ShortScenario
 
 # Cycles the robot's seqno and clock jump by: the PC missed JUMP − 1 of them, the
 # station's max_missed_cycles (set to that here), which holds the arm; at rest (the
@@ -82,21 +80,10 @@ def test_a_short_hold_in_the_move_is_named_by_what_held_it(tmp_path):
     robot.socket = _JumpingSocket(robot.socket, JumpAfterTheMove)
     scenario = ShortScenario()
     scenario.station = dataclasses.replace(scenario.station, max_missed_cycles=JUMP - 1)
-    transport = OpenEgmTransport(scenario.station)
-
-    def Progress(line):
-        lines.append(line)
-        if line.startswith("waiting for the robot's EGM messages"):
-            robot.Start(transport.local_address())
-
     try:
-        RunScenario(scenario, out_dir=tmp_path / "run", transport=transport,
-                    save_figures=False, progress=Progress)
-    except SimulationError:
-        pass
+        Run(tmp_path, robot, lines, scenario)
     finally:
         robot.Close()
-        transport.Close()
     held = [line for line in lines if line.startswith("held during the move")]
     assert len(held) >= JUMPS, lines
     # What began the hold (the cycles missed; on a loaded machine perhaps a silence),
