@@ -175,7 +175,7 @@ def test_window_is_in_metres(raster_points):
         Projector(window=0.0)
 
 
-def test_a_run_started_over_10_mm_off_begins_at_the_path_start_then_re_acquires():
+def test_a_run_begins_at_the_path_start_and_never_jumps_pass_however_far_off():
     # 7 passes 2 mm apart; the tool starts 10.4 mm across the passes from the start,
     # over the 6th pass: beyond the re-acquire distance (10 mm) from its foot point.
     # The global search took the pass under the tool (s = 376 of 439 mm: 86 % skipped,
@@ -197,8 +197,48 @@ def test_a_run_started_over_10_mm_off_begins_at_the_path_start_then_re_acquires(
     for distance in np.linspace(0.0104, 0.002, 20):
         sbar = loop.Tick(start + distance * across)
         assert sbar * path.speed < 2 * PASS_SPACING, (distance, sbar * path.speed)
-    # Once it has been within 10 mm, a push farther off finds the path again: 10.4 mm
-    # over the 6th pass at the start's x re-acquires that pass.
+    # Pushed back out beyond the re-acquire distance, over the 6th pass: the foot point
+    # stays on the first pass, where the tool left it (a 15 mm push on the blade sent
+    # it 100 mm along and back when the re-acquire ran after the first arrival).
     assert DEFAULT_REACQUIRE_DISTANCE < 0.0104
-    sbar = loop.Tick(tool)
-    assert np.linalg.norm(path.position(sbar) - tool) < 1e-3
+    for _ in range(5):
+        sbar = loop.Tick(tool)
+        assert sbar * path.speed < 2 * PASS_SPACING, sbar * path.speed
+
+
+def test_the_metrics_project_as_the_run_does_a_start_and_a_push_beyond_10_mm():
+    # The tool starts 10.4 mm across a 2 mm raster's passes from its start and comes
+    # straight to it in 2 s, follows the first pass, is pushed 15 mm across the passes at
+    # s = 20 mm and comes back. The metrics' re-projection re-acquired the pass under the
+    # tool: an initial offset of 1.5 mm, an invented overshoot of 8.9 mm, a late
+    # convergence, and a push "skipping" 200 mm of path.
+    from drake_pathfollow.analysis.metrics import ComputeMetrics
+    from drake_pathfollow.analysis.run_log import RunLog
+
+    points, normals = raster(passes=7, pass_spacing=PASS_SPACING, pass_length=0.06)
+    path = DesiredPath.from_points(points, 0.008, normals=normals)
+    start = path.position(0.0)
+    across = np.cross(path.normal(0.0), path.velocity(0.0) / path.speed)
+    across *= np.sign((path.position(path.duration) - start) @ across)
+    t = np.arange(0.0, 8.0, PERIOD)
+    approach = t < 2.0
+    sbar = np.where(approach, 0.0, (t - 2.0))  # then along the path at v
+    p_WE = path.position(sbar) + np.where(approach, 1.0 - t / 2.0, 0.0)[:, None] * (
+        0.0104 * across)
+    pushed = (sbar * path.speed >= 0.02) & (sbar * path.speed < 0.025)
+    p_WE[pushed] += 0.015 * across
+    count = len(t)
+    log = RunLog(t=t, q=np.zeros((count, 6)), v=np.zeros((count, 6)), p_WE=p_WE,
+                 R_WE=np.tile(np.eye(3), (count, 1, 1)), sbar_c=np.zeros(count),
+                 p_DC_W=np.zeros((count, 3)), errors=np.zeros((count, 5)),
+                 speed_command=np.full(count, path.speed), V_WE_desired=np.zeros((count, 6)),
+                 alpha=np.ones(count), ik_status=np.zeros(count),
+                 q_command=np.zeros((count, 6)), v_command=np.zeros((count, 6)),
+                 limit_status=np.zeros((count, 6)), finished=np.zeros(count),
+                 tick_compute_s=np.zeros(1), simulated_s=float(t[-1]), wall_s=1.0)
+    metrics = ComputeMetrics(log, path, stopping_distance=0.005)
+    assert metrics["initial_offset_m"] == pytest.approx(0.0104, abs=1e-6)
+    assert metrics["overshoot_m"] == pytest.approx(0.0, abs=1e-6)
+    assert metrics["path_skipped_m"] == 0.0
+    assert metrics["excursions"] == 1 and metrics["excursion_max_m"] == pytest.approx(
+        0.015, abs=1e-6)

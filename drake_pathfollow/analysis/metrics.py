@@ -613,13 +613,18 @@ def _Reproject(log, path):
     # path ahead of its start (4 mm of window a tick); a chunk's one widened window would
     # hold the foot points short of it and count the slide as cross-track error.
     first_rows = min(len(t), _SAMPLE_BY_SAMPLE)
+    # Never a global re-acquire once hinted, as the run's projector (Projector.
+    # StartAtPathStart): a tool 10.5 mm beside a raster's start, or pushed 15 mm off,
+    # would be projected onto another pass, with an invented overshoot and convergence.
     for k in range(first_rows):
-        sbar[k] = path.project(p_WE[k], sbar_hint=hint).sbar
+        sbar[k] = path.project(p_WE[k], sbar_hint=hint,
+                               reacquire_distance=math.inf if hint is not None else None).sbar
         hint, hint_time = float(sbar[k]), t[k]
     for start in range(first_rows, len(t), chunk):
         rows = slice(start, min(start + chunk, len(t)))
         window = WINDOW_MAXIMUM + path.speed * (t[rows.stop - 1] - hint_time)
-        sbar[rows] = path.project(p_WE[rows], sbar_hint=hint, window=window).sbar
+        sbar[rows] = path.project(p_WE[rows], sbar_hint=hint, window=window,
+                                  reacquire_distance=math.inf).sbar
         hint, hint_time = float(sbar[rows.stop - 1]), t[rows.stop - 1]
     foot = path.position(sbar)
     return sbar, foot, p_WE - foot

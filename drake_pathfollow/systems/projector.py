@@ -66,8 +66,8 @@ class Projector(LeafSystem):
         self._X_WE_port = self.DeclareAbstractInputPort(
             "X_WE_measured", AbstractValue.Make(RigidTransform()))
         # [s̄ of the last projection, 1 once there is one], and [its distance |p_DC|, 1
-        # once the re-acquire may run] (a group of its own: the hint's layout is the one
-        # callers read).
+        # if the re-acquire may run: not after StartAtPathStart] (a group of its own: the
+        # hint's layout is the one callers read).
         self._hint_index = self.DeclareDiscreteState(2)
         self._distance_index = self.DeclareDiscreteState(np.array([0.0, 1.0]))
         self._projection_cache = self.DeclareCacheEntry(
@@ -118,14 +118,16 @@ class Projector(LeafSystem):
 
     def StartAtPathStart(self, context, distance: float) -> None:
         """Makes the projections start at the path's start (s̄ = 0), as for a tool
-        ``distance`` (m) from it: a run follows an open path from its start. A global
-        first projection would put a tool that starts beside the start, towards the next
-        pass of a raster, on that pass and skip the ones before it. For the same reason
-        the re-acquire (a global search when the windowed foot point is farther than
-        DEFAULT_REACQUIRE_DISTANCE) waits until the tool has once come that close to its
-        foot point: a start 10.4 mm beside a 2 mm raster re-acquired the pass under the
-        tool and skipped 86 % of the path. After that, a tool pushed farther off finds
-        the path again."""
+        ``distance`` (m) from it, and follow the tool continuously from there: a run
+        follows an open path from its start and all along it. A global first projection
+        would put a tool that starts beside the start, towards the next pass of a
+        raster, on that pass and skip the ones before it; and the re-acquire (a global
+        search when the windowed foot point is farther than DEFAULT_REACQUIRE_DISTANCE)
+        does the same to a tool pushed that far: a start 10.4 mm beside a 2 mm raster
+        took the pass under the tool and skipped 86 % of the path, and a 15 mm push on
+        the blade sent the foot point 100 mm along and back. So a run never re-acquires:
+        its foot point moves at most its window a tick, and the converging path brings
+        the tool back to where it left the path."""
         context.SetDiscreteState(self._hint_index, np.array([0.0, 1.0]))
         context.SetDiscreteState(self._distance_index, np.array([float(distance), 0.0]))
 
@@ -169,7 +171,4 @@ class Projector(LeafSystem):
         hint = discrete_state.get_mutable_value(self._hint_index)
         hint[0] = projection.sbar
         hint[1] = 1.0
-        distance = discrete_state.get_mutable_value(self._distance_index)
-        distance[0] = projection.distance
-        if projection.distance <= DEFAULT_REACQUIRE_DISTANCE:
-            distance[1] = 1.0
+        discrete_state.get_mutable_value(self._distance_index)[0] = projection.distance
