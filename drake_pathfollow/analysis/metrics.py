@@ -477,7 +477,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
     # A path is completed only if it was followed all along: a foot point that jumped
     # forward (a start or a push farther than the re-acquire distance onto another pass
     # of a raster) left the path in between undone however the run ended.
-    arc = signals.sbar * path.speed
+    # The run's own foot point (logged s̄_c): what the controller followed.
+    arc = np.ravel(np.asarray(log.sbar_c, dtype=float)) * path.speed
     steps = np.diff(arc)
     jumps = np.flatnonzero(steps > PATH_SKIP_STEP)
     metrics["path_skipped_m"] = float(steps[jumps].sum())
