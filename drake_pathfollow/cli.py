@@ -196,6 +196,11 @@ def PrintSummary(metrics: dict, files) -> None:
 
     print("done:", "path completed" if metrics.get("path_completed") else
           "path NOT completed")
+    if not metrics.get("path_completed"):
+        # Why, where the user looks (it was only in metrics.json).
+        why = metrics.get("reasons", {}).get("path_completed")
+        if why:
+            print(f"  because {why}")
     print(f"  cross-track rms {Shown('cross_track_rms_m', 4)}, max "
           f"{Shown('cross_track_max_m', 4)}, overshoot {Shown('overshoot_m', 4)}")
     if metrics.get("cross_track_rms_m") is None:
@@ -228,7 +233,8 @@ def PrintSummary(metrics: dict, files) -> None:
         ran = "n/a" if ran is None else FormatSpeed(ran)
         print(f"  speed: {FormatSpeed(metrics['speed_target_mps'])} asked, the tool ran at "
               f"up to {ran}: capped by {metrics['speed_cap']}")
-    print(f"  ik alpha min {metrics.get('ik_alpha_min')}, realtime factor "
+    alpha = metrics.get("ik_alpha_min")
+    print(f"  ik alpha min {'n/a' if alpha is None else f'{alpha:.3f}'}, realtime factor "
           f"{metrics.get('realtime_factor', 0):.2f}")
     if "egm_ticks" in metrics:
         utilization = metrics.get("egm_utilization_max_percent")

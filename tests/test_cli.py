@@ -234,3 +234,15 @@ def test_the_summary_says_how_often_the_tool_left_the_path(capsys):
     PrintSummary({"path_completed": True, "cross_track_rms_m": 1e-6, "excursions": 0,
                   "realtime_factor": 1.0}, [])
     assert "left the path" not in capsys.readouterr().out
+
+
+def test_the_summary_says_why_a_path_is_not_completed(capsys):
+    from drake_pathfollow.cli import PrintSummary
+
+    reason = "the tool stopped 0.00175 m from the path's end point (tolerance 0.0005 m)"
+    PrintSummary({"path_completed": False, "cross_track_rms_m": 1e-6,
+                  "reasons": {"path_completed": reason}, "ik_alpha_min": 0.873505709552871,
+                  "realtime_factor": 1.0}, [])
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[:2] == ["done: path NOT completed", f"  because {reason}"]
+    assert "  ik alpha min 0.874, realtime factor 1.00" in lines
