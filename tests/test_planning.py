@@ -285,3 +285,20 @@ workpiece: none
         assert drop.s_start < middle < drop.s_end
         assert drop.s_at_minimum == pytest.approx(middle, abs=3e-3)
     assert all(a.s_end <= b.s_start for a, b in zip(drops, drops[1:]))
+
+
+def test_the_cap_names_the_nearest_drop_for_a_peak_between_two():
+    # Two dips of one stretch below the asked speed are two drops with a gap between:
+    # a peak in the gap was in neither, and the cap line fell back to "the joints".
+    import types
+
+    from drake_pathfollow.planning.toppra_speed import SpeedDrop
+
+    drops = [SpeedDrop(0.010, 0.020, 0.015, 0.005, "tool angular speed", 0.04),
+             SpeedDrop(0.0205, 0.030, 0.025, 0.006, "joint_4 acceleration", 0.04)]
+    limit = PathSpeedLimit(types.SimpleNamespace(drops=drops), 0.04)
+    assert limit.DropAt(0.0202 / 0.04) is None
+    assert limit.NearestDrop(0.0204 / 0.04) is drops[1]
+    assert limit.NearestDrop(0.0201 / 0.04) is drops[0]
+    assert limit.NearestDrop(0.012 / 0.04) is drops[0]
+    assert PathSpeedLimit(types.SimpleNamespace(drops=[]), 0.04).NearestDrop(0.5) is None

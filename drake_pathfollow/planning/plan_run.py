@@ -212,6 +212,14 @@ class PathSpeedLimit:
                 return drop
         return None
 
+    def NearestDrop(self, sbar):
+        """The drop holding s̄, else the nearest one (a peak between two dips of one
+        stretch below the asked speed lies in neither), None if there is no drop."""
+        s = sbar * self._speed
+        return min(self.drops, default=None,
+                   key=lambda d: 0.0 if d.s_start <= s <= d.s_end
+                   else min(abs(s - d.s_start), abs(s - d.s_end)))
+
 
 def ToolRotations(plant, frame_E, q_along_path) -> list:
     """R_WE (RotationMatrix) of the tool at each row of joint angles."""

@@ -168,7 +168,7 @@ def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
                f"stopping again takes {_FormatLength(v * profile.ramp_time)} of path, the "
                f"path is {_FormatLength(length)}")
     elif isinstance(limit, PathSpeedLimit):
-        drop = limit.DropAt(at / v)
+        drop = limit.NearestDrop(at / v)
         if drop is not None and drop.cause.startswith("tool angular speed"):
             what = (f"the tool's angular speed within 80 % of controller.max_angular_speed "
                     f"{control.max_angular_speed:g} rad/s")
@@ -176,7 +176,7 @@ def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
             what = "every joint within 80 % of its speed and acceleration limits"
         cap = (f"the speed plan's limit along the path (controller.speed_planner toppra: "
                f"{what})"
-               + (f"; the drop it is in: {drop.Describe()}" if drop is not None else ""))
+               + (f"; the drop: {drop.Describe()}" if drop is not None else ""))
     else:
         if limit.turn_limit(at / v) <= (1 + 1e-6) * limit(at / v):
             cap = (f"the path's turns (controller.curvature_speed_limit: the tool within "
