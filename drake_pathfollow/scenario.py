@@ -744,11 +744,15 @@ def StationLoopLag(scenario: "Scenario") -> tuple[float, float, str]:
     if isinstance(s, SimEgmStation):
         return (1.5 * T + s.delay, s.time_constant,
                 "1.5 station.egm_period + station.delay, and station.time_constant")
+    # The least a real controller's lag can be: a latency_compensation below it (0 for
+    # the paper's model, without a lead) is a choice of lead, not a measured lag, and
+    # must not loosen the bound (it let beta_s -150 through to a real arm).
+    least = T + ABB_DOCUMENTED_LAG[0]
     latency = scenario.controller.latency_compensation
-    if latency >= 0:
-        return (max(latency, T) + 0.5 * T, 0.0,
+    if latency >= least:
+        return (latency + 0.5 * T, 0.0,
                 "controller.latency_compensation + half a station.egm_period")
-    return (1.5 * T + ABB_DOCUMENTED_LAG[0], 0.0,
+    return (least + 0.5 * T, 0.0,
             "1.5 station.egm_period + the 10 ms ABB documents at least")
 
 

@@ -112,3 +112,12 @@ def test_robot_station_bounds_use_the_least_lag_abb_documents():
     with pytest.raises(ScenarioError, match=r"controller.beta_s .*the 10 ms ABB documents"):
         _Load("station: !EgmStation {listen_port: 0}, controller: {beta_s: -100.0}")
     _Load("station: !EgmStation {listen_port: 0}")
+
+
+@pytest.mark.parametrize("latency", [0.0, 0.002, 0.013])
+def test_a_lead_below_the_least_robot_lag_does_not_loosen_the_bound(latency):
+    # latency_compensation 0 (the paper's model, no lead) is a choice, not the cell's
+    # lag: beta_s -150 went through to a real arm with it (the bound took a 6 ms lag).
+    with pytest.raises(ScenarioError, match=r"controller.beta_s .*the 10 ms ABB documents"):
+        _Load("station: !EgmStation {listen_port: 0}, controller: {beta_s: -150.0, "
+              f"latency_compensation: {latency}}}")
