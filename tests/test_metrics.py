@@ -573,3 +573,21 @@ def test_a_run_held_below_v_ramps_out_where_its_stop_bites(line):
     plain = ComputeMetrics(log, line, stopping_distance=profile.stopping_distance)
     k = int(np.searchsorted(t, plain["ramp_out_start_s"]))
     assert LENGTH - s[k] == pytest.approx(profile.stopping_distance, abs=cruise * TICK)
+
+
+def test_a_push_mid_path_is_not_an_overshoot_of_the_approach(line):
+    # 2 mm off, converging in 0.5 s (no overshoot), then pushed 3 mm through the path to
+    # its far side at t = 3 s: an excursion, not the approach's overshoot (it was 3 mm).
+    t = np.arange(0, 1501) * TICK
+    sbar = np.minimum(t, LENGTH / SPEED)
+    offset = np.where(t < 0.5, 2e-3 * (1 - t / 0.5), 0.0)
+    offset = np.where((t >= 3.0) & (t < 3.2), -3e-3, offset)
+    metrics = ComputeMetrics(MakeLog(t, sbar, offset), line, stopping_distance=0.02,
+                             settle_time=0.3)
+    assert metrics["overshoot_m"] == pytest.approx(0.0, abs=1e-12)
+    assert metrics["excursions"] == 1 and metrics["excursion_max_m"] == pytest.approx(3e-3)
+    # An overshoot right after the arrival still counts: through to 1 mm beyond.
+    offset = np.where((t >= 0.5) & (t < 0.6), -1e-3, offset)
+    metrics = ComputeMetrics(MakeLog(t, sbar, offset), line, stopping_distance=0.02,
+                             settle_time=0.3)
+    assert metrics["overshoot_m"] == pytest.approx(1e-3)

@@ -430,7 +430,18 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         u0 = initial_offset / initial_distance
         # The far side is where p_DC points against u0; only before the ramp-out, where
         # a stop at the path end could swing p_DC anywhere.
-        before_ramp_out = signals.offset[:max(ramp_out_index, 1)]
+        end = max(ramp_out_index, 1)
+        # ... and only the approach's: up to the first time the tool leaves the path
+        # again more than settle_time after it first came onto it (a push mid-path is
+        # an excursion, not an overshoot of the approach; settle_time 0: no such end).
+        arrived = np.flatnonzero(signals.cross_track <= converge_threshold)
+        if len(arrived) and settle_time > 0:
+            later = np.flatnonzero((signals.cross_track > converge_threshold)
+                                   & (t > t[arrived[0]] + settle_time)
+                                   & (np.arange(count) > arrived[0]))
+            if len(later):
+                end = max(1, min(end, int(later[0])))
+        before_ramp_out = signals.offset[:end]
         metrics["overshoot_m"] = max(0.0, float(np.max(-(before_ramp_out @ u0))))
     if initial_distance <= converge_threshold:
         Put("arrival_normal_speed_mps", None,
