@@ -250,20 +250,27 @@ def test_the_segment_limit_is_per_control_segment(monkeypatch):
 
 # --- 7. a speed too low for Toppra -----------------------------------------------------
 def test_a_speed_too_low_for_toppra_is_a_runtime_error_naming_it():
-    # A line in joint space (tests/test_toppra_speed.py): at 1e-6 m/s Drake's Toppra
-    # ends in a failed assertion (SystemExit); the caller (plan_run) falls back to the
-    # caps on a RuntimeError, with a warning.
+    # A line in joint space (tests/test_toppra_speed.py). Solved with s in millimetres
+    # (ToppraProfile), Toppra holds down to 1e-8 m/s (in metres it failed at 1e-6, below
+    # the scenario's 1e-4 m/s floor either way); at 1e-9 m/s Drake's Toppra still ends in
+    # a failed assertion (SystemExit), which the caller (plan_run) falls back from to
+    # the caps on a RuntimeError, with a warning.
     plant = MakeRobotPlant("irb120")
     limits = ArmLimits(plant)
     d = np.array([0.2, 1.0, 0.3, 0.3, 0.3, 0.3])
     s = np.linspace(0.0, 0.01, 11)
     q = HomePositions("irb120") + np.outer(s, d)
+
+    def Limit(speed):
+        return ToppraSpeedLimit(plant, TcpFrame(plant), s, q, np.tile(d, (len(s), 1)),
+                                velocity_limit=limits.velocity,
+                                acceleration_limit=limits.acceleration, speed=speed,
+                                max_acceleration=1.0, max_jerk=10.0)
+
+    assert Limit(1e-6).minimum == pytest.approx(1e-6, rel=1e-6)
     with pytest.raises(RuntimeError, match=(
-            r"^ToppraSpeedLimit: Drake's Toppra fails at the speed 1e-06 m/s \(")):
-        ToppraSpeedLimit(plant, TcpFrame(plant), s, q, np.tile(d, (len(s), 1)),
-                         velocity_limit=limits.velocity,
-                         acceleration_limit=limits.acceleration, speed=1e-6,
-                         max_acceleration=1.0, max_jerk=10.0)
+            r"^ToppraSpeedLimit: Drake's Toppra fails at the speed 1e-09 m/s \(")):
+        Limit(1e-9)
 
 
 def test_a_generator_argument_out_of_range_is_named_as_one_of_generator_args():

@@ -100,7 +100,7 @@ class ToppraSpeedLimit:
     Raises:
         ValueError: an argument has the wrong shape, is not finite or is out of range.
         RuntimeError: Toppra finds no parameterization even from rest, or fails (at a
-            speed of a few µm/s, naming it).
+            speed of a few nm/s, naming it).
     """
 
     def __init__(self, plant, frame_E, s, q, dq_ds=None, *, velocity_limit,
@@ -457,7 +457,7 @@ def ToppraProfile(path, plant, frame_E, grid, *, velocity, acceleration, speed,
     Toppra finds not controllable is lowered to the most it allows, an end from which
     its backward pass fails is halved (down to rest). Returns (ṡ at the knots, s̈ on
     each interval), or None if it fails even from rest; raises RuntimeError naming
-    ``speed`` where Drake's solver itself fails (a failed assertion, a few µm/s)."""
+    ``speed`` where Drake's solver itself fails (a failed assertion, a few nm/s)."""
     box = angular_box
     start, end = float(start), float(end)
     # Solved with s in millimetres: in metres x = ṡ² is ~1e-5 at a few mm/s while a
@@ -486,10 +486,10 @@ def ToppraProfile(path, plant, frame_E, grid, *, velocity, acceleration, speed,
                                                             end * _TOPPRA_SCALE)
             except SystemExit as error:
                 # pydrake raises a failed DRAKE_DEMAND as SystemExit. At tool speeds
-                # of a few µm/s (ṡ² ~ 1e-12, within the tolerances of Toppra's LP
-                # solves; 3e-6 m/s on a line in joint space, 1e-6 on a scan) the
-                # times of its solution fail PiecewiseTrajectory's check on them:
-                # the caller falls back as for any Toppra failure.
+                # of a few nm/s (ṡ² ~ 1e-12 mm²/s², within the tolerances of its LP
+                # solves; 1e-9 m/s on a line in joint space, and in metres 3e-6 m/s
+                # already) the times of its solution fail PiecewiseTrajectory's check
+                # on them: the caller falls back as for any Toppra failure.
                 raise RuntimeError(
                     f"ToppraSpeedLimit: Drake's Toppra fails at the speed {speed:g} m/s "
                     f"({str(error).strip()})") from None
