@@ -5,8 +5,10 @@ accumulated tm, never as a sum of rounded steps (which ran 7-20 % fast)."""
 import numpy as np
 import pytest
 
+from drake_pathfollow.egm.messages import MakeEgmRobot
+
 from test_egm_driven_loop_clock import T0, Cell
-from test_egm_station import T
+from test_egm_station import Q0, T
 
 # The robot's cycle, ms.
 T_MS = 1e3 * T
@@ -67,5 +69,29 @@ def test_a_regular_tm_with_jittered_arrivals_is_counted_one_cycle_a_message():
             assert cell.Tick().cycles == 1
         assert cell.loop.counts["tm_disagreements"] == 0
         assert cell.clock.now == pytest.approx(T0 + arrival)
+    finally:
+        cell.Close()
+
+
+def test_a_backlog_queued_before_the_wait_is_dropped():
+    # The robot streamed while the PC planned: 40 datagrams queued, seconds old. The wait
+    # drops them and takes the next, fresh message (the stale one made the first move
+    # tick a hold of 110-170 cycles and anchored the robot's clock in the past).
+    cell = Cell(np.zeros(6))
+    try:
+        import threading
+
+        for k in range(40):
+            cell.Send(k, 4 * k)
+        # The fresh one, 0.3 s after the wait began (the wait's socket is real-time).
+        fresh = threading.Timer(0.3, lambda: cell.robot.socket.sendto(
+            MakeEgmRobot(seqno=40, tm_ms=4000, position=Q0,
+                         utilization=0.0).SerializeToString(), cell.robot.address))
+        fresh.start()
+        status = cell.loop.WaitForFirstMessage(2.0)
+        fresh.join()
+        assert status is not None
+        assert cell.loop.counts["stale_discarded"] >= 3
+        assert cell.loop._pending.message.header.tm == 4000
     finally:
         cell.Close()

@@ -89,6 +89,9 @@ _REFUSALS = (
 # did come meanwhile and were refused.
 _SILENCE_REASONS = (SupervisorReason.kSilence, SupervisorReason.kSilenceAbort,
                     SupervisorReason.kNoResume)
+# Datagrams queued when the wait for the robot begins from which on they are a backlog
+# (12 ms of the robot's messages and more), dropped: WaitForFirstMessage.
+_STALE_BACKLOG = 3
 # header.tm is a uint32 of milliseconds: it wraps.
 _UINT32 = 2 ** 32
 # How far (cycles) the robot's cycles counted may run ahead of its tm: a message
@@ -204,6 +207,8 @@ class EgmDrivenLoop:
                        "missed_in_a_row_max": 0, "skipped_ticks": 0,
                        # tm advances that seqnos and arrival interval did not bear out.
                        "tm_disagreements": 0,
+                       # Datagrams queued before the wait for the robot began, dropped.
+                       "stale_discarded": 0,
                        # Of the messages' utilizationRate (percent; None: never sent).
                        "utilization_max_percent": None,
                        "utilization_over_100_cycles": 0,
@@ -236,6 +241,7 @@ class EgmDrivenLoop:
         TimeoutError naming the address after ``timeout`` s; RunInterrupted when a stop
         is requested meanwhile (nothing has moved)."""
         deadline = self._clock() + timeout
+        backlog_checked = False
         while True:
             signal_number = self._stop_requested()
             if signal_number:
@@ -254,6 +260,15 @@ class EgmDrivenLoop:
                     f" within {timeout:g} s ({heard}): is the RAPID program running "
                     "EGMRunJoint towards this address?")
             received = self._transport.Receive(min(0.1, remaining))
+            if received is not None and not backlog_checked:
+                backlog_checked = True
+                if received.superseded + 1 >= _STALE_BACKLOG:
+                    # Queued while the PC planned: stale (seconds old, and the newest
+                    # dropped while the socket's buffer was full). Its message made the
+                    # first move tick a hold of 110-170 "unanswered" cycles and anchored
+                    # the robot's clock in the past: the next one is fresh.
+                    self.counts["stale_discarded"] = received.superseded + 1
+                    continue
             if received is not None:
                 self._pending = received
                 self._counters_at_message = self._transport.CounterSnapshot()

@@ -72,7 +72,9 @@ class SpeedDrop:
     asked: float  # the asked speed, m/s
 
     def Describe(self) -> str:
-        return (f"speed {self.v_minimum * 1e3:.1f} mm/s (asked {self.asked * 1e3:.0f}) from "
+        # The asked speed as given (14.6, not "15"; 50, not "50.0").
+        asked = f"{self.asked * 1e3:.1f}".rstrip("0").rstrip(".")
+        return (f"speed {self.v_minimum * 1e3:.1f} mm/s (asked {asked}) from "
                 f"{self.s_start * 1e3:.1f} to {self.s_end * 1e3:.1f} mm of path, lowest at "
                 f"{self.s_at_minimum * 1e3:.1f} mm: {self.cause}")
 

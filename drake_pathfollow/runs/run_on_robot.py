@@ -145,13 +145,17 @@ def EndedAfterPath(built, root_context, error: Exception | None) -> str | None:
 
 
 def HeldTime(built) -> float:
-    """Robot time the station has held the arm since the path started, s: each logged
-    row whose diff IK the station held counts until the next row (skipped cycles
-    included)."""
+    """Robot time the holds of the station have cost since the path started, s: each
+    logged row whose diff IK the station held counts until the next row (skipped cycles
+    included), and each hold the speed profile's ramp from rest after it (a run with five
+    25 ms holds lost 0.14 s of progress to each re-ramp and was called off at 94.9 %)."""
     log = built.recorder.MakeRunLog(simulated_s=0.0, wall_s=0.0, travel_axis_E=np.zeros(3),
                                     approach_axis_E=np.zeros(3))
     held = np.ravel(log.ik_status)[:-1] == DifferentialIKStatus.kHeldByStation
-    return float(np.sum(np.diff(log.t)[held]))
+    holds = int(np.count_nonzero(np.diff(held.astype(np.int8)) == 1)) + int(
+        held[:1].sum())
+    return float(np.sum(np.diff(log.t)[held])
+                 + holds * built.controller.speed_profile.ramp_time)
 
 
 def FollowPathInTime(built, simulator, scenario: Scenario, *, start_time: float,

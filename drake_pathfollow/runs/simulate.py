@@ -305,13 +305,22 @@ def TimeLimit(built: PathFollowingDiagram, scenario: Scenario, start_time: float
               held: float = 0.0, planned: PlannedSpeed | None = None) -> float:
     """When a run that has not finished is called off: path duration, ramps, margin, or
     the ``planned`` duration (PlanSpeed: a speed plan far below v, a long ramp) and the
-    margin if that is longer; plus ``held``, the time the station has held the arm so
-    far (s: a hold is not progress), that at most as long again as the rest (a run held
-    for longer than it was allowed to take has not recovered from its holds)."""
-    allowed = built.path.duration + 2 * built.controller.speed_profile.ramp_time
+    margin if that is longer; the scheduled stall and pushes; plus ``held``, the time the
+    station's holds have cost so far (s: a hold is not progress), that at most as long
+    again as the rest (a run held for longer than it was allowed to take has not
+    recovered from its holds)."""
+    ramp = built.controller.speed_profile.ramp_time
+    allowed = built.path.duration + 2 * ramp
     if planned is not None and planned.duration is not None:
         allowed = max(allowed, planned.duration)
     allowed += scenario.time_margin
+    # The disturbances the scenario schedules: a stall lasts its duration and the speed
+    # ramps in again after it; a push costs the converging path's three time constants
+    # (a 2.5 s stall with time_margin 1 was called off at 82 %).
+    disturbances = scenario.disturbances
+    if disturbances.stall_at >= 0:
+        allowed += disturbances.stall_duration + ramp
+    allowed += len(disturbances.pushes) * 3.0 / abs(scenario.controller.beta_s)
     return start_time + allowed + min(max(float(held), 0.0), allowed)
 
 
