@@ -21,7 +21,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
 from drake_pathfollow.controllers.make_path_controller import MakePathController
 from drake_pathfollow.controllers.path_controller import PathController
 from drake_pathfollow.path import DesiredPath
-from drake_pathfollow.planning.plan_run import PlanRun, RunPlan
+from drake_pathfollow.planning.plan_run import AllowedRunTime, PlanRun, RunPlan
 from drake_pathfollow.scenario import Scenario, ScenarioError
 from drake_pathfollow.station.make_station import PUSH_INPUT_PORT, MakeStation
 from drake_pathfollow.station.station_handle import StationHandle
@@ -258,16 +258,17 @@ def AddPoseNoise(builder: DiagramBuilder, plan: RunPlan) -> PoseNoise | None:
 def AddToolPush(builder: DiagramBuilder, plan: RunPlan, chain: ControlChain,
                 station: Diagram) -> ToolPush | None:
     """With the scenario's pushes, the system whose force pushes the station's tool
-    (else None), the path frame at the projector's foot point. Each push must end within the time
-    the run is allowed (the path's duration, its two ramps and time_margin): one that
-    would start after the run has ended is refused here, where the path is known."""
+    (else None), the path frame at the projector's foot point. Each push must end within
+    the time the run is allowed (AllowedRunTime): one that would start after the run has
+    ended is refused here, where the path is known."""
     scenario = plan.scenario
     pushes = scenario.disturbances.pushes
     if not pushes:
         return None
-    # As runs.simulate.TimeLimit counts it (without holds).
-    allowed = (plan.path.duration + 2 * chain.controller.speed_profile.ramp_time
-               + scenario.time_margin)
+    # As runs.simulate.TimeLimit counts it (without holds and the speed plan's duration,
+    # which are not known here).
+    allowed = AllowedRunTime(scenario, plan.path.duration,
+                             chain.controller.speed_profile.ramp_time)
     for index, push in enumerate(pushes):
         if push.at + push.duration > allowed:
             raise ScenarioError(

@@ -124,17 +124,16 @@ class LagRobot:
 
 # --- the rest test, on the EGM station alone -------------------------------------------
 
-def _StationAtRest(robot) -> tuple[bool, float]:
-    """The EGM station handle's rest test on ``robot``'s readings (the station holding
-    Q0 at zero speed), after 0.2 s of them; and the largest |velocity_measured| (rad/s)
-    then, the speed the loop reads off the same readings."""
+def EgmStationOnARamp(v):
+    """(EgmStationHandle, Simulator) of the EGM station alone on loopback, its references
+    a ramp from Q0 at ``v`` (rad/s), prepared to wait for a robot."""
     scenario = ScenarioReplace(LoadScenario(data="{}"), station=dataclasses.replace(
         EgmStation(), listen_host="127.0.0.1", listen_port=0,
         controller_host="127.0.0.1"))
     handle = MakeStation(scenario)
     builder = DiagramBuilder()
     station = builder.AddNamedSystem("station", handle.diagram)
-    chain = builder.AddSystem(RampReference(Q0, np.zeros(6)))
+    chain = builder.AddSystem(RampReference(Q0, v))
     builder.Connect(chain.GetOutputPort("position"),
                     station.GetInputPort("position_reference"))
     builder.Connect(chain.GetOutputPort("velocity"),
@@ -142,6 +141,14 @@ def _StationAtRest(robot) -> tuple[bool, float]:
     simulator = Simulator(builder.Build())
     handle.Prepare(simulator, initial_positions=Q0, realtime=False, transport=None,
                    say=lambda line: None)
+    return handle, simulator
+
+
+def _StationAtRest(robot) -> tuple[bool, float]:
+    """The EGM station handle's rest test on ``robot``'s readings (the station holding
+    Q0 at zero speed), after 0.2 s of them; and the largest |velocity_measured| (rad/s)
+    then, the speed the loop reads off the same readings."""
+    handle, simulator = EgmStationOnARamp(np.zeros(6))
     try:
         robot.Start(handle._transport.local_address())
         stepper, _ = handle.Connect(simulator, connect_timeout=2.0,
@@ -150,8 +157,8 @@ def _StationAtRest(robot) -> tuple[bool, float]:
         stepper.AdvanceTo(0.2)
         context = simulator.get_context()
         at_rest = handle.AtRest(context)
-        speed = np.abs(station.GetOutputPort("velocity_measured").Eval(
-            station.GetMyContextFromRoot(context))).max()
+        speed = np.abs(handle.diagram.GetOutputPort("velocity_measured").Eval(
+            handle.diagram.GetMyContextFromRoot(context))).max()
         return at_rest, speed
     finally:
         robot.Close()

@@ -5,22 +5,18 @@ at the limit is an error that names time_margin, and the arm is brought to rest 
 robot's last answers at zero speed); the station brings the arm to rest at the end
 whenever the last command still moves, not only after an error."""
 
-import dataclasses
 import time
 
 import numpy as np
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
 
 from drake_pathfollow.egm.driven_loop import STOP_HOLD_CYCLES
 from drake_pathfollow.models import HomePositions
 from drake_pathfollow.runs import run_on_robot
 from drake_pathfollow.runs.simulate import SimulationError
-from drake_pathfollow.scenario import EgmStation, LoadScenario, ScenarioReplace
-from drake_pathfollow.station.make_station import MakeStation
 
-from test_egm_station import Q0, RampReference
-from test_run_end_on_robot import RUN_NOISE, LagRobot, Run, ShortScenario
+from test_egm_station import Q0
+from test_run_end_on_robot import (
+    RUN_NOISE, EgmStationOnARamp, LagRobot, Run, ShortScenario)
 
 # Each silence of the robot: longer than the outage the supervisor holds for (5 × the
 # 12 ms watchdog), shorter than abort_timeout (1 s), which would end the run.
@@ -109,20 +105,7 @@ def test_a_path_not_done_at_its_time_limit_is_an_error_and_the_arm_brought_to_re
 def test_finish_brings_a_moving_command_to_rest_also_without_an_error():
     # The EGM station alone, its reference moving at 0.05 rad/s on every joint; the
     # run "ends" (Finish without an error) while it moves.
-    scenario = ScenarioReplace(LoadScenario(data="{}"), station=dataclasses.replace(
-        EgmStation(), listen_host="127.0.0.1", listen_port=0,
-        controller_host="127.0.0.1"))
-    handle = MakeStation(scenario)
-    builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", handle.diagram)
-    chain = builder.AddSystem(RampReference(Q0, np.full(6, 0.05)))
-    builder.Connect(chain.GetOutputPort("position"),
-                    station.GetInputPort("position_reference"))
-    builder.Connect(chain.GetOutputPort("velocity"),
-                    station.GetInputPort("velocity_reference"))
-    simulator = Simulator(builder.Build())
-    handle.Prepare(simulator, initial_positions=Q0, realtime=False, transport=None,
-                   say=lambda line: None)
+    handle, simulator = EgmStationOnARamp(np.full(6, 0.05))
     robot = LagRobot(Q0, noise=0.0)
     try:
         robot.Start(handle._transport.local_address())

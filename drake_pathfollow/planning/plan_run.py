@@ -181,6 +181,23 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
                    move_tcp_speed=MoveTcpSpeed(plant, frame_E))
 
 
+def AllowedRunTime(scenario: Scenario, path_duration: float, ramp_time: float,
+                   planned_duration: float | None = None) -> float:
+    """How long a run may take from the start of its path before it is called off, s:
+    the path's duration and its two ramps, or ``planned_duration`` (the speed plan's, a
+    plan far below v) if longer; time_margin; a scheduled stall's duration and the ramp
+    in after it; the converging path's three time constants for each push. (The time
+    the station's holds cost on the robot comes on top: runs.simulate.TimeLimit.)"""
+    allowed = path_duration + 2 * ramp_time
+    if planned_duration is not None:
+        allowed = max(allowed, planned_duration)
+    allowed += scenario.time_margin
+    disturbances = scenario.disturbances
+    if disturbances.stall_at >= 0:
+        allowed += disturbances.stall_duration + ramp_time
+    return allowed + len(disturbances.pushes) * 3.0 / abs(scenario.controller.beta_s)
+
+
 class PathSpeedLimit:
     """A ToppraSpeedLimit (a function of arc length) as the controllers call a speed
     limit: v_max(s̄) with s = s̄·v; its drops, the fastest constant speed."""

@@ -16,7 +16,7 @@ from drake_pathfollow.analysis.metrics import ComputeMetrics, WriteMetrics
 from drake_pathfollow.diagram import BuildPathFollowingDiagram, PathFollowingDiagram
 from drake_pathfollow.egm.driven_loop import RunInterrupted
 from drake_pathfollow.path import DesiredPath
-from drake_pathfollow.planning.plan_run import PathSpeedLimit
+from drake_pathfollow.planning.plan_run import AllowedRunTime, PathSpeedLimit
 from drake_pathfollow.analysis.run_log import RunLog
 from drake_pathfollow.scenario import Scenario, ScenarioError
 from drake_pathfollow.station.profile import StationProfileOf
@@ -156,12 +156,12 @@ def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
     *_, duration = Replay(max(built.plan.period, span / _PREVIEW_STEPS), span)
     peak, bound, at, duration = Replay(max(built.plan.period, duration / _PREVIEW_STEPS),
                                        span)
-    toppra = dict(fastest_constant=limit.fastest_constant_speed,
-                  drops=tuple(drop.Describe() for drop in limit.drops)) if isinstance(
-                      limit, PathSpeedLimit) else {}
-    toppra["duration"] = duration
+    known = dict(fastest_constant=limit.fastest_constant_speed,
+                 drops=tuple(drop.Describe() for drop in limit.drops)) if isinstance(
+                     limit, PathSpeedLimit) else {}
+    known["duration"] = duration
     if bound in (None, "asked") or peak >= (1 - 1e-3) * v:
-        return PlannedSpeed(asked=v, peak=min(max(peak, 0.0), v), cap=None, **toppra)
+        return PlannedSpeed(asked=v, peak=min(max(peak, 0.0), v), cap=None, **known)
     if bound == "ramp":
         cap = (f"the speed profile (controller.max_acceleration {control.max_acceleration:g}"
                f" m/s², max_jerk {control.max_jerk:g} m/s³): reaching {FormatSpeed(v)} and "
@@ -185,7 +185,7 @@ def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
         else:
             cap = ("the joints' speed and acceleration limits along the path "
                    "(controller.joint_speed_limit: every joint within 80 % of its limits)")
-    return PlannedSpeed(asked=v, peak=peak, cap=cap, **toppra)
+    return PlannedSpeed(asked=v, peak=peak, cap=cap, **known)
 
 
 def SaySpeedCap(built: PathFollowingDiagram, scenario: Scenario, say) -> PlannedSpeed:
@@ -309,18 +309,9 @@ def TimeLimit(built: PathFollowingDiagram, scenario: Scenario, start_time: float
     station's holds have cost so far (s: a hold is not progress), that at most as long
     again as the rest (a run held for longer than it was allowed to take has not
     recovered from its holds)."""
-    ramp = built.controller.speed_profile.ramp_time
-    allowed = built.path.duration + 2 * ramp
-    if planned is not None and planned.duration is not None:
-        allowed = max(allowed, planned.duration)
-    allowed += scenario.time_margin
-    # The disturbances the scenario schedules: a stall lasts its duration and the speed
-    # ramps in again after it; a push costs the converging path's three time constants
-    # (a 2.5 s stall with time_margin 1 was called off at 82 %).
-    disturbances = scenario.disturbances
-    if disturbances.stall_at >= 0:
-        allowed += disturbances.stall_duration + ramp
-    allowed += len(disturbances.pushes) * 3.0 / abs(scenario.controller.beta_s)
+    allowed = AllowedRunTime(scenario, built.path.duration,
+                             built.controller.speed_profile.ramp_time,
+                             None if planned is None else planned.duration)
     return start_time + allowed + min(max(float(held), 0.0), allowed)
 
 
