@@ -37,12 +37,11 @@ class BaselineController(PathController):
         super().__init__(speed=speed, max_acceleration=max_acceleration,
                          max_jerk=max_jerk, period=period, offset=offset,
                          start_time=start_time,
-                         max_angular_acceleration=max_angular_acceleration)
+                         max_angular_acceleration=max_angular_acceleration,
+                         latency=latency)
         name = type(self).__name__
         if not (np.isfinite(gain) and gain > 0):
             raise ValueError(f"{name}: gain must be > 0, got {gain}")
-        if not (np.isfinite(latency) and latency >= 0):
-            raise ValueError(f"{name}: latency must be >= 0, got {latency}")
         self._gain = float(gain)
         self._latency = float(latency)
         self._speed_limit = speed_limit
@@ -71,7 +70,10 @@ class BaselineController(PathController):
     def Command(self, context, *, v_WE, sbar: float, sbar_dot: float, speed: float,
                 tracking_error: float, finished: bool,
                 reference_rate: float = 0.0) -> ControllerCommand:
-        """Completes a command: the orientation at σ, the errors, the finish."""
+        """Completes a command: the orientation at σ, the errors, the finish. With the
+        reference σ stopped at the path's end (speed 0) the command is ``at_end``: the
+        finish is then PathController's judgement of the measured tool (which waits out
+        the latency), not the tick's ``finished``."""
         path = self.get_desired_path_input_port().Eval(context)
         R_WE = self.get_X_WE_measured_input_port().Eval(context).rotation().matrix()
         orientation = self._orientation(path, R_WE, sbar, sbar_dot)
@@ -79,4 +81,5 @@ class BaselineController(PathController):
                            orientation.direction_error])
         return ControllerCommand(
             V_WE=np.concatenate([orientation.w_WE, v_WE]), errors=errors, speed=speed,
-            finished=finished, reference_rate=reference_rate)
+            finished=finished, reference_rate=reference_rate,
+            at_end=max(path.duration - sbar, 0.0) * path.speed <= 1e-9 and speed == 0.0)

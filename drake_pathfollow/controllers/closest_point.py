@@ -52,7 +52,9 @@ class ClosestPointController(BaselineController):
         v_WE = speed * self.UnitTangentAhead(path, sbar_c, sbar_dot) - self.gain * p_DC
         remaining = max(path.duration - sbar_c, 0.0) * path.speed
         finished = False
-        if remaining <= 1e-9 and speed == 0.0:
+        # Once returning (the reference stopped at the end), it stays so: a tool carried
+        # past the end by the lag is brought back, not sent along the path again.
+        if (remaining <= 1e-9 and speed == 0.0) or self.Returning(context):
             # Stopped at the end: the correction alone takes the tool to the end point
             # (at most at v), and only there is the run finished.
             p_WE = self.get_X_WE_measured_input_port().Eval(context).translation()

@@ -89,11 +89,14 @@ class ConvergingPathController(PathController):
     Once the foot point reaches the path end and the speed profile has come to rest, a
     tool that stopped beside the end point or past it is brought there along the
     converging path with the path at rest at its end (ReturnToEndVelocity at |β_s|:
-    straight at the end point, without turning the tool, ω brought to rest). With the
-    tool within END_POSITION_TOLERANCE of the end point (the metrics' own), the
-    controller latches ``finished`` and commands zero from then on (its ω brought to rest
-    at ``max_angular_acceleration``). On a closed path the end point is the start point:
-    only the foot point's arrival at s̄ = duration, after the whole loop, finishes it.
+    straight at the end point, without turning the tool, ω brought to rest), and stays
+    in that return (PathController.Returning). Once the measured tool has settled within
+    END_POSITION_TOLERANCE of the end point (half the metrics' own) for the ``latency``
+    (and, with measurement noise, on average over enough ticks: PathController, "The
+    finish"), the controller latches ``finished`` and commands zero from then on (its ω
+    brought to rest at ``max_angular_acceleration``). On a closed path the end point is
+    the start point: only the foot point's arrival at s̄ = duration, after the whole
+    loop, finishes it.
     With ``ramp_after_hold`` (see PathController) a hold of the arm puts the speed ramp
     back at its start (beyond the paper).
     """
@@ -111,7 +114,7 @@ class ConvergingPathController(PathController):
                          max_jerk=max_jerk, period=period, offset=offset,
                          start_time=start_time,
                          max_angular_acceleration=max_angular_acceleration,
-                         ramp_after_hold=ramp_after_hold)
+                         ramp_after_hold=ramp_after_hold, latency=latency)
         if not beta_s < 0:
             raise ValueError(f"ConvergingPathController: beta_s must be < 0, got {beta_s}")
         if not k_roll > 0:
@@ -197,17 +200,22 @@ class ConvergingPathController(PathController):
         else:
             command = self._ToolAxisCommand(path, sbar_c, p_DC, R_WE @ self._a_E,
                                             R_WE @ self._b_E, speed)
-        if remaining <= 1e-9 and speed == 0.0:
+        if (remaining <= 1e-9 and speed == 0.0) or self.Returning(context):
             # The reference has stopped at the end. A tool still away from the end point
             # goes there straight: steering the travel axis onto β_s p_DC would turn the
-            # tool round for one past the end.
+            # tool round for one past the end. It goes on correcting until PathController
+            # judges it settled there (at_end): the measurement is a latency old. And
+            # it stays in this return: a tool the lag carried past the end and whose
+            # foot point is back before it is brought to the end point, not sent along
+            # the path again at the stopping profile's speed (steep near the end,
+            # v ∝ r^(2/3), and with measurement noise every sample before the end's
+            # normal plane asked for it).
             p_WE = X_WE.translation()
-            done = ToolAtPathEnd(path, p_WE)
             V_WE = np.zeros(6)
-            if not done:
-                V_WE[3:] = ReturnToEndVelocity(path, p_WE, abs(self._beta_s))
+            V_WE[3:] = ReturnToEndVelocity(path, p_WE, abs(self._beta_s))
             return ControllerCommand(V_WE=V_WE, errors=command.errors, speed=0.0,
-                                     finished=done, travel_sign=command.travel_sign)
+                                     finished=ToolAtPathEnd(path, p_WE),
+                                     travel_sign=command.travel_sign, at_end=True)
         return command
 
     def _ToolAxisCommand(self, path, sbar_c, p_DC, a_W, b_W, speed) -> ControllerCommand:

@@ -33,6 +33,21 @@ ERROR_NAMES = ("e1", "e2", "cross_track", "roll_error", "direction_error")
 # to within the whole tolerance and finished there, and stopped 0.519 mm off.
 END_POSITION_TOLERANCE = 0.5 * DEFAULT_END_POSITION_TOLERANCE
 
+# The measurement noise is estimated from the second difference of the measured tool
+# position, tick to tick (white noise of σ per axis gives E|Δ²p|² = 18 σ²; the motion
+# adds |a| T², 20 µm at 1.25 m/s², negligible), averaged over this time, s.
+NOISE_AVERAGING_TIME = 0.25
+
+# The layout of PathController's discrete state (see PathController._Update).
+_ELAPSED, _FINISHED, _REFERENCE, _OMEGA, _SIGN = 0, 1, 2, slice(3, 6), 6
+# The finish: the ticks of the current run of candidate ticks, the sum of their tool
+# positions from the end point (3), whether the reference has stopped at the end (the
+# return phase, latched), the last two measured positions (3 each), how many of them
+# are valid, and the mean squared second difference.
+_AT_END_TICKS, _AT_END_SUM, _RETURNING = 7, slice(8, 11), 11
+_P_PREVIOUS, _P_BEFORE, _HISTORY, _NOISE = slice(12, 15), slice(15, 18), 18, 19
+_STATE_SIZE = 20
+
 
 def ClampedFootPointRate(path, sbar_c: float, p_DC, sbar_c_dot: float) -> float:
     """The rate of the foot point s̄_c of a projection clamped to [0, duration].
@@ -97,6 +112,12 @@ class ControllerCommand:
     # The sign of the travel axis the heading is steered along (the reverse heading
     # policy's choice of +Y_E or −Y_E), kept from tick to tick.
     travel_sign: float = 1.0
+    # The reference has stopped at the path's end and the tool is being brought to the
+    # end point: PathController then judges the finish itself from the measured tool
+    # (PathController, "The finish"), and ``finished`` is ignored. None: the controller
+    # does not say, and its ``finished`` is taken once it has held on the ticks of the
+    # station's latency.
+    at_end: bool | None = None
 
 
 class PathController(LeafSystem):
@@ -138,15 +159,41 @@ class PathController(LeafSystem):
     ends the speed comes back along the same jerk-limited ramp as from the start, not
     as a step to v. (Not for a controller whose speed is its clock, like time tracking:
     its reference must run on through a stall, which is what it is compared for.)
+
+    The finish is judged from the measured tool, and latched. The measurement is
+    ``latency`` old (the station's lag and the transport cycle) and the arm goes on by
+    the commands in flight: a tool measured at the end point while it arrives is still
+    moving (with 60 ms of lag a 20 mm circle at 50 mm/s stopped 2.3 mm past the end).
+    So a controller whose command says ``at_end`` (the reference has stopped at the end,
+    the tool is being brought to the end point) is finished only once the measured tool
+    has stayed within END_POSITION_TOLERANCE of the end point for 1 + ⌈latency / period⌉
+    consecutive ticks: every command still in flight was then computed from a tool at
+    the end point, and the controller goes on correcting meanwhile. The first tick of
+    the return phase is latched (``Returning``): a tool carried past the end by the lag
+    is brought back to the end point, not sent along the path again.
+    With measurement noise (σ per axis, estimated from the second differences of the
+    measured position over NOISE_AVERAGING_TIME) a sample within the tolerance says
+    little: the ticks must be at least 12 σ² / tolerance² (the mean's error,
+    σ √(3 / n) in 3D, is then at most half the tolerance at two of its standard
+    deviations) and their mean position within the tolerance; a sample farther than
+    tolerance + 3√3 σ (the noise's reach) starts the count again, and so does a full
+    count whose mean is off. Without noise that is the tool within the tolerance on
+    every one of the ticks. A controller that leaves ``at_end`` None is finished once
+    its own ``finished`` has held on as many consecutive ticks.
     """
 
     def __init__(self, *, speed: float, max_acceleration: float, max_jerk: float,
                  period: float = 0.004, offset: float = 0.0, start_time: float = 0.0,
                  initial_reference: float = 0.0, max_angular_acceleration: float = math.inf,
-                 ramp_after_hold: bool = False):
+                 ramp_after_hold: bool = False, latency: float = 0.0):
         super().__init__()
         if not period > 0:
             raise ValueError(f"{type(self).__name__}: period must be > 0, got {period}")
+        if not (math.isfinite(latency) and latency >= 0):
+            raise ValueError(f"{type(self).__name__}: latency must be >= 0, got {latency}")
+        # A few parts in 1e9 of a period are the sum's round-off, not a tick of lag.
+        self._finish_ticks = 1 + max(0, math.ceil(latency / period - 1e-9))
+        self._noise_weight = min(1.0, period / NOISE_AVERAGING_TIME)
         if not max_angular_acceleration > 0:
             raise ValueError(f"{type(self).__name__}: max_angular_acceleration must be > 0, "
                              f"got {max_angular_acceleration}")
@@ -163,14 +210,15 @@ class PathController(LeafSystem):
         self._p_DC_port = self.DeclareVectorInputPort("p_DC_W", 3)
         self._hold_port = (self.DeclareVectorInputPort("hold", 1) if ramp_after_hold
                            else None)
-        # [elapsed time, finished latch, reference parameter σ, last ω_WE (3), travel sign].
-        self._state_index = self.DeclareDiscreteState(
-            np.array([-start_time, 0.0, self._initial_reference, 0.0, 0.0, 0.0, 1.0]))
+        # [elapsed time, finished latch, reference parameter σ, last ω_WE (3), travel sign,
+        # the finish's (see _STATE_SIZE)].
+        self._state_index = self.DeclareDiscreteState(self._InitialState(-start_time))
         # The command reads every input but ``hold`` (only the update reads it). A
         # station's hold signal may be declared on all sources (the simulated one is a
         # constant source that is), and with it in the prerequisites every integration
         # step invalidated the command: it was computed twice per tick.
         command_inputs = [self._path_port, self._X_WE_port, self._sbar_port, self._p_DC_port]
+        # The command and the finish's next state, (ControllerCommand, list).
         self._command_cache = self.DeclareCacheEntry(
             "command",
             ValueProducer(allocate=AbstractValue.Make(object()).Clone,
@@ -237,12 +285,36 @@ class PathController(LeafSystem):
     def period(self) -> float:
         return self._period
 
+    @property
+    def finish_ticks(self) -> int:
+        """The consecutive ticks the tool must be at the end point to finish without
+        measurement noise: 1 + ⌈latency / period⌉."""
+        return self._finish_ticks
+
+    def _InitialState(self, elapsed: float) -> np.ndarray:
+        state = np.zeros(_STATE_SIZE)
+        state[_ELAPSED] = elapsed
+        state[_REFERENCE] = self._initial_reference
+        state[_SIGN] = 1.0
+        return state
+
     def SetStartTime(self, context, start_time: float) -> None:
         """Starts the motion (the speed ramp) at ``start_time``, e.g. after a move to the
-        start pose; clears a latched finish and puts the reference back at its start."""
-        context.SetDiscreteState(self._state_index, np.array(
-            [context.get_time() - start_time, 0.0, self._initial_reference, 0.0, 0.0, 0.0,
-             1.0]))
+        start pose; clears a latched finish (and the return to the end point, the noise
+        estimate) and puts the reference back at its start."""
+        context.SetDiscreteState(self._state_index,
+                                 self._InitialState(context.get_time() - start_time))
+
+    def Returning(self, context) -> bool:
+        """Whether a previous tick's command said ``at_end``: the reference has stopped
+        at the path's end, and from then on the tool is only brought to the end point."""
+        return bool(context.get_discrete_state(self._state_index).value()[_RETURNING] > 0.5)
+
+    def MeasurementNoise(self, context) -> float:
+        """The standard deviation per axis of the measured position's noise, m, as
+        estimated up to the previous tick (0 before three measurements)."""
+        return math.sqrt(context.get_discrete_state(self._state_index).value()[_NOISE]
+                         / 18.0)
 
     def SetReference(self, context, sbar: float) -> None:
         """Puts the controller's own path parameter σ at ``sbar`` (e.g. a time-tracking
@@ -266,34 +338,96 @@ class PathController(LeafSystem):
         raise NotImplementedError
 
     def _Command(self, context) -> ControllerCommand:
-        return self._command_cache.Eval(context)
+        return self._command_cache.Eval(context)[0]
 
     def _CalcCachedCommand(self, context, abstract_value):
         state = context.get_discrete_state(self._state_index).value().tolist()
         elapsed, finished, reference = state[:3]
         if finished > 0.5:
             p_DC = self._p_DC_port.Eval(context)
-            abstract_value.set_value(ControllerCommand(
-                V_WE=self._StoppingTwist(state[3:6]),
+            abstract_value.set_value((ControllerCommand(
+                V_WE=self._StoppingTwist(state[_OMEGA]),
                 errors=np.array([0.0, 0.0, float(np.linalg.norm(p_DC)), 0.0, 0.0]),
-                speed=0.0, finished=True, travel_sign=state[6]))
+                speed=0.0, finished=True, travel_sign=state[_SIGN]), state[_AT_END_TICKS:]))
             return
         command = self.CalcCommand(context, elapsed, reference)
-        if command.finished:
-            command = ControllerCommand(V_WE=self._StoppingTwist(state[3:6]),
+        self._CheckCommand(command)
+        done, finish_state = self._JudgeFinish(context, state, command)
+        if done:
+            command = ControllerCommand(V_WE=self._StoppingTwist(state[_OMEGA]),
                                         errors=command.errors, speed=0.0, finished=True,
-                                        travel_sign=command.travel_sign)
-        elif self._max_angular_step < math.inf:
-            w = command.V_WE[:3].tolist()
-            step = (w[0] - state[3], w[1] - state[4], w[2] - state[5])
-            norm = math.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
-            if norm > self._max_angular_step:
-                V_WE = command.V_WE.copy()
-                k = self._max_angular_step / norm
-                V_WE[:3] = (state[3] + step[0] * k, state[4] + step[1] * k,
-                            state[5] + step[2] * k)
-                command = dataclasses.replace(command, V_WE=V_WE)
-        abstract_value.set_value(command)
+                                        travel_sign=command.travel_sign,
+                                        at_end=command.at_end)
+        else:
+            if command.finished:
+                command = dataclasses.replace(command, finished=False)
+            if self._max_angular_step < math.inf:
+                w = command.V_WE[:3].tolist()
+                step = (w[0] - state[3], w[1] - state[4], w[2] - state[5])
+                norm = math.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
+                if norm > self._max_angular_step:
+                    V_WE = command.V_WE.copy()
+                    k = self._max_angular_step / norm
+                    V_WE[:3] = (state[3] + step[0] * k, state[4] + step[1] * k,
+                                state[5] + step[2] * k)
+                    command = dataclasses.replace(command, V_WE=V_WE)
+        abstract_value.set_value((command, finish_state))
+
+    def _CheckCommand(self, command) -> None:
+        """A command of CalcCommand's contract (its V_WE 6 long, errors ERROR_NAMES's
+        layout): one that is not is named here, with the controller's class, not in
+        Drake's SetFromVector of the port it reaches."""
+        for name, value, size in (("V_WE", command.V_WE, 6),
+                                  ("errors", command.errors, len(ERROR_NAMES))):
+            if len(value) != size:
+                raise ValueError(f"{type(self).__name__}.CalcCommand returned {name} of "
+                                 f"length {len(value)}, the contract needs {size}"
+                                 + (f" ({', '.join(ERROR_NAMES)})" if name == "errors"
+                                    else " ([ω; v] of E in W)"))
+
+    def _JudgeFinish(self, context, state, command):
+        """Whether this tick finishes the run (class docstring, "The finish"), and the
+        finish's part of the next state (from _AT_END_TICKS on), on floats."""
+        p = self._X_WE_port.EvalAbstract(context).get_value().translation().tolist()
+        ticks, returning, history, noise = (state[_AT_END_TICKS], state[_RETURNING],
+                                            state[_HISTORY], state[_NOISE])
+        total = state[_AT_END_SUM]
+        previous, before = state[_P_PREVIOUS], state[_P_BEFORE]
+        if history >= 2.0:
+            d2 = [p[i] - 2.0 * previous[i] + before[i] for i in range(3)]
+            # A growing mean until NOISE_AVERAGING_TIME is filled, then an exponential one.
+            weight = max(self._noise_weight, 1.0 / (history - 1.0))
+            noise += weight * ((d2[0] * d2[0] + d2[1] * d2[1] + d2[2] * d2[2]) - noise)
+        sigma2 = noise / 18.0
+        tolerance = END_POSITION_TOLERANCE
+        done = False
+        if command.at_end is None:
+            ticks = ticks + 1.0 if command.finished else 0.0
+            done = ticks >= self._finish_ticks
+        elif command.at_end:
+            returning = 1.0
+            path = self._path_port.Eval(context)
+            end = path.position(path.duration).tolist()
+            offset = [p[0] - end[0], p[1] - end[1], p[2] - end[2]]
+            reach = tolerance + 3.0 * math.sqrt(3.0 * sigma2)
+            if math.sqrt(offset[0] ** 2 + offset[1] ** 2 + offset[2] ** 2) > reach:
+                ticks, total = 0.0, [0.0, 0.0, 0.0]
+            else:
+                ticks += 1.0
+                total = [total[i] + offset[i] for i in range(3)]
+                needed = max(float(self._finish_ticks),
+                             math.ceil(12.0 * sigma2 / (tolerance * tolerance)))
+                if ticks >= needed:
+                    mean = math.sqrt(sum((x / ticks) ** 2 for x in total))
+                    if mean <= tolerance:
+                        done = True
+                    else:
+                        ticks, total = 0.0, [0.0, 0.0, 0.0]
+        else:
+            ticks, total = 0.0, [0.0, 0.0, 0.0]
+        finish_state = [ticks, *total, returning, *p, *previous,
+                        min(history + 1.0, 1e9), noise]
+        return done, finish_state
 
     def _StoppingTwist(self, w_previous) -> np.ndarray:
         """The twist once finished: no translation, and the last ω brought to rest at
@@ -310,18 +444,22 @@ class PathController(LeafSystem):
         return V_WE
 
     def _Update(self, context, discrete_state):
-        command = self._Command(context)
-        elapsed, latched, reference = (
-            context.get_discrete_state(self._state_index).value()[:3].tolist())
+        command, finish_state = self._command_cache.Eval(context)
+        state = context.get_discrete_state(self._state_index).value()
+        elapsed, latched, reference = state[:3].tolist()
         finished = 1.0 if (command.finished or latched > 0.5) else 0.0
+        next_state = np.empty(_STATE_SIZE)
+        next_state[_AT_END_TICKS:] = finish_state
         if (self._hold_port is not None and self._hold_port.HasValue(context)
                 and self._hold_port.Eval(context)[0] > 0.5):
             # Held at rest: the next motion starts from rest, at the ramp's start.
-            discrete_state.set_value(self._state_index, np.array(
-                [0.0, finished, reference, 0.0, 0.0, 0.0, command.travel_sign]))
+            next_state[:_AT_END_TICKS] = [0.0, finished, reference, 0.0, 0.0, 0.0,
+                                          command.travel_sign]
+            discrete_state.set_value(self._state_index, next_state)
             return
         w = command.V_WE[:3].tolist()
-        discrete_state.set_value(self._state_index, np.array([
+        next_state[:_AT_END_TICKS] = [
             elapsed + self._period, finished,
             reference + self._period * command.reference_rate, w[0], w[1], w[2],
-            command.travel_sign]))
+            command.travel_sign]
+        discrete_state.set_value(self._state_index, next_state)

@@ -81,7 +81,8 @@ class GuidingVectorFieldController(BaselineController):
         remaining = max(path.duration - w, 0.0) * path.speed
         v_WE = scale * chi_p
         finished = False
-        if remaining <= 1e-9 and speed == 0.0:
+        # Once returning it stays so (closest_point says why).
+        if (remaining <= 1e-9 and speed == 0.0) or self.Returning(context):
             # The parameter has stopped at the end, and with it the field's speed: the
             # tool goes straight to the end point (at most at v), and only there is the
             # run finished.
