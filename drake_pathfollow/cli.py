@@ -10,7 +10,8 @@ from pathlib import Path
 from drake_pathfollow.control.travel import HEADING_POLICIES, TRAVEL_MODES
 from drake_pathfollow.models import ROBOT_NAMES
 from drake_pathfollow.scenario import (
-    CONTROLLER_SCHEMES, CheckScenario, LoadScenario, Scenario, ScenarioError)
+    CONTROLLER_SCHEMES, CheckScenario, LoadScenario, Scenario, ScenarioError,
+    ScenarioWarningsOnce)
 
 
 def _AddRunOptions(parser: argparse.ArgumentParser) -> None:
@@ -45,7 +46,14 @@ def ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
     """The scenario the options describe, and the folder its relative files are in.
 
     Raises ScenarioError (or ValueError) naming the file, key or option for anything
-    that cannot run, the points file included (checked here, before any work)."""
+    that cannot run, the points file included (checked here, before any work). A
+    ScenarioWarning is said once, with the file's name, though the file is checked as it
+    loads and again with the options (ScenarioWarningsOnce)."""
+    with ScenarioWarningsOnce():
+        return _ScenarioFromArguments(args)
+
+
+def _ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
     from drake_pathfollow.path.points_io import CheckPointsFile
 
     from drake_pathfollow.models import ShippedScenarioFile, ShippedScenarioNames
@@ -430,10 +438,12 @@ def _Command(args, argv) -> int:
 
         return RunSweepCommand(args)
     try:
-        if args.command == "simulate":
-            return _Simulate(args, program)
-        if args.command == "run":
-            return _Run(args, program)
+        # Each ScenarioWarning once, however often the scenario is checked on the way.
+        with ScenarioWarningsOnce():
+            if args.command == "simulate":
+                return _Simulate(args, program)
+            if args.command == "run":
+                return _Run(args, program)
     except (ScenarioError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

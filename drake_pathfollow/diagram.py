@@ -19,10 +19,12 @@ import numpy as np
 from pydrake.systems.framework import Diagram, DiagramBuilder, OutputPort
 
 from drake_pathfollow.controllers.make_path_controller import MakePathController
+from drake_pathfollow.controllers.controller_contract import CheckControllerPorts
 from drake_pathfollow.controllers.path_controller import PathController
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.planning.plan_run import AllowedRunTime, PlanRun, RunPlan
-from drake_pathfollow.scenario import Scenario, ScenarioError
+from drake_pathfollow.planning.push_check import CheckPushLoads
+from drake_pathfollow.scenario import Scenario, ScenarioError, ScenarioErrorPrefix
 from drake_pathfollow.station.make_station import PUSH_INPUT_PORT, MakeStation
 from drake_pathfollow.station.station_handle import StationHandle
 from drake_pathfollow.systems.differential_ik import DifferentialIK
@@ -230,6 +232,7 @@ def AddControlChain(builder: DiagramBuilder, plan: RunPlan,
     if not isinstance(controller, PathController):
         raise TypeError(f"make_controller returned a {type(controller).__name__}, not a "
                         "PathController (drake_pathfollow.controllers.path_controller)")
+    CheckControllerPorts(controller)
     builder.AddNamedSystem("controller", controller)
     diff_ik = builder.AddNamedSystem("diff_ik", DifferentialIK(
         plan.plant, plan.frame_E, plan.limits, period=period,
@@ -269,12 +272,15 @@ def AddToolPush(builder: DiagramBuilder, plan: RunPlan, chain: ControlChain,
     # which are not known here).
     allowed = AllowedRunTime(scenario, plan.path.duration,
                              chain.controller.speed_profile.ramp_time)
+    # "<file>: " as LoadScenario's own checks name the scenario.
+    prefix = ScenarioErrorPrefix(scenario)
     for index, push in enumerate(pushes):
         if push.at + push.duration > allowed:
             raise ScenarioError(
-                f"disturbances.pushes[{index}]: at + duration ({push.at + push.duration:g} "
-                f"s) must be within the run: the path's duration, its ramps and "
-                f"time_margin allow {allowed:g} s")
+                f"{prefix}disturbances.pushes[{index}]: at + duration "
+                f"({push.at + push.duration:g} s) must be within the run: the path's "
+                f"duration, its ramps and time_margin allow {allowed:g} s")
+    CheckPushLoads(plan)
     push = builder.AddNamedSystem("tool_push", ToolPush(
         [(p.at, p.duration, p.force, p.frame) for p in pushes]))
     builder.Connect(chain.path_source.get_desired_path_output_port(),

@@ -10,6 +10,8 @@ SI units throughout (m, rad, s); the EGM boundary alone speaks mm and degrees.
 """
 
 
+import contextlib
+import contextvars
 import dataclasses
 import functools
 import inspect
@@ -392,7 +394,32 @@ def LoadScenario(*, filename: str | Path | None = None, data: str | None = None)
     except Exception as e:  # yaml_load_typed raises RuntimeError/KeyError/TypeError
         raise ScenarioError(f"{where}: {_Clipped(str(e), 300)}") from e
     CheckScenario(scenario, where=where)
+    SetScenarioSource(scenario, where)
     return scenario
+
+
+# The attribute a loaded Scenario keeps its file's name in (not a field: it is no key of
+# the YAML, and a scenario made in Python has none).
+_SOURCE_ATTRIBUTE = "_drake_pathfollow_source"
+
+
+def SetScenarioSource(scenario: Scenario, where: str | None) -> None:
+    """Records where ``scenario`` came from (its file's name, or "<scenario text>"), for
+    the checks made after loading (diagram.AddToolPush) to name it as LoadScenario's do."""
+    setattr(scenario, _SOURCE_ATTRIBUTE, where)
+
+
+def ScenarioSource(scenario: Scenario) -> str | None:
+    """Where ``scenario`` was loaded from (LoadScenario: the file's name, or "<scenario
+    text>"); None for one made in Python."""
+    return getattr(scenario, _SOURCE_ATTRIBUTE, None)
+
+
+def ScenarioErrorPrefix(scenario: Scenario) -> str:
+    """"<file>: " for a scenario loaded from a file or text (ScenarioSource), else "":
+    the start of a ScenarioError's message, as LoadScenario's checks write it."""
+    where = ScenarioSource(scenario)
+    return f"{where}: " if where else ""
 
 
 def _CheckKeys(document, schema, prefix: str, where: str) -> None:
@@ -686,11 +713,46 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
 
 
 class ScenarioWarning(UserWarning):
-    """A scenario value that is legal but unwise (CheckScenario says which and why)."""
+    """A scenario value that is legal but unwise (CheckScenario says which and why).
+
+    Its message is "<where>: <what>"; ``where`` (the file, or how the scenario was
+    given) and ``what`` (the key and why) are kept apart, so that the same warning about
+    the same scenario checked twice is told once (ScenarioWarningsOnce)."""
+
+    def __init__(self, message: str, *, where: str = "", what: str = ""):
+        super().__init__(message)
+        self.where = where
+        self.what = what or message
 
 
-def _Warn(message: str) -> None:
-    warnings.warn(ScenarioWarning(message), stacklevel=3)
+# The warnings said within ScenarioWarningsOnce, by what they say (None: outside it).
+_WARNED: contextvars.ContextVar[set | None] = contextvars.ContextVar(
+    "scenario_warnings_said", default=None)
+
+
+@contextlib.contextmanager
+def ScenarioWarningsOnce():
+    """Within it, a ScenarioWarning says its key and problem once, however often the
+    scenario is checked: the CLI checks a loaded file again with its options applied,
+    and the same warning came twice, under two names for the same file (the first,
+    with the file's name, is the one kept). Nested, the outermost one counts."""
+    if _WARNED.get() is not None:
+        yield
+        return
+    token = _WARNED.set(set())
+    try:
+        yield
+    finally:
+        _WARNED.reset(token)
+
+
+def _Warn(where: str, what: str) -> None:
+    said = _WARNED.get()
+    if said is not None:
+        if what in said:
+            return
+        said.add(what)
+    warnings.warn(ScenarioWarning(f"{where}: {what}", where=where, what=what), stacklevel=3)
 
 
 # The lag of a real ABB controller in EGM, s: 10-20 ms documented, up to about 150 ms
@@ -725,7 +787,7 @@ def _CheckStationLag(s: SimEgmStation, where: str) -> None:
             "with a strong \\LpFilter); beyond that the path's speed profile and stop are "
             "executed long after the controller decided them")
     if s.time_constant < 0.5 * s.egm_period:
-        _Warn(f"{where}: station.time_constant ({s.time_constant:g} s) is below half the "
+        _Warn(where, f"station.time_constant ({s.time_constant:g} s) is below half the "
               f"EGM cycle station.egm_period ({s.egm_period:g} s): no real controller "
               "follows each cycle's reference step at once (ABB documents a lag of 10-20 "
               "ms); the simulated arm then jerks at every cycle and its speed overshoots "
@@ -796,7 +858,7 @@ def _CheckLoopGains(scenario: "Scenario", where: str) -> None:
                 f">= π/2 of phase to the lag (gain·delay + atan(gain·time_constant)), so "
                 "its correction oscillates without bound")
         if phase >= WARN_LOOP_PHASE:
-            _Warn(f"{where}: {key} ({gain:g} 1/s) leaves {what} a phase margin of "
+            _Warn(where, f"{key} ({gain:g} 1/s) leaves {what} a phase margin of "
                   f"{math.degrees(math.pi / 2 - phase):.0f} deg against this station's "
                   f"lag ({how}); it overshoots by a quarter or more (below "
                   f"{_LargestGain(delay, time_constant, WARN_LOOP_PHASE):.3g} 1/s it "
@@ -804,14 +866,14 @@ def _CheckLoopGains(scenario: "Scenario", where: str) -> None:
     # A tool that starts off the path comes 95 % of the way in 3 / |beta_s|.
     settle = 3.0 / abs(c.beta_s)
     if settle > scenario.time_margin:
-        _Warn(f"{where}: controller.beta_s ({c.beta_s:g} 1/s) converges in 3/|beta_s| = "
+        _Warn(where, f"controller.beta_s ({c.beta_s:g} 1/s) converges in 3/|beta_s| = "
               f"{settle:.3g} s, longer than time_margin ({scenario.time_margin:g} s): a "
               "tool started or pushed off the path is still off it when the run ends")
     if c.scheme == "converging_path" and c.travel == "tool_axis":
         for key, gain in (("controller.k1", c.k1), ("controller.k2", c.k2)):
             # The benchmarks' fastest tool_axis runs have k = |beta_s| / 5 and run clean.
             if gain < 0.1 * abs(c.beta_s):
-                _Warn(f"{where}: {key} ({gain:g} 1/s) is below a tenth of "
+                _Warn(where, f"{key} ({gain:g} 1/s) is below a tenth of "
                       f"|controller.beta_s| ({abs(c.beta_s):g} 1/s): the direction law is "
                       "the inner loop of the converging path (the tool translates along "
                       "its travel axis), and an inner loop that much slower than the outer "
@@ -859,10 +921,10 @@ def _CheckLatencyCompensation(scenario: "Scenario", where: str) -> None:
             "lead at all would put it outside (0.2 s on a 46 mm raster at 10 mm/s: 1.7 mm "
             "overshoot; 1 s: the run fails)")
     if isinstance(s, SimEgmStation) and L_c > 0 and abs(L_c - own) > 0.5 * own:
-        _Warn(f"{where}: controller.latency_compensation ({L_c:g} s) differs from "
+        _Warn(where, f"controller.latency_compensation ({L_c:g} s) differs from "
               f"{what} by more than half of it: leave it negative to use the station's own")
     if isinstance(s, EgmStation) and L_c > s.egm_period + ABB_DOCUMENTED_LAG[1]:
-        _Warn(f"{where}: controller.latency_compensation ({L_c:g} s) exceeds egm_period + "
+        _Warn(where, f"controller.latency_compensation ({L_c:g} s) exceeds egm_period + "
               f"the 20 ms ABB documents ({s.egm_period + ABB_DOCUMENTED_LAG[1]:g} s): set "
               "the latency measured on the cell (docs/real_cell.md)")
 
@@ -899,14 +961,14 @@ def _WarnMeasurementNoise(d: "DisturbanceConfig", where: str) -> None:
 
     sigma = d.measurement_noise_position
     if sigma >= 0.25 * DEFAULT_REACQUIRE_DISTANCE:
-        _Warn(f"{where}: disturbances.measurement_noise_position ({sigma:g} m) is at least "
+        _Warn(where, f"disturbances.measurement_noise_position ({sigma:g} m) is at least "
               f"a quarter of the projector's re-acquire distance "
               f"({DEFAULT_REACQUIRE_DISTANCE:g} m): a measurement that far off the path "
               "(one tick in a thousand at 4 sigma) starts a global search, the foot point "
               "jumps along the path and the run may stop early (0.01 m: at 64 % of a "
               "raster, the controller latched 'finished')")
     elif sigma >= DEFAULT_CONVERGE_THRESHOLD:
-        _Warn(f"{where}: disturbances.measurement_noise_position ({sigma:g} m) is at least "
+        _Warn(where, f"disturbances.measurement_noise_position ({sigma:g} m) is at least "
               f"the {DEFAULT_CONVERGE_THRESHOLD:g} m the metrics call converged and the "
               "controller's finish test allows: the tool is steered by noise of that size "
               "and the finish is judged on one noisy measurement")
@@ -1030,7 +1092,9 @@ def _CheckServoGains(s: SimEgmStation, where: str) -> None:
 def ScenarioReplace(scenario: Scenario, **changes) -> Scenario:
     """A copy of ``scenario`` with top-level fields replaced, checked again."""
     result = dataclasses.replace(scenario, **changes)
-    CheckScenario(result)
+    where = ScenarioSource(scenario)
+    CheckScenario(result, **({"where": where} if where else {}))
+    SetScenarioSource(result, where)
     return result
 
 

@@ -2,6 +2,8 @@
 take make_controller, a callable (scenario, plan) -> PathController (the base class of
 drake_pathfollow.controllers.path_controller), instead of the scheme's factory."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -9,7 +11,7 @@ from drake_pathfollow.controllers.path_controller import (
     ControllerCommand, PathController, ToolAtPathEnd)
 from drake_pathfollow.diagram import BuildPathFollowingDiagram
 from drake_pathfollow.path import DesiredPath
-from drake_pathfollow.runs.simulate import SimulateScenario
+from drake_pathfollow.runs.simulate import SimulateScenario, SimulationError
 from drake_pathfollow.scenario import LoadScenario
 
 # Convergence rate of the test's controller, 1/s.
@@ -89,3 +91,24 @@ def test_simulate_runs_the_own_controller_to_the_end():
     # Steady on the path: the law's lag error v²κ·L/GAIN is under the contract's 0.5 mm
     # (κ ≤ 5 mm·π² / (20 mm)² = 123 /m at the bend, L = 18 ms of the station: 0.11 mm).
     assert m["cross_track_max_m"] <= 0.5e-3
+
+
+class _ShortErrors(StraightProportional):
+    """StraightProportional whose errors leave out the last two of ERROR_NAMES."""
+
+    def CalcCommand(self, context, elapsed, reference):
+        command = super().CalcCommand(context, elapsed, reference)
+        return dataclasses.replace(command, errors=command.errors[:3])
+
+
+def test_a_command_of_the_wrong_length_is_named_with_the_controller():
+    def Make(scenario, plan):
+        control = scenario.controller
+        return _ShortErrors(speed=plan.path.speed, max_acceleration=control.max_acceleration,
+                            max_jerk=control.max_jerk, period=plan.period,
+                            offset=plan.station.bookkeeping_fraction * plan.period)
+    # At its first tick, named, the run stopped (SimulationError) with what it logged.
+    with pytest.raises(SimulationError, match=r"_ShortErrors.CalcCommand returned errors "
+                                              r"of length 3, the contract needs 5 \(e1, e2"):
+        SimulateScenario(_Scenario(), path=_Path(), save_figures=False,
+                         make_controller=Make)

@@ -15,7 +15,7 @@ from drake_pathfollow.models import HomePositions
 from drake_pathfollow.scenario import Scenario
 from drake_pathfollow.runs.simulate import (
     CollectRun, DescribePath, FollowPath, PrepareOutputFolder, SaySpeedCap,
-    SimulationError, SimulationResult, TimeLimit, TimeLimitError)
+    SimulationResult, TimeLimit, TimeLimitError)
 from drake_pathfollow.station.egm_settings import OpenEgmTransport
 from drake_pathfollow.station.profile import StationProfileOf
 from drake_pathfollow.station.station_handle import RobotNotReady
@@ -185,18 +185,6 @@ def FollowPathInTime(built, simulator, scenario: Scenario, *, start_time: float,
                           held=held, capped=(limit - start_time) < allowed + held)
 
 
-def _SaveLogWithApproach(built, path_log, out: Path | None) -> None:
-    """Rewrites ``out``/log.npz with the approach's rows before the path's, each row's
-    phase in its ``phase`` key (CollectRun wrote the path's: the metrics and figures
-    are of those), as log.csv has them."""
-    if out is None or path_log is None or built.recorder.num_rows(PHASE_APPROACH) == 0:
-        return
-    built.recorder.MakeRunLog(
-        simulated_s=path_log.simulated_s, wall_s=path_log.wall_s,
-        travel_axis_E=path_log.travel_axis_E, approach_axis_E=path_log.approach_axis_E,
-        tick_compute_s=path_log.tick_compute_s, phase=None).SaveNpz(out / "log.npz")
-
-
 def _WarmUp(built) -> None:
     """Runs the chain once on a scratch context before the robot is there: the first
     evaluation of everything (projection, law, QP) takes tens of milliseconds, which on
@@ -359,12 +347,7 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
     run_metrics = dict(station_metrics or {})
     # The log's rows, the approach's included (the other metrics are the path's).
     run_metrics["samples"] = built.recorder.num_rows(phase=None)
-    try:
-        result = CollectRun(built, scenario, context, out=out, meshcat=None,
-                            wall_s=wall_s, error=error, save_figures=save_figures,
-                            station_metrics=run_metrics, planned=planned)
-    except SimulationError as e:
-        _SaveLogWithApproach(built, e.log, out)
-        raise
-    _SaveLogWithApproach(built, result.log, out)
-    return result
+    # CollectRun writes log.npz with every row, the approach's first (its phase column).
+    return CollectRun(built, scenario, context, out=out, meshcat=None, wall_s=wall_s,
+                      error=error, save_figures=save_figures, station_metrics=run_metrics,
+                      planned=planned)

@@ -21,6 +21,7 @@ from drake_pathfollow.analysis.run_log import RunLog
 from drake_pathfollow.scenario import Scenario, ScenarioError
 from drake_pathfollow.station.profile import StationProfileOf
 from drake_pathfollow.systems.differential_ik import DifferentialIKStatus
+from drake_pathfollow.systems.run_recorder import PHASE_APPROACH
 
 # Simulated time between progress reports and between checks for the end of the run, s.
 _CHUNK = 0.25
@@ -339,22 +340,28 @@ def CollectRun(built: PathFollowingDiagram, scenario: Scenario, context, *, out:
                save_figures: bool = True,
                station_metrics: dict | None = None,
                planned: PlannedSpeed | None = None) -> SimulationResult:
-    """Keeps what the run logged and writes its outputs into ``out`` (log.npz, the
-    streamed log.csv, meshcat.html, metrics.json, figures), also for a run that stopped
-    early; raises SimulationError for one that did. ``station_metrics`` (e.g. what the
+    """Keeps what the run logged and writes its outputs into ``out`` (log.npz, once:
+    every row with its ``phase``, as the streamed log.csv; meshcat.html, metrics.json,
+    figures: the metrics, figures and the result's log are the path's rows), also for a
+    run that stopped early; raises SimulationError for one that did. ``station_metrics`` (e.g. what the
     EGM loop counted) are added to the metrics as they are; ``planned`` is the run's
     PlanSpeed when it was made before the run (else it is made here)."""
     path = built.path
     profile = built.controller.speed_profile
     built.recorder.Close()
-    log = built.recorder.MakeRunLog(
-        simulated_s=context.get_time() - _RecordingStart(built), wall_s=wall_s,
-        travel_axis_E=scenario.controller.travel_axis_E,
-        approach_axis_E=scenario.controller.approach_axis_E,
-        tick_compute_s=built.diff_ik.tick_compute_times())
+    run_log = dict(simulated_s=context.get_time() - _RecordingStart(built), wall_s=wall_s,
+                   travel_axis_E=scenario.controller.travel_axis_E,
+                   approach_axis_E=scenario.controller.approach_axis_E,
+                   tick_compute_s=built.diff_ik.tick_compute_times())
+    # The metrics and figures are the path's rows; log.npz has every row, the approach's
+    # (a `run`'s move to the start) first, each with its phase, as log.csv has them:
+    # written once, here.
+    log = built.recorder.MakeRunLog(**run_log)
+    saved = (built.recorder.MakeRunLog(**run_log, phase=None)
+             if built.recorder.num_rows(PHASE_APPROACH) else log)
     files = []
     if out is not None:
-        log.SaveNpz(out / "log.npz")
+        saved.SaveNpz(out / "log.npz")
         files += [out / "log.npz", out / "log.csv"]
     if meshcat is not None:
         meshcat.StopRecording()

@@ -2,10 +2,13 @@
 on the tool (DisturbanceConfig; the comparison of benchmarks/compare.py runs every
 controller through the first two)."""
 
+from dataclasses import dataclass
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import LeafSystem
 
 
@@ -144,6 +147,20 @@ class ArmStall(LeafSystem):
             output.SetFromVector(self._velocity_port.Eval(context))
 
 
+def PushForceW(force, frame: str, path=None, sbar_c: float | None = None) -> np.ndarray:
+    """A push's ``force`` (N) in W: as it is for ``frame`` "world"; for "path", its x
+    along the unit tangent at the foot point ``sbar_c`` of ``path``, z along the path's
+    normal (made orthogonal to it), y = z × x."""
+    force = np.asarray(force, dtype=float)
+    if frame == "world":
+        return force
+    _, velocity, _, normal = path.PointFrame(sbar_c)
+    x = velocity / np.linalg.norm(velocity)
+    z = normal - (normal @ x) * x
+    z /= np.linalg.norm(z)
+    return force[0] * x + force[1] * np.cross(z, x) + force[2] * z
+
+
 class ToolPush(LeafSystem):
     """Pushes on the tool: the force of each push acting from its start for its duration,
     on the TCP, expressed in W (the simulated station applies it to the tool body
@@ -198,14 +215,7 @@ class ToolPush(LeafSystem):
         for start, end, force, frame in self._pushes:
             if not start <= time < end:
                 continue
-            if frame == "world":
-                total += force
-                continue
-            _, velocity, _, normal = path.PointFrame(sbar_c)
-            x = velocity / np.linalg.norm(velocity)
-            z = normal - (normal @ x) * x
-            z /= np.linalg.norm(z)
-            total += force[0] * x + force[1] * np.cross(z, x) + force[2] * z
+            total += PushForceW(force, frame, path, sbar_c)
         return total
 
     def _CalcForce(self, context, output):
@@ -216,3 +226,81 @@ class ToolPush(LeafSystem):
             path = self._path_port.Eval(context)
             sbar_c = float(self._sbar_port.Eval(context)[0])
         output.SetFromVector(np.concatenate([np.zeros(3), self.Force(time, path, sbar_c)]))
+
+
+def ServoPulsePeak(kp: float, kd: float, duration: float) -> float:
+    """The largest x of x'' + kd x' + kp x = u, u = 1 on [0, duration] and 0 after, from
+    rest: the peak deflection per unit M⁻¹ Jᵀ F of a joint under the simulated servo
+    (inverse dynamics: ë + kd ė + kp e = M⁻¹ Jᵀ F, s²). Exact on its samples (the
+    pulse's discretisation by the matrix exponential), 2000 of them over the pulse and
+    as many over the five slowest time constants after it."""
+    from scipy.linalg import expm
+
+    A = np.array([[0.0, 1.0], [-float(kp), -float(kd)]])
+    B = np.array([0.0, 1.0])
+    # The slowest decay of the free response, 1/s (kp, kd > 0: both roots stable).
+    slowest = float(np.min(np.abs(np.linalg.eigvals(A).real)))
+
+    def Steps(h: float, count: int, state: np.ndarray, forced: bool) -> tuple:
+        # [A B; 0 0] h: its exponential holds e^{Ah} and ∫_0^h e^{Aτ} dτ B.
+        M = np.zeros((3, 3))
+        M[:2, :2], M[:2, 2] = A * h, B * h
+        E = expm(M)
+        peak = 0.0
+        for _ in range(count):
+            state = E[:2, :2] @ state + (E[:2, 2] if forced else 0.0)
+            peak = max(peak, state[0])
+        return peak, state
+
+    peak_in, state = Steps(float(duration) / 2000, 2000, np.zeros(2), True)
+    peak_after, _ = Steps(5.0 / slowest / 2000, 2000, state, False)
+    return max(peak_in, peak_after)
+
+
+@dataclass(frozen=True)
+class PushLoad:
+    """What one push asks of the arm at one pose."""
+
+    # Joint torques Jᵀ F that hold the force, N m (v order: joint_1..joint_6).
+    torques: np.ndarray
+    # The joints' effort limits, N m.
+    effort_limits: np.ndarray
+    # The TCP's peak deflection under the servo, m: |J M⁻¹ Jᵀ F| · ServoPulsePeak.
+    excursion: float
+
+    @property
+    def ratio(self) -> float:
+        """max_i |τ_i| / effort_i: above 1 the servo cannot hold the push."""
+        return float(np.max(np.abs(self.torques) / self.effort_limits))
+
+    @property
+    def joint(self) -> int:
+        """Index (from 0) of the joint loaded the most against its limit."""
+        return int(np.argmax(np.abs(self.torques) / self.effort_limits))
+
+
+def PushLoadAt(plant, frame_E, q, F_W, *, pulse_peak: float | None = None,
+               context=None) -> PushLoad:
+    """The load of the force ``F_W`` (N, in W) on the TCP of ``plant``'s arm at joint
+    positions ``q``: the torques Jᵀ F its joints must resist, and the TCP's predicted
+    deflection J M⁻¹ Jᵀ F · ``pulse_peak`` (ServoPulsePeak of the servo and the push's
+    duration: the prediction the push's test checks against the dynamic station; None:
+    the excursion is not computed, NaN). ``context``: a context of ``plant`` to use (its
+    positions are set), else a new one."""
+    context = context or plant.CreateDefaultContext()
+    plant.SetPositions(context, np.asarray(q, dtype=float))
+    J = plant.CalcJacobianTranslationalVelocity(
+        context, JacobianWrtVariable.kV, frame_E, [0.0, 0.0, 0.0], plant.world_frame(),
+        plant.world_frame())
+    F_W = np.asarray(F_W, dtype=float)
+    torques = J.T @ F_W
+    effort = np.full(plant.num_velocities(), np.inf)
+    for index in plant.GetJointActuatorIndices():
+        actuator = plant.get_joint_actuator(index)
+        if actuator.effort_limit() > 0:
+            effort[actuator.joint().velocity_start()] = actuator.effort_limit()
+    excursion = float("nan")
+    if pulse_peak is not None:
+        deflection = J @ np.linalg.solve(plant.CalcMassMatrix(context), torques)
+        excursion = float(np.linalg.norm(deflection)) * float(pulse_peak)
+    return PushLoad(torques=torques, effort_limits=effort, excursion=excursion)
