@@ -145,7 +145,10 @@ class ControllerConfig:
     max_tilt_angle: float = 0.785
     # Largest tool angular speed the controller commands, rad/s. The direction law's
     # feedback asks k·(error) rad/s, several rad/s for a large initial error, which the
-    # joints' acceleration limits cannot deliver at once.
+    # joints' acceleration limits cannot deliver at once. With travel tool_plane it caps
+    # the approach axis's swing only: the turn about the approach axis is the heading
+    # policy's (limited by max_heading_rate, or the plan's own with hold) and, in the
+    # speed plan, the joints'.
     max_angular_speed: float = 1.5
     # Tool angular acceleration the path's turns may ask for, rad/s².
     max_angular_acceleration: float = 20.0

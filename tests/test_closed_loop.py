@@ -167,15 +167,14 @@ def test_vertical_stretch_in_the_defaults():
     m = result.metrics
     assert m["path_completed"], m["reasons"]
     assert m["tracking_cross_track_max_m"] <= 0.3e-3
-    # Over the 90° edges (10 mm radius) the tool turns at v/r and more (the held wrist
-    # turns its heading too): above 80 % of max_angular_speed at 8 mm/s. The speed plan
-    # slows there and says so (where, what binds). Everywhere the tool runs at the plan's
+    # Over the 90° edges (10 mm radius) the approach axis swings at v/r = 0.8 rad/s at
+    # 8 mm/s, under 80 % of max_angular_speed (1.2 rad/s); the held wrist's turn about
+    # the approach axis on top is the joints' to bound, not the cap's (FreeSpinAxis), so
+    # the plan runs the whole stretch at v. Everywhere the tool runs at the plan's
     # speed: within 1 % of v of the command a station latency before, and its mean
     # within 1 % of v of the command's mean over the steady window.
-    assert m["speed_drops"]
-    assert all(drop.endswith(("tool angular speed", "acceleration", "velocity"))
-               for drop in m["speed_drops"])
-    assert m["speed_fastest_constant_mps"] < m["speed_target_mps"]
+    assert m["speed_drops"] == []
+    assert m["speed_fastest_constant_mps"] >= m["speed_target_mps"]
     assert m["speed_on_command_fraction"] >= 0.99
     v = m["speed_target_mps"]
     t = np.asarray(result.log.t)

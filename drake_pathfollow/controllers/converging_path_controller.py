@@ -56,7 +56,10 @@ class ConvergingPathController(PathController):
     the feed-forward b_d × ḃ_d as the foot point moves; about it the heading policy
     turns the tool: not at all (hold), or onto the tangent's direction within the plane
     (follow) or the path's line, either sign (reverse; PathLine), at k_heading·error plus
-    the target's own turn rate, rate- and acceleration-limited (HeadingRate). With hold
+    the target's own turn rate, rate- and acceleration-limited (HeadingRate). Of ω only
+    the approach axis's swing (the part off b) is capped at ``max_angular_speed``: the
+    turn about b is the heading policy's own, and the speed plan leaves it to the joints
+    (planning.plan_run.FreeSpinAxis). With hold
     and a ``heading_table`` (the planner's: the heading the arm gives the tool along the
     path with joint 6 still, RunPlan.heading_table) the heading is steered onto it the
     same way, so the wrist does not spin; without one it is kept in the arm's frame
@@ -367,9 +370,15 @@ class ConvergingPathController(PathController):
                     rate = HeadingRate(heading_error, feedforward, previous, travel,
                                        self.period)
                 w_WE = AddScaled(w_WE, rate - Dot(w_WE, b_W), b_W)
-        w_norm = Norm(w_WE)
-        if w_norm > self._max_angular_speed:
-            w_WE = vector3.Scale(self._max_angular_speed / w_norm, w_WE)
+        # The cap is on the approach axis's swing, the part of ω off b: the turn about b
+        # is the heading law's, rate-limited there (max_heading_rate) or the plan's own
+        # (hold), and the speed plan leaves it to the joints (planning.FreeSpinAxis).
+        spin = Dot(w_WE, b_W)
+        swing = AddScaled(w_WE, -spin, b_W)
+        swing_norm = Norm(swing)
+        if swing_norm > self._max_angular_speed:
+            w_WE = AddScaled(vector3.Scale(self._max_angular_speed / swing_norm, swing),
+                             spin, b_W)
         errors = np.array([math.nan, math.nan, Norm(p_DC), approach_error, heading_error])
         return ControllerCommand(V_WE=np.array(w_WE + v_WE), errors=errors,
                                  speed=speed, finished=False, travel_sign=sign)

@@ -150,7 +150,8 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
                 velocity_limit=limits.velocity, acceleration_limit=limits.acceleration,
                 speed=path.speed, max_acceleration=control.max_acceleration,
                 max_jerk=control.max_jerk, max_angular_speed=control.max_angular_speed,
-                joint_names=ROBOT_JOINT_NAMES), path.speed)
+                joint_names=ROBOT_JOINT_NAMES,
+                free_spin_axis_E=FreeSpinAxis(control, travel)), path.speed)
         except RuntimeError as e:
             # Toppra can fail on a joint path it cannot discretise (it says so); the
             # run is not lost for it: the caps bound the same joints, with s̈ = 0.
@@ -179,6 +180,22 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
                    q_along_path=q_along_path, speed_limit=speed_limit, latency=latency,
                    heading_table=heading_table, joint_path=joint_path,
                    move_tcp_speed=MoveTcpSpeed(plant, frame_E))
+
+
+def FreeSpinAxis(control, travel) -> np.ndarray | None:
+    """The tool axis (in E) whose spin the angular cap leaves free: with tool_plane
+    travel the approach axis, else None (the cap counts all of ω).
+
+    With tool_plane the heading laws limit the turn about the approach axis themselves
+    (max_heading_rate, or the plan's heading fed forward), so the cap, there for the
+    direction and alignment feedback, counts only the approach axis's own swing. Counted
+    whole, the spin that a lead angle with heading hold asks of joint 4 at every U-turn
+    (1.07 of 1.07 rad/s on the led blade, each joint under 18 % of its limit) held the
+    blade to 9 mm/s."""
+    if travel is None or travel.mode != "tool_plane":
+        return None
+    b_E = np.asarray(control.approach_axis_E, dtype=float)
+    return b_E / np.linalg.norm(b_E)
 
 
 def AllowedRunTime(scenario: Scenario, path_duration: float, ramp_time: float,

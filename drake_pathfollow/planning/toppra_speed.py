@@ -97,6 +97,10 @@ class ToppraSpeedLimit:
         margin: fraction of the joint limits to plan for (the rest is for feedback).
         max_angular_speed: cap on the tool's angular speed, rad/s (inf: none), with the
             joints' margin: |ω| = |ω'(s)| ṡ ≤ margin·max_angular_speed at every knot.
+        free_spin_axis_E: a unit axis of the tool (in E) whose spin the cap does not
+            count: it caps |ω − (ω·b_W) b_W|, b_W that axis in W (None: all of ω). The
+            tool_plane travel's approach axis: its heading law limits that turn itself,
+            and the joints' limits bound it here as everywhere.
         joint_names: names for ``cause``, default joint_1..joint_nq.
 
     Raises:
@@ -107,8 +111,15 @@ class ToppraSpeedLimit:
 
     def __init__(self, plant, frame_E, s, q, dq_ds=None, *, velocity_limit,
                  acceleration_limit, speed, max_acceleration, max_jerk, margin=0.8,
-                 max_angular_speed=math.inf, joint_names=None):
+                 max_angular_speed=math.inf, joint_names=None, free_spin_axis_E=None):
         nq = plant.num_positions()
+        if free_spin_axis_E is not None:
+            free_spin_axis_E = _Array("free_spin_axis_E", free_spin_axis_E, 1)
+            norm = float(np.linalg.norm(free_spin_axis_E)) if len(free_spin_axis_E) == 3 \
+                else 0.0
+            if not abs(norm - 1.0) < 1e-6:
+                raise ValueError(f"ToppraSpeedLimit: free_spin_axis_E must be a unit "
+                                 f"3-vector, got {free_spin_axis_E.tolist()}")
         s = _Array("s", s, 1)
         q = _Array("q", q, 2)
         if len(s) < 3:
@@ -171,7 +182,7 @@ class ToppraSpeedLimit:
         grid = _Grid(s, GRID_SPACING)
         kept = None  # the last solution with traps, used if no finer grid is free of them
         for refinement in range(_MAX_REFINEMENTS + 1):
-            knots = _Knots(plant, frame_E, path, grid)
+            knots = _Knots(plant, frame_E, path, grid, free_spin_axis_E)
             static = _StaticBound(knots, velocity, acceleration, speed, box)
             # The ends free: as fast as every constraint allows there at s̈ = 0.
             solved = ToppraProfile(path, plant, frame_E, grid, velocity=velocity,
@@ -192,7 +203,7 @@ class ToppraSpeedLimit:
         v_raw, _ = solved
         self._grid, self._knots = grid, knots
         with np.errstate(divide="ignore", over="ignore"):
-            by_turn = angular / np.linalg.norm(knots.w, axis=1)
+            by_turn = angular / np.linalg.norm(knots.w_capped, axis=1)
             # At constant speed (s̈ = 0) every joint within margin and the tool's
             # angular speed under the cap (its norm, not Toppra's box).
             by_joints = np.minimum(velocity / np.abs(knots.dq), np.sqrt(
@@ -289,7 +300,7 @@ class ToppraSpeedLimit:
                        for j, name in enumerate(self._joint_names)]
         candidates.append((np.linalg.norm(k.p[index]) * v / self._speed, "tool speed"))
         if np.isfinite(self._angular):
-            candidates.append((np.linalg.norm(k.w[index]) * v / self._angular,
+            candidates.append((np.linalg.norm(k.w_capped[index]) * v / self._angular,
                                "tool angular speed"))
         return max(candidates)
 
@@ -423,21 +434,26 @@ class _KnotData:
     d2q: np.ndarray  # q''(s)
     w: np.ndarray  # ω_WE per metre, in W, (N+1, 3)
     p: np.ndarray  # v_WE per metre, in W
+    w_capped: np.ndarray  # the part of w the angular cap counts (w less the free spin)
 
 
-def _Knots(plant, frame_E, path, grid) -> _KnotData:
+def _Knots(plant, frame_E, path, grid, free_spin_axis_E=None) -> _KnotData:
     dq = np.array([path.EvalDerivative(x, 1)[:, 0] for x in grid])
     d2q = np.array([path.EvalDerivative(x, 2)[:, 0] for x in grid])
     context = plant.CreateDefaultContext()
     world = plant.world_frame()
     w, p = np.empty((len(grid), 3)), np.empty((len(grid), 3))
+    w_capped = w if free_spin_axis_E is None else np.empty((len(grid), 3))
     for i, x in enumerate(grid):
         plant.SetPositions(context, path.value(x)[:, 0])
         J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, frame_E,
                                               np.zeros(3), world, world)
         V = J @ dq[i]
         w[i], p[i] = V[:3], V[3:]
-    return _KnotData(dq=dq, d2q=d2q, w=w, p=p)
+        if free_spin_axis_E is not None:
+            b_W = frame_E.CalcRotationMatrixInWorld(context).matrix() @ free_spin_axis_E
+            w_capped[i] = w[i] - (w[i] @ b_W) * b_W
+    return _KnotData(dq=dq, d2q=d2q, w=w, p=p, w_capped=w_capped)
 
 
 def _StaticBound(knots, velocity, acceleration, speed, box) -> np.ndarray:
