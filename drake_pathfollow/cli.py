@@ -191,6 +191,23 @@ def _RunAndReport(run) -> int:
     return 0 if result.metrics.get("path_completed") else 1
 
 
+def Headline(metrics: dict) -> str:
+    """The summary's first word on a run: completed or not, and for a completed run
+    that was off the path on its way (never onto it, or left it), by how much: "path
+    completed" alone would read as a job well done."""
+    if not metrics.get("path_completed"):
+        return "path NOT completed"
+    threshold = metrics.get("converge_threshold_m") or 0.5e-3
+    if "converged_at_s" in metrics and metrics["converged_at_s"] is None:
+        return ("path completed (its end reached), but the tool never stayed on the path "
+                f"(within {threshold * 1e3:g} mm)")
+    excursion = metrics.get("excursion_max_m") or 0.0
+    if excursion > 0:
+        return (f"path completed, but the tool left it on the way, up to "
+                f"{excursion * 1e3:.2f} mm off")
+    return "path completed"
+
+
 def PrintSummary(metrics: dict, files) -> None:
     from drake_pathfollow.analysis.display_units import DisplayUnit
 
@@ -202,15 +219,23 @@ def PrintSummary(metrics: dict, files) -> None:
         scale, unit = DisplayUnit(key)
         return f"{value * scale:.{digits}f} {unit}".rstrip()
 
-    print("done:", "path completed" if metrics.get("path_completed") else
-          "path NOT completed")
+    print("done:", Headline(metrics))
     if not metrics.get("path_completed"):
         # Why, where the user looks (it was only in metrics.json).
         why = metrics.get("reasons", {}).get("path_completed")
         if why:
             print(f"  because {why}")
+    window = metrics.get("steady_window_s")
+    length = "" if not window else f" (over {window[1] - window[0]:.2f} s)"
     print(f"  cross-track rms {Shown('cross_track_rms_m', 4)}, max "
-          f"{Shown('cross_track_max_m', 4)}, overshoot {Shown('overshoot_m', 4)}")
+          f"{Shown('cross_track_max_m', 4)}{length}, overshoot {Shown('overshoot_m', 4)}")
+    duration = metrics.get("duration_s")
+    if window and duration and window[1] - window[0] < 0.25 * duration:
+        # A push or a lag near the end moves the window's start (converged_at_s is the
+        # last arrival): the figures above are of the run's tail, not of the job.
+        print(f"  warning: the steady window is {window[1] - window[0]:.2f} s of the "
+              f"{duration:.2f} s run (from t = {window[0]:.2f} s, the last time the tool "
+              "came onto the path): the figures above are of its end only")
     if metrics.get("cross_track_rms_m") is None:
         # No steady window to judge the run by (it never converged, or too short): the
         # n/a above must not read as "no error".

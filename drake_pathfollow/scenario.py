@@ -618,6 +618,7 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
             f"{where}: controller.direction_law '{c.direction_law}' is not one of "
             "theta_psi, sphere")
     _CheckTravel(c, where)
+    _WarnBaselineTravel(c, where)
     if c.speed_planner not in SPEED_PLANNERS:
         raise ScenarioError(f"{where}: controller.speed_planner '{c.speed_planner}' is not "
                             f"one of {', '.join(SPEED_PLANNERS)}")
@@ -711,7 +712,7 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
             f"{where}: disturbances are only injected into a !SimEgmStation run; remove "
             "them for the real cell")
     _CheckPushes(scenario, where)
-    _WarnMeasurementNoise(d, where)
+    _WarnMeasurementNoise(d, s.egm_period, where)
     _CheckLoopGains(scenario, where)
 
 
@@ -954,27 +955,39 @@ def _CheckPushes(scenario: "Scenario", where: str) -> None:
                                 f"{', '.join(PUSH_FRAMES)}")
 
 
-def _WarnMeasurementNoise(d: "DisturbanceConfig", where: str) -> None:
-    """Position noise the loop cannot tell from a real error: beyond the 0.5 mm the
-    contract calls converged (and the finish test's tolerance), and beyond a quarter of
-    the projector's re-acquire distance, where a global search lets the foot point jump
-    along the path."""
-    from drake_pathfollow.analysis.metrics import DEFAULT_CONVERGE_THRESHOLD
-    from drake_pathfollow.path.projection import DEFAULT_REACQUIRE_DISTANCE
+def _WarnBaselineTravel(c: "ControllerConfig", where: str) -> None:
+    """The baselines track the tool_axis orientation (the tool turned onto the path):
+    a lead, a tilt or a heading policy set for one of them is not applied, and a run
+    that turns joint 6 by 193° with no lead should not come as a surprise."""
+    if c.scheme == "converging_path":
+        return
+    ignored = [f"controller.{name} ({getattr(c, name)!r})"
+               for name in ("lead_angle", "tilt_angle", "heading")
+               if getattr(c, name) != getattr(_TRAVEL_DEFAULTS, name)]
+    if ignored:
+        _Warn(where, f"{', '.join(ignored)} {'is' if len(ignored) == 1 else 'are'} not "
+              f"applied by controller.scheme {c.scheme}: the baselines track the tool_axis "
+              "orientation (travel, lead, tilt and heading are converging_path's)")
+
+
+def _WarnMeasurementNoise(d: "DisturbanceConfig", period: float, where: str) -> None:
+    """Position noise the loop cannot tell from a real error: from the 0.5 mm the
+    contract calls converged, the tool is steered by it, and the finish waits for the
+    mean of enough measurements (PathController, "The finish": 12 σ² / tolerance²
+    ticks), which at a few mm takes seconds at the path's end."""
+    from drake_pathfollow.analysis.metrics import (
+        DEFAULT_CONVERGE_THRESHOLD, DEFAULT_END_POSITION_TOLERANCE)
 
     sigma = d.measurement_noise_position
-    if sigma >= 0.25 * DEFAULT_REACQUIRE_DISTANCE:
+    if sigma >= DEFAULT_CONVERGE_THRESHOLD:
+        # The controller finishes within half the metrics' end tolerance.
+        tolerance = 0.5 * DEFAULT_END_POSITION_TOLERANCE
+        ticks = math.ceil(12.0 * sigma * sigma / (tolerance * tolerance))
         _Warn(where, f"disturbances.measurement_noise_position ({sigma:g} m) is at least "
-              f"a quarter of the projector's re-acquire distance "
-              f"({DEFAULT_REACQUIRE_DISTANCE:g} m): a measurement that far off the path "
-              "(one tick in a thousand at 4 sigma) starts a global search, the foot point "
-              "jumps along the path and the run may stop early (0.01 m: at 64 % of a "
-              "raster, the controller latched 'finished')")
-    elif sigma >= DEFAULT_CONVERGE_THRESHOLD:
-        _Warn(where, f"disturbances.measurement_noise_position ({sigma:g} m) is at least "
-              f"the {DEFAULT_CONVERGE_THRESHOLD:g} m the metrics call converged and the "
-              "controller's finish test allows: the tool is steered by noise of that size "
-              "and the finish is judged on one noisy measurement")
+              f"the {DEFAULT_CONVERGE_THRESHOLD:g} m the metrics call converged: the tool "
+              f"is steered by noise of that size, and the finish waits for the mean of "
+              f"{ticks} measurements at the end point ({ticks * period:.1f} s at "
+              f"egm_period {period:g} s)")
 
 
 def _CheckGeneratorArgs(path: PathConfig, where: str) -> None:

@@ -63,11 +63,16 @@ def test_refused_naming_key_and_bound(extra, message):
      r"controller.k1 \(1e-06 1/s\) is below a tenth of \|controller.beta_s\|"),
     ("station: !SimEgmStation {delay: 0.0, time_constant: 1.0e-6}",
      r"station.time_constant \(1e-06 s\) is below half the EGM cycle"),
+    ("controller: {scheme: closest_point, lead_angle: 0.17, heading: follow}",
+     r"controller.lead_angle \(0.17\), controller.heading \('follow'\) are not applied by "
+     r"controller.scheme closest_point: the baselines track the tool_axis orientation"),
+    # The finish's mean of 12 σ² / (0.25 mm)² measurements: 192 at 1 mm, 19200 at 1 cm.
     ("disturbances: {measurement_noise_position: 0.01}",
-     r"disturbances.measurement_noise_position \(0.01 m\) is at least a quarter of the "
-     r"projector's re-acquire distance"),
+     r"disturbances.measurement_noise_position \(0.01 m\) is at least the 0.0005 m.*the "
+     r"mean of 19200 measurements at the end point \(76.8 s at egm_period 0.004 s\)"),
     ("disturbances: {measurement_noise_position: 0.001}",
-     r"disturbances.measurement_noise_position \(0.001 m\) is at least the 0.0005 m"),
+     r"disturbances.measurement_noise_position \(0.001 m\) is at least the 0.0005 m.*the "
+     r"mean of 192 measurements at the end point \(0.8 s"),
     ("controller: {latency_compensation: 0.03}",
      r"controller.latency_compensation \(0.03 s\) differs from the station's own"),
     ("controller: {beta_s: -70.0}", r"controller.beta_s \(70 1/s\) leaves .* phase margin"),

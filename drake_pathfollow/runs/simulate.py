@@ -226,8 +226,11 @@ def DrawPath(meshcat, path: DesiredPath, name: str = "desired_path") -> None:
 
 
 def DescribePath(path: DesiredPath) -> str:
+    # A short path's duration in ms: "2.0 mm at 100 mm/s (0.0 s)" read as no path.
+    duration = (f"{path.duration:.1f} s" if path.duration >= 1.0
+                else f"{path.duration * 1e3:.0f} ms")
     return (f"path: {path.length * 1e3:.1f} mm at {path.speed * 1e3:.1f} mm/s "
-            f"({path.duration:.1f} s), {path.num_segments} segments, "
+            f"({duration}), {path.num_segments} segments, "
             f"speed error {path.speed_error_max:.1e}")
 
 

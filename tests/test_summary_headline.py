@@ -1,0 +1,52 @@
+"""The summary's first line and its steady window (cli.Headline, PrintSummary): a run
+that reached the path's end off the path, or whose steady window is only its tail, says
+so where the user looks (new-user QA: "done: path completed" for a circle run 26 mm off
+the path that never converged, and cross-track figures of the last 8 ms after a push)."""
+
+from drake_pathfollow.cli import Headline, PrintSummary
+
+COMPLETED = {"path_completed": True, "converged_at_s": 2.1, "excursion_max_m": 0.0,
+             "converge_threshold_m": 0.5e-3, "duration_s": 10.0,
+             "steady_window_s": [2.1, 9.5], "cross_track_rms_m": 1e-5,
+             "cross_track_max_m": 2e-5, "overshoot_m": 0.0, "reasons": {}}
+
+
+def test_a_clean_run_is_completed_and_nothing_more():
+    assert Headline(COMPLETED) == "path completed"
+    assert Headline({**COMPLETED, "path_completed": False}) == "path NOT completed"
+
+
+def test_a_completed_run_that_never_stayed_on_the_path_says_so():
+    metrics = {**COMPLETED, "converged_at_s": None, "excursion_max_m": None}
+    assert Headline(metrics) == ("path completed (its end reached), but the tool never "
+                                 "stayed on the path (within 0.5 mm)")
+
+
+def test_a_completed_run_that_left_the_path_says_how_far():
+    metrics = {**COMPLETED, "excursions": 3, "excursion_max_m": 35.5e-3}
+    assert Headline(metrics) == ("path completed, but the tool left it on the way, up to "
+                                 "35.50 mm off")
+
+
+def test_the_steady_window_is_said_and_a_short_one_warned(capsys):
+    PrintSummary(COMPLETED, [])
+    out = capsys.readouterr().out.splitlines()
+    assert out[1].startswith("  cross-track rms 0.0100 mm, max 0.0200 mm (over 7.40 s)")
+    assert not any("steady window is" in line for line in out)
+    # 8 ms of a 10 s run (a push at the end): a quarter of the run is the bar.
+    PrintSummary({**COMPLETED, "steady_window_s": [9.492, 9.5]}, [])
+    out = capsys.readouterr().out
+    assert ("warning: the steady window is 0.01 s of the 10.00 s run (from t = 9.49 s, "
+            "the last time the tool came onto the path)") in out
+
+
+def test_a_short_path_says_its_duration_in_ms():
+    import numpy as np
+
+    from drake_pathfollow.path import DesiredPath
+    from drake_pathfollow.runs.simulate import DescribePath
+
+    x = np.linspace(0.0, 0.002, 5)
+    path = DesiredPath.from_points(np.column_stack([0.4 + x, 0 * x, 0 * x + 0.1]), 0.1)
+    # 2 mm at 100 mm/s: 20 ms (it said "(0.0 s)").
+    assert DescribePath(path).startswith("path: 2.0 mm at 100.0 mm/s (20 ms), ")
