@@ -272,7 +272,9 @@ def PrintSummary(metrics: dict, files) -> None:
     if "egm_ticks" in metrics:
         utilization = metrics.get("egm_utilization_max_percent")
         print(f"  EGM: {metrics['egm_ticks']} ticks, late cycles "
-              f"{metrics['egm_late_cycles']}, lost {metrics['egm_lost_cycles']}, holds "
+              f"{metrics['egm_late_cycles']}, robot-late "
+              f"{metrics.get('egm_robot_late_cycles', 'n/a')}, lost "
+              f"{metrics['egm_lost_cycles']}, holds "
               f"{metrics['egm_holds']}, clamped {metrics['egm_clamped_cycles']}, answer "
               f"p99 {Shown('egm_response_p99_s', 2)}, utilization max "
               f"{'n/a' if utilization is None else f'{utilization:.0f} %'}")
@@ -286,7 +288,8 @@ def PrintSummary(metrics: dict, files) -> None:
             # Now and then is a late datagram; this often, the robot's clock is off.
             print(f"  warning: the robot's header.tm disagreed with its seqnos and "
                   f"arrival times on {disagreements} of {metrics['egm_ticks']} messages "
-                  "(the loop kept to the seqnos and arrivals): check the controller's "
+                  "(the loop kept to the seqnos and arrivals, and stopped the arm had "
+                  "its count run ahead of the robot's clock): check the controller's "
                   "clock and egm_period")
     print("outputs:")
     for f in files:

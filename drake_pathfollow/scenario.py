@@ -677,6 +677,7 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
         for name, unit in (("egm_period", "s"), ("feedback_limit_margin", "rad"),
                            ("max_following_error", "rad"), ("max_joint_speed", "rad/s")):
             _CheckNumber(where, f"station.{name}", getattr(s, name), above=0, unit=unit)
+        _CheckWatchdogAgainstPeriod(s, where)
         _CheckNumber(where, "station.following_lag", s.following_lag, at_least=0,
                      below=s.abort_timeout, unit="s")
         # A UDP datagram carries at most 65507 bytes of payload (IPv4).
@@ -757,6 +758,35 @@ def _Warn(where: str, what: str) -> None:
             return
         said.add(what)
     warnings.warn(ScenarioWarning(f"{where}: {what}", where=where, what=what), stacklevel=3)
+
+
+# watchdog_timeout in robot cycles (station.egm_period = the RAPID \SampleRate) below
+# which a run is refused, and below which it is warned of: the watchdog counts from the
+# newest message, so a timeout of one cycle and a bit holds on every cycle whose message
+# comes a little late (QA: \SampleRate 12 ms with the default 12 ms watchdog held 22
+# times on a 7.6 s path, at 83 % of the asked speed); two cycles hold only on a message
+# that is a full cycle late, three leave a cycle of jitter.
+MIN_WATCHDOG_CYCLES = 2.0
+WARN_WATCHDOG_CYCLES = 3.0
+
+
+def _CheckWatchdogAgainstPeriod(s: "EgmStation", where: str) -> None:
+    """Refuses a station.watchdog_timeout below MIN_WATCHDOG_CYCLES station.egm_period,
+    warns below WARN_WATCHDOG_CYCLES (the default 12 ms is 3 cycles of 4 ms)."""
+    cycles = s.watchdog_timeout / s.egm_period
+    # (The relative slack: 0.012 / 0.004 is 2.9999999999999996 in floating point.)
+    if cycles < MIN_WATCHDOG_CYCLES * (1 - 1e-9):
+        raise ScenarioError(
+            f"{where}: station.watchdog_timeout ({s.watchdog_timeout:g} s) must be at least "
+            f"{MIN_WATCHDOG_CYCLES:g} x station.egm_period ({s.egm_period:g} s, the "
+            f"robot's \\SampleRate), not {cycles:.3g} x: the arm would be held on "
+            f"every late message; set watchdog_timeout: "
+            f"{WARN_WATCHDOG_CYCLES * s.egm_period:g}")
+    if cycles < WARN_WATCHDOG_CYCLES * (1 - 1e-9):
+        _Warn(where, f"station.watchdog_timeout ({s.watchdog_timeout:g} s) is below "
+              f"{WARN_WATCHDOG_CYCLES:g} x station.egm_period ({s.egm_period:g} s, the "
+              f"robot's \\SampleRate): a message one cycle late is then a hold; set "
+              f"watchdog_timeout: {WARN_WATCHDOG_CYCLES * s.egm_period:g}")
 
 
 # The lag of a real ABB controller in EGM, s: 10-20 ms documented, up to about 150 ms

@@ -15,6 +15,14 @@ measurement:
   (``tm_disagreements``). Logs and metrics are therefore on the robot's time. The PC's
   wall clock decides only what the robot cannot tell: how long it has been silent, and
   how far a tm advance can be believed.
+- **The robot's cycle.** The first ``PERIOD_SAMPLES`` message pairs measure it (the
+  medians of the header.tm steps and of the arrival intervals, each over its seqno
+  advance: RobotPeriod); a run waits for that, answering at rest, and refuses to move
+  when by header.tm it is not ``egm_period`` (CheckRobotPeriod: a robot sending every
+  4 ms against egm_period 8 ms ran the arm at twice its commanded speed; one sending
+  every 12 ms against 4 ms held it nearly every cycle). The loop stops the run on such
+  a mismatch even when nobody asks, and from then on when the cycles counted run more
+  than ``_TM_LEAD_CYCLES`` ahead of the robot's clock (kRobotPeriodMismatch).
 - **Counts.** ``lost_cycles``: datagrams the seqnos show missing; ``late_cycles``:
   messages superseded in a backlog (the PC was late); ``robot_late_cycles``: cycles the
   tm shows passed without a message (the robot's own long cycles). Only the first two
@@ -33,7 +41,12 @@ measurement:
 - **Stop.** When the supervisor stops (a fault, an abort, a stop request), the loop goes
   on answering until the command has been at rest for ``STOP_HOLD_CYCLES`` cycles, so
   the robot's last correction commands zero speed, then raises :class:`RunAborted` (or
-  :class:`RunInterrupted` for a stop request) naming the cause.
+  :class:`RunInterrupted` for a signal's stop request) naming the cause; a stop the
+  run asks for itself (``RequestStop(why)``: a time-out, a time limit) is named by it.
+- **Start.** WaitForFirstMessage drops a backlog queued before the wait (the PC
+  planning): the first drain when it skipped ``_STALE_BACKLOG`` - 1 or more or stopped
+  at its budget, and every drain after it that still skips anything; the first fresh
+  message is the first drain that skips nothing.
 
 The loop quacks like a ``Simulator`` where :mod:`drake_pathfollow.runs.run_on_robot` needs
 one (``AdvanceTo``, ``get_context``, ``get_mutable_context``). It takes plain values
@@ -101,6 +114,20 @@ _UINT32 = 2 ** 32
 _TM_LEAD_CYCLES = 2
 # utilizationRate (percent) above which the references ask more than the robot can do.
 _UTILIZATION_FULL = 100.0
+# Consecutive message pairs whose header.tm steps and arrival intervals (each over its
+# seqno advance) measure the robot's cycle before anything moves (RobotPeriod): 96 ms
+# at 4 ms, 0.58 s at 24 ms. Their median is untouched by a few late or lost ones.
+PERIOD_SAMPLES = 24
+# How far the cycle by header.tm may be from egm_period. \SampleRate is a multiple of
+# 4 ms, so a wrong one is 14 % off at the least (28 against 24 ms, in whole ms of tm).
+# The arrivals are said with it, not judged: they carry the PC's and the network's
+# jitter (a loaded PC reads a few in a burst), and a robot played in lockstep sends
+# its next message as soon as it is answered.
+PERIOD_TOLERANCE = 0.10
+# The percentile of the tm steps a robot slower than egm_period shows at every one
+# (CheckRobotPeriod): a robot at egm_period whose own cycles run late on up to 90 % of
+# its first messages still passes.
+PERIOD_SHORTEST_PERCENTILE = 10
 
 
 def DescribeRefusals(counters: dict, since: dict | None = None) -> tuple[int, str]:
@@ -195,7 +222,16 @@ class EgmDrivenLoop:
         self._silent_ticks = 0
         self._next_silent_tick = None
         self._stop_signal = None
+        # The stop the ticks carry (a SupervisorReason code, 0: none), and what the run
+        # or the loop said of its own stop (None: a signal's).
+        self._stop_code = 0
+        self._stop_why = None
         self._at_rest_after_stop = 0
+        # (header.tm step s, arrival interval s) of consecutive messages, each over its
+        # seqno advance, until PERIOD_SAMPLES (RobotPeriod); from then on a count that
+        # runs ahead of the robot's clock stops the run (_RobotCycles).
+        self._period_samples: list[tuple[float, float]] = []
+        self._clock_behind_stops = False
         # The transport's counters at the newest message, and at the last message
         # before the newest silence began: what was refused since then.
         self._counters_at_message = None
@@ -229,10 +265,73 @@ class EgmDrivenLoop:
         while self._cycle is None or self._cycle * self._period < time_target:
             self.Step()
 
-    def RequestStop(self) -> None:
-        """Stops as a signal would (the arm brought to rest, then RunInterrupted)."""
-        if self._stop_signal is None:
-            self._stop_signal = True
+    def RequestStop(self, why: str | None = None) -> None:
+        """Stops as a signal would: the arm brought to rest, then RunInterrupted; with
+        ``why`` (the run's own failure: a time-out, a time limit), RunAborted naming it,
+        and the supervisor's reason is kRunStopped, not a stop request (signal)."""
+        if why is None:
+            self._Stop(SupervisorReason.kStopRequested, None, signal_number=True)
+        else:
+            self._Stop(SupervisorReason.kRunStopped, why)
+
+    def _Stop(self, reason: SupervisorReason, why: str | None, *, signal_number=None):
+        """The first stop of the run is the one the ticks carry from now on."""
+        if self._stop_code:
+            return
+        self._stop_code = int(reason)
+        self._stop_why = why
+        if signal_number is not None:
+            self._stop_signal = signal_number
+
+    # --- the robot's cycle -----------------------------------------------------------
+
+    def RobotPeriod(self) -> tuple[float, float] | None:
+        """(by header.tm, by arrivals) the robot's cycle, s: the medians over the first
+        PERIOD_SAMPLES message pairs of each step over its seqno advance; None until
+        that many have come."""
+        if len(self._period_samples) < PERIOD_SAMPLES:
+            return None
+        by_tm, by_arrival = np.median(np.asarray(self._period_samples), axis=0)
+        return float(by_tm), float(by_arrival)
+
+    def CheckRobotPeriod(self) -> str | None:
+        """None while the robot's cycle is being measured (RobotPeriod), "" when it is
+        ``egm_period`` by header.tm (within PERIOD_TOLERANCE), else the one line that
+        says both, the arrivals, and what to set.
+
+        A robot cycle shorter than egm_period ran the arm at the ratio of the two times
+        its commanded speed (each message counted one egm_period: QA, robot 4 ms against
+        8 ms: 498 mm/s in a 250 mm/s approach); a longer one held it nearly every cycle
+        (12 ms against 4 ms: 170 holds)."""
+        measured = self.RobotPeriod()
+        if measured is None:
+            return None
+        by_tm, by_arrival = measured
+        T = self._period
+        # Slower is judged on the shortest steps: a robot whose own cycles run late
+        # (a loaded controller, the fake one on a busy CI machine: its tm steps 8 ms
+        # with one seqno when it skips a deadline) still steps its \SampleRate on most
+        # of the others, while a robot at 12 ms never steps 4. Faster on the median: a
+        # tm with send jitter has short steps too, around egm_period.
+        shortest = float(np.percentile(
+            np.asarray(self._period_samples)[:, 0], PERIOD_SHORTEST_PERCENTILE))
+        if by_tm >= (1 - PERIOD_TOLERANCE) * T and shortest <= (1 + PERIOD_TOLERANCE) * T:
+            return ""
+        if by_tm >= (1 - PERIOD_TOLERANCE) * T:
+            by_tm = shortest
+        heard = (f"header.tm steps {1e3 * by_tm:.1f} ms, arrivals every "
+                 f"{1e3 * by_arrival:.1f} ms: medians of {len(self._period_samples)} "
+                 "messages")
+        if by_tm <= 0:
+            return (f"the robot's header.tm does not advance ({heard}); station.egm_period "
+                    f"is {1e3 * T:g} ms: check the controller's clock and \\SampleRate")
+        effect = (f"the arm would run at {T / by_tm:.2g} times its commanded speed"
+                  if by_tm < T else "the arm would be held nearly every cycle")
+        return (f"the robot sends every {1e3 * by_tm:.0f} ms ({heard}), but "
+                f"station.egm_period is {1e3 * T:g} ms: {effect}; set egm_period: "
+                f"{1e-3 * round(1e3 * by_tm):g} in the scenario (and watchdog_timeout: "
+                f"{3e-3 * round(1e3 * by_tm):g}), or \\SampleRate:={1e3 * T:g} in the "
+                "RAPID program's EGMActJoint")
 
     # --- the session -----------------------------------------------------------------
 
@@ -242,6 +341,9 @@ class EgmDrivenLoop:
         is requested meanwhile (nothing has moved)."""
         deadline = self._clock() + timeout
         backlog_checked = False
+        # Once a backlog is found, every drain that still skips something (or stops at
+        # its budget) is of it too: the fresh message is the first that skips nothing.
+        discarding = False
         while True:
             signal_number = self._stop_requested()
             if signal_number:
@@ -254,32 +356,44 @@ class EgmDrivenLoop:
                 refused, reasons = DescribeRefusals(counters)
                 heard = (f"{counters['received']} datagrams received, {refused} refused"
                          + (f": {reasons}" if reasons else ""))
+                if discarding:
+                    heard += (f"; {self.counts['stale_discarded']} discarded as a backlog "
+                              "that never emptied (a sender faster than egm_period?)")
                 raise TimeoutError(
                     f"no valid EgmRobot on {host}:{port} from "
                     f"{self._transport.controller_host()}"
                     f" within {timeout:g} s ({heard}): is the RAPID program running "
                     "EGMRunJoint towards this address?")
             received = self._transport.Receive(min(0.1, remaining))
-            if received is not None and not backlog_checked:
+            if received is None:
+                continue
+            if not backlog_checked:
                 backlog_checked = True
-                if received.superseded + 1 >= _STALE_BACKLOG:
-                    # Queued while the PC planned: stale (seconds old, and the newest
-                    # dropped while the socket's buffer was full). Its message made the
-                    # first move tick a hold of 110-170 "unanswered" cycles and anchored
-                    # the robot's clock in the past: the next one is fresh.
-                    self.counts["stale_discarded"] = received.superseded + 1
-                    continue
-            if received is not None:
-                self._pending = received
-                self._counters_at_message = self._transport.CounterSnapshot()
-                return ParseEgmRobot(received.message, check_finite=False)
+                stale = received.superseded + 1 >= _STALE_BACKLOG or received.cut
+            else:
+                # A backlog longer than one drain (its budget, 1 ms, or 256 datagrams):
+                # the second drain's newest was still stale (QA: seqno 255 with 112
+                # older skipped), and live runs then began with a jump of 40-512 ms.
+                stale = discarding and (received.superseded > 0 or received.cut)
+            if stale:
+                # Queued while the PC planned: stale (seconds old, and the newest
+                # dropped while the socket's buffer was full). Its message made the
+                # first move tick a hold of 110-170 "unanswered" cycles and anchored
+                # the robot's clock in the past. The time-out bounds the discarding.
+                discarding = True
+                self.counts["stale_discarded"] += received.superseded + 1
+                continue
+            self._pending = received
+            self._counters_at_message = self._transport.CounterSnapshot()
+            return ParseEgmRobot(received.message, check_finite=False)
 
     def Step(self) -> None:
         """One tick: on the next message, or on a silence; then the answer."""
-        if self._stop_signal is None:
+        if not self._stop_code:
             requested = self._stop_requested()
             if requested:
-                self._stop_signal = requested
+                self._Stop(SupervisorReason.kStopRequested, None,
+                           signal_number=requested)
         if self._pending is not None:
             received, self._pending = self._pending, None
         else:
@@ -347,8 +461,18 @@ class EgmDrivenLoop:
             return advance
         advance = max(1, by_tm - taken)
         if taken + advance - by_tm > _TM_LEAD_CYCLES:
-            # The robot's clock stands still (or crawls) while its seqnos go on.
+            # The robot's clock stands still (or crawls) while its seqnos go on: each
+            # message counted one egm_period is then more robot time than passed (QA:
+            # a robot sending every 4 ms against egm_period 8 ms moved the arm at twice
+            # its speed references). Once the period is measured, that stops the run.
             self.counts["tm_disagreements"] += 1
+            if self._clock_behind_stops:
+                tm_span = (tm - self._anchor_tm) % _UINT32
+                self._Stop(SupervisorReason.kRobotPeriodMismatch, (
+                    f"its header.tm fell behind the cycles counted from its messages: "
+                    f"{taken + advance} cycles of egm_period {self._period_ms:g} ms in "
+                    f"{tm_span} ms of header.tm (it sends more often than egm_period): "
+                    "check the RAPID \\SampleRate against station.egm_period"))
         self._robot_cycles += advance
         return advance
 
@@ -361,7 +485,18 @@ class EgmDrivenLoop:
     def _FreshTick(self, received: Received) -> tuple[int, EgmTick]:
         """The diagram's cycle a message is for, and its tick."""
         counts = self.counts
+        if len(self._period_samples) < PERIOD_SAMPLES and self._last_tm is not None:
+            self._SamplePeriod(received)
         advance = self._RobotCycles(received)
+        if not self._clock_behind_stops and self.RobotPeriod() is not None:
+            # Measured (before anything moves, when the run waits for it: WaitForRobot).
+            # A wrong egm_period stops the loop even if nobody asks; a right one lets
+            # the count run ahead of the robot's clock by the tm's jitter only, and
+            # more than _TM_LEAD_CYCLES stops the run from here on (_RobotCycles).
+            self._clock_behind_stops = True
+            problem = self.CheckRobotPeriod()
+            if problem:
+                self._Stop(SupervisorReason.kRobotPeriodMismatch, problem)
         if self._cycle is None:
             cycle, missed = 0, 0
         elif self._silent_ticks:
@@ -400,7 +535,17 @@ class EgmDrivenLoop:
         self._silent_ticks = 0
         self._next_silent_tick = None
         return cycle, EgmTick(message=received.message, fresh=True, cycles=cycles,
-                              missed=missed, silence=0.0, stop=bool(self._stop_signal))
+                              missed=missed, silence=0.0, stop=self._stop_code)
+
+    def _SamplePeriod(self, received: Received) -> None:
+        """Records this message's header.tm step and arrival interval over its seqno
+        advance (a tm that went back is no sample)."""
+        step_ms = (int(received.message.header.tm) - self._last_tm) % _UINT32
+        if step_ms >= _UINT32 // 2:
+            return
+        n = max(1, received.seqno_advance)
+        self._period_samples.append((1e-3 * step_ms / n,
+                                     (received.arrival - self._last_arrival) / n))
 
     def _SilentTick(self) -> tuple[int, EgmTick]:
         """The next cycle and its tick during a silence of the robot."""
@@ -412,7 +557,7 @@ class EgmDrivenLoop:
         self._next_silent_tick = now + self._period
         return self._cycle + 1, EgmTick(
             message=self._message, fresh=False, cycles=1, missed=0,
-            silence=now - self._last_arrival, stop=bool(self._stop_signal))
+            silence=now - self._last_arrival, stop=self._stop_code)
 
     def _Tick(self, cycle: int, tick: EgmTick, received: Received | None) -> None:
         simulator = self._simulator
@@ -456,7 +601,7 @@ class EgmDrivenLoop:
                 and self._not_running_message is not None):
             not_running = RobotStatusNotReadyReasons(ParseEgmRobot(
                 self._not_running_message, check_finite=False))
-        text = self._supervisor.Describe(supervisor_context, not_running)
+        text = self._Describe(supervisor_context, not_running)
         if reason in _SILENCE_REASONS:
             text += self.DescribeRefusedDuringSilence()
         if reason == SupervisorReason.kStopRequested:
@@ -464,6 +609,16 @@ class EgmDrivenLoop:
             raise RunInterrupted(f"{text}; the arm was brought to rest and held",
                                  signal_number)
         raise RunAborted(text)
+
+    def _Describe(self, supervisor_context, not_running=None) -> str:
+        """The supervisor's line, with what the run or the loop said of its own stop."""
+        text = self._supervisor.Describe(supervisor_context, not_running)
+        reason = self._supervisor.Reason(supervisor_context)
+        if self._stop_why and reason in (SupervisorReason.kRunStopped,
+                                         SupervisorReason.kRobotPeriodMismatch):
+            text += (": " if reason == SupervisorReason.kRunStopped else "; ") + \
+                self._stop_why
+        return text
 
     def DescribeReady(self) -> str:
         """The line that says the robot is ready, from its newest message: which states
@@ -520,7 +675,10 @@ class EgmDrivenLoop:
         stats["transport"] = self._transport.counters()
         context = self._supervisor.GetMyContextFromRoot(self._simulator.get_context())
         stats.update(self._supervisor.Counts(context))
-        stats["supervisor"] = self._supervisor.Describe(context)
+        stats["supervisor"] = self._Describe(context)
+        measured = self.RobotPeriod()
+        stats["robot_period_tm_s"], stats["robot_period_arrival_s"] = (
+            measured if measured is not None else (None, None))
         return {key: (value if not isinstance(value, float) or math.isfinite(value)
                       else None) for key, value in stats.items()}
 

@@ -11,7 +11,10 @@ Between the control chain and the robot sits one system that trusts neither:
   stops at zero speed at the last *commanded* position, never at the reading; a
   following error's reading is sound, and it stops where the arm stands (an arm that
   is blocked is not pushed on to the command). The chain never sees a rejected
-  reading: ``position_measured`` is the last accepted one. A joint whose reading stays
+  reading: ``position_measured`` is the last accepted one. A first reading beyond a
+  joint's limit, even inside the margin, is refused before anything is commanded
+  (kStartBeyondLimit): clipped into the limits, the first command would step there
+  at zero speed within one cycle. A joint whose reading stays
   bit-identical while its command moves on at a speed (by ``FROZEN_FEEDBACK_TRAVEL``,
   then for ``FROZEN_FEEDBACK_TIME``, longer than any robot's lag) is a fault too: its
   feedback is stale, or it is not following.
@@ -125,6 +128,15 @@ class SupervisorReason(enum.IntEnum):
     kStopRequested = 12
     kFeedbackFrozen = 13
     kRobotNotRunning = 14
+    # The loop's own stops (the tick's stop code): the robot's cycle is not egm_period
+    # (measured from its first messages, or its clock fell behind the cycles counted
+    # from its messages); the run stopped the arm for a failure of its own (a time-out,
+    # a time limit). The loop's text says the numbers.
+    kRobotPeriodMismatch = 15
+    kRunStopped = 16
+    # The first reading of a joint lies beyond the model's limit (inside the feedback
+    # margin): the first command would step to the limit at once.
+    kStartBeyondLimit = 17
 
 
 # Faults stop at once at zero speed (braking would move on a plan made from bad data):
@@ -132,7 +144,13 @@ class SupervisorReason(enum.IntEnum):
 # stops brake to rest.
 FAULT_REASONS = (SupervisorReason.kInvalidReference, SupervisorReason.kFeedbackNotFinite,
                  SupervisorReason.kFeedbackOutOfRange, SupervisorReason.kFeedbackJump,
-                 SupervisorReason.kFollowingError, SupervisorReason.kFeedbackFrozen)
+                 SupervisorReason.kFollowingError, SupervisorReason.kFeedbackFrozen,
+                 SupervisorReason.kStartBeyondLimit)
+
+# The stop codes a tick may carry (TICK_STOP), each the reason the supervisor stops with;
+# any other non-zero code (1.0: True) is a stop request (a signal).
+_TICK_STOP_REASONS = (SupervisorReason.kStopRequested,
+                      SupervisorReason.kRobotPeriodMismatch, SupervisorReason.kRunStopped)
 
 
 # Stops at once (zero speed) where the arm stands, not at the last command: the reading
@@ -208,7 +226,8 @@ class _ModeView:
     missed_max = _Slot(11)  # most unanswered cycles in a row that held
     anchored = _Slot(12)  # 1.0 once the command starts at a first accepted reading
     running_seen = _Slot(13)  # 1.0 once a message said the robot is running
-    SIZE = 14
+    missed_hold = _Slot(14)  # most unanswered cycles in a row of this hold
+    SIZE = 15
 
     def __init__(self, vector):
         self.vector = vector
@@ -248,7 +267,7 @@ def DescribeSupervisor(mode, robot_not_running: list[str] | None = None) -> str:
         SupervisorReason.kNoMessageYet: "no EgmRobot message received yet",
         SupervisorReason.kSilence: f"the robot has been silent for "
                                    f"{mode.peak_silence:.3f} s",
-        SupervisorReason.kMissedCycles: f"the PC left {int(mode.missed_max)} robot "
+        SupervisorReason.kMissedCycles: f"the PC left {int(mode.missed_hold)} robot "
                                         "cycles in a row unanswered (it fell behind)",
         SupervisorReason.kInvalidReference: f"the control chain's reference for joint "
                                             f"{joint} was not finite ({value})",
@@ -258,7 +277,8 @@ def DescribeSupervisor(mode, robot_not_running: list[str] | None = None) -> str:
                                     f"{mode.peak_silence:.3f} s, but "
                                     "resume_after_silence is false",
         SupervisorReason.kWaitingForReference: "waiting for the upstream reference to "
-                                               "start from the held command",
+                                               "start from the held command"
+                                               + _WaitingText(joint, value, bound),
         SupervisorReason.kFeedbackNotFinite: f"the robot reported joint {joint} as "
                                              f"{value} (not finite)",
         SupervisorReason.kFeedbackOutOfRange: f"the robot reported joint {joint} at "
@@ -280,8 +300,23 @@ def DescribeSupervisor(mode, robot_not_running: list[str] | None = None) -> str:
                                            + ("; ".join(robot_not_running)
                                               if robot_not_running
                                               else _NotRunningText(value)),
+        SupervisorReason.kRobotPeriodMismatch: "the robot's cycle is not egm_period",
+        SupervisorReason.kRunStopped: "the run stopped the arm",
+        SupervisorReason.kStartBeyondLimit: f"the robot's first reading of joint {joint} "
+                                            f"is {deg(value)}, beyond the model's limit "
+                                            f"{deg(bound)}: jog it inside, or check the "
+                                            "model's limits against the controller's",
     }[reason]
     return f"EGM supervisor {state.name[1:].lower()}: {text}"
+
+
+def _WaitingText(joint: int, difference: float, tolerance: float) -> str:
+    """What a kWaitingForReference hold waits for: the joint (1-based; 0: none) whose
+    reference is farthest from the held command, and by how much (rad)."""
+    if not joint:
+        return " (the held command is still braking to rest)"
+    return (f" (joint {joint}'s reference is {math.degrees(difference):.3f} deg from it, "
+            f"more than {math.degrees(tolerance):.3f} deg)")
 
 
 def _NotRunningText(bits: float) -> str:
@@ -427,6 +462,15 @@ class EgmSupervisor(LeafSystem):
             if q[i] > self._upper[i] + margin:
                 return SupervisorReason.kFeedbackOutOfRange, i, q[i], self._upper[i]
         if first:
+            # Inside the margin but beyond the limit: the first command, clipped into the
+            # limits, would step there at zero speed within one cycle (QA: 1.5 deg in
+            # 4 ms, where 70 deg/s allows 0.28), and the chain, planned from the reading,
+            # could never start from it.
+            for i in range(NUM_JOINTS):
+                if q[i] < self._lower[i]:
+                    return SupervisorReason.kStartBeyondLimit, i, q[i], self._lower[i]
+                if q[i] > self._upper[i]:
+                    return SupervisorReason.kStartBeyondLimit, i, q[i], self._upper[i]
             return None
         if math.isfinite(dt_accepted):
             reach = JUMP_SPEED_FACTOR * self._model_speed * dt_accepted + JUMP_SLACK
@@ -541,7 +585,9 @@ class EgmSupervisor(LeafSystem):
         q_reference = self._reference.Eval(context)
         v_reference = self._velocity_reference.Eval(context)
         if tick[TICK_STOP] > 0.5:
-            new = (SupervisorState.kStopped, SupervisorReason.kStopRequested)
+            code = int(round(tick[TICK_STOP]))
+            new = (SupervisorState.kStopped, SupervisorReason(code)
+                   if code in _TICK_STOP_REASONS else SupervisorReason.kStopRequested)
         elif silence >= settings.abort_timeout:
             mode.peak_silence = max(mode.peak_silence, silence)
             new = (SupervisorState.kStopped, SupervisorReason.kSilenceAbort)
@@ -550,6 +596,10 @@ class EgmSupervisor(LeafSystem):
             new = (SupervisorState.kHolding, SupervisorReason.kSilence)
         elif fresh and missed >= settings.max_missed_cycles:
             mode.missed_max = max(mode.missed_max, missed)
+            # This hold's own count: the run's peak (missed_max) is not this hold's.
+            within = (state == SupervisorState.kHolding
+                      and reason == SupervisorReason.kMissedCycles)
+            mode.missed_hold = max(mode.missed_hold, missed) if within else missed
             new = (SupervisorState.kHolding, SupervisorReason.kMissedCycles)
         elif not (np.all(np.isfinite(q_reference)) and np.all(np.isfinite(v_reference))):
             bad = int(np.flatnonzero(~(np.isfinite(q_reference)
@@ -565,11 +615,18 @@ class EgmSupervisor(LeafSystem):
             # Healthy again: resume once the command is at rest and the upstream
             # reference starts from it (they brake by the same law).
             at_rest = not np.any(v_command)
-            agrees = bool(np.all(np.abs(q_reference - q_command) <= RESUME_TOLERANCE))
+            difference = np.abs(q_reference - q_command)
+            agrees = bool(np.all(difference <= RESUME_TOLERANCE))
             if at_rest and agrees:
                 new = (SupervisorState.kOk, SupervisorReason.kNone)
                 mode.wait_start = math.nan
             else:
+                # What the hold waits for, for its text: the farthest joint, or none
+                # (the command still braking).
+                worst = int(np.argmax(difference))
+                mode.joint = math.nan if agrees else worst
+                mode.value = float(difference[worst])
+                mode.bound = RESUME_TOLERANCE
                 if reason != SupervisorReason.kWaitingForReference or math.isnan(
                         mode.wait_start):
                     mode.wait_start = now

@@ -27,7 +27,9 @@ TICK_CYCLES = 1
 TICK_MISSED = 2
 # Wall time since the newest message arrived, s (0 on a fresh tick).
 TICK_SILENCE = 3
-# 1.0 once a stop has been requested (SIGINT, SIGTERM).
+# Non-zero once a stop has been requested: the code of the supervisor's reason for it
+# (SupervisorReason: kStopRequested for a signal, SIGINT or SIGTERM; the loop's own
+# kRobotPeriodMismatch or kRunStopped); 1.0 (True) is a stop request too.
 TICK_STOP = 4
 TICK_SIZE = 5
 
@@ -41,7 +43,7 @@ class EgmTick:
     cycles: int = 1
     missed: int = 0
     silence: float = 0.0
-    stop: bool = False
+    stop: bool | int = False  # TICK_STOP: False, True or a stop's reason code
 
     def Vector(self) -> np.ndarray:
         vector = np.zeros(TICK_SIZE)

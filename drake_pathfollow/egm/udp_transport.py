@@ -144,6 +144,9 @@ class Received:
     seqno_advance: int
     # Older valid messages read in the same drain and not acted on (the PC was late).
     superseded: int
+    # The drain stopped at its budget (DRAIN_BUDGET, MAX_DATAGRAMS_PER_DRAIN): more may
+    # be queued, newer than this one.
+    cut: bool = False
 
 
 class EgmUdpTransport:
@@ -249,11 +252,13 @@ class EgmUdpTransport:
         advance = 0
         start = time.monotonic()
         read = 0
+        cut = False
         while True:
             read += 1
             if read > MAX_DATAGRAMS_PER_DRAIN or (
                     read % 16 == 0 and time.monotonic() - start > DRAIN_BUDGET):
                 self._Count("drain_budget_exhausted")
+                cut = True
                 break
             try:
                 # One byte more than allowed, so an oversized datagram shows its size
@@ -279,7 +284,7 @@ class EgmUdpTransport:
             return None
         message, seqno, sender, arrival = newest
         return Received(message=message, seqno=seqno, sender=sender, arrival=arrival,
-                        seqno_advance=advance, superseded=superseded)
+                        seqno_advance=advance, superseded=superseded, cut=cut)
 
     def _Accept(self, data: bytes, sender: tuple):
         """(message, seqno, seqno advance) of a datagram that passes, else None (and

@@ -15,7 +15,7 @@ from drake_pathfollow.models import HomePositions
 from drake_pathfollow.scenario import Scenario
 from drake_pathfollow.runs.simulate import (
     CollectRun, DescribePath, FollowPath, PrepareOutputFolder, SaySpeedCap,
-    SimulationResult, TimeLimit, TimeLimitError)
+    SimulationError, SimulationResult, TimeLimit, TimeLimitError)
 from drake_pathfollow.station.egm_settings import OpenEgmTransport
 from drake_pathfollow.station.profile import StationProfileOf
 from drake_pathfollow.station.station_handle import RobotNotReady
@@ -40,21 +40,32 @@ START_TOLERANCE = 0.01
 HOLD_TIME = 0.5
 
 
+# How far on WaitForRobot advances between looks, s: a cycle at a time while the robot's
+# cycle is measured, so that a wrong egm_period is refused on the message that shows it.
+WAIT_LOOK_STEP = 1e-3
+
+
 def WaitForRobot(built, simulator, *, timeout: float, say) -> None:
     """Advances the loop until the station reports the robot ready to move (the
-    simulated one always is); RobotNotReady naming what is not after ``timeout`` s."""
+    simulated one always is) and, on a station that measures the robot's cycle (the
+    EGM station's CheckRobotPeriod), until that is measured and found to be egm_period;
+    RobotNotReady naming what is not after ``timeout`` s, or naming both periods."""
     station = built.station
+    handle = built.station_handle
     context = simulator.get_mutable_context()
     station_context = station.GetMyContextFromRoot(context)
     deadline = context.get_time() + timeout
     while True:
-        if station.GetOutputPort("robot_ready").Eval(station_context)[0] > 0.5:
-            say(built.station_handle.DescribeReady(context))
+        ready = station.GetOutputPort("robot_ready").Eval(station_context)[0] > 0.5
+        if ready and handle.CheckRobotPeriod(context):
+            say(handle.DescribeReady(context))
             return
         if context.get_time() >= deadline:
             break
-        simulator.AdvanceTo(context.get_time() + 0.02)
-    reason = built.station_handle.DescribeNotReady(context)
+        # Ready but its cycle not yet measured: look again each message.
+        simulator.AdvanceTo(context.get_time() + (WAIT_LOOK_STEP if ready else 0.02))
+    reason = handle.DescribeNotReady(context) or (
+        "its cycle could not be measured (too few messages)")
     raise RobotNotReady(
         f"the robot was not ready to move within {timeout:g} s: {reason} (no EGM "
         "messages, motors off, or the RAPID program / EGM not running)")
@@ -348,6 +359,27 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
     # The log's rows, the approach's included (the other metrics are the path's).
     run_metrics["samples"] = built.recorder.num_rows(phase=None)
     # CollectRun writes log.npz with every row, the approach's first (its phase column).
-    return CollectRun(built, scenario, context, out=out, meshcat=None, wall_s=wall_s,
-                      error=error, save_figures=save_figures, station_metrics=run_metrics,
-                      planned=planned)
+    try:
+        return CollectRun(built, scenario, context, out=out, meshcat=None, wall_s=wall_s,
+                          error=error, save_figures=save_figures,
+                          station_metrics=run_metrics, planned=planned)
+    except SimulationError as e:
+        # How far the path got, where the operator reads the error (QA: a robot that
+        # stopped 0.73 mm before the end said only why; metrics.json had the rest).
+        progress_line = DescribeProgress(e.metrics)
+        if progress_line:
+            say(progress_line)
+        raise
+
+
+def DescribeProgress(metrics: dict | None) -> str | None:
+    """The line "the path got to 99.99 % when the run stopped: ..." of a stopped run's
+    metrics, or None when it never started the path (no final_remaining_m)."""
+    metrics = metrics or {}
+    remaining = metrics.get("final_remaining_m")
+    length = metrics.get("path_length_m")
+    if remaining is None or not length:
+        return None
+    done = 100.0 * max(0.0, length - remaining) / length
+    return (f"the path got to {done:.2f} % when the run stopped: {1e3 * remaining:.2f} mm "
+            f"of its {1e3 * length:.1f} mm remained")

@@ -27,12 +27,17 @@ MAX_STOP_CYCLES = 2000
 # robot's lag). The simulated arm keeps its speed test (StationHandle.AtRest).
 REST_WINDOW = 0.1
 REST_SPREAD = 1e-4
+# Share of the ticks whose robot cycles passed without a message (the robot's own long
+# cycles) above which the run says so: every one of them, with a robot cycle longer than
+# egm_period, and a watchdog of a cycle and a half held on any jitter.
+ROBOT_LATE_SHARE = 0.01
 
 
 class EgmStationHandle(StationHandle):
-    """The EGM station ``diagram`` of ``config``; ``limits`` are the arm's (a first
-    reading outside them by more than the feedback margin is left to the supervisor,
-    which refuses it on the first tick, naming the joint)."""
+    """The EGM station ``diagram`` of ``config``; ``limits`` are the arm's. A first
+    reading beyond them but within the feedback margin is refused before anything is
+    answered (Connect); one beyond the margin, or not finite, is left to the supervisor,
+    which refuses it on the first tick, naming the joint."""
 
     def __init__(self, diagram, config: EgmStation, limits: RobotLimits):
         super().__init__(diagram)
@@ -64,16 +69,36 @@ class EgmStationHandle(StationHandle):
             raise RobotNotReady(str(e)) from None
         q = status.position
         margin = self._config.feedback_limit_margin
-        plausible = (np.all(np.isfinite(q))
-                     and np.all(q >= self._limits.position_lower - margin)
-                     and np.all(q <= self._limits.position_upper + margin))
+        lower, upper = self._limits.position_lower, self._limits.position_upper
+        plausible = (np.all(np.isfinite(q)) and np.all(q >= lower - margin)
+                     and np.all(q <= upper + margin))
         if not plausible:
             return self._loop, None
+        beyond = np.flatnonzero((q < lower) | (q > upper))
+        if beyond.size:
+            # Its first command, clipped into the limits, would step there at zero
+            # speed within a cycle (QA: 1.5 deg in 4 ms, where 70 deg/s allows 0.28),
+            # and the move planned from the reading could never start from it.
+            i = int(beyond[0])
+            limit = lower[i] if q[i] < lower[i] else upper[i]
+            raise RobotNotReady(
+                f"joint {i + 1} reads {np.rad2deg(q[i]):.3f} deg, beyond the model's limit "
+                f"{np.rad2deg(limit):.3f} deg: jog it inside, or check the model's limits "
+                "against the controller's (nothing was sent to the robot)")
         self.SetInitialPositions(simulator.get_mutable_context(), q)
         return self._loop, q
 
     def Running(self):
         return GarbageCollectorPaused()
+
+    def CheckRobotPeriod(self, root_context) -> bool:
+        """Whether the robot's cycle has been measured (EgmDrivenLoop.RobotPeriod: the
+        first messages, answered at rest); RobotNotReady naming both periods and what
+        to set when it is not ``egm_period``."""
+        problem = self._loop.CheckRobotPeriod()
+        if problem:
+            raise RobotNotReady(problem + " (nothing has moved)")
+        return problem is not None
 
     def AtRest(self, root_context) -> bool:
         """Watches the readings of the robot's next messages for ``REST_WINDOW`` s (the
@@ -136,8 +161,15 @@ class EgmStationHandle(StationHandle):
             return None
         failed = error is not None and not isinstance(error, (RunAborted, RunInterrupted))
         if failed or not self._CommandAtRest():
-            self._BringToRest(say)
+            self._BringToRest(say, error)
         metrics = LoopMetrics(self._loop)
+        late = metrics.get("egm_robot_late_cycles") or 0
+        ticks = metrics.get("egm_ticks") or 0
+        if late > ROBOT_LATE_SHARE * max(ticks, 1):
+            say(f"warning: {late} robot cycles passed without a message from the robot "
+                f"(its own long cycles) in {ticks} ticks: its \\SampleRate is longer "
+                f"than station.egm_period ({1e3 * self._config.egm_period:g} ms), or it "
+                "is loaded")
         # Stop answering only now, after the answers at zero speed (unless the loop
         # itself failed and said so: then nothing more could be sent).
         self.Close()
@@ -157,11 +189,13 @@ class EgmStationHandle(StationHandle):
         context = supervisor.GetMyContextFromRoot(self._loop.get_context())
         return not np.any(supervisor.GetOutputPort("velocity_command").Eval(context))
 
-    def _BringToRest(self, say) -> None:
+    def _BringToRest(self, say, error=None) -> None:
         """Asks the loop to stop, so the arm decelerates to rest within the joints'
         acceleration limits (the supervisor's braking) and the robot's last
-        corrections are at zero speed."""
-        self._loop.RequestStop()
+        corrections are at zero speed; the supervisor's reason names ``error`` (the
+        run's own failure), or the run's end with its command still moving."""
+        self._loop.RequestStop(str(error) if error is not None else
+                               "its command still moved at the end")
         for _ in range(MAX_STOP_CYCLES):
             try:
                 self._loop.Step()

@@ -80,6 +80,12 @@ class StationHandle:
         those it does not report)."""
         return "robot ready: the simulated controller"
 
+    def CheckRobotPeriod(self, root_context) -> bool:
+        """Whether the robot's cycle is measured and is the station's period (the EGM
+        station measures it from the robot's first messages and raises RobotNotReady on
+        a mismatch); the simulated controller's cycle is its own."""
+        return True
+
     def DescribeNotReady(self, root_context) -> str:
         """What keeps the robot from moving, naming the values it sent; "" if ready."""
         return self.diagram.GetOutputPort("robot_status_text").Eval(
