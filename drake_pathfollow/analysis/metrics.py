@@ -174,7 +174,8 @@ class Windows:
 
 def FindWindows(signals: TrackingSignals, t, *, stopping_distance: float,
                 converge_threshold: float = DEFAULT_CONVERGE_THRESHOLD,
-                stopping_speed=None, speed_command=None) -> Windows:
+                stopping_speed=None, speed_command=None,
+                ramp_out_lead: float = 0.0) -> Windows:
     """The ramp-out start and the convergence sample of a run (module docstring).
 
     With ``stopping_speed`` (the profile's speed allowed at a distance from the end,
@@ -182,14 +183,22 @@ def FindWindows(signals: TrackingSignals, t, *, stopping_distance: float,
     (a speed plan, a cap) starts its ramp-out only where that stop curve comes below the
     speed it was commanded as it came within the stopping distance: at 100 mm/s asked and
     60 planned the stop bites 38 mm from the end, not at the 150 mm v needs, and a short
-    path kept no steady window at all."""
+    path kept no steady window at all.
+
+    ``ramp_out_lead`` (s): the controller takes the stop where the tool will be when its
+    command executes, the measured foot point plus what the commands in flight travel
+    (PathController.InFlightDistance, lead·v in steady state): its stop begins that much
+    earlier along the measured remaining distance, remaining − lead·speed_command."""
     count = len(t)
-    ramping_out = np.flatnonzero(signals.remaining <= stopping_distance)
+    remaining = np.asarray(signals.remaining, dtype=float)
+    if ramp_out_lead > 0 and speed_command is not None:
+        remaining = remaining - ramp_out_lead * np.ravel(speed_command)
+    ramping_out = np.flatnonzero(remaining <= stopping_distance)
     ramp_out_index = int(ramping_out[0]) if len(ramping_out) else count
     if stopping_speed is not None and speed_command is not None and len(ramping_out):
         cruise = float(np.ravel(speed_command)[ramp_out_index])
-        caps = np.array([stopping_speed(float(r))
-                         for r in signals.remaining[ramp_out_index:]])
+        caps = np.array([stopping_speed(max(float(r), 0.0))
+                         for r in remaining[ramp_out_index:]])
         biting = np.flatnonzero(caps < (1 - 1e-3) * cruise)
         ramp_out_index += int(biting[0]) if len(biting) else len(caps)
     if ramp_out_index == 0:
@@ -255,7 +264,7 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
                    end_position_tolerance: float = DEFAULT_END_POSITION_TOLERANCE,
                    stopped_speed: float = DEFAULT_STOPPED_SPEED,
                    settle_time: float = 0.0, command_latency: float = 0.0,
-                   stopping_speed=None) -> dict:
+                   stopping_speed=None, ramp_out_lead: float = 0.0) -> dict:
     """The metrics of one run (DESIGN.md §6 and the extras listed below), SI units.
 
     Args:
@@ -263,6 +272,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         path: the DesiredPath the run followed.
         stopping_distance: arc length of the speed profile's ramp-out, m
             (SpeedProfile.stopping_distance); 0 when the run had none.
+        ramp_out_lead: how far ahead of the measurement the controller took its stop,
+            s (PathController.latency_lead; FindWindows).
         stopping_speed: the profile's speed allowed at a distance from the end
             (SpeedProfile.stopping_speed), or None: with it, the ramp-out of a run held
             below v starts where the stop comes below its commanded speed (FindWindows).
@@ -346,7 +357,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
     # --- windows ------------------------------------------------------------------------
     windows = FindWindows(signals, t, stopping_distance=stopping_distance,
                           converge_threshold=converge_threshold,
-                          stopping_speed=stopping_speed, speed_command=log.speed_command)
+                          stopping_speed=stopping_speed, speed_command=log.speed_command,
+                          ramp_out_lead=ramp_out_lead)
     ramp_out_index, converged_index = windows.ramp_out_index, windows.converged_index
     steady_reason = windows.reason
     if ramp_out_index < count:

@@ -84,12 +84,21 @@ class ConvergingPathController(PathController):
     command is executed, a(t) + latency·ω × a, not as it was measured (beyond the paper,
     whose kinematic model has no lag).
 
+    The speed is the profile's (a ramp from rest, v, the stop) and at most the speed
+    plan's ``speed_limit``, both taken where the foot point will be when the command
+    executes: the measured one, a latency old, plus what the commands in flight will
+    still travel (PathController.InFlightDistance: latency_lead·v in steady state, the
+    same lead as the tangent's; with ``lag_time_constant`` the station's first-order lag
+    counted as one). Taken at the measured foot point, the plan's drops and the stop
+    acted a latency late (beyond the paper, whose model has no lag).
+
     While the projection is held at a path end (the tool before the start, as from a
     start beside or behind it, or past the end) the foot point does not move: ṡ̄_c = 0
     in everything fed forward (ṫ = β_s ṗ, the normal's rate, the roll's look-ahead;
     ClampedFootPointRate), not the interior formula's rate.
 
-    Once the foot point reaches the path end and the speed profile has come to rest, a
+    Once the foot point (where the commands in flight take it) reaches the path end
+    and the speed profile has come to rest, a
     tool that stopped beside the end point or past it is brought there along the
     converging path with the path at rest at its end (ReturnToEndVelocity at |β_s|:
     straight at the end point, without turning the tool, ω brought to rest), and stays
@@ -112,12 +121,14 @@ class ConvergingPathController(PathController):
                  offset: float = 0.0, start_time: float = 0.0,
                  max_angular_acceleration: float = math.inf,
                  max_tilt: float = math.pi / 2, ramp_after_hold: bool = False,
-                 travel: TravelSettings | None = None, heading_table=None):
+                 travel: TravelSettings | None = None, heading_table=None,
+                 lag_time_constant: float = 0.0):
         super().__init__(speed=speed, max_acceleration=max_acceleration,
                          max_jerk=max_jerk, period=period, offset=offset,
                          start_time=start_time,
                          max_angular_acceleration=max_angular_acceleration,
-                         ramp_after_hold=ramp_after_hold, latency=latency)
+                         ramp_after_hold=ramp_after_hold, latency=latency,
+                         lag_time_constant=lag_time_constant)
         if not beta_s < 0:
             raise ValueError(f"ConvergingPathController: beta_s must be < 0, got {beta_s}")
         if not k_roll > 0:
@@ -189,10 +200,20 @@ class ConvergingPathController(PathController):
         path = self._path_port.Eval(context)
         sbar_c = float(self._sbar_port.Eval(context)[0])
 
+        # The speed plan's drops and the stop are taken where the foot point will be
+        # when this command executes, the measured one plus what the commands in flight
+        # still travel: at the measured one, a latency old, the tool entered every drop
+        # at the speed before it and stopped latency·v past the end point (60 ms of lag:
+        # a 3 mm raster's U-turns at 98 mm/s where the plan says 62, 2.6 mm past the end
+        # of a 20 mm circle at 50 mm/s). The tool then meets the limit's deceleration
+        # along s as planned, not braking a latency late.
+        ahead = self.InFlightDistance(context)
         remaining = max(path.duration - sbar_c, 0.0) * path.speed
-        speed = self.speed_profile(elapsed, remaining)
+        remaining_then = max(remaining - ahead, 0.0)
+        speed = self.speed_profile(elapsed, remaining_then)
         if self._speed_limit is not None:
-            speed = min(speed, self._speed_limit(sbar_c))
+            speed = min(speed, self._speed_limit(
+                min(sbar_c + ahead / path.speed, path.duration)))
         if self._travel.mode == "tool_plane":
             # On floats: this is the tick's own maths (control.vector3 says why).
             R = R_WE.tolist()
@@ -203,7 +224,7 @@ class ConvergingPathController(PathController):
         else:
             command = self._ToolAxisCommand(path, sbar_c, p_DC, R_WE @ self._a_E,
                                             R_WE @ self._b_E, speed)
-        if (remaining <= 1e-9 and speed == 0.0) or self.Returning(context):
+        if (remaining_then <= 1e-9 and speed == 0.0) or self.Returning(context):
             # The reference has stopped at the end. A tool still away from the end point
             # goes there straight: steering the travel axis onto β_s p_DC would turn the
             # tool round for one past the end. It goes on correcting until PathController
@@ -213,9 +234,18 @@ class ConvergingPathController(PathController):
             # the path again at the stopping profile's speed (steep near the end,
             # v ∝ r^(2/3), and with measurement noise every sample before the end's
             # normal plane asked for it).
+            # The return starts from where the commands in flight will have taken the
+            # tool along the path: from the measured tool, short of the end by them, it
+            # pushed on towards the end and the lag carried the tool past it (1 mm at
+            # 50 mm/s with 100 ms of delay).
             p_WE = X_WE.translation()
+            p_then = p_WE
+            if ahead > 0.0:
+                p_then = p_WE + (path.position(min(sbar_c + ahead / path.speed,
+                                                   path.duration))
+                                 - path.position(sbar_c))
             V_WE = np.zeros(6)
-            V_WE[3:] = ReturnToEndVelocity(path, p_WE, abs(self._beta_s))
+            V_WE[3:] = ReturnToEndVelocity(path, p_then, abs(self._beta_s))
             return ControllerCommand(V_WE=V_WE, errors=command.errors, speed=0.0,
                                      finished=ToolAtPathEnd(path, p_WE),
                                      travel_sign=command.travel_sign, at_end=True)

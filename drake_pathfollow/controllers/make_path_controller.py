@@ -18,12 +18,15 @@ _BASELINES = {"time_tracking": TimeTrackingController,
 
 def MakePathController(control: ControllerConfig, *, speed: float, speed_limit=None,
                        latency: float = 0.0, period: float = 0.004,
-                       offset: float = 0.0, heading_table=None) -> PathController:
+                       offset: float = 0.0, heading_table=None,
+                       lag_time_constant: float = 0.0) -> PathController:
     """The converging-path controller, or the baseline ``control.scheme`` names, with the
     same speed profile, angular speed and acceleration caps, speed limit and latency
     lead. The baselines converge at the rate |beta_s| and track the orientation with
     gain k1. ``heading_table`` (RunPlan.heading_table) is the heading the held wrist
-    gives the tool along the path (tool_plane, hold)."""
+    gives the tool along the path (tool_plane, hold). ``lag_time_constant``: the part of
+    ``latency`` that is a first-order lag (the converging path's stop counts it as one;
+    PathController)."""
     common = dict(speed=speed, max_acceleration=control.max_acceleration,
                   max_jerk=control.max_jerk, travel_axis_E=control.travel_axis_E,
                   approach_axis_E=control.approach_axis_E,
@@ -37,7 +40,7 @@ def MakePathController(control: ControllerConfig, *, speed: float, speed_limit=N
             direction_law=control.direction_law,
             max_tilt=min(control.max_tilt_angle, math.pi / 2),
             ramp_after_hold=control.ramp_after_hold, travel=TravelSettingsOf(control),
-            heading_table=heading_table,
+            heading_table=heading_table, lag_time_constant=lag_time_constant,
             **common)
     if control.scheme in _BASELINES:
         return _BASELINES[control.scheme](gain=abs(control.beta_s),

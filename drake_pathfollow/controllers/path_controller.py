@@ -47,6 +47,9 @@ _ELAPSED, _FINISHED, _REFERENCE, _OMEGA, _SIGN = 0, 1, 2, slice(3, 6), 6
 _AT_END_TICKS, _AT_END_SUM, _RETURNING = 7, slice(8, 11), 11
 _P_PREVIOUS, _P_BEFORE, _HISTORY, _NOISE = slice(12, 15), slice(15, 18), 18, 19
 _STATE_SIZE = 20
+# After _STATE_SIZE: the distance in flight in the first-order lag, then the speeds
+# commanded on the last ticks, newest first (PathController.InFlightDistance).
+_LAG_IN_FLIGHT, _SPEEDS = _STATE_SIZE, _STATE_SIZE + 1
 
 
 def ClampedFootPointRate(path, sbar_c: float, p_DC, sbar_c_dot: float) -> float:
@@ -143,8 +146,11 @@ class PathController(LeafSystem):
     changes between ticks and is computed once per tick), a latch set once the command
     says finished (zero twist from then on), the controller's own path parameter σ
     (integrated from ``ControllerCommand.reference_rate``; unused by controllers that
-    take the projector's foot point), the last commanded angular velocity, and the
-    travel sign (ControllerCommand.travel_sign).
+    take the projector's foot point), the last commanded angular velocity, the
+    travel sign (ControllerCommand.travel_sign), the finish's count, and the speeds
+    commanded over the latency lead (InFlightDistance: where the tool will be when a
+    command computed now executes; ``lag_time_constant`` is the part of ``latency``
+    that is a first-order lag, not a delay).
 
     The angular velocity a law asks for changes by at most
     ``max_angular_acceleration``·period per tick (the change is scaled, its direction
@@ -185,7 +191,8 @@ class PathController(LeafSystem):
     def __init__(self, *, speed: float, max_acceleration: float, max_jerk: float,
                  period: float = 0.004, offset: float = 0.0, start_time: float = 0.0,
                  initial_reference: float = 0.0, max_angular_acceleration: float = math.inf,
-                 ramp_after_hold: bool = False, latency: float = 0.0):
+                 ramp_after_hold: bool = False, latency: float = 0.0,
+                 lag_time_constant: float = 0.0):
         super().__init__()
         if not period > 0:
             raise ValueError(f"{type(self).__name__}: period must be > 0, got {period}")
@@ -193,6 +200,25 @@ class PathController(LeafSystem):
             raise ValueError(f"{type(self).__name__}: latency must be >= 0, got {latency}")
         # A few parts in 1e9 of a period are the sum's round-off, not a tick of lag.
         self._finish_ticks = 1 + max(0, math.ceil(latency / period - 1e-9))
+        if not (math.isfinite(lag_time_constant) and lag_time_constant >= 0):
+            raise ValueError(f"{type(self).__name__}: lag_time_constant must be >= 0, got "
+                             f"{lag_time_constant}")
+        # The commands in flight (InFlightDistance): a command is held over its tick, so
+        # on average it acts half a tick before the latency's end (the tangent's lead,
+        # tool_plane). Of the lead, the first-order lag's part τ (at most the lead) is
+        # an exponential memory; the rest a pure delay D', whose last ⌊D'/T⌋ ticks'
+        # speeds count whole and the one before for what is left, and whose oldest
+        # speed enters the lag.
+        self._lead = max(0.0, float(latency) - 0.5 * period)
+        self._lag_tau = min(float(lag_time_constant), self._lead)
+        delay = self._lead - self._lag_tau
+        whole = math.floor(delay / period + 1e-9)
+        rest = delay - whole * period
+        self._in_flight_weights = [period] * whole + ([rest] if rest > 1e-12 else [])
+        self._lag_input = round(delay / period)
+        self._speed_slots = max(len(self._in_flight_weights),
+                                self._lag_input + 1 if self._lag_tau > 0 else 0)
+        self._lag_decay = math.exp(-period / self._lag_tau) if self._lag_tau > 0 else 0.0
         self._noise_weight = min(1.0, period / NOISE_AVERAGING_TIME)
         if not max_angular_acceleration > 0:
             raise ValueError(f"{type(self).__name__}: max_angular_acceleration must be > 0, "
@@ -292,7 +318,7 @@ class PathController(LeafSystem):
         return self._finish_ticks
 
     def _InitialState(self, elapsed: float) -> np.ndarray:
-        state = np.zeros(_STATE_SIZE)
+        state = np.zeros(_SPEEDS + self._speed_slots)
         state[_ELAPSED] = elapsed
         state[_REFERENCE] = self._initial_reference
         state[_SIGN] = 1.0
@@ -331,6 +357,39 @@ class PathController(LeafSystem):
         """The travel sign the previous tick chose (ControllerCommand.travel_sign)."""
         return float(context.get_discrete_state(self._state_index).value()[6])
 
+    @property
+    def latency_lead(self) -> float:
+        """How far ahead of the measurement a command acts, s: latency − period/2 (at
+        least 0; the command is held over its tick)."""
+        return self._lead
+
+    @property
+    def lag_time_constant(self) -> float:
+        """The part of the lead that is a first-order lag, s (at most latency_lead)."""
+        return self._lag_tau
+
+    def InFlightDistance(self, context) -> float:
+        """The distance along the path the commands already sent will still move the
+        tool after the measurement in ``context``, m: the speeds commanded
+        (ControllerCommand.speed) over the lead's pure delay, each times the time it
+        counts, plus what the first-order lag of ``lag_time_constant`` τ still holds of
+        the older ones, ∫ v(t − D' − u) exp(−u/τ) du (a lag τ dy/dt = u − y trails its
+        input by that much).
+
+        The measured foot point is a latency old: the tool will be this much farther on
+        when this tick's command executes. In steady state it is latency_lead·v, the
+        tangent's lead. While braking at a it is the speeds actually sent: the current
+        one times the lead would be short by a·lead²/2 and more, and take the tool past
+        the end point (1.1 mm at 50 mm/s with 60 ms of delay, against 0.02 mm with the
+        sum, in a pure-delay model of the loop); a first-order lag counted as a delay
+        would be short by a·τ²/2 (1 mm past the end at 50 mm/s with τ = 100 ms)."""
+        if not self._speed_slots:
+            return 0.0
+        state = context.get_discrete_state(self._state_index).value()
+        speeds = state[_SPEEDS:].tolist()
+        return float(sum(w * v for w, v in zip(self._in_flight_weights, speeds))
+                     + state[_LAG_IN_FLIGHT])
+
     def CalcCommand(self, context, elapsed: float, reference: float) -> ControllerCommand:
         """The law: the command for the inputs in ``context``, ``elapsed`` seconds after
         the motion started, with the controller's own path parameter at ``reference``.
@@ -348,7 +407,8 @@ class PathController(LeafSystem):
             abstract_value.set_value((ControllerCommand(
                 V_WE=self._StoppingTwist(state[_OMEGA]),
                 errors=np.array([0.0, 0.0, float(np.linalg.norm(p_DC)), 0.0, 0.0]),
-                speed=0.0, finished=True, travel_sign=state[_SIGN]), state[_AT_END_TICKS:]))
+                speed=0.0, finished=True, travel_sign=state[_SIGN]),
+                state[_AT_END_TICKS:_STATE_SIZE]))
             return
         command = self.CalcCommand(context, elapsed, reference)
         self._CheckCommand(command)
@@ -448,10 +508,21 @@ class PathController(LeafSystem):
         state = context.get_discrete_state(self._state_index).value()
         elapsed, latched, reference = state[:3].tolist()
         finished = 1.0 if (command.finished or latched > 0.5) else 0.0
-        next_state = np.empty(_STATE_SIZE)
-        next_state[_AT_END_TICKS:] = finish_state
-        if (self._hold_port is not None and self._hold_port.HasValue(context)
-                and self._hold_port.Eval(context)[0] > 0.5):
+        next_state = np.empty(_SPEEDS + self._speed_slots)
+        next_state[_AT_END_TICKS:_STATE_SIZE] = finish_state
+        held = (self._hold_port is not None and self._hold_port.HasValue(context)
+                and self._hold_port.Eval(context)[0] > 0.5)
+        # The speeds in flight, newest first, and the lag's share; a held arm is at rest.
+        next_state[_LAG_IN_FLIGHT] = 0.0
+        if self._speed_slots:
+            next_state[_SPEEDS] = 0.0 if held else float(command.speed)
+            next_state[_SPEEDS + 1:] = state[_SPEEDS:-1]
+            if self._lag_tau > 0 and not held:
+                decay = self._lag_decay
+                next_state[_LAG_IN_FLIGHT] = (
+                    decay * state[_LAG_IN_FLIGHT] + self._lag_tau * (1.0 - decay)
+                    * next_state[_SPEEDS + self._lag_input])
+        if held:
             # Held at rest: the next motion starts from rest, at the ramp's start.
             next_state[:_AT_END_TICKS] = [0.0, finished, reference, 0.0, 0.0, 0.0,
                                           command.travel_sign]

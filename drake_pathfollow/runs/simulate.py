@@ -268,6 +268,10 @@ def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
             say(f"t {t:7.2f} s  path {100 * sbar / path.duration:5.1f} %  "
                 f"cross-track {distance * 1e3:7.3f} mm")
             if finished and station.AtRest(context):
+                # The flag is the command's for the tick at hand; one period more logs
+                # that tick's row (finished in it) and latches it: at a chunk's very end
+                # the run returned with no finished row in its log.
+                simulator.AdvanceTo(t + built.plan.period)
                 return None
             alpha = built.diff_ik.get_alpha_output_port().Eval(diff_ik_context)[0]
             # A station that holds the arm (α = 0 by design) is not a stall of the IK:
@@ -380,7 +384,8 @@ def CollectRun(built: PathFollowingDiagram, scenario: Scenario, context, *, out:
         metrics = ComputeMetrics(log, path, stopping_distance=profile.stopping_distance,
                                  settle_time=3.0 / abs(scenario.controller.beta_s),
                                  command_latency=built.plan.station.latency,
-                                 stopping_speed=profile.stopping_speed)
+                                 stopping_speed=profile.stopping_speed,
+                                 ramp_out_lead=getattr(built.controller, "latency_lead", 0.0))
     elif error is not None or station_metrics:
         # Stopped before the path (e.g. a fault during the move to the start): no
         # tracking to judge, but what stopped it and what the station counted.

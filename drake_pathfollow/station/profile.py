@@ -41,6 +41,10 @@ class StationProfile:
     # Largest TCP speed of the joint move to the start pose, m/s (the station's
     # max_move_tcp_speed; on the real cell the T1 limit, 250 mm/s).
     move_tcp_speed_cap: float
+    # The part of ``latency`` that is a first-order lag, s (the simulated controller's
+    # time constant; 0 on the robot, whose lag the scenario gives as one delay): a lag
+    # braking at a holds a·τ²/2 more than a delay as long (PathController).
+    time_constant: float = 0.0
 
 
 def StationProfileOf(scenario: Scenario) -> StationProfile:
@@ -59,5 +63,6 @@ def StationProfileOf(scenario: Scenario) -> StationProfile:
             # The one-cycle transport delay plus the controller's own lag.
             latency=station.delay + station.time_constant + period,
             hold="follow_measurement", max_step_periods=1, bookkeeping_fraction=0.75,
-            robot_driven=False, move_tcp_speed_cap=float(station.max_move_tcp_speed))
+            robot_driven=False, move_tcp_speed_cap=float(station.max_move_tcp_speed),
+            time_constant=float(station.time_constant))
     raise ValueError(f"station: unknown kind {type(station).__name__}")
