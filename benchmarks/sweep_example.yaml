@@ -16,10 +16,13 @@ set:
 grid:
   path.speed: [0.008, 0.02]
   controller.beta_s: [-1.0, -2.0, -4.0]
-# Random draws instead of (or, combined with every grid point, on top of) the grid:
+# Random draws instead of (or, combined with every grid point, on top of) the grid. Draw
+# fields that act in this scenario: with travel tool_plane (blade_sanding's) k1, k2 and
+# direction_law do nothing, and noise_seed nothing without measurement noise (the sweep
+# warns of both). Samples drawn twice run once.
 # samples:
 #   count: 8
 #   seed: 1
 #   fields:
-#     controller.k1: {low: 4.0, high: 16.0}
-#     disturbances.noise_seed: {choices: [0, 1, 2]}
+#     controller.k_roll: {low: 4.0, high: 16.0}
+#     disturbances.measurement_noise_position: {choices: [0.0, 0.0001]}

@@ -1,7 +1,8 @@
 """A study: one base scenario simulated with some fields swept, on Dask (the ``sweep``
 command).
 
-``drake-pathfollow sweep SPEC.yaml [--out DIR] [--scheduler ADDR] [--workers N] [--fresh]``
+``drake-pathfollow sweep SPEC.yaml [--out DIR] [--scheduler ADDR] [--workers N] [--fresh]
+[--max-cases N]``
 (or ``python -m drake_pathfollow.runs.sweep ...``) reads the spec
 (:mod:`drake_pathfollow.studies.spec`), simulates every case on a local cluster or on the
 cluster at ``--scheduler`` (:mod:`drake_pathfollow.studies.engine`), and writes into the
@@ -11,11 +12,15 @@ them), ``study.csv``, ``study.md``, ``study.json`` and ``study_<field>.png``
 """
 
 import argparse
+import hashlib
+import json
+import signal
 import sys
 import tempfile
 from pathlib import Path
 
-from drake_pathfollow.studies.spec import LoadStudySpec, ScenarioCase, SpecError, StudySpec
+from drake_pathfollow.studies.spec import (
+    MAX_CASES, LoadStudySpec, ScenarioCase, SpecError, StudySpec)
 
 _PROGRAM = "drake-pathfollow sweep"
 
@@ -43,13 +48,53 @@ def DefaultOutDir(spec_file: Path) -> Path:
 
 
 class SweepInterrupted(KeyboardInterrupt):
-    """A sweep interrupted (Ctrl-C) after the table of the cases finished so far was
-    written: ``records`` (in the order of the study's cases), ``files`` written."""
+    """A sweep interrupted (Ctrl-C, or SIGTERM, SIGHUP, SIGQUIT) after the table of the
+    cases finished so far was written: ``records`` (in the order of the study's cases),
+    ``files`` written, ``signal_number`` the signal that stopped it."""
 
-    def __init__(self, records: list[dict], files: list[Path]):
+    def __init__(self, records: list[dict], files: list[Path],
+                 signal_number: int = signal.SIGINT):
         super().__init__()
         self.records = records
         self.files = files
+        self.signal_number = signal_number
+
+
+class Signalled(KeyboardInterrupt):
+    """SIGTERM, SIGHUP or SIGQUIT, raised as Ctrl-C is so that a sweep stops the same way
+    (its table written from the finished cases); ``signal_number`` for the exit code."""
+
+    def __init__(self, signal_number: int):
+        super().__init__()
+        self.signal_number = signal_number
+
+
+class _StopSignals:
+    """While the command runs: the signals that stop ``simulate`` (cli.STOP_SIGNALS, but
+    SIGINT, which raises KeyboardInterrupt already) raise :class:`Signalled`. Only in the
+    main thread."""
+
+    def __init__(self):
+        self._previous = {}
+
+    def _Raise(self, signal_number, frame):
+        raise Signalled(signal_number)
+
+    def __enter__(self):
+        import threading
+
+        from drake_pathfollow.cli import STOP_SIGNALS
+
+        if threading.current_thread() is threading.main_thread():
+            for signal_number in STOP_SIGNALS:
+                if signal_number != signal.SIGINT:
+                    self._previous[signal_number] = signal.signal(signal_number,
+                                                                  self._Raise)
+        return self
+
+    def __exit__(self, *exc_info):
+        for signal_number, handler in self._previous.items():
+            signal.signal(signal_number, handler)
 
 
 def RunSweep(study: StudySpec, out_dir: str | Path, *, scheduler=None,
@@ -72,10 +117,11 @@ def RunSweep(study: StudySpec, out_dir: str | Path, *, scheduler=None,
                           fingerprint=fingerprint,
                           on_record=lambda record: finished.setdefault(record["case_id"],
                                                                        record))
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
         records = [finished[i] for i in map(CaseId, study.cases) if i in finished]
         files = _WriteTable(study, out_dir, records) if records else []
-        raise SweepInterrupted(records, files) from None
+        raise SweepInterrupted(records, files, getattr(e, "signal_number", signal.SIGINT)
+                               ) from None
     return result, _WriteTable(study, out_dir, result.records)
 
 
@@ -91,7 +137,50 @@ def _WriteTable(study: StudySpec, out_dir: Path, records: list[dict]) -> list[Pa
     files = WriteStudyTable(out_dir, records, study.swept_fields, name=study.name,
                             header_lines=header)
     files += SaveStudyFigures(out_dir, records, study.swept_fields)
+    # A figure of a field this study no longer sweeps (or no longer draws) would sit
+    # beside the new table as if it were of it.
+    for figure in sorted(out_dir.glob("study_*.png")):
+        if figure not in files:
+            figure.unlink(missing_ok=True)
     return files
+
+
+STAMP = "study_spec.json"
+
+
+def SpecStamp(spec_file: Path) -> dict:
+    """What a study folder records of the spec whose study it holds: the spec's path,
+    its name and the SHA-256 of its bytes."""
+    spec_file = Path(spec_file)
+    try:
+        digest = hashlib.sha256(spec_file.read_bytes()).hexdigest()
+    except OSError:
+        digest = None
+    return {"spec": str(spec_file.resolve()), "sha256": digest}
+
+
+def CheckStudyOwner(out: Path, study: StudySpec, spec_file: Path) -> None:
+    """ValueError naming ``--out`` when it holds the study of another spec (another path
+    and other bytes: a spec edited in place, or copied, is the same study); else stamps
+    the folder with this spec."""
+    stamp = {**SpecStamp(spec_file), "name": study.name}
+    path = out / STAMP
+    try:
+        held = json.loads(path.read_text())
+    except FileNotFoundError:
+        held = None
+    except (OSError, ValueError):
+        held = {}
+    if held is not None:
+        same = isinstance(held, dict) and (held.get("spec") == stamp["spec"] or (
+            held.get("sha256") and held.get("sha256") == stamp["sha256"]))
+        if not same:
+            other = held.get("spec", "?") if isinstance(held, dict) else "?"
+            raise ValueError(f"--out {out}: holds the study of another spec ({other}), "
+                             f"not of {stamp['spec']}: choose another --out, or remove "
+                             f"{out} to reuse it")
+    # No stamp: a new folder, or the study of an earlier version (taken as this spec's).
+    path.write_text(json.dumps(stamp, indent=1) + "\n")
 
 
 def CheckStudyFolder(out: Path) -> None:
@@ -131,12 +220,34 @@ def AddSweepArguments(parser: argparse.ArgumentParser) -> None:
                         help="worker processes of the local cluster (default: one per core)")
     parser.add_argument("--fresh", action="store_true",
                         help="run every case again, ignoring the results in OUT/cases")
+    parser.add_argument("--max-cases", type=int, default=MAX_CASES, metavar="N",
+                        help=f"the most cases the spec may make (default {MAX_CASES}); "
+                             "a larger study is refused before its cases are made")
 
 
 def RunSweepCommand(args: argparse.Namespace) -> int:
     """Runs ``sweep``: 0 when every case ran (a run that stopped early is a result), 1 when
-    some case raised or lost its worker or no scheduler answers, 2 for a bad spec or
-    option, 130 interrupted (the finished cases are kept)."""
+    some case raised or lost its worker, 2 for a bad spec or option or a scheduler that
+    does not answer, 128 + the signal's number interrupted (130 Ctrl-C, 143 SIGTERM, 129
+    SIGHUP, 131 SIGQUIT; the finished cases are kept, their table written)."""
+    with _StopSignals():
+        try:
+            return _SweepCommand(args)
+        except KeyboardInterrupt as e:
+            # Before the study ran (its cases being made, a connection being opened).
+            number = int(getattr(e, "signal_number", signal.SIGINT))
+            what = ("interrupted" if number == signal.SIGINT else
+                    f"stopped by {signal.Signals(number).name}")
+            try:
+                print(f"\n{_PROGRAM}: {what}", file=sys.stderr)
+            except OSError:  # SIGHUP: the terminal may be gone
+                pass
+            return 128 + number
+
+
+def _SweepCommand(args: argparse.Namespace) -> int:
+    from drake_pathfollow.studies.engine import CheckSchedulerAddress
+
     if args.workers is not None and args.workers < 1:
         print(f"{_PROGRAM}: --workers must be >= 1, got {args.workers}", file=sys.stderr)
         return 2
@@ -144,31 +255,53 @@ def RunSweepCommand(args: argparse.Namespace) -> int:
         print(f"{_PROGRAM}: --workers sets the size of the local cluster; with --scheduler "
               "the cluster's own workers run the cases", file=sys.stderr)
         return 2
+    max_cases = getattr(args, "max_cases", MAX_CASES)
+    if max_cases is not None and max_cases < 1:
+        print(f"{_PROGRAM}: --max-cases must be >= 1, got {max_cases}", file=sys.stderr)
+        return 2
+    scheduler = args.scheduler
+    if scheduler is not None:
+        try:
+            scheduler = CheckSchedulerAddress(scheduler)
+        except ValueError as e:
+            print(f"{_PROGRAM}: --scheduler: {e}", file=sys.stderr)
+            return 2
+    out_dir = args.out if args.out is not None else DefaultOutDir(args.spec)
     try:
-        study = LoadStudySpec(args.spec)
+        study = LoadStudySpec(args.spec, max_cases=max_cases, on_count=lambda name, n: print(
+            f"{name}: {n} cases -> {out_dir}", flush=True))
     except SpecError as e:
         print(f"{_PROGRAM}: {e}", file=sys.stderr)
         return 2
-    out_dir = args.out if args.out is not None else DefaultOutDir(args.spec)
+    for warning in study.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    if study.merged:
+        print(f"{study.merged} repeated samples merged: {len(study.cases)} distinct cases "
+              "to run", file=sys.stderr)
     try:
         CheckStudyFolder(out_dir)
+        CheckStudyOwner(out_dir, study, args.spec)
     except ValueError as e:
         print(f"{_PROGRAM}: {e}", file=sys.stderr)
         return 2
-    print(f"{study.name}: {len(study.cases)} cases -> {out_dir}", flush=True)
     try:
-        result, files = RunSweep(study, out_dir, scheduler=args.scheduler,
+        result, files = RunSweep(study, out_dir, scheduler=scheduler,
                                  workers=args.workers, fresh=args.fresh)
     except ConnectionError as e:
         print(f"{_PROGRAM}: {e}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt as e:
-        files = e.files if isinstance(e, SweepInterrupted) else []
+        return 2
+    except SweepInterrupted as e:
+        files = e.files
         table = (f"; the table of the {len(e.records)} finished: "
                  + ", ".join(str(f) for f in files)) if files else ""
-        print(f"\n{_PROGRAM}: interrupted; the cases that finished are kept in "
-              f"{out_dir / 'cases'} (run again to go on){table}", file=sys.stderr)
-        return 130
+        what = ("interrupted" if e.signal_number == signal.SIGINT else
+                f"stopped by {signal.Signals(e.signal_number).name}")
+        try:
+            print(f"\n{_PROGRAM}: {what}; the cases that finished are kept in "
+                  f"{out_dir / 'cases'} (run again to go on){table}", file=sys.stderr)
+        except OSError:  # SIGHUP: the terminal may be gone
+            pass
+        return 128 + int(e.signal_number)
     stale = f", {result.stale} earlier results from other code run again" if result.stale else ""
     print(f"{len(result.records)} cases: {result.ran} run, {result.skipped} loaded{stale}, "
           f"{result.failed} failed, {result.wall_s:.0f} s; wrote "

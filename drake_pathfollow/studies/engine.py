@@ -15,7 +15,9 @@ them; a record from other code is run again (and overwritten), as is a case whos
 ``run_case`` raised or whose worker died. ``fresh=True`` ignores every record.
 """
 
+import collections
 import dataclasses
+import functools
 import hashlib
 import inspect
 import json
@@ -140,9 +142,20 @@ def _Json(value):
     return str(value)
 
 
+@functools.lru_cache(maxsize=8)
+def _RunningCode(run_case: Callable) -> str:
+    # Once per worker process and run_case: the files are read when the worker first
+    # runs a case of the study, as the code it has imported is the code it runs.
+    return CodeFingerprint(run_case)
+
+
 def RunOne(run_case: Callable, case: Any) -> dict:
-    """The task a worker runs: ``run_case(case)``, with what it raised as text."""
+    """The task a worker runs: ``run_case(case)``, with what it raised as text, and the
+    :func:`CodeFingerprint` of the code that ran it (the worker's, not the client's: a
+    worker with another version of the package must not make records the client reuses
+    as its own)."""
     start = time.perf_counter()
+    code = _RunningCode(run_case)
     try:
         result, error = run_case(case), None
         if not isinstance(result, dict):
@@ -151,7 +164,7 @@ def RunOne(run_case: Callable, case: Any) -> dict:
     except Exception as e:  # noqa: BLE001 — a case that raises is a result; the study goes on
         result, error = None, f"{type(e).__name__}: {e}\n{traceback.format_exc()}"
     return {"result": result, "error": error, "wall_s": time.perf_counter() - start,
-            "worker": f"{socket.gethostname()}:{os.getpid()}"}
+            "worker": f"{socket.gethostname()}:{os.getpid()}", "code": code}
 
 
 def _WriteRecord(path: Path, record: dict) -> None:
@@ -200,19 +213,106 @@ class ProgressBar:
         self.stream.flush()
 
 
-def _StartClient(scheduler, workers: int):
-    """(client, cluster or None). ``scheduler``: None (a LocalCluster of ``workers``
-    processes), an address, or a distributed.Client to use as it is."""
+# The forms of a scheduler's address: [tcp:// or tls://]host[:port] (Dask's default port
+# 8786 without one); host a name, an IPv4 address or [an IPv6 one].
+_ADDRESS = re.compile(r"^(?:(?P<scheme>[A-Za-z][A-Za-z0-9+.-]*)://)?"
+                      r"(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+)(?::(?P<port>[^:]*))?$")
+_SCHEMES = ("tcp", "tls")
+# How long connecting to a scheduler may take in all (the handshake too: a port where
+# something else listens may accept and never answer).
+CONNECT_TIMEOUT_S = 20.0
+
+
+def CheckSchedulerAddress(address: str) -> str:
+    """The address of a Dask scheduler as Dask takes it (``tcp://host:port``); ValueError
+    naming it when it is not of the form ``[tcp://]host[:port]``."""
+    match = _ADDRESS.match(address.strip()) if isinstance(address, str) else None
+    if match is None:
+        raise ValueError(f"scheduler address {address!r}: not of the form "
+                         "tcp://host:port (e.g. tcp://127.0.0.1:8786)")
+    scheme = (match["scheme"] or "tcp").lower()
+    if scheme not in _SCHEMES:
+        raise ValueError(f"scheduler address {address!r}: scheme '{scheme}://' is not a "
+                         "Dask scheduler's (tcp:// or tls://; an http:// address is its "
+                         "dashboard, not the scheduler)")
+    port = match["port"]
+    if port is None:
+        port = "8786"
+    if not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ValueError(f"scheduler address {address!r}: port {port!r} is not a number "
+                         "from 1 to 65535")
+    return f"{scheme}://{match['host']}:{int(port)}"
+
+
+def _Connect(address: str, timeout_s: float):
+    """A Client of the scheduler at ``address``, within ``timeout_s`` in all;
+    ConnectionError naming the address otherwise (whatever Dask raised: a service
+    that is not a scheduler answers with bytes Dask reads as a frame of exabytes)."""
+    from distributed import Client
+
+    outcome = {}
+
+    def Open():
+        try:
+            outcome["client"] = Client(address, timeout=f"{timeout_s}s")
+        except BaseException as e:  # noqa: BLE001 — reported in the caller's thread
+            outcome["error"] = e
+
+    thread = threading.Thread(target=Open, name="drake-pathfollow-connect", daemon=True)
+    thread.start()
+    thread.join(timeout_s + 2.0)
+    if thread.is_alive():
+        raise ConnectionError(
+            f"scheduler {address}: no Dask scheduler answered within {timeout_s:.0f} s "
+            "(is it the scheduler's port, not its dashboard's?); start one with "
+            "`dask scheduler`")
+    if "error" in outcome:
+        e = outcome["error"]
+        text = " ".join(str(e).split())[:200] or type(e).__name__
+        raise ConnectionError(f"scheduler {address}: no Dask scheduler answers there "
+                              f"({type(e).__name__}: {text}); start one with "
+                              "`dask scheduler`") from None
+    return outcome["client"]
+
+
+def _CheckWorkersCode(client, address: str, run_case: Callable, code: str) -> None:
+    """ConnectionError naming the workers of ``client`` whose code is not ``code``."""
+    try:
+        theirs = client.run(_RunningCode, run_case)
+    except Exception as e:  # noqa: BLE001 — a worker that cannot even import run_case
+        raise ConnectionError(f"scheduler {address}: its workers cannot run "
+                              f"{getattr(run_case, '__qualname__', run_case)} "
+                              f"({type(e).__name__}: {e})") from None
+    other = {worker: fp for worker, fp in theirs.items() if fp != code}
+    if other:
+        listed = ", ".join(f"{worker} ({fp})" for worker, fp in sorted(other.items()))
+        raise ConnectionError(f"scheduler {address}: workers run other code than this "
+                              f"client's ({code}): {listed}; install the same version "
+                              "of the package on every machine")
+
+
+def _StartClient(scheduler, workers: int, run_case: Callable | None = None,
+                 code: str | None = None):
+    """(client, cluster or None, owned). ``scheduler``: None (a LocalCluster of
+    ``workers`` processes), an address, or a distributed.Client to use as it is. For an
+    address, the workers there must run ``code`` (the fingerprint of ``run_case``)."""
     from distributed import Client, LocalCluster
 
     if isinstance(scheduler, Client):
         return scheduler, None, False
     if scheduler is not None:
         try:
-            return Client(scheduler, timeout="20s"), None, True
-        except (OSError, TimeoutError) as e:
-            raise ConnectionError(f"no Dask scheduler answers at {scheduler} ({e}); start "
-                                  "one with `dask scheduler`") from e
+            address = CheckSchedulerAddress(scheduler)
+        except ValueError as e:
+            raise ConnectionError(str(e)) from None
+        client = _Connect(address, CONNECT_TIMEOUT_S)
+        if run_case is not None and code is not None:
+            try:
+                _CheckWorkersCode(client, address, run_case, code)
+            except BaseException:
+                client.close()
+                raise
+        return client, None, True
     # One single-threaded process per worker: Drake's simulator holds the GIL, and each
     # process builds its own diagram. No dashboard (the scheduler's HTTP server, which
     # starts anyway, on a free port: 8787 may be another cluster's), no log lines but
@@ -222,6 +322,30 @@ def _StartClient(scheduler, workers: int):
                            dashboard_address=":0", silence_logs=logging.ERROR,
                            preload=["drake_pathfollow.studies._worker_setup"])
     return Client(cluster), cluster, True
+
+
+def _SchedulerName(client) -> str:
+    try:
+        return client.scheduler.address
+    except Exception:  # noqa: BLE001 — only for a message
+        return "the scheduler"
+
+
+def _WorkerCount(client) -> int | None:
+    try:
+        return len(client.scheduler_info().get("workers", {}))
+    except Exception:  # noqa: BLE001 — a scheduler gone: as_completed says it
+        return None
+
+
+def _SayOnStderr(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+# How often a study waiting for its cases looks at the cluster's worker count, and
+# says again that there are none.
+WORKER_CHECK_S = 2.0
+NO_WORKERS_REPEAT_S = 30.0
 
 
 # The loggers Dask fills with tracebacks when Ctrl-C stops a study: the client's wait
@@ -270,7 +394,8 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
              scheduler=None, workers: int | None = None,
              progress: bool | Callable[[StudyProgress], None] = True, *,
              fresh: bool = False, fingerprint: str | None = None,
-             on_record: Callable[[dict], None] | None = None) -> StudyResult:
+             on_record: Callable[[dict], None] | None = None,
+             notice: Callable[[str], None] | None = None) -> StudyResult:
     """Runs ``run_case(case)`` for every case on Dask, keeping each result in
     ``out_dir/cases/<case_id>.json`` as it finishes, and loading those already there.
 
@@ -291,6 +416,8 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
         fingerprint: the code version records must carry to be reused (default:
             :func:`CodeFingerprint` of ``run_case``).
         on_record: called with each record as it comes (run or loaded), in the client.
+        notice: called with a line to show the user while the study waits (a cluster
+            with no workers); default: printed on stderr.
 
     Returns:
         The :class:`StudyResult`, records in the order of ``cases``.
@@ -304,12 +431,14 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
     out_dir = Path(out_dir)
     cases_dir = out_dir / _CASES_DIR
     cases_dir.mkdir(parents=True, exist_ok=True)
-    fingerprint = fingerprint or CodeFingerprint(run_case)
+    code = CodeFingerprint(run_case)
+    fingerprint = fingerprint or code
     report = (ProgressBar() if progress is True else progress) or (lambda p: None)
+    notice = notice or _SayOnStderr
 
     labels = [CaseLabel(case) for case in cases]
     ids = [CaseId(case, label) for case, label in zip(cases, labels)]
-    repeated = {i for i in ids if ids.count(i) > 1}
+    repeated = {i for i, n in collections.Counter(ids).items() if n > 1}
     if repeated:
         raise ValueError(f"RunStudy: cases given twice (same content): {sorted(repeated)}")
     contents = [CaseContent(case) for case in cases]
@@ -338,7 +467,7 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
         from distributed import as_completed
 
         client, cluster, owned = _StartClient(
-            scheduler, min(workers or os.cpu_count() or 1, len(pending)))
+            scheduler, min(workers or os.cpu_count() or 1, len(pending)), run_case, code)
         futures = {}
         quiet = _QuietOnInterrupt()
         try:
@@ -349,29 +478,54 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
                                        key=f"case-{ids[k]}-{tag}")
                 futures[future] = k
             finished = 0
-            for future in as_completed(futures):
-                k = futures[future]
-                try:
-                    outcome = future.result()
-                except Exception as e:  # noqa: BLE001 — a worker lost (KilledWorker), a pickle error
-                    outcome = {"result": None, "error": f"{type(e).__name__}: {e}",
-                               "wall_s": None, "worker": None}
-                record = {"case_id": ids[k], "label": labels[k], "case": contents[k],
-                          "fingerprint": fingerprint, **outcome}
-                # As it will be read back: a result run now equals one loaded later.
-                record = json.loads(json.dumps(record, sort_keys=True, default=_Json))
-                _WriteRecord(cases_dir / f"{ids[k]}.json", record)
-                record["cached"] = False
-                records[k] = record
-                finished += 1
-                done += 1
-                failed += Failed(record)
-                elapsed = time.perf_counter() - run_start
-                eta = elapsed / finished * (len(pending) - finished)
-                if on_record is not None:
-                    on_record(record)
-                report(StudyProgress(done, len(cases), failed, len(skipped_ids),
-                                     eta if math.isfinite(eta) else None, record))
+            waiting = as_completed(futures)
+            checked = said = time.monotonic()
+            no_workers = False
+            while not waiting.is_empty():
+                batch = waiting.next_batch(block=False)
+                if not batch:
+                    # Polled, not blocked on: a cluster with no workers (none yet, or
+                    # all gone) would otherwise wait without a word.
+                    time.sleep(0.05)
+                    now = time.monotonic()
+                    if now - checked >= WORKER_CHECK_S:
+                        checked = now
+                        count = _WorkerCount(client)
+                        if count == 0 and (not no_workers or now - said >= NO_WORKERS_REPEAT_S):
+                            name = _SchedulerName(client)
+                            notice(f"scheduler {name} has 0 workers; waiting (start "
+                                   f"`dask worker {name}`), {len(pending) - finished} "
+                                   "cases to run")
+                            said = now
+                        no_workers = count == 0
+                    continue
+                for future in batch:
+                    k = futures[future]
+                    try:
+                        outcome = future.result()
+                    except Exception as e:  # noqa: BLE001 — a worker lost (KilledWorker), a pickle error
+                        outcome = {"result": None, "error": f"{type(e).__name__}: {e}",
+                                   "wall_s": None, "worker": None, "code": code}
+                    # The fingerprint of the code that ran the case: a worker running
+                    # other code makes a record no later study of this code reuses.
+                    ran_with = outcome.pop("code", None) or "unknown"
+                    record = {"case_id": ids[k], "label": labels[k], "case": contents[k],
+                              "fingerprint": fingerprint if ran_with == code else ran_with,
+                              **outcome}
+                    # As it will be read back: a result run now equals one loaded later.
+                    record = json.loads(json.dumps(record, sort_keys=True, default=_Json))
+                    _WriteRecord(cases_dir / f"{ids[k]}.json", record)
+                    record["cached"] = False
+                    records[k] = record
+                    finished += 1
+                    done += 1
+                    failed += Failed(record)
+                    elapsed = time.perf_counter() - run_start
+                    eta = elapsed / finished * (len(pending) - finished)
+                    if on_record is not None:
+                        on_record(record)
+                    report(StudyProgress(done, len(cases), failed, len(skipped_ids),
+                                         eta if math.isfinite(eta) else None, record))
         except KeyboardInterrupt:
             # Ctrl-C reaches the workers of a local cluster too (they ignore it, see
             # _worker_setup): the cases not finished are cancelled, not left queued on a

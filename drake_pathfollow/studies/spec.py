@@ -57,6 +57,29 @@ from drake_pathfollow.yaml_input import ParseYaml, ReadYamlText, TaggedMapping, 
 _SPEC_KEYS = ("name", "scenario", "set", "grid", "samples")
 _SAMPLES_KEYS = ("count", "seed", "fields")
 _SCENARIO_TEXT = "<scenario text>: "
+# The most cases a spec may make unless its caller allows more (``--max-cases``): making
+# and checking a case takes about 16 ms, so 10^4 of them are under 3 minutes before the
+# first one runs, and a grid of six fields of ten values (10^6) would be hours.
+MAX_CASES = 10_000
+
+
+def _Inert(name: str, scenario: Scenario) -> str | None:
+    """Why the field ``name`` has no effect on a run of ``scenario``, or None: the
+    controller's k1, k2 and direction law act only in travel tool_axis (k1 also as a
+    baseline's gain), the noise seed only with measurement noise."""
+    c, d = scenario.controller, scenario.disturbances
+    baseline = c.scheme != "converging_path"
+    if name in ("controller.k2", "controller.direction_law") and baseline:
+        return f"controller.scheme {c.scheme} (a baseline) does not use it"
+    if name in ("controller.k1", "controller.k2", "controller.direction_law") and (
+            not baseline and c.travel == "tool_plane"):
+        return ("controller.travel tool_plane does not use it (it acts in travel "
+                "tool_axis)")
+    if name == "disturbances.noise_seed" and not (
+            d.measurement_noise_position > 0 or d.measurement_noise_rotation > 0):
+        return ("disturbances.measurement_noise_position and _rotation are 0: there is "
+                "no noise to seed")
+    return None
 
 
 class SpecError(ValueError):
@@ -126,6 +149,10 @@ class StudySpec:
     base_dir: Path
     swept_fields: list[str]
     cases: list[ScenarioCase] = field(default_factory=list)
+    # Lines for the user about the spec: a swept field with no effect, samples drawn
+    # twice (run once).
+    warnings: list[str] = field(default_factory=list)
+    merged: int = 0  # repeated samples merged into the case they repeat
 
 
 def _Load(text: str):
@@ -300,8 +327,16 @@ def _FindScenario(value, spec_dir: Path, where: str) -> Path:
                     f"a shipped scenario of that name: {', '.join(ShippedScenarioNames())})")
 
 
-def LoadStudySpec(filename: str | Path) -> StudySpec:
+def LoadStudySpec(filename: str | Path, *, max_cases: int | None = MAX_CASES,
+                  on_count: Any = None) -> StudySpec:
     """Reads a study spec and makes its cases, each checked as a scenario file is.
+
+    Args:
+        filename: the spec.
+        max_cases: the most cases it may make (None: no cap); more is refused before
+            any is made.
+        on_count: called with (name, number of cases) once the spec is read, before
+            the cases are made (which takes about 16 ms each).
 
     Raises:
         SpecError: the file, a key, a field or a value is wrong (one line naming it).
@@ -319,11 +354,12 @@ def LoadStudySpec(filename: str | Path) -> StudySpec:
         raise SpecError(f"{where}: the spec file is empty: give a 'grid' or 'samples' "
                         "(see drake_pathfollow/studies/spec.py)")
     return MakeStudy(spec, where=where, spec_dir=filename.resolve().parent,
-                     default_name=filename.stem)
+                     default_name=filename.stem, max_cases=max_cases, on_count=on_count)
 
 
 def MakeStudy(spec: Any, *, where: str = "<spec>", spec_dir: str | Path = ".",
-              default_name: str = "study") -> StudySpec:
+              default_name: str = "study", max_cases: int | None = MAX_CASES,
+              on_count: Any = None) -> StudySpec:
     """The study of a spec already read (a dict as the YAML file holds); see
     :func:`LoadStudySpec`."""
     spec_dir = Path(spec_dir)
@@ -385,11 +421,34 @@ def MakeStudy(spec: Any, *, where: str = "<spec>", spec_dir: str | Path = ".",
 
     swept = list(grid) + sampled
     short = _Labels(swept)
+    # Samples drawn twice are one case (a run is deterministic): run once, not
+    # counted twice in a statistic of the study.
+    distinct, repeats = [], {}
+    for index, draw in enumerate(draws):
+        key = json.dumps(draw, sort_keys=True)
+        if key in repeats:
+            repeats[key][1].append(index)
+        else:
+            repeats[key] = (index, [])
+            distinct.append((index, draw))
+    merged = sum(len(later) for _, later in repeats.values())
+    warnings = [f"{where}: samples {first}, {', '.join(map(str, later))} draw the same "
+                f"case: run once as sample {first}"
+                for first, later in repeats.values() if later]
+    count = math.prod(len(values) for values in grid.values()) * max(len(distinct), 1)
+    if max_cases is not None and count > max_cases:
+        sizes = " x ".join([str(len(v)) for v in grid.values()]
+                           + ([f"{len(distinct)} samples"] if distinct else []))
+        raise SpecError(f"{where}: {count} cases ({sizes}) is more than {max_cases}: "
+                        "shrink the grid, or allow them with --max-cases N")
+    if on_count is not None:
+        on_count(name, count)
     points = [dict(zip(grid, combination))
               for combination in itertools.product(*grid.values())] if grid else [{}]
     cases, path_checked, digests = [], {}, {}
+    inert = {key: [] for key in swept}  # field -> why, per case where it does nothing
     for point in points:
-        for index, draw in enumerate(draws or [None]):
+        for index, draw in (distinct or [(0, None)]):
             overrides = {**point, **(draw or {})}
             label = ", ".join(f"{short[k]}={_Format(v)}" for k, v in overrides.items())
             if draw is not None:
@@ -400,6 +459,8 @@ def MakeStudy(spec: Any, *, where: str = "<spec>", spec_dir: str | Path = ".",
             case = ScenarioCase(label=label, overrides=overrides,
                                 scenario_yaml=_Dump(case_document), base_dir=str(spec_dir))
             scenario = _CheckCase(case, where, path_checked)
+            for key in swept:
+                inert[key].append(_Inert(key, scenario))
             files = CaseInputFiles(scenario, case.base_dir)
             for filename in files:
                 if filename not in digests:  # a file read by many cases is hashed once
@@ -408,8 +469,12 @@ def MakeStudy(spec: Any, *, where: str = "<spec>", spec_dir: str | Path = ".",
                 case = dataclasses.replace(
                     case, input_files={str(f): digests[f] for f in files})
             cases.append(case)
+    for key, reasons in inert.items():
+        if reasons and all(reasons):
+            warnings.append(f"{where}: {key} has no effect in any case of this study: "
+                            f"{reasons[0]}")
     return StudySpec(filename=Path(where), name=name, base_dir=spec_dir,
-                     swept_fields=swept, cases=cases)
+                     swept_fields=swept, cases=cases, warnings=warnings, merged=merged)
 
 
 def _Context(case: ScenarioCase, where: str) -> str:

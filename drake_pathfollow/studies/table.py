@@ -164,6 +164,10 @@ def SaveStudyFigures(out_dir: str | Path, records: list[dict],
         if len(groups) == len(rows):
             # Every other combination once (random samples): points, no lines.
             groups = {"": rows}
+        # One colour per group in every panel, whichever groups have values there: the
+        # legend (of every group) then holds for all four.
+        colours = {group: f"C{index % 10}" for index, group in enumerate(groups)}
+        markers = {group: "os^D"[index // 10 % 4] for index, group in enumerate(groups)}
         figure, axes = plt.subplots(2, 2, figsize=(11, 7), squeeze=False)
         for axis, (key, label) in zip(axes.ravel(), FIGURE_METRICS):
             for group, members in groups.items():
@@ -173,13 +177,18 @@ def SaveStudyFigures(out_dir: str | Path, records: list[dict],
                 if points:
                     x, y = zip(*points)
                     # A line only through distinct abscissae (one other combination).
-                    style = "o-" if len(set(x)) == len(x) else "o"
-                    axis.plot(x, y, style, label=group or None)
+                    style = "-" if len(set(x)) == len(x) else ""
+                    axis.plot(x, y, markers[group] + style, color=colours[group],
+                              label=group or None)
             axis.set_xlabel(name)
             axis.set_ylabel(label)
             axis.grid(True, alpha=0.3)
         if any(groups) and len(groups) <= 12:
-            axes[0, 0].legend(fontsize=7)
+            from matplotlib.lines import Line2D
+
+            axes[0, 0].legend(handles=[
+                Line2D([], [], color=colours[group], marker=markers[group], label=group)
+                for group in groups], fontsize=7)
         figure.suptitle(f"main metrics against {name}")
         figure.tight_layout()
         filename = out_dir / f"study_{name.replace('.', '_')}.png"

@@ -1,0 +1,393 @@
+"""The sweep defects QA5 found (/tmp/briefs/QA5_sweep_report.md): records of workers
+running other code, scheduler addresses that are not a scheduler's, a cluster with no
+workers, huge grids, signals other than Ctrl-C, figure colours, two studies in one
+folder, fields that do nothing, samples drawn twice (drake_pathfollow.studies,
+runs.sweep)."""
+
+import csv
+import dataclasses
+import json
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from drake_pathfollow.runs import sweep
+from drake_pathfollow.studies import engine
+from drake_pathfollow.studies.engine import CaseContent, CaseId, RunStudy
+from drake_pathfollow.studies.spec import LoadStudySpec, SpecError
+
+from tests.test_study_inputs import METRICS, SweepRefused
+
+CLI = [sys.executable, "-m", "drake_pathfollow.cli"]
+REPO = Path(__file__).resolve().parent.parent
+
+
+@dataclasses.dataclass
+class Number:
+    x: float
+
+
+def Square(case: Number) -> dict:
+    return {"metrics": {"square": case.x * case.x}}
+
+
+def _Spec(folder: Path, text: str, name: str = "spec.yaml") -> Path:
+    (folder / name).write_text(text)
+    return folder / name
+
+
+# 1. The fingerprint of a record is the code that ran it.
+
+def test_a_record_carries_the_fingerprint_of_the_workers_code(tmp_path, monkeypatch):
+    from distributed import Client, LocalCluster
+
+    # In-process workers: "other code" is what the worker's fingerprint says it is.
+    monkeypatch.setattr(engine, "_RunningCode", lambda run_case: "worker-code",
+                        raising=False)
+    cases = [Number(2.0)]
+    with LocalCluster(n_workers=1, processes=False, dashboard_address=":0") as cluster, \
+            Client(cluster) as client:
+        first = RunStudy(cases, Square, tmp_path, scheduler=client, progress=False)
+        assert first.records[0]["fingerprint"] == "worker-code"
+        # The client's code did not make it: it is run again, not loaded as current.
+        again = RunStudy(cases, Square, tmp_path, scheduler=client, progress=False)
+        assert (again.ran, again.skipped, again.stale) == (1, 0, 1)
+
+
+PRELOAD = """\
+import drake_pathfollow.studies.engine as engine
+engine._RunningCode = lambda run_case: "other-version"
+"""
+
+
+def test_workers_running_other_code_are_refused_at_start_by_name(tmp_path):
+    from distributed import LocalCluster
+
+    preload = tmp_path / "other_version.py"
+    preload.write_text(PRELOAD)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                      dashboard_address=":0", preload=[str(preload)]) as cluster:
+        address = cluster.scheduler_address
+        with pytest.raises(ConnectionError) as refused:
+            RunStudy([Number(1.0)], Square, tmp_path / "study", scheduler=address,
+                     progress=False)
+        worker = next(iter(cluster.scheduler_info["workers"]))
+    message = str(refused.value)
+    assert "other code" in message and worker in message and "other-version" in message
+    assert "\n" not in message
+    assert not list((tmp_path / "study" / "cases").glob("*.json"))
+
+
+# 2. An address that is not a scheduler's: one line, a bounded wait.
+
+def test_a_malformed_scheduler_address_is_one_line_exit_2(tmp_path):
+    spec = _Spec(tmp_path, "grid: {path.speed: [0.02]}\n")
+    for address in ("127.0.0.1:8791x", "http://127.0.0.1:8792"):
+        line = SweepRefused(spec, "--out", tmp_path / "out", "--scheduler", address,
+                            timeout=30)
+        assert "--scheduler" in line and address in line, line
+
+
+def _Listener(reply: bytes | None):
+    """A TCP server on a free port that accepts and answers ``reply`` (None: never
+    answers); (address, stop)."""
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(8)
+    server.settimeout(0.2)
+    held, stopped = [], threading.Event()
+
+    def Serve():
+        while not stopped.is_set():
+            try:
+                connection, _ = server.accept()
+            except OSError:
+                continue
+            held.append(connection)
+            if reply is not None:
+                connection.sendall(reply)
+
+    thread = threading.Thread(target=Serve, daemon=True)
+    thread.start()
+
+    def Stop():
+        stopped.set()
+        thread.join(2)
+        for connection in held:
+            connection.close()
+        server.close()
+
+    return f"tcp://127.0.0.1:{server.getsockname()[1]}", Stop
+
+
+@pytest.mark.parametrize("reply", [None, b"HTTP/1.1 400 Bad Request\r\n\r\n" * 4],
+                         ids=["silent", "http"])
+def test_a_service_that_is_not_a_scheduler_is_one_error_in_bounded_time(
+        tmp_path, monkeypatch, reply):
+    monkeypatch.setattr(engine, "CONNECT_TIMEOUT_S", 3.0, raising=False)
+    address, stop = _Listener(reply)
+    outcome = {}
+
+    def Run():
+        try:
+            RunStudy([Number(1.0)], Square, tmp_path, scheduler=address, progress=False)
+        except BaseException as e:  # noqa: BLE001 — what the test looks at
+            outcome["error"] = e
+
+    try:
+        thread = threading.Thread(target=Run, daemon=True)
+        thread.start()
+        # The deadline (3 s) and the thread's join margin (2 s), with room for a loaded
+        # machine; the old code waited for ever on a silent port.
+        thread.join(15)
+        assert not thread.is_alive(), f"no answer from {address} after 15 s"
+    finally:
+        stop()
+    error = outcome.get("error")
+    assert isinstance(error, ConnectionError), repr(error)
+    assert address in str(error) and "\n" not in str(error)
+
+
+# 3. No workers: said, and said again.
+
+def test_a_cluster_with_no_workers_says_so_and_goes_on_when_one_joins(tmp_path, monkeypatch):
+    from distributed import Client, LocalCluster
+
+    monkeypatch.setattr(engine, "WORKER_CHECK_S", 0.2, raising=False)
+    monkeypatch.setattr(engine, "NO_WORKERS_REPEAT_S", 0.5, raising=False)
+    lines = []
+    with LocalCluster(n_workers=0, processes=False, dashboard_address=":0") as cluster, \
+            Client(cluster) as client:
+
+        def JoinLater():
+            deadline = time.monotonic() + 10
+            while len(lines) < 2 and time.monotonic() < deadline:
+                time.sleep(0.05)
+            cluster.scale(1)
+
+        threading.Thread(target=JoinLater, daemon=True).start()
+        result = RunStudy([Number(3.0)], Square, tmp_path, scheduler=client,
+                          progress=False, notice=lines.append)
+    assert result.records[0]["result"] == {"metrics": {"square": 9.0}}
+    assert len(lines) >= 2, lines  # at first, then again while none came
+    assert "0 workers; waiting" in lines[0] and cluster.scheduler_address in lines[0]
+
+
+# 4. Huge grids: counted first, capped; the repeat check is linear.
+
+HUGE = "grid:\n" + "".join(
+    f"  {field}: [{', '.join(str(v) for v in values)}]\n" for field, values in [
+        ("path.speed", [0.01 + 0.001 * i for i in range(10)]),
+        ("controller.beta_s", [-1.0 - 0.5 * i for i in range(10)]),
+        ("controller.k_roll", [4.0 + i for i in range(10)]),
+        ("controller.k1", [4.0 + i for i in range(10)]),
+        ("controller.k2", [4.0 + i for i in range(10)]),
+        ("disturbances.noise_seed", list(range(10)))])
+
+
+def test_a_grid_of_a_million_cases_is_refused_before_it_is_made(tmp_path):
+    spec = _Spec(tmp_path, HUGE)
+    # In its own process first: the old code made the cases for hours.
+    line = SweepRefused(spec, "--out", tmp_path / "out", timeout=30)
+    assert "1000000 cases" in line and "--max-cases" in line
+    start = time.monotonic()
+    with pytest.raises(SpecError, match=r"1000000 cases .*--max-cases"):
+        LoadStudySpec(spec)
+    # Counted from the grid's lengths, not by making the cases (16 ms each: 4 h).
+    assert time.monotonic() - start < 5.0
+
+
+def test_cases_given_twice_are_found_in_linear_time(tmp_path):
+    cases = [Number(float(i)) for i in range(30000)] + [Number(7.0)]
+    start = time.monotonic()
+    with pytest.raises(ValueError, match="cases given twice"):
+        RunStudy(cases, Square, tmp_path, progress=False, fingerprint="f")
+    # ids.count per id was quadratic: 6.5 s for 2 x 10^4 ids, 15 s for 3 x 10^4.
+    assert time.monotonic() - start < 4.0
+
+
+def _SweepProcess(*arguments):
+    return subprocess.Popen([*CLI, "sweep", *map(str, arguments)], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _ReadUntil(stream, text: str, timeout: float) -> list[str]:
+    lines, found = [], threading.Event()
+
+    def Read():
+        for line in stream:
+            lines.append(line)
+            if text in line:
+                found.set()
+                return
+
+    threading.Thread(target=Read, daemon=True).start()
+    assert found.wait(timeout), f"no line with {text!r} within {timeout} s: {lines}"
+    return lines
+
+
+@pytest.mark.parametrize("signal_number", [signal.SIGINT, signal.SIGTERM],
+                         ids=["SIGINT", "SIGTERM"])
+def test_a_signal_while_the_cases_are_made_is_one_line(tmp_path, signal_number):
+    # 3000 cases: a minute of making them, the count said first.
+    spec = _Spec(tmp_path, "grid:\n  path.speed: [%s]\n  controller.k_roll: [%s]\n" % (
+        ", ".join(str(0.01 + 0.0001 * i) for i in range(60)),
+        ", ".join(str(4.0 + 0.1 * i) for i in range(50))))
+    process = _SweepProcess(spec, "--out", tmp_path / "out")
+    try:
+        _ReadUntil(process.stdout, "3000 cases", 30)
+        time.sleep(0.5)
+        process.send_signal(signal_number)
+        _, stderr = process.communicate(timeout=20)
+    finally:
+        process.kill()
+    assert process.returncode == 128 + signal_number, (process.returncode, stderr)
+    lines = stderr.strip().splitlines()
+    assert "Traceback" not in stderr and len(lines) == 1, stderr
+
+
+# 5. SIGTERM midway: the table of the finished cases, one line, 143.
+
+def test_sigterm_midway_writes_the_table_of_the_finished_cases(tmp_path):
+    spec = _Spec(tmp_path, "set: {path.generator_args.passes: 1}\n"
+                           "grid: {path.speed: [0.03, 0.031, 0.032, 0.033]}\n")
+    out = tmp_path / "out"
+    process = _SweepProcess(spec, "--out", out, "--workers", "1")
+    try:
+        _ReadUntil(process.stderr, "1/4 cases", 60)
+        process.send_signal(signal.SIGTERM)
+        _, stderr = process.communicate(timeout=30)
+    finally:
+        process.kill()
+    assert process.returncode == 143, (process.returncode, stderr)
+    assert "Traceback" not in stderr
+    assert "stopped by SIGTERM" in stderr.strip().splitlines()[-1], stderr
+    with open(out / "study.csv") as stream:
+        rows = list(csv.DictReader(stream))
+    finished = list((out / "cases").glob("*.json"))
+    assert 1 <= len(rows) == len(finished) < 4
+
+
+# 6. Figures: a colour per group in every panel, every group in the legend.
+
+def _Record(case_id, overrides, metrics):
+    return {"case_id": case_id, "label": case_id, "case": {"overrides": overrides},
+            "result": {"metrics": metrics, "error": None}, "error": None, "wall_s": 1.0}
+
+
+def test_a_group_has_one_colour_in_every_panel_and_is_in_the_legend(tmp_path, monkeypatch):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.colors import to_hex
+    from matplotlib.figure import Figure
+
+    from drake_pathfollow.studies.table import SaveStudyFigures
+
+    records = []
+    for beta in (-1.0, -4.0):
+        for speed in (0.01, 0.02):
+            metrics = dict(METRICS, speed_target_mps=speed, speed_mean_mps=speed)
+            if beta == -1.0:  # no steady window: no tracking value (as in QA5's study)
+                metrics["tracking_cross_track_rms_m"] = None
+                metrics.pop("path_completed")
+            records.append(_Record(f"b{beta}s{speed}", {"path.speed": speed,
+                                                        "controller.beta_s": beta},
+                                   metrics))
+    figures = []
+    monkeypatch.setattr(Figure, "savefig", lambda self, *a, **k: figures.append(self))
+    SaveStudyFigures(tmp_path, records, ["path.speed", "controller.beta_s"])
+    figure = figures[0]  # against path.speed, a line per beta_s
+    legend = figure.axes[0].get_legend()
+    colour_of = {text.get_text(): to_hex(handle.get_color())
+                 for text, handle in zip(legend.get_texts(), legend.legend_handles)}
+    assert set(colour_of) == {"beta_s=-1", "beta_s=-4"}
+    for axis in figure.axes:
+        for line in axis.get_lines():
+            assert to_hex(line.get_color()) == colour_of[line.get_label()], (
+                axis.get_ylabel(), line.get_label())
+
+
+# 7. One study per folder; its figures only.
+
+def _Seed(out: Path, spec_file: Path):
+    """Records of every case of the spec, as this code would make them: the sweep then
+    runs nothing."""
+    study = LoadStudySpec(spec_file)
+    fingerprint = engine.CodeFingerprint(sweep.RunScenarioCase)
+    (out / "cases").mkdir(parents=True, exist_ok=True)
+    for case in study.cases:
+        record = {"case_id": CaseId(case), "label": case.label, "case": CaseContent(case),
+                  "fingerprint": fingerprint,
+                  "result": {"metrics": dict(METRICS, speed_target_mps=case.overrides[
+                      "path.speed"]), "error": None}, "error": None, "wall_s": 1.0,
+                  "worker": "test"}
+        (out / "cases" / f"{CaseId(case)}.json").write_text(json.dumps(record))
+
+
+def test_another_specs_study_is_refused_in_a_study_folder(tmp_path, capsys):
+    out = tmp_path / "out"
+    first = _Spec(tmp_path, "grid: {path.speed: [0.02, 0.03]}\n", "first.yaml")
+    second = _Spec(tmp_path, "grid: {path.speed: [0.02, 0.04]}\n", "second.yaml")
+    _Seed(out, first)
+    _Seed(out, second)
+    assert sweep.main([str(first), "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert sweep.main([str(second), "--out", str(out)]) == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and "--out" in error[0] and "first.yaml" in error[0], error
+    # The same spec, edited, is the same study.
+    first.write_text("grid: {path.speed: [0.02, 0.04]}\n")
+    assert sweep.main([str(first), "--out", str(out)]) == 0
+
+
+def test_a_figure_of_a_field_no_longer_swept_is_removed(tmp_path):
+    out = tmp_path / "out"
+    spec = _Spec(tmp_path, "grid: {path.speed: [0.02, 0.03], controller.k_roll: [4.0, 8.0]}\n")
+    _Seed(out, spec)
+    assert sweep.main([str(spec), "--out", str(out)]) == 0
+    assert (out / "study_controller_k_roll.png").exists()
+    spec.write_text("grid: {path.speed: [0.02, 0.03]}\n")
+    _Seed(out, spec)
+    assert sweep.main([str(spec), "--out", str(out)]) == 0
+    assert sorted(p.name for p in out.glob("study_*.png")) == ["study_path_speed.png"]
+
+
+# 8. Fields that do nothing.
+
+def test_a_field_with_no_effect_is_warned_and_the_example_sweeps_none(tmp_path):
+    spec = _Spec(tmp_path, "set: {controller.travel: tool_plane}\n"
+                           "grid: {controller.k1: [4.0, 16.0], path.speed: [0.02]}\n"
+                           "samples: {count: 2, fields: {disturbances.noise_seed: "
+                           "{choices: [0, 1]}}}\n")
+    warnings = LoadStudySpec(spec).warnings
+    assert any("controller.k1" in w and "tool_plane" in w for w in warnings), warnings
+    assert any("noise_seed" in w and "noise" in w for w in warnings), warnings
+    assert not any("path.speed" in w for w in warnings)
+    # The example, its commented samples in use: every field it sweeps acts.
+    text = (REPO / "benchmarks" / "sweep_example.yaml").read_text()
+    head, tail = text.split("\n# samples:")
+    text = head + "\nsamples:" + tail.replace("\n#   ", "\n  ")
+    example = LoadStudySpec(_Spec(tmp_path, text, "example.yaml"))
+    assert len(example.swept_fields) > 2
+    assert example.warnings == [], example.warnings
+
+
+# 9. Samples drawn twice are run once.
+
+def test_samples_drawn_twice_are_one_case(tmp_path):
+    spec = _Spec(tmp_path, "samples:\n  count: 7\n  seed: 0\n  fields:\n"
+                           "    disturbances.noise_seed: {choices: [0, 1]}\n"
+                           "    disturbances.measurement_noise_position: "
+                           "{choices: [0.0, 0.0001]}\n")
+    study = LoadStudySpec(spec)
+    contents = [json.dumps(c.overrides, sort_keys=True) for c in study.cases]
+    assert len(set(contents)) == len(contents) <= 4
+    assert study.merged == 7 - len(contents)
+    assert study.merged and any("draw the same case" in w for w in study.warnings)
