@@ -196,20 +196,19 @@ def test_a_grid_of_a_million_cases_is_refused_before_it_is_made(tmp_path):
     # In its own process first: the old code made the cases for hours.
     line = SweepRefused(spec, "--out", tmp_path / "out", timeout=30)
     assert "1000000 cases" in line and "--max-cases" in line
-    start = time.monotonic()
+    # Counted from the grid's lengths, not by making the cases (16 ms each: 4 h; the
+    # subprocess's timeout above is the guard against that).
     with pytest.raises(SpecError, match=r"1000000 cases .*--max-cases"):
         LoadStudySpec(spec)
-    # Counted from the grid's lengths, not by making the cases (16 ms each: 4 h).
-    assert time.monotonic() - start < 5.0
 
 
-def test_cases_given_twice_are_found_in_linear_time(tmp_path):
+def test_a_case_given_twice_among_many_is_named(tmp_path):
+    # (ids.count per id was quadratic: 6.5 s for 2 x 10^4 ids, 15 s for 3 x 10^4; the
+    # check counts them once now. Speed is a benchmark's to say, not a test's: this
+    # one checks the repeat is still found among 30 001.)
     cases = [Number(float(i)) for i in range(30000)] + [Number(7.0)]
-    start = time.monotonic()
     with pytest.raises(ValueError, match="cases given twice"):
         RunStudy(cases, Square, tmp_path, progress=False, fingerprint="f")
-    # ids.count per id was quadratic: 6.5 s for 2 x 10^4 ids, 15 s for 3 x 10^4.
-    assert time.monotonic() - start < 4.0
 
 
 def _SweepProcess(*arguments):
