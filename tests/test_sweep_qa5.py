@@ -390,3 +390,22 @@ def test_samples_drawn_twice_are_one_case(tmp_path):
     assert len(set(contents)) == len(contents) <= 4
     assert study.merged == 7 - len(contents)
     assert study.merged and any("draw the same case" in w for w in study.warnings)
+
+
+def test_a_run_case_sent_by_value_runs_on_a_worker_without_its_file():
+    # A function defined in __main__ (a benchmark run with -m) reaches a worker by value:
+    # its source is in linecache under a name no file has ("<dynamic-code>"). Its worker
+    # read that "file" for the fingerprint, and `make results` failed every case.
+    import linecache
+
+    source = 'def RunByValue(case):\n    return {"value": case}\n'
+    name = "<dynamic-code>"
+    linecache.cache[name] = (len(source), None, source.splitlines(True), name)
+    namespace = {"__name__": "not_importable_here"}
+    exec(compile(source, name, "exec"), namespace)
+    run_case = namespace["RunByValue"]
+    outcome = engine.RunOne(run_case, 2.0)
+    assert outcome["error"] is None and outcome["result"] == {"value": 2.0}
+    # What the worker ran with is the package's code, the client's own.
+    assert outcome["code"] == engine.PackageFingerprint()
+    assert engine.CodeFingerprint(run_case) == engine.CodeFingerprint(None)

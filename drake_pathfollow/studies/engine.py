@@ -69,10 +69,10 @@ def CaseId(case: Any, label: str | None = None) -> str:
     return f"{slug[:_LABEL_CHARS]}-{digest}" if slug else digest
 
 
-def CodeFingerprint(run_case: Callable | None = None) -> str:
-    """A hash of the code results depend on: every file of the drake_pathfollow package
-    and of its models folder, the source file of ``run_case``, and the Python, Drake and
-    NumPy versions."""
+def PackageFingerprint() -> str:
+    """A hash of the code a worker runs a case with: every file of the drake_pathfollow
+    package and of its models folder, and the Python, Drake and NumPy versions (what a
+    worker can check of itself: the run_case it is sent may have no file there)."""
     from importlib.metadata import PackageNotFoundError, version
 
     from drake_pathfollow.models import ModelsDirectory
@@ -81,9 +81,6 @@ def CodeFingerprint(run_case: Callable | None = None) -> str:
     digest = hashlib.sha256()
     files = sorted(package.rglob("*.py"))
     files += sorted(p for p in ModelsDirectory().rglob("*") if p.is_file())
-    source = inspect.getsourcefile(run_case) if run_case is not None else None
-    if source:
-        files.append(Path(source).resolve())
     for path in files:
         digest.update(path.name.encode())
         digest.update(hashlib.sha256(path.read_bytes()).digest())
@@ -93,6 +90,17 @@ def CodeFingerprint(run_case: Callable | None = None) -> str:
         drake_version = ""
     versions = (platform.python_version(), drake_version, np.__version__)
     digest.update(repr(versions).encode())
+    return digest.hexdigest()[:16]
+
+
+def CodeFingerprint(run_case: Callable | None = None) -> str:
+    """A hash of the code results depend on: PackageFingerprint and the source file of
+    ``run_case`` (where it has one: a function sent to a worker by value has none
+    there)."""
+    digest = hashlib.sha256(PackageFingerprint().encode())
+    source = inspect.getsourcefile(run_case) if run_case is not None else None
+    if source and Path(source).is_file():
+        digest.update(hashlib.sha256(Path(source).read_bytes()).digest())
     return digest.hexdigest()[:16]
 
 
@@ -142,11 +150,18 @@ def _Json(value):
     return str(value)
 
 
-@functools.lru_cache(maxsize=8)
+@functools.lru_cache(maxsize=1)
+def _WorkerPackageFingerprint() -> str:
+    return PackageFingerprint()
+
+
 def _RunningCode(run_case: Callable) -> str:
-    # Once per worker process and run_case: the files are read when the worker first
-    # runs a case of the study, as the code it has imported is the code it runs.
-    return CodeFingerprint(run_case)
+    # Once per worker process: the files are read when the worker first runs a case of
+    # the study, as the code it has imported is the code it runs. The package's only: a
+    # run_case sent by value (a benchmark's, defined in __main__) has no source file on
+    # the worker ("<dynamic-code>": make results failed every case on it), and the
+    # client hashes its source into the study's fingerprint itself.
+    return _WorkerPackageFingerprint()
 
 
 def RunOne(run_case: Callable, case: Any) -> dict:
@@ -431,8 +446,10 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
     out_dir = Path(out_dir)
     cases_dir = out_dir / _CASES_DIR
     cases_dir.mkdir(parents=True, exist_ok=True)
-    code = CodeFingerprint(run_case)
-    fingerprint = fingerprint or code
+    # What the workers must run (theirs is compared with it), and what records of this
+    # study's code carry (the run_case's source too).
+    code = PackageFingerprint()
+    fingerprint = fingerprint or CodeFingerprint(run_case)
     report = (ProgressBar() if progress is True else progress) or (lambda p: None)
     notice = notice or _SayOnStderr
 
