@@ -2,6 +2,7 @@
 
 import argparse
 import dataclasses
+import math
 import signal
 import sys
 import warnings
@@ -191,6 +192,11 @@ def _RunAndReport(run) -> int:
     return 0 if result.metrics.get("path_completed") else 1
 
 
+# orientation_error_max_rad above which the summary warns, rad (about 6 deg): the
+# steady heading of every shipped scenario is within 0.03.
+HEADING_WARNING = 0.1
+
+
 def Headline(metrics: dict) -> str:
     """The summary's first word on a run: completed or not, and for a completed run
     that was off the path on its way (never onto it, or left it), by how much: "path
@@ -269,6 +275,13 @@ def PrintSummary(metrics: dict, files) -> None:
     alpha = metrics.get("ik_alpha_min")
     print(f"  ik alpha min {'n/a' if alpha is None else f'{alpha:.3f}'}, realtime factor "
           f"{metrics.get('realtime_factor', 0):.2f}")
+    heading = metrics.get("orientation_error_max_rad")
+    if heading is not None and heading > HEADING_WARNING:
+        # A heading far behind its target (a follow heading on a tight bend) read as a
+        # clean run: the tool pointed backwards on a spiral while "path completed".
+        print(f"  warning: the tool's travel direction was up to {heading:.2f} rad "
+              f"({math.degrees(heading):.0f} deg) off its target"
+              + (", pointing backwards" if heading > 0.5 * math.pi else ""))
     if "egm_ticks" in metrics:
         utilization = metrics.get("egm_utilization_max_percent")
         print(f"  EGM: {metrics['egm_ticks']} ticks, late cycles "

@@ -228,7 +228,11 @@ start_offset: [0.0, 0.008, 0.0]
 
 
 def test_a_drop_names_what_binds_and_the_fastest_constant_speed_runs_without_one():
-    plan = PlanRun(LoadScenario(data=RASTER_LED), check_reachable=False)
+    # Asked at 30 mm/s: with q'' taken on both sides of each joint-path sample the
+    # raster's fastest constant speed is 9.01 mm/s and its 8.95 mm/s dip at 20 mm/s no
+    # longer under 0.99 of it; at 30 the braking dip is 7.9 mm/s.
+    plan = PlanRun(LoadScenario(data=RASTER_LED.replace("speed: 0.02", "speed: 0.03")),
+                   check_reachable=False)
     toppra = plan.speed_limit.toppra
     constant = toppra.fastest_constant_speed
     # The path is beyond the arm at 20 mm/s somewhere, so there are drops.

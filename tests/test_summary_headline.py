@@ -50,3 +50,12 @@ def test_a_short_path_says_its_duration_in_ms():
     path = DesiredPath.from_points(np.column_stack([0.4 + x, 0 * x, 0 * x + 0.1]), 0.1)
     # 2 mm at 100 mm/s: 20 ms (it said "(0.0 s)").
     assert DescribePath(path).startswith("path: 2.0 mm at 100.0 mm/s (20 ms), ")
+
+
+def test_a_heading_far_off_its_target_is_warned(capsys):
+    PrintSummary({**COMPLETED, "orientation_error_max_rad": 0.03}, [])
+    assert "travel direction" not in capsys.readouterr().out
+    # The QA's spiral with heading follow: the tool pointed backwards, "path completed".
+    PrintSummary({**COMPLETED, "orientation_error_max_rad": 3.14}, [])
+    assert ("warning: the tool's travel direction was up to 3.14 rad (180 deg) off its "
+            "target, pointing backwards") in capsys.readouterr().out

@@ -11,7 +11,8 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import Frame
 
 from drake_pathfollow.control.curvature_speed_limit import CurvatureSpeedLimit
-from drake_pathfollow.control.path_orientation import ToolOrientationsAlongPath
+from drake_pathfollow.control.path_orientation import (
+    HeadingSpeedCap, PlannedHeadingLag, ToolOrientationsAlongPath)
 from drake_pathfollow.planning.joint_speed_limit import (
     JointPath, JointPathDerivatives, JointSpeedBound, RefinedJointPath)
 from drake_pathfollow.planning.toppra_speed import ToppraSpeedLimit
@@ -30,6 +31,12 @@ from drake_pathfollow.systems.joint_move import MOVE_FRACTION, MoveTcpSpeed
 JOINT_LIMIT_SPACING = 1e-3
 # Points along the path at which the reach check alone solves the tool pose.
 REACH_CHECK_SAMPLES = 24
+# A planned follow / reverse heading further than this behind its target is said before
+# the run, rad (README: "for tools that need a direction").
+HEADING_LAG_WARNING = 0.1
+# The drop cause the follow / reverse heading's turn gives (HeadingSpeedCap).
+HEADING_RATE_CAUSE = ("heading rate (controller.max_heading_rate, "
+                      "max_heading_acceleration)")
 
 
 @dataclass
@@ -69,6 +76,10 @@ class RunPlan:
     # reach check's samples refined where the spline through them leaves the path
     # (RefinedJointPath); None when neither needs q(s) densely.
     joint_path: JointPath | None = None
+    # tool_plane with follow or reverse: how far the planned heading lags its target at
+    # most, (rad, s̄ where) (PlannedHeadingLag, at the speed the plan allows); None
+    # otherwise.
+    heading_lag: tuple[float, float] | None = None
 
     @property
     def period(self) -> float:
@@ -141,6 +152,28 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
         a_E = np.asarray(control.travel_axis_E, dtype=float)
         heading_table = (joint_path.sbar, np.array([R.matrix() @ a_E for R in rotations]))
 
+    # follow / reverse: the speed at which the heading stays on its turning target
+    # (the planned heading is the one the run has at it).
+    heading_cap = HeadingSpeedCap(path, travel) if travel is not None else None
+    heading_lag = (PlannedHeadingLag(path, *axes, travel) if travel is not None
+                   else None)
+    if heading_cap is not None and planner == "none" and np.min(heading_cap[1]) < path.speed:
+        k = int(np.argmin(heading_cap[1]))
+        warnings.warn(
+            f"speed plan: the heading ({travel.heading}) cannot follow its target at "
+            f"{heading_cap[0][k] * path.speed * 1e3:.1f} mm of path at the constant "
+            f"speed (controller.speed_planner none or curvature_speed_limit false): it "
+            f"turns faster than controller.max_heading_rate allows there above "
+            f"{heading_cap[1][k] * 1e3:.2g} mm/s, and the heading will lag it",
+            stacklevel=2)
+        heading_cap = None
+    elif heading_lag is not None and heading_lag[0] > HEADING_LAG_WARNING:
+        warnings.warn(
+            f"speed plan: the heading ({travel.heading}) lags its target by up to "
+            f"{heading_lag[0]:.2f} rad ({np.degrees(heading_lag[0]):.0f} deg) at "
+            f"{heading_lag[1] * path.speed * 1e3:.1f} mm of path; "
+            "controller.max_heading_rate / max_heading_acceleration bound its turn",
+            stacklevel=2)
     speed_limit = None
     if planner == "toppra":
         try:
@@ -151,7 +184,10 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
                 speed=path.speed, max_acceleration=control.max_acceleration,
                 max_jerk=control.max_jerk, max_angular_speed=control.max_angular_speed,
                 joint_names=ROBOT_JOINT_NAMES,
-                free_spin_axis_E=FreeSpinAxis(control, travel)), path.speed)
+                free_spin_axis_E=FreeSpinAxis(control, travel),
+                speed_caps=() if heading_cap is None else
+                [(heading_cap[0] * path.speed, heading_cap[1], HEADING_RATE_CAUSE)]),
+                path.speed)
         except RuntimeError as e:
             # Toppra can fail on a joint path it cannot discretise (it says so); the
             # run is not lost for it: the caps bound the same joints, with s̈ = 0.
@@ -165,6 +201,8 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
                                                   joint_path.q, *axes, travel=travel)
             caps.append((joint_path.sbar, JointSpeedBound(dq_ds, d2q_ds2, limits.velocity,
                                                           limits.acceleration)))
+        if heading_cap is not None:
+            caps.append((heading_cap[0], np.minimum(heading_cap[1], 1e6 * path.speed)))
         speed_limit = CurvatureSpeedLimit(
             path, max_angular_speed=control.max_angular_speed,
             max_angular_acceleration=control.max_angular_acceleration,
@@ -179,6 +217,7 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
                    move_limits=MoveLimits(model_limits, station), q_start=q_start,
                    q_along_path=q_along_path, speed_limit=speed_limit, latency=latency,
                    heading_table=heading_table, joint_path=joint_path,
+                   heading_lag=heading_lag,
                    move_tcp_speed=MoveTcpSpeed(plant, frame_E))
 
 

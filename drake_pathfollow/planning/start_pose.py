@@ -157,7 +157,8 @@ def CheckPathReachable(plant, frame_E, path: DesiredPath, q_start, travel_axis_E
                 f"along it), point {np.round(p_WE, 4).tolist()} m in W, with the tool "
                 "along the path and against the surface"
                 + _WhyUnreachable(plant, frame_E, path, sbar, RigidTransform(R_WE, p_WE),
-                                  q))
+                                  q)
+                + _HeadingHint(travel))
         q = solution.q
         solutions.append(q)
     return np.array(solutions)
@@ -200,6 +201,18 @@ def HoldsWrist(travel) -> bool:
     alone is the task there, and of the headings about it the arm can take, the one
     with joint 6 at its start angle turns the wrist least."""
     return travel is not None and travel.mode == "tool_plane" and travel.heading == "hold"
+
+
+def _HeadingHint(travel) -> str:
+    """What the follow / reverse heading has to do with a reach failure: it turns the
+    tool (and joint 6) with the tangent, by a turn per loop of a spiral or a circle
+    (the QA's 4-turn spiral, which with the heading left behind its target ran with the
+    tool pointing backwards, now stays on it and winds joint 6 past its limit)."""
+    if travel is None or travel.mode != "tool_plane" or travel.heading == "hold":
+        return ""
+    return (f" (controller.heading {travel.heading}: the heading turns with the "
+            + ("tangent" if travel.heading == "follow" else "path's line")
+            + " and joint 6 with it; heading hold keeps joint 6 still)")
 
 
 def _WhyUnreachable(plant, frame_E, path: DesiredPath, sbar, X_WE_target, q_seed) -> str:

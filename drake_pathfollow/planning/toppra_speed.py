@@ -36,6 +36,8 @@ GRID_SPACING = 0.5e-3
 _TOPPRA_SCALE = 1e3
 # A knot below this fraction of both neighbours is such a trap: the grid is refined.
 _TRAP_RATIO = 0.5
+# A trap below this fraction of the asked speed is one at rest (lifted, see __init__).
+_REST_FRACTION = 1e-3
 # How many times the grid is refined (spacing halved) before giving up.
 _MAX_REFINEMENTS = 3
 # Stretches below this fraction of the asked speed are reported as drops.
@@ -102,6 +104,10 @@ class ToppraSpeedLimit:
             tool_plane travel's approach axis: its heading law limits that turn itself,
             and the joints' limits bound it here as everywhere.
         joint_names: names for ``cause``, default joint_1..joint_nq.
+        speed_caps: further limits on ṡ, each (s samples (m, increasing), v_max there
+            (m/s, inf: none), cause), interpolated onto the grid and applied to Toppra's
+            profile as the angular cap is (e.g. the follow heading's turn,
+            path_orientation.HeadingSpeedCap); a drop they bind names their cause.
 
     Raises:
         ValueError: an argument has the wrong shape, is not finite or is out of range.
@@ -111,8 +117,23 @@ class ToppraSpeedLimit:
 
     def __init__(self, plant, frame_E, s, q, dq_ds=None, *, velocity_limit,
                  acceleration_limit, speed, max_acceleration, max_jerk, margin=0.8,
-                 max_angular_speed=math.inf, joint_names=None, free_spin_axis_E=None):
+                 max_angular_speed=math.inf, joint_names=None, free_spin_axis_E=None,
+                 speed_caps=()):
         nq = plant.num_positions()
+        caps = []
+        for index, cap in enumerate(speed_caps):
+            try:
+                s_cap, v_cap, cause = cap
+            except (TypeError, ValueError):
+                raise ValueError(f"ToppraSpeedLimit: speed_caps[{index}] must be (s, v_max, "
+                                 f"cause)") from None
+            s_cap = _Array(f"speed_caps[{index}] s", s_cap, 1)
+            v_cap = np.asarray(v_cap, dtype=float)
+            if (v_cap.shape != s_cap.shape or len(s_cap) < 2 or np.any(np.isnan(v_cap))
+                    or np.any(v_cap <= 0) or np.any(np.diff(s_cap) <= 0)):
+                raise ValueError(f"ToppraSpeedLimit: speed_caps[{index}] needs 2 or more "
+                                 f"increasing s and one v_max > 0 (or inf) for each")
+            caps.append((s_cap, v_cap, str(cause)))
         if free_spin_axis_E is not None:
             free_spin_axis_E = _Array("free_spin_axis_E", free_spin_axis_E, 1)
             norm = float(np.linalg.norm(free_spin_axis_E)) if len(free_spin_axis_E) == 3 \
@@ -208,10 +229,71 @@ class ToppraSpeedLimit:
             # angular speed under the cap (its norm, not Toppra's box).
             by_joints = np.minimum(velocity / np.abs(knots.dq), np.sqrt(
                 acceleration / np.abs(knots.d2q))).min(axis=1)
-        self._v_raw = np.minimum(np.minimum(v_raw, by_turn), speed)
+        # The caps on the grid; a cap's inf (no limit) kept out of the interpolation.
+        self._caps = [(cause, np.interp(grid, s_cap, np.minimum(v_cap, 1e6 * speed)))
+                      for s_cap, v_cap, cause in caps]
+        by_caps = np.full(len(grid), np.inf)
+        for _, on_grid in self._caps:
+            by_caps = np.minimum(by_caps, on_grid)
+        # A trap where a cap binds below the speed the knot allows at s̈ = 0 is
+        # Toppra's, braking at the asked speed into q'' the run meets at the cap only:
+        # the follow heading starting its turn at max_heading_acceleration into a 3 mm
+        # bend at the 1.2 mm/s its rate allows has joint 6's q'' jump to 1e6 rad/m²
+        # (2 rad/s² there), and a knot trapped at 0 would have stopped the run.
+        # A trap at rest is never the arm's limit where the knot allows a speed at
+        # s̈ = 0: the run would stop there (heading_gain 60 on the QA's s-curve: a knot at
+        # 0 mm/s, a planned duration of 8460 s). Both are lifted to that speed, the
+        # neighbours' and the caps', and the acceleration check after the smoothing
+        # (below) lowers them again where the ramps into them need it.
+        traps = _Traps(v_raw)
+        if traps.size:
+            static = _StaticBound(knots, velocity, acceleration, speed, box)
+            lifted = np.minimum(np.minimum(by_caps[traps], static[traps]),
+                                np.minimum(v_raw[traps - 1], v_raw[traps + 1]))
+            lift = ((by_caps[traps] <= static[traps]) & bool(self._caps)) | (
+                v_raw[traps] < _REST_FRACTION * speed)
+            v_raw = v_raw.copy()
+            v_raw[traps[lift]] = np.maximum(v_raw[traps[lift]], lifted[lift])
+        # Each joint's q'' on both sides of a knot (_Knots) within its margin at s̈ = 0.
+        with np.errstate(divide="ignore", over="ignore"):
+            by_sides = np.sqrt(acceleration / np.abs(knots.d2q)).min(axis=1)
+        self._v_raw = np.minimum(np.minimum(np.minimum(np.minimum(v_raw, by_turn), by_caps),
+                                            by_sides), speed)
         self._u_raw = np.diff(self._v_raw ** 2) / (2.0 * np.diff(grid))
         self._v = np.minimum(SmoothSpeedLimit(grid, self._v_raw, max_acceleration,
                                               max_jerk), speed)
+        # The smoothing's own tangential acceleration (up to max_acceleration) meets the
+        # joints' q' (q̈ = q'' ṡ² + q' s̈), which Toppra's profile did not have there: on
+        # the led blade joint 4 turns at 100 rad/m at the U-turn's exit, and the ramp
+        # back up to speed added 4.4 rad/s² (0.22 of its limit) to the 0.67 of q''ṡ².
+        # Where a joint is then over its margin the limit is lowered there, and held
+        # flat for the smoothing's width in time either side (its ramp then lies where
+        # the joints' q' is smaller: lowering the knot alone steepens the ramp onto it),
+        # and smoothed again.
+        width = 2.0 * max_acceleration / max_jerk
+        grid_list = grid.tolist()
+        self._lowered = {}
+        for _ in range(_SMOOTHING_PASSES):
+            use = _AccelerationUse(knots, grid, self._v, acceleration)
+            over = np.flatnonzero(use > 1.0 + _USE_TOLERANCE)
+            if not over.size:
+                break
+            self._v_raw = self._v_raw.copy()
+            for k in over:
+                # Named as what binds there (Cause): the joint over its margin.
+                joint = int(np.argmax(_AccelerationUse(knots, grid, self._v, acceleration,
+                                                       per_joint=True)[k]))
+                self._lowered[int(k)] = f"{self._joint_names[joint]} acceleration"
+                lowered = self._v[k] * math.sqrt(1.0 / use[k]) * 0.98
+                reach = max(width * self._v[k], 2.0 * float(np.diff(grid).max()))
+                low = bisect.bisect_left(grid_list, grid[k] - reach)
+                high = bisect.bisect_right(grid_list, grid[k] + reach)
+                self._v_raw[low:high] = np.minimum(self._v_raw[low:high], lowered)
+                for i in range(low, high):
+                    self._lowered.setdefault(i, self._lowered[int(k)])
+            self._v = np.minimum(SmoothSpeedLimit(grid, self._v_raw, max_acceleration,
+                                                  max_jerk), speed)
+        self._u_raw = np.diff(self._v_raw ** 2) / (2.0 * np.diff(grid))
         # Toppra's profile at the asked speed can dip below the constant-speed bound:
         # braking from the asked speed into a bend where q'' flips sign from knot to knot
         # (a U-turn's wrist; an interval's two knots share one s̈). The dip stands (lifted
@@ -220,10 +302,11 @@ class ToppraSpeedLimit:
         # has no braking to do and no dip: planned at the bound, the new-user QA's paths
         # ran without a drop. So the fastest constant speed is the bound, and a drop below
         # it says it is braking (Describe).
-        self._fastest_constant_speed = float(np.minimum(by_joints, by_turn).min())
+        self._fastest_constant_speed = float(np.minimum(np.minimum(by_joints, by_turn),
+                                                        by_caps).min())
         # The same with the tool's speed cap (|p'| ṡ ≤ speed): the least a run asked at
         # ``speed`` needs no braking for.
-        self._constant_bound = min(float(by_turn.min()), float(
+        self._constant_bound = min(float(by_turn.min()), float(by_caps.min()), float(
             _StaticBound(knots, velocity, acceleration, speed, box).min()))
         self._grid_list, self._v_list = grid.tolist(), self._v.tolist()
         self._velocity, self._acceleration, self._angular = velocity, acceleration, angular
@@ -302,6 +385,10 @@ class ToppraSpeedLimit:
         if np.isfinite(self._angular):
             candidates.append((np.linalg.norm(k.w_capped[index]) * v / self._angular,
                                "tool angular speed"))
+        candidates += [(v / on_grid[index], cause) for cause, on_grid in self._caps]
+        if index in self._lowered:
+            # Lowered after the smoothing, where its ramp took this joint over its margin.
+            candidates.append((1.0, self._lowered[index]))
         return max(candidates)
 
     def _FindDrops(self) -> list[SpeedDrop]:
@@ -372,6 +459,26 @@ class ToppraSpeedLimit:
         return float(self._grid[i] + fraction * (self._grid[j] - self._grid[i]))
 
 
+# How often the smoothed limit is lowered where its own acceleration takes a joint over
+# its margin, and how far over (of the margin) is let pass (LP and grid tolerances).
+_SMOOTHING_PASSES = 6
+_USE_TOLERANCE = 0.01
+
+
+def _AccelerationUse(knots, grid, v, acceleration, per_joint=False) -> np.ndarray:
+    """The largest |q''ṡ² + q's̈| / acceleration over the joints at each knot of the
+    profile ``v`` on ``grid`` (s̈ of each adjacent interval, the worse taken); with
+    ``per_joint`` each joint's, (N+1, nq)."""
+    u = np.diff(v ** 2) / (2.0 * np.diff(grid))
+    u_before = np.concatenate([[0.0], u])
+    u_after = np.concatenate([u, [0.0]])
+    x = (v ** 2)[:, None]
+    worst = np.maximum(np.abs(knots.d2q * x + knots.dq * u_before[:, None]),
+                       np.abs(knots.d2q * x + knots.dq * u_after[:, None]))
+    use = worst / acceleration
+    return use if per_joint else use.max(axis=1)
+
+
 def SmoothSpeedLimit(s, v, max_acceleration, max_jerk, *, iterations: int = 4) -> np.ndarray:
     """``v`` (m/s on the grid ``s``, m) lowered to a speed the tool can follow: its
     tangential acceleration in time (dv/dt = v dv/ds) within ``max_acceleration`` and its
@@ -439,7 +546,15 @@ class _KnotData:
 
 def _Knots(plant, frame_E, path, grid, free_spin_axis_E=None) -> _KnotData:
     dq = np.array([path.EvalDerivative(x, 1)[:, 0] for x in grid])
+    # The joint path is a cubic Hermite spline (C¹): q'' steps at its samples, and
+    # Toppra, evaluating one side there, bounds only that side's q̈. The knots keep the
+    # larger side per joint, which the limit is then held under (at s̈ = 0): on the led
+    # blade's U-turn joint 4's q'' was −12400 rad/m² on one side of a sample and −30500
+    # on the other, and the plan used 0.87-0.9 of its acceleration where it budgets 0.8.
     d2q = np.array([path.EvalDerivative(x, 2)[:, 0] for x in grid])
+    side = 1e-9 * max(1.0, float(np.max(np.abs(grid))))
+    before = np.array([path.EvalDerivative(max(x - side, grid[0]), 2)[:, 0] for x in grid])
+    d2q = np.where(np.abs(before) > np.abs(d2q), before, d2q)
     context = plant.CreateDefaultContext()
     world = plant.world_frame()
     w, p = np.empty((len(grid), 3)), np.empty((len(grid), 3))
