@@ -10,6 +10,7 @@ from pathlib import Path
 
 from drake_pathfollow.control.travel import HEADING_POLICIES, TRAVEL_MODES
 from drake_pathfollow.models import ROBOT_NAMES
+from drake_pathfollow.runs.stop_signals import STOP_SIGNALS
 from drake_pathfollow.scenario import (
     CONTROLLER_SCHEMES, CheckScenario, LoadScenario, Scenario, ScenarioError,
     ScenarioWarningsOnce)
@@ -321,11 +322,6 @@ def _HostPort(port_required: bool):
     return Parse
 
 
-# The signals that stop a run: Ctrl-C, kill, the terminal or ssh session going away
-# (SIGHUP), Ctrl-\ (SIGQUIT). Each would otherwise end the process mid-cycle, the robot's
-# last correction still moving and nothing written.
-STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP",
-                                                       "SIGQUIT") if hasattr(signal, name))
 
 
 class StopFlag:

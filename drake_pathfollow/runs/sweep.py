@@ -19,6 +19,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from drake_pathfollow.runs.stop_signals import STOP_SIGNALS
 from drake_pathfollow.studies.spec import (
     MAX_CASES, LoadStudySpec, ScenarioCase, SpecError, StudySpec)
 
@@ -70,7 +71,7 @@ class Signalled(KeyboardInterrupt):
 
 
 class _StopSignals:
-    """While the command runs: the signals that stop ``simulate`` (cli.STOP_SIGNALS, but
+    """While the command runs: the signals that stop ``simulate`` (STOP_SIGNALS, but
     SIGINT, which raises KeyboardInterrupt already) raise :class:`Signalled`. Only in the
     main thread."""
 
@@ -82,8 +83,6 @@ class _StopSignals:
 
     def __enter__(self):
         import threading
-
-        from drake_pathfollow.cli import STOP_SIGNALS
 
         if threading.current_thread() is threading.main_thread():
             for signal_number in STOP_SIGNALS:
