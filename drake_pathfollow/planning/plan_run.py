@@ -2,6 +2,7 @@
 decided from the scenario and the path alone, without building a diagram."""
 
 import dataclasses
+import math
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -212,6 +213,7 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
 
     latency = (control.latency_compensation if control.latency_compensation >= 0
                else station.latency)
+    WarnLagInBends(path, speed_limit, station.time_constant)
     return RunPlan(scenario=scenario, path=path, station=station, plant=plant,
                    frame_E=frame_E, model_limits=model_limits, limits=limits,
                    move_limits=MoveLimits(model_limits, station), q_start=q_start,
@@ -219,6 +221,49 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
                    heading_table=heading_table, joint_path=joint_path,
                    heading_lag=heading_lag,
                    move_tcp_speed=MoveTcpSpeed(plant, frame_E))
+
+
+# ω·τ (the tool's turn rate in a bend at the planned speed times the station's time
+# constant) above which the plan warns: a first-order lag's phase there, atan(ωτ), is
+# 45° and no longer the delay τ that the latency lead takes it for.
+LAG_IN_BENDS_WARNING = 1.0
+
+
+def WarnLagInBends(path: DesiredPath, speed_limit, time_constant: float) -> None:
+    """Warns where the station's first-order lag (``time_constant``, s) is too long for
+    a bend of the path at the speed the plan runs it: v(s)·κ(s)·τ above
+    LAG_IN_BENDS_WARNING (QA: a 100 ms time constant at 62 mm/s in a 1.5 mm U-turn, ωτ
+    = 4, left the path by 22 mm), naming where, the radius and the speed that keeps ωτ
+    at 1. On floats, every millimetre of path."""
+    if not time_constant > 0:
+        return
+    count = max(2, int(math.ceil(path.length / 1e-3)) + 1)
+    worst = None
+    for k in range(count):
+        sbar = path.duration * k / (count - 1)
+        _, dP, ddP, _ = path.PointFrameFloats(sbar)
+        speed2 = dP[0] * dP[0] + dP[1] * dP[1] + dP[2] * dP[2]
+        if speed2 <= 0:
+            continue
+        cross = (dP[1] * ddP[2] - dP[2] * ddP[1], dP[2] * ddP[0] - dP[0] * ddP[2],
+                 dP[0] * ddP[1] - dP[1] * ddP[0])
+        curvature = math.sqrt(sum(c * c for c in cross)) / speed2 ** 1.5
+        speed = path.speed if speed_limit is None else min(path.speed,
+                                                          speed_limit(sbar))
+        turn = speed * curvature * time_constant
+        if worst is None or turn > worst[0]:
+            worst = (turn, sbar, curvature)
+    if worst is None or worst[0] <= LAG_IN_BENDS_WARNING:
+        return
+    turn, sbar, curvature = worst
+    radius = 1.0 / curvature
+    warnings.warn(
+        f"speed plan: station.time_constant ({time_constant:g} s) is long for the bend "
+        f"at {sbar * path.speed * 1e3:.1f} mm of path (radius {radius * 1e3:.2g} mm): the "
+        f"tool turns at {turn / time_constant:.3g} rad/s there, omega*tau = {turn:.2g} > "
+        f"{LAG_IN_BENDS_WARNING:g}: a lag the latency lead cannot make up, the tool "
+        f"leaves the path in that bend (omega*tau is 1 at "
+        f"{radius / time_constant * 1e3:.3g} mm/s there)", stacklevel=3)
 
 
 def FreeSpinAxis(control, travel) -> np.ndarray | None:
