@@ -207,14 +207,12 @@ def DefaultController(scenario: Scenario, plan: RunPlan) -> PathController:
     limit, latency, period and heading table (MakePathController); the default of
     BuildPathFollowingDiagram's ``make_controller``."""
     period = plan.period
-    # The station's time constant is part of the latency only when it is the station's.
-    own_latency = scenario.controller.latency_compensation < 0
     return MakePathController(
         scenario.controller, speed=plan.path.speed, speed_limit=plan.speed_limit,
         latency=plan.latency, period=period,
         offset=plan.station.bookkeeping_fraction * period,
         heading_table=plan.heading_table,
-        lag_time_constant=plan.station.time_constant if own_latency else 0.0)
+        lag_time_constant=plan.lag_time_constant)
 
 
 def AddControlChain(builder: DiagramBuilder, plan: RunPlan,

@@ -1006,12 +1006,11 @@ def _WarnMeasurementNoise(d: "DisturbanceConfig", period: float, where: str) -> 
     mean of enough measurements (PathController, "The finish": 12 σ² / tolerance²
     ticks), which at a few mm takes seconds at the path's end."""
     from drake_pathfollow.analysis.metrics import (
-        DEFAULT_CONVERGE_THRESHOLD, DEFAULT_END_POSITION_TOLERANCE)
+        DEFAULT_CONVERGE_THRESHOLD, FINISH_POSITION_TOLERANCE)
 
     sigma = d.measurement_noise_position
     if sigma >= DEFAULT_CONVERGE_THRESHOLD:
-        # The controller finishes within half the metrics' end tolerance.
-        tolerance = 0.5 * DEFAULT_END_POSITION_TOLERANCE
+        tolerance = FINISH_POSITION_TOLERANCE
         ticks = math.ceil(12.0 * sigma * sigma / (tolerance * tolerance))
         _Warn(where, f"disturbances.measurement_noise_position ({sigma:g} m) is at least "
               f"the {DEFAULT_CONVERGE_THRESHOLD:g} m the metrics call converged: the tool "

@@ -40,9 +40,9 @@ def _Controller(latency=0.0):
         max_jerk=1.0, max_angular_speed=10.0, latency=latency, period=PERIOD)
 
 
-def _Tick(controller, context, path, p_WE):
-    """Fixes the measured tool at p_WE (its foot point clamped at the end), returns
-    (finished flag, commanded translation) and advances one tick."""
+def FixMeasuredTool(controller, context, path, p_WE) -> None:
+    """Fixes the controller's inputs for a tool measured at p_WE (travel axis along
+    +X_W), the foot point its projection onto ``path``."""
     p_WE = np.asarray(p_WE, dtype=float)
     sbar_c = path.project(p_WE).sbar
     controller.get_desired_path_input_port().FixValue(context, path)
@@ -50,6 +50,12 @@ def _Tick(controller, context, path, p_WE):
                                                        RigidTransform(R_WE_ALONG_X, p_WE))
     controller.get_sbar_c_input_port().FixValue(context, [sbar_c])
     controller.get_p_DC_W_input_port().FixValue(context, p_WE - path.position(sbar_c))
+
+
+def _Tick(controller, context, path, p_WE):
+    """Fixes the measured tool at p_WE (its foot point clamped at the end), returns
+    (finished flag, commanded translation) and advances one tick."""
+    FixMeasuredTool(controller, context, path, p_WE)
     flag = controller.get_finished_output_port().Eval(context)[0]
     v = controller.get_V_WE_desired_output_port().Eval(context)[3:].copy()
     context.SetDiscreteState(controller.EvalUniquePeriodicDiscreteUpdate(context))

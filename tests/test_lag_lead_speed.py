@@ -13,7 +13,6 @@ import warnings
 
 import numpy as np
 import pytest
-from pydrake.math import RigidTransform, RotationMatrix
 
 from drake_pathfollow.control.speed_profile import SpeedProfile
 from drake_pathfollow.controllers import ConvergingPathController
@@ -23,21 +22,15 @@ from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.runs.simulate import SimulateScenario
 from drake_pathfollow.scenario import LoadScenario
 
+from test_finish_lag_and_noise import FixMeasuredTool
+
 PERIOD = 0.004
-# Travel axis +Y_E along +X_W, approach axis +Z_E along −Z_W.
-R_WE_ALONG_X = RotationMatrix(np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]))
 
 
 def _Tick(controller, context, path, p_WE):
     """Fixes the measured tool at p_WE on the path, returns the commanded speed and
     advances one tick."""
-    p_WE = np.asarray(p_WE, dtype=float)
-    sbar_c = path.project(p_WE).sbar
-    controller.get_desired_path_input_port().FixValue(context, path)
-    controller.get_X_WE_measured_input_port().FixValue(context,
-                                                       RigidTransform(R_WE_ALONG_X, p_WE))
-    controller.get_sbar_c_input_port().FixValue(context, [sbar_c])
-    controller.get_p_DC_W_input_port().FixValue(context, p_WE - path.position(sbar_c))
+    FixMeasuredTool(controller, context, path, p_WE)
     speed = controller.get_speed_command_output_port().Eval(context)[0]
     context.SetDiscreteState(controller.EvalUniquePeriodicDiscreteUpdate(context))
     return speed

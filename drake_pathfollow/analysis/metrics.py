@@ -56,6 +56,9 @@ DEFAULT_END_TOLERANCE = 0.5e-3
 # start offset onto a 3 mm path, or a push just before the end, stopped 1.9 mm off and
 # was "completed"; every completed run of the results ends within 0.3 mm.
 DEFAULT_END_POSITION_TOLERANCE = DEFAULT_CONVERGE_THRESHOLD
+# Within this of the end point a controller finishes, m: half of what path_completed
+# allows (controllers.path_controller.END_POSITION_TOLERANCE says why).
+FINISH_POSITION_TOLERANCE = 0.5 * DEFAULT_END_POSITION_TOLERANCE
 
 # A foot point that moves more than this along the path in one sample has skipped the
 # path between, m: the projection's window (at most 4 mm of path a tick) lets it move no

@@ -18,7 +18,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from drake_pathfollow.analysis.metrics import DEFAULT_END_POSITION_TOLERANCE
+from drake_pathfollow.analysis.metrics import FINISH_POSITION_TOLERANCE
 from drake_pathfollow.control.speed_profile import SpeedProfile
 
 # Layout of the `errors` output port. e1, e2 are the (θ, ψ) law's angle errors (the
@@ -31,7 +31,7 @@ ERROR_NAMES = ("e1", "e2", "cross_track", "roll_error", "direction_error")
 # judges a measurement the station's latency old, and the arm goes on by the commands in
 # flight: at 50 mm/s on a 20 mm circle it passed the end by 0.52 mm, was brought back
 # to within the whole tolerance and finished there, and stopped 0.519 mm off.
-END_POSITION_TOLERANCE = 0.5 * DEFAULT_END_POSITION_TOLERANCE
+END_POSITION_TOLERANCE = FINISH_POSITION_TOLERANCE
 
 # The measurement noise is estimated from the second difference of the measured tool
 # position, tick to tick (white noise of σ per axis gives E|Δ²p|² = 18 σ²; the motion

@@ -81,6 +81,10 @@ class RunPlan:
     # most, (rad, s̄ where) (PlannedHeadingLag, at the speed the plan allows); None
     # otherwise.
     heading_lag: tuple[float, float] | None = None
+    # The part of ``latency`` that is a first-order lag, s: the station's time constant
+    # when the latency is the station's own, 0 when the scenario sets its own
+    # (controller.latency_compensation >= 0; PathController counts it as a lag).
+    lag_time_constant: float = 0.0
 
     @property
     def period(self) -> float:
@@ -211,8 +215,8 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
             frames=_PlannedFrames(path, axes, travel, None if joint_path is None
                                   else joint_path.sbar, rotations))
 
-    latency = (control.latency_compensation if control.latency_compensation >= 0
-               else station.latency)
+    own_latency = control.latency_compensation < 0
+    latency = station.latency if own_latency else control.latency_compensation
     WarnLagInBends(path, speed_limit, station.time_constant)
     return RunPlan(scenario=scenario, path=path, station=station, plant=plant,
                    frame_E=frame_E, model_limits=model_limits, limits=limits,
@@ -220,6 +224,7 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
                    q_along_path=q_along_path, speed_limit=speed_limit, latency=latency,
                    heading_table=heading_table, joint_path=joint_path,
                    heading_lag=heading_lag,
+                   lag_time_constant=station.time_constant if own_latency else 0.0,
                    move_tcp_speed=MoveTcpSpeed(plant, frame_E))
 
 
