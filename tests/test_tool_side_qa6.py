@@ -129,8 +129,8 @@ def test_a_path_dipping_into_the_part_over_a_stretch_is_warned_naming_it(tmp_pat
 
 def test_the_upside_down_part_and_the_shipped_jobs_pass_the_side_check(tmp_path):
     from drake_pathfollow.planning.scenario_path import MakeDesiredPath
-    from drake_pathfollow.planning.tool_side_check import (
-        CheckToolSide, StartFootPoint)
+    from drake_pathfollow.planning.tool_side_check import CheckToolSide
+    from drake_pathfollow.path.projection import StartFootPoint
     from drake_pathfollow.scenario import TravelSettingsOf
 
     # QA6_cell upside75.yaml, the part machined from below (what held): the tool presses
@@ -207,7 +207,7 @@ def test_a_start_along_the_path_is_warned_with_how_much_is_skipped(tmp_path, pla
 
 
 def test_the_start_foot_point_walks_from_the_start_and_does_not_wrap_a_loop():
-    from drake_pathfollow.planning.tool_side_check import StartFootPoint
+    from drake_pathfollow.path.projection import StartFootPoint
 
     radius = 0.05
     angle = np.linspace(0.0, 2 * math.pi, 73)

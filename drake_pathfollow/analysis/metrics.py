@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from drake_pathfollow.control.differential_ik_solution import DifferentialIKStatus
-from drake_pathfollow.path.projection import WINDOW_MAXIMUM
+from drake_pathfollow.path.projection import DEFAULT_PERIOD, WINDOW_MAXIMUM, StartFootPoint
 from drake_pathfollow.analysis.run_log import SIGNALS, RunLog
 
 # Columns of RunLog.errors (the controller's ERROR_NAMES, restated here so that the
@@ -654,26 +654,17 @@ def StartOffset(path, log, slid: float) -> np.ndarray:
 
 
 def SlidStartFootPoint(path, log) -> float:
-    """s̄ where a projection started at s̄ = 0 comes to rest for the tool's first
-    position, sliding a window (WINDOW_MAXIMUM) at a time as the run's does
-    (Projector.StartAtPathStart)."""
-    p = np.asarray(log.p_WE, dtype=float)[0]
-    sbar = 0.0
-    # Each slide moves the foot point up to a window: the path's length in windows
-    # bounds the slides.
-    for _ in range(int(path.length / WINDOW_MAXIMUM) + 2):
-        following = float(path.project(p, sbar_hint=sbar, window=WINDOW_MAXIMUM,
-                                       reacquire_distance=math.inf).sbar)
-        if abs(following - sbar) * path.speed <= 1e-9:
-            break
-        sbar = following
-    return sbar
+    """s̄ where the run's projection, started at s̄ = 0, comes to rest for the tool's
+    first position (path.projection.StartFootPoint, at the log's tick)."""
+    t = np.ravel(np.asarray(log.t, dtype=float))
+    period = float(t[1] - t[0]) if len(t) > 1 and t[1] > t[0] else DEFAULT_PERIOD
+    return StartFootPoint(path, np.asarray(log.p_WE, dtype=float)[0], period)
 
 
 def StartSkipped(path, log, slid: float | None = None) -> float:
     """Arc length from the path's start to the foot point of the tool's first position,
-    m: where a projection started at s̄ = 0 slides to, a window (WINDOW_MAXIMUM) at a
-    time, as the run's does (Projector.StartAtPathStart; a tool beside the path 20 mm
+    m: where a projection started at s̄ = 0 comes to rest (StartFootPoint), as the
+    run's does (Projector.StartAtPathStart; a tool beside the path 20 mm
     along it is followed from there, and the 20 mm before it never are); or the logged
     s̄_c(0) when the run's foot point started beyond PATH_SKIP_STEP (a re-acquire before
     the first sample). 0 for a tool across the path from its start or behind it.

@@ -113,6 +113,27 @@ def WindowHalfWidth(speed, period, distance):
     return np.clip(width, WINDOW_MINIMUM, WINDOW_MAXIMUM)
 
 
+def StartFootPoint(path, p_start, period: float = DEFAULT_PERIOD) -> float:
+    """s̄ of the foot point a run's projection comes to rest on for a tool held at
+    ``p_start``: from s̄ = 0 (Projector.StartAtPathStart), each step within the window
+    of one control ``period`` (WindowHalfWidth) and never re-acquired, until it stops
+    moving. The plan's warning of a start ahead along the path and the metrics' skipped
+    start both use it, so that the two agree. s̄ never wraps: on a closed path a start
+    behind the seam stays at 0."""
+    p_start = np.asarray(p_start, dtype=float)
+    sbar = 0.0
+    distance = float(np.linalg.norm(p_start - path.position(0.0)))
+    # The window is at least WINDOW_MINIMUM: the walk cannot take more steps than that.
+    for _ in range(int(math.ceil(path.length / WINDOW_MINIMUM)) + 2):
+        projection = path.project(p_start, sbar_hint=sbar,
+                                  window=WindowHalfWidth(path.speed, period, distance),
+                                  reacquire_distance=math.inf)
+        if projection.sbar <= sbar + 1e-12:
+            break
+        sbar, distance = float(projection.sbar), float(projection.distance)
+    return sbar
+
+
 # Default distance beyond which the windowed foot point is distrusted and a global search
 # runs, m. Larger than any tracking error the controller tolerates yet far below the size
 # of a workpiece.

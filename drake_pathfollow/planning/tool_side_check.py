@@ -24,7 +24,7 @@ from drake_pathfollow.control.travel import DesiredApproachAxisInPlaneOnFloats
 from drake_pathfollow.models import (
     ROBOT_FLANGE_FRAME, WORKPIECE_MODELS, ModelsDirectory)
 from drake_pathfollow.path import DesiredPath
-from drake_pathfollow.path.projection import WindowHalfWidth
+from drake_pathfollow.path.projection import StartFootPoint
 from drake_pathfollow.scenario import PoseFromConfig, ScenarioError, ScenarioErrorPrefix
 
 # Spacing of the path samples the tool side is checked at, m, and their largest number.
@@ -256,25 +256,6 @@ def CheckToolSide(scenario, path: DesiredPath, travel=None) -> None:
         f"tool side: the tool would run inside the workpiece there: {where}; are the "
         "path's normals flipped there (they must point out of the material), or does the "
         "path run through the part (a path for another part, or X_WP)?", stacklevel=3)
-
-
-def StartFootPoint(path: DesiredPath, p_start, period: float) -> float:
-    """s̄ of the foot point the run's projection settles on for a tool held at
-    ``p_start``: from s̄ = 0 (Projector.StartAtPathStart), each step within the window
-    of one control ``period`` (WindowHalfWidth) and never re-acquired, until it stops
-    moving. s̄ never wraps, so on a closed path a start behind the seam stays at 0."""
-    p_start = np.asarray(p_start, dtype=float)
-    sbar = 0.0
-    distance = float(np.linalg.norm(p_start - path.position(0.0)))
-    # The window is at least WINDOW_MINIMUM: the walk cannot take more steps than that.
-    for _ in range(int(math.ceil(path.length / 1e-3)) + 2):
-        projection = path.project(p_start, sbar_hint=sbar,
-                                  window=WindowHalfWidth(path.speed, period, distance),
-                                  reacquire_distance=math.inf)
-        if projection.sbar <= sbar + 1e-12:
-            break
-        sbar, distance = float(projection.sbar), float(projection.distance)
-    return sbar
 
 
 def WarnStartAlongPath(scenario, path: DesiredPath, p_start, period: float,
