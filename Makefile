@@ -17,8 +17,14 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/drake-pathfollow simulate models/scenarios/blade_sanding.yaml --out out/demo
 
+# The tests that do not run against the wall clock on both cores, then those that do
+# alone (tests/conftest.py, REALTIME_MODULES); both parts always run, and the target
+# fails if either does.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	status=0; \
+	$(BIN)/python -m pytest -q -n 2 --dist loadgroup -m "not realtime" || status=1; \
+	$(BIN)/python -m pytest -q -m realtime || status=1; \
+	exit $$status
 
 # Every benchmark; results (Markdown + JSON) in benchmarks/results/.
 bench: $(STAMP)

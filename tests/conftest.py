@@ -6,6 +6,42 @@ import pytest
 
 from drake_pathfollow.models import ModelsDirectory
 
+# Test modules that run against the wall clock: a real-time EGM session with a fake
+# controller over UDP, a signal sent to a run at a time, a subprocess or a study cluster
+# bounded by a timeout, a live view. A loaded machine starves them (a fake controller that
+# misses its cycles looks like a robot at 6 ms), so `make test` runs them alone, after
+# the rest has run on both cores (pytest -n 2 -m "not realtime", then pytest -m
+# realtime). A new module of that kind goes in this list.
+REALTIME_MODULES = {
+    "test_abb_robot_client_pc", "test_cli_run", "test_egm_end_to_end", "test_egm_qa6",
+    "test_egm_start_stop_texts", "test_egm_station", "test_egm_transport",
+    "test_fake_controller", "test_fake_controller_wait", "test_io_failures_qa6",
+    "test_loop_timing", "test_readme_promises", "test_run_end_time_limit",
+    "test_run_signals_hup", "test_simulate_outputs", "test_study_inputs", "test_sweep",
+    "test_sweep_qa5",
+    # An in-process robot that waits a cycle for each answer (LagRobot), or a timer
+    # that sends it a message mid-run.
+    "test_egm_period_check", "test_egm_start_backlog", "test_egm_start_beyond_limit",
+    "test_egm_tm_jitter", "test_run_approach_logged", "test_run_end_on_robot",
+    "test_run_start_messages",
+}
+# Single tests of that kind in other modules (the notebook that runs an EGM session).
+REALTIME_TESTS = {"test_notebooks.py::test_notebook_runs[egm_station]"}
+# Tests that must not run beside each other: each notebook checks that nothing new
+# appears beside the notebooks while it runs, so under pytest-xdist they share one
+# worker (--dist loadgroup).
+SERIAL_GROUPS = {"test_notebooks": "notebooks"}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        module = item.path.stem
+        if (module in REALTIME_MODULES
+                or f"{item.path.name}::{item.name}" in REALTIME_TESTS):
+            item.add_marker(pytest.mark.realtime)
+        elif module in SERIAL_GROUPS:
+            item.add_marker(pytest.mark.xdist_group(SERIAL_GROUPS[module]))
+
 
 @pytest.fixture(scope="session")
 def kinematic_gear_flank(tmp_path_factory):
