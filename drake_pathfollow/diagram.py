@@ -207,12 +207,20 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
 
 
 def DefaultController(scenario: Scenario, plan: RunPlan) -> PathController:
-    """The controller ``scenario.controller.scheme`` names, with the plan's speed, speed
+    """The controller ``scenario.controller.scheme`` names, with the plan's speed (the
+    asked one, or the most the speed limit allows anywhere when that is less), speed
     limit, latency, period and heading table (MakePathController); the default of
     BuildPathFollowingDiagram's ``make_controller``."""
     period = plan.period
+    # The speed profile's ramps are those of the speed the run reaches: a speed asked
+    # beyond what the plan allows anywhere (a "fastest it can", or mm/s typed as m/s)
+    # ramped in and braked as for the asked one, and the metrics took the stop of that
+    # speed (0.34 m at 0.15 m/s) for a stretch the run never braked in.
+    speed = plan.path.speed
+    if plan.speed_limit is not None:
+        speed = min(speed, plan.speed_limit.maximum)
     return MakePathController(
-        scenario.controller, speed=plan.path.speed, speed_limit=plan.speed_limit,
+        scenario.controller, speed=speed, speed_limit=plan.speed_limit,
         latency=plan.latency, period=period,
         offset=plan.station.bookkeeping_fraction * period,
         heading_table=plan.heading_table,

@@ -48,7 +48,8 @@ def FootPointRateOnFloats(p_DC, dP, ddP, p_dot) -> float:
     return Dot(p_dot, dP) / denominator
 
 
-def CalcConvergingTangent(p_DC, dP, ddP, p_dot, beta_s) -> ConvergingTangent:
+def CalcConvergingTangent(p_DC, dP, ddP, p_dot, beta_s,
+                          speed_scale: float = 1.0) -> ConvergingTangent:
     """The converging-path tangent at the tool and its rate for a tool moving at ṗ.
 
     Args:
@@ -56,23 +57,38 @@ def CalcConvergingTangent(p_DC, dP, ddP, p_dot, beta_s) -> ConvergingTangent:
         dP, ddP: P̄'(s̄_c), P̄''(s̄_c) (3,), in m/s and m/s².
         p_dot: the tool's velocity (3,), m/s.
         beta_s: the converging rate β_s < 0, 1/s.
+        speed_scale: k = v_plan / v in (0, 1], the speed the plan runs the path at there
+            over the path's own speed v = |P̄'| (beyond the paper, whose speed is v
+            everywhere): t = k P̄' + β_s p_DC, the converging path of the path as it is
+            run. With the paper's t = P̄' + β_s p_DC a tool moving at k v leans towards
+            the path by k times less, and converges k times slower (asked 0.15 m/s on a
+            path the arm runs at 16 mm/s: a time constant of 4.6 s for β_s = −6).
     """
     t, t_dot, sbar_c_dot = ConvergingTangentOnFloats(
-        Floats(p_DC), Floats(dP), Floats(ddP), Floats(p_dot), float(beta_s))
+        Floats(p_DC), Floats(dP), Floats(ddP), Floats(p_dot), float(beta_s),
+        float(speed_scale))
     return ConvergingTangent(t=np.array(t), t_dot=np.array(t_dot), sbar_c_dot=sbar_c_dot)
 
 
-def ConvergingTangentOnFloats(p_DC, dP, ddP, p_dot, beta_s):
+def ConvergingTangentOnFloats(p_DC, dP, ddP, p_dot, beta_s, speed_scale: float = 1.0):
     """CalcConvergingTangent on 3-tuples of floats: (t, ṫ, ṡ̄_c)."""
     sbar_c_dot = FootPointRateOnFloats(p_DC, dP, ddP, p_dot)
-    t = AddScaled(dP, beta_s, p_DC)
-    # ṗ_DC = ṗ − P̄' ṡ̄_c (the foot point slides along the path).
-    t_dot = Add(Scale(sbar_c_dot, ddP), Scale(beta_s, AddScaled(p_dot, -sbar_c_dot, dP)))
-    return t, t_dot, sbar_c_dot
+    t = AddScaled(Scale(speed_scale, dP), beta_s, p_DC)
+    return t, TangentRateOnFloats(p_dot, dP, ddP, beta_s, sbar_c_dot, speed_scale), sbar_c_dot
+
+
+def TangentRateOnFloats(p_dot, dP, ddP, beta_s, sbar_c_dot: float,
+                        speed_scale: float = 1.0):
+    """ṫ = k P̄'' ṡ̄_c + β_s (ṗ − P̄' ṡ̄_c) at the foot-point rate ṡ̄_c (ṗ_DC = ṗ − P̄' ṡ̄_c:
+    the foot point slides along the path), on 3-tuples of floats; callers holding the
+    foot point at a path end give the held rate. The scale's own rate (the plan's speed
+    changing along the path) is left out: smooth, and slow against the direction law."""
+    return Add(Scale(speed_scale * sbar_c_dot, ddP),
+               Scale(beta_s, AddScaled(p_dot, -sbar_c_dot, dP)))
 
 
 def LimitTilt(tangent: ConvergingTangent, p_DC, dP, ddP, p_dot, beta_s, normal,
-              normal_rate, max_tilt: float) -> ConvergingTangent:
+              normal_rate, max_tilt: float, speed_scale: float = 1.0) -> ConvergingTangent:
     """The converging tangent with its lean out of the surface capped at ``max_tilt``.
 
     Beyond the paper. Far above (or below) the surface, t = P̄' + β_s p_DC points almost
@@ -95,11 +111,12 @@ def LimitTilt(tangent: ConvergingTangent, p_DC, dP, ddP, p_dot, beta_s, normal,
         normal: the surface normal at the foot point (3,), any length.
         normal_rate: its rate d(normal)/dt as the foot point moves (3,).
         max_tilt: the largest lean of t out of the surface, rad, in (0, π/2).
+        speed_scale: CalcConvergingTangent's k: the cap is c = k v tan(max_tilt).
     """
     limited = LimitTiltOnFloats(
         Floats(tangent.t), Floats(tangent.t_dot), float(tangent.sbar_c_dot), Floats(p_DC),
         Floats(dP), Floats(ddP), Floats(p_dot), float(beta_s), Floats(normal),
-        Floats(normal_rate), float(max_tilt))
+        Floats(normal_rate), float(max_tilt), float(speed_scale))
     if limited is None:
         return tangent
     t, t_dot = limited
@@ -108,7 +125,7 @@ def LimitTilt(tangent: ConvergingTangent, p_DC, dP, ddP, p_dot, beta_s, normal,
 
 
 def LimitTiltOnFloats(t, t_dot, sbar_c_dot, p_DC, dP, ddP, p_dot, beta_s, normal,
-                      normal_rate, max_tilt):
+                      normal_rate, max_tilt, speed_scale: float = 1.0):
     """LimitTilt on 3-tuples of floats: the capped (t, ṫ), or None where nothing is
     capped (the normal along the path, or the tool on the surface)."""
     speed = Norm(dP)
@@ -116,7 +133,7 @@ def LimitTiltOnFloats(t, t_dot, sbar_c_dot, p_DC, dP, ddP, p_dot, beta_s, normal
     T_n = Dot(unit_tangent, normal)
     in_plane = AddScaled(normal, -T_n, unit_tangent)
     norm = Norm(in_plane)
-    limit = speed * math.tan(max_tilt)
+    limit = speed_scale * speed * math.tan(max_tilt)
     if norm < 1e-9 * max(Norm(normal), 1e-300):
         return None  # the normal along the path: no "out of the surface" to cap
     n_hat = (in_plane[0] / norm, in_plane[1] / norm, in_plane[2] / norm)

@@ -73,6 +73,12 @@ class CurvatureSpeedLimit:
         """The lowest speed the limit asks for anywhere on the path, m/s."""
         return float(self._v.min())
 
+    @property
+    def maximum(self) -> float:
+        """The highest speed the limit allows anywhere on the path, m/s (inf where
+        nothing limits it)."""
+        return float(self._v.max())
+
     def rotation_per_metre(self, sbar) -> np.ndarray:
         """w_s: how fast the tool frame turns per metre of path at s̄, rad/m."""
         return np.interp(sbar, self._sbar, self._w)

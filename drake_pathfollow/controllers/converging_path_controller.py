@@ -7,7 +7,7 @@ import numpy as np
 from drake_pathfollow.control import vector3
 from drake_pathfollow.control.converging_path import (
     CalcConvergingTangent, ConvergingTangent, ConvergingTangentOnFloats, LimitTilt,
-    LimitTiltOnFloats)
+    LimitTiltOnFloats, TangentRateOnFloats)
 from drake_pathfollow.control.direction_laws import MakeDirectionLaw
 from drake_pathfollow.control.tool_roll import DesiredApproachAxis, RollError
 from drake_pathfollow.control.travel import (
@@ -23,6 +23,9 @@ from drake_pathfollow.controllers.path_controller import (  # noqa: F401 (re-exp
 # The look-ahead of the tool_plane feed-forwards, s of s̄ (at ṡ̄_c = 1, 10 ms of path):
 # the approach axis's target and the normal there, differenced.
 FEED_FORWARD_STEP = 0.01
+# The smallest speed_scale (the plan's speed over the path's) the converging tangent
+# takes: a plan speed of zero would leave t = β_s p_DC, no direction on the path.
+SPEED_SCALE_MINIMUM = 1e-3
 
 
 class ConvergingPathController(PathController):
@@ -161,12 +164,14 @@ class ConvergingPathController(PathController):
         self._heading_table = (None if heading_table is None
                                else DirectionTable(*heading_table))
 
-    def CalcTangent(self, path, sbar_c: float, p_DC, p_dot, frame=None):
+    def CalcTangent(self, path, sbar_c: float, p_DC, p_dot, frame=None,
+                    speed_scale: float = 1.0):
         """The tangent the travel axis is steered onto and its rate, for the tool at p_DC
         from its foot point s̄_c and moving at ṗ: the converging tangent (tilt-capped
         with ``max_tilt``), with ṫ and ṡ̄_c taken with the foot point held while the
         projection is clamped at a path end (ClampedFootPointRate). ``frame`` is
-        path.PointFrame(s̄_c) when the caller has it.
+        path.PointFrame(s̄_c) when the caller has it; ``speed_scale`` the plan's speed
+        over the path's there (CalcConvergingTangent's k).
 
         Returns:
             (ConvergingTangent, the surface normal at s̄_c (3,)).
@@ -174,13 +179,14 @@ class ConvergingPathController(PathController):
         p_DC = np.asarray(p_DC, dtype=float)
         p_dot = np.asarray(p_dot, dtype=float)
         _, dP, ddP, normal = path.PointFrame(sbar_c) if frame is None else frame
-        tangent = CalcConvergingTangent(p_DC, dP, ddP, p_dot, self._beta_s)
+        tangent = CalcConvergingTangent(p_DC, dP, ddP, p_dot, self._beta_s, speed_scale)
         sbar_c_dot = ClampedFootPointRate(path, sbar_c, p_DC, tangent.sbar_c_dot)
         if sbar_c_dot != tangent.sbar_c_dot:
-            # ṫ = P̄'' ṡ̄_c + β_s (ṗ − P̄' ṡ̄_c) at the held rate.
             tangent = ConvergingTangent(
                 t=tangent.t,
-                t_dot=ddP * sbar_c_dot + self._beta_s * (p_dot - dP * sbar_c_dot),
+                t_dot=np.array(TangentRateOnFloats(
+                    vector3.Floats(p_dot), vector3.Floats(dP), vector3.Floats(ddP),
+                    self._beta_s, sbar_c_dot, speed_scale)),
                 sbar_c_dot=sbar_c_dot)
         if self._max_tilt is not None:
             # The normal's rate as the foot point moves, by a difference over a short
@@ -189,7 +195,7 @@ class ConvergingPathController(PathController):
             normal_rate = ((path.PointFrame(sbar_c + step)[3] - normal) / step
                            * tangent.sbar_c_dot)
             tangent = LimitTilt(tangent, p_DC, dP, ddP, p_dot, self._beta_s, normal,
-                                normal_rate, self._max_tilt)
+                                normal_rate, self._max_tilt, speed_scale)
         return tangent, normal
 
     def CalcCommand(self, context, elapsed: float, reference: float) -> ControllerCommand:
@@ -211,19 +217,26 @@ class ConvergingPathController(PathController):
         remaining = max(path.duration - sbar_c, 0.0) * path.speed
         remaining_then = max(remaining - ahead, 0.0)
         speed = self.speed_profile(elapsed, remaining_then)
+        # The converging path is the path's as the plan runs it (CalcConvergingTangent's
+        # speed_scale): where the plan lowers the speed below v (a bend, a joint's limit,
+        # a speed asked beyond what the arm gives anywhere) the tool still leans onto the
+        # path at the rate β_s sets. The ramps from rest and to the stop scale the whole
+        # tangent, as the paper's speed does.
+        speed_scale = 1.0
         if self._speed_limit is not None:
-            speed = min(speed, self._speed_limit(
-                min(sbar_c + ahead / path.speed, path.duration)))
+            planned = self._speed_limit(min(sbar_c + ahead / path.speed, path.duration))
+            speed = min(speed, planned)
+            speed_scale = min(max(planned / path.speed, SPEED_SCALE_MINIMUM), 1.0)
         if self._travel.mode == "tool_plane":
             # On floats: this is the tick's own maths (control.vector3 says why).
             R = R_WE.tolist()
             command = self._ToolPlaneCommand(
                 context, path, sbar_c, tuple(X_WE.translation().tolist()),
                 tuple(p_DC.tolist()), vector3.Rotate(R, self._a_E_floats),
-                vector3.Rotate(R, self._b_E_floats), speed)
+                vector3.Rotate(R, self._b_E_floats), speed, speed_scale)
         else:
             command = self._ToolAxisCommand(path, sbar_c, p_DC, R_WE @ self._a_E,
-                                            R_WE @ self._b_E, speed)
+                                            R_WE @ self._b_E, speed, speed_scale)
         if (remaining_then <= 1e-9 and speed == 0.0) or self.Returning(context):
             # The reference has stopped at the end. A tool still away from the end point
             # goes there straight: steering the travel axis onto β_s p_DC would turn the
@@ -251,10 +264,12 @@ class ConvergingPathController(PathController):
                                      travel_sign=command.travel_sign, at_end=True)
         return command
 
-    def _ToolAxisCommand(self, path, sbar_c, p_DC, a_W, b_W, speed) -> ControllerCommand:
+    def _ToolAxisCommand(self, path, sbar_c, p_DC, a_W, b_W, speed,
+                         speed_scale: float = 1.0) -> ControllerCommand:
         """eq. 12: translation along the travel axis, the direction law turning it."""
         # The tool moves along its travel axis (eq. 12): that is ṗ for the feed-forward.
-        tangent, normal = self.CalcTangent(path, sbar_c, p_DC, speed * a_W)
+        tangent, normal = self.CalcTangent(path, sbar_c, p_DC, speed * a_W,
+                                           speed_scale=speed_scale)
         direction = self._law(a_W, tangent.t, tangent.t_dot)
 
         b_desired = self._TiltedApproachAxis(a_W, normal)
@@ -282,7 +297,8 @@ class ConvergingPathController(PathController):
         return ControllerCommand(V_WE=np.concatenate([w_WE, v_WE]), errors=errors,
                                  speed=speed, finished=False)
 
-    def _TangentOnFloats(self, path, sbar_c: float, p_DC, p_dot, dP, ddP, normal):
+    def _TangentOnFloats(self, path, sbar_c: float, p_DC, p_dot, dP, ddP, normal,
+                         speed_scale: float = 1.0):
         """CalcTangent on 3-tuples of floats (the tool_plane tick): (t, ṫ, ṡ̄_c, the
         look-ahead s̄ = s̄_c + h·ṡ̄_c and PointFrameFloats there, h = FEED_FORWARD_STEP).
 
@@ -290,26 +306,26 @@ class ConvergingPathController(PathController):
         the same difference the approach axis's feed-forward takes (CalcTangent takes
         its own over 0.01 s of s̄: the same to first order, one path evaluation more)."""
         beta_s = self._beta_s
-        t, t_dot, sbar_c_dot = ConvergingTangentOnFloats(p_DC, dP, ddP, p_dot, beta_s)
+        t, t_dot, sbar_c_dot = ConvergingTangentOnFloats(p_DC, dP, ddP, p_dot, beta_s,
+                                                         speed_scale)
         clamped = ClampedFootPointRate(path, sbar_c, p_DC, sbar_c_dot)
         if clamped != sbar_c_dot:
-            # ṫ = P̄'' ṡ̄_c + β_s (ṗ − P̄' ṡ̄_c) at the held rate.
             sbar_c_dot = clamped
-            t_dot = vector3.Add(vector3.Scale(sbar_c_dot, ddP), vector3.Scale(
-                beta_s, vector3.AddScaled(p_dot, -sbar_c_dot, dP)))
+            t_dot = TangentRateOnFloats(p_dot, dP, ddP, beta_s, sbar_c_dot, speed_scale)
         h = FEED_FORWARD_STEP
         sbar_ahead = min(sbar_c + h * sbar_c_dot, path.duration)
         frame_ahead = path.PointFrameFloats(sbar_ahead)
         if self._max_tilt is not None:
             normal_rate = vector3.Divide(vector3.Sub(frame_ahead[3], normal), h)
             limited = LimitTiltOnFloats(t, t_dot, sbar_c_dot, p_DC, dP, ddP, p_dot,
-                                        beta_s, normal, normal_rate, self._max_tilt)
+                                        beta_s, normal, normal_rate, self._max_tilt,
+                                        speed_scale)
             if limited is not None:
                 t, t_dot = limited
         return t, t_dot, sbar_c_dot, sbar_ahead, frame_ahead
 
     def _ToolPlaneCommand(self, context, path, sbar_c, p_WE, p_DC, a_W, b_W,
-                          speed) -> ControllerCommand:
+                          speed, speed_scale: float = 1.0) -> ControllerCommand:
         """Translation along the converging tangent, the approach axis on the surface
         normal, the heading by its policy (class docstring). Every 3-vector is a tuple
         of floats (control.vector3)."""
@@ -318,10 +334,10 @@ class ConvergingPathController(PathController):
         travel = self._travel
         _, dP, ddP, normal = path.PointFrameFloats(sbar_c)
         # ṗ for the feed-forward: the tool moves along the (uncapped) converging tangent.
-        t0 = AddScaled(dP, self._beta_s, p_DC)
+        t0 = AddScaled(vector3.Scale(speed_scale, dP), self._beta_s, p_DC)
         p_dot = vector3.Scale(speed / Norm(t0), t0)
         t, t_dot, sbar_c_dot, sbar_ahead, frame_ahead = self._TangentOnFloats(
-            path, sbar_c, p_DC, p_dot, dP, ddP, normal)
+            path, sbar_c, p_DC, p_dot, dP, ddP, normal, speed_scale)
         # The command is executed `latency` after the measurement, when the foot point
         # has moved on to s̄_c + latency·ṡ̄_c: the path's own tangent there, not the
         # measured one (a tool translating along the measured tangent is pushed to the
@@ -334,7 +350,8 @@ class ConvergingPathController(PathController):
         lead = self._latency - 0.5 * self.period
         if lead > 0:
             sbar_then = min(max(sbar_c + lead * sbar_c_dot, 0.0), path.duration)
-            t = Add(t, vector3.Sub(path.PointFrameFloats(sbar_then)[1], dP))
+            t = AddScaled(t, speed_scale, vector3.Sub(path.PointFrameFloats(sbar_then)[1],
+                                                      dP))
         t_norm2 = Dot(t, t)
         direction = vector3.Divide(t, math.sqrt(t_norm2))
         # The tangent's own turn rate, ω_t = t × ṫ / |t|² (the follow policy's

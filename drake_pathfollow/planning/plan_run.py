@@ -334,6 +334,10 @@ class PathSpeedLimit:
         return self.toppra.minimum
 
     @property
+    def maximum(self) -> float:
+        return self.toppra.maximum
+
+    @property
     def drops(self):
         return self.toppra.drops
 

@@ -328,6 +328,11 @@ class ToppraSpeedLimit:
         return float(self._v.min())
 
     @property
+    def maximum(self) -> float:
+        """The highest limit along the path, m/s: the most a run commands anywhere."""
+        return float(self._v.max())
+
+    @property
     def fastest_constant_speed(self) -> float:
         """The largest constant speed at which every joint stays within margin of its
         velocity and acceleration limits along the whole path (q̇ = q' v, q̈ = q'' v²),
