@@ -366,6 +366,13 @@ class ScenarioError(ValueError):
 
 # Largest scenario file read, bytes: the shipped ones are 1-3 kB.
 MAX_SCENARIO_FILE_BYTES = 1_000_000
+# Fastest path speed a scenario may ask for, m/s: above every arm's TCP speed (the IRB
+# 120's is 6.2 m/s). A speed the arm cannot give is otherwise capped by the plan, so this
+# only catches a speed in mm/s (30 for 30 mm/s).
+MAX_PATH_SPEED = 10.0
+# Largest simulated measurement noise, m: 10 mm is twenty times what the metrics call
+# converged; beyond it a value is a unit mistake (0.1 for 0.1 mm), not a sensor.
+MAX_MEASUREMENT_NOISE_POSITION = 0.01
 # Slowest path speed a scenario may ask for, m/s (0.1 mm/s).
 MIN_PATH_SPEED = 1e-4
 
@@ -588,6 +595,11 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
                     ("X_WP.rpy", scenario.X_WP.rpy),
                     ("start_offset", scenario.start_offset)):
         _CheckVector(where, name, v, 3)
+    turned = [float(x) for x in scenario.X_WP.rpy if abs(float(x)) > 2.0 * math.pi]
+    if turned:
+        raise ScenarioError(
+            f"{where}: X_WP.rpy is in radians, and {turned[0]:g} is more than a turn: is it "
+            f"in degrees? ({turned[0]:g}° is {math.radians(turned[0]):.4f} rad)")
     path = scenario.path
     sources = (*GENERATORS, "file")
     if path.source not in sources:
@@ -601,6 +613,11 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
         raise ScenarioError(
             f"{where}: path.speed must be >= {MIN_PATH_SPEED:g} m/s (0.1 mm/s; slower, a "
             f"run takes hours and the speed planner fails), got {path.speed:g}")
+    if path.speed > MAX_PATH_SPEED:
+        raise ScenarioError(
+            f"{where}: path.speed is in m/s, and {path.speed:g} m/s is more than any arm "
+            f"moves a tool (at most {MAX_PATH_SPEED:g}): is it in mm/s? ({path.speed:g} "
+            f"mm/s is {path.speed / 1000:g} m/s)")
     # The range DesiredPath accepts: below 1e-10 round-off dominates the speed error.
     if not (1e-10 <= path.tolerance <= 0.5):
         raise ScenarioError(
@@ -711,6 +728,13 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
     d = scenario.disturbances
     for name in ("measurement_noise_position", "measurement_noise_rotation"):
         _CheckNumber(where, f"disturbances.{name}", getattr(d, name), at_least=0)
+    if d.measurement_noise_position > MAX_MEASUREMENT_NOISE_POSITION:
+        raise ScenarioError(
+            f"{where}: disturbances.measurement_noise_position is in metres, and "
+            f"{d.measurement_noise_position:g} m is more than "
+            f"{MAX_MEASUREMENT_NOISE_POSITION * 1e3:g} mm of noise a reading: is it in mm? "
+            f"({d.measurement_noise_position:g} mm is "
+            f"{d.measurement_noise_position / 1000:g} m)")
     # numpy's generators take seeds in [0, 2^32) for a legacy RandomState, any >= 0 else.
     if not (isinstance(d.noise_seed, int) and 0 <= d.noise_seed < 2 ** 32):
         raise ScenarioError(
