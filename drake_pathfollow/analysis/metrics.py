@@ -77,6 +77,15 @@ DEFAULT_STOPPED_SPEED = 1e-3
 # sample's speed alone sees an arm that has just come to rest after its deceleration.
 FINAL_SPEED_WINDOW = 0.1
 
+# The settle time the runs pass is this many time constants 1/|β_s| of the converging
+# path (runs.simulate: 3/|β_s|, the approach 95 % done); an excursion ends once the tool
+# stays inside the threshold for one of them (ComputeMetrics' excursion_dwell).
+SETTLE_TIME_CONSTANTS = 3.0
+
+# Below this cross-track error (m) the direction of p_DC is left to the start's carried
+# direction (the arrival's normal speed of a tool exactly on the path at arrival).
+_DIRECTION_FLOOR = 1e-6
+
 # Samples re-projected per call of DesiredPath.project (see _Reproject).
 _PROJECTION_CHUNK = 32
 # Most path (m) one chunk of the reprojection may span at the path speed.
@@ -229,13 +238,20 @@ def FindWindows(signals: TrackingSignals, t, *, stopping_distance: float,
         f"t = {t[ramp_out_index - 1]:.6g} s, {where}"))
 
 
-def _Excursions(metrics, reasons, t, cross_track, threshold) -> None:
+def _Excursions(metrics, reasons, t, cross_track, threshold, dwell=0.0) -> None:
     """The times the tool left the path after it first came onto it (a push, a stall, a
     fault): converged_at_s is the *last* time the error came under the threshold, so a
     push mid-path moves it, and the steady window with it, to after the push. Here:
     excursions (count of stretches above the threshold after the first arrival),
     excursion_max_m (the largest error in them), recovery_time_max_s (the longest of them
-    from leaving to being back; None while the last has not come back)."""
+    from leaving to being back; None while the last has not come back).
+
+    An excursion ends only once the tool stays inside the threshold for ``dwell`` s: a
+    stretch inside shorter than that, between two stretches outside, is part of one
+    excursion (QA8: a 20 N push swung the tool through the band, 16 ms inside with
+    |p_DC| down to 0.18 mm, and out again for 1 s: one push, not two; a hysteresis at
+    half the band would not have joined them). The last stretch inside, which runs to the
+    end of the log, always ends the excursion before it."""
     arrived = np.flatnonzero(cross_track <= threshold)
     if not len(arrived):
         why = f"the cross-track error never came down to {threshold:g} m"
@@ -246,6 +262,13 @@ def _Excursions(metrics, reasons, t, cross_track, threshold) -> None:
     above = np.concatenate([[False], cross_track[arrived[0]:] > threshold, [False]])
     edges = np.flatnonzero(np.diff(above.astype(np.int8)))
     starts, ends = edges[0::2] + arrived[0], edges[1::2] + arrived[0]  # [start, end)
+    # Join the stretches whose gap inside, from the first sample back to the first one
+    # out again, lasted less than the dwell.
+    if len(starts) > 1:
+        # first[i]: stretch i begins an excursion; it ends with the stretch before the
+        # next one that does (or with the last).
+        first = np.concatenate([[True], t[starts[1:]] - t[ends[:-1]] >= dwell])
+        starts, ends = starts[first], ends[np.concatenate([first[1:], [True]])]
     metrics["excursions"] = int(len(starts))
     metrics["excursion_max_m"] = (float(max(cross_track[a:b].max()
                                             for a, b in zip(starts, ends)))
@@ -267,7 +290,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
                    end_position_tolerance: float = DEFAULT_END_POSITION_TOLERANCE,
                    stopped_speed: float = DEFAULT_STOPPED_SPEED,
                    settle_time: float = 0.0, command_latency: float = 0.0,
-                   stopping_speed=None, ramp_out_lead: float = 0.0) -> dict:
+                   stopping_speed=None, ramp_out_lead: float = 0.0,
+                   excursion_dwell: float | None = None) -> dict:
     """The metrics of one run (DESIGN.md §6 and the extras listed below), SI units.
 
     Args:
@@ -294,6 +318,12 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
             the error first stays under the threshold, so its max is the threshold
             itself whenever the run starts off the path; the tracking window shows how
             well the tool stays on the path once there.
+        excursion_dwell: how long the tool must stay inside the threshold for an
+            excursion to end, s (_Excursions); None: settle_time / 3, one time constant
+            1/|β_s| of the converging path when settle_time is its three, the time the
+            converging law takes the error from the threshold to 1/e of it (0.18 mm): a
+            return to stay, while a swing through the band after a push lasts a few ticks
+            (16 ms in QA8). 0: every stretch outside is an excursion of its own.
 
     Returns:
         A JSON-ready dict. DESIGN.md §6 keys: cross_track_rms_m, cross_track_max_m,
@@ -304,19 +334,23 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         of the commanded speed, the speed plan's),
         joint_range_rad (max − min of each joint over the run), ik_alpha_min (over the ticks the station did not
         hold), tick_compute_p50_s, tick_compute_p99_s,
-        realtime_factor (overshoot_m is max(0, max −p_DC(t)·u0) before the ramp-out with
-        u0 = p_DC(0)/|p_DC(0)|, and 0 for a start within converge_threshold). Extras: duration_s (of the path, L / v), path_length_m,
+        realtime_factor (overshoot_m is max(0, max −p_DC(t)·u(t)) over the approach,
+        before the ramp-out and the first leave more than settle_time after the first
+        arrival, with u(t) the start's direction u0 = p_DC(0)/|p_DC(0)| carried along
+        the path by its frame to the foot point s̄(t) (CarriedDirections; u0 itself on
+        a straight stretch), and 0 for a start within converge_threshold). Extras: duration_s (of the path, L / v), path_length_m,
         run_duration_s, convergence_time_s (converged_at_s − t[0]),
-        arrival_normal_speed_mps (TCP velocity towards the path, along −p_DC(0), at the
-        first sample whose error is at most the threshold: the paper's "no normal impact
-        on arrival"), roll_error_max_rad (steady), ik_failed_ticks (ticks whose diff IK
+        arrival_normal_speed_mps (TCP velocity towards the path, along
+        −p_DC(t)/|p_DC(t)| at the first sample t whose error is at most the threshold:
+        the paper's "no normal impact on arrival"), roll_error_max_rad (steady), ik_failed_ticks (ticks whose diff IK
         solve failed and the command braked or took the closest twist),
         station_hold_ticks (ticks the station held the arm), limit_events (ticks with any
         limit flag set), speed_max_overall_mps, cross_track_max_overall_m (from
         convergence to the end, ramp-out included), steady_window_s [start, end],
         ramp_out_start_s, initial_offset_m, final_remaining_m, final_speed_mps,
         finished, excursions, excursion_max_m and recovery_time_max_s (the tool leaving
-        the path after its first arrival: _Excursions), start_skipped_m (arc length from the
+        the path after its first arrival, each ending once the tool stays back for
+        excursion_dwell: _Excursions), start_skipped_m (arc length from the
         path's start to the foot point of the tool's first position, StartSkipped: a
         start along the path), path_skipped_m (arc length not followed: the foot point's
         forward steps beyond PATH_SKIP_STEP, and start_skipped_m when above
@@ -433,7 +467,13 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
                          else np.zeros(0))
     Put("cross_track_max_overall_m", _Reduce(np.max, after_convergence), steady_reason)
     Put("speed_max_overall_mps", float(np.max(signals.speed)))
-    _Excursions(metrics, reasons, t, signals.cross_track, converge_threshold)
+    if excursion_dwell is None:
+        excursion_dwell = settle_time / SETTLE_TIME_CONSTANTS
+    if not (math.isfinite(excursion_dwell) and excursion_dwell >= 0):
+        raise ValueError(
+            f"ComputeMetrics: excursion_dwell must be >= 0, got {excursion_dwell!r}")
+    _Excursions(metrics, reasons, t, signals.cross_track, converge_threshold,
+                excursion_dwell)
 
     # --- approach: overshoot and arrival ------------------------------------------------
     initial_offset = signals.offset[0]
@@ -449,15 +489,17 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         initial_offset = start_offset
     initial_distance = float(np.linalg.norm(initial_offset))
     metrics["initial_offset_m"] = initial_distance
+    start_sbar = slid if initial_offset is start_offset else float(signals.sbar[0])
     if initial_distance <= converge_threshold:
         # A start already on the path (within the threshold): p_DC(0) is then the start
         # pose's rounding (µm), its direction arbitrary, and the "far side" would only
         # measure tracking noise. So there is no approach, and no overshoot.
         metrics["overshoot_m"] = 0.0
     else:
-        u0 = initial_offset / initial_distance
-        # The far side is where p_DC points against u0; only before the ramp-out, where
-        # a stop at the path end could swing p_DC anywhere.
+        # The far side is where p_DC points against the start's direction carried
+        # along the path (CarriedDirections: u0 on a straight stretch, the radial
+        # direction it started in on a circle or a helix); only before the ramp-out,
+        # where a stop at the path end could swing p_DC anywhere.
         end = max(ramp_out_index, 1)
         # ... and only the approach's: up to the first time the tool leaves the path
         # again more than settle_time after it first came onto it (a push mid-path is
@@ -469,8 +511,10 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
                                    & (np.arange(count) > arrived[0]))
             if len(later):
                 end = max(1, min(end, int(later[0])))
-        before_ramp_out = signals.offset[:end]
-        metrics["overshoot_m"] = max(0.0, float(np.max(-(before_ramp_out @ u0))))
+        carried = CarriedDirections(path, start_sbar, initial_offset / initial_distance,
+                                    signals.sbar[:end])
+        crossed = -np.sum(signals.offset[:end] * carried, axis=1)
+        metrics["overshoot_m"] = max(0.0, float(np.max(crossed)))
     if initial_distance <= converge_threshold:
         Put("arrival_normal_speed_mps", None,
             f"the run started on the path (initial offset {initial_distance:.6g} m <= "
@@ -478,8 +522,16 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
     else:
         arrived = np.flatnonzero(signals.cross_track <= converge_threshold)
         if len(arrived):
-            u0 = initial_offset / initial_distance
-            Put("arrival_normal_speed_mps", float(-signals.velocity[arrived[0]] @ u0))
+            # Towards the path as it is there: along −p_DC/|p_DC| at the arrival sample
+            # (on a curve the start's direction u0 has turned by then, and the velocity
+            # along u0 is mostly along the path: QA8's circle 29 mm/s for 1 mm/s).
+            k = int(arrived[0])
+            offset = signals.offset[k]
+            distance = float(np.linalg.norm(offset))
+            towards = (offset / distance if distance > _DIRECTION_FLOOR else
+                       CarriedDirections(path, start_sbar, initial_offset / initial_distance,
+                                         signals.sbar[k:k + 1])[0])
+            Put("arrival_normal_speed_mps", float(-signals.velocity[k] @ towards))
         else:
             Put("arrival_normal_speed_mps", None,
                 f"the cross-track error never came down to {converge_threshold:g} m")
@@ -631,6 +683,31 @@ def WriteLogCsv(log: RunLog, filename) -> Path:
             # repr of a float is the shortest string that reads back to the same value.
             writer.writerow([repr(float(x)) for x in table[row]])
     return filename
+
+
+def CarriedDirections(path, start_sbar: float, start_direction, sbar) -> np.ndarray:
+    """The start's offset direction carried along the path to each s̄, W, (K, 3) unit.
+
+    The path's own frame at s̄: its unit tangent x, its normal z (DesiredPath.normal)
+    and y = z × x. ``start_direction`` (the tool's offset from its foot point at
+    ``start_sbar``) is taken across the path there, as components (a, b) along (z, y),
+    and the same components are read at each s̄: a z(s̄) + b y(s̄). On a straight stretch
+    whose normal does not turn it is the start's direction itself; on a circle or a
+    helix (the default normal, Z minus its tangent part) the radial direction the tool
+    started in stays radial, as does a direction along a scan's surface normals."""
+    sbar = np.atleast_1d(np.asarray(sbar, dtype=float))
+    every = np.concatenate([[float(start_sbar)], sbar])
+    tangent = np.asarray(path.velocity(every), dtype=float).reshape(-1, 3)
+    tangent = tangent / np.linalg.norm(tangent, axis=1)[:, None]
+    normal = np.asarray(path.normal(every), dtype=float).reshape(-1, 3)
+    side = np.cross(normal, tangent)
+    direction = np.asarray(start_direction, dtype=float)
+    a, b = float(direction @ normal[0]), float(direction @ side[0])
+    length = math.hypot(a, b)
+    if length == 0.0:  # along the tangent: no side to carry
+        return np.zeros((len(sbar), 3))
+    a, b = a / length, b / length
+    return a * normal[1:] + b * side[1:]
 
 
 def StartSkipCounts(along: float, off_path: float,
