@@ -29,7 +29,8 @@ def _AddRunOptions(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--points", type=Path,
                         help="control points, CSV (x, y, z[, nx, ny, nz]) or .npy, metres, "
                              "in the frame --points-frame says; replaces the scenario's "
-                             "path")
+                             "path (the file's normals, if it has them, orient the tool, "
+                             "whatever the scenario's path.use_normals)")
     parser.add_argument("--points-frame", choices=POINTS_FRAMES,
                         help="the frame of the points file (--points, or the scenario's "
                              "path.file): world (W), or workpiece (P, placed by the "
@@ -87,12 +88,22 @@ def _ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
     else:
         scenario = Scenario()
     points_frame = getattr(args, "points_frame", None)
+    args.normals_line = None
     if args.points is not None:
         # absolute(), not resolve(): a symlink keeps its own name (and format) in messages.
         # The frame is the scenario's (a scenario whose points are in P keeps them in P,
         # placed by its X_WP), world without one, unless --points-frame says.
+        # The file's normals are used: they come with the points the user gave, and
+        # path.use_normals false is a choice about the scenario's own path (helix:
+        # its generator's radial normals), which --points replaces.
+        if not scenario.path.use_normals and _FileHasNormals(args.points):
+            args.normals_line = (
+                f"points: the normals in {args.points.absolute()} orient the tool "
+                f"(--points replaces the scenario's path, and its path.use_normals "
+                f"false with it)")
         scenario.path = dataclasses.replace(
             scenario.path, source="file", file=str(args.points.absolute()),
+            use_normals=True,
             in_workpiece_frame=(scenario.path.in_workpiece_frame
                                 if args.scenario is not None else False))
         if args.scenario is None:
@@ -145,17 +156,47 @@ def _ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
     return scenario, base_dir
 
 
-def PointsFrameLine(scenario: Scenario) -> str | None:
-    """The line that says which frame a points file is read in ("points: FILE read in
-    the workpiece frame P, placed by X_WP ..."), or None for a generated path."""
+def _FileHasNormals(filename: Path) -> bool:
+    """Whether a points file has normal columns, from its first line of values (a CSV)
+    or its header (.npy); False when it cannot be told (loading it says why)."""
+    try:
+        if filename.suffix.lower() == ".npy":
+            import numpy as np
+
+            shape = np.load(filename, mmap_mode="r").shape
+            return len(shape) == 2 and shape[1] == 6
+        with open(filename, "rb") as file:
+            head = file.read(1 << 16).decode("utf-8-sig", errors="replace")
+    except Exception:  # noqa: BLE001 — only a hint; LoadPoints says what is wrong
+        return False
+    for line in head.splitlines():
+        fields = [field.strip() for field in line.split("#", 1)[0].split(",")]
+        if fields and not fields[-1]:
+            fields.pop()
+        if fields:
+            return len(fields) == 6
+    return False
+
+
+def PointsFrameLine(scenario: Scenario, base_dir: Path | None = None) -> str | None:
+    """The line that says which file the points are read from (its absolute path: a
+    scenario's path.file relative to the scenario's folder ``base_dir``, as it is read)
+    and in which frame ("points: FILE read in the workpiece frame P, placed by X_WP
+    ..."), or None for a generated path."""
     config = scenario.path
     if config.source != "file":
         return None
+    filename = Path(config.file)
+    if not filename.is_absolute():
+        # "../scans/scan.csv" from the scenario's folder: its folder resolved (the
+        # file's own name kept, a link's included), as the file is read.
+        filename = (Path(base_dir or ".") / filename).absolute()
+        filename = filename.parent.resolve() / filename.name
     if config.in_workpiece_frame:
-        return (f"points: {config.file} read in the workpiece frame P (placed by X_WP "
+        return (f"points: {filename} read in the workpiece frame P (placed by X_WP "
                 f"translation {list(scenario.X_WP.translation)}, rpy "
                 f"{list(scenario.X_WP.rpy)}; --points-frame world for W)")
-    return (f"points: {config.file} read in the world frame W (X_WP not applied; "
+    return (f"points: {filename} read in the world frame W (X_WP not applied; "
             "--points-frame workpiece for P)")
 
 
@@ -197,7 +238,7 @@ def LargePointsLine(scenario: Scenario, base_dir: Path | None = None) -> str | N
 def _SayPointsFrame(scenario: Scenario, base_dir: Path | None = None) -> None:
     """Prints the points file's frame (PointsFrameLine), a lift off the part, and that
     a large points file takes a while to build a path through (LargePointsLine)."""
-    line = PointsFrameLine(scenario)
+    line = PointsFrameLine(scenario, base_dir)
     if line is not None:
         print(line, flush=True)
     large = LargePointsLine(scenario, base_dir)
@@ -207,6 +248,34 @@ def _SayPointsFrame(scenario: Scenario, base_dir: Path | None = None) -> None:
     if lift:
         print(f"path: lifted {lift * 1e3:g} mm off the part along its normals "
               "(path.lift): the tool runs clear of the surface", flush=True)
+
+
+def _CheckOut(out: Path) -> None:
+    """Checks --out before any work, changing nothing (the earlier run's outputs are
+    removed only once the run is about to start: SimulateScenario)."""
+    from drake_pathfollow.runs.simulate import CheckOutputFolder
+
+    CheckOutputFolder(out, name="--out")
+
+
+def _StartMeshcat(live: bool):
+    """Drake's Meshcat, which also records the run for meshcat.html; its "Meshcat
+    listening for connections at ..." log line only for a live view (--meshcat): without
+    one, that URL reads as a view of the run to look at."""
+    import logging
+
+    from pydrake.geometry import StartMeshcat
+
+    if live:
+        return StartMeshcat()
+    # Drake's spdlog follows the Python "drake" logger's level (pydrake.common syncs it).
+    drake_log = logging.getLogger("drake")
+    level = drake_log.level
+    drake_log.setLevel(max(logging.WARNING, drake_log.getEffectiveLevel()))
+    try:
+        return StartMeshcat()
+    finally:
+        drake_log.setLevel(level)
 
 
 def _PrepareOut(out: Path) -> None:
@@ -220,22 +289,23 @@ def _PrepareOut(out: Path) -> None:
 
 def _Simulate(args, program: bool) -> int:
     scenario, base_dir = ScenarioFromArguments(args)
-    _PrepareOut(args.out)
+    # The earlier run's outputs stay until the run is planned (SimulateScenario).
+    _CheckOut(args.out)
     _SayPointsFrame(scenario, base_dir)
+    if args.normals_line:
+        print(args.normals_line, flush=True)
     # From here a signal only asks the run to stop: it then writes what it has.
     with StopFlag(restore=not program) as stop:
-        from pydrake.geometry import StartMeshcat
-
         from drake_pathfollow.runs.simulate import SimulateScenario
 
         # Meshcat serves on localhost; it also records the run for meshcat.html.
-        meshcat = StartMeshcat()
+        meshcat = _StartMeshcat(live=args.meshcat)
         if args.meshcat:
             print(f"live view: {meshcat.web_url()}", flush=True)
         code = _RunAndReport(lambda: SimulateScenario(
             scenario, out_dir=args.out, meshcat=meshcat, base_dir=base_dir,
             progress=lambda line: print(line, flush=True), stop_requested=stop,
-            live=args.meshcat))
+            live=args.meshcat, out_name="--out"))
         if args.meshcat and sys.stdin.isatty() and not stop():
             # The server ends with this process: keep the scene (and the recording's
             # replay slider) on view until the user is done with it.
@@ -501,6 +571,8 @@ def _Run(args, program: bool) -> int:
     CheckScenario(scenario, where=str(args.scenario or "<command line>"))
     _PrepareOut(args.out)
     _SayPointsFrame(scenario, base_dir)
+    if args.normals_line:
+        print(args.normals_line, flush=True)
     controller = (f"{station.controller_host}:{station.controller_port}"
                   if station.controller_port else f"{station.controller_host} (any port)")
     # RunScenario binds the port before anything else: one in use fails right after this.

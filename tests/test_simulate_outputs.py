@@ -28,7 +28,11 @@ def Simulate(*arguments, timeout=300):
                           text=True, timeout=timeout, check=False)
 
 
-def test_a_failed_run_leaves_no_output_of_an_earlier_run(kinematic_gear_flank, tmp_path):
+def test_a_run_refused_before_it_moves_leaves_the_earlier_runs_outputs(
+        kinematic_gear_flank, tmp_path):
+    # QA8: a run refused before any motion (here an unreachable path) removed the
+    # earlier run's outputs first (what a cell diagnoses from); they now stay as they
+    # were, and are removed only once a run is about to start (test_inputs_qa8.py).
     out = tmp_path / "out"
     first = Simulate(kinematic_gear_flank, "--out", out)
     assert first.returncode == 0, first.stderr
@@ -36,13 +40,13 @@ def test_a_failed_run_leaves_no_output_of_an_earlier_run(kinematic_gear_flank, t
     # The user's own files in the folder are not the tool's to remove.
     (out / "notes.txt").write_text("mine\n")
     (out / "photo.png").write_text("mine\n")
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
     x = np.linspace(1.2, 1.3, 11)  # twice the IRB 120's reach: fails before the run
     SavePoints(tmp_path / "far.csv", np.column_stack([x, 0 * x, 0 * x + 0.1]))
     second = Simulate("--points", tmp_path / "far.csv", "--out", out)
     assert second.returncode == 2 and "out of reach" in second.stderr, second.stderr
-    # Today the first run's metrics.json ("path_completed": true) and figures stay.
-    assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "photo.png"]
-    assert "removed the earlier run's metrics.json" in second.stdout
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert "removed the earlier run's" not in second.stdout
 
 
 @pytest.mark.parametrize("signal_number, exit_code", [(signal.SIGINT, 130),
@@ -99,8 +103,12 @@ def _PeakOfShortPath(length, v, ramp_time):
 
 def test_a_speed_the_path_cannot_reach_is_said_with_its_cap(tmp_path):
     # The 7 mm gear flank on the kinematic station, started on the path, at 10 m/s: the
-    # ramp to 10 m/s at max_acceleration 0.05 m/s² takes 1.5 v / a = 300 s. Today the
-    # run ends "path completed" at a few mm/s, the reason only inside metrics.json.
+    # profile ramps to the most the speed plan allows anywhere (v_max, below 10 m/s) at
+    # max_acceleration 0.05 m/s², in 1.5 v_max / a, longer than the path: the ramp-in and
+    # the stop meet at a few mm/s. It used to end "path completed" at a few mm/s, the
+    # reason only inside metrics.json.
+    from drake_pathfollow.control.speed_profile import SpeedProfile
+    from drake_pathfollow.planning.plan_run import PlanRun
     from drake_pathfollow.planning.scenario_path import MakeDesiredPath
     from drake_pathfollow.scenario import LoadScenario
 
@@ -111,8 +119,15 @@ def test_a_speed_the_path_cannot_reach_is_said_with_its_cap(tmp_path):
     result = Simulate(scenario, "--speed", "10", "--start-offset", "0", "0", "0",
                       "--out", tmp_path / "out")
     assert result.returncode == 0, result.stderr
-    length = MakeDesiredPath(LoadScenario(filename=scenario)).length
-    peak = _PeakOfShortPath(length, 10.0, 300.0)
+    loaded = LoadScenario(filename=scenario)
+    loaded.path.speed = 10.0
+    loaded.start_offset = [0.0, 0.0, 0.0]
+    length = MakeDesiredPath(loaded).length
+    v_max = min(10.0, PlanRun(loaded).speed_limit.maximum)
+    assert v_max < 10.0
+    profile = SpeedProfile(v_max, 0.05, 1.0)
+    assert profile.ramp_time == pytest.approx(1.5 * v_max / 0.05)
+    peak = _PeakOfShortPath(length, v_max, profile.ramp_time)
     metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
     # The preview integrates the command in 4 ms steps over a ~4 s run: first order,
     # 4 ms / 4 s = 1e-3.

@@ -4,8 +4,13 @@ Formats, chosen by the file name's ending:
 
 - ``.csv``: one point per line, comma separated, metres: ``x,y,z`` or
   ``x,y,z,nx,ny,nz``. An optional header line naming exactly these columns may come
-  first; ``#`` starts a comment (whole line or after the values); blank lines are
-  skipped. Every line must have the same number of columns.
+  first, in any case, each name optionally with a unit of metres in brackets or
+  parentheses (``X [m]``, ``x (m)``; a normal's ``[-]`` or ``[1]`` too); any other unit
+  (``x [mm]``) is refused: the file must be in metres. ``#`` starts a comment (whole
+  line or after the values); blank lines are skipped. Every line must have the same
+  number of columns; one trailing comma on a line (an empty last column, as some
+  exporters write) is allowed. A line separated by semicolons, tabs or spaces (with
+  decimal commas or points) is refused saying the values must be comma-separated.
   A UTF-8 byte order mark (Excel's "CSV UTF-8") is skipped.
 - ``.npy``: an array of shape (N, 3) or (N, 6) (points, then normals) of integers,
   float32 or float64; other dtypes are refused by name (complex would lose its imaginary
@@ -25,6 +30,7 @@ made later (validation) can name lines too (scenario_path.MakeDesiredPath).
 
 import io
 import os
+import re
 import stat
 from pathlib import Path
 
@@ -230,20 +236,27 @@ def _ReadCsv(path, content: str):
         if not text:
             continue
         fields = [field.strip() for field in text.split(",")]
+        if len(fields) > 1 and not fields[-1]:
+            # One trailing comma (some exporters end every line with one): an empty
+            # last column, not a value.
+            fields.pop()
         if not seen_data_or_header:
             seen_data_or_header = True
             if not all(_IsNumber(field) for field in fields):
+                _CheckSeparator(path, line_number, text)
                 names = _HeaderColumns(path, line_number, fields)
                 width = len(names)
                 continue
         if width is None:
             if len(fields) not in (3, 6):
+                _CheckSeparator(path, line_number, text)
                 raise ValueError(
                     f"{path} line {line_number}: expected 3 columns (x,y,z) or 6 "
                     f"(x,y,z,nx,ny,nz), got {len(fields)}")
             width = len(fields)
             names = (_POINT_COLUMNS + _NORMAL_COLUMNS)[:width]
         if len(fields) != width:
+            _CheckSeparator(path, line_number, text)
             raise ValueError(
                 f"{path} line {line_number}: expected {width} columns "
                 f"({','.join(names)}), got {len(fields)}")
@@ -252,6 +265,7 @@ def _ReadCsv(path, content: str):
             try:
                 value = float(field)
             except ValueError:
+                _CheckSeparator(path, line_number, text)
                 raise ValueError(
                     f"{path} line {line_number}, column {column + 1} "
                     f"({names[column]}): '{_Clipped(field)}' is not a number") from None
@@ -267,13 +281,70 @@ def _ReadCsv(path, content: str):
     return np.array(rows), np.array(lines)
 
 
+# A header name and an optional unit in brackets or parentheses: "X [m]", "x (m)".
+_HEADER_NAME = re.compile(r"([a-z]+)\s*(?:\[\s*([^\]]*?)\s*\]|\(\s*([^)]*?)\s*\))?",
+                          re.IGNORECASE)
+# Units that say metres; a normal's components have none ("-", "1").
+_METRE_UNITS = ("m", "metre", "metres", "meter", "meters")
+_NO_UNITS = ("", "-", "1")
+# Separators a spreadsheet writes instead of commas (European Excel: semicolons with
+# decimal commas), tried in this order on a line the commas do not split.
+_OTHER_SEPARATORS = (("semicolons", ";"), ("tabs", "\t"), ("spaces", None))
+
+
 def _HeaderColumns(path, line_number, fields):
-    names = tuple(field.lower() for field in fields)
+    names = []
+    for column, field in enumerate(fields):
+        match = _HEADER_NAME.fullmatch(field)
+        if match is None:
+            names.append(field.lower())
+            continue
+        name = match.group(1).lower()
+        unit = match.group(2) if match.group(2) is not None else match.group(3)
+        names.append(name)
+        if unit is None or name not in _POINT_COLUMNS + _NORMAL_COLUMNS:
+            continue
+        unit = unit.lower()
+        if unit in _METRE_UNITS or (name in _NORMAL_COLUMNS and unit in _NO_UNITS):
+            continue
+        hint = " (divide the values by 1000)" if unit == "mm" else ""
+        raise ValueError(
+            f"{path} line {line_number}, column {column + 1}: the header says "
+            f"'{_Clipped(field)}', the file must be in metres{hint}: write the "
+            f"column as '{name}' or '{name} [m]'")
+    names = tuple(names)
     if names not in (_POINT_COLUMNS, _POINT_COLUMNS + _NORMAL_COLUMNS):
         raise ValueError(
-            f"{path} line {line_number}: header must be 'x,y,z' or 'x,y,z,nx,ny,nz', "
-            f"got '{_Clipped(','.join(fields))}' (or a value there is not a number)")
+            f"{path} line {line_number}: header must be 'x,y,z' or 'x,y,z,nx,ny,nz' "
+            f"(units, if any, in metres: 'x [m]'), got '{_Clipped(','.join(fields))}' "
+            "(or a value there is not a number)")
     return names
+
+
+def _CheckSeparator(path, line_number, text):
+    """Raises ValueError saying the values must be comma-separated when ``text`` (a
+    line the commas do not split into a header or 3 or 6 numbers) is one split by
+    semicolons, tabs or spaces instead, with decimal points or commas."""
+    for what, separator in _OTHER_SEPARATORS:
+        if separator is not None and separator not in text:
+            continue
+        fields = [field.strip() for field in text.split(separator)]
+        if fields and not fields[-1]:
+            fields.pop()
+        if len(fields) not in (3, 6):
+            continue
+        header = all(_HEADER_NAME.fullmatch(field) for field in fields)
+        decimal_commas = any("," in field for field in fields)
+        if not header and not all(
+                field.count(",") <= 1 and _IsNumber(field.replace(",", "."))
+                for field in fields):
+            continue
+        decimal = ", with decimal commas" if decimal_commas and not header else ""
+        shown = _Clipped(text).replace("\t", "\\t")
+        raise ValueError(
+            f"{path} line {line_number}: values must be comma-separated (found "
+            f"{what}{decimal}), got '{shown}': save the file as CSV with ',' between "
+            "values" + (" and '.' as the decimal point" if decimal else ""))
 
 
 def _Clipped(text: str, size: int = 60) -> str:

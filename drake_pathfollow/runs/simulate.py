@@ -20,7 +20,7 @@ from drake_pathfollow.analysis.run_log import TEMPORARY_PREFIX, AtomicOutput, Ru
 from drake_pathfollow.diagram import BuildPathFollowingDiagram, PathFollowingDiagram
 from drake_pathfollow.egm.driven_loop import RunInterrupted
 from drake_pathfollow.path import DesiredPath
-from drake_pathfollow.planning.plan_run import AllowedRunTime, PathSpeedLimit
+from drake_pathfollow.planning.plan_run import AllowedRunTime, PathSpeedLimit, PlanRun
 from drake_pathfollow.scenario import Scenario, ScenarioError
 from drake_pathfollow.station.profile import StationProfileOf
 from drake_pathfollow.systems.differential_ik import DifferentialIKStatus
@@ -34,8 +34,8 @@ _STALL_TIME = 1.0
 
 
 # Every file a run writes into its output folder (simulate and run): what
-# PrepareOutputFolder clears before a new run, so that none of an earlier run's is left
-# beside the new one's. Nothing else in the folder is touched.
+# PendingOutputs.Clear removes as a new run starts, so that none of an earlier run's is
+# left beside the new one's. Nothing else in the folder is touched.
 OUTPUT_FILES = ("metrics.json", "log.npz", "log.csv", "meshcat.html", *FIGURE_NAMES)
 # Speed drops said before a run (all of them are in metrics.json).
 _DROPS_SAID = 5
@@ -70,40 +70,155 @@ class SimulationResult:
     output_warnings: list[str] = field(default_factory=list)
 
 
-def PrepareOutputFolder(out: str | Path, *, name: str = "output folder") -> list[str]:
-    """Makes ``out`` ready for a run's outputs before any work is done: creates it, checks
-    that files can be written there, and removes the OUTPUT_FILES an earlier run left
-    (and nothing else). Returns the names removed; raises ValueError naming ``name``
-    (e.g. "--out") and the folder when it cannot be used."""
+def CheckOutputFolder(out: str | Path, *, name: str = "output folder") -> None:
+    """Checks, before any work and without changing anything, that ``out`` can take a
+    run's outputs: a folder (or one that can be created: its nearest existing parent a
+    folder) where files can be written, with no folder at an output's name. Raises
+    ValueError naming ``name`` (e.g. "--out") and the folder when it cannot be used."""
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"{name} {out}: exists and is not a folder")
+    existing = out
+    while not (existing.exists() or existing.is_symlink()):
+        if existing.parent == existing:
+            break
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ValueError(f"{name} {out}: cannot create the folder ({existing} is not a "
+                         "folder)")
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise ValueError(f"{name} {out}: cannot create the folder ({e.strerror})") from None
-    try:
-        # A write, not os.access: root passes os.access on a read-only mount.
-        with tempfile.NamedTemporaryFile(dir=out, prefix=".drake-pathfollow-probe-"):
+        # A write, not os.access: root passes os.access on a read-only mount. (A probe
+        # removed at once: the folder is left as it was.)
+        with tempfile.NamedTemporaryFile(dir=existing, prefix=".drake-pathfollow-probe-"):
             pass
     except OSError as e:
-        raise ValueError(f"{name} {out}: cannot write there ({e.strerror})") from None
-    removed = []
-    for filename in OUTPUT_FILES:
-        target = out / filename
-        if not (target.is_symlink() or target.exists()):
-            continue
-        if target.is_dir() and not target.is_symlink():
-            raise ValueError(f"{name} {out}: {filename} there is a folder, not an output "
-                             "of this tool; move it away or choose another --out")
+        what = "write there" if existing == out else "create the folder"
+        raise ValueError(f"{name} {out}: cannot {what} ({e.strerror})") from None
+    if existing == out:
+        for filename in OUTPUT_FILES:
+            target = out / filename
+            if target.is_dir() and not target.is_symlink():
+                raise ValueError(f"{name} {out}: {filename} there is a folder, not an "
+                                 "output of this tool; move it away or choose another "
+                                 "--out")
+
+
+# Where PendingOutputs keeps an earlier run's log.csv while a new run is made ready.
+_PREVIOUS_LOG_CSV = f"{TEMPORARY_PREFIX}previous.log.csv"
+
+
+class PendingOutputs:
+    """The output folder of a run that may still be refused before it moves (the
+    scenario, the points file, the plan, the robot's connection): the earlier run's
+    outputs are kept until :meth:`Clear`, called once motion is about to start.
+
+    Made (CheckOutputFolder's checks, then the folder created if need be) before the
+    loop is built: the recorder then opens a new log.csv, so the earlier run's log.csv
+    is first set aside (renamed to a temporary name in the folder). :meth:`Restore`
+    (also on leaving a ``with`` block without Clear) puts the folder back as it was:
+    the earlier log.csv back in place (or the new, empty one removed when there was
+    none), and the folder removed again if it was made here and is empty. A process
+    killed in between leaves the earlier log.csv at the temporary name, which the next
+    run's Clear removes with the other leftovers.
+
+    A run about to start calls Clear (the earlier outputs removed, their names
+    returned); one refused calls Restore (``with`` does it on an exception)."""
+
+    def __init__(self, out: str | Path, *, name: str = "output folder"):
+        self.out = Path(out)
+        self.name = name
+        self._done = False
+        CheckOutputFolder(self.out, name=name)
+        # The folders made here, deepest first (removed again by Restore when empty).
+        self._created = []
+        missing = self.out
+        while not (missing.exists() or missing.is_symlink()):
+            self._created.append(missing)
+            missing = missing.parent
         try:
-            target.unlink()
+            self.out.mkdir(parents=True, exist_ok=True)
         except OSError as e:
-            raise ValueError(f"{name} {out}: cannot remove the earlier run's {filename} "
+            raise ValueError(f"{name} {self.out}: cannot create the folder "
                              f"({e.strerror})") from None
-        removed.append(filename)
+        log_csv = self.out / "log.csv"
+        self._set_aside = None
+        if log_csv.is_symlink() or log_csv.exists():
+            aside = self.out / _PREVIOUS_LOG_CSV
+            try:
+                os.replace(log_csv, aside)
+            except OSError as e:
+                raise ValueError(f"{name} {self.out}: cannot move the earlier run's "
+                                 f"log.csv aside ({e.strerror})") from None
+            self._set_aside = aside
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc_info):
+        if not self._done:
+            self.Restore()
+
+    def Clear(self) -> list[str]:
+        """Motion is about to start: removes the OUTPUT_FILES an earlier run left (the
+        log.csv set aside included; not the new run's log.csv) and the partial files of
+        a killed run, nothing else. Returns the names removed (OUTPUT_FILES's order,
+        then the leftovers); raises ValueError naming the file that cannot be removed.
+        Once Clear or Restore has been called, it does nothing (returns [])."""
+        if self._done:
+            return []
+        self._done = True
+        removed = []
+        for filename in OUTPUT_FILES:
+            if filename == "log.csv":
+                if self._set_aside is not None:
+                    _Remove(self._set_aside, self.name, self.out, "log.csv")
+                    removed.append(filename)
+                continue
+            target = self.out / filename
+            if not (target.is_symlink() or target.exists()):
+                continue
+            _Remove(target, self.name, self.out, filename)
+            removed.append(filename)
+        removed += _RemoveLeftovers(self.out, self.name)
+        return removed
+
+    def Restore(self) -> None:
+        """The run was refused before it moved: the folder as it was (never raises).
+        Once Clear or Restore has been called, it does nothing."""
+        if self._done:
+            return
+        self._done = True
+        log_csv = self.out / "log.csv"
+        try:
+            if self._set_aside is not None:
+                os.replace(self._set_aside, log_csv)
+            elif log_csv.is_file() and not log_csv.is_symlink():
+                # The new run's: its header at most.
+                log_csv.unlink()
+        except OSError:
+            pass
+        for folder in self._created:
+            try:
+                folder.rmdir()
+            except OSError:
+                break
+
+
+def _Remove(target: Path, name: str, out: Path, filename: str) -> None:
+    if target.is_dir() and not target.is_symlink():
+        raise ValueError(f"{name} {out}: {filename} there is a folder, not an output "
+                         "of this tool; move it away or choose another --out")
+    try:
+        target.unlink()
+    except OSError as e:
+        raise ValueError(f"{name} {out}: cannot remove the earlier run's {filename} "
+                         f"({e.strerror})") from None
+
+
+def _RemoveLeftovers(out: Path, name: str) -> list[str]:
     # What a run killed while writing its outputs left at temporary names (AtomicOutput,
     # the figures' folder): this tool's by their prefix, and never a whole output.
+    removed = []
     for leftover in sorted(out.glob(f"{TEMPORARY_PREFIX}*")):
         try:
             if leftover.is_dir() and not leftover.is_symlink():
@@ -115,6 +230,18 @@ def PrepareOutputFolder(out: str | Path, *, name: str = "output folder") -> list
                              f"an earlier run left ({e.strerror})") from None
         removed.append(leftover.name)
     return removed
+
+
+def PrepareOutputFolder(out: str | Path, *, name: str = "output folder") -> list[str]:
+    """Makes ``out`` ready for a run's outputs at once: creates it, checks that files can
+    be written there, and removes the OUTPUT_FILES an earlier run left (and nothing
+    else). Returns the names removed; raises ValueError naming ``name`` (e.g. "--out")
+    and the folder when it cannot be used.
+
+    This clears the folder before anything is known to run: a run that may still be
+    refused (inputs, plan, connection) keeps the earlier outputs with PendingOutputs,
+    and clears them (PendingOutputs.Clear) only once motion is about to start."""
+    return PendingOutputs(out, name=name).Clear()
 
 
 def FormatSpeed(speed: float) -> str:
@@ -604,12 +731,17 @@ def SimulateScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
                      meshcat=None, base_dir: str | Path | None = None,
                      path: DesiredPath | None = None, progress=None,
                      save_figures: bool = True, stop_requested=None,
-                     live: bool = False, make_controller=None) -> SimulationResult:
+                     live: bool = False, make_controller=None,
+                     out_name: str = "output folder") -> SimulationResult:
     """Simulates ``scenario`` until the tool has stopped at the path end (or the time
     allowed runs out), then writes into ``out_dir`` (when given): ``metrics.json``,
     ``log.npz``, ``log.csv`` (streamed during the run), the figures and, with a Meshcat,
-    ``meshcat.html``. The outputs of an earlier run in ``out_dir`` are removed first
-    (PrepareOutputFolder), so none is left beside this run's.
+    ``meshcat.html``. The outputs of an earlier run in ``out_dir`` are removed once the
+    run is planned and built, right before it starts (PendingOutputs), so none is left
+    beside this run's, and a run refused before it moves (a bad points file or
+    scenario value, an unreachable start or path) leaves them as they were; the
+    removal is said through ``progress`` ("``out_name`` OUT: removed the earlier
+    run's ...").
 
     ``progress`` is a callable taking one line of text (e.g. ``print``), or None.
     ``stop_requested`` is a callable returning a signal number once a stop is requested
@@ -633,14 +765,25 @@ def SimulateScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
             f"!{type(scenario.station).__name__}: use `drake-pathfollow run` for the robot")
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
-        PrepareOutputFolder(out)
+        CheckOutputFolder(out, name=out_name)
     say = progress or (lambda line: None)
 
-    # 1. Build the loop; this checks the start pose and the whole path are reachable.
-    built = BuildPathFollowingDiagram(
-        scenario, meshcat=meshcat, path=path, base_dir=base_dir,
-        csv_filename=(out / "log.csv") if out is not None else None,
-        make_controller=make_controller)
+    # 1. Plan the run: this reads the points, checks the start pose and that the whole
+    #    path is reachable. Only then are the earlier run's outputs removed (a run
+    #    refused before it moves leaves the folder as it was), and the loop built.
+    plan = PlanRun(scenario, path, base_dir=base_dir)
+    if out is None:
+        built = BuildPathFollowingDiagram(scenario, meshcat=meshcat, path=path,
+                                          base_dir=base_dir, plan=plan,
+                                          make_controller=make_controller)
+    else:
+        with PendingOutputs(out, name=out_name) as pending:
+            built = BuildPathFollowingDiagram(
+                scenario, meshcat=meshcat, path=path, base_dir=base_dir, plan=plan,
+                csv_filename=out / "log.csv", make_controller=make_controller)
+            removed = pending.Clear()
+        if removed:
+            say(f"{out_name} {out}: removed the earlier run's {', '.join(removed)}")
     say(DescribePath(built.path))
     planned = SaySpeedCap(built, scenario, say)
     # A log.csv that cannot be written (a full disk) does not stop a simulation: nothing
