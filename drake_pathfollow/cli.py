@@ -404,6 +404,13 @@ def Headline(metrics: dict) -> str:
         return "path NOT completed"
     threshold = metrics.get("converge_threshold_m") or 0.5e-3
     if "converged_at_s" in metrics and metrics["converged_at_s"] is None:
+        if metrics.get("excursions") is not None:
+            # The tool came within the threshold (excursions counts from there), but no
+            # steady window could be found: a path shorter than the ramp from rest and
+            # the stop (QA8: 1.4 µm off the path all along was "never on the path").
+            why = metrics.get("reasons", {}).get("converged_at_s")
+            return ("path completed; its tracking was not judged"
+                    + (f" ({why.split(':')[0]})" if why else ""))
         return ("path completed (its end reached), but the tool never stayed on the path "
                 f"(within {threshold * 1e3:g} mm)")
     excursion = metrics.get("excursion_max_m") or 0.0

@@ -59,3 +59,15 @@ def test_a_heading_far_off_its_target_is_warned(capsys):
     PrintSummary({**COMPLETED, "orientation_error_max_rad": 3.14}, [])
     assert ("warning: the tool's travel direction was up to 3.14 rad (180 deg) off its "
             "target, pointing backwards") in capsys.readouterr().out
+
+
+def test_a_run_whose_tracking_could_not_be_judged_is_not_called_off_the_path():
+    # QA8: a path shorter than the speed profile's ramp from rest and stop, the tool
+    # 1.4 µm from it all along, was "never stayed on the path": the tool came onto it
+    # (excursions counts from there), only the steady window could not be found.
+    reason = ("the ramp from rest ran into the ramp-out: the path is shorter than the "
+              "speed profile's ramp and stop")
+    metrics = {**COMPLETED, "converged_at_s": None, "excursions": 0,
+               "excursion_max_m": 0.0, "reasons": {"converged_at_s": reason}}
+    assert Headline(metrics) == ("path completed; its tracking was not judged (the ramp "
+                                 "from rest ran into the ramp-out)")
