@@ -30,7 +30,8 @@ measurement:
   every 12 ms against 4 ms held it nearly every cycle). The loop stops the run on such
   a mismatch even when nobody asks, and from then on when the cycles counted run more
   than ``_TM_LEAD_CYCLES`` ahead of the robot's clock (kRobotPeriodMismatch).
-- **Counts.** ``lost_cycles``: datagrams the seqnos show missing; ``late_cycles``:
+- **Counts.** ``lost_cycles``: datagrams the seqnos show missing (over a silence
+  too); ``late_cycles``:
   messages superseded in a backlog (the PC was late); ``robot_late_cycles``: cycles the
   tm shows passed without a message (the robot's own long cycles). Only the first two
   are cycles the PC left unanswered (the tick's ``missed``, which holds after
@@ -55,8 +56,19 @@ measurement:
   run asks for itself (``RequestStop(why)``: a time-out, a time limit) is named by it.
 - **Start.** WaitForFirstMessage drops a backlog queued before the wait (the PC
   planning): the first drain when it skipped ``_STALE_BACKLOG`` - 1 or more or stopped
-  at its budget, and every drain after it that still skips anything; the first fresh
-  message is the first drain that skips nothing.
+  at its budget, and every drain after it that still skips anything, unless it shows
+  the drain before it (one that emptied the queue) current: its seqno and header.tm
+  advanced no more than the wall time between them allows (_ContinuesDrain; datagrams
+  that come in bunches). The first fresh message is the first drain that skips nothing
+  or continues so.
+- **Judged, all of them.** A message superseded in a drain is not acted on, but its
+  feedback is judged: the first whose reading the supervisor would stop on whatever
+  came before (not finite, beyond its limits) or whose states say the robot stopped
+  following is the one the tick's supervisor sees (_Judged).
+- **No header.tm.** Every EgmHeader field is optional: a robot that leaves tm out is
+  counted by seqno (one egm_period a seqno), said once.
+- **Said when it happens.** A silence the messages resume from, and a sequence the
+  controller restarted (a new session), one line each (_SayResumed).
 
 The loop quacks like a ``Simulator`` where :mod:`drake_pathfollow.runs.run_on_robot` needs
 one (``AdvanceTo``, ``get_context``, ``get_mutable_context``). It takes plain values
@@ -79,12 +91,14 @@ from drake_pathfollow.egm.messages import MakeEgmSensor, ParseEgmRobot, egm_pb2
 from drake_pathfollow.egm.readiness import (
     NO_MESSAGE_YET, DescribeRobotReady, RobotStatusNotReadyReasons)
 from drake_pathfollow.egm.supervisor import (
-    COMMAND_OFFSET, RunAborted, SupervisorReason, SupervisorState)
+    COMMAND_OFFSET, OUTAGE_FACTOR, RunAborted, SupervisorReason, SupervisorState)
 from drake_pathfollow.egm.tick_source import EgmTick
-from drake_pathfollow.egm.udp_transport import CountersByName, EgmUdpTransport, Received
+from drake_pathfollow.egm.udp_transport import (
+    COUNTER_NAMES, CountersByName, EgmUdpTransport, Received, SeqnoDifference)
 
 __all__ = ["EgmDrivenLoop", "DrivenLoopSettings", "RunInterrupted", "RunAborted",
-           "STOP_HOLD_CYCLES", "SetRealtimePriority", "DescribeRefusals"]
+           "STOP_HOLD_CYCLES", "SetRealtimePriority", "DescribeRefusals",
+           "DescribeMalformedDrops"]
 
 # Cycles the command stays at rest (and is sent) after a stop before the loop ends it.
 STOP_HOLD_CYCLES = 5
@@ -116,6 +130,12 @@ _SILENCE_REASONS = (SupervisorReason.kSilence, SupervisorReason.kSilenceAbort,
 # Datagrams queued when the wait for the robot begins from which on they are a backlog
 # (12 ms of the robot's messages and more), dropped: WaitForFirstMessage.
 _STALE_BACKLOG = 3
+# The transport's counter of sequences taken up anew (a restarted session).
+_RESYNCHRONISED = COUNTER_NAMES.index("resynchronised")
+# How far (cycles) a drain's newest may run ahead of the wall time since the previous
+# drain's and still show that one current (WaitForFirstMessage: datagrams in bunches):
+# a bunch of three at 4 ms read a cycle late is 5 cycles; a backlog is hundreds.
+_BUNCH_SLACK_CYCLES = 5
 # Senders a text names at most (the busiest first).
 _SENDERS_NAMED = 3
 # header.tm is a uint32 of milliseconds: it wraps.
@@ -167,25 +187,58 @@ _CYCLE_TM_STEP_MS = 1.0
 # The longest tm step (robot cycles, and seqnos) the fit takes: its cycles are rounded
 # right with the cycle CYCLE_LEARN_BOUND off (4 x 3 % is far from half a cycle).
 _CYCLE_STEP_MAX_CYCLES = 4
+# A longer step (seqnos) is taken when its tm is its seqnos' cycles within 1 ms and this
+# share of a cycle, up to this many seqnos: at 4.032 ms against 4 (0.8 %) 12 cycles are
+# 0.4 ms off, a cycle skipped by a robot 3 % fast 2.4 ms (the slack, 1 ms, 1 of 4).
+_CYCLE_LONG_STEP_CYCLES = 12
+_CYCLE_LONG_STEP_SLACK = 0.25
 # The tm steps with jitter (not a clean clock's, nor a skipped cycle) past which the
 # robot's cycle is not learned: more than this share of the steps, and this many.
 _CYCLE_IRREGULAR_SHARE = 0.01
 _CYCLE_IRREGULAR_MIN = 3
 
 
-def DescribeRefusals(counters: dict, since: dict | None = None) -> tuple[int, str]:
+def DescribeRefusals(counters: dict, since: dict | None = None, *,
+                     feedback_joints: str = "", names=None) -> tuple[int, str]:
     """(datagrams refused, "N undecodable: ..., M from ...") between the transport's
     ``counters`` and an earlier snapshot ``since`` of them (default: since the start);
-    the text names each non-zero reason."""
+    the text names each non-zero reason (of ``names`` only, when given), the
+    undecodable ones with ``feedback_joints`` (the transport's
+    DescribeFeedbackJoints: what the messages had instead of six joints)."""
     since = since or {}
     refused = ((counters["received"] - since.get("received", 0))
                - (counters["accepted"] - since.get("accepted", 0)))
     parts = []
     for name, meaning in _REFUSALS:
+        if names is not None and name not in names:
+            continue
         n = counters.get(name, 0) - since.get(name, 0)
         if n:
+            if name == "dropped_undecodable" and feedback_joints:
+                meaning += f" (in the run so far: {feedback_joints})"
             parts.append(f"{n} {meaning}")
     return refused, ", ".join(parts)
+
+
+# Drops for what a datagram is (its size, protobuf, type), not where it came from or its
+# seqno: said in a run's summary (DescribeMalformedDrops).
+_MALFORMED = ("dropped_oversized", "dropped_type_command", "dropped_type_correction",
+              "dropped_type_path_correction", "dropped_undecodable")
+
+
+def DescribeMalformedDrops(transport) -> str:
+    """One line on the datagrams the transport dropped for their size, protobuf or
+    message type, with counts ("" if none): the run's summary says them as it says
+    drops from other ports (QA8: 98 oversized and 196 undecodable were in the metrics
+    only)."""
+    counters = transport.counters()
+    dropped = sum(counters.get(name, 0) for name in _MALFORMED)
+    if not dropped:
+        return ""
+    describe = getattr(transport, "DescribeFeedbackJoints", None)
+    _, text = DescribeRefusals(counters, feedback_joints=describe() if describe else "",
+                               names=_MALFORMED)
+    return f"dropped {dropped} datagrams from the robot's address: {text}"
 
 
 class _RobotCycleFit:
@@ -338,6 +391,9 @@ class EgmDrivenLoop:
         # clock's steps: _RobotCycles).
         self._arrival_anchor_cycles = 0
         self._cycle_said = False
+        # A message counted yet (_RobotCycles), and the line on a header without tm.
+        self._counted_any = False
+        self._tm_absent_said = False
         # Answers sent: the next one's header.seqno (ABB: one more per message sent).
         self._replies = 0
         # The last answer sent (BrakeWithoutDiagram brakes from it).
@@ -347,6 +403,7 @@ class EgmDrivenLoop:
         # text of the supervisor's stop on it.
         self._not_running_message = None
         self._last_arrival = None
+        self._last_seqno = None
         self._cycle = None  # the diagram's cycle index
         self._cycle_at_message = None
         self._silent_ticks = 0
@@ -380,7 +437,9 @@ class EgmDrivenLoop:
                        "utilization_over_100_cycles": 0,
                        # header.tm of the message the diagram's time 0 is: the robot's
                        # logs and the PC's line up by it.
-                       "first_tm_ms": None}
+                       "first_tm_ms": None,
+                       # The robot's messages carry no header.tm: counted by seqno.
+                       "tm_absent": False}
 
     # --- what run_on_robot needs of a simulator --------------------------------------
 
@@ -498,8 +557,11 @@ class EgmDrivenLoop:
         deadline = self._clock() + timeout
         backlog_checked = False
         # Once a backlog is found, every drain that still skips something (or stops at
-        # its budget) is of it too: the fresh message is the first that skips nothing.
+        # its budget) is of it too, unless it continues the previous drain in time
+        # (_ContinuesDrain): the fresh message is the first drain that skips nothing or
+        # continues so.
         discarding = False
+        previous_drain = None
         while True:
             signal_number = self._stop_requested()
             if signal_number:
@@ -509,7 +571,8 @@ class EgmDrivenLoop:
             if remaining <= 0:
                 host, port = self._transport.local_address()
                 counters = self._transport.counters()
-                refused, reasons = DescribeRefusals(counters)
+                refused, reasons = DescribeRefusals(
+                    counters, feedback_joints=self._FeedbackJoints())
                 heard = (f"{counters['received']} datagrams received, {refused} refused"
                          + (f": {reasons}" if reasons else ""))
                 if discarding:
@@ -529,7 +592,15 @@ class EgmDrivenLoop:
                 # A backlog longer than one drain (its budget, 1 ms, or 256 datagrams):
                 # the second drain's newest was still stale (QA: seqno 255 with 112
                 # older skipped), and live runs then began with a jump of 40-512 ms.
-                stale = discarding and (received.superseded > 0 or received.cut)
+                # A drain that skips some is fresh all the same when it continues the
+                # previous drain, which emptied the queue, as the wall clock says it
+                # should (_ContinuesDrain): a robot whose datagrams come in bunches
+                # (a RobotStudio VC, a busy NIC: QA8, three every 12 ms) skips some in
+                # every drain, and a run never started.
+                stale = discarding and (received.cut or (
+                    received.superseded > 0
+                    and not self._ContinuesDrain(previous_drain, received)))
+            previous_drain = None if received.cut else received
             if stale:
                 # Queued while the PC planned: stale (seconds old, and the newest
                 # dropped while the socket's buffer was full). Its message made the
@@ -541,6 +612,28 @@ class EgmDrivenLoop:
             self._pending = received
             self._counters_at_message = self._transport.CounterSnapshot()
             return ParseEgmRobot(received.message, check_finite=False)
+
+    def _ContinuesDrain(self, previous: Received | None, received: Received) -> bool:
+        """Whether ``received`` (the newest of a drain) shows that the newest of the
+        ``previous`` drain (one that emptied the queue) was current, so that everything
+        in this drain came after it: its seqno, and its header.tm when both carry one,
+        advanced no more than the wall time between the two drains allows, within
+        _BUNCH_SLACK_CYCLES. A stale backlog's newest is seconds old (or the newest
+        kept while the socket's buffer was full, the robot's later ones dropped): the
+        next datagram's seqno and tm are then far ahead of the time that passed."""
+        if previous is None:
+            return False
+        elapsed = received.arrival - previous.arrival
+        slack = _BUNCH_SLACK_CYCLES * self._period
+        advance = SeqnoDifference(received.seqno, previous.seqno)
+        if advance < 1 or advance * self._period > elapsed + slack:
+            return False
+        header, before = received.message.header, previous.message.header
+        if header.HasField("tm") and before.HasField("tm"):
+            step_ms = (int(header.tm) - int(before.tm)) % _UINT32
+            if step_ms >= _UINT32 // 2 or 1e-3 * step_ms > elapsed + slack:
+                return False
+        return True
 
     def _NoMessageHint(self, counters: dict) -> str:
         """What to check when no valid EgmRobot came: the PC's --controller when
@@ -612,13 +705,38 @@ class EgmDrivenLoop:
         clock is followed again from there. A count more than ``_TM_LEAD_CYCLES`` ahead
         of the tm's (a clock that stands still while the seqnos go on) counts there
         too."""
+        by_seqno = max(1, received.seqno_advance)
+        first = not self._counted_any
+        self._counted_any = True
+        if not received.message.header.HasField("tm"):
+            # No robot clock (every EgmHeader field is optional): the seqnos count the
+            # cycles, bounded as everywhere by max_seqno_gap (QA8: such a robot was
+            # refused as one whose "header.tm does not advance"). Said once.
+            self._last_tm = None
+            if not self._tm_absent_said:
+                self._tm_absent_said = True
+                self.counts["tm_absent"] = True
+                if self._say is not None:
+                    self._say(
+                        f"the robot's messages carry no header.tm (seqno "
+                        f"{received.seqno}): its cycles are counted from header.seqno, "
+                        f"one egm_period ({self._period_ms:g} ms) a seqno; its "
+                        "\\SampleRate cannot be checked against egm_period by its clock")
+            if not first:
+                self._robot_cycles += by_seqno
+            return by_seqno
         tm = int(received.message.header.tm)
         previous, self._last_tm = self._last_tm, tm
-        by_seqno = max(1, received.seqno_advance)
         if previous is None:
-            self.counts["first_tm_ms"] = tm
-            self._robot_cycles = 0
+            # The first message with a tm (the first of all, or after messages
+            # without one): the count goes on from there.
+            if first:
+                self.counts["first_tm_ms"] = tm
+                self._robot_cycles = 0
+            else:
+                self._robot_cycles += by_seqno
             self._Anchor(tm, received.arrival)
+            self._cycle_fit.Restart()
             return by_seqno
         step_ms = (tm - previous) % _UINT32
         limit = max(by_seqno, int(round(self._settings.abort_timeout / self._period)))
@@ -693,6 +811,16 @@ class EgmDrivenLoop:
         self._tm_total += step_ms
         cycles = int(round(step_ms / fit.period_ms))
         if messages > _CYCLE_STEP_MAX_CYCLES or cycles > _CYCLE_STEP_MAX_CYCLES:
+            # A long step (a PC that reads in backlogs: QA8, 543 ticks over 3700 cycles
+            # left the cycle unknown) is taken when its seqnos are its cycles within
+            # half a cycle, up to _CYCLE_LONG_STEP_CYCLES: a cycle the robot skipped in
+            # it is then off by more than that.
+            if (messages <= _CYCLE_LONG_STEP_CYCLES and cycles == messages
+                    and abs(step_ms - messages * fit.period_ms)
+                    < _CYCLE_TM_STEP_MS + _CYCLE_LONG_STEP_SLACK * fit.period_ms):
+                self._seqno_cycles += messages
+                fit.Add(self._seqno_cycles, self._tm_total)
+                return messages
             fit.Restart()
             return None
         if cycles >= messages and abs(step_ms - cycles * fit.period_ms) < (
@@ -713,7 +841,10 @@ class EgmDrivenLoop:
     def _FreshTick(self, received: Received) -> tuple[int, EgmTick]:
         """The diagram's cycle a message is for, and its tick."""
         counts = self.counts
-        if len(self._period_samples) < PERIOD_SAMPLES and self._last_tm is not None:
+        if len(self._period_samples) < PERIOD_SAMPLES and (
+                self._last_tm is not None
+                or (self._last_arrival is not None
+                    and not received.message.header.HasField("tm"))):
             self._SamplePeriod(received)
         advance = self._RobotCycles(received)
         if not self._cycle_said and self._cycle_fit.Known():
@@ -737,6 +868,12 @@ class EgmDrivenLoop:
             # count, never going back.
             cycle = max(self._cycle + 1, self._cycle_at_message + advance)
             missed = 0
+            # The datagrams the seqnos show missing are lost cycles all the same, the
+            # silent ticks answered in their place counted apart (QA8: a gap of 8 seqnos
+            # counted 6 silent ticks and no lost cycle).
+            counts["late_cycles"] += received.superseded
+            counts["lost_cycles"] += max(
+                0, max(1, received.seqno_advance) - 1 - received.superseded)
         else:
             cycle = self._cycle + advance
             # Unanswered: the robot's messages in between, superseded in a backlog or
@@ -757,26 +894,78 @@ class EgmDrivenLoop:
                 counts["utilization_max_percent"] = utilization
             if utilization > _UTILIZATION_FULL:
                 counts["utilization_over_100_cycles"] += 1
+        self._SayResumed(received, cycle)
         # What a silence's text compares with (refusals since): an array copy, named
         # only if a silence is described.
         self._counters_at_message = self._transport.CounterSnapshot()
+        self._last_seqno = received.seqno
         self._message = received.message
-        if self._not_running_message is None and not _StatesRunning(received.message):
-            self._not_running_message = received.message
+        # What the supervisor judges: the newest, or the first message superseded in
+        # this drain that it would stop on had it been the newest (_Judged).
+        judged = self._Judged(received)
+        if self._not_running_message is None and not _StatesRunning(judged):
+            self._not_running_message = judged
         self._last_arrival = received.arrival
         self._cycle_at_message = cycle
         self._silent_ticks = 0
         self._next_silent_tick = None
-        return cycle, EgmTick(message=received.message, fresh=True, cycles=cycles,
+        return cycle, EgmTick(message=judged, fresh=True, cycles=cycles,
                               missed=missed, silence=0.0, stop=self._stop_code)
+
+    def _SayResumed(self, received: Received, cycle: int) -> None:
+        """Says, when it happens, a silence the robot's messages resumed from (an outage:
+        OUTAGE_FACTOR times watchdog_timeout and longer) and a sequence the
+        controller restarted (a new EGM session: the transport took up a far seqno),
+        each in one line: what, when (the run's time), how long (QA8: a 1 s outage
+        and a restarted session were followed without a word)."""
+        if self._say is None or self._last_arrival is None:
+            return
+        silence = received.arrival - self._last_arrival
+        if (self._silent_ticks
+                and silence >= OUTAGE_FACTOR * self._settings.watchdog_timeout):
+            # An outage (the supervisor's measure: shorter ones, a loaded PC's stalls
+            # among them, are in the metrics only, egm_silent_ticks).
+            began = self._cycle_at_message * self._period
+            ticks = self._silent_ticks
+            self._say(
+                f"the robot was silent {silence:.3f} s from t = {began:.3f} s, then its "
+                f"messages resumed ({ticks} cycle{'s' if ticks != 1 else ''} answered "
+                "without a message meanwhile)")
+        before = self._counters_at_message
+        if before is not None and self._transport.CounterSnapshot()[
+                _RESYNCHRONISED] > before[_RESYNCHRONISED]:
+            self._say(
+                f"the controller restarted its sequence at t = {cycle * self._period:.3f}"
+                f" s: seqno {received.seqno} after {self._last_seqno} (a new EGM "
+                "session?); the run follows it on")
+
+    def _Judged(self, received: Received):
+        """The message a tick's supervisor judges: the first of those superseded in the
+        drain (received.older) whose feedback it would stop on whatever came before (a
+        joint not finite or beyond its limits: EgmSupervisor.AbsurdFeedback) or whose
+        states say the robot stopped following (motors off, EGM or RAPID stopped), else
+        the newest. A bad reading read in a backlog ends the run as it would have as
+        the newest (QA8: a NaN and a joint at 500 deg, superseded, ran to the end);
+        its seqnos and tm are counted once, from the newest, as before."""
+        for message in received.older:
+            joints = message.feedBack.joints.joints
+            q = np.deg2rad(np.array(joints, dtype=float))
+            if self._supervisor.AbsurdFeedback(q) or not _StatesRunning(message):
+                return message
+        return received.message
 
     def _SamplePeriod(self, received: Received) -> None:
         """Records this message's header.tm step and arrival interval over its seqno
         advance (a tm that went back is no sample)."""
+        n = max(1, received.seqno_advance)
+        if not received.message.header.HasField("tm") or self._last_tm is None:
+            # No robot clock: the seqnos count egm_period each (_RobotCycles).
+            self._period_samples.append(
+                (self._period, (received.arrival - self._last_arrival) / n))
+            return
         step_ms = (int(received.message.header.tm) - self._last_tm) % _UINT32
         if step_ms >= _UINT32 // 2:
             return
-        n = max(1, received.seqno_advance)
         self._period_samples.append((1e-3 * step_ms / n,
                                      (received.arrival - self._last_arrival) / n))
 
@@ -931,11 +1120,17 @@ class EgmDrivenLoop:
         if since is None:
             return ""
         refused, reasons = DescribeRefusals(self._transport.counters(),
-                                            CountersByName(since))
+                                            CountersByName(since),
+                                            feedback_joints=self._FeedbackJoints())
         if refused <= 0:
             return ""
         return (f"; meanwhile {refused} datagrams arrived and were refused"
                 + (f": {reasons}" if reasons else ""))
+
+    def _FeedbackJoints(self) -> str:
+        """The transport's DescribeFeedbackJoints ("" for one without it)."""
+        describe = getattr(self._transport, "DescribeFeedbackJoints", None)
+        return describe() if describe is not None else ""
 
     def Stats(self) -> dict:
         """What the loop counted, for the metrics (SI units)."""

@@ -452,6 +452,17 @@ class EgmSupervisor(LeafSystem):
         context.get_mutable_discrete_state(self._q_command).SetFromVector(q)
         context.get_mutable_discrete_state(self._q_accepted).SetFromVector(q)
 
+    def AbsurdFeedback(self, q) -> bool:
+        """Whether a reading (rad) is one _FeedbackFault stops on whatever came before
+        it: a joint not finite, or beyond its limit by more than
+        feedback_limit_margin. The driving loop asks it of the messages superseded in a
+        backlog (QA8: a NaN there was never judged)."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != self._lower.shape or not np.all(np.isfinite(q)):
+            return True
+        margin = self._settings.feedback_limit_margin
+        return bool(np.any(q < self._lower - margin) or np.any(q > self._upper + margin))
+
     # --- the checks ------------------------------------------------------------------
 
     def _FeedbackFault(self, q, q_accepted, dt_accepted, q_command, v_command,

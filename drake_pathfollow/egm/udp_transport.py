@@ -13,7 +13,10 @@ diagram's clock.
 
 Trust, in order: the sender's host must be ``controller_host``, and its port
 ``controller_port`` when given; the datagram no larger than ``max_datagram_bytes``; an
-EgmRobot of type MSGTYPE_DATA with six feedback joints; its ``header.seqno`` newer than
+EgmRobot of type MSGTYPE_DATA (or with none set, MSGTYPE_UNDEFINED: ``mtype`` is
+optional in egm.proto, and a sender that leaves it unset sends data, so it is taken as
+data; a command or correction is refused) with six feedback joints; its
+``header.seqno`` newer than
 the last accepted by at most ``max_seqno_gap``. Without ``controller_port`` the session
 starts with the first port of the controller's host that sends ``SESSION_START_RUN``
 well-formed EgmRobot in sequence (a stray datagram from another port cannot take it)
@@ -56,7 +59,8 @@ COUNTER_NAMES = (
     "dropped_type_command",
     "dropped_type_correction",
     "dropped_type_path_correction",
-    # Not an EgmRobot protobuf, or not six feedback joints.
+    # Not an EgmRobot protobuf, or not six feedback joints (how many instead:
+    # EgmUdpTransport.feedback_joints).
     "dropped_undecodable",
     # header.seqno equal to the newest accepted one.
     "dropped_duplicate",
@@ -151,6 +155,9 @@ class Received:
     # The drain stopped at its budget (DRAIN_BUDGET, MAX_DATAGRAMS_PER_DRAIN): more may
     # be queued, newer than this one.
     cut: bool = False
+    # The superseded messages themselves, oldest first: their feedback is judged too (a
+    # NaN or a stop of the robot in a backlog must end the run as in the newest: QA8).
+    older: tuple = ()
 
 
 class EgmUdpTransport:
@@ -201,6 +208,9 @@ class EgmUdpTransport:
         # (sender, count) of datagrams from other hosts, for a report: the first
         # _MAX_OTHER_HOSTS senders (a flood of spoofed addresses keeps the dict small).
         self.other_hosts: dict[tuple, int] = {}
+        # (feedback joints, count) of EgmRobot refused as undecodable for not having six
+        # (-1: none, cartesian feedback only), for a report.
+        self.feedback_joints: dict[int, int] = {}
 
     def local_address(self) -> tuple[str, int]:
         """(ip, port) the socket is bound to (the port chosen when listen_port was 0)."""
@@ -256,6 +266,7 @@ class EgmUdpTransport:
     def _Drain(self) -> Received | None:
         newest = None
         superseded = 0
+        older = []
         advance = 0
         start = time.monotonic()
         read = 0
@@ -285,13 +296,15 @@ class EgmUdpTransport:
             if newest is not None:
                 superseded += 1
                 self._Count("superseded")
+                older.append(newest[0])
             advance += step
             newest = (message, seqno, tuple(sender[:2]), self._clock())
         if newest is None:
             return None
         message, seqno, sender, arrival = newest
         return Received(message=message, seqno=seqno, sender=sender, arrival=arrival,
-                        seqno_advance=advance, superseded=superseded, cut=cut)
+                        seqno_advance=advance, superseded=superseded, cut=cut,
+                        older=tuple(older))
 
     def _Accept(self, data: bytes, sender: tuple):
         """(message, seqno, seqno advance) of a datagram that passes, else None (and
@@ -319,6 +332,13 @@ class EgmUdpTransport:
         refusal = _Refusal(message)
         if refusal is not None:
             self._Count(refusal)
+            if (refusal == "dropped_undecodable" and message.HasField("header")
+                    and message.HasField("feedBack")):
+                # A robot's message with another number of feedback joints: how many,
+                # for the text (DescribeFeedbackJoints).
+                n = len(message.feedBack.joints.joints)
+                key = -1 if n == 0 and message.feedBack.HasField("cartesian") else n
+                self.feedback_joints[key] = self.feedback_joints.get(key, 0) + 1
             return None
         seqno = int(message.header.seqno)
         step = 1
@@ -370,6 +390,17 @@ class EgmUdpTransport:
             self._Count("send_failed")
             return False
 
+    def DescribeFeedbackJoints(self) -> str:
+        """What the EgmRobot refused for their joints had instead ("7 feedback joints
+        (98)", "no joint feedback, cartesian only: EGMRunPose? (3)"), "" if none."""
+        parts = []
+        for n, count in sorted(self.feedback_joints.items()):
+            what = ("no joint feedback, cartesian only: EGMRunPose?" if n < 0
+                    else "no feedback joints" if n == 0
+                    else f"{n} feedback joint{'s' if n != 1 else ''}")
+            parts.append(f"{what} ({count})")
+        return ", ".join(parts)
+
     def DescribeOtherPorts(self) -> str:
         """One line on datagrams dropped from the controller's other ports ("" if none)."""
         if not self.other_ports:
@@ -378,5 +409,8 @@ class EgmUdpTransport:
                            for (host, port), count in sorted(self.other_ports.items()))
         session = (f"{self.sender[0]}:{self.sender[1]}" if self.sender is not None
                    else f"{self._controller_host}:{self._controller_port}")
+        # The hint only where the port was not given (QA8: printed with --controller
+        # HOST:PORT given).
+        hint = "" if self._controller_port else " (give --controller HOST:PORT to pin it)"
         return (f"dropped datagrams from other ports of the controller's host: {listed}; "
-                f"the session is with {session} (give --controller HOST:PORT to pin it)")
+                f"the session is with {session}{hint}")

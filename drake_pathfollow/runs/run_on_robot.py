@@ -91,6 +91,10 @@ def MoveToStart(built, simulator, *, planned: float, say) -> None:
     t_move = context.get_time()
     deadline = t_move + MOVE_TIME_FACTOR * planned + MOVE_TIME_MARGIN
     holds = 0
+    # Holds that began because the PC fell behind (the EGM station's supervisor says).
+    behind = 0
+    behind_now = getattr(built.station_handle, "HeldBecausePcFellBehind",
+                         lambda root_context: False)
     stopped = False
     while True:
         now = context.get_time()
@@ -98,15 +102,26 @@ def MoveToStart(built, simulator, *, planned: float, say) -> None:
         if not move.IsHeld(move_context) and now >= end:
             return
         if now >= deadline:
+            # Holds because the PC fell behind: each brakes the move to rest and it
+            # never got going again (QA8: 44-111 holds on a loaded PC); say so and what
+            # to do, not only the per-hold lines.
+            cause = (f", {behind} of them because the PC fell behind the robot (it left "
+                     "station.max_missed_cycles robot cycles in a row unanswered): run on "
+                     "a less loaded PC, with --realtime-priority (docs/real_cell.md, "
+                     "section 2.5), or raise station.max_missed_cycles"
+                     if behind else "")
             raise RuntimeError(
                 f"the move to the start pose did not end within {deadline - t_move:.1f} s "
-                f"(planned {planned:.2f} s; the station held the arm {holds} times)")
+                f"(planned {planned:.2f} s; the station held the arm {holds} times"
+                f"{cause})")
         # A cycle at a time, so that a hold is said with what it began on (one that is
         # over within a few cycles would otherwise be described as "ok"): the robot's
         # loop stops after a cycle's answer, MOVE_LOOK_STEP on is the next cycle's.
         simulator.AdvanceTo(min(deadline, now + MOVE_LOOK_STEP, max(end, now + 1e-3)))
         held_again = move.HoldCount(move_context) > holds
         holds = move.HoldCount(move_context)
+        if held_again and behind_now(context):
+            behind += 1
         if not stopped and _SupervisorState(built, context) == SupervisorState.kStopped:
             # Final (also when a hold turned into a stop): nothing goes on.
             stopped = True
@@ -157,6 +172,19 @@ def EndedAfterPath(built, root_context, error: Exception | None) -> str | None:
         return None
     return (f"the robot ended EGM at t = {root_context.get_time():.3f} s, after the path "
             f"was done ({what}): the run ends there")
+
+
+def MarkEndedByRobot(station_metrics: dict | None, ended_by_robot: str | None) -> None:
+    """Puts ``ended_by_robot`` (EndedAfterPath's line, or None) in the station's
+    metrics (``egm_ended_by_robot``), and then their ``egm_supervisor`` says the stop
+    came after the path was done: the supervisor's own line for it ("the robot stopped
+    following mid-run", QA8) is of a stop that cut a run short."""
+    if station_metrics is None:
+        return
+    station_metrics["egm_ended_by_robot"] = ended_by_robot
+    if ended_by_robot is not None:
+        station_metrics["egm_supervisor"] = (
+            f"EGM supervisor stopped after the path was done: {ended_by_robot}")
 
 
 def HeldTime(built) -> float:
@@ -362,8 +390,7 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
     wall_s = time.perf_counter() - wall_start
     # 5. A failed run brings the arm to rest before the station lets it go.
     station_metrics = station.Finish(error, say)
-    if station_metrics is not None:
-        station_metrics["egm_ended_by_robot"] = ended_by_robot
+    MarkEndedByRobot(station_metrics, ended_by_robot)
     run_metrics = dict(station_metrics or {})
     # The log's rows, the approach's included (the other metrics are the path's).
     run_metrics["samples"] = built.recorder.num_rows(phase=None)

@@ -6,7 +6,8 @@ closes, and the loop's counts become the run's ``egm_*`` metrics."""
 import numpy as np
 
 from drake_pathfollow.egm.driven_loop import (
-    EgmDrivenLoop, GarbageCollectorPaused, RunAborted, RunInterrupted, SetRealtimePriority)
+    DescribeMalformedDrops, EgmDrivenLoop, GarbageCollectorPaused, RunAborted,
+    RunInterrupted, SetRealtimePriority)
 from drake_pathfollow.egm.supervisor import SupervisorReason, SupervisorState
 from drake_pathfollow.station.egm_station import SetEgmStationInitialPositions
 from drake_pathfollow.models import RobotLimits
@@ -32,6 +33,30 @@ REST_SPREAD = 1e-4
 # jitter. (A robot cycle other than egm_period no longer counts there: the loop learns
 # the robot's cycle, and a wrong \SampleRate is refused before anything moves.)
 ROBOT_LATE_SHARE = 0.01
+
+
+def RobotLateWarning(metrics: dict) -> str:
+    """The warning on robot-late cycles (its header.tm stepped more than a cycle where its
+    seqno stepped one) when they are more than ROBOT_LATE_SHARE of the ticks, else "":
+    when the robot's cycle is known not to be egm_period (egm_robot_cycle_note: 4.032
+    ms against 4, QA8) they are the count in egm_period cycles running ahead, not the
+    controller's own cycles running long."""
+    late = metrics.get("egm_robot_late_cycles") or 0
+    ticks = metrics.get("egm_ticks") or 0
+    if not late > ROBOT_LATE_SHARE * max(ticks, 1):
+        return ""
+    if metrics.get("egm_robot_cycle_note"):
+        return (f"warning: {late} robot cycles passed without a message from the robot "
+                f"in {ticks} ticks, counted in egm_period cycles while the controller's "
+                "own cycle differs from it (the next line), not its cycles running long")
+    # Its header.tm stepped two cycles and more where its seqno stepped one: the robot
+    # sent nothing for a cycle. Lost datagrams and a late PC are counted apart
+    # (egm_lost_cycles, egm_late_cycles): they do not change tm.
+    return (f"warning: {late} robot cycles passed without a message from the robot "
+            f"in {ticks} ticks (its header.tm stepped more than a cycle, its seqno "
+            "one): the controller's own cycles ran long (its load; for "
+            "fake-controller, the load of the machine it runs on); lost datagrams "
+            "and a late PC are counted apart (egm_lost_cycles, egm_late_cycles)")
 
 
 class EgmStationHandle(StationHandle):
@@ -132,6 +157,14 @@ class EgmStationHandle(StationHandle):
             return None
         return self.DescribeNotReady(root_context) or supervisor.Describe(context)
 
+    def HeldBecausePcFellBehind(self, root_context) -> bool:
+        """Whether the station holds the arm now because the PC left
+        max_missed_cycles robot cycles in a row unanswered (it fell behind)."""
+        supervisor = self.diagram.GetSubsystemByName("egm_supervisor")
+        context = supervisor.GetMyContextFromRoot(root_context)
+        return (supervisor.State(context) == SupervisorState.kHolding
+                and supervisor.Reason(context) == SupervisorReason.kMissedCycles)
+
     def DescribeReady(self, root_context) -> str:
         # From the newest message: which states it reported running, which it left out.
         return self._loop.DescribeReady()
@@ -164,17 +197,9 @@ class EgmStationHandle(StationHandle):
         if failed or not self._CommandAtRest():
             self._BringToRest(say, error)
         metrics = LoopMetrics(self._loop)
-        late = metrics.get("egm_robot_late_cycles") or 0
-        ticks = metrics.get("egm_ticks") or 0
-        if late > ROBOT_LATE_SHARE * max(ticks, 1):
-            # Its header.tm stepped two cycles and more where its seqno stepped one: the
-            # robot sent nothing for a cycle. Lost datagrams and a late PC are counted
-            # apart (egm_lost_cycles, egm_late_cycles): they do not change tm.
-            say(f"warning: {late} robot cycles passed without a message from the robot "
-                f"in {ticks} ticks (its header.tm stepped more than a cycle, its seqno "
-                "one): the controller's own cycles ran long (its load; for "
-                "fake-controller, the load of the machine it runs on); lost datagrams "
-                "and a late PC are counted apart (egm_lost_cycles, egm_late_cycles)")
+        late_warning = RobotLateWarning(metrics)
+        if late_warning:
+            say(late_warning)
         cycle_note = metrics.get("egm_robot_cycle_note")
         if cycle_note:
             say(f"warning: {cycle_note}")
@@ -184,6 +209,9 @@ class EgmStationHandle(StationHandle):
         other_ports = self._transport.DescribeOtherPorts()
         if other_ports:
             say(other_ports)
+        malformed = DescribeMalformedDrops(self._transport)
+        if malformed:
+            say(malformed)
         return metrics
 
     def Close(self) -> None:
