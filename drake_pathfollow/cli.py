@@ -278,15 +278,6 @@ def _StartMeshcat(live: bool):
         drake_log.setLevel(level)
 
 
-def _PrepareOut(out: Path) -> None:
-    """Checks --out before any work and clears the outputs an earlier run left there."""
-    from drake_pathfollow.runs.simulate import PrepareOutputFolder
-
-    removed = PrepareOutputFolder(out, name="--out")
-    if removed:
-        print(f"--out {out}: removed the earlier run's {', '.join(removed)}", flush=True)
-
-
 def _Simulate(args, program: bool) -> int:
     scenario, base_dir = ScenarioFromArguments(args)
     # The earlier run's outputs stay until the run is planned (SimulateScenario).
@@ -576,7 +567,8 @@ def _Run(args, program: bool) -> int:
         station = dataclasses.replace(station, realtime_priority=True)
     scenario.station = station
     CheckScenario(scenario, where=str(args.scenario or "<command line>"))
-    _PrepareOut(args.out)
+    # The earlier run's outputs stay until the robot is ready (RunScenario).
+    _CheckOut(args.out)
     _SayPointsFrame(scenario, base_dir)
     if args.normals_line:
         print(args.normals_line, flush=True)
@@ -589,7 +581,7 @@ def _Run(args, program: bool) -> int:
         return _RunAndReport(lambda: RunScenario(
             scenario, out_dir=args.out, base_dir=base_dir,
             connect_timeout=args.connect_timeout, stop_requested=stop,
-            progress=lambda line: print(line, flush=True)))
+            progress=lambda line: print(line, flush=True), out_name="--out"))
 
 
 def main(argv=None) -> int:

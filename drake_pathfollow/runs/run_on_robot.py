@@ -14,7 +14,7 @@ from drake_pathfollow.egm.udp_transport import EgmUdpTransport
 from drake_pathfollow.models import HomePositions
 from drake_pathfollow.scenario import Scenario
 from drake_pathfollow.runs.simulate import (
-    CollectRun, DescribePath, FollowPath, PrepareOutputFolder, SaySpeedCap,
+    CheckOutputFolder, CollectRun, DescribePath, FollowPath, PendingOutputs, SaySpeedCap,
     SimulationError, SimulationResult, TimeLimit, TimeLimitError)
 from drake_pathfollow.station.egm_settings import OpenEgmTransport
 from drake_pathfollow.station.profile import StationProfileOf
@@ -246,7 +246,8 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
                 realtime: bool = True, connect_timeout: float = 5.0,
                 initial_joints=None, save_figures: bool = True,
                 hold_time: float = HOLD_TIME, stop_requested=None,
-                transport: EgmUdpTransport | None = None) -> SimulationResult:
+                transport: EgmUdpTransport | None = None,
+                out_name: str = "output folder") -> SimulationResult:
     """Moves the arm in joint space from where it is to the start pose (path start plus
     the start offset), follows the path, stops at its end and holds; writes the same
     outputs as ``simulate`` but ``meshcat.html`` (no Meshcat scene is recorded). The
@@ -277,10 +278,15 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
             RunInterrupted.
         transport: an open EgmUdpTransport to use (default: one opened from the
             scenario's station before anything is planned), e.g. on port 0 in tests.
+        out_name: what ``out_dir`` is called in messages (the CLI's "--out").
+
+    The earlier run's outputs in ``out_dir`` are removed only once the robot is ready
+    and the arm is about to move (PendingOutputs): a run refused before (a bad scenario
+    value, a start or path out of reach, no robot) leaves the folder as it was.
     """
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
-        PrepareOutputFolder(out)
+        CheckOutputFolder(out, name=out_name)
     say = progress or (lambda line: None)
     stop_requested = stop_requested or (lambda: None)
 
@@ -289,7 +295,10 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
     own_transport = None
     if transport is None and StationProfileOf(scenario).robot_driven:
         transport = own_transport = OpenEgmTransport(scenario.station)
+    pending = None
     try:
+        # The earlier log.csv is set aside before the recorder opens the new one.
+        pending = PendingOutputs(out, name=out_name) if out is not None else None
         # Build the loop with the joint move in front of the station; the start pose
         # and the path are checked for reach before anything moves.
         built = BuildPathFollowingDiagram(
@@ -309,6 +318,8 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
             transport=transport, say=say)
         _WarmUp(built)
     except BaseException:
+        if pending is not None:
+            pending.Restore()
         if own_transport is not None:
             own_transport.Close()
         raise
@@ -336,6 +347,7 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
                     built.diff_ik.GetMyMutableContextFromRoot(context),
                     np.clip(q_arm, limits.position_lower, limits.position_upper))
             WaitForRobot(built, stepper, timeout=connect_timeout, say=say)
+            _ClearEarlierOutputs(pending, say)
             q_now = built.station.GetOutputPort("position_measured").Eval(
                 station_context).copy()
             move_context = built.joint_move.GetMyContextFromRoot(context)
@@ -380,6 +392,8 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
                     stepper.AdvanceTo(min(hold_end, context.get_time() + 1.0))
     except RobotNotReady:
         station.Close()
+        if pending is not None:
+            pending.Restore()  # the earlier run's log.csv back, no empty new one
         raise  # nothing moved and nothing was logged
     except Exception as e:  # noqa: BLE001 — kept with the log, then raised
         error = e
@@ -394,7 +408,10 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
     run_metrics = dict(station_metrics or {})
     # The log's rows, the approach's included (the other metrics are the path's).
     run_metrics["samples"] = built.recorder.num_rows(phase=None)
-    # CollectRun writes log.npz with every row, the approach's first (its phase column).
+    # CollectRun writes log.npz with every row, the approach's first (its phase column);
+    # a run stopped before the robot was ready (a signal while waiting) writes its
+    # outputs too, so the earlier ones go first.
+    _ClearEarlierOutputs(pending, say)
     try:
         return CollectRun(built, scenario, context, out=out, meshcat=None, wall_s=wall_s,
                           error=error, save_figures=save_figures,
@@ -414,6 +431,15 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
                     else f": {text}")
             e.args = (_COMPLETED_STOPPED + text,)
         raise
+
+
+def _ClearEarlierOutputs(pending, say) -> None:
+    """PendingOutputs.Clear, said (once: later calls do nothing)."""
+    if pending is None:
+        return
+    removed = pending.Clear()
+    if removed:
+        say(f"{pending.name} {pending.out}: removed the earlier run's {', '.join(removed)}")
 
 
 def DescribeProgress(metrics: dict | None) -> str | None:
