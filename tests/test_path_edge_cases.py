@@ -198,27 +198,40 @@ def test_a_figure_eight_crosses_itself_and_the_shipped_paths_do_not():
     assert CROSSING_DISTANCE < 2 * MM  # the rasters' pass spacing
 
 
-def test_a_path_with_a_loop_out_of_reach_says_where_it_crosses_itself(tmp_path):
-    # A prolate cycloid x = 4 mm t − 12 mm sin t, y = −12 mm cos t, t ∈ [−π, π]: one
-    # loop, crossing itself at t = ±t* (4 t* = 12 sin t*). With tool_axis the tool
-    # turns with the tangent, a full turn round the loop, which joint 6 of the IRB 120
-    # (±400°) cannot add to its start angle here: the tool is in reach, the wrist is
-    # not. With tool_plane's hold (the default) the wrist does not turn: it plans.
-    t = np.linspace(-np.pi, np.pi, 81)
+def _Cycloid(tmp_path, loops):
+    """A prolate cycloid x = 4 mm t − 12 mm sin t, y = −12 mm cos t, t ∈ [−π, π] per
+    loop, crossing itself where 4 t* = 12 sin t* on each: (scenario, t)."""
+    t = np.linspace(-np.pi * loops, np.pi * loops, 80 * loops + 1)
     xy = np.column_stack([0.004 * t - 0.012 * np.sin(t), -0.012 * np.cos(t)])
     points = CENTRE + np.column_stack([xy - xy.mean(axis=0), np.zeros(len(t))])
     SavePoints(tmp_path / "loop.csv", points)
-    t_star = 2.279  # root of t = 3 sin t, to 1e-3
-    assert abs(t_star - 3 * math.sin(t_star)) < 5e-3
-    expected = sorted(int(np.argmin(np.abs(t - s))) for s in (-t_star, t_star))
-    scenario = LoadScenario(data=f"""
+    return LoadScenario(data=f"""
 robot: irb120
 workpiece: none
 path: {{source: file, file: {tmp_path / 'loop.csv'}, speed: 0.01}}
 start_offset: [0.0, 0.0, 0.002]
-""")
+"""), t
+
+
+def test_a_path_with_a_loop_out_of_reach_says_where_it_crosses_itself(tmp_path):
+    # With tool_axis the tool turns with the tangent, a full turn round each loop. With
+    # tool_plane's hold (the default) the wrist does not turn: it plans.
+    scenario, t = _Cycloid(tmp_path, 1)
+    t_star = 2.279  # root of t = 3 sin t, to 1e-3
+    assert abs(t_star - 3 * math.sin(t_star)) < 5e-3
     held = PlanRun(scenario)
     assert np.ptp(held.q_along_path[:, 5]) == 0.0
+    # One loop (361° of joint 6) fits the IRB 120's 800° when joint 6 starts a turn
+    # over: the plan starts it there and says so (QA8: it was refused for -403°).
+    scenario.controller.travel = "tool_axis"
+    with pytest.warns(UserWarning, match=r"start pose: joint 6 starts at -?\d+° rather than "
+                                         r"-?\d+° \(the same tool pose, [+-]1 turn\)"):
+        wound = PlanRun(scenario)
+    q6 = np.degrees(wound.q_along_path[:, 5])
+    assert q6.min() >= -400.0 and q6.max() <= 400.0 and np.ptp(q6) > 350.0
+    # Three loops (over 1080°) fit in no start: refused, naming where the path crosses
+    # itself and that joint 6 winds a turn per loop.
+    scenario, t = _Cycloid(tmp_path, 3)
     scenario.controller.travel = "tool_axis"
     with pytest.raises(UnreachableError) as error:
         PlanRun(scenario)
@@ -226,11 +239,9 @@ start_offset: [0.0, 0.0, 0.002]
     assert "the path is out of reach at" in message
     assert "joint 6 would have to reach" in message
     assert "; the path crosses itself at [" in message
-    assert f"(control points {expected[0]} and {expected[1]}" in message
     assert "joint 6 winds by 360° per loop" in message
+    assert "of its 800° range) from its start angle" in message
 
-
-# --- the default normal ----------------------------------------------------------------
 def test_the_default_normal_turns_with_the_tangent_through_vertical():
     # A semicircle of radius 20 mm in the XZ plane, from its bottom (tangent +X) over
     # its side (tangent +Z, vertical) to its top (tangent −X). In the path's plane the

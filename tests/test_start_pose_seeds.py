@@ -8,6 +8,7 @@ arm reaches: the default blade job with travel_axis_E [1, 0, 0] (joint 6 turned 
 reach". A point in mm, 4 m from a 0.77 m arm, was a bare "out of reach"; initial_joints
 at J5 = 0, 47 mm off the path, said nothing before motion."""
 
+import re
 import math
 import warnings
 
@@ -113,8 +114,11 @@ def test_blade_sanding_on_the_irb1200_names_the_path_not_the_start():
     with (pytest.warns(UserWarning, match=near_singular),
           pytest.raises(start_pose.UnreachableError) as error):
         PlanRun(scenario)
-    # The real limit, as QA6 found it with that start given as initial_joints.
-    assert str(error.value).startswith("the path is out of reach at s̄ = "), error.value
+    # The real limit, as QA6 found it with that start given as initial_joints: the walk
+    # reaches the poses, the wrist through its singularity (joint 4 swinging 100° over
+    # 4 mm), and the joint path's refinement refuses it there.
+    assert re.match(r"the (path is out of reach|joint path cannot be planned) at s̄ = ",
+                    str(error.value)), error.value
 
 
 # --- refusals, and what they say ----------------------------------------------------------

@@ -24,7 +24,8 @@ from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.scenario import Scenario, TravelSettingsOf
 from drake_pathfollow.planning.scenario_path import MakeDesiredPath
 from drake_pathfollow.planning.start_pose import (
-    CheckPathReachable, HoldsWrist, SolveStartPositions, WarnInitialJoints)
+    CheckPathReachable, HoldsWrist, JointWindingError, SolveStartPositions,
+    WarnInitialJoints)
 from drake_pathfollow.planning.tool_side_check import (
     CheckApproachAxis, CheckToolSide, WarnStartAlongPath)
 from drake_pathfollow.station.profile import StationProfile, StationProfileOf
@@ -157,9 +158,13 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
     dense = joint_limited or wrist_held
     samples = (max(REACH_CHECK_SAMPLES, int(np.ceil(path.length / JOINT_LIMIT_SPACING)) + 1)
                if dense else REACH_CHECK_SAMPLES)
-    q_along_path = (CheckPathReachable(plant, frame_E, path, q_start, *axes,
-                                       num_samples=samples, travel=travel)
-                    if check_reachable or dense else np.zeros((0, len(q_start))))
+    if check_reachable or dense:
+        # q_start's last joint may come back turned by whole turns (_WalkPath).
+        q_start, q_along_path = _WalkPath(plant, frame_E, path, q_start, axes, samples,
+                                          travel,
+                                          shift_last_joint=not scenario.initial_joints)
+    else:
+        q_along_path = np.zeros((0, len(q_start)))
     sbar_samples = np.linspace(0.0, path.duration, samples)
     # Through samples 1 mm apart a 3 mm U-turn with a 10° lead left the path by 0.3 mm
     # (the TCP's speed per metre 0.4-2.4): the plan was for a path the arm does not run.
@@ -240,6 +245,34 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
                    heading_lag=heading_lag,
                    lag_time_constant=station.time_constant if own_latency else 0.0,
                    move_tcp_speed=MoveTcpSpeed(plant, frame_E))
+
+
+def _WalkPath(plant, frame_E, path, q_start, axes, samples, travel,
+              shift_last_joint: bool) -> tuple[np.ndarray, np.ndarray]:
+    """(the start, the joint angles along the path): CheckPathReachable from
+    ``q_start``; where the path winds the last joint past a
+    limit (JointWindingError) and the start was solved (``shift_last_joint``: not the
+    scenario's initial_joints), walked again with the start's last joint turned by the
+    whole turns that fit its range along the path (QA8: a 1.9-turn spiral, 684° of
+    winding in joint 6's 800°, refused from the solved start and run from one a turn
+    over), said in a warning."""
+    try:
+        return q_start, CheckPathReachable(plant, frame_E, path, q_start, *axes,
+                                           num_samples=samples, travel=travel)
+    except JointWindingError as e:
+        if not shift_last_joint or e.shift is None:
+            raise
+        shifted = np.array(q_start, dtype=float)
+        shifted[e.joint] += e.shift
+        q_along_path = CheckPathReachable(plant, frame_E, path, shifted, *axes,
+                                          num_samples=samples, travel=travel)
+        warnings.warn(
+            f"start pose: joint {e.joint + 1} starts at {np.degrees(shifted[e.joint]):.0f}° "
+            f"rather than {np.degrees(q_start[e.joint]):.0f}° (the same tool pose, "
+            f"{e.shift / (2 * math.pi):+.0f} turn): the path winds it by "
+            f"{np.degrees(np.ptp(q_along_path[:, e.joint])):.0f}°, which from the nearer "
+            "start would pass its limit", stacklevel=3)
+        return shifted, q_along_path
 
 
 # ω·τ (the tool's turn rate in a bend at the planned speed times the station's time

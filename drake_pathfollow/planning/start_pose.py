@@ -26,6 +26,8 @@ class IkSolution:
     q: np.ndarray
     position_error: float
     orientation_error: float
+    # The solver's q before any polishing (CheckPathReachable retries from it).
+    raw_q: np.ndarray | None = None
 
 
 def _SolveNearSeed(plant, frame_E, ik, q_seed):
@@ -46,10 +48,17 @@ def _SolveNearSeed(plant, frame_E, ik, q_seed):
 
 def SolveToolPose(plant, frame_E, X_WE_target: RigidTransform, q_seed, *,
                   position_tolerance=1e-6, orientation_tolerance=1e-5,
-                  with_joint_limits=True) -> IkSolution | None:
-    """Joint angles within limits (unless ``with_joint_limits`` is False) putting frame
-    E at ``X_WE_target`` (None if the solver finds none within the tolerances)."""
-    ik = InverseKinematics(plant, with_joint_limits=with_joint_limits)
+                  with_joint_limits=True, free_joint: int | None = None
+                  ) -> IkSolution | None:
+    """Joint angles within limits (unless ``with_joint_limits`` is False; joint
+    ``free_joint``, an index, without its limits) putting frame E at ``X_WE_target``
+    (None if the solver finds none within the tolerances)."""
+    ik = InverseKinematics(plant, with_joint_limits=with_joint_limits and free_joint is None)
+    if with_joint_limits and free_joint is not None:
+        lower = np.array(plant.GetPositionLowerLimits(), dtype=float)
+        upper = np.array(plant.GetPositionUpperLimits(), dtype=float)
+        lower[free_joint], upper[free_joint] = -np.inf, np.inf
+        ik.get_mutable_prog().AddBoundingBoxConstraint(lower, upper, ik.q())
     ik.AddPositionConstraint(frame_E, np.zeros(3), plant.world_frame(),
                              X_WE_target.translation() - position_tolerance,
                              X_WE_target.translation() + position_tolerance)
@@ -427,6 +436,27 @@ def WarnInitialJoints(plant, frame_E, path: DesiredPath, q_start, start_offset) 
         warnings.warn(text, stacklevel=3)
 
 
+class JointWindingError(UnreachableError):
+    """The path winds the last joint past a limit from the start angle the walk was
+    given: ``shift`` (rad, a multiple of 2π; None if none does) is the turn of that
+    joint's start angle with which its whole range along the path fits its limits."""
+
+    def __init__(self, message, joint: int, shift: float | None):
+        super().__init__(message)
+        self.joint = joint
+        self.shift = shift
+
+
+# Seed perturbations (rad, on every joint the solve moves) a failed sample is retried
+# from, after the previous sample's unpolished solution and the one before it: the
+# solver fails from some seeds and not from seeds 10⁻⁶ rad away (QA8: the 1.9-turn
+# spiral at 179.8 mm, joints far from their limits).
+RETRY_PERTURBATIONS = (1e-6, 1e-4, -1e-4, 1e-3)
+# Sub-steps the step to a failed sample is split into, each solved with the same
+# retries, before the sample is refused.
+RETRY_SUBSTEPS = 4
+
+
 def CheckPathReachable(plant, frame_E, path: DesiredPath, q_start, travel_axis_E,
                        approach_axis_E, *, num_samples: int = 24,
                        travel=None) -> np.ndarray:
@@ -434,7 +464,15 @@ def CheckPathReachable(plant, frame_E, path: DesiredPath, q_start, travel_axis_E
     previous solution (the arm follows the path continuously), the tool oriented as
     the travel mode ``travel`` will put it (ToolOrientationsAlongPath), and raises
     :class:`UnreachableError` naming the first point out of reach. Returns the joint
-    angles along the path, (num_samples, nq)."""
+    angles along the path, (num_samples, nq).
+
+    A sample whose solve fails is retried (_Walk.Step) from the previous sample's
+    unpolished solution, the one before it and small perturbations of the seed
+    (RETRY_PERTURBATIONS), then over RETRY_SUBSTEPS sub-steps from the previous sample;
+    only then is it refused, with why (a joint limit, the wrist held, or no continuous
+    solution from the previous point). Where the last joint would wind past its limit
+    the error is a :class:`JointWindingError` with the turn of its start angle that
+    makes its range along the path fit (when one does)."""
     q = np.asarray(q_start, dtype=float)
     solutions = []
     samples = np.linspace(0.0, path.duration, num_samples)
@@ -442,20 +480,13 @@ def CheckPathReachable(plant, frame_E, path: DesiredPath, q_start, travel_axis_E
                                           travel)
     wrist_held = HoldsWrist(travel)
     context = plant.CreateDefaultContext()
-    for sbar, R_WE in zip(samples, rotations):
+    walk = _Walk(plant, frame_E, path, travel_axis_E, approach_axis_E, travel, context)
+    seeds = [q]
+    for k, (sbar, R_WE) in enumerate(zip(samples, rotations)):
         p_WE = path.position(sbar)
-        if wrist_held:
-            # The heading is the arm's with the last joint still (HoldsWrist).
-            solution = SolveToolAxisPose(
-                plant, frame_E, p_WE, approach_axis_E,
-                R_WE.matrix() @ np.asarray(approach_axis_E, dtype=float), q,
-                fixed_joint=len(q) - 1)
-        else:
-            solution = SolveToolPose(plant, frame_E, RigidTransform(R_WE, p_WE), q,
-                                     position_tolerance=1e-5, orientation_tolerance=1e-4)
-        if solution is not None:
-            solution.q = _Polished(plant, context, frame_E, solution.q, p_WE, R_WE,
-                                   approach_axis_E if wrist_held else None)
+        solution = walk.Step(p_WE, R_WE, seeds)
+        if solution is None and k > 0:
+            solution = walk.Substeps(samples[k - 1], sbar, seeds[0])
         if solution is None and wrist_held and SolveToolAxisPose(
                 plant, frame_E, p_WE, approach_axis_E,
                 R_WE.matrix() @ np.asarray(approach_axis_E, dtype=float), q,
@@ -467,17 +498,190 @@ def CheckPathReachable(plant, frame_E, path: DesiredPath, q_start, travel_axis_E
                 "heading hold); the arm reaches it with the wrist turning: heading "
                 "follow or reverse, or initial_joints with joint 6 elsewhere")
         if solution is None:
-            raise UnreachableError(
-                f"the path is out of reach at s̄ = {sbar:.3f} s ({sbar * path.speed:.4f} m "
-                f"along it), point {np.round(p_WE, 4).tolist()} m in W, with the tool "
-                "along the path and against the surface"
-                + ReachText(ArmReachOf(plant, frame_E), p_WE)
-                + _WhyUnreachable(plant, frame_E, path, sbar, RigidTransform(R_WE, p_WE),
-                                  q)
-                + _HeadingHint(travel))
+            where = (f"the path is out of reach at s̄ = {sbar:.3f} s "
+                     f"({sbar * path.speed:.4f} m along it), point "
+                     f"{np.round(p_WE, 4).tolist()} m in W, with the tool along the path "
+                     "and against the surface")
+            beyond = ReachText(ArmReachOf(plant, frame_E), p_WE)
+            why = _WhyUnreachable(plant, frame_E, path, sbar, RigidTransform(R_WE, p_WE), q)
+            last = len(q) - 1
+            winding = None
+            if not wrist_held and not beyond and f"joint {last + 1} would have" in why:
+                winding = walk.LastJointWinding(samples[k:], rotations[k:], q,
+                                                [s[last] for s in solutions] + [q[last]])
+            if winding is not None:
+                why += winding[0]
+            elif not beyond and "would have to reach" not in why:
+                why = _NoContinuousSolution(plant, frame_E, RigidTransform(R_WE, p_WE),
+                                            q, approach_axis_E, wrist_held) + why
+            message = where + beyond + why + _HeadingHint(travel)
+            if winding is not None:
+                raise JointWindingError(message, last, winding[1])
+            raise UnreachableError(message)
+        solution.q = _Polished(plant, context, frame_E, solution.q, p_WE, R_WE,
+                               approach_axis_E if wrist_held else None)
+        # The next sample from this one, else (_Walk.Step) from its unpolished
+        # solution and the sample before it.
+        seeds = [solution.q, solution.raw_q] + seeds[:1]
         q = solution.q
         solutions.append(q)
     return np.array(solutions)
+
+
+class _Walk:
+    """The tool-pose solves of CheckPathReachable's walk along the path."""
+
+    def __init__(self, plant, frame_E, path, travel_axis_E, approach_axis_E, travel,
+                 context):
+        self.plant, self.frame_E, self.path = plant, frame_E, path
+        self.axes = (travel_axis_E, approach_axis_E)
+        self.travel = travel
+        self.b_E = np.asarray(approach_axis_E, dtype=float)
+        self.wrist_held = HoldsWrist(travel)
+        self.context = context
+
+    def Solve(self, p_WE, R_WE, seed, free_last=False):
+        """One solve from ``seed`` (IkSolution with raw_q, its unpolished q, or None);
+        ``free_last``: the last joint without its limits (not with the wrist held)."""
+        if self.wrist_held:
+            # The heading is the arm's with the last joint still (HoldsWrist).
+            solution = SolveToolAxisPose(self.plant, self.frame_E, p_WE, self.b_E,
+                                         R_WE.matrix() @ self.b_E, seed,
+                                         fixed_joint=len(seed) - 1)
+        else:
+            solution = SolveToolPose(
+                self.plant, self.frame_E, RigidTransform(R_WE, p_WE), seed,
+                position_tolerance=1e-5, orientation_tolerance=1e-4,
+                free_joint=len(seed) - 1 if free_last else None)
+        if solution is not None:
+            solution.raw_q = solution.q.copy()
+        return solution
+
+    def Step(self, p_WE, R_WE, seeds, free_last=False):
+        """The pose from ``seeds[0]``; if that fails, from the other seeds (the previous
+        sample's unpolished solution, the sample before it) and seeds[0] perturbed by
+        RETRY_PERTURBATIONS (the held last joint kept)."""
+        solution = self.Solve(p_WE, R_WE, seeds[0], free_last)
+        if solution is not None:
+            return solution
+        tried = [seeds[0]]
+        moving = len(seeds[0]) - 1 if self.wrist_held else len(seeds[0])
+        candidates = list(seeds[1:])
+        for d in RETRY_PERTURBATIONS:
+            seed = np.array(seeds[0], dtype=float)
+            seed[:moving] += d
+            candidates.append(seed)
+        for seed in candidates:
+            if any(np.array_equal(seed, other) for other in tried):
+                continue
+            tried.append(seed)
+            solution = self.Solve(p_WE, R_WE, seed, free_last)
+            if solution is not None:
+                return solution
+        return None
+
+    def Substeps(self, sbar_from, sbar_to, q_from, free_last=False):
+        """The pose at ``sbar_to`` walked from ``q_from`` (at ``sbar_from``) over
+        RETRY_SUBSTEPS sub-steps, each with Step's retries (None if one fails)."""
+        sbars = np.linspace(sbar_from, sbar_to, RETRY_SUBSTEPS + 1)[1:]
+        rotations = ToolOrientationsAlongPath(self.path, sbars, *self.axes, self.travel)
+        q = np.asarray(q_from, dtype=float)
+        solution = None
+        for sbar, R_WE in zip(sbars, rotations):
+            p_WE = self.path.position(sbar)
+            solution = self.Step(p_WE, R_WE, [q], free_last)
+            if solution is None:
+                return None
+            q = _Polished(self.plant, self.context, self.frame_E, solution.q, p_WE, R_WE,
+                          self.axes[1] if self.wrist_held else None)
+        solution.q = q
+        return solution
+
+    def LastJointWinding(self, samples, rotations, q_from, angles):
+        """Where the last joint goes along the rest of the path (``samples``, from the
+        failed one, seeded with ``q_from``) with its limits lifted, its angles so far
+        ``angles``: (message tail, the turn of its start angle by a multiple of 2π that
+        fits its range in its limits, or None), or None if that walk fails too."""
+        plant = self.plant
+        last = len(q_from) - 1
+        angles = list(angles)
+        q = np.asarray(q_from, dtype=float)
+        previous = None
+        for sbar, R_WE in zip(samples, rotations):
+            p_WE = self.path.position(sbar)
+            solution = self.Step(p_WE, R_WE, [q], free_last=True)
+            if solution is None and previous is not None:
+                solution = self.Substeps(previous, sbar, q, free_last=True)
+            if solution is None:
+                return None
+            q = _Polished(plant, self.context, self.frame_E, solution.q, p_WE, R_WE)
+            angles.append(q[last])
+            previous = sbar
+        low = float(plant.GetPositionLowerLimits()[last])
+        high = float(plant.GetPositionUpperLimits()[last])
+        first, least, most = angles[0], min(angles), max(angles)
+        text = (f"; along the path joint {last + 1} goes from {np.degrees(least):.0f}° to "
+                f"{np.degrees(most):.0f}° ({np.degrees(most - least):.0f}° of its "
+                f"{np.degrees(high - low):.0f}° range) from its start angle "
+                f"{np.degrees(first):.0f}°")
+        turn = 2 * math.pi
+        fits = [k * turn for k in range(math.ceil((low - least) / turn),
+                                        math.floor((high - most) / turn) + 1)]
+        if not fits:
+            return text + ": more than it can turn; split the path", None
+        shift = min(fits, key=abs)
+        return (text + f": started with joint {last + 1} near "
+                f"{np.degrees(first + shift):+.0f}° (initial_joints) it stays within its "
+                "limits"), shift
+
+
+# A joint this far (rad, whole turns aside) from the walk's last angle is on another
+# branch of the arm's inverse kinematics (_NoContinuousSolution).
+FLIP_ANGLE = 0.5
+
+
+def _NoContinuousSolution(plant, frame_E, X_WE, q_seed, approach_axis_E,
+                          wrist_held) -> str:
+    """The tail of a walk's refusal with no joint limit to blame: whether the arm
+    reaches the pose on another branch (from StartSeeds), i.e. with a flip."""
+    q_seed = np.asarray(q_seed, dtype=float)
+    p_WE = X_WE.translation()
+    b_E = np.asarray(approach_axis_E, dtype=float)
+    for seed in StartSeeds(plant, q_seed, p_WE)[1:]:
+        if wrist_held:
+            other = SolveToolAxisPose(plant, frame_E, p_WE, b_E,
+                                      X_WE.rotation().matrix() @ b_E, seed,
+                                      fixed_joint=None)
+        else:
+            other = SolveToolPose(plant, frame_E, X_WE, seed, position_tolerance=1e-5,
+                                  orientation_tolerance=1e-4)
+        if other is None:
+            continue
+        # Joints on another branch: apart by more than FLIP_ANGLE, whole turns aside
+        # (joint 6 a turn over is the same branch).
+        apart = np.remainder(other.q - q_seed + math.pi, 2 * math.pi) - math.pi
+        flipped = np.flatnonzero(np.abs(apart) > FLIP_ANGLE)
+        if not len(flipped):
+            continue
+        joints = " and ".join(str(j + 1) for j in flipped)
+        return ("; no continuous joint solution from the previous point (the arm "
+                "would have to flip its wrist/elbow here: it reaches the pose with "
+                f"joint(s) {joints} elsewhere, joints "
+                f"{np.round(np.degrees(other.q)).tolist()}° against "
+                f"{np.round(np.degrees(q_seed)).tolist()}° just before)")
+    return ("; no continuous joint solution from the previous point (the arm would have "
+            "to flip its wrist/elbow here, or the pose is beyond what it reaches with "
+            "the tool so oriented)")
+
+
+# A polishing step (_Polished) moving any joint more than this is refused, rad: the IK's
+# 10⁻⁴ m and rad call for steps of ~10⁻³ rad; an undamped step on an almost stretched
+# arm (QA8: J2 90°, J3 -77° on a 0.58 m arc) moved q by 0.39 rad, and the next sample's
+# solve from there failed.
+POLISH_MAX_STEP = 0.02
+# The damping factors (λ, in the units of the error: m and rad) tried, in turn, when the
+# Gauss–Newton step is too long or does not reduce the error.
+POLISH_DAMPING = (1e-3, 1e-2)
 
 
 def _Polished(plant, context, frame_E, q, p_WE, R_WE, approach_axis_E=None,
@@ -486,28 +690,59 @@ def _Polished(plant, context, frame_E, q, p_WE, R_WE, approach_axis_E=None,
     rad, which over the planner's 1 mm samples makes q(s) (and the speed a joint path
     through them gives the tool) off by percent; two steps bring the error to ~10⁻¹² m.
     With ``approach_axis_E`` only the position and that axis's direction are the task
-    and the last joint stays (the held wrist)."""
+    and the last joint stays (the held wrist).
+
+    A step is taken only if it moves no joint more than POLISH_MAX_STEP and reduces the
+    error; else damped steps (POLISH_DAMPING) are tried, and if none does, q is kept as
+    it is (near a singularity the undamped step is long and leaves the branch)."""
     q = np.array(q, dtype=float)
     world = plant.world_frame()
     target = R_WE.matrix()
-    for _ in range(iterations):
+    p_WE = np.asarray(p_WE, dtype=float)
+    held = approach_axis_E is not None
+    b_E = np.asarray(approach_axis_E, dtype=float) if held else None
+
+    def Task(q):
+        """(error vector, its Jacobian in the moving joints) at q."""
         plant.SetPositions(context, q)
         X = plant.CalcRelativeTransform(context, world, frame_E)
         J = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, frame_E,
                                               np.zeros(3), world, world)
-        error_p = np.asarray(p_WE, dtype=float) - X.translation()
-        if approach_axis_E is None:
+        error_p = p_WE - X.translation()
+        if not held:
             error_w = RotationMatrix(target @ X.rotation().matrix().T).ToAngleAxis()
-            error = np.concatenate([error_w.axis() * error_w.angle(), error_p])
-            q += np.linalg.lstsq(J, error, rcond=None)[0]
-        else:
-            b_E = np.asarray(approach_axis_E, dtype=float)
-            b, b_target = X.rotation().matrix() @ b_E, target @ b_E
-            # Only the turn of b counts: the angular rows projected off b.
-            P = np.eye(3) - np.outer(b, b)
-            rows = np.vstack([P @ J[:3, :-1], J[3:, :-1]])
-            error = np.concatenate([np.cross(b, b_target), error_p])
-            q[:-1] += np.linalg.lstsq(rows, error, rcond=None)[0]
+            return np.concatenate([error_w.axis() * error_w.angle(), error_p]), J
+        b, b_target = X.rotation().matrix() @ b_E, target @ b_E
+        # Only the turn of b counts: the angular rows projected off b.
+        P = np.eye(3) - np.outer(b, b)
+        return (np.concatenate([np.cross(b, b_target), error_p]),
+                np.vstack([P @ J[:3, :-1], J[3:, :-1]]))
+
+    moving = slice(0, len(q) - 1) if held else slice(0, len(q))
+    error, rows = Task(q)
+    norm = float(np.linalg.norm(error))
+    for _ in range(iterations):
+        if norm == 0.0:
+            break
+        taken = False
+        for damping in (0.0,) + POLISH_DAMPING:
+            if damping == 0.0:
+                step = np.linalg.lstsq(rows, error, rcond=None)[0]
+            else:
+                step = rows.T @ np.linalg.solve(
+                    rows @ rows.T + damping ** 2 * np.eye(len(error)), error)
+            if not np.max(np.abs(step)) <= POLISH_MAX_STEP:
+                continue
+            q_new = q.copy()
+            q_new[moving] += step
+            error_new, rows_new = Task(q_new)
+            norm_new = float(np.linalg.norm(error_new))
+            if norm_new < norm:
+                q, error, rows, norm = q_new, error_new, rows_new, norm_new
+                taken = True
+                break
+        if not taken:
+            break
     return q
 
 
