@@ -304,13 +304,13 @@ def RefinedJointPath(plant, frame_E, path: DesiredPath, sbar, q_along_path,
         solved_s, solved_q = [], []
         for (a, b), m, R_target in zip(split, middles, targets):
             if (b - a) * speed < 2 * MIN_SAMPLE_SPACING:
-                raise UnreachableError(_TooFast(path, a, b, samples, rates))
+                raise UnreachableError(_TooFast(path, a, b, samples, rates, plant, frame_E))
             seed, _ = _Hermite(samples[a], samples[b], rates[a], rates[b],
                                (b - a) * speed, 0.5)
             q = _SolveFromSeed(plant, context, frame_E, seed, path.position(m), R_target,
                                b_E if held else None)
             if q is None:
-                raise UnreachableError(_TooFast(path, a, b, samples, rates))
+                raise UnreachableError(_TooFast(path, a, b, samples, rates, plant, frame_E))
             samples[m] = q
             solved_s.append(m)
             solved_q.append(q)
@@ -344,7 +344,13 @@ WRIST_NEAR_SINGULARITY = np.radians(10.0)
 _SPACING_NEIGHBOURS = 5
 
 
-def _TooFast(path, a, b, samples, rates) -> str:
+# Within this fraction of the arm's reach (start_pose.ArmReach) a joint path the spline
+# cannot follow is put down to the stretched arm (its elbow straight: the joints' rates
+# grow without bound there), before the path's own bend.
+STRETCHED_FRACTION = 1e-3
+
+
+def _TooFast(path, a, b, samples, rates, plant=None, frame_E=None) -> str:
     """The refusal of a joint path the spline cannot follow between s̄ = a and b: the
     wrist at or near its singularity when joint 5 is near 0 there
     (WRIST_NEAR_SINGULARITY), else what the path itself does there (a tangent that
@@ -362,6 +368,23 @@ def _TooFast(path, a, b, samples, rates) -> str:
     if abs(q5) < WRIST_NEAR_SINGULARITY:
         return (where + " (the wrist at or near its singularity); lower the lead/tilt "
                 "angles, widen the bend or move the workpiece")
+    if plant is not None:
+        from drake_pathfollow.models import ROBOT_JOINT_NAMES
+        from drake_pathfollow.planning.start_pose import ArmReachOf
+
+        reach = ArmReachOf(plant, frame_E)
+        context = plant.CreateDefaultContext()
+        plant.SetPositions(context, samples[a])
+        # The wrist centre (joint 5's origin): how far the arm is stretched.
+        wrist = plant.GetJointByName(ROBOT_JOINT_NAMES[4]).frame_on_child()
+        distance = reach.ShoulderDistance(wrist.CalcPoseInWorld(context).translation())
+        if distance >= (1.0 - STRETCHED_FRACTION) * reach.wrist_reach:
+            # At the edge of the reach (travel QA8: a 1 m arc 0.58 m out, its wrist
+            # centre 0.1 µm past what the IRB 120 reaches): the arm stretched straight.
+            return (where + f", the arm stretched to its reach there (the wrist centre "
+                    f"{distance * 1e3:.2f} mm from the shoulder, at most "
+                    f"{reach.wrist_reach * 1e3:.2f}): move the workpiece closer to the "
+                    "robot")
     # The path's own bend there: curvature |P̄' × P̄''| / |P̄'|³, 1/m.
     sbar = np.linspace(a, b, 9)
     velocity, acceleration = path.velocity(sbar), path.acceleration(sbar)
