@@ -181,12 +181,18 @@ SILENCE = ("--silence-at", "5.0", "--silence-ms", "200", "--faults-from",
 
 
 def test_silence_holds_decelerating_then_resumes(tmp_path):
+    lines = []
     result, _, fake = Run(tmp_path, ShortBladeScenario(passes=2, resume_after_silence=True),
-                          *SILENCE)
+                          *SILENCE, progress=lines.append)
     assert not isinstance(result, Exception), result
     m = result.metrics
     assert m["path_completed"], m["reasons"]
     assert m["egm_holds"] >= 1 and m["egm_silent_ticks"] > 0
+    # Said when it happens, with its cause (5 s after the first correction: the move
+    # to the start pose takes ~3.7 s, so on the path; new-user QA8: holds on the path
+    # said nothing).
+    said = [line for line in lines if line.startswith("the station held the arm on the path")]
+    assert any("the robot went silent for watchdog_timeout" in line for line in said), lines
     # While the robot was silent the PC went on answering its last address, each
     # correction slowing down by at most what the joints' acceleration allows in a
     # cycle, to rest: a hold decelerates, it never steps.

@@ -227,7 +227,9 @@ class _ModeView:
     anchored = _Slot(12)  # 1.0 once the command starts at a first accepted reading
     running_seen = _Slot(13)  # 1.0 once a message said the robot is running
     missed_hold = _Slot(14)  # most unanswered cycles in a row of this hold
-    SIZE = 15
+    last_hold_reason = _Slot(15)  # SupervisorReason the latest hold began on
+    last_hold_time = _Slot(16)  # when it began, s
+    SIZE = 17
 
     def __init__(self, vector):
         self.vector = vector
@@ -238,7 +240,7 @@ class _ModeView:
         mode.state = SupervisorState.kHolding
         mode.reason = SupervisorReason.kNoMessageYet
         for name in ("wait_start", "joint", "value", "bound", "last_accepted_time",
-                     "last_command_time"):
+                     "last_command_time", "last_hold_time"):
             setattr(mode, name, math.nan)
         return mode
 
@@ -308,6 +310,28 @@ def DescribeSupervisor(mode, robot_not_running: list[str] | None = None) -> str:
                                             "model's limits against the controller's",
     }[reason]
     return f"EGM supervisor {state.name[1:].lower()}: {text}"
+
+
+# Why a hold began, for the line a run says of it after the hold may be over
+# (DescribeLastHold): the reason's own text needs the hold's values, gone by then.
+_HOLD_CAUSES = {
+    SupervisorReason.kSilence: "the robot went silent for watchdog_timeout",
+    SupervisorReason.kMissedCycles: "the PC fell behind: it left max_missed_cycles robot "
+                                    "cycles in a row unanswered",
+    SupervisorReason.kWaitingForReference: "the upstream reference did not start from "
+                                           "the held command",
+    SupervisorReason.kInvalidReference: "the control chain's reference was not finite",
+}
+
+
+def DescribeLastHold(mode) -> str | None:
+    """"at t = … s: <why>" of the latest hold the supervisor entered (None: none yet)."""
+    mode = _ModeView(mode)
+    if mode.holds < 1 or not math.isfinite(mode.last_hold_time):
+        return None
+    reason = SupervisorReason(int(mode.last_hold_reason))
+    cause = _HOLD_CAUSES.get(reason, reason.name[1:])
+    return f"at t = {mode.last_hold_time:.3f} s: {cause}"
 
 
 def _WaitingText(joint: int, difference: float, tolerance: float) -> str:
@@ -433,6 +457,10 @@ class EgmSupervisor(LeafSystem):
         """Holds entered and cycles whose command was clamped, so far."""
         mode = self._Mode(context)
         return {"holds": int(mode.holds), "clamped_cycles": int(mode.clamped)}
+
+    def DescribeLastHold(self, context) -> str | None:
+        """When and why the latest hold began (DescribeLastHold; None: none yet)."""
+        return DescribeLastHold(self._Mode(context).vector)
 
     def BrakeLimits(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(acceleration, position lower, position upper) its stops brake within, rad/s²
@@ -652,6 +680,7 @@ class EgmSupervisor(LeafSystem):
                     new = (SupervisorState.kStopped, SupervisorReason.kWaitingForReference)
         if new[0] == SupervisorState.kHolding and state == SupervisorState.kOk:
             mode.holds += 1
+            mode.last_hold_reason, mode.last_hold_time = new[1], now
         if new[0] == SupervisorState.kOk:
             mode.peak_silence = 0.0
         mode.state, mode.reason = new

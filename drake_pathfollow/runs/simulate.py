@@ -409,11 +409,21 @@ def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
     station = built.station_handle
     ramp_time = built.controller.speed_profile.ramp_time
     stalled_since = None
+    holds = station.HoldCount(context)
     try:
         while context.get_time() < time_limit:
             StopIfRequested(stop_requested, built, context)
             simulator.AdvanceTo(context.get_time() + _CHUNK)
             t = context.get_time()
+            # A hold on the path is said when it happens, as the move's are (new-user
+            # QA8: 4 holds on the path said nothing, the speed dropping to 0 three times).
+            held_now = station.HoldCount(context)
+            if held_now > holds:
+                count = "" if held_now - holds == 1 else f" ({held_now - holds} holds)"
+                say(f"the station held the arm on the path{count}, the latest "
+                    f"{station.DescribeLastHold(context)}; the path goes on from where "
+                    "its command stopped")
+                holds = held_now
             finished = finished_port.Eval(controller_context)[0] > 0.5
             sbar = built.projector.get_sbar_c_output_port().Eval(projector_context)[0]
             distance = built.projector.get_distance_output_port().Eval(projector_context)[0]

@@ -176,6 +176,14 @@ class EgmStationHandle(StationHandle):
             return super().DescribeNotReady(root_context)
         return self._loop.DescribeNotReady()
 
+    def HoldCount(self, root_context) -> int:
+        supervisor = self.diagram.GetSubsystemByName("egm_supervisor")
+        return supervisor.Counts(supervisor.GetMyContextFromRoot(root_context))["holds"]
+
+    def DescribeLastHold(self, root_context) -> str | None:
+        supervisor = self.diagram.GetSubsystemByName("egm_supervisor")
+        return supervisor.DescribeLastHold(supervisor.GetMyContextFromRoot(root_context))
+
     def DescribeHold(self, root_context) -> str:
         supervisor = self.diagram.GetSubsystemByName("egm_supervisor")
         context = supervisor.GetMyContextFromRoot(root_context)

@@ -71,6 +71,14 @@ class StationHandle:
         controller never stops."""
         return None
 
+    def HoldCount(self, root_context) -> int:
+        """Holds the station has entered so far (0: a station that never holds)."""
+        return 0
+
+    def DescribeLastHold(self, root_context) -> str | None:
+        """When and why the latest hold began (None: none, or not known)."""
+        return None
+
     def DescribeHold(self, root_context) -> str:
         """What holds the arm, in words."""
         return "held"
