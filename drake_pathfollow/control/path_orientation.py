@@ -76,7 +76,8 @@ def ToolOrientationsAlongPath(path: DesiredPath, sbar, travel_axis_E, approach_a
     with ``travel`` None or mode tool_axis, ToolOrientationOnPath (turned about the travel
     axis by the tilt angle); with tool_plane, the approach axis on the lead/tilt target
     (DesiredApproachAxisInPlane) and the heading as its policy carries it from the path
-    start (along the tangent there): ``hold`` transports it with the approach axis (the
+    start (along the policy's target there: the tangent, reverse's the path's line, so
+    the start pose, solved with this frame at s̄ = 0, is on it): ``hold`` transports it with the approach axis (the
     smallest rotation between neighbouring grid points) and turns it with the tool's way
     round the base axis, ``follow`` and ``reverse`` run the controller's heading filter
     along the path onto the tangent (follow) or the path's line (reverse, PathLine) at
@@ -427,7 +428,13 @@ def _CarryHeading(path, travel, Approach, Transported, cap=None):
         dP = np.array(path.PointFrameFloats(s)[1])
         b_new = Approach(s)
         if a_W is None:
-            a_W = HeadingTarget(dP, b_new)
+            # The start heading is the policy's target there (reverse: the path's line,
+            # not the first tangent, which on a 90° zigzag is 45° off it and left the
+            # plan creeping at 0.1 mm/s while the heading turned; the start pose is
+            # solved with this frame, ToolOrientationsAlongPath at s̄ = 0).
+            a_W = HeadingTarget(dP if line is None else line(s), b_new)
+            if a_W is None:
+                a_W = HeadingTarget(dP, b_new)
             g_previous = a_W
         else:
             a_W = Transported(a_W, b_W, grid[k - 1], s, b_new)

@@ -197,13 +197,55 @@ class DirectionTable:
         return (v[0] / n, v[1] / n, v[2] / n)
 
 
+# PathLine: the anisotropy (λ1 − λ2)/(λ1 + λ2) of the windowed line tensor from which a
+# direction dominates it and the line follows it; below, no direction is the path's (a
+# 90° zigzag's legs: 0.1–0.2; a circle or spiral of radius under ~30 mm with the default
+# window; a rectangle's corner), and the line turns evenly across the stretch onto the
+# next dominant direction, or is held to the path's end.
+LINE_DOMINANT_ANISOTROPY = 0.55
+# PathLine: a turn of the line from one side of the signed line to the other within this
+# of 90° is a tie (a rectangle's corner: the sides' lines are perpendicular, so +line and
+# −line are equally near), rad.
+LINE_TIE_ANGLE = math.radians(20.0)
+
+
+def _Slerp(a, b, fraction: float) -> np.ndarray:
+    """The unit vector ``fraction`` of the way from unit a to unit b on their arc."""
+    angle = math.atan2(float(np.linalg.norm(np.cross(a, b))), float(a @ b))
+    if angle < 1e-12:
+        return b
+    return (math.sin((1.0 - fraction) * angle) * a + math.sin(fraction * angle) * b) / (
+        math.sin(angle))
+
+
 class PathLine(DirectionTable):
-    """The line of the path at s̄, L(s̄): the dominant direction of the tangent's line
-    tensor t tᵀ averaged over ``window`` of arc length either side (clipped at the ends),
-    tabulated every ``spacing`` m and interpolated; its sign is kept continuous along the
-    path. Between parallel passes joined by a U-turn of radius R < 2·window/π the passes
-    outweigh the turn, so L stays along the passes through it; along a bend longer than
-    the window L follows the tangent."""
+    """The line of the path at s̄, L(s̄), tabulated every ``spacing`` m and interpolated,
+    signed, and carried along the path from its start. e1 is the dominant axis of the
+    tangent's line tensor t tᵀ averaged about s̄ with a triangle of half-width
+    √2·``window`` (the second moment of a box of ``window`` either side; normalised by
+    its part on the path at the ends):
+
+    - where a direction dominates the tensor (anisotropy (λ1 − λ2)/(λ1 + λ2) at least
+      LINE_DOMINANT_ANISOTROPY) L follows e1, keeping its sign continuous. Between
+      parallel passes joined by a U-turn of radius R < 2·window/π the passes outweigh the
+      turn, so L stays along the passes through it; along a bend longer than the window
+      L follows the tangent.
+    - where none does (a 90° zigzag's legs: 0.11; a circle of radius under ~33 mm with
+      the 30 mm window, a spiral in it; a rectangle's corner) the line is not the
+      path's: L turns evenly across the stretch from where it was onto the signed e1
+      where a direction dominates again, or is held to the end. Within a window of the
+      ends (clipped, so less path, more anisotropic) a row counts as no more anisotropic
+      than the nearest unclipped one. At the start, if nothing dominates, e1 is taken of
+      the tensor plus the mean tangent's c cᵀ (a zigzag's overall direction); L(0) is
+      signed along the first tangent.
+    - across such a stretch between two perpendicular lines (within LINE_TIE_ANGLE: a
+      rectangle's corner) +e1 and −e1 are equally near, a tie, and L turns back towards
+      the line it last turned away from (the first time, with the tangent): a 90° corner
+      cannot be taken with less than a quarter turn either way, but the heading then
+      alternates between the two sides' lines instead of winding by a quarter turn a
+      corner.
+    - L turns at most π/(2·window) rad per metre (the tangent's rate on the tightest bend
+      it follows, R = 2·window/π)."""
 
     def __init__(self, path, window: float, spacing: float = 0.5e-3):
         count = max(8, int(math.ceil(path.length / spacing)) + 1)
@@ -211,22 +253,99 @@ class PathLine(DirectionTable):
         t = path.velocity(sbar)
         t /= np.linalg.norm(t, axis=1)[:, None]
         tensor = np.einsum("ki,kj->kij", t, t).reshape(count, 9)
-        cumulative = np.vstack([np.zeros(9), np.cumsum(tensor, axis=0)])
-        half = max(1, int(round(window / (path.length / (count - 1)))))
-        low = np.clip(np.arange(count) - half, 0, count)
-        high = np.clip(np.arange(count) + half + 1, 0, count)
-        mean = ((cumulative[high] - cumulative[low]) / (high - low)[:, None]).reshape(
-            count, 3, 3)
-        _, vectors = np.linalg.eigh(mean)
-        line = vectors[:, :, 2]
-        # The eigenvector's sign is arbitrary: along the tangent at the start, then
-        # continuous.
+        step = path.length / (count - 1)
+        # A triangle of half-width √2·window has the box of half-width window's second
+        # moment: the same share of a U-turn in the average.
+        half = max(1, round(math.sqrt(2.0) * window / step))
+        # Weighted by a triangle (1 − |u|/(√2·window)), normalised by its part on the path
+        # (clipped at the ends): a box window's edges let a periodic path's tensor
+        # swing with the window's phase (a 90° zigzag of 18 mm legs in a 60 mm box:
+        # anisotropy 0.1–0.24, the line ±30°), the triangle's leave a fifth of that.
+        kernel = 1.0 - np.abs(np.arange(-half, half + 1)) / (half + 1)
+
+        def Windowed(column):
+            return np.convolve(column, kernel)[half:half + count]
+
+        norm = Windowed(np.ones(count))
+        mean = (np.column_stack([Windowed(tensor[:, j]) for j in range(9)])
+                / norm[:, None]).reshape(count, 3, 3)
+        chord_weighted = np.column_stack([Windowed(t[:, j]) for j in range(3)]) / norm[:, None]
+        values, vectors = np.linalg.eigh(mean)
+        e1 = vectors[:, :, 2]
+        anisotropy = (values[:, 2] - values[:, 1]) / np.maximum(
+            values[:, 2] + values[:, 1], 1e-300)
+        # Within a window of the ends the window is clipped, and less path looks more
+        # anisotropic (the first 42 mm of a 20 mm circle have a direction, the circle
+        # has none): those rows count as anisotropic only as far as the nearest
+        # unclipped window is.
+        first = min(half, (count - 1) // 2)
+        last = max(count - 1 - half, first)
+        anisotropy[:first] = np.minimum(anisotropy[:first], anisotropy[first])
+        anisotropy[last + 1:] = np.minimum(anisotropy[last + 1:], anisotropy[last])
+        dominant = anisotropy >= LINE_DOMINANT_ANISOTROPY
+        line = np.empty((count, 3))
+        if dominant[0]:
+            line[0] = e1[0]
+        else:
+            # The tensor plus the chord's (the mean tangent's) c cᵀ: a 90° zigzag's
+            # overall direction.
+            chord = chord_weighted[0]
+            line[0] = np.linalg.eigh(mean[0] + np.outer(chord, chord))[1][:, 2]
         if line[0] @ t[0] < 0:
             line[0] = -line[0]
+        max_turn = math.pi / (2.0 * window) * step
+        tie = math.sin(LINE_TIE_ANGLE)
+        # The next row at which a direction dominates, from each row on.
+        following = np.full(count + 1, -1)
+        for k in range(count - 1, -1, -1):
+            following[k] = k if dominant[k] else following[k + 1]
+        # The line L turned away from at the last tie; the signed e1 of the row before;
+        # across a stretch with no dominant direction: where it began, the line there,
+        # where it ends and the signed e1 there.
+        left, axis = None, line[0]
+        gap_start, gap_line, gap_end, gap_axis = 0, line[0], -1, None
         for k in range(1, count):
-            if line[k] @ line[k - 1] < 0:
-                line[k] = -line[k]
+            previous = line[k - 1]
+            if dominant[k]:
+                axis = e1[k] if e1[k] @ axis >= 0 else -e1[k]
+                goal = axis
+            else:
+                if dominant[k - 1] or k == 1:
+                    # A stretch with no dominant direction begins: the line turns
+                    # evenly across it onto the e1 where one dominates again, the
+                    # sign decided once.
+                    gap_start, gap_line, gap_end = k - 1, previous.copy(), following[k]
+                    gap_axis = None
+                    if gap_end >= 0:
+                        gap_axis = e1[gap_end]
+                        if abs(float(gap_axis @ previous)) < tie:
+                            # A tie (a rectangle's corner): back towards the line last
+                            # turned away from, else with the path's tangent there.
+                            reference = left if left is not None else t[gap_end]
+                            left = previous.copy()
+                        else:
+                            reference = previous
+                        if gap_axis @ reference < 0:
+                            gap_axis = -gap_axis
+                        axis = gap_axis
+                if gap_axis is None:
+                    goal = gap_line  # to the path's end: held
+                else:
+                    goal = _Slerp(gap_line, gap_axis,
+                                  (k - gap_start) / (gap_end - gap_start))
+            angle = math.atan2(vector3.Norm(vector3.Cross(previous, goal)),
+                               float(previous @ goal))
+            turn = min(angle, max_turn)
+            if turn > 0.0 and angle > 1e-12:
+                rotation_axis = Cross(previous, goal)
+                rotation_axis /= np.linalg.norm(rotation_axis)
+                current = RotateAbout(rotation_axis, previous, turn)
+            else:
+                current = previous
+            line[k] = current / np.linalg.norm(current)
         super().__init__(sbar, line)
+        # At the table's rows: the tensor's anisotropy and dominant axis (diagnostics).
+        self.anisotropy, self.axis = anisotropy, e1
 
 
 def BaseAzimuthRate(p_W, v_W) -> float:
