@@ -22,7 +22,7 @@ demo: $(STAMP)
 # fails if either does.
 test: $(STAMP)
 	status=0; \
-	$(BIN)/python -m pytest -q -n 2 --dist loadgroup -m "not realtime" || status=1; \
+	$(BIN)/python -m pytest -q -n 2 --dist loadscope -m "not realtime" || status=1; \
 	$(BIN)/python -m pytest -q -m realtime || status=1; \
 	exit $$status
 

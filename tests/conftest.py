@@ -27,20 +27,16 @@ REALTIME_MODULES = {
 }
 # Single tests of that kind in other modules (the notebook that runs an EGM session).
 REALTIME_TESTS = {"test_notebooks.py::test_notebook_runs[egm_station]"}
-# Tests that must not run beside each other: each notebook checks that nothing new
-# appears beside the notebooks while it runs, so under pytest-xdist they share one
-# worker (--dist loadgroup).
-SERIAL_GROUPS = {"test_notebooks": "notebooks"}
+# The rest runs with --dist loadscope: a module's tests on one worker, so that a module's
+# fixtures (four raster runs in test_travel_modes) are made once, and the notebooks, each
+# checking that nothing new appears beside them while it runs, never run side by side.
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        module = item.path.stem
-        if (module in REALTIME_MODULES
+        if (item.path.stem in REALTIME_MODULES
                 or f"{item.path.name}::{item.name}" in REALTIME_TESTS):
             item.add_marker(pytest.mark.realtime)
-        elif module in SERIAL_GROUPS:
-            item.add_marker(pytest.mark.xdist_group(SERIAL_GROUPS[module]))
 
 
 @pytest.fixture(scope="session")

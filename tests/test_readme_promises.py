@@ -198,12 +198,13 @@ def test_an_unreachable_path_point_fails_before_any_motion_naming_it(command, tm
 
 def test_run_on_robot_checks_the_reach_before_it_moves(kinematic_gear_flank, tmp_path):
     # The same through the library: RunScenario raises before it has touched the station
-    # (the simulated arm would start at its home pose) and writes nothing.
+    # (the simulated arm would start at its home pose) and writes nothing: its output
+    # folder is not even made (a refused run leaves the folder as it was).
     scenario = LoadScenario(filename=kinematic_gear_flank)
     scenario.start_offset = [1.0, 0.0, 0.0]
     with pytest.raises(UnreachableError, match=r"start pose is out of reach: tool at \["):
         RunScenario(scenario, out_dir=tmp_path / "out", realtime=False)
-    assert not any((tmp_path / "out").iterdir())
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.fixture(scope="module")

@@ -211,9 +211,17 @@ def test_a_case_given_twice_among_many_is_named(tmp_path):
         RunStudy(cases, Square, tmp_path, progress=False, fingerprint="f")
 
 
+def _RestoreSigint():
+    # A command started in the background of a non-interactive shell (CI's own runner
+    # may be) inherits SIGINT ignored, and Python then keeps it ignored: the SIGINT these
+    # tests send would go unheard. A user's terminal gives the sweep the default.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _SweepProcess(*arguments):
     return subprocess.Popen([*CLI, "sweep", *map(str, arguments)], cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_RestoreSigint)
 
 
 def _ReadUntil(stream, text: str, timeout: float) -> list[str]:
