@@ -22,8 +22,8 @@ demo: $(STAMP)
 # fails if either does.
 test: $(STAMP)
 	status=0; \
-	$(BIN)/python -m pytest -q -n 2 --dist loadscope -m "not realtime" || status=1; \
-	$(BIN)/python -m pytest -q -m realtime || status=1; \
+	$(BIN)/python -m pytest -q -n 2 --dist loadscope -m "not realtime" --durations=15 || status=1; \
+	$(BIN)/python -m pytest -q -m realtime --durations=15 || status=1; \
 	exit $$status
 
 # Every benchmark; results (Markdown + JSON) in benchmarks/results/.

@@ -19,12 +19,12 @@ REALTIME_MODULES = {
     "test_loop_timing", "test_readme_promises", "test_run_end_time_limit",
     "test_run_signals_hup", "test_simulate_outputs", "test_study_inputs", "test_sweep",
     "test_sweep_qa5",
-    # An in-process robot that waits a cycle for each answer (LagRobot), or a timer
-    # that sends it a message mid-run.
-    "test_egm_period_check", "test_egm_start_backlog", "test_egm_start_beyond_limit",
-    "test_egm_tm_jitter", "test_run_approach_logged", "test_run_end_on_robot",
-    "test_run_start_messages",
 }
+# (The in-process LagRobot's modules — test_run_end_on_robot, test_run_start_messages,
+# test_run_approach_logged, test_egm_period_check, test_egm_start_backlog,
+# test_egm_tm_jitter, test_egm_start_beyond_limit — run on both cores: the robot waits up
+# to a cycle for each answer in the PC's own process, so the other worker's process does
+# not starve it; they passed in full runs at a load of 4.7 on 2 cores.)
 # Single tests of that kind in other modules (the notebook that runs an EGM session).
 REALTIME_TESTS = {"test_notebooks.py::test_notebook_runs[egm_station]"}
 # The rest runs with --dist loadscope: a module's tests on one worker, so that a module's
