@@ -486,17 +486,11 @@ class EgmSupervisor(LeafSystem):
         feedback_limit_margin. The driving loop asks it of the messages superseded in a
         backlog (QA8: a NaN there was never judged)."""
         q = np.asarray(q, dtype=float)
-        if q.shape != self._lower.shape or not np.all(np.isfinite(q)):
-            return True
-        margin = self._settings.feedback_limit_margin
-        return bool(np.any(q < self._lower - margin) or np.any(q > self._upper + margin))
+        return q.shape != self._lower.shape or self._AbsurdReading(q) is not None
 
-    # --- the checks ------------------------------------------------------------------
-
-    def _FeedbackFault(self, q, q_accepted, dt_accepted, q_command, v_command,
-                       first: bool):
-        """(reason, joint, value, bound) of the first thing wrong with a reading, or
-        None."""
+    def _AbsurdReading(self, q):
+        """(reason, joint, value, bound) of a reading wrong whatever came before it (a
+        joint not finite, or beyond its limit plus feedback_limit_margin), or None."""
         bad = np.flatnonzero(~np.isfinite(q))
         if bad.size:
             return SupervisorReason.kFeedbackNotFinite, bad[0], q[bad[0]], math.nan
@@ -506,6 +500,17 @@ class EgmSupervisor(LeafSystem):
                 return SupervisorReason.kFeedbackOutOfRange, i, q[i], self._lower[i]
             if q[i] > self._upper[i] + margin:
                 return SupervisorReason.kFeedbackOutOfRange, i, q[i], self._upper[i]
+        return None
+
+    # --- the checks ------------------------------------------------------------------
+
+    def _FeedbackFault(self, q, q_accepted, dt_accepted, q_command, v_command,
+                       first: bool):
+        """(reason, joint, value, bound) of the first thing wrong with a reading, or
+        None."""
+        absurd = self._AbsurdReading(q)
+        if absurd is not None:
+            return absurd
         if first:
             # Inside the margin but beyond the limit: the first command, clipped into the
             # limits, would step there at zero speed within one cycle (QA: 1.5 deg in
