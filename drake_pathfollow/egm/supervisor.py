@@ -229,7 +229,10 @@ class _ModeView:
     missed_hold = _Slot(14)  # most unanswered cycles in a row of this hold
     last_hold_reason = _Slot(15)  # SupervisorReason the latest hold began on
     last_hold_time = _Slot(16)  # when it began, s
-    SIZE = 17
+    # Holds entered per cause (_HOLD_CAUSES' order, HOLD_CAUSE_SLOTS): a line said after
+    # several holds names every cause, not only the latest's (CI: a silence on the path
+    # followed by a hold of a loaded PC was said as the PC's alone).
+    SIZE = 21
 
     def __init__(self, vector):
         self.vector = vector
@@ -322,6 +325,22 @@ _HOLD_CAUSES = {
                                            "the held command",
     SupervisorReason.kInvalidReference: "the control chain's reference was not finite",
 }
+
+
+# The mode's slots counting each cause's holds (after _ModeView's named ones).
+HOLD_CAUSE_SLOTS = {reason: 17 + i for i, reason in enumerate(_HOLD_CAUSES)}
+
+
+def HoldCauseCounts(mode) -> dict[str, int]:
+    """Holds entered so far per cause, by the cause's words (_HOLD_CAUSES); a hold
+    for a reason not listed there is counted under its reason's name."""
+    vector = _ModeView(mode).vector
+    counts = {_HOLD_CAUSES[reason]: int(vector[slot])
+              for reason, slot in HOLD_CAUSE_SLOTS.items()}
+    listed = sum(counts.values())
+    if int(vector[_ModeView.holds.index]) > listed:
+        counts["other causes"] = int(vector[_ModeView.holds.index]) - listed
+    return counts
 
 
 def DescribeLastHold(mode) -> str | None:
@@ -461,6 +480,10 @@ class EgmSupervisor(LeafSystem):
     def DescribeLastHold(self, context) -> str | None:
         """When and why the latest hold began (DescribeLastHold; None: none yet)."""
         return DescribeLastHold(self._Mode(context).vector)
+
+    def HoldCauseCounts(self, context) -> dict[str, int]:
+        """Holds entered so far per cause, in words (HoldCauseCounts)."""
+        return HoldCauseCounts(self._Mode(context).vector)
 
     def BrakeLimits(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(acceleration, position lower, position upper) its stops brake within, rad/s²
@@ -686,6 +709,9 @@ class EgmSupervisor(LeafSystem):
         if new[0] == SupervisorState.kHolding and state == SupervisorState.kOk:
             mode.holds += 1
             mode.last_hold_reason, mode.last_hold_time = new[1], now
+            slot = HOLD_CAUSE_SLOTS.get(SupervisorReason(new[1]))
+            if slot is not None:
+                mode.vector[slot] += 1
         if new[0] == SupervisorState.kOk:
             mode.peak_silence = 0.0
         mode.state, mode.reason = new

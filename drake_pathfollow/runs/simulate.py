@@ -410,6 +410,7 @@ def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
     ramp_time = built.controller.speed_profile.ramp_time
     stalled_since = None
     holds = station.HoldCount(context)
+    causes = station.HoldCauseCounts(context)
     try:
         while context.get_time() < time_limit:
             StopIfRequested(stop_requested, built, context)
@@ -419,11 +420,10 @@ def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
             # QA8: 4 holds on the path said nothing, the speed dropping to 0 three times).
             held_now = station.HoldCount(context)
             if held_now > holds:
-                count = "" if held_now - holds == 1 else f" ({held_now - holds} holds)"
-                say(f"the station held the arm on the path{count}, the latest "
-                    f"{station.DescribeLastHold(context)}; the path goes on from where "
-                    "its command stopped")
-                holds = held_now
+                causes_now = station.HoldCauseCounts(context)
+                say(DescribeHoldsOnThePath(held_now - holds, causes, causes_now,
+                                           station.DescribeLastHold(context)))
+                holds, causes = held_now, causes_now
             finished = finished_port.Eval(controller_context)[0] > 0.5
             sbar = built.projector.get_sbar_c_output_port().Eval(projector_context)[0]
             distance = built.projector.get_distance_output_port().Eval(projector_context)[0]
@@ -456,6 +456,23 @@ def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
     except Exception as e:  # noqa: BLE001 — the caller keeps the log, then raises it
         return e
     return None
+
+
+def DescribeHoldsOnThePath(count: int, causes_before: dict[str, int],
+                           causes_now: dict[str, int], latest: str | None) -> str:
+    """The line said of ``count`` holds that began on the path since the last such
+    line: each cause with its count when they differ or are several (the holds per cause
+    before and now, HoldCauseCounts), and when and why the latest began."""
+    new = {cause: n - causes_before.get(cause, 0) for cause, n in causes_now.items()
+           if n > causes_before.get(cause, 0)}
+    text = "the station held the arm on the path"
+    if count > 1:
+        text += f" ({count} holds"
+        if len(new) > 1:
+            text += ": " + "; ".join(f"{n} because {cause}" for cause, n in new.items())
+        text += ")"
+    return (f"{text}, the latest {latest}; the path goes on from where its command "
+            "stopped")
 
 
 def StopIfRequested(stop_requested, built: PathFollowingDiagram, context) -> None:

@@ -184,6 +184,10 @@ class EgmStationHandle(StationHandle):
         supervisor = self.diagram.GetSubsystemByName("egm_supervisor")
         return supervisor.DescribeLastHold(supervisor.GetMyContextFromRoot(root_context))
 
+    def HoldCauseCounts(self, root_context) -> dict[str, int]:
+        supervisor = self.diagram.GetSubsystemByName("egm_supervisor")
+        return supervisor.HoldCauseCounts(supervisor.GetMyContextFromRoot(root_context))
+
     def DescribeHold(self, root_context) -> str:
         supervisor = self.diagram.GetSubsystemByName("egm_supervisor")
         context = supervisor.GetMyContextFromRoot(root_context)

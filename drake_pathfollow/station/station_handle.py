@@ -79,6 +79,11 @@ class StationHandle:
         """When and why the latest hold began (None: none, or not known)."""
         return None
 
+    def HoldCauseCounts(self, root_context) -> dict[str, int]:
+        """Holds entered so far per cause, in words (empty: a station that never
+        holds, or does not know why)."""
+        return {}
+
     def DescribeHold(self, root_context) -> str:
         """What holds the arm, in words."""
         return "held"
