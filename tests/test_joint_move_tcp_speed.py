@@ -130,3 +130,35 @@ def test_the_peak_bound_holds_between_the_samples(robot):
 def test_the_scenario_refuses_a_tcp_cap_that_is_not_a_positive_speed(station, value):
     with pytest.raises(ScenarioError, match=r"station\.max_move_tcp_speed must be > 0 m/s"):
         CheckScenario(Scenario(station=station(max_move_tcp_speed=value)))
+
+
+def test_planning_and_saying_a_move_takes_few_kinematics_evaluations():
+    # Planned between two EGM cycles at the move's start, while the robot waits for
+    # answers: an even 1 % grid evaluated the Jacobian ~1000 times for every move, twice
+    # (the plan, then the peak it says), 60 ms on this machine, and every run held at its
+    # start for "the PC fell behind". Now each move's factors are bounded within
+    # max_samples evaluations (the bound halving only near the peak), and the peak said
+    # reuses the plan's.
+    plant, frame_E, _, tcp_speed, source, _ = _Source("irb120", EgmStation())
+    calls = [0]
+    jacobian = tcp_speed._Jacobian
+
+    def Counted(q):
+        calls[0] += 1
+        return jacobian(q)
+
+    tcp_speed._Jacobian = Counted
+    q0 = HomePositions("irb120")
+    rng = np.random.default_rng(3)
+    for dq in (STEP, *rng.uniform(-1.5, 1.5, (5, 6))):
+        calls[0] = 0
+        context = source.CreateDefaultContext()
+        source.PlanMove(context, q0, q0 + dq, 0.0)
+        source.PeakTcpSpeed(context)
+        assert calls[0] <= 512, calls[0]
+        # The bound holds (test_the_peak_bound_holds_between_the_samples checks it
+        # against a dense grid) and is within the slack where the halving reached it.
+        sampled, bound = tcp_speed.PeakFactors(q0, q0 + dq)
+        assert sampled <= bound
+        if calls[0] < 512:
+            assert bound <= sampled * 1.05 * (1 + 1e-12)

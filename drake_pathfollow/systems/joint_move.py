@@ -1,6 +1,7 @@
 """JointMoveSource and CommandSelector: bring a real arm from wherever it is to the start
 pose in joint space, then hand the station over to the path-following chain."""
 
+import heapq
 import math
 
 import numpy as np
@@ -47,19 +48,27 @@ class MoveTcpSpeed:
 
     Along q(x) = q0 + s(x)·Δq (x = t/T) the TCP moves at |J(q)·Δq|·s'(x)/T: a shape
     factor g(x) = |J(q(x))·Δq|·s'(x) (m) over the duration. :meth:`PeakFactors`
-    samples g at N + 1 evenly spaced x and bounds it between the samples. Every joint
-    between the base and the TCP is revolute, so with R the chain's length (the sum of
-    the distances from each joint's origin to the next, and from the last to the TCP:
-    no joint axis is farther from the TCP) and L = Σ|Δq_j|: |dp/ds| ≤ R·L and
-    |d²p/ds²| ≤ R·L² (each ∂²p/∂q_j∂q_k is an axis crossed with a lever ≤ R), hence
-    |g'(x)| ≤ G = R·L·(L·(15/8)² + 10/√3), and between two samples Δx apart g exceeds
-    the larger of them by at most G·Δx/2. N is chosen so that this slack is at most
-    ``relative_slack`` of the largest sample (at most ``max_samples``: beyond, the
-    bound is looser, the move only slower).
+    samples g and bounds it between the samples. Every joint between the base and the
+    TCP is revolute, so with R the chain's length (the sum of the distances from each
+    joint's origin to the next, and from the last to the TCP: no joint axis is farther
+    from the TCP) and L = Σ|Δq_j|: |dp/ds| ≤ R·L and |d²p/ds²| ≤ R·L² (each
+    ∂²p/∂q_j∂q_k is an axis crossed with a lever ≤ R), hence |g'(x)| ≤ G =
+    R·L·(L·(15/8)² + 10/√3), and between two samples Δx apart g exceeds the larger of
+    them by at most G·Δx/2. From 32 even intervals, the interval whose bound is highest
+    is halved until no bound exceeds the largest sample by more than
+    ``relative_slack`` of it (or ``max_samples`` have been taken: the bound is then
+    looser, the move only slower). Only the intervals near the peak need halving: a
+    median of 280 samples over random moves of the IRB 120 (5 ms), at most 512 (20 ms,
+    5 EGM cycles), where an even grid at 1 % took ~1000 for every move, ~30 ms, twice
+    at each move's start: the EGM loop then left 15 cycles unanswered, a hold of the PC
+    "falling behind" before the arm moved, on every run. The defaults' 5 % slack makes
+    a move capped by the TCP speed at most 5 % slower than it could be (13 % where
+    512 samples do not reach it). The last few moves' factors are remembered, so that
+    the peak said of a planned move costs nothing.
     """
 
-    def __init__(self, plant, frame_E, *, relative_slack: float = 0.01,
-                 max_samples: int = 1024):
+    def __init__(self, plant, frame_E, *, relative_slack: float = 0.05,
+                 max_samples: int = 512):
         if not relative_slack > 0:
             raise ValueError(f"MoveTcpSpeed: relative_slack must be > 0, got "
                              f"{relative_slack}")
@@ -73,6 +82,7 @@ class MoveTcpSpeed:
         self._max_samples = max_samples
         self._chain = _RevoluteChain(plant, frame_E.body())
         self._reach = None
+        self._remembered = {}
 
     @property
     def reach(self) -> float:
@@ -90,24 +100,42 @@ class MoveTcpSpeed:
         speed over a duration T is the first / T, and at most the second / T."""
         q0 = np.asarray(q_start, float)
         dq = np.asarray(q_goal, float) - q0
+        key = (q0.tobytes(), dq.tobytes())
+        if key in self._remembered:
+            return self._remembered[key]
         L = float(np.abs(dq).sum())
         if L == 0.0:
             return 0.0, 0.0
         G = self.reach * L * (L * _PEAK_SPEED ** 2 + _PEAK_ACCELERATION)
-        coarse = self._LargestSample(q0, dq, 32)
-        wanted = G / (2.0 * self._relative_slack * max(coarse, 1e-12))
-        samples = int(min(self._max_samples, max(32, math.ceil(wanted))))
-        largest = max(coarse, self._LargestSample(q0, dq, samples))
-        return largest, largest + G / (2.0 * samples)
+        x = np.linspace(0.0, 1.0, 33)
+        g = [self._ShapeFactor(q0, dq, xi) for xi in x]
+        largest = max(g)
+        # Max-heap of (−bound, left, right, g(left), g(right)) over the intervals.
+        heap = [(-(max(ga, gb) + G * (b - a) / 2.0), a, b, ga, gb)
+                for a, b, ga, gb in zip(x[:-1], x[1:], g[:-1], g[1:])]
+        heapq.heapify(heap)
+        samples = len(x)
+        while (-heap[0][0] > largest * (1.0 + self._relative_slack)
+               and samples < self._max_samples):
+            _, a, b, ga, gb = heapq.heappop(heap)
+            m = 0.5 * (a + b)
+            gm = self._ShapeFactor(q0, dq, m)
+            samples += 1
+            largest = max(largest, gm)
+            half = G * (m - a) / 2.0
+            heapq.heappush(heap, (-(max(ga, gm) + half), a, m, ga, gm))
+            heapq.heappush(heap, (-(max(gm, gb) + half), m, b, gm, gb))
+        result = (largest, max(largest, -heap[0][0]))
+        if len(self._remembered) >= 8:
+            self._remembered.pop(next(iter(self._remembered)))
+        self._remembered[key] = result
+        return result
 
-    def _LargestSample(self, q0, dq, samples: int) -> float:
-        largest = 0.0
-        for x in np.linspace(0.0, 1.0, samples + 1):
-            s = x ** 3 * (10 - 15 * x + 6 * x * x)
-            ds = 30 * x * x * (1 - x) ** 2
-            largest = max(largest, ds * float(np.linalg.norm(
-                self._Jacobian(q0 + s * dq) @ dq)))
-        return largest
+    def _ShapeFactor(self, q0, dq, x: float) -> float:
+        """g(x) = |J(q0 + s(x)·Δq)·Δq|·s'(x), m."""
+        s = x ** 3 * (10 - 15 * x + 6 * x * x)
+        ds = 30 * x * x * (1 - x) ** 2
+        return ds * float(np.linalg.norm(self._Jacobian(q0 + s * dq) @ dq))
 
     def _Jacobian(self, q) -> np.ndarray:
         plant, context = self._plant, self._context
