@@ -13,11 +13,14 @@ import time
 import numpy as np
 import pytest
 
+from drake_pathfollow.scenario import LoadScenario
+from test_egm_end_to_end import StartJoints
+
 # --listen and --controller set the station's addresses; the scenario resumes after a
 # silence (on a loaded machine the fake controller's process itself stalls 60 ms and
 # more now and then, an outage that ends a run that does not resume).
 SCENARIO = """
-path: {source: blade_raster, generator_args: {passes: 1}, speed: 0.01}
+path: {source: blade_raster, generator_args: {passes: 1}, speed: 0.02}
 controller: {latency_compensation: 0.018}
 start_offset: [0.0, -0.005, 0.0]
 station: !EgmStation {resume_after_silence: true}
@@ -60,9 +63,12 @@ def StartRun(tmp_path, *options):
     return run, port
 
 
-def StartFakeController(port, log_csv):
+def StartFakeController(port, log_csv, from_home=False):
+    """The fake controller, its arm at the scenario's start pose (its move to the
+    start then takes 0.8 s, not ~3.7 s from the home pose) unless ``from_home``."""
+    joints = () if from_home else StartJoints(LoadScenario(data=SCENARIO))
     fake = Process(*CLI, "fake-controller", "--target", f"127.0.0.1:{port}",
-                   "--duration", "60", "--log-csv", str(log_csv))
+                   "--duration", "60", "--log-csv", str(log_csv), *joints)
     fake.WaitFor("fake-controller: irb120 sending EGM")
     return fake
 
@@ -90,7 +96,8 @@ def LastCorrections(log_csv, n=3):
 
 def test_run_and_fake_controller_through_the_cli(tmp_path):
     run, port = StartRun(tmp_path)
-    fake = StartFakeController(port, tmp_path / "robot.csv")
+    # From the home pose: the whole move to the start, as a user's first run has it.
+    fake = StartFakeController(port, tmp_path / "robot.csv", from_home=True)
     try:
         code, out, err = run.Finish(timeout=120)
     finally:

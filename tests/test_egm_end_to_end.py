@@ -7,6 +7,7 @@ shows what the arm was told and did, faults end the run naming their cause, and 
 PC's socket is bound once (port 0) and handed to the run (no probe-then-bind race)."""
 
 import csv
+import dataclasses
 import math
 import re
 import signal
@@ -17,18 +18,24 @@ import time
 import numpy as np
 
 from drake_pathfollow.models import GetRobotLimits, MakeRobotPlant
+from drake_pathfollow.planning.plan_run import PlanRun
 from drake_pathfollow.runs.run_on_robot import RobotNotReady, RunScenario
 from drake_pathfollow.scenario import EgmStation, LoadScenario
 from drake_pathfollow.runs.simulate import SimulationError
 from drake_pathfollow.station.egm_settings import OpenEgmTransport
 
+# The path speed of the runs that measure the arm's speed on the path: at 10 mm/s the
+# ramps from rest and to the stop (0.3 s each at max_acceleration) leave most of the
+# 60 mm steady. The runs about faults and the protocol go at FAULT_SPEED: half the time.
 SPEED = 0.01
+FAULT_SPEED = 0.02
 PLANT = MakeRobotPlant("irb120")
 LIMITS = GetRobotLimits(PLANT, PLANT.GetJointByName("joint_1").model_instance())
 
 
-def ShortBladeScenario(passes: int = 1, resume_after_silence: bool = True, **station):
-    # One pass over the blade (60 mm) at 10 mm/s, starting 5 mm beside the path.
+def ShortBladeScenario(passes: int = 1, resume_after_silence: bool = True, *,
+                       speed: float = FAULT_SPEED, **station):
+    # One pass over the blade (60 mm) at ``speed``, starting 5 mm beside the path.
     # The fake controller's lag is 8 ms + 6 ms, plus one EGM cycle: the latency the
     # controller compensates (the EGM station cannot know it, as on a real cell).
     # Resuming after a silence unless a test is about not resuming: on a loaded machine
@@ -38,7 +45,7 @@ def ShortBladeScenario(passes: int = 1, resume_after_silence: bool = True, **sta
 path: {source: blade_raster, generator_args: {passes: PASSES}, speed: SPEED}
 controller: {latency_compensation: 0.018}
 start_offset: [0.0, -0.005, 0.0]
-""".replace("PASSES", str(passes)).replace("SPEED", str(SPEED)))
+""".replace("PASSES", str(passes)).replace("SPEED", str(speed)))
     scenario.station = EgmStation(listen_host="127.0.0.1", listen_port=0,
                                   controller_host="127.0.0.1",
                                   resume_after_silence=resume_after_silence, **station)
@@ -70,14 +77,33 @@ class FakeControllerProcess:
         return {key: np.array([float(row[key]) for row in rows]) for key in rows[0]}
 
 
-def Run(tmp_path, scenario, *options, progress=None, **run_options):
+_START_JOINTS_DEG = {}
+
+
+def StartJoints(scenario) -> tuple[str, ...]:
+    """``--initial-joints`` of a fake controller whose arm stands at ``scenario``'s
+    planned start pose: the move to the start then takes its shortest (0.5 s and the
+    0.3 s settling, against ~3.7 s from the home pose), which the tests that are not
+    about the move need not wait for. Planned once per scenario."""
+    key = repr(dataclasses.replace(scenario, station=None))
+    if key not in _START_JOINTS_DEG:
+        _START_JOINTS_DEG[key] = tuple(
+            f"{q:.9f}" for q in np.rad2deg(PlanRun(scenario).q_start))
+    return ("--initial-joints", *_START_JOINTS_DEG[key])
+
+
+def Run(tmp_path, scenario, *options, progress=None, from_home=False, **run_options):
     """Runs ``scenario`` against a fake controller with ``options``; returns (result or
-    the exception, fake controller's summary line, the fake controller).
+    the exception, fake controller's summary line, the fake controller). The fake arm
+    stands at the scenario's start pose (StartJoints) unless ``from_home`` or
+    ``options`` give its joints.
 
     The fake controller starts when the run says it waits for the robot, as RAPID starts
     EGM once the PC listens: started earlier, its datagrams would queue while the
     diagram is built (it waits for the PC's first answer, --wait-for-pc-s, but the
     fault times counted from its start would then fall elsewhere)."""
+    if not from_home and "--initial-joints" not in options:
+        options = (*options, *StartJoints(scenario))
     transport = OpenEgmTransport(scenario.station)
     port = transport.local_address()[1]
     fake = []
@@ -144,7 +170,7 @@ def CheckHoldsAreStalls(m, max_missed_cycles=EgmStation().max_missed_cycles):
 
 
 def test_short_blade_path_over_loopback(tmp_path):
-    result, summary, fake = Run(tmp_path, ShortBladeScenario())
+    result, summary, fake = Run(tmp_path, ShortBladeScenario(speed=SPEED))
     assert not isinstance(result, Exception), result
     m = result.metrics
     assert m["path_completed"], m["reasons"]
@@ -174,34 +200,46 @@ def test_loss_and_jitter(tmp_path):
     assert "dropped_by_loss=0 " not in summary
 
 
-# The faults are timed from the PC's first correction (its loop is running): the arm
-# moves to the start (about 2 s with the settling) and follows the path (6 s a pass).
-SILENCE = ("--silence-at", "5.0", "--silence-ms", "200", "--faults-from",
+# The faults are timed from the PC's first correction (its loop is running): the arm,
+# standing at the start pose (StartJoints), moves to it in 0.8 s with the settling, then
+# follows the path (3 s a pass at FAULT_SPEED).
+SILENCE_AT = 3.0
+SILENCE = ("--silence-at", str(SILENCE_AT), "--silence-ms", "200", "--faults-from",
            "first-correction")
 
 
 def test_silence_holds_decelerating_then_resumes(tmp_path):
     lines = []
-    result, _, fake = Run(tmp_path, ShortBladeScenario(passes=2, resume_after_silence=True),
+    result, _, fake = Run(tmp_path, ShortBladeScenario(resume_after_silence=True),
                           *SILENCE, progress=lines.append)
     assert not isinstance(result, Exception), result
     m = result.metrics
     assert m["path_completed"], m["reasons"]
     assert m["egm_holds"] >= 1 and m["egm_silent_ticks"] > 0
-    # Said when it happens, with its cause (5 s after the first correction: the move
-    # to the start pose takes ~3.7 s, so on the path; new-user QA8: holds on the path
-    # said nothing).
-    said = [line for line in lines if line.startswith("the station held the arm on the path")]
-    assert any("the robot went silent for watchdog_timeout" in line for line in said), lines
-    # While the robot was silent the PC went on answering its last address, each
-    # correction slowing down by at most what the joints' acceleration allows in a
-    # cycle, to rest: a hold decelerates, it never steps.
     log = fake.Log()
     v = np.column_stack([log[f"v_ref_{i}"] for i in range(1, 7)])
     applied = log["applied"] > 0.5
     t_first = log["time"][np.argmax(applied)]
-    silent = (applied & (log["time"] >= t_first + 5.0 + 0.012)
-              & (log["time"] < t_first + 5.2))
+    # Said when it happens, with its cause (new-user QA8: holds on the path said
+    # nothing). SILENCE_AT after the first correction is on the path when the move to
+    # the start pose takes its 0.8 s; a move held by a loaded PC (CI) ends later, and the
+    # silence may then fall in the move: its line says it. On the robot's clock, the
+    # PC's t = 0 is the message with header.tm = egm_first_tm_ms; the path's log starts
+    # at its start.
+    silence_pc = t_first + SILENCE_AT - m["egm_first_tm_ms"] * 1e-3
+    if silence_pc >= result.log.t[0]:
+        said = [line for line in lines
+                if line.startswith("the station held the arm on the path")]
+        assert any("the robot went silent for watchdog_timeout" in line
+                   for line in said), lines
+    else:
+        said = [line for line in lines if line.startswith("held during the move")]
+        assert any("the robot has been silent" in line for line in said), lines
+    # While the robot was silent the PC went on answering its last address, each
+    # correction slowing down by at most what the joints' acceleration allows in a
+    # cycle, to rest: a hold decelerates, it never steps.
+    silent = (applied & (log["time"] >= t_first + SILENCE_AT + 0.012)
+              & (log["time"] < t_first + SILENCE_AT + 0.2))
     rows = np.flatnonzero(silent)
     assert rows.size > 10, "the PC did not answer during the silence"
     speeds = np.abs(v[rows])
@@ -214,8 +252,7 @@ def test_silence_holds_decelerating_then_resumes(tmp_path):
 
 
 def test_silence_ends_the_run_when_not_resuming(tmp_path):
-    result, _, _ = Run(tmp_path, ShortBladeScenario(passes=2, resume_after_silence=False),
-                       *SILENCE)
+    result, _, _ = Run(tmp_path, ShortBladeScenario(resume_after_silence=False), *SILENCE)
     assert isinstance(result, SimulationError)
     assert "resume_after_silence is false" in str(result)
     assert result.metrics is not None, "the silence came before the path started"
@@ -230,7 +267,8 @@ def test_a_hold_during_the_move_to_the_start_resumes_from_where_the_command_stop
     said = []
     result, summary, _ = Run(tmp_path, ShortBladeScenario(),
                              "--silence-at", "0.8", "--silence-ms", "40",
-                             "--faults-from", "first-correction", progress=said.append)
+                             "--faults-from", "first-correction", progress=said.append,
+                             from_home=True)
     assert "silenced=0 " not in summary
     assert not isinstance(result, Exception), result
     assert any("held" in line and "move" in line for line in said), said
@@ -348,7 +386,7 @@ def test_a_flood_from_another_host_does_not_stall_the_loop(tmp_path):
     transport = OpenEgmTransport(scenario.station)
     port = transport.local_address()[1]
     flood = subprocess.Popen([sys.executable, "-c", FLOOD, str(port), "30"])
-    fake = FakeControllerProcess(port, tmp_path / "robot.csv")
+    fake = FakeControllerProcess(port, tmp_path / "robot.csv", *StartJoints(scenario))
     try:
         result = RunScenario(scenario, out_dir=tmp_path / "run", transport=transport,
                              save_figures=False)
@@ -370,7 +408,7 @@ def test_the_path_keeps_its_speed_with_a_core_kept_busy(tmp_path):
         "while time.monotonic() < end:\n    pass\n")])
     try:
         time.sleep(0.2)
-        result, _, fake = Run(tmp_path, ShortBladeScenario())
+        result, _, fake = Run(tmp_path, ShortBladeScenario(speed=SPEED))
     finally:
         busy.kill()
         busy.wait()

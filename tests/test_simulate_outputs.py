@@ -1,7 +1,8 @@
-"""What `drake-pathfollow simulate` leaves in --out and says on the terminal, each run in
-its own process as a user starts it: no output of an earlier run left beside a new run's;
-a SIGINT or SIGTERM stops the run, which writes what it has and exits 128 + the signal;
-a speed the path cannot reach is said, with what capped it (issue #12)."""
+"""What `drake-pathfollow simulate` leaves in --out when a signal stops it, each run in its
+own process as a user starts it (a SIGINT or SIGTERM stops the run, which writes what it
+has and exits 128 + the signal), and a live run paced to the wall clock: the tests of
+simulate against the wall clock (tests/conftest.py REALTIME_MODULES); the rest of what it
+leaves and says is in test_simulate_refusals_and_caps.py."""
 
 import json
 import re
@@ -10,11 +11,9 @@ import subprocess
 import sys
 import time
 
-import numpy as np
 import pytest
 
 from drake_pathfollow.models import ModelsDirectory
-from drake_pathfollow.path import SavePoints
 
 CLI = [sys.executable, "-m", "drake_pathfollow.cli"]
 # What a completed run writes (tests/test_cli.py's EXPECTED_FILES).
@@ -26,27 +25,6 @@ OUTPUTS = ["metrics.json", "log.npz", "log.csv", "meshcat.html", "path_3d.png",
 def Simulate(*arguments, timeout=300):
     return subprocess.run([*CLI, "simulate", *map(str, arguments)], capture_output=True,
                           text=True, timeout=timeout, check=False)
-
-
-def test_a_run_refused_before_it_moves_leaves_the_earlier_runs_outputs(
-        kinematic_gear_flank, tmp_path):
-    # QA8: a run refused before any motion (here an unreachable path) removed the
-    # earlier run's outputs first (what a cell diagnoses from); they now stay as they
-    # were, and are removed only once a run is about to start (test_inputs_qa8.py).
-    out = tmp_path / "out"
-    first = Simulate(kinematic_gear_flank, "--out", out)
-    assert first.returncode == 0, first.stderr
-    assert all((out / name).is_file() for name in OUTPUTS)
-    # The user's own files in the folder are not the tool's to remove.
-    (out / "notes.txt").write_text("mine\n")
-    (out / "photo.png").write_text("mine\n")
-    before = {p.name: p.read_bytes() for p in out.iterdir()}
-    x = np.linspace(1.2, 1.3, 11)  # twice the IRB 120's reach: fails before the run
-    SavePoints(tmp_path / "far.csv", np.column_stack([x, 0 * x, 0 * x + 0.1]))
-    second = Simulate("--points", tmp_path / "far.csv", "--out", out)
-    assert second.returncode == 2 and "out of reach" in second.stderr, second.stderr
-    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
-    assert "removed the earlier run's" not in second.stdout
 
 
 @pytest.mark.parametrize("signal_number, exit_code", [(signal.SIGINT, 130),
@@ -90,65 +68,6 @@ def test_a_signal_stops_the_run_which_writes_what_it_has(tmp_path, signal_number
     assert (out / "log.npz").is_file() and (out / "speed.png").is_file()
 
 
-def _PeakOfShortPath(length, v, ramp_time):
-    """The speed profile's peak on a path shorter than its ramp-in plus stop (v T): the
-    ramp-in and the stop (the ramp played backwards in distance) meet half way, where
-    each has covered length / 2 = v T (x³ − x⁴/2); the speed there is v (3x² − 2x³)
-    (control/speed_profile.py)."""
-    from scipy.optimize import brentq
-
-    x = brentq(lambda x: x ** 3 - x ** 4 / 2 - length / (2 * v * ramp_time), 0.0, 1.0)
-    return v * x * x * (3 - 2 * x)
-
-
-def test_a_speed_the_path_cannot_reach_is_said_with_its_cap(tmp_path):
-    # The 7 mm gear flank on the kinematic station, started on the path, at 10 m/s: the
-    # profile ramps to the most the speed plan allows anywhere (v_max, below 10 m/s) at
-    # max_acceleration 0.05 m/s², in 1.5 v_max / a, longer than the path: the ramp-in and
-    # the stop meet at a few mm/s. It used to end "path completed" at a few mm/s, the
-    # reason only inside metrics.json.
-    from drake_pathfollow.control.speed_profile import SpeedProfile
-    from drake_pathfollow.planning.plan_run import PlanRun
-    from drake_pathfollow.planning.scenario_path import MakeDesiredPath
-    from drake_pathfollow.scenario import LoadScenario
-
-    text = (ModelsDirectory() / "scenarios" / "gear_flank.yaml").read_text()
-    text = text.replace("station: !SimEgmStation", "station: !SimEgmStation\n  kinematic: true")
-    scenario = tmp_path / "flank.yaml"
-    scenario.write_text(text)
-    result = Simulate(scenario, "--speed", "10", "--start-offset", "0", "0", "0",
-                      "--out", tmp_path / "out")
-    assert result.returncode == 0, result.stderr
-    loaded = LoadScenario(filename=scenario)
-    loaded.path.speed = 10.0
-    loaded.start_offset = [0.0, 0.0, 0.0]
-    length = MakeDesiredPath(loaded).length
-    v_max = min(10.0, PlanRun(loaded).speed_limit.maximum)
-    assert v_max < 10.0
-    profile = SpeedProfile(v_max, 0.05, 1.0)
-    assert profile.ramp_time == pytest.approx(1.5 * v_max / 0.05)
-    peak = _PeakOfShortPath(length, v_max, profile.ramp_time)
-    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
-    # The preview integrates the command in 4 ms steps over a ~4 s run: first order,
-    # 4 ms / 4 s = 1e-3.
-    assert metrics["speed_planned_max_mps"] == pytest.approx(peak, rel=1e-3)
-    # Said before the run starts, in 3 significant digits (half a unit of the third:
-    # at most 0.17 % of 3.x), with the cap that holds it.
-    before = result.stdout.split("\nt ")[0]
-    said = re.search(r"speed: 10 m/s asked, capped to ([\d.]+) mm/s by the speed profile "
-                     r"\(controller\.max_acceleration 0\.05 m/s², max_jerk 1 m/s³\)", before)
-    assert said, before
-    assert float(said.group(1)) * 1e-3 == pytest.approx(peak, rel=2e-3)
-    # And in the summary, the arm's own peak (speed_max_overall_mps): on the kinematic
-    # station the command delayed and lagged, flat at the peak, plus the loop's
-    # corrections and the differences of the sampled pose: within 1 % of the command (as
-    # tests/test_cli.py bounds the speed).
-    ran = metrics["speed_max_overall_mps"]
-    assert ran == pytest.approx(peak, rel=0.01)
-    assert (f"speed: 10 m/s asked, the tool ran at up to {ran * 1e3:.3g} mm/s: capped by "
-            "the speed profile") in result.stdout, result.stdout
-
-
 @pytest.mark.parametrize("live", [False, True])
 def test_a_live_run_is_drawn_at_real_time(live):
     # A short helix (0.1 turn, 25 mm at 50 mm/s, ~1.5 s with its ramps) on the kinematic
@@ -177,49 +96,3 @@ def test_a_live_run_is_drawn_at_real_time(live):
         assert realtime_factor > 2.0, realtime_factor
 
 
-def test_the_speed_cap_names_the_tool_angular_speed_when_that_binds():
-    # The helix with tool_plane travel turns the tool with the normal all along: at a
-    # 0.05 rad/s angular cap the plan's limit, not the joints, holds 50 mm/s down. The
-    # cap line blamed "the joints' limits" whatever the drop it quoted said.
-    from drake_pathfollow.diagram import BuildPathFollowingDiagram
-    from drake_pathfollow.runs.simulate import PlanSpeed
-    from drake_pathfollow.scenario import LoadScenario
-
-    scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "helix.yaml")
-    scenario.path.speed = 0.05
-    scenario.controller.max_angular_speed = 0.05
-    planned = PlanSpeed(BuildPathFollowingDiagram(scenario, check_reachable=False), scenario)
-    assert planned.peak < 0.5 * scenario.path.speed
-    assert planned.cap.startswith(
-        "the speed plan's limit along the path (controller.speed_planner toppra: the "
-        "tool's angular speed within 80 % of controller.max_angular_speed 0.05 rad/s)")
-    assert planned.cap.endswith("tool angular speed") and "joint" not in planned.cap
-
-
-def test_a_slow_speed_plan_is_given_its_time_and_a_run_out_of_time_says_so(tmp_path,
-                                                                        monkeypatch):
-    # The helix at 50 mm/s under a 0.05 rad/s angular cap: the plan runs far below v,
-    # longer than the path's own duration at v. The time limit takes the plan's
-    # duration (a valid slow plan was cut off halfway, "path NOT completed", no reason).
-    from drake_pathfollow.diagram import BuildPathFollowingDiagram
-    from drake_pathfollow.runs import simulate
-    from drake_pathfollow.scenario import LoadScenario
-
-    scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "helix.yaml")
-    scenario.path.speed = 0.05
-    scenario.controller.max_angular_speed = 0.05
-    built = BuildPathFollowingDiagram(scenario, check_reachable=False)
-    planned = simulate.PlanSpeed(built, scenario)
-    nominal = simulate.TimeLimit(built, scenario, 0.0)
-    # The replay: at most the limit's lowest speed over the whole path, so at least
-    # length / peak long.
-    assert planned.duration >= built.path.length / planned.peak
-    limit = simulate.TimeLimit(built, scenario, 0.0, planned=planned)
-    assert limit == pytest.approx(planned.duration + scenario.time_margin)
-    assert limit > nominal
-    # A run whose time runs out ends with that said, not silently.
-    monkeypatch.setattr(simulate, "TimeLimit",
-                        lambda built, scenario, start_time, held=0.0, planned=None: 0.5)
-    short = LoadScenario(filename=ModelsDirectory() / "scenarios" / "gear_flank.yaml")
-    with pytest.raises(simulate.SimulationError, match="time limit: the path was not done"):
-        simulate.SimulateScenario(short, save_figures=False)
