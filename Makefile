@@ -35,7 +35,7 @@ results: $(STAMP)
 	$(BIN)/python -m benchmarks.closed_loop --out benchmarks/results
 
 # Every controller (the converging path and three baselines) on four paths through four
-# disturbances: benchmarks/results/compare.md, compare.json, compare_*.png (~6 min).
+# disturbances: benchmarks/results/compare.md, compare.json, compare_*.png (~10 min).
 compare: $(STAMP)
 	$(BIN)/python -m benchmarks.compare --out benchmarks/results
 

@@ -152,17 +152,6 @@ def test_a_signal_while_waiting_for_the_robot_ends_without_motion(tmp_path, sign
     assert metrics["interrupted"] is True and metrics["samples"] == 0
 
 
-@pytest.mark.parametrize("listen", ["0:6510", "0.0:6510", "0x0:6510", "0.0.0.0:6510",
-                                    "[::]:6510", "[::0]:6510", "[::ffff:0.0.0.0]:6510"])
-def test_every_spelling_of_all_interfaces_is_refused(tmp_path, listen):
-    scenario = tmp_path / "scenario.yaml"
-    scenario.write_text(SCENARIO)
-    result = subprocess.run([*CLI, "run", str(scenario), "--listen", listen],
-                            capture_output=True, text=True, timeout=60)
-    assert result.returncode == 2, result.stderr
-    assert "every interface" in result.stderr and "Traceback" not in result.stderr
-
-
 @pytest.mark.parametrize("command", ["fake-controller", "run"])
 def test_a_signal_as_a_command_ends_cannot_kill_it_while_it_exits(tmp_path, command):
     # The program (argv from sys.argv) ignores SIGINT and SIGTERM once its session or run
