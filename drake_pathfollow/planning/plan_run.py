@@ -237,6 +237,11 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
     own_latency = control.latency_compensation < 0
     latency = station.latency if own_latency else control.latency_compensation
     WarnLagInBends(path, speed_limit, station.time_constant)
+    if joint_path is not None:
+        WarnNearJointLimits(joint_path.sbar * path.speed, joint_path.q, model_limits,
+                            travel)
+    elif len(q_along_path):
+        WarnNearJointLimits(sbar_samples * path.speed, q_along_path, model_limits, travel)
     return RunPlan(scenario=scenario, path=path, station=station, plant=plant,
                    frame_E=frame_E, model_limits=model_limits, limits=limits,
                    move_limits=MoveLimits(model_limits, station), q_start=q_start,
@@ -316,6 +321,40 @@ def WarnLagInBends(path: DesiredPath, speed_limit, time_constant: float) -> None
         f"{LAG_IN_BENDS_WARNING:g}: a lag the latency lead cannot make up, the tool "
         f"leaves the path in that bend (omega*tau is 1 at "
         f"{radius / time_constant * 1e3:.3g} mm/s there)", stacklevel=3)
+
+
+# How close to a joint's limit the planned joint path may come before the plan warns
+# (QA8-travel: joint 6 within a few degrees of its limit said nothing): the converging
+# path, a push off the path or the heading's turn move the joints around the plan, and
+# a joint held at its limit leaves the tool off the path or stalls the run there.
+JOINT_LIMIT_MARGIN_WARNING = math.radians(10.0)
+
+
+def WarnNearJointLimits(s, q, limits: RobotLimits, travel=None) -> None:
+    """Warns, once per joint, where the planned joint angles ``q`` ((n, 6), at arc
+    lengths ``s`` (n,), m) come within JOINT_LIMIT_MARGIN_WARNING of ``limits``' (the
+    model's) position limits: the closest sample's margin, the limit and where."""
+    q = np.asarray(q, dtype=float)
+    lower = np.asarray(limits.position_lower, dtype=float)
+    upper = np.asarray(limits.position_upper, dtype=float)
+    for j in range(q.shape[1]):
+        to_lower, to_upper = q[:, j] - lower[j], upper[j] - q[:, j]
+        margins = np.minimum(to_lower, to_upper)
+        k = int(np.argmin(margins))
+        if not margins[k] < JOINT_LIMIT_MARGIN_WARNING:
+            continue
+        limit = lower[j] if to_lower[k] <= to_upper[k] else upper[j]
+        hint = "move or turn the workpiece (X_WP), or start elsewhere (initial_joints)"
+        if j == q.shape[1] - 1 and (travel is None or travel.mode != "tool_plane"
+                                    or travel.heading != "hold"):
+            hint += ("; controller.travel: tool_plane with heading: hold keeps joint "
+                     f"{j + 1} still")
+        warnings.warn(
+            f"joint path: joint {j + 1} comes within {np.degrees(margins[k]):.1f}° of its "
+            f"limit ({np.degrees(limit):+.0f}°) at {float(s[k]) * 1e3:.1f} mm of path: the "
+            "converging path has little room there for a push off the path or a "
+            f"correction of the tool, and a joint at its limit stops following; {hint}",
+            stacklevel=3)
 
 
 def FreeSpinAxis(control, travel) -> np.ndarray | None:
