@@ -15,8 +15,8 @@ from drake_pathfollow.models import ModelsDirectory
 REALTIME_MODULES = {
     "test_abb_robot_client_pc", "test_cli_run", "test_egm_end_to_end", "test_egm_qa6",
     "test_egm_start_stop_texts", "test_egm_station", "test_egm_transport",
-    "test_fake_controller", "test_fake_controller_wait", "test_io_failures_qa6",
-    "test_loop_timing", "test_readme_promises", "test_run_end_time_limit",
+    "test_fake_controller", "test_fake_controller_wait",
+    "test_loop_timing", "test_run_end_time_limit",
     "test_run_signals_hup", "test_simulate_outputs", "test_study_inputs", "test_sweep",
     "test_sweep_qa5",
 }
@@ -25,8 +25,14 @@ REALTIME_MODULES = {
 # test_egm_tm_jitter, test_egm_start_beyond_limit — run on both cores: the robot waits up
 # to a cycle for each answer in the PC's own process, so the other worker's process does
 # not starve it; they passed in full runs at a load of 4.7 on 2 cores.)
-# Single tests of that kind in other modules (the notebook that runs an EGM session).
-REALTIME_TESTS = {"test_notebooks.py::test_notebook_runs[egm_station]"}
+# Single tests of that kind in other modules (the notebook that runs an EGM session, the
+# live view served while a run goes). The rest of test_readme_promises, and
+# test_io_failures_qa6 (a file-size limit on a subprocess bounded at 300 s), run on both
+# cores: none of it is timed against the wall clock.
+REALTIME_TESTS = {
+    "test_notebooks.py::test_notebook_runs[egm_station]",
+    "test_readme_promises.py::"
+    "test_meshcat_prints_the_live_view_and_still_writes_the_recording"}
 # The rest runs with --dist loadscope: a module's tests on one worker, so that a module's
 # fixtures (four raster runs in test_travel_modes) are made once, and the notebooks, each
 # checking that nothing new appears beside them while it runs, never run side by side.
