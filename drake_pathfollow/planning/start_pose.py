@@ -2,6 +2,7 @@
 within the arm's reach — checked before any motion (DESIGN.md §7)."""
 
 import math
+import re
 import warnings
 from dataclasses import dataclass
 
@@ -514,6 +515,14 @@ def CheckPathReachable(plant, frame_E, path: DesiredPath, q_start, travel_axis_E
             elif not beyond and "would have to reach" not in why:
                 why = _NoContinuousSolution(plant, frame_E, RigidTransform(R_WE, p_WE),
                                             q, approach_axis_E, wrist_held) + why
+            limited = re.search(r"joint (\d) would have to reach", why)
+            if winding is None and limited and int(limited.group(1)) != last + 1:
+                a_E = np.asarray(approach_axis_E, dtype=float)
+                j = int(limited.group(1)) - 1
+                why += _ConeText([R.matrix() @ a_E for R in rotations[:k + 1]],
+                                 np.array(solutions + [q]), j,
+                                 plant.GetPositionUpperLimits()[j]
+                                 - plant.GetPositionLowerLimits()[j])
             message = where + beyond + why + _HeadingHint(travel)
             if winding is not None:
                 raise JointWindingError(message, last, winding[1])
@@ -744,6 +753,51 @@ def _Polished(plant, context, frame_E, q, p_WE, R_WE, approach_axis_E=None,
         if not taken:
             break
     return q
+
+
+# How far the tool's axis must have turned round a cone, and how far off its axis, before
+# a refusal naming a wrist joint says that the tool cones (QA8-travel: a 45° hole chamfer
+# and a 40°-tilted circle were refused naming joint 4 at -162°, no word of why).
+CONE_TURN = math.radians(90.0)
+CONE_HALF_ANGLE = math.radians(5.0)
+
+
+def _ConeText(approach_axes_W, q_walked, joint: int, joint_range: float) -> str:
+    """Where the tool's approach axis (``approach_axes_W``, one per sample from the
+    path's start to the refused one) turns round a cone: its axis (the normal of the
+    plane the axis's tips lie in), half-angle and turn so far, what joint ``joint``
+    (0-based, ``joint_range`` between its limits, rad) did over the samples walked
+    (``q_walked``), and what a whole turn of the cone would ask of it at that rate;
+    "" where it does not cone."""
+    a = np.asarray(approach_axes_W, dtype=float)
+    if len(a) < 3:
+        return ""
+    centred = a - a.mean(axis=0)
+    _, vectors = np.linalg.eigh(centred.T @ centred)
+    axis = vectors[:, 0]
+    if a.mean(axis=0) @ axis < 0:
+        axis = -axis
+    half = float(np.mean(np.arccos(np.clip(a @ axis, -1.0, 1.0))))
+    # The axis's turn round the cone: the signed angle between successive projections.
+    u = a - np.outer(a @ axis, axis)
+    steps = np.arctan2(np.cross(u[:-1], u[1:]) @ axis, np.sum(u[:-1] * u[1:], axis=1))
+    turn = float(abs(steps.sum()))
+    if turn < CONE_TURN or half < CONE_HALF_ANGLE:
+        return ""
+    q = np.degrees(np.asarray(q_walked, dtype=float)[:, joint])
+    whole = abs(q[-1] - q[0]) * 2.0 * math.pi / turn
+    span = np.degrees(joint_range)
+    text = (f"; the tool's axis cones here: {np.degrees(half):.0f}° off "
+            f"{(np.round(axis, 3) + 0.0).tolist()} in W, it has turned {np.degrees(turn):.0f}° "
+            f"round it since the path's start and joint {joint + 1} with it (from "
+            f"{q[0]:.0f}° to {q[-1]:.0f}°): a whole turn of the cone winds joint "
+            f"{joint + 1} by about {whole:.0f}°")
+    if whole > span:
+        return text + (f", more than its {span:.0f}° range: split the path and start each "
+                       f"part with joint {joint + 1} turned the other way (initial_joints), "
+                       "or tilt the tool less (the path's normals)")
+    return text + (f" of its {span:.0f}° range: start with joint {joint + 1} turned the "
+                   "other way (initial_joints)")
 
 
 def HoldsWrist(travel) -> bool:
