@@ -7,7 +7,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from benchmarks import bench_diff_ik, bench_loop, bench_path, bench_station, closed_loop
+from benchmarks import (
+    bench_diff_ik, bench_loop, bench_move_plan, bench_path, bench_station, closed_loop)
 
 
 def main(argv=None) -> int:
@@ -17,7 +18,8 @@ def main(argv=None) -> int:
     out = ["--out", str(args.out)]
     status = 0
     for name, module in (("path", bench_path), ("station", bench_station),
-                         ("diff IK", bench_diff_ik), ("closed loop", bench_loop),
+                         ("diff IK", bench_diff_ik), ("move plan", bench_move_plan),
+                         ("closed loop", bench_loop),
                          ("closed-loop results", closed_loop)):
         print(f"== {name} ==", flush=True)
         status |= int(module.main(out) or 0)
