@@ -411,6 +411,15 @@ def Headline(metrics: dict) -> str:
     return "path completed"
 
 
+def _HoldCauses(metrics) -> str:
+    """" (2 because …; 1 because …)" of a run's holds by cause (egm_hold_causes), when
+    it held."""
+    causes = metrics.get("egm_hold_causes") or {}
+    if not metrics.get("egm_holds") or not causes:
+        return ""
+    return " (" + "; ".join(f"{n} because {cause}" for cause, n in causes.items()) + ")"
+
+
 def PrintSummary(metrics: dict, files) -> None:
     from drake_pathfollow.analysis.display_units import DisplayUnit
 
@@ -485,7 +494,8 @@ def PrintSummary(metrics: dict, files) -> None:
               f"{metrics['egm_late_cycles']}, robot-late "
               f"{metrics.get('egm_robot_late_cycles', 'n/a')}, lost "
               f"{metrics['egm_lost_cycles']}, holds "
-              f"{metrics['egm_holds']}, clamped {metrics['egm_clamped_cycles']}, answer "
+              f"{metrics['egm_holds']}{_HoldCauses(metrics)}, clamped "
+              f"{metrics['egm_clamped_cycles']}, answer "
               f"p99 {Shown('egm_response_p99_s', 2)}, utilization max "
               f"{'n/a' if utilization is None else f'{utilization:.0f} %'}")
         over = metrics.get("egm_utilization_over_100_cycles") or 0

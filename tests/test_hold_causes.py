@@ -63,3 +63,16 @@ def test_the_line_names_every_cause_since_the_last_line():
         f"the station held the arm on the path (3 holds: 1 because {SILENT}; 2 because "
         f"{BEHIND}), the latest {latest}; the path goes on from where its command "
         "stopped")
+
+
+def test_the_summary_says_the_holds_by_cause(capsys):
+    from drake_pathfollow.cli import PrintSummary
+
+    base = {"path_completed": True, "cross_track_rms_m": 1e-6, "realtime_factor": 1.0,
+            "egm_ticks": 2685, "egm_late_cycles": 0, "egm_lost_cycles": 0,
+            "egm_clamped_cycles": 0}
+    PrintSummary(dict(base, egm_holds=3, egm_hold_causes={BEHIND: 2, SILENT: 1}), [])
+    out = capsys.readouterr().out
+    assert f"holds 3 (2 because {BEHIND}; 1 because {SILENT}), clamped 0" in out, out
+    PrintSummary(dict(base, egm_holds=0, egm_hold_causes={}), [])
+    assert "holds 0, clamped 0" in capsys.readouterr().out

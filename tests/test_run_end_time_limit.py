@@ -75,6 +75,11 @@ def test_a_run_that_recovers_from_its_holds_is_not_cut_off(tmp_path):
     # (The premise: held for longer than the margin.)
     assert m["egm_holds"] >= 2 and m["station_hold_ticks"] * 0.004 > scenario.time_margin
     assert m["path_completed"], m["reasons"]
+    # The holds by cause: the two gaps are silences of the robot; any other hold is one
+    # the run itself measured (a loaded machine), and they add up.
+    causes = m["egm_hold_causes"]
+    assert causes.get("the robot went silent for watchdog_timeout", 0) >= 2, causes
+    assert sum(causes.values()) == m["egm_holds"], causes
 
 
 def test_a_path_not_done_at_its_time_limit_is_an_error_and_the_arm_brought_to_rest(

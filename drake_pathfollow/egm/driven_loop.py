@@ -1148,6 +1148,9 @@ class EgmDrivenLoop:
         stats["transport"] = self._transport.counters()
         context = self._supervisor.GetMyContextFromRoot(self._simulator.get_context())
         stats.update(self._supervisor.Counts(context))
+        # Each cause's holds (those it had), so that a run's holds are read by cause.
+        stats["hold_causes"] = {cause: n for cause, n in
+                                self._supervisor.HoldCauseCounts(context).items() if n}
         stats["supervisor"] = self._Describe(context)
         measured = self.RobotPeriod()
         stats["robot_period_tm_s"], stats["robot_period_arrival_s"] = (
