@@ -327,13 +327,15 @@ _HOLD_CAUSES = {
 }
 
 
-# The mode's slots counting each cause's holds (after _ModeView's named ones).
+# The mode's slots counting each cause's holds (after _ModeView's named ones, the last
+# of which is slot 16).
 HOLD_CAUSE_SLOTS = {reason: 17 + i for i, reason in enumerate(_HOLD_CAUSES)}
+assert _ModeView.SIZE == 17 + len(_HOLD_CAUSES), "a cause's slot outside the mode"
 
 
 def HoldCauseCounts(mode) -> dict[str, int]:
-    """Holds entered so far per cause, by the cause's words (_HOLD_CAUSES); a hold
-    for a reason not listed there is counted under its reason's name."""
+    """Holds entered so far per cause, by the cause's words (_HOLD_CAUSES); holds for
+    a reason not listed there, if any, under "other causes"."""
     vector = _ModeView(mode).vector
     counts = {_HOLD_CAUSES[reason]: int(vector[slot])
               for reason, slot in HOLD_CAUSE_SLOTS.items()}

@@ -461,8 +461,9 @@ def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
 def DescribeHoldsOnThePath(count: int, causes_before: dict[str, int],
                            causes_now: dict[str, int], latest: str | None) -> str:
     """The line said of ``count`` holds that began on the path since the last such
-    line: each cause with its count when they differ or are several (the holds per cause
-    before and now, HoldCauseCounts), and when and why the latest began."""
+    line: their number when more than one, each cause with its count when they had
+    more than one cause (from the holds per cause before and now, HoldCauseCounts), and
+    when and why the latest began."""
     new = {cause: n - causes_before.get(cause, 0) for cause, n in causes_now.items()
            if n > causes_before.get(cause, 0)}
     text = "the station held the arm on the path"
