@@ -48,18 +48,6 @@ class _EvenGrid:
                    for x in np.linspace(0.0, 1.0, samples + 1))
 
 
-def _Counted(tcp_speed: MoveTcpSpeed):
-    calls = [0]
-    jacobian = tcp_speed._Jacobian
-
-    def Counted(q):
-        calls[0] += 1
-        return jacobian(q)
-
-    tcp_speed._Jacobian = Counted
-    return calls
-
-
 def Measure(moves: int, seed: int = 5) -> dict:
     plant = MakeRobotPlant("irb120", "sanding_tool")
     frame_E = TcpFrame(plant)
@@ -69,18 +57,17 @@ def Measure(moves: int, seed: int = 5) -> dict:
     rows = {}
     for name in ("even grid, 1 % (before)", "halving near the peak, 5 % (now)"):
         tcp_speed = MoveTcpSpeed(plant, frame_E)
-        calls = _Counted(tcp_speed)
         tcp_speed.reach  # the chain's length, computed once per model
         bound_of = (_EvenGrid(tcp_speed).PeakFactors if name.startswith("even")
                     else tcp_speed.PeakFactors)
         times, counts, slack = [], [], []
         for q1 in goals:
-            calls[0] = 0
+            before = tcp_speed.evaluations
             start = time.perf_counter()
             sampled, bound = bound_of(q0, q1)  # the plan's duration
             bound_of(q0, q1)  # the peak the run says (remembered now)
             times.append(time.perf_counter() - start)
-            counts.append(calls[0])
+            counts.append(tcp_speed.evaluations - before)
             slack.append(bound / sampled - 1.0)
         times = np.array(times)
         rows[name] = dict(

@@ -417,7 +417,9 @@ def _HoldCauses(metrics) -> str:
     causes = metrics.get("egm_hold_causes") or {}
     if not metrics.get("egm_holds") or not causes:
         return ""
-    return " (" + "; ".join(f"{n} because {cause}" for cause, n in causes.items()) + ")"
+    from drake_pathfollow.egm.supervisor import FormatHoldCauses
+
+    return f" ({FormatHoldCauses(causes)})"
 
 
 def PrintSummary(metrics: dict, files) -> None:

@@ -140,25 +140,18 @@ def test_planning_and_saying_a_move_takes_few_kinematics_evaluations():
     # max_samples evaluations (the bound halving only near the peak), and the peak said
     # reuses the plan's.
     plant, frame_E, _, tcp_speed, source, _ = _Source("irb120", EgmStation())
-    calls = [0]
-    jacobian = tcp_speed._Jacobian
-
-    def Counted(q):
-        calls[0] += 1
-        return jacobian(q)
-
-    tcp_speed._Jacobian = Counted
     q0 = HomePositions("irb120")
     rng = np.random.default_rng(3)
     for dq in (STEP, *rng.uniform(-1.5, 1.5, (5, 6))):
-        calls[0] = 0
+        before = tcp_speed.evaluations
         context = source.CreateDefaultContext()
         source.PlanMove(context, q0, q0 + dq, 0.0)
         source.PeakTcpSpeed(context)
-        assert calls[0] <= 512, calls[0]
+        evaluations = tcp_speed.evaluations - before
+        assert evaluations <= 512, evaluations
         # The bound holds (test_the_peak_bound_holds_between_the_samples checks it
         # against a dense grid) and is within the slack where the halving reached it.
         sampled, bound = tcp_speed.PeakFactors(q0, q0 + dq)
         assert sampled <= bound
-        if calls[0] < 512:
+        if evaluations < 512:
             assert bound <= sampled * 1.05 * (1 + 1e-12)

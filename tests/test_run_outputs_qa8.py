@@ -21,10 +21,16 @@ def _Folder(folder):
     return {path.name: path.read_text() for path in folder.iterdir()}
 
 
-def test_no_robot_leaves_the_earlier_outputs_as_they_were(tmp_path):
-    scenario = LoadScenario(data="path: {source: blade_raster, generator_args: {passes: 1}}")
+def _OnLoopback(text):
+    """The scenario ``text`` on an EGM station over loopback (no robot there)."""
+    scenario = LoadScenario(data=text)
     scenario.station = EgmStation(listen_host="127.0.0.1", listen_port=0,
                                   controller_host="127.0.0.1")
+    return scenario
+
+
+def test_no_robot_leaves_the_earlier_outputs_as_they_were(tmp_path):
+    scenario = _OnLoopback("path: {source: blade_raster, generator_args: {passes: 1}}")
     out = tmp_path / "run"
     _EarlierRun(out)
     with pytest.raises(RobotNotReady):
@@ -34,9 +40,7 @@ def test_no_robot_leaves_the_earlier_outputs_as_they_were(tmp_path):
 
 def test_a_refused_plan_leaves_the_earlier_outputs_and_makes_no_folder(tmp_path):
     # The path's start 2 m from the robot: refused while the loop is built.
-    scenario = LoadScenario(data="X_WP: {translation: [2.0, 0.0, 0.1]}")
-    scenario.station = EgmStation(listen_host="127.0.0.1", listen_port=0,
-                                  controller_host="127.0.0.1")
+    scenario = _OnLoopback("X_WP: {translation: [2.0, 0.0, 0.1]}")
     out = tmp_path / "run"
     _EarlierRun(out)
     with pytest.raises(Exception, match="out of reach"):

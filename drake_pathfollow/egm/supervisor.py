@@ -345,6 +345,12 @@ def HoldCauseCounts(mode) -> dict[str, int]:
     return counts
 
 
+def FormatHoldCauses(counts: dict[str, int]) -> str:
+    """"2 because <cause>; 1 because <cause>" of holds counted per cause
+    (HoldCauseCounts' keys)."""
+    return "; ".join(f"{n} because {cause}" for cause, n in counts.items())
+
+
 def DescribeLastHold(mode) -> str | None:
     """"at t = … s: <why>" of the latest hold the supervisor entered (None: none yet)."""
     mode = _ModeView(mode)

@@ -345,8 +345,7 @@ def WarnNearJointLimits(s, q, limits: RobotLimits, travel=None) -> None:
             continue
         limit = lower[j] if to_lower[k] <= to_upper[k] else upper[j]
         hint = "move or turn the workpiece (X_WP), or start elsewhere (initial_joints)"
-        if j == q.shape[1] - 1 and (travel is None or travel.mode != "tool_plane"
-                                    or travel.heading != "hold"):
+        if j == q.shape[1] - 1 and not HoldsWrist(travel):
             hint += ("; controller.travel: tool_plane with heading: hold keeps joint "
                      f"{j + 1} still")
         warnings.warn(

@@ -2,7 +2,6 @@
 within the arm's reach — checked before any motion (DESIGN.md §7)."""
 
 import math
-import re
 import warnings
 from dataclasses import dataclass
 
@@ -504,25 +503,24 @@ def CheckPathReachable(plant, frame_E, path: DesiredPath, q_start, travel_axis_E
                      f"{np.round(p_WE, 4).tolist()} m in W, with the tool along the path "
                      "and against the surface")
             beyond = ReachText(ArmReachOf(plant, frame_E), p_WE)
-            why = _WhyUnreachable(plant, frame_E, path, sbar, RigidTransform(R_WE, p_WE), q)
+            why, limited = _WhyUnreachable(plant, frame_E, path, sbar,
+                                           RigidTransform(R_WE, p_WE), q)
             last = len(q) - 1
             winding = None
-            if not wrist_held and not beyond and f"joint {last + 1} would have" in why:
+            if not wrist_held and not beyond and limited == last:
                 winding = walk.LastJointWinding(samples[k:], rotations[k:], q,
                                                 [s[last] for s in solutions] + [q[last]])
             if winding is not None:
                 why += winding[0]
-            elif not beyond and "would have to reach" not in why:
+            elif not beyond and limited is None:
                 why = _NoContinuousSolution(plant, frame_E, RigidTransform(R_WE, p_WE),
                                             q, approach_axis_E, wrist_held) + why
-            limited = re.search(r"joint (\d) would have to reach", why)
-            if winding is None and limited and int(limited.group(1)) != last + 1:
+            if winding is None and limited is not None and limited != last:
                 a_E = np.asarray(approach_axis_E, dtype=float)
-                j = int(limited.group(1)) - 1
                 why += _ConeText([R.matrix() @ a_E for R in rotations[:k + 1]],
-                                 np.array(solutions + [q]), j,
-                                 plant.GetPositionUpperLimits()[j]
-                                 - plant.GetPositionLowerLimits()[j])
+                                 np.array(solutions + [q]), limited,
+                                 plant.GetPositionUpperLimits()[limited]
+                                 - plant.GetPositionLowerLimits()[limited])
             message = where + beyond + why + _HeadingHint(travel)
             if winding is not None:
                 raise JointWindingError(message, last, winding[1])
@@ -820,12 +818,15 @@ def _HeadingHint(travel) -> str:
             + " and joint 6 with it; heading hold keeps joint 6 still)")
 
 
-def _WhyUnreachable(plant, frame_E, path: DesiredPath, sbar, X_WE_target, q_seed) -> str:
+def _WhyUnreachable(plant, frame_E, path: DesiredPath, sbar, X_WE_target,
+                    q_seed) -> tuple[str, int | None]:
     """What the reach failure at s̄ comes from, as a tail for its message: a joint that
     would have to leave its limits (the pose is reachable without them) and where the
     path crosses itself (path.self_crossing; preferably a loop begun before s̄): the tool
-    turns with the tangent, so each loop winds the wrist by a turn."""
+    turns with the tangent, so each loop winds the wrist by a turn. With the joint it
+    names (0-based; None: no joint to blame)."""
     tail = ""
+    limited = None
     winding_joint = 6
     free = SolveToolPose(plant, frame_E, X_WE_target, q_seed, position_tolerance=1e-5,
                          orientation_tolerance=1e-4, with_joint_limits=False)
@@ -834,7 +835,7 @@ def _WhyUnreachable(plant, frame_E, path: DesiredPath, sbar, X_WE_target, q_seed
         upper = plant.GetPositionUpperLimits()
         outside = np.flatnonzero((free.q < lower) | (free.q > upper))
         if len(outside):
-            j = int(outside[0])
+            j = limited = int(outside[0])
             winding_joint = j + 1
             tail += (f"; joint {j + 1} would have to reach {np.degrees(free.q[j]):.0f}° "
                      f"(limits [{np.degrees(lower[j]):.0f}°, "
@@ -852,4 +853,4 @@ def _WhyUnreachable(plant, frame_E, path: DesiredPath, sbar, X_WE_target, q_seed
                  f"{winding_joint} winds by 360° per loop; split the path at the "
                  f"crossing or start it with joint {winding_joint} turned the other way "
                  "(initial_joints)")
-    return tail
+    return tail, limited

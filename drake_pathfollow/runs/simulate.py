@@ -19,6 +19,7 @@ from drake_pathfollow.analysis.metrics import ComputeMetrics, WriteMetrics
 from drake_pathfollow.analysis.run_log import TEMPORARY_PREFIX, AtomicOutput, RunLog
 from drake_pathfollow.diagram import BuildPathFollowingDiagram, PathFollowingDiagram
 from drake_pathfollow.egm.driven_loop import RunInterrupted
+from drake_pathfollow.egm.supervisor import FormatHoldCauses
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.planning.plan_run import AllowedRunTime, PathSpeedLimit, PlanRun
 from drake_pathfollow.scenario import Scenario, ScenarioError
@@ -470,7 +471,7 @@ def DescribeHoldsOnThePath(count: int, causes_before: dict[str, int],
     if count > 1:
         text += f" ({count} holds"
         if len(new) > 1:
-            text += ": " + "; ".join(f"{n} because {cause}" for cause, n in new.items())
+            text += ": " + FormatHoldCauses(new)
         text += ")"
     return (f"{text}, the latest {latest}; the path goes on from where its command "
             "stopped")

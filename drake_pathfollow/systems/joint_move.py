@@ -83,6 +83,8 @@ class MoveTcpSpeed:
         self._chain = _RevoluteChain(plant, frame_E.body())
         self._reach = None
         self._remembered = {}
+        # Jacobians evaluated so far: what bounding moves has cost (bench_move_plan).
+        self.evaluations = 0
 
     @property
     def reach(self) -> float:
@@ -138,6 +140,7 @@ class MoveTcpSpeed:
         return ds * float(np.linalg.norm(self._Jacobian(q0 + s * dq) @ dq))
 
     def _Jacobian(self, q) -> np.ndarray:
+        self.evaluations += 1
         plant, context = self._plant, self._context
         plant.SetPositions(context, np.asarray(q, float))
         world = plant.world_frame()
