@@ -10,9 +10,11 @@ import numpy as np
 from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RotationMatrix
 
+from drake_pathfollow.control import vector3
 from drake_pathfollow.control.travel import (
-    AlignmentRate, BaseAzimuthRate, DesiredApproachAxisInPlaneOnFloats, HeadingRate,
-    HeadingTarget, PathLine, ReverseSign, RotateAbout, SignedAngleAbout)
+    AlignmentRateOnFloats, BaseAzimuthRate, DesiredApproachAxisInPlaneOnFloats,
+    HeadingRate, HeadingTarget, PathLine, ReverseSign, RotateAbout, RotateAboutOnFloats,
+    SignedAngleAbout)
 from drake_pathfollow.path import DesiredPath
 
 
@@ -34,8 +36,10 @@ def ToolOrientationOnPath(path: DesiredPath, sbar: float, travel_axis_E,
 
 def _Basis(a_W, b_W, a_E, b_E) -> np.ndarray:
     """R_WE mapping the E basis (a_E, b_E, a_E × b_E) onto (a_W, b_W, a_W × b_W)."""
-    basis_E = np.column_stack([a_E, b_E, np.cross(a_E, b_E)])
-    basis_W = np.column_stack([a_W, b_W, np.cross(a_W, b_W)])
+    # The crosses on floats: np.cross costs ~20 µs a call, and the planner asks for
+    # thousands of frames.
+    basis_E = np.column_stack([a_E, b_E, vector3.Cross(a_E, b_E)])
+    basis_W = np.column_stack([a_W, b_W, vector3.Cross(a_W, b_W)])
     return basis_W @ basis_E.T
 
 
@@ -158,11 +162,15 @@ def _HeadingGrid(path) -> np.ndarray:
 
 
 def _ApproachOnFloats(path, travel, s) -> np.ndarray:
+    return np.array(_ApproachTuple(path, travel, s))
+
+
+def _ApproachTuple(path, travel, s) -> tuple:
     # On floats (PointFrameFloats, the controller's own): called for every 0.05 mm
     # sub-step, where path.velocity and path.normal cost ~80 µs a point in numpy.
     _, dP, _, normal = path.PointFrameFloats(s)
-    return np.array(DesiredApproachAxisInPlaneOnFloats(
-        dP, normal, travel.lead_angle, travel.tilt_angle))
+    return DesiredApproachAxisInPlaneOnFloats(dP, normal, travel.lead_angle,
+                                              travel.tilt_angle)
 
 
 def _TargetTurn(path, travel):
@@ -277,27 +285,31 @@ def _FramesAlongPath(path, sbar, travel_axis_E, approach_axis_E, travel, rates=F
     return result, w
 
 
-def _CarriedOnce(a_W, b_W, b_new):
-    """The heading a_W carried with the approach axis's smallest rotation b_W → b_new."""
-    turn = AlignmentRate(b_W, b_new, 1.0)
-    angle = float(np.linalg.norm(turn))
+def _CarriedOnce(a_W, b_W, b_new) -> tuple:
+    """The heading a_W carried with the approach axis's smallest rotation b_W → b_new
+    (3-vectors as tuples or arrays; a tuple back). On floats: the planner carries a
+    heading through ~10⁴ sub-steps a path, where numpy's per-call cost on 3-vectors
+    was most of the plan's time."""
+    turn = AlignmentRateOnFloats(b_W, b_new, 1.0)
+    angle = vector3.Norm(turn)
     if angle > 0:
-        a_W = RotateAbout(turn / angle, a_W, angle)
-    a_W = a_W - b_new * float(a_W @ b_new)
-    return a_W / np.linalg.norm(a_W)
+        a_W = RotateAboutOnFloats(vector3.Divide(turn, angle), a_W, angle)
+    a_W = vector3.AddScaled(a_W, -vector3.Dot(a_W, b_new), b_new)
+    return vector3.Unit(a_W)
 
 
-def _Transported(path, travel, a_W, b_W, s0, s1, b_new):
+def _Transported(path, travel, a_W, b_W, s0, s1, b_new) -> np.ndarray:
     """_CarriedOnce through sub-steps of at most _TRANSPORT_STEP: one smallest rotation
     from a fixed b spins the heading about b by ~θ|b'|/2 as b moves off (0.6 rad/m on a
     3 mm U-turn with a 10° lead over half a millimetre), a kink at each grid point that
     the joint path's q'' (joint 6's) then sees; the sub-steps make it a hundredth."""
     count = max(1, int(math.ceil((s1 - s0) * path.speed / _TRANSPORT_STEP - 1e-9)))
+    a_W, b_W = vector3.Floats(a_W), vector3.Floats(b_W)
     for j in range(1, count):
-        b_j = _ApproachOnFloats(path, travel, s0 + (s1 - s0) * j / count)
+        b_j = _ApproachTuple(path, travel, s0 + (s1 - s0) * j / count)
         a_W = _CarriedOnce(a_W, b_W, b_j)
         b_W = b_j
-    return _CarriedOnce(a_W, b_W, b_new)
+    return np.array(_CarriedOnce(a_W, b_W, vector3.Floats(b_new)))
 
 
 def _Carried(path, travel):
