@@ -37,7 +37,7 @@ STAGES = {
         (sim_egm_robot.EgmMeasurementSampler, "_UpdateSample"),
         (sim_egm_robot.EgmMeasurementSampler, "_CalcPositionMeasured"),
         (sim_egm_robot.EgmMeasurementSampler, "_CalcVelocityMeasured"),
-        (sim_egm_robot.EffortSaturationMonitor, "_UpdateStep"),
+        (sim_egm_robot._CycleSaturationFlags, "_UpdateCycle"),
         (sim_egm_robot.TcpPoseFromPositions, "_CalcX_WE"),
     ],
 }

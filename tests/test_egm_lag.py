@@ -10,6 +10,8 @@ from drake_pathfollow.egm.egm_lag import (
     EgmLagModel,
     JointLimitEnforcer,
     LagBetweenCycles,
+    ServoReferenceFromState,
+    ServoReferencesOverCycle,
 )
 
 PERIOD = 0.004
@@ -157,6 +159,30 @@ def test_servo_reference_lands_semi_implicit_euler_on_the_command():
     _, speed, acceleration = ramp.servo_reference(PERIOD, h)
     assert speed[0] == pytest.approx(0.5, abs=1e-12)
     assert acceleration[0] == pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("delay", [0.0, 0.004, 0.008])
+def test_the_cycle_table_is_the_servo_reference_at_each_plant_step(delay):
+    # The table the dynamic station's filter makes once a cycle (its servo asks a row a
+    # plant step) against ServoReferenceFromState asked at each step, elapsed 0 … T
+    # (the step at the next cycle's time reads this cycle's state): the same sums of
+    # the same terms, so equal to the last bit; the last row's "after" is the next
+    # cycle's lag (the delay line's next reference, or the ramp continued without one).
+    rng = np.random.default_rng(7)
+    model = EgmLagModel(6, PERIOD, delay, 0.006)
+    model.reset(rng.normal(size=6), rng.normal(size=6))
+    for _ in range(3):
+        model.step(rng.normal(size=6), rng.normal(size=6))
+    state, h = model.get_state(), 0.001
+    table = ServoReferencesOverCycle(state, h, num_joints=6, period=PERIOD,
+                                     time_constant=0.006)
+    assert table.shape == (5, 18)
+    for k in range(5):
+        np.testing.assert_array_equal(table[k], np.concatenate(ServoReferenceFromState(
+            state, k * h, h, num_joints=6, period=PERIOD, time_constant=0.006)))
+    with pytest.raises(ValueError, match="whole number of steps"):
+        ServoReferencesOverCycle(state, 0.0015, num_joints=6, period=PERIOD,
+                                 time_constant=0.006)
 
 
 def test_bad_configuration_is_refused():

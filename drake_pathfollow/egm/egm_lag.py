@@ -205,6 +205,47 @@ def ServoReferenceFromState(state, elapsed: float, step: float, *, num_joints: i
     return now, (now - before) / step, (after - 2 * now + before) / step ** 2
 
 
+def ServoReferencesOverCycle(state, step: float, *, num_joints: int, period: float,
+                             time_constant: float) -> np.ndarray:
+    """ServoReferenceFromState at each plant step of the cycle the ``state`` holds,
+    elapsed = k·``step`` for k = 0 … N (N = period/step; the plant's step at the next
+    cycle's time reads this cycle's state, elapsed = period), as rows [q; v; a]
+    ((N + 1, 3n)), computed together: the lag's position at the N + 3 offsets
+    −step … period + step once, each row's differences from those. A servo that steps
+    every ``step`` asks the rows one by one; this costs about one of those asks."""
+    if not step > 0:
+        raise ValueError(f"step must be > 0 s, got {step}")
+    count = round(period / step)
+    if count < 1 or abs(count * step - period) > 1e-9 * period:
+        raise ValueError(f"period ({period} s) must be a whole number of steps ({step} s)")
+    n = num_joints
+    command, held = state[:2 * n], state[2 * n:4 * n]
+    if state.size > 4 * n:
+        next_held = state[4 * n:6 * n]
+    else:
+        next_held = np.concatenate([held[:n] + held[n:] * period, held[n:]])
+    y0 = command[:n]
+    # PositionAt of ServoReferenceFromState at k·step, k = -1 … count + 1: before the
+    # cycle the command extrapolated, within it (up to its end) this cycle's lag, after
+    # it the next cycle's from the end's position.
+    inside = step * np.arange(0, count + 1, dtype=float)[:, None]
+    positions = np.empty((count + 3, n))
+    positions[0] = y0 - step * command[n:]
+    positions[1:-1] = _LagPositions(y0, held, inside, time_constant)
+    positions[-1] = _LagPosition(_LagPosition(y0, held, period, time_constant),
+                                 next_held, (count + 1) * step - period, time_constant)
+    before, now, after = positions[:-2], positions[1:-1], positions[2:]
+    return np.hstack((now, (now - before) / step, (after - 2 * now + before) / step ** 2))
+
+
+def _LagPositions(y0, held, elapsed, time_constant: float) -> np.ndarray:
+    # _LagPosition at a column of elapsed times at once (rows).
+    n = y0.size
+    c, d = held[:n], held[n:]
+    return c + d * (elapsed - time_constant) + (y0 - c + d * time_constant) * np.exp(
+        -elapsed / time_constant)
+
+
 def _LagPosition(y0, held, elapsed: float, time_constant: float) -> np.ndarray:
     # The position part of LagBetweenCycles, without building the speed.
     n = y0.size

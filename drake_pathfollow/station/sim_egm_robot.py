@@ -42,6 +42,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem, Outpu
 from pydrake.systems.primitives import (
     ConstantVectorSource,
     Demultiplexer,
+    LinearSystem,
     MatrixGain,
     Multiplexer,
 )
@@ -63,6 +64,7 @@ from drake_pathfollow.egm.egm_lag import (
     EgmLagModel,
     JointLimitEnforcer,
     ServoReferenceFromState,
+    ServoReferencesOverCycle,
 )
 
 # Layout of ``limit_status``, flags (1.0 or 0.0) per joint for the last EGM cycle, so a
@@ -124,6 +126,10 @@ class EgmReferenceFilter(LeafSystem):
         self._period = config.egm_period
         # The servo's step: the command is differenced over it (servo_reference).
         self._servo_time_step = config.plant_time_step
+        # Plant steps in a cycle (a whole number for the dynamic station, which this
+        # filter's servo command serves; the kinematic station never asks for it).
+        self._steps_per_cycle = round(config.egm_period / config.plant_time_step)
+        self._table_key, self._table = None, None
         self._enforcer = limits
         # A scratch model stepped through the context's state; the state lives there.
         self._model = EgmLagModel(n, config.egm_period, config.delay, config.time_constant)
@@ -197,10 +203,30 @@ class EgmReferenceFilter(LeafSystem):
         return context.get_discrete_state(self._lag_state).value()[:2 * self.num_joints]
 
     def _CalcServoCommand(self, context, output) -> None:
+        state = context.get_discrete_state(self._lag_state).value()
+        elapsed = self._Elapsed(context)
+        step = self._servo_time_step
+        k = round(elapsed / step)
+        if abs(elapsed - k * step) <= 1e-9 * step and 0 <= k <= self._steps_per_cycle:
+            # At a plant step (every call in a run): the row of the cycle's table, made
+            # once per cycle. ServoReferenceFromState four times a cycle was a third of
+            # the dynamic station's time (45 µs a call).
+            output.SetFromVector(self._CycleTable(state)[k])
+            return
         output.SetFromVector(np.concatenate(ServoReferenceFromState(
-            context.get_discrete_state(self._lag_state).value(), self._Elapsed(context),
-            self._servo_time_step, num_joints=self.num_joints, period=self._period,
+            state, elapsed, step, num_joints=self.num_joints, period=self._period,
             time_constant=self._model.time_constant)))
+
+    def _CycleTable(self, state) -> np.ndarray:
+        # Keyed by the lag state's values, so the table is the state's whatever the
+        # context (a clone, a second simulator): a function of them, remembered.
+        key = state.tobytes()
+        if key != self._table_key:
+            self._table = ServoReferencesOverCycle(
+                state, self._servo_time_step, num_joints=self.num_joints,
+                period=self._period, time_constant=self._model.time_constant)
+            self._table_key = key
+        return self._table
 
     def _CalcPositionCommanded(self, context, output) -> None:
         output.SetFromVector(self._Command(context)[:self.num_joints])
@@ -257,7 +283,7 @@ class EgmMeasurementSampler(LeafSystem):
             self._num_joints:])
 
 
-class EffortSaturationMonitor(LeafSystem):
+class EffortSaturationMonitor(Diagram):
     """Flags, per joint, whether the commanded joint torque exceeded the joint's effort
     limit in any plant step of the last EGM cycle.
 
@@ -269,39 +295,66 @@ class EffortSaturationMonitor(LeafSystem):
         output_ports:
         - saturation_flags
 
-    Checked at every plant step; at each cycle time t_k (k >= 1) the output becomes the
-    flags of the steps in [t_{k-1}, t_k).
+    At each cycle time t_k (k >= 1) the output becomes the flags of the plant steps in
+    [t_{k-1}, t_k). The torques of those steps are kept by a shift register stepped
+    with the plant (a discrete LinearSystem, in C++) and checked once a cycle
+    (_CycleSaturationFlags): a Python check at every plant step cost four callbacks a
+    cycle, a sixth of the dynamic station's time.
     """
 
     def __init__(self, effort_limits, time_step: float, period: float):
         super().__init__()
-        self._effort_limits = np.asarray(effort_limits, dtype=float)
-        self._time_step, self._period = time_step, period
-        n = self._effort_limits.size
-        self._force = self.DeclareVectorInputPort("generalized_force", n)
-        # Saturated so far in the current cycle, and the flags of the last cycle.
-        self._in_cycle = self.DeclareDiscreteState(np.zeros(n))
-        self._flags = self.DeclareDiscreteState(np.zeros(n))
-        # Offset 0: the same instants as the plant's steps, which apply this force.
-        self.DeclarePeriodicDiscreteUpdateEvent(
-            period_sec=time_step, offset_sec=0.0, update=self._UpdateStep)
-        self.DeclareStateOutputPort("saturation_flags", self._flags)
+        effort_limits = np.asarray(effort_limits, dtype=float)
+        n = effort_limits.size
+        steps = round(period / time_step)
+        if steps < 1 or abs(steps * time_step - period) > 1e-9 * period:
+            raise ValueError(f"period ({period} s) must be a whole number of "
+                             f"time_step ({time_step} s)")
+        builder = DiagramBuilder()
+        # x = [u(t - h); u(t - 2h); …; u(t - N h)]: each step shifts the blocks down
+        # and samples the torque into the first.
+        shift = np.eye(steps * n, k=-n)
+        sample = np.vstack([np.eye(n), np.zeros(((steps - 1) * n, n))])
+        self._register = builder.AddNamedSystem("effort_register", LinearSystem(
+            A=shift, B=sample, C=np.eye(steps * n), D=np.zeros((steps * n, n)),
+            time_period=time_step))
+        self._check = builder.AddNamedSystem(
+            "effort_check", _CycleSaturationFlags(effort_limits, steps, period))
+        builder.Connect(self._register.get_output_port(), self._check.get_input_port())
+        builder.ExportInput(self._register.get_input_port(), "generalized_force")
+        builder.ExportOutput(self._check.get_output_port(), "saturation_flags")
+        builder.BuildInto(self)
 
     def Reset(self, context) -> None:
-        context.SetDiscreteState(self._in_cycle, np.zeros(self._effort_limits.size))
-        context.SetDiscreteState(self._flags, np.zeros(self._effort_limits.size))
+        """No torque seen, no flag set (``context`` is this diagram's)."""
+        self.GetMutableSubsystemContext(self._register, context).SetDiscreteState(
+            np.zeros(self._register.num_states()))
+        self.GetMutableSubsystemContext(self._check, context).SetDiscreteState(
+            np.zeros(self._check.get_output_port().size()))
 
-    def _UpdateStep(self, context, discrete_state) -> None:
-        saturated = np.abs(self._force.Eval(context)) > self._effort_limits
-        in_cycle = context.get_discrete_state(self._in_cycle).value()
-        cycles = context.get_time() / self._period
-        # A plant step that falls on a cycle time (to well within one step) closes it.
-        if round(cycles) >= 1 and abs(cycles - round(cycles)) * self._period < (
-                0.25 * self._time_step):
-            discrete_state.set_value(self._flags, in_cycle)
-            in_cycle = np.zeros_like(in_cycle)
-        discrete_state.set_value(self._in_cycle,
-                                 np.maximum(in_cycle, saturated.astype(float)))
+
+class _CycleSaturationFlags(LeafSystem):
+    """At each cycle time (from one period on), the joints whose torque exceeded its
+    limit in any of the ``steps`` plant steps the input holds ([u(t − h); …;
+    u(t − N h)]): the flags of the cycle that ends then."""
+
+    def __init__(self, effort_limits, steps: int, period: float):
+        super().__init__()
+        self._effort_limits = np.asarray(effort_limits, dtype=float)
+        n = self._effort_limits.size
+        self._forces = self.DeclareVectorInputPort("forces", steps * n)
+        self._steps = steps
+        self._flags = self.DeclareDiscreteState(np.zeros(n))
+        # At each cycle time the register still holds that cycle's steps: the
+        # simultaneous updates read the state from before any of them.
+        self.DeclarePeriodicDiscreteUpdateEvent(
+            period_sec=period, offset_sec=period, update=self._UpdateCycle)
+        self.DeclareStateOutputPort("saturation_flags", self._flags)
+
+    def _UpdateCycle(self, context, discrete_state) -> None:
+        forces = self._forces.Eval(context).reshape(self._steps, -1)
+        saturated = (np.abs(forces) > self._effort_limits).any(axis=0)
+        discrete_state.set_value(self._flags, saturated.astype(float))
 
 
 class TcpPoseFromPositions(LeafSystem):
