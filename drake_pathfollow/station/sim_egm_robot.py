@@ -33,6 +33,7 @@ from pydrake.multibody.parsing import Parser
 from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import (
     AddMultibodyPlantSceneGraph,
+    DiscreteContactApproximation,
     ExternallyAppliedSpatialForce,
     MultibodyPlant,
 )
@@ -614,6 +615,13 @@ class SimEgmRobot(Diagram):
             self.plant, self.scene_graph = AddMultibodyPlantSceneGraph(
                 builder, time_step=config.plant_time_step)
             self.plant.set_name("plant")
+            # TAMSI, not the default (lagged SAP): nothing here touches (every contact
+            # is filtered, below) and the references are clamped inside the joint
+            # limits, so both take the same step (the helix run's metrics equal to
+            # 1e-13), and TAMSI's costs a quarter less of the station's time (the
+            # helix loop 2.40 -> 3.16x real time, the station alone 3.5 -> 4.7x).
+            self.plant.set_discrete_contact_approximation(
+                DiscreteContactApproximation.kTamsi)
             # Live ports: the servo and the EGM sampler at t_n read the state x_n. Sampled
             # ports would show them the result of the step taken at t_n (x_{n+1}), and
             # the measurement would run one plant step ahead of the arm.
