@@ -178,19 +178,24 @@ def _Split(vector):
     return vector[:half], vector[half:]
 
 
+def _ServoStateParts(state, step: float, n: int, period: float):
+    """(command [y; ẏ], held reference [c; d], the next cycle's [c; d]) of a
+    get_state vector; without a delay line the next is the held ramp continued."""
+    if not step > 0:
+        raise ValueError(f"step must be > 0 s, got {step}")
+    command, held = state[:2 * n], state[2 * n:4 * n]
+    if state.size > 4 * n:
+        return command, held, state[4 * n:6 * n]
+    return command, held, np.concatenate([held[:n] + held[n:] * period, held[n:]])
+
+
 def ServoReferenceFromState(state, elapsed: float, step: float, *, num_joints: int,
                             period: float, time_constant: float):
     """:meth:`EgmLagModel.servo_reference` computed from a :meth:`EgmLagModel.get_state`
     vector directly (a Drake system keeps that vector as its discrete state and calls
     this once per plant step; no model is rebuilt)."""
-    if not step > 0:
-        raise ValueError(f"step must be > 0 s, got {step}")
     n = num_joints
-    command, held = state[:2 * n], state[2 * n:4 * n]
-    if state.size > 4 * n:
-        next_held = state[4 * n:6 * n]
-    else:
-        next_held = np.concatenate([held[:n] + held[n:] * period, held[n:]])
+    command, held, next_held = _ServoStateParts(state, step, n, period)
 
     def PositionAt(offset):
         if offset < 0:
@@ -213,17 +218,11 @@ def ServoReferencesOverCycle(state, step: float, *, num_joints: int, period: flo
     ((N + 1, 3n)), computed together: the lag's position at the N + 3 offsets
     −step … period + step once, each row's differences from those. A servo that steps
     every ``step`` asks the rows one by one; this costs about one of those asks."""
-    if not step > 0:
-        raise ValueError(f"step must be > 0 s, got {step}")
+    n = num_joints
+    command, held, next_held = _ServoStateParts(state, step, n, period)
     count = round(period / step)
     if count < 1 or abs(count * step - period) > 1e-9 * period:
         raise ValueError(f"period ({period} s) must be a whole number of steps ({step} s)")
-    n = num_joints
-    command, held = state[:2 * n], state[2 * n:4 * n]
-    if state.size > 4 * n:
-        next_held = state[4 * n:6 * n]
-    else:
-        next_held = np.concatenate([held[:n] + held[n:] * period, held[n:]])
     y0 = command[:n]
     # PositionAt of ServoReferenceFromState at k·step, k = -1 … count + 1: before the
     # cycle the command extrapolated, within it (up to its end) this cycle's lag, after
