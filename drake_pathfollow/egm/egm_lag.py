@@ -63,6 +63,17 @@ def DelayCycles(delay: float, period: float) -> int:
     return cycles
 
 
+def StepsPerCycle(period: float, step: float) -> int:
+    """How many plant steps of ``step`` s make one cycle of ``period`` s, a whole number
+    to within 1e-6 of a step (as the scenario's check); ValueError if it is not one."""
+    if not step > 0:
+        raise ValueError(f"step must be > 0 s, got {step}")
+    steps = int(round(period / step))
+    if steps < 1 or abs(period / step - steps) > 1e-6:
+        raise ValueError(f"period ({period} s) must be a whole number of steps ({step} s)")
+    return steps
+
+
 class EgmLagModel:
     """Pure delay of whole EGM cycles, then a first-order lag solved exactly for the
     speed-interpolated references.
@@ -220,9 +231,7 @@ def ServoReferencesOverCycle(state, step: float, *, num_joints: int, period: flo
     every ``step`` asks the rows one by one; this costs about one of those asks."""
     n = num_joints
     command, held, next_held = _ServoStateParts(state, step, n, period)
-    count = round(period / step)
-    if count < 1 or abs(count * step - period) > 1e-9 * period:
-        raise ValueError(f"period ({period} s) must be a whole number of steps ({step} s)")
+    count = StepsPerCycle(period, step)
     y0 = command[:n]
     # PositionAt of ServoReferenceFromState at k·step, k = -1 … count + 1: before the
     # cycle the command extrapolated, within it (up to its end) this cycle's lag, after

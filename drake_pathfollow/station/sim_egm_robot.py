@@ -66,6 +66,7 @@ from drake_pathfollow.egm.egm_lag import (
     JointLimitEnforcer,
     ServoReferenceFromState,
     ServoReferencesOverCycle,
+    StepsPerCycle,
 )
 
 # Layout of ``limit_status``, flags (1.0 or 0.0) per joint for the last EGM cycle, so a
@@ -307,10 +308,7 @@ class EffortSaturationMonitor(Diagram):
         super().__init__()
         effort_limits = np.asarray(effort_limits, dtype=float)
         n = effort_limits.size
-        steps = round(period / time_step)
-        if steps < 1 or abs(steps * time_step - period) > 1e-9 * period:
-            raise ValueError(f"period ({period} s) must be a whole number of "
-                             f"time_step ({time_step} s)")
+        steps = StepsPerCycle(period, time_step)
         builder = DiagramBuilder()
         # x = [u(t - h); u(t - 2h); …; u(t - N h)]: each step shifts the blocks down
         # and samples the torque into the first.
@@ -563,12 +561,14 @@ class SimEgmRobot(Diagram):
         super().__init__()
         self.config = config
         self.kinematic = config.kinematic
-        steps_per_cycle = config.egm_period / config.plant_time_step
-        if not config.kinematic and abs(steps_per_cycle - round(steps_per_cycle)) > 1e-6:
+        if not config.kinematic:
             # The servo reference is exact only at plant steps that fall on cycle times.
-            raise ValueError(
-                f"egm_period ({config.egm_period} s) must be a whole number of "
-                f"plant_time_step ({config.plant_time_step} s)")
+            try:
+                StepsPerCycle(config.egm_period, config.plant_time_step)
+            except ValueError:
+                raise ValueError(
+                    f"egm_period ({config.egm_period} s) must be a whole number of "
+                    f"plant_time_step ({config.plant_time_step} s)") from None
         builder = DiagramBuilder()
         # The controller's model: robot and tool alone (the workpiece is welded to the
         # world, so it changes no joint dynamics), also used for the TCP's FK.
