@@ -17,22 +17,13 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/drake-pathfollow simulate models/scenarios/blade_sanding.yaml --out out/demo
 
-# The real-time tests (tests/conftest.py, REALTIME_MODULES: EGM sessions over UDP,
-# signals, study clusters) at normal priority, and beside them, at the lowest priority
-# (nice 19), the rest on both cores: the scheduler then gives the real-time tests the CPU
-# whenever they wake (a fake controller starved of its cycles looks like a robot at
-# 6 ms), and the rest takes what they leave (measured: the real-time part took 437 s
-# beside it against 419 s alone, the whole 734 s against 890 s one part after the
-# other). The real-time part's report prints as it goes; the other's, kept in a
-# temporary file, after it. Both parts always run, and the target fails if either does.
+# The tests that do not run against the wall clock on both cores, then those that do
+# alone (tests/conftest.py, REALTIME_MODULES); both parts always run, and the target
+# fails if either does.
 test: $(STAMP)
-	@status=0; cores_log=$$(mktemp); \
-	echo "tests on both cores (nice 19) beside the real-time ones; their report follows"; \
-	nice -n 19 $(BIN)/python -m pytest -q -n 2 --dist loadscope -m "not realtime" \
-	  --durations=15 > $$cores_log 2>&1 & cores=$$!; \
+	status=0; \
+	$(BIN)/python -m pytest -q -n 2 --dist loadscope -m "not realtime" --durations=15 || status=1; \
 	$(BIN)/python -m pytest -q -m realtime --durations=15 || status=1; \
-	wait $$cores || status=1; \
-	echo; echo "tests on both cores:"; cat $$cores_log; rm -f $$cores_log; \
 	exit $$status
 
 # Every benchmark; results (Markdown + JSON) in benchmarks/results/.

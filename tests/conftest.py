@@ -9,10 +9,9 @@ from drake_pathfollow.models import ModelsDirectory
 # Test modules that run against the wall clock: a real-time EGM session with a fake
 # controller over UDP, a signal sent to a run at a time, a subprocess or a study cluster
 # bounded by a timeout, a live view. A loaded machine starves them (a fake controller that
-# misses its cycles looks like a robot at 6 ms), so `make test` runs them at normal
-# priority with the rest beside them at the lowest (nice -n 19 pytest -n 2 -m "not
-# realtime", and pytest -m realtime: the Makefile). A new module of that kind goes in
-# this list.
+# misses its cycles looks like a robot at 6 ms), so `make test` runs them alone, after
+# the rest has run on both cores (pytest -n 2 -m "not realtime", then pytest -m
+# realtime). A new module of that kind goes in this list.
 REALTIME_MODULES = {
     "test_abb_robot_client_pc", "test_cli_run", "test_egm_end_to_end", "test_egm_qa6",
     "test_egm_start_stop_texts", "test_egm_station", "test_egm_transport",
