@@ -172,10 +172,14 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
     #    (joint_move) and a simulated stall of the arm.
     references = References(chain.diff_ik.get_position_command_output_port(),
                             chain.diff_ik.get_velocity_command_output_port())
+    # The commands the recorder logs: the references sent, the move's included.
+    commands = references
     move = selector = None
     if joint_move:
         move, selector = AddJointMove(builder, plan)
-        references = ConnectJointMove(builder, station, move, selector, references)
+        references = commands = ConnectJointMove(builder, station, move, selector,
+                                                 references)
+        ConnectChainActivity(builder, selector, chain)
     hold = station.GetOutputPort("supervisor_state")
     arm_stall = AddArmStall(builder, plan)
     if arm_stall is not None:
@@ -191,7 +195,7 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
     ConnectHold(builder, hold, chain, move)
 
     # 7. The recorder: the true pose, which the metrics judge, and the chain's signals.
-    ConnectRecorder(builder, recorder, station, chain)
+    ConnectRecorder(builder, recorder, station, chain, commands)
 
     diagram = builder.Build()
     diagram.set_name("path_following")
@@ -385,9 +389,26 @@ def ConnectHold(builder: DiagramBuilder, hold: OutputPort, chain: ControlChain,
         builder.Connect(hold, move.get_hold_input_port())
 
 
+def ConnectChainActivity(builder: DiagramBuilder, selector: CommandSelector,
+                         chain: ControlChain) -> None:
+    """The chain idles while the selector sends the move's references: its work then
+    goes nowhere (it is started afresh at the path), and with the arm far from the
+    path and moving fast every other projection was a global search, which put the
+    PC's tick over its cycle (4.8 ms of CPU a 4 ms tick in a move from home). A
+    controller of your own (MakeController) without an ``active`` input runs on."""
+    active = selector.get_path_selected_output_port()
+    builder.Connect(active, chain.projector.get_active_input_port())
+    builder.Connect(active, chain.diff_ik.get_active_input_port())
+    get_active = getattr(chain.controller, "get_active_input_port", None)
+    if get_active is not None:
+        builder.Connect(active, get_active())
+
+
 def ConnectRecorder(builder: DiagramBuilder, recorder: RunRecorder, station: Diagram,
-                    chain: ControlChain) -> None:
-    """The station's true measurement and every signal of the chain, to the recorder."""
+                    chain: ControlChain, commands: References) -> None:
+    """The station's true measurement, every signal of the chain, and the ``commands``
+    sent (the diff IK's, or the move's while the arm is brought to the start pose), to
+    the recorder."""
     projector, controller, diff_ik = chain.projector, chain.controller, chain.diff_ik
     builder.Connect(station.GetOutputPort("X_WE_measured"),
                     recorder.get_X_WE_measured_input_port())
@@ -403,6 +424,6 @@ def ConnectRecorder(builder: DiagramBuilder, recorder: RunRecorder, station: Dia
             ("finished", controller.get_finished_output_port()),
             ("alpha", diff_ik.get_alpha_output_port()),
             ("ik_status", diff_ik.get_status_output_port()),
-            ("q_command", diff_ik.get_position_command_output_port()),
-            ("v_command", diff_ik.get_velocity_command_output_port())):
+            ("q_command", commands.position),
+            ("v_command", commands.velocity)):
         builder.Connect(port, recorder.get_signal_input_port(name))

@@ -20,6 +20,7 @@ from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from drake_pathfollow.analysis.metrics import FINISH_POSITION_TOLERANCE
 from drake_pathfollow.control.speed_profile import SpeedProfile
+from drake_pathfollow.systems.activity import IsActive
 
 # Layout of the `errors` output port. e1, e2 are the (θ, ψ) law's angle errors (the
 # sphere law puts its angle in e1); controllers without such angles log NaN there.
@@ -135,6 +136,7 @@ class PathController(LeafSystem):
         - sbar_c
         - p_DC_W
         - hold (optional)
+        - active (optional)
         output_ports:
         - V_WE_desired
         - errors
@@ -165,6 +167,11 @@ class PathController(LeafSystem):
     ends the speed comes back along the same jerk-limited ramp as from the start, not
     as a step to v. (Not for a controller whose speed is its clock, like time tracking:
     its reference must run on through a stall, which is what it is compared for.)
+
+    ``active`` (optional; unconnected: always active) idles it while ≤ 0.5 (the chain
+    idles while a real arm is first brought to the start pose, and SetStartTime starts
+    it afresh at the path): no law is evaluated, the command is zero twist and zero
+    speed, not finished, with NaN errors, and the state stays as it is.
 
     The finish is judged from the measured tool, and latched. The measurement is
     ``latency`` old (the station's lag and the transport cycle) and the arm goes on by
@@ -236,6 +243,7 @@ class PathController(LeafSystem):
         self._p_DC_port = self.DeclareVectorInputPort("p_DC_W", 3)
         self._hold_port = (self.DeclareVectorInputPort("hold", 1) if ramp_after_hold
                            else None)
+        self._active_port = self.DeclareVectorInputPort("active", 1)
         # [elapsed time, finished latch, reference parameter σ, last ω_WE (3), travel sign,
         # the finish's (see _STATE_SIZE)].
         self._state_index = self.DeclareDiscreteState(self._InitialState(-start_time))
@@ -243,7 +251,8 @@ class PathController(LeafSystem):
         # station's hold signal may be declared on all sources (the simulated one is a
         # constant source that is), and with it in the prerequisites every integration
         # step invalidated the command: it was computed twice per tick.
-        command_inputs = [self._path_port, self._X_WE_port, self._sbar_port, self._p_DC_port]
+        command_inputs = [self._path_port, self._X_WE_port, self._sbar_port, self._p_DC_port,
+                          self._active_port]
         # The command and the finish's next state, (ControllerCommand, list).
         self._command_cache = self.DeclareCacheEntry(
             "command",
@@ -290,6 +299,9 @@ class PathController(LeafSystem):
 
     def has_hold_input_port(self) -> bool:
         return self._hold_port is not None
+
+    def get_active_input_port(self):
+        return self._active_port
 
     def get_V_WE_desired_output_port(self):
         return self._V_WE_port
@@ -401,6 +413,11 @@ class PathController(LeafSystem):
 
     def _CalcCachedCommand(self, context, abstract_value):
         state = context.get_discrete_state(self._state_index).value().tolist()
+        if not IsActive(self._active_port, context):
+            abstract_value.set_value((ControllerCommand(
+                V_WE=np.zeros(6), errors=np.full(len(ERROR_NAMES), math.nan), speed=0.0,
+                finished=False, travel_sign=state[_SIGN]), state[_AT_END_TICKS:_STATE_SIZE]))
+            return
         elapsed, finished, reference = state[:3]
         if finished > 0.5:
             p_DC = self._p_DC_port.Eval(context)
@@ -504,6 +521,8 @@ class PathController(LeafSystem):
         return V_WE
 
     def _Update(self, context, discrete_state):
+        if not IsActive(self._active_port, context):
+            return
         command, finish_state = self._command_cache.Eval(context)
         state = context.get_discrete_state(self._state_index).value()
         elapsed, latched, reference = state[:3].tolist()

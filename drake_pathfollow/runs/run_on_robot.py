@@ -233,6 +233,10 @@ def _WarmUp(built) -> None:
     evaluation of everything (projection, law, QP) takes tens of milliseconds, which on
     the first robot cycles would be missed cycles."""
     context = built.diagram.CreateDefaultContext()
+    if built.selector is not None:
+        # The chain as it will run on the path (it idles while the move is selected).
+        built.selector.SetMode(built.selector.GetMyMutableContextFromRoot(context),
+                               CommandSelector.PATH)
     diff_ik_context = built.diff_ik.GetMyContextFromRoot(context)
     V_WE = built.diff_ik.get_V_WE_desired_input_port().Eval(diff_ik_context)
     q = built.q_start

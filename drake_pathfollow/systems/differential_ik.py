@@ -49,6 +49,7 @@ from drake_pathfollow.control.differential_ik_solvers import (
     WellConditionedStep,
 )
 from drake_pathfollow.control.joint_vectors import CheckJointVector, ElapsedPeriods
+from drake_pathfollow.systems.activity import IsActive
 
 # The TCP's origin in E, where the Jacobian is taken, and the Jacobian's variables.
 _ORIGIN = np.zeros(3)
@@ -77,6 +78,7 @@ class DifferentialIK(LeafSystem):
         - V_WE_desired
         - position_measured
         - hold (optional)
+        - active (optional)
         output_ports:
         - velocity_command
         - position_command
@@ -93,6 +95,11 @@ class DifferentialIK(LeafSystem):
     :meth:`SetInitialPositions`). ``alpha`` (1) is the speed scaling applied (1: none;
     < 1: limits shrank the twist, 0: stopped). ``status`` (1) is a
     :class:`DifferentialIKStatus` code.
+
+    ``active`` (optional; unconnected: always active) idles it while ≤ 0.5 (the chain
+    idles while a real arm is first brought to the start pose; SetInitialPositions
+    starts it afresh at the path): ``V_WE_desired`` is not evaluated, nothing is solved
+    and the commands stay as they are; only the time of the update is kept.
 
     The Jacobian is evaluated at the position command by default (``jacobian_at``): the
     velocity command is executed when the arm gets there, the controller's lag later
@@ -233,6 +240,7 @@ class DifferentialIK(LeafSystem):
         # silence). The commands then track the measurement at zero speed, so that when
         # the hold ends the reference is where the arm is: no jump, no re-anchoring.
         self._hold_port = self.DeclareVectorInputPort("hold", 1)
+        self._active_port = self.DeclareVectorInputPort("active", 1)
 
         # Overwritten at initialisation from position_measured or by SetInitialPositions.
         initial_q = np.clip(plant.GetDefaultPositions(), self._lower, self._upper)
@@ -367,11 +375,16 @@ class DifferentialIK(LeafSystem):
         # and the recorder after it): inside the timed span. Held or not: the recorder
         # reads the chain every tick anyway, and the update drops a held tick's time.
         start = time.perf_counter()
+        if not IsActive(self._active_port, context):
+            return
         if self._V_WE_desired_port.HasValue(context):
             self._chain_seconds = (context.get_time(), time.perf_counter() - start)
 
     def get_hold_input_port(self):
         return self._hold_port
+
+    def get_active_input_port(self):
+        return self._active_port
 
     def _StepTime(self, last: float, now: float) -> float:
         """period, or the whole periods since the last update (at ``last``; now ``now``)
@@ -391,6 +404,8 @@ class DifferentialIK(LeafSystem):
         else:
             h = self._StepTime(float(state.get_value(self._last_update_index)[0]), now)
             discrete_state.get_mutable_value(self._last_update_index)[0] = now
+        if not IsActive(self._active_port, context):
+            return
         if self._Held(context):
             if self._parameters.hold == "brake":
                 # Decelerate from the last command at the acceleration limit, as the

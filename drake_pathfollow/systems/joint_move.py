@@ -404,9 +404,12 @@ class CommandSelector(LeafSystem):
         output_ports:
         - position_reference
         - velocity_reference
+        - path_selected
 
     The mode is discrete state (0: joint move, 1: path following), switched by
-    :meth:`SetMode` between simulator advances.
+    :meth:`SetMode` between simulator advances. ``path_selected`` (1) is 1.0 in path
+    following, else 0.0: the path chain's ``active``, so that it idles (computes
+    nothing) while the move's references are the ones sent.
     """
 
     MOVE = 0
@@ -421,12 +424,21 @@ class CommandSelector(LeafSystem):
                                      lambda c, o: o.SetFromVector(self._Pick(c, "position")))
         self.DeclareVectorOutputPort("velocity_reference", num_joints,
                                      lambda c, o: o.SetFromVector(self._Pick(c, "velocity")))
+        self._path_selected = self.DeclareVectorOutputPort(
+            "path_selected", 1, lambda c, o: o.SetAtIndex(0, float(self._PathSelected(c))),
+            prerequisites_of_calc={self.discrete_state_ticket(self._mode)})
+
+    def get_path_selected_output_port(self):
+        return self._path_selected
 
     def SetMode(self, context, mode: int) -> None:
         if mode not in (self.MOVE, self.PATH):
             raise ValueError(f"CommandSelector: mode must be 0 (move) or 1 (path), got {mode}")
         context.SetDiscreteState(self._mode, np.array([float(mode)]))
 
+    def _PathSelected(self, context) -> bool:
+        return context.get_discrete_state(self._mode).value()[0] > 0.5
+
     def _Pick(self, context, kind):
-        source = "path" if context.get_discrete_state(self._mode).value()[0] > 0.5 else "move"
+        source = "path" if self._PathSelected(context) else "move"
         return self._inputs[f"{source}_{kind}"].Eval(context)

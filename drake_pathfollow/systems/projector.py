@@ -7,7 +7,13 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from drake_pathfollow.path.projection import DEFAULT_REACQUIRE_DISTANCE, WindowHalfWidth
+from drake_pathfollow.path.projection import (
+    DEFAULT_REACQUIRE_DISTANCE, Projection, WindowHalfWidth)
+from drake_pathfollow.systems.activity import IsActive
+
+# What an idle projector says (``active`` low): no foot point.
+_IDLE = Projection(sbar=math.nan, point=np.full(3, math.nan), segment=-1,
+                   distance=math.nan, offset=np.full(3, math.nan))
 
 
 class Projector(LeafSystem):
@@ -19,6 +25,7 @@ class Projector(LeafSystem):
         input_ports:
         - desired_path
         - X_WE_measured
+        - active (optional)
         output_ports:
         - sbar_c
         - p_WD
@@ -42,6 +49,13 @@ class Projector(LeafSystem):
     control chain's update and before the next measurement, so that the projection is
     computed once per measurement (a hint that changed before the chain ran would make
     it compute twice).
+
+    ``active`` (optional; unconnected: always active) idles the projector while it is
+    ≤ 0.5, as the chain does while a real arm is first brought to the start pose (the
+    joint move's references are sent then, and the chain is started afresh at the path,
+    StartAtPathStart): nothing is searched, the outputs are NaN (segment −1) and the
+    hint stays as it is. A far-away arm moving at the move's speed made every other
+    tick's projection a global search, which put the PC's tick over its 4 ms cycle.
     """
 
     def __init__(self, period: float = 0.004, window: float | None = None,
@@ -65,6 +79,7 @@ class Projector(LeafSystem):
             "desired_path", AbstractValue.Make(object()))
         self._X_WE_port = self.DeclareAbstractInputPort(
             "X_WE_measured", AbstractValue.Make(RigidTransform()))
+        self._active_port = self.DeclareVectorInputPort("active", 1)
         # [s̄ of the last projection, 1 once there is one], and [its distance |p_DC|, 1
         # if the re-acquire may run: not after StartAtPathStart] (a group of its own: the
         # hint's layout is the one callers read).
@@ -100,6 +115,9 @@ class Projector(LeafSystem):
 
     def get_X_WE_measured_input_port(self):
         return self._X_WE_port
+
+    def get_active_input_port(self):
+        return self._active_port
 
     def get_sbar_c_output_port(self):
         return self._sbar_port
@@ -151,6 +169,9 @@ class Projector(LeafSystem):
         # Each input and state group read once (Window's rule inlined): Drake's port and
         # state accessors cost about a microsecond each, the projection itself ~7. The
         # pose by reference (EvalAbstract): Eval would copy it first.
+        if not IsActive(self._active_port, context):
+            abstract_value.set_value(_IDLE)
+            return
         path = self._path_port.Eval(context)
         p_WE = self._X_WE_port.EvalAbstract(context).get_value().translation()
         state = context.get_discrete_state()
@@ -167,6 +188,8 @@ class Projector(LeafSystem):
             reacquire_distance=DEFAULT_REACQUIRE_DISTANCE if reacquire > 0.5 else math.inf))
 
     def _UpdateHint(self, context, discrete_state):
+        if not IsActive(self._active_port, context):
+            return
         projection = self._projection_cache.Eval(context)
         hint = discrete_state.get_mutable_value(self._hint_index)
         hint[0] = projection.sbar

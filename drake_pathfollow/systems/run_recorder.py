@@ -72,7 +72,10 @@ class RunRecorder(LeafSystem):
     the projection and command computed on it (cached: recording costs no second
     computation). Drake runs a time's publish events before its discrete updates, so
     the diff IK's signals (alpha, ik_status, q_command, v_command) are those of its
-    previous update, the commands the station is following at that time.
+    previous update, the commands the station is following at that time. (The builder
+    connects q_command and v_command to the references sent: the move's while a real
+    arm is first brought to the start pose, when the chain idles and its own signals
+    are NaN or zero.)
 
     With a ``csv_filename``, rows are appended to that file as the run goes and written
     every ``flush_period`` wall seconds (or 64 kB), so an interrupted run keeps what it
