@@ -44,12 +44,13 @@ STAGES = {
 REST = "Drake (integration, events, ports) and the rest"
 
 
-class _StageClock:
+class StageClock:
     """Exclusive wall time per stage: a stack of the entry points being run."""
 
-    def __init__(self):
-        self.seconds = {stage: 0.0 for stage in STAGES}
-        self.calls = {stage: 0 for stage in STAGES}
+    def __init__(self, stages=None):
+        self.stages = STAGES if stages is None else stages
+        self.seconds = {stage: 0.0 for stage in self.stages}
+        self.calls = {stage: 0 for stage in self.stages}
         self._stack = []  # [stage, start, time of the children]
 
     def Wrap(self, stage, function):
@@ -68,9 +69,9 @@ class _StageClock:
 
 
 @contextlib.contextmanager
-def _Timed(clock):
+def TimedStages(clock):
     originals = []
-    for stage, entries in STAGES.items():
+    for stage, entries in clock.stages.items():
         for cls, name in entries:
             original = cls.__dict__[name]
             originals.append((cls, name, original))
@@ -85,9 +86,9 @@ def _Timed(clock):
 def MeasureStages(duration: float = 5.0, kinematic: bool = False) -> dict:
     """Per-tick wall time of each stage over ``duration`` simulated seconds of the blade
     scenario (after 0.5 s of warm-up), in ms, with the total and the rest."""
-    clock = _StageClock()
+    clock = StageClock()
     # The wrappers must be in place when the systems bind their callbacks.
-    with _Timed(clock):
+    with TimedStages(clock):
         built, simulator = StartBladeLoop(kinematic)
         simulator.AdvanceTo(0.5)
         before = dict(clock.seconds)

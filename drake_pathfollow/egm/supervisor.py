@@ -361,6 +361,19 @@ def DescribeLastHold(mode) -> str | None:
     return f"at t = {mode.last_hold_time:.3f} s: {cause}"
 
 
+def _WorstExcess(values: list, bounds: list) -> int:
+    """The index of the largest values[i] − bounds[i], the first of equals; a NaN
+    difference is the largest (np.argmax's rule, on floats)."""
+    worst, excess = 0, values[0] - bounds[0]
+    for i in range(1, len(values)):
+        if math.isnan(excess):
+            break
+        difference = values[i] - bounds[i]
+        if difference > excess or math.isnan(difference):
+            worst, excess = i, difference
+    return worst
+
+
 def _WaitingText(joint: int, difference: float, tolerance: float) -> str:
     """What a kWaitingForReference hold waits for: the joint (1-based; 0: none) whose
     reference is farthest from the held command, and by how much (rad)."""
@@ -431,6 +444,12 @@ class EgmSupervisor(LeafSystem):
         self._speed_limit = np.asarray(
             CapJointSpeeds(limits, settings.max_joint_speed).velocity, dtype=float)
         self._acceleration = np.asarray(limits.acceleration, dtype=float)
+        # The same as floats: the checks run on six joints every tick, where numpy's
+        # per-call cost is most of the work (benchmarks/results/egm_tick.md).
+        self._lower_list = self._lower.tolist()
+        self._upper_list = self._upper.tolist()
+        self._jump_speed_list = (JUMP_SPEED_FACTOR * self._model_speed).tolist()
+        self._speed_limit_list = self._speed_limit.tolist()
         n = NUM_JOINTS
         self._reference = self.DeclareVectorInputPort("position_reference", n)
         self._velocity_reference = self.DeclareVectorInputPort("velocity_reference", n)
@@ -522,15 +541,17 @@ class EgmSupervisor(LeafSystem):
     def _AbsurdReading(self, q):
         """(reason, joint, value, bound) of a reading wrong whatever came before it (a
         joint not finite, or beyond its limit plus feedback_limit_margin), or None."""
-        bad = np.flatnonzero(~np.isfinite(q))
-        if bad.size:
-            return SupervisorReason.kFeedbackNotFinite, bad[0], q[bad[0]], math.nan
+        values = q.tolist()
+        for i, value in enumerate(values):
+            if not math.isfinite(value):
+                return SupervisorReason.kFeedbackNotFinite, i, value, math.nan
         margin = self._settings.feedback_limit_margin
-        for i in range(NUM_JOINTS):
-            if q[i] < self._lower[i] - margin:
-                return SupervisorReason.kFeedbackOutOfRange, i, q[i], self._lower[i]
-            if q[i] > self._upper[i] + margin:
-                return SupervisorReason.kFeedbackOutOfRange, i, q[i], self._upper[i]
+        lower, upper = self._lower_list, self._upper_list
+        for i, value in enumerate(values):
+            if value < lower[i] - margin:
+                return SupervisorReason.kFeedbackOutOfRange, i, value, lower[i]
+            if value > upper[i] + margin:
+                return SupervisorReason.kFeedbackOutOfRange, i, value, upper[i]
         return None
 
     # --- the checks ------------------------------------------------------------------
@@ -542,60 +563,70 @@ class EgmSupervisor(LeafSystem):
         absurd = self._AbsurdReading(q)
         if absurd is not None:
             return absurd
+        q = q.tolist()
         if first:
             # Inside the margin but beyond the limit: the first command, clipped into the
             # limits, would step there at zero speed within one cycle (QA: 1.5 deg in
             # 4 ms, where 70 deg/s allows 0.28), and the chain, planned from the reading,
             # could never start from it.
+            lower, upper = self._lower_list, self._upper_list
             for i in range(NUM_JOINTS):
-                if q[i] < self._lower[i]:
-                    return SupervisorReason.kStartBeyondLimit, i, q[i], self._lower[i]
-                if q[i] > self._upper[i]:
-                    return SupervisorReason.kStartBeyondLimit, i, q[i], self._upper[i]
+                if q[i] < lower[i]:
+                    return SupervisorReason.kStartBeyondLimit, i, q[i], lower[i]
+                if q[i] > upper[i]:
+                    return SupervisorReason.kStartBeyondLimit, i, q[i], upper[i]
             return None
         if math.isfinite(dt_accepted):
-            reach = JUMP_SPEED_FACTOR * self._model_speed * dt_accepted + JUMP_SLACK
-            jump = np.abs(q - q_accepted)
-            worst = int(np.argmax(jump - reach))
+            jump = [abs(a - b) for a, b in zip(q, q_accepted.tolist())]
+            reach = [speed * dt_accepted + JUMP_SLACK for speed in self._jump_speed_list]
+            worst = _WorstExcess(jump, reach)
             if jump[worst] > reach[worst]:
                 return SupervisorReason.kFeedbackJump, worst, jump[worst], reach[worst]
-        error = np.abs(q - q_command)
+        error = [abs(a - b) for a, b in zip(q, q_command.tolist())]
         # The arm lags its command by about the command's speed times its lag.
-        bound = (self._settings.max_following_error
-                 + np.abs(v_command) * self._settings.following_lag)
-        worst = int(np.argmax(error - bound))
+        max_error, lag = self._settings.max_following_error, self._settings.following_lag
+        bound = [max_error + abs(v) * lag for v in v_command.tolist()]
+        worst = _WorstExcess(error, bound)
         if error[worst] > bound[worst]:
-            return (SupervisorReason.kFollowingError, worst, error[worst],
-                    float(bound[worst]))
+            return SupervisorReason.kFollowingError, worst, error[worst], bound[worst]
         return None
 
     def _FrozenFault(self, frozen, q, q_accepted, q_command, v_command, now: float,
                      last_accepted_time: float):
         """(reason, joint, value, bound) when a joint's reading has repeated bit for bit
         while its command moved on at a speed (the module docstring), else None; keeps
-        each joint's record of a repeat in ``frozen`` (_FROZEN_* rows, changed in place).
+        each joint's record of a repeat in ``frozen`` (a list of the _FROZEN_* rows end
+        to end, NUM_JOINTS each, changed in place).
 
         Moving means a speed reference too: a command that steps with zero speed is one
         a robot under pure speed control (\\PosCorrGain:=0) rightly does not follow."""
-        since, command_then, moved_since = (frozen[_FROZEN_SINCE], frozen[_FROZEN_COMMAND],
-                                            frozen[_FROZEN_MOVED_SINCE])
-        repeated = q == q_accepted
-        # A joint whose reading changed: no record. One that starts to repeat: since the
-        # previous reading came, with its command then.
-        since[~repeated] = moved_since[~repeated] = math.nan
-        starts = repeated & np.isnan(since)
-        since[starts] = last_accepted_time
-        command_then[starts] = q_command[starts]
-        moved = np.abs(q_command - command_then)
-        moving = repeated & ~starts & (moved > FROZEN_FEEDBACK_TRAVEL) & (v_command != 0)
-        moved_since[~moving] = math.nan
-        moved_since[moving & np.isnan(moved_since)] = now
-        late = np.flatnonzero(moving & (now - moved_since >= FROZEN_FEEDBACK_TIME))
-        if not late.size:
-            return None
-        joint = int(late[0])
-        return (SupervisorReason.kFeedbackFrozen, joint, now - since[joint],
-                float(moved[joint]))
+        n = NUM_JOINTS
+        since_at, then_at, moved_at = (_FROZEN_SINCE * n, _FROZEN_COMMAND * n,
+                                       _FROZEN_MOVED_SINCE * n)
+        q, q_accepted = q.tolist(), q_accepted.tolist()
+        q_command, v_command = q_command.tolist(), v_command.tolist()
+        late = None
+        for i in range(n):
+            if q[i] != q_accepted[i]:
+                # A joint whose reading changed: no record.
+                frozen[since_at + i] = frozen[moved_at + i] = math.nan
+                continue
+            starts = math.isnan(frozen[since_at + i])
+            if starts:
+                # It starts to repeat: since the previous reading came, with its command
+                # then.
+                frozen[since_at + i] = last_accepted_time
+                frozen[then_at + i] = q_command[i]
+            moved = abs(q_command[i] - frozen[then_at + i])
+            if starts or not moved > FROZEN_FEEDBACK_TRAVEL or v_command[i] == 0:
+                frozen[moved_at + i] = math.nan
+                continue
+            if math.isnan(frozen[moved_at + i]):
+                frozen[moved_at + i] = now
+            if late is None and now - frozen[moved_at + i] >= FROZEN_FEEDBACK_TIME:
+                late = (SupervisorReason.kFeedbackFrozen, i, now - frozen[since_at + i],
+                        moved)
+        return late
 
     def _NotRunningBits(self, context) -> int:
         """The ROBOT_RUNNING_FLAGS the newest message says are off, as bits (0: running;
@@ -629,11 +660,10 @@ class EgmSupervisor(LeafSystem):
             fault = self._FeedbackFault(q, q_accepted, now - mode.last_accepted_time,
                                         q_command, v_command, first)
             if fault is None and not first:
-                frozen = context.get_discrete_state(self._frozen).get_value().reshape(
-                    3, NUM_JOINTS).copy()
+                frozen = context.get_discrete_state(self._frozen).get_value().tolist()
                 fault = self._FrozenFault(frozen, q, q_accepted, q_command, v_command,
                                           now, mode.last_accepted_time)
-                discrete_state.set_value(self._frozen, frozen.ravel())
+                discrete_state.set_value(self._frozen, frozen)
             if fault is not None:
                 mode.state = SupervisorState.kStopped
                 mode.reason, mode.joint, mode.value, mode.bound = fault
@@ -735,13 +765,18 @@ class EgmSupervisor(LeafSystem):
         state = mode.State()
         reason = mode.Reason()
         if state == SupervisorState.kOk:
-            q_reference = self._reference.Eval(context)
-            v_reference = self._velocity_reference.Eval(context)
-            step = self._speed_limit * h
-            q_next = np.clip(np.clip(q_reference, self._lower, self._upper),
-                             q - step, q + step)
-            v_next = np.clip(v_reference, -self._speed_limit, self._speed_limit)
-            if np.any(q_next != q_reference) or np.any(v_next != v_reference):
+            q_reference = self._reference.Eval(context).tolist()
+            v_reference = self._velocity_reference.Eval(context).tolist()
+            q_now = q.tolist()
+            lower, upper, limit = self._lower_list, self._upper_list, self._speed_limit_list
+            q_next, v_next = [], []
+            for i in range(NUM_JOINTS):
+                step = limit[i] * h
+                # np.clip's order: within the limits, then within a step of the command.
+                q_i = min(max(q_reference[i], lower[i]), upper[i])
+                q_next.append(min(max(q_i, q_now[i] - step), q_now[i] + step))
+                v_next.append(min(max(v_reference[i], -limit[i]), limit[i]))
+            if any(a != b for a, b in zip(q_next + v_next, q_reference + v_reference)):
                 mode.clamped += 1
         elif state == SupervisorState.kStopped and reason in _STOP_WHERE_THE_ARM_STANDS:
             # Where the arm stands (the last accepted reading, inside the limits): an arm
