@@ -7,8 +7,8 @@ import pytest
 from drake_pathfollow.models import ModelsDirectory
 
 # Test modules that run against the wall clock: a real-time EGM session with a fake
-# controller over UDP, a signal sent to a run at a time, a subprocess or a study cluster
-# bounded by a timeout, a live view. A loaded machine starves them (a fake controller that
+# controller over UDP, a signal sent to a run at a time, a bound on how soon something
+# happens, a live view. A loaded machine starves them (a fake controller that
 # misses its cycles looks like a robot at 6 ms), so `make test` runs them alone, after
 # the rest has run on both cores (pytest -n 2 -m "not realtime", then pytest -m
 # realtime). A new module of that kind goes in this list.
@@ -16,9 +16,7 @@ REALTIME_MODULES = {
     "test_abb_robot_client_pc", "test_cli_run", "test_egm_end_to_end", "test_egm_qa6",
     "test_egm_start_stop_texts", "test_egm_station", "test_egm_transport",
     "test_fake_controller", "test_fake_controller_wait",
-    "test_loop_timing", "test_run_end_time_limit",
-    "test_run_signals_hup", "test_simulate_outputs", "test_study_inputs", "test_sweep",
-    "test_sweep_qa5",
+    "test_loop_timing", "test_run_end_time_limit", "test_study_inputs",
 }
 # (The in-process LagRobot's modules — test_run_end_on_robot, test_run_start_messages,
 # test_run_approach_logged, test_egm_period_check, test_egm_start_backlog,
@@ -32,7 +30,15 @@ REALTIME_MODULES = {
 REALTIME_TESTS = {
     "test_notebooks.py::test_notebook_runs[egm_station]",
     "test_readme_promises.py::"
-    "test_meshcat_prints_the_live_view_and_still_writes_the_recording"}
+    "test_meshcat_prints_the_live_view_and_still_writes_the_recording",
+    "test_simulate_outputs.py::test_a_live_run_is_drawn_at_real_time[True]",
+    "test_simulate_outputs.py::test_a_live_run_is_drawn_at_real_time[False]"}
+# The studies (test_sweep, test_sweep_qa5: a LocalCluster, a sweep subprocess told to
+# stop on a line it printed) and the signals sent to `simulate` on a line it printed
+# (the rest of test_simulate_outputs, test_run_signals_hup) run on both cores: each
+# waits for what it was told, bounded by a timeout against a wait for ever, not a
+# speed claim, so a loaded machine makes them slower, not wrong. (test_study_inputs
+# stays alone: it checks that a Ctrl-C cancels the queued cases within one case's 1 s.)
 # The rest runs with --dist loadscope: a module's tests on one worker, so that a module's
 # fixtures (four raster runs in test_travel_modes) are made once, and the notebooks, each
 # checking that nothing new appears beside them while it runs, never run side by side.
