@@ -6,7 +6,7 @@ fastest-over-runs percentiles."""
 import numpy as np
 import pytest
 
-from benchmarks import bench_loop, loop_floor, loop_stages
+from benchmarks import bench_egm_tick, bench_loop, loop_floor, loop_stages
 from drake_pathfollow.controllers.converging_path_controller import ConvergingPathController
 from drake_pathfollow.path.projection import PathProjector
 from drake_pathfollow.systems.differential_ik import DifferentialIK
@@ -32,12 +32,15 @@ def test_the_floor_stubs_are_undone_even_after_an_error(variant):
     assert _Originals(PATCHED_BY_THE_FLOOR) == before
 
 
-def test_the_stage_timers_are_undone_even_after_an_error():
-    pairs = [entry for entries in loop_stages.STAGES.values() for entry in entries]
+@pytest.mark.parametrize("stages", ["loop", "egm"])
+def test_the_stage_timers_are_undone_even_after_an_error(stages):
+    # The simulated loop's stages (loop_stages) and the EGM station's (bench_egm_tick).
+    stages = loop_stages.STAGES if stages == "loop" else bench_egm_tick.EGM_STAGES
+    pairs = [entry for entries in stages.values() for entry in entries]
     before = _Originals(pairs)
-    clock = loop_stages._StageClock()
+    clock = loop_stages.StageClock(stages)
     with pytest.raises(RuntimeError, match="inside"):
-        with loop_stages._Timed(clock):
+        with loop_stages.TimedStages(clock):
             assert _Originals(pairs) != before
             raise RuntimeError("inside")
     assert _Originals(pairs) == before
