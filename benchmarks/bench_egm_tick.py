@@ -20,8 +20,6 @@ Run: .venv/bin/python -m benchmarks.bench_egm_tick [--runs N] [--out DIR]
 import argparse
 import json
 import platform
-import subprocess
-import sys
 import tempfile
 import time
 from datetime import UTC, datetime
@@ -30,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.loop_stages import STAGES, StageClock, TimedStages
-from benchmarks.soak_egm import WAITING_LINE, StopFakeController
+from benchmarks.soak_egm import WAITING_LINE, StartFakeController, StopFakeController
 from drake_pathfollow.egm import driven_loop, supervisor, tick_source, translators
 from drake_pathfollow.runs.run_on_robot import RunScenario
 from drake_pathfollow.scenario import EgmStation, LoadScenario
@@ -101,11 +99,7 @@ def RunOnce() -> dict:
 
             def Say(line):
                 if not fake and line.startswith(WAITING_LINE):
-                    fake.append(subprocess.Popen(
-                        [sys.executable, "-m", "drake_pathfollow.egm.fake_controller",
-                         "--target", f"127.0.0.1:{transport.local_address()[1]}",
-                         "--duration", "60"],
-                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+                    fake.append(StartFakeController(transport.local_address()[1], 60))
 
             try:
                 result = RunScenario(scenario, out_dir=Path(scratch) / "run",

@@ -92,6 +92,17 @@ def StopProcesses(processes) -> None:
         process.wait()
 
 
+def StartFakeController(port: int, duration: float, log_csv: Path | None = None):
+    """fake-controller in its own process, sending to the PC's ``port`` on loopback
+    for ``duration`` s (its per-cycle log in ``log_csv``, when given)."""
+    command = [sys.executable, "-m", "drake_pathfollow.egm.fake_controller", "--target",
+               f"127.0.0.1:{port}", "--duration", str(duration)]
+    if log_csv is not None:
+        command += ["--log-csv", str(log_csv)]
+    return subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+
+
 def StopFakeController(process) -> tuple:
     """SIGINT (it prints its summary), then its (stdout, stderr)."""
     if process.poll() is None:
@@ -180,11 +191,8 @@ def RunSoak(duration: float, busy_cores: int, say=print) -> dict:
 
             def Say(line):
                 if not fake and line.startswith(WAITING_LINE):
-                    fake.append(subprocess.Popen(
-                        [sys.executable, "-m", "drake_pathfollow.egm.fake_controller",
-                         "--target", f"127.0.0.1:{transport.local_address()[1]}",
-                         "--duration", str(duration + 60), "--log-csv", str(robot_csv)],
-                        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
+                    fake.append(StartFakeController(transport.local_address()[1],
+                                                    duration + 60, robot_csv))
                 progress(line)
 
             start = time.monotonic()

@@ -11,48 +11,34 @@ import math
 
 import numpy as np
 import pytest
-from pydrake.math import RigidTransform
 
+from drake_pathfollow.control.differential_ik_solution import DifferentialIKStatus
 from drake_pathfollow.controllers.path_controller import ERROR_NAMES
-from drake_pathfollow.models import (
-    GetRobotLimits, MakeRobotPlant, ModelsDirectory, TcpFrame)
+from drake_pathfollow.models import ModelsDirectory
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.runs.run_on_robot import RunScenario
 from drake_pathfollow.scenario import LoadScenario
-from drake_pathfollow.control.differential_ik_solution import DifferentialIKStatus
 from drake_pathfollow.systems.joint_move import CommandSelector
-from drake_pathfollow.systems.projector import Projector
 from drake_pathfollow.systems.run_recorder import PHASE_APPROACH, PHASE_PATH, RunRecorder
 
-import test_differential_ik
-import test_path_following_systems
-from test_differential_ik import Q_GENERIC, FixInputs, MakeSystem, Outputs, Step
-from test_path_following_systems import R_WE_ALONG_X, _controller, _fix_controller_inputs
+from test_differential_ik import (
+    Q_GENERIC, FixInputs, MakeRobot, MakeSystem, Outputs, Step)
+from test_path_following_systems import (
+    LinePath, MakeProjector, _controller, _fix_controller_inputs)
 
 
 @pytest.fixture(scope="module")
 def robot():
-    # test_differential_ik's robot: the IRB 120 with the sanding tool.
-    plant = MakeRobotPlant("irb120", "sanding_tool")
-    instance = plant.GetJointByName("joint_1").model_instance()
-    return test_differential_ik.Robot(plant, TcpFrame(plant),
-                                      GetRobotLimits(plant, instance),
-                                      plant.CreateDefaultContext())
+    return MakeRobot()
 
 
 @pytest.fixture(scope="module")
 def line_path():
-    # test_path_following_systems's: 0.1 m along +X_W at 10 mm/s.
-    points = np.column_stack([np.linspace(0.0, 0.1, 11), np.zeros(11), np.zeros(11)])
-    return DesiredPath.from_points(points, test_path_following_systems.SPEED)
+    return LinePath()
 
 
 def test_an_idle_projector_searches_nothing_and_keeps_its_hint(line_path):
-    projector = Projector(period=0.004)
-    context = projector.CreateDefaultContext()
-    projector.get_desired_path_input_port().FixValue(context, line_path)
-    projector.get_X_WE_measured_input_port().FixValue(
-        context, RigidTransform(R_WE_ALONG_X, [0.031, 0.002, -0.001]))
+    projector, context = MakeProjector(line_path, [0.031, 0.002, -0.001])
     projector.get_active_input_port().FixValue(context, [0.0])
     for port in (projector.get_sbar_c_output_port(), projector.get_p_WD_output_port(),
                  projector.get_p_DC_W_output_port(), projector.get_distance_output_port()):

@@ -55,12 +55,17 @@ class Robot:
             self.context, self.plant.world_frame(), self.frame_E).rotation().matrix()
 
 
-@pytest.fixture(scope="module")
-def robot():
+def MakeRobot() -> Robot:
+    """The IRB 120 with the sanding tool (the ``robot`` fixture's)."""
     plant = MakeRobotPlant("irb120", "sanding_tool")
     robot_instance = plant.GetJointByName("joint_1").model_instance()
     return Robot(plant, TcpFrame(plant), GetRobotLimits(plant, robot_instance),
                  plant.CreateDefaultContext())
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return MakeRobot()
 
 
 def MakeSystem(robot, **kwargs):

@@ -14,11 +14,15 @@ from drake_pathfollow.systems.projector import Projector
 SPEED = 0.01
 
 
-@pytest.fixture(scope="module")
-def line_path():
-    # 0.1 m along +X_W at 10 mm/s: P̄(s̄) = (0.01 s̄, 0, 0), s̄ in [0, 10] s.
+def LinePath() -> DesiredPath:
+    """0.1 m along +X_W at 10 mm/s: P̄(s̄) = (0.01 s̄, 0, 0), s̄ in [0, 10] s."""
     points = np.column_stack([np.linspace(0.0, 0.1, 11), np.zeros(11), np.zeros(11)])
     return DesiredPath.from_points(points, SPEED)
+
+
+@pytest.fixture(scope="module")
+def line_path():
+    return LinePath()
 
 
 # Travel axis +Y_E along +X_W, approach axis +Z_E along −Z_W (pointing down):
@@ -34,12 +38,18 @@ def test_path_source_outputs_the_path(line_path):
         PathSource("not a path")
 
 
-def test_projector_by_hand(line_path):
+def MakeProjector(path, p_WE):
+    """A Projector and its context, its inputs fixed at ``path`` and a tool at p_WE."""
     projector = Projector(period=0.004)
     context = projector.CreateDefaultContext()
-    projector.get_desired_path_input_port().FixValue(context, line_path)
+    projector.get_desired_path_input_port().FixValue(context, path)
     projector.get_X_WE_measured_input_port().FixValue(
-        context, RigidTransform(R_WE_ALONG_X, [0.031, 0.002, -0.001]))
+        context, RigidTransform(R_WE_ALONG_X, p_WE))
+    return projector, context
+
+
+def test_projector_by_hand(line_path):
+    projector, context = MakeProjector(line_path, [0.031, 0.002, -0.001])
     # Foot point of (0.031, 0.002, −0.001) on the X axis: x = 0.031, s̄ = 3.1 s.
     assert projector.get_sbar_c_output_port().Eval(context)[0] == pytest.approx(3.1, abs=1e-9)
     np.testing.assert_allclose(projector.get_p_WD_output_port().Eval(context),

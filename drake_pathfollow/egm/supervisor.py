@@ -536,12 +536,13 @@ class EgmSupervisor(LeafSystem):
         feedback_limit_margin. The driving loop asks it of the messages superseded in a
         backlog (QA8: a NaN there was never judged)."""
         q = np.asarray(q, dtype=float)
-        return q.shape != self._lower.shape or self._AbsurdReading(q) is not None
+        return (q.shape != self._lower.shape
+                or self._AbsurdReading(q.tolist()) is not None)
 
-    def _AbsurdReading(self, q):
-        """(reason, joint, value, bound) of a reading wrong whatever came before it (a
-        joint not finite, or beyond its limit plus feedback_limit_margin), or None."""
-        values = q.tolist()
+    def _AbsurdReading(self, values: list):
+        """(reason, joint, value, bound) of a reading (a list of floats, rad) wrong
+        whatever came before it (a joint not finite, or beyond its limit plus
+        feedback_limit_margin), or None."""
         for i, value in enumerate(values):
             if not math.isfinite(value):
                 return SupervisorReason.kFeedbackNotFinite, i, value, math.nan
@@ -559,11 +560,10 @@ class EgmSupervisor(LeafSystem):
     def _FeedbackFault(self, q, q_accepted, dt_accepted, q_command, v_command,
                        first: bool):
         """(reason, joint, value, bound) of the first thing wrong with a reading, or
-        None."""
+        None (the vectors as lists of floats)."""
         absurd = self._AbsurdReading(q)
         if absurd is not None:
             return absurd
-        q = q.tolist()
         if first:
             # Inside the margin but beyond the limit: the first command, clipped into the
             # limits, would step there at zero speed within one cycle (QA: 1.5 deg in
@@ -577,15 +577,15 @@ class EgmSupervisor(LeafSystem):
                     return SupervisorReason.kStartBeyondLimit, i, q[i], upper[i]
             return None
         if math.isfinite(dt_accepted):
-            jump = [abs(a - b) for a, b in zip(q, q_accepted.tolist())]
+            jump = [abs(a - b) for a, b in zip(q, q_accepted)]
             reach = [speed * dt_accepted + JUMP_SLACK for speed in self._jump_speed_list]
             worst = _WorstExcess(jump, reach)
             if jump[worst] > reach[worst]:
                 return SupervisorReason.kFeedbackJump, worst, jump[worst], reach[worst]
-        error = [abs(a - b) for a, b in zip(q, q_command.tolist())]
+        error = [abs(a - b) for a, b in zip(q, q_command)]
         # The arm lags its command by about the command's speed times its lag.
         max_error, lag = self._settings.max_following_error, self._settings.following_lag
-        bound = [max_error + abs(v) * lag for v in v_command.tolist()]
+        bound = [max_error + abs(v) * lag for v in v_command]
         worst = _WorstExcess(error, bound)
         if error[worst] > bound[worst]:
             return SupervisorReason.kFollowingError, worst, error[worst], bound[worst]
@@ -596,15 +596,13 @@ class EgmSupervisor(LeafSystem):
         """(reason, joint, value, bound) when a joint's reading has repeated bit for bit
         while its command moved on at a speed (the module docstring), else None; keeps
         each joint's record of a repeat in ``frozen`` (a list of the _FROZEN_* rows end
-        to end, NUM_JOINTS each, changed in place).
+        to end, NUM_JOINTS each, changed in place). The vectors as lists of floats.
 
         Moving means a speed reference too: a command that steps with zero speed is one
         a robot under pure speed control (\\PosCorrGain:=0) rightly does not follow."""
         n = NUM_JOINTS
         since_at, then_at, moved_at = (_FROZEN_SINCE * n, _FROZEN_COMMAND * n,
                                        _FROZEN_MOVED_SINCE * n)
-        q, q_accepted = q.tolist(), q_accepted.tolist()
-        q_command, v_command = q_command.tolist(), v_command.tolist()
         late = None
         for i in range(n):
             if q[i] != q_accepted[i]:
@@ -657,12 +655,16 @@ class EgmSupervisor(LeafSystem):
         if fresh:
             q = np.asarray(self._reported.Eval(context), dtype=float)
             q_accepted = context.get_discrete_state(self._q_accepted).get_value()
-            fault = self._FeedbackFault(q, q_accepted, now - mode.last_accepted_time,
-                                        q_command, v_command, first)
+            # The checks on floats, each vector converted once.
+            readings = (q.tolist(), q_accepted.tolist(), q_command.tolist(),
+                        v_command.tolist())
+            fault = self._FeedbackFault(readings[0], readings[1],
+                                        now - mode.last_accepted_time, *readings[2:],
+                                        first)
             if fault is None and not first:
                 frozen = context.get_discrete_state(self._frozen).get_value().tolist()
-                fault = self._FrozenFault(frozen, q, q_accepted, q_command, v_command,
-                                          now, mode.last_accepted_time)
+                fault = self._FrozenFault(frozen, *readings, now,
+                                          mode.last_accepted_time)
                 discrete_state.set_value(self._frozen, frozen)
             if fault is not None:
                 mode.state = SupervisorState.kStopped
