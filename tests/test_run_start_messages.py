@@ -21,9 +21,12 @@ from test_run_end_on_robot import RUN_NOISE, LagRobot, Run, ShortScenario
 # Cycles the robot's seqno and clock jump by: the PC missed JUMP − 1 of them, the
 # station's max_missed_cycles (set to that here), which holds the arm; at rest (the
 # settle after the move) for a cycle: within the 5 cycles (20 ms) the loop used to
-# advance between looks (unless the jump came last in them).
+# advance between looks (unless the jump came last in them). JUMPS jumps, SPACING
+# cycles apart, each once the PC has answered REST cycles in a row at zero speed.
 JUMP = 2
 JUMPS = 8
+SPACING = 18
+REST = 10
 
 
 class _JumpingSocket:
@@ -52,32 +55,30 @@ class _JumpingSocket:
 
 def test_a_short_hold_in_the_move_is_named_by_what_held_it(tmp_path):
     # JUMPS jumps while the arm settles at the start pose (after the move, at rest): each
-    # holds for a cycle or so, over within the loop's old 20 ms steps.
+    # holds for a cycle or so, over within the loop's old 20 ms steps. The robot judges
+    # "at rest" by the answers it gets, not by the cycles the move was planned to take:
+    # a PC that falls behind in the move (a loaded machine: it holds too, at
+    # max_missed_cycles 1) ends the move later than planned, and jumps timed from the
+    # plan then fell in the move's braking and were taken into its holds. Each jump's
+    # hold begins the settle (0.3 s, 75 cycles) again, so every jump comes before the
+    # path starts. Holds of a PC that fell behind are lines of the same kind (a short
+    # hold named by what began it): on a machine loaded enough that the move never
+    # settles they are all there is.
     robot = LagRobot(HomePositions("irb120"), noise=RUN_NOISE)
     lines = []
-    sends = {"n": 0}
+    sends = {"n": 0, "jumps": 0, "last": -SPACING}
 
-    def JumpNow():
-        if any(line.startswith("moving to the start pose") for line in lines):
-            sends["n"] += 1
-        return False
-
-    moving = {}
-
-    def JumpAfterTheMove():
-        JumpNow()
-        if "duration" not in moving:
-            for line in lines:
-                if line.startswith("moving to the start pose in "):
-                    moving["duration"] = float(line.split(" in ")[1].split(" s")[0])
-        if "duration" not in moving:
+    def JumpAtRest():
+        sends["n"] += 1
+        if (sends["jumps"] >= JUMPS or sends["n"] - sends["last"] < SPACING
+                or "following the path" in lines
+                or robot.ZeroAnswersInARow() < REST):
             return False
-        # From 0.05 s into the 0.3 s settle after the move's end, every 72 ms (a hold
-        # re-plans the rest of the move, at rest: the settle begins again).
-        cycles = round(moving["duration"] / 0.004)
-        return sends["n"] in range(cycles + 12, cycles + 12 + 18 * JUMPS, 18)
+        sends["jumps"] += 1
+        sends["last"] = sends["n"]
+        return True
 
-    robot.socket = _JumpingSocket(robot.socket, JumpAfterTheMove)
+    robot.socket = _JumpingSocket(robot.socket, JumpAtRest)
     scenario = ShortScenario()
     scenario.station = dataclasses.replace(scenario.station, max_missed_cycles=JUMP - 1)
     try:
