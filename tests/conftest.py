@@ -16,8 +16,7 @@ REALTIME_MODULES = {
     "test_abb_robot_client_pc", "test_cli_run", "test_egm_end_to_end", "test_egm_qa6",
     "test_egm_start_stop_texts", "test_egm_station", "test_egm_transport",
     "test_fake_controller", "test_fake_controller_wait",
-    "test_loop_timing", "test_run_end_time_limit", "test_study_inputs", "test_sweep",
-    "test_sweep_qa5",
+    "test_loop_timing", "test_run_end_time_limit", "test_study_inputs",
 }
 # (The in-process LagRobot's modules — test_run_end_on_robot, test_run_start_messages,
 # test_run_approach_logged, test_egm_period_check, test_egm_start_backlog,
@@ -35,12 +34,14 @@ REALTIME_TESTS = {
     "test_simulate_outputs.py::test_a_live_run_is_drawn_at_real_time[True]",
     "test_simulate_outputs.py::test_a_live_run_is_drawn_at_real_time[False]"}
 # The signals sent to `simulate` on a line it printed (the rest of test_simulate_outputs,
-# test_run_signals_hup) run on both cores: each waits for what it was told, bounded by
-# a timeout against a wait for ever, and its pytest process only waits meanwhile (the
-# load stays at two). The studies stay alone: a LocalCluster adds its own workers, and
-# beside them the in-process LagRobot's PC fell behind (test_run_start_messages held at
-# the move's start and missed its own holds, 2026-12-17); test_study_inputs also
-# checks that a Ctrl-C cancels the queued cases within one case's 1 s.
+# test_run_signals_hup) and the studies (test_sweep, test_sweep_qa5: a LocalCluster, a
+# sweep subprocess told to stop on a line it printed) run on both cores: each waits for
+# what it was told, bounded by a timeout against a wait for ever, not a speed claim, so a
+# loaded machine makes them slower, not wrong. (test_study_inputs stays alone: it checks
+# that a Ctrl-C cancels the queued cases within one case's 1 s. Beside a LocalCluster's
+# workers test_run_start_messages once missed its holds, 2026-12-17: its robot timed its
+# seqno jumps from the move's plan, which a PC that fell behind outran; it now waits to
+# see the PC at rest.)
 # The rest runs with --dist loadscope: a module's tests on one worker, so that a module's
 # fixtures (four raster runs in test_travel_modes) are made once, and the notebooks, each
 # checking that nothing new appears beside them while it runs, never run side by side.
