@@ -142,6 +142,10 @@ def _Running(cell, n=30):
     (dict(q=np.where(np.arange(6) == 2, np.nan, Q0)), SupervisorReason.kFeedbackNotFinite),
     (dict(q=np.where(np.arange(6) == 0, np.deg2rad(500.0), Q0)),
      SupervisorReason.kFeedbackOutOfRange),
+    # A joint that jumped 20 deg for one message, the newest back where it was: the
+    # newest alone shows nothing, the superseded one is a jump (QA, 2026-12-17).
+    (dict(q=np.where(np.arange(6) == 1, Q0 + np.deg2rad(20.0), Q0)),
+     SupervisorReason.kFeedbackJump),
     (dict(motors_on=False), SupervisorReason.kRobotNotRunning),
     (dict(mci_running=False), SupervisorReason.kRobotNotRunning),
     (dict(rapid_running=False), SupervisorReason.kRobotNotRunning),
@@ -162,6 +166,38 @@ def test_a_bad_message_superseded_in_a_drain_stops_as_the_newest_would(bad, reas
         with pytest.raises(RunAborted):
             for k in range(n + 3, n + 20):
                 cell.At(k * 4e-3, k, 4 * k)
+    finally:
+        cell.Close()
+
+
+def test_a_superseded_jump_is_said_with_its_joint_and_bound():
+    cell = Cell(np.zeros(6))
+    try:
+        n = _Running(cell)
+        cell.clock.now = T0 + (n + 2) * 4e-3
+        _Put(cell, _Datagram(n + 1, 4 * (n + 1),
+                             q=np.where(np.arange(6) == 1, Q0 + np.deg2rad(20.0), Q0)),
+             _Datagram(n + 2, 4 * (n + 2)))
+        cell.loop.Step()
+        context = cell.supervisor.GetMyContextFromRoot(cell.simulator.get_context())
+        text = cell.supervisor.Describe(context)
+        # Joint 2 (1-based), 20 deg from the reading accepted two cycles before.
+        assert "joint 2" in text and "jumped by 20" in text, text
+    finally:
+        cell.Close()
+
+
+def test_a_superseded_reading_within_its_joints_reach_does_not_stop():
+    # 1 deg in a cycle is within every joint's reach at 4 ms (the slowest, 250 deg/s at
+    # 1.5 times: 1.5 deg a cycle): a backlog of a moving arm is no jump.
+    cell = Cell(np.zeros(6))
+    try:
+        n = _Running(cell)
+        cell.clock.now = T0 + (n + 2) * 4e-3
+        _Put(cell, _Datagram(n + 1, 4 * (n + 1), q=Q0 + np.deg2rad(1.0)),
+             _Datagram(n + 2, 4 * (n + 2)))
+        cell.loop.Step()
+        assert cell.Supervisor()[0] != SupervisorState.kStopped
     finally:
         cell.Close()
 

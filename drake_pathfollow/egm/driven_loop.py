@@ -902,7 +902,7 @@ class EgmDrivenLoop:
         self._message = received.message
         # What the supervisor judges: the newest, or the first message superseded in
         # this drain that it would stop on had it been the newest (_Judged).
-        judged = self._Judged(received)
+        judged = self._Judged(received, cycle)
         if self._not_running_message is None and not _StatesRunning(judged):
             self._not_running_message = judged
         self._last_arrival = received.arrival
@@ -939,18 +939,26 @@ class EgmDrivenLoop:
                 f" s: seqno {received.seqno} after {self._last_seqno} (a new EGM "
                 "session?); the run follows it on")
 
-    def _Judged(self, received: Received):
+    def _Judged(self, received: Received, cycle: int):
         """The message a tick's supervisor judges: the first of those superseded in the
-        drain (received.older) whose feedback it would stop on whatever came before (a
-        joint not finite or beyond its limits: EgmSupervisor.AbsurdFeedback) or whose
-        states say the robot stopped following (motors off, EGM or RAPID stopped), else
-        the newest. A bad reading read in a backlog ends the run as it would have as
-        the newest (QA8: a NaN and a joint at 500 deg, superseded, ran to the end);
-        its seqnos and tm are counted once, from the newest, as before."""
+        drain (received.older) that it would stop on had it been the newest — a joint
+        not finite, beyond its limits, or jumped from the reading accepted before the
+        drain (EgmSupervisor.BacklogFeedbackFault, at the coming tick's time) — or
+        whose states say the robot stopped following (motors off, EGM or RAPID
+        stopped), else the newest. A bad reading read in a backlog ends the run as it
+        would have as the newest (QA8: a NaN and a joint at 500 deg, superseded, ran to
+        the end; so did a joint that jumped for one message); its seqnos and tm are
+        counted once, from the newest, as before."""
+        if not received.older:
+            return received.message
+        supervisor_context = self._supervisor.GetMyContextFromRoot(
+            self._simulator.get_context())
+        now = cycle * self._period
         for message in received.older:
             joints = message.feedBack.joints.joints
             q = np.deg2rad(np.array(joints, dtype=float))
-            if self._supervisor.AbsurdFeedback(q) or not _StatesRunning(message):
+            if (self._supervisor.BacklogFeedbackFault(supervisor_context, q, now)
+                    is not None or not _StatesRunning(message)):
                 return message
         return received.message
 

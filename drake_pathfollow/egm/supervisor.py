@@ -530,14 +530,43 @@ class EgmSupervisor(LeafSystem):
         context.get_mutable_discrete_state(self._q_command).SetFromVector(q)
         context.get_mutable_discrete_state(self._q_accepted).SetFromVector(q)
 
-    def AbsurdFeedback(self, q) -> bool:
-        """Whether a reading (rad) is one _FeedbackFault stops on whatever came before
-        it: a joint not finite, or beyond its limit by more than
-        feedback_limit_margin. The driving loop asks it of the messages superseded in a
-        backlog (QA8: a NaN there was never judged)."""
-        q = np.asarray(q, dtype=float)
-        return (q.shape != self._lower.shape
-                or self._AbsurdReading(q.tolist()) is not None)
+    def BacklogFeedbackFault(self, context, q, now: float):
+        """(reason, joint, value, bound) this system would stop on were ``q`` (rad) the
+        reading it judges at ``now``, the time of the coming tick (``context`` its own,
+        before that tick's update), or None: a joint not finite, beyond its limit by
+        more than feedback_limit_margin, or a jump from the reading accepted before,
+        over the time since then. The driving loop asks it of the messages superseded
+        in a backlog, each judged as it would have been as the drain's newest (QA8: a
+        NaN there was never judged; a one-message jump of a joint followed by a sound
+        reading was not either). The following error and a frozen reading are judged
+        on the newest alone: both are about where the arm is now, or over a time. A
+        reading of another length than the arm's joints cannot be read: a fault too."""
+        values = np.asarray(q, dtype=float).ravel().tolist()
+        if len(values) != NUM_JOINTS:
+            return SupervisorReason.kFeedbackNotFinite, 0, math.nan, math.nan
+        absurd = self._AbsurdReading(values)
+        if absurd is not None:
+            return absurd
+        mode = self._Mode(context)
+        if (mode.State() == SupervisorState.kStopped
+                or mode.Reason() == SupervisorReason.kNoMessageYet):
+            return None
+        dt_accepted = now - mode.last_accepted_time
+        if not math.isfinite(dt_accepted):
+            return None
+        return self._JumpFault(
+            values, context.get_discrete_state(self._q_accepted).get_value().tolist(),
+            dt_accepted)
+
+    def _JumpFault(self, q: list, q_accepted: list, dt_accepted: float):
+        """(kFeedbackJump, joint, jump, bound) when a joint's reading moved from the
+        accepted one farther than its speed allows over dt_accepted, else None."""
+        jump = [abs(a - b) for a, b in zip(q, q_accepted)]
+        reach = [speed * dt_accepted + JUMP_SLACK for speed in self._jump_speed_list]
+        worst = _WorstExcess(jump, reach)
+        if jump[worst] > reach[worst]:
+            return SupervisorReason.kFeedbackJump, worst, jump[worst], reach[worst]
+        return None
 
     def _AbsurdReading(self, values: list):
         """(reason, joint, value, bound) of a reading (a list of floats, rad) wrong
@@ -577,11 +606,9 @@ class EgmSupervisor(LeafSystem):
                     return SupervisorReason.kStartBeyondLimit, i, q[i], upper[i]
             return None
         if math.isfinite(dt_accepted):
-            jump = [abs(a - b) for a, b in zip(q, q_accepted)]
-            reach = [speed * dt_accepted + JUMP_SLACK for speed in self._jump_speed_list]
-            worst = _WorstExcess(jump, reach)
-            if jump[worst] > reach[worst]:
-                return SupervisorReason.kFeedbackJump, worst, jump[worst], reach[worst]
+            jump = self._JumpFault(q, q_accepted, dt_accepted)
+            if jump is not None:
+                return jump
         error = [abs(a - b) for a, b in zip(q, q_command)]
         # The arm lags its command by about the command's speed times its lag.
         max_error, lag = self._settings.max_following_error, self._settings.following_lag
