@@ -138,14 +138,26 @@ def _Running(cell, n=30):
     return n
 
 
+def _StepOnADrainOfTwo(cell, **superseded):
+    """After _Running, one tick on a drain of two: a message made of ``superseded``
+    (_Datagram's arguments), then a sound newest. Returns _Running's n."""
+    n = _Running(cell)
+    cell.clock.now = T0 + (n + 2) * 4e-3
+    _Put(cell, _Datagram(n + 1, 4 * (n + 1), **superseded), _Datagram(n + 2, 4 * (n + 2)))
+    cell.loop.Step()
+    return n
+
+
+# A joint that jumped 20 deg for one message, the newest back where it was: the newest
+# alone shows nothing, the superseded one is a jump (QA, 2026-12-17).
+_JUMPED = dict(q=np.where(np.arange(6) == 1, Q0 + np.deg2rad(20.0), Q0))
+
+
 @pytest.mark.parametrize("bad, reason", [
     (dict(q=np.where(np.arange(6) == 2, np.nan, Q0)), SupervisorReason.kFeedbackNotFinite),
     (dict(q=np.where(np.arange(6) == 0, np.deg2rad(500.0), Q0)),
      SupervisorReason.kFeedbackOutOfRange),
-    # A joint that jumped 20 deg for one message, the newest back where it was: the
-    # newest alone shows nothing, the superseded one is a jump (QA, 2026-12-17).
-    (dict(q=np.where(np.arange(6) == 1, Q0 + np.deg2rad(20.0), Q0)),
-     SupervisorReason.kFeedbackJump),
+    (_JUMPED, SupervisorReason.kFeedbackJump),
     (dict(motors_on=False), SupervisorReason.kRobotNotRunning),
     (dict(mci_running=False), SupervisorReason.kRobotNotRunning),
     (dict(rapid_running=False), SupervisorReason.kRobotNotRunning),
@@ -155,10 +167,7 @@ def test_a_bad_message_superseded_in_a_drain_stops_as_the_newest_would(bad, reas
     # drain with a newer one after it was never judged: the run completed "ok".
     cell = Cell(np.zeros(6))
     try:
-        n = _Running(cell)
-        cell.clock.now = T0 + (n + 2) * 4e-3
-        _Put(cell, _Datagram(n + 1, 4 * (n + 1), **bad), _Datagram(n + 2, 4 * (n + 2)))
-        cell.loop.Step()
+        n = _StepOnADrainOfTwo(cell, **bad)
         assert cell.Supervisor() == (SupervisorState.kStopped, reason)
         # Counted once: two seqnos, one of them superseded.
         assert cell.loop.counts["late_cycles"] == 1
@@ -173,12 +182,7 @@ def test_a_bad_message_superseded_in_a_drain_stops_as_the_newest_would(bad, reas
 def test_a_superseded_jump_is_said_with_its_joint_and_bound():
     cell = Cell(np.zeros(6))
     try:
-        n = _Running(cell)
-        cell.clock.now = T0 + (n + 2) * 4e-3
-        _Put(cell, _Datagram(n + 1, 4 * (n + 1),
-                             q=np.where(np.arange(6) == 1, Q0 + np.deg2rad(20.0), Q0)),
-             _Datagram(n + 2, 4 * (n + 2)))
-        cell.loop.Step()
+        _StepOnADrainOfTwo(cell, **_JUMPED)
         context = cell.supervisor.GetMyContextFromRoot(cell.simulator.get_context())
         text = cell.supervisor.Describe(context)
         # Joint 2 (1-based), 20 deg from the reading accepted two cycles before.
@@ -192,11 +196,7 @@ def test_a_superseded_reading_within_its_joints_reach_does_not_stop():
     # 1.5 times: 1.5 deg a cycle): a backlog of a moving arm is no jump.
     cell = Cell(np.zeros(6))
     try:
-        n = _Running(cell)
-        cell.clock.now = T0 + (n + 2) * 4e-3
-        _Put(cell, _Datagram(n + 1, 4 * (n + 1), q=Q0 + np.deg2rad(1.0)),
-             _Datagram(n + 2, 4 * (n + 2)))
-        cell.loop.Step()
+        _StepOnADrainOfTwo(cell, q=Q0 + np.deg2rad(1.0))
         assert cell.Supervisor()[0] != SupervisorState.kStopped
     finally:
         cell.Close()
