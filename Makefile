@@ -18,12 +18,14 @@ demo: $(STAMP)
 	$(BIN)/drake-pathfollow simulate models/scenarios/blade_sanding.yaml --out out/demo
 
 # The tests that do not run against the wall clock on both cores, then those that do
-# alone (tests/conftest.py, REALTIME_MODULES); both parts always run, and the target
-# fails if either does.
+# two at a time, then the real-time ones that load the machine on purpose one at a time
+# (tests/conftest.py: REALTIME_MODULES, ALONE_TESTS); every part always runs, and the
+# target fails if any does.
 test: $(STAMP)
 	status=0; \
 	$(BIN)/python -m pytest -q -n 2 --dist loadscope -m "not realtime" --durations=15 || status=1; \
-	$(BIN)/python -m pytest -q -m realtime --durations=15 || status=1; \
+	$(BIN)/python -m pytest -q -n 2 --dist loadscope -m "realtime and not alone" --durations=15 || status=1; \
+	$(BIN)/python -m pytest -q -m alone || status=1; \
 	exit $$status
 
 # Every benchmark; results (Markdown + JSON) in benchmarks/results/.

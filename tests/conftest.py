@@ -9,12 +9,14 @@ from drake_pathfollow.models import ModelsDirectory
 # Test modules that run against the wall clock: a real-time EGM session with a fake
 # controller over UDP, a signal sent to a run at a time, a bound on how soon something
 # happens, a live view. A loaded machine starves them (a fake controller that
-# misses its cycles looks like a robot at 6 ms), so `make test` runs them alone, after
-# the rest has run on both cores (pytest -n 2 -m "not realtime", then pytest -m
-# realtime). A new module of that kind goes in this list.
+# misses its cycles looks like a robot at 6 ms), so `make test` runs them after the
+# rest has run on both cores, two at a time and never beside the rest (pytest -n 2 -m
+# "not realtime", then pytest -n 2 -m "realtime and not alone", then pytest -m alone).
+# A new module of that kind goes in this list.
 REALTIME_MODULES = {
     "test_abb_robot_client_pc", "test_cli_run", "test_egm_end_to_end", "test_egm_qa6",
-    "test_egm_start_stop_texts", "test_egm_station", "test_egm_transport",
+    "test_egm_independent_robot", "test_egm_start_stop_texts", "test_egm_station",
+    "test_egm_transport",
     "test_fake_controller", "test_fake_controller_wait",
     "test_loop_timing", "test_run_end_time_limit", "test_study_inputs",
 }
@@ -33,6 +35,15 @@ REALTIME_TESTS = {
     "test_meshcat_prints_the_live_view_and_still_writes_the_recording",
     "test_simulate_outputs.py::test_a_live_run_is_drawn_at_real_time[True]",
     "test_simulate_outputs.py::test_a_live_run_is_drawn_at_real_time[False]"}
+# Two real-time tests side by side leave each other's fake controller on time: beside
+# the other real-time modules in a loop, the blade path over loopback held 0 times in 8
+# runs, the robot's longest cycle 6.6-12.6 ms (alone 5.5-8.5; beside the rest of the
+# suite, even under SCHED_IDLE, up to 20 ms and 4 failures in 10: the rest's disk writes
+# and process starts). The tests that load the machine on purpose (a core kept busy, a
+# flood of datagrams) would starve the test beside them: they also run alone, last.
+ALONE_TESTS = {
+    "test_egm_end_to_end.py::test_the_path_keeps_its_speed_with_a_core_kept_busy",
+    "test_egm_end_to_end.py::test_a_flood_from_another_host_does_not_stall_the_loop"}
 # The signals sent to `simulate` on a line it printed (the rest of test_simulate_outputs,
 # test_run_signals_hup) and the studies (test_sweep, test_sweep_qa5: a LocalCluster, a
 # sweep subprocess told to stop on a line it printed) run on both cores: each waits for
@@ -52,6 +63,9 @@ def pytest_collection_modifyitems(config, items):
         if (item.path.stem in REALTIME_MODULES
                 or f"{item.path.name}::{item.name}" in REALTIME_TESTS):
             item.add_marker(pytest.mark.realtime)
+        if f"{item.path.name}::{item.name}" in ALONE_TESTS:
+            item.add_marker(pytest.mark.realtime)
+            item.add_marker(pytest.mark.alone)
 
 
 @pytest.fixture(scope="session")
