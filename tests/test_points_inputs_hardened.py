@@ -62,7 +62,7 @@ def test_too_few_points_names_the_file(tmp_path):
     WriteCsv(tmp_path / "three.csv", Arc(3))
     with pytest.raises(ValueError, match=(
             rf"^{re.escape(str(tmp_path / 'three.csv'))}: points: need at least 4 "
-            r"points, got 3$")):
+            r"points, got 3; for a straight edge, give 4 or more points along it$")):
         Build(tmp_path / "three.csv")
 
 

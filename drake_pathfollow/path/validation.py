@@ -27,6 +27,9 @@ import numpy as np
 # The fewest control points that still give a not-a-knot cubic spline its own cubic
 # segments (with 3 points scipy falls back to a single parabola).
 MINIMUM_NUMBER_OF_POINTS = 4
+# What a user with two or three points (a straight edge, one bend) can do: points spaced
+# along a straight edge give a straight spline.
+_FEW_POINTS_HINT = "; for a straight edge, give 4 or more points along it"
 
 # Bounds of the speed tolerance |(|dP̄/ds̄| − v)| / v. Below 1e-10 the rounding of the
 # spline derivative (≈1e-16 · |p| / knot spacing) is of the same order as the bound;
@@ -127,7 +130,7 @@ def ValidatePoints(points, normals=None):
     if len(points) < MINIMUM_NUMBER_OF_POINTS:
         raise ValueError(
             f"{MessagePrefix()}points: need at least {MINIMUM_NUMBER_OF_POINTS} points, "
-            f"got {len(points)}")
+            f"got {len(points)}{_FEW_POINTS_HINT}")
 
     repeated = np.flatnonzero(np.all(points[1:] == points[:-1], axis=1)) + 1
     if len(repeated) == len(points) - 1:
@@ -150,7 +153,7 @@ def ValidatePoints(points, normals=None):
         raise ValueError(
             f"{MessagePrefix()}points: need at least {MINIMUM_NUMBER_OF_POINTS} distinct "
             f"points, got {len(points)} after dropping duplicates at "
-            f"{NameRows(repeated)}")
+            f"{NameRows(repeated)}{_FEW_POINTS_HINT}")
     WarnGaps(points, kept_indices)
     return points, normals, kept_indices
 
