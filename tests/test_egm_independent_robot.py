@@ -37,7 +37,8 @@ from abb_robot_client._egm_protobuf import egm_pb2
 
 port, variant, log_name = int(sys.argv[1]), sys.argv[2], sys.argv[3]
 q = [float(x) for x in sys.argv[4:10]]
-T, TAU, COMM_TIMEOUT, LIMIT = 0.004, 0.006, 1.0, 120.0
+# Its cycle, lag, comm timeout, the longest it waits for a first answer, and its end.
+T, TAU, COMM_TIMEOUT, FIRST_ANSWER, LIMIT = 0.004, 0.006, 1.0, 10.0, 120.0
 sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 sock.bind(("127.0.0.1", 0))
 sock.setblocking(False)
@@ -53,8 +54,8 @@ log.write("t,seqno,answered," + ",".join(f"q{i}" for i in range(6)) + ","
 k = 0
 while True:
     now = time.monotonic()
-    if now - start > LIMIT or (last_answer is not None
-                               and now - last_answer > COMM_TIMEOUT):
+    if now - start > LIMIT or (last_answer is None and now - start > FIRST_ANSWER) or (
+            last_answer is not None and now - last_answer > COMM_TIMEOUT):
         break
     answered = 0
     while True:
@@ -122,8 +123,12 @@ def RunAgainstTheRobot(tmp_path, variant):
                              save_figures=False, progress=Progress)
     finally:
         if robot:
-            # Its session ends by itself, 1 s after the last answer.
-            _, err = robot[0].communicate(timeout=30)
+            # Its session ends by itself, 1 s after the last answer (10 s without one).
+            try:
+                _, err = robot[0].communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                robot[0].kill()
+                _, err = robot[0].communicate()
             assert robot[0].returncode == 0, err
     with open(log_csv, newline="") as f:
         rows = list(csv.DictReader(f))
