@@ -60,11 +60,12 @@ ALONE_TESTS = {
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if (item.path.stem in REALTIME_MODULES
-                or f"{item.path.name}::{item.name}" in REALTIME_TESTS):
+        name = f"{item.path.name}::{item.name}"
+        # An alone test is real-time too, whatever its module: never in the first part.
+        if (item.path.stem in REALTIME_MODULES or name in REALTIME_TESTS
+                or name in ALONE_TESTS):
             item.add_marker(pytest.mark.realtime)
-        if f"{item.path.name}::{item.name}" in ALONE_TESTS:
-            item.add_marker(pytest.mark.realtime)
+        if name in ALONE_TESTS:
             item.add_marker(pytest.mark.alone)
 
 
