@@ -184,6 +184,29 @@ def test_vertical_stretch_in_the_defaults():
     assert m["speed_max_mps"] <= 1.01 * v
 
 
+def test_vertical_stretch_above_its_speed_keeps_the_joints_off_their_limits():
+    # Asked at 25 mm/s the plan lowers the speed over the bends, keeping every joint
+    # within 80 % of its limits there (the rest is the feedback's). Round the upper
+    # bend the held wrist's heading turns at up to 190 rad/m, on plan rows 0.25 mm
+    # apart: a heading table interpolated linearly fed that turn forward as a staircase
+    # stepping every 4 ticks, kicking joints 4 and 6 onto their acceleration limits
+    # (joint 4 at its 20 rad/s² on 14 ticks) and the diff IK scaled the twist to α 0.69.
+    # With the table's Hermite rates no tick reaches a joint's limit and none is scaled.
+    scenario = LoadScenario(filename=SCENARIOS / "vertical_stretch.yaml")
+    scenario.path.speed = 0.025
+    scenario.start_offset = [0.0, 0.0, 0.0]
+    result = SimulateScenario(scenario)
+    m = result.metrics
+    assert m["path_completed"], m["reasons"]
+    assert m["tracking_cross_track_max_m"] <= 0.3e-3
+    assert m["ik_alpha_min"] == 1.0
+    t = np.asarray(result.log.t)
+    v_command = np.asarray(result.log.v_command)
+    q_ddot = np.abs(np.diff(v_command, axis=0)) / np.diff(t)[:, None]
+    limit = result.built.limits.acceleration
+    assert np.all(q_ddot.max(axis=0) < 0.99 * limit), (q_ddot.max(axis=0), limit)
+
+
 def test_paper_law_stops_cleanly_at_the_vertical_stretch(tmp_path: Path):
     scenario = LoadScenario(filename=SCENARIOS / "vertical_stretch.yaml")
     # The direction laws turn the tool's travel axis: tool_axis (tool_plane translates

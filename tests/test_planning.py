@@ -75,14 +75,21 @@ def test_the_held_wrist_plans_the_heading_with_joint_6_still():
                    math.ceil(plan.path.length / JOINT_LIMIT_SPACING) + 1)
     assert plan.q_along_path.shape == (expected, 6)
     np.testing.assert_array_equal(plan.q_along_path[:, 5], plan.q_start[5])
-    sbar, heading = plan.heading_table
-    assert heading.shape == (expected, 3)
+    sbar, heading, rates = plan.heading_table
+    assert heading.shape == rates.shape == (expected, 3)
     for k in range(0, expected, 25):
         X_WE = ToolPose(plan, plan.q_along_path[k])
         R = X_WE.rotation().matrix()
         # The table is the solved pose's travel axis, the approach axis on −n (the IK
         # accepts 10 times its 1e-4 rad), the tool on the path (10 × 1e-5 m).
         np.testing.assert_allclose(heading[k], R[:, 1], atol=1e-12)
+        # Its rate per s̄ is the heading's along the joint path: a central difference
+        # over the joint path's q ± eps·q'(s)·v (its error O(eps²), roundoff 1e-16/eps).
+        eps = 1e-6
+        step = eps * plan.joint_path.dq_ds[k] * plan.path.speed
+        ahead = ToolPose(plan, plan.joint_path.q[k] + step).rotation().matrix()[:, 1]
+        behind = ToolPose(plan, plan.joint_path.q[k] - step).rotation().matrix()[:, 1]
+        np.testing.assert_allclose(rates[k], (ahead - behind) / (2 * eps), atol=1e-7)
         assert R[:, 2] @ -plan.path.normal(sbar[k]) >= math.cos(1e-3)
         assert np.linalg.norm(X_WE.translation() - plan.path.position(sbar[k])) <= 1e-4
 

@@ -162,6 +162,37 @@ def test_the_direction_table_interpolates_between_its_rows_and_clamps_at_its_end
         np.testing.assert_array_equal(table(s), table.OnFloats(s))
 
 
+def test_the_direction_table_with_rates_is_the_hermite_spline_of_its_rows():
+    # A unit vector turning at w about Z, v(s̄) = (cos w s̄, sin w s̄, 0), rows at uneven
+    # s̄ with their exact rates. Each component's cubic Hermite spline is within
+    # h⁴ max|v⁽⁴⁾| / 384 = h⁴ w⁴ / 384 of v on an interval of length h; renormalising
+    # the result at most doubles that (the renormalised linear table is off by 5e-5).
+    w = 3.0
+    sbar = np.cumsum([0.0, 0.05, 0.02, 0.05, 0.035, 0.05, 0.01, 0.04])
+    vectors = np.column_stack([np.cos(w * sbar), np.sin(w * sbar), np.zeros_like(sbar)])
+    rates = w * np.column_stack([-np.sin(w * sbar), np.cos(w * sbar), np.zeros_like(sbar)])
+    table = DirectionTable(sbar, vectors, rates)
+    for k in range(len(sbar) - 1):
+        h = sbar[k + 1] - sbar[k]
+        for s in np.linspace(sbar[k], sbar[k + 1], 9):
+            exact = [math.cos(w * s), math.sin(w * s), 0.0]
+            assert np.linalg.norm(table(s) - exact) <= 2 * h ** 4 * w ** 4 / 384 + 1e-15
+    # The ends clamp.
+    np.testing.assert_allclose(table(-1.0), vectors[0], atol=1e-15)
+    np.testing.assert_allclose(table(9.0), vectors[-1], atol=1e-15)
+    # Its rate is continuous across a row and is the row's rate there: one-sided
+    # differences over eps agree with it to eps·max|v''|/2 = eps w² / 2 (the linear
+    # table's differ by 0.006-0.011 at these rows).
+    eps = 1e-7
+    for k in range(1, len(sbar) - 1):
+        after = (table(sbar[k] + eps) - table(sbar[k])) / eps
+        before = (table(sbar[k]) - table(sbar[k] - eps)) / eps
+        for one_sided in (after, before):
+            np.testing.assert_allclose(one_sided, rates[k], atol=eps * w ** 2 / 2 + 1e-7)
+    with pytest.raises(ValueError, match="rates must be finite and of the vectors' shape"):
+        DirectionTable(sbar, vectors, rates[:-1])
+
+
 # --- closed loop on the raster ----------------------------------------------------------
 
 @pytest.fixture(scope="module")

@@ -161,20 +161,39 @@ def HeadingTargetOnFloats(direction, b) -> tuple | None:
 
 class DirectionTable:
     """A unit vector along the path, tabulated at increasing s̄ and interpolated
-    linearly (renormalised); clamped at the ends."""
+    (renormalised); clamped at the ends.
 
-    def __init__(self, sbar, vectors):
+    Without ``rates`` the interpolation is linear. With ``rates`` (dv/ds̄ at each row,
+    (n, 3)) it is the cubic Hermite spline of each component: the vector's rate is then
+    continuous across the rows. The held wrist's heading needs that: its feed-forward
+    is the table's rate, and a linear table makes it a staircase that steps at every row
+    (rows 0.25 mm apart on vertical_stretch's corner: at 15 mm/s a step every 4 ticks,
+    joints 4 and 6 kicked to their acceleration limits and the diff IK scaling the
+    twist to α 0.45)."""
+
+    def __init__(self, sbar, vectors, rates=None):
         sbar = np.asarray(sbar, dtype=float)
         vectors = np.asarray(vectors, dtype=float)
         if (sbar.ndim != 1 or len(sbar) < 2 or vectors.shape != (len(sbar), 3)
                 or not np.all(np.diff(sbar) > 0)):
             raise ValueError("DirectionTable: needs 2 or more increasing s̄ and one "
                              "3-vector per s̄")
+        if rates is not None:
+            rates = np.asarray(rates, dtype=float)
+            if rates.shape != vectors.shape or not np.all(np.isfinite(rates)):
+                raise ValueError(f"DirectionTable: rates must be finite and of the "
+                                 f"vectors' shape {vectors.shape}, got {rates.shape}")
         self._uniform = bool(np.allclose(np.diff(sbar), sbar[1] - sbar[0]))
         self._step = float(sbar[1] - sbar[0])
         # Kept as floats only: the tick's route reads them (OnFloats).
         self._sbar_list = sbar.tolist()
         self._vector_list = [tuple(v) for v in vectors.tolist()]
+        # Hermite: each row's rate times the interval after it and before the next, so
+        # that a tick needs no multiplication by h.
+        self._hermite = None
+        if rates is not None:
+            h = np.diff(sbar)[:, None]
+            self._hermite = list(zip((rates[:-1] * h).tolist(), (rates[1:] * h).tolist()))
 
     def __call__(self, sbar: float) -> np.ndarray:
         return np.array(self.OnFloats(float(sbar)))
@@ -191,8 +210,20 @@ class DirectionTable:
             k = min(max(bisect.bisect_left(grid, sbar) - 1, 0), last - 1)
             f = min(max((sbar - grid[k]) / (grid[k + 1] - grid[k]), 0.0), 1.0)
         a, b = self._vector_list[k], self._vector_list[k + 1]
-        g = 1.0 - f
-        v = (a[0] * g + b[0] * f, a[1] * g + b[1] * f, a[2] * g + b[2] * f)
+        if self._hermite is None:
+            g = 1.0 - f
+            v = (a[0] * g + b[0] * f, a[1] * g + b[1] * f, a[2] * g + b[2] * f)
+        else:
+            da, db = self._hermite[k]
+            f2 = f * f
+            f3 = f2 * f
+            h00 = 2.0 * f3 - 3.0 * f2 + 1.0
+            h10 = f3 - 2.0 * f2 + f
+            h01 = 1.0 - h00
+            h11 = f3 - f2
+            v = (h00 * a[0] + h10 * da[0] + h01 * b[0] + h11 * db[0],
+                 h00 * a[1] + h10 * da[1] + h01 * b[1] + h11 * db[1],
+                 h00 * a[2] + h10 * da[2] + h01 * b[2] + h11 * db[2])
         n = vector3.Norm(v)
         return (v[0] / n, v[1] / n, v[2] / n)
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import Frame
+from pydrake.multibody.tree import Frame, JacobianWrtVariable
 
 from drake_pathfollow.control.curvature_speed_limit import CurvatureSpeedLimit
 from drake_pathfollow.control.path_orientation import (
@@ -71,8 +71,9 @@ class RunPlan:
     # The latency the controller compensates, s.
     latency: float
     # tool_plane with the hold policy: the heading the arm takes along the path with
-    # joint 6 still, (s̄ samples (n,), unit travel axis in W (n, 3)); None otherwise.
-    heading_table: tuple[np.ndarray, np.ndarray] | None = None
+    # joint 6 still, (s̄ samples (n,), unit travel axis in W (n, 3), its rate per s̄ on
+    # the joint path (n, 3)); None otherwise.
+    heading_table: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
     # The TCP's speed along a joint move by FK of ``plant``: with
     # station.move_tcp_speed_cap, what stretches the move to the start pose.
     move_tcp_speed: MoveTcpSpeed | None = None
@@ -174,7 +175,9 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
     if wrist_held:
         rotations = ToolRotations(plant, frame_E, joint_path.q)
         a_E = np.asarray(control.travel_axis_E, dtype=float)
-        heading_table = (joint_path.sbar, np.array([R.matrix() @ a_E for R in rotations]))
+        heading = np.array([R.matrix() @ a_E for R in rotations])
+        heading_table = (joint_path.sbar, heading,
+                         HeadingRates(plant, frame_E, joint_path, heading, path.speed))
 
     # follow / reverse: the speed at which the heading stays on its turning target
     # (the planned heading is the one the run has at it).
@@ -439,6 +442,21 @@ def _ToolPosition(plant, frame_E, q) -> np.ndarray:
     plant.SetPositions(context, np.asarray(q, dtype=float))
     return plant.CalcRelativeTransform(context, plant.world_frame(),
                                        frame_E).translation()
+
+
+def HeadingRates(plant, frame_E, joint_path, heading, speed: float) -> np.ndarray:
+    """d(R_WE a_E)/ds̄ at the joint path's samples, (n, 3): ω × a with ω the tool's
+    angular velocity per s̄ on the joint path (J_ω q'(s) v), ``heading`` the rows
+    R_WE a_E. The held heading's table interpolates with them (DirectionTable)."""
+    context = plant.CreateDefaultContext()
+    world = plant.world_frame()
+    rates = np.empty_like(heading)
+    for k, (q, dq_ds) in enumerate(zip(joint_path.q, joint_path.dq_ds)):
+        plant.SetPositions(context, q)
+        J_w = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kQDot,
+                                                frame_E, np.zeros(3), world, world)[:3]
+        rates[k] = np.cross(J_w @ (dq_ds * speed), heading[k])
+    return rates
 
 
 def ToolRotations(plant, frame_E, q_along_path) -> list:
