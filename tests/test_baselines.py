@@ -159,10 +159,15 @@ def test_time_tracking_finishes_at_the_end_once_the_tool_is_there(line_path):
     context = controller.CreateDefaultContext()
     end = line_path.duration
     _fix(controller, context, line_path, [0.1 - 0.002, 0.0, 0.0], reference=end)
-    # Reference at rest at the end, tool 2 mm short: feedback alone, not finished.
-    _, v = _twist(controller, context)
-    np.testing.assert_allclose(v, [GAIN * 0.002, 0.0, 0.0], atol=1e-12)
-    assert controller.get_finished_output_port().Eval(context)[0] == 0.0
+    # Reference at rest at the end, tool 2 mm short: feedback alone, not finished; from
+    # rest it ramps at max_acceleration · T = 0.2 mm/s a tick onto GAIN · 2 mm (the tool
+    # held where it is).
+    for k in range(1, 31):
+        _, v = _twist(controller, context)
+        np.testing.assert_allclose(v, [min(k * 0.05 * controller.period, GAIN * 0.002),
+                                       0.0, 0.0], atol=1e-12)
+        assert controller.get_finished_output_port().Eval(context)[0] == 0.0
+        context.SetDiscreteState(controller.EvalUniquePeriodicDiscreteUpdate(context))
     _fix(controller, context, line_path, [0.1 - 0.00005, 0.0, 0.0], reference=end)
     assert controller.get_finished_output_port().Eval(context)[0] == 1.0
     np.testing.assert_allclose(controller.get_V_WE_desired_output_port().Eval(context), 0.0)

@@ -16,10 +16,12 @@ from pydrake.math import RigidTransform, RotationMatrix
 from drake_pathfollow.analysis.metrics import DEFAULT_END_POSITION_TOLERANCE
 from drake_pathfollow.controllers import ConvergingPathController
 from drake_pathfollow.controllers.path_controller import END_POSITION_TOLERANCE
+from drake_pathfollow.models import ModelsDirectory
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.runs.simulate import SimulateScenario
 from drake_pathfollow.scenario import LoadScenario
 
+SCENARIOS = ModelsDirectory() / "scenarios"
 SPEED = 0.01
 BETA_S = -2.0
 PERIOD = 0.004
@@ -175,3 +177,44 @@ def test_measurement_noise_completes_at_the_true_end_point():
     m = SimulateScenario(_Circle(noise=0.001), save_figures=False).metrics
     assert m["path_completed"], m["reasons"]
     assert m["final_position_error_m"] <= DEFAULT_END_POSITION_TOLERANCE
+
+
+def test_the_return_to_the_end_point_ramps_from_rest(line_path):
+    # The reference long stopped at the end and the tool at rest 5 mm beside the end
+    # point: the return's law asks |β_s| · 5 mm = 10 mm/s towards it. From rest, the
+    # command's translation grows by max_acceleration · T = 0.2 mm/s a tick along the
+    # line to the end point (50 ticks to the law's 10 mm/s), never in one step.
+    controller = _Controller()
+    context = controller.CreateDefaultContext()
+    controller.SetStartTime(context, -100.0)
+    end = line_path.position(line_path.duration)
+    p_WE = end + [0.0, 5e-3, 0.0]
+    towards = np.array([0.0, -1.0, 0.0])
+    for k in range(1, 61):
+        flag, v = _Tick(controller, context, line_path, p_WE)
+        assert flag == 0.0
+        np.testing.assert_allclose(v, min(k * 0.05 * PERIOD, 10e-3) * towards, atol=1e-15)
+
+
+def test_a_path_that_ends_before_the_tool_is_on_it_returns_without_a_jolt():
+    # A 7 mm gear flank asked at 100 mm/s from 10 mm beside it: the speed profile stops
+    # the reference at the end (at most 18 mm/s on 7 mm) with the tool still 5 mm off,
+    # at rest. Its return used to start at 30 mm/s in one tick (7.4 m/s² asked of the
+    # tool) and the diff IK scaled that tick to α 0.61. It now ramps at the controller's
+    # max_acceleration, no tick is scaled, and the run completes within the contract's
+    # 0.5 mm of the end point.
+    scenario = LoadScenario(filename=SCENARIOS / "gear_flank.yaml")
+    scenario.path.speed = 0.1
+    result = SimulateScenario(scenario)
+    m = result.metrics
+    assert m["path_completed"], m["reasons"]
+    assert m["final_position_error_m"] <= DEFAULT_END_POSITION_TOLERANCE
+    assert m["ik_alpha_min"] == 1.0
+    # The return: from the reference's stop (the last tick with a speed) to the finish
+    # (whose twist stops the translation at once, the tool within the tolerance).
+    v = np.asarray(result.log.V_WE_desired)[:, 3:]
+    stop = np.flatnonzero(np.asarray(result.log.speed_command).ravel() > 0)[-1]
+    finish = np.flatnonzero(np.asarray(result.log.finished).ravel() > 0.5)[0]
+    assert finish - stop > 50  # the return is under way from rest for a while
+    step = np.linalg.norm(np.diff(v[stop:finish], axis=0), axis=1)
+    assert step.max() <= scenario.controller.max_acceleration * PERIOD * (1 + 1e-9)

@@ -151,6 +151,14 @@ def test_nothing_turns_with_a_held_foot_point(line_path):
         np.testing.assert_allclose(V[3:], [SPEED, 0.0, 0.0], atol=1e-12)
 
 
+def _RampedReturn(v_previous, v_law, step):
+    """The return's command by hand: the law's v, reached from the previous tick's by
+    at most ``step`` (max_acceleration · T) a tick."""
+    change = np.asarray(v_law) - v_previous
+    norm = np.linalg.norm(change)
+    return v_previous + (change if norm <= step else change * (step / norm))
+
+
 @pytest.mark.parametrize("offset", [[0.004, 0.0, 0.0], [0.0, 0.004, 0.0],
                                     [0.003, 0.003, 0.001]],
                          ids=["past", "beside", "past_beside_above"])
@@ -158,9 +166,10 @@ def test_a_tool_away_from_the_end_point_is_brought_back_and_only_then_finishes(
         line_path, offset):
     # The foot point at the end (the tool past it, or beside it), the speed profile at
     # rest there. The tool is brought back along the converging path with the path at
-    # rest: v = β_s p_DC (|β_s| · 4 mm < v), no turn. Integrated tick by tick, the flag
-    # stays 0 while the tool is farther than the contract's tolerance from the end
-    # point, turns 1 at the first tick within it, and stays latched, with no motion.
+    # rest: v = β_s p_DC (|β_s| · 4 mm < v), no turn, ramped from rest at the
+    # controller's max_acceleration. Integrated tick by tick, the flag stays 0 while the
+    # tool is farther than the contract's tolerance from the end point, turns 1 at the
+    # first tick within it, and stays latched, with no motion.
     controller = _Converging()
     context = controller.CreateDefaultContext()
     end = line_path.position(line_path.duration)
@@ -168,7 +177,9 @@ def test_a_tool_away_from_the_end_point_is_brought_back_and_only_then_finishes(
     _Fix(controller, context, line_path, p_WE)
     _Started(controller, context)
     T = controller.period
+    step = 0.05 * T
     flags = []
+    v = np.zeros(3)
     for _ in range(400):
         assert _Fix(controller, context, line_path, p_WE) == line_path.duration
         V = controller.get_V_WE_desired_output_port().Eval(context)
@@ -179,29 +190,37 @@ def test_a_tool_away_from_the_end_point_is_brought_back_and_only_then_finishes(
         else:
             assert flag == 1.0
         if flag == 0.0:
-            np.testing.assert_allclose(
-                V, np.concatenate([np.zeros(3), BETA_S * (p_WE - end)]), atol=1e-15)
+            v = _RampedReturn(v, BETA_S * (p_WE - end), step)
+            np.testing.assert_allclose(V, np.concatenate([np.zeros(3), v]), atol=1e-15)
         else:
             np.testing.assert_array_equal(V, np.zeros(6))
         flags.append(flag)
         context.SetDiscreteState(controller.EvalUniquePeriodicDiscreteUpdate(context))
         p_WE = p_WE + T * V[3:]
-    # From 4.4 mm at most, exp(−2 t) reaches 2 mm within ln(2.2)/2 = 0.39 s (99 ticks).
+    # From d0 = 4.4 mm at most: the ramp reaches the law's |β_s| d0 within
+    # |β_s| d0 / max_acceleration (0.18 s, 44 ticks), and from there exp(−2 t) reaches
+    # 2 mm within ln(2.2)/2 = 0.39 s (99 ticks).
     first = flags.index(1.0)
-    ticks = math.log(np.linalg.norm(offset) / TOLERANCE) / abs(BETA_S) / T
+    d0 = np.linalg.norm(offset)
+    ticks = (abs(BETA_S) * d0 / 0.05 + math.log(d0 / TOLERANCE) / abs(BETA_S)) / T
     assert 0 < first <= math.ceil(ticks) + 1
     assert np.linalg.norm(p_WE - end) <= TOLERANCE
 
 
 def test_the_return_to_the_end_point_is_at_most_the_path_speed(line_path):
-    # 30 mm past the end: β_s p_DC would be 60 mm/s; the return goes at v.
+    # 30 mm past the end: β_s p_DC would be 60 mm/s; the return ramps from rest at
+    # max_acceleration · T = 0.2 mm/s a tick up to v (50 ticks), and stays there.
     controller = _Converging()
     context = controller.CreateDefaultContext()
     _Fix(controller, context, line_path, [0.13, 0.0, 0.0])
     _Started(controller, context)
-    np.testing.assert_allclose(controller.get_V_WE_desired_output_port().Eval(context),
-                               [0.0, 0.0, 0.0, -SPEED, 0.0, 0.0], atol=1e-15)
-    assert _Finished(controller, context) == 0.0
+    for k in range(1, 71):
+        np.testing.assert_allclose(
+            controller.get_V_WE_desired_output_port().Eval(context),
+            [0.0, 0.0, 0.0, -min(k * 0.05 * controller.period, SPEED), 0.0, 0.0],
+            atol=1e-15)
+        assert _Finished(controller, context) == 0.0
+        context.SetDiscreteState(controller.EvalUniquePeriodicDiscreteUpdate(context))
 
 
 @pytest.mark.parametrize("cls", [ClosestPointController, GuidingVectorFieldController])
@@ -217,9 +236,16 @@ def test_the_baselines_finish_only_with_the_tool_at_the_end_point(line_path, cls
         _Fix(controller, context, line_path, end + [distance, 0.0, 0.0])
         _Started(controller, context, reference=line_path.duration)
         assert _Finished(controller, context) == finished, distance
-        V = controller.get_V_WE_desired_output_port().Eval(context)
-        expected = [0.0, 0.0, 0.0] if finished else [-abs(BETA_S) * distance, 0.0, 0.0]
-        np.testing.assert_allclose(V[3:], expected, atol=1e-15)
+        # From rest the command ramps at max_acceleration · T a tick onto the law's
+        # (the tool held where it is).
+        v = np.zeros(3)
+        law = [0.0, 0.0, 0.0] if finished else [-abs(BETA_S) * distance, 0.0, 0.0]
+        for _ in range(40):
+            V = controller.get_V_WE_desired_output_port().Eval(context)
+            v = v if finished else _RampedReturn(v, law, 0.05 * controller.period)
+            np.testing.assert_allclose(V[3:], v, atol=1e-15)
+            context.SetDiscreteState(controller.EvalUniquePeriodicDiscreteUpdate(context))
+        np.testing.assert_allclose(v, law, atol=1e-15)
 
 
 def test_the_closest_point_feed_forward_is_held_with_the_foot_point():

@@ -104,7 +104,8 @@ class ConvergingPathController(PathController):
     and the speed profile has come to rest, a
     tool that stopped beside the end point or past it is brought there along the
     converging path with the path at rest at its end (ReturnToEndVelocity at |β_s|:
-    straight at the end point, without turning the tool, ω brought to rest), and stays
+    straight at the end point, without turning the tool, ω brought to rest; from the
+    tool at rest, its speed ramped at max_acceleration: PathController), and stays
     in that return (PathController.Returning). Once the measured tool has settled within
     END_POSITION_TOLERANCE of the end point (half the metrics' own) for the ``latency``
     (and, with measurement noise, on average over enough ticks: PathController, "The

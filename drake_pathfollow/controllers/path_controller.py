@@ -47,7 +47,11 @@ _ELAPSED, _FINISHED, _REFERENCE, _OMEGA, _SIGN = 0, 1, 2, slice(3, 6), 6
 # are valid, and the mean squared second difference.
 _AT_END_TICKS, _AT_END_SUM, _RETURNING = 7, slice(8, 11), 11
 _P_PREVIOUS, _P_BEFORE, _HISTORY, _NOISE = slice(12, 15), slice(15, 18), 18, 19
-_STATE_SIZE = 20
+_FINISH_STOP = 20
+# The translational velocity v_WE commanded at the previous tick (the return to the end
+# point ramps from it).
+_VELOCITY = slice(20, 23)
+_STATE_SIZE = 23
 # After _STATE_SIZE: the distance in flight in the first-order lag, then the speeds
 # commanded on the last ticks, newest first (PathController.InFlightDistance).
 _LAG_IN_FLIGHT, _SPEEDS = _STATE_SIZE, _STATE_SIZE + 1
@@ -183,7 +187,10 @@ class PathController(LeafSystem):
     consecutive ticks: every command still in flight was then computed from a tool at
     the end point, and the controller goes on correcting meanwhile. The first tick of
     the return phase is latched (``Returning``): a tool carried past the end by the lag
-    is brought back to the end point, not sent along the path again.
+    is brought back to the end point, not sent along the path again. In the return the
+    commanded translation changes by at most max_acceleration·period a tick: the
+    reference's stop leaves the tool at rest, maybe millimetres from the end point
+    (a path shorter than the approach), and the return's law would ask its speed at once.
     With measurement noise (σ per axis, estimated from the second differences of the
     measured position over NOISE_AVERAGING_TIME) a sample within the tolerance says
     little: the ticks must be at least 12 σ² / tolerance² (the mean's error,
@@ -245,7 +252,7 @@ class PathController(LeafSystem):
                            else None)
         self._active_port = self.DeclareVectorInputPort("active", 1)
         # [elapsed time, finished latch, reference parameter σ, last ω_WE (3), travel sign,
-        # the finish's (see _STATE_SIZE)].
+        # the finish's, the last v_WE (see _STATE_SIZE)].
         self._state_index = self.DeclareDiscreteState(self._InitialState(-start_time))
         # The command reads every input but ``hold`` (only the update reads it). A
         # station's hold signal may be declared on all sources (the simulated one is a
@@ -416,7 +423,7 @@ class PathController(LeafSystem):
         if not IsActive(self._active_port, context):
             abstract_value.set_value((ControllerCommand(
                 V_WE=np.zeros(6), errors=np.full(len(ERROR_NAMES), math.nan), speed=0.0,
-                finished=False, travel_sign=state[_SIGN]), state[_AT_END_TICKS:_STATE_SIZE]))
+                finished=False, travel_sign=state[_SIGN]), state[_AT_END_TICKS:_FINISH_STOP]))
             return
         elapsed, finished, reference = state[:3]
         if finished > 0.5:
@@ -425,7 +432,7 @@ class PathController(LeafSystem):
                 V_WE=self._StoppingTwist(state[_OMEGA]),
                 errors=np.array([0.0, 0.0, float(np.linalg.norm(p_DC)), 0.0, 0.0]),
                 speed=0.0, finished=True, travel_sign=state[_SIGN]),
-                state[_AT_END_TICKS:_STATE_SIZE]))
+                state[_AT_END_TICKS:_FINISH_STOP]))
             return
         command = self.CalcCommand(context, elapsed, reference)
         self._CheckCommand(command)
@@ -438,6 +445,8 @@ class PathController(LeafSystem):
         else:
             if command.finished:
                 command = dataclasses.replace(command, finished=False)
+            if command.at_end:
+                command = self._RampedReturn(command, state[_VELOCITY])
             if self._max_angular_step < math.inf:
                 w = command.V_WE[:3].tolist()
                 step = (w[0] - state[3], w[1] - state[4], w[2] - state[5])
@@ -449,6 +458,25 @@ class PathController(LeafSystem):
                                 state[5] + step[2] * k)
                     command = dataclasses.replace(command, V_WE=V_WE)
         abstract_value.set_value((command, finish_state))
+
+    def _RampedReturn(self, command, v_previous) -> ControllerCommand:
+        """The return to the end point with its translation changed from the previous
+        tick's by at most max_acceleration·period. The return starts once the reference
+        has stopped, with the tool at rest wherever the stop left it: a tool still
+        5 mm from the end point (a 7 mm gear flank at 100 mm/s, started 10 mm beside
+        it) was asked for |β_s|·5 mm = 30 mm/s from rest in one tick, and the diff IK
+        scaled that tick to α 0.61. The return's own law then slows it as it arrives."""
+        v = command.V_WE[3:].tolist()
+        step = (v[0] - v_previous[0], v[1] - v_previous[1], v[2] - v_previous[2])
+        norm = math.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
+        limit = self._profile.max_acceleration * self._period
+        if norm <= limit:
+            return command
+        k = limit / norm
+        V_WE = command.V_WE.copy()
+        V_WE[3:] = (v_previous[0] + step[0] * k, v_previous[1] + step[1] * k,
+                    v_previous[2] + step[2] * k)
+        return dataclasses.replace(command, V_WE=V_WE)
 
     def _CheckCommand(self, command) -> None:
         """A command of CalcCommand's contract (its V_WE 6 long, errors ERROR_NAMES's
@@ -528,7 +556,7 @@ class PathController(LeafSystem):
         elapsed, latched, reference = state[:3].tolist()
         finished = 1.0 if (command.finished or latched > 0.5) else 0.0
         next_state = np.empty(_SPEEDS + self._speed_slots)
-        next_state[_AT_END_TICKS:_STATE_SIZE] = finish_state
+        next_state[_AT_END_TICKS:_FINISH_STOP] = finish_state
         held = (self._hold_port is not None and self._hold_port.HasValue(context)
                 and self._hold_port.Eval(context)[0] > 0.5)
         # The speeds in flight, newest first, and the lag's share; a held arm is at rest.
@@ -545,8 +573,10 @@ class PathController(LeafSystem):
             # Held at rest: the next motion starts from rest, at the ramp's start.
             next_state[:_AT_END_TICKS] = [0.0, finished, reference, 0.0, 0.0, 0.0,
                                           command.travel_sign]
+            next_state[_VELOCITY] = 0.0
             discrete_state.set_value(self._state_index, next_state)
             return
+        next_state[_VELOCITY] = command.V_WE[3:]
         w = command.V_WE[:3].tolist()
         next_state[:_AT_END_TICKS] = [
             elapsed + self._period, finished,
