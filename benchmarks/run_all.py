@@ -8,7 +8,8 @@ import sys
 from pathlib import Path
 
 from benchmarks import (
-    bench_diff_ik, bench_loop, bench_move_plan, bench_path, bench_station, closed_loop)
+    bench_diff_ik, bench_loop, bench_move_plan, bench_path, bench_station, closed_loop,
+    smoothness)
 
 
 def main(argv=None) -> int:
@@ -20,7 +21,8 @@ def main(argv=None) -> int:
     for name, module in (("path", bench_path), ("station", bench_station),
                          ("diff IK", bench_diff_ik), ("move plan", bench_move_plan),
                          ("closed loop", bench_loop),
-                         ("closed-loop results", closed_loop)):
+                         ("closed-loop results", closed_loop),
+                         ("command smoothness", smoothness)):
         print(f"== {name} ==", flush=True)
         status |= int(module.main(out) or 0)
     return status

@@ -57,3 +57,26 @@ def test_fastest_over_runs_takes_each_ticks_minimum_before_the_percentile():
 
 def test_fastest_over_runs_is_not_given_for_runs_of_different_ticks():
     assert bench_loop.CodeOwnTickPercentiles([np.ones(3), np.ones(4)]) == {}
+
+
+def test_smoothness_counts_the_commands_steps_and_limit_ticks_by_hand():
+    # Four ticks of 4 ms: the translation steps by 10 mm/s once (2.5 m/s²), ω by
+    # 0.02 rad/s (5 rad/s²); α below 0.95 on two ticks; joint 2's commanded rate steps by
+    # 0.04 rad/s (10 rad/s², at its limit of 10) once and by 0.0395 (9.875, under
+    # 99 % of it) once.
+    from types import SimpleNamespace
+
+    from benchmarks import smoothness
+    V = np.zeros((4, 6))
+    V[2:, 3] = 0.01
+    V[3, 2] = 0.02
+    v_command = np.zeros((4, 6))
+    v_command[1, 1] = 0.04
+    v_command[2:, 1] = 0.04 + 0.0395
+    log = SimpleNamespace(t=[0.0, 0.004, 0.008, 0.012], V_WE_desired=V,
+                          alpha=[1.0, 0.9, 0.96, 0.5], v_command=v_command)
+    result = smoothness.Smoothness(log, [10.0] * 6)
+    assert result["alpha_below_095_ticks"] == 2
+    assert result["joint_at_limit_ticks"] == 1
+    assert result["largest_linear_step_mps2"] == pytest.approx(2.5, rel=1e-12)
+    assert result["largest_angular_step_radps2"] == pytest.approx(5.0, rel=1e-12)
