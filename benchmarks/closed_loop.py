@@ -15,14 +15,12 @@ studies.engine.CodeFingerprint), so an interrupted benchmark goes on where it st
 
 import argparse
 import dataclasses
-import json
 import math
-import platform
 import time
 import traceback
-from datetime import datetime, timezone
 from pathlib import Path
 
+from benchmarks.study_records import Environment, ResultOf, WriteJson
 from drake_pathfollow.analysis.display_units import DisplayUnit, Header
 from drake_pathfollow.models import ModelsDirectory
 from drake_pathfollow.scenario import LoadScenario
@@ -206,13 +204,6 @@ def WriteMarkdown(filename: Path, results: list, environment: dict) -> None:
     filename.write_text("\n".join(lines) + "\n")
 
 
-def _Result(record: dict) -> dict:
-    # run_case keeps what it can of a failed run; a case it could not even return from
-    # (a lost worker) is an error without metrics.
-    return record["result"] or {"case": record["case"], "metrics": {},
-                                "error": record["error"], "wall_s": record["wall_s"]}
-
-
 def _Describe(result: dict) -> str:
     m = result["metrics"]
     wall = "?" if result["wall_s"] is None else f"{result['wall_s']:.0f}"
@@ -230,13 +221,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     records = RunStudyFromArguments(Cases(args.quick), RunCase, args,
-                                    lambda record: _Describe(_Result(record)))
-    results = [_Result(record) for record in records]
-    environment = {"date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-                   "python": platform.python_version(), "machine": platform.machine()}
-    (args.out / "closed_loop.json").write_text(
-        json.dumps({"environment": environment, "results": results}, indent=2,
-                   sort_keys=True, default=str))
+                                    lambda record: _Describe(ResultOf(record)))
+    results = [ResultOf(record) for record in records]
+    environment = Environment()
+    WriteJson(args.out / "closed_loop.json", environment, results)
     WriteMarkdown(args.out / "closed_loop.md", results, environment)
     print(f"wrote {args.out / 'closed_loop.md'} and closed_loop.json")
     return 0

@@ -15,14 +15,13 @@ studies.engine.CodeFingerprint), so an interrupted comparison goes on where it s
 import argparse
 import dataclasses
 import json
-import platform
 import time
 import traceback
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks.study_records import Environment, ResultOf, WriteJson
 from drake_pathfollow.analysis.metrics import TrackingSignals
 from drake_pathfollow.runs.comparison import (COLUMNS, CONTROLLER_LABELS, DISTURBANCES, PATHS,
                                          REFERENCE, SCENARIOS, AddRatios, Case, Cases,
@@ -73,14 +72,6 @@ def _Cell(result, key, scale, fmt) -> str:
 def _Processes(jobs) -> str:
     # --jobs local workers, or the address of the Dask cluster that ran the cases.
     return f"{jobs} processes" if isinstance(jobs, int) else f"the Dask cluster at {jobs}"
-
-
-def _Result(record: dict) -> dict:
-    # RunCase keeps what it can of a failed run; a case it could not even return from
-    # (a lost worker) is an error without metrics.
-    return record["result"] or {"case": record["case"], "metrics": {},
-                                "error": record["error"], "wall_s": record["wall_s"],
-                                "series": None}
 
 
 def _Describe(result: dict) -> str:
@@ -226,22 +217,18 @@ def main(argv=None) -> int:
     # workers finish together.
     order = sorted(range(len(cases)), key=lambda i: cases[i].path == "gear_flank")
     records = RunStudyFromArguments([cases[i] for i in order], RunCase, args,
-                                    lambda record: _Describe(_Result(record)))
-    results = [_Result(record) for record in records]
+                                    lambda record: _Describe(ResultOf(record, series=None)))
+    results = [ResultOf(record, series=None) for record in records]
     rank = {(c.path, c.disturbance, c.controller): i for i, c in enumerate(cases)}
     results.sort(key=lambda r: rank[r["case"]["path"], r["case"]["disturbance"],
                                     r["case"]["controller"]])
     AddRatios(results)
-    environment = {"date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-                   "python": platform.python_version(), "machine": platform.machine(),
-                   "jobs": args.scheduler or args.jobs,
-                   "wall_s": time.perf_counter() - wall_start}
+    environment = Environment(jobs=args.scheduler or args.jobs,
+                              wall_s=time.perf_counter() - wall_start)
     environment["figures"] = SaveFigures(results, args.out)
     for result in results:
         result.pop("series", None)
-    (args.out / "compare.json").write_text(
-        json.dumps({"environment": environment, "results": results}, indent=2,
-                   sort_keys=True, default=str))
+    WriteJson(args.out / "compare.json", environment, results)
     WriteMarkdown(args.out / "compare.md", results, environment)
     print(f"wrote {args.out / 'compare.md'}, compare.json and the figures "
           f"in {environment['wall_s']:.0f} s")

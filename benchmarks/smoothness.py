@@ -25,15 +25,13 @@ Run: .venv/bin/python -m benchmarks.smoothness [--out DIR] [--jobs N]
 
 import argparse
 import dataclasses
-import json
-import platform
 import time
 import traceback
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
+from benchmarks.study_records import Environment, ResultOf, WriteJson
 from drake_pathfollow.models import ModelsDirectory
 from drake_pathfollow.runs.simulate import SimulateScenario, SimulationError
 from drake_pathfollow.scenario import LoadScenario
@@ -162,12 +160,6 @@ def WriteMarkdown(filename: Path, results: list, environment: dict) -> None:
     filename.write_text("\n".join(lines) + "\n")
 
 
-def _Result(record: dict) -> dict:
-    # A case the worker could not return from (a lost worker) is an error alone.
-    return record["result"] or {"case": record["case"], "metrics": {},
-                                "error": record["error"], "wall_s": record["wall_s"]}
-
-
 def _Describe(result: dict) -> str:
     case, m = result["case"], result["metrics"]
     return (f"{case['scenario']:22s} {case['speed'] * 1e3:3.0f} mm/s {_Mode(case):22s} "
@@ -183,13 +175,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     records = RunStudyFromArguments(Cases(), RunCase, args,
-                                    lambda record: _Describe(_Result(record)))
-    results = [_Result(record) for record in records]
-    environment = {"date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-                   "python": platform.python_version(), "machine": platform.machine()}
-    (args.out / "smoothness.json").write_text(
-        json.dumps({"environment": environment, "results": results}, indent=2,
-                   sort_keys=True, default=str))
+                                    lambda record: _Describe(ResultOf(record)))
+    results = [ResultOf(record) for record in records]
+    environment = Environment()
+    WriteJson(args.out / "smoothness.json", environment, results)
     WriteMarkdown(args.out / "smoothness.md", results, environment)
     print(f"wrote {args.out / 'smoothness.md'} and smoothness.json")
     return 0
