@@ -19,6 +19,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from drake_pathfollow.analysis.metrics import FINISH_POSITION_TOLERANCE
+from drake_pathfollow.control import vector3
 from drake_pathfollow.control.speed_profile import SpeedProfile
 from drake_pathfollow.systems.activity import IsActive
 
@@ -126,6 +127,23 @@ class ControllerCommand:
     # does not say, and its ``finished`` is taken once it has held on the ticks of the
     # station's latency.
     at_end: bool | None = None
+
+
+# The parts of V_WE = [ω; v].
+_ANGULAR, _LINEAR = slice(0, 3), slice(3, 6)
+
+
+def _StepLimited(command: ControllerCommand, part: slice, previous,
+                 max_step: float) -> ControllerCommand:
+    """``command`` with V_WE[part] moved from ``previous`` (the last tick's) by at most
+    ``max_step`` (the norm of the change), along the change it asks."""
+    step = vector3.Sub(command.V_WE[part].tolist(), previous)
+    norm = vector3.Norm(step)
+    if norm <= max_step:
+        return command
+    V_WE = command.V_WE.copy()
+    V_WE[part] = vector3.AddScaled(previous, max_step / norm, step)
+    return dataclasses.replace(command, V_WE=V_WE)
 
 
 class PathController(LeafSystem):
@@ -446,37 +464,18 @@ class PathController(LeafSystem):
             if command.finished:
                 command = dataclasses.replace(command, finished=False)
             if command.at_end:
-                command = self._RampedReturn(command, state[_VELOCITY])
+                # The return starts once the reference has stopped, with the tool at
+                # rest wherever the stop left it: a tool still 5 mm from the end point (a
+                # 7 mm gear flank at 100 mm/s, started 10 mm beside it) was asked for
+                # |β_s|·5 mm = 30 mm/s from rest in one tick, and the diff IK scaled that
+                # tick to α 0.61. Its translation ramps at max_acceleration; the return's
+                # own law then slows it as it arrives.
+                command = _StepLimited(command, _LINEAR, state[_VELOCITY],
+                                       self._profile.max_acceleration * self._period)
             if self._max_angular_step < math.inf:
-                w = command.V_WE[:3].tolist()
-                step = (w[0] - state[3], w[1] - state[4], w[2] - state[5])
-                norm = math.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
-                if norm > self._max_angular_step:
-                    V_WE = command.V_WE.copy()
-                    k = self._max_angular_step / norm
-                    V_WE[:3] = (state[3] + step[0] * k, state[4] + step[1] * k,
-                                state[5] + step[2] * k)
-                    command = dataclasses.replace(command, V_WE=V_WE)
+                command = _StepLimited(command, _ANGULAR, state[_OMEGA],
+                                       self._max_angular_step)
         abstract_value.set_value((command, finish_state))
-
-    def _RampedReturn(self, command, v_previous) -> ControllerCommand:
-        """The return to the end point with its translation changed from the previous
-        tick's by at most max_acceleration·period. The return starts once the reference
-        has stopped, with the tool at rest wherever the stop left it: a tool still
-        5 mm from the end point (a 7 mm gear flank at 100 mm/s, started 10 mm beside
-        it) was asked for |β_s|·5 mm = 30 mm/s from rest in one tick, and the diff IK
-        scaled that tick to α 0.61. The return's own law then slows it as it arrives."""
-        v = command.V_WE[3:].tolist()
-        step = (v[0] - v_previous[0], v[1] - v_previous[1], v[2] - v_previous[2])
-        norm = math.sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2])
-        limit = self._profile.max_acceleration * self._period
-        if norm <= limit:
-            return command
-        k = limit / norm
-        V_WE = command.V_WE.copy()
-        V_WE[3:] = (v_previous[0] + step[0] * k, v_previous[1] + step[1] * k,
-                    v_previous[2] + step[2] * k)
-        return dataclasses.replace(command, V_WE=V_WE)
 
     def _CheckCommand(self, command) -> None:
         """A command of CalcCommand's contract (its V_WE 6 long, errors ERROR_NAMES's

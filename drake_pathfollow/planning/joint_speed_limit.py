@@ -65,7 +65,8 @@ def JointSpeedBound(dq_ds, d2q_ds2, velocity_limit, acceleration_limit, *,
     return np.minimum(by_speed, by_acceleration).min(axis=1)
 
 
-def _Jacobian(plant, context, frame_E, q) -> np.ndarray:
+def ToolJacobian(plant, context, frame_E, q) -> np.ndarray:
+    """J_WE at q: the tool's spatial velocity [ω; v] in W per joint rate, (6, nq)."""
     plant.SetPositions(context, q)
     world = plant.world_frame()
     return plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kV, frame_E,
@@ -114,7 +115,7 @@ def JointPathRates(plant, frame_E, path: DesiredPath, sbar, q_along_path, travel
     for i, q in enumerate(q_along_path):
         tangent = path.velocity(sbar[i])
         tangent = tangent / np.linalg.norm(tangent)
-        J = _Jacobian(plant, context, frame_E, q)
+        J = ToolJacobian(plant, context, frame_E, q)
         if held:
             R_WE = plant.CalcRelativeTransform(context, plant.world_frame(),
                                                frame_E).rotation().matrix()
@@ -167,7 +168,7 @@ def _DifferencedRates(plant, frame_E, path, sbar, q_along_path, rotations) -> np
                                                      / length)
         tangent = path.velocity(sbar[i])
         tangent = tangent / np.linalg.norm(tangent)
-        J = _Jacobian(plant, context, frame_E, q)
+        J = ToolJacobian(plant, context, frame_E, q)
         dq_ds[i] = np.linalg.lstsq(J, np.concatenate([w_per_metre, tangent]),
                                    rcond=None)[0]
     return dq_ds
@@ -197,7 +198,7 @@ def _Hermite(q0, q1, d0, d1, h, f):
 def _PoseError(plant, context, frame_E, q, p_WE, R_target, approach_axis_E):
     """(position error vector, orientation error vector, J) at q: the full rotation's
     error, or with ``approach_axis_E`` only the approach axis's."""
-    J = _Jacobian(plant, context, frame_E, q)
+    J = ToolJacobian(plant, context, frame_E, q)
     X = plant.CalcRelativeTransform(context, plant.world_frame(), frame_E)
     error_p = np.asarray(p_WE, dtype=float) - X.translation()
     if approach_axis_E is None:

@@ -9,13 +9,13 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import Frame, JacobianWrtVariable
+from pydrake.multibody.tree import Frame
 
 from drake_pathfollow.control.curvature_speed_limit import CurvatureSpeedLimit
 from drake_pathfollow.control.path_orientation import (
     HeadingSpeedCap, PlannedHeadingLag, ToolOrientationsAlongPath)
 from drake_pathfollow.planning.joint_speed_limit import (
-    JointPath, JointPathDerivatives, JointSpeedBound, RefinedJointPath)
+    JointPath, JointPathDerivatives, JointSpeedBound, RefinedJointPath, ToolJacobian)
 from drake_pathfollow.planning.toppra_speed import ToppraSpeedLimit
 from drake_pathfollow.models import (
     ROBOT_JOINT_NAMES, ArmLimits, CapJointSpeeds, HomePositions, MakeRobotPlant, RobotLimits,
@@ -449,12 +449,9 @@ def HeadingRates(plant, frame_E, joint_path, heading, speed: float) -> np.ndarra
     angular velocity per s̄ on the joint path (J_ω q'(s) v), ``heading`` the rows
     R_WE a_E. The held heading's table interpolates with them (DirectionTable)."""
     context = plant.CreateDefaultContext()
-    world = plant.world_frame()
     rates = np.empty_like(heading)
     for k, (q, dq_ds) in enumerate(zip(joint_path.q, joint_path.dq_ds)):
-        plant.SetPositions(context, q)
-        J_w = plant.CalcJacobianSpatialVelocity(context, JacobianWrtVariable.kQDot,
-                                                frame_E, np.zeros(3), world, world)[:3]
+        J_w = ToolJacobian(plant, context, frame_E, q)[:3]
         rates[k] = np.cross(J_w @ (dq_ds * speed), heading[k])
     return rates
 
