@@ -232,10 +232,16 @@ def test_a_reading_that_wanders_from_the_command_is_a_following_error():
     h.Tick(reported=far)
     assert h.State() == (SupervisorState.kStopped, SupervisorReason.kFollowingError)
     assert "joint 3" in h.supervisor.Describe(h.context)
-    # The reading is sound: the stop holds the arm where it stands, not at the command
-    # 0.051 rad away (an arm that is blocked would be pushed on to it).
-    np.testing.assert_array_equal(h.Out("position_command"), far)
+    # The reading may be the fault (a resolver's drift as much as an arm that lags): the
+    # stop holds the last command, never steps to the reading 0.051 rad away (2.9 deg in
+    # one cycle, where the speed cap allows 0.28), and the chain keeps the last
+    # accepted reading.
+    np.testing.assert_array_equal(h.Out("position_command"), Q0)
     np.testing.assert_array_equal(h.Out("velocity_command"), np.zeros(6))
+    np.testing.assert_array_equal(h.Out("position_measured"),
+                                  Q0 + np.array([0, 0, 0.04, 0, 0, 0]))
+    h.Tick(reported=far)
+    np.testing.assert_array_equal(h.Out("position_command"), Q0)
 
 
 def test_the_following_bound_grows_with_the_commanded_speed_times_the_lag():
@@ -307,6 +313,39 @@ def test_a_robot_that_stops_following_mid_run_stops_the_command_where_the_arm_st
     h.Tick(reference=Q0 + v * T * 6, velocity=v, reported=q_arm, running=RUNNING)
     assert h.State()[0] == SupervisorState.kStopped
     np.testing.assert_array_equal(h.Out("position_command"), q_arm)
+
+
+def test_a_robot_that_stops_far_behind_its_command_is_not_jumped_back_to():
+    # A strong \LpFilter: the arm 40 cycles (160 ms) behind a command moving at
+    # 0.5 rad/s, 0.08 rad. The robot then says EGM motion stopped: the command goes back
+    # to where the arm stands by steps of at most the speed cap times the cycle, at
+    # zero speed, and stays there.
+    h = Ticked(max_following_error=0.2)
+    h.Tick(running=RUNNING)
+    v = np.array([0.0, 0.5, 0.0, 0.0, 0.0, 0.0])
+    for k in range(1, 60):
+        h.Tick(reference=Q0 + v * T * k, velocity=v,
+               reported=Q0 + v * T * max(k - 40, 0), running=RUNNING)
+        assert h.State()[0] == SupervisorState.kOk, k
+    q_command = h.Out("position_command")
+    q_arm = Q0 + v * T * 19
+    flags = RUNNING.copy()
+    flags[2] = 0.0
+    step = h.supervisor.speed_limit()[1] * T
+    gap = q_command[1] - q_arm[1]
+    cycles = int(math.ceil(gap / step))
+    assert cycles >= 10  # 0.08 rad at 70 deg/s: 17 cycles
+    commands = []
+    for _ in range(cycles + 3):
+        h.Tick(reference=Q0 + v * T * 60, velocity=v, reported=q_arm, running=flags)
+        assert h.State() == (SupervisorState.kStopped, SupervisorReason.kRobotNotRunning)
+        np.testing.assert_array_equal(h.Out("velocity_command"), np.zeros(6))
+        commands.append(h.Out("position_command"))
+    steps = np.diff(np.vstack([q_command] + commands), axis=0)
+    assert np.all(np.abs(steps) <= step * (1 + 1e-12))
+    np.testing.assert_allclose(steps[:cycles - 1, 1], -step, rtol=1e-12)
+    np.testing.assert_array_equal(commands[cycles - 1], q_arm)
+    np.testing.assert_array_equal(commands[-1], q_arm)
 
 
 def test_a_robot_not_yet_running_is_waited_for_not_stopped():

@@ -7,10 +7,11 @@ Between the control chain and the robot sits one system that trusts neither:
   speed limit allows, or is more than its following bound from the last command
   (``max_following_error`` plus the command's speed times ``following_lag``: a robot
   lags its command by about its speed times its lag) ends the run, with a reason naming
-  the joint and the values. A bad reading (not finite, out of range, a jump, frozen)
-  stops at zero speed at the last *commanded* position, never at the reading; a
-  following error's reading is sound, and it stops where the arm stands (an arm that
-  is blocked is not pushed on to the command). The chain never sees a rejected
+  the joint and the values. Each stops at zero speed at the last *commanded* position,
+  never at the reading: a following error may as well be a reading that drifted (a
+  resolver's offset) as an arm that lags, and a stop that stepped the command to a
+  drifted reading would move the arm by the drift in one cycle (an independent robot
+  side: 5.2 deg on joint 3, the tool 43 mm, in 4 ms). The chain never sees a rejected
   reading: ``position_measured`` is the last accepted one. A first reading beyond a
   joint's limit, even inside the margin, is refused before anything is commanded
   (kStartBeyondLimit): clipped into the limits, the first command would step there
@@ -21,8 +22,11 @@ Between the control chain and the robot sits one system that trusts neither:
 - **The robot's own state counts.** Once the robot has said it is running (motors on,
   RAPID running, EGM motion running), a message saying otherwise ends the run: the
   controller has stopped following (an operator's stop, a guard stop, EGMRunJoint
-  ended), so the command stops at once at zero speed where the arm stands (the last
-  accepted reading), never running on ahead of an arm that no longer follows. Before
+  ended), so the command stops at zero speed and goes to where the arm stands (the
+  last accepted reading: sound, the robot said why it stopped), never running on ahead
+  of an arm that no longer follows, by steps of at most ``max_joint_speed`` a cycle (an
+  arm that lags far behind its command, under a strong ``\\LpFilter``, is not jumped
+  back to in one cycle: a controller that follows again would). Before
   the robot first says it is running (the PC waiting for it), such messages only keep
   the command at rest.
 - **Nothing unsafe is sent.** Every reference is clamped into the joint limits, to at
@@ -139,9 +143,8 @@ class SupervisorReason(enum.IntEnum):
     kStartBeyondLimit = 17
 
 
-# Faults stop at once at zero speed (braking would move on a plan made from bad data):
-# at the last command, or where the arm stands for _STOP_WHERE_THE_ARM_STANDS. Other
-# stops brake to rest.
+# Faults stop at once at zero speed at the last command (braking would move on a plan
+# made from bad data). Other stops brake to rest, but kRobotNotRunning's (_Command).
 FAULT_REASONS = (SupervisorReason.kInvalidReference, SupervisorReason.kFeedbackNotFinite,
                  SupervisorReason.kFeedbackOutOfRange, SupervisorReason.kFeedbackJump,
                  SupervisorReason.kFollowingError, SupervisorReason.kFeedbackFrozen,
@@ -152,11 +155,6 @@ FAULT_REASONS = (SupervisorReason.kInvalidReference, SupervisorReason.kFeedbackN
 _TICK_STOP_REASONS = (SupervisorReason.kStopRequested,
                       SupervisorReason.kRobotPeriodMismatch, SupervisorReason.kRunStopped)
 
-
-# Stops at once (zero speed) where the arm stands, not at the last command: the reading
-# is sound, and the arm does not (or no longer) follows the command.
-_STOP_WHERE_THE_ARM_STANDS = (SupervisorReason.kFollowingError,
-                              SupervisorReason.kRobotNotRunning)
 
 # Rows of the frozen-feedback record (one column per joint): since when its reading
 # repeats (NaN: it changes), its command then, and since when the command has been more
@@ -696,9 +694,6 @@ class EgmSupervisor(LeafSystem):
             if fault is not None:
                 mode.state = SupervisorState.kStopped
                 mode.reason, mode.joint, mode.value, mode.bound = fault
-                if mode.Reason() == SupervisorReason.kFollowingError:
-                    # A sound reading: the stop holds the arm there (_Command).
-                    discrete_state.set_value(self._q_accepted, q)
                 discrete_state.set_value(self._mode, mode.vector)
                 return
             discrete_state.set_value(self._q_accepted, q)
@@ -713,7 +708,7 @@ class EgmSupervisor(LeafSystem):
             if not not_running:
                 mode.running_seen = 1.0
             elif mode.running_seen > 0.5:
-                # The controller no longer follows: stop where the arm stands (_Command).
+                # The controller no longer follows: to where the arm stands (_Command).
                 mode.state = SupervisorState.kStopped
                 mode.reason = SupervisorReason.kRobotNotRunning
                 mode.value = float(not_running)
@@ -807,12 +802,15 @@ class EgmSupervisor(LeafSystem):
                 v_next.append(min(max(v_reference[i], -limit[i]), limit[i]))
             if any(a != b for a, b in zip(q_next + v_next, q_reference + v_reference)):
                 mode.clamped += 1
-        elif state == SupervisorState.kStopped and reason in _STOP_WHERE_THE_ARM_STANDS:
-            # Where the arm stands (the last accepted reading, inside the limits): an arm
-            # that is blocked is not pushed on, and a controller that follows again has
-            # nowhere to go.
-            q_next = np.clip(context.get_discrete_state(self._q_accepted).get_value(),
+        elif (state == SupervisorState.kStopped
+              and reason == SupervisorReason.kRobotNotRunning):
+            # To where the arm stands (the last accepted reading, inside the limits), so
+            # that a controller that follows again has nowhere to go; within a step of
+            # the speed limit a cycle, as every command.
+            target = np.clip(context.get_discrete_state(self._q_accepted).get_value(),
                              self._lower, self._upper)
+            step = self._speed_limit * h
+            q_next = np.clip(target, q - step, q + step)
             v_next = np.zeros(NUM_JOINTS)
         elif state == SupervisorState.kStopped and reason in FAULT_REASONS:
             q_next, v_next = q, np.zeros(NUM_JOINTS)
