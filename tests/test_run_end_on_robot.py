@@ -43,9 +43,10 @@ class LagRobot:
     most a cycle), and so on. ``drift`` (rad/s) moves the arm on its own instead (no answer followed);
     ``Stop(flag)`` from the given cycle on reports ``flag`` (``rapid_running``,
     ``motors_on`` or ``mci_running``) off, from the first cycle once ``when`` (a callable
-    taking the robot and the last answer) says so."""
+    taking the robot and the last answer) says so. ``quantum`` (rad): the readings
+    rounded to multiples of it, as a controller reporting few digits does."""
 
-    def __init__(self, q0, *, noise=NOISE, drift=None, seed=0):
+    def __init__(self, q0, *, noise=NOISE, drift=None, seed=0, quantum=None):
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.socket.bind(("127.0.0.1", 0))
         # A PC that has not answered within a cycle finds the next message waiting, as
@@ -55,6 +56,7 @@ class LagRobot:
         self.q = np.array(q0, dtype=float)
         self.noise = noise
         self.drift = drift
+        self.quantum = quantum
         self.rng = np.random.default_rng(seed)
         self.address = None
         self.answers = []  # (seqno, velocity) of each answer
@@ -90,6 +92,8 @@ class LagRobot:
             if self.stopped_at is not None:
                 flags[self.stop_flag] = False
             reading = self.q + self.rng.uniform(-self.noise, self.noise, self.q.size)
+            if self.quantum is not None:
+                reading = self.quantum * np.round(reading / self.quantum)
             try:
                 self.socket.sendto(MakeEgmRobot(
                     seqno=seqno, tm_ms=4 * seqno, position=reading,
@@ -184,6 +188,35 @@ def test_a_slowly_moving_arm_is_not_at_rest(speed):
     assert not at_rest
 
 
+# A controller reporting joints to 0.01 deg: one step of its readings is 1.7 REST_SPREAD.
+QUANTUM = np.deg2rad(0.01)
+
+
+def _OnAStepBoundary(q):
+    # Halfway between two of the reported values: noise of ±NOISE flips the last digit.
+    return QUANTUM * (np.floor(q / QUANTUM) + 0.5)
+
+
+def test_a_resting_arm_reported_in_coarse_steps_is_at_rest():
+    # Its last digit flips from message to message: the spread is one step, more than
+    # REST_SPREAD, within REST_SPREAD plus the step the readings show.
+    assert QUANTUM > REST_SPREAD
+    # (Standing still there: drift 0 follows no answer.)
+    robot = LagRobot(_OnAStepBoundary(Q0), noise=NOISE, quantum=QUANTUM,
+                     drift=np.zeros(6))
+    at_rest, _ = _StationAtRest(robot)
+    assert at_rest
+
+
+@pytest.mark.parametrize("steps", [2, 5])
+def test_a_slowly_moving_arm_reported_in_coarse_steps_is_not_at_rest(steps):
+    # Over the window the reading moves by ``steps`` of its steps; the allowance is one.
+    drift = np.zeros(6)
+    drift[2] = (steps * QUANTUM + REST_SPREAD) / REST_WINDOW
+    at_rest, _ = _StationAtRest(LagRobot(Q0, noise=NOISE, drift=drift, quantum=QUANTUM))
+    assert not at_rest
+
+
 # --- whole runs ------------------------------------------------------------------------
 
 def ShortScenario(time_margin=3.0):
@@ -252,6 +285,23 @@ def test_a_run_with_noisy_feedback_ends_soon_after_the_path(tmp_path):
     # Judged by the readings' speed the run waits for its time limit, 3 s later.
     assert log.t[-1] - finished <= 2 * (_CHUNK + REST_WINDOW) + HOLD_TIME + PERIOD
     assert result.metrics["egm_ended_by_robot"] is None
+
+
+def test_an_arm_never_at_rest_after_the_path_ends_the_run_at_its_limit_saying_why(
+        tmp_path):
+    # Readings noisier than any arm at rest (±3 REST_SPREAD): done, the run can only
+    # end at its time limit, and says so instead of passing for the path's own time.
+    robot = LagRobot(HomePositions("irb120"), noise=3 * REST_SPREAD)
+    lines = []
+    result = Run(tmp_path, robot, lines, scenario=ShortScenario(time_margin=1.0))
+    # (The metrics judge such readings as motion too: not "stopped", so not completed.)
+    assert not isinstance(result, Exception), result
+    log = result.log
+    assert np.any(log.finished > 0.5)
+    said = [line for line in lines if line.startswith("the path was done at t = ")]
+    assert len(said) == 1, lines
+    assert "not judged at rest by the time limit" in said[0]
+    assert "readings spread" in said[0] and "more than the" in said[0]
 
 
 @pytest.mark.parametrize("flag, named", [

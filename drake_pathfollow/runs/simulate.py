@@ -412,6 +412,7 @@ def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
     stalled_since = None
     holds = station.HoldCount(context)
     causes = station.HoldCauseCounts(context)
+    finished_at = None
     try:
         while context.get_time() < time_limit:
             StopIfRequested(stop_requested, built, context)
@@ -426,6 +427,8 @@ def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
                                            station.DescribeLastHold(context)))
                 holds, causes = held_now, causes_now
             finished = finished_port.Eval(controller_context)[0] > 0.5
+            if finished and finished_at is None:
+                finished_at = t
             sbar = built.projector.get_sbar_c_output_port().Eval(projector_context)[0]
             distance = built.projector.get_distance_output_port().Eval(projector_context)[0]
             say(f"t {t:7.2f} s  path {100 * sbar / path.duration:5.1f} %  "
@@ -456,6 +459,13 @@ def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
                 stalled_since = None
     except Exception as e:  # noqa: BLE001 — the caller keeps the log, then raises it
         return e
+    if finished_at is not None:
+        # Done, but never judged at rest: the run ends at its time limit, which would
+        # otherwise read as the path's own time (independent robot side: 10 s more).
+        why = station.DescribeNotAtRest(context)
+        say(f"the path was done at t = {finished_at:.2f} s, but the arm was not judged at "
+            f"rest by the time limit (t = {context.get_time():.2f} s"
+            + (f": {why}" if why else "") + "): the run ends there")
     return None
 
 

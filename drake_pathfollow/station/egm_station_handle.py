@@ -28,6 +28,13 @@ MAX_STOP_CYCLES = 2000
 # robot's lag). The simulated arm keeps its speed test (StationHandle.AtRest).
 REST_WINDOW = 0.1
 REST_SPREAD = 1e-4
+# Readings in coarse steps (a controller reporting 0.01 deg, 1.7e-4 rad) flip between two
+# of them at rest: a joint's spread may exceed REST_SPREAD by the smallest change its
+# reading made in the window (its resolution, as far as the window shows it), up to
+# REST_RESOLUTION_MAX. Else an arm at rest whose last digit flips never ends the run
+# (an independent robot side at 0.01 deg: held 10 s, to the time limit). A moving
+# arm's readings change every message: their spread grows past one step of them.
+REST_RESOLUTION_MAX = 1e-3
 # Share of the ticks whose robot cycles passed without a message (the robot's own long
 # cycles) above which the run says so: a watchdog of a cycle and a half held on any
 # jitter. (A robot cycle other than egm_period no longer counts there: the loop learns
@@ -71,6 +78,7 @@ class EgmStationHandle(StationHandle):
         self._limits = limits
         self._transport = None
         self._loop = None
+        self._not_at_rest = None
 
     def SetInitialPositions(self, root_context, q) -> None:
         SetEgmStationInitialPositions(self.diagram, root_context, q)
@@ -129,25 +137,47 @@ class EgmStationHandle(StationHandle):
     def AtRest(self, root_context) -> bool:
         """Watches the readings of the robot's next messages for ``REST_WINDOW`` s (the
         loop advances that long): at rest when no joint's spread over them exceeds
-        ``REST_SPREAD`` and the supervisor neither held nor stopped the arm meanwhile (a
-        silence repeats the last reading)."""
+        ``REST_SPREAD`` plus the readings' resolution (REST_RESOLUTION_MAX) and the
+        supervisor neither held nor stopped the arm meanwhile (a silence repeats the
+        last reading). What a judgement that failed saw is kept for
+        :meth:`DescribeNotAtRest`."""
         context = self.diagram.GetMyContextFromRoot(root_context)
         position = self.diagram.GetOutputPort("position_measured")
         state = self.diagram.GetOutputPort("supervisor_state")
         end = root_context.get_time() + REST_WINDOW
         low = position.Eval(context).copy()
         high = low.copy()
+        previous = low.copy()
+        resolution = np.full(low.size, np.inf)
         while True:
             if state.Eval(context)[0] != SupervisorState.kOk:
+                self._not_at_rest = "the station held or stopped the arm"
                 return False
             q = position.Eval(context)
+            change = np.abs(q - previous)
+            changed = change > 0
+            resolution[changed] = np.minimum(resolution[changed], change[changed])
+            previous[:] = q
             np.minimum(low, q, out=low)
             np.maximum(high, q, out=high)
-            if np.any(high - low > REST_SPREAD):
+            allowed = REST_SPREAD + np.where(np.isfinite(resolution), np.minimum(
+                resolution, REST_RESOLUTION_MAX), 0.0)
+            spread = high - low
+            if np.any(spread > allowed):
+                i = int(np.argmax(spread - allowed))
+                self._not_at_rest = (
+                    f"joint {i + 1}'s readings spread {spread[i]:.2e} rad over "
+                    f"{REST_WINDOW:g} s, more than the {allowed[i]:.2e} rad of an arm at "
+                    "rest")
                 return False
             if root_context.get_time() >= end:
+                self._not_at_rest = None
                 return True
             self._loop.Step()
+
+    def DescribeNotAtRest(self, root_context) -> str | None:
+        # The last AtRest that failed: why.
+        return self._not_at_rest
 
     def EndedByRobot(self, root_context) -> str | None:
         supervisor = self.diagram.GetSubsystemByName("egm_supervisor")

@@ -65,6 +65,17 @@ class StationHandle:
             self.diagram.GetMyContextFromRoot(root_context))
         return bool(np.abs(velocity).max() < REST_SPEED)
 
+    def DescribeNotAtRest(self, root_context) -> str | None:
+        """Why the arm is not at rest by :meth:`AtRest`'s judgement, in words (None: it
+        is, or a station that says nothing more)."""
+        velocity = self.diagram.GetOutputPort("velocity_measured").Eval(
+            self.diagram.GetMyContextFromRoot(root_context))
+        i = int(np.argmax(np.abs(velocity)))
+        if abs(velocity[i]) < REST_SPEED:
+            return None
+        return (f"joint {i + 1} still moves at {abs(velocity[i]):.2e} rad/s, at rest "
+                f"below {REST_SPEED:g}")
+
     def EndedByRobot(self, root_context) -> str | None:
         """When the station stopped because the robot stopped following (its program,
         motors or EGM motion ended): what was off, in words; else None. The simulated
