@@ -310,6 +310,30 @@ def test_a_silence_resumed_from_and_a_restarted_sequence_are_said_when_they_happ
         cell.Close()
 
 
+def test_a_silence_of_refused_datagrams_is_said_as_no_valid_message():
+    # Independent robot side: seven-joint datagrams for 0.5 s were said as "the robot
+    # was silent ... then its messages resumed", while they kept coming.
+    cell = Cell(np.zeros(6), resume_after_silence=True, abort_timeout=2.0)
+    said = []
+    cell.loop._say = said.append
+    try:
+        _StartWith(cell, _Datagram(0, 0))
+        for k in range(1, 31):
+            _At(cell, 4e-3 * k, _Datagram(k, 4 * k))
+        t = 4e-3 * 30
+        for k in range(1, 40):  # silent ticks, a seven-joint datagram before each
+            _Put(cell, _Datagram(30 + k, 4 * (30 + k), q=np.zeros(7)))
+            _At(cell, t + 0.012 + 4e-3 * k)
+        _At(cell, t + 0.2, _Datagram(70, 280))
+        resumed = [line for line in said if "resumed" in line]
+        assert len(resumed) == 1, said
+        assert resumed[0].startswith("the robot sent no valid message for 0.200 s"), said
+        assert "meanwhile 39 datagrams arrived and were refused: 39 undecodable" in (
+            resumed[0]), said
+    finally:
+        cell.Close()
+
+
 # --- 6. counters: a seqno gap over a silence is lost cycles ---------------------------
 
 

@@ -423,6 +423,7 @@ class EgmDrivenLoop:
         # before the newest silence began: what was refused since then.
         self._counters_at_message = None
         self._counters_at_silence = None
+        self._counters_at_silent_tick = None
         self.response_times: list[float] = []
         self.arrival_times: list[float] = []
         self.counts = {"ticks": 0, "silent_ticks": 0, "late_cycles": 0,
@@ -927,10 +928,17 @@ class EgmDrivenLoop:
             # among them, are in the metrics only, egm_silent_ticks).
             began = self._cycle_at_message * self._period
             ticks = self._silent_ticks
+            # A robot that sent what was refused (seven joints, ...) was not silent: the
+            # line says so (independent robot side: a 0.5 s "silence" of 7-joint
+            # datagrams read as a quiet robot).
+            refused = self.DescribeRefusedDuringSilence(
+                until=self._counters_at_silent_tick)
+            what = ("the robot sent no valid message" if refused
+                    else "the robot was silent")
             self._say(
-                f"the robot was silent {silence:.3f} s from t = {began:.3f} s, then its "
+                f"{what} for {silence:.3f} s from t = {began:.3f} s, then its valid "
                 f"messages resumed ({ticks} cycle{'s' if ticks != 1 else ''} answered "
-                "without a message meanwhile)")
+                f"without a message meanwhile{refused})")
         before = self._counters_at_message
         if before is not None and self._transport.CounterSnapshot()[
                 _RESYNCHRONISED] > before[_RESYNCHRONISED]:
@@ -982,6 +990,9 @@ class EgmDrivenLoop:
         now = self._clock()
         if not self._silent_ticks:
             self._counters_at_silence = self._counters_at_message
+        # Where the silence's refusals end: not in the drain that ends it (whose
+        # refusals, a far seqno of a new session, are the resumption's).
+        self._counters_at_silent_tick = self._transport.CounterSnapshot()
         self._silent_ticks += 1
         self.counts["silent_ticks"] += 1
         self._next_silent_tick = now + self._period
@@ -1117,18 +1128,19 @@ class EgmDrivenLoop:
         """The newest EgmRobot: one waiting for its tick, else the last ticked."""
         return self._pending.message if self._pending is not None else self._message
 
-    def DescribeRefusedDuringSilence(self) -> str:
+    def DescribeRefusedDuringSilence(self, until=None) -> str:
         """The clause "; meanwhile N datagrams arrived and were refused: ..." when
-        datagrams came since the newest silence began (the last message before it) and
-        the transport refused them, else "": a robot that is not silent but sends what
-        cannot be accepted (seven joints, another port, ...) must not pass for a silent
-        one."""
+        datagrams came since the newest silence began (the last message before it),
+        up to now or the counter snapshot ``until``, and the transport refused them,
+        else "": a robot that is not silent but sends what cannot be accepted (seven
+        joints, another port, ...) must not pass for a silent one."""
         since = (self._counters_at_silence if self._counters_at_silence is not None
                  else self._counters_at_message)
         if since is None:
             return ""
-        refused, reasons = DescribeRefusals(self._transport.counters(),
-                                            CountersByName(since),
+        counters = (self._transport.counters() if until is None
+                    else CountersByName(until))
+        refused, reasons = DescribeRefusals(counters, CountersByName(since),
                                             feedback_joints=self._FeedbackJoints())
         if refused <= 0:
             return ""
