@@ -63,6 +63,15 @@ def test_the_line_names_every_cause_since_the_last_line():
         f"the station held the arm on the path (3 holds: 1 because {SILENT}; 2 because "
         f"{BEHIND}), the latest {latest}; the path goes on from where its command "
         "stopped")
+    # A hold that became the station's stop (an outage, no resume): not "goes on".
+    assert DescribeHoldsOnThePath(1, before, {SILENT: 2, BEHIND: 0}, latest,
+                                  "stopped") == (
+        f"the station held the arm on the path, the latest {latest}; the hold ended in "
+        "the station's stop")
+    # Still holding: what comes of it is not known yet.
+    assert DescribeHoldsOnThePath(1, before, {SILENT: 2, BEHIND: 0}, latest,
+                                  "holding") == (
+        f"the station held the arm on the path, the latest {latest}")
 
 
 def test_the_summary_says_the_holds_by_cause(capsys):

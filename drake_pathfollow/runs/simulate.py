@@ -424,7 +424,8 @@ def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
             if held_now > holds:
                 causes_now = station.HoldCauseCounts(context)
                 say(DescribeHoldsOnThePath(held_now - holds, causes, causes_now,
-                                           station.DescribeLastHold(context)))
+                                           station.DescribeLastHold(context),
+                                           station.HoldState(context)))
                 holds, causes = held_now, causes_now
             finished = finished_port.Eval(controller_context)[0] > 0.5
             if finished and finished_at is None:
@@ -470,11 +471,14 @@ def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
 
 
 def DescribeHoldsOnThePath(count: int, causes_before: dict[str, int],
-                           causes_now: dict[str, int], latest: str | None) -> str:
+                           causes_now: dict[str, int], latest: str | None,
+                           state: str = "free") -> str:
     """The line said of ``count`` holds that began on the path since the last such
     line: their number when more than one, each cause with its count when they had
     more than one cause (from the holds per cause before and now, HoldCauseCounts), and
-    when and why the latest began."""
+    when and why the latest began; then, by the station's HoldState now: the path
+    goes on (free), nothing yet (holding: the hold may still become a stop, an outage
+    without resume_after_silence), or that it became the station's stop."""
     new = {cause: n - causes_before.get(cause, 0) for cause, n in causes_now.items()
            if n > causes_before.get(cause, 0)}
     text = "the station held the arm on the path"
@@ -483,6 +487,12 @@ def DescribeHoldsOnThePath(count: int, causes_before: dict[str, int],
         if len(new) > 1:
             text += ": " + FormatHoldCauses(new)
         text += ")"
+    # (Never "goes on" before it has: the independent robot side read that, then the
+    # stop.)
+    if state == "stopped":
+        return f"{text}, the latest {latest}; the hold ended in the station's stop"
+    if state == "holding":
+        return f"{text}, the latest {latest}"
     return (f"{text}, the latest {latest}; the path goes on from where its command "
             "stopped")
 
