@@ -136,6 +136,23 @@ def test_another_port_of_the_controller_is_dropped_and_reported(harness):
     assert str(intruder.getsockname()[1]) in harness.transport.DescribeOtherPorts()
 
 
+def test_another_host_is_dropped_and_reported(harness):
+    # Independent robot side: 125 datagrams from 127.0.0.2 were only in the counters;
+    # another port of the controller's host was said at the end of the run.
+    harness.Send(_Robot(1))
+    harness.transport.Receive(1.0)
+    assert harness.transport.DescribeOtherHosts() == ""
+    stranger = harness.Socket("127.0.0.2")
+    for seqno in range(2, 5):
+        harness.Send(_Robot(seqno), from_socket=stranger)
+    assert harness.transport.Receive(0.05) is None
+    assert harness.Counters()["dropped_sender"] == 3
+    port = stranger.getsockname()[1]
+    assert harness.transport.DescribeOtherHosts() == (
+        f"dropped 3 datagrams from hosts other than the controller's (127.0.0.1): "
+        f"127.0.0.2:{port} (3)")
+
+
 def test_a_given_controller_port_cannot_be_taken_by_another_port_first():
     h = Harness()
     try:

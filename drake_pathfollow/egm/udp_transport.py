@@ -401,6 +401,20 @@ class EgmUdpTransport:
             parts.append(f"{what} ({count})")
         return ", ".join(parts)
 
+    def DescribeOtherHosts(self) -> str:
+        """One line on datagrams dropped from hosts other than the controller's ("" if
+        none): another machine sending EGM to this port (a second robot, a simulator
+        left running) is said like another port of the controller's."""
+        if not self.other_hosts:
+            return ""
+        dropped = int(self._counters[COUNTER_NAMES.index("dropped_sender")])
+        listed = ", ".join(f"{host}:{port} ({count})"
+                           for (host, port), count in sorted(self.other_hosts.items()))
+        more = ("" if len(self.other_hosts) < _MAX_OTHER_HOSTS
+                else f", and others (the first {_MAX_OTHER_HOSTS} senders listed)")
+        return (f"dropped {dropped} datagrams from hosts other than the controller's "
+                f"({self._controller_host}): {listed}{more}")
+
     def DescribeOtherPorts(self) -> str:
         """One line on datagrams dropped from the controller's other ports ("" if none)."""
         if not self.other_ports:

@@ -254,9 +254,10 @@ class EgmStationHandle(StationHandle):
         # Stop answering only now, after the answers at zero speed (unless the loop
         # itself failed and said so: then nothing more could be sent).
         self.Close()
-        other_ports = self._transport.DescribeOtherPorts()
-        if other_ports:
-            say(other_ports)
+        for line in (self._transport.DescribeOtherPorts(),
+                     self._transport.DescribeOtherHosts()):
+            if line:
+                say(line)
         malformed = DescribeMalformedDrops(self._transport)
         if malformed:
             say(malformed)
