@@ -279,9 +279,14 @@ def test_a_hold_during_the_move_to_the_start_resumes_from_where_the_command_stop
 
 def test_run_refuses_to_start_with_motors_off(tmp_path):
     # (connect_timeout: the fake controller's own start, under load, comes within it.)
+    said = []
     result, summary, _ = Run(tmp_path, ShortBladeScenario(), "--motors-off",
-                             connect_timeout=6.0)
+                             connect_timeout=6.0, progress=said.append)
     assert isinstance(result, RobotNotReady) and "motors are off" in str(result)
+    # Said as soon as its messages show it, once (not only at the timeout).
+    not_ready = [line for line in said if line.startswith(
+        "the robot's messages arrive but it is not ready to move: motors are off")]
+    assert len(not_ready) == 1, said
     # The PC only answered with the arm's own position; nothing was logged.
     assert "applied=" in summary
     assert not (tmp_path / "run" / "log.npz").exists()

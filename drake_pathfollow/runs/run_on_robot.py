@@ -49,6 +49,10 @@ _COMPLETED_STOPPED = "the path was completed; the run stopped in the hold at its
 WAIT_LOOK_STEP = 1e-3
 
 
+# Lines WaitForRobot says at most of a robot that is not ready (one per new reason).
+_NOT_READY_LINES = 4
+
+
 def WaitForRobot(built, simulator, *, timeout: float, say) -> None:
     """Advances the loop until the station reports the robot ready to move (the
     simulated one always is) and, on a station that measures the robot's cycle (the
@@ -59,11 +63,21 @@ def WaitForRobot(built, simulator, *, timeout: float, say) -> None:
     context = simulator.get_mutable_context()
     station_context = station.GetMyContextFromRoot(context)
     deadline = context.get_time() + timeout
+    said = set()
     while True:
         ready = station.GetOutputPort("robot_ready").Eval(station_context)[0] > 0.5
         if ready and handle.CheckRobotPeriod(context):
             say(handle.DescribeReady(context))
             return
+        if not ready:
+            # Its messages come but say it is not ready: said as soon as seen, and
+            # again when what it says changes (independent robot side: motors off for
+            # 5 s read only "waiting for the robot's EGM messages", then the timeout).
+            reason = handle.DescribeNotReady(context)
+            if reason and reason not in said and len(said) < _NOT_READY_LINES:
+                said.add(reason)
+                say(f"the robot's messages arrive but it is not ready to move: {reason}; "
+                    f"waiting up to {timeout:g} s for it (--connect-timeout)")
         if context.get_time() >= deadline:
             break
         # Ready but its cycle not yet measured: look again each message.
