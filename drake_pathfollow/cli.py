@@ -492,8 +492,10 @@ def PrintSummary(metrics: dict, files) -> None:
               + (", pointing backwards" if heading > 0.5 * math.pi else ""))
     if "egm_ticks" in metrics:
         utilization = metrics.get("egm_utilization_max_percent")
+        bunched = metrics.get("egm_bunched_cycles") or 0
         print(f"  EGM: {metrics['egm_ticks']} ticks, late cycles "
-              f"{metrics['egm_late_cycles']}, robot-late "
+              f"{metrics['egm_late_cycles']}"
+              + (f", bunched {bunched}" if bunched else "") + ", robot-late "
               f"{metrics.get('egm_robot_late_cycles', 'n/a')}, lost "
               f"{metrics['egm_lost_cycles']}, holds "
               f"{metrics['egm_holds']}{_HoldCauses(metrics)}, clamped "

@@ -268,7 +268,8 @@ def test_a_fake_controller_at_a_real_controllers_cycle(tmp_path, egm_period, sai
     # by the PC) or one the fake controller missed; none from a double count.
     two_steps = _TwoCycleSteps(fake.Log(), egm_period)
     assert two_steps <= (_Summary(summary, "superseded") + missed
-                         + m["egm_late_cycles"] + m["egm_lost_cycles"]), two_steps
+                         + m["egm_late_cycles"] + m["egm_bunched_cycles"]
+                         + m["egm_lost_cycles"]), two_steps
     # Learned from the tm within a quarter of the tolerance it is said at.
     assert m["egm_robot_cycle_s"] == pytest.approx(
         1e-3 * REAL_CYCLE_MS, abs=0.25 * CYCLE_SAY_TOLERANCE * 1e-3 * REAL_CYCLE_MS)

@@ -596,6 +596,35 @@ def test_a_backlog_is_answered_once_on_the_newest_message():
         d.Close()
 
 
+def test_a_bunch_that_came_while_the_pc_waited_is_counted_bunched_not_late(
+        monkeypatch):
+    # Independent robot side: three datagrams every 12 ms read as 1041 late cycles of an
+    # idle PC. Arriving together while the loop waits, they are the robot's (or the
+    # network's) bunching: answered once on the newest, counted apart.
+    import select
+
+    v = np.full(6, 0.01)
+    d = DrivenStation(v)
+    try:
+        d.Start(Q0)
+        real_select = select.select
+
+        def ArriveWhileWaiting(*args):
+            monkeypatch.setattr(select, "select", real_select)
+            for seqno in (1, 2, 3):
+                d.robot.Send(seqno, Q0)
+            return real_select(*args)
+
+        monkeypatch.setattr(select, "select", ArriveWhileWaiting)
+        d.loop.Step()
+        assert d.robot.Answer().tm_ms == 12
+        assert d.robot.Quiet()
+        counts = d.loop.counts
+        assert (counts["bunched_cycles"], counts["late_cycles"]) == (2, 0)
+    finally:
+        d.Close()
+
+
 def test_bad_feedback_ends_the_loop_after_holding_the_last_command():
     v = np.full(6, 0.01)
     d = DrivenStation(v)

@@ -105,6 +105,33 @@ def test_a_backlog_is_drained_and_only_the_newest_used(harness):
     assert harness.Counters()["superseded"] == 2
 
 
+def test_a_drain_says_whether_its_datagrams_came_while_the_pc_waited(harness,
+                                                                     monkeypatch):
+    harness.Send(_Robot(1))
+    first = harness.transport.Receive(1.0)
+    # Queued before Receive (while the PC computed): not waited.
+    assert first.waited is False
+    # Three arriving together once the PC waits in select: one drain, two superseded,
+    # waited.
+    real_select = select.select
+
+    def ArriveWhileWaiting(*args):
+        monkeypatch.setattr(select, "select", real_select)
+        for seqno in (2, 3, 4):
+            harness.Send(_Robot(seqno))
+        return real_select(*args)
+
+    monkeypatch.setattr(select, "select", ArriveWhileWaiting)
+    bunch = harness.transport.Receive(1.0)
+    assert (bunch.seqno, bunch.superseded, bunch.waited) == (4, 2, True)
+    # The same three queued before the PC asks: a backlog of the PC's lateness.
+    for seqno in (5, 6, 7):
+        harness.Send(_Robot(seqno))
+    real_select([harness.transport.fileno()], [], [], 1.0)
+    backlog = harness.transport.Receive(1.0)
+    assert (backlog.seqno, backlog.superseded, backlog.waited) == (7, 2, False)
+
+
 def test_a_gap_in_seqnos_counts_the_lost_cycles(harness):
     harness.Send(_Robot(10))
     harness.transport.Receive(1.0)

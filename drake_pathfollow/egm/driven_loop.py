@@ -32,10 +32,12 @@ measurement:
   than ``_TM_LEAD_CYCLES`` ahead of the robot's clock (kRobotPeriodMismatch).
 - **Counts.** ``lost_cycles``: datagrams the seqnos show missing (over a silence
   too); ``late_cycles``:
-  messages superseded in a backlog (the PC was late); ``robot_late_cycles``: cycles the
-  tm shows passed without a message (the robot's own long cycles). Only the first two
-  are cycles the PC left unanswered (the tick's ``missed``, which holds after
-  ``max_missed_cycles``).
+  messages superseded in a backlog that queued while the PC computed (the PC was
+  late); ``bunched_cycles``: messages superseded in a drain that came while the PC
+  waited, together (the robot or the network delivered them in a bunch: the PC could
+  answer only the newest); ``robot_late_cycles``: cycles the tm shows passed without a
+  message (the robot's own long cycles). Only the first three are cycles the PC left
+  unanswered (the tick's ``missed``, which holds after ``max_missed_cycles``).
 - **Late.** A PC that falls behind finds several datagrams queued; it acts on the
   newest, skips the stale ones without computing them (the diagram's time jumps to the
   newest, and the chain integrates over the whole step), and counts them. It never runs
@@ -427,6 +429,7 @@ class EgmDrivenLoop:
         self.response_times: list[float] = []
         self.arrival_times: list[float] = []
         self.counts = {"ticks": 0, "silent_ticks": 0, "late_cycles": 0,
+                       "bunched_cycles": 0,
                        "lost_cycles": 0, "robot_late_cycles": 0,
                        "missed_in_a_row_max": 0, "skipped_ticks": 0,
                        # tm advances that seqnos and arrival interval did not bear out.
@@ -872,7 +875,7 @@ class EgmDrivenLoop:
             # The datagrams the seqnos show missing are lost cycles all the same, the
             # silent ticks answered in their place counted apart (QA8: a gap of 8 seqnos
             # counted 6 silent ticks and no lost cycle).
-            counts["late_cycles"] += received.superseded
+            self._CountSuperseded(received)
             counts["lost_cycles"] += max(
                 0, max(1, received.seqno_advance) - 1 - received.superseded)
         else:
@@ -883,7 +886,7 @@ class EgmDrivenLoop:
             # the robot itself sent nothing for are the robot's, not the PC's.
             by_seqno = min(max(1, received.seqno_advance), advance)
             missed = by_seqno - 1
-            counts["late_cycles"] += received.superseded
+            self._CountSuperseded(received)
             counts["lost_cycles"] += max(0, missed - received.superseded)
             counts["robot_late_cycles"] += advance - by_seqno
             counts["missed_in_a_row_max"] = max(counts["missed_in_a_row_max"], missed)
@@ -912,6 +915,14 @@ class EgmDrivenLoop:
         self._next_silent_tick = None
         return cycle, EgmTick(message=judged, fresh=True, cycles=cycles,
                               missed=missed, silence=0.0, stop=self._stop_code)
+
+    def _CountSuperseded(self, received: Received) -> None:
+        # Messages read and not acted on: the PC's lateness when they had queued while
+        # it computed; when they came while it waited, together, the robot's or the
+        # network's bunching (an independent robot side sending three every 12 ms read
+        # as 1041 late cycles of an idle PC).
+        name = "bunched_cycles" if received.waited else "late_cycles"
+        self.counts[name] += received.superseded
 
     def _SayResumed(self, received: Received, cycle: int) -> None:
         """Says, when it happens, a silence the robot's messages resumed from (an outage:

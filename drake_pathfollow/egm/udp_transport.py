@@ -158,6 +158,10 @@ class Received:
     # The superseded messages themselves, oldest first: their feedback is judged too (a
     # NaN or a stop of the robot in a backlog must end the run as in the newest: QA8).
     older: tuple = ()
+    # Nothing was queued when Receive began: the PC waited, and this drain's datagrams
+    # (superseded ones too) arrived while it did, together (the robot or the network
+    # bunched them), not while the PC computed its previous tick.
+    waited: bool = False
 
 
 class EgmUdpTransport:
@@ -249,10 +253,12 @@ class EgmUdpTransport:
         the newest valid one (None when none came in time). Interrupted waits (a
         signal) return None early; the caller checks why."""
         deadline = time.monotonic() + max(0.0, timeout)
+        waited = False
         while True:
-            newest = self._Drain()
+            newest = self._Drain(waited)
             if newest is not None:
                 return newest
+            waited = True
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return None
@@ -263,7 +269,7 @@ class EgmUdpTransport:
             if not readable:
                 return None
 
-    def _Drain(self) -> Received | None:
+    def _Drain(self, waited: bool = False) -> Received | None:
         newest = None
         superseded = 0
         older = []
@@ -304,7 +310,7 @@ class EgmUdpTransport:
         message, seqno, sender, arrival = newest
         return Received(message=message, seqno=seqno, sender=sender, arrival=arrival,
                         seqno_advance=advance, superseded=superseded, cut=cut,
-                        older=tuple(older))
+                        older=tuple(older), waited=waited)
 
     def _Accept(self, data: bytes, sender: tuple):
         """(message, seqno, seqno advance) of a datagram that passes, else None (and
