@@ -1,6 +1,7 @@
 """The ``drake-pathfollow`` command line."""
 
 import argparse
+import contextlib
 import dataclasses
 import math
 import signal
@@ -547,13 +548,43 @@ class StopFlag:
         self.signal_number = None
         self._restore = restore
         self._previous = {}
+        # While a run prepares (Interruptible): what it is doing, and the exception a
+        # signal raises there.
+        self._preparing = None
+        self._interrupted = None
 
     def __call__(self):
         return self.signal_number
 
+    @contextlib.contextmanager
+    def Interruptible(self, what: str):
+        """While inside, a stop signal raises RunInterrupted at once (as soon as Python
+        runs again: a long call into Drake ends first), naming ``what`` the run was
+        doing: nothing moves yet, so there is nothing to bring to rest, and the run's
+        output folder is put back as it was by whoever made it ready (PendingOutputs).
+        A signal received before raises on entry."""
+        from drake_pathfollow.egm.driven_loop import RunInterrupted
+
+        self._interrupted = RunInterrupted
+        if self.signal_number is not None:
+            raise self._Interrupted(what, self.signal_number)
+        self._preparing = what
+        try:
+            yield
+        finally:
+            self._preparing = None
+
+    def _Interrupted(self, what: str, signal_number: int):
+        return self._interrupted(
+            f"{signal.Signals(signal_number).name} while {what}: nothing was run and the "
+            "output folder is as it was", signal_number)
+
     def _Handle(self, signal_number, frame):
         if self.signal_number is None:
             self.signal_number = signal_number
+        if self._preparing is not None:
+            what, self._preparing = self._preparing, None
+            raise self._Interrupted(what, signal_number)
 
     def __enter__(self):
         for signal_number in STOP_SIGNALS:

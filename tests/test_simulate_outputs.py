@@ -68,6 +68,54 @@ def test_a_signal_stops_the_run_which_writes_what_it_has(tmp_path, signal_number
     assert (out / "log.npz").is_file() and (out / "speed.png").is_file()
 
 
+@pytest.mark.parametrize("signal_number, exit_code", [(signal.SIGINT, 130),
+                                                      (signal.SIGTERM, 143)])
+def test_a_signal_while_the_run_is_planned_stops_it_at_once_leaving_the_folder(
+        tmp_path, signal_number, exit_code):
+    # New-user QA: 10^5 points planned for 29 s whatever the signal, then the earlier
+    # run's figures were removed and an empty run written in their place. The spiral
+    # below plans for far longer than the signal takes to come.
+    import numpy as np
+
+    t = np.linspace(0.0, 40.0 * np.pi, 100_000)
+    grow = 0.5 + t / (80.0 * np.pi)
+    points = tmp_path / "spiral.csv"
+    np.savetxt(points, np.column_stack([0.35 + 0.04 * grow * np.cos(t),
+                                        0.04 * grow * np.sin(t), 0.15 + 2e-4 * t]),
+               delimiter=",")
+    out = tmp_path / "out"
+    out.mkdir()
+    earlier = {name: f"the earlier run's {name}" for name in ("metrics.json", "speed.png")}
+    for name, text in earlier.items():
+        (out / name).write_text(text)
+    run = subprocess.Popen([*CLI, "simulate", "--points", str(points), "--speed", "0.05",
+                            "--out", str(out)], stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    try:
+        line = run.stdout.readline()  # "points: ... read in the world frame": planning
+        assert line.startswith("points:"), line
+        time.sleep(1.0)
+        sent = time.monotonic()
+        run.send_signal(signal_number)
+        _, err = run.communicate(timeout=60)
+        took = time.monotonic() - sent
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.communicate()
+    assert run.returncode == exit_code, err
+    assert "Traceback" not in err, err
+    said = [line for line in err.splitlines() if not line.startswith("INFO:drake:")]
+    assert said == [f"interrupted: {signal.Signals(signal_number).name} while the run "
+                    "was being planned: nothing was run and the output folder is as it "
+                    "was"], err
+    # At once: not after the plan (bounded loosely, a loaded machine's scheduling).
+    assert took < 20.0, took
+    assert sorted(p.name for p in out.iterdir()) == sorted(earlier)
+    for name, text in earlier.items():
+        assert (out / name).read_text() == text
+
+
 @pytest.mark.parametrize("live", [False, True])
 def test_a_live_run_is_drawn_at_real_time(live):
     # A short helix (0.1 turn, 25 mm at 50 mm/s, ~1.5 s with its ramps) on the kinematic

@@ -16,6 +16,7 @@ from drake_pathfollow.scenario import Scenario
 from drake_pathfollow.runs.simulate import (
     CheckOutputFolder, CollectRun, DescribePath, FollowPath, PendingOutputs, SaySpeedCap,
     SimulationError, SimulationResult, TimeLimit, TimeLimitError)
+from drake_pathfollow.runs.stop_signals import Preparing
 from drake_pathfollow.station.egm_settings import OpenEgmTransport
 from drake_pathfollow.station.profile import StationProfileOf
 from drake_pathfollow.station.station_handle import RobotNotReady
@@ -318,10 +319,12 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
         # The earlier log.csv is set aside before the recorder opens the new one.
         pending = PendingOutputs(out, name=out_name) if out is not None else None
         # Build the loop with the joint move in front of the station; the start pose
-        # and the path are checked for reach before anything moves.
-        built = BuildPathFollowingDiagram(
-            scenario, base_dir=base_dir, joint_move=True,
-            csv_filename=(out / "log.csv") if out is not None else None)
+        # and the path are checked for reach before anything moves. A stop signal
+        # meanwhile ends the run at once (nothing moves yet, the folder as it was).
+        with Preparing(stop_requested, "the run was being planned"):
+            built = BuildPathFollowingDiagram(
+                scenario, base_dir=base_dir, joint_move=True,
+                csv_filename=(out / "log.csv") if out is not None else None)
         say(DescribePath(built.path))
         planned = SaySpeedCap(built, scenario, say)
         station = built.station_handle
@@ -334,7 +337,8 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
             HomePositions(scenario.robot) if initial_joints is None
             else np.asarray(initial_joints, dtype=float)), realtime=realtime,
             transport=transport, say=say)
-        _WarmUp(built)
+        with Preparing(stop_requested, "the run was being prepared"):
+            _WarmUp(built)
     except BaseException:
         if pending is not None:
             pending.Restore()

@@ -22,6 +22,7 @@ from drake_pathfollow.egm.driven_loop import RunInterrupted
 from drake_pathfollow.egm.supervisor import FormatHoldCauses
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.planning.plan_run import AllowedRunTime, PathSpeedLimit, PlanRun
+from drake_pathfollow.runs.stop_signals import Preparing
 from drake_pathfollow.scenario import Scenario, ScenarioError
 from drake_pathfollow.station.profile import StationProfileOf
 from drake_pathfollow.systems.differential_ik import DifferentialIKStatus
@@ -820,16 +821,20 @@ def SimulateScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
     # 1. Plan the run: this reads the points, checks the start pose and that the whole
     #    path is reachable. Only then are the earlier run's outputs removed (a run
     #    refused before it moves leaves the folder as it was), and the loop built.
-    plan = PlanRun(scenario, path, base_dir=base_dir)
+    #    A stop signal until then ends the run at once, the folder as it was.
+    with Preparing(stop_requested, "the run was being planned"):
+        plan = PlanRun(scenario, path, base_dir=base_dir)
     if out is None:
-        built = BuildPathFollowingDiagram(scenario, meshcat=meshcat, path=path,
-                                          base_dir=base_dir, plan=plan,
-                                          make_controller=make_controller)
+        with Preparing(stop_requested, "the run was being built"):
+            built = BuildPathFollowingDiagram(scenario, meshcat=meshcat, path=path,
+                                              base_dir=base_dir, plan=plan,
+                                              make_controller=make_controller)
     else:
         with PendingOutputs(out, name=out_name) as pending:
-            built = BuildPathFollowingDiagram(
-                scenario, meshcat=meshcat, path=path, base_dir=base_dir, plan=plan,
-                csv_filename=out / "log.csv", make_controller=make_controller)
+            with Preparing(stop_requested, "the run was being built"):
+                built = BuildPathFollowingDiagram(
+                    scenario, meshcat=meshcat, path=path, base_dir=base_dir, plan=plan,
+                    csv_filename=out / "log.csv", make_controller=make_controller)
             removed = pending.Clear()
         if removed:
             say(f"{out_name} {out}: removed the earlier run's {', '.join(removed)}")

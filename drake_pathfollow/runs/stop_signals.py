@@ -4,7 +4,18 @@ the robot's last correction still moving (a run) or the study's table stale (a s
 and nothing written. Here, below both the command line and the runs, so that each can
 name them."""
 
+import contextlib
 import signal
 
 STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP",
                                                        "SIGQUIT") if hasattr(signal, name))
+
+
+def Preparing(stop_requested, what: str):
+    """The context a run prepares in (reads, plans, builds; nothing moves yet, and the
+    output folder is as it was): with a ``stop_requested`` that can (cli.StopFlag's
+    Interruptible), a stop signal there raises RunInterrupted at once, naming ``what``
+    was going on, instead of waiting for the run's loop to look (a 10^5-point plan took
+    29 s, and then cleared the folder for an empty run)."""
+    interruptible = getattr(stop_requested, "Interruptible", None)
+    return contextlib.nullcontext() if interruptible is None else interruptible(what)
