@@ -53,8 +53,17 @@ def _AddRunOptions(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheme", choices=CONTROLLER_SCHEMES,
                         help="path controller: the converging path, or a baseline to "
                              "compare it with (controller.scheme)")
-    parser.add_argument("--out", type=Path, default=Path("out/run"),
+    parser.add_argument("--out", type=_OutFolder, default=Path("out/run"),
                         help="output folder (default: out/run)")
+
+
+def _OutFolder(text: str) -> Path:
+    # Path("") is the current folder: an empty --out (an unset shell variable) would
+    # write, and clear, the outputs there.
+    if not text.strip():
+        raise argparse.ArgumentTypeError("is empty: name the folder for the outputs "
+                                         "(e.g. out/run)")
+    return Path(text)
 
 
 def ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
@@ -251,12 +260,16 @@ def _SayPointsFrame(scenario: Scenario, base_dir: Path | None = None) -> None:
               "(path.lift): the tool runs clear of the surface", flush=True)
 
 
-def _CheckOut(out: Path) -> None:
+def _CheckOut(args, scenario: Scenario, base_dir) -> None:
     """Checks --out before any work, changing nothing (the earlier run's outputs are
-    removed only once the run is about to start: SimulateScenario)."""
-    from drake_pathfollow.runs.simulate import CheckOutputFolder
+    removed only once the run is about to start: SimulateScenario): also that no input
+    (the scenario file, the points file) is at an output's name there."""
+    from drake_pathfollow.runs.simulate import CheckOutputFolder, RunInputs
 
-    CheckOutputFolder(out, name="--out")
+    inputs = RunInputs(scenario, base_dir)
+    if args.scenario is not None and Path(args.scenario).is_file():
+        inputs.append(("scenario file", Path(args.scenario)))
+    CheckOutputFolder(args.out, name="--out", inputs=inputs)
 
 
 def _StartMeshcat(live: bool):
@@ -282,7 +295,7 @@ def _StartMeshcat(live: bool):
 def _Simulate(args, program: bool) -> int:
     scenario, base_dir = ScenarioFromArguments(args)
     # The earlier run's outputs stay until the run is planned (SimulateScenario).
-    _CheckOut(args.out)
+    _CheckOut(args, scenario, base_dir)
     _SayPointsFrame(scenario, base_dir)
     if args.normals_line:
         print(args.normals_line, flush=True)
@@ -613,7 +626,7 @@ def _Run(args, program: bool) -> int:
     scenario.station = station
     CheckScenario(scenario, where=str(args.scenario or "<command line>"))
     # The earlier run's outputs stay until the robot is ready (RunScenario).
-    _CheckOut(args.out)
+    _CheckOut(args, scenario, base_dir)
     _SayPointsFrame(scenario, base_dir)
     if args.normals_line:
         print(args.normals_line, flush=True)

@@ -47,6 +47,44 @@ def test_a_run_refused_before_it_moves_leaves_the_earlier_runs_outputs(
     assert "removed the earlier run's" not in second.stdout
 
 
+def test_an_out_folder_holding_the_input_at_an_outputs_name_is_refused(tmp_path):
+    # New-user QA: `--points log.csv --out .` replaced the user's scan with the run's
+    # log, exit 0.
+    name = "log.csv"
+    x = np.linspace(0.30, 0.36, 13)
+    points = tmp_path / name
+    SavePoints(points, np.column_stack([x, 0 * x, 0 * x + 0.15]))
+    scan = points.read_bytes()
+    run = Simulate("--points", points, "--speed", "0.01", "--out", tmp_path)
+    assert run.returncode == 2, run.stderr
+    assert f"{name} there is the run's points file" in run.stderr, run.stderr
+    assert "Traceback" not in run.stderr
+    assert points.read_bytes() == scan
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name]
+
+
+def test_a_scenario_file_at_an_outputs_name_in_out_is_refused(tmp_path):
+    scenario = tmp_path / "metrics.json"
+    scenario.write_text((ModelsDirectory() / "scenarios" / "gear_flank.yaml").read_text())
+    run = Simulate(scenario, "--out", tmp_path)
+    assert run.returncode == 2, run.stderr
+    assert "metrics.json there is the run's scenario file" in run.stderr, run.stderr
+
+
+def test_an_empty_out_is_refused(tmp_path):
+    # An unset shell variable: Path("") is the current folder, which it would clear
+    # (run in tmp_path: where the old code wrote them).
+    import subprocess
+
+    from test_simulate_outputs import CLI
+
+    run = subprocess.run([*CLI, "simulate", "--out", ""], capture_output=True, text=True,
+                         timeout=300, check=False, cwd=tmp_path)
+    assert list(tmp_path.iterdir()) == []
+    assert run.returncode == 2, run.stderr
+    assert "--out: is empty: name the folder for the outputs" in run.stderr, run.stderr
+
+
 def test_a_speed_the_path_cannot_reach_is_said_with_its_cap(tmp_path):
     # The 7 mm gear flank on the kinematic station, started on the path, at 10 m/s: the
     # profile ramps to the most the speed plan allows anywhere (v_max, below 10 m/s) at

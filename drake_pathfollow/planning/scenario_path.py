@@ -127,14 +127,24 @@ def _FromPoints(points, normals, speed, tolerance, rows):
             raise ValueError(f"{prefix}{error}") from error
 
 
+def ScenarioPointsFile(scenario, base_dir=None) -> Path | None:
+    """The points file a scenario's path reads (``path.file``, relative to
+    ``base_dir``, the scenario file's folder), None for a generated path."""
+    config = scenario.path
+    if config.source != "file":
+        return None
+    filename = Path(config.file)
+    if not filename.is_absolute() and base_dir is not None:
+        filename = Path(base_dir) / filename
+    return filename
+
+
 def _PointsAndRows(scenario, base_dir):
     """(points_W, normals_W or None, validation.RowNames of the file or None)."""
     config = scenario.path
     rows = None
     if config.source == "file":
-        filename = Path(config.file)
-        if not filename.is_absolute() and base_dir is not None:
-            filename = Path(base_dir) / filename
+        filename = ScenarioPointsFile(scenario, base_dir)
         points, normals, lines = LoadPointsAndLines(filename)
         rows = RowNames(filename, lines)
         in_workpiece_frame = config.in_workpiece_frame

@@ -14,8 +14,8 @@ from drake_pathfollow.egm.udp_transport import EgmUdpTransport
 from drake_pathfollow.models import HomePositions
 from drake_pathfollow.scenario import Scenario
 from drake_pathfollow.runs.simulate import (
-    CheckOutputFolder, CollectRun, DescribePath, FollowPath, PendingOutputs, SaySpeedCap,
-    SimulationError, SimulationResult, TimeLimit, TimeLimitError)
+    CheckOutputFolder, CollectRun, DescribePath, FollowPath, PendingOutputs, RunInputs,
+    SaySpeedCap, SimulationError, SimulationResult, TimeLimit, TimeLimitError)
 from drake_pathfollow.runs.stop_signals import Preparing
 from drake_pathfollow.station.egm_settings import OpenEgmTransport
 from drake_pathfollow.station.profile import StationProfileOf
@@ -305,7 +305,7 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
     """
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
-        CheckOutputFolder(out, name=out_name)
+        CheckOutputFolder(out_dir, name=out_name, inputs=RunInputs(scenario, base_dir))
     say = progress or (lambda line: None)
     stop_requested = stop_requested or (lambda: None)
 

@@ -22,6 +22,7 @@ from drake_pathfollow.egm.driven_loop import RunInterrupted
 from drake_pathfollow.egm.supervisor import FormatHoldCauses
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.planning.plan_run import AllowedRunTime, PathSpeedLimit, PlanRun
+from drake_pathfollow.planning.scenario_path import ScenarioPointsFile
 from drake_pathfollow.runs.stop_signals import Preparing
 from drake_pathfollow.scenario import Scenario, ScenarioError
 from drake_pathfollow.station.profile import StationProfileOf
@@ -72,11 +73,17 @@ class SimulationResult:
     output_warnings: list[str] = field(default_factory=list)
 
 
-def CheckOutputFolder(out: str | Path, *, name: str = "output folder") -> None:
+def CheckOutputFolder(out: str | Path, *, name: str = "output folder",
+                      inputs=()) -> None:
     """Checks, before any work and without changing anything, that ``out`` can take a
     run's outputs: a folder (or one that can be created: its nearest existing parent a
-    folder) where files can be written, with no folder at an output's name. Raises
-    ValueError naming ``name`` (e.g. "--out") and the folder when it cannot be used."""
+    folder) where files can be written, with no folder at an output's name and none of
+    ``inputs`` ((what, path) pairs: the points file, the scenario file) at one: the run
+    would overwrite it (new-user QA: ``--points log.csv --out .`` replaced the scan with
+    the run's log). Raises ValueError naming ``name`` (e.g. "--out") and the folder when
+    it cannot be used."""
+    if str(out).strip() == "":
+        raise ValueError(f"{name} is empty: name the folder for the outputs (e.g. out/run)")
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"{name} {out}: exists and is not a folder")
@@ -103,6 +110,21 @@ def CheckOutputFolder(out: str | Path, *, name: str = "output folder") -> None:
                 raise ValueError(f"{name} {out}: {filename} there is a folder, not an "
                                  "output of this tool; move it away or choose another "
                                  "--out")
+            for what, path in inputs:
+                if path is not None and target.exists() and Path(path).exists() and (
+                        os.path.samefile(target, path)):
+                    raise ValueError(
+                        f"{name} {out}: {filename} there is the run's {what} ({path}), "
+                        "which the run would overwrite: choose another --out, or rename "
+                        "the file")
+
+
+def RunInputs(scenario: Scenario, base_dir=None, path=None) -> list:
+    """The files a run reads that an output could overwrite, as CheckOutputFolder's
+    ``inputs``: the points file of a file-sourced path (none when ``path`` is given)."""
+    if path is not None:
+        return []
+    return [("points file", ScenarioPointsFile(scenario, base_dir))]
 
 
 # Where PendingOutputs keeps an earlier run's log.csv while a new run is made ready.
@@ -815,7 +837,8 @@ def SimulateScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
             f"!{type(scenario.station).__name__}: use `drake-pathfollow run` for the robot")
     out = Path(out_dir) if out_dir is not None else None
     if out is not None:
-        CheckOutputFolder(out, name=out_name)
+        CheckOutputFolder(out_dir, name=out_name,
+                          inputs=RunInputs(scenario, base_dir, path))
     say = progress or (lambda line: None)
 
     # 1. Plan the run: this reads the points, checks the start pose and that the whole
