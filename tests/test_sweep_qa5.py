@@ -19,7 +19,7 @@ import pytest
 
 from drake_pathfollow.runs import sweep
 from drake_pathfollow.studies import engine
-from drake_pathfollow.studies.engine import CaseContent, CaseId, RunStudy
+from drake_pathfollow.studies.engine import CaseContent, CaseId, CaseKey, RunStudy
 from drake_pathfollow.studies.spec import LoadStudySpec, SpecError
 
 from tests.test_study_inputs import METRICS, SweepRefused
@@ -333,6 +333,7 @@ def _Seed(out: Path, spec_file: Path):
     (out / "cases").mkdir(parents=True, exist_ok=True)
     for case in study.cases:
         record = {"case_id": CaseId(case), "label": case.label, "case": CaseContent(case),
+                  "key": CaseKey(case),
                   "fingerprint": fingerprint,
                   "result": {"metrics": dict(METRICS, speed_target_mps=case.overrides[
                       "path.speed"]), "error": None}, "error": None, "wall_s": 1.0,
@@ -354,6 +355,31 @@ def test_another_specs_study_is_refused_in_a_study_folder(tmp_path, capsys):
     # The same spec, edited, is the same study.
     first.write_text("grid: {path.speed: [0.02, 0.04]}\n")
     assert sweep.main([str(first), "--out", str(out)]) == 0
+
+
+def test_a_spec_copied_to_another_folder_is_the_same_study_and_so_is_its_original(
+        tmp_path, capsys):
+    # New-user QA: the same spec copied elsewhere ran every case again ("4 run, 0
+    # loaded", the case ids holding the spec's folder), and the folder then refused the
+    # original, edited.
+    out = tmp_path / "out"
+    for folder in ("a", "b"):
+        (tmp_path / folder).mkdir()
+    text = "grid: {path.speed: [0.02, 0.03]}\n"
+    original = _Spec(tmp_path / "a", text)
+    copy = _Spec(tmp_path / "b", text)
+    assert ([CaseId(c) for c in LoadStudySpec(copy).cases]
+            == [CaseId(c) for c in LoadStudySpec(original).cases])
+    _Seed(out, original)
+    assert sweep.main([str(original), "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert sweep.main([str(copy), "--out", str(out)]) == 0
+    assert "2 cases: 0 run, 2 loaded" in capsys.readouterr().out
+    # The original, edited after its copy ran there, is still this folder's study.
+    original.write_text("grid: {path.speed: [0.02, 0.03, 0.04]}\n")
+    _Seed(out, original)
+    assert sweep.main([str(original), "--out", str(out)]) == 0
+    assert "3 cases: 0 run, 3 loaded" in capsys.readouterr().out
 
 
 def test_a_figure_of_a_field_no_longer_swept_is_removed(tmp_path):

@@ -166,8 +166,9 @@ def SpecStamp(spec_file: Path) -> dict:
 
 def CheckStudyOwner(out: Path, study: StudySpec, spec_file: Path) -> None:
     """ValueError naming ``--out`` when it holds the study of another spec (another path
-    and other bytes: a spec edited in place, or copied, is the same study); else stamps
-    the folder with this spec."""
+    than every one that ran it there, and other bytes than the last one's: a spec edited
+    in place, or copied, is the same study, and so is the original edited after its copy
+    ran); else stamps the folder with this spec, adding its path to those that ran it."""
     stamp = {**SpecStamp(spec_file), "name": study.name}
     path = out / STAMP
     try:
@@ -176,8 +177,12 @@ def CheckStudyOwner(out: Path, study: StudySpec, spec_file: Path) -> None:
         held = None
     except (OSError, ValueError):
         held = {}
+    specs = []
     if held is not None:
-        same = isinstance(held, dict) and (held.get("spec") == stamp["spec"] or (
+        if isinstance(held, dict):
+            specs = [str(p) for p in held.get("specs", [])] or (
+                [str(held["spec"])] if held.get("spec") else [])
+        same = isinstance(held, dict) and (stamp["spec"] in specs or (
             held.get("sha256") and held.get("sha256") == stamp["sha256"]))
         if not same:
             other = held.get("spec", "?") if isinstance(held, dict) else "?"
@@ -185,6 +190,7 @@ def CheckStudyOwner(out: Path, study: StudySpec, spec_file: Path) -> None:
                              f"not of {stamp['spec']}: choose another --out, or remove "
                              f"{out} to reuse it")
     # No stamp: a new folder, or the study of an earlier version (taken as this spec's).
+    stamp["specs"] = [p for p in specs if p != stamp["spec"]] + [stamp["spec"]]
     path.write_text(json.dumps(stamp, indent=1) + "\n")
 
 

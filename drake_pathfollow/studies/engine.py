@@ -49,6 +49,16 @@ def CaseContent(case: Any):
     return json.loads(json.dumps(content, sort_keys=True, default=_Json))
 
 
+def CaseKey(case: Any):
+    """What identifies a case's result, as plain JSON data: the case's own ``Key()``
+    where it has one (what its result depends on, e.g. without the folder its files
+    were found in: a spec copied elsewhere is the same study), else CaseContent."""
+    key = getattr(case, "Key", None)
+    if not callable(key):
+        return CaseContent(case)
+    return json.loads(json.dumps(key(), sort_keys=True, default=_Json))
+
+
 def CaseLabel(case: Any) -> str:
     """A case's ``label`` attribute, else its fields as "name=value, ..."."""
     label = getattr(case, "label", None)
@@ -63,7 +73,7 @@ def CaseLabel(case: Any) -> str:
 def CaseId(case: Any, label: str | None = None) -> str:
     """``<label as a file name>-<12 hex digits of the content's SHA-256>``: stable across
     runs and machines, different for any change of the case."""
-    text = json.dumps(CaseContent(case), sort_keys=True)
+    text = json.dumps(CaseKey(case), sort_keys=True)
     digest = hashlib.sha256(text.encode()).hexdigest()[:12]
     slug = re.sub(r"[^A-Za-z0-9.=+-]+", "_", label or CaseLabel(case)).strip("_")
     return f"{slug[:_LABEL_CHARS]}-{digest}" if slug else digest
@@ -189,13 +199,15 @@ def _WriteRecord(path: Path, record: dict) -> None:
     os.replace(temporary, path)
 
 
-def _LoadRecord(path: Path, content, fingerprint: str) -> tuple[dict | None, bool]:
-    """(the record if it can be reused, whether one from other code was there)."""
+def _LoadRecord(path: Path, content, key, fingerprint: str) -> tuple[dict | None, bool]:
+    """(the record if it can be reused: of this case's content or key, whether one
+    from other code was there)."""
     try:
         record = json.loads(path.read_text())
     except (OSError, ValueError):
         return None, False
-    if record.get("case") != content or record.get("error"):
+    if (record.get("case") != content and record.get("key") != key) or record.get(
+            "error"):
         return None, False
     if record.get("fingerprint") != fingerprint:
         return None, True
@@ -479,13 +491,14 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
     if repeated:
         raise ValueError(f"RunStudy: cases given twice (same content): {sorted(repeated)}")
     contents = [CaseContent(case) for case in cases]
+    keys = [CaseKey(case) for case in cases]
     records: list[dict | None] = [None] * len(cases)
     stale = 0
     for k, case_id in enumerate(ids):
         if fresh:
             continue
         record, other_code = _LoadRecord(cases_dir / f"{case_id}.json", contents[k],
-                                         fingerprint)
+                                         keys[k], fingerprint)
         stale += other_code
         if record is not None:
             record["cached"] = True
@@ -561,6 +574,7 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
                     # other code makes a record no later study of this code reuses.
                     ran_with = outcome.pop("code", None) or "unknown"
                     record = {"case_id": ids[k], "label": labels[k], "case": contents[k],
+                              "key": keys[k],
                               "fingerprint": fingerprint if ran_with == code else ran_with,
                               **outcome}
                     # As it will be read back: a result run now equals one loaded later.

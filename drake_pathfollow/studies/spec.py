@@ -111,6 +111,14 @@ class ScenarioCase:
     def LoadScenario(self) -> Scenario:
         return LoadScenario(data=self.scenario_yaml)
 
+    def Key(self) -> dict:
+        """What the case's result depends on (engine.CaseKey): its scenario and the
+        bytes of the files it reads, not the folder they were found in (new-user QA: a
+        spec copied to another folder ran every case of its study again)."""
+        return {"label": self.label, "overrides": self.overrides,
+                "scenario_yaml": self.scenario_yaml,
+                "input_files": sorted(self.input_files.values())}
+
     def CheckInputFiles(self) -> None:
         """Raises ValueError naming a file the case reads whose bytes are not those the
         study was made with (changed since, or another file at that path on a worker
