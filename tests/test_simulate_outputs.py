@@ -27,6 +27,25 @@ def Simulate(*arguments, timeout=300):
                           text=True, timeout=timeout, check=False)
 
 
+def _Interrupt(run, signal_number, exit_code, timeout):
+    """Sends ``signal_number`` to the ``run`` process and waits for it (killed if it
+    outlives ``timeout``); checks its exit code and that it printed no traceback;
+    returns (its stderr lines but Drake's INFO line of the Meshcat server, the seconds
+    it took to end)."""
+    sent = time.monotonic()
+    try:
+        run.send_signal(signal_number)
+        _, err = run.communicate(timeout=timeout)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.communicate()
+    took = time.monotonic() - sent
+    assert run.returncode == exit_code, err
+    assert "Traceback" not in err, err
+    return [line for line in err.splitlines() if not line.startswith("INFO:drake:")], took
+
+
 @pytest.mark.parametrize("signal_number, exit_code", [(signal.SIGINT, 130),
                                                       (signal.SIGTERM, 143)])
 def test_a_signal_stops_the_run_which_writes_what_it_has(tmp_path, signal_number,
@@ -48,17 +67,13 @@ def test_a_signal_stops_the_run_which_writes_what_it_has(tmp_path, signal_number
                 break
         else:
             raise AssertionError("no progress line: " + "".join(lines))
-        run.send_signal(signal_number)
-        _, err = run.communicate(timeout=120)
-    finally:
-        if run.poll() is None:
-            run.kill()
-            run.communicate()
-    assert run.returncode == exit_code, err
-    assert "Traceback" not in err, err
-    # One line says it (beside Drake's INFO line of the Meshcat server).
-    said = [line for line in err.splitlines() if not line.startswith("INFO:drake:")]
-    assert len(said) == 1 and said[0].startswith("interrupted:"), err
+    except BaseException:
+        run.kill()
+        run.communicate()
+        raise
+    said, _ = _Interrupt(run, signal_number, exit_code, timeout=120)
+    # One line says it.
+    assert len(said) == 1 and said[0].startswith("interrupted:"), said
     assert signal.Signals(signal_number).name in said[0]
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["interrupted"] is True and metrics["path_completed"] is False
@@ -95,20 +110,14 @@ def test_a_signal_while_the_run_is_planned_stops_it_at_once_leaving_the_folder(
         line = run.stdout.readline()  # "points: ... read in the world frame": planning
         assert line.startswith("points:"), line
         time.sleep(1.0)
-        sent = time.monotonic()
-        run.send_signal(signal_number)
-        _, err = run.communicate(timeout=60)
-        took = time.monotonic() - sent
-    finally:
-        if run.poll() is None:
-            run.kill()
-            run.communicate()
-    assert run.returncode == exit_code, err
-    assert "Traceback" not in err, err
-    said = [line for line in err.splitlines() if not line.startswith("INFO:drake:")]
+    except BaseException:
+        run.kill()
+        run.communicate()
+        raise
+    said, took = _Interrupt(run, signal_number, exit_code, timeout=60)
     assert said == [f"interrupted: {signal.Signals(signal_number).name} while the run "
                     "was being planned: nothing was run and the output folder is as it "
-                    "was"], err
+                    "was"], said
     # At once: not after the plan (bounded loosely, a loaded machine's scheduling).
     assert took < 20.0, took
     assert sorted(p.name for p in out.iterdir()) == sorted(earlier)
