@@ -181,7 +181,7 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
                                                  references)
         ConnectChainActivity(builder, selector, chain)
     hold = station.GetOutputPort("supervisor_state")
-    arm_stall = AddArmStall(builder, plan)
+    arm_stall = AddArmStall(builder, plan, chain)
     if arm_stall is not None:
         references, hold = ConnectArmStall(builder, arm_stall, references)
     builder.Connect(references.position, station.GetInputPort("position_reference"))
@@ -358,11 +358,26 @@ def ConnectJointMove(builder: DiagramBuilder, station: Diagram, move: JointMoveS
                       selector.GetOutputPort("velocity_reference"))
 
 
-def AddArmStall(builder: DiagramBuilder, plan: RunPlan) -> ArmStall | None:
-    """With the scenario's stall, the system that holds the arm for a while (else None)."""
-    disturbances = plan.scenario.disturbances
+def AddArmStall(builder: DiagramBuilder, plan: RunPlan,
+                chain: ControlChain) -> ArmStall | None:
+    """With the scenario's stall, the system that holds the arm for a while (else None).
+    The stall must start within the time the run is allowed (AllowedRunTime, which the
+    stall lengthens by its own duration and ramp): one that would start after the run has
+    ended would never happen, and is refused here, where the path is known."""
+    scenario = plan.scenario
+    disturbances = scenario.disturbances
     if disturbances.stall_at < 0:
         return None
+    # As AddToolPush: without holds and the speed plan's duration, not known here.
+    allowed = AllowedRunTime(scenario, plan.path.duration,
+                             chain.controller.speed_profile.ramp_time)
+    end = disturbances.stall_at + disturbances.stall_duration
+    if end > allowed:
+        raise ScenarioError(
+            f"{ScenarioErrorPrefix(scenario)}disturbances.stall_at + stall_duration "
+            f"({end:g} s) must be within the run: the path's duration, its ramps, "
+            f"time_margin and the stall allow {allowed:g} s (the stall would never "
+            "happen)")
     return builder.AddNamedSystem("arm_stall", ArmStall(
         len(plan.q_start), start=disturbances.stall_at,
         duration=disturbances.stall_duration, period=plan.period,

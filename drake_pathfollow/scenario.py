@@ -323,7 +323,8 @@ class DisturbanceConfig:
     noise_seed: int = 0
     # The arm stalls (holds where it is, the commands ignored; the diff IK told, as by the
     # EGM watchdog) from stall_at to stall_at + stall_duration, s of simulated time;
-    # negative stall_at: no stall.
+    # negative stall_at: no stall. stall_duration at most MAX_STALL_DURATION (10 s); the
+    # stall must start within the run (checked once the path is known: AddArmStall).
     stall_at: float = -1.0
     stall_duration: float = 0.5
     # Pushes on the tool (PushConfig), e.g. [{at: 5.0, force: [0, 20, 0], duration: 0.1,
@@ -355,7 +356,8 @@ class Scenario:
     # Robot joint positions the run starts from, rad; empty: solved by IK for the
     # path start plus start_offset.
     initial_joints: list[float] = field(default_factory=list)
-    # Simulated time allowed beyond the path's duration before the run is called off, s.
+    # Simulated time allowed beyond the path's duration before the run is called off, s
+    # (at most MAX_TIME_MARGIN, 600).
     time_margin: float = 10.0
     disturbances: DisturbanceConfig = field(default_factory=DisturbanceConfig)
 
@@ -375,6 +377,19 @@ MAX_PATH_SPEED = 10.0
 MAX_MEASUREMENT_NOISE_POSITION = 0.01
 # Slowest path speed a scenario may ask for, m/s (0.1 mm/s).
 MIN_PATH_SPEED = 1e-4
+# Longest stall a scenario may ask for, s. A stall rehearses a hold a run must come back
+# from; on the robot, EgmStation ends a run silent for abort_timeout (1 s by default) and
+# the controller the EGM session after \CommTimeout (1 s by default, docs/real_cell.md).
+# Ten times that leaves room for a cell set to wait longer. The run's time limit grows
+# by the stall, so a longer one is a unit slip or a typo, and the run went on with it
+# (500 meant as ms: the arm held 8 minutes; 1.0e6: days).
+MAX_STALL_DURATION = 10.0
+# Longest time_margin, s: the wait beyond the planned path for the tool to come onto it
+# and settle at its end (3/|beta_s|: 1.5 s at the default rate; the default margin is
+# 10 s). A run not done 10 minutes after its plan has stuck (off the path, out of
+# reach), and a margin beyond that only keeps it going before it is called off (1.0e6:
+# 11 days).
+MAX_TIME_MARGIN = 600.0
 
 
 def LoadScenario(*, filename: str | Path | None = None, data: str | None = None) -> Scenario:
@@ -724,7 +739,8 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
                             f"got {len(q)}: {_Clipped(repr(q))}")
     if q:
         _CheckInitialJoints(scenario.robot, q, where)
-    _CheckNumber(where, "time_margin", scenario.time_margin, above=0, unit="s")
+    _CheckNumber(where, "time_margin", scenario.time_margin, above=0,
+                 at_most=MAX_TIME_MARGIN, unit="s")
     d = scenario.disturbances
     for name in ("measurement_noise_position", "measurement_noise_rotation"):
         _CheckNumber(where, f"disturbances.{name}", getattr(d, name), at_least=0)
@@ -741,6 +757,15 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
             f"{where}: disturbances.noise_seed must be an integer in [0, 2^32), got "
             f"{d.noise_seed}")
     _CheckNumber(where, "disturbances.stall_duration", d.stall_duration, above=0, unit="s")
+    if d.stall_duration > MAX_STALL_DURATION:
+        # The hint only where the value in ms would be a stall that can run.
+        in_ms = (f": is it in ms? ({d.stall_duration:g} ms is "
+                 f"{d.stall_duration / 1000:g} s)"
+                 if d.stall_duration / 1000 <= MAX_STALL_DURATION else "")
+        raise ScenarioError(
+            f"{where}: disturbances.stall_duration is in seconds, and "
+            f"{d.stall_duration:g} s is more than the {MAX_STALL_DURATION:g} s a stall "
+            f"may hold the arm (a real cell ends the run after 1 s of it){in_ms}")
     if not _IsFinite(d.stall_at):
         raise ScenarioError(f"{where}: disturbances.stall_at must be finite, got {d.stall_at}")
     disturbed = (d.measurement_noise_position > 0 or d.measurement_noise_rotation > 0

@@ -103,3 +103,42 @@ def test_disturbance_config_is_checked():
         LoadScenario(data="station: !EgmStation {}\ndisturbances: {stall_at: 1.0}")
     with pytest.raises(ScenarioError, match="disturbances.stal"):
         LoadScenario(data="disturbances: {stal_at: 1.0}")
+
+
+# A 30 mm pass at 10 mm/s (as tests/test_push_disturbance.py's): its run is allowed
+# a few seconds plus time_margin.
+_PASS = ("workpiece: none, X_WP: {translation: [0.35, -0.06, 0.12]}, "
+         "path: {source: raster, generator_args: {passes: 1, pass_length: 0.03}, "
+         "speed: 0.01}")
+
+
+@pytest.mark.parametrize("text, message", [
+    # A typo: the run's time limit grew by it, and the run went on for days.
+    ("disturbances: {stall_at: 1.0, stall_duration: 1.0e6}",
+     r"disturbances.stall_duration is in seconds, and 1e\+06 s is more than the 10 s"),
+    # Meant as 500 ms: the arm held for 8 minutes without a word.
+    ("disturbances: {stall_at: 1.0, stall_duration: 500}",
+     r"disturbances.stall_duration .* is it in ms\? \(500 ms is 0.5 s\)"),
+    ("time_margin: 1.0e6", r"time_margin must be in \(0, 600\] s, got 1000000.0"),
+])
+def test_time_like_disturbances_are_bounded_naming_key_and_file(tmp_path, text, message):
+    scenario = tmp_path / "long.yaml"
+    scenario.write_text(text + "\n")
+    with pytest.raises(ScenarioError, match=f"^{scenario}: {message}"):
+        LoadScenario(filename=scenario)
+
+
+def test_the_longest_stall_and_margin_load():
+    LoadScenario(data="{disturbances: {stall_at: 1.0, stall_duration: 10.0}, "
+                      "time_margin: 600}")
+
+
+def test_a_stall_after_the_run_is_refused_naming_it():
+    from drake_pathfollow.diagram import BuildPathFollowingDiagram
+
+    # It would start long after the run is called off: it never happened, unsaid.
+    scenario = LoadScenario(data="{%s, disturbances: {stall_at: 1.0e6}}" % _PASS)
+    with pytest.raises(ScenarioError, match=r"^<scenario text>: disturbances.stall_at \+ "
+                                            r"stall_duration \(1e\+06 s\) must be within "
+                                            r"the run"):
+        BuildPathFollowingDiagram(scenario, check_reachable=False)
