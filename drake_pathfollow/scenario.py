@@ -377,6 +377,22 @@ MAX_PATH_SPEED = 10.0
 MAX_MEASUREMENT_NOISE_POSITION = 0.01
 # Slowest path speed a scenario may ask for, m/s (0.1 mm/s).
 MIN_PATH_SPEED = 1e-4
+# The EGM cycle a station may have, s. ABB's \SampleRate is a multiple of 4 ms; the
+# simulated station may run a faster loop to study it, down to 1 ms (the plant's default
+# step), but every cycle is a diff IK solve, and a shorter one is only run time (at
+# 1e-300 s the run failed in numpy, "Maximum allowed dimension exceeded"). A cycle
+# longer than the longest lag of an EGM cell (MAX_STATION_LAG, 0.2 s, below) is no EGM
+# cell's (at 1e300 s every gain was refused as "must be below 0 1/s").
+MIN_EGM_PERIOD = 0.001
+MAX_EGM_PERIOD = 0.2
+# The shortest plant step, s: the servo's fastest pole (servo_kd, 40 1/s: 25 ms) and the
+# controller's lag (6 ms) are resolved hundreds of times over at 1e-5 s, a hundredth of
+# the default 1 ms, which already costs a hundred times its steps; shorter is no model.
+MIN_PLANT_TIME_STEP = 1e-5
+# The longest silence EgmStation waits out before it ends the run, s: the controller
+# has ended its EGM session long before (\CommTimeout, 1 s by default,
+# docs/real_cell.md); waiting a minute for a cell that is gone only keeps the run on.
+MAX_ABORT_TIMEOUT = 60.0
 # Longest stall a scenario may ask for, s. A stall rehearses a hold a run must come back
 # from; on the robot, EgmStation ends a run silent for abort_timeout (1 s by default) and
 # the controller the EGM session after \CommTimeout (1 s by default, docs/real_cell.md).
@@ -424,6 +440,13 @@ def LoadScenario(*, filename: str | Path | None = None, data: str | None = None)
         raise ScenarioError(
             f"{where}: the scenario {'file' if filename is not None else 'text'} is empty "
             "(write {} for the default scenario)")
+    if not isinstance(document, dict):
+        # Drake's loader would say "YAML root was a <class 'list'> but should have been a
+        # dict", which names neither what a scenario is nor how to write one.
+        raise ScenarioError(
+            f"{where}: a scenario must be a mapping of scenario fields (robot: irb120, "
+            f"path: {{...}}, ...; {{}} for the defaults), this one's top level is "
+            f"{_YAML_KINDS.get(type(document), 'a ' + type(document).__name__)}")
     # Drake's loader names an unknown key but not the section it is in; this walk of the
     # raw document against the dataclasses names the full key (path.sped).
     _CheckKeys(document, Scenario, "", where)
@@ -436,6 +459,11 @@ def LoadScenario(*, filename: str | Path | None = None, data: str | None = None)
     CheckScenario(scenario, where=where)
     SetScenarioSource(scenario, where)
     return scenario
+
+
+# What a YAML document that is not a mapping is, as a user wrote it.
+_YAML_KINDS = {list: "a list", str: "a string", int: "a number", float: "a number",
+               bool: "true or false"}
 
 
 # The attribute a loaded Scenario keeps its file's name in (not a field: it is no key of
@@ -595,13 +623,36 @@ def _CheckVector(where: str, name: str, v, size: int) -> None:
             f"{where}: {name} must be {size} finite numbers, got {_Clipped(repr(v))}")
 
 
+def _CheckMetres(where: str, name: str, v) -> None:
+    """A position (X_WP.translation, start_offset) within the cell: the arms here reach
+    under 1 m and a cell is a few metres across, so a coordinate beyond
+    points_io.MAXIMUM_COORDINATE (10 m, the bound of a points file's too) is a slip of
+    units. Unrefused, 1e300 m swallowed the path's own coordinates in round-off, and the
+    run blamed the path ("reverses at control point 5")."""
+    from drake_pathfollow.path.points_io import MAXIMUM_COORDINATE
+
+    largest = max(abs(float(x)) for x in v)
+    if largest > MAXIMUM_COORDINATE:
+        in_mm = (f": is it in mm? ({largest:g} mm is {largest / 1000:g} m)"
+                 if largest / 1000 <= MAXIMUM_COORDINATE else "")
+        raise ScenarioError(
+            f"{where}: {name} is in metres, and {largest:g} m is more than the "
+            f"{MAXIMUM_COORDINATE:g} m a cell spans (the robots here reach under 1 m)"
+            f"{in_mm}")
+
+
 def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
     """Raises :class:`ScenarioError` for values no run can use, naming the key: every
     gain, limit, period and time is finite and within its range."""
     from drake_pathfollow.models import ROBOT_NAMES as robots
+    from drake_pathfollow.models import TOOL_MODELS
 
     if scenario.robot not in robots:
         raise ScenarioError(f"{where}: robot '{scenario.robot}' is not one of {robots}")
+    if scenario.tool not in TOOL_MODELS:
+        # Else refused only as the plant is built, naming no file.
+        raise ScenarioError(f"{where}: tool '{scenario.tool}' is not one of "
+                            f"{', '.join(TOOL_MODELS)}")
     if scenario.workpiece not in ("blade", "gear", "none"):
         raise ScenarioError(
             f"{where}: workpiece '{scenario.workpiece}' is not one of blade, gear, none"
@@ -610,6 +661,9 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
                     ("X_WP.rpy", scenario.X_WP.rpy),
                     ("start_offset", scenario.start_offset)):
         _CheckVector(where, name, v, 3)
+    for name, v in (("X_WP.translation", scenario.X_WP.translation),
+                    ("start_offset", scenario.start_offset)):
+        _CheckMetres(where, name, v)
     turned = [float(x) for x in scenario.X_WP.rpy if abs(float(x)) > 2.0 * math.pi]
     if turned:
         raise ScenarioError(
@@ -683,9 +737,12 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
     # Both stations: the cap of the approach move's TCP speed (a `run`).
     _CheckNumber(where, "station.max_move_tcp_speed", s.max_move_tcp_speed, above=0,
                  unit="m/s")
+    _CheckNumber(where, "station.egm_period", s.egm_period, at_least=MIN_EGM_PERIOD,
+                 at_most=MAX_EGM_PERIOD, unit="s")
     if isinstance(s, SimEgmStation):
-        for name in ("egm_period", "plant_time_step", "time_constant"):
-            _CheckNumber(where, f"station.{name}", getattr(s, name), above=0, unit="s")
+        _CheckNumber(where, "station.plant_time_step", s.plant_time_step,
+                     at_least=MIN_PLANT_TIME_STEP, unit="s")
+        _CheckNumber(where, "station.time_constant", s.time_constant, above=0, unit="s")
         _CheckNumber(where, "station.delay", s.delay, at_least=0, unit="s")
         if s.plant_time_step > s.egm_period:
             raise ScenarioError(
@@ -714,7 +771,8 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
             CheckListenHost(s.listen_host)
         except ValueError as e:
             raise ScenarioError(f"{where}: station.listen_host: {e}") from e
-        _CheckNumber(where, "station.abort_timeout", s.abort_timeout, above=0, unit="s")
+        _CheckNumber(where, "station.abort_timeout", s.abort_timeout, above=0,
+                     at_most=MAX_ABORT_TIMEOUT, unit="s")
         if not (_IsFinite(s.watchdog_timeout) and 0 < s.watchdog_timeout < s.abort_timeout):
             raise ScenarioError(
                 f"{where}: station.watchdog_timeout must be > 0 and < abort_timeout "
@@ -723,7 +781,7 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
             raise ScenarioError(
                 f"{where}: station.max_missed_cycles must be an integer >= 1, got "
                 f"{s.max_missed_cycles}")
-        for name, unit in (("egm_period", "s"), ("feedback_limit_margin", "rad"),
+        for name, unit in (("feedback_limit_margin", "rad"),
                            ("max_following_error", "rad"), ("max_joint_speed", "rad/s")):
             _CheckNumber(where, f"station.{name}", getattr(s, name), above=0, unit=unit)
         _CheckWatchdogAgainstPeriod(s, where)

@@ -197,6 +197,36 @@ def test_a_bad_value_names_the_key_and_the_file(tmp_path, text, message):
     assert f"{scenario}: " in error and message in error
 
 
+@pytest.mark.parametrize("text, message", [
+    # Refused as the plant was built: "error: tool 'grinder' is not one of
+    # ('sanding_tool',)", no file.
+    ("tool: grinder", "tool 'grinder' is not one of sanding_tool"),
+    # "error: Maximum allowed dimension exceeded", from numpy.
+    ("station: !SimEgmStation {plant_time_step: 1.0e-300}",
+     "station.plant_time_step must be >= 1e-05 s, got 1e-300"),
+    # "must be below 0 1/s" of every gain, with a 300-digit phase.
+    ("station: !SimEgmStation {egm_period: 1.0e300}",
+     "station.egm_period must be in [0.001, 0.2] s, got 1e+300"),
+    ("station: !EgmStation {egm_period: 1.0e300}",
+     "station.egm_period must be in [0.001, 0.2] s, got 1e+300"),
+    ("station: !EgmStation {abort_timeout: 1.0e6}",
+     "station.abort_timeout must be in (0, 60] s"),
+    # The path was blamed: "reverses at control point 5".
+    ("X_WP: {translation: [1.0e300, 0, 0]}",
+     "X_WP.translation is in metres, and 1e+300 m is more than the 10 m a cell spans"),
+    ("X_WP: {translation: [350, -60, 100]}", "is it in mm? (350 mm is 0.35 m)"),
+    ("start_offset: [0, 10.5, 0]", "start_offset is in metres, and 10.5 m"),
+    # Drake's "YAML root was a <class 'list'> but should have been a dict".
+    ("- robot: irb120", "a scenario must be a mapping of scenario fields"),
+    ("irb120", "top level is a string"),
+])
+def test_a_value_named_with_its_file_and_its_cause(tmp_path, text, message):
+    scenario = tmp_path / "bad.yaml"
+    scenario.write_text(text + "\n")
+    error = Refused(scenario, "--out", tmp_path / "out")
+    assert error.startswith(f"error: {scenario}: ") and message in error, error
+
+
 # Scenario values, by LoadScenario.
 
 @pytest.mark.parametrize("text, message", [
