@@ -227,6 +227,25 @@ def test_a_value_named_with_its_file_and_its_cause(tmp_path, text, message):
     assert error.startswith(f"error: {scenario}: ") and message in error, error
 
 
+@pytest.mark.parametrize("arguments, named", [
+    # numpy's MemoryError and a traceback, exit 1.
+    ("source: helix, generator_args: {turns: 1.0e9}", "turns 1e+09"),
+    # Refused, but naming no file.
+    ("source: blade_raster, generator_args: {passes: -1}", "passes must be >= 1"),
+    ("source: blade_raster, generator_args: {passes: 1.0e9}", "passes (1000000000)"),
+    ("source: blade_raster, generator_args: {twist_deg: 1.0e300}",
+     "twist_deg must be within ±90"),
+])
+def test_generator_arguments_name_the_file_the_generator_and_the_argument(
+        tmp_path, arguments, named):
+    scenario = tmp_path / "generated.yaml"
+    scenario.write_text("path: {%s}\n" % arguments)
+    error = Refused(scenario, "--out", tmp_path / "out")
+    generator = arguments.split(",")[0].split()[-1]
+    assert error.startswith(f"error: {scenario}: path.generator_args of generator "
+                            f"'{generator}': ") and named in error, error
+
+
 # Scenario values, by LoadScenario.
 
 @pytest.mark.parametrize("text, message", [

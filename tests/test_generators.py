@@ -1,6 +1,8 @@
 """Tests of the path generators against their closed forms."""
 
 import math
+import re
+import warnings
 
 import numpy as np
 import pytest
@@ -357,3 +359,45 @@ def test_gear_tooth_for_other_tooth_counts(teeth):
     kappa = _menger_curvature(fine).max()
     # As in test_cubic_spline_through_points_does_not_overshoot.
     assert _distance_to_polyline(dense, fine).max() <= 1.01 * h**2 * kappa / 8
+
+
+@pytest.mark.parametrize("name, kwargs, named", [
+    # numpy's MemoryError before; turns 1e4 (840 000 points) built for over ten minutes.
+    ("helix", dict(turns=1e9), "turns 1e+09"),
+    ("helix", dict(turns=1e4), "turns 10000"),
+    ("helix", dict(point_spacing=1e-12), "point_spacing 1e-12 m"),
+    ("helix", dict(num_points=1e9), "num_points 1000000000"),
+    ("raster", dict(pass_length=1e9), "pass_length 1e+09 m"),
+    ("blade_raster", dict(chord=1e9, span=1e9), "chord 1e+09 m"),
+    ("vertical_stretch", dict(top_length=1e9), "top_length 1e+09 m"),
+    ("saddle_bends", dict(leg_length=1e9, saddle_radius=1e12), "leg_length 1e+09 m"),
+    ("gear_flank", dict(point_spacing=1e-12), "point_spacing 1e-12 m"),
+    ("gear_tooth", dict(point_spacing=1e-12, fillet_radius=0.001), "point_spacing 1e-12"),
+])
+def test_a_path_of_more_points_than_a_points_file_holds_is_refused_first(name, kwargs,
+                                                                        named):
+    from drake_pathfollow.path.argument_checks import MAX_GENERATED_POINTS
+
+    message = (f"{re.escape(named)}.* make .* control points, more than the "
+               f"{MAX_GENERATED_POINTS:,}")
+    with pytest.raises(ValueError, match=message):
+        GENERATORS[name](**kwargs)
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    # numpy's overflow warning, then a cusp of the path.
+    (dict(twist_deg=1e300), r"twist_deg must be within ±90"),
+    (dict(twist_deg=-90.0), r"twist_deg must be within ±90"),
+])
+def test_a_blade_twist_that_no_blade_has_is_refused(kwargs, message):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match=message):
+            blade_raster(**kwargs)
+
+
+def test_a_gear_larger_than_a_cell_is_refused_naming_module_and_teeth():
+    # The tooth keeps its size: at 2000 km from P its path failed on round-off.
+    with pytest.raises(ValueError, match=r"module 0.004 m and teeth 1000000000 make a "
+                                         r"gear of tip radius 2e\+06 m"):
+        gear_tooth(teeth=1e9)

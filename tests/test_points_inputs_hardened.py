@@ -278,6 +278,6 @@ def test_a_generator_argument_out_of_range_is_named_as_one_of_generator_args():
     from drake_pathfollow.scenario import LoadScenario
 
     scenario = LoadScenario(data="path: {source: helix, generator_args: {radius: -0.04}}")
-    with pytest.raises(ValueError, match=r"^path\.generator_args of generator 'helix': "
-                                         r".*radius"):
+    with pytest.raises(ValueError, match=r"^<scenario text>: path\.generator_args of "
+                                         r"generator 'helix': .*radius"):
         MakeDesiredPath(scenario)

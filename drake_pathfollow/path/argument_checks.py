@@ -7,6 +7,15 @@ integral float such as 3.0 for 3.
 
 import math
 
+from drake_pathfollow.path.points_io import MAX_POINTS_FILE_BYTES
+
+# The most control points a generator may make: as many as a points file may hold (a
+# row of six 17-digit values as SavePoints writes it is about 128 bytes: 500 000 points
+# in MAX_POINTS_FILE_BYTES), so that no generated path is larger than one a user may
+# give. Before it, helix turns 1e9 ended in numpy's MemoryError and turns 1e4 (840 000
+# points, 2.5 km of path) built for over ten minutes in 4.4 GB.
+MAX_GENERATED_POINTS = MAX_POINTS_FILE_BYTES // 128
+
 
 def positive(name: str, value) -> float:
     """``value`` as a finite float > 0."""
@@ -52,3 +61,17 @@ def fraction_range(start_name: str, start, end_name: str, end) -> tuple[float, f
     if not lo < hi <= 1.0:
         raise ValueError(f"{end_name} must be in ({start_name}={lo}, 1], got {hi}")
     return lo, hi
+
+
+def point_count(count: float, arguments: str) -> int:
+    """The number of control points ``count`` (a float: it may be huge or inf), at least
+    4, or ValueError saying that ``arguments`` (the generator's arguments it comes from,
+    with their values) make more than MAX_GENERATED_POINTS. Called before anything of
+    that size is made."""
+    if not count <= MAX_GENERATED_POINTS:
+        raise ValueError(
+            f"{arguments} make {count:.3g} control points, more than the "
+            f"{MAX_GENERATED_POINTS:,} a points file may hold: a path that long is no "
+            "workpiece's (fewer passes or turns, a smaller part or a larger "
+            "point_spacing)")
+    return max(4, math.ceil(count))

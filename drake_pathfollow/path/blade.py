@@ -16,6 +16,7 @@ from drake_pathfollow.path.argument_checks import (
     finite,
     fraction_range,
     integer,
+    point_count,
     positive,
 )
 from drake_pathfollow.path.path_pieces import (
@@ -24,6 +25,13 @@ from drake_pathfollow.path.path_pieces import (
     serpentine_pieces,
     unit_vectors,
 )
+
+
+# The largest twist between the blade's ends, degrees: a real blade twists by tens of
+# degrees root to tip; at 90° the end sections stand on their edge (their upper surface
+# faces sideways), and beyond it the tool would have to work it from below. Unbounded,
+# 1e300 printed numpy's overflow warning and then blamed a cusp of the path.
+MAX_TWIST_DEG = 90.0
 
 
 def naca_digits(naca) -> tuple[float, float, float]:
@@ -117,7 +125,13 @@ def blade_surface(u, w, *, side: str = "upper", naca="2412", chord: float = 0.12
     m, p, t = naca_digits(naca)
     chord = positive("chord", chord)
     span = positive("span", span)
-    twist = math.radians(finite("twist_deg", twist_deg))
+    twist_deg = finite("twist_deg", twist_deg)
+    if not abs(twist_deg) < MAX_TWIST_DEG:
+        raise ValueError(
+            f"twist_deg must be within ±{MAX_TWIST_DEG:g} (degrees between the blade's "
+            f"two ends), got {twist_deg:g}: at {MAX_TWIST_DEG:g}° the sections at the "
+            "ends stand on their edge, and the upper surface no longer faces the tool")
+    twist = math.radians(twist_deg)
     axis = finite("twist_axis_fraction", twist_axis_fraction)
     if not 0 <= axis <= 1:
         raise ValueError(f"twist_axis_fraction must be in [0, 1], got {axis}")
@@ -186,6 +200,12 @@ def blade_raster(*, passes: int = 3, pass_spacing: float = 0.03,
     if point_spacing > radius / 2 and passes > 1:
         raise ValueError(f"point_spacing {point_spacing} m must be at most a quarter of "
                          f"pass_spacing ({pass_spacing} m) to resolve the U-turns")
+    # Before the pieces (one a pass), in the planform: the surface adds a few per cent.
+    point_count((passes * (hi - lo) * chord + (passes - 1) * math.pi * radius)
+                / point_spacing + 1,
+                f"passes {passes}, chord {chord:g} m, chord_start {lo:g} to chord_end "
+                f"{hi:g}, pass_spacing {pass_spacing:g} m and point_spacing "
+                f"{point_spacing:g} m")
     y_passes = np.linspace(-half_width, half_width, passes)
     pieces = serpentine_pieces(lo * chord, hi * chord, y_passes)
     planform_length = sum(piece.length for piece in pieces)

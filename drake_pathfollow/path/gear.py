@@ -11,7 +11,8 @@ import math
 
 import numpy as np
 
-from drake_pathfollow.path.argument_checks import integer, positive
+from drake_pathfollow.path.argument_checks import integer, point_count, positive
+from drake_pathfollow.path.points_io import MAXIMUM_COORDINATE
 from drake_pathfollow.path.path_pieces import (
     Piece,
     arc_piece,
@@ -31,6 +32,14 @@ def base_radius(*, module: float = 0.004, teeth: int = 20,
     alpha = math.radians(positive("pressure_angle_deg", pressure_angle_deg))
     if alpha >= math.pi / 4:
         raise ValueError(f"pressure_angle_deg must be < 45, got {pressure_angle_deg}")
+    tip = module * (teeth / 2 + 1)
+    if tip > MAXIMUM_COORDINATE:
+        # The tooth keeps its size (about 2 modules deep) whatever the teeth: a gear
+        # this large puts it kilometres from P, where round-off breaks the path.
+        raise ValueError(
+            f"module {module:g} m and teeth {teeth} make a gear of tip radius {tip:.3g} m, "
+            f"more than the {MAXIMUM_COORDINATE:g} m a cell spans (module x (teeth/2 + 1) "
+            "is the tip radius)")
     return module * teeth / 2 * math.cos(alpha)
 
 
@@ -118,6 +127,12 @@ def _gear_point_spacing(point_spacing, module) -> float:
     return positive("point_spacing", point_spacing)
 
 
+def _GearSizes(module, teeth, point_spacing) -> str:
+    # The arguments a tooth's size and its number of points come from, for messages.
+    return (f"module {float(module):g} m, teeth {int(teeth)} and point_spacing "
+            f"{point_spacing:g} m")
+
+
 def gear_flank(*, module: float = 0.004, teeth: int = 20,
                pressure_angle_deg: float = 20.0, face_width: float = 0.02,
                point_spacing: float | None = None):
@@ -143,7 +158,9 @@ def gear_flank(*, module: float = 0.004, teeth: int = 20,
     r_b = base_radius(module=module, teeth=teeth, pressure_angle_deg=pressure_angle_deg)
     t_start, t_tip = involute_roll_angle_range(module=module, teeth=teeth,
                                                pressure_angle_deg=pressure_angle_deg)
-    xy = sample_pieces([_involute_piece(r_b, t_start, t_tip)], point_spacing)
+    flank = _involute_piece(r_b, t_start, t_tip)
+    point_count(flank.length / point_spacing + 1, _GearSizes(module, teeth, point_spacing))
+    xy = sample_pieces([flank], point_spacing)
     points = np.column_stack([xy, np.full(len(xy), face_width)])
     normals = np.tile([0.0, 0.0, 1.0], (len(xy), 1))
     return points, normals
@@ -187,8 +204,10 @@ def gear_tooth(*, module: float = 0.004, teeth: int = 20,
             chain = []
         chain.append(piece)
     chains.append(chain_piece(chain))
-    xy = sample_pieces(join_with_fillets(chains, [True] * (len(chains) - 1) + [False],
-                                         fillet_radius), point_spacing)
+    rounded = join_with_fillets(chains, [True] * (len(chains) - 1) + [False], fillet_radius)
+    point_count(sum(piece.length for piece in rounded) / point_spacing + 1,
+                _GearSizes(module, teeth, point_spacing))
+    xy = sample_pieces(rounded, point_spacing)
     points = np.column_stack([xy, np.full(len(xy), face_width)])
     return points, np.tile([0.0, 0.0, 1.0], (len(xy), 1))
 

@@ -131,11 +131,21 @@ def sample_pieces(pieces: list[Piece], spacing: float) -> np.ndarray:
     return pieces_at(pieces, np.linspace(0.0, total, count))
 
 
+# The largest dense table resample_by_length measures a length on: the generators ask
+# 50 samples per control point (the shipped paths 4 500 to 40 000), and their largest
+# paths (argument_checks.MAX_GENERATED_POINTS) would ask 25 million, a few GB of the
+# surface's temporaries. Four samples per point still measure a smooth curve's length
+# to (κ h)²/24 of it between samples.
+_MAX_DENSE_SAMPLES = 1 << 21
+
+
 def resample_by_length(evaluate: Callable[[np.ndarray], np.ndarray], parameter_end: float,
                        spacing: float, dense_step: float) -> np.ndarray:
     """Parameter values λ in [0, parameter_end] at uniform 3D arc length ≤ spacing of
-    the curve ``evaluate(λ) -> (K, 3)``; the length is measured on a dense table."""
-    dense = np.linspace(0.0, parameter_end, math.ceil(parameter_end / dense_step) + 1)
+    the curve ``evaluate(λ) -> (K, 3)``; the length is measured on a dense table of at
+    most _MAX_DENSE_SAMPLES."""
+    count = parameter_end / dense_step + 1
+    dense = np.linspace(0.0, parameter_end, math.ceil(min(count, _MAX_DENSE_SAMPLES)))
     points = evaluate(dense)
     length = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0),
                                                              axis=1))])

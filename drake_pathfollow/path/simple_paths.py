@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from drake_pathfollow.path.argument_checks import finite, integer, positive
+from drake_pathfollow.path.argument_checks import finite, integer, point_count, positive
 from drake_pathfollow.path.path_pieces import (
     arc_piece,
     join_with_fillets,
@@ -48,9 +48,14 @@ def helix(*, radius: float = 0.04, pitch: float = 0.02, turns: float = 2.0,
     length = helix_length(radius=radius, pitch=pitch, turns=turns)
     start = math.radians(finite("start_angle_deg", start_angle_deg))
     if num_points is None:
-        count = max(4, math.ceil(length / positive("point_spacing", point_spacing)) + 1)
+        point_spacing = positive("point_spacing", point_spacing)
+        count = point_count(
+            length / point_spacing + 1,
+            f"turns {turns:g}, radius {radius:g} m, pitch {pitch:g} m and point_spacing "
+            f"{point_spacing:g} m")
     else:
         count = integer("num_points", num_points, 4)
+        point_count(count, f"num_points {count}")
     phi = start + np.linspace(0.0, 2 * math.pi * float(turns), count)
     radial = np.column_stack([np.cos(phi), np.sin(phi), np.zeros(count)])
     points = float(radius) * radial
@@ -96,6 +101,9 @@ def vertical_stretch(*, top_length: float = 0.06, drop: float = 0.05,
     if point_spacing > r / 2:
         raise ValueError(f"point_spacing {point_spacing} m must be at most half of "
                          f"bend_radius ({r} m) to resolve the bends")
+    point_count((top_length + drop + bottom_length) / point_spacing + 1,
+                f"top_length {top_length:g} m, drop {drop:g} m, bottom_length "
+                f"{bottom_length:g} m and point_spacing {point_spacing:g} m")
     # Planar pieces in the (x, z) plane.
     pieces = [
         line_piece((top_length, drop), (r, drop)),
@@ -156,6 +164,11 @@ def raster(*, passes: int = 5, pass_spacing: float = 0.002, pass_length: float =
     if abs(kappa) * reach >= 0.5:
         raise ValueError(f"curvature {kappa} 1/m is too large for a path reaching "
                          f"{reach} m from the axis (needs |curvature| x < 0.5)")
+    # Before the pieces: one a pass, so passes 1e9 alone would take minutes.
+    point_count((passes * pass_length + (passes - 1) * math.pi * pass_spacing / 2)
+                / point_spacing + 1,
+                f"passes {passes}, pass_length {pass_length:g} m, pass_spacing "
+                f"{pass_spacing:g} m and point_spacing {point_spacing:g} m")
     half_width = (passes - 1) * pass_spacing / 2
     pieces = serpentine_pieces(-half, half, np.linspace(-half_width, half_width, passes))
     total = sum(piece.length for piece in pieces)
@@ -208,6 +221,9 @@ def saddle_bends(*, leg_length: float = 0.03, bend_radius: float = 0.0045,
     if point_spacing > bend_radius / 4:
         raise ValueError(f"point_spacing {point_spacing} m must be at most a quarter of "
                          f"bend_radius ({bend_radius} m) to resolve the bends")
+    # The legs are at least the path's length; sampled at half the spacing below.
+    point_count(3 * leg_length / (point_spacing / 2) + 1,
+                f"leg_length {leg_length:g} m and point_spacing {point_spacing:g} m")
     c, s = math.cos(bend_angle), math.sin(bend_angle)
     corners = np.array([[0.0, 0.0], [leg_length, 0.0],
                         [leg_length * (1 + c), leg_length * s],

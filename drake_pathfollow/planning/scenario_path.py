@@ -7,7 +7,8 @@ import numpy as np
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.path.points_io import LoadPointsAndLines
 from drake_pathfollow.path.validation import IsClosed, NamingRows, RowNames
-from drake_pathfollow.scenario import MAX_PATH_LIFT, PoseFromConfig, Scenario
+from drake_pathfollow.scenario import (
+    MAX_PATH_LIFT, PoseFromConfig, Scenario, ScenarioErrorPrefix)
 
 
 def PathLift(scenario: Scenario) -> float:
@@ -148,14 +149,15 @@ def _PointsAndRows(scenario, base_dir):
             points, normals = generator(**kwargs)
         except TypeError as e:
             raise ValueError(
-                f"path.generator_args {sorted(kwargs)} do not fit generator "
-                f"'{config.source}': {e}") from e
+                f"{ScenarioErrorPrefix(scenario)}path.generator_args {sorted(kwargs)} do "
+                f"not fit generator '{config.source}': {e}") from e
         except ValueError as e:
             # The generator names the argument; the user needs to know it is one of
-            # path.generator_args.
-            raise ValueError(f"path.generator_args of generator '{config.source}': {e}"
-                             ) from e
+            # path.generator_args, and of which file.
+            raise ValueError(f"{ScenarioErrorPrefix(scenario)}path.generator_args of "
+                             f"generator '{config.source}': {e}") from e
         in_workpiece_frame = True
+        _CheckGeneratedSize(scenario, np.asarray(points, dtype=float))
     points = np.asarray(points, dtype=float)
     if not config.use_normals:
         normals = None
@@ -165,6 +167,26 @@ def _PointsAndRows(scenario, base_dir):
         if normals is not None:
             normals = (X_WP.rotation().matrix() @ np.asarray(normals, dtype=float).T).T
     return points, normals, rows
+
+
+def _CheckGeneratedSize(scenario, points_P) -> None:
+    """A generated path within MAXIMUM_COORDINATE of the workpiece's origin, as a points
+    file's must be: arguments that place it farther (a helix of radius 1e6) make a path
+    whose coordinates swallow its own spacing in round-off."""
+    from drake_pathfollow.path.points_io import MAXIMUM_COORDINATE
+
+    largest = float(np.max(np.abs(points_P))) if points_P.size else 0.0
+    if not largest <= MAXIMUM_COORDINATE:
+        config = scenario.path
+        raise ValueError(
+            f"{ScenarioErrorPrefix(scenario)}path.generator_args of generator "
+            f"'{config.source}' ({_Arguments(config.generator_args)}) make a path "
+            f"reaching {largest:.3g} m from the workpiece's origin, more than the "
+            f"{MAXIMUM_COORDINATE:g} m a cell spans")
+
+
+def _Arguments(arguments) -> str:
+    return ", ".join(f"{key} {value:g}" for key, value in arguments.items()) or "defaults"
 
 
 def _IntIfWhole(value):
