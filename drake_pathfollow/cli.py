@@ -70,7 +70,8 @@ def ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
 def _ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
     from drake_pathfollow.path.points_io import CheckPointsFile
 
-    from drake_pathfollow.models import ShippedScenarioFile, ShippedScenarioNames
+    from drake_pathfollow.models import (
+        CheckModelFiles, ShippedScenarioFile, ShippedScenarioNames)
 
     base_dir = None
     if args.scenario is not None:
@@ -143,6 +144,9 @@ def _ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
     # The file's own values were checked as it loaded: what fails now, the options did.
     CheckScenario(scenario, where=(f"{args.scenario} with the command line's options"
                                    if args.scenario is not None else "<command line>"))
+    # Before any work: a model file missing is a broken installation, said as one
+    # (Drake's parser said it as a RuntimeError in the middle of the plan).
+    CheckModelFiles(scenario.robot, scenario.tool, scenario.workpiece)
     if scenario.path.source == "file":
         # As ScenarioPoints takes it: relative to the scenario file's folder.
         points = Path(scenario.path.file)

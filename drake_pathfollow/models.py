@@ -111,6 +111,70 @@ def AddDrakePathfollowPackage(parser: Parser) -> None:
     package_map.AddPackageXml(str(package_xml))
 
 
+class ModelFileMissing(ValueError):
+    """A model file the package ships (a robot, tool or workpiece, or a mesh one of them
+    names) is not in ModelsDirectory(): the installation is incomplete. A ValueError, as
+    every input the command line cannot run with (exit 2)."""
+
+
+def ModelFile(url: str) -> pathlib.Path:
+    """The file of a shipped model's ``package://drake_pathfollow/...`` URL.
+
+    Raises:
+        ModelFileMissing: it is not there. Drake's parser would raise a RuntimeError
+            ("URI '...' resolved to '...' which does not exist") deep in a run's build,
+            a traceback that reads as a bug rather than a broken installation.
+    """
+    prefix = f"package://{PACKAGE_NAME}/"
+    if not url.startswith(prefix):
+        raise ValueError(f"{url}: not a URL of the {PACKAGE_NAME} package ({prefix}...)")
+    path = ModelsDirectory() / url[len(prefix):]
+    if not path.is_file():
+        raise ModelFileMissing(
+            f"{path}: model file missing ({url}): the {PACKAGE_NAME} installation is "
+            "incomplete; restore the file, or reinstall (pip install .)")
+    return path
+
+
+def CheckModelFiles(robot: str, tool: str, workpiece: str = "none") -> None:
+    """Raises ModelFileMissing naming the first file the robot, tool and workpiece
+    ("none": no model) need that is missing: each model file, and every mesh or other
+    file it names (a URDF's ``filename``, an SDF's ``<uri>``)."""
+    urls = [ROBOT_MODELS[robot], TOOL_MODELS[tool]]
+    if workpiece in WORKPIECE_MODELS:
+        urls.append(WORKPIECE_MODELS[workpiece])
+    for url in urls:
+        for named in _NamedFiles(ModelFile(url)):
+            if named.startswith("package://"):
+                ModelFile(named)
+            elif "://" not in named and not (ModelFile(url).parent / named).is_file():
+                raise ModelFileMissing(
+                    f"{ModelFile(url).parent / named}: model file missing (named by "
+                    f"{url}): the {PACKAGE_NAME} installation is incomplete; restore the "
+                    "file, or reinstall (pip install .)")
+
+
+def _NamedFiles(model: pathlib.Path) -> list[str]:
+    """The files a URDF or SDF model names (meshes), as written in it."""
+    from xml.etree import ElementTree
+
+    root = ElementTree.parse(model).getroot()
+    named = [element.get("filename") for element in root.iter() if element.get("filename")]
+    named += [element.text.strip() for element in root.iter("uri")
+              if element.text and element.text.strip()]
+    return named
+
+
+def AddModelFile(parser: Parser, url: str) -> list[ModelInstanceIndex]:
+    """``parser.AddModels(url=url)`` of a shipped model, its files checked first
+    (CheckModelFiles' ModelFileMissing, not Drake's RuntimeError)."""
+    model = ModelFile(url)
+    for named in _NamedFiles(model):
+        if named.startswith("package://"):
+            ModelFile(named)
+    return parser.AddModels(url=url)
+
+
 def _CheckName(kind: str, name: str, known: dict) -> None:
     if name not in known:
         raise ValueError(f"{kind} '{name}' is not one of {tuple(known)}")
@@ -131,8 +195,8 @@ def AddRobotAndTool(
         raise ValueError("AddRobotAndTool needs a plant that is not finalized yet")
     parser = Parser(plant)
     AddDrakePathfollowPackage(parser)
-    (robot_instance,) = parser.AddModels(url=ROBOT_MODELS[robot])
-    (tool_instance,) = parser.AddModels(url=TOOL_MODELS[tool])
+    (robot_instance,) = AddModelFile(parser, ROBOT_MODELS[robot])
+    (tool_instance,) = AddModelFile(parser, TOOL_MODELS[tool])
     plant.WeldFrames(
         plant.world_frame(),
         plant.GetFrameByName(ROBOT_BASE_FRAME, robot_instance),

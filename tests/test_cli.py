@@ -246,3 +246,26 @@ def test_the_summary_says_why_a_path_is_not_completed(capsys):
     lines = capsys.readouterr().out.splitlines()
     assert lines[:2] == ["done: path NOT completed", f"  because {reason}"]
     assert "  ik alpha min 0.874, realtime factor 1.00" in lines
+
+
+@pytest.mark.parametrize("missing", ["workpieces/blade.obj", "workpieces/blade.sdf",
+                                     "abb_irb120/irb120.urdf"])
+def test_a_missing_model_file_is_one_line_naming_it(missing, tmp_path, monkeypatch,
+                                                     capsys):
+    import shutil
+
+    import drake_pathfollow.models as models
+
+    # An installation without that file (the real models stay as they are).
+    broken = tmp_path / "models"
+    shutil.copytree(models.ModelsDirectory(), broken)
+    (broken / missing).unlink()
+    monkeypatch.setattr(models, "ModelsDirectory", lambda: broken)
+    # Drake's "RuntimeError: URI 'package://…' resolved to '…' which does not exist",
+    # a traceback from the plan, exit 1.
+    assert main(["simulate", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.splitlines() == [
+        f"error: {broken / missing}: model file missing (package://drake_pathfollow/"
+        f"{missing}): the drake_pathfollow installation is incomplete; restore the file, "
+        "or reinstall (pip install .)"], err

@@ -12,17 +12,14 @@ import functools
 import math
 import warnings
 import xml.etree.ElementTree as ElementTree
-from pathlib import Path
 
 import numpy as np
 from pydrake.geometry import ReadObjToTriangleSurfaceMesh
-from pydrake.multibody.parsing import PackageMap
 
 from drake_pathfollow.analysis.metrics import DEFAULT_END_TOLERANCE, StartSkipCounts
 from drake_pathfollow.control.path_orientation import ToolOrientationsAlongPath
 from drake_pathfollow.control.travel import DesiredApproachAxisInPlaneOnFloats
-from drake_pathfollow.models import (
-    ROBOT_FLANGE_FRAME, WORKPIECE_MODELS, ModelsDirectory)
+from drake_pathfollow.models import ROBOT_FLANGE_FRAME, WORKPIECE_MODELS, ModelFile
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.path.projection import StartFootPoint
 from drake_pathfollow.scenario import PoseFromConfig, ScenarioError, ScenarioErrorPrefix
@@ -115,16 +112,14 @@ def WorkpieceMesh(workpiece: str) -> tuple[np.ndarray, np.ndarray]:
     OBJ its SDF's collision geometry names, read by Drake (ReadObjToTriangleSurfaceMesh)
     with the SDF's scale. The shipped meshes are closed and in P with no pose of their
     own."""
-    package_map = PackageMap()
-    package_map.AddPackageXml(str(ModelsDirectory() / "package.xml"))
-    sdf_file = Path(package_map.ResolveUrl(WORKPIECE_MODELS[workpiece]))
+    # ModelFile, not the package map's ResolveUrl: a missing file is said as one.
+    sdf_file = ModelFile(WORKPIECE_MODELS[workpiece])
     root = ElementTree.parse(sdf_file).getroot()
     mesh = root.find(".//collision/geometry/mesh")
     if mesh is None or mesh.find("uri") is None:
         raise ValueError(f"{sdf_file}: workpiece '{workpiece}' has no collision mesh")
     uri = mesh.find("uri").text.strip()
-    obj_file = (Path(package_map.ResolveUrl(uri)) if "://" in uri
-                else sdf_file.parent / uri)
+    obj_file = ModelFile(uri) if "://" in uri else sdf_file.parent / uri
     scale_text = mesh.findtext("scale")
     scale = 1.0 if not scale_text else float(scale_text.split()[0])
     surface = ReadObjToTriangleSurfaceMesh(str(obj_file), scale=scale)

@@ -52,6 +52,7 @@ from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 from drake_pathfollow.control.joint_vectors import NUM_JOINTS, CheckJointVector
 from drake_pathfollow.models import (
     AddDrakePathfollowPackage,
+    AddModelFile,
     AddRobotAndTool,
     GetRobotLimits,
     HomePositions,
@@ -485,7 +486,7 @@ def _AddWorkpiece(plant: MultibodyPlant, workpiece: str, X_WP: RigidTransform):
             f"workpiece '{workpiece}' is not one of {('none', *WORKPIECE_MODELS)}")
     parser = Parser(plant)
     AddDrakePathfollowPackage(parser)
-    (instance,) = parser.AddModels(url=WORKPIECE_MODELS[workpiece])
+    (instance,) = AddModelFile(parser, WORKPIECE_MODELS[workpiece])
     plant.WeldFrames(plant.world_frame(),
                      plant.GetBodyByName(WORKPIECE_BODY_NAME, instance).body_frame(),
                      X_WP)
