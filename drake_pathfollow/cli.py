@@ -36,7 +36,8 @@ def _AddRunOptions(parser: argparse.ArgumentParser) -> None:
                              "path.file): world (W), or workpiece (P, placed by the "
                              "scenario's X_WP); default the scenario's "
                              "path.in_workpiece_frame, world without a scenario")
-    parser.add_argument("--speed", type=float, help="tool speed along the path, m/s")
+    parser.add_argument("--speed", type=_Speed,
+                        help="tool speed along the path, m/s (0.01 for 10 mm/s)")
     parser.add_argument("--robot", choices=ROBOT_NAMES, help="robot model")
     parser.add_argument("--start-offset", type=float, nargs=3, metavar=("DX", "DY", "DZ"),
                         help="start the tool this far from the path start, metres in W")
@@ -54,6 +55,27 @@ def _AddRunOptions(parser: argparse.ArgumentParser) -> None:
                              "compare it with (controller.scheme)")
     parser.add_argument("--out", type=Path, default=Path("out/run"),
                         help="output folder (default: out/run)")
+
+
+def _Speed(text: str) -> float:
+    """--speed's value: a number of m/s. A unit written with it (10mm/s) is refused
+    saying what to write, not with argparse's bare "invalid float value"."""
+    try:
+        return float(text)
+    except ValueError:
+        pass
+    number = text.strip().lower().replace(" ", "")
+    for unit, scale in (("mm/s", 1e-3), ("m/s", 1.0)):
+        if number.endswith(unit):
+            try:
+                value = float(number[:-len(unit)]) * scale
+            except ValueError:
+                break
+            raise argparse.ArgumentTypeError(
+                f"the speed is a number of m/s, without its unit: --speed {value:g} for "
+                f"{text}")
+    raise argparse.ArgumentTypeError(
+        f"the speed is a number of m/s (0.01 for 10 mm/s), got {text!r}")
 
 
 def ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
@@ -79,6 +101,14 @@ def _ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
         if not (scenario_file.exists() or scenario_file.is_symlink()):
             # A shipped scenario by its name (`simulate helix`), as the README lists them.
             scenario_file = ShippedScenarioFile(str(args.scenario))
+            if scenario_file is None and args.start_offset is not None and _IsNumber(
+                    str(args.scenario)):
+                # argparse took a 4th value of --start-offset for the scenario.
+                raise ScenarioError(
+                    f"--start-offset takes exactly 3 values (DX DY DZ, m in W), and the "
+                    f"one after them ({args.scenario}) was read as the scenario file; "
+                    f"give 3: --start-offset "
+                    f"{' '.join(f'{x:g}' for x in args.start_offset)}")
             if scenario_file is None:
                 raise ScenarioError(
                     f"{args.scenario}: no such scenario file, nor a shipped scenario of "
@@ -158,6 +188,14 @@ def _ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
         except ValueError as e:
             raise ScenarioError(f"{where}: {e}") from None
     return scenario, base_dir
+
+
+def _IsNumber(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _FileHasNormals(filename: Path) -> bool:

@@ -155,6 +155,15 @@ def test_a_points_file_that_is_not_text_is_named(tmp_path):
 
 # --out.
 
+def test_a_text_file_named_npy_is_said_to_be_no_npy_file(tmp_path):
+    # numpy's advice was to load it with allow_pickle.
+    fake = tmp_path / "fake.npy"
+    fake.write_text("x,y,z\n0.34,-0.05,0.12\n0.35,-0.05,0.12\n")
+    error = Refused("--points", fake, "--out", tmp_path / "out")
+    assert error.startswith(f"error: {fake}: not a .npy array file") and (
+        "a text file" in error and "pickle" not in error), error
+
+
 def test_an_out_that_is_a_file_is_refused_before_any_work(tmp_path):
     taken = tmp_path / "taken"
     taken.write_text("mine\n")

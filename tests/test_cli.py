@@ -269,3 +269,27 @@ def test_a_missing_model_file_is_one_line_naming_it(missing, tmp_path, monkeypat
         f"error: {broken / missing}: model file missing (package://drake_pathfollow/"
         f"{missing}): the drake_pathfollow installation is incomplete; restore the file, "
         "or reinstall (pip install .)"], err
+
+
+@pytest.mark.parametrize("speed, said", [
+    # argparse's own: "invalid float value: '10mm/s'".
+    ("10mm/s", "the speed is a number of m/s, without its unit: --speed 0.01 for 10mm/s"),
+    ("0.5 m/s", "--speed 0.5 for 0.5 m/s"),
+    ("fast", "the speed is a number of m/s (0.01 for 10 mm/s), got 'fast'"),
+])
+def test_a_speed_with_its_unit_says_the_speed_is_in_metres_per_second(speed, said,
+                                                                      capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["simulate", "--speed", speed])
+    assert exit_.value.code == 2
+    assert said in capsys.readouterr().err
+
+
+def test_a_fourth_start_offset_value_is_said_as_one(tmp_path, capsys):
+    # It was read as the scenario: "error: 0: no such scenario file ...".
+    code = main(["simulate", "--start-offset", "0", "0.01", "0", "0", "--out",
+                 str(tmp_path / "out")])
+    assert code == 2
+    assert capsys.readouterr().err.splitlines() == [
+        "error: --start-offset takes exactly 3 values (DX DY DZ, m in W), and the one "
+        "after them (0) was read as the scenario file; give 3: --start-offset 0 0.01 0"]

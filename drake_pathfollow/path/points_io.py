@@ -196,7 +196,19 @@ def SavePoints(filename, points, normals=None):
         raise ValueError(f"{path}: unknown points format '{suffix}' (use .csv or .npy)")
 
 
+# The first bytes of every .npy file (numpy's format, version 1 to 3).
+_NPY_MAGIC = b"\x93NUMPY"
+
+
 def _ReadNpy(path, data: bytes):
+    if not data.startswith(_NPY_MAGIC):
+        # numpy would take it for pickled data and advise allow_pickle, which is no
+        # advice for a text file named .npy (and unsafe for any file).
+        what = "a text file" if _LooksLikeText(data) else "some other file"
+        raise ValueError(
+            f"{path}: not a .npy array file (it does not start with numpy's \\x93NUMPY; "
+            f"this looks like {what}): write it with numpy.save, or give a CSV file a "
+            ".csv name")
     try:
         table = np.load(io.BytesIO(data), allow_pickle=False)
     except (OSError, ValueError) as error:
@@ -211,6 +223,15 @@ def _ReadNpy(path, data: bytes):
         raise ValueError(f"{path}: array must hold integers, float32 or float64, got "
                          f"dtype {dtype} ({_DtypeProblem(dtype)})")
     return table.astype(float)
+
+
+def _LooksLikeText(data: bytes) -> bool:
+    try:
+        data[:4096].decode("utf-8")
+    except UnicodeDecodeError as error:
+        # A multi-byte character cut at the end of the sample is still text.
+        return error.start >= 4090
+    return True
 
 
 def _DtypeProblem(dtype) -> str:
