@@ -313,3 +313,34 @@ def test_the_cap_names_the_nearest_drop_for_a_peak_between_two():
     assert limit.NearestDrop(0.0201 / 0.04) is drops[0]
     assert limit.NearestDrop(0.012 / 0.04) is drops[0]
     assert PathSpeedLimit(types.SimpleNamespace(drops=[]), 0.04).NearestDrop(0.5) is None
+
+
+# A 30 mm pass on the IRB 120 (as tests/test_push_disturbance.py's).
+_PASS = ("workpiece: none, X_WP: {translation: [0.35, -0.06, 0.12]}, "
+         "path: {source: raster, generator_args: {passes: 1, pass_length: 0.03}, "
+         "speed: %s}")
+
+
+def _SpeedWarnings(speed):
+    import warnings
+
+    from drake_pathfollow.planning.plan_run import PlanRun
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        PlanRun(LoadScenario(data="{%s}" % (_PASS % speed)))
+    return [str(w.message) for w in caught if "path.speed (--speed)" in str(w.message)]
+
+
+def test_a_speed_in_mm_per_s_taken_as_m_per_s_is_warned():
+    # --speed 10 (meant as 10 mm/s) ran the path at 10 m/s, capped, with exit 0 and no
+    # word of the unit.
+    (line,) = _SpeedWarnings(10)
+    assert line.startswith("<scenario text>: path.speed (--speed) 10 m/s is ")
+    assert "times what the run can reach" in line
+    assert line.endswith("is it in mm/s? (10 mm/s is 0.01 m/s: --speed 0.01)")
+
+
+@pytest.mark.parametrize("speed", [0.01, 0.1])
+def test_a_speed_the_run_can_come_near_is_not_warned(speed):
+    assert _SpeedWarnings(speed) == []

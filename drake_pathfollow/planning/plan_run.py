@@ -21,7 +21,7 @@ from drake_pathfollow.models import (
     ROBOT_JOINT_NAMES, ArmLimits, CapJointSpeeds, HomePositions, MakeRobotPlant, RobotLimits,
     TcpFrame)
 from drake_pathfollow.path import DesiredPath
-from drake_pathfollow.scenario import Scenario, TravelSettingsOf
+from drake_pathfollow.scenario import Scenario, ScenarioErrorPrefix, TravelSettingsOf
 from drake_pathfollow.planning.scenario_path import MakeDesiredPath
 from drake_pathfollow.planning.start_pose import (
     CheckPathReachable, HoldsWrist, JointWindingError, SolveStartPositions,
@@ -237,6 +237,7 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
             frames=_PlannedFrames(path, axes, travel, None if joint_path is None
                                   else joint_path.sbar, rotations))
 
+    WarnSpeedUnits(scenario, path, speed_limit)
     own_latency = control.latency_compensation < 0
     latency = station.latency if own_latency else control.latency_compensation
     WarnLagInBends(path, speed_limit, station.time_constant)
@@ -287,6 +288,48 @@ def _WalkPath(plant, frame_E, path, q_start, axes, samples, travel,
 # constant) above which the plan warns: a first-order lag's phase there, atan(ωτ), is
 # 45° and no longer the delay τ that the latency lead takes it for.
 LAG_IN_BENDS_WARNING = 1.0
+
+
+# How far above what the arm and the speed profile can give a path the asked speed may
+# be before it is warned as a likely speed in mm/s: the speed plan's drops and a short
+# path's ramp keep a deliberate run within a few times of its asked speed (the shipped
+# scenarios and the benchmarks' 50-100 mm/s runs within 4), while a speed in mm/s
+# taken as m/s (10 for 10 mm/s, under MAX_PATH_SPEED) is a thousand times too fast.
+SPEED_UNIT_WARNING_FACTOR = 10.0
+
+
+def SpeedUnitLine(scenario: Scenario, path: DesiredPath, speed_limit) -> str | None:
+    """The warning that the asked speed (path.speed, or --speed) is more than
+    SPEED_UNIT_WARNING_FACTOR times what the run can reach, asking whether it is in
+    mm/s; None when it is not. What the run can reach is the lower of the speed plan's
+    fastest constant speed (Toppra's, when planned) and sqrt(max_acceleration x the
+    path's length), the peak of an acceleration-limited ramp in and stop over the whole
+    path (the jerk limit only lowers it)."""
+    asked = path.speed
+    ramp = math.sqrt(scenario.controller.max_acceleration * path.length)
+    reach, what = ramp, (f"the speed profile reaches at most {ramp * 1e3:.3g} mm/s on "
+                         f"this {path.length * 1e3:.4g} mm path (controller."
+                         f"max_acceleration {scenario.controller.max_acceleration:g} m/s²)")
+    fastest = getattr(speed_limit, "fastest_constant_speed", None)
+    if fastest is not None and fastest < ramp:
+        reach, what = fastest, (f"the arm can run this path at up to {fastest * 1e3:.3g} "
+                                "mm/s constant (the speed plan)")
+    if not asked > SPEED_UNIT_WARNING_FACTOR * reach:
+        return None
+    in_mm = asked / 1000
+    hint = (f": is it in mm/s? ({asked:g} mm/s is {in_mm:g} m/s: --speed {in_mm:g})"
+            if in_mm <= reach else "")
+    return (f"{ScenarioErrorPrefix(scenario)}path.speed (--speed) {asked:g} m/s is "
+            f"{asked / reach:.0f} times what the run can reach: {what}; the run is capped "
+            f"far below what was asked{hint}")
+
+
+def WarnSpeedUnits(scenario: Scenario, path: DesiredPath, speed_limit) -> None:
+    """Warns SpeedUnitLine's line, if any: a speed in mm/s at or under MAX_PATH_SPEED
+    was taken as m/s silently (--speed 10 ran a 109 mm path in 11 ms, exit 0)."""
+    line = SpeedUnitLine(scenario, path, speed_limit)
+    if line is not None:
+        warnings.warn(line, stacklevel=3)
 
 
 def WarnLagInBends(path: DesiredPath, speed_limit, time_constant: float) -> None:
