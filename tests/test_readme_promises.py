@@ -271,3 +271,56 @@ def test_check_at_start_passes_within_0_01_rad_and_names_the_joint_beyond(joint,
     q_all[joint] = q_start[joint] + sign * 0.0101
     with pytest.raises(RuntimeError, match=rf"joint {joint + 1} is"):
         CheckAtStart(q_all, q_start)
+
+
+def _Readme() -> str:
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    return " ".join(text.split())
+
+
+def test_comments_in_a_points_csv_are_skipped(tmp_path):
+    """README: "`#` starts a comment, on a line of its own or after the values, and
+    blank lines are skipped"."""
+    from drake_pathfollow.path import LoadPoints
+
+    assert ("`#` starts a comment, on a line of its own or after the values, and blank "
+            "lines are skipped") in _Readme()
+    scan = tmp_path / "scan.csv"
+    scan.write_text("# exported by the scanner\nx,y,z\n0.30,0,0.1  # first\n\n"
+                    "0.31,0,0.1\n0.32,0,0.1 # third\n0.33,0,0.1\n")
+    points, normals = LoadPoints(scan)
+    np.testing.assert_array_equal(points[:, 0], [0.30, 0.31, 0.32, 0.33])
+    assert normals is None
+
+
+def test_a_relative_path_file_is_read_from_the_scenario_folder(tmp_path, monkeypatch):
+    """README: "A relative `path.file` is read relative to the folder of the scenario
+    file (of its target, for a symlink), not to the folder the command runs in"."""
+    import argparse
+
+    from drake_pathfollow.cli import ScenarioFromArguments
+    from drake_pathfollow.planning.scenario_path import ScenarioPoints
+
+    assert ("A relative `path.file` is read relative to the folder of the scenario file "
+            "(of its target, for a symlink), not to the folder the command runs in"
+            ) in _Readme()
+    jobs = tmp_path / "jobs"
+    (jobs / "scans").mkdir(parents=True)
+    x = np.linspace(0.34, 0.38, 21)
+    SavePoints(jobs / "scans" / "stroke.csv",
+               np.column_stack([x, np.full_like(x, -0.05), np.full_like(x, 0.12)]))
+    (jobs / "job.yaml").write_text("workpiece: none\npath: {source: file, "
+                                   "file: scans/stroke.csv}\n")
+    (tmp_path / "elsewhere").mkdir()
+    (tmp_path / "elsewhere" / "job.yaml").symlink_to(jobs / "job.yaml")
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    args = argparse.Namespace(
+        scenario=tmp_path / "elsewhere" / "job.yaml", points=None, points_frame=None,
+        speed=None, robot=None, start_offset=None, travel=None, heading=None,
+        direction_law=None, scheme=None)
+    scenario, base_dir = ScenarioFromArguments(args)
+    assert base_dir == jobs
+    points, _ = ScenarioPoints(scenario, base_dir=base_dir)
+    np.testing.assert_allclose(points[:, 0], x)
