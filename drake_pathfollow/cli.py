@@ -37,7 +37,8 @@ def _AddRunOptions(parser: argparse.ArgumentParser) -> None:
                              "path.file): world (W), or workpiece (P, placed by the "
                              "scenario's X_WP); default the scenario's "
                              "path.in_workpiece_frame, world without a scenario")
-    parser.add_argument("--speed", type=float, help="tool speed along the path, m/s")
+    parser.add_argument("--speed", type=_Speed,
+                        help="tool speed along the path, m/s (0.01 for 10 mm/s)")
     parser.add_argument("--robot", choices=ROBOT_NAMES, help="robot model")
     parser.add_argument("--start-offset", type=float, nargs=3, metavar=("DX", "DY", "DZ"),
                         help="start the tool this far from the path start, metres in W")
@@ -66,6 +67,27 @@ def _OutFolder(text: str) -> Path:
     return Path(text)
 
 
+def _Speed(text: str) -> float:
+    """--speed's value: a number of m/s. A unit written with it (10mm/s) is refused
+    saying what to write, not with argparse's bare "invalid float value"."""
+    try:
+        return float(text)
+    except ValueError:
+        pass
+    number = text.strip().lower().replace(" ", "")
+    for unit, scale in (("mm/s", 1e-3), ("m/s", 1.0)):
+        if number.endswith(unit):
+            try:
+                value = float(number[:-len(unit)]) * scale
+            except ValueError:
+                break
+            raise argparse.ArgumentTypeError(
+                f"the speed is a number of m/s, without its unit: --speed {value:g} for "
+                f"{text}")
+    raise argparse.ArgumentTypeError(
+        f"the speed is a number of m/s (0.01 for 10 mm/s), got {text!r}")
+
+
 def ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
     """The scenario the options describe, and the folder its relative files are in.
 
@@ -80,7 +102,8 @@ def ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
 def _ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
     from drake_pathfollow.path.points_io import CheckPointsFile
 
-    from drake_pathfollow.models import ShippedScenarioFile, ShippedScenarioNames
+    from drake_pathfollow.models import (
+        CheckModelFiles, ShippedScenarioFile, ShippedScenarioNames)
 
     base_dir = None
     if args.scenario is not None:
@@ -88,6 +111,14 @@ def _ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
         if not (scenario_file.exists() or scenario_file.is_symlink()):
             # A shipped scenario by its name (`simulate helix`), as the README lists them.
             scenario_file = ShippedScenarioFile(str(args.scenario))
+            if scenario_file is None and args.start_offset is not None and _IsNumber(
+                    str(args.scenario)):
+                # argparse took a 4th value of --start-offset for the scenario.
+                raise ScenarioError(
+                    f"--start-offset takes exactly 3 values (DX DY DZ, m in W), and the "
+                    f"one after them ({args.scenario}) was read as the scenario file; "
+                    f"give 3: --start-offset "
+                    f"{' '.join(f'{x:g}' for x in args.start_offset)}")
             if scenario_file is None:
                 raise ScenarioError(
                     f"{args.scenario}: no such scenario file, nor a shipped scenario of "
@@ -153,6 +184,9 @@ def _ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
     # The file's own values were checked as it loaded: what fails now, the options did.
     CheckScenario(scenario, where=(f"{args.scenario} with the command line's options"
                                    if args.scenario is not None else "<command line>"))
+    # Before any work: a model file missing is a broken installation, said as one
+    # (Drake's parser said it as a RuntimeError in the middle of the plan).
+    CheckModelFiles(scenario.robot, scenario.tool, scenario.workpiece)
     if scenario.path.source == "file":
         # As ScenarioPoints takes it: relative to the scenario file's folder.
         points = Path(scenario.path.file)
@@ -164,6 +198,14 @@ def _ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
         except ValueError as e:
             raise ScenarioError(f"{where}: {e}") from None
     return scenario, base_dir
+
+
+def _IsNumber(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def _FileHasNormals(filename: Path) -> bool:
