@@ -302,18 +302,20 @@ def SpeedUnitLine(scenario: Scenario, path: DesiredPath, speed_limit) -> str | N
     """The warning that the asked speed (path.speed, or --speed) is more than
     SPEED_UNIT_WARNING_FACTOR times what the run can reach, asking whether it is in
     mm/s; None when it is not. What the run can reach is the lower of the speed plan's
-    fastest constant speed (Toppra's, when planned) and sqrt(max_acceleration x the
-    path's length), the peak of an acceleration-limited ramp in and stop over the whole
-    path (the jerk limit only lowers it)."""
+    highest limit anywhere on the path (Toppra's, when planned: not its fastest
+    constant speed, which one tight bend can hold far below the speed a deliberate run
+    asks) and sqrt(max_acceleration x the path's length), the peak of an
+    acceleration-limited ramp in and stop over the whole path (the jerk limit only
+    lowers it)."""
     asked = path.speed
     ramp = math.sqrt(scenario.controller.max_acceleration * path.length)
     reach, what = ramp, (f"the speed profile reaches at most {ramp * 1e3:.3g} mm/s on "
                          f"this {path.length * 1e3:.4g} mm path (controller."
                          f"max_acceleration {scenario.controller.max_acceleration:g} m/s²)")
-    fastest = getattr(speed_limit, "fastest_constant_speed", None)
-    if fastest is not None and fastest < ramp:
-        reach, what = fastest, (f"the arm can run this path at up to {fastest * 1e3:.3g} "
-                                "mm/s constant (the speed plan)")
+    highest = getattr(speed_limit, "maximum", None)
+    if highest is not None and highest < ramp:
+        reach, what = highest, (f"the speed plan reaches at most {highest * 1e3:.3g} mm/s "
+                                "anywhere on this path (the arm's joint limits)")
     if not asked > SPEED_UNIT_WARNING_FACTOR * reach:
         return None
     in_mm = asked / 1000
