@@ -1,6 +1,7 @@
 """The drake-pathfollow command line, end to end on short runs."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -293,3 +294,26 @@ def test_a_fourth_start_offset_value_is_said_as_one(tmp_path, capsys):
     assert capsys.readouterr().err.splitlines() == [
         "error: --start-offset takes exactly 3 values (DX DY DZ, m in W), and the one "
         "after them (0) was read as the scenario file; give 3: --start-offset 0 0.01 0"]
+
+
+def test_a_ctrl_c_while_the_command_imports_is_one_line_not_a_traceback(monkeypatch,
+                                                                         capsys):
+    # New-user QA: Ctrl-C in the first half second printed a KeyboardInterrupt
+    # traceback (the console script imported the command before any handler existed).
+    import importlib
+    import tomllib
+
+    from drake_pathfollow import console
+
+    project = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml")
+                            .read_text())
+    assert project["project"]["scripts"]["drake-pathfollow"] == (
+        "drake_pathfollow.console:main")
+
+    def Interrupted(name):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(importlib, "import_module", Interrupted)
+    assert console.main() == 130
+    assert capsys.readouterr().err == (
+        "interrupted: SIGINT while the command was starting: nothing was run\n")
