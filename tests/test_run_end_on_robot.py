@@ -46,7 +46,7 @@ class LagRobot:
     taking the robot and the last answer) says so. ``quantum`` (rad): the readings
     rounded to multiples of it, as a controller reporting few digits does."""
 
-    def __init__(self, q0, *, noise=NOISE, drift=None, seed=0, quantum=None):
+    def __init__(self, q0, *, noise=NOISE, drift=None, seed=0, quantum=None, bias=0.0):
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.socket.bind(("127.0.0.1", 0))
         # A PC that has not answered within a cycle finds the next message waiting, as
@@ -57,6 +57,10 @@ class LagRobot:
         self.noise = noise
         self.drift = drift
         self.quantum = quantum
+        # The reading's difference from the arm's own position (rad), e.g. a calibration
+        # offset between what the controller reports and what its servo holds.
+        self.bias = bias
+        self.positions = []  # the position of each answer
         self.rng = np.random.default_rng(seed)
         self.address = None
         self.answers = []  # (seqno, velocity) of each answer
@@ -91,7 +95,8 @@ class LagRobot:
                 self.stopped_at = seqno
             if self.stopped_at is not None:
                 flags[self.stop_flag] = False
-            reading = self.q + self.rng.uniform(-self.noise, self.noise, self.q.size)
+            reading = (self.q + self.bias
+                       + self.rng.uniform(-self.noise, self.noise, self.q.size))
             if self.quantum is not None:
                 reading = self.quantum * np.round(reading / self.quantum)
             try:
@@ -108,6 +113,7 @@ class LagRobot:
                 message.ParseFromString(data)
                 answer = ParseEgmSensor(message)
                 self.answers.append((seqno, answer.velocity))
+                self.positions.append(answer.position)
                 if self.stopped_at is None:
                     planned = answer.position
             if self.drift is not None:
@@ -285,6 +291,24 @@ def test_a_run_with_noisy_feedback_ends_soon_after_the_path(tmp_path):
     # Judged by the readings' speed the run waits for its time limit, 3 s later.
     assert log.t[-1] - finished <= 2 * (_CHUNK + REST_WINDOW) + HOLD_TIME + PERIOD
     assert result.metrics["egm_ended_by_robot"] is None
+
+
+def test_the_wait_for_the_robot_holds_the_first_reading_not_each_reading(tmp_path):
+    # Independent robot side: while the run waited (the robot's cycle measured, its
+    # readiness), every answer echoed the newest reading. A reading that differs from
+    # the servo's own position by a bias b then walks the arm b a cycle: here 1e-4 rad,
+    # 2.4e-3 rad over the 24 messages that measure the cycle.
+    q0 = HomePositions("irb120")
+    robot = LagRobot(q0, noise=RUN_NOISE, bias=np.full(6, 1e-4))
+    lines = []
+    result = Run(tmp_path, robot, lines)
+    assert not isinstance(result, Exception), result
+    moving = next(k for k, (_, velocity) in enumerate(robot.answers) if np.any(velocity))
+    assert moving >= 24, moving
+    waited = np.array(robot.positions[:moving])
+    np.testing.assert_array_equal(waited, np.broadcast_to(waited[0], waited.shape))
+    # That command is the first reading: where the arm stood, with its bias.
+    np.testing.assert_allclose(waited[0], q0 + 1e-4, atol=2 * RUN_NOISE)
 
 
 def test_an_arm_never_at_rest_after_the_path_ends_the_run_at_its_limit_saying_why(

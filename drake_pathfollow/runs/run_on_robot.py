@@ -361,18 +361,23 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
                 # arm brought to rest, then RunAborted naming the file (QA6: the write's
                 # OSError broke the tick and left the arm on its last moving command).
                 built.recorder.SetOnWriteError(stepper.RequestStop)
+            move_context = built.joint_move.GetMyContextFromRoot(context)
             if q_arm is not None:
                 # The chain starts where the arm is (inside the limits: the IK cannot
-                # start outside them).
+                # start outside them), and the wait holds it there: its command is the
+                # first reading, not each reading again (independent robot side: the
+                # command echoed the feedback's noise every cycle).
                 limits = built.limits
+                q_arm = np.clip(q_arm, limits.position_lower, limits.position_upper)
                 built.diff_ik.SetInitialPositions(
-                    built.diff_ik.GetMyMutableContextFromRoot(context),
-                    np.clip(q_arm, limits.position_lower, limits.position_upper))
+                    built.diff_ik.GetMyMutableContextFromRoot(context), q_arm)
+                built.joint_move.HoldAt(
+                    built.joint_move.GetMyMutableContextFromRoot(context), q_arm)
             WaitForRobot(built, stepper, timeout=connect_timeout, say=say)
             _ClearEarlierOutputs(pending, say)
-            q_now = built.station.GetOutputPort("position_measured").Eval(
-                station_context).copy()
-            move_context = built.joint_move.GetMyContextFromRoot(context)
+            # The move starts from the command held meanwhile (where the arm was when
+            # its first message came, and still is: it holds that command).
+            q_now = built.joint_move.GetOutputPort("position").Eval(move_context).copy()
             duration = built.joint_move.PlanMove(move_context, q_now, built.q_start,
                                                  context.get_time())
             built.selector.SetMode(built.selector.GetMyContextFromRoot(context),

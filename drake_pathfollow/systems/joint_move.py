@@ -181,6 +181,9 @@ MOVE_FRACTION = 0.25
 
 # JointMoveSource's state: q_start, q_goal, the output q and v (n each), then these.
 _T0, _DURATION, _SET, _HELD, _HOLDS = range(5)
+# Values of the _SET field: no move yet, echoing position_measured; held where HoldAt
+# put it; a move set (SetMove).
+_ECHO, _HELD_AT, _MOVE_SET = 0.0, -1.0, 1.0
 
 
 class JointMoveSource(LeafSystem):
@@ -201,8 +204,9 @@ class JointMoveSource(LeafSystem):
     Every ``period`` (at ``offset``) it computes its reference for that time and keeps
     it as state; the outputs are that state, so what the station is sent is exactly
     what the source said. Until a move is set by :meth:`SetMove` (or :meth:`PlanMove`)
-    it echoes ``position_measured`` at zero speed (the arm is held where it is while the
-    run waits for the robot). With a move: q_start at rest before t0, the quintic's
+    it echoes ``position_measured`` at zero speed, or once :meth:`HoldAt` has put it
+    somewhere (where the robot's first message said the arm is) holds there: the arm is
+    held where it is while the run waits for the robot. With a move: q_start at rest before t0, the quintic's
     position at each tick, q_goal exactly and at rest after t0 + T.
 
     The velocity sent with a position is the step just taken over the tick's interval
@@ -280,6 +284,22 @@ class JointMoveSource(LeafSystem):
     def get_hold_input_port(self):
         return self._hold
 
+    def HoldAt(self, context, q) -> None:
+        """Until a move is set, the reference stays at ``q`` at rest instead of echoing
+        ``position_measured``: commanding each reading walks the arm by whatever the
+        reading differs from the servo's own position (noise as a random walk; a bias b,
+        b every cycle), which feedback, data and not truth, must not do."""
+        n = self._n
+        q = np.asarray(q, dtype=float).reshape(-1)
+        if q.shape != (n,) or not np.all(np.isfinite(q)):
+            raise ValueError(f"JointMoveSource.HoldAt: q must be {n} finite numbers, "
+                             f"got {q}")
+        move = self._State(context).copy()
+        move[2 * n:3 * n] = q
+        move[3 * n:4 * n] = 0.0
+        move[4 * n + _SET] = _HELD_AT
+        context.SetDiscreteState(self._move, move)
+
     def SetMove(self, context, q_start, q_goal, t0: float, duration: float) -> None:
         """Plans the move; the reference follows it from the next tick (now: q_start
         at rest)."""
@@ -288,7 +308,7 @@ class JointMoveSource(LeafSystem):
         q_start = np.asarray(q_start, float)
         context.SetDiscreteState(self._move, np.concatenate(
             [q_start, np.asarray(q_goal, float), q_start, np.zeros(self._n),
-             [t0, duration, 1.0, 0.0, 0.0]]))
+             [t0, duration, _MOVE_SET, 0.0, 0.0]]))
 
     def PlanMove(self, context, q_start, q_goal, t0: float) -> float:
         """Sets the shortest move from ``q_start`` to ``q_goal`` at ``t0`` within the
@@ -364,7 +384,9 @@ class JointMoveSource(LeafSystem):
         discrete_state.get_mutable_vector(self._last_tick).SetAtIndex(0, now)
         held = self._hold.HasValue(context) and self._hold.Eval(context)[0] > 0.5
         q, v = move[2 * n:3 * n], move[3 * n:4 * n]
-        if fields[_SET] < 0.5:
+        if fields[_SET] == _HELD_AT:
+            q_next, v_next = q, np.zeros(n)
+        elif fields[_SET] == _ECHO:
             q_next = (self._measured.Eval(context) if self._measured.HasValue(context)
                       else q)
             v_next = np.zeros(n)
