@@ -625,6 +625,39 @@ def test_a_bunch_that_came_while_the_pc_waited_is_counted_bunched_not_late(
         d.Close()
 
 
+def test_the_loop_answers_until_the_walk_to_a_stopped_arm_is_done():
+    # Independent robot side: after motors off the command walked towards the arm (at
+    # the speed cap, zero speed) but the loop ended after STOP_HOLD_CYCLES at zero
+    # speed, 0.7 deg short of it. The arm 40 cycles behind a command at 0.5 rad/s on
+    # joint 2 (0.08 rad, 17 cycles of the cap): answered until the command is there,
+    # then held STOP_HOLD_CYCLES.
+    from drake_pathfollow.egm.driven_loop import STOP_HOLD_CYCLES
+
+    v = np.array([0.0, 0.5, 0.0, 0.0, 0.0, 0.0])
+    d = DrivenStation(v, max_following_error=0.5)
+    try:
+        d.Start(Q0)
+        for seqno in range(1, 61):
+            d.robot.Send(seqno, Q0 + v * T * max(seqno - 40, 0))
+            d.loop.Step()
+            d.robot.Answer()
+        q_arm = Q0 + v * T * 20
+        answers = []
+        with pytest.raises(RunAborted, match="motors are off"):
+            for seqno in range(61, 200):
+                d.robot.Send(seqno, q_arm, motors_on=False)
+                d.loop.Step()
+                answers.append(d.robot.Answer())
+        positions = np.array([a.position for a in answers])
+        assert not np.any([a.velocity for a in answers])
+        np.testing.assert_allclose(positions[-1], q_arm, atol=1e-12)
+        arrived = int(np.argmax(np.all(np.abs(positions - q_arm) <= 1e-12, axis=1)))
+        assert arrived >= 10  # the walk: 0.08 rad in steps of the cap
+        assert len(answers) - arrived >= STOP_HOLD_CYCLES
+    finally:
+        d.Close()
+
+
 def test_bad_feedback_ends_the_loop_after_holding_the_last_command():
     v = np.full(6, 0.01)
     d = DrivenStation(v)

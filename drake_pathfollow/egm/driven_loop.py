@@ -416,6 +416,10 @@ class EgmDrivenLoop:
         self._stop_code = 0
         self._stop_why = None
         self._at_rest_after_stop = 0
+        # The command of the previous tick after a stop: rest is zero speed and a position
+        # that no longer changes (a robot-not-running stop walks the command to the arm
+        # at zero speed: independent robot side, the run ended 0.7 deg short of it).
+        self._stop_position = None
         # (header.tm step s, arrival interval s) of consecutive messages, each over its
         # seqno advance, until PERIOD_SAMPLES (RobotPeriod); from then on a count that
         # runs ahead of the robot's clock stops the run (_RobotCycles).
@@ -1087,7 +1091,12 @@ class EgmDrivenLoop:
             return
         velocity = self._supervisor.GetOutputPort("velocity_command").Eval(
             supervisor_context)
-        if np.any(velocity):
+        position = self._supervisor.GetOutputPort("position_command").Eval(
+            supervisor_context)
+        moved = self._stop_position is not None and np.any(position != self._stop_position)
+        self._stop_position = position.copy()
+        if np.any(velocity) or moved:
+            self._at_rest_after_stop = 0
             return
         self._at_rest_after_stop += 1
         if self._at_rest_after_stop < STOP_HOLD_CYCLES:
