@@ -14,7 +14,7 @@ from drake_pathfollow.models import ROBOT_NAMES
 from drake_pathfollow.runs.stop_signals import STOP_SIGNALS
 from drake_pathfollow.scenario import (
     CONTROLLER_SCHEMES, CheckScenario, LoadScenario, Scenario, ScenarioError,
-    ScenarioWarningsOnce)
+    ScenarioPointsFile, ScenarioWarningsOnce)
 
 
 # --points-frame's choices: a points file in the world frame W, or in the workpiece
@@ -187,11 +187,8 @@ def _ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
     # Before any work: a model file missing is a broken installation, said as one
     # (Drake's parser said it as a RuntimeError in the middle of the plan).
     CheckModelFiles(scenario.robot, scenario.tool, scenario.workpiece)
-    if scenario.path.source == "file":
-        # As ScenarioPoints takes it: relative to the scenario file's folder.
-        points = Path(scenario.path.file)
-        if not points.is_absolute() and base_dir is not None:
-            points = base_dir / points
+    points = ScenarioPointsFile(scenario, base_dir)
+    if points is not None:
         where = "--points" if args.points is not None else f"{args.scenario}: path.file"
         try:
             CheckPointsFile(points)
@@ -603,10 +600,8 @@ class StopFlag:
         self.signal_number = None
         self._restore = restore
         self._previous = {}
-        # While a run prepares (Interruptible): what it is doing, and the exception a
-        # signal raises there.
+        # While a run prepares (Interruptible): what it is doing.
         self._preparing = None
-        self._interrupted = None
 
     def __call__(self):
         return self.signal_number
@@ -618,9 +613,6 @@ class StopFlag:
         doing: nothing moves yet, so there is nothing to bring to rest, and the run's
         output folder is put back as it was by whoever made it ready (PendingOutputs).
         A signal received before raises on entry."""
-        from drake_pathfollow.egm.driven_loop import RunInterrupted
-
-        self._interrupted = RunInterrupted
         if self.signal_number is not None:
             raise self._Interrupted(what, self.signal_number)
         self._preparing = what
@@ -629,8 +621,11 @@ class StopFlag:
         finally:
             self._preparing = None
 
-    def _Interrupted(self, what: str, signal_number: int):
-        return self._interrupted(
+    @staticmethod
+    def _Interrupted(what: str, signal_number: int):
+        from drake_pathfollow.egm.driven_loop import RunInterrupted
+
+        return RunInterrupted(
             f"{signal.Signals(signal_number).name} while {what}: nothing was run and the "
             "output folder is as it was", signal_number)
 

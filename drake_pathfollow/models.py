@@ -130,28 +130,37 @@ def ModelFile(url: str) -> pathlib.Path:
         raise ValueError(f"{url}: not a URL of the {PACKAGE_NAME} package ({prefix}...)")
     path = ModelsDirectory() / url[len(prefix):]
     if not path.is_file():
-        raise ModelFileMissing(
-            f"{path}: model file missing ({url}): the {PACKAGE_NAME} installation is "
-            "incomplete; restore the file, or reinstall (pip install .)")
+        raise _Missing(path, url)
     return path
+
+
+def _Missing(path: pathlib.Path, what: str) -> ModelFileMissing:
+    return ModelFileMissing(
+        f"{path}: model file missing ({what}): the {PACKAGE_NAME} installation is "
+        "incomplete; restore the file, or reinstall (pip install .)")
+
+
+def _CheckModelAndNamedFiles(url: str) -> None:
+    """ModelFileMissing for the shipped model ``url`` or any mesh or other file it names
+    (a URDF's ``filename``, an SDF's ``<uri>``: package URLs and relative paths) that is
+    not there."""
+    model = ModelFile(url)
+    for named in _NamedFiles(model):
+        if named.startswith("package://"):
+            ModelFile(named)
+        elif "://" not in named and not (model.parent / named).is_file():
+            raise _Missing(model.parent / named, f"named by {url}")
 
 
 def CheckModelFiles(robot: str, tool: str, workpiece: str = "none") -> None:
     """Raises ModelFileMissing naming the first file the robot, tool and workpiece
     ("none": no model) need that is missing: each model file, and every mesh or other
-    file it names (a URDF's ``filename``, an SDF's ``<uri>``)."""
+    file it names."""
     urls = [ROBOT_MODELS[robot], TOOL_MODELS[tool]]
     if workpiece in WORKPIECE_MODELS:
         urls.append(WORKPIECE_MODELS[workpiece])
     for url in urls:
-        for named in _NamedFiles(ModelFile(url)):
-            if named.startswith("package://"):
-                ModelFile(named)
-            elif "://" not in named and not (ModelFile(url).parent / named).is_file():
-                raise ModelFileMissing(
-                    f"{ModelFile(url).parent / named}: model file missing (named by "
-                    f"{url}): the {PACKAGE_NAME} installation is incomplete; restore the "
-                    "file, or reinstall (pip install .)")
+        _CheckModelAndNamedFiles(url)
 
 
 def _NamedFiles(model: pathlib.Path) -> list[str]:
@@ -168,10 +177,7 @@ def _NamedFiles(model: pathlib.Path) -> list[str]:
 def AddModelFile(parser: Parser, url: str) -> list[ModelInstanceIndex]:
     """``parser.AddModels(url=url)`` of a shipped model, its files checked first
     (CheckModelFiles' ModelFileMissing, not Drake's RuntimeError)."""
-    model = ModelFile(url)
-    for named in _NamedFiles(model):
-        if named.startswith("package://"):
-            ModelFile(named)
+    _CheckModelAndNamedFiles(url)
     return parser.AddModels(url=url)
 
 

@@ -483,6 +483,20 @@ def ScenarioSource(scenario: Scenario) -> str | None:
     return getattr(scenario, _SOURCE_ATTRIBUTE, None)
 
 
+def ScenarioPointsFile(scenario: Scenario, base_dir=None) -> Path | None:
+    """The points file a scenario's path reads (``path.file``, relative to
+    ``base_dir``, the scenario file's folder), None for a generated path: the one rule
+    the planner, the command line's checks, the studies and the output folder's check
+    resolve it by."""
+    config = scenario.path
+    if config.source != "file":
+        return None
+    filename = Path(config.file)
+    if not filename.is_absolute() and base_dir is not None:
+        filename = Path(base_dir) / filename
+    return filename
+
+
 def ScenarioErrorPrefix(scenario: Scenario) -> str:
     """"<file>: " for a scenario loaded from a file or text (ScenarioSource), else "":
     the start of a ScenarioError's message, as LoadScenario's checks write it."""

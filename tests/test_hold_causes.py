@@ -65,12 +65,12 @@ def test_the_line_names_every_cause_since_the_last_line():
         "stopped")
     # A hold that became the station's stop (an outage, no resume): not "goes on".
     assert DescribeHoldsOnThePath(1, before, {SILENT: 2, BEHIND: 0}, latest,
-                                  "stopped") == (
+                                  SupervisorState.kStopped) == (
         f"the station held the arm on the path, the latest {latest}; the hold ended in "
         "the station's stop")
     # Still holding: what comes of it is not known yet.
     assert DescribeHoldsOnThePath(1, before, {SILENT: 2, BEHIND: 0}, latest,
-                                  "holding") == (
+                                  SupervisorState.kHolding) == (
         f"the station held the arm on the path, the latest {latest}")
 
 

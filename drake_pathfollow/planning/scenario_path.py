@@ -8,7 +8,7 @@ from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.path.points_io import LoadPointsAndLines
 from drake_pathfollow.path.validation import IsClosed, NamingRows, RowNames
 from drake_pathfollow.scenario import (
-    MAX_PATH_LIFT, PoseFromConfig, Scenario, ScenarioErrorPrefix)
+    MAX_PATH_LIFT, PoseFromConfig, Scenario, ScenarioErrorPrefix, ScenarioPointsFile)
 
 
 def PathLift(scenario: Scenario) -> float:
@@ -126,18 +126,6 @@ def _FromPoints(points, normals, speed, tolerance, rows):
             if str(error).startswith(prefix):
                 raise
             raise ValueError(f"{prefix}{error}") from error
-
-
-def ScenarioPointsFile(scenario, base_dir=None) -> Path | None:
-    """The points file a scenario's path reads (``path.file``, relative to
-    ``base_dir``, the scenario file's folder), None for a generated path."""
-    config = scenario.path
-    if config.source != "file":
-        return None
-    filename = Path(config.file)
-    if not filename.is_absolute() and base_dir is not None:
-        filename = Path(base_dir) / filename
-    return filename
 
 
 def _PointsAndRows(scenario, base_dir):

@@ -15,7 +15,8 @@ from drake_pathfollow.models import HomePositions
 from drake_pathfollow.scenario import Scenario
 from drake_pathfollow.runs.simulate import (
     CheckOutputFolder, CollectRun, DescribePath, FollowPath, PendingOutputs, RunInputs,
-    SaySpeedCap, SimulationError, SimulationResult, TimeLimit, TimeLimitError)
+    SaySpeedCap, SimulationError, SimulationResult, SupervisorStateOf, TimeLimit,
+    TimeLimitError)
 from drake_pathfollow.runs.stop_signals import Preparing
 from drake_pathfollow.station.egm_settings import OpenEgmTransport
 from drake_pathfollow.station.profile import StationProfileOf
@@ -137,7 +138,7 @@ def MoveToStart(built, simulator, *, planned: float, say) -> None:
         holds = move.HoldCount(move_context)
         if held_again and behind_now(context):
             behind += 1
-        if not stopped and _SupervisorState(built, context) == SupervisorState.kStopped:
+        if not stopped and SupervisorStateOf(built, context) == SupervisorState.kStopped:
             # Final (also when a hold turned into a stop): nothing goes on.
             stopped = True
             say(f"the move to the start pose ended at t = {context.get_time():.3f} s "
@@ -147,13 +148,6 @@ def MoveToStart(built, simulator, *, planned: float, say) -> None:
             say(f"held during the move at t = {context.get_time():.3f} s "
                 f"({built.station_handle.DescribeHold(context)}); the move goes on from "
                 "where its command stopped")
-
-
-def _SupervisorState(built, root_context) -> SupervisorState:
-    """The station's ``supervisor_state`` (the simulated station's is always kOk)."""
-    station = built.station
-    return SupervisorState(int(round(station.GetOutputPort("supervisor_state").Eval(
-        station.GetMyContextFromRoot(root_context))[0])))
 
 
 def CheckAtStart(q_measured, q_start, tolerance: float = START_TOLERANCE) -> None:

@@ -19,12 +19,11 @@ from drake_pathfollow.analysis.metrics import ComputeMetrics, WriteMetrics
 from drake_pathfollow.analysis.run_log import TEMPORARY_PREFIX, AtomicOutput, RunLog
 from drake_pathfollow.diagram import BuildPathFollowingDiagram, PathFollowingDiagram
 from drake_pathfollow.egm.driven_loop import RunInterrupted
-from drake_pathfollow.egm.supervisor import FormatHoldCauses
+from drake_pathfollow.egm.supervisor import FormatHoldCauses, SupervisorState
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.planning.plan_run import AllowedRunTime, PathSpeedLimit, PlanRun
-from drake_pathfollow.planning.scenario_path import ScenarioPointsFile
 from drake_pathfollow.runs.stop_signals import Preparing
-from drake_pathfollow.scenario import Scenario, ScenarioError
+from drake_pathfollow.scenario import Scenario, ScenarioError, ScenarioPointsFile
 from drake_pathfollow.station.profile import StationProfileOf
 from drake_pathfollow.systems.differential_ik import DifferentialIKStatus
 from drake_pathfollow.systems.run_recorder import PHASE_APPROACH
@@ -448,7 +447,7 @@ def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
                 causes_now = station.HoldCauseCounts(context)
                 say(DescribeHoldsOnThePath(held_now - holds, causes, causes_now,
                                            station.DescribeLastHold(context),
-                                           station.HoldState(context)))
+                                           SupervisorStateOf(built, context)))
                 holds, causes = held_now, causes_now
             finished = finished_port.Eval(controller_context)[0] > 0.5
             if finished and finished_at is None:
@@ -495,13 +494,13 @@ def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
 
 def DescribeHoldsOnThePath(count: int, causes_before: dict[str, int],
                            causes_now: dict[str, int], latest: str | None,
-                           state: str = "free") -> str:
+                           state: SupervisorState = SupervisorState.kOk) -> str:
     """The line said of ``count`` holds that began on the path since the last such
     line: their number when more than one, each cause with its count when they had
     more than one cause (from the holds per cause before and now, HoldCauseCounts), and
-    when and why the latest began; then, by the station's HoldState now: the path
-    goes on (free), nothing yet (holding: the hold may still become a stop, an outage
-    without resume_after_silence), or that it became the station's stop."""
+    when and why the latest began; then, by the station's supervisor ``state`` now:
+    the path goes on (kOk), nothing yet (kHolding: the hold may still become a stop, an
+    outage without resume_after_silence), or that it became the station's stop."""
     new = {cause: n - causes_before.get(cause, 0) for cause, n in causes_now.items()
            if n > causes_before.get(cause, 0)}
     text = "the station held the arm on the path"
@@ -512,12 +511,19 @@ def DescribeHoldsOnThePath(count: int, causes_before: dict[str, int],
         text += ")"
     # (Never "goes on" before it has: the independent robot side read that, then the
     # stop.)
-    if state == "stopped":
+    if state == SupervisorState.kStopped:
         return f"{text}, the latest {latest}; the hold ended in the station's stop"
-    if state == "holding":
+    if state == SupervisorState.kHolding:
         return f"{text}, the latest {latest}"
     return (f"{text}, the latest {latest}; the path goes on from where its command "
             "stopped")
+
+
+def SupervisorStateOf(built: PathFollowingDiagram, root_context) -> SupervisorState:
+    """The station's ``supervisor_state`` (the simulated station's is always kOk)."""
+    station = built.station
+    return SupervisorState(int(round(station.GetOutputPort("supervisor_state").Eval(
+        station.GetMyContextFromRoot(root_context))[0])))
 
 
 def StopIfRequested(stop_requested, built: PathFollowingDiagram, context) -> None:

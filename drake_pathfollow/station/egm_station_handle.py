@@ -218,12 +218,6 @@ class EgmStationHandle(StationHandle):
         supervisor = self.diagram.GetSubsystemByName("egm_supervisor")
         return supervisor.HoldCauseCounts(supervisor.GetMyContextFromRoot(root_context))
 
-    def HoldState(self, root_context) -> str:
-        supervisor = self.diagram.GetSubsystemByName("egm_supervisor")
-        state = supervisor.State(supervisor.GetMyContextFromRoot(root_context))
-        return {SupervisorState.kHolding: "holding",
-                SupervisorState.kStopped: "stopped"}.get(state, "free")
-
     def DescribeHold(self, root_context) -> str:
         supervisor = self.diagram.GetSubsystemByName("egm_supervisor")
         context = supervisor.GetMyContextFromRoot(root_context)

@@ -99,11 +99,6 @@ class StationHandle:
         """What holds the arm, in words."""
         return "held"
 
-    def HoldState(self, root_context) -> str:
-        """"holding" while the station holds the arm, "stopped" once it has stopped
-        it for good (the run ends), else "free"; the simulated controller is free."""
-        return "free"
-
     def DescribeReady(self, root_context) -> str:
         """The line that says the robot is ready to move (the robot's states, and
         those it does not report)."""

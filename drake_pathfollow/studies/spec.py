@@ -51,7 +51,7 @@ import yaml
 from pydrake.common.yaml import yaml_dump_typed
 
 from drake_pathfollow.scenario import (
-    MAX_SCENARIO_FILE_BYTES, LoadScenario, Scenario, ScenarioError)
+    MAX_SCENARIO_FILE_BYTES, LoadScenario, Scenario, ScenarioError, ScenarioPointsFile)
 from drake_pathfollow.yaml_input import ParseYaml, ReadYamlText, TaggedMapping, YamlInputError
 
 _SPEC_KEYS = ("name", "scenario", "set", "grid", "samples")
@@ -139,13 +139,9 @@ def FileDigest(filename: str | Path) -> str:
 
 def CaseInputFiles(scenario: Scenario, base_dir: str | Path | None) -> list[Path]:
     """The files a case's run reads, each as the run resolves it (a relative path.file
-    against ``base_dir``, as planning.scenario_path.ScenarioPoints does)."""
-    if scenario.path.source != "file":
-        return []
-    filename = Path(scenario.path.file)
-    if not filename.is_absolute() and base_dir is not None:
-        filename = Path(base_dir) / filename
-    return [filename]
+    against ``base_dir``: ScenarioPointsFile)."""
+    filename = ScenarioPointsFile(scenario, base_dir)
+    return [] if filename is None else [filename]
 
 
 @dataclass
