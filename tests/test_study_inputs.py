@@ -116,6 +116,88 @@ def test_the_worker_refuses_a_file_changed_since_the_study_was_loaded(tmp_path):
         sweep.RunScenarioCase(case)
 
 
+@dataclasses.dataclass
+class Reader:
+    """A case that reads one input on the client (``key``; None: none)."""
+
+    index: int
+    key: str | None
+    received: bytes | None = None
+
+    def InputKeys(self):
+        return [] if self.key is None else [self.key]
+
+    def ReadInput(self, key):
+        READS.append(key)
+        return None if key == "unreadable" else f"bytes of {key}".encode()
+
+    def WithInputs(self, inputs):
+        return dataclasses.replace(self, received=inputs[self.key])
+
+
+READS = []
+
+
+def RunReader(case: Reader) -> dict:
+    return {"metrics": {"received": None if case.received is None
+                        else case.received.decode()}}
+
+
+def test_each_input_a_case_reads_is_sent_once_to_the_worker_that_runs_it(tmp_path):
+    from distributed import Client, LocalCluster
+
+    READS.clear()
+    cases = [Reader(0, "a"), Reader(1, "a"), Reader(2, "b"), Reader(3, None),
+             Reader(4, "unreadable")]
+    with LocalCluster(n_workers=1, processes=False, dashboard_address=":0") as cluster, \
+            Client(cluster) as client:
+        result = RunStudy(cases, RunReader, tmp_path, scheduler=client, progress=False,
+                          fingerprint=FINGERPRINT)
+    assert [r["result"]["metrics"]["received"] for r in result.records] == [
+        "bytes of a", "bytes of a", "bytes of b", None, None]
+    # Read once each, however many cases read it.
+    assert sorted(READS) == ["a", "b", "unreadable"]
+
+
+def test_a_worker_without_the_clients_points_file_runs_its_case_from_the_bytes_sent(
+        tmp_path, monkeypatch):
+    # A worker on another machine has nothing at the client's path (the old code
+    # documented "at the same absolute path on the workers"): here the file is gone once
+    # the client has read it, and the case runs from the copy the worker was sent.
+    from distributed import Client, LocalCluster
+
+    from drake_pathfollow.studies.spec import ScenarioCase
+
+    scan = Stroke(tmp_path / "scan.csv")
+    original = scan.read_bytes()
+    read = ScenarioCase.ReadInput
+
+    def ReadThenRemove(case, key):
+        content = read(case, key)
+        if scan.exists():
+            scan.rename(tmp_path / "elsewhere.csv")
+        return content
+
+    monkeypatch.setattr(ScenarioCase, "ReadInput", ReadThenRemove)
+    study = LoadStudySpec(_Spec(tmp_path, FILE_SPEC))
+    with LocalCluster(n_workers=1, processes=False, dashboard_address=":0") as cluster, \
+            Client(cluster) as client:
+        result, _ = sweep.RunSweep(study, tmp_path / "out", scheduler=client,
+                                   progress=False, fingerprint=FINGERPRINT)
+    assert not scan.exists()
+    (record,) = result.records
+    assert record["error"] is None and record["result"]["error"] is None, record
+    assert record["result"]["metrics"]["path_completed"] is True
+    # The record names the client's file; the worker read its copy of the same bytes.
+    assert record["case"]["input_files"] == {str(scan): hashlib.sha256(original).hexdigest()}
+    (case,) = study.cases
+    copy = Path(case.WithInputs({case.InputKeys()[0]: original}).local_files[str(scan)])
+    assert copy.name == "scan.csv" and copy.read_bytes() == original
+    # Bytes that are not those sent are refused on the worker, not run.
+    with pytest.raises(ValueError, match="not those sent"):
+        case.WithInputs({case.InputKeys()[0]: original + b"\n"})
+
+
 # 2, 3. The spec file is read as a scenario file is.
 
 def test_an_alias_in_a_spec_is_refused_with_its_line(tmp_path):

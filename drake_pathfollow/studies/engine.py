@@ -33,6 +33,7 @@ import threading
 import time
 import traceback
 import uuid
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -174,14 +175,17 @@ def _RunningCode(run_case: Callable) -> str:
     return _WorkerPackageFingerprint()
 
 
-def RunOne(run_case: Callable, case: Any) -> dict:
-    """The task a worker runs: ``run_case(case)``, with what it raised as text, and the
-    :func:`CodeFingerprint` of the code that ran it (the worker's, not the client's: a
-    worker with another version of the package must not make records the client reuses
-    as its own)."""
+def RunOne(run_case: Callable, case: Any, inputs: dict | None = None) -> dict:
+    """The task a worker runs: ``run_case(case)`` (the case given ``inputs``, the bytes
+    the client sent with it: ``case.WithInputs(inputs)``), with what it raised as text,
+    and the :func:`CodeFingerprint` of the code that ran it (the worker's, not the
+    client's: a worker with another version of the package must not make records the
+    client reuses as its own)."""
     start = time.perf_counter()
     code = _RunningCode(run_case)
     try:
+        if inputs:
+            case = case.WithInputs(inputs)
         result, error = run_case(case), None
         if not isinstance(result, dict):
             result, error = None, (f"run_case returned {type(result).__name__}, not a "
@@ -190,6 +194,40 @@ def RunOne(run_case: Callable, case: Any) -> dict:
         result, error = None, f"{type(e).__name__}: {e}\n{traceback.format_exc()}"
     return {"result": result, "error": error, "wall_s": time.perf_counter() - start,
             "worker": f"{socket.gethostname()}:{os.getpid()}", "code": code}
+
+
+def _Input(content: bytes) -> bytes:
+    return content
+
+
+def _SendInputs(client, cases: list, pending: list[int], tag: str) -> dict[int, dict]:
+    """The inputs of each pending case that has any (``InputKeys``), as futures of data
+    on the cluster: each distinct input read once (``ReadInput``) and sent once, however
+    many cases read it; a worker that needs it fetches it from the cluster, not from its
+    own disk. An input the case cannot read (None) is not sent.
+
+    Sent as a task that returns it, not by ``client.scatter``: a scatter to a cluster
+    that has no workers yet blocks (then fails), where a task waits for the workers as
+    the cases do (RunStudy says "0 workers; waiting")."""
+    futures, per_case = {}, {}
+    for k in pending:
+        keys = getattr(cases[k], "InputKeys", None)
+        if not callable(keys):
+            continue
+        inputs = {}
+        for key in keys():
+            if key not in futures:
+                content = cases[k].ReadInput(key)
+                with warnings.catch_warnings():
+                    # "Sending large graph": the input is sent once, as it must be.
+                    warnings.simplefilter("ignore", UserWarning)
+                    futures[key] = (None if content is None else client.submit(
+                        _Input, content, pure=False, key=f"input-{key}-{tag}"))
+            if futures[key] is not None:
+                inputs[key] = futures[key]
+        if inputs:
+            per_case[k] = inputs
+    return per_case
 
 
 def _WriteRecord(path: Path, record: dict) -> None:
@@ -443,6 +481,11 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
             the records returned.
         run_case: an importable top-level function (workers import it, or get it by
             value when it lives in ``__main__``) returning a JSON-able dict.
+            A case that reads files on the client's machine sends them with it: its
+            ``InputKeys()`` name them (e.g. by their SHA-256), ``ReadInput(key)`` reads
+            one in the client (bytes, or None: not sent), and the worker runs
+            ``run_case(case.WithInputs({key: bytes}))``; each input goes to the cluster
+            once however many cases read it (ScenarioCase does this for points files).
         out_dir: the study's folder; the records go to its ``cases/`` folder.
         scheduler: None for a LocalCluster here; ``"tcp://host:8786"`` for a running
             cluster; or a ``distributed.Client`` (left open).
@@ -523,9 +566,10 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
         try:
             run_start = time.perf_counter()
             tag = uuid.uuid4().hex[:8]
+            inputs = _SendInputs(client, cases, pending, tag)
             for k in pending:
-                future = client.submit(RunOne, run_case, cases[k], pure=False,
-                                       key=f"case-{ids[k]}-{tag}")
+                future = client.submit(RunOne, run_case, cases[k], inputs.get(k),
+                                       pure=False, key=f"case-{ids[k]}-{tag}")
                 futures[future] = k
             finished = 0
             waiting = as_completed(futures)

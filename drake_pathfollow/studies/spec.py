@@ -41,6 +41,8 @@ import hashlib
 import itertools
 import json
 import math
+import os
+import tempfile
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -89,7 +91,7 @@ class SpecError(ValueError):
 @dataclass(frozen=True)
 class ScenarioCase:
     """One case of a study: picklable, self-contained (a Dask worker elsewhere needs only
-    the package installed, and any path file at the same absolute path).
+    the package installed: the points files it reads are sent with it, WithInputs).
 
     Attributes:
         label: readable name ("speed=0.02, direction_law=sphere").
@@ -100,6 +102,12 @@ class ScenarioCase:
             resolves it -> the SHA-256 of its bytes when the study was made: part of
             the case, hence of its id, so a case whose file changed is run again instead
             of loaded; the worker checks it before the run.
+        local_files: on a worker, each of input_files -> the copy of the bytes the
+            client sent (WithInputs), which the run reads instead: a worker on another
+            machine need not have the client's files. Not part of the case's id.
+
+    The engine's input protocol (studies.engine.RunStudy): InputKeys, ReadInput in the
+    client, WithInputs on the worker.
     """
 
     label: str
@@ -107,9 +115,48 @@ class ScenarioCase:
     scenario_yaml: str
     base_dir: str | None = None
     input_files: dict = field(default_factory=dict)
+    local_files: dict = field(default_factory=dict)
 
     def LoadScenario(self) -> Scenario:
-        return LoadScenario(data=self.scenario_yaml)
+        """The case's scenario, its path.file the worker's copy of the points file
+        where the client sent one (WithInputs)."""
+        scenario = LoadScenario(data=self.scenario_yaml)
+        if self.local_files:
+            local = self.local_files.get(str(ScenarioPointsFile(scenario, self.base_dir)))
+            if local is not None:
+                scenario.path.file = local
+        return scenario
+
+    def InputKeys(self) -> list[str]:
+        """The keys of the inputs the client sends with the case: its files' SHA-256."""
+        return sorted(set(self.input_files.values()))
+
+    def ReadInput(self, key: str) -> bytes | None:
+        """In the client: the bytes of the case's file whose SHA-256 is ``key``, None
+        when the file no longer holds them (the worker's CheckInputFiles then says
+        so)."""
+        for filename, digest in self.input_files.items():
+            if digest != key:
+                continue
+            try:
+                content = _ReadPointsFile(filename)
+            except (OSError, ValueError):
+                return None
+            if hashlib.sha256(content).hexdigest() == key:
+                return content
+        return None
+
+    def WithInputs(self, inputs: dict) -> "ScenarioCase":
+        """On a worker: this case reading the bytes the client sent (``inputs``, SHA-256
+        -> bytes: ReadInput's), each written once to a copy in the worker's temporary
+        folder (INPUT_COPIES_DIR/<SHA-256>/<the file's name>), whatever its machine has
+        at the client's path."""
+        local = {}
+        for filename, digest in self.input_files.items():
+            content = inputs.get(digest)
+            if content is not None:
+                local[filename] = str(_InputCopy(digest, Path(filename).name, content))
+        return dataclasses.replace(self, local_files=local)
 
     def Key(self) -> dict:
         """What the case's result depends on (engine.CaseKey): its scenario and the
@@ -124,17 +171,45 @@ class ScenarioCase:
         study was made with (changed since, or another file at that path on a worker
         elsewhere)."""
         for filename, digest in self.input_files.items():
-            if FileDigest(filename) != digest:
+            if FileDigest(self.local_files.get(filename, filename)) != digest:
                 raise ValueError(f"{filename}: the file changed since the study was loaded "
                                  f"(SHA-256 {digest[:12]}... then): load the study again")
 
 
-def FileDigest(filename: str | Path) -> str:
-    """The SHA-256 (hex) of a points file's bytes, read as LoadPoints reads it."""
+# Where a worker keeps the copies of the files the client sent, one folder per content.
+INPUT_COPIES_DIR = "drake_pathfollow_study_inputs"
+
+
+def _ReadPointsFile(filename) -> bytes:
     from drake_pathfollow.path.points_io import MAX_POINTS_FILE_BYTES, ReadRegularFile
 
-    return hashlib.sha256(ReadRegularFile(filename, what="points file",
-                                          max_bytes=MAX_POINTS_FILE_BYTES)).hexdigest()
+    return ReadRegularFile(filename, what="points file", max_bytes=MAX_POINTS_FILE_BYTES)
+
+
+def _InputCopy(digest: str, name: str, content: bytes) -> Path:
+    """The worker's copy of ``content`` (SHA-256 ``digest``), written unless a copy of
+    the same bytes is there: whole or not at all (a temporary file renamed), so the
+    worker processes of one machine may write it at the same time."""
+    if hashlib.sha256(content).hexdigest() != digest:
+        raise ValueError(f"{name}: the bytes received are not those sent (SHA-256 "
+                         f"{digest[:12]}...)")
+    folder = Path(tempfile.gettempdir()) / INPUT_COPIES_DIR / digest
+    copy = folder / (name or "points")
+    try:
+        if hashlib.sha256(copy.read_bytes()).hexdigest() == digest:
+            return copy
+    except OSError:
+        pass
+    folder.mkdir(parents=True, exist_ok=True)
+    temporary = folder / f".{copy.name}.{os.getpid()}.tmp"
+    temporary.write_bytes(content)
+    os.replace(temporary, copy)
+    return copy
+
+
+def FileDigest(filename: str | Path) -> str:
+    """The SHA-256 (hex) of a points file's bytes, read as LoadPoints reads it."""
+    return hashlib.sha256(_ReadPointsFile(filename)).hexdigest()
 
 
 def CaseInputFiles(scenario: Scenario, base_dir: str | Path | None) -> list[Path]:
