@@ -39,6 +39,10 @@ def _AddRunOptions(parser: argparse.ArgumentParser) -> None:
                              "path.in_workpiece_frame, world without a scenario")
     parser.add_argument("--speed", type=_Speed,
                         help="tool speed along the path, m/s (0.01 for 10 mm/s)")
+    parser.add_argument("--smoothing", type=_Length, metavar="M",
+                        help="average the control points over this length, metres, before "
+                             "the path is built through them (path.smoothing: 0.003 for "
+                             "3 mm; for a scan's noise; 0 through every point)")
     parser.add_argument("--robot", choices=ROBOT_NAMES, help="robot model")
     parser.add_argument("--start-offset", type=float, nargs=3, metavar=("DX", "DY", "DZ"),
                         help="start the tool this far from the path start, metres in W")
@@ -67,25 +71,38 @@ def _OutFolder(text: str) -> Path:
     return Path(text)
 
 
-def _Speed(text: str) -> float:
-    """--speed's value: a number of m/s. A unit written with it (10mm/s) is refused
-    saying what to write, not with argparse's bare "invalid float value"."""
+def _NumberWithoutUnit(text: str, *, what: str, option: str, units, example: str) -> float:
+    """An option's number; one written with a unit of ``units`` ((name, scale), the
+    first the longer) is refused saying what to write, not with argparse's bare
+    "invalid float value"."""
     try:
         return float(text)
     except ValueError:
         pass
     number = text.strip().lower().replace(" ", "")
-    for unit, scale in (("mm/s", 1e-3), ("m/s", 1.0)):
+    for unit, scale in units:
         if number.endswith(unit):
             try:
                 value = float(number[:-len(unit)]) * scale
             except ValueError:
                 break
             raise argparse.ArgumentTypeError(
-                f"the speed is a number of m/s, without its unit: --speed {value:g} for "
-                f"{text}")
-    raise argparse.ArgumentTypeError(
-        f"the speed is a number of m/s (0.01 for 10 mm/s), got {text!r}")
+                f"{what}, without its unit: {option} {value:g} for {text}")
+    raise argparse.ArgumentTypeError(f"{what} ({example}), got {text!r}")
+
+
+def _Speed(text: str) -> float:
+    """--speed's value: a number of m/s (10mm/s refused saying what to write)."""
+    return _NumberWithoutUnit(text, what="the speed is a number of m/s", option="--speed",
+                              units=(("mm/s", 1e-3), ("m/s", 1.0)),
+                              example="0.01 for 10 mm/s")
+
+
+def _Length(text: str) -> float:
+    """--smoothing's value: a number of metres (3mm refused saying what to write)."""
+    return _NumberWithoutUnit(text, what="the length is a number of metres",
+                              option="--smoothing", units=(("mm", 1e-3), ("m", 1.0)),
+                              example="0.003 for 3 mm")
 
 
 def ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
@@ -160,6 +177,9 @@ def _ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
                           "option changes nothing")
     if args.speed is not None:
         scenario.path = dataclasses.replace(scenario.path, speed=args.speed)
+    smoothing = getattr(args, "smoothing", None)  # a Namespace made in code may lack it
+    if smoothing is not None:
+        scenario.path = dataclasses.replace(scenario.path, smoothing=smoothing)
     if args.robot is not None:
         scenario.robot = args.robot
     if args.start_offset is not None:

@@ -28,6 +28,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 
 from drake_pathfollow.control.travel import HEADING_POLICIES, TRAVEL_MODES, TravelSettings
 from drake_pathfollow.path.generators import GENERATORS
+from drake_pathfollow.path.smoothing import MAX_SMOOTHING
 from drake_pathfollow.yaml_input import ParseYaml, ReadYamlText, TaggedMapping, YamlInputError
 
 
@@ -79,6 +80,12 @@ class PathConfig:
     # part on any X_WP and from any source (without normals: the path's default
     # normal). planning.scenario_path.LiftPoints.
     lift: float = 0.0
+    # The length over which measured points are averaged before the path is built
+    # through them, m (0: through every point, as given): a scan's noise, shorter than
+    # it, is smoothed out, the part's shape, longer, kept (path.smoothing: a least-squares
+    # spline on knots this far apart; the run says how far it moved the points). A few
+    # mm for a laser scan; at most MAX_SMOOTHING.
+    smoothing: float = 0.0
 
 
 # The largest path.lift, m.
@@ -707,6 +714,12 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
             f"{where}: path.tolerance must be in [1e-10, 0.5], got {path.tolerance}")
     _CheckNumber(where, "path.lift", path.lift, at_least=0.0, at_most=MAX_PATH_LIFT,
                  unit="m")
+    if not (isinstance(path.smoothing, (int, float)) and not isinstance(path.smoothing, bool)
+            and _IsFinite(path.smoothing) and 0.0 <= path.smoothing <= MAX_SMOOTHING):
+        raise ScenarioError(
+            f"{where}: path.smoothing must be a length in [0, {MAX_SMOOTHING:g}] m (0.002 "
+            f"for 2 mm; 0 builds the path through every point), got "
+            f"{_Clipped(str(path.smoothing))}")
     for key, value in path.generator_args.items():
         _CheckNumber(where, f"path.generator_args.{key}", value)
     if path.source in GENERATORS:

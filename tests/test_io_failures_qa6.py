@@ -336,7 +336,7 @@ def test_a_joint_path_refusal_names_the_wrist_only_with_joint_5_near_0(joint_5_d
         assert "far from the wrist singularity" in message
         said = float(re.search(r"control points ([0-9.]+) µm apart", message)[1])
         assert spacings.min() * (1 - 5e-3) <= said <= spacings.max() * (1 + 5e-3)
-        assert "decimate or smooth the points there" in message
+        assert "smooth them (path.smoothing" in message and "or decimate them" in message
 
 
 def test_a_speed_error_the_segment_bound_stops_names_no_limit_it_did_not_reach(
@@ -359,7 +359,8 @@ def test_a_speed_error_the_segment_bound_stops_names_no_limit_it_did_not_reach(
     assert "with 1999 segments" in message
     spacing = np.median(np.linalg.norm(np.diff(points, axis=0), axis=1))
     assert f"the points are a median {spacing * 1e6:.3g} µm apart" in message
-    assert "decimate it" in message and "loosen path.tolerance" in message
+    assert "smooth it (path.smoothing" in message and "decimate it" in message
+    assert "loosen path.tolerance" in message
 
 
 def test_a_large_points_file_is_said_before_its_long_build(tmp_path, capsys):

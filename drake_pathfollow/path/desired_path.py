@@ -131,6 +131,9 @@ class DesiredPath:
         self._projector = PathProjector(spline, speed, closed=self._closed)
         self._default_normal = (None if normal_spline is not None
                                 else _DefaultNormal(spline))
+        # How its control points were smoothed (path.smoothing.SmoothingReport, set by
+        # planning.scenario_path.MakeDesiredPath); None: they are the points as given.
+        self.smoothing = None
 
     @classmethod
     def from_points(cls, points, speed, normals=None, tolerance=1e-6):
@@ -725,8 +728,8 @@ def _OutOfSegments(tolerance, error, built, needed, where, phi, maximum_segments
             f"may have: the points are a median {spacing * 1e6:.3g} µm apart, a scan "
             "denser than the "
             "tolerance can use (its rounding or noise makes the spline through it "
-            "wiggle); decimate it (keep every k-th point) or smooth it, or loosen "
-            "path.tolerance")
+            "wiggle); smooth it (path.smoothing, the length it is averaged over: a "
+            "few mm) or decimate it (keep every k-th point), or loosen path.tolerance")
     return message + (
         f"more than a path is allowed (its points a median {spacing * 1e3:.3g} mm "
         "apart); smooth the path there (a near-cusp or a tight bend), or loosen "

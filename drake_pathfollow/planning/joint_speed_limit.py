@@ -21,6 +21,8 @@ speed per metre, oriented as the travel mode says) by adding samples where it do
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 from pydrake.math import RotationMatrix
 from pydrake.multibody.tree import JacobianWrtVariable
@@ -395,10 +397,13 @@ def _TooFast(path, a, b, samples, rates, plant=None, frame_E=None) -> str:
     near = path.control_points[max(k - _SPACING_NEIGHBOURS, 0):k + _SPACING_NEIGHBOURS]
     spacing = (float(np.median(np.linalg.norm(np.diff(near, axis=0), axis=1)))
                if len(near) > 1 else float("nan"))
+    averaged = (f"{10 * spacing * 1e3:.2g} mm or more for points this far apart"
+                if math.isfinite(spacing) else "a few mm")
     return (where + f", far from the wrist singularity (at 0°): the path itself bends "
             f"there, at a radius down to {1e3 / max(curvature.max(), 1e-12):.3g} mm "
             f"(curvature {curvature.min():.3g}..{curvature.max():.3g} 1/m over those "
             f"µm), through control points {spacing * 1e6:.3g} µm apart: a spline through "
             "points closer than their precision (rounded too coarsely for their "
-            "spacing) or noisy wiggles so; decimate or smooth the points there, or "
-            "widen the bend if it is the part's")
+            "spacing) or noisy wiggles so; smooth them (path.smoothing, the length "
+            f"they are averaged over: {averaged}) or decimate them, or widen the bend "
+            "if it is the part's")

@@ -1,14 +1,22 @@
 """The desired path a scenario asks for, in the world frame."""
 
+import dataclasses
 import warnings
 from pathlib import Path
 
 import numpy as np
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.path.points_io import LoadPointsAndLines
+from drake_pathfollow.path.smoothing import SmoothPoints
 from drake_pathfollow.path.validation import IsClosed, NamingRows, RowNames
 from drake_pathfollow.scenario import (
     MAX_PATH_LIFT, PoseFromConfig, Scenario, ScenarioErrorPrefix, ScenarioPointsFile)
+
+
+# The fewest points path.smoothing should average (its length over their spacing):
+# fewer take out little of their noise (10 µm on points 0.5 mm apart, smoothed over 1 mm,
+# still bent the path at 20 times the part's curvature), and are warned about.
+SMOOTHING_MIN_POINTS = 4
 
 
 def PathLift(scenario: Scenario) -> float:
@@ -30,7 +38,7 @@ def ScenarioPoints(scenario: Scenario, *, base_dir: str | Path | None = None):
     name is taken relative to ``base_dir`` (the scenario file's folder) when given.
     With ``path.lift`` > 0 the points are lifted off the part (LiftPoints).
     """
-    points, normals, rows = _PointsAndRows(scenario, base_dir)
+    points, normals, rows, _ = _SmoothedPointsAndRows(scenario, base_dir)
     lift = PathLift(scenario)
     if lift > 0:
         points = LiftPoints(points, normals, lift, scenario=scenario, rows=rows)
@@ -91,15 +99,19 @@ def MakeDesiredPath(scenario: Scenario, *, base_dir: str | Path | None = None) -
     file and the rows as the user sees them (validation.NamingRows): a CSV's lines,
     an .npy's rows (from 0).
     """
-    points, normals, rows = _PointsAndRows(scenario, base_dir)
+    points, normals, rows, smoothing = _SmoothedPointsAndRows(scenario, base_dir)
     lift = PathLift(scenario)
     if lift == 0:
-        return _FromPoints(points, normals, scenario.path.speed, scenario.path.tolerance,
+        path = _FromPoints(points, normals, scenario.path.speed, scenario.path.tolerance,
                            rows)
+        path.smoothing = smoothing
+        return path
     lifted = LiftPoints(points, normals, lift, scenario=scenario, rows=rows)
     try:
-        return _FromPoints(lifted, normals, scenario.path.speed, scenario.path.tolerance,
+        path = _FromPoints(lifted, normals, scenario.path.speed, scenario.path.tolerance,
                            rows)
+        path.smoothing = smoothing
+        return path
     except ValueError as error:
         # A fault of the data itself is said as it would be without the lift (its
         # message raised here); else the lift made the path fail, and the message says so.
@@ -126,6 +138,35 @@ def _FromPoints(points, normals, speed, tolerance, rows):
             if str(error).startswith(prefix):
                 raise
             raise ValueError(f"{prefix}{error}") from error
+
+
+def _SmoothedPointsAndRows(scenario, base_dir):
+    """_PointsAndRows, the points (and normals) smoothed over ``path.smoothing``
+    (path.smoothing.SmoothPoints), and its SmoothingReport (None without smoothing).
+
+    Points that are not finite, or too few for a path, are left as they are: the path's
+    own checks refuse them, naming their rows."""
+    points, normals, rows = _PointsAndRows(scenario, base_dir)
+    length = float(scenario.path.smoothing)
+    if length == 0.0 or len(points) < 4 or not np.all(np.isfinite(points)):
+        return points, normals, rows, None
+    where = f"{rows.filename}: " if rows is not None else ScenarioErrorPrefix(scenario)
+    chords = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    spacing = float(np.median(chords[chords > 0])) if np.any(chords > 0) else 0.0
+    if spacing > 0 and length < SMOOTHING_MIN_POINTS * spacing:
+        warnings.warn(
+            f"{where}path.smoothing {length * 1e3:g} mm averages about "
+            f"{length / spacing:.1f} of the points, a median {spacing * 1e3:.3g} mm apart: "
+            f"it takes out little of their noise; {SMOOTHING_MIN_POINTS} points' worth "
+            f"({SMOOTHING_MIN_POINTS * spacing * 1e3:.3g} mm) or more does",
+            stacklevel=2)
+    if normals is not None and not np.all(np.isfinite(normals)):
+        return points, normals, rows, None
+    smoothed, smoothed_normals, report = SmoothPoints(points, normals, length,
+                                                      closed=IsClosed(points))
+    if rows is not None:
+        report = dataclasses.replace(report, farthest=rows.Name([report.farthest_index]))
+    return smoothed, smoothed_normals, rows, report
 
 
 def _PointsAndRows(scenario, base_dir):

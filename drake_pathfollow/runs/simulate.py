@@ -404,9 +404,16 @@ def DescribePath(path: DesiredPath) -> str:
     # A short path's duration in ms: "2.0 mm at 100 mm/s (0.0 s)" read as no path.
     duration = (f"{path.duration:.1f} s" if path.duration >= 1.0
                 else f"{path.duration * 1e3:.0f} ms")
-    return (f"path: {path.length * 1e3:.1f} mm at {path.speed * 1e3:.1f} mm/s "
+    text = (f"path: {path.length * 1e3:.1f} mm at {path.speed * 1e3:.1f} mm/s "
             f"({duration}), {path.num_segments} segments, "
             f"speed error {path.speed_error_max:.1e}")
+    smoothing = getattr(path, "smoothing", None)
+    if smoothing is not None:
+        where = smoothing.farthest or f"point {smoothing.farthest_index}"
+        text += (f"; smoothed over {smoothing.length * 1e3:g} mm (path.smoothing): the "
+                 f"points moved {smoothing.deviation_rms * 1e3:.3f} mm rms, at most "
+                 f"{smoothing.deviation_max * 1e3:.3f} mm ({where})")
+    return text
 
 
 def FollowPath(built: PathFollowingDiagram, simulator, *, start_time: float,
