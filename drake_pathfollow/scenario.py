@@ -83,8 +83,8 @@ class PathConfig:
     # The length over which measured points are averaged before the path is built
     # through them, m (0: through every point, as given): a scan's noise, shorter than
     # it, is smoothed out, the part's shape, longer, kept (path.smoothing: a least-squares
-    # spline on knots this far apart; the run says how far it moved the points). A few
-    # mm for a laser scan; at most MAX_SMOOTHING.
+    # spline on knots this far apart, closer in tighter bends; the run says how far the
+    # path is from the points). A few mm for a laser scan; at most MAX_SMOOTHING.
     smoothing: float = 0.0
 
 

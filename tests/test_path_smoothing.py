@@ -129,6 +129,27 @@ def test_a_closed_path_stays_closed_and_has_no_seam():
     assert second[0] <= 1.1 * np.max(second[1:])
 
 
+def test_a_bend_tighter_than_the_length_is_kept():
+    # A raster's 2 mm-radius U-turns (4 mm between passes) smoothed over 4 mm: knots the
+    # length apart cut each (0.52 mm: (5/384) h^4 / R^3 = 0.42 mm for h = 2R); a radius
+    # apart in the bend (what the fit before measured), by a tenth of that at most.
+    import drake_pathfollow.path.smoothing as smoothing
+    from drake_pathfollow.path.simple_paths import raster
+
+    points, _ = raster(passes=3, pass_spacing=0.004, pass_length=0.08,
+                       point_spacing=0.0003)
+    length, radius = 0.004, 0.002
+    _, _, kept = SmoothPoints(points, None, length, closed=False)
+    uniform = smoothing._BEND_SPACING
+    try:
+        smoothing._BEND_SPACING = math.inf
+        _, _, cut = SmoothPoints(points, None, length, closed=False)
+    finally:
+        smoothing._BEND_SPACING = uniform
+    assert cut.deviation_max >= 5 / 384 * length ** 4 / radius ** 3
+    assert kept.deviation_max <= 0.1 * cut.deviation_max
+
+
 def test_a_gap_in_the_scan_is_bridged_and_the_rest_kept():
     # No point over 15 mm (three knot intervals): their coefficients are the penalty's.
     points = Sine(1601)

@@ -340,7 +340,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         the path by its frame to the foot point s̄(t) (CarriedDirections; u0 itself on
         a straight stretch), and 0 for a start within converge_threshold). Extras: duration_s (of the path, L / v), path_length_m,
         path_smoothing_m, path_smoothing_deviation_rms_m and _max_m (with
-        path.smoothing: how far it moved the control points), run_duration_s, convergence_time_s (converged_at_s − t[0]),
+        path.smoothing: how far the path is from the control points), run_duration_s,
+        convergence_time_s (converged_at_s − t[0]),
         arrival_normal_speed_mps (TCP velocity towards the path, along
         −p_DC(t)/|p_DC(t)| at the first sample t whose error is at most the threshold:
         the paper's "no normal impact on arrival"), roll_error_max_rad (steady), ik_failed_ticks (ticks whose diff IK
@@ -392,7 +393,7 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
     metrics["path_length_m"] = float(path.length)
     smoothing = getattr(path, "smoothing", None)
     if smoothing is not None:
-        # How far path.smoothing moved the control points: the path is not through them.
+        # With path.smoothing the path is not through the control points: how far from them.
         metrics["path_smoothing_m"] = smoothing.length
         metrics["path_smoothing_deviation_rms_m"] = smoothing.deviation_rms
         metrics["path_smoothing_deviation_max_m"] = smoothing.deviation_max

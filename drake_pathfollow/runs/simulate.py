@@ -411,8 +411,8 @@ def DescribePath(path: DesiredPath) -> str:
     if smoothing is not None:
         where = smoothing.farthest or f"point {smoothing.farthest_index}"
         text += (f"; smoothed over {smoothing.length * 1e3:g} mm (path.smoothing): the "
-                 f"points moved {smoothing.deviation_rms * 1e3:.3f} mm rms, at most "
-                 f"{smoothing.deviation_max * 1e3:.3f} mm ({where})")
+                 f"path is {smoothing.deviation_rms * 1e3:.3f} mm rms from the points, at "
+                 f"most {smoothing.deviation_max * 1e3:.3f} mm ({where})")
     return text
 
 
