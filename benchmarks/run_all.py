@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 
 from benchmarks import (
-    bench_diff_ik, bench_loop, bench_move_plan, bench_path, bench_station, closed_loop,
-    smoothness)
+    bench_diff_ik, bench_loop, bench_move_plan, bench_path, bench_smoothing, bench_station,
+    closed_loop, smoothness)
 
 
 def main(argv=None) -> int:
@@ -18,7 +18,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     out = ["--out", str(args.out)]
     status = 0
-    for name, module in (("path", bench_path), ("station", bench_station),
+    for name, module in (("path", bench_path), ("path smoothing", bench_smoothing),
+                         ("station", bench_station),
                          ("diff IK", bench_diff_ik), ("move plan", bench_move_plan),
                          ("closed loop", bench_loop),
                          ("closed-loop results", closed_loop),
