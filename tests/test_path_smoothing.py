@@ -187,6 +187,25 @@ def test_a_points_files_faults_are_still_named_with_smoothing(tmp_path):
         MakeDesiredPath(_Scenario(tmp_path, points, 0.005))
 
 
+@pytest.mark.parametrize("fault, message", [
+    ("flipped", r"scan\.csv: normals: the normals at lines 41 and 42 point against each "
+                r"other \(180° apart"),
+    ("zero", r"scan\.csv: normals: zero length at line 42"),
+])
+def test_a_normal_averaging_would_hide_is_refused_by_its_line(tmp_path, fault, message):
+    # Smoothed, a flipped normal is folded into its neighbours and the path runs with
+    # it; the fault is the data's, named as without smoothing.
+    points = Sine(161)
+    normals = np.tile([0.0, 0.0, 1.0], (161, 1))
+    normals[40] = [0.0, 0.0, -1.0] if fault == "flipped" else 0.0
+    filename = tmp_path / "scan.csv"
+    SavePoints(filename, points, normals)
+    scenario = LoadScenario(data=f"workpiece: none\npath: {{source: file, file: "
+                                 f"{filename}, speed: 0.02, smoothing: 0.005}}")
+    with pytest.raises(ValueError, match=message):
+        MakeDesiredPath(scenario)
+
+
 def test_smoothing_over_too_few_points_is_warned(tmp_path):
     points = Sine(161)
     spacing = np.median(np.linalg.norm(np.diff(points, axis=0), axis=1))

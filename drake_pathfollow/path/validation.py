@@ -336,13 +336,7 @@ def ValidateNormals(normals, tangents, indices=None):
     """
     if indices is None:
         indices = np.arange(len(normals))
-    lengths = np.linalg.norm(normals, axis=1)
-    zero = np.flatnonzero(lengths < NORMAL_MINIMUM_LENGTH)
-    if len(zero):
-        raise ValueError(
-            f"{MessagePrefix()}normals: zero length at {NameRows(indices[zero])} "
-            f"(|n| < {NORMAL_MINIMUM_LENGTH})")
-    unit = normals / lengths[:, None]
+    unit = _UnitNormals(normals, indices)
     # sin θ from the cross product, cos θ from the dot: atan2 is exact at both ends.
     angle = np.degrees(np.arctan2(np.linalg.norm(np.cross(unit, tangents), axis=1),
                                   np.abs(np.sum(unit * tangents, axis=1))))
@@ -353,6 +347,30 @@ def ValidateNormals(normals, tangents, indices=None):
             f"{NameRows(indices[parallel])}: {angle[parallel[0]]:.1f}° from it at the "
             f"first, and a normal needs {NORMAL_MINIMUM_ANGLE_DEGREES:g}° or more (the "
             f"tool's approach axis is its part across the path); give surface normals")
+    _CheckNoFlip(unit, indices)
+
+
+def CheckGivenNormals(normals, indices=None) -> None:
+    """ValidateNormals's checks that need no path: each normal has a length and turns
+    from the one before it by at most NORMAL_MAXIMUM_TURN_DEGREES. For normals as
+    given, before anything averages them (path.smoothing would fold a flipped one into
+    its neighbours and run the path with it)."""
+    if indices is None:
+        indices = np.arange(len(normals))
+    _CheckNoFlip(_UnitNormals(np.asarray(normals, dtype=float), indices), indices)
+
+
+def _UnitNormals(normals, indices):
+    lengths = np.linalg.norm(normals, axis=1)
+    zero = np.flatnonzero(lengths < NORMAL_MINIMUM_LENGTH)
+    if len(zero):
+        raise ValueError(
+            f"{MessagePrefix()}normals: zero length at {NameRows(indices[zero])} "
+            f"(|n| < {NORMAL_MINIMUM_LENGTH})")
+    return normals / lengths[:, None]
+
+
+def _CheckNoFlip(unit, indices) -> None:
     # The turn from each normal to the next, by atan2 as above.
     turn = np.degrees(np.arctan2(np.linalg.norm(np.cross(unit[:-1], unit[1:]), axis=1),
                                  np.sum(unit[:-1] * unit[1:], axis=1)))

@@ -1,5 +1,6 @@
 """The desired path a scenario asks for, in the world frame."""
 
+import contextlib
 import dataclasses
 import warnings
 from pathlib import Path
@@ -8,7 +9,8 @@ import numpy as np
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.path.points_io import LoadPointsAndLines
 from drake_pathfollow.path.smoothing import SmoothPoints
-from drake_pathfollow.path.validation import IsClosed, NamingRows, RowNames
+from drake_pathfollow.path.validation import (
+    CheckGivenNormals, IsClosed, NamingRows, RowNames)
 from drake_pathfollow.scenario import (
     MAX_PATH_LIFT, PoseFromConfig, Scenario, ScenarioErrorPrefix, ScenarioPointsFile)
 
@@ -160,8 +162,13 @@ def _SmoothedPointsAndRows(scenario, base_dir):
             f"it takes out little of their noise; {SMOOTHING_MIN_POINTS} points' worth "
             f"({SMOOTHING_MIN_POINTS * spacing * 1e3:.3g} mm) or more does",
             stacklevel=2)
-    if normals is not None and not np.all(np.isfinite(normals)):
-        return points, normals, rows, None
+    if normals is not None:
+        if not np.all(np.isfinite(normals)):
+            return points, normals, rows, None
+        # A zero or a flipped normal is the data's fault, named by its rows as given:
+        # averaged with its neighbours it would no longer be seen.
+        with NamingRows(rows) if rows is not None else contextlib.nullcontext():
+            CheckGivenNormals(normals)
     smoothed, smoothed_normals, report = SmoothPoints(points, normals, length,
                                                       closed=IsClosed(points))
     if rows is not None:
