@@ -170,12 +170,17 @@ def _Scenario(folder, points, smoothing):
 
 def test_the_point_moved_farthest_is_named_by_its_line(tmp_path):
     points = Sine(161)
-    points[40, 2] += 0.3e-3  # a speck of dust under the scanner, line 42 with the header
-    path = MakeDesiredPath(_Scenario(tmp_path, points, 0.005))
+    points[40, 2] += 1e-3  # a speck of dust under the scanner, line 42 with the header
+    with pytest.warns(UserWarning, match=r"scan\.csv: path\.smoothing left 1 point\(s\) "
+                                         r"out as outliers .* the farthest point, line 42, is "
+                                         r"1 mm from the path"):
+        path = MakeDesiredPath(_Scenario(tmp_path, points, 0.005))
     assert path.smoothing.farthest == "line 42"
-    # The fit follows an outlier by its leverage, about q/n of it with each coefficient
-    # over 4 of the 18 knot intervals: a quarter at most.
-    assert 0.75 * 0.3e-3 <= path.smoothing.deviation_max <= 0.3e-3
+    # Left out of the fit as an outlier, it is its whole height from the path, which
+    # goes through the others (a least-squares fit would have followed it by its
+    # leverage, about q/n).
+    assert path.smoothing.outliers == 1
+    assert path.smoothing.deviation_max == pytest.approx(1e-3, rel=1e-3)
     # Without smoothing the path goes through the points as given: no report.
     assert MakeDesiredPath(_Scenario(tmp_path, points, 0.0)).smoothing is None
 
@@ -206,13 +211,34 @@ def test_a_normal_averaging_would_hide_is_refused_by_its_line(tmp_path, fault, m
         MakeDesiredPath(scenario)
 
 
-def test_smoothing_over_too_few_points_is_warned(tmp_path):
+@pytest.mark.parametrize("length", [0.001, 1e-9])
+def test_smoothing_over_too_few_points_is_warned_and_widened(tmp_path, length):
+    # Knots closer than the points average nothing (1e-9 m had asked for 10^8 knot
+    # intervals and crashed in the factorisation): the length is widened to 4 spacings.
     points = Sine(161)
     spacing = np.median(np.linalg.norm(np.diff(points, axis=0), axis=1))
     with pytest.warns(UserWarning, match=(
-            rf"path\.smoothing 1 mm averages about {1e-3 / spacing:.1f} of the points, a "
-            rf"median {spacing * 1e3:.3g} mm apart: it takes out little of their noise")):
-        MakeDesiredPath(_Scenario(tmp_path, points, 0.001))
+            rf"path\.smoothing {length * 1e3:.3g} mm is less than 4 of the points' "
+            rf"spacings \(a median {spacing * 1e3:.3g} mm apart\), over which nothing is "
+            rf"averaged: they are smoothed over {4 * spacing * 1e3:.3g} mm")):
+        path = MakeDesiredPath(_Scenario(tmp_path, points, length))
+    assert path.smoothing.length == pytest.approx(4 * spacing)
+
+
+def test_a_spike_is_left_out_not_taken_for_a_bend(tmp_path):
+    # One point 3 mm off a noisy scan, smoothed over 5 mm: a least-squares fit bent
+    # towards it and the knots then closed in on that "bend" and kept it whole, and the
+    # path reversed there. Left out, the fit there is the noise's, as elsewhere.
+    rng = np.random.default_rng(4)
+    truth = Sine(161)
+    noisy = truth + rng.normal(0.0, SIGMA, truth.shape)
+    noisy[100, 2] += 3e-3
+    smoothed, _, report = SmoothPoints(noisy, None, 0.005, closed=False)
+    assert report.outliers == 1 and report.farthest_index == 100
+    assert report.deviation_max == pytest.approx(3e-3, rel=0.02)
+    expected = SIGMA * math.sqrt(2 * Coefficients(truth, 0.005) / 160)
+    assert Rms(SineDistance(np.delete(smoothed, 100, axis=0))) <= SPREAD * expected
+    assert SineDistance(smoothed[95:106]).max() <= 6 * expected
 
 
 @pytest.mark.parametrize("value", ["-0.001", "0.06", "true", "2mm"])

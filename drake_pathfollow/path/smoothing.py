@@ -3,24 +3,29 @@
 
 A spline through every point of a scan follows its noise: 10 µm of noise on points
 0.5 mm apart bends the path at radii of a few mm between them, which the speed plan must
-slow the tool for (a 20 mm/s run planned at 1.7 mm/s by joint 4's acceleration) and 30 µm
-makes it refuse the path. Smoothing replaces each point by a least-squares fit of all of
-them near it, so noise shorter than the smoothing length is averaged out while the
-part's shape, longer than it, is kept.
+slow the tool for (a 20 mm/s stroke ran at 3.4 mm/s on average, for joint 4's
+acceleration), and 30 µm makes it refuse the path. Smoothing replaces each point by a
+least-squares fit of all of them near it, so noise shorter than the smoothing length is
+averaged out while the part's shape, longer than it, is kept.
 
 The fit is a penalised regression spline (a P-spline): cubic B-splines on knots spaced
-the smoothing length apart along the points' chord length (made again on the fit's own, see SmoothPoints), fitted to the points by
-least squares with a small penalty on the coefficients' second differences. Its cost is
-linear in the number of points and its conditioning does not depend on their density
-(unlike a smoothing spline's penalty, which for a 10⁵-point scan is 10¹² times its data
-term); the penalty only decides what a knot interval without points gets (a straight
-fill across a gap in the scan). Normals, when given, are fitted on the same knots and made
-unit again: the tool's orientation is smoothed over the same length as its position.
+the smoothing length apart along the points' chord length (made again on the fit's own,
+see SmoothPoints), fitted to the points by least squares with a small penalty on the
+coefficients' second differences. Its cost is linear in the number of points and its
+conditioning does not depend on their density (unlike a smoothing spline's penalty,
+which for a 10⁵-point scan is 10¹² times its data term); the penalty only decides what a
+knot interval without points gets (across a gap in the scan). Normals, when given, are
+fitted on the same knots and made unit again: the tool's orientation is smoothed over
+the same length as its position.
 
 Where the path bends tighter than the length, the knots are closer: a radius apart
-(BEND_SPACING), as the fit before measured the bend. A raster's 2 mm U-turns smoothed over
-4 mm are then kept within 0.04 mm instead of cut by 0.52 mm; the price is that noise in
-such a bend is averaged over fewer points, so the speed plan may slow the tool there.
+(_BEND_SPACING), as the fit before measured the bend. A raster's 2 mm U-turns smoothed
+over 4 mm are then kept within 0.04 mm instead of cut by 0.52 mm; the price is that
+noise in such a bend is averaged over fewer points, so the speed plan may slow the tool
+there. Knots are never closer than MIN_SPACING_POINTS of the points' spacing (a shorter
+length is widened to that). A point far from its neighbours' running median (a spike:
+dust, a reflection; OUTLIER_FACTOR) is left out of the fit, so that it is neither
+averaged into its neighbours nor taken for a bend.
 
 Each point keeps its row: the smoothed points are as many, in the same order (an exact
 repeat stays a repeat, which DesiredPath then drops with its warning), and a closed path
@@ -56,8 +61,21 @@ _PARAMETER_PASSES = 4
 # 4 mm apart throughout: cut by 0.52 mm, at 50 mm/s).
 _BEND_SPACING = 1.0
 # The closest knots: this many of the points' median spacing (fewer points than that in
-# an interval average nothing), and the length over MAX_REFINEMENT.
-_MIN_SPACING_POINTS = 2.0
+# an interval average nothing, and knots closer than the points asked for 10^9 intervals
+# of a 1 nm length), and the length over MAX_REFINEMENT.
+MIN_SPACING_POINTS = 4.0
+# A point farther from its neighbours' running median than this many times the
+# distance of the points near it (and than the median of all) is an outlier (dust, a
+# reflection): left out of the fits, so that it is neither averaged into its neighbours
+# nor, bending the fit, taken for a bend to place knots in (a 3 mm spike smoothed over
+# 5 mm was kept whole and the path reversed there). 3D Gaussian noise reaches 6 times its
+# median distance with a probability far below 1e-9 a point.
+OUTLIER_FACTOR = 6.0
+# The running median's half width (points: robust to two outliers in a row), and the
+# half width of the window the distances' own median is taken over.
+_OUTLIER_RUN = 2
+_OUTLIER_WINDOW = 10
+_OUTLIER_FLOOR = 0.1
 _MAX_REFINEMENT = 16.0
 # Newton steps of each point's projection onto the fit (quadratic convergence from a
 # parameter within the noise of the nearest point's).
@@ -76,6 +94,11 @@ class SmoothingReport:
     # How a message names that point ("line 95" of a points file; "" for a generated
     # path's, named by its index).
     farthest: str = ""
+    # Points left out of the fit as outliers (OUTLIER_FACTOR).
+    outliers: int = 0
+    # The offset applied to the smoothed points afterwards (path.lift, m): the distances
+    # are the smoothed path's before it.
+    lift: float = 0.0
 
 
 def SmoothPoints(points, normals, length: float, *, closed: bool):
@@ -109,7 +132,11 @@ def SmoothPoints(points, normals, length: float, *, closed: bool):
     # 0.46 mm in): each pass after the first also places the knots closer where the one
     # before bends, BEND_SPACING of its radius apart (_Breaks).
     fitted, curve = points, None
-    spacing = float(np.median(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+    spacing = MedianSpacing(points)
+    # Knots closer than the points can support average nothing.
+    length = max(length, min(MIN_SPACING_POINTS * spacing, MAX_SMOOTHING))
+    kept = ~_Outliers(points, closed) if len(points) > 2 * _OUTLIER_WINDOW else np.ones(
+        len(points), dtype=bool)
     for _ in range(_PARAMETER_PASSES):
         u = _ChordLength(fitted[:, :3])
         total = float(u[-1])
@@ -118,7 +145,7 @@ def SmoothPoints(points, normals, length: float, *, closed: bool):
         curvature = None if curve is None else _Curvature(curve, u)
         knots = _Knots(_Breaks(u, total, length, spacing, curvature, closed), closed)
         basis = _Basis(u, total, knots, closed)
-        coefficients = _Fit(basis, values, closed)
+        coefficients = _Fit(basis[kept], values[kept], closed)
         fitted = basis @ coefficients
         curve = _Curve(knots, coefficients[:, :3], closed)
     smoothed = fitted[:, :3]
@@ -139,13 +166,43 @@ def SmoothPoints(points, normals, length: float, *, closed: bool):
     report = SmoothingReport(length=float(length),
                              deviation_rms=float(np.sqrt(np.mean(deviation ** 2))),
                              deviation_max=float(deviation[farthest]),
-                             farthest_index=farthest)
+                             farthest_index=farthest,
+                             outliers=int(np.count_nonzero(~kept)))
     return smoothed, smoothed_normals, report
+
+
+def MedianSpacing(points) -> float:
+    """The median distance between consecutive points, exact repeats left out (0 when
+    all are repeats)."""
+    chords = np.linalg.norm(np.diff(np.asarray(points, dtype=float), axis=0), axis=1)
+    chords = chords[chords > 0]
+    return float(np.median(chords)) if len(chords) else 0.0
 
 
 def _ChordLength(points):
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0),
                                                            axis=1))])
+
+
+def _Outliers(points, closed: bool):
+    """Which points are outliers: farther from the running median of the 5 around them
+    (each coordinate's) than OUTLIER_FACTOR times both that distance's median over the
+    21 points around (a bend moves many neighbours alike, a spike one or two) and its
+    median over all. Judged on the points, before any fit: a fit bends towards a spike
+    and its neighbours with it (a 3 mm spike smoothed over 5 mm pulled the fit 1.6 mm
+    up and its neighbours 0.4-1 mm, hiding it in their scale)."""
+    mode = "wrap" if closed else "nearest"
+    rows = points[:-1] if closed else points  # a loop's last point is its first
+    median = scipy.ndimage.median_filter(rows, size=(2 * _OUTLIER_RUN + 1, 1), mode=mode)
+    distance = np.linalg.norm(rows - median, axis=1)
+    local = scipy.ndimage.median_filter(distance, size=2 * _OUTLIER_WINDOW + 1, mode=mode)
+    # A floor for points without noise, whose distances are their path's own geometry
+    # (where a raster's pass meets its U-turn, 20 µm against none around): a tenth of
+    # their spacing.
+    floor = _OUTLIER_FLOOR * MedianSpacing(rows)
+    outliers = distance > OUTLIER_FACTOR * np.maximum(np.maximum(local, np.median(distance)),
+                                                      floor)
+    return np.append(outliers, outliers[0]) if closed else outliers
 
 
 def _Curve(knots, coefficients, closed: bool) -> BSpline:
@@ -172,7 +229,7 @@ def _Breaks(u, total: float, length: float, spacing: float, curvature,
     radius apart, over ``length`` either side of the bend (the fit that measured it had
     cut the bend short); never closer than MIN_SPACING_POINTS of the points' median
     ``spacing`` or 1/MAX_REFINEMENT of the length."""
-    closest = min(length, max(length / _MAX_REFINEMENT, _MIN_SPACING_POINTS * spacing))
+    closest = min(length, max(length / _MAX_REFINEMENT, MIN_SPACING_POINTS * spacing))
     if curvature is None:
         density = np.full(len(u), 1.0 / length)
     else:

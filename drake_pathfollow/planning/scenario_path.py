@@ -8,17 +8,12 @@ from pathlib import Path
 import numpy as np
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.path.points_io import LoadPointsAndLines
-from drake_pathfollow.path.smoothing import SmoothPoints
+from drake_pathfollow.path.smoothing import (
+    MAX_SMOOTHING, MIN_SPACING_POINTS, OUTLIER_FACTOR, MedianSpacing, SmoothPoints)
 from drake_pathfollow.path.validation import (
     CheckGivenNormals, IsClosed, NamingRows, RowNames)
 from drake_pathfollow.scenario import (
     MAX_PATH_LIFT, PoseFromConfig, Scenario, ScenarioErrorPrefix, ScenarioPointsFile)
-
-
-# The fewest points path.smoothing should average (its length over their spacing):
-# fewer take out little of their noise (10 µm on points 0.5 mm apart, smoothed over 1 mm,
-# still bent the path at 20 times the part's curvature), and are warned about.
-SMOOTHING_MIN_POINTS = 4
 
 
 def PathLift(scenario: Scenario) -> float:
@@ -112,7 +107,8 @@ def MakeDesiredPath(scenario: Scenario, *, base_dir: str | Path | None = None) -
     try:
         path = _FromPoints(lifted, normals, scenario.path.speed, scenario.path.tolerance,
                            rows)
-        path.smoothing = smoothing
+        path.smoothing = (None if smoothing is None
+                          else dataclasses.replace(smoothing, lift=lift))
         return path
     except ValueError as error:
         # A fault of the data itself is said as it would be without the lift (its
@@ -153,15 +149,14 @@ def _SmoothedPointsAndRows(scenario, base_dir):
     if length == 0.0 or len(points) < 4 or not np.all(np.isfinite(points)):
         return points, normals, rows, None
     where = f"{rows.filename}: " if rows is not None else ScenarioErrorPrefix(scenario)
-    chords = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    spacing = float(np.median(chords[chords > 0])) if np.any(chords > 0) else 0.0
-    if spacing > 0 and length < SMOOTHING_MIN_POINTS * spacing:
+    spacing = MedianSpacing(points)
+    least = min(MIN_SPACING_POINTS * spacing, MAX_SMOOTHING)
+    if length < least:
         warnings.warn(
-            f"{where}path.smoothing {length * 1e3:g} mm averages about "
-            f"{length / spacing:.1f} of the points, a median {spacing * 1e3:.3g} mm apart: "
-            f"it takes out little of their noise; {SMOOTHING_MIN_POINTS} points' worth "
-            f"({SMOOTHING_MIN_POINTS * spacing * 1e3:.3g} mm) or more does",
-            stacklevel=2)
+            f"{where}path.smoothing {length * 1e3:.3g} mm is less than "
+            f"{MIN_SPACING_POINTS:g} of the points' spacings (a median "
+            f"{spacing * 1e3:.3g} mm apart), over which nothing is averaged: they are "
+            f"smoothed over {least * 1e3:.3g} mm", stacklevel=2)
     if normals is not None:
         if not np.all(np.isfinite(normals)):
             return points, normals, rows, None
@@ -173,6 +168,13 @@ def _SmoothedPointsAndRows(scenario, base_dir):
                                                       closed=IsClosed(points))
     if rows is not None:
         report = dataclasses.replace(report, farthest=rows.Name([report.farthest_index]))
+    if report.outliers:
+        farthest = report.farthest or f"point {report.farthest_index}"
+        warnings.warn(
+            f"{where}path.smoothing left {report.outliers} point(s) out as outliers (more "
+            f"than {OUTLIER_FACTOR:g} times as far from their neighbours' running median "
+            f"as the points around: dust, a reflection?); the farthest point, {farthest}, "
+            f"is {report.deviation_max * 1e3:.3g} mm from the path", stacklevel=2)
     return smoothed, smoothed_normals, rows, report
 
 

@@ -410,9 +410,14 @@ def DescribePath(path: DesiredPath) -> str:
     smoothing = getattr(path, "smoothing", None)
     if smoothing is not None:
         where = smoothing.farthest or f"point {smoothing.farthest_index}"
-        text += (f"; smoothed over {smoothing.length * 1e3:g} mm (path.smoothing): the "
-                 f"path is {smoothing.deviation_rms * 1e3:.3f} mm rms from the points, at "
-                 f"most {smoothing.deviation_max * 1e3:.3f} mm ({where})")
+        lifted = (f", before path.lift's {smoothing.lift * 1e3:g} mm" if smoothing.lift
+                  else "")
+        text += (f"; smoothed over {smoothing.length * 1e3:.3g} mm (path.smoothing): the "
+                 f"path is {smoothing.deviation_rms * 1e3:.3f} mm rms from the points{lifted}, "
+                 f"at most {smoothing.deviation_max * 1e3:.3f} mm ({where})")
+        if smoothing.outliers:
+            text += f", {smoothing.outliers} outlier(s) left out"
+
     return text
 
 
