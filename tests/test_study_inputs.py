@@ -166,7 +166,7 @@ def test_a_worker_without_the_clients_points_file_runs_its_case_from_the_bytes_s
     # the client has read it, and the case runs from the copy the worker was sent.
     from distributed import Client, LocalCluster
 
-    from drake_pathfollow.studies.spec import ScenarioCase
+    from drake_pathfollow.studies.spec import INPUT_COPIES_DIR, ScenarioCase
 
     scan = Stroke(tmp_path / "scan.csv")
     original = scan.read_bytes()
@@ -179,7 +179,11 @@ def test_a_worker_without_the_clients_points_file_runs_its_case_from_the_bytes_s
         return content
 
     monkeypatch.setattr(ScenarioCase, "ReadInput", ReadThenRemove)
-    study = LoadStudySpec(_Spec(tmp_path, FILE_SPEC))
+    # Smoothed over less than the points' spacing supports, for a warning that names
+    # the file in the run.
+    with pytest.warns(UserWarning, match="path.smoothing 1 mm is less than"):
+        study = LoadStudySpec(_Spec(tmp_path, FILE_SPEC.replace(
+            "path.file: scan.csv}", "path.file: scan.csv, path.smoothing: 0.001}")))
     with LocalCluster(n_workers=1, processes=False, dashboard_address=":0") as cluster, \
             Client(cluster) as client:
         result, _ = sweep.RunSweep(study, tmp_path / "out", scheduler=client,
@@ -190,6 +194,10 @@ def test_a_worker_without_the_clients_points_file_runs_its_case_from_the_bytes_s
     assert record["result"]["metrics"]["path_completed"] is True
     # The record names the client's file; the worker read its copy of the same bytes.
     assert record["case"]["input_files"] == {str(scan): hashlib.sha256(original).hexdigest()}
+    # The run's warnings are in the result, naming the client's file, not the copy.
+    warned = record["result"]["warnings"]
+    assert any(w.startswith(f"{scan}: path.smoothing 1 mm is less than") for w in warned)
+    assert not any(INPUT_COPIES_DIR in w for w in warned), warned
     (case,) = study.cases
     copy = Path(case.WithInputs({case.InputKeys()[0]: original}).local_files[str(scan)])
     assert copy.name == "scan.csv" and copy.read_bytes() == original

@@ -18,6 +18,7 @@ import math
 import signal
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 
 from drake_pathfollow.runs.stop_signals import STOP_SIGNALS
@@ -28,9 +29,13 @@ _PROGRAM = "drake-pathfollow sweep"
 
 
 def RunScenarioCase(case: ScenarioCase) -> dict:
-    """The run of one case in a worker: ``{"metrics": ..., "error": None}``, or for a run
-    that stopped early its metrics so far and the error text. Anything else raised is
-    the engine's to record."""
+    """The run of one case in a worker: ``{"metrics": ..., "error": None, "warnings":
+    [...]}``, or for a run that stopped early its metrics so far and the error text.
+    Anything else raised is the engine's to record.
+
+    The run's warnings are kept in the result, each once and naming the client's files
+    (not the worker's copies of them), instead of printed by the worker as Python's raw
+    UserWarning lines: the client has said those of the spec's checks already."""
     # Here, not at the top: the CLI builds its parser from this module, and the
     # simulation stack (pydrake's systems, matplotlib) is for the workers.
     from drake_pathfollow.runs.simulate import SimulateScenario, SimulationError
@@ -38,11 +43,20 @@ def RunScenarioCase(case: ScenarioCase) -> dict:
     # The bytes the case id was made from, not whatever the file holds now.
     case.CheckInputFiles()
     scenario = case.LoadScenario()
-    try:
-        result = SimulateScenario(scenario, base_dir=case.base_dir, save_figures=False)
-        return {"metrics": result.metrics, "error": None}
-    except SimulationError as e:
-        return {"metrics": e.metrics or {}, "error": str(e)}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            result = SimulateScenario(scenario, base_dir=case.base_dir, save_figures=False)
+            outcome = {"metrics": result.metrics, "error": None}
+        except SimulationError as e:
+            outcome = {"metrics": e.metrics or {}, "error": str(e)}
+    said = []
+    for warning in caught:
+        text = case.NamingOriginals(str(warning.message))
+        if text not in said:
+            said.append(text)
+    outcome["warnings"] = said
+    return outcome
 
 
 def DefaultOutDir(spec_file: Path) -> Path:

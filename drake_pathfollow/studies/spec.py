@@ -166,6 +166,13 @@ class ScenarioCase:
                 "scenario_yaml": self.scenario_yaml,
                 "input_files": sorted(self.input_files.values())}
 
+    def NamingOriginals(self, text: str) -> str:
+        """``text`` with each of the worker's copies (local_files) named as the client's
+        file it is a copy of."""
+        for filename, copy in self.local_files.items():
+            text = text.replace(copy, filename)
+        return text
+
     def CheckInputFiles(self) -> None:
         """Raises ValueError naming a file the case reads whose bytes are not those the
         study was made with (changed since, or another file at that path on a worker
