@@ -155,3 +155,28 @@ def test_bad_speed(speed):
 def test_tolerance_out_of_range(tolerance):
     with pytest.raises(ValueError, match=r"tolerance must be in \[1e-10, 0.5\]"):
         DesiredPath.from_points(Arc(), SPEED, tolerance=tolerance)
+
+
+def _Circle(count, radius=0.02):
+    angle = np.linspace(0.0, 2 * np.pi, count)
+    return np.column_stack([0.36 + radius * np.cos(angle), radius * np.sin(angle),
+                            np.full(count, 0.12)])
+
+
+def test_a_loop_whose_last_point_misses_its_first_is_warned_as_open():
+    # A scanned loop whose last sample is a fresh one of its start, 0.06 mm from it
+    # (spacing 0.35 mm): followed as an open path with its ends not joined, unsaid
+    # before. Closed exactly, or an arc whose ends are far apart: nothing said.
+    points = _Circle(361)
+    points[-1, 1] += 6e-5
+    with pytest.warns(UserWarning, match=r"points: the last point \(index 360\) is 0\.06 "
+                                         r"mm from the first \(index 0\), less than half "
+                                         r"the points' median spacing 0\.349 mm: a loop\?"):
+        path = DesiredPath.from_points(points, 0.02)
+    assert not path.closed
+    # Nor a hairpin whose ends are near (its ends run against each other).
+    hairpin = np.concatenate([_Circle(181)[:91], _Circle(181)[:91][::-1] + [0, 0, 1e-4]])
+    for quiet in (_Circle(361), _Circle(361)[:300], hairpin[:-1]):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            DesiredPath.from_points(quiet, 0.02)

@@ -164,6 +164,8 @@ class DesiredPath:
         if closed:
             # The periodic splines need the seam's values bit-identical.
             points[-1] = points[0]
+        else:
+            validation.WarnNearlyClosed(points, kept_indices)
         validation.CheckNoReversal(points, kept_indices, closed)
 
         boundary = "periodic" if closed else "not-a-knot"

@@ -78,6 +78,12 @@ _GAP_SAMPLES = 64
 # file written with 17 significant digits repeats the point exactly; a gap of a billionth
 # of the path's length (a nanometre on a metre) is no gap a user can mean.
 CLOSED_PATH_RELATIVE_GAP = 1e-9
+# An open path whose last point is within this much of its median spacing of its first,
+# its ends running on into each other (directions within 60°), is warned about
+# (WarnNearlyClosed): a loop that was not closed. (Two spacings had named hairpins, a
+# figure eight and coarse test paths whose ends only happen to be near.)
+NEARLY_CLOSED_SPACINGS = 0.5
+NEARLY_CLOSED_COSINE = 0.5
 
 # The largest turn between consecutive chords (at one control point) that a path may
 # take. A cubic spline through a corner that turns by θ at one point slows to
@@ -195,6 +201,46 @@ def WarnGaps(points, indices=None):
         + ": is a stretch of the data missing? The tool follows the spline across it",
         stacklevel=4)
     return gaps
+
+
+def WarnNearlyClosed(points, indices=None) -> bool:
+    """Warns (warnings.warn) of an open path whose last point is within
+    NEARLY_CLOSED_SPACINGS of the median spacing of its first, and whose ends run on into
+    each other (NEARLY_CLOSED_COSINE), naming both rows: a
+    scanned loop whose last sample is a fresh one of its start is followed as an open
+    path, its ends not joined (a 3° turn of the tangent at the seam, smoothed), where
+    the first point repeated as the last closes it. Returns whether it warned.
+
+    Args:
+        points: (N, 3) float array without consecutive duplicates, metres, not closed
+            (IsClosed false).
+        indices: the index of each row in the user's input (to report), default 0..N-1.
+    """
+    if indices is None:
+        indices = np.arange(len(points))
+    chords = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    median = float(np.median(chords))
+    gap = float(np.linalg.norm(points[-1] - points[0]))
+    if not (len(points) >= 8 and gap <= NEARLY_CLOSED_SPACINGS * median):
+        return False
+    # A loop's ends run on into each other; a hairpin's, or a zig-zag's, whose ends only
+    # happen to be near, do not.
+    end, start = _Unit(points[-1] - points[-2]), _Unit(points[1] - points[0])
+    if float(np.dot(end, start)) < NEARLY_CLOSED_COSINE:
+        return False
+    warnings.warn(
+        f"{MessagePrefix()}points: the last point ({NameRows([indices[-1]])}) is "
+        f"{gap * 1e3:.3g} mm from the first ({NameRows([indices[0]])}), less than "
+        f"half the points' median spacing {median * 1e3:.3g} mm: "
+        "a loop? Repeat the first point as the last to close it (followed all the way "
+        "round, no seam); as it is, the path is open and its ends do not join",
+        stacklevel=4)
+    return True
+
+
+def _Unit(vector):
+    norm = float(np.linalg.norm(vector))
+    return vector / norm if norm > 0 else vector
 
 
 def _SplineOffChord(points, gaps):
