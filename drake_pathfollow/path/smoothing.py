@@ -135,8 +135,8 @@ def SmoothPoints(points, normals, length: float, *, closed: bool):
     spacing = MedianSpacing(points)
     # Knots closer than the points can support average nothing.
     length = max(length, min(MIN_SPACING_POINTS * spacing, MAX_SMOOTHING))
-    kept = ~_Outliers(points, closed) if len(points) > 2 * _OUTLIER_WINDOW else np.ones(
-        len(points), dtype=bool)
+    kept = (~_Outliers(points, closed, spacing) if len(points) > 2 * _OUTLIER_WINDOW
+            else np.ones(len(points), dtype=bool))
     for _ in range(_PARAMETER_PASSES):
         u = _ChordLength(fitted[:, :3])
         total = float(u[-1])
@@ -184,8 +184,8 @@ def _ChordLength(points):
                                                            axis=1))])
 
 
-def _Outliers(points, closed: bool):
-    """Which points are outliers: farther from the running median of the 5 around them
+def _Outliers(points, closed: bool, spacing: float):
+    """Which points (``spacing``: their MedianSpacing) are outliers: farther from the running median of the 5 around them
     (each coordinate's) than OUTLIER_FACTOR times both that distance's median over the
     21 points around (a bend moves many neighbours alike, a spike one or two) and its
     median over all. Judged on the points, before any fit: a fit bends towards a spike
@@ -199,7 +199,7 @@ def _Outliers(points, closed: bool):
     # A floor for points without noise, whose distances are their path's own geometry
     # (where a raster's pass meets its U-turn, 20 µm against none around): a tenth of
     # their spacing.
-    floor = _OUTLIER_FLOOR * MedianSpacing(rows)
+    floor = _OUTLIER_FLOOR * spacing
     outliers = distance > OUTLIER_FACTOR * np.maximum(np.maximum(local, np.median(distance)),
                                                       floor)
     return np.append(outliers, outliers[0]) if closed else outliers

@@ -9,7 +9,7 @@ import numpy as np
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.path.points_io import LoadPointsAndLines
 from drake_pathfollow.path.smoothing import (
-    MAX_SMOOTHING, MIN_SPACING_POINTS, OUTLIER_FACTOR, MedianSpacing, SmoothPoints)
+    MIN_SPACING_POINTS, OUTLIER_FACTOR, MedianSpacing, SmoothPoints)
 from drake_pathfollow.path.validation import (
     CheckGivenNormals, IsClosed, NamingRows, RowNames)
 from drake_pathfollow.scenario import (
@@ -149,14 +149,6 @@ def _SmoothedPointsAndRows(scenario, base_dir):
     if length == 0.0 or len(points) < 4 or not np.all(np.isfinite(points)):
         return points, normals, rows, None
     where = f"{rows.filename}: " if rows is not None else ScenarioErrorPrefix(scenario)
-    spacing = MedianSpacing(points)
-    least = min(MIN_SPACING_POINTS * spacing, MAX_SMOOTHING)
-    if length < least:
-        warnings.warn(
-            f"{where}path.smoothing {length * 1e3:.3g} mm is less than "
-            f"{MIN_SPACING_POINTS:g} of the points' spacings (a median "
-            f"{spacing * 1e3:.3g} mm apart), over which nothing is averaged: they are "
-            f"smoothed over {least * 1e3:.3g} mm", stacklevel=2)
     if normals is not None:
         if not np.all(np.isfinite(normals)):
             return points, normals, rows, None
@@ -166,6 +158,13 @@ def _SmoothedPointsAndRows(scenario, base_dir):
             CheckGivenNormals(normals)
     smoothed, smoothed_normals, report = SmoothPoints(points, normals, length,
                                                       closed=IsClosed(points))
+    if report.length > length:
+        # SmoothPoints widened it to the least the points support.
+        warnings.warn(
+            f"{where}path.smoothing {length * 1e3:.3g} mm is less than "
+            f"{MIN_SPACING_POINTS:g} of the points' spacings (a median "
+            f"{MedianSpacing(points) * 1e3:.3g} mm apart), over which nothing is "
+            f"averaged: they are smoothed over {report.length * 1e3:.3g} mm", stacklevel=2)
     if rows is not None:
         report = dataclasses.replace(report, farthest=rows.Name([report.farthest_index]))
     if report.outliers:

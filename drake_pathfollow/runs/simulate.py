@@ -417,7 +417,6 @@ def DescribePath(path: DesiredPath) -> str:
                  f"at most {smoothing.deviation_max * 1e3:.3f} mm ({where})")
         if smoothing.outliers:
             text += f", {smoothing.outliers} outlier(s) left out"
-
     return text
 
 
