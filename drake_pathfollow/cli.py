@@ -15,6 +15,7 @@ from drake_pathfollow.runs.stop_signals import STOP_SIGNALS
 from drake_pathfollow.scenario import (
     CONTROLLER_SCHEMES, CheckScenario, LoadScenario, Scenario, ScenarioError,
     ScenarioPointsFile, ScenarioWarningsOnce)
+from drake_pathfollow.spelled_units import SpelledWithUnit
 
 
 # --points-frame's choices: a points file in the world frame W, or in the workpiece
@@ -71,37 +72,32 @@ def _OutFolder(text: str) -> Path:
     return Path(text)
 
 
-def _NumberWithoutUnit(text: str, *, what: str, option: str, units, example: str) -> float:
-    """An option's number; one written with a unit of ``units`` ((name, scale), the
-    first the longer) is refused saying what to write, not with argparse's bare
-    "invalid float value"."""
+def _NumberWithoutUnit(text: str, *, what: str, option: str, si_unit: str,
+                       example: str) -> float:
+    """An option's number; one written with a unit of ``si_unit``'s quantity is refused
+    saying what to write, not with argparse's bare "invalid float value"."""
     try:
         return float(text)
     except ValueError:
         pass
-    number = text.strip().lower().replace(" ", "")
-    for unit, scale in units:
-        if number.endswith(unit):
-            try:
-                value = float(number[:-len(unit)]) * scale
-            except ValueError:
-                break
-            raise argparse.ArgumentTypeError(
-                f"{what}, without its unit: {option} {value:g} for {text}")
+    spelled = SpelledWithUnit(text, si_units=(si_unit,))
+    if spelled is not None:
+        raise argparse.ArgumentTypeError(
+            f"{what}, without its unit: {option} {spelled.si_value:g} for {text}")
     raise argparse.ArgumentTypeError(f"{what} ({example}), got {text!r}")
 
 
 def _Speed(text: str) -> float:
     """--speed's value: a number of m/s (10mm/s refused saying what to write)."""
     return _NumberWithoutUnit(text, what="the speed is a number of m/s", option="--speed",
-                              units=(("mm/s", 1e-3), ("m/s", 1.0)),
+                              si_unit="m/s",
                               example="0.01 for 10 mm/s")
 
 
 def _Length(text: str) -> float:
     """--smoothing's value: a number of metres (3mm refused saying what to write)."""
     return _NumberWithoutUnit(text, what="the length is a number of metres",
-                              option="--smoothing", units=(("mm", 1e-3), ("m", 1.0)),
+                              option="--smoothing", si_unit="m",
                               example="0.003 for 3 mm")
 
 

@@ -29,6 +29,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from drake_pathfollow.control.travel import HEADING_POLICIES, TRAVEL_MODES, TravelSettings
 from drake_pathfollow.path.generators import GENERATORS
 from drake_pathfollow.path.smoothing import MAX_SMOOTHING
+from drake_pathfollow.spelled_units import WithoutUnitHint
 from drake_pathfollow.yaml_input import ParseYaml, ReadYamlText, TaggedMapping, YamlInputError
 
 
@@ -573,8 +574,10 @@ _PLURALS = {float: "numbers", int: "integers", bool: "true or false", str: "stri
 
 def _CheckScalar(hint, value, name: str, where: str, *, finite: bool = True) -> None:
     if not _ScalarFits(hint, value):
-        raise ScenarioError(
-            f"{where}: '{name}' must be {_SCALARS[hint]}, got {_Clipped(repr(value))}")
+        # "5 mm" for a float: the refusal says what to write (0.005).
+        hint_text = WithoutUnitHint(value) if hint in (float, int) else ""
+        raise ScenarioError(f"{where}: '{name}' must be {_SCALARS[hint]}, got "
+                            f"{_Clipped(repr(value))}{hint_text}")
     # No field of a scenario means anything by .inf or .nan: refused here with the key,
     # not deep inside the run.
     if finite and hint is float and not _IsFinite(value):
