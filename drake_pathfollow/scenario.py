@@ -271,8 +271,8 @@ class EgmStation:
     # shared or virtual PC stalls for 20-50 ms now and then, and each hold costs a stop
     # and a ramp back to speed; a hung PC is held within 40 ms all the same.
     max_missed_cycles: int = 10
-    # Feedback supervision; a violation ends the run (zero speed at the last commanded
-    # position). A joint reported this far beyond its limits, rad:
+    # Feedback supervision; a violation ends the run (the last command braked to rest
+    # within the acceleration limits). A joint reported this far beyond its limits, rad:
     feedback_limit_margin: float = 0.05
     # ... or farther from the last commanded position than this, rad (5 deg), plus the
     # commanded speed times following_lag: an arm lags its command by about its speed

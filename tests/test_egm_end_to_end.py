@@ -298,13 +298,23 @@ def _CheckRefusedAtTheLastCommand(result, fake, match):
     metrics = result.metrics
     assert metrics is not None and not metrics["path_completed"]
     assert re.search(match, metrics["error"])
-    # The robot's last corrections: zero speed at one position, the last commanded.
+    # The robot's last corrections: zero speed at one position, the last commanded
+    # braked to rest; each slower than the one before by what the joints' acceleration
+    # allows in the robot cycles between them, never by a step to zero speed. Two
+    # corrections may fall into one robot cycle (a loaded PC): a cycle more of
+    # deceleration between two applied rows.
     log = fake.Log()
-    applied = np.flatnonzero(log["applied"] > 0.5)[-3:]
+    applied = np.flatnonzero(log["applied"] > 0.5)
     q_ref = np.column_stack([log[f"q_ref_{i}"] for i in range(1, 7)])[applied]
     v_ref = np.column_stack([log[f"v_ref_{i}"] for i in range(1, 7)])[applied]
-    assert not np.any(v_ref)
-    assert np.all(q_ref == q_ref[0])
+    assert not np.any(v_ref[-3:])
+    assert np.all(q_ref[-3:] == q_ref[-3])
+    moving = np.flatnonzero(np.any(v_ref != 0, axis=1))
+    braking = np.arange(moving[-1] - 1, len(v_ref)) if len(moving) else np.arange(0)
+    braking = braking[braking >= 0]
+    dt = np.diff(log["time"][applied][braking])[:, None]
+    dv = np.abs(np.diff(v_ref[braking], axis=0))
+    assert np.all(dv <= LIMITS.acceleration * (dt + 0.004) * 1.001), dv.max(axis=0)
 
 
 def test_a_feedback_jump_is_refused_not_chased(tmp_path):

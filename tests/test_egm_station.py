@@ -202,24 +202,41 @@ def test_abort_after_abort_timeout_of_silence():
     (math.radians(1e9), SupervisorReason.kFeedbackOutOfRange, "joint 6 at"),
     (0.6 + math.radians(30.0), SupervisorReason.kFeedbackJump, "joint 6 reading jumped by 29.9"),
 ])
-def test_bad_feedback_stops_at_the_last_command_with_zero_speed(reading, reason, text):
+def test_bad_feedback_stops_braking_the_last_command_to_rest(reading, reason, text):
     h = _Running()
     v = np.full(6, 0.1)
     h.Tick(reference=Q0 + v * T, velocity=v, reported=Q0 + v * T)
     q_commanded = h.Out("position_command")
+    v_commanded = h.Out("velocity_command")
     q_good = h.Out("position_measured")
     bad = q_good.copy()
     bad[5] = reading
     h.Tick(reported=bad, reference=q_commanded + v * T, velocity=v)
     assert h.State() == (SupervisorState.kStopped, reason)
     assert text in h.supervisor.Describe(h.context)
-    np.testing.assert_array_equal(h.Out("position_command"), q_commanded)
-    np.testing.assert_array_equal(h.Out("velocity_command"), np.zeros(6))
+    # The last command decelerates at the acceleration limits, from where and how fast
+    # it went (not a step to zero speed: up to 10 times the limit on an independent
+    # robot side), and never towards the reading.
+    a = LIMITS.acceleration
+    np.testing.assert_allclose(h.Out("velocity_command"), np.maximum(v_commanded - a * T, 0),
+                               rtol=1e-12)
+    np.testing.assert_allclose(h.Out("position_command"),
+                               q_commanded + h.Out("velocity_command") * T, rtol=0,
+                               atol=0.5 * a.max() * T * T)
     # The chain never sees the bad reading.
     np.testing.assert_array_equal(h.Out("position_measured"), q_good)
-    # Final: good feedback afterwards changes nothing.
-    h.Tick(reported=q_good)
-    assert h.State()[0] == SupervisorState.kStopped
+    # Final: good feedback afterwards changes nothing; the command comes to rest by the
+    # braking distance v²/2a at most.
+    speeds = [v_commanded, h.Out("velocity_command")]
+    for _ in range(10):
+        h.Tick(reported=q_good, reference=Q0, velocity=v)
+        assert h.State()[0] == SupervisorState.kStopped
+        speeds.append(h.Out("velocity_command"))
+    steps = np.abs(np.diff(np.array(speeds), axis=0))
+    assert np.all(steps <= a * T * (1 + 1e-12))
+    assert not np.any(speeds[-1])
+    travel = h.Out("position_command") - q_commanded
+    assert np.all(travel >= 0) and np.all(travel <= v_commanded ** 2 / (2 * a) + a * T * T)
 
 
 def test_a_reading_that_wanders_from_the_command_is_a_following_error():
@@ -233,9 +250,9 @@ def test_a_reading_that_wanders_from_the_command_is_a_following_error():
     assert h.State() == (SupervisorState.kStopped, SupervisorReason.kFollowingError)
     assert "joint 3" in h.supervisor.Describe(h.context)
     # The reading may be the fault (a resolver's drift as much as an arm that lags): the
-    # stop holds the last command, never steps to the reading 0.051 rad away (2.9 deg in
-    # one cycle, where the speed cap allows 0.28), and the chain keeps the last
-    # accepted reading.
+    # stop holds the last command (at rest here: nothing to brake), never steps to the
+    # reading 0.051 rad away (2.9 deg in one cycle, where the speed cap allows 0.28), and
+    # the chain keeps the last accepted reading.
     np.testing.assert_array_equal(h.Out("position_command"), Q0)
     np.testing.assert_array_equal(h.Out("velocity_command"), np.zeros(6))
     np.testing.assert_array_equal(h.Out("position_measured"),
@@ -379,8 +396,11 @@ def test_readings_frozen_while_the_command_moves_on_are_a_fault():
     text = h.supervisor.Describe(h.context)
     # Repeated since the first reading (tick 0): 68 cycles.
     assert f"joint 2 reading has not changed for {68 * T:.3f} s" in text
-    np.testing.assert_array_equal(h.Out("position_command"), last_command)
-    np.testing.assert_array_equal(h.Out("velocity_command"), np.zeros(6))
+    # The command brakes from where it was, at the acceleration limit (FAULT_REASONS).
+    a = LIMITS.acceleration[1]
+    assert h.Out("velocity_command")[1] == pytest.approx(max(v[1] - a * T, 0.0))
+    assert h.Out("position_command")[1] == pytest.approx(
+        last_command[1] + h.Out("velocity_command")[1] * T)
 
 
 def test_one_frozen_joint_among_moving_ones_is_a_fault():

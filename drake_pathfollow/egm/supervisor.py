@@ -7,11 +7,11 @@ Between the control chain and the robot sits one system that trusts neither:
   speed limit allows, or is more than its following bound from the last command
   (``max_following_error`` plus the command's speed times ``following_lag``: a robot
   lags its command by about its speed times its lag) ends the run, with a reason naming
-  the joint and the values. Each stops at zero speed at the last *commanded* position,
-  never at the reading: a following error may as well be a reading that drifted (a
-  resolver's offset) as an arm that lags, and a stop that stepped the command to a
-  drifted reading would move the arm by the drift in one cycle (an independent robot
-  side: 5.2 deg on joint 3, the tool 43 mm, in 4 ms). The chain never sees a rejected
+  the joint and the values. Each brakes the last *commanded* motion to rest within the
+  acceleration limits (FAULT_REASONS), never towards the reading: a following error may
+  as well be a reading that drifted (a resolver's offset) as an arm that lags, and a
+  stop that stepped the command to a drifted reading would move the arm by the drift in
+  one cycle (an independent robot side: 5.2 deg on joint 3, the tool 43 mm, in 4 ms). The chain never sees a rejected
   reading: ``position_measured`` is the last accepted one. A first reading beyond a
   joint's limit, even inside the margin, is refused before anything is commanded
   (kStartBeyondLimit): clipped into the limits, the first command would step there
@@ -143,8 +143,12 @@ class SupervisorReason(enum.IntEnum):
     kStartBeyondLimit = 17
 
 
-# Faults stop at once at zero speed at the last command (braking would move on a plan
-# made from bad data). Other stops brake to rest, but kRobotNotRunning's (_Command).
+# The stops for what the feedback or the chain got wrong. Each brakes the last command
+# to rest within the acceleration limits, as every other stop but kRobotNotRunning's
+# (_Command): that command was made from readings accepted before the fault, and braking
+# needs nothing more. A step to zero speed instead asked the arm for up to 10 times its
+# acceleration (an independent robot side: 13179 deg/s² on joint 6 from 52.7 deg/s).
+# kStartBeyondLimit comes before any command (nothing to brake).
 FAULT_REASONS = (SupervisorReason.kInvalidReference, SupervisorReason.kFeedbackNotFinite,
                  SupervisorReason.kFeedbackOutOfRange, SupervisorReason.kFeedbackJump,
                  SupervisorReason.kFollowingError, SupervisorReason.kFeedbackFrozen,
@@ -812,11 +816,11 @@ class EgmSupervisor(LeafSystem):
             step = self._speed_limit * h
             q_next = np.clip(target, q - step, q + step)
             v_next = np.zeros(NUM_JOINTS)
-        elif state == SupervisorState.kStopped and reason in FAULT_REASONS:
-            q_next, v_next = q, np.zeros(NUM_JOINTS)
-        elif reason == SupervisorReason.kNoMessageYet:
+        elif reason in (SupervisorReason.kNoMessageYet, SupervisorReason.kStartBeyondLimit):
+            # No command yet (the arm's own position, at rest).
             q_next, v_next = q, np.zeros(NUM_JOINTS)
         else:
+            # A hold, or a stop (a fault's too): decelerate to rest (FAULT_REASONS).
             q_next, v_next = BrakeStep(q, v, self._acceleration, h, self._lower,
                                        self._upper)
         discrete_state.set_value(self._q_command, q_next)
