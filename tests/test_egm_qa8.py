@@ -192,12 +192,25 @@ def test_a_superseded_jump_is_said_with_its_joint_and_bound():
 
 
 def test_a_superseded_reading_within_its_joints_reach_does_not_stop():
-    # 1 deg in a cycle is within every joint's reach at 4 ms (the slowest, 250 deg/s at
-    # 1.5 times: 1.5 deg a cycle): a backlog of a moving arm is no jump.
+    # 0.1 deg in a cycle, and back, is within every joint's reach at rest: its speed
+    # changed at twice its acceleration limit (15 rad/s² for joints 1-3) over two cycles
+    # moves it (2 × 15 × 0.008) × 0.004 rad + JUMP_SLACK (2 mrad) = 0.17 deg in one. A
+    # backlog of readings within that is no jump (1 deg, 0.017 rad, is: the speed limit
+    # alone allowed it until an independent robot side showed the chain chasing it).
+    cell = Cell(np.zeros(6))
+    try:
+        _StepOnADrainOfTwo(cell, q=Q0 + np.deg2rad(0.1))
+        assert cell.Supervisor()[0] != SupervisorState.kStopped
+    finally:
+        cell.Close()
+
+
+def test_a_superseded_reading_beyond_its_joints_reach_from_rest_stops():
     cell = Cell(np.zeros(6))
     try:
         _StepOnADrainOfTwo(cell, q=Q0 + np.deg2rad(1.0))
-        assert cell.Supervisor()[0] != SupervisorState.kStopped
+        assert cell.Supervisor() == (SupervisorState.kStopped,
+                                     SupervisorReason.kFeedbackJump)
     finally:
         cell.Close()
 

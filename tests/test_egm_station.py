@@ -19,8 +19,8 @@ from drake_pathfollow.station.egm_station import (
 from drake_pathfollow.egm.messages import MakeEgmRobot, ParseEgmRobot, ParseEgmSensor
 from drake_pathfollow.egm.readiness import CheckRobotReady
 from drake_pathfollow.egm.supervisor import (
-    COMMAND_OFFSET, FROZEN_FEEDBACK_TIME, FROZEN_FEEDBACK_TRAVEL, EgmSupervisor,
-    SupervisorReason, SupervisorState)
+    COMMAND_OFFSET, FROZEN_FEEDBACK_TIME, FROZEN_FEEDBACK_TRAVEL, JUMP_ACCELERATION_FACTOR,
+    JUMP_SLACK, EgmSupervisor, SupervisorReason, SupervisorState)
 from drake_pathfollow.egm.tick_source import EgmTick
 from drake_pathfollow.egm.udp_transport import EgmUdpTransport
 from drake_pathfollow.models import GetRobotLimits, MakeRobotPlant
@@ -113,14 +113,16 @@ def test_references_pass_and_every_unsafe_one_is_clamped_and_counted():
     np.testing.assert_allclose(h.Out("position_command")[0], q[0] + cap[0] * T, rtol=1e-12)
     np.testing.assert_array_equal(h.Out("velocity_command"), cap)
     # Beyond the lower joint limit: the command stops at the limit.
-    low = h.Out("position_command")
-    beyond = low.copy()
+    beyond = Q0.copy()
     beyond[2] = LIMITS.position_lower[2] - 0.5
     h2 = _Running()
+    towards = np.zeros(6)
+    towards[2] = -10.0
     for _ in range(1000):
-        # The arm follows (no following error); the command walks at the cap.
-        h2.Tick(reference=beyond, velocity=np.zeros(6),
-                reported=h2.Out("position_command"))
+        # The arm follows (no following error); the command walks at the cap, its speed
+        # reference saying so (a reading that went from rest to the cap in one cycle
+        # without it would be a jump).
+        h2.Tick(reference=beyond, velocity=towards, reported=h2.Out("position_command"))
     assert h2.Out("position_command")[2] == LIMITS.position_lower[2]
     assert h.supervisor.Counts(h.context)["clamped_cycles"] == 1
 
@@ -237,6 +239,52 @@ def test_bad_feedback_stops_braking_the_last_command_to_rest(reading, reason, te
     assert not np.any(speeds[-1])
     travel = h.Out("position_command") - q_commanded
     assert np.all(travel >= 0) and np.all(travel <= v_commanded ** 2 / (2 * a) + a * T * T)
+
+
+def test_a_reading_that_steps_faster_than_its_joint_was_moving_is_a_jump():
+    # Joint 2 moves at 0.3 rad/s (17 deg/s), its readings a cycle behind its command;
+    # then one reading is 1 deg (17.5 mrad) farther on. Its speed limit alone would
+    # allow 1.5 × 4.36 rad/s × 4 ms + 2 mrad = 28 mrad; the joint moving at 0.3 rad/s
+    # and changing speed at most 2 × 15 rad/s² over the two cycles can move
+    # (0.3 + 30 × 0.008) × 0.004 + 0.002 = 4.2 mrad.
+    h = _Running()
+    v = np.array([0.0, 0.3, 0.0, 0.0, 0.0, 0.0])
+    for k in range(1, 10):
+        h.Tick(reference=Q0 + v * T * k, velocity=v, reported=Q0 + v * T * (k - 1))
+        assert h.State()[0] == SupervisorState.kOk, k
+    bad = Q0 + v * T * 9
+    bad[1] += math.radians(1.0)
+    h.Tick(reference=Q0 + v * T * 10, velocity=v, reported=bad)
+    assert h.State() == (SupervisorState.kStopped, SupervisorReason.kFeedbackJump)
+    a = LIMITS.acceleration[1]
+    bound = (0.3 + JUMP_ACCELERATION_FACTOR * a * 2 * T) * T + JUMP_SLACK
+    assert f"jumped by {math.degrees(0.3 * T + math.radians(1.0)):.3f} deg" in (
+        h.supervisor.Describe(h.context))
+    assert f"more than the {math.degrees(bound):.3f} deg it can move" in (
+        h.supervisor.Describe(h.context))
+
+
+@pytest.mark.parametrize("acceleration_factor", [1.0, 1.9])
+def test_a_joint_speeding_up_and_stopping_at_its_acceleration_limit_is_no_jump(
+        acceleration_factor):
+    # Every joint accelerates from rest, cruises, brakes and reverses at up to 1.9 times
+    # its acceleration limit (a servo overshooting its command), its readings a cycle
+    # behind the command, one message in five lost: never a jump.
+    h = _Running()
+    a = acceleration_factor * LIMITS.acceleration
+    cruise = 0.9 * h.supervisor.speed_limit()  # the commands' cap: 70 deg/s
+    q, v = Q0.copy(), np.zeros(6)
+    readings = []
+    for k in range(1, 160):
+        target = cruise if k < 60 else -cruise
+        v_next = np.clip(target, v - a * T, v + a * T)
+        q = q + 0.5 * (v + v_next) * T
+        v = v_next
+        readings.append(q.copy())
+        lost = k % 5 == 0
+        h.Tick(reference=q, velocity=v, reported=readings[-2] if k > 1 else Q0,
+               fresh=not lost)
+        assert h.State()[0] == SupervisorState.kOk, (k, h.supervisor.Describe(h.context))
 
 
 def test_a_reading_that_wanders_from_the_command_is_a_following_error():

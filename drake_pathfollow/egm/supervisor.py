@@ -93,6 +93,13 @@ RESUME_TOLERANCE = 1e-3
 # speed can exceed the model's nominal limit slightly, and encoders are quantised.
 JUMP_SPEED_FACTOR = 1.5
 JUMP_SLACK = 2e-3
+# With two readings accepted before it, a reading may also move no farther than the
+# joint's speed over them, changed at this many times its acceleration limit over the
+# time since the first (a lagging servo may overshoot the command's acceleration), and
+# JUMP_SLACK. The speed limit alone let a joint moving at 17 deg/s read 1.5 deg more in
+# one 4 ms message (375 deg/s) and the chain chase it: the tool 10.9 mm off the path on
+# an independent robot side while the run reported 0.48 mm rms. Now about 0.2 deg.
+JUMP_ACCELERATION_FACTOR = 2.0
 # A joint's reading that stays bit-identical while its command has moved on by more than
 # this (rad), for this long (s), is frozen: a robot following with any lag ABB's
 # controllers have (10-20 ms, some 150 ms with a low-pass filter) has moved by then, and
@@ -451,6 +458,8 @@ class EgmSupervisor(LeafSystem):
         self._lower_list = self._lower.tolist()
         self._upper_list = self._upper.tolist()
         self._jump_speed_list = (JUMP_SPEED_FACTOR * self._model_speed).tolist()
+        self._jump_acceleration_list = (
+            JUMP_ACCELERATION_FACTOR * self._acceleration).tolist()
         self._speed_limit_list = self._speed_limit.tolist()
         n = NUM_JOINTS
         self._reference = self.DeclareVectorInputPort("position_reference", n)
@@ -463,6 +472,9 @@ class EgmSupervisor(LeafSystem):
         self._q_command = self.DeclareDiscreteState(q0)
         self._v_command = self.DeclareDiscreteState(n)
         self._q_accepted = self.DeclareDiscreteState(q0)
+        # The reading accepted before the last one, after its time (NaN: none yet): the
+        # joints' speed for the jump bound (JUMP_ACCELERATION_FACTOR).
+        self._accepted_before = self.DeclareDiscreteState(np.full(1 + n, math.nan))
         self._frozen = self.DeclareDiscreteState(np.full(3 * n, math.nan))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._Decide)
         self.DeclarePeriodicDiscreteUpdateEvent(period, command_offset, self._Command)
@@ -558,13 +570,34 @@ class EgmSupervisor(LeafSystem):
             return None
         return self._JumpFault(
             values, context.get_discrete_state(self._q_accepted).get_value().tolist(),
-            dt_accepted)
+            dt_accepted, self._AcceptedBefore(context, mode),
+            context.get_discrete_state(self._v_command).get_value().tolist())
 
-    def _JumpFault(self, q: list, q_accepted: list, dt_accepted: float):
+    def _AcceptedBefore(self, context, mode) -> tuple[float, list] | None:
+        """(dt, q): the reading accepted before the last one, dt s before it, or None."""
+        before = context.get_discrete_state(self._accepted_before).get_value().tolist()
+        dt = mode.last_accepted_time - before[0]
+        return (dt, before[1:]) if dt > 0 else None
+
+    def _JumpFault(self, q: list, q_accepted: list, dt_accepted: float, before=None,
+                   v_command=None):
         """(kFeedbackJump, joint, jump, bound) when a joint's reading moved from the
-        accepted one farther than its speed allows over dt_accepted, else None."""
+        accepted one farther than it can over dt_accepted, else None: farther than its
+        speed limit allows, or (``before``: (dt, q) of the reading accepted before that
+        one, see _AcceptedBefore) than its speed over those two readings or its
+        commanded speed (``v_command``), the faster, changed at
+        JUMP_ACCELERATION_FACTOR times its acceleration limit, allows."""
         jump = [abs(a - b) for a, b in zip(q, q_accepted)]
-        reach = [speed * dt_accepted + JUMP_SLACK for speed in self._jump_speed_list]
+        reach = [speed * dt_accepted for speed in self._jump_speed_list]
+        if before is not None:
+            dt_before, q_before = before
+            change = dt_before + dt_accepted
+            for i, acceleration in enumerate(self._jump_acceleration_list):
+                speed = abs(q_accepted[i] - q_before[i]) / dt_before
+                if v_command is not None:
+                    speed = max(speed, abs(v_command[i]))
+                reach[i] = min(reach[i], (speed + acceleration * change) * dt_accepted)
+        reach = [r + JUMP_SLACK for r in reach]
         worst = _WorstExcess(jump, reach)
         if jump[worst] > reach[worst]:
             return SupervisorReason.kFeedbackJump, worst, jump[worst], reach[worst]
@@ -589,7 +622,7 @@ class EgmSupervisor(LeafSystem):
     # --- the checks ------------------------------------------------------------------
 
     def _FeedbackFault(self, q, q_accepted, dt_accepted, q_command, v_command,
-                       first: bool):
+                       first: bool, before=None):
         """(reason, joint, value, bound) of the first thing wrong with a reading, or
         None (the vectors as lists of floats)."""
         absurd = self._AbsurdReading(q)
@@ -608,7 +641,7 @@ class EgmSupervisor(LeafSystem):
                     return SupervisorReason.kStartBeyondLimit, i, q[i], upper[i]
             return None
         if math.isfinite(dt_accepted):
-            jump = self._JumpFault(q, q_accepted, dt_accepted)
+            jump = self._JumpFault(q, q_accepted, dt_accepted, before, v_command)
             if jump is not None:
                 return jump
         error = [abs(a - b) for a, b in zip(q, q_command)]
@@ -689,7 +722,7 @@ class EgmSupervisor(LeafSystem):
                         v_command.tolist())
             fault = self._FeedbackFault(readings[0], readings[1],
                                         now - mode.last_accepted_time, *readings[2:],
-                                        first)
+                                        first, self._AcceptedBefore(context, mode))
             if fault is None and not first:
                 frozen = context.get_discrete_state(self._frozen).get_value().tolist()
                 fault = self._FrozenFault(frozen, *readings, now,
@@ -701,6 +734,9 @@ class EgmSupervisor(LeafSystem):
                 discrete_state.set_value(self._mode, mode.vector)
                 return
             discrete_state.set_value(self._q_accepted, q)
+            if not first:
+                discrete_state.set_value(self._accepted_before,
+                                         [mode.last_accepted_time] + readings[1])
             mode.last_accepted_time = now
             if first:
                 # The first message: the command starts where the arm stands.
