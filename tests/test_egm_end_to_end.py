@@ -299,22 +299,25 @@ def _CheckRefusedAtTheLastCommand(result, fake, match):
     assert metrics is not None and not metrics["path_completed"]
     assert re.search(match, metrics["error"])
     # The robot's last corrections: zero speed at one position, the last commanded
-    # braked to rest; each slower than the one before by what the joints' acceleration
-    # allows in the robot cycles between them, never by a step to zero speed. Two
-    # corrections may fall into one robot cycle (a loaded PC): a cycle more of
-    # deceleration between two applied rows.
+    # braked to rest: from the speed it had when its last deceleration began, over at
+    # least the time the joints' acceleration needs, never by a step to zero speed.
+    # (Over that stretch, not per correction: a loaded PC's answers may fall several
+    # into one robot cycle, each a braking step.)
     log = fake.Log()
     applied = np.flatnonzero(log["applied"] > 0.5)
     q_ref = np.column_stack([log[f"q_ref_{i}"] for i in range(1, 7)])[applied]
     v_ref = np.column_stack([log[f"v_ref_{i}"] for i in range(1, 7)])[applied]
+    t = log["time"][applied]
     assert not np.any(v_ref[-3:])
     assert np.all(q_ref[-3:] == q_ref[-3])
-    moving = np.flatnonzero(np.any(v_ref != 0, axis=1))
-    braking = np.arange(moving[-1] - 1, len(v_ref)) if len(moving) else np.arange(0)
-    braking = braking[braking >= 0]
-    dt = np.diff(log["time"][applied][braking])[:, None]
-    dv = np.abs(np.diff(v_ref[braking], axis=0))
-    assert np.all(dv <= LIMITS.acceleration * (dt + 0.004) * 1.001), dv.max(axis=0)
+    speed = np.abs(v_ref).max(axis=1)
+    rest = int(np.flatnonzero(speed > 0)[-1]) + 1 if np.any(speed > 0) else 0
+    start = rest
+    while start > 0 and speed[start - 1] >= speed[start]:
+        start -= 1
+    needed = np.abs(v_ref[start]) / LIMITS.acceleration
+    assert np.all(needed <= (t[rest] - t[start] + 0.004) * 1.001), (
+        needed, t[rest] - t[start])
 
 
 def test_a_feedback_jump_is_refused_not_chased(tmp_path):

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from drake_pathfollow.egm.driven_loop import RunAborted
+from drake_pathfollow.egm.supervisor import SupervisorReason, SupervisorState
 from drake_pathfollow.egm.messages import MakeEgmRobot, ParseEgmRobot
 from drake_pathfollow.egm.readiness import (
     ROBOT_READY, CheckRobotReady, DescribeRobotReady, RobotNotReadyReasons)
@@ -109,3 +110,46 @@ def test_a_stop_on_an_undefined_state_mid_run_names_the_value_received():
     text = str(aborted.value)
     assert "the robot stopped following mid-run" in text
     assert "mciState MCI_UNDEFINED" in text and "MCI_STOPPED" not in text
+
+
+# --- CollisionInfo ---------------------------------------------------------------------
+
+
+def test_a_collision_is_read_and_keeps_the_robot_from_starting():
+    assert not ParseEgmRobot(Message(3)).collision  # CollisionInfo left out
+    clear = MakeEgmRobot(seqno=3, tm_ms=12, position=Q0, collision=False)
+    assert clear.HasField("CollisionInfo") and not ParseEgmRobot(clear).collision
+    hit = MakeEgmRobot(seqno=3, tm_ms=12, position=Q0, collision=True)
+    status = ParseEgmRobot(hit)
+    assert status.collision
+    with pytest.raises(RuntimeError, match=r"robot not ready .*the controller reports a "
+                                           r"collision \(CollisionInfo\.collsionTriggered"):
+        CheckRobotReady(status)
+
+
+def test_a_collision_mid_run_stops_the_run_saying_so():
+    # An independent robot side reported collsionTriggered for the rest of the path: the
+    # PC followed the whole path and said nothing (and with the arm stopped, ran its
+    # command 5.6 deg ahead for 0.74 s before the following error stopped it).
+    cell = Cell(np.zeros(6))
+    try:
+        cell.Start()
+        for k in range(1, 4):
+            cell.At(k * T, k, 4 * k)
+        assert cell.Supervisor()[0] == SupervisorState.kOk
+        cell.clock.now = T0 + 4 * T
+        SendRaw(cell, MakeEgmRobot(seqno=4, tm_ms=16, position=Q0, collision=True))
+        cell.loop.Step()
+        assert cell.Supervisor() == (SupervisorState.kStopped,
+                                     SupervisorReason.kRobotNotRunning)
+        with pytest.raises(RunAborted) as aborted:
+            for k in range(5, 40):
+                cell.clock.now = T0 + k * T
+                SendRaw(cell, MakeEgmRobot(seqno=k, tm_ms=4 * k, position=Q0,
+                                           collision=True))
+                cell.loop.Step()
+    finally:
+        cell.Close()
+    text = str(aborted.value)
+    assert "the robot stopped following mid-run" in text
+    assert "the controller reports a collision (CollisionInfo.collsionTriggered)" in text

@@ -349,13 +349,14 @@ def test_a_stop_request_brakes_to_rest():
     assert np.all(np.diff(np.abs(np.array(speeds)), axis=0) <= 1e-15)
 
 
-# robot_running: motors_on, rapid_running, mci_running.
-RUNNING = np.ones(3)
+# robot_running: motors_on, rapid_running, mci_running, collision_free.
+RUNNING = np.ones(4)
 
 
 @pytest.mark.parametrize("off, text", [
     (0, "motors are off"), (1, "the RAPID program is not running"),
-    (2, "EGM motion is not running")])
+    (2, "EGM motion is not running"),
+    (3, "the controller reports a collision (CollisionInfo.collsionTriggered)")])
 def test_a_robot_that_stops_following_mid_run_stops_the_command_where_the_arm_stands(
         off, text):
     h = Ticked()
@@ -417,7 +418,7 @@ def test_a_robot_not_yet_running_is_waited_for_not_stopped():
     # The PC answers at rest while the robot is brought to EGM (run_on_robot waits for
     # robot_ready): those messages say "not running" and must not end the run.
     h = Ticked()
-    waiting = np.array([1.0, 1.0, 0.0])
+    waiting = np.array([1.0, 1.0, 0.0, 1.0])
     for _ in range(5):
         h.Tick(running=waiting)
         assert h.State() == (SupervisorState.kOk, SupervisorReason.kNone)

@@ -89,7 +89,8 @@ import numpy as np
 from pydrake.systems.analysis import InitializeParams
 
 from drake_pathfollow.control.braking import BrakeStep
-from drake_pathfollow.egm.messages import MakeEgmSensor, ParseEgmRobot, egm_pb2
+from drake_pathfollow.egm.messages import (
+    CollisionTriggered, MakeEgmSensor, ParseEgmRobot, egm_pb2)
 from drake_pathfollow.egm.readiness import (
     NO_MESSAGE_YET, DescribeRobotReady, RobotStatusNotReadyReasons)
 from drake_pathfollow.egm.supervisor import (
@@ -1216,7 +1217,8 @@ def _StatesRunning(message) -> bool:
             and (not message.HasField("mciState")
                  or message.mciState.state == _MCI_RUNNING)
             and (not message.HasField("rapidExecState")
-                 or message.rapidExecState.state == _RAPID_RUNNING))
+                 or message.rapidExecState.state == _RAPID_RUNNING)
+            and not CollisionTriggered(message))
 
 
 class GarbageCollectorPaused:

@@ -37,6 +37,9 @@ class RobotStatus:
     motor_state: str | None = None
     mci_state: str | None = None
     rapid_exec_state: str | None = None
+    # CollisionInfo.collsionTriggered (the protocol's spelling): the controller's
+    # collision detection has triggered. False when the message does not carry it.
+    collision: bool = False
 
 
 @dataclass(frozen=True)
@@ -56,8 +59,9 @@ class SensorCommand:
 def MakeEgmRobot(*, seqno: int, tm_ms: int, position, p_WE=None, quaternion_WE=None,
                  motors_on: bool = True, mci_running: bool = True,
                  rapid_running: bool = True, convergence_met: bool = False,
-                 utilization: float = 0.0) -> EgmRobot:
-    """An EgmRobot datagram as the controller sends it (joints in degrees, mm)."""
+                 utilization: float = 0.0, collision: bool | None = None) -> EgmRobot:
+    """An EgmRobot datagram as the controller sends it (joints in degrees, mm);
+    ``collision`` None leaves CollisionInfo out (older RobotWare)."""
     message = EgmRobot()
     message.header.seqno = int(seqno)
     message.header.tm = int(tm_ms)
@@ -78,6 +82,8 @@ def MakeEgmRobot(*, seqno: int, tm_ms: int, position, p_WE=None, quaternion_WE=N
                                     else egm_pb2.EgmRapidCtrlExecState.RAPID_STOPPED)
     message.mciConvergenceMet = bool(convergence_met)
     message.utilizationRate = float(utilization)
+    if collision is not None:
+        message.CollisionInfo.collsionTriggered = bool(collision)
     return message
 
 
@@ -117,7 +123,15 @@ def ParseEgmRobot(message: EgmRobot, num_joints: int = 6, *,
         motor_state=_StateName(message, "motorState", egm_pb2.EgmMotorState.MotorStateType),
         mci_state=_StateName(message, "mciState", egm_pb2.EgmMCIState.MCIStateType),
         rapid_exec_state=_StateName(message, "rapidExecState",
-                                    egm_pb2.EgmRapidCtrlExecState.RapidCtrlExecStateType))
+                                    egm_pb2.EgmRapidCtrlExecState.RapidCtrlExecStateType),
+        collision=CollisionTriggered(message))
+
+
+def CollisionTriggered(message: EgmRobot) -> bool:
+    """Whether ``message`` says the controller's collision detection has triggered
+    (CollisionInfo.collsionTriggered; False when it does not carry CollisionInfo)."""
+    return (message.HasField("CollisionInfo")
+            and bool(message.CollisionInfo.collsionTriggered))
 
 
 def _StateName(message: EgmRobot, field: str, enum) -> str | None:

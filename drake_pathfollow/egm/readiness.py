@@ -25,6 +25,10 @@ _OFF = {"motorState": "MOTORS_OFF", "rapidExecState": "RAPID_STOPPED",
         "mciState": "MCI_STOPPED"}
 
 ROBOT_READY = "robot ready: motors on, EGM and RAPID running"
+# A collision the controller reports: the arm was stopped against something, or is
+# about to be; the PC must not push its command on into it.
+COLLISION_REASON = ("the controller reports a collision (CollisionInfo.collsionTriggered): "
+                    "its collision detection triggered")
 
 
 def _Reason(field: str, off_text: str, not_running_text: str, running: str,
@@ -41,17 +45,22 @@ def _Reason(field: str, off_text: str, not_running_text: str, running: str,
 def RobotNotReadyReasons(*, motors_on: bool, rapid_running: bool, mci_running: bool,
                          motor_state: str | None = None,
                          rapid_exec_state: str | None = None,
-                         mci_state: str | None = None) -> list[str]:
+                         mci_state: str | None = None,
+                         collision: bool = False) -> list[str]:
     """What keeps a robot reporting these flags from moving under EGM (empty: ready).
     ``*_state``: the value received (RobotStatus's), named in the reason; without it
-    the reason says only that the state was not the running one."""
+    the reason says only that the state was not the running one. ``collision``: the
+    message reports a collision (RobotStatus.collision)."""
     flags = {"motors_on": motors_on, "rapid_running": rapid_running,
              "mci_running": mci_running}
     states = {"motor_state": motor_state, "rapid_exec_state": rapid_exec_state,
               "mci_state": mci_state}
-    return [_Reason(field, off_text, not_running_text, running, states[state])
-            for flag, state, field, running, off_text, not_running_text, _ in _STATES
-            if not flags[flag]]
+    reasons = [_Reason(field, off_text, not_running_text, running, states[state])
+               for flag, state, field, running, off_text, not_running_text, _ in _STATES
+               if not flags[flag]]
+    if collision:
+        reasons.append(COLLISION_REASON)
+    return reasons
 
 
 def RobotStatusNotReadyReasons(status: RobotStatus) -> list[str]:
@@ -60,7 +69,8 @@ def RobotStatusNotReadyReasons(status: RobotStatus) -> list[str]:
     return RobotNotReadyReasons(
         motors_on=status.motors_on, rapid_running=status.rapid_running,
         mci_running=status.mci_running, motor_state=status.motor_state,
-        rapid_exec_state=status.rapid_exec_state, mci_state=status.mci_state)
+        rapid_exec_state=status.rapid_exec_state, mci_state=status.mci_state,
+        collision=status.collision)
 
 
 def DescribeRobotReady(status: RobotStatus) -> str:

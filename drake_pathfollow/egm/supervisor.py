@@ -96,7 +96,10 @@ JUMP_SLACK = 2e-3
 # With two readings accepted before it, a reading may also move no farther than the
 # joint's speed over them, changed at this many times its acceleration limit over the
 # time since the first (a lagging servo may overshoot the command's acceleration), and
-# JUMP_SLACK. The speed limit alone let a joint moving at 17 deg/s read 1.5 deg more in
+# JUMP_SLACK; or than the speed its commands asked of it lately, if faster: each
+# command's step over one robot cycle (a PC that was late steps several cycles' worth at
+# once, and a controller that waited at its last position then catches up), that speed
+# decaying at the same acceleration since. The speed limit alone let a joint moving at 17 deg/s read 1.5 deg more in
 # one 4 ms message (375 deg/s) and the chain chase it: the tool 10.9 mm off the path on
 # an independent robot side while the run reported 0.48 mm rms. Now about 0.2 deg.
 JUMP_ACCELERATION_FACTOR = 2.0
@@ -107,8 +110,12 @@ JUMP_ACCELERATION_FACTOR = 2.0
 FROZEN_FEEDBACK_TRAVEL = 1e-3
 FROZEN_FEEDBACK_TIME = 0.25
 # The robot-state flags of the ``robot_running`` input, and the bits of a
-# kRobotNotRunning stop's value: which of them the message said were off.
-ROBOT_RUNNING_FLAGS = ("motors_on", "rapid_running", "mci_running")
+# kRobotNotRunning stop's value: which of them the message said were off. A collision
+# the controller reports (collision_free 0) is such a stop: the command goes to where
+# the arm stands instead of pushing on into what stopped it (an independent robot side:
+# 0.74 s and 5.6 deg of command past an arm stopped by a collision, before the
+# following error stopped it, and then held there).
+ROBOT_RUNNING_FLAGS = ("motors_on", "rapid_running", "mci_running", "collision_free")
 
 
 class SupervisorState(enum.IntEnum):
@@ -396,6 +403,7 @@ def _NotRunningText(bits: float) -> str:
     """What a kRobotNotRunning stop's value (ROBOT_RUNNING_FLAGS bits) says was off."""
     bits = int(bits) if math.isfinite(bits) else 0
     flags = {name: not bits & (1 << i) for i, name in enumerate(ROBOT_RUNNING_FLAGS)}
+    flags["collision"] = not flags.pop("collision_free")
     return "; ".join(RobotNotReadyReasons(**flags)) or "a state flag was off"
 
 
@@ -421,7 +429,7 @@ class EgmSupervisor(LeafSystem):
     ``position_reference``, ``velocity_reference`` (6, rad, rad/s): the control chain's.
     ``position_reported`` (6, rad): what the newest message says, unchecked (the
     receiver's output). ``tick`` (``TICK_SIZE``): the tick source's record of this cycle.
-    ``robot_running`` (3: ``ROBOT_RUNNING_FLAGS``, 1.0 or 0.0, the newest message's;
+    ``robot_running`` (4: ``ROBOT_RUNNING_FLAGS``, 1.0 or 0.0, the newest message's;
     unconnected: taken as running, for a supervisor tested alone).
     ``position_command``, ``velocity_command``: what is sent (state). ``position_measured``:
     the last accepted reading (state). ``state`` (:class:`SupervisorState`), ``reason``
@@ -473,8 +481,10 @@ class EgmSupervisor(LeafSystem):
         self._v_command = self.DeclareDiscreteState(n)
         self._q_accepted = self.DeclareDiscreteState(q0)
         # The reading accepted before the last one, after its time (NaN: none yet): the
-        # joints' speed for the jump bound (JUMP_ACCELERATION_FACTOR).
+        # joints' speed for the jump bound (JUMP_ACCELERATION_FACTOR); and the speed the
+        # commands asked of each joint lately, rad/s (_Command).
         self._accepted_before = self.DeclareDiscreteState(np.full(1 + n, math.nan))
+        self._asked_speed = self.DeclareDiscreteState(n)
         self._frozen = self.DeclareDiscreteState(np.full(3 * n, math.nan))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._Decide)
         self.DeclarePeriodicDiscreteUpdateEvent(period, command_offset, self._Command)
@@ -571,7 +581,14 @@ class EgmSupervisor(LeafSystem):
         return self._JumpFault(
             values, context.get_discrete_state(self._q_accepted).get_value().tolist(),
             dt_accepted, self._AcceptedBefore(context, mode),
-            context.get_discrete_state(self._v_command).get_value().tolist())
+            self._AskedSpeed(context))
+
+    def _AskedSpeed(self, context) -> list:
+        """Per joint, the faster of its commanded speed and the speed its command steps
+        asked of it lately (JUMP_ACCELERATION_FACTOR's comment), rad/s."""
+        v = context.get_discrete_state(self._v_command).get_value().tolist()
+        asked = context.get_discrete_state(self._asked_speed).get_value().tolist()
+        return [max(abs(a), b) for a, b in zip(v, asked)]
 
     def _AcceptedBefore(self, context, mode) -> tuple[float, list] | None:
         """(dt, q): the reading accepted before the last one, dt s before it, or None."""
@@ -580,12 +597,12 @@ class EgmSupervisor(LeafSystem):
         return (dt, before[1:]) if dt > 0 else None
 
     def _JumpFault(self, q: list, q_accepted: list, dt_accepted: float, before=None,
-                   v_command=None):
+                   asked=None):
         """(kFeedbackJump, joint, jump, bound) when a joint's reading moved from the
         accepted one farther than it can over dt_accepted, else None: farther than its
         speed limit allows, or (``before``: (dt, q) of the reading accepted before that
-        one, see _AcceptedBefore) than its speed over those two readings or its
-        commanded speed (``v_command``), the faster, changed at
+        one, see _AcceptedBefore) than its speed over those two readings or the speed
+        its commands asked of it (``asked``, _AskedSpeed), the faster, changed at
         JUMP_ACCELERATION_FACTOR times its acceleration limit, allows."""
         jump = [abs(a - b) for a, b in zip(q, q_accepted)]
         reach = [speed * dt_accepted for speed in self._jump_speed_list]
@@ -594,8 +611,8 @@ class EgmSupervisor(LeafSystem):
             change = dt_before + dt_accepted
             for i, acceleration in enumerate(self._jump_acceleration_list):
                 speed = abs(q_accepted[i] - q_before[i]) / dt_before
-                if v_command is not None:
-                    speed = max(speed, abs(v_command[i]))
+                if asked is not None:
+                    speed = max(speed, asked[i])
                 reach[i] = min(reach[i], (speed + acceleration * change) * dt_accepted)
         reach = [r + JUMP_SLACK for r in reach]
         worst = _WorstExcess(jump, reach)
@@ -622,7 +639,7 @@ class EgmSupervisor(LeafSystem):
     # --- the checks ------------------------------------------------------------------
 
     def _FeedbackFault(self, q, q_accepted, dt_accepted, q_command, v_command,
-                       first: bool, before=None):
+                       first: bool, before=None, asked=None):
         """(reason, joint, value, bound) of the first thing wrong with a reading, or
         None (the vectors as lists of floats)."""
         absurd = self._AbsurdReading(q)
@@ -641,7 +658,7 @@ class EgmSupervisor(LeafSystem):
                     return SupervisorReason.kStartBeyondLimit, i, q[i], upper[i]
             return None
         if math.isfinite(dt_accepted):
-            jump = self._JumpFault(q, q_accepted, dt_accepted, before, v_command)
+            jump = self._JumpFault(q, q_accepted, dt_accepted, before, asked)
             if jump is not None:
                 return jump
         error = [abs(a - b) for a, b in zip(q, q_command)]
@@ -722,7 +739,8 @@ class EgmSupervisor(LeafSystem):
                         v_command.tolist())
             fault = self._FeedbackFault(readings[0], readings[1],
                                         now - mode.last_accepted_time, *readings[2:],
-                                        first, self._AcceptedBefore(context, mode))
+                                        first, self._AcceptedBefore(context, mode),
+                                        self._AskedSpeed(context))
             if fault is None and not first:
                 frozen = context.get_discrete_state(self._frozen).get_value().tolist()
                 fault = self._FrozenFault(frozen, *readings, now,
@@ -862,3 +880,13 @@ class EgmSupervisor(LeafSystem):
         discrete_state.set_value(self._q_command, q_next)
         discrete_state.set_value(self._v_command, v_next)
         discrete_state.set_value(self._mode, mode.vector)
+        # The speed this command's step asks in the one robot cycle that applies it; the
+        # earlier ones' decaying at the jump bound's acceleration.
+        asked = context.get_discrete_state(self._asked_speed).get_value().tolist()
+        q_before = q.tolist()
+        q_after = q_next.tolist() if hasattr(q_next, "tolist") else list(q_next)
+        period = self._period
+        discrete_state.set_value(self._asked_speed, [
+            max(abs(after - before) / period, previous - acceleration * h)
+            for after, before, previous, acceleration in zip(
+                q_after, q_before, asked, self._jump_acceleration_list)])

@@ -86,6 +86,7 @@ class EgmStatusReceiver(LeafSystem):
         - motors_on
         - mci_running
         - rapid_running
+        - collision_free
         - utilization
         - seqno
         - robot_time
@@ -95,7 +96,8 @@ class EgmStatusReceiver(LeafSystem):
     ``position_measured`` (6, rad) is its feedback joints; ``X_WE_reported``
     (RigidTransform) the controller's own feedback TCP pose (``initial_X_WE`` when the
     message has none); ``motors_on``, ``mci_running`` (EGM motion running),
-    ``rapid_running`` are 1.0 or 0.0; ``utilization`` is utilizationRate in percent (ABB's
+    ``rapid_running`` are 1.0 or 0.0, ``collision_free`` 0.0 while the message reports a
+    collision (CollisionInfo), else 1.0; ``utilization`` is utilizationRate in percent (ABB's
     unit: above 100 the references ask more than the robot can do); ``seqno`` the header
     seqno; ``robot_time`` the header tm in s (the controller's clock); ``has_message``
     1.0 once a message has come. ``position_measured`` is passed on unchecked (NaN
@@ -148,6 +150,7 @@ class EgmStatusReceiver(LeafSystem):
             self._CalcX_WE_reported, prerequisites_of_calc=inputs)
         for name, field in (("motors_on", "motors_on"), ("mci_running", "mci_running"),
                             ("rapid_running", "rapid_running"),
+                            ("collision_free", "collision_free"),
                             ("utilization", "utilization"), ("seqno", "seqno"),
                             ("robot_time", "tm_ms")):
             self.DeclareVectorOutputPort(
@@ -243,6 +246,8 @@ class EgmStatusReceiver(LeafSystem):
             return 0.0
         if field == "tm_ms":
             return 1e-3 * status.tm_ms
+        if field == "collision_free":
+            return 0.0 if status.collision else 1.0
         return float(getattr(status, field))
 
 
