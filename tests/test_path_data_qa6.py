@@ -409,3 +409,24 @@ def test_a_start_more_off_the_path_than_along_it_is_not_a_skip(line):
 
     assert StartSkipCounts(0.020, 0.45e-3) and not StartSkipCounts(0.0034, 0.010)
     assert not StartSkipCounts(0.4e-3, 0.0) and StartSkipCounts(0.6e-3, 0.0)
+
+
+def test_a_start_past_the_path_end_skips_the_whole_path_however_far(line):
+    # New-user audit (2026-12-18): a 30 mm line started 70 mm past its end was "path
+    # completed" (its foot point at the end, 30 mm along, "more off the path than along
+    # it"), while 10 mm past the end was not. The tool goes straight to the end point:
+    # none of the path is followed, whatever the distance.
+    from drake_pathfollow.analysis.metrics import StartSkipCounts
+
+    for off in (0.010, 0.070, 1.0):
+        assert StartSkipCounts(0.030, off, length=0.030)
+    # Beside the path's middle, more off than along: converging, as before; and a foot
+    # point within the tolerance of the start is on it, whatever the length.
+    assert not StartSkipCounts(0.015, 0.040, length=0.030)
+    assert not StartSkipCounts(0.4e-3, 0.010, length=0.4e-3)
+    metrics = ComputeMetrics(RunFrom(line, line.length, 0.070), line, stopping_distance=0.0)
+    assert metrics["start_skipped_m"] == pytest.approx(line.length, abs=1e-9)
+    assert metrics["path_skipped_m"] == pytest.approx(line.length, abs=1e-9)
+    assert metrics["path_completed"] is False
+    assert "put the tool at or past the path's end: none of it was followed" in (
+        metrics["reasons"]["path_completed"])

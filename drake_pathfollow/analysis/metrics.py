@@ -588,15 +588,18 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
     metrics["start_skipped_m"] = start_skipped
     skipped = [(arc[k], arc[k + 1]) for k in jumps]
     start_counts = StartSkipCounts(start_skipped, float(np.linalg.norm(start_offset)),
-                                   end_tolerance)
+                                   end_tolerance,
+                                   length=None if path.closed else path.length)
     if start_counts:
         skipped.append((0.0, start_skipped))
+        where = ("at or past the path's end: none of it was followed"
+                 if not path.closed and start_skipped >= path.length - end_tolerance
+                 else "beside the path ahead of its start")
         missing.append(
             f"the tool started {start_skipped * 1e3:.1f} mm along the path (its foot "
             f"point at the start, s̄ = {start_skipped / path.speed:.3f} s): the first "
             f"{start_skipped * 1e3:.1f} mm of path were not followed (the start pose, "
-            f"start_offset or initial_joints, put the tool beside the path ahead of its "
-            f"start)")
+            f"start_offset or initial_joints, put the tool {where})")
     metrics["path_skipped_m"] = _UnionLength(skipped)
     # Jumps inside the skipped start are the start's (a re-acquire at the first tick).
     jumps = [k for k in jumps if not start_counts or arc[k + 1] > start_skipped]
@@ -719,16 +722,21 @@ def CarriedDirections(path, start_sbar: float, start_direction, sbar) -> np.ndar
 
 
 def StartSkipCounts(along: float, off_path: float,
-                    tolerance: float = DEFAULT_END_TOLERANCE) -> bool:
+                    tolerance: float = DEFAULT_END_TOLERANCE, *,
+                    length: float | None = None) -> bool:
     """Whether a start whose foot point lies ``along`` m along the path, the tool
     ``off_path`` m from the path there, skips that stretch: beyond ``tolerance``, and
-    more along the path than off it. A tool started beside the path converges over the
+    more along the path than off it, or (``length``: an open path's length) with the foot
+    point at the path's end, whatever the distance: the tool then goes straight to the
+    end, and none of the path is followed (a 30 mm line started 70 mm past its end was
+    "path completed", 10 mm past it not). A tool started beside the path converges over the
     first stretch too, unsanded, and a start 10 mm off a path whose start leans 20° from
     the offset's normal lies 3.4 mm along it (QA7: the README's own --start-offset 0
     0.01 0 on a scan not along X, called not completed); a start mostly along the path
     (QA6: 20 mm along, 0.45 mm off) skips what lies before it. The plan warns by the
     same rule (planning.tool_side_check.WarnStartAlongPath)."""
-    return along > max(tolerance, off_path)
+    at_end = length is not None and along >= length - tolerance
+    return along > tolerance and (along > off_path or at_end)
 
 
 def StartOffset(path, log, slid: float) -> np.ndarray:

@@ -269,7 +269,8 @@ def WarnStartAlongPath(scenario, path: DesiredPath, p_start, period: float,
     # The metrics' rule, so that a start the plan lets pass silently is not called
     # skipped at the end (QA7: 0.8 mm along, 5 mm above, said nothing, then "NOT
     # completed").
-    if not StartSkipCounts(along, off_path, START_ALONG_TOLERANCE):
+    if not StartSkipCounts(along, off_path, START_ALONG_TOLERANCE,
+                           length=None if path.closed else path.length):
         return along
     _, dP, _, normal = path.PointFrameFloats(0.0)
     across = np.cross(normal, dP)
