@@ -101,6 +101,17 @@ def _Length(text: str) -> float:
                               example="0.003 for 3 mm")
 
 
+def _Seconds(text: str) -> float:
+    """--connect-timeout's value: a finite number of seconds > 0 (nan or inf waited for
+    ever, -1 failed at once saying "within -1 s")."""
+    value = _NumberWithoutUnit(text, what="the time is a number of seconds",
+                               option="--connect-timeout", si_unit="s", example="5")
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds > 0, got "
+                                         f"{text!r}")
+    return value
+
+
 def ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
     """The scenario the options describe, and the folder its relative files are in.
 
@@ -720,8 +731,8 @@ def main(argv=None) -> int:
                           "its port, no other port of it can take the session)")
     run.add_argument("--realtime-priority", action="store_true",
                      help="run the loop at SCHED_FIFO priority (needs CAP_SYS_NICE)")
-    run.add_argument("--connect-timeout", type=float, default=5.0,
-                     help="how long to wait for the robot to be ready, s")
+    run.add_argument("--connect-timeout", type=_Seconds, default=5.0,
+                     help="how long to wait for the robot to be ready, s (finite, > 0)")
     from drake_pathfollow.egm.fake_controller.cli import AddFakeControllerArguments
 
     fake = commands.add_parser(

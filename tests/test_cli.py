@@ -317,3 +317,14 @@ def test_a_ctrl_c_while_the_command_imports_is_one_line_not_a_traceback(monkeypa
     assert console.main() == 130
     assert capsys.readouterr().err == (
         "interrupted: SIGINT while the command was starting: nothing was run\n")
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-1", "0"])
+def test_a_connect_timeout_that_never_ends_or_has_ended_is_refused(value, capsys):
+    # New-user audit: nan and inf waited for ever (the process had to be killed), -1
+    # failed at once "within -1 s".
+    with pytest.raises(SystemExit) as exited:
+        main(["run", "gear_flank", "--connect-timeout", value])
+    assert exited.value.code == 2
+    assert (f"--connect-timeout: must be a finite number of seconds > 0, got '{value}'"
+            in capsys.readouterr().err)

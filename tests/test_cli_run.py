@@ -140,6 +140,14 @@ def test_a_signal_mid_path_brings_the_arm_to_rest_and_writes_everything(
                                                       (signal.SIGHUP, 129)])
 def test_a_signal_while_waiting_for_the_robot_ends_without_motion(tmp_path, signal_number,
                                                                   exit_code):
+    # An earlier run's outputs in the folder: a run that never had a robot leaves them as
+    # they were, by a signal as by the connect timeout (new-user audit: Ctrl-C while
+    # waiting removed the last real-cell run's ten files for an empty run's three).
+    earlier = {"metrics.json": '{"earlier": true}', "log.csv": "t\n0.0\n",
+               "speed.png": "png"}
+    (tmp_path / "out").mkdir()
+    for name, text in earlier.items():
+        (tmp_path / "out" / name).write_text(text)
     run, _ = StartRun(tmp_path, "--connect-timeout", "30")
     time.sleep(0.3)
     run.process.send_signal(signal_number)
@@ -147,9 +155,9 @@ def test_a_signal_while_waiting_for_the_robot_ends_without_motion(tmp_path, sign
     assert code == exit_code, err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     assert "nothing moved" in err
-    # Written all the same, saying so.
-    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
-    assert metrics["interrupted"] is True and metrics["samples"] == 0
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(earlier)
+    for name, text in earlier.items():
+        assert (tmp_path / "out" / name).read_text() == text
 
 
 @pytest.mark.parametrize("command", ["fake-controller", "run"])

@@ -9,6 +9,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 
 from drake_pathfollow.diagram import BuildPathFollowingDiagram
+from drake_pathfollow.egm.driven_loop import RunInterrupted
 from drake_pathfollow.egm.supervisor import RunAborted, SupervisorState
 from drake_pathfollow.egm.udp_transport import EgmUdpTransport
 from drake_pathfollow.models import HomePositions
@@ -342,6 +343,7 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
 
     wall_start = time.perf_counter()
     error = None
+    ready = False
     try:
         # 2. Wait for the robot, then move from where it is to the start pose.
         # (Initialised first, so that the robot's first message is answered at once;
@@ -368,6 +370,7 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
                 built.joint_move.HoldAt(
                     built.joint_move.GetMyMutableContextFromRoot(context), q_arm)
             WaitForRobot(built, stepper, timeout=connect_timeout, say=say)
+            ready = True
             _ClearEarlierOutputs(pending, say)
             # The move starts from the command held meanwhile (where the arm was when
             # its first message came, and still is: it holds that command).
@@ -416,6 +419,16 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
         if pending is not None:
             pending.Restore()  # the earlier run's log.csv back, no empty new one
         raise  # nothing moved and nothing was logged
+    except RunInterrupted:
+        if ready:
+            raise
+        # A stop signal while waiting for the robot: nothing moved and nothing was
+        # logged, so the folder stays as it was, as after the connect timeout (a user
+        # who pressed Ctrl-C before the robot was in EGM lost the last run's outputs).
+        station.Close()
+        if pending is not None:
+            pending.Restore()
+        raise
     except Exception as e:  # noqa: BLE001 — kept with the log, then raised
         error = e
     ended_by_robot = EndedAfterPath(built, context, error)
