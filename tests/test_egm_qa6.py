@@ -24,7 +24,7 @@ import pytest
 
 from drake_pathfollow.egm.fake_controller.cli import (
     AddFakeControllerArguments, ConfigFromArguments)
-from drake_pathfollow.egm.driven_loop import STOP_HOLD_CYCLES
+from drake_pathfollow.egm.driven_loop import RunInterrupted, STOP_HOLD_CYCLES
 from drake_pathfollow.egm.fake_controller.controller import FakeController
 from drake_pathfollow.egm.messages import EgmRobot, MakeEgmRobot
 from drake_pathfollow.models import HomePositions
@@ -181,20 +181,22 @@ def test_datagrams_from_another_host_blame_controller():
     assert "check --controller" in text and "RAPID" not in text
 
 
-def test_a_stop_while_waiting_names_what_was_written(tmp_path):
+def test_a_stop_while_waiting_writes_nothing_and_keeps_the_earlier_outputs(tmp_path):
+    # Nothing moved and nothing was logged: the earlier run's outputs stay as they were,
+    # as after the connect timeout (new-user audit: they were removed for an empty run's
+    # log.csv, log.npz and metrics.json).
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "metrics.json").write_text('{"earlier": true}')
     scenario = ShortScenario()
     transport = OpenEgmTransport(scenario.station)
-    with pytest.raises(SimulationError) as stopped:
-        RunScenario(scenario, out_dir=tmp_path / "run", transport=transport,
+    with pytest.raises(RunInterrupted) as stopped:
+        RunScenario(scenario, out_dir=out, transport=transport,
                     save_figures=False, connect_timeout=5.0,
                     stop_requested=lambda: signal.SIGINT)
-    text = str(stopped.value)
-    assert "nothing moved" in text
-    assert "figures" not in text, text
-    # What was written is named (CollectRun's list, in its order), and nothing else.
-    written = text.rsplit(" (", 1)[1]
-    assert written.endswith(f" are in {tmp_path / 'run'})"), text
-    assert all(name in written for name in ("log.csv", "log.npz", "metrics.json")), text
+    assert "nothing moved" in str(stopped.value)
+    assert [p.name for p in out.iterdir()] == ["metrics.json"]
+    assert (out / "metrics.json").read_text() == '{"earlier": true}'
 
 
 def test_a_stop_in_the_final_hold_says_the_path_was_completed(tmp_path):

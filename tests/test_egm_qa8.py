@@ -323,6 +323,51 @@ def test_a_silence_resumed_from_and_a_restarted_sequence_are_said_when_they_happ
         cell.Close()
 
 
+@pytest.mark.parametrize("moved_deg, stops", [(4.0, True), (0.1, False)])
+def test_a_new_session_with_the_arm_moved_ends_with_the_command_where_it_stands(
+        moved_deg, stops):
+    # Independent robot side: silent 0.3 s, then a new session (seqno and tm from 0)
+    # with joint 2 4 deg from where it was (RAPID moved it meanwhile). The PC resumed its
+    # held command and pulled the arm back 4 deg (27 mm) at the servo's speed limit.
+    # Now the run ends there, the command at the arm's reading at rest; an arm where it
+    # was (0.1 deg: within NEW_SESSION_TOLERANCE) is followed on.
+    cell = Cell(np.zeros(6), resume_after_silence=True, abort_timeout=2.0)
+    first = 10 ** 6  # a session long under way: seqno 0 is then a far jump, not stale
+    try:
+        _StartWith(cell, _Datagram(first, 40000))
+        for k in range(1, 31):
+            _At(cell, 4e-3 * k, _Datagram(first + k, 40000 + 4 * k))
+        t = 4e-3 * 30
+        for k in range(1, 6):
+            _At(cell, t + 0.012 + 4e-3 * k)
+        moved = Q0 + np.where(np.arange(6) == 1, np.deg2rad(moved_deg), 0.0)
+        cell.clock.now = T0 + t + 0.3
+        _Put(cell, _Datagram(0, 0, q=moved), _Datagram(1, 4, q=moved))
+        # The silent ticks still due come first, one a step; then the new session's.
+        for _ in range(100):
+            cell.loop.Step()
+            if cell.Tick().fresh:
+                break
+        assert cell.Tick().fresh and cell.Tick().restarted
+        state, reason = cell.Supervisor()
+        context = cell.supervisor.GetMyContextFromRoot(cell.simulator.get_context())
+        command = cell.supervisor.GetOutputPort("position_command").Eval(context)
+        speed = cell.supervisor.GetOutputPort("velocity_command").Eval(context)
+        if stops:
+            assert (state, reason) == (SupervisorState.kStopped,
+                                       SupervisorReason.kMovedInNewSession), (
+                cell.supervisor.Describe(context))
+            np.testing.assert_allclose(command, moved, atol=1e-12)
+            assert not np.any(speed)
+            text = cell.supervisor.Describe(context)
+            assert ("restarted its EGM session with joint 2 4.000 deg from the last "
+                    "command") in text
+        else:
+            assert state != SupervisorState.kStopped, cell.supervisor.Describe(context)
+    finally:
+        cell.Close()
+
+
 def test_a_silence_of_refused_datagrams_is_said_as_no_valid_message():
     # Independent robot side: seven-joint datagrams for 0.5 s were said as "the robot
     # was silent ... then its messages resumed", while they kept coming.

@@ -903,15 +903,19 @@ class EgmDrivenLoop:
                 counts["utilization_max_percent"] = utilization
             if utilization > _UTILIZATION_FULL:
                 counts["utilization_over_100_cycles"] += 1
-        self._SayResumed(received, cycle)
+        before = self._counters_at_message
+        snapshot = self._transport.CounterSnapshot()
+        restarted = (before is not None
+                     and snapshot[_RESYNCHRONISED] > before[_RESYNCHRONISED])
+        self._SayResumed(received, cycle, restarted)
         # What a silence's text compares with (refusals since): an array copy, named
         # only if a silence is described.
-        self._counters_at_message = self._transport.CounterSnapshot()
+        self._counters_at_message = snapshot
         self._last_seqno = received.seqno
         self._message = received.message
         # What the supervisor judges: the newest, or the first message superseded in
         # this drain that it would stop on had it been the newest (_Judged).
-        judged = self._Judged(received, cycle)
+        judged = self._Judged(received, cycle, restarted)
         if self._not_running_message is None and not _StatesRunning(judged):
             self._not_running_message = judged
         self._last_arrival = received.arrival
@@ -919,7 +923,8 @@ class EgmDrivenLoop:
         self._silent_ticks = 0
         self._next_silent_tick = None
         return cycle, EgmTick(message=judged, fresh=True, cycles=cycles,
-                              missed=missed, silence=0.0, stop=self._stop_code)
+                              missed=missed, silence=0.0, stop=self._stop_code,
+                              restarted=restarted)
 
     def _CountSuperseded(self, received: Received) -> None:
         # Messages read and not acted on: the PC's lateness when they had queued while
@@ -929,7 +934,7 @@ class EgmDrivenLoop:
         name = "bunched_cycles" if received.waited else "late_cycles"
         self.counts[name] += received.superseded
 
-    def _SayResumed(self, received: Received, cycle: int) -> None:
+    def _SayResumed(self, received: Received, cycle: int, restarted: bool) -> None:
         """Says, when it happens, a silence the robot's messages resumed from (an outage:
         OUTAGE_FACTOR times watchdog_timeout and longer) and a sequence the
         controller restarted (a new EGM session: the transport took up a far seqno),
@@ -955,15 +960,13 @@ class EgmDrivenLoop:
                 f"{what} for {silence:.3f} s from t = {began:.3f} s, then its valid "
                 f"messages resumed ({ticks} cycle{'s' if ticks != 1 else ''} answered "
                 f"without a message meanwhile{refused})")
-        before = self._counters_at_message
-        if before is not None and self._transport.CounterSnapshot()[
-                _RESYNCHRONISED] > before[_RESYNCHRONISED]:
+        if restarted:
             self._say(
                 f"the controller restarted its sequence at t = {cycle * self._period:.3f}"
                 f" s: seqno {received.seqno} after {self._last_seqno} (a new EGM "
                 "session?); the run follows it on")
 
-    def _Judged(self, received: Received, cycle: int):
+    def _Judged(self, received: Received, cycle: int, restarted: bool = False):
         """The message a tick's supervisor judges: the first of those superseded in the
         drain (received.older) that it would stop on had it been the newest — a joint
         not finite, beyond its limits, or jumped from the reading accepted before the
@@ -981,7 +984,8 @@ class EgmDrivenLoop:
         for message in received.older:
             joints = message.feedBack.joints.joints
             q = np.deg2rad(np.array(joints, dtype=float))
-            if (self._supervisor.BacklogFeedbackFault(supervisor_context, q, now)
+            if (self._supervisor.BacklogFeedbackFault(supervisor_context, q, now,
+                                                      restarted=restarted)
                     is not None or not _StatesRunning(message)):
                 return message
         return received.message

@@ -68,7 +68,7 @@ from drake_pathfollow.control.joint_vectors import (
 from drake_pathfollow.control.braking import BrakeStep
 from drake_pathfollow.egm.readiness import RobotNotReadyReasons
 from drake_pathfollow.egm.tick_source import (
-    TICK_FRESH, TICK_MISSED, TICK_SILENCE, TICK_SIZE, TICK_STOP)
+    TICK_FRESH, TICK_MISSED, TICK_RESTARTED, TICK_SILENCE, TICK_SIZE, TICK_STOP)
 from drake_pathfollow.models import CapJointSpeeds
 
 __all__ = ["EgmSupervisor", "SupervisorSettings", "SupervisorState", "SupervisorReason",
@@ -103,6 +103,13 @@ JUMP_SLACK = 2e-3
 # one 4 ms message (375 deg/s) and the chain chase it: the tool 10.9 mm off the path on
 # an independent robot side while the run reported 0.48 mm rms. Now about 0.2 deg.
 JUMP_ACCELERATION_FACTOR = 2.0
+# A controller that restarts its EGM session (a new sequence) starts it from where the
+# arm stands: a reading farther than this (rad) from the last command, plus the
+# command's speed times following_lag (the arm's lag), says the arm was moved while the
+# session was down (RAPID, a jog). Resuming the held command would step it back there
+# (an independent robot side: 4 deg on joint 2, the tool 27 mm, at the servo's speed
+# limit), so the run ends with the command where the arm stands (kMovedInNewSession).
+NEW_SESSION_TOLERANCE = math.radians(0.25)
 # A joint's reading that stays bit-identical while its command has moved on by more than
 # this (rad), for this long (s), is frozen: a robot following with any lag ABB's
 # controllers have (10-20 ms, some 150 ms with a low-pass filter) has moved by then, and
@@ -155,6 +162,9 @@ class SupervisorReason(enum.IntEnum):
     # The first reading of a joint lies beyond the model's limit (inside the feedback
     # margin): the first command would step to the limit at once.
     kStartBeyondLimit = 17
+    # The controller restarted its session with the arm away from the last command
+    # (NEW_SESSION_TOLERANCE).
+    kMovedInNewSession = 18
 
 
 # The stops for what the feedback or the chain got wrong. Each brakes the last command
@@ -323,6 +333,12 @@ def DescribeSupervisor(mode, robot_not_running: list[str] | None = None) -> str:
                                               else _NotRunningText(value)),
         SupervisorReason.kRobotPeriodMismatch: "the robot's cycle is not egm_period",
         SupervisorReason.kRunStopped: "the run stopped the arm",
+        SupervisorReason.kMovedInNewSession: f"the controller restarted its EGM session "
+                                             f"with joint {joint} {deg(value)} from the "
+                                             f"last command (more than {deg(bound)}): "
+                                             "the arm was moved while the session was "
+                                             "down; the run ends with the command where "
+                                             "the arm stands, not stepping it back",
         SupervisorReason.kStartBeyondLimit: f"the robot's first reading of joint {joint} "
                                             f"is {deg(value)}, beyond the model's limit "
                                             f"{deg(bound)}: jog it inside, or check the "
@@ -554,7 +570,7 @@ class EgmSupervisor(LeafSystem):
         context.get_mutable_discrete_state(self._q_command).SetFromVector(q)
         context.get_mutable_discrete_state(self._q_accepted).SetFromVector(q)
 
-    def BacklogFeedbackFault(self, context, q, now: float):
+    def BacklogFeedbackFault(self, context, q, now: float, *, restarted: bool = False):
         """(reason, joint, value, bound) this system would stop on were ``q`` (rad) the
         reading it judges at ``now``, the time of the coming tick (``context`` its own,
         before that tick's update), or None: a joint not finite, beyond its limit by
@@ -569,7 +585,8 @@ class EgmSupervisor(LeafSystem):
         if len(values) != NUM_JOINTS:
             return SupervisorReason.kFeedbackNotFinite, 0, math.nan, math.nan
         absurd = self._AbsurdReading(values)
-        if absurd is not None:
+        if absurd is not None or restarted:
+            # A restarted session's readings continue none before it (_FeedbackFault).
             return absurd
         mode = self._Mode(context)
         if (mode.State() == SupervisorState.kStopped
@@ -639,11 +656,13 @@ class EgmSupervisor(LeafSystem):
     # --- the checks ------------------------------------------------------------------
 
     def _FeedbackFault(self, q, q_accepted, dt_accepted, q_command, v_command,
-                       first: bool, before=None, asked=None):
+                       first: bool, before=None, asked=None, restarted: bool = False):
         """(reason, joint, value, bound) of the first thing wrong with a reading, or
-        None (the vectors as lists of floats)."""
+        None (the vectors as lists of floats). ``restarted``: the first reading of a
+        session the controller restarted, which continues no earlier reading (no jump
+        from them, and _MovedInNewSession judges its distance from the command)."""
         absurd = self._AbsurdReading(q)
-        if absurd is not None:
+        if absurd is not None or restarted:
             return absurd
         if first:
             # Inside the margin but beyond the limit: the first command, clipped into the
@@ -705,6 +724,19 @@ class EgmSupervisor(LeafSystem):
                         moved)
         return late
 
+    def _MovedInNewSession(self, q: list, q_command: list, v_command: list):
+        """(kMovedInNewSession, joint, distance, bound) when the first reading of a
+        restarted session is farther from the last command than NEW_SESSION_TOLERANCE
+        plus the command's speed times following_lag, else None."""
+        lag = self._settings.following_lag
+        distance = [abs(a - b) for a, b in zip(q, q_command)]
+        bound = [NEW_SESSION_TOLERANCE + abs(v) * lag for v in v_command]
+        worst = _WorstExcess(distance, bound)
+        if distance[worst] > bound[worst]:
+            return (SupervisorReason.kMovedInNewSession, worst, distance[worst],
+                    bound[worst])
+        return None
+
     def _NotRunningBits(self, context) -> int:
         """The ROBOT_RUNNING_FLAGS the newest message says are off, as bits (0: running;
         0 too when the input is not connected)."""
@@ -737,10 +769,11 @@ class EgmSupervisor(LeafSystem):
             # The checks on floats, each vector converted once.
             readings = (q.tolist(), q_accepted.tolist(), q_command.tolist(),
                         v_command.tolist())
+            restarted = tick[TICK_RESTARTED] > 0.5 and not first
             fault = self._FeedbackFault(readings[0], readings[1],
                                         now - mode.last_accepted_time, *readings[2:],
                                         first, self._AcceptedBefore(context, mode),
-                                        self._AskedSpeed(context))
+                                        self._AskedSpeed(context), restarted)
             if fault is None and not first:
                 frozen = context.get_discrete_state(self._frozen).get_value().tolist()
                 fault = self._FrozenFault(frozen, *readings, now,
@@ -749,6 +782,15 @@ class EgmSupervisor(LeafSystem):
             if fault is not None:
                 mode.state = SupervisorState.kStopped
                 mode.reason, mode.joint, mode.value, mode.bound = fault
+                discrete_state.set_value(self._mode, mode.vector)
+                return
+            moved = (self._MovedInNewSession(readings[0], readings[2], readings[3])
+                     if restarted else None)
+            if moved is not None:
+                # A sound reading of where the arm stands: the command goes there (_Command).
+                discrete_state.set_value(self._q_accepted, q)
+                mode.state = SupervisorState.kStopped
+                mode.reason, mode.joint, mode.value, mode.bound = moved
                 discrete_state.set_value(self._mode, mode.vector)
                 return
             discrete_state.set_value(self._q_accepted, q)
@@ -860,6 +902,13 @@ class EgmSupervisor(LeafSystem):
                 v_next.append(min(max(v_reference[i], -limit[i]), limit[i]))
             if any(a != b for a, b in zip(q_next + v_next, q_reference + v_reference)):
                 mode.clamped += 1
+        elif (state == SupervisorState.kStopped
+              and reason == SupervisorReason.kMovedInNewSession):
+            # The new session starts from where the arm stands: so does the command, at
+            # once and at rest (stepping to it as below would first pull the arm back).
+            q_next = np.clip(context.get_discrete_state(self._q_accepted).get_value(),
+                             self._lower, self._upper)
+            v_next = np.zeros(NUM_JOINTS)
         elif (state == SupervisorState.kStopped
               and reason == SupervisorReason.kRobotNotRunning):
             # To where the arm stands (the last accepted reading, inside the limits), so

@@ -15,7 +15,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 __all__ = ["EgmTickSource", "EgmTick", "TICK_FRESH", "TICK_CYCLES", "TICK_MISSED",
-           "TICK_SILENCE", "TICK_STOP", "TICK_SIZE"]
+           "TICK_SILENCE", "TICK_STOP", "TICK_RESTARTED", "TICK_SIZE"]
 
 # Layout of the ``tick`` output.
 # 1.0 when this cycle brings a new EgmRobot (0.0 on a tick made during a silence).
@@ -31,7 +31,10 @@ TICK_SILENCE = 3
 # (SupervisorReason: kStopRequested for a signal, SIGINT or SIGTERM; the loop's own
 # kRobotPeriodMismatch or kRunStopped); 1.0 (True) is a stop request too.
 TICK_STOP = 4
-TICK_SIZE = 5
+# 1.0 when this cycle's message begins a sequence the controller restarted (a new EGM
+# session: the transport took up a far seqno).
+TICK_RESTARTED = 5
+TICK_SIZE = 6
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,6 +47,7 @@ class EgmTick:
     missed: int = 0
     silence: float = 0.0
     stop: bool | int = False  # TICK_STOP: False, True or a stop's reason code
+    restarted: bool = False  # TICK_RESTARTED
 
     def Vector(self) -> np.ndarray:
         vector = np.zeros(TICK_SIZE)
@@ -52,6 +56,7 @@ class EgmTick:
         vector[TICK_MISSED] = float(self.missed)
         vector[TICK_SILENCE] = float(self.silence)
         vector[TICK_STOP] = float(self.stop)
+        vector[TICK_RESTARTED] = float(self.restarted)
         return vector
 
 

@@ -419,16 +419,18 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
         if pending is not None:
             pending.Restore()  # the earlier run's log.csv back, no empty new one
         raise  # nothing moved and nothing was logged
-    except RunInterrupted:
+    except RunInterrupted as e:
         if ready:
+            error = e  # as any failure once the robot was ready: kept with the log
+        else:
+            # A stop signal while waiting for the robot: nothing moved and nothing was
+            # logged, so the folder stays as it was, as after the connect timeout (a
+            # user who pressed Ctrl-C before the robot was in EGM lost the last run's
+            # outputs).
+            station.Close()
+            if pending is not None:
+                pending.Restore()
             raise
-        # A stop signal while waiting for the robot: nothing moved and nothing was
-        # logged, so the folder stays as it was, as after the connect timeout (a user
-        # who pressed Ctrl-C before the robot was in EGM lost the last run's outputs).
-        station.Close()
-        if pending is not None:
-            pending.Restore()
-        raise
     except Exception as e:  # noqa: BLE001 — kept with the log, then raised
         error = e
     ended_by_robot = EndedAfterPath(built, context, error)
