@@ -8,7 +8,8 @@ command).
 cluster at ``--scheduler`` (:mod:`drake_pathfollow.studies.engine`), and writes into the
 study folder ``cases/<case_id>.json`` (as each case finishes; a study run again loads
 them), ``study.csv``, ``study.md``, ``study.json`` and ``study_<field>.png``
-(:mod:`drake_pathfollow.studies.table`).
+(:mod:`drake_pathfollow.studies.table`). ``--fresh`` first moves the earlier results
+(``cases/`` and the tables) into ``replaced-<time>/`` there.
 """
 
 import argparse
@@ -66,14 +67,16 @@ def DefaultOutDir(spec_file: Path) -> Path:
 class SweepInterrupted(KeyboardInterrupt):
     """A sweep interrupted (Ctrl-C, or SIGTERM, SIGHUP, SIGQUIT) after the table of the
     cases finished so far was written: ``records`` (in the order of the study's cases),
-    ``files`` written, ``signal_number`` the signal that stopped it."""
+    ``files`` written, ``signal_number`` the signal that stopped it, ``replaced`` the
+    folder a fresh run moved the earlier results into (None: none)."""
 
     def __init__(self, records: list[dict], files: list[Path],
-                 signal_number: int = signal.SIGINT):
+                 signal_number: int = signal.SIGINT, replaced: Path | None = None):
         super().__init__()
         self.records = records
         self.files = files
         self.signal_number = signal_number
+        self.replaced = replaced
 
 
 class Signalled(KeyboardInterrupt):
@@ -111,23 +114,68 @@ class _StopSignals:
             signal.signal(signal_number, handler)
 
 
+class _SignalsHeld:
+    """While a few files move: the stop signals (STOP_SIGNALS) that have a Python handler
+    wait, and the first that came reaches its handler once the block is done (raising
+    there as it would have). Only in the main thread."""
+
+    def __init__(self):
+        self._previous = {}
+        self._caught = []
+
+    def __enter__(self):
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for signal_number in STOP_SIGNALS:
+                handler = signal.getsignal(signal_number)
+                if callable(handler):
+                    self._previous[signal_number] = signal.signal(
+                        signal_number, lambda number, frame: self._caught.append(number))
+        return self
+
+    def __exit__(self, *exc_info):
+        for signal_number, handler in self._previous.items():
+            signal.signal(signal_number, handler)
+        if self._caught and exc_info[0] is None:
+            self._previous[self._caught[0]](self._caught[0], None)
+
+
+def StudyTableFiles(out_dir: Path) -> list[Path]:
+    """The files of a study folder that show its results (_WriteTable's): study.csv,
+    study.md, study.json and the study_<field>.png there."""
+    out_dir = Path(out_dir)
+    return ([out_dir / name for name in ("study.csv", "study.md", "study.json")]
+            + sorted(out_dir.glob("study_*.png")))
+
+
 def RunSweep(study: StudySpec, out_dir: str | Path, *, scheduler=None,
              workers: int | None = None, fresh: bool = False, progress=True,
              fingerprint: str | None = None, worker_wait: float | None = None):
     """Runs a loaded study and writes its table and figures; returns the StudyResult
     and the files written. ``fingerprint``, ``worker_wait``: see engine.RunStudy.
 
+    ``fresh``: the earlier results (cases/ and the table, StudyTableFiles) are moved
+    into ``replaced-<time>/`` first (engine.SetAsideRecords; ``result.replaced``), so
+    that neither the next run nor the user takes them for this run's.
+
     Raises:
         SweepInterrupted: on KeyboardInterrupt, once the table of the cases finished
             so far (run or loaded) is written.
         engine.NoWorkers: the cluster without workers for ``worker_wait`` s, once that
-            table is written (its ``files``).
+            table is written (its ``files``; ``replaced`` as above).
     """
-    from drake_pathfollow.studies.engine import CaseId, NoWorkers, RunStudy
+    from drake_pathfollow.studies.engine import CaseId, NoWorkers, RunStudy, SetAsideRecords
 
     out_dir = Path(out_dir)
     finished = {}
+    replaced = None
     try:
+        if fresh:
+            # Whole or not at all: stopped between the moves, the old tables would stay
+            # beside the fresh run's (or its empty) cases/ as if they were its.
+            with _SignalsHeld():
+                replaced = SetAsideRecords(out_dir, also=StudyTableFiles(out_dir))
         result = RunStudy(study.cases, RunScenarioCase, out_dir, scheduler=scheduler,
                           workers=workers, progress=progress, fresh=fresh,
                           fingerprint=fingerprint, worker_wait=worker_wait,
@@ -136,11 +184,13 @@ def RunSweep(study: StudySpec, out_dir: str | Path, *, scheduler=None,
     except KeyboardInterrupt as e:
         records = [finished[i] for i in map(CaseId, study.cases) if i in finished]
         files = _WriteTable(study, out_dir, records) if records else []
-        raise SweepInterrupted(records, files, getattr(e, "signal_number", signal.SIGINT)
-                               ) from None
+        raise SweepInterrupted(records, files, getattr(e, "signal_number", signal.SIGINT),
+                               replaced) from None
     except NoWorkers as e:
         e.files = _WriteTable(study, out_dir, e.records) if e.records else []
+        e.replaced = replaced
         raise
+    result.replaced = replaced or result.replaced
     return result, _WriteTable(study, out_dir, result.records)
 
 
@@ -244,7 +294,9 @@ def AddSweepArguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=None,
                         help="worker processes of the local cluster (default: one per core)")
     parser.add_argument("--fresh", action="store_true",
-                        help="run every case again, ignoring the results in OUT/cases")
+                        help="run every case again; the earlier results (OUT/cases, the "
+                             "table and figures) are first moved to "
+                             "OUT/replaced-<date>-<time>/")
     parser.add_argument("--worker-wait", type=float, default=None, metavar="S",
                         help="give up when the cluster has had no workers for S seconds "
                              "(the cases finished are kept, their table written; exit 2); "
@@ -330,7 +382,8 @@ def _SweepCommand(args: argparse.Namespace) -> int:
         table = (f"; the table of the {len(e.records)} finished: "
                  + ", ".join(str(f) for f in e.files)) if e.files else ""
         print(f"{_PROGRAM}: {e}; the cases that finished are kept in "
-              f"{out_dir / 'cases'} (run again to go on){table}", file=sys.stderr)
+              f"{out_dir / 'cases'} (run again to go on){table}"
+              f"{_Replaced(getattr(e, 'replaced', None))}", file=sys.stderr)
         return 2
     except SweepInterrupted as e:
         files = e.files
@@ -340,18 +393,24 @@ def _SweepCommand(args: argparse.Namespace) -> int:
                 f"stopped by {signal.Signals(e.signal_number).name}")
         try:
             print(f"\n{_PROGRAM}: {what}; the cases that finished are kept in "
-                  f"{out_dir / 'cases'} (run again to go on){table}", file=sys.stderr)
+                  f"{out_dir / 'cases'} (run again to go on){table}"
+                  f"{_Replaced(e.replaced)}", file=sys.stderr)
         except OSError:  # SIGHUP: the terminal may be gone
             pass
         return 128 + int(e.signal_number)
     stale = f", {result.stale} earlier results from other code run again" if result.stale else ""
     print(f"{len(result.records)} cases: {result.ran} run, {result.skipped} loaded{stale}, "
           f"{result.failed} failed, {result.wall_s:.0f} s; wrote "
-          + ", ".join(str(f) for f in files))
+          + ", ".join(str(f) for f in files) + _Replaced(result.replaced))
     broken = [r for r in result.records if r.get("error")]
     for record in broken:
         print(f"  {record['label']}: {record['error'].splitlines()[0]}", file=sys.stderr)
     return 1 if broken else 0
+
+
+def _Replaced(folder: Path | None) -> str:
+    return (f"; the results from before --fresh were moved to {folder} (remove it when "
+            "no longer wanted)") if folder is not None else ""
 
 
 def main(argv=None) -> int:

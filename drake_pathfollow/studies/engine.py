@@ -12,7 +12,9 @@ record carries the :func:`CodeFingerprint` of the code that produced it (the pac
 sources and models, the module of ``run_case``, the Drake, NumPy and Python versions). A
 study run again loads the records of the same case and fingerprint instead of running
 them; a record from other code is run again (and overwritten), as is a case whose
-``run_case`` raised or whose worker died. ``fresh=True`` ignores every record.
+``run_case`` raised or whose worker died. ``fresh=True`` first moves the records there
+aside (:func:`SetAsideRecords`: into ``out_dir/replaced-<time>/``), so that what is in
+``cases/`` afterwards is only what the fresh run finished.
 """
 
 import collections
@@ -41,6 +43,7 @@ from typing import Any, Callable
 import numpy as np
 
 _CASES_DIR = "cases"
+_REPLACED_PREFIX = "replaced-"
 _LABEL_CHARS = 48
 
 
@@ -144,6 +147,7 @@ class StudyResult:
     out_dir: Path
     failed: int = 0
     skipped_ids: list[str] = field(default_factory=list)
+    replaced: Path | None = None  # where a fresh run moved the earlier results
 
 
 def Failed(record: dict) -> bool:
@@ -235,6 +239,44 @@ def _WriteRecord(path: Path, record: dict) -> None:
     temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     temporary.write_text(json.dumps(record, indent=1, sort_keys=True, default=_Json))
     os.replace(temporary, path)
+
+
+def SetAsideRecords(out_dir: str | Path, also=()) -> Path | None:
+    """Moves a study's earlier results out of the way of a fresh run: ``out_dir/cases``
+    (renamed at once, the one step that decides whether its records count) and then the
+    existing files of ``also`` (its tables) into a new ``out_dir/replaced-<local time>/``,
+    leaving an empty ``cases/``. Returns that folder, or None when ``cases/`` held no
+    record and ``also`` no file (nothing is moved then).
+
+    Moved, not deleted: ``fresh`` only said to run every case again, and the earlier
+    results may be all there is of them. A fresh run interrupted then leaves in
+    ``cases/`` only the cases it finished, and the run after it runs the rest (the
+    earlier records overwritten one by one as cases finished made an interrupted fresh
+    run's folder look finished, with the old results). The moves after the rename are
+    separate: a caller that must not be stopped between them holds its signals."""
+    out_dir = Path(out_dir)
+    cases_dir = out_dir / _CASES_DIR
+    has_records = cases_dir.is_dir() and any(
+        not p.name.startswith(".") for p in cases_dir.glob("*.json"))
+    files = [Path(f) for f in also if Path(f).is_file()]
+    if not has_records and not files:
+        return None
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    replaced = out_dir / f"{_REPLACED_PREFIX}{stamp}"
+    n = 1
+    while True:
+        try:
+            replaced.mkdir()
+            break
+        except FileExistsError:  # two fresh runs in one second
+            n += 1
+            replaced = out_dir / f"{_REPLACED_PREFIX}{stamp}-{n}"
+    if has_records:
+        os.rename(cases_dir, replaced / _CASES_DIR)
+    cases_dir.mkdir(exist_ok=True)
+    for path in files:
+        os.replace(path, replaced / path.name)
+    return replaced
 
 
 def _LoadRecord(path: Path, content, key, fingerprint: str) -> tuple[dict | None, bool]:
@@ -493,7 +535,8 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
             than the cases to run). Not used with ``scheduler``.
         progress: True for a :class:`ProgressBar` on stderr, False for none, or a
             callable taking a :class:`StudyProgress`.
-        fresh: run every case, ignoring the records there.
+        fresh: run every case: the records there are moved aside first
+            (:func:`SetAsideRecords`; the folder in ``StudyResult.replaced``).
         fingerprint: the code version records must carry to be reused (default:
             :func:`CodeFingerprint` of ``run_case``).
         on_record: called with each record as it comes (run or loaded), in the client.
@@ -521,6 +564,9 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
     out_dir = Path(out_dir)
     cases_dir = out_dir / _CASES_DIR
     cases_dir.mkdir(parents=True, exist_ok=True)
+    # Before anything runs: an interrupted fresh run must not leave the earlier records
+    # where the next run loads them as its own.
+    replaced = SetAsideRecords(out_dir) if fresh else None
     # What the workers must run (theirs is compared with it), and what records of this
     # study's code carry (the run_case's source too).
     code = PackageFingerprint()
@@ -658,4 +704,4 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
                 quiet.Restore()
     return StudyResult(records=records, ran=len(pending), skipped=len(skipped_ids),
                        stale=stale, wall_s=time.perf_counter() - start, out_dir=out_dir,
-                       failed=failed, skipped_ids=skipped_ids)
+                       failed=failed, skipped_ids=skipped_ids, replaced=replaced)
