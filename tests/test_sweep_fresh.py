@@ -142,3 +142,50 @@ def test_a_fresh_study_of_an_empty_folder_moves_nothing(tmp_path):
     (tmp_path / "new" / "cases").mkdir(parents=True)
     assert engine.SetAsideRecords(tmp_path / "new") is None
     assert sorted(p.name for p in (tmp_path / "new").iterdir()) == ["cases"]
+
+
+# 2. A stamp that cannot be read is named, with a way out.
+
+def test_an_unreadable_stamp_is_rewritten_when_every_record_is_of_this_spec(tmp_path,
+                                                                           capsys):
+    # Audit D6: '[1,2' in study_spec.json refused the folder as "the study of another
+    # spec (?)", with no word of the file.
+    spec = _Spec(tmp_path)
+    out = _Finished(tmp_path / "out", spec)
+    (out / sweep.STAMP).write_text("[1,2\n")
+    capsys.readouterr()
+    assert sweep.main([str(spec), "--out", str(out)]) == 0
+    captured = capsys.readouterr()
+    warning = [line for line in captured.err.splitlines() if line.startswith("warning:")]
+    assert len(warning) == 1, captured.err
+    assert str(out / sweep.STAMP) in warning[0] and "unreadable" in warning[0]
+    assert "not JSON: Expecting ',' delimiter: line 2 column 1" in warning[0]
+    # The finished cases kept and loaded, the stamp this spec's again.
+    assert "2 cases: 0 run, 2 loaded" in captured.out
+    stamp = json.loads((out / sweep.STAMP).read_text())
+    assert stamp["specs"] == [str(spec.resolve())]
+
+
+def test_an_unreadable_stamp_beside_another_specs_records_is_refused_naming_it(
+        tmp_path, monkeypatch, capsys):
+    spec = _Spec(tmp_path)
+    other = _Spec(tmp_path, "grid: {path.speed: [0.05]}\n", "other.yaml")
+    out = _Finished(tmp_path / "out", spec)
+    _Seed(out, other)
+    (other_id,) = [CaseId(case) for case in LoadStudySpec(other).cases]
+    (out / sweep.STAMP).write_text("[1,2\n")
+    capsys.readouterr()
+    assert sweep.main([str(spec), "--out", str(out)]) == 2
+    error = capsys.readouterr().err.splitlines()
+    assert len(error) == 1, error
+    assert str(out / sweep.STAMP) in error[0] and "unreadable" in error[0]
+    assert "Expecting ',' delimiter" in error[0] and "--fresh" in error[0]
+    assert "another spec" not in error[0]
+    assert (out / sweep.STAMP).read_text() == "[1,2\n"  # refused: nothing changed
+    # The way out it names: --fresh sets every record there aside, the other spec's too.
+    monkeypatch.setattr(engine, "_StartClient", _CtrlCAtStart)
+    assert sweep.main([str(spec), "--out", str(out), "--fresh"]) == 130
+    (replaced,) = out.glob("replaced-*")
+    assert (replaced / "cases" / f"{other_id}.json").is_file()
+    assert list((out / "cases").glob("*.json")) == []
+    assert json.loads((out / sweep.STAMP).read_text())["specs"] == [str(spec.resolve())]

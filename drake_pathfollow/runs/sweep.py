@@ -228,34 +228,82 @@ def SpecStamp(spec_file: Path) -> dict:
     return {"spec": str(spec_file.resolve()), "sha256": digest}
 
 
-def CheckStudyOwner(out: Path, study: StudySpec, spec_file: Path) -> None:
+def _ReadStamp(path: Path) -> tuple[dict | None, str | None]:
+    """(the stamp in a study folder, None when there is none or it is unreadable; what
+    makes it unreadable, in a line, None when it is not)."""
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return None, None
+    except OSError as e:
+        return None, e.strerror or type(e).__name__
+    except UnicodeDecodeError as e:
+        return None, f"not UTF-8 text: {e}"
+    try:
+        held = json.loads(text)
+    except ValueError as e:
+        return None, f"not JSON: {e}"
+    specs = held.get("specs", []) if isinstance(held, dict) else None
+    if not isinstance(specs, list) or not (specs or held.get("spec")):
+        return None, "not a study stamp: it names no spec"
+    return held, None
+
+
+def _OtherRecords(out: Path, study: StudySpec) -> list[str]:
+    """The case records in ``out/cases`` that are of none of the study's cases (by their
+    file's name, the case id a run loads them by)."""
+    from drake_pathfollow.studies.engine import CaseId
+
+    ids = {CaseId(case) for case in study.cases}
+    return sorted(p.name for p in (out / "cases").glob("*.json")
+                  if not p.name.startswith(".") and p.stem not in ids)
+
+
+def CheckStudyOwner(out: Path, study: StudySpec, spec_file: Path, *,
+                    fresh: bool = False) -> str | None:
     """ValueError naming ``--out`` when it holds the study of another spec (another path
     than every one that ran it there, and other bytes than the last one's: a spec edited
     in place, or copied, is the same study, and so is the original edited after its copy
-    ran); else stamps the folder with this spec, adding its path to those that ran it."""
+    ran); else stamps the folder with this spec, adding its path to those that ran it.
+
+    A stamp that cannot be read says nothing of whose study the folder holds: it is
+    rewritten for this spec when nothing there can be taken for this study's but its own
+    (every case record is of one of its cases, or ``fresh``: the results there are set
+    aside), the line returned saying so; else ValueError naming the file, what is wrong
+    with it and the way out (``--fresh``)."""
     stamp = {**SpecStamp(spec_file), "name": study.name}
     path = out / STAMP
-    try:
-        held = json.loads(path.read_text())
-    except FileNotFoundError:
-        held = None
-    except (OSError, ValueError):
-        held = {}
+    held, unreadable = _ReadStamp(path)
     specs = []
-    if held is not None:
-        if isinstance(held, dict):
-            specs = [str(p) for p in held.get("specs", [])] or (
-                [str(held["spec"])] if held.get("spec") else [])
-        same = isinstance(held, dict) and (stamp["spec"] in specs or (
-            held.get("sha256") and held.get("sha256") == stamp["sha256"]))
+    note = None
+    if unreadable is not None:
+        what = f"--out {out}: {path} is unreadable ({unreadable})"
+        other = [] if fresh else _OtherRecords(out, study)
+        if other:
+            records = "a case record" if len(other) == 1 else f"{len(other)} case records"
+            raise ValueError(f"{what}, and its cases/ holds {records} of no case of "
+                             f"{stamp['spec']} (e.g. {other[0]}): run with --fresh to "
+                             "set the results there aside and start again, or choose "
+                             "another --out")
+        why = ("--fresh sets the results there aside" if fresh else
+               "every case record there is of one of its cases")
+        note = f"{what}; rewritten for {stamp['spec']} ({why})"
+    elif held is not None:
+        specs = [str(p) for p in held.get("specs", [])] or [str(held["spec"])]
+        same = stamp["spec"] in specs or (
+            held.get("sha256") and held.get("sha256") == stamp["sha256"])
         if not same:
-            other = held.get("spec", "?") if isinstance(held, dict) else "?"
+            other = held.get("spec") or specs[-1]
             raise ValueError(f"--out {out}: holds the study of another spec ({other}), "
                              f"not of {stamp['spec']}: choose another --out, or remove "
                              f"{out} to reuse it")
     # No stamp: a new folder, or the study of an earlier version (taken as this spec's).
     stamp["specs"] = [p for p in specs if p != stamp["spec"]] + [stamp["spec"]]
-    path.write_text(json.dumps(stamp, indent=1) + "\n")
+    try:
+        path.write_text(json.dumps(stamp, indent=1) + "\n")
+    except OSError as e:  # a folder of that name, a file made read-only
+        raise ValueError(f"--out {out}: cannot write {path} ({e.strerror})") from None
+    return note
 
 
 def CheckStudyFolder(out: Path) -> None:
@@ -367,10 +415,12 @@ def _SweepCommand(args: argparse.Namespace) -> int:
               "to run", file=sys.stderr)
     try:
         CheckStudyFolder(out_dir)
-        CheckStudyOwner(out_dir, study, args.spec)
+        note = CheckStudyOwner(out_dir, study, args.spec, fresh=args.fresh)
     except ValueError as e:
         print(f"{_PROGRAM}: {e}", file=sys.stderr)
         return 2
+    if note is not None:
+        print(f"warning: {note}", file=sys.stderr)
     try:
         result, files = RunSweep(study, out_dir, scheduler=scheduler,
                                  workers=args.workers, fresh=args.fresh,
