@@ -328,3 +328,20 @@ def test_a_connect_timeout_that_never_ends_or_has_ended_is_refused(value, capsys
     assert exited.value.code == 2
     assert (f"--connect-timeout: must be a finite number of seconds > 0, got '{value}'"
             in capsys.readouterr().err)
+
+
+def test_a_start_out_of_reach_without_normals_says_to_give_them(tmp_path, capsys):
+    # New-user audit: a vertical line without normals (the default normal +X_W there:
+    # the tool pointing back at the arm) was refused with "move the workpiece or the
+    # offset" only; the same line with normals facing the arm runs.
+    z = np.linspace(0.10, 0.14, 41)
+    line = np.column_stack([np.full_like(z, 0.35), np.zeros_like(z), z])
+    bare = tmp_path / "vertical.csv"
+    np.savetxt(bare, line, delimiter=",", header="x,y,z", comments="")
+    assert main(["simulate", "--points", str(bare), "--speed", "0.02",
+                 "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "the start pose is out of reach" in err
+    assert ("the path has no normals, so the tool approaches against the default one "
+            "(+Z_W, or +X_W where the path starts vertical): give the surface's outward "
+            "normals") in err

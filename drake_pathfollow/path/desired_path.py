@@ -218,6 +218,11 @@ class DesiredPath:
         return self._speed
 
     @property
+    def has_normals(self) -> bool:
+        """True when the path was given normals (else ``normal`` is the default one)."""
+        return self._normal_spline is not None
+
+    @property
     def closed(self):
         """True for a loop (last control point = first, validation.IsClosed): P̄ is
         periodic, P̄(duration) = P̄(0) with the same tangent and curvature."""

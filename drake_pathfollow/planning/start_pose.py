@@ -151,10 +151,16 @@ def SolveStartPositions(plant, frame_E, path: DesiredPath, start_offset, q_seed,
                 "(joints 4 and 6 aligned; no seed gave one farther from it): the run may "
                 "stall there; move the workpiece or the offset", stacklevel=3)
         return q
+    # Without normals the approach axis is only the default's guess at the surface: a
+    # vertical path's (+X_W) points the tool back at an arm in front of it (new-user
+    # audit: a vertical line refused, "move the workpiece", which normals fixed).
+    advice = ("; move the workpiece or the offset" if path.has_normals else
+              "; the path has no normals, so the tool approaches against the default "
+              "one (+Z_W, or +X_W where the path starts vertical): give the surface's "
+              "outward normals (nx, ny, nz columns), or move the workpiece or the offset")
     raise UnreachableError(
         where + _StartWhy(plant, frame_E, reach, X_WE, travel_axis_E, approach_axis_E,
-                          q_seed, travel, axis_reached, num_seeds)
-        + "; move the workpiece or the offset")
+                          q_seed, travel, axis_reached, num_seeds) + advice)
 
 
 # A start farther from the shoulder than this fraction past ArmReach.reach is refused
