@@ -147,6 +147,12 @@ def _ScenarioFromArguments(args) -> tuple[Scenario, Path | None]:
                 raise ScenarioError(
                     f"{args.scenario}: no such scenario file, nor a shipped scenario of "
                     f"that name ({', '.join(ShippedScenarioNames())})")
+            if Path(str(args.scenario)).suffix:
+                # A file's name (blade_sanding.yaml), not a shipped name: said, since a
+                # user in another folder than the file's gets the shipped job, which may
+                # not be the one meant (new-user audit: exit 0, not a word).
+                print(f"scenario: no file {args.scenario} in {Path.cwd()}: the shipped "
+                      f"scenario {scenario_file}", flush=True)
         # LoadScenario refuses what is not a regular file, by name.
         scenario = LoadScenario(filename=scenario_file)
         base_dir = scenario_file.resolve().parent

@@ -499,7 +499,8 @@ def ScenarioPointsFile(scenario: Scenario, base_dir=None) -> Path | None:
     config = scenario.path
     if config.source != "file":
         return None
-    filename = Path(config.file)
+    # "~/scan.csv" is the user's home, as a shell would read it.
+    filename = Path(config.file).expanduser()
     if not filename.is_absolute() and base_dir is not None:
         filename = Path(base_dir) / filename
     return filename
@@ -636,8 +637,11 @@ def _CheckNumber(where: str, name: str, value, *, above=None, at_least=None, bel
         bounds = "finite"
     # "> 0 m/s", but "> 0 (1/s)": a unit that starts with a digit reads as a number.
     unit = (f" ({unit})" if unit[:1].isdigit() else f" {unit}") if unit else ""
+    # inf is > 0: "must be > 0, got inf" would read as a contradiction.
+    finite = ("a finite number " if bounds != "finite" and isinstance(value, (int, float))
+              and not _IsFinite(value) else "")
     raise ScenarioError(
-        f"{where}: {name} must be {bounds}{unit}, got {_Clipped(str(value))}")
+        f"{where}: {name} must be {finite}{bounds}{unit}, got {_Clipped(str(value))}")
 
 
 def _CheckVector(where: str, name: str, v, size: int) -> None:
@@ -699,6 +703,10 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
         raise ScenarioError(f"{where}: path.source '{path.source}' is not one of {sources}")
     if path.source == "file" and not path.file:
         raise ScenarioError(f"{where}: path.source is 'file' but path.file is empty")
+    if path.source != "file" and path.file:
+        # New-user audit: path.file beside a generated source was ignored without a word.
+        _Warn(where, f"path.file ({_Clipped(path.file)}) is not read: path.source is "
+                     f"'{path.source}' (set path.source: file to follow the file)")
     _CheckNumber(where, "path.speed", path.speed, above=0, unit="m/s")
     if path.speed < MIN_PATH_SPEED:
         # No run is meant below 0.1 mm/s: at 1e-5 m/s a blade raster takes 7 hours, at

@@ -345,3 +345,35 @@ def test_a_start_out_of_reach_without_normals_says_to_give_them(tmp_path, capsys
     assert ("the path has no normals, so the tool approaches against the default one "
             "(+Z_W, or +X_W where the path starts vertical): give the surface's outward "
             "normals") in err
+
+
+def test_an_infinite_speed_is_refused_as_not_finite(capsys):
+    # New-user audit: "must be > 0 m/s, got inf" (inf is > 0).
+    assert main(["simulate", "helix", "--speed", "inf"]) == 2
+    assert "path.speed must be a finite number > 0 m/s, got inf" in capsys.readouterr().err
+
+
+def test_a_shipped_scenario_taken_for_a_missing_file_is_said(tmp_path, monkeypatch, capsys):
+    # New-user audit: `simulate blade_sanding.yaml` in a folder without that file ran the
+    # shipped scenario without a word. A bare name (`simulate helix`) is the shipped one,
+    # as the README lists them.
+    monkeypatch.chdir(tmp_path)
+    # A start offset it refuses: the run ends right after the scenario is read.
+    assert main(["simulate", "helix.yaml", "--start-offset", "0", "0", "100"]) == 2
+    captured = capsys.readouterr()
+    assert (f"scenario: no file helix.yaml in {tmp_path}: the shipped scenario"
+            in captured.out)
+    assert "start_offset" in captured.err
+    assert main(["simulate", "helix", "--start-offset", "0", "0", "100"]) == 2
+    assert "scenario: no file" not in capsys.readouterr().out
+
+
+def test_a_points_file_beside_a_generated_source_is_warned_and_home_expanded(tmp_path):
+    from drake_pathfollow.scenario import (
+        LoadScenario, ScenarioPointsFile, ScenarioWarning)
+
+    with pytest.warns(ScenarioWarning, match=r"path\.file \(scan\.csv\) is not read: "
+                                             r"path\.source is 'helix'"):
+        LoadScenario(data="path: {source: helix, file: scan.csv}")
+    scenario = LoadScenario(data="path: {source: file, file: ~/scan.csv}")
+    assert ScenarioPointsFile(scenario, tmp_path) == Path.home() / "scan.csv"
