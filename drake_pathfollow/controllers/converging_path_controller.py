@@ -409,10 +409,18 @@ class ConvergingPathController(PathController):
                 if travel.heading == "hold":
                     # The plan's heading is the arm's own with joint 6 still: fed
                     # forward whole (the turn of the arm's other joints carries it);
-                    # only the correction is rate-limited.
+                    # only the correction is limited, in rate and, from the last
+                    # tick's, in change (max_heading_acceleration): a start's heading
+                    # error stepped joint 6 to 3.9 deg/s in one cycle (974 deg/s²,
+                    # an independent robot side), the path's own speed ramped from 0.
                     limit = travel.max_heading_rate
-                    rate = feedforward + min(max(travel.heading_gain * heading_error,
-                                                 -limit), limit)
+                    correction = min(max(travel.heading_gain * heading_error, -limit),
+                                     limit)
+                    previous = (Dot(self.LastAngularVelocity(context).tolist(), b_W)
+                                - feedforward)
+                    step = travel.max_heading_acceleration * self.period
+                    rate = feedforward + min(max(correction, previous - step),
+                                             previous + step)
                 else:
                     previous = Dot(self.LastAngularVelocity(context).tolist(), b_W)
                     rate = HeadingRate(heading_error, feedforward, previous, travel,
