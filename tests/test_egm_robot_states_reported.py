@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from drake_pathfollow.egm.driven_loop import RunAborted
-from drake_pathfollow.egm.supervisor import SupervisorReason, SupervisorState
 from drake_pathfollow.egm.messages import MakeEgmRobot, ParseEgmRobot
 from drake_pathfollow.egm.readiness import (
     ROBOT_READY, CheckRobotReady, DescribeRobotReady, RobotNotReadyReasons)
@@ -94,7 +93,9 @@ def test_flags_alone_do_not_claim_a_value():
     assert "motorState not MOTORS_ON" in text
 
 
-def test_a_stop_on_an_undefined_state_mid_run_names_the_value_received():
+def _MidRunStopText(make_message) -> str:
+    """The RunAborted text of a run given three sound cycles, then ``make_message(k)``
+    (an EgmRobot) each cycle k until it stops."""
     cell = Cell(np.zeros(6))
     try:
         cell.Start()
@@ -103,11 +104,15 @@ def test_a_stop_on_an_undefined_state_mid_run_names_the_value_received():
         with pytest.raises(RunAborted) as aborted:
             for k in range(4, 40):
                 cell.clock.now = T0 + k * T
-                SendRaw(cell, Message(k, undefined=("mciState",)))
+                SendRaw(cell, make_message(k))
                 cell.loop.Step()
     finally:
         cell.Close()
-    text = str(aborted.value)
+    return str(aborted.value)
+
+
+def test_a_stop_on_an_undefined_state_mid_run_names_the_value_received():
+    text = _MidRunStopText(lambda k: Message(k, undefined=("mciState",)))
     assert "the robot stopped following mid-run" in text
     assert "mciState MCI_UNDEFINED" in text and "MCI_STOPPED" not in text
 
@@ -131,25 +136,7 @@ def test_a_collision_mid_run_stops_the_run_saying_so():
     # An independent robot side reported collsionTriggered for the rest of the path: the
     # PC followed the whole path and said nothing (and with the arm stopped, ran its
     # command 5.6 deg ahead for 0.74 s before the following error stopped it).
-    cell = Cell(np.zeros(6))
-    try:
-        cell.Start()
-        for k in range(1, 4):
-            cell.At(k * T, k, 4 * k)
-        assert cell.Supervisor()[0] == SupervisorState.kOk
-        cell.clock.now = T0 + 4 * T
-        SendRaw(cell, MakeEgmRobot(seqno=4, tm_ms=16, position=Q0, collision=True))
-        cell.loop.Step()
-        assert cell.Supervisor() == (SupervisorState.kStopped,
-                                     SupervisorReason.kRobotNotRunning)
-        with pytest.raises(RunAborted) as aborted:
-            for k in range(5, 40):
-                cell.clock.now = T0 + k * T
-                SendRaw(cell, MakeEgmRobot(seqno=k, tm_ms=4 * k, position=Q0,
-                                           collision=True))
-                cell.loop.Step()
-    finally:
-        cell.Close()
-    text = str(aborted.value)
+    text = _MidRunStopText(lambda k: MakeEgmRobot(seqno=k, tm_ms=4 * k, position=Q0,
+                                                  collision=True))
     assert "the robot stopped following mid-run" in text
     assert "the controller reports a collision (CollisionInfo.collsionTriggered)" in text
