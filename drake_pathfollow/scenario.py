@@ -638,8 +638,8 @@ def _CheckNumber(where: str, name: str, value, *, above=None, at_least=None, bel
     # "> 0 m/s", but "> 0 (1/s)": a unit that starts with a digit reads as a number.
     unit = (f" ({unit})" if unit[:1].isdigit() else f" {unit}") if unit else ""
     # inf is > 0: "must be > 0, got inf" would read as a contradiction.
-    finite = ("a finite number " if bounds != "finite" and isinstance(value, (int, float))
-              and not _IsFinite(value) else "")
+    finite = ("a finite number " if bounds != "finite"
+              and isinstance(value, (int, float)) and not _IsFinite(value) else "")
     raise ScenarioError(
         f"{where}: {name} must be {finite}{bounds}{unit}, got {_Clipped(str(value))}")
 

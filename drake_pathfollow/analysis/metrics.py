@@ -729,9 +729,9 @@ def StartSkipCounts(along: float, off_path: float,
     more along the path than off it, or (``length``: an open path's length) with the foot
     point at the path's end, whatever the distance: the tool then goes straight to the
     end, and none of the path is followed (a 30 mm line started 70 mm past its end was
-    "path completed", 10 mm past it not). A tool started beside the path converges over the
-    first stretch too, unsanded, and a start 10 mm off a path whose start leans 20° from
-    the offset's normal lies 3.4 mm along it (QA7: the README's own --start-offset 0
+    "path completed", 10 mm past it not). A tool started beside the path converges
+    over the first stretch too, unsanded, and a start 10 mm off a path whose start leans
+    20° from the offset's normal lies 3.4 mm along it (QA7: the README's own --start-offset 0
     0.01 0 on a scan not along X, called not completed); a start mostly along the path
     (QA6: 20 mm along, 0.45 mm off) skips what lies before it. The plan warns by the
     same rule (planning.tool_side_check.WarnStartAlongPath)."""

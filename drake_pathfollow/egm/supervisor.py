@@ -11,16 +11,17 @@ Between the control chain and the robot sits one system that trusts neither:
   acceleration limits (FAULT_REASONS), never towards the reading: a following error may
   as well be a reading that drifted (a resolver's offset) as an arm that lags, and a
   stop that stepped the command to a drifted reading would move the arm by the drift in
-  one cycle (an independent robot side: 5.2 deg on joint 3, the tool 43 mm, in 4 ms). The chain never sees a rejected
-  reading: ``position_measured`` is the last accepted one. A first reading beyond a
-  joint's limit, even inside the margin, is refused before anything is commanded
-  (kStartBeyondLimit): clipped into the limits, the first command would step there
-  at zero speed within one cycle. A joint whose reading stays
+  one cycle (an independent robot side: 5.2 deg on joint 3, the tool 43 mm, in 4 ms).
+  The chain never sees a rejected reading: ``position_measured`` is the last accepted
+  one. A first reading beyond a joint's limit, even inside the margin, is refused
+  before anything is commanded (kStartBeyondLimit): clipped into the limits, the first
+  command would step there at zero speed within one cycle. A joint whose reading stays
   bit-identical while its command moves on at a speed (by ``FROZEN_FEEDBACK_TRAVEL``,
   then for ``FROZEN_FEEDBACK_TIME``, longer than any robot's lag) is a fault too: its
   feedback is stale, or it is not following.
 - **The robot's own state counts.** Once the robot has said it is running (motors on,
-  RAPID running, EGM motion running), a message saying otherwise ends the run: the
+  RAPID running, EGM motion running, no collision reported), a message saying otherwise
+  ends the run: the
   controller has stopped following (an operator's stop, a guard stop, EGMRunJoint
   ended), so the command stops at zero speed and goes to where the arm stands (the
   last accepted reading: sound, the robot said why it stopped), never running on ahead
@@ -99,9 +100,10 @@ JUMP_SLACK = 2e-3
 # JUMP_SLACK; or than the speed its commands asked of it lately, if faster: each
 # command's step over one robot cycle (a PC that was late steps several cycles' worth at
 # once, and a controller that waited at its last position then catches up), that speed
-# decaying at the same acceleration since. The speed limit alone let a joint moving at 17 deg/s read 1.5 deg more in
-# one 4 ms message (375 deg/s) and the chain chase it: the tool 10.9 mm off the path on
-# an independent robot side while the run reported 0.48 mm rms. Now about 0.2 deg.
+# decaying at the same acceleration since. The speed limit alone let a joint moving at
+# 17 deg/s read 1.5 deg more in one 4 ms message (375 deg/s) and the chain chase it: the
+# tool 10.9 mm off the path on an independent robot side while the run reported 0.48 mm
+# rms. Now about 0.2 deg at path speeds.
 JUMP_ACCELERATION_FACTOR = 2.0
 # A controller that restarts its EGM session (a new sequence) starts it from where the
 # arm stands: a reading farther than this (rad) from the last command, plus the
@@ -787,7 +789,8 @@ class EgmSupervisor(LeafSystem):
             moved = (self._MovedInNewSession(readings[0], readings[2], readings[3])
                      if restarted else None)
             if moved is not None:
-                # A sound reading of where the arm stands: the command goes there (_Command).
+                # A sound reading of where the arm stands: the command goes there
+                # (_Command).
                 discrete_state.set_value(self._q_accepted, q)
                 mode.state = SupervisorState.kStopped
                 mode.reason, mode.joint, mode.value, mode.bound = moved
@@ -795,8 +798,12 @@ class EgmSupervisor(LeafSystem):
                 return
             discrete_state.set_value(self._q_accepted, q)
             if not first:
-                discrete_state.set_value(self._accepted_before,
-                                         [mode.last_accepted_time] + readings[1])
+                # A restarted session's first reading continues no earlier one: no
+                # speed from them (the speed limit bounds the next reading's jump).
+                discrete_state.set_value(
+                    self._accepted_before,
+                    np.full(1 + NUM_JOINTS, math.nan) if restarted
+                    else [mode.last_accepted_time] + readings[1])
             mode.last_accepted_time = now
             if first:
                 # The first message: the command starts where the arm stands.
@@ -919,7 +926,8 @@ class EgmSupervisor(LeafSystem):
             step = self._speed_limit * h
             q_next = np.clip(target, q - step, q + step)
             v_next = np.zeros(NUM_JOINTS)
-        elif reason in (SupervisorReason.kNoMessageYet, SupervisorReason.kStartBeyondLimit):
+        elif reason in (SupervisorReason.kNoMessageYet,
+                        SupervisorReason.kStartBeyondLimit):
             # No command yet (the arm's own position, at rest).
             q_next, v_next = q, np.zeros(NUM_JOINTS)
         else:

@@ -157,7 +157,8 @@ def SolveStartPositions(plant, frame_E, path: DesiredPath, start_offset, q_seed,
     advice = ("; move the workpiece or the offset" if path.has_normals else
               "; the path has no normals, so the tool approaches against the default "
               "one (+Z_W, or +X_W where the path starts vertical): give the surface's "
-              "outward normals (nx, ny, nz columns), or move the workpiece or the offset")
+              "outward normals (nx, ny, nz columns), or move the workpiece or the "
+              "offset")
     raise UnreachableError(
         where + _StartWhy(plant, frame_E, reach, X_WE, travel_axis_E, approach_axis_E,
                           q_seed, travel, axis_reached, num_seeds) + advice)
