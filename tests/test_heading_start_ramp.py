@@ -1,4 +1,4 @@
-"""The path's start ramps the heading correction in, as it ramps the speed: no joint's
+"""The path's start ramps the heading correction's limit in with the speed: no joint's
 speed command steps at the first tick.
 
 Independent robot side (2026-12-18): at the start of every blade run joint 6's speed
@@ -29,8 +29,9 @@ def test_the_start_ramps_the_turn_about_the_approach_axis(start_of_the_blade):
     omega = log.V_WE_desired[:, :3]
     b_W = log.R_WE @ np.asarray(built.scenario.controller.approach_axis_E, dtype=float)
     spin = np.einsum("ij,ij->i", omega, b_W)
-    # The correction changes by at most max_heading_acceleration a tick; the plan's own
-    # turn (fed forward whole) is what the tool's bend asks, a small part of it here.
+    # The correction's limit ramps in with the speed (smoothstep over the ramp): here it
+    # changes by less than max_heading_acceleration a tick, the plan's own turn (fed
+    # forward whole) a small part of it.
     # From rest: the first command's turn is a step from zero.
     steps = np.abs(np.diff(np.concatenate([[0.0], spin])))
     assert steps[0] <= 1.5 * settings.max_heading_acceleration * period, steps[:5]

@@ -128,7 +128,7 @@ def test_the_peak_bound_holds_between_the_samples(robot):
 @pytest.mark.parametrize("station", [EgmStation, SimEgmStation])
 @pytest.mark.parametrize("value", [0.0, -0.25, float("nan"), float("inf"), "fast"])
 def test_the_scenario_refuses_a_tcp_cap_that_is_not_a_positive_speed(station, value):
-    with pytest.raises(ScenarioError, match=r"station\.max_move_tcp_speed must be > 0 m/s"):
+    with pytest.raises(ScenarioError, match=r"station\.max_move_tcp_speed must be (a finite number )?> 0 m/s"):
         CheckScenario(Scenario(station=station(max_move_tcp_speed=value)))
 
 

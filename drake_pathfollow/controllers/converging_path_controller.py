@@ -231,10 +231,12 @@ class ConvergingPathController(PathController):
         if self._travel.mode == "tool_plane":
             # On floats: this is the tick's own maths (control.vector3 says why).
             R = R_WE.tolist()
+            profile = self.speed_profile
             command = self._ToolPlaneCommand(
                 context, path, sbar_c, tuple(X_WE.translation().tolist()),
                 tuple(p_DC.tolist()), vector3.Rotate(R, self._a_E_floats),
-                vector3.Rotate(R, self._b_E_floats), speed, speed_scale)
+                vector3.Rotate(R, self._b_E_floats), speed, speed_scale,
+                min(profile.ramp_in(elapsed) / profile.speed, 1.0))
         else:
             command = self._ToolAxisCommand(path, sbar_c, p_DC, R_WE @ self._a_E,
                                             R_WE @ self._b_E, speed, speed_scale)
@@ -326,10 +328,12 @@ class ConvergingPathController(PathController):
         return t, t_dot, sbar_c_dot, sbar_ahead, frame_ahead
 
     def _ToolPlaneCommand(self, context, path, sbar_c, p_WE, p_DC, a_W, b_W,
-                          speed, speed_scale: float = 1.0) -> ControllerCommand:
+                          speed, speed_scale: float = 1.0,
+                          ramp_in: float = 1.0) -> ControllerCommand:
         """Translation along the converging tangent, the approach axis on the surface
         normal, the heading by its policy (class docstring). Every 3-vector is a tuple
-        of floats (control.vector3)."""
+        of floats (control.vector3). ``ramp_in``: the speed ramp from rest's fraction of
+        v (0 at the start and after a hold, then 1)."""
         Add, AddScaled, Cross, Dot, Norm = (vector3.Add, vector3.AddScaled, vector3.Cross,
                                             vector3.Dot, vector3.Norm)
         travel = self._travel
@@ -409,18 +413,13 @@ class ConvergingPathController(PathController):
                 if travel.heading == "hold":
                     # The plan's heading is the arm's own with joint 6 still: fed
                     # forward whole (the turn of the arm's other joints carries it);
-                    # only the correction is limited, in rate and, from the last
-                    # tick's, in change (max_heading_acceleration): a start's heading
-                    # error stepped joint 6 to 3.9 deg/s in one cycle (974 deg/s²,
-                    # an independent robot side), the path's own speed ramped from 0.
-                    limit = travel.max_heading_rate
-                    correction = min(max(travel.heading_gain * heading_error, -limit),
-                                     limit)
-                    previous = (Dot(self.LastAngularVelocity(context).tolist(), b_W)
-                                - feedforward)
-                    step = travel.max_heading_acceleration * self.period
-                    rate = feedforward + min(max(correction, previous - step),
-                                             previous + step)
+                    # only the correction is rate-limited, the limit ramped in as the
+                    # speed is from rest (``ramp_in``): a start's heading error stepped
+                    # joint 6 to 3.9 deg/s in one cycle (974 deg/s², an independent
+                    # robot side) while the speed ramped from 0.
+                    limit = travel.max_heading_rate * ramp_in
+                    rate = feedforward + min(max(travel.heading_gain * heading_error,
+                                                 -limit), limit)
                 else:
                     previous = Dot(self.LastAngularVelocity(context).tolist(), b_W)
                     rate = HeadingRate(heading_error, feedforward, previous, travel,
