@@ -135,6 +135,10 @@ _SILENCE_REASONS = (SupervisorReason.kSilence, SupervisorReason.kSilenceAbort,
 _STALE_BACKLOG = 3
 # The transport's counter of sequences taken up anew (a restarted session).
 _RESYNCHRONISED = COUNTER_NAMES.index("resynchronised")
+# Refusals that may be a restarted session's first datagram (its seqno from 0, taken up
+# once the next continues it): a far seqno, or one behind the newest.
+_NEW_SEQUENCE_REFUSALS = (COUNTER_NAMES.index("dropped_seqno_jump"),
+                          COUNTER_NAMES.index("dropped_out_of_order"))
 # How far (cycles) a drain's newest may run ahead of the wall time since the previous
 # drain's and still show that one current (WaitForFirstMessage: datagrams in bunches):
 # a bunch of three at 4 ms read a cycle late is 5 cycles; a backlog is hundreds.
@@ -431,12 +435,16 @@ class EgmDrivenLoop:
         self._counters_at_message = None
         self._counters_at_silence = None
         self._counters_at_silent_tick = None
+        self._new_sequence_refused = 0
         self.response_times: list[float] = []
         self.arrival_times: list[float] = []
         self.counts = {"ticks": 0, "silent_ticks": 0, "late_cycles": 0,
                        "bunched_cycles": 0,
                        "lost_cycles": 0, "robot_late_cycles": 0,
                        "missed_in_a_row_max": 0, "skipped_ticks": 0,
+                       # Silent cycles not answered: a datagram that may begin a new
+                       # session came (_NewSequenceRefused).
+                       "answers_withheld": 0,
                        # tm advances that seqnos and arrival interval did not bear out.
                        "tm_disagreements": 0,
                        # Datagrams queued before the wait for the robot began, dropped.
@@ -1034,7 +1042,14 @@ class EgmDrivenLoop:
         simulator.AdvanceTo((cycle + _SEND_POINT) * self._period)
         self._cycle = cycle
         supervisor_context = self._supervisor.GetMyContextFromRoot(context)
-        if self._supervisor.HasCommand(supervisor_context):
+        new_sequence = self._NewSequenceRefused()
+        if not tick.fresh and new_sequence:
+            # The robot may be starting a new session from wherever its arm now is: the
+            # held command must not be its first reference (an independent robot side:
+            # the arm jogged 4 deg was pulled 1 deg back by this one answer before the
+            # session's next datagram was taken up). The controller holds meanwhile.
+            self.counts["answers_withheld"] += 1
+        elif self._supervisor.HasCommand(supervisor_context):
             self._Send(self._sensor_port.Eval(self._station_context))
         # else: the first message was refused, nothing is known of where the arm is:
         # no answer at all (the controller's CommTimeout ends the session, holding).
@@ -1043,6 +1058,15 @@ class EgmDrivenLoop:
             self.response_times.append(self._clock() - received.arrival)
             self.arrival_times.append(received.arrival)
         self._CheckStopped()
+
+    def _NewSequenceRefused(self) -> bool:
+        """Whether a datagram was refused since the last tick as a far or an older seqno
+        (_NEW_SEQUENCE_REFUSALS)."""
+        snapshot = self._transport.CounterSnapshot()
+        refused = sum(int(snapshot[i]) for i in _NEW_SEQUENCE_REFUSALS)
+        new = refused > self._new_sequence_refused
+        self._new_sequence_refused = refused
+        return new
 
     def _Send(self, sensor) -> None:
         """Sends a copy of ``sensor`` (the station's output, left as it is) with the
