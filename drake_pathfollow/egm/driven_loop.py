@@ -436,6 +436,7 @@ class EgmDrivenLoop:
         self._counters_at_silence = None
         self._counters_at_silent_tick = None
         self._new_sequence_refused = 0
+        self._withholding = False
         self.response_times: list[float] = []
         self.arrival_times: list[float] = []
         self.counts = {"ticks": 0, "silent_ticks": 0, "late_cycles": 0,
@@ -1043,11 +1044,18 @@ class EgmDrivenLoop:
         self._cycle = cycle
         supervisor_context = self._supervisor.GetMyContextFromRoot(context)
         new_sequence = self._NewSequenceRefused()
-        if not tick.fresh and new_sequence:
+        if tick.fresh:
+            self._withholding = False
+        elif new_sequence and not np.any(self._supervisor.GetOutputPort(
+                "velocity_command").Eval(supervisor_context)):
             # The robot may be starting a new session from wherever its arm now is: the
-            # held command must not be its first reference (an independent robot side:
-            # the arm jogged 4 deg was pulled 1 deg back by this one answer before the
-            # session's next datagram was taken up). The controller holds meanwhile.
+            # held command (at rest) must not be its first reference (an independent
+            # robot side: the arm jogged 4 deg was pulled 1 deg back by such an answer
+            # before the session's next datagram was taken up). Until a message is
+            # taken up the controller holds where it is. A command still braking is
+            # sent on: a controller keeps the last speed it was sent.
+            self._withholding = True
+        if self._withholding:
             self.counts["answers_withheld"] += 1
         elif self._supervisor.HasCommand(supervisor_context):
             self._Send(self._sensor_port.Eval(self._station_context))
