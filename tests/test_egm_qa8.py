@@ -341,8 +341,18 @@ def test_a_new_session_with_the_arm_moved_ends_with_the_command_where_it_stands(
         for k in range(1, 6):
             _At(cell, t + 0.012 + 4e-3 * k)
         moved = Q0 + np.where(np.arange(6) == 1, np.deg2rad(moved_deg), 0.0)
+        # The new session's first datagram, refused until the next continues it: no
+        # answer from then on (the held command would be the session's first reference,
+        # and pulled the arm back 1 deg on the independent robot side).
         cell.clock.now = T0 + t + 0.3
-        _Put(cell, _Datagram(0, 0, q=moved), _Datagram(1, 4, q=moved))
+        _Put(cell, _Datagram(0, 0, q=moved))
+        sent = cell.transport.counters()["sent"]
+        for k in range(3):
+            cell.clock.now = T0 + t + 0.3 + 4e-3 * k
+            cell.loop.Step()
+        assert cell.transport.counters()["sent"] == sent
+        assert cell.loop.counts["answers_withheld"] >= 1
+        _Put(cell, _Datagram(1, 4, q=moved))
         # The silent ticks still due come first, one a step; then the new session's.
         for _ in range(100):
             cell.loop.Step()
