@@ -49,6 +49,18 @@ def test_csv_with_header_and_normals(tmp_path):
     np.testing.assert_array_equal(normals, [[0, 0, 1], [0, 1, 0]])
 
 
+@pytest.mark.parametrize("text", [
+    '"0.35",-0.015,0.12\n0.36,"-0.016","0.13"\n',
+    '"x","y","z"\n"0.35","-0.015","0.12"\n0.36,-0.016,0.13\n'])
+def test_csv_fields_in_double_quotes_are_their_content(tmp_path, text):
+    # New-user audit: a spreadsheet's quoted numbers on the first line were refused as
+    # a bad header ("header must be 'x,y,z' ... got '"0.350000",-0.015,0.12'").
+    filename = tmp_path / "quoted.csv"
+    filename.write_text(text)
+    loaded, _ = LoadPoints(filename)
+    np.testing.assert_array_equal(loaded, [[0.35, -0.015, 0.12], [0.36, -0.016, 0.13]])
+
+
 def test_csv_wrong_column_count_names_line(tmp_path):
     filename = tmp_path / "bad.csv"
     filename.write_text("x,y,z\n# comment\n1,2,3\n4,5\n")

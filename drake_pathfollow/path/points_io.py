@@ -256,7 +256,9 @@ def _ReadCsv(path, content: str):
         text = line.split("#", 1)[0].strip()
         if not text:
             continue
-        fields = [field.strip() for field in text.split(",")]
+        # A field in double quotes is its content (RFC 4180; spreadsheets quote numbers:
+        # a quoted first line was refused as a bad header, new-user audit).
+        fields = [_Unquoted(field.strip()) for field in text.split(",")]
         if len(fields) > 1 and not fields[-1]:
             # One trailing comma (some exporters end every line with one): an empty
             # last column, not a value.
@@ -300,6 +302,13 @@ def _ReadCsv(path, content: str):
     if not rows:
         raise ValueError(f"{path}: no points (the file holds no data lines)")
     return np.array(rows), np.array(lines)
+
+
+def _Unquoted(field: str) -> str:
+    """``field`` without one pair of enclosing double quotes ('"0.35"' is 0.35)."""
+    if len(field) >= 2 and field[0] == '"' and field[-1] == '"':
+        return field[1:-1].strip()
+    return field
 
 
 # A header name and an optional unit in brackets or parentheses: "X [m]", "x (m)".
