@@ -601,7 +601,9 @@ def PrintSummary(metrics: dict, files) -> None:
                   "(the loop kept to the seqnos and arrivals, and stopped the arm had "
                   "its count run ahead of the robot's clock): check the controller's "
                   "clock and egm_period")
-    print("outputs:" if files else "outputs: none written")
+    # "None written" read as an empty folder beside a log.csv cut short on a full disk
+    # (new-user audit): what could not be written whole is named after this.
+    print("outputs:" if files else "outputs: none written whole")
     for f in files:
         print(f"  {f}")
 
