@@ -13,11 +13,10 @@ from typing import NamedTuple
 
 
 class SpelledNumber(NamedTuple):
-    """A number and its unit as written, and the same quantity in SI."""
+    """A number written with its unit, as the same quantity in SI."""
 
     si_value: float
     si_unit: str
-    unit: str
 
 
 # unit as written (lower case, spaces removed) -> (SI unit, scale to SI).
@@ -54,8 +53,7 @@ def SpelledWithUnit(text: str, *, si_units: tuple[str, ...] | None = None
     """
     if not isinstance(text, str):
         return None
-    compact = text.strip().replace(" ", "")
-    match = _NUMBER_AND_UNIT.match(compact.lower())
+    match = _NUMBER_AND_UNIT.match(text.strip().replace(" ", "").lower())
     if match is None:
         return None
     number, unit = match.groups()
@@ -65,14 +63,12 @@ def SpelledWithUnit(text: str, *, si_units: tuple[str, ...] | None = None
     value = float(number)
     if not math.isfinite(value):
         return None
-    # The unit as the user wrote it (its case kept: "mN" is not "MN").
-    written = compact[len(number):]
-    return SpelledNumber(value * si[1], si[0], written)
+    return SpelledNumber(value * si[1], si[0])
 
 
 def WithoutUnitHint(text) -> str:
-    """A clause for a refusal of ``text`` written with a unit ("write 0.005 (m) for
-    5 mm: scenario values are SI numbers without units"), or "" if it has none."""
+    """A clause for a refusal of ``text`` written with a unit (": write 0.005 (m) for
+    5 mm; values are SI numbers without units"), or "" if it has none."""
     spelled = SpelledWithUnit(text)
     if spelled is None:
         return ""

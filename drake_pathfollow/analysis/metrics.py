@@ -588,12 +588,11 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
     metrics["start_skipped_m"] = start_skipped
     skipped = [(arc[k], arc[k + 1]) for k in jumps]
     start_counts = StartSkipCounts(start_skipped, float(np.linalg.norm(start_offset)),
-                                   end_tolerance,
-                                   length=None if path.closed else path.length)
+                                   end_tolerance, length=OpenLength(path))
     if start_counts:
         skipped.append((0.0, start_skipped))
         where = ("at or past the path's end: none of it was followed"
-                 if not path.closed and start_skipped >= path.length - end_tolerance
+                 if StartAtPathEnd(start_skipped, OpenLength(path), end_tolerance)
                  else "beside the path ahead of its start")
         missing.append(
             f"the tool started {start_skipped * 1e3:.1f} mm along the path (its foot "
@@ -735,8 +734,19 @@ def StartSkipCounts(along: float, off_path: float,
     0.01 0 on a scan not along X, called not completed); a start mostly along the path
     (QA6: 20 mm along, 0.45 mm off) skips what lies before it. The plan warns by the
     same rule (planning.tool_side_check.WarnStartAlongPath)."""
-    at_end = length is not None and along >= length - tolerance
-    return along > tolerance and (along > off_path or at_end)
+    return along > tolerance and (along > off_path
+                                  or StartAtPathEnd(along, length, tolerance))
+
+
+def OpenLength(path) -> float | None:
+    """The path's length, m, or None for a closed one (it has no end to start past)."""
+    return None if path.closed else path.length
+
+
+def StartAtPathEnd(along: float, length: float | None, tolerance: float) -> bool:
+    """Whether a start's foot point ``along`` m along an open path of ``length`` m
+    (OpenLength; None: closed) lies at its end, within ``tolerance``."""
+    return length is not None and along >= length - tolerance
 
 
 def StartOffset(path, log, slid: float) -> np.ndarray:

@@ -1043,7 +1043,9 @@ class EgmDrivenLoop:
         simulator.AdvanceTo((cycle + _SEND_POINT) * self._period)
         self._cycle = cycle
         supervisor_context = self._supervisor.GetMyContextFromRoot(context)
-        new_sequence = self._NewSequenceRefused()
+        # A fresh tick's counters were taken as its message was read (_counters_at_message).
+        new_sequence = self._NewSequenceRefused(
+            self._counters_at_message if tick.fresh else self._transport.CounterSnapshot())
         if tick.fresh:
             self._withholding = False
         elif new_sequence and not np.any(self._supervisor.GetOutputPort(
@@ -1067,10 +1069,10 @@ class EgmDrivenLoop:
             self.arrival_times.append(received.arrival)
         self._CheckStopped()
 
-    def _NewSequenceRefused(self) -> bool:
-        """Whether a datagram was refused since the last tick as a far or an older seqno
-        (_NEW_SEQUENCE_REFUSALS)."""
-        snapshot = self._transport.CounterSnapshot()
+    def _NewSequenceRefused(self, snapshot) -> bool:
+        """Whether a datagram was refused as a far or an older seqno
+        (_NEW_SEQUENCE_REFUSALS) since the last tick, by the transport's counters
+        ``snapshot`` (CounterSnapshot) at this one."""
         refused = sum(int(snapshot[i]) for i in _NEW_SEQUENCE_REFUSALS)
         new = refused > self._new_sequence_refused
         self._new_sequence_refused = refused

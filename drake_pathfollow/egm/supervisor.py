@@ -682,13 +682,20 @@ class EgmSupervisor(LeafSystem):
             jump = self._JumpFault(q, q_accepted, dt_accepted, before, asked)
             if jump is not None:
                 return jump
-        error = [abs(a - b) for a, b in zip(q, q_command)]
-        # The arm lags its command by about the command's speed times its lag.
-        max_error, lag = self._settings.max_following_error, self._settings.following_lag
-        bound = [max_error + abs(v) * lag for v in v_command]
-        worst = _WorstExcess(error, bound)
-        if error[worst] > bound[worst]:
-            return SupervisorReason.kFollowingError, worst, error[worst], bound[worst]
+        return self._BeyondLaggingCommand(SupervisorReason.kFollowingError, q, q_command,
+                                          v_command, self._settings.max_following_error)
+
+    def _BeyondLaggingCommand(self, reason, q: list, q_command: list, v_command: list,
+                              base: float):
+        """(reason, joint, distance, bound) of the joint whose reading is farthest beyond
+        ``base`` plus its command's speed times following_lag from its command (the arm
+        lags its command by about its speed times its lag), or None."""
+        lag = self._settings.following_lag
+        distance = [abs(a - b) for a, b in zip(q, q_command)]
+        bound = [base + abs(v) * lag for v in v_command]
+        worst = _WorstExcess(distance, bound)
+        if distance[worst] > bound[worst]:
+            return reason, worst, distance[worst], bound[worst]
         return None
 
     def _FrozenFault(self, frozen, q, q_accepted, q_command, v_command, now: float,
@@ -730,14 +737,8 @@ class EgmSupervisor(LeafSystem):
         """(kMovedInNewSession, joint, distance, bound) when the first reading of a
         restarted session is farther from the last command than NEW_SESSION_TOLERANCE
         plus the command's speed times following_lag, else None."""
-        lag = self._settings.following_lag
-        distance = [abs(a - b) for a, b in zip(q, q_command)]
-        bound = [NEW_SESSION_TOLERANCE + abs(v) * lag for v in v_command]
-        worst = _WorstExcess(distance, bound)
-        if distance[worst] > bound[worst]:
-            return (SupervisorReason.kMovedInNewSession, worst, distance[worst],
-                    bound[worst])
-        return None
+        return self._BeyondLaggingCommand(SupervisorReason.kMovedInNewSession, q,
+                                          q_command, v_command, NEW_SESSION_TOLERANCE)
 
     def _NotRunningBits(self, context) -> int:
         """The ROBOT_RUNNING_FLAGS the newest message says are off, as bits (0: running;
@@ -941,7 +942,7 @@ class EgmSupervisor(LeafSystem):
         # earlier ones' decaying at the jump bound's acceleration.
         asked = context.get_discrete_state(self._asked_speed).get_value().tolist()
         q_before = q.tolist()
-        q_after = q_next.tolist() if hasattr(q_next, "tolist") else list(q_next)
+        q_after = [float(x) for x in q_next]  # a list (kOk) or an array
         period = self._period
         discrete_state.set_value(self._asked_speed, [
             max(abs(after - before) / period, previous - acceleration * h)

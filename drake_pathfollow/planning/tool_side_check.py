@@ -16,7 +16,8 @@ import xml.etree.ElementTree as ElementTree
 import numpy as np
 from pydrake.geometry import ReadObjToTriangleSurfaceMesh
 
-from drake_pathfollow.analysis.metrics import DEFAULT_END_TOLERANCE, StartSkipCounts
+from drake_pathfollow.analysis.metrics import (
+    DEFAULT_END_TOLERANCE, OpenLength, StartSkipCounts)
 from drake_pathfollow.control.path_orientation import ToolOrientationsAlongPath
 from drake_pathfollow.control.travel import DesiredApproachAxisInPlaneOnFloats
 from drake_pathfollow.models import ROBOT_FLANGE_FRAME, WORKPIECE_MODELS, ModelFile
@@ -270,7 +271,7 @@ def WarnStartAlongPath(scenario, path: DesiredPath, p_start, period: float,
     # skipped at the end (QA7: 0.8 mm along, 5 mm above, said nothing, then "NOT
     # completed").
     if not StartSkipCounts(along, off_path, START_ALONG_TOLERANCE,
-                           length=None if path.closed else path.length):
+                           length=OpenLength(path)):
         return along
     _, dP, _, normal = path.PointFrameFloats(0.0)
     across = np.cross(normal, dP)

@@ -414,19 +414,14 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
                 hold_end = context.get_time() + hold_time
                 while context.get_time() < hold_end:
                     stepper.AdvanceTo(min(hold_end, context.get_time() + 1.0))
-    except RobotNotReady:
-        station.Close()
-        if pending is not None:
-            pending.Restore()  # the earlier run's log.csv back, no empty new one
-        raise  # nothing moved and nothing was logged
-    except RunInterrupted as e:
+    except (RobotNotReady, RunInterrupted) as e:
         if ready:
-            error = e  # as any failure once the robot was ready: kept with the log
+            error = e  # a stop once the robot was ready: kept with the log
         else:
-            # A stop signal while waiting for the robot: nothing moved and nothing was
-            # logged, so the folder stays as it was, as after the connect timeout (a
-            # user who pressed Ctrl-C before the robot was in EGM lost the last run's
-            # outputs).
+            # Nothing moved and nothing was logged: the folder stays as it was (the
+            # earlier run's log.csv back, no empty new one). So for a stop signal while
+            # waiting, as after the connect timeout (a user who pressed Ctrl-C before
+            # the robot was in EGM lost the last run's outputs).
             station.Close()
             if pending is not None:
                 pending.Restore()

@@ -88,55 +88,60 @@ class Signalled(KeyboardInterrupt):
         self.signal_number = signal_number
 
 
-class _StopSignals:
-    """While the command runs: the signals that stop ``simulate`` (STOP_SIGNALS, but
-    SIGINT, which raises KeyboardInterrupt already) raise :class:`Signalled`. Only in the
-    main thread."""
+class _SignalHandlers:
+    """While inside: ``_Handle`` handles the signals ``_Signals()`` names, the handlers
+    before put back on the way out. Only in the main thread (elsewhere, nothing)."""
 
     def __init__(self):
         self._previous = {}
 
-    def _Raise(self, signal_number, frame):
+    def _Signals(self):
+        raise NotImplementedError
+
+    def _Handle(self, signal_number, frame):
+        raise NotImplementedError
+
+    def __enter__(self):
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for signal_number in self._Signals():
+                self._previous[signal_number] = signal.signal(signal_number, self._Handle)
+        return self
+
+    def __exit__(self, *exc_info):
+        for signal_number, handler in self._previous.items():
+            signal.signal(signal_number, handler)
+
+
+class _StopSignals(_SignalHandlers):
+    """While the command runs: the signals that stop ``simulate`` (STOP_SIGNALS, but
+    SIGINT, which raises KeyboardInterrupt already) raise :class:`Signalled`."""
+
+    def _Signals(self):
+        return [number for number in STOP_SIGNALS if number != signal.SIGINT]
+
+    def _Handle(self, signal_number, frame):
         raise Signalled(signal_number)
 
-    def __enter__(self):
-        import threading
 
-        if threading.current_thread() is threading.main_thread():
-            for signal_number in STOP_SIGNALS:
-                if signal_number != signal.SIGINT:
-                    self._previous[signal_number] = signal.signal(signal_number,
-                                                                  self._Raise)
-        return self
-
-    def __exit__(self, *exc_info):
-        for signal_number, handler in self._previous.items():
-            signal.signal(signal_number, handler)
-
-
-class _SignalsHeld:
+class _SignalsHeld(_SignalHandlers):
     """While a few files move: the stop signals (STOP_SIGNALS) that have a Python handler
     wait, and the first that came reaches its handler once the block is done (raising
-    there as it would have). Only in the main thread."""
+    there as it would have)."""
 
     def __init__(self):
-        self._previous = {}
+        super().__init__()
         self._caught = []
 
-    def __enter__(self):
-        import threading
+    def _Signals(self):
+        return [number for number in STOP_SIGNALS if callable(signal.getsignal(number))]
 
-        if threading.current_thread() is threading.main_thread():
-            for signal_number in STOP_SIGNALS:
-                handler = signal.getsignal(signal_number)
-                if callable(handler):
-                    self._previous[signal_number] = signal.signal(
-                        signal_number, lambda number, frame: self._caught.append(number))
-        return self
+    def _Handle(self, signal_number, frame):
+        self._caught.append(signal_number)
 
     def __exit__(self, *exc_info):
-        for signal_number, handler in self._previous.items():
-            signal.signal(signal_number, handler)
+        super().__exit__(*exc_info)
         if self._caught and exc_info[0] is None:
             self._previous[self._caught[0]](self._caught[0], None)
 
@@ -176,8 +181,10 @@ def RunSweep(study: StudySpec, out_dir: str | Path, *, scheduler=None,
             # beside the fresh run's (or its empty) cases/ as if they were its.
             with _SignalsHeld():
                 replaced = SetAsideRecords(out_dir, also=StudyTableFiles(out_dir))
+        # A fresh run's records were just set aside with its tables (cases/ is empty):
+        # RunStudy's own fresh would only look again.
         result = RunStudy(study.cases, RunScenarioCase, out_dir, scheduler=scheduler,
-                          workers=workers, progress=progress, fresh=fresh,
+                          workers=workers, progress=progress, fresh=False,
                           fingerprint=fingerprint, worker_wait=worker_wait,
                           on_record=lambda record: finished.setdefault(record["case_id"],
                                                                        record))
@@ -190,7 +197,7 @@ def RunSweep(study: StudySpec, out_dir: str | Path, *, scheduler=None,
         e.files = _WriteTable(study, out_dir, e.records) if e.records else []
         e.replaced = replaced
         raise
-    result.replaced = replaced or result.replaced
+    result.replaced = replaced
     return result, _WriteTable(study, out_dir, result.records)
 
 
