@@ -6,6 +6,10 @@ import pytest
 
 from drake_pathfollow.models import ModelsDirectory
 
+# The contract's bound on the cross-track error once the tool is on the path (the
+# closed-loop tests' `tracking_cross_track_max_m`), m.
+TRACKING_BOUND = 0.3e-3
+
 # Test modules that run against the wall clock: a real-time EGM session with a fake
 # controller over UDP, a signal sent to a run at a time, a bound on how soon something
 # happens, a live view. A loaded machine starves them (a fake controller that

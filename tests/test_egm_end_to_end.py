@@ -23,6 +23,7 @@ from drake_pathfollow.runs.run_on_robot import RobotNotReady, RunScenario
 from drake_pathfollow.scenario import EgmStation, LoadScenario
 from drake_pathfollow.runs.simulate import SimulationError
 from drake_pathfollow.station.egm_settings import OpenEgmTransport
+from conftest import TRACKING_BOUND
 
 # The path speed of the runs that measure the arm's speed on the path: at 10 mm/s the
 # ramps from rest and to the stop (0.3 s each at max_acceleration) leave most of the
@@ -162,6 +163,22 @@ def RobotWindow(log, result, fraction=(0.2, 0.8)):
     return window
 
 
+
+
+def CheckOnThePath(m):
+    """The tool, once converged, stayed within the converging threshold (no excursion)
+    and, once the approach had settled, within the contract's tracking bound.
+
+    Not a bound on ``cross_track_rms_m``: over a short steady window that is the
+    approach's tail, from the 0.5 mm threshold down at |beta_s| (0.197 mm over this
+    path's 1.6 s at 20 mm/s by the exponential alone), and a few ms of the robot's lag
+    or a loaded machine's late ticks move it by 5 %: it measures the window, not the
+    following."""
+    assert m["excursions"] == 0, (m["excursions"], m["excursion_max_m"])
+    assert m["tracking_cross_track_max_m"] is not None, m["reasons"]
+    assert m["tracking_cross_track_max_m"] <= TRACKING_BOUND, m["tracking_cross_track_max_m"]
+
+
 def CheckHoldsAreStalls(m, max_missed_cycles=EgmStation().max_missed_cycles):
     """A hold only after max_missed_cycles unanswered in a row or a silence of the robot
     (the supervisor's rules): a run that held measured such a stall."""
@@ -174,7 +191,7 @@ def test_short_blade_path_over_loopback(tmp_path):
     assert not isinstance(result, Exception), result
     m = result.metrics
     assert m["path_completed"], m["reasons"]
-    assert m["cross_track_rms_m"] <= 0.2e-3
+    CheckOnThePath(m)
     assert m["egm_clamped_cycles"] == 0
     # What the arm did, by its own log: the TCP at the path speed (the metrics are on
     # the robot's time and feedback, so they say the same).

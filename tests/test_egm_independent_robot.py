@@ -22,7 +22,7 @@ import pytest
 from drake_pathfollow.models import GetRobotLimits, MakeRobotPlant
 from drake_pathfollow.runs.run_on_robot import RunScenario
 from drake_pathfollow.station.egm_settings import OpenEgmTransport
-from test_egm_end_to_end import ShortBladeScenario, StartJoints
+from test_egm_end_to_end import CheckOnThePath, ShortBladeScenario, StartJoints
 
 PERIOD = 0.004
 PLANT = MakeRobotPlant("irb120")
@@ -105,6 +105,9 @@ log.close()
 
 def RunAgainstTheRobot(tmp_path, variant):
     scenario = ShortBladeScenario()
+    # 2 mm beside the path, not 5: on the tool sooner (ln(4)/|beta_s| = 0.7 s against
+    # 1.2 s), so the 60 mm path leaves a tracking window after the approach settles.
+    scenario.start_offset = [0.0, -0.002, 0.0]
     transport = OpenEgmTransport(scenario.station)
     port = transport.local_address()[1]
     joints = StartJoints(scenario)[1:]
@@ -148,7 +151,7 @@ def test_a_robot_written_from_the_protocol_alone_runs_the_path_to_rest(tmp_path,
     assert m["egm_supervisor"].endswith(": ok"), m["egm_supervisor"]
     # Measured on this robot's feedback (the metrics are on the robot's joints: the
     # Cartesian pose it reports is not looked at).
-    assert m["cross_track_rms_m"] <= 0.2e-3, m["cross_track_rms_m"]
+    CheckOnThePath(m)
     # Its seqno wrapped 50 messages in; the run counted nothing lost or refused for it.
     assert np.any(np.diff(log["seqno"]) < 0)
     assert m["egm_counters"]["dropped_seqno_jump"] == 0

@@ -22,11 +22,9 @@ from drake_pathfollow.analysis.run_log import RunLog
 from drake_pathfollow.runs.run_on_robot import START_TOLERANCE, CheckAtStart, RunScenario
 from drake_pathfollow.scenario import LoadScenario
 from drake_pathfollow.planning.start_pose import UnreachableError
+from conftest import TRACKING_BOUND
 
 CLI = [sys.executable, "-m", "drake_pathfollow.cli"]
-# The contract's bound on the cross-track error once the tool is on the path (the
-# closed-loop tests' `tracking_cross_track_max_m`), m.
-TRACKING_BOUND = 0.3e-3
 # A start 2 mm beside the flank instead of 10 mm: the tool is on the path sooner, and the
 # run (which only has to complete here) is 4.5 s of motion instead of 8.5 s.
 NEAR_START = ["--start-offset", "0", "-0.002", "0"]
