@@ -480,6 +480,10 @@ def Headline(metrics: dict) -> str:
     if not metrics.get("path_completed"):
         return "path NOT completed"
     threshold = metrics.get("converge_threshold_m") or 0.5e-3
+    late = _LateArrival(metrics)
+    if late is not None:
+        where = "at its end" if late >= 0.995 else f"{late:.0%} along it"
+        return f"path completed, but the tool came onto it only {where}"
     if "converged_at_s" in metrics and metrics["converged_at_s"] is None:
         if metrics.get("excursions") is not None:
             # The tool came within the threshold (excursions counts from there), but no
@@ -495,6 +499,16 @@ def Headline(metrics: dict) -> str:
         return (f"path completed, but the tool left it on the way, up to "
                 f"{excursion * 1e3:.2f} mm off")
     return "path completed"
+
+
+def _LateArrival(metrics: dict) -> float | None:
+    """The fraction of the path followed beside it before the tool came onto it, when
+    more than a quarter (a start offset converges over the path's first stretch, a few
+    per cent of it at the shipped speeds); else None."""
+    approach, length = metrics.get("approach_length_m"), metrics.get("path_length_m")
+    if approach and length and approach > 0.25 * length:
+        return min(approach / length, 1.0)
+    return None
 
 
 def _HoldCauses(metrics) -> str:
@@ -536,6 +550,14 @@ def PrintSummary(metrics: dict, files) -> None:
         print(f"  warning: the steady window is {window[1] - window[0]:.2f} s of the "
               f"{duration:.2f} s run (from t = {window[0]:.2f} s, the last time the tool "
               "came onto the path): the figures above are of its end only")
+    if _LateArrival(metrics) is not None:
+        # The stretch before the arrival was followed beside the path, not on it: on a
+        # short path asked fast that is most of it.
+        print(f"  warning: the tool came onto the path (within "
+              f"{(metrics.get('converge_threshold_m') or 0.5e-3) * 1e3:g} mm) only "
+              f"{metrics['approach_length_m'] * 1e3:.1f} mm along it, of its "
+              f"{metrics['path_length_m'] * 1e3:.1f} mm: the path before was followed "
+              "beside it")
     if metrics.get("cross_track_rms_m") is None:
         # No steady window to judge the run by (it never converged, or too short): the
         # n/a above must not read as "no error".

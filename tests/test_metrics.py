@@ -124,6 +124,19 @@ def test_exponential_approach_from_10_mm(line):
     assert rate * 0.5e-3 * math.exp(-rate * TICK) <= arrival
     assert arrival <= rate * 0.5e-3 * (1 + (rate * TICK) ** 2 / 6 * 1.01)
     assert metrics["cross_track_max_m"] <= 0.5e-3
+    # The foot point runs at v from s̄ = 0: the stretch followed beside the path is v·t
+    # at the first sample within the threshold, one tick past the crossing at most.
+    approach = metrics["approach_length_m"]
+    assert SPEED * crossing - 1e-9 <= approach < SPEED * (crossing + TICK) + 1e-9
+
+
+def test_approach_length_of_a_start_on_the_path_and_of_one_never_arriving(line):
+    t = np.arange(0, 1001) * TICK
+    on = ComputeMetrics(MakeLog(t, t, 0.2e-3), line, stopping_distance=0.0)
+    assert on["approach_length_m"] == 0.0
+    off = ComputeMetrics(MakeLog(t, t, 1e-3), line, stopping_distance=0.0)
+    assert off["approach_length_m"] is None
+    assert "never came down to 0.0005 m" in off["reasons"]["approach_length_m"]
 
 
 def test_tracking_window_starts_after_the_settle_time(line):

@@ -22,6 +22,23 @@ def test_a_completed_run_that_never_stayed_on_the_path_says_so():
                                  "stayed on the path (within 0.5 mm)")
 
 
+def test_a_completed_run_that_came_onto_the_path_late_says_how_late(capsys):
+    # The helix asked at 1 m/s: 252 mm of it all approach, 1.7 mm beside it at the end,
+    # "path completed; its tracking was not judged". A quarter of the path is the bar: a
+    # start offset converges over the first few per cent at the shipped speeds.
+    base = {**COMPLETED, "path_length_m": 0.2521}
+    assert Headline({**base, "approach_length_m": 0.06}) == "path completed"
+    late = {**base, "approach_length_m": 0.1}
+    assert Headline(late) == "path completed, but the tool came onto it only 40% along it"
+    PrintSummary(late, [])
+    assert ("warning: the tool came onto the path (within 0.5 mm) only 100.0 mm along "
+            "it, of its 252.1 mm: the path before was followed beside it"
+            in capsys.readouterr().out)
+    all_of_it = {**base, "approach_length_m": 0.2521, "converged_at_s": None,
+                 "excursions": 0}
+    assert Headline(all_of_it) == "path completed, but the tool came onto it only at its end"
+
+
 def test_a_completed_run_that_left_the_path_says_how_far():
     metrics = {**COMPLETED, "excursions": 3, "excursion_max_m": 35.5e-3}
     assert Headline(metrics) == ("path completed, but the tool left it on the way, up to "

@@ -344,7 +344,9 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         convergence_time_s (converged_at_s − t[0]),
         arrival_normal_speed_mps (TCP velocity towards the path, along
         −p_DC(t)/|p_DC(t)| at the first sample t whose error is at most the threshold:
-        the paper's "no normal impact on arrival"), roll_error_max_rad (steady), ik_failed_ticks (ticks whose diff IK
+        the paper's "no normal impact on arrival"), approach_length_m (arc length
+        from the start's foot point to the first arrival's, the stretch followed off
+        the path; 0 for a start on it), roll_error_max_rad (steady), ik_failed_ticks (ticks whose diff IK
         solve failed and the command braked or took the closest twist),
         station_hold_ticks (ticks the station held the arm), limit_events (ticks with any
         limit flag set), speed_max_overall_mps, cross_track_max_overall_m (from
@@ -543,6 +545,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         else:
             Put("arrival_normal_speed_mps", None,
                 f"the cross-track error never came down to {converge_threshold:g} m")
+    Put("approach_length_m", *_ApproachLength(path, signals, start_sbar,
+                                              initial_distance, converge_threshold))
 
     # --- the end of the run -------------------------------------------------------------
     metrics["final_position_error_m"] = float(
@@ -736,6 +740,24 @@ def StartSkipCounts(along: float, off_path: float,
     same rule (planning.tool_side_check.WarnStartAlongPath)."""
     return along > tolerance and (along > off_path
                                   or StartAtPathEnd(along, length, tolerance))
+
+
+def _ApproachLength(path, signals: TrackingSignals, start_sbar: float,
+                    initial_distance: float, threshold: float):
+    """(value, reason) of approach_length_m: the arc length from the start's foot point
+    to the foot point where the tool first came within ``threshold`` of the path, m.
+    That stretch was followed off the path, beside it (a short path asked fast can be
+    all approach: the helix at 1 m/s reached its end 1.7 mm off it, "completed")."""
+    if initial_distance <= threshold:
+        return 0.0, None
+    arrived = np.flatnonzero(signals.cross_track <= threshold)
+    if not len(arrived):
+        return None, f"the cross-track error never came down to {threshold:g} m"
+    along = float(signals.sbar[int(arrived[0])]) - float(start_sbar)
+    if path.closed:
+        # Within one lap (the projection's s̄ wraps there).
+        along %= path.duration
+    return max(0.0, along * path.speed), None
 
 
 def OpenLength(path) -> float | None:
