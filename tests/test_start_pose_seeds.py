@@ -250,3 +250,29 @@ def test_initial_joints_on_the_path_start_say_nothing():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         start_pose.WarnInitialJoints(plant, frame_E, path, q, [0.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("robot, half_width, height", [("irb120", 0.09, 0.1),
+                                                       ("irb1200", 0.105, 0.14)])
+def test_a_point_in_the_robots_base_is_named_as_such(robot, half_width, height):
+    # The URDFs' base_link collision boxes: half_width × half_width × height from z = 0.
+    inside = start_pose.InsideFixedRobotBody
+    assert inside(robot, [0.0, 0.0, 0.5 * height]) == "base_link"
+    assert inside(robot, [half_width - 1e-3, half_width - 1e-3, height - 1e-3]) == "base_link"
+    assert inside(robot, [half_width + 1e-3, 0.0, 0.5 * height]) is None
+    assert inside(robot, [0.0, 0.0, -1e-3]) is None
+
+
+def test_a_start_inside_the_base_says_so_not_that_the_arm_reaches_it(tmp_path):
+    # Position-only IK puts the tool's origin inside the base box without a complaint:
+    # "the arm reaches the point itself with the tool turned otherwise" was said for it.
+    x = np.linspace(0.0, 0.05, 20)
+    points = tmp_path / "base.csv"
+    np.savetxt(points, np.column_stack([x, 0 * x, 0 * x + 0.05]), delimiter=",",
+               header="x,y,z", comments="")
+    scenario = LoadScenario(data=f"path: {{source: file, file: {points}, speed: 0.01}}\n")
+    with pytest.raises(start_pose.UnreachableError) as error:
+        PlanRun(scenario)
+    message = str(error.value)
+    assert "the point is inside the robot's base_link, which does not move" in message
+    assert "reaches the point itself" not in message

@@ -375,6 +375,11 @@ def _StartWhy(plant, frame_E, reach, X_WE, travel_axis_E, approach_axis_E, q_see
                 f"{np.round(R @ np.asarray(travel_axis_E, dtype=float), 3).tolist()} and "
                 f"{approach}")
     text += f", from {num_seeds} seeds"
+    inside = InsideFixedRobotBody(reach.robot, p_WE)
+    if inside is not None:
+        return text + (f"; the point is inside the robot's {inside}, which does not "
+                       "move: no pose of the arm puts the tool there; move the path "
+                       "(workpiece X_WP, the points' frame) clear of the robot")
     if axis_reached:
         text += ("; the arm reaches the approach axis there, not with the travel axis "
                  "along the path (controller.travel tool_plane with heading hold leaves "
@@ -387,6 +392,33 @@ def _StartWhy(plant, frame_E, reach, X_WE, travel_axis_E, approach_axis_E, q_see
         text += ("; the approach axis points up (the tool pressing upwards): do the "
                  "path's normals point into the material? they must point out of it")
     return text
+
+
+def InsideFixedRobotBody(robot: str, p_W) -> str | None:
+    """The name of the robot's body welded to the world (its base) whose collision
+    geometry holds ``p_W``, or None. Position-only IK puts the tool's origin there
+    without a complaint (it knows no geometry); only a model with its SceneGraph says
+    the point is in the base."""
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+    from pydrake.systems.framework import DiagramBuilder
+
+    from drake_pathfollow.models import AddRobotAndTool
+
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+    AddRobotAndTool(plant, robot)
+    plant.Finalize()
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    query = scene_graph.get_query_output_port().Eval(
+        scene_graph.GetMyContextFromRoot(context))
+    inspector = query.inspector()
+    fixed = {body.index() for body in plant.GetBodiesWeldedTo(plant.world_body())}
+    for found in query.ComputeSignedDistanceToPoint(np.asarray(p_W, dtype=float), 0.0):
+        body = plant.GetBodyFromFrameId(inspector.GetFrameId(found.id_G))
+        if found.distance <= 0.0 and body is not None and body.index() in fixed:
+            return body.name()
+    return None
 
 
 def _ReachesPoint(plant, frame_E, p_WE, q_seed) -> bool:
