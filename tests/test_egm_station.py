@@ -20,7 +20,7 @@ from drake_pathfollow.egm.messages import MakeEgmRobot, ParseEgmRobot, ParseEgmS
 from drake_pathfollow.egm.readiness import CheckRobotReady
 from drake_pathfollow.egm.supervisor import (
     COMMAND_OFFSET, FROZEN_FEEDBACK_TIME, FROZEN_FEEDBACK_TRAVEL, JUMP_ACCELERATION_FACTOR,
-    JUMP_SLACK, EgmSupervisor, SupervisorReason, SupervisorState)
+    JUMP_SLACK, SETTLED_READING_SPEED, EgmSupervisor, SupervisorReason, SupervisorState)
 from drake_pathfollow.egm.tick_source import EgmTick
 from drake_pathfollow.egm.udp_transport import EgmUdpTransport
 from drake_pathfollow.models import GetRobotLimits, MakeRobotPlant
@@ -353,11 +353,36 @@ def test_a_stop_request_brakes_to_rest():
 RUNNING = np.ones(4)
 
 
+def _Accelerations(commands, speeds):
+    """Each joint's largest |Δv|/T of the speed references and |Δ²q|/T² of the
+    positions over a run of commands, as fractions of its acceleration limit."""
+    q, v = np.vstack(commands), np.vstack(speeds)
+    a = np.asarray(LIMITS.acceleration)
+    return (np.max(np.abs(np.diff(v, axis=0)), axis=0) / T / a,
+            np.max(np.abs(np.diff(q, n=2, axis=0)), axis=0) / T ** 2 / a)
+
+
+def _StopAndReturn(h, q_command, v_command, *, flags, robot, cycles=400):
+    """Tick with the controller's ``flags`` after a stop; ``robot(q_command, k)``: the
+    reading it sends at cycle k. The commands and speeds from ``q_command`` on, and the
+    first cycle at which the stop was complete (None: not within ``cycles``)."""
+    commands, speeds, complete = [q_command], [v_command], None
+    for k in range(cycles):
+        h.Tick(reference=Q0, velocity=np.zeros(6), reported=robot(commands[-1], k),
+               running=flags(k))
+        assert h.State() == (SupervisorState.kStopped, SupervisorReason.kRobotNotRunning)
+        commands.append(h.Out("position_command"))
+        speeds.append(h.Out("velocity_command"))
+        if complete is None and h.supervisor.StopComplete(h.context):
+            complete = k
+    return commands, speeds, complete
+
+
 @pytest.mark.parametrize("off, text", [
     (0, "motors are off"), (1, "the RAPID program is not running"),
     (2, "EGM motion is not running"),
     (3, "the controller reports a collision (CollisionInfo.collsionTriggered)")])
-def test_a_robot_that_stops_following_mid_run_stops_the_command_where_the_arm_stands(
+def test_a_robot_that_stops_following_mid_run_brakes_then_goes_to_where_the_arm_stands(
         off, text):
     h = Ticked()
     h.Tick(running=RUNNING)
@@ -366,26 +391,39 @@ def test_a_robot_that_stops_following_mid_run_stops_the_command_where_the_arm_st
     for k in range(1, 4):
         h.Tick(reference=Q0 + v * T * k, velocity=v, reported=Q0 + v * T * (k - 1))
     assert h.State()[0] == SupervisorState.kOk
+    q_command, v_command = h.Out("position_command"), h.Out("velocity_command")
     flags = RUNNING.copy()
     flags[off] = 0.0
     q_arm = Q0 + v * T * 3
     h.Tick(reference=Q0 + v * T * 5, velocity=v, reported=q_arm, running=flags)
     assert h.State() == (SupervisorState.kStopped, SupervisorReason.kRobotNotRunning)
     assert "stopped following mid-run: " + text in h.supervisor.Describe(h.context)
-    # Zero speed where the arm stands, not at the command that ran on ahead of it: when
-    # the controller follows again it has nowhere to go.
-    np.testing.assert_array_equal(h.Out("position_command"), q_arm)
-    np.testing.assert_array_equal(h.Out("velocity_command"), np.zeros(6))
-    h.Tick(reference=Q0 + v * T * 6, velocity=v, reported=q_arm, running=RUNNING)
-    assert h.State()[0] == SupervisorState.kStopped
-    np.testing.assert_array_equal(h.Out("position_command"), q_arm)
+    # The first command after the stop brakes the last one (0.1 rad/s less a·T), not
+    # stepping to the reading.
+    a = np.asarray(LIMITS.acceleration)
+    np.testing.assert_allclose(h.Out("velocity_command"), np.maximum(v - a * T, 0.0),
+                               rtol=1e-12)
+    assert not h.supervisor.StopComplete(h.context)
+    commands, speeds, complete = _StopAndReturn(
+        h, h.Out("position_command"), h.Out("velocity_command"),
+        flags=lambda k: flags if k < 50 else RUNNING, robot=lambda q, k: q_arm)
+    # Then at rest where the arm stands, not at the command that ran on ahead of it:
+    # when the controller follows again it has nowhere to go. Within the limits all
+    # the way (round-off: 1e-9).
+    np.testing.assert_array_equal(commands[-1], q_arm)
+    np.testing.assert_array_equal(speeds[-1], np.zeros(6))
+    assert complete is not None and complete < 50
+    speed_change, step_change = _Accelerations([q_command] + commands,
+                                               [v_command] + speeds)
+    assert np.all(speed_change <= 1 + 1e-9) and np.all(step_change <= 1 + 1e-9), (
+        speed_change, step_change)
 
 
 def test_a_robot_that_stops_far_behind_its_command_is_not_jumped_back_to():
     # A strong \LpFilter: the arm 40 cycles (160 ms) behind a command moving at
-    # 0.5 rad/s, 0.08 rad. The robot then says EGM motion stopped: the command goes back
-    # to where the arm stands by steps of at most the speed cap times the cycle, at
-    # zero speed, and stays there.
+    # 0.5 rad/s, 0.08 rad. The robot then says EGM motion stopped and stands still: the
+    # command brakes (0.5 rad/s at 15 rad/s²: 9 cycles, 8 mrad on), then goes back to
+    # the arm rest to rest within the acceleration and speed limits, and stays there.
     h = Ticked(max_following_error=0.2)
     h.Tick(running=RUNNING)
     v = np.array([0.0, 0.5, 0.0, 0.0, 0.0, 0.0])
@@ -393,25 +431,63 @@ def test_a_robot_that_stops_far_behind_its_command_is_not_jumped_back_to():
         h.Tick(reference=Q0 + v * T * k, velocity=v,
                reported=Q0 + v * T * max(k - 40, 0), running=RUNNING)
         assert h.State()[0] == SupervisorState.kOk, k
-    q_command = h.Out("position_command")
+    q_command, v_command = h.Out("position_command"), h.Out("velocity_command")
     q_arm = Q0 + v * T * 19
     flags = RUNNING.copy()
     flags[2] = 0.0
-    step = h.supervisor.speed_limit()[1] * T
-    gap = q_command[1] - q_arm[1]
-    cycles = int(math.ceil(gap / step))
-    assert cycles >= 10  # 0.08 rad at 70 deg/s: 17 cycles
-    commands = []
-    for _ in range(cycles + 3):
-        h.Tick(reference=Q0 + v * T * 60, velocity=v, reported=q_arm, running=flags)
-        assert h.State() == (SupervisorState.kStopped, SupervisorReason.kRobotNotRunning)
-        np.testing.assert_array_equal(h.Out("velocity_command"), np.zeros(6))
-        commands.append(h.Out("position_command"))
-    steps = np.diff(np.vstack([q_command] + commands), axis=0)
-    assert np.all(np.abs(steps) <= step * (1 + 1e-12))
-    np.testing.assert_allclose(steps[:cycles - 1, 1], -step, rtol=1e-12)
-    np.testing.assert_array_equal(commands[cycles - 1], q_arm)
+    commands, speeds, complete = _StopAndReturn(
+        h, q_command, v_command, flags=lambda k: flags, robot=lambda q, k: q_arm)
+    joint_2 = np.vstack(commands)[:, 1]
+    # Braked forwards first (never stepped back while moving on), then back.
+    a = LIMITS.acceleration[1]
+    assert joint_2.max() == pytest.approx(q_command[1] + 0.5 ** 2 / (2 * a), abs=0.5 * T)
     np.testing.assert_array_equal(commands[-1], q_arm)
+    np.testing.assert_array_equal(speeds[-1], np.zeros(6))
+    assert complete is not None
+    speed_change, step_change = _Accelerations(commands, speeds)
+    assert np.all(speed_change <= 1 + 1e-9) and np.all(step_change <= 1 + 1e-9), (
+        speed_change, step_change)
+    assert np.max(np.abs(np.vstack(speeds))) <= h.supervisor.speed_limit()[1] * (1 + 1e-12)
+
+
+def test_a_state_that_flickers_while_the_arm_follows_never_reverses_it():
+    # The independent robot side's case: RAPID_STOPPED in one message, running again in
+    # the next, the controller following all along (80 ms of \LpFilter lag). A step
+    # back to the reading reversed joint 6 from +0.42 to -1.35 rad/s at 17-25 times the
+    # acceleration limit. Now: braked to rest within the limits, the arm catching up
+    # with it, and the command goes back at most the distance the settled readings
+    # allow (SETTLED_READING_SPEED times the lag).
+    tau = 0.08
+    h = Ticked(max_following_error=0.2)
+    h.Tick(running=RUNNING)
+    v = np.array([0.0, 0.2, 0.25, 0.0, 0.0, 0.42])
+    arm = [Q0.copy()]
+    gain = 1.0 - math.exp(-T / tau)
+
+    def Follow(q_command, k=None):
+        arm[0] = arm[0] + (q_command - arm[0]) * gain
+        return arm[0]
+
+    for k in range(1, 100):
+        # A ramp from rest, then 0.2-0.42 rad/s.
+        ramp = np.minimum(k * T / 0.1, 1.0)
+        h.Tick(reference=h.Out("position_command") + ramp * v * T, velocity=ramp * v,
+               reported=Follow(h.Out("position_command")), running=RUNNING)
+        assert h.State()[0] == SupervisorState.kOk, k
+    q_command, v_command = h.Out("position_command"), h.Out("velocity_command")
+    flags = RUNNING.copy()
+    flags[1] = 0.0
+    commands, speeds, complete = _StopAndReturn(
+        h, q_command, v_command, flags=lambda k: flags if k == 0 else RUNNING,
+        robot=Follow)
+    assert complete is not None
+    q = np.vstack(commands)
+    back = q.max(axis=0) - q[-1]
+    assert np.all(back <= SETTLED_READING_SPEED * tau * 1.5), back
+    np.testing.assert_array_equal(speeds[-1], np.zeros(6))
+    speed_change, step_change = _Accelerations(commands, speeds)
+    assert np.all(speed_change <= 1 + 1e-9) and np.all(step_change <= 1 + 1e-9), (
+        speed_change, step_change)
 
 
 def test_a_robot_not_yet_running_is_waited_for_not_stopped():
@@ -695,11 +771,11 @@ def test_a_bunch_that_came_while_the_pc_waited_is_counted_bunched_not_late(
 
 
 def test_the_loop_answers_until_the_walk_to_a_stopped_arm_is_done():
-    # Independent robot side: after motors off the command walked towards the arm (at
-    # the speed cap, zero speed) but the loop ended after STOP_HOLD_CYCLES at zero
-    # speed, 0.7 deg short of it. The arm 40 cycles behind a command at 0.5 rad/s on
-    # joint 2 (0.08 rad, 17 cycles of the cap): answered until the command is there,
-    # then held STOP_HOLD_CYCLES.
+    # Independent robot side: after motors off the command walked towards the arm but
+    # the loop ended after STOP_HOLD_CYCLES at zero speed, 0.7 deg short of it. The arm
+    # 40 cycles behind a command at 0.5 rad/s on joint 2 (0.08 rad): answered until the
+    # command has braked and gone back there (a command at rest while the readings are
+    # judged is not the end), then held STOP_HOLD_CYCLES.
     from drake_pathfollow.egm.driven_loop import STOP_HOLD_CYCLES
 
     v = np.array([0.0, 0.5, 0.0, 0.0, 0.0, 0.0])
@@ -718,10 +794,12 @@ def test_the_loop_answers_until_the_walk_to_a_stopped_arm_is_done():
                 d.loop.Step()
                 answers.append(d.robot.Answer())
         positions = np.array([a.position for a in answers])
-        assert not np.any([a.velocity for a in answers])
+        assert not np.any(answers[-1].velocity)
         np.testing.assert_allclose(positions[-1], q_arm, atol=1e-12)
         arrived = int(np.argmax(np.all(np.abs(positions - q_arm) <= 1e-12, axis=1)))
-        assert arrived >= 10  # the walk: 0.08 rad in steps of the cap
+        # The brake (9 cycles), the readings judged settled, and the way back (0.088 rad
+        # rest to rest at 15 rad/s²: 2·sqrt(0.088/15) = 0.153 s, 38 cycles).
+        assert arrived >= 40
         assert len(answers) - arrived >= STOP_HOLD_CYCLES
     finally:
         d.Close()
@@ -766,9 +844,10 @@ def test_the_station_stops_the_loop_when_the_robot_stops_following():
                     d.loop.Step()
                 finally:
                     answers.append(d.robot.Answer())
-        for answer in answers:
-            np.testing.assert_allclose(answer.position, q_arm, atol=1e-12)
-            np.testing.assert_array_equal(answer.velocity, np.zeros(6))
+        # Braked from 0.01 rad/s (in one cycle, a·T = 0.06), then back to the arm.
+        np.testing.assert_array_equal(answers[0].velocity, np.zeros(6))
+        np.testing.assert_allclose(answers[-1].position, q_arm, atol=1e-12)
+        np.testing.assert_array_equal(answers[-1].velocity, np.zeros(6))
     finally:
         d.Close()
 

@@ -1134,7 +1134,8 @@ class EgmDrivenLoop:
             supervisor_context)
         moved = self._stop_position is not None and np.any(position != self._stop_position)
         self._stop_position = position.copy()
-        if np.any(velocity) or moved:
+        if np.any(velocity) or moved or not self._supervisor.StopComplete(
+                supervisor_context):
             self._at_rest_after_stop = 0
             return
         self._at_rest_after_stop += 1

@@ -23,11 +23,12 @@ Between the control chain and the robot sits one system that trusts neither:
   RAPID running, EGM motion running, no collision reported), a message saying otherwise
   ends the run: the
   controller has stopped following (an operator's stop, a guard stop, EGMRunJoint
-  ended), so the command stops at zero speed and goes to where the arm stands (the
-  last accepted reading: sound, the robot said why it stopped), never running on ahead
-  of an arm that no longer follows, by steps of at most ``max_joint_speed`` a cycle (an
-  arm that lags far behind its command, under a strong ``\\LpFilter``, is not jumped
-  back to in one cycle: a controller that follows again would). Before
+  ended), or says so for a message while it still follows (a state that flickers). So
+  the command brakes to rest within the acceleration limits, never stepping back to
+  the reading (an arm lagging far behind its command under a strong ``\\LpFilter``
+  was reversed at 20 times its acceleration), and once the readings have settled goes
+  to where the arm stands, rest to rest within the limits (``SETTLED_READING_SPEED``,
+  ``SETTLE_WAIT``): a controller that follows again then has nowhere to go. Before
   the robot first says it is running (the PC waiting for it), such messages only keep
   the command at rest.
 - **Nothing unsafe is sent.** Every reference is clamped into the joint limits, to at
@@ -66,7 +67,7 @@ from pydrake.systems.framework import LeafSystem
 
 from drake_pathfollow.control.joint_vectors import (
     NUM_JOINTS, CheckJointVector, ElapsedPeriods)
-from drake_pathfollow.control.braking import BrakeStep
+from drake_pathfollow.control.braking import ApproachStep, BrakeStep
 from drake_pathfollow.egm.readiness import RobotNotReadyReasons
 from drake_pathfollow.egm.tick_source import (
     TICK_FRESH, TICK_MISSED, TICK_RESTARTED, TICK_SILENCE, TICK_SIZE, TICK_STOP)
@@ -118,6 +119,15 @@ NEW_SESSION_TOLERANCE = math.radians(0.25)
 # the encoder of a moving joint never repeats a reading exactly.
 FROZEN_FEEDBACK_TRAVEL = 1e-3
 FROZEN_FEEDBACK_TIME = 0.25
+
+# A kRobotNotRunning stop brakes the command to rest, then takes it to where the arm
+# stands once its readings have settled: every joint's speed between two readings
+# below this, rad/s (a resolver's noise is ~1e-5 rad a reading, 2.5e-3 rad/s at 4 ms;
+# an arm still following a braked command with a 0.1 s lag is left 1e-3 rad from it).
+SETTLED_READING_SPEED = 1e-2
+# ... waiting for that at most this long after the command came to rest, s: readings
+# that never settle are of an arm the controller moves itself, not to be chased.
+SETTLE_WAIT = 1.0
 # The robot-state flags of the ``robot_running`` input, and the bits of a
 # kRobotNotRunning stop's value: which of them the message said were off. A collision
 # the controller reports (collision_free 0) is such a stop: the command goes to where
@@ -170,8 +180,8 @@ class SupervisorReason(enum.IntEnum):
 
 
 # The stops for what the feedback or the chain got wrong. Each brakes the last command
-# to rest within the acceleration limits, as every other stop but kRobotNotRunning's
-# (_Command): that command was made from readings accepted before the fault, and braking
+# to rest within the acceleration limits, as every other stop does (kRobotNotRunning's
+# then goes on to the arm, _ReturnToArm): that command was made from readings accepted before the fault, and braking
 # needs nothing more. A step to zero speed instead asked the arm for up to 10 times its
 # acceleration (an independent robot side: 13179 deg/s² on joint 6 from 52.7 deg/s).
 # kStartBeyondLimit comes before any command (nothing to brake).
@@ -185,6 +195,11 @@ FAULT_REASONS = (SupervisorReason.kInvalidReference, SupervisorReason.kFeedbackN
 _TICK_STOP_REASONS = (SupervisorReason.kStopRequested,
                       SupervisorReason.kRobotPeriodMismatch, SupervisorReason.kRunStopped)
 
+
+# The phases of a kRobotNotRunning stop (_ReturnToArm), and the slots of its state.
+_RETURN_BRAKING, _RETURN_MOVING, _RETURN_DONE = 0.0, 1.0, 2.0
+_R_PHASE, _R_REST_SINCE, _R_PREVIOUS_TIME = 0, 1, 2
+_R_PREVIOUS, _R_TARGET, _R_STOP_SPEED = 3, 3 + NUM_JOINTS, 3 + 2 * NUM_JOINTS
 
 # Rows of the frozen-feedback record (one column per joint): since when its reading
 # repeats (NaN: it changes), its command then, and since when the command has been more
@@ -504,6 +519,11 @@ class EgmSupervisor(LeafSystem):
         self._accepted_before = self.DeclareDiscreteState(np.full(1 + n, math.nan))
         self._asked_speed = self.DeclareDiscreteState(n)
         self._frozen = self.DeclareDiscreteState(np.full(3 * n, math.nan))
+        # A kRobotNotRunning stop's way back to the arm (_ReturnToArm): its phase
+        # (_RETURN_*), since when the command is at rest, the reading before the last
+        # accepted one and its time, the target, and the command's speed at the stop.
+        self._return = self.DeclareDiscreteState(
+            np.concatenate([[_RETURN_BRAKING], np.full(2 + 3 * n, math.nan)]))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._Decide)
         self.DeclarePeriodicDiscreteUpdateEvent(period, command_offset, self._Command)
         for name, index in (("position_command", self._q_command),
@@ -733,6 +753,79 @@ class EgmSupervisor(LeafSystem):
                         moved)
         return late
 
+    def _AcceptWhileReturning(self, context, discrete_state, mode, now: float) -> None:
+        """After a kRobotNotRunning stop, a sound reading (finite, within the limits
+        plus the margin) is where the arm stands now; the one before it and its time
+        are kept for its speed (_ReturnToArm)."""
+        q = self._reported.Eval(context).tolist()
+        if self._AbsurdReading(q) is not None:
+            return
+        back = context.get_discrete_state(self._return).get_value().copy()
+        back[_R_PREVIOUS_TIME] = mode.last_accepted_time
+        back[_R_PREVIOUS:_R_TARGET] = context.get_discrete_state(
+            self._q_accepted).get_value()
+        discrete_state.set_value(self._return, back)
+        discrete_state.set_value(self._q_accepted, q)
+        mode.last_accepted_time = now
+        discrete_state.set_value(self._mode, mode.vector)
+
+    def _ReturnToArm(self, context, discrete_state, q, v, h: float, now: float):
+        """(q, v) of a kRobotNotRunning stop's command. The controller said it stopped
+        following, which it may not have (a state that flickers for one message, an
+        arm still following under a strong \\LpFilter): so first the last command
+        brakes to rest within the acceleration limits, never towards the reading (a
+        step to it reversed a following arm at 20 times its acceleration). Then, once
+        the readings have settled (SETTLED_READING_SPEED, within SETTLE_WAIT), the
+        command goes to the last one, rest to rest within the acceleration and speed
+        limits (ApproachStep), so that a controller that follows again has nowhere to
+        go; not when that is farther than the following bound at the stop (a reading
+        that went wrong is not gone to)."""
+        back = context.get_discrete_state(self._return).get_value().copy()
+        phase = back[_R_PHASE]
+        if phase == _RETURN_BRAKING and np.any(v):
+            q_next, v_next = BrakeStep(q, v, self._acceleration, h, self._lower,
+                                       self._upper)
+            back[_R_REST_SINCE] = math.nan
+        elif phase == _RETURN_BRAKING:
+            q_next, v_next = q, np.zeros(NUM_JOINTS)
+            if math.isnan(back[_R_REST_SINCE]):
+                back[_R_REST_SINCE] = now
+            arm = context.get_discrete_state(self._q_accepted).get_value()
+            mode = self._Mode(context)
+            dt = mode.last_accepted_time - back[_R_PREVIOUS_TIME]
+            settled = dt > 0 and bool(np.all(
+                np.abs(arm - back[_R_PREVIOUS:_R_TARGET]) <= SETTLED_READING_SPEED * dt))
+            if settled:
+                target = np.clip(arm, self._lower, self._upper)
+                far = self._BeyondLaggingCommand(
+                    SupervisorReason.kRobotNotRunning, target.tolist(), q.tolist(),
+                    back[_R_STOP_SPEED:].tolist(), self._settings.max_following_error)
+                back[_R_TARGET:_R_STOP_SPEED] = target
+                back[_R_PHASE] = (_RETURN_DONE if far is not None or np.array_equal(
+                    target, q) else _RETURN_MOVING)
+            elif now - back[_R_REST_SINCE] >= SETTLE_WAIT:
+                back[_R_PHASE] = _RETURN_DONE
+        elif phase == _RETURN_MOVING:
+            target = back[_R_TARGET:_R_STOP_SPEED]
+            q_next, v_next = ApproachStep(q, v, target, self._acceleration,
+                                          self._speed_limit, h)
+            q_next, v_next = np.asarray(q_next), np.asarray(v_next)
+            if np.array_equal(q_next, target) and not np.any(v_next):
+                back[_R_PHASE] = _RETURN_DONE
+        else:
+            q_next, v_next = q, np.zeros(NUM_JOINTS)
+        discrete_state.set_value(self._return, back)
+        return q_next, v_next
+
+    def StopComplete(self, context) -> bool:
+        """Whether a stop's command has come to where it stays: always but while a
+        kRobotNotRunning stop still brakes, waits for the readings to settle or goes
+        to the arm (_ReturnToArm)."""
+        if self._Mode(context).Reason() != SupervisorReason.kRobotNotRunning:
+            return True
+        return context.get_discrete_state(self._return).get_value()[_R_PHASE] == \
+            _RETURN_DONE
+
     def _MovedInNewSession(self, q: list, q_command: list, v_command: list):
         """(kMovedInNewSession, joint, distance, bound) when the first reading of a
         restarted session is farther from the last command than NEW_SESSION_TOLERANCE
@@ -758,6 +851,9 @@ class EgmSupervisor(LeafSystem):
         now = context.get_time()
         state = mode.State()
         if state == SupervisorState.kStopped:
+            if (mode.Reason() == SupervisorReason.kRobotNotRunning
+                    and tick[TICK_FRESH] > 0.5):
+                self._AcceptWhileReturning(context, discrete_state, mode, now)
             return
         reason = mode.Reason()
         q_command = context.get_discrete_state(self._q_command).get_value()
@@ -816,10 +912,14 @@ class EgmSupervisor(LeafSystem):
             if not not_running:
                 mode.running_seen = 1.0
             elif mode.running_seen > 0.5:
-                # The controller no longer follows: to where the arm stands (_Command).
+                # The controller says it no longer follows: brake, then to where the
+                # arm stands (_ReturnToArm).
                 mode.state = SupervisorState.kStopped
                 mode.reason = SupervisorReason.kRobotNotRunning
                 mode.value = float(not_running)
+                back = context.get_discrete_state(self._return).get_value().copy()
+                back[_R_STOP_SPEED:] = v_command
+                discrete_state.set_value(self._return, back)
                 discrete_state.set_value(self._mode, mode.vector)
                 return
 
@@ -919,14 +1019,7 @@ class EgmSupervisor(LeafSystem):
             v_next = np.zeros(NUM_JOINTS)
         elif (state == SupervisorState.kStopped
               and reason == SupervisorReason.kRobotNotRunning):
-            # To where the arm stands (the last accepted reading, inside the limits), so
-            # that a controller that follows again has nowhere to go; within a step of
-            # the speed limit a cycle, as every command.
-            target = np.clip(context.get_discrete_state(self._q_accepted).get_value(),
-                             self._lower, self._upper)
-            step = self._speed_limit * h
-            q_next = np.clip(target, q - step, q + step)
-            v_next = np.zeros(NUM_JOINTS)
+            q_next, v_next = self._ReturnToArm(context, discrete_state, q, v, h, now)
         elif reason in (SupervisorReason.kNoMessageYet,
                         SupervisorReason.kStartBeyondLimit):
             # No command yet (the arm's own position, at rest).
