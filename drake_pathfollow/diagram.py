@@ -288,7 +288,8 @@ def AddToolPush(builder: DiagramBuilder, plan: RunPlan, chain: ControlChain,
     # As runs.simulate.TimeLimit counts it (without holds and the speed plan's duration,
     # which are not known here).
     allowed = AllowedRunTime(scenario, plan.path.duration,
-                             chain.controller.speed_profile.ramp_time)
+                             chain.controller.speed_profile.ramp_time,
+                             approach_time=plan.approach_time)
     # "<file>: " as LoadScenario's own checks name the scenario.
     prefix = ScenarioErrorPrefix(scenario)
     for index, push in enumerate(pushes):
@@ -370,7 +371,8 @@ def AddArmStall(builder: DiagramBuilder, plan: RunPlan,
         return None
     # As AddToolPush: without holds and the speed plan's duration, not known here.
     allowed = AllowedRunTime(scenario, plan.path.duration,
-                             chain.controller.speed_profile.ramp_time)
+                             chain.controller.speed_profile.ramp_time,
+                             approach_time=plan.approach_time)
     end = disturbances.stall_at + disturbances.stall_duration
     if end > allowed:
         raise ScenarioError(

@@ -258,8 +258,8 @@ def test_completed_run_and_run_that_stops_short(line):
 def test_a_resting_tool_with_noisy_feedback_has_stopped(line):
     # At the end and at rest, its measured position jittering ±10 µm a coordinate (1e-3
     # deg of a robot's encoder noise at the tool): a one-tick difference reads up to
-    # 8.7 mm/s; its farthest excursion from the final position over the last 0.1 s,
-    # at most 2·√3·10 µm, over 0.1 s is at most 0.35 mm/s, below 1 mm/s.
+    # 8.7 mm/s; the slope of the least-squares line through the last 0.1 s of it (26
+    # samples), at most 2·√3·10 µm over 0.1 s, 0.35 mm/s, below 1 mm/s.
     t = np.arange(0, 1551) * TICK
     sbar = np.minimum(t, LENGTH / SPEED)
     finished = (t >= 6.1).astype(float)
@@ -271,13 +271,30 @@ def test_a_resting_tool_with_noisy_feedback_has_stopped(line):
     assert np.linalg.norm(log.p_WE[-1] - log.p_WE[-2]) / TICK > DEFAULT_STOPPED_SPEED
     assert done["final_speed_mps"] <= 2 * np.sqrt(3) * 1e-5 / 0.1
     assert done["path_completed"] is True, done["reasons"]
-    # A tool that vibrates ±0.2 mm at 10 Hz at the end has not stopped (its net
-    # displacement over 0.1 s is nil, its excursion is not).
-    log = MakeLog(t, sbar, 0.0, finished=finished)
-    log.p_WE[resting] += 2e-4 * np.sin(2 * np.pi * 10 * t[resting])[:, None] * NORMAL
-    shaking = ComputeMetrics(log, line, stopping_distance=0.02)
+
+    def Ending(motion):
+        log = MakeLog(t, sbar, 0.0, finished=finished)
+        log.p_WE[resting] += motion(t[resting] - 6.0)[:, None] * NORMAL
+        return ComputeMetrics(log, line, stopping_distance=0.02)
+
+    # A servo ringing at rest, ±0.09 mm at the tool at 23 Hz (an independent robot
+    # side's ±0.005 deg): its farthest excursion over 0.1 s read 1.8 mm/s, "still
+    # moving". The least-squares line through 26 samples of sin(ωt + φ) over 2.3
+    # periods has a slope of at most ~0.15 mm/s; what it rings about the line is
+    # its amplitude.
+    ringing = Ending(lambda s: 0.09e-3 * np.sin(2 * np.pi * 23 * s))
+    assert ringing["path_completed"] is True, ringing["reasons"]
+    assert ringing["final_speed_mps"] < 0.2e-3
+    assert ringing["final_vibration_m"] == pytest.approx(0.09e-3, rel=0.1)
+    # Ringing beyond the end position tolerance (0.5 mm) is not an arm at its end.
+    shaking = Ending(lambda s: 0.6e-3 * np.sin(2 * np.pi * 23 * s))
     assert shaking["path_completed"] is False
-    assert "still moved" in shaking["reasons"]["path_completed"]
+    assert "vibrated" in shaking["reasons"]["path_completed"]
+    # Creeping at 2 mm/s, within the end tolerance all the while: still moving.
+    creeping = Ending(lambda s: np.minimum(2e-3 * s, 0.4e-3))
+    assert creeping["path_completed"] is False
+    assert creeping["final_speed_mps"] == pytest.approx(2e-3, rel=1e-6)
+    assert "still moved" in creeping["reasons"]["path_completed"]
 
 
 def test_a_foot_point_at_the_end_is_not_enough_when_the_tool_is_beside_it(line):

@@ -7,6 +7,7 @@ is done ends the run as completed, with one line saying so; mid-path it stays an
 error."""
 
 import dataclasses
+import math
 import socket
 import threading
 
@@ -21,7 +22,8 @@ from drake_pathfollow.runs.run_on_robot import HOLD_TIME, RunScenario
 from drake_pathfollow.runs.simulate import _CHUNK, SimulationError
 from drake_pathfollow.scenario import EgmStation, LoadScenario, ScenarioReplace
 from drake_pathfollow.station.egm_settings import OpenEgmTransport
-from drake_pathfollow.station.egm_station_handle import REST_SPREAD, REST_WINDOW
+from drake_pathfollow.station.egm_station_handle import (
+    REST_RINGING, REST_SPREAD, REST_WINDOW)
 from drake_pathfollow.station.make_station import MakeStation
 
 from test_egm_station import Q0, RampReference
@@ -46,7 +48,8 @@ class LagRobot:
     taking the robot and the last answer) says so. ``quantum`` (rad): the readings
     rounded to multiples of it, as a controller reporting few digits does."""
 
-    def __init__(self, q0, *, noise=NOISE, drift=None, seed=0, quantum=None, bias=0.0):
+    def __init__(self, q0, *, noise=NOISE, drift=None, seed=0, quantum=None, bias=0.0,
+                 ring=(0.0, 23.0)):
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.socket.bind(("127.0.0.1", 0))
         # A PC that has not answered within a cycle finds the next message waiting, as
@@ -60,6 +63,9 @@ class LagRobot:
         # The reading's difference from the arm's own position (rad), e.g. a calibration
         # offset between what the controller reports and what its servo holds.
         self.bias = bias
+        # (amplitude rad, frequency Hz) of a servo hunting about where the arm stands,
+        # on every joint's reading.
+        self.ring = ring
         self.positions = []  # the position of each answer
         self.rng = np.random.default_rng(seed)
         self.address = None
@@ -96,6 +102,7 @@ class LagRobot:
             if self.stopped_at is not None:
                 flags[self.stop_flag] = False
             reading = (self.q + self.bias
+                       + self.ring[0] * math.sin(2 * math.pi * self.ring[1] * seqno * PERIOD)
                        + self.rng.uniform(-self.noise, self.noise, self.q.size))
             if self.quantum is not None:
                 reading = self.quantum * np.round(reading / self.quantum)
@@ -181,6 +188,17 @@ def test_a_resting_arm_with_encoder_noise_is_at_rest():
     # above the simulated station's speed bound (1e-4 rad/s), so rest cannot be a speed.
     assert speed > 1e-4
     assert at_rest
+
+
+def test_a_servo_ringing_at_rest_is_at_rest_and_ringing_more_is_not():
+    # An independent robot side's ±0.005 deg at 23 Hz (8.7e-5 rad): its readings
+    # spread 1.7e-4 rad, more than REST_SPREAD, and a completed path sat 11 s at its
+    # end, then "NOT completed". It drifts nowhere: at rest. Ringing by 3·REST_RINGING
+    # is not an arm at rest.
+    at_rest, _ = _StationAtRest(LagRobot(Q0, ring=(np.deg2rad(0.005), 23.0)))
+    assert at_rest
+    at_rest, _ = _StationAtRest(LagRobot(Q0, ring=(3 * REST_RINGING, 23.0)))
+    assert not at_rest
 
 
 @pytest.mark.parametrize("speed", [2 * REST_SPREAD / REST_WINDOW,
@@ -325,7 +343,7 @@ def test_an_arm_never_at_rest_after_the_path_ends_the_run_at_its_limit_saying_wh
     said = [line for line in lines if line.startswith("the path was done at t = ")]
     assert len(said) == 1, lines
     assert "not judged at rest by the time limit" in said[0]
-    assert "readings spread" in said[0] and "more than the" in said[0]
+    assert "readings spread" in said[0] and "more than an arm at rest rings" in said[0]
 
 
 @pytest.mark.parametrize("flag, named", [

@@ -69,12 +69,15 @@ PATH_SKIP_STEP = 5e-3
 # says how it is judged) is below this, m/s: 2 % of a slow 50 mm/s process speed, yet far above the quantisation noise of
 # joint encoders through the forward kinematics (µm per tick).
 DEFAULT_STOPPED_SPEED = 1e-3
-# The TCP's speed at the end: its speed at the last sample, or, when lower, the farthest
-# it was from its final position over this last stretch of the log divided by it (s). A
-# one-tick difference of a robot's noisy feedback (1e-3 deg of encoder noise is ~10 µm
-# at the tool: up to 5 mm/s over 4 ms) reads a resting arm as moving; the farthest
-# excursion does not, yet still sees an arm that vibrates or creeps; and the last
-# sample's speed alone sees an arm that has just come to rest after its deceleration.
+# The TCP's speed at the end: its speed at the last sample, or, when lower, the slope of
+# the least-squares line through its positions over this last stretch of the log (s;
+# with fewer than 3 samples, the farthest it was from its final position divided by the
+# stretch). A one-tick difference of a robot's noisy feedback (1e-3 deg of encoder noise
+# is ~10 µm at the tool: up to 5 mm/s over 4 ms) reads a resting arm as moving; the
+# line's slope does not, nor a servo ringing about where it stands, yet still sees an
+# arm that creeps; the last sample's speed alone sees an arm that has just come to rest
+# after its deceleration. How far the positions stray from the line
+# (final_vibration_m) is judged against the end position tolerance.
 FINAL_SPEED_WINDOW = 0.1
 
 # The settle time the runs pass is this many time constants 1/|β_s| of the converging
@@ -555,10 +558,23 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
     final_speed = float(signals.speed[-1])
     # The window's samples (the whole log when shorter).
     first = max(0, int(np.searchsorted(t, t[-1] - FINAL_SPEED_WINDOW, side="left")))
-    if count > 1 and t[-1] > t[first]:
+    vibration = 0.0
+    if count - first >= 3 and t[-1] > t[first]:
+        # The window's least-squares line: its slope is how fast the TCP goes on, what
+        # it does about the line how it vibrates. A servo that rings at rest (±0.005 deg
+        # at 23 Hz, 0.09 mm at the tool) read 1.8 mm/s as its farthest excursion over
+        # the window and was "still moving"; its line's slope is 0.15 mm/s.
+        p_WE = np.asarray(log.p_WE, dtype=float)[first:]
+        tau = t[first:] - np.mean(t[first:])
+        centred = p_WE - np.mean(p_WE, axis=0)
+        slope = (tau @ centred) / (tau @ tau)
+        final_speed = min(final_speed, float(np.linalg.norm(slope)))
+        vibration = float(np.max(np.linalg.norm(centred - np.outer(tau, slope), axis=1)))
+    elif count > 1 and t[-1] > t[first]:
         p_WE = np.asarray(log.p_WE, dtype=float)
         excursion = float(np.max(np.linalg.norm(p_WE[first:] - p_WE[-1], axis=1)))
         final_speed = min(final_speed, excursion / (t[-1] - t[first]))
+    metrics["final_vibration_m"] = vibration
     finished = bool(np.ravel(log.finished)[-1] > 0.5)
     metrics["final_remaining_m"] = final_remaining
     metrics["final_speed_mps"] = final_speed
@@ -572,9 +588,13 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
                        f"the path's end point (tolerance {end_position_tolerance:g} m)")
     if final_speed >= stopped_speed:
         missing.append(f"the TCP still moved at {final_speed:.6g} m/s at the end (the "
-                       f"last sample's speed, and its farthest excursion over the last "
-                       f"{FINAL_SPEED_WINDOW:g} s over that time; stopped below "
+                       f"last sample's speed, or its least-squares line's over the last "
+                       f"{FINAL_SPEED_WINDOW:g} s if slower; stopped below "
                        f"{stopped_speed:g} m/s)")
+    if vibration > end_position_tolerance:
+        missing.append(f"the TCP vibrated {vibration:.6g} m about where it stood over the "
+                       f"last {FINAL_SPEED_WINDOW:g} s (tolerance {end_position_tolerance:g} "
+                       "m)")
     if not finished:
         missing.append("the controller never raised its finished flag")
     # A path is completed only if it was followed all along: a foot point that jumped

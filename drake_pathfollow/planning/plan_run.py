@@ -11,6 +11,7 @@ import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import Frame
 
+from drake_pathfollow.analysis.metrics import DEFAULT_CONVERGE_THRESHOLD
 from drake_pathfollow.control.curvature_speed_limit import CurvatureSpeedLimit
 from drake_pathfollow.control.path_orientation import (
     HeadingSpeedCap, PlannedHeadingLag, ToolOrientationsAlongPath)
@@ -89,10 +90,25 @@ class RunPlan:
     # when the latency is the station's own, 0 when the scenario sets its own
     # (controller.latency_compensation >= 0; PathController counts it as a lag).
     lag_time_constant: float = 0.0
+    # The tool's distance from the path at q_start (its foot point's), m.
+    start_distance: float = 0.0
 
     @property
     def period(self) -> float:
         return self.station.period
+
+    @property
+    def approach_time(self) -> float:
+        """How long the converging path may take to bring the tool from its start onto
+        the path, s: its distance at no more than the path speed (the converging path
+        runs at v, towards the path and along it), then the converging path's three
+        time constants 3/|beta_s|; 0 for a start on the path. (30 mm above a 2 mm/s
+        flank is 15 s of it: without it such a run was called off mid-approach, "a
+        larger time_margin gives a slow arm more time".)"""
+        if self.start_distance <= DEFAULT_CONVERGE_THRESHOLD:
+            return 0.0
+        return (self.start_distance / self.path.speed
+                + 3.0 / abs(self.scenario.controller.beta_s))
 
 
 def MoveLimits(model_limits: RobotLimits, station: StationProfile) -> RobotLimits:
@@ -246,6 +262,8 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
                             travel)
     elif len(q_along_path):
         WarnNearJointLimits(sbar_samples * path.speed, q_along_path, model_limits, travel)
+    start_distance = StartDistance(plant, frame_E, path, q_start)
+    WarnLongApproach(path, start_distance, scenario.controller.beta_s)
     return RunPlan(scenario=scenario, path=path, station=station, plant=plant,
                    frame_E=frame_E, model_limits=model_limits, limits=limits,
                    move_limits=MoveLimits(model_limits, station), q_start=q_start,
@@ -253,7 +271,33 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
                    heading_table=heading_table, joint_path=joint_path,
                    heading_lag=heading_lag,
                    lag_time_constant=station.time_constant if own_latency else 0.0,
-                   move_tcp_speed=MoveTcpSpeed(plant, frame_E))
+                   move_tcp_speed=MoveTcpSpeed(plant, frame_E),
+                   start_distance=start_distance)
+
+
+def WarnLongApproach(path: DesiredPath, start_distance: float, beta_s: float) -> None:
+    """Warns when converging onto the path from the start (at no more than the path
+    speed, RunPlan.approach_time's bound) would take longer than the path itself: the
+    foot point runs on meanwhile, so most of the path is followed beside it."""
+    if start_distance <= DEFAULT_CONVERGE_THRESHOLD or path.closed:
+        return
+    least = start_distance / path.speed
+    if least <= path.duration:
+        return
+    warnings.warn(
+        f"the tool starts {start_distance * 1e3:.1f} mm from the path: converging onto "
+        f"it at the path speed {path.speed * 1e3:g} mm/s takes at least {least:.1f} s "
+        f"(about {least + 3.0 / abs(beta_s):.1f} s), longer than the path's "
+        f"{path.duration:.1f} s, so most of it is followed beside it: start nearer the "
+        "path (start_offset, initial_joints) or run it faster", stacklevel=3)
+
+
+def StartDistance(plant, frame_E, path: DesiredPath, q_start) -> float:
+    """The distance of E at ``q_start`` from the path (its foot point's), m."""
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, np.asarray(q_start, dtype=float))
+    p_WE = plant.CalcRelativeTransform(context, plant.world_frame(), frame_E).translation()
+    return float(path.project(p_WE).distance)
 
 
 def _WalkPath(plant, frame_E, path, q_start, axes, samples, travel,
@@ -421,13 +465,15 @@ def FreeSpinAxis(control, travel) -> np.ndarray | None:
 
 
 def AllowedRunTime(scenario: Scenario, path_duration: float, ramp_time: float,
-                   planned_duration: float | None = None) -> float:
+                   planned_duration: float | None = None, approach_time: float = 0.0
+                   ) -> float:
     """How long a run may take from the start of its path before it is called off, s:
     the path's duration and its two ramps, or ``planned_duration`` (the speed plan's, a
-    plan far below v) if longer; time_margin; a scheduled stall's duration and the ramp
-    in after it; the converging path's three time constants for each push. (The time
-    the station's holds cost on the robot comes on top: runs.simulate.TimeLimit.)"""
-    allowed = path_duration + 2 * ramp_time
+    plan far below v) if longer; the approach from the start (RunPlan.approach_time);
+    time_margin; a scheduled stall's duration and the ramp in after it; the converging
+    path's three time constants for each push. (The time the station's holds cost on
+    the robot comes on top: runs.simulate.TimeLimit.)"""
+    allowed = path_duration + 2 * ramp_time + approach_time
     if planned_duration is not None:
         allowed = max(allowed, planned_duration)
     allowed += scenario.time_margin

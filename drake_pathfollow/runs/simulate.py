@@ -560,7 +560,8 @@ def TimeLimit(built: PathFollowingDiagram, scenario: Scenario, start_time: float
     recovered from its holds)."""
     allowed = AllowedRunTime(scenario, built.path.duration,
                              built.controller.speed_profile.ramp_time,
-                             None if planned is None else planned.duration)
+                             None if planned is None else planned.duration,
+                             built.plan.approach_time)
     return start_time + allowed + min(max(float(held), 0.0), allowed)
 
 
@@ -578,7 +579,8 @@ def TimeLimitError(built: PathFollowingDiagram, scenario: Scenario, context, *,
         f"time limit: the path was not done {limit - start_time:.2f} s after its start "
         f"({100 * sbar / path.duration:.1f} % of it): its {path.duration:.2f} s (or the "
         f"speed plan's duration if longer), twice the speed profile's "
-        f"{built.controller.speed_profile.ramp_time:.2f} s ramp and time_margin "
+        f"{built.controller.speed_profile.ramp_time:.2f} s ramp, "
+        f"{built.plan.approach_time:.2f} s for the approach from the start and time_margin "
         f"{scenario.time_margin:g} s{hold}; the run is called off (a larger time_margin "
         "gives a slow arm more time)")
 

@@ -19,9 +19,9 @@ from drake_pathfollow.station.station_handle import RobotNotReady, StationHandle
 # Robot cycles a failed run may take to bring the arm to rest (8 s; a stop takes a few
 # dozen).
 MAX_STOP_CYCLES = 2000
-# The arm is at rest when no joint's reading spreads more than REST_SPREAD (rad) over
-# REST_WINDOW (s) of the robot's messages. Not its speed: EGM feedback carries none, and
-# the one-cycle difference of readings with 1e-3 deg of encoder noise reads as up to
+# The arm is at rest when no joint's reading drifts more than REST_SPREAD (rad) over
+# REST_WINDOW (s) of the robot's messages (its least-squares line's rise). Not its
+# speed: EGM feedback carries none, and the one-cycle difference of readings with 1e-3 deg of encoder noise reads as up to
 # 8.7e-3 rad/s. Such noise spreads at most 2e-3 deg (3.5e-5 rad), a third of
 # REST_SPREAD; an arm ending a path moves far more (a 10 mm/s helix on the IRB 120:
 # 9e-4 rad in the 0.1 s before the controller finished, still 2e-4 rad 50 ms after, the
@@ -35,6 +35,13 @@ REST_SPREAD = 1e-4
 # (an independent robot side at 0.01 deg: held 10 s, to the time limit). A moving
 # arm's readings change every message: their spread grows past one step of them.
 REST_RESOLUTION_MAX = 1e-3
+# ... and it may ring about where it stands by this much, rad: a servo hunting at
+# standstill (an independent robot side's ±0.005 deg, 8.7e-5 rad, at 23 Hz spread its
+# readings 1.7e-4 rad, more than REST_SPREAD, and a completed path sat 11 s at its end,
+# then "NOT completed"). Twice that, 0.011 deg (0.12 mm at 0.6 m from the axis): readings
+# noisier still (±3 REST_SPREAD) are of no arm at rest. What drifts is judged by
+# REST_SPREAD.
+REST_RINGING = 2e-4
 # Share of the ticks whose robot cycles passed without a message (the robot's own long
 # cycles) above which the run says so: a watchdog of a cycle and a half held on any
 # jitter. (A robot cycle other than egm_period no longer counts there: the loop learns
@@ -136,44 +143,63 @@ class EgmStationHandle(StationHandle):
 
     def AtRest(self, root_context) -> bool:
         """Watches the readings of the robot's next messages for ``REST_WINDOW`` s (the
-        loop advances that long): at rest when no joint's spread over them exceeds
-        ``REST_SPREAD`` plus the readings' resolution (REST_RESOLUTION_MAX) and the
-        supervisor neither held nor stopped the arm meanwhile (a silence repeats the
-        last reading). What a judgement that failed saw is kept for
-        :meth:`DescribeNotAtRest`."""
+        loop advances that long): at rest when no joint drifts over them (its
+        least-squares line's rise over the window within ``REST_SPREAD`` plus the
+        readings' resolution, REST_RESOLUTION_MAX), none rings about its line by more
+        than ``REST_RINGING``, and the supervisor neither held nor stopped the arm
+        meanwhile (a silence repeats the last reading). What a judgement that failed
+        saw is kept for :meth:`DescribeNotAtRest`."""
         context = self.diagram.GetMyContextFromRoot(root_context)
         position = self.diagram.GetOutputPort("position_measured")
         state = self.diagram.GetOutputPort("supervisor_state")
         end = root_context.get_time() + REST_WINDOW
-        low = position.Eval(context).copy()
-        high = low.copy()
-        previous = low.copy()
-        resolution = np.full(low.size, np.inf)
+        times, readings = [], []
         while True:
             if state.Eval(context)[0] != SupervisorState.kOk:
                 self._not_at_rest = "the station held or stopped the arm"
                 return False
-            q = position.Eval(context)
-            change = np.abs(q - previous)
-            changed = change > 0
-            resolution[changed] = np.minimum(resolution[changed], change[changed])
-            previous[:] = q
-            np.minimum(low, q, out=low)
-            np.maximum(high, q, out=high)
-            allowed = REST_SPREAD + np.where(np.isfinite(resolution), np.minimum(
-                resolution, REST_RESOLUTION_MAX), 0.0)
-            spread = high - low
-            if np.any(spread > allowed):
-                i = int(np.argmax(spread - allowed))
+            readings.append(position.Eval(context).copy())
+            times.append(root_context.get_time())
+            spread = np.ptp(readings, axis=0)
+            if np.any(spread > 2 * REST_RINGING + REST_SPREAD):
+                # Beyond any ringing (or drift) at rest already: no need to watch on.
+                i = int(np.argmax(spread))
                 self._not_at_rest = (
-                    f"joint {i + 1}'s readings spread {spread[i]:.2e} rad over "
-                    f"{REST_WINDOW:g} s, more than the {allowed[i]:.2e} rad of an arm at "
-                    "rest")
+                    f"joint {i + 1}'s readings spread {spread[i]:.2e} rad within "
+                    f"{times[-1] - times[0]:.3g} s, more than an arm at rest rings "
+                    f"({REST_RINGING:.2e} rad either way) and drifts")
                 return False
             if root_context.get_time() >= end:
-                self._not_at_rest = None
-                return True
+                return self._NotAtRest(np.asarray(times), np.asarray(readings))
             self._loop.Step()
+
+    def _NotAtRest(self, t, q) -> bool:
+        """AtRest's judgement of readings ``q`` (K, joints) at times ``t``: True at
+        rest; False with the reason kept."""
+        changes = np.abs(np.diff(q, axis=0))
+        resolution = np.array([
+            float(np.min(c[c > 0])) if np.any(c > 0) else 0.0 for c in changes.T])
+        allowed = REST_SPREAD + np.minimum(resolution, REST_RESOLUTION_MAX)
+        tau = t - np.mean(t)
+        centred = q - np.mean(q, axis=0)
+        slope = (tau @ centred) / (tau @ tau) if tau @ tau > 0 else np.zeros(q.shape[1])
+        drift = np.abs(slope) * REST_WINDOW
+        ringing = np.max(np.abs(centred - np.outer(tau, slope)), axis=0)
+        if np.any(drift > allowed):
+            i = int(np.argmax(drift - allowed))
+            self._not_at_rest = (
+                f"joint {i + 1}'s readings drift {drift[i]:.2e} rad over "
+                f"{REST_WINDOW:g} s, more than the {allowed[i]:.2e} rad of an arm at rest")
+            return False
+        if np.any(ringing > REST_RINGING):
+            i = int(np.argmax(ringing))
+            self._not_at_rest = (
+                f"joint {i + 1}'s readings ring {ringing[i]:.2e} rad about their "
+                f"course over {REST_WINDOW:g} s, more than the {REST_RINGING:.2e} rad "
+                "of an arm at rest")
+            return False
+        self._not_at_rest = None
+        return True
 
     def DescribeNotAtRest(self, root_context) -> str | None:
         # The last AtRest that failed: why.
