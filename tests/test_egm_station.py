@@ -873,3 +873,33 @@ def test_a_stop_request_brings_the_command_to_rest_then_ends():
         assert all(at_rest[-5:])
     finally:
         d.Close()
+
+
+@pytest.mark.parametrize("unanswered", [0, 40])
+def test_a_silence_after_the_pc_left_the_robot_unanswered_says_so(unanswered):
+    # An independent robot side: the PC starved of its CPU left the robot unanswered
+    # for 0.5 s, the controller's \CommTimeout ended its session, and the PC said only
+    # "the robot has been silent for 1.002 s". 40 cycles (0.16 s) unanswered before the
+    # robot's last message: said; none: a silence of the robot's own, said as before.
+    d = DrivenStation(np.zeros(6), resume_after_silence=False)
+    try:
+        d.Start(Q0)
+        seqno = 1
+        for seqno in range(1, 5):
+            d.robot.Send(seqno, Q0)
+            d.loop.Step()
+            d.robot.Answer()
+        for seqno in range(seqno + 1, seqno + 1 + unanswered):
+            d.robot.Send(seqno, Q0)
+        d.robot.Send(seqno + 1, Q0)
+        with pytest.raises(RunAborted) as stop:
+            for _ in range(2000):
+                d.loop.Step()
+        text = str(stop.value)
+        assert "the robot has been silent for" in text
+        said = f"just before it fell silent the PC had left {unanswered} of its cycles"
+        assert (said in text) is (unanswered > 0), text
+        if unanswered:
+            assert "(0.160 s: the PC fell behind)" in text
+    finally:
+        d.Close()

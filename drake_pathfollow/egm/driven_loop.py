@@ -105,6 +105,10 @@ __all__ = ["EgmDrivenLoop", "DrivenLoopSettings", "RunInterrupted", "RunAborted"
 
 # Cycles the command stays at rest (and is sent) after a stop before the loop ends it.
 STOP_HOLD_CYCLES = 5
+# A silence that follows this long without an answer from the PC (s) is said to be
+# likely its own (DescribeUnansweredBeforeSilence): a controller's \CommTimeout is
+# longer than that, a lost datagram or two far shorter.
+UNANSWERED_BEFORE_SILENCE = 0.1
 # Where within a cycle the loop lets the diagram stop: after the supervisor's command
 # (COMMAND_OFFSET), before the bookkeeping at 3/4 of the cycle (which the next advance
 # runs first).
@@ -406,6 +410,8 @@ class EgmDrivenLoop:
         # The last answer sent (BrakeWithoutDiagram brakes from it).
         self._last_reply = None
         self._message = None
+        # The robot cycles the PC left unanswered just before the newest message.
+        self._missed_before_message = 0
         # The first message that said the robot was not running (its states), for the
         # text of the supervisor's stop on it.
         self._not_running_message = None
@@ -922,6 +928,7 @@ class EgmDrivenLoop:
         self._counters_at_message = snapshot
         self._last_seqno = received.seqno
         self._message = received.message
+        self._missed_before_message = missed
         # What the supervisor judges: the newest, or the first message superseded in
         # this drain that it would stop on had it been the newest (_Judged).
         judged = self._Judged(received, cycle, restarted)
@@ -1149,7 +1156,7 @@ class EgmDrivenLoop:
                 self._not_running_message, check_finite=False))
         text = self._Describe(supervisor_context, not_running)
         if reason in _SILENCE_REASONS:
-            text += self.DescribeRefusedDuringSilence()
+            text += self.DescribeRefusedDuringSilence() + self.DescribeUnansweredBeforeSilence()
         if reason == SupervisorReason.kStopRequested:
             signal_number = self._stop_signal if self._stop_signal is not True else None
             raise RunInterrupted(f"{text}; the arm was brought to rest and held",
@@ -1206,6 +1213,22 @@ class EgmDrivenLoop:
             return ""
         return (f"; meanwhile {refused} datagrams arrived and were refused"
                 + (f": {reasons}" if reasons else ""))
+
+    def DescribeUnansweredBeforeSilence(self) -> str:
+        """The clause "; just before it fell silent the PC had left N of its cycles ...
+        unanswered ..." when the robot's last message came after at least
+        UNANSWERED_BEFORE_SILENCE of cycles the PC did not answer, else "". A controller
+        ends its EGM session after \\CommTimeout without an answer and then sends
+        nothing: a PC starved of its CPU for 0.5 s said only "the robot has been silent",
+        and the operator looks for a fault in the controller or the network."""
+        missed = self._missed_before_message
+        if missed * self._period < UNANSWERED_BEFORE_SILENCE:
+            return ""
+        return (f"; just before it fell silent the PC had left {missed} of its cycles in a "
+                f"row unanswered ({missed * self._period:.3f} s: the PC fell behind), and "
+                "a controller ends its EGM session after its \\CommTimeout without an "
+                "answer: the silence is likely the PC's own doing (a CPU starved by other "
+                "work; real-time priority, an idle core)")
 
     def _FeedbackJoints(self) -> str:
         """The transport's DescribeFeedbackJoints ("" for one without it)."""
