@@ -623,3 +623,17 @@ def test_a_push_mid_path_is_not_an_overshoot_of_the_approach(line):
     metrics = ComputeMetrics(MakeLog(t, sbar, offset), line, stopping_distance=0.02,
                              settle_time=0.3)
     assert metrics["overshoot_m"] == pytest.approx(1e-3)
+
+
+def test_a_stop_that_never_bit_is_not_said_to_be_out_of_reach(line):
+    # The helix asked at 1 m/s: its 1.58 m stopping distance is more than the 0.252 m
+    # path, the speed plan held it to 98 mm/s, and the stop's curve never came below
+    # the command: "the foot point never came within the stopping distance" of a path
+    # it was inside all along. A curve that stays above the command stands for that.
+    t = np.arange(0, 1501) * TICK
+    metrics = ComputeMetrics(MakeLog(t, np.minimum(t, LENGTH / SPEED), 0.0), line,
+                             stopping_distance=0.5, stopping_speed=lambda remaining: 1.0)
+    assert metrics["ramp_out_start_s"] is None
+    reason = metrics["reasons"]["ramp_out_start_s"]
+    assert reason.startswith("the commanded speed never came up to the stop's speed curve")
+    assert "never came within" not in reason

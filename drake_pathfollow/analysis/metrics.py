@@ -416,6 +416,14 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
     steady_reason = windows.reason
     if ramp_out_index < count:
         Put("ramp_out_start_s", float(t[ramp_out_index]))
+    elif np.any(np.asarray(signals.remaining) <= stopping_distance):
+        # Within the stopping distance (from v, the asked speed) but no stop seen: a
+        # speed plan or cap held the command below the stop's curve all along (the helix
+        # asked at 1 m/s: 1.58 m of stop on a 0.252 m path, "never came within" it).
+        Put("ramp_out_start_s", None, "the commanded speed never came up to the stop's "
+            f"speed curve (the stopping distance {stopping_distance:g} m at "
+            f"{path.speed:g} m/s asked is more than was left of the path), so no "
+            "ramp-out could be told apart from the ramp from rest")
     else:
         Put("ramp_out_start_s", None, "the foot point never came within the stopping "
             f"distance {stopping_distance:g} m of the path end")
