@@ -276,3 +276,18 @@ def test_a_start_inside_the_base_says_so_not_that_the_arm_reaches_it(tmp_path):
     message = str(error.value)
     assert "the point is inside the robot's base_link, which does not move" in message
     assert "reaches the point itself" not in message
+
+
+def test_a_refusal_names_the_runs_own_travel_mode_and_the_hold_as_a_suggestion():
+    # New-user audit: the blade on the IRB 1200 with tool_axis travel was refused with
+    # "(controller.travel tool_plane with heading hold leaves the heading to the arm)",
+    # a mode the run was not in.
+    scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "blade_sanding.yaml")
+    scenario.robot = "irb1200"
+    scenario.controller.travel = "tool_axis"
+    with pytest.raises(start_pose.UnreachableError) as error:
+        PlanRun(scenario)
+    message = str(error.value)
+    assert ("not with the travel axis along the path (as controller.travel tool_axis "
+            "asks): controller.travel tool_plane with controller.heading hold would leave "
+            "the heading to the arm") in message, message

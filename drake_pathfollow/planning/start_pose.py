@@ -381,9 +381,13 @@ def _StartWhy(plant, frame_E, reach, X_WE, travel_axis_E, approach_axis_E, q_see
                        "move: no pose of the arm puts the tool there; move the path "
                        "(workpiece X_WP, the points' frame) clear of the robot")
     if axis_reached:
+        mode = ("" if travel is None else
+                f"controller.travel {travel.mode}"
+                + (f" with heading {travel.heading}" if travel.mode == "tool_plane" else ""))
         text += ("; the arm reaches the approach axis there, not with the travel axis "
-                 "along the path (controller.travel tool_plane with heading hold leaves "
-                 "the heading to the arm)")
+                 "along the path" + (f" (as {mode} asks)" if mode else "")
+                 + ": controller.travel tool_plane with controller.heading hold would "
+                 "leave the heading to the arm")
     elif _ReachesPoint(plant, frame_E, p_WE, q_seed):
         text += "; the arm reaches the point itself with the tool turned otherwise"
     else:
