@@ -50,12 +50,16 @@ OUTPUT_ROOT_VARIABLE = "DRAKE_PATHFOLLOW_NOTEBOOK_OUT"
 
 def OutputDirectory(name: str) -> Path:
     """``out/notebooks/<name>/`` in the checkout (``out/`` is git-ignored, the only place
-    in the repository a notebook may write to), or ``<$DRAKE_PATHFOLLOW_NOTEBOOK_OUT>/
-    <name>/`` when that is set; created."""
+    in the repository a notebook may write to), or in the current folder when the
+    package is installed rather than checked out (a wheel's would be inside
+    site-packages), or ``<$DRAKE_PATHFOLLOW_NOTEBOOK_OUT>/<name>/`` when that is set;
+    created."""
     if not name or Path(name).name != name:
         raise ValueError(f"output directory name must be one plain folder name, got {name!r}")
     root = os.environ.get(OUTPUT_ROOT_VARIABLE)
-    directory = (Path(root) if root else REPOSITORY_ROOT / "out" / "notebooks") / name
+    checkout = (REPOSITORY_ROOT / "pyproject.toml").is_file()
+    directory = (Path(root) if root else
+                 (REPOSITORY_ROOT if checkout else Path.cwd()) / "out" / "notebooks") / name
     directory.mkdir(parents=True, exist_ok=True)
     return directory
 
