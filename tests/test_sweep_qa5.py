@@ -504,3 +504,18 @@ def test_sweep_refuses_a_worker_wait_that_is_not_a_time(tmp_path, capsys, value)
     assert sweep.main([str(spec), "--out", str(tmp_path / "out"), "--worker-wait",
                        value]) == 2
     assert "--worker-wait must be a number of seconds > 0" in capsys.readouterr().err
+
+
+def test_no_scheduler_at_the_address_is_said_at_once(tmp_path):
+    # New-user audit: a refused connection on this machine waited Dask's full 20 s, and
+    # a host name with no address was "Timed out trying to connect".
+    probe = socket.socket()
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    for address, said in ((f"tcp://127.0.0.1:{port}", "nothing listens there"),
+                          ("tcp://nosuchhost.invalid:8786", "has no address")):
+        start = time.monotonic()
+        with pytest.raises(ConnectionError, match=said):
+            RunStudy([Number(1.0)], Square, tmp_path, scheduler=address, progress=False)
+        assert time.monotonic() - start < 10.0

@@ -351,12 +351,36 @@ def CheckSchedulerAddress(address: str) -> str:
     return f"{scheme}://{match['host']}:{int(port)}"
 
 
+def _ProbeScheduler(address: str, timeout_s: float) -> None:
+    """ConnectionError at once for a scheduler address whose host has no address or
+    where nothing listens (the connection refused); Dask itself retries those until its
+    timeout, 20 s, and names an unknown host "Timed out trying to connect". Anything
+    else (an answer, a silence) is Dask's to judge."""
+    host, port = address.split("://", 1)[1].rsplit(":", 1)
+    host = host.strip("[]")
+    try:
+        socket.getaddrinfo(host, int(port), type=socket.SOCK_STREAM)
+    except socket.gaierror as e:
+        raise ConnectionError(f"scheduler {address}: the host {host!r} has no address "
+                              f"({e.strerror or e}); is the name right?") from None
+    try:
+        with socket.create_connection((host, int(port)), timeout=min(timeout_s, 5.0)):
+            pass
+    except ConnectionRefusedError:
+        raise ConnectionError(f"scheduler {address}: nothing listens there (connection "
+                              "refused); start one with `dask scheduler`, or give its "
+                              "port (8786 unless set)") from None
+    except OSError:
+        pass
+
+
 def _Connect(address: str, timeout_s: float):
     """A Client of the scheduler at ``address``, within ``timeout_s`` in all;
     ConnectionError naming the address otherwise (whatever Dask raised: a service
     that is not a scheduler answers with bytes Dask reads as a frame of exabytes)."""
     from distributed import Client
 
+    _ProbeScheduler(address, timeout_s)
     outcome = {}
 
     def Open():
