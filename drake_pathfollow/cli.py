@@ -501,6 +501,28 @@ def Headline(metrics: dict) -> str:
     return "path completed"
 
 
+def _TroubleCounts(metrics: dict) -> list[str]:
+    """What went wrong in a run by the metrics that count it, in words: diff IK ticks
+    that failed, ticks with a limit flag set, ticks the station held the arm, and a
+    TCP speed above 1.5 times the path's (v); empty for a run without any."""
+    said = []
+    failed = metrics.get("ik_failed_ticks") or 0
+    if failed:
+        said.append(f"{failed} tick(s) whose diff IK failed (the command braked or took "
+                    "the closest twist: ik_failed_ticks)")
+    limits = metrics.get("limit_events") or 0
+    if limits:
+        said.append(f"{limits} tick(s) at a joint or speed limit (limit_events)")
+    held = metrics.get("station_hold_ticks") or 0
+    if held:
+        said.append(f"the station held the arm for {held} tick(s) (station_hold_ticks)")
+    peak, v = metrics.get("speed_max_overall_mps"), metrics.get("speed_target_mps")
+    if peak is not None and v and peak > 1.5 * v:
+        said.append(f"the tool reached {peak * 1e3:.1f} mm/s, {peak / v:.1f} times the "
+                    "path speed (speed_max_overall_mps)")
+    return said
+
+
 def _LateArrival(metrics: dict) -> float | None:
     """The fraction of the path followed beside it before the tool came onto it, when
     more than a quarter (a start offset converges over the path's first stretch, a few
@@ -591,6 +613,11 @@ def PrintSummary(metrics: dict, files) -> None:
     alpha = metrics.get("ik_alpha_min")
     print(f"  ik alpha min {'n/a' if alpha is None else f'{alpha:.3f}'}, realtime factor "
           f"{metrics.get('realtime_factor', 0):.2f}")
+    trouble = _TroubleCounts(metrics)
+    if trouble:
+        # Each is in metrics.json; a run that had them must not read as a clean one
+        # (new-user audit: 25 failed IK ticks, a 0.3 s hold and 44 times v, unsaid).
+        print("  warning: " + "; ".join(trouble))
     heading = metrics.get("orientation_error_max_rad")
     if heading is not None and heading > HEADING_WARNING:
         # A heading far behind its target (a follow heading on a tight bend) read as a

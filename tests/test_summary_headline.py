@@ -88,3 +88,20 @@ def test_a_run_whose_tracking_could_not_be_judged_is_not_called_off_the_path():
                "excursion_max_m": 0.0, "reasons": {"converged_at_s": reason}}
     assert Headline(metrics) == ("path completed; its tracking was not judged (the ramp "
                                  "from rest ran into the ramp-out)")
+
+
+def test_failed_ik_ticks_limits_holds_and_speed_spikes_are_said(capsys):
+    # New-user audit: a run with a push, noise and a stall printed only "ik alpha min
+    # 0.000" over 25 failed IK ticks, 75 held ticks and 436 mm/s at 10 mm/s asked.
+    PrintSummary({**COMPLETED, "speed_target_mps": 0.01, "speed_max_overall_mps": 0.0149},
+                 [])
+    assert "warning: " not in capsys.readouterr().out
+    PrintSummary({**COMPLETED, "ik_failed_ticks": 25, "limit_events": 3,
+                  "station_hold_ticks": 75, "speed_target_mps": 0.01,
+                  "speed_max_overall_mps": 0.436}, [])
+    out = capsys.readouterr().out
+    assert ("warning: 25 tick(s) whose diff IK failed (the command braked or took the "
+            "closest twist: ik_failed_ticks); 3 tick(s) at a joint or speed limit "
+            "(limit_events); the station held the arm for 75 tick(s) "
+            "(station_hold_ticks); the tool reached 436.0 mm/s, 43.6 times the path "
+            "speed (speed_max_overall_mps)") in out
