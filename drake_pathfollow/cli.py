@@ -642,6 +642,10 @@ def PrintSummary(metrics: dict, files) -> None:
             print(f"  warning: the robot's utilizationRate exceeded 100 % (max "
                   f"{utilization:.0f} %): the references asked more than the robot can "
                   f"do for {over} cycles")
+        not_finite = metrics.get("egm_utilization_not_finite_cycles") or 0
+        if not_finite:
+            print(f"  warning: the robot's utilizationRate was not a finite number in "
+                  f"{not_finite} messages (left out of the figures above)")
         disagreements = metrics.get("egm_tm_disagreements") or 0
         if disagreements > 0.01 * max(metrics.get("egm_ticks") or 0, 1):
             # Now and then is a late datagram; this often, the robot's clock is off.

@@ -7,6 +7,8 @@ named, never taken for silence; utilizationRate is tracked and reported."""
 import select
 import time
 
+import math
+
 import numpy as np
 import pytest
 
@@ -223,12 +225,15 @@ def test_utilization_is_tracked_and_reported(capsys):
     cell = Cell(np.full(6, 0.01))
     try:
         cell.Start(utilization=40.0)
-        for k, utilization in enumerate([50.0, 150.0, 150.0, 120.0, 80.0, 100.0], 1):
+        # Two NaNs (an independent robot side sent 250 of them, silently ignored).
+        for k, utilization in enumerate([50.0, 150.0, 150.0, 120.0, 80.0, 100.0,
+                                         math.nan, math.nan], 1):
             cell.At(0.004 * k, k, 4 * k, utilization=utilization)
         stats = cell.loop.Stats()
         assert stats["utilization_max_percent"] == 150.0
         # Above 100 %: 150, 150, 120 (100 % itself is the robot at its limit).
         assert stats["utilization_over_100_cycles"] == 3
+        assert stats["utilization_not_finite_cycles"] == 2
         metrics = LoopMetrics(cell.loop)
         assert metrics["egm_utilization_max_percent"] == 150.0
         assert metrics["egm_utilization_over_100_cycles"] == 3
@@ -241,3 +246,4 @@ def test_utilization_is_tracked_and_reported(capsys):
     assert "utilization max 150 %" in egm_line
     assert ("the references asked more than the robot can do for 3 cycles"
             in out)
+    assert "utilizationRate was not a finite number in 2 messages" in out

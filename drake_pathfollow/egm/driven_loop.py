@@ -459,6 +459,8 @@ class EgmDrivenLoop:
                        # Of the messages' utilizationRate (percent; None: never sent).
                        "utilization_max_percent": None,
                        "utilization_over_100_cycles": 0,
+                       # Messages whose utilizationRate was not a finite number.
+                       "utilization_not_finite_cycles": 0,
                        # header.tm of the message the diagram's time 0 is: the robot's
                        # logs and the PC's line up by it.
                        "first_tm_ms": None,
@@ -913,7 +915,11 @@ class EgmDrivenLoop:
         cycles = 1 if self._cycle is None else cycle - self._cycle
         if received.message.HasField("utilizationRate"):
             utilization = received.message.utilizationRate
-            if (counts["utilization_max_percent"] is None
+            if not math.isfinite(utilization):
+                # Neither a maximum nor over 100 % (a NaN compares false with both):
+                # counted apart, and said.
+                counts["utilization_not_finite_cycles"] += 1
+            elif (counts["utilization_max_percent"] is None
                     or utilization > counts["utilization_max_percent"]):
                 counts["utilization_max_percent"] = utilization
             if utilization > _UTILIZATION_FULL:
