@@ -140,3 +140,22 @@ def test_a_collision_mid_run_stops_the_run_saying_so():
                                                   collision=True))
     assert "the robot stopped following mid-run" in text
     assert "the controller reports a collision (CollisionInfo.collsionTriggered)" in text
+
+
+def test_a_state_value_egm_proto_does_not_know_is_not_named_undefined():
+    # An independent robot side sent mciState 7 (a newer controller's value): proto2
+    # keeps it among the unknown fields and reads the enum's first, MCI_UNDEFINED, and
+    # the stop named that, a value that was not received.
+    from drake_pathfollow.egm.messages import EgmRobot
+
+    message = EgmRobot()
+    # Message(3) without its mciState, then field 5 (mciState) holding {state: 7}.
+    message.ParseFromString(Message(3, cleared=("mciState",)).SerializeToString()
+                            + bytes.fromhex("2a020807"))
+    assert message.HasField("mciState") and not message.mciState.HasField("state")
+    with pytest.raises(RuntimeError) as raised:
+        CheckRobotReady(ParseEgmRobot(message))
+    text = str(raised.value)
+    assert ("EGM motion is not running (mciState a value this PC's egm.proto does not "
+            "know, or none") in text, text
+    assert "MCI_UNDEFINED" not in text

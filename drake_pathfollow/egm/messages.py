@@ -139,7 +139,12 @@ def _StateName(message: EgmRobot, field: str, enum) -> str | None:
     the message leaves the field out."""
     if not message.HasField(field):
         return None
-    return enum.Name(getattr(message, field).state)
+    state = getattr(message, field)
+    if not state.HasField("state"):
+        # A value egm.proto does not list (a newer controller's) is kept among the
+        # unknown fields and reads as the enum's first, *_UNDEFINED: not what came.
+        return "a value this PC's egm.proto does not know, or none"
+    return enum.Name(state.state)
 
 
 def MakeEgmSensor(*, seqno: int, tm_ms: int, position, velocity) -> EgmSensor:
