@@ -903,3 +903,33 @@ def test_a_silence_after_the_pc_left_the_robot_unanswered_says_so(unanswered):
             assert "(0.160 s: the PC fell behind)" in text
     finally:
         d.Close()
+
+
+def test_a_session_ended_after_convergence_held_says_so():
+    # An independent robot side: mciConvergenceMet true from t = 2 s, then EGMRunJoint
+    # returned; the stop said only "EGM motion is not running", though convergence
+    # holding for \CondTime is the first cause of a session that ends by itself.
+    d = DrivenStation(np.zeros(6))
+    try:
+        d.Start(Q0)
+
+        def Send(seqno, converged, **flags):
+            message = MakeEgmRobot(seqno=seqno, tm_ms=4 * seqno, position=Q0, **flags)
+            message.mciConvergenceMet = converged
+            d.robot.socket.sendto(message.SerializeToString(), d.robot.address)
+
+        for seqno in range(1, 20):
+            Send(seqno, converged=seqno >= 10)
+            d.loop.Step()
+            d.robot.Answer()
+        with pytest.raises(RunAborted) as stop:
+            for seqno in range(20, 200):
+                Send(seqno, converged=True, mci_running=False)
+                d.loop.Step()
+                d.robot.Answer()
+        text = str(stop.value)
+        assert "EGM motion is not running" in text
+        assert "; mciConvergenceMet had held since t = 0.040 s (robot time)" in text, text
+        assert d.loop.Stats()["convergence_met_cycles"] >= 10
+    finally:
+        d.Close()

@@ -412,6 +412,9 @@ class EgmDrivenLoop:
         self._message = None
         # The robot cycles the PC left unanswered just before the newest message.
         self._missed_before_message = 0
+        # Since when (robot time, s) the robot's messages have said mciConvergenceMet
+        # without a break; None: the newest did not.
+        self._convergence_since = None
         # The first message that said the robot was not running (its states), for the
         # text of the supervisor's stop on it.
         self._not_running_message = None
@@ -459,6 +462,8 @@ class EgmDrivenLoop:
                        # Of the messages' utilizationRate (percent; None: never sent).
                        "utilization_max_percent": None,
                        "utilization_over_100_cycles": 0,
+                       # Messages with mciConvergenceMet true.
+                       "convergence_met_cycles": 0,
                        # Messages whose utilizationRate was not a finite number.
                        "utilization_not_finite_cycles": 0,
                        # header.tm of the message the diagram's time 0 is: the robot's
@@ -940,6 +945,12 @@ class EgmDrivenLoop:
         judged = self._Judged(received, cycle, restarted)
         if self._not_running_message is None and not _StatesRunning(judged):
             self._not_running_message = judged
+        if received.message.mciConvergenceMet:
+            counts["convergence_met_cycles"] += 1
+            if self._convergence_since is None:
+                self._convergence_since = cycle * self._period
+        else:
+            self._convergence_since = None
         self._last_arrival = received.arrival
         self._cycle_at_message = cycle
         self._silent_ticks = 0
@@ -1161,6 +1172,8 @@ class EgmDrivenLoop:
             not_running = RobotStatusNotReadyReasons(ParseEgmRobot(
                 self._not_running_message, check_finite=False))
         text = self._Describe(supervisor_context, not_running)
+        if reason == SupervisorReason.kRobotNotRunning:
+            text += self.DescribeConvergence()
         if reason in _SILENCE_REASONS:
             text += self.DescribeRefusedDuringSilence() + self.DescribeUnansweredBeforeSilence()
         if reason == SupervisorReason.kStopRequested:
@@ -1219,6 +1232,19 @@ class EgmDrivenLoop:
             return ""
         return (f"; meanwhile {refused} datagrams arrived and were refused"
                 + (f": {reasons}" if reasons else ""))
+
+    def DescribeConvergence(self) -> str:
+        """The clause "; mciConvergenceMet had held since t = ... s ..." when the robot's
+        messages said so up to the newest, else "": EGMRunJoint ends once its
+        convergence condition (its egm_minmax bounds for \\CondTime) holds,
+        the first cause of a session that ends by itself (EGM.md), and without the
+        clause the stop said only "EGM motion is not running"."""
+        if self._convergence_since is None:
+            return ""
+        return (f"; mciConvergenceMet had held since t = {self._convergence_since:.3f} s "
+                "(robot time): EGMRunJoint ends once its convergence condition has held "
+                "for \\CondTime; make it unreachable while the PC steers: egm_minmax "
+                "bounds of zero width and a long \\CondTime (docs/real_cell.md, 1.4)")
 
     def DescribeUnansweredBeforeSilence(self) -> str:
         """The clause "; just before it fell silent the PC had left N of its cycles ...
