@@ -519,3 +519,17 @@ def test_no_scheduler_at_the_address_is_said_at_once(tmp_path):
         with pytest.raises(ConnectionError, match=said):
             RunStudy([Number(1.0)], Square, tmp_path, scheduler=address, progress=False)
         assert time.monotonic() - start < 10.0
+
+
+@pytest.mark.parametrize("travel, inert", [("tool_axis", True), ("tool_plane", False)])
+def test_a_heading_swept_under_tool_axis_is_said_to_change_nothing(tmp_path, travel, inert):
+    # New-user audit: hold, follow and reverse under tool_axis gave three identical
+    # cases without a word, where `simulate --heading` warns.
+    spec = _Spec(tmp_path, f"set: {{controller.travel: {travel}}}\n"
+                           "grid: {controller.heading: [hold, follow, reverse]}\n")
+    study = LoadStudySpec(spec)
+    said = [w for w in study.warnings
+            if "controller.heading has no effect in any case of this study" in w]
+    assert bool(said) is inert, study.warnings
+    if inert:
+        assert "controller.travel tool_axis does not use it" in said[0]

@@ -68,7 +68,8 @@ MAX_CASES = 10_000
 def _Inert(name: str, scenario: Scenario) -> str | None:
     """Why the field ``name`` has no effect on a run of ``scenario``, or None: the
     controller's k1, k2 and direction law act only in travel tool_axis (k1 also as a
-    baseline's gain), the noise seed only with measurement noise."""
+    baseline's gain), its heading only in travel tool_plane, the noise seed only with
+    measurement noise."""
     c, d = scenario.controller, scenario.disturbances
     baseline = c.scheme != "converging_path"
     if name in ("controller.k2", "controller.direction_law") and baseline:
@@ -77,6 +78,11 @@ def _Inert(name: str, scenario: Scenario) -> str | None:
             not baseline and c.travel == "tool_plane"):
         return ("controller.travel tool_plane does not use it (it acts in travel "
                 "tool_axis)")
+    if name == "controller.heading" and not baseline and c.travel != "tool_plane":
+        # (new-user audit: hold, follow and reverse swept under tool_axis were three
+        # identical cases, where `simulate --heading` warns)
+        return (f"controller.travel {c.travel} does not use it (the travel axis is the "
+                "tool's; it acts in travel tool_plane)")
     if name == "disturbances.noise_seed" and not (
             d.measurement_noise_position > 0 or d.measurement_noise_rotation > 0):
         return ("disturbances.measurement_noise_position and _rotation are 0: there is "
