@@ -300,6 +300,8 @@ def test_run_refuses_to_start_with_motors_off(tmp_path):
     result, summary, _ = Run(tmp_path, ShortBladeScenario(), "--motors-off",
                              connect_timeout=6.0, progress=said.append)
     assert isinstance(result, RobotNotReady) and "motors are off" in str(result)
+    # Its messages came: not the checklist for none (new-user audit).
+    assert "no EGM messages" not in str(result), str(result)
     # Said as soon as its messages show it, once (not only at the timeout).
     not_ready = [line for line in said if line.startswith(
         "the robot's messages arrive but it is not ready to move: motors are off")]

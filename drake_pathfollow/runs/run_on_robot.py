@@ -10,6 +10,7 @@ from pydrake.systems.analysis import Simulator
 
 from drake_pathfollow.diagram import BuildPathFollowingDiagram
 from drake_pathfollow.egm.driven_loop import RunInterrupted
+from drake_pathfollow.egm.readiness import NO_MESSAGE_YET
 from drake_pathfollow.egm.supervisor import RunAborted, SupervisorState
 from drake_pathfollow.egm.udp_transport import EgmUdpTransport
 from drake_pathfollow.models import HomePositions
@@ -85,11 +86,14 @@ def WaitForRobot(built, simulator, *, timeout: float, say) -> None:
             break
         # Ready but its cycle not yet measured: look again each message.
         simulator.AdvanceTo(context.get_time() + (WAIT_LOOK_STEP if ready else 0.02))
-    reason = handle.DescribeNotReady(context) or (
-        "its cycle could not be measured (too few messages)")
+    reason = handle.DescribeNotReady(context)
+    # The generic checklist only when no state says why: messages that arrived saying
+    # "motors off" were followed by "(no EGM messages, ...)" (new-user audit).
+    checklist = (" (no EGM messages, motors off, or the RAPID program / EGM not running)"
+                 if not reason or reason == NO_MESSAGE_YET else "")
+    reason = reason or "its cycle could not be measured (too few messages)"
     raise RobotNotReady(
-        f"the robot was not ready to move within {timeout:g} s: {reason} (no EGM "
-        "messages, motors off, or the RAPID program / EGM not running)")
+        f"the robot was not ready to move within {timeout:g} s: {reason}{checklist}")
 
 
 def MoveToStart(built, simulator, *, planned: float, say) -> None:
