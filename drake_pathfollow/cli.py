@@ -734,6 +734,19 @@ class StopFlag:
             signal.signal(signal_number, handler if self._restore else signal.SIG_IGN)
 
 
+def _CheckCanListen(host: str, port: int) -> None:
+    """ValueError "cannot listen on HOST:PORT: ..." when a UDP socket cannot be bound
+    there (the transport's own words); the probe is closed again at once."""
+    import socket
+
+    try:
+        family = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0][0]
+        with socket.socket(family, socket.SOCK_DGRAM) as probe:
+            probe.bind((host, port))
+    except OSError as e:
+        raise ValueError(f"cannot listen on {host}:{port}: {e}") from None
+
+
 def _Run(args, program: bool) -> int:
     from drake_pathfollow.runs.run_on_robot import RunScenario
     from drake_pathfollow.scenario import RobotStationOf
@@ -749,7 +762,12 @@ def _Run(args, program: bool) -> int:
     if args.realtime_priority:
         station = dataclasses.replace(station, realtime_priority=True)
     scenario.station = station
-    CheckScenario(scenario, where=str(args.scenario or "<command line>"))
+    # (An address given by --listen or --controller is named as the option's, not as
+    # the file's station: "blade_sanding: station.listen_host" for --listen 0.0.0.0.)
+    options = [name for name, value in (("--listen", args.listen),
+                                        ("--controller", args.controller)) if value]
+    CheckScenario(scenario, where=str(args.scenario or "<command line>") + (
+        f" with {' and '.join(options)}" if options else ""))
     # The earlier run's outputs stay until the robot is ready (RunScenario).
     _CheckOut(args, scenario, base_dir)
     _SayPointsFrame(scenario, base_dir)
@@ -757,7 +775,9 @@ def _Run(args, program: bool) -> int:
         print(args.normals_line, flush=True)
     controller = (f"{station.controller_host}:{station.controller_port}"
                   if station.controller_port else f"{station.controller_host} (any port)")
-    # RunScenario binds the port before anything else: one in use fails right after this.
+    # RunScenario binds the port before anything else; an address this PC does not have
+    # or a port in use is refused before the line says it listens (new-user audit).
+    _CheckCanListen(station.listen_host, station.listen_port)
     print(f"listening for EGM on {station.listen_host}:{station.listen_port}, trusting "
           f"{controller}", flush=True)
     with StopFlag(restore=not program) as stop:

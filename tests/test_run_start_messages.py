@@ -180,5 +180,7 @@ def test_a_listen_port_in_use_fails_before_any_planning(tmp_path):
     err = result.stderr.strip().splitlines()
     assert len(err) == 1 and "Traceback" not in result.stderr, result.stderr
     assert f"cannot listen on 127.0.0.1:{port}" in err[0]
-    # Nothing was planned (the path is described once it is).
+    # Nothing was planned (the path is described once it is), and it never said it
+    # listens (new-user audit: "listening for EGM on ..." came before the refusal).
     assert "path:" not in result.stdout, result.stdout
+    assert "listening for EGM" not in result.stdout, result.stdout
