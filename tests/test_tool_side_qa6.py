@@ -92,6 +92,9 @@ def test_normals_into_the_part_are_refused_before_motion(tmp_path, place):
     # Every sample's point 3 mm on the tool's side lies in the 14 mm blade.
     assert re.search(r": (\d+) of \1 points 3 mm from the path on the tool's side", message)
     assert "normals point into the material? They must point out of it" in message
+    # The normals are the points file's: it is named first (new-user audit: the
+    # scenario file was blamed).
+    assert message.startswith(f"{scenario.path.file} (path.file, read by "), message
 
 
 def test_a_path_dipping_into_the_part_over_a_stretch_is_warned_naming_it(tmp_path):

@@ -242,8 +242,14 @@ def CheckToolSide(scenario, path: DesiredPath, travel=None) -> None:
              f"workpiece {scenario.workpiece} at X_WP, the first stretch from "
              f"{along_mm[first]:.1f} to {along_mm[last]:.1f} mm along the path{more}")
     if np.count_nonzero(flipped) > len(sbar) / 2:
+        # The normals are the points file's when the path is one: named first (new-user
+        # audit: the scenario was blamed for a points file's flipped normals).
+        prefix = ScenarioErrorPrefix(scenario)
+        if scenario.path.source == "file" and scenario.path.file:
+            read_by = f", read by {prefix[:-2]}" if prefix else ""
+            prefix = f"{scenario.path.file} (path.file{read_by}): "
         raise ScenarioError(
-            f"{ScenarioErrorPrefix(scenario)}the tool would run inside the workpiece: "
+            f"{prefix}the tool would run inside the workpiece: "
             f"{where}, the other side in the open; do the path's normals point into the "
             "material? They must point out of it, as CAD and scanners export them (a path "
             "without normals takes +Z_W); or controller.approach_axis_E "
