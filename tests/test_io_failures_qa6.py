@@ -328,9 +328,22 @@ def test_a_joint_path_refusal_names_the_wrist_only_with_joint_5_near_0(joint_5_d
     message = joint_speed_limit._TooFast(path, a, b, samples, rates)
     assert message.startswith("the joint path cannot be planned at s̄ = 0.0031..0.0039 s")
     assert f"joint 5 at {joint_5_deg:.1f}°" in message
-    assert ("the wrist at or near its singularity" in message) is wrist
-    assert ("move the workpiece" in message) is wrist
-    if not wrist:
+    assert ("singularity" in message and "far from" not in message) is wrist
+    if wrist:
+        # Near the singularity the wrist multiplies the turns, and these rounded points
+        # wiggle the spline too: both said, and the fix is the points' (new-user audit:
+        # "lower the lead/tilt angles ... or move the workpiece" alone, for 10 µm points
+        # written to 1 nm, which smoothing made run).
+        assert "(the wrist near its singularity multiplies the tool's turns by " \
+            "1/sin|q5| = 19.1), and the path's curvature ripples there" in message, message
+        assert "smooth them (path.smoothing" in message
+        assert "move the workpiece" not in message
+        # The same near the singularity on points written exactly: the wrist alone.
+        exact = joint_speed_limit._TooFast(
+            DesiredPath.from_points(_SCurve(2000, 3e-3), 0.005, tolerance=1e-3), a, b,
+            samples, rates)
+        assert "(the wrist at or near its singularity); lower the lead/tilt" in exact
+    else:
         # The spacing of the points there (the points' own, to the message's 3 digits).
         spacings = np.linalg.norm(np.diff(points, axis=0), axis=1) * 1e6
         assert "far from the wrist singularity" in message

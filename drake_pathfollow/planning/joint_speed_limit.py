@@ -353,6 +353,56 @@ _SPACING_NEIGHBOURS = 5
 STRETCHED_FRACTION = 1e-3
 
 
+# Curvature that ripples by more than this fraction of itself over a few control points
+# closer than WIGGLE_SPACING is the spline's wiggle through points finer than their
+# precision (or noise), not the part's shape: a part's bends change over millimetres.
+# (10 µm points written to 1 nm: 66..103 1/m about 83 within 0.1 mm; written to 1 pm,
+# 83.06..83.40.)
+WIGGLE_RIPPLE = 0.2
+WIGGLE_SPACING = 1e-4
+
+
+def _Wiggle(path, a, b) -> str | None:
+    """"the path's curvature ripples ... smooth them ..." when the path's curvature
+    around s̄ = a..b varies by more than WIGGLE_RIPPLE of itself (or of the path's
+    median curvature, if larger) over the control points each side
+    (_SPACING_NEIGHBOURS) closer than WIGGLE_SPACING; else None."""
+    spacing = _Spacing(path, a, b)
+    if not (math.isfinite(spacing) and spacing < WIGGLE_SPACING):
+        return None
+    reach = _SPACING_NEIGHBOURS * spacing / path.speed
+    sbar = np.linspace(max(a - reach, 0.0), min(b + reach, path.duration), 201)
+    curvature = _Curvature(path, sbar)
+    # Against the path's own curvature too: near an inflection a smooth bend's
+    # curvature passes through 0 and any change is large against itself.
+    overall = float(np.median(_Curvature(path, np.linspace(0.0, path.duration, 2001))))
+    scale = max(float(np.median(curvature)), overall, 1e-12)
+    if not float(curvature.max() - curvature.min()) > WIGGLE_RIPPLE * scale:
+        return None
+    return (f"the path's curvature ripples there, {curvature.min():.3g}.."
+            f"{curvature.max():.3g} 1/m within {2 * reach * path.speed * 1e3:.2g} mm, "
+            f"through control points {spacing * 1e6:.3g} µm apart: a spline through "
+            "points closer than their precision (rounded too coarsely for their "
+            "spacing) or noisy wiggles so; smooth them (path.smoothing, the length they "
+            f"are averaged over: {10 * spacing * 1e3:.2g} mm or more for points this far "
+            "apart) or decimate them")
+
+
+def _Curvature(path, sbar) -> np.ndarray:
+    """|P̄' × P̄''| / |P̄'|³ at ``sbar``, 1/m."""
+    velocity, acceleration = path.velocity(sbar), path.acceleration(sbar)
+    return (np.linalg.norm(np.cross(velocity, acceleration), axis=1)
+            / np.linalg.norm(velocity, axis=1) ** 3)
+
+
+def _Spacing(path, a, b) -> float:
+    """The median spacing of the control points around s̄ = (a + b) / 2, m (NaN: one)."""
+    k = int(np.searchsorted(path.control_sbar, 0.5 * (a + b)))
+    near = path.control_points[max(k - _SPACING_NEIGHBOURS, 0):k + _SPACING_NEIGHBOURS]
+    return (float(np.median(np.linalg.norm(np.diff(near, axis=0), axis=1)))
+            if len(near) > 1 else float("nan"))
+
+
 def _TooFast(path, a, b, samples, rates, plant=None, frame_E=None) -> str:
     """The refusal of a joint path the spline cannot follow between s̄ = a and b: the
     wrist at or near its singularity when joint 5 is near 0 there
@@ -369,6 +419,15 @@ def _TooFast(path, a, b, samples, rates, plant=None, frame_E=None) -> str:
              f"({np.degrees(step[joint]):.2f}° over {(b - a) * path.speed * 1e6:.1f} µm) "
              f"with joint 5 at {np.degrees(q5):.1f}°")
     if abs(q5) < WRIST_NEAR_SINGULARITY:
+        wiggle = _Wiggle(path, a, b)
+        if wiggle is not None:
+            # Both: the wrist multiplies the tool's turns, and the turn is the spline's
+            # wiggle, not the part's (new-user audit: 10 µm points written to 1 nm,
+            # refused as "the wrist near its singularity" with lead/tilt and the
+            # workpiece's place as fixes; smoothing them ran).
+            return (where + f" (the wrist near its singularity multiplies the tool's "
+                    f"turns by 1/sin|q5| = {1 / max(math.sin(abs(q5)), 1e-9):.3g}), and "
+                    + wiggle)
         return (where + " (the wrist at or near its singularity); lower the lead/tilt "
                 "angles, widen the bend or move the workpiece")
     if plant is not None:
@@ -388,15 +447,9 @@ def _TooFast(path, a, b, samples, rates, plant=None, frame_E=None) -> str:
                     f"{distance * 1e3:.2f} mm from the shoulder, at most "
                     f"{reach.wrist_reach * 1e3:.2f}): move the workpiece closer to the "
                     "robot")
-    # The path's own bend there: curvature |P̄' × P̄''| / |P̄'|³, 1/m.
-    sbar = np.linspace(a, b, 9)
-    velocity, acceleration = path.velocity(sbar), path.acceleration(sbar)
-    curvature = (np.linalg.norm(np.cross(velocity, acceleration), axis=1)
-                 / np.linalg.norm(velocity, axis=1) ** 3)
-    k = int(np.searchsorted(path.control_sbar, 0.5 * (a + b)))
-    near = path.control_points[max(k - _SPACING_NEIGHBOURS, 0):k + _SPACING_NEIGHBOURS]
-    spacing = (float(np.median(np.linalg.norm(np.diff(near, axis=0), axis=1)))
-               if len(near) > 1 else float("nan"))
+    # The path's own bend there.
+    curvature = _Curvature(path, np.linspace(a, b, 9))
+    spacing = _Spacing(path, a, b)
     averaged = (f"{10 * spacing * 1e3:.2g} mm or more for points this far apart"
                 if math.isfinite(spacing) else "a few mm")
     return (where + f", far from the wrist singularity (at 0°): the path itself bends "
