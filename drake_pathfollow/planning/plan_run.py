@@ -263,7 +263,6 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
     elif len(q_along_path):
         WarnNearJointLimits(sbar_samples * path.speed, q_along_path, model_limits, travel)
     start_distance = StartDistance(plant, frame_E, path, q_start)
-    WarnLongApproach(path, start_distance, scenario.controller.beta_s)
     return RunPlan(scenario=scenario, path=path, station=station, plant=plant,
                    frame_E=frame_E, model_limits=model_limits, limits=limits,
                    move_limits=MoveLimits(model_limits, station), q_start=q_start,
@@ -273,23 +272,6 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
                    lag_time_constant=station.time_constant if own_latency else 0.0,
                    move_tcp_speed=MoveTcpSpeed(plant, frame_E),
                    start_distance=start_distance)
-
-
-def WarnLongApproach(path: DesiredPath, start_distance: float, beta_s: float) -> None:
-    """Warns when converging onto the path from the start (at no more than the path
-    speed, RunPlan.approach_time's bound) would take longer than the path itself: the
-    foot point runs on meanwhile, so most of the path is followed beside it."""
-    if start_distance <= DEFAULT_CONVERGE_THRESHOLD or path.closed:
-        return
-    least = start_distance / path.speed
-    if least <= path.duration:
-        return
-    warnings.warn(
-        f"the tool starts {start_distance * 1e3:.1f} mm from the path: converging onto "
-        f"it at the path speed {path.speed * 1e3:g} mm/s takes at least {least:.1f} s "
-        f"(about {least + 3.0 / abs(beta_s):.1f} s), longer than the path's "
-        f"{path.duration:.1f} s, so most of it is followed beside it: start nearer the "
-        "path (start_offset, initial_joints) or run it faster", stacklevel=3)
 
 
 def StartDistance(plant, frame_E, path: DesiredPath, q_start) -> float:
