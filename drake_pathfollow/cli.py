@@ -606,10 +606,18 @@ def PrintSummary(metrics: dict, files) -> None:
     if metrics.get("speed_cap") and metrics.get("speed_target_mps") is not None:
         from drake_pathfollow.runs.simulate import FormatSpeed
 
-        ran = metrics.get("speed_max_overall_mps")
-        ran = "n/a" if ran is None else FormatSpeed(ran)
-        print(f"  speed: {FormatSpeed(metrics['speed_target_mps'])} asked, the tool ran at "
-              f"up to {ran}: capped by {metrics['speed_cap']}")
+        # One cap figure, the plan's, and the tool's own peak beside it, said as above
+        # it when it is (new-user audit: "capped to 12.9 mm/s" before the run, then "ran
+        # at up to 17.8 mm/s: capped by" read as two caps).
+        peak, planned = metrics.get("speed_max_overall_mps"), metrics.get(
+            "speed_planned_max_mps")
+        ran = "n/a" if peak is None else FormatSpeed(peak)
+        plan = "" if planned is None else f"planned up to {FormatSpeed(planned)}, "
+        above = (" (above the plan: the approach and the loop's corrections)"
+                 if peak is not None and planned is not None and peak > 1.02 * planned
+                 else "")
+        print(f"  speed: {FormatSpeed(metrics['speed_target_mps'])} asked, {plan}capped by "
+              f"{metrics['speed_cap']}; the tool ran at up to {ran}{above}")
     alpha = metrics.get("ik_alpha_min")
     print(f"  ik alpha min {'n/a' if alpha is None else f'{alpha:.3f}'}, realtime factor "
           f"{metrics.get('realtime_factor', 0):.2f}")

@@ -129,8 +129,9 @@ def test_a_speed_the_path_cannot_reach_is_said_with_its_cap(tmp_path):
     # tests/test_cli.py bounds the speed).
     ran = metrics["speed_max_overall_mps"]
     assert ran == pytest.approx(peak, rel=0.01)
-    assert (f"speed: 10 m/s asked, the tool ran at up to {ran * 1e3:.3g} mm/s: capped by "
-            "the speed profile") in result.stdout, result.stdout
+    assert (f"speed: 10 m/s asked, planned up to {float(said.group(1)):.3g} mm/s, capped "
+            "by the speed profile") in result.stdout, result.stdout
+    assert f"; the tool ran at up to {ran * 1e3:.3g} mm/s\n" in result.stdout
 
 
 def test_the_speed_cap_names_the_tool_angular_speed_when_that_binds():
