@@ -246,3 +246,19 @@ def test_a_start_more_off_the_path_than_along_it_is_not_warned():
         WarnStartAlongPath(scenario, path, np.array([0.3034, 0.0, 0.11]), 0.004, "test")
     with pytest.warns(UserWarning, match=r"projects 20\.0 mm along the path, 0\.4 mm off"):
         WarnStartAlongPath(scenario, path, np.array([0.32, 0.0, 0.10045]), 0.004, "test")
+
+
+def test_a_path_through_the_part_is_refused(tmp_path):
+    # New-user audit: the blade raster 5 mm inside the blade, normals outward, was only
+    # warned ("a stretch inside"), then "path completed". All of it 5 mm in: the points
+    # 3 mm out on the tool's side lie 2 mm inside, and so do those on the other side.
+    from drake_pathfollow.planning.tool_side_check import TOOL_SIDE_CLEARANCE
+
+    points, normals = GENERATORS["blade_raster"](passes=3)
+    points = np.asarray(points) - (TOOL_SIDE_CLEARANCE + 2e-3) * np.asarray(normals)
+    SavePoints(tmp_path / "inside.csv", points, normals)
+    scenario, base = _Scenario(tmp_path, path="{source: file, file: inside.csv, "
+                               "in_workpiece_frame: true, speed: 0.008}")
+    with pytest.raises(ScenarioError, match="the path runs through the workpiece") as e:
+        PlanRun(scenario, base_dir=base)
+    assert "is the path for another part, X_WP off" in str(e.value)

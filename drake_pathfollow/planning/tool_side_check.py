@@ -187,9 +187,10 @@ def CheckToolSide(scenario, path: DesiredPath, travel=None) -> None:
     TOOL_SIDE_CLEARANCE from the path towards the flange (against the planned approach
     axis) must lie outside the workpiece's mesh posed by X_WP. More than half of them
     inside with the point as far on the other side outside is refused (ScenarioError:
-    the normals point into the material); any inside otherwise is warned, naming the
-    first stretch (a few flipped normals, or a path through the part: the model is not
-    the path's part, or X_WP is off). Without a model, an approach axis
+    the normals point into the material), and so is more than half of them inside with
+    the other side inside too (the path runs through the part: not its path, or X_WP
+    off); fewer inside is warned, naming the first stretch (a few flipped normals, or a
+    stretch through the part). Without a model, an approach axis
     pointing up (a_W · z_W > UPWARD_APPROACH) over more than half the samples is warned:
     a part worked from below is legitimate."""
     control = scenario.controller
@@ -254,6 +255,15 @@ def CheckToolSide(scenario, path: DesiredPath, travel=None) -> None:
             "material? They must point out of it, as CAD and scanners export them (a path "
             "without normals takes +Z_W); or controller.approach_axis_E "
             f"{_Format(control.approach_axis_E)} is reversed for this tool")
+    if count > len(sbar) / 2:
+        # Most of the path 3 mm and more inside the part, both sides of it material: no
+        # finishing pass runs that deep (a cut is a fraction of a millimetre), so the
+        # path is not this part's or not where X_WP puts it (new-user audit: a path 5 mm
+        # inside the blade was warned of a stretch, then "path completed").
+        raise ScenarioError(
+            f"{ScenarioErrorPrefix(scenario)}the path runs through the workpiece: "
+            f"{where}, on the other side too: is the path for another part, X_WP off, "
+            "or the points in another frame (path.in_workpiece_frame, --points-frame)?")
     warnings.warn(
         f"tool side: the tool would run inside the workpiece there: {where}; are the "
         "path's normals flipped there (they must point out of the material), or does the "
