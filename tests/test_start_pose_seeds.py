@@ -17,7 +17,7 @@ import pytest
 
 from drake_pathfollow.control.path_orientation import ToolOrientationsAlongPath
 from drake_pathfollow.models import HomePositions, MakeRobotPlant, ModelsDirectory, TcpFrame
-from drake_pathfollow.path import DesiredPath
+from drake_pathfollow.path import DesiredPath, SavePoints
 from drake_pathfollow.planning import start_pose
 from drake_pathfollow.planning.plan_run import PlanRun
 from drake_pathfollow.planning.scenario_path import MakeDesiredPath
@@ -291,3 +291,28 @@ def test_a_refusal_names_the_runs_own_travel_mode_and_the_hold_as_a_suggestion()
     assert ("not with the travel axis along the path (as controller.travel tool_axis "
             "asks): controller.travel tool_plane with controller.heading hold would leave "
             "the heading to the arm") in message, message
+
+
+def test_a_flip_at_the_wrist_singularity_is_named_with_a_fix(tmp_path, capsys):
+    # New-user audit: a 90° corner on a gently wavy surface, the tool straight down,
+    # reaches joint 5 = ±1° at the corner: "the arm would have to flip its wrist/elbow
+    # here ... joints [..., -0.0, -1.0, ...]° against [..., -141.0, 1.0, ...]°", with no
+    # word of the singularity or of a fix.
+    from drake_pathfollow.cli import main
+
+    a = np.linspace(0.0, 0.04, 41)
+    x = np.r_[0.31 + a, np.full(40, 0.35)]
+    y = np.r_[np.full(41, -0.07), -0.07 + a[1:]]
+    wave = 0.008 * np.cos(2 * np.pi * y / 0.12)
+    z = 0.12 + wave * np.sin(2 * np.pi * x / 0.08)
+    normals = np.column_stack([-wave * 2 * np.pi / 0.08 * np.cos(2 * np.pi * x / 0.08),
+                               0.008 * 2 * np.pi / 0.12 * np.sin(2 * np.pi * x / 0.08)
+                               * np.sin(2 * np.pi * y / 0.12), np.ones_like(x)])
+    normals /= np.linalg.norm(normals, axis=1)[:, None]
+    SavePoints(tmp_path / "corner.csv", np.column_stack([x, y, z]), normals)
+    assert main(["simulate", "--points", str(tmp_path / "corner.csv"), "--out",
+                 str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "would have to flip its wrist/elbow here" in err, err
+    assert ("joint 5 is within 5° of 0 (the wrist singularity, the tool's axis along joint "
+            "4's): tilt the tool off it") in err, err

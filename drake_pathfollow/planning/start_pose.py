@@ -714,11 +714,20 @@ def _NoContinuousSolution(plant, frame_E, X_WE, q_seed, approach_axis_E,
         if not len(flipped):
             continue
         joints = " and ".join(str(j + 1) for j in flipped)
+        # Joint 5 near 0 on either side: the wrist singularity, where joints 4 and 6
+        # swing a half turn for a small turn of the tool (new-user audit: joint 5 at ±1°
+        # was refused as a flip without a word of it or of a fix).
+        singular = min(abs(float(other.q[4])), abs(float(q_seed[4])))
+        wrist = ("; joint 5 is within "
+                 f"{math.degrees(WRIST_SINGULARITY_MARGIN):.0f}° of 0 (the wrist "
+                 "singularity, the tool's axis along joint 4's): tilt the tool off it "
+                 "(controller.tilt_angle or lead_angle), or move the workpiece so that the "
+                 "wrist is bent there" if singular < WRIST_SINGULARITY_MARGIN else "")
         return ("; no continuous joint solution from the previous point (the arm "
                 "would have to flip its wrist/elbow here: it reaches the pose with "
                 f"joint(s) {joints} elsewhere, joints "
                 f"{np.round(np.degrees(other.q)).tolist()}° against "
-                f"{np.round(np.degrees(q_seed)).tolist()}° just before)")
+                f"{np.round(np.degrees(q_seed)).tolist()}° just before{wrist})")
     return ("; no continuous joint solution from the previous point (the arm would have "
             "to flip its wrist/elbow here, or the pose is beyond what it reaches with "
             "the tool so oriented)")
