@@ -274,12 +274,18 @@ def PointsFrameLine(scenario: Scenario, base_dir: Path | None = None) -> str | N
         # file's own name kept, a link's included), as the file is read.
         filename = (Path(base_dir or ".") / filename).absolute()
         filename = filename.parent.resolve() / filename.name
+    # Without a model nothing checks the tool's side against the part (new-user audit:
+    # --points without a scenario dropped the blade unsaid, and a path 5 mm inside where
+    # the blade would be ran).
+    unmodelled = ("; workpiece none: no part model to check the tool's side against "
+                  "(a scenario with `workpiece:` gives one)"
+                  if scenario.workpiece == "none" else "")
     if config.in_workpiece_frame:
         return (f"points: {filename} read in the workpiece frame P (placed by X_WP "
                 f"translation {list(scenario.X_WP.translation)}, rpy "
-                f"{list(scenario.X_WP.rpy)}; --points-frame world for W)")
+                f"{list(scenario.X_WP.rpy)}; --points-frame world for W){unmodelled}")
     return (f"points: {filename} read in the world frame W (X_WP not applied; "
-            "--points-frame workpiece for P)")
+            f"--points-frame workpiece for P){unmodelled}")
 
 
 # Points beyond which the path's build is said before it starts (LargePointsLine): 10**6

@@ -203,6 +203,11 @@ def test_the_run_says_which_frame_the_points_were_read_in(part_frame_scan, tmp_p
             "--points-frame workpiece for P)") in out, out
     from drake_pathfollow.cli import PointsFrameLine, ScenarioFromArguments
 
+    # Without a scenario there is no part model: said (new-user audit).
+    alone, _ = ScenarioFromArguments(Arguments(None, points_file))
+    assert PointsFrameLine(alone).endswith(
+        "; workpiece none: no part model to check the tool's side against (a scenario "
+        "with `workpiece:` gives one)")
     scenario, _ = ScenarioFromArguments(Arguments(scenario_file, points_file))
     assert PointsFrameLine(scenario) == (
         f"points: {points_file} read in the workpiece frame P (placed by X_WP translation "
