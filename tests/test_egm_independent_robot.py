@@ -157,6 +157,10 @@ def test_a_robot_written_from_the_protocol_alone_runs_the_path_to_rest(tmp_path,
     assert m["egm_counters"]["dropped_seqno_jump"] == 0
     assert m["egm_counters"]["dropped_out_of_order"] == 0
     assert m["egm_tm_absent"] is (variant == "minimal")
+    # The full robot reports planned = the newest reference it took: within the PC's
+    # own answers, never said to be off them.
+    assert m["egm_planned_off_cycles"] == 0
+    assert not any("the robot's planned joints" in line for line in lines)
     if variant == "full":
         # header.tm wrapped 75 messages in: the robot's time ran on, not back 49 days.
         assert m["egm_robot_period_tm_s"] == pytest.approx(PERIOD, rel=1e-6)

@@ -933,3 +933,35 @@ def test_a_session_ended_after_convergence_held_says_so():
         assert d.loop.Stats()["convergence_met_cycles"] >= 10
     finally:
         d.Close()
+
+
+@pytest.mark.parametrize("offset_deg, said", [(0.0, False), (5.0, True)])
+def test_planned_joints_off_the_pcs_references_are_said(offset_deg, said):
+    # An independent robot side reported EgmRobot.planned 5 deg off the PC's command on
+    # joint 1 for a whole run: not a word, exit 0. The robot's planned is what it
+    # executes; the run goes on (the feedback is what the supervisor judges).
+    lines = []
+    d = DrivenStation(np.full(6, 0.01))
+    d.loop._say = lines.append
+    try:
+        answer = d.Start(Q0)
+        for seqno in range(1, 120):
+            message = MakeEgmRobot(seqno=seqno, tm_ms=4 * seqno, position=answer.position)
+            planned = np.rad2deg(answer.position)
+            planned[0] += offset_deg
+            message.planned.joints.joints.extend(planned.tolist())
+            d.robot.socket.sendto(message.SerializeToString(), d.robot.address)
+            d.loop.Step()
+            answer = d.robot.Answer()
+        stats = d.loop.Stats()
+    finally:
+        d.Close()
+    warned = [line for line in lines if "the robot's planned joints" in line]
+    assert bool(warned) is said, lines
+    if said:
+        assert len(warned) == 1
+        assert "5.00 deg on joint 1 from every reference the PC sent" in warned[0]
+        assert stats["planned_off_max_deg"] == pytest.approx(5.0, abs=0.01)
+        assert stats["planned_off_cycles"] >= 100
+    else:
+        assert stats["planned_off_max_deg"] <= 1e-9

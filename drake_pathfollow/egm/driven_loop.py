@@ -89,6 +89,7 @@ import numpy as np
 from pydrake.systems.analysis import InitializeParams
 
 from drake_pathfollow.control.braking import BrakeStep
+from drake_pathfollow.control.joint_vectors import NUM_JOINTS
 from drake_pathfollow.egm.messages import (
     CollisionTriggered, MakeEgmSensor, ParseEgmRobot, egm_pb2)
 from drake_pathfollow.egm.readiness import (
@@ -109,6 +110,11 @@ STOP_HOLD_CYCLES = 5
 # likely its own (DescribeUnansweredBeforeSilence): a controller's \CommTimeout is
 # longer than that, a lost datagram or two far shorter.
 UNANSWERED_BEFORE_SILENCE = 0.1
+# The robot's planned joints (what it executes) are compared with the answers sent over
+# this long (s: a robot's delay and a \LpFilter's lag within it), and a joint farther than
+# this outside all of them (deg) for as long is said (_CheckPlanned).
+PLANNED_WINDOW = 0.2
+PLANNED_TOLERANCE_DEG = 0.25
 # Where within a cycle the loop lets the diagram stop: after the supervisor's command
 # (COMMAND_OFFSET), before the bookkeeping at 3/4 of the cycle (which the next advance
 # runs first).
@@ -409,6 +415,15 @@ class EgmDrivenLoop:
         self._replies = 0
         # The last answer sent (BrakeWithoutDiagram brakes from it).
         self._last_reply = None
+        # The positions of the last answers sent, deg (a ring of PLANNED_WINDOW s of
+        # them, PlannedOff), and how far the robot's own planned joints have come from
+        # all of them: the run's largest (deg, joint) and the messages in a row beyond
+        # PLANNED_TOLERANCE_DEG.
+        self._sent = None
+        self._sent_index = 0
+        self._planned_off_max = (0.0, None)
+        self._planned_off_run = 0
+        self._planned_off_said = False
         self._message = None
         # The robot cycles the PC left unanswered just before the newest message.
         self._missed_before_message = 0
@@ -464,6 +479,9 @@ class EgmDrivenLoop:
                        "utilization_over_100_cycles": 0,
                        # Messages with mciConvergenceMet true.
                        "convergence_met_cycles": 0,
+                       # Messages whose planned joints were beyond PLANNED_TOLERANCE_DEG
+                       # of every recent answer (_CheckPlanned).
+                       "planned_off_cycles": 0,
                        # Messages whose utilizationRate was not a finite number.
                        "utilization_not_finite_cycles": 0,
                        # header.tm of the message the diagram's time 0 is: the robot's
@@ -945,6 +963,7 @@ class EgmDrivenLoop:
         judged = self._Judged(received, cycle, restarted)
         if self._not_running_message is None and not _StatesRunning(judged):
             self._not_running_message = judged
+        self._CheckPlanned(received.message, cycle)
         if received.message.mciConvergenceMet:
             counts["convergence_met_cycles"] += 1
             if self._convergence_since is None:
@@ -1112,6 +1131,13 @@ class EgmDrivenLoop:
         self._replies += 1
         self._transport.Send(reply)
         self._last_reply = reply
+        sent = reply.planned.joints.joints
+        if len(sent) == NUM_JOINTS:
+            if self._sent is None:
+                rows = max(2, int(round(PLANNED_WINDOW / self._period)))
+                self._sent = np.tile(np.asarray(sent, dtype=float), (rows, 1))
+            self._sent[self._sent_index] = sent
+            self._sent_index = (self._sent_index + 1) % len(self._sent)
 
     def BrakeWithoutDiagram(self, max_cycles: int) -> bool:
         """Brings the robot's command to rest when the diagram cannot be stepped any more
@@ -1233,6 +1259,38 @@ class EgmDrivenLoop:
         return (f"; meanwhile {refused} datagrams arrived and were refused"
                 + (f": {reasons}" if reasons else ""))
 
+    def _CheckPlanned(self, message, cycle: int) -> None:
+        """Compares the robot's own planned joints (EgmRobot.planned, what it is
+        executing) with the answers the PC sent over the last PLANNED_WINDOW s: a joint
+        farther than PLANNED_TOLERANCE_DEG outside all of them, for PLANNED_WINDOW in a
+        row, is said once (an independent robot side: planned 5 deg off the PC's
+        command for a whole run, unnoticed). The run goes on: the supervisor judges
+        the feedback, which is what moves."""
+        planned = message.planned.joints.joints
+        if self._sent is None or len(planned) != NUM_JOINTS:
+            return
+        planned = np.asarray(planned, dtype=float)
+        off = np.maximum(self._sent.min(axis=0) - planned, planned - self._sent.max(axis=0))
+        joint = int(np.argmax(off))
+        worst = float(off[joint])
+        if worst > self._planned_off_max[0]:
+            self._planned_off_max = (worst, joint)
+        if not worst > PLANNED_TOLERANCE_DEG:
+            self._planned_off_run = 0
+            return
+        self.counts["planned_off_cycles"] += 1
+        self._planned_off_run += 1
+        if (self._say is not None and not self._planned_off_said
+                and self._planned_off_run * self._period >= PLANNED_WINDOW):
+            self._planned_off_said = True
+            self._say(
+                f"warning: at t = {cycle * self._period:.3f} s the robot's planned joints "
+                f"(EgmRobot.planned) have been {worst:.2f} deg on joint {joint + 1} from "
+                f"every reference the PC sent in the last {PLANNED_WINDOW:g} s, for "
+                f"{PLANNED_WINDOW:g} s: the controller is not executing them as sent "
+                "(\\MaxSpeedDeviation holding it back, another EGM mode, frame or "
+                "tool?); the run goes on, judged by the feedback")
+
     def DescribeConvergence(self) -> str:
         """The clause "; mciConvergenceMet had held since t = ... s ..." when the robot's
         messages said so up to the newest, else "": EGMRunJoint ends once its
@@ -1270,6 +1328,7 @@ class EgmDrivenLoop:
     def Stats(self) -> dict:
         """What the loop counted, for the metrics (SI units)."""
         stats = dict(self.counts)
+        stats["planned_off_max_deg"] = self._planned_off_max[0]
         if self.response_times:
             response = np.asarray(self.response_times)
             for name, q in (("p50", 50), ("p99", 99), ("p999", 99.9)):
