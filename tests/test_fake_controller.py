@@ -945,3 +945,31 @@ def test_separate_process_stops_on_a_signal(pc, signum):
             process.kill()
     assert process.returncode == 0, stderr
     assert " end=stopped " in stdout.strip().splitlines()[-1]
+
+
+def test_a_stall_of_its_own_process_is_said_as_it_happens(pc):
+    # A new user's README example failed 4 of 5 tries on a loaded machine: the fake
+    # controller's 100-150 ms stalls read as outages on the PC, and were only in its
+    # summary's counters. A 60 ms stall (15 deadlines) is said; the cycles before are
+    # not.
+    from drake_pathfollow.egm.fake_controller.controller import STALL_SAID_CYCLES
+
+    controller = _Controller(pc, duration=0.4, wait_for_pc=math.inf)
+    step, calls = controller.step, []
+
+    def SlowOnce(deadline):
+        calls.append(deadline)
+        if len(calls) == 20:
+            time.sleep(0.06)
+        return step(deadline)
+
+    controller.step = SlowOnce
+    said = []
+    try:
+        summary = controller.run(threading.Event(), on_stall=said.append)
+    finally:
+        controller.close()
+    assert summary.missed_deadlines >= STALL_SAID_CYCLES
+    assert len(said) >= 1, said
+    assert said[0].startswith("this process stalled ") and "deadlines missed" in said[0]
+    assert "the PC sees a silence of the robot" in said[0]

@@ -172,7 +172,8 @@ def RunFromArguments(args, restore_signal_handlers: bool = True) -> int:
             print(f"fake-controller: second sender on "
                   f"{controller.second_address[0]}:{controller.second_address[1]}",
                   flush=True)
-        summary = controller.run(stop)
+        summary = controller.run(stop, on_stall=lambda text: print(
+            f"fake-controller: warning: {text}", file=sys.stderr, flush=True))
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler if restore_signal_handlers else signal.SIG_IGN)

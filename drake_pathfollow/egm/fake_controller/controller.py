@@ -75,6 +75,13 @@ from drake_pathfollow.models import (
 )
 
 
+
+# A run of missed deadlines this long (cycles: 40 ms at 4 ms) is said as it happens (a
+# new user's README example failed 4 times in 5 on a loaded machine, the stalls only in
+# the summary's counters); at most this many lines.
+STALL_SAID_CYCLES = 10
+STALL_LINES = 5
+
 class FakeController:
     """The ABB controller side of an EGM joint session, one :meth:`step` per cycle.
 
@@ -306,13 +313,17 @@ class FakeController:
 
     # --- real time ----------------------------------------------------------------
 
-    def run(self, stop_event: threading.Event | None = None) -> FakeControllerSummary:
+    def run(self, stop_event: threading.Event | None = None,
+            on_stall=None) -> FakeControllerSummary:
         """Cycles on absolute deadlines until ``stop_event`` is set, ``duration`` has
         passed, or the comm timeout (or the wait for the first correction) ends the
-        session; returns the summary."""
+        session; returns the summary. ``on_stall(text)``: told when this process missed
+        STALL_SAID_CYCLES deadlines or more in a row (a loaded machine starving it: the
+        PC sees a silence, and may stop for it), at most STALL_LINES times."""
         period = self._cycle
         start = time.monotonic()
         cycle = 0
+        stalls = 0
         reason = "stopped"
 
         def AfterDuration(cycle: int) -> bool:
@@ -346,8 +357,19 @@ class FakeController:
             late = int((time.monotonic() - start) / period) + 1 - cycle
             # Only deadlines inside the duration were missed; the ones after it were
             # never due, so generated + missed_deadlines counts the duration's deadlines.
+            missed = 0
             while late > 0 and not AfterDuration(cycle):
                 self.summary.missed_deadlines += 1
                 cycle += 1
                 late -= 1
+                missed += 1
+            if on_stall is not None and missed >= STALL_SAID_CYCLES:
+                stalls += 1
+                if stalls <= STALL_LINES:
+                    on_stall(f"this process stalled {1e3 * missed * period:.0f} ms at "
+                             f"t = {(cycle - missed) * period:.3f} s ({missed} deadlines "
+                             "missed, not sent): the PC sees a silence of the robot, "
+                             "which the machine's load made, not the protocol"
+                             + ("; further stalls are counted in the summary only"
+                                if stalls == STALL_LINES else ""))
         return self.Finish(reason)
