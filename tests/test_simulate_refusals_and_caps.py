@@ -153,6 +153,24 @@ def test_the_speed_cap_names_the_tool_angular_speed_when_that_binds():
     assert planned.cap.endswith("tool angular speed") and "joint" not in planned.cap
 
 
+def test_a_ramp_that_meets_the_plans_limit_is_the_cap_said(capsys):
+    # New-user audit: the vertical stretch at 50 mm/s, its first drop from 22.7 mm, was
+    # "capped to 46.8 mm/s by the speed profile ...: reaching 50 mm/s and stopping again
+    # takes 75.0 mm of path, the path is 161.4 mm", a reason that explains no cap (the
+    # path is long enough): the ramp from rest met the plan's limit falling into the drop.
+    from drake_pathfollow.diagram import BuildPathFollowingDiagram
+    from drake_pathfollow.runs.simulate import PlanSpeed
+    from drake_pathfollow.scenario import LoadScenario
+
+    scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "vertical_stretch.yaml")
+    scenario.path.speed = 0.05
+    planned = PlanSpeed(BuildPathFollowingDiagram(scenario, check_reachable=False), scenario)
+    assert planned.peak < scenario.path.speed
+    assert " ramping up from rest meeting the speed plan's limit " in planned.cap, planned.cap
+    assert "towards its drop: speed " in planned.cap
+    assert "stopping again takes" not in planned.cap
+
+
 def test_a_slow_speed_plan_is_given_its_time_and_a_run_out_of_time_says_so(tmp_path,
                                                                         monkeypatch):
     # The helix at 50 mm/s under a 0.05 rad/s angular cap: the plan runs far below v,

@@ -338,9 +338,20 @@ def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
     known["duration"] = duration
     if bound in (None, "asked") or peak >= (1 - 1e-3) * v:
         return PlannedSpeed(asked=v, peak=min(max(peak, 0.0), v), cap=None, **known)
-    if bound == "ramp":
-        cap = (f"the speed profile (controller.max_acceleration {control.max_acceleration:g}"
-               f" m/s², max_jerk {control.max_jerk:g} m/s³): reaching {FormatSpeed(v)} and "
+    profile_text = (f"the speed profile (controller.max_acceleration "
+                    f"{control.max_acceleration:g} m/s², max_jerk {control.max_jerk:g} "
+                    "m/s³)")
+    if bound == "ramp" and limit is not None and v * profile.ramp_time < length:
+        # The path is long enough for the ramp and the stop: what held the peak is the
+        # ramp from rest meeting the plan's limit as it falls towards a drop (new-user
+        # audit: the vertical stretch's "reaching 50 mm/s and stopping again takes 75 mm
+        # of path, the path is 161 mm" explained no cap).
+        drop = limit.NearestDrop(at / v) if isinstance(limit, PathSpeedLimit) else None
+        cap = (f"{profile_text} ramping up from rest meeting the speed plan's limit "
+               f"{_FormatLength(at)} along the path, where it falls"
+               + (f" towards its drop: {drop.Describe()}" if drop is not None else ""))
+    elif bound == "ramp":
+        cap = (f"{profile_text}: reaching {FormatSpeed(v)} and "
                f"stopping again takes {_FormatLength(v * profile.ramp_time)} of path, the "
                f"path is {_FormatLength(length)}")
     elif isinstance(limit, PathSpeedLimit):
@@ -348,6 +359,11 @@ def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
         if drop is not None and drop.cause.startswith("tool angular speed"):
             what = (f"the tool's angular speed within 80 % of controller.max_angular_speed "
                     f"{control.max_angular_speed:g} rad/s")
+        elif drop is not None and drop.cause.startswith("heading rate"):
+            # (new-user audit: every drop "heading rate", the cap put down to the joints)
+            what = (f"the heading's turn within controller.max_heading_rate "
+                    f"{control.max_heading_rate:g} rad/s and max_heading_acceleration "
+                    f"{control.max_heading_acceleration:g} rad/s²")
         else:
             what = "every joint within 80 % of its speed and acceleration limits"
         cap = (f"the speed plan's limit along the path (controller.speed_planner toppra: "
