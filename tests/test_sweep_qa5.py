@@ -517,8 +517,11 @@ def test_no_scheduler_at_the_address_is_said_at_once(tmp_path):
                           ("tcp://nosuchhost.invalid:8786", "has no address")):
         start = time.monotonic()
         with pytest.raises(ConnectionError, match=said):
-            RunStudy([Number(1.0)], Square, tmp_path, scheduler=address, progress=False)
+            RunStudy([Number(1.0)], Square, tmp_path / "study", scheduler=address,
+                     progress=False)
         assert time.monotonic() - start < 10.0
+        # Nothing ran, nothing is left (an empty cases/ was).
+        assert not (tmp_path / "study").exists()
 
 
 @pytest.mark.parametrize("travel, inert", [("tool_axis", True), ("tool_plane", False)])

@@ -587,6 +587,7 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
     start = time.perf_counter()
     out_dir = Path(out_dir)
     cases_dir = out_dir / _CASES_DIR
+    made = [d for d in (out_dir, cases_dir) if not d.exists()]
     cases_dir.mkdir(parents=True, exist_ok=True)
     # Before anything runs: an interrupted fresh run must not leave the earlier records
     # where the next run loads them as its own.
@@ -629,8 +630,17 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
     if pending:
         from distributed import as_completed
 
-        client, cluster, owned = _StartClient(
-            scheduler, min(workers or os.cpu_count() or 1, len(pending)), run_case, code)
+        try:
+            client, cluster, owned = _StartClient(
+                scheduler, min(workers or os.cpu_count() or 1, len(pending)), run_case,
+                code)
+        except ConnectionError:
+            # Nothing ran: the folders this call made are taken away again, empty
+            # (new-user audit: a refused --scheduler left an empty cases/ behind).
+            for folder in reversed(made):
+                if folder.is_dir() and not any(folder.iterdir()):
+                    folder.rmdir()
+            raise
         futures = {}
         quiet = _QuietOnInterrupt()
         try:
