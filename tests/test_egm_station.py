@@ -965,3 +965,31 @@ def test_planned_joints_off_the_pcs_references_are_said(offset_deg, said):
         assert stats["planned_off_cycles"] >= 100
     else:
         assert stats["planned_off_max_deg"] <= 1e-9
+
+
+def test_a_backlog_over_a_stall_inside_the_wait_is_late_not_bunched(monkeypatch):
+    # A second independent robot side: the PC stopped 150 ms (SIGSTOP) inside its wait
+    # for the next datagram; the backlog it then found, sent every 4 ms, was counted as
+    # 37 bunched cycles, the robot's or the network's. The kernel's receive stamps show
+    # it came over the stall: late. (Three sent together: bunched, the test above.)
+    import select
+
+    d = DrivenStation(np.full(6, 0.01))
+    try:
+        d.Start(Q0)
+        real_select = select.select
+
+        def StalledInTheWait(*args):
+            monkeypatch.setattr(select, "select", real_select)
+            for seqno in (1, 2, 3):
+                d.robot.Send(seqno, Q0)
+                time.sleep(0.004)
+            return real_select(*args)
+
+        monkeypatch.setattr(select, "select", StalledInTheWait)
+        d.loop.Step()
+        assert d.robot.Answer().tm_ms == 12
+        counts = d.loop.counts
+        assert (counts["bunched_cycles"], counts["late_cycles"]) == (0, 2)
+    finally:
+        d.Close()

@@ -32,10 +32,11 @@ measurement:
   than ``_TM_LEAD_CYCLES`` ahead of the robot's clock (kRobotPeriodMismatch).
 - **Counts.** ``lost_cycles``: datagrams the seqnos show missing (over a silence
   too); ``late_cycles``:
-  messages superseded in a backlog that queued while the PC computed (the PC was
-  late); ``bunched_cycles``: messages superseded in a drain that came while the PC
-  waited, together (the robot or the network delivered them in a bunch: the PC could
-  answer only the newest); ``robot_late_cycles``: cycles the tm shows passed without a
+  messages superseded in a backlog that queued while the PC computed, or over a stall
+  of the PC inside its wait (the PC was late); ``bunched_cycles``: messages superseded
+  in a drain that came while the PC waited, together by the kernel's receive stamps
+  (the robot or the network delivered them in a bunch: the PC could answer only the
+  newest); ``robot_late_cycles``: cycles the tm shows passed without a
   message (the robot's own long cycles). Only the first three are cycles the PC left
   unanswered (the tick's ``missed``, which holds after ``max_missed_cycles``).
 - **Late.** A PC that falls behind finds several datagrams queued; it acts on the
@@ -153,6 +154,9 @@ _NEW_SEQUENCE_REFUSALS = (COUNTER_NAMES.index("dropped_seqno_jump"),
 # drain's and still show that one current (WaitForFirstMessage: datagrams in bunches):
 # a bunch of three at 4 ms read a cycle late is 5 cycles; a backlog is hundreds.
 _BUNCH_SLACK_CYCLES = 5
+# Datagrams of one drain that arrived within this many cycles of each other (the
+# kernel's receive timestamps) came together: a bunch (_CountSuperseded).
+_BUNCH_SPREAD_CYCLES = 0.5
 # Senders a text names at most (the busiest first).
 _SENDERS_NAMED = 3
 # header.tm is a uint32 of milliseconds: it wraps.
@@ -982,8 +986,11 @@ class EgmDrivenLoop:
         # Messages read and not acted on: the PC's lateness when they had queued while
         # it computed; when they came while it waited, together, the robot's or the
         # network's bunching (an independent robot side sending three every 12 ms read
-        # as 1041 late cycles of an idle PC).
-        name = "bunched_cycles" if received.waited else "late_cycles"
+        # as 1041 late cycles of an idle PC). Together by the kernel's receive stamps:
+        # a PC stopped or starved inside its wait finds a backlog that arrived over its
+        # stall (a second independent robot side: a 150 ms SIGSTOP counted 37 bunched).
+        together = received.spread <= _BUNCH_SPREAD_CYCLES * self._period
+        name = "bunched_cycles" if received.waited and together else "late_cycles"
         self.counts[name] += received.superseded
 
     def _SayResumed(self, received: Received, cycle: int, restarted: bool) -> None:

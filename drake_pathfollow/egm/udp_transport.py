@@ -28,6 +28,8 @@ it: a single far-ahead datagram cannot end a session.
 import dataclasses
 import select
 import socket
+import struct
+import sys
 import time
 
 import numpy as np
@@ -137,6 +139,34 @@ def _Refusal(message: EgmRobot) -> str | None:
 _MAX_OTHER_HOSTS = 16
 
 
+# Linux's SO_TIMESTAMPNS (Python's socket module leaves it out): each datagram carries
+# the kernel's CLOCK_REALTIME at its arrival as a struct timespec.
+_SO_TIMESTAMPNS = 35
+_TIMESPEC = struct.Struct("qq")
+_TIMESPEC_SPACE = socket.CMSG_SPACE(_TIMESPEC.size)
+
+
+def _EnableReceiveTimestamps(sock) -> bool:
+    """Asks the kernel to stamp each datagram's arrival (SO_TIMESTAMPNS, Linux); whether
+    it does."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+    except OSError:
+        return False
+    return True
+
+
+def _KernelStamp(ancillary) -> float | None:
+    """The arrival time (s, CLOCK_REALTIME) in a datagram's ancillary data, or None."""
+    for level, kind, data in ancillary:
+        if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(data) >= 16:
+            seconds, nanoseconds = _TIMESPEC.unpack(data[:16])
+            return seconds + 1e-9 * nanoseconds
+    return None
+
+
 @dataclasses.dataclass(frozen=True)
 class Received:
     """The newest valid EgmRobot of one drain."""
@@ -162,6 +192,11 @@ class Received:
     # (superseded ones too) arrived while it did, together (the robot or the network
     # bunched them), not while the PC computed its previous tick.
     waited: bool = False
+    # How long apart the oldest and the newest valid message of the drain arrived, by
+    # the kernel's receive timestamps, s (0.0 when the socket gives none): a bunch
+    # arrives together, a backlog queued over a PC's stall (inside its wait too: a
+    # process stopped or starved in select) over the stall.
+    spread: float = 0.0
 
 
 class EgmUdpTransport:
@@ -200,6 +235,7 @@ class EgmUdpTransport:
             self._socket.close()
             raise ValueError(f"cannot listen on {listen_host}:{listen_port}: {e}") from e
         self._socket.setblocking(False)
+        self._stamped = _EnableReceiveTimestamps(self._socket)
         self._local_address = tuple(self._socket.getsockname()[:2])
         self._counters = np.zeros(NUM_COUNTERS, dtype=np.int64)
         self.sender = None  # (ip, port) of the session, once pinned
@@ -277,6 +313,7 @@ class EgmUdpTransport:
         start = time.monotonic()
         read = 0
         cut = False
+        first_stamp = None
         while True:
             read += 1
             if read > MAX_DATAGRAMS_PER_DRAIN or (
@@ -287,7 +324,13 @@ class EgmUdpTransport:
             try:
                 # One byte more than allowed, so an oversized datagram shows its size
                 # (the OS silently truncates to the buffer).
-                data, sender = self._socket.recvfrom(self._max_datagram_bytes + 1)
+                if self._stamped:
+                    data, ancillary, _, sender = self._socket.recvmsg(
+                        self._max_datagram_bytes + 1, _TIMESPEC_SPACE)
+                    stamp = _KernelStamp(ancillary)
+                else:
+                    data, sender = self._socket.recvfrom(self._max_datagram_bytes + 1)
+                    stamp = None
             except (BlockingIOError, InterruptedError):
                 break
             except ConnectionRefusedError:
@@ -303,14 +346,18 @@ class EgmUdpTransport:
                 superseded += 1
                 self._Count("superseded")
                 older.append(newest[0])
+            else:
+                first_stamp = stamp
             advance += step
-            newest = (message, seqno, tuple(sender[:2]), self._clock())
+            newest = (message, seqno, tuple(sender[:2]), self._clock(), stamp)
         if newest is None:
             return None
-        message, seqno, sender, arrival = newest
+        message, seqno, sender, arrival, newest_stamp = newest
+        spread = (newest_stamp - first_stamp
+                  if newest_stamp is not None and first_stamp is not None else 0.0)
         return Received(message=message, seqno=seqno, sender=sender, arrival=arrival,
                         seqno_advance=advance, superseded=superseded, cut=cut,
-                        older=tuple(older), waited=waited)
+                        older=tuple(older), waited=waited, spread=max(spread, 0.0))
 
     def _Accept(self, data: bytes, sender: tuple):
         """(message, seqno, seqno advance) of a datagram that passes, else None (and
