@@ -741,15 +741,13 @@ def test_a_backlog_is_answered_once_on_the_newest_message():
         d.Close()
 
 
-def test_a_bunch_that_came_while_the_pc_waited_is_counted_bunched_not_late(
-        monkeypatch):
-    # Independent robot side: three datagrams every 12 ms read as 1041 late cycles of an
-    # idle PC. Arriving together while the loop waits, they are the robot's (or the
-    # network's) bunching: answered once on the newest, counted apart.
+def _ThreeInTheWait(monkeypatch, gap: float) -> dict:
+    """The loop's counts after one Step during whose wait (select) the robot sent
+    seqnos 1, 2, 3, ``gap`` s apart: together (0), or over a stall of the PC inside its
+    wait; the answer is on the newest."""
     import select
 
-    v = np.full(6, 0.01)
-    d = DrivenStation(v)
+    d = DrivenStation(np.full(6, 0.01))
     try:
         d.Start(Q0)
         real_select = select.select
@@ -758,16 +756,35 @@ def test_a_bunch_that_came_while_the_pc_waited_is_counted_bunched_not_late(
             monkeypatch.setattr(select, "select", real_select)
             for seqno in (1, 2, 3):
                 d.robot.Send(seqno, Q0)
+                if gap:
+                    time.sleep(gap)
             return real_select(*args)
 
         monkeypatch.setattr(select, "select", ArriveWhileWaiting)
         d.loop.Step()
         assert d.robot.Answer().tm_ms == 12
         assert d.robot.Quiet()
-        counts = d.loop.counts
-        assert (counts["bunched_cycles"], counts["late_cycles"]) == (2, 0)
+        return dict(d.loop.counts)
     finally:
         d.Close()
+
+
+def test_a_bunch_that_came_while_the_pc_waited_is_counted_bunched_not_late(
+        monkeypatch):
+    # Independent robot side: three datagrams every 12 ms read as 1041 late cycles of an
+    # idle PC. Arriving together while the loop waits, they are the robot's (or the
+    # network's) bunching: answered once on the newest, counted apart.
+    counts = _ThreeInTheWait(monkeypatch, gap=0.0)
+    assert (counts["bunched_cycles"], counts["late_cycles"]) == (2, 0)
+
+
+def test_a_backlog_over_a_stall_inside_the_wait_is_late_not_bunched(monkeypatch):
+    # A second independent robot side: the PC stopped 150 ms (SIGSTOP) inside its wait
+    # for the next datagram; the backlog it then found, sent every 4 ms, was counted as
+    # 37 bunched cycles, the robot's or the network's. The kernel's receive stamps show
+    # it came over the stall: late.
+    counts = _ThreeInTheWait(monkeypatch, gap=0.004)
+    assert (counts["bunched_cycles"], counts["late_cycles"]) == (0, 2)
 
 
 def test_the_loop_answers_until_the_walk_to_a_stopped_arm_is_done():
@@ -965,31 +982,3 @@ def test_planned_joints_off_the_pcs_references_are_said(offset_deg, said):
         assert stats["planned_off_cycles"] >= 100
     else:
         assert stats["planned_off_max_deg"] <= 1e-9
-
-
-def test_a_backlog_over_a_stall_inside_the_wait_is_late_not_bunched(monkeypatch):
-    # A second independent robot side: the PC stopped 150 ms (SIGSTOP) inside its wait
-    # for the next datagram; the backlog it then found, sent every 4 ms, was counted as
-    # 37 bunched cycles, the robot's or the network's. The kernel's receive stamps show
-    # it came over the stall: late. (Three sent together: bunched, the test above.)
-    import select
-
-    d = DrivenStation(np.full(6, 0.01))
-    try:
-        d.Start(Q0)
-        real_select = select.select
-
-        def StalledInTheWait(*args):
-            monkeypatch.setattr(select, "select", real_select)
-            for seqno in (1, 2, 3):
-                d.robot.Send(seqno, Q0)
-                time.sleep(0.004)
-            return real_select(*args)
-
-        monkeypatch.setattr(select, "select", StalledInTheWait)
-        d.loop.Step()
-        assert d.robot.Answer().tm_ms == 12
-        counts = d.loop.counts
-        assert (counts["bunched_cycles"], counts["late_cycles"]) == (0, 2)
-    finally:
-        d.Close()
