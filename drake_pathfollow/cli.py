@@ -748,22 +748,10 @@ class StopFlag:
             signal.signal(signal_number, handler if self._restore else signal.SIG_IGN)
 
 
-def _CheckCanListen(host: str, port: int) -> None:
-    """ValueError "cannot listen on HOST:PORT: ..." when a UDP socket cannot be bound
-    there (the transport's own words); the probe is closed again at once."""
-    import socket
-
-    try:
-        family = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0][0]
-        with socket.socket(family, socket.SOCK_DGRAM) as probe:
-            probe.bind((host, port))
-    except OSError as e:
-        raise ValueError(f"cannot listen on {host}:{port}: {e}") from None
-
-
 def _Run(args, program: bool) -> int:
     from drake_pathfollow.runs.run_on_robot import RunScenario
     from drake_pathfollow.scenario import RobotStationOf
+    from drake_pathfollow.station.egm_settings import OpenEgmTransport
 
     scenario, base_dir = ScenarioFromArguments(args)
     station = RobotStationOf(scenario)
@@ -789,16 +777,20 @@ def _Run(args, program: bool) -> int:
         print(args.normals_line, flush=True)
     controller = (f"{station.controller_host}:{station.controller_port}"
                   if station.controller_port else f"{station.controller_host} (any port)")
-    # RunScenario binds the port before anything else; an address this PC does not have
-    # or a port in use is refused before the line says it listens (new-user audit).
-    _CheckCanListen(station.listen_host, station.listen_port)
-    print(f"listening for EGM on {station.listen_host}:{station.listen_port}, trusting "
-          f"{controller}", flush=True)
-    with StopFlag(restore=not program) as stop:
-        return _RunAndReport(lambda: RunScenario(
-            scenario, out_dir=args.out, base_dir=base_dir,
-            connect_timeout=args.connect_timeout, stop_requested=stop,
-            progress=lambda line: print(line, flush=True), out_name="--out"))
+    # Bound before the line says it listens: an address this PC does not have or a port
+    # in use is refused first (new-user audit), with the transport's own words.
+    transport = OpenEgmTransport(station)
+    try:
+        print(f"listening for EGM on {station.listen_host}:{station.listen_port}, "
+              f"trusting {controller}", flush=True)
+        with StopFlag(restore=not program) as stop:
+            return _RunAndReport(lambda: RunScenario(
+                scenario, out_dir=args.out, base_dir=base_dir,
+                connect_timeout=args.connect_timeout, stop_requested=stop,
+                progress=lambda line: print(line, flush=True), out_name="--out",
+                transport=transport))
+    finally:
+        transport.Close()
 
 
 def main(argv=None) -> int:

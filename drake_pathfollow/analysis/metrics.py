@@ -511,6 +511,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
     initial_distance = float(np.linalg.norm(initial_offset))
     metrics["initial_offset_m"] = initial_distance
     start_sbar = slid if initial_offset is start_offset else float(signals.sbar[0])
+    # The samples within the threshold: the first is the arrival.
+    arrived = np.flatnonzero(signals.cross_track <= converge_threshold)
     if initial_distance <= converge_threshold:
         # A start already on the path (within the threshold): p_DC(0) is then the start
         # pose's rounding (µm), its direction arbitrary, and the "far side" would only
@@ -525,7 +527,6 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         # ... and only the approach's: up to the first time the tool leaves the path
         # again more than settle_time after it first came onto it (a push mid-path is
         # an excursion, not an overshoot of the approach; settle_time 0: no such end).
-        arrived = np.flatnonzero(signals.cross_track <= converge_threshold)
         if len(arrived) and settle_time > 0:
             later = np.flatnonzero((signals.cross_track > converge_threshold)
                                    & (t > t[arrived[0]] + settle_time)
@@ -541,7 +542,6 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
             f"the run started on the path (initial offset {initial_distance:.6g} m <= "
             f"{converge_threshold:g} m): no arrival")
     else:
-        arrived = np.flatnonzero(signals.cross_track <= converge_threshold)
         if len(arrived):
             # Towards the path as it is there: along −p_DC/|p_DC| at the arrival sample
             # (on a curve the start's direction u0 has turned by then, and the velocity
@@ -556,7 +556,7 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         else:
             Put("arrival_normal_speed_mps", None,
                 f"the cross-track error never came down to {converge_threshold:g} m")
-    Put("approach_length_m", *_ApproachLength(path, signals, start_sbar,
+    Put("approach_length_m", *_ApproachLength(path, signals, start_sbar, arrived,
                                               initial_distance, converge_threshold))
 
     # --- the end of the run -------------------------------------------------------------
@@ -770,15 +770,15 @@ def StartSkipCounts(along: float, off_path: float,
                                   or StartAtPathEnd(along, length, tolerance))
 
 
-def _ApproachLength(path, signals: TrackingSignals, start_sbar: float,
+def _ApproachLength(path, signals: TrackingSignals, start_sbar: float, arrived,
                     initial_distance: float, threshold: float):
     """(value, reason) of approach_length_m: the arc length from the start's foot point
-    to the foot point where the tool first came within ``threshold`` of the path, m.
+    to the foot point where the tool first came within ``threshold`` of the path (the
+    first of the samples ``arrived``), m.
     That stretch was followed off the path, beside it (a short path asked fast can be
     all approach: the helix at 1 m/s reached its end 1.7 mm off it, "completed")."""
     if initial_distance <= threshold:
         return 0.0, None
-    arrived = np.flatnonzero(signals.cross_track <= threshold)
     if not len(arrived):
         return None, f"the cross-track error never came down to {threshold:g} m"
     along = float(signals.sbar[int(arrived[0])]) - float(start_sbar)

@@ -181,8 +181,8 @@ class SupervisorReason(enum.IntEnum):
 
 # The stops for what the feedback or the chain got wrong. Each brakes the last command
 # to rest within the acceleration limits, as every other stop does (kRobotNotRunning's
-# then goes on to the arm, _ReturnToArm): that command was made from readings accepted before the fault, and braking
-# needs nothing more. A step to zero speed instead asked the arm for up to 10 times its
+# then goes on to the arm, _ReturnToArm): that command was made from readings accepted
+# before the fault, and braking needs nothing more. A step to zero speed instead asked the arm for up to 10 times its
 # acceleration (an independent robot side: 13179 deg/s² on joint 6 from 52.7 deg/s).
 # kStartBeyondLimit comes before any command (nothing to brake).
 FAULT_REASONS = (SupervisorReason.kInvalidReference, SupervisorReason.kFeedbackNotFinite,
@@ -198,8 +198,7 @@ _TICK_STOP_REASONS = (SupervisorReason.kStopRequested,
 
 # The phases of a kRobotNotRunning stop (_ReturnToArm), and the slots of its state.
 _RETURN_BRAKING, _RETURN_MOVING, _RETURN_DONE = 0.0, 1.0, 2.0
-_R_PHASE, _R_REST_SINCE, _R_PREVIOUS_TIME = 0, 1, 2
-_R_PREVIOUS, _R_TARGET, _R_STOP_SPEED = 3, 3 + NUM_JOINTS, 3 + 2 * NUM_JOINTS
+_R_PHASE, _R_REST_SINCE, _R_TARGET, _R_STOP_SPEED = 0, 1, 2, 2 + NUM_JOINTS
 
 # Rows of the frozen-feedback record (one column per joint): since when its reading
 # repeats (NaN: it changes), its command then, and since when the command has been more
@@ -520,10 +519,10 @@ class EgmSupervisor(LeafSystem):
         self._asked_speed = self.DeclareDiscreteState(n)
         self._frozen = self.DeclareDiscreteState(np.full(3 * n, math.nan))
         # A kRobotNotRunning stop's way back to the arm (_ReturnToArm): its phase
-        # (_RETURN_*), since when the command is at rest, the reading before the last
-        # accepted one and its time, the target, and the command's speed at the stop.
+        # (_RETURN_*), since when the command is at rest, the target, and the
+        # command's speed at the stop.
         self._return = self.DeclareDiscreteState(
-            np.concatenate([[_RETURN_BRAKING], np.full(2 + 3 * n, math.nan)]))
+            np.concatenate([[_RETURN_BRAKING], np.full(1 + 2 * n, math.nan)]))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._Decide)
         self.DeclarePeriodicDiscreteUpdateEvent(period, command_offset, self._Command)
         for name, index in (("position_command", self._q_command),
@@ -756,15 +755,12 @@ class EgmSupervisor(LeafSystem):
     def _AcceptWhileReturning(self, context, discrete_state, mode, now: float) -> None:
         """After a kRobotNotRunning stop, a sound reading (finite, within the limits
         plus the margin) is where the arm stands now; the one before it and its time
-        are kept for its speed (_ReturnToArm)."""
+        go to ``_accepted_before``, as while running, for its speed (_ReturnToArm)."""
         q = self._reported.Eval(context).tolist()
         if self._AbsurdReading(q) is not None:
             return
-        back = context.get_discrete_state(self._return).get_value().copy()
-        back[_R_PREVIOUS_TIME] = mode.last_accepted_time
-        back[_R_PREVIOUS:_R_TARGET] = context.get_discrete_state(
-            self._q_accepted).get_value()
-        discrete_state.set_value(self._return, back)
+        discrete_state.set_value(self._accepted_before, [mode.last_accepted_time] + (
+            context.get_discrete_state(self._q_accepted).get_value().tolist()))
         discrete_state.set_value(self._q_accepted, q)
         mode.last_accepted_time = now
         discrete_state.set_value(self._mode, mode.vector)
@@ -791,10 +787,10 @@ class EgmSupervisor(LeafSystem):
             if math.isnan(back[_R_REST_SINCE]):
                 back[_R_REST_SINCE] = now
             arm = context.get_discrete_state(self._q_accepted).get_value()
-            mode = self._Mode(context)
-            dt = mode.last_accepted_time - back[_R_PREVIOUS_TIME]
+            before = context.get_discrete_state(self._accepted_before).get_value()
+            dt = self._Mode(context).last_accepted_time - before[0]
             settled = dt > 0 and bool(np.all(
-                np.abs(arm - back[_R_PREVIOUS:_R_TARGET]) <= SETTLED_READING_SPEED * dt))
+                np.abs(arm - before[1:]) <= SETTLED_READING_SPEED * dt))
             if settled:
                 target = np.clip(arm, self._lower, self._upper)
                 far = self._BeyondLaggingCommand(

@@ -262,7 +262,6 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
                             travel)
     elif len(q_along_path):
         WarnNearJointLimits(sbar_samples * path.speed, q_along_path, model_limits, travel)
-    start_distance = StartDistance(plant, frame_E, path, q_start)
     return RunPlan(scenario=scenario, path=path, station=station, plant=plant,
                    frame_E=frame_E, model_limits=model_limits, limits=limits,
                    move_limits=MoveLimits(model_limits, station), q_start=q_start,
@@ -271,15 +270,12 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
                    heading_lag=heading_lag,
                    lag_time_constant=station.time_constant if own_latency else 0.0,
                    move_tcp_speed=MoveTcpSpeed(plant, frame_E),
-                   start_distance=start_distance)
+                   start_distance=StartDistance(plant, frame_E, path, q_start))
 
 
 def StartDistance(plant, frame_E, path: DesiredPath, q_start) -> float:
     """The distance of E at ``q_start`` from the path (its foot point's), m."""
-    context = plant.CreateDefaultContext()
-    plant.SetPositions(context, np.asarray(q_start, dtype=float))
-    p_WE = plant.CalcRelativeTransform(context, plant.world_frame(), frame_E).translation()
-    return float(path.project(p_WE).distance)
+    return float(path.project(_ToolPosition(plant, frame_E, q_start)).distance)
 
 
 def _WalkPath(plant, frame_E, path, q_start, axes, samples, travel,

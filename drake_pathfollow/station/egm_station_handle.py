@@ -154,13 +154,17 @@ class EgmStationHandle(StationHandle):
         state = self.diagram.GetOutputPort("supervisor_state")
         end = root_context.get_time() + REST_WINDOW
         times, readings = [], []
+        low = high = None
         while True:
             if state.Eval(context)[0] != SupervisorState.kOk:
                 self._not_at_rest = "the station held or stopped the arm"
                 return False
-            readings.append(position.Eval(context).copy())
+            q = position.Eval(context).copy()
+            readings.append(q)
             times.append(root_context.get_time())
-            spread = np.ptp(readings, axis=0)
+            low = q.copy() if low is None else np.minimum(low, q, out=low)
+            high = q.copy() if high is None else np.maximum(high, q, out=high)
+            spread = high - low
             if np.any(spread > 2 * REST_RINGING + REST_SPREAD):
                 # Beyond any ringing (or drift) at rest already: no need to watch on.
                 i = int(np.argmax(spread))
