@@ -743,18 +743,26 @@ def test_a_backlog_is_answered_once_on_the_newest_message():
 
 def _ThreeInTheWait(monkeypatch, gap: float) -> dict:
     """The loop's counts after one Step during whose wait (select) the robot sent
-    seqnos 1, 2, 3, ``gap`` s apart: together (0), or over a stall of the PC inside its
+    seqnos 6, 7, 8, ``gap`` s apart: together (0), or over a stall of the PC inside its
     wait; the answer is on the newest."""
     import select
 
     d = DrivenStation(np.full(6, 0.01))
     try:
         d.Start(Q0)
+        # The kernel turns receive stamps on lazily (a deferred work item; under load
+        # it came after the first datagrams of a new socket, which were then stamped
+        # as read): a few cycles 20 ms apart first, one message each.
+        for seqno in range(1, 6):
+            d.robot.Send(seqno, Q0)
+            time.sleep(0.02)
+            d.loop.Step()
+            d.robot.Answer()
         real_select = select.select
 
         def ArriveWhileWaiting(*args):
             monkeypatch.setattr(select, "select", real_select)
-            for seqno in (1, 2, 3):
+            for seqno in (6, 7, 8):
                 d.robot.Send(seqno, Q0)
                 if gap:
                     time.sleep(gap)
@@ -762,7 +770,7 @@ def _ThreeInTheWait(monkeypatch, gap: float) -> dict:
 
         monkeypatch.setattr(select, "select", ArriveWhileWaiting)
         d.loop.Step()
-        assert d.robot.Answer().tm_ms == 12
+        assert d.robot.Answer().tm_ms == 32
         assert d.robot.Quiet()
         return dict(d.loop.counts)
     finally:
