@@ -524,6 +524,27 @@ def test_no_scheduler_at_the_address_is_said_at_once(tmp_path):
         assert not (tmp_path / "study").exists()
 
 
+def test_a_study_the_scheduler_refused_leaves_no_folder_behind(tmp_path, capsys):
+    # Third new-user round: through the command the folder was made and stamped before
+    # the cluster was asked, and stayed, study_spec.json in it, claiming the study.
+    probe = socket.socket()
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    spec = _Spec(tmp_path, "grid:\n  path.speed: [0.004, 0.006]\n")
+    out = tmp_path / "new"
+    assert sweep.main([str(spec), "--out", str(out), "--scheduler",
+                       f"tcp://127.0.0.1:{port}"]) == 2
+    assert "nothing listens there" in capsys.readouterr().err
+    assert not out.exists()
+    # A folder that was there keeps what it held, and gets no stamp of this study.
+    kept = tmp_path / "kept"
+    (kept / "notes").mkdir(parents=True)
+    assert sweep.main([str(spec), "--out", str(kept), "--scheduler",
+                       f"tcp://127.0.0.1:{port}"]) == 2
+    assert sorted(p.name for p in kept.iterdir()) == ["notes"]
+
+
 @pytest.mark.parametrize("travel, inert", [("tool_axis", True), ("tool_plane", False)])
 def test_a_heading_swept_under_tool_axis_is_said_to_change_nothing(tmp_path, travel, inert):
     # New-user audit: hold, follow and reverse under tool_axis gave three identical

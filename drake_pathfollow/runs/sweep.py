@@ -420,6 +420,10 @@ def _SweepCommand(args: argparse.Namespace) -> int:
     if study.merged:
         print(f"{study.merged} repeated samples merged: {len(study.cases)} distinct cases "
               "to run", file=sys.stderr)
+    # What this command makes, to take away again if the cluster refuses the study
+    # before any case ran (new-user audit: a refused --scheduler left study_spec.json
+    # and an empty cases/ behind, a folder that then claimed the spec's study).
+    made = [p for p in (out_dir, out_dir / "cases", out_dir / STAMP) if not p.exists()]
     try:
         CheckStudyFolder(out_dir)
         note = CheckStudyOwner(out_dir, study, args.spec, fresh=args.fresh)
@@ -433,6 +437,7 @@ def _SweepCommand(args: argparse.Namespace) -> int:
                                  workers=args.workers, fresh=args.fresh,
                                  worker_wait=worker_wait)
     except ConnectionError as e:
+        _RemoveMade(made)
         print(f"{_PROGRAM}: {e}", file=sys.stderr)
         return 2
     except NoWorkers as e:
@@ -463,6 +468,20 @@ def _SweepCommand(args: argparse.Namespace) -> int:
     for record in broken:
         print(f"  {record['label']}: {record['error'].splitlines()[0]}", file=sys.stderr)
     return 1 if broken else 0
+
+
+def _RemoveMade(made: list[Path]) -> None:
+    """Takes away the stamp and the folders of ``made`` (those that did not exist
+    before), the folders only while empty: nothing that ran is removed."""
+    for path in reversed(made):
+        try:
+            if path.is_dir():
+                if not any(path.iterdir()):
+                    path.rmdir()
+            else:
+                path.unlink(missing_ok=True)
+        except OSError:
+            pass
 
 
 def _Replaced(folder: Path | None) -> str:
