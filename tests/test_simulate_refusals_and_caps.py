@@ -199,3 +199,39 @@ def test_a_slow_speed_plan_is_given_its_time_and_a_run_out_of_time_says_so(tmp_p
     with pytest.raises(simulate.SimulationError, match="time limit: the path was not done"):
         simulate.SimulateScenario(short, save_figures=False)
 
+
+
+
+def test_a_rate_too_slow_to_converge_within_the_margin_still_ends_the_run(tmp_path):
+    # New-user audit: beta_s -1e-6 allowed 3/|beta_s| = 3e6 s for the approach, the
+    # time limit 35 days of simulated time; the warning before the run promised "still
+    # off it when the run ends". The allowance is at most time_margin, so the run ends.
+    from drake_pathfollow.diagram import BuildPathFollowingDiagram
+    from drake_pathfollow.planning.plan_run import ConvergenceAllowance
+    from drake_pathfollow.runs import simulate
+    from drake_pathfollow.scenario import LoadScenario, PushConfig
+
+    scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "gear_flank.yaml")
+    scenario.start_offset = [0.0, 0.0, 0.005]
+    plan = BuildPathFollowingDiagram(scenario, check_reachable=False).plan
+    # The default rate keeps its three time constants.
+    rate = abs(scenario.controller.beta_s)
+    assert ConvergenceAllowance(scenario) == pytest.approx(3.0 / rate)
+    assert plan.approach_time == pytest.approx(
+        plan.start_distance / scenario.path.speed + 3.0 / rate)
+    scenario.controller.beta_s = -1e-6
+    scenario.time_margin = 0.5
+    scenario.disturbances.pushes = [PushConfig(at=0.5, force=[0.0, 1.0, 0.0],
+                                               duration=0.05)]
+    built = BuildPathFollowingDiagram(scenario, check_reachable=False)
+    assert ConvergenceAllowance(scenario) == scenario.time_margin
+    approach = built.plan.start_distance / scenario.path.speed
+    assert built.plan.approach_time == pytest.approx(approach + scenario.time_margin)
+    ramp = built.controller.speed_profile.ramp_time
+    # The path and its ramps, the approach, time_margin for its convergence, for the
+    # push and on its own.
+    assert simulate.TimeLimit(built, scenario, 0.0) == pytest.approx(
+        built.path.duration + 2 * ramp + approach + 3 * scenario.time_margin)
+    # And the run ends there, the path not done (the tool never converges).
+    with pytest.raises(simulate.SimulationError, match="time limit: the path was not done"):
+        simulate.SimulateScenario(scenario, save_figures=False)

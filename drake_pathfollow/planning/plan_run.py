@@ -107,8 +107,7 @@ class RunPlan:
         larger time_margin gives a slow arm more time".)"""
         if self.start_distance <= DEFAULT_CONVERGE_THRESHOLD:
             return 0.0
-        return (self.start_distance / self.path.speed
-                + 3.0 / abs(self.scenario.controller.beta_s))
+        return self.start_distance / self.path.speed + ConvergenceAllowance(self.scenario)
 
 
 def MoveLimits(model_limits: RobotLimits, station: StationProfile) -> RobotLimits:
@@ -458,7 +457,16 @@ def AllowedRunTime(scenario: Scenario, path_duration: float, ramp_time: float,
     disturbances = scenario.disturbances
     if disturbances.stall_at >= 0:
         allowed += disturbances.stall_duration + ramp_time
-    return allowed + len(disturbances.pushes) * 3.0 / abs(scenario.controller.beta_s)
+    return allowed + len(disturbances.pushes) * ConvergenceAllowance(scenario)
+
+
+def ConvergenceAllowance(scenario: Scenario) -> float:
+    """The time a run allows the converging path to bring the tool back onto the path,
+    s: its three time constants 3/|beta_s| (95 % of the way), at most time_margin. A rate
+    so slow that they pass time_margin is warned of as leaving the tool off the path
+    when the run ends (scenario.CheckScenario), and the run does end: uncapped,
+    beta_s -1e-6 gave a time limit of 35 days (new-user audit)."""
+    return min(3.0 / abs(scenario.controller.beta_s), scenario.time_margin)
 
 
 class PathSpeedLimit:
