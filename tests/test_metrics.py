@@ -625,6 +625,45 @@ def test_a_push_mid_path_is_not_an_overshoot_of_the_approach(line):
     assert metrics["overshoot_m"] == pytest.approx(1e-3)
 
 
+def test_a_push_right_after_the_arrival_is_not_an_overshoot_when_its_time_is_known(line):
+    # New-user audit: a push 34 ms after the arrival (within settle_time, where a swing
+    # to the far side is the approach's own) was said as a 49 mm overshoot. A run that
+    # knows when its pushes came (simulate: disturbances.pushes) measures the overshoot
+    # before the first.
+    t = np.arange(0, 1501) * TICK
+    sbar = np.minimum(t, LENGTH / SPEED)
+    offset = np.where(t < 0.5, 2e-3 * (1 - t / 0.5), 0.0)
+    pushed = np.where((t >= 0.52) & (t < 0.7), -3e-3, offset)
+    unknown = ComputeMetrics(MakeLog(t, sbar, pushed), line, stopping_distance=0.02,
+                             settle_time=0.3)
+    assert unknown["overshoot_m"] == pytest.approx(3e-3)
+    known = ComputeMetrics(MakeLog(t, sbar, pushed), line, stopping_distance=0.02,
+                           settle_time=0.3, disturbed_at=0.52)
+    assert known["overshoot_m"] == pytest.approx(0.0, abs=1e-12)
+    assert known["excursion_max_m"] == pytest.approx(3e-3)
+    # An overshoot before the push is still the approach's.
+    swung = np.where((t >= 0.5) & (t < 0.51), -1e-3, pushed)
+    assert ComputeMetrics(MakeLog(t, sbar, swung), line, stopping_distance=0.02,
+                          settle_time=0.3, disturbed_at=0.52)["overshoot_m"] == (
+        pytest.approx(1e-3))
+
+
+def test_the_overall_cross_track_max_runs_from_the_first_arrival(line):
+    # New-user audit: from converged_at_s (after the tool last left the threshold) the
+    # "overall" max was at most the threshold itself, 0.4988 mm after a 49.6 mm push.
+    # From the first arrival, the excursion is in it; the approach before it is not.
+    t = np.arange(0, 1501) * TICK
+    sbar = np.minimum(t, LENGTH / SPEED)
+    offset = np.where(t < 0.5, 5e-3 * (1 - t / 0.5), 0.0)
+    offset = np.where((t >= 3.0) & (t < 3.2), 2e-3, offset)
+    metrics = ComputeMetrics(MakeLog(t, sbar, offset), line, stopping_distance=0.02)
+    assert metrics["cross_track_max_overall_m"] == pytest.approx(2e-3)
+    calm = np.where(t < 0.5, 5e-3 * (1 - t / 0.5), 1e-4)
+    assert ComputeMetrics(MakeLog(t, sbar, calm), line, stopping_distance=0.02)[
+        "cross_track_max_overall_m"] == pytest.approx(
+        max(1e-4, float(np.max(calm[calm <= 0.5e-3]))))
+
+
 def test_a_stop_that_never_bit_is_not_said_to_be_out_of_reach(line):
     # The helix asked at 1 m/s: its 1.58 m stopping distance is more than the 0.252 m
     # path, the speed plan held it to 98 mm/s, and the stop's curve never came below

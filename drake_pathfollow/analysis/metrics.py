@@ -294,7 +294,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
                    stopped_speed: float = DEFAULT_STOPPED_SPEED,
                    settle_time: float = 0.0, command_latency: float = 0.0,
                    stopping_speed=None, ramp_out_lead: float = 0.0,
-                   excursion_dwell: float | None = None) -> dict:
+                   excursion_dwell: float | None = None,
+                   disturbed_at: float | None = None) -> dict:
     """The metrics of one run (DESIGN.md §6 and the extras listed below), SI units.
 
     Args:
@@ -321,6 +322,9 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
             the error first stays under the threshold, so its max is the threshold
             itself whenever the run starts off the path; the tracking window shows how
             well the tool stays on the path once there.
+        disturbed_at: when the run's first scripted disturbance (a push) began, s of the
+            log's time, or None: the approach's overshoot is measured before it (a push
+            34 ms after the arrival was counted as a 49 mm overshoot, new-user audit).
         excursion_dwell: how long the tool must stay inside the threshold for an
             excursion to end, s (_Excursions); None: settle_time / 3, one time constant
             1/|β_s| of the converging path when settle_time is its three, the time the
@@ -338,8 +342,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         joint_range_rad (max − min of each joint over the run), ik_alpha_min (over the ticks the station did not
         hold), tick_compute_p50_s, tick_compute_p99_s,
         realtime_factor (overshoot_m is max(0, max −p_DC(t)·u(t)) over the approach,
-        before the ramp-out and the first leave more than settle_time after the first
-        arrival, with u(t) the start's direction u0 = p_DC(0)/|p_DC(0)| carried along
+        before the ramp-out, the first leave more than settle_time after the first
+        arrival and ``disturbed_at``, with u(t) the start's direction u0 = p_DC(0)/|p_DC(0)| carried along
         the path by its frame to the foot point s̄(t) (CarriedDirections; u0 itself on
         a straight stretch), and 0 for a start within converge_threshold). Extras: duration_s (of the path, L / v), path_length_m,
         path_smoothing_m, path_smoothing_deviation_rms_m and _max_m (with
@@ -352,8 +356,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         the path; 0 for a start on it), roll_error_max_rad (steady), ik_failed_ticks (ticks whose diff IK
         solve failed and the command braked or took the closest twist),
         station_hold_ticks (ticks the station held the arm), limit_events (ticks with any
-        limit flag set), speed_max_overall_mps, cross_track_max_overall_m (from
-        convergence to the end, ramp-out included), steady_window_s [start, end],
+        limit flag set), speed_max_overall_mps, cross_track_max_overall_m (from the
+        first arrival to the end: excursions and the ramp-out included), steady_window_s [start, end],
         ramp_out_start_s, initial_offset_m, final_remaining_m, final_speed_mps,
         finished, excursions, excursion_max_m and recovery_time_max_s (the tool leaving
         the path after its first arrival, each ending once the tool stays back for
@@ -484,9 +488,15 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
         tracking_reason)
     Put("tracking_cross_track_max_m", _Reduce(np.max, signals.cross_track[tracking]),
         tracking_reason)
-    after_convergence = (signals.cross_track[converged_index:] if converged_index is not None
-                         else np.zeros(0))
-    Put("cross_track_max_overall_m", _Reduce(np.max, after_convergence), steady_reason)
+    # From the first arrival, not from converged_at_s (after the last time the tool
+    # left the threshold, so at most the threshold itself before the ramp-out, whatever
+    # a push did: new-user audit, 0.4988 mm said after a 49.6 mm excursion).
+    first_arrival = np.flatnonzero(signals.cross_track <= converge_threshold)
+    Put("cross_track_max_overall_m",
+        float(np.max(signals.cross_track[first_arrival[0]:])) if len(first_arrival) else None,
+        None if len(first_arrival) else (
+            f"the tool never converged: its cross-track error never came down to "
+            f"{converge_threshold:g} m"))
     Put("speed_max_overall_mps", float(np.max(signals.speed)))
     if excursion_dwell is None:
         excursion_dwell = settle_time / SETTLE_TIME_CONSTANTS
@@ -533,6 +543,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
                                    & (np.arange(count) > arrived[0]))
             if len(later):
                 end = max(1, min(end, int(later[0])))
+        if disturbed_at is not None:
+            end = max(1, min(end, int(np.searchsorted(t, disturbed_at))))
         carried = CarriedDirections(path, start_sbar, initial_offset / initial_distance,
                                     signals.sbar[:end])
         crossed = -np.sum(signals.offset[:end] * carried, axis=1)

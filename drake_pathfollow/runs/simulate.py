@@ -677,6 +677,13 @@ def CollectRun(built: PathFollowingDiagram, scenario: Scenario, context, *, out:
                             output_warnings=outputs.warnings)
 
 
+def _FirstPushAt(scenario) -> float | None:
+    """When the scenario's first push begins, s (its ``at``: the time of the log), or
+    None for a run without pushes."""
+    pushes = getattr(scenario.disturbances, "pushes", None) or []
+    return min(push.at for push in pushes) if pushes else None
+
+
 def _RunMetrics(built, scenario, context, log, error, station_metrics, planned):
     """CollectRun's metrics (None when there is nothing to judge) and whether the path
     was tracked (three rows or more: the figures are drawn)."""
@@ -690,7 +697,8 @@ def _RunMetrics(built, scenario, context, log, error, station_metrics, planned):
                                  settle_time=3.0 / abs(scenario.controller.beta_s),
                                  command_latency=built.plan.station.latency,
                                  stopping_speed=profile.stopping_speed,
-                                 ramp_out_lead=getattr(built.controller, "latency_lead", 0.0))
+                                 ramp_out_lead=getattr(built.controller, "latency_lead", 0.0),
+                                 disturbed_at=_FirstPushAt(scenario))
     elif error is not None or station_metrics:
         # Stopped before the path (e.g. a fault during the move to the start): no
         # tracking to judge, but what stopped it and what the station counted.
