@@ -383,6 +383,10 @@ MAX_PATH_SPEED = 10.0
 # Largest simulated measurement noise, m: 10 mm is twenty times what the metrics call
 # converged; beyond it a value is a unit mistake (0.1 for 0.1 mm), not a sensor.
 MAX_MEASUREMENT_NOISE_POSITION = 0.01
+# Largest simulated rotation noise, rad (5.7 deg a reading per axis): an optical tracker
+# reads a tool's orientation to about 0.1 deg, the arm's own kinematics far better;
+# beyond it a value is one in degrees (1 for 1 deg ran as 57 deg of noise, unsaid).
+MAX_MEASUREMENT_NOISE_ROTATION = 0.1
 # Slowest path speed a scenario may ask for, m/s (0.1 mm/s).
 MIN_PATH_SPEED = 1e-4
 # The EGM cycle a station may have, s. ABB's \SampleRate is a multiple of 4 ms; the
@@ -847,6 +851,14 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
             f"{MAX_MEASUREMENT_NOISE_POSITION * 1e3:g} mm of noise a reading: is it in mm? "
             f"({d.measurement_noise_position:g} mm is "
             f"{d.measurement_noise_position / 1000:g} m)")
+    if d.measurement_noise_rotation > MAX_MEASUREMENT_NOISE_ROTATION:
+        raise ScenarioError(
+            f"{where}: disturbances.measurement_noise_rotation is in radians, and "
+            f"{d.measurement_noise_rotation:g} rad "
+            f"({math.degrees(d.measurement_noise_rotation):.3g} deg) is more than the "
+            f"{MAX_MEASUREMENT_NOISE_ROTATION:g} rad of noise a reading a tool pose "
+            f"measurement has: is it in degrees? ({d.measurement_noise_rotation:g} deg "
+            f"is {math.radians(d.measurement_noise_rotation):.4g} rad)")
     # numpy's generators take seeds in [0, 2^32) for a legacy RandomState, any >= 0 else.
     if not (isinstance(d.noise_seed, int) and 0 <= d.noise_seed < 2 ** 32):
         raise ScenarioError(

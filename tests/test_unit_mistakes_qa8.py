@@ -15,6 +15,9 @@ from drake_pathfollow.scenario import LoadScenario, ScenarioError
     ("X_WP: {rpy: [-180, 0, 0]}", "is it in degrees? (-180° is -3.1416 rad)"),
     ("path: {speed: 30}", "is it in mm/s? (30 mm/s is 0.03 m/s)"),
     ("disturbances: {measurement_noise_position: 0.1}", "is it in mm? (0.1 mm is 0.0001 m)"),
+    # Third new-user round: 3 ran as 172 deg of noise a reading, unsaid.
+    ("disturbances: {measurement_noise_rotation: 3.0}", "is it in degrees? (3 deg is 0.05236 rad)"),
+    ("disturbances: {measurement_noise_rotation: 0.5}", "(28.6 deg) is more than the 0.1 rad"),
 ])
 def test_a_unit_mistake_is_refused_with_its_likely_intent(text, expected):
     with pytest.raises(ScenarioError) as error:
@@ -29,6 +32,7 @@ def test_a_unit_mistake_is_refused_with_its_likely_intent(text, expected):
     "path: {speed: 6.0}",
     # Noise of a few mm is a (bad) sensor, not a unit mistake.
     "disturbances: {measurement_noise_position: 0.005}",
+    "disturbances: {measurement_noise_rotation: 0.05}",
 ])
 def test_large_but_meaningful_values_pass(text):
     LoadScenario(data=text)
