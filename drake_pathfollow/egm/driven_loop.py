@@ -96,7 +96,8 @@ from drake_pathfollow.egm.messages import (
 from drake_pathfollow.egm.readiness import (
     NO_MESSAGE_YET, DescribeRobotReady, RobotStatusNotReadyReasons)
 from drake_pathfollow.egm.supervisor import (
-    COMMAND_OFFSET, OUTAGE_FACTOR, RunAborted, SupervisorReason, SupervisorState)
+    COMMAND_OFFSET, OUTAGE_FACTOR, SETTLE_WAIT, RunAborted, SupervisorReason,
+    SupervisorState)
 from drake_pathfollow.egm.tick_source import EgmTick
 from drake_pathfollow.egm.udp_transport import (
     COUNTER_NAMES, CountersByName, EgmUdpTransport, Received, SeqnoDifference)
@@ -1211,9 +1212,21 @@ class EgmDrivenLoop:
             text += self.DescribeRefusedDuringSilence() + self.DescribeUnansweredBeforeSilence()
         if reason == SupervisorReason.kStopRequested:
             signal_number = self._stop_signal if self._stop_signal is not True else None
-            raise RunInterrupted(f"{text}; the arm was brought to rest and held",
+            raise RunInterrupted(f"{text}; {self._DescribeArmAtStop(supervisor_context)}",
                                  signal_number)
         raise RunAborted(text)
+
+    def _DescribeArmAtStop(self, supervisor_context) -> str:
+        """What a stop request left the arm as: at rest by its readings, or its command
+        at rest while the readings still moved SETTLE_WAIT after it."""
+        if self._supervisor.ReadingsSettled(supervisor_context):
+            return "the arm was brought to rest and held"
+        unsettled = self._supervisor.UnsettledJoint(supervisor_context)
+        moving = "" if unsettled is None else (
+            f": its readings still moved, joint {unsettled[0] + 1} at "
+            f"{math.degrees(unsettled[1]):.3g} deg/s, {SETTLE_WAIT:g} s after the "
+            "command came to rest (is the controller moving the arm itself?)")
+        return f"the arm's command was brought to rest and held{moving}"
 
     def _Describe(self, supervisor_context, not_running=None) -> str:
         """The supervisor's line, with what the run or the loop said of its own stop."""

@@ -190,6 +190,18 @@ FAULT_REASONS = (SupervisorReason.kInvalidReference, SupervisorReason.kFeedbackN
                  SupervisorReason.kFollowingError, SupervisorReason.kFeedbackFrozen,
                  SupervisorReason.kStartBeyondLimit)
 
+# The stops whose readings are still sound, and are read on while the command brakes
+# (the log shows the arm, not its last reading before the stop) and waited for: the
+# stop is complete once the command is at rest and the readings have settled
+# (SETTLED_READING_SPEED, within SETTLE_WAIT of the rest). A signal's stop answered five
+# cycles at rest and went silent with the arm behind its command still moving at 3.3
+# deg/s, saying "brought to rest" (an independent robot side). Not the faults (their
+# readings are what went wrong), a silence (no readings), kRobotNotRunning (its own way
+# back, _ReturnToArm) nor kMovedInNewSession (its command is the reading at the stop).
+_WATCHED_STOPS = (SupervisorReason.kStopRequested, SupervisorReason.kRunStopped,
+                  SupervisorReason.kRobotPeriodMismatch, SupervisorReason.kNoResume,
+                  SupervisorReason.kWaitingForReference)
+
 # The stop codes a tick may carry (TICK_STOP), each the reason the supervisor stops with;
 # any other non-zero code (1.0: True) is a stop request (a signal).
 _TICK_STOP_REASONS = (SupervisorReason.kStopRequested,
@@ -519,8 +531,8 @@ class EgmSupervisor(LeafSystem):
         self._asked_speed = self.DeclareDiscreteState(n)
         self._frozen = self.DeclareDiscreteState(np.full(3 * n, math.nan))
         # A kRobotNotRunning stop's way back to the arm (_ReturnToArm): its phase
-        # (_RETURN_*), since when the command is at rest, the target, and the
-        # command's speed at the stop.
+        # (_RETURN_*), since when the command is at rest (a _WATCHED_STOPS stop's
+        # too), the target, and the command's speed at the stop.
         self._return = self.DeclareDiscreteState(
             np.concatenate([[_RETURN_BRAKING], np.full(1 + 2 * n, math.nan)]))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._Decide)
@@ -752,10 +764,11 @@ class EgmSupervisor(LeafSystem):
                         moved)
         return late
 
-    def _AcceptWhileReturning(self, context, discrete_state, mode, now: float) -> None:
-        """After a kRobotNotRunning stop, a sound reading (finite, within the limits
-        plus the margin) is where the arm stands now; the one before it and its time
-        go to ``_accepted_before``, as while running, for its speed (_ReturnToArm)."""
+    def _AcceptWhileStopped(self, context, discrete_state, mode, now: float) -> None:
+        """After a kRobotNotRunning or a _WATCHED_STOPS stop, a sound reading (finite,
+        within the limits plus the margin) is where the arm stands now; the one before
+        it and its time go to ``_accepted_before``, as while running, for its speed
+        (_ReturnToArm, ReadingsSettled)."""
         q = self._reported.Eval(context).tolist()
         if self._AbsurdReading(q) is not None:
             return
@@ -814,13 +827,47 @@ class EgmSupervisor(LeafSystem):
         return q_next, v_next
 
     def StopComplete(self, context) -> bool:
-        """Whether a stop's command has come to where it stays: always but while a
+        """Whether a stop has come to where it stays: always but while a
         kRobotNotRunning stop still brakes, waits for the readings to settle or goes
-        to the arm (_ReturnToArm)."""
-        if self._Mode(context).Reason() != SupervisorReason.kRobotNotRunning:
+        to the arm (_ReturnToArm), and while a _WATCHED_STOPS stop's command brakes or
+        its readings have not settled, for up to SETTLE_WAIT once the command is at
+        rest (so the PC answers until the arm is at rest, not only its command)."""
+        reason = self._Mode(context).Reason()
+        back = context.get_discrete_state(self._return).get_value()
+        if reason == SupervisorReason.kRobotNotRunning:
+            return back[_R_PHASE] == _RETURN_DONE
+        if reason not in _WATCHED_STOPS or not self._Mode(context).anchored > 0.5:
             return True
-        return context.get_discrete_state(self._return).get_value()[_R_PHASE] == \
-            _RETURN_DONE
+        rest_since = back[_R_REST_SINCE]
+        if math.isnan(rest_since):
+            return False
+        return (self.ReadingsSettled(context, since=rest_since)
+                or context.get_time() - rest_since >= SETTLE_WAIT)
+
+    def ReadingsSettled(self, context, since: float = -math.inf) -> bool:
+        """Whether the last two readings accepted, the last at ``since`` or later,
+        show every joint slower than SETTLED_READING_SPEED."""
+        mode = self._Mode(context)
+        if not mode.last_accepted_time >= since:
+            return False
+        arm = context.get_discrete_state(self._q_accepted).get_value()
+        before = context.get_discrete_state(self._accepted_before).get_value()
+        dt = mode.last_accepted_time - before[0]
+        return dt > 0 and bool(np.all(np.abs(arm - before[1:])
+                                      <= SETTLED_READING_SPEED * dt))
+
+    def UnsettledJoint(self, context) -> tuple[int, float] | None:
+        """(joint, speed rad/s) of the fastest joint between the last two readings
+        accepted, or None when there are not two."""
+        mode = self._Mode(context)
+        arm = context.get_discrete_state(self._q_accepted).get_value()
+        before = context.get_discrete_state(self._accepted_before).get_value()
+        dt = mode.last_accepted_time - before[0]
+        if not dt > 0:
+            return None
+        speed = np.abs(arm - before[1:]) / dt
+        joint = int(np.argmax(speed))
+        return joint, float(speed[joint])
 
     def _MovedInNewSession(self, q: list, q_command: list, v_command: list):
         """(kMovedInNewSession, joint, distance, bound) when the first reading of a
@@ -848,8 +895,8 @@ class EgmSupervisor(LeafSystem):
         state = mode.State()
         if state == SupervisorState.kStopped:
             if (mode.Reason() == SupervisorReason.kRobotNotRunning
-                    and tick[TICK_FRESH] > 0.5):
-                self._AcceptWhileReturning(context, discrete_state, mode, now)
+                    or mode.Reason() in _WATCHED_STOPS) and tick[TICK_FRESH] > 0.5:
+                self._AcceptWhileStopped(context, discrete_state, mode, now)
             return
         reason = mode.Reason()
         q_command = context.get_discrete_state(self._q_command).get_value()
@@ -1024,6 +1071,13 @@ class EgmSupervisor(LeafSystem):
             # A hold, or a stop (a fault's too): decelerate to rest (FAULT_REASONS).
             q_next, v_next = BrakeStep(q, v, self._acceleration, h, self._lower,
                                        self._upper)
+            if (state == SupervisorState.kStopped and reason in _WATCHED_STOPS
+                    and not np.any(v_next)):
+                back = context.get_discrete_state(self._return).get_value()
+                if math.isnan(back[_R_REST_SINCE]):
+                    back = back.copy()
+                    back[_R_REST_SINCE] = now
+                    discrete_state.set_value(self._return, back)
         discrete_state.set_value(self._q_command, q_next)
         discrete_state.set_value(self._v_command, v_next)
         discrete_state.set_value(self._mode, mode.vector)
