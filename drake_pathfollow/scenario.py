@@ -551,7 +551,7 @@ def _CheckKeys(document, schema, prefix: str, where: str) -> None:
             (item,) = typing.get_args(hint)
             if not isinstance(value, list):
                 raise ScenarioError(f"{where}: '{name}' must be a list of "
-                                    f"{_PLURALS[item]}, got {_Clipped(repr(value))}")
+                                    f"{_ItemsSpelled(item)}, got {_Clipped(repr(value))}")
             for index, element in enumerate(value):
                 if dataclasses.is_dataclass(item):
                     # A list of mappings (disturbances.pushes): each one's keys.
@@ -568,13 +568,23 @@ def _CheckKeys(document, schema, prefix: str, where: str) -> None:
             _, item = typing.get_args(hint)
             if not isinstance(value, dict):
                 raise ScenarioError(f"{where}: '{name}' must be a mapping of names to "
-                                    f"{_PLURALS[item]}, got {_Clipped(repr(value))}")
+                                    f"{_ItemsSpelled(item)}, got {_Clipped(repr(value))}")
             for key_, element in value.items():
                 _CheckScalar(item, element, f"{name}.{key_}", where)
 
 
 _SCALARS = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}
 _PLURALS = {float: "numbers", int: "integers", bool: "true or false", str: "strings"}
+
+
+def _ItemsSpelled(item) -> str:
+    """What a list of ``item`` holds, in words: "numbers", or for a list of mappings
+    (disturbances.pushes) "mappings [{at, force, ...}, ...]" (a mapping where the list
+    was meant raised a KeyError: third new-user round)."""
+    if dataclasses.is_dataclass(item):
+        keys = ", ".join(f.name for f in dataclasses.fields(item))
+        return f"mappings, one a line ('- {{{keys}}}')"
+    return _PLURALS[item]
 
 
 def _CheckScalar(hint, value, name: str, where: str, *, finite: bool = True) -> None:

@@ -198,6 +198,11 @@ def test_an_out_in_a_read_only_folder_is_refused(tmp_path):
     ("start_offset: 0.01", "'start_offset' must be a list of numbers, got 0.01"),
     ("controller: {max_jerk: .inf}", "'controller.max_jerk' must be a finite number"),
     ("station: !SimEgmStation {servo_kp: -400}", "station.servo_kp must be > 0"),
+    # Third new-user round: a mapping or a number for the list of pushes was a KeyError
+    # traceback (no words for "a list of PushConfig").
+    ("disturbances: {pushes: {at: 1.0}}", "'disturbances.pushes' must be a list of "
+     "mappings, one a line ('- {at, force, duration, frame}'), got {'at': 1.0}"),
+    ("disturbances: {pushes: 5}", "'disturbances.pushes' must be a list of mappings"),
 ])
 def test_a_bad_value_names_the_key_and_the_file(tmp_path, text, message):
     scenario = tmp_path / "bad.yaml"
