@@ -104,3 +104,72 @@ def test_a_hold_waiting_for_the_reference_names_the_joint_and_the_difference():
     # In tolerance again: it resumes.
     h.Tick(reference=Q0)
     assert h.State() == (SupervisorState.kOk, SupervisorReason.kNone)
+
+
+def _RefusedOrAnswered(handle, simulator, messages):
+    """Sends ``messages`` (EgmRobot) as a session's start and connects: (the
+    RobotNotReady or None, whether anything was answered)."""
+    robot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    robot.bind(("127.0.0.1", 0))
+    robot.settimeout(0.2)
+    try:
+        address = handle._transport.local_address()
+        for message in messages:
+            robot.sendto(message.SerializeToString(), address)
+        simulator.Initialize()
+        try:
+            handle.Connect(simulator, connect_timeout=2.0, stop_requested=lambda: None,
+                           say=lambda line: None)
+        except RobotNotReady as e:
+            refused = e
+        else:
+            refused = None
+        try:
+            robot.recvfrom(4096)
+            answered = True
+        except socket.timeout:
+            answered = False
+        return refused, answered
+    finally:
+        robot.close()
+        handle.Close()
+
+
+def _WithPlanned(seqno, reading_deg, planned_deg):
+    message = MakeEgmRobot(seqno=seqno, tm_ms=4 * seqno,
+                           position=np.deg2rad(reading_deg))
+    if planned_deg is not None:
+        message.planned.joints.joints.extend(list(planned_deg))
+    return message
+
+
+@pytest.mark.parametrize("units", ["radians", "order"])
+def test_a_first_reading_its_own_planned_position_disagrees_with_is_refused(units):
+    # An independent robot side: feedBack.joints in radians, planned.joints in degrees;
+    # the arm at 30 deg on joint 5 was sent to 0.52 deg (the reading) and slewed there.
+    arm = np.array([0.0, 10.0, 20.0, 0.0, 30.0, 45.0])
+    reading = np.deg2rad(arm) if units == "radians" else arm[[1, 0, 2, 3, 4, 5]]
+    handle, simulator = EgmStationOnARamp(np.zeros(6))
+    refused, answered = _RefusedOrAnswered(handle, simulator, [
+        _WithPlanned(seqno, reading, arm) for seqno in range(SESSION_START_RUN)])
+    assert not answered
+    assert refused is not None
+    text = str(refused)
+    assert "disagrees with itself on joint" in text and "nothing was sent" in text
+    if units == "radians":
+        assert "joint 6" in text and "feedBack.joints are in radians" in text, text
+        assert "(0.7854 is 45 deg in radians)" in text, text
+    else:
+        assert "joint 1" in text and "10 deg apart" in text and "radians" not in text, text
+
+
+@pytest.mark.parametrize("planned", ["agrees", "absent", "zeros"])
+def test_a_first_reading_its_planned_position_does_not_contradict_is_answered(planned):
+    # At rest the planned joints are the reading within the servo's error; a sender that
+    # leaves them out, or at zero, says nothing of where the arm is.
+    arm = np.rad2deg(Q0)
+    planned_deg = {"agrees": arm + 0.01, "absent": None, "zeros": np.zeros(6)}[planned]
+    handle, simulator = EgmStationOnARamp(np.zeros(6))
+    refused, _ = _RefusedOrAnswered(handle, simulator, [
+        _WithPlanned(seqno, arm, planned_deg) for seqno in range(SESSION_START_RUN)])
+    assert refused is None

@@ -667,6 +667,20 @@ class EgmDrivenLoop:
             self._counters_at_message = self._transport.CounterSnapshot()
             return ParseEgmRobot(received.message, check_finite=False)
 
+    def FirstPlanned(self) -> np.ndarray | None:
+        """The planned joints (EgmRobot.planned, rad) of the message WaitForFirstMessage
+        returned; None when it carries no planned joints for every joint, any not
+        finite, or all exactly zero (a sender that leaves them at their default)."""
+        if self._pending is None:
+            return None
+        planned = list(self._pending.message.planned.joints.joints)
+        if len(planned) != NUM_JOINTS:
+            return None
+        values = np.deg2rad(np.asarray(planned, dtype=float))
+        if not np.all(np.isfinite(values)) or not np.any(values):
+            return None
+        return values
+
     def _ContinuesDrain(self, previous: Received | None, received: Received) -> bool:
         """Whether ``received`` (the newest of a drain) shows that the newest of the
         ``previous`` drain (one that emptied the queue) was current, so that everything

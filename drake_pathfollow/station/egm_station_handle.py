@@ -126,6 +126,9 @@ class EgmStationHandle(StationHandle):
                 f"joint {i + 1} reads {np.rad2deg(q[i]):.3f} deg, beyond the model's limit "
                 f"{np.rad2deg(limit):.3f} deg: jog it inside, or check the model's limits "
                 "against the controller's (nothing was sent to the robot)")
+        disagreement = StartDisagreement(q, self._loop.FirstPlanned())
+        if disagreement is not None:
+            raise RobotNotReady(disagreement)
         self.SetInitialPositions(simulator.get_mutable_context(), q)
         return self._loop, q
 
@@ -327,6 +330,39 @@ class EgmStationHandle(StationHandle):
                     say(f"could not bring the arm to rest: {e}")
                 return
         say(f"could not bring the arm to rest within {MAX_STOP_CYCLES} robot cycles")
+
+
+# How far the robot's first reading may be from its own planned position, rad. At the
+# session's start the arm stands at a fine point, and the controller's planned joints
+# are where its servo holds it: thousandths of a degree from the reading.
+START_PLANNED_TOLERANCE = np.deg2rad(1.0)
+
+
+def StartDisagreement(q, planned) -> str | None:
+    """Why the first message's reading ``q`` cannot be where the arm stands, its own
+    ``planned`` joints (rad; None: not sent) saying otherwise by more than
+    START_PLANNED_TOLERANCE on a joint; None when they agree. The first answer would
+    send the arm to the reading (an independent robot side: feedback in radians, the
+    arm at 30 deg on joint 5 was sent to 0.52 deg and slewed there at 226 deg/s)."""
+    if planned is None:
+        return None
+    off = np.abs(np.asarray(q, dtype=float) - planned)
+    i = int(np.argmax(off))
+    if not off[i] > START_PLANNED_TOLERANCE:
+        return None
+    read, meant = np.rad2deg(q[i]), np.rad2deg(planned[i])
+    # Feedback written in radians reads, as degrees, as the planned angles in radians.
+    radians = bool(np.allclose(np.rad2deg(q), planned, atol=1e-4))
+    hint = (f"its feedBack.joints are in radians ({read:.4g} is {meant:.4g} deg in "
+            "radians): the controller's EGM setup or its interface sends them so"
+            if radians else "feedback in other units, another joint order, or "
+            "calibration data that differ between the two?")
+    return (f"the robot's first message disagrees with itself on joint {i + 1}: its "
+            f"reading (feedBack.joints) is {read:.4g} deg and its planned position "
+            f"(planned.joints) {meant:.4g} deg, {np.rad2deg(off[i]):.3g} deg apart, more "
+            f"than the {np.rad2deg(START_PLANNED_TOLERANCE):g} deg of an arm at rest: "
+            f"{hint} (nothing was sent to the robot: the first answer would have sent "
+            "the arm to the reading)")
 
 
 def LoopMetrics(loop) -> dict:
