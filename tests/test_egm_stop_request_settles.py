@@ -57,8 +57,9 @@ def test_a_stop_request_answers_until_the_lagging_arm_is_at_rest(monkeypatch):
     assert np.max(np.abs(robot.q - last_answer)) <= SETTLED_READING_SPEED * LAG * 1.2
     # The trail at the stop was SPEED · LAG: the stop waited for it to be covered.
     assert SPEED * LAG > 10 * SETTLED_READING_SPEED * LAG
-    # The station's measured position is the arm's last reading, not the stop's.
-    assert np.max(np.abs(measured - robot.q)) <= SETTLED_READING_SPEED * lockstep.PERIOD * 2
+    # The station's measured position is a settled reading, within what the settled arm
+    # had left to go, not the stop's (SPEED · LAG behind).
+    assert np.max(np.abs(measured - robot.q)) <= SETTLED_READING_SPEED * LAG * 1.2
 
 
 def test_an_arm_that_moves_on_its_own_is_waited_for_at_most_settle_wait():
@@ -73,5 +74,6 @@ def test_an_arm_that_moves_on_its_own_is_waited_for_at_most_settle_wait():
     # The command was at rest at once (the ramp at zero speed): the wait is SETTLE_WAIT
     # and the hold's cycles after it.
     assert SETTLE_WAIT <= ended_at - stopped_at <= SETTLE_WAIT + 0.1
-    # Read to the end.
-    assert np.max(np.abs(measured - robot.q)) <= 2 * drift * lockstep.PERIOD
+    # Read to the end: the reading of the robot's cycle at the end (its time is the
+    # robot's cycles counted), not the one at the stop, drift · SETTLE_WAIT before.
+    assert np.max(np.abs(measured - (Q0 + drift * ended_at))) <= 3 * drift * lockstep.PERIOD

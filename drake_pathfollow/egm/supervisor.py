@@ -177,6 +177,10 @@ class SupervisorReason(enum.IntEnum):
     # The controller restarted its session with the arm away from the last command
     # (NEW_SESSION_TOLERANCE).
     kMovedInNewSession = 18
+    # The arm ran on past the held command while the robot was silent (the controller
+    # keeps the last speed it was sent while the link is down both ways): resuming
+    # would pull it back.
+    kRanOnDuringSilence = 19
 
 
 # The stops for what the feedback or the chain got wrong. Each brakes the last command
@@ -200,7 +204,8 @@ FAULT_REASONS = (SupervisorReason.kInvalidReference, SupervisorReason.kFeedbackN
 # back, _ReturnToArm) nor kMovedInNewSession (its command is the reading at the stop).
 _WATCHED_STOPS = (SupervisorReason.kStopRequested, SupervisorReason.kRunStopped,
                   SupervisorReason.kRobotPeriodMismatch, SupervisorReason.kNoResume,
-                  SupervisorReason.kWaitingForReference)
+                  SupervisorReason.kWaitingForReference,
+                  SupervisorReason.kRanOnDuringSilence)
 
 # The stop codes a tick may carry (TICK_STOP), each the reason the supervisor stops with;
 # any other non-zero code (1.0: True) is a stop request (a signal).
@@ -367,6 +372,14 @@ def DescribeSupervisor(mode, robot_not_running: list[str] | None = None) -> str:
                                              "the arm was moved while the session was "
                                              "down; the run ends with the command where "
                                              "the arm stands, not stepping it back",
+        SupervisorReason.kRanOnDuringSilence: f"joint {joint} had run on {deg(value)} past "
+                                              "the held command when the robot's messages "
+                                              f"resumed (more than {deg(bound)}): the "
+                                              "controller kept the last speed it had been "
+                                              "sent while the link was down; resuming "
+                                              "would have pulled the arm back, so its "
+                                              "command was braked to rest from where it "
+                                              "stood and the run ends",
         SupervisorReason.kStartBeyondLimit: f"the robot's first reading of joint {joint} "
                                             f"is {deg(value)}, beyond the model's limit "
                                             f"{deg(bound)}: jog it inside, or check the "
@@ -689,11 +702,13 @@ class EgmSupervisor(LeafSystem):
     # --- the checks ------------------------------------------------------------------
 
     def _FeedbackFault(self, q, q_accepted, dt_accepted, q_command, v_command,
-                       first: bool, before=None, asked=None, restarted: bool = False):
+                       first: bool, before=None, asked=None, restarted: bool = False,
+                       following: bool = True):
         """(reason, joint, value, bound) of the first thing wrong with a reading, or
         None (the vectors as lists of floats). ``restarted``: the first reading of a
         session the controller restarted, which continues no earlier reading (no jump
-        from them, and _MovedInNewSession judges its distance from the command)."""
+        from them, and _MovedInNewSession judges its distance from the command).
+        ``following`` False: no following-error check (the caller's to make)."""
         absurd = self._AbsurdReading(q)
         if absurd is not None or restarted:
             return absurd
@@ -713,6 +728,8 @@ class EgmSupervisor(LeafSystem):
             jump = self._JumpFault(q, q_accepted, dt_accepted, before, asked)
             if jump is not None:
                 return jump
+        if not following:
+            return None
         return self._BeyondLaggingCommand(SupervisorReason.kFollowingError, q, q_command,
                                           v_command, self._settings.max_following_error)
 
@@ -876,6 +893,21 @@ class EgmSupervisor(LeafSystem):
         return self._BeyondLaggingCommand(SupervisorReason.kMovedInNewSession, q,
                                           q_command, v_command, NEW_SESSION_TOLERANCE)
 
+    def _RanOn(self, context, q: list, q_command: list):
+        """(kRanOnDuringSilence, joint, distance, bound) when a reading that ends a
+        silence lies more than NEW_SESSION_TOLERANCE past the held command on a joint,
+        in the direction the command moved when the hold began (behind it, the arm is
+        only catching up), else None."""
+        held_speed = context.get_discrete_state(self._return).get_value()[_R_STOP_SPEED:]
+        worst, joint = 0.0, -1
+        for i, (a, b, v) in enumerate(zip(q, q_command, held_speed)):
+            past = (a - b) * math.copysign(1.0, v) if v else abs(a - b)
+            if past > worst:
+                worst, joint = past, i
+        if worst > NEW_SESSION_TOLERANCE:
+            return SupervisorReason.kRanOnDuringSilence, joint, worst, NEW_SESSION_TOLERANCE
+        return None
+
     def _NotRunningBits(self, context) -> int:
         """The ROBOT_RUNNING_FLAGS the newest message says are off, as bits (0: running;
         0 too when the input is not connected)."""
@@ -912,10 +944,22 @@ class EgmSupervisor(LeafSystem):
             readings = (q.tolist(), q_accepted.tolist(), q_command.tolist(),
                         v_command.tolist())
             restarted = tick[TICK_RESTARTED] > 0.5 and not first
+            # The first reading after a silence: an arm that ran on past the held
+            # command is not a following error of the feedback (_RanOn first).
+            after_silence = (state == SupervisorState.kHolding
+                             and reason == SupervisorReason.kSilence and not first
+                             and not restarted)
             fault = self._FeedbackFault(readings[0], readings[1],
                                         now - mode.last_accepted_time, *readings[2:],
                                         first, self._AcceptedBefore(context, mode),
-                                        self._AskedSpeed(context), restarted)
+                                        self._AskedSpeed(context), restarted,
+                                        following=not after_silence)
+            ran_on = (self._RanOn(context, readings[0], readings[2])
+                      if after_silence and fault is None else None)
+            if after_silence and fault is None and ran_on is None:
+                fault = self._BeyondLaggingCommand(
+                    SupervisorReason.kFollowingError, readings[0], readings[2],
+                    readings[3], self._settings.max_following_error)
             if fault is None and not first:
                 frozen = context.get_discrete_state(self._frozen).get_value().tolist()
                 fault = self._FrozenFault(frozen, *readings, now,
@@ -934,6 +978,25 @@ class EgmSupervisor(LeafSystem):
                 discrete_state.set_value(self._q_accepted, q)
                 mode.state = SupervisorState.kStopped
                 mode.reason, mode.joint, mode.value, mode.bound = moved
+                discrete_state.set_value(self._mode, mode.vector)
+                return
+            if ran_on is not None:
+                # The command brakes from the arm's own state, its position and its
+                # speed over the silence (that of the last correction it kept), not
+                # from the held command behind it (an independent robot side: joint 6
+                # reversed at 17 deg/s, 0.66 deg, after a 300 ms outage).
+                dt = now - mode.last_accepted_time
+                v_arm = (np.clip((q - q_accepted) / dt, -self._speed_limit,
+                                 self._speed_limit) if dt > 0 else np.zeros(NUM_JOINTS))
+                discrete_state.set_value(self._accepted_before,
+                                         [mode.last_accepted_time] + readings[1])
+                discrete_state.set_value(self._q_accepted, q)
+                mode.last_accepted_time = now
+                discrete_state.set_value(self._q_command, np.clip(q, self._lower,
+                                                                  self._upper))
+                discrete_state.set_value(self._v_command, v_arm)
+                mode.state = SupervisorState.kStopped
+                mode.reason, mode.joint, mode.value, mode.bound = ran_on
                 discrete_state.set_value(self._mode, mode.vector)
                 return
             discrete_state.set_value(self._q_accepted, q)
@@ -1020,6 +1083,11 @@ class EgmSupervisor(LeafSystem):
                 if now - mode.wait_start >= settings.abort_timeout:
                     new = (SupervisorState.kStopped, SupervisorReason.kWaitingForReference)
         if new[0] == SupervisorState.kHolding and state == SupervisorState.kOk:
+            # The command's speed as the hold begins: the way a silent robot runs on
+            # (_RanOn).
+            back = context.get_discrete_state(self._return).get_value().copy()
+            back[_R_STOP_SPEED:] = v_command
+            discrete_state.set_value(self._return, back)
             mode.holds += 1
             mode.last_hold_reason, mode.last_hold_time = new[1], now
             slot = HOLD_CAUSE_SLOTS.get(SupervisorReason(new[1]))

@@ -1,0 +1,140 @@
+"""A link down both ways while the arm moves: the controller keeps the last correction,
+speed included (EGM.md), so the arm runs on past the command the PC held meanwhile.
+When the robot's messages resume, the command must not pull the arm back (an
+independent robot side: after a 300 ms outage in the approach move joint 6 reversed
+at 17 deg/s, 0.66 deg, then went on forward); it brakes to rest from where the arm
+stands at the speed it ran on at, and the run ends saying so. A silence the arm did not
+run on in (it stood, or trailed the command) is not refused."""
+
+import math
+import socket
+import threading
+
+import numpy as np
+import pytest
+
+from drake_pathfollow.egm.messages import EgmSensor, MakeEgmRobot, ParseEgmSensor
+from drake_pathfollow.egm.supervisor import NEW_SESSION_TOLERANCE, RunAborted
+
+from test_egm_station import Q0
+from test_run_end_on_robot import EgmStationOnARamp
+
+PERIOD = 0.004
+
+
+class RunOnRobot:
+    """Plays a controller whose arm is where its last correction puts it, extrapolated
+    at that correction's speed while no newer one comes; from cycle ``down_from`` for
+    ``down_for`` cycles the link is down both ways (nothing sent, answers lost)."""
+
+    def __init__(self, down_from, down_for):
+        self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.socket.bind(("127.0.0.1", 0))
+        self.socket.settimeout(PERIOD)
+        self.down = range(down_from, down_from + down_for)
+        self.q = np.array(Q0, dtype=float)
+        self.speed = np.zeros(6)
+        self.answers = []  # (cycle, position, velocity) of each answer taken
+        self.arm = []  # (cycle, q) of each cycle
+        self._done = threading.Event()
+        self._thread = None
+
+    def Start(self, address):
+        self._thread = threading.Thread(target=self._Run, args=(address,), daemon=True)
+        self._thread.start()
+
+    def Close(self):
+        self._done.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        self.socket.close()
+
+    def _Run(self, address):
+        cycle = 0
+        while not self._done.is_set():
+            down = cycle in self.down
+            data = None
+            try:
+                if not down:
+                    self.socket.sendto(MakeEgmRobot(seqno=cycle, tm_ms=4 * cycle,
+                                                    position=self.q).SerializeToString(),
+                                       address)
+                    data = self.socket.recv(4096)
+                else:
+                    self._done.wait(PERIOD)
+                    self.socket.setblocking(False)
+                    try:
+                        while True:
+                            self.socket.recv(4096)  # lost on the way
+                    except BlockingIOError:
+                        pass
+                    finally:
+                        self.socket.settimeout(PERIOD)
+            except socket.timeout:
+                pass
+            except OSError:
+                return
+            if data is not None:
+                message = EgmSensor()
+                message.ParseFromString(data)
+                answer = ParseEgmSensor(message)
+                self.answers.append((cycle, answer.position, answer.velocity))
+                self.q = np.asarray(answer.position, dtype=float).copy()
+                self.speed = np.asarray(answer.velocity, dtype=float).copy()
+            else:
+                self.q = self.q + self.speed * PERIOD
+            self.arm.append((cycle, self.q.copy()))
+            cycle += 1
+
+
+def _RunWithOutage(speed, down_from, down_for):
+    """The EGM station on a ramp at ``speed`` (rad/s, every joint) against RunOnRobot;
+    (the error it ended with or None after 1.5 s, the robot)."""
+    handle, simulator = EgmStationOnARamp(np.full(6, speed))
+    robot = RunOnRobot(down_from, down_for)
+    try:
+        robot.Start(handle._transport.local_address())
+        stepper, _ = handle.Connect(simulator, connect_timeout=2.0,
+                                    stop_requested=lambda: None, say=lambda line: None)
+        simulator.Initialize()
+        try:
+            stepper.AdvanceTo(1.5)
+        except RunAborted as e:
+            return e, robot
+        return None, robot
+    finally:
+        robot.Close()
+        handle.Close()
+
+
+@pytest.mark.parametrize("speed", [0.05, 0.3])
+def test_an_arm_that_ran_on_in_an_outage_is_braked_from_where_it_stands(speed):
+    # rad/s for 0.3 s: 0.86 deg past the held command (resumed, the command pulled it
+    # back), and 5.2 deg (a following error, the command held 5 deg behind the arm).
+    error, robot = _RunWithOutage(speed, down_from=50, down_for=75)
+    assert error is not None
+    text = str(error)
+    assert "run on" in text and "past the held command" in text
+    assert "resuming would have pulled the arm back" in text
+    # After the outage every answer moves the arm on or holds it: never back.
+    after = [(cycle, q, v) for cycle, q, v in robot.answers if cycle >= 125]
+    assert len(after) >= 5
+    positions = np.array([q for _, q, _ in after])
+    assert np.all(np.diff(positions, axis=0) >= -1e-12)
+    # The first answer is one braking step on from where the arm stood, at the speed
+    # it ran on at (the held command was 5 deg behind it).
+    _, q_first, v_first = after[0]
+    arm_then = dict(robot.arm)[after[0][0] - 1]
+    assert np.all((v_first >= 0) & (v_first < speed))
+    ahead = q_first - arm_then
+    assert np.all((ahead >= -1e-9) & (ahead <= speed * 2 * PERIOD)), ahead
+    # And it ends at rest.
+    assert not np.any(after[-1][2])
+
+
+def test_a_silence_the_arm_did_not_run_on_in_resumes():
+    # At rest the whole time: a 40 ms silence (below the outage that ends a run) leaves
+    # the arm at the held command, and the run goes on.
+    error, robot = _RunWithOutage(0.0, down_from=50, down_for=10)
+    assert error is None, error
+    assert NEW_SESSION_TOLERANCE < math.radians(1.0)
