@@ -378,6 +378,57 @@ def test_a_new_session_with_the_arm_moved_ends_with_the_command_where_it_stands(
         cell.Close()
 
 
+def _WithPlanned(seqno, tm_ms, q, planned):
+    message = MakeEgmRobot(seqno=seqno, tm_ms=tm_ms, position=q)
+    message.planned.joints.joints.extend(np.rad2deg(planned).tolist())
+    return message.SerializeToString()
+
+
+def test_a_new_sessions_first_reading_its_planned_joints_contradict_is_not_gone_to():
+    # Third independent robot side: a restarted session's first reading 10 deg off on
+    # joint 1 (the controller's own planned joints where the arm was) was taken as where
+    # the arm stands (kMovedInNewSession), and the command sent it there at 108 deg/s.
+    cell = Cell(np.zeros(6), resume_after_silence=True, abort_timeout=2.0)
+    first = 10 ** 6
+    try:
+        _StartWith(cell, _Datagram(first, 40000))
+        for k in range(1, 31):
+            _At(cell, 4e-3 * k, _Datagram(first + k, 40000 + 4 * k))
+        t = 4e-3 * 30
+        for k in range(1, 6):
+            _At(cell, t + 0.012 + 4e-3 * k)
+        glitch = Q0 + np.where(np.arange(6) == 0, np.deg2rad(10.0), 0.0)
+        cell.clock.now = T0 + t + 0.3
+        _Put(cell, _WithPlanned(0, 0, glitch, Q0))
+        for k in range(3):
+            cell.clock.now = T0 + t + 0.3 + 4e-3 * k
+            cell.loop.Step()
+        _Put(cell, _WithPlanned(1, 4, glitch, Q0))
+        for _ in range(100):
+            cell.loop.Step()
+            if cell.Tick().fresh:
+                break
+        assert cell.Tick().fresh and cell.Tick().restarted
+        sent = cell.transport.counters()["sent"]
+        state, reason = cell.Supervisor()
+        context = cell.supervisor.GetMyContextFromRoot(cell.simulator.get_context())
+        assert (state, reason) == (SupervisorState.kStopped,
+                                   SupervisorReason.kReadingContradictsPlanned), (
+            cell.supervisor.Describe(context))
+        text = cell.supervisor.Describe(context)
+        assert "reading of joint 1 is 10.000 deg from its own planned position" in text
+        # Nothing goes to the robot from then on: the controller holds where it is.
+        for k in range(2, 8):
+            _Put(cell, _WithPlanned(k, 4 * k, glitch, Q0))
+            try:
+                cell.loop.Step()
+            except RuntimeError:
+                break
+        assert cell.transport.counters()["sent"] == sent
+    finally:
+        cell.Close()
+
+
 def test_a_silence_of_refused_datagrams_is_said_as_no_valid_message():
     # Independent robot side: seven-joint datagrams for 0.5 s were said as "the robot
     # was silent ... then its messages resumed", while they kept coming.

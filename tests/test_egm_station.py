@@ -48,11 +48,13 @@ class Ticked:
         self.cycle = -1
         self.Fix(reference=Q0, velocity=np.zeros(6), reported=Q0)
 
-    def Fix(self, *, reference=None, velocity=None, reported=None, running=None):
+    def Fix(self, *, reference=None, velocity=None, reported=None, running=None,
+            planned=None):
         for name, value in (("position_reference", reference),
                             ("velocity_reference", velocity),
                             ("position_reported", reported),
-                            ("robot_running", running)):
+                            ("robot_running", running),
+                            ("planned_reported", planned)):
             if value is not None:
                 self.supervisor.GetInputPort(name).FixValue(self.context, value)
 
@@ -417,6 +419,38 @@ def test_a_robot_that_stops_following_mid_run_brakes_then_goes_to_where_the_arm_
                                                [v_command] + speeds)
     assert np.all(speed_change <= 1 + 1e-9) and np.all(step_change <= 1 + 1e-9), (
         speed_change, step_change)
+
+
+@pytest.mark.parametrize("planned_off_deg, goes", [(3.0, False), (0.5, True)])
+def test_a_settled_reading_its_planned_joints_contradict_is_not_gone_to(planned_off_deg,
+                                                                         goes):
+    # Third independent robot side: a reading drifted 3 deg (inside the following
+    # bound), then a RAPID stop: the command went to the reading, and a controller that
+    # followed again drove the arm there at 52 deg/s. The controller's planned joints
+    # said the arm was 3 deg from it: the command now stays where it braked to.
+    h = Ticked()
+    h.Tick(running=RUNNING)
+    v = np.full(6, 0.1)
+    for k in range(1, 4):
+        h.Tick(reference=Q0 + v * T * k, velocity=v, reported=Q0 + v * T * (k - 1))
+    flags = RUNNING.copy()
+    flags[1] = 0.0
+    q_arm = Q0 + v * T * 3
+    reading = q_arm + np.where(np.arange(6) == 2, np.deg2rad(planned_off_deg), 0.0)
+    h.Fix(planned=q_arm)
+    # The reading drifts there over 30 cycles (120 ms) and stays, the planned joints
+    # where the arm is.
+    commands, speeds, complete = _StopAndReturn(
+        h, h.Out("position_command"), h.Out("velocity_command"),
+        flags=lambda k: flags, robot=lambda q, k: q_arm + min(k / 30, 1) * (reading - q_arm))
+    assert complete is not None
+    np.testing.assert_array_equal(speeds[-1], np.zeros(6))
+    if goes:
+        np.testing.assert_array_equal(commands[-1], reading)
+    else:
+        # At rest where the last command braked to, nowhere near the reading's joint 3.
+        assert abs(commands[-1][2] - reading[2]) > np.deg2rad(2.0)
+        assert np.max(np.abs(commands[-1] - q_arm)) < np.deg2rad(0.5)
 
 
 def test_a_robot_that_stops_far_behind_its_command_is_not_jumped_back_to():

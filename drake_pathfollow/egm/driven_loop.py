@@ -92,7 +92,7 @@ from pydrake.systems.analysis import InitializeParams
 from drake_pathfollow.control.braking import BrakeStep
 from drake_pathfollow.control.joint_vectors import NUM_JOINTS
 from drake_pathfollow.egm.messages import (
-    CollisionTriggered, MakeEgmSensor, ParseEgmRobot, egm_pb2)
+    CollisionTriggered, MakeEgmSensor, ParseEgmRobot, PlannedJoints, egm_pb2)
 from drake_pathfollow.egm.readiness import (
     NO_MESSAGE_YET, DescribeRobotReady, RobotStatusNotReadyReasons)
 from drake_pathfollow.egm.supervisor import (
@@ -673,13 +673,7 @@ class EgmDrivenLoop:
         finite, or all exactly zero (a sender that leaves them at their default)."""
         if self._pending is None:
             return None
-        planned = list(self._pending.message.planned.joints.joints)
-        if len(planned) != NUM_JOINTS:
-            return None
-        values = np.deg2rad(np.asarray(planned, dtype=float))
-        if not np.all(np.isfinite(values)) or not np.any(values):
-            return None
-        return values
+        return PlannedJoints(self._pending.message, NUM_JOINTS)
 
     def _ContinuesDrain(self, previous: Received | None, received: Received) -> bool:
         """Whether ``received`` (the newest of a drain) shows that the newest of the

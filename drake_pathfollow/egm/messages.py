@@ -40,6 +40,10 @@ class RobotStatus:
     # CollisionInfo.collsionTriggered (the protocol's spelling): the controller's
     # collision detection has triggered. False when the message does not carry it.
     collision: bool = False
+    # The controller's own planned joints (EgmRobot.planned), rad: where its reference
+    # holds the arm; None when absent, not one per joint, not finite or all exactly zero
+    # (a sender that leaves them at their default says nothing of the arm).
+    planned: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -87,6 +91,17 @@ def MakeEgmRobot(*, seqno: int, tm_ms: int, position, p_WE=None, quaternion_WE=N
     return message
 
 
+def PlannedJoints(message: EgmRobot, num_joints: int = 6) -> np.ndarray | None:
+    """RobotStatus.planned of ``message``: its planned joints in rad, or None."""
+    planned = list(message.planned.joints.joints)
+    if len(planned) != num_joints:
+        return None
+    values = np.deg2rad(np.asarray(planned, dtype=float))
+    if not np.all(np.isfinite(values)) or not np.any(values):
+        return None
+    return values
+
+
 def ParseEgmRobot(message: EgmRobot, num_joints: int = 6, *,
                   check_finite: bool = True) -> RobotStatus:
     """The SI content of an EgmRobot; ValueError naming what is missing or malformed
@@ -124,7 +139,7 @@ def ParseEgmRobot(message: EgmRobot, num_joints: int = 6, *,
         mci_state=_StateName(message, "mciState", egm_pb2.EgmMCIState.MCIStateType),
         rapid_exec_state=_StateName(message, "rapidExecState",
                                     egm_pb2.EgmRapidCtrlExecState.RapidCtrlExecStateType),
-        collision=CollisionTriggered(message))
+        collision=CollisionTriggered(message), planned=PlannedJoints(message, num_joints))
 
 
 def CollisionTriggered(message: EgmRobot) -> bool:

@@ -113,6 +113,12 @@ JUMP_ACCELERATION_FACTOR = 2.0
 # (an independent robot side: 4 deg on joint 2, the tool 27 mm, at the servo's speed
 # limit), so the run ends with the command where the arm stands (kMovedInNewSession).
 NEW_SESSION_TOLERANCE = math.radians(0.25)
+# How far a reading may be from the controller's own planned joints (EgmRobot.planned)
+# where the PC would send the arm to it, rad. At rest the planned joints are where the
+# servo holds the arm, thousandths of a degree from the reading; a reading further off
+# is not where the arm stands (an independent robot side: a first reading of a
+# restarted session 10 deg off on joint 1 was gone to, at 108 deg/s).
+PLANNED_READING_TOLERANCE = math.radians(1.0)
 # A joint's reading that stays bit-identical while its command has moved on by more than
 # this (rad), for this long (s), is frozen: a robot following with any lag ABB's
 # controllers have (10-20 ms, some 150 ms with a low-pass filter) has moved by then, and
@@ -181,6 +187,9 @@ class SupervisorReason(enum.IntEnum):
     # keeps the last speed it was sent while the link is down both ways): resuming
     # would pull it back.
     kRanOnDuringSilence = 19
+    # A reading the PC would send the arm to (a restarted session's first) that the
+    # controller's own planned joints contradict: nothing more is sent.
+    kReadingContradictsPlanned = 20
 
 
 # The stops for what the feedback or the chain got wrong. Each brakes the last command
@@ -192,7 +201,8 @@ class SupervisorReason(enum.IntEnum):
 FAULT_REASONS = (SupervisorReason.kInvalidReference, SupervisorReason.kFeedbackNotFinite,
                  SupervisorReason.kFeedbackOutOfRange, SupervisorReason.kFeedbackJump,
                  SupervisorReason.kFollowingError, SupervisorReason.kFeedbackFrozen,
-                 SupervisorReason.kStartBeyondLimit)
+                 SupervisorReason.kStartBeyondLimit,
+                 SupervisorReason.kReadingContradictsPlanned)
 
 # The stops whose readings are still sound, and are read on while the command brakes
 # (the log shows the arm, not its last reading before the stop) and waited for: the
@@ -380,6 +390,13 @@ def DescribeSupervisor(mode, robot_not_running: list[str] | None = None) -> str:
                                               "would have pulled the arm back, so its "
                                               "command was braked to rest from where it "
                                               "stood and the run ends",
+        SupervisorReason.kReadingContradictsPlanned: f"the robot's reading of joint {joint} "
+                                                     f"is {deg(value)} from its own planned "
+                                                     "position (EgmRobot.planned; more "
+                                                     f"than {deg(bound)}): the reading is "
+                                                     "not where the arm stands, and "
+                                                     "nothing more is sent to it (the "
+                                                     "controller holds where it is)",
         SupervisorReason.kStartBeyondLimit: f"the robot's first reading of joint {joint} "
                                             f"is {deg(value)}, beyond the model's limit "
                                             f"{deg(bound)}: jog it inside, or check the "
@@ -530,6 +547,8 @@ class EgmSupervisor(LeafSystem):
         self._reference = self.DeclareVectorInputPort("position_reference", n)
         self._velocity_reference = self.DeclareVectorInputPort("velocity_reference", n)
         self._reported = self.DeclareVectorInputPort("position_reported", n)
+        # Optional: the controller's planned joints, NaN where unknown.
+        self._planned = self.DeclareVectorInputPort("planned_reported", n)
         self._tick = self.DeclareVectorInputPort("tick", TICK_SIZE)
         self._robot_running = self.DeclareVectorInputPort(
             "robot_running", len(ROBOT_RUNNING_FLAGS))
@@ -826,6 +845,11 @@ class EgmSupervisor(LeafSystem):
                 far = self._BeyondLaggingCommand(
                     SupervisorReason.kRobotNotRunning, target.tolist(), q.tolist(),
                     back[_R_STOP_SPEED:].tolist(), self._settings.max_following_error)
+                # Nor where the controller's own planned joints say the arm is not
+                # (an independent robot side: a reading drifted 3 deg inside the
+                # following bound was gone to, and a controller following again drove
+                # the arm there at 52 deg/s).
+                far = far or self._ContradictsPlanned(context, target)
                 back[_R_TARGET:_R_STOP_SPEED] = target
                 back[_R_PHASE] = (_RETURN_DONE if far is not None or np.array_equal(
                     target, q) else _RETURN_MOVING)
@@ -892,6 +916,22 @@ class EgmSupervisor(LeafSystem):
         plus the command's speed times following_lag, else None."""
         return self._BeyondLaggingCommand(SupervisorReason.kMovedInNewSession, q,
                                           q_command, v_command, NEW_SESSION_TOLERANCE)
+
+    def _ContradictsPlanned(self, context, q):
+        """(kReadingContradictsPlanned, joint, distance, bound) when the controller's
+        planned joints are known and ``q`` is more than PLANNED_READING_TOLERANCE from
+        them on a joint, else None."""
+        if not self._planned.HasValue(context):
+            return None
+        planned = self._planned.Eval(context)
+        if not np.all(np.isfinite(planned)):
+            return None
+        off = np.abs(np.asarray(q, dtype=float) - planned)
+        joint = int(np.argmax(off))
+        if off[joint] > PLANNED_READING_TOLERANCE:
+            return (SupervisorReason.kReadingContradictsPlanned, joint, float(off[joint]),
+                    PLANNED_READING_TOLERANCE)
+        return None
 
     def _RanOn(self, context, q: list, q_command: list):
         """(kRanOnDuringSilence, joint, distance, bound) when a reading that ends a
@@ -968,6 +1008,16 @@ class EgmSupervisor(LeafSystem):
             if fault is not None:
                 mode.state = SupervisorState.kStopped
                 mode.reason, mode.joint, mode.value, mode.bound = fault
+                discrete_state.set_value(self._mode, mode.vector)
+                return
+            contradicted = self._ContradictsPlanned(context, q) if restarted else None
+            if contradicted is not None:
+                # A restarted session's first reading is what its first command would
+                # go to; the controller says the arm is elsewhere: nothing is sent
+                # (HasCommand false), and it holds where it is.
+                mode.anchored = 0.0
+                mode.state = SupervisorState.kStopped
+                mode.reason, mode.joint, mode.value, mode.bound = contradicted
                 discrete_state.set_value(self._mode, mode.vector)
                 return
             moved = (self._MovedInNewSession(readings[0], readings[2], readings[3])

@@ -157,6 +157,11 @@ class EgmStatusReceiver(LeafSystem):
                 name, 1, lambda context, output, field=field:
                 output.SetAtIndex(0, self._Scalar(context, field)),
                 prerequisites_of_calc=inputs)
+        # The controller's planned joints, NaN where the message gives none
+        # (RobotStatus.planned): the supervisor's second opinion on a reading it would
+        # send the arm to.
+        self.DeclareVectorOutputPort(
+            "planned_reported", n, self._CalcPlanned, prerequisites_of_calc=inputs)
         self.DeclareVectorOutputPort(
             "has_message", 1, lambda context, output: output.SetAtIndex(
                 0, 0.0 if self._Status(context) is None else 1.0),
@@ -209,6 +214,11 @@ class EgmStatusReceiver(LeafSystem):
         output.SetFromVector(
             context.get_numeric_parameter(self._initial_positions).get_value()
             if status is None else status.position)
+
+    def _CalcPlanned(self, context, output):
+        status = self._Status(context)
+        output.SetFromVector(np.full(NUM_JOINTS, np.nan) if status is None
+                             or status.planned is None else status.planned)
 
     def _CalcVelocity(self, context, output):
         status = self._Status(context)

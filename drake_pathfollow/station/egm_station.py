@@ -162,6 +162,8 @@ def MakeEgmStation(scenario: Scenario, plant: MultibodyPlant | None = None) -> D
     builder.Connect(source.get_tick_output_port(), supervisor.GetInputPort("tick"))
     builder.Connect(receiver.get_position_measured_output_port(),
                     supervisor.GetInputPort("position_reported"))
+    builder.Connect(receiver.GetOutputPort("planned_reported"),
+                    supervisor.GetInputPort("planned_reported"))
     # The supervisor stops the run when a running robot says it no longer is.
     flags = builder.AddNamedSystem("robot_running_flags",
                                    Multiplexer([1] * len(ROBOT_RUNNING_FLAGS)))

@@ -8,7 +8,8 @@ import numpy as np
 from drake_pathfollow.egm.driven_loop import (
     DescribeMalformedDrops, EgmDrivenLoop, GarbageCollectorPaused, RunAborted,
     RunInterrupted, SetRealtimePriority)
-from drake_pathfollow.egm.supervisor import SupervisorReason, SupervisorState
+from drake_pathfollow.egm.supervisor import (
+    PLANNED_READING_TOLERANCE, SupervisorReason, SupervisorState)
 from drake_pathfollow.station.egm_station import SetEgmStationInitialPositions
 from drake_pathfollow.models import RobotLimits
 from drake_pathfollow.scenario import EgmStation
@@ -332,10 +333,10 @@ class EgmStationHandle(StationHandle):
         say(f"could not bring the arm to rest within {MAX_STOP_CYCLES} robot cycles")
 
 
-# How far the robot's first reading may be from its own planned position, rad. At the
-# session's start the arm stands at a fine point, and the controller's planned joints
-# are where its servo holds it: thousandths of a degree from the reading.
-START_PLANNED_TOLERANCE = np.deg2rad(1.0)
+# How far the robot's first reading may be from its own planned position, rad: the
+# supervisor's bound (the arm stands at a fine point; the planned joints are where its
+# servo holds it, thousandths of a degree from the reading).
+START_PLANNED_TOLERANCE = PLANNED_READING_TOLERANCE
 
 
 def StartDisagreement(q, planned) -> str | None:
