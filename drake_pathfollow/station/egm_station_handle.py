@@ -356,8 +356,8 @@ def StartDisagreement(q, planned) -> str | None:
     radians = bool(np.allclose(np.rad2deg(q), planned, atol=1e-4))
     hint = (f"its feedBack.joints are in radians ({read:.4g} is {meant:.4g} deg in "
             "radians): the controller's EGM setup or its interface sends them so"
-            if radians else "feedback in other units, another joint order, or "
-            "calibration data that differ between the two?")
+            if radians else "a faulty reading, feedback in other units, another joint "
+            "order, or calibration data that differ between the two?")
     return (f"the robot's first message disagrees with itself on joint {i + 1}: its "
             f"reading (feedBack.joints) is {read:.4g} deg and its planned position "
             f"(planned.joints) {meant:.4g} deg, {np.rad2deg(off[i]):.3g} deg apart, more "
