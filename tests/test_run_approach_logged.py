@@ -80,5 +80,15 @@ def test_a_robot_stopping_during_the_approach_leaves_the_approach_logged(tmp_pat
     assert np.abs(v_command).max() > 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["samples"] == len(rows)
+    # Shaped as every run's (new-user audit: ``reasons`` was a list and the contract's
+    # keys were missing): each key null, its reason under ``reasons``.
+    from drake_pathfollow.analysis.metrics import CONTRACT_KEYS
+    assert isinstance(metrics["reasons"], dict)
+    for key in CONTRACT_KEYS:
+        assert key in metrics, key
+        if key != "path_completed":
+            assert metrics[key] is None, key
+        assert metrics["reasons"][key] == "the run stopped before the path", key
+    assert metrics["path_completed"] is False
     with np.load(out / "log.npz") as npz:
         assert len(npz["t"]) == len(rows) and np.all(npz["phase"] == 0)

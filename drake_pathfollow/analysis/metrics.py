@@ -703,6 +703,26 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
     return metrics
 
 
+# The keys DESIGN.md §6 makes every metrics.json carry.
+CONTRACT_KEYS = ("cross_track_rms_m", "cross_track_max_m", "speed_mean_mps",
+                 "speed_std_mps", "speed_max_mps", "speed_target_mps", "overshoot_m",
+                 "converged_at_s", "path_completed", "final_position_error_m",
+                 "orientation_error_max_rad", "ik_alpha_min", "tick_compute_p50_s",
+                 "tick_compute_p99_s", "realtime_factor")
+
+
+def MetricsWithoutPath(samples: int, why: str) -> dict:
+    """The metrics of a run that stopped before its path: every contract key, None
+    (path_completed False), ``reasons`` saying ``why`` of each, as ComputeMetrics's
+    dict is shaped (a Ctrl-C in the move to the start wrote ``reasons`` as a list and
+    left the keys out: new-user audit)."""
+    metrics = {key: None for key in CONTRACT_KEYS}
+    metrics["path_completed"] = False
+    metrics["samples"] = int(samples)
+    metrics["reasons"] = {key: why for key in CONTRACT_KEYS}
+    return metrics
+
+
 def WriteMetrics(metrics: dict, filename) -> Path:
     """Writes metrics as JSON (sorted keys, indent 2); NaN/inf are refused."""
     filename = Path(filename)

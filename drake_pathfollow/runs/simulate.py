@@ -15,7 +15,8 @@ from pydrake.geometry import Rgba
 from pydrake.systems.analysis import Simulator
 
 from drake_pathfollow.analysis.figures import FIGURE_NAMES, SaveFigures
-from drake_pathfollow.analysis.metrics import ComputeMetrics, WriteMetrics
+from drake_pathfollow.analysis.metrics import (
+    ComputeMetrics, MetricsWithoutPath, WriteMetrics)
 from drake_pathfollow.analysis.run_log import TEMPORARY_PREFIX, AtomicOutput, RunLog
 from drake_pathfollow.diagram import BuildPathFollowingDiagram, PathFollowingDiagram
 from drake_pathfollow.egm.driven_loop import RunInterrupted
@@ -702,8 +703,7 @@ def _RunMetrics(built, scenario, context, log, error, station_metrics, planned):
     elif error is not None or station_metrics:
         # Stopped before the path (e.g. a fault during the move to the start): no
         # tracking to judge, but what stopped it and what the station counted.
-        metrics = {"path_completed": False, "samples": int(len(log.t)),
-                   "reasons": ["the run stopped before the path"]}
+        metrics = MetricsWithoutPath(len(log.t), "the run stopped before the path")
     if metrics is not None:
         if error is not None:
             metrics["error"] = f"stopped at t = {context.get_time():.3f} s: {error}"
