@@ -87,6 +87,24 @@ def ShippedScenarioFile(name: str) -> pathlib.Path | None:
     return None
 
 
+def ShippedStudyFile(name: str) -> pathlib.Path | None:
+    """The shipped study spec called ``name`` (models/studies: ``sweep_example`` or
+    ``sweep_example.yaml``), or None, as ShippedScenarioFile: an installed wheel has
+    no benchmarks/ folder, and the README's example spec must run from it."""
+    if not name or "/" in name or "\\" in name:
+        return None
+    studies = ModelsDirectory() / "studies"
+    for candidate in (studies / name, studies / f"{name}.yaml"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def ShippedStudyNames() -> list[str]:
+    """The names of the shipped study specs (models/studies/*.yaml), sorted."""
+    return sorted(path.stem for path in (ModelsDirectory() / "studies").glob("*.yaml"))
+
+
 def ShippedScenarioNames() -> list[str]:
     """The names of the shipped scenarios (models/scenarios/*.yaml), sorted."""
     return sorted(path.stem for path in (ModelsDirectory() / "scenarios").glob("*.yaml"))

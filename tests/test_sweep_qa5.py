@@ -406,7 +406,7 @@ def test_a_field_with_no_effect_is_warned_and_the_example_sweeps_none(tmp_path):
     assert any("noise_seed" in w and "noise" in w for w in warnings), warnings
     assert not any("path.speed" in w for w in warnings)
     # The example, its commented samples in use: every field it sweeps acts.
-    text = (REPO / "benchmarks" / "sweep_example.yaml").read_text()
+    text = (REPO / "models" / "studies" / "sweep_example.yaml").read_text()
     head, tail = text.split("\n# samples:")
     text = head + "\nsamples:" + tail.replace("\n#   ", "\n  ")
     example = LoadStudySpec(_Spec(tmp_path, text, "example.yaml"))
@@ -557,3 +557,20 @@ def test_a_heading_swept_under_tool_axis_is_said_to_change_nothing(tmp_path, tra
     assert bool(said) is inert, study.warnings
     if inert:
         assert "controller.travel tool_axis does not use it" in said[0]
+
+
+def test_the_shipped_example_is_found_by_name_and_an_unknown_name_is_said(tmp_path, capsys):
+    # Third new-user round: from a wheel the README's benchmarks/sweep_example.yaml did
+    # not exist. The example ships in models/studies, and sweep takes its name.
+    from drake_pathfollow.models import ShippedStudyFile, ShippedStudyNames
+
+    assert "sweep_example" in ShippedStudyNames()
+    assert ShippedStudyFile("sweep_example") == ShippedStudyFile("sweep_example.yaml")
+    assert ShippedStudyFile("models/studies/sweep_example") is None  # a path, not a name
+    study = LoadStudySpec(ShippedStudyFile("sweep_example"))
+    assert len(study.cases) == 6
+    assert sweep.main(["no_such_study", "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert ("no_such_study: no such study spec file, nor a shipped study of that name "
+            "(sweep_example)") in err
+    assert not (tmp_path / "out").exists()

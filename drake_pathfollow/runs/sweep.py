@@ -339,7 +339,8 @@ def CheckStudyFolder(out: Path) -> None:
 def AddSweepArguments(parser: argparse.ArgumentParser) -> None:
     """The options of ``sweep``."""
     parser.add_argument("spec", type=Path, help="study spec (YAML): base scenario, grid, "
-                        "samples (see drake_pathfollow/studies/spec.py)")
+                        "samples (see drake_pathfollow/studies/spec.py); or the name of "
+                        "a shipped one (models/studies: sweep_example)")
     parser.add_argument("--out", type=Path, default=None,
                         help="study folder (default: out/sweep/<spec name>); results of "
                              "cases already in its cases/ are loaded, not run again")
@@ -408,6 +409,15 @@ def _SweepCommand(args: argparse.Namespace) -> int:
         except ValueError as e:
             print(f"{_PROGRAM}: --scheduler: {e}", file=sys.stderr)
             return 2
+    if not Path(args.spec).exists():
+        from drake_pathfollow.models import ShippedStudyFile, ShippedStudyNames
+
+        shipped = ShippedStudyFile(str(args.spec))
+        if shipped is None:
+            print(f"{_PROGRAM}: {args.spec}: no such study spec file, nor a shipped study "
+                  f"of that name ({', '.join(ShippedStudyNames())})", file=sys.stderr)
+            return 2
+        args.spec = shipped
     out_dir = args.out if args.out is not None else DefaultOutDir(args.spec)
     try:
         study = LoadStudySpec(args.spec, max_cases=max_cases, on_count=lambda name, n: print(

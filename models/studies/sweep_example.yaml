@@ -1,8 +1,8 @@
 # A small study: the converging path's convergence rate beta_s at two speeds, on one pass
 # of the blade (the shipped blade_sanding scenario, from 10 mm beside the path), 6 cases.
 #
-#   drake-pathfollow sweep benchmarks/sweep_example.yaml --out out/sweep_example
-#   (or .venv/bin/python -m drake_pathfollow.runs.sweep benchmarks/sweep_example.yaml ...)
+#   drake-pathfollow sweep sweep_example --out out/sweep_example   (a shipped spec: this file)
+#   (or drake-pathfollow sweep models/studies/sweep_example.yaml, from the repository)
 #
 # writes out/sweep_example/study.md, .csv, .json, study_<field>.png and cases/*.json.
 # Fields are dotted paths into the Scenario dataclass (drake_pathfollow/scenario.py).
