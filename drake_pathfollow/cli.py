@@ -519,6 +519,15 @@ def _TroubleCounts(metrics: dict) -> list[str]:
     limits = metrics.get("limit_events") or 0
     if limits:
         said.append(f"{limits} tick(s) at a joint or speed limit (limit_events)")
+    over = metrics.get("joint_speed_over_limit_samples") or 0
+    joint = metrics.get("joint_speed_over_limit_joint")
+    if over and joint:
+        peak = metrics["joint_speed_max_rad_s"][joint - 1]
+        limit = metrics["joint_speed_limit_rad_s"][joint - 1]
+        said.append(f"joint {joint} ran at up to {math.degrees(peak):.0f} deg/s, "
+                    f"{peak / limit:.1f} times its speed limit {math.degrees(limit):.0f} "
+                    f"deg/s, in {over} sample(s) (joint_speed_over_limit_samples): a real "
+                    "arm's drives would have stopped it; the simulated one is not capped")
     held = metrics.get("station_hold_ticks") or 0
     if held:
         said.append(f"the station held the arm for {held} tick(s) (station_hold_ticks)")

@@ -111,7 +111,7 @@ def test_push_beyond_the_effort_limits_refused_naming_the_joint_and_the_bound():
     # The bound said is the one enforced: the force of the largest magnitude the arm
     # holds in that direction (|Jᵀ F| within the effort limits where it loads the arm
     # least) is built; 1 % more is refused.
-    most = float(re.search(r"holds at most (\S+) N in that direction", message).group(1))
+    most = float(re.search(r"bear at most (\S+) N in that direction", message).group(1))
     from drake_pathfollow.systems.disturbances import PushLoadAt
 
     plan = PlanRun(scenario, check_reachable=False)

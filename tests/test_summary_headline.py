@@ -105,3 +105,31 @@ def test_failed_ik_ticks_limits_holds_and_speed_spikes_are_said(capsys):
             "(limit_events); the station held the arm for 75 tick(s) "
             "(station_hold_ticks); the tool reached 436.0 mm/s, 43.6 times the path "
             "speed (speed_max_overall_mps)") in out
+
+
+def test_a_joint_driven_past_its_speed_limit_is_counted_and_said(capsys):
+    # Third new-user round: a 150 N push (below the bound the push check refuses at)
+    # flung joint 5 at 1404 deg/s against its 320 deg/s; nothing said it. The simulated
+    # plant caps no speed: the metrics count the measured samples over the model's.
+    import math
+
+    import numpy as np
+
+    from drake_pathfollow.runs.simulate import JointSpeedExcess
+
+    limits = np.full(6, math.radians(320.0))
+    v = np.zeros((100, 6))
+    v[40:45, 4] = math.radians(1404.0)
+    v[42, 3] = -math.radians(358.0)
+    excess = JointSpeedExcess(type("Log", (), {"v": v})(), limits)
+    assert excess["joint_speed_over_limit_samples"] == 5
+    assert excess["joint_speed_over_limit_joint"] == 5
+    assert math.degrees(excess["joint_speed_max_rad_s"][3]) == 358.0
+    calm = JointSpeedExcess(type("Log", (), {"v": v * 0.1})(), limits)
+    assert calm["joint_speed_over_limit_samples"] == 0
+    assert calm["joint_speed_over_limit_joint"] is None
+    PrintSummary({**COMPLETED, **calm}, [])
+    assert "warning: " not in capsys.readouterr().out
+    PrintSummary({**COMPLETED, **excess}, [])
+    assert ("joint 5 ran at up to 1404 deg/s, 4.4 times its speed limit 320 deg/s, in 5 "
+            "sample(s) (joint_speed_over_limit_samples)") in capsys.readouterr().out

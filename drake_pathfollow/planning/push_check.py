@@ -49,8 +49,11 @@ def CheckPushLoads(plan: RunPlan) -> None:
                 f"{joint + 1} to resist {abs(least.torques[joint]):.3g} N m (Jᵀ F, where "
                 f"along the path it loads the arm least), beyond its effort limit "
                 f"{least.effort_limits[joint]:g} N m: the servo cannot hold it and the "
-                f"simulated arm is thrown off; the arm holds at most "
-                f"{np.linalg.norm(push.force) / least.ratio:.3g} N in that direction")
+                f"simulated arm is thrown off; its drives bear at most "
+                f"{np.linalg.norm(push.force) / least.ratio:.3g} N in that direction at "
+                "rest (a push below that may still throw the arm off: how far is the "
+                "servo's stiffness, and the run says a joint driven past its speed "
+                "limit)")
 
 
 def _FormatForce(force) -> str:

@@ -678,6 +678,27 @@ def CollectRun(built: PathFollowingDiagram, scenario: Scenario, context, *, out:
                             output_warnings=outputs.warnings)
 
 
+def JointSpeedExcess(log, velocity_limits) -> dict:
+    """The measured joints' speeds against the model's limits: each joint's largest
+    |v| (joint_speed_max_rad_s), the samples where any joint was faster than its limit
+    (joint_speed_over_limit_samples) and the joint furthest over it with its speed
+    (joint_speed_over_limit_joint, 1-based; None: none was). Nothing in the simulated
+    plant caps a joint's speed: a push the servo cannot hold flung joint 5 at 1404 deg/s
+    against its 320, and the run counted no limit event (new-user audit)."""
+    v = np.abs(np.asarray(log.v, dtype=float))
+    limits = np.asarray(velocity_limits, dtype=float)
+    if v.ndim != 2 or v.shape[1] != len(limits) or not len(v):
+        return {}
+    over = v > limits * (1 + 1e-6)
+    peak = np.nanmax(v, axis=0)
+    ratio = peak / limits
+    worst = int(np.argmax(ratio))
+    return {"joint_speed_max_rad_s": peak.tolist(),
+            "joint_speed_over_limit_samples": int(np.count_nonzero(over.any(axis=1))),
+            "joint_speed_over_limit_joint": worst + 1 if over.any() else None,
+            "joint_speed_limit_rad_s": limits.tolist()}
+
+
 def _FirstPushAt(scenario) -> float | None:
     """When the scenario's first push begins, s (its ``at``: the time of the log), or
     None for a run without pushes."""
@@ -700,6 +721,7 @@ def _RunMetrics(built, scenario, context, log, error, station_metrics, planned):
                                  stopping_speed=profile.stopping_speed,
                                  ramp_out_lead=getattr(built.controller, "latency_lead", 0.0),
                                  disturbed_at=_FirstPushAt(scenario))
+        metrics.update(JointSpeedExcess(log, built.limits.velocity))
     elif error is not None or station_metrics:
         # Stopped before the path (e.g. a fault during the move to the start): no
         # tracking to judge, but what stopped it and what the station counted.
