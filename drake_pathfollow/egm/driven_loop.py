@@ -1362,6 +1362,12 @@ class EgmDrivenLoop:
             for name, q in (("p50", 50), ("p99", 99), ("p999", 99.9)):
                 stats[f"response_{name}_s"] = float(np.percentile(response, q))
             stats["response_max_s"] = float(response.max())
+            # Answers sent a robot cycle or more after their message arrived: the
+            # controller's next cycle had begun on the correction before (an
+            # independent robot side counted 8-19 % of them under load, and nothing
+            # here did).
+            cycle = self.RobotCycle() or self._period
+            stats["answers_after_cycle"] = int(np.count_nonzero(response >= cycle))
         if len(self.arrival_times) > 1:
             interval = np.diff(self.arrival_times)
             for name, q in (("p50", 50), ("p99", 99), ("p999", 99.9)):

@@ -74,6 +74,28 @@ def RobotLateWarning(metrics: dict) -> str:
             "and a late PC are counted apart (egm_lost_cycles, egm_late_cycles)")
 
 
+# The share of answers sent a robot cycle or more after their message past which the
+# run warns: a controller then runs that often on the correction before, and its motion
+# is choppier (EGM.md).
+SLOW_ANSWER_SHARE = 0.01
+
+
+def SlowAnswersWarning(metrics: dict) -> str:
+    """The warning on answers sent a robot cycle or more after the message they answer
+    (egm_answers_after_cycle) when more than SLOW_ANSWER_SHARE of them, else ""."""
+    slow = metrics.get("egm_answers_after_cycle") or 0
+    ticks = metrics.get("egm_ticks") or 0
+    if not slow > SLOW_ANSWER_SHARE * max(ticks, 1):
+        return ""
+    p99 = metrics.get("egm_response_p99_s")
+    p99_text = f"; answer time p99 {1e3 * p99:.2f} ms" if p99 is not None else ""
+    return (f"warning: {slow} of {ticks} answers ({100 * slow / ticks:.1f} %) went out a "
+            f"robot cycle or more after the message they answer (egm_answers_after_cycle"
+            f"{p99_text}): the controller ran those cycles on the correction before. The "
+            "PC is too busy for its cycle: station.realtime_priority, fewer processes "
+            "beside the run, or a core of its own")
+
+
 class EgmStationHandle(StationHandle):
     """The EGM station ``diagram`` of ``config``; ``limits`` are the arm's. A first
     reading beyond them but within the feedback margin is refused before anything is
@@ -276,6 +298,9 @@ class EgmStationHandle(StationHandle):
         late_warning = RobotLateWarning(metrics)
         if late_warning:
             say(late_warning)
+        slow_warning = SlowAnswersWarning(metrics)
+        if slow_warning:
+            say(slow_warning)
         cycle_note = metrics.get("egm_robot_cycle_note")
         if cycle_note:
             say(f"warning: {cycle_note}")
