@@ -75,39 +75,42 @@ def ModelsDirectory() -> pathlib.Path:
     return directory
 
 
+def _ShippedFile(folder: str, name: str) -> pathlib.Path | None:
+    """The YAML file called ``name`` (with or without .yaml) in the models' ``folder``,
+    or None: a name with a folder in it is a path, never a shipped file's name."""
+    if not name or "/" in name or "\\" in name:
+        return None
+    directory = ModelsDirectory() / folder
+    for candidate in (directory / name, directory / f"{name}.yaml"):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _ShippedNames(folder: str) -> list[str]:
+    return sorted(path.stem for path in (ModelsDirectory() / folder).glob("*.yaml"))
+
+
 def ShippedScenarioFile(name: str) -> pathlib.Path | None:
-    """The shipped scenario called ``name`` (``helix`` or ``helix.yaml``), or None: a
-    name with a folder in it is a path, never a shipped scenario's name."""
-    if not name or "/" in name or "\\" in name:
-        return None
-    scenarios = ModelsDirectory() / "scenarios"
-    for candidate in (scenarios / name, scenarios / f"{name}.yaml"):
-        if candidate.is_file():
-            return candidate
-    return None
-
-
-def ShippedStudyFile(name: str) -> pathlib.Path | None:
-    """The shipped study spec called ``name`` (models/studies: ``sweep_example`` or
-    ``sweep_example.yaml``), or None, as ShippedScenarioFile: an installed wheel has
-    no benchmarks/ folder, and the README's example spec must run from it."""
-    if not name or "/" in name or "\\" in name:
-        return None
-    studies = ModelsDirectory() / "studies"
-    for candidate in (studies / name, studies / f"{name}.yaml"):
-        if candidate.is_file():
-            return candidate
-    return None
-
-
-def ShippedStudyNames() -> list[str]:
-    """The names of the shipped study specs (models/studies/*.yaml), sorted."""
-    return sorted(path.stem for path in (ModelsDirectory() / "studies").glob("*.yaml"))
+    """The shipped scenario called ``name`` (``helix`` or ``helix.yaml``), or None."""
+    return _ShippedFile("scenarios", name)
 
 
 def ShippedScenarioNames() -> list[str]:
     """The names of the shipped scenarios (models/scenarios/*.yaml), sorted."""
-    return sorted(path.stem for path in (ModelsDirectory() / "scenarios").glob("*.yaml"))
+    return _ShippedNames("scenarios")
+
+
+def ShippedStudyFile(name: str) -> pathlib.Path | None:
+    """The shipped study spec called ``name`` (models/studies: ``sweep_example``), or
+    None: an installed wheel has no benchmarks/ folder, and the README's example spec
+    must run from it."""
+    return _ShippedFile("studies", name)
+
+
+def ShippedStudyNames() -> list[str]:
+    """The names of the shipped study specs (models/studies/*.yaml), sorted."""
+    return _ShippedNames("studies")
 
 
 def AddDrakePathfollowPackage(parser: Parser) -> None:

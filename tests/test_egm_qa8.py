@@ -323,6 +323,18 @@ def test_a_silence_resumed_from_and_a_restarted_sequence_are_said_when_they_happ
         cell.Close()
 
 
+def _SessionThenSilence(cell, first):
+    """A session long under way (seqnos from ``first``) for 30 cycles, then silent past
+    watchdog_timeout for 5 ticks; the time of its last message, s."""
+    _StartWith(cell, _Datagram(first, 40000))
+    for k in range(1, 31):
+        _At(cell, 4e-3 * k, _Datagram(first + k, 40000 + 4 * k))
+    t = 4e-3 * 30
+    for k in range(1, 6):
+        _At(cell, t + 0.012 + 4e-3 * k)
+    return t
+
+
 @pytest.mark.parametrize("moved_deg, stops", [(4.0, True), (0.1, False)])
 def test_a_new_session_with_the_arm_moved_ends_with_the_command_where_it_stands(
         moved_deg, stops):
@@ -334,12 +346,7 @@ def test_a_new_session_with_the_arm_moved_ends_with_the_command_where_it_stands(
     cell = Cell(np.zeros(6), resume_after_silence=True, abort_timeout=2.0)
     first = 10 ** 6  # a session long under way: seqno 0 is then a far jump, not stale
     try:
-        _StartWith(cell, _Datagram(first, 40000))
-        for k in range(1, 31):
-            _At(cell, 4e-3 * k, _Datagram(first + k, 40000 + 4 * k))
-        t = 4e-3 * 30
-        for k in range(1, 6):
-            _At(cell, t + 0.012 + 4e-3 * k)
+        t = _SessionThenSilence(cell, first)
         moved = Q0 + np.where(np.arange(6) == 1, np.deg2rad(moved_deg), 0.0)
         # The new session's first datagram, refused until the next continues it: no
         # answer from then on (the held command would be the session's first reference,
@@ -391,12 +398,7 @@ def test_a_new_sessions_first_reading_its_planned_joints_contradict_is_not_gone_
     cell = Cell(np.zeros(6), resume_after_silence=True, abort_timeout=2.0)
     first = 10 ** 6
     try:
-        _StartWith(cell, _Datagram(first, 40000))
-        for k in range(1, 31):
-            _At(cell, 4e-3 * k, _Datagram(first + k, 40000 + 4 * k))
-        t = 4e-3 * 30
-        for k in range(1, 6):
-            _At(cell, t + 0.012 + 4e-3 * k)
+        t = _SessionThenSilence(cell, first)
         glitch = Q0 + np.where(np.arange(6) == 0, np.deg2rad(10.0), 0.0)
         cell.clock.now = T0 + t + 0.3
         _Put(cell, _WithPlanned(0, 0, glitch, Q0))
