@@ -77,3 +77,16 @@ def test_an_arm_that_moves_on_its_own_is_waited_for_at_most_settle_wait():
     # Read to the end: the reading of the robot's cycle at the end (its time is the
     # robot's cycles counted), not the one at the stop, drift · SETTLE_WAIT before.
     assert np.max(np.abs(measured - (Q0 + drift * ended_at))) <= 3 * drift * lockstep.PERIOD
+
+
+def test_a_servo_ringing_at_rest_is_settled_over_a_window():
+    # A servo ringing ±0.005 deg at 23 Hz moves at up to 0.013 rad/s between two
+    # readings, above SETTLED_READING_SPEED: by two readings it never settled, and the
+    # stop waited SETTLE_WAIT and said the arm still moved. Over SETTLE_WINDOW it is at
+    # rest.
+    amplitude = np.deg2rad(0.005)
+    assert 2 * np.pi * 23.0 * amplitude > SETTLED_READING_SPEED
+    robot = LagRobot(Q0, noise=0.0, ring=(amplitude, 23.0))
+    error, _, stopped_at, ended_at = _StopMidRamp(robot, 0.0)
+    assert "the arm was brought to rest and held" in str(error), error
+    assert ended_at - stopped_at < 0.5 * SETTLE_WAIT

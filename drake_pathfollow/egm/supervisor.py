@@ -127,10 +127,15 @@ FROZEN_FEEDBACK_TRAVEL = 1e-3
 FROZEN_FEEDBACK_TIME = 0.25
 
 # A kRobotNotRunning stop brakes the command to rest, then takes it to where the arm
-# stands once its readings have settled: every joint's speed between two readings
-# below this, rad/s (a resolver's noise is ~1e-5 rad a reading, 2.5e-3 rad/s at 4 ms;
-# an arm still following a braked command with a 0.1 s lag is left 1e-3 rad from it).
+# stands once its readings have settled: every joint's speed between two readings, or
+# its mean speed over SETTLE_WINDOW, below this, rad/s (an arm still following a braked command with a 0.1 s lag is left
+# 1e-3 rad from it).
 SETTLED_READING_SPEED = 1e-2
+# The readings' speed is also taken over this much time, s, not only between two of
+# them: a servo ringing ±0.005 deg at 23 Hz moves at 0.013 rad/s between two readings, and
+# noise of ±2e-5 rad a reading reads 0.01 rad/s at 4 ms; over 50 ms both are a few
+# thousandths (an independent robot side's ringing arm was never at rest by two).
+SETTLE_WINDOW = 0.05
 # ... waiting for that at most this long after the command came to rest, s: readings
 # that never settle are of an arm the controller moves itself, not to be chased.
 SETTLE_WAIT = 1.0
@@ -226,6 +231,12 @@ _TICK_STOP_REASONS = (SupervisorReason.kStopRequested,
 # The phases of a kRobotNotRunning stop (_ReturnToArm), and the slots of its state.
 _RETURN_BRAKING, _RETURN_MOVING, _RETURN_DONE = 0.0, 1.0, 2.0
 _R_PHASE, _R_REST_SINCE, _R_TARGET, _R_STOP_SPEED = 0, 1, 2, 2 + NUM_JOINTS
+
+# The slots of the settling record (_JudgeSettling).
+_S_START, _S_Q = 0, 1
+_S_VERDICT_START, _S_SETTLED, _S_JOINT, _S_SPEED = 1 + NUM_JOINTS, 2 + NUM_JOINTS, \
+    3 + NUM_JOINTS, 4 + NUM_JOINTS
+_S_SIZE = 5 + NUM_JOINTS
 
 # Rows of the frozen-feedback record (one column per joint): since when its reading
 # repeats (NaN: it changes), its command then, and since when the command has been more
@@ -567,6 +578,10 @@ class EgmSupervisor(LeafSystem):
         # too), the target, and the command's speed at the stop.
         self._return = self.DeclareDiscreteState(
             np.concatenate([[_RETURN_BRAKING], np.full(1 + 2 * n, math.nan)]))
+        # The readings accepted after a stop, judged over SETTLE_WINDOW (_JudgeSettling):
+        # the window's start time and reading, the last verdict's window start, whether
+        # it was settled, its fastest joint and that joint's speed.
+        self._settle = self.DeclareDiscreteState(np.full(_S_SIZE, math.nan))
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._Decide)
         self.DeclarePeriodicDiscreteUpdateEvent(period, command_offset, self._Command)
         for name, index in (("position_command", self._q_command),
@@ -813,6 +828,24 @@ class EgmSupervisor(LeafSystem):
         discrete_state.set_value(self._q_accepted, q)
         mode.last_accepted_time = now
         discrete_state.set_value(self._mode, mode.vector)
+        self._JudgeSettling(context, discrete_state, q, now)
+
+    def _JudgeSettling(self, context, discrete_state, q: list, now: float) -> None:
+        """Judges the readings accepted after a stop over windows of SETTLE_WINDOW: once
+        a window is that long, its verdict (every joint's mean speed over it below
+        SETTLED_READING_SPEED) replaces the last, and a new window starts at ``q``."""
+        settle = context.get_discrete_state(self._settle).get_value().copy()
+        start = settle[_S_START]
+        if math.isnan(start) or now - start >= SETTLE_WINDOW:
+            if not math.isnan(start):
+                speed = np.abs(np.asarray(q) - settle[_S_Q:_S_Q + NUM_JOINTS]) / (now - start)
+                joint = int(np.argmax(speed))
+                settle[_S_VERDICT_START] = start
+                settle[_S_SETTLED] = float(speed[joint] <= SETTLED_READING_SPEED)
+                settle[_S_JOINT], settle[_S_SPEED] = joint, speed[joint]
+            settle[_S_START] = now
+            settle[_S_Q:_S_Q + NUM_JOINTS] = q
+            discrete_state.set_value(self._settle, settle)
 
     def _ReturnToArm(self, context, discrete_state, q, v, h: float, now: float):
         """(q, v) of a kRobotNotRunning stop's command. The controller said it stopped
@@ -836,11 +869,7 @@ class EgmSupervisor(LeafSystem):
             if math.isnan(back[_R_REST_SINCE]):
                 back[_R_REST_SINCE] = now
             arm = context.get_discrete_state(self._q_accepted).get_value()
-            before = context.get_discrete_state(self._accepted_before).get_value()
-            dt = self._Mode(context).last_accepted_time - before[0]
-            settled = dt > 0 and bool(np.all(
-                np.abs(arm - before[1:]) <= SETTLED_READING_SPEED * dt))
-            if settled:
+            if self.ReadingsSettled(context, since=back[_R_REST_SINCE]):
                 target = np.clip(arm, self._lower, self._upper)
                 far = self._BeyondLaggingCommand(
                     SupervisorReason.kRobotNotRunning, target.tolist(), q.tolist(),
@@ -886,8 +915,13 @@ class EgmSupervisor(LeafSystem):
                 or context.get_time() - rest_since >= SETTLE_WAIT)
 
     def ReadingsSettled(self, context, since: float = -math.inf) -> bool:
-        """Whether the last two readings accepted, the last at ``since`` or later,
-        show every joint slower than SETTLED_READING_SPEED."""
+        """Whether the readings show every joint slower than SETTLED_READING_SPEED:
+        the last two accepted, the last at ``since`` or later (a clean arm's, at once),
+        or the readings accepted since the stop over the last SETTLE_WINDOW judged,
+        beginning at ``since`` or later (a noisy or ringing one's: _JudgeSettling)."""
+        settle = context.get_discrete_state(self._settle).get_value()
+        if settle[_S_VERDICT_START] >= since and settle[_S_SETTLED] > 0.5:
+            return True
         mode = self._Mode(context)
         if not mode.last_accepted_time >= since:
             return False
@@ -898,17 +932,12 @@ class EgmSupervisor(LeafSystem):
                                       <= SETTLED_READING_SPEED * dt))
 
     def UnsettledJoint(self, context) -> tuple[int, float] | None:
-        """(joint, speed rad/s) of the fastest joint between the last two readings
-        accepted, or None when there are not two."""
-        mode = self._Mode(context)
-        arm = context.get_discrete_state(self._q_accepted).get_value()
-        before = context.get_discrete_state(self._accepted_before).get_value()
-        dt = mode.last_accepted_time - before[0]
-        if not dt > 0:
+        """(joint, mean speed rad/s) of the fastest joint over the last SETTLE_WINDOW
+        of readings judged since the stop, or None when none was."""
+        settle = context.get_discrete_state(self._settle).get_value()
+        if math.isnan(settle[_S_VERDICT_START]):
             return None
-        speed = np.abs(arm - before[1:]) / dt
-        joint = int(np.argmax(speed))
-        return joint, float(speed[joint])
+        return int(settle[_S_JOINT]), float(settle[_S_SPEED])
 
     def _MovedInNewSession(self, q: list, q_command: list, v_command: list):
         """(kMovedInNewSession, joint, distance, bound) when the first reading of a
