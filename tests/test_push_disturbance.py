@@ -123,3 +123,35 @@ def test_push_after_the_run_is_refused_naming_it():
     with pytest.raises(ScenarioError, match=r"disturbances.pushes\[1\]: at \+ duration "
                                             r"\(100.1 s\) must be within the run"):
         BuildPathFollowingDiagram(scenario, check_reachable=False)
+
+
+
+def test_a_push_that_puts_the_foot_point_at_a_short_paths_end_does_not_end_the_path():
+    # Fourth new-user round: a 15 N push 1.6 mm into the shipped 7 mm gear flank (at
+    # 5.5 s, after its approach from 10 mm) threw the tool 27 mm off; from there the
+    # path's closest point was its end, the return to the end point latched, and the
+    # last 5.4 mm were cut as a chord 0.3-0.4 mm off the path at zero commanded speed,
+    # said as "path completed". The return latches only with the tool within
+    # RETURN_LATCH_LATERAL across the end tangent: the tool comes back onto the path and
+    # follows the rest of it at its speed.
+    from drake_pathfollow.analysis.metrics import TrackingSignals
+    from drake_pathfollow.models import ModelsDirectory
+    from drake_pathfollow.scenario import PushConfig
+
+    scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "gear_flank.yaml")
+    push = PushConfig(at=5.5, force=[0.0, 15.0, 0.0], duration=0.1, frame="path")
+    scenario.disturbances.pushes = [push]
+    result = SimulateScenario(scenario, save_figures=False)
+    m = result.metrics
+    assert m["path_completed"], m["reasons"]
+    assert m["excursion_max_m"] > 0.01  # the push threw it far off
+    log, path = result.log, result.built.path
+    # A second after the push, up to the stop: on the path within the contract's
+    # tracking bound and commanded at v (the chord ran 0.3-0.4 mm off at zero).
+    t = np.asarray(log.t)
+    sbar = np.asarray(log.sbar_c).ravel()
+    window = (t > push.at + 1.0) & (sbar < path.duration - 0.5)
+    assert np.count_nonzero(window) > 100
+    cross_track = TrackingSignals(log, path).cross_track[window]
+    assert np.max(cross_track) < 0.3e-3
+    assert np.min(np.asarray(log.speed_command).ravel()[window]) > 0.5 * path.speed

@@ -17,7 +17,7 @@ from drake_pathfollow.control.travel import (
 from drake_pathfollow.control.unit_vector import ToolAxes
 from drake_pathfollow.controllers.path_controller import (  # noqa: F401 (re-exported)
     ERROR_NAMES, ClampedFootPointRate, ControllerCommand, PathController,
-    ReturnToEndVelocity, ToolAtPathEnd)
+    RETURN_LATCH_LATERAL, LateralFromEnd, ReturnToEndVelocity, ToolAtPathEnd)
 
 
 # The look-ahead of the tool_plane feed-forwards, s of s̄ (at ṡ̄_c = 1, 10 ms of path):
@@ -240,7 +240,8 @@ class ConvergingPathController(PathController):
         else:
             command = self._ToolAxisCommand(path, sbar_c, p_DC, R_WE @ self._a_E,
                                             R_WE @ self._b_E, speed, speed_scale)
-        if (remaining_then <= 1e-9 and speed == 0.0) or self.Returning(context):
+        returning = self.Returning(context)
+        if (remaining_then <= 1e-9 and speed == 0.0) or returning:
             # The reference has stopped at the end. A tool still away from the end point
             # goes there straight: steering the travel axis onto β_s p_DC would turn the
             # tool round for one past the end. It goes on correcting until PathController
@@ -262,9 +263,11 @@ class ConvergingPathController(PathController):
                                  - path.position(sbar_c))
             V_WE = np.zeros(6)
             V_WE[3:] = ReturnToEndVelocity(path, p_then, abs(self._beta_s))
-            return ControllerCommand(V_WE=V_WE, errors=command.errors, speed=0.0,
-                                     finished=ToolAtPathEnd(path, p_WE),
-                                     travel_sign=command.travel_sign, at_end=True)
+            return ControllerCommand(
+                V_WE=V_WE, errors=command.errors, speed=0.0,
+                finished=ToolAtPathEnd(path, p_WE), travel_sign=command.travel_sign,
+                at_end=True, latch_return=(
+                    returning or LateralFromEnd(path, p_WE) <= RETURN_LATCH_LATERAL))
         return command
 
     def _ToolAxisCommand(self, path, sbar_c, p_DC, a_W, b_W, speed,

@@ -18,7 +18,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import LeafSystem, ValueProducer
 
-from drake_pathfollow.analysis.metrics import FINISH_POSITION_TOLERANCE
+from drake_pathfollow.analysis.metrics import (
+    DEFAULT_CONVERGE_THRESHOLD, FINISH_POSITION_TOLERANCE)
 from drake_pathfollow.control import vector3
 from drake_pathfollow.control.speed_profile import SpeedProfile
 from drake_pathfollow.systems.activity import IsActive
@@ -127,6 +128,35 @@ class ControllerCommand:
     # does not say, and its ``finished`` is taken once it has held on the ticks of the
     # station's latency.
     at_end: bool | None = None
+    # With ``at_end``: whether the return to the end point is latched from this tick on
+    # (PathController.Returning). False: the tool is brought towards the end point this
+    # tick, but is to be followed along the path again should its foot point leave the
+    # end (a tool pushed far off a short path mid-run, its foot point at the end while
+    # it is beside the path: ConvergingPathController).
+    latch_return: bool = True
+
+
+# How far beside the path's end, across its end tangent, the tool may be for its return
+# to the end point to be latched, m: twice what the metrics call on the path. A tool the
+# lag carried past the end is beyond it along the tangent, and within the tracking error
+# across it; one farther across was pushed off (or started beside a short path), and its
+# foot point may come back before the end as it returns (new-user audit: a 15 N push on
+# the 7 mm gear flank, 27 mm off, put the foot point at the end and latched the return:
+# the last 5.4 mm were cut as a chord, and the run said "path completed").
+RETURN_LATCH_LATERAL = 2.0 * DEFAULT_CONVERGE_THRESHOLD
+
+
+def LateralFromEnd(path, p_WE) -> float:
+    """How far the tool at ``p_WE`` is from the path's end point across the path's end
+    tangent, m."""
+    end = path.position(path.duration)
+    tangent = path.velocity(path.duration)
+    norm = float(np.linalg.norm(tangent))
+    d = np.asarray(p_WE, dtype=float) - end
+    if norm > 0.0:
+        t = tangent / norm
+        d = d - float(d @ t) * t
+    return float(np.linalg.norm(d))
 
 
 # The parts of V_WE = [ω; v].
@@ -509,7 +539,8 @@ class PathController(LeafSystem):
             ticks = ticks + 1.0 if command.finished else 0.0
             done = ticks >= self._finish_ticks
         elif command.at_end:
-            returning = 1.0
+            if command.latch_return:
+                returning = 1.0
             path = self._path_port.Eval(context)
             end = path.position(path.duration).tolist()
             offset = [p[0] - end[0], p[1] - end[1], p[2] - end[2]]
