@@ -584,9 +584,13 @@ def PrintSummary(metrics: dict, files) -> None:
     if window and duration and window[1] - window[0] < 0.25 * duration:
         # A push or a lag near the end moves the window's start (converged_at_s is the
         # last arrival): the figures above are of the run's tail, not of the job.
+        converged = metrics.get("converged_at_s")
+        start = ("the end of the ramp from rest" if converged is not None
+                 and window[0] > converged + 1e-9 else
+                 "the last time the tool came onto the path")
         print(f"  warning: the steady window is {window[1] - window[0]:.2f} s of the "
-              f"{duration:.2f} s run (from t = {window[0]:.2f} s, the last time the tool "
-              "came onto the path): the figures above are of its end only")
+              f"{duration:.2f} s run (from t = {window[0]:.2f} s, {start}): the figures "
+              "above are of its end only")
     if _LateArrival(metrics) is not None:
         # The stretch before the arrival was followed beside the path, not on it: on a
         # short path asked fast that is most of it.

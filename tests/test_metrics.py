@@ -607,6 +607,42 @@ def test_a_run_held_below_v_ramps_out_where_its_stop_bites(line):
     assert LENGTH - s[k] == pytest.approx(profile.stopping_distance, abs=cruise * TICK)
 
 
+def test_a_run_held_below_v_is_past_its_ramp_where_the_ramp_passes_its_command(line):
+    # Fourth new-user round: asked 100 mm/s, run at 71-93, the steady window began
+    # after the 100 mm/s stopping distance (150 mm of a 252 mm raster): 0.38 s of 2.53 s.
+    # Held at 20 of 50 mm/s, the ramp from rest (the stop played backwards in distance)
+    # passes 20 mm/s at r(20) from the start, where the window begins.
+    from drake_pathfollow.control.speed_profile import SpeedProfile
+
+    profile = SpeedProfile(speed=SPEED, max_acceleration=0.05, max_jerk=1.0)
+    cruise = 0.02
+    t, s, speeds = [0.0], [0.0], []
+    while s[-1] < LENGTH and len(t) < 100000:
+        speed = min(cruise, profile.stopping_speed(s[-1]),
+                    profile.stopping_speed(LENGTH - s[-1]))
+        speeds.append(speed)
+        s.append(min(s[-1] + max(speed, 1e-5) * TICK, LENGTH))
+        t.append(t[-1] + TICK)
+    speeds.append(0.0)
+    t, s = np.array(t), np.array(s)
+    log = MakeLog(t, s / SPEED, 0.0, speed_command=np.array(speeds))
+    x = 0.5
+    lo, hi = 0.0, 1.0
+    for _ in range(60):
+        x = 0.5 * (lo + hi)
+        lo, hi = (x, hi) if 3 * x * x - 2 * x ** 3 < cruise / SPEED else (lo, x)
+    r_pass = SPEED * profile.ramp_time * (x ** 3 - 0.5 * x ** 4)
+    held = ComputeMetrics(log, line, stopping_distance=profile.stopping_distance,
+                          stopping_speed=profile.stopping_speed)
+    k = int(np.searchsorted(t, held["steady_window_s"][0]))
+    assert s[k] == pytest.approx(r_pass, abs=2 * cruise * TICK)
+    assert r_pass < 0.5 * profile.stopping_distance
+    # Without the stop curve: after the 50 mm/s stopping distance.
+    plain = ComputeMetrics(log, line, stopping_distance=profile.stopping_distance)
+    k = int(np.searchsorted(t, plain["steady_window_s"][0]))
+    assert s[k] == pytest.approx(profile.stopping_distance, abs=cruise * TICK)
+
+
 def test_a_push_mid_path_is_not_an_overshoot_of_the_approach(line):
     # 2 mm off, converging in 0.5 s (no overshoot), then pushed 3 mm through the path to
     # its far side at t = 3 s: an excursion, not the approach's overshoot (it was 3 mm).

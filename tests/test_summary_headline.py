@@ -51,10 +51,16 @@ def test_the_steady_window_is_said_and_a_short_one_warned(capsys):
     assert out[1].startswith("  cross-track rms 0.0100 mm, max 0.0200 mm (over 7.40 s)")
     assert not any("steady window is" in line for line in out)
     # 8 ms of a 10 s run (a push at the end): a quarter of the run is the bar.
-    PrintSummary({**COMPLETED, "steady_window_s": [9.492, 9.5]}, [])
+    PrintSummary({**COMPLETED, "steady_window_s": [9.492, 9.5], "converged_at_s": 9.492},
+                 [])
     out = capsys.readouterr().out
     assert ("warning: the steady window is 0.01 s of the 10.00 s run (from t = 9.49 s, "
             "the last time the tool came onto the path)") in out
+    # On the path since 2.1 s: the window began where the ramp from rest ended (fourth
+    # new-user round: a capped raster's warning blamed an arrival that never happened).
+    PrintSummary({**COMPLETED, "steady_window_s": [9.0, 9.5]}, [])
+    out = capsys.readouterr().out
+    assert "(from t = 9.00 s, the end of the ramp from rest)" in out
 
 
 def test_a_short_path_says_its_duration_in_ms():

@@ -227,6 +227,18 @@ def FindWindows(signals: TrackingSignals, t, *, stopping_distance: float,
     # (to round-off: a foot point at exactly the stopping distance has ramped)
     ramped = np.flatnonzero(travelled >= stopping_distance * (1 - 1e-9))
     ramp_in_index = int(ramped[0]) if len(ramped) else count
+    if stopping_speed is not None and speed_command is not None and ramp_in_index:
+        # A run held below v (a plan, a cap) is past its ramp from rest once the ramp
+        # allows more than it was commanded: the ramp is the stop played backwards in
+        # distance, stopping_speed(travelled). The stopping distance at v put the
+        # window's start 150 mm into a 252 mm raster asked at 100 mm/s and run at 71-93
+        # (new-user audit: 0.38 s of a 2.53 s run, the warning blaming an arrival).
+        command = np.ravel(np.asarray(speed_command, dtype=float))[:ramp_in_index]
+        allowed = np.array([stopping_speed(max(float(d), 0.0))
+                            for d in travelled[:ramp_in_index]])
+        capped = np.flatnonzero((command > 0) & (allowed > (1 + 1e-3) * command))
+        if len(capped):
+            ramp_in_index = int(capped[0])
     if max(converged_index, ramp_in_index) < ramp_out_index:
         return Windows(ramp_out_index, converged_index, None, ramp_in_index)
     if converged_index < ramp_out_index:
