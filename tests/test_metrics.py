@@ -643,6 +643,30 @@ def test_a_run_held_below_v_is_past_its_ramp_where_the_ramp_passes_its_command(l
     assert s[k] == pytest.approx(profile.stopping_distance, abs=cruise * TICK)
 
 
+def test_the_speed_is_a_mean_over_time_on_uneven_samples(line):
+    # Fourth new-user round: an EGM run slowed by its holds (rows 4 ms apart, then 56 or
+    # 120 ms) said 8.35 mm/s against its 7.76 travelled: np.gradient's weights on uneven
+    # spacing, averaged per sample. The tool here runs at SPEED, stopping 120 ms every
+    # 0.5 s (one row then): distance over time is SPEED · 0.5 / 0.62.
+    t, s = [0.0], [0.0]
+    while s[-1] < 0.8 * LENGTH:
+        if len(t) % 125 == 0:
+            t.append(t[-1] + 0.12)  # held: one row 120 ms on, the tool where it was
+            s.append(s[-1])
+        t.append(t[-1] + TICK)
+        s.append(s[-1] + SPEED * TICK)
+    t, s = np.array(t), np.array(s)
+    metrics = ComputeMetrics(MakeLog(t, s / SPEED, 0.0), line, stopping_distance=0.0)
+    window = metrics["steady_window_s"]
+    inside = (t >= window[0]) & (t < window[1])
+    k = np.flatnonzero(inside)
+    travelled = (s[k[-1]] - s[k[0]]) / (t[k[-1]] - t[k[0]])
+    assert travelled < 0.85 * SPEED
+    assert metrics["speed_mean_mps"] == pytest.approx(travelled, rel=0.01)
+    # The chord over the two neighbours: nothing faster than the tool ran.
+    assert metrics["speed_max_mps"] <= SPEED * (1 + 1e-9)
+
+
 def test_a_push_mid_path_is_not_an_overshoot_of_the_approach(line):
     # 2 mm off, converging in 0.5 s (no overshoot), then pushed 3 mm through the path to
     # its far side at t = 3 s: an excursion, not the approach's overshoot (it was 3 mm).

@@ -102,7 +102,10 @@ class TrackingSignals:
 
     sbar: s̄ of the exact foot point, s (K,). foot: P̄(s̄), m (K, 3). offset: p_DC =
     p_WE − foot, m (K, 3). cross_track: |offset|, m (K,). velocity: dp_WE/dt by central
-    differences (one-sided at the two ends), m/s (K, 3). speed: |velocity|, m/s (K,).
+    differences, the chord over the two neighbours (one-sided at the two ends), m/s
+    (K, 3). speed: |velocity|, m/s (K,). weight: the time each sample stands for, s (K,):
+    half its two neighbouring intervals, the whole one at the ends (all alike at even
+    ticks, so that a weighted mean is then the plain one).
     remaining: arc length left to the path end, (duration − s̄)·v, m (K,).
     travelled: length of the tool's way from its first sample, m (K,).
     """
@@ -111,10 +114,24 @@ class TrackingSignals:
         ValidateLog(log)
         self.sbar, self.foot, self.offset = _Reproject(log, path)
         self.cross_track = np.linalg.norm(self.offset, axis=1)
-        # np.gradient is second-order central on non-uniform spacing too; its error on a
-        # smooth signal is ~|p'''| h² / 6, i.e. µm/s at 4 ms ticks.
-        self.velocity = np.gradient(np.asarray(log.p_WE, dtype=float),
-                                    np.asarray(log.t, dtype=float), axis=0)
+        # The chord over the two neighbours, not np.gradient's second-order weights on
+        # uneven spacing: an EGM log's rows are 4 ms apart, then 8, 56 or 120 ms over
+        # late cycles and holds, and those weights swung the speed there (fourth
+        # new-user round: 23.2 mm/s max where no 40 ms of the log ran above 12.2). On
+        # even ticks the two are the same central difference, error ~|p'''| h² / 6.
+        p = np.asarray(log.p_WE, dtype=float)
+        t = np.asarray(log.t, dtype=float)
+        self.velocity = np.empty_like(p)
+        self.weight = np.empty(len(t))
+        if len(t) >= 2:
+            self.velocity[1:-1] = (p[2:] - p[:-2]) / (t[2:] - t[:-2])[:, None]
+            self.velocity[0] = (p[1] - p[0]) / (t[1] - t[0])
+            self.velocity[-1] = (p[-1] - p[-2]) / (t[-1] - t[-2])
+            self.weight[1:-1] = 0.5 * (t[2:] - t[:-2])
+            self.weight[0], self.weight[-1] = t[1] - t[0], t[-1] - t[-2]
+        else:
+            self.velocity[:] = 0.0
+            self.weight[:] = 1.0
         self.speed = np.linalg.norm(self.velocity, axis=1)
         self.remaining = (path.duration - self.sbar) * path.speed
         # The tool's own way, not its foot point's: the ramp from rest is the tool's
@@ -457,12 +474,16 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
     # --- steady-window metrics ----------------------------------------------------------
     cross_track = signals.cross_track[steady]
     speed = signals.speed[steady]
+    # Means over time, not over samples: an EGM log's samples are uneven (a run slowed
+    # by its holds read as 4 % faster than asked, new-user audit).
+    weight = signals.weight[steady]
     errors = np.asarray(log.errors, dtype=float)[steady]
     Put("cross_track_rms_m", _Reduce(lambda x: math.sqrt(np.mean(x * x)), cross_track),
         steady_reason)
     Put("cross_track_max_m", _Reduce(np.max, cross_track), steady_reason)
-    Put("speed_mean_mps", _Reduce(np.mean, speed), steady_reason)
-    Put("speed_std_mps", _Reduce(np.std, speed), steady_reason)
+    Put("speed_mean_mps", _Reduce(lambda x: _WeightedMean(x, weight), speed), steady_reason)
+    Put("speed_std_mps", _Reduce(lambda x: math.sqrt(_WeightedMean(
+        (x - _WeightedMean(x, weight)) ** 2, weight)), speed), steady_reason)
     Put("speed_max_mps", _Reduce(np.max, speed), steady_reason)
     # Where the speed plan lowers the speed the commanded speed is the plan's: the share
     # of the steady window whose measured speed is within 1 % of v of the command (the
@@ -471,8 +492,8 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
     commanded = np.interp(t - command_latency, t,
                           np.asarray(log.speed_command, dtype=float).ravel())[steady]
     Put("speed_on_command_fraction",
-        _Reduce(lambda x: float(np.mean(x <= 0.01 * path.speed)), np.abs(speed - commanded)),
-        steady_reason)
+        _Reduce(lambda x: _WeightedMean((x <= 0.01 * path.speed).astype(float), weight),
+                np.abs(speed - commanded)), steady_reason)
     direction_reason = steady_reason or "the logged direction error is NaN over the window"
     Put("orientation_error_max_rad",
         _Reduce(np.nanmax, np.abs(errors[:, DIRECTION_ERROR_COLUMN])), direction_reason)
@@ -888,6 +909,11 @@ def _UnionLength(intervals) -> float:
 def _Flatten(log, name):
     value = np.asarray(getattr(log, name), dtype=float)
     return value.reshape(len(value), -1)
+
+
+def _WeightedMean(values, weight) -> float:
+    """The mean of ``values`` weighted by ``weight`` (TrackingSignals.weight)."""
+    return float(np.sum(values * weight) / np.sum(weight))
 
 
 def _Reduce(function, values):
