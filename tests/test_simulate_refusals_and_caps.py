@@ -235,3 +235,23 @@ def test_a_rate_too_slow_to_converge_within_the_margin_still_ends_the_run(tmp_pa
     # And the run ends there, the path not done (the tool never converges).
     with pytest.raises(simulate.SimulationError, match="time limit: the path was not done"):
         simulate.SimulateScenario(scenario, save_figures=False)
+
+
+def test_the_ramp_and_stop_said_are_of_the_asked_speed():
+    # Fourth new-user round: the helix asked at 1 m/s said "reaching 1 m/s and stopping
+    # again takes 9.741 m of path": 1 m/s times the ramp time of the controller's profile,
+    # which is of the plan's capped speed. At 1 m/s the ramp takes 1.5 v / a = 30 s, so
+    # ramp and stop take v T = 30 m.
+    from drake_pathfollow.control.speed_profile import SpeedProfile
+    from drake_pathfollow.diagram import BuildPathFollowingDiagram
+    from drake_pathfollow.runs.simulate import PlanSpeed
+    from drake_pathfollow.scenario import LoadScenario
+
+    scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "helix.yaml")
+    scenario.path.speed = 1.0
+    c = scenario.controller
+    planned = PlanSpeed(BuildPathFollowingDiagram(scenario, check_reachable=False), scenario)
+    ramp = SpeedProfile(1.0, c.max_acceleration, c.max_jerk).ramp_time
+    assert ramp == pytest.approx(max(1.5 / c.max_acceleration, (6.0 / c.max_jerk) ** 0.5))
+    assert f"reaching 1 m/s and stopping again takes {ramp:.4g} m of path" in planned.cap, (
+        planned.cap)

@@ -18,6 +18,7 @@ from drake_pathfollow.analysis.figures import FIGURE_NAMES, SaveFigures
 from drake_pathfollow.analysis.metrics import (
     ComputeMetrics, MetricsWithoutPath, WriteMetrics)
 from drake_pathfollow.analysis.run_log import TEMPORARY_PREFIX, AtomicOutput, RunLog
+from drake_pathfollow.control.speed_profile import SpeedProfile
 from drake_pathfollow.diagram import BuildPathFollowingDiagram, PathFollowingDiagram
 from drake_pathfollow.egm.driven_loop import RunInterrupted
 from drake_pathfollow.egm.supervisor import FormatHoldCauses, SupervisorState
@@ -342,7 +343,10 @@ def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
     profile_text = (f"the speed profile (controller.max_acceleration "
                     f"{control.max_acceleration:g} m/s², max_jerk {control.max_jerk:g} "
                     "m/s³)")
-    if bound == "ramp" and limit is not None and v * profile.ramp_time < length:
+    # Reaching v and stopping again, at the asked speed's own ramp (the controller's
+    # profile may be of the capped speed: the helix at 1 m/s said 9.7 m for 30 m).
+    ramp_and_stop = v * SpeedProfile(v, control.max_acceleration, control.max_jerk).ramp_time
+    if bound == "ramp" and limit is not None and ramp_and_stop < length:
         # The path is long enough for the ramp and the stop: what held the peak is the
         # ramp from rest meeting the plan's limit as it falls towards a drop (new-user
         # audit: the vertical stretch's "reaching 50 mm/s and stopping again takes 75 mm
@@ -353,7 +357,7 @@ def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
                + (f" towards its drop: {drop.Describe()}" if drop is not None else ""))
     elif bound == "ramp":
         cap = (f"{profile_text}: reaching {FormatSpeed(v)} and "
-               f"stopping again takes {_FormatLength(v * profile.ramp_time)} of path, the "
+               f"stopping again takes {_FormatLength(ramp_and_stop)} of path, the "
                f"path is {_FormatLength(length)}")
     elif isinstance(limit, PathSpeedLimit):
         drop = limit.NearestDrop(at / v)
