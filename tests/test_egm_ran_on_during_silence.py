@@ -1,10 +1,10 @@
 """A link down both ways while the arm moves: the controller keeps the last correction,
 speed included (EGM.md), so the arm runs on past the command the PC held meanwhile.
-When the robot's messages resume, the command must not pull the arm back (an
-independent robot side: after a 300 ms outage in the approach move joint 6 reversed
-at 17 deg/s, 0.66 deg, then went on forward); it brakes to rest from where the arm
-stands at the speed it ran on at, and the run ends saying so. A silence the arm did not
-run on in (it stood, or trailed the command) is not refused."""
+After an outage the run does not resume from (resume_after_silence false, 60 ms and
+more), the stop must not pull the arm back to the held command (an independent robot
+side: joint 6 reversed at 17 deg/s, 0.66 deg); it brakes to rest from where the arm
+stands at the speed it ran on at. A silence the run resumes from is not stopped for the
+run-on (a fourth round: 20 ms drops in the approach ended runs)."""
 
 import math
 import socket
@@ -115,7 +115,7 @@ def test_an_arm_that_ran_on_in_an_outage_is_braked_from_where_it_stands(speed):
     assert error is not None
     text = str(error)
     assert "run on" in text and "past the held command" in text
-    assert "resuming would have pulled the arm back" in text
+    assert "not pulled back to the held command" in text
     # After the outage every answer moves the arm on or holds it: never back.
     after = [(cycle, q, v) for cycle, q, v in robot.answers if cycle >= 125]
     assert len(after) >= 5

@@ -189,8 +189,8 @@ class SupervisorReason(enum.IntEnum):
     # (NEW_SESSION_TOLERANCE).
     kMovedInNewSession = 18
     # The arm ran on past the held command while the robot was silent (the controller
-    # keeps the last speed it was sent while the link is down both ways): resuming
-    # would pull it back.
+    # keeps the last speed it was sent while the link is down both ways), in an outage
+    # the run does not resume from: the stop brakes from the arm, not pulling it back.
     kRanOnDuringSilence = 19
     # A reading the PC would send the arm to (a restarted session's first) that the
     # controller's own planned joints contradict: nothing more is sent.
@@ -397,10 +397,12 @@ def DescribeSupervisor(mode, robot_not_running: list[str] | None = None) -> str:
                                               "the held command when the robot's messages "
                                               f"resumed (more than {deg(bound)}): the "
                                               "controller kept the last speed it had been "
-                                              "sent while the link was down; resuming "
-                                              "would have pulled the arm back, so its "
-                                              "command was braked to rest from where it "
-                                              "stood and the run ends",
+                                              "sent while the link was down; the run "
+                                              "does not resume from an outage "
+                                              "(resume_after_silence false), and its "
+                                              "command was braked to rest from where the "
+                                              "arm stood, not pulled back to the held "
+                                              "command",
         SupervisorReason.kReadingContradictsPlanned: f"the robot's reading of joint {joint} "
                                                      f"is {deg(value)} from its own planned "
                                                      "position (EgmRobot.planned; more "
@@ -1013,11 +1015,17 @@ class EgmSupervisor(LeafSystem):
             readings = (q.tolist(), q_accepted.tolist(), q_command.tolist(),
                         v_command.tolist())
             restarted = tick[TICK_RESTARTED] > 0.5 and not first
-            # The first reading after a silence: an arm that ran on past the held
-            # command is not a following error of the feedback (_RanOn first).
+            # The first reading after an outage the run will not resume from: an arm
+            # that ran on past the held command is not a following error of the
+            # feedback, and the stop brakes from it, not from the held command behind it
+            # (_RanOn first). A silence the run resumes from resumes as before: a stop
+            # there ended runs on 20-70 ms drops (a fourth independent robot side), and
+            # resuming from the arm needs the chain re-anchored with the command.
             after_silence = (state == SupervisorState.kHolding
                              and reason == SupervisorReason.kSilence and not first
-                             and not restarted)
+                             and not restarted and not settings.resume_after_silence
+                             and mode.peak_silence
+                             >= OUTAGE_FACTOR * settings.watchdog_timeout)
             fault = self._FeedbackFault(readings[0], readings[1],
                                         now - mode.last_accepted_time, *readings[2:],
                                         first, self._AcceptedBefore(context, mode),
