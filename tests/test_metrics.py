@@ -573,6 +573,30 @@ def test_a_foot_point_that_slides_ahead_at_the_start_has_not_ramped(line):
                                                           abs=TICK)
 
 
+def _HeldRun(speed_at):
+    """(t, s, log) of a tool on the line commanded speed_at(s) (m/s) at each tick, at
+    that speed, to the end."""
+    t, s, speeds = [0.0], [0.0], []
+    while s[-1] < LENGTH and len(t) < 100000:
+        speed = speed_at(s[-1])
+        speeds.append(speed)
+        s.append(min(s[-1] + max(speed, 1e-5) * TICK, LENGTH))
+        t.append(t[-1] + TICK)
+    speeds.append(0.0)
+    t, s = np.array(t), np.array(s)
+    return t, s, MakeLog(t, s / SPEED, 0.0, speed_command=np.array(speeds))
+
+
+def _ProfileDistanceAt(profile, speed):
+    """The distance from rest (or to it) at which the v profile is at ``speed``:
+    v T (x³ − x⁴/2) where S(x) = 3x² − 2x³ = speed / v, by bisection."""
+    lo, hi = 0.0, 1.0
+    for _ in range(60):
+        x = 0.5 * (lo + hi)
+        lo, hi = (x, hi) if 3 * x * x - 2 * x ** 3 < speed / SPEED else (lo, x)
+    return SPEED * profile.ramp_time * (x ** 3 - 0.5 * x ** 4)
+
+
 def test_a_run_held_below_v_ramps_out_where_its_stop_bites(line):
     # Asked 50 mm/s, the speed plan holds the tool at 20: the stop curve (the v profile
     # played back in distance) comes below 20 mm/s at r(20) = v T (x³ − x⁴/2), S(x) = 0.4,
@@ -581,21 +605,8 @@ def test_a_run_held_below_v_ramps_out_where_its_stop_bites(line):
 
     profile = SpeedProfile(speed=SPEED, max_acceleration=0.05, max_jerk=1.0)
     cruise = 0.02
-    t, s, speeds = [0.0], [0.0], []
-    while s[-1] < LENGTH and len(t) < 100000:
-        speed = min(cruise, profile.stopping_speed(LENGTH - s[-1]))
-        speeds.append(speed)
-        s.append(min(s[-1] + max(speed, 1e-5) * TICK, LENGTH))
-        t.append(t[-1] + TICK)
-    speeds.append(0.0)
-    t, s = np.array(t), np.array(s)
-    log = MakeLog(t, s / SPEED, 0.0, speed_command=np.array(speeds))
-    x = 0.5  # S(x) = 3x² − 2x³ = 0.4: bisection
-    lo, hi = 0.0, 1.0
-    for _ in range(60):
-        x = 0.5 * (lo + hi)
-        lo, hi = (x, hi) if 3 * x * x - 2 * x ** 3 < cruise / SPEED else (lo, x)
-    r_bite = SPEED * profile.ramp_time * (x ** 3 - 0.5 * x ** 4)
+    t, s, log = _HeldRun(lambda s: min(cruise, profile.stopping_speed(LENGTH - s)))
+    r_bite = _ProfileDistanceAt(profile, cruise)
     assert r_bite < 0.5 * profile.stopping_distance
     held = ComputeMetrics(log, line, stopping_distance=profile.stopping_distance,
                           stopping_speed=profile.stopping_speed)
@@ -616,22 +627,9 @@ def test_a_run_held_below_v_is_past_its_ramp_where_the_ramp_passes_its_command(l
 
     profile = SpeedProfile(speed=SPEED, max_acceleration=0.05, max_jerk=1.0)
     cruise = 0.02
-    t, s, speeds = [0.0], [0.0], []
-    while s[-1] < LENGTH and len(t) < 100000:
-        speed = min(cruise, profile.stopping_speed(s[-1]),
-                    profile.stopping_speed(LENGTH - s[-1]))
-        speeds.append(speed)
-        s.append(min(s[-1] + max(speed, 1e-5) * TICK, LENGTH))
-        t.append(t[-1] + TICK)
-    speeds.append(0.0)
-    t, s = np.array(t), np.array(s)
-    log = MakeLog(t, s / SPEED, 0.0, speed_command=np.array(speeds))
-    x = 0.5
-    lo, hi = 0.0, 1.0
-    for _ in range(60):
-        x = 0.5 * (lo + hi)
-        lo, hi = (x, hi) if 3 * x * x - 2 * x ** 3 < cruise / SPEED else (lo, x)
-    r_pass = SPEED * profile.ramp_time * (x ** 3 - 0.5 * x ** 4)
+    t, s, log = _HeldRun(lambda s: min(cruise, profile.stopping_speed(s),
+                                       profile.stopping_speed(LENGTH - s)))
+    r_pass = _ProfileDistanceAt(profile, cruise)
     held = ComputeMetrics(log, line, stopping_distance=profile.stopping_distance,
                           stopping_speed=profile.stopping_speed)
     k = int(np.searchsorted(t, held["steady_window_s"][0]))
