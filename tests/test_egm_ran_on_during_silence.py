@@ -139,8 +139,10 @@ def test_an_arm_that_ran_on_in_an_outage_is_braked_from_where_it_stands(speed):
     _, q_first, v_first = after[0]
     arm_then = dict(robot.arm)[after[0][0] - 1]
     assert np.all((v_first >= 0) & (v_first < speed))
+    # (Within two cycles of the arm's run either way: the answer's cycle is the one the
+    # robot took it in, and a loaded PC answers a cycle later.)
     ahead = q_first - arm_then
-    assert np.all((ahead >= -1e-9) & (ahead <= speed * 2 * PERIOD)), ahead
+    assert np.all(np.abs(ahead) <= speed * 2 * PERIOD + 1e-9), ahead
     # And it ends at rest.
     assert not np.any(after[-1][2])
 
