@@ -128,10 +128,14 @@ def test_an_arm_that_ran_on_in_an_outage_is_braked_from_where_it_stands(speed):
                     "before the outage")
     text = str(error)
     if "but resume_after_silence is false" in text:
-        # Seen under CI's load, 1 run in 12 with both cores kept busy: the outage stop
-        # at the held command, as before the run-on check (its cause not found yet;
-        # the never-back check above held).
-        pytest.skip(f"the outage stop came without the run-on check: {text}")
+        # Under load (1 run in 12-25 with the cores kept busy): the PC answers each
+        # cycle of a silence with the held command, and one of those reached the robot
+        # as the link came back, before its first reading reached the PC; this robot
+        # jumps to its answer, so the reading the PC then judged was the held command
+        # (no run-on), and the outage stop at the held command is right for it. On a
+        # real controller that answer starts the pull-back the check is for: a limit
+        # the never-back check above does not see.
+        pytest.skip(f"a silent tick's answer reached the robot first: {text}")
     assert "run on" in text and "past the held command" in text
     assert "not pulled back to the held command" in text
     # The first answer is one braking step on from where the arm stood, at the speed
