@@ -121,7 +121,7 @@ def test_a_joint_driven_past_its_speed_limit_is_counted_and_said(capsys):
 
     import numpy as np
 
-    from drake_pathfollow.runs.simulate import JointSpeedExcess
+    from drake_pathfollow.analysis.metrics import JointSpeedExcess
 
     limits = np.full(6, math.radians(320.0))
     v = np.zeros((100, 6))

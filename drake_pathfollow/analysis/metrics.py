@@ -524,10 +524,11 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
     # From the first arrival, not from converged_at_s (after the last time the tool
     # left the threshold, so at most the threshold itself before the ramp-out, whatever
     # a push did: new-user audit, 0.4988 mm said after a 49.6 mm excursion).
-    first_arrival = np.flatnonzero(signals.cross_track <= converge_threshold)
+    # The samples within the threshold: the first is the arrival.
+    arrived = np.flatnonzero(signals.cross_track <= converge_threshold)
     Put("cross_track_max_overall_m",
-        float(np.max(signals.cross_track[first_arrival[0]:])) if len(first_arrival) else None,
-        None if len(first_arrival) else (
+        float(np.max(signals.cross_track[arrived[0]:])) if len(arrived) else None,
+        None if len(arrived) else (
             f"the tool never converged: its cross-track error never came down to "
             f"{converge_threshold:g} m"))
     Put("speed_max_overall_mps", float(np.max(signals.speed)))
@@ -554,8 +555,6 @@ def ComputeMetrics(log: RunLog, path, *, stopping_distance: float,
     initial_distance = float(np.linalg.norm(initial_offset))
     metrics["initial_offset_m"] = initial_distance
     start_sbar = slid if initial_offset is start_offset else float(signals.sbar[0])
-    # The samples within the threshold: the first is the arrival.
-    arrived = np.flatnonzero(signals.cross_track <= converge_threshold)
     if initial_distance <= converge_threshold:
         # A start already on the path (within the threshold): p_DC(0) is then the start
         # pose's rounding (µm), its direction arbitrary, and the "far side" would only
@@ -909,6 +908,27 @@ def _UnionLength(intervals) -> float:
 def _Flatten(log, name):
     value = np.asarray(getattr(log, name), dtype=float)
     return value.reshape(len(value), -1)
+
+
+def JointSpeedExcess(log, velocity_limits) -> dict:
+    """The measured joints' speeds against the model's limits: each joint's largest
+    |v| (joint_speed_max_rad_s), the samples where any joint was faster than its limit
+    (joint_speed_over_limit_samples) and the joint furthest over it with its speed
+    (joint_speed_over_limit_joint, 1-based; None: none was). Nothing in the simulated
+    plant caps a joint's speed: a push the servo cannot hold flung joint 5 at 1404 deg/s
+    against its 320, and the run counted no limit event (new-user audit)."""
+    v = np.abs(np.asarray(log.v, dtype=float))
+    limits = np.asarray(velocity_limits, dtype=float)
+    if v.ndim != 2 or v.shape[1] != len(limits) or not len(v):
+        return {}
+    over = v > limits * (1 + 1e-6)
+    peak = np.nanmax(v, axis=0)
+    ratio = peak / limits
+    worst = int(np.argmax(ratio))
+    return {"joint_speed_max_rad_s": peak.tolist(),
+            "joint_speed_over_limit_samples": int(np.count_nonzero(over.any(axis=1))),
+            "joint_speed_over_limit_joint": worst + 1 if over.any() else None,
+            "joint_speed_limit_rad_s": limits.tolist()}
 
 
 def _WeightedMean(values, weight) -> float:

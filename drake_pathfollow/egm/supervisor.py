@@ -737,14 +737,14 @@ class EgmSupervisor(LeafSystem):
 
     # --- the checks ------------------------------------------------------------------
 
-    def _FeedbackFault(self, q, q_accepted, dt_accepted, q_command, v_command,
-                       first: bool, before=None, asked=None, restarted: bool = False,
-                       following: bool = True):
-        """(reason, joint, value, bound) of the first thing wrong with a reading, or
-        None (the vectors as lists of floats). ``restarted``: the first reading of a
-        session the controller restarted, which continues no earlier reading (no jump
-        from them, and _MovedInNewSession judges its distance from the command).
-        ``following`` False: no following-error check (the caller's to make)."""
+    def _FeedbackFault(self, q, q_accepted, dt_accepted, first: bool, before=None,
+                       asked=None, restarted: bool = False):
+        """(reason, joint, value, bound) of the first thing wrong with a reading by
+        itself, or None (the vectors as lists of floats): not finite, beyond the limits,
+        a jump. Its distance from the command is the caller's (_FollowingFault), after
+        the run-on check. ``restarted``: the first reading of a session the controller
+        restarted, which continues no earlier reading (no jump from them, and
+        _MovedInNewSession judges its distance from the command)."""
         absurd = self._AbsurdReading(q)
         if absurd is not None or restarted:
             return absurd
@@ -761,11 +761,13 @@ class EgmSupervisor(LeafSystem):
                     return SupervisorReason.kStartBeyondLimit, i, q[i], upper[i]
             return None
         if math.isfinite(dt_accepted):
-            jump = self._JumpFault(q, q_accepted, dt_accepted, before, asked)
-            if jump is not None:
-                return jump
-        if not following:
-            return None
+            return self._JumpFault(q, q_accepted, dt_accepted, before, asked)
+        return None
+
+    def _FollowingFault(self, q, q_command, v_command):
+        """(kFollowingError, joint, value, bound) of a reading farther from its command
+        than max_following_error plus the command's speed times following_lag, or
+        None."""
         return self._BeyondLaggingCommand(SupervisorReason.kFollowingError, q, q_command,
                                           v_command, self._settings.max_following_error)
 
@@ -979,6 +981,12 @@ class EgmSupervisor(LeafSystem):
             return SupervisorReason.kRanOnDuringSilence, joint, worst, NEW_SESSION_TOLERANCE
         return None
 
+    def _StopWith(self, discrete_state, mode, stop) -> None:
+        """Stops with ``stop``, (reason, joint, value, bound), into the mode state."""
+        mode.state = SupervisorState.kStopped
+        mode.reason, mode.joint, mode.value, mode.bound = stop
+        discrete_state.set_value(self._mode, mode.vector)
+
     def _NotRunningBits(self, context) -> int:
         """The ROBOT_RUNNING_FLAGS the newest message says are off, as bits (0: running;
         0 too when the input is not connected)."""
@@ -1027,25 +1035,20 @@ class EgmSupervisor(LeafSystem):
                              and mode.peak_silence
                              >= OUTAGE_FACTOR * settings.watchdog_timeout)
             fault = self._FeedbackFault(readings[0], readings[1],
-                                        now - mode.last_accepted_time, *readings[2:],
-                                        first, self._AcceptedBefore(context, mode),
-                                        self._AskedSpeed(context), restarted,
-                                        following=not after_silence)
+                                        now - mode.last_accepted_time, first,
+                                        self._AcceptedBefore(context, mode),
+                                        self._AskedSpeed(context), restarted)
             ran_on = (self._RanOn(context, readings[0], readings[2])
                       if after_silence and fault is None else None)
-            if after_silence and fault is None and ran_on is None:
-                fault = self._BeyondLaggingCommand(
-                    SupervisorReason.kFollowingError, readings[0], readings[2],
-                    readings[3], self._settings.max_following_error)
+            if fault is None and ran_on is None and not first and not restarted:
+                fault = self._FollowingFault(readings[0], readings[2], readings[3])
             if fault is None and not first:
                 frozen = context.get_discrete_state(self._frozen).get_value().tolist()
                 fault = self._FrozenFault(frozen, *readings, now,
                                           mode.last_accepted_time)
                 discrete_state.set_value(self._frozen, frozen)
             if fault is not None:
-                mode.state = SupervisorState.kStopped
-                mode.reason, mode.joint, mode.value, mode.bound = fault
-                discrete_state.set_value(self._mode, mode.vector)
+                self._StopWith(discrete_state, mode, fault)
                 return
             contradicted = self._ContradictsPlanned(context, q) if restarted else None
             if contradicted is not None:
@@ -1053,9 +1056,7 @@ class EgmSupervisor(LeafSystem):
                 # go to; the controller says the arm is elsewhere: nothing is sent
                 # (HasCommand false), and it holds where it is.
                 mode.anchored = 0.0
-                mode.state = SupervisorState.kStopped
-                mode.reason, mode.joint, mode.value, mode.bound = contradicted
-                discrete_state.set_value(self._mode, mode.vector)
+                self._StopWith(discrete_state, mode, contradicted)
                 return
             moved = (self._MovedInNewSession(readings[0], readings[2], readings[3])
                      if restarted else None)
@@ -1063,9 +1064,7 @@ class EgmSupervisor(LeafSystem):
                 # A sound reading of where the arm stands: the command goes there
                 # (_Command).
                 discrete_state.set_value(self._q_accepted, q)
-                mode.state = SupervisorState.kStopped
-                mode.reason, mode.joint, mode.value, mode.bound = moved
-                discrete_state.set_value(self._mode, mode.vector)
+                self._StopWith(discrete_state, mode, moved)
                 return
             if ran_on is not None:
                 # The command brakes from the arm's own state, its position and its
@@ -1082,9 +1081,7 @@ class EgmSupervisor(LeafSystem):
                 discrete_state.set_value(self._q_command, np.clip(q, self._lower,
                                                                   self._upper))
                 discrete_state.set_value(self._v_command, v_arm)
-                mode.state = SupervisorState.kStopped
-                mode.reason, mode.joint, mode.value, mode.bound = ran_on
-                discrete_state.set_value(self._mode, mode.vector)
+                self._StopWith(discrete_state, mode, ran_on)
                 return
             discrete_state.set_value(self._q_accepted, q)
             if not first:

@@ -16,7 +16,7 @@ from pydrake.systems.analysis import Simulator
 
 from drake_pathfollow.analysis.figures import FIGURE_NAMES, SaveFigures
 from drake_pathfollow.analysis.metrics import (
-    ComputeMetrics, MetricsWithoutPath, WriteMetrics)
+    ComputeMetrics, JointSpeedExcess, MetricsWithoutPath, WriteMetrics)
 from drake_pathfollow.analysis.run_log import TEMPORARY_PREFIX, AtomicOutput, RunLog
 from drake_pathfollow.control.speed_profile import SpeedProfile
 from drake_pathfollow.diagram import BuildPathFollowingDiagram, PathFollowingDiagram
@@ -680,27 +680,6 @@ def CollectRun(built: PathFollowingDiagram, scenario: Scenario, context, *, out:
     return SimulationResult(log=log, metrics=metrics, built=built, files=outputs.files,
                             write_failures=outputs.failures,
                             output_warnings=outputs.warnings)
-
-
-def JointSpeedExcess(log, velocity_limits) -> dict:
-    """The measured joints' speeds against the model's limits: each joint's largest
-    |v| (joint_speed_max_rad_s), the samples where any joint was faster than its limit
-    (joint_speed_over_limit_samples) and the joint furthest over it with its speed
-    (joint_speed_over_limit_joint, 1-based; None: none was). Nothing in the simulated
-    plant caps a joint's speed: a push the servo cannot hold flung joint 5 at 1404 deg/s
-    against its 320, and the run counted no limit event (new-user audit)."""
-    v = np.abs(np.asarray(log.v, dtype=float))
-    limits = np.asarray(velocity_limits, dtype=float)
-    if v.ndim != 2 or v.shape[1] != len(limits) or not len(v):
-        return {}
-    over = v > limits * (1 + 1e-6)
-    peak = np.nanmax(v, axis=0)
-    ratio = peak / limits
-    worst = int(np.argmax(ratio))
-    return {"joint_speed_max_rad_s": peak.tolist(),
-            "joint_speed_over_limit_samples": int(np.count_nonzero(over.any(axis=1))),
-            "joint_speed_over_limit_joint": worst + 1 if over.any() else None,
-            "joint_speed_limit_rad_s": limits.tolist()}
 
 
 def _FirstPushAt(scenario) -> float | None:

@@ -384,7 +384,7 @@ def RunSweepCommand(args: argparse.Namespace) -> int:
 
 
 def _SweepCommand(args: argparse.Namespace) -> int:
-    from drake_pathfollow.studies.engine import CheckSchedulerAddress, NoWorkers
+    from drake_pathfollow.studies.engine import CheckSchedulerAddress, NoWorkers, RemoveMade
 
     if args.workers is not None and args.workers < 1:
         print(f"{_PROGRAM}: --workers must be >= 1, got {args.workers}", file=sys.stderr)
@@ -447,7 +447,7 @@ def _SweepCommand(args: argparse.Namespace) -> int:
                                  workers=args.workers, fresh=args.fresh,
                                  worker_wait=worker_wait)
     except ConnectionError as e:
-        _RemoveMade(made)
+        RemoveMade(made)
         print(f"{_PROGRAM}: {e}", file=sys.stderr)
         return 2
     except NoWorkers as e:
@@ -478,20 +478,6 @@ def _SweepCommand(args: argparse.Namespace) -> int:
     for record in broken:
         print(f"  {record['label']}: {record['error'].splitlines()[0]}", file=sys.stderr)
     return 1 if broken else 0
-
-
-def _RemoveMade(made: list[Path]) -> None:
-    """Takes away the stamp and the folders of ``made`` (those that did not exist
-    before), the folders only while empty: nothing that ran is removed."""
-    for path in reversed(made):
-        try:
-            if path.is_dir():
-                if not any(path.iterdir()):
-                    path.rmdir()
-            else:
-                path.unlink(missing_ok=True)
-        except OSError:
-            pass
 
 
 def _Replaced(folder: Path | None) -> str:

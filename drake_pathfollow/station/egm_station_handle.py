@@ -358,23 +358,17 @@ class EgmStationHandle(StationHandle):
         say(f"could not bring the arm to rest within {MAX_STOP_CYCLES} robot cycles")
 
 
-# How far the robot's first reading may be from its own planned position, rad: the
-# supervisor's bound (the arm stands at a fine point; the planned joints are where its
-# servo holds it, thousandths of a degree from the reading).
-START_PLANNED_TOLERANCE = PLANNED_READING_TOLERANCE
-
-
 def StartDisagreement(q, planned) -> str | None:
     """Why the first message's reading ``q`` cannot be where the arm stands, its own
     ``planned`` joints (rad; None: not sent) saying otherwise by more than
-    START_PLANNED_TOLERANCE on a joint; None when they agree. The first answer would
+    PLANNED_READING_TOLERANCE on a joint; None when they agree. The first answer would
     send the arm to the reading (an independent robot side: feedback in radians, the
     arm at 30 deg on joint 5 was sent to 0.52 deg and slewed there at 226 deg/s)."""
     if planned is None:
         return None
     off = np.abs(np.asarray(q, dtype=float) - planned)
     i = int(np.argmax(off))
-    if not off[i] > START_PLANNED_TOLERANCE:
+    if not off[i] > PLANNED_READING_TOLERANCE:
         return None
     read, meant = np.rad2deg(q[i]), np.rad2deg(planned[i])
     # Feedback written in radians reads, as degrees, as the planned angles in radians.
@@ -386,7 +380,7 @@ def StartDisagreement(q, planned) -> str | None:
     return (f"the robot's first message disagrees with itself on joint {i + 1}: its "
             f"reading (feedBack.joints) is {read:.4g} deg and its planned position "
             f"(planned.joints) {meant:.4g} deg, {np.rad2deg(off[i]):.3g} deg apart, more "
-            f"than the {np.rad2deg(START_PLANNED_TOLERANCE):g} deg of an arm at rest: "
+            f"than the {np.rad2deg(PLANNED_READING_TOLERANCE):g} deg of an arm at rest: "
             f"{hint} (nothing was sent to the robot: the first answer would have sent "
             "the arm to the reading)")
 

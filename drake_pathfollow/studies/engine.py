@@ -351,6 +351,20 @@ def CheckSchedulerAddress(address: str) -> str:
     return f"{scheme}://{match['host']}:{int(port)}"
 
 
+def RemoveMade(made: list[Path]) -> None:
+    """Takes away what a study made before anything ran, ``made`` in the order made:
+    the folders only while empty, the files (a stamp) as they are; nothing that ran."""
+    for path in reversed(made):
+        try:
+            if path.is_dir():
+                if not any(path.iterdir()):
+                    path.rmdir()
+            else:
+                path.unlink(missing_ok=True)
+        except OSError:
+            pass
+
+
 def _ProbeScheduler(address: str, timeout_s: float) -> None:
     """ConnectionError at once for a scheduler address whose host has no address or
     where nothing listens (the connection refused); Dask itself retries those until its
@@ -637,9 +651,7 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
         except ConnectionError:
             # Nothing ran: the folders this call made are taken away again, empty
             # (new-user audit: a refused --scheduler left an empty cases/ behind).
-            for folder in reversed(made):
-                if folder.is_dir() and not any(folder.iterdir()):
-                    folder.rmdir()
+            RemoveMade(made)
             raise
         futures = {}
         quiet = _QuietOnInterrupt()
