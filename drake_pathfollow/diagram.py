@@ -193,6 +193,8 @@ def BuildPathFollowingDiagram(scenario: Scenario, *, meshcat=None,
     #    arm), a controller that ramps its speed in again afterwards, the joint move (it
     #    goes on from where its command stopped).
     ConnectHold(builder, hold, chain, move)
+    if plan.station.hold == "follow_command":
+        ConnectStationCommand(builder, station, chain, move)
 
     # 7. The recorder: the true pose, which the metrics judge, and the chain's signals.
     ConnectRecorder(builder, recorder, station, chain, commands)
@@ -404,6 +406,17 @@ def ConnectHold(builder: DiagramBuilder, hold: OutputPort, chain: ControlChain,
         builder.Connect(hold, chain.controller.get_hold_input_port())
     if move is not None:
         builder.Connect(hold, move.get_hold_input_port())
+
+
+def ConnectStationCommand(builder: DiagramBuilder, station: Diagram, chain: ControlChain,
+                          move: JointMoveSource | None) -> None:
+    """The station's own command to the diff IK and the joint move, which take it while
+    the station holds the arm (hold "follow_command")."""
+    for kind in ("position", "velocity"):
+        commanded = station.GetOutputPort(f"{kind}_commanded")
+        builder.Connect(commanded, chain.diff_ik.GetInputPort(f"station_{kind}_command"))
+        if move is not None:
+            builder.Connect(commanded, move.GetInputPort(f"station_{kind}_command"))
 
 
 def ConnectChainActivity(builder: DiagramBuilder, selector: CommandSelector,

@@ -566,6 +566,52 @@ def test_hold_brakes_the_command_to_rest(robot):
     np.testing.assert_allclose(position_after, position, rtol=0, atol=1e-14)
 
 
+def test_hold_follow_command_brakes_from_the_station_command_not_its_own(robot):
+    # hold="follow_command" (the EGM station's): while held, each update is one braking
+    # step (a·h per period, as above) from the station's own command as it stands, the
+    # command the station's supervisor makes next; not from the diff IK's own state.
+    # Where the supervisor re-anchored its command (an arm that ran on through a
+    # silence, 0.02 rad ahead on joint 1 at 0.2 rad/s), the diff IK goes there too, and
+    # is released where the station's command came to rest.
+    dik = MakeSystem(robot, hold="follow_command")
+    context = dik.CreateDefaultContext()
+    dik.SetInitialPositions(context, Q_GENERIC, velocity_command=np.full(6, 0.05))
+    dik.get_hold_input_port().FixValue(context, [1.0])
+    FixInputs(dik, context, np.zeros(6), Q_GENERIC - 0.05)
+    q_station = Q_GENERIC + np.array([0.02, 0.0, 0.0, 0.0, 0.0, 0.0])
+    v_station = np.array([0.2, 0.0, 0.0, 0.0, 0.0, 0.0])
+    for expected_speed in (0.14, 0.08, 0.02, 0.0):
+        dik.get_station_position_command_input_port().FixValue(context, q_station)
+        dik.get_station_velocity_command_input_port().FixValue(context, v_station)
+        Step(dik, context)
+        velocity, position, alpha, status = Outputs(dik, context)
+        assert status == DifferentialIKStatus.kHeldByStation and alpha == 0.0
+        np.testing.assert_allclose(velocity, expected_speed * np.eye(6)[0], rtol=0,
+                                   atol=1e-15)
+        np.testing.assert_allclose(position, q_station + PERIOD * velocity, rtol=0,
+                                   atol=1e-15)
+        # The station makes the same step (its supervisor brakes by the same law).
+        q_station, v_station = position.copy(), velocity.copy()
+    # 0.02 rad + 4 ms × (0.14 + 0.08 + 0.02) rad/s from Q_GENERIC on joint 1.
+    assert position[0] - Q_GENERIC[0] == pytest.approx(0.02 + PERIOD * 0.24, abs=1e-15)
+    dik.get_hold_input_port().FixValue(context, [0.0])
+    FixInputs(dik, context, np.zeros(6), Q_GENERIC - 0.05)
+    Step(dik, context)
+    _, position_after, _, status = Outputs(dik, context)
+    assert status == DifferentialIKStatus.kSolutionFound
+    np.testing.assert_allclose(position_after, q_station, rtol=0, atol=1e-14)
+
+
+def test_hold_follow_command_needs_the_station_command(robot):
+    dik = MakeSystem(robot, hold="follow_command")
+    context = dik.CreateDefaultContext()
+    dik.SetInitialPositions(context, Q_GENERIC)
+    dik.get_hold_input_port().FixValue(context, [1.0])
+    FixInputs(dik, context, np.zeros(6), Q_GENERIC)
+    with pytest.raises(RuntimeError, match="station_position_command"):
+        Step(dik, context)
+
+
 def test_hold_brake_stops_at_a_position_limit(robot):
     # Braking from 0.1 rad/s 0.1 mrad inside joint 3's upper limit: the first step
     # (0.04 rad/s · 4 ms = 0.16 mrad) would cross it, and the position command is
@@ -736,6 +782,9 @@ def test_a_hold_after_a_long_gap_brakes_over_the_whole_gap_as_the_supervisor(rob
     gap = 14
     context.SetTime(gap * PERIOD)
     dik.get_hold_input_port().FixValue(context, [1.0])
+    # The station's command as the hold begins: the last one it was sent.
+    dik.get_station_position_command_input_port().FixValue(context, q_before)
+    dik.get_station_velocity_command_input_port().FixValue(context, v_before)
     Step(dik, context)
     velocity, position, _, status = Outputs(dik, context)
     q_expected, v_expected = BrakeStep(q_before, v_before, robot.limits.acceleration,

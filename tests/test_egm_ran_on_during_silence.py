@@ -147,6 +147,15 @@ def test_an_arm_that_ran_on_in_an_outage_is_braked_from_where_it_stands(speed):
     # robot took it in, and a loaded PC answers a cycle later.)
     ahead = q_first - arm_then
     assert np.all(np.abs(ahead) <= speed * 2 * PERIOD + 1e-9), ahead
+    # Braking from that speed within the acceleration limits: one robot cycle's worth
+    # at the first answer (braked over the silence's cycles, 0.3 rad/s came to rest in
+    # one cycle, 5 times the limit's 0.06 rad/s per cycle on joint 1), then a cycle's a
+    # cycle.
+    from test_egm_end_to_end import LIMITS
+    step = np.asarray(LIMITS.acceleration) * PERIOD
+    assert np.all(v_first >= np.asarray(v_last) - 1.5 * step - 1e-9), (v_last, v_first)
+    for (c0, _, v0), (c1, _, v1) in zip(after, after[1:]):
+        assert np.all(np.abs(np.asarray(v1) - v0) <= 1.01 * step * (c1 - c0) + 1e-9)
     # And it ends at rest.
     assert not np.any(after[-1][2])
 

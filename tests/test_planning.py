@@ -209,7 +209,7 @@ def test_without_the_curvature_limit_the_speed_is_constant():
                                robot_driven=False)),
     # Up to the abort (1 s = 250 cycles): the supervisor brakes over the whole gap.
     ("!EgmStation {max_missed_cycles: 7, max_joint_speed: 1.0}",
-     dict(joint_speed_cap=1.0, hold="brake", max_step_periods=251,
+     dict(joint_speed_cap=1.0, hold="follow_command", max_step_periods=251,
           bookkeeping_fraction=0.55, robot_driven=True)),
 ])
 def test_station_profiles(station, expected):

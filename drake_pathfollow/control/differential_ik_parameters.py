@@ -19,7 +19,7 @@ from drake_pathfollow.control.joint_vectors import CheckJointVector
 
 SOLVER_NAMES = ("auto", "drake", "mathematical_program")
 FALLBACKS = ("closest", "brake")
-HOLD_MODES = ("follow_measurement", "brake")
+HOLD_MODES = ("follow_measurement", "brake", "follow_command")
 JACOBIAN_AT = ("command", "midpoint", "measured")
 
 
@@ -84,7 +84,7 @@ class DifferentialIKParameters:
             raise ValueError(f"fallback '{self.fallback}' is not one of closest, brake")
         if self.hold not in HOLD_MODES:
             raise ValueError(
-                f"hold '{self.hold}' is not one of follow_measurement, brake")
+                f"hold '{self.hold}' is not one of {', '.join(HOLD_MODES)}")
         max_step_periods = self.max_step_periods
         if not (isinstance(max_step_periods, int) and max_step_periods >= 1):
             raise ValueError(f"max_step_periods must be an integer >= 1, got "

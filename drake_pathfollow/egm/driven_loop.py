@@ -444,6 +444,8 @@ class EgmDrivenLoop:
         self._cycle_at_message = None
         self._silent_ticks = 0
         self._next_silent_tick = None
+        self._silence_ending = False
+        self._resumed_from_arm = 0
         self._stop_signal = None
         # The stop the ticks carry (a SupervisorReason code, 0: none), and what the run
         # or the loop said of its own stop (None: a signal's).
@@ -965,6 +967,9 @@ class EgmDrivenLoop:
         restarted = (before is not None
                      and snapshot[_RESYNCHRONISED] > before[_RESYNCHRONISED])
         self._SayResumed(received, cycle, restarted)
+        # The supervisor judges this message in the coming tick: whether the arm ran on
+        # over the silence, and the run resumes from it (_SayResumedFromArm).
+        self._silence_ending = bool(self._silent_ticks)
         # What a silence's text compares with (refusals since): an array copy, named
         # only if a silence is described.
         self._counters_at_message = snapshot
@@ -1034,6 +1039,16 @@ class EgmDrivenLoop:
                 f" s: seqno {received.seqno} after {self._last_seqno} (a new EGM "
                 "session?); the run follows it on")
 
+    def _SayResumedFromArm(self, supervisor_context) -> None:
+        """Says, when it happens, that the supervisor re-anchored its command where an
+        arm that ran on through a silence stands (EgmSupervisor.DescribeResumedFromArm),
+        once per such silence."""
+        count = self._supervisor.Counts(supervisor_context)["resumed_from_arm"]
+        if count > self._resumed_from_arm:
+            self._resumed_from_arm = count
+            if self._say is not None:
+                self._say(self._supervisor.DescribeResumedFromArm(supervisor_context))
+
     def _Judged(self, received: Received, cycle: int, restarted: bool = False):
         """The message a tick's supervisor judges: the first of those superseded in the
         drain (received.older) that it would stop on had it been the newest — a joint
@@ -1102,6 +1117,9 @@ class EgmDrivenLoop:
         simulator.AdvanceTo((cycle + _SEND_POINT) * self._period)
         self._cycle = cycle
         supervisor_context = self._supervisor.GetMyContextFromRoot(context)
+        if self._silence_ending:
+            self._silence_ending = False
+            self._SayResumedFromArm(supervisor_context)
         # A fresh tick's counters were taken as its message was read (_counters_at_message).
         new_sequence = self._NewSequenceRefused(
             self._counters_at_message if tick.fresh else self._transport.CounterSnapshot())

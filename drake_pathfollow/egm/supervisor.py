@@ -309,10 +309,15 @@ class _ModeView:
     missed_hold = _Slot(14)  # most unanswered cycles in a row of this hold
     last_hold_reason = _Slot(15)  # SupervisorReason the latest hold began on
     last_hold_time = _Slot(16)  # when it began, s
+    # Silences resumed from where the arm had run on to (_RanOn), and the latest's
+    # farthest joint and its distance past the held command, rad.
+    resumed_from_arm = _Slot(17)
+    ran_on_joint = _Slot(18)
+    ran_on_value = _Slot(19)
     # Holds entered per cause (_HOLD_CAUSES' order, HOLD_CAUSE_SLOTS): a line said after
     # several holds names every cause, not only the latest's (CI: a silence on the path
     # followed by a hold of a loaded PC was said as the PC's alone).
-    SIZE = 21
+    SIZE = 24
 
     def __init__(self, vector):
         self.vector = vector
@@ -323,7 +328,8 @@ class _ModeView:
         mode.state = SupervisorState.kHolding
         mode.reason = SupervisorReason.kNoMessageYet
         for name in ("wait_start", "joint", "value", "bound", "last_accepted_time",
-                     "last_command_time", "last_hold_time"):
+                     "last_command_time", "last_hold_time", "ran_on_joint",
+                     "ran_on_value"):
             setattr(mode, name, math.nan)
         return mode
 
@@ -431,9 +437,9 @@ _HOLD_CAUSES = {
 
 
 # The mode's slots counting each cause's holds (after _ModeView's named ones, the last
-# of which is slot 16).
-HOLD_CAUSE_SLOTS = {reason: 17 + i for i, reason in enumerate(_HOLD_CAUSES)}
-assert _ModeView.SIZE == 17 + len(_HOLD_CAUSES), "a cause's slot outside the mode"
+# of which is slot 19).
+HOLD_CAUSE_SLOTS = {reason: 20 + i for i, reason in enumerate(_HOLD_CAUSES)}
+assert _ModeView.SIZE == 20 + len(_HOLD_CAUSES), "a cause's slot outside the mode"
 
 
 def HoldCauseCounts(mode) -> dict[str, int]:
@@ -622,9 +628,23 @@ class EgmSupervisor(LeafSystem):
         return self._Mode(context).Reason()
 
     def Counts(self, context) -> dict:
-        """Holds entered and cycles whose command was clamped, so far."""
+        """Holds entered, cycles whose command was clamped, and silences resumed from
+        where the arm had run on to, so far."""
         mode = self._Mode(context)
-        return {"holds": int(mode.holds), "clamped_cycles": int(mode.clamped)}
+        return {"holds": int(mode.holds), "clamped_cycles": int(mode.clamped),
+                "resumed_from_arm": int(mode.resumed_from_arm)}
+
+    def DescribeResumedFromArm(self, context) -> str | None:
+        """The line for the latest silence resumed from where the arm had run on to
+        (None: none yet)."""
+        mode = self._Mode(context)
+        if mode.resumed_from_arm < 1:
+            return None
+        return (f"joint {int(mode.ran_on_joint) + 1} had run on "
+                f"{math.degrees(mode.ran_on_value):.3f} deg past the held command over "
+                "the silence (the controller kept the last speed it was sent): the "
+                "command brakes to rest from where the arm stands, and the run resumes "
+                "from there")
 
     def DescribeLastHold(self, context) -> str | None:
         """When and why the latest hold began (DescribeLastHold; None: none yet)."""
@@ -966,20 +986,37 @@ class EgmSupervisor(LeafSystem):
                     PLANNED_READING_TOLERANCE)
         return None
 
-    def _RanOn(self, context, q: list, q_command: list):
+    def _RanOn(self, context, q: list, q_command: list, elapsed: float,
+               tolerance: float):
         """(kRanOnDuringSilence, joint, distance, bound) when a reading that ends a
-        silence lies more than NEW_SESSION_TOLERANCE past the held command on a joint,
-        in the direction the command moved when the hold began (behind it, the arm is
-        only catching up), else None."""
+        silence lies more than ``tolerance`` past the held command on a joint, in the
+        direction the command moved when the hold began (behind it, the arm is only
+        catching up), else None; None too when a joint lies farther past than the
+        command's speed then could have run it in ``elapsed`` (since the last accepted
+        reading) plus JUMP_SLACK: such a reading is not an arm that kept its last speed,
+        and is judged as any other (a drifted one must not be braked from)."""
         held_speed = context.get_discrete_state(self._return).get_value()[_R_STOP_SPEED:]
         worst, joint = 0.0, -1
         for i, (a, b, v) in enumerate(zip(q, q_command, held_speed)):
             past = (a - b) * math.copysign(1.0, v) if v else abs(a - b)
+            if past > abs(v) * elapsed + JUMP_SLACK:
+                return None
             if past > worst:
                 worst, joint = past, i
-        if worst > NEW_SESSION_TOLERANCE:
-            return SupervisorReason.kRanOnDuringSilence, joint, worst, NEW_SESSION_TOLERANCE
+        if worst > tolerance:
+            return SupervisorReason.kRanOnDuringSilence, joint, worst, tolerance
         return None
+
+    def _ArmSpeedOverSilence(self, context, q, q_accepted, elapsed: float) -> np.ndarray:
+        """The speed the arm ran on at over a silence of ``elapsed`` since the last
+        accepted reading ``q_accepted``: its mean, within the speed limits and, per
+        joint, the command's speed as the hold began (it kept that speed, or braked from
+        it when the hold's commands reached it)."""
+        if not elapsed > 0:
+            return np.zeros(NUM_JOINTS)
+        held = np.abs(context.get_discrete_state(self._return).get_value()[_R_STOP_SPEED:])
+        cap = np.minimum(self._speed_limit, held)
+        return np.clip((np.asarray(q) - q_accepted) / elapsed, -cap, cap)
 
     def _StopWith(self, discrete_state, mode, stop) -> None:
         """Stops with ``stop``, (reason, joint, value, bound), into the mode state."""
@@ -1023,23 +1060,33 @@ class EgmSupervisor(LeafSystem):
             readings = (q.tolist(), q_accepted.tolist(), q_command.tolist(),
                         v_command.tolist())
             restarted = tick[TICK_RESTARTED] > 0.5 and not first
-            # The first reading after an outage the run will not resume from: an arm
-            # that ran on past the held command is not a following error of the
-            # feedback, and the stop brakes from it, not from the held command behind it
-            # (_RanOn first). A silence the run resumes from resumes as before: a stop
-            # there ended runs on 20-70 ms drops (a fourth independent robot side), and
-            # resuming from the arm needs the chain re-anchored with the command.
-            after_silence = (state == SupervisorState.kHolding
+            # The first reading after a silence: an arm that ran on past the held
+            # command (the controller keeps the last speed it was sent while the link
+            # is down both ways) is not a following error of the feedback. After an
+            # outage the run will not resume from, the stop brakes from the arm, not
+            # from the held command behind it; a silence the run resumes from resumes
+            # from the arm too, the command braked to rest from there (the chain copies
+            # the held command: StationProfile.hold "follow_command"). Resuming from
+            # the held command pulled the arm back by what it ran on, 0.1-0.3 deg after
+            # 20-70 ms drops (a fourth independent robot side).
+            silence_ended = (state == SupervisorState.kHolding
                              and reason == SupervisorReason.kSilence and not first
-                             and not restarted and not settings.resume_after_silence
+                             and not restarted)
+            after_silence = (silence_ended and not settings.resume_after_silence
                              and mode.peak_silence
                              >= OUTAGE_FACTOR * settings.watchdog_timeout)
-            fault = self._FeedbackFault(readings[0], readings[1],
-                                        now - mode.last_accepted_time, first,
+            elapsed = now - mode.last_accepted_time
+            fault = self._FeedbackFault(readings[0], readings[1], elapsed, first,
                                         self._AcceptedBefore(context, mode),
                                         self._AskedSpeed(context), restarted)
-            ran_on = (self._RanOn(context, readings[0], readings[2])
-                      if after_silence and fault is None else None)
+            ran_on = (self._RanOn(context, readings[0], readings[2], elapsed,
+                                  NEW_SESSION_TOLERANCE if after_silence
+                                  else RESUME_TOLERANCE)
+                      if silence_ended and fault is None else None)
+            if ran_on is not None and self._ContradictsPlanned(context, q) is not None:
+                # Nor is a reading the controller's own planned joints contradict: the
+                # command is not taken there.
+                ran_on = None
             if fault is None and ran_on is None and not first and not restarted:
                 fault = self._FollowingFault(readings[0], readings[2], readings[3])
             if fault is None and not first:
@@ -1071,18 +1118,26 @@ class EgmSupervisor(LeafSystem):
                 # speed over the silence (that of the last correction it kept), not
                 # from the held command behind it (an independent robot side: joint 6
                 # reversed at 17 deg/s, 0.66 deg, after a 300 ms outage).
-                dt = now - mode.last_accepted_time
-                v_arm = (np.clip((q - q_accepted) / dt, -self._speed_limit,
-                                 self._speed_limit) if dt > 0 else np.zeros(NUM_JOINTS))
-                discrete_state.set_value(self._accepted_before,
-                                         [mode.last_accepted_time] + readings[1])
-                discrete_state.set_value(self._q_accepted, q)
-                mode.last_accepted_time = now
-                discrete_state.set_value(self._q_command, np.clip(q, self._lower,
-                                                                  self._upper))
-                discrete_state.set_value(self._v_command, v_arm)
-                self._StopWith(discrete_state, mode, ran_on)
-                return
+                q_command = np.clip(q, self._lower, self._upper)
+                v_command = self._ArmSpeedOverSilence(context, q, q_accepted, elapsed)
+                discrete_state.set_value(self._q_command, q_command)
+                discrete_state.set_value(self._v_command, v_command)
+                # The command starts anew from the arm's state: its first step is one
+                # robot cycle. Braked over the periods since the last command (the
+                # diagram's time rejoining the robot's), an arm at 9 deg/s was stopped
+                # in one cycle, at 2.6 times its acceleration limit.
+                mode.last_command_time = math.nan
+                if after_silence:
+                    discrete_state.set_value(self._accepted_before,
+                                             [mode.last_accepted_time] + readings[1])
+                    discrete_state.set_value(self._q_accepted, q)
+                    mode.last_accepted_time = now
+                    self._StopWith(discrete_state, mode, ran_on)
+                    return
+                # Resumed: the hold goes on from the arm until the command is at rest
+                # and the chain's reference agrees with it (below).
+                mode.resumed_from_arm += 1
+                mode.ran_on_joint, mode.ran_on_value = ran_on[1], ran_on[2]
             discrete_state.set_value(self._q_accepted, q)
             if not first:
                 # A restarted session's first reading continues no earlier one: no

@@ -191,6 +191,10 @@ def MakeEgmStation(scenario: Scenario, plant: MultibodyPlant | None = None) -> D
     builder.ExportOutput(status.GetOutputPort("limit_status"), "limit_status")
     builder.ExportOutput(sender.get_egm_sensor_output_port(), "egm_sensor")
     builder.ExportOutput(supervisor.get_state_output_port(), "supervisor_state")
+    # What the robot is sent, for the chain to hold with (StationProfile.hold
+    # "follow_command": the supervisor may re-anchor it where the arm stands).
+    builder.ExportOutput(supervisor.GetOutputPort("position_command"), "position_commanded")
+    builder.ExportOutput(supervisor.GetOutputPort("velocity_command"), "velocity_commanded")
     builder.ExportOutput(status.GetOutputPort("robot_ready"), "robot_ready")
     builder.ExportOutput(status.GetOutputPort("robot_status_text"), "robot_status_text")
     diagram = builder.Build()

@@ -23,7 +23,10 @@ class StationProfile:
     # The loop's latency from a command to its effect on the measurement, s: what the
     # controller compensates when the scenario leaves latency_compensation < 0.
     latency: float
-    # How the diff IK holds while the station holds the arm: "brake" the command by the
+    # How the diff IK (and the joint move) hold while the station holds the arm:
+    # "follow_command", the station's own command (its position_commanded and
+    # velocity_commanded outputs: the EGM supervisor brakes from where an arm that ran
+    # on through a silence stands, and resumes from there), "brake" the command by the
     # same law as the station's supervisor, or "follow_measurement" (the simulated stall
     # stops the arm itself).
     hold: str
@@ -53,7 +56,7 @@ def StationProfileOf(scenario: Scenario) -> StationProfile:
     if isinstance(station, EgmStation):
         return StationProfile(
             period=period, joint_speed_cap=float(station.max_joint_speed), latency=period,
-            hold="brake",
+            hold="follow_command",
             max_step_periods=int(math.ceil(station.abort_timeout / period)) + 1,
             bookkeeping_fraction=0.55, robot_driven=True,
             move_tcp_speed_cap=float(station.max_move_tcp_speed))

@@ -79,6 +79,8 @@ class DifferentialIK(LeafSystem):
         - position_measured
         - hold (optional)
         - active (optional)
+        - station_position_command (optional)
+        - station_velocity_command (optional)
         output_ports:
         - velocity_command
         - position_command
@@ -100,6 +102,13 @@ class DifferentialIK(LeafSystem):
     idles while a real arm is first brought to the start pose; SetInitialPositions
     starts it afresh at the path): ``V_WE_desired`` is not evaluated, nothing is solved
     and the commands stay as they are; only the time of the update is kept.
+
+    ``hold`` (optional; > 0.5 while the station holds the arm) replaces the solve by
+    the ``hold`` parameter's commands (:meth:`_HeldCommands`): "brake" (decelerate by
+    the station's law), "follow_command" (the same law from
+    ``station_position_command`` and ``station_velocity_command``, the station's own
+    command, which must then be connected) or "follow_measurement" (at rest where the
+    arm stands).
 
     The Jacobian is evaluated at the position command by default (``jacobian_at``): the
     velocity command is executed when the arm gets there, the controller's lag later
@@ -237,10 +246,16 @@ class DifferentialIK(LeafSystem):
         self._position_measured_port = self.DeclareVectorInputPort(
             "position_measured", n)
         # Optional: > 0.5 while the station holds the arm (e.g. the EGM watchdog after a
-        # silence). The commands then track the measurement at zero speed, so that when
-        # the hold ends the reference is where the arm is: no jump, no re-anchoring.
+        # silence). The commands then do what ``hold`` says (_HeldCommands), so that
+        # when the hold ends they continue from where the station's command stands.
         self._hold_port = self.DeclareVectorInputPort("hold", 1)
         self._active_port = self.DeclareVectorInputPort("active", 1)
+        # Optional, read while held with hold "follow_command": the station's own
+        # command (the EGM supervisor's, what the robot is sent).
+        self._station_position_port = self.DeclareVectorInputPort(
+            "station_position_command", n)
+        self._station_velocity_port = self.DeclareVectorInputPort(
+            "station_velocity_command", n)
 
         # Overwritten at initialisation from position_measured or by SetInitialPositions.
         initial_q = np.clip(plant.GetDefaultPositions(), self._lower, self._upper)
@@ -383,6 +398,41 @@ class DifferentialIK(LeafSystem):
     def get_hold_input_port(self):
         return self._hold_port
 
+    def get_station_position_command_input_port(self):
+        return self._station_position_port
+
+    def get_station_velocity_command_input_port(self):
+        return self._station_velocity_port
+
+    def _HeldCommands(self, context, state, h):
+        """(position, velocity) commands while the station holds the arm, by ``hold``:
+
+        - "brake": decelerate from the last command at the acceleration limit, as the
+          station's supervisor does with what it sent: the command stays where the robot
+          was told to go, and resuming continues from there;
+        - "follow_command": the same law from the station's own command (its inputs,
+          as the station holds it now): the command the station makes next, also where
+          the station re-anchored its command (the EGM supervisor brakes from where an
+          arm that ran on through a silence stands);
+        - "follow_measurement": the arm stopped where it is (a stall): follow it at
+          rest."""
+        mode = self._parameters.hold
+        if mode == "follow_command":
+            ports = (self._station_position_port, self._station_velocity_port)
+            for port in ports:
+                if not port.HasValue(context):
+                    raise RuntimeError(
+                        f"DifferentialIK: hold 'follow_command' needs its "
+                        f"'{port.get_name()}' input connected")
+            return BrakeStep(ports[0].Eval(context), ports[1].Eval(context),
+                             self._acceleration_limit, h, self._lower, self._upper)
+        if mode == "brake":
+            return BrakeStep(state.get_value(self._position_index),
+                             state.get_value(self._velocity_index),
+                             self._acceleration_limit, h, self._lower, self._upper)
+        return (np.clip(self._position_measured_port.Eval(context), self._lower,
+                        self._upper), np.zeros(self._num_joints))
+
     def get_active_input_port(self):
         return self._active_port
 
@@ -407,19 +457,7 @@ class DifferentialIK(LeafSystem):
         if not IsActive(self._active_port, context):
             return
         if self._Held(context):
-            if self._parameters.hold == "brake":
-                # Decelerate from the last command at the acceleration limit, as the
-                # station's supervisor does with what it sent: the command stays where
-                # the robot was told to go, and resuming continues from there.
-                position, velocity = BrakeStep(
-                    state.get_value(self._position_index),
-                    state.get_value(self._velocity_index),
-                    self._acceleration_limit, h, self._lower, self._upper)
-            else:
-                # The arm stopped where it is (a stall): follow it at rest.
-                position = np.clip(self._position_measured_port.Eval(context),
-                                   self._lower, self._upper)
-                velocity = np.zeros(self._num_joints)
+            position, velocity = self._HeldCommands(context, state, h)
             discrete_state.set_value(self._position_index, position)
             discrete_state.set_value(self._velocity_index, velocity)
             discrete_state.set_value(self._alpha_index, np.zeros(1))

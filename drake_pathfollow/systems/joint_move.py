@@ -197,6 +197,8 @@ class JointMoveSource(LeafSystem):
         input_ports:
         - position_measured
         - hold (optional)
+        - station_position_command (optional)
+        - station_velocity_command (optional)
         output_ports:
         - position
         - velocity
@@ -227,7 +229,11 @@ class JointMoveSource(LeafSystem):
     ``acceleration_limit``; the builder passes the joints' own limits) by
     :func:`~drake_pathfollow.control.braking.BrakeStep`, the law the supervisor and the
     diff IK brake by, so all three hold the same command; it never steps to the
-    measurement. Once the hold has ended and its reference is at rest, it re-plans the
+    measurement. With ``station_position_command`` and ``station_velocity_command``
+    connected (the station's own command: the EGM station's) it brakes from those
+    instead while held, so that it also goes on from where the station re-anchored its command
+    (the EGM supervisor brakes from where an arm that ran on through a silence stands).
+    Once the hold has ended and its reference is at rest, it re-plans the
     rest of the move from there to q_goal, as :func:`MoveDuration` times it with the
     given limits, ``fraction`` and TCP speed limit. :meth:`EndTime` then moves on, and
     :meth:`HoldCount` counts the holds.
@@ -266,6 +272,8 @@ class JointMoveSource(LeafSystem):
         self._tcp_speed_limit = float(tcp_speed_limit)
         self._measured = self.DeclareVectorInputPort("position_measured", n)
         self._hold = self.DeclareVectorInputPort("hold", 1)
+        self._station_position = self.DeclareVectorInputPort("station_position_command", n)
+        self._station_velocity = self.DeclareVectorInputPort("station_velocity_command", n)
         self._move = self.DeclareDiscreteState(np.concatenate(
             [np.zeros(4 * n), [0.0, 1.0, 0.0, 0.0, 0.0]]))
         self._last_tick = self.DeclareDiscreteState([np.nan])
@@ -394,6 +402,10 @@ class JointMoveSource(LeafSystem):
             if fields[_HELD] < 0.5:
                 fields[_HELD] = 1.0
                 fields[_HOLDS] += 1.0
+            if held and self._station_position.HasValue(context):
+                # The same law from where the station holds its command now.
+                q, v = (self._station_position.Eval(context),
+                        self._station_velocity.Eval(context))
             q_next, v_next = BrakeStep(q, v, self._brake_acceleration, step)
         else:
             if fields[_HELD] > 0.5:

@@ -1,0 +1,149 @@
+"""A silence the run resumes from, with the link down both ways while the arm moves: the
+controller keeps the last correction, speed included (EGM.md), so the arm runs on past
+the command the PC held. Resuming from the held command pulled the arm back by what it
+ran on (a fourth independent robot side: 0.1-0.3 deg after 20-70 ms drops); the run
+resumes from where the arm stands, its command braked to rest from there and the chain
+re-anchored with it (StationProfile.hold "follow_command"), whole diagram, real time."""
+
+import socket
+import threading
+
+import numpy as np
+import pytest
+
+from drake_pathfollow.egm.messages import EgmSensor, MakeEgmRobot, ParseEgmSensor
+from drake_pathfollow.planning.plan_run import PlanRun
+from drake_pathfollow.runs.run_on_robot import RunScenario
+from drake_pathfollow.station.egm_settings import OpenEgmTransport
+
+from test_egm_end_to_end import ShortBladeScenario
+
+PERIOD = 0.004
+# The link is down both ways for DOWN_FOR cycles from DOWN_FROM (robot cycles from its
+# first message): 2 s in, on the path (the move to the start is its shortest, the arm
+# standing at the start pose: 0.5 s and 0.3 s settling, after the period's measurement).
+DOWN_FROM, DOWN_FOR = 500, 20
+# The servo's first-order lag, s.
+TAU = 0.02
+
+
+class LaggingRunOnRobot:
+    """Plays a controller whose servo follows its reference with a first-order lag TAU,
+    the reference being the last correction extrapolated at that correction's speed
+    while no newer one comes (it keeps the last speed); from cycle ``down_from`` for
+    ``down_for`` cycles the link is down both ways (nothing sent, answers lost). A
+    servo that lags does not jump to a stale answer: a silent cycle's answer that
+    reaches it as the link comes back moves it back a fifth of the way in its cycle."""
+
+    def __init__(self, q0, down_from, down_for):
+        self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.socket.bind(("127.0.0.1", 0))
+        self.socket.settimeout(PERIOD)
+        self.down = range(down_from, down_from + down_for)
+        self.q = np.array(q0, dtype=float)
+        self.reference = (self.q.copy(), np.zeros(6), 0)
+        self.answers = []  # (cycle, position, velocity) of each answer taken
+        self.arm = []  # q of each cycle
+        self._done = threading.Event()
+        self._thread = None
+
+    def Start(self, address):
+        self._thread = threading.Thread(target=self._Run, args=(address,), daemon=True)
+        self._thread.start()
+
+    def Close(self):
+        self._done.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        self.socket.close()
+
+    def _Lost(self):
+        self._done.wait(PERIOD)
+        self.socket.setblocking(False)
+        try:
+            while True:
+                self.socket.recv(4096)
+        except BlockingIOError:
+            pass
+        finally:
+            self.socket.settimeout(PERIOD)
+
+    def _Run(self, address):
+        cycle = 0
+        while not self._done.is_set():
+            data = None
+            try:
+                if cycle in self.down:
+                    self._Lost()
+                else:
+                    self.socket.sendto(MakeEgmRobot(seqno=cycle, tm_ms=4 * cycle,
+                                                    position=self.q).SerializeToString(),
+                                       address)
+                    data = self.socket.recv(4096)
+            except socket.timeout:
+                pass
+            except OSError:
+                return
+            if data is not None:
+                message = EgmSensor()
+                message.ParseFromString(data)
+                answer = ParseEgmSensor(message)
+                self.answers.append((cycle, np.array(answer.position, dtype=float),
+                                     np.array(answer.velocity, dtype=float)))
+                self.reference = (self.answers[-1][1], self.answers[-1][2], cycle)
+            q_ref, v_ref, since = self.reference
+            target = q_ref + v_ref * (cycle + 1 - since) * PERIOD
+            self.q = self.q + (target - self.q) * (PERIOD / TAU)
+            self.arm.append(self.q.copy())
+            cycle += 1
+
+
+def _Run(tmp_path):
+    """(result, progress lines, robot) of the short blade run at 20 mm/s, resuming,
+    against LaggingRunOnRobot standing at the start pose."""
+    scenario = ShortBladeScenario(resume_after_silence=True)
+    robot = LaggingRunOnRobot(PlanRun(scenario).q_start, DOWN_FROM, DOWN_FOR)
+    transport = OpenEgmTransport(scenario.station)
+    address = transport.local_address()
+    lines = []
+
+    def Progress(line):
+        lines.append(line)
+        if line.startswith("waiting for the robot's EGM messages") and robot._thread is None:
+            robot.Start(address)
+
+    try:
+        result = RunScenario(scenario, out_dir=tmp_path / "run", transport=transport,
+                             save_figures=False, progress=Progress)
+    finally:
+        robot.Close()
+    return result, lines, robot
+
+
+@pytest.mark.realtime
+def test_a_silence_resumes_from_where_the_arm_ran_on_to(tmp_path):
+    result, lines, robot = _Run(tmp_path)
+    assert result.metrics["path_completed"], lines[-5:]
+    arm = np.array(robot.arm)
+    # The joints that ran on, and how far, over the outage.
+    ran_on = arm[DOWN_FROM + DOWN_FOR - 1] - arm[DOWN_FROM - 1]
+    moving = np.abs(ran_on) > np.radians(0.05)
+    assert np.any(moving), np.degrees(ran_on)
+    direction = np.sign(ran_on)
+    assert any("past the held command over the silence" in line
+               and "the run resumes from there" in line for line in lines), lines
+    assert result.metrics["egm_resumed_from_arm"] == 1
+    # Until the hold's command is at rest and a little after (the servo catching up),
+    # the arm goes on the way it ran or stands: a stale answer of a silent cycle may
+    # take a fifth of the run-on back in its one cycle (PERIOD / TAU); resuming from
+    # the held command took all of it back.
+    rest = next(cycle for cycle, _, v in robot.answers
+                if cycle >= DOWN_FROM + DOWN_FOR and not np.any(v))
+    window = arm[DOWN_FROM + DOWN_FOR - 1:rest + 10][:, moving] * direction[moving]
+    pulled_back = np.max(np.maximum.accumulate(window, axis=0) - window, axis=0)
+    for c, q, v in robot.answers:
+        if DOWN_FROM - 3 <= c < DOWN_FROM + DOWN_FOR + 8:
+            print("A", c, np.round(np.degrees(q - arm[c - 1])[:3], 5), np.round(np.degrees(v)[:3], 4))
+    print("ARM", [np.round(np.degrees(arm[c] - arm[DOWN_FROM-1])[:3], 4) for c in range(DOWN_FROM + DOWN_FOR - 2, DOWN_FROM + DOWN_FOR + 4)])
+    assert np.all(pulled_back <= 0.3 * np.abs(ran_on[moving])), (
+        np.degrees(pulled_back), np.degrees(ran_on[moving]))
