@@ -43,6 +43,13 @@ Between the control chain and the robot sits one system that trusts neither:
   there; it never steps to the measurement. The upstream systems are told (``state``)
   and brake their own commands by the same law, so when the hold ends they continue
   from where the command stands.
+- **The arm that ran on.** While the link is down both ways the controller keeps the
+  last speed it was sent, and the arm runs on past the held command. A first reading
+  after the silence past the held command the way it moved (within what that speed
+  could have run it, and not contradicted by the planned joints) is where the command
+  brakes to rest from, at the arm's speed: the stop after an outage the run does not
+  resume from (kRanOnDuringSilence), or the hold before resuming, the chain following
+  the station's command meanwhile (its hold "follow_command"). Never pulled back.
 - A silence of ``abort_timeout`` ends the run; so does, without
   ``resume_after_silence``, an outage (a silence of ``OUTAGE_FACTOR`` watchdog
   timeouts) once messages come back, and a stop request (SIGINT, SIGTERM): these brake
