@@ -130,7 +130,7 @@ def test_a_silence_resumes_from_where_the_arm_ran_on_to(tmp_path):
     moving = np.abs(ran_on) > np.radians(0.05)
     assert np.any(moving), np.degrees(ran_on)
     direction = np.sign(ran_on)
-    assert any("past the held command over the silence" in line
+    assert any("past the last command while no new one reached the robot" in line
                and "the run resumes from there" in line for line in lines), lines
     assert result.metrics["egm_resumed_from_arm"] == 1
     # Until the hold's command is at rest and a little after (the servo catching up),

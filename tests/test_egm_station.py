@@ -1024,3 +1024,44 @@ def test_planned_joints_off_the_pcs_references_are_said(offset_deg, said):
         assert stats["planned_off_cycles"] >= 100
     else:
         assert stats["planned_off_max_deg"] <= 1e-9
+
+
+@pytest.mark.parametrize("ran_on", [True, False])
+def test_a_hold_for_cycles_the_pc_missed_brakes_from_where_the_arm_ran_on_to(ran_on):
+    # The PC left 12 cycles unanswered (seqnos 41-52 never answered: lost or late,
+    # counted as missed), and the controller kept the last correction meanwhile, its
+    # speed too: the arm ran on at 0.1 rad/s, 5.2 mrad past its reading before. The hold
+    # must brake from there at that speed, a robot cycle's braking (a·T = 0.06-0.1
+    # rad/s) at a time: braked from the last command instead, over the 13 periods since
+    # it, the command stood 5 mrad behind the arm at rest (the arm pulled back, at 25
+    # times the acceleration). An arm that stayed where the last command put it is held
+    # from the last command, as before.
+    from test_egm_end_to_end import LIMITS
+
+    v = np.full(6, 0.1)
+    d = DrivenStation(v)
+    try:
+        d.Start(Q0)
+        for seqno in range(1, 41):
+            d.robot.Send(seqno, Q0 + v * T * seqno)
+            d.loop.Step()
+            last = d.robot.Answer()
+        q_arm = Q0 + v * T * (53 if ran_on else 40)
+        d.robot.Send(53, q_arm)
+        d.loop.Step()
+        answer = d.robot.Answer()
+        supervisor = d.station.GetSubsystemByName("egm_supervisor")
+        context = supervisor.GetMyContextFromRoot(d.simulator.get_context())
+        assert supervisor.Reason(context) == SupervisorReason.kMissedCycles
+        step = np.asarray(LIMITS.acceleration) * T
+        if ran_on:
+            assert supervisor.Counts(context)["resumed_from_arm"] == 1
+            np.testing.assert_allclose(answer.velocity, v - step, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(answer.position, q_arm + T * (v - step), rtol=0,
+                                       atol=1e-12)
+        else:
+            assert supervisor.Counts(context)["resumed_from_arm"] == 0
+            # Braked from the last command, behind the arm no farther than it was.
+            assert np.all(answer.position >= last.position - 1e-12)
+    finally:
+        d.Close()

@@ -968,7 +968,8 @@ class EgmDrivenLoop:
                      and snapshot[_RESYNCHRONISED] > before[_RESYNCHRONISED])
         self._SayResumed(received, cycle, restarted)
         # The supervisor judges this message in the coming tick: whether the arm ran on
-        # over the silence, and the run resumes from it (_SayResumedFromArm).
+        # over the silence, and the run resumes from it (_SayResumedFromArm; so after
+        # cycles the PC left unanswered).
         self._silence_ending = bool(self._silent_ticks)
         # What a silence's text compares with (refusals since): an array copy, named
         # only if a silence is described.
@@ -1117,7 +1118,7 @@ class EgmDrivenLoop:
         simulator.AdvanceTo((cycle + _SEND_POINT) * self._period)
         self._cycle = cycle
         supervisor_context = self._supervisor.GetMyContextFromRoot(context)
-        if self._silence_ending:
+        if self._silence_ending or (tick.fresh and tick.missed):
             self._silence_ending = False
             self._SayResumedFromArm(supervisor_context)
         # A fresh tick's counters were taken as its message was read (_counters_at_message).

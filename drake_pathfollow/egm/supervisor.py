@@ -316,7 +316,7 @@ class _ModeView:
     missed_hold = _Slot(14)  # most unanswered cycles in a row of this hold
     last_hold_reason = _Slot(15)  # SupervisorReason the latest hold began on
     last_hold_time = _Slot(16)  # when it began, s
-    # Silences resumed from where the arm had run on to (_RanOn), and the latest's
+    # Holds resumed from where the arm had run on to (_RanOn), and the latest's
     # farthest joint and its distance past the held command, rad.
     resumed_from_arm = _Slot(17)
     ran_on_joint = _Slot(18)
@@ -635,23 +635,23 @@ class EgmSupervisor(LeafSystem):
         return self._Mode(context).Reason()
 
     def Counts(self, context) -> dict:
-        """Holds entered, cycles whose command was clamped, and silences resumed from
-        where the arm had run on to, so far."""
+        """Holds entered, cycles whose command was clamped, and holds (a silence, the
+        PC's unanswered cycles) resumed from where the arm had run on to, so far."""
         mode = self._Mode(context)
         return {"holds": int(mode.holds), "clamped_cycles": int(mode.clamped),
                 "resumed_from_arm": int(mode.resumed_from_arm)}
 
     def DescribeResumedFromArm(self, context) -> str | None:
-        """The line for the latest silence resumed from where the arm had run on to
-        (None: none yet)."""
+        """The line for the latest hold resumed from where the arm had run on to (None:
+        none yet)."""
         mode = self._Mode(context)
         if mode.resumed_from_arm < 1:
             return None
         return (f"joint {int(mode.ran_on_joint) + 1} had run on "
-                f"{math.degrees(mode.ran_on_value):.3f} deg past the held command over "
-                "the silence (the controller kept the last speed it was sent): the "
-                "command brakes to rest from where the arm stands, and the run resumes "
-                "from there")
+                f"{math.degrees(mode.ran_on_value):.3f} deg past the last command while "
+                "no new one reached the robot (its controller kept the last speed it "
+                "was sent): the command brakes to rest from where the arm stands, and "
+                "the run resumes from there")
 
     def DescribeLastHold(self, context) -> str | None:
         """When and why the latest hold began (DescribeLastHold; None: none yet)."""
@@ -993,16 +993,16 @@ class EgmSupervisor(LeafSystem):
                     PLANNED_READING_TOLERANCE)
         return None
 
-    def _RanOn(self, context, q: list, q_command: list, elapsed: float,
+    def _RanOn(self, q: list, q_command: list, held_speed: list, elapsed: float,
                tolerance: float):
         """(kRanOnDuringSilence, joint, distance, bound) when a reading that ends a
-        silence lies more than ``tolerance`` past the held command on a joint, in the
-        direction the command moved when the hold began (behind it, the arm is only
-        catching up), else None; None too when a joint lies farther past than the
-        command's speed then could have run it in ``elapsed`` (since the last accepted
-        reading) plus JUMP_SLACK: such a reading is not an arm that kept its last speed,
-        and is judged as any other (a drifted one must not be braked from)."""
-        held_speed = context.get_discrete_state(self._return).get_value()[_R_STOP_SPEED:]
+        silence (or a PC's unanswered cycles) lies more than ``tolerance`` past the held
+        command on a joint, in the direction ``held_speed``, the command's as the hold
+        began (behind it, the arm is only catching up), else None; None too when a
+        joint lies farther past than that speed could have run it in ``elapsed`` (since
+        the last accepted reading) plus JUMP_SLACK: such a reading is not an arm that
+        kept its last speed, and is judged as any other (a drifted one must not be
+        braked from)."""
         worst, joint = 0.0, -1
         for i, (a, b, v) in enumerate(zip(q, q_command, held_speed)):
             past = (a - b) * math.copysign(1.0, v) if v else abs(a - b)
@@ -1014,15 +1014,14 @@ class EgmSupervisor(LeafSystem):
             return SupervisorReason.kRanOnDuringSilence, joint, worst, tolerance
         return None
 
-    def _ArmSpeedOverSilence(self, context, q, q_accepted, elapsed: float) -> np.ndarray:
-        """The speed the arm ran on at over a silence of ``elapsed`` since the last
-        accepted reading ``q_accepted``: its mean, within the speed limits and, per
-        joint, the command's speed as the hold began (it kept that speed, or braked from
-        it when the hold's commands reached it)."""
+    def _ArmSpeedOver(self, q, q_accepted, held_speed, elapsed: float) -> np.ndarray:
+        """The speed the arm ran on at over ``elapsed`` since the last accepted reading
+        ``q_accepted``: its mean, within the speed limits and, per joint, the command's
+        speed as the hold began, ``held_speed`` (it kept that speed, or braked from it
+        when the hold's commands reached it)."""
         if not elapsed > 0:
             return np.zeros(NUM_JOINTS)
-        held = np.abs(context.get_discrete_state(self._return).get_value()[_R_STOP_SPEED:])
-        cap = np.minimum(self._speed_limit, held)
+        cap = np.minimum(self._speed_limit, np.abs(np.asarray(held_speed, dtype=float)))
         return np.clip((np.asarray(q) - q_accepted) / elapsed, -cap, cap)
 
     def _StopWith(self, discrete_state, mode, stop) -> None:
@@ -1082,14 +1081,21 @@ class EgmSupervisor(LeafSystem):
             after_silence = (silence_ended and not settings.resume_after_silence
                              and mode.peak_silence
                              >= OUTAGE_FACTOR * settings.watchdog_timeout)
+            # A PC that left max_missed_cycles unanswered: the controller kept the last
+            # correction meanwhile, its speed too, and the hold this message begins
+            # brakes from the arm in the same way.
+            missed_hold = (state == SupervisorState.kOk and not first and not restarted
+                           and int(tick[TICK_MISSED]) >= settings.max_missed_cycles)
+            held_speed = (readings[3] if missed_hold else context.get_discrete_state(
+                self._return).get_value()[_R_STOP_SPEED:].tolist())
             elapsed = now - mode.last_accepted_time
             fault = self._FeedbackFault(readings[0], readings[1], elapsed, first,
                                         self._AcceptedBefore(context, mode),
                                         self._AskedSpeed(context), restarted)
-            ran_on = (self._RanOn(context, readings[0], readings[2], elapsed,
+            ran_on = (self._RanOn(readings[0], readings[2], held_speed, elapsed,
                                   NEW_SESSION_TOLERANCE if after_silence
                                   else RESUME_TOLERANCE)
-                      if silence_ended and fault is None else None)
+                      if (silence_ended or missed_hold) and fault is None else None)
             if ran_on is not None and self._ContradictsPlanned(context, q) is not None:
                 # Nor is a reading the controller's own planned joints contradict: the
                 # command is not taken there.
@@ -1126,7 +1132,7 @@ class EgmSupervisor(LeafSystem):
                 # from the held command behind it (an independent robot side: joint 6
                 # reversed at 17 deg/s, 0.66 deg, after a 300 ms outage).
                 q_command = np.clip(q, self._lower, self._upper)
-                v_command = self._ArmSpeedOverSilence(context, q, q_accepted, elapsed)
+                v_command = self._ArmSpeedOver(q, q_accepted, held_speed, elapsed)
                 discrete_state.set_value(self._q_command, q_command)
                 discrete_state.set_value(self._v_command, v_command)
                 # The command starts anew from the arm's state: its first step is one
