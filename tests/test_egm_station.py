@@ -1026,8 +1026,9 @@ def test_planned_joints_off_the_pcs_references_are_said(offset_deg, said):
         assert stats["planned_off_max_deg"] <= 1e-9
 
 
-@pytest.mark.parametrize("ran_on", [True, False])
-def test_a_hold_for_cycles_the_pc_missed_brakes_from_where_the_arm_ran_on_to(ran_on):
+@pytest.mark.parametrize("ran_on, drift", [(True, 1.5e-3), (False, 1.5e-3), (True, 0.1)])
+def test_a_hold_for_cycles_the_pc_missed_brakes_from_where_the_arm_ran_on_to(ran_on,
+                                                                            drift):
     # The PC left 12 cycles unanswered (seqnos 41-52 never answered: lost or late,
     # counted as missed), and the controller kept the last correction meanwhile, its
     # speed too: the arm ran on at 0.1 rad/s, 5.2 mrad past its reading before. The hold
@@ -1035,10 +1036,12 @@ def test_a_hold_for_cycles_the_pc_missed_brakes_from_where_the_arm_ran_on_to(ran
     # rad/s) at a time: braked from the last command instead, over the 13 periods since
     # it, the command stood 5 mrad behind the arm at rest (the arm pulled back, at 25
     # times the acceleration). An arm that stayed where the last command put it is held
-    # from the last command, as before.
+    # from the last command, as before. Joint 6, at rest, reads 1.5 mrad off (noise, a
+    # settling servo): it did not run on, and stays at its command; 0.1 rad off, beyond
+    # the following bound, it is a following error, whatever the others did.
     from test_egm_end_to_end import LIMITS
 
-    v = np.full(6, 0.1)
+    v = np.array([0.1, 0.1, 0.1, 0.1, 0.1, 0.0])
     d = DrivenStation(v)
     try:
         d.Start(Q0)
@@ -1046,8 +1049,13 @@ def test_a_hold_for_cycles_the_pc_missed_brakes_from_where_the_arm_ran_on_to(ran
             d.robot.Send(seqno, Q0 + v * T * seqno)
             d.loop.Step()
             last = d.robot.Answer()
-        q_arm = Q0 + v * T * (53 if ran_on else 40)
+        q_arm = Q0 + v * T * (53 if ran_on else 40) + [0, 0, 0, 0, 0, drift]
         d.robot.Send(53, q_arm)
+        if drift > 0.05:
+            with pytest.raises(RunAborted, match="joint 6 is 5.730 deg from the commanded"):
+                for _ in range(50):
+                    d.loop.Step()
+            return
         d.loop.Step()
         answer = d.robot.Answer()
         supervisor = d.station.GetSubsystemByName("egm_supervisor")
@@ -1056,9 +1064,13 @@ def test_a_hold_for_cycles_the_pc_missed_brakes_from_where_the_arm_ran_on_to(ran
         step = np.asarray(LIMITS.acceleration) * T
         if ran_on:
             assert supervisor.Counts(context)["resumed_from_arm"] == 1
-            np.testing.assert_allclose(answer.velocity, v - step, rtol=0, atol=1e-12)
-            np.testing.assert_allclose(answer.position, q_arm + T * (v - step), rtol=0,
+            moving = v > 0
+            np.testing.assert_allclose(answer.velocity[moving], (v - step)[moving],
+                                       rtol=0, atol=1e-12)
+            np.testing.assert_allclose(answer.position[moving],
+                                       (q_arm + T * (v - step))[moving], rtol=0,
                                        atol=1e-12)
+            assert answer.velocity[5] == 0.0 and answer.position[5] == Q0[5]
         else:
             assert supervisor.Counts(context)["resumed_from_arm"] == 0
             # Braked from the last command, behind the arm no farther than it was.

@@ -1005,7 +1005,8 @@ class EgmSupervisor(LeafSystem):
         braked from)."""
         worst, joint = 0.0, -1
         for i, (a, b, v) in enumerate(zip(q, q_command, held_speed)):
-            past = (a - b) * math.copysign(1.0, v) if v else abs(a - b)
+            # A joint the command held at rest did not run on.
+            past = (a - b) * math.copysign(1.0, v) if v else 0.0
             if past > abs(v) * elapsed + JUMP_SLACK:
                 return None
             if past > worst:
@@ -1100,8 +1101,20 @@ class EgmSupervisor(LeafSystem):
                 # Nor is a reading the controller's own planned joints contradict: the
                 # command is not taken there.
                 ran_on = None
-            if fault is None and ran_on is None and not first and not restarted:
-                fault = self._FollowingFault(readings[0], readings[2], readings[3])
+            anchored = None
+            if ran_on is not None:
+                # Joint by joint: those that ran on past the held command go on from
+                # the arm's reading and speed; the others (at rest, or behind it
+                # catching up) from the held command, which a step to their readings
+                # would only jerk, and their following error is judged as ever.
+                ran = ((q - q_command) * np.sign(held_speed) > RESUME_TOLERANCE)
+                anchored = (np.where(ran, np.clip(q, self._lower, self._upper), q_command),
+                            np.where(ran, self._ArmSpeedOver(q, q_accepted, held_speed,
+                                                             elapsed), v_command))
+            if fault is None and not first and not restarted:
+                fault = self._FollowingFault(
+                    readings[0], *((readings[2], readings[3]) if anchored is None
+                                   else (anchored[0].tolist(), anchored[1].tolist())))
             if fault is None and not first:
                 frozen = context.get_discrete_state(self._frozen).get_value().tolist()
                 fault = self._FrozenFault(frozen, *readings, now,
@@ -1131,8 +1144,7 @@ class EgmSupervisor(LeafSystem):
                 # speed over the silence (that of the last correction it kept), not
                 # from the held command behind it (an independent robot side: joint 6
                 # reversed at 17 deg/s, 0.66 deg, after a 300 ms outage).
-                q_command = np.clip(q, self._lower, self._upper)
-                v_command = self._ArmSpeedOver(q, q_accepted, held_speed, elapsed)
+                q_command, v_command = anchored
                 discrete_state.set_value(self._q_command, q_command)
                 discrete_state.set_value(self._v_command, v_command)
                 # The command starts anew from the arm's state: its first step is one
