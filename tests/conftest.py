@@ -45,9 +45,15 @@ REALTIME_TESTS = {
 # suite, even under SCHED_IDLE, up to 20 ms and 4 failures in 10: the rest's disk writes
 # and process starts). The tests that load the machine on purpose (a core kept busy, a
 # flood of datagrams) would starve the test beside them: they also run alone, last.
+# The resume after a two-way drop is judged on the answers that reach a robot thread
+# sharing the run's process: beside another real-time test (two busy loops alike), the
+# silent cycles' answers the PC sends before it has the robot's first message back took
+# the arm back before the PC saw it had run on (1 run in 2), a timing of that process,
+# not the product's rule; alone, 0 in 10.
 ALONE_TESTS = {
     "test_egm_end_to_end.py::test_the_path_keeps_its_speed_with_a_core_kept_busy",
-    "test_egm_end_to_end.py::test_a_flood_from_another_host_does_not_stall_the_loop"}
+    "test_egm_end_to_end.py::test_a_flood_from_another_host_does_not_stall_the_loop",
+    "test_egm_resume_from_arm.py::test_a_silence_resumes_from_where_the_arm_ran_on_to"}
 # The signals sent to `simulate` on a line it printed (the rest of test_simulate_outputs,
 # test_run_signals_hup) and the studies (test_sweep, test_sweep_qa5: a LocalCluster, a
 # sweep subprocess told to stop on a line it printed) run on both cores: each waits for

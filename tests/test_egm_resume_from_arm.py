@@ -43,6 +43,7 @@ class LaggingRunOnRobot:
         self.q = np.array(q0, dtype=float)
         self.reference = (self.q.copy(), np.zeros(6), 0)
         self.answers = []  # (cycle, position, velocity) of each answer taken
+        self.answer_tm = []  # and its header.tm, ms (the PC's count of robot cycles)
         self.arm = []  # q of each cycle
         self._done = threading.Event()
         self._thread = None
@@ -90,6 +91,7 @@ class LaggingRunOnRobot:
                 answer = ParseEgmSensor(message)
                 self.answers.append((cycle, np.array(answer.position, dtype=float),
                                      np.array(answer.velocity, dtype=float)))
+                self.answer_tm.append(answer.tm_ms)
                 self.reference = (self.answers[-1][1], self.answers[-1][2], cycle)
             q_ref, v_ref, since = self.reference
             target = q_ref + v_ref * (cycle + 1 - since) * PERIOD
@@ -133,30 +135,39 @@ def test_a_silence_resumes_from_where_the_arm_ran_on_to(tmp_path):
     assert any("past the last command while no new one reached the robot" in line
                and "the run resumes from there" in line for line in lines), lines
     assert result.metrics["egm_resumed_from_arm"] == 1
-    # Until the hold's command is at rest and a little after (the servo catching up),
-    # the arm goes on the way it ran or stands: a stale answer of a silent cycle may
-    # take a fifth of the run-on back in its one cycle (PERIOD / TAU); resuming from
-    # the held command took all of it back.
-    rest = next(cycle for cycle, _, v in robot.answers
-                if cycle >= DOWN_FROM + DOWN_FOR and not np.any(v))
-    window = arm[DOWN_FROM + DOWN_FOR - 1:rest + 10][:, moving] * direction[moving]
+    # The answers after the outage: first, maybe, silent cycles' answers sent before
+    # the PC had the robot's first message back (the held command, at rest: each takes
+    # a fifth of the run-on back in its cycle, PERIOD / TAU, and more while the PC is
+    # late after it: the race of F4), then the command braking from the arm.
+    after = [(cycle, v) for cycle, _, v in robot.answers
+             if cycle >= DOWN_FROM + DOWN_FOR]
+    start = next((cycle for cycle, v in after if np.any(v)), None)
+    assert start is not None, "no moving answer after the outage"
+    stale = sum(1 for cycle, _ in after if cycle < start)
+    rest = next(cycle for cycle, v in after if cycle > start and not np.any(v))
+    # From the first answer braking from the arm until the command is at rest and a
+    # little after (the servo catching up), and from the end of the outage when no
+    # stale answer came first, the arm goes on the way it ran or stands; resuming from
+    # the held command took all of the run-on back.
+    since = start - 1 if stale else DOWN_FROM + DOWN_FOR - 1
+    window = arm[since:rest + 10][:, moving] * direction[moving]
     pulled_back = np.max(np.maximum.accumulate(window, axis=0) - window, axis=0)
-    assert np.all(pulled_back <= 0.3 * np.abs(ran_on[moving])), (
-        np.degrees(pulled_back), np.degrees(ran_on[moving]))
+    assert np.all(pulled_back <= 0.05 * np.abs(ran_on[moving])), (
+        stale, np.degrees(pulled_back), np.degrees(ran_on[moving]))
     # And the command brakes from the arm's speed within the acceleration limits: the
     # first moving answer one robot cycle of braking from the speed the arm kept (that
     # of the last answer before the outage; answers of silent cycles before it hold the
-    # command at rest), then a cycle's braking per cycle to rest. Braked over the
-    # silence's cycles, the arm was stopped in one.
+    # command at rest), then a cycle's braking per cycle to rest, the cycles the PC's
+    # (its header.tm: a PC that fell behind answers a cycle later, covering both).
+    # Braked over the silence's cycles, the arm was stopped in one.
     acceleration = np.asarray(LIMITS.acceleration)
     v_kept = [v for cycle, _, v in robot.answers if cycle < DOWN_FROM][-1]
-    braking = [(cycle, v) for cycle, _, v in robot.answers
-               if DOWN_FROM + DOWN_FOR <= cycle <= rest]
-    while braking and not np.any(braking[0][1]):
-        braking.pop(0)
+    braking = [(tm / (1e3 * PERIOD), v) for (cycle, _, v), tm
+               in zip(robot.answers, robot.answer_tm) if start <= cycle <= rest]
     assert len(braking) >= 2, "the command did not brake from the arm's speed"
-    assert np.all(np.abs(braking[0][1] - v_kept) <= 1.5 * acceleration * PERIOD), (
-        np.degrees(v_kept), np.degrees(braking[0][1]))
+    if not stale:  # (after stale answers the arm had slowed towards the held command)
+        assert np.all(np.abs(braking[0][1] - v_kept) <= 1.5 * acceleration * PERIOD), (
+            np.degrees(v_kept), np.degrees(braking[0][1]))
     for (c0, v0), (c1, v1) in zip(braking, braking[1:]):
-        assert np.all(np.abs(v1 - v0) <= 1.01 * acceleration * PERIOD * (c1 - c0)
+        assert np.all(np.abs(v1 - v0) <= 1.01 * acceleration * PERIOD * round(c1 - c0)
                       + 1e-9), (c0, c1, np.degrees(v0), np.degrees(v1))
