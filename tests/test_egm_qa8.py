@@ -93,10 +93,11 @@ def test_bunches_after_a_stale_backlog_start_on_the_first_bunch_that_continues()
         cell.transport.Receive = Receive
         status = cell.loop.WaitForFirstMessage(0.2)
         assert status is not None
-        # The backlog (40) and the first bunch (1000 refused as a jump, 1001
-        # resynchronised, 1002) dropped, the second bunch taken.
-        assert cell.transport.counters()["dropped_seqno_jump"] == 1
-        assert cell.loop.counts["stale_discarded"] == 42
+        # The backlog (40) and the first bunch (1000-1002: the sequence starts afresh
+        # after a discarded backlog, no jump) dropped, the second bunch taken.
+        assert cell.transport.counters()["dropped_seqno_jump"] == 0
+        assert cell.transport.counters()["resynchronised"] == 0
+        assert cell.loop.counts["stale_discarded"] == 43
         assert cell.loop._pending.seqno == 1005
     finally:
         cell.Close()
@@ -309,14 +310,24 @@ def test_a_silence_resumed_from_and_a_restarted_sequence_are_said_when_they_happ
         t = 4e-3 * 30
         for k in range(1, 6):  # silent ticks (after watchdog_timeout, 12 ms)
             _At(cell, t + 0.012 + 4e-3 * k)
-        # The new session: seqno 0 refused as a far jump, 1 continues it.
-        _At(cell, t + 0.2, _Datagram(0, 0), _Datagram(1, 4))
+        # The new session at a controller's pace (4.032 ms): seqno 0 refused as a far
+        # jump, and the ones that continue it until it has gone on for RESYNC_QUIET
+        # (the third after it).
+        for k in range(3):  # (a new sequence's first datagrams are not answered)
+            cell.clock.now = T0 + t + 0.2 + 4.032e-3 * k
+            _Put(cell, _Datagram(k, 4 * k))
+            cell.loop.Step()
+        _At(cell, t + 0.2 + 3 * 4.032e-3, _Datagram(3, 12))
         silent = [line for line in said if "was silent" in line]
         restarted = [line for line in said if "restarted its sequence" in line]
-        assert len(silent) == 1 and "0.200 s" in silent[0] and "resumed" in silent[0]
-        assert len(restarted) == 1 and f"seqno 1 after {first + 30}" in restarted[0]
+        # The silence ends with the datagram taken up; the new sequence's first ones,
+        # refused until then, are said among it.
+        silent = [line for line in said if "no valid message" in line]
+        assert len(silent) == 1 and "0.212 s" in silent[0] and "resumed" in silent[0]
+        assert "3 datagrams arrived and were refused" in silent[0]
+        assert len(restarted) == 1 and f"seqno 3 after {first + 30}" in restarted[0]
         # Said once each, not on the messages after.
-        for k in range(2, 6):
+        for k in range(4, 8):
             _At(cell, t + 0.2 + 4e-3 * k, _Datagram(k, 4 * k))
         assert len(said) == 2, said
     finally:
@@ -333,6 +344,22 @@ def _SessionThenSilence(cell, first):
     for k in range(1, 6):
         _At(cell, t + 0.012 + 4e-3 * k)
     return t
+
+
+def _NewSessionGoesOn(cell, t, datagram) -> int:
+    """A new session's datagrams 1, 2, ... (``datagram(k)``) arriving every 4.032 ms (a
+    controller's cycle) from T0 + t, the loop stepping, until one is taken up (a fresh
+    tick); its k."""
+    for k in range(1, 20):
+        cell.clock.now = T0 + t + 4.032e-3 * k
+        _Put(cell, datagram(k))
+        for _ in range(100):
+            cell.loop.Step()
+            if cell.Tick().fresh:
+                return k
+            if not cell.Tick().silence and not cell.Tick().fresh:
+                break
+    raise AssertionError("the new session was never taken up")
 
 
 @pytest.mark.parametrize("moved_deg, stops", [(4.0, True), (0.1, False)])
@@ -359,12 +386,9 @@ def test_a_new_session_with_the_arm_moved_ends_with_the_command_where_it_stands(
             cell.loop.Step()
         assert cell.transport.counters()["sent"] == sent
         assert cell.loop.counts["answers_withheld"] >= 1
-        _Put(cell, _Datagram(1, 4, q=moved))
-        # The silent ticks still due come first, one a step; then the new session's.
-        for _ in range(100):
-            cell.loop.Step()
-            if cell.Tick().fresh:
-                break
+        # The session goes on at its pace; the silent ticks still due come first, one a
+        # step; then the new session's, once it has gone on for RESYNC_QUIET.
+        _NewSessionGoesOn(cell, t + 0.3, lambda k: _Datagram(k, 4 * k, q=moved))
         assert cell.Tick().fresh and cell.Tick().restarted
         state, reason = cell.Supervisor()
         context = cell.supervisor.GetMyContextFromRoot(cell.simulator.get_context())
@@ -405,11 +429,7 @@ def test_a_new_sessions_first_reading_its_planned_joints_contradict_is_not_gone_
         for k in range(3):
             cell.clock.now = T0 + t + 0.3 + 4e-3 * k
             cell.loop.Step()
-        _Put(cell, _WithPlanned(1, 4, glitch, Q0))
-        for _ in range(100):
-            cell.loop.Step()
-            if cell.Tick().fresh:
-                break
+        k = _NewSessionGoesOn(cell, t + 0.3, lambda k: _WithPlanned(k, 4 * k, glitch, Q0))
         assert cell.Tick().fresh and cell.Tick().restarted
         sent = cell.transport.counters()["sent"]
         state, reason = cell.Supervisor()
@@ -420,7 +440,7 @@ def test_a_new_sessions_first_reading_its_planned_joints_contradict_is_not_gone_
         text = cell.supervisor.Describe(context)
         assert "reading of joint 1 is 10.000 deg from its own planned position" in text
         # Nothing goes to the robot from then on: the controller holds where it is.
-        for k in range(2, 8):
+        for k in range(k + 1, k + 7):
             _Put(cell, _WithPlanned(k, 4 * k, glitch, Q0))
             try:
                 cell.loop.Step()

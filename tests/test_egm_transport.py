@@ -2,6 +2,7 @@
 
 import select
 import socket
+import time
 
 import numpy as np
 import pytest
@@ -296,6 +297,69 @@ def test_a_sequence_that_continues_from_far_away_is_taken_up(harness):
     assert harness.Counters()["resynchronised"] == 1
 
 
+def test_stale_datagrams_in_a_burst_do_not_restart_a_live_session(harness):
+    # An independent robot side: three datagrams the robot sent 2 s earlier (seqno
+    # 2313-2315, in sequence) replayed in one burst just before the current one (2808),
+    # while the session goes on every 4 ms. Taken up as a restarted session, they sent
+    # the arm to their 2-s-old reading (14 deg in one cycle). The session's own sequence
+    # has not been quiet for RESYNC_QUIET: none is taken up, the live one goes on.
+    from drake_pathfollow.egm.udp_transport import RESYNC_QUIET
+
+    for seqno in range(2800, 2808):
+        harness.Send(_Robot(seqno))
+        assert harness.transport.Receive(1.0).seqno == seqno
+        time.sleep(0.004)
+    for seqno in (2313, 2314, 2315, 2808):
+        harness.Send(_Robot(seqno))
+    time.sleep(0.002)
+    received = harness.transport.Receive(1.0)
+    assert received.seqno == 2808 and received.seqno_advance == 1
+    assert received.superseded == 0
+    harness.Send(_Robot(2809))
+    assert harness.transport.Receive(1.0).seqno == 2809
+    counters = harness.Counters()
+    assert counters["resynchronised"] == 0 and counters["dropped_seqno_jump"] == 3
+    assert RESYNC_QUIET >= 3 * 0.004
+
+
+def test_a_restarted_sequence_is_taken_up_once_the_old_one_is_quiet(harness):
+    # A controller that ends its session and starts a new one: its new sequence (0, 1,
+    # ...) is taken up on the datagram that continues it once the old one has been
+    # quiet for RESYNC_QUIET; right after the old one, it waits for that.
+    from drake_pathfollow.egm.udp_transport import RESYNC_QUIET
+
+    harness.Send(_Robot(700))
+    assert harness.transport.Receive(1.0).seqno == 700
+    for seqno in (0, 1):
+        harness.Send(_Robot(seqno))
+    time.sleep(0.001)
+    assert harness.transport.Receive(0.0) is None  # 1 continues 0, but too soon
+    time.sleep(RESYNC_QUIET)
+    harness.Send(_Robot(2))
+    received = harness.transport.Receive(1.0)
+    assert received.seqno == 2
+    assert harness.Counters()["resynchronised"] == 1
+
+
+def test_a_burst_of_stale_datagrams_after_a_silence_is_no_new_session(harness):
+    # The same burst replayed after the session fell quiet (a switch flushing its queue
+    # as a link comes back): in sequence, but all at once, it has not gone on for
+    # RESYNC_QUIET; the live sequence that follows it continues the session.
+    from drake_pathfollow.egm.udp_transport import RESYNC_QUIET
+
+    harness.Send(_Robot(2807))
+    assert harness.transport.Receive(1.0).seqno == 2807
+    time.sleep(2 * RESYNC_QUIET)
+    for seqno in (2313, 2314, 2315, 2316):
+        harness.Send(_Robot(seqno))
+    time.sleep(0.002)
+    assert harness.transport.Receive(0.0) is None
+    harness.Send(_Robot(2820))
+    received = harness.transport.Receive(1.0)
+    assert received.seqno == 2820 and received.seqno_advance == 13
+    assert harness.Counters()["resynchronised"] == 0
+
+
 def test_a_flood_is_drained_in_bounded_slices(harness, monkeypatch):
     # A small bound, so that the flood stays inside the socket's receive buffer (the
     # kernel drops what overflows it, genuine datagrams too: no PC can help that).
@@ -313,6 +377,32 @@ def test_a_flood_is_drained_in_bounded_slices(harness, monkeypatch):
     # Every flood datagram read and dropped, in slices of at most the bound.
     assert counters["dropped_sender"] == n
     assert counters["drain_budget_exhausted"] >= n // 16
+
+
+def test_a_backlog_longer_than_a_drain_is_read_to_its_newest(harness, monkeypatch):
+    # A PC waking from a stall finds the robot's datagrams queued beyond one drain's
+    # bound: Receive goes on for DRAINS_AFTER_CUT drains more and returns the newest of
+    # them all, the rest superseded (an independent robot side: after a 300 ms stall
+    # the first tick acted on a message 129 ms old). Beyond that bound it stops, cut.
+    import drake_pathfollow.egm.udp_transport as udp_transport
+
+    monkeypatch.setattr(udp_transport, "MAX_DATAGRAMS_PER_DRAIN", 8)
+    harness.Send(_Robot(0))
+    harness.transport.Receive(1.0)
+    # Each drain takes at most 8 datagrams.
+    for seqno in range(1, 31):
+        harness.Send(_Robot(seqno))
+    time.sleep(0.01)
+    received = harness.transport.Receive(1.0)
+    assert received.seqno == 30 and not received.cut
+    assert received.superseded == 29 and received.seqno_advance == 30
+    assert [m.header.seqno for m in received.older] == list(range(1, 30))
+    limit = 8 * (1 + udp_transport.DRAINS_AFTER_CUT)
+    for seqno in range(31, 31 + limit + 5):
+        harness.Send(_Robot(seqno))
+    time.sleep(0.01)
+    received = harness.transport.Receive(1.0)
+    assert received.seqno == 30 + limit and received.cut
 
 
 @pytest.mark.parametrize("host", ["", "0.0.0.0", "0", "0.0", "0x0", "::", "::0",

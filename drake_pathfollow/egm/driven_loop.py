@@ -135,7 +135,7 @@ _REFUSALS = (
     ("dropped_undecodable", "undecodable: not an EgmRobot with six feedback joints"),
     ("dropped_duplicate", "duplicates of the newest seqno"),
     ("dropped_out_of_order", "out of order (an older seqno)"),
-    ("dropped_seqno_jump", "a seqno jump beyond max_seqno_gap, not continued"),
+    ("dropped_seqno_jump", "a seqno jump beyond max_seqno_gap, not (yet) a new sequence taken up"),
     ("session_pending", "before the session (a port's run in sequence too short)"),
 )
 # Supervisor reasons that blame the robot's silence: a text for them says when datagrams
@@ -664,6 +664,8 @@ class EgmDrivenLoop:
                 # the robot's clock in the past. The time-out bounds the discarding.
                 discarding = True
                 self.counts["stale_discarded"] += received.superseded + 1
+                # What follows continues nothing kept: no seqno jump from it.
+                self._transport.ForgetSequence()
                 continue
             self._pending = received
             self._counters_at_message = self._transport.CounterSnapshot()

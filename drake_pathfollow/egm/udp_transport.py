@@ -22,7 +22,9 @@ starts with the first port of the controller's host that sends ``SESSION_START_R
 well-formed EgmRobot in sequence (a stray datagram from another port cannot take it)
 and stays pinned to it. A seqno far off either way (a forged datagram, a
 robot that restarted its counter) is accepted only when the next datagram continues
-it: a single far-ahead datagram cannot end a session.
+it, once the sequence accepted so far has been quiet and the new one has gone on for
+``RESYNC_QUIET`` s each: a single far-ahead datagram cannot end a session, nor can a
+burst of stale ones, replayed while it goes on or after a silence.
 """
 
 import dataclasses
@@ -88,16 +90,40 @@ _INDEX = {name: i for i, name in enumerate(COUNTER_NAMES)}
 _UINT32 = 2 ** 32
 # Well-formed EgmRobot in sequence from one port that start a session (12 ms at 4 ms).
 SESSION_START_RUN = 3
+# A new sequence (a far seqno, continued) is taken up only this long (s, three robot
+# cycles) after the last datagram accepted of the sequence before it, and once it has
+# gone on for as long itself: a controller that restarts its EGM session ends the old
+# one first and then sends at its pace, while stale datagrams replayed in a burst (a
+# switch flushing a queue, a second path) come together, while the session goes on or
+# after a silence. Two or three of them 2 s old, taken as a restarted session, sent the
+# arm to their 2-s-old reading, 14 deg in one cycle (an independent robot side).
+RESYNC_QUIET = 0.012
 # What one drain may take: a flood from anywhere must leave the cycle its time. At
 # most this many datagrams (the robot sends one per cycle, so this is a backlog of a
 # second) and this much wall time, s (checked every 16 datagrams).
 MAX_DATAGRAMS_PER_DRAIN = 256
 DRAIN_BUDGET = 0.001
+# A drain of the session's own datagrams cut at its budget goes on for at most this
+# many drains more in the same Receive: a PC that wakes from a 300 ms stall finds 75
+# datagrams queued, and its first tick acted on one 129 ms old, the newest of the first
+# drain (an independent robot side: the hold then braked from that reading, behind the
+# arm). Bounded, so that the cycle keeps its time whatever comes.
+DRAINS_AFTER_CUT = 7
 
 
 def CountersByName(counters) -> dict[str, int]:
     """A counter array (COUNTER_NAMES order) as {name: count}."""
     return dict(zip(COUNTER_NAMES, (int(n) for n in counters)))
+
+
+def _Merged(first: "Received", then: "Received") -> "Received":
+    """What the drain ``first`` and the next, ``then``, read, as one drain's: the newest
+    is ``then``'s, ``first``'s newest and its older superseded by it."""
+    return dataclasses.replace(
+        then, seqno_advance=first.seqno_advance + then.seqno_advance,
+        superseded=first.superseded + 1 + then.superseded,
+        older=first.older + (first.message,) + then.older, waited=first.waited,
+        spread=first.spread + then.spread)
 
 
 def SeqnoDifference(newer: int, older: int) -> int:
@@ -169,7 +195,8 @@ def _KernelStamp(ancillary) -> float | None:
 
 @dataclasses.dataclass(frozen=True)
 class Received:
-    """The newest valid EgmRobot of one drain."""
+    """The newest valid EgmRobot of one drain (or of the drains one Receive made after a
+    cut one: _Merged)."""
 
     message: EgmRobot
     seqno: int
@@ -240,7 +267,9 @@ class EgmUdpTransport:
         self._counters = np.zeros(NUM_COUNTERS, dtype=np.int64)
         self.sender = None  # (ip, port) of the session, once pinned
         self._seqno = None  # newest accepted seqno
-        self._candidate = None  # a far seqno waiting to be continued
+        # A far seqno waiting to be continued: (its newest seqno, clock when first seen).
+        self._candidate = None
+        self._accepted_at = None  # clock time of the last datagram accepted
         # Before the session: per sender, (last seqno, well-formed ones in sequence).
         self._starting: dict[tuple, tuple[int, int]] = {}
         # (sender, count) of datagrams from the controller's other ports, for a report.
@@ -293,6 +322,15 @@ class EgmUdpTransport:
         while True:
             newest = self._Drain(waited)
             if newest is not None:
+                for _ in range(DRAINS_AFTER_CUT):
+                    if not newest.cut:
+                        break
+                    more = self._Drain(waited)
+                    if more is None:
+                        newest = dataclasses.replace(newest, cut=False)
+                        break
+                    self._Count("superseded")
+                    newest = _Merged(newest, more)
                 return newest
             waited = True
             remaining = deadline - time.monotonic()
@@ -415,10 +453,14 @@ class EgmUdpTransport:
                 self._Count("dropped_out_of_order")
                 return None
             if ahead > self._max_seqno_gap or ahead < -self._max_seqno_gap:
+                now = self._clock()
                 continues = (self._candidate is not None
-                             and 1 <= SeqnoDifference(seqno, self._candidate) <= 3)
-                if not continues:
-                    self._candidate = seqno
+                             and 1 <= SeqnoDifference(seqno, self._candidate[0]) <= 3)
+                since = self._candidate[1] if continues else now
+                quiet = (self._accepted_at is None
+                         or now - self._accepted_at >= RESYNC_QUIET)
+                if not (continues and quiet and now - since >= RESYNC_QUIET):
+                    self._candidate = (seqno, since)
                     self._Count("dropped_seqno_jump")
                     return None
                 self._Count("resynchronised")
@@ -426,9 +468,18 @@ class EgmUdpTransport:
                 step = ahead
         self._candidate = None
         self._seqno = seqno
+        self._accepted_at = self._clock()
         self.sender = sender
         self._Count("accepted")
         return message, seqno, step
+
+    def ForgetSequence(self) -> None:
+        """The next datagram from the session's sender starts the sequence afresh: the
+        driving loop threw away what was accepted so far (a backlog queued before the
+        run listened), and the first datagram after it is no jump."""
+        self._seqno = None
+        self._candidate = None
+        self._accepted_at = None
 
     def Send(self, sensor: EgmSensor) -> bool:
         """Sends ``sensor`` to the session's sender; False (counted) when there is none
