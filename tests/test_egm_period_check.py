@@ -96,6 +96,26 @@ def test_a_robot_slower_than_egm_period_is_named_with_what_to_set():
     assert "\\SampleRate:=4" in text, text
 
 
+def test_a_robot_a_tenth_slower_than_egm_period_is_refused_with_its_cycle():
+    # An independent robot side: a controller sending every 4.5 ms (header.tm
+    # round(4.5 k): steps of 4 and 5 ms) against egm_period 4.032 ms, 11.6 % slow, was
+    # run (judged on its shortest steps, 4 ms), and told to set 0.004153 (the cycle
+    # fit's bound). Per whole cycle its steps are 4 and 5 ms, median 4.5: refused, and
+    # the cycle to set is the measured one.
+    cell = Cell(np.zeros(6), egm_period=0.004032, watchdog_timeout=0.012096)
+    try:
+        cell.Start()
+        for k in range(1, PERIOD_SAMPLES + 1):
+            cell.At(4.5e-3 * k, k, int(round(4.5 * k)))
+        text = cell.loop.CheckRobotPeriod()
+    finally:
+        cell.Close()
+    assert text.startswith("the robot sends every 4.5 ms"), text
+    assert "station.egm_period is 4.032 ms" in text, text
+    assert "set egm_period: 0.0045 in the scenario (and watchdog_timeout: 0.0135)" in text
+    assert "\\SampleRate:=4 " in text, text
+
+
 def test_a_matching_robot_with_jitter_and_lost_datagrams_passes():
     # tm in whole ms with send jitter, arrivals jittered by the network, two datagrams
     # lost: the medians over each step's seqno advance are the robot's 4 ms.

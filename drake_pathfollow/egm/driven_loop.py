@@ -106,6 +106,9 @@ __all__ = ["EgmDrivenLoop", "DrivenLoopSettings", "RunInterrupted", "RunAborted"
            "STOP_HOLD_CYCLES", "SetRealtimePriority", "DescribeRefusals",
            "DescribeMalformedDrops"]
 
+# An ABB controller's EGM cycle per ms of \SampleRate (4.032 ms at 4: EGM manual RW7,
+# p. 17).
+ABB_CYCLE_PER_SAMPLE_MS = 1.008
 # Cycles the command stays at rest (and is sent) after a stop before the loop ends it.
 STOP_HOLD_CYCLES = 5
 # A silence that follows this long without an answer from the PC (s) is said to be
@@ -553,30 +556,44 @@ class EgmDrivenLoop:
             return None
         by_tm, by_arrival = measured
         T = self._period
-        # Slower is judged on the shortest steps: a robot whose own cycles run late
-        # (a loaded controller, the fake one on a busy CI machine: its tm steps 8 ms
-        # with one seqno when it skips a deadline) still steps its \SampleRate on most
-        # of the others, while a robot at 12 ms never steps 4. Faster on the median: a
-        # tm with send jitter has short steps too, around egm_period.
-        shortest = float(np.percentile(
-            np.asarray(self._period_samples)[:, 0], PERIOD_SHORTEST_PERCENTILE))
-        if by_tm >= (1 - PERIOD_TOLERANCE) * T and shortest <= (1 + PERIOD_TOLERANCE) * T:
+        # Slower is judged on the shortest steps, and on each step per whole cycle of
+        # egm_period it spans: a robot whose own cycles run late (a loaded controller,
+        # the fake one on a busy CI machine: its tm steps 8 ms with one seqno when it
+        # skips a deadline) still steps its \SampleRate on some of them, and its steps
+        # are whole cycles, while a robot at 12 ms never steps 4, and one at 4.5 ms
+        # steps 4 and 5 (11.6 % slow, run as 2.9 % by an independent robot side).
+        # Faster on the median: a tm with send jitter has short steps too, around
+        # egm_period.
+        steps = np.asarray(self._period_samples)[:, 0]
+        shortest = float(np.percentile(steps, PERIOD_SHORTEST_PERCENTILE))
+        per_cycle = float(np.median(steps / np.maximum(1.0, np.round(steps / T))))
+        slowest = max(shortest, per_cycle)
+        if by_tm >= (1 - PERIOD_TOLERANCE) * T and slowest <= (1 + PERIOD_TOLERANCE) * T:
             return ""
         if by_tm >= (1 - PERIOD_TOLERANCE) * T:
-            by_tm = shortest
+            by_tm = slowest
         heard = (f"header.tm steps {1e3 * by_tm:.1f} ms, arrivals every "
                  f"{1e3 * by_arrival:.1f} ms: medians of {len(self._period_samples)} "
                  "messages")
         if by_tm <= 0:
             return (f"the robot's header.tm does not advance ({heard}); station.egm_period "
                     f"is {1e3 * T:g} ms: check the controller's clock and \\SampleRate")
-        effect = (f"the arm would run at {T / by_tm:.2g} times its commanded speed"
-                  if by_tm < T else "the arm would be held nearly every cycle")
-        return (f"the robot sends every {1e3 * by_tm:.0f} ms ({heard}), but "
+        if by_tm < T:
+            effect = f"the arm would run at {T / by_tm:.2g} times its commanded speed"
+        elif by_tm < 1.5 * T:
+            effect = (f"the path would run at {T / by_tm:.2g} times its speed, every "
+                      "cycle counted late")
+        else:
+            effect = "the arm would be held nearly every cycle"
+        # The cycle to set: the arrivals' where they bear the tm out (a controller's
+        # 4.032 ms at \SampleRate 4 steps its tm 4 ms nearly always), else the tm's.
+        cycle = round(by_arrival if abs(by_arrival - by_tm) < 0.5e-3 else by_tm, 6)
+        # An ABB controller's cycle is 1.008 times its whole-ms \SampleRate.
+        sample_rate = max(1, round(1e3 * T / ABB_CYCLE_PER_SAMPLE_MS))
+        return (f"the robot sends every {1e3 * by_tm:.3g} ms ({heard}), but "
                 f"station.egm_period is {1e3 * T:g} ms: {effect}; set egm_period: "
-                f"{1e-3 * round(1e3 * by_tm):g} in the scenario (and watchdog_timeout: "
-                f"{3e-3 * round(1e3 * by_tm):g}), or \\SampleRate:={1e3 * T:g} in the "
-                "RAPID program's EGMActJoint")
+                f"{cycle:g} in the scenario (and watchdog_timeout: {3 * cycle:g}), or "
+                f"\\SampleRate:={sample_rate} in the RAPID program's EGMActJoint")
 
     def RobotCycle(self) -> float | None:
         """The robot's own cycle (s), learned from its header.tm (_RobotCycleFit), once
