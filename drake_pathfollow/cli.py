@@ -526,8 +526,12 @@ def _TroubleCounts(metrics: dict) -> list[str]:
         limit = metrics["joint_speed_limit_rad_s"][joint - 1]
         said.append(f"joint {joint} ran at up to {math.degrees(peak):.0f} deg/s, "
                     f"{peak / limit:.1f} times its speed limit {math.degrees(limit):.0f} "
-                    f"deg/s, in {over} sample(s) (joint_speed_over_limit_samples): a real "
-                    "arm's drives would have stopped it; the simulated one is not capped")
+                    f"deg/s, in {over} sample(s) (joint_speed_over_limit_samples): "
+                    + ("the robot's readings moved faster than the commands, clamped "
+                       "to it, allow: check its feedback and its clock (header.tm)"
+                       if "egm_ticks" in metrics else
+                       "a real arm's drives would have stopped it; the simulated one is "
+                       "not capped"))
     held = metrics.get("station_hold_ticks") or 0
     if held:
         said.append(f"the station held the arm for {held} tick(s) (station_hold_ticks)")

@@ -139,3 +139,40 @@ def test_a_joint_driven_past_its_speed_limit_is_counted_and_said(capsys):
     PrintSummary({**COMPLETED, **excess}, [])
     assert ("joint 5 ran at up to 1404 deg/s, 4.4 times its speed limit 320 deg/s, in 5 "
             "sample(s) (joint_speed_over_limit_samples)") in capsys.readouterr().out
+
+
+def test_joint_speeds_over_a_span_see_through_a_jittery_clock_not_a_real_excess(capsys):
+    # An independent robot side: header.tm jittering by 1.5 ms, the readings
+    # differentiated over the counted time read joint 4 at 95 deg/s (1.4 times the 70
+    # cap) for an arm at 24. The chord over JOINT_SPEED_SPAN is within half of it; an
+    # arm really flung over the limit for 0.1 s is still seen, and said as the
+    # robot's readings on an EGM run.
+    import math
+
+    import numpy as np
+
+    from drake_pathfollow.analysis.metrics import JOINT_SPEED_SPAN, JointSpeedExcess
+
+    rng = np.random.default_rng(3)
+    limits = np.full(6, math.radians(70.0))
+    k = np.arange(1000)
+    t = 4e-3 * k + rng.uniform(-1.5e-3, 1.5e-3, len(k))
+    t.sort()
+    q = np.zeros((len(k), 6))
+    q[:, 3] = math.radians(24.0) * 4.032e-3 * k  # the arm's true motion
+    v = np.vstack([np.zeros((1, 6)), np.diff(q, axis=0) / np.diff(t)[:, None]])
+    log = type("Log", (), {"t": t, "q": q, "v": v})()
+    assert JointSpeedExcess(log, limits)["joint_speed_over_limit_samples"] > 0
+    seen = JointSpeedExcess(log, limits, span=JOINT_SPEED_SPAN)
+    assert seen["joint_speed_over_limit_samples"] == 0
+    assert math.degrees(seen["joint_speed_max_rad_s"][3]) < 24.0 * 1.5
+    # Flung at 150 deg/s for 0.1 s (25 samples) in the middle: seen over the span.
+    q[500:, 4] = np.minimum(4.032e-3 * (k[500:] - 500), 0.1) * math.radians(150.0)
+    flung = JointSpeedExcess(type("Log", (), {"t": t, "q": q, "v": v})(), limits,
+                             span=JOINT_SPEED_SPAN)
+    assert flung["joint_speed_over_limit_joint"] == 5
+    assert flung["joint_speed_over_limit_samples"] >= 20
+    from drake_pathfollow.cli import _TroubleCounts
+
+    said = " ".join(_TroubleCounts({**COMPLETED, **flung, "egm_ticks": 1000}))
+    assert "the robot's readings moved faster" in said and "simulated" not in said

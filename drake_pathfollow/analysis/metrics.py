@@ -910,14 +910,27 @@ def _Flatten(log, name):
     return value.reshape(len(value), -1)
 
 
-def JointSpeedExcess(log, velocity_limits) -> dict:
+# The time over which the measured joints' speed is taken for JointSpeedExcess, s.
+JOINT_SPEED_SPAN = 0.016
+
+
+def JointSpeedExcess(log, velocity_limits, span: float | None = None) -> dict:
     """The measured joints' speeds against the model's limits: each joint's largest
     |v| (joint_speed_max_rad_s), the samples where any joint was faster than its limit
     (joint_speed_over_limit_samples) and the joint furthest over it with its speed
     (joint_speed_over_limit_joint, 1-based; None: none was). Nothing in the simulated
     plant caps a joint's speed: a push the servo cannot hold flung joint 5 at 1404 deg/s
-    against its 320, and the run counted no limit event (new-user audit)."""
+    against its 320, and the run counted no limit event (new-user audit).
+
+    With ``span`` (s), the speed is the chord of the readings ``log.q`` over ``span``
+    of ``log.t`` about each sample (the one-cycle differences where the log is
+    shorter): on the robot's clock a message counted as two cycles or none (a header.tm
+    that jitters by 1.5 ms) read joint 4 at 95 deg/s for an arm at 24 (an independent
+    robot side); over four cycles the count is right to a quarter of one."""
     v = np.abs(np.asarray(log.v, dtype=float))
+    if span is not None and len(getattr(log, "t", ())) > 2:
+        v = _ChordSpeeds(np.asarray(log.t, dtype=float), np.asarray(log.q, dtype=float),
+                         span)
     limits = np.asarray(velocity_limits, dtype=float)
     if v.ndim != 2 or v.shape[1] != len(limits) or not len(v):
         return {}
@@ -929,6 +942,20 @@ def JointSpeedExcess(log, velocity_limits) -> dict:
             "joint_speed_over_limit_samples": int(np.count_nonzero(over.any(axis=1))),
             "joint_speed_over_limit_joint": worst + 1 if over.any() else None,
             "joint_speed_limit_rad_s": limits.tolist()}
+
+
+def _ChordSpeeds(t, q, span: float) -> np.ndarray:
+    """|q(t + span/2) - q(t - span/2)| / (their times apart) at each sample, the samples
+    nearest those times within the log (at its ends, the span shrinks)."""
+    lower = np.searchsorted(t, t - 0.5 * span, side="left")
+    upper = np.searchsorted(t, t + 0.5 * span, side="right") - 1
+    upper = np.maximum(upper, np.minimum(lower + 1, len(t) - 1))
+    lower = np.minimum(lower, upper - 1)
+    dt = t[upper] - t[lower]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        speed = np.abs(q[upper] - q[lower]) / dt[:, None]
+    speed[~(dt > 0)] = 0.0
+    return speed
 
 
 def _WeightedMean(values, weight) -> float:

@@ -16,7 +16,8 @@ from pydrake.systems.analysis import Simulator
 
 from drake_pathfollow.analysis.figures import FIGURE_NAMES, SaveFigures
 from drake_pathfollow.analysis.metrics import (
-    ComputeMetrics, JointSpeedExcess, MetricsWithoutPath, WriteMetrics)
+    JOINT_SPEED_SPAN, ComputeMetrics, JointSpeedExcess, MetricsWithoutPath,
+    WriteMetrics)
 from drake_pathfollow.analysis.run_log import TEMPORARY_PREFIX, AtomicOutput, RunLog
 from drake_pathfollow.control.speed_profile import SpeedProfile
 from drake_pathfollow.diagram import BuildPathFollowingDiagram, PathFollowingDiagram
@@ -704,7 +705,8 @@ def _RunMetrics(built, scenario, context, log, error, station_metrics, planned):
                                  stopping_speed=profile.stopping_speed,
                                  ramp_out_lead=getattr(built.controller, "latency_lead", 0.0),
                                  disturbed_at=_FirstPushAt(scenario))
-        metrics.update(JointSpeedExcess(log, built.limits.velocity))
+        metrics.update(JointSpeedExcess(log, built.limits.velocity,
+                                        span=JOINT_SPEED_SPAN))
     elif error is not None or station_metrics:
         # Stopped before the path (e.g. a fault during the move to the start): no
         # tracking to judge, but what stopped it and what the station counted.
