@@ -1077,3 +1077,43 @@ def test_a_hold_for_cycles_the_pc_missed_brakes_from_where_the_arm_ran_on_to(ran
             assert np.all(answer.position >= last.position - 1e-12)
     finally:
         d.Close()
+
+
+@pytest.mark.parametrize("glitch", [True, False])
+def test_a_reading_that_jumped_for_one_message_of_a_backlog_stops_the_run(glitch):
+    # An independent robot side: the PC stalled 300 ms, and one message of the backlog
+    # it then found read joint 2 20 deg off (the next back where it was). Against the
+    # reading accepted before the stall that was within what the joint could move in
+    # 300 ms, and the run went on. One message against the next, 4 ms apart, it is a
+    # jump: the run stops, braking its last command. A backlog that moves smoothly is
+    # not one.
+    v = np.full(6, 0.05)
+    d = DrivenStation(v)
+    try:
+        d.Start(Q0)
+        for seqno in range(1, 31):
+            d.robot.Send(seqno, Q0 + v * T * seqno)
+            d.loop.Step()
+            d.robot.Answer()
+        for seqno in range(31, 106):  # 300 ms queued while the PC did not run
+            q = Q0 + v * T * seqno
+            if glitch and seqno == 70:
+                q = q + np.where(np.arange(6) == 1, np.deg2rad(20.0), 0.0)
+            d.robot.Send(seqno, q)
+        time.sleep(0.02)
+        if not glitch:
+            d.loop.Step()
+            d.robot.Answer()
+            supervisor = d.station.GetSubsystemByName("egm_supervisor")
+            context = supervisor.GetMyContextFromRoot(d.simulator.get_context())
+            assert supervisor.State(context) != SupervisorState.kStopped
+            return
+        with pytest.raises(RunAborted, match=(
+                r"joint 2 reading jumped by 20.0\d\d deg between two of its messages "
+                r"\(seqno 69 and 70")):
+            for seqno in range(106, 400):  # the arm at rest where it was
+                d.loop.Step()
+                d.robot.Answer()
+                d.robot.Send(seqno, Q0 + v * T * 105)
+    finally:
+        d.Close()

@@ -1091,7 +1091,39 @@ class EgmDrivenLoop:
                                                       restarted=restarted)
                     is not None or not _StatesRunning(message)):
                 return message
+        self._JudgeBacklogSteps(received, cycle, restarted)
         return received.message
+
+    def _JudgeBacklogSteps(self, received: Received, cycle: int, restarted: bool) -> None:
+        """Stops the run (kRunStopped, the command braked to rest) when a joint moved
+        farther between two consecutive messages of the backlog, the newest included,
+        than it can in the cycles between them (EgmSupervisor.JumpBetween): a reading
+        that jumped for one message and came back. Not across a restarted sequence."""
+        if restarted or self._stop_code:
+            return
+        messages = received.older + (received.message,)
+        readings = []
+        for message in messages:
+            joints = message.feedBack.joints.joints
+            if len(joints) != NUM_JOINTS:
+                return
+            readings.append((int(message.header.seqno),
+                             np.deg2rad(np.array(joints, dtype=float)).tolist()))
+        for (seqno_a, q_a), (seqno_b, q_b) in zip(readings, readings[1:]):
+            cycles = SeqnoDifference(seqno_b, seqno_a)
+            if cycles < 1:
+                continue
+            jump = self._supervisor.JumpBetween(q_a, q_b, cycles * self._period)
+            if jump is not None:
+                joint, distance, bound = jump
+                self._Stop(SupervisorReason.kRunStopped, (
+                    f"the robot's joint {joint + 1} reading jumped by "
+                    f"{math.degrees(distance):.3f} deg between two of its messages "
+                    f"(seqno {seqno_a} and {seqno_b}, read together in a backlog at t = "
+                    f"{cycle * self._period:.3f} s), more than the "
+                    f"{math.degrees(bound):.3f} deg it can move in {cycles} cycle"
+                    f"{'s' if cycles != 1 else ''}: its feedback cannot be trusted"))
+                return
 
     def _SamplePeriod(self, received: Received) -> None:
         """Records this message's header.tm step and arrival interval over its seqno

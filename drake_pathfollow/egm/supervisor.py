@@ -709,6 +709,21 @@ class EgmSupervisor(LeafSystem):
             dt_accepted, self._AcceptedBefore(context, mode),
             self._AskedSpeed(context))
 
+    def JumpBetween(self, q_before, q_after, dt: float):
+        """(joint, distance, bound) of the joint that moved farther between two readings
+        ``dt`` s apart (two messages of one backlog, rad) than JUMP_SPEED_FACTOR times
+        its speed limit allows, plus JUMP_SLACK; or None. The readings of a backlog are
+        judged one against the next by it: against the reading accepted before a 300 ms
+        stall, a joint that jumped 20 deg for one message of the backlog was within
+        what it could move (an independent robot side)."""
+        worst, joint, bound = 0.0, -1, 0.0
+        for i, (a, b, speed) in enumerate(zip(q_before, q_after, self._jump_speed_list)):
+            allowed = speed * dt + JUMP_SLACK
+            excess = abs(b - a) - allowed
+            if excess > worst:
+                worst, joint, bound = excess, i, allowed
+        return None if joint < 0 else (joint, worst + bound, bound)
+
     def _AskedSpeed(self, context) -> list:
         """Per joint, the faster of its commanded speed and the speed its command steps
         asked of it lately (JUMP_ACCELERATION_FACTOR's comment), rad/s."""
