@@ -387,6 +387,8 @@ MAX_MEASUREMENT_NOISE_POSITION = 0.01
 # reads a tool's orientation to about 0.1 deg, the arm's own kinematics far better;
 # beyond it a value is one in degrees (1 for 1 deg ran as 57 deg of noise, unsaid).
 MAX_MEASUREMENT_NOISE_ROTATION = 0.1
+# Fastest TCP speed station.max_move_tcp_speed may allow the move to the start, m/s.
+MAX_MOVE_TCP_SPEED = 2.0
 # Slowest path speed a scenario may ask for, m/s (0.1 mm/s).
 MIN_PATH_SPEED = 1e-4
 # The EGM cycle a station may have, s. ABB's \SampleRate is a multiple of 4 ms; the
@@ -751,16 +753,25 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
         _CheckGeneratorArgs(path, where)
     c = scenario.controller
     _CheckNumber(where, "controller.beta_s", c.beta_s, below=0, unit="1/s")
-    for name, unit in (("k1", "1/s"), ("k2", "1/s"), ("k_roll", "1/s"),
-                       ("max_angular_speed", "rad/s"),
-                       ("max_angular_acceleration", "rad/s²"),
-                       ("command_angular_acceleration", "rad/s²"),
-                       ("max_acceleration", "m/s²"), ("max_jerk", "m/s³")):
+    for name, unit in (("k1", "1/s"), ("k2", "1/s"), ("k_roll", "1/s")):
         _CheckNumber(where, f"controller.{name}", getattr(c, name), above=0, unit=unit)
-    if not 0 < c.max_tilt_angle <= math.pi / 2 + 1e-9:
+    # The limits the speed plan works with, within bounds no tool or arm is outside of:
+    # 1e-300 planned a path at 1e-288 mm/s (and ran for minutes), hung the planner or
+    # overflowed it (1e300) (a new user's hands).
+    for name, unit, low, high in (
+            ("max_angular_speed", "rad/s", 1e-3, 100.0),
+            ("max_angular_acceleration", "rad/s²", 1e-3, 1e4),
+            ("command_angular_acceleration", "rad/s²", 1e-3, 1e4),
+            ("max_acceleration", "m/s²", 1e-4, 100.0),
+            ("max_jerk", "m/s³", 1e-3, 1e7)):
+        _CheckNumber(where, f"controller.{name}", getattr(c, name), at_least=low,
+                     at_most=high, unit=unit)
+    if not 0.01 <= c.max_tilt_angle <= math.pi / 2 + 1e-9:
+        # Below 0.01 rad the tool hardly leans towards the path: from above it, a run
+        # with 1e-300 never came down onto it.
         raise ScenarioError(
-            f"{where}: controller.max_tilt_angle must be in (0, π/2] rad, got "
-            f"{c.max_tilt_angle}")
+            f"{where}: controller.max_tilt_angle must be in [0.01, π/2] rad, got "
+            f"{_Clipped(str(c.max_tilt_angle))}")
     # Negative: the station's own; a lag of a second is no EGM cell's (10-20 ms).
     _CheckNumber(where, "controller.latency_compensation", c.latency_compensation,
                  at_most=1.0, unit="s (negative: the station's own)")
@@ -787,6 +798,13 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
             f"{where}: controller.travel_axis_E and approach_axis_E must be orthogonal")
     s = scenario.station
     # Both stations: the cap of the approach move's TCP speed (a `run`).
+    if (isinstance(s.max_move_tcp_speed, (int, float)) and _IsFinite(s.max_move_tcp_speed)
+            and s.max_move_tcp_speed > MAX_MOVE_TCP_SPEED):
+        # A unit slip here takes the approach move's TCP cap away (250 as mm/s).
+        raise ScenarioError(
+            f"{where}: station.max_move_tcp_speed is in m/s, and "
+            f"{_Clipped(str(s.max_move_tcp_speed))} m/s is more than any move to the "
+            f"start needs (at most {MAX_MOVE_TCP_SPEED:g}; T1 is 0.25): is it in mm/s?")
     _CheckNumber(where, "station.max_move_tcp_speed", s.max_move_tcp_speed, above=0,
                  unit="m/s")
     _CheckNumber(where, "station.egm_period", s.egm_period, at_least=MIN_EGM_PERIOD,
@@ -1287,9 +1305,13 @@ def _CheckTravel(c: "ControllerConfig", where: str) -> None:
             f"{where}: controller.lead_angle needs controller.travel tool_plane: with "
             "tool_axis the travel axis lies along the path, so the approach axis cannot "
             "lean along it")
-    for name, unit in (("heading_gain", "1/s"), ("max_heading_rate", "rad/s"),
-                       ("max_heading_acceleration", "rad/s²"), ("reverse_window", "m")):
-        _CheckNumber(where, f"controller.{name}", getattr(c, name), above=0, unit=unit)
+    _CheckNumber(where, "controller.reverse_window", c.reverse_window, above=0, unit="m")
+    # As the speed plan's own limits above (1e-300 hung the planner).
+    for name, unit, low, high in (("heading_gain", "1/s", 1e-3, 1e4),
+                                  ("max_heading_rate", "rad/s", 1e-3, 100.0),
+                                  ("max_heading_acceleration", "rad/s²", 1e-3, 1e4)):
+        _CheckNumber(where, f"controller.{name}", getattr(c, name), at_least=low,
+                     at_most=high, unit=unit)
     _CheckNumber(where, "controller.reverse_hysteresis", c.reverse_hysteresis, at_least=0,
                  below=math.pi / 2, unit="rad")
 

@@ -7,6 +7,7 @@ checks of LoadScenario are called directly."""
 
 import itertools
 import os
+import re
 import resource
 import subprocess
 import sys
@@ -310,3 +311,41 @@ def test_exponents_are_numbers(text, key, value):
     for name in key:
         scenario = getattr(scenario, name)
     assert scenario == value
+
+
+@pytest.mark.parametrize("text, field", [
+    # A new user's hands: each of these was accepted, and planned a path at 1e-288
+    # mm/s (run for minutes at 0 %), hung the planner, overflowed it with a traceback,
+    # or, for the move to the start, took its TCP cap away (250 meant as mm/s).
+    ("controller: {max_angular_speed: 1.0e-300}", "controller.max_angular_speed"),
+    ("controller: {max_angular_acceleration: 1.0e-300}",
+     "controller.max_angular_acceleration"),
+    ("controller: {max_acceleration: 1.0e-300}", "controller.max_acceleration"),
+    ("controller: {max_acceleration: 1.0e300}", "controller.max_acceleration"),
+    ("controller: {max_jerk: 1.0e-300}", "controller.max_jerk"),
+    ("controller: {max_heading_rate: 1.0e-300}", "controller.max_heading_rate"),
+    ("controller: {max_heading_acceleration: 1.0e-300}",
+     "controller.max_heading_acceleration"),
+    ("controller: {heading_gain: 1.0e-300}", "controller.heading_gain"),
+    ("controller: {max_tilt_angle: 1.0e-300}", "controller.max_tilt_angle"),
+    ("station: !SimEgmStation {max_move_tcp_speed: 250}", "station.max_move_tcp_speed"),
+])
+def test_limits_far_outside_any_arms_are_refused_naming_the_field(text, field):
+    with pytest.raises(ScenarioError, match=re.escape(field)):
+        LoadScenario(data=text)
+
+
+def test_a_heading_that_cannot_turn_a_bend_at_the_slowest_speed_is_refused_quickly():
+    # Within its bounds, a heading rate of 1e-3 rad/s turns the raster's U-turn at
+    # 0.011 mm/s: refused before any simulation, naming the fields, in seconds (the
+    # planner ran for ever below it).
+    from drake_pathfollow.planning.plan_run import PlanRun
+
+    scenario = LoadScenario(data="""
+path: {source: blade_raster, generator_args: {passes: 2}, speed: 0.02}
+controller: {travel: tool_plane, heading: follow, max_heading_rate: 1.0e-3}
+""")
+    with pytest.raises(ScenarioError, match=(
+            r"the heading \(follow\) could follow the path's turn at .* mm/s, below the "
+            r"0.1 mm/s a run may go: controller.max_heading_rate \(0.001 rad/s\)")):
+        PlanRun(scenario)

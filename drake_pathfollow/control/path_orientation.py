@@ -379,6 +379,7 @@ def _LowerCap(cap, lags):
 # Longest time step of the heading filter the planner runs (_FilterStep), s: a grid
 # step at the speed the heading's turn allows can take a second or more.
 _FILTER_STEP = 0.01
+_FILTER_STEPS_MAX = 10000
 
 
 def _FilterStep(error: float, feedforward: float, rate: float, travel,
@@ -390,7 +391,10 @@ def _FilterStep(error: float, feedforward: float, rate: float, travel,
     heading_gain 60 on 25 ms steps made a zig-zag heading Toppra could not
     parameterize). The rate is linear in time over each sub-step. Returns (the heading's
     turn, rad; the rate at the end, rad/s)."""
-    count = max(1, int(math.ceil(duration / _FILTER_STEP - 1e-9)))
+    # At most _FILTER_STEPS_MAX sub-steps (each exact for its length): a plan that crawls
+    # (a heading acceleration of 1e-300) made one step last for ever, and planning
+    # never ended; the plan is refused afterwards (RefuseCrawlingPlan).
+    count = min(_FILTER_STEPS_MAX, max(1, int(math.ceil(duration / _FILTER_STEP - 1e-9))))
     h = duration / count
     exact = dataclasses.replace(
         travel, heading_gain=-math.expm1(-travel.heading_gain * h) / h)

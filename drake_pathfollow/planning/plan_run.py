@@ -22,13 +22,15 @@ from drake_pathfollow.models import (
     ROBOT_JOINT_NAMES, ArmLimits, CapJointSpeeds, HomePositions, MakeRobotPlant, RobotLimits,
     TcpFrame)
 from drake_pathfollow.path import DesiredPath
-from drake_pathfollow.scenario import Scenario, ScenarioErrorPrefix, TravelSettingsOf
+from drake_pathfollow.scenario import (
+    MIN_PATH_SPEED, Scenario, ScenarioError, ScenarioErrorPrefix, TravelSettingsOf)
 from drake_pathfollow.planning.scenario_path import MakeDesiredPath
 from drake_pathfollow.planning.start_pose import (
     CheckPathReachable, HoldsWrist, JointWindingError, SolveStartPositions,
     WarnInitialJoints)
 from drake_pathfollow.planning.tool_side_check import (
     CheckApproachAxis, CheckToolSide, WarnStartAlongPath)
+from drake_pathfollow.control.travel import TravelSettings
 from drake_pathfollow.station.profile import StationProfile, StationProfileOf
 from drake_pathfollow.systems.joint_move import MOVE_FRACTION, MoveTcpSpeed
 
@@ -42,6 +44,28 @@ HEADING_LAG_WARNING = 0.1
 # The drop cause the follow / reverse heading's turn gives (HeadingSpeedCap).
 HEADING_RATE_CAUSE = ("heading rate (controller.max_heading_rate, "
                       "max_heading_acceleration)")
+
+
+def RefuseCrawlingPlan(scenario: Scenario, path: DesiredPath, speed_limit) -> None:
+    """ScenarioError when the speed plan drops below MIN_PATH_SPEED anywhere, naming
+    where and what holds it: a cap set absurdly low (max_angular_speed 1e-300 planned the
+    path at 3.5e-288 mm/s and ran for minutes at 0 % of it; a heading acceleration of
+    1e-300 at 9e-6 mm/s, 2440 s for a 2.4 s path: a new user's hands), which no run at
+    path.speed below that bound would be let do."""
+    if speed_limit is None or not float(speed_limit.minimum) < MIN_PATH_SPEED:
+        return
+    drops = [drop for drop in getattr(speed_limit, "drops", ())
+             if drop.v_minimum < MIN_PATH_SPEED]
+    where = (drops[0].Describe() if drops else
+             f"lowest {float(speed_limit.minimum) * 1e3:.3g} mm/s: the path's turns "
+             f"(controller.max_angular_speed {scenario.controller.max_angular_speed:g} "
+             f"rad/s, max_angular_acceleration "
+             f"{scenario.controller.max_angular_acceleration:g} rad/s²), or a cap of the "
+             "joints")
+    raise ScenarioError(
+        f"{ScenarioErrorPrefix(scenario)}the speed plan drops below the "
+        f"{MIN_PATH_SPEED * 1e3:g} mm/s a run may go ({where}): the limit it names is set "
+        f"far too low for this path at {path.speed * 1e3:g} mm/s")
 
 
 @dataclass
@@ -197,6 +221,18 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
     # follow / reverse: the speed at which the heading stays on its turning target
     # (the planned heading is the one the run has at it).
     heading_cap = HeadingSpeedCap(path, travel) if travel is not None else None
+    if heading_cap is not None and np.min(heading_cap[1]) < MIN_PATH_SPEED:
+        # Before the speed planner, which never ended on a cap of 1e-300 mm/s.
+        k = int(np.argmin(heading_cap[1]))
+        raise ScenarioError(
+            f"{ScenarioErrorPrefix(scenario)}the heading ({travel.heading}) could follow "
+            f"the path's turn at {heading_cap[0][k] * path.speed * 1e3:.1f} mm of path only "
+            f"at {heading_cap[1][k] * 1e3:.3g} mm/s, below the {MIN_PATH_SPEED * 1e3:g} "
+            f"mm/s a run may go: controller.max_heading_rate ({travel.max_heading_rate:g} "
+            f"rad/s) or max_heading_acceleration ({travel.max_heading_acceleration:g} "
+            "rad/s²) is far too small (the defaults: "
+            f"{TravelSettings().max_heading_rate:g}, "
+            f"{TravelSettings().max_heading_acceleration:g})")
     heading_lag = (PlannedHeadingLag(path, *axes, travel) if travel is not None
                    else None)
     if heading_cap is not None and planner == "none" and np.min(heading_cap[1]) < path.speed:
@@ -252,6 +288,7 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
             frames=_PlannedFrames(path, axes, travel, None if joint_path is None
                                   else joint_path.sbar, rotations))
 
+    RefuseCrawlingPlan(scenario, path, speed_limit)
     WarnSpeedUnits(scenario, path, speed_limit)
     own_latency = control.latency_compensation < 0
     latency = station.latency if own_latency else control.latency_compensation
