@@ -15,6 +15,9 @@ from drake_pathfollow.analysis.display_units import DisplayUnit, Header
     ("convergence_time_s", 1, "s"),
     ("duration_s", 1, "s"),
     ("robot_speed_mean_percent", 1, "%"),
+    # A joint speed, not a time (a new user's study.md said "(s)").
+    ("joint_speed_max_rad_s", 1, "rad/s"),
+    ("joint_speed_limit_rad_s", 1, "rad/s"),
 ])
 def test_a_suffix_gives_the_unit(key, scale, unit):
     assert DisplayUnit(key) == (scale, unit)

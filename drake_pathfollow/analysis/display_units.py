@@ -1,7 +1,8 @@
 """The unit a metric is shown in, decided once from its key.
 
 metrics.json keeps SI values, the unit in the key's suffix: ``_m`` metres, ``_mps``
-metres per second, ``_rad`` radians, ``_s`` seconds, ``_percent`` percent (and ``_deg``,
+metres per second, ``_rad`` radians, ``_rad_s`` radians per second, ``_s`` seconds,
+``_percent`` percent (and ``_deg``,
 derived in a table for joint travel, degrees). A table shows
 lengths in mm, speeds in mm/s, angles in mrad, and durations in s, except the
 per-tick timings (a key with the word ``tick``, ``cycle``, ``response`` or ``gap``:
@@ -36,6 +37,7 @@ _BY_SUFFIX = {
 # The words of a ``_s`` key that make it a per-tick timing, shown in ms.
 _TIMING_WORDS = frozenset({"tick", "cycle", "response", "gap"})
 _MILLISECONDS = Unit(1e3, "ms")
+_RADIANS_PER_SECOND = Unit(1, "rad/s")
 
 
 def DisplayUnit(key: str) -> Unit:
@@ -44,6 +46,9 @@ def DisplayUnit(key: str) -> Unit:
     words = key.split("_")
     if len(words) < 2:
         return NO_UNIT
+    if words[-2:] == ["rad", "s"] and len(words) > 2:
+        # A joint speed (joint_speed_max_rad_s), not a time: shown as it is.
+        return _RADIANS_PER_SECOND
     unit = _BY_SUFFIX.get(words[-1], NO_UNIT)
     if words[-1] == "s" and _TIMING_WORDS.intersection(words[:-1]):
         return _MILLISECONDS
