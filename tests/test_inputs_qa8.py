@@ -205,6 +205,23 @@ def test_values_not_separated_by_commas_are_named(tmp_path, text, line, found):
         assert "'.' as the decimal point" in str(error.value)
 
 
+@pytest.mark.parametrize("text", ["0,400,-0,075,0,120\n0,410,-0,075,0,120\n",
+                                  "0,4,-0,075,0,12\n"])
+def test_decimal_commas_between_commas_are_named(tmp_path, text):
+    # A new user's European spreadsheet: read as six numbers, "0,400,-0,075,0,120" was
+    # refused as millimetres ("divide by 1000") or as a path of zero length.
+    filename = tmp_path / "scan.csv"
+    filename.write_text(text)
+    with pytest.raises(ValueError, match=(
+            r"line 1: .* looks like three numbers written with decimal commas \(0\.4\d*, "
+            r"-0\.075, 0\.12\d*\): .*'\.' as the decimal point")):
+        LoadPoints(filename)
+    # Six numbers with decimal points, and integers without a leading zero, are six.
+    filename.write_text("0.4,0,0.12,0,0,1\n0.41,0,0.12,0,-0,1\n")
+    points, normals = LoadPoints(filename)
+    assert normals is not None
+
+
 def test_a_trailing_comma_is_an_empty_last_column(tmp_path):
     filename = tmp_path / "scan.csv"
     filename.write_text("x,y,z,\n0.3,0,0.12,\n0.31,0,0.12,\n")

@@ -283,6 +283,8 @@ def _ReadCsv(path, content: str):
             raise ValueError(
                 f"{path} line {line_number}: expected {width} columns "
                 f"({','.join(names)}), got {len(fields)}")
+        if width == 6 and names == _POINT_COLUMNS + _NORMAL_COLUMNS:
+            _CheckDecimalCommas(path, line_number, text, fields)
         values = []
         for column, field in enumerate(fields):
             try:
@@ -375,6 +377,27 @@ def _CheckSeparator(path, line_number, text):
             f"{path} line {line_number}: values must be comma-separated (found "
             f"{what}{decimal}), got '{shown}': save the file as CSV with ',' between "
             "values" + (" and '.' as the decimal point" if decimal else ""))
+
+
+# A field of digits with a leading zero ("075"): no number a program writes with a
+# decimal point, but the fraction of one written with a decimal comma ("-0,075").
+_LEADING_ZERO = re.compile(r"0\d+")
+
+
+def _CheckDecimalCommas(path, line_number, text, fields):
+    """Raises ValueError when a line read as six numbers (x,y,z,nx,ny,nz, no header) is
+    three numbers written with decimal commas: a fraction field with a leading zero
+    ("0,400,-0,075,0,120" is 0.4, -0.075, 0.12). Read as six, it was refused as a path
+    "in millimetres" or "of zero length", or could have run on a wrong one (a new
+    user's European spreadsheet)."""
+    if not any(_LEADING_ZERO.fullmatch(field) for field in fields[1::2]):
+        return
+    numbers = ", ".join(f"{whole}.{fraction}" for whole, fraction
+                        in zip(fields[0::2], fields[1::2]))
+    raise ValueError(
+        f"{path} line {line_number}: '{_Clipped(text)}' looks like three numbers written "
+        f"with decimal commas ({_Clipped(numbers)}): save the file as CSV with ',' "
+        "between values and '.' as the decimal point")
 
 
 def _Clipped(text: str, size: int = 60) -> str:
