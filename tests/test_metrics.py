@@ -618,6 +618,29 @@ def test_a_run_held_below_v_ramps_out_where_its_stop_bites(line):
     assert LENGTH - s[k] == pytest.approx(profile.stopping_distance, abs=cruise * TICK)
 
 
+def test_a_path_too_short_for_its_speed_has_no_steady_window(line):
+    # A new user's hands: a 31.6 mm path asked at 50 mm/s ramped up to 37.5 and
+    # straight down again; its ramp-out was never told from the ramp (the command at
+    # the stopping distance's start was still ramping in, and the stop curve never
+    # came below it), and the "steady" window ran from the peak to the run's end, the
+    # ramp down and the standstill in it: speed mean 13 mm/s "of 50". The ramp-out
+    # begins where the command meets the stop curve, at the peak mid-path, and the
+    # steady metrics are none, saying why.
+    from drake_pathfollow.control.speed_profile import SpeedProfile
+
+    profile = SpeedProfile(speed=8 * SPEED, max_acceleration=0.05, max_jerk=1.0)
+    assert profile.stopping_distance > LENGTH / 2
+    t, s, log = _HeldRun(lambda s: min(profile.stopping_speed(s),
+                                       profile.stopping_speed(LENGTH - s)))
+    metrics = ComputeMetrics(log, line, stopping_distance=profile.stopping_distance,
+                             stopping_speed=profile.stopping_speed)
+    k = int(np.searchsorted(t, metrics["ramp_out_start_s"]))
+    assert s[k] == pytest.approx(LENGTH / 2, abs=2 * SPEED * 8 * TICK)
+    assert metrics["steady_window_s"] is None and metrics["speed_mean_mps"] is None
+    assert "the path is shorter than the speed profile's ramp and stop" in (
+        metrics["reasons"]["steady_window_s"])
+
+
 def test_a_run_held_below_v_is_past_its_ramp_where_the_ramp_passes_its_command(line):
     # Fourth new-user round: asked 100 mm/s, run at 71-93, the steady window began
     # after the 100 mm/s stopping distance (150 mm of a 252 mm raster): 0.38 s of 2.53 s.

@@ -228,10 +228,15 @@ def FindWindows(signals: TrackingSignals, t, *, stopping_distance: float,
     ramping_out = np.flatnonzero(remaining <= stopping_distance)
     ramp_out_index = int(ramping_out[0]) if len(ramping_out) else count
     if stopping_speed is not None and speed_command is not None and len(ramping_out):
-        cruise = float(np.ravel(speed_command)[ramp_out_index])
+        # Where the stop curve comes down to the speed commanded then: the command is
+        # on it from there. (Against the speed commanded as the stopping distance began,
+        # a path too short to reach its speed entered it still ramping in, slow, and
+        # the curve never came below that: the steady window ran to the run's end, the
+        # ramp down and the standstill in it, a new user's hands.)
+        command = np.ravel(np.asarray(speed_command, dtype=float))[ramp_out_index:]
         caps = np.array([stopping_speed(max(float(r), 0.0))
                          for r in remaining[ramp_out_index:]])
-        biting = np.flatnonzero(caps < (1 - 1e-3) * cruise)
+        biting = np.flatnonzero((command > 0) & (caps <= (1 + 1e-3) * command))
         ramp_out_index += int(biting[0]) if len(biting) else len(caps)
     if ramp_out_index == 0:
         return Windows(ramp_out_index, None, (
