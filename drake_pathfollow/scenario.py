@@ -629,6 +629,12 @@ def _check_unit(name: str, v: list[float], where: str) -> None:
         raise ScenarioError(f"{where}: {name} must be a unit vector, got {v}")
 
 
+def _Radians(degrees: float) -> str:
+    """``degrees`` in radians, to four places (1e300° in %g, not 300 digits)."""
+    value = math.radians(degrees)
+    return f"{value:.4f}" if abs(value) < 1e6 else f"{value:.4g}"
+
+
 def _CheckNumber(where: str, name: str, value, *, above=None, at_least=None, below=None,
                  at_most=None, unit: str = "") -> None:
     """Raises ScenarioError naming ``name`` unless ``value`` is a finite number within
@@ -712,7 +718,7 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
     if turned:
         raise ScenarioError(
             f"{where}: X_WP.rpy is in radians, and {turned[0]:g} is more than a turn: is it "
-            f"in degrees? ({turned[0]:g}° is {math.radians(turned[0]):.4f} rad)")
+            f"in degrees? ({turned[0]:g}° is {_Radians(turned[0])} rad)")
     path = scenario.path
     sources = (*GENERATORS, "file")
     if path.source not in sources:
@@ -1090,7 +1096,7 @@ def _CheckLoopGains(scenario: "Scenario", where: str) -> None:
             raise ScenarioError(
                 f"{where}: {key} ({gain:g} 1/s in magnitude) must be below {limit:.3g} "
                 f"1/s for this station's lag ({how}: {delay:g} s and {time_constant:g} s; "
-                f"gain·egm_period = {gain * s.egm_period:.3g}): {what} loses {phase:.2f} rad "
+                f"gain·egm_period = {gain * s.egm_period:.3g}): {what} loses {phase:.3g} rad "
                 f">= π/2 of phase to the lag (gain·delay + atan(gain·time_constant)), so "
                 "its correction oscillates without bound")
         if phase >= WARN_LOOP_PHASE:

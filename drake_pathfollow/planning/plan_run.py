@@ -380,7 +380,7 @@ def SpeedUnitLine(scenario: Scenario, path: DesiredPath, speed_limit) -> str | N
     hint = (f": is it in mm/s? ({asked:g} mm/s is {in_mm:g} m/s: --speed {in_mm:g})"
             if in_mm <= reach else "")
     return (f"{ScenarioErrorPrefix(scenario)}path.speed (--speed) {asked:g} m/s is "
-            f"{asked / reach:.0f} times what the run can reach: {what}; the run is capped "
+            f"{asked / reach:.3g} times what the run can reach: {what}; the run is capped "
             f"far below what was asked{hint}")
 
 
