@@ -4,6 +4,8 @@ failed or with its command still moving brings the arm to rest before the connec
 closes, and the loop's counts become the run's ``egm_*`` metrics."""
 
 import numpy as np
+from pydrake.common.eigen_geometry import Quaternion
+from pydrake.math import RotationMatrix
 
 from drake_pathfollow.egm.driven_loop import (
     DescribeMalformedDrops, EgmDrivenLoop, GarbageCollectorPaused, RunAborted,
@@ -16,6 +18,11 @@ from drake_pathfollow.scenario import EgmStation
 from drake_pathfollow.station.egm_settings import (
     DrivenLoopSettingsFromScenario, OpenEgmTransport)
 from drake_pathfollow.station.station_handle import RobotNotReady, StationHandle
+
+# How far the robot's own TCP pose (feedBack.cartesian) may be from the model's before the
+# run says so: m (a tool measured to a millimetre or two), rad (1 deg).
+CARTESIAN_POSITION_TOLERANCE = 0.005
+CARTESIAN_ANGLE_TOLERANCE = np.radians(1.0)
 
 # Robot cycles a failed run may take to bring the arm to rest (8 s; a stop takes a few
 # dozen).
@@ -152,8 +159,40 @@ class EgmStationHandle(StationHandle):
         disagreement = StartDisagreement(q, self._loop.FirstPlanned())
         if disagreement is not None:
             raise RobotNotReady(disagreement)
+        pose = self._CartesianDisagreement(status)
+        if pose is not None:
+            say(pose)
         self.SetInitialPositions(simulator.get_mutable_context(), q)
         return self._loop, q
+
+    def _CartesianDisagreement(self, status) -> str | None:
+        """The warning when the first message's own TCP pose (feedBack.cartesian) is
+        more than CARTESIAN_POSITION_TOLERANCE or CARTESIAN_ANGLE_TOLERANCE from the
+        model's (FK of its joints on the scenario's robot and tool), else None (also
+        without a pose). The PC commands joints: the path is followed with the model's
+        TCP, and a controller whose \\Tool or \\WObj is another has a TCP elsewhere
+        (an independent robot side: a pose 1.2 m off, the whole run, not a word)."""
+        if status.p_WE is None or status.quaternion_WE is None:
+            return None
+        quaternion = np.asarray(status.quaternion_WE, dtype=float)
+        if not (np.all(np.isfinite(quaternion)) and np.linalg.norm(quaternion) > 0.5
+                and np.all(np.isfinite(status.p_WE))):
+            return None
+        tcp = self.diagram.GetSubsystemByName("tcp_pose")
+        context = tcp.CreateDefaultContext()
+        tcp.GetInputPort("position").FixValue(context, status.position)
+        X_WE = tcp.GetOutputPort("X_WE").Eval(context)
+        distance = float(np.linalg.norm(X_WE.translation() - status.p_WE))
+        R_reported = RotationMatrix(Quaternion(quaternion / np.linalg.norm(quaternion)))
+        angle = float(X_WE.rotation().inverse().multiply(R_reported).ToAngleAxis().angle())
+        if distance <= CARTESIAN_POSITION_TOLERANCE and angle <= CARTESIAN_ANGLE_TOLERANCE:
+            return None
+        return (f"warning: the robot's own TCP pose (feedBack.cartesian) is "
+                f"{distance * 1e3:.1f} mm and {np.degrees(angle):.1f} deg from the model's "
+                "(the forward kinematics of its joints with the scenario's robot and "
+                "tool): the controller's \\Tool or \\WObj is not the model's "
+                "(docs/real_cell.md). The PC commands joints, so the path is followed with "
+                "the model's TCP: check the tool's definition on both sides")
 
     def Running(self):
         return GarbageCollectorPaused()
