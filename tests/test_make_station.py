@@ -105,7 +105,10 @@ def test_egm_station_has_the_station_ports_and_more():
     assert station.get_name() == "station"
     inputs, outputs = _PortNames(station)
     assert inputs == set(STATION_INPUT_PORTS)
-    assert outputs == {*STATION_OUTPUT_PORTS, "egm_sensor"}
+    # ... and what it commands the robot, which the chain holds with (hold
+    # "follow_command").
+    assert outputs == {*STATION_OUTPUT_PORTS, "egm_sensor", "position_commanded",
+                       "velocity_commanded"}
     # No robot yet: the safe default, the configured start (home here).
     context = station.CreateDefaultContext()
     np.testing.assert_array_equal(
