@@ -1117,3 +1117,55 @@ def test_a_reading_that_jumped_for_one_message_of_a_backlog_stops_the_run(glitch
                 d.robot.Send(seqno, Q0 + v * T * 105)
     finally:
         d.Close()
+
+
+def _WithPlannedJoints(seqno, q, planned):
+    message = MakeEgmRobot(seqno=seqno, tm_ms=4 * seqno, position=q)
+    message.planned.joints.joints.extend(np.rad2deg(planned).tolist())
+    return message.SerializeToString()
+
+
+@pytest.mark.parametrize("lost", [True, False])
+def test_answers_that_do_not_reach_the_robot_end_the_run_where_the_arm_stands(lost):
+    # An independent robot side: the PC's answers lost for 100 ms (the robot's own
+    # messages coming), the controller holding its last correction and reporting it as
+    # its planned joints. Unnoticed, the command went 0.9 deg ahead of the arm, which
+    # lunged there at 30 deg/s once answers came through. Planned joints that followed
+    # the answers and then stand still for max_missed_cycles messages while the answers
+    # move on: the run stops with the command where the arm stands, at rest. A robot
+    # that takes its answers up (planned following them) goes on.
+    v = np.full(6, 0.1)
+    d = DrivenStation(v)
+    try:
+        d.Start(Q0)
+        held = Q0
+        for seqno in range(1, 41):
+            d.robot.socket.sendto(_WithPlannedJoints(seqno, held, held), d.robot.address)
+            d.loop.Step()
+            held = np.asarray(d.robot.Answer().position)
+        if not lost:
+            for seqno in range(41, 80):
+                d.robot.socket.sendto(_WithPlannedJoints(seqno, held, held),
+                                      d.robot.address)
+                d.loop.Step()
+                held = np.asarray(d.robot.Answer().position)
+            supervisor = d.station.GetSubsystemByName("egm_supervisor")
+            context = supervisor.GetMyContextFromRoot(d.simulator.get_context())
+            assert supervisor.State(context) == SupervisorState.kOk
+            return
+        arm = held.copy()  # where the arm stands: at the correction it holds
+        answers = []
+        with pytest.raises(RunAborted, match=(
+                r"planned joints \(EgmRobot.planned\) stood still for 10 of its messages"
+                r".* the PC's answers are not reaching it")):
+            for seqno in range(41, 120):
+                d.robot.socket.sendto(_WithPlannedJoints(seqno, arm, arm),
+                                      d.robot.address)
+                d.loop.Step()
+                answers.append(d.robot.Answer())  # (lost on the way to the robot)
+        # Detected after 10 messages, and the last answers are the arm's position at rest.
+        assert len(answers) <= 10 + 1 + 5 + 1
+        np.testing.assert_allclose(answers[-1].position, arm, atol=1e-9)
+        assert not np.any(answers[-1].velocity)
+    finally:
+        d.Close()

@@ -119,6 +119,11 @@ UNANSWERED_BEFORE_SILENCE = 0.1
 # this long (s: a robot's delay and a \LpFilter's lag within it), and a joint farther than
 # this outside all of them (deg) for as long is said (_CheckPlanned).
 PLANNED_WINDOW = 0.2
+# Planned joints that move by no more than this between two messages stand still, deg;
+# the answers must have moved more than ANSWERS_MOVED_DEG meanwhile for that to say the
+# robot does not take them up (_CheckTakenUp).
+PLANNED_STILL_DEG = 1e-6
+ANSWERS_MOVED_DEG = 0.05
 PLANNED_TOLERANCE_DEG = 0.25
 # Where within a cycle the loop lets the diagram stop: after the supervisor's command
 # (COMMAND_OFFSET), before the bookkeeping at 3/4 of the cycle (which the next advance
@@ -348,6 +353,10 @@ class DrivenLoopSettings:
     watchdog_timeout: float
     # The largest step of the robot's clock (header.tm) taken as cycles passed.
     abort_timeout: float
+    # Messages in a row whose planned joints stand still while the answers move on
+    # before the loop takes it that they do not reach the robot (_CheckTakenUp): the
+    # unanswered cycles a hold waits for.
+    max_missed_cycles: int = 10
 
 
 class RunInterrupted(RuntimeError):
@@ -432,6 +441,13 @@ class EgmDrivenLoop:
         self._planned_off_max = (0.0, None)
         self._planned_off_run = 0
         self._planned_off_said = False
+        # The planned joints standing still while the answers move on (_CheckTakenUp):
+        # the previous message's (deg), whether they have ever moved, messages in a row
+        # they did not, and the newest answer sent when they stopped (deg).
+        self._planned_last = None
+        self._planned_moved = False
+        self._planned_still = 0
+        self._answer_at_still = None
         self._message = None
         # The robot cycles the PC left unanswered just before the newest message.
         self._missed_before_message = 0
@@ -1311,7 +1327,8 @@ class EgmDrivenLoop:
         text = self._supervisor.Describe(supervisor_context, not_running)
         reason = self._supervisor.Reason(supervisor_context)
         if self._stop_why and reason in (SupervisorReason.kRunStopped,
-                                         SupervisorReason.kRobotPeriodMismatch):
+                                         SupervisorReason.kRobotPeriodMismatch,
+                                         SupervisorReason.kAnswersNotTakenUp):
             text += (": " if reason == SupervisorReason.kRunStopped else "; ") + \
                 self._stop_why
         return text
@@ -1357,6 +1374,44 @@ class EgmDrivenLoop:
         return (f"; meanwhile {refused} datagrams arrived and were refused"
                 + (f": {reasons}" if reasons else ""))
 
+    def _CheckTakenUp(self, planned: np.ndarray, cycle: int) -> None:
+        """Stops the run (kAnswersNotTakenUp) when the robot's planned joints, which
+        have followed the PC's answers before, stand still for max_missed_cycles
+        messages in a row while the answers sent meanwhile moved on by more than
+        ANSWERS_MOVED_DEG: the controller holds a correction the PC sent that long
+        ago, and the PC's answers are not reaching it (the link is down that way
+        only). Its command then goes where the arm stands, at rest: when the answers
+        reach the robot again, they take it nowhere. (An independent robot side lost
+        the PC's answers for 100 ms, unnoticed; the command was then 0.9 deg ahead of
+        the arm, which lunged there at 30 deg/s on a path at 10.9.)"""
+        last, self._planned_last = self._planned_last, planned
+        if last is None or self._last_reply is None:
+            return
+        if np.max(np.abs(planned - last)) > PLANNED_STILL_DEG:
+            self._planned_moved = True
+            self._planned_still = 0
+            self._answer_at_still = None
+            return
+        answer = np.asarray(self._last_reply.planned.joints.joints, dtype=float)
+        if self._answer_at_still is None or len(answer) != len(self._answer_at_still):
+            self._answer_at_still = answer
+        self._planned_still += 1
+        if not (self._planned_moved
+                and self._planned_still >= self._settings.max_missed_cycles):
+            return
+        moved = np.abs(answer - self._answer_at_still)
+        joint = int(np.argmax(moved))
+        if moved[joint] > ANSWERS_MOVED_DEG:
+            self._Stop(SupervisorReason.kAnswersNotTakenUp, (
+                f"the robot's planned joints (EgmRobot.planned) stood still for "
+                f"{self._planned_still} of its messages up to t = "
+                f"{cycle * self._period:.3f} s while the PC's answers moved joint "
+                f"{joint + 1} on by {moved[joint]:.3f} deg: the controller is holding a "
+                "correction sent that long ago, and the PC's answers are not reaching "
+                "it (the network, the PC's route or firewall to the controller); the "
+                "run ended with the command where the arm stands, so that answers that "
+                "reach it again take it nowhere"))
+
     def _CheckPlanned(self, message, cycle: int) -> None:
         """Compares the robot's own planned joints (EgmRobot.planned, what it is
         executing) with the answers the PC sent over the last PLANNED_WINDOW s: a joint
@@ -1368,6 +1423,7 @@ class EgmDrivenLoop:
         if self._sent is None or len(planned) != NUM_JOINTS:
             return
         planned = np.asarray(planned, dtype=float)
+        self._CheckTakenUp(planned, cycle)
         off = np.maximum(self._sent.min(axis=0) - planned, planned - self._sent.max(axis=0))
         joint = int(np.argmax(off))
         worst = float(off[joint])

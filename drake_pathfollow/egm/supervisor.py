@@ -202,6 +202,9 @@ class SupervisorReason(enum.IntEnum):
     # A reading the PC would send the arm to (a restarted session's first) that the
     # controller's own planned joints contradict: nothing more is sent.
     kReadingContradictsPlanned = 20
+    # The loop's stop: the robot's planned joints stood still while the PC's answers
+    # moved on (they are not reaching it): the command goes where the arm stands.
+    kAnswersNotTakenUp = 21
 
 
 # The stops for what the feedback or the chain got wrong. Each brakes the last command
@@ -232,7 +235,8 @@ _WATCHED_STOPS = (SupervisorReason.kStopRequested, SupervisorReason.kRunStopped,
 # The stop codes a tick may carry (TICK_STOP), each the reason the supervisor stops with;
 # any other non-zero code (1.0: True) is a stop request (a signal).
 _TICK_STOP_REASONS = (SupervisorReason.kStopRequested,
-                      SupervisorReason.kRobotPeriodMismatch, SupervisorReason.kRunStopped)
+                      SupervisorReason.kRobotPeriodMismatch, SupervisorReason.kRunStopped,
+                      SupervisorReason.kAnswersNotTakenUp)
 
 
 # The phases of a kRobotNotRunning stop (_ReturnToArm), and the slots of its state.
@@ -416,6 +420,10 @@ def DescribeSupervisor(mode, robot_not_running: list[str] | None = None) -> str:
                                               "command was braked to rest from where the "
                                               "arm stood, not pulled back to the held "
                                               "command",
+        SupervisorReason.kAnswersNotTakenUp: "the robot did not take up the PC's answers "
+                                             "(its planned joints stood still while they "
+                                             "moved on): the command went where the arm "
+                                             "stands",
         SupervisorReason.kReadingContradictsPlanned: f"the robot's reading of joint {joint} "
                                                      f"is {deg(value)} from its own planned "
                                                      "position (EgmRobot.planned; more "
@@ -1301,9 +1309,11 @@ class EgmSupervisor(LeafSystem):
             if any(a != b for a, b in zip(q_next + v_next, q_reference + v_reference)):
                 mode.clamped += 1
         elif (state == SupervisorState.kStopped
-              and reason == SupervisorReason.kMovedInNewSession):
+              and reason in (SupervisorReason.kMovedInNewSession,
+                             SupervisorReason.kAnswersNotTakenUp)):
             # The new session starts from where the arm stands: so does the command, at
-            # once and at rest (stepping to it as below would first pull the arm back).
+            # once and at rest (stepping to it as below would first pull the arm back);
+            # as where answers that do not reach the robot are to take it when they do.
             q_next = np.clip(context.get_discrete_state(self._q_accepted).get_value(),
                              self._lower, self._upper)
             v_next = np.zeros(NUM_JOINTS)

@@ -33,7 +33,8 @@ def DrivenLoopSettingsFromScenario(config: EgmStation) -> DrivenLoopSettings:
     """The EgmDrivenLoop's settings of a scenario's ``station``."""
     return DrivenLoopSettings(period=config.egm_period,
                               watchdog_timeout=config.watchdog_timeout,
-                              abort_timeout=config.abort_timeout)
+                              abort_timeout=config.abort_timeout,
+                              max_missed_cycles=config.max_missed_cycles)
 
 
 def OpenEgmTransport(config: EgmStation, **kwargs) -> EgmUdpTransport:
