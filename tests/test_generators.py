@@ -196,6 +196,16 @@ def test_helix_closed_form():
     assert 0 < length - polyline <= 1.01 * length * (h * kappa) ** 2 / 24
 
 
+@pytest.mark.parametrize("start_angle_deg", [1.0e300, -7.2e5 - 30.0, 720.0 + 30.0])
+def test_a_helix_start_angle_of_many_turns_is_taken_within_one(start_angle_deg):
+    # A new user's fuzz: 1e300 deg absorbed every step of φ in its round-off, and the
+    # run was refused as "points: zero total length". Whole turns are nothing.
+    points, normals = helix(start_angle_deg=start_angle_deg)
+    reference, _ = helix(start_angle_deg=math.fmod(start_angle_deg, 360.0))
+    np.testing.assert_allclose(points, reference, atol=1e-12)
+    assert np.linalg.norm(np.diff(points, axis=0), axis=1).min() > 0
+
+
 def test_involute_flank_closed_form():
     module, teeth, alpha = 0.004, 20, 20.0
     r = gear_radii(module=module, teeth=teeth, pressure_angle_deg=alpha)

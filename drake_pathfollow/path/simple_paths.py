@@ -46,7 +46,9 @@ def helix(*, radius: float = 0.04, pitch: float = 0.02, turns: float = 2.0,
         start_angle_deg: polar angle of the first point, degrees.
     """
     length = helix_length(radius=radius, pitch=pitch, turns=turns)
-    start = math.radians(finite("start_angle_deg", start_angle_deg))
+    # Within a turn first: a start angle of 1e300 deg absorbed every φ step in its
+    # round-off (170 equal points, "zero total length", a new user's fuzz).
+    start = math.radians(math.fmod(finite("start_angle_deg", start_angle_deg), 360.0))
     if num_points is None:
         point_spacing = positive("point_spacing", point_spacing)
         count = point_count(
