@@ -804,15 +804,14 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
             f"{where}: controller.travel_axis_E and approach_axis_E must be orthogonal")
     s = scenario.station
     # Both stations: the cap of the approach move's TCP speed (a `run`).
-    if (isinstance(s.max_move_tcp_speed, (int, float)) and _IsFinite(s.max_move_tcp_speed)
-            and s.max_move_tcp_speed > MAX_MOVE_TCP_SPEED):
+    _CheckNumber(where, "station.max_move_tcp_speed", s.max_move_tcp_speed, above=0,
+                 unit="m/s")
+    if s.max_move_tcp_speed > MAX_MOVE_TCP_SPEED:
         # A unit slip here takes the approach move's TCP cap away (250 as mm/s).
         raise ScenarioError(
             f"{where}: station.max_move_tcp_speed is in m/s, and "
-            f"{_Clipped(str(s.max_move_tcp_speed))} m/s is more than any move to the "
-            f"start needs (at most {MAX_MOVE_TCP_SPEED:g}; T1 is 0.25): is it in mm/s?")
-    _CheckNumber(where, "station.max_move_tcp_speed", s.max_move_tcp_speed, above=0,
-                 unit="m/s")
+            f"{s.max_move_tcp_speed:g} m/s is more than any move to the start needs (at "
+            f"most {MAX_MOVE_TCP_SPEED:g}; T1 is 0.25): is it in mm/s?")
     _CheckNumber(where, "station.egm_period", s.egm_period, at_least=MIN_EGM_PERIOD,
                  at_most=MAX_EGM_PERIOD, unit="s")
     if isinstance(s, SimEgmStation):

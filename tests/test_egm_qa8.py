@@ -410,9 +410,8 @@ def test_a_new_session_with_the_arm_moved_ends_with_the_command_where_it_stands(
 
 
 def _WithPlanned(seqno, tm_ms, q, planned):
-    message = MakeEgmRobot(seqno=seqno, tm_ms=tm_ms, position=q)
-    message.planned.joints.joints.extend(np.rad2deg(planned).tolist())
-    return message.SerializeToString()
+    return MakeEgmRobot(seqno=seqno, tm_ms=tm_ms, position=q,
+                        planned=planned).SerializeToString()
 
 
 def test_a_new_sessions_first_reading_its_planned_joints_contradict_is_not_gone_to():

@@ -25,14 +25,15 @@ PERIOD = 0.004
 class RunOnRobot:
     """Plays a controller whose arm is where its last correction puts it, extrapolated
     at that correction's speed while no newer one comes; from cycle ``down_from`` for
-    ``down_for`` cycles the link is down both ways (nothing sent, answers lost)."""
+    ``down_for`` cycles the link is down both ways (nothing sent, answers lost). The
+    arm starts at ``q0``; a subclass moves it its own way (_Move)."""
 
-    def __init__(self, down_from, down_for):
+    def __init__(self, down_from, down_for, q0=Q0):
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.socket.bind(("127.0.0.1", 0))
         self.socket.settimeout(PERIOD)
         self.down = range(down_from, down_from + down_for)
-        self.q = np.array(Q0, dtype=float)
+        self.q = np.array(q0, dtype=float)
         self.speed = np.zeros(6)
         self.answers = []  # (cycle, position, velocity) of each answer taken
         self.arm = []  # (cycle, q) of each cycle
@@ -49,42 +50,52 @@ class RunOnRobot:
             self._thread.join(timeout=5.0)
         self.socket.close()
 
+    def _Lost(self):
+        """One cycle of the link down: whatever the PC sends is lost on the way."""
+        self._done.wait(PERIOD)
+        self.socket.setblocking(False)
+        try:
+            while True:
+                self.socket.recv(4096)
+        except BlockingIOError:
+            pass
+        finally:
+            self.socket.settimeout(PERIOD)
+
     def _Run(self, address):
         cycle = 0
         while not self._done.is_set():
-            down = cycle in self.down
             data = None
             try:
-                if not down:
+                if cycle in self.down:
+                    self._Lost()
+                else:
                     self.socket.sendto(MakeEgmRobot(seqno=cycle, tm_ms=4 * cycle,
                                                     position=self.q).SerializeToString(),
                                        address)
                     data = self.socket.recv(4096)
-                else:
-                    self._done.wait(PERIOD)
-                    self.socket.setblocking(False)
-                    try:
-                        while True:
-                            self.socket.recv(4096)  # lost on the way
-                    except BlockingIOError:
-                        pass
-                    finally:
-                        self.socket.settimeout(PERIOD)
             except socket.timeout:
                 pass
             except OSError:
                 return
+            answer = None
             if data is not None:
                 message = EgmSensor()
                 message.ParseFromString(data)
                 answer = ParseEgmSensor(message)
-                self.answers.append((cycle, answer.position, answer.velocity))
-                self.q = np.asarray(answer.position, dtype=float).copy()
-                self.speed = np.asarray(answer.velocity, dtype=float).copy()
-            else:
-                self.q = self.q + self.speed * PERIOD
-            self.arm.append((cycle, self.q.copy()))
+                self.answers.append((cycle, np.array(answer.position, dtype=float),
+                                     np.array(answer.velocity, dtype=float)))
+            self._Move(cycle, answer)
             cycle += 1
+
+    def _Move(self, cycle, answer):
+        """The arm's cycle on ``answer`` (None: no new correction came)."""
+        if answer is not None:
+            self.q = self.answers[-1][1].copy()
+            self.speed = self.answers[-1][2].copy()
+        else:
+            self.q = self.q + self.speed * PERIOD
+        self.arm.append((cycle, self.q.copy()))
 
 
 def _RunWithOutage(speed, down_from, down_for):

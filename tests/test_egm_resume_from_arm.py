@@ -5,20 +5,16 @@ ran on (a fourth independent robot side: 0.1-0.3 deg after 20-70 ms drops); the 
 resumes from where the arm stands, its command braked to rest from there and the chain
 re-anchored with it (StationProfile.hold "follow_command"), whole diagram, real time."""
 
-import socket
-import threading
-
 import numpy as np
 import pytest
 
-from drake_pathfollow.egm.messages import EgmSensor, MakeEgmRobot, ParseEgmSensor
 from drake_pathfollow.planning.plan_run import PlanRun
 from drake_pathfollow.runs.run_on_robot import RunScenario
 from drake_pathfollow.station.egm_settings import OpenEgmTransport
 
 from test_egm_end_to_end import LIMITS, ShortBladeScenario
+from test_egm_ran_on_during_silence import PERIOD, RunOnRobot
 
-PERIOD = 0.004
 # The link is down both ways for DOWN_FOR cycles from DOWN_FROM (robot cycles from its
 # first message): 2 s in, on the path (the move to the start is its shortest, the arm
 # standing at the start pose: 0.5 s and 0.3 s settling, after the period's measurement).
@@ -27,77 +23,29 @@ DOWN_FROM, DOWN_FOR = 500, 20
 TAU = 0.02
 
 
-class LaggingRunOnRobot:
+class LaggingRunOnRobot(RunOnRobot):
     """Plays a controller whose servo follows its reference with a first-order lag TAU,
     the reference being the last correction extrapolated at that correction's speed
     while no newer one comes (it keeps the last speed); from cycle ``down_from`` for
     ``down_for`` cycles the link is down both ways (nothing sent, answers lost). A
     servo that lags does not jump to a stale answer: a silent cycle's answer that
-    reaches it as the link comes back moves it back a fifth of the way in its cycle."""
+    reaches it as the link comes back moves it back a fifth of the way in its cycle.
+    ``arm`` is q of each cycle; ``answer_tm`` each answer's header.tm, ms (the PC's
+    count of robot cycles)."""
 
     def __init__(self, q0, down_from, down_for):
-        self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.socket.bind(("127.0.0.1", 0))
-        self.socket.settimeout(PERIOD)
-        self.down = range(down_from, down_from + down_for)
-        self.q = np.array(q0, dtype=float)
+        super().__init__(down_from, down_for, q0=q0)
         self.reference = (self.q.copy(), np.zeros(6), 0)
-        self.answers = []  # (cycle, position, velocity) of each answer taken
-        self.answer_tm = []  # and its header.tm, ms (the PC's count of robot cycles)
-        self.arm = []  # q of each cycle
-        self._done = threading.Event()
-        self._thread = None
+        self.answer_tm = []
 
-    def Start(self, address):
-        self._thread = threading.Thread(target=self._Run, args=(address,), daemon=True)
-        self._thread.start()
-
-    def Close(self):
-        self._done.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-        self.socket.close()
-
-    def _Lost(self):
-        self._done.wait(PERIOD)
-        self.socket.setblocking(False)
-        try:
-            while True:
-                self.socket.recv(4096)
-        except BlockingIOError:
-            pass
-        finally:
-            self.socket.settimeout(PERIOD)
-
-    def _Run(self, address):
-        cycle = 0
-        while not self._done.is_set():
-            data = None
-            try:
-                if cycle in self.down:
-                    self._Lost()
-                else:
-                    self.socket.sendto(MakeEgmRobot(seqno=cycle, tm_ms=4 * cycle,
-                                                    position=self.q).SerializeToString(),
-                                       address)
-                    data = self.socket.recv(4096)
-            except socket.timeout:
-                pass
-            except OSError:
-                return
-            if data is not None:
-                message = EgmSensor()
-                message.ParseFromString(data)
-                answer = ParseEgmSensor(message)
-                self.answers.append((cycle, np.array(answer.position, dtype=float),
-                                     np.array(answer.velocity, dtype=float)))
-                self.answer_tm.append(answer.tm_ms)
-                self.reference = (self.answers[-1][1], self.answers[-1][2], cycle)
-            q_ref, v_ref, since = self.reference
-            target = q_ref + v_ref * (cycle + 1 - since) * PERIOD
-            self.q = self.q + (target - self.q) * (PERIOD / TAU)
-            self.arm.append(self.q.copy())
-            cycle += 1
+    def _Move(self, cycle, answer):
+        if answer is not None:
+            self.answer_tm.append(answer.tm_ms)
+            self.reference = (self.answers[-1][1], self.answers[-1][2], cycle)
+        q_ref, v_ref, since = self.reference
+        target = q_ref + v_ref * (cycle + 1 - since) * PERIOD
+        self.q = self.q + (target - self.q) * (PERIOD / TAU)
+        self.arm.append(self.q.copy())
 
 
 def _Run(tmp_path):

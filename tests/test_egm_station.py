@@ -1119,12 +1119,6 @@ def test_a_reading_that_jumped_for_one_message_of_a_backlog_stops_the_run(glitch
         d.Close()
 
 
-def _WithPlannedJoints(seqno, q, planned):
-    message = MakeEgmRobot(seqno=seqno, tm_ms=4 * seqno, position=q)
-    message.planned.joints.joints.extend(np.rad2deg(planned).tolist())
-    return message.SerializeToString()
-
-
 @pytest.mark.parametrize("lost", [True, False])
 def test_answers_that_do_not_reach_the_robot_end_the_run_where_the_arm_stands(lost):
     # An independent robot side: the PC's answers lost for 100 ms (the robot's own
@@ -1140,13 +1134,12 @@ def test_answers_that_do_not_reach_the_robot_end_the_run_where_the_arm_stands(lo
         d.Start(Q0)
         held = Q0
         for seqno in range(1, 41):
-            d.robot.socket.sendto(_WithPlannedJoints(seqno, held, held), d.robot.address)
+            d.robot.Send(seqno, held, planned=held)
             d.loop.Step()
             held = np.asarray(d.robot.Answer().position)
         if not lost:
             for seqno in range(41, 80):
-                d.robot.socket.sendto(_WithPlannedJoints(seqno, held, held),
-                                      d.robot.address)
+                d.robot.Send(seqno, held, planned=held)
                 d.loop.Step()
                 held = np.asarray(d.robot.Answer().position)
             supervisor = d.station.GetSubsystemByName("egm_supervisor")
@@ -1159,8 +1152,7 @@ def test_answers_that_do_not_reach_the_robot_end_the_run_where_the_arm_stands(lo
                 r"planned joints \(EgmRobot.planned\) stood still for 10 of its messages"
                 r".* the PC's answers are not reaching it")):
             for seqno in range(41, 120):
-                d.robot.socket.sendto(_WithPlannedJoints(seqno, arm, arm),
-                                      d.robot.address)
+                d.robot.Send(seqno, arm, planned=arm)
                 d.loop.Step()
                 answers.append(d.robot.Answer())  # (lost on the way to the robot)
         # Detected after 10 messages, and the last answers are the arm's position at rest.

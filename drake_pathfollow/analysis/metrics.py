@@ -932,10 +932,11 @@ def JointSpeedExcess(log, velocity_limits, span: float | None = None) -> dict:
     shorter): on the robot's clock a message counted as two cycles or none (a header.tm
     that jitters by 1.5 ms) read joint 4 at 95 deg/s for an arm at 24 (an independent
     robot side); over four cycles the count is right to a quarter of one."""
-    v = np.abs(np.asarray(log.v, dtype=float))
     if span is not None and len(getattr(log, "t", ())) > 2:
         v = _ChordSpeeds(np.asarray(log.t, dtype=float), np.asarray(log.q, dtype=float),
                          span)
+    else:
+        v = np.abs(np.asarray(log.v, dtype=float))
     limits = np.asarray(velocity_limits, dtype=float)
     if v.ndim != 2 or v.shape[1] != len(limits) or not len(v):
         return {}

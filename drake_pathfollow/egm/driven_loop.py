@@ -1100,31 +1100,28 @@ class EgmDrivenLoop:
         supervisor_context = self._supervisor.GetMyContextFromRoot(
             self._simulator.get_context())
         now = cycle * self._period
+        readings = []  # (seqno, q) of the drain's messages, for _JudgeBacklogSteps
         for message in received.older:
-            joints = message.feedBack.joints.joints
-            q = np.deg2rad(np.array(joints, dtype=float))
+            q = np.deg2rad(np.array(message.feedBack.joints.joints, dtype=float))
             if (self._supervisor.BacklogFeedbackFault(supervisor_context, q, now,
                                                       restarted=restarted)
                     is not None or not _StatesRunning(message)):
                 return message
-        self._JudgeBacklogSteps(received, cycle, restarted)
+            readings.append((int(message.header.seqno), q.tolist()))
+        newest = received.message
+        readings.append((int(newest.header.seqno), np.deg2rad(np.array(
+            newest.feedBack.joints.joints, dtype=float)).tolist()))
+        self._JudgeBacklogSteps(readings, cycle, restarted)
         return received.message
 
-    def _JudgeBacklogSteps(self, received: Received, cycle: int, restarted: bool) -> None:
+    def _JudgeBacklogSteps(self, readings: list, cycle: int, restarted: bool) -> None:
         """Stops the run (kRunStopped, the command braked to rest) when a joint moved
-        farther between two consecutive messages of the backlog, the newest included,
-        than it can in the cycles between them (EgmSupervisor.JumpBetween): a reading
-        that jumped for one message and came back. Not across a restarted sequence."""
-        if restarted or self._stop_code:
+        farther between two consecutive messages of the backlog, the newest included
+        (``readings``: their (seqno, q rad), oldest first), than it can in the cycles
+        between them (EgmSupervisor.JumpBetween): a reading that jumped for one message
+        and came back. Not across a restarted sequence."""
+        if restarted or self._stop_code or any(len(q) != NUM_JOINTS for _, q in readings):
             return
-        messages = received.older + (received.message,)
-        readings = []
-        for message in messages:
-            joints = message.feedBack.joints.joints
-            if len(joints) != NUM_JOINTS:
-                return
-            readings.append((int(message.header.seqno),
-                             np.deg2rad(np.array(joints, dtype=float)).tolist()))
         for (seqno_a, q_a), (seqno_b, q_b) in zip(readings, readings[1:]):
             cycles = SeqnoDifference(seqno_b, seqno_a)
             if cycles < 1:

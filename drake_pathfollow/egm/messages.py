@@ -63,14 +63,19 @@ class SensorCommand:
 def MakeEgmRobot(*, seqno: int, tm_ms: int, position, p_WE=None, quaternion_WE=None,
                  motors_on: bool = True, mci_running: bool = True,
                  rapid_running: bool = True, convergence_met: bool = False,
-                 utilization: float = 0.0, collision: bool | None = None) -> EgmRobot:
+                 utilization: float = 0.0, collision: bool | None = None,
+                 planned=None) -> EgmRobot:
     """An EgmRobot datagram as the controller sends it (joints in degrees, mm);
-    ``collision`` None leaves CollisionInfo out (older RobotWare)."""
+    ``collision`` None leaves CollisionInfo out (older RobotWare); ``planned`` (rad,
+    None: left out) its planned joints."""
     message = EgmRobot()
     message.header.seqno = int(seqno)
     message.header.tm = int(tm_ms)
     message.header.mtype = egm_pb2.EgmHeader.MSGTYPE_DATA
     message.feedBack.joints.joints.extend(np.rad2deg(np.asarray(position, float)).tolist())
+    if planned is not None:
+        message.planned.joints.joints.extend(
+            np.rad2deg(np.asarray(planned, float)).tolist())
     if p_WE is not None:
         pos = message.feedBack.cartesian.pos
         pos.x, pos.y, pos.z = (1000.0 * np.asarray(p_WE, float)).tolist()

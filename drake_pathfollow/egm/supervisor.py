@@ -1018,7 +1018,8 @@ class EgmSupervisor(LeafSystem):
 
     def _RanOn(self, q: list, q_command: list, held_speed: list, elapsed: float,
                tolerance: float):
-        """(kRanOnDuringSilence, joint, distance, bound) when a reading that ends a
+        """((kRanOnDuringSilence, joint, distance, bound), the joints more than
+        RESUME_TOLERANCE past) when a reading that ends a
         silence (or a PC's unanswered cycles) lies more than ``tolerance`` past the held
         command on a joint, in the direction ``held_speed``, the command's as the hold
         began (behind it, the arm is only catching up), else None; None too when a
@@ -1026,16 +1027,17 @@ class EgmSupervisor(LeafSystem):
         the last accepted reading) plus JUMP_SLACK: such a reading is not an arm that
         kept its last speed, and is judged as any other (a drifted one must not be
         braked from)."""
-        worst, joint = 0.0, -1
+        worst, joint, ran = 0.0, -1, []
         for i, (a, b, v) in enumerate(zip(q, q_command, held_speed)):
             # A joint the command held at rest did not run on.
             past = (a - b) * math.copysign(1.0, v) if v else 0.0
             if past > abs(v) * elapsed + JUMP_SLACK:
                 return None
+            ran.append(past > RESUME_TOLERANCE)
             if past > worst:
                 worst, joint = past, i
         if worst > tolerance:
-            return SupervisorReason.kRanOnDuringSilence, joint, worst, tolerance
+            return (SupervisorReason.kRanOnDuringSilence, joint, worst, tolerance), ran
         return None
 
     def _ArmSpeedOver(self, q, q_accepted, held_speed, elapsed: float) -> np.ndarray:
@@ -1110,27 +1112,26 @@ class EgmSupervisor(LeafSystem):
             # brakes from the arm in the same way.
             missed_hold = (state == SupervisorState.kOk and not first and not restarted
                            and int(tick[TICK_MISSED]) >= settings.max_missed_cycles)
-            held_speed = (readings[3] if missed_hold else context.get_discrete_state(
-                self._return).get_value()[_R_STOP_SPEED:].tolist())
             elapsed = now - mode.last_accepted_time
             fault = self._FeedbackFault(readings[0], readings[1], elapsed, first,
                                         self._AcceptedBefore(context, mode),
                                         self._AskedSpeed(context), restarted)
-            ran_on = (self._RanOn(readings[0], readings[2], held_speed, elapsed,
-                                  NEW_SESSION_TOLERANCE if after_silence
-                                  else RESUME_TOLERANCE)
-                      if (silence_ended or missed_hold) and fault is None else None)
-            if ran_on is not None and self._ContradictsPlanned(context, q) is not None:
+            ran_on = anchored = None
+            if (silence_ended or missed_hold) and fault is None:
+                held_speed = (readings[3] if missed_hold else context.get_discrete_state(
+                    self._return).get_value()[_R_STOP_SPEED:].tolist())
+                judged = self._RanOn(readings[0], readings[2], held_speed, elapsed,
+                                     NEW_SESSION_TOLERANCE if after_silence
+                                     else RESUME_TOLERANCE)
                 # Nor is a reading the controller's own planned joints contradict: the
                 # command is not taken there.
-                ran_on = None
-            anchored = None
+                if judged is not None and self._ContradictsPlanned(context, q) is None:
+                    ran_on, ran = judged
             if ran_on is not None:
                 # Joint by joint: those that ran on past the held command go on from
                 # the arm's reading and speed; the others (at rest, or behind it
                 # catching up) from the held command, which a step to their readings
                 # would only jerk, and their following error is judged as ever.
-                ran = ((q - q_command) * np.sign(held_speed) > RESUME_TOLERANCE)
                 anchored = (np.where(ran, np.clip(q, self._lower, self._upper), q_command),
                             np.where(ran, self._ArmSpeedOver(q, q_accepted, held_speed,
                                                              elapsed), v_command))
