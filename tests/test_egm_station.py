@@ -4,6 +4,7 @@ socket (each datagram answered once, on the robot's time)."""
 
 import dataclasses
 import math
+import re
 import socket
 import time
 
@@ -956,10 +957,53 @@ def test_a_silence_after_the_pc_left_the_robot_unanswered_says_so(unanswered):
                 d.loop.Step()
         text = str(stop.value)
         assert "the robot has been silent for" in text
-        said = f"just before it fell silent the PC had left {unanswered} of its cycles"
+        said = "just before it fell silent the PC had answered none of the robot's"
         assert (said in text) is (unanswered > 0), text
         if unanswered:
-            assert "(0.160 s: the PC fell behind)" in text
+            assert "messages for 0.160 s (40 of them read late: the PC fell behind)" in text
+    finally:
+        d.Close()
+
+
+class _SteppedClock:
+    """time.monotonic plus the seconds a test says the PC was frozen for."""
+
+    def __init__(self):
+        self.frozen = 0.0
+
+    def __call__(self):
+        return time.monotonic() + self.frozen
+
+
+def test_a_silence_after_a_pc_stall_says_how_long_the_pc_did_not_run():
+    # An independent robot side froze the PC for 1.5 s; its socket held only the first
+    # 26 of the robot's messages, and the stop said the PC had left "26 of its cycles
+    # in a row unanswered (0.105 s)". The arrivals bracket the whole stall.
+    clock = _SteppedClock()
+    d = DrivenStation(np.zeros(6), resume_after_silence=False, clock=clock)
+    try:
+        d.Start(Q0)
+        seqno = 1
+        for seqno in range(1, 5):
+            d.robot.Send(seqno, Q0)
+            d.loop.Step()
+            d.robot.Answer()
+        for seqno in range(seqno + 1, seqno + 1 + 26):
+            d.robot.Send(seqno, Q0)
+        # The backlog is queued before the PC wakes 1.5 s on (transport and loop share
+        # the clock, so their arrival stamps step together).
+        time.sleep(0.05)
+        clock.frozen = 1.5
+        with pytest.raises(RunAborted) as stop:
+            for _ in range(2000):
+                d.loop.Step()
+        text = str(stop.value)
+        # 1.5 s plus the test's own 0.05 s sleep and cycles, less the one cycle the
+        # robot waits for an answer anyway.
+        match = re.search(r"answered none of the robot's messages for ([0-9.]+) s "
+                          r"\(25 of them read late", text)
+        assert match, text
+        assert 1.5 <= float(match.group(1)) < 1.5 + 0.5, text
     finally:
         d.Close()
 

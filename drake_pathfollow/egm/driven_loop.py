@@ -451,6 +451,7 @@ class EgmDrivenLoop:
         self._message = None
         # The robot cycles the PC left unanswered just before the newest message.
         self._missed_before_message = 0
+        self._unanswered_before_message = 0.0
         # Since when (robot time, s) the robot's messages have said mciConvergenceMet
         # without a break; None: the newest did not.
         self._convergence_since = None
@@ -960,6 +961,7 @@ class EgmDrivenLoop:
             problem = self.CheckRobotPeriod()
             if problem:
                 self._Stop(SupervisorReason.kRobotPeriodMismatch, problem)
+        unanswered = 0.0
         if self._cycle is None:
             cycle, missed = 0, 0
         elif self._silent_ticks:
@@ -981,10 +983,17 @@ class EgmDrivenLoop:
             # the robot itself sent nothing for are the robot's, not the PC's.
             by_seqno = min(max(1, received.seqno_advance), advance)
             missed = by_seqno - 1
+            unanswered = missed * self._period
             self._CountSuperseded(received)
             counts["lost_cycles"] += max(0, missed - received.superseded)
             counts["robot_late_cycles"] += advance - by_seqno
             counts["missed_in_a_row_max"] = max(counts["missed_in_a_row_max"], missed)
+            if missed and not received.waited:
+                # How long the PC answered nothing: a socket holds only the oldest of
+                # a long stall's messages (a 1.5 s freeze read 26 of them and was said
+                # as 0.105 s), the arrivals bracket all of it.
+                unanswered = max(unanswered,
+                                 received.arrival - self._last_arrival - self._period)
         cycles = 1 if self._cycle is None else cycle - self._cycle
         if received.message.HasField("utilizationRate"):
             utilization = received.message.utilizationRate
@@ -1012,6 +1021,7 @@ class EgmDrivenLoop:
         self._last_seqno = received.seqno
         self._message = received.message
         self._missed_before_message = missed
+        self._unanswered_before_message = unanswered
         # What the supervisor judges: the newest, or the first message superseded in
         # this drain that it would stop on had it been the newest (_Judged).
         judged = self._Judged(received, cycle, restarted)
@@ -1456,17 +1466,18 @@ class EgmDrivenLoop:
                 "bounds of zero width and a long \\CondTime (docs/real_cell.md, 1.4)")
 
     def DescribeUnansweredBeforeSilence(self) -> str:
-        """The clause "; just before it fell silent the PC had left N of its cycles ...
-        unanswered ..." when the robot's last message came after at least
+        """The clause "; just before it fell silent the PC had answered none of the
+        robot's messages for ... s ..." when the robot's last message came after at least
         UNANSWERED_BEFORE_SILENCE of cycles the PC did not answer, else "". A controller
         ends its EGM session after \\CommTimeout without an answer and then sends
         nothing: a PC starved of its CPU for 0.5 s said only "the robot has been silent",
         and the operator looks for a fault in the controller or the network."""
-        missed = self._missed_before_message
-        if missed * self._period < UNANSWERED_BEFORE_SILENCE:
+        missed, unanswered = self._missed_before_message, self._unanswered_before_message
+        if unanswered < UNANSWERED_BEFORE_SILENCE:
             return ""
-        return (f"; just before it fell silent the PC had left {missed} of its cycles in a "
-                f"row unanswered ({missed * self._period:.3f} s: the PC fell behind), and "
+        return (f"; just before it fell silent the PC had answered none of the robot's "
+                f"messages for {unanswered:.3f} s ({missed} of them read late: the PC fell "
+                "behind), and "
                 "a controller ends its EGM session after its \\CommTimeout without an "
                 "answer: the silence is likely the PC's own doing (a CPU starved by other "
                 "work; real-time priority, an idle core)")
