@@ -21,7 +21,8 @@ from drake_pathfollow.egm.messages import MakeEgmRobot, ParseEgmRobot, ParseEgmS
 from drake_pathfollow.egm.readiness import CheckRobotReady
 from drake_pathfollow.egm.supervisor import (
     COMMAND_OFFSET, FROZEN_FEEDBACK_TIME, FROZEN_FEEDBACK_TRAVEL, JUMP_ACCELERATION_FACTOR,
-    JUMP_SLACK, SETTLED_READING_SPEED, EgmSupervisor, SupervisorReason, SupervisorState)
+    JUMP_SLACK, OUTAGE_FACTOR, SETTLED_READING_SPEED, EgmSupervisor, SupervisorReason,
+    SupervisorState)
 from drake_pathfollow.egm.tick_source import EgmTick
 from drake_pathfollow.egm.udp_transport import EgmUdpTransport
 from drake_pathfollow.models import GetRobotLimits, MakeRobotPlant
@@ -692,7 +693,7 @@ class DrivenStation:
     """The EGM station on a ramp chain (q = Q0 + v·t), driven by EgmDrivenLoop against a
     ScriptedRobot; ``clock``: the wall clock of transport and loop."""
 
-    def __init__(self, v, *, clock=time.monotonic, **config):
+    def __init__(self, v, *, clock=time.monotonic, say=None, **config):
         scenario = ScenarioReplace(LoadScenario(data="{}"), station=dataclasses.replace(
             EgmStation(), **config))
         builder = DiagramBuilder()
@@ -712,7 +713,8 @@ class DrivenStation:
         self.stop = None
         self.loop = EgmDrivenLoop(self.simulator, self.station, self.transport,
                                   DrivenLoopSettingsFromScenario(scenario.station),
-                                  stop_requested=lambda: self.stop, clock=clock)
+                                  stop_requested=lambda: self.stop, clock=clock,
+                                  say=say)
 
     def Start(self, q):
         self.robot.Send(0, q)
@@ -1004,6 +1006,40 @@ def test_a_silence_after_a_pc_stall_says_how_long_the_pc_did_not_run():
                           r"\(25 of them read late", text)
         assert match, text
         assert 1.5 <= float(match.group(1)) < 1.5 + 0.5, text
+    finally:
+        d.Close()
+
+
+def test_the_outage_rule_judges_the_silence_the_run_says():
+    # An independent robot side: a 65 ms drop was said as "silent for 0.071 s" and
+    # stopped as "an outage of 0.063 s" (the last silent tick's), and a 60 ms one was
+    # said as 0.062 s and followed on although an outage is 60 ms and longer. Both now
+    # say the silence the supervisor judged at its last tick without a message; the
+    # message here comes 20 ms after that tick.
+    said = []
+    d = DrivenStation(np.zeros(6), resume_after_silence=False, say=said.append)
+    try:
+        d.Start(Q0)
+        for seqno in range(1, 5):
+            d.robot.Send(seqno, Q0)
+            d.loop.Step()
+            d.robot.Answer()
+        limit = OUTAGE_FACTOR * EgmStation().watchdog_timeout
+        start = time.monotonic()
+        while time.monotonic() - start < 1.2 * limit:
+            d.loop.Step()
+            d.robot.Answer()
+        time.sleep(0.02)
+        with pytest.raises(RunAborted) as stop:
+            for seqno in range(4 + 20, 4 + 100):
+                d.robot.Send(seqno, Q0)
+                d.loop.Step()
+                d.robot.Answer()
+        line = next(text for text in said if "then its valid messages resumed" in text)
+        said_s = float(re.search(r"silent for ([0-9.]+) s", line).group(1))
+        judged_s = float(re.search(r"after an outage of ([0-9.]+) s",
+                                   str(stop.value)).group(1))
+        assert said_s == judged_s >= limit, (line, str(stop.value))
     finally:
         d.Close()
 

@@ -1034,13 +1034,15 @@ class EgmDrivenLoop:
                 self._convergence_since = cycle * self._period
         else:
             self._convergence_since = None
+        silence_ended = (received.arrival - self._last_arrival
+                         if self._silent_ticks else 0.0)
         self._last_arrival = received.arrival
         self._cycle_at_message = cycle
         self._silent_ticks = 0
         self._next_silent_tick = None
         return cycle, EgmTick(message=judged, fresh=True, cycles=cycles,
                               missed=missed, silence=0.0, stop=self._stop_code,
-                              restarted=restarted)
+                              restarted=restarted, silence_ended=silence_ended)
 
     def _CountSuperseded(self, received: Received) -> None:
         # Messages read and not acted on: the PC's lateness when they had queued while

@@ -77,7 +77,8 @@ from drake_pathfollow.control.joint_vectors import (
 from drake_pathfollow.control.braking import ApproachStep, BrakeStep
 from drake_pathfollow.egm.readiness import RobotNotReadyReasons
 from drake_pathfollow.egm.tick_source import (
-    TICK_FRESH, TICK_MISSED, TICK_RESTARTED, TICK_SILENCE, TICK_SIZE, TICK_STOP)
+    TICK_FRESH, TICK_MISSED, TICK_RESTARTED, TICK_SILENCE, TICK_SILENCE_ENDED, TICK_SIZE,
+    TICK_STOP)
 from drake_pathfollow.models import CapJointSpeeds
 
 __all__ = ["EgmSupervisor", "SupervisorSettings", "SupervisorState", "SupervisorReason",
@@ -1092,6 +1093,10 @@ class EgmSupervisor(LeafSystem):
             readings = (q.tolist(), q_accepted.tolist(), q_command.tolist(),
                         v_command.tolist())
             restarted = tick[TICK_RESTARTED] > 0.5 and not first
+            if state == SupervisorState.kHolding and reason == SupervisorReason.kSilence:
+                # The silence as it ended (its messages' arrivals), the figure the run
+                # says (EgmDrivenLoop._SayResumed), not the last silent tick's.
+                mode.peak_silence = max(mode.peak_silence, float(tick[TICK_SILENCE_ENDED]))
             # The first reading after a silence: an arm that ran on past the held
             # command (the controller keeps the last speed it was sent while the link
             # is down both ways) is not a following error of the feedback. After an

@@ -15,7 +15,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 __all__ = ["EgmTickSource", "EgmTick", "TICK_FRESH", "TICK_CYCLES", "TICK_MISSED",
-           "TICK_SILENCE", "TICK_STOP", "TICK_RESTARTED", "TICK_SIZE"]
+           "TICK_SILENCE", "TICK_STOP", "TICK_RESTARTED", "TICK_SILENCE_ENDED",
+           "TICK_SIZE"]
 
 # Layout of the ``tick`` output.
 # 1.0 when this cycle brings a new EgmRobot (0.0 on a tick made during a silence).
@@ -34,7 +35,12 @@ TICK_STOP = 4
 # 1.0 when this cycle's message begins a sequence the controller restarted (a new EGM
 # session: the transport took up a far seqno).
 TICK_RESTARTED = 5
-TICK_SIZE = 6
+# On the fresh tick whose message ends a silence (ticks were made without one since the
+# previous message): the wall time between the two messages' arrivals, s; else 0. The
+# silence as the run says it, so that the outage rule judges the same figure (the last
+# silent tick came a few cycles before the message: 0.063 s judged, 0.071 s said).
+TICK_SILENCE_ENDED = 6
+TICK_SIZE = 7
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,6 +54,7 @@ class EgmTick:
     silence: float = 0.0
     stop: bool | int = False  # TICK_STOP: False, True or a stop's reason code
     restarted: bool = False  # TICK_RESTARTED
+    silence_ended: float = 0.0  # TICK_SILENCE_ENDED
 
     def Vector(self) -> np.ndarray:
         vector = np.zeros(TICK_SIZE)
@@ -57,6 +64,7 @@ class EgmTick:
         vector[TICK_SILENCE] = float(self.silence)
         vector[TICK_STOP] = float(self.stop)
         vector[TICK_RESTARTED] = float(self.restarted)
+        vector[TICK_SILENCE_ENDED] = float(self.silence_ended)
         return vector
 
 
