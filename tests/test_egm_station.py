@@ -24,7 +24,7 @@ from drake_pathfollow.egm.supervisor import (
     JUMP_SLACK, OUTAGE_FACTOR, SETTLED_READING_SPEED, EgmSupervisor, SupervisorReason,
     SupervisorState)
 from drake_pathfollow.egm.tick_source import EgmTick
-from drake_pathfollow.egm.udp_transport import EgmUdpTransport
+from drake_pathfollow.egm.udp_transport import SESSION_START_RUN, EgmUdpTransport
 from drake_pathfollow.models import GetRobotLimits, MakeRobotPlant
 from drake_pathfollow.scenario import EgmStation, LoadScenario, ScenarioReplace
 from drake_pathfollow.station.egm_settings import (
@@ -693,7 +693,7 @@ class DrivenStation:
     """The EGM station on a ramp chain (q = Q0 + v·t), driven by EgmDrivenLoop against a
     ScriptedRobot; ``clock``: the wall clock of transport and loop."""
 
-    def __init__(self, v, *, clock=time.monotonic, say=None, **config):
+    def __init__(self, v, *, clock=time.monotonic, say=None, pin=True, **config):
         scenario = ScenarioReplace(LoadScenario(data="{}"), station=dataclasses.replace(
             EgmStation(), **config))
         builder = DiagramBuilder()
@@ -708,7 +708,8 @@ class DrivenStation:
         self.robot = ScriptedRobot()
         self.transport = EgmUdpTransport(
             listen_host="127.0.0.1", listen_port=0, controller_host="127.0.0.1",
-            controller_port=self.robot.socket.getsockname()[1], clock=clock)
+            controller_port=self.robot.socket.getsockname()[1] if pin else 0,
+            clock=clock)
         self.robot.address = self.transport.local_address()
         self.stop = None
         self.loop = EgmDrivenLoop(self.simulator, self.station, self.transport,
@@ -1007,6 +1008,42 @@ def test_a_silence_after_a_pc_stall_says_how_long_the_pc_did_not_run():
         assert match, text
         assert 1.5 <= float(match.group(1)) < 1.5 + 0.5, text
     finally:
+        d.Close()
+
+
+def test_a_second_port_streaming_without_a_port_given_stops_the_run_at_rest():
+    # An independent robot side: --controller HOST, and a second sender on the host
+    # streaming beside the robot; it took the session and was driven along the path.
+    d = DrivenStation(np.full(6, 0.05), pin=False)
+    second = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    second.bind(("127.0.0.1", 0))
+    try:
+        for seqno in range(3):  # a session is taken by a run of three in sequence
+            d.robot.Send(seqno, Q0)
+        status = d.loop.WaitForFirstMessage(2.0)
+        SetEgmStationInitialPositions(d.station, d.simulator.get_mutable_context(),
+                                      status.position)
+        d.simulator.Initialize()
+        answers = []
+        with pytest.raises(RunAborted) as stop:
+            d.loop.Step()
+            answers.append(d.robot.Answer())
+            for seqno in range(3, 60):
+                second.sendto(MakeEgmRobot(seqno=9000 + seqno, tm_ms=4 * seqno,
+                                           position=Q0).SerializeToString(),
+                              d.robot.address)
+                d.robot.Send(seqno, Q0)
+                d.loop.Step()
+                answers.append(d.robot.Answer())
+        text = str(stop.value)
+        assert f"127.0.0.1:{second.getsockname()[1]} sends EgmRobot messages" in text
+        assert f"beside the session's 127.0.0.1:{d.robot.socket.getsockname()[1]}" in text
+        assert "--controller HOST:PORT" in text
+        # Found within the first cycles of its stream, the arm at rest.
+        assert len(answers) <= SESSION_START_RUN + 5 + 2
+        assert not np.any(answers[-1].velocity)
+    finally:
+        second.close()
         d.Close()
 
 

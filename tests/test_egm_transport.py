@@ -419,6 +419,43 @@ def test_a_name_that_does_not_resolve_is_refused():
         EgmUdpTransport(listen_host="no-such-host.invalid", listen_port=0)
 
 
+def test_without_a_port_another_port_streaming_is_a_competing_sender():
+    # An independent robot side: with --controller HOST a second sender on the host
+    # streaming beside the robot took the session and was driven; the robot's port was
+    # named only after the run. A stray datagram or two is no competitor; a run in
+    # sequence is, whether it began before the session was taken or after.
+    for before in (0, 2):
+        h = Harness(pin=False)
+        try:
+            second = h.Socket()
+            for seqno in range(before):
+                h.Send(_Robot(7000 + seqno), from_socket=second)
+            for seqno in range(3):
+                h.Send(_Robot(seqno))
+            assert h.transport.Receive(1.0).sender == h.robot.getsockname()
+            assert h.transport.CompetingSender() is None
+            for seqno in range(before, 3):
+                h.Send(_Robot(7000 + seqno), from_socket=second)
+            h.Send(_Robot(3))
+            assert h.transport.Receive(1.0).seqno == 3
+            assert h.transport.CompetingSender() == second.getsockname()
+        finally:
+            h.Close()
+    # With the port given, other ports are dropped only.
+    h = Harness()
+    try:
+        second = h.Socket()
+        h.Send(_Robot(1))
+        h.transport.Receive(1.0)
+        for seqno in range(3):
+            h.Send(_Robot(7000 + seqno), from_socket=second)
+        h.Send(_Robot(2))
+        assert h.transport.Receive(1.0).seqno == 2
+        assert h.transport.CompetingSender() is None
+    finally:
+        h.Close()
+
+
 def test_host_port_parsing():
     assert ParseHostPort("10.0.0.5:6511", port_required=True) == ("10.0.0.5", 6511)
     assert ParseHostPort("[fe80::1]:6510", port_required=True) == ("fe80::1", 6510)

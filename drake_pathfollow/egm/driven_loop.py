@@ -396,6 +396,9 @@ class EgmDrivenLoop:
         self._simulator = simulator
         self._station = station
         self._transport = transport
+        # Another port of the controller's host streaming beside the session's (a
+        # transport without the check: none).
+        self._competing_sender = getattr(transport, "CompetingSender", None)
         self._settings = settings
         self._period = float(settings.period)
         self._stop_requested = stop_requested
@@ -941,6 +944,16 @@ class EgmDrivenLoop:
     def _FreshTick(self, received: Received) -> tuple[int, EgmTick]:
         """The diagram's cycle a message is for, and its tick."""
         counts = self.counts
+        if self._competing_sender is not None and not self._stop_code:
+            competing = self._competing_sender()
+            if competing is not None:
+                host, port = received.sender[:2]
+                self._Stop(SupervisorReason.kRunStopped, (
+                    f"{competing[0]}:{competing[1]} sends EgmRobot messages in sequence "
+                    f"too, beside the session's {host}:{port}: two senders on the "
+                    "controller's host (a second robot or MultiMove unit, a simulator "
+                    "left running?), and which is the arm to drive is in doubt; give "
+                    "--controller HOST:PORT (station.controller_port) to pin it"))
         if len(self._period_samples) < PERIOD_SAMPLES and (
                 self._last_tm is not None
                 or (self._last_arrival is not None

@@ -274,6 +274,9 @@ class EgmUdpTransport:
         self._starting: dict[tuple, tuple[int, int]] = {}
         # (sender, count) of datagrams from the controller's other ports, for a report.
         self.other_ports: dict[tuple, int] = {}
+        # With no port given: per other port of the controller's host, (last seqno,
+        # well-formed ones in sequence), as _starting (CompetingSender).
+        self._other_runs: dict[tuple, tuple[int, int]] = {}
         # (sender, count) of datagrams from other hosts, for a report: the first
         # _MAX_OTHER_HOSTS senders (a flood of spoofed addresses keeps the dict small).
         self.other_hosts: dict[tuple, int] = {}
@@ -410,6 +413,8 @@ class EgmUdpTransport:
         if pinned is not None and sender[1] != pinned[1]:
             self._Count("dropped_other_port")
             self.other_ports[sender] = self.other_ports.get(sender, 0) + 1
+            if not self._controller_port:
+                self._RunOfOtherPort(data, sender)
             return None
         if len(data) > self._max_datagram_bytes:
             self._Count("dropped_oversized")
@@ -443,6 +448,9 @@ class EgmUdpTransport:
             if run < SESSION_START_RUN:
                 self._Count("session_pending")
                 return None
+            # The other ports that were streaming too go on being watched.
+            self._other_runs = {other: state for other, state in self._starting.items()
+                                if other != sender}
             self._starting.clear()
         elif self._seqno is not None:
             ahead = SeqnoDifference(seqno, self._seqno)
@@ -472,6 +480,34 @@ class EgmUdpTransport:
         self.sender = sender
         self._Count("accepted")
         return message, seqno, step
+
+    def _RunOfOtherPort(self, data: bytes, sender: tuple) -> None:
+        # Only well-formed EgmRobot in sequence count: stray datagrams from another
+        # process on the host are no second robot.
+        message = EgmRobot()
+        try:
+            message.ParseFromString(data[:self._max_datagram_bytes])
+        except DecodeError:
+            return
+        if _Refusal(message) is not None:
+            return
+        seqno = int(message.header.seqno)
+        last, run = self._other_runs.get(sender, (None, 0))
+        continues = last is not None and 1 <= SeqnoDifference(
+            seqno, last) <= self._max_seqno_gap
+        self._other_runs[sender] = (seqno, run + 1 if continues else 1)
+
+    def CompetingSender(self) -> tuple | None:
+        """With no controller port given (--controller HOST): another port of the
+        controller's host that sends well-formed EgmRobot in sequence, as the session's
+        does (SESSION_START_RUN of them), else None. Which of two streaming ports is
+        the arm meant is then in doubt: an independent robot side's second sender on the
+        host took the session and was driven along the path, the robot's port named
+        only after the run. With the port given, other ports are only dropped."""
+        for sender, (_, run) in self._other_runs.items():
+            if run >= SESSION_START_RUN:
+                return sender
+        return None
 
     def ForgetSequence(self) -> None:
         """The next datagram from the session's sender starts the sequence afresh: the
