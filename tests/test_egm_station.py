@@ -403,10 +403,16 @@ def test_a_robot_that_stops_following_mid_run_brakes_then_goes_to_where_the_arm_
     assert h.State() == (SupervisorState.kStopped, SupervisorReason.kRobotNotRunning)
     assert "stopped following mid-run: " + text in h.supervisor.Describe(h.context)
     # The first command after the stop brakes the last one (0.1 rad/s less a·T), not
-    # stepping to the reading.
+    # stepping to the reading; after a collision it is at rest at once where the last
+    # one was (braking on would push on towards what the arm hit).
     a = np.asarray(LIMITS.acceleration)
-    np.testing.assert_allclose(h.Out("velocity_command"), np.maximum(v - a * T, 0.0),
-                               rtol=1e-12)
+    collision = text.startswith("the controller reports a collision")
+    if collision:
+        np.testing.assert_array_equal(h.Out("velocity_command"), np.zeros(6))
+        np.testing.assert_array_equal(h.Out("position_command"), q_command)
+    else:
+        np.testing.assert_allclose(h.Out("velocity_command"),
+                                   np.maximum(v - a * T, 0.0), rtol=1e-12)
     assert not h.supervisor.StopComplete(h.context)
     commands, speeds, complete = _StopAndReturn(
         h, h.Out("position_command"), h.Out("velocity_command"),
@@ -417,8 +423,11 @@ def test_a_robot_that_stops_following_mid_run_brakes_then_goes_to_where_the_arm_
     np.testing.assert_array_equal(commands[-1], q_arm)
     np.testing.assert_array_equal(speeds[-1], np.zeros(6))
     assert complete is not None and complete < 50
-    speed_change, step_change = _Accelerations([q_command] + commands,
-                                               [v_command] + speeds)
+    # (From the stop's first command on after a collision: its step to rest is the
+    # one the controller's own stop has already made.)
+    speed_change, step_change = _Accelerations(
+        ([] if collision else [q_command]) + commands,
+        ([] if collision else [v_command]) + speeds)
     assert np.all(speed_change <= 1 + 1e-9) and np.all(step_change <= 1 + 1e-9), (
         speed_change, step_change)
 
@@ -911,6 +920,40 @@ def test_the_station_stops_the_loop_when_the_robot_stops_following():
         np.testing.assert_array_equal(answers[0].velocity, np.zeros(6))
         np.testing.assert_allclose(answers[-1].position, q_arm, atol=1e-12)
         np.testing.assert_array_equal(answers[-1].velocity, np.zeros(6))
+    finally:
+        d.Close()
+
+
+def test_a_collision_stops_the_command_at_once_then_takes_it_to_the_arm():
+    # An independent robot side: on collsionTriggered the command braked on forward,
+    # 0.13 deg past an arm its controller had stopped in 8 ms, and waited there. A
+    # collision is zero speed at once, where the command is (README), then the arm.
+    v = np.full(6, 0.2)
+    d = DrivenStation(v)
+    try:
+        d.Start(Q0)
+        answers = []
+        for seqno in range(1, 4):
+            d.robot.Send(seqno, Q0 + v * T * (seqno - 1))
+            d.loop.Step()
+            answers.append(d.robot.Answer())
+        assert np.all(answers[-1].velocity > 0)
+        q_arm = Q0 + v * T * 2.5
+        with pytest.raises(RunAborted, match="collision"):
+            for seqno in range(4, 200):
+                d.robot.Send(seqno, q_arm, collision=True)
+                try:
+                    d.loop.Step()
+                finally:
+                    answers.append(d.robot.Answer())
+        after = answers[3:]
+        np.testing.assert_array_equal(after[0].velocity, np.zeros(6))
+        np.testing.assert_array_equal(after[0].position, answers[2].position)
+        # Never beyond the last command in the way it moved, and ending on the arm.
+        positions = np.array([a.position for a in after])
+        assert np.all(positions <= answers[2].position + 1e-12)
+        np.testing.assert_allclose(after[-1].position, q_arm, atol=1e-12)
+        np.testing.assert_array_equal(after[-1].velocity, np.zeros(6))
     finally:
         d.Close()
 

@@ -154,6 +154,7 @@ SETTLE_WAIT = 1.0
 # 0.74 s and 5.6 deg of command past an arm stopped by a collision, before the
 # following error stopped it, and then held there).
 ROBOT_RUNNING_FLAGS = ("motors_on", "rapid_running", "mci_running", "collision_free")
+_COLLISION_BIT = 1 << ROBOT_RUNNING_FLAGS.index("collision_free")
 
 
 class SupervisorState(enum.IntEnum):
@@ -915,7 +916,14 @@ class EgmSupervisor(LeafSystem):
         that went wrong is not gone to)."""
         back = context.get_discrete_state(self._return).get_value().copy()
         phase = back[_R_PHASE]
-        if phase == _RETURN_BRAKING and np.any(v):
+        if phase == _RETURN_BRAKING and np.any(v) and self._CollisionStop(context):
+            # A collision: the arm is blocked, or the controller's own stop has it; a
+            # command braking on pushes on towards what it hit (an independent robot
+            # side: 0.13 deg on past an arm stopped in 8 ms, waiting there if the
+            # controller followed again). Zero speed at once, where the command is.
+            q_next, v_next = q, np.zeros(NUM_JOINTS)
+            back[_R_REST_SINCE] = math.nan
+        elif phase == _RETURN_BRAKING and np.any(v):
             q_next, v_next = BrakeStep(q, v, self._acceleration, h, self._lower,
                                        self._upper)
             back[_R_REST_SINCE] = math.nan
@@ -950,6 +958,11 @@ class EgmSupervisor(LeafSystem):
             q_next, v_next = q, np.zeros(NUM_JOINTS)
         discrete_state.set_value(self._return, back)
         return q_next, v_next
+
+    def _CollisionStop(self, context) -> bool:
+        # A kRobotNotRunning stop's value holds the flags that were off.
+        bits = self._Mode(context).value
+        return math.isfinite(bits) and bool(int(bits) & _COLLISION_BIT)
 
     def StopComplete(self, context) -> bool:
         """Whether a stop has come to where it stays: always but while a
