@@ -93,7 +93,8 @@ def StartJoints(scenario) -> tuple[str, ...]:
     return ("--initial-joints", *_START_JOINTS_DEG[key])
 
 
-def Run(tmp_path, scenario, *options, progress=None, from_home=False, **run_options):
+def Run(tmp_path, scenario, *options, progress=None, from_home=False, robot_progress=None,
+        **run_options):
     """Runs ``scenario`` against a fake controller with ``options``; returns (result or
     the exception, fake controller's summary line, the fake controller). The fake arm
     stands at the scenario's start pose (StartJoints) unless ``from_home`` or
@@ -114,6 +115,8 @@ def Run(tmp_path, scenario, *options, progress=None, from_home=False, **run_opti
             fake.append(FakeControllerProcess(port, tmp_path / "robot.csv", *options))
         if progress is not None:
             progress(line)
+        if robot_progress is not None and fake:
+            robot_progress(line, fake[0])
 
     outcome = None
     try:
@@ -266,6 +269,30 @@ def test_silence_holds_decelerating_then_resumes(tmp_path):
     # robot is silent): a cycle more of deceleration between two applied rows.
     dt = np.diff(log["time"][rows])[:, None] + 0.004
     assert np.all(np.abs(np.diff(v[rows], axis=0)) <= LIMITS.acceleration * dt * 1.001)
+
+
+def test_a_robot_that_stops_sending_once_the_path_is_done_ends_the_run_completed(
+        tmp_path):
+    # An independent robot side: EGMRunJoint returning (its \CondTime, \MaxTime) ends
+    # the session without a word; the robot just stops sending. In the settling at the
+    # path's end that was an abort (exit 1), in the hold after it nothing was said, by
+    # 0.1 s of timing. Here the robot stops once the foot point is at the end, wherever
+    # the run is then: the same verdict, said.
+    lines = []
+
+    def StopAtTheEnd(line, fake):
+        lines.append(line)
+        if "path 100.0 %" in line and fake.process.poll() is None:
+            fake.process.send_signal(signal.SIGINT)
+
+    result, _, _ = Run(tmp_path, ShortBladeScenario(), robot_progress=StopAtTheEnd)
+    assert not isinstance(result, Exception), result
+    m = result.metrics
+    assert m["path_completed"], m["reasons"]
+    said = [line for line in lines if line.startswith("the robot ended EGM")]
+    assert len(said) == 1, lines[-8:]
+    assert "after the path was done (the robot has been silent for" in said[0], said
+    assert m["egm_ended_by_robot"] == said[0]
 
 
 def test_silence_ends_the_run_when_not_resuming(tmp_path):

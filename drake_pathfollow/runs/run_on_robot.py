@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.systems.analysis import Simulator
 
+from drake_pathfollow.controllers.path_controller import ToolAtPathEnd
 from drake_pathfollow.diagram import BuildPathFollowingDiagram
 from drake_pathfollow.egm.driven_loop import RunInterrupted
 from drake_pathfollow.egm.readiness import NO_MESSAGE_YET
@@ -176,16 +177,39 @@ def EndedAfterPath(built, root_context, error: Exception | None) -> str | None:
     if not isinstance(error, RunAborted):
         return None
     what = built.station_handle.EndedByRobot(root_context)
-    if what is None:
-        return None
-    finished = built.controller.get_finished_output_port().Eval(
-        built.controller.GetMyContextFromRoot(root_context))[0] > 0.5
-    v_command = built.diff_ik.get_velocity_command_output_port().Eval(
-        built.diff_ik.GetMyContextFromRoot(root_context))
-    if not finished or np.any(v_command):
+    if what is None or not PathDone(built, root_context):
         return None
     return (f"the robot ended EGM at t = {root_context.get_time():.3f} s, after the path "
             f"was done ({what}): the run ends there")
+
+
+def EndedInHold(built, root_context) -> str | None:
+    """EndedAfterPath's line when the robot fell silent during the hold at the path's
+    end (the station holds for the silence as the hold ends), else None: the run ended
+    as completed, and the silence is said (it was not, an independent robot side)."""
+    what = built.station_handle.EndedByRobot(root_context)
+    if what is None or not PathDone(built, root_context):
+        return None
+    return (f"the robot ended EGM by t = {root_context.get_time():.3f} s, in the hold "
+            f"after the path was done ({what}): the run ends there")
+
+
+def PathDone(built, root_context) -> bool:
+    """The chain's command is at rest and the path was done: the controller finished,
+    or its reference has stopped at the path's end with the tool's last measurement
+    within the finish's tolerance of the end point (a robot that stopped sending while
+    the finish was still being judged on the arm's settling)."""
+    v_command = built.diff_ik.get_velocity_command_output_port().Eval(
+        built.diff_ik.GetMyContextFromRoot(root_context))
+    if np.any(v_command):
+        return False
+    controller_context = built.controller.GetMyContextFromRoot(root_context)
+    if built.controller.get_finished_output_port().Eval(controller_context)[0] > 0.5:
+        return True
+    X_WE = built.station.GetOutputPort("X_WE_measured").Eval(
+        built.station.GetMyContextFromRoot(root_context))
+    return (built.controller.Returning(controller_context)
+            and ToolAtPathEnd(built.path, X_WE.translation()))
 
 
 def MarkEndedByRobot(station_metrics: dict | None, ended_by_robot: str | None) -> None:
@@ -432,7 +456,8 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
             raise
     except Exception as e:  # noqa: BLE001 — kept with the log, then raised
         error = e
-    ended_by_robot = EndedAfterPath(built, context, error)
+    ended_by_robot = (EndedAfterPath(built, context, error) if error is not None
+                      else EndedInHold(built, context))
     if ended_by_robot is not None:
         say(ended_by_robot)
         error = None

@@ -275,10 +275,22 @@ class EgmStationHandle(StationHandle):
         return self._not_at_rest
 
     def EndedByRobot(self, root_context) -> str | None:
+        """Also a silence: the robot stopped sending (held for it, or stopped at
+        abort_timeout). EGMRunJoint that returns (its convergence held for \\CondTime,
+        its \\MaxTime passed) ends the session without a state message, and a robot
+        that went silent in the hold at the path's end was said as an abort or not at
+        all, by 0.1 s of timing (an independent robot side); whether that ends a run
+        normally is the caller's judgement (the path done, the command at rest)."""
         supervisor = self.diagram.GetSubsystemByName("egm_supervisor")
         context = supervisor.GetMyContextFromRoot(root_context)
-        if (supervisor.State(context) != SupervisorState.kStopped
-                or supervisor.Reason(context) != SupervisorReason.kRobotNotRunning):
+        state, reason = supervisor.State(context), supervisor.Reason(context)
+        if ((state == SupervisorState.kStopped and reason == SupervisorReason.kSilenceAbort)
+                or (state == SupervisorState.kHolding
+                    and reason == SupervisorReason.kSilence)):
+            return (supervisor.Describe(context).split(": ", 1)[-1]
+                    + ": the controller ended its EGM session (EGMRunJoint returned: "
+                    "\\CondTime, \\MaxTime) or lost the link")
+        if state != SupervisorState.kStopped or reason != SupervisorReason.kRobotNotRunning:
             return None
         return self.DescribeNotReady(root_context) or supervisor.Describe(context)
 
