@@ -958,6 +958,51 @@ def test_a_collision_stops_the_command_at_once_then_takes_it_to_the_arm():
         d.Close()
 
 
+def test_a_new_session_during_a_stop_is_answered_with_where_the_arm_stands():
+    # An independent robot side: EGM stopped mid-path (MCI_STOPPED) and a new session
+    # began 20 ms later with the arm where it stopped; the PC answered it with its
+    # braked command, ahead of the arm, which the controller followed, then stepped it
+    # back to the reading: the arm reversed.
+    v = np.full(6, 0.2)
+    said = []
+    d = DrivenStation(v, say=said.append)
+    try:
+        d.Start(Q0)
+        for seqno in range(1, 4):
+            d.robot.Send(seqno, Q0 + v * T * (seqno - 1))
+            d.loop.Step()
+            d.robot.Answer()
+        q_arm = Q0 + v * T * 2.5
+        for seqno in range(4, 6):
+            d.robot.Send(seqno, q_arm, mci_running=False)
+            d.loop.Step()
+            d.robot.Answer()
+        time.sleep(0.02)
+        first = None
+        with pytest.raises(RunAborted, match="EGM motion is not running"):
+            for seqno in range(60000, 60300):  # far from the old sequence
+                d.robot.Send(seqno, q_arm)
+                time.sleep(0.002)
+                d.loop.Step()
+                # (No answer to a datagram refused while the new sequence is not yet
+                # taken up, and none before a silent tick is due.)
+                d.robot.socket.settimeout(0.05)
+                try:
+                    answer = d.robot.Answer()
+                except socket.timeout:
+                    continue
+                finally:
+                    d.robot.socket.settimeout(2.0)
+                if first is None and any("restarted its sequence" in t for t in said):
+                    first = answer
+        assert first is not None, said
+        # (To the round trip through degrees.)
+        np.testing.assert_allclose(first.position, q_arm, rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(first.velocity, np.zeros(6))
+    finally:
+        d.Close()
+
+
 def test_a_stop_request_brings_the_command_to_rest_then_ends():
     v = np.full(6, 0.2)
     d = DrivenStation(v)

@@ -886,6 +886,25 @@ class EgmSupervisor(LeafSystem):
         discrete_state.set_value(self._mode, mode.vector)
         self._JudgeSettling(context, discrete_state, q, now)
 
+    def _NewSessionWhileStopped(self, context, discrete_state) -> None:
+        """A kRobotNotRunning stop's command when the controller starts a new session
+        (EGM ended, then EGMRunJoint again): where the arm stands, at rest, at once, the
+        new session's first reference. Braking on or stepping back later moved an arm
+        its new session followed at once (an independent robot side: on, then
+        reversed, J5 +0.8 to -3.5 deg/s). Not to a reading its planned joints
+        contradict (the command then stays where the stop has it)."""
+        q = self._reported.Eval(context)
+        if self._AbsurdReading(q.tolist()) is not None or self._ContradictsPlanned(
+                context, q) is not None:
+            return
+        target = np.clip(q, self._lower, self._upper)
+        discrete_state.set_value(self._q_command, target)
+        discrete_state.set_value(self._v_command, np.zeros(NUM_JOINTS))
+        back = context.get_discrete_state(self._return).get_value().copy()
+        back[_R_PHASE] = _RETURN_DONE
+        back[_R_TARGET:_R_STOP_SPEED] = target
+        discrete_state.set_value(self._return, back)
+
     def _JudgeSettling(self, context, discrete_state, q: list, now: float) -> None:
         """Judges the readings accepted after a stop over windows of SETTLE_WINDOW: once
         a window is that long, its verdict (every joint's mean speed over it below
@@ -1091,6 +1110,9 @@ class EgmSupervisor(LeafSystem):
             if (mode.Reason() == SupervisorReason.kRobotNotRunning
                     or mode.Reason() in _WATCHED_STOPS) and tick[TICK_FRESH] > 0.5:
                 self._AcceptWhileStopped(context, discrete_state, mode, now)
+                if (mode.Reason() == SupervisorReason.kRobotNotRunning
+                        and tick[TICK_RESTARTED] > 0.5):
+                    self._NewSessionWhileStopped(context, discrete_state)
             return
         reason = mode.Reason()
         q_command = context.get_discrete_state(self._q_command).get_value()
