@@ -456,6 +456,21 @@ def test_without_a_port_another_port_streaming_is_a_competing_sender():
         h.Close()
 
 
+def test_a_datagram_says_how_long_it_waited_in_the_socket(harness):
+    # An independent robot side counted 1-4 points more late answers than the PC, whose
+    # answer times began when it read the datagram, not when the datagram arrived.
+    harness.Send(_Robot(1))
+    time.sleep(0.05)
+    received = harness.transport.Receive(1.0)
+    if not harness.transport._stamped:
+        pytest.skip("this socket gives no kernel receive timestamps")
+    # At least the sleep; the loopback's delivery and the read add micro- to
+    # milliseconds.
+    assert 0.05 <= received.queued < 0.05 + 0.5, received.queued
+    harness.Send(_Robot(2))
+    assert harness.transport.Receive(1.0).queued < 0.5
+
+
 def test_host_port_parsing():
     assert ParseHostPort("10.0.0.5:6511", port_required=True) == ("10.0.0.5", 6511)
     assert ParseHostPort("[fe80::1]:6510", port_required=True) == ("fe80::1", 6510)

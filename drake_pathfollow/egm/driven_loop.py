@@ -1232,7 +1232,8 @@ class EgmDrivenLoop:
         # no answer at all (the controller's CommTimeout ends the session, holding).
         self.counts["ticks"] += 1
         if received is not None:
-            self.response_times.append(self._clock() - received.arrival)
+            # From the datagram's arrival in the socket, not from when it was read.
+            self.response_times.append(self._clock() - received.arrival + received.queued)
             self.arrival_times.append(received.arrival)
         self._CheckStopped()
 

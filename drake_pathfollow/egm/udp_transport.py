@@ -88,6 +88,9 @@ NUM_COUNTERS = len(COUNTER_NAMES)
 _INDEX = {name: i for i, name in enumerate(COUNTER_NAMES)}
 
 _UINT32 = 2 ** 32
+# The most a datagram's wait in the socket is taken to be, s: a wall clock stepped
+# (NTP) between the kernel's stamp and the read must not make an answer seconds late.
+_MAX_QUEUED = 1.0
 # Well-formed EgmRobot in sequence from one port that start a session (12 ms at 4 ms).
 SESSION_START_RUN = 3
 # A new sequence (a far seqno, continued) is taken up only this long (s, three robot
@@ -224,6 +227,11 @@ class Received:
     # arrives together, a backlog queued over a PC's stall (inside its wait too: a
     # process stopped or starved in select) over the stall.
     spread: float = 0.0
+    # How long the newest waited in the socket before it was read, s, by its kernel
+    # receive timestamp (0.0 when the socket gives none): the PC's wake-up latency,
+    # which an answer's time counts from the datagram's arrival (an independent robot
+    # side counted 1-4 points more late answers than the PC did from its reads).
+    queued: float = 0.0
 
 
 class EgmUdpTransport:
@@ -390,15 +398,19 @@ class EgmUdpTransport:
             else:
                 first_stamp = stamp
             advance += step
-            newest = (message, seqno, tuple(sender[:2]), self._clock(), stamp)
+            newest = (message, seqno, tuple(sender[:2]), self._clock(), stamp,
+                      time.time())
         if newest is None:
             return None
-        message, seqno, sender, arrival, newest_stamp = newest
+        message, seqno, sender, arrival, newest_stamp, read_at = newest
         spread = (newest_stamp - first_stamp
                   if newest_stamp is not None and first_stamp is not None else 0.0)
+        # (The stamps are the wall clock's, CLOCK_REALTIME, as time.time() is.)
+        queued = read_at - newest_stamp if newest_stamp is not None else 0.0
         return Received(message=message, seqno=seqno, sender=sender, arrival=arrival,
                         seqno_advance=advance, superseded=superseded, cut=cut,
-                        older=tuple(older), waited=waited, spread=max(spread, 0.0))
+                        older=tuple(older), waited=waited, spread=max(spread, 0.0),
+                        queued=min(max(queued, 0.0), _MAX_QUEUED))
 
     def _Accept(self, data: bytes, sender: tuple):
         """(message, seqno, seqno advance) of a datagram that passes, else None (and
