@@ -428,6 +428,32 @@ def test_samples_drawn_twice_are_one_case(tmp_path):
     assert study.merged and any("draw the same case" in w for w in study.warnings)
 
 
+def test_many_samples_of_a_few_choices_say_their_repeats_in_a_few_lines(tmp_path):
+    # A new user's hands: 5000 samples of two choices printed a warning per case, each
+    # listing every repeat: 29 kB.
+    spec = _Spec(tmp_path, "samples:\n  count: 5000\n  seed: 1\n  fields:\n"
+                           "    disturbances.noise_seed: {choices: [0, 1, 2, 3, 4, 5, 6, 7]}\n")
+    study = LoadStudySpec(spec)
+    assert len(study.cases) == 8 and study.merged == 5000 - 8
+    repeats = [w for w in study.warnings if "draw" in w]
+    assert len(repeats) == 5 + 1, repeats
+    assert "and 3 more cases drawn more than once (4992 samples in all are repeats" in (
+        repeats[-1])
+    # The line for the rest lists no indices.
+    assert len(repeats[-1]) < 300, repeats[-1]
+
+
+def test_a_sample_count_beyond_the_case_cap_is_refused_before_drawing(tmp_path):
+    # A new user's hands: count 10^8 drew for minutes (killed at 180 s) before its cases
+    # were counted; 10^6 took 20 s and 777 MB to be refused.
+    spec = _Spec(tmp_path, "samples:\n  count: 100000000\n  seed: 1\n  fields:\n"
+                           "    controller.k_roll: {low: 4.0, high: 8.0}\n")
+    with pytest.raises(SpecError, match=r"samples.count 100000000 is more than 10000 "
+                                        r"cases: draw fewer, or allow them with "
+                                        r"--max-cases N"):
+        LoadStudySpec(spec)
+
+
 def test_a_run_case_sent_by_value_runs_on_a_worker_without_its_file():
     # A function defined in __main__ (a benchmark run with -m) reaches a worker by value:
     # its source is in linecache under a name no file has ("<dynamic-code>"). Its worker

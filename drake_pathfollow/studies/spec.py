@@ -63,6 +63,8 @@ _SCENARIO_TEXT = "<scenario text>: "
 # and checking a case takes about 16 ms, so 10^4 of them are under 3 minutes before the
 # first one runs, and a grid of six fields of ten values (10^6) would be hours.
 MAX_CASES = 10_000
+# Cases drawn more than once said one by one; the rest in one line.
+_REPEATS_SAID = 5
 
 
 def _Inert(name: str, scenario: Scenario) -> str | None:
@@ -331,7 +333,8 @@ def _Number(value, where: str, what: str) -> float:
     return value
 
 
-def _DrawSamples(samples: dict, document: dict, where: str) -> tuple[list[str], list[dict]]:
+def _DrawSamples(samples: dict, document: dict, where: str,
+                 max_cases: int | None = None) -> tuple[list[str], list[dict]]:
     unknown = [key for key in samples if key not in _SAMPLES_KEYS]
     if unknown:
         raise SpecError(f"{where}: unknown key 'samples.{unknown[0]}' (known: "
@@ -339,6 +342,11 @@ def _DrawSamples(samples: dict, document: dict, where: str) -> tuple[list[str], 
     count = samples.get("count")
     if isinstance(count, bool) or not isinstance(count, int) or count < 1:
         raise SpecError(f"{where}: samples.count must be an integer >= 1, got {count!r}")
+    if max_cases is not None and count > max_cases:
+        # Before drawing: 10^8 draws ran for minutes, and their memory with them, before
+        # the cases they make were counted (a new user's hands).
+        raise SpecError(f"{where}: samples.count {count} is more than {max_cases} cases: "
+                        "draw fewer, or allow them with --max-cases N")
     seed = samples.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise SpecError(f"{where}: samples.seed must be an integer >= 0, got {seed!r}")
@@ -498,7 +506,7 @@ def MakeStudy(spec: Any, *, where: str = "<spec>", spec_dir: str | Path = ".",
         if not isinstance(samples, dict):
             raise SpecError(f"{where}: 'samples' must be a mapping (count, seed, fields), "
                             f"got {samples!r}")
-        sampled, draws = _DrawSamples(samples, document, where)
+        sampled, draws = _DrawSamples(samples, document, where, max_cases)
     else:
         sampled, draws = [], []
     if not grid and not draws:
@@ -524,9 +532,16 @@ def MakeStudy(spec: Any, *, where: str = "<spec>", spec_dir: str | Path = ".",
             repeats[key] = (index, [])
             distinct.append((index, draw))
     merged = sum(len(later) for _, later in repeats.values())
+    repeated = [(first, later) for first, later in repeats.values() if later]
     warnings = [f"{where}: samples {first}, {', '.join(map(str, later))} draw the same "
                 f"case: run once as sample {first}"
-                for first, later in repeats.values() if later]
+                for first, later in repeated[:_REPEATS_SAID]]
+    if len(repeated) > _REPEATS_SAID:
+        # One line for the rest: a few choices drawn 5000 times said 29 kB of them.
+        warnings.append(
+            f"{where}: and {len(repeated) - _REPEATS_SAID} more cases drawn more than "
+            f"once ({merged} samples in all are repeats, each run once): "
+            f"{len(distinct)} distinct of {len(draws)} samples")
     count = math.prod(len(values) for values in grid.values()) * max(len(distinct), 1)
     if max_cases is not None and count > max_cases:
         sizes = " x ".join([str(len(v)) for v in grid.values()]
