@@ -42,6 +42,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from drake_pathfollow.studies.case_process import CanFork, RunInChild
+
 _CASES_DIR = "cases"
 _REPLACED_PREFIX = "replaced-"
 _LABEL_CHARS = 48
@@ -179,19 +181,24 @@ def _RunningCode(run_case: Callable) -> str:
     return _WorkerPackageFingerprint()
 
 
-def RunOne(run_case: Callable, case: Any, inputs: dict | None = None) -> dict:
+def RunOne(run_case: Callable, case: Any, inputs: dict | None = None,
+           isolated: bool = True) -> dict:
     """The task a worker runs: ``run_case(case)`` (the case given ``inputs``, the bytes
     the client sent with it: ``case.WithInputs(inputs)``), with what it raised as text,
     and the :func:`CodeFingerprint` of the code that ran it (the worker's, not the
     client's: a worker with another version of the package must not make records the
-    client reuses as its own)."""
+    client reuses as its own). ``isolated``: in a forked child (case_process: pydrake's
+    Python systems are never freed, and a worker's memory grew with every case)."""
     start = time.perf_counter()
     code = _RunningCode(run_case)
     try:
         if inputs:
             case = case.WithInputs(inputs)
-        result, error = run_case(case), None
-        if not isinstance(result, dict):
+        if isolated and CanFork():
+            result, error = RunInChild(run_case, case)
+        else:
+            result, error = run_case(case), None
+        if error is None and not isinstance(result, dict):
             result, error = None, (f"run_case returned {type(result).__name__}, not a "
                                    "dict")
     except Exception as e:  # noqa: BLE001 — a case that raises is a result; the study goes on
@@ -551,7 +558,8 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
              fresh: bool = False, fingerprint: str | None = None,
              on_record: Callable[[dict], None] | None = None,
              notice: Callable[[str], None] | None = None,
-             worker_wait: float | None = None) -> StudyResult:
+             worker_wait: float | None = None,
+             isolate_cases: bool = True) -> StudyResult:
     """Runs ``run_case(case)`` for every case on Dask, keeping each result in
     ``out_dir/cases/<case_id>.json`` as it finishes, and loading those already there.
 
@@ -583,6 +591,10 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
         worker_wait: seconds the cluster may have no workers before the study gives up
             (a batch job on a cluster whose workers never came, or all went); None:
             wait as long as it takes.
+        isolate_cases: each case in a process forked from its worker's, which ends
+            with it (case_process: pydrake's Python systems are never freed, and a
+            worker's memory otherwise grows with every case it runs); False runs them
+            in the worker's own process.
 
     Returns:
         The :class:`StudyResult`, records in the order of ``cases``.
@@ -661,7 +673,8 @@ def RunStudy(cases: list, run_case: Callable[[Any], dict], out_dir: str | Path,
             inputs = _SendInputs(client, cases, pending, tag)
             for k in pending:
                 future = client.submit(RunOne, run_case, cases[k], inputs.get(k),
-                                       pure=False, key=f"case-{ids[k]}-{tag}")
+                                       isolate_cases, pure=False,
+                                       key=f"case-{ids[k]}-{tag}")
                 futures[future] = k
             finished = 0
             waiting = as_completed(futures)
