@@ -153,6 +153,28 @@ def test_pending_outputs_restore_and_clear(tmp_path):
     assert not (tmp_path / "a").exists()
 
 
+def test_a_second_run_into_a_folder_in_use_is_refused_and_leaves_it_alone(tmp_path):
+    # A new user's hands: a second simulate into the same --out removed the first's
+    # log.csv mid-run and then overwrote all it had written; neither said a word.
+    from drake_pathfollow.runs.simulate import PendingOutputs
+
+    out = tmp_path / "out"
+    first = PendingOutputs(out, name="--out")
+    (out / "log.csv").write_text("t,phase\n0.0,1\n")  # the first run's, being written
+    with pytest.raises(ValueError, match=r"^--out .*out: another run is writing there"):
+        PendingOutputs(out, name="--out")
+    assert (out / "log.csv").read_text() == "t,phase\n0.0,1\n"
+    first.Clear()
+    with pytest.raises(ValueError, match="another run is writing there"):
+        PendingOutputs(out, name="--out")
+    # Once the first run is over (its PendingOutputs gone: the process, or the run's
+    # function, ended), the folder is free; nothing of the lock is left in it.
+    del first
+    second = PendingOutputs(out, name="--out")
+    second.Restore()
+    assert sorted(p.name for p in out.iterdir()) == ["log.csv"]
+
+
 # --- item 4: --points' normals on a scenario with path.use_normals false -------------
 def Arguments(scenario, points):
     return argparse.Namespace(

@@ -166,6 +166,7 @@ class PendingOutputs:
         except OSError as e:
             raise ValueError(f"{name} {self.out}: cannot create the folder "
                              f"({e.strerror})") from None
+        self._lock = _LockFolder(self.out, name)
         log_csv = self.out / "log.csv"
         self._set_aside = None
         if log_csv.is_symlink() or log_csv.exists():
@@ -228,6 +229,48 @@ class PendingOutputs:
                 folder.rmdir()
             except OSError:
                 break
+
+
+# A run holds its output folder locked (flock on the folder itself, no file left
+# behind) while it may write there: a second run into the same --out removed the
+# first's log.csv mid-run and overwrote all it had written, neither saying a word (a
+# new user's hands). The lock goes with the process, however it ends.
+def _LockFolder(out: Path, name: str):
+    """The open, locked descriptor of ``out`` (kept open while the run may write);
+    ValueError when another run holds it. Where locks are not supported (another OS, a
+    file system without them), None: the run goes on unlocked."""
+    try:
+        import fcntl
+    except ImportError:
+        return None
+    try:
+        descriptor = os.open(out, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(descriptor)
+        raise ValueError(f"{name} {out}: another run is writing there (simulate or run "
+                         "into the same folder): wait for it to end, or give another "
+                         "--out") from None
+    except OSError:
+        os.close(descriptor)
+        return None
+    return _HeldLock(descriptor)
+
+
+class _HeldLock:
+    """An open descriptor whose lock lasts as long as this object."""
+
+    def __init__(self, descriptor: int):
+        self._descriptor = descriptor
+
+    def __del__(self):
+        try:
+            os.close(self._descriptor)
+        except OSError:
+            pass
 
 
 def _Remove(target: Path, name: str, out: Path, filename: str) -> None:
