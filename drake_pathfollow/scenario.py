@@ -662,8 +662,11 @@ def _CheckNumber(where: str, name: str, value, *, above=None, at_least=None, bel
     # inf is > 0: "must be > 0, got inf" would read as a contradiction.
     finite = ("a finite number " if bounds != "finite"
               and isinstance(value, (int, float)) and not _IsFinite(value) else "")
-    raise ScenarioError(
-        f"{where}: {name} must be {finite}{bounds}{unit}, got {_Clipped(str(value))}")
+    # A string (set from code, or quoted in YAML) is said as one: "got 0.02" read as
+    # a contradiction.
+    got = (_Clipped(str(value)) if isinstance(value, (int, float))
+           else f"{_Clipped(repr(value))} (a {type(value).__name__}, not a number)")
+    raise ScenarioError(f"{where}: {name} must be {finite}{bounds}{unit}, got {got}")
 
 
 def _CheckVector(where: str, name: str, v, size: int) -> None:

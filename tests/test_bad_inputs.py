@@ -349,3 +349,24 @@ controller: {travel: tool_plane, heading: follow, max_heading_rate: 1.0e-3}
             r"the heading \(follow\) could follow the path's turn at .* mm/s, below the "
             r"0.1 mm/s a run may go: controller.max_heading_rate \(0.001 rad/s\)")):
         PlanRun(scenario)
+
+
+@pytest.mark.parametrize("change, said", [
+    (lambda s: setattr(s.path, "speed", -0.01), "path.speed must be > 0 m/s, got -0.01"),
+    (lambda s: setattr(s, "start_offset", [0.0, 0.005]),
+     "start_offset must be 3 finite numbers, got [0.0, 0.005]"),
+    (lambda s: setattr(s.path, "speed", "0.02"),
+     "path.speed must be > 0 m/s, got '0.02' (a str, not a number)"),
+])
+def test_a_scenario_changed_after_loading_is_checked_again_by_the_run(change, said):
+    # A new user's hands, in the Python API: a path speed of -0.01 set after
+    # LoadScenario was blamed on the points file, a start_offset of two numbers was a
+    # numpy broadcast error.
+    from drake_pathfollow.runs.simulate import SimulateScenario
+    from drake_pathfollow.scenario import ScenarioError
+
+    scenario = LoadScenario(data="path: {source: helix}")
+    change(scenario)
+    with pytest.raises(ScenarioError) as refused:
+        SimulateScenario(scenario, save_figures=False)
+    assert str(refused.value) == "the scenario as given to the run: " + said

@@ -23,7 +23,8 @@ from drake_pathfollow.models import (
     TcpFrame)
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.scenario import (
-    MIN_PATH_SPEED, Scenario, ScenarioError, ScenarioErrorPrefix, TravelSettingsOf)
+    MIN_PATH_SPEED, CheckScenario, Scenario, ScenarioError, ScenarioErrorPrefix,
+    TravelSettingsOf)
 from drake_pathfollow.planning.scenario_path import MakeDesiredPath
 from drake_pathfollow.planning.start_pose import (
     CheckPathReachable, HoldsWrist, JointWindingError, SolveStartPositions,
@@ -157,6 +158,10 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
     (the joints' speed limit, controller.joint_speed_limit, solves it anyway, every
     JOINT_LIMIT_SPACING).
     """
+    # Again, for a scenario changed after it was loaded (the Python API): else a path
+    # speed of -0.01 was blamed on the points file, and a start_offset of two numbers
+    # was a numpy broadcast error (a new user's hands).
+    CheckScenario(scenario, where="the scenario as given to the run")
     if path is None:
         path = MakeDesiredPath(scenario, base_dir=base_dir)
     control = scenario.controller
