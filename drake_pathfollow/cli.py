@@ -319,8 +319,8 @@ def LargePointsLine(scenario: Scenario, base_dir: Path | None = None) -> str | N
     if count <= LARGE_POINTS:
         return None
     return (f"points: {about}{count:,} points in {filename}: building the path through "
-            "them takes a while (of the order of a minute per million points, and GBs "
-            "of memory); a scan this dense is quicker decimated")
+            "them takes a while (a million took 40-180 s and up to 4.6 GB of memory "
+            "on a 2-core machine); a scan this dense is quicker decimated")
 
 
 def _SayPointsFrame(scenario: Scenario, base_dir: Path | None = None) -> None:

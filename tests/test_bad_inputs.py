@@ -370,3 +370,20 @@ def test_a_scenario_changed_after_loading_is_checked_again_by_the_run(change, sa
     with pytest.raises(ScenarioError) as refused:
         SimulateScenario(scenario, save_figures=False)
     assert str(refused.value) == "the scenario as given to the run: " + said
+
+
+def test_a_points_file_of_more_points_than_a_path_is_built_through_is_refused(tmp_path):
+    # A new user's hands: the cap was 64 MB, not the README's 500 000 points, and an
+    # .npy of 10^6 points (24 MB) was accepted: 180 s and 4.6 GB to build its path.
+    from drake_pathfollow.path import LoadPoints
+    from drake_pathfollow.path.points_io import MAX_POINTS
+
+    s = np.linspace(0.0, 0.2, MAX_POINTS + 1)
+    points = np.column_stack([0.4 + 0 * s, s, 0.1 + 0 * s])
+    big = tmp_path / "scan.npy"
+    np.save(big, points)
+    with pytest.raises(ValueError, match=r"scan.npy: 500,001 points, more than the "
+                                         r"500,000 a path is built through"):
+        LoadPoints(big)
+    np.save(big, points[:MAX_POINTS])
+    assert len(LoadPoints(big)[0]) == MAX_POINTS

@@ -388,9 +388,9 @@ def test_a_large_points_file_is_said_before_its_long_build(tmp_path, capsys):
     assert code == 2, printed.err
     said = [line for line in printed.out.splitlines() if "building the path" in line]
     assert said == [(f"points: about 200,002 points in {points}: building the path "
-                     "through them takes a while (of the order of a minute per million "
-                     "points, and GBs of memory); a scan this dense is quicker "
-                     "decimated")]
+                     "through them takes a while (a million took 40-180 s and up to "
+                     "4.6 GB of memory on a 2-core machine); a scan this dense is "
+                     "quicker decimated")]
     # A small file says nothing of it.
     small = tmp_path / "small.csv"
     small.write_text("x,y,z\n" + "370,0,100\n" * 10)

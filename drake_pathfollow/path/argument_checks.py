@@ -7,14 +7,13 @@ integral float such as 3.0 for 3.
 
 import math
 
-from drake_pathfollow.path.points_io import MAX_POINTS_FILE_BYTES
+from drake_pathfollow.path.points_io import MAX_POINTS
 
-# The most control points a generator may make: as many as a points file may hold (a
-# row of six 17-digit values as SavePoints writes it is about 128 bytes: 500 000 points
-# in MAX_POINTS_FILE_BYTES), so that no generated path is larger than one a user may
-# give. Before it, helix turns 1e9 ended in numpy's MemoryError and turns 1e4 (840 000
-# points, 2.5 km of path) built for over ten minutes in 4.4 GB.
-MAX_GENERATED_POINTS = MAX_POINTS_FILE_BYTES // 128
+# The most control points a generator may make: as many as a points file may hold
+# (MAX_POINTS), so that no generated path is larger than one a user may give. Before
+# it, helix turns 1e9 ended in numpy's MemoryError and turns 1e4 (840 000 points, 2.5 km
+# of path) built for over ten minutes in 4.4 GB.
+MAX_GENERATED_POINTS = MAX_POINTS
 
 
 def positive(name: str, value) -> float:

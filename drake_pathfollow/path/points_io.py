@@ -42,6 +42,10 @@ _FORMATS = (".csv", ".npy")
 # Largest points file read, bytes: about 500 000 points with normals as SavePoints writes
 # them (17 significant digits), far beyond a scanned stroke, and read in seconds.
 MAX_POINTS_FILE_BYTES = 64_000_000
+# Most control points a points file may hold, whatever its format: a path through a
+# million took 180 s and 4.6 GB to build (a new user's hands), and an .npy of xyz alone
+# fits 2.7 million in MAX_POINTS_FILE_BYTES.
+MAX_POINTS = 500_000
 # Largest |coordinate| of a point, m. The robots here reach about 1 m from their base and
 # a cell is a few metres across; a scan exported in millimetres (the usual CAD and scanner
 # unit) has its coordinates in the hundreds, which this catches before a
@@ -146,6 +150,11 @@ def LoadPointsAndLines(filename):
         table, lines = _ReadCsv(path, text)
     else:
         table, lines = _ReadNpy(path, data), None
+    if len(table) > MAX_POINTS:
+        raise ValueError(
+            f"{path}: {len(table):,} points, more than the {MAX_POINTS:,} a path is built "
+            "through (a million took minutes and GBs of memory): decimate the scan, to "
+            "a point every 0.5-2 mm along it")
     _CheckMetres(path, table[:, :3], lines)
     if table.shape[1] == 6:
         return table[:, :3].copy(), table[:, 3:].copy(), lines
