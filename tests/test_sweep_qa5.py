@@ -152,6 +152,10 @@ def test_a_service_that_is_not_a_scheduler_is_one_error_in_bounded_time(
     error = outcome.get("error")
     assert isinstance(error, ConnectionError), repr(error)
     assert address in str(error) and "\n" not in str(error)
+    if reply is not None:
+        # Not "MemoryError: Unable to allocate 3.07 EiB" (Dask's reading of the reply).
+        assert "answered, but not as a Dask scheduler" in str(error), str(error)
+        assert "EiB" not in str(error)
 
 
 # 3. No workers: said, and said again.

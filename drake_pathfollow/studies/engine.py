@@ -420,10 +420,15 @@ def _Connect(address: str, timeout_s: float):
             "`dask scheduler`")
     if "error" in outcome:
         e = outcome["error"]
-        text = " ".join(str(e).split())[:200] or type(e).__name__
+        if isinstance(e, (MemoryError, OverflowError)):
+            # Dask read another protocol's bytes as a frame's length: "Unable to
+            # allocate 3.07 EiB" is no cause a user can act on (a new user's hands).
+            why = ("something answered, but not as a Dask scheduler: another service "
+                   "on that port (an HTTP server, the scheduler's dashboard?)")
+        else:
+            why = f"{type(e).__name__}: {' '.join(str(e).split())[:200] or '-'}"
         raise ConnectionError(f"scheduler {address}: no Dask scheduler answers there "
-                              f"({type(e).__name__}: {text}); start one with "
-                              "`dask scheduler`") from None
+                              f"({why}); start one with `dask scheduler`") from None
     return outcome["client"]
 
 
