@@ -268,3 +268,36 @@ def test_a_noisy_scan_smoothed_is_planned_at_the_speed_asked(tmp_path):
     assert smoothed.speed_limit is None or smoothed.speed_limit.minimum >= 0.02 * (1 - 1e-4)
     raw = PlanRun(_Scenario(tmp_path, noisy, 0.0))
     assert raw.speed_limit is not None and raw.speed_limit.minimum < 0.005
+
+
+@pytest.mark.parametrize("smoothing", [0.0, 0.01])
+def test_a_noisy_scan_slowed_by_the_plan_points_at_path_smoothing(tmp_path, smoothing):
+    # A new user's hands: 50 µm of noise on a 2 mm spacing planned 7.2 of 20 mm/s, put
+    # down to joint 5's acceleration; nothing pointed at path.smoothing, which removes
+    # every drop.
+    from drake_pathfollow.diagram import BuildPathFollowingDiagram
+    from drake_pathfollow.path import SavePoints
+    from drake_pathfollow.runs.simulate import SaySpeedCap
+    from drake_pathfollow.scenario import LoadScenario
+
+    rng = np.random.default_rng(3)
+    x = np.linspace(0.35, 0.45, 51)
+    points = np.column_stack([x, np.zeros_like(x), np.full_like(x, 0.12)])
+    points += rng.normal(0.0, 50e-6, points.shape)
+    normals = np.tile([0.0, 0.0, 1.0], (len(x), 1))
+    SavePoints(tmp_path / "scan.csv", points, normals)
+    scenario = LoadScenario(data=f"""
+path: {{source: file, file: {tmp_path / 'scan.csv'}, speed: 0.02, smoothing: {smoothing}}}
+start_offset: [0, 0.005, 0]
+""")
+    built = BuildPathFollowingDiagram(scenario, check_reachable=False)
+    said = []
+    planned = SaySpeedCap(built, scenario, said.append)
+    hint = [line for line in said if "path.smoothing" in line]
+    if smoothing:
+        assert not planned.drops and not hint, said
+    else:
+        assert planned.drops, said
+        assert hint == ["  (if the points are a scan, its noise may be what the plan slows "
+                        "for: path.smoothing, a length of 4 or more of the points' "
+                        "spacings, takes it out; README, \"A scan's noise\")"], said

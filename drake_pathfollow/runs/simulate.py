@@ -443,6 +443,15 @@ def SaySpeedCap(built: PathFollowingDiagram, scenario: Scenario, say) -> Planned
         if len(planned.drops) > _DROPS_SAID:
             say(f"  ... and {len(planned.drops) - _DROPS_SAID} more (metrics.json: "
                 "speed_drops)")
+        if (scenario.path.source == "file" and not scenario.path.smoothing
+                and planned.drops):
+            # A scan's noise turns the tangent at every point, and the drops it makes
+            # are put down to a joint: nothing pointed at path.smoothing, which removed
+            # every one of them (a new user's hands: 50 µm of noise on a 2 mm spacing,
+            # 7.2 of 20 mm/s).
+            say("  (if the points are a scan, its noise may be what the plan slows for: "
+                "path.smoothing, a length of 4 or more of the points' spacings, takes it "
+                "out; README, \"A scan's noise\")")
     if planned.cap is not None:
         say(f"speed: {FormatSpeed(planned.asked)} asked, capped to "
             f"{FormatSpeed(planned.peak)} by {planned.cap}")
