@@ -924,6 +924,18 @@ def test_the_station_stops_the_loop_when_the_robot_stops_following():
         d.Close()
 
 
+def _StartOnTheRamp(d, v, messages: int = 3) -> list:
+    """Starts ``d`` at Q0 and runs ``messages`` of an arm following the ramp a cycle
+    behind; the answers."""
+    d.Start(Q0)
+    answers = []
+    for seqno in range(1, messages + 1):
+        d.robot.Send(seqno, Q0 + v * T * (seqno - 1))
+        d.loop.Step()
+        answers.append(d.robot.Answer())
+    return answers
+
+
 def test_a_collision_stops_the_command_at_once_then_takes_it_to_the_arm():
     # An independent robot side: on collsionTriggered the command braked on forward,
     # 0.13 deg past an arm its controller had stopped in 8 ms, and waited there. A
@@ -931,12 +943,7 @@ def test_a_collision_stops_the_command_at_once_then_takes_it_to_the_arm():
     v = np.full(6, 0.2)
     d = DrivenStation(v)
     try:
-        d.Start(Q0)
-        answers = []
-        for seqno in range(1, 4):
-            d.robot.Send(seqno, Q0 + v * T * (seqno - 1))
-            d.loop.Step()
-            answers.append(d.robot.Answer())
+        answers = _StartOnTheRamp(d, v)
         assert np.all(answers[-1].velocity > 0)
         q_arm = Q0 + v * T * 2.5
         with pytest.raises(RunAborted, match="collision"):
@@ -967,11 +974,7 @@ def test_a_new_session_during_a_stop_is_answered_with_where_the_arm_stands():
     said = []
     d = DrivenStation(v, say=said.append)
     try:
-        d.Start(Q0)
-        for seqno in range(1, 4):
-            d.robot.Send(seqno, Q0 + v * T * (seqno - 1))
-            d.loop.Step()
-            d.robot.Answer()
+        _StartOnTheRamp(d, v)
         q_arm = Q0 + v * T * 2.5
         for seqno in range(4, 6):
             d.robot.Send(seqno, q_arm, mci_running=False)

@@ -441,6 +441,27 @@ def test_without_a_port_another_port_streaming_is_a_competing_sender():
             assert h.transport.CompetingSender() == second.getsockname()
         finally:
             h.Close()
+    # Copies of the session's own datagrams from another port (a duplicating switch,
+    # a tap; the fake controller's --second-sender), just before or after each
+    # original: no second arm.
+    h = Harness(pin=False)
+    try:
+        second = h.Socket()
+        for seqno in range(3):
+            h.Send(_Robot(seqno))
+        h.transport.Receive(1.0)
+        for seqno in range(3, 9):
+            h.Send(_Robot(seqno), from_socket=second)
+            h.Send(_Robot(seqno))
+            h.transport.Receive(1.0)
+        for seqno in range(9, 12):
+            h.Send(_Robot(seqno))
+            h.Send(_Robot(seqno), from_socket=second)
+            h.transport.Receive(1.0)
+        assert h.transport.CompetingSender() is None
+        assert h.Counters()["dropped_other_port"] == 9
+    finally:
+        h.Close()
     # With the port given, other ports are dropped only.
     h = Harness()
     try:

@@ -91,6 +91,10 @@ _UINT32 = 2 ** 32
 # The most a datagram's wait in the socket is taken to be, s: a wall clock stepped
 # (NTP) between the kernel's stamp and the read must not make an answer seconds late.
 _MAX_QUEUED = 1.0
+# How far (deg) the joints of another port's EgmRobot, within two seqnos of the
+# session's, may be from the session's newest and be a copy of its stream: two cycles
+# of an arm at the IRB 120's fastest joint (420 deg/s), 3.4 deg.
+COPY_JOINT_TOLERANCE_DEG = 3.4
 # Well-formed EgmRobot in sequence from one port that start a session (12 ms at 4 ms).
 SESSION_START_RUN = 3
 # A new sequence (a far seqno, continued) is taken up only this long (s, three robot
@@ -285,6 +289,8 @@ class EgmUdpTransport:
         # With no port given: per other port of the controller's host, (last seqno,
         # well-formed ones in sequence), as _starting (CompetingSender).
         self._other_runs: dict[tuple, tuple[int, int]] = {}
+        # The session's newest feedback joints (deg), with no port given.
+        self._session_joints = None
         # (sender, count) of datagrams from other hosts, for a report: the first
         # _MAX_OTHER_HOSTS senders (a flood of spoofed addresses keeps the dict small).
         self.other_hosts: dict[tuple, int] = {}
@@ -490,6 +496,9 @@ class EgmUdpTransport:
         self._seqno = seqno
         self._accepted_at = self._clock()
         self.sender = sender
+        if not self._controller_port:
+            # What a copy of the session's stream from another port is told apart by.
+            self._session_joints = message.feedBack.joints.joints
         self._Count("accepted")
         return message, seqno, step
 
@@ -504,10 +513,28 @@ class EgmUdpTransport:
         if _Refusal(message) is not None:
             return
         seqno = int(message.header.seqno)
+        if self._IsCopyOfSession(message, seqno):
+            # The session's own datagrams again, from another port (a duplicating
+            # switch or tap, a mirror): no second arm, and dropping them is all.
+            self._other_runs.pop(sender, None)
+            return
         last, run = self._other_runs.get(sender, (None, 0))
         continues = last is not None and 1 <= SeqnoDifference(
             seqno, last) <= self._max_seqno_gap
         self._other_runs[sender] = (seqno, run + 1 if continues else 1)
+
+    def _IsCopyOfSession(self, message, seqno: int) -> bool:
+        # Within two seqnos of the session's newest (a copy sent just before its
+        # original, or after it), with the joints of an arm COPY_JOINT_TOLERANCE from the
+        # session's: an arm elsewhere, or a sequence of its own, is another sender.
+        if self._seqno is None or self._session_joints is None:
+            return False
+        if abs(SeqnoDifference(seqno, self._seqno)) > 2:
+            return False
+        joints = message.feedBack.joints.joints
+        return len(joints) == len(self._session_joints) and all(
+            abs(a - b) <= COPY_JOINT_TOLERANCE_DEG
+            for a, b in zip(joints, self._session_joints))
 
     def CompetingSender(self) -> tuple | None:
         """With no controller port given (--controller HOST): another port of the
