@@ -24,7 +24,7 @@ from drake_pathfollow.models import (
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.scenario import (
     MIN_PATH_SPEED, CheckScenario, Scenario, ScenarioError, ScenarioErrorPrefix,
-    TravelSettingsOf)
+    ScenarioWarning, TravelSettingsOf)
 from drake_pathfollow.planning.scenario_path import MakeDesiredPath
 from drake_pathfollow.planning.start_pose import (
     CheckPathReachable, HoldsWrist, JointWindingError, SolveStartPositions,
@@ -161,7 +161,10 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
     # Again, for a scenario changed after it was loaded (the Python API): else a path
     # speed of -0.01 was blamed on the points file, and a start_offset of two numbers
     # was a numpy broadcast error (a new user's hands).
-    CheckScenario(scenario, where="the scenario as given to the run")
+    # Its refusals only: its warnings were said as it was loaded, and twice is noise.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ScenarioWarning)
+        CheckScenario(scenario, where="the scenario as given to the run")
     if path is None:
         path = MakeDesiredPath(scenario, base_dir=base_dir)
     control = scenario.controller
