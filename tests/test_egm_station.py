@@ -1138,6 +1138,32 @@ def test_a_second_port_streaming_without_a_port_given_stops_the_run_at_rest():
         d.Close()
 
 
+@pytest.mark.parametrize("speed_deg_s, said", [(4.0, True), (0.0, False)])
+def test_an_arm_moving_as_the_session_starts_is_said(speed_deg_s, said):
+    # An independent robot side: the arm creeping at J3 4 deg/s when the PC started;
+    # the command started at rest where the first reading stood, a step of speed the
+    # controller then made, and nothing was said. Noise of 2e-5 rad at rest says nothing.
+    lines = []
+    d = DrivenStation(np.zeros(6), say=lines.append)
+    rng = np.random.default_rng(1)
+    v = np.zeros(6)
+    v[2] = np.radians(speed_deg_s)
+    try:
+        d.Start(Q0)
+        for seqno in range(1, 8):
+            d.robot.Send(seqno, Q0 + v * T * seqno + rng.uniform(-2e-5, 2e-5, 6))
+            d.loop.Step()
+            d.robot.Answer()
+        warned = [line for line in lines if "moving as the EGM session started" in line]
+        assert bool(warned) is said, lines
+        if said:
+            assert warned[0].startswith("warning: the arm was moving as the EGM session "
+                                        "started (joint 3 at 4.0 deg/s over its first "
+                                        "16 ms of readings)"), warned
+    finally:
+        d.Close()
+
+
 def test_the_outage_rule_judges_the_silence_the_run_says():
     # An independent robot side: a 65 ms drop was said as "silent for 0.071 s" and
     # stopped as "an outage of 0.063 s" (the last silent tick's), and a 60 ms one was

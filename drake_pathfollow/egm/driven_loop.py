@@ -115,6 +115,11 @@ STOP_HOLD_CYCLES = 5
 # likely its own (DescribeUnansweredBeforeSilence): a controller's \CommTimeout is
 # longer than that, a lost datagram or two far shorter.
 UNANSWERED_BEFORE_SILENCE = 0.1
+# An arm whose readings move faster than this (deg/s) over the first START_MOTION_SPAN
+# (s) of a session is said to be moving as it started: well above encoder noise (2e-4
+# rad over 16 ms is 0.7 deg/s), well below an arm in motion.
+START_MOTION_SPEED_DEG = 2.0
+START_MOTION_SPAN = 0.016
 # The robot's planned joints (what it executes) are compared with the answers sent over
 # this long (s: a robot's delay and a \LpFilter's lag within it), and a joint farther than
 # this outside all of them (deg) for as long is said (_CheckPlanned).
@@ -428,6 +433,9 @@ class EgmDrivenLoop:
         # clock's steps: _RobotCycles).
         self._arrival_anchor_cycles = 0
         self._cycle_said = False
+        # (time s, joints deg) of the first messages, until the arm's motion as the
+        # session starts is judged (_JudgeStartMotion); then None.
+        self._start_readings: list | None = []
         # A message counted yet (_RobotCycles), and the line on a header without tm.
         self._counted_any = False
         self._tm_absent_said = False
@@ -959,6 +967,8 @@ class EgmDrivenLoop:
                 or (self._last_arrival is not None
                     and not received.message.header.HasField("tm"))):
             self._SamplePeriod(received)
+        if self._start_readings is not None:
+            self._JudgeStartMotion(received)
         advance = self._RobotCycles(received)
         if not self._cycle_said and self._cycle_fit.Known():
             self._cycle_said = True
@@ -1162,6 +1172,38 @@ class EgmDrivenLoop:
                     f"{math.degrees(bound):.3f} deg it can move in {cycles} cycle"
                     f"{'s' if cycles != 1 else ''}: its feedback cannot be trusted"))
                 return
+
+    def _JudgeStartMotion(self, received: Received) -> None:
+        """Says, once, an arm that moves as the session starts: faster than
+        START_MOTION_SPEED_DEG between its first reading and one START_MOTION_SPAN
+        later (the robot's clock, else the arrivals). EGMRunJoint starts from a
+        standstill; the command starts where the first reading stood, at rest, and an
+        arm still moving (an independent robot side: J3 at 4 deg/s) is brought back to
+        it by the controller in a step of speed nothing said."""
+        joints = received.message.feedBack.joints.joints
+        if len(joints) != NUM_JOINTS:
+            return
+        header = received.message.header
+        t = 1e-3 * int(header.tm) if header.HasField("tm") else received.arrival
+        readings = self._start_readings
+        if not readings:
+            readings.append((t, tuple(joints)))
+            return
+        t0, q0 = readings[0]
+        elapsed = (t - t0) % (_UINT32 * 1e-3) if header.HasField("tm") else t - t0
+        if elapsed < START_MOTION_SPAN:
+            return
+        self._start_readings = None
+        speeds = [abs(a - b) / elapsed for a, b in zip(joints, q0)]
+        joint = max(range(NUM_JOINTS), key=speeds.__getitem__)
+        if speeds[joint] > START_MOTION_SPEED_DEG and self._say is not None:
+            self._say(
+                f"warning: the arm was moving as the EGM session started (joint "
+                f"{joint + 1} at {speeds[joint]:.1f} deg/s over its first "
+                f"{1e3 * elapsed:.0f} ms of readings): EGMRunJoint starts from a "
+                "standstill (a fine point before it); the command started where the "
+                "first reading stood, at rest, and the controller brings the arm back "
+                "to it")
 
     def _SamplePeriod(self, received: Received) -> None:
         """Records this message's header.tm step and arrival interval over its seqno
