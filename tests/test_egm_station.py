@@ -924,13 +924,13 @@ def test_the_station_stops_the_loop_when_the_robot_stops_following():
         d.Close()
 
 
-def _StartOnTheRamp(d, v, messages: int = 3) -> list:
-    """Starts ``d`` at Q0 and runs ``messages`` of an arm following the ramp a cycle
-    behind; the answers."""
+def _StartOnTheRamp(d, v, messages: int = 3, behind: int = 1) -> list:
+    """Starts ``d`` at Q0 and runs ``messages`` of an arm following the ramp
+    ``behind`` cycles behind; the answers."""
     d.Start(Q0)
     answers = []
     for seqno in range(1, messages + 1):
-        d.robot.Send(seqno, Q0 + v * T * (seqno - 1))
+        d.robot.Send(seqno, Q0 + v * T * (seqno - behind))
         d.loop.Step()
         answers.append(d.robot.Answer())
     return answers
@@ -1324,11 +1324,7 @@ def test_a_reading_that_jumped_for_one_message_of_a_backlog_stops_the_run(glitch
     v = np.full(6, 0.05)
     d = DrivenStation(v)
     try:
-        d.Start(Q0)
-        for seqno in range(1, 31):
-            d.robot.Send(seqno, Q0 + v * T * seqno)
-            d.loop.Step()
-            d.robot.Answer()
+        _StartOnTheRamp(d, v, messages=30, behind=0)
         for seqno in range(31, 106):  # 300 ms queued while the PC did not run
             q = Q0 + v * T * seqno
             if glitch and seqno == 70:

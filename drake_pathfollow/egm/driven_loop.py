@@ -433,9 +433,10 @@ class EgmDrivenLoop:
         # clock's steps: _RobotCycles).
         self._arrival_anchor_cycles = 0
         self._cycle_said = False
-        # (time s, joints deg) of the first messages, until the arm's motion as the
-        # session starts is judged (_JudgeStartMotion); then None.
-        self._start_readings: list | None = []
+        # (time s, joints deg) of the first message, and whether the arm's motion as
+        # the session started has been judged (_JudgeStartMotion).
+        self._first_reading = None
+        self._start_judged = False
         # A message counted yet (_RobotCycles), and the line on a header without tm.
         self._counted_any = False
         self._tm_absent_said = False
@@ -967,7 +968,7 @@ class EgmDrivenLoop:
                 or (self._last_arrival is not None
                     and not received.message.header.HasField("tm"))):
             self._SamplePeriod(received)
-        if self._start_readings is not None:
+        if not self._start_judged:
             self._JudgeStartMotion(received)
         advance = self._RobotCycles(received)
         if not self._cycle_said and self._cycle_fit.Known():
@@ -1185,15 +1186,14 @@ class EgmDrivenLoop:
             return
         header = received.message.header
         t = 1e-3 * int(header.tm) if header.HasField("tm") else received.arrival
-        readings = self._start_readings
-        if not readings:
-            readings.append((t, tuple(joints)))
+        if self._first_reading is None:
+            self._first_reading = (t, tuple(joints))
             return
-        t0, q0 = readings[0]
+        t0, q0 = self._first_reading
         elapsed = (t - t0) % (_UINT32 * 1e-3) if header.HasField("tm") else t - t0
         if elapsed < START_MOTION_SPAN:
             return
-        self._start_readings = None
+        self._start_judged = True
         speeds = [abs(a - b) / elapsed for a, b in zip(joints, q0)]
         joint = max(range(NUM_JOINTS), key=speeds.__getitem__)
         if speeds[joint] > START_MOTION_SPEED_DEG and self._say is not None:

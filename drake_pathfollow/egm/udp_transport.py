@@ -289,6 +289,8 @@ class EgmUdpTransport:
         # With no port given: per other port of the controller's host, (last seqno,
         # well-formed ones in sequence), as _starting (CompetingSender).
         self._other_runs: dict[tuple, tuple[int, int]] = {}
+        # The first of them whose run reached SESSION_START_RUN (CompetingSender).
+        self._competing = None
         # The session's newest feedback joints (deg), with no port given.
         self._session_joints = None
         # (sender, count) of datagrams from other hosts, for a report: the first
@@ -505,9 +507,11 @@ class EgmUdpTransport:
     def _RunOfOtherPort(self, data: bytes, sender: tuple) -> None:
         # Only well-formed EgmRobot in sequence count: stray datagrams from another
         # process on the host are no second robot.
+        if len(data) > self._max_datagram_bytes:
+            return
         message = EgmRobot()
         try:
-            message.ParseFromString(data[:self._max_datagram_bytes])
+            message.ParseFromString(data)
         except DecodeError:
             return
         if _Refusal(message) is not None:
@@ -521,7 +525,10 @@ class EgmUdpTransport:
         last, run = self._other_runs.get(sender, (None, 0))
         continues = last is not None and 1 <= SeqnoDifference(
             seqno, last) <= self._max_seqno_gap
-        self._other_runs[sender] = (seqno, run + 1 if continues else 1)
+        run = run + 1 if continues else 1
+        self._other_runs[sender] = (seqno, run)
+        if run >= SESSION_START_RUN and self._competing is None:
+            self._competing = sender
 
     def _IsCopyOfSession(self, message, seqno: int) -> bool:
         # Within two seqnos of the session's newest (a copy sent just before its
@@ -543,10 +550,7 @@ class EgmUdpTransport:
         the arm meant is then in doubt: an independent robot side's second sender on the
         host took the session and was driven along the path, the robot's port named
         only after the run. With the port given, other ports are only dropped."""
-        for sender, (_, run) in self._other_runs.items():
-            if run >= SESSION_START_RUN:
-                return sender
-        return None
+        return self._competing
 
     def ForgetSequence(self) -> None:
         """The next datagram from the session's sender starts the sequence afresh: the

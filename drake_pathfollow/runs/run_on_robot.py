@@ -170,28 +170,22 @@ def CheckAtStart(q_measured, q_start, tolerance: float = START_TOLERANCE) -> Non
 
 
 def EndedAfterPath(built, root_context, error: Exception | None) -> str | None:
-    """The line that says so when ``error`` is the station's stop because the robot
-    stopped following (its RAPID program, motors or EGM motion ended) after the path was
-    done (the controller finished, the chain's command at rest): then nothing was cut
-    short and the run ends as completed. Else None (``error`` stands)."""
-    if not isinstance(error, RunAborted):
+    """The line that says so when the robot stopped following after the path was done
+    (PathDone): ``error`` the station's stop because its RAPID program, motors or EGM
+    motion ended, or it fell silent (EndedByRobot); or, with no error, a silence the
+    station holds for as the hold at the path's end ends (it was not said, an
+    independent robot side). Then nothing was cut short and the run ends as completed.
+    Else None (``error`` stands)."""
+    if error is not None and not isinstance(error, RunAborted):
         return None
     what = built.station_handle.EndedByRobot(root_context)
     if what is None or not PathDone(built, root_context):
         return None
+    if error is None:
+        return (f"the robot ended EGM by t = {root_context.get_time():.3f} s, in the hold "
+                f"after the path was done ({what}): the run ends there")
     return (f"the robot ended EGM at t = {root_context.get_time():.3f} s, after the path "
             f"was done ({what}): the run ends there")
-
-
-def EndedInHold(built, root_context) -> str | None:
-    """EndedAfterPath's line when the robot fell silent during the hold at the path's
-    end (the station holds for the silence as the hold ends), else None: the run ended
-    as completed, and the silence is said (it was not, an independent robot side)."""
-    what = built.station_handle.EndedByRobot(root_context)
-    if what is None or not PathDone(built, root_context):
-        return None
-    return (f"the robot ended EGM by t = {root_context.get_time():.3f} s, in the hold "
-            f"after the path was done ({what}): the run ends there")
 
 
 def PathDone(built, root_context) -> bool:
@@ -456,8 +450,7 @@ def RunScenario(scenario: Scenario, *, out_dir: str | Path | None = None,
             raise
     except Exception as e:  # noqa: BLE001 — kept with the log, then raised
         error = e
-    ended_by_robot = (EndedAfterPath(built, context, error) if error is not None
-                      else EndedInHold(built, context))
+    ended_by_robot = EndedAfterPath(built, context, error)
     if ended_by_robot is not None:
         say(ended_by_robot)
         error = None
