@@ -203,7 +203,7 @@ def test_only_the_station_and_the_scenario_know_the_station_kinds():
     found = []
     for path in sorted(PACKAGE_DIR.rglob("*.py")):
         relative = path.relative_to(PACKAGE_DIR)
-        if relative.parts[0] == "station" or relative.as_posix() == "scenario.py":
+        if relative.parts[0] in ("station", "scenario"):
             continue
         found += _StationKindChecks(path)
     assert not found, found
