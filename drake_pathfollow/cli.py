@@ -342,7 +342,7 @@ def _CheckOut(args, scenario: Scenario, base_dir) -> None:
     """Checks --out before any work, changing nothing (the earlier run's outputs are
     removed only once the run is about to start: SimulateScenario): also that no input
     (the scenario file, the points file) is at an output's name there."""
-    from drake_pathfollow.runs.simulate import CheckOutputFolder, RunInputs
+    from drake_pathfollow.runs.output_folder import CheckOutputFolder, RunInputs
 
     inputs = RunInputs(scenario, base_dir)
     if args.scenario is not None and Path(args.scenario).is_file():
@@ -627,7 +627,7 @@ def PrintSummary(metrics: dict, files) -> None:
         print(f"  speed mean {Shown('speed_mean_mps', 3)}, std {Shown('speed_std_mps', 4)} "
               f"(target {target})")
     if metrics.get("speed_cap") and metrics.get("speed_target_mps") is not None:
-        from drake_pathfollow.runs.simulate import FormatSpeed
+        from drake_pathfollow.runs.speed_report import FormatSpeed
 
         # One cap figure, the plan's, and the tool's own peak beside it, said as above
         # it when it is (new-user audit: "capped to 12.9 mm/s" before the run, then "ran

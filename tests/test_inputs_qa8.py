@@ -24,7 +24,7 @@ import pytest
 
 from drake_pathfollow.models import ModelsDirectory
 from drake_pathfollow.path import LoadPoints, SavePoints
-from drake_pathfollow.runs.simulate import OUTPUT_FILES
+from drake_pathfollow.runs.output_folder import OUTPUT_FILES
 
 CLI = [sys.executable, "-m", "drake_pathfollow.cli"]
 
@@ -125,7 +125,7 @@ def test_pending_outputs_restore_and_clear(tmp_path):
     # What `run` needs between building its loop and the robot's connection: the
     # earlier log.csv set aside while a new one is opened, put back if the run is
     # refused, removed with the other outputs once it starts.
-    from drake_pathfollow.runs.simulate import PendingOutputs
+    from drake_pathfollow.runs.output_folder import PendingOutputs
 
     out = tmp_path / "out"
     before = EarlierRun(out)
@@ -156,7 +156,7 @@ def test_pending_outputs_restore_and_clear(tmp_path):
 def test_a_second_run_into_a_folder_in_use_is_refused_and_leaves_it_alone(tmp_path):
     # A new user's hands: a second simulate into the same --out removed the first's
     # log.csv mid-run and then overwrote all it had written; neither said a word.
-    from drake_pathfollow.runs.simulate import PendingOutputs
+    from drake_pathfollow.runs.output_folder import PendingOutputs
 
     out = tmp_path / "out"
     first = PendingOutputs(out, name="--out")

@@ -34,7 +34,8 @@ from pydrake.systems.analysis import Simulator
 from drake_pathfollow.analysis.run_log import SIGNALS
 from drake_pathfollow.diagram import BuildPathFollowingDiagram
 from drake_pathfollow.path import DesiredPath
-from drake_pathfollow.runs.simulate import CollectRun, PrepareOutputFolder
+from drake_pathfollow.runs.simulate import CollectRun
+from drake_pathfollow.runs.output_folder import PrepareOutputFolder
 from drake_pathfollow.scenario import LoadScenario
 from drake_pathfollow.systems.run_recorder import RunRecorder
 

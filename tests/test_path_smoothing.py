@@ -277,7 +277,7 @@ def test_a_noisy_scan_slowed_by_the_plan_points_at_path_smoothing(tmp_path, smoo
     # every drop.
     from drake_pathfollow.diagram import BuildPathFollowingDiagram
     from drake_pathfollow.path import SavePoints
-    from drake_pathfollow.runs.simulate import SaySpeedCap
+    from drake_pathfollow.runs.speed_report import SaySpeedCap
     from drake_pathfollow.scenario import LoadScenario
 
     rng = np.random.default_rng(3)

@@ -139,7 +139,7 @@ def test_the_speed_cap_names_the_tool_angular_speed_when_that_binds():
     # 0.05 rad/s angular cap the plan's limit, not the joints, holds 50 mm/s down. The
     # cap line blamed "the joints' limits" whatever the drop it quoted said.
     from drake_pathfollow.diagram import BuildPathFollowingDiagram
-    from drake_pathfollow.runs.simulate import PlanSpeed
+    from drake_pathfollow.runs.speed_report import PlanSpeed
     from drake_pathfollow.scenario import LoadScenario
 
     scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "helix.yaml")
@@ -159,7 +159,7 @@ def test_a_ramp_that_meets_the_plans_limit_is_the_cap_said(capsys):
     # takes 75.0 mm of path, the path is 161.4 mm", a reason that explains no cap (the
     # path is long enough): the ramp from rest met the plan's limit falling into the drop.
     from drake_pathfollow.diagram import BuildPathFollowingDiagram
-    from drake_pathfollow.runs.simulate import PlanSpeed
+    from drake_pathfollow.runs.speed_report import PlanSpeed
     from drake_pathfollow.scenario import LoadScenario
 
     scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "vertical_stretch.yaml")
@@ -177,14 +177,14 @@ def test_a_slow_speed_plan_is_given_its_time_and_a_run_out_of_time_says_so(tmp_p
     # longer than the path's own duration at v. The time limit takes the plan's
     # duration (a valid slow plan was cut off halfway, "path NOT completed", no reason).
     from drake_pathfollow.diagram import BuildPathFollowingDiagram
-    from drake_pathfollow.runs import simulate
+    from drake_pathfollow.runs import simulate, speed_report
     from drake_pathfollow.scenario import LoadScenario
 
     scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "helix.yaml")
     scenario.path.speed = 0.05
     scenario.controller.max_angular_speed = 0.05
     built = BuildPathFollowingDiagram(scenario, check_reachable=False)
-    planned = simulate.PlanSpeed(built, scenario)
+    planned = speed_report.PlanSpeed(built, scenario)
     nominal = simulate.TimeLimit(built, scenario, 0.0)
     # The replay: at most the limit's lowest speed over the whole path, so at least
     # length / peak long.
@@ -244,7 +244,7 @@ def test_the_ramp_and_stop_said_are_of_the_asked_speed():
     # ramp and stop take v T = 30 m.
     from drake_pathfollow.control.speed_profile import SpeedProfile
     from drake_pathfollow.diagram import BuildPathFollowingDiagram
-    from drake_pathfollow.runs.simulate import PlanSpeed
+    from drake_pathfollow.runs.speed_report import PlanSpeed
     from drake_pathfollow.scenario import LoadScenario
 
     scenario = LoadScenario(filename=ModelsDirectory() / "scenarios" / "helix.yaml")

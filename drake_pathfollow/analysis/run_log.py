@@ -16,7 +16,7 @@ import numpy as np
 
 # What a file being written is called until it is complete (AtomicOutput): hidden, and
 # recognisably this tool's, so that a run killed while writing leaves nothing that
-# carries an output's name (runs.simulate.PrepareOutputFolder clears these too).
+# carries an output's name (runs.output_folder.PrepareOutputFolder clears these too).
 TEMPORARY_PREFIX = ".drake-pathfollow-partial-"
 
 

@@ -17,9 +17,21 @@ from drake_pathfollow.egm.udp_transport import EgmUdpTransport
 from drake_pathfollow.models import HomePositions
 from drake_pathfollow.scenario import Scenario
 from drake_pathfollow.runs.simulate import (
-    CheckOutputFolder, CollectRun, DescribePath, FollowPath, PendingOutputs, RunInputs,
-    SaySpeedCap, SimulationError, SimulationResult, SupervisorStateOf, TimeLimit,
-    TimeLimitError)
+    CollectRun,
+    DescribePath,
+    FollowPath,
+    SimulationError,
+    SimulationResult,
+    SupervisorStateOf,
+    TimeLimit,
+    TimeLimitError,
+)
+from drake_pathfollow.runs.output_folder import (
+    CheckOutputFolder,
+    PendingOutputs,
+    RunInputs,
+)
+from drake_pathfollow.runs.speed_report import SaySpeedCap
 from drake_pathfollow.runs.stop_signals import Preparing
 from drake_pathfollow.station.egm_settings import OpenEgmTransport
 from drake_pathfollow.station.profile import StationProfileOf
