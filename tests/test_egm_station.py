@@ -21,8 +21,8 @@ from drake_pathfollow.egm.messages import MakeEgmRobot, ParseEgmRobot, ParseEgmS
 from drake_pathfollow.egm.readiness import CheckRobotReady
 from drake_pathfollow.egm.supervisor import (
     COMMAND_OFFSET, FROZEN_FEEDBACK_TIME, FROZEN_FEEDBACK_TRAVEL, JUMP_ACCELERATION_FACTOR,
-    JUMP_SLACK, OUTAGE_FACTOR, SETTLED_READING_SPEED, EgmSupervisor, SupervisorReason,
-    SupervisorState)
+    JUMP_SLACK, OUTAGE_FACTOR, SETTLE_WAIT, SETTLED_READING_SPEED, EgmSupervisor,
+    SupervisorReason, SupervisorState)
 from drake_pathfollow.egm.tick_source import EgmTick
 from drake_pathfollow.egm.udp_transport import SESSION_START_RUN, EgmUdpTransport
 from drake_pathfollow.models import GetRobotLimits, MakeRobotPlant
@@ -1286,8 +1286,9 @@ def test_a_hold_for_cycles_the_pc_missed_brakes_from_where_the_arm_ran_on_to(ran
         q_arm = Q0 + v * T * (53 if ran_on else 40) + [0, 0, 0, 0, 0, drift]
         d.robot.Send(53, q_arm)
         if drift > 0.05:
+            # (The stop then watches the readings for up to SETTLE_WAIT: none come.)
             with pytest.raises(RunAborted, match="joint 6 is 5.730 deg from the commanded"):
-                for _ in range(50):
+                for _ in range(int(1.5 * SETTLE_WAIT / T)):
                     d.loop.Step()
             return
         d.loop.Step()

@@ -46,10 +46,16 @@ class LagRobot:
     ``Stop(flag)`` from the given cycle on reports ``flag`` (``rapid_running``,
     ``motors_on`` or ``mci_running``) off, from the first cycle once ``when`` (a callable
     taking the robot and the last answer) says so. ``quantum`` (rad): the readings
-    rounded to multiples of it, as a controller reporting few digits does."""
+    rounded to multiples of it, as a controller reporting few digits does.
+    ``speed_cap`` (rad/s per joint, or a callable taking the robot and giving that or
+    None): the fastest the arm moves, as an arm that cannot keep up with its command.
+    ``pause`` (seqno, seconds, restart): after that message's answer the controller
+    sends nothing for that long (its session restarting), then goes on, from seqno 0
+    and tm 0 again if ``restart``; the answers that came meanwhile are counted in
+    ``answers_in_pause``."""
 
     def __init__(self, q0, *, noise=NOISE, drift=None, seed=0, quantum=None, bias=0.0,
-                 ring=(0.0, 23.0)):
+                 ring=(0.0, 23.0), speed_cap=None, pause=None):
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.socket.bind(("127.0.0.1", 0))
         # A PC that has not answered within a cycle finds the next message waiting, as
@@ -66,6 +72,9 @@ class LagRobot:
         # (amplitude rad, frequency Hz) of a servo hunting about where the arm stands,
         # on every joint's reading.
         self.ring = ring
+        self.speed_cap = speed_cap
+        self.pause = pause
+        self.answers_in_pause = None
         self.positions = []  # the position of each answer
         self.rng = np.random.default_rng(seed)
         self.address = None
@@ -126,8 +135,30 @@ class LagRobot:
             if self.drift is not None:
                 self.q = self.q + self.drift * PERIOD
             else:
-                self.q = self.q + blend * (planned - self.q)
+                step = blend * (planned - self.q)
+                cap = self.speed_cap(self) if callable(self.speed_cap) else self.speed_cap
+                if cap is not None:
+                    step = np.clip(step, -np.asarray(cap) * PERIOD, np.asarray(cap) * PERIOD)
+                self.q = self.q + step
+            if self.pause is not None and seqno == self.pause[0]:
+                self._Pause()
+                if self.pause[2]:
+                    seqno = -1
+                self.pause = None
             seqno += 1
+
+    def _Pause(self):
+        self._done.wait(self.pause[1])
+        self.socket.setblocking(False)
+        count = 0
+        try:
+            while True:
+                self.socket.recv(4096)
+                count += 1
+        except (BlockingIOError, OSError):
+            pass
+        self.socket.settimeout(PERIOD)
+        self.answers_in_pause = count
 
     def ZeroAnswersInARow(self) -> int:
         """Answers at zero speed since the last one that moved (0 before any moved)."""

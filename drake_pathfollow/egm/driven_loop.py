@@ -1369,6 +1369,8 @@ class EgmDrivenLoop:
             text += self.DescribeConvergence()
         if reason in _SILENCE_REASONS:
             text += self.DescribeRefusedDuringSilence() + self.DescribeUnansweredBeforeSilence()
+        if reason == SupervisorReason.kFollowingError:
+            text += "; " + self._DescribeArmAtFollowingStop(supervisor_context)
         if reason == SupervisorReason.kStopRequested:
             signal_number = self._stop_signal if self._stop_signal is not True else None
             raise RunInterrupted(f"{text}; {self._DescribeArmAtStop(supervisor_context)}",
@@ -1386,6 +1388,24 @@ class EgmDrivenLoop:
             f"{math.degrees(unsettled[1]):.3g} deg/s, {SETTLE_WAIT:g} s after the "
             "command came to rest (is the controller moving the arm itself?)")
         return f"the arm's command was brought to rest and held{moving}"
+
+    def _DescribeArmAtFollowingStop(self, supervisor_context) -> str:
+        """Where a following error's stop left the arm: its command braked where it was
+        (not sent to the reading, which may be what drifted), and the arm's readings
+        settled by then or still moving SETTLE_WAIT after the command came to rest, how
+        far from that command."""
+        joint, distance = self._supervisor.ArmFromCommand(supervisor_context)
+        text = ("the command was braked to rest where it was, not sent to the reading (it "
+                "may be the reading that drifted)")
+        far = f"joint {joint + 1} {math.degrees(distance):.3g} deg from the command"
+        if self._supervisor.ReadingsSettled(supervisor_context):
+            return f"{text}; the arm's readings settled, {far}"
+        unsettled = self._supervisor.UnsettledJoint(supervisor_context)
+        moving = "" if unsettled is None else (
+            f", joint {unsettled[0] + 1} at {math.degrees(unsettled[1]):.3g} deg/s")
+        return (f"{text}; the arm's readings still moved{moving}, {SETTLE_WAIT:g} s after "
+                f"the command came to rest, {far}: the controller drives the arm on to it "
+                "until its \\CommTimeout ends the session")
 
     def _Describe(self, supervisor_context, not_running=None) -> str:
         """The supervisor's line, with what the run or the loop said of its own stop."""

@@ -226,13 +226,18 @@ FAULT_REASONS = (SupervisorReason.kInvalidReference, SupervisorReason.kFeedbackN
 # stop is complete once the command is at rest and the readings have settled
 # (SETTLED_READING_SPEED, within SETTLE_WAIT of the rest). A signal's stop answered five
 # cycles at rest and went silent with the arm behind its command still moving at 3.3
-# deg/s, saying "brought to rest" (an independent robot side). Not the faults (their
-# readings are what went wrong), a silence (no readings), kRobotNotRunning (its own way
-# back, _ReturnToArm) nor kMovedInNewSession (its command is the reading at the stop).
+# deg/s, saying "brought to rest" (an independent robot side). Also a following error:
+# its command is braked where it is, never sent to the reading (which may be what
+# drifted), but an arm that truly lagged goes on to that command, and the stop went
+# silent at once saying "brought to rest" with the arm still 6.6 deg short of it (an
+# independent robot side clamping one joint's speed); its readings are only watched
+# (sound ones: finite, within the limits) and said. Not the other faults (their readings
+# are what went wrong), a silence (no readings), kRobotNotRunning (its own way back,
+# _ReturnToArm) nor kMovedInNewSession (its command is the reading at the stop).
 _WATCHED_STOPS = (SupervisorReason.kStopRequested, SupervisorReason.kRunStopped,
                   SupervisorReason.kRobotPeriodMismatch, SupervisorReason.kNoResume,
                   SupervisorReason.kWaitingForReference,
-                  SupervisorReason.kRanOnDuringSilence)
+                  SupervisorReason.kRanOnDuringSilence, SupervisorReason.kFollowingError)
 
 # The stop codes a tick may carry (TICK_STOP), each the reason the supervisor stops with;
 # any other non-zero code (1.0: True) is a stop request (a signal).
@@ -1017,6 +1022,15 @@ class EgmSupervisor(LeafSystem):
         dt = mode.last_accepted_time - before[0]
         return dt > 0 and bool(np.all(np.abs(arm - before[1:])
                                       <= SETTLED_READING_SPEED * dt))
+
+    def ArmFromCommand(self, context) -> tuple[int, float]:
+        """(joint, rad) of the joint whose last accepted reading is farthest from the
+        command the supervisor holds."""
+        q = context.get_discrete_state(self._q_accepted).get_value()
+        q_command = context.get_discrete_state(self._q_command).get_value()
+        distance = np.abs(q - q_command)
+        joint = int(np.argmax(distance))
+        return joint, float(distance[joint])
 
     def UnsettledJoint(self, context) -> tuple[int, float] | None:
         """(joint, mean speed rad/s) of the fastest joint over the last SETTLE_WINDOW
