@@ -500,6 +500,8 @@ class EgmDrivenLoop:
         self._counters_at_silent_tick = None
         self._new_sequence_refused = 0
         self._withholding = False
+        # Until the run moves anything (SetWaitingForRobot): a silent tick is not answered.
+        self._waiting_for_robot = False
         self.response_times: list[float] = []
         self.arrival_times: list[float] = []
         self.counts = {"ticks": 0, "silent_ticks": 0, "late_cycles": 0,
@@ -651,6 +653,18 @@ class EgmDrivenLoop:
                 f"{3 * value:g}) in the scenario")
 
     # --- the session -----------------------------------------------------------------
+
+    def SetWaitingForRobot(self, waiting: bool) -> None:
+        """Whether the run still waits for the robot to be ready, before anything has
+        moved: a silence then is waited out (EgmSupervisor.SetWaitingForRobot), and its
+        silent ticks are not answered. With the command at rest at the first reading
+        there is nothing to brake, and answers on the PC's own clock to a controller
+        restarting its session are what EGM.md warns of (an independent robot side got
+        215 answers to its 3 messages before a 2 s restart)."""
+        self._waiting_for_robot = waiting
+        self._supervisor.SetWaitingForRobot(
+            self._supervisor.GetMyMutableContextFromRoot(self._simulator.get_mutable_context()),
+            waiting)
 
     def WaitForFirstMessage(self, timeout: float):
         """Blocks until the robot's first valid EgmRobot (RobotStatus of it, SI units);
@@ -1268,6 +1282,8 @@ class EgmDrivenLoop:
             self._withholding = True
         if self._withholding:
             self.counts["answers_withheld"] += 1
+        elif received is None and self._waiting_for_robot:
+            pass
         elif self._supervisor.HasCommand(supervisor_context):
             self._Send(self._sensor_port.Eval(self._station_context))
         # else: the first message was refused, nothing is known of where the arm is:

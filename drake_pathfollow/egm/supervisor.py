@@ -335,7 +335,11 @@ class _ModeView:
     # Holds entered per cause (_HOLD_CAUSES' order, HOLD_CAUSE_SLOTS): a line said after
     # several holds names every cause, not only the latest's (CI: a silence on the path
     # followed by a hold of a loaded PC was said as the PC's alone).
-    SIZE = 24
+    # 20 .. 20 + len(_HOLD_CAUSES) - 1.
+    # 1.0 while the run waits for the robot to be ready, before anything has moved
+    # (SetWaitingForRobot): a silence then is waited out, not a stop.
+    waiting_for_robot = _Slot(24)
+    SIZE = 25
 
     def __init__(self, vector):
         self.vector = vector
@@ -461,7 +465,8 @@ _HOLD_CAUSES = {
 # The mode's slots counting each cause's holds (after _ModeView's named ones, the last
 # of which is slot 19).
 HOLD_CAUSE_SLOTS = {reason: 20 + i for i, reason in enumerate(_HOLD_CAUSES)}
-assert _ModeView.SIZE == 20 + len(_HOLD_CAUSES), "a cause's slot outside the mode"
+assert _ModeView.waiting_for_robot.index == 20 + len(_HOLD_CAUSES), \
+    "a cause's slot outside the mode"
 
 
 def HoldCauseCounts(mode) -> dict[str, int]:
@@ -1023,6 +1028,15 @@ class EgmSupervisor(LeafSystem):
         return dt > 0 and bool(np.all(np.abs(arm - before[1:])
                                       <= SETTLED_READING_SPEED * dt))
 
+    def SetWaitingForRobot(self, context, waiting: bool) -> None:
+        """Marks in ``context`` (this system's, mutable) whether the run still waits for
+        the robot to be ready, before any motion: a silence then holds (at rest, at the
+        first reading) for as long as it lasts instead of stopping at abort_timeout,
+        and is no hold of the run's."""
+        mode = self._Mode(context, copy=True)
+        mode.waiting_for_robot = 1.0 if waiting else 0.0
+        context.get_mutable_discrete_state(self._mode).SetFromVector(mode.vector)
+
     def ArmFromCommand(self, context) -> tuple[int, float]:
         """(joint, rad) of the joint whose last accepted reading is farthest from the
         command the supervisor holds."""
@@ -1273,13 +1287,19 @@ class EgmSupervisor(LeafSystem):
 
         silence = float(tick[TICK_SILENCE])
         missed = int(tick[TICK_MISSED])
+        # Before anything has moved, the controller may restart its session (EGMReset,
+        # the program restarted) and fall silent meanwhile: a stop at abort_timeout
+        # refused a sound robot (an independent robot side: 3 messages, 2 s of silence,
+        # then a steady stream). The command is at rest at the first reading; the run's
+        # own wait (--connect-timeout) bounds it, and nothing counts as a hold.
+        waiting = mode.waiting_for_robot > 0.5
         q_reference = self._reference.Eval(context)
         v_reference = self._velocity_reference.Eval(context)
         if tick[TICK_STOP] > 0.5:
             code = int(round(tick[TICK_STOP]))
             new = (SupervisorState.kStopped, SupervisorReason(code)
                    if code in _TICK_STOP_REASONS else SupervisorReason.kStopRequested)
-        elif silence >= settings.abort_timeout:
+        elif silence >= settings.abort_timeout and not waiting:
             mode.peak_silence = max(mode.peak_silence, silence)
             new = (SupervisorState.kStopped, SupervisorReason.kSilenceAbort)
         elif silence > settings.watchdog_timeout:
@@ -1300,6 +1320,7 @@ class EgmSupervisor(LeafSystem):
         elif state == SupervisorState.kOk:
             new = (SupervisorState.kOk, SupervisorReason.kNone)
         elif (reason == SupervisorReason.kSilence and not settings.resume_after_silence
+              and not waiting
               and mode.peak_silence >= OUTAGE_FACTOR * settings.watchdog_timeout):
             new = (SupervisorState.kStopped, SupervisorReason.kNoResume)
         else:
@@ -1324,7 +1345,7 @@ class EgmSupervisor(LeafSystem):
                 new = (SupervisorState.kHolding, SupervisorReason.kWaitingForReference)
                 if now - mode.wait_start >= settings.abort_timeout:
                     new = (SupervisorState.kStopped, SupervisorReason.kWaitingForReference)
-        if new[0] == SupervisorState.kHolding and state == SupervisorState.kOk:
+        if new[0] == SupervisorState.kHolding and state == SupervisorState.kOk and not waiting:
             # The command's speed as the hold begins: the way a silent robot runs on
             # (_RanOn).
             back = context.get_discrete_state(self._return).get_value().copy()

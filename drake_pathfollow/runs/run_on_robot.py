@@ -81,9 +81,12 @@ def WaitForRobot(built, simulator, *, timeout: float, say) -> None:
     station_context = station.GetMyContextFromRoot(context)
     deadline = context.get_time() + timeout
     said = set()
+    # Nothing moves yet: a controller restarting its session meanwhile is waited for.
+    handle.SetWaitingForRobot(context, True)
     while True:
         ready = station.GetOutputPort("robot_ready").Eval(station_context)[0] > 0.5
         if ready and handle.CheckRobotPeriod(context):
+            handle.SetWaitingForRobot(context, False)
             say(handle.DescribeReady(context))
             return
         if not ready:

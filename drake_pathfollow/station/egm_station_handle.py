@@ -165,6 +165,10 @@ class EgmStationHandle(StationHandle):
         self.SetInitialPositions(simulator.get_mutable_context(), q)
         return self._loop, q
 
+    def SetWaitingForRobot(self, root_context, waiting: bool) -> None:
+        if self._loop is not None:
+            self._loop.SetWaitingForRobot(waiting)
+
     def _CartesianDisagreement(self, status) -> str | None:
         """The warning when the first message's own TCP pose (feedBack.cartesian) is
         more than CARTESIAN_POSITION_TOLERANCE or CARTESIAN_ANGLE_TOLERANCE from the
@@ -311,6 +315,13 @@ class EgmStationHandle(StationHandle):
         # port has only the flags.
         if self._loop is None:
             return super().DescribeNotReady(root_context)
+        supervisor = self.diagram.GetSubsystemByName("egm_supervisor")
+        context = supervisor.GetMyContextFromRoot(root_context)
+        if (supervisor.State(context) == SupervisorState.kHolding
+                and supervisor.Reason(context) == SupervisorReason.kSilence):
+            # Waited out before any motion (a controller restarting its session).
+            return (f"its messages stopped: {supervisor.Describe(context).split(': ', 1)[-1]}"
+                    f"{self._loop.DescribeRefusedDuringSilence()}")
         return self._loop.DescribeNotReady()
 
     def HoldCount(self, root_context) -> int:

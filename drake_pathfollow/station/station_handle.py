@@ -110,6 +110,12 @@ class StationHandle:
         a mismatch); the simulated controller's cycle is its own."""
         return True
 
+    def SetWaitingForRobot(self, root_context, waiting: bool) -> None:
+        """Whether the run waits for the robot to be ready, before anything has moved
+        (WaitForRobot): the EGM station then waits a silence out instead of stopping on
+        it; from the end of the wait on, a silence is a hold or a stop. (The simulated
+        controller is never silent.)"""
+
     def DescribeNotReady(self, root_context) -> str:
         """What keeps the robot from moving, naming the values it sent; "" if ready."""
         return self.diagram.GetOutputPort("robot_status_text").Eval(

@@ -1,0 +1,68 @@
+"""A controller that restarts its EGM session while the run waits for it to be ready
+(before anything has moved): the silence is waited out, unanswered, within the run's
+--connect-timeout, not a stop at abort_timeout. An independent robot side sent 3
+messages, was silent 2 s (its session restarting), then streamed steadily: the PC
+answered 215 times on its own clock and ended the run after 1 s, "the robot has been
+silent for 1.001 s (abort_timeout)"."""
+
+import types
+
+import numpy as np
+import pytest
+
+from drake_pathfollow.egm.supervisor import RunAborted, SupervisorState
+from drake_pathfollow.runs.run_on_robot import WaitForRobot
+from drake_pathfollow.station.station_handle import RobotNotReady
+from test_egm_station import Q0
+from test_run_end_on_robot import EgmStationOnARamp, LagRobot
+
+# Longer than the default abort_timeout (1 s).
+PAUSE = 1.6
+
+
+def _Wait(robot, handle, simulator, timeout):
+    """Connects the EGM station ``handle`` (references at rest) to ``robot`` and runs
+    the run's WaitForRobot; (the lines said, the loop) or raises."""
+    lines = []
+    robot.Start(handle._transport.local_address())
+    stepper, _ = handle.Connect(simulator, connect_timeout=2.0,
+                                stop_requested=lambda: None, say=lines.append)
+    simulator.Initialize()
+    built = types.SimpleNamespace(station=simulator.get_system().GetSubsystemByName(
+        "station"), station_handle=handle)
+    WaitForRobot(built, stepper, timeout=timeout, say=lines.append)
+    return lines, stepper
+
+
+@pytest.mark.parametrize("restart", [False, True])
+def test_a_session_restarted_before_any_motion_is_waited_for(restart):
+    assert PAUSE > 1.0
+    robot = LagRobot(Q0, noise=0.0, pause=(2, PAUSE, restart))
+    handle, simulator = EgmStationOnARamp(np.zeros(6))
+    try:
+        lines, stepper = _Wait(robot, handle, simulator, timeout=5.0)
+        assert any(line.startswith("robot ready") for line in lines), lines
+        # Nothing answered on the PC's own clock while the controller was silent.
+        assert robot.answers_in_pause == 0
+        # The wait is over: a silence now is the run's hold, and abort_timeout's stop.
+        supervisor = handle.diagram.GetSubsystemByName("egm_supervisor")
+        context = supervisor.GetMyContextFromRoot(simulator.get_context())
+        assert supervisor.State(context) == SupervisorState.kOk
+        assert supervisor.Counts(context)["holds"] == 0
+        robot.Close()
+        with pytest.raises(RunAborted, match="abort_timeout"):
+            stepper.AdvanceTo(simulator.get_context().get_time() + 2.0)
+    finally:
+        robot.Close()
+        handle.Close()
+
+
+def test_a_robot_silent_past_the_connect_timeout_is_not_ready_saying_it_went_silent():
+    robot = LagRobot(Q0, noise=0.0, pause=(2, 3.0, False))
+    handle, simulator = EgmStationOnARamp(np.zeros(6))
+    try:
+        with pytest.raises(RobotNotReady, match="its messages stopped: .*silent for"):
+            _Wait(robot, handle, simulator, timeout=1.5)
+    finally:
+        robot.Close()
+        handle.Close()
