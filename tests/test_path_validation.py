@@ -84,8 +84,10 @@ def test_duplicate_normals_follow_their_points():
 
 
 def test_close_but_distinct_points_are_kept():
+    # A twentieth of the spacing from its neighbour, along the path: uneven spacing, not
+    # a double sample (DOUBLE_SAMPLE_FRACTION, a hundredth, below).
     points = Arc()
-    points = np.insert(points, 3, points[2] + 1e-9, axis=0)
+    points = np.insert(points, 3, points[2] + 0.05 * (points[3] - points[2]), axis=0)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         path = DesiredPath.from_points(points, SPEED)
@@ -174,9 +176,121 @@ def test_a_loop_whose_last_point_misses_its_first_is_warned_as_open():
                                          r"the points' median spacing 0\.349 mm: a loop\?"):
         path = DesiredPath.from_points(points, 0.02)
     assert not path.closed
-    # Nor a hairpin whose ends are near (its ends run against each other).
+    # Nor a hairpin whose ends are near (its ends run against each other). (Its two
+    # 90° turns 0.1 mm apart are rounded corners, WarnRoundedCorners: not a loop.)
     hairpin = np.concatenate([_Circle(181)[:91], _Circle(181)[:91][::-1] + [0, 0, 1e-4]])
     for quiet in (_Circle(361), _Circle(361)[:300], hairpin[:-1]):
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
+        with warnings.catch_warnings(record=True) as record:
+            warnings.simplefilter("always")
             DesiredPath.from_points(quiet, 0.02)
+        assert not [w for w in record if "rounds control point" not in str(w.message)]
+
+
+# --- double samples and rounded corners (a new user's seventh round) -------------------
+
+def _Line(count=11, spacing=0.01):
+    """Points on a straight line along y, ``spacing`` apart."""
+    y = spacing * np.arange(count)
+    return np.column_stack([np.full(count, 0.35), y, np.full(count, 0.15)])
+
+
+def _OffLine(path, samples=4000):
+    """The largest distance of the path from the line x = 0.35, z = 0.15, m."""
+    sbar = np.linspace(0.0, path.duration, samples)
+    p = np.array([path.position(s) for s in sbar])
+    return float(np.max(np.hypot(p[:, 0] - 0.35, p[:, 2] - 0.15)))
+
+
+@pytest.mark.parametrize("offset", [1e-9, 1e-6, 1e-5])
+def test_a_double_sample_beside_the_line_is_dropped_and_said(offset):
+    # A point `offset` beside its predecessor, across the line: kept, the spline turned
+    # 90° and back in that tiny chord and bent the whole line by 1.7 mm, whatever the
+    # offset (scale-free). Dropped, the path is the line again, exactly: a cubic through
+    # collinear points is that line.
+    points = np.insert(_Line(), 7, _Line()[6] + [offset, 0.5 * offset, 0.0], axis=0)
+    with pytest.warns(UserWarning, match=r"dropped 1 near-duplicate point\(s\) at control "
+                                         r"point 7, .*control points 6 and 7 are"):
+        path = DesiredPath.from_points(points, SPEED)
+    assert _OffLine(path) < 1e-12
+    assert path.length == pytest.approx(0.1, abs=1e-12)
+
+
+def test_a_point_one_rounding_step_from_its_neighbour_is_dropped_not_a_scipy_error():
+    points = _Line()
+    points[4, 1] = np.nextafter(points[3, 1], 1.0)
+    with pytest.warns(UserWarning, match="near-duplicate point"):
+        path = DesiredPath.from_points(points, SPEED)
+    assert _OffLine(path) < 1e-12
+
+
+def test_a_dense_stretch_is_not_a_double_sample():
+    # Ten times the density over a stretch (a bend scanned finely) is kept, every point.
+    y = np.concatenate([0.01 * np.arange(5), 0.04 + 0.001 * np.arange(1, 5),
+                        0.044 + 0.01 * np.arange(1, 6)])
+    points = np.column_stack([np.full(len(y), 0.35), y, 0.15 + 0.01 * np.sin(20 * y)])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        path = DesiredPath.from_points(points, SPEED)
+    assert len(path.control_points) == len(points)
+
+
+def _OffPolyline(points, closed):
+    """The largest distance of the chord-length spline through ``points`` from the
+    polyline between them, m (dense sampling, independent of the warning's)."""
+    from scipy.interpolate import CubicSpline
+
+    phi = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0),
+                                                          axis=1))])
+    sigma = CubicSpline(phi, points, bc_type="periodic" if closed else "not-a-knot",
+                        axis=0)
+    worst = 0.0
+    for k in range(len(points) - 1):
+        t = np.linspace(phi[k], phi[k + 1], 2001)
+        q = sigma(t) - points[k]
+        chord = points[k + 1] - points[k]
+        along = np.clip(q @ chord / (chord @ chord), 0.0, 1.0)
+        worst = max(worst, float(np.max(np.linalg.norm(q - along[:, None] * chord,
+                                                       axis=1))))
+    return worst
+
+
+def _SaidOff(message):
+    import re
+
+    value, unit = re.search(r"by up to ([0-9.]+) (mm|µm)", message).groups()
+    return float(value) * (1e-3 if unit == "mm" else 1e-6)
+
+
+def test_a_square_given_by_its_corners_is_said_to_be_rounded():
+    side = 0.04
+    square = np.array([[0, 0, 0], [side, 0, 0], [side, side, 0], [0, side, 0], [0, 0, 0]])
+    with pytest.warns(UserWarning, match=r"rounds control point 0, where the chords turn "
+                                         r"90° .*4 such points") as record:
+        path = DesiredPath.from_points(square, SPEED)
+    message = next(str(w.message) for w in record if "rounds" in str(w.message))
+    # The figure said is the spline's own distance from the sides (to the three digits
+    # said, and the warning's 32 samples a chord), here 7.5 mm: the square became a
+    # near-circle 175 mm round, not 160.
+    assert _SaidOff(message) == pytest.approx(_OffPolyline(square, True), rel=5e-3)
+    assert path.length > 1.09 * 4 * side
+
+
+def test_a_corner_between_two_straights_is_said_with_its_overshoot():
+    straight = np.column_stack([np.full(6, 0.35), np.linspace(-0.05, 0.0, 6), np.zeros(6)])
+    across = np.column_stack([np.linspace(0.35, 0.31, 5)[1:], np.zeros(4), np.zeros(4)])
+    points = np.vstack([straight, across])
+    with pytest.warns(UserWarning, match=r"rounds control point 5, where the chords turn "
+                                         r"90°") as record:
+        DesiredPath.from_points(points, SPEED)
+    message = next(str(w.message) for w in record if "rounds" in str(w.message))
+    assert _SaidOff(message) == pytest.approx(_OffPolyline(points, False), rel=5e-3)
+
+
+def test_a_densely_sampled_curve_is_not_said_to_round_a_corner():
+    # 200 points round a circle turn 1.8° each: no corner, and the spline is within
+    # the sagitta of the chords (r (1 - cos 0.9°), 6 µm), below CORNER_OFF_CHORD.
+    angle = np.linspace(0.0, 2 * np.pi, 200)
+    circle = np.column_stack([0.05 * np.cos(angle), 0.05 * np.sin(angle), 0 * angle])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        DesiredPath.from_points(circle, SPEED)

@@ -173,6 +173,7 @@ class DesiredPath:
                                                               axis=1))])
         sigma = CubicSpline(phi, points, bc_type=boundary, axis=0)
         validation.CheckSplineSpeed(sigma, kept_indices, closed)
+        validation.WarnRoundedCorners(sigma, kept_indices, closed)
         work = _QuadratureWork(kept_indices)
         segment_lengths = _SegmentArcLengths(sigma, np.arange(len(phi) - 1), phi[:-1],
                                              phi[1:], work)

@@ -6,9 +6,12 @@ turns into a NaN deep inside a simulation.
 
 Decision on repeated points: consecutive points that are *exactly* equal (a scanner
 writing the same sample twice) are dropped, keeping the first of each run, with a
-``warnings.warn`` naming the dropped indices. Points that are merely close are kept: the
-chord-length parameter handles uneven spacing, and dropping them would silently change
-the user's data.
+``warnings.warn`` naming the dropped indices. So is a point within DOUBLE_SAMPLE_FRACTION
+of the local spacing of the one before it (a double sample, or a point one rounding step
+from its neighbour): a spline through two points that close turns as sharply as their
+tiny chord points, whatever its length, and bent a straight 100 mm line by 1.7 mm over
+its whole length when the second lay 1 nm beside the first (a new user's hands). Points
+that are merely close are kept: the chord-length parameter handles uneven spacing.
 
 Messages name the user's rows by index (0-based, as the caller's array has them). While
 ``NamingRows(RowNames(filename, lines))`` is in force (scenario_path.MakeDesiredPath,
@@ -99,6 +102,26 @@ MAXIMUM_TURN_DEGREES = 150.0
 # (cos(84.3°)), well past MAXIMUM_TURN_DEGREES, so sharp but legitimate corners pass.
 MINIMUM_SPLINE_SPEED = 0.1
 
+# A chord shorter than this fraction of the median of the chords around it (within
+# DOUBLE_SAMPLE_WINDOW of it on either side) joins a double sample: its later point is
+# dropped. Points ten times closer than their neighbours (a dense stretch in a bend)
+# are kept; a scanner's double sample is a thousandth of the spacing or less.
+DOUBLE_SAMPLE_FRACTION = 0.01
+DOUBLE_SAMPLE_WINDOW = 5
+
+# A control point where the chords turn by this much or more has a corner the spline
+# rounds; when the spline leaves the straight lines between the points around it by
+# more than CORNER_OFF_CHORD (m) it is said (WarnRoundedCorners): a square given by its
+# four corners was followed as a circle 7.5 mm outside its sides, and a 90° corner with
+# points 10 mm apart overshot by 0.85 mm, the run saying "path completed" and a
+# cross-track error of micrometres (measured against the spline).
+CORNER_TURN_DEGREES = 30.0
+CORNER_OFF_CHORD = 1e-4
+# Spline samples per chord for CORNER_OFF_CHORD, and the chords on either side of a
+# corner measured (the spline rings on into its neighbours).
+_CORNER_SAMPLES = 32
+_CORNER_REACH = 2
+
 # Samples of |σ'| per spline segment for MINIMUM_SPLINE_SPEED: they resolve a dip of
 # |σ'| to |σ''| h / 128 (h the segment's length), far below the bound at any turn the
 # chord check lets through.
@@ -155,13 +178,77 @@ def ValidatePoints(points, normals=None):
         points = points[kept]
         if normals is not None:
             normals = normals[kept]
+    dropped_rows = [int(i) for i in repeated]
+    doubled, doubled_chords = _DoubleSamples(points)
+    if len(doubled):
+        dropped_rows += [int(i) for i in kept_indices[doubled]]
+        chords = np.linalg.norm(np.diff(points, axis=0), axis=1)
+        worst = int(np.argmin(chords[doubled_chords]))
+        chord = doubled_chords[worst]
+        warnings.warn(
+            f"{MessagePrefix()}points: dropped {len(doubled)} near-duplicate point(s) at "
+            f"{NameRows(kept_indices[doubled], 'control point')}, each closer to its "
+            f"neighbour than {DOUBLE_SAMPLE_FRACTION:.0%} of the spacing around them "
+            f"({NameRows(kept_indices[[chord, chord + 1]], 'control point', ' and ')} are "
+            f"{_Length(chords[chord])} apart, where the points are "
+            f"{_Length(_LocalSpacing(chords)[chord])} apart): a spline through a double "
+            "sample turns as sharply as its tiny chord and bends the path around it",
+            stacklevel=3)
+        keep = np.ones(len(points), dtype=bool)
+        keep[doubled] = False
+        points, kept_indices = points[keep], kept_indices[keep]
+        if normals is not None:
+            normals = normals[keep]
     if len(points) < MINIMUM_NUMBER_OF_POINTS:
         raise ValueError(
             f"{MessagePrefix()}points: need at least {MINIMUM_NUMBER_OF_POINTS} distinct "
             f"points, got {len(points)} after dropping duplicates at "
-            f"{NameRows(repeated)}{_FEW_POINTS_HINT}")
+            f"{NameRows(sorted(dropped_rows))}{_FEW_POINTS_HINT}")
     WarnGaps(points, kept_indices)
     return points, normals, kept_indices
+
+
+def _LocalSpacing(chords):
+    """The median of the chords within DOUBLE_SAMPLE_WINDOW of each chord (itself
+    included), m."""
+    n = len(chords)
+    window = min(n, 2 * DOUBLE_SAMPLE_WINDOW + 1)
+    if n <= window:
+        return np.full(n, float(np.median(chords)))
+    windows = np.lib.stride_tricks.sliding_window_view(chords, window)
+    medians = np.median(windows, axis=1)
+    half = window // 2
+    return np.concatenate([np.full(half, medians[0]), medians,
+                           np.full(n - len(medians) - half, medians[-1])])
+
+
+def _DoubleSamples(points):
+    """(points, chords): the indices of the points dropped as double samples, and of the
+    chord each ends, one per tiny chord (shorter than DOUBLE_SAMPLE_FRACTION of its
+    local spacing): its later point, or its earlier one for the path's last chord (the
+    end point is kept); a point once."""
+    chords = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    tiny = np.flatnonzero(chords < DOUBLE_SAMPLE_FRACTION * _LocalSpacing(chords))
+    dropped, their_chords = [], []
+    last = len(points) - 1
+    for k in tiny:
+        point = int(k + 1 if k + 1 < last else k)
+        if point == 0 or point in dropped:
+            continue
+        dropped.append(point)
+        their_chords.append(int(k))
+    order = np.argsort(dropped)
+    return (np.asarray(dropped, dtype=int)[order],
+            np.asarray(their_chords, dtype=int)[order])
+
+
+def _Length(metres: float) -> str:
+    """A short distance as a person reads it: nm, µm or mm."""
+    if metres < 1e-6:
+        return f"{metres * 1e9:.3g} nm"
+    if metres < 1e-3:
+        return f"{metres * 1e6:.3g} µm"
+    return f"{metres * 1e3:.3g} mm"
 
 
 def WarnGaps(points, indices=None):
@@ -345,6 +432,89 @@ def CheckSplineSpeed(sigma, indices=None, closed=False):
                 indices[k], _ChordTurn(points, k, closed),
                 f", the spline through the points slows to |dσ/dφ| = "
                 f"{speed[row, column]:.2g} of its chord-length speed there"))
+
+
+def WarnRoundedCorners(sigma, indices=None, closed=False):
+    """Warns (warnings.warn) when the chord-length spline σ through the points leaves
+    the straight lines between them by more than CORNER_OFF_CHORD near a control point
+    where the chords turn by CORNER_TURN_DEGREES or more: the path rounds that corner
+    (and rings on into the chords beside it), which a run then follows to micrometres
+    of the spline, not of the corner. Names the worst corner, its turn, how far the
+    spline is off there, and how many corners are. Returns the number of such corners.
+
+    Args:
+        sigma: scipy CubicSpline σ(φ) through the points, φ the cumulative chord length.
+        indices: the index of each control point in the user's input (to report).
+        closed: the path is a loop (the seam's turn counts too).
+    """
+    breaks = np.asarray(sigma.x)
+    points = sigma(breaks)
+    n = len(points)
+    if indices is None:
+        indices = np.arange(n)
+    chords = np.diff(points, axis=0)
+    lengths = np.linalg.norm(chords, axis=1)
+    unit = chords / lengths[:, None]
+    turn = np.zeros(n)
+    turn[1:-1] = np.degrees(np.arccos(np.clip(np.sum(unit[:-1] * unit[1:], axis=1),
+                                              -1.0, 1.0)))
+    if closed:
+        turn[0] = turn[-1] = math.degrees(math.acos(float(np.clip(unit[-1] @ unit[0],
+                                                                  -1.0, 1.0))))
+    corners = np.flatnonzero(turn >= CORNER_TURN_DEGREES)
+    if closed:
+        corners = corners[corners < n - 1]  # the seam once
+    # A gap's chord is said by WarnGaps, with how far the spline leaves it: its ends
+    # and its chord are not a corner's too.
+    gap = (lengths > GAP_MEDIAN_FACTOR * np.median(lengths)) & (lengths > GAP_MINIMUM_LENGTH)
+    if np.any(gap):
+        beside = gap[np.clip(corners - 1, 0, n - 2)] | gap[np.clip(corners, 0, n - 2)]
+        corners = corners[~beside]
+    if not len(corners):
+        return 0
+    # The chords from _CORNER_REACH before each corner to _CORNER_REACH after it (the
+    # seam's neighbours across it on a loop), each measured once, all in one call.
+    reach = np.arange(-_CORNER_REACH, _CORNER_REACH)
+    near = corners[:, None] + reach[None, :]
+    if closed:
+        near %= n - 1
+        valid = np.ones(near.shape, dtype=bool)
+    else:
+        valid = (near >= 0) & (near < n - 1)
+    fractions = np.arange(1, _CORNER_SAMPLES) / _CORNER_SAMPLES
+    segment_off = np.zeros(n - 1)
+    valid &= ~gap[np.where(valid, near, 0)]
+    every = np.unique(near[valid])
+    # Chunks bound the (segments × samples × 3) temporaries to a few MB.
+    for first in range(0, len(every), 4096):
+        segments = every[first:first + 4096]
+        t = breaks[segments, None] + fractions[None, :] * np.diff(breaks)[segments, None]
+        samples = sigma(t.ravel()).reshape(len(segments), len(fractions), 3)
+        samples -= points[segments][:, None, :]
+        chord = chords[segments]
+        along = np.clip(np.einsum("sfk,sk->sf", samples, chord)
+                        / (lengths[segments] ** 2)[:, None], 0.0, 1.0)
+        distance = np.linalg.norm(samples - along[..., None] * chord[:, None, :], axis=2)
+        segment_off[segments] = np.max(distance, axis=1)
+    off = np.max(np.where(valid, segment_off[np.where(valid, near, 0)], 0.0), axis=1)
+    rounded = np.flatnonzero(off > CORNER_OFF_CHORD)
+    if not len(rounded):
+        return 0
+    worst = rounded[np.argmax(off[rounded])]
+    k = corners[worst]
+    others = (f"; {len(rounded)} such points: "
+              f"{NameRows(indices[corners[rounded]], 'control point')}"
+              if len(rounded) > 1 else "")
+    before, after = lengths[k - 1 if k > 0 else -1], lengths[k % (n - 1)]
+    warnings.warn(
+        f"{MessagePrefix()}points: the path rounds {NameRows([indices[k]], 'control point')}, "
+        f"where the chords turn {turn[k]:.0f}° (chords of {_Length(before)} and "
+        f"{_Length(after)}): the spline through the points leaves the straight lines "
+        f"between them by up to {_Length(off[worst])} there{others}. The path is the "
+        "smooth spline through the points, not the polyline: if a corner is meant, give "
+        "more points along each side near it; if a smooth curve, that is what is followed",
+        stacklevel=4)
+    return len(rounded)
 
 
 def _ChordTurn(points, k, closed):
