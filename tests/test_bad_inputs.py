@@ -387,3 +387,35 @@ def test_a_points_file_of_more_points_than_a_path_is_built_through_is_refused(tm
         LoadPoints(big)
     np.save(big, points[:MAX_POINTS])
     assert len(LoadPoints(big)[0]) == MAX_POINTS
+
+
+def test_a_scenario_loaded_in_python_reads_its_points_file_from_its_own_folder(
+        tmp_path, monkeypatch):
+    # As the command line does: a relative path.file is the scenario file's folder's,
+    # not the working folder's (a new user's hands: LoadScenario then SimulateScenario
+    # read scan.csv from the working folder; a file of that name there was run silently).
+    from drake_pathfollow.planning.scenario_path import MakeDesiredPath
+    from drake_pathfollow.scenario import ScenarioReplace
+
+    def Line(folder, length):
+        y = np.linspace(0.0, length, 11)
+        rows = "\n".join(f"0.35,{float(v)!r},0.15" for v in y)
+        (folder / "scan.csv").write_text("x,y,z\n" + rows + "\n")
+
+    job, elsewhere = tmp_path / "job", tmp_path / "elsewhere"
+    job.mkdir()
+    elsewhere.mkdir()
+    Line(job, 0.1)
+    Line(elsewhere, 0.5)
+    (job / "scan.yaml").write_text("path: {source: file, file: scan.csv, speed: 0.01}\n")
+    monkeypatch.chdir(elsewhere)
+    scenario = LoadScenario(filename=job / "scan.yaml")
+    assert MakeDesiredPath(scenario).length == pytest.approx(0.1, abs=1e-9)
+    # Kept by a changed copy, and by a relative name for the scenario file.
+    monkeypatch.chdir(tmp_path)
+    copy = ScenarioReplace(LoadScenario(filename="job/scan.yaml"), time_margin=5.0)
+    monkeypatch.chdir(elsewhere)
+    assert MakeDesiredPath(copy).length == pytest.approx(0.1, abs=1e-9)
+    # A scenario from text has no folder: the working folder's file, as before.
+    text = LoadScenario(data="path: {source: file, file: scan.csv, speed: 0.01}\n")
+    assert MakeDesiredPath(text).length == pytest.approx(0.5, abs=1e-9)

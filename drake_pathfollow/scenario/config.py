@@ -357,10 +357,24 @@ class ScenarioError(ValueError):
 _SOURCE_ATTRIBUTE = "_drake_pathfollow_source"
 
 
-def SetScenarioSource(scenario: Scenario, where: str | None) -> None:
+# ... and the folder of its file (absolute), which its relative path.file is read from.
+_FOLDER_ATTRIBUTE = "_drake_pathfollow_folder"
+
+
+def SetScenarioSource(scenario: Scenario, where: str | None,
+                      folder: str | Path | None = None) -> None:
     """Records where ``scenario`` came from (its file's name, or "<scenario text>"), for
-    the checks made after loading (diagram.AddToolPush) to name it as LoadScenario's do."""
+    the checks made after loading (diagram.AddToolPush) to name it as LoadScenario's do,
+    and its file's ``folder`` (ScenarioFolder)."""
     setattr(scenario, _SOURCE_ATTRIBUTE, where)
+    setattr(scenario, _FOLDER_ATTRIBUTE, None if folder is None else str(folder))
+
+
+def ScenarioFolder(scenario: Scenario) -> Path | None:
+    """The absolute folder of the file ``scenario`` was loaded from (LoadScenario), None
+    for one loaded from text or made in Python."""
+    folder = getattr(scenario, _FOLDER_ATTRIBUTE, None)
+    return None if folder is None else Path(folder)
 
 
 def ScenarioSource(scenario: Scenario) -> str | None:
@@ -371,14 +385,19 @@ def ScenarioSource(scenario: Scenario) -> str | None:
 
 def ScenarioPointsFile(scenario: Scenario, base_dir=None) -> Path | None:
     """The points file a scenario's path reads (``path.file``, relative to
-    ``base_dir``, the scenario file's folder), None for a generated path: the one rule
-    the planner, the command line's checks, the studies and the output folder's check
-    resolve it by."""
+    ``base_dir``, the scenario file's folder; by default the folder of the file the
+    scenario was loaded from, ScenarioFolder, else the working folder), None for a
+    generated path: the one rule the planner, the command line's checks, the studies
+    and the output folder's check resolve it by. (A scenario loaded in Python and run
+    with SimulateScenario read its path.file from the working folder, where the command
+    line reads it from the scenario's: a file of that name there was run silently.)"""
     config = scenario.path
     if config.source != "file":
         return None
     # "~/scan.csv" is the user's home, as a shell would read it.
     filename = Path(config.file).expanduser()
+    if base_dir is None:
+        base_dir = ScenarioFolder(scenario)
     if not filename.is_absolute() and base_dir is not None:
         filename = Path(base_dir) / filename
     return filename

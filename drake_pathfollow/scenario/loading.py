@@ -10,6 +10,7 @@ from drake_pathfollow.scenario.checks import CheckScenario
 from drake_pathfollow.scenario.config import (
     Scenario,
     ScenarioError,
+    ScenarioFolder,
     ScenarioSource,
     SetScenarioSource,
 )
@@ -70,7 +71,8 @@ def LoadScenario(*, filename: str | Path | None = None, data: str | None = None)
     except Exception as e:  # yaml_load_typed raises RuntimeError/KeyError/TypeError
         raise ScenarioError(f"{where}: {Clipped(str(e), 300)}") from e
     CheckScenario(scenario, where=where)
-    SetScenarioSource(scenario, where)
+    SetScenarioSource(scenario, where, None if filename is None
+                      else Path(filename).resolve().parent)
     return scenario
 
 
@@ -84,5 +86,5 @@ def ScenarioReplace(scenario: Scenario, **changes) -> Scenario:
     result = dataclasses.replace(scenario, **changes)
     where = ScenarioSource(scenario)
     CheckScenario(result, **({"where": where} if where else {}))
-    SetScenarioSource(result, where)
+    SetScenarioSource(result, where, ScenarioFolder(scenario))
     return result
