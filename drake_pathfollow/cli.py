@@ -4,6 +4,7 @@ import argparse
 import contextlib
 import dataclasses
 import math
+import os
 import signal
 import sys
 import warnings
@@ -11,7 +12,9 @@ from pathlib import Path
 
 from drake_pathfollow.control.travel import HEADING_POLICIES, TRAVEL_MODES
 from drake_pathfollow.models import ROBOT_NAMES
-from drake_pathfollow.runs.stop_signals import STOP_SIGNALS
+from drake_pathfollow.runs.stop_signals import (
+    ROBOT_IGNORED_SIGNALS, ROBOT_STOP_SIGNALS, STOP_SIGNALS)
+from drake_pathfollow.runs.unblocked_output import UnblockedOutput
 from drake_pathfollow.scenario import (
     CONTROLLER_SCHEMES, CheckScenario, LoadScenario, Scenario, ScenarioError,
     ScenarioPointsFile, ScenarioWarningsOnce)
@@ -711,13 +714,15 @@ class StopFlag:
     every cycle and brings the arm to rest itself (a KeyboardInterrupt raised in the
     middle of a cycle could leave the robot's last correction moving)."""
 
-    def __init__(self, restore: bool = True):
+    def __init__(self, restore: bool = True, signals=STOP_SIGNALS, ignored=()):
         # restore=False for a program that ends after the run: the signals are then
         # ignored from the end of the run, so one that arrives as it ends cannot kill the
         # process while it exits (the interpreter resets a Python handler, not an ignored
         # signal, to the default as it shuts down).
         self.signal_number = None
         self._restore = restore
+        self._signals = tuple(signals)
+        self._ignored = tuple(ignored)
         self._previous = {}
         # While a run prepares (Interruptible): what it is doing.
         self._preparing = None
@@ -756,8 +761,10 @@ class StopFlag:
             raise self._Interrupted(what, signal_number)
 
     def __enter__(self):
-        for signal_number in STOP_SIGNALS:
+        for signal_number in self._signals:
             self._previous[signal_number] = signal.signal(signal_number, self._Handle)
+        for signal_number in self._ignored:
+            self._previous[signal_number] = signal.signal(signal_number, signal.SIG_IGN)
         return self
 
     def __exit__(self, *exc_info):
@@ -800,17 +807,34 @@ def _Run(args, program: bool) -> int:
     try:
         print(f"listening for EGM on {station.listen_host}:{station.listen_port}, "
               f"trusting {controller}", flush=True)
-        with StopFlag(restore=not program) as stop:
-            return _RunAndReport(lambda: RunScenario(
-                scenario, out_dir=args.out, base_dir=base_dir,
-                connect_timeout=args.connect_timeout, stop_requested=stop,
-                progress=lambda line: print(line, flush=True), out_name="--out",
-                transport=transport))
+        with StopFlag(restore=not program, signals=ROBOT_STOP_SIGNALS,
+                      ignored=ROBOT_IGNORED_SIGNALS) as stop:
+
+            def Run():
+                # Nothing the run writes may hold up the loop that answers the robot.
+                with UnblockedOutput():
+                    return RunScenario(
+                        scenario, out_dir=args.out, base_dir=base_dir,
+                        connect_timeout=args.connect_timeout, stop_requested=stop,
+                        progress=lambda line: print(line, flush=True), out_name="--out",
+                        transport=transport)
+
+            return _RunAndReport(Run)
     finally:
         transport.Close()
 
 
+def _OpenClosedStreams() -> None:
+    # Started with stdout or stderr closed (`>&-`), Python has None there, and the first
+    # print's flush raised AttributeError: a traceback before listening, or exit 1 with
+    # the error's text lost (an independent robot side). Written to nothing instead.
+    for name in ("stdout", "stderr"):
+        if getattr(sys, name) is None:
+            setattr(sys, name, open(os.devnull, "w", encoding="utf-8"))
+
+
 def main(argv=None) -> int:
+    _OpenClosedStreams()
     parser = argparse.ArgumentParser(
         prog="drake-pathfollow",
         description="3D path following at constant tool speed (Wen & Pagilla) in Drake.")

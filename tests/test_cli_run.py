@@ -110,9 +110,12 @@ def test_run_and_fake_controller_through_the_cli(tmp_path):
     assert metrics["egm_ticks"] > 1000
 
 
-# SIGHUP: the terminal or ssh session gone; SIGQUIT: Ctrl-\. Each stops as SIGTERM does.
+# SIGHUP: the terminal or ssh session gone; SIGQUIT: Ctrl-\; SIGTSTP: Ctrl-Z (a PC
+# suspended while it drives the arm left the controller running on at its last speed:
+# joint 5 went 11.6 deg past the last command). Each stops as SIGTERM does.
 @pytest.mark.parametrize("signal_number, exit_code", [
-    (signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGHUP, 129), (signal.SIGQUIT, 131)])
+    (signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGHUP, 129), (signal.SIGQUIT, 131),
+    (signal.SIGTSTP, 148)])
 def test_a_signal_mid_path_brings_the_arm_to_rest_and_writes_everything(
         tmp_path, signal_number, exit_code):
     run, port = StartRun(tmp_path)
@@ -185,3 +188,67 @@ print("exit code", code, flush=True)
                             text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert "exit code" in result.stdout and "Traceback" not in result.stderr
+
+
+def test_a_terminal_paused_with_ctrl_s_does_not_hold_up_the_run(tmp_path):
+    # A terminal paused with Ctrl-S (or `| less` on its first page, an ssh link that
+    # stalls): the run's prints blocked the thread that answers the robot, and the
+    # controller ran the arm on at its last speed (an independent robot side: 2.97 deg,
+    # 18 deg with a 6 s \CommTimeout). Here the run's stdout and stderr are a terminal
+    # paused (XOFF) from its first line after the port on, until the robot's session
+    # has ended: the run must drive the whole path meanwhile.
+    import os
+    import pty
+
+    scenario = tmp_path / "scenario.yaml"
+    scenario.write_text(SCENARIO)
+    master, slave = pty.openpty()
+    run = subprocess.Popen(
+        [*CLI, "run", str(scenario), "--listen", "127.0.0.1:0", "--controller",
+         "127.0.0.1", "--out", str(tmp_path / "out"), "--connect-timeout", "60"],
+        stdout=slave, stderr=slave, stdin=subprocess.DEVNULL)
+    os.close(slave)
+    said = b""
+    try:
+        while b"EGM messages on 127.0.0.1:" not in said or not said.endswith(b"\n"):
+            said += os.read(master, 4096)
+        port = int(re.search(rb"EGM messages on 127\.0\.0\.1:(\d+)", said).group(1))
+        os.write(master, b"\x13")  # Ctrl-S: the terminal takes no more output
+        fake = StartFakeController(port, tmp_path / "robot.csv")
+        FakeControllerEnded(fake)
+        os.write(master, b"\x11")  # Ctrl-Q
+        while True:
+            try:
+                chunk = os.read(master, 4096)
+            except OSError:  # EIO: the run has ended and closed its side
+                break
+            if not chunk:
+                break
+            said += chunk
+        run.wait(timeout=60)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+        os.close(master)
+    text = said.decode(errors="replace")
+    assert run.returncode == 0, text
+    assert "done: path completed" in text, text
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert metrics["path_completed"] and not metrics["interrupted"]
+
+
+def test_a_run_started_with_its_stdout_closed_still_says_why_it_ends(tmp_path):
+    # `drake-pathfollow run ... >&-`: Python has None for stdout, and the first print's
+    # flush raised AttributeError (a traceback, exit 1, the reason lost).
+    import os
+
+    scenario = tmp_path / "scenario.yaml"
+    scenario.write_text(SCENARIO)
+    done = subprocess.run(
+        [*CLI, "run", str(scenario), "--listen", "127.0.0.1:0", "--controller", "127.0.0.1",
+         "--out", str(tmp_path / "out"), "--connect-timeout", "0.5"],
+        preexec_fn=lambda: os.close(1), stderr=subprocess.PIPE, text=True, timeout=120)
+    assert done.returncode == 2, done.stderr
+    assert "Traceback" not in done.stderr
+    assert done.stderr.startswith("error: ") and "within 0.5 s" in done.stderr, done.stderr
