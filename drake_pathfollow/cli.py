@@ -833,11 +833,39 @@ def _OpenClosedStreams() -> None:
             setattr(sys, name, open(os.devnull, "w", encoding="utf-8"))
 
 
+class _VersionAction(argparse.Action):
+    """--version: the package's version, the fingerprint of its code and models (the one
+    a study's records carry), and the Drake and Python it runs on: what a bug report
+    needs to say (a new user had no way to)."""
+
+    def __init__(self, option_strings, dest, **kwargs):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS,
+                         help="print the version, the code's fingerprint, Drake's and "
+                              "Python's versions, and exit")
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        import platform
+        from importlib.metadata import PackageNotFoundError, version
+
+        from drake_pathfollow.studies.engine import PackageFingerprint
+
+        def Version(name):
+            try:
+                return version(name)
+            except PackageNotFoundError:
+                return "unknown"
+
+        print(f"drake-pathfollow {Version('drake_pathfollow')} (code {PackageFingerprint()}; "
+              f"drake {Version('drake')}, Python {platform.python_version()})")
+        parser.exit()
+
+
 def main(argv=None) -> int:
     _OpenClosedStreams()
     parser = argparse.ArgumentParser(
         prog="drake-pathfollow",
         description="3D path following at constant tool speed (Wen & Pagilla) in Drake.")
+    parser.add_argument("--version", action=_VersionAction)
     commands = parser.add_subparsers(dest="command", required=True)
     simulate = commands.add_parser(
         "simulate", help="simulate a scenario and write metrics, logs, figures, meshcat.html")

@@ -377,3 +377,18 @@ def test_a_points_file_beside_a_generated_source_is_warned_and_home_expanded(tmp
         LoadScenario(data="path: {source: helix, file: scan.csv}")
     scenario = LoadScenario(data="path: {source: file, file: ~/scan.csv}")
     assert ScenarioPointsFile(scenario, tmp_path) == Path.home() / "scan.csv"
+
+
+def test_version_names_the_package_its_code_and_drake(capsys):
+    # A bug report needs them (a new user's hands: --version was a usage error).
+    from importlib.metadata import version
+
+    from drake_pathfollow.cli import main
+    from drake_pathfollow.studies.engine import PackageFingerprint
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"drake-pathfollow {version('drake_pathfollow')} "
+                          f"(code {PackageFingerprint()}; drake {version('drake')}, Python ")
