@@ -9,7 +9,9 @@ surface; exactly on the gear's top outline). Meshes are closed, consistently ori
 holds one model whose single link ``workpiece`` is the frame P.
 
 ``python -m drake_pathfollow.workpieces`` rewrites the committed files in
-``models/workpieces/`` (of :func:`drake_pathfollow.models.ModelsDirectory`).
+``models/workpieces/`` (of :func:`drake_pathfollow.models.ModelsDirectory`) of a source
+checkout; ``--out DIR`` writes them elsewhere (an installed package's are not written
+over).
 """
 
 import math
@@ -267,6 +269,32 @@ def WriteAllWorkpieces(directory=MODELS_DIRECTORY) -> list[Path]:
                                           "gear.sdf")]
 
 
-if __name__ == "__main__":
-    for path in WriteAllWorkpieces():
+def main(argv=None) -> int:
+    """``python -m drake_pathfollow.workpieces [--out DIR]``: rewrites the committed
+    models of a source checkout, or writes them to DIR. An installed package's own models
+    are not written over (a new user's ``--help`` was taken as the command, and rewrote
+    the files inside site-packages)."""
+    import argparse
+
+    parser = argparse.ArgumentParser(
+        prog="python -m drake_pathfollow.workpieces",
+        description="Write the blade and gear workpiece models (OBJ and SDFormat) from "
+                    "the path generators' surfaces.")
+    parser.add_argument("--out", type=Path, default=None, metavar="DIR",
+                        help=f"the folder to write them to (default: the source "
+                             f"checkout's {MODELS_DIRECTORY})")
+    args = parser.parse_args(argv)
+    directory = args.out
+    if directory is None:
+        installed = {"site-packages", "dist-packages"} & set(MODELS_DIRECTORY.resolve().parts)
+        if installed:
+            parser.error(f"the models folder {MODELS_DIRECTORY} is an installed package's: "
+                         "its files are not written over; give --out DIR")
+        directory = MODELS_DIRECTORY
+    for path in WriteAllWorkpieces(directory):
         print(path)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

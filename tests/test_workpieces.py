@@ -199,3 +199,23 @@ def test_gear_flank_lies_on_the_top_face_outline():
         distance = np.linalg.norm(p - a - t[:, None] * e, axis=1).min()
         # The flank points are outline vertices (same formula), up to the OBJ decimals.
         assert distance <= OBJ_ROUNDING
+
+
+def test_the_module_takes_help_and_writes_an_installed_packages_models_nowhere(
+        tmp_path, monkeypatch, capsys):
+    # A new user's hands: `python -m drake_pathfollow.workpieces --help` rewrote the four
+    # model files, inside site-packages for a wheel.
+    from drake_pathfollow import workpieces
+
+    with pytest.raises(SystemExit) as exit_:
+        workpieces.main(["--help"])
+    assert exit_.value.code == 0 and "--out DIR" in capsys.readouterr().out
+    installed = tmp_path / "lib" / "site-packages" / "drake_pathfollow" / "_models" / "w"
+    monkeypatch.setattr(workpieces, "MODELS_DIRECTORY", installed)
+    with pytest.raises(SystemExit) as exit_:
+        workpieces.main([])
+    assert exit_.value.code == 2 and "give --out DIR" in capsys.readouterr().err
+    assert not installed.exists()
+    assert workpieces.main(["--out", str(tmp_path / "mine")]) == 0
+    assert sorted(p.name for p in (tmp_path / "mine").iterdir()) == [
+        "blade.obj", "blade.sdf", "gear.obj", "gear.sdf"]
