@@ -138,6 +138,12 @@ class ModelFileMissing(ValueError):
     every input the command line cannot run with (exit 2)."""
 
 
+class ModelFileBroken(ValueError):
+    """A model file the package ships is there but unusable (edited: a frame renamed, a
+    mesh emptied): said naming the file and what it lacks, exit 2, not Drake's
+    RuntimeError and a traceback (a new user's hands)."""
+
+
 def ModelFile(url: str) -> pathlib.Path:
     """The file of a shipped model's ``package://drake_pathfollow/...`` URL.
 
@@ -222,8 +228,20 @@ def AddRobotAndTool(
         raise ValueError("AddRobotAndTool needs a plant that is not finalized yet")
     parser = Parser(plant)
     AddDrakePathfollowPackage(parser)
-    (robot_instance,) = AddModelFile(parser, ROBOT_MODELS[robot])
-    (tool_instance,) = AddModelFile(parser, TOOL_MODELS[tool])
+    (robot_instance,) = _AddModel(parser, ROBOT_MODELS[robot])
+    (tool_instance,) = _AddModel(parser, TOOL_MODELS[tool])
+    for url, instance, frame, role in (
+            (ROBOT_MODELS[robot], robot_instance, ROBOT_BASE_FRAME, "the base welded to "
+             "the world"),
+            (ROBOT_MODELS[robot], robot_instance, ROBOT_FLANGE_FRAME, "the flange the "
+             "tool is welded to"),
+            (TOOL_MODELS[tool], tool_instance, TOOL_MOUNT_FRAME[tool], "where the tool "
+             "is welded to the flange"),
+            (TOOL_MODELS[tool], tool_instance, TCP_FRAME_NAME, "the TCP")):
+        if not plant.HasFrameNamed(frame, instance):
+            raise ModelFileBroken(
+                f"{ModelFile(url)}: no frame or link named '{frame}' ({role}); the "
+                "file was edited? restore it, or reinstall drake_pathfollow")
     plant.WeldFrames(
         plant.world_frame(),
         plant.GetFrameByName(ROBOT_BASE_FRAME, robot_instance),
@@ -233,6 +251,16 @@ def AddRobotAndTool(
         plant.GetFrameByName(TOOL_MOUNT_FRAME[tool], tool_instance),
         RigidTransform())
     return robot_instance, tool_instance
+
+
+def _AddModel(parser: Parser, url: str) -> list[ModelInstanceIndex]:
+    """AddModelFile, with Drake's refusal of a file it cannot parse said as
+    ModelFileBroken naming the file."""
+    try:
+        return AddModelFile(parser, url)
+    except RuntimeError as e:
+        raise ModelFileBroken(f"{ModelFile(url)}: Drake cannot read this model: "
+                              f"{str(e).strip().splitlines()[0][:300]}") from None
 
 
 def TcpFrame(plant: MultibodyPlant, tool_instance: ModelInstanceIndex | None = None) -> Frame:

@@ -20,7 +20,8 @@ from drake_pathfollow.analysis.metrics import (
     DEFAULT_END_TOLERANCE, OpenLength, StartSkipCounts)
 from drake_pathfollow.control.path_orientation import ToolOrientationsAlongPath
 from drake_pathfollow.control.travel import DesiredApproachAxisInPlaneOnFloats
-from drake_pathfollow.models import ROBOT_FLANGE_FRAME, WORKPIECE_MODELS, ModelFile
+from drake_pathfollow.models import (
+    ROBOT_FLANGE_FRAME, WORKPIECE_MODELS, ModelFile, ModelFileBroken)
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.path.projection import StartFootPoint
 from drake_pathfollow.scenario import PoseFromConfig, ScenarioError, ScenarioErrorPrefix
@@ -123,7 +124,14 @@ def WorkpieceMesh(workpiece: str) -> tuple[np.ndarray, np.ndarray]:
     obj_file = ModelFile(uri) if "://" in uri else sdf_file.parent / uri
     scale_text = mesh.findtext("scale")
     scale = 1.0 if not scale_text else float(scale_text.split()[0])
-    surface = ReadObjToTriangleSurfaceMesh(str(obj_file), scale=scale)
+    try:
+        surface = ReadObjToTriangleSurfaceMesh(str(obj_file), scale=scale)
+    except RuntimeError as e:
+        # An emptied or garbled OBJ: Drake's refusal, a traceback before.
+        raise ModelFileBroken(
+            f"{obj_file}: the workpiece's mesh cannot be read: "
+            f"{str(e).strip().splitlines()[0][:300]}; restore the file, or reinstall "
+            "drake_pathfollow") from None
     vertices = np.array(surface.vertices(), dtype=float).reshape(-1, 3)
     triangles = np.array([[t.vertex(i) for i in range(3)] for t in surface.triangles()],
                          dtype=np.int64).reshape(-1, 3)

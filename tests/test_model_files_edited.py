@@ -1,0 +1,55 @@
+"""Shipped model files edited by hand (a frame renamed, a mesh emptied) are refused naming
+the file and what it lacks, not with Drake's RuntimeError and a traceback."""
+
+import re
+
+import pytest
+
+
+# --- shipped model files edited (a new user's hands) -----------------------------------
+
+@pytest.fixture
+def EditedModels(tmp_path, monkeypatch):
+    """A copy of the models folder the package reads instead (edit it), and the caches
+    of what was read from the real one emptied before and after."""
+    import shutil
+
+    from drake_pathfollow import models
+    from drake_pathfollow.planning.tool_side_check import WorkpieceMesh
+
+    copy = tmp_path / "models"
+    shutil.copytree(models.ModelsDirectory(), copy)
+    monkeypatch.setattr(models, "ModelsDirectory", lambda: copy)
+    WorkpieceMesh.cache_clear()
+    yield copy
+    WorkpieceMesh.cache_clear()
+
+
+@pytest.mark.parametrize("old, new, named", [
+    ('<frame name="tcp"', '<frame name="TCP"', "'tcp' (the TCP)"),
+    ("sanding_tool", "tool_link", "'sanding_tool' (where the tool is welded")])
+def test_a_tool_model_without_its_frames_is_named_not_a_traceback(EditedModels, old, new,
+                                                                  named):
+    from pydrake.multibody.plant import MultibodyPlant
+
+    from drake_pathfollow.models import AddRobotAndTool, ModelFileBroken
+
+    sdf = EditedModels / "tools" / "sanding_tool.sdf"
+    text = sdf.read_text()
+    assert old in text
+    sdf.write_text(text.replace(old, new))
+    with pytest.raises(ModelFileBroken,
+                       match=rf"{re.escape(str(sdf))}: .*{re.escape(named)}"):
+        AddRobotAndTool(MultibodyPlant(0.0))
+
+
+@pytest.mark.parametrize("content", ["", "v 0 0 0\nv 1 0 0\n", "\x00garbage\xff" * 300])
+def test_a_broken_workpiece_mesh_is_named_not_a_traceback(EditedModels, content):
+    from drake_pathfollow.models import ModelFileBroken
+    from drake_pathfollow.planning.tool_side_check import WorkpieceMesh
+
+    obj = EditedModels / "workpieces" / "blade.obj"
+    obj.write_bytes(content.encode("latin-1"))
+    with pytest.raises(ModelFileBroken, match=rf"{re.escape(str(obj))}: the workpiece's mesh cannot be "
+                                              "read"):
+        WorkpieceMesh("blade")
