@@ -498,9 +498,15 @@ def test_datagrams_lost_over_a_silence_are_lost_cycles():
 # --- 5. texts --------------------------------------------------------------------------
 
 
+# A message without a header, an empty datagram and bytes that are no protobuf were
+# all said as "not an EgmRobot with six feedback joints" (an independent robot side).
 @pytest.mark.parametrize("shape, named", [
     ("seven", "7 feedback joints (3)"),
-    ("cartesian", "no joint feedback, cartesian only: EGMRunPose? (3)")])
+    ("cartesian", "no joint feedback, cartesian only: EGMRunPose? (3)"),
+    ("headerless", "no header (no seqno to order it by) (3)"),
+    ("no_feedback", "no feedBack (3)"),
+    ("empty", "empty datagrams (3)"),
+    ("garbage", "not an EgmRobot protobuf (3)")])
 def test_refused_feedback_says_how_many_joints_it_had(shape, named):
     cell = Cell(np.zeros(6), clock=None)
     try:
@@ -510,7 +516,16 @@ def test_refused_feedback_says_how_many_joints_it_had(shape, named):
                                    p_WE=np.zeros(3), quaternion_WE=np.array([1.0, 0, 0, 0]))
             if shape == "cartesian":
                 message.feedBack.joints.ClearField("joints")
-            _Put(cell, message.SerializeToString())
+            if shape == "headerless":
+                message.ClearField("header")
+            if shape == "no_feedback":
+                message.ClearField("feedBack")
+            data = message.SerializeToString()
+            if shape == "empty":
+                data = b""
+            if shape == "garbage":
+                data = b"\xff\xff\xff\xff"
+            _Put(cell, data)
         with pytest.raises(TimeoutError) as error:
             cell.loop.WaitForFirstMessage(0.2)
         assert named in str(error.value)

@@ -168,6 +168,18 @@ def _Refusal(message: EgmRobot) -> str | None:
     return None if IsWellFormedEgmRobot(message) else "dropped_undecodable"
 
 
+# The keys of EgmUdpTransport.feedback_joints below zero: datagrams refused as
+# undecodable for what they lack, not for their number of feedback joints.
+_CARTESIAN_ONLY, _NO_HEADER, _NO_FEEDBACK, _NOT_PROTOBUF, _EMPTY = -1, -2, -3, -4, -5
+_UNDECODABLE_KINDS = {
+    _CARTESIAN_ONLY: "no joint feedback, cartesian only: EGMRunPose?",
+    _NO_HEADER: "no header (no seqno to order it by)",
+    _NO_FEEDBACK: "no feedBack",
+    _NOT_PROTOBUF: "not an EgmRobot protobuf",
+    _EMPTY: "empty datagrams",
+}
+
+
 # How many senders on other hosts the transport keeps count of (other_hosts).
 _MAX_OTHER_HOSTS = 16
 
@@ -444,17 +456,26 @@ class EgmUdpTransport:
             message.ParseFromString(data)
         except DecodeError:
             self._Count("dropped_undecodable")
+            self._CountUndecodable(_NOT_PROTOBUF)
             return None
         refusal = _Refusal(message)
         if refusal is not None:
             self._Count(refusal)
-            if (refusal == "dropped_undecodable" and message.HasField("header")
-                    and message.HasField("feedBack")):
-                # A robot's message with another number of feedback joints: how many,
-                # for the text (DescribeFeedbackJoints).
-                n = len(message.feedBack.joints.joints)
-                key = -1 if n == 0 and message.feedBack.HasField("cartesian") else n
-                self.feedback_joints[key] = self.feedback_joints.get(key, 0) + 1
+            if refusal == "dropped_undecodable":
+                # What it had instead, for the text (DescribeFeedbackJoints): a message
+                # without a header was said as one without six joints (an independent
+                # robot side), and so was an empty datagram.
+                if not data:
+                    self._CountUndecodable(_EMPTY)
+                elif not message.HasField("header"):
+                    self._CountUndecodable(_NO_HEADER)
+                elif not message.HasField("feedBack"):
+                    self._CountUndecodable(_NO_FEEDBACK)
+                else:
+                    n = len(message.feedBack.joints.joints)
+                    self._CountUndecodable(
+                        _CARTESIAN_ONLY if n == 0 and message.feedBack.HasField("cartesian")
+                        else n)
             return None
         seqno = int(message.header.seqno)
         step = 1
@@ -573,12 +594,16 @@ class EgmUdpTransport:
             self._Count("send_failed")
             return False
 
+    def _CountUndecodable(self, key: int) -> None:
+        self.feedback_joints[key] = self.feedback_joints.get(key, 0) + 1
+
     def DescribeFeedbackJoints(self) -> str:
-        """What the EgmRobot refused for their joints had instead ("7 feedback joints
-        (98)", "no joint feedback, cartesian only: EGMRunPose? (3)"), "" if none."""
+        """What the datagrams refused as undecodable had instead ("7 feedback joints
+        (98)", "no joint feedback, cartesian only: EGMRunPose? (3)", "no header (252)"),
+        "" if none."""
         parts = []
         for n, count in sorted(self.feedback_joints.items()):
-            what = ("no joint feedback, cartesian only: EGMRunPose?" if n < 0
+            what = (_UNDECODABLE_KINDS[n] if n < 0
                     else "no feedback joints" if n == 0
                     else f"{n} feedback joint{'s' if n != 1 else ''}")
             parts.append(f"{what} ({count})")
