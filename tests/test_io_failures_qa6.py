@@ -2,7 +2,7 @@
 
 - A log.csv write that fails (a full disk) never breaks the control tick: on `run` that
   left the arm with its last moving command (defect 1). The stream stops on its last
-  whole row, every row is kept for log.npz, and a callback lets the run stop the arm.
+  whole row, the rows go on being kept for log.npz, and a callback lets the run stop the arm.
 - `simulate` ends a run whose outputs cannot all be written with one line per error
   naming the files, exit 1, the summary printed and the other outputs kept; a log.csv
   removed during the run is not listed as written (defects 2 and 6).
@@ -430,3 +430,18 @@ def test_the_station_draws_at_the_period_it_is_given(monkeypatch):
     monkeypatch.setattr(make_station, "MeshcatVisualizer", Recording)
     make_station.MakeStation(LoadScenario(data=SCENARIO), Meshcat(), meshcat_period=0.125)
     assert added == [0.125]
+
+
+def test_a_log_csv_cut_at_its_write_error_is_named_among_what_was_written(tmp_path):
+    # A full disk stopped a run on the robot, and its line said "nothing was written in
+    # ..." beside a log.csv of 1762 whole rows, the run's only record (an independent
+    # robot side).
+    from drake_pathfollow.runs.simulate import _Outputs
+
+    outputs = _Outputs(tmp_path)
+    assert outputs.DescribeWritten() == "nothing was written"
+    outputs.partial = "log.csv"
+    assert outputs.DescribeWritten() == "log.csv (up to its write error) is"
+    outputs.files.append(tmp_path / "metrics.json")
+    assert outputs.DescribeWritten() == (
+        "log.csv (up to its write error) and metrics.json are")

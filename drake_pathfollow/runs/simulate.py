@@ -299,6 +299,10 @@ def CollectRun(built: PathFollowingDiagram, scenario: Scenario, context, *, out:
     if out is not None and recorder.csv_filename is not None:
         if recorder.write_error is not None:
             outputs.failures.append(recorder.write_error)
+            if recorder.csv_filename.is_file():
+                # Cut to its last whole row, the only record if nothing else can be
+                # written (a full disk: "nothing was written", an independent robot side).
+                outputs.partial = recorder.csv_filename.name
         elif recorder.csv_removed or not recorder.csv_filename.is_file():
             csv_removed = True
         else:
@@ -391,6 +395,8 @@ class _Outputs:
         self.files: list[Path] = []
         self.failures: list[str] = []
         self.warnings: list[str] = []
+        # An output kept in part (log.csv cut at its write error), named by DescribeWritten.
+        self.partial: str | None = None
         # Error text -> (its line's index in failures, the names it kept from being
         # written, in order).
         self._failed: dict[str, tuple[int, list[str]]] = {}
@@ -468,8 +474,9 @@ class _Outputs:
         written = {f.name for f in self.files}
         # In OUTPUT_FILES's order (log.csv, log.npz, metrics.json), whatever the order
         # they were written in.
-        names = [name for name in ("log.csv", "log.npz", "metrics.json", "meshcat.html")
-                 if name in written]
+        names = [name if name != self.partial else f"{name} (up to its write error)"
+                 for name in ("log.csv", "log.npz", "metrics.json", "meshcat.html")
+                 if name in written or name == self.partial]
         if written & set(FIGURE_NAMES):
             names.append("the figures")
         if not names:

@@ -271,8 +271,8 @@ class RunRecorder(LeafSystem):
         t = self._data[(rows - 1) * self._row_width] if rows else 0.0
         self._write_error = (
             f"{self._csv_filename}: cannot write ({error.strerror or error}) at "
-            f"t = {t:.3f} s; it ends on its last whole row there, and every row is kept "
-            "for log.npz")
+            f"t = {t:.3f} s; it ends on its last whole row there, and the rows go on "
+            "being kept in memory for log.npz")
         if self._on_write_error is not None:
             try:
                 self._on_write_error(self._write_error)
