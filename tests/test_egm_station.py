@@ -1392,3 +1392,33 @@ def test_answers_that_do_not_reach_the_robot_end_the_run_where_the_arm_stands(lo
         assert not np.any(answers[-1].velocity)
     finally:
         d.Close()
+
+
+def test_state_fields_that_stop_coming_mid_run_are_said_once():
+    # A controller whose messages stopped carrying motorState, rapidExecState and
+    # mciState went on with nothing said, where one that never sent them is said at the
+    # start: the PC can no longer see the motors going off (an independent robot side).
+    said = []
+    d = DrivenStation(np.zeros(6), say=said.append)
+    try:
+        d.Start(Q0)
+        for seqno in range(1, 6):
+            d.robot.Send(seqno, Q0)
+            d.loop.Step()
+            d.robot.Answer()
+        assert not [line for line in said if "no longer carry" in line]
+        for seqno in range(6, 12):
+            message = MakeEgmRobot(seqno=seqno, tm_ms=4 * seqno, position=Q0)
+            for name in ("motorState", "mciState"):
+                message.ClearField(name)
+            d.robot.socket.sendto(message.SerializeToString(), d.robot.address)
+            d.loop.Step()
+            d.robot.Answer()
+        lines = [line for line in said if "no longer carry" in line]
+        assert lines == [
+            "warning: the robot's messages no longer carry motorState and mciState (from "
+            "seqno 6): the PC cannot see the motors going off or the program or EGM motion "
+            "stopping by them any more; only the following-error and frozen-feedback "
+            "checks stop the run then"], said
+    finally:
+        d.Close()

@@ -440,6 +440,9 @@ class EgmDrivenLoop:
         # A message counted yet (_RobotCycles), and the line on a header without tm.
         self._counted_any = False
         self._tm_absent_said = False
+        # The state fields (motorState, rapidExecState, mciState) the robot's messages
+        # have carried, until one of them is missing (said once, then not watched).
+        self._states_reported = None
         # Answers sent: the next one's header.seqno (ABB: one more per message sent).
         self._replies = 0
         # The last answer sent (BrakeWithoutDiagram brakes from it).
@@ -728,6 +731,8 @@ class EgmDrivenLoop:
                 self._transport.ForgetSequence()
                 continue
             self._pending = received
+            self._states_reported = [name for name in _STATE_FIELDS
+                                     if received.message.HasField(name)]
             self._counters_at_message = self._transport.CounterSnapshot()
             return ParseEgmRobot(received.message, check_finite=False)
 
@@ -964,6 +969,24 @@ class EgmDrivenLoop:
         self._anchor_cycles = self._arrival_anchor_cycles = self._robot_cycles
         self._cycle_fit.Restart()
 
+    def _CheckStatesStillReported(self, received: Received) -> None:
+        """Says once when a state field the robot's messages carried (motorState,
+        rapidExecState, mciState) is missing from one: the PC then no longer sees the
+        motors going off or the program stopping by it, mid-run, where a robot that
+        never sent it is said at the start (an independent robot side: nothing said)."""
+        message = received.message
+        missing = [name for name in self._states_reported if not message.HasField(name)]
+        if not missing:
+            return
+        self._states_reported = None
+        if self._say is not None:
+            listed = " and ".join(missing) if len(missing) < 3 else (
+                ", ".join(missing[:-1]) + f" and {missing[-1]}")
+            self._say(f"warning: the robot's messages no longer carry {listed} (from seqno "
+                      f"{received.seqno}): the PC cannot see the motors going off or "
+                      "the program or EGM motion stopping by them any more; only the "
+                      "following-error and frozen-feedback checks stop the run then")
+
     def _FreshTick(self, received: Received) -> tuple[int, EgmTick]:
         """The diagram's cycle a message is for, and its tick."""
         counts = self.counts
@@ -984,6 +1007,8 @@ class EgmDrivenLoop:
             self._SamplePeriod(received)
         if not self._start_judged:
             self._JudgeStartMotion(received)
+        if self._states_reported:
+            self._CheckStatesStillReported(received)
         advance = self._RobotCycles(received)
         if not self._cycle_said and self._cycle_fit.Known():
             self._cycle_said = True
@@ -1619,6 +1644,8 @@ class EgmDrivenLoop:
                       else None) for key, value in stats.items()}
 
 
+# The EgmRobot state fields a run watches (readiness._STATES' fields).
+_STATE_FIELDS = ("motorState", "rapidExecState", "mciState")
 _MOTORS_ON = egm_pb2.EgmMotorState.MOTORS_ON
 _MCI_RUNNING = egm_pb2.EgmMCIState.MCI_RUNNING
 _RAPID_RUNNING = egm_pb2.EgmRapidCtrlExecState.RAPID_RUNNING
