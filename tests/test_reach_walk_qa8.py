@@ -199,3 +199,34 @@ def test_a_sample_no_seed_reaches_says_there_is_no_continuous_solution(tmp_path,
     assert ("against the surface; no continuous joint solution from the previous point "
             "(the arm would have to flip its wrist/elbow here") in message, message
     assert "would have to reach" not in message
+
+
+def test_a_winding_that_fits_the_range_but_not_from_any_start_says_so():
+    # The shipped helix at 2.2 turns, its heading following the tangent: joint 6 winds
+    # 780° of its 800°, from a start the tool pose leaves at -17° plus whole turns. Said
+    # as "780° of its 800° range ... more than it can turn", a contradiction (a new
+    # user's hands): it fits only from a start in a 20° window that no whole turn of the
+    # start reaches.
+    import re
+
+    from drake_pathfollow.models import ShippedScenarioFile
+
+    scenario = LoadScenario(filename=ShippedScenarioFile("helix"))
+    scenario.path.generator_args = {**scenario.path.generator_args, "turns": 2.2}
+    scenario.path.speed = 0.02
+    scenario.controller.heading = "follow"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(start_pose.UnreachableError) as error:
+            PlanRun(scenario)
+    message = str(error.value)
+    found = re.search(r"goes from (-?\d+)° to (-?\d+)° \((\d+)° of its (\d+)° range\) from "
+                      r"its start angle (-?\d+)°: that fits only from a start between "
+                      r"(-?\d+)° and (-?\d+)°, and the start pose leaves joint 6 at "
+                      r"(-?\d+)° plus whole turns, none in there", message)
+    assert found, message
+    least, most, span, range_, first, a, b, start = map(int, found.groups())
+    assert span < range_ and first == start
+    # The window is the range less the span, where the start would have to be.
+    assert abs((b - a) - (range_ - span)) <= 2
+    assert not any(a <= first + 360 * k <= b for k in range(-3, 4))

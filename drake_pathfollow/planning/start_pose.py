@@ -677,8 +677,17 @@ class _Walk:
         turn = 2 * math.pi
         fits = [k * turn for k in range(math.ceil((low - least) / turn),
                                         math.floor((high - most) / turn) + 1)]
-        if not fits:
+        if not fits and most - least > high - low:
             return text + ": more than it can turn; split the path", None
+        if not fits:
+            # The span fits the range, but only from a start angle the tool's pose does
+            # not allow: "780° of its 800° range ... more than it can turn" read as a
+            # contradiction (a new user's hands).
+            a, b = low + (first - least), high - (most - first)
+            return (text + f": that fits only from a start between {np.degrees(a):.0f}° "
+                    f"and {np.degrees(b):.0f}°, and the start pose leaves joint "
+                    f"{last + 1} at {np.degrees(first):.0f}° plus whole turns, none in "
+                    "there; split the path"), None
         shift = min(fits, key=abs)
         return (text + f": started with joint {last + 1} near "
                 f"{np.degrees(first + shift):+.0f}° (initial_joints) it stays within its "
