@@ -262,3 +262,50 @@ def test_a_path_through_the_part_is_refused(tmp_path):
     with pytest.raises(ScenarioError, match="the path runs through the workpiece") as e:
         PlanRun(scenario, base_dir=base)
     assert "is the path for another part, X_WP off" in str(e.value)
+
+
+# --- the start itself on the tool's side (a new user's seventh round) ------------------
+
+def test_a_start_inside_the_part_is_refused_before_motion(tmp_path):
+    # start_offset [0, 0, -0.01] on the blade: the start lay inside the blade and the run
+    # went 30 mm through it, "path completed"; on the robot the move to the start would
+    # have driven the tool into the part.
+    scenario, base_dir = _Scenario(tmp_path, start_offset="[0.0, 0.0, -0.010]")
+    with pytest.raises(ScenarioError, match=r"start: the tool starts inside the workpiece "
+                                            r"blade at X_WP .*10\.0 mm from the path's "
+                                            r"start"):
+        _Plan(scenario, base_dir)
+
+
+def test_every_shipped_start_is_outside_its_part():
+    # (The IRB 1200 blade job starts 10 mm beside its path on a 1.7 % slope: 0.17 mm
+    # into the curved surface, a pad touching it, within START_INTO_MATERIAL.)
+    from drake_pathfollow.planning.tool_side_check import START_INTO_MATERIAL
+
+    assert START_INTO_MATERIAL >= 0.01 * 0.017 * 2
+    shipped = ModelsDirectory() / "scenarios"
+    for name in ShippedScenarioNames():
+        scenario = LoadScenario(filename=shipped / f"{name}.yaml")
+        said, _ = _Plan(scenario, shipped)
+        assert not [line for line in said if line.startswith("start: the start")], said
+
+
+def test_a_start_into_the_material_without_a_model_is_warned(tmp_path):
+    # A wall whose normals point -X (its material on +X), started 10 mm on +X of its
+    # first point: into the material, and no model to tell.
+    y = np.linspace(-0.04, 0.04, 17)
+    points = np.column_stack([np.full(len(y), 0.45), y, np.full(len(y), 0.3)])
+    normals = np.tile([-1.0, 0.0, 0.0], (len(y), 1))
+    SavePoints(tmp_path / "wall.csv", points, normals)
+    scenario, base_dir = _Scenario(
+        tmp_path, workpiece="none", start_offset="[0.010, 0.0, 0.0]",
+        path="{source: file, file: wall.csv, speed: 0.01}")
+    said, _ = _Plan(scenario, base_dir)
+    lines = [line for line in said if line.startswith("start: the start")]
+    assert len(lines) == 1 and "lies 10.0 mm into the material" in lines[0], said
+    # Beside the first point, on its tool's side: nothing said.
+    scenario, base_dir = _Scenario(
+        tmp_path, workpiece="none", start_offset="[-0.010, 0.0, 0.0]",
+        path="{source: file, file: wall.csv, speed: 0.01}")
+    said, _ = _Plan(scenario, base_dir)
+    assert not [line for line in said if line.startswith("start: the start")], said

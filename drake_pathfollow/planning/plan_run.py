@@ -30,7 +30,7 @@ from drake_pathfollow.planning.start_pose import (
     CheckPathReachable, HoldsWrist, JointWindingError, SolveStartPositions,
     WarnInitialJoints)
 from drake_pathfollow.planning.tool_side_check import (
-    CheckApproachAxis, CheckToolSide, WarnStartAlongPath)
+    CheckApproachAxis, CheckStartSide, CheckToolSide, WarnStartAlongPath)
 from drake_pathfollow.control.travel import TravelSettings
 from drake_pathfollow.station.profile import StationProfile, StationProfileOf
 from drake_pathfollow.systems.joint_move import MOVE_FRACTION, MoveTcpSpeed
@@ -196,8 +196,9 @@ def PlanRun(scenario: Scenario, path: DesiredPath | None = None, *,
                                       HomePositions(scenario.robot), *axes,
                                       travel=travel)
         start_source = f"path start + start_offset {list(scenario.start_offset)}"
-    WarnStartAlongPath(scenario, path, _ToolPosition(plant, frame_E, q_start),
-                       station.period, start_source)
+    p_start = _ToolPosition(plant, frame_E, q_start)
+    CheckStartSide(scenario, path, p_start, start_source)
+    WarnStartAlongPath(scenario, path, p_start, station.period, start_source)
     planner = control.speed_planner if control.curvature_speed_limit else "none"
     joint_limited = planner == "toppra" or (planner == "caps" and control.joint_speed_limit)
     wrist_held = HoldsWrist(travel)

@@ -278,6 +278,65 @@ def CheckToolSide(scenario, path: DesiredPath, travel=None) -> None:
         "path run through the part (a path for another part, or X_WP)?", stacklevel=3)
 
 
+# Samples of the straight line from the start to the path's start checked against the
+# workpiece (CheckStartSide), and how much of it next to the path is not (the tool
+# touches the surface there).
+_START_LINE_SAMPLES = 25
+# How far into the material (against the path's normal at its start, m) a start may lie
+# before it is refused (with a model) or warned of (without): a start on the surface is
+# one, and a normal's direction is only as good as the data's.
+START_INTO_MATERIAL = 1e-3
+
+
+def CheckStartSide(scenario, path: DesiredPath, p_start, source: str) -> None:
+    """The tool's start, and the straight line from it onto the path's start (where the
+    move to the start and the converging path take it), outside the workpiece: a start
+    inside the part is refused (ScenarioError), since on the robot the move to the start
+    drives the tool into it (a new user's hands: start_offset [0, 0, -0.01] on the blade
+    started 1 mm inside it and ran 30 mm through it, "path completed"). Without a model,
+    a start more than START_INTO_MATERIAL into the material by the path's normal at its
+    start is warned of. ``source`` says where the start comes from."""
+    p_start = np.asarray(p_start, dtype=float)
+    p0, _, _, normal = path.PointFrameFloats(0.0)
+    p0, normal = np.asarray(p0, dtype=float), np.asarray(normal, dtype=float)
+    offset = p_start - p0
+    where = f"tool at {_Format(p_start, 4)} m, {source}"
+    if scenario.workpiece == "none":
+        depth = -float(offset @ normal) / max(float(np.linalg.norm(normal)), 1e-12)
+        if depth > START_INTO_MATERIAL:
+            warnings.warn(
+                f"start: the start ({where}) lies {depth * 1e3:.1f} mm into the material "
+                f"at the path's start, against the path's normal {_Format(normal, 3)} "
+                "there (normals point out of the material): on the robot the move to the "
+                "start would push the tool into the part; start on the tool's side of the "
+                "surface", stacklevel=3)
+        return
+    vertices, triangles = WorkpieceMesh(scenario.workpiece)
+    X_WP = PoseFromConfig(scenario.X_WP)
+    length = float(np.linalg.norm(offset))
+    # From the start towards the path, short of the last TOOL_SIDE_CLEARANCE.
+    stop = max(0.0, 1.0 - TOOL_SIDE_CLEARANCE / length) if length > 0 else 0.0
+    fractions = np.linspace(0.0, stop, _START_LINE_SAMPLES)
+    # Raised START_INTO_MATERIAL out along the normal: a start on a curved surface
+    # beside the path is a fraction of a millimetre into it (the shipped IRB 1200 blade
+    # job, 10 mm beside on a 1.7 % slope: 0.17 mm), which a pad touching it is.
+    unit_normal = normal / max(float(np.linalg.norm(normal)), 1e-12)
+    points_W = p0 + np.outer(1.0 - fractions, offset) + START_INTO_MATERIAL * unit_normal
+    inside = PointsInsideMesh((points_W - X_WP.translation()) @ X_WP.rotation().matrix(),
+                              vertices, triangles)
+    if not np.any(inside):
+        return
+    what = ("the tool starts inside the workpiece" if inside[0] else
+            "the line from the start onto the path's start runs through the workpiece")
+    first = int(np.argmax(inside))
+    raise ScenarioError(
+        f"{ScenarioErrorPrefix(scenario)}start: {what} {scenario.workpiece} at X_WP ({where}; "
+        f"{length * 1e3:.1f} mm from the path's start, inside from "
+        f"{fractions[first] * length * 1e3:.1f} mm along that line): the move to the start "
+        "would drive the tool into the part; give start_offset on the tool's side of the "
+        f"surface, along the path's normal there ({_Format(normal, 3)}) or beside the path")
+
+
 def WarnStartAlongPath(scenario, path: DesiredPath, p_start, period: float,
                        source: str) -> float:
     """Warns when the start's foot point (StartFootPoint) lies more than
