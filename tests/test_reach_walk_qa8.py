@@ -230,3 +230,32 @@ def test_a_winding_that_fits_the_range_but_not_from_any_start_says_so():
     # The window is the range less the span, where the start would have to be.
     assert abs((b - a) - (range_ - span)) <= 2
     assert not any(a <= first + 360 * k <= b for k in range(-3, 4))
+
+
+def test_a_path_the_other_wrist_follows_is_walked_from_it(tmp_path):
+    # A 60° arc round a vertical cylinder on its robot-facing side: from the start
+    # solved nearest home, joint 4 heads for -161° (limit -160°) and the path was
+    # refused; the same tool pose with the wrist flipped follows it whole (a new user's
+    # hands, run from initial_joints to "path completed").
+    angle = np.radians(np.linspace(150.0, 210.0, 13))
+    radial = np.column_stack([np.cos(angle), np.sin(angle), np.zeros(len(angle))])
+    points = np.array([0.45, 0.0, 0.30]) + 0.05 * radial
+    SavePoints(tmp_path / "arc.csv", points, radial)
+    scenario = LoadScenario(data="workpiece: none\npath: {source: file, file: arc.csv, "
+                                 "speed: 0.02}\n")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        plan = PlanRun(scenario, base_dir=tmp_path)
+    said = [str(w.message) for w in caught if "wrist starts flipped" in str(w.message)]
+    assert len(said) == 1 and "from the other, joint 4 would have to reach" in said[0], [
+        str(w.message) for w in caught]
+    lower, upper = plan.plant.GetPositionLowerLimits(), plan.plant.GetPositionUpperLimits()
+    assert np.all(plan.q_along_path >= lower) and np.all(plan.q_along_path <= upper)
+    # The same tool pose as the start solved nearest home: the flip changes joints 4-6.
+    plant = plan.plant
+    context = plant.CreateDefaultContext()
+    frame_E = TcpFrame(plant)
+    plant.SetPositions(context, plan.q_start)
+    X_start = plant.CalcRelativeTransform(context, plant.world_frame(), frame_E)
+    np.testing.assert_allclose(X_start.translation(),
+                               plan.path.position(0.0) + scenario.start_offset, atol=1e-6)

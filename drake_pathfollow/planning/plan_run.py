@@ -28,7 +28,7 @@ from drake_pathfollow.scenario import (
 from drake_pathfollow.planning.scenario_path import MakeDesiredPath
 from drake_pathfollow.planning.start_pose import (
     CheckPathReachable, HoldsWrist, JointWindingError, SolveStartPositions,
-    WarnInitialJoints)
+    UnreachableError, WarnInitialJoints)
 from drake_pathfollow.planning.tool_side_check import (
     CheckApproachAxis, CheckStartSide, CheckToolSide, WarnStartAlongPath)
 from drake_pathfollow.control.travel import TravelSettings
@@ -335,20 +335,79 @@ def _WalkPath(plant, frame_E, path, q_start, axes, samples, travel,
     try:
         return q_start, CheckPathReachable(plant, frame_E, path, q_start, *axes,
                                            num_samples=samples, travel=travel)
-    except JointWindingError as e:
-        if not shift_last_joint or e.shift is None:
-            raise
-        shifted = np.array(q_start, dtype=float)
-        shifted[e.joint] += e.shift
-        q_along_path = CheckPathReachable(plant, frame_E, path, shifted, *axes,
-                                          num_samples=samples, travel=travel)
+    except UnreachableError as e:
+        error = e
+    if (not isinstance(error, JointWindingError) or not shift_last_joint
+            or error.shift is None):
+        return _WalkWithTheWristFlipped(plant, frame_E, path, q_start, axes, samples,
+                                        travel, error, shift_last_joint)
+    shifted = np.array(q_start, dtype=float)
+    shifted[error.joint] += error.shift
+    q_along_path = CheckPathReachable(plant, frame_E, path, shifted, *axes,
+                                      num_samples=samples, travel=travel)
+    warnings.warn(
+        f"start pose: joint {error.joint + 1} starts at "
+        f"{np.degrees(shifted[error.joint]):.0f}° rather than "
+        f"{np.degrees(q_start[error.joint]):.0f}° (the same tool pose, "
+        f"{error.shift / (2 * math.pi):+.0f} turn): the path winds it by "
+        f"{np.degrees(np.ptp(q_along_path[:, error.joint])):.0f}°, which from the nearer "
+        "start would pass its limit", stacklevel=3)
+    return shifted, q_along_path
+
+
+def _FlippedWrists(plant, q) -> list[np.ndarray]:
+    """``q`` with the wrist flipped (joint 4 ± π, joint 5 negated, joint 6 ∓ π: the same
+    flange pose on a spherical wrist), each within the joint limits, nearest first."""
+    lower, upper = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    flipped = []
+    for d4 in (math.pi, -math.pi):
+        for d6 in (-math.pi, math.pi):
+            other = np.array(q, dtype=float)
+            other[3] += d4
+            other[4] = -other[4]
+            other[5] += d6
+            if np.all(other >= lower) and np.all(other <= upper):
+                flipped.append(other)
+    return sorted(flipped, key=lambda other: float(np.sum(np.abs(other - q))))
+
+
+def _WalkWithTheWristFlipped(plant, frame_E, path, q_start, axes, samples, travel, error,
+                             shift_last_joint: bool):
+    """_WalkPath's answer from the start with its wrist flipped, the same tool pose,
+    when the walk from ``q_start`` ran into ``error`` (a joint's limit): said in a
+    warning; ``error`` again (with the flip named as tried) when no flip walks either.
+    The start pose is solved nearest the home pose, and on a path round a part its wrist
+    can head for a limit the other wrist never nears (a new user's hands: a 60° arc
+    round a cylinder refused, "joint 4 would have to reach -161°", and run to "path
+    completed" from the flipped wrist given as initial_joints)."""
+    if not shift_last_joint or plant.num_positions() != 6:
+        raise error
+    context = plant.CreateDefaultContext()
+    plant.SetPositions(context, q_start)
+    X_WE = plant.CalcRelativeTransform(context, plant.world_frame(), frame_E)
+    for flipped in _FlippedWrists(plant, q_start):
+        plant.SetPositions(context, flipped)
+        X_flipped = plant.CalcRelativeTransform(context, plant.world_frame(), frame_E)
+        if not X_WE.IsNearlyEqualTo(X_flipped, 1e-9):
+            continue  # not a spherical wrist
+        try:
+            q_along_path = CheckPathReachable(plant, frame_E, path, flipped, *axes,
+                                              num_samples=samples, travel=travel)
+        except UnreachableError:
+            continue
+        why = str(error).split("; along the path")[0]
+        why = why[why.find("joint"):] if "joint" in why else why
+        angles = ", ".join
         warnings.warn(
-            f"start pose: joint {e.joint + 1} starts at {np.degrees(shifted[e.joint]):.0f}° "
-            f"rather than {np.degrees(q_start[e.joint]):.0f}° (the same tool pose, "
-            f"{e.shift / (2 * math.pi):+.0f} turn): the path winds it by "
-            f"{np.degrees(np.ptp(q_along_path[:, e.joint])):.0f}°, which from the nearer "
-            "start would pass its limit", stacklevel=3)
-        return shifted, q_along_path
+            "start pose: the wrist starts flipped (joints 4, 5, 6 at "
+            f"{angles(f'{np.degrees(x):.0f}°' for x in flipped[3:])} rather than "
+            f"{angles(f'{np.degrees(x):.0f}°' for x in q_start[3:])}, the same tool pose): "
+            f"from the other, {why}", stacklevel=4)
+        return flipped, q_along_path
+    if type(error) is UnreachableError:
+        raise UnreachableError(f"{error} (nor does the start with the wrist flipped, the "
+                               "same tool pose, follow the path)") from None
+    raise error
 
 
 # ω·τ (the tool's turn rate in a bend at the planned speed times the station's time
