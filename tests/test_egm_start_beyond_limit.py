@@ -163,6 +163,26 @@ def test_a_first_reading_its_own_planned_position_disagrees_with_is_refused(unit
         assert "joint 1" in text and "10 deg apart" in text and "radians" not in text, text
 
 
+def test_a_first_reading_a_fraction_of_a_degree_off_its_planned_position_is_refused():
+    # 0.8 deg on joint 2, inside the 1 deg once allowed: the first answer sent the arm
+    # to the reading, 0.8 deg in a few cycles at up to 19.7 deg/s (an independent robot
+    # side). Beyond START_PLANNED_TOLERANCE (0.25 deg) it is refused before any answer.
+    arm = np.rad2deg(Q0)
+    reading = arm + np.array([0.0, -0.8, 0.0, 0.0, 0.0, 0.0])
+    handle, simulator = EgmStationOnARamp(np.zeros(6))
+    refused, answered = _RefusedOrAnswered(handle, simulator, [
+        _WithPlanned(seqno, reading, arm) for seqno in range(SESSION_START_RUN)])
+    assert not answered and refused is not None
+    text = str(refused)
+    assert "joint 2" in text and "0.8 deg apart, more than the 0.25 deg" in text, text
+    # 0.2 deg (an arm still settling at the start) is answered.
+    handle, simulator = EgmStationOnARamp(np.zeros(6))
+    refused, answered = _RefusedOrAnswered(handle, simulator, [
+        _WithPlanned(seqno, arm + [0.0, 0.2, 0.0, 0.0, 0.0, 0.0], arm)
+        for seqno in range(SESSION_START_RUN)])
+    assert refused is None
+
+
 @pytest.mark.parametrize("planned", ["agrees", "absent", "zeros"])
 def test_a_first_reading_its_planned_position_does_not_contradict_is_answered(planned):
     # At rest the planned joints are the reading within the servo's error; a sender that

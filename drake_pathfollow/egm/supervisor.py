@@ -127,6 +127,13 @@ NEW_SESSION_TOLERANCE = math.radians(0.25)
 # is not where the arm stands (an independent robot side: a first reading of a
 # restarted session 10 deg off on joint 1 was gone to, at 108 deg/s).
 PLANNED_READING_TOLERANCE = math.radians(1.0)
+# ... and for the session's very first reading, which the first answer commands at zero
+# speed: the controller then moves its reference from its planned joints to the reading,
+# the arm by the difference in a few cycles (an independent robot side: 0.8 deg on joint
+# 2, 19.7 deg/s, inside the 1 deg). The bound of a restarted session's first reading
+# (NEW_SESSION_TOLERANCE); an arm still settling as the session starts (2 deg/s, a few
+# cycles of lag: 0.1 deg) stays inside it.
+START_PLANNED_TOLERANCE = NEW_SESSION_TOLERANCE
 # A joint's reading that stays bit-identical while its command has moved on by more than
 # this (rad), for this long (s), is frozen: a robot following with any lag ABB's
 # controllers have (10-20 ms, some 150 ms with a low-pass filter) has moved by then, and

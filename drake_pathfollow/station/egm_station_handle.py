@@ -11,7 +11,7 @@ from drake_pathfollow.egm.driven_loop import (
     DescribeMalformedDrops, EgmDrivenLoop, GarbageCollectorPaused, RunAborted,
     RunInterrupted, SetRealtimePriority)
 from drake_pathfollow.egm.supervisor import (
-    PLANNED_READING_TOLERANCE, SupervisorReason, SupervisorState)
+    START_PLANNED_TOLERANCE, SupervisorReason, SupervisorState)
 from drake_pathfollow.station.egm_station import SetEgmStationInitialPositions
 from drake_pathfollow.models import RobotLimits
 from drake_pathfollow.scenario import EgmStation
@@ -423,14 +423,14 @@ class EgmStationHandle(StationHandle):
 def StartDisagreement(q, planned) -> str | None:
     """Why the first message's reading ``q`` cannot be where the arm stands, its own
     ``planned`` joints (rad; None: not sent) saying otherwise by more than
-    PLANNED_READING_TOLERANCE on a joint; None when they agree. The first answer would
+    START_PLANNED_TOLERANCE on a joint; None when they agree. The first answer would
     send the arm to the reading (an independent robot side: feedback in radians, the
     arm at 30 deg on joint 5 was sent to 0.52 deg and slewed there at 226 deg/s)."""
     if planned is None:
         return None
     off = np.abs(np.asarray(q, dtype=float) - planned)
     i = int(np.argmax(off))
-    if not off[i] > PLANNED_READING_TOLERANCE:
+    if not off[i] > START_PLANNED_TOLERANCE:
         return None
     read, meant = np.rad2deg(q[i]), np.rad2deg(planned[i])
     # Feedback written in radians reads, as degrees, as the planned angles in radians.
@@ -442,9 +442,9 @@ def StartDisagreement(q, planned) -> str | None:
     return (f"the robot's first message disagrees with itself on joint {i + 1}: its "
             f"reading (feedBack.joints) is {read:.4g} deg and its planned position "
             f"(planned.joints) {meant:.4g} deg, {np.rad2deg(off[i]):.3g} deg apart, more "
-            f"than the {np.rad2deg(PLANNED_READING_TOLERANCE):g} deg of an arm at rest: "
+            f"than the {np.rad2deg(START_PLANNED_TOLERANCE):g} deg of an arm at rest: "
             f"{hint} (nothing was sent to the robot: the first answer would have sent "
-            "the arm to the reading)")
+            "the arm to the reading, moving it by the difference)")
 
 
 def LoopMetrics(loop) -> dict:
