@@ -294,3 +294,21 @@ def test_a_densely_sampled_curve_is_not_said_to_round_a_corner():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         DesiredPath.from_points(circle, SPEED)
+
+
+def test_a_closed_paths_last_normal_unlike_its_first_is_said():
+    # A closed circle, normals +Z but the last row's tilted 30°: replaced by the first's
+    # silently before (a new user's hands).
+    angle = np.linspace(0.0, 2 * np.pi, 37)
+    circle = np.column_stack([0.03 * np.cos(angle), 0.03 * np.sin(angle), 0 * angle])
+    normals = np.tile([0.0, 0.0, 1.0], (len(angle), 1))
+    normals[-1] = [0.5, 0.0, np.sqrt(0.75)]
+    with pytest.warns(UserWarning, match=r"normals: the path is closed \(index 36 is "
+                                         r"index 0 again\), but its normal there is 30°"):
+        path = DesiredPath.from_points(circle, SPEED, normals=normals)
+    assert path.closed
+    # Within SEAM_NORMAL_DEGREES: nothing said.
+    normals[-1] = [np.sin(np.radians(5)), 0.0, np.cos(np.radians(5))]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        DesiredPath.from_points(circle, SPEED, normals=normals)

@@ -187,7 +187,9 @@ class DesiredPath:
             unit_normals = normals / np.linalg.norm(normals, axis=1)[:, None]
             if closed:
                 # One point, one normal: the first's (a scan repeating its first sample
-                # repeats its normal too).
+                # repeats its normal too). One that differs is said: the data disagree
+                # with themselves at the seam (a new user's hands: replaced silently).
+                validation.WarnSeamNormal(unit_normals, kept_indices)
                 unit_normals[-1] = unit_normals[0]
             normal_spline = CubicSpline(control_sbar, unit_normals, bc_type=boundary,
                                         axis=0)

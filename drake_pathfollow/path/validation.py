@@ -566,6 +566,27 @@ def ValidateNormals(normals, tangents, indices=None):
     _CheckNoFlip(unit, indices)
 
 
+# The angle (degrees) between a closed path's first and last normals above which the
+# last is said as it is replaced by the first's: a scan's repeated sample repeats its
+# normal to within its noise, a few degrees.
+SEAM_NORMAL_DEGREES = 10.0
+
+
+def WarnSeamNormal(unit_normals, indices=None) -> None:
+    """Warns (warnings.warn) when a closed path's last unit normal (its seam's point
+    again) is more than SEAM_NORMAL_DEGREES from its first, which replaces it."""
+    if indices is None:
+        indices = np.arange(len(unit_normals))
+    cosine = float(np.clip(unit_normals[0] @ unit_normals[-1], -1.0, 1.0))
+    angle = math.degrees(math.acos(cosine))
+    if angle > SEAM_NORMAL_DEGREES:
+        warnings.warn(
+            f"{MessagePrefix()}normals: the path is closed ({NameRows([indices[-1]])} is "
+            f"{NameRows([indices[0]])} again), but its normal there is {angle:.0f}° from "
+            f"the first's; the first's is used for both (the seam is one point)",
+            stacklevel=4)
+
+
 def CheckGivenNormals(normals, indices=None) -> None:
     """ValidateNormals's checks that need no path: each normal has a length and turns
     from the one before it by at most NORMAL_MAXIMUM_TURN_DEGREES. For normals as
