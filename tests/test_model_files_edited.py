@@ -53,3 +53,22 @@ def test_a_broken_workpiece_mesh_is_named_not_a_traceback(EditedModels, content)
     with pytest.raises(ModelFileBroken, match=rf"{re.escape(str(obj))}: the workpiece's mesh cannot be "
                                               "read"):
         WorkpieceMesh("blade")
+
+
+def test_a_workpiece_mesh_in_millimetres_is_named_as_such(EditedModels):
+    # Read as metres, the blade spans ~120 m: the path was refused as running "through
+    # the workpiece", its units never named (a new user's hands).
+    from drake_pathfollow.models import ModelFileBroken
+    from drake_pathfollow.planning.tool_side_check import WorkpieceMesh
+
+    obj = EditedModels / "workpieces" / "blade.obj"
+    lines = []
+    for line in obj.read_text().splitlines():
+        if line.startswith("v "):
+            x, y, z = (1000 * float(v) for v in line.split()[1:4])
+            line = f"v {x!r} {y!r} {z!r}"
+        lines.append(line)
+    obj.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ModelFileBroken, match=r"spans \d+(\.\d+)? m, more than the 10 m a "
+                                              r"cell does: is it in millimetres\? \(in mm"):
+        WorkpieceMesh("blade")

@@ -23,6 +23,7 @@ from drake_pathfollow.control.travel import DesiredApproachAxisInPlaneOnFloats
 from drake_pathfollow.models import (
     ROBOT_FLANGE_FRAME, WORKPIECE_MODELS, ModelFile, ModelFileBroken)
 from drake_pathfollow.path import DesiredPath
+from drake_pathfollow.path.points_io import MAXIMUM_COORDINATE
 from drake_pathfollow.path.projection import StartFootPoint
 from drake_pathfollow.scenario import PoseFromConfig, ScenarioError, ScenarioErrorPrefix
 
@@ -135,6 +136,16 @@ def WorkpieceMesh(workpiece: str) -> tuple[np.ndarray, np.ndarray]:
     vertices = np.array(surface.vertices(), dtype=float).reshape(-1, 3)
     triangles = np.array([[t.vertex(i) for i in range(3)] for t in surface.triangles()],
                          dtype=np.int64).reshape(-1, 3)
+    span = float(np.max(np.ptp(vertices, axis=0))) if len(vertices) else 0.0
+    if span > MAXIMUM_COORDINATE:
+        # A mesh exported in mm is read as metres, a thousand times the part: the path
+        # was then refused as running "through the workpiece", units unnamed (a new
+        # user's hands).
+        in_mm = (f" (in mm: {span / 1000:g} m, an SDF <scale> of 0.001 takes it there)"
+                 if span / 1000 <= MAXIMUM_COORDINATE else "")
+        raise ModelFileBroken(
+            f"{obj_file}: the workpiece's mesh spans {span:g} m, more than the "
+            f"{MAXIMUM_COORDINATE:g} m a cell does: is it in millimetres?{in_mm}")
     # Shared by every caller (cached): read-only.
     vertices.setflags(write=False)
     triangles.setflags(write=False)
