@@ -10,6 +10,7 @@ frame is the controller's TCP frame E.
 """
 
 import dataclasses
+import math
 import pathlib
 
 import numpy as np
@@ -230,6 +231,7 @@ def AddRobotAndTool(
     AddDrakePathfollowPackage(parser)
     (robot_instance,) = _AddModel(parser, ROBOT_MODELS[robot])
     (tool_instance,) = _AddModel(parser, TOOL_MODELS[tool])
+    _CheckArmJoints(plant, robot_instance, ModelFile(ROBOT_MODELS[robot]))
     for url, instance, frame, role in (
             (ROBOT_MODELS[robot], robot_instance, ROBOT_BASE_FRAME, "the base welded to "
              "the world"),
@@ -251,6 +253,28 @@ def AddRobotAndTool(
         plant.GetFrameByName(TOOL_MOUNT_FRAME[tool], tool_instance),
         RigidTransform())
     return robot_instance, tool_instance
+
+
+def _CheckArmJoints(plant: MultibodyPlant, instance: ModelInstanceIndex, model) -> None:
+    """ModelFileBroken naming ``model`` (its file) and the joint when one of the arm's
+    ROBOT_JOINT_NAMES is missing, not revolute (made fixed) or without finite position
+    and velocity limits: a URDF edited so ran into a Drake assertion deep in the start
+    pose's solve, or "limits.position_lower[0] is not finite" (a new user's hands)."""
+    for number, name in enumerate(ROBOT_JOINT_NAMES, start=1):
+        if not plant.HasJointNamed(name, instance):
+            raise ModelFileBroken(f"{model}: no joint named '{name}' (joint {number} of "
+                                  "the arm's six)")
+        joint = plant.GetJointByName(name, instance)
+        if joint.num_positions() != 1 or joint.type_name() != "revolute":
+            raise ModelFileBroken(f"{model}: joint '{name}' is a {joint.type_name()} joint, not "
+                                  "revolute: the arm here has six revolute joints")
+        limits = (joint.position_lower_limits()[0], joint.position_upper_limits()[0],
+                  joint.velocity_upper_limits()[0])
+        if not all(math.isfinite(x) for x in limits):
+            raise ModelFileBroken(
+                f"{model}: joint '{name}' has no finite position or velocity limits "
+                f"(<limit lower upper velocity>: {', '.join(f'{x:g}' for x in limits)}): "
+                "the run plans within them")
 
 
 def _AddModel(parser: Parser, url: str) -> list[ModelInstanceIndex]:

@@ -72,3 +72,29 @@ def test_a_workpiece_mesh_in_millimetres_is_named_as_such(EditedModels):
     with pytest.raises(ModelFileBroken, match=r"spans \d+(\.\d+)? m, more than the 10 m a "
                                               r"cell does: is it in millimetres\? \(in mm"):
         WorkpieceMesh("blade")
+
+
+@pytest.mark.parametrize("edit, named", [
+    ("fixed", "joint 'joint_6' is a weld joint, not revolute"),
+    ("no_limits", "joint 'joint_1' has no finite position or velocity limits")])
+def test_an_arm_model_edited_out_of_six_limited_joints_is_named(EditedModels, edit, named):
+    # A URDF with joint 6 made fixed ran into a Drake assertion in the start pose's
+    # solve; one with joint 1's limits removed said "limits.position_lower[0] is not
+    # finite (-inf)", no file, no joint (a new user's hands).
+    from pydrake.multibody.plant import MultibodyPlant
+
+    from drake_pathfollow.models import AddRobotAndTool, ModelFileBroken
+
+    urdf = EditedModels / "abb_irb120" / "irb120.urdf"
+    text = urdf.read_text()
+    if edit == "fixed":
+        text = text.replace('<joint name="joint_6" type="revolute">',
+                            '<joint name="joint_6" type="fixed">')
+    else:
+        start = text.index('<joint name="joint_1" type="revolute">')
+        limit = text.index("<limit ", start)
+        end = text.index("/>", limit) + 2
+        text = text[:limit] + text[end:]
+    urdf.write_text(text)
+    with pytest.raises(ModelFileBroken, match=rf"{re.escape(str(urdf))}: {re.escape(named)}"):
+        AddRobotAndTool(MultibodyPlant(0.0))
