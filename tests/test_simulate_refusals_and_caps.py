@@ -255,3 +255,29 @@ def test_the_ramp_and_stop_said_are_of_the_asked_speed():
     assert ramp == pytest.approx(max(1.5 / c.max_acceleration, (6.0 / c.max_jerk) ** 0.5))
     assert f"reaching 1 m/s and stopping again takes {ramp:.4g} m of path" in planned.cap, (
         planned.cap)
+
+
+def test_the_speed_drops_are_in_metrics_as_numbers_too():
+    # metrics.json had only sentences with mm and mm/s in them (a new user's hands): each
+    # drop is also there in SI numbers, the same stretch as its sentence.
+    import re
+
+    from drake_pathfollow.diagram import BuildPathFollowingDiagram
+    from drake_pathfollow.models import ShippedScenarioFile
+    from drake_pathfollow.runs.speed_report import PlanSpeed
+    from drake_pathfollow.scenario import LoadScenario
+
+    scenario = LoadScenario(filename=ShippedScenarioFile("vertical_stretch"))
+    scenario.path.speed = 0.05
+    built = BuildPathFollowingDiagram(scenario, check_reachable=False)
+    planned = PlanSpeed(built, scenario)
+    assert planned.drops and len(planned.drops) == len(planned.drop_stretches)
+    for sentence, stretch in zip(planned.drops, planned.drop_stretches):
+        low, start, end, at = map(float, re.match(
+            r"speed ([\d.]+) mm/s \(asked [\d.]+\) from ([\d.]+) to ([\d.]+) mm of path, "
+            r"lowest at ([\d.]+) mm", sentence).groups())
+        assert stretch["lowest_mps"] * 1e3 == pytest.approx(low, abs=0.05)
+        assert stretch["from_m"] * 1e3 == pytest.approx(start, abs=0.05)
+        assert stretch["to_m"] * 1e3 == pytest.approx(end, abs=0.05)
+        assert stretch["lowest_at_m"] * 1e3 == pytest.approx(at, abs=0.05)
+        assert stretch["asked_mps"] == 0.05 and stretch["cause"] in sentence

@@ -381,6 +381,7 @@ def _RunMetrics(built, scenario, context, log, error, station_metrics, planned):
         metrics["speed_cap"] = planned.cap
         metrics["speed_fastest_constant_mps"] = planned.fastest_constant
         metrics["speed_drops"] = list(planned.drops)
+        metrics["speed_drop_stretches"] = [dict(d) for d in planned.drop_stretches]
         # A run stopped on request (RunInterrupted: a signal) says so.
         metrics["interrupted"] = bool(getattr(error, "interrupted", False))
     return metrics, tracked

@@ -40,8 +40,18 @@ class PlannedSpeed:
     # (SpeedDrop.Describe: where, how low, which joint).
     fastest_constant: float | None = None
     drops: tuple[str, ...] = ()
+    # The same stretches as numbers, SI (from_m, to_m, lowest_at_m, lowest_mps,
+    # asked_mps, cause): a script reads these, not the sentences.
+    drop_stretches: tuple[dict, ...] = ()
     # How long the replayed command takes to the path end, ramps and limits included, s.
     duration: float | None = None
+
+
+def _DropStretch(drop) -> dict:
+    """A SpeedDrop as metrics.json's numbers (SI), for scripts (a new user's hands:
+    the sentences with mm and mm/s in them were all metrics.json had)."""
+    return {"from_m": drop.s_start, "to_m": drop.s_end, "lowest_at_m": drop.s_at_minimum,
+            "lowest_mps": drop.v_minimum, "asked_mps": drop.asked, "cause": drop.cause}
 
 
 def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
@@ -82,8 +92,9 @@ def PlanSpeed(built: PathFollowingDiagram, scenario: Scenario) -> PlannedSpeed:
     peak, bound, at, duration = Replay(max(built.plan.period, duration / _PREVIEW_STEPS),
                                        span)
     known = dict(fastest_constant=limit.fastest_constant_speed,
-                 drops=tuple(drop.Describe() for drop in limit.drops)) if isinstance(
-                     limit, PathSpeedLimit) else {}
+                 drops=tuple(drop.Describe() for drop in limit.drops),
+                 drop_stretches=tuple(_DropStretch(drop) for drop in limit.drops)
+                 ) if isinstance(limit, PathSpeedLimit) else {}
     known["duration"] = duration
     if bound in (None, "asked") or peak >= (1 - 1e-3) * v:
         return PlannedSpeed(asked=v, peak=min(max(peak, 0.0), v), cap=None, **known)
