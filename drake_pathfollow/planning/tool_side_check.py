@@ -199,6 +199,15 @@ def PointsInsideMesh(points, vertices, triangles) -> np.ndarray:
     return votes * 2 > len(RAY_DIRECTIONS)
 
 
+def InsideWorkpiece(scenario, points_W) -> np.ndarray:
+    """Whether each point (k, 3) in W lies inside the scenario's workpiece mesh posed by
+    X_WP, (k,) bool. (The points go to P: the mesh stays where it was read.)"""
+    vertices, triangles = WorkpieceMesh(scenario.workpiece)
+    X_WP = PoseFromConfig(scenario.X_WP)
+    return PointsInsideMesh((np.asarray(points_W, dtype=float) - X_WP.translation())
+                            @ X_WP.rotation().matrix(), vertices, triangles)
+
+
 def CheckToolSide(scenario, path: DesiredPath, travel=None) -> None:
     """The tool on the outer side of the surface along the path (QA6_cell 1).
 
@@ -229,14 +238,8 @@ def CheckToolSide(scenario, path: DesiredPath, travel=None) -> None:
                 "out of it, as CAD and scanners export them (a part worked from below is "
                 "fine; workpiece none: no model to check the side against)", stacklevel=3)
         return
-    vertices, triangles = WorkpieceMesh(scenario.workpiece)
-    X_WP = PoseFromConfig(scenario.X_WP)
-    R_WP = X_WP.rotation().matrix()
-
     def Inside(points_W):
-        # The points in P: the mesh stays where it was read.
-        return PointsInsideMesh((points_W - X_WP.translation()) @ R_WP, vertices,
-                                triangles)
+        return InsideWorkpiece(scenario, points_W)
 
     p_W = path.position(sbar)
     tool_side = Inside(p_W - TOOL_SIDE_CLEARANCE * b_W)
@@ -322,8 +325,6 @@ def CheckStartSide(scenario, path: DesiredPath, p_start, source: str) -> None:
                 "start would push the tool into the part; start on the tool's side of the "
                 "surface", stacklevel=3)
         return
-    vertices, triangles = WorkpieceMesh(scenario.workpiece)
-    X_WP = PoseFromConfig(scenario.X_WP)
     length = float(np.linalg.norm(offset))
     # From the start towards the path, short of the last TOOL_SIDE_CLEARANCE.
     stop = max(0.0, 1.0 - TOOL_SIDE_CLEARANCE / length) if length > 0 else 0.0
@@ -333,8 +334,7 @@ def CheckStartSide(scenario, path: DesiredPath, p_start, source: str) -> None:
     # job, 10 mm beside on a 1.7 % slope: 0.17 mm), which a pad touching it is.
     unit_normal = normal / max(float(np.linalg.norm(normal)), 1e-12)
     points_W = p0 + np.outer(1.0 - fractions, offset) + START_INTO_MATERIAL * unit_normal
-    inside = PointsInsideMesh((points_W - X_WP.translation()) @ X_WP.rotation().matrix(),
-                              vertices, triangles)
+    inside = InsideWorkpiece(scenario, points_W)
     if not np.any(inside):
         return
     what = ("the tool starts inside the workpiece" if inside[0] else
