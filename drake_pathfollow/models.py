@@ -45,6 +45,11 @@ ROBOT_JOINT_NAMES = tuple(f"joint_{i}" for i in range(1, 7))
 # Frame of each tool model that is welded to tool0, and its TCP frame E.
 TOOL_MOUNT_FRAME = {"sanding_tool": "sanding_tool"}
 TCP_FRAME_NAME = "tcp"
+# A scenario's tool or workpiece is a shipped model's name, or a path to the user's own
+# SDFormat file (OwnModelFile): a tool whose first link is the face welded to tool0 and
+# that has a frame named TCP_FRAME_NAME; a workpiece whose first link is the frame P,
+# with a collision mesh.
+OWN_MODEL_SUFFIX = ".sdf"
 
 # Start configurations away from the wrist singularity (J5 = 0 aligns J4 and J6).
 _HOME_POSITIONS_DEG = {
@@ -184,9 +189,13 @@ def CheckModelFiles(robot: str, tool: str, workpiece: str = "none") -> None:
     """Raises ModelFileMissing naming the first file the robot, tool and workpiece
     ("none": no model) need that is missing: each model file, and every mesh or other
     file it names."""
-    urls = [ROBOT_MODELS[robot], TOOL_MODELS[tool]]
-    if workpiece in WORKPIECE_MODELS:
-        urls.append(WORKPIECE_MODELS[workpiece])
+    urls = [ROBOT_MODELS[robot]]
+    for kind, name, known in (("tool", tool, TOOL_MODELS),
+                              ("workpiece", workpiece, WORKPIECE_MODELS)):
+        if IsOwnModel(name):
+            _CheckOwnModelFiles(kind, pathlib.Path(name).expanduser())
+        elif name in known:
+            urls.append(known[name])
     for url in urls:
         _CheckModelAndNamedFiles(url)
 
@@ -210,8 +219,83 @@ def AddModelFile(parser: Parser, url: str) -> list[ModelInstanceIndex]:
 
 
 def _CheckName(kind: str, name: str, known: dict) -> None:
-    if name not in known:
-        raise ValueError(f"{kind} '{name}' is not one of {tuple(known)}")
+    if name not in known and not (kind in ("tool", "workpiece") and IsOwnModel(name)):
+        raise ValueError(f"{kind} '{name}' is not one of {tuple(known)}, nor a path to "
+                         f"an {OWN_MODEL_SUFFIX} file")
+
+
+def IsOwnModel(name: str) -> bool:
+    """Whether a scenario's tool or workpiece ``name`` is a path to the user's own
+    SDFormat file rather than a shipped model's name."""
+    return str(name).lower().endswith(OWN_MODEL_SUFFIX)
+
+
+def ToolModelFile(tool: str) -> pathlib.Path:
+    """The SDFormat file of a tool: a shipped one's (TOOL_MODELS), or the user's own."""
+    if IsOwnModel(tool):
+        return pathlib.Path(tool).expanduser()
+    _CheckName("tool", tool, TOOL_MODELS)
+    return ModelFile(TOOL_MODELS[tool])
+
+
+def WorkpieceModelFile(workpiece: str) -> pathlib.Path:
+    """The SDFormat file of a workpiece: a shipped one's (WORKPIECE_MODELS), or the
+    user's own."""
+    if IsOwnModel(workpiece):
+        return pathlib.Path(workpiece).expanduser()
+    _CheckName("workpiece", workpiece, WORKPIECE_MODELS)
+    return ModelFile(WORKPIECE_MODELS[workpiece])
+
+
+def FirstLinkName(sdf_file: pathlib.Path) -> str:
+    """The name of the first link of the model in ``sdf_file`` (an own tool's mounting
+    face, an own workpiece's frame P); ModelFileBroken when it has none."""
+    from xml.etree import ElementTree
+
+    try:
+        link = ElementTree.parse(sdf_file).getroot().find(".//model/link")
+    except ElementTree.ParseError as e:
+        raise ModelFileBroken(f"{sdf_file}: not an SDFormat (XML) file: {e}") from None
+    if link is None or not link.get("name"):
+        raise ModelFileBroken(f"{sdf_file}: no <model> with a <link> in it")
+    return link.get("name")
+
+
+def ToolMountFrame(tool: str) -> str:
+    """The frame of a tool's model welded to the robot's flange (tool0)."""
+    return FirstLinkName(ToolModelFile(tool)) if IsOwnModel(tool) else TOOL_MOUNT_FRAME[tool]
+
+
+def AddModelOf(parser: Parser, kind: str, name: str) -> list[ModelInstanceIndex]:
+    """Parses the shipped model ``name`` (AddModelFile's checks), or the user's own
+    SDFormat file, into ``parser``'s plant; Drake's refusal of a file it cannot read is
+    ModelFileBroken naming the file."""
+    if not IsOwnModel(name):
+        known = {"robot": ROBOT_MODELS, "tool": TOOL_MODELS,
+                 "workpiece": WORKPIECE_MODELS}[kind]
+        _CheckName(kind, name, known)
+        return _AddModel(parser, known[name])
+    model = pathlib.Path(name).expanduser()
+    _CheckOwnModelFiles(kind, model)
+    try:
+        return parser.AddModels(file_name=str(model))
+    except RuntimeError as e:
+        raise ModelFileBroken(f"{model}: Drake cannot read this model: "
+                              f"{str(e).strip().splitlines()[0][:300]}") from None
+
+
+def _CheckOwnModelFiles(kind: str, model: pathlib.Path) -> None:
+    """ValueError naming a user's own model file that is missing, or a file it names
+    beside it (a mesh) that is."""
+    if not model.is_file():
+        raise ValueError(f"{kind} {model}: no such file (an own {kind} is an SDFormat "
+                         "file: its path absolute, or relative to the scenario file)")
+    for named in _NamedFiles(model):
+        if named.startswith("package://"):
+            ModelFile(named)
+        elif "://" not in named and not (model.parent / named).is_file():
+            raise ValueError(f"{model.parent / named}: no such file (named by the {kind} "
+                             f"model {model})")
 
 
 def AddRobotAndTool(
@@ -230,27 +314,33 @@ def AddRobotAndTool(
     parser = Parser(plant)
     AddDrakePathfollowPackage(parser)
     (robot_instance,) = _AddModel(parser, ROBOT_MODELS[robot])
-    (tool_instance,) = _AddModel(parser, TOOL_MODELS[tool])
-    _CheckArmJoints(plant, robot_instance, ModelFile(ROBOT_MODELS[robot]))
-    for url, instance, frame, role in (
-            (ROBOT_MODELS[robot], robot_instance, ROBOT_BASE_FRAME, "the base welded to "
-             "the world"),
-            (ROBOT_MODELS[robot], robot_instance, ROBOT_FLANGE_FRAME, "the flange the "
-             "tool is welded to"),
-            (TOOL_MODELS[tool], tool_instance, TOOL_MOUNT_FRAME[tool], "where the tool "
-             "is welded to the flange"),
-            (TOOL_MODELS[tool], tool_instance, TCP_FRAME_NAME, "the TCP")):
+    tool_instances = AddModelOf(parser, "tool", tool)
+    if len(tool_instances) != 1:
+        raise ModelFileBroken(f"{ToolModelFile(tool)}: {len(tool_instances)} models in "
+                              "it; a tool's file holds one")
+    (tool_instance,) = tool_instances
+    robot_file = ModelFile(ROBOT_MODELS[robot])
+    _CheckArmJoints(plant, robot_instance, robot_file)
+    mount = ToolMountFrame(tool)
+    fix = ("add it" if IsOwnModel(tool) else
+           "the file was edited? restore it, or reinstall drake_pathfollow")
+    for model, instance, frame, role in (
+            (robot_file, robot_instance, ROBOT_BASE_FRAME, "the base welded to the world"),
+            (robot_file, robot_instance, ROBOT_FLANGE_FRAME, "the flange the tool is "
+             "welded to"),
+            (ToolModelFile(tool), tool_instance, mount, "where the tool is welded to the "
+             "flange"),
+            (ToolModelFile(tool), tool_instance, TCP_FRAME_NAME, "the TCP")):
         if not plant.HasFrameNamed(frame, instance):
             raise ModelFileBroken(
-                f"{ModelFile(url)}: no frame or link named '{frame}' ({role}); the "
-                "file was edited? restore it, or reinstall drake_pathfollow")
+                f"{model}: no frame or link named '{frame}' ({role}); {fix}")
     plant.WeldFrames(
         plant.world_frame(),
         plant.GetFrameByName(ROBOT_BASE_FRAME, robot_instance),
         RigidTransform())
     plant.WeldFrames(
         plant.GetFrameByName(ROBOT_FLANGE_FRAME, robot_instance),
-        plant.GetFrameByName(TOOL_MOUNT_FRAME[tool], tool_instance),
+        plant.GetFrameByName(mount, tool_instance),
         RigidTransform())
     return robot_instance, tool_instance
 

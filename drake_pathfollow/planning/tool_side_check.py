@@ -21,7 +21,7 @@ from drake_pathfollow.analysis.metrics import (
 from drake_pathfollow.control.path_orientation import ToolOrientationsAlongPath
 from drake_pathfollow.control.travel import DesiredApproachAxisInPlaneOnFloats
 from drake_pathfollow.models import (
-    ROBOT_FLANGE_FRAME, WORKPIECE_MODELS, ModelFile, ModelFileBroken)
+    ROBOT_FLANGE_FRAME, ModelFile, ModelFileBroken, WorkpieceModelFile)
 from drake_pathfollow.path import DesiredPath
 from drake_pathfollow.path.points_io import MAXIMUM_COORDINATE
 from drake_pathfollow.path.projection import StartFootPoint
@@ -116,7 +116,7 @@ def WorkpieceMesh(workpiece: str) -> tuple[np.ndarray, np.ndarray]:
     with the SDF's scale. The shipped meshes are closed and in P with no pose of their
     own."""
     # ModelFile, not the package map's ResolveUrl: a missing file is said as one.
-    sdf_file = ModelFile(WORKPIECE_MODELS[workpiece])
+    sdf_file = WorkpieceModelFile(workpiece)
     root = ElementTree.parse(sdf_file).getroot()
     mesh = root.find(".//collision/geometry/mesh")
     if mesh is None or mesh.find("uri") is None:

@@ -90,18 +90,20 @@ def CheckScenario(scenario: Scenario, *, where: str = "<scenario>") -> None:
     """Raises :class:`ScenarioError` for values no run can use, naming the key: every
     gain, limit, period and time is finite and within its range."""
     from drake_pathfollow.models import ROBOT_NAMES as robots
-    from drake_pathfollow.models import TOOL_MODELS
+    from drake_pathfollow.models import TOOL_MODELS, IsOwnModel
 
     if scenario.robot not in robots:
         raise ScenarioError(f"{where}: robot '{scenario.robot}' is not one of {robots}")
-    if scenario.tool not in TOOL_MODELS:
+    if scenario.tool not in TOOL_MODELS and not IsOwnModel(scenario.tool):
         # Else refused only as the plant is built, naming no file.
         raise ScenarioError(f"{where}: tool '{scenario.tool}' is not one of "
-                            f"{', '.join(TOOL_MODELS)}")
-    if scenario.workpiece not in ("blade", "gear", "none"):
+                            f"{', '.join(TOOL_MODELS)}, nor a path to your own tool's "
+                            ".sdf file")
+    if scenario.workpiece not in ("blade", "gear", "none") and not IsOwnModel(
+            scenario.workpiece):
         raise ScenarioError(
-            f"{where}: workpiece '{scenario.workpiece}' is not one of blade, gear, none"
-        )
+            f"{where}: workpiece '{scenario.workpiece}' is not one of blade, gear, none, "
+            "nor a path to your own workpiece's .sdf file")
     for name, v in (("X_WP.translation", scenario.X_WP.translation),
                     ("X_WP.rpy", scenario.X_WP.rpy),
                     ("start_offset", scenario.start_offset)):

@@ -70,10 +70,24 @@ def LoadScenario(*, filename: str | Path | None = None, data: str | None = None)
                                    allow_yaml_with_no_schema=False)
     except Exception as e:  # yaml_load_typed raises RuntimeError/KeyError/TypeError
         raise ScenarioError(f"{where}: {Clipped(str(e), 300)}") from e
+    folder = None if filename is None else Path(filename).resolve().parent
+    if folder is not None:
+        _OwnModelsFrom(scenario, folder)
     CheckScenario(scenario, where=where)
-    SetScenarioSource(scenario, where, None if filename is None
-                      else Path(filename).resolve().parent)
+    SetScenarioSource(scenario, where, folder)
     return scenario
+
+
+def _OwnModelsFrom(scenario: Scenario, folder: Path) -> None:
+    """A tool or workpiece given as a relative path to the user's own SDFormat file is
+    the scenario file's folder's, as path.file is; made absolute here, since the plant
+    is built from the name alone."""
+    from drake_pathfollow.models import IsOwnModel
+
+    for field in ("tool", "workpiece"):
+        name = getattr(scenario, field)
+        if IsOwnModel(name) and not Path(name).expanduser().is_absolute():
+            setattr(scenario, field, str(folder / name))
 
 
 # What a YAML document that is not a mapping is, as a user wrote it.

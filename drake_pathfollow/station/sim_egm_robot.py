@@ -52,14 +52,18 @@ from pydrake.systems.rendering import MultibodyPositionToGeometryPose
 from drake_pathfollow.control.joint_vectors import NUM_JOINTS, CheckJointVector
 from drake_pathfollow.models import (
     AddDrakePathfollowPackage,
-    AddModelFile,
+    AddModelOf,
     AddRobotAndTool,
+    FirstLinkName,
     GetRobotLimits,
     HomePositions,
+    IsOwnModel,
     MakeRobotPlant,
+    ModelFileBroken,
     ROBOT_JOINT_NAMES,
     TcpFrame,
     WORKPIECE_MODELS,
+    WorkpieceModelFile,
 )
 from drake_pathfollow.scenario import SimEgmStation
 from drake_pathfollow.egm.egm_lag import (
@@ -481,15 +485,22 @@ def _AddWorkpiece(plant: MultibodyPlant, workpiece: str, X_WP: RigidTransform):
     for "none")."""
     if workpiece == "none":
         return None
-    if workpiece not in WORKPIECE_MODELS:
+    if workpiece not in WORKPIECE_MODELS and not IsOwnModel(workpiece):
         raise ValueError(
-            f"workpiece '{workpiece}' is not one of {('none', *WORKPIECE_MODELS)}")
+            f"workpiece '{workpiece}' is not one of {('none', *WORKPIECE_MODELS)}, nor a "
+            "path to an .sdf file")
     parser = Parser(plant)
     AddDrakePathfollowPackage(parser)
-    (instance,) = AddModelFile(parser, WORKPIECE_MODELS[workpiece])
+    instances = AddModelOf(parser, "workpiece", workpiece)
+    if len(instances) != 1:
+        raise ModelFileBroken(f"{WorkpieceModelFile(workpiece)}: {len(instances)} models "
+                              "in it; a workpiece's file holds one")
+    (instance,) = instances
+    # An own workpiece's first link is its frame P (the shipped ones' is "workpiece").
+    body = (FirstLinkName(WorkpieceModelFile(workpiece)) if IsOwnModel(workpiece)
+            else WORKPIECE_BODY_NAME)
     plant.WeldFrames(plant.world_frame(),
-                     plant.GetBodyByName(WORKPIECE_BODY_NAME, instance).body_frame(),
-                     X_WP)
+                     plant.GetBodyByName(body, instance).body_frame(), X_WP)
     return instance
 
 
