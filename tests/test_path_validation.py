@@ -1,5 +1,6 @@
 """Every bad input to DesiredPath.from_points names the problem and the index."""
 
+import re
 import warnings
 
 import numpy as np
@@ -312,3 +313,47 @@ def test_a_closed_paths_last_normal_unlike_its_first_is_said():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         DesiredPath.from_points(circle, SPEED, normals=normals)
+
+
+def test_a_scan_that_paused_for_several_samples_is_one_point_there():
+    # Six samples within micrometres on a 1 mm scan (the scanner paused): inside the
+    # cluster the spacing was the cluster's own, and the file was refused as a hairpin
+    # (a new user's hands). The chords of the cluster are left out of the local spacing.
+    rng = np.random.default_rng(3)
+    line = _Line(count=101, spacing=0.001)
+    pause = line[50] + rng.uniform(-3e-6, 3e-6, (6, 3))
+    points = np.vstack([line[:51], pause, line[51:]])
+    with pytest.warns(UserWarning, match=r"dropped 6 near-duplicate point\(s\)"):
+        path = DesiredPath.from_points(points, SPEED)
+    assert path.length == pytest.approx(0.1, abs=2e-5)
+
+
+def test_a_reversal_in_a_tiny_chord_names_the_chord():
+    # A sample 14 µm behind its neighbour on a 1 mm scan, just over the double sample's
+    # 1 %: a reversal, but "a hairpin: split the path there" alone misled.
+    points = _Line(count=101, spacing=0.001)
+    points = np.insert(points, 51, points[50] - [0.0, 1.4e-5, 0.0], axis=0)
+    with pytest.raises(ValueError, match=r"reverses at control point \d+ .*the chord there "
+                                         r"is 14 µm where the points are 1 mm apart"):
+        DesiredPath.from_points(points, SPEED)
+
+
+def test_a_jog_off_a_straight_line_is_said():
+    # A point 0.3 mm along and 0.1 mm beside a line of 10 mm chords: each end turns
+    # under 30°, but the spline swings 0.5 mm round the jog. (A curve sampled unevenly
+    # turns the same way at both ends of its short chord: test_close_but_distinct_...)
+    points = np.insert(_Line(), 7, _Line()[6] + [0.0001, 0.0003, 0.0], axis=0)
+    with pytest.warns(UserWarning, match=r"rounds control point [67], where the chords "
+                                         r"turn \d+° \(chords of 10 mm and 316 µm") as record:
+        DesiredPath.from_points(points, SPEED)
+    message = next(str(w.message) for w in record if "rounds" in str(w.message))
+    assert _SaidOff(message) == pytest.approx(_OffPolyline(points, False), rel=5e-3)
+
+
+def test_a_point_a_rounding_step_away_is_said_in_metres():
+    points = _Line()
+    points[4, 1] = np.nextafter(points[3, 1], 1.0)
+    with pytest.warns(UserWarning) as record:
+        DesiredPath.from_points(points, SPEED)
+    message = next(str(w.message) for w in record if "near-duplicate" in str(w.message))
+    assert re.search(r"are \d(\.\d+)?e-\d+ m apart", message), message

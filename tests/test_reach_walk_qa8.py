@@ -251,6 +251,9 @@ def test_a_path_the_other_wrist_follows_is_walked_from_it(tmp_path):
         str(w.message) for w in caught]
     lower, upper = plan.plant.GetPositionLowerLimits(), plan.plant.GetPositionUpperLimits()
     assert np.all(plan.q_along_path >= lower) and np.all(plan.q_along_path <= upper)
+    # Of the flips as near, joint 6 nearest its middle: +160°, not -200° (the spindle a
+    # turn from home; a new user's hands).
+    assert abs(plan.q_start[5]) < math.pi
     # The same tool pose as the start solved nearest home: the flip changes joints 4-6.
     plant = plan.plant
     context = plant.CreateDefaultContext()

@@ -210,13 +210,23 @@ def ValidatePoints(points, normals=None):
 
 def _LocalSpacing(chords):
     """The median of the chords within DOUBLE_SAMPLE_WINDOW of each chord (itself
-    included), m."""
+    included), m, leaving out those shorter than DOUBLE_SAMPLE_FRACTION of the median
+    chord: a scan that paused for a few samples (six within micrometres, 1 mm apart
+    elsewhere) was its own spacing there, kept, and refused as a hairpin (a new user's
+    hands). A window of only such chords takes the median chord."""
     n = len(chords)
+    overall = float(np.median(chords))
+    spaced = np.where(chords >= DOUBLE_SAMPLE_FRACTION * overall, chords, np.nan)
     window = min(n, 2 * DOUBLE_SAMPLE_WINDOW + 1)
     if n <= window:
-        return np.full(n, float(np.median(chords)))
-    windows = np.lib.stride_tricks.sliding_window_view(chords, window)
-    medians = np.median(windows, axis=1)
+        local = np.full(n, float(np.nanmedian(spaced)) if np.any(np.isfinite(spaced))
+                        else overall)
+        return local
+    windows = np.lib.stride_tricks.sliding_window_view(spaced, window)
+    counted = np.isfinite(windows).any(axis=1)
+    medians = np.full(len(windows), overall)
+    if np.any(counted):
+        medians[counted] = np.nanmedian(windows[counted], axis=1)
     half = window // 2
     return np.concatenate([np.full(half, medians[0]), medians,
                            np.full(n - len(medians) - half, medians[-1])])
@@ -244,6 +254,8 @@ def _DoubleSamples(points):
 
 def _Length(metres: float) -> str:
     """A short distance as a person reads it: nm, µm or mm."""
+    if metres < 1e-9:
+        return f"{metres:.3g} m"  # a rounding step of the coordinates (1.7e-18 m)
     if metres < 1e-6:
         return f"{metres * 1e9:.3g} nm"
     if metres < 1e-3:
@@ -393,7 +405,30 @@ def CheckNoReversal(points, indices=None, closed=False):
     reversed_ = np.flatnonzero(turn > MAXIMUM_TURN_DEGREES)
     if len(reversed_):
         k = reversed_[0]
-        raise ValueError(_ReversalMessage(indices[corner[k]], turn[k]))
+        raise ValueError(_ReversalMessage(indices[corner[k]], turn[k],
+                                          hint=_ShortChordHint(points, corner[k], closed)))
+
+
+# A chord beside a reversal shorter than this fraction of the spacing around it is named
+# in the refusal: a sample a little behind its neighbour (a double sample just over
+# DOUBLE_SAMPLE_FRACTION) reverses the path in a tiny chord, and "a hairpin: split the
+# path there" misled (a new user's hands: 14 µm on a 1 mm scan).
+_SHORT_CHORD_FRACTION = 0.1
+
+
+def _ShortChordHint(points, k, closed) -> str:
+    """The refusal's note on a short chord beside control point ``k`` (of the points as
+    given to CheckNoReversal), "" if none."""
+    lengths = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    local = _LocalSpacing(lengths)
+    beside = [j for j in ((k - 1) % len(lengths) if closed else k - 1, k)
+              if 0 <= j < len(lengths)]
+    j = min(beside, key=lambda j: lengths[j] / local[j])
+    if not lengths[j] < _SHORT_CHORD_FRACTION * local[j]:
+        return ""
+    return (f"; the chord there is {_Length(lengths[j])} where the points are "
+            f"{_Length(local[j])} apart: a sample just behind its neighbour (a scan's "
+            "jitter, a double sample)? drop it, or smooth the path (path.smoothing)")
 
 
 def CheckSplineSpeed(sigma, indices=None, closed=False):
@@ -461,7 +496,26 @@ def WarnRoundedCorners(sigma, indices=None, closed=False):
     if closed:
         turn[0] = turn[-1] = math.degrees(math.acos(float(np.clip(unit[-1] @ unit[0],
                                                                   -1.0, 1.0))))
-    corners = np.flatnonzero(turn >= CORNER_TURN_DEGREES)
+    # ... and a point beside a chord far shorter than the spacing around it: a jog there
+    # turns little at each end, but the spline swings round it (a new user's hands: a
+    # point 0.3 mm along and 0.1 mm beside a straight line of 10 mm chords put the tool
+    # 0.63 mm off it, with no turn of 30°).
+    # Only a jog: the chords turning one way into the short chord and the other way out
+    # of it (an S in it). On a curve sampled unevenly they turn the same way at both
+    # ends, and the spline's distance from the straight lines there is the curve's own.
+    short = lengths < _SHORT_CHORD_FRACTION * _LocalSpacing(lengths)
+    short[[0, -1]] = False
+    k = np.flatnonzero(short)
+    if len(k):
+        into = np.cross(chords[k - 1], chords[k])
+        out_of = np.cross(chords[k], chords[k + 1])
+        short[k] = np.einsum("ij,ij->i", into, out_of) < 0
+    near_short = np.zeros(n, dtype=bool)
+    near_short[:-1] |= short
+    near_short[1:] |= short
+    if not closed:
+        near_short[[0, -1]] = False
+    corners = np.flatnonzero((turn >= CORNER_TURN_DEGREES) | near_short)
     if closed:
         corners = corners[corners < n - 1]  # the seam once
     # A gap's chord is said by WarnGaps, with how far the spline leaves it: its ends
@@ -529,10 +583,11 @@ def _ChordTurn(points, k, closed):
     return math.degrees(math.acos(min(1.0, max(-1.0, cosine))))
 
 
-def _ReversalMessage(index, turn, detail=""):
+def _ReversalMessage(index, turn, detail="", hint=""):
     return (f"{MessagePrefix()}points: the path reverses at "
             f"{NameRows([index], 'control point')} (turn of {turn:.0f}°{detail}): a "
-            f"hairpin or cusp cannot be followed at constant speed; split the path there")
+            f"hairpin or cusp cannot be followed at constant speed; split the path "
+            f"there{hint}")
 
 
 def ValidateNormals(normals, tangents, indices=None):

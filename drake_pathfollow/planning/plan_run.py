@@ -368,7 +368,11 @@ def _FlippedWrists(plant, q) -> list[np.ndarray]:
             other[5] += d6
             if np.all(other >= lower) and np.all(other <= upper):
                 flipped.append(other)
-    return sorted(flipped, key=lambda other: float(np.sum(np.abs(other - q))))
+    # Nearest first; between flips as near (joint 6 a half turn either way), the one
+    # with joints 4 and 6 nearest their middles, the most room both ways (a new user's
+    # hands: -332° where +28° was the same pose, the spindle a turn from home).
+    return sorted(flipped, key=lambda other: (round(float(np.sum(np.abs(other - q))), 9),
+                                              abs(other[3]) + abs(other[5])))
 
 
 def _WalkWithTheWristFlipped(plant, frame_E, path, q_start, axes, samples, travel, error,
@@ -380,7 +384,12 @@ def _WalkWithTheWristFlipped(plant, frame_E, path, q_start, axes, samples, trave
     can head for a limit the other wrist never nears (a new user's hands: a 60° arc
     round a cylinder refused, "joint 4 would have to reach -161°", and run to "path
     completed" from the flipped wrist given as initial_joints)."""
-    if not shift_last_joint or plant.num_positions() != 6:
+    # The flip moves joints 4-6 only: it mends no other joint's limit, nor a point
+    # beyond reach (a second's walk for nothing, said as tried: a new user's hands).
+    wrist = (3, 4, 5)
+    limited = error.joint if isinstance(error, JointWindingError) else getattr(
+        error, "limited_joint", None)
+    if not shift_last_joint or plant.num_positions() != 6 or limited not in wrist:
         raise error
     context = plant.CreateDefaultContext()
     plant.SetPositions(context, q_start)
@@ -405,8 +414,10 @@ def _WalkWithTheWristFlipped(plant, frame_E, path, q_start, axes, samples, trave
             f"from the other, {why}", stacklevel=4)
         return flipped, q_along_path
     if type(error) is UnreachableError:
-        raise UnreachableError(f"{error} (nor does the start with the wrist flipped, the "
-                               "same tool pose, follow the path)") from None
+        raised = UnreachableError(f"{error}; nor does the start with the wrist flipped "
+                                  "(the same tool pose) follow the path")
+        raised.limited_joint = limited
+        raise raised from None
     raise error
 
 

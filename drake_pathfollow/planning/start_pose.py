@@ -567,7 +567,11 @@ def CheckPathReachable(plant, frame_E, path: DesiredPath, q_start, travel_axis_E
             message = where + beyond + why + _HeadingHint(travel)
             if winding is not None:
                 raise JointWindingError(message, last, winding[1])
-            raise UnreachableError(message)
+            error = UnreachableError(message)
+            # The joint whose limit stops the walk (0-based; None: no limit to blame),
+            # for the caller's retry with the wrist flipped (plan_run).
+            error.limited_joint = None if beyond else limited
+            raise error
         solution.q = _Polished(plant, context, frame_E, solution.q, p_WE, R_WE,
                                approach_axis_E if wrist_held else None)
         # The next sample from this one, else (_Walk.Step) from its unpolished

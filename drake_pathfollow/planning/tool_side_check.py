@@ -320,10 +320,11 @@ def CheckStartSide(scenario, path: DesiredPath, p_start, source: str) -> None:
         if depth > START_INTO_MATERIAL:
             warnings.warn(
                 f"start: the start ({where}) lies {depth * 1e3:.1f} mm into the material "
-                f"at the path's start, against the path's normal {_Format(normal, 3)} "
-                "there (normals point out of the material): on the robot the move to the "
-                "start would push the tool into the part; start on the tool's side of the "
-                "surface", stacklevel=3)
+                f"at the path's start, against the surface normal there, "
+                f"{_Format(normal, 3)} (a path's normals point out of the material; one "
+                "without normals takes +Z_W): on the robot the move to the start would "
+                "push the tool into the part; start on the tool's side of the surface",
+                stacklevel=3)
         return
     length = float(np.linalg.norm(offset))
     # From the start towards the path, short of the last TOOL_SIDE_CLEARANCE.
