@@ -42,8 +42,12 @@ def test_a_session_restarted_before_any_motion_is_waited_for(restart):
     try:
         lines, stepper = _Wait(robot, handle, simulator, timeout=5.0)
         assert any(line.startswith("robot ready") for line in lines), lines
-        # Nothing answered on the PC's own clock while the controller was silent.
+        # Nothing answered on the PC's own clock while the controller was silent, and
+        # the line on the silence says so.
         assert robot.answers_in_pause == 0
+        resumed = [line for line in lines if "then its valid messages resumed" in line]
+        assert len(resumed) == 1 and "none answered: the run was waiting for the robot" in (
+            resumed[0]), lines
         # The wait is over: a silence now is the run's hold, and abort_timeout's stop.
         supervisor = handle.diagram.GetSubsystemByName("egm_supervisor")
         context = supervisor.GetMyContextFromRoot(simulator.get_context())

@@ -1142,8 +1142,11 @@ class EgmDrivenLoop:
                     else "the robot was silent")
             self._say(
                 f"{what} for {silence:.3f} s from t = {began:.3f} s, then its valid "
-                f"messages resumed ({ticks} cycle{'s' if ticks != 1 else ''} answered "
-                f"without a message meanwhile{refused})")
+                f"messages resumed ({ticks} cycle{'s' if ticks != 1 else ''} "
+                + ("without a message, none answered: the run was waiting for the "
+                   "robot, nothing had moved" if self._waiting_for_robot
+                   else "answered without a message meanwhile")
+                + f"{refused})")
         if restarted:
             self._say(
                 f"the controller restarted its sequence at t = {cycle * self._period:.3f}"

@@ -163,8 +163,8 @@ def MoveToStart(built, simulator, *, planned: float, say) -> None:
             # Final (also when a hold turned into a stop): nothing goes on.
             stopped = True
             say(f"the move to the start pose ended at t = {context.get_time():.3f} s "
-                f"({built.station_handle.DescribeHold(context)}): the arm is brought to "
-                "rest and the run ends")
+                f"({built.station_handle.DescribeHold(context)}): the run brings the "
+                "command to rest and ends (its last line says where the arm was)")
         elif held_again and not stopped:
             say(f"held during the move at t = {context.get_time():.3f} s "
                 f"({built.station_handle.DescribeHold(context)}); the move goes on from "
