@@ -70,3 +70,26 @@ def test_a_robot_silent_past_the_connect_timeout_is_not_ready_saying_it_went_sil
     finally:
         robot.Close()
         handle.Close()
+
+
+@pytest.mark.parametrize("restart", [False, True])
+def test_a_session_resumed_with_the_arm_moved_meanwhile_is_not_driven_back(restart):
+    # The arm jogged 10 deg on joint 1 during the pause: the resumed stream was answered
+    # with the old first reading, the arm driven back 10 deg at 48 deg/s, then a NaN
+    # ended the run (an independent robot side). Now the resumed stream's first reading
+    # is judged as a restarted session's: the command goes to where the arm stands, at
+    # rest, and the run ends saying so.
+    moved = np.zeros(6)
+    moved[0] = np.radians(10.0)
+    robot = LagRobot(Q0, noise=0.0, pause=(2, PAUSE, restart, moved))
+    handle, simulator = EgmStationOnARamp(np.zeros(6))
+    try:
+        with pytest.raises(RunAborted, match="restarted its EGM session"):
+            _Wait(robot, handle, simulator, timeout=5.0)
+    finally:
+        robot.Close()
+        handle.Close()
+    after = np.asarray(robot.positions[robot.answers_after_pause:])
+    assert len(after) >= 1
+    # Every answer after the pause is where the arm now stands (none at the old pose).
+    np.testing.assert_allclose(after, np.tile(Q0 + moved, (len(after), 1)), atol=1e-9)

@@ -49,10 +49,12 @@ class LagRobot:
     rounded to multiples of it, as a controller reporting few digits does.
     ``speed_cap`` (rad/s per joint, or a callable taking the robot and giving that or
     None): the fastest the arm moves, as an arm that cannot keep up with its command.
-    ``pause`` (seqno, seconds, restart): after that message's answer the controller
-    sends nothing for that long (its session restarting), then goes on, from seqno 0
-    and tm 0 again if ``restart``; the answers that came meanwhile are counted in
-    ``answers_in_pause``."""
+    ``pause`` (seqno, seconds, restart[, moved]): after that message's answer the
+    controller sends nothing for that long (its session restarting), then goes on, from
+    seqno 0 and tm 0 again if ``restart``, its arm ``moved`` (rad per joint) meanwhile
+    (jogged) and held there; the answers that came meanwhile are counted in
+    ``answers_in_pause``, and the answers from then on are the ones after it
+    (``answers_after_pause`` is where they start in ``positions``)."""
 
     def __init__(self, q0, *, noise=NOISE, drift=None, seed=0, quantum=None, bias=0.0,
                  ring=(0.0, 23.0), speed_cap=None, pause=None):
@@ -75,6 +77,7 @@ class LagRobot:
         self.speed_cap = speed_cap
         self.pause = pause
         self.answers_in_pause = None
+        self.answers_after_pause = None
         self.positions = []  # the position of each answer
         self.rng = np.random.default_rng(seed)
         self.address = None
@@ -142,9 +145,13 @@ class LagRobot:
                 self.q = self.q + step
             if self.pause is not None and seqno == self.pause[0]:
                 self._Pause()
+                if len(self.pause) > 3:
+                    self.q = self.q + np.asarray(self.pause[3])
+                    planned = self.q.copy()
                 if self.pause[2]:
                     seqno = -1
                 self.pause = None
+                self.answers_after_pause = len(self.positions)
             seqno += 1
 
     def _Pause(self):

@@ -1236,6 +1236,11 @@ class EgmDrivenLoop:
         if elapsed < START_MOTION_SPAN:
             return
         self._start_judged = True
+        if elapsed > 4 * START_MOTION_SPAN:
+            # A pause among the first messages (a session restarted): two readings that
+            # far apart say nothing of a speed (10 deg jogged in a 2 s pause read as
+            # "moving at 5 deg/s"); the restarted session's reading is judged as one.
+            return
         speeds = [abs(a - b) / elapsed for a, b in zip(joints, q0)]
         joint = max(range(NUM_JOINTS), key=speeds.__getitem__)
         if speeds[joint] > START_MOTION_SPEED_DEG and self._say is not None:

@@ -1179,6 +1179,14 @@ class EgmSupervisor(LeafSystem):
             silence_ended = (state == SupervisorState.kHolding
                              and reason == SupervisorReason.kSilence and not first
                              and not restarted)
+            # Before anything has moved, a stream that resumes after a silence waited
+            # out is a session the controller started anew (its program restarted, the
+            # arm perhaps jogged meanwhile): judged as a restarted one's first reading,
+            # never followed from the old first reading (an independent robot side: the
+            # arm moved 10 deg in the pause was answered with the old pose and driven
+            # back, then a NaN ended the run).
+            if silence_ended and mode.waiting_for_robot > 0.5:
+                silence_ended, restarted = False, True
             after_silence = (silence_ended and not settings.resume_after_silence
                              and mode.peak_silence
                              >= OUTAGE_FACTOR * settings.watchdog_timeout)
