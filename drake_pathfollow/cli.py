@@ -809,17 +809,14 @@ def _Run(args, program: bool) -> int:
               f"trusting {controller}", flush=True)
         with StopFlag(restore=not program, signals=ROBOT_STOP_SIGNALS,
                       ignored=ROBOT_IGNORED_SIGNALS) as stop:
-
-            def Run():
-                # Nothing the run writes may hold up the loop that answers the robot.
-                with UnblockedOutput():
-                    return RunScenario(
-                        scenario, out_dir=args.out, base_dir=base_dir,
-                        connect_timeout=args.connect_timeout, stop_requested=stop,
-                        progress=lambda line: print(line, flush=True), out_name="--out",
-                        transport=transport)
-
-            return _RunAndReport(Run)
+            # Nothing the run writes may hold up the loop that answers the robot, nor its
+            # summary a stop signal once it is over (UnblockedOutput).
+            with UnblockedOutput(stop_requested=stop):
+                return _RunAndReport(lambda: RunScenario(
+                    scenario, out_dir=args.out, base_dir=base_dir,
+                    connect_timeout=args.connect_timeout, stop_requested=stop,
+                    progress=lambda line: print(line, flush=True), out_name="--out",
+                    transport=transport))
     finally:
         transport.Close()
 

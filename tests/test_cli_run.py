@@ -252,3 +252,40 @@ def test_a_run_started_with_its_stdout_closed_still_says_why_it_ends(tmp_path):
     assert done.returncode == 2, done.stderr
     assert "Traceback" not in done.stderr
     assert done.stderr.startswith("error: ") and "within 0.5 s" in done.stderr, done.stderr
+
+
+def test_a_finished_run_whose_terminal_is_paused_still_ends_on_a_signal(tmp_path):
+    # Its output waiting for a terminal paused with Ctrl-S, a run whose path was done
+    # took no SIGINT or SIGTERM until the terminal read again, and then exited 0 (an
+    # independent robot side). The signal now ends it, the run's files written.
+    import os
+    import pty
+
+    scenario = tmp_path / "scenario.yaml"
+    scenario.write_text(SCENARIO)
+    master, slave = pty.openpty()
+    run = subprocess.Popen(
+        [*CLI, "run", str(scenario), "--listen", "127.0.0.1:0", "--controller",
+         "127.0.0.1", "--out", str(tmp_path / "out"), "--connect-timeout", "60"],
+        stdout=slave, stderr=slave, stdin=subprocess.DEVNULL)
+    os.close(slave)
+    said = b""
+    try:
+        while b"EGM messages on 127.0.0.1:" not in said or not said.endswith(b"\n"):
+            said += os.read(master, 4096)
+        port = int(re.search(rb"EGM messages on 127\.0\.0\.1:(\d+)", said).group(1))
+        os.write(master, b"\x13")  # Ctrl-S, never released
+        fake = StartFakeController(port, tmp_path / "robot.csv")
+        FakeControllerEnded(fake)
+        time.sleep(0.5)
+        assert run.poll() is None  # waiting for the terminal
+        run.send_signal(signal.SIGINT)
+        run.wait(timeout=30)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+        os.close(master)
+    assert run.returncode == 130
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert metrics["path_completed"]

@@ -17,12 +17,16 @@ closed (``sys.stdout`` None: started with ``>&-``) takes the lines and discards 
 
 import collections
 import contextlib
+import os
 import sys
 import threading
+import time
 
 # Writes held for a stream nobody reads, at most: at a few lines a second, an hour of a
 # run's output.
 MAX_QUEUED = 20_000
+# How long the end of a run still waits for a reader once a stop signal came, s.
+GIVE_UP_WAIT = 2.0
 
 
 class QueuedStream:
@@ -62,13 +66,25 @@ class QueuedStream:
     def encoding(self) -> str:
         return getattr(self.target, "encoding", None) or "utf-8"
 
-    def Close(self) -> None:
+    def Close(self, give_up=None) -> bool:
         """Waits until every queued write has reached the stream (the run is over:
-        waiting for a reader is harmless now), then ends the writer thread."""
+        waiting for a reader is harmless now), then ends the writer thread; True then.
+        ``give_up`` (a callable, e.g. the run's stop flag): once it is true, waits
+        GIVE_UP_WAIT more and returns False with the writes still queued: a stop signal
+        must end a finished run whose terminal is paused (an independent robot side:
+        SIGINT and SIGTERM went unheeded until the reader came back)."""
         with self._ready:
             self._closing = True
             self._ready.notify()
-        self._thread.join()
+        asked = None
+        while True:
+            self._thread.join(timeout=0.1)
+            if not self._thread.is_alive():
+                return True
+            if asked is None and give_up is not None and give_up():
+                asked = time.monotonic()
+            if asked is not None and time.monotonic() - asked > GIVE_UP_WAIT:
+                return False
 
     def _Write(self) -> None:
         while True:
@@ -91,20 +107,25 @@ class QueuedStream:
 
 
 @contextlib.contextmanager
-def UnblockedOutput():
+def UnblockedOutput(stop_requested=None):
     """Within it, sys.stdout and sys.stderr are QueuedStreams in front of the real ones
     (or of none, when one is closed); on leaving, everything queued is written, the
     real streams are put back, and a line on stderr says how many writes were dropped
-    when a queue overflowed or its reader went away."""
+    when a queue overflowed or its reader went away. ``stop_requested`` (the run's stop
+    flag: a signal number or None): a signal while the queued writes still wait for a
+    reader ends the process there, exit 128 + the signal, the run's files written and
+    its arm at rest (at interpreter exit the same writes would block again)."""
     real = sys.stdout, sys.stderr
     queued = QueuedStream(real[0]), QueuedStream(real[1])
     sys.stdout, sys.stderr = queued
     try:
         yield queued
     finally:
+        closed = all([stream.Close(stop_requested) for stream in queued])
+        if not closed:
+            signal_number = stop_requested()
+            os._exit(128 + int(signal_number) if isinstance(signal_number, int) else 1)
         sys.stdout, sys.stderr = real
-        for stream in queued:
-            stream.Close()
         dropped = sum(stream.dropped for stream in queued)
         if dropped and real[1] is not None:
             print(f"warning: {dropped} writes of the run's output were dropped: stdout or "
