@@ -392,3 +392,24 @@ def test_version_names_the_package_its_code_and_drake(capsys):
     out = capsys.readouterr().out
     assert out.startswith(f"drake-pathfollow {version('drake_pathfollow')} "
                           f"(code {PackageFingerprint()}; drake {version('drake')}, Python ")
+
+
+def test_a_run_on_the_robot_stops_on_ctrl_z_and_ignores_the_terminal_stops():
+    # A suspended PC leaves the controller running on at its last speed: SIGTSTP stops
+    # the run (test_cli_run), SIGTTOU and SIGTTIN (a background run at its terminal) are
+    # ignored while it runs; a simulation may be suspended as any program.
+    import signal as signals
+
+    from drake_pathfollow.cli import StopFlag
+    from drake_pathfollow.runs.stop_signals import (
+        ROBOT_IGNORED_SIGNALS, ROBOT_STOP_SIGNALS, STOP_SIGNALS)
+
+    assert signals.SIGTSTP in ROBOT_STOP_SIGNALS and signals.SIGTSTP not in STOP_SIGNALS
+    assert {signals.SIGTTOU, signals.SIGTTIN} <= set(ROBOT_IGNORED_SIGNALS)
+    before = {n: signals.getsignal(n) for n in (signals.SIGTTOU, signals.SIGTTIN)}
+    with StopFlag(signals=ROBOT_STOP_SIGNALS, ignored=ROBOT_IGNORED_SIGNALS) as stop:
+        for number in before:
+            assert signals.getsignal(number) == signals.SIG_IGN
+        signals.raise_signal(signals.SIGTTIN)  # ignored: the test goes on
+        assert stop() is None
+    assert {n: signals.getsignal(n) for n in before} == before

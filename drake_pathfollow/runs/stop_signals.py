@@ -16,9 +16,11 @@ STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SI
 ROBOT_STOP_SIGNALS = STOP_SIGNALS + tuple(
     getattr(signal, name) for name in ("SIGTSTP",) if hasattr(signal, name))
 # Ignored for a run on the robot: a run in the background writing to its terminal (stty
-# tostop) would be suspended by SIGTTOU as it says its next line, mid-path.
+# tostop) would be suspended by SIGTTOU as it says its next line, mid-path; SIGTTIN
+# (a background read, or one sent) stops the process the same way (an independent robot
+# side: the controller ran on 6.2 deg).
 ROBOT_IGNORED_SIGNALS = tuple(
-    getattr(signal, name) for name in ("SIGTTOU",) if hasattr(signal, name))
+    getattr(signal, name) for name in ("SIGTTOU", "SIGTTIN") if hasattr(signal, name))
 
 
 def Preparing(stop_requested, what: str):
