@@ -190,6 +190,54 @@ print("exit code", code, flush=True)
     assert "exit code" in result.stdout and "Traceback" not in result.stderr
 
 
+class PausedTerminalRun:
+    """`drake-pathfollow run` with stdout and stderr on a pseudo-terminal, read up to its
+    port line, then paused with Ctrl-S (XOFF) and the fake controller started at it."""
+
+    def __init__(self, tmp_path):
+        import os
+        import pty
+
+        scenario = tmp_path / "scenario.yaml"
+        scenario.write_text(SCENARIO)
+        self.master, slave = pty.openpty()
+        self.process = subprocess.Popen(
+            [*CLI, "run", str(scenario), "--listen", "127.0.0.1:0", "--controller",
+             "127.0.0.1", "--out", str(tmp_path / "out"), "--connect-timeout", "60"],
+            stdout=slave, stderr=slave, stdin=subprocess.DEVNULL)
+        os.close(slave)
+        self.said = b""
+        while (b"EGM messages on 127.0.0.1:" not in self.said
+               or not self.said.endswith(b"\n")):
+            self.said += os.read(self.master, 4096)
+        port = int(re.search(rb"EGM messages on 127\.0\.0\.1:(\d+)", self.said).group(1))
+        os.write(self.master, b"\x13")  # Ctrl-S: the terminal takes no more output
+        self.fake = StartFakeController(port, tmp_path / "robot.csv")
+
+    def Resume(self) -> str:
+        """Ctrl-Q, and everything the run says until it ends."""
+        import os
+
+        os.write(self.master, b"\x11")
+        while True:
+            try:
+                chunk = os.read(self.master, 4096)
+            except OSError:  # EIO: the run has ended and closed its side
+                break
+            if not chunk:
+                break
+            self.said += chunk
+        return self.said.decode(errors="replace")
+
+    def Close(self):
+        import os
+
+        if self.process.poll() is None:
+            self.process.kill()
+            self.process.wait()
+        os.close(self.master)
+
+
 def test_a_terminal_paused_with_ctrl_s_does_not_hold_up_the_run(tmp_path):
     # A terminal paused with Ctrl-S (or `| less` on its first page, an ssh link that
     # stalls): the run's prints blocked the thread that answers the robot, and the
@@ -197,42 +245,14 @@ def test_a_terminal_paused_with_ctrl_s_does_not_hold_up_the_run(tmp_path):
     # 18 deg with a 6 s \CommTimeout). Here the run's stdout and stderr are a terminal
     # paused (XOFF) from its first line after the port on, until the robot's session
     # has ended: the run must drive the whole path meanwhile.
-    import os
-    import pty
-
-    scenario = tmp_path / "scenario.yaml"
-    scenario.write_text(SCENARIO)
-    master, slave = pty.openpty()
-    run = subprocess.Popen(
-        [*CLI, "run", str(scenario), "--listen", "127.0.0.1:0", "--controller",
-         "127.0.0.1", "--out", str(tmp_path / "out"), "--connect-timeout", "60"],
-        stdout=slave, stderr=slave, stdin=subprocess.DEVNULL)
-    os.close(slave)
-    said = b""
+    run = PausedTerminalRun(tmp_path)
     try:
-        while b"EGM messages on 127.0.0.1:" not in said or not said.endswith(b"\n"):
-            said += os.read(master, 4096)
-        port = int(re.search(rb"EGM messages on 127\.0\.0\.1:(\d+)", said).group(1))
-        os.write(master, b"\x13")  # Ctrl-S: the terminal takes no more output
-        fake = StartFakeController(port, tmp_path / "robot.csv")
-        FakeControllerEnded(fake)
-        os.write(master, b"\x11")  # Ctrl-Q
-        while True:
-            try:
-                chunk = os.read(master, 4096)
-            except OSError:  # EIO: the run has ended and closed its side
-                break
-            if not chunk:
-                break
-            said += chunk
-        run.wait(timeout=60)
+        FakeControllerEnded(run.fake)
+        text = run.Resume()
+        run.process.wait(timeout=60)
     finally:
-        if run.poll() is None:
-            run.kill()
-            run.wait()
-        os.close(master)
-    text = said.decode(errors="replace")
-    assert run.returncode == 0, text
+        run.Close()
+    assert run.process.returncode == 0, text
     assert "done: path completed" in text, text
     metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert metrics["path_completed"] and not metrics["interrupted"]
@@ -258,34 +278,15 @@ def test_a_finished_run_whose_terminal_is_paused_still_ends_on_a_signal(tmp_path
     # Its output waiting for a terminal paused with Ctrl-S, a run whose path was done
     # took no SIGINT or SIGTERM until the terminal read again, and then exited 0 (an
     # independent robot side). The signal now ends it, the run's files written.
-    import os
-    import pty
-
-    scenario = tmp_path / "scenario.yaml"
-    scenario.write_text(SCENARIO)
-    master, slave = pty.openpty()
-    run = subprocess.Popen(
-        [*CLI, "run", str(scenario), "--listen", "127.0.0.1:0", "--controller",
-         "127.0.0.1", "--out", str(tmp_path / "out"), "--connect-timeout", "60"],
-        stdout=slave, stderr=slave, stdin=subprocess.DEVNULL)
-    os.close(slave)
-    said = b""
+    run = PausedTerminalRun(tmp_path)
     try:
-        while b"EGM messages on 127.0.0.1:" not in said or not said.endswith(b"\n"):
-            said += os.read(master, 4096)
-        port = int(re.search(rb"EGM messages on 127\.0\.0\.1:(\d+)", said).group(1))
-        os.write(master, b"\x13")  # Ctrl-S, never released
-        fake = StartFakeController(port, tmp_path / "robot.csv")
-        FakeControllerEnded(fake)
+        FakeControllerEnded(run.fake)
         time.sleep(0.5)
-        assert run.poll() is None  # waiting for the terminal
-        run.send_signal(signal.SIGINT)
-        run.wait(timeout=30)
+        assert run.process.poll() is None  # waiting for the terminal
+        run.process.send_signal(signal.SIGINT)
+        run.process.wait(timeout=30)
     finally:
-        if run.poll() is None:
-            run.kill()
-            run.wait()
-        os.close(master)
-    assert run.returncode == 130
+        run.Close()
+    assert run.process.returncode == 130
     metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert metrics["path_completed"]

@@ -520,7 +520,8 @@ def WarnRoundedCorners(sigma, indices=None, closed=False):
         corners = corners[corners < n - 1]  # the seam once
     # A gap's chord is said by WarnGaps, with how far the spline leaves it: its ends
     # and its chord are not a corner's too.
-    gap = (lengths > GAP_MEDIAN_FACTOR * np.median(lengths)) & (lengths > GAP_MINIMUM_LENGTH)
+    gap = ((lengths > GAP_MEDIAN_FACTOR * np.median(lengths))
+           & (lengths > GAP_MINIMUM_LENGTH))
     if np.any(gap):
         beside = gap[np.clip(corners - 1, 0, n - 2)] | gap[np.clip(corners, 0, n - 2)]
         corners = corners[~beside]
@@ -561,7 +562,8 @@ def WarnRoundedCorners(sigma, indices=None, closed=False):
               if len(rounded) > 1 else "")
     before, after = lengths[k - 1 if k > 0 else -1], lengths[k % (n - 1)]
     warnings.warn(
-        f"{MessagePrefix()}points: the path rounds {NameRows([indices[k]], 'control point')}, "
+        f"{MessagePrefix()}points: the path rounds "
+        f"{NameRows([indices[k]], 'control point')}, "
         f"where the chords turn {turn[k]:.0f}° (chords of {_Length(before)} and "
         f"{_Length(after)}): the spline through the points leaves the straight lines "
         f"between them by up to {_Length(off[worst])} there{others}. The path is the "
