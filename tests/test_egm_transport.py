@@ -480,15 +480,22 @@ def test_without_a_port_another_port_streaming_is_a_competing_sender():
 def test_a_datagram_says_how_long_it_waited_in_the_socket(harness):
     # An independent robot side counted 1-4 points more late answers than the PC, whose
     # answer times began when it read the datagram, not when the datagram arrived.
-    harness.Send(_Robot(1))
-    time.sleep(0.05)
-    received = harness.transport.Receive(1.0)
-    if not harness.transport._stamped:
-        pytest.skip("this socket gives no kernel receive timestamps")
-    # At least the sleep; the loopback's delivery and the read add micro- to
-    # milliseconds.
-    assert 0.05 <= received.queued < 0.05 + 0.5, received.queued
-    harness.Send(_Robot(2))
+    # Each datagram sent, then left in the socket for 50 ms: the time it waited there
+    # is at most the time from the send to the read. At least the sleep, unless the
+    # loopback's delivery itself was deferred (a loaded machine runs it late, in
+    # ksoftirqd: a CI run measured 0.1 ms once); of three tries, one is not deferred.
+    waited = []
+    for seqno in (1, 2, 3):
+        sent = time.monotonic()
+        harness.Send(_Robot(seqno))
+        time.sleep(0.05)
+        received = harness.transport.Receive(1.0)
+        if not harness.transport._stamped:
+            pytest.skip("this socket gives no kernel receive timestamps")
+        assert 0.0 <= received.queued <= time.monotonic() - sent + 1e-3, received.queued
+        waited.append(received.queued)
+    assert max(waited) >= 0.05, waited
+    harness.Send(_Robot(4))
     assert harness.transport.Receive(1.0).queued < 0.5
 
 
