@@ -178,11 +178,20 @@ def _CheckModelAndNamedFiles(url: str) -> None:
     (a URDF's ``filename``, an SDF's ``<uri>``: package URLs and relative paths) that is
     not there."""
     model = ModelFile(url)
+    missing = _MissingNamedFile(model)
+    if missing is not None:
+        raise _Missing(missing, f"named by {url}")
+
+
+def _MissingNamedFile(model: pathlib.Path) -> pathlib.Path | None:
+    """The first file beside ``model`` that it names and that is not there, None if
+    none is; a package URL it names that is missing raises (ModelFile)."""
     for named in _NamedFiles(model):
         if named.startswith("package://"):
             ModelFile(named)
         elif "://" not in named and not (model.parent / named).is_file():
-            raise _Missing(model.parent / named, f"named by {url}")
+            return model.parent / named
+    return None
 
 
 def CheckModelFiles(robot: str, tool: str, workpiece: str = "none") -> None:
@@ -290,12 +299,9 @@ def _CheckOwnModelFiles(kind: str, model: pathlib.Path) -> None:
     if not model.is_file():
         raise ValueError(f"{kind} {model}: no such file (an own {kind} is an SDFormat "
                          "file: its path absolute, or relative to the scenario file)")
-    for named in _NamedFiles(model):
-        if named.startswith("package://"):
-            ModelFile(named)
-        elif "://" not in named and not (model.parent / named).is_file():
-            raise ValueError(f"{model.parent / named}: no such file (named by the {kind} "
-                             f"model {model})")
+    missing = _MissingNamedFile(model)
+    if missing is not None:
+        raise ValueError(f"{missing}: no such file (named by the {kind} model {model})")
 
 
 def AddRobotAndTool(
@@ -315,9 +321,10 @@ def AddRobotAndTool(
     AddDrakePathfollowPackage(parser)
     (robot_instance,) = _AddModel(parser, ROBOT_MODELS[robot])
     tool_instances = AddModelOf(parser, "tool", tool)
+    tool_file = ToolModelFile(tool)
     if len(tool_instances) != 1:
-        raise ModelFileBroken(f"{ToolModelFile(tool)}: {len(tool_instances)} models in "
-                              "it; a tool's file holds one")
+        raise ModelFileBroken(f"{tool_file}: {len(tool_instances)} models in it; a "
+                              "tool's file holds one")
     (tool_instance,) = tool_instances
     robot_file = ModelFile(ROBOT_MODELS[robot])
     _CheckArmJoints(plant, robot_instance, robot_file)
@@ -328,9 +335,8 @@ def AddRobotAndTool(
             (robot_file, robot_instance, ROBOT_BASE_FRAME, "the base welded to the world"),
             (robot_file, robot_instance, ROBOT_FLANGE_FRAME, "the flange the tool is "
              "welded to"),
-            (ToolModelFile(tool), tool_instance, mount, "where the tool is welded to the "
-             "flange"),
-            (ToolModelFile(tool), tool_instance, TCP_FRAME_NAME, "the TCP")):
+            (tool_file, tool_instance, mount, "where the tool is welded to the flange"),
+            (tool_file, tool_instance, TCP_FRAME_NAME, "the TCP")):
         if not plant.HasFrameNamed(frame, instance):
             raise ModelFileBroken(
                 f"{model}: no frame or link named '{frame}' ({role}); {fix}")

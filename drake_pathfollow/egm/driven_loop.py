@@ -503,8 +503,6 @@ class EgmDrivenLoop:
         self._counters_at_silent_tick = None
         self._new_sequence_refused = 0
         self._withholding = False
-        # Until the run moves anything (SetWaitingForRobot): a silent tick is not answered.
-        self._waiting_for_robot = False
         self.response_times: list[float] = []
         self.arrival_times: list[float] = []
         self.counts = {"ticks": 0, "silent_ticks": 0, "late_cycles": 0,
@@ -664,7 +662,6 @@ class EgmDrivenLoop:
         there is nothing to brake, and answers on the PC's own clock to a controller
         restarting its session are what EGM.md warns of (an independent robot side got
         215 answers to its 3 messages before a 2 s restart)."""
-        self._waiting_for_robot = waiting
         self._supervisor.SetWaitingForRobot(
             self._supervisor.GetMyMutableContextFromRoot(self._simulator.get_mutable_context()),
             waiting)
@@ -1144,7 +1141,8 @@ class EgmDrivenLoop:
                 f"{what} for {silence:.3f} s from t = {began:.3f} s, then its valid "
                 f"messages resumed ({ticks} cycle{'s' if ticks != 1 else ''} "
                 + ("without a message, none answered: the run was waiting for the "
-                   "robot, nothing had moved" if self._waiting_for_robot
+                   "robot, nothing had moved" if self._supervisor.WaitingForRobot(
+                       self._supervisor.GetMyContextFromRoot(self._simulator.get_context()))
                    else "answered without a message meanwhile")
                 + f"{refused})")
         if restarted:
@@ -1315,8 +1313,8 @@ class EgmDrivenLoop:
             self._withholding = True
         if self._withholding:
             self.counts["answers_withheld"] += 1
-        elif received is None and self._waiting_for_robot:
-            pass
+        elif received is None and self._supervisor.WaitingForRobot(supervisor_context):
+            pass  # Nothing to brake before motion: a silent tick is not answered.
         elif self._supervisor.HasCommand(supervisor_context):
             self._Send(self._sensor_port.Eval(self._station_context))
         # else: the first message was refused, nothing is known of where the arm is:

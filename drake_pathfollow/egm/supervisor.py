@@ -1044,6 +1044,10 @@ class EgmSupervisor(LeafSystem):
         mode.waiting_for_robot = 1.0 if waiting else 0.0
         context.get_mutable_discrete_state(self._mode).SetFromVector(mode.vector)
 
+    def WaitingForRobot(self, context) -> bool:
+        """Whether the run still waits for the robot to be ready (SetWaitingForRobot)."""
+        return self._Mode(context).waiting_for_robot > 0.5
+
     def ArmFromCommand(self, context) -> tuple[int, float]:
         """(joint, rad) of the joint whose last accepted reading is farthest from the
         command the supervisor holds."""

@@ -179,10 +179,11 @@ def ValidatePoints(points, normals=None):
         if normals is not None:
             normals = normals[kept]
     dropped_rows = [int(i) for i in repeated]
-    doubled, doubled_chords = _DoubleSamples(points)
+    chords = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    local = _LocalSpacing(chords)
+    doubled, doubled_chords = _DoubleSamples(chords, local)
     if len(doubled):
         dropped_rows += [int(i) for i in kept_indices[doubled]]
-        chords = np.linalg.norm(np.diff(points, axis=0), axis=1)
         worst = int(np.argmin(chords[doubled_chords]))
         chord = doubled_chords[worst]
         warnings.warn(
@@ -191,7 +192,7 @@ def ValidatePoints(points, normals=None):
             f"neighbour than {DOUBLE_SAMPLE_FRACTION:.0%} of the spacing around them "
             f"({NameRows(kept_indices[[chord, chord + 1]], 'control point', ' and ')} are "
             f"{_Length(chords[chord])} apart, where the points are "
-            f"{_Length(_LocalSpacing(chords)[chord])} apart): a spline through a double "
+            f"{_Length(local[chord])} apart): a spline through a double "
             "sample turns as sharply as its tiny chord and bends the path around it",
             stacklevel=3)
         keep = np.ones(len(points), dtype=bool)
@@ -232,19 +233,20 @@ def _LocalSpacing(chords):
                            np.full(n - len(medians) - half, medians[-1])])
 
 
-def _DoubleSamples(points):
-    """(points, chords): the indices of the points dropped as double samples, and of the
-    chord each ends, one per tiny chord (shorter than DOUBLE_SAMPLE_FRACTION of its
-    local spacing): its later point, or its earlier one for the path's last chord (the
-    end point is kept); a point once."""
-    chords = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    tiny = np.flatnonzero(chords < DOUBLE_SAMPLE_FRACTION * _LocalSpacing(chords))
-    dropped, their_chords = [], []
-    last = len(points) - 1
+def _DoubleSamples(chords, local):
+    """(points, chords): of the points whose ``chords`` (between consecutive points)
+    and their ``local`` spacing (_LocalSpacing) are given, the indices of those dropped
+    as double samples, and of the chord each ends, one per tiny chord (shorter than
+    DOUBLE_SAMPLE_FRACTION of its local spacing): its later point, or its earlier one
+    for the path's last chord (the end point is kept); a point once."""
+    tiny = np.flatnonzero(chords < DOUBLE_SAMPLE_FRACTION * local)
+    dropped, their_chords, taken = [], [], set()
+    last = len(chords)
     for k in tiny:
         point = int(k + 1 if k + 1 < last else k)
-        if point == 0 or point in dropped:
+        if point == 0 or point in taken:
             continue
+        taken.add(point)
         dropped.append(point)
         their_chords.append(int(k))
     order = np.argsort(dropped)

@@ -314,9 +314,10 @@ def CheckStartSide(scenario, path: DesiredPath, p_start, source: str) -> None:
     p0, _, _, normal = path.PointFrameFloats(0.0)
     p0, normal = np.asarray(p0, dtype=float), np.asarray(normal, dtype=float)
     offset = p_start - p0
+    unit_normal = normal / max(float(np.linalg.norm(normal)), 1e-12)
     where = f"tool at {_Format(p_start, 4)} m, {source}"
     if scenario.workpiece == "none":
-        depth = -float(offset @ normal) / max(float(np.linalg.norm(normal)), 1e-12)
+        depth = -float(offset @ unit_normal)
         if depth > START_INTO_MATERIAL:
             warnings.warn(
                 f"start: the start ({where}) lies {depth * 1e3:.1f} mm into the material "
@@ -333,7 +334,6 @@ def CheckStartSide(scenario, path: DesiredPath, p_start, source: str) -> None:
     # Raised START_INTO_MATERIAL out along the normal: a start on a curved surface
     # beside the path is a fraction of a millimetre into it (the shipped IRB 1200 blade
     # job, 10 mm beside on a 1.7 % slope: 0.17 mm), which a pad touching it is.
-    unit_normal = normal / max(float(np.linalg.norm(normal)), 1e-12)
     points_W = p0 + np.outer(1.0 - fractions, offset) + START_INTO_MATERIAL * unit_normal
     inside = InsideWorkpiece(scenario, points_W)
     if not np.any(inside):
